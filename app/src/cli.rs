@@ -1,0 +1,153 @@
+//! Argument parsing and the subcommands.
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand, ValueEnum};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use timtam_core::simulate::{self, ImageFormat, SimConfig, SimLens};
+
+#[derive(Parser)]
+#[command(name = "timtam", version, about = "Ceiling-mosaic maps of mine tunnels and single-camera localisation against them")]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum LensArg {
+    Pinhole,
+    Fisheye,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum FormatArg {
+    Png,
+    Jpeg,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Write a simulated survey log (two-level mine, mapping and query runs, Wi-Fi).
+    Simulate {
+        /// Output folder (created; existing files of a survey are replaced).
+        out: PathBuf,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Length of the main drift; the other galleries scale with it.
+        #[arg(long = "length-m", default_value_t = 60.0)]
+        length_m: f64,
+        /// A photograph to use as the ceiling's texture (tiled, mirrored).
+        #[arg(long)]
+        texture: Option<PathBuf>,
+        /// Metres one texture pixel covers (default: the photo's shorter side spans 6 m).
+        #[arg(long = "texture-m-per-px")]
+        texture_m_per_px: Option<f64>,
+        #[arg(long, value_enum, default_value = "pinhole")]
+        lens: LensArg,
+        /// Number of upward cameras: 1 (middle) or 3 (left, middle, right).
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=3))]
+        cameras: u8,
+        #[arg(long = "image-format", value_enum, default_value = "png")]
+        image_format: FormatArg,
+        /// JPEG quality, 1 to 100 (with --image-format jpeg).
+        #[arg(long = "jpeg-quality", default_value_t = 90)]
+        jpeg_quality: u8,
+        #[arg(long = "ref-spacing-m", default_value_t = 0.5)]
+        ref_spacing_m: f64,
+        #[arg(long = "query-spacing-m", default_value_t = 2.0)]
+        query_spacing_m: f64,
+        /// Coarse-estimate noise sigmas for queries: axial metres.
+        #[arg(long = "coarse-axial-m", default_value_t = 0.5)]
+        coarse_axial_m: f64,
+        /// Coarse-estimate noise: traverse metres.
+        #[arg(long = "coarse-traverse-m", default_value_t = 0.2)]
+        coarse_traverse_m: f64,
+        /// Coarse-estimate noise: heading degrees.
+        #[arg(long = "coarse-heading-deg", default_value_t = 3.0)]
+        coarse_heading_deg: f64,
+    },
+}
+
+pub fn run() -> Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        None => {
+            use clap::CommandFactory;
+            Cli::command().print_help()?;
+            println!();
+            Ok(())
+        }
+        Some(Command::Simulate {
+            out,
+            seed,
+            length_m,
+            texture,
+            texture_m_per_px,
+            lens,
+            cameras,
+            image_format,
+            jpeg_quality,
+            ref_spacing_m,
+            query_spacing_m,
+            coarse_axial_m,
+            coarse_traverse_m,
+            coarse_heading_deg,
+        }) => {
+            let config = SimConfig {
+                seed,
+                length_m,
+                reference_spacing_m: ref_spacing_m,
+                query_spacing_m,
+                coarse_sigma: [coarse_axial_m, coarse_traverse_m, coarse_heading_deg.to_radians()],
+                lens: match lens {
+                    LensArg::Pinhole => SimLens::Pinhole,
+                    LensArg::Fisheye => SimLens::Fisheye,
+                },
+                cameras: cameras as usize,
+                image_format: match image_format {
+                    FormatArg::Png => ImageFormat::Png,
+                    FormatArg::Jpeg => ImageFormat::Jpeg,
+                },
+                jpeg_quality,
+                texture,
+                texture_metres_per_pixel: texture_m_per_px,
+            };
+            let bar = progress_bar("rendering frames");
+            let data = simulate::simulate_with_progress(&config, &out, &|done, total| {
+                bar.set_length(total as u64);
+                bar.set_position(done as u64);
+            })
+            .with_context(|| format!("simulating into {}", out.display()))?;
+            bar.finish_and_clear();
+            let refs = data.frames.iter().filter(|f| f.role == timtam_core::Role::Reference).count();
+            eprintln!(
+                "wrote {}: {} reference and {} query frames, {} anchors, {} access points, {} scans",
+                out.display(),
+                refs,
+                data.frames.len() - refs,
+                data.all_anchors().len(),
+                data.access_points.len(),
+                data.scans.len()
+            );
+            Ok(())
+        }
+    }
+}
+
+/// A progress bar on stderr when it is a terminal; hidden otherwise.
+pub fn progress_bar(message: &'static str) -> ProgressBar {
+    let bar = ProgressBar::new(0);
+    if std::io::stderr().is_terminal() {
+        bar.set_draw_target(ProgressDrawTarget::stderr());
+        bar.set_style(
+            ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} ({eta})")
+                .unwrap_or_else(|_| ProgressStyle::default_bar())
+                .progress_chars("=> "),
+        );
+    } else {
+        bar.set_draw_target(ProgressDrawTarget::hidden());
+    }
+    bar.set_message(message);
+    bar
+}

@@ -1,0 +1,106 @@
+//! Reading frames as grey-level images and writing 8- and 16-bit PNG layers.
+//!
+//! Frames may be PNG or JPEG, 8- or 16-bit, grey, RGB or RGBA; they are read as grey
+//! levels on the 0–255 scale (16-bit values are scaled by 1/257; colour uses Rec. 601
+//! luma).
+
+use crate::error::{FormatError, Result};
+use std::path::Path;
+
+/// A grey-level image with `f32` samples on the 0–255 scale, row-major.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GrayImage {
+    pub width: u32,
+    pub height: u32,
+    pub data: Vec<f32>,
+}
+
+impl GrayImage {
+    pub fn new(width: u32, height: u32) -> Self {
+        Self { width, height, data: vec![0.0; width as usize * height as usize] }
+    }
+
+    #[inline]
+    pub fn get(&self, x: u32, y: u32) -> f32 {
+        self.data[y as usize * self.width as usize + x as usize]
+    }
+
+    /// Rounds and clamps to 8 bits.
+    pub fn to_u8(&self) -> Vec<u8> {
+        self.data.iter().map(|&v| v.round().clamp(0.0, 255.0) as u8).collect()
+    }
+}
+
+/// Decodes an image file to grey levels. The error says why it could not be read.
+pub fn load_gray(path: &Path) -> std::result::Result<GrayImage, String> {
+    let img = image::ImageReader::open(path)
+        .map_err(|e| format!("image {} cannot be read: {e}", path.display()))?
+        .with_guessed_format()
+        .map_err(|e| format!("image {} cannot be read: {e}", path.display()))?
+        .decode()
+        .map_err(|e| format!("image {} cannot be decoded: {e}", path.display()))?;
+    Ok(from_dynamic(&img))
+}
+
+/// Converts any decoded image to grey levels.
+pub fn from_dynamic(img: &image::DynamicImage) -> GrayImage {
+    use image::DynamicImage as D;
+    let (width, height) = (img.width(), img.height());
+    let data: Vec<f32> = match img {
+        D::ImageLuma8(b) => b.as_raw().iter().map(|&v| v as f32).collect(),
+        D::ImageLuma16(b) => b.as_raw().iter().map(|&v| v as f32 / 257.0).collect(),
+        D::ImageLumaA16(_) | D::ImageRgb16(_) | D::ImageRgba16(_) => {
+            img.to_luma16().as_raw().iter().map(|&v| v as f32 / 257.0).collect()
+        }
+        _ => img.to_luma8().as_raw().iter().map(|&v| v as f32).collect(),
+    };
+    GrayImage { width, height, data }
+}
+
+/// Writes an 8-bit grey PNG atomically.
+pub fn save_png_u8(path: &Path, width: u32, height: u32, pixels: &[u8]) -> Result<()> {
+    encode_png(path, width, height, pixels, png::BitDepth::Eight, png::ColorType::Grayscale)
+}
+
+/// Writes an 8-bit RGB PNG atomically.
+pub fn save_png_rgb(path: &Path, width: u32, height: u32, pixels: &[u8]) -> Result<()> {
+    encode_png(path, width, height, pixels, png::BitDepth::Eight, png::ColorType::Rgb)
+}
+
+/// Writes a 16-bit grey PNG atomically (big-endian samples, as PNG stores them).
+pub fn save_png_u16(path: &Path, width: u32, height: u32, pixels: &[u16]) -> Result<()> {
+    let bytes: Vec<u8> = pixels.iter().flat_map(|v| v.to_be_bytes()).collect();
+    encode_png(path, width, height, &bytes, png::BitDepth::Sixteen, png::ColorType::Grayscale)
+}
+
+fn encode_png(path: &Path, width: u32, height: u32, data: &[u8], depth: png::BitDepth, color: png::ColorType) -> Result<()> {
+    crate::io::write_atomic_with(path, |file| {
+        let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), width, height);
+        encoder.set_depth(depth);
+        encoder.set_color(color);
+        encoder.set_compression(png::Compression::Fast);
+        let mut writer = encoder.write_header().map_err(std::io::Error::other)?;
+        writer.write_image_data(data).map_err(std::io::Error::other)?;
+        writer.finish().map_err(std::io::Error::other)
+    })
+}
+
+/// Writes an 8-bit grey JPEG atomically.
+pub fn save_jpeg_u8(path: &Path, width: u32, height: u32, pixels: &[u8], quality: u8) -> Result<()> {
+    crate::io::write_atomic_with(path, |file| {
+        let mut w = std::io::BufWriter::new(file);
+        let encoder = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut w, quality);
+        image::ImageEncoder::write_image(encoder, pixels, width, height, image::ExtendedColorType::L8)
+            .map_err(std::io::Error::other)
+    })
+}
+
+/// Reads a 16-bit grey PNG (as written by [`save_png_u16`]).
+pub fn load_png_u16(path: &Path) -> Result<(u32, u32, Vec<u16>)> {
+    let img = image::ImageReader::open(path)
+        .map_err(|e| FormatError::io(path, e))?
+        .decode()
+        .map_err(|e| FormatError::invalid(crate::error::Location::file(path), e.to_string()))?;
+    let luma = img.to_luma16();
+    Ok((luma.width(), luma.height(), luma.into_raw()))
+}

@@ -1,0 +1,23 @@
+//! timtam-core: everything timtam knows about ceiling-mosaic maps of mine tunnels and
+//! single-camera localisation, with no GUI. The desktop studio and the `timtam` command
+//! line are thin shells over this crate.
+//!
+//! Modules, in the order data flows through them:
+//! - [`survey`]: the `timtam-survey/1` log (manifest, frames, anchors, Wi-Fi, pose graph).
+//! - [`camera`]: pinhole and fisheye lens models and the pixel ↔ ceiling-plane mapping.
+//! - [`simulate`]: a deterministic survey simulator (ceiling texture, mine, runs, Wi-Fi).
+//! - [`geometry`], [`error`], [`io`], [`imageio`], [`rng`]: shared foundations.
+
+pub mod camera;
+pub mod error;
+pub mod geometry;
+pub mod imageio;
+pub mod io;
+pub mod rng;
+pub mod simulate;
+pub mod survey;
+
+pub use camera::{Camera, Intrinsics, Lens};
+pub use error::{FormatError, Location, Warning};
+pub use geometry::Pose2;
+pub use survey::{Frame, Role, Survey, SurveyData};

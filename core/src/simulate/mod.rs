@@ -1,0 +1,456 @@
+//! A deterministic survey simulator: a two-level mine with a junction and a ramp, a
+//! procedural (or photographic) ceiling, a mapping run and a later query run rendered
+//! through the camera model, drifting odometry, anchors, coarse estimates, Wi-Fi scans
+//! and a pose graph. The same seed gives the same bytes.
+
+pub mod ceiling;
+pub mod mine;
+pub mod render;
+mod wifi;
+
+use crate::camera::{Camera, Intrinsics, Lens};
+use crate::error::Result;
+use crate::geometry::{Pose2, wrap_angle};
+use crate::rng::Rng;
+use crate::survey::{Anchor, AnchorPose, Frame, Manifest, Role, SurveyData};
+use ceiling::{Ceiling, PhotoTexture};
+use mine::{Leg, Mine, PathSample, Wander};
+use rayon::prelude::*;
+use render::{Cable, Exposure, RayTable, Scene};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Which lens the simulated cameras have.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SimLens {
+    Pinhole,
+    Fisheye,
+}
+
+/// How frames are stored.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ImageFormat {
+    Png,
+    Jpeg,
+}
+
+/// Everything that shapes a simulated survey. Defaults are documented per field.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct SimConfig {
+    pub seed: u64,
+    /// Length of the upper main drift (the other galleries scale with it). Default 60 m.
+    pub length_m: f64,
+    /// Distance between reference frames along the mapping run. Default 0.5 m.
+    pub reference_spacing_m: f64,
+    /// Distance between query frames along the query run. Default 2.0 m.
+    pub query_spacing_m: f64,
+    /// Coarse-estimate noise for queries: axial, traverse (m) and heading (rad) sigmas.
+    /// Default 0.5 m, 0.2 m, 3°.
+    pub coarse_sigma: [f64; 3],
+    pub lens: SimLens,
+    /// 1 (a central camera) or 3 (left, middle, right, as on the first paper's truck).
+    pub cameras: usize,
+    pub image_format: ImageFormat,
+    /// JPEG quality (1–100) when `image_format` is JPEG. Default 90.
+    pub jpeg_quality: u8,
+    /// Photograph used as ceiling albedo instead of the procedural texture.
+    pub texture: Option<std::path::PathBuf>,
+    /// Metres one photo pixel covers on the ceiling. Default: the photo's shorter side spans 6 m.
+    pub texture_metres_per_pixel: Option<f64>,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        Self {
+            seed: 1,
+            length_m: 60.0,
+            reference_spacing_m: 0.5,
+            query_spacing_m: 2.0,
+            coarse_sigma: [0.5, 0.2, 3f64.to_radians()],
+            lens: SimLens::Pinhole,
+            cameras: 1,
+            image_format: ImageFormat::Png,
+            jpeg_quality: 90,
+            texture: None,
+            texture_metres_per_pixel: None,
+        }
+    }
+}
+
+/// The truths a simulation records in `simulation.json` beside the survey (readers of
+/// the survey ignore the file; tests and evaluations use it).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct SimTruth {
+    pub config: SimConfig,
+    pub rssi_d0_dbm: f64,
+    pub eta: f64,
+    pub sigma_db: f64,
+    pub odometry_scale_error: f64,
+    pub gyro_bias_rad_per_m: f64,
+}
+
+/// Error of a simulation: bad configuration or a failed write.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error("{0}")]
+    Config(String),
+    #[error(transparent)]
+    Format(#[from] crate::error::FormatError),
+}
+
+/// The level's ceiling: a seed of its own per level, or the photo.
+pub fn level_ceiling(config: &SimConfig, level: &str, photo: Option<PhotoTexture>) -> Ceiling {
+    let salt = level.bytes().fold(0u64, |h, b| h.wrapping_mul(131).wrapping_add(b as u64));
+    Ceiling::new(crate::rng::mix(config.seed ^ salt.wrapping_mul(0x9e37)), photo)
+}
+
+/// Loads the `--texture` photograph, if any.
+pub fn load_photo(config: &SimConfig) -> std::result::Result<Option<PhotoTexture>, SimError> {
+    let Some(path) = &config.texture else { return Ok(None) };
+    let image = crate::imageio::load_gray(path).map_err(SimError::Config)?;
+    if image.width < 8 || image.height < 8 {
+        return Err(SimError::Config(format!("texture {} is too small ({}x{})", path.display(), image.width, image.height)));
+    }
+    let metres_per_pixel = config.texture_metres_per_pixel.unwrap_or(6.0 / image.width.min(image.height) as f64);
+    Ok(Some(PhotoTexture { image, metres_per_pixel }))
+}
+
+/// The simulated cameras.
+pub fn cameras(config: &SimConfig) -> Vec<Camera> {
+    let lens = match config.lens {
+        SimLens::Pinhole => Lens::Pinhole([-0.2, 0.05, 0.0005, -0.0003, 0.0]),
+        SimLens::Fisheye => Lens::Fisheye([0.04, -0.012, 0.003, -0.0008]),
+    };
+    let f = match config.lens {
+        SimLens::Pinhole => 300.0,
+        SimLens::Fisheye => 270.0,
+    };
+    let intrinsics = Intrinsics::new(640, 480, f, f, 319.5, 239.5, lens);
+    let mounts: Vec<(&str, Pose2)> = if config.cameras >= 3 {
+        vec![
+            ("cam_l", Pose2::new(0.2, 1.0, 0.12)),
+            ("cam_m", Pose2::new(0.0, 0.0, 0.0)),
+            ("cam_r", Pose2::new(0.2, -1.0, -0.12)),
+        ]
+    } else {
+        vec![("cam_m", Pose2::new(0.0, 0.0, 0.0))]
+    };
+    mounts
+        .into_iter()
+        .map(|(id, mount)| Camera {
+            id: id.to_string(),
+            intrinsics: intrinsics.clone(),
+            vehicle_from_camera: mount,
+            ceiling_distance_m: 2.5,
+        })
+        .collect()
+}
+
+struct Run {
+    samples: Vec<PathSample>,
+    poses: Vec<Pose2>,
+    odom: Vec<Pose2>,
+    times: Vec<f64>,
+}
+
+const DS: f64 = 0.05;
+
+fn drive(legs: &[Leg], wander: &Wander, speed: f64, t0: f64, odo: (f64, f64), rng: &mut Rng) -> Run {
+    let samples = mine::resample(legs, DS);
+    let poses = mine::vehicle_poses(&samples, wander);
+    // Odometry: integrate measured increments (scale error, gyro bias, noise) from the origin.
+    let (scale_error, gyro_bias) = odo;
+    let mut odom = Vec::with_capacity(poses.len());
+    let mut current = Pose2::IDENTITY;
+    odom.push(current);
+    for w in poses.windows(2) {
+        let truth = w[0].between(&w[1]);
+        let dist = truth.x.hypot(truth.y);
+        let measured = Pose2::new(
+            truth.x * (1.0 + scale_error) + rng.gauss(0.0004),
+            truth.y + rng.gauss(0.0002),
+            truth.theta + gyro_bias * dist + rng.gauss(0.0003),
+        );
+        current = current * measured;
+        odom.push(current);
+    }
+    let times = samples.iter().map(|s| t0 + s.s / speed).collect();
+    Run { samples, poses, odom, times }
+}
+
+struct Shot {
+    run_sample: usize,
+    role: Role,
+}
+
+fn shots(run: &Run, legs: &[Leg], spacing: f64, role: Role, jitter: f64, rng: &mut Rng) -> Vec<Shot> {
+    let mut out = Vec::new();
+    let mut next_s = 0.0;
+    for (i, sample) in run.samples.iter().enumerate() {
+        if !legs[sample.leg].capture {
+            continue;
+        }
+        if sample.s + 1e-9 >= next_s {
+            out.push(Shot { run_sample: i, role });
+            next_s = sample.s + spacing + rng.range(-jitter, jitter);
+        }
+    }
+    out
+}
+
+/// Simulates a survey and writes it to `out`. Returns the survey content written.
+pub fn simulate(config: &SimConfig, out: &Path) -> std::result::Result<SurveyData, SimError> {
+    simulate_with_progress(config, out, &|_, _| {})
+}
+
+/// [`simulate`] with a progress callback `(frames_done, frames_total)`.
+pub fn simulate_with_progress(
+    config: &SimConfig,
+    out: &Path,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> std::result::Result<SurveyData, SimError> {
+    if !(config.length_m >= 20.0 && config.length_m <= 20_000.0) {
+        return Err(SimError::Config(format!("length must be between 20 m and 20 km, got {} m", config.length_m)));
+    }
+    if !(config.reference_spacing_m > 0.01 && config.query_spacing_m > 0.01) {
+        return Err(SimError::Config("frame spacings must be above 1 cm".into()));
+    }
+    if !(1..=100).contains(&config.jpeg_quality) {
+        return Err(SimError::Config(format!("JPEG quality must be 1 to 100, got {}", config.jpeg_quality)));
+    }
+    if config.coarse_sigma.iter().any(|s| !(s.is_finite() && *s >= 0.0)) {
+        return Err(SimError::Config("coarse sigmas must be non-negative".into()));
+    }
+    let photo = load_photo(config)?;
+    prepare_output(out)?;
+    let mine = Mine::new(config.length_m);
+    let mut rng = Rng::derive(config.seed, 1);
+    let truth = SimTruth {
+        config: config.clone(),
+        rssi_d0_dbm: -38.0,
+        eta: 2.3,
+        sigma_db: 4.0,
+        odometry_scale_error: rng.range(-0.015, 0.015),
+        gyro_bias_rad_per_m: rng.range(-1.0, 1.0) * 0.02f64.to_radians(),
+    };
+    let cams = cameras(config);
+    let odo = (truth.odometry_scale_error, truth.gyro_bias_rad_per_m);
+
+    let mapping_legs = mine.mapping_legs();
+    let query_legs = mine.query_legs();
+    let map_wander = Wander {
+        offset_m: 0.25,
+        amplitude_m: 0.12,
+        wavelength_m: 17.0,
+        phase: rng.range(0.0, 6.28),
+        yaw_jitter_rad: 0.6f64.to_radians(),
+        yaw_seed: rng.next_u64() as u32,
+    };
+    let query_wander = Wander {
+        offset_m: -0.3,
+        amplitude_m: 0.2,
+        wavelength_m: 11.0,
+        phase: rng.range(0.0, 6.28),
+        yaw_jitter_rad: 1.2f64.to_radians(),
+        yaw_seed: rng.next_u64() as u32,
+    };
+    let mut odo_rng = Rng::derive(config.seed, 2);
+    let mapping = drive(&mapping_legs, &map_wander, 1.2, 0.0, odo, &mut odo_rng);
+    let query = drive(&query_legs, &query_wander, 2.5, 86_400.0, odo, &mut odo_rng);
+    let mut shot_rng = Rng::derive(config.seed, 3);
+    let ref_shots = shots(&mapping, &mapping_legs, config.reference_spacing_m, Role::Reference, 0.0, &mut shot_rng);
+    let query_shots = shots(&query, &query_legs, config.query_spacing_m, Role::Query, 0.3 * config.query_spacing_m, &mut shot_rng);
+
+    // Frames (one per camera per shot) with their poses.
+    let mut frames: Vec<Frame> = Vec::new();
+    let mut coarse_rng = Rng::derive(config.seed, 4);
+    let ext = match config.image_format {
+        ImageFormat::Png => "png",
+        ImageFormat::Jpeg => "jpg",
+    };
+    let mut jobs: Vec<(usize, Pose2, &'static str)> = Vec::new(); // frame index, world_from_vehicle, level
+    for (role, run, legs, list) in [
+        (Role::Reference, &mapping, &mapping_legs, &ref_shots),
+        (Role::Query, &query, &query_legs, &query_shots),
+    ] {
+        for (k, shot) in list.iter().enumerate() {
+            let i = shot.run_sample;
+            let gt = run.poses[i].normalized();
+            let level = legs[run.samples[i].leg].level.unwrap_or(mine::LEVEL_UPPER);
+            let coarse = (role == Role::Query).then(|| {
+                let (axial, traverse) = (coarse_rng.gauss(config.coarse_sigma[0]), coarse_rng.gauss(config.coarse_sigma[1]));
+                let [dx, dy] = gt.rotate([axial, traverse]);
+                Pose2::new(gt.x + dx, gt.y + dy, wrap_angle(gt.theta + coarse_rng.gauss(config.coarse_sigma[2])))
+            });
+            for (c, cam) in cams.iter().enumerate() {
+                let prefix = if shot.role == Role::Reference { "r" } else { "q" };
+                let frame_id = if cams.len() == 1 { format!("{prefix}{k:05}") } else { format!("{prefix}{k:05}_{}", cam.id) };
+                jobs.push((frames.len(), gt, level));
+                frames.push(Frame {
+                    image: format!("images/{frame_id}.{ext}"),
+                    frame_id,
+                    time_s: round_to(run.times[i], 1e-3),
+                    camera: c,
+                    role,
+                    level: Some(level.to_string()),
+                    odom: Some(round_pose(run.odom[i])),
+                    surveyed: None,
+                    coarse: coarse.map(round_pose),
+                    gt: Some(round_pose(gt)),
+                });
+            }
+        }
+    }
+
+    // Anchors on reference frames of the middle camera: the ends of every mapped
+    // gallery and the middle of the long ones; some are heading-free, one lives in
+    // frames.csv as a surveyed pose.
+    let mut anchor_rng = Rng::derive(config.seed, 5);
+    let mut anchors = Vec::new();
+    let central = cams.iter().position(|c| c.id == "cam_m").unwrap_or(0);
+    let mut leg_frames: Vec<Vec<usize>> = vec![Vec::new(); mapping_legs.len()];
+    for (fi, f) in frames.iter().enumerate() {
+        if f.role == Role::Reference && f.camera == central {
+            let k: usize = f.frame_id[1..6].parse().unwrap_or(0);
+            leg_frames[mapping.samples[ref_shots[k].run_sample].leg].push(fi);
+        }
+    }
+    let captured: Vec<&Vec<usize>> = leg_frames.iter().filter(|v| !v.is_empty()).collect();
+    let n_legs = captured.len();
+    for (li, list) in captured.into_iter().enumerate() {
+        let mut picks = vec![(list[0], true), (list[list.len() - 1], li % 2 == 0)];
+        if list.len() > 60 {
+            picks.push((list[list.len() / 2], false));
+        }
+        for (pi, (fi, with_heading)) in picks.into_iter().enumerate() {
+            let Some(gt) = frames[fi].gt else { continue };
+            let pose = AnchorPose {
+                x: round_to(gt.x + anchor_rng.gauss(0.003), 1e-4),
+                y: round_to(gt.y + anchor_rng.gauss(0.003), 1e-4),
+                theta: with_heading.then(|| round_to(gt.theta + anchor_rng.gauss(0.1f64.to_radians()), 1e-5)),
+            };
+            if li + 1 == n_legs && pi == 1 {
+                frames[fi].surveyed = Some(pose);
+            } else {
+                anchors.push(Anchor { frame_id: frames[fi].frame_id.clone(), pose });
+            }
+        }
+    }
+
+    // Wi-Fi and pose graph.
+    let mut wifi_rng = Rng::derive(config.seed, 6);
+    let wifi = wifi::simulate(&mine, &[(&mapping, &mapping_legs), (&query, &query_legs)], &truth, &mut wifi_rng);
+
+    let data = SurveyData {
+        manifest: Manifest { name: format!("Simulated two-level mine, seed {}", config.seed), cameras: cams.clone() },
+        frames,
+        anchors,
+        access_points: wifi.access_points,
+        galleries: wifi.galleries,
+        scans: wifi.scans,
+        graph: Some(wifi.graph),
+    };
+    crate::io::create_dir_all(&out.join("images"))?;
+    data.write(out)?;
+    let truth_json = serde_json::to_string_pretty(&truth).unwrap_or_default() + "\n";
+    crate::io::write_atomic(&out.join("simulation.json"), truth_json.as_bytes())?;
+
+    // Render every frame in parallel; each frame has its own noise stream.
+    let ray_tables: Vec<RayTable> = cams.iter().map(RayTable::new).collect();
+    let ceilings: Vec<(&str, Ceiling)> = [mine::LEVEL_UPPER, mine::LEVEL_LOWER]
+        .into_iter()
+        .map(|level| (level, level_ceiling(config, level, photo.clone())))
+        .collect();
+    let scenes: Vec<(&str, Scene)> = ceilings
+        .iter()
+        .map(|(level, ceiling)| {
+            let galleries: Vec<_> = mine.level_galleries(level).collect();
+            let cables = galleries
+                .iter()
+                .map(|g| Cable { gallery: (*g).clone(), lateral_m: 1.5, depth_m: 0.3, radius_m: 0.015 })
+                .collect();
+            (*level, Scene { ceiling, galleries, cables })
+        })
+        .collect();
+    let map_exposure = Exposure {
+        lamp_in_vehicle: [0.6, -0.3],
+        lamp_drop_m: 0.3,
+        gain: 1.0,
+        central_rows_dark: 0.35,
+        read_noise_dn: 2.0,
+        shot_noise: 0.3,
+        flicker: 0.03,
+    };
+    let query_exposure = Exposure {
+        lamp_in_vehicle: [-0.4, 0.35],
+        lamp_drop_m: 0.5,
+        gain: 0.78,
+        central_rows_dark: 0.2,
+        read_noise_dn: 2.6,
+        shot_noise: 0.4,
+        flicker: 0.05,
+    };
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let total = jobs.len();
+    jobs.par_iter().try_for_each(|&(fi, world_from_vehicle, level)| -> Result<()> {
+        let frame = &data.frames[fi];
+        let camera = &cams[frame.camera];
+        let scene = &scenes.iter().find(|(l, _)| *l == level).unwrap_or(&scenes[0]).1;
+        let exposure = if frame.role == Role::Reference { &map_exposure } else { &query_exposure };
+        let mut noise = Rng::derive(config.seed, 1000 + fi as u64);
+        let pixels = render::render_frame(camera, &ray_tables[frame.camera], scene, &world_from_vehicle, exposure, &mut noise);
+        let (w, h) = (camera.intrinsics.width, camera.intrinsics.height);
+        let path = out.join(&frame.image);
+        match config.image_format {
+            ImageFormat::Png => crate::imageio::save_png_u8(&path, w, h, &pixels)?,
+            ImageFormat::Jpeg => crate::imageio::save_jpeg_u8(&path, w, h, &pixels, config.jpeg_quality)?,
+        }
+        progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1, total);
+        Ok(())
+    })?;
+    Ok(data)
+}
+
+/// Rounds to a decimal step (1e-3, 1e-5, ...) so the CSV shows short numbers.
+fn round_to(v: f64, step: f64) -> f64 {
+    let decimals = (-step.log10()).round().max(0.0) as usize;
+    format!("{v:.decimals$}").parse().unwrap_or(v)
+}
+
+fn round_pose(p: Pose2) -> Pose2 {
+    Pose2::new(round_to(p.x, 1e-5), round_to(p.y, 1e-5), round_to(p.theta, 1e-6))
+}
+
+/// Refuses to write into a non-empty folder that is not a survey; in a survey folder,
+/// removes the frames an earlier simulation wrote so none are left stale.
+fn prepare_output(out: &Path) -> std::result::Result<(), SimError> {
+    let Ok(entries) = std::fs::read_dir(out) else { return Ok(()) };
+    let non_empty = entries.flatten().next().is_some();
+    if non_empty && !out.join("survey.json").exists() {
+        return Err(SimError::Config(format!(
+            "{} is not empty and holds no survey: choose an empty or new folder",
+            out.display()
+        )));
+    }
+    let images = out.join("images");
+    if let Ok(entries) = std::fs::read_dir(&images) {
+        for entry in entries.flatten() {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            let simulated = (name.starts_with('r') || name.starts_with('q'))
+                && (name.ends_with(".png") || name.ends_with(".jpg"))
+                && name[1..].chars().take(5).all(|c| c.is_ascii_digit());
+            if simulated {
+                std::fs::remove_file(entry.path()).map_err(|e| crate::error::FormatError::io(&entry.path(), e))?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Reads `simulation.json` from a simulated survey.
+pub fn read_truth(survey_root: &Path) -> Option<SimTruth> {
+    let text = std::fs::read_to_string(survey_root.join("simulation.json")).ok()?;
+    serde_json::from_str(&text).ok()
+}

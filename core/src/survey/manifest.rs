@@ -1,0 +1,182 @@
+//! `survey.json`: the survey's name and its cameras.
+
+use crate::camera::{Camera, Intrinsics, Lens};
+use crate::error::{FormatError, Location, Result};
+use crate::geometry::Pose2;
+use serde::Deserialize;
+use serde_json::json;
+use std::path::Path;
+
+/// The manifest of a survey log.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Manifest {
+    pub name: String,
+    pub cameras: Vec<Camera>,
+}
+
+impl Manifest {
+    pub fn camera_index(&self, id: &str) -> Option<usize> {
+        self.cameras.iter().position(|c| c.id == id)
+    }
+}
+
+#[derive(Deserialize)]
+struct RawManifest {
+    format: String,
+    #[serde(default)]
+    name: String,
+    cameras: Vec<RawCamera>,
+}
+
+#[derive(Deserialize)]
+struct RawCamera {
+    id: String,
+    width: u32,
+    height: u32,
+    model: String,
+    fx: f64,
+    fy: f64,
+    cx: f64,
+    cy: f64,
+    #[serde(default)]
+    distortion: Vec<f64>,
+    #[serde(default)]
+    mount: RawMount,
+    ceiling_distance_m: f64,
+}
+
+#[derive(Deserialize, Default)]
+struct RawMount {
+    x: f64,
+    y: f64,
+    theta: f64,
+}
+
+pub(crate) fn read(path: &Path) -> Result<Manifest> {
+    let text = std::fs::read_to_string(path).map_err(|e| FormatError::io(path, e))?;
+    parse(path, &text)
+}
+
+pub(crate) fn parse(path: &Path, text: &str) -> Result<Manifest> {
+    let raw: RawManifest = serde_json::from_str(text).map_err(|e| {
+        let line = (e.line() > 0).then_some(e.line() as u64);
+        FormatError::invalid(Location { path: path.to_path_buf(), line, field: None }, e.to_string())
+    })?;
+    let field = |name: String| Location::field(path, None, name);
+    if raw.format != super::SURVEY_FORMAT {
+        return Err(FormatError::invalid(
+            field("format".into()),
+            format!("expected `{}`, found `{}`", super::SURVEY_FORMAT, raw.format),
+        ));
+    }
+    if raw.cameras.is_empty() {
+        return Err(FormatError::invalid(field("cameras".into()), "at least one camera is required"));
+    }
+    let mut cameras: Vec<Camera> = Vec::new();
+    for (i, c) in raw.cameras.into_iter().enumerate() {
+        let at = |name: &str| field(format!("cameras[{i}].{name}"));
+        if c.id.is_empty() {
+            return Err(FormatError::invalid(at("id"), "camera id must not be empty"));
+        }
+        if cameras.iter().any(|x| x.id == c.id) {
+            return Err(FormatError::invalid(at("id"), format!("camera id `{}` appears twice", c.id)));
+        }
+        if c.width == 0 || c.height == 0 {
+            return Err(FormatError::invalid(at("width"), "image size must be positive"));
+        }
+        for (name, v) in [("fx", c.fx), ("fy", c.fy)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(FormatError::invalid(at(name), format!("focal length must be positive, found {v}")));
+            }
+        }
+        for (name, v) in [("cx", c.cx), ("cy", c.cy), ("mount.x", c.mount.x), ("mount.y", c.mount.y), ("mount.theta", c.mount.theta)] {
+            if !v.is_finite() {
+                return Err(FormatError::invalid(at(name), "not a finite number"));
+            }
+        }
+        if !(c.ceiling_distance_m.is_finite() && c.ceiling_distance_m > 0.0) {
+            return Err(FormatError::invalid(
+                at("ceiling_distance_m"),
+                format!("must be positive, found {}", c.ceiling_distance_m),
+            ));
+        }
+        if c.distortion.iter().any(|v| !v.is_finite()) {
+            return Err(FormatError::invalid(at("distortion"), "coefficients must be finite"));
+        }
+        let lens = match c.model.as_str() {
+            "pinhole" => Lens::Pinhole(pad(&c.distortion, || at("distortion"))?),
+            "fisheye" => Lens::Fisheye(pad(&c.distortion, || at("distortion"))?),
+            other => {
+                return Err(FormatError::invalid(at("model"), format!("expected `pinhole` or `fisheye`, found `{other}`")));
+            }
+        };
+        cameras.push(Camera {
+            id: c.id,
+            intrinsics: Intrinsics::new(c.width, c.height, c.fx, c.fy, c.cx, c.cy, lens),
+            vehicle_from_camera: Pose2::new(c.mount.x, c.mount.y, c.mount.theta),
+            ceiling_distance_m: c.ceiling_distance_m,
+        });
+    }
+    Ok(Manifest { name: raw.name, cameras })
+}
+
+fn pad<const N: usize>(values: &[f64], at: impl Fn() -> Location) -> Result<[f64; N]> {
+    if values.len() > N {
+        return Err(FormatError::invalid(at(), format!("expected at most {N} coefficients, found {}", values.len())));
+    }
+    let mut out = [0.0; N];
+    out[..values.len()].copy_from_slice(values);
+    Ok(out)
+}
+
+/// The manifest as `survey.json` content.
+pub fn manifest_to_json(manifest: &Manifest) -> serde_json::Value {
+    let cameras: Vec<serde_json::Value> = manifest
+        .cameras
+        .iter()
+        .map(|c| {
+            let k = &c.intrinsics;
+            json!({
+                "id": c.id,
+                "width": k.width, "height": k.height,
+                "model": k.lens.model_name(),
+                "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy,
+                "distortion": k.lens.coefficients(),
+                "mount": {"x": c.vehicle_from_camera.x, "y": c.vehicle_from_camera.y, "theta": c.vehicle_from_camera.theta},
+                "ceiling_distance_m": c.ceiling_distance_m,
+            })
+        })
+        .collect();
+    json!({"format": super::SURVEY_FORMAT, "name": manifest.name, "cameras": cameras})
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GOOD: &str = r#"{"format": "timtam-survey/1", "name": "n", "cameras": [
+        {"id": "cam_m", "width": 640, "height": 480, "model": "pinhole",
+         "fx": 300.0, "fy": 300.0, "cx": 320.0, "cy": 240.0,
+         "distortion": [-0.2, 0.05], "mount": {"x": 0.0, "y": 0.0, "theta": 0.0},
+         "ceiling_distance_m": 2.5}]}"#;
+
+    #[test]
+    fn parses_and_pads() {
+        let m = parse(Path::new("survey.json"), GOOD).unwrap();
+        assert_eq!(m.cameras[0].intrinsics.lens, Lens::Pinhole([-0.2, 0.05, 0.0, 0.0, 0.0]));
+        let back = parse(Path::new("s"), &manifest_to_json(&m).to_string()).unwrap();
+        assert_eq!(back, m);
+    }
+
+    #[test]
+    fn errors_name_the_field() {
+        let bad = GOOD.replace("\"pinhole\"", "\"kannala\"");
+        let e = parse(Path::new("survey.json"), &bad).unwrap_err().to_string();
+        assert_eq!(e, "survey.json: `cameras[0].model`: expected `pinhole` or `fisheye`, found `kannala`");
+        let bad = GOOD.replace("\"fx\": 300.0,", "");
+        let e = parse(Path::new("survey.json"), &bad).unwrap_err().to_string();
+        assert!(e.starts_with("survey.json:5: missing field `fx`"), "{e}");
+        let bad = GOOD.replace("timtam-survey/1", "timtam-survey/9");
+        assert!(parse(Path::new("s"), &bad).unwrap_err().to_string().contains("`format`"));
+    }
+}

@@ -1,0 +1,638 @@
+//! The survey log `timtam-survey/1`: a folder with a manifest, frames and optional
+//! anchors, Wi-Fi and pose-graph files. [`Survey::load`] reads and validates all of it;
+//! [`SurveyData::write`] writes it back. See `docs/formats.md` for the format.
+
+mod g2o;
+mod manifest;
+pub(crate) mod table;
+
+pub use g2o::{G2oGraph, G2oVertex, parse_g2o, write_g2o};
+pub use manifest::{Manifest, manifest_to_json};
+
+use crate::camera::Camera;
+use crate::error::{FormatError, Location, Result, Warning};
+use crate::geometry::Pose2;
+use rayon::prelude::*;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use table::{Table, num, write_csv};
+
+pub const SURVEY_FORMAT: &str = "timtam-survey/1";
+
+/// What a frame is for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Role {
+    /// Builds the map.
+    Reference,
+    /// To be localised against the map.
+    Query,
+}
+
+impl Role {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Role::Reference => "reference",
+            Role::Query => "query",
+        }
+    }
+}
+
+/// A surveyed position with an optional heading (heading-free anchors fix position only).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct AnchorPose {
+    pub x: f64,
+    pub y: f64,
+    pub theta: Option<f64>,
+}
+
+/// One row of `frames.csv`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Frame {
+    pub frame_id: String,
+    pub time_s: f64,
+    /// Index into [`Manifest::cameras`].
+    pub camera: usize,
+    /// Image path relative to the survey folder.
+    pub image: String,
+    pub role: Role,
+    /// The mine level; `None` when the survey has a single, unnamed level.
+    pub level: Option<String>,
+    /// Vehicle pose from odometry, in odometry's own drifting frame.
+    pub odom: Option<Pose2>,
+    /// Surveyed world pose of the vehicle (makes a reference frame an anchor).
+    pub surveyed: Option<AnchorPose>,
+    /// Coarse world estimate (query frames).
+    pub coarse: Option<Pose2>,
+    /// Ground truth: evaluation only.
+    pub gt: Option<Pose2>,
+}
+
+/// One row of `anchors.csv`: the operator fixes `frame_id` at a surveyed pose.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Anchor {
+    pub frame_id: String,
+    pub pose: AnchorPose,
+}
+
+/// One row of `access_points.csv`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AccessPoint {
+    /// Lower-cased BSSID.
+    pub bssid: String,
+    pub position: [f64; 3],
+    /// Horizontal wall normal pointing into the gallery (as given; may be zero).
+    pub normal: [f64; 2],
+    pub gallery: String,
+    pub rssi_d0_dbm: Option<f64>,
+    pub eta: Option<f64>,
+}
+
+/// One row of `galleries.csv`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Gallery {
+    pub gallery: String,
+    pub z_min: f64,
+    pub z_max: f64,
+    pub width_m: f64,
+}
+
+/// One AP heard in a scan.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RssiReading {
+    pub bssid: String,
+    pub rssi_dbm: f64,
+}
+
+/// All rows of `rssi.csv` with the same `time_s`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Scan {
+    pub time_s: f64,
+    pub readings: Vec<RssiReading>,
+    /// The receiver's true position, when known (evaluation and model fitting only).
+    pub gt: Option<[f64; 3]>,
+}
+
+/// A pose-graph node (`nodes.csv` or a g2o vertex).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Node {
+    pub node_id: String,
+    pub position: [f64; 3],
+    pub gallery: Option<String>,
+}
+
+/// The mine's pose graph: nodes and undirected edges (indices into `nodes`).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PoseGraph {
+    pub nodes: Vec<Node>,
+    pub edges: Vec<(usize, usize)>,
+}
+
+impl PoseGraph {
+    pub fn node_index(&self, node_id: &str) -> Option<usize> {
+        self.nodes.iter().position(|n| n.node_id == node_id)
+    }
+}
+
+/// A frame left out of processing, with the reason.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct SkippedFrame {
+    pub frame_id: String,
+    pub reason: String,
+}
+
+/// The content of a survey log, independent of where it lives.
+#[derive(Clone, Debug, Default)]
+pub struct SurveyData {
+    pub manifest: Manifest,
+    pub frames: Vec<Frame>,
+    pub anchors: Vec<Anchor>,
+    pub access_points: Vec<AccessPoint>,
+    pub galleries: Vec<Gallery>,
+    pub scans: Vec<Scan>,
+    pub graph: Option<PoseGraph>,
+}
+
+/// A loaded survey log: its content, its folder, and what was wrong but not fatal.
+#[derive(Clone, Debug)]
+pub struct Survey {
+    pub root: PathBuf,
+    pub data: SurveyData,
+    /// Frames whose image is missing, undecodable or of the wrong size.
+    pub skipped: Vec<SkippedFrame>,
+    pub warnings: Vec<Warning>,
+}
+
+/// What [`Survey::load`] checks about images.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ImageCheck {
+    /// Read each image's header: missing, undecodable or wrong-size images skip the frame.
+    Headers,
+    /// Do not touch images (fast; failures then surface when frames are decoded).
+    None,
+}
+
+impl std::ops::Deref for Survey {
+    type Target = SurveyData;
+    fn deref(&self) -> &SurveyData {
+        &self.data
+    }
+}
+
+impl Survey {
+    /// Loads and validates a survey folder, checking every image header.
+    pub fn load(root: &Path) -> Result<Survey> {
+        Self::load_with(root, ImageCheck::Headers)
+    }
+
+    pub fn load_with(root: &Path, check: ImageCheck) -> Result<Survey> {
+        let mut warnings = Vec::new();
+        let manifest = manifest::read(&root.join("survey.json"))?;
+        let frames = read_frames(&root.join("frames.csv"), &manifest)?;
+        let mut data = SurveyData { manifest, frames, ..Default::default() };
+        let path = root.join("anchors.csv");
+        if path.exists() {
+            data.anchors = read_anchors(&path, &data.frames, &mut warnings)?;
+        }
+        let path = root.join("galleries.csv");
+        if path.exists() {
+            data.galleries = read_galleries(&path)?;
+        }
+        let path = root.join("access_points.csv");
+        if path.exists() {
+            data.access_points = read_access_points(&path, &data.galleries, &mut warnings)?;
+        }
+        let path = root.join("rssi.csv");
+        if path.exists() {
+            data.scans = read_rssi(&path, &mut warnings)?;
+        }
+        data.graph = read_graph(root, &data.galleries, &mut warnings)?;
+        let mut survey = Survey { root: root.to_path_buf(), data, skipped: Vec::new(), warnings };
+        if check == ImageCheck::Headers {
+            survey.check_images();
+        }
+        Ok(survey)
+    }
+
+    /// Absolute path of a frame's image.
+    pub fn image_path(&self, frame: &Frame) -> PathBuf {
+        self.root.join(&frame.image)
+    }
+
+    pub fn camera(&self, frame: &Frame) -> &Camera {
+        &self.manifest.cameras[frame.camera]
+    }
+
+    /// Whether a frame was skipped at load.
+    pub fn is_skipped(&self, frame_id: &str) -> bool {
+        self.skipped.iter().any(|s| s.frame_id == frame_id)
+    }
+
+    /// Records a frame as skipped (with a warning naming it), once.
+    pub fn skip(&mut self, frame_id: &str, reason: String) {
+        if self.is_skipped(frame_id) {
+            return;
+        }
+        self.warnings.push(Warning {
+            location: self.root.join("frames.csv").display().to_string(),
+            message: format!("frame `{frame_id}` skipped: {reason}"),
+        });
+        self.skipped.push(SkippedFrame { frame_id: frame_id.to_string(), reason });
+    }
+
+    fn check_images(&mut self) {
+        let problems: Vec<(String, String)> = self
+            .data
+            .frames
+            .par_iter()
+            .filter_map(|frame| {
+                let camera = &self.data.manifest.cameras[frame.camera];
+                let expected = (camera.intrinsics.width, camera.intrinsics.height);
+                check_image_header(&self.root.join(&frame.image), expected)
+                    .err()
+                    .map(|reason| (frame.frame_id.clone(), reason))
+            })
+            .collect();
+        for (frame_id, reason) in problems {
+            self.skip(&frame_id, reason);
+        }
+    }
+
+    /// Frames of a role that were not skipped.
+    pub fn usable_frames(&self, role: Role) -> impl Iterator<Item = (usize, &Frame)> {
+        self.data
+            .frames
+            .iter()
+            .enumerate()
+            .filter(move |(_, f)| f.role == role && !self.is_skipped(&f.frame_id))
+    }
+}
+
+/// Checks that an image exists, has a decodable header and the camera's size.
+pub fn check_image_header(path: &Path, expected: (u32, u32)) -> std::result::Result<(), String> {
+    if !path.exists() {
+        return Err(format!("image {} does not exist", path.display()));
+    }
+    let reader = image::ImageReader::open(path)
+        .and_then(|r| r.with_guessed_format())
+        .map_err(|e| format!("image {} cannot be read: {e}", path.display()))?;
+    let (w, h) = reader
+        .into_dimensions()
+        .map_err(|e| format!("image {} cannot be decoded: {e}", path.display()))?;
+    if (w, h) != expected {
+        return Err(format!(
+            "image {} is {w}x{h}, its camera is {}x{}",
+            path.display(),
+            expected.0,
+            expected.1
+        ));
+    }
+    Ok(())
+}
+
+fn pose_group(t: &Table, row: &table::Row, names: [&'static str; 3]) -> Result<Option<Pose2>> {
+    let cols = names.map(|n| t.col(n));
+    Ok(t.group(row, cols, &[])?.map(|[x, y, th]| Pose2::new(x.unwrap_or(0.0), y.unwrap_or(0.0), th.unwrap_or(0.0))))
+}
+
+fn read_frames(path: &Path, manifest: &Manifest) -> Result<Vec<Frame>> {
+    let t = Table::read(path)?;
+    let c_id = t.required("frame_id")?;
+    let c_cam = t.required("camera")?;
+    let c_img = t.required("image")?;
+    let c_role = t.required("role")?;
+    let c_time = t.col("time_s");
+    let c_level = t.col("level");
+    let mut frames: Vec<Frame> = Vec::with_capacity(t.rows.len());
+    let mut seen: HashMap<String, u64> = HashMap::new();
+    for row in &t.rows {
+        let frame_id = t.req_str(row, c_id)?.to_string();
+        if let Some(first) = seen.insert(frame_id.clone(), row.line) {
+            return Err(t.err(row, "frame_id", format!("duplicate frame_id `{frame_id}` (first on line {first})")));
+        }
+        let cam_id = t.req_str(row, c_cam)?;
+        let camera = manifest.cameras.iter().position(|c| c.id == cam_id).ok_or_else(|| {
+            let known: Vec<&str> = manifest.cameras.iter().map(|c| c.id.as_str()).collect();
+            t.err(row, "camera", format!("unknown camera `{cam_id}` (survey.json has: {})", known.join(", ")))
+        })?;
+        let role = match t.req_str(row, c_role)? {
+            "reference" => Role::Reference,
+            "query" => Role::Query,
+            other => return Err(t.err(row, "role", format!("expected `reference` or `query`, found `{other}`"))),
+        };
+        let time_s = t.f64(row, c_time)?.unwrap_or(frames.len() as f64);
+        let surveyed = t
+            .group(row, [t.col("x"), t.col("y"), t.col("theta")], &["theta"])?
+            .map(|[x, y, theta]| AnchorPose { x: x.unwrap_or(0.0), y: y.unwrap_or(0.0), theta });
+        frames.push(Frame {
+            frame_id,
+            time_s,
+            camera,
+            image: t.req_str(row, c_img)?.to_string(),
+            role,
+            level: t.str(row, c_level).map(str::to_string),
+            odom: pose_group(&t, row, ["odom_x", "odom_y", "odom_theta"])?,
+            surveyed,
+            coarse: pose_group(&t, row, ["coarse_x", "coarse_y", "coarse_theta"])?,
+            gt: pose_group(&t, row, ["gt_x", "gt_y", "gt_theta"])?,
+        });
+    }
+    Ok(frames)
+}
+
+fn read_anchors(path: &Path, frames: &[Frame], warnings: &mut Vec<Warning>) -> Result<Vec<Anchor>> {
+    let t = Table::read(path)?;
+    let c_id = t.required("frame_id")?;
+    let cx = t.required("x")?;
+    let cy = t.required("y")?;
+    let ct = t.col("theta");
+    let mut anchors: Vec<Anchor> = Vec::new();
+    for row in &t.rows {
+        let frame_id = t.req_str(row, c_id)?.to_string();
+        let Some(frame) = frames.iter().find(|f| f.frame_id == frame_id) else {
+            return Err(t.err(row, "frame_id", format!("no frame `{frame_id}` in frames.csv")));
+        };
+        if frame.role != Role::Reference {
+            warnings.push(Warning::new(&t.loc(row, "frame_id"), format!("`{frame_id}` is a query frame: anchor ignored")));
+            continue;
+        }
+        if anchors.iter().any(|a| a.frame_id == frame_id) {
+            return Err(t.err(row, "frame_id", format!("frame `{frame_id}` is anchored twice")));
+        }
+        let pose = AnchorPose { x: t.req_f64(row, cx)?, y: t.req_f64(row, cy)?, theta: t.f64(row, ct)? };
+        anchors.push(Anchor { frame_id, pose });
+    }
+    Ok(anchors)
+}
+
+fn read_galleries(path: &Path) -> Result<Vec<Gallery>> {
+    let t = Table::read(path)?;
+    let (cg, c0, c1, cw) = (t.required("gallery")?, t.required("z_min")?, t.required("z_max")?, t.required("width_m")?);
+    let mut out: Vec<Gallery> = Vec::new();
+    for row in &t.rows {
+        let gallery = t.req_str(row, cg)?.to_string();
+        if out.iter().any(|g| g.gallery == gallery) {
+            return Err(t.err(row, "gallery", format!("gallery `{gallery}` appears twice")));
+        }
+        let (z_min, z_max, width_m) = (t.req_f64(row, c0)?, t.req_f64(row, c1)?, t.req_f64(row, cw)?);
+        if z_max < z_min {
+            return Err(t.err(row, "z_max", format!("z_max {z_max} is below z_min {z_min}")));
+        }
+        if width_m <= 0.0 {
+            return Err(t.err(row, "width_m", format!("width must be positive, found {width_m}")));
+        }
+        out.push(Gallery { gallery, z_min, z_max, width_m });
+    }
+    Ok(out)
+}
+
+fn read_access_points(path: &Path, galleries: &[Gallery], warnings: &mut Vec<Warning>) -> Result<Vec<AccessPoint>> {
+    let t = Table::read(path)?;
+    let cb = t.required("bssid")?;
+    let [cx, cy, cz, cnx, cny, cg] = ["x", "y", "z", "normal_x", "normal_y", "gallery"].map(|n| t.col(n));
+    for c in [cx, cy, cz, cnx, cny, cg] {
+        t.required(c.name)?;
+    }
+    let (cd0, ceta) = (t.col("rssi_d0_dbm"), t.col("eta"));
+    let mut out: Vec<AccessPoint> = Vec::new();
+    for row in &t.rows {
+        let bssid = t.req_str(row, cb)?.to_ascii_lowercase();
+        if out.iter().any(|a| a.bssid == bssid) {
+            return Err(t.err(row, "bssid", format!("access point `{bssid}` appears twice")));
+        }
+        let gallery = t.req_str(row, cg)?.to_string();
+        if !galleries.is_empty() && !galleries.iter().any(|g| g.gallery == gallery) {
+            return Err(t.err(row, "gallery", format!("gallery `{gallery}` is not in galleries.csv")));
+        }
+        let normal = [t.req_f64(row, cnx)?, t.req_f64(row, cny)?];
+        if normal[0].hypot(normal[1]) < 1e-9 {
+            warnings.push(Warning::new(
+                &t.loc(row, "normal_x"),
+                format!("access point `{bssid}` has a zero-length wall normal: only its gallery's vertical bounds constrain nodes"),
+            ));
+        }
+        let eta = t.f64(row, ceta)?;
+        if let Some(e) = eta
+            && e <= 0.0
+        {
+            return Err(t.err(row, "eta", format!("path-loss exponent must be positive, found {e}")));
+        }
+        out.push(AccessPoint {
+            bssid,
+            position: [t.req_f64(row, cx)?, t.req_f64(row, cy)?, t.req_f64(row, cz)?],
+            normal,
+            gallery,
+            rssi_d0_dbm: t.f64(row, cd0)?,
+            eta,
+        });
+    }
+    Ok(out)
+}
+
+fn read_rssi(path: &Path, warnings: &mut Vec<Warning>) -> Result<Vec<Scan>> {
+    let t = Table::read(path)?;
+    let (ct, cb, cr) = (t.required("time_s")?, t.required("bssid")?, t.required("rssi_dbm")?);
+    let gt_cols = [t.col("gt_x"), t.col("gt_y"), t.col("gt_z")];
+    let mut scans: Vec<Scan> = Vec::new();
+    let mut index_of: HashMap<u64, usize> = HashMap::new();
+    for row in &t.rows {
+        let time_s = t.req_f64(row, ct)?;
+        let bssid = t.req_str(row, cb)?.to_ascii_lowercase();
+        let rssi_dbm = t.req_f64(row, cr)?;
+        let gt = t.group(row, gt_cols, &[])?.map(|[x, y, z]| [x.unwrap_or(0.0), y.unwrap_or(0.0), z.unwrap_or(0.0)]);
+        let i = *index_of.entry(time_s.to_bits()).or_insert_with(|| {
+            scans.push(Scan { time_s, readings: Vec::new(), gt });
+            scans.len() - 1
+        });
+        let scan = &mut scans[i];
+        if gt.is_some() && scan.gt.is_some() && gt != scan.gt {
+            warnings.push(Warning::new(&t.loc(row, "gt_x"), "ground truth differs from the scan's first row: first row kept"));
+        }
+        if scan.readings.iter().any(|r| r.bssid == bssid) {
+            warnings.push(Warning::new(&t.loc(row, "bssid"), format!("`{bssid}` heard twice in one scan: first reading kept")));
+            continue;
+        }
+        scan.readings.push(RssiReading { bssid, rssi_dbm });
+    }
+    scans.sort_by(|a, b| a.time_s.total_cmp(&b.time_s));
+    Ok(scans)
+}
+
+fn read_graph(root: &Path, galleries: &[Gallery], warnings: &mut Vec<Warning>) -> Result<Option<PoseGraph>> {
+    let nodes_path = root.join("nodes.csv");
+    let edges_path = root.join("edges.csv");
+    let g2o_path = root.join("graph.g2o");
+    if nodes_path.exists() {
+        if g2o_path.exists() {
+            warnings.push(Warning::new(&Location::file(&g2o_path), "nodes.csv is present: graph.g2o ignored"));
+        }
+        let t = Table::read(&nodes_path)?;
+        let c_id = t.required("node_id")?;
+        let (cx, cy, cz) = (t.required("x")?, t.required("y")?, t.col("z"));
+        let cg = t.col("gallery");
+        let mut graph = PoseGraph::default();
+        let mut index: HashMap<String, usize> = HashMap::new();
+        for row in &t.rows {
+            let node_id = t.req_str(row, c_id)?.to_string();
+            if index.insert(node_id.clone(), graph.nodes.len()).is_some() {
+                return Err(t.err(row, "node_id", format!("node `{node_id}` appears twice")));
+            }
+            let gallery = t.str(row, cg).map(str::to_string);
+            if let Some(g) = &gallery
+                && !galleries.is_empty()
+                && !galleries.iter().any(|x| &x.gallery == g)
+            {
+                return Err(t.err(row, "gallery", format!("gallery `{g}` is not in galleries.csv")));
+            }
+            let position = [t.req_f64(row, cx)?, t.req_f64(row, cy)?, t.f64(row, cz)?.unwrap_or(0.0)];
+            graph.nodes.push(Node { node_id, position, gallery });
+        }
+        if edges_path.exists() {
+            let t = Table::read(&edges_path)?;
+            let (cf, ct) = (t.required("from")?, t.required("to")?);
+            for row in &t.rows {
+                let mut ends = [0usize; 2];
+                for (end, col) in ends.iter_mut().zip([cf, ct]) {
+                    let id = t.req_str(row, col)?;
+                    *end = *index.get(id).ok_or_else(|| t.err(row, col.name, format!("no node `{id}` in nodes.csv")))?;
+                }
+                graph.edges.push((ends[0], ends[1]));
+            }
+        }
+        return Ok(Some(graph));
+    }
+    if edges_path.exists() {
+        return Err(FormatError::invalid(Location::file(&edges_path), "edges.csv needs nodes.csv beside it"));
+    }
+    if g2o_path.exists() {
+        let text = std::fs::read_to_string(&g2o_path).map_err(|e| FormatError::io(&g2o_path, e))?;
+        let g2o = parse_g2o(&g2o_path, &text)?;
+        warnings.extend(g2o.warnings.iter().cloned());
+        return Ok(Some(g2o.to_pose_graph(galleries)));
+    }
+    Ok(None)
+}
+
+impl SurveyData {
+    /// Writes the survey's manifest and tables into `root` (images are the caller's).
+    /// Optional files are written only when they have content.
+    pub fn write(&self, root: &Path) -> Result<()> {
+        crate::io::create_dir_all(root)?;
+        let json = manifest_to_json(&self.manifest);
+        let text = serde_json::to_string_pretty(&json).unwrap_or_default() + "\n";
+        crate::io::write_atomic(&root.join("survey.json"), text.as_bytes())?;
+        self.write_frames(&root.join("frames.csv"))?;
+        if !self.anchors.is_empty() {
+            write_csv(
+                &root.join("anchors.csv"),
+                &["frame_id", "x", "y", "theta"],
+                self.anchors.iter().map(|a| vec![a.frame_id.clone(), a.pose.x.to_string(), a.pose.y.to_string(), num(a.pose.theta)]),
+            )?;
+        }
+        if !self.galleries.is_empty() {
+            write_csv(
+                &root.join("galleries.csv"),
+                &["gallery", "z_min", "z_max", "width_m"],
+                self.galleries
+                    .iter()
+                    .map(|g| vec![g.gallery.clone(), g.z_min.to_string(), g.z_max.to_string(), g.width_m.to_string()]),
+            )?;
+        }
+        if !self.access_points.is_empty() {
+            write_csv(
+                &root.join("access_points.csv"),
+                &["bssid", "x", "y", "z", "normal_x", "normal_y", "gallery", "rssi_d0_dbm", "eta"],
+                self.access_points.iter().map(|a| {
+                    let mut row: Vec<String> = vec![a.bssid.clone()];
+                    row.extend(a.position.iter().chain(a.normal.iter()).map(|v| v.to_string()));
+                    row.extend([a.gallery.clone(), num(a.rssi_d0_dbm), num(a.eta)]);
+                    row
+                }),
+            )?;
+        }
+        if !self.scans.is_empty() {
+            let rows = self.scans.iter().flat_map(|s| {
+                s.readings.iter().map(move |r| {
+                    let gt = s.gt.map(|g| g.map(Some)).unwrap_or([None; 3]);
+                    vec![s.time_s.to_string(), r.bssid.clone(), r.rssi_dbm.to_string(), num(gt[0]), num(gt[1]), num(gt[2])]
+                })
+            });
+            write_csv(&root.join("rssi.csv"), &["time_s", "bssid", "rssi_dbm", "gt_x", "gt_y", "gt_z"], rows)?;
+        }
+        if let Some(graph) = &self.graph {
+            write_csv(
+                &root.join("nodes.csv"),
+                &["node_id", "x", "y", "z", "gallery"],
+                graph.nodes.iter().map(|n| {
+                    let mut row = vec![n.node_id.clone()];
+                    row.extend(n.position.iter().map(|v| v.to_string()));
+                    row.push(n.gallery.clone().unwrap_or_default());
+                    row
+                }),
+            )?;
+            write_csv(
+                &root.join("edges.csv"),
+                &["from", "to"],
+                graph.edges.iter().map(|&(a, b)| vec![graph.nodes[a].node_id.clone(), graph.nodes[b].node_id.clone()]),
+            )?;
+        }
+        Ok(())
+    }
+
+    fn write_frames(&self, path: &Path) -> Result<()> {
+        let header = [
+            "frame_id", "time_s", "camera", "image", "role", "level", "odom_x", "odom_y", "odom_theta", "x", "y", "theta",
+            "coarse_x", "coarse_y", "coarse_theta", "gt_x", "gt_y", "gt_theta",
+        ];
+        let pose_cells = |p: Option<Pose2>| -> [String; 3] {
+            match p {
+                Some(p) => [p.x.to_string(), p.y.to_string(), p.theta.to_string()],
+                None => Default::default(),
+            }
+        };
+        let rows = self.frames.iter().map(|f| {
+            let mut row = vec![
+                f.frame_id.clone(),
+                f.time_s.to_string(),
+                self.manifest.cameras[f.camera].id.clone(),
+                f.image.clone(),
+                f.role.as_str().to_string(),
+                f.level.clone().unwrap_or_default(),
+            ];
+            row.extend(pose_cells(f.odom));
+            match f.surveyed {
+                Some(a) => row.extend([a.x.to_string(), a.y.to_string(), num(a.theta)]),
+                None => row.extend([String::new(), String::new(), String::new()]),
+            }
+            row.extend(pose_cells(f.coarse));
+            row.extend(pose_cells(f.gt));
+            row
+        });
+        write_csv(path, &header, rows)
+    }
+
+    /// Every anchor of the survey: rows of `anchors.csv`, then reference frames with a
+    /// surveyed pose in `frames.csv` (an `anchors.csv` row wins for the same frame).
+    pub fn all_anchors(&self) -> Vec<Anchor> {
+        let mut out = self.anchors.clone();
+        for f in &self.frames {
+            if let (Role::Reference, Some(pose)) = (f.role, f.surveyed)
+                && !out.iter().any(|a| a.frame_id == f.frame_id)
+            {
+                out.push(Anchor { frame_id: f.frame_id.clone(), pose });
+            }
+        }
+        out
+    }
+
+    /// The distinct levels, in order of first appearance.
+    pub fn levels(&self) -> Vec<Option<String>> {
+        let mut out: Vec<Option<String>> = Vec::new();
+        for f in &self.frames {
+            if !out.contains(&f.level) {
+                out.push(f.level.clone());
+            }
+        }
+        out
+    }
+}

@@ -1,0 +1,204 @@
+//! A CSV table with a header row, read whole, whose every accessor reports errors with
+//! the file, the line and the column. Columns may come in any order; an empty cell is
+//! an absent value.
+
+use crate::error::{FormatError, Location, Result};
+use std::path::{Path, PathBuf};
+
+pub(crate) struct Table {
+    pub path: PathBuf,
+    headers: Vec<String>,
+    pub rows: Vec<Row>,
+}
+
+pub(crate) struct Row {
+    pub line: u64,
+    fields: Vec<String>,
+}
+
+/// A column looked up once in the header: `None` when the file does not have it.
+#[derive(Clone, Copy)]
+pub(crate) struct Col {
+    pub name: &'static str,
+    index: Option<usize>,
+}
+
+impl Table {
+    pub fn read(path: &Path) -> Result<Table> {
+        let bytes = std::fs::read(path).map_err(|e| FormatError::io(path, e))?;
+        Self::parse(path, &bytes)
+    }
+
+    pub fn parse(path: &Path, bytes: &[u8]) -> Result<Table> {
+        let mut reader = csv::ReaderBuilder::new()
+            .has_headers(true)
+            .trim(csv::Trim::All)
+            .flexible(false)
+            .from_reader(bytes);
+        let csv_error = |e: csv::Error| {
+            let line = e.position().map(|p| p.line()).unwrap_or(0);
+            let message = match e.kind() {
+                csv::ErrorKind::UnequalLengths { expected_len, len, .. } => {
+                    format!("expected {expected_len} fields as in the header, found {len}")
+                }
+                csv::ErrorKind::Utf8 { .. } => "not valid UTF-8".to_string(),
+                _ => e.to_string(),
+            };
+            FormatError::invalid(Location::line(path, line), message)
+        };
+        let headers: Vec<String> = reader
+            .headers()
+            .map_err(csv_error)?
+            .iter()
+            .map(|h| h.trim_start_matches('\u{feff}').to_string())
+            .collect();
+        if headers.iter().all(|h| h.is_empty()) {
+            return Err(FormatError::invalid(Location::line(path, 1), "missing header row"));
+        }
+        for (i, h) in headers.iter().enumerate() {
+            if headers[..i].contains(h) {
+                return Err(FormatError::invalid(
+                    Location::field(path, Some(1), h.clone()),
+                    "column appears twice in the header",
+                ));
+            }
+        }
+        let mut rows = Vec::new();
+        for record in reader.records() {
+            let record = record.map_err(csv_error)?;
+            let line = record.position().map(|p| p.line()).unwrap_or(0);
+            if record.iter().all(|f| f.is_empty()) {
+                continue;
+            }
+            rows.push(Row { line, fields: record.iter().map(str::to_string).collect() });
+        }
+        Ok(Table { path: path.to_path_buf(), headers, rows })
+    }
+
+    pub fn col(&self, name: &'static str) -> Col {
+        Col { name, index: self.headers.iter().position(|h| h == name) }
+    }
+
+    pub fn required(&self, name: &'static str) -> Result<Col> {
+        let col = self.col(name);
+        if col.index.is_none() {
+            return Err(FormatError::invalid(
+                Location::field(&self.path, Some(1), name),
+                format!("required column is missing (header has: {})", self.headers.join(", ")),
+            ));
+        }
+        Ok(col)
+    }
+
+    pub fn loc(&self, row: &Row, col: &str) -> Location {
+        Location::field(&self.path, Some(row.line), col)
+    }
+
+    pub fn err(&self, row: &Row, col: &str, message: impl Into<String>) -> FormatError {
+        FormatError::invalid(self.loc(row, col), message)
+    }
+
+    /// The cell's text, `None` when the column is absent or the cell empty.
+    pub fn str<'a>(&self, row: &'a Row, col: Col) -> Option<&'a str> {
+        let s = row.fields.get(col.index?)?.as_str();
+        (!s.is_empty()).then_some(s)
+    }
+
+    pub fn req_str<'a>(&self, row: &'a Row, col: Col) -> Result<&'a str> {
+        self.str(row, col).ok_or_else(|| self.err(row, col.name, "value is required but empty"))
+    }
+
+    pub fn f64(&self, row: &Row, col: Col) -> Result<Option<f64>> {
+        let Some(s) = self.str(row, col) else { return Ok(None) };
+        match s.parse::<f64>() {
+            Ok(v) if v.is_finite() => Ok(Some(v)),
+            Ok(_) => Err(self.err(row, col.name, format!("`{s}` is not a finite number"))),
+            Err(_) => Err(self.err(row, col.name, format!("expected a number, found `{s}`"))),
+        }
+    }
+
+    pub fn req_f64(&self, row: &Row, col: Col) -> Result<f64> {
+        self.f64(row, col)?.ok_or_else(|| self.err(row, col.name, "number is required but empty"))
+    }
+
+    /// A group of columns that must be all present or all absent (`x,y,theta`).
+    /// Columns in `optional` may be empty even when the others are given.
+    pub fn group<const N: usize>(&self, row: &Row, cols: [Col; N], optional: &[&str]) -> Result<Option<[Option<f64>; N]>> {
+        let mut values = [None; N];
+        for (v, c) in values.iter_mut().zip(cols.iter()) {
+            *v = self.f64(row, *c)?;
+        }
+        if values.iter().all(Option::is_none) {
+            return Ok(None);
+        }
+        for (v, c) in values.iter().zip(cols.iter()) {
+            if v.is_none() && !optional.contains(&c.name) {
+                let given: Vec<&str> = values.iter().zip(cols.iter()).filter(|(v, _)| v.is_some()).map(|(_, c)| c.name).collect();
+                return Err(self.err(row, c.name, format!("value is missing while {} is given", given.join(", "))));
+            }
+        }
+        Ok(Some(values))
+    }
+}
+
+/// Writes a CSV file from a header and rows of already formatted cells.
+pub(crate) fn write_csv(path: &Path, header: &[&str], rows: impl IntoIterator<Item = Vec<String>>) -> Result<()> {
+    let mut out = String::new();
+    out.push_str(&header.join(","));
+    out.push('\n');
+    for row in rows {
+        let cells: Vec<String> = row.into_iter().map(|c| quote(&c)).collect();
+        out.push_str(&cells.join(","));
+        out.push('\n');
+    }
+    crate::io::write_atomic(path, out.as_bytes())
+}
+
+fn quote(cell: &str) -> String {
+    if cell.contains([',', '"', '\n', '\r']) || cell.starts_with(' ') || cell.ends_with(' ') {
+        format!("\"{}\"", cell.replace('"', "\"\""))
+    } else {
+        cell.to_string()
+    }
+}
+
+/// Formats an optional number: empty when absent.
+pub(crate) fn num(v: Option<f64>) -> String {
+    v.map(|v| v.to_string()).unwrap_or_default()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn errors_name_line_and_column() {
+        let t = Table::parse(Path::new("f.csv"), b"a,b\n1,2\n3,x\n").unwrap();
+        let b = t.required("b").unwrap();
+        assert_eq!(t.req_f64(&t.rows[0], b).unwrap(), 2.0);
+        let e = t.req_f64(&t.rows[1], b).unwrap_err().to_string();
+        assert_eq!(e, "f.csv:3: `b`: expected a number, found `x`");
+        let e = t.required("c").err().unwrap().to_string();
+        assert!(e.starts_with("f.csv:1: `c`: required column is missing"), "{e}");
+    }
+
+    #[test]
+    fn non_finite_and_ragged_rows() {
+        let t = Table::parse(Path::new("f.csv"), b"a\nnan\ninf\n").unwrap();
+        let a = t.col("a");
+        assert!(t.f64(&t.rows[0], a).unwrap_err().to_string().contains("not a finite number"));
+        let e = Table::parse(Path::new("f.csv"), b"a,b\n1,2\n3\n").err().unwrap().to_string();
+        assert!(e.starts_with("f.csv:3:"), "{e}");
+    }
+
+    #[test]
+    fn groups_all_or_nothing() {
+        let t = Table::parse(Path::new("f.csv"), b"x,y,theta,id\n1,2,,a\n,,,b\n1,,3,c\n").unwrap();
+        let cols = [t.col("x"), t.col("y"), t.col("theta")];
+        assert_eq!(t.group(&t.rows[0], cols, &["theta"]).unwrap(), Some([Some(1.0), Some(2.0), None]));
+        assert!(t.group(&t.rows[0], cols, &[]).is_err());
+        assert_eq!(t.group(&t.rows[1], cols, &[]).unwrap(), None);
+        let e = t.group(&t.rows[2], cols, &[]).unwrap_err().to_string();
+        assert!(e.contains("`y`: value is missing while x, theta is given"), "{e}");
+    }
+}

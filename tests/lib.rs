@@ -1,0 +1,32 @@
+//! Helpers shared by the workspace-level integration tests.
+
+use std::path::PathBuf;
+
+/// The repository root.
+pub fn repo_root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// The bundled sample survey.
+pub fn sample_survey() -> PathBuf {
+    repo_root().join("assets").join("sample-survey")
+}
+
+/// Every file below `root`, relative, sorted, with its bytes.
+pub fn tree_bytes(root: &std::path::Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        for entry in std::fs::read_dir(&dir).expect("readable folder").flatten() {
+            let path = entry.path();
+            if path.is_dir() {
+                stack.push(path);
+            } else {
+                let rel = path.strip_prefix(root).expect("below root").display().to_string();
+                out.push((rel, std::fs::read(&path).expect("readable file")));
+            }
+        }
+    }
+    out.sort();
+    out
+}
