@@ -5,7 +5,11 @@ use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::io::IsTerminal;
 use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use timtam_core::params::Params;
+use timtam_core::pipeline;
 use timtam_core::simulate::{self, ImageFormat, SimConfig, SimLens};
+use timtam_core::Survey;
 
 #[derive(Parser)]
 #[command(name = "timtam", version, about = "Ceiling-mosaic maps of mine tunnels and single-camera localisation against them")]
@@ -28,6 +32,15 @@ enum FormatArg {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Build the ceiling mosaic of every level of a survey into a map folder.
+    Build {
+        survey: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// A PARAMS.json with any subset of the tunables.
+        #[arg(long)]
+        params: Option<PathBuf>,
+    },
     /// Write a simulated survey log (two-level mine, mapping and query runs, Wi-Fi).
     Simulate {
         /// Output folder (created; existing files of a survey are replaced).
@@ -78,6 +91,7 @@ pub fn run() -> Result<()> {
             println!();
             Ok(())
         }
+        Some(Command::Build { survey, out, params }) => build(&survey, &out, params.as_deref()),
         Some(Command::Simulate {
             out,
             seed,
@@ -150,4 +164,60 @@ pub fn progress_bar(message: &'static str) -> ProgressBar {
     }
     bar.set_message(message);
     bar
+}
+
+fn load_params(path: Option<&std::path::Path>) -> Result<Params> {
+    match path {
+        Some(p) => Ok(Params::load(p)?),
+        None => Ok(Params::default()),
+    }
+}
+
+fn load_survey(path: &std::path::Path) -> Result<Survey> {
+    let survey = Survey::load(path).with_context(|| format!("loading survey {}", path.display()))?;
+    for w in &survey.warnings {
+        eprintln!("warning: {w}");
+    }
+    Ok(survey)
+}
+
+fn build(survey_path: &std::path::Path, out: &std::path::Path, params: Option<&std::path::Path>) -> Result<()> {
+    let params = load_params(params)?;
+    let survey = load_survey(survey_path)?;
+    let bar = progress_bar("building mosaic");
+    let cancel = AtomicBool::new(false);
+    let report = pipeline::build_map(
+        &survey,
+        &params,
+        out,
+        &mut |p| {
+            bar.set_length(p.total as u64);
+            bar.set_position(p.done as u64);
+        },
+        &cancel,
+    )
+    .with_context(|| format!("building {}", out.display()))?;
+    bar.finish_and_clear();
+    for s in &report.skipped {
+        eprintln!("skipped frame {}: {}", s.frame_id, s.reason);
+    }
+    let m = &report.manifest;
+    for level in &m.levels {
+        eprintln!(
+            "level {}: {} frames, {}x{} px at {} m/px",
+            level.level.as_deref().unwrap_or("(single)"),
+            level.frames,
+            level.width,
+            level.height,
+            level.resolution_m
+        );
+    }
+    eprintln!(
+        "wrote {}/map.json: {} frames used, {} skipped, {:.2} s",
+        out.display(),
+        m.frames_used,
+        m.frames_skipped.len(),
+        report.build_s
+    );
+    Ok(())
 }

@@ -8,11 +8,18 @@
 //! - [`simulate`]: a deterministic survey simulator (ceiling texture, mine, runs, Wi-Fi).
 //! - [`geometry`], [`error`], [`io`], [`imageio`], [`rng`]: shared foundations.
 
+pub mod anchors;
 pub mod camera;
+pub mod colormap;
 pub mod error;
 pub mod geometry;
 pub mod imageio;
 pub mod io;
+pub mod map;
+pub mod mosaic;
+pub mod params;
+pub mod pipeline;
+pub mod preprocess;
 pub mod rng;
 pub mod simulate;
 pub mod survey;

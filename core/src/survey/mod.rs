@@ -135,7 +135,7 @@ impl PoseGraph {
 }
 
 /// A frame left out of processing, with the reason.
-#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SkippedFrame {
     pub frame_id: String,
     pub reason: String,

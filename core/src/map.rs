@@ -1,0 +1,324 @@
+//! The map folder `timtam-map/1`: `map.json` plus, per level, the mosaic (8-bit PNG),
+//! validity (8-bit PNG, 0/255) and weight (16-bit PNG) layers, each with a `.pgw` world
+//! file so GIS tools place them, and per-tile PNGs for large levels. Files are staged
+//! and moved into place with `map.json` last, so a failed build leaves the previous map
+//! intact.
+
+use crate::error::{FormatError, Location, Result};
+use crate::mosaic::{BuiltMap, LevelMosaic};
+use crate::params::Params;
+use crate::preprocess::PixelRect;
+use crate::survey::SkippedFrame;
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+pub const MAP_FORMAT: &str = "timtam-map/1";
+
+/// Levels wider or taller than this many pixels also get per-tile PNGs.
+pub const TILE_EXPORT_THRESHOLD_PX: u32 = 8192;
+
+/// Paths of one level's layers, relative to the map folder.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LayerPaths {
+    pub mosaic: String,
+    pub validity: String,
+    pub weight: String,
+}
+
+/// Per-tile exports of a large level.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TileIndex {
+    pub tile_px: u32,
+    /// Folder holding `mosaic/`, `validity/`, `weight/` with `<col>_<row>.png` files,
+    /// tile `(col, row)` starting at pixel `(col * tile_px, row * tile_px)` of the level.
+    pub dir: String,
+    pub count: usize,
+}
+
+/// One level of `map.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MapLevel {
+    pub level: Option<String>,
+    pub resolution_m: f64,
+    /// World x of the left edge of column 0.
+    pub x_min: f64,
+    /// World y of the top edge of row 0.
+    pub y_max: f64,
+    pub width: u32,
+    pub height: u32,
+    pub frames: usize,
+    pub layers: LayerPaths,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tiles: Option<TileIndex>,
+}
+
+/// `map.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MapManifest {
+    pub format: String,
+    pub survey: String,
+    pub frames_used: usize,
+    pub frames_skipped: Vec<SkippedFrame>,
+    pub params: Params,
+    pub levels: Vec<MapLevel>,
+    /// Extra facts about the build (alignment, anchors, timings).
+    #[serde(default)]
+    pub build: serde_json::Value,
+}
+
+/// A world file: pixel size and the world position of the upper-left pixel's centre.
+pub fn world_file(resolution_m: f64, x_min: f64, y_max: f64) -> String {
+    format!("{resolution_m}\n0\n0\n{}\n{}\n{}\n", -resolution_m, x_min + resolution_m / 2.0, y_max - resolution_m / 2.0)
+}
+
+fn level_dir_name(level: &Option<String>) -> String {
+    match level {
+        Some(name) => {
+            let safe: String = name.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' }).collect();
+            if safe.is_empty() { "level".into() } else { safe }
+        }
+        None => "default".into(),
+    }
+}
+
+/// Writes a built map into `dir`. `survey` is recorded as given.
+pub fn write_map(dir: &Path, built: &mut BuiltMap, survey: &str, params: &Params, build_info: serde_json::Value) -> Result<MapManifest> {
+    crate::io::create_dir_all(dir)?;
+    let staging = dir.join(format!(".staging-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&staging);
+    crate::io::create_dir_all(&staging)?;
+    let result = (|| -> Result<MapManifest> {
+        let mut levels = Vec::new();
+        let mut moves: Vec<(PathBuf, PathBuf)> = Vec::new();
+        for mosaic in built.levels.iter_mut().filter(|m| m.frames_added > 0) {
+            let name = level_dir_name(&mosaic.level);
+            crate::io::create_dir_all(&staging.join(&name))?;
+            let layers = LayerPaths {
+                mosaic: format!("{name}/mosaic.png"),
+                validity: format!("{name}/validity.png"),
+                weight: format!("{name}/weight.png"),
+            };
+            write_level_layers(mosaic, &staging, &layers)?;
+            let (x_min, y_max) = mosaic.origin();
+            let wf = world_file(mosaic.resolution_m, x_min, y_max);
+            for p in [&layers.mosaic, &layers.validity, &layers.weight] {
+                let pgw = p.replace(".png", ".pgw");
+                crate::io::write_atomic(&staging.join(&pgw), wf.as_bytes())?;
+                moves.push((staging.join(&pgw), dir.join(&pgw)));
+                moves.push((staging.join(p), dir.join(p)));
+            }
+            let preview = format!("{name}/weight_color.png");
+            write_weight_preview(mosaic, &staging.join(&preview))?;
+            moves.push((staging.join(&preview), dir.join(&preview)));
+            let bounds = mosaic.bounds;
+            let tiles = if bounds.width > TILE_EXPORT_THRESHOLD_PX || bounds.height > TILE_EXPORT_THRESHOLD_PX {
+                let tdir = format!("{name}/tiles");
+                let count = write_level_tiles(mosaic, &staging.join(&tdir), &mut moves, &dir.join(&tdir))?;
+                Some(TileIndex { tile_px: mosaic.tiles.tile_px, dir: tdir, count })
+            } else {
+                None
+            };
+            levels.push(MapLevel {
+                level: mosaic.level.clone(),
+                resolution_m: mosaic.resolution_m,
+                x_min,
+                y_max,
+                width: bounds.width,
+                height: bounds.height,
+                frames: mosaic.frames_added,
+                layers,
+                tiles,
+            });
+        }
+        let manifest = MapManifest {
+            format: MAP_FORMAT.into(),
+            survey: survey.to_string(),
+            frames_used: built.frames_used,
+            frames_skipped: built.skipped.clone(),
+            params: params.clone(),
+            levels,
+            build: build_info,
+        };
+        let json = serde_json::to_string_pretty(&manifest).unwrap_or_default() + "\n";
+        crate::io::write_atomic(&staging.join("map.json"), json.as_bytes())?;
+        for (from, to) in &moves {
+            if let Some(parent) = to.parent() {
+                crate::io::create_dir_all(parent)?;
+            }
+            std::fs::rename(from, to).map_err(|e| FormatError::io(to, e))?;
+        }
+        let target = dir.join("map.json");
+        std::fs::rename(staging.join("map.json"), &target).map_err(|e| FormatError::io(&target, e))?;
+        Ok(manifest)
+    })();
+    let _ = std::fs::remove_dir_all(&staging);
+    result
+}
+
+/// Streams the three full-level PNGs, one tile row at a time.
+fn write_level_layers(mosaic: &mut LevelMosaic, root: &Path, layers: &LayerPaths) -> Result<()> {
+    let bounds = mosaic.bounds;
+    let (w, h) = (bounds.width, bounds.height);
+    let open = |rel: &str, depth: png::BitDepth| -> Result<png::StreamWriter<'static, std::io::BufWriter<std::fs::File>>> {
+        let path = root.join(rel);
+        let file = std::fs::File::create(&path).map_err(|e| FormatError::io(&path, e))?;
+        let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w, h);
+        enc.set_color(png::ColorType::Grayscale);
+        enc.set_depth(depth);
+        enc.set_compression(png::Compression::Fast);
+        let writer = enc.write_header().map_err(|e| FormatError::io(&path, std::io::Error::other(e)))?;
+        writer.into_stream_writer().map_err(|e| FormatError::io(&path, std::io::Error::other(e)))
+    };
+    let io_err = |rel: &str, e: std::io::Error| FormatError::io(&root.join(rel), e);
+    let mut m_out = open(&layers.mosaic, png::BitDepth::Eight)?;
+    let mut v_out = open(&layers.validity, png::BitDepth::Eight)?;
+    let mut w_out = open(&layers.weight, png::BitDepth::Sixteen)?;
+    let tp = mosaic.tiles.tile_px as i64;
+    let mut q = bounds.q0;
+    let q_end = bounds.q0 + h as i64;
+    while q < q_end {
+        let band_end = ((q.div_euclid(tp) + 1) * tp).min(q_end);
+        let band = PixelRect { c0: bounds.c0, q0: q, width: w, height: (band_end - q) as u32 };
+        let (m, v, wt) = mosaic.read_rect(band).map_err(|e| io_err(&layers.mosaic, e))?;
+        mosaic.tiles.after_frame().map_err(|e| io_err(&layers.mosaic, e))?;
+        m_out.write_all(&m).map_err(|e| io_err(&layers.mosaic, e))?;
+        let v255: Vec<u8> = v.iter().map(|&x| if x != 0 { 255 } else { 0 }).collect();
+        v_out.write_all(&v255).map_err(|e| io_err(&layers.validity, e))?;
+        let be: Vec<u8> = wt.iter().flat_map(|x| x.to_be_bytes()).collect();
+        w_out.write_all(&be).map_err(|e| io_err(&layers.weight, e))?;
+        q = band_end;
+    }
+    m_out.finish().map_err(|e| io_err(&layers.mosaic, std::io::Error::other(e)))?;
+    v_out.finish().map_err(|e| io_err(&layers.validity, std::io::Error::other(e)))?;
+    w_out.finish().map_err(|e| io_err(&layers.weight, std::io::Error::other(e)))?;
+    Ok(())
+}
+
+/// Per-tile PNGs (with world files) of a large level.
+fn write_level_tiles(mosaic: &mut LevelMosaic, staging_dir: &Path, moves: &mut Vec<(PathBuf, PathBuf)>, final_dir: &Path) -> Result<usize> {
+    let tp = mosaic.tiles.tile_px;
+    let bounds = mosaic.bounds;
+    let mut count = 0;
+    for layer in ["mosaic", "validity", "weight"] {
+        crate::io::create_dir_all(&staging_dir.join(layer))?;
+    }
+    for (tx, ty) in mosaic.tiles.keys() {
+        let rect = PixelRect { c0: tx * tp as i64, q0: ty * tp as i64, width: tp, height: tp };
+        let (m, v, w) = mosaic.read_rect(rect).map_err(|e| FormatError::io(staging_dir, e))?;
+        mosaic.tiles.after_frame().map_err(|e| FormatError::io(staging_dir, e))?;
+        let (col, row) = (tx - bounds.c0.div_euclid(tp as i64), ty - bounds.q0.div_euclid(tp as i64));
+        let name = format!("{col}_{row}");
+        let x_min = rect.c0 as f64 * mosaic.resolution_m;
+        let y_max = -(rect.q0 as f64) * mosaic.resolution_m;
+        let wf = world_file(mosaic.resolution_m, x_min, y_max);
+        let v255: Vec<u8> = v.iter().map(|&x| if x != 0 { 255 } else { 0 }).collect();
+        for layer in ["mosaic", "validity", "weight"] {
+            let png_path = staging_dir.join(layer).join(format!("{name}.png"));
+            match layer {
+                "mosaic" => crate::imageio::save_png_u8(&png_path, tp, tp, &m)?,
+                "validity" => crate::imageio::save_png_u8(&png_path, tp, tp, &v255)?,
+                _ => crate::imageio::save_png_u16(&png_path, tp, tp, &w)?,
+            }
+            let pgw_path = png_path.with_extension("pgw");
+            crate::io::write_atomic(&pgw_path, wf.as_bytes())?;
+            for p in [png_path, pgw_path] {
+                let rel = p.strip_prefix(staging_dir).unwrap_or(&p).to_path_buf();
+                moves.push((p, final_dir.join(rel)));
+            }
+        }
+        count += 1;
+    }
+    Ok(count)
+}
+
+/// A colour-mapped picture of the weight layer (black where invalid), for people.
+fn write_weight_preview(mosaic: &mut LevelMosaic, path: &Path) -> Result<()> {
+    let bounds = mosaic.bounds;
+    let (_, v, w) = mosaic.read_rect(bounds).map_err(|e| FormatError::io(path, e))?;
+    let top = weight_scale_max(&w, &v);
+    let rgb: Vec<u8> = w
+        .iter()
+        .zip(&v)
+        .flat_map(|(&wt, &ok)| if ok == 0 { [0, 0, 0] } else { crate::colormap::viridis(wt as f64 / top) })
+        .collect();
+    crate::imageio::save_png_rgb(path, bounds.width, bounds.height, &rgb)
+}
+
+/// The weight shown at the top of the colour scale: the 99th percentile of valid weights.
+pub fn weight_scale_max(w: &[u16], v: &[u8]) -> f64 {
+    let mut hist = vec![0usize; 65536];
+    let mut n = 0usize;
+    for (&wt, &ok) in w.iter().zip(v) {
+        if ok != 0 {
+            hist[wt as usize] += 1;
+            n += 1;
+        }
+    }
+    let target = (n as f64 * 0.99) as usize;
+    let mut acc = 0;
+    for (value, count) in hist.iter().enumerate() {
+        acc += count;
+        if acc >= target && n > 0 {
+            return (value as f64).max(1.0);
+        }
+    }
+    1.0
+}
+
+/// A map read back: its manifest and folder.
+#[derive(Clone, Debug)]
+pub struct Map {
+    pub dir: PathBuf,
+    pub manifest: MapManifest,
+}
+
+/// One level's layers in memory.
+#[derive(Clone, Debug)]
+pub struct LevelLayers {
+    pub width: u32,
+    pub height: u32,
+    pub m: Vec<u8>,
+    pub v: Vec<u8>,
+    pub w: Vec<u16>,
+}
+
+impl Map {
+    pub fn load(dir: &Path) -> Result<Map> {
+        let path = dir.join("map.json");
+        let text = std::fs::read_to_string(&path).map_err(|e| FormatError::io(&path, e))?;
+        let manifest: MapManifest = serde_json::from_str(&text).map_err(|e| {
+            FormatError::invalid(Location { path: path.clone(), line: Some(e.line() as u64), field: None }, e.to_string())
+        })?;
+        if manifest.format != MAP_FORMAT {
+            return Err(FormatError::invalid(
+                Location::field(&path, None, "format"),
+                format!("expected `{MAP_FORMAT}`, found `{}`", manifest.format),
+            ));
+        }
+        Ok(Map { dir: dir.to_path_buf(), manifest })
+    }
+
+    /// Reads a level's three layers.
+    pub fn read_layers(&self, level: &MapLevel) -> Result<LevelLayers> {
+        let read8 = |rel: &str| -> Result<(u32, u32, Vec<u8>)> {
+            let path = self.dir.join(rel);
+            let img = image::ImageReader::open(&path)
+                .map_err(|e| FormatError::io(&path, e))?
+                .decode()
+                .map_err(|e| FormatError::invalid(Location::file(&path), e.to_string()))?
+                .to_luma8();
+            Ok((img.width(), img.height(), img.into_raw()))
+        };
+        let (w, h, m) = read8(&level.layers.mosaic)?;
+        let (_, _, v) = read8(&level.layers.validity)?;
+        let (_, _, wt) = crate::imageio::load_png_u16(&self.dir.join(&level.layers.weight))?;
+        if (w, h) != (level.width, level.height) || v.len() != m.len() || wt.len() != m.len() {
+            return Err(FormatError::invalid(
+                Location::file(self.dir.join("map.json")),
+                format!("level layers are not {}x{} as map.json says", level.width, level.height),
+            ));
+        }
+        Ok(LevelLayers { width: w, height: h, m, v: v.iter().map(|&x| (x != 0) as u8).collect(), w: wt })
+    }
+}

@@ -1,0 +1,207 @@
+//! The build pipeline: reference frames are decoded and preprocessed in parallel,
+//! chunk by chunk, and added to their level's mosaic in frame order on one thread, so
+//! a parallel build gives the same bytes as a serial one. The next chunk is prepared
+//! while the current one is being added.
+
+use super::{LevelMosaic, TileStore};
+use crate::anchors::ReferencePoses;
+use crate::camera::Camera;
+use crate::geometry::Pose2;
+use crate::imageio::GrayImage;
+use crate::params::MosaicParams;
+use crate::preprocess::{PixelRect, PreparedFrame, ProjectionTable, prepare_frame};
+use crate::survey::{Role, SkippedFrame, Survey};
+use rayon::prelude::*;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// What to build and how.
+#[derive(Clone, Debug)]
+pub struct BuildOptions {
+    pub params: MosaicParams,
+    /// Frames prepared in parallel per chunk. Default 32.
+    pub chunk: usize,
+    /// Use all cores (the result is the same either way).
+    pub parallel: bool,
+    /// Spill tiles to disk beyond `params.max_resident_tiles` per level.
+    pub spill: bool,
+}
+
+impl BuildOptions {
+    pub fn new(params: MosaicParams) -> Self {
+        Self { params, chunk: 32, parallel: true, spill: true }
+    }
+}
+
+/// Reported after each frame is added.
+#[derive(Clone, Debug)]
+pub struct BuildProgress {
+    pub done: usize,
+    pub total: usize,
+    /// Index into [`BuiltMap::levels`] of the level the frame went to.
+    pub level: usize,
+    /// The mosaic pixels it touched.
+    pub rect: PixelRect,
+    pub frame_id: String,
+}
+
+/// One reference frame to add.
+#[derive(Clone, Debug)]
+pub struct FrameJob {
+    pub frame_index: usize,
+    pub frame_id: String,
+    pub camera: usize,
+    pub level: usize,
+    pub world_from_camera: Pose2,
+}
+
+/// The mosaics of every level.
+pub struct BuiltMap {
+    pub levels: Vec<LevelMosaic>,
+    pub frames_used: usize,
+    pub skipped: Vec<SkippedFrame>,
+}
+
+/// Why a build stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum BuildError {
+    #[error("cancelled")]
+    Cancelled,
+    #[error("tile storage: {0}")]
+    Tiles(#[from] std::io::Error),
+}
+
+/// Builds every level's mosaic from a survey's reference frames at their poses.
+pub fn build_mosaics(
+    survey: &Survey,
+    poses: &ReferencePoses,
+    options: &BuildOptions,
+    on_frame: &mut (dyn FnMut(&BuildProgress) + Send),
+    cancel: &AtomicBool,
+) -> Result<BuiltMap, BuildError> {
+    let levels = survey.levels();
+    let mut skipped = Vec::new();
+    let mut jobs = Vec::new();
+    let mut order: Vec<usize> = (0..survey.frames.len()).filter(|&i| survey.frames[i].role == Role::Reference).collect();
+    order.sort_by(|&a, &b| survey.frames[a].time_s.total_cmp(&survey.frames[b].time_s));
+    for i in order {
+        let f = &survey.frames[i];
+        if survey.is_skipped(&f.frame_id) {
+            continue;
+        }
+        let Some(world_from_vehicle) = poses.world_from_vehicle[i] else {
+            if !poses.skipped.iter().any(|s| s.frame_id == f.frame_id) {
+                skipped.push(SkippedFrame { frame_id: f.frame_id.clone(), reason: "no reference pose".into() });
+            }
+            continue;
+        };
+        let camera = &survey.manifest.cameras[f.camera];
+        jobs.push(FrameJob {
+            frame_index: i,
+            frame_id: f.frame_id.clone(),
+            camera: f.camera,
+            level: levels.iter().position(|l| *l == f.level).unwrap_or(0),
+            world_from_camera: world_from_vehicle * camera.vehicle_from_camera,
+        });
+    }
+    let load = |job: &FrameJob| crate::imageio::load_gray(&survey.image_path(&survey.frames[job.frame_index]));
+    let mut built = build_from_jobs(&survey.manifest.cameras, levels, &jobs, &load, options, on_frame, cancel)?;
+    built.skipped.extend(skipped);
+    Ok(built)
+}
+
+/// The pipeline over prepared job lists, with frames supplied by `load` (the survey's
+/// images, or in-memory frames for benchmarks).
+pub fn build_from_jobs(
+    cameras: &[Camera],
+    levels: Vec<Option<String>>,
+    jobs: &[FrameJob],
+    load: &(dyn Fn(&FrameJob) -> Result<GrayImage, String> + Sync),
+    options: &BuildOptions,
+    on_frame: &mut (dyn FnMut(&BuildProgress) + Send),
+    cancel: &AtomicBool,
+) -> Result<BuiltMap, BuildError> {
+    let p = &options.params;
+    let tables: Vec<ProjectionTable> = cameras.iter().map(|c| ProjectionTable::new(c, p.resolution_m * 4.0)).collect();
+    let mut mosaics: Vec<LevelMosaic> = levels
+        .into_iter()
+        .map(|level| {
+            let store = if options.spill {
+                TileStore::new(p.tile_px, p.max_resident_tiles)
+            } else {
+                TileStore::in_memory(p.tile_px, p.max_resident_tiles)
+            };
+            LevelMosaic::new(level, p.resolution_m, p.tau, store)
+        })
+        .collect();
+    let prepare = |job: &FrameJob| -> Result<PreparedFrame, String> {
+        let image = load(job)?;
+        let camera = &cameras[job.camera];
+        if (image.width, image.height) != (camera.intrinsics.width, camera.intrinsics.height) {
+            return Err(format!(
+                "image is {}x{}, its camera is {}x{}",
+                image.width, image.height, camera.intrinsics.width, camera.intrinsics.height
+            ));
+        }
+        Ok(prepare_frame(&image, &tables[job.camera], &job.world_from_camera, p.resolution_m, p.l_patch, p.gamma_r))
+    };
+    let total = jobs.len();
+    let mut done = 0usize;
+    let mut used = 0usize;
+    let mut skipped = Vec::new();
+    let mut apply = |batch: Vec<(usize, Result<PreparedFrame, String>)>, mosaics: &mut Vec<LevelMosaic>| -> Result<(), BuildError> {
+        for (j, prepared) in batch {
+            let job = &jobs[j];
+            done += 1;
+            match prepared {
+                Ok(frame) => {
+                    let rect = mosaics[job.level].add_frame(&frame)?;
+                    used += 1;
+                    on_frame(&BuildProgress { done, total, level: job.level, rect, frame_id: job.frame_id.clone() });
+                }
+                Err(reason) => {
+                    skipped.push(SkippedFrame { frame_id: job.frame_id.clone(), reason });
+                    on_frame(&BuildProgress {
+                        done,
+                        total,
+                        level: job.level,
+                        rect: PixelRect { c0: 0, q0: 0, width: 0, height: 0 },
+                        frame_id: job.frame_id.clone(),
+                    });
+                }
+            }
+        }
+        Ok(())
+    };
+    let prepare_chunk = |start: usize, len: usize| -> Vec<(usize, Result<PreparedFrame, String>)> {
+        let indices: Vec<usize> = (start..start + len).collect();
+        if options.parallel {
+            indices.into_par_iter().map(|j| (j, prepare(&jobs[j]))).collect()
+        } else {
+            indices.into_iter().map(|j| (j, prepare(&jobs[j]))).collect()
+        }
+    };
+    let chunk = options.chunk.max(1);
+    let mut pending: Vec<(usize, Result<PreparedFrame, String>)> = Vec::new();
+    let mut start = 0;
+    while start < total {
+        if cancel.load(Ordering::Relaxed) {
+            return Err(BuildError::Cancelled);
+        }
+        let len = chunk.min(total - start);
+        let batch = std::mem::take(&mut pending);
+        let (next, applied) = if options.parallel {
+            rayon::join(|| prepare_chunk(start, len), || apply(batch, &mut mosaics))
+        } else {
+            let applied = apply(batch, &mut mosaics);
+            (prepare_chunk(start, len), applied)
+        };
+        applied?;
+        pending = next;
+        start += len;
+    }
+    if cancel.load(Ordering::Relaxed) {
+        return Err(BuildError::Cancelled);
+    }
+    apply(pending, &mut mosaics)?;
+    Ok(BuiltMap { levels: mosaics, frames_used: used, skipped })
+}

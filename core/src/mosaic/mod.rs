@@ -1,0 +1,211 @@
+//! The accordance mosaic (spec §4.3, the first paper's Algorithm 2): per level, layers
+//! `M` (u8 value), `V` (validity) and `W` (u16 accordance weight, saturating), stored as
+//! square tiles so that a kilometres-long tunnel builds in bounded memory (least
+//! recently used tiles spill to disk).
+
+mod build;
+mod tiles;
+
+pub use build::{BuildError, BuildOptions, BuildProgress, BuiltMap, FrameJob, build_from_jobs, build_mosaics};
+pub use tiles::{Tile, TileStore};
+
+use crate::preprocess::{I0, PixelRect, PreparedFrame};
+
+/// The accordance rule for one pixel: the new `(M, V, W)` after a frame value `i`.
+#[inline]
+pub fn accord(m: u8, v: bool, w: u16, i: u8, rule: &AccordRule) -> (u8, bool, u16) {
+    if !v {
+        return (i, true, 1);
+    }
+    let disagree = (i <= rule.dark_max && m >= rule.bright_min) || (i >= rule.bright_min && m <= rule.dark_max);
+    if disagree {
+        return (I0 as u8, true, 0);
+    }
+    let (m32, w32) = (m as u32, w as u32);
+    let mean = (m32 * w32 + i as u32 + (w32 + 1) / 2) / (w32 + 1);
+    (mean.min(255) as u8, true, w.saturating_add(1))
+}
+
+/// The dark/bright thresholds of the accordance test for a tolerance `tau`:
+/// dark is `<= I0 - tau`, bright `>= I0 + tau`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AccordRule {
+    pub dark_max: u8,
+    pub bright_min: u8,
+}
+
+impl AccordRule {
+    pub fn new(tau: f64) -> Self {
+        let i0 = I0 as f64;
+        Self { dark_max: (i0 - tau).floor().clamp(0.0, 255.0) as u8, bright_min: (i0 + tau).ceil().clamp(0.0, 255.0) as u8 }
+    }
+}
+
+/// One level's mosaic.
+pub struct LevelMosaic {
+    pub level: Option<String>,
+    pub resolution_m: f64,
+    pub rule: AccordRule,
+    pub tiles: TileStore,
+    /// Union of all footprints added so far.
+    pub bounds: PixelRect,
+    pub frames_added: usize,
+}
+
+impl LevelMosaic {
+    pub fn new(level: Option<String>, resolution_m: f64, tau: f64, tiles: TileStore) -> Self {
+        Self {
+            level,
+            resolution_m,
+            rule: AccordRule::new(tau),
+            tiles,
+            bounds: PixelRect { c0: 0, q0: 0, width: 0, height: 0 },
+            frames_added: 0,
+        }
+    }
+
+    /// Adds one prepared frame and returns the rectangle it touched.
+    pub fn add_frame(&mut self, frame: &PreparedFrame) -> std::io::Result<PixelRect> {
+        let rect = frame.rect;
+        if rect.is_empty() {
+            return Ok(rect);
+        }
+        let tp = self.tiles.tile_px as i64;
+        let (c1, q1) = (rect.c0 + rect.width as i64, rect.q0 + rect.height as i64);
+        let rule = self.rule;
+        for ty in rect.q0.div_euclid(tp)..=(q1 - 1).div_euclid(tp) {
+            for tx in rect.c0.div_euclid(tp)..=(c1 - 1).div_euclid(tp) {
+                let tile = self.tiles.get_mut((tx, ty))?;
+                let (tc0, tq0) = (tx * tp, ty * tp);
+                let (ca, cb) = (rect.c0.max(tc0), c1.min(tc0 + tp));
+                let (qa, qb) = (rect.q0.max(tq0), q1.min(tq0 + tp));
+                for q in qa..qb {
+                    let src_row = ((q - rect.q0) * rect.width as i64) as usize;
+                    let dst_row = ((q - tq0) * tp) as usize;
+                    for c in ca..cb {
+                        let s = src_row + (c - rect.c0) as usize;
+                        if frame.valid[s] == 0 {
+                            continue;
+                        }
+                        let d = dst_row + (c - tc0) as usize;
+                        let (m, v, w) = accord(tile.m[d], tile.v[d] != 0, tile.w[d], frame.value[s], &rule);
+                        tile.m[d] = m;
+                        tile.v[d] = v as u8;
+                        tile.w[d] = w;
+                    }
+                }
+            }
+        }
+        self.bounds = self.bounds.union(&rect);
+        self.frames_added += 1;
+        self.tiles.after_frame()?;
+        Ok(rect)
+    }
+
+    /// Reads the layers over a rectangle: `(M, V, W)` row-major, zeros where nothing
+    /// was ever added.
+    pub fn read_rect(&mut self, rect: PixelRect) -> std::io::Result<(Vec<u8>, Vec<u8>, Vec<u16>)> {
+        let n = rect.width as usize * rect.height as usize;
+        let (mut m, mut v, mut w) = (vec![0u8; n], vec![0u8; n], vec![0u16; n]);
+        let tp = self.tiles.tile_px as i64;
+        if rect.is_empty() {
+            return Ok((m, v, w));
+        }
+        let (c1, q1) = (rect.c0 + rect.width as i64, rect.q0 + rect.height as i64);
+        for ty in rect.q0.div_euclid(tp)..=(q1 - 1).div_euclid(tp) {
+            for tx in rect.c0.div_euclid(tp)..=(c1 - 1).div_euclid(tp) {
+                let Some(tile) = self.tiles.get((tx, ty))? else { continue };
+                let (tc0, tq0) = (tx * tp, ty * tp);
+                let (ca, cb) = (rect.c0.max(tc0), c1.min(tc0 + tp));
+                for q in rect.q0.max(tq0)..q1.min(tq0 + tp) {
+                    let src = ((q - tq0) * tp + (ca - tc0)) as usize;
+                    let dst = ((q - rect.q0) * rect.width as i64 + (ca - rect.c0)) as usize;
+                    let len = (cb - ca) as usize;
+                    m[dst..dst + len].copy_from_slice(&tile.m[src..src + len]);
+                    v[dst..dst + len].copy_from_slice(&tile.v[src..src + len]);
+                    w[dst..dst + len].copy_from_slice(&tile.w[src..src + len]);
+                }
+            }
+        }
+        Ok((m, v, w))
+    }
+
+    /// World x of the left edge and y of the top edge of the level's bounds.
+    pub fn origin(&self) -> (f64, f64) {
+        (self.bounds.c0 as f64 * self.resolution_m, -(self.bounds.q0 as f64) * self.resolution_m)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const RULE_TAU_10: AccordRule = AccordRule { dark_max: 117, bright_min: 137 };
+
+    #[test]
+    fn thresholds_follow_tau() {
+        assert_eq!(AccordRule::new(10.0), RULE_TAU_10);
+        assert_eq!(AccordRule::new(10.5), AccordRule { dark_max: 116, bright_min: 138 });
+    }
+
+    #[test]
+    fn first_visit_takes_the_value() {
+        assert_eq!(accord(0, false, 0, 200, &RULE_TAU_10), (200, true, 1));
+    }
+
+    #[test]
+    fn agreeing_values_average_by_weight() {
+        // (100*3 + 120) / 4 = 105; both dark-ish but not "dark vs bright".
+        assert_eq!(accord(100, true, 3, 120, &RULE_TAU_10), (105, true, 4));
+        // Rounded to nearest: (100 + 101) / 2 = 100.5 -> 101.
+        assert_eq!(accord(100, true, 1, 101, &RULE_TAU_10), (101, true, 2));
+    }
+
+    #[test]
+    fn neutral_values_agree_with_dark_and_bright() {
+        // 127 is neither dark nor bright: it agrees with a dark and with a bright pixel.
+        assert_eq!(accord(60, true, 1, 127, &RULE_TAU_10), (94, true, 2));
+        assert_eq!(accord(200, true, 1, 127, &RULE_TAU_10), (164, true, 2));
+        // Just inside the tolerance on either side still agrees.
+        assert_eq!(accord(118, true, 1, 136, &RULE_TAU_10), (127, true, 2));
+    }
+
+    #[test]
+    fn conflict_resets_to_neutral_with_no_weight() {
+        assert_eq!(accord(60, true, 5, 200, &RULE_TAU_10), (127, true, 0));
+        assert_eq!(accord(200, true, 5, 117, &RULE_TAU_10), (127, true, 0));
+        // After a conflict the next agreeing value is taken as is (weight 0).
+        assert_eq!(accord(127, true, 0, 90, &RULE_TAU_10), (90, true, 1));
+    }
+
+    #[test]
+    fn weight_saturates() {
+        assert_eq!(accord(100, true, u16::MAX, 100, &RULE_TAU_10), (100, true, u16::MAX));
+        assert_eq!(accord(100, true, u16::MAX - 1, 100, &RULE_TAU_10).2, u16::MAX);
+    }
+
+    #[test]
+    fn add_frame_updates_only_its_footprint_across_tiles() {
+        let store = TileStore::in_memory(32, 64);
+        let mut level = LevelMosaic::new(None, 0.01, 10.0, store);
+        let rect = PixelRect { c0: -5, q0: 30, width: 40, height: 3 };
+        let n = 120;
+        let frame = PreparedFrame { rect, value: vec![200; n], valid: (0..n).map(|i| (i % 7 != 0) as u8).collect() };
+        assert_eq!(level.add_frame(&frame).unwrap(), rect);
+        let (m, v, w) = level.read_rect(rect).unwrap();
+        for i in 0..n {
+            let expect_valid = i % 7 != 0;
+            assert_eq!(v[i] == 1, expect_valid);
+            assert_eq!(m[i], if expect_valid { 200 } else { 0 });
+            assert_eq!(w[i], expect_valid as u16);
+        }
+        // Outside the footprint nothing changed.
+        let (_, v, _) = level.read_rect(PixelRect { c0: -5, q0: 33, width: 40, height: 5 }).unwrap();
+        assert!(v.iter().all(|&x| x == 0));
+        let dark = PreparedFrame { rect, value: vec![50; n], valid: vec![1; n] };
+        level.add_frame(&dark).unwrap();
+        let (m, _, w) = level.read_rect(rect).unwrap();
+        assert_eq!((m[1], w[1]), (127, 0), "dark against bright: conflict");
+        assert_eq!((m[0], w[0]), (50, 1), "first visit");
+    }
+}

@@ -1,0 +1,186 @@
+//! Tile storage for a level's layers: square tiles in a map, least recently used tiles
+//! written to a spill folder and read back on demand, so memory stays bounded whatever
+//! the tunnel's length.
+
+use std::collections::HashMap;
+use std::io::{Read, Write};
+use std::path::PathBuf;
+
+/// One tile of the three layers, `tile_px²` pixels each, row-major.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Tile {
+    pub m: Vec<u8>,
+    pub v: Vec<u8>,
+    pub w: Vec<u16>,
+    last_used: u64,
+}
+
+impl Tile {
+    fn new(n: usize) -> Self {
+        Self { m: vec![0; n], v: vec![0; n], w: vec![0; n], last_used: 0 }
+    }
+}
+
+/// The tiles of one level.
+pub struct TileStore {
+    pub tile_px: u32,
+    resident: HashMap<(i64, i64), Tile>,
+    spilled: HashMap<(i64, i64), PathBuf>,
+    max_resident: usize,
+    spill_dir: Option<PathBuf>,
+    clock: u64,
+    peak_resident: usize,
+}
+
+impl TileStore {
+    /// A store that keeps at most `max_resident` tiles in memory and spills to a fresh
+    /// folder under the system temporary directory beyond that.
+    pub fn new(tile_px: u32, max_resident: usize) -> Self {
+        let mut store = Self::in_memory(tile_px, max_resident);
+        let unique = format!(
+            "timtam-tiles-{}-{}",
+            std::process::id(),
+            SPILL_COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+        );
+        store.spill_dir = Some(std::env::temp_dir().join(unique));
+        store
+    }
+
+    /// A store that never spills (tests, small maps).
+    pub fn in_memory(tile_px: u32, max_resident: usize) -> Self {
+        Self {
+            tile_px,
+            resident: HashMap::new(),
+            spilled: HashMap::new(),
+            max_resident,
+            spill_dir: None,
+            clock: 0,
+            peak_resident: 0,
+        }
+    }
+
+    fn tile_len(&self) -> usize {
+        self.tile_px as usize * self.tile_px as usize
+    }
+
+    /// The tile at `key`, created empty if it never existed.
+    pub fn get_mut(&mut self, key: (i64, i64)) -> std::io::Result<&mut Tile> {
+        self.clock += 1;
+        let clock = self.clock;
+        if !self.resident.contains_key(&key) {
+            let tile = match self.spilled.remove(&key) {
+                Some(path) => read_tile(&path, self.tile_len())?,
+                None => Tile::new(self.tile_len()),
+            };
+            self.resident.insert(key, tile);
+            self.peak_resident = self.peak_resident.max(self.resident.len());
+        }
+        let tile = self.resident.get_mut(&key).ok_or_else(|| std::io::Error::other("tile vanished"))?;
+        tile.last_used = clock;
+        Ok(tile)
+    }
+
+    /// The tile at `key` if it exists (loaded from the spill folder if needed).
+    pub fn get(&mut self, key: (i64, i64)) -> std::io::Result<Option<&Tile>> {
+        if !self.resident.contains_key(&key) && !self.spilled.contains_key(&key) {
+            return Ok(None);
+        }
+        self.get_mut(key).map(|t| Some(&*t))
+    }
+
+    /// Spills least recently used tiles while more than the allowed number are resident.
+    pub fn after_frame(&mut self) -> std::io::Result<()> {
+        let Some(dir) = self.spill_dir.clone() else { return Ok(()) };
+        if self.resident.len() <= self.max_resident {
+            return Ok(());
+        }
+        std::fs::create_dir_all(&dir)?;
+        let mut by_age: Vec<((i64, i64), u64)> = self.resident.iter().map(|(k, t)| (*k, t.last_used)).collect();
+        by_age.sort_by_key(|(_, t)| *t);
+        let excess = self.resident.len() - self.max_resident * 3 / 4;
+        for (key, _) in by_age.into_iter().take(excess) {
+            if let Some(tile) = self.resident.remove(&key) {
+                let path = dir.join(format!("{}_{}.tile", key.0, key.1));
+                write_tile(&path, &tile)?;
+                self.spilled.insert(key, path);
+            }
+        }
+        Ok(())
+    }
+
+    /// Keys of every tile, resident or spilled, sorted by (row, column).
+    pub fn keys(&self) -> Vec<(i64, i64)> {
+        let mut keys: Vec<(i64, i64)> = self.resident.keys().chain(self.spilled.keys()).copied().collect();
+        keys.sort_by_key(|&(tx, ty)| (ty, tx));
+        keys
+    }
+
+    /// Most tiles ever resident at once.
+    pub fn peak_resident(&self) -> usize {
+        self.peak_resident
+    }
+
+    pub fn spilled_count(&self) -> usize {
+        self.spilled.len()
+    }
+}
+
+static SPILL_COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+impl Drop for TileStore {
+    fn drop(&mut self) {
+        if let Some(dir) = &self.spill_dir {
+            // Spill files are scratch data of this store only.
+            let _ = std::fs::remove_dir_all(dir);
+        }
+    }
+}
+
+fn write_tile(path: &std::path::Path, tile: &Tile) -> std::io::Result<()> {
+    let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
+    f.write_all(&tile.m)?;
+    f.write_all(&tile.v)?;
+    for w in &tile.w {
+        f.write_all(&w.to_le_bytes())?;
+    }
+    f.flush()
+}
+
+fn read_tile(path: &std::path::Path, n: usize) -> std::io::Result<Tile> {
+    let mut bytes = Vec::with_capacity(n * 4);
+    std::fs::File::open(path)?.read_to_end(&mut bytes)?;
+    if bytes.len() != n * 4 {
+        return Err(std::io::Error::other(format!("spilled tile {} is truncated", path.display())));
+    }
+    let mut tile = Tile::new(n);
+    tile.m.copy_from_slice(&bytes[..n]);
+    tile.v.copy_from_slice(&bytes[n..2 * n]);
+    for (i, w) in tile.w.iter_mut().enumerate() {
+        *w = u16::from_le_bytes([bytes[2 * n + 2 * i], bytes[2 * n + 2 * i + 1]]);
+    }
+    Ok(tile)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spilled_tiles_come_back_intact() {
+        let mut store = TileStore::new(16, 16);
+        for k in 0..40i64 {
+            let t = store.get_mut((k, -k)).unwrap();
+            t.m[3] = k as u8;
+            t.v[3] = 1;
+            t.w[3] = 1000 + k as u16;
+            store.after_frame().unwrap();
+        }
+        assert!(store.spilled_count() > 0);
+        assert!(store.peak_resident() <= 17);
+        for k in 0..40i64 {
+            let t = store.get((k, -k)).unwrap().expect("exists");
+            assert_eq!((t.m[3], t.v[3], t.w[3]), (k as u8, 1, 1000 + k as u16));
+        }
+        assert!(store.get((99, 99)).unwrap().is_none());
+    }
+}

@@ -1,0 +1,191 @@
+//! `PARAMS.json`: every tunable of the mosaic, the refinement and the Wi-Fi model, with
+//! documented defaults. A file may give only some keys; an unknown key or an
+//! out-of-range value is an error naming it.
+
+use crate::error::{FormatError, Location, Result};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Mosaic building (spec §4.1–4.3).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MosaicParams {
+    /// Metres per mosaic pixel. Default 0.01.
+    pub resolution_m: f64,
+    /// Patch-normalisation window, pixels (odd). Default 15.
+    pub l_patch: u32,
+    /// Patch-normalisation gain for reference frames. Default 2.0.
+    pub gamma_r: f64,
+    /// Accordance tolerance: dark is `<= 127 - tau`, bright `>= 127 + tau`. Default 10.
+    pub tau: f64,
+    /// Tile edge, pixels, for storage and drawing. Default 256.
+    pub tile_px: u32,
+    /// Tiles kept in memory per level before the least recently used spill to disk.
+    /// Default 2048 (512 MiB at 256 px tiles).
+    pub max_resident_tiles: usize,
+}
+
+impl Default for MosaicParams {
+    fn default() -> Self {
+        Self { resolution_m: 0.01, l_patch: 15, gamma_r: 2.0, tau: 10.0, tile_px: 256, max_resident_tiles: 2048 }
+    }
+}
+
+/// Refinement of query poses against the mosaic (spec §4.4).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RefineParams {
+    /// Patch-normalisation gain for query frames. Default 2.0.
+    pub gamma_q: f64,
+    /// Search half-range along the coarse heading, metres. Default 1.0.
+    pub axial_m: f64,
+    /// Search half-range across the coarse heading, metres. Default 0.5.
+    pub traverse_m: f64,
+    /// Heading search half-range, radians. Default 0.0524 (3°).
+    pub rot_rad: f64,
+    /// Heading step, radians. Default 0.0087 (0.5°).
+    pub rot_step_rad: f64,
+    /// Score by name: `paper_sad` (the baseline). Default `paper_sad`.
+    pub score: String,
+    /// Confidence by name: `ratio` (`1 - best/alt`). Default `ratio`.
+    pub confidence: String,
+    /// Confidence needed to apply a refinement. Default 0.1.
+    pub threshold: f64,
+    /// Runner-up candidates must lie further than this from the best, metres. Default 0.1.
+    pub exclusion_m: f64,
+    /// Minimum overlap (fraction of the query's valid pixels) of a candidate. Default 0.5.
+    pub min_overlap: f64,
+}
+
+impl Default for RefineParams {
+    fn default() -> Self {
+        Self {
+            gamma_q: 2.0,
+            axial_m: 1.0,
+            traverse_m: 0.5,
+            rot_rad: 0.0524,
+            rot_step_rad: 0.0087,
+            score: "paper_sad".into(),
+            confidence: "ratio".into(),
+            threshold: 0.1,
+            exclusion_m: 0.1,
+            min_overlap: 0.5,
+        }
+    }
+}
+
+/// Wi-Fi path-loss model (spec §4.6).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct WifiParams {
+    /// RSSI at 1 m, dBm. Default -40.
+    pub rssi_d0_dbm: f64,
+    /// Path-loss exponent. Default 2.0.
+    pub eta: f64,
+    /// Shadowing standard deviation, dB. Default 4.0.
+    pub sigma_db: f64,
+}
+
+impl Default for WifiParams {
+    fn default() -> Self {
+        Self { rssi_d0_dbm: -40.0, eta: 2.0, sigma_db: 4.0 }
+    }
+}
+
+/// All tunables.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Params {
+    pub mosaic: MosaicParams,
+    pub refine: RefineParams,
+    pub wifi: WifiParams,
+}
+
+impl Params {
+    /// Reads a (possibly partial) parameters file and validates it.
+    pub fn load(path: &Path) -> Result<Params> {
+        let text = std::fs::read_to_string(path).map_err(|e| FormatError::io(path, e))?;
+        Self::parse(path, &text)
+    }
+
+    pub fn parse(path: &Path, text: &str) -> Result<Params> {
+        let params: Params = serde_json::from_str(text).map_err(|e| {
+            let line = (e.line() > 0).then_some(e.line() as u64);
+            FormatError::invalid(Location { path: path.to_path_buf(), line, field: None }, e.to_string())
+        })?;
+        params.validate().map_err(|(field, message)| FormatError::invalid(Location::field(path, None, field), message))?;
+        Ok(params)
+    }
+
+    /// Checks every value's range; the error names the key (`mosaic.l_patch`).
+    pub fn validate(&self) -> std::result::Result<(), (String, String)> {
+        let m = &self.mosaic;
+        let r = &self.refine;
+        let w = &self.wifi;
+        let checks: [(&str, bool, &str); 19] = [
+            ("mosaic.resolution_m", m.resolution_m.is_finite() && (0.001..=1.0).contains(&m.resolution_m), "must be between 0.001 and 1 m"),
+            ("mosaic.l_patch", m.l_patch % 2 == 1 && (3..=255).contains(&m.l_patch), "must be odd, 3 to 255"),
+            ("mosaic.gamma_r", m.gamma_r.is_finite() && m.gamma_r > 0.0 && m.gamma_r <= 100.0, "must be in (0, 100]"),
+            ("mosaic.tau", m.tau.is_finite() && (0.0..=127.0).contains(&m.tau), "must be between 0 and 127"),
+            ("mosaic.tile_px", (32..=4096).contains(&m.tile_px), "must be 32 to 4096"),
+            ("mosaic.max_resident_tiles", m.max_resident_tiles >= 16, "must be at least 16"),
+            ("refine.gamma_q", r.gamma_q.is_finite() && r.gamma_q > 0.0 && r.gamma_q <= 100.0, "must be in (0, 100]"),
+            ("refine.axial_m", r.axial_m.is_finite() && (0.0..=100.0).contains(&r.axial_m), "must be between 0 and 100 m"),
+            ("refine.traverse_m", r.traverse_m.is_finite() && (0.0..=100.0).contains(&r.traverse_m), "must be between 0 and 100 m"),
+            ("refine.rot_rad", r.rot_rad.is_finite() && (0.0..=std::f64::consts::PI).contains(&r.rot_rad), "must be between 0 and pi"),
+            ("refine.rot_step_rad", r.rot_step_rad.is_finite() && r.rot_step_rad > 1e-5 && r.rot_step_rad <= 1.0, "must be in (1e-5, 1]"),
+            ("refine.score", ["paper_sad"].contains(&r.score.as_str()), "unknown score (known: paper_sad)"),
+            ("refine.confidence", ["ratio"].contains(&r.confidence.as_str()), "unknown confidence (known: ratio)"),
+            ("refine.threshold", r.threshold.is_finite() && (0.0..=1.0).contains(&r.threshold), "must be between 0 and 1"),
+            ("refine.exclusion_m", r.exclusion_m.is_finite() && (0.0..=100.0).contains(&r.exclusion_m), "must be between 0 and 100 m"),
+            ("refine.min_overlap", r.min_overlap.is_finite() && r.min_overlap > 0.0 && r.min_overlap <= 1.0, "must be in (0, 1]"),
+            ("wifi.rssi_d0_dbm", w.rssi_d0_dbm.is_finite() && (-150.0..=30.0).contains(&w.rssi_d0_dbm), "must be between -150 and 30 dBm"),
+            ("wifi.eta", w.eta.is_finite() && w.eta > 0.0 && w.eta <= 10.0, "must be in (0, 10]"),
+            ("wifi.sigma_db", w.sigma_db.is_finite() && w.sigma_db > 0.0 && w.sigma_db <= 50.0, "must be in (0, 50] dB"),
+        ];
+        for (field, ok, message) in checks {
+            if !ok {
+                return Err((field.to_string(), message.to_string()));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn partial_file_takes_defaults() {
+        let p = Params::parse(Path::new("p.json"), r#"{"mosaic": {"l_patch": 21}}"#).unwrap();
+        assert_eq!(p.mosaic.l_patch, 21);
+        assert_eq!(p.mosaic.resolution_m, 0.01);
+        assert_eq!(p.refine, RefineParams::default());
+    }
+
+    #[test]
+    fn unknown_key_and_range_errors_name_the_key() {
+        let e = Params::parse(Path::new("p.json"), r#"{"mosaic": {"l_pach": 21}}"#).unwrap_err().to_string();
+        assert!(e.contains("unknown field `l_pach`"), "{e}");
+        let e = Params::parse(Path::new("p.json"), r#"{"mosaic": {"l_patch": 14}}"#).unwrap_err().to_string();
+        assert_eq!(e, "p.json: `mosaic.l_patch`: must be odd, 3 to 255");
+        let e = Params::parse(Path::new("p.json"), r#"{"refine": {"threshold": 1.5}}"#).unwrap_err().to_string();
+        assert_eq!(e, "p.json: `refine.threshold`: must be between 0 and 1");
+        let e = Params::parse(Path::new("p.json"), r#"{"wifi": {"eta": -1}}"#).unwrap_err().to_string();
+        assert!(e.contains("`wifi.eta`"), "{e}");
+    }
+
+    #[test]
+    fn spec_example_parses() {
+        let text = r#"{
+          "mosaic": {"resolution_m": 0.01, "l_patch": 15, "gamma_r": 2.0, "tau": 10.0},
+          "refine": {"gamma_q": 2.0, "axial_m": 1.0, "traverse_m": 0.5,
+                     "rot_rad": 0.0524, "rot_step_rad": 0.0087,
+                     "score": "paper_sad", "confidence": "ratio",
+                     "threshold": 0.1, "exclusion_m": 0.1, "min_overlap": 0.5},
+          "wifi": {"rssi_d0_dbm": -40.0, "eta": 2.0, "sigma_db": 4.0}
+        }"#;
+        assert_eq!(Params::parse(Path::new("p"), text).unwrap(), Params::default());
+    }
+}

@@ -1,0 +1,423 @@
+//! Per-frame preprocessing (spec §4.1): undistort and project a frame onto the ceiling
+//! plane at the mosaic resolution in one inverse-mapping pass (bilinear; pixels outside
+//! the source image are invalid), then patch-normalise it (the first paper's
+//! Algorithm 1) with the box mean taken over valid pixels only, in O(1) per pixel.
+
+use crate::camera::Camera;
+use crate::geometry::Pose2;
+use crate::imageio::GrayImage;
+
+/// The mid-grey of patch normalisation (`2^7 - 1`).
+pub const I0: f32 = 127.0;
+
+/// A rectangle of mosaic pixels in a level's global pixel grid: column `c0..c0+width`,
+/// row `q0..q0+height`. Pixel `(c, q)` has its centre at world
+/// `((c + 0.5) r, -(q + 0.5) r)`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct PixelRect {
+    pub c0: i64,
+    pub q0: i64,
+    pub width: u32,
+    pub height: u32,
+}
+
+impl PixelRect {
+    pub fn is_empty(&self) -> bool {
+        self.width == 0 || self.height == 0
+    }
+
+    pub fn union(&self, other: &PixelRect) -> PixelRect {
+        if self.is_empty() {
+            return *other;
+        }
+        if other.is_empty() {
+            return *self;
+        }
+        let c0 = self.c0.min(other.c0);
+        let q0 = self.q0.min(other.q0);
+        let c1 = (self.c0 + self.width as i64).max(other.c0 + other.width as i64);
+        let q1 = (self.q0 + self.height as i64).max(other.q0 + other.height as i64);
+        PixelRect { c0, q0, width: (c1 - c0) as u32, height: (q1 - q0) as u32 }
+    }
+}
+
+/// World position of a mosaic pixel centre.
+#[inline]
+pub fn pixel_centre_in_world(c: i64, q: i64, resolution_m: f64) -> [f64; 2] {
+    [(c as f64 + 0.5) * resolution_m, -(q as f64 + 0.5) * resolution_m]
+}
+
+/// A camera's ceiling-to-pixel mapping sampled on a coarse grid of ceiling points in the
+/// camera's (forward, left) axes. The mapping is smooth, so bilinear interpolation of
+/// this table reproduces the lens model to well under a hundredth of a pixel while
+/// costing a few operations per mosaic pixel.
+#[derive(Clone, Debug)]
+pub struct ProjectionTable {
+    /// Ceiling point of node (0, 0), camera axes, metres.
+    origin_in_camera: [f64; 2],
+    step_m: f64,
+    nx: usize,
+    ny: usize,
+    /// `(u, v)` per node; NaN where the lens does not image the point.
+    uv: Vec<[f32; 2]>,
+    image_width: u32,
+    image_height: u32,
+    /// Footprint bounding box in camera axes: `[x_min, y_min, x_max, y_max]`.
+    pub footprint_in_camera: [f64; 4],
+}
+
+impl ProjectionTable {
+    /// Builds the table for a camera, with nodes every `step_m` metres.
+    pub fn new(camera: &Camera, step_m: f64) -> ProjectionTable {
+        let k = &camera.intrinsics;
+        let (w, h) = (k.width as f64, k.height as f64);
+        // The footprint: ceiling points of the image border.
+        let mut bbox = [f64::MAX, f64::MAX, f64::MIN, f64::MIN];
+        let mut grow = |p: [f64; 2]| {
+            bbox[0] = bbox[0].min(p[0]);
+            bbox[1] = bbox[1].min(p[1]);
+            bbox[2] = bbox[2].max(p[0]);
+            bbox[3] = bbox[3].max(p[1]);
+        };
+        let n = 64;
+        for i in 0..=n {
+            let t = i as f64 / n as f64;
+            for pixel in [[t * w - 0.5, -0.5], [t * w - 0.5, h - 0.5], [-0.5, t * h - 0.5], [w - 0.5, t * h - 0.5], [w / 2.0, t * h], [t * w, h / 2.0]] {
+                if let Some(p) = camera.pixel_to_ceiling_in_camera(pixel) {
+                    grow(p);
+                }
+            }
+        }
+        let limit = camera.ceiling_distance_m * k.max_radius().min(50.0);
+        let bbox = [bbox[0].max(-limit), bbox[1].max(-limit), bbox[2].min(limit), bbox[3].min(limit)];
+        let origin = [bbox[0] - step_m, bbox[1] - step_m];
+        let nx = (((bbox[2] - bbox[0]) / step_m).ceil() as usize + 3).max(2);
+        let ny = (((bbox[3] - bbox[1]) / step_m).ceil() as usize + 3).max(2);
+        let mut uv = Vec::with_capacity(nx * ny);
+        for j in 0..ny {
+            for i in 0..nx {
+                let p = [origin[0] + i as f64 * step_m, origin[1] + j as f64 * step_m];
+                uv.push(match camera.ceiling_in_camera_to_pixel(p) {
+                    Some([u, v]) => [u as f32, v as f32],
+                    None => [f32::NAN, f32::NAN],
+                });
+            }
+        }
+        ProjectionTable {
+            origin_in_camera: origin,
+            step_m,
+            nx,
+            ny,
+            uv,
+            image_width: k.width,
+            image_height: k.height,
+            footprint_in_camera: bbox,
+        }
+    }
+
+    /// Interpolated pixel for a ceiling point in camera axes; NaN when not imaged.
+    #[inline]
+    fn lookup(&self, x: f64, y: f64) -> [f32; 2] {
+        let gx = (x - self.origin_in_camera[0]) / self.step_m;
+        let gy = (y - self.origin_in_camera[1]) / self.step_m;
+        if !(gx >= 0.0 && gy >= 0.0) {
+            return [f32::NAN; 2];
+        }
+        let (ix, iy) = (gx as usize, gy as usize);
+        if ix + 1 >= self.nx || iy + 1 >= self.ny {
+            return [f32::NAN; 2];
+        }
+        let (fx, fy) = ((gx - ix as f64) as f32, (gy - iy as f64) as f32);
+        let i = iy * self.nx + ix;
+        let (a, b, c, d) = (self.uv[i], self.uv[i + 1], self.uv[i + self.nx], self.uv[i + self.nx + 1]);
+        let top = [a[0] + (b[0] - a[0]) * fx, a[1] + (b[1] - a[1]) * fx];
+        let bottom = [c[0] + (d[0] - c[0]) * fx, c[1] + (d[1] - c[1]) * fx];
+        [top[0] + (bottom[0] - top[0]) * fy, top[1] + (bottom[1] - top[1]) * fy]
+    }
+}
+
+/// A frame warped onto the mosaic grid: values (0–255 scale) and validity per pixel.
+#[derive(Clone, Debug, PartialEq)]
+pub struct WarpedPatch {
+    pub rect: PixelRect,
+    pub value: Vec<f32>,
+    pub valid: Vec<u8>,
+}
+
+/// The patch-normalised frame on the mosaic grid, ready to add to a mosaic.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PreparedFrame {
+    pub rect: PixelRect,
+    pub value: Vec<u8>,
+    pub valid: Vec<u8>,
+}
+
+/// The mosaic-pixel rectangle a camera at `world_from_camera` can see.
+pub fn footprint_rect(table: &ProjectionTable, world_from_camera: &Pose2, resolution_m: f64) -> PixelRect {
+    let [x0, y0, x1, y1] = table.footprint_in_camera;
+    let mut lo = [f64::MAX; 2];
+    let mut hi = [f64::MIN; 2];
+    for corner in [[x0, y0], [x1, y0], [x0, y1], [x1, y1]] {
+        let p = world_from_camera.transform(corner);
+        lo = [lo[0].min(p[0]), lo[1].min(p[1])];
+        hi = [hi[0].max(p[0]), hi[1].max(p[1])];
+    }
+    let c0 = (lo[0] / resolution_m).floor() as i64;
+    let c1 = (hi[0] / resolution_m).ceil() as i64;
+    let q0 = (-hi[1] / resolution_m).floor() as i64;
+    let q1 = (-lo[1] / resolution_m).ceil() as i64;
+    PixelRect { c0, q0, width: (c1 - c0).max(0) as u32, height: (q1 - q0).max(0) as u32 }
+}
+
+/// Undistorts and projects a frame onto the mosaic grid (inverse mapping, bilinear).
+pub fn warp_to_mosaic(image: &GrayImage, table: &ProjectionTable, world_from_camera: &Pose2, resolution_m: f64) -> WarpedPatch {
+    let rect = footprint_rect(table, world_from_camera, resolution_m);
+    let (w, h) = (rect.width as usize, rect.height as usize);
+    let mut value = vec![0.0f32; w * h];
+    let mut valid = vec![0u8; w * h];
+    let camera_from_world = world_from_camera.inverse();
+    let (s, c) = camera_from_world.theta.sin_cos();
+    // Camera-axes position of a pixel centre is affine in (column, row).
+    let start = camera_from_world.transform(pixel_centre_in_world(rect.c0, rect.q0, resolution_m));
+    let d_col = [c * resolution_m, s * resolution_m];
+    let d_row = [s * resolution_m, -c * resolution_m];
+    let (iw, ih) = (table.image_width as usize, table.image_height as usize);
+    let (umax, vmax) = ((iw - 1) as f32, (ih - 1) as f32);
+    let src = &image.data;
+    for row in 0..h {
+        let mut x = start[0] + d_row[0] * row as f64;
+        let mut y = start[1] + d_row[1] * row as f64;
+        let out = &mut value[row * w..(row + 1) * w];
+        let ok = &mut valid[row * w..(row + 1) * w];
+        for col in 0..w {
+            let [u, v] = table.lookup(x, y);
+            x += d_col[0];
+            y += d_col[1];
+            if !(u >= 0.0 && v >= 0.0 && u <= umax && v <= vmax) {
+                continue;
+            }
+            let (u0, v0) = ((u as usize).min(iw - 2), (v as usize).min(ih - 2));
+            let (fu, fv) = (u - u0 as f32, v - v0 as f32);
+            let i = v0 * iw + u0;
+            let top = src[i] + (src[i + 1] - src[i]) * fu;
+            let bottom = src[i + iw] + (src[i + iw + 1] - src[i + iw]) * fu;
+            out[col] = top + (bottom - top) * fv;
+            ok[col] = 1;
+        }
+    }
+    WarpedPatch { rect, value, valid }
+}
+
+/// Patch normalisation (Algorithm 1): `clamp(I0 + gamma * (I - mean), 0, 255)` with the
+/// mean over the valid pixels of the `l_patch` × `l_patch` window (clipped at the
+/// patch border), by separable running sums.
+pub fn patch_normalise(value: &[f32], valid: &[u8], width: usize, height: usize, l_patch: usize, gamma: f32) -> Vec<u8> {
+    let n = width * height;
+    let mut out = vec![0u8; n];
+    if n == 0 {
+        return out;
+    }
+    let r = l_patch / 2;
+    // Horizontal window sums of value·valid and of valid.
+    let mut hs = vec![0.0f32; n];
+    let mut hc = vec![0.0f32; n];
+    for row in 0..height {
+        let base = row * width;
+        let (vals, oks) = (&value[base..base + width], &valid[base..base + width]);
+        let (mut s, mut c) = (0.0f32, 0.0f32);
+        // Prime the window with columns 0..r.
+        for col in 0..r.min(width) {
+            if oks[col] != 0 {
+                s += vals[col];
+                c += 1.0;
+            }
+        }
+        for col in 0..width {
+            let add = col + r;
+            if add < width && oks[add] != 0 {
+                s += vals[add];
+                c += 1.0;
+            }
+            if col > r {
+                let sub = col - r - 1;
+                if oks[sub] != 0 {
+                    s -= vals[sub];
+                    c -= 1.0;
+                }
+            }
+            hs[base + col] = s;
+            hc[base + col] = c;
+        }
+    }
+    // Vertical window sums, column-parallel over a row buffer.
+    let mut vs = vec![0.0f32; width];
+    let mut vc = vec![0.0f32; width];
+    for row in 0..r.min(height) {
+        for col in 0..width {
+            vs[col] += hs[row * width + col];
+            vc[col] += hc[row * width + col];
+        }
+    }
+    for row in 0..height {
+        let add = row + r;
+        if add < height {
+            let (a_s, a_c) = (&hs[add * width..(add + 1) * width], &hc[add * width..(add + 1) * width]);
+            for col in 0..width {
+                vs[col] += a_s[col];
+                vc[col] += a_c[col];
+            }
+        }
+        if row > r {
+            let sub = row - r - 1;
+            let (s_s, s_c) = (&hs[sub * width..(sub + 1) * width], &hc[sub * width..(sub + 1) * width]);
+            for col in 0..width {
+                vs[col] -= s_s[col];
+                vc[col] -= s_c[col];
+            }
+        }
+        let base = row * width;
+        for col in 0..width {
+            let i = base + col;
+            if valid[i] == 0 {
+                continue;
+            }
+            let mean = vs[col] / vc[col].max(1.0);
+            out[i] = (I0 + gamma * (value[i] - mean)).round().clamp(0.0, 255.0) as u8;
+        }
+    }
+    out
+}
+
+/// Both steps: a frame ready for the mosaic.
+pub fn prepare_frame(
+    image: &GrayImage,
+    table: &ProjectionTable,
+    world_from_camera: &Pose2,
+    resolution_m: f64,
+    l_patch: u32,
+    gamma: f64,
+) -> PreparedFrame {
+    let warped = warp_to_mosaic(image, table, world_from_camera, resolution_m);
+    let (w, h) = (warped.rect.width as usize, warped.rect.height as usize);
+    let value = patch_normalise(&warped.value, &warped.valid, w, h, l_patch as usize, gamma as f32);
+    PreparedFrame { rect: warped.rect, value, valid: warped.valid }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::{Intrinsics, Lens};
+
+    /// Reference box mean over valid pixels, by brute force.
+    fn brute(value: &[f32], valid: &[u8], w: usize, h: usize, l: usize, gamma: f32) -> Vec<u8> {
+        let r = l as i64 / 2;
+        let mut out = vec![0u8; w * h];
+        for y in 0..h as i64 {
+            for x in 0..w as i64 {
+                let i = (y as usize) * w + x as usize;
+                if valid[i] == 0 {
+                    continue;
+                }
+                let (mut s, mut c) = (0.0f64, 0.0f64);
+                for yy in (y - r).max(0)..=(y + r).min(h as i64 - 1) {
+                    for xx in (x - r).max(0)..=(x + r).min(w as i64 - 1) {
+                        let j = yy as usize * w + xx as usize;
+                        if valid[j] != 0 {
+                            s += value[j] as f64;
+                            c += 1.0;
+                        }
+                    }
+                }
+                out[i] = (127.0 + gamma as f64 * (value[i] as f64 - s / c)).round().clamp(0.0, 255.0) as u8;
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn constant_image_normalises_to_mid_grey() {
+        let (w, h) = (9, 7);
+        let out = patch_normalise(&vec![42.0; w * h], &vec![1; w * h], w, h, 3, 2.0);
+        assert!(out.iter().all(|&v| v == 127));
+    }
+
+    #[test]
+    fn step_edge_hand_computed() {
+        // One row: 10 10 10 40 40 40, window 3, gamma 2.
+        let value = [10.0, 10.0, 10.0, 40.0, 40.0, 40.0];
+        let out = patch_normalise(&value, &[1; 6], 6, 1, 3, 2.0);
+        // Means: 10, 10, 20, 30, 40, 40 (the border windows are clipped).
+        assert_eq!(out, vec![127, 127, 107, 147, 127, 127]);
+    }
+
+    #[test]
+    fn invalid_pixels_do_not_enter_the_mean() {
+        // The middle pixel is invalid and holds a huge value that must be ignored.
+        let value = [100.0, 100.0, 9999.0, 100.0, 100.0];
+        let valid = [1, 1, 0, 1, 1];
+        let out = patch_normalise(&value, &valid, 5, 1, 3, 3.0);
+        assert_eq!(out, vec![127, 127, 0, 127, 127]);
+    }
+
+    #[test]
+    fn clamps_to_the_8_bit_range() {
+        let value = [0.0, 0.0, 255.0, 0.0, 0.0];
+        let out = patch_normalise(&value, &[1; 5], 5, 1, 5, 4.0);
+        assert_eq!(out[2], 255);
+        assert_eq!(out[1], 0);
+    }
+
+    #[test]
+    fn running_sums_match_brute_force() {
+        let (w, h) = (37, 23);
+        let mut rng = crate::rng::Rng::new(9);
+        let value: Vec<f32> = (0..w * h).map(|_| rng.range(0.0, 255.0) as f32).collect();
+        let valid: Vec<u8> = (0..w * h).map(|_| (rng.uniform() > 0.2) as u8).collect();
+        for l in [3, 7, 15] {
+            let fast = patch_normalise(&value, &valid, w, h, l, 2.0);
+            let slow = brute(&value, &valid, w, h, l, 2.0);
+            let worst = fast.iter().zip(&slow).map(|(a, b)| (*a as i32 - *b as i32).abs()).max().unwrap();
+            assert!(worst <= 1, "l={l}: worst difference {worst}");
+        }
+    }
+
+    #[test]
+    fn warp_places_pixels_where_the_camera_model_says() {
+        let camera = Camera {
+            id: "c".into(),
+            intrinsics: Intrinsics::new(64, 48, 40.0, 40.0, 31.5, 23.5, Lens::Pinhole([-0.1, 0.01, 0.0, 0.0, 0.0])),
+            vehicle_from_camera: Pose2::new(0.3, 0.1, 0.2),
+            ceiling_distance_m: 2.0,
+        };
+        // An image whose value encodes its column: the warped value must match the
+        // column the lens model gives for each mosaic pixel.
+        let mut image = GrayImage::new(64, 48);
+        for v in 0..48 {
+            for u in 0..64 {
+                image.data[v * 64 + u] = u as f32 * 2.0;
+            }
+        }
+        let res = 0.02;
+        let table = ProjectionTable::new(&camera, res * 4.0);
+        let world_from_vehicle = Pose2::new(3.0, -1.0, 0.7);
+        let world_from_camera = world_from_vehicle * camera.vehicle_from_camera;
+        let patch = warp_to_mosaic(&image, &table, &world_from_camera, res);
+        let mut checked = 0;
+        for row in 0..patch.rect.height as i64 {
+            for col in 0..patch.rect.width as i64 {
+                let i = (row * patch.rect.width as i64 + col) as usize;
+                let world = pixel_centre_in_world(patch.rect.c0 + col, patch.rect.q0 + row, res);
+                let pixel = camera.world_to_pixel(&world_from_vehicle, world);
+                let inside = pixel.is_some_and(|p| p[0] >= 0.5 && p[1] >= 0.5 && p[0] <= 62.5 && p[1] <= 46.5);
+                if patch.valid[i] == 1 {
+                    let p = pixel.expect("valid pixels are imaged");
+                    assert!((patch.value[i] - 2.0 * p[0] as f32).abs() < 0.02, "{} vs {}", patch.value[i], 2.0 * p[0]);
+                    checked += 1;
+                } else {
+                    assert!(!inside, "pixel {pixel:?} inside the image but marked invalid");
+                }
+            }
+        }
+        assert!(checked > 500, "{checked}");
+    }
+}
