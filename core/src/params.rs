@@ -12,7 +12,8 @@ use std::path::Path;
 pub struct MosaicParams {
     /// Metres per mosaic pixel. Default 0.01.
     pub resolution_m: f64,
-    /// Patch-normalisation window, pixels (odd). Default 15.
+    /// Patch-normalisation window, pixels (odd). Default 21 (21 cm at 1 cm/px: wide
+    /// enough to keep the mid-scale texture that survives lighting changes).
     pub l_patch: u32,
     /// Patch-normalisation gain for reference frames. Default 2.0.
     pub gamma_r: f64,
@@ -27,7 +28,7 @@ pub struct MosaicParams {
 
 impl Default for MosaicParams {
     fn default() -> Self {
-        Self { resolution_m: 0.01, l_patch: 15, gamma_r: 2.0, tau: 10.0, tile_px: 256, max_resident_tiles: 2048 }
+        Self { resolution_m: 0.01, l_patch: 21, gamma_r: 2.0, tau: 10.0, tile_px: 256, max_resident_tiles: 2048 }
     }
 }
 
@@ -158,8 +159,8 @@ mod tests {
 
     #[test]
     fn partial_file_takes_defaults() {
-        let p = Params::parse(Path::new("p.json"), r#"{"mosaic": {"l_patch": 21}}"#).unwrap();
-        assert_eq!(p.mosaic.l_patch, 21);
+        let p = Params::parse(Path::new("p.json"), r#"{"mosaic": {"l_patch": 31}}"#).unwrap();
+        assert_eq!(p.mosaic.l_patch, 31);
         assert_eq!(p.mosaic.resolution_m, 0.01);
         assert_eq!(p.refine, RefineParams::default());
     }
@@ -186,6 +187,8 @@ mod tests {
                      "threshold": 0.1, "exclusion_m": 0.1, "min_overlap": 0.5},
           "wifi": {"rssi_d0_dbm": -40.0, "eta": 2.0, "sigma_db": 4.0}
         }"#;
-        assert_eq!(Params::parse(Path::new("p"), text).unwrap(), Params::default());
+        let p = Params::parse(Path::new("p"), text).unwrap();
+        assert_eq!(p.mosaic.l_patch, 15);
+        assert_eq!(Params { mosaic: MosaicParams { l_patch: 21, ..p.mosaic.clone() }, ..p }, Params::default());
     }
 }

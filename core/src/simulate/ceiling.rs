@@ -110,7 +110,7 @@ impl Ceiling {
     /// only roughly planar.
     #[inline]
     pub fn relief(&self, x: f64, y: f64) -> f64 {
-        0.06 * perlin(self.seed ^ 0x51, x / 2.5, y / 2.5) + 0.02 * perlin(self.seed ^ 0x52, x / 0.6, y / 0.6)
+        0.03 * perlin(self.seed ^ 0x51, x / 2.5, y / 2.5) + 0.008 * perlin(self.seed ^ 0x52, x / 0.6, y / 0.6)
     }
 
     /// Albedo in `[0, 1]` at world `(x, y)`, band-limited for a sampling footprint of
@@ -122,7 +122,7 @@ impl Ceiling {
         let s = self.seed;
         // Shotcrete: multi-scale noise.
         let mut a = 0.36;
-        let octaves = [(3.0, 0.07), (1.0, 0.06), (0.35, 0.06), (0.12, 0.05), (0.04, 0.04), (0.016, 0.03)];
+        let octaves = [(3.0, 0.08), (1.0, 0.07), (0.35, 0.08), (0.12, 0.1), (0.04, 0.05), (0.016, 0.02)];
         for (i, &(wavelength, amplitude)) in octaves.iter().enumerate() {
             let k = band_limit(wavelength, footprint);
             if k > 0.0 {
@@ -136,9 +136,9 @@ impl Ceiling {
             let wx = x + 0.12 * perlin(s ^ 0x55, x / 0.45, y / 0.45);
             let wy = y + 0.12 * perlin(s ^ 0x56, x / 0.45, y / 0.45);
             let (f1, f2, id) = worley(s ^ 0x1234, wx / 0.32, wy / 0.32);
-            let facet = (unit(id) - 0.5) * 0.16 + 0.05 * perlin(id, wx / 0.1, wy / 0.1);
+            let facet = (unit(id) - 0.5) * 0.26 + 0.05 * perlin(id, wx / 0.1, wy / 0.1);
             let joint = 1.0 - smoothstep(0.0, 0.1, f2 - f1);
-            a += rock * (facet - 0.11 * joint * band_limit(0.03, footprint));
+            a += rock * (facet - 0.15 * joint * band_limit(0.03, footprint));
         }
         // Cracks: thin dark ridges of a noise field, only in places.
         let crack_mask = smoothstep(0.0, 0.3, perlin(s ^ 0x99, x / 5.0, y / 5.0));

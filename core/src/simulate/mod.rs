@@ -55,6 +55,10 @@ pub struct SimConfig {
     pub image_format: ImageFormat,
     /// JPEG quality (1–100) when `image_format` is JPEG. Default 90.
     pub jpeg_quality: u8,
+    /// Render and write the frames' images (off: only the tables, for fast tests of
+    /// everything that needs no pixels). Default on.
+    #[serde(default = "yes")]
+    pub render_images: bool,
     /// Photograph used as ceiling albedo instead of the procedural texture.
     pub texture: Option<std::path::PathBuf>,
     /// Metres one photo pixel covers on the ceiling. Default: the photo's shorter side spans 6 m.
@@ -73,10 +77,15 @@ impl Default for SimConfig {
             cameras: 1,
             image_format: ImageFormat::Png,
             jpeg_quality: 90,
+            render_images: true,
             texture: None,
             texture_metres_per_pixel: None,
         }
     }
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// The truths a simulation records in `simulation.json` beside the survey (readers of
@@ -169,9 +178,9 @@ fn drive(legs: &[Leg], wander: &Wander, speed: f64, t0: f64, odo: (f64, f64), rn
         let truth = w[0].between(&w[1]);
         let dist = truth.x.hypot(truth.y);
         let measured = Pose2::new(
-            truth.x * (1.0 + scale_error) + rng.gauss(0.0004),
+            truth.x * (1.0 + scale_error) + rng.gauss(0.0003),
             truth.y + rng.gauss(0.0002),
-            truth.theta + gyro_bias * dist + rng.gauss(0.0003),
+            truth.theta + gyro_bias * dist + rng.gauss(0.0001),
         );
         current = current * measured;
         odom.push(current);
@@ -357,6 +366,9 @@ pub fn simulate_with_progress(
     let truth_json = serde_json::to_string_pretty(&truth).unwrap_or_default() + "\n";
     crate::io::write_atomic(&out.join("simulation.json"), truth_json.as_bytes())?;
 
+    if !config.render_images {
+        return Ok(data);
+    }
     // Render every frame in parallel; each frame has its own noise stream.
     let ray_tables: Vec<RayTable> = cams.iter().map(RayTable::new).collect();
     let ceilings: Vec<(&str, Ceiling)> = [mine::LEVEL_UPPER, mine::LEVEL_LOWER]
@@ -377,19 +389,19 @@ pub fn simulate_with_progress(
     let map_exposure = Exposure {
         lamp_in_vehicle: [0.6, -0.3],
         lamp_drop_m: 0.3,
-        gain: 1.0,
+        gain: 1.6,
         central_rows_dark: 0.35,
         read_noise_dn: 2.0,
-        shot_noise: 0.3,
+        shot_noise: 0.12,
         flicker: 0.03,
     };
     let query_exposure = Exposure {
         lamp_in_vehicle: [-0.4, 0.35],
         lamp_drop_m: 0.5,
-        gain: 0.78,
+        gain: 1.25,
         central_rows_dark: 0.2,
-        read_noise_dn: 2.6,
-        shot_noise: 0.4,
+        read_noise_dn: 2.5,
+        shot_noise: 0.18,
         flicker: 0.05,
     };
     let done = std::sync::atomic::AtomicUsize::new(0);

@@ -151,9 +151,9 @@ pub fn render_frame(
             let albedo = scene.ceiling.albedo(p[0], p[1], fp * depth);
             let lamp_depth = depth + exposure.lamp_drop_m;
             let horizontal = (p[0] - lamp[0]).hypot(p[1] - lamp[1]);
-            let irradiance = (lamp_depth / horizontal.hypot(lamp_depth)).powi(3);
+            let irradiance = (lamp_depth / horizontal.hypot(lamp_depth)).powi(2);
             let lit = albedo * irradiance * scene.gallery_light(p) * scene.cable_shadow(p, lamp, lamp_depth) + 0.01;
-            let vignette = (1.0 / (1.0 + xn * xn + yn * yn)).powf(1.25);
+            let vignette = (1.0 / (1.0 + xn * xn + yn * yn)).powf(0.75);
             let mut signal = lit;
             let cover = scene.cable_cover(|d| world_from_camera.transform([(h - d) * xn, (h - d) * yn]), fp * h);
             if cover > 0.0 {
