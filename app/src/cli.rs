@@ -31,7 +31,35 @@ enum FormatArg {
 }
 
 #[derive(Subcommand)]
+enum BenchCommand {
+    /// Mosaic build throughput on 640x480 frames rendered in memory, 1 cm/px.
+    Build {
+        /// Tunnel lengths to build, metres (comma-separated): shows how time grows.
+        #[arg(long = "length-m", value_delimiter = ',', default_values_t = vec![125.0, 250.0, 500.0, 1000.0])]
+        lengths_m: Vec<f64>,
+        /// Distance between frames.
+        #[arg(long = "spacing-m", default_value_t = 0.5)]
+        spacing_m: f64,
+        /// Tiles kept in memory before spilling to disk (default: the parameter default).
+        #[arg(long = "max-resident-tiles")]
+        max_resident_tiles: Option<usize>,
+        /// One thread only.
+        #[arg(long)]
+        serial: bool,
+        /// How many distinct frames to render for the benchmark.
+        #[arg(long = "distinct-frames", default_value_t = 48)]
+        distinct_frames: usize,
+        /// Also write the figures as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+}
+
+#[derive(Subcommand)]
 enum Command {
+    /// Benchmarks (throughput, memory).
+    #[command(subcommand)]
+    Bench(BenchCommand),
     /// Build the ceiling mosaic of every level of a survey into a map folder.
     Build {
         survey: PathBuf,
@@ -91,6 +119,9 @@ pub fn run() -> Result<()> {
             println!();
             Ok(())
         }
+        Some(Command::Bench(BenchCommand::Build { lengths_m, spacing_m, max_resident_tiles, serial, distinct_frames, json })) => {
+            crate::bench::build(&crate::bench::BuildBench { lengths_m, spacing_m, max_resident_tiles, serial, distinct_frames, json })
+        }
         Some(Command::Build { survey, out, params }) => build(&survey, &out, params.as_deref()),
         Some(Command::Simulate {
             out,
@@ -124,6 +155,7 @@ pub fn run() -> Result<()> {
                     FormatArg::Jpeg => ImageFormat::Jpeg,
                 },
                 jpeg_quality,
+                render_images: true,
                 texture,
                 texture_metres_per_pixel: texture_m_per_px,
             };

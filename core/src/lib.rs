@@ -20,6 +20,7 @@ pub mod mosaic;
 pub mod params;
 pub mod pipeline;
 pub mod preprocess;
+pub mod raster;
 pub mod rng;
 pub mod simulate;
 pub mod survey;

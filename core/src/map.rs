@@ -8,6 +8,7 @@ use crate::error::{FormatError, Location, Result};
 use crate::mosaic::{BuiltMap, LevelMosaic};
 use crate::params::Params;
 use crate::preprocess::PixelRect;
+use crate::raster::{Canvas, colour_bar};
 use crate::survey::SkippedFrame;
 use serde::{Deserialize, Serialize};
 use std::io::Write;
@@ -232,17 +233,26 @@ fn write_level_tiles(mosaic: &mut LevelMosaic, staging_dir: &Path, moves: &mut V
     Ok(count)
 }
 
-/// A colour-mapped picture of the weight layer (black where invalid), for people.
+/// A colour-mapped picture of the weight layer (black where invalid) with a legend,
+/// for people.
 fn write_weight_preview(mosaic: &mut LevelMosaic, path: &Path) -> Result<()> {
     let bounds = mosaic.bounds;
     let (_, v, w) = mosaic.read_rect(bounds).map_err(|e| FormatError::io(path, e))?;
     let top = weight_scale_max(&w, &v);
-    let rgb: Vec<u8> = w
-        .iter()
-        .zip(&v)
-        .flat_map(|(&wt, &ok)| if ok == 0 { [0, 0, 0] } else { crate::colormap::viridis(wt as f64 / top) })
-        .collect();
-    crate::imageio::save_png_rgb(path, bounds.width, bounds.height, &rgb)
+    let legend_width = bounds.width.max(360);
+    let scale = (legend_width as i64 / 400).clamp(1, 8);
+    let mut canvas = Canvas::new(legend_width, bounds.height + 30 * scale as u32, [0, 0, 0]);
+    for (i, (&wt, &ok)) in w.iter().zip(&v).enumerate() {
+        if ok != 0 {
+            let (x, y) = (i % bounds.width as usize, i / bounds.width as usize);
+            canvas.set(x as i64, y as i64, crate::colormap::viridis(wt as f64 / top));
+        }
+    }
+    let ticks: Vec<(f64, String)> = [0.0, 0.25, 0.5, 0.75, 1.0].iter().map(|t| (*t, format!("{:.0}", t * top))).collect();
+    let title = format!("ACCORDANCE WEIGHT W (FRAMES IN AGREEMENT, {top:.0}+ AT THE TOP)");
+    let bar = colour_bar(legend_width, scale, &title, &ticks, &|t| crate::colormap::viridis(t));
+    canvas.blit(&bar, 0, bounds.height as i64);
+    canvas.save_png(path)
 }
 
 /// The weight shown at the top of the colour scale: the 99th percentile of valid weights.

@@ -64,6 +64,20 @@ pub struct ProjectionTable {
     image_height: u32,
     /// Footprint bounding box in camera axes: `[x_min, y_min, x_max, y_max]`.
     pub footprint_in_camera: [f64; 4],
+    /// For pinhole lenses the closed-form projection is cheaper than the table.
+    direct: Option<PinholeDirect>,
+}
+
+/// The pinhole projection of ceiling points in camera axes, in `f32`.
+#[derive(Clone, Copy, Debug)]
+struct PinholeDirect {
+    inv_h: f32,
+    fx: f32,
+    fy: f32,
+    cx: f32,
+    cy: f32,
+    k: [f32; 5],
+    r2_max: f32,
 }
 
 impl ProjectionTable {
@@ -103,7 +117,20 @@ impl ProjectionTable {
                 });
             }
         }
+        let direct = match k.lens {
+            crate::camera::Lens::Pinhole(c) => Some(PinholeDirect {
+                inv_h: (1.0 / camera.ceiling_distance_m) as f32,
+                fx: k.fx as f32,
+                fy: k.fy as f32,
+                cx: k.cx as f32,
+                cy: k.cy as f32,
+                k: c.map(|v| v as f32),
+                r2_max: k.max_radius().min(1e6).powi(2) as f32,
+            }),
+            crate::camera::Lens::Fisheye(_) => None,
+        };
         ProjectionTable {
+            direct,
             origin_in_camera: origin,
             step_m,
             nx,
@@ -112,6 +139,34 @@ impl ProjectionTable {
             image_width: k.width,
             image_height: k.height,
             footprint_in_camera: bbox,
+        }
+    }
+
+    /// Pixels `(u, v)` of the ceiling points `start + col * step` (camera axes) for
+    /// every column of a row; NaN where the lens does not image the point.
+    fn project_row(&self, start: [f64; 2], step: [f64; 2], us: &mut [f32], vs: &mut [f32]) {
+        if let Some(d) = self.direct {
+            let (x0, y0, dx, dy) = (start[0] as f32, start[1] as f32, step[0] as f32, step[1] as f32);
+            let [k1, k2, p1, p2, k3] = d.k;
+            for (col, (u, v)) in us.iter_mut().zip(vs.iter_mut()).enumerate() {
+                let c = col as f32;
+                let xn = (x0 + c * dx) * d.inv_h;
+                let yn = (y0 + c * dy) * d.inv_h;
+                let r2 = xn * xn + yn * yn;
+                let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+                let xd = xn * radial + 2.0 * p1 * xn * yn + p2 * (r2 + 2.0 * xn * xn);
+                let yd = yn * radial + p1 * (r2 + 2.0 * yn * yn) + 2.0 * p2 * xn * yn;
+                let ok = r2 <= d.r2_max;
+                *u = if ok { d.fx * xd + d.cx } else { f32::NAN };
+                *v = if ok { d.fy * yd + d.cy } else { f32::NAN };
+            }
+        } else {
+            for (col, (u, v)) in us.iter_mut().zip(vs.iter_mut()).enumerate() {
+                let c = col as f64;
+                let [pu, pv] = self.lookup(start[0] + c * step[0], start[1] + c * step[1]);
+                *u = pu;
+                *v = pv;
+            }
         }
     }
 
@@ -184,23 +239,24 @@ pub fn warp_to_mosaic(image: &GrayImage, table: &ProjectionTable, world_from_cam
     let (iw, ih) = (table.image_width as usize, table.image_height as usize);
     let (umax, vmax) = ((iw - 1) as f32, (ih - 1) as f32);
     let src = &image.data;
+    let mut us = vec![0.0f32; w];
+    let mut vs = vec![0.0f32; w];
     for row in 0..h {
-        let mut x = start[0] + d_row[0] * row as f64;
-        let mut y = start[1] + d_row[1] * row as f64;
+        let row_start = [start[0] + d_row[0] * row as f64, start[1] + d_row[1] * row as f64];
+        table.project_row(row_start, d_col, &mut us, &mut vs);
         let out = &mut value[row * w..(row + 1) * w];
         let ok = &mut valid[row * w..(row + 1) * w];
         for col in 0..w {
-            let [u, v] = table.lookup(x, y);
-            x += d_col[0];
-            y += d_col[1];
+            let (u, v) = (us[col], vs[col]);
             if !(u >= 0.0 && v >= 0.0 && u <= umax && v <= vmax) {
                 continue;
             }
             let (u0, v0) = ((u as usize).min(iw - 2), (v as usize).min(ih - 2));
             let (fu, fv) = (u - u0 as f32, v - v0 as f32);
             let i = v0 * iw + u0;
-            let top = src[i] + (src[i + 1] - src[i]) * fu;
-            let bottom = src[i + iw] + (src[i + iw + 1] - src[i + iw]) * fu;
+            let (a, b, c, d) = (src[i], src[i + 1], src[i + iw], src[i + iw + 1]);
+            let top = a + (b - a) * fu;
+            let bottom = c + (d - c) * fu;
             out[col] = top + (bottom - top) * fv;
             ok[col] = 1;
         }
@@ -219,34 +275,31 @@ pub fn patch_normalise(value: &[f32], valid: &[u8], width: usize, height: usize,
     }
     let r = l_patch / 2;
     // Horizontal window sums of value·valid and of valid.
+    let masked: Vec<f32> = value.iter().zip(valid).map(|(&x, &ok)| if ok != 0 { x } else { 0.0 }).collect();
     let mut hs = vec![0.0f32; n];
     let mut hc = vec![0.0f32; n];
     for row in 0..height {
         let base = row * width;
-        let (vals, oks) = (&value[base..base + width], &valid[base..base + width]);
+        let (vals, oks) = (&masked[base..base + width], &valid[base..base + width]);
+        let (out_s, out_c) = (&mut hs[base..base + width], &mut hc[base..base + width]);
         let (mut s, mut c) = (0.0f32, 0.0f32);
-        // Prime the window with columns 0..r.
         for col in 0..r.min(width) {
-            if oks[col] != 0 {
-                s += vals[col];
-                c += 1.0;
-            }
+            s += vals[col];
+            c += oks[col] as f32;
         }
         for col in 0..width {
             let add = col + r;
-            if add < width && oks[add] != 0 {
+            if add < width {
                 s += vals[add];
-                c += 1.0;
+                c += oks[add] as f32;
             }
             if col > r {
                 let sub = col - r - 1;
-                if oks[sub] != 0 {
-                    s -= vals[sub];
-                    c -= 1.0;
-                }
+                s -= vals[sub];
+                c -= oks[sub] as f32;
             }
-            hs[base + col] = s;
-            hc[base + col] = c;
+            out_s[col] = s;
+            out_c[col] = c;
         }
     }
     // Vertical window sums, column-parallel over a row buffer.
@@ -276,13 +329,12 @@ pub fn patch_normalise(value: &[f32], valid: &[u8], width: usize, height: usize,
             }
         }
         let base = row * width;
+        let (vals, oks, dst) = (&value[base..base + width], &valid[base..base + width], &mut out[base..base + width]);
         for col in 0..width {
-            let i = base + col;
-            if valid[i] == 0 {
-                continue;
-            }
             let mean = vs[col] / vc[col].max(1.0);
-            out[i] = (I0 + gamma * (value[i] - mean)).round().clamp(0.0, 255.0) as u8;
+            // Round half up by truncation after clamping (cheaper than `round`).
+            let x = ((I0 + gamma * (vals[col] - mean)).clamp(0.0, 255.0) + 0.5) as u8;
+            dst[col] = if oks[col] != 0 { x } else { 0 };
         }
     }
     out

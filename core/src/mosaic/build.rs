@@ -12,6 +12,7 @@ use crate::params::MosaicParams;
 use crate::preprocess::{PixelRect, PreparedFrame, ProjectionTable, prepare_frame};
 use crate::survey::{Role, SkippedFrame, Survey};
 use rayon::prelude::*;
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 /// What to build and how.
@@ -103,7 +104,7 @@ pub fn build_mosaics(
             world_from_camera: world_from_vehicle * camera.vehicle_from_camera,
         });
     }
-    let load = |job: &FrameJob| crate::imageio::load_gray(&survey.image_path(&survey.frames[job.frame_index]));
+    let load = |job: &FrameJob| crate::imageio::load_gray(&survey.image_path(&survey.frames[job.frame_index])).map(Arc::new);
     let mut built = build_from_jobs(&survey.manifest.cameras, levels, &jobs, &load, options, on_frame, cancel)?;
     built.skipped.extend(skipped);
     Ok(built)
@@ -115,7 +116,7 @@ pub fn build_from_jobs(
     cameras: &[Camera],
     levels: Vec<Option<String>>,
     jobs: &[FrameJob],
-    load: &(dyn Fn(&FrameJob) -> Result<GrayImage, String> + Sync),
+    load: &(dyn Fn(&FrameJob) -> Result<Arc<GrayImage>, String> + Sync),
     options: &BuildOptions,
     on_frame: &mut (dyn FnMut(&BuildProgress) + Send),
     cancel: &AtomicBool,

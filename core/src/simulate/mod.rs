@@ -461,6 +461,42 @@ fn prepare_output(out: &Path) -> std::result::Result<(), SimError> {
     Ok(())
 }
 
+/// Renders `count` reference frames of the default camera along the upper drift of a
+/// 60 m mine, in memory: realistic pixels for benchmarks that must not touch the disk.
+pub fn render_drift_frames(seed: u64, count: usize, spacing_m: f64) -> (Camera, Vec<crate::imageio::GrayImage>) {
+    let config = SimConfig { seed, ..SimConfig::default() };
+    let camera = cameras(&config).remove(0);
+    let mine = Mine::new(60.0);
+    let ceiling = level_ceiling(&config, mine::LEVEL_UPPER, None);
+    let galleries: Vec<_> = mine.level_galleries(mine::LEVEL_UPPER).collect();
+    let cables = galleries.iter().map(|g| Cable { gallery: (*g).clone(), lateral_m: 1.5, depth_m: 0.3, radius_m: 0.015 }).collect();
+    let scene = Scene { ceiling: &ceiling, galleries, cables };
+    let rays = RayTable::new(&camera);
+    let exposure = Exposure {
+        lamp_in_vehicle: [0.6, -0.3],
+        lamp_drop_m: 0.3,
+        gain: 1.6,
+        central_rows_dark: 0.35,
+        read_noise_dn: 2.0,
+        shot_noise: 0.12,
+        flicker: 0.03,
+    };
+    let frames = (0..count)
+        .into_par_iter()
+        .map(|i| {
+            let pose = Pose2::new(3.0 + i as f64 * spacing_m, 0.2, 0.0);
+            let mut rng = Rng::derive(seed, 5000 + i as u64);
+            let pixels = render::render_frame(&camera, &rays, &scene, &pose, &exposure, &mut rng);
+            crate::imageio::GrayImage {
+                width: camera.intrinsics.width,
+                height: camera.intrinsics.height,
+                data: pixels.into_iter().map(f32::from).collect(),
+            }
+        })
+        .collect();
+    (camera, frames)
+}
+
 /// Reads `simulation.json` from a simulated survey.
 pub fn read_truth(survey_root: &Path) -> Option<SimTruth> {
     let text = std::fs::read_to_string(survey_root.join("simulation.json")).ok()?;

@@ -1,0 +1,92 @@
+//! `timtam bench`: measured throughput of the pipelines, on frames rendered in memory so
+//! that disk speed does not enter the figure (the end-to-end figure with decoding is
+//! reported beside it).
+
+use anyhow::{Context, Result};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
+use timtam_core::Pose2;
+use timtam_core::mosaic::{BuildOptions, FrameJob, build_from_jobs};
+use timtam_core::params::MosaicParams;
+
+/// Options of `timtam bench build`.
+pub struct BuildBench {
+    pub lengths_m: Vec<f64>,
+    pub spacing_m: f64,
+    pub max_resident_tiles: Option<usize>,
+    pub serial: bool,
+    pub distinct_frames: usize,
+    pub json: Option<std::path::PathBuf>,
+}
+
+/// Peak resident memory of this process, in MiB, since the last reset.
+fn peak_rss_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
+}
+
+fn reset_peak_rss() {
+    // Linux: writing 5 to clear_refs resets the peak resident set size.
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
+}
+
+pub fn build(opts: &BuildBench) -> Result<()> {
+    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    eprintln!("rendering {} distinct 640x480 frames...", opts.distinct_frames);
+    let (camera, frames) = timtam_core::simulate::render_drift_frames(7, opts.distinct_frames, opts.spacing_m);
+    let frames: Vec<Arc<timtam_core::imageio::GrayImage>> = frames.into_iter().map(Arc::new).collect();
+    let mut params = MosaicParams::default();
+    if let Some(n) = opts.max_resident_tiles {
+        params.max_resident_tiles = n;
+    }
+    let mut rows = Vec::new();
+    println!(
+        "{:>9} {:>7} {:>9} {:>10} {:>12} {:>10} {:>9} {:>8}",
+        "length_m", "frames", "build_s", "frames/s", "ms/frame", "peak_MiB", "tiles", "spilled"
+    );
+    for &length in &opts.lengths_m {
+        let n = (length / opts.spacing_m).round() as usize;
+        // A straight tunnel with a gentle weave; frames cycle through the rendered set.
+        let jobs: Vec<FrameJob> = (0..n)
+            .map(|i| {
+                let s = i as f64 * opts.spacing_m;
+                FrameJob {
+                    frame_index: i,
+                    frame_id: format!("b{i}"),
+                    camera: 0,
+                    level: 0,
+                    world_from_camera: Pose2::new(s, 0.3 * (s / 40.0).sin(), 0.02 * (s / 25.0).sin()),
+                }
+            })
+            .collect();
+        let load = |job: &FrameJob| Ok(frames[job.frame_index % frames.len()].clone());
+        let options = BuildOptions { parallel: !opts.serial, ..BuildOptions::new(params.clone()) };
+        reset_peak_rss();
+        let start = Instant::now();
+        let built = build_from_jobs(std::slice::from_ref(&camera), vec![None], &jobs, &load, &options, &mut |_| {}, &AtomicBool::new(false))
+            .context("benchmark build")?;
+        let secs = start.elapsed().as_secs_f64();
+        let peak = peak_rss_mib().unwrap_or(f64::NAN);
+        let level = &built.levels[0];
+        let tiles = level.tiles.keys().len();
+        let spilled = level.tiles.spilled_count();
+        let fps = n as f64 / secs;
+        println!(
+            "{length:>9.0} {n:>7} {secs:>9.3} {fps:>10.0} {:>12.3} {peak:>10.0} {tiles:>9} {spilled:>8}",
+            1000.0 * secs / n as f64
+        );
+        rows.push(serde_json::json!({
+            "length_m": length, "frames": n, "build_s": secs, "frames_per_s": fps,
+            "ms_per_frame": 1000.0 * secs / n as f64, "peak_rss_mib": peak, "tiles": tiles, "spilled_tiles": spilled,
+        }));
+    }
+    println!("cores: {cores}, parallel: {}, frame 640x480, resolution 0.01 m/px, l_patch {}", !opts.serial, params.l_patch);
+    if let Some(path) = &opts.json {
+        let doc = serde_json::json!({"bench": "build", "cores": cores, "parallel": !opts.serial, "runs": rows});
+        std::fs::write(path, serde_json::to_string_pretty(&doc)? + "\n").with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
