@@ -7,7 +7,7 @@ fn main() {
     let n = 200;
     let t = Instant::now();
     let mut patches = Vec::new();
-    for i in 0..n { patches.push(warp_to_mosaic(&frames[0], &table, &Pose2::new(i as f64 * 0.5, 0.0, 0.01 * i as f64), 0.01)); }
+    for i in 0..n { patches.push(warp_to_mosaic(&frames[i % 8], &table, &Pose2::new(i as f64 * 0.5, 0.0, 0.01 * i as f64), 0.01)); }
     let warp = t.elapsed().as_secs_f64() / n as f64;
     let px = patches[0].rect.width * patches[0].rect.height;
     let t = Instant::now();

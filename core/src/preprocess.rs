@@ -226,10 +226,26 @@ pub fn footprint_rect(table: &ProjectionTable, world_from_camera: &Pose2, resolu
 
 /// Undistorts and projects a frame onto the mosaic grid (inverse mapping, bilinear).
 pub fn warp_to_mosaic(image: &GrayImage, table: &ProjectionTable, world_from_camera: &Pose2, resolution_m: f64) -> WarpedPatch {
+    let (mut value, mut valid) = (Vec::new(), Vec::new());
+    let rect = warp_into(image, table, world_from_camera, resolution_m, &mut value, &mut valid);
+    WarpedPatch { rect, value, valid }
+}
+
+/// [`warp_to_mosaic`] into caller-owned buffers (resized), returning the rectangle.
+pub fn warp_into(
+    image: &GrayImage,
+    table: &ProjectionTable,
+    world_from_camera: &Pose2,
+    resolution_m: f64,
+    value: &mut Vec<f32>,
+    valid: &mut Vec<u8>,
+) -> PixelRect {
     let rect = footprint_rect(table, world_from_camera, resolution_m);
     let (w, h) = (rect.width as usize, rect.height as usize);
-    let mut value = vec![0.0f32; w * h];
-    let mut valid = vec![0u8; w * h];
+    value.clear();
+    value.resize(w * h, 0.0);
+    valid.clear();
+    valid.resize(w * h, 0);
     let camera_from_world = world_from_camera.inverse();
     let (s, c) = camera_from_world.theta.sin_cos();
     // Camera-axes position of a pixel centre is affine in (column, row).
@@ -261,86 +277,138 @@ pub fn warp_to_mosaic(image: &GrayImage, table: &ProjectionTable, world_from_cam
             ok[col] = 1;
         }
     }
-    WarpedPatch { rect, value, valid }
+    rect
+}
+
+/// Scratch buffers for [`patch_normalise_into`], reused across frames.
+#[derive(Default)]
+pub struct NormaliseScratch {
+    masked: Vec<f32>,
+    prefix_s: Vec<f32>,
+    prefix_c: Vec<u32>,
+    hs: Vec<f32>,
+    hc: Vec<u32>,
+    vs: Vec<f32>,
+    vc: Vec<u32>,
 }
 
 /// Patch normalisation (Algorithm 1): `clamp(I0 + gamma * (I - mean), 0, 255)` with the
 /// mean over the valid pixels of the `l_patch` × `l_patch` window (clipped at the
-/// patch border), by separable running sums.
+/// patch border), by separable window sums.
 pub fn patch_normalise(value: &[f32], valid: &[u8], width: usize, height: usize, l_patch: usize, gamma: f32) -> Vec<u8> {
+    let mut out = Vec::new();
+    patch_normalise_into(value, valid, width, height, l_patch, gamma, &mut NormaliseScratch::default(), &mut out);
+    out
+}
+
+/// [`patch_normalise`] into a caller-owned output, with reusable scratch.
+#[allow(clippy::too_many_arguments)]
+pub fn patch_normalise_into(
+    value: &[f32],
+    valid: &[u8],
+    width: usize,
+    height: usize,
+    l_patch: usize,
+    gamma: f32,
+    scratch: &mut NormaliseScratch,
+    out: &mut Vec<u8>,
+) {
     let n = width * height;
-    let mut out = vec![0u8; n];
+    out.clear();
+    out.resize(n, 0);
     if n == 0 {
-        return out;
+        return;
     }
     let r = l_patch / 2;
-    // Horizontal window sums of value·valid and of valid.
-    let masked: Vec<f32> = value.iter().zip(valid).map(|(&x, &ok)| if ok != 0 { x } else { 0.0 }).collect();
-    let mut hs = vec![0.0f32; n];
-    let mut hc = vec![0.0f32; n];
+    let sc = scratch;
+    sc.masked.clear();
+    sc.masked.extend(value.iter().zip(valid).map(|(&x, &ok)| if ok != 0 { x } else { 0.0 }));
+    sc.hs.resize(n, 0.0);
+    sc.hc.resize(n, 0);
+    sc.prefix_s.resize(width + 1, 0.0);
+    sc.prefix_c.resize(width + 1, 0);
+    // Horizontal window sums from per-row prefix sums (counts exact in integers).
     for row in 0..height {
         let base = row * width;
-        let (vals, oks) = (&masked[base..base + width], &valid[base..base + width]);
-        let (out_s, out_c) = (&mut hs[base..base + width], &mut hc[base..base + width]);
-        let (mut s, mut c) = (0.0f32, 0.0f32);
-        for col in 0..r.min(width) {
-            s += vals[col];
-            c += oks[col] as f32;
-        }
+        let (vals, oks) = (&sc.masked[base..base + width], &valid[base..base + width]);
+        let (ps, pc) = (&mut sc.prefix_s, &mut sc.prefix_c);
+        let (mut s, mut c) = (0.0f32, 0u32);
         for col in 0..width {
-            let add = col + r;
-            if add < width {
-                s += vals[add];
-                c += oks[add] as f32;
+            s += vals[col];
+            c += oks[col] as u32;
+            ps[col + 1] = s;
+            pc[col + 1] = c;
+        }
+        let (hs, hc) = (&mut sc.hs[base..base + width], &mut sc.hc[base..base + width]);
+        // Interior columns have full windows: a vectorisable difference of prefixes.
+        let inner = width.saturating_sub(2 * r);
+        if width > 2 * r {
+            let (hi_s, lo_s) = (&ps[2 * r + 1..2 * r + 1 + inner], &ps[..inner]);
+            let (hi_c, lo_c) = (&pc[2 * r + 1..2 * r + 1 + inner], &pc[..inner]);
+            for (((o, a), b), ((oc, ac), bc)) in hs[r..r + inner].iter_mut().zip(hi_s).zip(lo_s).zip(hc[r..r + inner].iter_mut().zip(hi_c).zip(lo_c)) {
+                *o = a - b;
+                *oc = ac - bc;
             }
-            if col > r {
-                let sub = col - r - 1;
-                s -= vals[sub];
-                c -= oks[sub] as f32;
-            }
-            out_s[col] = s;
-            out_c[col] = c;
+        }
+        for col in (0..r.min(width)).chain((r + inner).max(r.min(width))..width) {
+            let lo = col.saturating_sub(r);
+            let hi = (col + r + 1).min(width);
+            hs[col] = ps[hi] - ps[lo];
+            hc[col] = pc[hi] - pc[lo];
         }
     }
     // Vertical window sums, column-parallel over a row buffer.
-    let mut vs = vec![0.0f32; width];
-    let mut vc = vec![0.0f32; width];
+    sc.vs.clear();
+    sc.vs.resize(width, 0.0);
+    sc.vc.clear();
+    sc.vc.resize(width, 0);
+    let (vs, vc) = (&mut sc.vs, &mut sc.vc);
     for row in 0..r.min(height) {
-        for col in 0..width {
-            vs[col] += hs[row * width + col];
-            vc[col] += hc[row * width + col];
-        }
+        add_rows(vs, vc, &sc.hs[row * width..(row + 1) * width], &sc.hc[row * width..(row + 1) * width]);
     }
     for row in 0..height {
         let add = row + r;
         if add < height {
-            let (a_s, a_c) = (&hs[add * width..(add + 1) * width], &hc[add * width..(add + 1) * width]);
-            for col in 0..width {
-                vs[col] += a_s[col];
-                vc[col] += a_c[col];
-            }
+            add_rows(vs, vc, &sc.hs[add * width..(add + 1) * width], &sc.hc[add * width..(add + 1) * width]);
         }
         if row > r {
             let sub = row - r - 1;
-            let (s_s, s_c) = (&hs[sub * width..(sub + 1) * width], &hc[sub * width..(sub + 1) * width]);
-            for col in 0..width {
-                vs[col] -= s_s[col];
-                vc[col] -= s_c[col];
+            for ((s, c), (a, b)) in vs.iter_mut().zip(vc.iter_mut()).zip(sc.hs[sub * width..(sub + 1) * width].iter().zip(&sc.hc[sub * width..(sub + 1) * width])) {
+                *s -= a;
+                *c -= b;
             }
         }
         let base = row * width;
         let (vals, oks, dst) = (&value[base..base + width], &valid[base..base + width], &mut out[base..base + width]);
-        for col in 0..width {
-            let mean = vs[col] / vc[col].max(1.0);
+        for ((d, (&x, &ok)), (&s, &c)) in dst.iter_mut().zip(vals.iter().zip(oks)).zip(vs.iter().zip(vc.iter())) {
+            let mean = s / (c.max(1) as f32);
             // Round half up by truncation after clamping (cheaper than `round`).
-            let x = ((I0 + gamma * (vals[col] - mean)).clamp(0.0, 255.0) + 0.5) as u8;
-            dst[col] = if oks[col] != 0 { x } else { 0 };
+            let y = ((I0 + gamma * (x - mean)).clamp(0.0, 255.0) + 0.5) as u8;
+            *d = if ok != 0 { y } else { 0 };
         }
     }
-    out
 }
 
-/// Both steps: a frame ready for the mosaic.
+#[inline]
+fn add_rows(vs: &mut [f32], vc: &mut [u32], hs: &[f32], hc: &[u32]) {
+    for ((s, c), (a, b)) in vs.iter_mut().zip(vc.iter_mut()).zip(hs.iter().zip(hc)) {
+        *s += a;
+        *c += b;
+    }
+}
+
+struct PrepareScratch {
+    value: Vec<f32>,
+    normalise: NormaliseScratch,
+}
+
+thread_local! {
+    static SCRATCH: std::cell::RefCell<PrepareScratch> =
+        std::cell::RefCell::new(PrepareScratch { value: Vec::new(), normalise: NormaliseScratch::default() });
+}
+
+/// Both steps: a frame ready for the mosaic. `reuse` may hand in the buffers of a
+/// frame already added, to save allocating them again.
 pub fn prepare_frame(
     image: &GrayImage,
     table: &ProjectionTable,
@@ -348,11 +416,21 @@ pub fn prepare_frame(
     resolution_m: f64,
     l_patch: u32,
     gamma: f64,
+    reuse: Option<PreparedFrame>,
 ) -> PreparedFrame {
-    let warped = warp_to_mosaic(image, table, world_from_camera, resolution_m);
-    let (w, h) = (warped.rect.width as usize, warped.rect.height as usize);
-    let value = patch_normalise(&warped.value, &warped.valid, w, h, l_patch as usize, gamma as f32);
-    PreparedFrame { rect: warped.rect, value, valid: warped.valid }
+    let (mut out, mut valid) = match reuse {
+        Some(f) => (f.value, f.valid),
+        None => (Vec::new(), Vec::new()),
+    };
+    let rect = SCRATCH.with(|cell| {
+        let mut guard = cell.borrow_mut();
+        let scratch = &mut *guard;
+        let rect = warp_into(image, table, world_from_camera, resolution_m, &mut scratch.value, &mut valid);
+        let (w, h) = (rect.width as usize, rect.height as usize);
+        patch_normalise_into(&scratch.value, &valid, w, h, l_patch as usize, gamma as f32, &mut scratch.normalise, &mut out);
+        rect
+    });
+    PreparedFrame { rect, value: out, valid }
 }
 
 #[cfg(test)]

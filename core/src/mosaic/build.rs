@@ -134,6 +134,8 @@ pub fn build_from_jobs(
             LevelMosaic::new(level, p.resolution_m, p.tau, store)
         })
         .collect();
+    // Buffers of frames already added, handed back to the preparation.
+    let pool: std::sync::Mutex<Vec<PreparedFrame>> = std::sync::Mutex::new(Vec::new());
     let prepare = |job: &FrameJob| -> Result<PreparedFrame, String> {
         let image = load(job)?;
         let camera = &cameras[job.camera];
@@ -143,31 +145,48 @@ pub fn build_from_jobs(
                 image.width, image.height, camera.intrinsics.width, camera.intrinsics.height
             ));
         }
-        Ok(prepare_frame(&image, &tables[job.camera], &job.world_from_camera, p.resolution_m, p.l_patch, p.gamma_r))
+        let reuse = pool.lock().ok().and_then(|mut v| v.pop());
+        Ok(prepare_frame(&image, &tables[job.camera], &job.world_from_camera, p.resolution_m, p.l_patch, p.gamma_r, reuse))
     };
     let total = jobs.len();
+    let chunk_len = options.chunk.max(1);
     let mut done = 0usize;
     let mut used = 0usize;
     let mut skipped = Vec::new();
     let mut apply = |batch: Vec<(usize, Result<PreparedFrame, String>)>, mosaics: &mut Vec<LevelMosaic>| -> Result<(), BuildError> {
-        for (j, prepared) in batch {
-            let job = &jobs[j];
-            done += 1;
-            match prepared {
-                Ok(frame) => {
-                    let rect = mosaics[job.level].add_frame(&frame)?;
-                    used += 1;
-                    on_frame(&BuildProgress { done, total, level: job.level, rect, frame_id: job.frame_id.clone() });
-                }
-                Err(reason) => {
-                    skipped.push(SkippedFrame { frame_id: job.frame_id.clone(), reason });
-                    on_frame(&BuildProgress {
-                        done,
-                        total,
-                        level: job.level,
-                        rect: PixelRect { c0: 0, q0: 0, width: 0, height: 0 },
-                        frame_id: job.frame_id.clone(),
-                    });
+        // Runs of consecutive frames on one level go in together (tile-parallel).
+        let mut k = 0;
+        while k < batch.len() {
+            let level = jobs[batch[k].0].level;
+            let mut end = k;
+            while end < batch.len() && jobs[batch[end].0].level == level {
+                end += 1;
+            }
+            let frames: Vec<&PreparedFrame> = batch[k..end].iter().filter_map(|(_, r)| r.as_ref().ok()).collect();
+            let mut rects = mosaics[level].add_frames(&frames)?.into_iter();
+            for (j, prepared) in &batch[k..end] {
+                let job = &jobs[*j];
+                done += 1;
+                let rect = match prepared {
+                    Ok(_) => {
+                        used += 1;
+                        rects.next().unwrap_or(PixelRect { c0: 0, q0: 0, width: 0, height: 0 })
+                    }
+                    Err(reason) => {
+                        skipped.push(SkippedFrame { frame_id: job.frame_id.clone(), reason: reason.clone() });
+                        PixelRect { c0: 0, q0: 0, width: 0, height: 0 }
+                    }
+                };
+                on_frame(&BuildProgress { done, total, level: job.level, rect, frame_id: job.frame_id.clone() });
+            }
+            k = end;
+        }
+        if let Ok(mut v) = pool.lock() {
+            for (_, prepared) in batch {
+                if let Ok(frame) = prepared
+                    && v.len() < 2 * chunk_len
+                {
+                    v.push(frame);
                 }
             }
         }

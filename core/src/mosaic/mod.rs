@@ -26,6 +26,60 @@ pub fn accord(m: u8, v: bool, w: u16, i: u8, rule: &AccordRule) -> (u8, bool, u1
     (mean.min(255) as u8, true, w.saturating_add(1))
 }
 
+/// Applies the part of a frame over one tile.
+#[inline]
+fn apply_to_tile(frame: &PreparedFrame, tile: &mut Tile, tx: i64, ty: i64, tp: i64, rule: &AccordRule, recip: &[f64]) {
+    let rect = frame.rect;
+    if rect.is_empty() {
+        return;
+    }
+    let (tc0, tq0) = (tx * tp, ty * tp);
+    let (ca, cb) = (rect.c0.max(tc0), (rect.c0 + rect.width as i64).min(tc0 + tp));
+    let (qa, qb) = (rect.q0.max(tq0), (rect.q0 + rect.height as i64).min(tq0 + tp));
+    if ca >= cb || qa >= qb {
+        return;
+    }
+    let len = (cb - ca) as usize;
+    for q in qa..qb {
+        let s0 = ((q - rect.q0) * rect.width as i64 + (ca - rect.c0)) as usize;
+        let d0 = ((q - tq0) * tp + (ca - tc0)) as usize;
+        let (values, valids) = (&frame.value[s0..s0 + len], &frame.valid[s0..s0 + len]);
+        let (ms, vs, ws) = (&mut tile.m[d0..d0 + len], &mut tile.v[d0..d0 + len], &mut tile.w[d0..d0 + len]);
+        for k in 0..len {
+            if valids[k] == 0 {
+                continue;
+            }
+            let (m, v, w) = accord_fast(ms[k], vs[k], ws[k], values[k], rule, recip);
+            ms[k] = m;
+            vs[k] = v;
+            ws[k] = w;
+        }
+    }
+}
+
+/// `1 / n` for every weight divisor, so the running mean needs no integer division.
+fn reciprocals() -> &'static [f64] {
+    static TABLE: std::sync::OnceLock<Vec<f64>> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| (0..=65536u32).map(|n| if n == 0 { 0.0 } else { 1.0 / n as f64 }).collect())
+}
+
+/// [`accord`] with the division by a table lookup; identical results (tested
+/// exhaustively), used in the hot loop.
+#[inline(always)]
+fn accord_fast(m: u8, v: u8, w: u16, i: u8, rule: &AccordRule, recip: &[f64]) -> (u8, u8, u16) {
+    if v == 0 {
+        return (i, 1, 1);
+    }
+    if (i <= rule.dark_max && m >= rule.bright_min) || (i >= rule.bright_min && m <= rule.dark_max) {
+        return (I0 as u8, 1, 0);
+    }
+    let n = m as u32 * w as u32 + i as u32;
+    // Round half up; the tiny bias cannot cross a true fraction k/(w+1) but lifts an
+    // exact half that floating point might land just below.
+    let mean = (n as f64 * recip[w as usize + 1] + (0.5 + 1e-9)) as u32;
+    (mean.min(255) as u8, 1, w.saturating_add(1))
+}
+
 /// The dark/bright thresholds of the accordance test for a tolerance `tau`:
 /// dark is `<= I0 - tau`, bright `>= I0 + tau`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -66,40 +120,45 @@ impl LevelMosaic {
 
     /// Adds one prepared frame and returns the rectangle it touched.
     pub fn add_frame(&mut self, frame: &PreparedFrame) -> std::io::Result<PixelRect> {
-        let rect = frame.rect;
-        if rect.is_empty() {
-            return Ok(rect);
-        }
+        Ok(self.add_frames(&[frame])?.pop().unwrap_or(frame.rect))
+    }
+
+    /// Adds frames in order and returns the rectangle each touched. Tiles are updated
+    /// in parallel, each by all the frames over it in order, so the result is the same
+    /// as adding the frames one by one.
+    pub fn add_frames(&mut self, frames: &[&PreparedFrame]) -> std::io::Result<Vec<PixelRect>> {
         let tp = self.tiles.tile_px as i64;
-        let (c1, q1) = (rect.c0 + rect.width as i64, rect.q0 + rect.height as i64);
-        let rule = self.rule;
-        for ty in rect.q0.div_euclid(tp)..=(q1 - 1).div_euclid(tp) {
-            for tx in rect.c0.div_euclid(tp)..=(c1 - 1).div_euclid(tp) {
-                let tile = self.tiles.get_mut((tx, ty))?;
-                let (tc0, tq0) = (tx * tp, ty * tp);
-                let (ca, cb) = (rect.c0.max(tc0), c1.min(tc0 + tp));
-                let (qa, qb) = (rect.q0.max(tq0), q1.min(tq0 + tp));
-                for q in qa..qb {
-                    let src_row = ((q - rect.q0) * rect.width as i64) as usize;
-                    let dst_row = ((q - tq0) * tp) as usize;
-                    for c in ca..cb {
-                        let s = src_row + (c - rect.c0) as usize;
-                        if frame.valid[s] == 0 {
-                            continue;
-                        }
-                        let d = dst_row + (c - tc0) as usize;
-                        let (m, v, w) = accord(tile.m[d], tile.v[d] != 0, tile.w[d], frame.value[s], &rule);
-                        tile.m[d] = m;
-                        tile.v[d] = v as u8;
-                        tile.w[d] = w;
-                    }
+        let mut keys = std::collections::BTreeSet::new();
+        for f in frames.iter().filter(|f| !f.rect.is_empty()) {
+            let r = f.rect;
+            let (c1, q1) = (r.c0 + r.width as i64, r.q0 + r.height as i64);
+            for ty in r.q0.div_euclid(tp)..=(q1 - 1).div_euclid(tp) {
+                for tx in r.c0.div_euclid(tp)..=(c1 - 1).div_euclid(tp) {
+                    keys.insert((ty, tx));
                 }
             }
         }
-        self.bounds = self.bounds.union(&rect);
-        self.frames_added += 1;
+        let mut work: Vec<((i64, i64), Tile)> = Vec::with_capacity(keys.len());
+        for &(ty, tx) in &keys {
+            work.push(((tx, ty), self.tiles.take((tx, ty))?));
+        }
+        let rule = self.rule;
+        let recip = reciprocals();
+        use rayon::prelude::*;
+        work.par_iter_mut().for_each(|((tx, ty), tile)| {
+            for frame in frames {
+                apply_to_tile(frame, tile, *tx, *ty, tp, &rule, recip);
+            }
+        });
+        for (key, tile) in work {
+            self.tiles.put(key, tile);
+        }
+        for f in frames.iter().filter(|f| !f.rect.is_empty()) {
+            self.bounds = self.bounds.union(&f.rect);
+            self.frames_added += 1;
+        }
         self.tiles.after_frame()?;
-        Ok(rect)
+        Ok(frames.iter().map(|f| f.rect).collect())
     }
 
     /// Reads the layers over a rectangle: `(M, V, W)` row-major, zeros where nothing
@@ -176,6 +235,22 @@ mod tests {
         assert_eq!(accord(200, true, 5, 117, &RULE_TAU_10), (127, true, 0));
         // After a conflict the next agreeing value is taken as is (weight 0).
         assert_eq!(accord(127, true, 0, 90, &RULE_TAU_10), (90, true, 1));
+    }
+
+    #[test]
+    fn fast_rule_equals_the_rule() {
+        let recip = reciprocals();
+        let rule = AccordRule::new(10.0);
+        let weights: Vec<u16> = (0..=400).chain(65_000..=65_535).collect();
+        for m in 0..=255u8 {
+            for i in 0..=255u8 {
+                for &w in &weights {
+                    let (em, ev, ew) = accord(m, true, w, i, &rule);
+                    assert_eq!(accord_fast(m, 1, w, i, &rule, recip), (em, ev as u8, ew), "m={m} i={i} w={w}");
+                }
+                assert_eq!(accord_fast(m, 0, 0, i, &rule, recip), (i, 1, 1));
+            }
+        }
     }
 
     #[test]

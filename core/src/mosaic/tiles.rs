@@ -80,6 +80,18 @@ impl TileStore {
         Ok(tile)
     }
 
+    /// Removes the tile at `key` (created empty if it never existed) for exclusive
+    /// work on it; give it back with [`TileStore::put`].
+    pub fn take(&mut self, key: (i64, i64)) -> std::io::Result<Tile> {
+        self.get_mut(key)?;
+        self.resident.remove(&key).ok_or_else(|| std::io::Error::other("tile vanished"))
+    }
+
+    /// Returns a tile taken with [`TileStore::take`].
+    pub fn put(&mut self, key: (i64, i64), tile: Tile) {
+        self.resident.insert(key, tile);
+    }
+
     /// The tile at `key` if it exists (loaded from the spill folder if needed).
     pub fn get(&mut self, key: (i64, i64)) -> std::io::Result<Option<&Tile>> {
         if !self.resident.contains_key(&key) && !self.spilled.contains_key(&key) {
