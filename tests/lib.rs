@@ -22,7 +22,11 @@ pub fn tree_bytes(root: &std::path::Path) -> Vec<(String, Vec<u8>)> {
             if path.is_dir() {
                 stack.push(path);
             } else {
-                let rel = path.strip_prefix(root).expect("below root").display().to_string();
+                let rel = path
+                    .strip_prefix(root)
+                    .expect("below root")
+                    .display()
+                    .to_string();
                 out.push((rel, std::fs::read(&path).expect("readable file")));
             }
         }

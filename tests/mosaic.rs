@@ -2,6 +2,7 @@
 //! built mosaic matches the simulator's true ceiling after the same normalisation.
 
 use std::sync::atomic::AtomicBool;
+use timtam_core::Role;
 use timtam_core::anchors::{AdjustmentNoise, solve_reference_poses};
 use timtam_core::params::Params;
 use timtam_core::pipeline::build_in_memory;
@@ -9,20 +10,33 @@ use timtam_core::preprocess::{patch_normalise, pixel_centre_in_world};
 use timtam_core::simulate::mine::Mine;
 use timtam_core::simulate::{SimConfig, level_ceiling, simulate};
 use timtam_core::survey::{ImageCheck, Survey};
-use timtam_core::Role;
 
 #[test]
 fn anchored_reference_poses_within_5cm_rms_on_the_default_simulation() {
     let dir = tempfile::tempdir().unwrap();
-    simulate(&SimConfig { render_images: false, ..SimConfig::default() }, dir.path()).expect("simulates");
+    simulate(
+        &SimConfig {
+            render_images: false,
+            ..SimConfig::default()
+        },
+        dir.path(),
+    )
+    .expect("simulates");
     let survey = Survey::load_with(dir.path(), ImageCheck::None).expect("loads");
-    let poses = solve_reference_poses(&survey.frames, &survey.all_anchors(), &AdjustmentNoise::default());
+    let poses = solve_reference_poses(
+        &survey.frames,
+        &survey.all_anchors(),
+        &AdjustmentNoise::default(),
+    );
     let (mut sq, mut n, mut odo_sq) = (0.0, 0usize, 0.0);
     for (f, p) in survey.frames.iter().zip(&poses.world_from_vehicle) {
         if f.role != Role::Reference {
             continue;
         }
-        let (p, gt) = (p.expect("every reference frame has a pose"), f.gt.expect("gt"));
+        let (p, gt) = (
+            p.expect("every reference frame has a pose"),
+            f.gt.expect("gt"),
+        );
         sq += p.distance(&gt).powi(2);
         odo_sq += f.odom.expect("odom").distance(&gt).powi(2);
         n += 1;
@@ -48,11 +62,16 @@ fn correlation(a: &[f64], b: &[f64]) -> f64 {
 #[test]
 fn mosaic_matches_the_true_ceiling() {
     let dir = tempfile::tempdir().unwrap();
-    let config = SimConfig { seed: 11, length_m: 20.0, ..SimConfig::default() };
+    let config = SimConfig {
+        seed: 11,
+        length_m: 20.0,
+        ..SimConfig::default()
+    };
     simulate(&config, dir.path()).expect("simulates");
     let survey = Survey::load(dir.path()).expect("loads");
     let params = Params::default();
-    let (mut built, _) = build_in_memory(&survey, &params, &mut |_| {}, &AtomicBool::new(false)).expect("builds");
+    let (mut built, _) =
+        build_in_memory(&survey, &params, &mut |_| {}, &AtomicBool::new(false)).expect("builds");
     let r = params.mosaic.resolution_m;
     for level in built.levels.iter_mut() {
         let name = level.level.clone().expect("named level");
@@ -78,13 +97,21 @@ fn mosaic_matches_the_true_ceiling() {
         for row in 0..h {
             for col in 0..w {
                 if v[row * w + col] != 0 {
-                    let p = pixel_centre_in_world(bounds.c0 + col as i64, bounds.q0 + row as i64, r);
+                    let p =
+                        pixel_centre_in_world(bounds.c0 + col as i64, bounds.q0 + row as i64, r);
                     truth[row * w + col] = (ceiling.albedo(p[0], p[1], r) * 255.0) as f32;
                     ceiling_mask[row * w + col] = on_ceiling(p);
                 }
             }
         }
-        let truth = patch_normalise(&truth, &v, w, h, params.mosaic.l_patch as usize, params.mosaic.gamma_r as f32);
+        let truth = patch_normalise(
+            &truth,
+            &v,
+            w,
+            h,
+            params.mosaic.l_patch as usize,
+            params.mosaic.gamma_r as f32,
+        );
         let rho_where = |keep: &dyn Fn(usize) -> bool| {
             let (mut a, mut b) = (Vec::new(), Vec::new());
             for i in (0..w * h).filter(|&i| v[i] != 0 && keep(i)) {

@@ -34,10 +34,17 @@ fn reset_peak_rss() {
 }
 
 pub fn build(opts: &BuildBench) -> Result<()> {
-    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
-    eprintln!("rendering {} distinct 640x480 frames...", opts.distinct_frames);
-    let (camera, frames) = timtam_core::simulate::render_drift_frames(7, opts.distinct_frames, opts.spacing_m);
-    let frames: Vec<Arc<timtam_core::imageio::GrayImage>> = frames.into_iter().map(Arc::new).collect();
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
+    eprintln!(
+        "rendering {} distinct 640x480 frames...",
+        opts.distinct_frames
+    );
+    let (camera, frames) =
+        timtam_core::simulate::render_drift_frames(7, opts.distinct_frames, opts.spacing_m);
+    let frames: Vec<Arc<timtam_core::imageio::GrayImage>> =
+        frames.into_iter().map(Arc::new).collect();
     let mut params = MosaicParams::default();
     if let Some(n) = opts.max_resident_tiles {
         params.max_resident_tiles = n;
@@ -58,16 +65,31 @@ pub fn build(opts: &BuildBench) -> Result<()> {
                     frame_id: format!("b{i}"),
                     camera: 0,
                     level: 0,
-                    world_from_camera: Pose2::new(s, 0.3 * (s / 40.0).sin(), 0.02 * (s / 25.0).sin()),
+                    world_from_camera: Pose2::new(
+                        s,
+                        0.3 * (s / 40.0).sin(),
+                        0.02 * (s / 25.0).sin(),
+                    ),
                 }
             })
             .collect();
         let load = |job: &FrameJob| Ok(frames[job.frame_index % frames.len()].clone());
-        let options = BuildOptions { parallel: !opts.serial, ..BuildOptions::new(params.clone()) };
+        let options = BuildOptions {
+            parallel: !opts.serial,
+            ..BuildOptions::new(params.clone())
+        };
         reset_peak_rss();
         let start = Instant::now();
-        let built = build_from_jobs(std::slice::from_ref(&camera), vec![None], &jobs, &load, &options, &mut |_| {}, &AtomicBool::new(false))
-            .context("benchmark build")?;
+        let built = build_from_jobs(
+            std::slice::from_ref(&camera),
+            vec![None],
+            &jobs,
+            &load,
+            &options,
+            &mut |_| {},
+            &AtomicBool::new(false),
+        )
+        .context("benchmark build")?;
         let secs = start.elapsed().as_secs_f64();
         let peak = peak_rss_mib().unwrap_or(f64::NAN);
         let level = &built.levels[0];
@@ -83,10 +105,74 @@ pub fn build(opts: &BuildBench) -> Result<()> {
             "ms_per_frame": 1000.0 * secs / n as f64, "peak_rss_mib": peak, "tiles": tiles, "spilled_tiles": spilled,
         }));
     }
-    println!("cores: {cores}, parallel: {}, frame 640x480, resolution 0.01 m/px, l_patch {}", !opts.serial, params.l_patch);
+    println!(
+        "cores: {cores}, parallel: {}, frame 640x480, resolution 0.01 m/px, l_patch {}",
+        !opts.serial, params.l_patch
+    );
     if let Some(path) = &opts.json {
         let doc = serde_json::json!({"bench": "build", "cores": cores, "parallel": !opts.serial, "runs": rows});
-        std::fs::write(path, serde_json::to_string_pretty(&doc)? + "\n").with_context(|| format!("writing {}", path.display()))?;
+        std::fs::write(path, serde_json::to_string_pretty(&doc)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
     }
+    Ok(())
+}
+
+/// `timtam bench poses`: the anchor adjustment on a long drifting odometry chain.
+pub fn poses(frames: usize, anchor_every: usize) -> Result<()> {
+    use timtam_core::anchors::{AdjustmentNoise, solve_reference_poses};
+    use timtam_core::survey::{Anchor, AnchorPose, Frame, Role};
+    let mut truth = vec![Pose2::new(0.0, 0.0, 0.0)];
+    let mut odom = vec![Pose2::IDENTITY];
+    for k in 1..frames {
+        let step = Pose2::new(0.5, 0.0, 0.004 * ((k as f64) / 40.0).sin());
+        truth.push(truth[k - 1] * step);
+        odom.push(odom[k - 1] * Pose2::new(0.5 * 1.01, 0.001, step.theta + 0.0002));
+    }
+    let list: Vec<Frame> = odom
+        .iter()
+        .enumerate()
+        .map(|(i, o)| Frame {
+            frame_id: format!("f{i}"),
+            time_s: i as f64,
+            camera: 0,
+            image: String::new(),
+            role: Role::Reference,
+            level: None,
+            odom: Some(*o),
+            surveyed: None,
+            coarse: None,
+            gt: None,
+        })
+        .collect();
+    let anchors: Vec<Anchor> = (0..frames)
+        .step_by(anchor_every.max(1))
+        .chain(std::iter::once(frames - 1))
+        .map(|i| Anchor {
+            frame_id: format!("f{i}"),
+            pose: AnchorPose {
+                x: truth[i].x,
+                y: truth[i].y,
+                theta: (i % 2 == 0).then_some(truth[i].theta),
+            },
+        })
+        .collect();
+    let start = Instant::now();
+    let solved = solve_reference_poses(&list, &anchors, &AdjustmentNoise::default());
+    let secs = start.elapsed().as_secs_f64();
+    let rms = (solved
+        .world_from_vehicle
+        .iter()
+        .zip(&truth)
+        .map(|(p, t)| p.map(|p| p.distance(t).powi(2)).unwrap_or(0.0))
+        .sum::<f64>()
+        / frames as f64)
+        .sqrt();
+    println!(
+        "{frames} frames, {} anchors: solved in {:.1} ms ({:?}), RMS error {:.3} m",
+        anchors.len(),
+        secs * 1e3,
+        solved.alignment,
+        rms
+    );
     Ok(())
 }

@@ -6,13 +6,17 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
+use timtam_core::Survey;
 use timtam_core::params::Params;
 use timtam_core::pipeline;
 use timtam_core::simulate::{self, ImageFormat, SimConfig, SimLens};
-use timtam_core::Survey;
 
 #[derive(Parser)]
-#[command(name = "timtam", version, about = "Ceiling-mosaic maps of mine tunnels and single-camera localisation against them")]
+#[command(
+    name = "timtam",
+    version,
+    about = "Ceiling-mosaic maps of mine tunnels and single-camera localisation against them"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Option<Command>,
@@ -52,6 +56,14 @@ enum BenchCommand {
         /// Also write the figures as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
+    },
+    /// The anchor adjustment (reference poses) on a long drifting odometry chain.
+    Poses {
+        #[arg(long, default_value_t = 5000)]
+        frames: usize,
+        /// An anchor every this many frames (and one on the last).
+        #[arg(long = "anchor-every", default_value_t = 250)]
+        anchor_every: usize,
     },
 }
 
@@ -119,10 +131,30 @@ pub fn run() -> Result<()> {
             println!();
             Ok(())
         }
-        Some(Command::Bench(BenchCommand::Build { lengths_m, spacing_m, max_resident_tiles, serial, distinct_frames, json })) => {
-            crate::bench::build(&crate::bench::BuildBench { lengths_m, spacing_m, max_resident_tiles, serial, distinct_frames, json })
-        }
-        Some(Command::Build { survey, out, params }) => build(&survey, &out, params.as_deref()),
+        Some(Command::Bench(BenchCommand::Build {
+            lengths_m,
+            spacing_m,
+            max_resident_tiles,
+            serial,
+            distinct_frames,
+            json,
+        })) => crate::bench::build(&crate::bench::BuildBench {
+            lengths_m,
+            spacing_m,
+            max_resident_tiles,
+            serial,
+            distinct_frames,
+            json,
+        }),
+        Some(Command::Bench(BenchCommand::Poses {
+            frames,
+            anchor_every,
+        })) => crate::bench::poses(frames.max(2), anchor_every),
+        Some(Command::Build {
+            survey,
+            out,
+            params,
+        }) => build(&survey, &out, params.as_deref()),
         Some(Command::Simulate {
             out,
             seed,
@@ -144,7 +176,11 @@ pub fn run() -> Result<()> {
                 length_m,
                 reference_spacing_m: ref_spacing_m,
                 query_spacing_m,
-                coarse_sigma: [coarse_axial_m, coarse_traverse_m, coarse_heading_deg.to_radians()],
+                coarse_sigma: [
+                    coarse_axial_m,
+                    coarse_traverse_m,
+                    coarse_heading_deg.to_radians(),
+                ],
                 lens: match lens {
                     LensArg::Pinhole => SimLens::Pinhole,
                     LensArg::Fisheye => SimLens::Fisheye,
@@ -166,7 +202,11 @@ pub fn run() -> Result<()> {
             })
             .with_context(|| format!("simulating into {}", out.display()))?;
             bar.finish_and_clear();
-            let refs = data.frames.iter().filter(|f| f.role == timtam_core::Role::Reference).count();
+            let refs = data
+                .frames
+                .iter()
+                .filter(|f| f.role == timtam_core::Role::Reference)
+                .count();
             eprintln!(
                 "wrote {}: {} reference and {} query frames, {} anchors, {} access points, {} scans",
                 out.display(),
@@ -206,14 +246,19 @@ fn load_params(path: Option<&std::path::Path>) -> Result<Params> {
 }
 
 fn load_survey(path: &std::path::Path) -> Result<Survey> {
-    let survey = Survey::load(path).with_context(|| format!("loading survey {}", path.display()))?;
+    let survey =
+        Survey::load(path).with_context(|| format!("loading survey {}", path.display()))?;
     for w in &survey.warnings {
         eprintln!("warning: {w}");
     }
     Ok(survey)
 }
 
-fn build(survey_path: &std::path::Path, out: &std::path::Path, params: Option<&std::path::Path>) -> Result<()> {
+fn build(
+    survey_path: &std::path::Path,
+    out: &std::path::Path,
+    params: Option<&std::path::Path>,
+) -> Result<()> {
     let params = load_params(params)?;
     let survey = load_survey(survey_path)?;
     let bar = progress_bar("building mosaic");

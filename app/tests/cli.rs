@@ -41,8 +41,16 @@ fn run_err(cmd: &mut Command) -> String {
 #[test]
 fn build_writes_the_map_folder() {
     let out = tempfile::tempdir().unwrap();
-    run_ok(timtam().arg("build").arg(sample()).arg("--out").arg(out.path()));
-    let map: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.path().join("map.json")).unwrap()).unwrap();
+    run_ok(
+        timtam()
+            .arg("build")
+            .arg(sample())
+            .arg("--out")
+            .arg(out.path()),
+    );
+    let map: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.path().join("map.json")).unwrap())
+            .unwrap();
     assert_eq!(map["format"], "timtam-map/1");
     assert!(map["frames_used"].as_u64().unwrap() >= 100);
     assert!(map["frames_skipped"].as_array().unwrap().is_empty());
@@ -50,19 +58,42 @@ fn build_writes_the_map_folder() {
     let levels = map["levels"].as_array().unwrap();
     assert_eq!(levels.len(), 2);
     for level in levels {
-        for key in ["level", "resolution_m", "x_min", "y_max", "width", "height", "layers"] {
+        for key in [
+            "level",
+            "resolution_m",
+            "x_min",
+            "y_max",
+            "width",
+            "height",
+            "layers",
+        ] {
             assert!(level.get(key).is_some(), "level lacks `{key}`");
         }
         let r = level["resolution_m"].as_f64().unwrap();
-        let (x_min, y_max) = (level["x_min"].as_f64().unwrap(), level["y_max"].as_f64().unwrap());
+        let (x_min, y_max) = (
+            level["x_min"].as_f64().unwrap(),
+            level["y_max"].as_f64().unwrap(),
+        );
         for layer in ["mosaic", "validity", "weight"] {
             let rel = level["layers"][layer].as_str().unwrap();
             let png = out.path().join(rel);
             let img = image::open(&png).unwrap();
-            assert_eq!((img.width() as u64, img.height() as u64), (level["width"].as_u64().unwrap(), level["height"].as_u64().unwrap()));
+            assert_eq!(
+                (img.width() as u64, img.height() as u64),
+                (
+                    level["width"].as_u64().unwrap(),
+                    level["height"].as_u64().unwrap()
+                )
+            );
             match layer {
-                "weight" => assert!(matches!(img, image::DynamicImage::ImageLuma16(_)), "weight is 16-bit"),
-                _ => assert!(matches!(img, image::DynamicImage::ImageLuma8(_)), "{layer} is 8-bit"),
+                "weight" => assert!(
+                    matches!(img, image::DynamicImage::ImageLuma16(_)),
+                    "weight is 16-bit"
+                ),
+                _ => assert!(
+                    matches!(img, image::DynamicImage::ImageLuma8(_)),
+                    "{layer} is 8-bit"
+                ),
             }
             if layer == "validity" {
                 assert!(img.to_luma8().as_raw().iter().all(|&v| v == 0 || v == 255));
@@ -70,8 +101,12 @@ fn build_writes_the_map_folder() {
             let pgw = std::fs::read_to_string(png.with_extension("pgw")).unwrap();
             let v: Vec<f64> = pgw.lines().map(|l| l.parse().unwrap()).collect();
             assert_eq!(v.len(), 6);
-            assert!((v[0] - r).abs() < 1e-12 && v[1] == 0.0 && v[2] == 0.0 && (v[3] + r).abs() < 1e-12);
-            assert!((v[4] - (x_min + r / 2.0)).abs() < 1e-9 && (v[5] - (y_max - r / 2.0)).abs() < 1e-9);
+            assert!(
+                (v[0] - r).abs() < 1e-12 && v[1] == 0.0 && v[2] == 0.0 && (v[3] + r).abs() < 1e-12
+            );
+            assert!(
+                (v[4] - (x_min + r / 2.0)).abs() < 1e-9 && (v[5] - (y_max - r / 2.0)).abs() < 1e-9
+            );
         }
     }
 }
@@ -84,7 +119,10 @@ fn skipped_frames_are_listed_and_a_failed_build_keeps_the_previous_map() {
     std::fs::write(survey.join("images/r00003.jpg"), b"broken").unwrap();
     let out = tmp.path().join("map");
     let stderr = run_ok(timtam().arg("build").arg(&survey).arg("--out").arg(&out));
-    assert!(stderr.contains("r00003"), "stderr names the skipped frame: {stderr}");
+    assert!(
+        stderr.contains("r00003"),
+        "stderr names the skipped frame: {stderr}"
+    );
     let text = std::fs::read_to_string(out.join("map.json")).unwrap();
     let map: serde_json::Value = serde_json::from_str(&text).unwrap();
     let skipped = map["frames_skipped"].as_array().unwrap();
@@ -93,12 +131,35 @@ fn skipped_frames_are_listed_and_a_failed_build_keeps_the_previous_map() {
 
     let params = tmp.path().join("params.json");
     std::fs::write(&params, r#"{"mosaic": {"l_patch": 4}}"#).unwrap();
-    let err = run_err(timtam().arg("build").arg(&survey).arg("--out").arg(&out).arg("--params").arg(&params));
-    assert!(err.contains("mosaic.l_patch") && err.contains("must be odd"), "{err}");
+    let err = run_err(
+        timtam()
+            .arg("build")
+            .arg(&survey)
+            .arg("--out")
+            .arg(&out)
+            .arg("--params")
+            .arg(&params),
+    );
+    assert!(
+        err.contains("mosaic.l_patch") && err.contains("must be odd"),
+        "{err}"
+    );
     std::fs::write(&params, r#"{"mosaic": {"gama_r": 4}}"#).unwrap();
-    let err = run_err(timtam().arg("build").arg(&survey).arg("--out").arg(&out).arg("--params").arg(&params));
+    let err = run_err(
+        timtam()
+            .arg("build")
+            .arg(&survey)
+            .arg("--out")
+            .arg(&out)
+            .arg("--params")
+            .arg(&params),
+    );
     assert!(err.contains("unknown field `gama_r`"), "{err}");
-    assert_eq!(std::fs::read_to_string(out.join("map.json")).unwrap(), text, "the previous map is intact");
+    assert_eq!(
+        std::fs::read_to_string(out.join("map.json")).unwrap(),
+        text,
+        "the previous map is intact"
+    );
 }
 
 #[test]
@@ -107,17 +168,42 @@ fn bad_survey_is_a_one_line_error_naming_file_line_and_column() {
     let survey = tmp.path().join("survey");
     copy_dir(&sample(), &survey);
     let frames = std::fs::read_to_string(survey.join("frames.csv")).unwrap();
-    std::fs::write(survey.join("frames.csv"), frames.replacen(",cam_m,", ",cam_q,", 1)).unwrap();
-    let err = run_err(timtam().arg("build").arg(&survey).arg("--out").arg(tmp.path().join("m")));
-    assert!(err.contains("frames.csv:2: `camera`: unknown camera `cam_q`"), "{err}");
+    std::fs::write(
+        survey.join("frames.csv"),
+        frames.replacen(",cam_m,", ",cam_q,", 1),
+    )
+    .unwrap();
+    let err = run_err(
+        timtam()
+            .arg("build")
+            .arg(&survey)
+            .arg("--out")
+            .arg(tmp.path().join("m")),
+    );
+    assert!(
+        err.contains("frames.csv:2: `camera`: unknown camera `cam_q`"),
+        "{err}"
+    );
 }
 
 #[test]
 fn simulate_refuses_a_folder_that_is_not_a_survey() {
     let tmp = tempfile::tempdir().unwrap();
     std::fs::write(tmp.path().join("thesis.tex"), "keep me").unwrap();
-    let err = run_err(timtam().arg("simulate").arg(tmp.path()).arg("--length-m").arg("20"));
+    let err = run_err(
+        timtam()
+            .arg("simulate")
+            .arg(tmp.path())
+            .arg("--length-m")
+            .arg("20"),
+    );
     assert!(err.contains("is not empty and holds no survey"), "{err}");
-    let err = run_err(timtam().arg("simulate").arg(tmp.path().join("s")).arg("--length-m").arg("3"));
+    let err = run_err(
+        timtam()
+            .arg("simulate")
+            .arg(tmp.path().join("s"))
+            .arg("--length-m")
+            .arg("3"),
+    );
     assert!(err.contains("length must be between"), "{err}");
 }

@@ -20,7 +20,10 @@ pub enum Alignment {
     /// One anchor (or only one usable): odometry moved rigidly onto it.
     Rigid,
     /// Several anchors: the least-squares adjustment.
-    LeastSquares { iterations: usize, rms_anchor_residual_m: f64 },
+    LeastSquares {
+        iterations: usize,
+        rms_anchor_residual_m: f64,
+    },
 }
 
 /// Noise model of the adjustment (standard deviations).
@@ -36,7 +39,12 @@ pub struct AdjustmentNoise {
 
 impl Default for AdjustmentNoise {
     fn default() -> Self {
-        Self { odom_translation: (0.002, 0.01), odom_rotation: (0.0005, 0.001), anchor_position_m: 0.005, anchor_heading_rad: 0.003 }
+        Self {
+            odom_translation: (0.002, 0.01),
+            odom_rotation: (0.0005, 0.001),
+            anchor_position_m: 0.005,
+            anchor_heading_rad: 0.003,
+        }
     }
 }
 
@@ -59,7 +67,11 @@ struct State {
 }
 
 /// Solves the reference poses of `frames` given `anchors`.
-pub fn solve_reference_poses(frames: &[Frame], anchors: &[Anchor], noise: &AdjustmentNoise) -> ReferencePoses {
+pub fn solve_reference_poses(
+    frames: &[Frame],
+    anchors: &[Anchor],
+    noise: &AdjustmentNoise,
+) -> ReferencePoses {
     let mut result = ReferencePoses {
         world_from_vehicle: vec![None; frames.len()],
         alignment: Alignment::Odometry,
@@ -67,11 +79,14 @@ pub fn solve_reference_poses(frames: &[Frame], anchors: &[Anchor], noise: &Adjus
         skipped: Vec::new(),
         warnings: Vec::new(),
     };
-    let anchor_of: HashMap<&str, &Anchor> = anchors.iter().map(|a| (a.frame_id.as_str(), a)).collect();
+    let anchor_of: HashMap<&str, &Anchor> =
+        anchors.iter().map(|a| (a.frame_id.as_str(), a)).collect();
 
     // Vehicle states: reference frames with odometry, one state per distinct
     // (time, odometry) so that several cameras at one instant share a pose.
-    let mut order: Vec<usize> = (0..frames.len()).filter(|&i| frames[i].role == Role::Reference).collect();
+    let mut order: Vec<usize> = (0..frames.len())
+        .filter(|&i| frames[i].role == Role::Reference)
+        .collect();
     order.sort_by(|&a, &b| frames[a].time_s.total_cmp(&frames[b].time_s));
     let mut states: Vec<State> = Vec::new();
     let mut state_key: HashMap<(u64, u64, u64, u64), usize> = HashMap::new();
@@ -79,15 +94,27 @@ pub fn solve_reference_poses(frames: &[Frame], anchors: &[Anchor], noise: &Adjus
         let f = &frames[i];
         match f.odom {
             Some(odom) => {
-                let key = (f.time_s.to_bits(), odom.x.to_bits(), odom.y.to_bits(), odom.theta.to_bits());
+                let key = (
+                    f.time_s.to_bits(),
+                    odom.x.to_bits(),
+                    odom.y.to_bits(),
+                    odom.theta.to_bits(),
+                );
                 let s = *state_key.entry(key).or_insert_with(|| {
-                    states.push(State { odom, frames: Vec::new() });
+                    states.push(State {
+                        odom,
+                        frames: Vec::new(),
+                    });
                     states.len() - 1
                 });
                 states[s].frames.push(i);
             }
             None => match anchor_of.get(f.frame_id.as_str()).map(|a| a.pose) {
-                Some(crate::survey::AnchorPose { x, y, theta: Some(theta) }) => {
+                Some(crate::survey::AnchorPose {
+                    x,
+                    y,
+                    theta: Some(theta),
+                }) => {
                     result.world_from_vehicle[i] = Some(Pose2::new(x, y, theta));
                     result.anchors_used += 1;
                 }
@@ -102,21 +129,33 @@ pub fn solve_reference_poses(frames: &[Frame], anchors: &[Anchor], noise: &Adjus
     // Anchors on states.
     let mut priors: Vec<(usize, [f64; 2], Option<f64>)> = Vec::new();
     for (s, state) in states.iter().enumerate() {
-        if let Some(a) = state.frames.iter().find_map(|&i| anchor_of.get(frames[i].frame_id.as_str())) {
+        if let Some(a) = state
+            .frames
+            .iter()
+            .find_map(|&i| anchor_of.get(frames[i].frame_id.as_str()))
+        {
             priors.push((s, [a.pose.x, a.pose.y], a.pose.theta));
         }
     }
     result.anchors_used += priors.len();
 
     let odom: Vec<Pose2> = states.iter().map(|s| s.odom).collect();
-    let mut poses = rigid_alignment(&odom, &priors).map(|t| odom.iter().map(|o| t * *o).collect()).unwrap_or_else(|| odom.clone());
+    let mut poses = rigid_alignment(&odom, &priors)
+        .map(|t| odom.iter().map(|o| t * *o).collect())
+        .unwrap_or_else(|| odom.clone());
+    if priors.len() >= 2 {
+        piecewise_initial_guess(&odom, &priors, &mut poses);
+    }
     result.alignment = match priors.len() {
         0 => Alignment::Odometry,
         1 => Alignment::Rigid,
         _ => match adjust(&odom, &priors, noise, &mut poses) {
             Ok(alignment) => alignment,
             Err(message) => {
-                result.warnings.push(Warning { location: "anchors".into(), message: format!("{message}; using the rigid alignment") });
+                result.warnings.push(Warning {
+                    location: "anchors".into(),
+                    message: format!("{message}; using the rigid alignment"),
+                });
                 Alignment::Rigid
             }
         },
@@ -160,7 +199,54 @@ fn rigid_alignment(odom: &[Pose2], priors: &[(usize, [f64; 2], Option<f64>)]) ->
     }
 }
 
-fn adjust(odom: &[Pose2], priors: &[(usize, [f64; 2], Option<f64>)], noise: &AdjustmentNoise, poses: &mut [Pose2]) -> Result<Alignment, String> {
+/// A starting point close to the solution even after long drift: each stretch of
+/// odometry between consecutive anchors is turned and moved so that its chord runs
+/// from one anchor to the next; the stretches before the first and after the last
+/// anchor follow their neighbour.
+fn piecewise_initial_guess(
+    odom: &[Pose2],
+    priors: &[(usize, [f64; 2], Option<f64>)],
+    poses: &mut [Pose2],
+) {
+    let mut sorted: Vec<(usize, [f64; 2])> = priors.iter().map(|&(s, p, _)| (s, p)).collect();
+    sorted.sort_by_key(|&(s, _)| s);
+    sorted.dedup_by_key(|&mut (s, _)| s);
+    if sorted.len() < 2 {
+        return;
+    }
+    let transform_for = |k: usize| -> Pose2 {
+        let ((sa, pa), (sb, pb)) = (sorted[k], sorted[k + 1]);
+        let (oa, ob) = (odom[sa], odom[sb]);
+        let chord_odom = (ob.y - oa.y).atan2(ob.x - oa.x);
+        let chord_world = (pb[1] - pa[1]).atan2(pb[0] - pa[0]);
+        let short =
+            (ob.x - oa.x).hypot(ob.y - oa.y) < 1e-6 || (pb[0] - pa[0]).hypot(pb[1] - pa[1]) < 1e-6;
+        let phi = if short {
+            0.0
+        } else {
+            wrap_angle(chord_world - chord_odom)
+        };
+        // world_from_odom: rotate by phi about oa, then move oa onto pa.
+        let rotated = Pose2::new(0.0, 0.0, phi).transform([oa.x, oa.y]);
+        Pose2::new(pa[0] - rotated[0], pa[1] - rotated[1], phi)
+    };
+    let segments = sorted.len() - 1;
+    for (i, pose) in poses.iter_mut().enumerate() {
+        let k = sorted
+            .partition_point(|&(s, _)| s <= i)
+            .saturating_sub(1)
+            .min(segments - 1);
+        *pose = transform_for(k) * odom[i];
+    }
+}
+
+#[allow(clippy::needless_range_loop)] // 3×3 block algebra reads best with indices
+fn adjust(
+    odom: &[Pose2],
+    priors: &[(usize, [f64; 2], Option<f64>)],
+    noise: &AdjustmentNoise,
+    poses: &mut [Pose2],
+) -> Result<Alignment, String> {
     let n = poses.len();
     let measurements: Vec<Pose2> = odom.windows(2).map(|w| w[0].between(&w[1])).collect();
     let mut iterations = 0;
@@ -173,13 +259,21 @@ fn adjust(odom: &[Pose2], priors: &[(usize, [f64; 2], Option<f64>)], noise: &Adj
             let (a, b) = (poses[k], poses[k + 1]);
             let (s, c) = a.theta.sin_cos();
             let (dx, dy) = (b.x - a.x, b.y - a.y);
-            let e = [c * dx + s * dy - z.x, -s * dx + c * dy - z.y, angle_diff(b.theta - a.theta, z.theta)];
+            let e = [
+                c * dx + s * dy - z.x,
+                -s * dx + c * dy - z.y,
+                angle_diff(b.theta - a.theta, z.theta),
+            ];
             let d = z.x.hypot(z.y);
             let st = noise.odom_translation.0 + noise.odom_translation.1 * d;
             let sr = noise.odom_rotation.0 + noise.odom_rotation.1 * d;
             let w = [1.0 / (st * st), 1.0 / (st * st), 1.0 / (sr * sr)];
             // Jacobians w.r.t. (xa, ya, tha) and (xb, yb, thb).
-            let ja = [[-c, -s, -s * dx + c * dy], [s, -c, -c * dx - s * dy], [0.0, 0.0, -1.0]];
+            let ja = [
+                [-c, -s, -s * dx + c * dy],
+                [s, -c, -c * dx - s * dy],
+                [0.0, 0.0, -1.0],
+            ];
             let jb = [[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]];
             let blocks = [(3 * k, &ja), (3 * (k + 1), &jb)];
             for &(ri, ji) in &blocks {
@@ -223,26 +317,36 @@ fn adjust(odom: &[Pose2], priors: &[(usize, [f64; 2], Option<f64>)], noise: &Adj
             coo.push(i, i, 1e-6);
         }
         let h = CscMatrix::from(&coo);
-        let chol = CscCholesky::factor(&h).map_err(|e| format!("the anchor adjustment is singular ({e:?})"))?;
+        let chol = CscCholesky::factor(&h)
+            .map_err(|e| format!("the anchor adjustment is singular ({e:?})"))?;
         let step = chol.solve(&(-g));
         let mut largest: f64 = 0.0;
         for (i, pose) in poses.iter_mut().enumerate() {
             pose.x += step[3 * i];
             pose.y += step[3 * i + 1];
             pose.theta = wrap_angle(pose.theta + step[3 * i + 2]);
-            largest = largest.max(step[3 * i].abs()).max(step[3 * i + 1].abs()).max(step[3 * i + 2].abs());
+            largest = largest
+                .max(step[3 * i].abs())
+                .max(step[3 * i + 1].abs())
+                .max(step[3 * i + 2].abs());
         }
         if !largest.is_finite() {
             return Err("the anchor adjustment diverged".into());
         }
-        if largest < 1e-9 {
+        if largest < 1e-7 {
             break;
         }
     }
-    let rms = (priors.iter().map(|&(s, p, _)| (poses[s].x - p[0]).powi(2) + (poses[s].y - p[1]).powi(2)).sum::<f64>()
+    let rms = (priors
+        .iter()
+        .map(|&(s, p, _)| (poses[s].x - p[0]).powi(2) + (poses[s].y - p[1]).powi(2))
+        .sum::<f64>()
         / priors.len() as f64)
         .sqrt();
-    Ok(Alignment::LeastSquares { iterations, rms_anchor_residual_m: rms })
+    Ok(Alignment::LeastSquares {
+        iterations,
+        rms_anchor_residual_m: rms,
+    })
 }
 
 #[cfg(test)]
@@ -272,7 +376,7 @@ mod tests {
         for k in 1..n {
             let step = Pose2::new(0.5, 0.0, 0.01 * ((k as f64) / 10.0).sin());
             truth.push(truth[k - 1] * step);
-            let measured = Pose2::new(0.5 * 1.02, 0.0, step.theta + 0.002);
+            let measured = Pose2::new(0.5 * 1.02, 0.0, step.theta + 0.0002);
             odom.push(odom[k - 1] * measured);
         }
         let frames = odom.iter().enumerate().map(|(i, o)| frame(i, *o)).collect();
@@ -282,7 +386,11 @@ mod tests {
     fn anchor(frames: &[Frame], truth: &[Pose2], i: usize, heading: bool) -> Anchor {
         Anchor {
             frame_id: frames[i].frame_id.clone(),
-            pose: AnchorPose { x: truth[i].x, y: truth[i].y, theta: heading.then_some(truth[i].theta) },
+            pose: AnchorPose {
+                x: truth[i].x,
+                y: truth[i].y,
+                theta: heading.then_some(truth[i].theta),
+            },
         }
     }
 
@@ -297,16 +405,26 @@ mod tests {
     #[test]
     fn one_anchor_is_a_rigid_alignment() {
         let (truth, frames) = drifting(20);
-        let r = solve_reference_poses(&frames, &[anchor(&frames, &truth, 5, true)], &AdjustmentNoise::default());
+        let r = solve_reference_poses(
+            &frames,
+            &[anchor(&frames, &truth, 5, true)],
+            &AdjustmentNoise::default(),
+        );
         assert_eq!(r.alignment, Alignment::Rigid);
         let p = r.world_from_vehicle[5].unwrap();
         assert!(p.distance(&truth[5]) < 1e-9 && angle_diff(p.theta, truth[5].theta).abs() < 1e-9);
         // Relative poses are odometry's.
-        let rel = r.world_from_vehicle[5].unwrap().between(&r.world_from_vehicle[6].unwrap());
+        let rel = r.world_from_vehicle[5]
+            .unwrap()
+            .between(&r.world_from_vehicle[6].unwrap());
         let odo = frames[5].odom.unwrap().between(&frames[6].odom.unwrap());
         assert!((rel.x - odo.x).abs() < 1e-9 && (rel.theta - odo.theta).abs() < 1e-9);
         // A lone heading-free anchor only translates.
-        let r = solve_reference_poses(&frames, &[anchor(&frames, &truth, 5, false)], &AdjustmentNoise::default());
+        let r = solve_reference_poses(
+            &frames,
+            &[anchor(&frames, &truth, 5, false)],
+            &AdjustmentNoise::default(),
+        );
         let p = r.world_from_vehicle[5].unwrap();
         assert!(p.distance(&truth[5]) < 1e-9);
         assert!(angle_diff(p.theta, frames[5].odom.unwrap().theta).abs() < 1e-12);
@@ -315,15 +433,31 @@ mod tests {
     #[test]
     fn several_anchors_spread_the_drift() {
         let (truth, frames) = drifting(400);
-        let anchors: Vec<Anchor> = [0, 100, 200, 300, 399].iter().map(|&i| anchor(&frames, &truth, i, i % 200 == 0)).collect();
+        let anchors: Vec<Anchor> = [0, 100, 200, 300, 399]
+            .iter()
+            .map(|&i| anchor(&frames, &truth, i, i % 200 == 0))
+            .collect();
         let rigid = solve_reference_poses(&frames, &anchors[..1], &AdjustmentNoise::default());
         let r = solve_reference_poses(&frames, &anchors, &AdjustmentNoise::default());
-        assert!(matches!(r.alignment, Alignment::LeastSquares { .. }), "{:?}", r.alignment);
+        assert!(
+            matches!(r.alignment, Alignment::LeastSquares { .. }),
+            "{:?}",
+            r.alignment
+        );
         let rms = |poses: &[Option<Pose2>]| {
-            (poses.iter().zip(&truth).map(|(p, t)| p.unwrap().distance(t).powi(2)).sum::<f64>() / truth.len() as f64).sqrt()
+            (poses
+                .iter()
+                .zip(&truth)
+                .map(|(p, t)| p.unwrap().distance(t).powi(2))
+                .sum::<f64>()
+                / truth.len() as f64)
+                .sqrt()
         };
         let (before, after) = (rms(&rigid.world_from_vehicle), rms(&r.world_from_vehicle));
-        assert!(after < 0.2 * before && after < 0.15, "rigid {before} m, adjusted {after} m");
+        assert!(
+            after < 0.1 * before && after < 0.05,
+            "rigid {before} m, adjusted {after} m"
+        );
         for a in &anchors {
             let i: usize = a.frame_id[1..].parse().unwrap();
             assert!(r.world_from_vehicle[i].unwrap().distance(&truth[i]) < 0.03);
@@ -337,7 +471,14 @@ mod tests {
         twin.frame_id = "twin".into();
         twin.camera = 1;
         frames.push(twin);
-        let r = solve_reference_poses(&frames, &[anchor(&frames, &truth, 0, true), anchor(&frames, &truth, 9, true)], &AdjustmentNoise::default());
+        let r = solve_reference_poses(
+            &frames,
+            &[
+                anchor(&frames, &truth, 0, true),
+                anchor(&frames, &truth, 9, true),
+            ],
+            &AdjustmentNoise::default(),
+        );
         assert_eq!(r.world_from_vehicle[4], r.world_from_vehicle[10]);
     }
 }

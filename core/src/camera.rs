@@ -54,7 +54,16 @@ const UNPROJECT_TOL: f64 = 1e-14;
 
 impl Intrinsics {
     pub fn new(width: u32, height: u32, fx: f64, fy: f64, cx: f64, cy: f64, lens: Lens) -> Self {
-        let mut intrinsics = Self { width, height, fx, fy, cx, cy, lens, max_radius: f64::INFINITY };
+        let mut intrinsics = Self {
+            width,
+            height,
+            fx,
+            fy,
+            cx,
+            cy,
+            lens,
+            max_radius: f64::INFINITY,
+        };
         intrinsics.max_radius = monotonic_radius(&lens);
         intrinsics
     }
@@ -96,7 +105,7 @@ impl Intrinsics {
     #[inline]
     pub fn project(&self, normalised: [f64; 2]) -> Option<[f64; 2]> {
         let r2 = normalised[0] * normalised[0] + normalised[1] * normalised[1];
-        if !(r2 <= self.max_radius * self.max_radius) {
+        if r2.is_nan() || r2 > self.max_radius * self.max_radius {
             return None;
         }
         let [xd, yd] = self.distort(normalised);
@@ -252,7 +261,8 @@ impl Camera {
     #[inline]
     pub fn ceiling_in_camera_to_pixel(&self, point_in_camera: [f64; 2]) -> Option<[f64; 2]> {
         let h = self.ceiling_distance_m;
-        self.intrinsics.project([point_in_camera[0] / h, point_in_camera[1] / h])
+        self.intrinsics
+            .project([point_in_camera[0] / h, point_in_camera[1] / h])
     }
 
     /// The world ceiling point a pixel sees, for a vehicle at `world_from_vehicle`.
@@ -262,7 +272,11 @@ impl Camera {
     }
 
     /// The pixel that sees a world ceiling point, for a vehicle at `world_from_vehicle`.
-    pub fn world_to_pixel(&self, world_from_vehicle: &Pose2, point_in_world: [f64; 2]) -> Option<[f64; 2]> {
+    pub fn world_to_pixel(
+        &self,
+        world_from_vehicle: &Pose2,
+        point_in_world: [f64; 2],
+    ) -> Option<[f64; 2]> {
         let camera_from_world = (*world_from_vehicle * self.vehicle_from_camera).inverse();
         self.ceiling_in_camera_to_pixel(camera_from_world.transform(point_in_world))
     }
@@ -275,7 +289,15 @@ mod tests {
     fn spec_camera() -> Camera {
         Camera {
             id: "c".into(),
-            intrinsics: Intrinsics::new(640, 480, 400.0, 400.0, 320.0, 240.0, Lens::Pinhole([0.0; 5])),
+            intrinsics: Intrinsics::new(
+                640,
+                480,
+                400.0,
+                400.0,
+                320.0,
+                240.0,
+                Lens::Pinhole([0.0; 5]),
+            ),
             vehicle_from_camera: Pose2::new(0.5, 0.0, 0.0),
             ceiling_distance_m: 2.0,
         }
@@ -285,10 +307,20 @@ mod tests {
     fn spec_worked_example() {
         let cam = spec_camera();
         let world_from_vehicle = Pose2::new(10.0, 2.0, std::f64::consts::FRAC_PI_2);
-        let p = cam.pixel_to_world(&world_from_vehicle, [420.0, 240.0]).unwrap();
-        assert!((p[0] - 10.0).abs() < 1e-12 && (p[1] - 3.0).abs() < 1e-12, "{p:?}");
-        let p = cam.pixel_to_world(&world_from_vehicle, [320.0, 340.0]).unwrap();
-        assert!((p[0] - 9.5).abs() < 1e-12 && (p[1] - 2.5).abs() < 1e-12, "{p:?}");
+        let p = cam
+            .pixel_to_world(&world_from_vehicle, [420.0, 240.0])
+            .unwrap();
+        assert!(
+            (p[0] - 10.0).abs() < 1e-12 && (p[1] - 3.0).abs() < 1e-12,
+            "{p:?}"
+        );
+        let p = cam
+            .pixel_to_world(&world_from_vehicle, [320.0, 340.0])
+            .unwrap();
+        assert!(
+            (p[0] - 9.5).abs() < 1e-12 && (p[1] - 2.5).abs() < 1e-12,
+            "{p:?}"
+        );
         let px = cam.world_to_pixel(&world_from_vehicle, [9.5, 2.5]).unwrap();
         assert!((px[0] - 320.0).abs() < 1e-9 && (px[1] - 340.0).abs() < 1e-9);
     }
@@ -312,15 +344,35 @@ mod tests {
 
     #[test]
     fn pinhole_round_trip() {
-        let k = Intrinsics::new(640, 480, 300.0, 300.0, 320.0, 240.0, Lens::Pinhole([-0.2, 0.05, 0.001, -0.0005, 0.0]));
+        let k = Intrinsics::new(
+            640,
+            480,
+            300.0,
+            300.0,
+            320.0,
+            240.0,
+            Lens::Pinhole([-0.2, 0.05, 0.001, -0.0005, 0.0]),
+        );
         let (worst, checked) = round_trip_max_error(&k);
-        assert_eq!(checked, 160 * 120, "every pixel is inside the one-to-one field");
+        assert_eq!(
+            checked,
+            160 * 120,
+            "every pixel is inside the one-to-one field"
+        );
         assert!(worst < 1e-6, "worst {worst}");
     }
 
     #[test]
     fn fisheye_round_trip() {
-        let k = Intrinsics::new(640, 480, 250.0, 250.0, 320.0, 240.0, Lens::Fisheye([0.05, -0.01, 0.004, -0.001]));
+        let k = Intrinsics::new(
+            640,
+            480,
+            250.0,
+            250.0,
+            320.0,
+            240.0,
+            Lens::Fisheye([0.05, -0.01, 0.004, -0.001]),
+        );
         let (worst, checked) = round_trip_max_error(&k);
         assert!(checked > 18_000);
         assert!(worst < 1e-6, "worst {worst}");
@@ -329,7 +381,15 @@ mod tests {
     #[test]
     fn folded_points_are_not_imaged() {
         // Strong barrel distortion folds back beyond some radius.
-        let k = Intrinsics::new(640, 480, 300.0, 300.0, 320.0, 240.0, Lens::Pinhole([-0.5, 0.0, 0.0, 0.0, 0.0]));
+        let k = Intrinsics::new(
+            640,
+            480,
+            300.0,
+            300.0,
+            320.0,
+            240.0,
+            Lens::Pinhole([-0.5, 0.0, 0.0, 0.0, 0.0]),
+        );
         let r_max = k.max_radius();
         assert!((r_max - (1.0f64 / 1.5).sqrt()).abs() < 1e-3, "{r_max}");
         assert!(k.project([r_max * 1.01, 0.0]).is_none());

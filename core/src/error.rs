@@ -15,13 +15,25 @@ pub struct Location {
 
 impl Location {
     pub fn file(path: impl Into<PathBuf>) -> Self {
-        Self { path: path.into(), line: None, field: None }
+        Self {
+            path: path.into(),
+            line: None,
+            field: None,
+        }
     }
     pub fn line(path: impl Into<PathBuf>, line: u64) -> Self {
-        Self { path: path.into(), line: Some(line), field: None }
+        Self {
+            path: path.into(),
+            line: Some(line),
+            field: None,
+        }
     }
     pub fn field(path: impl Into<PathBuf>, line: Option<u64>, field: impl Into<String>) -> Self {
-        Self { path: path.into(), line, field: Some(field.into()) }
+        Self {
+            path: path.into(),
+            line,
+            field: Some(field.into()),
+        }
     }
 }
 
@@ -53,10 +65,16 @@ pub enum FormatError {
 
 impl FormatError {
     pub fn io(path: &Path, source: std::io::Error) -> Self {
-        FormatError::Io { path: path.to_path_buf(), source }
+        FormatError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
     }
     pub fn invalid(location: Location, message: impl Into<String>) -> Self {
-        FormatError::Invalid { location, message: message.into() }
+        FormatError::Invalid {
+            location,
+            message: message.into(),
+        }
     }
     /// The location the error names, if it is about content rather than I/O.
     pub fn location(&self) -> Option<&Location> {
@@ -76,7 +94,10 @@ pub struct Warning {
 
 impl Warning {
     pub fn new(location: &Location, message: impl Into<String>) -> Self {
-        Self { location: location.to_string(), message: message.into() }
+        Self {
+            location: location.to_string(),
+            message: message.into(),
+        }
     }
 }
 

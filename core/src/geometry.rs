@@ -18,7 +18,11 @@ pub struct Pose2 {
 }
 
 impl Pose2 {
-    pub const IDENTITY: Pose2 = Pose2 { x: 0.0, y: 0.0, theta: 0.0 };
+    pub const IDENTITY: Pose2 = Pose2 {
+        x: 0.0,
+        y: 0.0,
+        theta: 0.0,
+    };
 
     pub fn new(x: f64, y: f64, theta: f64) -> Self {
         Self { x, y, theta }
@@ -28,7 +32,10 @@ impl Pose2 {
     #[inline]
     pub fn transform(&self, point: [f64; 2]) -> [f64; 2] {
         let (s, c) = self.theta.sin_cos();
-        [self.x + c * point[0] - s * point[1], self.y + s * point[0] + c * point[1]]
+        [
+            self.x + c * point[0] - s * point[1],
+            self.y + s * point[0] + c * point[1],
+        ]
     }
 
     /// Rotates a direction (no translation).
@@ -41,7 +48,11 @@ impl Pose2 {
     /// `b_from_a` for `a_from_b`.
     pub fn inverse(&self) -> Pose2 {
         let (s, c) = self.theta.sin_cos();
-        Pose2 { x: -(c * self.x + s * self.y), y: s * self.x - c * self.y, theta: -self.theta }
+        Pose2 {
+            x: -(c * self.x + s * self.y),
+            y: s * self.x - c * self.y,
+            theta: -self.theta,
+        }
     }
 
     /// The relative pose `self⁻¹ * other` (`a_from_b` given `world_from_a`, `world_from_b`).
@@ -51,7 +62,10 @@ impl Pose2 {
 
     /// Same pose with theta wrapped into `(-pi, pi]`.
     pub fn normalized(&self) -> Pose2 {
-        Pose2 { theta: wrap_angle(self.theta), ..*self }
+        Pose2 {
+            theta: wrap_angle(self.theta),
+            ..*self
+        }
     }
 
     pub fn translation(&self) -> [f64; 2] {
@@ -72,11 +86,16 @@ impl Pose2 {
     }
 }
 
+#[allow(clippy::suspicious_arithmetic_impl)] // composing rotations adds angles
 impl Mul for Pose2 {
     type Output = Pose2;
     fn mul(self, rhs: Pose2) -> Pose2 {
         let [x, y] = self.transform([rhs.x, rhs.y]);
-        Pose2 { x, y, theta: wrap_angle(self.theta + rhs.theta) }
+        Pose2 {
+            x,
+            y,
+            theta: wrap_angle(self.theta + rhs.theta),
+        }
     }
 }
 

@@ -17,7 +17,11 @@ pub struct GrayImage {
 
 impl GrayImage {
     pub fn new(width: u32, height: u32) -> Self {
-        Self { width, height, data: vec![0.0; width as usize * height as usize] }
+        Self {
+            width,
+            height,
+            data: vec![0.0; width as usize * height as usize],
+        }
     }
 
     #[inline]
@@ -27,7 +31,10 @@ impl GrayImage {
 
     /// Rounds and clamps to 8 bits.
     pub fn to_u8(&self) -> Vec<u8> {
-        self.data.iter().map(|&v| v.round().clamp(0.0, 255.0) as u8).collect()
+        self.data
+            .iter()
+            .map(|&v| v.round().clamp(0.0, 255.0) as u8)
+            .collect()
     }
 }
 
@@ -49,49 +56,98 @@ pub fn from_dynamic(img: &image::DynamicImage) -> GrayImage {
     let data: Vec<f32> = match img {
         D::ImageLuma8(b) => b.as_raw().iter().map(|&v| v as f32).collect(),
         D::ImageLuma16(b) => b.as_raw().iter().map(|&v| v as f32 / 257.0).collect(),
-        D::ImageLumaA16(_) | D::ImageRgb16(_) | D::ImageRgba16(_) => {
-            img.to_luma16().as_raw().iter().map(|&v| v as f32 / 257.0).collect()
-        }
+        D::ImageLumaA16(_) | D::ImageRgb16(_) | D::ImageRgba16(_) => img
+            .to_luma16()
+            .as_raw()
+            .iter()
+            .map(|&v| v as f32 / 257.0)
+            .collect(),
         _ => img.to_luma8().as_raw().iter().map(|&v| v as f32).collect(),
     };
-    GrayImage { width, height, data }
+    GrayImage {
+        width,
+        height,
+        data,
+    }
 }
 
 /// Writes an 8-bit grey PNG atomically.
 pub fn save_png_u8(path: &Path, width: u32, height: u32, pixels: &[u8]) -> Result<()> {
-    encode_png(path, width, height, pixels, png::BitDepth::Eight, png::ColorType::Grayscale)
+    encode_png(
+        path,
+        width,
+        height,
+        pixels,
+        png::BitDepth::Eight,
+        png::ColorType::Grayscale,
+    )
 }
 
 /// Writes an 8-bit RGB PNG atomically.
 pub fn save_png_rgb(path: &Path, width: u32, height: u32, pixels: &[u8]) -> Result<()> {
-    encode_png(path, width, height, pixels, png::BitDepth::Eight, png::ColorType::Rgb)
+    encode_png(
+        path,
+        width,
+        height,
+        pixels,
+        png::BitDepth::Eight,
+        png::ColorType::Rgb,
+    )
 }
 
 /// Writes a 16-bit grey PNG atomically (big-endian samples, as PNG stores them).
 pub fn save_png_u16(path: &Path, width: u32, height: u32, pixels: &[u16]) -> Result<()> {
     let bytes: Vec<u8> = pixels.iter().flat_map(|v| v.to_be_bytes()).collect();
-    encode_png(path, width, height, &bytes, png::BitDepth::Sixteen, png::ColorType::Grayscale)
+    encode_png(
+        path,
+        width,
+        height,
+        &bytes,
+        png::BitDepth::Sixteen,
+        png::ColorType::Grayscale,
+    )
 }
 
-fn encode_png(path: &Path, width: u32, height: u32, data: &[u8], depth: png::BitDepth, color: png::ColorType) -> Result<()> {
+fn encode_png(
+    path: &Path,
+    width: u32,
+    height: u32,
+    data: &[u8],
+    depth: png::BitDepth,
+    color: png::ColorType,
+) -> Result<()> {
     crate::io::write_atomic_with(path, |file| {
         let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), width, height);
         encoder.set_depth(depth);
         encoder.set_color(color);
         encoder.set_compression(png::Compression::Fast);
         let mut writer = encoder.write_header().map_err(std::io::Error::other)?;
-        writer.write_image_data(data).map_err(std::io::Error::other)?;
+        writer
+            .write_image_data(data)
+            .map_err(std::io::Error::other)?;
         writer.finish().map_err(std::io::Error::other)
     })
 }
 
 /// Writes an 8-bit grey JPEG atomically.
-pub fn save_jpeg_u8(path: &Path, width: u32, height: u32, pixels: &[u8], quality: u8) -> Result<()> {
+pub fn save_jpeg_u8(
+    path: &Path,
+    width: u32,
+    height: u32,
+    pixels: &[u8],
+    quality: u8,
+) -> Result<()> {
     crate::io::write_atomic_with(path, |file| {
         let mut w = std::io::BufWriter::new(file);
         let encoder = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut w, quality);
-        image::ImageEncoder::write_image(encoder, pixels, width, height, image::ExtendedColorType::L8)
-            .map_err(std::io::Error::other)
+        image::ImageEncoder::write_image(
+            encoder,
+            pixels,
+            width,
+            height,
+            image::ExtendedColorType::L8,
+        )
+        .map_err(std::io::Error::other)
     })
 }
 

@@ -70,21 +70,45 @@ pub struct MapManifest {
 
 /// A world file: pixel size and the world position of the upper-left pixel's centre.
 pub fn world_file(resolution_m: f64, x_min: f64, y_max: f64) -> String {
-    format!("{resolution_m}\n0\n0\n{}\n{}\n{}\n", -resolution_m, x_min + resolution_m / 2.0, y_max - resolution_m / 2.0)
+    format!(
+        "{resolution_m}\n0\n0\n{}\n{}\n{}\n",
+        -resolution_m,
+        x_min + resolution_m / 2.0,
+        y_max - resolution_m / 2.0
+    )
 }
 
 fn level_dir_name(level: &Option<String>) -> String {
     match level {
         Some(name) => {
-            let safe: String = name.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' }).collect();
-            if safe.is_empty() { "level".into() } else { safe }
+            let safe: String = name
+                .chars()
+                .map(|c| {
+                    if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                        c
+                    } else {
+                        '_'
+                    }
+                })
+                .collect();
+            if safe.is_empty() {
+                "level".into()
+            } else {
+                safe
+            }
         }
         None => "default".into(),
     }
 }
 
 /// Writes a built map into `dir`. `survey` is recorded as given.
-pub fn write_map(dir: &Path, built: &mut BuiltMap, survey: &str, params: &Params, build_info: serde_json::Value) -> Result<MapManifest> {
+pub fn write_map(
+    dir: &Path,
+    built: &mut BuiltMap,
+    survey: &str,
+    params: &Params,
+    build_info: serde_json::Value,
+) -> Result<MapManifest> {
     crate::io::create_dir_all(dir)?;
     let staging = dir.join(format!(".staging-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&staging);
@@ -113,10 +137,17 @@ pub fn write_map(dir: &Path, built: &mut BuiltMap, survey: &str, params: &Params
             write_weight_preview(mosaic, &staging.join(&preview))?;
             moves.push((staging.join(&preview), dir.join(&preview)));
             let bounds = mosaic.bounds;
-            let tiles = if bounds.width > TILE_EXPORT_THRESHOLD_PX || bounds.height > TILE_EXPORT_THRESHOLD_PX {
+            let tiles = if bounds.width > TILE_EXPORT_THRESHOLD_PX
+                || bounds.height > TILE_EXPORT_THRESHOLD_PX
+            {
                 let tdir = format!("{name}/tiles");
-                let count = write_level_tiles(mosaic, &staging.join(&tdir), &mut moves, &dir.join(&tdir))?;
-                Some(TileIndex { tile_px: mosaic.tiles.tile_px, dir: tdir, count })
+                let count =
+                    write_level_tiles(mosaic, &staging.join(&tdir), &mut moves, &dir.join(&tdir))?;
+                Some(TileIndex {
+                    tile_px: mosaic.tiles.tile_px,
+                    dir: tdir,
+                    count,
+                })
             } else {
                 None
             };
@@ -150,7 +181,8 @@ pub fn write_map(dir: &Path, built: &mut BuiltMap, survey: &str, params: &Params
             std::fs::rename(from, to).map_err(|e| FormatError::io(to, e))?;
         }
         let target = dir.join("map.json");
-        std::fs::rename(staging.join("map.json"), &target).map_err(|e| FormatError::io(&target, e))?;
+        std::fs::rename(staging.join("map.json"), &target)
+            .map_err(|e| FormatError::io(&target, e))?;
         Ok(manifest)
     })();
     let _ = std::fs::remove_dir_all(&staging);
@@ -161,15 +193,21 @@ pub fn write_map(dir: &Path, built: &mut BuiltMap, survey: &str, params: &Params
 fn write_level_layers(mosaic: &mut LevelMosaic, root: &Path, layers: &LayerPaths) -> Result<()> {
     let bounds = mosaic.bounds;
     let (w, h) = (bounds.width, bounds.height);
-    let open = |rel: &str, depth: png::BitDepth| -> Result<png::StreamWriter<'static, std::io::BufWriter<std::fs::File>>> {
+    let open = |rel: &str,
+                depth: png::BitDepth|
+     -> Result<png::StreamWriter<'static, std::io::BufWriter<std::fs::File>>> {
         let path = root.join(rel);
         let file = std::fs::File::create(&path).map_err(|e| FormatError::io(&path, e))?;
         let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w, h);
         enc.set_color(png::ColorType::Grayscale);
         enc.set_depth(depth);
         enc.set_compression(png::Compression::Fast);
-        let writer = enc.write_header().map_err(|e| FormatError::io(&path, std::io::Error::other(e)))?;
-        writer.into_stream_writer().map_err(|e| FormatError::io(&path, std::io::Error::other(e)))
+        let writer = enc
+            .write_header()
+            .map_err(|e| FormatError::io(&path, std::io::Error::other(e)))?;
+        writer
+            .into_stream_writer()
+            .map_err(|e| FormatError::io(&path, std::io::Error::other(e)))
     };
     let io_err = |rel: &str, e: std::io::Error| FormatError::io(&root.join(rel), e);
     let mut m_out = open(&layers.mosaic, png::BitDepth::Eight)?;
@@ -180,24 +218,49 @@ fn write_level_layers(mosaic: &mut LevelMosaic, root: &Path, layers: &LayerPaths
     let q_end = bounds.q0 + h as i64;
     while q < q_end {
         let band_end = ((q.div_euclid(tp) + 1) * tp).min(q_end);
-        let band = PixelRect { c0: bounds.c0, q0: q, width: w, height: (band_end - q) as u32 };
-        let (m, v, wt) = mosaic.read_rect(band).map_err(|e| io_err(&layers.mosaic, e))?;
-        mosaic.tiles.after_frame().map_err(|e| io_err(&layers.mosaic, e))?;
+        let band = PixelRect {
+            c0: bounds.c0,
+            q0: q,
+            width: w,
+            height: (band_end - q) as u32,
+        };
+        let (m, v, wt) = mosaic
+            .read_rect(band)
+            .map_err(|e| io_err(&layers.mosaic, e))?;
+        mosaic
+            .tiles
+            .after_frame()
+            .map_err(|e| io_err(&layers.mosaic, e))?;
         m_out.write_all(&m).map_err(|e| io_err(&layers.mosaic, e))?;
         let v255: Vec<u8> = v.iter().map(|&x| if x != 0 { 255 } else { 0 }).collect();
-        v_out.write_all(&v255).map_err(|e| io_err(&layers.validity, e))?;
+        v_out
+            .write_all(&v255)
+            .map_err(|e| io_err(&layers.validity, e))?;
         let be: Vec<u8> = wt.iter().flat_map(|x| x.to_be_bytes()).collect();
-        w_out.write_all(&be).map_err(|e| io_err(&layers.weight, e))?;
+        w_out
+            .write_all(&be)
+            .map_err(|e| io_err(&layers.weight, e))?;
         q = band_end;
     }
-    m_out.finish().map_err(|e| io_err(&layers.mosaic, std::io::Error::other(e)))?;
-    v_out.finish().map_err(|e| io_err(&layers.validity, std::io::Error::other(e)))?;
-    w_out.finish().map_err(|e| io_err(&layers.weight, std::io::Error::other(e)))?;
+    m_out
+        .finish()
+        .map_err(|e| io_err(&layers.mosaic, std::io::Error::other(e)))?;
+    v_out
+        .finish()
+        .map_err(|e| io_err(&layers.validity, std::io::Error::other(e)))?;
+    w_out
+        .finish()
+        .map_err(|e| io_err(&layers.weight, std::io::Error::other(e)))?;
     Ok(())
 }
 
 /// Per-tile PNGs (with world files) of a large level.
-fn write_level_tiles(mosaic: &mut LevelMosaic, staging_dir: &Path, moves: &mut Vec<(PathBuf, PathBuf)>, final_dir: &Path) -> Result<usize> {
+fn write_level_tiles(
+    mosaic: &mut LevelMosaic,
+    staging_dir: &Path,
+    moves: &mut Vec<(PathBuf, PathBuf)>,
+    final_dir: &Path,
+) -> Result<usize> {
     let tp = mosaic.tiles.tile_px;
     let bounds = mosaic.bounds;
     let mut count = 0;
@@ -205,10 +268,23 @@ fn write_level_tiles(mosaic: &mut LevelMosaic, staging_dir: &Path, moves: &mut V
         crate::io::create_dir_all(&staging_dir.join(layer))?;
     }
     for (tx, ty) in mosaic.tiles.keys() {
-        let rect = PixelRect { c0: tx * tp as i64, q0: ty * tp as i64, width: tp, height: tp };
-        let (m, v, w) = mosaic.read_rect(rect).map_err(|e| FormatError::io(staging_dir, e))?;
-        mosaic.tiles.after_frame().map_err(|e| FormatError::io(staging_dir, e))?;
-        let (col, row) = (tx - bounds.c0.div_euclid(tp as i64), ty - bounds.q0.div_euclid(tp as i64));
+        let rect = PixelRect {
+            c0: tx * tp as i64,
+            q0: ty * tp as i64,
+            width: tp,
+            height: tp,
+        };
+        let (m, v, w) = mosaic
+            .read_rect(rect)
+            .map_err(|e| FormatError::io(staging_dir, e))?;
+        mosaic
+            .tiles
+            .after_frame()
+            .map_err(|e| FormatError::io(staging_dir, e))?;
+        let (col, row) = (
+            tx - bounds.c0.div_euclid(tp as i64),
+            ty - bounds.q0.div_euclid(tp as i64),
+        );
         let name = format!("{col}_{row}");
         let x_min = rect.c0 as f64 * mosaic.resolution_m;
         let y_max = -(rect.q0 as f64) * mosaic.resolution_m;
@@ -233,25 +309,56 @@ fn write_level_tiles(mosaic: &mut LevelMosaic, staging_dir: &Path, moves: &mut V
     Ok(count)
 }
 
+/// Largest side of the weight preview; larger levels are shown subsampled.
+const PREVIEW_MAX_PX: u32 = 4096;
+
 /// A colour-mapped picture of the weight layer (black where invalid) with a legend,
-/// for people.
+/// for people. Read band by band, so memory stays bounded for long levels.
 fn write_weight_preview(mosaic: &mut LevelMosaic, path: &Path) -> Result<()> {
     let bounds = mosaic.bounds;
-    let (_, v, w) = mosaic.read_rect(bounds).map_err(|e| FormatError::io(path, e))?;
-    let top = weight_scale_max(&w, &v);
-    let legend_width = bounds.width.max(360);
+    let step = bounds.width.max(bounds.height).div_ceil(PREVIEW_MAX_PX).max(1);
+    let (pw, ph) = (bounds.width.div_ceil(step), bounds.height.div_ceil(step));
+    // Pass 1: the weights shown (subsampled), pass 2: the picture.
+    let mut shown_w: Vec<u16> = Vec::with_capacity(pw as usize * ph as usize);
+    let mut shown_v: Vec<u8> = Vec::with_capacity(pw as usize * ph as usize);
+    let tp = mosaic.tiles.tile_px as i64;
+    let mut q = bounds.q0;
+    let q_end = bounds.q0 + bounds.height as i64;
+    while q < q_end {
+        let band_end = ((q.div_euclid(tp) + 1) * tp).min(q_end);
+        let band = PixelRect { c0: bounds.c0, q0: q, width: bounds.width, height: (band_end - q) as u32 };
+        let (_, v, w) = mosaic.read_rect(band).map_err(|e| FormatError::io(path, e))?;
+        mosaic.tiles.after_frame().map_err(|e| FormatError::io(path, e))?;
+        for row in q..band_end {
+            if (row - bounds.q0) % step as i64 != 0 {
+                continue;
+            }
+            let base = ((row - q) * bounds.width as i64) as usize;
+            for col in (0..bounds.width as usize).step_by(step as usize) {
+                shown_w.push(w[base + col]);
+                shown_v.push(v[base + col]);
+            }
+        }
+        q = band_end;
+    }
+    let top = weight_scale_max(&shown_w, &shown_v);
+    let legend_width = pw.max(360);
     let scale = (legend_width as i64 / 400).clamp(1, 8);
-    let mut canvas = Canvas::new(legend_width, bounds.height + 30 * scale as u32, [0, 0, 0]);
-    for (i, (&wt, &ok)) in w.iter().zip(&v).enumerate() {
+    let mut canvas = Canvas::new(legend_width, ph + 30 * scale as u32, [0, 0, 0]);
+    for (i, (&wt, &ok)) in shown_w.iter().zip(&shown_v).enumerate() {
         if ok != 0 {
-            let (x, y) = (i % bounds.width as usize, i / bounds.width as usize);
+            let (x, y) = (i % pw as usize, i / pw as usize);
             canvas.set(x as i64, y as i64, crate::colormap::viridis(wt as f64 / top));
         }
     }
     let ticks: Vec<(f64, String)> = [0.0, 0.25, 0.5, 0.75, 1.0].iter().map(|t| (*t, format!("{:.0}", t * top))).collect();
-    let title = format!("ACCORDANCE WEIGHT W (FRAMES IN AGREEMENT, {top:.0}+ AT THE TOP)");
+    let title = if step > 1 {
+        format!("ACCORDANCE WEIGHT W (FRAMES IN AGREEMENT, {top:.0}+ AT THE TOP), 1:{step}")
+    } else {
+        format!("ACCORDANCE WEIGHT W (FRAMES IN AGREEMENT, {top:.0}+ AT THE TOP)")
+    };
     let bar = colour_bar(legend_width, scale, &title, &ticks, &|t| crate::colormap::viridis(t));
-    canvas.blit(&bar, 0, bounds.height as i64);
+    canvas.blit(&bar, 0, ph as i64);
     canvas.save_png(path)
 }
 
@@ -298,7 +405,14 @@ impl Map {
         let path = dir.join("map.json");
         let text = std::fs::read_to_string(&path).map_err(|e| FormatError::io(&path, e))?;
         let manifest: MapManifest = serde_json::from_str(&text).map_err(|e| {
-            FormatError::invalid(Location { path: path.clone(), line: Some(e.line() as u64), field: None }, e.to_string())
+            FormatError::invalid(
+                Location {
+                    path: path.clone(),
+                    line: Some(e.line() as u64),
+                    field: None,
+                },
+                e.to_string(),
+            )
         })?;
         if manifest.format != MAP_FORMAT {
             return Err(FormatError::invalid(
@@ -306,7 +420,10 @@ impl Map {
                 format!("expected `{MAP_FORMAT}`, found `{}`", manifest.format),
             ));
         }
-        Ok(Map { dir: dir.to_path_buf(), manifest })
+        Ok(Map {
+            dir: dir.to_path_buf(),
+            manifest,
+        })
     }
 
     /// Reads a level's three layers.
@@ -326,9 +443,18 @@ impl Map {
         if (w, h) != (level.width, level.height) || v.len() != m.len() || wt.len() != m.len() {
             return Err(FormatError::invalid(
                 Location::file(self.dir.join("map.json")),
-                format!("level layers are not {}x{} as map.json says", level.width, level.height),
+                format!(
+                    "level layers are not {}x{} as map.json says",
+                    level.width, level.height
+                ),
             ));
         }
-        Ok(LevelLayers { width: w, height: h, m, v: v.iter().map(|&x| (x != 0) as u8).collect(), w: wt })
+        Ok(LevelLayers {
+            width: w,
+            height: h,
+            m,
+            v: v.iter().map(|&x| (x != 0) as u8).collect(),
+            w: wt,
+        })
     }
 }

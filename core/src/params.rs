@@ -28,7 +28,14 @@ pub struct MosaicParams {
 
 impl Default for MosaicParams {
     fn default() -> Self {
-        Self { resolution_m: 0.01, l_patch: 21, gamma_r: 2.0, tau: 10.0, tile_px: 256, max_resident_tiles: 2048 }
+        Self {
+            resolution_m: 0.01,
+            l_patch: 21,
+            gamma_r: 2.0,
+            tau: 10.0,
+            tile_px: 256,
+            max_resident_tiles: 2048,
+        }
     }
 }
 
@@ -89,7 +96,11 @@ pub struct WifiParams {
 
 impl Default for WifiParams {
     fn default() -> Self {
-        Self { rssi_d0_dbm: -40.0, eta: 2.0, sigma_db: 4.0 }
+        Self {
+            rssi_d0_dbm: -40.0,
+            eta: 2.0,
+            sigma_db: 4.0,
+        }
     }
 }
 
@@ -112,9 +123,18 @@ impl Params {
     pub fn parse(path: &Path, text: &str) -> Result<Params> {
         let params: Params = serde_json::from_str(text).map_err(|e| {
             let line = (e.line() > 0).then_some(e.line() as u64);
-            FormatError::invalid(Location { path: path.to_path_buf(), line, field: None }, e.to_string())
+            FormatError::invalid(
+                Location {
+                    path: path.to_path_buf(),
+                    line,
+                    field: None,
+                },
+                e.to_string(),
+            )
         })?;
-        params.validate().map_err(|(field, message)| FormatError::invalid(Location::field(path, None, field), message))?;
+        params.validate().map_err(|(field, message)| {
+            FormatError::invalid(Location::field(path, None, field), message)
+        })?;
         Ok(params)
     }
 
@@ -124,25 +144,101 @@ impl Params {
         let r = &self.refine;
         let w = &self.wifi;
         let checks: [(&str, bool, &str); 19] = [
-            ("mosaic.resolution_m", m.resolution_m.is_finite() && (0.001..=1.0).contains(&m.resolution_m), "must be between 0.001 and 1 m"),
-            ("mosaic.l_patch", m.l_patch % 2 == 1 && (3..=255).contains(&m.l_patch), "must be odd, 3 to 255"),
-            ("mosaic.gamma_r", m.gamma_r.is_finite() && m.gamma_r > 0.0 && m.gamma_r <= 100.0, "must be in (0, 100]"),
-            ("mosaic.tau", m.tau.is_finite() && (0.0..=127.0).contains(&m.tau), "must be between 0 and 127"),
-            ("mosaic.tile_px", (32..=4096).contains(&m.tile_px), "must be 32 to 4096"),
-            ("mosaic.max_resident_tiles", m.max_resident_tiles >= 16, "must be at least 16"),
-            ("refine.gamma_q", r.gamma_q.is_finite() && r.gamma_q > 0.0 && r.gamma_q <= 100.0, "must be in (0, 100]"),
-            ("refine.axial_m", r.axial_m.is_finite() && (0.0..=100.0).contains(&r.axial_m), "must be between 0 and 100 m"),
-            ("refine.traverse_m", r.traverse_m.is_finite() && (0.0..=100.0).contains(&r.traverse_m), "must be between 0 and 100 m"),
-            ("refine.rot_rad", r.rot_rad.is_finite() && (0.0..=std::f64::consts::PI).contains(&r.rot_rad), "must be between 0 and pi"),
-            ("refine.rot_step_rad", r.rot_step_rad.is_finite() && r.rot_step_rad > 1e-5 && r.rot_step_rad <= 1.0, "must be in (1e-5, 1]"),
-            ("refine.score", ["paper_sad"].contains(&r.score.as_str()), "unknown score (known: paper_sad)"),
-            ("refine.confidence", ["ratio"].contains(&r.confidence.as_str()), "unknown confidence (known: ratio)"),
-            ("refine.threshold", r.threshold.is_finite() && (0.0..=1.0).contains(&r.threshold), "must be between 0 and 1"),
-            ("refine.exclusion_m", r.exclusion_m.is_finite() && (0.0..=100.0).contains(&r.exclusion_m), "must be between 0 and 100 m"),
-            ("refine.min_overlap", r.min_overlap.is_finite() && r.min_overlap > 0.0 && r.min_overlap <= 1.0, "must be in (0, 1]"),
-            ("wifi.rssi_d0_dbm", w.rssi_d0_dbm.is_finite() && (-150.0..=30.0).contains(&w.rssi_d0_dbm), "must be between -150 and 30 dBm"),
-            ("wifi.eta", w.eta.is_finite() && w.eta > 0.0 && w.eta <= 10.0, "must be in (0, 10]"),
-            ("wifi.sigma_db", w.sigma_db.is_finite() && w.sigma_db > 0.0 && w.sigma_db <= 50.0, "must be in (0, 50] dB"),
+            (
+                "mosaic.resolution_m",
+                m.resolution_m.is_finite() && (0.001..=1.0).contains(&m.resolution_m),
+                "must be between 0.001 and 1 m",
+            ),
+            (
+                "mosaic.l_patch",
+                m.l_patch % 2 == 1 && (3..=255).contains(&m.l_patch),
+                "must be odd, 3 to 255",
+            ),
+            (
+                "mosaic.gamma_r",
+                m.gamma_r.is_finite() && m.gamma_r > 0.0 && m.gamma_r <= 100.0,
+                "must be in (0, 100]",
+            ),
+            (
+                "mosaic.tau",
+                m.tau.is_finite() && (0.0..=127.0).contains(&m.tau),
+                "must be between 0 and 127",
+            ),
+            (
+                "mosaic.tile_px",
+                (32..=4096).contains(&m.tile_px),
+                "must be 32 to 4096",
+            ),
+            (
+                "mosaic.max_resident_tiles",
+                m.max_resident_tiles >= 16,
+                "must be at least 16",
+            ),
+            (
+                "refine.gamma_q",
+                r.gamma_q.is_finite() && r.gamma_q > 0.0 && r.gamma_q <= 100.0,
+                "must be in (0, 100]",
+            ),
+            (
+                "refine.axial_m",
+                r.axial_m.is_finite() && (0.0..=100.0).contains(&r.axial_m),
+                "must be between 0 and 100 m",
+            ),
+            (
+                "refine.traverse_m",
+                r.traverse_m.is_finite() && (0.0..=100.0).contains(&r.traverse_m),
+                "must be between 0 and 100 m",
+            ),
+            (
+                "refine.rot_rad",
+                r.rot_rad.is_finite() && (0.0..=std::f64::consts::PI).contains(&r.rot_rad),
+                "must be between 0 and pi",
+            ),
+            (
+                "refine.rot_step_rad",
+                r.rot_step_rad.is_finite() && r.rot_step_rad > 1e-5 && r.rot_step_rad <= 1.0,
+                "must be in (1e-5, 1]",
+            ),
+            (
+                "refine.score",
+                ["paper_sad"].contains(&r.score.as_str()),
+                "unknown score (known: paper_sad)",
+            ),
+            (
+                "refine.confidence",
+                ["ratio"].contains(&r.confidence.as_str()),
+                "unknown confidence (known: ratio)",
+            ),
+            (
+                "refine.threshold",
+                r.threshold.is_finite() && (0.0..=1.0).contains(&r.threshold),
+                "must be between 0 and 1",
+            ),
+            (
+                "refine.exclusion_m",
+                r.exclusion_m.is_finite() && (0.0..=100.0).contains(&r.exclusion_m),
+                "must be between 0 and 100 m",
+            ),
+            (
+                "refine.min_overlap",
+                r.min_overlap.is_finite() && r.min_overlap > 0.0 && r.min_overlap <= 1.0,
+                "must be in (0, 1]",
+            ),
+            (
+                "wifi.rssi_d0_dbm",
+                w.rssi_d0_dbm.is_finite() && (-150.0..=30.0).contains(&w.rssi_d0_dbm),
+                "must be between -150 and 30 dBm",
+            ),
+            (
+                "wifi.eta",
+                w.eta.is_finite() && w.eta > 0.0 && w.eta <= 10.0,
+                "must be in (0, 10]",
+            ),
+            (
+                "wifi.sigma_db",
+                w.sigma_db.is_finite() && w.sigma_db > 0.0 && w.sigma_db <= 50.0,
+                "must be in (0, 50] dB",
+            ),
         ];
         for (field, ok, message) in checks {
             if !ok {
@@ -167,13 +263,21 @@ mod tests {
 
     #[test]
     fn unknown_key_and_range_errors_name_the_key() {
-        let e = Params::parse(Path::new("p.json"), r#"{"mosaic": {"l_pach": 21}}"#).unwrap_err().to_string();
+        let e = Params::parse(Path::new("p.json"), r#"{"mosaic": {"l_pach": 21}}"#)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("unknown field `l_pach`"), "{e}");
-        let e = Params::parse(Path::new("p.json"), r#"{"mosaic": {"l_patch": 14}}"#).unwrap_err().to_string();
+        let e = Params::parse(Path::new("p.json"), r#"{"mosaic": {"l_patch": 14}}"#)
+            .unwrap_err()
+            .to_string();
         assert_eq!(e, "p.json: `mosaic.l_patch`: must be odd, 3 to 255");
-        let e = Params::parse(Path::new("p.json"), r#"{"refine": {"threshold": 1.5}}"#).unwrap_err().to_string();
+        let e = Params::parse(Path::new("p.json"), r#"{"refine": {"threshold": 1.5}}"#)
+            .unwrap_err()
+            .to_string();
         assert_eq!(e, "p.json: `refine.threshold`: must be between 0 and 1");
-        let e = Params::parse(Path::new("p.json"), r#"{"wifi": {"eta": -1}}"#).unwrap_err().to_string();
+        let e = Params::parse(Path::new("p.json"), r#"{"wifi": {"eta": -1}}"#)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("`wifi.eta`"), "{e}");
     }
 
@@ -189,6 +293,15 @@ mod tests {
         }"#;
         let p = Params::parse(Path::new("p"), text).unwrap();
         assert_eq!(p.mosaic.l_patch, 15);
-        assert_eq!(Params { mosaic: MosaicParams { l_patch: 21, ..p.mosaic.clone() }, ..p }, Params::default());
+        assert_eq!(
+            Params {
+                mosaic: MosaicParams {
+                    l_patch: 21,
+                    ..p.mosaic.clone()
+                },
+                ..p
+            },
+            Params::default()
+        );
     }
 }

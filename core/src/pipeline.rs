@@ -42,10 +42,19 @@ pub fn build_in_memory(
     let poses = solve_reference_poses(&survey.frames, &anchors, &AdjustmentNoise::default());
     let options = BuildOptions::new(params.mosaic.clone());
     let mut built = build_mosaics(survey, &poses, &options, on_frame, cancel)?;
-    let mut skipped: Vec<SkippedFrame> =
-        survey.skipped.iter().filter(|s| survey.frames.iter().any(|f| f.frame_id == s.frame_id && f.role == Role::Reference)).cloned().collect();
+    let mut skipped: Vec<SkippedFrame> = survey
+        .skipped
+        .iter()
+        .filter(|s| {
+            survey
+                .frames
+                .iter()
+                .any(|f| f.frame_id == s.frame_id && f.role == Role::Reference)
+        })
+        .cloned()
+        .collect();
     skipped.extend(poses.skipped.iter().cloned());
-    skipped.extend(built.skipped.drain(..));
+    skipped.append(&mut built.skipped);
     built.skipped = skipped;
     Ok((built, poses))
 }
@@ -61,7 +70,11 @@ pub fn build_map(
     let start = Instant::now();
     let (mut built, poses) = build_in_memory(survey, params, on_frame, cancel)?;
     if built.frames_used == 0 {
-        let why = built.skipped.first().map(|s| format!("{}: {}", s.frame_id, s.reason)).unwrap_or_else(|| "the survey has no reference frames".into());
+        let why = built
+            .skipped
+            .first()
+            .map(|s| format!("{}: {}", s.frame_id, s.reason))
+            .unwrap_or_else(|| "the survey has no reference frames".into());
         return Err(JobError::NothingToBuild(why));
     }
     let build_s = start.elapsed().as_secs_f64();
@@ -73,11 +86,26 @@ pub fn build_map(
     });
     crate::io::create_dir_all(out)?;
     write_poses_csv(survey, &poses, &out.join("reference_poses.csv"))?;
-    let manifest = write_map(out, &mut built, &survey.root.display().to_string(), params, info)?;
-    Ok(BuildReport { manifest, poses, build_s, skipped: built.skipped })
+    let manifest = write_map(
+        out,
+        &mut built,
+        &survey.root.display().to_string(),
+        params,
+        info,
+    )?;
+    Ok(BuildReport {
+        manifest,
+        poses,
+        build_s,
+        skipped: built.skipped,
+    })
 }
 
-fn write_poses_csv(survey: &Survey, poses: &ReferencePoses, path: &Path) -> Result<(), FormatError> {
+fn write_poses_csv(
+    survey: &Survey,
+    poses: &ReferencePoses,
+    path: &Path,
+) -> Result<(), FormatError> {
     let mut text = String::from("frame_id,x,y,theta\n");
     for (f, p) in survey.frames.iter().zip(&poses.world_from_vehicle) {
         if let Some(p) = p {

@@ -37,14 +37,22 @@ impl PixelRect {
         let q0 = self.q0.min(other.q0);
         let c1 = (self.c0 + self.width as i64).max(other.c0 + other.width as i64);
         let q1 = (self.q0 + self.height as i64).max(other.q0 + other.height as i64);
-        PixelRect { c0, q0, width: (c1 - c0) as u32, height: (q1 - q0) as u32 }
+        PixelRect {
+            c0,
+            q0,
+            width: (c1 - c0) as u32,
+            height: (q1 - q0) as u32,
+        }
     }
 }
 
 /// World position of a mosaic pixel centre.
 #[inline]
 pub fn pixel_centre_in_world(c: i64, q: i64, resolution_m: f64) -> [f64; 2] {
-    [(c as f64 + 0.5) * resolution_m, -(q as f64 + 0.5) * resolution_m]
+    [
+        (c as f64 + 0.5) * resolution_m,
+        -(q as f64 + 0.5) * resolution_m,
+    ]
 }
 
 /// A camera's ceiling-to-pixel mapping sampled on a coarse grid of ceiling points in the
@@ -96,14 +104,26 @@ impl ProjectionTable {
         let n = 64;
         for i in 0..=n {
             let t = i as f64 / n as f64;
-            for pixel in [[t * w - 0.5, -0.5], [t * w - 0.5, h - 0.5], [-0.5, t * h - 0.5], [w - 0.5, t * h - 0.5], [w / 2.0, t * h], [t * w, h / 2.0]] {
+            for pixel in [
+                [t * w - 0.5, -0.5],
+                [t * w - 0.5, h - 0.5],
+                [-0.5, t * h - 0.5],
+                [w - 0.5, t * h - 0.5],
+                [w / 2.0, t * h],
+                [t * w, h / 2.0],
+            ] {
                 if let Some(p) = camera.pixel_to_ceiling_in_camera(pixel) {
                     grow(p);
                 }
             }
         }
         let limit = camera.ceiling_distance_m * k.max_radius().min(50.0);
-        let bbox = [bbox[0].max(-limit), bbox[1].max(-limit), bbox[2].min(limit), bbox[3].min(limit)];
+        let bbox = [
+            bbox[0].max(-limit),
+            bbox[1].max(-limit),
+            bbox[2].min(limit),
+            bbox[3].min(limit),
+        ];
         let origin = [bbox[0] - step_m, bbox[1] - step_m];
         let nx = (((bbox[2] - bbox[0]) / step_m).ceil() as usize + 3).max(2);
         let ny = (((bbox[3] - bbox[1]) / step_m).ceil() as usize + 3).max(2);
@@ -146,7 +166,12 @@ impl ProjectionTable {
     /// every column of a row; NaN where the lens does not image the point.
     fn project_row(&self, start: [f64; 2], step: [f64; 2], us: &mut [f32], vs: &mut [f32]) {
         if let Some(d) = self.direct {
-            let (x0, y0, dx, dy) = (start[0] as f32, start[1] as f32, step[0] as f32, step[1] as f32);
+            let (x0, y0, dx, dy) = (
+                start[0] as f32,
+                start[1] as f32,
+                step[0] as f32,
+                step[1] as f32,
+            );
             let [k1, k2, p1, p2, k3] = d.k;
             for (col, (u, v)) in us.iter_mut().zip(vs.iter_mut()).enumerate() {
                 let c = col as f32;
@@ -184,10 +209,18 @@ impl ProjectionTable {
         }
         let (fx, fy) = ((gx - ix as f64) as f32, (gy - iy as f64) as f32);
         let i = iy * self.nx + ix;
-        let (a, b, c, d) = (self.uv[i], self.uv[i + 1], self.uv[i + self.nx], self.uv[i + self.nx + 1]);
+        let (a, b, c, d) = (
+            self.uv[i],
+            self.uv[i + 1],
+            self.uv[i + self.nx],
+            self.uv[i + self.nx + 1],
+        );
         let top = [a[0] + (b[0] - a[0]) * fx, a[1] + (b[1] - a[1]) * fx];
         let bottom = [c[0] + (d[0] - c[0]) * fx, c[1] + (d[1] - c[1]) * fx];
-        [top[0] + (bottom[0] - top[0]) * fy, top[1] + (bottom[1] - top[1]) * fy]
+        [
+            top[0] + (bottom[0] - top[0]) * fy,
+            top[1] + (bottom[1] - top[1]) * fy,
+        ]
     }
 }
 
@@ -208,7 +241,11 @@ pub struct PreparedFrame {
 }
 
 /// The mosaic-pixel rectangle a camera at `world_from_camera` can see.
-pub fn footprint_rect(table: &ProjectionTable, world_from_camera: &Pose2, resolution_m: f64) -> PixelRect {
+pub fn footprint_rect(
+    table: &ProjectionTable,
+    world_from_camera: &Pose2,
+    resolution_m: f64,
+) -> PixelRect {
     let [x0, y0, x1, y1] = table.footprint_in_camera;
     let mut lo = [f64::MAX; 2];
     let mut hi = [f64::MIN; 2];
@@ -221,13 +258,30 @@ pub fn footprint_rect(table: &ProjectionTable, world_from_camera: &Pose2, resolu
     let c1 = (hi[0] / resolution_m).ceil() as i64;
     let q0 = (-hi[1] / resolution_m).floor() as i64;
     let q1 = (-lo[1] / resolution_m).ceil() as i64;
-    PixelRect { c0, q0, width: (c1 - c0).max(0) as u32, height: (q1 - q0).max(0) as u32 }
+    PixelRect {
+        c0,
+        q0,
+        width: (c1 - c0).max(0) as u32,
+        height: (q1 - q0).max(0) as u32,
+    }
 }
 
 /// Undistorts and projects a frame onto the mosaic grid (inverse mapping, bilinear).
-pub fn warp_to_mosaic(image: &GrayImage, table: &ProjectionTable, world_from_camera: &Pose2, resolution_m: f64) -> WarpedPatch {
+pub fn warp_to_mosaic(
+    image: &GrayImage,
+    table: &ProjectionTable,
+    world_from_camera: &Pose2,
+    resolution_m: f64,
+) -> WarpedPatch {
     let (mut value, mut valid) = (Vec::new(), Vec::new());
-    let rect = warp_into(image, table, world_from_camera, resolution_m, &mut value, &mut valid);
+    let rect = warp_into(
+        image,
+        table,
+        world_from_camera,
+        resolution_m,
+        &mut value,
+        &mut valid,
+    );
     WarpedPatch { rect, value, valid }
 }
 
@@ -258,7 +312,10 @@ pub fn warp_into(
     let mut us = vec![0.0f32; w];
     let mut vs = vec![0.0f32; w];
     for row in 0..h {
-        let row_start = [start[0] + d_row[0] * row as f64, start[1] + d_row[1] * row as f64];
+        let row_start = [
+            start[0] + d_row[0] * row as f64,
+            start[1] + d_row[1] * row as f64,
+        ];
         table.project_row(row_start, d_col, &mut us, &mut vs);
         let out = &mut value[row * w..(row + 1) * w];
         let ok = &mut valid[row * w..(row + 1) * w];
@@ -295,9 +352,25 @@ pub struct NormaliseScratch {
 /// Patch normalisation (Algorithm 1): `clamp(I0 + gamma * (I - mean), 0, 255)` with the
 /// mean over the valid pixels of the `l_patch` × `l_patch` window (clipped at the
 /// patch border), by separable window sums.
-pub fn patch_normalise(value: &[f32], valid: &[u8], width: usize, height: usize, l_patch: usize, gamma: f32) -> Vec<u8> {
+pub fn patch_normalise(
+    value: &[f32],
+    valid: &[u8],
+    width: usize,
+    height: usize,
+    l_patch: usize,
+    gamma: f32,
+) -> Vec<u8> {
     let mut out = Vec::new();
-    patch_normalise_into(value, valid, width, height, l_patch, gamma, &mut NormaliseScratch::default(), &mut out);
+    patch_normalise_into(
+        value,
+        valid,
+        width,
+        height,
+        l_patch,
+        gamma,
+        &mut NormaliseScratch::default(),
+        &mut out,
+    );
     out
 }
 
@@ -322,7 +395,12 @@ pub fn patch_normalise_into(
     let r = l_patch / 2;
     let sc = scratch;
     sc.masked.clear();
-    sc.masked.extend(value.iter().zip(valid).map(|(&x, &ok)| if ok != 0 { x } else { 0.0 }));
+    sc.masked.extend(
+        value
+            .iter()
+            .zip(valid)
+            .map(|(&x, &ok)| if ok != 0 { x } else { 0.0 }),
+    );
     sc.hs.resize(n, 0.0);
     sc.hc.resize(n, 0);
     sc.prefix_s.resize(width + 1, 0.0);
@@ -339,13 +417,21 @@ pub fn patch_normalise_into(
             ps[col + 1] = s;
             pc[col + 1] = c;
         }
-        let (hs, hc) = (&mut sc.hs[base..base + width], &mut sc.hc[base..base + width]);
+        let (hs, hc) = (
+            &mut sc.hs[base..base + width],
+            &mut sc.hc[base..base + width],
+        );
         // Interior columns have full windows: a vectorisable difference of prefixes.
         let inner = width.saturating_sub(2 * r);
         if width > 2 * r {
             let (hi_s, lo_s) = (&ps[2 * r + 1..2 * r + 1 + inner], &ps[..inner]);
             let (hi_c, lo_c) = (&pc[2 * r + 1..2 * r + 1 + inner], &pc[..inner]);
-            for (((o, a), b), ((oc, ac), bc)) in hs[r..r + inner].iter_mut().zip(hi_s).zip(lo_s).zip(hc[r..r + inner].iter_mut().zip(hi_c).zip(lo_c)) {
+            for (((o, a), b), ((oc, ac), bc)) in hs[r..r + inner]
+                .iter_mut()
+                .zip(hi_s)
+                .zip(lo_s)
+                .zip(hc[r..r + inner].iter_mut().zip(hi_c).zip(lo_c))
+            {
                 *o = a - b;
                 *oc = ac - bc;
             }
@@ -364,23 +450,45 @@ pub fn patch_normalise_into(
     sc.vc.resize(width, 0);
     let (vs, vc) = (&mut sc.vs, &mut sc.vc);
     for row in 0..r.min(height) {
-        add_rows(vs, vc, &sc.hs[row * width..(row + 1) * width], &sc.hc[row * width..(row + 1) * width]);
+        add_rows(
+            vs,
+            vc,
+            &sc.hs[row * width..(row + 1) * width],
+            &sc.hc[row * width..(row + 1) * width],
+        );
     }
     for row in 0..height {
         let add = row + r;
         if add < height {
-            add_rows(vs, vc, &sc.hs[add * width..(add + 1) * width], &sc.hc[add * width..(add + 1) * width]);
+            add_rows(
+                vs,
+                vc,
+                &sc.hs[add * width..(add + 1) * width],
+                &sc.hc[add * width..(add + 1) * width],
+            );
         }
         if row > r {
             let sub = row - r - 1;
-            for ((s, c), (a, b)) in vs.iter_mut().zip(vc.iter_mut()).zip(sc.hs[sub * width..(sub + 1) * width].iter().zip(&sc.hc[sub * width..(sub + 1) * width])) {
+            for ((s, c), (a, b)) in vs.iter_mut().zip(vc.iter_mut()).zip(
+                sc.hs[sub * width..(sub + 1) * width]
+                    .iter()
+                    .zip(&sc.hc[sub * width..(sub + 1) * width]),
+            ) {
                 *s -= a;
                 *c -= b;
             }
         }
         let base = row * width;
-        let (vals, oks, dst) = (&value[base..base + width], &valid[base..base + width], &mut out[base..base + width]);
-        for ((d, (&x, &ok)), (&s, &c)) in dst.iter_mut().zip(vals.iter().zip(oks)).zip(vs.iter().zip(vc.iter())) {
+        let (vals, oks, dst) = (
+            &value[base..base + width],
+            &valid[base..base + width],
+            &mut out[base..base + width],
+        );
+        for ((d, (&x, &ok)), (&s, &c)) in dst
+            .iter_mut()
+            .zip(vals.iter().zip(oks))
+            .zip(vs.iter().zip(vc.iter()))
+        {
             let mean = s / (c.max(1) as f32);
             // Round half up by truncation after clamping (cheaper than `round`).
             let y = ((I0 + gamma * (x - mean)).clamp(0.0, 255.0) + 0.5) as u8;
@@ -425,12 +533,32 @@ pub fn prepare_frame(
     let rect = SCRATCH.with(|cell| {
         let mut guard = cell.borrow_mut();
         let scratch = &mut *guard;
-        let rect = warp_into(image, table, world_from_camera, resolution_m, &mut scratch.value, &mut valid);
+        let rect = warp_into(
+            image,
+            table,
+            world_from_camera,
+            resolution_m,
+            &mut scratch.value,
+            &mut valid,
+        );
         let (w, h) = (rect.width as usize, rect.height as usize);
-        patch_normalise_into(&scratch.value, &valid, w, h, l_patch as usize, gamma as f32, &mut scratch.normalise, &mut out);
+        patch_normalise_into(
+            &scratch.value,
+            &valid,
+            w,
+            h,
+            l_patch as usize,
+            gamma as f32,
+            &mut scratch.normalise,
+            &mut out,
+        );
         rect
     });
-    PreparedFrame { rect, value: out, valid }
+    PreparedFrame {
+        rect,
+        value: out,
+        valid,
+    }
 }
 
 #[cfg(test)]
@@ -458,7 +586,9 @@ mod tests {
                         }
                     }
                 }
-                out[i] = (127.0 + gamma as f64 * (value[i] as f64 - s / c)).round().clamp(0.0, 255.0) as u8;
+                out[i] = (127.0 + gamma as f64 * (value[i] as f64 - s / c))
+                    .round()
+                    .clamp(0.0, 255.0) as u8;
             }
         }
         out
@@ -506,7 +636,12 @@ mod tests {
         for l in [3, 7, 15] {
             let fast = patch_normalise(&value, &valid, w, h, l, 2.0);
             let slow = brute(&value, &valid, w, h, l, 2.0);
-            let worst = fast.iter().zip(&slow).map(|(a, b)| (*a as i32 - *b as i32).abs()).max().unwrap();
+            let worst = fast
+                .iter()
+                .zip(&slow)
+                .map(|(a, b)| (*a as i32 - *b as i32).abs())
+                .max()
+                .unwrap();
             assert!(worst <= 1, "l={l}: worst difference {worst}");
         }
     }
@@ -515,7 +650,15 @@ mod tests {
     fn warp_places_pixels_where_the_camera_model_says() {
         let camera = Camera {
             id: "c".into(),
-            intrinsics: Intrinsics::new(64, 48, 40.0, 40.0, 31.5, 23.5, Lens::Pinhole([-0.1, 0.01, 0.0, 0.0, 0.0])),
+            intrinsics: Intrinsics::new(
+                64,
+                48,
+                40.0,
+                40.0,
+                31.5,
+                23.5,
+                Lens::Pinhole([-0.1, 0.01, 0.0, 0.0, 0.0]),
+            ),
             vehicle_from_camera: Pose2::new(0.3, 0.1, 0.2),
             ceiling_distance_m: 2.0,
         };
@@ -538,13 +681,22 @@ mod tests {
                 let i = (row * patch.rect.width as i64 + col) as usize;
                 let world = pixel_centre_in_world(patch.rect.c0 + col, patch.rect.q0 + row, res);
                 let pixel = camera.world_to_pixel(&world_from_vehicle, world);
-                let inside = pixel.is_some_and(|p| p[0] >= 0.5 && p[1] >= 0.5 && p[0] <= 62.5 && p[1] <= 46.5);
+                let inside = pixel
+                    .is_some_and(|p| p[0] >= 0.5 && p[1] >= 0.5 && p[0] <= 62.5 && p[1] <= 46.5);
                 if patch.valid[i] == 1 {
                     let p = pixel.expect("valid pixels are imaged");
-                    assert!((patch.value[i] - 2.0 * p[0] as f32).abs() < 0.02, "{} vs {}", patch.value[i], 2.0 * p[0]);
+                    assert!(
+                        (patch.value[i] - 2.0 * p[0] as f32).abs() < 0.02,
+                        "{} vs {}",
+                        patch.value[i],
+                        2.0 * p[0]
+                    );
                     checked += 1;
                 } else {
-                    assert!(!inside, "pixel {pixel:?} inside the image but marked invalid");
+                    assert!(
+                        !inside,
+                        "pixel {pixel:?} inside the image but marked invalid"
+                    );
                 }
             }
         }

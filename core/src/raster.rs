@@ -19,7 +19,11 @@ impl Canvas {
         for _ in 0..width as usize * height as usize {
             pixels.extend_from_slice(&background);
         }
-        Self { width, height, pixels }
+        Self {
+            width,
+            height,
+            pixels,
+        }
     }
 
     #[inline]
@@ -108,7 +112,13 @@ impl Canvas {
             for (r, bits) in rows.iter().enumerate() {
                 for col in 0..5 {
                     if bits & (0b10000 >> col) != 0 {
-                        self.fill_rect(x + r as i64 * scale, cy - (col + 1) * scale, scale, scale, c);
+                        self.fill_rect(
+                            x + r as i64 * scale,
+                            cy - (col + 1) * scale,
+                            scale,
+                            scale,
+                            c,
+                        );
                     }
                 }
             }
@@ -131,7 +141,13 @@ impl Canvas {
 }
 
 /// A horizontal colour bar with tick labels, `title` above it; `scale` sizes the text.
-pub fn colour_bar(width: u32, scale: i64, title: &str, ticks: &[(f64, String)], map: &dyn Fn(f64) -> Rgb) -> Canvas {
+pub fn colour_bar(
+    width: u32,
+    scale: i64,
+    title: &str,
+    ticks: &[(f64, String)],
+    map: &dyn Fn(f64) -> Rgb,
+) -> Canvas {
     let s = scale.max(1);
     let mut c = Canvas::new(width, (30 * s) as u32, [24, 24, 24]);
     c.text(5 * s, 3 * s, title, s, WHITE);
@@ -147,7 +163,13 @@ pub fn colour_bar(width: u32, scale: i64, title: &str, ticks: &[(f64, String)], 
         let x = x0 + (t.clamp(0.0, 1.0) * (x1 - x0 - 1) as f64) as i64;
         c.fill_rect(x, 19 * s, s.max(1), 2 * s, WHITE);
         let w = Canvas::text_width(label, s);
-        c.text((x - w / 2).clamp(0, width as i64 - w), 22 * s, label, s, WHITE);
+        c.text(
+            (x - w / 2).clamp(0, width as i64 - w),
+            22 * s,
+            label,
+            s,
+            WHITE,
+        );
     }
     c
 }
@@ -219,7 +241,7 @@ mod tests {
         let mut c = Canvas::new(60, 20, BLACK);
         let w = c.text(1, 1, "W 10", 1, WHITE);
         assert_eq!(w, 24);
-        assert!(c.pixels.iter().any(|&v| v == 255));
+        assert!(c.pixels.contains(&255));
         c.line(-5, -5, 100, 100, WHITE);
         assert_eq!(c.get(10, 10), WHITE);
     }

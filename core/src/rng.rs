@@ -11,7 +11,10 @@ pub struct Rng {
 
 impl Rng {
     pub fn new(seed: u64) -> Self {
-        Self { state: seed ^ 0x9e37_79b9_7f4a_7c15, spare_normal: None }
+        Self {
+            state: seed ^ 0x9e37_79b9_7f4a_7c15,
+            spare_normal: None,
+        }
     }
 
     /// A generator for a named sub-stream, independent of the parent's draws.
@@ -79,6 +82,9 @@ mod tests {
         }
         let mean = sum / n as f64;
         let var = sq / n as f64 - mean * mean;
-        assert!(mean.abs() < 0.03 && (var - 1.0).abs() < 0.05, "{mean} {var}");
+        assert!(
+            mean.abs() < 0.03 && (var - 1.0).abs() < 0.05,
+            "{mean} {var}"
+        );
     }
 }

@@ -12,7 +12,12 @@ fn cases() -> Vec<Value> {
 
 fn intrinsics(case: &Value) -> Intrinsics {
     let f = |k: &str| case[k].as_f64().expect(k);
-    let d: Vec<f64> = case["distortion"].as_array().expect("distortion").iter().map(|x| x.as_f64().expect("num")).collect();
+    let d: Vec<f64> = case["distortion"]
+        .as_array()
+        .expect("distortion")
+        .iter()
+        .map(|x| x.as_f64().expect("num"))
+        .collect();
     let lens = match case["model"].as_str().expect("model") {
         "pinhole" => {
             let mut k = [0.0; 5];
@@ -26,7 +31,15 @@ fn intrinsics(case: &Value) -> Intrinsics {
         }
         m => panic!("unknown model {m}"),
     };
-    Intrinsics::new(case["width"].as_u64().expect("w") as u32, case["height"].as_u64().expect("h") as u32, f("fx"), f("fy"), f("cx"), f("cy"), lens)
+    Intrinsics::new(
+        case["width"].as_u64().expect("w") as u32,
+        case["height"].as_u64().expect("h") as u32,
+        f("fx"),
+        f("fy"),
+        f("cx"),
+        f("cy"),
+        lens,
+    )
 }
 
 #[test]
@@ -35,13 +48,28 @@ fn projections_match_opencv() {
     for case in cases() {
         let k = intrinsics(&case);
         for p in case["points"].as_array().expect("points") {
-            let n = [p["normalised"][0].as_f64().expect("x"), p["normalised"][1].as_f64().expect("y")];
-            let expected = [p["pixel"][0].as_f64().expect("u"), p["pixel"][1].as_f64().expect("v")];
-            let got = k.project(n).unwrap_or_else(|| panic!("{} point {n:?} is imaged", case["model"]));
+            let n = [
+                p["normalised"][0].as_f64().expect("x"),
+                p["normalised"][1].as_f64().expect("y"),
+            ];
+            let expected = [
+                p["pixel"][0].as_f64().expect("u"),
+                p["pixel"][1].as_f64().expect("v"),
+            ];
+            let got = k
+                .project(n)
+                .unwrap_or_else(|| panic!("{} point {n:?} is imaged", case["model"]));
             let err = (got[0] - expected[0]).hypot(got[1] - expected[1]);
-            assert!(err < 1e-6, "{}: {n:?} -> {got:?}, OpenCV {expected:?} (err {err:e})", case["model"]);
+            assert!(
+                err < 1e-6,
+                "{}: {n:?} -> {got:?}, OpenCV {expected:?} (err {err:e})",
+                case["model"]
+            );
             let back = k.unproject(expected).expect("unprojects");
-            assert!((back[0] - n[0]).abs() < 1e-8 && (back[1] - n[1]).abs() < 1e-8, "{back:?} vs {n:?}");
+            assert!(
+                (back[0] - n[0]).abs() < 1e-8 && (back[1] - n[1]).abs() < 1e-8,
+                "{back:?} vs {n:?}"
+            );
             checked += 1;
         }
     }
@@ -65,9 +93,17 @@ fn round_trip_over_every_test_camera() {
             }
         }
         let total = (k.width as usize).div_ceil(3) * (k.height as usize).div_ceil(3);
-        assert!(worst < 1e-6, "{}: worst round trip {worst:e} px", case["model"]);
+        assert!(
+            worst < 1e-6,
+            "{}: worst round trip {worst:e} px",
+            case["model"]
+        );
         // Only pixels beyond 90 degrees off-axis (the 1024x768 fisheye's corners, about
         // a sixth of its image) may lack a ray.
-        assert!(imaged as f64 > 0.8 * total as f64, "{}: {imaged}/{total} pixels imaged", case["model"]);
+        assert!(
+            imaged as f64 > 0.8 * total as f64,
+            "{}: {imaged}/{total} pixels imaged",
+            case["model"]
+        );
     }
 }

@@ -47,36 +47,60 @@ fn clean_survey_loads() {
 #[test]
 fn duplicate_frame_id() {
     let e = load_err(&FRAMES.replace("b,1,", "a,1,"));
-    assert_eq!(e, "SURVEY/frames.csv:3: `frame_id`: duplicate frame_id `a` (first on line 2)");
+    assert_eq!(
+        e,
+        "SURVEY/frames.csv:3: `frame_id`: duplicate frame_id `a` (first on line 2)"
+    );
 }
 
 #[test]
 fn unknown_camera() {
     let e = load_err(&FRAMES.replace("b,1,cam_m", "b,1,cam_x"));
-    assert_eq!(e, "SURVEY/frames.csv:3: `camera`: unknown camera `cam_x` (survey.json has: cam_m)");
+    assert_eq!(
+        e,
+        "SURVEY/frames.csv:3: `camera`: unknown camera `cam_x` (survey.json has: cam_m)"
+    );
 }
 
 #[test]
 fn non_finite_number() {
     let e = load_err(&FRAMES.replace("2,0,0\n", "NaN,0,0\n"));
-    assert_eq!(e, "SURVEY/frames.csv:4: `odom_x`: `NaN` is not a finite number");
+    assert_eq!(
+        e,
+        "SURVEY/frames.csv:4: `odom_x`: `NaN` is not a finite number"
+    );
     let e = load_err(&FRAMES.replace("b,1,", "b,inf,"));
-    assert_eq!(e, "SURVEY/frames.csv:3: `time_s`: `inf` is not a finite number");
+    assert_eq!(
+        e,
+        "SURVEY/frames.csv:3: `time_s`: `inf` is not a finite number"
+    );
 }
 
 #[test]
 fn missing_required_column() {
     let frames = FRAMES.replace(",role,", ",kind,");
     let e = load_err(&frames);
-    assert!(e.starts_with("SURVEY/frames.csv:1: `role`: required column is missing"), "{e}");
+    assert!(
+        e.starts_with("SURVEY/frames.csv:1: `role`: required column is missing"),
+        "{e}"
+    );
 }
 
 #[test]
 fn partial_pose_and_bad_role() {
-    let e = load_err(&FRAMES.replace("c,2,cam_m,images/c.png,query,2,0,0", "c,2,cam_m,images/c.png,query,2,,0"));
-    assert_eq!(e, "SURVEY/frames.csv:4: `odom_y`: value is missing while odom_x, odom_theta is given");
+    let e = load_err(&FRAMES.replace(
+        "c,2,cam_m,images/c.png,query,2,0,0",
+        "c,2,cam_m,images/c.png,query,2,,0",
+    ));
+    assert_eq!(
+        e,
+        "SURVEY/frames.csv:4: `odom_y`: value is missing while odom_x, odom_theta is given"
+    );
     let e = load_err(&FRAMES.replace(",query,", ",target,"));
-    assert_eq!(e, "SURVEY/frames.csv:4: `role`: expected `reference` or `query`, found `target`");
+    assert_eq!(
+        e,
+        "SURVEY/frames.csv:4: `role`: expected `reference` or `query`, found `target`"
+    );
 }
 
 #[test]
@@ -87,8 +111,16 @@ fn undecodable_image_skips_the_frame() {
     assert_eq!(s.frames.len(), 3, "the frame stays listed");
     assert_eq!(s.skipped.len(), 1);
     assert_eq!(s.skipped[0].frame_id, "b");
-    assert!(s.skipped[0].reason.contains("cannot"), "{}", s.skipped[0].reason);
-    assert!(s.warnings.iter().any(|w| w.message.contains("frame `b` skipped")));
+    assert!(
+        s.skipped[0].reason.contains("cannot"),
+        "{}",
+        s.skipped[0].reason
+    );
+    assert!(
+        s.warnings
+            .iter()
+            .any(|w| w.message.contains("frame `b` skipped"))
+    );
     assert_eq!(s.usable_frames(timtam_core::Role::Reference).count(), 1);
 }
 
@@ -98,7 +130,11 @@ fn wrong_size_and_missing_images_skip_their_frames() {
     write_png(&dir.path().join("images/a.png"), 9, 6);
     std::fs::remove_file(dir.path().join("images/c.png")).expect("rm");
     let s = Survey::load(dir.path()).expect("load goes on");
-    let reasons: Vec<(&str, &str)> = s.skipped.iter().map(|k| (k.frame_id.as_str(), k.reason.as_str())).collect();
+    let reasons: Vec<(&str, &str)> = s
+        .skipped
+        .iter()
+        .map(|k| (k.frame_id.as_str(), k.reason.as_str()))
+        .collect();
     assert_eq!(reasons.len(), 2);
     let a = reasons.iter().find(|r| r.0 == "a").expect("a skipped").1;
     assert!(a.ends_with("is 9x6, its camera is 8x6"), "{a}");
@@ -112,28 +148,68 @@ fn wrong_size_and_missing_images_skip_their_frames() {
 #[test]
 fn optional_files_are_validated() {
     let dir = survey_dir(FRAMES);
-    std::fs::write(dir.path().join("anchors.csv"), "frame_id,x,y,theta\nzz,1,2,\n").expect("write");
+    std::fs::write(
+        dir.path().join("anchors.csv"),
+        "frame_id,x,y,theta\nzz,1,2,\n",
+    )
+    .expect("write");
     let e = Survey::load(dir.path()).expect_err("fails").to_string();
-    assert!(e.ends_with("anchors.csv:2: `frame_id`: no frame `zz` in frames.csv"), "{e}");
-    std::fs::write(dir.path().join("anchors.csv"), "frame_id,x,y,theta\na,1,2,\n").expect("write");
-    std::fs::write(dir.path().join("galleries.csv"), "gallery,z_min,z_max,width_m\ng,0,5,0\n").expect("write");
+    assert!(
+        e.ends_with("anchors.csv:2: `frame_id`: no frame `zz` in frames.csv"),
+        "{e}"
+    );
+    std::fs::write(
+        dir.path().join("anchors.csv"),
+        "frame_id,x,y,theta\na,1,2,\n",
+    )
+    .expect("write");
+    std::fs::write(
+        dir.path().join("galleries.csv"),
+        "gallery,z_min,z_max,width_m\ng,0,5,0\n",
+    )
+    .expect("write");
     let e = Survey::load(dir.path()).expect_err("fails").to_string();
-    assert!(e.ends_with("galleries.csv:2: `width_m`: width must be positive, found 0"), "{e}");
-    std::fs::write(dir.path().join("galleries.csv"), "gallery,z_min,z_max,width_m\ng,0,5,4\n").expect("write");
+    assert!(
+        e.ends_with("galleries.csv:2: `width_m`: width must be positive, found 0"),
+        "{e}"
+    );
+    std::fs::write(
+        dir.path().join("galleries.csv"),
+        "gallery,z_min,z_max,width_m\ng,0,5,4\n",
+    )
+    .expect("write");
     std::fs::write(
         dir.path().join("access_points.csv"),
         "bssid,x,y,z,normal_x,normal_y,gallery\nAA:BB,0,0,3,0,0,g\n",
     )
     .expect("write");
-    std::fs::write(dir.path().join("rssi.csv"), "time_s,bssid,rssi_dbm\n0,aa:bb,-50\n0,cc:dd,-70\n1,aa:bb,-52\n").expect("write");
+    std::fs::write(
+        dir.path().join("rssi.csv"),
+        "time_s,bssid,rssi_dbm\n0,aa:bb,-50\n0,cc:dd,-70\n1,aa:bb,-52\n",
+    )
+    .expect("write");
     std::fs::write(dir.path().join("edges.csv"), "from,to\nn0,n9\n").expect("write");
-    std::fs::write(dir.path().join("nodes.csv"), "node_id,x,y,z,gallery\nn0,0,0,1,g\nn1,2,0,1,g\n").expect("write");
+    std::fs::write(
+        dir.path().join("nodes.csv"),
+        "node_id,x,y,z,gallery\nn0,0,0,1,g\nn1,2,0,1,g\n",
+    )
+    .expect("write");
     let e = Survey::load(dir.path()).expect_err("fails").to_string();
-    assert!(e.ends_with("edges.csv:2: `to`: no node `n9` in nodes.csv"), "{e}");
+    assert!(
+        e.ends_with("edges.csv:2: `to`: no node `n9` in nodes.csv"),
+        "{e}"
+    );
     std::fs::write(dir.path().join("edges.csv"), "from,to\nn0,n1\n").expect("write");
     let s = Survey::load(dir.path()).expect("loads");
-    assert_eq!(s.access_points[0].bssid, "aa:bb", "BSSIDs are matched case-insensitively");
-    assert!(s.warnings.iter().any(|w| w.message.contains("zero-length wall normal")));
+    assert_eq!(
+        s.access_points[0].bssid, "aa:bb",
+        "BSSIDs are matched case-insensitively"
+    );
+    assert!(
+        s.warnings
+            .iter()
+            .any(|w| w.message.contains("zero-length wall normal"))
+    );
     assert_eq!(s.scans.len(), 2);
     assert_eq!(s.scans[0].readings.len(), 2);
     assert_eq!(s.all_anchors()[0].pose.theta, None);
@@ -144,7 +220,11 @@ fn optional_files_are_validated() {
 #[test]
 fn g2o_graph_takes_galleries_by_height() {
     let dir = survey_dir(FRAMES);
-    std::fs::write(dir.path().join("galleries.csv"), "gallery,z_min,z_max,width_m\nup,0,5,4\ndown,-20,-15,4\n").expect("write");
+    std::fs::write(
+        dir.path().join("galleries.csv"),
+        "gallery,z_min,z_max,width_m\nup,0,5,4\ndown,-20,-15,4\n",
+    )
+    .expect("write");
     std::fs::write(
         dir.path().join("graph.g2o"),
         "VERTEX_SE3:QUAT 0 0 0 1.5 0 0 0 1\nVERTEX_SE3:QUAT 1 0 0 -18 0 0 0 1\nEDGE_SE3:QUAT 0 1 0 0 -19.5 0 0 0 1 1 0 0 0 0 0 1 0 0 0 0 1 0 0 0 1 0 0 1 0 1\n",
@@ -157,7 +237,10 @@ fn g2o_graph_takes_galleries_by_height() {
     assert_eq!(g.edges, vec![(0, 1)]);
     std::fs::write(dir.path().join("graph.g2o"), "VERTEX_SE2 0 0 0\n").expect("write");
     let e = Survey::load(dir.path()).expect_err("fails").to_string();
-    assert!(e.ends_with("graph.g2o:1: VERTEX_SE2 expects 3 values, found 2"), "{e}");
+    assert!(
+        e.ends_with("graph.g2o:1: VERTEX_SE2 expects 3 values, found 2"),
+        "{e}"
+    );
 }
 
 #[test]

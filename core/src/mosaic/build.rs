@@ -29,7 +29,12 @@ pub struct BuildOptions {
 
 impl BuildOptions {
     pub fn new(params: MosaicParams) -> Self {
-        Self { params, chunk: 32, parallel: true, spill: true }
+        Self {
+            params,
+            chunk: 32,
+            parallel: true,
+            spill: true,
+        }
     }
 }
 
@@ -82,7 +87,9 @@ pub fn build_mosaics(
     let levels = survey.levels();
     let mut skipped = Vec::new();
     let mut jobs = Vec::new();
-    let mut order: Vec<usize> = (0..survey.frames.len()).filter(|&i| survey.frames[i].role == Role::Reference).collect();
+    let mut order: Vec<usize> = (0..survey.frames.len())
+        .filter(|&i| survey.frames[i].role == Role::Reference)
+        .collect();
     order.sort_by(|&a, &b| survey.frames[a].time_s.total_cmp(&survey.frames[b].time_s));
     for i in order {
         let f = &survey.frames[i];
@@ -91,7 +98,10 @@ pub fn build_mosaics(
         }
         let Some(world_from_vehicle) = poses.world_from_vehicle[i] else {
             if !poses.skipped.iter().any(|s| s.frame_id == f.frame_id) {
-                skipped.push(SkippedFrame { frame_id: f.frame_id.clone(), reason: "no reference pose".into() });
+                skipped.push(SkippedFrame {
+                    frame_id: f.frame_id.clone(),
+                    reason: "no reference pose".into(),
+                });
             }
             continue;
         };
@@ -104,8 +114,18 @@ pub fn build_mosaics(
             world_from_camera: world_from_vehicle * camera.vehicle_from_camera,
         });
     }
-    let load = |job: &FrameJob| crate::imageio::load_gray(&survey.image_path(&survey.frames[job.frame_index])).map(Arc::new);
-    let mut built = build_from_jobs(&survey.manifest.cameras, levels, &jobs, &load, options, on_frame, cancel)?;
+    let load = |job: &FrameJob| {
+        crate::imageio::load_gray(&survey.image_path(&survey.frames[job.frame_index])).map(Arc::new)
+    };
+    let mut built = build_from_jobs(
+        &survey.manifest.cameras,
+        levels,
+        &jobs,
+        &load,
+        options,
+        on_frame,
+        cancel,
+    )?;
     built.skipped.extend(skipped);
     Ok(built)
 }
@@ -122,7 +142,10 @@ pub fn build_from_jobs(
     cancel: &AtomicBool,
 ) -> Result<BuiltMap, BuildError> {
     let p = &options.params;
-    let tables: Vec<ProjectionTable> = cameras.iter().map(|c| ProjectionTable::new(c, p.resolution_m * 4.0)).collect();
+    let tables: Vec<ProjectionTable> = cameras
+        .iter()
+        .map(|c| ProjectionTable::new(c, p.resolution_m * 4.0))
+        .collect();
     let mut mosaics: Vec<LevelMosaic> = levels
         .into_iter()
         .map(|level| {
@@ -146,14 +169,24 @@ pub fn build_from_jobs(
             ));
         }
         let reuse = pool.lock().ok().and_then(|mut v| v.pop());
-        Ok(prepare_frame(&image, &tables[job.camera], &job.world_from_camera, p.resolution_m, p.l_patch, p.gamma_r, reuse))
+        Ok(prepare_frame(
+            &image,
+            &tables[job.camera],
+            &job.world_from_camera,
+            p.resolution_m,
+            p.l_patch,
+            p.gamma_r,
+            reuse,
+        ))
     };
     let total = jobs.len();
     let chunk_len = options.chunk.max(1);
     let mut done = 0usize;
     let mut used = 0usize;
     let mut skipped = Vec::new();
-    let mut apply = |batch: Vec<(usize, Result<PreparedFrame, String>)>, mosaics: &mut Vec<LevelMosaic>| -> Result<(), BuildError> {
+    let mut apply = |batch: Vec<(usize, Result<PreparedFrame, String>)>,
+                     mosaics: &mut Vec<LevelMosaic>|
+     -> Result<(), BuildError> {
         // Runs of consecutive frames on one level go in together (tile-parallel).
         let mut k = 0;
         while k < batch.len() {
@@ -162,7 +195,10 @@ pub fn build_from_jobs(
             while end < batch.len() && jobs[batch[end].0].level == level {
                 end += 1;
             }
-            let frames: Vec<&PreparedFrame> = batch[k..end].iter().filter_map(|(_, r)| r.as_ref().ok()).collect();
+            let frames: Vec<&PreparedFrame> = batch[k..end]
+                .iter()
+                .filter_map(|(_, r)| r.as_ref().ok())
+                .collect();
             let mut rects = mosaics[level].add_frames(&frames)?.into_iter();
             for (j, prepared) in &batch[k..end] {
                 let job = &jobs[*j];
@@ -170,14 +206,33 @@ pub fn build_from_jobs(
                 let rect = match prepared {
                     Ok(_) => {
                         used += 1;
-                        rects.next().unwrap_or(PixelRect { c0: 0, q0: 0, width: 0, height: 0 })
+                        rects.next().unwrap_or(PixelRect {
+                            c0: 0,
+                            q0: 0,
+                            width: 0,
+                            height: 0,
+                        })
                     }
                     Err(reason) => {
-                        skipped.push(SkippedFrame { frame_id: job.frame_id.clone(), reason: reason.clone() });
-                        PixelRect { c0: 0, q0: 0, width: 0, height: 0 }
+                        skipped.push(SkippedFrame {
+                            frame_id: job.frame_id.clone(),
+                            reason: reason.clone(),
+                        });
+                        PixelRect {
+                            c0: 0,
+                            q0: 0,
+                            width: 0,
+                            height: 0,
+                        }
                     }
                 };
-                on_frame(&BuildProgress { done, total, level: job.level, rect, frame_id: job.frame_id.clone() });
+                on_frame(&BuildProgress {
+                    done,
+                    total,
+                    level: job.level,
+                    rect,
+                    frame_id: job.frame_id.clone(),
+                });
             }
             k = end;
         }
@@ -195,9 +250,15 @@ pub fn build_from_jobs(
     let prepare_chunk = |start: usize, len: usize| -> Vec<(usize, Result<PreparedFrame, String>)> {
         let indices: Vec<usize> = (start..start + len).collect();
         if options.parallel {
-            indices.into_par_iter().map(|j| (j, prepare(&jobs[j]))).collect()
+            indices
+                .into_par_iter()
+                .map(|j| (j, prepare(&jobs[j])))
+                .collect()
         } else {
-            indices.into_iter().map(|j| (j, prepare(&jobs[j]))).collect()
+            indices
+                .into_iter()
+                .map(|j| (j, prepare(&jobs[j])))
+                .collect()
         }
     };
     let chunk = options.chunk.max(1);
@@ -223,5 +284,9 @@ pub fn build_from_jobs(
         return Err(BuildError::Cancelled);
     }
     apply(pending, &mut mosaics)?;
-    Ok(BuiltMap { levels: mosaics, frames_used: used, skipped })
+    Ok(BuiltMap {
+        levels: mosaics,
+        frames_used: used,
+        skipped,
+    })
 }

@@ -6,7 +6,9 @@
 mod build;
 mod tiles;
 
-pub use build::{BuildError, BuildOptions, BuildProgress, BuiltMap, FrameJob, build_from_jobs, build_mosaics};
+pub use build::{
+    BuildError, BuildOptions, BuildProgress, BuiltMap, FrameJob, build_from_jobs, build_mosaics,
+};
 pub use tiles::{Tile, TileStore};
 
 use crate::preprocess::{I0, PixelRect, PreparedFrame};
@@ -17,25 +19,41 @@ pub fn accord(m: u8, v: bool, w: u16, i: u8, rule: &AccordRule) -> (u8, bool, u1
     if !v {
         return (i, true, 1);
     }
-    let disagree = (i <= rule.dark_max && m >= rule.bright_min) || (i >= rule.bright_min && m <= rule.dark_max);
+    let disagree = (i <= rule.dark_max && m >= rule.bright_min)
+        || (i >= rule.bright_min && m <= rule.dark_max);
     if disagree {
         return (I0 as u8, true, 0);
     }
     let (m32, w32) = (m as u32, w as u32);
-    let mean = (m32 * w32 + i as u32 + (w32 + 1) / 2) / (w32 + 1);
+    // Rounded to nearest, halves up: add half the divisor (w + 1) before dividing.
+    let mean = (m32 * w32 + i as u32 + w32.div_ceil(2)) / (w32 + 1);
     (mean.min(255) as u8, true, w.saturating_add(1))
 }
 
 /// Applies the part of a frame over one tile.
 #[inline]
-fn apply_to_tile(frame: &PreparedFrame, tile: &mut Tile, tx: i64, ty: i64, tp: i64, rule: &AccordRule, recip: &[f64]) {
+fn apply_to_tile(
+    frame: &PreparedFrame,
+    tile: &mut Tile,
+    tx: i64,
+    ty: i64,
+    tp: i64,
+    rule: &AccordRule,
+    recip: &[f64],
+) {
     let rect = frame.rect;
     if rect.is_empty() {
         return;
     }
     let (tc0, tq0) = (tx * tp, ty * tp);
-    let (ca, cb) = (rect.c0.max(tc0), (rect.c0 + rect.width as i64).min(tc0 + tp));
-    let (qa, qb) = (rect.q0.max(tq0), (rect.q0 + rect.height as i64).min(tq0 + tp));
+    let (ca, cb) = (
+        rect.c0.max(tc0),
+        (rect.c0 + rect.width as i64).min(tc0 + tp),
+    );
+    let (qa, qb) = (
+        rect.q0.max(tq0),
+        (rect.q0 + rect.height as i64).min(tq0 + tp),
+    );
     if ca >= cb || qa >= qb {
         return;
     }
@@ -44,7 +62,11 @@ fn apply_to_tile(frame: &PreparedFrame, tile: &mut Tile, tx: i64, ty: i64, tp: i
         let s0 = ((q - rect.q0) * rect.width as i64 + (ca - rect.c0)) as usize;
         let d0 = ((q - tq0) * tp + (ca - tc0)) as usize;
         let (values, valids) = (&frame.value[s0..s0 + len], &frame.valid[s0..s0 + len]);
-        let (ms, vs, ws) = (&mut tile.m[d0..d0 + len], &mut tile.v[d0..d0 + len], &mut tile.w[d0..d0 + len]);
+        let (ms, vs, ws) = (
+            &mut tile.m[d0..d0 + len],
+            &mut tile.v[d0..d0 + len],
+            &mut tile.w[d0..d0 + len],
+        );
         for k in 0..len {
             if valids[k] == 0 {
                 continue;
@@ -60,7 +82,11 @@ fn apply_to_tile(frame: &PreparedFrame, tile: &mut Tile, tx: i64, ty: i64, tp: i
 /// `1 / n` for every weight divisor, so the running mean needs no integer division.
 fn reciprocals() -> &'static [f64] {
     static TABLE: std::sync::OnceLock<Vec<f64>> = std::sync::OnceLock::new();
-    TABLE.get_or_init(|| (0..=65536u32).map(|n| if n == 0 { 0.0 } else { 1.0 / n as f64 }).collect())
+    TABLE.get_or_init(|| {
+        (0..=65536u32)
+            .map(|n| if n == 0 { 0.0 } else { 1.0 / n as f64 })
+            .collect()
+    })
 }
 
 /// [`accord`] with the division by a table lookup; identical results (tested
@@ -70,7 +96,8 @@ fn accord_fast(m: u8, v: u8, w: u16, i: u8, rule: &AccordRule, recip: &[f64]) ->
     if v == 0 {
         return (i, 1, 1);
     }
-    if (i <= rule.dark_max && m >= rule.bright_min) || (i >= rule.bright_min && m <= rule.dark_max) {
+    if (i <= rule.dark_max && m >= rule.bright_min) || (i >= rule.bright_min && m <= rule.dark_max)
+    {
         return (I0 as u8, 1, 0);
     }
     let n = m as u32 * w as u32 + i as u32;
@@ -91,7 +118,10 @@ pub struct AccordRule {
 impl AccordRule {
     pub fn new(tau: f64) -> Self {
         let i0 = I0 as f64;
-        Self { dark_max: (i0 - tau).floor().clamp(0.0, 255.0) as u8, bright_min: (i0 + tau).ceil().clamp(0.0, 255.0) as u8 }
+        Self {
+            dark_max: (i0 - tau).floor().clamp(0.0, 255.0) as u8,
+            bright_min: (i0 + tau).ceil().clamp(0.0, 255.0) as u8,
+        }
     }
 }
 
@@ -113,7 +143,12 @@ impl LevelMosaic {
             resolution_m,
             rule: AccordRule::new(tau),
             tiles,
-            bounds: PixelRect { c0: 0, q0: 0, width: 0, height: 0 },
+            bounds: PixelRect {
+                c0: 0,
+                q0: 0,
+                width: 0,
+                height: 0,
+            },
             frames_added: 0,
         }
     }
@@ -173,7 +208,9 @@ impl LevelMosaic {
         let (c1, q1) = (rect.c0 + rect.width as i64, rect.q0 + rect.height as i64);
         for ty in rect.q0.div_euclid(tp)..=(q1 - 1).div_euclid(tp) {
             for tx in rect.c0.div_euclid(tp)..=(c1 - 1).div_euclid(tp) {
-                let Some(tile) = self.tiles.get((tx, ty))? else { continue };
+                let Some(tile) = self.tiles.get((tx, ty))? else {
+                    continue;
+                };
                 let (tc0, tq0) = (tx * tp, ty * tp);
                 let (ca, cb) = (rect.c0.max(tc0), c1.min(tc0 + tp));
                 for q in rect.q0.max(tq0)..q1.min(tq0 + tp) {
@@ -191,7 +228,10 @@ impl LevelMosaic {
 
     /// World x of the left edge and y of the top edge of the level's bounds.
     pub fn origin(&self) -> (f64, f64) {
-        (self.bounds.c0 as f64 * self.resolution_m, -(self.bounds.q0 as f64) * self.resolution_m)
+        (
+            self.bounds.c0 as f64 * self.resolution_m,
+            -(self.bounds.q0 as f64) * self.resolution_m,
+        )
     }
 }
 
@@ -199,12 +239,21 @@ impl LevelMosaic {
 mod tests {
     use super::*;
 
-    const RULE_TAU_10: AccordRule = AccordRule { dark_max: 117, bright_min: 137 };
+    const RULE_TAU_10: AccordRule = AccordRule {
+        dark_max: 117,
+        bright_min: 137,
+    };
 
     #[test]
     fn thresholds_follow_tau() {
         assert_eq!(AccordRule::new(10.0), RULE_TAU_10);
-        assert_eq!(AccordRule::new(10.5), AccordRule { dark_max: 116, bright_min: 138 });
+        assert_eq!(
+            AccordRule::new(10.5),
+            AccordRule {
+                dark_max: 116,
+                bright_min: 138
+            }
+        );
     }
 
     #[test]
@@ -246,7 +295,11 @@ mod tests {
             for i in 0..=255u8 {
                 for &w in &weights {
                     let (em, ev, ew) = accord(m, true, w, i, &rule);
-                    assert_eq!(accord_fast(m, 1, w, i, &rule, recip), (em, ev as u8, ew), "m={m} i={i} w={w}");
+                    assert_eq!(
+                        accord_fast(m, 1, w, i, &rule, recip),
+                        (em, ev as u8, ew),
+                        "m={m} i={i} w={w}"
+                    );
                 }
                 assert_eq!(accord_fast(m, 0, 0, i, &rule, recip), (i, 1, 1));
             }
@@ -255,17 +308,32 @@ mod tests {
 
     #[test]
     fn weight_saturates() {
-        assert_eq!(accord(100, true, u16::MAX, 100, &RULE_TAU_10), (100, true, u16::MAX));
-        assert_eq!(accord(100, true, u16::MAX - 1, 100, &RULE_TAU_10).2, u16::MAX);
+        assert_eq!(
+            accord(100, true, u16::MAX, 100, &RULE_TAU_10),
+            (100, true, u16::MAX)
+        );
+        assert_eq!(
+            accord(100, true, u16::MAX - 1, 100, &RULE_TAU_10).2,
+            u16::MAX
+        );
     }
 
     #[test]
     fn add_frame_updates_only_its_footprint_across_tiles() {
         let store = TileStore::in_memory(32, 64);
         let mut level = LevelMosaic::new(None, 0.01, 10.0, store);
-        let rect = PixelRect { c0: -5, q0: 30, width: 40, height: 3 };
+        let rect = PixelRect {
+            c0: -5,
+            q0: 30,
+            width: 40,
+            height: 3,
+        };
         let n = 120;
-        let frame = PreparedFrame { rect, value: vec![200; n], valid: (0..n).map(|i| (i % 7 != 0) as u8).collect() };
+        let frame = PreparedFrame {
+            rect,
+            value: vec![200; n],
+            valid: (0..n).map(|i| (i % 7 != 0) as u8).collect(),
+        };
         assert_eq!(level.add_frame(&frame).unwrap(), rect);
         let (m, v, w) = level.read_rect(rect).unwrap();
         for i in 0..n {
@@ -275,9 +343,20 @@ mod tests {
             assert_eq!(w[i], expect_valid as u16);
         }
         // Outside the footprint nothing changed.
-        let (_, v, _) = level.read_rect(PixelRect { c0: -5, q0: 33, width: 40, height: 5 }).unwrap();
+        let (_, v, _) = level
+            .read_rect(PixelRect {
+                c0: -5,
+                q0: 33,
+                width: 40,
+                height: 5,
+            })
+            .unwrap();
         assert!(v.iter().all(|&x| x == 0));
-        let dark = PreparedFrame { rect, value: vec![50; n], valid: vec![1; n] };
+        let dark = PreparedFrame {
+            rect,
+            value: vec![50; n],
+            valid: vec![1; n],
+        };
         level.add_frame(&dark).unwrap();
         let (m, _, w) = level.read_rect(rect).unwrap();
         assert_eq!((m[1], w[1]), (127, 0), "dark against bright: conflict");

@@ -17,7 +17,12 @@ pub struct Tile {
 
 impl Tile {
     fn new(n: usize) -> Self {
-        Self { m: vec![0; n], v: vec![0; n], w: vec![0; n], last_used: 0 }
+        Self {
+            m: vec![0; n],
+            v: vec![0; n],
+            w: vec![0; n],
+            last_used: 0,
+        }
     }
 }
 
@@ -75,7 +80,10 @@ impl TileStore {
             self.resident.insert(key, tile);
             self.peak_resident = self.peak_resident.max(self.resident.len());
         }
-        let tile = self.resident.get_mut(&key).ok_or_else(|| std::io::Error::other("tile vanished"))?;
+        let tile = self
+            .resident
+            .get_mut(&key)
+            .ok_or_else(|| std::io::Error::other("tile vanished"))?;
         tile.last_used = clock;
         Ok(tile)
     }
@@ -84,7 +92,9 @@ impl TileStore {
     /// work on it; give it back with [`TileStore::put`].
     pub fn take(&mut self, key: (i64, i64)) -> std::io::Result<Tile> {
         self.get_mut(key)?;
-        self.resident.remove(&key).ok_or_else(|| std::io::Error::other("tile vanished"))
+        self.resident
+            .remove(&key)
+            .ok_or_else(|| std::io::Error::other("tile vanished"))
     }
 
     /// Returns a tile taken with [`TileStore::take`].
@@ -102,12 +112,18 @@ impl TileStore {
 
     /// Spills least recently used tiles while more than the allowed number are resident.
     pub fn after_frame(&mut self) -> std::io::Result<()> {
-        let Some(dir) = self.spill_dir.clone() else { return Ok(()) };
+        let Some(dir) = self.spill_dir.clone() else {
+            return Ok(());
+        };
         if self.resident.len() <= self.max_resident {
             return Ok(());
         }
         std::fs::create_dir_all(&dir)?;
-        let mut by_age: Vec<((i64, i64), u64)> = self.resident.iter().map(|(k, t)| (*k, t.last_used)).collect();
+        let mut by_age: Vec<((i64, i64), u64)> = self
+            .resident
+            .iter()
+            .map(|(k, t)| (*k, t.last_used))
+            .collect();
         by_age.sort_by_key(|(_, t)| *t);
         let excess = self.resident.len() - self.max_resident * 3 / 4;
         for (key, _) in by_age.into_iter().take(excess) {
@@ -122,7 +138,12 @@ impl TileStore {
 
     /// Keys of every tile, resident or spilled, sorted by (row, column).
     pub fn keys(&self) -> Vec<(i64, i64)> {
-        let mut keys: Vec<(i64, i64)> = self.resident.keys().chain(self.spilled.keys()).copied().collect();
+        let mut keys: Vec<(i64, i64)> = self
+            .resident
+            .keys()
+            .chain(self.spilled.keys())
+            .copied()
+            .collect();
         keys.sort_by_key(|&(tx, ty)| (ty, tx));
         keys
     }
@@ -162,7 +183,10 @@ fn read_tile(path: &std::path::Path, n: usize) -> std::io::Result<Tile> {
     let mut bytes = Vec::with_capacity(n * 4);
     std::fs::File::open(path)?.read_to_end(&mut bytes)?;
     if bytes.len() != n * 4 {
-        return Err(std::io::Error::other(format!("spilled tile {} is truncated", path.display())));
+        return Err(std::io::Error::other(format!(
+            "spilled tile {} is truncated",
+            path.display()
+        )));
     }
     let mut tile = Tile::new(n);
     tile.m.copy_from_slice(&bytes[..n]);

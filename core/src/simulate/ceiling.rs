@@ -8,7 +8,8 @@ use crate::imageio::GrayImage;
 /// Integer hash of a lattice cell, well mixed.
 #[inline]
 fn hash(seed: u32, ix: i32, iy: i32) -> u32 {
-    let mut h = seed ^ (ix as u32).wrapping_mul(0x27d4_eb2d) ^ (iy as u32).wrapping_mul(0x1656_67b1);
+    let mut h =
+        seed ^ (ix as u32).wrapping_mul(0x27d4_eb2d) ^ (iy as u32).wrapping_mul(0x1656_67b1);
     h ^= h >> 15;
     h = h.wrapping_mul(0x2c1b_3c6d);
     h ^= h >> 12;
@@ -27,10 +28,22 @@ const GRADIENTS: [[f64; 2]; 8] = [
     [-1.0, 0.0],
     [0.0, 1.0],
     [0.0, -1.0],
-    [std::f64::consts::FRAC_1_SQRT_2, std::f64::consts::FRAC_1_SQRT_2],
-    [-std::f64::consts::FRAC_1_SQRT_2, std::f64::consts::FRAC_1_SQRT_2],
-    [std::f64::consts::FRAC_1_SQRT_2, -std::f64::consts::FRAC_1_SQRT_2],
-    [-std::f64::consts::FRAC_1_SQRT_2, -std::f64::consts::FRAC_1_SQRT_2],
+    [
+        std::f64::consts::FRAC_1_SQRT_2,
+        std::f64::consts::FRAC_1_SQRT_2,
+    ],
+    [
+        -std::f64::consts::FRAC_1_SQRT_2,
+        std::f64::consts::FRAC_1_SQRT_2,
+    ],
+    [
+        std::f64::consts::FRAC_1_SQRT_2,
+        -std::f64::consts::FRAC_1_SQRT_2,
+    ],
+    [
+        -std::f64::consts::FRAC_1_SQRT_2,
+        -std::f64::consts::FRAC_1_SQRT_2,
+    ],
 ];
 
 /// 2-D gradient noise in about `[-1, 1]`, one lattice cell per unit.
@@ -86,7 +99,10 @@ impl PhotoTexture {
         let (u0, v0) = (u.floor(), v.floor());
         let (fu, fv) = (u - u0, v - v0);
         let (u0, v0) = (u0 as u32, v0 as u32);
-        let (u1, v1) = ((u0 + 1).min(self.image.width - 1), (v0 + 1).min(self.image.height - 1));
+        let (u1, v1) = (
+            (u0 + 1).min(self.image.width - 1),
+            (v0 + 1).min(self.image.height - 1),
+        );
         let g = |a, b| self.image.get(a, b) as f64;
         let top = g(u0, v0) * (1.0 - fu) + g(u1, v0) * fu;
         let bottom = g(u0, v1) * (1.0 - fu) + g(u1, v1) * fu;
@@ -103,14 +119,18 @@ pub struct Ceiling {
 
 impl Ceiling {
     pub fn new(seed: u64, photo: Option<PhotoTexture>) -> Self {
-        Self { seed: (seed ^ (seed >> 32)) as u32, photo }
+        Self {
+            seed: (seed ^ (seed >> 32)) as u32,
+            photo,
+        }
     }
 
     /// Height of the ceiling surface above its nominal plane (metres): the ceiling is
     /// only roughly planar.
     #[inline]
     pub fn relief(&self, x: f64, y: f64) -> f64 {
-        0.03 * perlin(self.seed ^ 0x51, x / 2.5, y / 2.5) + 0.008 * perlin(self.seed ^ 0x52, x / 0.6, y / 0.6)
+        0.03 * perlin(self.seed ^ 0x51, x / 2.5, y / 2.5)
+            + 0.008 * perlin(self.seed ^ 0x52, x / 0.6, y / 0.6)
     }
 
     /// Albedo in `[0, 1]` at world `(x, y)`, band-limited for a sampling footprint of
@@ -122,11 +142,24 @@ impl Ceiling {
         let s = self.seed;
         // Shotcrete: multi-scale noise.
         let mut a = 0.36;
-        let octaves = [(3.0, 0.08), (1.0, 0.07), (0.35, 0.08), (0.12, 0.1), (0.04, 0.05), (0.016, 0.02)];
+        let octaves = [
+            (3.0, 0.08),
+            (1.0, 0.07),
+            (0.35, 0.08),
+            (0.12, 0.1),
+            (0.04, 0.05),
+            (0.016, 0.02),
+        ];
         for (i, &(wavelength, amplitude)) in octaves.iter().enumerate() {
             let k = band_limit(wavelength, footprint);
             if k > 0.0 {
-                a += k * amplitude * perlin(s.wrapping_add(i as u32 * 7919), x / wavelength, y / wavelength);
+                a += k
+                    * amplitude
+                    * perlin(
+                        s.wrapping_add(i as u32 * 7919),
+                        x / wavelength,
+                        y / wavelength,
+                    );
             }
         }
         // Blasted rock showing through: angular facets of varying albedo with dark joints.
@@ -143,9 +176,13 @@ impl Ceiling {
         // Cracks: thin dark ridges of a noise field, only in places.
         let crack_mask = smoothstep(0.0, 0.3, perlin(s ^ 0x99, x / 5.0, y / 5.0));
         if crack_mask > 0.0 {
-            let n = perlin(s ^ 0xabc, x / 0.9, y / 0.9) + 0.35 * perlin(s ^ 0xabd, x / 0.25, y / 0.25);
+            let n =
+                perlin(s ^ 0xabc, x / 0.9, y / 0.9) + 0.35 * perlin(s ^ 0xabd, x / 0.25, y / 0.25);
             let width = 0.02 + footprint * 0.5;
-            a -= crack_mask * 0.2 * (1.0 - smoothstep(0.0, width, n.abs())) * (0.02 / width).min(1.0);
+            a -= crack_mask
+                * 0.2
+                * (1.0 - smoothstep(0.0, width, n.abs()))
+                * (0.02 / width).min(1.0);
         }
         // Welded mesh (0.1 m squares), covered by shotcrete in places.
         let mesh_mask = smoothstep(0.1, 0.5, perlin(s ^ 0x3141, x / 1.7, y / 1.7));

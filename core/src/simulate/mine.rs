@@ -73,8 +73,16 @@ fn hermite(p0: [f64; 2], h0: f64, p1: [f64; 2], h1: f64) -> Vec<[f64; 2]> {
         .map(|i| {
             let t = i as f64 / n as f64;
             let (t2, t3) = (t * t, t * t * t);
-            let (a, b, c, d) = (2.0 * t3 - 3.0 * t2 + 1.0, t3 - 2.0 * t2 + t, -2.0 * t3 + 3.0 * t2, t3 - t2);
-            [a * p0[0] + b * m0[0] + c * p1[0] + d * m1[0], a * p0[1] + b * m0[1] + c * p1[1] + d * m1[1]]
+            let (a, b, c, d) = (
+                2.0 * t3 - 3.0 * t2 + 1.0,
+                t3 - 2.0 * t2 + t,
+                -2.0 * t3 + 3.0 * t2,
+                t3 - t2,
+            );
+            [
+                a * p0[0] + b * m0[0] + c * p1[0] + d * m1[0],
+                a * p0[1] + b * m0[1] + c * p1[1] + d * m1[1],
+            ]
         })
         .collect()
 }
@@ -95,8 +103,22 @@ impl Mine {
         let crosscut_end = [junction_x, 0.4 * l];
         let lower_west = [0.15 * l, 3.0];
         let galleries = vec![
-            GallerySpec { name: "drift_1", level: Some(LEVEL_UPPER), a: [0.0, 0.0], b: [l, 0.0], floor_z: 0.0, width_m: 5.5 },
-            GallerySpec { name: "crosscut_1", level: Some(LEVEL_UPPER), a: [junction_x, 0.0], b: crosscut_end, floor_z: 0.0, width_m: 5.0 },
+            GallerySpec {
+                name: "drift_1",
+                level: Some(LEVEL_UPPER),
+                a: [0.0, 0.0],
+                b: [l, 0.0],
+                floor_z: 0.0,
+                width_m: 5.5,
+            },
+            GallerySpec {
+                name: "crosscut_1",
+                level: Some(LEVEL_UPPER),
+                a: [junction_x, 0.0],
+                b: crosscut_end,
+                floor_z: 0.0,
+                width_m: 5.0,
+            },
             GallerySpec {
                 name: "drift_2",
                 level: Some(LEVEL_LOWER),
@@ -107,7 +129,11 @@ impl Mine {
             },
         ];
         let ramp = hermite(crosscut_end, std::f64::consts::FRAC_PI_2, lower_west, 0.0);
-        Mine { length_m, galleries, ramp }
+        Mine {
+            length_m,
+            galleries,
+            ramp,
+        }
     }
 
     pub fn gallery(&self, name: &str) -> Option<&GallerySpec> {
@@ -115,8 +141,13 @@ impl Mine {
     }
 
     /// The galleries of a level.
-    pub fn level_galleries<'a>(&'a self, level: &'a str) -> impl Iterator<Item = &'a GallerySpec> + 'a {
-        self.galleries.iter().filter(move |g| g.level == Some(level))
+    pub fn level_galleries<'a>(
+        &'a self,
+        level: &'a str,
+    ) -> impl Iterator<Item = &'a GallerySpec> + 'a {
+        self.galleries
+            .iter()
+            .filter(move |g| g.level == Some(level))
     }
 
     /// The mapping run: the upper drift east, a turnaround bay and back, the crosscut
@@ -130,18 +161,60 @@ impl Mine {
         let w = std::f64::consts::PI;
         let lower_west = [0.15 * l, 3.0];
         let mut bay = hermite([l - 1.5, 0.0], e, [l + 3.0, 4.0], n);
-        bay.extend(hermite([l + 3.0, 4.0], n, [l - 2.5, 0.8], w).into_iter().skip(1));
+        bay.extend(
+            hermite([l + 3.0, 4.0], n, [l - 2.5, 0.8], w)
+                .into_iter()
+                .skip(1),
+        );
         let mut back = line([l - 2.5, 0.8], [jx + 3.5, 0.8]);
-        back.extend(hermite([jx + 3.5, 0.8], w, [jx, 3.5], n).into_iter().skip(1));
+        back.extend(
+            hermite([jx + 3.5, 0.8], w, [jx, 3.5], n)
+                .into_iter()
+                .skip(1),
+        );
         let mut ramp = line([jx, 0.4 * l - 1.5], [jx, 0.4 * l]);
         ramp.extend(self.ramp.iter().skip(1).copied());
-        ramp.extend(line(lower_west, [lower_west[0] + 1.5, 3.0]).into_iter().skip(1));
+        ramp.extend(
+            line(lower_west, [lower_west[0] + 1.5, 3.0])
+                .into_iter()
+                .skip(1),
+        );
         vec![
-            Leg { points: line([1.5, 0.0], [l - 1.5, 0.0]), capture: true, gallery: "drift_1", level: up, floor_z: (0.0, 0.0) },
-            Leg { points: bay, capture: false, gallery: "drift_1", level: up, floor_z: (0.0, 0.0) },
-            Leg { points: back, capture: false, gallery: "drift_1", level: up, floor_z: (0.0, 0.0) },
-            Leg { points: line([jx, 3.5], [jx, 0.4 * l - 1.5]), capture: true, gallery: "crosscut_1", level: up, floor_z: (0.0, 0.0) },
-            Leg { points: ramp, capture: false, gallery: "ramp_1", level: None, floor_z: (0.0, LOWER_FLOOR_Z) },
+            Leg {
+                points: line([1.5, 0.0], [l - 1.5, 0.0]),
+                capture: true,
+                gallery: "drift_1",
+                level: up,
+                floor_z: (0.0, 0.0),
+            },
+            Leg {
+                points: bay,
+                capture: false,
+                gallery: "drift_1",
+                level: up,
+                floor_z: (0.0, 0.0),
+            },
+            Leg {
+                points: back,
+                capture: false,
+                gallery: "drift_1",
+                level: up,
+                floor_z: (0.0, 0.0),
+            },
+            Leg {
+                points: line([jx, 3.5], [jx, 0.4 * l - 1.5]),
+                capture: true,
+                gallery: "crosscut_1",
+                level: up,
+                floor_z: (0.0, 0.0),
+            },
+            Leg {
+                points: ramp,
+                capture: false,
+                gallery: "ramp_1",
+                level: None,
+                floor_z: (0.0, LOWER_FLOOR_Z),
+            },
             Leg {
                 points: line([lower_west[0] + 1.5, 3.0], [0.95 * l - 1.5, 3.0]),
                 capture: true,
@@ -172,10 +245,34 @@ impl Mine {
                 level: Some(LEVEL_LOWER),
                 floor_z: (LOWER_FLOOR_Z, LOWER_FLOOR_Z),
             },
-            Leg { points: ramp, capture: false, gallery: "ramp_1", level: None, floor_z: (LOWER_FLOOR_Z, 0.0) },
-            Leg { points: line([jx, 0.4 * l - 1.5], [jx, 3.5]), capture: true, gallery: "crosscut_1", level: up, floor_z: (0.0, 0.0) },
-            Leg { points: hermite([jx, 3.5], s, [jx - 3.5, 0.0], w), capture: false, gallery: "drift_1", level: up, floor_z: (0.0, 0.0) },
-            Leg { points: line([jx - 3.5, 0.0], [1.5, 0.0]), capture: true, gallery: "drift_1", level: up, floor_z: (0.0, 0.0) },
+            Leg {
+                points: ramp,
+                capture: false,
+                gallery: "ramp_1",
+                level: None,
+                floor_z: (LOWER_FLOOR_Z, 0.0),
+            },
+            Leg {
+                points: line([jx, 0.4 * l - 1.5], [jx, 3.5]),
+                capture: true,
+                gallery: "crosscut_1",
+                level: up,
+                floor_z: (0.0, 0.0),
+            },
+            Leg {
+                points: hermite([jx, 3.5], s, [jx - 3.5, 0.0], w),
+                capture: false,
+                gallery: "drift_1",
+                level: up,
+                floor_z: (0.0, 0.0),
+            },
+            Leg {
+                points: line([jx - 3.5, 0.0], [1.5, 0.0]),
+                capture: true,
+                gallery: "drift_1",
+                level: up,
+                floor_z: (0.0, 0.0),
+            },
         ]
     }
 }
@@ -217,7 +314,13 @@ pub fn resample(legs: &[Leg], ds: f64) -> Vec<PathSample> {
             let t = ((s_next - s_acc) / seg).clamp(0.0, 1.0);
             let leg_index = if t < 0.5 { w[0].1 } else { w[1].1 };
             let leg = &legs[leg_index];
-            let frac = if w[0].1 == w[1].1 { w[0].2 + (w[1].2 - w[0].2) * t } else if t < 0.5 { 1.0 } else { 0.0 };
+            let frac = if w[0].1 == w[1].1 {
+                w[0].2 + (w[1].2 - w[0].2) * t
+            } else if t < 0.5 {
+                1.0
+            } else {
+                0.0
+            };
             out.push(PathSample {
                 s: s_next,
                 centre: lerp2(a, b, t),
@@ -263,7 +366,8 @@ pub fn vehicle_poses(samples: &[PathSample], wander: &Wander) -> Vec<Pose2> {
             let offset = wander.offset_m + wander.amplitude_m * (k * p.s + wander.phase).sin();
             let slope = wander.amplitude_m * k * (k * p.s + wander.phase).cos();
             let left = [-heading.sin(), heading.cos()];
-            let yaw = wander.yaw_jitter_rad * super::ceiling::perlin(wander.yaw_seed, p.s / 6.0, 0.5);
+            let yaw =
+                wander.yaw_jitter_rad * super::ceiling::perlin(wander.yaw_seed, p.s / 6.0, 0.5);
             Pose2::new(
                 p.centre[0] + offset * left[0],
                 p.centre[1] + offset * left[1],

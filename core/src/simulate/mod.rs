@@ -111,19 +111,36 @@ pub enum SimError {
 
 /// The level's ceiling: a seed of its own per level, or the photo.
 pub fn level_ceiling(config: &SimConfig, level: &str, photo: Option<PhotoTexture>) -> Ceiling {
-    let salt = level.bytes().fold(0u64, |h, b| h.wrapping_mul(131).wrapping_add(b as u64));
-    Ceiling::new(crate::rng::mix(config.seed ^ salt.wrapping_mul(0x9e37)), photo)
+    let salt = level
+        .bytes()
+        .fold(0u64, |h, b| h.wrapping_mul(131).wrapping_add(b as u64));
+    Ceiling::new(
+        crate::rng::mix(config.seed ^ salt.wrapping_mul(0x9e37)),
+        photo,
+    )
 }
 
 /// Loads the `--texture` photograph, if any.
 pub fn load_photo(config: &SimConfig) -> std::result::Result<Option<PhotoTexture>, SimError> {
-    let Some(path) = &config.texture else { return Ok(None) };
+    let Some(path) = &config.texture else {
+        return Ok(None);
+    };
     let image = crate::imageio::load_gray(path).map_err(SimError::Config)?;
     if image.width < 8 || image.height < 8 {
-        return Err(SimError::Config(format!("texture {} is too small ({}x{})", path.display(), image.width, image.height)));
+        return Err(SimError::Config(format!(
+            "texture {} is too small ({}x{})",
+            path.display(),
+            image.width,
+            image.height
+        )));
     }
-    let metres_per_pixel = config.texture_metres_per_pixel.unwrap_or(6.0 / image.width.min(image.height) as f64);
-    Ok(Some(PhotoTexture { image, metres_per_pixel }))
+    let metres_per_pixel = config
+        .texture_metres_per_pixel
+        .unwrap_or(6.0 / image.width.min(image.height) as f64);
+    Ok(Some(PhotoTexture {
+        image,
+        metres_per_pixel,
+    }))
 }
 
 /// The simulated cameras.
@@ -166,7 +183,14 @@ struct Run {
 
 const DS: f64 = 0.05;
 
-fn drive(legs: &[Leg], wander: &Wander, speed: f64, t0: f64, odo: (f64, f64), rng: &mut Rng) -> Run {
+fn drive(
+    legs: &[Leg],
+    wander: &Wander,
+    speed: f64,
+    t0: f64,
+    odo: (f64, f64),
+    rng: &mut Rng,
+) -> Run {
     let samples = mine::resample(legs, DS);
     let poses = mine::vehicle_poses(&samples, wander);
     // Odometry: integrate measured increments (scale error, gyro bias, noise) from the origin.
@@ -186,7 +210,12 @@ fn drive(legs: &[Leg], wander: &Wander, speed: f64, t0: f64, odo: (f64, f64), rn
         odom.push(current);
     }
     let times = samples.iter().map(|s| t0 + s.s / speed).collect();
-    Run { samples, poses, odom, times }
+    Run {
+        samples,
+        poses,
+        odom,
+        times,
+    }
 }
 
 struct Shot {
@@ -194,7 +223,14 @@ struct Shot {
     role: Role,
 }
 
-fn shots(run: &Run, legs: &[Leg], spacing: f64, role: Role, jitter: f64, rng: &mut Rng) -> Vec<Shot> {
+fn shots(
+    run: &Run,
+    legs: &[Leg],
+    spacing: f64,
+    role: Role,
+    jitter: f64,
+    rng: &mut Rng,
+) -> Vec<Shot> {
     let mut out = Vec::new();
     let mut next_s = 0.0;
     for (i, sample) in run.samples.iter().enumerate() {
@@ -202,7 +238,10 @@ fn shots(run: &Run, legs: &[Leg], spacing: f64, role: Role, jitter: f64, rng: &m
             continue;
         }
         if sample.s + 1e-9 >= next_s {
-            out.push(Shot { run_sample: i, role });
+            out.push(Shot {
+                run_sample: i,
+                role,
+            });
             next_s = sample.s + spacing + rng.range(-jitter, jitter);
         }
     }
@@ -221,16 +260,28 @@ pub fn simulate_with_progress(
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> std::result::Result<SurveyData, SimError> {
     if !(config.length_m >= 20.0 && config.length_m <= 20_000.0) {
-        return Err(SimError::Config(format!("length must be between 20 m and 20 km, got {} m", config.length_m)));
+        return Err(SimError::Config(format!(
+            "length must be between 20 m and 20 km, got {} m",
+            config.length_m
+        )));
     }
     if !(config.reference_spacing_m > 0.01 && config.query_spacing_m > 0.01) {
         return Err(SimError::Config("frame spacings must be above 1 cm".into()));
     }
     if !(1..=100).contains(&config.jpeg_quality) {
-        return Err(SimError::Config(format!("JPEG quality must be 1 to 100, got {}", config.jpeg_quality)));
+        return Err(SimError::Config(format!(
+            "JPEG quality must be 1 to 100, got {}",
+            config.jpeg_quality
+        )));
     }
-    if config.coarse_sigma.iter().any(|s| !(s.is_finite() && *s >= 0.0)) {
-        return Err(SimError::Config("coarse sigmas must be non-negative".into()));
+    if config
+        .coarse_sigma
+        .iter()
+        .any(|s| !(s.is_finite() && *s >= 0.0))
+    {
+        return Err(SimError::Config(
+            "coarse sigmas must be non-negative".into(),
+        ));
     }
     let photo = load_photo(config)?;
     prepare_output(out)?;
@@ -253,7 +304,7 @@ pub fn simulate_with_progress(
         offset_m: 0.25,
         amplitude_m: 0.12,
         wavelength_m: 17.0,
-        phase: rng.range(0.0, 6.28),
+        phase: rng.range(0.0, std::f64::consts::TAU),
         yaw_jitter_rad: 0.6f64.to_radians(),
         yaw_seed: rng.next_u64() as u32,
     };
@@ -261,7 +312,7 @@ pub fn simulate_with_progress(
         offset_m: -0.3,
         amplitude_m: 0.2,
         wavelength_m: 11.0,
-        phase: rng.range(0.0, 6.28),
+        phase: rng.range(0.0, std::f64::consts::TAU),
         yaw_jitter_rad: 1.2f64.to_radians(),
         yaw_seed: rng.next_u64() as u32,
     };
@@ -269,8 +320,22 @@ pub fn simulate_with_progress(
     let mapping = drive(&mapping_legs, &map_wander, 1.2, 0.0, odo, &mut odo_rng);
     let query = drive(&query_legs, &query_wander, 2.5, 86_400.0, odo, &mut odo_rng);
     let mut shot_rng = Rng::derive(config.seed, 3);
-    let ref_shots = shots(&mapping, &mapping_legs, config.reference_spacing_m, Role::Reference, 0.0, &mut shot_rng);
-    let query_shots = shots(&query, &query_legs, config.query_spacing_m, Role::Query, 0.3 * config.query_spacing_m, &mut shot_rng);
+    let ref_shots = shots(
+        &mapping,
+        &mapping_legs,
+        config.reference_spacing_m,
+        Role::Reference,
+        0.0,
+        &mut shot_rng,
+    );
+    let query_shots = shots(
+        &query,
+        &query_legs,
+        config.query_spacing_m,
+        Role::Query,
+        0.3 * config.query_spacing_m,
+        &mut shot_rng,
+    );
 
     // Frames (one per camera per shot) with their poses.
     let mut frames: Vec<Frame> = Vec::new();
@@ -289,13 +354,28 @@ pub fn simulate_with_progress(
             let gt = run.poses[i].normalized();
             let level = legs[run.samples[i].leg].level.unwrap_or(mine::LEVEL_UPPER);
             let coarse = (role == Role::Query).then(|| {
-                let (axial, traverse) = (coarse_rng.gauss(config.coarse_sigma[0]), coarse_rng.gauss(config.coarse_sigma[1]));
+                let (axial, traverse) = (
+                    coarse_rng.gauss(config.coarse_sigma[0]),
+                    coarse_rng.gauss(config.coarse_sigma[1]),
+                );
                 let [dx, dy] = gt.rotate([axial, traverse]);
-                Pose2::new(gt.x + dx, gt.y + dy, wrap_angle(gt.theta + coarse_rng.gauss(config.coarse_sigma[2])))
+                Pose2::new(
+                    gt.x + dx,
+                    gt.y + dy,
+                    wrap_angle(gt.theta + coarse_rng.gauss(config.coarse_sigma[2])),
+                )
             });
             for (c, cam) in cams.iter().enumerate() {
-                let prefix = if shot.role == Role::Reference { "r" } else { "q" };
-                let frame_id = if cams.len() == 1 { format!("{prefix}{k:05}") } else { format!("{prefix}{k:05}_{}", cam.id) };
+                let prefix = if shot.role == Role::Reference {
+                    "r"
+                } else {
+                    "q"
+                };
+                let frame_id = if cams.len() == 1 {
+                    format!("{prefix}{k:05}")
+                } else {
+                    format!("{prefix}{k:05}_{}", cam.id)
+                };
                 jobs.push((frames.len(), gt, level));
                 frames.push(Frame {
                     image: format!("images/{frame_id}.{ext}"),
@@ -338,22 +418,34 @@ pub fn simulate_with_progress(
             let pose = AnchorPose {
                 x: round_to(gt.x + anchor_rng.gauss(0.003), 1e-4),
                 y: round_to(gt.y + anchor_rng.gauss(0.003), 1e-4),
-                theta: with_heading.then(|| round_to(gt.theta + anchor_rng.gauss(0.1f64.to_radians()), 1e-5)),
+                theta: with_heading
+                    .then(|| round_to(gt.theta + anchor_rng.gauss(0.1f64.to_radians()), 1e-5)),
             };
             if li + 1 == n_legs && pi == 1 {
                 frames[fi].surveyed = Some(pose);
             } else {
-                anchors.push(Anchor { frame_id: frames[fi].frame_id.clone(), pose });
+                anchors.push(Anchor {
+                    frame_id: frames[fi].frame_id.clone(),
+                    pose,
+                });
             }
         }
     }
 
     // Wi-Fi and pose graph.
     let mut wifi_rng = Rng::derive(config.seed, 6);
-    let wifi = wifi::simulate(&mine, &[(&mapping, &mapping_legs), (&query, &query_legs)], &truth, &mut wifi_rng);
+    let wifi = wifi::simulate(
+        &mine,
+        &[(&mapping, &mapping_legs), (&query, &query_legs)],
+        &truth,
+        &mut wifi_rng,
+    );
 
     let data = SurveyData {
-        manifest: Manifest { name: format!("Simulated two-level mine, seed {}", config.seed), cameras: cams.clone() },
+        manifest: Manifest {
+            name: format!("Simulated two-level mine, seed {}", config.seed),
+            cameras: cams.clone(),
+        },
         frames,
         anchors,
         access_points: wifi.access_points,
@@ -381,9 +473,21 @@ pub fn simulate_with_progress(
             let galleries: Vec<_> = mine.level_galleries(level).collect();
             let cables = galleries
                 .iter()
-                .map(|g| Cable { gallery: (*g).clone(), lateral_m: 1.5, depth_m: 0.3, radius_m: 0.015 })
+                .map(|g| Cable {
+                    gallery: (*g).clone(),
+                    lateral_m: 1.5,
+                    depth_m: 0.3,
+                    radius_m: 0.015,
+                })
                 .collect();
-            (*level, Scene { ceiling, galleries, cables })
+            (
+                *level,
+                Scene {
+                    ceiling,
+                    galleries,
+                    cables,
+                },
+            )
         })
         .collect();
     let map_exposure = Exposure {
@@ -406,22 +510,43 @@ pub fn simulate_with_progress(
     };
     let done = std::sync::atomic::AtomicUsize::new(0);
     let total = jobs.len();
-    jobs.par_iter().try_for_each(|&(fi, world_from_vehicle, level)| -> Result<()> {
-        let frame = &data.frames[fi];
-        let camera = &cams[frame.camera];
-        let scene = &scenes.iter().find(|(l, _)| *l == level).unwrap_or(&scenes[0]).1;
-        let exposure = if frame.role == Role::Reference { &map_exposure } else { &query_exposure };
-        let mut noise = Rng::derive(config.seed, 1000 + fi as u64);
-        let pixels = render::render_frame(camera, &ray_tables[frame.camera], scene, &world_from_vehicle, exposure, &mut noise);
-        let (w, h) = (camera.intrinsics.width, camera.intrinsics.height);
-        let path = out.join(&frame.image);
-        match config.image_format {
-            ImageFormat::Png => crate::imageio::save_png_u8(&path, w, h, &pixels)?,
-            ImageFormat::Jpeg => crate::imageio::save_jpeg_u8(&path, w, h, &pixels, config.jpeg_quality)?,
-        }
-        progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1, total);
-        Ok(())
-    })?;
+    jobs.par_iter()
+        .try_for_each(|&(fi, world_from_vehicle, level)| -> Result<()> {
+            let frame = &data.frames[fi];
+            let camera = &cams[frame.camera];
+            let scene = &scenes
+                .iter()
+                .find(|(l, _)| *l == level)
+                .unwrap_or(&scenes[0])
+                .1;
+            let exposure = if frame.role == Role::Reference {
+                &map_exposure
+            } else {
+                &query_exposure
+            };
+            let mut noise = Rng::derive(config.seed, 1000 + fi as u64);
+            let pixels = render::render_frame(
+                camera,
+                &ray_tables[frame.camera],
+                scene,
+                &world_from_vehicle,
+                exposure,
+                &mut noise,
+            );
+            let (w, h) = (camera.intrinsics.width, camera.intrinsics.height);
+            let path = out.join(&frame.image);
+            match config.image_format {
+                ImageFormat::Png => crate::imageio::save_png_u8(&path, w, h, &pixels)?,
+                ImageFormat::Jpeg => {
+                    crate::imageio::save_jpeg_u8(&path, w, h, &pixels, config.jpeg_quality)?
+                }
+            }
+            progress(
+                done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1,
+                total,
+            );
+            Ok(())
+        })?;
     Ok(data)
 }
 
@@ -432,13 +557,19 @@ fn round_to(v: f64, step: f64) -> f64 {
 }
 
 fn round_pose(p: Pose2) -> Pose2 {
-    Pose2::new(round_to(p.x, 1e-5), round_to(p.y, 1e-5), round_to(p.theta, 1e-6))
+    Pose2::new(
+        round_to(p.x, 1e-5),
+        round_to(p.y, 1e-5),
+        round_to(p.theta, 1e-6),
+    )
 }
 
 /// Refuses to write into a non-empty folder that is not a survey; in a survey folder,
 /// removes the frames an earlier simulation wrote so none are left stale.
 fn prepare_output(out: &Path) -> std::result::Result<(), SimError> {
-    let Ok(entries) = std::fs::read_dir(out) else { return Ok(()) };
+    let Ok(entries) = std::fs::read_dir(out) else {
+        return Ok(());
+    };
     let non_empty = entries.flatten().next().is_some();
     if non_empty && !out.join("survey.json").exists() {
         return Err(SimError::Config(format!(
@@ -454,7 +585,8 @@ fn prepare_output(out: &Path) -> std::result::Result<(), SimError> {
                 && (name.ends_with(".png") || name.ends_with(".jpg"))
                 && name[1..].chars().take(5).all(|c| c.is_ascii_digit());
             if simulated {
-                std::fs::remove_file(entry.path()).map_err(|e| crate::error::FormatError::io(&entry.path(), e))?;
+                std::fs::remove_file(entry.path())
+                    .map_err(|e| crate::error::FormatError::io(&entry.path(), e))?;
             }
         }
     }
@@ -463,14 +595,33 @@ fn prepare_output(out: &Path) -> std::result::Result<(), SimError> {
 
 /// Renders `count` reference frames of the default camera along the upper drift of a
 /// 60 m mine, in memory: realistic pixels for benchmarks that must not touch the disk.
-pub fn render_drift_frames(seed: u64, count: usize, spacing_m: f64) -> (Camera, Vec<crate::imageio::GrayImage>) {
-    let config = SimConfig { seed, ..SimConfig::default() };
+pub fn render_drift_frames(
+    seed: u64,
+    count: usize,
+    spacing_m: f64,
+) -> (Camera, Vec<crate::imageio::GrayImage>) {
+    let config = SimConfig {
+        seed,
+        ..SimConfig::default()
+    };
     let camera = cameras(&config).remove(0);
     let mine = Mine::new(60.0);
     let ceiling = level_ceiling(&config, mine::LEVEL_UPPER, None);
     let galleries: Vec<_> = mine.level_galleries(mine::LEVEL_UPPER).collect();
-    let cables = galleries.iter().map(|g| Cable { gallery: (*g).clone(), lateral_m: 1.5, depth_m: 0.3, radius_m: 0.015 }).collect();
-    let scene = Scene { ceiling: &ceiling, galleries, cables };
+    let cables = galleries
+        .iter()
+        .map(|g| Cable {
+            gallery: (*g).clone(),
+            lateral_m: 1.5,
+            depth_m: 0.3,
+            radius_m: 0.015,
+        })
+        .collect();
+    let scene = Scene {
+        ceiling: &ceiling,
+        galleries,
+        cables,
+    };
     let rays = RayTable::new(&camera);
     let exposure = Exposure {
         lamp_in_vehicle: [0.6, -0.3],

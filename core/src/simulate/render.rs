@@ -24,14 +24,20 @@ impl RayTable {
         for v in 0..h {
             for u in 0..w {
                 let here = k.unproject([u as f64, v as f64]);
-                let next = k.unproject([u as f64 + 1.0, v as f64]).or_else(|| k.unproject([u as f64 - 1.0, v as f64]));
+                let next = k
+                    .unproject([u as f64 + 1.0, v as f64])
+                    .or_else(|| k.unproject([u as f64 - 1.0, v as f64]));
                 if let (Some(a), Some(b)) = (here, next) {
                     let footprint = (a[0] - b[0]).hypot(a[1] - b[1]);
                     rays[v * w + u] = Some([a[0] as f32, a[1] as f32, footprint as f32]);
                 }
             }
         }
-        RayTable { width: w, height: h, rays }
+        RayTable {
+            width: w,
+            height: h,
+            rays,
+        }
     }
 }
 
@@ -143,7 +149,9 @@ pub fn render_frame(
         let row_dark = 1.0 - exposure.central_rows_dark * (-((v as f64 - cy) / band).powi(2)).exp();
         for u in 0..rays.width {
             let i = v * rays.width + u;
-            let Some([xn, yn, fp]) = rays.rays[i] else { continue };
+            let Some([xn, yn, fp]) = rays.rays[i] else {
+                continue;
+            };
             let (xn, yn, fp) = (xn as f64, yn as f64, fp as f64);
             let nominal = world_from_camera.transform([h * xn, h * yn]);
             let depth = h + scene.ceiling.relief(nominal[0], nominal[1]);
@@ -152,14 +160,24 @@ pub fn render_frame(
             let lamp_depth = depth + exposure.lamp_drop_m;
             let horizontal = (p[0] - lamp[0]).hypot(p[1] - lamp[1]);
             let irradiance = (lamp_depth / horizontal.hypot(lamp_depth)).powi(2);
-            let lit = albedo * irradiance * scene.gallery_light(p) * scene.cable_shadow(p, lamp, lamp_depth) + 0.01;
+            let lit = albedo
+                * irradiance
+                * scene.gallery_light(p)
+                * scene.cable_shadow(p, lamp, lamp_depth)
+                + 0.01;
             let vignette = (1.0 / (1.0 + xn * xn + yn * yn)).powf(0.75);
             let mut signal = lit;
-            let cover = scene.cable_cover(|d| world_from_camera.transform([(h - d) * xn, (h - d) * yn]), fp * h);
+            let cover = scene.cable_cover(
+                |d| world_from_camera.transform([(h - d) * xn, (h - d) * yn]),
+                fp * h,
+            );
             if cover > 0.0 {
                 signal = signal * (1.0 - cover) + cover * 0.05 * irradiance.sqrt();
             }
-            let value = 255.0 * (gain * signal * vignette * row_dark).max(0.0).powf(1.0 / 1.4);
+            let value = 255.0
+                * (gain * signal * vignette * row_dark)
+                    .max(0.0)
+                    .powf(1.0 / 1.4);
             let sigma = (exposure.read_noise_dn.powi(2) + exposure.shot_noise * value).sqrt();
             out[i] = (value + sigma * rng.normal()).round().clamp(0.0, 255.0) as u8;
         }

@@ -23,7 +23,12 @@ struct Emitter {
     gallery: &'static str,
 }
 
-pub(super) fn simulate(mine: &Mine, runs: &[(&Run, &Vec<Leg>)], truth: &SimTruth, rng: &mut Rng) -> WifiSim {
+pub(super) fn simulate(
+    mine: &Mine,
+    runs: &[(&Run, &Vec<Leg>)],
+    truth: &SimTruth,
+    rng: &mut Rng,
+) -> WifiSim {
     let mut galleries: Vec<Gallery> = mine
         .galleries
         .iter()
@@ -53,18 +58,35 @@ pub(super) fn simulate(mine: &Mine, runs: &[(&Run, &Vec<Leg>)], truth: &SimTruth
         let mut side = 1.0;
         while along < g.length() - 2.0 {
             let half = g.width_m / 2.0;
-            let p = [g.a[0] + d[0] * along + side * half * left[0], g.a[1] + d[1] * along + side * half * left[1]];
-            let bssid = format!("00:1a:2b:{:02x}:{:02x}:{:02x}", access_points.len() / 65536 % 256, access_points.len() / 256 % 256, access_points.len() % 256);
-            let position = [round3(p[0]), round3(p[1]), round3(g.floor_z + AP_HEIGHT_ABOVE_FLOOR)];
+            let p = [
+                g.a[0] + d[0] * along + side * half * left[0],
+                g.a[1] + d[1] * along + side * half * left[1],
+            ];
+            let bssid = format!(
+                "00:1a:2b:{:02x}:{:02x}:{:02x}",
+                access_points.len() / 65536 % 256,
+                access_points.len() / 256 % 256,
+                access_points.len() % 256
+            );
+            let position = [
+                round3(p[0]),
+                round3(p[1]),
+                round3(g.floor_z + AP_HEIGHT_ABOVE_FLOOR),
+            ];
             access_points.push(AccessPoint {
                 bssid: bssid.clone(),
                 position,
-                normal: [-side * left[0], -side * left[1]].map(|v: f64| if v.abs() < 1e-12 { 0.0 } else { v }),
+                normal: [-side * left[0], -side * left[1]]
+                    .map(|v: f64| if v.abs() < 1e-12 { 0.0 } else { v }),
                 gallery: g.name.to_string(),
                 rssi_d0_dbm: None,
                 eta: None,
             });
-            emitters.push(Emitter { bssid, position, gallery: g.name });
+            emitters.push(Emitter {
+                bssid,
+                position,
+                gallery: g.name,
+            });
             along += spacing;
             side = -side;
         }
@@ -73,11 +95,19 @@ pub(super) fn simulate(mine: &Mine, runs: &[(&Run, &Vec<Leg>)], truth: &SimTruth
     // vehicle hotspot parked in the lower drift.
     if let Some(c) = mine.gallery("crosscut_1") {
         let p = [c.b[0] + 2.0, c.b[1] - 3.0, c.floor_z + 2.0];
-        emitters.push(Emitter { bssid: "de:ad:be:ef:00:01".into(), position: p, gallery: c.name });
+        emitters.push(Emitter {
+            bssid: "de:ad:be:ef:00:01".into(),
+            position: p,
+            gallery: c.name,
+        });
     }
     if let Some(g) = mine.gallery("drift_2") {
         let p = [g.a[0] + g.length() * 0.5, g.a[1] - 2.5, g.floor_z + 1.8];
-        emitters.push(Emitter { bssid: "02:00:5e:10:00:07".into(), position: p, gallery: g.name });
+        emitters.push(Emitter {
+            bssid: "02:00:5e:10:00:07".into(),
+            position: p,
+            gallery: g.name,
+        });
     }
 
     // Scans once a second along both runs.
@@ -96,16 +126,21 @@ pub(super) fn simulate(mine: &Mine, runs: &[(&Run, &Vec<Leg>)], truth: &SimTruth
             let mut readings = Vec::new();
             for e in &emitters {
                 let d = dist3(receiver, e.position).max(1.0);
-                let line_of_sight = e.gallery == gallery || (d < 15.0 && (e.position[2] - z).abs() < 6.0);
+                let line_of_sight =
+                    e.gallery == gallery || (d < 15.0 && (e.position[2] - z).abs() < 6.0);
                 if !line_of_sight {
                     continue;
                 }
-                let rssi = truth.rssi_d0_dbm - 10.0 * truth.eta * d.log10() + rng.gauss(truth.sigma_db);
+                let rssi =
+                    truth.rssi_d0_dbm - 10.0 * truth.eta * d.log10() + rng.gauss(truth.sigma_db);
                 let dropped = rng.uniform() < 0.1;
                 if rssi < SENSITIVITY_DBM || dropped {
                     continue;
                 }
-                readings.push(RssiReading { bssid: e.bssid.clone(), rssi_dbm: (rssi * 10.0).round() / 10.0 });
+                readings.push(RssiReading {
+                    bssid: e.bssid.clone(),
+                    rssi_dbm: (rssi * 10.0).round() / 10.0,
+                });
             }
             if readings.is_empty() {
                 continue;
@@ -113,12 +148,21 @@ pub(super) fn simulate(mine: &Mine, runs: &[(&Run, &Vec<Leg>)], truth: &SimTruth
             scans.push(Scan {
                 time_s: (run.times[i] * 1000.0).round() / 1000.0,
                 readings,
-                gt: Some([round3(receiver[0]), round3(receiver[1]), round3(receiver[2])]),
+                gt: Some([
+                    round3(receiver[0]),
+                    round3(receiver[1]),
+                    round3(receiver[2]),
+                ]),
             });
         }
     }
 
-    WifiSim { access_points, galleries, scans, graph: pose_graph(mine) }
+    WifiSim {
+        access_points,
+        galleries,
+        scans,
+        graph: pose_graph(mine),
+    }
 }
 
 fn dist3(a: [f64; 3], b: [f64; 3]) -> f64 {
@@ -143,17 +187,27 @@ fn pose_graph(mine: &Mine) -> PoseGraph {
             let s = k as f64 * 2.0;
             graph.nodes.push(Node {
                 node_id: format!("{}_{k:03}", g.name),
-                position: [round3(g.a[0] + d[0] * s), round3(g.a[1] + d[1] * s), round3(z_of(g.floor_z))],
+                position: [
+                    round3(g.a[0] + d[0] * s),
+                    round3(g.a[1] + d[1] * s),
+                    round3(z_of(g.floor_z)),
+                ],
                 gallery: Some(g.name.to_string()),
             });
             if k > 0 {
-                graph.edges.push((graph.nodes.len() - 2, graph.nodes.len() - 1));
+                graph
+                    .edges
+                    .push((graph.nodes.len() - 2, graph.nodes.len() - 1));
             }
         }
         ranges.push((g.name, first, graph.nodes.len() - 1));
     }
     // The ramp, resampled every 4 m, its height falling from the upper to the lower level.
-    let ramp_len: f64 = mine.ramp.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1])).sum();
+    let ramp_len: f64 = mine
+        .ramp
+        .windows(2)
+        .map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]))
+        .sum();
     let (mut acc, mut next) = (0.0, 0.0);
     let ramp_first = graph.nodes.len();
     for w in mine.ramp.windows(2) {
@@ -172,7 +226,9 @@ fn pose_graph(mine: &Mine) -> PoseGraph {
                 gallery: Some("ramp_1".into()),
             });
             if k > 0 {
-                graph.edges.push((graph.nodes.len() - 2, graph.nodes.len() - 1));
+                graph
+                    .edges
+                    .push((graph.nodes.len() - 2, graph.nodes.len() - 1));
             }
             next += 4.0;
         }
@@ -181,7 +237,9 @@ fn pose_graph(mine: &Mine) -> PoseGraph {
     let ramp_last = graph.nodes.len() - 1;
     let nearest = |graph: &PoseGraph, range: (usize, usize), p: [f64; 3]| -> usize {
         (range.0..=range.1)
-            .min_by(|&a, &b| dist3(graph.nodes[a].position, p).total_cmp(&dist3(graph.nodes[b].position, p)))
+            .min_by(|&a, &b| {
+                dist3(graph.nodes[a].position, p).total_cmp(&dist3(graph.nodes[b].position, p))
+            })
             .unwrap_or(range.0)
     };
     let find = |name: &str| ranges.iter().find(|r| r.0 == name).map(|r| (r.1, r.2));

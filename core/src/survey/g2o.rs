@@ -39,7 +39,13 @@ pub struct G2oGraph {
     pub warnings: Vec<Warning>,
 }
 
-fn numbers(path: &Path, line: u64, tag: &str, fields: &[&str], expected: usize) -> Result<Vec<f64>> {
+fn numbers(
+    path: &Path,
+    line: u64,
+    tag: &str,
+    fields: &[&str],
+    expected: usize,
+) -> Result<Vec<f64>> {
     if fields.len() != expected {
         return Err(FormatError::invalid(
             Location::line(path, line),
@@ -50,14 +56,21 @@ fn numbers(path: &Path, line: u64, tag: &str, fields: &[&str], expected: usize) 
         .iter()
         .map(|s| match s.parse::<f64>() {
             Ok(v) if v.is_finite() => Ok(v),
-            _ => Err(FormatError::invalid(Location::line(path, line), format!("{tag}: `{s}` is not a finite number"))),
+            _ => Err(FormatError::invalid(
+                Location::line(path, line),
+                format!("{tag}: `{s}` is not a finite number"),
+            )),
         })
         .collect()
 }
 
 fn id(path: &Path, line: u64, s: &str) -> Result<i64> {
-    s.parse::<i64>()
-        .map_err(|_| FormatError::invalid(Location::line(path, line), format!("expected an integer vertex id, found `{s}`")))
+    s.parse::<i64>().map_err(|_| {
+        FormatError::invalid(
+            Location::line(path, line),
+            format!("expected an integer vertex id, found `{s}`"),
+        )
+    })
 }
 
 fn yaw_of(q: [f64; 4]) -> f64 {
@@ -79,7 +92,10 @@ pub fn parse_g2o(path: &Path, text: &str) -> Result<G2oGraph> {
         match tag {
             "VERTEX_SE2" | "VERTEX_SE3:QUAT" => {
                 let Some((first, values)) = rest.split_first() else {
-                    return Err(FormatError::invalid(Location::line(path, line), format!("{tag} needs a vertex id")));
+                    return Err(FormatError::invalid(
+                        Location::line(path, line),
+                        format!("{tag} needs a vertex id"),
+                    ));
                 };
                 let vid = id(path, line, first)?;
                 if let Some(prev) = seen.insert(vid, line) {
@@ -90,22 +106,40 @@ pub fn parse_g2o(path: &Path, text: &str) -> Result<G2oGraph> {
                 }
                 let vertex = if tag == "VERTEX_SE2" {
                     let v = numbers(path, line, tag, values, 3)?;
-                    G2oVertex { id: vid, position: [v[0], v[1], 0.0], yaw: v[2], quaternion: None }
+                    G2oVertex {
+                        id: vid,
+                        position: [v[0], v[1], 0.0],
+                        yaw: v[2],
+                        quaternion: None,
+                    }
                 } else {
                     let v = numbers(path, line, tag, values, 7)?;
                     let q = [v[3], v[4], v[5], v[6]];
-                    G2oVertex { id: vid, position: [v[0], v[1], v[2]], yaw: yaw_of(q), quaternion: Some(q) }
+                    G2oVertex {
+                        id: vid,
+                        position: [v[0], v[1], v[2]],
+                        yaw: yaw_of(q),
+                        quaternion: Some(q),
+                    }
                 };
                 graph.vertices.push(vertex);
             }
             "EDGE_SE2" | "EDGE_SE3:QUAT" => {
                 let (n_meas, n_info) = if tag == "EDGE_SE2" { (3, 6) } else { (7, 21) };
                 if rest.len() < 2 {
-                    return Err(FormatError::invalid(Location::line(path, line), format!("{tag} needs two vertex ids")));
+                    return Err(FormatError::invalid(
+                        Location::line(path, line),
+                        format!("{tag} needs two vertex ids"),
+                    ));
                 }
                 let (from, to) = (id(path, line, rest[0])?, id(path, line, rest[1])?);
                 let v = numbers(path, line, tag, &rest[2..], n_meas + n_info)?;
-                graph.edges.push(G2oEdge { from, to, measurement: v[..n_meas].to_vec(), information: v[n_meas..].to_vec() });
+                graph.edges.push(G2oEdge {
+                    from,
+                    to,
+                    measurement: v[..n_meas].to_vec(),
+                    information: v[n_meas..].to_vec(),
+                });
             }
             _ => {
                 let entry = skipped.entry(tag.to_string()).or_insert((0, line));
@@ -116,7 +150,10 @@ pub fn parse_g2o(path: &Path, text: &str) -> Result<G2oGraph> {
     for edge in &graph.edges {
         for end in [edge.from, edge.to] {
             if !seen.contains_key(&end) {
-                return Err(FormatError::invalid(Location::file(path), format!("an edge names vertex {end}, which is not defined")));
+                return Err(FormatError::invalid(
+                    Location::file(path),
+                    format!("an edge names vertex {end}, which is not defined"),
+                ));
             }
         }
     }
@@ -145,11 +182,22 @@ impl G2oGraph {
             .map(|(i, v)| {
                 index.insert(v.id, i);
                 let z = v.position[2];
-                let gallery = galleries.iter().find(|g| z >= g.z_min && z <= g.z_max).map(|g| g.gallery.clone());
-                Node { node_id: v.id.to_string(), position: v.position, gallery }
+                let gallery = galleries
+                    .iter()
+                    .find(|g| z >= g.z_min && z <= g.z_max)
+                    .map(|g| g.gallery.clone());
+                Node {
+                    node_id: v.id.to_string(),
+                    position: v.position,
+                    gallery,
+                }
             })
             .collect();
-        let edges = self.edges.iter().filter_map(|e| Some((*index.get(&e.from)?, *index.get(&e.to)?))).collect();
+        let edges = self
+            .edges
+            .iter()
+            .filter_map(|e| Some((*index.get(&e.from)?, *index.get(&e.to)?)))
+            .collect();
         PoseGraph { nodes, edges }
     }
 }
@@ -162,7 +210,9 @@ pub fn write_g2o(poses: &[Pose2], edges: &[(usize, usize, [f64; 6])]) -> String 
         let _ = writeln!(out, "VERTEX_SE2 {i} {} {} {}", p.x, p.y, p.theta);
     }
     for &(a, b, info) in edges {
-        let (Some(pa), Some(pb)) = (poses.get(a), poses.get(b)) else { continue };
+        let (Some(pa), Some(pb)) = (poses.get(a), poses.get(b)) else {
+            continue;
+        };
         let d = pa.between(pb);
         let _ = write!(out, "EDGE_SE2 {a} {b} {} {} {}", d.x, d.y, d.theta);
         for v in info {
@@ -190,15 +240,26 @@ mod tests {
 
     #[test]
     fn malformed_line_is_named() {
-        let e = parse_g2o(Path::new("g.g2o"), "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 0 zero 0\n").unwrap_err().to_string();
+        let e = parse_g2o(
+            Path::new("g.g2o"),
+            "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 0 zero 0\n",
+        )
+        .unwrap_err()
+        .to_string();
         assert_eq!(e, "g.g2o:2: VERTEX_SE2: `zero` is not a finite number");
-        let e = parse_g2o(Path::new("g.g2o"), "EDGE_SE2 0 1 1 0 0 1 0 0 1 0\n").unwrap_err().to_string();
+        let e = parse_g2o(Path::new("g.g2o"), "EDGE_SE2 0 1 1 0 0 1 0 0 1 0\n")
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("g.g2o:1: EDGE_SE2 expects 9 values"), "{e}");
     }
 
     #[test]
     fn round_trip() {
-        let poses = vec![Pose2::new(0.0, 0.0, 0.0), Pose2::new(1.0, 0.5, 0.3), Pose2::new(2.0, 1.5, -0.2)];
+        let poses = vec![
+            Pose2::new(0.0, 0.0, 0.0),
+            Pose2::new(1.0, 0.5, 0.3),
+            Pose2::new(2.0, 1.5, -0.2),
+        ];
         let info = [100.0, 0.0, 0.0, 100.0, 0.0, 1000.0];
         let text = write_g2o(&poses, &[(0, 1, info), (1, 2, info)]);
         let g = parse_g2o(Path::new("g"), &text).unwrap();

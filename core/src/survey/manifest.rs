@@ -60,36 +60,68 @@ pub(crate) fn read(path: &Path) -> Result<Manifest> {
 pub(crate) fn parse(path: &Path, text: &str) -> Result<Manifest> {
     let raw: RawManifest = serde_json::from_str(text).map_err(|e| {
         let line = (e.line() > 0).then_some(e.line() as u64);
-        FormatError::invalid(Location { path: path.to_path_buf(), line, field: None }, e.to_string())
+        FormatError::invalid(
+            Location {
+                path: path.to_path_buf(),
+                line,
+                field: None,
+            },
+            e.to_string(),
+        )
     })?;
     let field = |name: String| Location::field(path, None, name);
     if raw.format != super::SURVEY_FORMAT {
         return Err(FormatError::invalid(
             field("format".into()),
-            format!("expected `{}`, found `{}`", super::SURVEY_FORMAT, raw.format),
+            format!(
+                "expected `{}`, found `{}`",
+                super::SURVEY_FORMAT,
+                raw.format
+            ),
         ));
     }
     if raw.cameras.is_empty() {
-        return Err(FormatError::invalid(field("cameras".into()), "at least one camera is required"));
+        return Err(FormatError::invalid(
+            field("cameras".into()),
+            "at least one camera is required",
+        ));
     }
     let mut cameras: Vec<Camera> = Vec::new();
     for (i, c) in raw.cameras.into_iter().enumerate() {
         let at = |name: &str| field(format!("cameras[{i}].{name}"));
         if c.id.is_empty() {
-            return Err(FormatError::invalid(at("id"), "camera id must not be empty"));
+            return Err(FormatError::invalid(
+                at("id"),
+                "camera id must not be empty",
+            ));
         }
         if cameras.iter().any(|x| x.id == c.id) {
-            return Err(FormatError::invalid(at("id"), format!("camera id `{}` appears twice", c.id)));
+            return Err(FormatError::invalid(
+                at("id"),
+                format!("camera id `{}` appears twice", c.id),
+            ));
         }
         if c.width == 0 || c.height == 0 {
-            return Err(FormatError::invalid(at("width"), "image size must be positive"));
+            return Err(FormatError::invalid(
+                at("width"),
+                "image size must be positive",
+            ));
         }
         for (name, v) in [("fx", c.fx), ("fy", c.fy)] {
             if !(v.is_finite() && v > 0.0) {
-                return Err(FormatError::invalid(at(name), format!("focal length must be positive, found {v}")));
+                return Err(FormatError::invalid(
+                    at(name),
+                    format!("focal length must be positive, found {v}"),
+                ));
             }
         }
-        for (name, v) in [("cx", c.cx), ("cy", c.cy), ("mount.x", c.mount.x), ("mount.y", c.mount.y), ("mount.theta", c.mount.theta)] {
+        for (name, v) in [
+            ("cx", c.cx),
+            ("cy", c.cy),
+            ("mount.x", c.mount.x),
+            ("mount.y", c.mount.y),
+            ("mount.theta", c.mount.theta),
+        ] {
             if !v.is_finite() {
                 return Err(FormatError::invalid(at(name), "not a finite number"));
             }
@@ -101,13 +133,19 @@ pub(crate) fn parse(path: &Path, text: &str) -> Result<Manifest> {
             ));
         }
         if c.distortion.iter().any(|v| !v.is_finite()) {
-            return Err(FormatError::invalid(at("distortion"), "coefficients must be finite"));
+            return Err(FormatError::invalid(
+                at("distortion"),
+                "coefficients must be finite",
+            ));
         }
         let lens = match c.model.as_str() {
             "pinhole" => Lens::Pinhole(pad(&c.distortion, || at("distortion"))?),
             "fisheye" => Lens::Fisheye(pad(&c.distortion, || at("distortion"))?),
             other => {
-                return Err(FormatError::invalid(at("model"), format!("expected `pinhole` or `fisheye`, found `{other}`")));
+                return Err(FormatError::invalid(
+                    at("model"),
+                    format!("expected `pinhole` or `fisheye`, found `{other}`"),
+                ));
             }
         };
         cameras.push(Camera {
@@ -117,12 +155,18 @@ pub(crate) fn parse(path: &Path, text: &str) -> Result<Manifest> {
             ceiling_distance_m: c.ceiling_distance_m,
         });
     }
-    Ok(Manifest { name: raw.name, cameras })
+    Ok(Manifest {
+        name: raw.name,
+        cameras,
+    })
 }
 
 fn pad<const N: usize>(values: &[f64], at: impl Fn() -> Location) -> Result<[f64; N]> {
     if values.len() > N {
-        return Err(FormatError::invalid(at(), format!("expected at most {N} coefficients, found {}", values.len())));
+        return Err(FormatError::invalid(
+            at(),
+            format!("expected at most {N} coefficients, found {}", values.len()),
+        ));
     }
     let mut out = [0.0; N];
     out[..values.len()].copy_from_slice(values);
@@ -163,7 +207,10 @@ mod tests {
     #[test]
     fn parses_and_pads() {
         let m = parse(Path::new("survey.json"), GOOD).unwrap();
-        assert_eq!(m.cameras[0].intrinsics.lens, Lens::Pinhole([-0.2, 0.05, 0.0, 0.0, 0.0]));
+        assert_eq!(
+            m.cameras[0].intrinsics.lens,
+            Lens::Pinhole([-0.2, 0.05, 0.0, 0.0, 0.0])
+        );
         let back = parse(Path::new("s"), &manifest_to_json(&m).to_string()).unwrap();
         assert_eq!(back, m);
     }
@@ -171,12 +218,24 @@ mod tests {
     #[test]
     fn errors_name_the_field() {
         let bad = GOOD.replace("\"pinhole\"", "\"kannala\"");
-        let e = parse(Path::new("survey.json"), &bad).unwrap_err().to_string();
-        assert_eq!(e, "survey.json: `cameras[0].model`: expected `pinhole` or `fisheye`, found `kannala`");
+        let e = parse(Path::new("survey.json"), &bad)
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            e,
+            "survey.json: `cameras[0].model`: expected `pinhole` or `fisheye`, found `kannala`"
+        );
         let bad = GOOD.replace("\"fx\": 300.0,", "");
-        let e = parse(Path::new("survey.json"), &bad).unwrap_err().to_string();
+        let e = parse(Path::new("survey.json"), &bad)
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("survey.json:5: missing field `fx`"), "{e}");
         let bad = GOOD.replace("timtam-survey/1", "timtam-survey/9");
-        assert!(parse(Path::new("s"), &bad).unwrap_err().to_string().contains("`format`"));
+        assert!(
+            parse(Path::new("s"), &bad)
+                .unwrap_err()
+                .to_string()
+                .contains("`format`")
+        );
     }
 }

@@ -189,7 +189,11 @@ impl Survey {
         let mut warnings = Vec::new();
         let manifest = manifest::read(&root.join("survey.json"))?;
         let frames = read_frames(&root.join("frames.csv"), &manifest)?;
-        let mut data = SurveyData { manifest, frames, ..Default::default() };
+        let mut data = SurveyData {
+            manifest,
+            frames,
+            ..Default::default()
+        };
         let path = root.join("anchors.csv");
         if path.exists() {
             data.anchors = read_anchors(&path, &data.frames, &mut warnings)?;
@@ -207,7 +211,12 @@ impl Survey {
             data.scans = read_rssi(&path, &mut warnings)?;
         }
         data.graph = read_graph(root, &data.galleries, &mut warnings)?;
-        let mut survey = Survey { root: root.to_path_buf(), data, skipped: Vec::new(), warnings };
+        let mut survey = Survey {
+            root: root.to_path_buf(),
+            data,
+            skipped: Vec::new(),
+            warnings,
+        };
         if check == ImageCheck::Headers {
             survey.check_images();
         }
@@ -237,7 +246,10 @@ impl Survey {
             location: self.root.join("frames.csv").display().to_string(),
             message: format!("frame `{frame_id}` skipped: {reason}"),
         });
-        self.skipped.push(SkippedFrame { frame_id: frame_id.to_string(), reason });
+        self.skipped.push(SkippedFrame {
+            frame_id: frame_id.to_string(),
+            reason,
+        });
     }
 
     fn check_images(&mut self) {
@@ -292,7 +304,8 @@ pub fn check_image_header(path: &Path, expected: (u32, u32)) -> std::result::Res
 
 fn pose_group(t: &Table, row: &table::Row, names: [&'static str; 3]) -> Result<Option<Pose2>> {
     let cols = names.map(|n| t.col(n));
-    Ok(t.group(row, cols, &[])?.map(|[x, y, th]| Pose2::new(x.unwrap_or(0.0), y.unwrap_or(0.0), th.unwrap_or(0.0))))
+    Ok(t.group(row, cols, &[])?
+        .map(|[x, y, th]| Pose2::new(x.unwrap_or(0.0), y.unwrap_or(0.0), th.unwrap_or(0.0))))
 }
 
 fn read_frames(path: &Path, manifest: &Manifest) -> Result<Vec<Frame>> {
@@ -308,22 +321,47 @@ fn read_frames(path: &Path, manifest: &Manifest) -> Result<Vec<Frame>> {
     for row in &t.rows {
         let frame_id = t.req_str(row, c_id)?.to_string();
         if let Some(first) = seen.insert(frame_id.clone(), row.line) {
-            return Err(t.err(row, "frame_id", format!("duplicate frame_id `{frame_id}` (first on line {first})")));
+            return Err(t.err(
+                row,
+                "frame_id",
+                format!("duplicate frame_id `{frame_id}` (first on line {first})"),
+            ));
         }
         let cam_id = t.req_str(row, c_cam)?;
-        let camera = manifest.cameras.iter().position(|c| c.id == cam_id).ok_or_else(|| {
-            let known: Vec<&str> = manifest.cameras.iter().map(|c| c.id.as_str()).collect();
-            t.err(row, "camera", format!("unknown camera `{cam_id}` (survey.json has: {})", known.join(", ")))
-        })?;
+        let camera = manifest
+            .cameras
+            .iter()
+            .position(|c| c.id == cam_id)
+            .ok_or_else(|| {
+                let known: Vec<&str> = manifest.cameras.iter().map(|c| c.id.as_str()).collect();
+                t.err(
+                    row,
+                    "camera",
+                    format!(
+                        "unknown camera `{cam_id}` (survey.json has: {})",
+                        known.join(", ")
+                    ),
+                )
+            })?;
         let role = match t.req_str(row, c_role)? {
             "reference" => Role::Reference,
             "query" => Role::Query,
-            other => return Err(t.err(row, "role", format!("expected `reference` or `query`, found `{other}`"))),
+            other => {
+                return Err(t.err(
+                    row,
+                    "role",
+                    format!("expected `reference` or `query`, found `{other}`"),
+                ));
+            }
         };
         let time_s = t.f64(row, c_time)?.unwrap_or(frames.len() as f64);
         let surveyed = t
             .group(row, [t.col("x"), t.col("y"), t.col("theta")], &["theta"])?
-            .map(|[x, y, theta]| AnchorPose { x: x.unwrap_or(0.0), y: y.unwrap_or(0.0), theta });
+            .map(|[x, y, theta]| AnchorPose {
+                x: x.unwrap_or(0.0),
+                y: y.unwrap_or(0.0),
+                theta,
+            });
         frames.push(Frame {
             frame_id,
             time_s,
@@ -350,16 +388,31 @@ fn read_anchors(path: &Path, frames: &[Frame], warnings: &mut Vec<Warning>) -> R
     for row in &t.rows {
         let frame_id = t.req_str(row, c_id)?.to_string();
         let Some(frame) = frames.iter().find(|f| f.frame_id == frame_id) else {
-            return Err(t.err(row, "frame_id", format!("no frame `{frame_id}` in frames.csv")));
+            return Err(t.err(
+                row,
+                "frame_id",
+                format!("no frame `{frame_id}` in frames.csv"),
+            ));
         };
         if frame.role != Role::Reference {
-            warnings.push(Warning::new(&t.loc(row, "frame_id"), format!("`{frame_id}` is a query frame: anchor ignored")));
+            warnings.push(Warning::new(
+                &t.loc(row, "frame_id"),
+                format!("`{frame_id}` is a query frame: anchor ignored"),
+            ));
             continue;
         }
         if anchors.iter().any(|a| a.frame_id == frame_id) {
-            return Err(t.err(row, "frame_id", format!("frame `{frame_id}` is anchored twice")));
+            return Err(t.err(
+                row,
+                "frame_id",
+                format!("frame `{frame_id}` is anchored twice"),
+            ));
         }
-        let pose = AnchorPose { x: t.req_f64(row, cx)?, y: t.req_f64(row, cy)?, theta: t.f64(row, ct)? };
+        let pose = AnchorPose {
+            x: t.req_f64(row, cx)?,
+            y: t.req_f64(row, cy)?,
+            theta: t.f64(row, ct)?,
+        };
         anchors.push(Anchor { frame_id, pose });
     }
     Ok(anchors)
@@ -367,29 +420,56 @@ fn read_anchors(path: &Path, frames: &[Frame], warnings: &mut Vec<Warning>) -> R
 
 fn read_galleries(path: &Path) -> Result<Vec<Gallery>> {
     let t = Table::read(path)?;
-    let (cg, c0, c1, cw) = (t.required("gallery")?, t.required("z_min")?, t.required("z_max")?, t.required("width_m")?);
+    let (cg, c0, c1, cw) = (
+        t.required("gallery")?,
+        t.required("z_min")?,
+        t.required("z_max")?,
+        t.required("width_m")?,
+    );
     let mut out: Vec<Gallery> = Vec::new();
     for row in &t.rows {
         let gallery = t.req_str(row, cg)?.to_string();
         if out.iter().any(|g| g.gallery == gallery) {
             return Err(t.err(row, "gallery", format!("gallery `{gallery}` appears twice")));
         }
-        let (z_min, z_max, width_m) = (t.req_f64(row, c0)?, t.req_f64(row, c1)?, t.req_f64(row, cw)?);
+        let (z_min, z_max, width_m) = (
+            t.req_f64(row, c0)?,
+            t.req_f64(row, c1)?,
+            t.req_f64(row, cw)?,
+        );
         if z_max < z_min {
-            return Err(t.err(row, "z_max", format!("z_max {z_max} is below z_min {z_min}")));
+            return Err(t.err(
+                row,
+                "z_max",
+                format!("z_max {z_max} is below z_min {z_min}"),
+            ));
         }
         if width_m <= 0.0 {
-            return Err(t.err(row, "width_m", format!("width must be positive, found {width_m}")));
+            return Err(t.err(
+                row,
+                "width_m",
+                format!("width must be positive, found {width_m}"),
+            ));
         }
-        out.push(Gallery { gallery, z_min, z_max, width_m });
+        out.push(Gallery {
+            gallery,
+            z_min,
+            z_max,
+            width_m,
+        });
     }
     Ok(out)
 }
 
-fn read_access_points(path: &Path, galleries: &[Gallery], warnings: &mut Vec<Warning>) -> Result<Vec<AccessPoint>> {
+fn read_access_points(
+    path: &Path,
+    galleries: &[Gallery],
+    warnings: &mut Vec<Warning>,
+) -> Result<Vec<AccessPoint>> {
     let t = Table::read(path)?;
     let cb = t.required("bssid")?;
-    let [cx, cy, cz, cnx, cny, cg] = ["x", "y", "z", "normal_x", "normal_y", "gallery"].map(|n| t.col(n));
+    let [cx, cy, cz, cnx, cny, cg] =
+        ["x", "y", "z", "normal_x", "normal_y", "gallery"].map(|n| t.col(n));
     for c in [cx, cy, cz, cnx, cny, cg] {
         t.required(c.name)?;
     }
@@ -398,11 +478,19 @@ fn read_access_points(path: &Path, galleries: &[Gallery], warnings: &mut Vec<War
     for row in &t.rows {
         let bssid = t.req_str(row, cb)?.to_ascii_lowercase();
         if out.iter().any(|a| a.bssid == bssid) {
-            return Err(t.err(row, "bssid", format!("access point `{bssid}` appears twice")));
+            return Err(t.err(
+                row,
+                "bssid",
+                format!("access point `{bssid}` appears twice"),
+            ));
         }
         let gallery = t.req_str(row, cg)?.to_string();
         if !galleries.is_empty() && !galleries.iter().any(|g| g.gallery == gallery) {
-            return Err(t.err(row, "gallery", format!("gallery `{gallery}` is not in galleries.csv")));
+            return Err(t.err(
+                row,
+                "gallery",
+                format!("gallery `{gallery}` is not in galleries.csv"),
+            ));
         }
         let normal = [t.req_f64(row, cnx)?, t.req_f64(row, cny)?];
         if normal[0].hypot(normal[1]) < 1e-9 {
@@ -415,11 +503,19 @@ fn read_access_points(path: &Path, galleries: &[Gallery], warnings: &mut Vec<War
         if let Some(e) = eta
             && e <= 0.0
         {
-            return Err(t.err(row, "eta", format!("path-loss exponent must be positive, found {e}")));
+            return Err(t.err(
+                row,
+                "eta",
+                format!("path-loss exponent must be positive, found {e}"),
+            ));
         }
         out.push(AccessPoint {
             bssid,
-            position: [t.req_f64(row, cx)?, t.req_f64(row, cy)?, t.req_f64(row, cz)?],
+            position: [
+                t.req_f64(row, cx)?,
+                t.req_f64(row, cy)?,
+                t.req_f64(row, cz)?,
+            ],
             normal,
             gallery,
             rssi_d0_dbm: t.f64(row, cd0)?,
@@ -431,7 +527,11 @@ fn read_access_points(path: &Path, galleries: &[Gallery], warnings: &mut Vec<War
 
 fn read_rssi(path: &Path, warnings: &mut Vec<Warning>) -> Result<Vec<Scan>> {
     let t = Table::read(path)?;
-    let (ct, cb, cr) = (t.required("time_s")?, t.required("bssid")?, t.required("rssi_dbm")?);
+    let (ct, cb, cr) = (
+        t.required("time_s")?,
+        t.required("bssid")?,
+        t.required("rssi_dbm")?,
+    );
     let gt_cols = [t.col("gt_x"), t.col("gt_y"), t.col("gt_z")];
     let mut scans: Vec<Scan> = Vec::new();
     let mut index_of: HashMap<u64, usize> = HashMap::new();
@@ -439,17 +539,29 @@ fn read_rssi(path: &Path, warnings: &mut Vec<Warning>) -> Result<Vec<Scan>> {
         let time_s = t.req_f64(row, ct)?;
         let bssid = t.req_str(row, cb)?.to_ascii_lowercase();
         let rssi_dbm = t.req_f64(row, cr)?;
-        let gt = t.group(row, gt_cols, &[])?.map(|[x, y, z]| [x.unwrap_or(0.0), y.unwrap_or(0.0), z.unwrap_or(0.0)]);
+        let gt = t
+            .group(row, gt_cols, &[])?
+            .map(|[x, y, z]| [x.unwrap_or(0.0), y.unwrap_or(0.0), z.unwrap_or(0.0)]);
         let i = *index_of.entry(time_s.to_bits()).or_insert_with(|| {
-            scans.push(Scan { time_s, readings: Vec::new(), gt });
+            scans.push(Scan {
+                time_s,
+                readings: Vec::new(),
+                gt,
+            });
             scans.len() - 1
         });
         let scan = &mut scans[i];
         if gt.is_some() && scan.gt.is_some() && gt != scan.gt {
-            warnings.push(Warning::new(&t.loc(row, "gt_x"), "ground truth differs from the scan's first row: first row kept"));
+            warnings.push(Warning::new(
+                &t.loc(row, "gt_x"),
+                "ground truth differs from the scan's first row: first row kept",
+            ));
         }
         if scan.readings.iter().any(|r| r.bssid == bssid) {
-            warnings.push(Warning::new(&t.loc(row, "bssid"), format!("`{bssid}` heard twice in one scan: first reading kept")));
+            warnings.push(Warning::new(
+                &t.loc(row, "bssid"),
+                format!("`{bssid}` heard twice in one scan: first reading kept"),
+            ));
             continue;
         }
         scan.readings.push(RssiReading { bssid, rssi_dbm });
@@ -458,13 +570,20 @@ fn read_rssi(path: &Path, warnings: &mut Vec<Warning>) -> Result<Vec<Scan>> {
     Ok(scans)
 }
 
-fn read_graph(root: &Path, galleries: &[Gallery], warnings: &mut Vec<Warning>) -> Result<Option<PoseGraph>> {
+fn read_graph(
+    root: &Path,
+    galleries: &[Gallery],
+    warnings: &mut Vec<Warning>,
+) -> Result<Option<PoseGraph>> {
     let nodes_path = root.join("nodes.csv");
     let edges_path = root.join("edges.csv");
     let g2o_path = root.join("graph.g2o");
     if nodes_path.exists() {
         if g2o_path.exists() {
-            warnings.push(Warning::new(&Location::file(&g2o_path), "nodes.csv is present: graph.g2o ignored"));
+            warnings.push(Warning::new(
+                &Location::file(&g2o_path),
+                "nodes.csv is present: graph.g2o ignored",
+            ));
         }
         let t = Table::read(&nodes_path)?;
         let c_id = t.required("node_id")?;
@@ -482,10 +601,22 @@ fn read_graph(root: &Path, galleries: &[Gallery], warnings: &mut Vec<Warning>) -
                 && !galleries.is_empty()
                 && !galleries.iter().any(|x| &x.gallery == g)
             {
-                return Err(t.err(row, "gallery", format!("gallery `{g}` is not in galleries.csv")));
+                return Err(t.err(
+                    row,
+                    "gallery",
+                    format!("gallery `{g}` is not in galleries.csv"),
+                ));
             }
-            let position = [t.req_f64(row, cx)?, t.req_f64(row, cy)?, t.f64(row, cz)?.unwrap_or(0.0)];
-            graph.nodes.push(Node { node_id, position, gallery });
+            let position = [
+                t.req_f64(row, cx)?,
+                t.req_f64(row, cy)?,
+                t.f64(row, cz)?.unwrap_or(0.0),
+            ];
+            graph.nodes.push(Node {
+                node_id,
+                position,
+                gallery,
+            });
         }
         if edges_path.exists() {
             let t = Table::read(&edges_path)?;
@@ -494,7 +625,9 @@ fn read_graph(root: &Path, galleries: &[Gallery], warnings: &mut Vec<Warning>) -
                 let mut ends = [0usize; 2];
                 for (end, col) in ends.iter_mut().zip([cf, ct]) {
                     let id = t.req_str(row, col)?;
-                    *end = *index.get(id).ok_or_else(|| t.err(row, col.name, format!("no node `{id}` in nodes.csv")))?;
+                    *end = *index.get(id).ok_or_else(|| {
+                        t.err(row, col.name, format!("no node `{id}` in nodes.csv"))
+                    })?;
                 }
                 graph.edges.push((ends[0], ends[1]));
             }
@@ -502,7 +635,10 @@ fn read_graph(root: &Path, galleries: &[Gallery], warnings: &mut Vec<Warning>) -
         return Ok(Some(graph));
     }
     if edges_path.exists() {
-        return Err(FormatError::invalid(Location::file(&edges_path), "edges.csv needs nodes.csv beside it"));
+        return Err(FormatError::invalid(
+            Location::file(&edges_path),
+            "edges.csv needs nodes.csv beside it",
+        ));
     }
     if g2o_path.exists() {
         let text = std::fs::read_to_string(&g2o_path).map_err(|e| FormatError::io(&g2o_path, e))?;
@@ -526,25 +662,52 @@ impl SurveyData {
             write_csv(
                 &root.join("anchors.csv"),
                 &["frame_id", "x", "y", "theta"],
-                self.anchors.iter().map(|a| vec![a.frame_id.clone(), a.pose.x.to_string(), a.pose.y.to_string(), num(a.pose.theta)]),
+                self.anchors.iter().map(|a| {
+                    vec![
+                        a.frame_id.clone(),
+                        a.pose.x.to_string(),
+                        a.pose.y.to_string(),
+                        num(a.pose.theta),
+                    ]
+                }),
             )?;
         }
         if !self.galleries.is_empty() {
             write_csv(
                 &root.join("galleries.csv"),
                 &["gallery", "z_min", "z_max", "width_m"],
-                self.galleries
-                    .iter()
-                    .map(|g| vec![g.gallery.clone(), g.z_min.to_string(), g.z_max.to_string(), g.width_m.to_string()]),
+                self.galleries.iter().map(|g| {
+                    vec![
+                        g.gallery.clone(),
+                        g.z_min.to_string(),
+                        g.z_max.to_string(),
+                        g.width_m.to_string(),
+                    ]
+                }),
             )?;
         }
         if !self.access_points.is_empty() {
             write_csv(
                 &root.join("access_points.csv"),
-                &["bssid", "x", "y", "z", "normal_x", "normal_y", "gallery", "rssi_d0_dbm", "eta"],
+                &[
+                    "bssid",
+                    "x",
+                    "y",
+                    "z",
+                    "normal_x",
+                    "normal_y",
+                    "gallery",
+                    "rssi_d0_dbm",
+                    "eta",
+                ],
                 self.access_points.iter().map(|a| {
                     let mut row: Vec<String> = vec![a.bssid.clone()];
-                    row.extend(a.position.iter().chain(a.normal.iter()).map(|v| v.to_string()));
+                    row.extend(
+                        a.position
+                            .iter()
+                            .chain(a.normal.iter())
+                            .map(|v| v.to_string()),
+                    );
                     row.extend([a.gallery.clone(), num(a.rssi_d0_dbm), num(a.eta)]);
                     row
                 }),
@@ -554,10 +717,21 @@ impl SurveyData {
             let rows = self.scans.iter().flat_map(|s| {
                 s.readings.iter().map(move |r| {
                     let gt = s.gt.map(|g| g.map(Some)).unwrap_or([None; 3]);
-                    vec![s.time_s.to_string(), r.bssid.clone(), r.rssi_dbm.to_string(), num(gt[0]), num(gt[1]), num(gt[2])]
+                    vec![
+                        s.time_s.to_string(),
+                        r.bssid.clone(),
+                        r.rssi_dbm.to_string(),
+                        num(gt[0]),
+                        num(gt[1]),
+                        num(gt[2]),
+                    ]
                 })
             });
-            write_csv(&root.join("rssi.csv"), &["time_s", "bssid", "rssi_dbm", "gt_x", "gt_y", "gt_z"], rows)?;
+            write_csv(
+                &root.join("rssi.csv"),
+                &["time_s", "bssid", "rssi_dbm", "gt_x", "gt_y", "gt_z"],
+                rows,
+            )?;
         }
         if let Some(graph) = &self.graph {
             write_csv(
@@ -573,7 +747,12 @@ impl SurveyData {
             write_csv(
                 &root.join("edges.csv"),
                 &["from", "to"],
-                graph.edges.iter().map(|&(a, b)| vec![graph.nodes[a].node_id.clone(), graph.nodes[b].node_id.clone()]),
+                graph.edges.iter().map(|&(a, b)| {
+                    vec![
+                        graph.nodes[a].node_id.clone(),
+                        graph.nodes[b].node_id.clone(),
+                    ]
+                }),
             )?;
         }
         Ok(())
@@ -581,8 +760,24 @@ impl SurveyData {
 
     fn write_frames(&self, path: &Path) -> Result<()> {
         let header = [
-            "frame_id", "time_s", "camera", "image", "role", "level", "odom_x", "odom_y", "odom_theta", "x", "y", "theta",
-            "coarse_x", "coarse_y", "coarse_theta", "gt_x", "gt_y", "gt_theta",
+            "frame_id",
+            "time_s",
+            "camera",
+            "image",
+            "role",
+            "level",
+            "odom_x",
+            "odom_y",
+            "odom_theta",
+            "x",
+            "y",
+            "theta",
+            "coarse_x",
+            "coarse_y",
+            "coarse_theta",
+            "gt_x",
+            "gt_y",
+            "gt_theta",
         ];
         let pose_cells = |p: Option<Pose2>| -> [String; 3] {
             match p {
@@ -619,7 +814,10 @@ impl SurveyData {
             if let (Role::Reference, Some(pose)) = (f.role, f.surveyed)
                 && !out.iter().any(|a| a.frame_id == f.frame_id)
             {
-                out.push(Anchor { frame_id: f.frame_id.clone(), pose });
+                out.push(Anchor {
+                    frame_id: f.frame_id.clone(),
+                    pose,
+                });
             }
         }
         out

@@ -38,7 +38,9 @@ impl Table {
         let csv_error = |e: csv::Error| {
             let line = e.position().map(|p| p.line()).unwrap_or(0);
             let message = match e.kind() {
-                csv::ErrorKind::UnequalLengths { expected_len, len, .. } => {
+                csv::ErrorKind::UnequalLengths {
+                    expected_len, len, ..
+                } => {
                     format!("expected {expected_len} fields as in the header, found {len}")
                 }
                 csv::ErrorKind::Utf8 { .. } => "not valid UTF-8".to_string(),
@@ -53,7 +55,10 @@ impl Table {
             .map(|h| h.trim_start_matches('\u{feff}').to_string())
             .collect();
         if headers.iter().all(|h| h.is_empty()) {
-            return Err(FormatError::invalid(Location::line(path, 1), "missing header row"));
+            return Err(FormatError::invalid(
+                Location::line(path, 1),
+                "missing header row",
+            ));
         }
         for (i, h) in headers.iter().enumerate() {
             if headers[..i].contains(h) {
@@ -70,13 +75,23 @@ impl Table {
             if record.iter().all(|f| f.is_empty()) {
                 continue;
             }
-            rows.push(Row { line, fields: record.iter().map(str::to_string).collect() });
+            rows.push(Row {
+                line,
+                fields: record.iter().map(str::to_string).collect(),
+            });
         }
-        Ok(Table { path: path.to_path_buf(), headers, rows })
+        Ok(Table {
+            path: path.to_path_buf(),
+            headers,
+            rows,
+        })
     }
 
     pub fn col(&self, name: &'static str) -> Col {
-        Col { name, index: self.headers.iter().position(|h| h == name) }
+        Col {
+            name,
+            index: self.headers.iter().position(|h| h == name),
+        }
     }
 
     pub fn required(&self, name: &'static str) -> Result<Col> {
@@ -84,7 +99,10 @@ impl Table {
         if col.index.is_none() {
             return Err(FormatError::invalid(
                 Location::field(&self.path, Some(1), name),
-                format!("required column is missing (header has: {})", self.headers.join(", ")),
+                format!(
+                    "required column is missing (header has: {})",
+                    self.headers.join(", ")
+                ),
             ));
         }
         Ok(col)
@@ -105,11 +123,14 @@ impl Table {
     }
 
     pub fn req_str<'a>(&self, row: &'a Row, col: Col) -> Result<&'a str> {
-        self.str(row, col).ok_or_else(|| self.err(row, col.name, "value is required but empty"))
+        self.str(row, col)
+            .ok_or_else(|| self.err(row, col.name, "value is required but empty"))
     }
 
     pub fn f64(&self, row: &Row, col: Col) -> Result<Option<f64>> {
-        let Some(s) = self.str(row, col) else { return Ok(None) };
+        let Some(s) = self.str(row, col) else {
+            return Ok(None);
+        };
         match s.parse::<f64>() {
             Ok(v) if v.is_finite() => Ok(Some(v)),
             Ok(_) => Err(self.err(row, col.name, format!("`{s}` is not a finite number"))),
@@ -118,12 +139,18 @@ impl Table {
     }
 
     pub fn req_f64(&self, row: &Row, col: Col) -> Result<f64> {
-        self.f64(row, col)?.ok_or_else(|| self.err(row, col.name, "number is required but empty"))
+        self.f64(row, col)?
+            .ok_or_else(|| self.err(row, col.name, "number is required but empty"))
     }
 
     /// A group of columns that must be all present or all absent (`x,y,theta`).
     /// Columns in `optional` may be empty even when the others are given.
-    pub fn group<const N: usize>(&self, row: &Row, cols: [Col; N], optional: &[&str]) -> Result<Option<[Option<f64>; N]>> {
+    pub fn group<const N: usize>(
+        &self,
+        row: &Row,
+        cols: [Col; N],
+        optional: &[&str],
+    ) -> Result<Option<[Option<f64>; N]>> {
         let mut values = [None; N];
         for (v, c) in values.iter_mut().zip(cols.iter()) {
             *v = self.f64(row, *c)?;
@@ -133,8 +160,17 @@ impl Table {
         }
         for (v, c) in values.iter().zip(cols.iter()) {
             if v.is_none() && !optional.contains(&c.name) {
-                let given: Vec<&str> = values.iter().zip(cols.iter()).filter(|(v, _)| v.is_some()).map(|(_, c)| c.name).collect();
-                return Err(self.err(row, c.name, format!("value is missing while {} is given", given.join(", "))));
+                let given: Vec<&str> = values
+                    .iter()
+                    .zip(cols.iter())
+                    .filter(|(v, _)| v.is_some())
+                    .map(|(_, c)| c.name)
+                    .collect();
+                return Err(self.err(
+                    row,
+                    c.name,
+                    format!("value is missing while {} is given", given.join(", ")),
+                ));
             }
         }
         Ok(Some(values))
@@ -142,7 +178,11 @@ impl Table {
 }
 
 /// Writes a CSV file from a header and rows of already formatted cells.
-pub(crate) fn write_csv(path: &Path, header: &[&str], rows: impl IntoIterator<Item = Vec<String>>) -> Result<()> {
+pub(crate) fn write_csv(
+    path: &Path,
+    header: &[&str],
+    rows: impl IntoIterator<Item = Vec<String>>,
+) -> Result<()> {
     let mut out = String::new();
     out.push_str(&header.join(","));
     out.push('\n');
@@ -179,15 +219,26 @@ mod tests {
         let e = t.req_f64(&t.rows[1], b).unwrap_err().to_string();
         assert_eq!(e, "f.csv:3: `b`: expected a number, found `x`");
         let e = t.required("c").err().unwrap().to_string();
-        assert!(e.starts_with("f.csv:1: `c`: required column is missing"), "{e}");
+        assert!(
+            e.starts_with("f.csv:1: `c`: required column is missing"),
+            "{e}"
+        );
     }
 
     #[test]
     fn non_finite_and_ragged_rows() {
         let t = Table::parse(Path::new("f.csv"), b"a\nnan\ninf\n").unwrap();
         let a = t.col("a");
-        assert!(t.f64(&t.rows[0], a).unwrap_err().to_string().contains("not a finite number"));
-        let e = Table::parse(Path::new("f.csv"), b"a,b\n1,2\n3\n").err().unwrap().to_string();
+        assert!(
+            t.f64(&t.rows[0], a)
+                .unwrap_err()
+                .to_string()
+                .contains("not a finite number")
+        );
+        let e = Table::parse(Path::new("f.csv"), b"a,b\n1,2\n3\n")
+            .err()
+            .unwrap()
+            .to_string();
         assert!(e.starts_with("f.csv:3:"), "{e}");
     }
 
@@ -195,10 +246,16 @@ mod tests {
     fn groups_all_or_nothing() {
         let t = Table::parse(Path::new("f.csv"), b"x,y,theta,id\n1,2,,a\n,,,b\n1,,3,c\n").unwrap();
         let cols = [t.col("x"), t.col("y"), t.col("theta")];
-        assert_eq!(t.group(&t.rows[0], cols, &["theta"]).unwrap(), Some([Some(1.0), Some(2.0), None]));
+        assert_eq!(
+            t.group(&t.rows[0], cols, &["theta"]).unwrap(),
+            Some([Some(1.0), Some(2.0), None])
+        );
         assert!(t.group(&t.rows[0], cols, &[]).is_err());
         assert_eq!(t.group(&t.rows[1], cols, &[]).unwrap(), None);
         let e = t.group(&t.rows[2], cols, &[]).unwrap_err().to_string();
-        assert!(e.contains("`y`: value is missing while x, theta is given"), "{e}");
+        assert!(
+            e.contains("`y`: value is missing while x, theta is given"),
+            "{e}"
+        );
     }
 }
