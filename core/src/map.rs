@@ -316,7 +316,11 @@ const PREVIEW_MAX_PX: u32 = 4096;
 /// for people. Read band by band, so memory stays bounded for long levels.
 fn write_weight_preview(mosaic: &mut LevelMosaic, path: &Path) -> Result<()> {
     let bounds = mosaic.bounds;
-    let step = bounds.width.max(bounds.height).div_ceil(PREVIEW_MAX_PX).max(1);
+    let step = bounds
+        .width
+        .max(bounds.height)
+        .div_ceil(PREVIEW_MAX_PX)
+        .max(1);
     let (pw, ph) = (bounds.width.div_ceil(step), bounds.height.div_ceil(step));
     // Pass 1: the weights shown (subsampled), pass 2: the picture.
     let mut shown_w: Vec<u16> = Vec::with_capacity(pw as usize * ph as usize);
@@ -326,9 +330,19 @@ fn write_weight_preview(mosaic: &mut LevelMosaic, path: &Path) -> Result<()> {
     let q_end = bounds.q0 + bounds.height as i64;
     while q < q_end {
         let band_end = ((q.div_euclid(tp) + 1) * tp).min(q_end);
-        let band = PixelRect { c0: bounds.c0, q0: q, width: bounds.width, height: (band_end - q) as u32 };
-        let (_, v, w) = mosaic.read_rect(band).map_err(|e| FormatError::io(path, e))?;
-        mosaic.tiles.after_frame().map_err(|e| FormatError::io(path, e))?;
+        let band = PixelRect {
+            c0: bounds.c0,
+            q0: q,
+            width: bounds.width,
+            height: (band_end - q) as u32,
+        };
+        let (_, v, w) = mosaic
+            .read_rect(band)
+            .map_err(|e| FormatError::io(path, e))?;
+        mosaic
+            .tiles
+            .after_frame()
+            .map_err(|e| FormatError::io(path, e))?;
         for row in q..band_end {
             if (row - bounds.q0) % step as i64 != 0 {
                 continue;
@@ -348,16 +362,25 @@ fn write_weight_preview(mosaic: &mut LevelMosaic, path: &Path) -> Result<()> {
     for (i, (&wt, &ok)) in shown_w.iter().zip(&shown_v).enumerate() {
         if ok != 0 {
             let (x, y) = (i % pw as usize, i / pw as usize);
-            canvas.set(x as i64, y as i64, crate::colormap::viridis(wt as f64 / top));
+            canvas.set(
+                x as i64,
+                y as i64,
+                crate::colormap::viridis(wt as f64 / top),
+            );
         }
     }
-    let ticks: Vec<(f64, String)> = [0.0, 0.25, 0.5, 0.75, 1.0].iter().map(|t| (*t, format!("{:.0}", t * top))).collect();
+    let ticks: Vec<(f64, String)> = [0.0, 0.25, 0.5, 0.75, 1.0]
+        .iter()
+        .map(|t| (*t, format!("{:.0}", t * top)))
+        .collect();
     let title = if step > 1 {
         format!("ACCORDANCE WEIGHT W (FRAMES IN AGREEMENT, {top:.0}+ AT THE TOP), 1:{step}")
     } else {
         format!("ACCORDANCE WEIGHT W (FRAMES IN AGREEMENT, {top:.0}+ AT THE TOP)")
     };
-    let bar = colour_bar(legend_width, scale, &title, &ticks, &|t| crate::colormap::viridis(t));
+    let bar = colour_bar(legend_width, scale, &title, &ticks, &|t| {
+        crate::colormap::viridis(t)
+    });
     canvas.blit(&bar, 0, ph as i64);
     canvas.save_png(path)
 }

@@ -166,25 +166,14 @@ impl ProjectionTable {
     /// every column of a row; NaN where the lens does not image the point.
     fn project_row(&self, start: [f64; 2], step: [f64; 2], us: &mut [f32], vs: &mut [f32]) {
         if let Some(d) = self.direct {
-            let (x0, y0, dx, dy) = (
-                start[0] as f32,
-                start[1] as f32,
-                step[0] as f32,
-                step[1] as f32,
-            );
-            let [k1, k2, p1, p2, k3] = d.k;
-            for (col, (u, v)) in us.iter_mut().zip(vs.iter_mut()).enumerate() {
-                let c = col as f32;
-                let xn = (x0 + c * dx) * d.inv_h;
-                let yn = (y0 + c * dy) * d.inv_h;
-                let r2 = xn * xn + yn * yn;
-                let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
-                let xd = xn * radial + 2.0 * p1 * xn * yn + p2 * (r2 + 2.0 * xn * xn);
-                let yd = yn * radial + p1 * (r2 + 2.0 * yn * yn) + 2.0 * p2 * xn * yn;
-                let ok = r2 <= d.r2_max;
-                *u = if ok { d.fx * xd + d.cx } else { f32::NAN };
-                *v = if ok { d.fy * yd + d.cy } else { f32::NAN };
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                // SAFETY: both features were detected just above.
+                return unsafe { project_pinhole_avx2(&d, start, step, us, vs) };
             }
+            project_pinhole(&d, start, step, us, vs);
         } else {
             for (col, (u, v)) in us.iter_mut().zip(vs.iter_mut()).enumerate() {
                 let c = col as f64;
@@ -222,6 +211,50 @@ impl ProjectionTable {
             top[1] + (bottom[1] - top[1]) * fy,
         ]
     }
+}
+
+/// The closed-form pinhole projection of a row of ceiling points.
+#[inline(always)]
+fn project_pinhole(
+    d: &PinholeDirect,
+    start: [f64; 2],
+    step: [f64; 2],
+    us: &mut [f32],
+    vs: &mut [f32],
+) {
+    let (x0, y0, dx, dy) = (
+        start[0] as f32,
+        start[1] as f32,
+        step[0] as f32,
+        step[1] as f32,
+    );
+    let [k1, k2, p1, p2, k3] = d.k;
+    for (col, (u, v)) in us.iter_mut().zip(vs.iter_mut()).enumerate() {
+        let c = col as f32;
+        let xn = (x0 + c * dx) * d.inv_h;
+        let yn = (y0 + c * dy) * d.inv_h;
+        let r2 = xn * xn + yn * yn;
+        let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+        let xd = xn * radial + 2.0 * p1 * xn * yn + p2 * (r2 + 2.0 * xn * xn);
+        let yd = yn * radial + p1 * (r2 + 2.0 * yn * yn) + 2.0 * p2 * xn * yn;
+        let ok = r2 <= d.r2_max;
+        *u = if ok { d.fx * xd + d.cx } else { f32::NAN };
+        *v = if ok { d.fy * yd + d.cy } else { f32::NAN };
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+/// # Safety
+/// The processor must support AVX2 and FMA.
+unsafe fn project_pinhole_avx2(
+    d: &PinholeDirect,
+    start: [f64; 2],
+    step: [f64; 2],
+    us: &mut [f32],
+    vs: &mut [f32],
+) {
+    project_pinhole(d, start, step, us, vs)
 }
 
 /// A frame warped onto the mosaic grid: values (0–255 scale) and validity per pixel.
@@ -307,7 +340,6 @@ pub fn warp_into(
     let d_col = [c * resolution_m, s * resolution_m];
     let d_row = [s * resolution_m, -c * resolution_m];
     let (iw, ih) = (table.image_width as usize, table.image_height as usize);
-    let (umax, vmax) = ((iw - 1) as f32, (ih - 1) as f32);
     let src = &image.data;
     let mut us = vec![0.0f32; w];
     let mut vs = vec![0.0f32; w];
@@ -319,22 +351,137 @@ pub fn warp_into(
         table.project_row(row_start, d_col, &mut us, &mut vs);
         let out = &mut value[row * w..(row + 1) * w];
         let ok = &mut valid[row * w..(row + 1) * w];
-        for col in 0..w {
-            let (u, v) = (us[col], vs[col]);
-            if !(u >= 0.0 && v >= 0.0 && u <= umax && v <= vmax) {
-                continue;
-            }
-            let (u0, v0) = ((u as usize).min(iw - 2), (v as usize).min(ih - 2));
-            let (fu, fv) = (u - u0 as f32, v - v0 as f32);
-            let i = v0 * iw + u0;
-            let (a, b, c, d) = (src[i], src[i + 1], src[i + iw], src[i + iw + 1]);
-            let top = a + (b - a) * fu;
-            let bottom = c + (d - c) * fu;
-            out[col] = top + (bottom - top) * fv;
-            ok[col] = 1;
-        }
+        gather_row(src, iw, ih, &us, &vs, out, ok);
     }
     rect
+}
+
+/// Bilinear samples of `src` (an `iw` × `ih` image) at `(us, vs)`; points outside the
+/// image (or NaN) leave `out`/`ok` untouched. Uses AVX2 gathers where the processor
+/// has them.
+fn gather_row(
+    src: &[f32],
+    iw: usize,
+    ih: usize,
+    us: &[f32],
+    vs: &[f32],
+    out: &mut [f32],
+    ok: &mut [u8],
+) {
+    let n = us.len().min(vs.len()).min(out.len()).min(ok.len());
+    let mut done = 0;
+    #[cfg(target_arch = "x86_64")]
+    if iw >= 2
+        && ih >= 2
+        && src.len() == iw * ih
+        && iw * ih < i32::MAX as usize
+        && std::arch::is_x86_feature_detected!("avx2")
+    {
+        // SAFETY: AVX2 is present (checked above) and the image is exactly iw × ih.
+        done = unsafe {
+            simd::gather_row_avx2(src, iw, ih, &us[..n], &vs[..n], &mut out[..n], &mut ok[..n])
+        };
+    }
+    let (umax, vmax) = ((iw - 1) as f32, (ih - 1) as f32);
+    for col in done..n {
+        let (u, v) = (us[col], vs[col]);
+        if !(u >= 0.0 && v >= 0.0 && u <= umax && v <= vmax) {
+            continue;
+        }
+        let (u0, v0) = ((u as usize).min(iw - 2), (v as usize).min(ih - 2));
+        let (fu, fv) = (u - u0 as f32, v - v0 as f32);
+        let i = v0 * iw + u0;
+        let (a, b, c, d) = (src[i], src[i + 1], src[i + iw], src[i + iw + 1]);
+        let top = a + (b - a) * fu;
+        let bottom = c + (d - c) * fu;
+        out[col] = top + (bottom - top) * fv;
+        ok[col] = 1;
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod simd {
+    use std::arch::x86_64::*;
+
+    /// Eight bilinear samples at a time with AVX2 gathers. Returns how many leading
+    /// columns it did (a multiple of 8); the caller does the rest.
+    ///
+    /// # Safety
+    /// The processor must support AVX2 and FMA, and `src.len() == iw * ih` with
+    /// `iw, ih >= 2` and `iw * ih < i32::MAX`.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn gather_row_avx2(
+        src: &[f32],
+        iw: usize,
+        ih: usize,
+        us: &[f32],
+        vs: &[f32],
+        out: &mut [f32],
+        ok: &mut [u8],
+    ) -> usize {
+        let n = us.len() / 8 * 8;
+        let zero = _mm256_setzero_ps();
+        let umax = _mm256_set1_ps((iw - 1) as f32);
+        let vmax = _mm256_set1_ps((ih - 1) as f32);
+        let umax_i = _mm256_set1_epi32(iw as i32 - 2);
+        let vmax_i = _mm256_set1_epi32(ih as i32 - 2);
+        let stride = _mm256_set1_epi32(iw as i32);
+        let base = src.as_ptr();
+        let mut col = 0;
+        while col < n {
+            // SAFETY: col + 8 <= n <= the slices' lengths.
+            let u = unsafe { _mm256_loadu_ps(us.as_ptr().add(col)) };
+            let v = unsafe { _mm256_loadu_ps(vs.as_ptr().add(col)) };
+            let inside = _mm256_and_ps(
+                _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_GE_OQ>(u, zero),
+                    _mm256_cmp_ps::<_CMP_GE_OQ>(v, zero),
+                ),
+                _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_LE_OQ>(u, umax),
+                    _mm256_cmp_ps::<_CMP_LE_OQ>(v, vmax),
+                ),
+            );
+            let mask = _mm256_movemask_ps(inside);
+            if mask != 0 {
+                let uc = _mm256_and_ps(u, inside);
+                let vc = _mm256_and_ps(v, inside);
+                let u0 = _mm256_min_epi32(_mm256_cvttps_epi32(uc), umax_i);
+                let v0 = _mm256_min_epi32(_mm256_cvttps_epi32(vc), vmax_i);
+                let fu = _mm256_sub_ps(uc, _mm256_cvtepi32_ps(u0));
+                let fv = _mm256_sub_ps(vc, _mm256_cvtepi32_ps(v0));
+                let idx = _mm256_add_epi32(_mm256_mullo_epi32(v0, stride), u0);
+                // SAFETY: 0 <= u0 <= iw-2 and 0 <= v0 <= ih-2, so idx, idx+1, idx+iw and
+                // idx+iw+1 all lie inside src (len iw*ih).
+                let (a, b, c, d) = unsafe {
+                    (
+                        _mm256_i32gather_ps::<4>(base, idx),
+                        _mm256_i32gather_ps::<4>(base.add(1), idx),
+                        _mm256_i32gather_ps::<4>(base.add(iw), idx),
+                        _mm256_i32gather_ps::<4>(base.add(iw + 1), idx),
+                    )
+                };
+                let top = _mm256_fmadd_ps(_mm256_sub_ps(b, a), fu, a);
+                let bottom = _mm256_fmadd_ps(_mm256_sub_ps(d, c), fu, c);
+                let value = _mm256_fmadd_ps(_mm256_sub_ps(bottom, top), fv, top);
+                // SAFETY: as above, col + 8 <= n.
+                let old = unsafe { _mm256_loadu_ps(out.as_ptr().add(col)) };
+                unsafe {
+                    _mm256_storeu_ps(
+                        out.as_mut_ptr().add(col),
+                        _mm256_blendv_ps(old, value, inside),
+                    )
+                };
+                for k in 0..8 {
+                    if mask & (1 << k) != 0 {
+                        ok[col + k] = 1;
+                    }
+                }
+            }
+            col += 8;
+        }
+        n
+    }
 }
 
 /// Scratch buffers for [`patch_normalise_into`], reused across frames.
@@ -374,9 +521,50 @@ pub fn patch_normalise(
     out
 }
 
-/// [`patch_normalise`] into a caller-owned output, with reusable scratch.
+/// [`patch_normalise`] into a caller-owned output, with reusable scratch. Compiled for
+/// AVX2 too and chosen at run time where the processor has it.
 #[allow(clippy::too_many_arguments)]
 pub fn patch_normalise_into(
+    value: &[f32],
+    valid: &[u8],
+    width: usize,
+    height: usize,
+    l_patch: usize,
+    gamma: f32,
+    scratch: &mut NormaliseScratch,
+    out: &mut Vec<u8>,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: both features were detected just above.
+        return unsafe {
+            normalise_avx2(value, valid, width, height, l_patch, gamma, scratch, out)
+        };
+    }
+    normalise_impl(value, valid, width, height, l_patch, gamma, scratch, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+/// # Safety
+/// The processor must support AVX2 and FMA.
+unsafe fn normalise_avx2(
+    value: &[f32],
+    valid: &[u8],
+    width: usize,
+    height: usize,
+    l_patch: usize,
+    gamma: f32,
+    scratch: &mut NormaliseScratch,
+    out: &mut Vec<u8>,
+) {
+    normalise_impl(value, valid, width, height, l_patch, gamma, scratch, out)
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn normalise_impl(
     value: &[f32],
     valid: &[u8],
     width: usize,
@@ -389,37 +577,44 @@ pub fn patch_normalise_into(
     let n = width * height;
     out.clear();
     out.resize(n, 0);
-    if n == 0 {
+    if n == 0 || value.len() < n || valid.len() < n {
         return;
     }
     let r = l_patch / 2;
+    // Rows stream through a ring of 2r+1 rows of horizontal window sums, so the
+    // working set stays in cache whatever the patch size.
+    let ring = (2 * r + 1).min(height);
     let sc = scratch;
-    sc.masked.clear();
-    sc.masked.extend(
-        value
-            .iter()
-            .zip(valid)
-            .map(|(&x, &ok)| if ok != 0 { x } else { 0.0 }),
-    );
-    sc.hs.resize(n, 0.0);
-    sc.hc.resize(n, 0);
+    sc.hs.clear();
+    sc.hs.resize(ring * width, 0.0);
+    sc.hc.clear();
+    sc.hc.resize(ring * width, 0);
+    sc.masked.resize(width, 0.0);
     sc.prefix_s.resize(width + 1, 0.0);
     sc.prefix_c.resize(width + 1, 0);
-    // Horizontal window sums from per-row prefix sums (counts exact in integers).
-    for row in 0..height {
+    sc.vs.clear();
+    sc.vs.resize(width, 0.0);
+    sc.vc.clear();
+    sc.vc.resize(width, 0);
+    let horizontal = |row: usize, sc: &mut NormaliseScratch| {
         let base = row * width;
-        let (vals, oks) = (&sc.masked[base..base + width], &valid[base..base + width]);
-        let (ps, pc) = (&mut sc.prefix_s, &mut sc.prefix_c);
-        let (mut s, mut c) = (0.0f32, 0u32);
-        for col in 0..width {
-            s += vals[col];
-            c += oks[col] as u32;
-            ps[col + 1] = s;
-            pc[col + 1] = c;
+        let (vals, oks) = (&value[base..base + width], &valid[base..base + width]);
+        for ((m, &x), &ok) in sc.masked.iter_mut().zip(vals).zip(oks) {
+            *m = if ok != 0 { x } else { 0.0 };
         }
+        let (mut s, mut c) = (0.0f32, 0u32);
+        let prefixes = sc.prefix_s[1..].iter_mut().zip(sc.prefix_c[1..].iter_mut());
+        for ((ps, pc), (&m, &ok)) in prefixes.zip(sc.masked.iter().zip(oks)) {
+            s += m;
+            c += ok as u32;
+            *ps = s;
+            *pc = c;
+        }
+        let slot = (row % ring) * width;
+        let (ps, pc) = (&sc.prefix_s, &sc.prefix_c);
         let (hs, hc) = (
-            &mut sc.hs[base..base + width],
-            &mut sc.hc[base..base + width],
+            &mut sc.hs[slot..slot + width],
+            &mut sc.hc[slot..slot + width],
         );
         // Interior columns have full windows: a vectorisable difference of prefixes.
         let inner = width.saturating_sub(2 * r);
@@ -442,41 +637,42 @@ pub fn patch_normalise_into(
             hs[col] = ps[hi] - ps[lo];
             hc[col] = pc[hi] - pc[lo];
         }
-    }
-    // Vertical window sums, column-parallel over a row buffer.
-    sc.vs.clear();
-    sc.vs.resize(width, 0.0);
-    sc.vc.clear();
-    sc.vc.resize(width, 0);
-    let (vs, vc) = (&mut sc.vs, &mut sc.vc);
+    };
     for row in 0..r.min(height) {
+        horizontal(row, sc);
+        let slot = (row % ring) * width;
         add_rows(
-            vs,
-            vc,
-            &sc.hs[row * width..(row + 1) * width],
-            &sc.hc[row * width..(row + 1) * width],
+            &mut sc.vs,
+            &mut sc.vc,
+            &sc.hs[slot..slot + width],
+            &sc.hc[slot..slot + width],
         );
     }
     for row in 0..height {
-        let add = row + r;
-        if add < height {
-            add_rows(
-                vs,
-                vc,
-                &sc.hs[add * width..(add + 1) * width],
-                &sc.hc[add * width..(add + 1) * width],
-            );
-        }
         if row > r {
-            let sub = row - r - 1;
-            for ((s, c), (a, b)) in vs.iter_mut().zip(vc.iter_mut()).zip(
-                sc.hs[sub * width..(sub + 1) * width]
-                    .iter()
-                    .zip(&sc.hc[sub * width..(sub + 1) * width]),
-            ) {
+            // Leaves the window; its slot is about to be reused by row + r.
+            let slot = ((row - r - 1) % ring) * width;
+            let (hs, hc) = (&sc.hs[slot..slot + width], &sc.hc[slot..slot + width]);
+            for ((s, c), (a, b)) in sc
+                .vs
+                .iter_mut()
+                .zip(sc.vc.iter_mut())
+                .zip(hs.iter().zip(hc))
+            {
                 *s -= a;
                 *c -= b;
             }
+        }
+        let add = row + r;
+        if add < height {
+            horizontal(add, sc);
+            let slot = (add % ring) * width;
+            add_rows(
+                &mut sc.vs,
+                &mut sc.vc,
+                &sc.hs[slot..slot + width],
+                &sc.hc[slot..slot + width],
+            );
         }
         let base = row * width;
         let (vals, oks, dst) = (
@@ -487,7 +683,7 @@ pub fn patch_normalise_into(
         for ((d, (&x, &ok)), (&s, &c)) in dst
             .iter_mut()
             .zip(vals.iter().zip(oks))
-            .zip(vs.iter().zip(vc.iter()))
+            .zip(sc.vs.iter().zip(sc.vc.iter()))
         {
             let mean = s / (c.max(1) as f32);
             // Round half up by truncation after clamping (cheaper than `round`).

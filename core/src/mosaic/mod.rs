@@ -39,7 +39,6 @@ fn apply_to_tile(
     ty: i64,
     tp: i64,
     rule: &AccordRule,
-    recip: &[f64],
 ) {
     let rect = frame.rect;
     if rect.is_empty() {
@@ -67,44 +66,81 @@ fn apply_to_tile(
             &mut tile.v[d0..d0 + len],
             &mut tile.w[d0..d0 + len],
         );
-        for k in 0..len {
-            if valids[k] == 0 {
-                continue;
-            }
-            let (m, v, w) = accord_fast(ms[k], vs[k], ws[k], values[k], rule, recip);
-            ms[k] = m;
-            vs[k] = v;
-            ws[k] = w;
-        }
+        accord_row_dispatch(ms, vs, ws, values, valids, *rule);
     }
 }
 
-/// `1 / n` for every weight divisor, so the running mean needs no integer division.
-fn reciprocals() -> &'static [f64] {
-    static TABLE: std::sync::OnceLock<Vec<f64>> = std::sync::OnceLock::new();
-    TABLE.get_or_init(|| {
-        (0..=65536u32)
-            .map(|n| if n == 0 { 0.0 } else { 1.0 / n as f64 })
-            .collect()
-    })
-}
-
-/// [`accord`] with the division by a table lookup; identical results (tested
-/// exhaustively), used in the hot loop.
+/// The accordance rule over a run of pixels (a tile row under a frame row), written
+/// without branches so that it vectorises; identical to [`accord`] (tested
+/// exhaustively). Pixels with `valid == 0` are left as they are.
 #[inline(always)]
-fn accord_fast(m: u8, v: u8, w: u16, i: u8, rule: &AccordRule, recip: &[f64]) -> (u8, u8, u16) {
-    if v == 0 {
-        return (i, 1, 1);
+fn accord_row(
+    ms: &mut [u8],
+    vs: &mut [u8],
+    ws: &mut [u16],
+    values: &[u8],
+    valids: &[u8],
+    rule: AccordRule,
+) {
+    let (dark, bright) = (rule.dark_max, rule.bright_min);
+    let n = ms
+        .len()
+        .min(vs.len())
+        .min(ws.len())
+        .min(values.len())
+        .min(valids.len());
+    for k in 0..n {
+        let (m, v, w, i, ok) = (ms[k], vs[k], ws[k], values[k], valids[k]);
+        let disagree = ((i <= dark) & (m >= bright)) | ((i >= bright) & (m <= dark));
+        let sum = m as u32 * w as u32 + i as u32;
+        // Round half up. The division is exact enough in f64: a true fraction k/(w+1)
+        // is at least 1/131072 away from a half unless it is one, which is exact.
+        let mean = ((sum as f64 / (w as f64 + 1.0)) + 0.5) as u32;
+        let agreed_m = mean.min(255) as u8;
+        let (new_m, new_w) = if v == 0 {
+            (i, 1)
+        } else if disagree {
+            (I0 as u8, 0)
+        } else {
+            (agreed_m, w.saturating_add(1))
+        };
+        let take = ok != 0;
+        ms[k] = if take { new_m } else { m };
+        ws[k] = if take { new_w } else { w };
+        vs[k] = if take { 1 } else { v };
     }
-    if (i <= rule.dark_max && m >= rule.bright_min) || (i >= rule.bright_min && m <= rule.dark_max)
-    {
-        return (I0 as u8, 1, 0);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+/// # Safety
+/// The processor must support AVX2 and FMA.
+unsafe fn accord_row_avx2(
+    ms: &mut [u8],
+    vs: &mut [u8],
+    ws: &mut [u16],
+    values: &[u8],
+    valids: &[u8],
+    rule: AccordRule,
+) {
+    accord_row(ms, vs, ws, values, valids, rule)
+}
+
+/// [`accord_row`], with AVX2 where the processor has it.
+fn accord_row_dispatch(
+    ms: &mut [u8],
+    vs: &mut [u8],
+    ws: &mut [u16],
+    values: &[u8],
+    valids: &[u8],
+    rule: AccordRule,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: both features were detected just above.
+        return unsafe { accord_row_avx2(ms, vs, ws, values, valids, rule) };
     }
-    let n = m as u32 * w as u32 + i as u32;
-    // Round half up; the tiny bias cannot cross a true fraction k/(w+1) but lifts an
-    // exact half that floating point might land just below.
-    let mean = (n as f64 * recip[w as usize + 1] + (0.5 + 1e-9)) as u32;
-    (mean.min(255) as u8, 1, w.saturating_add(1))
+    accord_row(ms, vs, ws, values, valids, rule)
 }
 
 /// The dark/bright thresholds of the accordance test for a tolerance `tau`:
@@ -178,11 +214,10 @@ impl LevelMosaic {
             work.push(((tx, ty), self.tiles.take((tx, ty))?));
         }
         let rule = self.rule;
-        let recip = reciprocals();
         use rayon::prelude::*;
         work.par_iter_mut().for_each(|((tx, ty), tile)| {
             for frame in frames {
-                apply_to_tile(frame, tile, *tx, *ty, tp, &rule, recip);
+                apply_to_tile(frame, tile, *tx, *ty, tp, &rule);
             }
         });
         for (key, tile) in work {
@@ -287,21 +322,43 @@ mod tests {
     }
 
     #[test]
-    fn fast_rule_equals_the_rule() {
-        let recip = reciprocals();
+    fn row_rule_equals_the_rule() {
         let rule = AccordRule::new(10.0);
-        let weights: Vec<u16> = (0..=400).chain(65_000..=65_535).collect();
+        let weights: Vec<u16> = (0..=400)
+            .chain(16_000..=16_500)
+            .chain(65_000..=65_535)
+            .collect();
         for m in 0..=255u8 {
-            for i in 0..=255u8 {
-                for &w in &weights {
-                    let (em, ev, ew) = accord(m, true, w, i, &rule);
-                    assert_eq!(
-                        accord_fast(m, 1, w, i, &rule, recip),
-                        (em, ev as u8, ew),
-                        "m={m} i={i} w={w}"
-                    );
-                }
-                assert_eq!(accord_fast(m, 0, 0, i, &rule, recip), (i, 1, 1));
+            let n = 256 * weights.len();
+            let mut ms = vec![m; n];
+            let mut vs = vec![1u8; n];
+            let mut ws: Vec<u16> = (0..n).map(|k| weights[k / 256]).collect();
+            let values: Vec<u8> = (0..n).map(|k| (k % 256) as u8).collect();
+            accord_row_dispatch(&mut ms, &mut vs, &mut ws, &values, &vec![1; n], rule);
+            for k in 0..n {
+                let (em, _, ew) = accord(m, true, weights[k / 256], values[k], &rule);
+                assert_eq!(
+                    (ms[k], ws[k]),
+                    (em, ew),
+                    "m={m} i={} w={}",
+                    values[k],
+                    weights[k / 256]
+                );
+            }
+            // First visits and invalid pixels.
+            let mut ms = vec![m; 256];
+            let mut vs = vec![0u8; 256];
+            let mut ws = vec![0u16; 256];
+            let values: Vec<u8> = (0..=255).collect();
+            let valids: Vec<u8> = (0..256).map(|k| (k % 3 != 0) as u8).collect();
+            accord_row_dispatch(&mut ms, &mut vs, &mut ws, &values, &valids, rule);
+            for k in 0..256 {
+                let expect = if k % 3 != 0 {
+                    (values[k], 1, 1)
+                } else {
+                    (m, 0, 0)
+                };
+                assert_eq!((ms[k], vs[k], ws[k]), expect);
             }
         }
     }
