@@ -469,45 +469,9 @@ pub fn simulate_with_progress(
         .collect();
     let scenes: Vec<(&str, Scene)> = ceilings
         .iter()
-        .map(|(level, ceiling)| {
-            let galleries: Vec<_> = mine.level_galleries(level).collect();
-            let cables = galleries
-                .iter()
-                .map(|g| Cable {
-                    gallery: (*g).clone(),
-                    lateral_m: 1.5,
-                    depth_m: 0.3,
-                    radius_m: 0.015,
-                })
-                .collect();
-            (
-                *level,
-                Scene {
-                    ceiling,
-                    galleries,
-                    cables,
-                },
-            )
-        })
+        .map(|(level, ceiling)| (*level, level_scene(&mine, level, ceiling)))
         .collect();
-    let map_exposure = Exposure {
-        lamp_in_vehicle: [0.6, -0.3],
-        lamp_drop_m: 0.3,
-        gain: 1.6,
-        central_rows_dark: 0.35,
-        read_noise_dn: 2.0,
-        shot_noise: 0.12,
-        flicker: 0.03,
-    };
-    let query_exposure = Exposure {
-        lamp_in_vehicle: [-0.4, 0.35],
-        lamp_drop_m: 0.5,
-        gain: 1.25,
-        central_rows_dark: 0.2,
-        read_noise_dn: 2.5,
-        shot_noise: 0.18,
-        flicker: 0.05,
-    };
+    let (map_exposure, query_exposure) = (mapping_exposure(), query_exposure());
     let done = std::sync::atomic::AtomicUsize::new(0);
     let total = jobs.len();
     jobs.par_iter()
@@ -593,6 +557,51 @@ fn prepare_output(out: &Path) -> std::result::Result<(), SimError> {
     Ok(())
 }
 
+/// What the renderer needs of one level: its ceiling, galleries and their cable runs.
+fn level_scene<'a>(mine: &'a Mine, level: &'a str, ceiling: &'a Ceiling) -> Scene<'a> {
+    let galleries: Vec<_> = mine.level_galleries(level).collect();
+    let cables = galleries
+        .iter()
+        .map(|g| Cable {
+            gallery: (*g).clone(),
+            lateral_m: 1.5,
+            depth_m: 0.3,
+            radius_m: 0.015,
+        })
+        .collect();
+    Scene {
+        ceiling,
+        galleries,
+        cables,
+    }
+}
+
+/// Lighting and sensor of the mapping run.
+fn mapping_exposure() -> Exposure {
+    Exposure {
+        lamp_in_vehicle: [0.6, -0.3],
+        lamp_drop_m: 0.3,
+        gain: 1.6,
+        central_rows_dark: 0.35,
+        read_noise_dn: 2.0,
+        shot_noise: 0.12,
+        flicker: 0.03,
+    }
+}
+
+/// Lighting and sensor of the later query run: another lamp position, exposure and noise.
+fn query_exposure() -> Exposure {
+    Exposure {
+        lamp_in_vehicle: [-0.4, 0.35],
+        lamp_drop_m: 0.5,
+        gain: 1.25,
+        central_rows_dark: 0.2,
+        read_noise_dn: 2.5,
+        shot_noise: 0.18,
+        flicker: 0.05,
+    }
+}
+
 /// Renders `count` reference frames of the default camera along the upper drift of a
 /// 60 m mine, in memory: realistic pixels for benchmarks that must not touch the disk.
 pub fn render_drift_frames(
@@ -607,31 +616,9 @@ pub fn render_drift_frames(
     let camera = cameras(&config).remove(0);
     let mine = Mine::new(60.0);
     let ceiling = level_ceiling(&config, mine::LEVEL_UPPER, None);
-    let galleries: Vec<_> = mine.level_galleries(mine::LEVEL_UPPER).collect();
-    let cables = galleries
-        .iter()
-        .map(|g| Cable {
-            gallery: (*g).clone(),
-            lateral_m: 1.5,
-            depth_m: 0.3,
-            radius_m: 0.015,
-        })
-        .collect();
-    let scene = Scene {
-        ceiling: &ceiling,
-        galleries,
-        cables,
-    };
+    let scene = level_scene(&mine, mine::LEVEL_UPPER, &ceiling);
     let rays = RayTable::new(&camera);
-    let exposure = Exposure {
-        lamp_in_vehicle: [0.6, -0.3],
-        lamp_drop_m: 0.3,
-        gain: 1.6,
-        central_rows_dark: 0.35,
-        read_noise_dn: 2.0,
-        shot_noise: 0.12,
-        flicker: 0.03,
-    };
+    let exposure = mapping_exposure();
     let frames = (0..count)
         .into_par_iter()
         .map(|i| {
