@@ -176,3 +176,94 @@ pub fn poses(frames: usize, anchor_every: usize) -> Result<()> {
     );
     Ok(())
 }
+
+/// `timtam bench stages`: per-stage cost of the build on one thread (best of five
+/// passes), for finding where the time goes.
+pub fn stages(frames: usize) -> Result<()> {
+    use timtam_core::mosaic::{LevelMosaic, TileStore};
+    use timtam_core::preprocess::{
+        NormaliseScratch, PreparedFrame, ProjectionTable, patch_normalise_into, warp_into,
+    };
+    let (camera, images) = timtam_core::simulate::render_drift_frames(7, 8, 0.5);
+    let params = MosaicParams::default();
+    let table = ProjectionTable::new(&camera, params.resolution_m * 4.0);
+    let (mut value, mut valid, mut out) = (Vec::new(), Vec::new(), Vec::new());
+    let mut scratch = NormaliseScratch::default();
+    let mut level = LevelMosaic::new(
+        None,
+        params.resolution_m,
+        params.tau,
+        TileStore::in_memory(params.tile_px, usize::MAX),
+    );
+    let (mut best_warp, mut best_norm, mut best_add) = (f64::MAX, f64::MAX, f64::MAX);
+    let mut pixels = 0u64;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .context("thread pool")?;
+    pool.install(|| -> Result<()> {
+        for pass in 0..5 {
+            let (mut warp, mut norm, mut add) = (0.0, 0.0, 0.0);
+            pixels = 0;
+            for i in 0..frames {
+                let pose = Pose2::new(
+                    pass as f64 * 400.0 + i as f64 * 0.5,
+                    0.0,
+                    0.01 * (i % 7) as f64,
+                );
+                let t = Instant::now();
+                let rect = warp_into(
+                    &images[i % images.len()],
+                    &table,
+                    &pose,
+                    params.resolution_m,
+                    &mut value,
+                    &mut valid,
+                );
+                warp += t.elapsed().as_secs_f64();
+                let t = Instant::now();
+                let (w, h) = (rect.width as usize, rect.height as usize);
+                patch_normalise_into(
+                    &value,
+                    &valid,
+                    w,
+                    h,
+                    params.l_patch as usize,
+                    params.gamma_r as f32,
+                    &mut scratch,
+                    &mut out,
+                );
+                norm += t.elapsed().as_secs_f64();
+                pixels += (w * h) as u64;
+                let frame = PreparedFrame {
+                    rect,
+                    value: std::mem::take(&mut out),
+                    valid: std::mem::take(&mut valid),
+                };
+                let t = Instant::now();
+                level.add_frame(&frame).context("adding a frame")?;
+                add += t.elapsed().as_secs_f64();
+                out = frame.value;
+                valid = frame.valid;
+            }
+            best_warp = best_warp.min(warp);
+            best_norm = best_norm.min(norm);
+            best_add = best_add.min(add);
+        }
+        Ok(())
+    })?;
+    let px = pixels as f64 / frames as f64;
+    let row = |name: &str, t: f64| {
+        println!(
+            "{name:>10}: {:6.3} ms/frame {:5.2} ns/px",
+            t / frames as f64 * 1e3,
+            t / pixels as f64 * 1e9
+        )
+    };
+    println!("{frames} frames of {px:.0} mosaic pixels, one thread, best of 5");
+    row("warp", best_warp);
+    row("normalise", best_norm);
+    row("accord", best_add);
+    row("total", best_warp + best_norm + best_add);
+    Ok(())
+}

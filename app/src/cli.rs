@@ -57,6 +57,11 @@ enum BenchCommand {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// Per-stage cost of the mosaic build on one thread (warp, normalise, accord).
+    Stages {
+        #[arg(long, default_value_t = 200)]
+        frames: usize,
+    },
     /// The anchor adjustment (reference poses) on a long drifting odometry chain.
     Poses {
         #[arg(long, default_value_t = 5000)]
@@ -146,6 +151,9 @@ pub fn run() -> Result<()> {
             distinct_frames,
             json,
         }),
+        Some(Command::Bench(BenchCommand::Stages { frames })) => {
+            crate::bench::stages(frames.max(1))
+        }
         Some(Command::Bench(BenchCommand::Poses {
             frames,
             anchor_every,

@@ -93,9 +93,14 @@ fn accord_row(
         let (m, v, w, i, ok) = (ms[k], vs[k], ws[k], values[k], valids[k]);
         let disagree = ((i <= dark) & (m >= bright)) | ((i >= bright) & (m <= dark));
         let sum = m as u32 * w as u32 + i as u32;
-        // Round half up. The division is exact enough in f64: a true fraction k/(w+1)
-        // is at least 1/131072 away from a half unless it is one, which is exact.
-        let mean = ((sum as f64 / (w as f64 + 1.0)) + 0.5) as u32;
+        // Round half up. A true fraction k/(w+1) is at least 1/(2(w+1)) away from a half
+        // unless it is one (then the quotient is exact); f32 division errs by at most
+        // 255·2⁻²⁴, so it decides correctly for w < 16 000; above, f64 does.
+        let mean = if w < 16_000 {
+            ((sum as f32 / (w as f32 + 1.0)) + 0.5) as u32
+        } else {
+            ((sum as f64 / (w as f64 + 1.0)) + 0.5) as u32
+        };
         let agreed_m = mean.min(255) as u8;
         let (new_m, new_w) = if v == 0 {
             (i, 1)
