@@ -21,6 +21,7 @@ pub mod params;
 pub mod pipeline;
 pub mod preprocess;
 pub mod raster;
+pub mod refine;
 pub mod rng;
 pub mod simulate;
 pub mod survey;
