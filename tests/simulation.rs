@@ -120,14 +120,14 @@ fn frames_look_like_a_dim_unevenly_lit_ceiling() {
         .find(|f| f.role == Role::Reference)
         .expect("a frame");
     let img = timtam_core::imageio::load_gray(&dir.path().join(&frame.image)).expect("decodes");
-    let mean = img.data.iter().sum::<f32>() / img.data.len() as f32;
+    let mean = img.data.iter().map(|&v| v as f32 / 256.0).sum::<f32>() / img.data.len() as f32;
     assert!((25.0..110.0).contains(&mean), "dim: mean {mean}");
     let (w, h) = (img.width as usize, img.height as usize);
     let region = |x0: usize, y0: usize| {
         let mut s = 0.0;
         for y in y0..y0 + 40 {
             for x in x0..x0 + 40 {
-                s += img.data[y * w + x];
+                s += img.data[y * w + x] as f32 / 256.0;
             }
         }
         s / 1600.0

@@ -1,18 +1,19 @@
 //! Reading frames as grey-level images and writing 8- and 16-bit PNG layers.
 //!
 //! Frames may be PNG or JPEG, 8- or 16-bit, grey, RGB or RGBA; they are read as grey
-//! levels on the 0–255 scale (16-bit values are scaled by 1/257; colour uses Rec. 601
-//! luma).
+//! levels on the 0–255 scale in 8.8 fixed point (16-bit values keep all their bits;
+//! colour uses Rec. 601 luma).
 
 use crate::error::{FormatError, Result};
 use std::path::Path;
 
-/// A grey-level image with `f32` samples on the 0–255 scale, row-major.
+/// A grey-level image on the 0–255 scale in 8.8 fixed point (`data / 256`), row-major:
+/// 8-bit sources are exact, 16-bit sources keep all their bits.
 #[derive(Clone, Debug, PartialEq)]
 pub struct GrayImage {
     pub width: u32,
     pub height: u32,
-    pub data: Vec<f32>,
+    pub data: Vec<u16>,
 }
 
 impl GrayImage {
@@ -20,20 +21,37 @@ impl GrayImage {
         Self {
             width,
             height,
-            data: vec![0.0; width as usize * height as usize],
+            data: vec![0; width as usize * height as usize],
         }
     }
 
-    #[inline]
-    pub fn get(&self, x: u32, y: u32) -> f32 {
-        self.data[y as usize * self.width as usize + x as usize]
+    /// From 8-bit grey levels.
+    pub fn from_u8(width: u32, height: u32, pixels: &[u8]) -> Self {
+        Self {
+            width,
+            height,
+            data: pixels.iter().map(|&v| (v as u16) << 8).collect(),
+        }
     }
 
-    /// Rounds and clamps to 8 bits.
+    /// The grey level at a pixel on the 0–255 scale.
+    #[inline]
+    pub fn get(&self, x: u32, y: u32) -> f32 {
+        self.data[y as usize * self.width as usize + x as usize] as f32 / 256.0
+    }
+
+    /// Sets a pixel from a 0–255 grey level (clamped).
+    #[inline]
+    pub fn set(&mut self, x: u32, y: u32, value: f32) {
+        self.data[y as usize * self.width as usize + x as usize] =
+            (value * 256.0).round().clamp(0.0, 65535.0) as u16;
+    }
+
+    /// Rounds to 8 bits.
     pub fn to_u8(&self) -> Vec<u8> {
         self.data
             .iter()
-            .map(|&v| v.round().clamp(0.0, 255.0) as u8)
+            .map(|&v| ((v as u32 + 128) >> 8).min(255) as u8)
             .collect()
     }
 }
@@ -53,16 +71,16 @@ pub fn load_gray(path: &Path) -> std::result::Result<GrayImage, String> {
 pub fn from_dynamic(img: &image::DynamicImage) -> GrayImage {
     use image::DynamicImage as D;
     let (width, height) = (img.width(), img.height());
-    let data: Vec<f32> = match img {
-        D::ImageLuma8(b) => b.as_raw().iter().map(|&v| v as f32).collect(),
-        D::ImageLuma16(b) => b.as_raw().iter().map(|&v| v as f32 / 257.0).collect(),
-        D::ImageLumaA16(_) | D::ImageRgb16(_) | D::ImageRgba16(_) => img
-            .to_luma16()
+    let data: Vec<u16> = match img {
+        D::ImageLuma8(b) => b.as_raw().iter().map(|&v| (v as u16) << 8).collect(),
+        D::ImageLuma16(b) => b.as_raw().clone(),
+        D::ImageLumaA16(_) | D::ImageRgb16(_) | D::ImageRgba16(_) => img.to_luma16().into_raw(),
+        _ => img
+            .to_luma8()
             .as_raw()
             .iter()
-            .map(|&v| v as f32 / 257.0)
+            .map(|&v| (v as u16) << 8)
             .collect(),
-        _ => img.to_luma8().as_raw().iter().map(|&v| v as f32).collect(),
     };
     GrayImage {
         width,

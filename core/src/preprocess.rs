@@ -257,11 +257,12 @@ unsafe fn project_pinhole_avx2(
     project_pinhole(d, start, step, us, vs)
 }
 
-/// A frame warped onto the mosaic grid: values (0–255 scale) and validity per pixel.
+/// A frame warped onto the mosaic grid: values (0–255 scale in 8.8 fixed point, as in
+/// [`GrayImage`]) and validity per pixel.
 #[derive(Clone, Debug, PartialEq)]
 pub struct WarpedPatch {
     pub rect: PixelRect,
-    pub value: Vec<f32>,
+    pub value: Vec<u16>,
     pub valid: Vec<u8>,
 }
 
@@ -324,13 +325,13 @@ pub fn warp_into(
     table: &ProjectionTable,
     world_from_camera: &Pose2,
     resolution_m: f64,
-    value: &mut Vec<f32>,
+    value: &mut Vec<u16>,
     valid: &mut Vec<u8>,
 ) -> PixelRect {
     let rect = footprint_rect(table, world_from_camera, resolution_m);
     let (w, h) = (rect.width as usize, rect.height as usize);
     value.clear();
-    value.resize(w * h, 0.0);
+    value.resize(w * h, 0);
     valid.clear();
     valid.resize(w * h, 0);
     let camera_from_world = world_from_camera.inverse();
@@ -356,16 +357,16 @@ pub fn warp_into(
     rect
 }
 
-/// Bilinear samples of `src` (an `iw` × `ih` image) at `(us, vs)`; points outside the
-/// image (or NaN) leave `out`/`ok` untouched. Uses AVX2 gathers where the processor
-/// has them.
+/// Bilinear samples of `src` (an `iw` × `ih` image in 8.8 fixed point) at `(us, vs)`;
+/// points outside the image (or NaN) leave `out`/`ok` untouched. Uses AVX2 gathers
+/// where the processor has them.
 fn gather_row(
-    src: &[f32],
+    src: &[u16],
     iw: usize,
     ih: usize,
     us: &[f32],
     vs: &[f32],
-    out: &mut [f32],
+    out: &mut [u16],
     ok: &mut [u8],
 ) {
     let n = us.len().min(vs.len()).min(out.len()).min(ok.len());
@@ -374,10 +375,11 @@ fn gather_row(
     if iw >= 2
         && ih >= 2
         && src.len() == iw * ih
-        && iw * ih < i32::MAX as usize
+        && iw * ih < i32::MAX as usize / 2
         && std::arch::is_x86_feature_detected!("avx2")
+        && std::arch::is_x86_feature_detected!("fma")
     {
-        // SAFETY: AVX2 is present (checked above) and the image is exactly iw × ih.
+        // SAFETY: AVX2 and FMA are present (checked above) and the image is exactly iw × ih.
         done = unsafe {
             simd::gather_row_avx2(src, iw, ih, &us[..n], &vs[..n], &mut out[..n], &mut ok[..n])
         };
@@ -391,10 +393,15 @@ fn gather_row(
         let (u0, v0) = ((u as usize).min(iw - 2), (v as usize).min(ih - 2));
         let (fu, fv) = (u - u0 as f32, v - v0 as f32);
         let i = v0 * iw + u0;
-        let (a, b, c, d) = (src[i], src[i + 1], src[i + iw], src[i + iw + 1]);
+        let (a, b, c, d) = (
+            src[i] as f32,
+            src[i + 1] as f32,
+            src[i + iw] as f32,
+            src[i + iw + 1] as f32,
+        );
         let top = a + (b - a) * fu;
         let bottom = c + (d - c) * fu;
-        out[col] = top + (bottom - top) * fv;
+        out[col] = (top + (bottom - top) * fv + 0.5) as u16;
         ok[col] = 1;
     }
 }
@@ -403,30 +410,36 @@ fn gather_row(
 mod simd {
     use std::arch::x86_64::*;
 
-    /// Eight bilinear samples at a time with AVX2 gathers. Returns how many leading
-    /// columns it did (a multiple of 8); the caller does the rest.
+    /// Eight bilinear samples at a time with AVX2 gathers: one 32-bit gather fetches
+    /// two horizontally adjacent 16-bit pixels. Returns how many leading columns it did
+    /// (a multiple of 8); the caller does the rest.
     ///
     /// # Safety
     /// The processor must support AVX2 and FMA, and `src.len() == iw * ih` with
-    /// `iw, ih >= 2` and `iw * ih < i32::MAX`.
+    /// `iw, ih >= 2` and `2 * iw * ih < i32::MAX`.
     #[target_feature(enable = "avx2,fma")]
     pub unsafe fn gather_row_avx2(
-        src: &[f32],
+        src: &[u16],
         iw: usize,
         ih: usize,
         us: &[f32],
         vs: &[f32],
-        out: &mut [f32],
+        out: &mut [u16],
         ok: &mut [u8],
     ) -> usize {
         let n = us.len() / 8 * 8;
         let zero = _mm256_setzero_ps();
+        let half = _mm256_set1_ps(0.5);
         let umax = _mm256_set1_ps((iw - 1) as f32);
         let vmax = _mm256_set1_ps((ih - 1) as f32);
         let umax_i = _mm256_set1_epi32(iw as i32 - 2);
         let vmax_i = _mm256_set1_epi32(ih as i32 - 2);
         let stride = _mm256_set1_epi32(iw as i32);
-        let base = src.as_ptr();
+        let low16 = _mm256_set1_epi32(0xffff);
+        let row0 = src.as_ptr() as *const i32;
+        // SAFETY: iw < src.len(), so the pointer stays inside the slice.
+        let row1 = unsafe { src.as_ptr().add(iw) } as *const i32;
+        let mut samples = [0i32; 8];
         let mut col = 0;
         while col < n {
             // SAFETY: col + 8 <= n <= the slices' lengths.
@@ -451,29 +464,31 @@ mod simd {
                 let fu = _mm256_sub_ps(uc, _mm256_cvtepi32_ps(u0));
                 let fv = _mm256_sub_ps(vc, _mm256_cvtepi32_ps(v0));
                 let idx = _mm256_add_epi32(_mm256_mullo_epi32(v0, stride), u0);
-                // SAFETY: 0 <= u0 <= iw-2 and 0 <= v0 <= ih-2, so idx, idx+1, idx+iw and
-                // idx+iw+1 all lie inside src (len iw*ih).
-                let (a, b, c, d) = unsafe {
+                // SAFETY: 0 <= u0 <= iw-2 and 0 <= v0 <= ih-2, so the 4 bytes at pixel
+                // idx (pixels idx, idx+1) and at idx+iw (idx+iw, idx+iw+1) lie in src.
+                let (top_pair, bottom_pair) = unsafe {
                     (
-                        _mm256_i32gather_ps::<4>(base, idx),
-                        _mm256_i32gather_ps::<4>(base.add(1), idx),
-                        _mm256_i32gather_ps::<4>(base.add(iw), idx),
-                        _mm256_i32gather_ps::<4>(base.add(iw + 1), idx),
+                        _mm256_i32gather_epi32::<2>(row0, idx),
+                        _mm256_i32gather_epi32::<2>(row1, idx),
                     )
                 };
+                let a = _mm256_cvtepi32_ps(_mm256_and_si256(top_pair, low16));
+                let b = _mm256_cvtepi32_ps(_mm256_srli_epi32::<16>(top_pair));
+                let c = _mm256_cvtepi32_ps(_mm256_and_si256(bottom_pair, low16));
+                let d = _mm256_cvtepi32_ps(_mm256_srli_epi32::<16>(bottom_pair));
                 let top = _mm256_fmadd_ps(_mm256_sub_ps(b, a), fu, a);
                 let bottom = _mm256_fmadd_ps(_mm256_sub_ps(d, c), fu, c);
                 let value = _mm256_fmadd_ps(_mm256_sub_ps(bottom, top), fv, top);
-                // SAFETY: as above, col + 8 <= n.
-                let old = unsafe { _mm256_loadu_ps(out.as_ptr().add(col)) };
+                // SAFETY: samples holds exactly eight i32.
                 unsafe {
-                    _mm256_storeu_ps(
-                        out.as_mut_ptr().add(col),
-                        _mm256_blendv_ps(old, value, inside),
+                    _mm256_storeu_si256(
+                        samples.as_mut_ptr() as *mut __m256i,
+                        _mm256_cvttps_epi32(_mm256_add_ps(value, half)),
                     )
                 };
-                for k in 0..8 {
+                for (k, &sample) in samples.iter().enumerate() {
                     if mask & (1 << k) != 0 {
+                        out[col + k] = sample as u16;
                         ok[col + k] = 1;
                     }
                 }
@@ -487,12 +502,12 @@ mod simd {
 /// Scratch buffers for [`patch_normalise_into`], reused across frames.
 #[derive(Default)]
 pub struct NormaliseScratch {
-    masked: Vec<f32>,
-    prefix_s: Vec<f32>,
+    masked: Vec<u32>,
+    prefix_s: Vec<u32>,
     prefix_c: Vec<u32>,
-    hs: Vec<f32>,
+    hs: Vec<u32>,
     hc: Vec<u32>,
-    vs: Vec<f32>,
+    vs: Vec<u32>,
     vc: Vec<u32>,
 }
 
@@ -507,9 +522,13 @@ pub fn patch_normalise(
     l_patch: usize,
     gamma: f32,
 ) -> Vec<u8> {
+    let fixed: Vec<u16> = value
+        .iter()
+        .map(|&v| (v * 256.0).round().clamp(0.0, 65535.0) as u16)
+        .collect();
     let mut out = Vec::new();
     patch_normalise_into(
-        value,
+        &fixed,
         valid,
         width,
         height,
@@ -521,11 +540,12 @@ pub fn patch_normalise(
     out
 }
 
-/// [`patch_normalise`] into a caller-owned output, with reusable scratch. Compiled for
-/// AVX2 too and chosen at run time where the processor has it.
+/// [`patch_normalise`] on 8.8 fixed-point values (sums in exact integers) into a
+/// caller-owned output, with reusable scratch. Compiled for AVX2 too and chosen at
+/// run time where the processor has it.
 #[allow(clippy::too_many_arguments)]
 pub fn patch_normalise_into(
-    value: &[f32],
+    value: &[u16],
     valid: &[u8],
     width: usize,
     height: usize,
@@ -550,7 +570,7 @@ pub fn patch_normalise_into(
 /// # Safety
 /// The processor must support AVX2 and FMA.
 unsafe fn normalise_avx2(
-    value: &[f32],
+    value: &[u16],
     valid: &[u8],
     width: usize,
     height: usize,
@@ -565,7 +585,7 @@ unsafe fn normalise_avx2(
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn normalise_impl(
-    value: &[f32],
+    value: &[u16],
     valid: &[u8],
     width: usize,
     height: usize,
@@ -586,23 +606,23 @@ fn normalise_impl(
     let ring = (2 * r + 1).min(height);
     let sc = scratch;
     sc.hs.clear();
-    sc.hs.resize(ring * width, 0.0);
+    sc.hs.resize(ring * width, 0);
     sc.hc.clear();
     sc.hc.resize(ring * width, 0);
-    sc.masked.resize(width, 0.0);
-    sc.prefix_s.resize(width + 1, 0.0);
+    sc.masked.resize(width, 0);
+    sc.prefix_s.resize(width + 1, 0);
     sc.prefix_c.resize(width + 1, 0);
     sc.vs.clear();
-    sc.vs.resize(width, 0.0);
+    sc.vs.resize(width, 0);
     sc.vc.clear();
     sc.vc.resize(width, 0);
     let horizontal = |row: usize, sc: &mut NormaliseScratch| {
         let base = row * width;
         let (vals, oks) = (&value[base..base + width], &valid[base..base + width]);
         for ((m, &x), &ok) in sc.masked.iter_mut().zip(vals).zip(oks) {
-            *m = if ok != 0 { x } else { 0.0 };
+            *m = if ok != 0 { x as u32 } else { 0 };
         }
-        let (mut s, mut c) = (0.0f32, 0u32);
+        let (mut s, mut c) = (0u32, 0u32);
         let prefixes = sc.prefix_s[1..].iter_mut().zip(sc.prefix_c[1..].iter_mut());
         for ((ps, pc), (&m, &ok)) in prefixes.zip(sc.masked.iter().zip(oks)) {
             s += m;
@@ -685,16 +705,17 @@ fn normalise_impl(
             .zip(vals.iter().zip(oks))
             .zip(sc.vs.iter().zip(sc.vc.iter()))
         {
-            let mean = s / (c.max(1) as f32);
+            let mean = s as f32 / (c.max(1) as f32);
             // Round half up by truncation after clamping (cheaper than `round`).
-            let y = ((I0 + gamma * (x - mean)).clamp(0.0, 255.0) + 0.5) as u8;
+            let y =
+                ((I0 + gamma * (x as f32 - mean) * (1.0 / 256.0)).clamp(0.0, 255.0) + 0.5) as u8;
             *d = if ok != 0 { y } else { 0 };
         }
     }
 }
 
 #[inline]
-fn add_rows(vs: &mut [f32], vc: &mut [u32], hs: &[f32], hc: &[u32]) {
+fn add_rows(vs: &mut [u32], vc: &mut [u32], hs: &[u32], hc: &[u32]) {
     for ((s, c), (a, b)) in vs.iter_mut().zip(vc.iter_mut()).zip(hs.iter().zip(hc)) {
         *s += a;
         *c += b;
@@ -702,7 +723,7 @@ fn add_rows(vs: &mut [f32], vc: &mut [u32], hs: &[f32], hc: &[u32]) {
 }
 
 struct PrepareScratch {
-    value: Vec<f32>,
+    value: Vec<u16>,
     normalise: NormaliseScratch,
 }
 
@@ -863,7 +884,7 @@ mod tests {
         let mut image = GrayImage::new(64, 48);
         for v in 0..48 {
             for u in 0..64 {
-                image.data[v * 64 + u] = u as f32 * 2.0;
+                image.set(u, v, u as f32 * 2.0);
             }
         }
         let res = 0.02;
@@ -881,10 +902,11 @@ mod tests {
                     .is_some_and(|p| p[0] >= 0.5 && p[1] >= 0.5 && p[0] <= 62.5 && p[1] <= 46.5);
                 if patch.valid[i] == 1 {
                     let p = pixel.expect("valid pixels are imaged");
+                    // 8.8 fixed point: one step is 1/256 of a grey level.
+                    let got = patch.value[i] as f32 / 256.0;
                     assert!(
-                        (patch.value[i] - 2.0 * p[0] as f32).abs() < 0.02,
-                        "{} vs {}",
-                        patch.value[i],
+                        (got - 2.0 * p[0] as f32).abs() < 0.02,
+                        "{got} vs {}",
                         2.0 * p[0]
                     );
                     checked += 1;

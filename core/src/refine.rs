@@ -299,7 +299,11 @@ pub fn refine(
     let reach = if stride > 1 { stride as i64 } else { 0 };
     for &(k, sx, sy) in &seeds {
         let neighbours = k.saturating_sub(1)..=(k + 1).min(queries.len() - 1);
-        for (kk, query) in queries.iter().enumerate().filter(|(kk, _)| neighbours.contains(kk)) {
+        for (kk, query) in queries
+            .iter()
+            .enumerate()
+            .filter(|(kk, _)| neighbours.contains(kk))
+        {
             for dy in sy - reach..=sy + reach {
                 for dx in sx - reach..=sx + reach {
                     if !in_window(dx, dy, r, coarse.theta, params) {

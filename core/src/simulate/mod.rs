@@ -625,11 +625,11 @@ pub fn render_drift_frames(
             let pose = Pose2::new(3.0 + i as f64 * spacing_m, 0.2, 0.0);
             let mut rng = Rng::derive(seed, 5000 + i as u64);
             let pixels = render::render_frame(&camera, &rays, &scene, &pose, &exposure, &mut rng);
-            crate::imageio::GrayImage {
-                width: camera.intrinsics.width,
-                height: camera.intrinsics.height,
-                data: pixels.into_iter().map(f32::from).collect(),
-            }
+            crate::imageio::GrayImage::from_u8(
+                camera.intrinsics.width,
+                camera.intrinsics.height,
+                &pixels,
+            )
         })
         .collect();
     (camera, frames)
