@@ -76,6 +76,24 @@ impl FormatError {
             message: message.into(),
         }
     }
+    /// A JSON syntax or shape error, with the line serde found it on.
+    pub fn json(path: &Path, e: serde_json::Error) -> Self {
+        let line = (e.line() > 0).then_some(e.line() as u64);
+        FormatError::invalid(
+            Location {
+                path: path.to_path_buf(),
+                line,
+                field: None,
+            },
+            e.to_string(),
+        )
+    }
+
+    /// Parses JSON text into `T`, errors naming the file and line.
+    pub fn parse_json<T: serde::de::DeserializeOwned>(path: &Path, text: &str) -> Result<T> {
+        serde_json::from_str(text).map_err(|e| Self::json(path, e))
+    }
+
     /// The location the error names, if it is about content rather than I/O.
     pub fn location(&self) -> Option<&Location> {
         match self {

@@ -427,16 +427,7 @@ impl Map {
     pub fn load(dir: &Path) -> Result<Map> {
         let path = dir.join("map.json");
         let text = std::fs::read_to_string(&path).map_err(|e| FormatError::io(&path, e))?;
-        let manifest: MapManifest = serde_json::from_str(&text).map_err(|e| {
-            FormatError::invalid(
-                Location {
-                    path: path.clone(),
-                    line: Some(e.line() as u64),
-                    field: None,
-                },
-                e.to_string(),
-            )
-        })?;
+        let manifest: MapManifest = FormatError::parse_json(&path, &text)?;
         if manifest.format != MAP_FORMAT {
             return Err(FormatError::invalid(
                 Location::field(&path, None, "format"),

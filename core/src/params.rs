@@ -121,17 +121,7 @@ impl Params {
     }
 
     pub fn parse(path: &Path, text: &str) -> Result<Params> {
-        let params: Params = serde_json::from_str(text).map_err(|e| {
-            let line = (e.line() > 0).then_some(e.line() as u64);
-            FormatError::invalid(
-                Location {
-                    path: path.to_path_buf(),
-                    line,
-                    field: None,
-                },
-                e.to_string(),
-            )
-        })?;
+        let params: Params = FormatError::parse_json(path, text)?;
         params.validate().map_err(|(field, message)| {
             FormatError::invalid(Location::field(path, None, field), message)
         })?;

@@ -58,17 +58,7 @@ pub(crate) fn read(path: &Path) -> Result<Manifest> {
 }
 
 pub(crate) fn parse(path: &Path, text: &str) -> Result<Manifest> {
-    let raw: RawManifest = serde_json::from_str(text).map_err(|e| {
-        let line = (e.line() > 0).then_some(e.line() as u64);
-        FormatError::invalid(
-            Location {
-                path: path.to_path_buf(),
-                line,
-                field: None,
-            },
-            e.to_string(),
-        )
-    })?;
+    let raw: RawManifest = FormatError::parse_json(path, text)?;
     let field = |name: String| Location::field(path, None, name);
     if raw.format != super::SURVEY_FORMAT {
         return Err(FormatError::invalid(
