@@ -34,6 +34,34 @@ enum FormatArg {
     Jpeg,
 }
 
+/// How coarse estimates are simulated for queries that have none.
+#[derive(clap::Args, Clone, Copy)]
+struct CoarseArgs {
+    /// Axial sigma, metres.
+    #[arg(long = "coarse-axial-m", default_value_t = 0.5)]
+    coarse_axial_m: f64,
+    /// Traverse sigma, metres.
+    #[arg(long = "coarse-traverse-m", default_value_t = 0.2)]
+    coarse_traverse_m: f64,
+    /// Heading sigma, degrees.
+    #[arg(long = "coarse-heading-deg", default_value_t = 3.0)]
+    coarse_heading_deg: f64,
+    /// Seed of the simulated coarse estimates.
+    #[arg(long = "coarse-seed", default_value_t = 1)]
+    coarse_seed: u64,
+}
+
+impl CoarseArgs {
+    fn noise(&self) -> timtam_core::evaluate::CoarseNoise {
+        timtam_core::evaluate::CoarseNoise {
+            axial_m: self.coarse_axial_m,
+            traverse_m: self.coarse_traverse_m,
+            heading_rad: self.coarse_heading_deg.to_radians(),
+            seed: self.coarse_seed,
+        }
+    }
+}
+
 #[derive(Subcommand)]
 enum BenchCommand {
     /// Mosaic build throughput on 640x480 frames rendered in memory, 1 cm/px.
@@ -77,6 +105,30 @@ enum Command {
     /// Benchmarks (throughput, memory).
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// Refine every query frame's coarse pose against a built map.
+    Refine {
+        map: PathBuf,
+        survey: PathBuf,
+        /// Where to write the results (JSON).
+        #[arg(long)]
+        json: PathBuf,
+        /// Refinement parameters (the mosaic parameters are always the map's).
+        #[arg(long)]
+        params: Option<PathBuf>,
+        #[command(flatten)]
+        coarse: CoarseArgs,
+    },
+    /// Build the map, refine every query and evaluate against ground truth.
+    Eval {
+        survey: PathBuf,
+        /// Where to write the evaluation (JSON).
+        #[arg(long)]
+        json: PathBuf,
+        #[arg(long)]
+        params: Option<PathBuf>,
+        #[command(flatten)]
+        coarse: CoarseArgs,
+    },
     /// Build the ceiling mosaic of every level of a survey into a map folder.
     Build {
         survey: PathBuf,
@@ -158,6 +210,19 @@ pub fn run() -> Result<()> {
             frames,
             anchor_every,
         })) => crate::bench::poses(frames.max(2), anchor_every),
+        Some(Command::Refine {
+            map,
+            survey,
+            json,
+            params,
+            coarse,
+        }) => refine(&map, &survey, &json, params.as_deref(), &coarse),
+        Some(Command::Eval {
+            survey,
+            json,
+            params,
+            coarse,
+        }) => eval(&survey, &json, params.as_deref(), &coarse),
         Some(Command::Build {
             survey,
             out,
@@ -303,6 +368,143 @@ fn build(
         m.frames_used,
         m.frames_skipped.len(),
         report.build_s
+    );
+    Ok(())
+}
+
+fn write_json(path: &std::path::Path, value: &serde_json::Value) -> Result<()> {
+    let text = serde_json::to_string_pretty(value)? + "\n";
+    timtam_core::io::write_atomic(path, text.as_bytes())
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+fn refine_all(
+    survey: &Survey,
+    map: &timtam_core::refine::RefineMap,
+    params: &Params,
+    coarse: &CoarseArgs,
+) -> Result<(
+    Vec<pipeline::QueryResult>,
+    Vec<timtam_core::survey::SkippedFrame>,
+)> {
+    let bar = progress_bar("refining queries");
+    let cancel = AtomicBool::new(false);
+    let out = pipeline::refine_queries(
+        survey,
+        map,
+        params,
+        &coarse.noise(),
+        &|done, total| {
+            bar.set_length(total as u64);
+            bar.set_position(done as u64);
+        },
+        &cancel,
+    )?;
+    bar.finish_and_clear();
+    for s in &out.1 {
+        eprintln!("skipped frame {}: {}", s.frame_id, s.reason);
+    }
+    Ok(out)
+}
+
+fn refine(
+    map_dir: &std::path::Path,
+    survey_path: &std::path::Path,
+    json: &std::path::Path,
+    params: Option<&std::path::Path>,
+    coarse: &CoarseArgs,
+) -> Result<()> {
+    let map = timtam_core::map::Map::load(map_dir)
+        .with_context(|| format!("loading map {}", map_dir.display()))?;
+    let mut params = match params {
+        Some(p) => Params::load(p)?,
+        None => map.manifest.params.clone(),
+    };
+    params.mosaic = map.manifest.params.mosaic.clone();
+    let survey = load_survey(survey_path)?;
+    let layers = timtam_core::refine::RefineMap::from_map(&map)?;
+    let (results, skipped) = refine_all(&survey, &layers, &params, coarse)?;
+    let applied = results.iter().filter(|r| r.applied).count();
+    write_json(
+        json,
+        &serde_json::json!({
+            "format": "timtam-refine/1",
+            "map": map_dir.display().to_string(),
+            "survey": survey_path.display().to_string(),
+            "params": params,
+            "results": results,
+            "skipped_frames": skipped,
+        }),
+    )?;
+    eprintln!(
+        "wrote {}: {} queries, {applied} refinements applied, {} skipped",
+        json.display(),
+        results.len(),
+        skipped.len()
+    );
+    Ok(())
+}
+
+fn eval(
+    survey_path: &std::path::Path,
+    json: &std::path::Path,
+    params: Option<&std::path::Path>,
+    coarse: &CoarseArgs,
+) -> Result<()> {
+    let params = load_params(params)?;
+    let survey = load_survey(survey_path)?;
+    let bar = progress_bar("building mosaic");
+    let cancel = AtomicBool::new(false);
+    let start = std::time::Instant::now();
+    let (mut built, _) = pipeline::build_in_memory(
+        &survey,
+        &params,
+        &mut |p| {
+            bar.set_length(p.total as u64);
+            bar.set_position(p.done as u64);
+        },
+        &cancel,
+    )?;
+    bar.finish_and_clear();
+    let build_s = start.elapsed().as_secs_f64();
+    let mut skipped = built.skipped.clone();
+    let layers = timtam_core::refine::RefineMap::from_built(&mut built, params.mosaic.resolution_m)
+        .context("reading the mosaic")?;
+    let (results, query_skipped) = refine_all(&survey, &layers, &params, coarse)?;
+    skipped.extend(query_skipped);
+    let summary = pipeline::evaluate_results(&results);
+    let times: Vec<f64> = results.iter().map(|r| r.time_ms).collect();
+    let t = timtam_core::evaluate::Stats::of(&times);
+    let mut doc = serde_json::to_value(&summary)?;
+    if let Some(obj) = doc.as_object_mut() {
+        obj.insert("format".into(), "timtam-eval/1".into());
+        obj.insert("survey".into(), survey_path.display().to_string().into());
+        obj.insert("score".into(), params.refine.score.clone().into());
+        obj.insert("confidence".into(), params.refine.confidence.clone().into());
+        obj.insert("build_s".into(), build_s.into());
+        obj.insert(
+            "refine_ms_per_query".into(),
+            serde_json::json!({"mean": t.mean, "median": t.median}),
+        );
+        obj.insert("skipped_frames".into(), serde_json::to_value(&skipped)?);
+        obj.insert("params".into(), serde_json::to_value(&params)?);
+        obj.insert("results".into(), serde_json::to_value(&results)?);
+    }
+    write_json(json, &doc)?;
+    let s = &summary;
+    eprintln!(
+        "{} queries: mean error {:.3} m coarse, {:.3} m final ({:.0}% reduction), median final {:.3} m, {} applied, {} harmful, confidence AUC {}",
+        s.queries,
+        s.coarse_error_m.mean,
+        s.final_error_m.mean,
+        100.0 * s.mean_error_reduction,
+        s.final_error_m.median,
+        s.applied,
+        s.harmful,
+        s.confidence_auc
+            .map(|a| format!("{a:.3}"))
+            .unwrap_or_else(|| "n/a".into())
     );
     Ok(())
 }

@@ -207,3 +207,69 @@ fn simulate_refuses_a_folder_that_is_not_a_survey() {
     );
     assert!(err.contains("length must be between"), "{err}");
 }
+
+#[test]
+fn refine_and_eval_write_the_documented_keys() {
+    let tmp = tempfile::tempdir().unwrap();
+    let map = tmp.path().join("map");
+    run_ok(timtam().arg("build").arg(sample()).arg("--out").arg(&map));
+    let out = tmp.path().join("refine.json");
+    run_ok(
+        timtam()
+            .arg("refine")
+            .arg(&map)
+            .arg(sample())
+            .arg("--json")
+            .arg(&out),
+    );
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(doc["format"], "timtam-refine/1");
+    let results = doc["results"].as_array().unwrap();
+    assert!(results.len() >= 10);
+    for r in results {
+        for key in [
+            "frame_id",
+            "coarse",
+            "refined",
+            "final",
+            "applied",
+            "score",
+            "confidence",
+            "gt",
+            "time_ms",
+        ] {
+            assert!(r.get(key).is_some(), "result lacks `{key}`");
+        }
+        assert_eq!(r["coarse"].as_array().unwrap().len(), 3);
+    }
+    let applied = results.iter().filter(|r| r["applied"] == true).count();
+    assert!(applied * 2 > results.len(), "most sample queries refine");
+
+    let out = tmp.path().join("eval.json");
+    run_ok(timtam().arg("eval").arg(sample()).arg("--json").arg(&out));
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(doc["format"], "timtam-eval/1");
+    for key in [
+        "queries",
+        "applied",
+        "harmful",
+        "coarse_error_m",
+        "refined_error_m",
+        "final_error_m",
+        "mean_error_reduction",
+        "confidence_auc",
+        "heading_error_deg",
+        "build_s",
+        "refine_ms_per_query",
+        "skipped_frames",
+    ] {
+        assert!(doc.get(key).is_some(), "eval lacks `{key}`");
+    }
+    for key in ["mean", "median", "p95"] {
+        assert!(doc["final_error_m"][key].is_number());
+    }
+    assert_eq!(doc["harmful"], 0);
+    assert!(doc["mean_error_reduction"].as_f64().unwrap() > 0.8);
+}

@@ -12,6 +12,7 @@ pub mod anchors;
 pub mod camera;
 pub mod colormap;
 pub mod error;
+pub mod evaluate;
 pub mod geometry;
 pub mod imageio;
 pub mod io;

@@ -114,3 +114,153 @@ fn write_poses_csv(
     }
     crate::io::write_atomic(path, text.as_bytes())
 }
+
+/// One query's refinement, as `timtam refine` reports it.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct QueryResult {
+    pub frame_id: String,
+    pub level: Option<String>,
+    pub coarse: [f64; 3],
+    /// Where the coarse pose came from: `survey` or `simulated` (from ground truth).
+    pub coarse_source: &'static str,
+    pub refined: [f64; 3],
+    #[serde(rename = "final")]
+    pub final_pose: [f64; 3],
+    pub applied: bool,
+    /// Best score; null when no candidate overlapped the mosaic enough.
+    pub score: Option<f64>,
+    pub confidence: f64,
+    pub gt: Option<[f64; 3]>,
+    pub time_ms: f64,
+    /// Why the refinement was not applied.
+    pub reason: Option<String>,
+}
+
+/// Refines every query frame of a survey against a map, in parallel. Queries without
+/// a coarse estimate get one simulated from ground truth (`noise`); queries with
+/// neither, or whose level has no mosaic, are skipped with the reason.
+pub fn refine_queries(
+    survey: &Survey,
+    map: &crate::refine::RefineMap,
+    params: &Params,
+    noise: &crate::evaluate::CoarseNoise,
+    on_query: &(dyn Fn(usize, usize) + Sync),
+    cancel: &AtomicBool,
+) -> Result<(Vec<QueryResult>, Vec<SkippedFrame>), JobError> {
+    use rayon::prelude::*;
+    let mut skipped: Vec<SkippedFrame> = survey
+        .skipped
+        .iter()
+        .filter(|s| {
+            survey
+                .frames
+                .iter()
+                .any(|f| f.frame_id == s.frame_id && f.role == Role::Query)
+        })
+        .cloned()
+        .collect();
+    let mut work = Vec::new();
+    for (k, (_, f)) in survey.usable_frames(Role::Query).enumerate() {
+        let coarse = match (f.coarse, f.gt) {
+            (Some(c), _) => (c, "survey"),
+            (None, Some(gt)) => (crate::evaluate::simulated_coarse(gt, noise, k), "simulated"),
+            (None, None) => {
+                skipped.push(SkippedFrame {
+                    frame_id: f.frame_id.clone(),
+                    reason: "no coarse estimate and no ground truth to simulate one".into(),
+                });
+                continue;
+            }
+        };
+        if map.view(&f.level).is_none() {
+            let level = f.level.clone().unwrap_or_else(|| "(single)".into());
+            skipped.push(SkippedFrame {
+                frame_id: f.frame_id.clone(),
+                reason: format!("the map has no mosaic of level {level}"),
+            });
+            continue;
+        }
+        work.push((f, coarse));
+    }
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let total = work.len();
+    let outcomes: Vec<Result<QueryResult, SkippedFrame>> = work
+        .par_iter()
+        .map(|(f, (coarse, source))| {
+            if cancel.load(std::sync::atomic::Ordering::Relaxed) {
+                return Err(SkippedFrame {
+                    frame_id: f.frame_id.clone(),
+                    reason: "cancelled".into(),
+                });
+            }
+            let start = Instant::now();
+            let image = crate::imageio::load_gray(&survey.image_path(f)).map_err(|reason| {
+                SkippedFrame {
+                    frame_id: f.frame_id.clone(),
+                    reason,
+                }
+            })?;
+            let view = map.view(&f.level).ok_or_else(|| SkippedFrame {
+                frame_id: f.frame_id.clone(),
+                reason: "level vanished".into(),
+            })?;
+            let r = crate::refine::refine(
+                &view,
+                &image,
+                survey.camera(f),
+                *coarse,
+                &params.refine,
+                &params.mosaic,
+                crate::refine::SearchOptions::default(),
+            );
+            on_query(
+                done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1,
+                total,
+            );
+            Ok(QueryResult {
+                frame_id: f.frame_id.clone(),
+                level: f.level.clone(),
+                coarse: coarse.as_array(),
+                coarse_source: source,
+                refined: r.refined.as_array(),
+                final_pose: r.final_pose.as_array(),
+                applied: r.applied,
+                score: r.score.is_finite().then_some(r.score),
+                confidence: r.confidence,
+                gt: f.gt.map(|g| g.as_array()),
+                time_ms: start.elapsed().as_secs_f64() * 1e3,
+                reason: r.reason,
+            })
+        })
+        .collect();
+    if cancel.load(std::sync::atomic::Ordering::Relaxed) {
+        return Err(JobError::Build(BuildError::Cancelled));
+    }
+    let mut results = Vec::new();
+    for o in outcomes {
+        match o {
+            Ok(r) => results.push(r),
+            Err(s) => skipped.push(s),
+        }
+    }
+    Ok((results, skipped))
+}
+
+/// The evaluation of refinement results that have ground truth.
+pub fn evaluate_results(results: &[QueryResult]) -> crate::evaluate::Summary {
+    let pose = |a: [f64; 3]| crate::geometry::Pose2::new(a[0], a[1], a[2]);
+    let evaluated: Vec<crate::evaluate::Evaluated> = results
+        .iter()
+        .filter_map(|r| {
+            Some(crate::evaluate::Evaluated {
+                coarse: pose(r.coarse),
+                refined: pose(r.refined),
+                final_pose: pose(r.final_pose),
+                gt: pose(r.gt?),
+                applied: r.applied,
+                confidence: r.confidence,
+            })
+        })
+        .collect();
+    crate::evaluate::summarise(&evaluated)
+}

@@ -47,6 +47,86 @@ impl<'a> MosaicView<'a> {
     }
 }
 
+/// Every level's layers in memory, ready for refinement.
+#[derive(Clone, Debug)]
+pub struct RefineMap {
+    pub resolution_m: f64,
+    pub levels: Vec<RefineLevel>,
+}
+
+/// One level's layers and its place in the global pixel grid.
+#[derive(Clone, Debug)]
+pub struct RefineLevel {
+    pub level: Option<String>,
+    pub c0: i64,
+    pub q0: i64,
+    pub layers: crate::map::LevelLayers,
+}
+
+impl RefineMap {
+    /// Reads every level of a map folder.
+    pub fn from_map(map: &crate::map::Map) -> crate::error::Result<RefineMap> {
+        let mut levels = Vec::new();
+        let mut resolution_m = map.manifest.params.mosaic.resolution_m;
+        for level in &map.manifest.levels {
+            resolution_m = level.resolution_m;
+            levels.push(RefineLevel {
+                level: level.level.clone(),
+                c0: (level.x_min / level.resolution_m).round() as i64,
+                q0: (-level.y_max / level.resolution_m).round() as i64,
+                layers: map.read_layers(level)?,
+            });
+        }
+        Ok(RefineMap {
+            resolution_m,
+            levels,
+        })
+    }
+
+    /// Takes the layers of mosaics just built.
+    pub fn from_built(
+        built: &mut crate::mosaic::BuiltMap,
+        resolution_m: f64,
+    ) -> std::io::Result<RefineMap> {
+        let mut levels = Vec::new();
+        for mosaic in built.levels.iter_mut().filter(|m| m.frames_added > 0) {
+            let b = mosaic.bounds;
+            let (m, v, w) = mosaic.read_rect(b)?;
+            levels.push(RefineLevel {
+                level: mosaic.level.clone(),
+                c0: b.c0,
+                q0: b.q0,
+                layers: crate::map::LevelLayers {
+                    width: b.width,
+                    height: b.height,
+                    m,
+                    v: v.iter().map(|&x| (x != 0) as u8).collect(),
+                    w,
+                },
+            });
+        }
+        Ok(RefineMap {
+            resolution_m,
+            levels,
+        })
+    }
+
+    /// The view of a level by name.
+    pub fn view(&self, level: &Option<String>) -> Option<MosaicView<'_>> {
+        let l = self.levels.iter().find(|l| &l.level == level)?;
+        Some(MosaicView {
+            resolution_m: self.resolution_m,
+            c0: l.c0,
+            q0: l.q0,
+            width: l.layers.width as usize,
+            height: l.layers.height as usize,
+            m: &l.layers.m,
+            v: &l.layers.v,
+            w: &l.layers.w,
+        })
+    }
+}
+
 /// `paper_sad` at one candidate: the W-weighted mean absolute difference over query
 /// pixels (every `stride`-th) on valid mosaic pixels, and the overlap fraction.
 fn paper_sad(
