@@ -1,10 +1,10 @@
-//! Refinement of query poses against the mosaic (baseline `paper_sad` search) on the
+//! Refinement of query poses against the mosaic (`paper_sad` pyramid search) on the
 //! bundled sample survey.
 
 use std::sync::atomic::AtomicBool;
 use timtam_core::params::Params;
 use timtam_core::pipeline::build_in_memory;
-use timtam_core::refine::{MosaicView, SearchOptions, refine};
+use timtam_core::refine::{RefineMap, SearchOptions, refine};
 use timtam_core::{Role, Survey};
 
 #[test]
@@ -13,43 +13,20 @@ fn refinement_reduces_the_error_of_simulated_coarse_estimates() {
     let params = Params::default();
     let (mut built, _) =
         build_in_memory(&survey, &params, &mut |_| {}, &AtomicBool::new(false)).expect("builds");
-    let layers: Vec<_> = built
-        .levels
-        .iter_mut()
-        .map(|l| {
-            let b = l.bounds;
-            let (m, v, w) = l.read_rect(b).expect("reads");
-            (l.level.clone(), b, m, v, w)
-        })
-        .collect();
+    let map = RefineMap::from_built(&mut built, params.mosaic.resolution_m).expect("layers");
     let (mut coarse_sum, mut final_sum, mut refined_sum, mut n, mut applied, mut harmful) =
         (0.0, 0.0, 0.0, 0, 0, 0);
-    // Every other query keeps the test quick; each is a full search of the window.
-    for f in survey
-        .frames
-        .iter()
-        .filter(|f| f.role == Role::Query)
-        .step_by(2)
-    {
+    for f in survey.frames.iter().filter(|f| f.role == Role::Query) {
         let (Some(coarse), Some(gt)) = (f.coarse, f.gt) else {
             continue;
         };
-        let Some((_, b, m, v, w)) = layers.iter().find(|l| l.0 == f.level) else {
+        let Some(level) = map.level(&f.level) else {
             continue;
-        };
-        let view = MosaicView {
-            resolution_m: 0.01,
-            c0: b.c0,
-            q0: b.q0,
-            width: b.width as usize,
-            height: b.height as usize,
-            m,
-            v,
-            w,
         };
         let image = timtam_core::imageio::load_gray(&survey.image_path(f)).expect("decodes");
         let result = refine(
-            &view,
+            level,
+            map.resolution_m,
             &image,
             survey.camera(f),
             coarse,

@@ -63,6 +63,11 @@ pub struct RefineParams {
     pub exclusion_m: f64,
     /// Minimum overlap (fraction of the query's valid pixels) of a candidate. Default 0.5.
     pub min_overlap: f64,
+    /// Size of the central part of a query frame that is matched, metres along the
+    /// camera's forward axis. Default 3.0.
+    pub query_width_m: f64,
+    /// The same across (the camera's left axis). Default 2.0.
+    pub query_height_m: f64,
 }
 
 impl Default for RefineParams {
@@ -78,6 +83,8 @@ impl Default for RefineParams {
             threshold: 0.1,
             exclusion_m: 0.1,
             min_overlap: 0.5,
+            query_width_m: 3.0,
+            query_height_m: 2.0,
         }
     }
 }
@@ -133,7 +140,7 @@ impl Params {
         let m = &self.mosaic;
         let r = &self.refine;
         let w = &self.wifi;
-        let checks: [(&str, bool, &str); 19] = [
+        let checks: [(&str, bool, &str); 21] = [
             (
                 "mosaic.resolution_m",
                 m.resolution_m.is_finite() && (0.001..=1.0).contains(&m.resolution_m),
@@ -213,6 +220,16 @@ impl Params {
                 "refine.min_overlap",
                 r.min_overlap.is_finite() && r.min_overlap > 0.0 && r.min_overlap <= 1.0,
                 "must be in (0, 1]",
+            ),
+            (
+                "refine.query_width_m",
+                r.query_width_m.is_finite() && r.query_width_m >= 0.2 && r.query_width_m <= 50.0,
+                "must be between 0.2 and 50 m",
+            ),
+            (
+                "refine.query_height_m",
+                r.query_height_m.is_finite() && r.query_height_m >= 0.2 && r.query_height_m <= 50.0,
+                "must be between 0.2 and 50 m",
             ),
             (
                 "wifi.rssi_d0_dbm",

@@ -172,7 +172,7 @@ pub fn refine_queries(
                 continue;
             }
         };
-        if map.view(&f.level).is_none() {
+        if map.level(&f.level).is_none() {
             let level = f.level.clone().unwrap_or_else(|| "(single)".into());
             skipped.push(SkippedFrame {
                 frame_id: f.frame_id.clone(),
@@ -200,12 +200,13 @@ pub fn refine_queries(
                     reason,
                 }
             })?;
-            let view = map.view(&f.level).ok_or_else(|| SkippedFrame {
+            let level = map.level(&f.level).ok_or_else(|| SkippedFrame {
                 frame_id: f.frame_id.clone(),
                 reason: "level vanished".into(),
             })?;
             let r = crate::refine::refine(
-                &view,
+                level,
+                map.resolution_m,
                 &image,
                 survey.camera(f),
                 *coarse,

@@ -74,6 +74,8 @@ pub struct ProjectionTable {
     pub footprint_in_camera: [f64; 4],
     /// For pinhole lenses the closed-form projection is cheaper than the table.
     direct: Option<PinholeDirect>,
+    /// Points outside this camera-axes rectangle are not used (see [`ProjectionTable::cropped`]).
+    crop: Option<[f64; 4]>,
 }
 
 /// The pinhole projection of ceiling points in camera axes, in `f32`.
@@ -86,6 +88,8 @@ struct PinholeDirect {
     cy: f32,
     k: [f32; 5],
     r2_max: f32,
+    /// Crop in camera axes `[x_min, y_min, x_max, y_max]` (infinite when uncropped).
+    crop: [f32; 4],
 }
 
 impl ProjectionTable {
@@ -146,11 +150,18 @@ impl ProjectionTable {
                 cy: k.cy as f32,
                 k: c.map(|v| v as f32),
                 r2_max: k.max_radius().min(1e6).powi(2) as f32,
+                crop: [
+                    f32::NEG_INFINITY,
+                    f32::NEG_INFINITY,
+                    f32::INFINITY,
+                    f32::INFINITY,
+                ],
             }),
             crate::camera::Lens::Fisheye(_) => None,
         };
         ProjectionTable {
             direct,
+            crop: None,
             origin_in_camera: origin,
             step_m,
             nx,
@@ -184,9 +195,29 @@ impl ProjectionTable {
         }
     }
 
+    /// The same mapping restricted to the central `width_m` × `height_m` of the
+    /// ceiling in camera axes (forward × left): a query's matching window.
+    pub fn cropped(&self, width_m: f64, height_m: f64) -> ProjectionTable {
+        let mut t = self.clone();
+        let [x0, y0, x1, y1] = self.footprint_in_camera;
+        let (hx, hy) = (width_m / 2.0, height_m / 2.0);
+        t.footprint_in_camera = [x0.max(-hx), y0.max(-hy), x1.min(hx), y1.min(hy)];
+        t.crop = Some(t.footprint_in_camera);
+        if let Some(d) = &mut t.direct {
+            let c = t.footprint_in_camera;
+            d.crop = [c[0] as f32, c[1] as f32, c[2] as f32, c[3] as f32];
+        }
+        t
+    }
+
     /// Interpolated pixel for a ceiling point in camera axes; NaN when not imaged.
     #[inline]
     fn lookup(&self, x: f64, y: f64) -> [f32; 2] {
+        if let Some([x0, y0, x1, y1]) = self.crop
+            && !(x >= x0 && x <= x1 && y >= y0 && y <= y1)
+        {
+            return [f32::NAN; 2];
+        }
         let gx = (x - self.origin_in_camera[0]) / self.step_m;
         let gy = (y - self.origin_in_camera[1]) / self.step_m;
         if !(gx >= 0.0 && gy >= 0.0) {
@@ -229,15 +260,17 @@ fn project_pinhole(
         step[1] as f32,
     );
     let [k1, k2, p1, p2, k3] = d.k;
+    let [cx0, cy0, cx1, cy1] = d.crop;
     for (col, (u, v)) in us.iter_mut().zip(vs.iter_mut()).enumerate() {
         let c = col as f32;
-        let xn = (x0 + c * dx) * d.inv_h;
-        let yn = (y0 + c * dy) * d.inv_h;
+        let (x, y) = (x0 + c * dx, y0 + c * dy);
+        let xn = x * d.inv_h;
+        let yn = y * d.inv_h;
         let r2 = xn * xn + yn * yn;
         let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
         let xd = xn * radial + 2.0 * p1 * xn * yn + p2 * (r2 + 2.0 * xn * xn);
         let yd = yn * radial + p1 * (r2 + 2.0 * yn * yn) + 2.0 * p2 * xn * yn;
-        let ok = r2 <= d.r2_max;
+        let ok = r2 <= d.r2_max && x >= cx0 && x <= cx1 && y >= cy0 && y <= cy1;
         *u = if ok { d.fx * xd + d.cx } else { f32::NAN };
         *v = if ok { d.fy * yd + d.cy } else { f32::NAN };
     }

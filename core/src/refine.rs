@@ -61,6 +61,119 @@ pub struct RefineLevel {
     pub c0: i64,
     pub q0: i64,
     pub layers: crate::map::LevelLayers,
+    /// Coarser copies (factors 2, 4, 8), built on first use.
+    pyramid: std::sync::OnceLock<Vec<Coarse>>,
+}
+
+/// Layers downsampled by `factor` in the same global grid (pixel `C` covers fine
+/// pixels `C * factor ..`): M averaged over valid pixels, V where at least half are
+/// valid, W summed.
+#[derive(Clone, Debug)]
+struct Coarse {
+    factor: usize,
+    c0: i64,
+    q0: i64,
+    width: usize,
+    height: usize,
+    m: Vec<u8>,
+    v: Vec<u8>,
+    w: Vec<u16>,
+}
+
+/// Pyramid factors, coarsest first; 1 is the map itself.
+const FACTORS: [usize; 4] = [8, 4, 2, 1];
+
+#[allow(clippy::too_many_arguments)] // the three layers and their place in the grid
+fn downsample(
+    c0: i64,
+    q0: i64,
+    width: usize,
+    height: usize,
+    m: &[u8],
+    v: &[u8],
+    w: &[u16],
+    f: usize,
+) -> Coarse {
+    let fi = f as i64;
+    let (cc0, cq0) = (c0.div_euclid(fi), q0.div_euclid(fi));
+    let cw = ((c0 + width as i64 - 1).div_euclid(fi) - cc0 + 1).max(0) as usize;
+    let ch = ((q0 + height as i64 - 1).div_euclid(fi) - cq0 + 1).max(0) as usize;
+    let n = cw * ch;
+    let (mut sum, mut count, mut wsum) = (vec![0u32; n], vec![0u32; n], vec![0u32; n]);
+    for row in 0..height {
+        let cy = ((q0 + row as i64).div_euclid(fi) - cq0) as usize;
+        for col in 0..width {
+            let cx = ((c0 + col as i64).div_euclid(fi) - cc0) as usize;
+            let (i, j) = (row * width + col, cy * cw + cx);
+            if v[i] != 0 {
+                sum[j] += m[i] as u32;
+                count[j] += 1;
+                wsum[j] += w[i] as u32;
+            }
+        }
+    }
+    let full = (f * f) as u32;
+    let valid: Vec<u8> = count.iter().map(|&c| (2 * c >= full) as u8).collect();
+    Coarse {
+        factor: f,
+        c0: cc0,
+        q0: cq0,
+        width: cw,
+        height: ch,
+        m: sum
+            .iter()
+            .zip(&count)
+            .map(|(&s, &c)| (s + c / 2).checked_div(c).unwrap_or(0) as u8)
+            .collect(),
+        v: valid,
+        w: wsum
+            .iter()
+            .map(|&x| x.min(u16::MAX as u32) as u16)
+            .collect(),
+    }
+}
+
+impl Coarse {
+    fn view(&self, resolution_m: f64) -> MosaicView<'_> {
+        MosaicView {
+            resolution_m: resolution_m * self.factor as f64,
+            c0: self.c0,
+            q0: self.q0,
+            width: self.width,
+            height: self.height,
+            m: &self.m,
+            v: &self.v,
+            w: &self.w,
+        }
+    }
+}
+
+/// A query patch downsampled the same way (values averaged over valid pixels).
+fn downsample_query(q: &PreparedFrame, f: usize) -> PreparedFrame {
+    if f == 1 {
+        return q.clone();
+    }
+    let ones = vec![1u16; q.value.len()];
+    let c = downsample(
+        q.rect.c0,
+        q.rect.q0,
+        q.rect.width as usize,
+        q.rect.height as usize,
+        &q.value,
+        &q.valid,
+        &ones,
+        f,
+    );
+    PreparedFrame {
+        rect: crate::preprocess::PixelRect {
+            c0: c.c0,
+            q0: c.q0,
+            width: c.width as u32,
+            height: c.height as u32,
+        },
+        value: c.m,
+        valid: c.v,
+    }
 }
 
 impl RefineMap {
@@ -75,6 +188,7 @@ impl RefineMap {
                 c0: (level.x_min / level.resolution_m).round() as i64,
                 q0: (-level.y_max / level.resolution_m).round() as i64,
                 layers: map.read_layers(level)?,
+                pyramid: std::sync::OnceLock::new(),
             });
         }
         Ok(RefineMap {
@@ -103,12 +217,18 @@ impl RefineMap {
                     v: v.iter().map(|&x| (x != 0) as u8).collect(),
                     w,
                 },
+                pyramid: std::sync::OnceLock::new(),
             });
         }
         Ok(RefineMap {
             resolution_m,
             levels,
         })
+    }
+
+    /// The level by name.
+    pub fn level(&self, level: &Option<String>) -> Option<&RefineLevel> {
+        self.levels.iter().find(|l| &l.level == level)
     }
 
     /// The view of a level by name.
@@ -124,6 +244,47 @@ impl RefineMap {
             v: &l.layers.v,
             w: &l.layers.w,
         })
+    }
+}
+
+impl RefineLevel {
+    /// The level at pyramid factor `f` (1, 2, 4 or 8).
+    fn at_factor(&self, f: usize, resolution_m: f64) -> MosaicView<'_> {
+        if f == 1 {
+            return MosaicView {
+                resolution_m,
+                c0: self.c0,
+                q0: self.q0,
+                width: self.layers.width as usize,
+                height: self.layers.height as usize,
+                m: &self.layers.m,
+                v: &self.layers.v,
+                w: &self.layers.w,
+            };
+        }
+        let pyramid = self.pyramid.get_or_init(|| {
+            let (w, h) = (self.layers.width as usize, self.layers.height as usize);
+            FACTORS
+                .iter()
+                .filter(|&&f| f > 1)
+                .map(|&f| {
+                    downsample(
+                        self.c0,
+                        self.q0,
+                        w,
+                        h,
+                        &self.layers.m,
+                        &self.layers.v,
+                        &self.layers.w,
+                        f,
+                    )
+                })
+                .collect()
+        });
+        match pyramid.iter().find(|c| c.factor == f) {
+            Some(c) => c.view(resolution_m),
+            None => self.at_factor(1, resolution_m),
+        }
     }
 }
 
@@ -224,15 +385,18 @@ pub struct Refinement {
 /// Search settings beyond the parameters.
 #[derive(Clone, Copy, Debug)]
 pub struct SearchOptions {
-    /// Query-pixel and shift stride of the first pass; 1 = exhaustive.
-    pub stride: usize,
-    /// Candidates of the first pass searched again at full resolution.
+    /// Every candidate at full resolution (slow; for checking the fast search).
+    pub exhaustive: bool,
+    /// Candidates of the coarsest level followed down the pyramid.
     pub keep: usize,
 }
 
 impl Default for SearchOptions {
     fn default() -> Self {
-        Self { stride: 4, keep: 4 }
+        Self {
+            exhaustive: false,
+            keep: 6,
+        }
     }
 }
 
@@ -254,9 +418,19 @@ fn parabola(a: f64, b: f64, c: f64) -> f64 {
     (0.5 * (a - c) / d).clamp(-0.5, 0.5)
 }
 
-/// Refines `coarse` (`world_from_vehicle`) for a query frame from `camera`.
+/// Refines `coarse` (`world_from_vehicle`) for a query frame from `camera` against
+/// one level of the map.
+///
+/// The query's central `query_width_m` × `query_height_m` is warped at every candidate
+/// heading. The whole window is scored on the coarsest level of a pyramid (8 cm at the
+/// default 1 cm/px): that is the score surface, and the confidence comes from it. The
+/// best `keep` candidates are then followed down the pyramid, each searched again around
+/// its position at twice the resolution and at its neighbouring headings, and the
+/// winner at full resolution is refined to sub-pixel accuracy by parabola fits.
+#[allow(clippy::too_many_arguments)]
 pub fn refine(
-    view: &MosaicView,
+    level: &RefineLevel,
+    resolution_m: f64,
     image: &GrayImage,
     camera: &Camera,
     coarse: Pose2,
@@ -264,8 +438,9 @@ pub fn refine(
     mosaic: &MosaicParams,
     options: SearchOptions,
 ) -> Refinement {
-    let r = view.resolution_m;
-    let table = ProjectionTable::new(camera, r * 4.0);
+    let r = resolution_m;
+    let table =
+        ProjectionTable::new(camera, r * 4.0).cropped(params.query_width_m, params.query_height_m);
     let steps = (params.rot_rad / params.rot_step_rad + 1e-9).floor() as i64;
     let offsets: Vec<f64> = (-steps..=steps)
         .map(|k| k as f64 * params.rot_step_rad)
@@ -285,40 +460,52 @@ pub fn refine(
             )
         })
         .collect();
-    let stride = options.stride.max(1);
-    let half_x = ((params.axial_m.max(params.traverse_m) / r).ceil() as i64).max(0);
-    let half_y = half_x;
-    let nx = (2 * half_x) as usize / stride + 1;
-    let ny = (2 * half_y) as usize / stride + 1;
+    let factors: &[usize] = if options.exhaustive { &[1] } else { &FACTORS };
+    let mut reduced: std::collections::HashMap<(usize, usize), PreparedFrame> =
+        std::collections::HashMap::new();
+    let mut query_at = |k: usize, f: usize| -> PreparedFrame {
+        reduced
+            .entry((k, f))
+            .or_insert_with(|| downsample_query(&queries[k], f))
+            .clone()
+    };
+
+    // The whole window on the coarsest level.
+    let f0 = factors[0];
+    let view0 = level.at_factor(f0, r);
+    let r0 = r * f0 as f64;
+    let half = ((params.axial_m.max(params.traverse_m) / r0).ceil() as i64).max(0);
+    let n = (2 * half + 1) as usize;
     let mut slices = Vec::with_capacity(offsets.len());
     let mut cells: Vec<(f64, usize, usize, usize)> = Vec::new();
-    for (k, query) in queries.iter().enumerate() {
-        let mut scores = vec![f32::NAN; nx * ny];
-        for iy in 0..ny {
-            let dy = -half_y + (iy * stride) as i64;
-            for ix in 0..nx {
-                let dx = -half_x + (ix * stride) as i64;
-                if !in_window(dx, dy, r, coarse.theta, params) {
+    for (k, off) in offsets.iter().enumerate() {
+        let query = query_at(k, f0);
+        let mut scores = vec![f32::NAN; n * n];
+        for iy in 0..n {
+            let dy = iy as i64 - half;
+            for ix in 0..n {
+                let dx = ix as i64 - half;
+                if !in_window(dx, dy, r0, coarse.theta, params) {
                     continue;
                 }
-                let (score, overlap) = paper_sad(view, query, dx, dy, stride);
+                let (score, overlap) = paper_sad(&view0, &query, dx, dy, 1);
                 if overlap >= params.min_overlap && score.is_finite() {
-                    scores[iy * nx + ix] = score as f32;
+                    scores[iy * n + ix] = score as f32;
                     cells.push((score, k, ix, iy));
                 }
             }
         }
         slices.push(SurfaceSlice {
-            heading_offset_rad: offsets[k],
+            heading_offset_rad: *off,
             scores,
         });
     }
     let mut surface = ScoreSurface {
-        stride,
-        half_x,
-        half_y,
-        nx,
-        ny,
+        stride: f0,
+        half_x: half * f0 as i64,
+        half_y: half * f0 as i64,
+        nx: n,
+        ny: n,
         slices,
         best: None,
         runner_up: None,
@@ -339,21 +526,14 @@ pub fn refine(
         return none(surface, "no candidate overlaps the mosaic enough");
     }
     cells.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let shift = |ix: usize, iy: usize| {
-        (
-            -half_x + (ix * stride) as i64,
-            -half_y + (iy * stride) as i64,
-        )
-    };
-    let distance_m = |a: (usize, usize, usize), b: (usize, usize, usize)| {
-        let ((ax, ay), (bx, by)) = (shift(a.1, a.2), shift(b.1, b.2));
-        (((ax - bx) as f64).powi(2) + ((ay - by) as f64).powi(2)).sqrt() * r
+    let cell_m = |a: (usize, usize, usize), b: (usize, usize, usize)| {
+        (((a.1 as f64 - b.1 as f64).powi(2) + (a.2 as f64 - b.2 as f64).powi(2)).sqrt()) * r0
     };
     let best_cell = (cells[0].1, cells[0].2, cells[0].3);
     surface.best = Some(best_cell);
     let alt = cells
         .iter()
-        .find(|c| distance_m((c.1, c.2, c.3), best_cell) > params.exclusion_m);
+        .find(|c| cell_m((c.1, c.2, c.3), best_cell) > params.exclusion_m.max(r0 * 1.5));
     surface.runner_up = alt.map(|c| (c.1, c.2, c.3));
     let alt_score = alt.map(|c| c.0).unwrap_or(f64::INFINITY);
     let confidence = if alt_score.is_finite() && alt_score > 0.0 {
@@ -362,48 +542,59 @@ pub fn refine(
         0.0
     };
 
-    // Second pass: the best few distinct candidates, pixel by pixel, all query pixels.
-    let mut seeds: Vec<(usize, i64, i64)> = Vec::new();
+    // Follow the best distinct candidates down the pyramid.
+    let mut seeds: Vec<(f64, usize, i64, i64)> = Vec::new();
     for c in &cells {
         if seeds.len() >= options.keep.max(1) {
             break;
         }
-        let (dx, dy) = shift(c.2, c.3);
-        if seeds.iter().all(|s| {
-            s.0 != c.1 || (s.1 - dx).abs() > stride as i64 || (s.2 - dy).abs() > stride as i64
-        }) {
-            seeds.push((c.1, dx, dy));
+        let (dx, dy) = (c.2 as i64 - half, c.3 as i64 - half);
+        if seeds
+            .iter()
+            .all(|s| s.1 != c.1 || (s.2 - dx).abs() > 1 || (s.3 - dy).abs() > 1)
+        {
+            seeds.push((c.0, c.1, dx, dy));
         }
     }
-    let mut best = (f64::INFINITY, 0usize, 0i64, 0i64, 0.0f64);
-    let reach = if stride > 1 { stride as i64 } else { 0 };
-    for &(k, sx, sy) in &seeds {
-        let neighbours = k.saturating_sub(1)..=(k + 1).min(queries.len() - 1);
-        for (kk, query) in queries
-            .iter()
-            .enumerate()
-            .filter(|(kk, _)| neighbours.contains(kk))
-        {
-            for dy in sy - reach..=sy + reach {
-                for dx in sx - reach..=sx + reach {
-                    if !in_window(dx, dy, r, coarse.theta, params) {
-                        continue;
-                    }
-                    let (score, overlap) = paper_sad(view, query, dx, dy, 1);
-                    if overlap >= params.min_overlap && score < best.0 {
-                        best = (score, kk, dx, dy, overlap);
+    let mut previous = f0;
+    for &f in &factors[1..] {
+        let view = level.at_factor(f, r);
+        let rf = r * f as f64;
+        let scale = (previous / f) as i64;
+        let mut next = Vec::with_capacity(seeds.len());
+        for &(_, k, sx, sy) in &seeds {
+            let mut best = (f64::INFINITY, k, sx * scale, sy * scale);
+            for kk in k.saturating_sub(1)..=(k + 1).min(offsets.len() - 1) {
+                let query = query_at(kk, f);
+                for dy in sy * scale - scale..=sy * scale + scale {
+                    for dx in sx * scale - scale..=sx * scale + scale {
+                        if !in_window(dx, dy, rf, coarse.theta, params) {
+                            continue;
+                        }
+                        let (score, overlap) = paper_sad(&view, &query, dx, dy, 1);
+                        if overlap >= params.min_overlap && score < best.0 {
+                            best = (score, kk, dx, dy);
+                        }
                     }
                 }
             }
+            if best.0.is_finite() {
+                next.push(best);
+            }
         }
+        next.sort_by(|a, b| a.0.total_cmp(&b.0));
+        next.truncate((seeds.len() / 2).max(1));
+        seeds = next;
+        previous = f;
     }
-    let (score, k, dx, dy, overlap) = best;
-    if !score.is_finite() {
+    let Some(&(score, k, dx, dy)) = seeds.first() else {
         return none(surface, "no candidate overlaps the mosaic enough");
-    }
+    };
+    let full = level.at_factor(1, r);
+    let (_, overlap) = paper_sad(&full, &queries[k], dx, dy, 1);
     // Sub-pixel: parabolas through the neighbours in x, y and heading.
     let at = |kk: usize, x: i64, y: i64| {
-        let (s, o) = paper_sad(view, &queries[kk], x, y, 1);
+        let (s, o) = paper_sad(&full, &queries[kk], x, y, 1);
         if o >= params.min_overlap {
             s
         } else {
