@@ -67,3 +67,195 @@ fn refinement_reduces_the_error_of_simulated_coarse_estimates() {
         "the best fit lands within centimetres"
     );
 }
+
+struct Fixture {
+    survey: Survey,
+    map: RefineMap,
+    params: Params,
+}
+
+fn fixture() -> Fixture {
+    let survey = Survey::load(&timtam_tests::sample_survey()).expect("sample loads");
+    let params = Params::default();
+    let (mut built, _) =
+        build_in_memory(&survey, &params, &mut |_| {}, &AtomicBool::new(false)).expect("builds");
+    let map = RefineMap::from_built(&mut built, params.mosaic.resolution_m).expect("layers");
+    Fixture {
+        survey,
+        map,
+        params,
+    }
+}
+
+/// Refines the sample's first upper-level query from `coarse`, with its image passed
+/// through `edit`.
+fn refine_first(
+    fx: &Fixture,
+    coarse: Option<timtam_core::Pose2>,
+    edit: &dyn Fn(&mut timtam_core::imageio::GrayImage),
+) -> (timtam_core::refine::Refinement, timtam_core::Pose2) {
+    let f = fx
+        .survey
+        .frames
+        .iter()
+        .find(|f| f.role == Role::Query && f.level.as_deref() == Some("L1"))
+        .expect("a query");
+    let mut image = timtam_core::imageio::load_gray(&fx.survey.image_path(f)).expect("decodes");
+    edit(&mut image);
+    let level = fx.map.level(&f.level).expect("level");
+    let coarse = coarse.unwrap_or(f.coarse.expect("coarse"));
+    let r = refine(
+        level,
+        fx.map.resolution_m,
+        &image,
+        fx.survey.camera(f),
+        coarse,
+        &fx.params.refine,
+        &fx.params.mosaic,
+        SearchOptions::default(),
+    );
+    (r, f.gt.expect("gt"))
+}
+
+#[test]
+fn queries_that_cannot_be_refined_are_not_applied() {
+    let fx = fixture();
+    // Far outside the map.
+    let (r, _) = refine_first(
+        &fx,
+        Some(timtam_core::Pose2::new(500.0, 500.0, 0.3)),
+        &|_| {},
+    );
+    assert!(
+        !r.applied && r.confidence == 0.0,
+        "outside the map: {:?} {}",
+        r.reason,
+        r.confidence
+    );
+    assert!(r.reason.as_deref().unwrap_or("").contains("overlap"));
+    // Beyond the dead end of the drift: too little of the query over the mosaic.
+    let (r, _) = refine_first(&fx, Some(timtam_core::Pose2::new(-6.0, 0.0, 0.0)), &|_| {});
+    assert!(
+        !r.applied,
+        "beyond the dead end: confidence {}",
+        r.confidence
+    );
+    // A lighting change never seen: the frame's contrast inverted.
+    let (r, gt) = refine_first(&fx, None, &|img| {
+        for v in img.data.iter_mut() {
+            *v = u16::MAX - *v;
+        }
+    });
+    assert!(
+        !r.applied || r.refined.distance(&gt) < 0.1,
+        "a confident wrong answer: {:?}",
+        r.refined
+    );
+    assert!(
+        r.confidence < 0.1,
+        "inverted lighting must not look confident: {}",
+        r.confidence
+    );
+}
+
+#[test]
+fn a_featureless_ceiling_gives_no_confidence() {
+    let fx = fixture();
+    let f = fx
+        .survey
+        .frames
+        .iter()
+        .find(|f| f.role == Role::Query)
+        .expect("a query");
+    let coarse = f.coarse.expect("coarse");
+    // A flat, fully valid mosaic around the query.
+    let (c0, q0) = (
+        (coarse.x / 0.01) as i64 - 600,
+        (-coarse.y / 0.01) as i64 - 600,
+    );
+    let layers = timtam_core::map::LevelLayers {
+        width: 1200,
+        height: 1200,
+        m: vec![127; 1_440_000],
+        v: vec![1; 1_440_000],
+        w: vec![5; 1_440_000],
+    };
+    let level = timtam_core::refine::RefineLevel::new(f.level.clone(), c0, q0, layers);
+    let image = timtam_core::imageio::load_gray(&fx.survey.image_path(f)).expect("decodes");
+    for score in ["paper_sad", "zncc"] {
+        let mut params = fx.params.refine.clone();
+        params.score = score.into();
+        let r = refine(
+            &level,
+            0.01,
+            &image,
+            fx.survey.camera(f),
+            coarse,
+            &params,
+            &fx.params.mosaic,
+            SearchOptions::default(),
+        );
+        assert!(
+            !r.applied && r.confidence < 0.05,
+            "{score}: confidence {} on a featureless ceiling",
+            r.confidence
+        );
+    }
+}
+
+#[test]
+fn zncc_refines_as_well_and_with_clearer_confidence() {
+    let fx = fixture();
+    let mut params = fx.params.refine.clone();
+    params.score = "zncc".into();
+    let (mut sad_conf, mut zncc_conf, mut n) = (0.0, 0.0, 0.0);
+    for f in fx
+        .survey
+        .frames
+        .iter()
+        .filter(|f| f.role == Role::Query)
+        .step_by(3)
+    {
+        let (Some(coarse), Some(gt)) = (f.coarse, f.gt) else {
+            continue;
+        };
+        let level = fx.map.level(&f.level).expect("level");
+        let image = timtam_core::imageio::load_gray(&fx.survey.image_path(f)).expect("decodes");
+        let camera = fx.survey.camera(f);
+        let sad = refine(
+            level,
+            0.01,
+            &image,
+            camera,
+            coarse,
+            &fx.params.refine,
+            &fx.params.mosaic,
+            SearchOptions::default(),
+        );
+        let zncc = refine(
+            level,
+            0.01,
+            &image,
+            camera,
+            coarse,
+            &params,
+            &fx.params.mosaic,
+            SearchOptions::default(),
+        );
+        assert!(
+            zncc.refined.distance(&gt) < 0.05,
+            "{}: zncc best fit {:.3} m off",
+            f.frame_id,
+            zncc.refined.distance(&gt)
+        );
+        sad_conf += sad.confidence;
+        zncc_conf += zncc.confidence;
+        n += 1.0;
+    }
+    println!(
+        "mean confidence: paper_sad {:.3}, zncc {:.3}",
+        sad_conf / n,
+        zncc_conf / n
+    );
+    assert!(zncc_conf > sad_conf);
+}

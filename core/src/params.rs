@@ -53,7 +53,8 @@ pub struct RefineParams {
     pub rot_rad: f64,
     /// Heading step, radians. Default 0.0087 (0.5°).
     pub rot_step_rad: f64,
-    /// Score by name: `paper_sad` (the baseline). Default `paper_sad`.
+    /// Score by name: `paper_sad` (the first paper's baseline) or `zncc` (1 - weighted
+    /// zero-mean normalised cross-correlation). Default `paper_sad`.
     pub score: String,
     /// Confidence by name: `ratio` (`1 - best/alt`). Default `ratio`.
     pub confidence: String,
@@ -198,8 +199,8 @@ impl Params {
             ),
             (
                 "refine.score",
-                ["paper_sad"].contains(&r.score.as_str()),
-                "unknown score (known: paper_sad)",
+                ["paper_sad", "zncc"].contains(&r.score.as_str()),
+                "unknown score (known: paper_sad, zncc)",
             ),
             (
                 "refine.confidence",

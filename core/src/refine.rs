@@ -248,6 +248,17 @@ impl RefineMap {
 }
 
 impl RefineLevel {
+    /// A level from its layers and the global pixel of their top-left corner.
+    pub fn new(level: Option<String>, c0: i64, q0: i64, layers: crate::map::LevelLayers) -> Self {
+        Self {
+            level,
+            c0,
+            q0,
+            layers,
+            pyramid: std::sync::OnceLock::new(),
+        }
+    }
+
     /// The level at pyramid factor `f` (1, 2, 4 or 8).
     fn at_factor(&self, f: usize, resolution_m: f64) -> MosaicView<'_> {
         if f == 1 {
@@ -288,43 +299,79 @@ impl RefineLevel {
     }
 }
 
-/// `paper_sad` at one candidate: the W-weighted mean absolute difference over query
-/// pixels (every `stride`-th) on valid mosaic pixels, and the overlap fraction.
-fn paper_sad(
+/// How a candidate is scored (lower is better), chosen by `refine.score`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ScoreKind {
+    /// The first paper's: W-weighted mean absolute difference over valid pixels.
+    PaperSad,
+    /// `1 - ZNCC`, the W-weighted zero-mean normalised cross-correlation: insensitive
+    /// to the contrast and brightness differences a new lamp or exposure brings.
+    Zncc,
+}
+
+impl ScoreKind {
+    pub fn from_name(name: &str) -> Option<ScoreKind> {
+        match name {
+            "paper_sad" => Some(ScoreKind::PaperSad),
+            "zncc" => Some(ScoreKind::Zncc),
+            _ => None,
+        }
+    }
+}
+
+/// The score at one candidate shift and the overlap fraction (query pixels on valid
+/// mosaic pixels over all valid query pixels).
+fn score_at(
+    kind: ScoreKind,
     view: &MosaicView,
     query: &PreparedFrame,
     dx: i64,
     dy: i64,
-    stride: usize,
 ) -> (f64, f64) {
     let rect = query.rect;
     let (w, h) = (rect.width as usize, rect.height as usize);
-    let (mut num, mut den, mut overlap, mut total) = (0u64, 0u64, 0u64, 0u64);
-    for row in (0..h).step_by(stride) {
-        let q = rect.q0 + row as i64 + dy;
-        let y = q - view.q0;
+    let (mut overlap, mut total) = (0u64, 0u64);
+    // SAD sums, and the weighted moments for ZNCC.
+    let (mut sad, mut sw, mut sq, mut sm, mut sqq, mut smm, mut sqm) =
+        (0u64, 0u64, 0u64, 0u64, 0u64, 0u64, 0u64);
+    for row in 0..h {
+        let y = rect.q0 + row as i64 + dy - view.q0;
         let row_ok = y >= 0 && (y as usize) < view.height;
-        for col in (0..w).step_by(stride) {
-            let i = row * w + col;
-            if query.valid[i] == 0 {
+        let (values, valids) = (
+            &query.value[row * w..(row + 1) * w],
+            &query.valid[row * w..(row + 1) * w],
+        );
+        if !row_ok {
+            total += valids.iter().filter(|&&v| v != 0).count() as u64;
+            continue;
+        }
+        let base = y as usize * view.width;
+        for col in 0..w {
+            if valids[col] == 0 {
                 continue;
             }
             total += 1;
-            if !row_ok {
-                continue;
-            }
             let x = rect.c0 + col as i64 + dx - view.c0;
             if x < 0 || x as usize >= view.width {
                 continue;
             }
-            let j = y as usize * view.width + x as usize;
+            let j = base + x as usize;
             if view.v[j] == 0 {
                 continue;
             }
             overlap += 1;
-            let weight = view.w[j] as u64;
-            num += weight * (query.value[i] as i64 - view.m[j] as i64).unsigned_abs();
-            den += weight;
+            let (weight, q, m) = (view.w[j] as u64, values[col] as u64, view.m[j] as u64);
+            sw += weight;
+            match kind {
+                ScoreKind::PaperSad => sad += weight * q.abs_diff(m),
+                ScoreKind::Zncc => {
+                    sq += weight * q;
+                    sm += weight * m;
+                    sqq += weight * q * q;
+                    smm += weight * m * m;
+                    sqm += weight * q * m;
+                }
+            }
         }
     }
     let overlap = if total > 0 {
@@ -332,10 +379,23 @@ fn paper_sad(
     } else {
         0.0
     };
-    let score = if den > 0 {
-        num as f64 / den as f64
-    } else {
-        f64::INFINITY
+    if sw == 0 {
+        return (f64::INFINITY, overlap);
+    }
+    let n = sw as f64;
+    let score = match kind {
+        ScoreKind::PaperSad => sad as f64 / n,
+        ScoreKind::Zncc => {
+            let (mq, mm) = (sq as f64 / n, sm as f64 / n);
+            let vq = sqq as f64 / n - mq * mq;
+            let vm = smm as f64 / n - mm * mm;
+            let cov = sqm as f64 / n - mq * mm;
+            if vq <= 1e-9 || vm <= 1e-9 {
+                1.0
+            } else {
+                1.0 - cov / (vq * vm).sqrt()
+            }
+        }
     };
     (score, overlap)
 }
@@ -439,6 +499,7 @@ pub fn refine(
     options: SearchOptions,
 ) -> Refinement {
     let r = resolution_m;
+    let kind = ScoreKind::from_name(&params.score).unwrap_or(ScoreKind::PaperSad);
     let table =
         ProjectionTable::new(camera, r * 4.0).cropped(params.query_width_m, params.query_height_m);
     let steps = (params.rot_rad / params.rot_step_rad + 1e-9).floor() as i64;
@@ -488,7 +549,7 @@ pub fn refine(
                 if !in_window(dx, dy, r0, coarse.theta, params) {
                     continue;
                 }
-                let (score, overlap) = paper_sad(&view0, &query, dx, dy, 1);
+                let (score, overlap) = score_at(kind, &view0, &query, dx, dy);
                 if overlap >= params.min_overlap && score.is_finite() {
                     scores[iy * n + ix] = score as f32;
                     cells.push((score, k, ix, iy));
@@ -571,7 +632,7 @@ pub fn refine(
                         if !in_window(dx, dy, rf, coarse.theta, params) {
                             continue;
                         }
-                        let (score, overlap) = paper_sad(&view, &query, dx, dy, 1);
+                        let (score, overlap) = score_at(kind, &view, &query, dx, dy);
                         if overlap >= params.min_overlap && score < best.0 {
                             best = (score, kk, dx, dy);
                         }
@@ -591,10 +652,10 @@ pub fn refine(
         return none(surface, "no candidate overlaps the mosaic enough");
     };
     let full = level.at_factor(1, r);
-    let (_, overlap) = paper_sad(&full, &queries[k], dx, dy, 1);
+    let (_, overlap) = score_at(kind, &full, &queries[k], dx, dy);
     // Sub-pixel: parabolas through the neighbours in x, y and heading.
     let at = |kk: usize, x: i64, y: i64| {
-        let (s, o) = paper_sad(&full, &queries[kk], x, y, 1);
+        let (s, o) = score_at(kind, &full, &queries[kk], x, y);
         if o >= params.min_overlap {
             s
         } else {
