@@ -374,8 +374,11 @@ fn build(
 
 fn write_json(path: &std::path::Path, value: &serde_json::Value) -> Result<()> {
     let text = serde_json::to_string_pretty(value)? + "\n";
-    timtam_core::io::write_atomic(path, text.as_bytes())
-        .with_context(|| format!("writing {}", path.display()))?;
+    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        timtam_core::io::create_dir_all(parent)?;
+    }
+    // The error names the file already.
+    timtam_core::io::write_atomic(path, text.as_bytes())?;
     Ok(())
 }
 
@@ -492,6 +495,7 @@ fn eval(
         obj.insert("results".into(), serde_json::to_value(&results)?);
     }
     write_json(json, &doc)?;
+    write_eval_plots(json, &survey, &layers, &params, &results)?;
     let s = &summary;
     eprintln!(
         "{} queries: mean error {:.3} m coarse, {:.3} m final ({:.0}% reduction), median final {:.3} m, {} applied, {} harmful, confidence AUC {}",
@@ -505,6 +509,75 @@ fn eval(
         s.confidence_auc
             .map(|a| format!("{a:.3}"))
             .unwrap_or_else(|| "n/a".into())
+    );
+    Ok(())
+}
+
+/// PNG plots beside the evaluation JSON: error CDFs, confidence against error, and the
+/// worst cases.
+fn write_eval_plots(
+    json: &std::path::Path,
+    survey: &Survey,
+    map: &timtam_core::refine::RefineMap,
+    params: &Params,
+    results: &[pipeline::QueryResult],
+) -> Result<()> {
+    use timtam_core::plots;
+    let stem = json
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "eval".into());
+    let dir = json.parent().unwrap_or(std::path::Path::new("."));
+    let err = |p: [f64; 3], g: [f64; 3]| (p[0] - g[0]).hypot(p[1] - g[1]);
+    let with_gt: Vec<(&pipeline::QueryResult, [f64; 3])> =
+        results.iter().filter_map(|r| Some((r, r.gt?))).collect();
+    if with_gt.is_empty() {
+        return Ok(());
+    }
+    let coarse: Vec<f64> = with_gt.iter().map(|(r, g)| err(r.coarse, *g)).collect();
+    let final_: Vec<f64> = with_gt.iter().map(|(r, g)| err(r.final_pose, *g)).collect();
+    let refined: Vec<f64> = with_gt.iter().map(|(r, g)| err(r.refined, *g)).collect();
+    let title = format!(
+        "POSITION ERROR, {} QUERIES ({})",
+        with_gt.len(),
+        params.refine.score.to_uppercase()
+    );
+    let cdf = dir.join(format!("{stem}_error_cdf.png"));
+    plots::error_cdf(
+        &cdf,
+        &title,
+        &[
+            ("COARSE", &coarse, plots::RED),
+            ("FINAL", &final_, plots::GREEN),
+        ],
+    )?;
+    let points: Vec<(f64, f64, bool)> = with_gt
+        .iter()
+        .zip(&refined)
+        .map(|((r, _), e)| (*e, r.confidence, r.applied))
+        .collect();
+    let scatter = dir.join(format!("{stem}_confidence.png"));
+    plots::confidence_vs_error(
+        &scatter,
+        "CONFIDENCE AGAINST ERROR",
+        &points,
+        params.refine.threshold,
+        timtam_core::evaluate::SUCCESS_M,
+    )?;
+    let mut order: Vec<usize> = (0..with_gt.len()).collect();
+    order.sort_by(|&a, &b| refined[b].total_cmp(&refined[a]));
+    let cases: Vec<plots::WorstCase> = order
+        .iter()
+        .take(3)
+        .filter_map(|&i| pipeline::best_fit_patches(survey, map, params, with_gt[i].0))
+        .collect();
+    let worst = dir.join(format!("{stem}_worst.png"));
+    plots::worst_cases(&worst, &cases)?;
+    eprintln!(
+        "plots: {}, {}, {}",
+        cdf.display(),
+        scatter.display(),
+        worst.display()
     );
     Ok(())
 }

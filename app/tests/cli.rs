@@ -272,4 +272,15 @@ fn refine_and_eval_write_the_documented_keys() {
     }
     assert_eq!(doc["harmful"], 0);
     assert!(doc["mean_error_reduction"].as_f64().unwrap() > 0.8);
+    for plot in [
+        "eval_error_cdf.png",
+        "eval_confidence.png",
+        "eval_worst.png",
+    ] {
+        let img = image::open(tmp.path().join(plot)).unwrap_or_else(|e| panic!("{plot}: {e}"));
+        assert!(
+            img.width() >= 400 && img.height() >= 200,
+            "{plot} is a picture"
+        );
+    }
 }

@@ -20,6 +20,7 @@ pub mod map;
 pub mod mosaic;
 pub mod params;
 pub mod pipeline;
+pub mod plots;
 pub mod preprocess;
 pub mod raster;
 pub mod refine;

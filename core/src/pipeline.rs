@@ -265,3 +265,80 @@ pub fn evaluate_results(results: &[QueryResult]) -> crate::evaluate::Summary {
         .collect();
     crate::evaluate::summarise(&evaluated)
 }
+
+/// The query (warped at its best fit, normalised) beside the mosaic under it, for a
+/// reviewer's picture of a refinement.
+pub fn best_fit_patches(
+    survey: &Survey,
+    map: &crate::refine::RefineMap,
+    params: &Params,
+    result: &QueryResult,
+) -> Option<crate::plots::WorstCase> {
+    let frame = survey
+        .frames
+        .iter()
+        .find(|f| f.frame_id == result.frame_id)?;
+    let level = map.level(&frame.level)?;
+    let image = crate::imageio::load_gray(&survey.image_path(frame)).ok()?;
+    let camera = survey.camera(frame);
+    let r = map.resolution_m;
+    let table = crate::preprocess::ProjectionTable::new(camera, r * 4.0)
+        .cropped(params.refine.query_width_m, params.refine.query_height_m);
+    let pose = crate::geometry::Pose2::new(result.refined[0], result.refined[1], result.refined[2]);
+    let q = crate::preprocess::prepare_frame(
+        &image,
+        &table,
+        &(pose * camera.vehicle_from_camera),
+        r,
+        params.mosaic.l_patch,
+        params.refine.gamma_q,
+        None,
+    );
+    let (w, h) = (q.rect.width as usize, q.rect.height as usize);
+    let mut mosaic = vec![0u8; w * h];
+    let lw = level.layers.width as i64;
+    for row in 0..h {
+        for col in 0..w {
+            let (x, y) = (
+                q.rect.c0 + col as i64 - level.c0,
+                q.rect.q0 + row as i64 - level.q0,
+            );
+            if x >= 0 && y >= 0 && x < lw && y < level.layers.height as i64 {
+                let j = (y * lw + x) as usize;
+                if level.layers.v[j] != 0 {
+                    mosaic[row * w + col] = level.layers.m[j];
+                }
+            }
+        }
+    }
+    let query: Vec<u8> = q
+        .value
+        .iter()
+        .zip(&q.valid)
+        .map(|(&v, &ok)| if ok != 0 { v } else { 0 })
+        .collect();
+    let err = |p: [f64; 3]| result.gt.map(|g| (p[0] - g[0]).hypot(p[1] - g[1]));
+    let label = format!(
+        "{}  COARSE {}  BEST FIT {}  CONF {:.3}{}",
+        result.frame_id.to_uppercase(),
+        err(result.coarse)
+            .map(|e| format!("{e:.2} M"))
+            .unwrap_or_default(),
+        err(result.refined)
+            .map(|e| format!("{e:.2} M"))
+            .unwrap_or_default(),
+        result.confidence,
+        if result.applied {
+            "  APPLIED"
+        } else {
+            "  NOT APPLIED"
+        }
+    );
+    Some(crate::plots::WorstCase {
+        label,
+        width: w as u32,
+        height: h as u32,
+        query,
+        mosaic,
+    })
+}
