@@ -90,6 +90,18 @@ enum BenchCommand {
         #[arg(long, default_value_t = 200)]
         frames: usize,
     },
+    /// Per-query refinement time over growing search windows (one thread).
+    Refine {
+        /// The survey to build and refine (default: the bundled sample).
+        #[arg(long, default_value = "assets/sample-survey")]
+        survey: PathBuf,
+        /// Matched footprint along the camera's forward axis, metres.
+        #[arg(long = "width-m", default_value_t = 2.0)]
+        width_m: f64,
+        /// Matched footprint across, metres.
+        #[arg(long = "height-m", default_value_t = 1.5)]
+        height_m: f64,
+    },
     /// The anchor adjustment (reference poses) on a long drifting odometry chain.
     Poses {
         #[arg(long, default_value_t = 5000)]
@@ -203,6 +215,7 @@ pub fn run() -> Result<()> {
             distinct_frames,
             json,
         }),
+        Some(Command::Bench(BenchCommand::Refine { survey, width_m, height_m })) => crate::bench::refine(&survey, width_m, height_m),
         Some(Command::Bench(BenchCommand::Stages { frames })) => {
             crate::bench::stages(frames.max(1))
         }
