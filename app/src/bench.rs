@@ -273,15 +273,31 @@ pub fn stages(frames: usize) -> Result<()> {
 pub fn refine(survey_path: &std::path::Path, width_m: f64, height_m: f64) -> Result<()> {
     use timtam_core::params::Params;
     use timtam_core::refine::{RefineMap, SearchOptions};
-    let survey = timtam_core::Survey::load(survey_path).with_context(|| format!("loading {}", survey_path.display()))?;
+    let survey = timtam_core::Survey::load(survey_path)
+        .with_context(|| format!("loading {}", survey_path.display()))?;
     let mut params = Params::default();
     params.refine.query_width_m = width_m;
     params.refine.query_height_m = height_m;
-    let (mut built, _) = timtam_core::pipeline::build_in_memory(&survey, &params, &mut |_| {}, &AtomicBool::new(false))?;
+    let (mut built, _) = timtam_core::pipeline::build_in_memory(
+        &survey,
+        &params,
+        &mut |_| {},
+        &AtomicBool::new(false),
+    )?;
     let map = RefineMap::from_built(&mut built, params.mosaic.resolution_m)?;
-    let queries: Vec<_> = survey.usable_frames(timtam_core::Role::Query).filter_map(|(_, f)| Some((f, f.coarse?, f.gt?))).collect();
-    let images: Vec<_> = queries.iter().map(|(f, _, _)| timtam_core::imageio::load_gray(&survey.image_path(f))).collect::<std::result::Result<_, _>>().map_err(anyhow::Error::msg)?;
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().context("thread pool")?;
+    let queries: Vec<_> = survey
+        .usable_frames(timtam_core::Role::Query)
+        .filter_map(|(_, f)| Some((f, f.coarse?, f.gt?)))
+        .collect();
+    let images: Vec<_> = queries
+        .iter()
+        .map(|(f, _, _)| timtam_core::imageio::load_gray(&survey.image_path(f)))
+        .collect::<std::result::Result<_, _>>()
+        .map_err(anyhow::Error::msg)?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .context("thread pool")?;
     println!(
         "{} queries, footprint {:.0}x{:.0} px at {} m/px, {} headings, one thread",
         queries.len(),
@@ -290,7 +306,10 @@ pub fn refine(survey_path: &std::path::Path, width_m: f64, height_m: f64) -> Res
         params.mosaic.resolution_m,
         2 * (params.refine.rot_rad / params.refine.rot_step_rad + 1e-9).floor() as usize + 1
     );
-    println!("{:>10} {:>12} {:>12} {:>12} {:>10}", "window_m", "median_ms", "mean_ms", "within_5cm", "applied");
+    println!(
+        "{:>10} {:>12} {:>12} {:>12} {:>10}",
+        "window_m", "median_ms", "mean_ms", "within_5cm", "applied"
+    );
     for (axial, traverse) in [(0.5, 0.25), (1.0, 0.5), (2.0, 1.0)] {
         let mut p = params.refine.clone();
         p.axial_m = axial;
@@ -299,16 +318,34 @@ pub fn refine(survey_path: &std::path::Path, width_m: f64, height_m: f64) -> Res
         let (mut good, mut applied) = (0, 0);
         pool.install(|| {
             for ((f, coarse, gt), image) in queries.iter().zip(&images) {
-                let Some(level) = map.level(&f.level) else { continue };
+                let Some(level) = map.level(&f.level) else {
+                    continue;
+                };
                 let start = Instant::now();
-                let r = timtam_core::refine::refine(level, map.resolution_m, image, survey.camera(f), *coarse, &p, &params.mosaic, SearchOptions::default());
+                let r = timtam_core::refine::refine(
+                    level,
+                    map.resolution_m,
+                    image,
+                    survey.camera(f),
+                    *coarse,
+                    &p,
+                    &params.mosaic,
+                    SearchOptions::default(),
+                );
                 times.push(start.elapsed().as_secs_f64() * 1e3);
                 good += (r.refined.distance(gt) < 0.05) as usize;
                 applied += r.applied as usize;
             }
         });
         let t = timtam_core::evaluate::Stats::of(&times);
-        println!("{:>10} {:>12.1} {:>12.1} {:>12} {:>10}", format!("±{axial}x±{traverse}"), t.median, t.mean, good, applied);
+        println!(
+            "{:>10} {:>12.1} {:>12.1} {:>12} {:>10}",
+            format!("±{axial}x±{traverse}"),
+            t.median,
+            t.mean,
+            good,
+            applied
+        );
     }
     Ok(())
 }

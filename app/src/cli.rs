@@ -215,7 +215,11 @@ pub fn run() -> Result<()> {
             distinct_frames,
             json,
         }),
-        Some(Command::Bench(BenchCommand::Refine { survey, width_m, height_m })) => crate::bench::refine(&survey, width_m, height_m),
+        Some(Command::Bench(BenchCommand::Refine {
+            survey,
+            width_m,
+            height_m,
+        })) => crate::bench::refine(&survey, width_m, height_m),
         Some(Command::Bench(BenchCommand::Stages { frames })) => {
             crate::bench::stages(frames.max(1))
         }

@@ -321,75 +321,52 @@ impl ScoreKind {
 
 /// The score at one candidate shift and the overlap fraction (query pixels on valid
 /// mosaic pixels over all valid query pixels).
-fn score_at(
-    kind: ScoreKind,
-    view: &MosaicView,
-    query: &PreparedFrame,
-    dx: i64,
-    dy: i64,
-) -> (f64, f64) {
+fn score_at(kind: ScoreKind, view: &MosaicView, query: &Patch, dx: i64, dy: i64) -> (f64, f64) {
+    let (total, query) = (query.valid_count, &query.frame);
     let rect = query.rect;
     let (w, h) = (rect.width as usize, rect.height as usize);
-    let (mut overlap, mut total) = (0u64, 0u64);
-    // SAD sums, and the weighted moments for ZNCC.
-    let (mut sad, mut sw, mut sq, mut sm, mut sqq, mut smm, mut sqm) =
-        (0u64, 0u64, 0u64, 0u64, 0u64, 0u64, 0u64);
-    for row in 0..h {
-        let y = rect.q0 + row as i64 + dy - view.q0;
-        let row_ok = y >= 0 && (y as usize) < view.height;
-        let (values, valids) = (
-            &query.value[row * w..(row + 1) * w],
-            &query.valid[row * w..(row + 1) * w],
-        );
-        if !row_ok {
-            total += valids.iter().filter(|&&v| v != 0).count() as u64;
-            continue;
-        }
-        let base = y as usize * view.width;
-        for col in 0..w {
-            if valids[col] == 0 {
+    // Columns of the query that fall inside the view, the same for every row.
+    let x_first = rect.c0 + dx - view.c0;
+    let col_lo = (-x_first).clamp(0, w as i64) as usize;
+    let col_hi = (view.width as i64 - x_first).clamp(0, w as i64) as usize;
+    let mut acc = Sums::default();
+    if col_lo < col_hi {
+        for row in 0..h {
+            let y = rect.q0 + row as i64 + dy - view.q0;
+            if y < 0 || y as usize >= view.height {
                 continue;
             }
-            total += 1;
-            let x = rect.c0 + col as i64 + dx - view.c0;
-            if x < 0 || x as usize >= view.width {
-                continue;
-            }
-            let j = base + x as usize;
-            if view.v[j] == 0 {
-                continue;
-            }
-            overlap += 1;
-            let (weight, q, m) = (view.w[j] as u64, values[col] as u64, view.m[j] as u64);
-            sw += weight;
+            let q = &query.value[row * w + col_lo..row * w + col_hi];
+            let qv = &query.valid[row * w + col_lo..row * w + col_hi];
+            let start = y as usize * view.width + (x_first + col_lo as i64) as usize;
+            let len = col_hi - col_lo;
+            let (m, mv, mw) = (
+                &view.m[start..start + len],
+                &view.v[start..start + len],
+                &view.w[start..start + len],
+            );
             match kind {
-                ScoreKind::PaperSad => sad += weight * q.abs_diff(m),
-                ScoreKind::Zncc => {
-                    sq += weight * q;
-                    sm += weight * m;
-                    sqq += weight * q * q;
-                    smm += weight * m * m;
-                    sqm += weight * q * m;
-                }
+                ScoreKind::PaperSad => acc.add_sad(q, qv, m, mv, mw),
+                ScoreKind::Zncc => acc.add_zncc(q, qv, m, mv, mw),
             }
         }
     }
     let overlap = if total > 0 {
-        overlap as f64 / total as f64
+        acc.overlap as f64 / total as f64
     } else {
         0.0
     };
-    if sw == 0 {
+    if acc.sw == 0 {
         return (f64::INFINITY, overlap);
     }
-    let n = sw as f64;
+    let n = acc.sw as f64;
     let score = match kind {
-        ScoreKind::PaperSad => sad as f64 / n,
+        ScoreKind::PaperSad => acc.sad as f64 / n,
         ScoreKind::Zncc => {
-            let (mq, mm) = (sq as f64 / n, sm as f64 / n);
-            let vq = sqq as f64 / n - mq * mq;
-            let vm = smm as f64 / n - mm * mm;
-            let cov = sqm as f64 / n - mq * mm;
+            let (mq, mm) = (acc.sq as f64 / n, acc.sm as f64 / n);
+            let vq = acc.sqq as f64 / n - mq * mq;
+            let vm = acc.smm as f64 / n - mm * mm;
+            let cov = acc.sqm as f64 / n - mq * mm;
             if vq <= 1e-9 || vm <= 1e-9 {
                 1.0
             } else {
@@ -398,6 +375,75 @@ fn score_at(
         }
     };
     (score, overlap)
+}
+
+/// A query patch with its count of valid pixels (the overlap's denominator).
+#[derive(Clone)]
+struct Patch {
+    frame: PreparedFrame,
+    valid_count: u64,
+}
+
+impl Patch {
+    fn new(frame: PreparedFrame) -> Patch {
+        let valid_count = frame.valid.iter().filter(|&&v| v != 0).count() as u64;
+        Patch { frame, valid_count }
+    }
+}
+
+/// Running sums of a candidate's score: SAD and the weighted moments for ZNCC, over
+/// pixels valid in both the query and the mosaic. Written branch-free per run so that
+/// it vectorises.
+#[derive(Default)]
+struct Sums {
+    overlap: u64,
+    sw: u64,
+    sad: u64,
+    sq: u64,
+    sm: u64,
+    sqq: u64,
+    smm: u64,
+    sqm: u64,
+}
+
+impl Sums {
+    fn add_sad(&mut self, q: &[u8], qv: &[u8], m: &[u8], mv: &[u8], mw: &[u16]) {
+        let (mut overlap, mut sw, mut sad) = (0u32, 0u64, 0u64);
+        for ((((&q, &qv), &m), &mv), &mw) in q.iter().zip(qv).zip(m).zip(mv).zip(mw) {
+            let both = (qv & mv) as u32;
+            let weight = both * mw as u32;
+            overlap += both;
+            sw += weight as u64;
+            sad += (weight * (q as i32 - m as i32).unsigned_abs()) as u64;
+        }
+        self.overlap += overlap as u64;
+        self.sw += sw;
+        self.sad += sad;
+    }
+
+    fn add_zncc(&mut self, q: &[u8], qv: &[u8], m: &[u8], mv: &[u8], mw: &[u16]) {
+        let (mut overlap, mut sw) = (0u32, 0u64);
+        let (mut sq, mut sm, mut sqq, mut smm, mut sqm) = (0u64, 0u64, 0u64, 0u64, 0u64);
+        for ((((&q, &qv), &m), &mv), &mw) in q.iter().zip(qv).zip(m).zip(mv).zip(mw) {
+            let both = (qv & mv) as u64;
+            let weight = both * mw as u64;
+            let (q, m) = (q as u64, m as u64);
+            overlap += both as u32;
+            sw += weight;
+            sq += weight * q;
+            sm += weight * m;
+            sqq += weight * q * q;
+            smm += weight * m * m;
+            sqm += weight * q * m;
+        }
+        self.overlap += overlap as u64;
+        self.sw += sw;
+        self.sq += sq;
+        self.sm += sm;
+        self.sqq += sqq;
+        self.smm += smm;
+        self.sqm += sqm;
+    }
 }
 
 /// Scores of the candidate grid for one heading (`NaN` where invalid).
@@ -522,12 +568,12 @@ pub fn refine(
         })
         .collect();
     let factors: &[usize] = if options.exhaustive { &[1] } else { &FACTORS };
-    let mut reduced: std::collections::HashMap<(usize, usize), PreparedFrame> =
+    let mut reduced: std::collections::HashMap<(usize, usize), Patch> =
         std::collections::HashMap::new();
-    let mut query_at = |k: usize, f: usize| -> PreparedFrame {
+    let mut query_at = |k: usize, f: usize| -> Patch {
         reduced
             .entry((k, f))
-            .or_insert_with(|| downsample_query(&queries[k], f))
+            .or_insert_with(|| Patch::new(downsample_query(&queries[k], f)))
             .clone()
     };
 
@@ -652,10 +698,11 @@ pub fn refine(
         return none(surface, "no candidate overlaps the mosaic enough");
     };
     let full = level.at_factor(1, r);
-    let (_, overlap) = score_at(kind, &full, &queries[k], dx, dy);
+    let full_patches: Vec<Patch> = queries.iter().map(|q| Patch::new(q.clone())).collect();
+    let (_, overlap) = score_at(kind, &full, &full_patches[k], dx, dy);
     // Sub-pixel: parabolas through the neighbours in x, y and heading.
     let at = |kk: usize, x: i64, y: i64| {
-        let (s, o) = score_at(kind, &full, &queries[kk], x, y);
+        let (s, o) = score_at(kind, &full, &full_patches[kk], x, y);
         if o >= params.min_overlap {
             s
         } else {
