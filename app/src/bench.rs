@@ -349,3 +349,81 @@ pub fn refine(survey_path: &std::path::Path, width_m: f64, height_m: f64) -> Res
     }
     Ok(())
 }
+
+/// `timtam bench refine --exhaustive-check`: the fast search against the exhaustive one
+/// on every query: how often they agree within one pixel and one heading step.
+pub fn refine_agreement(survey_path: &std::path::Path, width_m: f64, height_m: f64) -> Result<()> {
+    use rayon::prelude::*;
+    use timtam_core::params::Params;
+    use timtam_core::refine::{RefineMap, SearchOptions};
+    let survey = timtam_core::Survey::load(survey_path)
+        .with_context(|| format!("loading {}", survey_path.display()))?;
+    let mut params = Params::default();
+    params.refine.query_width_m = width_m;
+    params.refine.query_height_m = height_m;
+    let (mut built, _) = timtam_core::pipeline::build_in_memory(
+        &survey,
+        &params,
+        &mut |_| {},
+        &AtomicBool::new(false),
+    )?;
+    let map = RefineMap::from_built(&mut built, params.mosaic.resolution_m)?;
+    let queries: Vec<_> = survey
+        .usable_frames(timtam_core::Role::Query)
+        .filter_map(|(_, f)| Some((f, f.coarse?)))
+        .collect();
+    let r = params.mosaic.resolution_m;
+    let rows: Vec<(String, bool, f64, f64)> = queries
+        .par_iter()
+        .filter_map(|(f, coarse)| {
+            let level = map.level(&f.level)?;
+            let image = timtam_core::imageio::load_gray(&survey.image_path(f)).ok()?;
+            let camera = survey.camera(f);
+            let t = Instant::now();
+            let fast = timtam_core::refine::refine(
+                level,
+                r,
+                &image,
+                camera,
+                *coarse,
+                &params.refine,
+                &params.mosaic,
+                SearchOptions::default(),
+            );
+            let fast_ms = t.elapsed().as_secs_f64() * 1e3;
+            let t = Instant::now();
+            let full = timtam_core::refine::refine(
+                level,
+                r,
+                &image,
+                camera,
+                *coarse,
+                &params.refine,
+                &params.mosaic,
+                SearchOptions {
+                    exhaustive: true,
+                    ..SearchOptions::default()
+                },
+            );
+            let full_ms = t.elapsed().as_secs_f64() * 1e3;
+            let same = fast.refined.distance(&full.refined) <= 1.5 * r
+                && timtam_core::geometry::angle_diff(fast.refined.theta, full.refined.theta).abs()
+                    <= 1.5 * params.refine.rot_step_rad;
+            Some((f.frame_id.clone(), same, fast_ms, full_ms))
+        })
+        .collect();
+    let agree = rows.iter().filter(|r| r.1).count();
+    for (id, _, fast, full) in rows.iter().filter(|r| !r.1) {
+        println!("  {id}: fast and exhaustive differ (fast {fast:.0} ms, exhaustive {full:.0} ms)");
+    }
+    let fast = timtam_core::evaluate::Stats::of(&rows.iter().map(|r| r.2).collect::<Vec<_>>());
+    let full = timtam_core::evaluate::Stats::of(&rows.iter().map(|r| r.3).collect::<Vec<_>>());
+    println!(
+        "{agree}/{} queries agree ({:.1}%) within one pixel and one heading step; median {:.1} ms fast, {:.0} ms exhaustive",
+        rows.len(),
+        100.0 * agree as f64 / rows.len().max(1) as f64,
+        fast.median,
+        full.median
+    );
+    Ok(())
+}

@@ -101,6 +101,9 @@ enum BenchCommand {
         /// Matched footprint across, metres.
         #[arg(long = "height-m", default_value_t = 1.5)]
         height_m: f64,
+        /// Compare the fast search with the exhaustive one on every query instead.
+        #[arg(long = "exhaustive-check")]
+        exhaustive_check: bool,
     },
     /// The anchor adjustment (reference poses) on a long drifting odometry chain.
     Poses {
@@ -219,7 +222,14 @@ pub fn run() -> Result<()> {
             survey,
             width_m,
             height_m,
-        })) => crate::bench::refine(&survey, width_m, height_m),
+            exhaustive_check,
+        })) => {
+            if exhaustive_check {
+                crate::bench::refine_agreement(&survey, width_m, height_m)
+            } else {
+                crate::bench::refine(&survey, width_m, height_m)
+            }
+        }
         Some(Command::Bench(BenchCommand::Stages { frames })) => {
             crate::bench::stages(frames.max(1))
         }
