@@ -271,20 +271,8 @@ pub fn stages(frames: usize) -> Result<()> {
 /// `timtam bench refine`: per-query refinement time on one thread for a
 /// `query_width_m` × `query_height_m` footprint, over growing search windows.
 pub fn refine(survey_path: &std::path::Path, width_m: f64, height_m: f64) -> Result<()> {
-    use timtam_core::params::Params;
-    use timtam_core::refine::{RefineMap, SearchOptions};
-    let survey = timtam_core::Survey::load(survey_path)
-        .with_context(|| format!("loading {}", survey_path.display()))?;
-    let mut params = Params::default();
-    params.refine.query_width_m = width_m;
-    params.refine.query_height_m = height_m;
-    let (mut built, _) = timtam_core::pipeline::build_in_memory(
-        &survey,
-        &params,
-        &mut |_| {},
-        &AtomicBool::new(false),
-    )?;
-    let map = RefineMap::from_built(&mut built, params.mosaic.resolution_m)?;
+    use timtam_core::refine::SearchOptions;
+    let (survey, params, map) = refine_setup(survey_path, width_m, height_m)?;
     let queries: Vec<_> = survey
         .usable_frames(timtam_core::Role::Query)
         .filter_map(|(_, f)| Some((f, f.coarse?, f.gt?)))
@@ -354,20 +342,8 @@ pub fn refine(survey_path: &std::path::Path, width_m: f64, height_m: f64) -> Res
 /// on every query: how often they agree within one pixel and one heading step.
 pub fn refine_agreement(survey_path: &std::path::Path, width_m: f64, height_m: f64) -> Result<()> {
     use rayon::prelude::*;
-    use timtam_core::params::Params;
-    use timtam_core::refine::{RefineMap, SearchOptions};
-    let survey = timtam_core::Survey::load(survey_path)
-        .with_context(|| format!("loading {}", survey_path.display()))?;
-    let mut params = Params::default();
-    params.refine.query_width_m = width_m;
-    params.refine.query_height_m = height_m;
-    let (mut built, _) = timtam_core::pipeline::build_in_memory(
-        &survey,
-        &params,
-        &mut |_| {},
-        &AtomicBool::new(false),
-    )?;
-    let map = RefineMap::from_built(&mut built, params.mosaic.resolution_m)?;
+    use timtam_core::refine::SearchOptions;
+    let (survey, params, map) = refine_setup(survey_path, width_m, height_m)?;
     let queries: Vec<_> = survey
         .usable_frames(timtam_core::Role::Query)
         .filter_map(|(_, f)| Some((f, f.coarse?)))
@@ -426,4 +402,30 @@ pub fn refine_agreement(survey_path: &std::path::Path, width_m: f64, height_m: f
         full.median
     );
     Ok(())
+}
+
+/// The survey, parameters (with the matched footprint) and built map the refinement
+/// benchmarks run on.
+fn refine_setup(
+    survey_path: &std::path::Path,
+    width_m: f64,
+    height_m: f64,
+) -> Result<(
+    timtam_core::Survey,
+    timtam_core::params::Params,
+    timtam_core::refine::RefineMap,
+)> {
+    let survey = timtam_core::Survey::load(survey_path)
+        .with_context(|| format!("loading {}", survey_path.display()))?;
+    let mut params = timtam_core::params::Params::default();
+    params.refine.query_width_m = width_m;
+    params.refine.query_height_m = height_m;
+    let (mut built, _) = timtam_core::pipeline::build_in_memory(
+        &survey,
+        &params,
+        &mut |_| {},
+        &AtomicBool::new(false),
+    )?;
+    let map = timtam_core::refine::RefineMap::from_built(&mut built, params.mosaic.resolution_m)?;
+    Ok((survey, params, map))
 }

@@ -42,17 +42,7 @@ pub fn build_in_memory(
     let poses = solve_reference_poses(&survey.frames, &anchors, &AdjustmentNoise::default());
     let options = BuildOptions::new(params.mosaic.clone());
     let mut built = build_mosaics(survey, &poses, &options, on_frame, cancel)?;
-    let mut skipped: Vec<SkippedFrame> = survey
-        .skipped
-        .iter()
-        .filter(|s| {
-            survey
-                .frames
-                .iter()
-                .any(|f| f.frame_id == s.frame_id && f.role == Role::Reference)
-        })
-        .cloned()
-        .collect();
+    let mut skipped = survey.skipped_frames(Role::Reference);
     skipped.extend(poses.skipped.iter().cloned());
     skipped.append(&mut built.skipped);
     built.skipped = skipped;
@@ -148,17 +138,7 @@ pub fn refine_queries(
     cancel: &AtomicBool,
 ) -> Result<(Vec<QueryResult>, Vec<SkippedFrame>), JobError> {
     use rayon::prelude::*;
-    let mut skipped: Vec<SkippedFrame> = survey
-        .skipped
-        .iter()
-        .filter(|s| {
-            survey
-                .frames
-                .iter()
-                .any(|f| f.frame_id == s.frame_id && f.role == Role::Query)
-        })
-        .cloned()
-        .collect();
+    let mut skipped = survey.skipped_frames(Role::Query);
     let mut work = Vec::new();
     for (k, (_, f)) in survey.usable_frames(Role::Query).enumerate() {
         let coarse = match (f.coarse, f.gt) {

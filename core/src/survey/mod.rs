@@ -270,6 +270,20 @@ impl Survey {
         }
     }
 
+    /// The frames of a role skipped at load, with the reasons.
+    pub fn skipped_frames(&self, role: Role) -> Vec<SkippedFrame> {
+        self.skipped
+            .iter()
+            .filter(|s| {
+                self.data
+                    .frames
+                    .iter()
+                    .any(|f| f.frame_id == s.frame_id && f.role == role)
+            })
+            .cloned()
+            .collect()
+    }
+
     /// Frames of a role that were not skipped.
     pub fn usable_frames(&self, role: Role) -> impl Iterator<Item = (usize, &Frame)> {
         self.data
