@@ -230,21 +230,6 @@ impl RefineMap {
     pub fn level(&self, level: &Option<String>) -> Option<&RefineLevel> {
         self.levels.iter().find(|l| &l.level == level)
     }
-
-    /// The view of a level by name.
-    pub fn view(&self, level: &Option<String>) -> Option<MosaicView<'_>> {
-        let l = self.levels.iter().find(|l| &l.level == level)?;
-        Some(MosaicView {
-            resolution_m: self.resolution_m,
-            c0: l.c0,
-            q0: l.q0,
-            width: l.layers.width as usize,
-            height: l.layers.height as usize,
-            m: &l.layers.m,
-            v: &l.layers.v,
-            w: &l.layers.w,
-        })
-    }
 }
 
 impl RefineLevel {
@@ -552,7 +537,7 @@ pub fn refine(
     let offsets: Vec<f64> = (-steps..=steps)
         .map(|k| k as f64 * params.rot_step_rad)
         .collect();
-    let queries: Vec<PreparedFrame> = offsets
+    let queries: Vec<Patch> = offsets
         .iter()
         .map(|off| {
             let pose = Pose2::new(coarse.x, coarse.y, wrap_angle(coarse.theta + off));
@@ -566,14 +551,23 @@ pub fn refine(
                 None,
             )
         })
+        .map(Patch::new)
         .collect();
     let factors: &[usize] = if options.exhaustive { &[1] } else { &FACTORS };
-    let mut reduced: std::collections::HashMap<(usize, usize), Patch> =
+    // Downsampled query patches, made on first use and shared.
+    let mut reduced: std::collections::HashMap<(usize, usize), std::rc::Rc<Patch>> =
         std::collections::HashMap::new();
-    let mut query_at = |k: usize, f: usize| -> Patch {
+    let mut query_at = |k: usize, f: usize| -> std::rc::Rc<Patch> {
         reduced
             .entry((k, f))
-            .or_insert_with(|| Patch::new(downsample_query(&queries[k], f)))
+            .or_insert_with(|| {
+                let patch = if f == 1 {
+                    queries[k].clone()
+                } else {
+                    Patch::new(downsample_query(&queries[k].frame, f))
+                };
+                std::rc::Rc::new(patch)
+            })
             .clone()
     };
 
@@ -698,11 +692,10 @@ pub fn refine(
         return none(surface, "no candidate overlaps the mosaic enough");
     };
     let full = level.at_factor(1, r);
-    let full_patches: Vec<Patch> = queries.iter().map(|q| Patch::new(q.clone())).collect();
-    let (_, overlap) = score_at(kind, &full, &full_patches[k], dx, dy);
+    let (_, overlap) = score_at(kind, &full, &queries[k], dx, dy);
     // Sub-pixel: parabolas through the neighbours in x, y and heading.
     let at = |kk: usize, x: i64, y: i64| {
-        let (s, o) = score_at(kind, &full, &full_patches[kk], x, y);
+        let (s, o) = score_at(kind, &full, &queries[kk], x, y);
         if o >= params.min_overlap {
             s
         } else {
