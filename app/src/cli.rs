@@ -34,9 +34,20 @@ enum FormatArg {
     Jpeg,
 }
 
-/// How coarse estimates are simulated for queries that have none.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum CoarseMode {
+    /// The survey's coarse columns; simulated from ground truth where absent.
+    Survey,
+    /// Wi-Fi localisation on the pose graph, aligned with the query run's odometry.
+    Wifi,
+}
+
+/// Where the queries' coarse poses come from, and how missing ones are simulated.
 #[derive(clap::Args, Clone, Copy)]
 struct CoarseArgs {
+    /// The coarse stage.
+    #[arg(long = "coarse", value_enum, default_value = "survey")]
+    mode: CoarseMode,
     /// Axial sigma, metres.
     #[arg(long = "coarse-axial-m", default_value_t = 0.5)]
     coarse_axial_m: f64,
@@ -49,6 +60,15 @@ struct CoarseArgs {
     /// Seed of the simulated coarse estimates.
     #[arg(long = "coarse-seed", default_value_t = 1)]
     coarse_seed: u64,
+}
+
+impl CoarseMode {
+    fn name(&self) -> &'static str {
+        match self {
+            CoarseMode::Survey => "survey",
+            CoarseMode::Wifi => "wifi",
+        }
+    }
 }
 
 impl CoarseArgs {
@@ -143,6 +163,28 @@ enum Command {
         params: Option<PathBuf>,
         #[command(flatten)]
         coarse: CoarseArgs,
+    },
+    /// Wi-Fi coarse localisation: every scan's likelihood over the pose-graph nodes.
+    Rssi {
+        survey: PathBuf,
+        /// Where to write the likelihoods (JSON).
+        #[arg(long)]
+        json: PathBuf,
+        /// A PARAMS.json (its `wifi` section is the path-loss model).
+        #[arg(long)]
+        params: Option<PathBuf>,
+    },
+    /// Fit the path-loss model (global and per AP) to scans with known positions.
+    RssiFit {
+        survey: PathBuf,
+        /// Write a PARAMS.json holding the fitted model (other sections from --params).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Also write the whole fit report (JSON).
+        #[arg(long)]
+        json: Option<PathBuf>,
+        #[arg(long)]
+        params: Option<PathBuf>,
     },
     /// Build the ceiling mosaic of every level of a survey into a map folder.
     Build {
@@ -255,6 +297,17 @@ pub fn run() -> Result<()> {
             out,
             params,
         }) => build(&survey, &out, params.as_deref()),
+        Some(Command::Rssi {
+            survey,
+            json,
+            params,
+        }) => rssi(&survey, &json, params.as_deref()),
+        Some(Command::RssiFit {
+            survey,
+            out,
+            json,
+            params,
+        }) => rssi_fit(&survey, out.as_deref(), json.as_deref(), params.as_deref()),
         Some(Command::Simulate {
             out,
             seed,
@@ -414,17 +467,23 @@ fn refine_all(
     map: &timtam_core::refine::RefineMap,
     params: &Params,
     coarse: &CoarseArgs,
-) -> Result<(
-    Vec<pipeline::QueryResult>,
-    Vec<timtam_core::survey::SkippedFrame>,
-)> {
+) -> Result<RefineOutcome> {
+    let noise = coarse.noise();
+    let wifi = match coarse.mode {
+        CoarseMode::Survey => None,
+        CoarseMode::Wifi => Some(wifi_coarse(survey, params)?),
+    };
+    let source = match &wifi {
+        None => pipeline::CoarseSource::Survey(&noise),
+        Some(w) => pipeline::CoarseSource::Wifi(w),
+    };
     let bar = progress_bar("refining queries");
     let cancel = AtomicBool::new(false);
     let out = pipeline::refine_queries(
         survey,
         map,
         params,
-        &coarse.noise(),
+        &source,
         &|done, total| {
             bar.set_length(total as u64);
             bar.set_position(done as u64);
@@ -435,7 +494,174 @@ fn refine_all(
     for s in &out.1 {
         eprintln!("skipped frame {}: {}", s.frame_id, s.reason);
     }
-    Ok(out)
+    Ok(RefineOutcome {
+        results: out.0,
+        skipped: out.1,
+        wifi,
+    })
+}
+
+struct RefineOutcome {
+    results: Vec<pipeline::QueryResult>,
+    skipped: Vec<timtam_core::survey::SkippedFrame>,
+    /// The Wi-Fi coarse poses, in `--coarse wifi` mode.
+    wifi: Option<WifiCoarsePoses>,
+}
+
+/// The two-stage figures: how many usable queries got a Wi-Fi coarse pose and how many
+/// ended within the success radius of the truth.
+fn two_stage_summary(
+    survey: &Survey,
+    wifi: &WifiCoarsePoses,
+    results: &[pipeline::QueryResult],
+) -> serde_json::Value {
+    let usable: Vec<&timtam_core::Frame> = survey
+        .usable_frames(timtam_core::Role::Query)
+        .map(|(_, f)| f)
+        .collect();
+    let with_gt = usable.iter().filter(|f| f.gt.is_some()).count();
+    let available = usable
+        .iter()
+        .filter(|f| matches!(wifi.get(&f.frame_id), Some(Ok(_))))
+        .count();
+    let err = |p: [f64; 3], g: [f64; 3]| (p[0] - g[0]).hypot(p[1] - g[1]);
+    let succeeded = results
+        .iter()
+        .filter(|r| {
+            r.gt.is_some_and(|g| err(r.final_pose, g) < timtam_core::evaluate::SUCCESS_M)
+        })
+        .count();
+    let frac = |n: usize, d: usize| if d == 0 { 0.0 } else { n as f64 / d as f64 };
+    let coarse: Vec<f64> = results
+        .iter()
+        .filter_map(|r| Some(err(r.coarse, r.gt?)))
+        .collect();
+    let c = timtam_core::evaluate::Stats::of(&coarse);
+    serde_json::json!({
+        "queries": usable.len(),
+        "wifi_available": available,
+        "availability": frac(available, usable.len()),
+        "succeeded": succeeded,
+        "success_rate": frac(succeeded, with_gt),
+        "success_m": timtam_core::evaluate::SUCCESS_M,
+        "wifi_coarse_error_m": {"mean": c.mean, "median": c.median, "p95": c.p95},
+    })
+}
+
+type WifiCoarsePoses = std::collections::HashMap<
+    String,
+    std::result::Result<timtam_core::wifi::WifiCoarse, timtam_core::wifi::WifiCoarseMiss>,
+>;
+
+fn wifi_coarse(survey: &Survey, params: &Params) -> Result<WifiCoarsePoses> {
+    let graph = survey
+        .graph
+        .as_ref()
+        .ok_or(timtam_core::wifi::WifiError::NoGraph)
+        .with_context(|| format!("Wi-Fi coarse poses for {}", survey.root.display()))?;
+    let scene = timtam_core::wifi::WifiScene::new(
+        graph,
+        &survey.access_points,
+        &survey.galleries,
+        &params.wifi,
+    );
+    for w in scene.warnings() {
+        eprintln!("warning: {w}");
+    }
+    Ok(timtam_core::wifi::query_coarse_poses(
+        survey,
+        &scene,
+        &timtam_core::wifi::WifiCoarseOptions::default(),
+    ))
+}
+
+fn rssi(
+    survey_path: &std::path::Path,
+    json: &std::path::Path,
+    params: Option<&std::path::Path>,
+) -> Result<()> {
+    let params = load_params(params)?;
+    let survey = load_survey(survey_path)?;
+    let report = timtam_core::wifi::localise_survey(&survey, &params.wifi)
+        .with_context(|| format!("localising the scans of {}", survey_path.display()))?;
+    for w in &report.warnings {
+        eprintln!("warning: {w}");
+    }
+    let graph = survey
+        .graph
+        .as_ref()
+        .ok_or(timtam_core::wifi::WifiError::NoGraph)?;
+    let mut doc = timtam_core::wifi::report_json(&report, graph, &params.wifi);
+    if let Some(obj) = doc.as_object_mut() {
+        obj.insert("survey".into(), survey_path.display().to_string().into());
+    }
+    write_json(json, &doc)?;
+    let s = &report.summary;
+    eprintln!(
+        "wrote {}: {} scans, availability {:.1}% ({} available), top-1 {:.1}%, top-3 {:.1}%, median error {}, {} readings of {} unknown BSSIDs",
+        json.display(),
+        s.scans,
+        100.0 * s.availability,
+        s.available,
+        100.0 * s.top1,
+        100.0 * s.top3,
+        s.median_error_m
+            .map(|e| format!("{e:.2} m"))
+            .unwrap_or_else(|| "n/a".into()),
+        s.unknown_readings,
+        s.unknown_bssids.len()
+    );
+    Ok(())
+}
+
+fn rssi_fit(
+    survey_path: &std::path::Path,
+    out: Option<&std::path::Path>,
+    json: Option<&std::path::Path>,
+    params: Option<&std::path::Path>,
+) -> Result<()> {
+    let mut params = load_params(params)?;
+    let survey = load_survey(survey_path)?;
+    let fit = timtam_core::wifi::fit_path_loss(&survey.access_points, &survey.scans)
+        .with_context(|| format!("fitting the path-loss model of {}", survey_path.display()))?;
+    let g = &fit.global;
+    println!(
+        "global: rssi_d0_dbm {:.2}  eta {:.3}  sigma_db {:.2}  ({} readings from {} positioned scans; {} unknown-AP readings left out)",
+        g.rssi_d0_dbm, g.eta, g.sigma_db, g.readings, fit.scans_used, fit.unknown_readings
+    );
+    println!("bssid              readings  rssi_d0_dbm    eta  sigma_db");
+    for a in &fit.per_ap {
+        println!(
+            "{:<18} {:>8}  {:>11.2} {:>6.3} {:>9.2}{}",
+            a.bssid,
+            a.readings,
+            a.rssi_d0_dbm,
+            a.eta,
+            a.sigma_db,
+            if a.fitted {
+                ""
+            } else {
+                "  (global: too few readings or distances)"
+            }
+        );
+    }
+    params.wifi = fit.to_params();
+    if let Some(out) = out {
+        write_json(out, &serde_json::to_value(&params)?)?;
+        eprintln!("wrote {} (use it with --params)", out.display());
+    }
+    if let Some(json) = json {
+        write_json(
+            json,
+            &serde_json::json!({
+                "format": "timtam-rssi-fit/1",
+                "survey": survey_path.display().to_string(),
+                "fit": fit,
+            }),
+        )?;
+        eprintln!("wrote {}", json.display());
+    }
+    Ok(())
 }
 
 fn refine(
@@ -454,7 +680,14 @@ fn refine(
     params.mosaic = map.manifest.params.mosaic.clone();
     let survey = load_survey(survey_path)?;
     let layers = timtam_core::refine::RefineMap::from_map(&map)?;
-    let (results, skipped) = refine_all(&survey, &layers, &params, coarse)?;
+    let RefineOutcome {
+        results,
+        skipped,
+        wifi,
+    } = refine_all(&survey, &layers, &params, coarse)?;
+    let two_stage = wifi
+        .as_ref()
+        .map(|w| two_stage_summary(&survey, w, &results));
     let applied = results.iter().filter(|r| r.applied).count();
     write_json(
         json,
@@ -463,6 +696,8 @@ fn refine(
             "map": map_dir.display().to_string(),
             "survey": survey_path.display().to_string(),
             "params": params,
+            "coarse_mode": coarse.mode.name(),
+            "two_stage": two_stage,
             "results": results,
             "skipped_frames": skipped,
         }),
@@ -501,8 +736,15 @@ fn eval(
     let mut skipped = built.skipped.clone();
     let layers = timtam_core::refine::RefineMap::from_built(&mut built, params.mosaic.resolution_m)
         .context("reading the mosaic")?;
-    let (results, query_skipped) = refine_all(&survey, &layers, &params, coarse)?;
+    let RefineOutcome {
+        results,
+        skipped: query_skipped,
+        wifi,
+    } = refine_all(&survey, &layers, &params, coarse)?;
     skipped.extend(query_skipped);
+    let two_stage = wifi
+        .as_ref()
+        .map(|w| two_stage_summary(&survey, w, &results));
     let summary = pipeline::evaluate_results(&results);
     let times: Vec<f64> = results.iter().map(|r| r.time_ms).collect();
     let t = timtam_core::evaluate::Stats::of(&times);
@@ -518,6 +760,10 @@ fn eval(
             serde_json::json!({"mean": t.mean, "median": t.median}),
         );
         obj.insert("skipped_frames".into(), serde_json::to_value(&skipped)?);
+        obj.insert("coarse_mode".into(), coarse.mode.name().into());
+        if let Some(t) = &two_stage {
+            obj.insert("two_stage".into(), t.clone());
+        }
         obj.insert("params".into(), serde_json::to_value(&params)?);
         obj.insert("results".into(), serde_json::to_value(&results)?);
     }
@@ -537,6 +783,20 @@ fn eval(
             .map(|a| format!("{a:.3}"))
             .unwrap_or_else(|| "n/a".into())
     );
+    if let Some(t) = &two_stage {
+        eprintln!(
+            "two-stage (Wi-Fi coarse): {} of {} queries had a Wi-Fi coarse pose ({:.1}%), {} ended within {} m of the truth ({:.1}%), Wi-Fi coarse error median {:.2} m",
+            t["wifi_available"],
+            t["queries"],
+            100.0 * t["availability"].as_f64().unwrap_or(0.0),
+            t["succeeded"],
+            t["success_m"],
+            100.0 * t["success_rate"].as_f64().unwrap_or(0.0),
+            t["wifi_coarse_error_m"]["median"]
+                .as_f64()
+                .unwrap_or(f64::NAN)
+        );
+    }
     Ok(())
 }
 

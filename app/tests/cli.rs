@@ -284,3 +284,111 @@ fn refine_and_eval_write_the_documented_keys() {
         );
     }
 }
+
+#[test]
+fn rssi_and_rssi_fit_write_the_documented_keys() {
+    let tmp = tempfile::tempdir().unwrap();
+    let fitted = tmp.path().join("fitted.json");
+    let report = tmp.path().join("fit-report.json");
+    let out = timtam()
+        .arg("rssi-fit")
+        .arg(sample())
+        .arg("--out")
+        .arg(&fitted)
+        .arg("--json")
+        .arg(&report)
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let printed = String::from_utf8_lossy(&out.stdout);
+    assert!(printed.contains("global: rssi_d0_dbm"), "{printed}");
+    assert!(printed.contains("00:1a:2b:00:00:00"), "{printed}");
+    // The fitted parameters are a valid PARAMS.json with per-AP models.
+    let params = timtam_core::params::Params::load(&fitted).expect("valid parameters");
+    assert!(!params.wifi.per_ap.is_empty());
+    assert!(params.wifi.eta > 1.5 && params.wifi.eta < 3.5);
+    let fit: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(fit["format"], "timtam-rssi-fit/1");
+    assert!(fit["fit"]["global"]["sigma_db"].is_f64());
+
+    let json = tmp.path().join("rssi.json");
+    run_ok(
+        timtam()
+            .arg("rssi")
+            .arg(sample())
+            .arg("--json")
+            .arg(&json)
+            .arg("--params")
+            .arg(&fitted),
+    );
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(doc["format"], "timtam-rssi/1");
+    let scans = doc["scans"].as_array().unwrap();
+    assert!(scans.len() > 50);
+    for s in scans {
+        for key in [
+            "time_s",
+            "known_aps",
+            "unknown_aps",
+            "available",
+            "best_node",
+            "gt_node",
+            "candidates",
+            "log_likelihood",
+        ] {
+            assert!(s.get(key).is_some(), "scan lacks `{key}`");
+        }
+        let ll = s["log_likelihood"].as_object().unwrap();
+        let candidates = ll.values().filter(|v| v.is_f64()).count() as u64;
+        assert_eq!(candidates, s["candidates"].as_u64().unwrap());
+        assert_eq!(s["available"], s["best_node"].is_string());
+    }
+    for key in ["availability", "top1", "top3", "median_error_m"] {
+        assert!(doc["summary"][key].is_number(), "summary lacks `{key}`");
+    }
+    assert!(scans.iter().any(|s| s["unknown_aps"].as_u64().unwrap() > 0));
+    assert!(scans.iter().any(|s| s["available"] == false));
+
+    // A survey without a pose graph: a one-line error.
+    let bare = tmp.path().join("bare");
+    copy_dir(&sample(), &bare);
+    std::fs::remove_file(bare.join("nodes.csv")).unwrap();
+    std::fs::remove_file(bare.join("edges.csv")).unwrap();
+    let err = run_err(timtam().arg("rssi").arg(&bare).arg("--json").arg(&json));
+    assert!(err.contains("no pose graph"), "{err}");
+}
+
+#[test]
+fn eval_with_wifi_coarse_reports_the_two_stage_figures() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("eval.json");
+    run_ok(
+        timtam()
+            .arg("eval")
+            .arg(sample())
+            .arg("--json")
+            .arg(&out)
+            .arg("--coarse")
+            .arg("wifi"),
+    );
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(doc["coarse_mode"], "wifi");
+    let t = &doc["two_stage"];
+    for key in [
+        "queries",
+        "wifi_available",
+        "availability",
+        "success_rate",
+        "wifi_coarse_error_m",
+    ] {
+        assert!(t.get(key).is_some(), "two_stage lacks `{key}`");
+    }
+    assert!(t["availability"].as_f64().unwrap() > 0.9);
+    assert!(t["success_rate"].as_f64().unwrap() > 0.9);
+    let results = doc["results"].as_array().unwrap();
+    assert!(results.iter().all(|r| r["coarse_source"] == "wifi"));
+    assert_eq!(doc["harmful"], 0);
+}

@@ -5,6 +5,7 @@
 //! Modules, in the order data flows through them:
 //! - [`survey`]: the `timtam-survey/1` log (manifest, frames, anchors, Wi-Fi, pose graph).
 //! - [`camera`]: pinhole and fisheye lens models and the pixel ↔ ceiling-plane mapping.
+//! - [`wifi`]: path-loss model, its fit, and scan likelihoods over the pose graph.
 //! - [`simulate`]: a deterministic survey simulator (ceiling texture, mine, runs, Wi-Fi).
 //! - [`geometry`], [`error`], [`io`], [`imageio`], [`rng`]: shared foundations.
 
@@ -27,6 +28,7 @@ pub mod refine;
 pub mod rng;
 pub mod simulate;
 pub mod survey;
+pub mod wifi;
 
 pub use camera::{Camera, Intrinsics, Lens};
 pub use error::{FormatError, Location, Warning};

@@ -100,6 +100,18 @@ pub struct WifiParams {
     pub eta: f64,
     /// Shadowing standard deviation, dB. Default 4.0.
     pub sigma_db: f64,
+    /// Per-AP models by lower-case BSSID (as `timtam rssi-fit` writes them); they take
+    /// precedence over `access_points.csv`'s columns and the global values. Default empty.
+    #[serde(skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub per_ap: std::collections::BTreeMap<String, ApModel>,
+}
+
+/// One access point's own path-loss model.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ApModel {
+    pub rssi_d0_dbm: f64,
+    pub eta: f64,
 }
 
 impl Default for WifiParams {
@@ -108,6 +120,7 @@ impl Default for WifiParams {
             rssi_d0_dbm: -40.0,
             eta: 2.0,
             sigma_db: 4.0,
+            per_ap: Default::default(),
         }
     }
 }
@@ -251,6 +264,20 @@ impl Params {
         for (field, ok, message) in checks {
             if !ok {
                 return Err((field.to_string(), message.to_string()));
+            }
+        }
+        for (bssid, m) in &w.per_ap {
+            if !(m.rssi_d0_dbm.is_finite() && (-150.0..=30.0).contains(&m.rssi_d0_dbm)) {
+                return Err((
+                    format!("wifi.per_ap.{bssid}.rssi_d0_dbm"),
+                    "must be between -150 and 30 dBm".into(),
+                ));
+            }
+            if !(m.eta.is_finite() && m.eta > 0.0 && m.eta <= 10.0) {
+                return Err((
+                    format!("wifi.per_ap.{bssid}.eta"),
+                    "must be in (0, 10]".into(),
+                ));
             }
         }
         Ok(())

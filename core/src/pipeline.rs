@@ -7,6 +7,8 @@ use crate::map::{MapManifest, write_map};
 use crate::mosaic::{BuildError, BuildOptions, BuildProgress, BuiltMap, build_mosaics};
 use crate::params::Params;
 use crate::survey::{Role, SkippedFrame, Survey};
+use crate::wifi::{WifiCoarse, WifiCoarseMiss};
+use std::collections::HashMap;
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
@@ -121,19 +123,30 @@ pub struct QueryResult {
     pub score: Option<f64>,
     pub confidence: f64,
     pub gt: Option<[f64; 3]>,
+    /// The search half-widths used: axial (m), traverse (m), heading (rad).
+    pub window: [f64; 3],
     pub time_ms: f64,
     /// Why the refinement was not applied.
     pub reason: Option<String>,
 }
 
+/// Where query frames' coarse poses come from.
+pub enum CoarseSource<'a> {
+    /// The survey's `coarse_*` columns; where a query has none, one simulated from its
+    /// ground truth with this noise.
+    Survey(&'a crate::evaluate::CoarseNoise),
+    /// Wi-Fi (see [`crate::wifi::query_coarse_poses`]), each with its own search window.
+    Wifi(&'a HashMap<String, Result<WifiCoarse, WifiCoarseMiss>>),
+}
+
 /// Refines every query frame of a survey against a map, in parallel. Queries without
-/// a coarse estimate get one simulated from ground truth (`noise`); queries with
-/// neither, or whose level has no mosaic, are skipped with the reason.
+/// a coarse pose from `source`, or whose level has no mosaic, are skipped with the
+/// reason.
 pub fn refine_queries(
     survey: &Survey,
     map: &crate::refine::RefineMap,
     params: &Params,
-    noise: &crate::evaluate::CoarseNoise,
+    source: &CoarseSource,
     on_query: &(dyn Fn(usize, usize) + Sync),
     cancel: &AtomicBool,
 ) -> Result<(Vec<QueryResult>, Vec<SkippedFrame>), JobError> {
@@ -141,16 +154,41 @@ pub fn refine_queries(
     let mut skipped = survey.skipped_frames(Role::Query);
     let mut work = Vec::new();
     for (k, (_, f)) in survey.usable_frames(Role::Query).enumerate() {
-        let coarse = match (f.coarse, f.gt) {
-            (Some(c), _) => (c, "survey"),
-            (None, Some(gt)) => (crate::evaluate::simulated_coarse(gt, noise, k), "simulated"),
-            (None, None) => {
-                skipped.push(SkippedFrame {
-                    frame_id: f.frame_id.clone(),
-                    reason: "no coarse estimate and no ground truth to simulate one".into(),
-                });
-                continue;
-            }
+        let mut refine_params = params.refine.clone();
+        let coarse = match source {
+            CoarseSource::Survey(noise) => match (f.coarse, f.gt) {
+                (Some(c), _) => (c, "survey"),
+                (None, Some(gt)) => (crate::evaluate::simulated_coarse(gt, noise, k), "simulated"),
+                (None, None) => {
+                    skipped.push(SkippedFrame {
+                        frame_id: f.frame_id.clone(),
+                        reason: "no coarse estimate and no ground truth to simulate one".into(),
+                    });
+                    continue;
+                }
+            },
+            CoarseSource::Wifi(poses) => match poses.get(&f.frame_id) {
+                Some(Ok(w)) => {
+                    refine_params.axial_m = refine_params.axial_m.max(w.axial_m);
+                    refine_params.traverse_m = refine_params.traverse_m.max(w.traverse_m);
+                    refine_params.rot_rad = refine_params.rot_rad.max(w.rot_rad);
+                    (w.pose, "wifi")
+                }
+                Some(Err(miss)) => {
+                    skipped.push(SkippedFrame {
+                        frame_id: f.frame_id.clone(),
+                        reason: miss.to_string(),
+                    });
+                    continue;
+                }
+                None => {
+                    skipped.push(SkippedFrame {
+                        frame_id: f.frame_id.clone(),
+                        reason: "no Wi-Fi coarse pose".into(),
+                    });
+                    continue;
+                }
+            },
         };
         if map.level(&f.level).is_none() {
             let level = f.level.clone().unwrap_or_else(|| "(single)".into());
@@ -160,13 +198,13 @@ pub fn refine_queries(
             });
             continue;
         }
-        work.push((f, coarse));
+        work.push((f, coarse, refine_params));
     }
     let done = std::sync::atomic::AtomicUsize::new(0);
     let total = work.len();
     let outcomes: Vec<Result<QueryResult, SkippedFrame>> = work
         .par_iter()
-        .map(|(f, (coarse, source))| {
+        .map(|(f, (coarse, source), refine_params)| {
             if cancel.load(std::sync::atomic::Ordering::Relaxed) {
                 return Err(SkippedFrame {
                     frame_id: f.frame_id.clone(),
@@ -190,7 +228,7 @@ pub fn refine_queries(
                 &image,
                 survey.camera(f),
                 *coarse,
-                &params.refine,
+                refine_params,
                 &params.mosaic,
                 crate::refine::SearchOptions::default(),
             );
@@ -209,6 +247,11 @@ pub fn refine_queries(
                 score: r.score.is_finite().then_some(r.score),
                 confidence: r.confidence,
                 gt: f.gt.map(|g| g.as_array()),
+                window: [
+                    refine_params.axial_m,
+                    refine_params.traverse_m,
+                    refine_params.rot_rad,
+                ],
                 time_ms: start.elapsed().as_secs_f64() * 1e3,
                 reason: r.reason,
             })

@@ -15,6 +15,7 @@ pub(super) struct WifiSim {
 }
 
 const SENSITIVITY_DBM: f64 = -92.0;
+const SCAN_PERIOD_S: f64 = 0.5;
 const AP_HEIGHT_ABOVE_FLOOR: f64 = 3.6;
 
 struct Emitter {
@@ -46,11 +47,11 @@ pub(super) fn simulate(
         width_m: 5.0,
     });
 
-    // Known APs every 10–25 m (a third of the main drift) on alternating walls of the drifts; none in the crosscut,
-    // whose far end therefore hears no known AP.
+    // Known APs every 8–20 m (a fifth of the main drift) on alternating walls of the
+    // drifts; none in the crosscut, whose far end therefore hears no known AP.
     let mut emitters = Vec::new();
     let mut access_points = Vec::new();
-    let spacing = (mine.length_m / 3.0).clamp(10.0, 25.0);
+    let spacing = (mine.length_m / 5.0).clamp(8.0, 20.0);
     for g in mine.galleries.iter().filter(|g| g.name != "crosscut_1") {
         let d = g.direction();
         let left = [-d[1], d[0]];
@@ -110,7 +111,7 @@ pub(super) fn simulate(
         });
     }
 
-    // Scans once a second along both runs.
+    // Scans twice a second along both runs.
     let mut scans = Vec::new();
     for (run, legs) in runs {
         let mut next_t = run.times.first().copied().unwrap_or(0.0);
@@ -118,7 +119,7 @@ pub(super) fn simulate(
             if run.times[i] < next_t {
                 continue;
             }
-            next_t = run.times[i] + 1.0;
+            next_t = run.times[i] + SCAN_PERIOD_S;
             let pose = run.poses[i];
             let z = sample.floor_z + mine::RECEIVER_ABOVE_FLOOR;
             let receiver = [pose.x, pose.y, z];
