@@ -3,7 +3,7 @@
 
 use std::sync::atomic::AtomicBool;
 use timtam_core::anchors::{AdjustmentNoise, solve_reference_poses};
-use timtam_core::mosaic::{BuildOptions, build_mosaics};
+use timtam_core::mosaic::{BuildOptions, IncrementalBuild, build_mosaics};
 use timtam_core::params::{MosaicParams, Params};
 use timtam_core::simulate::{SimConfig, simulate};
 use timtam_core::survey::Survey;
@@ -69,6 +69,32 @@ fn parallel_build_equals_serial_and_spilling_changes_nothing() {
         spilled == parallel,
         "a build that spills tiles to disk differs"
     );
+    // The incremental build (the studio's growing mosaic) ends in the same layers,
+    // whatever the step size.
+    let poses = solve_reference_poses(
+        &survey.frames,
+        &survey.all_anchors(),
+        &AdjustmentNoise::default(),
+    );
+    let mut inc = IncrementalBuild::new(&survey, &poses, &params);
+    let mut touched = 0;
+    for n in [1, 7, 3].iter().cycle() {
+        if inc.done() == inc.total() {
+            break;
+        }
+        touched += inc.step(*n).expect("steps").len();
+    }
+    assert_eq!(touched, inc.total());
+    let incremental: Layers = inc
+        .into_built()
+        .levels
+        .iter_mut()
+        .map(|l| {
+            let (m, v, w) = l.read_rect(l.bounds).expect("reads");
+            (l.level.clone(), m, v, w)
+        })
+        .collect();
+    assert!(incremental == parallel, "the incremental build differs");
 }
 
 #[test]

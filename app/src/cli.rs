@@ -15,7 +15,8 @@ use timtam_core::simulate::{self, ImageFormat, SimConfig, SimLens};
 #[command(
     name = "timtam",
     version,
-    about = "Ceiling-mosaic maps of mine tunnels and single-camera localisation against them"
+    about = "Ceiling-mosaic maps of mine tunnels and single-camera localisation against them",
+    long_about = "Ceiling-mosaic maps of mine tunnels and single-camera localisation against them.\n\nWith no subcommand, opens the desktop studio on the bundled sample survey."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -137,6 +138,8 @@ enum BenchCommand {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Open the desktop studio on a survey folder or project file (default: the sample).
+    Studio { path: Option<PathBuf> },
     /// Benchmarks (throughput, memory).
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -239,12 +242,8 @@ enum Command {
 pub fn run() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
-        None => {
-            use clap::CommandFactory;
-            Cli::command().print_help()?;
-            println!();
-            Ok(())
-        }
+        None => crate::studio::run(default_survey()),
+        Some(Command::Studio { path }) => crate::studio::run(path.unwrap_or_else(default_survey)),
         Some(Command::Bench(BenchCommand::Build {
             lengths_m,
             spacing_m,
@@ -371,6 +370,17 @@ pub fn run() -> Result<()> {
             );
             Ok(())
         }
+    }
+}
+
+/// The bundled sample survey: beside the executable's workspace when run from a
+/// checkout, else `assets/sample-survey` under the current folder.
+fn default_survey() -> PathBuf {
+    let built_in = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets/sample-survey");
+    if built_in.join("survey.json").exists() {
+        built_in
+    } else {
+        PathBuf::from("assets/sample-survey")
     }
 }
 

@@ -1,11 +1,8 @@
-//! `timtam`: the command line of the timtam studio. Each subcommand is a thin shell over
-//! `timtam-core`; errors are reported once, as one line, with a non-zero exit.
-
-mod bench;
-mod cli;
+//! `timtam`: the command line of the timtam studio, and the studio itself when run with
+//! no subcommand. Errors are reported once, as one line, with a non-zero exit.
 
 fn main() -> std::process::ExitCode {
-    match cli::run() {
+    match timtam_studio::cli::run() {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("timtam: error: {e:#}");

@@ -108,13 +108,13 @@ fn write_poses_csv(
 }
 
 /// One query's refinement, as `timtam refine` reports it.
-#[derive(Clone, Debug, serde::Serialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct QueryResult {
     pub frame_id: String,
     pub level: Option<String>,
     pub coarse: [f64; 3],
     /// Where the coarse pose came from: `survey` or `simulated` (from ground truth).
-    pub coarse_source: &'static str,
+    pub coarse_source: String,
     pub refined: [f64; 3],
     #[serde(rename = "final")]
     pub final_pose: [f64; 3],
@@ -212,26 +212,11 @@ pub fn refine_queries(
                 });
             }
             let start = Instant::now();
-            let image = crate::imageio::load_gray(&survey.image_path(f)).map_err(|reason| {
-                SkippedFrame {
+            let r = refine_frame(survey, map, f, *coarse, refine_params, &params.mosaic)
+                .map_err(|reason| SkippedFrame {
                     frame_id: f.frame_id.clone(),
                     reason,
-                }
-            })?;
-            let level = map.level(&f.level).ok_or_else(|| SkippedFrame {
-                frame_id: f.frame_id.clone(),
-                reason: "level vanished".into(),
-            })?;
-            let r = crate::refine::refine(
-                level,
-                map.resolution_m,
-                &image,
-                survey.camera(f),
-                *coarse,
-                refine_params,
-                &params.mosaic,
-                crate::refine::SearchOptions::default(),
-            );
+                })?;
             on_query(
                 done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1,
                 total,
@@ -240,7 +225,7 @@ pub fn refine_queries(
                 frame_id: f.frame_id.clone(),
                 level: f.level.clone(),
                 coarse: coarse.as_array(),
-                coarse_source: source,
+                coarse_source: source.to_string(),
                 refined: r.refined.as_array(),
                 final_pose: r.final_pose.as_array(),
                 applied: r.applied,
@@ -268,6 +253,32 @@ pub fn refine_queries(
         }
     }
     Ok((results, skipped))
+}
+
+/// Decodes one query frame and refines `coarse` against its level's mosaic (the score
+/// surface included, for a reviewer's inspector).
+pub fn refine_frame(
+    survey: &Survey,
+    map: &crate::refine::RefineMap,
+    frame: &crate::survey::Frame,
+    coarse: crate::geometry::Pose2,
+    refine_params: &crate::params::RefineParams,
+    mosaic_params: &crate::params::MosaicParams,
+) -> Result<crate::refine::Refinement, String> {
+    let image = crate::imageio::load_gray(&survey.image_path(frame))?;
+    let level = map
+        .level(&frame.level)
+        .ok_or_else(|| "the map has no mosaic of the frame's level".to_string())?;
+    Ok(crate::refine::refine(
+        level,
+        map.resolution_m,
+        &image,
+        survey.camera(frame),
+        coarse,
+        refine_params,
+        mosaic_params,
+        crate::refine::SearchOptions::default(),
+    ))
 }
 
 /// The evaluation of refinement results that have ground truth.

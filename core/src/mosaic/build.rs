@@ -76,14 +76,12 @@ pub enum BuildError {
     Tiles(#[from] std::io::Error),
 }
 
-/// Builds every level's mosaic from a survey's reference frames at their poses.
-pub fn build_mosaics(
+/// The reference frames of a survey that can be added, in time order, with their
+/// levels; frames without a pose are listed as skipped.
+pub fn frame_jobs(
     survey: &Survey,
     poses: &ReferencePoses,
-    options: &BuildOptions,
-    on_frame: &mut (dyn FnMut(&BuildProgress) + Send),
-    cancel: &AtomicBool,
-) -> Result<BuiltMap, BuildError> {
+) -> (Vec<Option<String>>, Vec<FrameJob>, Vec<SkippedFrame>) {
     let levels = survey.levels();
     let mut skipped = Vec::new();
     let mut jobs = Vec::new();
@@ -96,7 +94,7 @@ pub fn build_mosaics(
         if survey.is_skipped(&f.frame_id) {
             continue;
         }
-        let Some(world_from_vehicle) = poses.world_from_vehicle[i] else {
+        let Some(world_from_vehicle) = poses.world_from_vehicle.get(i).copied().flatten() else {
             if !poses.skipped.iter().any(|s| s.frame_id == f.frame_id) {
                 skipped.push(SkippedFrame {
                     frame_id: f.frame_id.clone(),
@@ -114,6 +112,18 @@ pub fn build_mosaics(
             world_from_camera: world_from_vehicle * camera.vehicle_from_camera,
         });
     }
+    (levels, jobs, skipped)
+}
+
+/// Builds every level's mosaic from a survey's reference frames at their poses.
+pub fn build_mosaics(
+    survey: &Survey,
+    poses: &ReferencePoses,
+    options: &BuildOptions,
+    on_frame: &mut (dyn FnMut(&BuildProgress) + Send),
+    cancel: &AtomicBool,
+) -> Result<BuiltMap, BuildError> {
+    let (levels, jobs, skipped) = frame_jobs(survey, poses);
     let load = |job: &FrameJob| {
         crate::imageio::load_gray(&survey.image_path(&survey.frames[job.frame_index])).map(Arc::new)
     };
@@ -128,6 +138,132 @@ pub fn build_mosaics(
     )?;
     built.skipped.extend(skipped);
     Ok(built)
+}
+
+/// A build that advances a few frames at a time, so that a view can show the mosaic
+/// growing and a timeline can show the state after frame N. Frames are added in the
+/// same order as [`build_mosaics`] adds them, so the finished layers are the same.
+/// Tiles stay in memory.
+pub struct IncrementalBuild {
+    cameras: Vec<Camera>,
+    tables: Vec<ProjectionTable>,
+    jobs: Vec<FrameJob>,
+    images: Vec<std::path::PathBuf>,
+    params: MosaicParams,
+    pub mosaics: Vec<LevelMosaic>,
+    next: usize,
+    used: usize,
+    pub skipped: Vec<SkippedFrame>,
+}
+
+impl IncrementalBuild {
+    pub fn new(survey: &Survey, poses: &ReferencePoses, params: &MosaicParams) -> Self {
+        let (levels, jobs, skipped) = frame_jobs(survey, poses);
+        let images = jobs
+            .iter()
+            .map(|j| survey.image_path(&survey.frames[j.frame_index]))
+            .collect();
+        let cameras = survey.manifest.cameras.clone();
+        let tables = cameras
+            .iter()
+            .map(|c| ProjectionTable::new(c, params.resolution_m * 4.0))
+            .collect();
+        let mosaics = levels
+            .into_iter()
+            .map(|level| {
+                LevelMosaic::new(
+                    level,
+                    params.resolution_m,
+                    params.tau,
+                    TileStore::in_memory(params.tile_px, usize::MAX),
+                )
+            })
+            .collect();
+        Self {
+            cameras,
+            tables,
+            jobs,
+            images,
+            params: params.clone(),
+            mosaics,
+            next: 0,
+            used: 0,
+            skipped,
+        }
+    }
+
+    /// Frames to add in all.
+    pub fn total(&self) -> usize {
+        self.jobs.len()
+    }
+
+    /// Frames added (or skipped as undecodable) so far.
+    pub fn done(&self) -> usize {
+        self.next
+    }
+
+    /// The frames in the order they are added.
+    pub fn jobs(&self) -> &[FrameJob] {
+        &self.jobs
+    }
+
+    /// Prepares the next `n` frames in parallel and adds them in order; returns the
+    /// level and rectangle each added frame touched.
+    pub fn step(&mut self, n: usize) -> Result<Vec<(usize, PixelRect)>, BuildError> {
+        let end = (self.next + n).min(self.jobs.len());
+        let p = &self.params;
+        let prepared: Vec<Result<PreparedFrame, String>> = (self.next..end)
+            .into_par_iter()
+            .map(|j| {
+                let job = &self.jobs[j];
+                let image = crate::imageio::load_gray(&self.images[j])?;
+                let camera = &self.cameras[job.camera];
+                if (image.width, image.height)
+                    != (camera.intrinsics.width, camera.intrinsics.height)
+                {
+                    return Err(format!(
+                        "image is {}x{}, its camera is {}x{}",
+                        image.width, image.height, camera.intrinsics.width, camera.intrinsics.height
+                    ));
+                }
+                Ok(prepare_frame(
+                    &image,
+                    &self.tables[job.camera],
+                    &job.world_from_camera,
+                    p.resolution_m,
+                    p.l_patch,
+                    p.gamma_r,
+                    None,
+                ))
+            })
+            .collect();
+        let mut touched = Vec::new();
+        for (j, frame) in (self.next..end).zip(prepared) {
+            let job = &self.jobs[j];
+            match frame {
+                Ok(frame) => {
+                    let rect = self.mosaics[job.level].add_frame(&frame)?;
+                    self.used += 1;
+                    touched.push((job.level, rect));
+                }
+                Err(reason) => self.skipped.push(SkippedFrame {
+                    frame_id: job.frame_id.clone(),
+                    reason,
+                }),
+            }
+        }
+        self.next = end;
+        Ok(touched)
+    }
+
+    /// The finished (or partial) mosaics.
+    pub fn into_built(self) -> BuiltMap {
+        BuiltMap {
+            levels: self.mosaics,
+            frames_used: self.used,
+            skipped: self.skipped,
+        }
+    }
 }
 
 /// The pipeline over prepared job lists, with frames supplied by `load` (the survey's

@@ -7,7 +7,8 @@ mod build;
 mod tiles;
 
 pub use build::{
-    BuildError, BuildOptions, BuildProgress, BuiltMap, FrameJob, build_from_jobs, build_mosaics,
+    BuildError, BuildOptions, BuildProgress, BuiltMap, FrameJob, IncrementalBuild,
+    build_from_jobs, build_mosaics, frame_jobs,
 };
 pub use tiles::{Tile, TileStore};
 

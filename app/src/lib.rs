@@ -1,0 +1,6 @@
+//! timtam studio: the desktop app ([`studio`]) and the `timtam` command line ([`cli`]),
+//! both thin shells over `timtam-core`.
+
+mod bench;
+pub mod cli;
+pub mod studio;

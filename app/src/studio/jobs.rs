@@ -1,0 +1,479 @@
+//! Background jobs: loading a survey, building the mosaic (streaming its tiles as it
+//! grows), refining queries, Wi-Fi likelihoods, inspecting one query, exporting. Each
+//! runs on its own thread, reports progress through atomics and results through a
+//! channel the UI drains every frame without waiting; cancel is a flag the job checks.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::mpsc::{Receiver, Sender, channel};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use timtam_core::Survey;
+use timtam_core::anchors::{AdjustmentNoise, ReferencePoses, solve_reference_poses};
+use timtam_core::mosaic::IncrementalBuild;
+use timtam_core::params::Params;
+use timtam_core::pipeline::{self, CoarseSource};
+use timtam_core::preprocess::PixelRect;
+use timtam_core::refine::{RefineMap, Refinement};
+use timtam_core::survey::{Anchor, SkippedFrame};
+use timtam_core::wifi::RssiReport;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum JobKind {
+    Load,
+    Build,
+    Refine,
+    Rssi,
+    Inspect,
+    Export,
+}
+
+impl JobKind {
+    pub fn label(&self) -> &'static str {
+        match self {
+            JobKind::Load => "Loading survey",
+            JobKind::Build => "Building mosaic",
+            JobKind::Refine => "Refining queries",
+            JobKind::Rssi => "Wi-Fi likelihoods",
+            JobKind::Inspect => "Inspecting query",
+            JobKind::Export => "Exporting map",
+        }
+    }
+}
+
+/// A copy of one mosaic tile for display.
+pub struct TileUpdate {
+    pub level: usize,
+    pub key: (i64, i64),
+    pub m: Vec<u8>,
+    pub v: Vec<u8>,
+    pub w: Vec<u16>,
+}
+
+/// The inspector's data for one query.
+pub struct Inspection {
+    pub run: usize,
+    pub frame_id: String,
+    pub refinement: Refinement,
+    pub patches: Option<timtam_core::plots::WorstCase>,
+}
+
+/// What a job sends back.
+pub enum JobMsg {
+    Loaded(Box<Result<Survey, String>>),
+    /// Start of a build: the reference poses and the levels it builds.
+    BuildStarted {
+        poses: Arc<ReferencePoses>,
+        levels: Vec<Option<String>>,
+        tile_px: u32,
+        resolution_m: f64,
+        total: usize,
+    },
+    Tiles {
+        tiles: Vec<TileUpdate>,
+        frames_done: usize,
+    },
+    Built {
+        map: Arc<RefineMap>,
+        frames_done: usize,
+        skipped: Vec<SkippedFrame>,
+    },
+    Refined {
+        results: Vec<pipeline::QueryResult>,
+        skipped: Vec<SkippedFrame>,
+        params: Params,
+    },
+    Rssi(Box<Result<RssiReport, String>>),
+    Inspected(Box<Result<Inspection, String>>),
+    Exported(Result<PathBuf, String>),
+    Failed(String),
+    Cancelled,
+}
+
+/// One running job, as the UI sees it.
+pub struct Job {
+    pub kind: JobKind,
+    pub id: u64,
+    pub done: Arc<AtomicUsize>,
+    pub total: Arc<AtomicUsize>,
+    pub cancel: Arc<AtomicBool>,
+    pub started: Instant,
+}
+
+impl Job {
+    pub fn fraction(&self) -> f32 {
+        let total = self.total.load(Ordering::Relaxed);
+        if total == 0 {
+            0.0
+        } else {
+            (self.done.load(Ordering::Relaxed) as f32 / total as f32).clamp(0.0, 1.0)
+        }
+    }
+}
+
+/// Running jobs and their channel.
+pub struct Jobs {
+    tx: Sender<(u64, JobMsg)>,
+    rx: Receiver<(u64, JobMsg)>,
+    pub running: Vec<Job>,
+    next_id: u64,
+    /// Wakes the UI when a job reports (set by the studio to the egui context's repaint).
+    pub waker: Arc<Mutex<Option<Box<dyn Fn() + Send>>>>,
+    /// Slows builds down per frame (tests of responsiveness; the timeline's playback).
+    pub build_throttle: Duration,
+}
+
+impl Default for Jobs {
+    fn default() -> Self {
+        let (tx, rx) = channel();
+        Self {
+            tx,
+            rx,
+            running: Vec::new(),
+            next_id: 1,
+            waker: Arc::new(Mutex::new(None)),
+            build_throttle: Duration::ZERO,
+        }
+    }
+}
+
+/// What a job's thread has to report with.
+struct Reporter {
+    id: u64,
+    tx: Sender<(u64, JobMsg)>,
+    done: Arc<AtomicUsize>,
+    total: Arc<AtomicUsize>,
+    cancel: Arc<AtomicBool>,
+    waker: Arc<Mutex<Option<Box<dyn Fn() + Send>>>>,
+}
+
+impl Reporter {
+    fn send(&self, msg: JobMsg) {
+        // The UI may have gone; nothing to report to then.
+        let _ = self.tx.send((self.id, msg));
+        self.wake();
+    }
+
+    fn wake(&self) {
+        if let Ok(w) = self.waker.lock()
+            && let Some(w) = w.as_ref()
+        {
+            w();
+        }
+    }
+
+    fn cancelled(&self) -> bool {
+        self.cancel.load(Ordering::Relaxed)
+    }
+}
+
+impl Jobs {
+    pub fn is_running(&self, kind: JobKind) -> bool {
+        self.running.iter().any(|j| j.kind == kind)
+    }
+
+    pub fn any_running(&self) -> bool {
+        !self.running.is_empty()
+    }
+
+    /// Cancels every running job of `kind`.
+    pub fn cancel(&mut self, kind: JobKind) {
+        for j in self.running.iter().filter(|j| j.kind == kind) {
+            j.cancel.store(true, Ordering::Relaxed);
+        }
+    }
+
+    /// Messages that arrived, without waiting. Messages of jobs cancelled and replaced
+    /// are dropped. Finished jobs leave the running list.
+    pub fn poll(&mut self) -> Vec<(JobKind, JobMsg)> {
+        let mut out = Vec::new();
+        while let Ok((id, msg)) = self.rx.try_recv() {
+            let Some(pos) = self.running.iter().position(|j| j.id == id) else {
+                continue;
+            };
+            let kind = self.running[pos].kind;
+            let finished = !matches!(
+                msg,
+                JobMsg::Tiles { .. } | JobMsg::BuildStarted { .. }
+            );
+            if finished {
+                self.running.remove(pos);
+            }
+            out.push((kind, msg));
+        }
+        out
+    }
+
+    fn spawn(&mut self, kind: JobKind, work: impl FnOnce(Reporter) + Send + 'static) {
+        // One job of a kind at a time: a new one replaces the old.
+        self.cancel(kind);
+        self.running.retain(|j| j.kind != kind);
+        let id = self.next_id;
+        self.next_id += 1;
+        let job = Job {
+            kind,
+            id,
+            done: Arc::new(AtomicUsize::new(0)),
+            total: Arc::new(AtomicUsize::new(0)),
+            cancel: Arc::new(AtomicBool::new(false)),
+            started: Instant::now(),
+        };
+        let reporter = Reporter {
+            id,
+            tx: self.tx.clone(),
+            done: job.done.clone(),
+            total: job.total.clone(),
+            cancel: job.cancel.clone(),
+            waker: self.waker.clone(),
+        };
+        self.running.push(job);
+        let spawned = std::thread::Builder::new()
+            .name(format!("timtam {}", kind.label()))
+            .spawn(move || work(reporter));
+        if let Err(e) = spawned {
+            let _ = self
+                .tx
+                .send((id, JobMsg::Failed(format!("could not start a thread: {e}"))));
+        }
+    }
+
+    pub fn load(&mut self, path: PathBuf) {
+        self.spawn(JobKind::Load, move |r| {
+            r.total.store(1, Ordering::Relaxed);
+            let result = Survey::load(&path).map_err(|e| e.to_string());
+            r.done.store(1, Ordering::Relaxed);
+            r.send(JobMsg::Loaded(Box::new(result)));
+        });
+    }
+
+    /// Solves the reference poses with `anchors` and builds the mosaics, streaming
+    /// tiles; stops after `stop_at` frames (the timeline) if given.
+    pub fn build(
+        &mut self,
+        survey: Arc<Survey>,
+        anchors: Vec<Anchor>,
+        params: Params,
+        stop_at: Option<usize>,
+    ) {
+        let throttle = self.build_throttle;
+        self.spawn(JobKind::Build, move |r| {
+            let poses = Arc::new(solve_reference_poses(
+                &survey.frames,
+                &anchors,
+                &AdjustmentNoise::default(),
+            ));
+            let mut build = IncrementalBuild::new(&survey, &poses, &params.mosaic);
+            let total = build.total();
+            let target = stop_at.unwrap_or(total).min(total);
+            r.total.store(target, Ordering::Relaxed);
+            r.send(JobMsg::BuildStarted {
+                poses,
+                levels: build.mosaics.iter().map(|m| m.level.clone()).collect(),
+                tile_px: params.mosaic.tile_px,
+                resolution_m: params.mosaic.resolution_m,
+                total,
+            });
+            let step = if throttle.is_zero() { 8 } else { 1 };
+            let mut dirty: std::collections::BTreeSet<(usize, (i64, i64))> = Default::default();
+            let mut last_send = Instant::now();
+            while build.done() < target {
+                if r.cancelled() {
+                    r.send(JobMsg::Cancelled);
+                    return;
+                }
+                let n = step.min(target - build.done());
+                let touched = match build.step(n) {
+                    Ok(t) => t,
+                    Err(e) => {
+                        r.send(JobMsg::Failed(format!("building the mosaic: {e}")));
+                        return;
+                    }
+                };
+                let tp = params.mosaic.tile_px as i64;
+                for (level, rect) in touched {
+                    for key in tile_keys(rect, tp) {
+                        dirty.insert((level, key));
+                    }
+                }
+                r.done.store(build.done(), Ordering::Relaxed);
+                if !throttle.is_zero() {
+                    std::thread::sleep(throttle);
+                }
+                if last_send.elapsed() > Duration::from_millis(60) || build.done() >= target {
+                    let tiles = copy_tiles(&mut build, std::mem::take(&mut dirty));
+                    r.send(JobMsg::Tiles {
+                        tiles,
+                        frames_done: build.done(),
+                    });
+                    last_send = Instant::now();
+                }
+            }
+            let frames_done = build.done();
+            let resolution_m = params.mosaic.resolution_m;
+            let mut built = build.into_built();
+            let skipped = std::mem::take(&mut built.skipped);
+            match RefineMap::from_built(&mut built, resolution_m) {
+                Ok(map) => r.send(JobMsg::Built {
+                    map: Arc::new(map),
+                    frames_done,
+                    skipped,
+                }),
+                Err(e) => r.send(JobMsg::Failed(format!("reading the mosaic: {e}"))),
+            }
+        });
+    }
+
+    /// Refines every query; `initial_poses` replace the survey's coarse estimates.
+    pub fn refine(
+        &mut self,
+        survey: Arc<Survey>,
+        map: Arc<RefineMap>,
+        params: Params,
+        initial_poses: std::collections::BTreeMap<String, [f64; 3]>,
+    ) {
+        self.spawn(JobKind::Refine, move |r| {
+            let mut survey = (*survey).clone();
+            for f in survey.data.frames.iter_mut() {
+                if let Some(p) = initial_poses.get(&f.frame_id) {
+                    f.coarse = Some(timtam_core::Pose2::new(p[0], p[1], p[2]));
+                }
+            }
+            let noise = timtam_core::evaluate::CoarseNoise::default();
+            let done = r.done.clone();
+            let total = r.total.clone();
+            let out = pipeline::refine_queries(
+                &survey,
+                &map,
+                &params,
+                &CoarseSource::Survey(&noise),
+                &|d, t| {
+                    done.store(d, Ordering::Relaxed);
+                    total.store(t, Ordering::Relaxed);
+                },
+                &r.cancel,
+            );
+            match out {
+                Ok((results, skipped)) => r.send(JobMsg::Refined {
+                    results,
+                    skipped,
+                    params,
+                }),
+                Err(_) if r.cancelled() => r.send(JobMsg::Cancelled),
+                Err(e) => r.send(JobMsg::Failed(format!("refining: {e}"))),
+            }
+        });
+    }
+
+    pub fn rssi(&mut self, survey: Arc<Survey>, params: Params) {
+        self.spawn(JobKind::Rssi, move |r| {
+            let result =
+                timtam_core::wifi::localise_survey(&survey, &params.wifi).map_err(|e| e.to_string());
+            r.send(JobMsg::Rssi(Box::new(result)));
+        });
+    }
+
+    pub fn inspect(
+        &mut self,
+        survey: Arc<Survey>,
+        map: Arc<RefineMap>,
+        params: Params,
+        run: usize,
+        result: pipeline::QueryResult,
+    ) {
+        self.spawn(JobKind::Inspect, move |r| {
+            let out = (|| {
+                let frame = survey
+                    .frames
+                    .iter()
+                    .find(|f| f.frame_id == result.frame_id)
+                    .ok_or_else(|| format!("frame {} is not in the survey", result.frame_id))?;
+                let mut refine_params = params.refine.clone();
+                refine_params.axial_m = result.window[0];
+                refine_params.traverse_m = result.window[1];
+                refine_params.rot_rad = result.window[2];
+                let c = result.coarse;
+                let refinement = pipeline::refine_frame(
+                    &survey,
+                    &map,
+                    frame,
+                    timtam_core::Pose2::new(c[0], c[1], c[2]),
+                    &refine_params,
+                    &params.mosaic,
+                )?;
+                let patches = pipeline::best_fit_patches(&survey, &map, &params, &result);
+                Ok(Inspection {
+                    run,
+                    frame_id: result.frame_id.clone(),
+                    refinement,
+                    patches,
+                })
+            })();
+            r.send(JobMsg::Inspected(Box::new(out)));
+        });
+    }
+
+    /// Writes the map folder (layers with world files) for the current anchors.
+    pub fn export(&mut self, survey: Arc<Survey>, params: Params, anchors: Vec<Anchor>, out: PathBuf) {
+        self.spawn(JobKind::Export, move |r| {
+            let mut survey = (*survey).clone();
+            // The studio's anchors replace the survey's own.
+            survey.data.anchors = anchors;
+            for f in survey.data.frames.iter_mut() {
+                f.surveyed = None;
+            }
+            let done = r.done.clone();
+            let total = r.total.clone();
+            let result = pipeline::build_map(
+                &survey,
+                &params,
+                &out,
+                &mut |p| {
+                    done.store(p.done, Ordering::Relaxed);
+                    total.store(p.total, Ordering::Relaxed);
+                },
+                &r.cancel,
+            );
+            match result {
+                Ok(_) => r.send(JobMsg::Exported(Ok(out))),
+                Err(_) if r.cancelled() => r.send(JobMsg::Cancelled),
+                Err(e) => r.send(JobMsg::Exported(Err(e.to_string()))),
+            }
+        });
+    }
+}
+
+fn tile_keys(rect: PixelRect, tp: i64) -> Vec<(i64, i64)> {
+    if rect.is_empty() {
+        return Vec::new();
+    }
+    let (c1, q1) = (rect.c0 + rect.width as i64, rect.q0 + rect.height as i64);
+    let mut keys = Vec::new();
+    for ty in rect.q0.div_euclid(tp)..=(q1 - 1).div_euclid(tp) {
+        for tx in rect.c0.div_euclid(tp)..=(c1 - 1).div_euclid(tp) {
+            keys.push((tx, ty));
+        }
+    }
+    keys
+}
+
+fn copy_tiles(
+    build: &mut IncrementalBuild,
+    keys: std::collections::BTreeSet<(usize, (i64, i64))>,
+) -> Vec<TileUpdate> {
+    let mut out = Vec::new();
+    for (level, key) in keys {
+        let Some(mosaic) = build.mosaics.get_mut(level) else {
+            continue;
+        };
+        if let Ok(Some(tile)) = mosaic.tiles.get(key) {
+            out.push(TileUpdate {
+                level,
+                key,
+                m: tile.m.clone(),
+                v: tile.v.clone(),
+                w: tile.w.clone(),
+            });
+        }
+    }
+    out
+}

@@ -1,0 +1,677 @@
+//! The desktop studio (eframe, wgpu): a map canvas with layers and overlays, tools for
+//! anchors, initial poses and measuring, background jobs, refinement runs with review,
+//! and the Wi-Fi view. [`Studio`] is the whole state; [`Studio::ui`] paints it every
+//! frame and turns input into plain-data changes. Heavy work runs in [`jobs`].
+
+pub mod canvas;
+pub mod display;
+pub mod jobs;
+mod panels;
+pub mod project;
+
+use canvas::{CanvasView, Overlays, Tool};
+use display::{DisplayMap, LayerSettings};
+use jobs::{Inspection, JobKind, JobMsg, Jobs};
+use project::{EditKind, Editable, History, Project, RecentFiles, Run};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+use timtam_core::Survey;
+use timtam_core::anchors::ReferencePoses;
+use timtam_core::refine::RefineMap;
+use timtam_core::wifi::RssiReport;
+
+/// A message for the user; kept so it can be read again.
+#[derive(Clone, Debug)]
+pub struct Notification {
+    pub error: bool,
+    pub text: String,
+    pub at: Instant,
+}
+
+/// What the canvas or a table has selected.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Selection {
+    Frame(usize),
+    Node(usize),
+    AccessPoint(usize),
+    Anchor(usize),
+    Result { run: usize, index: usize },
+}
+
+/// The right-hand panel's tabs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Tab {
+    Layers,
+    Parameters,
+    Runs,
+    WiFi,
+}
+
+impl Tab {
+    pub const ALL: [Tab; 4] = [Tab::Layers, Tab::Parameters, Tab::Runs, Tab::WiFi];
+
+    pub fn label(&self) -> &'static str {
+        match self {
+            Tab::Layers => "Layers",
+            Tab::Parameters => "Parameters",
+            Tab::Runs => "Runs",
+            Tab::WiFi => "Wi-Fi",
+        }
+    }
+}
+
+/// The timeline: which state of the accumulating mosaic is shown.
+#[derive(Clone, Debug, Default)]
+pub struct Timeline {
+    /// Frames the user asked to see (None: all).
+    pub target: Option<usize>,
+    pub playing: bool,
+}
+
+/// How the results table is sorted and filtered.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ResultsFilter {
+    pub sort: SortKey,
+    pub descending: bool,
+    pub min_confidence: f64,
+    pub applied: Option<bool>,
+    pub only_unreviewed: bool,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SortKey {
+    Frame,
+    Confidence,
+    Error,
+    Verdict,
+}
+
+impl Default for ResultsFilter {
+    fn default() -> Self {
+        Self {
+            sort: SortKey::Frame,
+            descending: false,
+            min_confidence: 0.0,
+            applied: None,
+            only_unreviewed: false,
+        }
+    }
+}
+
+/// The parameters panel's text fields and their validation.
+#[derive(Clone, Debug, Default)]
+pub struct ParamsEditor {
+    /// `(key path, text)` for every field.
+    pub fields: Vec<(String, String)>,
+    /// The error of the fields as typed (names the key), if any.
+    pub error: Option<String>,
+}
+
+/// The whole studio.
+pub struct Studio {
+    pub project: Project,
+    pub project_path: Option<PathBuf>,
+    /// Where edits are autosaved when the project has no file of its own yet.
+    pub autosave_path: Option<PathBuf>,
+    pub studio_dir: Option<PathBuf>,
+    pub recent: RecentFiles,
+    pub survey: Option<Arc<Survey>>,
+    /// Problems of the survey as opened (file, line, field), or why it did not open.
+    pub survey_problems: Vec<String>,
+    pub show_problems: bool,
+    pub map: DisplayMap,
+    /// The mosaic of a build in progress, shown while it grows; dropped if it fails.
+    pub building: Option<DisplayMap>,
+    pub refine_map: Option<Arc<RefineMap>>,
+    pub poses: Option<Arc<ReferencePoses>>,
+    pub rssi: Option<RssiReport>,
+    pub scan: usize,
+    pub level: usize,
+    pub view: CanvasView,
+    pub layers: LayerSettings,
+    pub overlays: Overlays,
+    pub tool: Tool,
+    /// The reference frame a new anchor is placed for (None: the one nearest the click).
+    pub anchor_frame: Option<usize>,
+    /// The query frame an initial pose is set for.
+    pub initial_pose_frame: Option<usize>,
+    pub history: History,
+    pub jobs: Jobs,
+    pub notifications: Vec<Notification>,
+    pub show_messages: bool,
+    pub selection: Option<Selection>,
+    pub timeline: Timeline,
+    pub tab: Tab,
+    pub params_editor: ParamsEditor,
+    pub filter: ResultsFilter,
+    pub current_run: Option<usize>,
+    pub inspection: Option<Inspection>,
+    pub measure: Option<([f64; 2], [f64; 2])>,
+    pub drag: Option<canvas::DragState>,
+    /// Set when the view should fit the map once it has tiles.
+    pub fit_pending: bool,
+    pub textures: panels::InspectorTextures,
+}
+
+impl Studio {
+    /// A studio with nothing open; `studio_dir` holds the recent list and autosave.
+    pub fn new(studio_dir: Option<PathBuf>) -> Studio {
+        let recent = RecentFiles::load(studio_dir.as_deref());
+        let mut studio = Studio {
+            project: Project::default(),
+            project_path: None,
+            autosave_path: studio_dir.as_ref().map(|d| d.join("autosave.timtam.json")),
+            studio_dir,
+            recent,
+            survey: None,
+            survey_problems: Vec::new(),
+            show_problems: false,
+            map: DisplayMap::default(),
+            building: None,
+            refine_map: None,
+            poses: None,
+            rssi: None,
+            scan: 0,
+            level: 0,
+            view: CanvasView::default(),
+            layers: LayerSettings::default(),
+            overlays: Overlays::default(),
+            tool: Tool::Select,
+            anchor_frame: None,
+            initial_pose_frame: None,
+            history: History::default(),
+            jobs: Jobs::default(),
+            notifications: Vec::new(),
+            show_messages: false,
+            selection: None,
+            timeline: Timeline::default(),
+            tab: Tab::Layers,
+            params_editor: ParamsEditor::default(),
+            filter: ResultsFilter::default(),
+            current_run: None,
+            inspection: None,
+            measure: None,
+            drag: None,
+            fit_pending: true,
+            textures: Default::default(),
+        };
+        studio.reset_params_editor();
+        studio
+    }
+
+    /// Opens a survey folder or a project file (by what it is).
+    pub fn open(&mut self, path: &Path) {
+        if path.is_dir() {
+            self.open_survey(path);
+        } else if path.file_name().is_some_and(|n| n == "survey.json")
+            && let Some(dir) = path.parent()
+        {
+            self.open_survey(dir);
+        } else {
+            self.open_project(path);
+        }
+    }
+
+    /// Starts loading a survey into a new project.
+    pub fn open_survey(&mut self, path: &Path) {
+        self.project = Project {
+            survey: Some(path.to_path_buf()),
+            ..Project::default()
+        };
+        self.project_path = None;
+        self.after_project_change();
+        self.recent.push(path);
+        self.save_recent();
+        self.jobs.load(path.to_path_buf());
+    }
+
+    pub fn open_project(&mut self, path: &Path) {
+        match Project::load(path) {
+            Ok(project) => {
+                let survey = project.survey.clone();
+                self.project = project;
+                self.project_path = Some(path.to_path_buf());
+                self.after_project_change();
+                self.recent.push(path);
+                self.save_recent();
+                match survey {
+                    Some(s) => self.jobs.load(s),
+                    None => self.notify_error("the project names no survey".into()),
+                }
+            }
+            Err(e) => self.notify_error(format!("{e:#}")),
+        }
+    }
+
+    fn after_project_change(&mut self) {
+        self.history.clear();
+        self.survey = None;
+        self.survey_problems.clear();
+        self.map = DisplayMap::default();
+        self.building = None;
+        self.refine_map = None;
+        self.poses = None;
+        self.rssi = None;
+        self.selection = None;
+        self.inspection = None;
+        self.current_run = if self.project.runs.is_empty() {
+            None
+        } else {
+            Some(self.project.runs.len() - 1)
+        };
+        self.fit_pending = true;
+        self.reset_params_editor();
+    }
+
+    fn save_recent(&mut self) {
+        if let Some(dir) = &self.studio_dir
+            && let Err(e) = self.recent.save(dir)
+        {
+            self.notify_error(format!("saving the recent-files list: {e:#}"));
+        }
+    }
+
+    pub fn notify(&mut self, text: String) {
+        self.notifications.push(Notification {
+            error: false,
+            text,
+            at: Instant::now(),
+        });
+    }
+
+    pub fn notify_error(&mut self, text: String) {
+        self.notifications.push(Notification {
+            error: true,
+            text,
+            at: Instant::now(),
+        });
+    }
+
+    /// Saves the project to its file (or `path`), atomically.
+    pub fn save_project(&mut self, path: Option<PathBuf>) {
+        let Some(path) = path.or_else(|| self.project_path.clone()) else {
+            self.notify_error("choose where to save the project first (Save as…)".into());
+            return;
+        };
+        match self.project.save(&path) {
+            Ok(()) => {
+                self.notify(format!("saved {}", path.display()));
+                self.project_path = Some(path.clone());
+                self.recent.push(&path);
+                self.save_recent();
+            }
+            Err(e) => self.notify_error(format!("{e:#}")),
+        }
+    }
+
+    /// After each edit: the project goes to its file, or to the autosave file.
+    fn autosave(&mut self) {
+        let Some(path) = self.project_path.clone().or_else(|| self.autosave_path.clone()) else {
+            return;
+        };
+        if let Err(e) = self.project.save(&path) {
+            self.notify_error(format!("autosave: {e:#}"));
+        }
+    }
+
+    /// Applies an edit to the editable state, records it for undo, autosaves and
+    /// starts what it calls for.
+    pub fn edit(&mut self, kind: EditKind, label: &str, change: impl FnOnce(&mut Editable)) {
+        let before = self.project.editable.clone();
+        change(&mut self.project.editable);
+        self.history
+            .record(kind, label, before.clone(), &self.project.editable);
+        if before != self.project.editable {
+            self.after_edit(kind, &before);
+        }
+    }
+
+    fn after_edit(&mut self, kind: EditKind, before: &Editable) {
+        self.autosave();
+        match kind {
+            EditKind::Anchors => self.start_build(None),
+            EditKind::Params => {
+                self.reset_params_editor();
+                if before.params.mosaic != self.project.editable.params.mosaic {
+                    self.start_build(None);
+                }
+                if before.params.wifi != self.project.editable.params.wifi {
+                    self.start_rssi();
+                }
+            }
+            EditKind::InitialPoses | EditKind::Verdicts => {}
+        }
+    }
+
+    pub fn undo(&mut self) {
+        let before = self.project.editable.clone();
+        if let Some((kind, label)) = self.history.undo(&mut self.project.editable) {
+            self.notify(format!("undid: {label}"));
+            self.after_edit(kind, &before);
+        }
+    }
+
+    pub fn redo(&mut self) {
+        let before = self.project.editable.clone();
+        if let Some((kind, label)) = self.history.redo(&mut self.project.editable) {
+            self.notify(format!("redid: {label}"));
+            self.after_edit(kind, &before);
+        }
+    }
+
+    /// Rebuilds the mosaic in the background (to frame `stop_at` for the timeline).
+    pub fn start_build(&mut self, stop_at: Option<usize>) {
+        if let Some(survey) = &self.survey {
+            self.jobs.build(
+                survey.clone(),
+                self.project.editable.anchors.clone(),
+                self.project.editable.params.clone(),
+                stop_at,
+            );
+        }
+    }
+
+    pub fn start_rssi(&mut self) {
+        if let Some(survey) = &self.survey
+            && survey.graph.is_some()
+        {
+            self.jobs
+                .rssi(survey.clone(), self.project.editable.params.clone());
+        }
+    }
+
+    pub fn start_refine(&mut self) {
+        match (&self.survey, &self.refine_map) {
+            (Some(survey), Some(map)) => self.jobs.refine(
+                survey.clone(),
+                map.clone(),
+                self.project.editable.params.clone(),
+                self.project.editable.initial_poses.clone(),
+            ),
+            _ => self.notify_error("build the mosaic before refining".into()),
+        }
+    }
+
+    pub fn start_inspect(&mut self, run: usize, index: usize) {
+        let (Some(survey), Some(map)) = (&self.survey, &self.refine_map) else {
+            return;
+        };
+        let Some(r) = self.project.runs.get(run) else {
+            return;
+        };
+        let Some(result) = r.results.get(index) else {
+            return;
+        };
+        self.jobs
+            .inspect(survey.clone(), map.clone(), r.params.clone(), run, result.clone());
+    }
+
+    /// Applies what the jobs reported since the last frame. Never waits.
+    pub fn poll_jobs(&mut self) {
+        for (kind, msg) in self.jobs.poll() {
+            match msg {
+                JobMsg::Loaded(result) => match *result {
+                    Ok(survey) => self.survey_loaded(survey),
+                    Err(e) => {
+                        self.survey_problems = vec![e.clone()];
+                        self.show_problems = true;
+                        self.notify_error(format!("the survey did not open: {e}"));
+                    }
+                },
+                JobMsg::BuildStarted {
+                    poses,
+                    levels,
+                    tile_px,
+                    resolution_m,
+                    total,
+                } => {
+                    self.poses = Some(poses);
+                    self.building = Some(DisplayMap::new(&levels, tile_px, resolution_m, total));
+                }
+                JobMsg::Tiles { tiles, frames_done } => {
+                    if let Some(b) = &mut self.building {
+                        b.apply(tiles, frames_done);
+                    }
+                }
+                JobMsg::Built {
+                    map,
+                    frames_done,
+                    skipped,
+                } => {
+                    if let Some(mut b) = self.building.take() {
+                        b.frames_done = frames_done;
+                        if self.map.levels.is_empty() {
+                            let w = b.max_weight().max(1);
+                            self.layers.weight_range = (0.0, w as f32);
+                            // The first finished mosaic of a survey is shown whole.
+                            self.fit_pending = true;
+                        }
+                        self.map = b;
+                    }
+                    if frames_done == self.map.frames_total {
+                        self.refine_map = Some(map);
+                    }
+                    for s in skipped {
+                        self.notify_error(format!("skipped frame {}: {}", s.frame_id, s.reason));
+                    }
+                }
+                JobMsg::Refined {
+                    results,
+                    skipped,
+                    params,
+                } => {
+                    let n = self.project.runs.len() + 1;
+                    let applied = results.iter().filter(|r| r.applied).count();
+                    self.notify(format!(
+                        "run {n}: {} queries refined, {applied} applied, {} skipped",
+                        results.len(),
+                        skipped.len()
+                    ));
+                    self.project.runs.push(Run {
+                        name: format!("Run {n}"),
+                        params,
+                        results,
+                        skipped,
+                        verdicts: Default::default(),
+                    });
+                    self.current_run = Some(self.project.runs.len() - 1);
+                    self.tab = Tab::Runs;
+                    self.autosave();
+                }
+                JobMsg::Rssi(result) => match *result {
+                    Ok(report) => {
+                        self.scan = self.scan.min(report.scans.len().saturating_sub(1));
+                        for w in &report.warnings {
+                            self.survey_problems.push(format!("Wi-Fi: {w}"));
+                        }
+                        self.rssi = Some(report);
+                    }
+                    Err(e) => self.notify_error(format!("Wi-Fi: {e}")),
+                },
+                JobMsg::Inspected(result) => match *result {
+                    Ok(i) => {
+                        self.textures.clear();
+                        self.inspection = Some(i);
+                    }
+                    Err(e) => self.notify_error(format!("inspecting: {e}")),
+                },
+                JobMsg::Exported(result) => match result {
+                    Ok(path) => self.notify(format!("exported the map to {}", path.display())),
+                    Err(e) => self.notify_error(format!("export failed (nothing replaced): {e}")),
+                },
+                JobMsg::Failed(e) => {
+                    if kind == JobKind::Build {
+                        self.building = None;
+                    }
+                    self.notify_error(format!("{}: {e} (the previous result is kept)", kind.label()));
+                }
+                JobMsg::Cancelled => {
+                    if kind == JobKind::Build {
+                        self.building = None;
+                    }
+                    self.notify(format!("{} cancelled; the previous result is kept", kind.label()));
+                }
+            }
+        }
+    }
+
+    fn survey_loaded(&mut self, survey: Survey) {
+        self.survey_problems = survey.warnings.iter().map(|w| w.to_string()).collect();
+        for s in &survey.skipped {
+            self.survey_problems
+                .push(format!("skipped frame {}: {}", s.frame_id, s.reason));
+        }
+        self.show_problems = !self.survey_problems.is_empty();
+        if self.project.editable.anchors.is_empty() {
+            self.project.editable.anchors = survey.all_anchors();
+        }
+        self.initial_pose_frame = survey
+            .frames
+            .iter()
+            .position(|f| f.role == timtam_core::Role::Query);
+        let name = survey.manifest.name.clone();
+        self.survey = Some(Arc::new(survey));
+        self.notify(format!("opened survey “{name}”"));
+        self.start_build(None);
+        self.start_rssi();
+    }
+
+    /// One frame: drain jobs, then paint everything.
+    pub fn ui(&mut self, ui: &mut egui::Ui) {
+        let ctx = ui.ctx().clone();
+        if let Ok(mut w) = self.jobs.waker.lock()
+            && w.is_none()
+        {
+            let c = ctx.clone();
+            *w = Some(Box::new(move || c.request_repaint()));
+        }
+        self.poll_jobs();
+        self.handle_dropped_files(&ctx);
+        self.handle_shortcuts(&ctx);
+        self.advance_timeline();
+        panels::top_bar_ui(self, ui);
+        panels::status_bar_ui(self, ui);
+        panels::side_panel_ui(self, ui);
+        panels::timeline_ui(self, ui);
+        egui::CentralPanel::no_frame().show(ui, |ui| {
+            canvas::canvas_ui(self, ui);
+        });
+        panels::problems_window_ui(self, &ctx);
+        panels::messages_window_ui(self, &ctx);
+        panels::inspector_window_ui(self, &ctx);
+        panels::toasts_ui(self, &ctx);
+        if self.jobs.any_running() || self.timeline.playing {
+            ctx.request_repaint_after(std::time::Duration::from_millis(50));
+        }
+    }
+
+    fn handle_dropped_files(&mut self, ctx: &egui::Context) {
+        let dropped: Vec<PathBuf> = ctx.input(|i| {
+            i.raw
+                .dropped_files
+                .iter()
+                .map(|f| f.path().to_path_buf())
+                .filter(|p| !p.as_os_str().is_empty())
+                .collect()
+        });
+        if let Some(path) = dropped.first() {
+            self.open(path);
+        }
+    }
+
+    fn handle_shortcuts(&mut self, ctx: &egui::Context) {
+        if ctx.egui_wants_keyboard_input() {
+            return;
+        }
+        let (undo, redo, delete, fit) = ctx.input_mut(|i| {
+            let redo = i.consume_key(
+                egui::Modifiers::COMMAND | egui::Modifiers::SHIFT,
+                egui::Key::Z,
+            );
+            let undo = i.consume_key(egui::Modifiers::COMMAND, egui::Key::Z);
+            let delete = i.consume_key(egui::Modifiers::NONE, egui::Key::Delete);
+            let fit = i.consume_key(egui::Modifiers::NONE, egui::Key::F);
+            (undo, redo, delete, fit)
+        });
+        if redo {
+            self.redo();
+        } else if undo {
+            self.undo();
+        }
+        if delete && let Some(Selection::Anchor(i)) = self.selection.clone() {
+            self.delete_anchor(i);
+        }
+        if fit {
+            self.fit_pending = true;
+        }
+    }
+
+    pub fn delete_anchor(&mut self, index: usize) {
+        if index < self.project.editable.anchors.len() {
+            self.edit(EditKind::Anchors, "Delete anchor", |e| {
+                e.anchors.remove(index);
+            });
+            self.selection = None;
+        }
+    }
+
+    /// Playback: the timeline's target moves on while playing, rebuilding to it.
+    fn advance_timeline(&mut self) {
+        if !self.timeline.playing || self.jobs.is_running(JobKind::Build) {
+            return;
+        }
+        let total = self.map.frames_total;
+        let next = self.timeline.target.unwrap_or(0) + (total / 60).max(1);
+        if next >= total {
+            self.timeline.playing = false;
+            self.timeline.target = None;
+            self.start_build(None);
+        } else {
+            self.timeline.target = Some(next);
+            self.start_build(Some(next));
+        }
+    }
+
+    /// The display map the canvas draws: the growing one while a build runs.
+    pub fn shown_map(&mut self) -> &mut DisplayMap {
+        match &mut self.building {
+            Some(b) if !b.levels.is_empty() => b,
+            _ => &mut self.map,
+        }
+    }
+
+    pub fn reset_params_editor(&mut self) {
+        self.params_editor = panels::params_fields(&self.project.editable.params);
+    }
+}
+
+/// The eframe application around a [`Studio`].
+pub struct StudioApp {
+    pub studio: Studio,
+}
+
+impl eframe::App for StudioApp {
+    fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
+        self.studio.ui(ui);
+    }
+}
+
+/// Opens the studio window on `path` (a survey folder or project file).
+pub fn run(path: PathBuf) -> anyhow::Result<()> {
+    let mut studio = Studio::new(project::studio_dir());
+    studio.open(&path);
+    let options = eframe::NativeOptions {
+        viewport: egui::ViewportBuilder::default()
+            .with_title("timtam studio")
+            .with_inner_size([1400.0, 860.0])
+            .with_drag_and_drop(true),
+        ..Default::default()
+    };
+    eframe::run_native(
+        "timtam studio",
+        options,
+        Box::new(|_cc| Ok(Box::new(StudioApp { studio }))),
+    )
+    .map_err(|e| anyhow::anyhow!("the studio window: {e}"))
+}
