@@ -3,7 +3,6 @@
 //! writes the PNGs the README shows into `screenshots/`), and the main interactions
 //! driven by their labels.
 
-use egui::accesskit::Role;
 use egui_kittest::Harness;
 use egui_kittest::kittest::Queryable;
 use std::path::{Path, PathBuf};
@@ -42,7 +41,10 @@ fn settle(h: &mut Harness<'static, Studio>) {
         if !h.state().jobs.any_running() {
             break;
         }
-        assert!(start.elapsed() < Duration::from_secs(120), "jobs did not finish");
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "jobs did not finish"
+        );
         std::thread::sleep(Duration::from_millis(10));
     }
     // Let the notifications' toasts fade from the pictures.
@@ -77,4 +79,304 @@ fn the_sample_survey_opens_with_its_mosaic() {
     assert!(s.map.frames_done > 100);
     assert!(s.refine_map.is_some());
     picture(&mut h, "studio-sample");
+}
+
+#[test]
+fn each_layer_renders_with_its_legend() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = opened(dir.path());
+    h.get_by_label("Mosaic").click();
+    h.get_by_label("Validity").click();
+    h.run();
+    assert!(!h.state().layers.styles[0].visible && h.state().layers.styles[1].visible);
+    picture(&mut h, "studio-validity");
+    h.get_by_label("Validity").click();
+    h.get_by_label("Weight").click();
+    h.run();
+    assert!(h.state().layers.styles[2].visible);
+    picture(&mut h, "studio-weight");
+    // Blend: the mosaic under a half-transparent weight layer.
+    h.get_by_label("Mosaic").click();
+    h.run();
+    assert!(h.state().layers.styles[0].visible && h.state().layers.styles[2].visible);
+}
+
+#[test]
+fn the_rssi_overlay_colours_nodes_by_probability() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = opened(dir.path());
+    h.get_by_label("Pose graph (RSSI probability)").click();
+    h.get_by_label("Wi-Fi").click();
+    h.run();
+    let scans = h
+        .state()
+        .rssi
+        .as_ref()
+        .expect("likelihoods computed")
+        .scans
+        .len();
+    assert!(scans > 50);
+    // A scan in the upper drift, where several known APs are heard.
+    h.state_mut().scan = 40;
+    h.run();
+    h.get_by_label_contains("candidates of");
+    picture(&mut h, "studio-rssi");
+}
+
+fn canvas_centre(h: &Harness<'static, Studio>) -> egui::Pos2 {
+    h.get_by_label("Map canvas").rect().center()
+}
+
+fn drag(h: &mut Harness<'static, Studio>, from: egui::Pos2, to: egui::Pos2) {
+    h.event(egui::Event::PointerMoved(from));
+    h.step();
+    h.event(egui::Event::PointerButton {
+        pos: from,
+        button: egui::PointerButton::Primary,
+        pressed: true,
+        modifiers: egui::Modifiers::NONE,
+    });
+    h.step();
+    for k in 1..=8 {
+        let p = from + (to - from) * (k as f32 / 8.0);
+        h.event(egui::Event::PointerMoved(p));
+        h.step();
+    }
+    h.event(egui::Event::PointerButton {
+        pos: to,
+        button: egui::PointerButton::Primary,
+        pressed: false,
+        modifiers: egui::Modifiers::NONE,
+    });
+    h.step();
+}
+
+#[test]
+fn a_click_in_anchor_mode_adds_an_anchor_and_undo_removes_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = opened(dir.path());
+    let before = h.state().project.editable.anchors.len();
+    h.get_by_label("Anchor").click();
+    h.run();
+    let centre = canvas_centre(&h);
+    h.get_by_label("Map canvas").click();
+    h.run();
+    let s = h.state();
+    assert_eq!(
+        s.project.editable.anchors.len(),
+        before + 1,
+        "one anchor added"
+    );
+    let added = s.project.editable.anchors.last().unwrap();
+    assert_eq!(added.pose.theta, None, "a click leaves the heading free");
+    let at = s
+        .view
+        .world_from_screen(h.get_by_label("Map canvas").rect(), centre);
+    assert!((added.pose.x - at[0]).abs() < 0.05 && (added.pose.y - at[1]).abs() < 0.05);
+    // The reference poses are solved again and the mosaic follows.
+    settle(&mut h);
+    assert!(h.state().refine_map.is_some());
+    picture(&mut h, "studio-anchor");
+    // Undo (Ctrl+Z) removes it; redo (Ctrl+Shift+Z) brings it back.
+    h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::Z);
+    h.run();
+    assert_eq!(h.state().project.editable.anchors.len(), before);
+    h.key_press_modifiers(
+        egui::Modifiers::COMMAND | egui::Modifiers::SHIFT,
+        egui::Key::Z,
+    );
+    h.run();
+    assert_eq!(h.state().project.editable.anchors.len(), before + 1);
+    // The edit was autosaved: a crash loses nothing.
+    let autosave = dir.path().join("autosave.timtam.json");
+    let saved = timtam_studio::studio::project::Project::load(&autosave).expect("autosaved");
+    assert_eq!(saved.editable.anchors.len(), before + 1);
+    settle(&mut h);
+}
+
+#[test]
+fn an_initial_pose_is_set_by_click_and_drag() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = opened(dir.path());
+    h.get_by_label("Initial pose").click();
+    h.run();
+    let c = canvas_centre(&h);
+    drag(&mut h, c, c + egui::vec2(80.0, -40.0));
+    h.run();
+    let s = h.state();
+    let pose = s
+        .project
+        .editable
+        .initial_poses
+        .get("q00000")
+        .expect("the chosen query frame got an initial pose");
+    let start = s
+        .view
+        .world_from_screen(h.get_by_label("Map canvas").rect(), c);
+    assert!((pose[0] - start[0]).abs() < 0.05 && (pose[1] - start[1]).abs() < 0.05);
+    // Dragged right and up the screen: north up, so heading atan2(40, 80).
+    assert!(
+        (pose[2] - (40f64).atan2(80.0)).abs() < 0.02,
+        "heading {}",
+        pose[2]
+    );
+    picture(&mut h, "studio-initial-pose");
+    h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::Z);
+    h.run();
+    assert!(h.state().project.editable.initial_poses.is_empty());
+}
+
+#[test]
+fn a_refinement_run_opens_the_inspector_on_a_failed_query() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = opened(dir.path());
+    // An operator's initial pose 3 m off: this query cannot be refined.
+    let gt = {
+        let s = h.state();
+        let f = s
+            .survey
+            .as_ref()
+            .unwrap()
+            .frames
+            .iter()
+            .find(|f| f.frame_id == "q00005")
+            .unwrap();
+        f.gt.unwrap()
+    };
+    h.state_mut().edit(
+        timtam_studio::studio::project::EditKind::InitialPoses,
+        "Initial pose",
+        |e| {
+            e.initial_poses
+                .insert("q00005".into(), [gt.x + 3.0, gt.y, gt.theta]);
+        },
+    );
+    h.get_by_label("Runs").click();
+    h.run();
+    h.get_by_label("Refine queries").click();
+    settle(&mut h);
+    let run = h.state().project.runs.last().expect("a run").clone();
+    assert_eq!(run.results.len(), 21);
+    let failed = run.results.iter().find(|r| r.frame_id == "q00005").unwrap();
+    assert!(!failed.applied, "3 m off is outside the window");
+    assert!(run.results.iter().filter(|r| r.applied).count() >= 19);
+    // Filter to the queries not applied and open the failed one.
+    h.get_by_label("not applied").click();
+    h.run();
+    h.get_by_label("q00005").click();
+    settle(&mut h);
+    assert!(
+        h.state()
+            .inspection
+            .as_ref()
+            .is_some_and(|i| i.frame_id == "q00005")
+    );
+    h.get_by_label_contains("not applied:");
+    h.get_by_label_contains("score surface");
+    // A reviewer's verdict is saved in the project.
+    h.get_by_label("Needs re-survey").click();
+    h.run();
+    let v = h.state().project.editable.verdicts[&0]["q00005"].clone();
+    assert_eq!(
+        v.kind,
+        timtam_studio::studio::project::VerdictKind::NeedsResurvey
+    );
+    picture(&mut h, "studio-inspector");
+    let path = dir.path().join("review.timtam.json");
+    h.state_mut().save_project(Some(path.clone()));
+    let saved = timtam_studio::studio::project::Project::load(&path).unwrap();
+    assert_eq!(saved.runs[0].verdicts["q00005"].kind, v.kind);
+}
+
+#[test]
+fn the_parameters_panel_names_the_field_in_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = opened(dir.path());
+    h.get_by_label("Parameters").click();
+    h.run();
+    let field = h.get_by_label("mosaic.l_patch");
+    field.focus();
+    field.set_text_value_accesskit("20");
+    h.run();
+    let error = h.state().params_editor.error.clone().expect("an error");
+    assert!(
+        error.contains("mosaic.l_patch") && error.contains("odd"),
+        "{error}"
+    );
+    h.get_by_label_contains("must be odd");
+    // Apply does nothing while the fields are invalid.
+    h.get_by_label("Apply").click();
+    h.run();
+    assert_eq!(h.state().project.editable.params.mosaic.l_patch, 21);
+    picture(&mut h, "studio-params-error");
+    let field = h.get_by_label("mosaic.l_patch");
+    field.set_text_value_accesskit("19");
+    h.run();
+    assert!(h.state().params_editor.error.is_none());
+    h.get_by_label("Apply").click();
+    h.run();
+    assert_eq!(h.state().project.editable.params.mosaic.l_patch, 19);
+    settle(&mut h);
+}
+
+#[test]
+fn the_timeline_shows_the_mosaic_after_frame_n() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = opened(dir.path());
+    let full: usize = h.state().map.levels.iter().map(|l| l.tiles.len()).sum();
+    h.state_mut().start_build(Some(30));
+    settle(&mut h);
+    let s = h.state();
+    assert_eq!(s.map.frames_done, 30);
+    let partial: usize = s.map.levels.iter().map(|l| l.tiles.len()).sum();
+    assert!(partial < full, "{partial} of {full} tiles after 30 frames");
+    assert!(
+        s.refine_map.is_some(),
+        "the finished mosaic stays the refinement's"
+    );
+    picture(&mut h, "studio-timeline");
+}
+
+#[test]
+fn the_ui_never_waits_for_a_running_build() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut studio = Studio::new(Some(dir.path().to_path_buf()));
+    // 25 ms a frame: the sample's 111 frames take about 3 s.
+    studio.jobs.build_throttle = Duration::from_millis(25);
+    studio.open(&sample());
+    let mut h = harness(studio);
+    let start = Instant::now();
+    let mut frames_while_building = 0;
+    let mut slowest = Duration::ZERO;
+    let mut seen_progress = Vec::new();
+    while h.state().jobs.any_running() {
+        let t = Instant::now();
+        h.step();
+        slowest = slowest.max(t.elapsed());
+        if h.state()
+            .jobs
+            .is_running(timtam_studio::studio::jobs::JobKind::Build)
+        {
+            frames_while_building += 1;
+            if let Some(b) = &h.state().building {
+                seen_progress.push(b.frames_done);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(15));
+        assert!(start.elapsed() < Duration::from_secs(60));
+    }
+    let build_time = start.elapsed();
+    seen_progress.dedup();
+    println!(
+        "{frames_while_building} frames painted during a {build_time:?} build, slowest {slowest:?}, {} distinct progress states",
+        seen_progress.len()
+    );
+    assert!(build_time > Duration::from_secs(2));
+    assert!(frames_while_building > 20, "frames kept coming");
+    assert!(
+        seen_progress.len() > 5,
+        "the mosaic grew on screen: {seen_progress:?}"
+    );
+    // A frame that waited on the job would take as long as the build.
+    assert!(slowest < build_time / 4, "a frame blocked for {slowest:?}");
 }

@@ -202,46 +202,46 @@ pub fn refine_queries(
     }
     let done = std::sync::atomic::AtomicUsize::new(0);
     let total = work.len();
-    let outcomes: Vec<Result<QueryResult, SkippedFrame>> = work
-        .par_iter()
-        .map(|(f, (coarse, source), refine_params)| {
-            if cancel.load(std::sync::atomic::Ordering::Relaxed) {
-                return Err(SkippedFrame {
+    let outcomes: Vec<Result<QueryResult, SkippedFrame>> =
+        work.par_iter()
+            .map(|(f, (coarse, source), refine_params)| {
+                if cancel.load(std::sync::atomic::Ordering::Relaxed) {
+                    return Err(SkippedFrame {
+                        frame_id: f.frame_id.clone(),
+                        reason: "cancelled".into(),
+                    });
+                }
+                let start = Instant::now();
+                let r = refine_frame(survey, map, f, *coarse, refine_params, &params.mosaic)
+                    .map_err(|reason| SkippedFrame {
+                        frame_id: f.frame_id.clone(),
+                        reason,
+                    })?;
+                on_query(
+                    done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1,
+                    total,
+                );
+                Ok(QueryResult {
                     frame_id: f.frame_id.clone(),
-                    reason: "cancelled".into(),
-                });
-            }
-            let start = Instant::now();
-            let r = refine_frame(survey, map, f, *coarse, refine_params, &params.mosaic)
-                .map_err(|reason| SkippedFrame {
-                    frame_id: f.frame_id.clone(),
-                    reason,
-                })?;
-            on_query(
-                done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1,
-                total,
-            );
-            Ok(QueryResult {
-                frame_id: f.frame_id.clone(),
-                level: f.level.clone(),
-                coarse: coarse.as_array(),
-                coarse_source: source.to_string(),
-                refined: r.refined.as_array(),
-                final_pose: r.final_pose.as_array(),
-                applied: r.applied,
-                score: r.score.is_finite().then_some(r.score),
-                confidence: r.confidence,
-                gt: f.gt.map(|g| g.as_array()),
-                window: [
-                    refine_params.axial_m,
-                    refine_params.traverse_m,
-                    refine_params.rot_rad,
-                ],
-                time_ms: start.elapsed().as_secs_f64() * 1e3,
-                reason: r.reason,
+                    level: f.level.clone(),
+                    coarse: coarse.as_array(),
+                    coarse_source: source.to_string(),
+                    refined: r.refined.as_array(),
+                    final_pose: r.final_pose.as_array(),
+                    applied: r.applied,
+                    score: r.score.is_finite().then_some(r.score),
+                    confidence: r.confidence,
+                    gt: f.gt.map(|g| g.as_array()),
+                    window: [
+                        refine_params.axial_m,
+                        refine_params.traverse_m,
+                        refine_params.rot_rad,
+                    ],
+                    time_ms: start.elapsed().as_secs_f64() * 1e3,
+                    reason: r.reason,
+                })
             })
-        })
-        .collect();
+            .collect();
     if cancel.load(std::sync::atomic::Ordering::Relaxed) {
         return Err(JobError::Build(BuildError::Cancelled));
     }

@@ -53,11 +53,13 @@ impl CanvasView {
 
     /// Shows `bounds` (`[x_min, y_min, x_max, y_max]`) whole, with a margin.
     pub fn fit(&mut self, rect: Rect, bounds: [f64; 4]) {
-        let (w, h) = ((bounds[2] - bounds[0]).max(0.1), (bounds[3] - bounds[1]).max(0.1));
+        let (w, h) = (
+            (bounds[2] - bounds[0]).max(0.1),
+            (bounds[3] - bounds[1]).max(0.1),
+        );
         self.centre_in_world = [(bounds[0] + bounds[2]) / 2.0, (bounds[1] + bounds[3]) / 2.0];
-        self.metres_per_point = (w / rect.width().max(1.0) as f64)
-            .max(h / rect.height().max(1.0) as f64)
-            * 1.08;
+        self.metres_per_point =
+            (w / rect.width().max(1.0) as f64).max(h / rect.height().max(1.0) as f64) * 1.08;
     }
 }
 
@@ -112,9 +114,15 @@ impl Tool {
 
     pub fn hint(&self) -> &'static str {
         match self {
-            Tool::Select => "Click a frame, node, access point, anchor or result to inspect it; drag to pan.",
-            Tool::Anchor => "Click to anchor the nearest reference frame there (heading free); drag to set its heading; drag an anchor to move it; Delete removes the selected one.",
-            Tool::InitialPose => "Press at the position and drag towards the heading (the chosen query frame).",
+            Tool::Select => {
+                "Click a frame, node, access point, anchor or result to inspect it; drag to pan."
+            }
+            Tool::Anchor => {
+                "Click to anchor the nearest reference frame there (heading free); drag to set its heading; drag an anchor to move it; Delete removes the selected one."
+            }
+            Tool::InitialPose => {
+                "Press at the position and drag towards the heading (the chosen query frame)."
+            }
             Tool::Measure => "Drag to measure a distance.",
         }
     }
@@ -172,7 +180,10 @@ fn heading_of(a: [f64; 2], b: [f64; 2]) -> f64 {
 impl Studio {
     /// The name of the level the canvas shows.
     pub fn level_name(&self) -> Option<String> {
-        self.map.levels.get(self.level).and_then(|l| l.level.clone())
+        self.map
+            .levels
+            .get(self.level)
+            .and_then(|l| l.level.clone())
     }
 
     /// Reference frames on the shown level with their anchored poses.
@@ -207,7 +218,14 @@ impl Studio {
             .anchors
             .iter()
             .enumerate()
-            .map(|(i, a)| (i, self.view.screen_from_world(rect, [a.pose.x, a.pose.y]).distance(screen)))
+            .map(|(i, a)| {
+                (
+                    i,
+                    self.view
+                        .screen_from_world(rect, [a.pose.x, a.pose.y])
+                        .distance(screen),
+                )
+            })
             .filter(|(_, d)| *d <= PICK_RADIUS_PT)
             .min_by(|a, b| a.1.total_cmp(&b.1))
             .map(|(i, _)| i)
@@ -235,12 +253,14 @@ impl Studio {
                 theta,
             },
         };
-        self.edit(EditKind::Anchors, &format!("Anchor {frame_id}"), |e| {
-            match e.anchors.iter_mut().find(|a| a.frame_id == frame_id) {
+        self.edit(
+            EditKind::Anchors,
+            &format!("Anchor {frame_id}"),
+            |e| match e.anchors.iter_mut().find(|a| a.frame_id == frame_id) {
                 Some(a) => *a = anchor,
                 None => e.anchors.push(anchor),
-            }
-        });
+            },
+        );
         self.selection = self
             .project
             .editable
@@ -287,21 +307,33 @@ impl Studio {
         {
             for (index, q) in r.results.iter().enumerate() {
                 if q.level == self.level_name() {
-                    consider([q.refined[0], q.refined[1]], Selection::Result { run, index }, &self.view);
+                    consider(
+                        [q.refined[0], q.refined[1]],
+                        Selection::Result { run, index },
+                        &self.view,
+                    );
                 }
             }
         }
         if let Some(survey) = &self.survey {
             if self.overlays.access_points {
                 for (i, ap) in survey.access_points.iter().enumerate() {
-                    consider([ap.position[0], ap.position[1]], Selection::AccessPoint(i), &self.view);
+                    consider(
+                        [ap.position[0], ap.position[1]],
+                        Selection::AccessPoint(i),
+                        &self.view,
+                    );
                 }
             }
             if self.overlays.graph
                 && let Some(g) = &survey.graph
             {
                 for (i, n) in g.nodes.iter().enumerate() {
-                    consider([n.position[0], n.position[1]], Selection::Node(i), &self.view);
+                    consider(
+                        [n.position[0], n.position[1]],
+                        Selection::Node(i),
+                        &self.view,
+                    );
                 }
             }
         }
@@ -322,7 +354,11 @@ pub fn canvas_ui(studio: &mut Studio, ui: &mut egui::Ui) {
 
     if studio.fit_pending {
         let level = studio.level;
-        let bounds = studio.shown_map().levels.get(level).and_then(|l| l.world_bounds());
+        let bounds = studio
+            .shown_map()
+            .levels
+            .get(level)
+            .and_then(|l| l.world_bounds());
         if let Some(b) = bounds {
             studio.view.fit(rect, b);
             studio.fit_pending = false;
@@ -344,7 +380,13 @@ pub fn canvas_ui(studio: &mut Studio, ui: &mut egui::Ui) {
         .map(|p| studio.view.world_from_screen(rect, p));
     let panning = response.dragged_by(egui::PointerButton::Secondary)
         || response.dragged_by(egui::PointerButton::Middle)
-        || matches!(studio.drag, Some(DragState { kind: DragKind::Pan, .. }));
+        || matches!(
+            studio.drag,
+            Some(DragState {
+                kind: DragKind::Pan,
+                ..
+            })
+        );
     if panning {
         let d = response.drag_delta();
         studio.view.centre_in_world[0] -= d.x as f64 * studio.view.metres_per_point;
@@ -378,7 +420,9 @@ fn tool_input(
                 }
             }
             Tool::Anchor => {
-                let on_anchor = response.interact_pointer_pos().and_then(|s| studio.anchor_at(rect, s));
+                let on_anchor = response
+                    .interact_pointer_pos()
+                    .and_then(|s| studio.anchor_at(rect, s));
                 match on_anchor {
                     Some(i) => studio.selection = Some(Selection::Anchor(i)),
                     None => studio.place_anchor(p, None),
@@ -397,12 +441,18 @@ fn tool_input(
     }
     if response.secondary_clicked()
         && studio.tool == Tool::Anchor
-        && let Some(i) = response.interact_pointer_pos().and_then(|s| studio.anchor_at(rect, s))
+        && let Some(i) = response
+            .interact_pointer_pos()
+            .and_then(|s| studio.anchor_at(rect, s))
     {
         studio.delete_anchor(i);
     }
     if response.drag_started_by(egui::PointerButton::Primary) {
-        let start_screen = response.interact_pointer_pos().unwrap_or(rect.center());
+        let start_screen = response
+            .ctx
+            .input(|i| i.pointer.press_origin())
+            .or(response.interact_pointer_pos())
+            .unwrap_or(rect.center());
         let start = studio.view.world_from_screen(rect, start_screen);
         let kind = match studio.tool {
             Tool::Select => DragKind::Pan,
@@ -509,7 +559,10 @@ fn draw_overlays(studio: &Studio, painter: &egui::Painter, rect: Rect) {
             .iter()
             .filter_map(|f| f.odom.map(|o| to([o.x, o.y])))
             .collect();
-        painter.add(Shape::line(pts, Stroke::new(1.5, Color32::from_rgb(150, 150, 150))));
+        painter.add(Shape::line(
+            pts,
+            Stroke::new(1.5, Color32::from_rgb(150, 150, 150)),
+        ));
     }
     let placed = studio.placed_frames();
     if studio.overlays.footprints {
@@ -532,8 +585,28 @@ fn draw_overlays(studio: &Studio, painter: &egui::Painter, rect: Rect) {
         }
     }
     if studio.overlays.anchored {
-        let pts: Vec<Pos2> = placed.iter().map(|(_, p)| to([p.x, p.y])).collect();
-        painter.add(Shape::line(pts, Stroke::new(2.0, Color32::from_rgb(80, 200, 230))));
+        // One polyline per stretch of consecutive frames (a jump means another leg).
+        let mut by_time = placed.clone();
+        by_time.sort_by(|a, b| {
+            let t = |i: usize| survey.frames.get(i).map(|f| f.time_s).unwrap_or(0.0);
+            t(a.0).total_cmp(&t(b.0))
+        });
+        let mut run: Vec<Pos2> = Vec::new();
+        let mut last: Option<Pose2> = None;
+        for (_, p) in &by_time {
+            if last.is_some_and(|l| l.distance(p) > 3.0) {
+                painter.add(Shape::line(
+                    std::mem::take(&mut run),
+                    Stroke::new(2.0, Color32::from_rgb(80, 200, 230)),
+                ));
+            }
+            run.push(to([p.x, p.y]));
+            last = Some(*p);
+        }
+        painter.add(Shape::line(
+            run,
+            Stroke::new(2.0, Color32::from_rgb(80, 200, 230)),
+        ));
         if let Some(Selection::Frame(i)) = &studio.selection
             && let Some((_, p)) = placed.iter().find(|(j, _)| j == i)
         {
@@ -545,12 +618,21 @@ fn draw_overlays(studio: &Studio, painter: &egui::Painter, rect: Rect) {
     {
         let scan = studio.rssi.as_ref().and_then(|r| r.scans.get(studio.scan));
         let max_p = scan
-            .map(|s| s.likelihood.probability.iter().flatten().fold(0.0f64, |a, b| a.max(*b)))
+            .map(|s| {
+                s.likelihood
+                    .probability
+                    .iter()
+                    .flatten()
+                    .fold(0.0f64, |a, b| a.max(*b))
+            })
             .unwrap_or(0.0);
         for &(a, b) in &g.edges {
             if let (Some(na), Some(nb)) = (g.nodes.get(a), g.nodes.get(b)) {
                 painter.line_segment(
-                    [to([na.position[0], na.position[1]]), to([nb.position[0], nb.position[1]])],
+                    [
+                        to([na.position[0], na.position[1]]),
+                        to([nb.position[0], nb.position[1]]),
+                    ],
                     Stroke::new(1.0, Color32::from_gray(110)),
                 );
             }
@@ -600,7 +682,13 @@ fn draw_overlays(studio: &Studio, painter: &egui::Painter, rect: Rect) {
                 painter.line_segment([c, end], Stroke::new(1.0, colour));
             }
             if v.metres_per_point < 0.08 {
-                painter.text(c + vec2(8.0, -8.0), Align2::LEFT_BOTTOM, &ap.bssid, FontId::monospace(10.0), colour);
+                painter.text(
+                    c + vec2(8.0, -8.0),
+                    Align2::LEFT_BOTTOM,
+                    &ap.bssid,
+                    FontId::monospace(10.0),
+                    colour,
+                );
             }
         }
     }
@@ -611,27 +699,51 @@ fn draw_overlays(studio: &Studio, painter: &egui::Painter, rect: Rect) {
             Some(Selection::Result { index, .. }) => Some(*index),
             _ => None,
         };
-        for (index, r) in run.results.iter().enumerate().filter(|(_, r)| r.level == level) {
+        for (index, r) in run
+            .results
+            .iter()
+            .enumerate()
+            .filter(|(_, r)| r.level == level)
+        {
             let c = Pose2::new(r.coarse[0], r.coarse[1], r.coarse[2]);
             if selected == Some(index) {
                 // The search window, in the coarse pose's axes.
                 let [a, t] = [r.window[0], r.window[1]];
                 let corners = [[-a, -t], [a, -t], [a, t], [-a, t]];
                 let pts: Vec<Pos2> = corners.iter().map(|p| to(c.transform(*p))).collect();
-                painter.add(Shape::closed_line(pts, Stroke::new(1.5, Color32::from_rgb(255, 150, 60))));
+                painter.add(Shape::closed_line(
+                    pts,
+                    Stroke::new(1.5, Color32::from_rgb(255, 150, 60)),
+                ));
             }
-            arrow(painter, to([c.x, c.y]), c.theta, 14.0, Stroke::new(2.0, Color32::from_rgb(255, 150, 60)));
+            arrow(
+                painter,
+                to([c.x, c.y]),
+                c.theta,
+                14.0,
+                Stroke::new(2.0, Color32::from_rgb(255, 150, 60)),
+            );
             let colour = if r.applied {
                 Color32::from_rgb(90, 220, 110)
             } else {
                 Color32::from_rgb(235, 70, 70)
             };
-            arrow(painter, to([r.refined[0], r.refined[1]]), r.refined[2], 14.0, Stroke::new(2.0, colour));
+            arrow(
+                painter,
+                to([r.refined[0], r.refined[1]]),
+                r.refined[2],
+                14.0,
+                Stroke::new(2.0, colour),
+            );
             if let Some(g) = r.gt {
                 painter.circle_stroke(to([g[0], g[1]]), 4.0, Stroke::new(1.5, Color32::WHITE));
             }
             if selected == Some(index) {
-                painter.circle_stroke(to([r.refined[0], r.refined[1]]), 9.0, Stroke::new(2.0, Color32::WHITE));
+                painter.circle_stroke(
+                    to([r.refined[0], r.refined[1]]),
+                    9.0,
+                    Stroke::new(2.0, Color32::WHITE),
+                );
             }
         }
     }
@@ -656,7 +768,13 @@ fn draw_overlays(studio: &Studio, painter: &egui::Painter, rect: Rect) {
     }
     if studio.overlays.initial_poses {
         for p in studio.project.editable.initial_poses.values() {
-            arrow(painter, to([p[0], p[1]]), p[2], 22.0, Stroke::new(3.0, Color32::from_rgb(230, 90, 230)));
+            arrow(
+                painter,
+                to([p[0], p[1]]),
+                p[2],
+                22.0,
+                Stroke::new(3.0, Color32::from_rgb(230, 90, 230)),
+            );
         }
     }
     if let Some(d) = &studio.drag {
@@ -696,20 +814,44 @@ fn draw_furniture(studio: &mut Studio, painter: &egui::Painter, rect: Rect, hove
         4.0,
         Color32::from_black_alpha(150),
     );
-    painter.line_segment([base, base + vec2(px, 0.0)], Stroke::new(3.0, Color32::WHITE));
+    painter.line_segment(
+        [base, base + vec2(px, 0.0)],
+        Stroke::new(3.0, Color32::WHITE),
+    );
     for x in [0.0, px] {
-        painter.line_segment([base + vec2(x, -6.0), base + vec2(x, 2.0)], Stroke::new(2.0, Color32::WHITE));
+        painter.line_segment(
+            [base + vec2(x, -6.0), base + vec2(x, 2.0)],
+            Stroke::new(2.0, Color32::WHITE),
+        );
     }
     let label = if length >= 1.0 {
         format!("{length:.0} m")
     } else {
         format!("{:.0} cm", length * 100.0)
     };
-    painter.text(base + vec2(px + 8.0, 0.0), Align2::LEFT_BOTTOM, label, FontId::proportional(13.0), Color32::WHITE);
+    painter.text(
+        base + vec2(px + 8.0, 0.0),
+        Align2::LEFT_BOTTOM,
+        label,
+        FontId::proportional(13.0),
+        Color32::WHITE,
+    );
     // North up.
     let n = rect.right_top() + vec2(-28.0, 30.0);
-    arrow(painter, n + vec2(0.0, 10.0), std::f64::consts::FRAC_PI_2, 20.0, Stroke::new(2.0, Color32::WHITE));
-    painter.text(n + vec2(0.0, 14.0), Align2::CENTER_TOP, "N", FontId::proportional(12.0), Color32::WHITE);
+    arrow(
+        painter,
+        n + vec2(0.0, 10.0),
+        std::f64::consts::FRAC_PI_2,
+        20.0,
+        Stroke::new(2.0, Color32::WHITE),
+    );
+    painter.text(
+        n + vec2(0.0, 14.0),
+        Align2::CENTER_TOP,
+        "N",
+        FontId::proportional(12.0),
+        Color32::WHITE,
+    );
 
     if let Some(h) = hover {
         let w = studio.view.world_from_screen(rect, h);
@@ -724,30 +866,64 @@ fn draw_furniture(studio: &mut Studio, painter: &egui::Painter, rect: Rect, hove
             text.push_str(&format!("   M {m}  V {}  W {wt}", v as u8));
         }
         let pos = rect.right_bottom() + vec2(-12.0, -12.0);
-        let galley_rect = painter.text(pos, Align2::RIGHT_BOTTOM, &text, FontId::monospace(12.0), Color32::WHITE);
+        let galley_rect = painter.text(
+            pos,
+            Align2::RIGHT_BOTTOM,
+            &text,
+            FontId::monospace(12.0),
+            Color32::WHITE,
+        );
         painter.rect_filled(galley_rect.expand(4.0), 3.0, Color32::from_black_alpha(150));
-        painter.text(pos, Align2::RIGHT_BOTTOM, text, FontId::monospace(12.0), Color32::WHITE);
+        painter.text(
+            pos,
+            Align2::RIGHT_BOTTOM,
+            text,
+            FontId::monospace(12.0),
+            Color32::WHITE,
+        );
     }
 
     // Legends: the weight colour scale, the node probability scale.
     let mut y = rect.top() + 60.0;
     if studio.layers.style(Layer::Weight).visible {
         let (lo, hi) = studio.layers.weight_range;
-        colour_bar(painter, pos2(rect.right() - 40.0, y), &format!("W {lo:.0}"), &format!("W {hi:.0}"), "weight");
+        colour_bar(
+            painter,
+            pos2(rect.right() - 40.0, y),
+            &format!("W {lo:.0}"),
+            &format!("W {hi:.0}"),
+            "weight",
+        );
         y += 170.0;
     }
     if studio.overlays.graph && studio.rssi.is_some() {
         colour_bar(painter, pos2(rect.right() - 40.0, y), "0", "max", "P(node)");
-        painter.circle_filled(pos2(rect.right() - 30.0, y + 150.0), 4.0, Color32::from_gray(90));
-        painter.text(pos2(rect.right() - 36.0, y + 150.0), Align2::RIGHT_CENTER, "excluded", FontId::proportional(11.0), Color32::WHITE);
+        painter.circle_filled(
+            pos2(rect.right() - 30.0, y + 150.0),
+            4.0,
+            Color32::from_gray(90),
+        );
+        painter.text(
+            pos2(rect.right() - 36.0, y + 150.0),
+            Align2::RIGHT_CENTER,
+            "excluded",
+            FontId::proportional(11.0),
+            Color32::WHITE,
+        );
     }
     if studio.map.levels.is_empty() && studio.building.is_none() {
         let text = if studio.survey.is_none() {
-            "Open a survey (File ▸ Open survey…) or drop its folder here"
+            "Open a survey (File > Open survey…) or drop its folder here"
         } else {
             "Building the mosaic…"
         };
-        painter.text(rect.center(), Align2::CENTER_CENTER, text, FontId::proportional(18.0), Color32::from_gray(200));
+        painter.text(
+            rect.center(),
+            Align2::CENTER_CENTER,
+            text,
+            FontId::proportional(18.0),
+            Color32::from_gray(200),
+        );
     }
 }
 
@@ -762,12 +938,33 @@ fn colour_bar(painter: &egui::Painter, top: Pos2, low: &str, high: &str, title: 
     let steps = 24;
     for k in 0..steps {
         let t0 = k as f32 / steps as f32;
-        let r = Rect::from_min_size(top + vec2(0.0, h * (1.0 - t0) - h / steps as f32), vec2(w, h / steps as f32 + 0.5));
+        let r = Rect::from_min_size(
+            top + vec2(0.0, h * (1.0 - t0) - h / steps as f32),
+            vec2(w, h / steps as f32 + 0.5),
+        );
         painter.rect_filled(r, 0.0, viridis32((t0 + 0.5 / steps as f32) as f64));
     }
-    painter.text(top + vec2(-6.0, 0.0), Align2::RIGHT_TOP, high, FontId::proportional(11.0), Color32::WHITE);
-    painter.text(top + vec2(-6.0, h), Align2::RIGHT_BOTTOM, low, FontId::proportional(11.0), Color32::WHITE);
-    painter.text(top + vec2(w / 2.0, -4.0), Align2::CENTER_BOTTOM, title, FontId::proportional(11.0), Color32::WHITE);
+    painter.text(
+        top + vec2(-6.0, 0.0),
+        Align2::RIGHT_TOP,
+        high,
+        FontId::proportional(11.0),
+        Color32::WHITE,
+    );
+    painter.text(
+        top + vec2(-6.0, h),
+        Align2::RIGHT_BOTTOM,
+        low,
+        FontId::proportional(11.0),
+        Color32::WHITE,
+    );
+    painter.text(
+        top + vec2(w / 2.0, -4.0),
+        Align2::CENTER_BOTTOM,
+        title,
+        FontId::proportional(11.0),
+        Color32::WHITE,
+    );
 }
 
 #[cfg(test)]

@@ -108,7 +108,9 @@ pub struct DisplayLevel {
 
 impl DisplayLevel {
     pub fn name(&self) -> String {
-        self.level.clone().unwrap_or_else(|| "(single level)".into())
+        self.level
+            .clone()
+            .unwrap_or_else(|| "(single level)".into())
     }
 
     /// World bounds `[x_min, y_min, x_max, y_max]` of the tiles that hold data.
@@ -120,7 +122,12 @@ impl DisplayLevel {
             let b = [x0, y1 - tp, x0 + tp, y1];
             out = Some(match out {
                 None => b,
-                Some(o) => [o[0].min(b[0]), o[1].min(b[1]), o[2].max(b[2]), o[3].max(b[3])],
+                Some(o) => [
+                    o[0].min(b[0]),
+                    o[1].min(b[1]),
+                    o[2].max(b[2]),
+                    o[3].max(b[3]),
+                ],
             });
         }
         out
@@ -201,7 +208,9 @@ fn tile_image(
                 Layer::Validity => {
                     if valid {
                         Color32::from_rgb(255, 255, 255)
-                    } else if w.get(i).copied().unwrap_or(0) > 0 || m.get(i).copied().unwrap_or(0) > 0 {
+                    } else if w.get(i).copied().unwrap_or(0) > 0
+                        || m.get(i).copied().unwrap_or(0) > 0
+                    {
                         Color32::from_rgb(40, 40, 40)
                     } else {
                         Color32::TRANSPARENT
@@ -269,7 +278,12 @@ impl DisplayMap {
         self.levels
             .iter()
             .flat_map(|l| l.tiles.values())
-            .flat_map(|t| t.w.iter().zip(&t.v).filter(|(_, v)| **v != 0).map(|(w, _)| *w))
+            .flat_map(|t| {
+                t.w.iter()
+                    .zip(&t.v)
+                    .filter(|(_, v)| **v != 0)
+                    .map(|(w, _)| *w)
+            })
             .max()
             .unwrap_or(0)
     }

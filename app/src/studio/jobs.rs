@@ -192,10 +192,7 @@ impl Jobs {
                 continue;
             };
             let kind = self.running[pos].kind;
-            let finished = !matches!(
-                msg,
-                JobMsg::Tiles { .. } | JobMsg::BuildStarted { .. }
-            );
+            let finished = !matches!(msg, JobMsg::Tiles { .. } | JobMsg::BuildStarted { .. });
             if finished {
                 self.running.remove(pos);
             }
@@ -366,8 +363,8 @@ impl Jobs {
 
     pub fn rssi(&mut self, survey: Arc<Survey>, params: Params) {
         self.spawn(JobKind::Rssi, move |r| {
-            let result =
-                timtam_core::wifi::localise_survey(&survey, &params.wifi).map_err(|e| e.to_string());
+            let result = timtam_core::wifi::localise_survey(&survey, &params.wifi)
+                .map_err(|e| e.to_string());
             r.send(JobMsg::Rssi(Box::new(result)));
         });
     }
@@ -413,7 +410,13 @@ impl Jobs {
     }
 
     /// Writes the map folder (layers with world files) for the current anchors.
-    pub fn export(&mut self, survey: Arc<Survey>, params: Params, anchors: Vec<Anchor>, out: PathBuf) {
+    pub fn export(
+        &mut self,
+        survey: Arc<Survey>,
+        params: Params,
+        anchors: Vec<Anchor>,
+        out: PathBuf,
+    ) {
         self.spawn(JobKind::Export, move |r| {
             let mut survey = (*survey).clone();
             // The studio's anchors replace the survey's own.

@@ -307,7 +307,11 @@ impl Studio {
 
     /// After each edit: the project goes to its file, or to the autosave file.
     fn autosave(&mut self) {
-        let Some(path) = self.project_path.clone().or_else(|| self.autosave_path.clone()) else {
+        let Some(path) = self
+            .project_path
+            .clone()
+            .or_else(|| self.autosave_path.clone())
+        else {
             return;
         };
         if let Err(e) = self.project.save(&path) {
@@ -403,8 +407,13 @@ impl Studio {
         let Some(result) = r.results.get(index) else {
             return;
         };
-        self.jobs
-            .inspect(survey.clone(), map.clone(), r.params.clone(), run, result.clone());
+        self.jobs.inspect(
+            survey.clone(),
+            map.clone(),
+            r.params.clone(),
+            run,
+            result.clone(),
+        );
     }
 
     /// Applies what the jobs reported since the last frame. Never waits.
@@ -504,13 +513,19 @@ impl Studio {
                     if kind == JobKind::Build {
                         self.building = None;
                     }
-                    self.notify_error(format!("{}: {e} (the previous result is kept)", kind.label()));
+                    self.notify_error(format!(
+                        "{}: {e} (the previous result is kept)",
+                        kind.label()
+                    ));
                 }
                 JobMsg::Cancelled => {
                     if kind == JobKind::Build {
                         self.building = None;
                     }
-                    self.notify(format!("{} cancelled; the previous result is kept", kind.label()));
+                    self.notify(format!(
+                        "{} cancelled; the previous result is kept",
+                        kind.label()
+                    ));
                 }
             }
         }

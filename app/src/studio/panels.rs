@@ -33,14 +33,20 @@ pub fn top_bar_ui(studio: &mut Studio, ui: &mut egui::Ui) {
             ui.menu_button("Edit", |ui| {
                 let undo = studio.history.can_undo().map(|s| format!("Undo {s}"));
                 if ui
-                    .add_enabled(undo.is_some(), egui::Button::new(undo.unwrap_or("Undo".into())))
+                    .add_enabled(
+                        undo.is_some(),
+                        egui::Button::new(undo.unwrap_or("Undo".into())),
+                    )
                     .clicked()
                 {
                     studio.undo();
                 }
                 let redo = studio.history.can_redo().map(|s| format!("Redo {s}"));
                 if ui
-                    .add_enabled(redo.is_some(), egui::Button::new(redo.unwrap_or("Redo".into())))
+                    .add_enabled(
+                        redo.is_some(),
+                        egui::Button::new(redo.unwrap_or("Redo".into())),
+                    )
                     .clicked()
                 {
                     studio.redo();
@@ -68,18 +74,28 @@ pub fn top_bar_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                 }
             }
             ui.separator();
-            if ui.button("Fit").on_hover_text("Fit the map in view (F)").clicked() {
+            if ui
+                .button("Fit")
+                .on_hover_text("Fit the map in view (F)")
+                .clicked()
+            {
                 studio.fit_pending = true;
             }
             if ui
-                .add_enabled(studio.history.can_undo().is_some(), egui::Button::new("Undo"))
+                .add_enabled(
+                    studio.history.can_undo().is_some(),
+                    egui::Button::new("Undo"),
+                )
                 .on_hover_text("Ctrl+Z")
                 .clicked()
             {
                 studio.undo();
             }
             if ui
-                .add_enabled(studio.history.can_redo().is_some(), egui::Button::new("Redo"))
+                .add_enabled(
+                    studio.history.can_redo().is_some(),
+                    egui::Button::new("Redo"),
+                )
                 .on_hover_text("Ctrl+Shift+Z")
                 .clicked()
             {
@@ -94,7 +110,9 @@ pub fn top_bar_ui(studio: &mut Studio, ui: &mut egui::Ui) {
 fn file_menu_ui(studio: &mut Studio, ui: &mut egui::Ui) {
     ui.menu_button("File", |ui| {
         if ui.button("Open survey…").clicked()
-            && let Some(dir) = rfd::FileDialog::new().set_title("Open a survey folder").pick_folder()
+            && let Some(dir) = rfd::FileDialog::new()
+                .set_title("Open a survey folder")
+                .pick_folder()
         {
             studio.open_survey(&dir);
         }
@@ -117,7 +135,10 @@ fn file_menu_ui(studio: &mut Studio, ui: &mut egui::Ui) {
         });
         ui.separator();
         if ui
-            .add_enabled(studio.project_path.is_some(), egui::Button::new("Save project"))
+            .add_enabled(
+                studio.project_path.is_some(),
+                egui::Button::new("Save project"),
+            )
             .clicked()
         {
             studio.save_project(None);
@@ -132,10 +153,15 @@ fn file_menu_ui(studio: &mut Studio, ui: &mut egui::Ui) {
         }
         ui.separator();
         if ui
-            .add_enabled(studio.survey.is_some(), egui::Button::new("Export map layers…"))
+            .add_enabled(
+                studio.survey.is_some(),
+                egui::Button::new("Export map layers…"),
+            )
             .on_hover_text("mosaic, validity and weight PNGs with world files, map.json")
             .clicked()
-            && let Some(dir) = rfd::FileDialog::new().set_title("Export the map folder").pick_folder()
+            && let Some(dir) = rfd::FileDialog::new()
+                .set_title("Export the map folder")
+                .pick_folder()
             && let Some(survey) = studio.survey.clone()
         {
             studio.jobs.export(
@@ -157,7 +183,10 @@ fn jobs_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                 .desired_width(140.0)
                 .text(format!("{} {:.0}%", job.kind.label(), fraction * 100.0)),
         );
-        if ui.small_button(format!("Cancel {}", job.kind.label())).clicked() {
+        if ui
+            .small_button(format!("Cancel {}", job.kind.label()))
+            .clicked()
+        {
             cancel = Some(job.kind);
         }
     }
@@ -171,7 +200,11 @@ pub fn status_bar_ui(studio: &mut Studio, ui: &mut egui::Ui) {
         ui.horizontal(|ui| {
             match &studio.survey {
                 Some(s) => {
-                    let refs = s.frames.iter().filter(|f| f.role == timtam_core::Role::Reference).count();
+                    let refs = s
+                        .frames
+                        .iter()
+                        .filter(|f| f.role == timtam_core::Role::Reference)
+                        .count();
                     ui.label(format!(
                         "{} — {} reference, {} query frames, {} anchors",
                         s.manifest.name,
@@ -188,14 +221,21 @@ pub fn status_bar_ui(studio: &mut Studio, ui: &mut egui::Ui) {
             ui.label(studio.tool.hint());
             if !studio.survey_problems.is_empty()
                 && ui
-                    .button(RichText::new(format!("⚠ {} problems", studio.survey_problems.len())).color(Color32::YELLOW))
+                    .button(
+                        RichText::new(format!("{} problems", studio.survey_problems.len()))
+                            .color(Color32::YELLOW),
+                    )
                     .clicked()
             {
                 studio.show_problems = true;
             }
             if let Some(last) = studio.notifications.last() {
                 ui.separator();
-                let colour = if last.error { Color32::LIGHT_RED } else { Color32::GRAY };
+                let colour = if last.error {
+                    Color32::LIGHT_RED
+                } else {
+                    Color32::GRAY
+                };
                 if ui.link(RichText::new(&last.text).color(colour)).clicked() {
                     studio.show_messages = true;
                 }
@@ -211,18 +251,23 @@ pub fn side_panel_ui(studio: &mut Studio, ui: &mut egui::Ui) {
         .show(ui, |ui| {
             ui.horizontal(|ui| {
                 for tab in Tab::ALL {
-                    if ui.selectable_label(studio.tab == tab, tab.label()).clicked() {
+                    if ui
+                        .selectable_label(studio.tab == tab, tab.label())
+                        .clicked()
+                    {
                         studio.tab = tab;
                     }
                 }
             });
             ui.separator();
-            egui::ScrollArea::vertical().auto_shrink([false, false]).show(ui, |ui| match studio.tab {
-                Tab::Layers => layers_tab_ui(studio, ui),
-                Tab::Parameters => params_tab_ui(studio, ui),
-                Tab::Runs => runs_tab_ui(studio, ui),
-                Tab::WiFi => wifi_tab_ui(studio, ui),
-            });
+            egui::ScrollArea::vertical()
+                .auto_shrink([false, false])
+                .show(ui, |ui| match studio.tab {
+                    Tab::Layers => layers_tab_ui(studio, ui),
+                    Tab::Parameters => params_tab_ui(studio, ui),
+                    Tab::Runs => runs_tab_ui(studio, ui),
+                    Tab::WiFi => wifi_tab_ui(studio, ui),
+                });
         });
 }
 
@@ -310,7 +355,11 @@ fn anchors_ui(studio: &mut Studio, ui: &mut egui::Ui) {
             ui.label(format!("{:.2}, {:.2}", a.pose.x, a.pose.y));
             match a.pose.theta {
                 Some(t) => {
-                    if ui.small_button(format!("{:.1}°", t.to_degrees())).on_hover_text("free the heading").clicked() {
+                    if ui
+                        .small_button(format!("{:.1}°", t.to_degrees()))
+                        .on_hover_text("free the heading")
+                        .clicked()
+                    {
                         free = Some(i);
                     }
                 }
@@ -363,7 +412,12 @@ fn initial_poses_ui(studio: &mut Studio, ui: &mut egui::Ui) {
     let mut remove = None;
     for (id, p) in &studio.project.editable.initial_poses {
         ui.horizontal(|ui| {
-            ui.label(format!("{id}: {:.2}, {:.2}, {:.1}°", p[0], p[1], p[2].to_degrees()));
+            ui.label(format!(
+                "{id}: {:.2}, {:.2}, {:.1}°",
+                p[0],
+                p[1],
+                p[2].to_degrees()
+            ));
             if ui.small_button("Remove").clicked() {
                 remove = Some(id.clone());
             }
@@ -387,16 +441,38 @@ fn selection_ui(studio: &mut Studio, ui: &mut egui::Ui) {
     match sel {
         Selection::Frame(i) => {
             if let Some(f) = survey.frames.get(i) {
-                ui.label(format!("frame {} ({}), t = {:.2} s", f.frame_id, f.role.as_str(), f.time_s));
-                if let Some(p) = studio.poses.as_ref().and_then(|p| p.world_from_vehicle.get(i).copied().flatten()) {
-                    ui.label(format!("anchored pose {:.3}, {:.3}, {:.2}°", p.x, p.y, p.theta.to_degrees()));
+                ui.label(format!(
+                    "frame {} ({}), t = {:.2} s",
+                    f.frame_id,
+                    f.role.as_str(),
+                    f.time_s
+                ));
+                if let Some(p) = studio
+                    .poses
+                    .as_ref()
+                    .and_then(|p| p.world_from_vehicle.get(i).copied().flatten())
+                {
+                    ui.label(format!(
+                        "anchored pose {:.3}, {:.3}, {:.2}°",
+                        p.x,
+                        p.y,
+                        p.theta.to_degrees()
+                    ));
                 }
                 if let Some(g) = f.gt {
-                    ui.label(format!("ground truth {:.3}, {:.3}, {:.2}°", g.x, g.y, g.theta.to_degrees()));
+                    ui.label(format!(
+                        "ground truth {:.3}, {:.3}, {:.2}°",
+                        g.x,
+                        g.y,
+                        g.theta.to_degrees()
+                    ));
                 }
                 ui.label(format!("image {}", f.image));
                 if ui.button("Anchor this frame here").clicked()
-                    && let Some(p) = studio.poses.as_ref().and_then(|p| p.world_from_vehicle.get(i).copied().flatten())
+                    && let Some(p) = studio
+                        .poses
+                        .as_ref()
+                        .and_then(|p| p.world_from_vehicle.get(i).copied().flatten())
                 {
                     let frame_id = f.frame_id.clone();
                     studio.edit(EditKind::Anchors, &format!("Anchor {frame_id}"), |e| {
@@ -424,8 +500,13 @@ fn selection_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                     n.position[2]
                 ));
                 if let Some(s) = studio.rssi.as_ref().and_then(|r| r.scans.get(studio.scan)) {
-                    match (s.likelihood.log_likelihood.get(i).copied().flatten(), s.likelihood.probability.get(i).copied().flatten()) {
-                        (Some(ll), Some(p)) => ui.label(format!("this scan: log-likelihood {ll:.3}, probability {p:.4}")),
+                    match (
+                        s.likelihood.log_likelihood.get(i).copied().flatten(),
+                        s.likelihood.probability.get(i).copied().flatten(),
+                    ) {
+                        (Some(ll), Some(p)) => ui.label(format!(
+                            "this scan: log-likelihood {ll:.3}, probability {p:.4}"
+                        )),
                         _ => ui.label("this scan: excluded"),
                     };
                 }
@@ -435,21 +516,38 @@ fn selection_ui(studio: &mut Studio, ui: &mut egui::Ui) {
             if let Some(ap) = survey.access_points.get(i) {
                 ui.label(format!(
                     "access point {} in {} at {:.2}, {:.2}, {:.2}, wall normal {:.2}, {:.2}",
-                    ap.bssid, ap.gallery, ap.position[0], ap.position[1], ap.position[2], ap.normal[0], ap.normal[1]
+                    ap.bssid,
+                    ap.gallery,
+                    ap.position[0],
+                    ap.position[1],
+                    ap.position[2],
+                    ap.normal[0],
+                    ap.normal[1]
                 ));
             }
         }
         Selection::Anchor(i) => {
             if let Some(a) = studio.project.editable.anchors.get(i).cloned() {
-                ui.label(format!("anchor of {} at {:.3}, {:.3}", a.frame_id, a.pose.x, a.pose.y));
+                ui.label(format!(
+                    "anchor of {} at {:.3}, {:.3}",
+                    a.frame_id, a.pose.x, a.pose.y
+                ));
                 if ui.button("Delete anchor").clicked() {
                     studio.delete_anchor(i);
                 }
             }
         }
         Selection::Result { run, index } => {
-            if let Some(r) = studio.project.runs.get(run).and_then(|r| r.results.get(index)) {
-                ui.label(format!("{}: confidence {:.3}, applied {}", r.frame_id, r.confidence, r.applied));
+            if let Some(r) = studio
+                .project
+                .runs
+                .get(run)
+                .and_then(|r| r.results.get(index))
+            {
+                ui.label(format!(
+                    "{}: confidence {:.3}, applied {}",
+                    r.frame_id, r.confidence, r.applied
+                ));
             }
         }
     }
@@ -474,7 +572,10 @@ pub fn params_fields(params: &Params) -> ParamsEditor {
             }
         }
     }
-    ParamsEditor { fields, error: None }
+    ParamsEditor {
+        fields,
+        error: None,
+    }
 }
 
 /// The parameters the fields describe, or the error naming the field.
@@ -486,14 +587,18 @@ pub fn params_from_fields(base: &Params, fields: &[(String, String)]) -> Result<
         };
         let value: serde_json::Value = match serde_json::from_str(text.trim()) {
             Ok(v @ serde_json::Value::Number(_)) => v,
-            _ if key == "score" || key == "confidence" => serde_json::Value::String(text.trim().to_string()),
+            _ if key == "score" || key == "confidence" => {
+                serde_json::Value::String(text.trim().to_string())
+            }
             _ => return Err(format!("`{path}`: `{text}` is not a number")),
         };
         doc[section][key] = value;
     }
     Params::parse(Path::new("parameters"), &doc.to_string()).map_err(|e| {
         let text = e.to_string();
-        text.strip_prefix("parameters: ").unwrap_or(&text).to_string()
+        text.strip_prefix("parameters: ")
+            .unwrap_or(&text)
+            .to_string()
     })
 }
 
@@ -501,26 +606,38 @@ fn params_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
     ui.heading("Parameters");
     ui.label("Every tunable of PARAMS.json; checked as you type.");
     let mut changed = false;
-    egui::Grid::new("params").striped(true).num_columns(2).show(ui, |ui| {
-        for (key, text) in studio.params_editor.fields.iter_mut() {
-            let label = ui.label(key.as_str());
-            let edit = egui::TextEdit::singleline(text).desired_width(120.0);
-            if ui.add(edit).labelled_by(label.id).changed() {
-                changed = true;
+    egui::Grid::new("params")
+        .striped(true)
+        .num_columns(2)
+        .show(ui, |ui| {
+            for (key, text) in studio.params_editor.fields.iter_mut() {
+                let label = ui.label(key.as_str());
+                let edit = egui::TextEdit::singleline(text).desired_width(120.0);
+                if ui.add(edit).labelled_by(label.id).changed() {
+                    changed = true;
+                }
+                ui.end_row();
             }
-            ui.end_row();
-        }
-    });
-    let parsed = params_from_fields(&studio.project.editable.params, &studio.params_editor.fields);
+        });
+    let parsed = params_from_fields(
+        &studio.project.editable.params,
+        &studio.params_editor.fields,
+    );
     if changed || studio.params_editor.error.is_some() {
         studio.params_editor.error = parsed.as_ref().err().cloned();
     }
     if let Some(e) = &studio.params_editor.error {
-        ui.colored_label(Color32::LIGHT_RED, format!("⚠ {e}"));
+        ui.colored_label(Color32::LIGHT_RED, format!("{e}"));
     }
     ui.horizontal(|ui| {
-        let ok = parsed.as_ref().ok().filter(|p| **p != studio.project.editable.params).cloned();
-        if ui.add_enabled(ok.is_some(), egui::Button::new("Apply")).clicked()
+        let ok = parsed
+            .as_ref()
+            .ok()
+            .filter(|p| **p != studio.project.editable.params)
+            .cloned();
+        if ui
+            .add_enabled(ok.is_some(), egui::Button::new("Apply"))
+            .clicked()
             && let Some(p) = ok
         {
             studio.edit(EditKind::Params, "Change parameters", |e| e.params = p);
@@ -542,20 +659,33 @@ fn run_error(r: &timtam_core::pipeline::QueryResult) -> Option<f64> {
 fn runs_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
     ui.horizontal(|ui| {
         let ready = studio.refine_map.is_some() && !studio.jobs.is_running(JobKind::Refine);
-        if ui.add_enabled(ready, egui::Button::new("Refine queries")).clicked() {
+        if ui
+            .add_enabled(ready, egui::Button::new("Refine queries"))
+            .clicked()
+        {
             studio.start_refine();
         }
         if !studio.project.runs.is_empty() {
             let current = studio.current_run.unwrap_or(0);
-            let name = studio.project.runs.get(current).map(|r| r.name.clone()).unwrap_or_default();
-            egui::ComboBox::from_label("Run").selected_text(name).show_ui(ui, |ui| {
-                for (i, r) in studio.project.runs.iter().enumerate() {
-                    ui.selectable_value(&mut studio.current_run, Some(i), &r.name);
-                }
-            });
+            let name = studio
+                .project
+                .runs
+                .get(current)
+                .map(|r| r.name.clone())
+                .unwrap_or_default();
+            egui::ComboBox::from_label("Run")
+                .selected_text(name)
+                .show_ui(ui, |ui| {
+                    for (i, r) in studio.project.runs.iter().enumerate() {
+                        ui.selectable_value(&mut studio.current_run, Some(i), &r.name);
+                    }
+                });
         }
     });
-    let Some(run_index) = studio.current_run.filter(|i| *i < studio.project.runs.len()) else {
+    let Some(run_index) = studio
+        .current_run
+        .filter(|i| *i < studio.project.runs.len())
+    else {
         ui.label("No run yet: build the mosaic, then Refine queries.");
         return;
     };
@@ -576,7 +706,13 @@ fn runs_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
         ui.checkbox(&mut f.only_unreviewed, "unreviewed");
     });
     ui.add(egui::Slider::new(&mut studio.filter.min_confidence, 0.0..=1.0).text("min confidence"));
-    let verdicts = studio.project.editable.verdicts.get(&run_index).cloned().unwrap_or_default();
+    let verdicts = studio
+        .project
+        .editable
+        .verdicts
+        .get(&run_index)
+        .cloned()
+        .unwrap_or_default();
     let mut rows: Vec<usize> = (0..run.results.len())
         .filter(|&i| {
             let r = &run.results[i];
@@ -592,7 +728,10 @@ fn runs_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
             SortKey::Confidence => (r.confidence, String::new()),
             SortKey::Error => (run_error(r).unwrap_or(f64::INFINITY), String::new()),
             SortKey::Verdict => (
-                verdicts.get(&r.frame_id).map(|v| v.kind as usize as f64).unwrap_or(-1.0),
+                verdicts
+                    .get(&r.frame_id)
+                    .map(|v| v.kind as usize as f64)
+                    .unwrap_or(-1.0),
                 String::new(),
             ),
         }
@@ -630,7 +769,11 @@ fn runs_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                 header.col(|ui| match key {
                     Some(k) => {
                         let arrow = if studio.filter.sort == k {
-                            if studio.filter.descending { " ⏷" } else { " ⏶" }
+                            if studio.filter.descending {
+                                " (desc)"
+                            } else {
+                                " (asc)"
+                            }
                         } else {
                             ""
                         };
@@ -650,7 +793,10 @@ fn runs_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                 body.row(18.0, |mut row| {
                     row.set_selected(selected_index == Some(i));
                     row.col(|ui| {
-                        if ui.selectable_label(selected_index == Some(i), &r.frame_id).clicked() {
+                        if ui
+                            .selectable_label(selected_index == Some(i), &r.frame_id)
+                            .clicked()
+                        {
                             clicked_row = Some(i);
                         }
                     });
@@ -661,10 +807,19 @@ fn runs_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                         ui.label(format!("{:.3}", r.confidence));
                     });
                     row.col(|ui| {
-                        ui.label(run_error(r).map(|e| format!("{e:.3}")).unwrap_or("–".into()));
+                        ui.label(
+                            run_error(r)
+                                .map(|e| format!("{e:.3}"))
+                                .unwrap_or("–".into()),
+                        );
                     });
                     row.col(|ui| {
-                        ui.label(verdicts.get(&r.frame_id).map(|v| v.kind.label()).unwrap_or(""));
+                        ui.label(
+                            verdicts
+                                .get(&r.frame_id)
+                                .map(|v| v.kind.label())
+                                .unwrap_or(""),
+                        );
                     });
                 });
             }
@@ -678,7 +833,10 @@ fn runs_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
         }
     }
     if let Some(i) = clicked_row {
-        studio.selection = Some(Selection::Result { run: run_index, index: i });
+        studio.selection = Some(Selection::Result {
+            run: run_index,
+            index: i,
+        });
         studio.start_inspect(run_index, i);
     }
     ui.separator();
@@ -691,8 +849,16 @@ fn run_plots_ui(studio: &Studio, ui: &mut egui::Ui, run_index: usize) {
         return;
     };
     let err = |p: [f64; 3], g: [f64; 3]| (p[0] - g[0]).hypot(p[1] - g[1]);
-    let mut coarse: Vec<f64> = run.results.iter().filter_map(|r| Some(err(r.coarse, r.gt?))).collect();
-    let mut fin: Vec<f64> = run.results.iter().filter_map(|r| Some(err(r.final_pose, r.gt?))).collect();
+    let mut coarse: Vec<f64> = run
+        .results
+        .iter()
+        .filter_map(|r| Some(err(r.coarse, r.gt?)))
+        .collect();
+    let mut fin: Vec<f64> = run
+        .results
+        .iter()
+        .filter_map(|r| Some(err(r.final_pose, r.gt?)))
+        .collect();
     if coarse.is_empty() {
         ui.label("No ground truth in this survey: no error plots.");
         return;
@@ -701,7 +867,10 @@ fn run_plots_ui(studio: &Studio, ui: &mut egui::Ui, run_index: usize) {
     fin.sort_by(f64::total_cmp);
     let cdf = |v: &[f64]| -> PlotPoints<'static> {
         let n = v.len() as f64;
-        v.iter().enumerate().map(|(i, e)| [*e, (i + 1) as f64 / n]).collect()
+        v.iter()
+            .enumerate()
+            .map(|(i, e)| [*e, (i + 1) as f64 / n])
+            .collect()
     };
     ui.label("Error CDF (m)");
     Plot::new("error_cdf")
@@ -710,8 +879,16 @@ fn run_plots_ui(studio: &Studio, ui: &mut egui::Ui, run_index: usize) {
         .x_axis_label("error m")
         .y_axis_label("fraction")
         .show(ui, |p| {
-            p.line(Line::new("coarse", cdf(&coarse)).color(Color32::from_rgb(255, 150, 60)));
-            p.line(Line::new("final", cdf(&fin)).color(Color32::from_rgb(90, 220, 110)));
+            p.line(
+                Line::new("coarse", cdf(&coarse))
+                    .color(Color32::from_rgb(255, 150, 60))
+                    .allow_band(false),
+            );
+            p.line(
+                Line::new("final", cdf(&fin))
+                    .color(Color32::from_rgb(90, 220, 110))
+                    .allow_band(false),
+            );
         });
     ui.label("Confidence against refined error");
     let pts: PlotPoints = run
@@ -719,7 +896,10 @@ fn run_plots_ui(studio: &Studio, ui: &mut egui::Ui, run_index: usize) {
         .iter()
         .filter_map(|r| {
             let g = r.gt?;
-            Some([(r.refined[0] - g[0]).hypot(r.refined[1] - g[1]), r.confidence])
+            Some([
+                (r.refined[0] - g[0]).hypot(r.refined[1] - g[1]),
+                r.confidence,
+            ])
         })
         .collect();
     let threshold = run.params.refine.threshold;
@@ -728,7 +908,11 @@ fn run_plots_ui(studio: &Studio, ui: &mut egui::Ui, run_index: usize) {
         .x_axis_label("refined error m")
         .y_axis_label("confidence")
         .show(ui, |p| {
-            p.points(Points::new("queries", pts).radius(3.0).color(Color32::from_rgb(120, 200, 255)));
+            p.points(
+                Points::new("queries", pts)
+                    .radius(3.0)
+                    .color(Color32::from_rgb(120, 200, 255)),
+            );
             p.hline(egui_plot::HLine::new("threshold", threshold).color(Color32::LIGHT_RED));
             p.vline(VLine::new("10 cm", 0.10).color(Color32::GRAY));
         });
@@ -741,7 +925,9 @@ fn wifi_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
     };
     let Some(report) = &studio.rssi else {
         if survey.graph.is_none() {
-            ui.label("This survey has no pose graph (nodes.csv or graph.g2o): no Wi-Fi localisation.");
+            ui.label(
+                "This survey has no pose graph (nodes.csv or graph.g2o): no Wi-Fi localisation.",
+            );
         } else {
             ui.label("Computing likelihoods…");
         }
@@ -754,7 +940,9 @@ fn wifi_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
         100.0 * s.availability,
         100.0 * s.top1,
         100.0 * s.top3,
-        s.median_error_m.map(|e| format!("{e:.2} m")).unwrap_or("n/a".into())
+        s.median_error_m
+            .map(|e| format!("{e:.2} m"))
+            .unwrap_or("n/a".into())
     ));
     if report.scans.is_empty() {
         return;
@@ -779,7 +967,7 @@ fn wifi_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
     };
     match &l.failure {
         Some(f) => {
-            ui.colored_label(Color32::LIGHT_RED, format!("⚠ localisation failed: {f}"));
+            ui.colored_label(Color32::LIGHT_RED, format!("localisation failed: {f}"));
         }
         None => {
             ui.label(format!(
@@ -788,12 +976,17 @@ fn wifi_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                 l.candidates,
                 l.log_likelihood.len(),
                 node_name(r.gt_node),
-                r.error_m.map(|e| format!(", error {e:.2} m")).unwrap_or_default()
+                r.error_m
+                    .map(|e| format!(", error {e:.2} m"))
+                    .unwrap_or_default()
             ));
         }
     }
     ui.label("Heard access points (observed against modelled at the best node):");
-    let scene_model = timtam_core::wifi::WifiModel::new(&studio.project.editable.params.wifi, &survey.access_points);
+    let scene_model = timtam_core::wifi::WifiModel::new(
+        &studio.project.editable.params.wifi,
+        &survey.access_points,
+    );
     egui::Grid::new("heard").striped(true).show(ui, |ui| {
         ui.strong("BSSID");
         ui.strong("observed");
@@ -801,7 +994,10 @@ fn wifi_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
         ui.end_row();
         if let Some(scan) = survey.scans.get(studio.scan) {
             for reading in &scan.readings {
-                let ap = survey.access_points.iter().find(|a| a.bssid == reading.bssid);
+                let ap = survey
+                    .access_points
+                    .iter()
+                    .find(|a| a.bssid == reading.bssid);
                 let modelled = match (ap, l.best_node.and_then(|b| graph?.nodes.get(b))) {
                     (Some(ap), Some(node)) => {
                         let d = ((node.position[0] - ap.position[0]).powi(2)
@@ -814,7 +1010,11 @@ fn wifi_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                     (None, _) => "unknown AP".into(),
                 };
                 let strongest = l.strongest_ap.as_deref() == Some(reading.bssid.as_str());
-                ui.label(if strongest { format!("{} ★", reading.bssid) } else { reading.bssid.clone() });
+                ui.label(if strongest {
+                    format!("{} (strongest)", reading.bssid)
+                } else {
+                    reading.bssid.clone()
+                });
                 ui.label(format!("{:.1} dBm", reading.rssi_dbm));
                 ui.label(modelled);
                 ui.end_row();
@@ -849,9 +1049,23 @@ fn wifi_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
 pub fn timeline_ui(studio: &mut Studio, ui: &mut egui::Ui) {
     egui::Panel::bottom("timeline").show(ui, |ui| {
         ui.horizontal(|ui| {
-            let total = studio.map.frames_total.max(studio.building.as_ref().map(|b| b.frames_total).unwrap_or(0));
-            let shown = studio.building.as_ref().map(|b| b.frames_done).unwrap_or(studio.map.frames_done);
-            let play = if studio.timeline.playing { "Pause" } else { "Play" };
+            let total = studio.map.frames_total.max(
+                studio
+                    .building
+                    .as_ref()
+                    .map(|b| b.frames_total)
+                    .unwrap_or(0),
+            );
+            let shown = studio
+                .building
+                .as_ref()
+                .map(|b| b.frames_done)
+                .unwrap_or(studio.map.frames_done);
+            let play = if studio.timeline.playing {
+                "Pause"
+            } else {
+                "Play"
+            };
             if ui.add_enabled(total > 0, egui::Button::new(play)).clicked() {
                 studio.timeline.playing = !studio.timeline.playing;
                 if studio.timeline.playing && studio.timeline.target.is_none() {
@@ -880,25 +1094,36 @@ pub fn problems_window_ui(studio: &mut Studio, ctx: &egui::Context) {
             if studio.survey_problems.is_empty() {
                 ui.label("None.");
             }
-            egui::ScrollArea::vertical().max_height(300.0).show(ui, |ui| {
-                for p in &studio.survey_problems {
-                    ui.label(RichText::new(p).monospace());
-                }
-            });
+            egui::ScrollArea::vertical()
+                .max_height(300.0)
+                .show(ui, |ui| {
+                    for p in &studio.survey_problems {
+                        ui.label(RichText::new(p).monospace());
+                    }
+                });
         });
     studio.show_problems = open;
 }
 
 pub fn messages_window_ui(studio: &mut Studio, ctx: &egui::Context) {
     let mut open = studio.show_messages;
-    egui::Window::new("Messages").open(&mut open).default_width(520.0).show(ctx, |ui| {
-        egui::ScrollArea::vertical().max_height(300.0).show(ui, |ui| {
-            for n in studio.notifications.iter().rev() {
-                let colour = if n.error { Color32::LIGHT_RED } else { Color32::GRAY };
-                ui.colored_label(colour, &n.text);
-            }
+    egui::Window::new("Messages")
+        .open(&mut open)
+        .default_width(520.0)
+        .show(ctx, |ui| {
+            egui::ScrollArea::vertical()
+                .max_height(300.0)
+                .show(ui, |ui| {
+                    for n in studio.notifications.iter().rev() {
+                        let colour = if n.error {
+                            Color32::LIGHT_RED
+                        } else {
+                            Color32::GRAY
+                        };
+                        ui.colored_label(colour, &n.text);
+                    }
+                });
         });
-    });
     studio.show_messages = open;
 }
 
@@ -920,7 +1145,11 @@ pub fn toasts_ui(studio: &mut Studio, ctx: &egui::Context) {
             for (error, text) in recent {
                 egui::Frame::popup(ui.style()).show(ui, |ui| {
                     ui.set_max_width(360.0);
-                    let colour = if error { Color32::LIGHT_RED } else { ui.visuals().text_color() };
+                    let colour = if error {
+                        Color32::LIGHT_RED
+                    } else {
+                        ui.visuals().text_color()
+                    };
                     ui.colored_label(colour, text);
                 });
             }
@@ -930,14 +1159,24 @@ pub fn toasts_ui(studio: &mut Studio, ctx: &egui::Context) {
 
 fn gray_texture(ctx: &egui::Context, name: &str, w: usize, h: usize, px: &[u8]) -> TextureHandle {
     let pixels: Vec<Color32> = px.iter().map(|&g| Color32::from_gray(g)).collect();
-    ctx.load_texture(name, egui::ColorImage::new([w, h], pixels), TextureOptions::LINEAR)
+    ctx.load_texture(
+        name,
+        egui::ColorImage::new([w, h], pixels),
+        TextureOptions::LINEAR,
+    )
 }
 
 pub fn inspector_window_ui(studio: &mut Studio, ctx: &egui::Context) {
     let Some(Selection::Result { run, index }) = studio.selection.clone() else {
         return;
     };
-    let Some(result) = studio.project.runs.get(run).and_then(|r| r.results.get(index)).cloned() else {
+    let Some(result) = studio
+        .project
+        .runs
+        .get(run)
+        .and_then(|r| r.results.get(index))
+        .cloned()
+    else {
         return;
     };
     let threshold = studio.project.runs[run].params.refine.threshold;
@@ -963,8 +1202,18 @@ pub fn inspector_window_ui(studio: &mut Studio, ctx: &egui::Context) {
                     if let Some(p) = &inspection.patches {
                         let (w, h) = (p.width as usize, p.height as usize);
                         let t = &mut studio.textures;
-                        let q = t.query.get_or_insert_with(|| gray_texture(ctx, "inspector query", w, h, &p.query)).clone();
-                        let m = t.mosaic.get_or_insert_with(|| gray_texture(ctx, "inspector mosaic", w, h, &p.mosaic)).clone();
+                        let q = t
+                            .query
+                            .get_or_insert_with(|| {
+                                gray_texture(ctx, "inspector query", w, h, &p.query)
+                            })
+                            .clone();
+                        let m = t
+                            .mosaic
+                            .get_or_insert_with(|| {
+                                gray_texture(ctx, "inspector mosaic", w, h, &p.mosaic)
+                            })
+                            .clone();
                         let size = egui::vec2(260.0, 260.0 * h as f32 / w.max(1) as f32);
                         ui.horizontal(|ui| {
                             ui.vertical(|ui| {
@@ -981,45 +1230,69 @@ pub fn inspector_window_ui(studio: &mut Studio, ctx: &egui::Context) {
                 }
             }
             ui.horizontal(|ui| {
-                ui.label(format!("confidence {:.3} against threshold {threshold:.2}", result.confidence));
+                ui.label(format!(
+                    "confidence {:.3} against threshold {threshold:.2}",
+                    result.confidence
+                ));
             });
             let (bar, _) = ui.allocate_exact_size(egui::vec2(300.0, 14.0), egui::Sense::hover());
             let painter = ui.painter_at(bar);
             painter.rect_filled(bar, 2.0, Color32::from_gray(50));
-            let fill = egui::Rect::from_min_size(bar.min, egui::vec2(bar.width() * result.confidence.clamp(0.0, 1.0) as f32, bar.height()));
-            let colour = if result.applied { Color32::from_rgb(90, 220, 110) } else { Color32::from_rgb(235, 70, 70) };
+            let fill = egui::Rect::from_min_size(
+                bar.min,
+                egui::vec2(
+                    bar.width() * result.confidence.clamp(0.0, 1.0) as f32,
+                    bar.height(),
+                ),
+            );
+            let colour = if result.applied {
+                Color32::from_rgb(90, 220, 110)
+            } else {
+                Color32::from_rgb(235, 70, 70)
+            };
             painter.rect_filled(fill, 2.0, colour);
             let tx = bar.left() + bar.width() * threshold.clamp(0.0, 1.0) as f32;
-            painter.line_segment([egui::pos2(tx, bar.top() - 2.0), egui::pos2(tx, bar.bottom() + 2.0)], egui::Stroke::new(2.0, Color32::WHITE));
-            egui::Grid::new("inspector_numbers").striped(true).show(ui, |ui| {
-                let row = |ui: &mut egui::Ui, name: &str, p: Option<[f64; 3]>| {
-                    ui.label(name);
-                    match p {
-                        Some(p) => {
-                            ui.label(format!("{:.3}", p[0]));
-                            ui.label(format!("{:.3}", p[1]));
-                            ui.label(format!("{:.2}°", p[2].to_degrees()));
-                            match result.gt {
-                                Some(g) => ui.label(format!("{:.3} m", (p[0] - g[0]).hypot(p[1] - g[1]))),
-                                None => ui.label(""),
-                            };
+            painter.line_segment(
+                [
+                    egui::pos2(tx, bar.top() - 2.0),
+                    egui::pos2(tx, bar.bottom() + 2.0),
+                ],
+                egui::Stroke::new(2.0, Color32::WHITE),
+            );
+            egui::Grid::new("inspector_numbers")
+                .striped(true)
+                .show(ui, |ui| {
+                    let row = |ui: &mut egui::Ui, name: &str, p: Option<[f64; 3]>| {
+                        ui.label(name);
+                        match p {
+                            Some(p) => {
+                                ui.label(format!("{:.3}", p[0]));
+                                ui.label(format!("{:.3}", p[1]));
+                                ui.label(format!("{:.2}°", p[2].to_degrees()));
+                                match result.gt {
+                                    Some(g) => ui.label(format!(
+                                        "{:.3} m",
+                                        (p[0] - g[0]).hypot(p[1] - g[1])
+                                    )),
+                                    None => ui.label(""),
+                                };
+                            }
+                            None => {
+                                ui.label("–");
+                            }
                         }
-                        None => {
-                            ui.label("–");
-                        }
-                    }
+                        ui.end_row();
+                    };
+                    ui.strong("");
+                    ui.strong("x");
+                    ui.strong("y");
+                    ui.strong("heading");
+                    ui.strong("error");
                     ui.end_row();
-                };
-                ui.strong("");
-                ui.strong("x");
-                ui.strong("y");
-                ui.strong("heading");
-                ui.strong("error");
-                ui.end_row();
-                row(ui, "coarse", Some(result.coarse));
-                row(ui, "refined", Some(result.refined));
-                row(ui, "ground truth", result.gt);
-            });
+                    row(ui, "coarse", Some(result.coarse));
+                    row(ui, "refined", Some(result.refined));
+                    row(ui, "ground truth", result.gt);
+                });
             ui.label(match (&result.applied, &result.reason) {
                 (true, _) => "applied".to_string(),
                 (false, Some(r)) => format!("not applied: {r}"),
@@ -1033,7 +1306,12 @@ pub fn inspector_window_ui(studio: &mut Studio, ctx: &egui::Context) {
     }
 }
 
-fn surface_ui(ui: &mut egui::Ui, ctx: &egui::Context, textures: &mut InspectorTextures, r: &timtam_core::refine::Refinement) {
+fn surface_ui(
+    ui: &mut egui::Ui,
+    ctx: &egui::Context,
+    textures: &mut InspectorTextures,
+    r: &timtam_core::refine::Refinement,
+) {
     let s = &r.surface;
     let Some((slice, bx, by)) = s.best else {
         ui.label("no candidate overlapped the mosaic enough: no score surface");
@@ -1046,7 +1324,12 @@ fn surface_ui(ui: &mut egui::Ui, ctx: &egui::Context, textures: &mut InspectorTe
     let tex = textures
         .surface
         .get_or_insert_with(|| {
-            let finite: Vec<f32> = scores.scores.iter().copied().filter(|v| v.is_finite()).collect();
+            let finite: Vec<f32> = scores
+                .scores
+                .iter()
+                .copied()
+                .filter(|v| v.is_finite())
+                .collect();
             let lo = finite.iter().copied().fold(f32::INFINITY, f32::min);
             let hi = finite.iter().copied().fold(f32::NEG_INFINITY, f32::max);
             let span = (hi - lo).max(1e-6);
@@ -1056,18 +1339,23 @@ fn surface_ui(ui: &mut egui::Ui, ctx: &egui::Context, textures: &mut InspectorTe
                 .iter()
                 .map(|v| {
                     if v.is_finite() {
-                        let [r, g, b] = timtam_core::colormap::viridis(1.0 - ((v - lo) / span) as f64);
+                        let [r, g, b] =
+                            timtam_core::colormap::viridis(1.0 - ((v - lo) / span) as f64);
                         Color32::from_rgb(r, g, b)
                     } else {
                         Color32::from_gray(30)
                     }
                 })
                 .collect();
-            ctx.load_texture("inspector surface", egui::ColorImage::new([nx, ny], pixels), TextureOptions::NEAREST)
+            ctx.load_texture(
+                "inspector surface",
+                egui::ColorImage::new([nx, ny], pixels),
+                TextureOptions::NEAREST,
+            )
         })
         .clone();
     ui.label(format!(
-        "score surface at the best heading ({:+.2}°): {nx}×{ny} candidates every {} px; best ○, runner-up △",
+        "score surface at the best heading ({:+.2}°): {nx}×{ny} candidates every {} px; best: white circle, runner-up: red triangle",
         scores.heading_offset_rad.to_degrees(),
         s.stride
     ));
@@ -1085,7 +1373,11 @@ fn surface_ui(ui: &mut egui::Ui, ctx: &egui::Context, textures: &mut InspectorTe
     if let Some((_, rx, ry)) = s.runner_up {
         let c = cell(rx, ry);
         painter.add(egui::Shape::closed_line(
-            vec![c + egui::vec2(0.0, -7.0), c + egui::vec2(6.0, 5.0), c + egui::vec2(-6.0, 5.0)],
+            vec![
+                c + egui::vec2(0.0, -7.0),
+                c + egui::vec2(6.0, 5.0),
+                c + egui::vec2(-6.0, 5.0),
+            ],
             egui::Stroke::new(2.0, Color32::from_rgb(255, 90, 90)),
         ));
     }
@@ -1107,22 +1399,38 @@ fn verdict_ui(studio: &mut Studio, ui: &mut egui::Ui, run: usize, frame_id: &str
                 let note = current.as_ref().map(|v| v.note.clone()).unwrap_or_default();
                 let id = frame_id.to_string();
                 studio.edit(EditKind::Verdicts, &format!("Verdict on {id}"), |e| {
-                    e.verdicts.entry(run).or_default().insert(id, Verdict { kind, note });
+                    e.verdicts
+                        .entry(run)
+                        .or_default()
+                        .insert(id, Verdict { kind, note });
                 });
             }
         }
     });
     if let Some(v) = current {
         let mut note = v.note.clone();
-        let response = ui.add(egui::TextEdit::multiline(&mut note).hint_text("note").desired_rows(2));
+        let response = ui.add(
+            egui::TextEdit::multiline(&mut note)
+                .hint_text("note")
+                .desired_rows(2),
+        );
         if response.changed() {
             let id = frame_id.to_string();
             // Typing is not one undo step per letter: the note is saved as typed.
-            studio.project.editable.verdicts.entry(run).or_default().insert(id, Verdict { kind: v.kind, note });
+            studio
+                .project
+                .editable
+                .verdicts
+                .entry(run)
+                .or_default()
+                .insert(id, Verdict { kind: v.kind, note });
         }
         if response.lost_focus() {
             studio.edit(EditKind::Verdicts, "Note", |_| {});
-            let path = studio.project_path.clone().or_else(|| studio.autosave_path.clone());
+            let path = studio
+                .project_path
+                .clone()
+                .or_else(|| studio.autosave_path.clone());
             if let Some(p) = path
                 && let Err(e) = studio.project.save(&p)
             {

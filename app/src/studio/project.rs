@@ -66,7 +66,8 @@ pub struct Editable {
     /// Operator's initial poses for query frames, by frame id: `[x, y, theta]`.
     pub initial_poses: BTreeMap<String, [f64; 3]>,
     pub params: Params,
-    /// Verdicts by run index, then frame id.
+    /// Verdicts by run index, then frame id (stored in the file with their runs).
+    #[serde(skip)]
     pub verdicts: BTreeMap<usize, BTreeMap<String, Verdict>>,
 }
 
@@ -110,7 +111,9 @@ impl Project {
             .editable
             .params
             .validate()
-            .map_err(|(field, message)| anyhow::anyhow!("{}: `{field}`: {message}", path.display()))?;
+            .map_err(|(field, message)| {
+                anyhow::anyhow!("{}: `{field}`: {message}", path.display())
+            })?;
         // Verdicts live in the runs on disk; the editable copy mirrors them.
         project.editable.verdicts = project
             .runs
@@ -169,7 +172,13 @@ pub struct History {
 
 impl History {
     /// Records an edit already applied (`after` is the current state).
-    pub fn record(&mut self, kind: EditKind, label: impl Into<String>, before: Editable, after: &Editable) {
+    pub fn record(
+        &mut self,
+        kind: EditKind,
+        label: impl Into<String>,
+        before: Editable,
+        after: &Editable,
+    ) {
         if &before == after {
             return;
         }
@@ -280,7 +289,10 @@ mod tests {
         let before = state.clone();
         state.anchors[0].pose.x = 2.0;
         history.record(EditKind::Anchors, "Move anchor", before, &state);
-        assert_eq!(history.undo(&mut state).map(|s| s.1), Some("Move anchor".into()));
+        assert_eq!(
+            history.undo(&mut state).map(|s| s.1),
+            Some("Move anchor".into())
+        );
         assert_eq!(state.anchors[0].pose.x, 1.0);
         history.undo(&mut state);
         assert!(state.anchors.is_empty());
@@ -305,7 +317,9 @@ mod tests {
             ..Project::default()
         };
         p.editable.anchors.push(anchor("r1", 3.0));
-        p.editable.initial_poses.insert("q1".into(), [1.0, 2.0, 0.5]);
+        p.editable
+            .initial_poses
+            .insert("q1".into(), [1.0, 2.0, 0.5]);
         p.runs.push(Run {
             name: "run 1".into(),
             params: Params::default(),

@@ -223,7 +223,10 @@ impl IncrementalBuild {
                 {
                     return Err(format!(
                         "image is {}x{}, its camera is {}x{}",
-                        image.width, image.height, camera.intrinsics.width, camera.intrinsics.height
+                        image.width,
+                        image.height,
+                        camera.intrinsics.width,
+                        camera.intrinsics.height
                     ));
                 }
                 Ok(prepare_frame(
