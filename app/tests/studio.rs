@@ -65,7 +65,7 @@ fn picture(h: &mut Harness<'static, Studio>, name: &str) {
         name,
         &egui_kittest::SnapshotOptions::new()
             .threshold(2.0)
-            .failed_pixel_count_threshold(4000),
+            .max_failed_pixels(4000),
     );
 }
 
@@ -87,17 +87,17 @@ fn each_layer_renders_with_its_legend() {
     let mut h = opened(dir.path());
     h.get_by_label("Mosaic").click();
     h.get_by_label("Validity").click();
-    h.run();
+    h.run_steps(4);
     assert!(!h.state().layers.styles[0].visible && h.state().layers.styles[1].visible);
     picture(&mut h, "studio-validity");
     h.get_by_label("Validity").click();
     h.get_by_label("Weight").click();
-    h.run();
+    h.run_steps(4);
     assert!(h.state().layers.styles[2].visible);
     picture(&mut h, "studio-weight");
     // Blend: the mosaic under a half-transparent weight layer.
     h.get_by_label("Mosaic").click();
-    h.run();
+    h.run_steps(4);
     assert!(h.state().layers.styles[0].visible && h.state().layers.styles[2].visible);
 }
 
@@ -107,7 +107,7 @@ fn the_rssi_overlay_colours_nodes_by_probability() {
     let mut h = opened(dir.path());
     h.get_by_label("Pose graph (RSSI probability)").click();
     h.get_by_label("Wi-Fi").click();
-    h.run();
+    h.run_steps(4);
     let scans = h
         .state()
         .rssi
@@ -118,7 +118,7 @@ fn the_rssi_overlay_colours_nodes_by_probability() {
     assert!(scans > 50);
     // A scan in the upper drift, where several known APs are heard.
     h.state_mut().scan = 40;
-    h.run();
+    h.run_steps(4);
     h.get_by_label_contains("candidates of");
     picture(&mut h, "studio-rssi");
 }
@@ -157,10 +157,10 @@ fn a_click_in_anchor_mode_adds_an_anchor_and_undo_removes_it() {
     let mut h = opened(dir.path());
     let before = h.state().project.editable.anchors.len();
     h.get_by_label("Anchor").click();
-    h.run();
+    h.run_steps(4);
     let centre = canvas_centre(&h);
     h.get_by_label("Map canvas").click();
-    h.run();
+    h.run_steps(4);
     let s = h.state();
     assert_eq!(
         s.project.editable.anchors.len(),
@@ -179,13 +179,13 @@ fn a_click_in_anchor_mode_adds_an_anchor_and_undo_removes_it() {
     picture(&mut h, "studio-anchor");
     // Undo (Ctrl+Z) removes it; redo (Ctrl+Shift+Z) brings it back.
     h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::Z);
-    h.run();
+    h.run_steps(4);
     assert_eq!(h.state().project.editable.anchors.len(), before);
     h.key_press_modifiers(
         egui::Modifiers::COMMAND | egui::Modifiers::SHIFT,
         egui::Key::Z,
     );
-    h.run();
+    h.run_steps(4);
     assert_eq!(h.state().project.editable.anchors.len(), before + 1);
     // The edit was autosaved: a crash loses nothing.
     let autosave = dir.path().join("autosave.timtam.json");
@@ -199,10 +199,10 @@ fn an_initial_pose_is_set_by_click_and_drag() {
     let dir = tempfile::tempdir().unwrap();
     let mut h = opened(dir.path());
     h.get_by_label("Initial pose").click();
-    h.run();
+    h.run_steps(4);
     let c = canvas_centre(&h);
     drag(&mut h, c, c + egui::vec2(80.0, -40.0));
-    h.run();
+    h.run_steps(4);
     let s = h.state();
     let pose = s
         .project
@@ -222,7 +222,7 @@ fn an_initial_pose_is_set_by_click_and_drag() {
     );
     picture(&mut h, "studio-initial-pose");
     h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::Z);
-    h.run();
+    h.run_steps(4);
     assert!(h.state().project.editable.initial_poses.is_empty());
 }
 
@@ -252,7 +252,7 @@ fn a_refinement_run_opens_the_inspector_on_a_failed_query() {
         },
     );
     h.get_by_label("Runs").click();
-    h.run();
+    h.run_steps(4);
     h.get_by_label("Refine queries").click();
     settle(&mut h);
     let run = h.state().project.runs.last().expect("a run").clone();
@@ -262,7 +262,7 @@ fn a_refinement_run_opens_the_inspector_on_a_failed_query() {
     assert!(run.results.iter().filter(|r| r.applied).count() >= 19);
     // Filter to the queries not applied and open the failed one.
     h.get_by_label("not applied").click();
-    h.run();
+    h.run_steps(4);
     h.get_by_label("q00005").click();
     settle(&mut h);
     assert!(
@@ -275,7 +275,7 @@ fn a_refinement_run_opens_the_inspector_on_a_failed_query() {
     h.get_by_label_contains("score surface");
     // A reviewer's verdict is saved in the project.
     h.get_by_label("Needs re-survey").click();
-    h.run();
+    h.run_steps(4);
     let v = h.state().project.editable.verdicts[&0]["q00005"].clone();
     assert_eq!(
         v.kind,
@@ -293,11 +293,11 @@ fn the_parameters_panel_names_the_field_in_error() {
     let dir = tempfile::tempdir().unwrap();
     let mut h = opened(dir.path());
     h.get_by_label("Parameters").click();
-    h.run();
+    h.run_steps(4);
     let field = h.get_by_label("mosaic.l_patch");
     field.focus();
     field.set_text_value_accesskit("20");
-    h.run();
+    h.run_steps(4);
     let error = h.state().params_editor.error.clone().expect("an error");
     assert!(
         error.contains("mosaic.l_patch") && error.contains("odd"),
@@ -306,15 +306,15 @@ fn the_parameters_panel_names_the_field_in_error() {
     h.get_by_label_contains("must be odd");
     // Apply does nothing while the fields are invalid.
     h.get_by_label("Apply").click();
-    h.run();
+    h.run_steps(4);
     assert_eq!(h.state().project.editable.params.mosaic.l_patch, 21);
     picture(&mut h, "studio-params-error");
     let field = h.get_by_label("mosaic.l_patch");
     field.set_text_value_accesskit("19");
-    h.run();
+    h.run_steps(4);
     assert!(h.state().params_editor.error.is_none());
     h.get_by_label("Apply").click();
-    h.run();
+    h.run_steps(4);
     assert_eq!(h.state().project.editable.params.mosaic.l_patch, 19);
     settle(&mut h);
 }

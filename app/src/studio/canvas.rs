@@ -180,10 +180,11 @@ fn heading_of(a: [f64; 2], b: [f64; 2]) -> f64 {
 impl Studio {
     /// The name of the level the canvas shows.
     pub fn level_name(&self) -> Option<String> {
-        self.map
-            .levels
-            .get(self.level)
-            .and_then(|l| l.level.clone())
+        let levels = match &self.building {
+            Some(b) if !b.levels.is_empty() => &b.levels,
+            _ => &self.map.levels,
+        };
+        levels.get(self.level).and_then(|l| l.level.clone())
     }
 
     /// Reference frames on the shown level with their anchored poses.
@@ -199,6 +200,30 @@ impl Studio {
             .filter(|(_, f)| f.role == Role::Reference && f.level == level)
             .filter_map(|(i, _)| Some((i, poses.world_from_vehicle.get(i).copied().flatten()?)))
             .collect()
+    }
+
+    /// What "fit" shows: the level's reference frames (known before the mosaic is
+    /// built) with a footprint's margin, else the mosaic's tiles.
+    pub fn fit_bounds(&mut self) -> Option<[f64; 4]> {
+        let placed = self.placed_frames();
+        if !placed.is_empty() {
+            let margin = 2.5;
+            let mut b = [
+                f64::INFINITY,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                f64::NEG_INFINITY,
+            ];
+            for (_, p) in &placed {
+                b = [b[0].min(p.x), b[1].min(p.y), b[2].max(p.x), b[3].max(p.y)];
+            }
+            return Some([b[0] - margin, b[1] - margin, b[2] + margin, b[3] + margin]);
+        }
+        let level = self.level;
+        self.shown_map()
+            .levels
+            .get(level)
+            .and_then(|l| l.world_bounds())
     }
 
     fn nearest_frame(&self, p: [f64; 2]) -> Option<usize> {

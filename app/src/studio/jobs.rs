@@ -41,6 +41,9 @@ impl JobKind {
     }
 }
 
+/// Wakes the UI thread (the egui context's repaint), set once the UI exists.
+pub type Waker = Arc<Mutex<Option<Box<dyn Fn() + Send>>>>;
+
 /// A copy of one mosaic tile for display.
 pub struct TileUpdate {
     pub level: usize,
@@ -56,6 +59,13 @@ pub struct Inspection {
     pub frame_id: String,
     pub refinement: Refinement,
     pub patches: Option<timtam_core::plots::WorstCase>,
+}
+
+/// A finished refinement run.
+pub struct RefineOutcome {
+    pub results: Vec<pipeline::QueryResult>,
+    pub skipped: Vec<SkippedFrame>,
+    pub params: Params,
 }
 
 /// What a job sends back.
@@ -78,11 +88,7 @@ pub enum JobMsg {
         frames_done: usize,
         skipped: Vec<SkippedFrame>,
     },
-    Refined {
-        results: Vec<pipeline::QueryResult>,
-        skipped: Vec<SkippedFrame>,
-        params: Params,
-    },
+    Refined(Box<RefineOutcome>),
     Rssi(Box<Result<RssiReport, String>>),
     Inspected(Box<Result<Inspection, String>>),
     Exported(Result<PathBuf, String>),
@@ -118,7 +124,7 @@ pub struct Jobs {
     pub running: Vec<Job>,
     next_id: u64,
     /// Wakes the UI when a job reports (set by the studio to the egui context's repaint).
-    pub waker: Arc<Mutex<Option<Box<dyn Fn() + Send>>>>,
+    pub waker: Waker,
     /// Slows builds down per frame (tests of responsiveness; the timeline's playback).
     pub build_throttle: Duration,
 }
@@ -144,7 +150,7 @@ struct Reporter {
     done: Arc<AtomicUsize>,
     total: Arc<AtomicUsize>,
     cancel: Arc<AtomicBool>,
-    waker: Arc<Mutex<Option<Box<dyn Fn() + Send>>>>,
+    waker: Waker,
 }
 
 impl Reporter {
@@ -350,11 +356,11 @@ impl Jobs {
                 &r.cancel,
             );
             match out {
-                Ok((results, skipped)) => r.send(JobMsg::Refined {
+                Ok((results, skipped)) => r.send(JobMsg::Refined(Box::new(RefineOutcome {
                     results,
                     skipped,
                     params,
-                }),
+                }))),
                 Err(_) if r.cancelled() => r.send(JobMsg::Cancelled),
                 Err(e) => r.send(JobMsg::Failed(format!("refining: {e}"))),
             }

@@ -152,6 +152,8 @@ pub struct Studio {
     /// Set when the view should fit the map once it has tiles.
     pub fit_pending: bool,
     pub textures: panels::InspectorTextures,
+    /// When the window opened (to report how soon the map was on screen).
+    pub launched: Option<Instant>,
 }
 
 impl Studio {
@@ -195,6 +197,7 @@ impl Studio {
             drag: None,
             fit_pending: true,
             textures: Default::default(),
+            launched: None,
         };
         studio.reset_params_editor();
         studio
@@ -465,11 +468,12 @@ impl Studio {
                         self.notify_error(format!("skipped frame {}: {}", s.frame_id, s.reason));
                     }
                 }
-                JobMsg::Refined {
-                    results,
-                    skipped,
-                    params,
-                } => {
+                JobMsg::Refined(outcome) => {
+                    let jobs::RefineOutcome {
+                        results,
+                        skipped,
+                        params,
+                    } = *outcome;
                     let n = self.project.runs.len() + 1;
                     let applied = results.iter().filter(|r| r.applied).count();
                     self.notify(format!(
@@ -572,6 +576,15 @@ impl Studio {
         egui::CentralPanel::no_frame().show(ui, |ui| {
             canvas::canvas_ui(self, ui);
         });
+        if let Some(t) = self.launched
+            && self.shown_map().levels.iter().any(|l| !l.tiles.is_empty())
+        {
+            eprintln!(
+                "timtam studio: the map is on screen {:.2} s after launch",
+                t.elapsed().as_secs_f64()
+            );
+            self.launched = None;
+        }
         panels::problems_window_ui(self, &ctx);
         panels::messages_window_ui(self, &ctx);
         panels::inspector_window_ui(self, &ctx);
@@ -675,6 +688,7 @@ impl eframe::App for StudioApp {
 /// Opens the studio window on `path` (a survey folder or project file).
 pub fn run(path: PathBuf) -> anyhow::Result<()> {
     let mut studio = Studio::new(project::studio_dir());
+    studio.launched = Some(Instant::now());
     studio.open(&path);
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()

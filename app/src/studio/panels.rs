@@ -627,7 +627,7 @@ fn params_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
         studio.params_editor.error = parsed.as_ref().err().cloned();
     }
     if let Some(e) = &studio.params_editor.error {
-        ui.colored_label(Color32::LIGHT_RED, format!("{e}"));
+        ui.colored_label(Color32::LIGHT_RED, e.to_string());
     }
     ui.horizontal(|ui| {
         let ok = parsed
