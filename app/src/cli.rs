@@ -189,6 +189,41 @@ enum Command {
         #[arg(long)]
         params: Option<PathBuf>,
     },
+    /// Write a Rerun recording: mosaic layers, trajectories, pose graph with RSSI
+    /// likelihoods, access points and every query's refinement.
+    ExportRrd {
+        survey: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        params: Option<PathBuf>,
+        #[command(flatten)]
+        coarse: CoarseArgs,
+    },
+    /// Write anchors, pose-graph nodes and edges, access points (and, with --results,
+    /// refinement results) as GeoJSON in the survey's local metric frame.
+    ExportGeojson {
+        survey: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// A `timtam refine` or `timtam eval` JSON whose results to include.
+        #[arg(long)]
+        results: Option<PathBuf>,
+    },
+    /// Write the anchored reference trajectory and the pose graph as g2o
+    /// (`OUT/trajectory.g2o`, `OUT/pose_graph.g2o`).
+    ExportG2o {
+        survey: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Read a g2o pose graph (2-D or 3-D, e.g. a public SLAM dataset) and summarise it.
+    ImportG2o {
+        file: PathBuf,
+        /// Also write it as timtam `nodes.csv` / `edges.csv` into this folder.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Build the ceiling mosaic of every level of a survey into a map folder.
     Build {
         survey: PathBuf,
@@ -301,6 +336,19 @@ pub fn run() -> Result<()> {
             json,
             params,
         }) => rssi(&survey, &json, params.as_deref()),
+        Some(Command::ExportRrd {
+            survey,
+            out,
+            params,
+            coarse,
+        }) => crate::export::rrd(&survey, &out, params.as_deref(), &coarse.noise()),
+        Some(Command::ExportGeojson {
+            survey,
+            out,
+            results,
+        }) => crate::export::geojson(&survey, &out, results.as_deref()),
+        Some(Command::ExportG2o { survey, out }) => crate::export::g2o(&survey, &out),
+        Some(Command::ImportG2o { file, out }) => crate::export::import_g2o(&file, out.as_deref()),
         Some(Command::RssiFit {
             survey,
             out,
@@ -385,7 +433,7 @@ fn default_survey() -> PathBuf {
 }
 
 /// A progress bar on stderr when it is a terminal; hidden otherwise.
-pub fn progress_bar(message: &'static str) -> ProgressBar {
+pub(crate) fn progress_bar(message: &'static str) -> ProgressBar {
     let bar = ProgressBar::new(0);
     if std::io::stderr().is_terminal() {
         bar.set_draw_target(ProgressDrawTarget::stderr());
@@ -401,14 +449,14 @@ pub fn progress_bar(message: &'static str) -> ProgressBar {
     bar
 }
 
-fn load_params(path: Option<&std::path::Path>) -> Result<Params> {
+pub(crate) fn load_params(path: Option<&std::path::Path>) -> Result<Params> {
     match path {
         Some(p) => Ok(Params::load(p)?),
         None => Ok(Params::default()),
     }
 }
 
-fn load_survey(path: &std::path::Path) -> Result<Survey> {
+pub(crate) fn load_survey(path: &std::path::Path) -> Result<Survey> {
     let survey =
         Survey::load(path).with_context(|| format!("loading survey {}", path.display()))?;
     for w in &survey.warnings {
@@ -462,7 +510,7 @@ fn build(
     Ok(())
 }
 
-fn write_json(path: &std::path::Path, value: &serde_json::Value) -> Result<()> {
+pub(crate) fn write_json(path: &std::path::Path, value: &serde_json::Value) -> Result<()> {
     let text = serde_json::to_string_pretty(value)? + "\n";
     if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
         timtam_core::io::create_dir_all(parent)?;

@@ -3,4 +3,5 @@
 
 mod bench;
 pub mod cli;
+mod export;
 pub mod studio;

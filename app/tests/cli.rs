@@ -392,3 +392,61 @@ fn eval_with_wifi_coarse_reports_the_two_stage_figures() {
     assert!(results.iter().all(|r| r["coarse_source"] == "wifi"));
     assert_eq!(doc["harmful"], 0);
 }
+
+#[test]
+fn exports_and_imports_for_other_tools() {
+    let tmp = tempfile::tempdir().unwrap();
+    let rrd = tmp.path().join("sample.rrd");
+    let err = run_ok(
+        timtam()
+            .arg("export-rrd")
+            .arg(sample())
+            .arg("--out")
+            .arg(&rrd),
+    );
+    assert!(err.contains("21 queries"), "{err}");
+    assert!(std::fs::metadata(&rrd).unwrap().len() > 100_000);
+
+    let geojson = tmp.path().join("sample.geojson");
+    run_ok(
+        timtam()
+            .arg("export-geojson")
+            .arg(sample())
+            .arg("--out")
+            .arg(&geojson),
+    );
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&geojson).unwrap()).unwrap();
+    assert_eq!(doc["type"], "FeatureCollection");
+    assert!(doc["features"].as_array().unwrap().len() > 50);
+
+    let g2o = tmp.path().join("g2o");
+    run_ok(
+        timtam()
+            .arg("export-g2o")
+            .arg(sample())
+            .arg("--out")
+            .arg(&g2o),
+    );
+    let text = std::fs::read_to_string(g2o.join("trajectory.g2o")).unwrap();
+    assert_eq!(
+        text.lines().filter(|l| l.starts_with("VERTEX_SE2")).count(),
+        111
+    );
+    assert!(g2o.join("pose_graph.g2o").exists());
+
+    let out = timtam()
+        .arg("import-g2o")
+        .arg(g2o.join("pose_graph.g2o"))
+        .arg("--out")
+        .arg(tmp.path().join("imported"))
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    assert!(String::from_utf8_lossy(&out.stdout).contains("42 vertices"));
+    assert!(tmp.path().join("imported/nodes.csv").exists());
+
+    std::fs::write(tmp.path().join("bad.g2o"), "VERTEX_SE2 0 0 0\n").unwrap();
+    let err = run_err(timtam().arg("import-g2o").arg(tmp.path().join("bad.g2o")));
+    assert!(err.contains("bad.g2o:1:"), "{err}");
+}

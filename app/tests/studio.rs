@@ -380,3 +380,22 @@ fn the_ui_never_waits_for_a_running_build() {
     // A frame that waited on the job would take as long as the build.
     assert!(slowest < build_time / 4, "a frame blocked for {slowest:?}");
 }
+
+#[test]
+fn g2o_imports_onto_the_map_and_geojson_exports() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = opened(dir.path());
+    let public = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/intel_excerpt.g2o");
+    h.state_mut().open(&public);
+    h.run_steps(4);
+    let (_, graph) = h.state().imported_graph.as_ref().expect("imported");
+    assert_eq!((graph.nodes.len(), graph.edges.len()), (9, 8));
+    h.get_by_label("Imported g2o graph");
+    let out = dir.path().join("s.geojson");
+    h.state_mut().export_geojson(&out);
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert!(doc["crs"].is_object());
+    h.state_mut().export_g2o(dir.path());
+    assert!(dir.path().join("trajectory.g2o").exists());
+}

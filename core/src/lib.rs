@@ -6,6 +6,7 @@
 //! - [`survey`]: the `timtam-survey/1` log (manifest, frames, anchors, Wi-Fi, pose graph).
 //! - [`camera`]: pinhole and fisheye lens models and the pixel ↔ ceiling-plane mapping.
 //! - [`wifi`]: path-loss model, its fit, and scan likelihoods over the pose graph.
+//! - [`export`]: GeoJSON, g2o and Rerun recordings for other tools.
 //! - [`simulate`]: a deterministic survey simulator (ceiling texture, mine, runs, Wi-Fi).
 //! - [`geometry`], [`error`], [`io`], [`imageio`], [`rng`]: shared foundations.
 
@@ -14,6 +15,7 @@ pub mod camera;
 pub mod colormap;
 pub mod error;
 pub mod evaluate;
+pub mod export;
 pub mod geometry;
 pub mod imageio;
 pub mod io;

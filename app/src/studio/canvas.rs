@@ -74,6 +74,7 @@ pub struct Overlays {
     pub anchors: bool,
     pub initial_poses: bool,
     pub results: bool,
+    pub imported: bool,
 }
 
 impl Default for Overlays {
@@ -87,6 +88,7 @@ impl Default for Overlays {
             anchors: true,
             initial_poses: true,
             results: true,
+            imported: true,
         }
     }
 }
@@ -789,6 +791,25 @@ fn draw_overlays(studio: &Studio, painter: &egui::Painter, rect: Rect) {
             if studio.selection == Some(Selection::Anchor(i)) {
                 painter.circle_stroke(c, 12.0, Stroke::new(2.0, Color32::WHITE));
             }
+        }
+    }
+    if studio.overlays.imported
+        && let Some((_, g)) = &studio.imported_graph
+    {
+        let colour = Color32::from_rgb(230, 120, 255);
+        for &(a, b) in &g.edges {
+            if let (Some(na), Some(nb)) = (g.nodes.get(a), g.nodes.get(b)) {
+                painter.line_segment(
+                    [
+                        to([na.position[0], na.position[1]]),
+                        to([nb.position[0], nb.position[1]]),
+                    ],
+                    Stroke::new(1.0, colour),
+                );
+            }
+        }
+        for n in &g.nodes {
+            painter.circle_filled(to([n.position[0], n.position[1]]), 2.5, colour);
         }
     }
     if studio.overlays.initial_poses {

@@ -415,6 +415,40 @@ impl Jobs {
         });
     }
 
+    /// Records the survey for Rerun: to an `.rrd` file, or streamed to a running viewer.
+    pub fn export_rrd(
+        &mut self,
+        survey: Arc<Survey>,
+        params: Params,
+        anchors: Vec<Anchor>,
+        out: Option<PathBuf>,
+    ) {
+        self.spawn(JobKind::Export, move |r| {
+            let mut survey = (*survey).clone();
+            survey.data.anchors = anchors;
+            for f in survey.data.frames.iter_mut() {
+                f.surveyed = None;
+            }
+            r.total.store(1, Ordering::Relaxed);
+            let noise = timtam_core::evaluate::CoarseNoise::default();
+            let sink = match &out {
+                Some(path) => timtam_core::export::rerun::Sink::File(path),
+                None => timtam_core::export::rerun::Sink::Viewer,
+            };
+            let result = timtam_core::export::rerun::export_survey(
+                &survey, &params, &noise, sink, &r.cancel,
+            );
+            r.done.store(1, Ordering::Relaxed);
+            match result {
+                Ok(_) => r.send(JobMsg::Exported(Ok(
+                    out.unwrap_or_else(|| PathBuf::from("the Rerun viewer"))
+                ))),
+                Err(_) if r.cancelled() => r.send(JobMsg::Cancelled),
+                Err(e) => r.send(JobMsg::Exported(Err(e.to_string()))),
+            }
+        });
+    }
+
     /// Writes the map folder (layers with world files) for the current anchors.
     pub fn export(
         &mut self,

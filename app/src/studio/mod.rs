@@ -152,6 +152,8 @@ pub struct Studio {
     /// Set when the view should fit the map once it has tiles.
     pub fit_pending: bool,
     pub textures: panels::InspectorTextures,
+    /// A g2o pose graph imported for display, with its file.
+    pub imported_graph: Option<(PathBuf, timtam_core::survey::PoseGraph)>,
     /// When the window opened (to report how soon the map was on screen).
     pub launched: Option<Instant>,
 }
@@ -198,6 +200,7 @@ impl Studio {
             fit_pending: true,
             textures: Default::default(),
             launched: None,
+            imported_graph: None,
         };
         studio.reset_params_editor();
         studio
@@ -205,7 +208,9 @@ impl Studio {
 
     /// Opens a survey folder or a project file (by what it is).
     pub fn open(&mut self, path: &Path) {
-        if path.is_dir() {
+        if path.extension().is_some_and(|e| e == "g2o") {
+            self.import_g2o(path);
+        } else if path.is_dir() {
             self.open_survey(path);
         } else if path.file_name().is_some_and(|n| n == "survey.json")
             && let Some(dir) = path.parent()
@@ -632,6 +637,76 @@ impl Studio {
         }
         if fit {
             self.fit_pending = true;
+        }
+    }
+
+    /// Anchors, nodes, edges, access points and the current run's results as GeoJSON.
+    pub fn export_geojson(&mut self, path: &Path) {
+        let Some(survey) = &self.survey else {
+            return;
+        };
+        let results = self
+            .current_run
+            .and_then(|i| self.project.runs.get(i))
+            .map(|r| r.results.clone())
+            .unwrap_or_default();
+        let doc = timtam_core::export::geojson(survey, &self.project.editable.anchors, &results);
+        let written = serde_json::to_string_pretty(&doc)
+            .map_err(|e| e.to_string())
+            .and_then(|t| {
+                timtam_core::io::write_atomic(path, t.as_bytes()).map_err(|e| e.to_string())
+            });
+        match written {
+            Ok(()) => self.notify(format!("wrote {}", path.display())),
+            Err(e) => self.notify_error(format!("GeoJSON export: {e}")),
+        }
+    }
+
+    /// The anchored trajectory and the pose graph as g2o files in `dir`.
+    pub fn export_g2o(&mut self, dir: &Path) {
+        let (Some(survey), Some(poses)) = (&self.survey, &self.poses) else {
+            self.notify_error("g2o export: the reference poses are not solved yet".into());
+            return;
+        };
+        let noise = timtam_core::anchors::AdjustmentNoise::default();
+        let (text, _) = timtam_core::export::trajectory_g2o(survey, poses, &noise);
+        let mut result =
+            timtam_core::io::write_atomic(&dir.join("trajectory.g2o"), text.as_bytes());
+        if result.is_ok()
+            && let Some(g) = timtam_core::export::pose_graph_g2o(survey, 0.5)
+        {
+            result = timtam_core::io::write_atomic(&dir.join("pose_graph.g2o"), g.as_bytes());
+        }
+        match result {
+            Ok(()) => self.notify(format!(
+                "wrote trajectory.g2o and pose_graph.g2o in {}",
+                dir.display()
+            )),
+            Err(e) => self.notify_error(format!("g2o export: {e}")),
+        }
+    }
+
+    /// Reads a g2o pose graph (2-D or 3-D) and shows it on the canvas.
+    pub fn import_g2o(&mut self, path: &Path) {
+        let parsed = std::fs::read_to_string(path)
+            .map_err(|e| format!("{}: {e}", path.display()))
+            .and_then(|t| timtam_core::survey::parse_g2o(path, &t).map_err(|e| e.to_string()));
+        match parsed {
+            Ok(g) => {
+                for w in &g.warnings {
+                    self.survey_problems.push(format!("g2o: {w}"));
+                }
+                let graph = g.to_pose_graph(&[]);
+                self.notify(format!(
+                    "imported {}: {} vertices, {} edges",
+                    path.display(),
+                    graph.nodes.len(),
+                    graph.edges.len()
+                ));
+                self.imported_graph = Some((path.to_path_buf(), graph));
+                self.overlays.imported = true;
+            }
+            Err(e) => self.notify_error(format!("g2o import: {e}")),
         }
     }
 

@@ -171,6 +171,66 @@ fn file_menu_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                 dir,
             );
         }
+        let has_survey = studio.survey.is_some();
+        if ui
+            .add_enabled(has_survey, egui::Button::new("Export to Rerun…"))
+            .on_hover_text("mosaic layers, trajectories, pose graph with RSSI, refinements (.rrd)")
+            .clicked()
+            && let Some(file) = rfd::FileDialog::new()
+                .add_filter("Rerun recording", &["rrd"])
+                .set_file_name("survey.rrd")
+                .save_file()
+            && let Some(survey) = studio.survey.clone()
+        {
+            studio.jobs.export_rrd(
+                survey,
+                studio.project.editable.params.clone(),
+                studio.project.editable.anchors.clone(),
+                Some(file),
+            );
+        }
+        if ui
+            .add_enabled(has_survey, egui::Button::new("Stream to Rerun viewer"))
+            .on_hover_text("to a viewer already running on this machine (`rerun`)")
+            .clicked()
+            && let Some(survey) = studio.survey.clone()
+        {
+            studio.jobs.export_rrd(
+                survey,
+                studio.project.editable.params.clone(),
+                studio.project.editable.anchors.clone(),
+                None,
+            );
+        }
+        if ui
+            .add_enabled(has_survey, egui::Button::new("Export GeoJSON…"))
+            .on_hover_text("anchors, nodes, edges, access points, the current run's results")
+            .clicked()
+            && let Some(file) = rfd::FileDialog::new()
+                .add_filter("GeoJSON", &["geojson", "json"])
+                .set_file_name("survey.geojson")
+                .save_file()
+        {
+            studio.export_geojson(&file);
+        }
+        if ui
+            .add_enabled(has_survey, egui::Button::new("Export g2o…"))
+            .on_hover_text("the anchored trajectory and the pose graph")
+            .clicked()
+            && let Some(dir) = rfd::FileDialog::new().pick_folder()
+        {
+            studio.export_g2o(&dir);
+        }
+        if ui
+            .button("Import g2o…")
+            .on_hover_text("show a pose graph (2-D or 3-D) on the map")
+            .clicked()
+            && let Some(file) = rfd::FileDialog::new()
+                .add_filter("g2o", &["g2o", "txt"])
+                .pick_file()
+        {
+            studio.import_g2o(&file);
+        }
     });
 }
 
@@ -314,6 +374,9 @@ fn layers_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
     ui.checkbox(&mut o.anchors, "Anchors");
     ui.checkbox(&mut o.initial_poses, "Initial poses");
     ui.checkbox(&mut o.results, "Refinement results");
+    if studio.imported_graph.is_some() {
+        ui.checkbox(&mut o.imported, "Imported g2o graph");
+    }
     ui.separator();
     anchors_ui(studio, ui);
     ui.separator();

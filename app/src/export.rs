@@ -1,0 +1,138 @@
+//! The export and import subcommands: Rerun recordings, GeoJSON, g2o.
+
+use crate::cli::{load_params, load_survey, progress_bar, write_json};
+use anyhow::{Context, Result};
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+use timtam_core::anchors::{AdjustmentNoise, solve_reference_poses};
+use timtam_core::export;
+
+pub fn rrd(
+    survey_path: &Path,
+    out: &Path,
+    params: Option<&Path>,
+    noise: &timtam_core::evaluate::CoarseNoise,
+) -> Result<()> {
+    let params = load_params(params)?;
+    let survey = load_survey(survey_path)?;
+    let bar = progress_bar("building, refining and recording");
+    bar.set_length(1);
+    let summary = export::rerun::export_survey(
+        &survey,
+        &params,
+        noise,
+        export::rerun::Sink::File(out),
+        &AtomicBool::new(false),
+    )
+    .with_context(|| format!("exporting {} to {}", survey_path.display(), out.display()))?;
+    bar.finish_and_clear();
+    eprintln!(
+        "wrote {}: {} levels, {} reference frames, {} queries, {} scans",
+        out.display(),
+        summary.levels,
+        summary.reference_frames,
+        summary.queries,
+        summary.scans
+    );
+    Ok(())
+}
+
+pub fn geojson(survey_path: &Path, out: &Path, results: Option<&Path>) -> Result<()> {
+    let survey = load_survey(survey_path)?;
+    let results: Vec<timtam_core::pipeline::QueryResult> = match results {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            let doc: serde_json::Value = serde_json::from_str(&text)
+                .with_context(|| format!("{}: not JSON", p.display()))?;
+            serde_json::from_value(doc["results"].clone()).with_context(|| {
+                format!("{}: no `results` of timtam refine or eval", p.display())
+            })?
+        }
+        None => Vec::new(),
+    };
+    let doc = export::geojson(&survey, &survey.all_anchors(), &results);
+    write_json(out, &doc)?;
+    eprintln!(
+        "wrote {}: {} features",
+        out.display(),
+        doc["features"].as_array().map(|f| f.len()).unwrap_or(0)
+    );
+    Ok(())
+}
+
+pub fn g2o(survey_path: &Path, out: &Path) -> Result<()> {
+    let survey = load_survey(survey_path)?;
+    let noise = AdjustmentNoise::default();
+    let poses = solve_reference_poses(&survey.frames, &survey.all_anchors(), &noise);
+    timtam_core::io::create_dir_all(out)?;
+    let (text, ids) = export::trajectory_g2o(&survey, &poses, &noise);
+    timtam_core::io::write_atomic(&out.join("trajectory.g2o"), text.as_bytes())?;
+    let mut map = String::from("vertex,frame_id\n");
+    for (i, id) in ids.iter().enumerate() {
+        map.push_str(&format!("{i},{id}\n"));
+    }
+    timtam_core::io::write_atomic(&out.join("trajectory_vertices.csv"), map.as_bytes())?;
+    eprintln!(
+        "wrote {}: {} vertices",
+        out.join("trajectory.g2o").display(),
+        ids.len()
+    );
+    if let Some(text) = export::pose_graph_g2o(&survey, 0.5) {
+        timtam_core::io::write_atomic(&out.join("pose_graph.g2o"), text.as_bytes())?;
+        eprintln!("wrote {}", out.join("pose_graph.g2o").display());
+    }
+    Ok(())
+}
+
+pub fn import_g2o(file: &Path, out: Option<&Path>) -> Result<()> {
+    let text =
+        std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
+    let g = timtam_core::survey::parse_g2o(file, &text)?;
+    for w in &g.warnings {
+        eprintln!("warning: {w}");
+    }
+    let three_d = g.vertices.iter().filter(|v| v.quaternion.is_some()).count();
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    for v in &g.vertices {
+        for a in 0..3 {
+            lo[a] = lo[a].min(v.position[a]);
+            hi[a] = hi[a].max(v.position[a]);
+        }
+    }
+    println!(
+        "{}: {} vertices ({} SE2, {three_d} SE3), {} edges",
+        file.display(),
+        g.vertices.len(),
+        g.vertices.len() - three_d,
+        g.edges.len()
+    );
+    if !g.vertices.is_empty() {
+        println!(
+            "extent: x {:.2}..{:.2}, y {:.2}..{:.2}, z {:.2}..{:.2}",
+            lo[0], hi[0], lo[1], hi[1], lo[2], hi[2]
+        );
+    }
+    if let Some(dir) = out {
+        let graph = g.to_pose_graph(&[]);
+        timtam_core::io::create_dir_all(dir)?;
+        let mut nodes = String::from("node_id,x,y,z,gallery\n");
+        for n in &graph.nodes {
+            nodes.push_str(&format!(
+                "{},{},{},{},\n",
+                n.node_id, n.position[0], n.position[1], n.position[2]
+            ));
+        }
+        let mut edges = String::from("from,to\n");
+        for (a, b) in &graph.edges {
+            edges.push_str(&format!(
+                "{},{}\n",
+                graph.nodes[*a].node_id, graph.nodes[*b].node_id
+            ));
+        }
+        timtam_core::io::write_atomic(&dir.join("nodes.csv"), nodes.as_bytes())?;
+        timtam_core::io::write_atomic(&dir.join("edges.csv"), edges.as_bytes())?;
+        eprintln!("wrote {}/nodes.csv and edges.csv", dir.display());
+    }
+    Ok(())
+}

@@ -1,0 +1,263 @@
+//! Data out to the tools engineers already use: GeoJSON of anchors, nodes, access
+//! points and results (local metric coordinates); g2o of the anchored reference
+//! trajectory and of the pose graph; Rerun recordings ([`rerun`]). The mosaic layers go
+//! to GIS with the world files `map::write_map` writes beside them.
+
+pub mod rerun;
+
+use crate::anchors::{AdjustmentNoise, ReferencePoses};
+use crate::geometry::Pose2;
+use crate::pipeline::QueryResult;
+use crate::survey::{Role, SurveyData};
+use serde_json::{Value, json};
+
+/// The `crs` member every timtam GeoJSON carries: coordinates are the survey's local
+/// metric world frame (x east-ish, y north-ish, metres), not WGS 84.
+pub fn local_crs() -> Value {
+    json!({
+        "type": "name",
+        "properties": {
+            "name": "LOCAL_CS[\"timtam survey world frame\",LOCAL_DATUM[\"survey\",0],UNIT[\"metre\",1],AXIS[\"x\",EAST],AXIS[\"y\",NORTH]]"
+        }
+    })
+}
+
+fn point(x: f64, y: f64, z: Option<f64>, properties: Value) -> Value {
+    let coordinates = match z {
+        Some(z) => json!([x, y, z]),
+        None => json!([x, y]),
+    };
+    json!({
+        "type": "Feature",
+        "geometry": {"type": "Point", "coordinates": coordinates},
+        "properties": properties,
+    })
+}
+
+/// Anchors, pose-graph nodes and edges, access points and (optionally) refinement
+/// results as one GeoJSON FeatureCollection; each feature's `kind` says what it is.
+pub fn geojson(
+    survey: &SurveyData,
+    anchors: &[crate::survey::Anchor],
+    results: &[QueryResult],
+) -> Value {
+    let mut features = Vec::new();
+    for a in anchors {
+        features.push(point(
+            a.pose.x,
+            a.pose.y,
+            None,
+            json!({"kind": "anchor", "frame_id": a.frame_id, "theta": a.pose.theta}),
+        ));
+    }
+    if let Some(graph) = &survey.graph {
+        for n in &graph.nodes {
+            features.push(point(
+                n.position[0],
+                n.position[1],
+                Some(n.position[2]),
+                json!({"kind": "node", "node_id": n.node_id, "gallery": n.gallery}),
+            ));
+        }
+        for &(a, b) in &graph.edges {
+            if let (Some(na), Some(nb)) = (graph.nodes.get(a), graph.nodes.get(b)) {
+                features.push(json!({
+                    "type": "Feature",
+                    "geometry": {"type": "LineString", "coordinates": [na.position, nb.position]},
+                    "properties": {"kind": "edge", "from": na.node_id, "to": nb.node_id},
+                }));
+            }
+        }
+    }
+    for ap in &survey.access_points {
+        features.push(point(
+            ap.position[0],
+            ap.position[1],
+            Some(ap.position[2]),
+            json!({
+                "kind": "access_point",
+                "bssid": ap.bssid,
+                "gallery": ap.gallery,
+                "normal_x": ap.normal[0],
+                "normal_y": ap.normal[1],
+            }),
+        ));
+    }
+    for r in results {
+        for (which, p) in [
+            ("coarse", Some(r.coarse)),
+            ("refined", Some(r.refined)),
+            ("gt", r.gt),
+        ] {
+            let Some(p) = p else { continue };
+            features.push(point(
+                p[0],
+                p[1],
+                None,
+                json!({
+                    "kind": format!("result_{which}"),
+                    "frame_id": r.frame_id,
+                    "level": r.level,
+                    "theta": p[2],
+                    "applied": r.applied,
+                    "confidence": r.confidence,
+                }),
+            ));
+        }
+    }
+    json!({
+        "type": "FeatureCollection",
+        "name": survey.manifest.name,
+        "crs": local_crs(),
+        "features": features,
+    })
+}
+
+/// Upper-triangular information `[I11, I12, I13, I22, I23, I33]` of an odometry step
+/// of `distance` metres under `noise`.
+fn odometry_information(noise: &AdjustmentNoise, distance: f64) -> [f64; 6] {
+    let st = noise.odom_translation.0 + noise.odom_translation.1 * distance;
+    let sr = noise.odom_rotation.0 + noise.odom_rotation.1 * distance;
+    let (it, ir) = (1.0 / (st * st), 1.0 / (sr * sr));
+    [it, 0.0, 0.0, it, 0.0, ir]
+}
+
+/// The anchored reference trajectory as g2o: a `VERTEX_SE2` per placed reference frame
+/// (in time order, ids 0..), an `EDGE_SE2` between consecutive frames of one level with
+/// the odometry's relative pose and its information. Returns the text and the frame id
+/// of each vertex.
+pub fn trajectory_g2o(
+    survey: &SurveyData,
+    poses: &ReferencePoses,
+    noise: &AdjustmentNoise,
+) -> (String, Vec<String>) {
+    let mut order: Vec<usize> = (0..survey.frames.len())
+        .filter(|&i| {
+            survey.frames[i].role == Role::Reference
+                && poses.world_from_vehicle.get(i).copied().flatten().is_some()
+        })
+        .collect();
+    order.sort_by(|&a, &b| survey.frames[a].time_s.total_cmp(&survey.frames[b].time_s));
+    let vertices: Vec<Pose2> = order
+        .iter()
+        .filter_map(|&i| poses.world_from_vehicle.get(i).copied().flatten())
+        .collect();
+    let mut edges = Vec::new();
+    for k in 1..order.len() {
+        let (fa, fb) = (&survey.frames[order[k - 1]], &survey.frames[order[k]]);
+        if fa.level != fb.level {
+            continue;
+        }
+        // The measurement is the odometry's step where both frames have odometry.
+        let distance = match (fa.odom, fb.odom) {
+            (Some(a), Some(b)) => a.distance(&b),
+            _ => vertices[k - 1].distance(&vertices[k]),
+        };
+        edges.push((k - 1, k, odometry_information(noise, distance)));
+    }
+    let mut text = crate::survey::write_g2o(&vertices, &edges);
+    // Replace the anchored relative poses by the odometry's own where it exists, so
+    // the file is the adjustment's input constraints at its solution.
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    for (line, (a, b, info)) in lines.iter_mut().skip(vertices.len()).zip(&edges) {
+        let (fa, fb) = (&survey.frames[order[*a]], &survey.frames[order[*b]]);
+        if let (Some(oa), Some(ob)) = (fa.odom, fb.odom) {
+            let d = oa.between(&ob);
+            let info: Vec<String> = info.iter().map(|v| v.to_string()).collect();
+            *line = format!(
+                "EDGE_SE2 {a} {b} {} {} {} {}",
+                d.x,
+                d.y,
+                d.theta,
+                info.join(" ")
+            );
+        }
+    }
+    text = lines.join("\n");
+    if !text.is_empty() {
+        text.push('\n');
+    }
+    let ids = order
+        .iter()
+        .map(|&i| survey.frames[i].frame_id.clone())
+        .collect();
+    (text, ids)
+}
+
+/// The mine's pose graph as planar g2o: `VERTEX_SE2` per node (heading 0; the node's
+/// height is not part of SE2), `EDGE_SE2` per edge with the nodes' relative offset and
+/// an isotropic information of `1 / sigma_m²` (heading weakly, `1 / 1 rad²`).
+pub fn pose_graph_g2o(survey: &SurveyData, sigma_m: f64) -> Option<String> {
+    let graph = survey.graph.as_ref()?;
+    let poses: Vec<Pose2> = graph
+        .nodes
+        .iter()
+        .map(|n| Pose2::new(n.position[0], n.position[1], 0.0))
+        .collect();
+    let i = 1.0 / (sigma_m * sigma_m);
+    let edges: Vec<(usize, usize, [f64; 6])> = graph
+        .edges
+        .iter()
+        .map(|&(a, b)| (a, b, [i, 0.0, 0.0, i, 0.0, 1.0]))
+        .collect();
+    Some(crate::survey::write_g2o(&poses, &edges))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::survey::{Node, PoseGraph};
+
+    #[test]
+    fn pose_graph_round_trips_through_g2o() {
+        let survey = SurveyData {
+            graph: Some(PoseGraph {
+                nodes: vec![
+                    Node {
+                        node_id: "a".into(),
+                        position: [0.0, 0.0, 1.5],
+                        gallery: None,
+                    },
+                    Node {
+                        node_id: "b".into(),
+                        position: [2.0, 0.5, 1.5],
+                        gallery: None,
+                    },
+                    Node {
+                        node_id: "c".into(),
+                        position: [4.0, 1.0, 1.5],
+                        gallery: None,
+                    },
+                ],
+                edges: vec![(0, 1), (1, 2), (0, 2)],
+            }),
+            ..Default::default()
+        };
+        let text = pose_graph_g2o(&survey, 0.5).expect("a graph");
+        let g = crate::survey::parse_g2o(std::path::Path::new("g"), &text).unwrap();
+        assert_eq!(g.vertices.len(), 3);
+        assert_eq!(g.edges.len(), 3);
+        let back = g.to_pose_graph(&[]);
+        assert_eq!(back.edges, vec![(0, 1), (1, 2), (0, 2)]);
+        for (n, m) in back.nodes.iter().zip(&survey.graph.as_ref().unwrap().nodes) {
+            assert_eq!(
+                [n.position[0], n.position[1]],
+                [m.position[0], m.position[1]]
+            );
+        }
+        assert_eq!(g.edges[0].information, vec![4.0, 0.0, 0.0, 4.0, 0.0, 1.0]);
+        assert_eq!(g.edges[0].measurement, vec![2.0, 0.5, 0.0]);
+    }
+
+    #[test]
+    fn geojson_names_its_local_crs() {
+        let doc = geojson(&SurveyData::default(), &[], &[]);
+        assert_eq!(doc["type"], "FeatureCollection");
+        assert!(
+            doc["crs"]["properties"]["name"]
+                .as_str()
+                .unwrap()
+                .starts_with("LOCAL_CS")
+        );
+    }
+}

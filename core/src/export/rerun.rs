@@ -1,0 +1,502 @@
+//! A Rerun recording of a survey's map and localisation: the mosaic layers as textured
+//! quads in world space, trajectories and frame footprints, the pose graph with each
+//! scan's node probabilities, the access points, and every refinement (query image,
+//! coarse / refined / ground-truth poses, confidence, score surface) on the `frame`
+//! (query index) and `time` (seconds) timelines.
+//!
+//! Entity paths (documented in `docs/formats.md`):
+//! `world/<level>/{mosaic,validity,weight}`, `world/trajectory/{anchored,odometry}`,
+//! `world/footprints`, `world/graph/{nodes,edges}`, `world/wifi/{best_node,truth}`,
+//! `world/access_points`, `world/queries/{coarse,refined,gt}`, `queries/image`,
+//! `queries/surface`, `queries/confidence`, `queries/error_m`, `wifi/scan`.
+
+use crate::anchors::ReferencePoses;
+use crate::geometry::Pose2;
+use crate::pipeline::QueryResult;
+use crate::refine::RefineMap;
+use crate::survey::{Role, Survey};
+use crate::wifi::RssiReport;
+use rerun::RecordingStream;
+
+/// Why a recording could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum RerunError {
+    #[error("rerun: {0}")]
+    Stream(#[from] rerun::RecordingStreamError),
+    #[error("rerun: {0}")]
+    Flush(String),
+}
+
+/// What goes into a recording.
+pub struct RecordingInput<'a> {
+    pub survey: &'a Survey,
+    pub poses: &'a ReferencePoses,
+    pub map: &'a RefineMap,
+    pub rssi: Option<&'a RssiReport>,
+    pub results: &'a [QueryResult],
+    /// Per result (same order), the refinement's score surface at its best heading:
+    /// `(width, height, scores)`, lower is better.
+    pub surfaces: &'a [Option<(usize, usize, Vec<f32>)>],
+}
+
+/// Entity path of a level.
+pub fn level_path(level: &Option<String>) -> String {
+    match level {
+        Some(l) => format!("world/{}", sanitise(l)),
+        None => "world/level".into(),
+    }
+}
+
+fn sanitise(s: &str) -> String {
+    s.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '_' || c == '-' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
+
+/// Height at which a level is drawn: levels stack 20 m apart below the first, in the
+/// order the survey lists them (frames carry no height); nodes and access points keep
+/// their own heights.
+fn level_height(survey: &Survey, level: &Option<String>) -> f32 {
+    let index = survey.levels().iter().position(|l| l == level).unwrap_or(0);
+    -20.0 * index as f32
+}
+
+fn rgba_texture(
+    width: usize,
+    height: usize,
+    step: usize,
+    pixel: impl Fn(usize) -> [u8; 4],
+) -> (Vec<u8>, [u32; 2]) {
+    let (w, h) = (width.div_ceil(step), height.div_ceil(step));
+    let mut out = Vec::with_capacity(w * h * 4);
+    for row in 0..h {
+        for col in 0..w {
+            out.extend_from_slice(&pixel(row * step * width + col * step));
+        }
+    }
+    (out, [w as u32, h as u32])
+}
+
+/// Writes the recording to `rec`.
+pub fn record(rec: &RecordingStream, input: &RecordingInput) -> Result<(), RerunError> {
+    let survey = input.survey;
+    let r = input.map.resolution_m;
+    rec.log_static("world", &rerun::ViewCoordinates::RIGHT_HAND_Z_UP())?;
+
+    // Mosaic layers as textured quads (long side at most 2048 texels).
+    for level in &input.map.levels {
+        let layers = &level.layers;
+        let (w, h) = (layers.width as usize, layers.height as usize);
+        if w == 0 || h == 0 {
+            continue;
+        }
+        let path = level_path(&level.level);
+        let z = level_height(survey, &level.level);
+        let x0 = level.c0 as f32 * r as f32;
+        let y_top = -(level.q0 as f32) * r as f32;
+        let (x1, y_bottom) = (x0 + w as f32 * r as f32, y_top - h as f32 * r as f32);
+        let step = w.max(h).div_ceil(2048).max(1);
+        let wmax = crate::map::weight_scale_max(&layers.w, &layers.v).max(1.0);
+        type PixelFn<'f> = Box<dyn Fn(usize) -> [u8; 4] + 'f>;
+        let textures: [(&str, f32, PixelFn); 3] = [
+            (
+                "mosaic",
+                0.0,
+                Box::new(|i| {
+                    let g = layers.m[i];
+                    [g, g, g, if layers.v[i] != 0 { 255 } else { 0 }]
+                }),
+            ),
+            (
+                "validity",
+                0.01,
+                Box::new(|i| {
+                    if layers.v[i] != 0 {
+                        [255, 255, 255, 255]
+                    } else {
+                        [0, 0, 0, 0]
+                    }
+                }),
+            ),
+            (
+                "weight",
+                0.02,
+                Box::new(move |i| {
+                    if layers.v[i] == 0 {
+                        return [0, 0, 0, 0];
+                    }
+                    let [a, b, c] = crate::colormap::viridis(layers.w[i] as f64 / wmax);
+                    [a, b, c, 255]
+                }),
+            ),
+        ];
+        for (name, dz, pixel) in textures {
+            let (bytes, resolution) = rgba_texture(w, h, step, pixel);
+            let zz = z + dz;
+            let mesh = rerun::Mesh3D::new([
+                [x0, y_top, zz],
+                [x1, y_top, zz],
+                [x1, y_bottom, zz],
+                [x0, y_bottom, zz],
+            ])
+            .with_triangle_indices([[0, 1, 2], [0, 2, 3]])
+            .with_vertex_texcoords([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+            .with_albedo_texture_image(rerun::Image::from_rgba32(bytes, resolution));
+            rec.log_static(format!("{path}/{name}"), &mesh)?;
+        }
+    }
+
+    // Trajectories and footprints, per level.
+    let levels = survey.levels();
+    let mut anchored: Vec<Vec<[f32; 3]>> = Vec::new();
+    let mut odometry: Vec<Vec<[f32; 3]>> = Vec::new();
+    let mut footprints: Vec<Vec<[f32; 3]>> = Vec::new();
+    for level in &levels {
+        let z = level_height(survey, level);
+        let mut frames: Vec<usize> = (0..survey.frames.len())
+            .filter(|&i| {
+                survey.frames[i].role == Role::Reference && &survey.frames[i].level == level
+            })
+            .collect();
+        frames.sort_by(|&a, &b| survey.frames[a].time_s.total_cmp(&survey.frames[b].time_s));
+        let mut strip: Vec<[f32; 3]> = Vec::new();
+        let mut last: Option<Pose2> = None;
+        for &i in &frames {
+            let Some(p) = input.poses.world_from_vehicle.get(i).copied().flatten() else {
+                continue;
+            };
+            if last.is_some_and(|l| l.distance(&p) > 3.0) {
+                anchored.push(std::mem::take(&mut strip));
+            }
+            strip.push([p.x as f32, p.y as f32, z]);
+            last = Some(p);
+            let f = &survey.frames[i];
+            let cam = survey.camera(f);
+            let (cw, ch) = (cam.intrinsics.width as f64, cam.intrinsics.height as f64);
+            let corners: Vec<[f32; 3]> = [[0.0, 0.0], [cw, 0.0], [cw, ch], [0.0, ch], [0.0, 0.0]]
+                .iter()
+                .filter_map(|px| cam.pixel_to_world(&p, *px))
+                .map(|q| [q[0] as f32, q[1] as f32, z + 0.03])
+                .collect();
+            if corners.len() == 5 {
+                footprints.push(corners);
+            }
+        }
+        anchored.push(strip);
+        odometry.push(
+            frames
+                .iter()
+                .filter_map(|&i| survey.frames[i].odom)
+                .map(|o| [o.x as f32, o.y as f32, z])
+                .collect(),
+        );
+    }
+    rec.log_static(
+        "world/trajectory/anchored",
+        &rerun::LineStrips3D::new(anchored.into_iter().filter(|s| s.len() > 1))
+            .with_colors([rerun::Color::from_rgb(80, 200, 230)]),
+    )?;
+    rec.log_static(
+        "world/trajectory/odometry",
+        &rerun::LineStrips3D::new(odometry.into_iter().filter(|s| s.len() > 1))
+            .with_colors([rerun::Color::from_rgb(150, 150, 150)]),
+    )?;
+    rec.log_static(
+        "world/footprints",
+        &rerun::LineStrips3D::new(footprints)
+            .with_colors([rerun::Color::from_unmultiplied_rgba(120, 200, 255, 90)]),
+    )?;
+
+    // Pose graph and access points.
+    if let Some(graph) = &survey.graph {
+        let positions: Vec<[f32; 3]> = graph
+            .nodes
+            .iter()
+            .map(|n| n.position.map(|v| v as f32))
+            .collect();
+        rec.log_static(
+            "world/graph/nodes",
+            &rerun::Points3D::new(positions.clone())
+                .with_labels(graph.nodes.iter().map(|n| n.node_id.clone()))
+                .with_radii([0.15]),
+        )?;
+        rec.log_static(
+            "world/graph/edges",
+            &rerun::LineStrips3D::new(
+                graph
+                    .edges
+                    .iter()
+                    .filter_map(|&(a, b)| Some(vec![*positions.get(a)?, *positions.get(b)?])),
+            ),
+        )?;
+        if let Some(report) = input.rssi {
+            for s in &report.scans {
+                let l = &s.likelihood;
+                rec.set_duration_secs("time", l.time_s);
+                let max = l
+                    .probability
+                    .iter()
+                    .flatten()
+                    .fold(0.0f64, |a, b| a.max(*b));
+                let colours: Vec<rerun::Color> = l
+                    .probability
+                    .iter()
+                    .map(|p| match p {
+                        Some(p) if max > 0.0 => {
+                            let [a, b, c] = crate::colormap::viridis(p / max);
+                            rerun::Color::from_rgb(a, b, c)
+                        }
+                        _ => rerun::Color::from_rgb(90, 90, 90),
+                    })
+                    .collect();
+                rec.log(
+                    "world/graph/nodes",
+                    &rerun::Points3D::update_fields().with_colors(colours),
+                )?;
+                let text = match (&l.failure, l.best_node.and_then(|b| graph.nodes.get(b))) {
+                    (Some(f), _) => format!("failed: {f}"),
+                    (None, Some(n)) => format!(
+                        "best node {} of {} candidates, {} known and {} unknown APs",
+                        n.node_id,
+                        l.candidates,
+                        l.known_aps,
+                        l.unknown_bssids.len()
+                    ),
+                    (None, None) => "no best node".into(),
+                };
+                rec.log("wifi/scan", &rerun::TextLog::new(text))?;
+                if let Some(n) = l.best_node.and_then(|b| positions.get(b)) {
+                    rec.log(
+                        "world/wifi/best_node",
+                        &rerun::Points3D::new([*n])
+                            .with_radii([0.4])
+                            .with_colors([rerun::Color::from_rgb(255, 255, 255)]),
+                    )?;
+                }
+                if let Some(g) = s.gt {
+                    rec.log(
+                        "world/wifi/truth",
+                        &rerun::Points3D::new([g.map(|v| v as f32)])
+                            .with_radii([0.25])
+                            .with_colors([rerun::Color::from_rgb(255, 90, 90)]),
+                    )?;
+                }
+            }
+            rec.reset_time();
+        }
+    }
+    if !survey.access_points.is_empty() {
+        rec.log_static(
+            "world/access_points",
+            &rerun::Points3D::new(
+                survey
+                    .access_points
+                    .iter()
+                    .map(|a| a.position.map(|v| v as f32)),
+            )
+            .with_labels(survey.access_points.iter().map(|a| a.bssid.clone()))
+            .with_colors([rerun::Color::from_rgb(255, 190, 60)])
+            .with_radii([0.3]),
+        )?;
+    }
+
+    // Refinements, one per query, on the `frame` and `time` timelines.
+    for (k, result) in input.results.iter().enumerate() {
+        let Some(frame) = survey.frames.iter().find(|f| f.frame_id == result.frame_id) else {
+            continue;
+        };
+        rec.set_time_sequence("frame", k as i64);
+        rec.set_duration_secs("time", frame.time_s);
+        let z = level_height(survey, &frame.level) - 0.2;
+        let pose_arrow = |p: [f64; 3]| {
+            (
+                [p[0] as f32, p[1] as f32, z],
+                [(p[2].cos() * 0.6) as f32, (p[2].sin() * 0.6) as f32, 0.0],
+            )
+        };
+        let mut poses = vec![
+            (
+                "coarse",
+                Some(result.coarse),
+                rerun::Color::from_rgb(255, 150, 60),
+            ),
+            (
+                "refined",
+                Some(result.refined),
+                if result.applied {
+                    rerun::Color::from_rgb(90, 220, 110)
+                } else {
+                    rerun::Color::from_rgb(235, 70, 70)
+                },
+            ),
+        ];
+        poses.push(("gt", result.gt, rerun::Color::from_rgb(255, 255, 255)));
+        for (name, p, colour) in poses {
+            let Some(p) = p else { continue };
+            let (origin, vector) = pose_arrow(p);
+            rec.log(
+                format!("world/queries/{name}"),
+                &rerun::Arrows3D::from_vectors([vector])
+                    .with_origins([origin])
+                    .with_colors([colour])
+                    .with_labels([result.frame_id.clone()]),
+            )?;
+        }
+        rec.log(
+            "queries/confidence",
+            &rerun::Scalars::single(result.confidence),
+        )?;
+        if let Some(g) = result.gt {
+            let e = (result.final_pose[0] - g[0]).hypot(result.final_pose[1] - g[1]);
+            rec.log("queries/error_m", &rerun::Scalars::single(e))?;
+        }
+        if let Ok(image) = crate::imageio::load_gray(&survey.image_path(frame)) {
+            let bytes: Vec<u8> = image.data.iter().map(|v| (v >> 8) as u8).collect();
+            rec.log(
+                "queries/image",
+                &rerun::Image::from_l8(bytes, [image.width, image.height]),
+            )?;
+        }
+        if let Some(Some((w, h, scores))) = input.surfaces.get(k) {
+            let finite: Vec<f32> = scores.iter().copied().filter(|v| v.is_finite()).collect();
+            let lo = finite.iter().copied().fold(f32::INFINITY, f32::min);
+            let hi = finite.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            let span = (hi - lo).max(1e-6);
+            let mut rgb = Vec::with_capacity(w * h * 3);
+            for v in scores {
+                let c = if v.is_finite() {
+                    crate::colormap::viridis(1.0 - ((v - lo) / span) as f64)
+                } else {
+                    [30, 30, 30]
+                };
+                rgb.extend_from_slice(&c);
+            }
+            rec.log(
+                "queries/surface",
+                &rerun::Image::from_rgb24(rgb, [*w as u32, *h as u32]),
+            )?;
+        }
+    }
+    rec.flush_blocking()
+        .map_err(|e| RerunError::Flush(e.to_string()))?;
+    Ok(())
+}
+
+/// Writes a recording to an `.rrd` file: to a temporary file beside it, renamed over
+/// it once complete, so a failed export leaves a previous file intact.
+pub fn save_rrd(path: &std::path::Path, input: &RecordingInput) -> Result<(), RerunError> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".partial");
+    let tmp = std::path::PathBuf::from(tmp);
+    let rec = rerun::RecordingStreamBuilder::new("timtam").save(&tmp)?;
+    let recorded = record(&rec, input);
+    drop(rec);
+    if let Err(e) = recorded {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e);
+    }
+    std::fs::rename(&tmp, path).map_err(|e| RerunError::Flush(format!("{}: {e}", path.display())))
+}
+
+/// Streams a recording to a running Rerun viewer (its default gRPC address).
+pub fn stream_to_viewer(input: &RecordingInput) -> Result<(), RerunError> {
+    let rec = rerun::RecordingStreamBuilder::new("timtam").connect_grpc()?;
+    record(&rec, input)?;
+    Ok(())
+}
+
+/// Where a survey's recording goes.
+pub enum Sink<'a> {
+    File(&'a std::path::Path),
+    Viewer,
+}
+
+/// What a survey export did.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct ExportSummary {
+    pub levels: usize,
+    pub reference_frames: usize,
+    pub queries: usize,
+    pub scans: usize,
+}
+
+/// Why a survey export failed.
+#[derive(Debug, thiserror::Error)]
+pub enum ExportError {
+    #[error(transparent)]
+    Job(#[from] crate::pipeline::JobError),
+    #[error("reading the mosaic: {0}")]
+    Mosaic(#[from] std::io::Error),
+    #[error(transparent)]
+    Rerun(#[from] RerunError),
+}
+
+/// Builds the map, refines the queries (coarse estimates from the survey, simulated with
+/// `noise` where absent), localises the scans, and records it all.
+pub fn export_survey(
+    survey: &Survey,
+    params: &crate::params::Params,
+    noise: &crate::evaluate::CoarseNoise,
+    sink: Sink,
+    cancel: &std::sync::atomic::AtomicBool,
+) -> Result<ExportSummary, ExportError> {
+    let (mut built, poses) = crate::pipeline::build_in_memory(survey, params, &mut |_| {}, cancel)?;
+    let reference_frames = built.frames_used;
+    let map = RefineMap::from_built(&mut built, params.mosaic.resolution_m)?;
+    let (results, _) = crate::pipeline::refine_queries(
+        survey,
+        &map,
+        params,
+        &crate::pipeline::CoarseSource::Survey(noise),
+        &|_, _| {},
+        cancel,
+    )?;
+    let surfaces: Vec<Option<(usize, usize, Vec<f32>)>> = results
+        .iter()
+        .map(|r| {
+            let frame = survey.frames.iter().find(|f| f.frame_id == r.frame_id)?;
+            let mut refine_params = params.refine.clone();
+            refine_params.axial_m = r.window[0];
+            refine_params.traverse_m = r.window[1];
+            refine_params.rot_rad = r.window[2];
+            let c = Pose2::new(r.coarse[0], r.coarse[1], r.coarse[2]);
+            let refinement = crate::pipeline::refine_frame(
+                survey,
+                &map,
+                frame,
+                c,
+                &refine_params,
+                &params.mosaic,
+            )
+            .ok()?;
+            let s = refinement.surface;
+            let (slice, _, _) = s.best?;
+            Some((s.nx, s.ny, s.slices.get(slice)?.scores.clone()))
+        })
+        .collect();
+    let rssi = crate::wifi::localise_survey(survey, &params.wifi).ok();
+    let input = RecordingInput {
+        survey,
+        poses: &poses,
+        map: &map,
+        rssi: rssi.as_ref(),
+        results: &results,
+        surfaces: &surfaces,
+    };
+    match sink {
+        Sink::File(path) => save_rrd(path, &input)?,
+        Sink::Viewer => stream_to_viewer(&input)?,
+    }
+    Ok(ExportSummary {
+        levels: map.levels.len(),
+        reference_frames,
+        queries: results.len(),
+        scans: rssi.map(|r| r.scans.len()).unwrap_or(0),
+    })
+}

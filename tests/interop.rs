@@ -1,0 +1,273 @@
+//! Interop, each checked against the other tool's own reader: the Rerun recording read
+//! back with Rerun's decoder (same pinned version), the world files read with GDAL
+//! (through rasterio, when installed), g2o written and read back, a g2o pose graph in the
+//! public datasets' format parsed, GeoJSON with its local CRS.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+use timtam_core::params::Params;
+use timtam_core::survey::Survey;
+
+fn sample() -> Survey {
+    Survey::load(&timtam_tests::sample_survey()).expect("sample loads")
+}
+
+/// Entity path → rows, over every chunk of an `.rrd`, decoded by Rerun's own decoder.
+fn rrd_rows(path: &Path) -> BTreeMap<String, usize> {
+    let file = std::io::BufReader::new(std::fs::File::open(path).expect("opens"));
+    let mut rows = BTreeMap::new();
+    for msg in re_log_encoding::DecoderApp::decode_lazy(file) {
+        let msg = msg.expect("decodes");
+        if let rerun::log::LogMsg::ArrowMsg(_, arrow) = msg {
+            let chunk = rerun::log::Chunk::from_arrow_msg(&arrow).expect("a chunk");
+            *rows.entry(chunk.entity_path().to_string()).or_default() += chunk.num_rows();
+        }
+    }
+    rows
+}
+
+#[test]
+fn the_rerun_recording_reads_back_with_rerun_s_decoder() {
+    let survey = sample();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("sample.rrd");
+    let summary = timtam_core::export::rerun::export_survey(
+        &survey,
+        &Params::default(),
+        &Default::default(),
+        timtam_core::export::rerun::Sink::File(&out),
+        &AtomicBool::new(false),
+    )
+    .expect("exports");
+    assert!(!dir.path().join("sample.rrd.partial").exists());
+    let rows = rrd_rows(&out);
+    println!("{summary:?}\n{rows:#?}");
+    for level in ["L1", "L2"] {
+        for layer in ["mosaic", "validity", "weight"] {
+            assert_eq!(
+                rows.get(&format!("/world/{level}/{layer}")),
+                Some(&1),
+                "{level}/{layer}"
+            );
+        }
+    }
+    for path in [
+        "/world/trajectory/anchored",
+        "/world/trajectory/odometry",
+        "/world/footprints",
+        "/world/graph/edges",
+        "/world/access_points",
+    ] {
+        assert_eq!(rows.get(path), Some(&1), "{path}");
+    }
+    let queries = summary.queries;
+    assert_eq!(queries, 21);
+    for path in [
+        "/world/queries/coarse",
+        "/world/queries/refined",
+        "/world/queries/gt",
+        "/queries/image",
+        "/queries/confidence",
+        "/queries/error_m",
+        "/queries/surface",
+    ] {
+        assert_eq!(rows.get(path), Some(&queries), "{path}: one row per query");
+    }
+    // The nodes: their static positions plus one colouring per scan.
+    assert_eq!(rows.get("/world/graph/nodes"), Some(&(1 + summary.scans)));
+    assert_eq!(rows.get("/wifi/scan"), Some(&summary.scans));
+    assert!(summary.scans > 100);
+}
+
+/// Runs Python with rasterio (GDAL underneath) on the sample's map; `None` when
+/// rasterio is not installed.
+fn rasterio_reads(png: &Path) -> Option<serde_json::Value> {
+    let script = r#"
+import json, sys
+try:
+    import rasterio
+except ImportError:
+    print("MISSING")
+    sys.exit(0)
+import warnings
+warnings.filterwarnings("ignore")
+with rasterio.open(sys.argv[1]) as d:
+    t = d.transform
+    x, y = t * (0.5, 0.5)
+    print(json.dumps({"x": x, "y": y, "a": t.a, "e": t.e, "width": d.width, "height": d.height, "driver": d.driver}))
+"#;
+    let out = std::process::Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .arg(png)
+        .output()
+        .ok()?;
+    let text = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    if !out.status.success() || text == "MISSING" || text.is_empty() {
+        return None;
+    }
+    serde_json::from_str(&text).ok()
+}
+
+#[test]
+fn world_files_place_the_layers_where_map_json_says_gdal_agrees() {
+    let survey = sample();
+    let dir = tempfile::tempdir().unwrap();
+    let report = timtam_core::pipeline::build_map(
+        &survey,
+        &Params::default(),
+        dir.path(),
+        &mut |_| {},
+        &AtomicBool::new(false),
+    )
+    .expect("builds");
+    let mut checked = 0;
+    for level in &report.manifest.levels {
+        for layer in [
+            &level.layers.mosaic,
+            &level.layers.validity,
+            &level.layers.weight,
+        ] {
+            let png = dir.path().join(layer);
+            // Our own reading of the world file first.
+            let pgw = std::fs::read_to_string(png.with_extension("pgw")).expect("world file");
+            let v: Vec<f64> = pgw.lines().map(|l| l.trim().parse().unwrap()).collect();
+            let r = level.resolution_m;
+            assert_eq!(v.len(), 6);
+            assert!((v[0] - r).abs() < 1e-12 && (v[3] + r).abs() < 1e-12);
+            assert!((v[4] - (level.x_min + 0.5 * r)).abs() < 1e-9);
+            assert!((v[5] - (level.y_max - 0.5 * r)).abs() < 1e-9);
+            // Then GDAL's.
+            let Some(gdal) = rasterio_reads(&png) else {
+                println!(
+                    "skipped the GDAL check: rasterio is not installed (pip install rasterio); .ci/run installs it"
+                );
+                return;
+            };
+            assert!(
+                (gdal["x"].as_f64().unwrap() - (level.x_min + 0.5 * r)).abs() < 1e-9,
+                "{gdal}"
+            );
+            assert!(
+                (gdal["y"].as_f64().unwrap() - (level.y_max - 0.5 * r)).abs() < 1e-9,
+                "{gdal}"
+            );
+            assert!((gdal["a"].as_f64().unwrap() - r).abs() < 1e-12, "{gdal}");
+            assert!((gdal["e"].as_f64().unwrap() + r).abs() < 1e-12, "{gdal}");
+            assert_eq!(gdal["width"].as_u64(), Some(level.width as u64));
+            assert_eq!(gdal["height"].as_u64(), Some(level.height as u64));
+            checked += 1;
+        }
+    }
+    println!("GDAL (rasterio) placed {checked} layers where map.json says");
+    assert_eq!(checked, 6);
+}
+
+#[test]
+fn g2o_round_trip_and_a_public_format_graph() {
+    let survey = sample();
+    let noise = timtam_core::anchors::AdjustmentNoise::default();
+    let poses =
+        timtam_core::anchors::solve_reference_poses(&survey.frames, &survey.all_anchors(), &noise);
+    let (text, ids) = timtam_core::export::trajectory_g2o(&survey, &poses, &noise);
+    assert_eq!(ids.len(), 111);
+    let g = timtam_core::survey::parse_g2o(Path::new("trajectory.g2o"), &text).expect("parses");
+    assert_eq!(g.vertices.len(), 111);
+    assert!(
+        g.edges.len() >= 108,
+        "consecutive frames of a level are joined"
+    );
+    // Identical graph: the vertices are the anchored poses, written and read exactly.
+    for (v, id) in g.vertices.iter().zip(&ids) {
+        let i = survey
+            .frames
+            .iter()
+            .position(|f| &f.frame_id == id)
+            .unwrap();
+        let p = poses.world_from_vehicle[i].unwrap();
+        assert_eq!((v.position[0], v.position[1], v.yaw), (p.x, p.y, p.theta));
+    }
+    assert!(
+        g.edges
+            .iter()
+            .all(|e| e.information.len() == 6 && e.information[0] > 0.0)
+    );
+    let again = timtam_core::survey::write_g2o(
+        &g.vertices
+            .iter()
+            .map(|v| timtam_core::Pose2::new(v.position[0], v.position[1], v.yaw))
+            .collect::<Vec<_>>(),
+        &[],
+    );
+    let g2 = timtam_core::survey::parse_g2o(Path::new("again.g2o"), &again).unwrap();
+    assert_eq!(g2.vertices, g.vertices);
+
+    // A public dataset: an excerpt of the Intel Research Lab graph (2-D), and a graph in
+    // the public 3-D datasets' format (see tests/data/README.md).
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("data");
+    for (file, vertices, edges, three_d) in [
+        ("intel_excerpt.g2o", 9, 8, false),
+        ("se3_format.g2o", 5, 5, true),
+    ] {
+        let path = dir.join(file);
+        let text = std::fs::read_to_string(&path).unwrap();
+        let g = timtam_core::survey::parse_g2o(&path, &text).expect(file);
+        assert_eq!(g.vertices.len(), vertices, "{file}");
+        assert_eq!(g.edges.len(), edges, "{file}");
+        assert_eq!(g.vertices.iter().all(|v| v.quaternion.is_some()), three_d);
+        let graph = g.to_pose_graph(&[]);
+        assert_eq!(
+            graph.edges.len(),
+            edges,
+            "every edge joins two of its vertices"
+        );
+        if !three_d {
+            // The dataset's vertices are its odometry composed: each edge's measurement
+            // is the relative pose of its two vertices, to the file's precision.
+            for e in &g.edges {
+                let v = |id: i64| g.vertices.iter().find(|v| v.id == id).unwrap();
+                let (a, b) = (v(e.from), v(e.to));
+                let pa = timtam_core::Pose2::new(a.position[0], a.position[1], a.yaw);
+                let pb = timtam_core::Pose2::new(b.position[0], b.position[1], b.yaw);
+                let d = pa.between(&pb);
+                assert!((d.x - e.measurement[0]).abs() < 0.02, "{e:?} vs {d:?}");
+                assert!((d.y - e.measurement[1]).abs() < 0.02, "{e:?} vs {d:?}");
+                assert_eq!(e.information.len(), 6);
+            }
+        }
+    }
+    // A malformed line is an error naming the line.
+    let bad = "VERTEX_SE2 0 0 0 0\nEDGE_SE2 0 1 1 0 0 1 0 0 1 0\n";
+    let e = timtam_core::survey::parse_g2o(Path::new("bad.g2o"), bad)
+        .unwrap_err()
+        .to_string();
+    assert!(e.starts_with("bad.g2o:2:"), "{e}");
+}
+
+#[test]
+fn geojson_holds_every_kind_with_its_local_crs() {
+    let survey = sample();
+    let doc = timtam_core::export::geojson(&survey, &survey.all_anchors(), &[]);
+    let features = doc["features"].as_array().unwrap();
+    let count = |kind: &str| {
+        features
+            .iter()
+            .filter(|f| f["properties"]["kind"] == kind)
+            .count()
+    };
+    assert_eq!(count("anchor"), survey.all_anchors().len());
+    assert_eq!(count("node"), survey.graph.as_ref().unwrap().nodes.len());
+    assert_eq!(count("edge"), survey.graph.as_ref().unwrap().edges.len());
+    assert_eq!(count("access_point"), survey.access_points.len());
+    assert!(
+        doc["crs"]["properties"]["name"]
+            .as_str()
+            .unwrap()
+            .contains("metre")
+    );
+    for f in features {
+        let coords = &f["geometry"]["coordinates"];
+        assert!(coords.is_array());
+    }
+}
