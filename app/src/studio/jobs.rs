@@ -424,11 +424,7 @@ impl Jobs {
         out: Option<PathBuf>,
     ) {
         self.spawn(JobKind::Export, move |r| {
-            let mut survey = (*survey).clone();
-            survey.data.anchors = anchors;
-            for f in survey.data.frames.iter_mut() {
-                f.surveyed = None;
-            }
+            let survey = with_anchors(&survey, anchors);
             r.total.store(1, Ordering::Relaxed);
             let noise = timtam_core::evaluate::CoarseNoise::default();
             let sink = match &out {
@@ -458,12 +454,7 @@ impl Jobs {
         out: PathBuf,
     ) {
         self.spawn(JobKind::Export, move |r| {
-            let mut survey = (*survey).clone();
-            // The studio's anchors replace the survey's own.
-            survey.data.anchors = anchors;
-            for f in survey.data.frames.iter_mut() {
-                f.surveyed = None;
-            }
+            let survey = with_anchors(&survey, anchors);
             let done = r.done.clone();
             let total = r.total.clone();
             let result = pipeline::build_map(
@@ -483,6 +474,17 @@ impl Jobs {
             }
         });
     }
+}
+
+/// The survey with the studio's anchors in place of its own (`anchors.csv` and the
+/// surveyed poses of `frames.csv`, which the studio's anchors were seeded from).
+fn with_anchors(survey: &Survey, anchors: Vec<Anchor>) -> Survey {
+    let mut survey = survey.clone();
+    survey.data.anchors = anchors;
+    for f in survey.data.frames.iter_mut() {
+        f.surveyed = None;
+    }
+    survey
 }
 
 fn tile_keys(rect: PixelRect, tp: i64) -> Vec<(i64, i64)> {
