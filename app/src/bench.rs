@@ -429,3 +429,97 @@ fn refine_setup(
     let map = timtam_core::refine::RefineMap::from_built(&mut built, params.mosaic.resolution_m)?;
     Ok((survey, params, map))
 }
+
+/// The studio's per-frame cost on a long map, without a GPU: the UI pass, texture
+/// creation and tessellation (what the UI thread does each frame), with the whole map
+/// in view and zoomed in, and while panning.
+pub fn studio(length_m: f64, frames: usize) -> Result<()> {
+    use crate::studio::Studio;
+    let dir = std::env::temp_dir().join(format!("timtam-bench-studio-{length_m:.0}m"));
+    if !dir.join("survey.json").exists() {
+        eprintln!(
+            "simulating a {length_m} m mine into {} (once)",
+            dir.display()
+        );
+        let config = timtam_core::simulate::SimConfig {
+            length_m,
+            image_format: timtam_core::simulate::ImageFormat::Jpeg,
+            ..Default::default()
+        };
+        timtam_core::simulate::simulate(&config, &dir)
+            .with_context(|| format!("simulating into {}", dir.display()))?;
+    }
+    let mut studio = Studio::new(None);
+    studio.open(&dir);
+    let ctx = egui::Context::default();
+    let size = egui::vec2(1400.0, 860.0);
+    let input = |events: Vec<egui::Event>| egui::RawInput {
+        screen_rect: Some(egui::Rect::from_min_size(egui::Pos2::ZERO, size)),
+        events,
+        ..Default::default()
+    };
+    let start = Instant::now();
+    while studio.map.levels.is_empty() || studio.jobs.any_running() {
+        let mut out = ctx.run_ui(input(vec![]), |ui| studio.ui(ui));
+        // No GPU here: the texture uploads are made, then dropped.
+        out.textures_delta.clear();
+        let _ = ctx.tessellate(out.shapes, out.pixels_per_point);
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        anyhow::ensure!(start.elapsed().as_secs() < 600, "the build did not finish");
+    }
+    let tiles: usize = studio.map.levels.iter().map(|l| l.tiles.len()).sum();
+    eprintln!(
+        "{} reference frames, {tiles} tiles, built in the studio in {:.1} s",
+        studio.map.frames_done,
+        start.elapsed().as_secs_f64()
+    );
+    // Each measured frame: `before` changes the view, then one full UI pass and its
+    // tessellation. The first frame of a view includes making its textures.
+    let measure = |label: &str, studio: &mut Studio, before: &dyn Fn(&mut Studio, usize)| {
+        let mut times = Vec::new();
+        for k in 0..frames.max(2) {
+            before(studio, k);
+            let t = Instant::now();
+            let mut out = ctx.run_ui(
+                input(vec![egui::Event::PointerMoved(egui::pos2(500.0, 430.0))]),
+                |ui| studio.ui(ui),
+            );
+            out.textures_delta.clear();
+            std::hint::black_box(ctx.tessellate(out.shapes, out.pixels_per_point));
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        let s = timtam_core::evaluate::Stats::of(&times[1..]);
+        println!(
+            "{label:<40} first frame {:7.1} ms, then median {:5.2} ms, p95 {:5.2} ms, max {:5.2} ms",
+            times[0],
+            s.median,
+            s.p95,
+            times[1..].iter().copied().fold(0.0, f64::max)
+        );
+    };
+    studio.fit_pending = true;
+    measure("whole map in view (fit)", &mut studio, &|_, _| {});
+    measure("zoomed in, 1 cm a point", &mut studio, &|s, k| {
+        if k == 0 {
+            s.view.metres_per_point = 0.01;
+        }
+    });
+    measure(
+        "panning 0.5 m a frame at 1 cm a point",
+        &mut studio,
+        &|s, _| {
+            s.view.centre_in_world[0] += 0.5;
+        },
+    );
+    measure(
+        "panning 10 m a frame at 10 cm a point",
+        &mut studio,
+        &|s, k| {
+            if k == 0 {
+                s.view.metres_per_point = 0.1;
+            }
+            s.view.centre_in_world[0] += 10.0;
+        },
+    );
+    Ok(())
+}

@@ -126,6 +126,13 @@ enum BenchCommand {
         #[arg(long = "exhaustive-check")]
         exhaustive_check: bool,
     },
+    /// The studio's UI-thread cost per frame on a long simulated map (no GPU).
+    Studio {
+        #[arg(long = "length-m", default_value_t = 1000.0)]
+        length_m: f64,
+        #[arg(long, default_value_t = 60)]
+        frames: usize,
+    },
     /// The anchor adjustment (reference poses) on a long drifting odometry chain.
     Poses {
         #[arg(long, default_value_t = 5000)]
@@ -305,6 +312,9 @@ pub fn run() -> Result<()> {
             } else {
                 crate::bench::refine(&survey, width_m, height_m)
             }
+        }
+        Some(Command::Bench(BenchCommand::Studio { length_m, frames })) => {
+            crate::bench::studio(length_m, frames)
         }
         Some(Command::Bench(BenchCommand::Stages { frames })) => {
             crate::bench::stages(frames.max(1))
