@@ -26,6 +26,21 @@ impl PixelRect {
         self.width == 0 || self.height == 0
     }
 
+    /// Keys `(tx, ty)` of the `tile_px`-square tiles the rectangle touches, row by row.
+    pub fn tile_keys(&self, tile_px: i64) -> Vec<(i64, i64)> {
+        if self.is_empty() || tile_px <= 0 {
+            return Vec::new();
+        }
+        let (c1, q1) = (self.c0 + self.width as i64, self.q0 + self.height as i64);
+        let mut keys = Vec::new();
+        for ty in self.q0.div_euclid(tile_px)..=(q1 - 1).div_euclid(tile_px) {
+            for tx in self.c0.div_euclid(tile_px)..=(c1 - 1).div_euclid(tile_px) {
+                keys.push((tx, ty));
+            }
+        }
+        keys
+    }
+
     pub fn union(&self, other: &PixelRect) -> PixelRect {
         if self.is_empty() {
             return *other;

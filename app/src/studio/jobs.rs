@@ -13,7 +13,6 @@ use timtam_core::anchors::{AdjustmentNoise, ReferencePoses, solve_reference_pose
 use timtam_core::mosaic::IncrementalBuild;
 use timtam_core::params::Params;
 use timtam_core::pipeline::{self, CoarseSource};
-use timtam_core::preprocess::PixelRect;
 use timtam_core::refine::{RefineMap, Refinement};
 use timtam_core::survey::{Anchor, SkippedFrame};
 use timtam_core::wifi::RssiReport;
@@ -294,7 +293,7 @@ impl Jobs {
                 };
                 let tp = params.mosaic.tile_px as i64;
                 for (level, rect) in touched {
-                    for key in tile_keys(rect, tp) {
+                    for key in rect.tile_keys(tp) {
                         dirty.insert((level, key));
                     }
                 }
@@ -485,20 +484,6 @@ fn with_anchors(survey: &Survey, anchors: Vec<Anchor>) -> Survey {
         f.surveyed = None;
     }
     survey
-}
-
-fn tile_keys(rect: PixelRect, tp: i64) -> Vec<(i64, i64)> {
-    if rect.is_empty() {
-        return Vec::new();
-    }
-    let (c1, q1) = (rect.c0 + rect.width as i64, rect.q0 + rect.height as i64);
-    let mut keys = Vec::new();
-    for ty in rect.q0.div_euclid(tp)..=(q1 - 1).div_euclid(tp) {
-        for tx in rect.c0.div_euclid(tp)..=(c1 - 1).div_euclid(tp) {
-            keys.push((tx, ty));
-        }
-    }
-    keys
 }
 
 fn copy_tiles(

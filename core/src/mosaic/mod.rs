@@ -206,14 +206,8 @@ impl LevelMosaic {
     pub fn add_frames(&mut self, frames: &[&PreparedFrame]) -> std::io::Result<Vec<PixelRect>> {
         let tp = self.tiles.tile_px as i64;
         let mut keys = std::collections::BTreeSet::new();
-        for f in frames.iter().filter(|f| !f.rect.is_empty()) {
-            let r = f.rect;
-            let (c1, q1) = (r.c0 + r.width as i64, r.q0 + r.height as i64);
-            for ty in r.q0.div_euclid(tp)..=(q1 - 1).div_euclid(tp) {
-                for tx in r.c0.div_euclid(tp)..=(c1 - 1).div_euclid(tp) {
-                    keys.insert((ty, tx));
-                }
-            }
+        for f in frames {
+            keys.extend(f.rect.tile_keys(tp).into_iter().map(|(tx, ty)| (ty, tx)));
         }
         let mut work: Vec<((i64, i64), Tile)> = Vec::with_capacity(keys.len());
         for &(ty, tx) in &keys {
@@ -247,21 +241,19 @@ impl LevelMosaic {
             return Ok((m, v, w));
         }
         let (c1, q1) = (rect.c0 + rect.width as i64, rect.q0 + rect.height as i64);
-        for ty in rect.q0.div_euclid(tp)..=(q1 - 1).div_euclid(tp) {
-            for tx in rect.c0.div_euclid(tp)..=(c1 - 1).div_euclid(tp) {
-                let Some(tile) = self.tiles.get((tx, ty))? else {
-                    continue;
-                };
-                let (tc0, tq0) = (tx * tp, ty * tp);
-                let (ca, cb) = (rect.c0.max(tc0), c1.min(tc0 + tp));
-                for q in rect.q0.max(tq0)..q1.min(tq0 + tp) {
-                    let src = ((q - tq0) * tp + (ca - tc0)) as usize;
-                    let dst = ((q - rect.q0) * rect.width as i64 + (ca - rect.c0)) as usize;
-                    let len = (cb - ca) as usize;
-                    m[dst..dst + len].copy_from_slice(&tile.m[src..src + len]);
-                    v[dst..dst + len].copy_from_slice(&tile.v[src..src + len]);
-                    w[dst..dst + len].copy_from_slice(&tile.w[src..src + len]);
-                }
+        for (tx, ty) in rect.tile_keys(tp) {
+            let Some(tile) = self.tiles.get((tx, ty))? else {
+                continue;
+            };
+            let (tc0, tq0) = (tx * tp, ty * tp);
+            let (ca, cb) = (rect.c0.max(tc0), c1.min(tc0 + tp));
+            for q in rect.q0.max(tq0)..q1.min(tq0 + tp) {
+                let src = ((q - tq0) * tp + (ca - tc0)) as usize;
+                let dst = ((q - rect.q0) * rect.width as i64 + (ca - rect.c0)) as usize;
+                let len = (cb - ca) as usize;
+                m[dst..dst + len].copy_from_slice(&tile.m[src..src + len]);
+                v[dst..dst + len].copy_from_slice(&tile.v[src..src + len]);
+                w[dst..dst + len].copy_from_slice(&tile.w[src..src + len]);
             }
         }
         Ok((m, v, w))
