@@ -1063,10 +1063,7 @@ fn wifi_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                     .find(|a| a.bssid == reading.bssid);
                 let modelled = match (ap, l.best_node.and_then(|b| graph?.nodes.get(b))) {
                     (Some(ap), Some(node)) => {
-                        let d = ((node.position[0] - ap.position[0]).powi(2)
-                            + (node.position[1] - ap.position[1]).powi(2)
-                            + (node.position[2] - ap.position[2]).powi(2))
-                        .sqrt();
+                        let d = timtam_core::wifi::dist3(node.position, ap.position);
                         format!("{:.1} dBm", scene_model.for_ap(&ap.bssid).rssi_at(d))
                     }
                     (Some(_), None) => "–".into(),

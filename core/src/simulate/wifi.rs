@@ -6,6 +6,7 @@ use super::mine::{self, Leg, Mine};
 use super::{Run, SimTruth};
 use crate::rng::Rng;
 use crate::survey::{AccessPoint, Gallery, Node, PoseGraph, RssiReading, Scan};
+use crate::wifi::dist3;
 
 pub(super) struct WifiSim {
     pub access_points: Vec<AccessPoint>,
@@ -164,10 +165,6 @@ pub(super) fn simulate(
         scans,
         graph: pose_graph(mine),
     }
-}
-
-fn dist3(a: [f64; 3], b: [f64; 3]) -> f64 {
-    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
 }
 
 fn round3(v: f64) -> f64 {

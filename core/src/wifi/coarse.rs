@@ -444,14 +444,13 @@ fn snap_to_graph(
             let jy = [0.0, 1.0, rx];
             accumulate(&mut h, &mut g, jx, world[0] - p.wifi[0], w_wifi * p.weight);
             accumulate(&mut h, &mut g, jy, world[1] - p.wifi[1], w_wifi * p.weight);
-            if let Some((q, dist)) = closest_on_graph(graph, world, p.z)
-                && dist > 1e-9
-            {
-                let n = [(world[0] - q[0]) / dist, (world[1] - q[1]) / dist];
-                let row = [n[0], n[1], n[0] * jx[2] + n[1] * jy[2]];
-                accumulate(&mut h, &mut g, row, dist, w_line * p.weight);
-                snapped += 1;
-            } else if closest_on_graph(graph, world, p.z).is_some() {
+            if let Some((q, dist)) = closest_on_graph(graph, world, p.z) {
+                // A point exactly on its edge adds no residual (and has no direction).
+                if dist > 1e-9 {
+                    let n = [(world[0] - q[0]) / dist, (world[1] - q[1]) / dist];
+                    let row = [n[0], n[1], n[0] * jx[2] + n[1] * jy[2]];
+                    accumulate(&mut h, &mut g, row, dist, w_line * p.weight);
+                }
                 snapped += 1;
             }
         }
