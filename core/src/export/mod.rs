@@ -10,6 +10,7 @@ use crate::geometry::Pose2;
 use crate::pipeline::QueryResult;
 use crate::survey::{Role, SurveyData};
 use serde_json::{Value, json};
+use std::fmt::Write as _;
 
 /// The `crs` member every timtam GeoJSON carries: coordinates are the survey's local
 /// metric world frame (x east-ish, y north-ish, metres), not WGS 84.
@@ -142,40 +143,31 @@ pub fn trajectory_g2o(
         .iter()
         .filter_map(|&i| poses.world_from_vehicle.get(i).copied().flatten())
         .collect();
-    let mut edges = Vec::new();
+    // Vertices at the anchored poses; each edge is the odometry's step where both frames
+    // have odometry (the adjustment's input constraint), else the anchored step.
+    let mut text = crate::survey::write_g2o(&vertices, &[]);
     for k in 1..order.len() {
         let (fa, fb) = (&survey.frames[order[k - 1]], &survey.frames[order[k]]);
         if fa.level != fb.level {
             continue;
         }
-        // The measurement is the odometry's step where both frames have odometry.
-        let distance = match (fa.odom, fb.odom) {
-            (Some(a), Some(b)) => a.distance(&b),
-            _ => vertices[k - 1].distance(&vertices[k]),
+        let step = match (fa.odom, fb.odom) {
+            (Some(a), Some(b)) => a.between(&b),
+            _ => vertices[k - 1].between(&vertices[k]),
         };
-        edges.push((k - 1, k, odometry_information(noise, distance)));
-    }
-    let mut text = crate::survey::write_g2o(&vertices, &edges);
-    // Replace the anchored relative poses by the odometry's own where it exists, so
-    // the file is the adjustment's input constraints at its solution.
-    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
-    for (line, (a, b, info)) in lines.iter_mut().skip(vertices.len()).zip(&edges) {
-        let (fa, fb) = (&survey.frames[order[*a]], &survey.frames[order[*b]]);
-        if let (Some(oa), Some(ob)) = (fa.odom, fb.odom) {
-            let d = oa.between(&ob);
-            let info: Vec<String> = info.iter().map(|v| v.to_string()).collect();
-            *line = format!(
-                "EDGE_SE2 {a} {b} {} {} {} {}",
-                d.x,
-                d.y,
-                d.theta,
-                info.join(" ")
-            );
-        }
-    }
-    text = lines.join("\n");
-    if !text.is_empty() {
-        text.push('\n');
+        let info: Vec<String> = odometry_information(noise, step.x.hypot(step.y))
+            .iter()
+            .map(|v| v.to_string())
+            .collect();
+        let _ = writeln!(
+            text,
+            "EDGE_SE2 {} {k} {} {} {} {}",
+            k - 1,
+            step.x,
+            step.y,
+            step.theta,
+            info.join(" ")
+        );
     }
     let ids = order
         .iter()
