@@ -259,3 +259,102 @@ fn zncc_refines_as_well_and_with_clearer_confidence() {
     );
     assert!(zncc_conf > sad_conf);
 }
+
+/// The pyramid search finds the exhaustive search's best fit (within one pixel and one
+/// heading step) on every query of the sample whose true pose lies in the window (where
+/// it does not, neither search has a true match to find), in a window small enough for
+/// the exhaustive search to stay quick. `timtam bench refine --exhaustive-check` runs
+/// the same comparison on every query with the default window.
+#[test]
+fn fast_search_agrees_with_the_exhaustive_one() {
+    let fx = fixture();
+    let mut p = fx.params.refine.clone();
+    p.axial_m = 0.6;
+    p.traverse_m = 0.3;
+    p.rot_rad = 3.0 * p.rot_step_rad;
+    let r = fx.map.resolution_m;
+    let mut checked = 0;
+    for f in fx.survey.frames.iter().filter(|f| f.role == Role::Query) {
+        let (Some(coarse), Some(gt), Some(level)) = (f.coarse, f.gt, fx.map.level(&f.level)) else {
+            continue;
+        };
+        let truth = coarse.between(&gt);
+        let inside = truth.x.abs() <= p.axial_m
+            && truth.y.abs() <= p.traverse_m
+            && truth.theta.abs() <= p.rot_rad + p.rot_step_rad;
+        if !inside {
+            continue;
+        }
+        let image = timtam_core::imageio::load_gray(&fx.survey.image_path(f)).expect("decodes");
+        let search = |exhaustive| {
+            refine(
+                level,
+                r,
+                &image,
+                fx.survey.camera(f),
+                coarse,
+                &p,
+                &fx.params.mosaic,
+                SearchOptions {
+                    exhaustive,
+                    ..SearchOptions::default()
+                },
+            )
+        };
+        let (fast, full) = (search(false), search(true));
+        let heading = timtam_core::geometry::angle_diff(fast.refined.theta, full.refined.theta);
+        assert!(
+            fast.refined.distance(&full.refined) <= 1.5 * r
+                && heading.abs() <= 1.5 * p.rot_step_rad,
+            "{}: fast {:?} (score {:.3}) vs exhaustive {:?} (score {:.3})",
+            f.frame_id,
+            fast.refined,
+            fast.score,
+            full.refined,
+            full.score
+        );
+        assert!(
+            fast.score >= full.score - 1e-9,
+            "{}: the exhaustive search finds the minimum",
+            f.frame_id
+        );
+        checked += 1;
+    }
+    assert!(checked >= 6, "{checked} queries checked");
+}
+
+/// The candidate grid covers the whole window when the coarse heading turns it: at 45°
+/// the window's corners reach further in x and y than its half-length.
+#[test]
+fn the_candidate_grid_covers_a_turned_window() {
+    let fx = fixture();
+    let (f, coarse) = fx
+        .survey
+        .frames
+        .iter()
+        .find_map(|f| Some((f, f.coarse?)).filter(|_| f.role == Role::Query))
+        .expect("a query");
+    let turned = timtam_core::Pose2::new(coarse.x, coarse.y, std::f64::consts::FRAC_PI_4);
+    let image = timtam_core::imageio::load_gray(&fx.survey.image_path(f)).expect("decodes");
+    let level = fx.map.level(&f.level).expect("level");
+    let p = &fx.params.refine;
+    let result = refine(
+        level,
+        fx.map.resolution_m,
+        &image,
+        fx.survey.camera(f),
+        turned,
+        p,
+        &fx.params.mosaic,
+        SearchOptions::default(),
+    );
+    let reach = (p.axial_m + p.traverse_m) * std::f64::consts::FRAC_1_SQRT_2;
+    let s = &result.surface;
+    for half in [s.half_x, s.half_y] {
+        assert!(
+            half as f64 * fx.map.resolution_m >= reach - 1e-9,
+            "half-extent {half} px short of the turned window's {reach:.3} m"
+        );
+    }
+    assert_eq!(s.nx, 2 * (s.half_x / s.stride as i64) as usize + 1);
+}

@@ -349,7 +349,7 @@ pub fn refine_agreement(survey_path: &std::path::Path, width_m: f64, height_m: f
         .filter_map(|(_, f)| Some((f, f.coarse?)))
         .collect();
     let r = params.mosaic.resolution_m;
-    let rows: Vec<(String, bool, f64, f64)> = queries
+    let rows: Vec<(String, bool, f64, f64, String)> = queries
         .par_iter()
         .filter_map(|(f, coarse)| {
             let level = map.level(&f.level)?;
@@ -385,12 +385,26 @@ pub fn refine_agreement(survey_path: &std::path::Path, width_m: f64, height_m: f
             let same = fast.refined.distance(&full.refined) <= 1.5 * r
                 && timtam_core::geometry::angle_diff(fast.refined.theta, full.refined.theta).abs()
                     <= 1.5 * params.refine.rot_step_rad;
-            Some((f.frame_id.clone(), same, fast_ms, full_ms))
+            let detail = format!(
+                "fast ({:.3}, {:.3}, {:.2}°) score {:.3} confidence {:.3}; exhaustive ({:.3}, {:.3}, {:.2}°) score {:.3}",
+                fast.refined.x,
+                fast.refined.y,
+                fast.refined.theta.to_degrees(),
+                fast.score,
+                fast.confidence,
+                full.refined.x,
+                full.refined.y,
+                full.refined.theta.to_degrees(),
+                full.score
+            );
+            Some((f.frame_id.clone(), same, fast_ms, full_ms, detail))
         })
         .collect();
     let agree = rows.iter().filter(|r| r.1).count();
-    for (id, _, fast, full) in rows.iter().filter(|r| !r.1) {
-        println!("  {id}: fast and exhaustive differ (fast {fast:.0} ms, exhaustive {full:.0} ms)");
+    for (id, _, fast, full, detail) in rows.iter().filter(|r| !r.1) {
+        println!(
+            "  {id}: fast and exhaustive differ (fast {fast:.0} ms, exhaustive {full:.0} ms): {detail}"
+        );
     }
     let fast = timtam_core::evaluate::Stats::of(&rows.iter().map(|r| r.2).collect::<Vec<_>>());
     let full = timtam_core::evaluate::Stats::of(&rows.iter().map(|r| r.3).collect::<Vec<_>>());

@@ -328,7 +328,17 @@ pub fn footprint_rect(
     world_from_camera: &Pose2,
     resolution_m: f64,
 ) -> PixelRect {
-    let [x0, y0, x1, y1] = table.footprint_in_camera;
+    box_rect(table.footprint_in_camera, world_from_camera, resolution_m)
+}
+
+/// The mosaic-pixel rectangle covering a box `[x_min, y_min, x_max, y_max]` given in
+/// camera axes, for a camera at `world_from_camera`.
+pub fn box_rect(
+    box_in_camera: [f64; 4],
+    world_from_camera: &Pose2,
+    resolution_m: f64,
+) -> PixelRect {
+    let [x0, y0, x1, y1] = box_in_camera;
     let mut lo = [f64::MAX; 2];
     let mut hi = [f64::MIN; 2];
     for corner in [[x0, y0], [x1, y0], [x0, y1], [x1, y1]] {
@@ -487,7 +497,6 @@ mod simd {
         let row0 = src.as_ptr() as *const i32;
         // SAFETY: iw < src.len(), so the pointer stays inside the slice.
         let row1 = unsafe { src.as_ptr().add(iw) } as *const i32;
-        let mut samples = [0i32; 8];
         let mut col = 0;
         while col < n {
             // SAFETY: col + 8 <= n <= the slices' lengths.
@@ -527,18 +536,28 @@ mod simd {
                 let top = _mm256_fmadd_ps(_mm256_sub_ps(b, a), fu, a);
                 let bottom = _mm256_fmadd_ps(_mm256_sub_ps(d, c), fu, c);
                 let value = _mm256_fmadd_ps(_mm256_sub_ps(bottom, top), fv, top);
-                // SAFETY: samples holds exactly eight i32.
+                // Eight samples (each below 65 536) as u16, in order; blended into
+                // the outputs where inside.
+                let samples = _mm256_cvttps_epi32(_mm256_add_ps(value, half));
+                let packed = _mm256_permute4x64_epi64::<0b11_01_10_00>(_mm256_packus_epi32(
+                    samples, samples,
+                ));
+                let inside16 = _mm256_castsi256_si128(_mm256_permute4x64_epi64::<0b11_01_10_00>(
+                    _mm256_packs_epi32(_mm256_castps_si256(inside), _mm256_castps_si256(inside)),
+                ));
+                let inside8 = _mm_packs_epi16(inside16, inside16);
+                // SAFETY: col + 8 <= n <= the lengths of out and ok.
                 unsafe {
-                    _mm256_storeu_si256(
-                        samples.as_mut_ptr() as *mut __m256i,
-                        _mm256_cvttps_epi32(_mm256_add_ps(value, half)),
-                    )
-                };
-                for (k, &sample) in samples.iter().enumerate() {
-                    if mask & (1 << k) != 0 {
-                        out[col + k] = sample as u16;
-                        ok[col + k] = 1;
-                    }
+                    let out_ptr = out.as_mut_ptr().add(col) as *mut __m128i;
+                    let old = _mm_loadu_si128(out_ptr);
+                    _mm_storeu_si128(
+                        out_ptr,
+                        _mm_blendv_epi8(old, _mm256_castsi256_si128(packed), inside16),
+                    );
+                    let ok_ptr = ok.as_mut_ptr().add(col) as *mut i64;
+                    let old_ok = _mm_loadl_epi64(ok_ptr as *const __m128i);
+                    let new_ok = _mm_blendv_epi8(old_ok, _mm_set1_epi8(1), inside8);
+                    _mm_storel_epi64(ok_ptr as *mut __m128i, new_ok);
                 }
             }
             col += 8;

@@ -1,0 +1,269 @@
+//! A query's patches on the mosaic grid at each candidate heading and pyramid factor,
+//! made on first use. At full resolution a patch is warped from the raw frame at its
+//! heading and patch-normalised (exact, as spec §4.1 says). The coarser factors only
+//! steer the search: there one patch, warped at the coarse heading over a crop grown
+//! by what the headings turn in, is downsampled and then rotated to each heading, which
+//! costs a small fraction of a warp per heading.
+
+use std::collections::HashMap;
+use std::rc::Rc;
+
+use super::score::Patch;
+use crate::camera::Camera;
+use crate::geometry::{Pose2, wrap_angle};
+use crate::imageio::GrayImage;
+use crate::preprocess::{PreparedFrame, ProjectionTable, box_rect, prepare_frame};
+
+/// The patches of one query, by heading index and pyramid factor.
+pub(super) struct QueryPatches<'a> {
+    image: &'a GrayImage,
+    camera: &'a Camera,
+    coarse: Pose2,
+    offsets: &'a [f64],
+    resolution_m: f64,
+    l_patch: u32,
+    gamma: f64,
+    /// The ceiling-to-pixel table cropped to the matching window.
+    exact: ProjectionTable,
+    /// The matching window in camera axes.
+    crop: [f64; 4],
+    /// The patch at the coarse heading over the grown crop, downsampled per factor.
+    base: Option<Vec<(usize, Sampler)>>,
+    made: HashMap<(usize, usize), Rc<Patch>>,
+}
+
+impl<'a> QueryPatches<'a> {
+    #[allow(clippy::too_many_arguments)] // the frame, its camera and pose, and the settings
+    pub fn new(
+        image: &'a GrayImage,
+        camera: &'a Camera,
+        coarse: Pose2,
+        offsets: &'a [f64],
+        resolution_m: f64,
+        l_patch: u32,
+        gamma: f64,
+        window_m: [f64; 2],
+    ) -> Self {
+        let exact = cached_table(camera, resolution_m * 4.0).cropped(window_m[0], window_m[1]);
+        let crop = exact.footprint_in_camera;
+        Self {
+            image,
+            camera,
+            coarse,
+            offsets,
+            resolution_m,
+            l_patch,
+            gamma,
+            exact,
+            crop,
+            base: None,
+            made: HashMap::new(),
+        }
+    }
+
+    /// `world_from_camera` at heading index `k`.
+    fn world_from_camera(&self, k: usize) -> Pose2 {
+        let off = self.offsets.get(k).copied().unwrap_or(0.0);
+        let c = self.coarse;
+        Pose2::new(c.x, c.y, wrap_angle(c.theta + off)) * self.camera.vehicle_from_camera
+    }
+
+    /// The patch at heading `k` and factor `f` (1, 2, 4 or 8).
+    pub fn get(&mut self, k: usize, f: usize) -> Rc<Patch> {
+        if let Some(p) = self.made.get(&(k, f)) {
+            return p.clone();
+        }
+        let frame = if f <= 1 {
+            prepare_frame(
+                self.image,
+                &self.exact,
+                &self.world_from_camera(k),
+                self.resolution_m,
+                self.l_patch,
+                self.gamma,
+                None,
+            )
+        } else {
+            self.rotated(k, f)
+        };
+        let patch = Rc::new(Patch::new(frame));
+        self.made.insert((k, f), patch.clone());
+        patch
+    }
+
+    /// The heading-`k` patch at factor `f`, resampled from the downsampled base patch.
+    fn rotated(&mut self, k: usize, f: usize) -> PreparedFrame {
+        let centre = self.offsets.len() / 2;
+        let world_from_base = self.world_from_camera(centre);
+        let world_from_k = self.world_from_camera(k);
+        let rf = self.resolution_m * f as f64;
+        let crop = self.crop;
+        let rect = box_rect(crop, &world_from_k, rf);
+        let base = self.base_at(f);
+        let (w, h) = (rect.width as usize, rect.height as usize);
+        let mut value = vec![0u8; w * h];
+        let mut valid = vec![0u8; w * h];
+        let Some(base) = base else {
+            return PreparedFrame { rect, value, valid };
+        };
+        let k_from_world = world_from_k.inverse();
+        let [x0, y0, x1, y1] = crop.map(|x| x as f32);
+        // Camera axes and sampler pixel coordinates (pixel centres at integers) are
+        // both affine in the output pixel's (column, row).
+        let affine = |col: f64, row: f64| {
+            let world = crate::preprocess::pixel_centre_in_world(rect.c0, rect.q0, rf);
+            let world = [world[0] + col * rf, world[1] - row * rf];
+            let in_camera = k_from_world.transform(world);
+            let at = world_from_base.transform(in_camera);
+            [
+                in_camera[0],
+                in_camera[1],
+                at[0] / rf - 0.5 - base.c0 as f64,
+                -at[1] / rf - 0.5 - base.q0 as f64,
+            ]
+        };
+        let origin = affine(0.0, 0.0);
+        let (along, down) = (affine(1.0, 0.0), affine(0.0, 1.0));
+        let d_col: [f32; 4] = std::array::from_fn(|i| (along[i] - origin[i]) as f32);
+        let (bw, bh) = (base.width, base.height);
+        // Inside the sampler, all four neighbours are (its border is invalid padding).
+        let (u_max, v_max) = ((bw - 1) as f32, (bh - 1) as f32);
+        let (sums, weights) = (&base.sums, &base.weights);
+        if sums.len() < bw * bh || weights.len() < bw * bh || bw < 2 || bh < 2 {
+            return PreparedFrame { rect, value, valid };
+        }
+        for row in 0..h {
+            let start: [f32; 4] =
+                std::array::from_fn(|i| (origin[i] + (down[i] - origin[i]) * row as f64) as f32);
+            let out = &mut value[row * w..(row + 1) * w];
+            let ok = &mut valid[row * w..(row + 1) * w];
+            for (col, (out, ok)) in out.iter_mut().zip(ok.iter_mut()).enumerate() {
+                let c = col as f32;
+                let (x, y) = (start[0] + d_col[0] * c, start[1] + d_col[1] * c);
+                let (u, v) = (start[2] + d_col[2] * c, start[3] + d_col[3] * c);
+                let inside = x >= x0
+                    && x <= x1
+                    && y >= y0
+                    && y <= y1
+                    && u >= 0.0
+                    && v >= 0.0
+                    && u < u_max
+                    && v < v_max;
+                // Outside, sample the (invalid) corner pixel and drop the result.
+                let (u, v) = if inside { (u, v) } else { (0.0, 0.0) };
+                let (u0, v0) = (u as usize, v as usize);
+                let (fu, fv) = (u - u0 as f32, v - v0 as f32);
+                let i = v0 * bw + u0;
+                let (a, b, cc, d) = (
+                    (1.0 - fu) * (1.0 - fv),
+                    fu * (1.0 - fv),
+                    (1.0 - fu) * fv,
+                    fu * fv,
+                );
+                // SAFETY: u0 <= bw - 2 and v0 <= bh - 2 (u < u_max = bw - 1, likewise v),
+                // so i + bw + 1 <= bw * bh - 1, within both slices (checked above).
+                let (weight, sum) = unsafe {
+                    (
+                        a * weights.get_unchecked(i)
+                            + b * weights.get_unchecked(i + 1)
+                            + cc * weights.get_unchecked(i + bw)
+                            + d * weights.get_unchecked(i + bw + 1),
+                        a * sums.get_unchecked(i)
+                            + b * sums.get_unchecked(i + 1)
+                            + cc * sums.get_unchecked(i + bw)
+                            + d * sums.get_unchecked(i + bw + 1),
+                    )
+                };
+                let good = inside && weight >= 0.5;
+                *out = if good {
+                    (sum / weight + 0.5).min(255.0) as u8
+                } else {
+                    0
+                };
+                *ok = good as u8;
+            }
+        }
+        PreparedFrame { rect, value, valid }
+    }
+
+    /// The base patch at factor `f`: the exact full-resolution patch at the coarse
+    /// heading, downsampled. Where another heading's window reaches past it (the
+    /// corners, a few centimetres) the rotated patch is invalid.
+    fn base_at(&mut self, f: usize) -> Option<&Sampler> {
+        if self.base.is_none() {
+            let full = self.get(self.offsets.len() / 2, 1);
+            let levels = super::downsample_query(&full.frame)
+                .iter()
+                .map(|(f, frame)| (*f, Sampler::new(frame)))
+                .collect();
+            self.base = Some(levels);
+        }
+        self.base
+            .as_ref()?
+            .iter()
+            .find(|(factor, _)| *factor == f)
+            .map(|(_, p)| p)
+    }
+}
+
+thread_local! {
+    /// The last camera's table: queries of one survey share a handful of cameras.
+    static TABLES: std::cell::RefCell<Vec<(Camera, f64, ProjectionTable)>> =
+        const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// The camera's ceiling-to-pixel table with nodes every `step_m`, from a small
+/// per-thread cache.
+fn cached_table(camera: &Camera, step_m: f64) -> ProjectionTable {
+    TABLES.with(|cell| {
+        let mut tables = cell.borrow_mut();
+        if let Some((_, _, t)) = tables.iter().find(|(c, s, _)| c == camera && *s == step_m) {
+            return t.clone();
+        }
+        let table = ProjectionTable::new(camera, step_m);
+        if tables.len() >= 4 {
+            tables.remove(0);
+        }
+        tables.push((camera.clone(), step_m, table.clone()));
+        table
+    })
+}
+
+/// A patch prepared for bilinear sampling with validity: values times validity and
+/// validity as `f32`, with a one-pixel invalid border so that every in-range sample has
+/// its four neighbours.
+struct Sampler {
+    /// Global pixel of the padded grid's (0, 0).
+    c0: i64,
+    q0: i64,
+    width: usize,
+    height: usize,
+    sums: Vec<f32>,
+    weights: Vec<f32>,
+}
+
+impl Sampler {
+    fn new(frame: &PreparedFrame) -> Sampler {
+        let (w, h) = (frame.rect.width as usize, frame.rect.height as usize);
+        let (pw, ph) = (w + 2, h + 2);
+        let (mut sums, mut weights) = (vec![0.0f32; pw * ph], vec![0.0f32; pw * ph]);
+        for row in 0..h {
+            for col in 0..w {
+                let i = row * w + col;
+                if frame.valid.get(i) == Some(&1) {
+                    let j = (row + 1) * pw + col + 1;
+                    sums[j] = frame.value[i] as f32;
+                    weights[j] = 1.0;
+                }
+            }
+        }
+        Sampler {
+            c0: frame.rect.c0 - 1,
+            q0: frame.rect.q0 - 1,
+            width: pw,
+            height: ph,
+            sums,
+            weights,
+        }
+    }
+}
