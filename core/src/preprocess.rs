@@ -277,7 +277,7 @@ fn project_pinhole(
     let [k1, k2, p1, p2, k3] = d.k;
     let [cx0, cy0, cx1, cy1] = d.crop;
     for (col, (u, v)) in us.iter_mut().zip(vs.iter_mut()).enumerate() {
-        let c = col as f32;
+        let c = col as i32 as f32; // via i32: converts eight at a time
         let (x, y) = (x0 + c * dx, y0 + c * dy);
         let xn = x * d.inv_h;
         let yn = y * d.inv_h;
@@ -523,12 +523,40 @@ mod simd {
                 let idx = _mm256_add_epi32(_mm256_mullo_epi32(v0, stride), u0);
                 // SAFETY: 0 <= u0 <= iw-2 and 0 <= v0 <= ih-2, so the 4 bytes at pixel
                 // idx (pixels idx, idx+1) and at idx+iw (idx+iw, idx+iw+1) lie in src.
-                let (top_pair, bottom_pair) = unsafe {
-                    (
-                        _mm256_i32gather_epi32::<2>(row0, idx),
-                        _mm256_i32gather_epi32::<2>(row1, idx),
-                    )
+                // Scalar loads beat the gather instruction on processors where it is
+                // microcoded, and cost little elsewhere.
+                let mut lanes = [0i32; 8];
+                // SAFETY: lanes holds exactly eight i32.
+                unsafe { _mm256_storeu_si256(lanes.as_mut_ptr() as *mut __m256i, idx) };
+                let pair = |base: *const i32, k: usize| {
+                    // SAFETY: as above, every lane's index is a valid pair offset.
+                    unsafe {
+                        (base as *const u8)
+                            .add(2 * lanes[k] as usize)
+                            .cast::<i32>()
+                            .read_unaligned()
+                    }
                 };
+                let top_pair = _mm256_setr_epi32(
+                    pair(row0, 0),
+                    pair(row0, 1),
+                    pair(row0, 2),
+                    pair(row0, 3),
+                    pair(row0, 4),
+                    pair(row0, 5),
+                    pair(row0, 6),
+                    pair(row0, 7),
+                );
+                let bottom_pair = _mm256_setr_epi32(
+                    pair(row1, 0),
+                    pair(row1, 1),
+                    pair(row1, 2),
+                    pair(row1, 3),
+                    pair(row1, 4),
+                    pair(row1, 5),
+                    pair(row1, 6),
+                    pair(row1, 7),
+                );
                 let a = _mm256_cvtepi32_ps(_mm256_and_si256(top_pair, low16));
                 let b = _mm256_cvtepi32_ps(_mm256_srli_epi32::<16>(top_pair));
                 let c = _mm256_cvtepi32_ps(_mm256_and_si256(bottom_pair, low16));

@@ -138,7 +138,7 @@ impl<'a> QueryPatches<'a> {
             let out = &mut value[row * w..(row + 1) * w];
             let ok = &mut valid[row * w..(row + 1) * w];
             for (col, (out, ok)) in out.iter_mut().zip(ok.iter_mut()).enumerate() {
-                let c = col as f32;
+                let c = col as i32 as f32;
                 let (x, y) = (start[0] + d_col[0] * c, start[1] + d_col[1] * c);
                 let (u, v) = (start[2] + d_col[2] * c, start[3] + d_col[3] * c);
                 let inside = x >= x0

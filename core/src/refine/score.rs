@@ -313,17 +313,42 @@ mod simd {
         // Each u32 lane of the SAD accumulator takes two products below 2^24 per step:
         // 64 steps stay below 2^32.
         let mut steps = 0;
-        block.for_each_row(|q, qv, m, mv, wv| {
+        let b = block;
+        let need_q = (b.rows.end.saturating_sub(1)) * b.q_stride + b.q_col + b.len;
+        let last_m_row = b.m_row + b.rows.end as i64 - 1;
+        let first_m_row = b.m_row + b.rows.start as i64;
+        let need_m = (last_m_row.max(0) as usize) * b.m_stride + b.m_col + b.len;
+        if b.rows.is_empty()
+            || first_m_row < 0
+            || need_q > b.q.len().min(b.qv.len())
+            || need_m > b.m.len().min(b.v.len()).min(b.wv.len())
+        {
+            return (0, 0, 0);
+        }
+        for row in b.rows.clone() {
+            let qi = row * b.q_stride + b.q_col;
+            let mi = (b.m_row + row as i64) as usize * b.m_stride + b.m_col;
+            // SAFETY: qi + len <= need_q and mi + len <= need_m, within the slices
+            // (checked above); the loop reads at most len elements from each.
+            let (q, qv, m, mv, wv) = unsafe {
+                (
+                    b.q.as_ptr().add(qi),
+                    b.qv.as_ptr().add(qi),
+                    b.m.as_ptr().add(mi),
+                    b.v.as_ptr().add(mi),
+                    b.wv.as_ptr().add(mi),
+                )
+            };
             let mut i = 0;
             while i < n {
-                // SAFETY: i + 16 <= n <= len, every slice's length.
+                // SAFETY: i + 16 <= n <= len elements from each row start (see above).
                 let (qb, qvb, mb, mvb, w16) = unsafe {
                     (
-                        _mm_loadu_si128(q.as_ptr().add(i) as *const __m128i),
-                        _mm_loadu_si128(qv.as_ptr().add(i) as *const __m128i),
-                        _mm_loadu_si128(m.as_ptr().add(i) as *const __m128i),
-                        _mm_loadu_si128(mv.as_ptr().add(i) as *const __m128i),
-                        _mm256_loadu_si256(wv.as_ptr().add(i) as *const __m256i),
+                        _mm_loadu_si128(q.add(i) as *const __m128i),
+                        _mm_loadu_si128(qv.add(i) as *const __m128i),
+                        _mm_loadu_si128(m.add(i) as *const __m128i),
+                        _mm_loadu_si128(mv.add(i) as *const __m128i),
+                        _mm256_loadu_si256(wv.add(i) as *const __m256i),
                     )
                 };
                 ov = _mm_add_epi64(
@@ -348,7 +373,7 @@ mod simd {
                     (acc_sad, acc_sw, steps) = (zero, zero, 0);
                 }
             }
-        });
+        }
         sad += sum_u32(acc_sad);
         sw += sum_u32(acc_sw);
         let mut pair = [0u64; 2];
