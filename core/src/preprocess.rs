@@ -468,6 +468,78 @@ fn gather_row(
 mod simd {
     use std::arch::x86_64::*;
 
+    /// [`super::output_row`] eight pixels at a time, with the same operations in the same
+    /// order (so the same bytes); returns how many leading pixels it did.
+    ///
+    /// # Safety
+    /// The processor must support AVX2.
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn output_row_avx2(
+        vals: &[u16],
+        oks: &[u8],
+        vs: &[u32],
+        vc: &[u32],
+        gamma: f32,
+        dst: &mut [u8],
+    ) -> usize {
+        let len = vals
+            .len()
+            .min(oks.len())
+            .min(vs.len())
+            .min(vc.len())
+            .min(dst.len());
+        let n = len / 8 * 8;
+        let (i0, g, scale) = (
+            _mm256_set1_ps(super::I0),
+            _mm256_set1_ps(gamma),
+            _mm256_set1_ps(1.0 / 256.0),
+        );
+        let (lo, hi, half) = (
+            _mm256_setzero_ps(),
+            _mm256_set1_ps(255.0),
+            _mm256_set1_ps(0.5),
+        );
+        let one = _mm256_set1_epi32(1);
+        let mut i = 0;
+        while i < n {
+            // SAFETY: i + 8 <= n <= every slice's length.
+            let (x, ok, s, c) = unsafe {
+                (
+                    _mm_loadu_si128(vals.as_ptr().add(i) as *const __m128i),
+                    _mm_loadl_epi64(oks.as_ptr().add(i) as *const __m128i),
+                    _mm256_loadu_si256(vs.as_ptr().add(i) as *const __m256i),
+                    _mm256_loadu_si256(vc.as_ptr().add(i) as *const __m256i),
+                )
+            };
+            // Window sums stay below 2^31, so the signed conversions are exact as
+            // the scalar `u32 as f32`.
+            let mean = _mm256_div_ps(
+                _mm256_cvtepi32_ps(s),
+                _mm256_cvtepi32_ps(_mm256_max_epi32(c, one)),
+            );
+            let xf = _mm256_cvtepi32_ps(_mm256_cvtepu16_epi32(x));
+            let y = _mm256_add_ps(
+                i0,
+                _mm256_mul_ps(_mm256_mul_ps(g, _mm256_sub_ps(xf, mean)), scale),
+            );
+            let y = _mm256_add_ps(_mm256_min_ps(_mm256_max_ps(y, lo), hi), half);
+            let y = _mm256_cvttps_epi32(y);
+            let packed16 = _mm256_packus_epi32(y, y);
+            let packed16 = _mm256_permute4x64_epi64::<0b11_01_10_00>(packed16);
+            let packed8 = _mm_packus_epi16(
+                _mm256_castsi256_si128(packed16),
+                _mm256_castsi256_si128(packed16),
+            );
+            let valid =
+                _mm_cmpeq_epi8(_mm_cmpeq_epi8(ok, _mm_setzero_si128()), _mm_setzero_si128());
+            let out = _mm_and_si128(packed8, valid);
+            // SAFETY: as for the loads.
+            unsafe { _mm_storel_epi64(dst.as_mut_ptr().add(i) as *mut __m128i, out) };
+            i += 8;
+        }
+        n
+    }
+
     /// Eight bilinear samples at a time with AVX2 gathers: one 32-bit gather fetches
     /// two horizontally adjacent 16-bit pixels. Returns how many leading columns it did
     /// (a multiple of 8); the caller does the rest.
@@ -795,17 +867,29 @@ fn normalise_impl(
             &valid[base..base + width],
             &mut out[base..base + width],
         );
-        for ((d, (&x, &ok)), (&s, &c)) in dst
-            .iter_mut()
-            .zip(vals.iter().zip(oks))
-            .zip(sc.vs.iter().zip(sc.vc.iter()))
-        {
-            let mean = s as f32 / (c.max(1) as f32);
-            // Round half up by truncation after clamping (cheaper than `round`).
-            let y =
-                ((I0 + gamma * (x as f32 - mean) * (1.0 / 256.0)).clamp(0.0, 255.0) + 0.5) as u8;
-            *d = if ok != 0 { y } else { 0 };
-        }
+        output_row(vals, oks, &sc.vs, &sc.vc, gamma, dst);
+    }
+}
+
+/// The normalised values of one row from its window sums: `clamp(I0 + gamma * (x -
+/// mean), 0, 255)` rounded half up, 0 where invalid.
+#[inline(always)]
+fn output_row(vals: &[u16], oks: &[u8], vs: &[u32], vc: &[u32], gamma: f32, dst: &mut [u8]) {
+    let mut done = 0;
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: AVX2 is present (checked above).
+        done = unsafe { simd::output_row_avx2(vals, oks, vs, vc, gamma, dst) };
+    }
+    for ((d, (&x, &ok)), (&s, &c)) in dst[done..]
+        .iter_mut()
+        .zip(vals[done..].iter().zip(&oks[done..]))
+        .zip(vs[done..].iter().zip(&vc[done..]))
+    {
+        let mean = s as f32 / (c.max(1) as f32);
+        // Round half up by truncation after clamping (cheaper than `round`).
+        let y = ((I0 + gamma * (x as f32 - mean) * (1.0 / 256.0)).clamp(0.0, 255.0) + 0.5) as u8;
+        *d = if ok != 0 { y } else { 0 };
     }
 }
 
@@ -937,6 +1021,33 @@ mod tests {
         let out = patch_normalise(&value, &[1; 5], 5, 1, 5, 4.0);
         assert_eq!(out[2], 255);
         assert_eq!(out[1], 0);
+    }
+
+    #[test]
+    fn vector_output_row_gives_the_scalar_bytes() {
+        let mut rng = crate::rng::Rng::new(5);
+        let n = 203;
+        let vals: Vec<u16> = (0..n).map(|_| (rng.next_u64() % 65_536) as u16).collect();
+        let oks: Vec<u8> = (0..n).map(|_| (rng.uniform() > 0.3) as u8).collect();
+        let vc: Vec<u32> = (0..n).map(|_| (rng.next_u64() % 442) as u32).collect();
+        let vs: Vec<u32> = vc
+            .iter()
+            .map(|&c| (rng.next_u64() % (c as u64 * 65_535 + 1)) as u32)
+            .collect();
+        for gamma in [0.5f32, 2.0, 7.3] {
+            let mut fast = vec![9u8; n];
+            output_row(&vals, &oks, &vs, &vc, gamma, &mut fast);
+            let slow: Vec<u8> = (0..n)
+                .map(|i| {
+                    let mean = vs[i] as f32 / (vc[i].max(1) as f32);
+                    let y = ((I0 + gamma * (vals[i] as f32 - mean) * (1.0 / 256.0))
+                        .clamp(0.0, 255.0)
+                        + 0.5) as u8;
+                    if oks[i] != 0 { y } else { 0 }
+                })
+                .collect();
+            assert_eq!(fast, slow, "gamma {gamma}");
+        }
     }
 
     #[test]
