@@ -388,14 +388,17 @@ mod tests {
     use super::*;
     use crate::rng::Rng;
 
-    fn row(rng: &mut Rng, n: usize, max_w: u16) -> (Vec<u8>, Vec<u8>, Vec<u8>, Vec<u8>, Vec<u16>) {
-        let q: Vec<u8> = (0..n).map(|_| (rng.next_u64() % (256)) as u8).collect();
+    /// Query values and validity, mosaic values, validity and weights of one row.
+    type Row = (Vec<u8>, Vec<u8>, Vec<u8>, Vec<u8>, Vec<u16>);
+
+    fn row(rng: &mut Rng, n: usize, max_w: u16) -> Row {
+        let q: Vec<u8> = (0..n).map(|_| (rng.next_u64() % 256) as u8).collect();
         let qv: Vec<u8> = (0..n)
-            .map(|_| ((rng.next_u64() % (5)) != 0) as u8)
+            .map(|_| (!rng.next_u64().is_multiple_of(5)) as u8)
             .collect();
-        let m: Vec<u8> = (0..n).map(|_| (rng.next_u64() % (256)) as u8).collect();
+        let m: Vec<u8> = (0..n).map(|_| (rng.next_u64() % 256) as u8).collect();
         let mv: Vec<u8> = (0..n)
-            .map(|_| ((rng.next_u64() % (4)) != 0) as u8)
+            .map(|_| (!rng.next_u64().is_multiple_of(4)) as u8)
             .collect();
         let wv: Vec<u16> = mv
             .iter()
@@ -440,9 +443,9 @@ mod tests {
     fn padding_keeps_the_score() {
         let mut rng = Rng::new(3);
         let (w, h) = (23usize, 5usize);
-        let value: Vec<u8> = (0..w * h).map(|_| (rng.next_u64() % (256)) as u8).collect();
+        let value: Vec<u8> = (0..w * h).map(|_| (rng.next_u64() % 256) as u8).collect();
         let valid: Vec<u8> = (0..w * h)
-            .map(|_| ((rng.next_u64() % (6)) != 0) as u8)
+            .map(|_| (!rng.next_u64().is_multiple_of(6)) as u8)
             .collect();
         let frame = PreparedFrame {
             rect: PixelRect {
@@ -457,15 +460,13 @@ mod tests {
         let patch = Patch::new(frame.clone());
         assert_eq!(patch.frame.rect.width, 32);
         let (mw, mh) = (40usize, 20usize);
-        let m: Vec<u8> = (0..mw * mh)
-            .map(|_| (rng.next_u64() % (256)) as u8)
-            .collect();
+        let m: Vec<u8> = (0..mw * mh).map(|_| (rng.next_u64() % 256) as u8).collect();
         let v: Vec<u8> = (0..mw * mh)
-            .map(|_| ((rng.next_u64() % (8)) != 0) as u8)
+            .map(|_| (!rng.next_u64().is_multiple_of(8)) as u8)
             .collect();
         let wv: Vec<u16> = v
             .iter()
-            .map(|&v| v as u16 * (1 + (rng.next_u64() % (7)) as u16))
+            .map(|&v| v as u16 * (1 + (rng.next_u64() % 7) as u16))
             .collect();
         let view = MosaicView {
             resolution_m: 0.01,
