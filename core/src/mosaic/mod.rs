@@ -71,6 +71,16 @@ fn apply_to_tile(
     }
 }
 
+/// The pixels a run covers: the shortest of its layers and frame rows.
+#[inline(always)]
+fn run_len(ms: &[u8], vs: &[u8], ws: &[u16], values: &[u8], valids: &[u8]) -> usize {
+    ms.len()
+        .min(vs.len())
+        .min(ws.len())
+        .min(values.len())
+        .min(valids.len())
+}
+
 /// The accordance rule over a run of pixels (a tile row under a frame row), written
 /// without branches so that it vectorises; identical to [`accord`] (tested
 /// exhaustively). Pixels with `valid == 0` are left as they are.
@@ -84,12 +94,7 @@ fn accord_row(
     rule: AccordRule,
 ) {
     let (dark, bright) = (rule.dark_max, rule.bright_min);
-    let n = ms
-        .len()
-        .min(vs.len())
-        .min(ws.len())
-        .min(values.len())
-        .min(valids.len());
+    let n = run_len(ms, vs, ws, values, valids);
     for k in 0..n {
         let (m, v, w, i, ok) = (ms[k], vs[k], ws[k], values[k], valids[k]);
         let disagree = ((i <= dark) & (m >= bright)) | ((i >= bright) & (m <= dark));
@@ -134,12 +139,7 @@ unsafe fn accord_row_avx2(
     rule: AccordRule,
 ) {
     use std::arch::x86_64::*;
-    let n = ms
-        .len()
-        .min(vs.len())
-        .min(ws.len())
-        .min(values.len())
-        .min(valids.len());
+    let n = run_len(ms, vs, ws, values, valids);
     let dark = _mm_set1_epi8(rule.dark_max as i8);
     let bright = _mm_set1_epi8(rule.bright_min as i8);
     let zero8 = _mm_setzero_si128();
