@@ -24,7 +24,7 @@ pub(super) struct QueryPatches<'a> {
     l_patch: u32,
     gamma: f64,
     /// The ceiling-to-pixel table cropped to the matching window.
-    exact: ProjectionTable,
+    exact: Rc<ProjectionTable>,
     /// The matching window in camera axes.
     crop: [f64; 4],
     /// The patch at the coarse heading over the grown crop, downsampled per factor.
@@ -44,7 +44,7 @@ impl<'a> QueryPatches<'a> {
         gamma: f64,
         window_m: [f64; 2],
     ) -> Self {
-        let exact = cached_table(camera, resolution_m * 4.0).cropped(window_m[0], window_m[1]);
+        let exact = cached_table(camera, resolution_m * 4.0, window_m);
         let crop = exact.footprint_in_camera;
         Self {
             image,
@@ -206,25 +206,31 @@ impl<'a> QueryPatches<'a> {
     }
 }
 
+/// A cached table: its camera, node step and window.
+type CachedTable = (Camera, f64, [f64; 2], Rc<ProjectionTable>);
+
 thread_local! {
-    /// The last camera's table: queries of one survey share a handful of cameras.
-    static TABLES: std::cell::RefCell<Vec<(Camera, f64, ProjectionTable)>> =
+    /// The last few tables: queries of one survey share a handful of cameras.
+    static TABLES: std::cell::RefCell<Vec<CachedTable>> =
         const { std::cell::RefCell::new(Vec::new()) };
 }
 
-/// The camera's ceiling-to-pixel table with nodes every `step_m`, from a small
-/// per-thread cache.
-fn cached_table(camera: &Camera, step_m: f64) -> ProjectionTable {
+/// The camera's ceiling-to-pixel table with nodes every `step_m`, cropped to the
+/// matching window, from a small per-thread cache.
+fn cached_table(camera: &Camera, step_m: f64, window_m: [f64; 2]) -> Rc<ProjectionTable> {
     TABLES.with(|cell| {
         let mut tables = cell.borrow_mut();
-        if let Some((_, _, t)) = tables.iter().find(|(c, s, _)| c == camera && *s == step_m) {
+        if let Some((.., t)) = tables
+            .iter()
+            .find(|(c, s, w, _)| c == camera && *s == step_m && *w == window_m)
+        {
             return t.clone();
         }
-        let table = ProjectionTable::new(camera, step_m);
+        let table = Rc::new(ProjectionTable::new(camera, step_m).cropped(window_m[0], window_m[1]));
         if tables.len() >= 4 {
             tables.remove(0);
         }
-        tables.push((camera.clone(), step_m, table.clone()));
+        tables.push((camera.clone(), step_m, window_m, table.clone()));
         table
     })
 }
