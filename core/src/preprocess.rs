@@ -193,6 +193,11 @@ impl ProjectionTable {
     fn project_row(&self, start: [f64; 2], step: [f64; 2], us: &mut [f32], vs: &mut [f32]) {
         if let Some(d) = self.direct {
             #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the feature was detected just above.
+                return unsafe { project_pinhole_avx512(&d, start, step, us, vs) };
+            }
+            #[cfg(target_arch = "x86_64")]
             if std::arch::is_x86_feature_detected!("avx2")
                 && std::arch::is_x86_feature_detected!("fma")
             {
@@ -289,6 +294,22 @@ fn project_pinhole(
         *u = if ok { d.fx * xd + d.cx } else { f32::NAN };
         *v = if ok { d.fy * yd + d.cy } else { f32::NAN };
     }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+/// Sixteen lanes and twice the registers where the processor has AVX-512.
+///
+/// # Safety
+/// The processor must support AVX-512F.
+unsafe fn project_pinhole_avx512(
+    d: &PinholeDirect,
+    start: [f64; 2],
+    step: [f64; 2],
+    us: &mut [f32],
+    vs: &mut [f32],
+) {
+    project_pinhole(d, start, step, us, vs)
 }
 
 #[cfg(target_arch = "x86_64")]
