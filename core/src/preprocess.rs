@@ -743,12 +743,37 @@ pub fn patch_normalise_into(
     out: &mut Vec<u8>,
 ) {
     #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the feature was detected just above.
+        return unsafe {
+            normalise_avx512(value, valid, width, height, l_patch, gamma, scratch, out)
+        };
+    }
+    #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
         // SAFETY: both features were detected just above.
         return unsafe {
             normalise_avx2(value, valid, width, height, l_patch, gamma, scratch, out)
         };
     }
+    normalise_impl(value, valid, width, height, l_patch, gamma, scratch, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+/// # Safety
+/// The processor must support AVX-512F.
+unsafe fn normalise_avx512(
+    value: &[u16],
+    valid: &[u8],
+    width: usize,
+    height: usize,
+    l_patch: usize,
+    gamma: f32,
+    scratch: &mut NormaliseScratch,
+    out: &mut Vec<u8>,
+) {
     normalise_impl(value, valid, width, height, l_patch, gamma, scratch, out)
 }
 
