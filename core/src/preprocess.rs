@@ -690,7 +690,6 @@ mod simd {
 /// Scratch buffers for [`patch_normalise_into`], reused across frames.
 #[derive(Default)]
 pub struct NormaliseScratch {
-    masked: Vec<u32>,
     prefix_s: Vec<u32>,
     prefix_c: Vec<u32>,
     hs: Vec<u32>,
@@ -822,7 +821,6 @@ fn normalise_impl(
     sc.hs.resize(ring * width, 0);
     sc.hc.clear();
     sc.hc.resize(ring * width, 0);
-    sc.masked.resize(width, 0);
     sc.prefix_s.resize(width + 1, 0);
     sc.prefix_c.resize(width + 1, 0);
     sc.vs.clear();
@@ -832,13 +830,10 @@ fn normalise_impl(
     let horizontal = |row: usize, sc: &mut NormaliseScratch| {
         let base = row * width;
         let (vals, oks) = (&value[base..base + width], &valid[base..base + width]);
-        for ((m, &x), &ok) in sc.masked.iter_mut().zip(vals).zip(oks) {
-            *m = if ok != 0 { x as u32 } else { 0 };
-        }
         let (mut s, mut c) = (0u32, 0u32);
         let prefixes = sc.prefix_s[1..].iter_mut().zip(sc.prefix_c[1..].iter_mut());
-        for ((ps, pc), (&m, &ok)) in prefixes.zip(sc.masked.iter().zip(oks)) {
-            s += m;
+        for ((ps, pc), (&x, &ok)) in prefixes.zip(vals.iter().zip(oks)) {
+            s += if ok != 0 { x as u32 } else { 0 };
             c += ok as u32;
             *ps = s;
             *pc = c;
