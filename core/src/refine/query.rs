@@ -273,3 +273,85 @@ impl Sampler {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::{Intrinsics, Lens};
+
+    /// A patch rotated from the base at a coarse factor is close to the exact warp at
+    /// that heading downsampled the same way.
+    #[test]
+    fn rotated_patches_match_exact_warps_downsampled() {
+        let camera = Camera {
+            id: "c".into(),
+            intrinsics: Intrinsics::new(
+                320,
+                240,
+                200.0,
+                200.0,
+                159.5,
+                119.5,
+                Lens::Pinhole([-0.05, 0.0, 0.0, 0.0, 0.0]),
+            ),
+            vehicle_from_camera: Pose2::new(0.2, 0.05, 0.0),
+            ceiling_distance_m: 2.0,
+        };
+        // A smooth texture a few centimetres across, so that 4 cm pixels still see it.
+        let mut image = GrayImage::new(320, 240);
+        for v in 0..240 {
+            for u in 0..320 {
+                let (x, y) = (u as f32, v as f32);
+                let value = 128.0
+                    + 60.0 * (x * 0.11).sin() * (y * 0.07).cos()
+                    + 30.0 * (0.05 * (x + y)).sin();
+                image.set(u, v, value);
+            }
+        }
+        let offsets: Vec<f64> = (-6..=6).map(|k| k as f64 * 0.0087).collect();
+        let coarse = Pose2::new(4.0, -2.0, 0.6);
+        let mut patches =
+            QueryPatches::new(&image, &camera, coarse, &offsets, 0.01, 21, 2.0, [2.0, 1.5]);
+        for k in [0, 3, 9, 12] {
+            for f in [2usize, 4] {
+                let rotated = patches.get(k, f);
+                let exact = patches.get(k, 1);
+                let reference = crate::refine::downsample_query(&exact.frame)
+                    .into_iter()
+                    .find(|(factor, _)| *factor == f)
+                    .map(|(_, frame)| frame)
+                    .expect("factor");
+                let (rf, rr) = (&rotated.frame, &reference);
+                let (mut both, mut either, mut diff) = (0usize, 0usize, 0.0f64);
+                for row in 0..rr.rect.height as i64 {
+                    for col in 0..rr.rect.width as i64 {
+                        let (c, q) = (rr.rect.c0 + col, rr.rect.q0 + row);
+                        let i = (row * rr.rect.width as i64 + col) as usize;
+                        let (rc, rq) = (c - rf.rect.c0, q - rf.rect.q0);
+                        let j = (rc >= 0
+                            && rq >= 0
+                            && rc < rf.rect.width as i64
+                            && rq < rf.rect.height as i64)
+                            .then(|| (rq * rf.rect.width as i64 + rc) as usize);
+                        let a = rr.valid[i] != 0;
+                        let b = j.is_some_and(|j| rf.valid[j] != 0);
+                        either += (a || b) as usize;
+                        if let (true, Some(j)) = (a && b, j) {
+                            both += 1;
+                            diff += (rr.value[i] as f64 - rf.value[j] as f64).abs();
+                        }
+                    }
+                }
+                assert!(
+                    both as f64 >= 0.9 * either as f64,
+                    "heading {k}, factor {f}: {both} of {either} pixels valid in both"
+                );
+                let mean = diff / both.max(1) as f64;
+                assert!(
+                    mean < 4.0,
+                    "heading {k}, factor {f}: mean difference {mean:.2} grey levels"
+                );
+            }
+        }
+    }
+}
