@@ -1,14 +1,12 @@
 //! Refinement of a query frame's coarse pose against its level's mosaic (spec §4.4):
-//! the query is warped onto the mosaic grid at each candidate heading (one inverse
-//! mapping from the raw frame, patch-normalised with `gamma_q`), then scored at every
-//! candidate position of the axial × traverse window, one mosaic pixel apart.
+//! candidates over the axial × traverse × heading window around the coarse pose are
+//! scored by `refine.score` (`paper_sad` by default) with the minimum-overlap rule.
 //!
-//! Search: the score is first evaluated on every `stride`-th query pixel at every
-//! `stride`-th shift (the score surface reported to reviewers), then the best few
-//! candidates are searched again pixel by pixel on all query pixels, and the winner is
-//! refined to sub-pixel accuracy by parabola fits. `stride = 1` is the exhaustive
-//! search. Confidence (`ratio`): `1 - best / alt`, `alt` the lowest score of the
-//! surface further than `exclusion_m` from the best.
+//! Search: the whole window on the coarsest level of a pyramid (the score surface
+//! reported to reviewers, and the confidence `ratio`: `1 - best / alt`, `alt` the lowest
+//! score further than `exclusion_m` from the best), then the best candidates descend to
+//! full resolution and the winner is refined to sub-pixel accuracy by parabola fits
+//! ([`refine`]). [`SearchOptions::exhaustive`] scores every candidate at full resolution.
 
 mod query;
 mod score;
@@ -190,25 +188,20 @@ impl BlockSums {
     }
 }
 
-/// Layers downsampled by 2, 4 and 8: the sums of each level come from the level below
-/// (block sums add up exactly, so this equals summing each block directly).
-#[allow(clippy::too_many_arguments)] // the three layers and their place in the grid
+/// Layers downsampled by 2, 4 and 8 from a `width` × `height` grid at global
+/// `(c0, q0)`, `pixel(i)` giving each pixel's (value, 0/1 validity, weight): the sums
+/// of each level come from the level below (block sums add up exactly, so this equals
+/// summing each block directly).
 fn downsample_pyramid(
     c0: i64,
     q0: i64,
     width: usize,
     height: usize,
-    m: &[u8],
-    v: &[u8],
-    w: &[u16],
+    pixel: impl Fn(usize) -> (u32, u32, u32),
 ) -> Vec<Coarse> {
-    let n = width * height;
-    if m.len() < n || v.len() < n || w.len() < n {
-        return Vec::new();
-    }
     let mut sums = BlockSums::of(c0, q0, width, height, 2, |i| {
-        let valid = (v[i] != 0) as u32;
-        (valid * m[i] as u32, valid, valid * w[i] as u32)
+        let (value, valid, weight) = pixel(i);
+        (valid * value, valid, valid * weight)
     });
     let mut levels = vec![sums.layers(2)];
     for factor in [4, 8] {
@@ -236,16 +229,13 @@ impl Coarse {
 /// A query patch downsampled the same way (values averaged over valid pixels), at
 /// factors 2, 4 and 8.
 fn downsample_query(q: &PreparedFrame) -> Vec<(usize, PreparedFrame)> {
-    let ones = vec![1u16; q.value.len()];
-    downsample_pyramid(
-        q.rect.c0,
-        q.rect.q0,
-        q.rect.width as usize,
-        q.rect.height as usize,
-        &q.value,
-        &q.valid,
-        &ones,
-    )
+    let (w, h) = (q.rect.width as usize, q.rect.height as usize);
+    if q.value.len() < w * h || q.valid.len() < w * h {
+        return Vec::new();
+    }
+    downsample_pyramid(q.rect.c0, q.rect.q0, w, h, |i| {
+        (q.value[i] as u32, (q.valid[i] != 0) as u32, 1)
+    })
     .into_iter()
     .map(|c| {
         let frame = PreparedFrame {
@@ -351,15 +341,14 @@ impl RefineLevel {
             };
         }
         let pyramid = self.pyramid.get_or_init(|| {
-            downsample_pyramid(
-                self.c0,
-                self.q0,
-                self.layers.width as usize,
-                self.layers.height as usize,
-                &self.layers.m,
-                &self.layers.v,
-                &self.layers.w,
-            )
+            let l = &self.layers;
+            let (w, h) = (l.width as usize, l.height as usize);
+            if l.m.len() < w * h || l.v.len() < w * h || l.w.len() < w * h {
+                return Vec::new();
+            }
+            downsample_pyramid(self.c0, self.q0, w, h, |i| {
+                (l.m[i] as u32, (l.v[i] != 0) as u32, l.w[i] as u32)
+            })
         });
         match pyramid.iter().find(|c| c.factor == f) {
             Some(c) => c.view(resolution_m),
@@ -444,6 +433,37 @@ fn parabola(a: f64, b: f64, c: f64) -> f64 {
         return 0.0;
     }
     (0.5 * (a - c) / d).clamp(-0.5, 0.5)
+}
+
+/// Moves `at` (heading index, dx, dy) to the best of its neighbours (one pixel, and
+/// `turn` heading steps up to index `last`) until none is better than `best`; returns
+/// where it stopped and its score.
+fn descend(
+    score_of: &mut impl FnMut(usize, i64, i64) -> f64,
+    mut at: (usize, i64, i64),
+    mut best: f64,
+    turn: usize,
+    last: usize,
+) -> ((usize, i64, i64), f64) {
+    for _ in 0..32 {
+        let mut moved = None;
+        for kk in at.0.saturating_sub(turn)..=(at.0 + turn).min(last) {
+            for dy in at.2 - 1..=at.2 + 1 {
+                for dx in at.1 - 1..=at.1 + 1 {
+                    let s = score_of(kk, dx, dy);
+                    if s < best {
+                        best = s;
+                        moved = Some((kk, dx, dy));
+                    }
+                }
+            }
+        }
+        match moved {
+            Some(m) => at = m,
+            None => break,
+        }
+    }
+    (at, best)
 }
 
 /// Indices of `n` headings taken every `stride`-th from the centre, both ends included:
@@ -624,73 +644,48 @@ pub fn refine(
             seeds.push((c.0, k, dx, dy));
         }
     }
+    // Raw (score, overlap) per (factor, heading, dx, dy), shared by the descent and the
+    // sub-pixel fit.
+    let mut raw: HashMap<(usize, usize, i64, i64), (f64, f64)> = HashMap::new();
+    let mut raw_at = |f: usize, k: usize, dx: i64, dy: i64| -> (f64, f64) {
+        *raw.entry((f, k, dx, dy))
+            .or_insert_with(|| score_at(kind, &level.at_factor(f, r), &patches.get(k, f), dx, dy))
+    };
+    let overlapping = |(score, overlap): (f64, f64)| {
+        if overlap >= params.min_overlap {
+            score
+        } else {
+            f64::INFINITY
+        }
+    };
+    let last = offsets.len() - 1;
     let mut previous = f0;
     for &f in &factors[1..] {
-        let view = level.at_factor(f, r);
         let rf = r * f as f64;
         let scale = (previous / f) as i64;
         // Heading moves only where a step turns the far corner by half a pixel or more.
         let turn = (reach_m * params.rot_step_rad >= 0.5 * rf) as usize;
-        let last = offsets.len() - 1;
-        let mut scored: HashMap<(usize, i64, i64), f64> = HashMap::new();
         let mut score_of = |k: usize, dx: i64, dy: i64| -> f64 {
-            *scored.entry((k, dx, dy)).or_insert_with(|| {
-                if !in_window(dx, dy, rf, coarse.theta, params) {
-                    return f64::INFINITY;
-                }
-                let (score, overlap) = score_at(kind, &view, &patches.get(k, f), dx, dy);
-                if overlap >= params.min_overlap {
-                    score
-                } else {
-                    f64::INFINITY
-                }
-            })
+            if !in_window(dx, dy, rf, coarse.theta, params) {
+                return f64::INFINITY;
+            }
+            overlapping(raw_at(f, k, dx, dy))
         };
         let mut next: Vec<(f64, usize, i64, i64)> = Vec::with_capacity(seeds.len());
         for &(_, k, sx, sy) in &seeds {
             // Descend from the seed's position at this resolution.
-            let mut at = (k, sx * scale, sy * scale);
-            let mut best = score_of(at.0, at.1, at.2);
+            let start = (k, sx * scale, sy * scale);
+            let mut best = score_of(start.0, start.1, start.2);
+            let mut at;
             if f > 1 {
-                for _ in 0..32 {
-                    let mut moved = None;
-                    for kk in at.0.saturating_sub(turn)..=(at.0 + turn).min(last) {
-                        for dy in at.2 - 1..=at.2 + 1 {
-                            for dx in at.1 - 1..=at.1 + 1 {
-                                let s = score_of(kk, dx, dy);
-                                if s < best {
-                                    best = s;
-                                    moved = Some((kk, dx, dy));
-                                }
-                            }
-                        }
-                    }
-                    match moved {
-                        Some(m) => at = m,
-                        None => break,
-                    }
-                }
+                (at, best) = descend(&mut score_of, start, best, turn, last);
             } else {
                 // Full resolution: each heading costs an exact warp, so position and
                 // heading are searched in turn: the position's neighbours at this
                 // heading, then the neighbouring headings at that position.
+                at = start;
                 for _ in 0..=2 * last {
-                    for _ in 0..32 {
-                        let mut moved = None;
-                        for dy in at.2 - 1..=at.2 + 1 {
-                            for dx in at.1 - 1..=at.1 + 1 {
-                                let s = score_of(at.0, dx, dy);
-                                if s < best {
-                                    best = s;
-                                    moved = Some((at.0, dx, dy));
-                                }
-                            }
-                        }
-                        match moved {
-                            Some(m) => at = m,
-                            None => break,
-                        }
-                    }
+                    (at, best) = descend(&mut score_of, at, best, 0, last);
                     let mut turned = None;
                     for kk in [at.0.wrapping_sub(1), at.0 + 1] {
                         if kk <= last {
@@ -737,20 +732,12 @@ pub fn refine(
     let Some(&(score, k, dx, dy)) = seeds.first() else {
         return none(surface, "no candidate overlaps the mosaic enough");
     };
-    let full = level.at_factor(1, r);
-    let (_, overlap) = score_at(kind, &full, &patches.get(k, 1), dx, dy);
+    let (_, overlap) = raw_at(1, k, dx, dy);
     // Sub-pixel: parabolas through the neighbours in x, y and heading.
-    let mut at = |kk: usize, x: i64, y: i64| {
-        let (s, o) = score_at(kind, &full, &patches.get(kk, 1), x, y);
-        if o >= params.min_overlap {
-            s
-        } else {
-            f64::INFINITY
-        }
-    };
+    let mut at = |kk: usize, x: i64, y: i64| overlapping(raw_at(1, kk, x, y));
     let fx = parabola(at(k, dx - 1, dy), score, at(k, dx + 1, dy));
     let fy = parabola(at(k, dx, dy - 1), score, at(k, dx, dy + 1));
-    let fk = if k > 0 && k + 1 < offsets.len() {
+    let fk = if k > 0 && k < last {
         parabola(at(k - 1, dx, dy), score, at(k + 1, dx, dy))
     } else {
         0.0

@@ -1,9 +1,8 @@
 //! A query's patches on the mosaic grid at each candidate heading and pyramid factor,
 //! made on first use. At full resolution a patch is warped from the raw frame at its
 //! heading and patch-normalised (exact, as spec §4.1 says). The coarser factors only
-//! steer the search: there one patch, warped at the coarse heading over a crop grown
-//! by what the headings turn in, is downsampled and then rotated to each heading, which
-//! costs a small fraction of a warp per heading.
+//! steer the search: there the exact patch at the coarse heading is downsampled and
+//! rotated to each heading, which costs a small fraction of a warp per heading.
 
 use std::collections::HashMap;
 use std::rc::Rc;
@@ -27,7 +26,7 @@ pub(super) struct QueryPatches<'a> {
     exact: Rc<ProjectionTable>,
     /// The matching window in camera axes.
     crop: [f64; 4],
-    /// The patch at the coarse heading over the grown crop, downsampled per factor.
+    /// The exact patch at the coarse heading, downsampled per factor.
     base: Option<Vec<(usize, Sampler)>>,
     made: HashMap<(usize, usize), Rc<Patch>>,
 }
