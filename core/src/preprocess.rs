@@ -91,6 +91,8 @@ pub struct ProjectionTable {
     direct: Option<PinholeDirect>,
     /// Points outside this camera-axes rectangle are not used (see [`ProjectionTable::cropped`]).
     crop: Option<[f64; 4]>,
+    /// The image rows `[first, end)` the footprint reads from.
+    source_rows: [u32; 2],
 }
 
 /// The pinhole projection of ceiling points in camera axes, in `f32`.
@@ -185,6 +187,7 @@ impl ProjectionTable {
             image_width: k.width,
             image_height: k.height,
             footprint_in_camera: bbox,
+            source_rows: [0, k.height],
         }
     }
 
@@ -227,6 +230,29 @@ impl ProjectionTable {
             let c = t.footprint_in_camera;
             d.crop = [c[0] as f32, c[1] as f32, c[2] as f32, c[3] as f32];
         }
+        // Image rows under the crop's border, which bounds them (the lens maps the
+        // rectangle's inside to the inside of its image).
+        let [x0, y0, x1, y1] = t.footprint_in_camera;
+        let (mut v_lo, mut v_hi) = (f32::MAX, f32::MIN);
+        let n = 64;
+        for i in 0..=n {
+            let s = i as f64 / n as f64;
+            let (x, y) = (x0 + s * (x1 - x0), y0 + s * (y1 - y0));
+            for [cx, cy] in [[x, y0], [x, y1], [x0, y], [x1, y]] {
+                let [_, v] = self.lookup(cx, cy);
+                if v.is_finite() {
+                    v_lo = v_lo.min(v);
+                    v_hi = v_hi.max(v);
+                }
+            }
+        }
+        t.source_rows = if v_lo <= v_hi {
+            let first = (v_lo.floor().max(0.0) as u32).min(self.image_height);
+            let end = ((v_hi.ceil() + 2.0).max(0.0) as u32).min(self.image_height);
+            [first, end.max(first)]
+        } else {
+            [0, self.image_height]
+        };
         t
     }
 
@@ -421,6 +447,7 @@ pub fn warp_into(
     let d_row = [s * resolution_m, -c * resolution_m];
     let (iw, ih) = (table.image_width as usize, table.image_height as usize);
     let src = &image.data;
+    warm_rows(src, iw, table.source_rows);
     let mut us = vec![0.0f32; w];
     let mut vs = vec![0.0f32; w];
     for row in 0..h {
@@ -434,6 +461,20 @@ pub fn warp_into(
         gather_row(src, iw, ih, &us, &vs, out, ok);
     }
     rect
+}
+
+/// Reads one pixel per cache line of the image rows `[first, end)`. The warp's
+/// bilinear reads walk along lines through the image and stall on each cache line
+/// not yet cached; a sequential pass streams the rows in first (and halves the warp
+/// of a frame that is not already in cache).
+fn warm_rows(src: &[u16], iw: usize, rows: [u32; 2]) {
+    let lo = (rows[0] as usize).saturating_mul(iw).min(src.len());
+    let hi = (rows[1] as usize).saturating_mul(iw).min(src.len()).max(lo);
+    let mut acc = 0u16;
+    for &x in src[lo..hi].iter().step_by(32) {
+        acc = acc.wrapping_add(x);
+    }
+    std::hint::black_box(acc);
 }
 
 /// Bilinear samples of `src` (an `iw` × `ih` image in 8.8 fixed point) at `(us, vs)`;
@@ -1107,6 +1148,52 @@ mod tests {
                 .max()
                 .unwrap();
             assert!(worst <= 1, "l={l}: worst difference {worst}");
+        }
+    }
+
+    #[test]
+    fn a_cropped_table_knows_the_image_rows_it_reads() {
+        let camera = Camera {
+            id: "c".into(),
+            intrinsics: Intrinsics::new(
+                64,
+                48,
+                40.0,
+                40.0,
+                31.5,
+                23.5,
+                Lens::Pinhole([-0.1, 0.01, 0.0, 0.0, 0.0]),
+            ),
+            vehicle_from_camera: Pose2::new(0.0, 0.0, 0.0),
+            ceiling_distance_m: 2.0,
+        };
+        // Values encode the image row, so a warped pixel tells which rows it read.
+        let mut image = GrayImage::new(64, 48);
+        for v in 0..48 {
+            for u in 0..64 {
+                image.set(u, v, v as f32 * 4.0);
+            }
+        }
+        let res = 0.02;
+        let full = ProjectionTable::new(&camera, res * 4.0);
+        assert_eq!(full.source_rows, [0, 48]);
+        let table = full.cropped(1.2, 0.8);
+        let [first, end] = table.source_rows;
+        assert!(first > 0 && end < 48, "{first}..{end}");
+        for heading in [0.0, 0.4, 1.3] {
+            let patch = warp_to_mosaic(&image, &table, &Pose2::new(1.0, 2.0, heading), res);
+            let mut checked = 0;
+            for (&x, &ok) in patch.value.iter().zip(&patch.valid) {
+                if ok == 1 {
+                    let v = x as f32 / 256.0 / 4.0;
+                    assert!(
+                        v >= first as f32 && v <= (end - 1) as f32,
+                        "{v}: {first}..{end}"
+                    );
+                    checked += 1;
+                }
+            }
+            assert!(checked > 500, "{checked}");
         }
     }
 

@@ -496,12 +496,13 @@ fn copy_tiles(
             continue;
         };
         if let Ok(Some(tile)) = mosaic.tiles.get(key) {
+            let (m, v, w) = tile.layers();
             out.push(TileUpdate {
                 level,
                 key,
-                m: tile.m.clone(),
-                v: tile.v.clone(),
-                w: tile.w.clone(),
+                m: m.to_vec(),
+                v: v.to_vec(),
+                w: w.to_vec(),
             });
         }
     }

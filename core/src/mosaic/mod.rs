@@ -60,13 +60,14 @@ fn apply_to_tile(
     let len = (cb - ca) as usize;
     for q in qa..qb {
         let s0 = ((q - rect.q0) * rect.width as i64 + (ca - rect.c0)) as usize;
-        let d0 = ((q - tq0) * tp + (ca - tc0)) as usize;
-        let (values, valids) = (&frame.value[s0..s0 + len], &frame.valid[s0..s0 + len]);
-        let (ms, vs, ws) = (
-            &mut tile.m[d0..d0 + len],
-            &mut tile.v[d0..d0 + len],
-            &mut tile.w[d0..d0 + len],
-        );
+        let (Some(values), Some(valids)) =
+            (frame.value.get(s0..s0 + len), frame.valid.get(s0..s0 + len))
+        else {
+            return;
+        };
+        let Some((ms, vs, ws)) = tile.row_mut((q - tq0) as usize, (ca - tc0) as usize, len) else {
+            return;
+        };
         accord_row_dispatch(ms, vs, ws, values, valids, *rule);
     }
 }
@@ -356,14 +357,15 @@ impl LevelMosaic {
                 continue;
             };
             let (tc0, tq0) = (tx * tp, ty * tp);
+            let (tm, tv, tw) = tile.layers();
             let (ca, cb) = (rect.c0.max(tc0), c1.min(tc0 + tp));
             for q in rect.q0.max(tq0)..q1.min(tq0 + tp) {
                 let src = ((q - tq0) * tp + (ca - tc0)) as usize;
                 let dst = ((q - rect.q0) * rect.width as i64 + (ca - rect.c0)) as usize;
                 let len = (cb - ca) as usize;
-                m[dst..dst + len].copy_from_slice(&tile.m[src..src + len]);
-                v[dst..dst + len].copy_from_slice(&tile.v[src..src + len]);
-                w[dst..dst + len].copy_from_slice(&tile.w[src..src + len]);
+                m[dst..dst + len].copy_from_slice(&tm[src..src + len]);
+                v[dst..dst + len].copy_from_slice(&tv[src..src + len]);
+                w[dst..dst + len].copy_from_slice(&tw[src..src + len]);
             }
         }
         Ok((m, v, w))

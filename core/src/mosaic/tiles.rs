@@ -7,22 +7,86 @@ use std::io::{Read, Write};
 use std::path::PathBuf;
 
 /// One tile of the three layers, `tile_px²` pixels each, row-major.
-#[derive(Clone, Debug, PartialEq)]
+///
+/// A new tile's layers are the allocator's zeroed pages, mapped lazily. The
+/// accordance rule reads a pixel before writing it, and a first read of such a page
+/// maps the shared zero page, which the following write must copy and flush from
+/// every core's TLB. Rows never written are therefore tracked and written with zeros
+/// before their first use, so each page costs one fault, while the tunnel's untouched
+/// rows take no memory.
+#[derive(Clone, Debug)]
 pub struct Tile {
-    pub m: Vec<u8>,
-    pub v: Vec<u8>,
-    pub w: Vec<u16>,
+    m: Vec<u8>,
+    v: Vec<u8>,
+    w: Vec<u16>,
+    tile_px: usize,
+    /// One bit per row: set while the row has never been written.
+    untouched_rows: Vec<u64>,
     last_used: u64,
 }
 
+impl PartialEq for Tile {
+    fn eq(&self, other: &Self) -> bool {
+        (&self.m, &self.v, &self.w, self.tile_px) == (&other.m, &other.v, &other.w, other.tile_px)
+    }
+}
+
 impl Tile {
-    fn new(n: usize) -> Self {
+    fn new(tile_px: usize) -> Self {
+        let n = tile_px * tile_px;
+        let mut untouched_rows = vec![u64::MAX; tile_px.div_ceil(64)];
+        if let Some(last) = untouched_rows.last_mut()
+            && tile_px % 64 != 0
+        {
+            *last = (1u64 << (tile_px % 64)) - 1;
+        }
         Self {
             m: vec![0; n],
             v: vec![0; n],
             w: vec![0; n],
+            tile_px,
+            untouched_rows,
             last_used: 0,
         }
+    }
+
+    /// The layers `(M, V, W)`, row-major.
+    pub fn layers(&self) -> (&[u8], &[u8], &[u16]) {
+        (&self.m, &self.v, &self.w)
+    }
+
+    /// Row `row` of the layers from column `c0`, `len` pixels, for reading and
+    /// writing; `None` outside the tile.
+    #[inline]
+    pub fn row_mut(
+        &mut self,
+        row: usize,
+        c0: usize,
+        len: usize,
+    ) -> Option<(&mut [u8], &mut [u8], &mut [u16])> {
+        let tp = self.tile_px;
+        if row >= tp || c0 + len > tp {
+            return None;
+        }
+        let (word, bit) = (row / 64, 1u64 << (row % 64));
+        let start = row * tp;
+        if let Some(flags) = self.untouched_rows.get_mut(word)
+            && *flags & bit != 0
+        {
+            *flags &= !bit;
+            // Zeros written over zeros: the row was never written.
+            self.m[start..start + tp].fill(0);
+            self.v[start..start + tp].fill(0);
+            self.w[start..start + tp].fill(0);
+        }
+        let (a, b) = (start + c0, start + c0 + len);
+        Some((&mut self.m[a..b], &mut self.v[a..b], &mut self.w[a..b]))
+    }
+
+    /// All the layers for writing.
+    pub fn layers_mut(&mut self) -> (&mut [u8], &mut [u8], &mut [u16]) {
+        self.untouched_rows.fill(0);
+        (&mut self.m, &mut self.v, &mut self.w)
     }
 }
 
@@ -64,18 +128,14 @@ impl TileStore {
         }
     }
 
-    fn tile_len(&self) -> usize {
-        self.tile_px as usize * self.tile_px as usize
-    }
-
     /// The tile at `key`, created empty if it never existed.
     pub fn get_mut(&mut self, key: (i64, i64)) -> std::io::Result<&mut Tile> {
         self.clock += 1;
         let clock = self.clock;
         if !self.resident.contains_key(&key) {
             let tile = match self.spilled.remove(&key) {
-                Some(path) => read_tile(&path, self.tile_len())?,
-                None => Tile::new(self.tile_len()),
+                Some(path) => read_tile(&path, self.tile_px as usize)?,
+                None => Tile::new(self.tile_px as usize),
             };
             self.resident.insert(key, tile);
             self.peak_resident = self.peak_resident.max(self.resident.len());
@@ -179,7 +239,8 @@ fn write_tile(path: &std::path::Path, tile: &Tile) -> std::io::Result<()> {
     f.flush()
 }
 
-fn read_tile(path: &std::path::Path, n: usize) -> std::io::Result<Tile> {
+fn read_tile(path: &std::path::Path, tile_px: usize) -> std::io::Result<Tile> {
+    let n = tile_px * tile_px;
     let mut bytes = Vec::with_capacity(n * 4);
     std::fs::File::open(path)?.read_to_end(&mut bytes)?;
     if bytes.len() != n * 4 {
@@ -188,10 +249,11 @@ fn read_tile(path: &std::path::Path, n: usize) -> std::io::Result<Tile> {
             path.display()
         )));
     }
-    let mut tile = Tile::new(n);
-    tile.m.copy_from_slice(&bytes[..n]);
-    tile.v.copy_from_slice(&bytes[n..2 * n]);
-    for (i, w) in tile.w.iter_mut().enumerate() {
+    let mut tile = Tile::new(tile_px);
+    let (m, v, w) = tile.layers_mut();
+    m.copy_from_slice(&bytes[..n]);
+    v.copy_from_slice(&bytes[n..2 * n]);
+    for (i, w) in w.iter_mut().enumerate() {
         *w = u16::from_le_bytes([bytes[2 * n + 2 * i], bytes[2 * n + 2 * i + 1]]);
     }
     Ok(tile)
@@ -205,18 +267,46 @@ mod tests {
     fn spilled_tiles_come_back_intact() {
         let mut store = TileStore::new(16, 16);
         for k in 0..40i64 {
-            let t = store.get_mut((k, -k)).unwrap();
-            t.m[3] = k as u8;
-            t.v[3] = 1;
-            t.w[3] = 1000 + k as u16;
+            let (m, v, w) = store.get_mut((k, -k)).unwrap().layers_mut();
+            m[3] = k as u8;
+            v[3] = 1;
+            w[3] = 1000 + k as u16;
             store.after_frame().unwrap();
         }
         assert!(store.spilled_count() > 0);
         assert!(store.peak_resident() <= 17);
         for k in 0..40i64 {
             let t = store.get((k, -k)).unwrap().expect("exists");
-            assert_eq!((t.m[3], t.v[3], t.w[3]), (k as u8, 1, 1000 + k as u16));
+            let (m, v, w) = t.layers();
+            assert_eq!((m[3], v[3], w[3]), (k as u8, 1, 1000 + k as u16));
         }
         assert!(store.get((99, 99)).unwrap().is_none());
+    }
+
+    #[test]
+    fn rows_keep_what_was_written_through_every_accessor() {
+        // 70 rows: the untouched-row flags span two words, the second partly used.
+        let mut tile = Tile::new(70);
+        for row in [0, 63, 64, 69] {
+            let (m, v, w) = tile.row_mut(row, 5, 10).expect("inside");
+            assert!(m.iter().chain(v.iter()).all(|&x| x == 0) && w.iter().all(|&x| x == 0));
+            m[0] = 7;
+            v[0] = 1;
+            w[9] = 300;
+            // A second use of the row sees what the first wrote.
+            let (m, v, w) = tile.row_mut(row, 0, 70).expect("inside");
+            assert_eq!((m[5], v[5], w[14]), (7, 1, 300));
+        }
+        assert!(tile.row_mut(70, 0, 1).is_none());
+        assert!(tile.row_mut(3, 60, 11).is_none());
+        // Written through `layers_mut`, a row is not cleared by its first `row_mut`.
+        tile.layers_mut().0[70 * 10 + 2] = 9;
+        assert_eq!(tile.row_mut(10, 2, 1).expect("inside").0[0], 9);
+        let (m, _, w) = tile.layers();
+        assert_eq!(
+            (m[70 * 64 + 5], w[70 * 69 + 14], m[70 * 10 + 2]),
+            (7, 300, 9)
+        );
+        assert_eq!(m.iter().filter(|&&x| x != 0).count(), 5);
     }
 }
