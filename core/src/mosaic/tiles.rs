@@ -36,7 +36,7 @@ impl Tile {
         let n = tile_px * tile_px;
         let mut untouched_rows = vec![u64::MAX; tile_px.div_ceil(64)];
         if let Some(last) = untouched_rows.last_mut()
-            && tile_px % 64 != 0
+            && !tile_px.is_multiple_of(64)
         {
             *last = (1u64 << (tile_px % 64)) - 1;
         }
