@@ -1151,9 +1151,9 @@ mod tests {
         }
     }
 
-    #[test]
-    fn a_cropped_table_knows_the_image_rows_it_reads() {
-        let camera = Camera {
+    /// A 64×48 pinhole camera with some distortion, 2 m below the ceiling.
+    fn small_camera(vehicle_from_camera: Pose2) -> Camera {
+        Camera {
             id: "c".into(),
             intrinsics: Intrinsics::new(
                 64,
@@ -1164,9 +1164,14 @@ mod tests {
                 23.5,
                 Lens::Pinhole([-0.1, 0.01, 0.0, 0.0, 0.0]),
             ),
-            vehicle_from_camera: Pose2::new(0.0, 0.0, 0.0),
+            vehicle_from_camera,
             ceiling_distance_m: 2.0,
-        };
+        }
+    }
+
+    #[test]
+    fn a_cropped_table_knows_the_image_rows_it_reads() {
+        let camera = small_camera(Pose2::new(0.0, 0.0, 0.0));
         // Values encode the image row, so a warped pixel tells which rows it read.
         let mut image = GrayImage::new(64, 48);
         for v in 0..48 {
@@ -1199,20 +1204,7 @@ mod tests {
 
     #[test]
     fn warp_places_pixels_where_the_camera_model_says() {
-        let camera = Camera {
-            id: "c".into(),
-            intrinsics: Intrinsics::new(
-                64,
-                48,
-                40.0,
-                40.0,
-                31.5,
-                23.5,
-                Lens::Pinhole([-0.1, 0.01, 0.0, 0.0, 0.0]),
-            ),
-            vehicle_from_camera: Pose2::new(0.3, 0.1, 0.2),
-            ceiling_distance_m: 2.0,
-        };
+        let camera = small_camera(Pose2::new(0.3, 0.1, 0.2));
         // An image whose value encodes its column: the warped value must match the
         // column the lens model gives for each mosaic pixel.
         let mut image = GrayImage::new(64, 48);
