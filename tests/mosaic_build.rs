@@ -198,3 +198,110 @@ fn progress_reports_every_frame_and_cancel_stops() {
     let r = build_mosaics(&survey, &poses, &options, &mut |_| {}, &cancel);
     assert!(matches!(r, Err(timtam_core::mosaic::BuildError::Cancelled)));
 }
+
+/// A level with frames `spacing_px` apart along x (one 40×30 px frame each).
+fn sparse_level(frames: usize, spacing_px: i64) -> timtam_core::mosaic::BuiltMap {
+    use timtam_core::mosaic::{BuiltMap, LevelMosaic, TileStore};
+    use timtam_core::preprocess::{PixelRect, PreparedFrame};
+    let mut level = LevelMosaic::new(None, 0.01, 10.0, TileStore::in_memory(256, usize::MAX));
+    for k in 0..frames {
+        let rect = PixelRect {
+            c0: k as i64 * spacing_px,
+            q0: -10,
+            width: 40,
+            height: 30,
+        };
+        let frame = PreparedFrame {
+            rect,
+            value: vec![100 + k as u8; 1200],
+            valid: vec![1; 1200],
+        };
+        level.add_frame(&frame).expect("adds");
+    }
+    BuiltMap {
+        levels: vec![level],
+        frames_used: frames,
+        skipped: Vec::new(),
+    }
+}
+
+fn tile_files(dir: &std::path::Path) -> Vec<String> {
+    let mut names = Vec::new();
+    for layer in ["mosaic", "validity", "weight"] {
+        let Ok(entries) = std::fs::read_dir(dir.join("tiles").join(layer)) else {
+            continue;
+        };
+        for e in entries {
+            names.push(format!(
+                "{layer}/{}",
+                e.expect("entry").file_name().to_string_lossy()
+            ));
+        }
+    }
+    names.sort();
+    names
+}
+
+#[test]
+fn large_levels_export_tiles_and_a_rebuild_replaces_them_whole() {
+    use timtam_core::map::write_map;
+    let dir = tempfile::tempdir().unwrap();
+    let params = Params::default();
+    let info = serde_json::json!({});
+    // Three frames 5 000 px apart: 10 040 px wide, over the export threshold; each
+    // frame lies in two tile rows (q -10..20), so six tiles.
+    let manifest = write_map(
+        dir.path(),
+        &mut sparse_level(3, 5000),
+        "s",
+        &params,
+        info.clone(),
+    )
+    .expect("writes");
+    let tiles = manifest.levels[0].tiles.as_ref().expect("tiled");
+    assert_eq!(tiles.count, 6);
+    let level_dir = dir
+        .path()
+        .join(&tiles.dir)
+        .parent()
+        .expect("level folder")
+        .to_path_buf();
+    let first = tile_files(&level_dir);
+    assert_eq!(first.len(), 3 * 6 * 2, "{first:?}");
+    // The tile PNG holds the frame: its value where the frame was, 0 elsewhere.
+    let tile = timtam_core::imageio::load_gray(
+        &level_dir.join("tiles/mosaic").join(
+            first
+                .iter()
+                .find(|n| n.starts_with("mosaic/") && n.ends_with(".png"))
+                .expect("a mosaic tile")
+                .trim_start_matches("mosaic/"),
+        ),
+    )
+    .expect("decodes");
+    assert!(tile.data.iter().any(|&x| x != 0));
+    // A rebuild with two frames 9 000 px apart: the old tiles of the middle frame go.
+    write_map(
+        dir.path(),
+        &mut sparse_level(2, 9000),
+        "s",
+        &params,
+        info.clone(),
+    )
+    .expect("writes");
+    let second = tile_files(&level_dir);
+    assert_eq!(second.len(), 3 * 4 * 2, "{second:?}");
+    // A small map has no tiles folder at all.
+    let manifest =
+        write_map(dir.path(), &mut sparse_level(2, 100), "s", &params, info).expect("writes");
+    assert!(manifest.levels[0].tiles.is_none());
+    assert!(!level_dir.join("tiles").exists());
+    assert!(level_dir.join("mosaic.png").exists());
+    // Nothing of the staging is left.
+    let leftovers: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.'))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+}

@@ -116,6 +116,8 @@ pub fn write_map(
     let result = (|| -> Result<MapManifest> {
         let mut levels = Vec::new();
         let mut moves: Vec<(PathBuf, PathBuf)> = Vec::new();
+        // Folders of the previous map that the new one does not have.
+        let mut stale: Vec<PathBuf> = Vec::new();
         for mosaic in built.levels.iter_mut().filter(|m| m.frames_added > 0) {
             let name = level_dir_name(&mosaic.level);
             crate::io::create_dir_all(&staging.join(&name))?;
@@ -137,18 +139,21 @@ pub fn write_map(
             write_weight_preview(mosaic, &staging.join(&preview))?;
             moves.push((staging.join(&preview), dir.join(&preview)));
             let bounds = mosaic.bounds;
+            let tdir = format!("{name}/tiles");
             let tiles = if bounds.width > TILE_EXPORT_THRESHOLD_PX
                 || bounds.height > TILE_EXPORT_THRESHOLD_PX
             {
-                let tdir = format!("{name}/tiles");
-                let count =
-                    write_level_tiles(mosaic, &staging.join(&tdir), &mut moves, &dir.join(&tdir))?;
+                let count = write_level_tiles(mosaic, &staging.join(&tdir))?;
+                // The folder replaces the previous one whole, so no tile of an
+                // earlier, larger map is left behind.
+                moves.push((staging.join(&tdir), dir.join(&tdir)));
                 Some(TileIndex {
                     tile_px: mosaic.tiles.tile_px,
                     dir: tdir,
                     count,
                 })
             } else {
+                stale.push(dir.join(&tdir));
                 None
             };
             levels.push(MapLevel {
@@ -174,17 +179,43 @@ pub fn write_map(
         };
         let json = serde_json::to_string_pretty(&manifest).unwrap_or_default() + "\n";
         crate::io::write_atomic(&staging.join("map.json"), json.as_bytes())?;
-        for (from, to) in &moves {
-            if let Some(parent) = to.parent() {
-                crate::io::create_dir_all(parent)?;
+        // A folder cannot be renamed over a full one: the old one moves into the
+        // staging folder first and goes with it.
+        let replaced = staging.join("replaced");
+        crate::io::create_dir_all(&replaced)?;
+        let mut parked: Vec<(PathBuf, PathBuf)> = Vec::new();
+        let swapped = (|| -> Result<()> {
+            for to in moves.iter().map(|(_, to)| to).chain(&stale) {
+                if to.is_dir() {
+                    let spot = replaced.join(parked.len().to_string());
+                    std::fs::rename(to, &spot).map_err(|e| FormatError::io(to, e))?;
+                    parked.push((spot, to.clone()));
+                }
             }
-            std::fs::rename(from, to).map_err(|e| FormatError::io(to, e))?;
+            for (from, to) in &moves {
+                if let Some(parent) = to.parent() {
+                    crate::io::create_dir_all(parent)?;
+                }
+                std::fs::rename(from, to).map_err(|e| FormatError::io(to, e))?;
+            }
+            Ok(())
+        })();
+        if let Err(e) = swapped {
+            // Put the previous map's folders back where a new one did not take
+            // their place; the staging folder (and what is left in it) goes.
+            for (spot, original) in &parked {
+                if !original.exists() {
+                    let _ = std::fs::rename(spot, original);
+                }
+            }
+            return Err(e);
         }
         let target = dir.join("map.json");
         std::fs::rename(staging.join("map.json"), &target)
             .map_err(|e| FormatError::io(&target, e))?;
         Ok(manifest)
     })();
+    // Scratch and the previous map's replaced folders only.
     let _ = std::fs::remove_dir_all(&staging);
     result
 }
@@ -231,15 +262,26 @@ fn write_level_layers(mosaic: &mut LevelMosaic, root: &Path, layers: &LayerPaths
             .tiles
             .after_frame()
             .map_err(|e| io_err(&layers.mosaic, e))?;
-        m_out.write_all(&m).map_err(|e| io_err(&layers.mosaic, e))?;
-        let v255: Vec<u8> = v.iter().map(|&x| if x != 0 { 255 } else { 0 }).collect();
-        v_out
-            .write_all(&v255)
-            .map_err(|e| io_err(&layers.validity, e))?;
-        let be: Vec<u8> = wt.iter().flat_map(|x| x.to_be_bytes()).collect();
-        w_out
-            .write_all(&be)
-            .map_err(|e| io_err(&layers.weight, e))?;
+        // The three layers compress in parallel.
+        let (m_done, (v_done, w_done)) = rayon::join(
+            || m_out.write_all(&m),
+            || {
+                rayon::join(
+                    || {
+                        let v255: Vec<u8> =
+                            v.iter().map(|&x| if x != 0 { 255 } else { 0 }).collect();
+                        v_out.write_all(&v255)
+                    },
+                    || {
+                        let be: Vec<u8> = wt.iter().flat_map(|x| x.to_be_bytes()).collect();
+                        w_out.write_all(&be)
+                    },
+                )
+            },
+        );
+        m_done.map_err(|e| io_err(&layers.mosaic, e))?;
+        v_done.map_err(|e| io_err(&layers.validity, e))?;
+        w_done.map_err(|e| io_err(&layers.weight, e))?;
         q = band_end;
     }
     m_out
@@ -254,59 +296,67 @@ fn write_level_layers(mosaic: &mut LevelMosaic, root: &Path, layers: &LayerPaths
     Ok(())
 }
 
-/// Per-tile PNGs (with world files) of a large level.
-fn write_level_tiles(
-    mosaic: &mut LevelMosaic,
-    staging_dir: &Path,
-    moves: &mut Vec<(PathBuf, PathBuf)>,
-    final_dir: &Path,
-) -> Result<usize> {
+/// Per-tile PNGs (with world files) of a large level, into `staging_dir`. Tiles are
+/// read a batch at a time and encoded and written in parallel.
+fn write_level_tiles(mosaic: &mut LevelMosaic, staging_dir: &Path) -> Result<usize> {
+    use rayon::prelude::*;
+    const BATCH: usize = 32;
     let tp = mosaic.tiles.tile_px;
     let bounds = mosaic.bounds;
-    let mut count = 0;
     for layer in ["mosaic", "validity", "weight"] {
         crate::io::create_dir_all(&staging_dir.join(layer))?;
     }
-    for (tx, ty) in mosaic.tiles.keys() {
-        let rect = PixelRect {
-            c0: tx * tp as i64,
-            q0: ty * tp as i64,
-            width: tp,
-            height: tp,
-        };
-        let (m, v, w) = mosaic
-            .read_rect(rect)
-            .map_err(|e| FormatError::io(staging_dir, e))?;
-        mosaic
-            .tiles
-            .after_frame()
-            .map_err(|e| FormatError::io(staging_dir, e))?;
-        let (col, row) = (
-            tx - bounds.c0.div_euclid(tp as i64),
-            ty - bounds.q0.div_euclid(tp as i64),
-        );
-        let name = format!("{col}_{row}");
-        let x_min = rect.c0 as f64 * mosaic.resolution_m;
-        let y_max = -(rect.q0 as f64) * mosaic.resolution_m;
-        let wf = world_file(mosaic.resolution_m, x_min, y_max);
-        let v255: Vec<u8> = v.iter().map(|&x| if x != 0 { 255 } else { 0 }).collect();
-        for layer in ["mosaic", "validity", "weight"] {
-            let png_path = staging_dir.join(layer).join(format!("{name}.png"));
-            match layer {
-                "mosaic" => crate::imageio::save_png_u8(&png_path, tp, tp, &m)?,
-                "validity" => crate::imageio::save_png_u8(&png_path, tp, tp, &v255)?,
-                _ => crate::imageio::save_png_u16(&png_path, tp, tp, &w)?,
-            }
-            let pgw_path = png_path.with_extension("pgw");
-            crate::io::write_atomic(&pgw_path, wf.as_bytes())?;
-            for p in [png_path, pgw_path] {
-                let rel = p.strip_prefix(staging_dir).unwrap_or(&p).to_path_buf();
-                moves.push((p, final_dir.join(rel)));
-            }
+    let keys = mosaic.tiles.keys();
+    // Each file is synced before its rename, so writing waits on the disk more than
+    // on the processor: more writers than cores keep both busy.
+    let writers = rayon::ThreadPoolBuilder::new()
+        .num_threads(4 * rayon::current_num_threads().max(1))
+        .build()
+        .map_err(|e| FormatError::io(staging_dir, std::io::Error::other(e)))?;
+    for batch in keys.chunks(BATCH) {
+        let mut read = Vec::with_capacity(batch.len());
+        for &(tx, ty) in batch {
+            let rect = PixelRect {
+                c0: tx * tp as i64,
+                q0: ty * tp as i64,
+                width: tp,
+                height: tp,
+            };
+            let layers = mosaic
+                .read_rect(rect)
+                .map_err(|e| FormatError::io(staging_dir, e))?;
+            mosaic
+                .tiles
+                .after_frame()
+                .map_err(|e| FormatError::io(staging_dir, e))?;
+            read.push(((tx, ty), rect, layers));
         }
-        count += 1;
+        writers.install(|| {
+            read.par_iter()
+                .try_for_each(|((tx, ty), rect, (m, v, w))| -> Result<()> {
+                    let (col, row) = (
+                        tx - bounds.c0.div_euclid(tp as i64),
+                        ty - bounds.q0.div_euclid(tp as i64),
+                    );
+                    let name = format!("{col}_{row}");
+                    let x_min = rect.c0 as f64 * mosaic.resolution_m;
+                    let y_max = -(rect.q0 as f64) * mosaic.resolution_m;
+                    let wf = world_file(mosaic.resolution_m, x_min, y_max);
+                    let v255: Vec<u8> = v.iter().map(|&x| if x != 0 { 255 } else { 0 }).collect();
+                    for layer in ["mosaic", "validity", "weight"] {
+                        let png_path = staging_dir.join(layer).join(format!("{name}.png"));
+                        match layer {
+                            "mosaic" => crate::imageio::save_png_u8(&png_path, tp, tp, m)?,
+                            "validity" => crate::imageio::save_png_u8(&png_path, tp, tp, &v255)?,
+                            _ => crate::imageio::save_png_u16(&png_path, tp, tp, w)?,
+                        }
+                        crate::io::write_atomic(&png_path.with_extension("pgw"), wf.as_bytes())?;
+                    }
+                    Ok(())
+                })
+        })?;
     }
-    Ok(count)
+    Ok(keys.len())
 }
 
 /// Largest side of the weight preview; larger levels are shown subsampled.
