@@ -602,6 +602,56 @@ mod simd {
         n
     }
 
+    /// [`super::prefix_row`] sixteen pixels at a time: a scan in four shifted adds,
+    /// plus the running total of the pixels before. Returns how many leading pixels it
+    /// did and the two totals there.
+    ///
+    /// # Safety
+    /// The processor must support AVX-512F.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn prefix_row_avx512(
+        vals: &[u16],
+        oks: &[u8],
+        ps: &mut [u32],
+        pc: &mut [u32],
+    ) -> (usize, u32, u32) {
+        let n = vals.len().min(oks.len()).min(ps.len()).min(pc.len()) / 16 * 16;
+        let zero = _mm512_setzero_si512();
+        let last = _mm512_set1_epi32(15);
+        let scan = |x: __m512i| {
+            let x = _mm512_add_epi32(x, _mm512_alignr_epi32::<15>(x, zero));
+            let x = _mm512_add_epi32(x, _mm512_alignr_epi32::<14>(x, zero));
+            let x = _mm512_add_epi32(x, _mm512_alignr_epi32::<12>(x, zero));
+            _mm512_add_epi32(x, _mm512_alignr_epi32::<8>(x, zero))
+        };
+        let (mut carry_s, mut carry_c) = (zero, zero);
+        let mut i = 0;
+        while i < n {
+            // SAFETY: i + 16 <= n <= every slice's length.
+            let (x, ok) = unsafe {
+                (
+                    _mm512_cvtepu16_epi32(_mm256_loadu_si256(
+                        vals.as_ptr().add(i) as *const __m256i
+                    )),
+                    _mm512_cvtepu8_epi32(_mm_loadu_si128(oks.as_ptr().add(i) as *const __m128i)),
+                )
+            };
+            let x = _mm512_maskz_mov_epi32(_mm512_test_epi32_mask(ok, ok), x);
+            let s = _mm512_add_epi32(scan(x), carry_s);
+            let c = _mm512_add_epi32(scan(ok), carry_c);
+            // SAFETY: as for the loads.
+            unsafe {
+                _mm512_storeu_si512(ps.as_mut_ptr().add(i) as *mut __m512i, s);
+                _mm512_storeu_si512(pc.as_mut_ptr().add(i) as *mut __m512i, c);
+            }
+            carry_s = _mm512_permutexvar_epi32(last, s);
+            carry_c = _mm512_permutexvar_epi32(last, c);
+            i += 16;
+        }
+        let lane = |v: __m512i| _mm_cvtsi128_si32(_mm512_castsi512_si128(v)) as u32;
+        (n, lane(carry_s), lane(carry_c))
+    }
+
     /// Eight bilinear samples at a time with AVX2 gathers: one 32-bit gather fetches
     /// two horizontally adjacent 16-bit pixels. Returns how many leading columns it did
     /// (a multiple of 8); the caller does the rest.
@@ -871,14 +921,7 @@ fn normalise_impl(
     let horizontal = |row: usize, sc: &mut NormaliseScratch| {
         let base = row * width;
         let (vals, oks) = (&value[base..base + width], &valid[base..base + width]);
-        let (mut s, mut c) = (0u32, 0u32);
-        let prefixes = sc.prefix_s[1..].iter_mut().zip(sc.prefix_c[1..].iter_mut());
-        for ((ps, pc), (&x, &ok)) in prefixes.zip(vals.iter().zip(oks)) {
-            s += if ok != 0 { x as u32 } else { 0 };
-            c += ok as u32;
-            *ps = s;
-            *pc = c;
-        }
+        prefix_row(vals, oks, &mut sc.prefix_s[1..], &mut sc.prefix_c[1..]);
         let slot = (row % ring) * width;
         let (ps, pc) = (&sc.prefix_s, &sc.prefix_c);
         let (hs, hc) = (
@@ -950,6 +993,26 @@ fn normalise_impl(
             &mut out[base..base + width],
         );
         output_row(vals, oks, &sc.vs, &sc.vc, gamma, dst);
+    }
+}
+
+/// Running sums along a row: `ps[i]` of the valid values up to pixel `i`, `pc[i]` of
+/// the validity flags. Sixteen pixels at a time with an in-register scan where the
+/// processor has AVX-512 (the same integers).
+#[inline(always)]
+fn prefix_row(vals: &[u16], oks: &[u8], ps: &mut [u32], pc: &mut [u32]) {
+    let (mut done, mut s, mut c) = (0, 0u32, 0u32);
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the feature was detected just above.
+        (done, s, c) = unsafe { simd::prefix_row_avx512(vals, oks, ps, pc) };
+    }
+    let rest = ps[done..].iter_mut().zip(pc[done..].iter_mut());
+    for ((ps, pc), (&x, &ok)) in rest.zip(vals[done..].iter().zip(&oks[done..])) {
+        s += if ok != 0 { x as u32 } else { 0 };
+        c += ok as u32;
+        *ps = s;
+        *pc = c;
     }
 }
 
@@ -1148,6 +1211,31 @@ mod tests {
                 .max()
                 .unwrap();
             assert!(worst <= 1, "l={l}: worst difference {worst}");
+        }
+    }
+
+    #[test]
+    fn row_prefix_sums_are_exact() {
+        let mut rng = crate::rng::Rng::new(4);
+        for n in [0, 1, 15, 16, 17, 47, 48, 700] {
+            let vals: Vec<u16> = (0..n)
+                .map(|i| {
+                    if i % 5 == 0 {
+                        u16::MAX
+                    } else {
+                        (rng.uniform() * 65535.0) as u16
+                    }
+                })
+                .collect();
+            let oks: Vec<u8> = (0..n).map(|_| (rng.uniform() > 0.3) as u8).collect();
+            let (mut ps, mut pc) = (vec![0u32; n], vec![0u32; n]);
+            prefix_row(&vals, &oks, &mut ps, &mut pc);
+            let (mut s, mut c) = (0u32, 0u32);
+            for i in 0..n {
+                s += if oks[i] != 0 { vals[i] as u32 } else { 0 };
+                c += oks[i] as u32;
+                assert_eq!((ps[i], pc[i]), (s, c), "n={n}, i={i}");
+            }
         }
     }
 
