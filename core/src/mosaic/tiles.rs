@@ -65,7 +65,7 @@ impl Tile {
         len: usize,
     ) -> Option<(&mut [u8], &mut [u8], &mut [u16])> {
         let tp = self.tile_px;
-        if row >= tp || c0 + len > tp {
+        if row >= tp || c0.checked_add(len).is_none_or(|end| end > tp) {
             return None;
         }
         let (word, bit) = (row / 64, 1u64 << (row % 64));
