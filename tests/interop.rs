@@ -3,6 +3,9 @@
 //! (through rasterio, when installed), g2o written and read back, a g2o pose graph in the
 //! public datasets' format parsed, GeoJSON with its local CRS.
 
+// Test code: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
@@ -19,8 +22,8 @@ fn rrd_rows(path: &Path) -> BTreeMap<String, usize> {
     let mut rows = BTreeMap::new();
     for msg in re_log_encoding::DecoderApp::decode_lazy(file) {
         let msg = msg.expect("decodes");
-        if let rerun::log::LogMsg::ArrowMsg(_, arrow) = msg {
-            let chunk = rerun::log::Chunk::from_arrow_msg(&arrow).expect("a chunk");
+        if let re_sdk::log::LogMsg::ArrowMsg(_, arrow) = msg {
+            let chunk = re_sdk::log::Chunk::from_arrow_msg(&arrow).expect("a chunk");
             *rows.entry(chunk.entity_path().to_string()).or_default() += chunk.num_rows();
         }
     }

@@ -1,5 +1,8 @@
 //! Helpers shared by the workspace-level integration tests.
 
+// Test code: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::path::PathBuf;
 
 /// The repository root.

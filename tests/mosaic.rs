@@ -1,12 +1,16 @@
 //! The mosaic is faithful: reference poses from anchors match ground truth, and the
 //! built mosaic matches the simulator's true ceiling after the same normalisation.
 
+// Test code: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::sync::atomic::AtomicBool;
 use timtam_core::Role;
 use timtam_core::anchors::{AdjustmentNoise, solve_reference_poses};
+use timtam_core::grid::pixel_centre_in_world;
 use timtam_core::params::Params;
 use timtam_core::pipeline::build_in_memory;
-use timtam_core::preprocess::{patch_normalise, pixel_centre_in_world};
+use timtam_core::preprocess::patch_normalise;
 use timtam_core::simulate::mine::Mine;
 use timtam_core::simulate::{SimConfig, level_ceiling, simulate};
 use timtam_core::survey::{ImageCheck, Survey};

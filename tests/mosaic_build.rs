@@ -1,6 +1,9 @@
 //! Build behaviour: parallel equals serial, spilling tiles changes nothing, levels
 //! stacked above each other stay apart, several cameras go through their mounts.
 
+// Test code: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::sync::atomic::AtomicBool;
 use timtam_core::anchors::{AdjustmentNoise, solve_reference_poses};
 use timtam_core::mosaic::{BuildOptions, IncrementalBuild, build_mosaics};
@@ -201,8 +204,9 @@ fn progress_reports_every_frame_and_cancel_stops() {
 
 /// A level with frames `spacing_px` apart along x (one 40×30 px frame each).
 fn sparse_level(frames: usize, spacing_px: i64) -> timtam_core::mosaic::BuiltMap {
+    use timtam_core::grid::PixelRect;
     use timtam_core::mosaic::{BuiltMap, LevelMosaic, TileStore};
-    use timtam_core::preprocess::{PixelRect, PreparedFrame};
+    use timtam_core::preprocess::PreparedFrame;
     let mut level = LevelMosaic::new(None, 0.01, 10.0, TileStore::in_memory(256, usize::MAX));
     for k in 0..frames {
         let rect = PixelRect {

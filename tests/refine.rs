@@ -1,6 +1,9 @@
 //! Refinement of query poses against the mosaic (`paper_sad` pyramid search) on the
 //! bundled sample survey.
 
+// Test code: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::sync::atomic::AtomicBool;
 use timtam_core::params::Params;
 use timtam_core::pipeline::build_in_memory;
@@ -182,9 +185,9 @@ fn a_featureless_ceiling_gives_no_confidence() {
     };
     let level = timtam_core::refine::RefineLevel::new(f.level.clone(), c0, q0, layers);
     let image = timtam_core::imageio::load_gray(&fx.survey.image_path(f)).expect("decodes");
-    for score in ["paper_sad", "zncc"] {
+    for score in timtam_core::params::ScoreKind::ALL {
         let mut params = fx.params.refine.clone();
-        params.score = score.into();
+        params.score = score;
         let r = refine(
             &level,
             0.01,
@@ -207,7 +210,7 @@ fn a_featureless_ceiling_gives_no_confidence() {
 fn zncc_refines_as_well_and_with_clearer_confidence() {
     let fx = fixture();
     let mut params = fx.params.refine.clone();
-    params.score = "zncc".into();
+    params.score = timtam_core::params::ScoreKind::Zncc;
     let (mut sad_conf, mut zncc_conf, mut n) = (0.0, 0.0, 0.0);
     for f in fx
         .survey

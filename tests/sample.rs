@@ -1,5 +1,8 @@
 //! The bundled sample survey loads cleanly and has what every tool expects.
 
+// Test code: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use timtam_core::{Role, Survey};
 
 #[test]

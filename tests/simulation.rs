@@ -1,6 +1,9 @@
 //! `simulate` is deterministic per seed, writes a log that loads with no warnings, and
 //! its data has the properties the rest of timtam relies on.
 
+// Test code: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use timtam_core::simulate::{SimConfig, simulate};
 use timtam_core::{Role, Survey};
 

@@ -2,6 +2,9 @@
 //! simulator's model, scans localise on the pose graph, bad Wi-Fi input has defined
 //! behaviour, and the two-stage pipeline (Wi-Fi coarse, mosaic refinement) succeeds.
 
+// Test code: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::sync::atomic::AtomicBool;
 use timtam_core::evaluate::SUCCESS_M;
 use timtam_core::params::Params;
@@ -140,22 +143,19 @@ fn two_stage_wifi_then_mosaic_localises_the_queries() {
         .iter()
         .filter(|f| f.role == timtam_core::Role::Query)
         .count();
-    let err = |p: [f64; 3], g: [f64; 3]| (p[0] - g[0]).hypot(p[1] - g[1]);
+    assert!(results.iter().all(|r| r.gt.is_some()));
     let coarse_mean = results
         .iter()
-        .map(|r| err(r.coarse, r.gt.expect("gt")))
+        .filter_map(|r| r.coarse_error_m())
         .sum::<f64>()
         / results.len().max(1) as f64;
     let succeeded = results
         .iter()
-        .filter(|r| err(r.final_pose, r.gt.expect("gt")) < SUCCESS_M)
+        .filter(|r| r.error_m().is_some_and(|e| e < SUCCESS_M))
         .count();
     let harmful = results
         .iter()
-        .filter(|r| {
-            let g = r.gt.expect("gt");
-            r.applied && err(r.final_pose, g) > err(r.coarse, g)
-        })
+        .filter(|r| r.applied && r.error_m() > r.coarse_error_m())
         .count();
     println!(
         "two-stage: {queries} queries, {} with a Wi-Fi coarse pose (mean error {coarse_mean:.2} m), {succeeded} within {SUCCESS_M} m, {harmful} harmful, skipped {skipped:?}",

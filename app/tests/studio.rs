@@ -3,6 +3,9 @@
 //! writes the PNGs the README shows into `screenshots/`), and the main interactions
 //! driven by their labels.
 
+// Test code: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use egui_kittest::Harness;
 use egui_kittest::kittest::Queryable;
 use std::path::{Path, PathBuf};
@@ -17,9 +20,11 @@ fn screenshots() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../screenshots")
 }
 
+const WINDOW: egui::Vec2 = egui::Vec2::new(1400.0, 860.0);
+
 fn harness(studio: Studio) -> Harness<'static, Studio> {
     Harness::builder()
-        .with_size(egui::Vec2::new(1400.0, 860.0))
+        .with_size(WINDOW)
         .wgpu()
         .build_ui_state(|ui, studio: &mut Studio| studio.ui(ui), studio)
 }
@@ -54,18 +59,65 @@ fn settle(h: &mut Harness<'static, Studio>) {
     h.run_steps(3);
 }
 
-/// Renders the current frame into `screenshots/NAME.png` and checks it against the
-/// stored snapshot.
-fn picture(h: &mut Harness<'static, Studio>, name: &str) {
+/// The part of the window a snapshot checks.
+#[derive(Clone, Copy)]
+enum Region {
+    /// The whole window (the layout is what is tested).
+    Window,
+    /// The map canvas.
+    Canvas,
+    /// The side panel beside the canvas.
+    SidePanel,
+    /// The window (egui::Window) titled so.
+    Titled(&'static str),
+}
+
+/// Checks `region` of the current frame against the stored snapshot
+/// (`app/tests/snapshots/NAME.png`, egui_kittest's default tolerance and a handful of
+/// pixels). With `UPDATE_SNAPSHOTS=1` the snapshot is rewritten, and so is the
+/// whole-window picture the README shows (`screenshots/NAME.png`); otherwise nothing
+/// tracked is written.
+fn picture(h: &mut Harness<'static, Studio>, name: &str, region: Region) {
     let image = h.render().expect("renders");
-    image
-        .save(screenshots().join(format!("{name}.png")))
-        .expect("writes the screenshot");
-    h.snapshot_options(
+    if std::env::var_os("UPDATE_SNAPSHOTS").is_some() {
+        image
+            .save(screenshots().join(format!("{name}.png")))
+            .expect("writes the screenshot");
+    }
+    let canvas = h.get_by_label("Map canvas").rect();
+    let rect = match region {
+        Region::Window => egui::Rect::from_min_size(egui::Pos2::ZERO, WINDOW),
+        Region::Canvas => canvas,
+        Region::SidePanel => egui::Rect::from_min_max(
+            egui::pos2(canvas.max.x, canvas.min.y),
+            egui::pos2(WINDOW.x, canvas.max.y),
+        ),
+        Region::Titled(title) => h.get_by_label(title).rect().union(
+            // The title bar's label, and the window below it down to its frame.
+            h.get_all_by_role(egui::accesskit::Role::Window)
+                .map(|n| n.rect())
+                .find(|r| r.contains(h.get_by_label(title).rect().center()))
+                .unwrap_or(egui::Rect::NOTHING),
+        ),
+    };
+    let ppp = h.ctx.pixels_per_point();
+    let (x0, y0) = (
+        (rect.min.x * ppp).max(0.0) as u32,
+        (rect.min.y * ppp).max(0.0) as u32,
+    );
+    let (x1, y1) = (
+        ((rect.max.x * ppp) as u32).min(image.width()),
+        ((rect.max.y * ppp) as u32).min(image.height()),
+    );
+    assert!(
+        x1 > x0 + 50 && y1 > y0 + 50,
+        "{name}: region {rect:?} is too small"
+    );
+    let crop = image::imageops::crop_imm(&image, x0, y0, x1 - x0, y1 - y0).to_image();
+    egui_kittest::image_snapshot_options(
+        &crop,
         name,
-        &egui_kittest::SnapshotOptions::new()
-            .threshold(2.0)
-            .max_failed_pixels(4000),
+        &egui_kittest::SnapshotOptions::new().max_failed_pixels(8),
     );
 }
 
@@ -78,7 +130,7 @@ fn the_sample_survey_opens_with_its_mosaic() {
     assert_eq!(s.map.levels.len(), 2);
     assert!(s.map.frames_done > 100);
     assert!(s.refine_map.is_some());
-    picture(&mut h, "studio-sample");
+    picture(&mut h, "studio-sample", Region::Window);
 }
 
 #[test]
@@ -89,12 +141,12 @@ fn each_layer_renders_with_its_legend() {
     h.get_by_label("Validity").click();
     h.run_steps(4);
     assert!(!h.state().layers.styles[0].visible && h.state().layers.styles[1].visible);
-    picture(&mut h, "studio-validity");
+    picture(&mut h, "studio-validity", Region::Canvas);
     h.get_by_label("Validity").click();
     h.get_by_label("Weight").click();
     h.run_steps(4);
     assert!(h.state().layers.styles[2].visible);
-    picture(&mut h, "studio-weight");
+    picture(&mut h, "studio-weight", Region::Canvas);
     // Blend: the mosaic under a half-transparent weight layer.
     h.get_by_label("Mosaic").click();
     h.run_steps(4);
@@ -120,7 +172,7 @@ fn the_rssi_overlay_colours_nodes_by_probability() {
     h.state_mut().scan = 40;
     h.run_steps(4);
     h.get_by_label_contains("candidates of");
-    picture(&mut h, "studio-rssi");
+    picture(&mut h, "studio-rssi", Region::Canvas);
 }
 
 fn canvas_centre(h: &Harness<'static, Studio>) -> egui::Pos2 {
@@ -176,7 +228,7 @@ fn a_click_in_anchor_mode_adds_an_anchor_and_undo_removes_it() {
     // The reference poses are solved again and the mosaic follows.
     settle(&mut h);
     assert!(h.state().refine_map.is_some());
-    picture(&mut h, "studio-anchor");
+    picture(&mut h, "studio-anchor", Region::Canvas);
     // Undo (Ctrl+Z) removes it; redo (Ctrl+Shift+Z) brings it back.
     h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::Z);
     h.run_steps(4);
@@ -220,7 +272,7 @@ fn an_initial_pose_is_set_by_click_and_drag() {
         "heading {}",
         pose[2]
     );
-    picture(&mut h, "studio-initial-pose");
+    picture(&mut h, "studio-initial-pose", Region::Canvas);
     h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::Z);
     h.run_steps(4);
     assert!(h.state().project.editable.initial_poses.is_empty());
@@ -281,7 +333,7 @@ fn a_refinement_run_opens_the_inspector_on_a_failed_query() {
         v.kind,
         timtam_studio::studio::project::VerdictKind::NeedsResurvey
     );
-    picture(&mut h, "studio-inspector");
+    picture(&mut h, "studio-inspector", Region::Titled("Inspector"));
     let path = dir.path().join("review.timtam.json");
     h.state_mut().save_project(Some(path.clone()));
     let saved = timtam_studio::studio::project::Project::load(&path).unwrap();
@@ -298,21 +350,20 @@ fn the_parameters_panel_names_the_field_in_error() {
     field.focus();
     field.set_text_value_accesskit("20");
     h.run_steps(4);
-    let error = h.state().params_editor.error.clone().expect("an error");
-    assert!(
-        error.contains("mosaic.l_patch") && error.contains("odd"),
-        "{error}"
-    );
+    let errors = h.state().params_editor.errors.clone();
+    assert_eq!(errors.len(), 1, "{errors:?}");
+    assert_eq!(errors[0].key, "mosaic.l_patch");
+    assert!(errors[0].message.contains("odd"), "{errors:?}");
     h.get_by_label_contains("must be odd");
     // Apply does nothing while the fields are invalid.
     h.get_by_label("Apply").click();
     h.run_steps(4);
     assert_eq!(h.state().project.editable.params.mosaic.l_patch, 21);
-    picture(&mut h, "studio-params-error");
+    picture(&mut h, "studio-params-error", Region::SidePanel);
     let field = h.get_by_label("mosaic.l_patch");
     field.set_text_value_accesskit("19");
     h.run_steps(4);
-    assert!(h.state().params_editor.error.is_none());
+    assert!(h.state().params_editor.errors.is_empty());
     h.get_by_label("Apply").click();
     h.run_steps(4);
     assert_eq!(h.state().project.editable.params.mosaic.l_patch, 19);
@@ -334,7 +385,7 @@ fn the_timeline_shows_the_mosaic_after_frame_n() {
         s.refine_map.is_some(),
         "the finished mosaic stays the refinement's"
     );
-    picture(&mut h, "studio-timeline");
+    picture(&mut h, "studio-timeline", Region::Window);
 }
 
 #[test]

@@ -86,6 +86,36 @@ impl Pose2 {
     }
 }
 
+/// Serde as `[x, y, theta]`, the form reports and project files write a pose in:
+/// `#[serde(with = "pose_array")]`.
+pub mod pose_array {
+    use super::Pose2;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<S: Serializer>(pose: &Pose2, s: S) -> Result<S::Ok, S::Error> {
+        pose.as_array().serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Pose2, D::Error> {
+        let [x, y, theta] = <[f64; 3]>::deserialize(d)?;
+        Ok(Pose2 { x, y, theta })
+    }
+
+    /// The same for an optional pose (`null` when absent).
+    pub mod option {
+        use super::Pose2;
+        use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+        pub fn serialize<S: Serializer>(pose: &Option<Pose2>, s: S) -> Result<S::Ok, S::Error> {
+            pose.map(|p| p.as_array()).serialize(s)
+        }
+
+        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<Pose2>, D::Error> {
+            Ok(Option::<[f64; 3]>::deserialize(d)?.map(|[x, y, theta]| Pose2 { x, y, theta }))
+        }
+    }
+}
+
 #[allow(clippy::suspicious_arithmetic_impl)] // composing rotations adds angles
 impl Mul for Pose2 {
     type Output = Pose2;

@@ -6,6 +6,7 @@
 //! - [`survey`]: the `timtam-survey/1` log (manifest, frames, anchors, Wi-Fi, pose graph).
 //! - [`camera`]: pinhole and fisheye lens models and the pixel ↔ ceiling-plane mapping.
 //! - [`wifi`]: path-loss model, its fit, and scan likelihoods over the pose graph.
+//! - [`pipeline`], [`report`]: the jobs a user runs end to end and the reports they write.
 //! - [`export`]: GeoJSON, g2o and Rerun recordings for other tools.
 //! - [`simulate`]: a deterministic survey simulator (ceiling texture, mine, runs, Wi-Fi).
 //! - [`geometry`], [`error`], [`io`], [`imageio`], [`rng`]: shared foundations.
@@ -13,10 +14,12 @@
 pub mod anchors;
 pub mod camera;
 pub mod colormap;
+pub mod cpu;
 pub mod error;
 pub mod evaluate;
 pub mod export;
 pub mod geometry;
+pub mod grid;
 pub mod imageio;
 pub mod io;
 pub mod map;
@@ -27,6 +30,7 @@ pub mod plots;
 pub mod preprocess;
 pub mod raster;
 pub mod refine;
+pub mod report;
 pub mod rng;
 pub mod simulate;
 pub mod survey;

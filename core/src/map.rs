@@ -5,9 +5,9 @@
 //! intact.
 
 use crate::error::{FormatError, Location, Result};
+use crate::grid::PixelRect;
 use crate::mosaic::{BuiltMap, LevelMosaic};
 use crate::params::Params;
-use crate::preprocess::PixelRect;
 use crate::raster::{Canvas, colour_bar};
 use crate::survey::SkippedFrame;
 use serde::{Deserialize, Serialize};
@@ -113,6 +113,9 @@ pub fn write_map(
     let staging = dir.join(format!(".staging-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&staging);
     crate::io::create_dir_all(&staging)?;
+    // Set when a folder of the previous map could not be put back after a failed
+    // swap: it is still in the staging folder, which then stays.
+    let mut keep_staging = false;
     let result = (|| -> Result<MapManifest> {
         let mut levels = Vec::new();
         let mut moves: Vec<(PathBuf, PathBuf)> = Vec::new();
@@ -177,7 +180,12 @@ pub fn write_map(
             levels,
             build: build_info,
         };
-        let json = serde_json::to_string_pretty(&manifest).unwrap_or_default() + "\n";
+        let json = serde_json::to_string_pretty(&manifest).map_err(|e| {
+            FormatError::invalid(
+                Location::file(staging.join("map.json")),
+                format!("cannot serialise the manifest: {e}"),
+            )
+        })? + "\n";
         crate::io::write_atomic(&staging.join("map.json"), json.as_bytes())?;
         // A folder cannot be renamed over a full one: the old one moves into the
         // staging folder first and goes with it.
@@ -202,21 +210,44 @@ pub fn write_map(
         })();
         if let Err(e) = swapped {
             // Put the previous map's folders back where a new one did not take
-            // their place; the staging folder (and what is left in it) goes.
+            // their place; the staging folder (and what is left in it) goes, unless
+            // a folder of the previous map could not be put back: then it stays
+            // there, and the error says where.
+            let mut stranded = Vec::new();
             for (spot, original) in &parked {
-                if !original.exists() {
-                    let _ = std::fs::rename(spot, original);
+                if !original.exists()
+                    && let Err(back) = std::fs::rename(spot, original)
+                {
+                    stranded.push(format!(
+                        "{} (kept at {}: {back})",
+                        original.display(),
+                        spot.display()
+                    ));
                 }
             }
-            return Err(e);
+            if stranded.is_empty() {
+                return Err(e);
+            }
+            keep_staging = true;
+            return Err(FormatError::invalid(
+                Location::file(dir),
+                format!(
+                    "{e}; the previous map's folders could not all be put back: {}",
+                    stranded.join(", ")
+                ),
+            ));
         }
         let target = dir.join("map.json");
         std::fs::rename(staging.join("map.json"), &target)
             .map_err(|e| FormatError::io(&target, e))?;
         Ok(manifest)
     })();
-    // Scratch and the previous map's replaced folders only.
-    let _ = std::fs::remove_dir_all(&staging);
+    // Scratch and the previous map's replaced folders only; a folder that could not
+    // be put back stays (the error names it).
+    if !keep_staging {
+        // Best effort: a staging folder left behind holds nothing of the map.
+        let _ = std::fs::remove_dir_all(&staging);
+    }
     result
 }
 

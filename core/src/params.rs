@@ -55,9 +55,9 @@ pub struct RefineParams {
     pub rot_step_rad: f64,
     /// Score by name: `paper_sad` (the first paper's baseline) or `zncc` (1 - weighted
     /// zero-mean normalised cross-correlation). Default `paper_sad`.
-    pub score: String,
+    pub score: ScoreKind,
     /// Confidence by name: `ratio` (`1 - best/alt`). Default `ratio`.
-    pub confidence: String,
+    pub confidence: ConfidenceKind,
     /// Confidence needed to apply a refinement. Default 0.1.
     pub threshold: f64,
     /// Runner-up candidates must lie further than this from the best, metres. Default 0.1.
@@ -79,14 +79,78 @@ impl Default for RefineParams {
             traverse_m: 0.5,
             rot_rad: 0.0524,
             rot_step_rad: 0.0087,
-            score: "paper_sad".into(),
-            confidence: "ratio".into(),
+            score: ScoreKind::PaperSad,
+            confidence: ConfidenceKind::Ratio,
             threshold: 0.1,
             exclusion_m: 0.1,
             min_overlap: 0.5,
             query_width_m: 3.0,
             query_height_m: 2.0,
         }
+    }
+}
+
+/// How a refinement candidate is scored (lower is better): `refine.score`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ScoreKind {
+    /// The first paper's: W-weighted mean absolute difference over valid pixels.
+    #[default]
+    PaperSad,
+    /// `1 - ZNCC`, the W-weighted zero-mean normalised cross-correlation: insensitive
+    /// to the contrast and brightness differences a new lamp or exposure brings.
+    Zncc,
+}
+
+impl ScoreKind {
+    pub const ALL: [ScoreKind; 2] = [ScoreKind::PaperSad, ScoreKind::Zncc];
+
+    /// The name `PARAMS.json` and the reports use.
+    pub fn name(&self) -> &'static str {
+        match self {
+            ScoreKind::PaperSad => "paper_sad",
+            ScoreKind::Zncc => "zncc",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<ScoreKind> {
+        Self::ALL.into_iter().find(|k| k.name() == name)
+    }
+}
+
+impl std::fmt::Display for ScoreKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// How sure a refinement is of its best fit: `refine.confidence`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ConfidenceKind {
+    /// `1 - best / alt`, `alt` the best score further than `exclusion_m` from the best.
+    #[default]
+    Ratio,
+}
+
+impl ConfidenceKind {
+    pub const ALL: [ConfidenceKind; 1] = [ConfidenceKind::Ratio];
+
+    /// The name `PARAMS.json` and the reports use.
+    pub fn name(&self) -> &'static str {
+        match self {
+            ConfidenceKind::Ratio => "ratio",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<ConfidenceKind> {
+        Self::ALL.into_iter().find(|k| k.name() == name)
+    }
+}
+
+impl std::fmt::Display for ConfidenceKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
     }
 }
 
@@ -125,6 +189,32 @@ impl Default for WifiParams {
     }
 }
 
+/// One scalar parameter as text, for a form: its key path (`mosaic.l_patch`), its text,
+/// and for a named value the names it takes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ParamField {
+    pub key: String,
+    pub text: String,
+    pub choices: Option<&'static [&'static str]>,
+}
+
+/// What is wrong with one parameter (`key` empty where the whole file is wrong).
+#[derive(Clone, Debug, PartialEq)]
+pub struct FieldError {
+    pub key: String,
+    pub message: String,
+}
+
+impl std::fmt::Display for FieldError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.key.is_empty() {
+            f.write_str(&self.message)
+        } else {
+            write!(f, "`{}`: {}", self.key, self.message)
+        }
+    }
+}
+
 /// All tunables.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -149,12 +239,127 @@ impl Params {
         Ok(params)
     }
 
+    /// Every scalar parameter as `(key path, text)`, in file order: numbers as JSON
+    /// writes them, named values by their names. Per-AP models are left out.
+    pub fn fields(&self) -> Vec<ParamField> {
+        let mut fields = Vec::new();
+        let Ok(serde_json::Value::Object(sections)) = serde_json::to_value(self) else {
+            return fields;
+        };
+        for (section, values) in sections {
+            let serde_json::Value::Object(values) = values else {
+                continue;
+            };
+            for (key, value) in values {
+                let path = format!("{section}.{key}");
+                match value {
+                    serde_json::Value::String(text) => fields.push(ParamField {
+                        choices: Self::choices(&path),
+                        key: path,
+                        text,
+                    }),
+                    serde_json::Value::Number(n) => fields.push(ParamField {
+                        key: path,
+                        text: n.to_string(),
+                        choices: None,
+                    }),
+                    _ => {}
+                }
+            }
+        }
+        fields
+    }
+
+    /// The names a named parameter takes (`refine.score`), or None for a number.
+    pub fn choices(key: &str) -> Option<&'static [&'static str]> {
+        match key {
+            "refine.score" => Some(&["paper_sad", "zncc"]),
+            "refine.confidence" => Some(&["ratio"]),
+            _ => None,
+        }
+    }
+
+    /// `self` with the fields' texts parsed in (a named field as its name, every other
+    /// as a number) and validated. Every field that is wrong is reported, each with
+    /// its key path.
+    pub fn with_fields(
+        &self,
+        fields: &[ParamField],
+    ) -> std::result::Result<Params, Vec<FieldError>> {
+        let mut doc = match serde_json::to_value(self) {
+            Ok(doc) => doc,
+            Err(e) => {
+                return Err(vec![FieldError {
+                    key: String::new(),
+                    message: e.to_string(),
+                }]);
+            }
+        };
+        let mut errors = Vec::new();
+        for field in fields {
+            let Some((section, key)) = field.key.split_once('.') else {
+                continue;
+            };
+            let text = field.text.trim();
+            let value = match field.choices {
+                Some(names) if names.contains(&text) => serde_json::Value::String(text.into()),
+                Some(names) => {
+                    errors.push(FieldError {
+                        key: field.key.clone(),
+                        message: format!("`{text}` is not one of {}", names.join(", ")),
+                    });
+                    continue;
+                }
+                None => match serde_json::from_str::<serde_json::Value>(text) {
+                    Ok(v @ serde_json::Value::Number(_)) => v,
+                    _ => {
+                        errors.push(FieldError {
+                            key: field.key.clone(),
+                            message: format!("`{text}` is not a number"),
+                        });
+                        continue;
+                    }
+                },
+            };
+            doc[section][key] = value;
+        }
+        let params: Params = match serde_json::from_value(doc) {
+            Ok(p) => p,
+            Err(e) => {
+                errors.push(FieldError {
+                    key: String::new(),
+                    message: e.to_string(),
+                });
+                return Err(errors);
+            }
+        };
+        let range: Vec<FieldError> = params
+            .range_errors()
+            .into_iter()
+            .filter(|e| !errors.iter().any(|f| f.key == e.key))
+            .collect();
+        errors.extend(range);
+        if errors.is_empty() {
+            Ok(params)
+        } else {
+            Err(errors)
+        }
+    }
+
     /// Checks every value's range; the error names the key (`mosaic.l_patch`).
     pub fn validate(&self) -> std::result::Result<(), (String, String)> {
+        match self.range_errors().into_iter().next() {
+            Some(e) => Err((e.key, e.message)),
+            None => Ok(()),
+        }
+    }
+
+    /// Every value out of its range, each with its key path.
+    pub fn range_errors(&self) -> Vec<FieldError> {
         let m = &self.mosaic;
         let r = &self.refine;
         let w = &self.wifi;
-        let checks: [(&str, bool, &str); 21] = [
+        let checks: [(&str, bool, &str); 19] = [
             (
                 "mosaic.resolution_m",
                 m.resolution_m.is_finite() && (0.001..=1.0).contains(&m.resolution_m),
@@ -211,16 +416,6 @@ impl Params {
                 "must be in (1e-5, 1]",
             ),
             (
-                "refine.score",
-                ["paper_sad", "zncc"].contains(&r.score.as_str()),
-                "unknown score (known: paper_sad, zncc)",
-            ),
-            (
-                "refine.confidence",
-                ["ratio"].contains(&r.confidence.as_str()),
-                "unknown confidence (known: ratio)",
-            ),
-            (
                 "refine.threshold",
                 r.threshold.is_finite() && (0.0..=1.0).contains(&r.threshold),
                 "must be between 0 and 1",
@@ -261,26 +456,29 @@ impl Params {
                 "must be in (0, 50] dB",
             ),
         ];
-        for (field, ok, message) in checks {
-            if !ok {
-                return Err((field.to_string(), message.to_string()));
-            }
-        }
+        let mut errors: Vec<FieldError> = checks
+            .into_iter()
+            .filter(|(_, ok, _)| !ok)
+            .map(|(key, _, message)| FieldError {
+                key: key.into(),
+                message: message.into(),
+            })
+            .collect();
         for (bssid, m) in &w.per_ap {
             if !(m.rssi_d0_dbm.is_finite() && (-150.0..=30.0).contains(&m.rssi_d0_dbm)) {
-                return Err((
-                    format!("wifi.per_ap.{bssid}.rssi_d0_dbm"),
-                    "must be between -150 and 30 dBm".into(),
-                ));
+                errors.push(FieldError {
+                    key: format!("wifi.per_ap.{bssid}.rssi_d0_dbm"),
+                    message: "must be between -150 and 30 dBm".into(),
+                });
             }
             if !(m.eta.is_finite() && m.eta > 0.0 && m.eta <= 10.0) {
-                return Err((
-                    format!("wifi.per_ap.{bssid}.eta"),
-                    "must be in (0, 10]".into(),
-                ));
+                errors.push(FieldError {
+                    key: format!("wifi.per_ap.{bssid}.eta"),
+                    message: "must be in (0, 10]".into(),
+                });
             }
         }
-        Ok(())
+        errors
     }
 }
 
@@ -314,6 +512,73 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("`wifi.eta`"), "{e}");
+        let e = Params::parse(Path::new("p.json"), r#"{"refine": {"score": "ssd"}}"#)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("unknown variant `ssd`") && e.contains("paper_sad") && e.contains("zncc"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn named_values_round_trip_by_their_names() {
+        for k in ScoreKind::ALL {
+            let text = serde_json::to_string(&k).unwrap();
+            assert_eq!(text, format!("\"{}\"", k.name()));
+            assert_eq!(ScoreKind::from_name(k.name()), Some(k));
+        }
+        for k in ConfidenceKind::ALL {
+            assert_eq!(
+                serde_json::to_string(&k).unwrap(),
+                format!("\"{}\"", k.name())
+            );
+            assert_eq!(ConfidenceKind::from_name(k.name()), Some(k));
+        }
+        assert_eq!(ScoreKind::from_name("ssd"), None);
+    }
+
+    #[test]
+    fn form_fields_round_trip_and_report_every_wrong_field() {
+        let base = Params::default();
+        let mut fields = base.fields();
+        assert_eq!(base.with_fields(&fields), Ok(base.clone()));
+        let score = fields.iter().find(|f| f.key == "refine.score").unwrap();
+        assert_eq!(score.text, "paper_sad");
+        assert_eq!(score.choices, Some(&["paper_sad", "zncc"][..]));
+        assert!(
+            fields
+                .iter()
+                .any(|f| f.key == "mosaic.l_patch" && f.choices.is_none())
+        );
+        for f in fields.iter_mut() {
+            match f.key.as_str() {
+                "refine.score" => f.text = "zncc".into(),
+                "mosaic.tau" => f.text = "12.5".into(),
+                _ => {}
+            }
+        }
+        let p = base.with_fields(&fields).unwrap();
+        assert_eq!((p.refine.score, p.mosaic.tau), (ScoreKind::Zncc, 12.5));
+        for f in fields.iter_mut() {
+            match f.key.as_str() {
+                "mosaic.l_patch" => f.text = "14".into(),
+                "refine.threshold" => f.text = "abc".into(),
+                "refine.score" => f.text = "ssd".into(),
+                _ => {}
+            }
+        }
+        let errors = base.with_fields(&fields).unwrap_err();
+        let keys: Vec<&str> = errors.iter().map(|e| e.key.as_str()).collect();
+        assert_eq!(
+            keys,
+            ["refine.threshold", "refine.score", "mosaic.l_patch"],
+            "{errors:?}"
+        );
+        assert_eq!(
+            errors[2].to_string(),
+            "`mosaic.l_patch`: must be odd, 3 to 255"
+        );
     }
 
     #[test]

@@ -3,6 +3,7 @@
 
 use crate::anchors::{AdjustmentNoise, ReferencePoses, solve_reference_poses};
 use crate::error::FormatError;
+use crate::geometry::Pose2;
 use crate::map::{MapManifest, write_map};
 use crate::mosaic::{BuildError, BuildOptions, BuildProgress, BuiltMap, build_mosaics};
 use crate::params::Params;
@@ -22,6 +23,10 @@ pub enum JobError {
     Build(#[from] BuildError),
     #[error("no reference frame could be placed: {0}")]
     NothingToBuild(String),
+    #[error("reading the mosaic: {0}")]
+    Mosaic(#[source] std::io::Error),
+    #[error("Wi-Fi coarse poses: {0}")]
+    Wifi(#[from] crate::wifi::WifiError),
 }
 
 /// What a build did.
@@ -112,22 +117,62 @@ fn write_poses_csv(
 pub struct QueryResult {
     pub frame_id: String,
     pub level: Option<String>,
-    pub coarse: [f64; 3],
+    #[serde(with = "crate::geometry::pose_array")]
+    pub coarse: Pose2,
     /// Where the coarse pose came from: `survey` or `simulated` (from ground truth).
     pub coarse_source: String,
-    pub refined: [f64; 3],
-    #[serde(rename = "final")]
-    pub final_pose: [f64; 3],
+    /// The best fit, applied or not.
+    #[serde(with = "crate::geometry::pose_array")]
+    pub refined: Pose2,
+    /// The refined pose where applied, else the coarse one.
+    #[serde(rename = "final", with = "crate::geometry::pose_array")]
+    pub final_pose: Pose2,
     pub applied: bool,
     /// Best score; null when no candidate overlapped the mosaic enough.
     pub score: Option<f64>,
     pub confidence: f64,
-    pub gt: Option<[f64; 3]>,
+    #[serde(with = "crate::geometry::pose_array::option")]
+    pub gt: Option<Pose2>,
     /// The search half-widths used: axial (m), traverse (m), heading (rad).
     pub window: [f64; 3],
     pub time_ms: f64,
     /// Why the refinement was not applied.
     pub reason: Option<String>,
+}
+
+impl QueryResult {
+    /// Position error of `pose` from the ground truth, metres (None without one).
+    pub fn error_of(&self, pose: Pose2) -> Option<f64> {
+        self.gt.map(|g| pose.distance(&g))
+    }
+
+    /// Position error of the final pose (what the vehicle is told), metres.
+    pub fn error_m(&self) -> Option<f64> {
+        self.error_of(self.final_pose)
+    }
+
+    /// Position error of the coarse pose, metres.
+    pub fn coarse_error_m(&self) -> Option<f64> {
+        self.error_of(self.coarse)
+    }
+
+    /// Position error of the best fit, applied or not, metres.
+    pub fn refined_error_m(&self) -> Option<f64> {
+        self.error_of(self.refined)
+    }
+
+    /// The search window this result used, as refinement parameters: `params` with
+    /// its half-widths.
+    pub fn window_params(
+        &self,
+        params: &crate::params::RefineParams,
+    ) -> crate::params::RefineParams {
+        let mut p = params.clone();
+        p.axial_m = self.window[0];
+        p.traverse_m = self.window[1];
+        p.rot_rad = self.window[2];
+        p
+    }
 }
 
 /// Where query frames' coarse poses come from.
@@ -224,14 +269,14 @@ pub fn refine_queries(
                 Ok(QueryResult {
                     frame_id: f.frame_id.clone(),
                     level: f.level.clone(),
-                    coarse: coarse.as_array(),
+                    coarse: *coarse,
                     coarse_source: source.to_string(),
-                    refined: r.refined.as_array(),
-                    final_pose: r.final_pose.as_array(),
+                    refined: r.refined,
+                    final_pose: r.final_pose,
                     applied: r.applied,
                     score: r.score.is_finite().then_some(r.score),
                     confidence: r.confidence,
-                    gt: f.gt.map(|g| g.as_array()),
+                    gt: f.gt,
                     window: [
                         refine_params.axial_m,
                         refine_params.traverse_m,
@@ -261,7 +306,7 @@ pub fn refine_frame(
     survey: &Survey,
     map: &crate::refine::RefineMap,
     frame: &crate::survey::Frame,
-    coarse: crate::geometry::Pose2,
+    coarse: Pose2,
     refine_params: &crate::params::RefineParams,
     mosaic_params: &crate::params::MosaicParams,
 ) -> Result<crate::refine::Refinement, String> {
@@ -281,17 +326,39 @@ pub fn refine_frame(
     ))
 }
 
+/// Refines a result's query again from its coarse pose over the window it was searched
+/// with: the score surface a reviewer inspects, or a recording shows.
+pub fn refine_again(
+    survey: &Survey,
+    map: &crate::refine::RefineMap,
+    params: &Params,
+    result: &QueryResult,
+) -> Result<crate::refine::Refinement, String> {
+    let frame = survey
+        .frames
+        .iter()
+        .find(|f| f.frame_id == result.frame_id)
+        .ok_or_else(|| format!("frame {} is not in the survey", result.frame_id))?;
+    refine_frame(
+        survey,
+        map,
+        frame,
+        result.coarse,
+        &result.window_params(&params.refine),
+        &params.mosaic,
+    )
+}
+
 /// The evaluation of refinement results that have ground truth.
 pub fn evaluate_results(results: &[QueryResult]) -> crate::evaluate::Summary {
-    let pose = |a: [f64; 3]| crate::geometry::Pose2::new(a[0], a[1], a[2]);
     let evaluated: Vec<crate::evaluate::Evaluated> = results
         .iter()
         .filter_map(|r| {
             Some(crate::evaluate::Evaluated {
-                coarse: pose(r.coarse),
-                refined: pose(r.refined),
-                final_pose: pose(r.final_pose),
-                gt: pose(r.gt?),
+                coarse: r.coarse,
+                refined: r.refined,
+                final_pose: r.final_pose,
+                gt: r.gt?,
                 applied: r.applied,
                 confidence: r.confidence,
             })
@@ -318,7 +385,7 @@ pub fn best_fit_patches(
     let r = map.resolution_m;
     let table = crate::preprocess::ProjectionTable::new(camera, r * 4.0)
         .cropped(params.refine.query_width_m, params.refine.query_height_m);
-    let pose = crate::geometry::Pose2::new(result.refined[0], result.refined[1], result.refined[2]);
+    let pose = result.refined;
     let q = crate::preprocess::prepare_frame(
         &image,
         &table,
@@ -351,7 +418,7 @@ pub fn best_fit_patches(
         .zip(&q.valid)
         .map(|(&v, &ok)| if ok != 0 { v } else { 0 })
         .collect();
-    let err = |p: [f64; 3]| result.gt.map(|g| (p[0] - g[0]).hypot(p[1] - g[1]));
+    let err = |p: Pose2| result.error_of(p);
     let label = format!(
         "{}  COARSE {}  BEST FIT {}  CONF {:.3}{}",
         result.frame_id.to_uppercase(),

@@ -1,6 +1,9 @@
 //! OpenCV's own projections of `tests/data/camera_vectors.json` (cv2.projectPoints and
 //! cv2.fisheye.projectPoints) reproduced to 1e-6 px, and inverted back.
 
+// Test code: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use serde_json::Value;
 use timtam_core::{Intrinsics, Lens};
 

@@ -1,5 +1,8 @@
 //! Every kind of bad survey input is its own, clear error or skipped-frame report.
 
+// Test code: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::path::Path;
 use timtam_core::survey::{ImageCheck, Survey};
 

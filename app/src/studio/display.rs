@@ -207,11 +207,11 @@ fn tile_image(
                 }
                 Layer::Validity => {
                     if valid {
-                        Color32::from_rgb(255, 255, 255)
+                        super::style::VALID
                     } else if w.get(i).copied().unwrap_or(0) > 0
                         || m.get(i).copied().unwrap_or(0) > 0
                     {
-                        Color32::from_rgb(40, 40, 40)
+                        super::style::INVALID
                     } else {
                         Color32::TRANSPARENT
                     }

@@ -67,6 +67,12 @@ pub struct RefineOutcome {
     pub params: Params,
 }
 
+/// A finished export: where it went, and what it had to leave out (with reasons).
+pub struct Exported {
+    pub to: PathBuf,
+    pub left_out: Vec<String>,
+}
+
 /// What a job sends back.
 pub enum JobMsg {
     Loaded(Box<Result<Survey, String>>),
@@ -90,7 +96,7 @@ pub enum JobMsg {
     Refined(Box<RefineOutcome>),
     Rssi(Box<Result<RssiReport, String>>),
     Inspected(Box<Result<Inspection, String>>),
-    Exported(Result<PathBuf, String>),
+    Exported(Result<Exported, String>),
     Failed(String),
     Cancelled,
 }
@@ -302,7 +308,13 @@ impl Jobs {
                     std::thread::sleep(throttle);
                 }
                 if last_send.elapsed() > Duration::from_millis(60) || build.done() >= target {
-                    let tiles = copy_tiles(&mut build, std::mem::take(&mut dirty));
+                    let tiles = match copy_tiles(&mut build, std::mem::take(&mut dirty)) {
+                        Ok(tiles) => tiles,
+                        Err(e) => {
+                            r.send(JobMsg::Failed(format!("building the mosaic: {e}")));
+                            return;
+                        }
+                    };
                     r.send(JobMsg::Tiles {
                         tiles,
                         frames_done: build.done(),
@@ -331,15 +343,10 @@ impl Jobs {
         survey: Arc<Survey>,
         map: Arc<RefineMap>,
         params: Params,
-        initial_poses: std::collections::BTreeMap<String, [f64; 3]>,
+        initial_poses: std::collections::BTreeMap<String, timtam_core::Pose2>,
     ) {
         self.spawn(JobKind::Refine, move |r| {
-            let mut survey = (*survey).clone();
-            for f in survey.data.frames.iter_mut() {
-                if let Some(p) = initial_poses.get(&f.frame_id) {
-                    f.coarse = Some(timtam_core::Pose2::new(p[0], p[1], p[2]));
-                }
-            }
+            let survey = survey.with_coarse_poses(&initial_poses);
             let noise = timtam_core::evaluate::CoarseNoise::default();
             let done = r.done.clone();
             let total = r.total.clone();
@@ -384,24 +391,7 @@ impl Jobs {
     ) {
         self.spawn(JobKind::Inspect, move |r| {
             let out = (|| {
-                let frame = survey
-                    .frames
-                    .iter()
-                    .find(|f| f.frame_id == result.frame_id)
-                    .ok_or_else(|| format!("frame {} is not in the survey", result.frame_id))?;
-                let mut refine_params = params.refine.clone();
-                refine_params.axial_m = result.window[0];
-                refine_params.traverse_m = result.window[1];
-                refine_params.rot_rad = result.window[2];
-                let c = result.coarse;
-                let refinement = pipeline::refine_frame(
-                    &survey,
-                    &map,
-                    frame,
-                    timtam_core::Pose2::new(c[0], c[1], c[2]),
-                    &refine_params,
-                    &params.mosaic,
-                )?;
+                let refinement = pipeline::refine_again(&survey, &map, &params, &result)?;
                 let patches = pipeline::best_fit_patches(&survey, &map, &params, &result);
                 Ok(Inspection {
                     run,
@@ -423,7 +413,7 @@ impl Jobs {
         out: Option<PathBuf>,
     ) {
         self.spawn(JobKind::Export, move |r| {
-            let survey = with_anchors(&survey, anchors);
+            let survey = survey.with_anchors(anchors);
             r.total.store(1, Ordering::Relaxed);
             let noise = timtam_core::evaluate::CoarseNoise::default();
             let sink = match &out {
@@ -435,9 +425,10 @@ impl Jobs {
             );
             r.done.store(1, Ordering::Relaxed);
             match result {
-                Ok(_) => r.send(JobMsg::Exported(Ok(
-                    out.unwrap_or_else(|| PathBuf::from("the Rerun viewer"))
-                ))),
+                Ok(summary) => r.send(JobMsg::Exported(Ok(Exported {
+                    to: out.unwrap_or_else(|| PathBuf::from("the Rerun viewer")),
+                    left_out: summary.left_out,
+                }))),
                 Err(_) if r.cancelled() => r.send(JobMsg::Cancelled),
                 Err(e) => r.send(JobMsg::Exported(Err(e.to_string()))),
             }
@@ -453,7 +444,7 @@ impl Jobs {
         out: PathBuf,
     ) {
         self.spawn(JobKind::Export, move |r| {
-            let survey = with_anchors(&survey, anchors);
+            let survey = survey.with_anchors(anchors);
             let done = r.done.clone();
             let total = r.total.clone();
             let result = pipeline::build_map(
@@ -467,7 +458,10 @@ impl Jobs {
                 &r.cancel,
             );
             match result {
-                Ok(_) => r.send(JobMsg::Exported(Ok(out))),
+                Ok(_) => r.send(JobMsg::Exported(Ok(Exported {
+                    to: out,
+                    left_out: Vec::new(),
+                }))),
                 Err(_) if r.cancelled() => r.send(JobMsg::Cancelled),
                 Err(e) => r.send(JobMsg::Exported(Err(e.to_string()))),
             }
@@ -475,27 +469,22 @@ impl Jobs {
     }
 }
 
-/// The survey with the studio's anchors in place of its own (`anchors.csv` and the
-/// surveyed poses of `frames.csv`, which the studio's anchors were seeded from).
-fn with_anchors(survey: &Survey, anchors: Vec<Anchor>) -> Survey {
-    let mut survey = survey.clone();
-    survey.data.anchors = anchors;
-    for f in survey.data.frames.iter_mut() {
-        f.surveyed = None;
-    }
-    survey
-}
-
+/// Copies of the tiles `keys` names; an error names the tile that could not be read
+/// back (a spilled tile whose file went).
 fn copy_tiles(
     build: &mut IncrementalBuild,
     keys: std::collections::BTreeSet<(usize, (i64, i64))>,
-) -> Vec<TileUpdate> {
+) -> Result<Vec<TileUpdate>, String> {
     let mut out = Vec::new();
     for (level, key) in keys {
         let Some(mosaic) = build.mosaics.get_mut(level) else {
             continue;
         };
-        if let Ok(Some(tile)) = mosaic.tiles.get(key) {
+        let tile = mosaic
+            .tiles
+            .get(key)
+            .map_err(|e| format!("reading tile {key:?} of level {level}: {e}"))?;
+        if let Some(tile) = tile {
             let (m, v, w) = tile.layers();
             out.push(TileUpdate {
                 level,
@@ -506,5 +495,5 @@ fn copy_tiles(
             });
         }
     }
-    out
+    Ok(out)
 }

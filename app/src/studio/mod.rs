@@ -8,10 +8,12 @@ pub mod display;
 pub mod jobs;
 mod panels;
 pub mod project;
+pub mod style;
 
 use canvas::{CanvasView, Overlays, Tool};
 use display::{DisplayMap, LayerSettings};
 use jobs::{Inspection, JobKind, JobMsg, Jobs};
+pub use panels::{ParamsEditor, ResultsFilter, SortKey, Timeline};
 use project::{EditKind, Editable, History, Project, RecentFiles, Run};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -61,53 +63,6 @@ impl Tab {
     }
 }
 
-/// The timeline: which state of the accumulating mosaic is shown.
-#[derive(Clone, Debug, Default)]
-pub struct Timeline {
-    /// Frames the user asked to see (None: all).
-    pub target: Option<usize>,
-    pub playing: bool,
-}
-
-/// How the results table is sorted and filtered.
-#[derive(Clone, Debug, PartialEq)]
-pub struct ResultsFilter {
-    pub sort: SortKey,
-    pub descending: bool,
-    pub min_confidence: f64,
-    pub applied: Option<bool>,
-    pub only_unreviewed: bool,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum SortKey {
-    Frame,
-    Confidence,
-    Error,
-    Verdict,
-}
-
-impl Default for ResultsFilter {
-    fn default() -> Self {
-        Self {
-            sort: SortKey::Frame,
-            descending: false,
-            min_confidence: 0.0,
-            applied: None,
-            only_unreviewed: false,
-        }
-    }
-}
-
-/// The parameters panel's text fields and their validation.
-#[derive(Clone, Debug, Default)]
-pub struct ParamsEditor {
-    /// `(key path, text)` for every field.
-    pub fields: Vec<(String, String)>,
-    /// The error of the fields as typed (names the key), if any.
-    pub error: Option<String>,
-}
-
 /// The whole studio.
 pub struct Studio {
     pub project: Project,
@@ -151,7 +106,7 @@ pub struct Studio {
     pub drag: Option<canvas::DragState>,
     /// Set when the view should fit the map once it has tiles.
     pub fit_pending: bool,
-    pub textures: panels::InspectorTextures,
+    pub inspector_panel: panels::InspectorPanel,
     /// A g2o pose graph imported for display, with its file.
     pub imported_graph: Option<(PathBuf, timtam_core::survey::PoseGraph)>,
     /// When the window opened (to report how soon the map was on screen).
@@ -198,7 +153,7 @@ impl Studio {
             measure: None,
             drag: None,
             fit_pending: true,
-            textures: Default::default(),
+            inspector_panel: Default::default(),
             launched: None,
             imported_graph: None,
         };
@@ -399,7 +354,12 @@ impl Studio {
                 survey.clone(),
                 map.clone(),
                 self.project.editable.params.clone(),
-                self.project.editable.initial_poses.clone(),
+                self.project
+                    .editable
+                    .initial_poses
+                    .iter()
+                    .map(|(id, p)| (id.clone(), timtam_core::Pose2::new(p[0], p[1], p[2])))
+                    .collect(),
             ),
             _ => self.notify_error("build the mosaic before refining".into()),
         }
@@ -509,13 +469,18 @@ impl Studio {
                 },
                 JobMsg::Inspected(result) => match *result {
                     Ok(i) => {
-                        self.textures.clear();
+                        self.inspector_panel.clear();
                         self.inspection = Some(i);
                     }
                     Err(e) => self.notify_error(format!("inspecting: {e}")),
                 },
                 JobMsg::Exported(result) => match result {
-                    Ok(path) => self.notify(format!("exported the map to {}", path.display())),
+                    Ok(done) => {
+                        for l in done.left_out {
+                            self.notify_error(format!("left out of the export: {l}"));
+                        }
+                        self.notify(format!("exported the map to {}", done.to.display()));
+                    }
                     Err(e) => self.notify_error(format!("export failed (nothing replaced): {e}")),
                 },
                 JobMsg::Failed(e) => {
@@ -669,17 +634,15 @@ impl Studio {
             return;
         };
         let noise = timtam_core::anchors::AdjustmentNoise::default();
-        let (text, _) = timtam_core::export::trajectory_g2o(survey, poses, &noise);
-        let mut result =
-            timtam_core::io::write_atomic(&dir.join("trajectory.g2o"), text.as_bytes());
-        if result.is_ok()
-            && let Some(g) = timtam_core::export::pose_graph_g2o(survey, 0.5)
-        {
-            result = timtam_core::io::write_atomic(&dir.join("pose_graph.g2o"), g.as_bytes());
-        }
-        match result {
-            Ok(()) => self.notify(format!(
-                "wrote trajectory.g2o and pose_graph.g2o in {}",
+        match timtam_core::export::write_g2o(dir, survey, poses, &noise) {
+            Ok(written) => self.notify(format!(
+                "wrote trajectory.g2o ({} vertices, ids in trajectory_vertices.csv){} in {}",
+                written.trajectory_vertices,
+                if written.pose_graph {
+                    " and pose_graph.g2o"
+                } else {
+                    ""
+                },
                 dir.display()
             )),
             Err(e) => self.notify_error(format!("g2o export: {e}")),

@@ -3,6 +3,7 @@
 //! trajectory and of the pose graph; Rerun recordings ([`rerun`]). The mosaic layers go
 //! to GIS with the world files `map::write_map` writes beside them.
 
+#[cfg(feature = "rerun")]
 pub mod rerun;
 
 use crate::anchors::{AdjustmentNoise, ReferencePoses};
@@ -92,14 +93,14 @@ pub fn geojson(
         ] {
             let Some(p) = p else { continue };
             features.push(point(
-                p[0],
-                p[1],
+                p.x,
+                p.y,
                 None,
                 json!({
                     "kind": format!("result_{which}"),
                     "frame_id": r.frame_id,
                     "level": r.level,
-                    "theta": p[2],
+                    "theta": p.theta,
                     "applied": r.applied,
                     "confidence": r.confidence,
                 }),
@@ -174,6 +175,42 @@ pub fn trajectory_g2o(
         .map(|&i| survey.frames[i].frame_id.clone())
         .collect();
     (text, ids)
+}
+
+/// What [`write_g2o`] wrote.
+#[derive(Clone, Debug, PartialEq)]
+pub struct G2oFiles {
+    /// `trajectory.g2o`'s vertex count (one per placed reference frame).
+    pub trajectory_vertices: usize,
+    /// Whether `pose_graph.g2o` was written (the survey has a pose graph).
+    pub pose_graph: bool,
+}
+
+/// Writes the anchored trajectory (`trajectory.g2o` with `trajectory_vertices.csv`,
+/// vertex id → frame id) and the mine's pose graph (`pose_graph.g2o`, where the survey
+/// has one) into `dir`, each file atomically.
+pub fn write_g2o(
+    dir: &std::path::Path,
+    survey: &SurveyData,
+    poses: &ReferencePoses,
+    noise: &AdjustmentNoise,
+) -> Result<G2oFiles, crate::error::FormatError> {
+    crate::io::create_dir_all(dir)?;
+    let (text, ids) = trajectory_g2o(survey, poses, noise);
+    crate::io::write_atomic(&dir.join("trajectory.g2o"), text.as_bytes())?;
+    let mut map = String::from("vertex,frame_id\n");
+    for (i, id) in ids.iter().enumerate() {
+        let _ = writeln!(map, "{i},{id}");
+    }
+    crate::io::write_atomic(&dir.join("trajectory_vertices.csv"), map.as_bytes())?;
+    let graph = pose_graph_g2o(survey, 0.5);
+    if let Some(text) = &graph {
+        crate::io::write_atomic(&dir.join("pose_graph.g2o"), text.as_bytes())?;
+    }
+    Ok(G2oFiles {
+        trajectory_vertices: ids.len(),
+        pose_graph: graph.is_some(),
+    })
 }
 
 /// The mine's pose graph as planar g2o: `VERTEX_SE2` per node (heading 0; the node's

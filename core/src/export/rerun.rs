@@ -16,13 +16,22 @@ use crate::pipeline::QueryResult;
 use crate::refine::RefineMap;
 use crate::survey::{Role, Survey};
 use crate::wifi::RssiReport;
-use rerun::RecordingStream;
+use rr::RecordingStream;
+
+/// The Rerun types used here, from the SDK crates the `rerun` umbrella crate re-exports.
+mod rr {
+    pub use re_sdk::{RecordingStream, RecordingStreamBuilder, RecordingStreamError};
+    pub use re_sdk_types::archetypes::*;
+    pub use re_sdk_types::components::*;
+    // Both glob imports have one; the archetype is the one logged.
+    pub use re_sdk_types::archetypes::ViewCoordinates;
+}
 
 /// Why a recording could not be written.
 #[derive(Debug, thiserror::Error)]
 pub enum RerunError {
     #[error("rerun: {0}")]
-    Stream(#[from] rerun::RecordingStreamError),
+    Stream(#[from] rr::RecordingStreamError),
     #[error("rerun: {0}")]
     Flush(String),
 }
@@ -84,10 +93,13 @@ fn rgba_texture(
 }
 
 /// Writes the recording to `rec`.
-pub fn record(rec: &RecordingStream, input: &RecordingInput) -> Result<(), RerunError> {
+/// Records `input`; returns what had to be left out (a query image that no longer
+/// decodes), each with its reason.
+pub fn record(rec: &RecordingStream, input: &RecordingInput) -> Result<Vec<String>, RerunError> {
+    let mut left_out = Vec::new();
     let survey = input.survey;
     let r = input.map.resolution_m;
-    rec.log_static("world", &rerun::ViewCoordinates::RIGHT_HAND_Z_UP())?;
+    rec.log_static("world", &rr::ViewCoordinates::RIGHT_HAND_Z_UP())?;
 
     // Mosaic layers as textured quads (long side at most 2048 texels).
     for level in &input.map.levels {
@@ -139,7 +151,7 @@ pub fn record(rec: &RecordingStream, input: &RecordingInput) -> Result<(), Rerun
         for (name, dz, pixel) in textures {
             let (bytes, resolution) = rgba_texture(w, h, step, pixel);
             let zz = z + dz;
-            let mesh = rerun::Mesh3D::new([
+            let mesh = rr::Mesh3D::new([
                 [x0, y_top, zz],
                 [x1, y_top, zz],
                 [x1, y_bottom, zz],
@@ -147,7 +159,7 @@ pub fn record(rec: &RecordingStream, input: &RecordingInput) -> Result<(), Rerun
             ])
             .with_triangle_indices([[0, 1, 2], [0, 2, 3]])
             .with_vertex_texcoords([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
-            .with_albedo_texture_image(rerun::Image::from_rgba32(bytes, resolution));
+            .with_albedo_texture_image(rr::Image::from_rgba32(bytes, resolution));
             rec.log_static(format!("{path}/{name}"), &mesh)?;
         }
     }
@@ -199,18 +211,18 @@ pub fn record(rec: &RecordingStream, input: &RecordingInput) -> Result<(), Rerun
     }
     rec.log_static(
         "world/trajectory/anchored",
-        &rerun::LineStrips3D::new(anchored.into_iter().filter(|s| s.len() > 1))
-            .with_colors([rerun::Color::from_rgb(80, 200, 230)]),
+        &rr::LineStrips3D::new(anchored.into_iter().filter(|s| s.len() > 1))
+            .with_colors([rr::Color::from_rgb(80, 200, 230)]),
     )?;
     rec.log_static(
         "world/trajectory/odometry",
-        &rerun::LineStrips3D::new(odometry.into_iter().filter(|s| s.len() > 1))
-            .with_colors([rerun::Color::from_rgb(150, 150, 150)]),
+        &rr::LineStrips3D::new(odometry.into_iter().filter(|s| s.len() > 1))
+            .with_colors([rr::Color::from_rgb(150, 150, 150)]),
     )?;
     rec.log_static(
         "world/footprints",
-        &rerun::LineStrips3D::new(footprints)
-            .with_colors([rerun::Color::from_unmultiplied_rgba(120, 200, 255, 90)]),
+        &rr::LineStrips3D::new(footprints)
+            .with_colors([rr::Color::from_unmultiplied_rgba(120, 200, 255, 90)]),
     )?;
 
     // Pose graph and access points.
@@ -222,13 +234,13 @@ pub fn record(rec: &RecordingStream, input: &RecordingInput) -> Result<(), Rerun
             .collect();
         rec.log_static(
             "world/graph/nodes",
-            &rerun::Points3D::new(positions.clone())
+            &rr::Points3D::new(positions.clone())
                 .with_labels(graph.nodes.iter().map(|n| n.node_id.clone()))
                 .with_radii([0.15]),
         )?;
         rec.log_static(
             "world/graph/edges",
-            &rerun::LineStrips3D::new(
+            &rr::LineStrips3D::new(
                 graph
                     .edges
                     .iter()
@@ -244,20 +256,20 @@ pub fn record(rec: &RecordingStream, input: &RecordingInput) -> Result<(), Rerun
                     .iter()
                     .flatten()
                     .fold(0.0f64, |a, b| a.max(*b));
-                let colours: Vec<rerun::Color> = l
+                let colours: Vec<rr::Color> = l
                     .probability
                     .iter()
                     .map(|p| match p {
                         Some(p) if max > 0.0 => {
                             let [a, b, c] = crate::colormap::viridis(p / max);
-                            rerun::Color::from_rgb(a, b, c)
+                            rr::Color::from_rgb(a, b, c)
                         }
-                        _ => rerun::Color::from_rgb(90, 90, 90),
+                        _ => rr::Color::from_rgb(90, 90, 90),
                     })
                     .collect();
                 rec.log(
                     "world/graph/nodes",
-                    &rerun::Points3D::update_fields().with_colors(colours),
+                    &rr::Points3D::update_fields().with_colors(colours),
                 )?;
                 let text = match (&l.failure, l.best_node.and_then(|b| graph.nodes.get(b))) {
                     (Some(f), _) => format!("failed: {f}"),
@@ -270,21 +282,21 @@ pub fn record(rec: &RecordingStream, input: &RecordingInput) -> Result<(), Rerun
                     ),
                     (None, None) => "no best node".into(),
                 };
-                rec.log("wifi/scan", &rerun::TextLog::new(text))?;
+                rec.log("wifi/scan", &rr::TextLog::new(text))?;
                 if let Some(n) = l.best_node.and_then(|b| positions.get(b)) {
                     rec.log(
                         "world/wifi/best_node",
-                        &rerun::Points3D::new([*n])
+                        &rr::Points3D::new([*n])
                             .with_radii([0.4])
-                            .with_colors([rerun::Color::from_rgb(255, 255, 255)]),
+                            .with_colors([rr::Color::from_rgb(255, 255, 255)]),
                     )?;
                 }
                 if let Some(g) = s.gt {
                     rec.log(
                         "world/wifi/truth",
-                        &rerun::Points3D::new([g.map(|v| v as f32)])
+                        &rr::Points3D::new([g.map(|v| v as f32)])
                             .with_radii([0.25])
-                            .with_colors([rerun::Color::from_rgb(255, 90, 90)]),
+                            .with_colors([rr::Color::from_rgb(255, 90, 90)]),
                     )?;
                 }
             }
@@ -294,14 +306,14 @@ pub fn record(rec: &RecordingStream, input: &RecordingInput) -> Result<(), Rerun
     if !survey.access_points.is_empty() {
         rec.log_static(
             "world/access_points",
-            &rerun::Points3D::new(
+            &rr::Points3D::new(
                 survey
                     .access_points
                     .iter()
                     .map(|a| a.position.map(|v| v as f32)),
             )
             .with_labels(survey.access_points.iter().map(|a| a.bssid.clone()))
-            .with_colors([rerun::Color::from_rgb(255, 190, 60)])
+            .with_colors([rr::Color::from_rgb(255, 190, 60)])
             .with_radii([0.3]),
         )?;
     }
@@ -314,35 +326,39 @@ pub fn record(rec: &RecordingStream, input: &RecordingInput) -> Result<(), Rerun
         rec.set_time_sequence("frame", k as i64);
         rec.set_duration_secs("time", frame.time_s);
         let z = level_height(survey, &frame.level) - 0.2;
-        let pose_arrow = |p: [f64; 3]| {
+        let pose_arrow = |p: Pose2| {
             (
-                [p[0] as f32, p[1] as f32, z],
-                [(p[2].cos() * 0.6) as f32, (p[2].sin() * 0.6) as f32, 0.0],
+                [p.x as f32, p.y as f32, z],
+                [
+                    (p.theta.cos() * 0.6) as f32,
+                    (p.theta.sin() * 0.6) as f32,
+                    0.0,
+                ],
             )
         };
         let mut poses = vec![
             (
                 "coarse",
                 Some(result.coarse),
-                rerun::Color::from_rgb(255, 150, 60),
+                rr::Color::from_rgb(255, 150, 60),
             ),
             (
                 "refined",
                 Some(result.refined),
                 if result.applied {
-                    rerun::Color::from_rgb(90, 220, 110)
+                    rr::Color::from_rgb(90, 220, 110)
                 } else {
-                    rerun::Color::from_rgb(235, 70, 70)
+                    rr::Color::from_rgb(235, 70, 70)
                 },
             ),
         ];
-        poses.push(("gt", result.gt, rerun::Color::from_rgb(255, 255, 255)));
+        poses.push(("gt", result.gt, rr::Color::from_rgb(255, 255, 255)));
         for (name, p, colour) in poses {
             let Some(p) = p else { continue };
             let (origin, vector) = pose_arrow(p);
             rec.log(
                 format!("world/queries/{name}"),
-                &rerun::Arrows3D::from_vectors([vector])
+                &rr::Arrows3D::from_vectors([vector])
                     .with_origins([origin])
                     .with_colors([colour])
                     .with_labels([result.frame_id.clone()]),
@@ -350,18 +366,20 @@ pub fn record(rec: &RecordingStream, input: &RecordingInput) -> Result<(), Rerun
         }
         rec.log(
             "queries/confidence",
-            &rerun::Scalars::single(result.confidence),
+            &rr::Scalars::single(result.confidence),
         )?;
-        if let Some(g) = result.gt {
-            let e = (result.final_pose[0] - g[0]).hypot(result.final_pose[1] - g[1]);
-            rec.log("queries/error_m", &rerun::Scalars::single(e))?;
+        if let Some(e) = result.error_m() {
+            rec.log("queries/error_m", &rr::Scalars::single(e))?;
         }
-        if let Ok(image) = crate::imageio::load_gray(&survey.image_path(frame)) {
-            let bytes: Vec<u8> = image.data.iter().map(|v| (v >> 8) as u8).collect();
-            rec.log(
-                "queries/image",
-                &rerun::Image::from_l8(bytes, [image.width, image.height]),
-            )?;
+        match crate::imageio::load_gray(&survey.image_path(frame)) {
+            Ok(image) => {
+                let bytes: Vec<u8> = image.data.iter().map(|v| (v >> 8) as u8).collect();
+                rec.log(
+                    "queries/image",
+                    &rr::Image::from_l8(bytes, [image.width, image.height]),
+                )?;
+            }
+            Err(e) => left_out.push(format!("the image of query {}: {e}", result.frame_id)),
         }
         if let Some(Some((w, h, scores))) = input.surfaces.get(k) {
             let finite: Vec<f32> = scores.iter().copied().filter(|v| v.is_finite()).collect();
@@ -379,36 +397,42 @@ pub fn record(rec: &RecordingStream, input: &RecordingInput) -> Result<(), Rerun
             }
             rec.log(
                 "queries/surface",
-                &rerun::Image::from_rgb24(rgb, [*w as u32, *h as u32]),
+                &rr::Image::from_rgb24(rgb, [*w as u32, *h as u32]),
             )?;
         }
     }
     rec.flush_blocking()
         .map_err(|e| RerunError::Flush(e.to_string()))?;
-    Ok(())
+    Ok(left_out)
 }
 
 /// Writes a recording to an `.rrd` file: to a temporary file beside it, renamed over
 /// it once complete, so a failed export leaves a previous file intact.
-pub fn save_rrd(path: &std::path::Path, input: &RecordingInput) -> Result<(), RerunError> {
+pub fn save_rrd(path: &std::path::Path, input: &RecordingInput) -> Result<Vec<String>, RerunError> {
     let mut tmp = path.as_os_str().to_owned();
     tmp.push(".partial");
     let tmp = std::path::PathBuf::from(tmp);
-    let rec = rerun::RecordingStreamBuilder::new("timtam").save(&tmp)?;
+    let rec = rr::RecordingStreamBuilder::new("timtam").save(&tmp)?;
     let recorded = record(&rec, input);
     drop(rec);
-    if let Err(e) = recorded {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(e);
+    match recorded {
+        Ok(left_out) => {
+            std::fs::rename(&tmp, path)
+                .map_err(|e| RerunError::Flush(format!("{}: {e}", path.display())))?;
+            Ok(left_out)
+        }
+        Err(e) => {
+            // The partial file is scratch; the recording's error is the one to report.
+            let _ = std::fs::remove_file(&tmp);
+            Err(e)
+        }
     }
-    std::fs::rename(&tmp, path).map_err(|e| RerunError::Flush(format!("{}: {e}", path.display())))
 }
 
 /// Streams a recording to a running Rerun viewer (its default gRPC address).
-pub fn stream_to_viewer(input: &RecordingInput) -> Result<(), RerunError> {
-    let rec = rerun::RecordingStreamBuilder::new("timtam").connect_grpc()?;
-    record(&rec, input)?;
-    Ok(())
+pub fn stream_to_viewer(input: &RecordingInput) -> Result<Vec<String>, RerunError> {
+    let rec = rr::RecordingStreamBuilder::new("timtam").connect_grpc()?;
+    record(&rec, input)
 }
 
 /// Where a survey's recording goes.
@@ -424,6 +448,9 @@ pub struct ExportSummary {
     pub reference_frames: usize,
     pub queries: usize,
     pub scans: usize,
+    /// What the recording lacks, each with the reason (a query's score surface or
+    /// image, the Wi-Fi likelihoods of a survey without a pose graph).
+    pub left_out: Vec<String>,
 }
 
 /// Why a survey export failed.
@@ -457,30 +484,31 @@ pub fn export_survey(
         &|_, _| {},
         cancel,
     )?;
-    let surfaces: Vec<Option<(usize, usize, Vec<f32>)>> = results
-        .iter()
-        .map(|r| {
-            let frame = survey.frames.iter().find(|f| f.frame_id == r.frame_id)?;
-            let mut refine_params = params.refine.clone();
-            refine_params.axial_m = r.window[0];
-            refine_params.traverse_m = r.window[1];
-            refine_params.rot_rad = r.window[2];
-            let c = Pose2::new(r.coarse[0], r.coarse[1], r.coarse[2]);
-            let refinement = crate::pipeline::refine_frame(
-                survey,
-                &map,
-                frame,
-                c,
-                &refine_params,
-                &params.mosaic,
-            )
-            .ok()?;
-            let s = refinement.surface;
-            let (slice, _, _) = s.best?;
-            Some((s.nx, s.ny, s.slices.get(slice)?.scores.clone()))
-        })
-        .collect();
-    let rssi = crate::wifi::localise_survey(survey, &params.wifi).ok();
+    let mut surfaces: Vec<Option<(usize, usize, Vec<f32>)>> = Vec::with_capacity(results.len());
+    let mut unsurfaced: Vec<String> = Vec::new();
+    for r in &results {
+        match crate::pipeline::refine_again(survey, &map, params, r) {
+            Ok(refinement) => {
+                let s = refinement.surface;
+                surfaces.push(
+                    s.best
+                        .and_then(|(slice, _, _)| s.slices.get(slice))
+                        .map(|slice| (s.nx, s.ny, slice.scores.clone())),
+                );
+            }
+            Err(e) => {
+                unsurfaced.push(format!("{}: {e}", r.frame_id));
+                surfaces.push(None);
+            }
+        }
+    }
+    let rssi = match crate::wifi::localise_survey(survey, &params.wifi) {
+        Ok(r) => Some(r),
+        Err(e) => {
+            unsurfaced.push(format!("the Wi-Fi likelihoods: {e}"));
+            None
+        }
+    };
     let input = RecordingInput {
         survey,
         poses: &poses,
@@ -489,14 +517,16 @@ pub fn export_survey(
         results: &results,
         surfaces: &surfaces,
     };
-    match sink {
+    let mut left_out = unsurfaced;
+    left_out.extend(match sink {
         Sink::File(path) => save_rrd(path, &input)?,
         Sink::Viewer => stream_to_viewer(&input)?,
-    }
+    });
     Ok(ExportSummary {
         levels: map.levels.len(),
         reference_frames,
         queries: results.len(),
         scans: rssi.map(|r| r.scans.len()).unwrap_or(0),
+        left_out,
     })
 }

@@ -4,6 +4,7 @@
 //! recently used tiles spill to disk).
 
 mod build;
+mod simd;
 mod tiles;
 
 pub use build::{
@@ -12,7 +13,8 @@ pub use build::{
 };
 pub use tiles::{Tile, TileStore};
 
-use crate::preprocess::{I0, PixelRect, PreparedFrame};
+use crate::grid::PixelRect;
+use crate::preprocess::{I0, PreparedFrame};
 
 /// The accordance rule for one pixel: the new `(M, V, W)` after a frame value `i`.
 #[inline]
@@ -74,7 +76,7 @@ fn apply_to_tile(
 
 /// The pixels a run covers: the shortest of its layers and frame rows.
 #[inline(always)]
-fn run_len(ms: &[u8], vs: &[u8], ws: &[u16], values: &[u8], valids: &[u8]) -> usize {
+pub(super) fn run_len(ms: &[u8], vs: &[u8], ws: &[u16], values: &[u8], valids: &[u8]) -> usize {
     ms.len()
         .min(vs.len())
         .min(ws.len())
@@ -86,7 +88,7 @@ fn run_len(ms: &[u8], vs: &[u8], ws: &[u16], values: &[u8], valids: &[u8]) -> us
 /// without branches so that it vectorises; identical to [`accord`] (tested
 /// exhaustively). Pixels with `valid == 0` are left as they are.
 #[inline(always)]
-fn accord_row(
+pub(super) fn accord_row(
     ms: &mut [u8],
     vs: &mut [u8],
     ws: &mut [u16],
@@ -123,127 +125,7 @@ fn accord_row(
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-/// [`accord_row`] sixteen pixels at a time: the weighted mean in `f32` (exact here:
-/// `m * w + i < 2^24`, and the quotient rounds correctly for `w < 16 000`, see
-/// [`accord_row`]); a block holding a larger weight, and the tail, go to the scalar rule.
-///
-/// # Safety
-/// The processor must support AVX2 and FMA.
-unsafe fn accord_row_avx2(
-    ms: &mut [u8],
-    vs: &mut [u8],
-    ws: &mut [u16],
-    values: &[u8],
-    valids: &[u8],
-    rule: AccordRule,
-) {
-    use std::arch::x86_64::*;
-    let n = run_len(ms, vs, ws, values, valids);
-    let dark = _mm_set1_epi8(rule.dark_max as i8);
-    let bright = _mm_set1_epi8(rule.bright_min as i8);
-    let zero8 = _mm_setzero_si128();
-    let neutral = _mm_set1_epi8(I0 as u8 as i8);
-    let one16 = _mm256_set1_epi16(1);
-    let big = _mm256_set1_epi16(16_000);
-    let half = _mm256_set1_ps(0.5);
-    let one_ps = _mm256_set1_ps(1.0);
-    let mut k = 0;
-    while k + 16 <= n {
-        // SAFETY: k + 16 <= n, the length of every slice.
-        let (m, v, w, i, ok) = unsafe {
-            (
-                _mm_loadu_si128(ms.as_ptr().add(k) as *const __m128i),
-                _mm_loadu_si128(vs.as_ptr().add(k) as *const __m128i),
-                _mm256_loadu_si256(ws.as_ptr().add(k) as *const __m256i),
-                _mm_loadu_si128(values.as_ptr().add(k) as *const __m128i),
-                _mm_loadu_si128(valids.as_ptr().add(k) as *const __m128i),
-            )
-        };
-        // Some w >= 16 000 (unsigned): max(w, 16 000) == w.
-        let large = _mm256_cmpeq_epi16(_mm256_max_epu16(w, big), w);
-        if _mm256_movemask_epi8(large) != 0 {
-            accord_row(
-                &mut ms[k..k + 16],
-                &mut vs[k..k + 16],
-                &mut ws[k..k + 16],
-                &values[k..k + 16],
-                &valids[k..k + 16],
-                rule,
-            );
-            k += 16;
-            continue;
-        }
-        let is_dark = |x| _mm_cmpeq_epi8(_mm_min_epu8(x, dark), x);
-        let is_bright = |x| _mm_cmpeq_epi8(_mm_max_epu8(x, bright), x);
-        let disagree = _mm_or_si128(
-            _mm_and_si128(is_dark(i), is_bright(m)),
-            _mm_and_si128(is_bright(i), is_dark(m)),
-        );
-        // The weighted mean, eight lanes at a time.
-        let m16 = _mm256_cvtepu8_epi16(m);
-        let i16v = _mm256_cvtepu8_epi16(i);
-        let mean_half = |m16: __m128i, w16: __m128i, i16v: __m128i| {
-            let m32 = _mm256_cvtepu16_epi32(m16);
-            let w32 = _mm256_cvtepu16_epi32(w16);
-            let i32v = _mm256_cvtepu16_epi32(i16v);
-            let sum = _mm256_add_epi32(_mm256_mullo_epi32(m32, w32), i32v);
-            let q = _mm256_div_ps(
-                _mm256_cvtepi32_ps(sum),
-                _mm256_add_ps(_mm256_cvtepi32_ps(w32), one_ps),
-            );
-            _mm256_cvttps_epi32(_mm256_add_ps(q, half))
-        };
-        let lo = mean_half(
-            _mm256_castsi256_si128(m16),
-            _mm256_castsi256_si128(w),
-            _mm256_castsi256_si128(i16v),
-        );
-        let hi = mean_half(
-            _mm256_extracti128_si256::<1>(m16),
-            _mm256_extracti128_si256::<1>(w),
-            _mm256_extracti128_si256::<1>(i16v),
-        );
-        // Pack 16 u32 means to u8 (they are at most 255), in order.
-        let packed16 = _mm256_permute4x64_epi64::<0b11_01_10_00>(_mm256_packus_epi32(lo, hi));
-        let mean = _mm_packus_epi16(
-            _mm256_castsi256_si128(packed16),
-            _mm256_extracti128_si256::<1>(packed16),
-        );
-        let first = _mm_cmpeq_epi8(v, zero8);
-        let take = _mm_xor_si128(_mm_cmpeq_epi8(ok, zero8), _mm_set1_epi8(-1));
-        // M: first visit -> I; disagreement -> I0; else the mean.
-        let agreed_m = _mm_blendv_epi8(mean, neutral, disagree);
-        let new_m = _mm_blendv_epi8(agreed_m, i, first);
-        // W: first visit -> 1; disagreement -> 0; else w + 1 (saturating).
-        let first16 = _mm256_cvtepi8_epi16(first);
-        let disagree16 = _mm256_cvtepi8_epi16(disagree);
-        let take16 = _mm256_cvtepi8_epi16(take);
-        let agreed_w = _mm256_andnot_si256(disagree16, _mm256_adds_epu16(w, one16));
-        let new_w = _mm256_blendv_epi8(agreed_w, one16, first16);
-        let out_m = _mm_blendv_epi8(m, new_m, take);
-        let out_v = _mm_blendv_epi8(v, _mm_set1_epi8(1), take);
-        let out_w = _mm256_blendv_epi8(w, new_w, take16);
-        // SAFETY: as for the loads.
-        unsafe {
-            _mm_storeu_si128(ms.as_mut_ptr().add(k) as *mut __m128i, out_m);
-            _mm_storeu_si128(vs.as_mut_ptr().add(k) as *mut __m128i, out_v);
-            _mm256_storeu_si256(ws.as_mut_ptr().add(k) as *mut __m256i, out_w);
-        }
-        k += 16;
-    }
-    accord_row(
-        &mut ms[k..n],
-        &mut vs[k..n],
-        &mut ws[k..n],
-        &values[k..n],
-        &valids[k..n],
-        rule,
-    )
-}
-
-/// [`accord_row`], with AVX2 where the processor has it.
+/// [`accord_row`], with AVX2 where the processor has it (see [`simd`]).
 fn accord_row_dispatch(
     ms: &mut [u8],
     vs: &mut [u8],
@@ -252,12 +134,9 @@ fn accord_row_dispatch(
     valids: &[u8],
     rule: AccordRule,
 ) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-        // SAFETY: both features were detected just above.
-        return unsafe { accord_row_avx2(ms, vs, ws, values, valids, rule) };
+    if !simd::accord_row(ms, vs, ws, values, valids, rule) {
+        accord_row(ms, vs, ws, values, valids, rule)
     }
-    accord_row(ms, vs, ws, values, valids, rule)
 }
 
 /// The dark/bright thresholds of the accordance test for a tolerance `tau`:

@@ -10,10 +10,9 @@
 
 mod query;
 mod score;
+mod search;
 
 pub use score::ScoreKind;
-
-use std::collections::HashMap;
 
 use crate::camera::Camera;
 use crate::geometry::{Pose2, wrap_angle};
@@ -21,7 +20,6 @@ use crate::imageio::GrayImage;
 use crate::params::{MosaicParams, RefineParams};
 use crate::preprocess::PreparedFrame;
 use query::QueryPatches;
-use score::score_at;
 
 /// A level's mosaic layers in the global pixel grid.
 #[derive(Clone, Copy, Debug)]
@@ -239,7 +237,7 @@ fn downsample_query(q: &PreparedFrame) -> Vec<(usize, PreparedFrame)> {
     .into_iter()
     .map(|c| {
         let frame = PreparedFrame {
-            rect: crate::preprocess::PixelRect {
+            rect: crate::grid::PixelRect {
                 c0: c.c0,
                 q0: c.q0,
                 width: c.width as u32,
@@ -417,72 +415,6 @@ impl Default for SearchOptions {
     }
 }
 
-fn in_window(dx: i64, dy: i64, r: f64, heading: f64, p: &RefineParams) -> bool {
-    // World displacement of a shift: +dx is +x, +dy is -y.
-    let (ex, ey) = (dx as f64 * r, -(dy as f64) * r);
-    let (s, c) = heading.sin_cos();
-    let axial = ex * c + ey * s;
-    let traverse = -ex * s + ey * c;
-    axial.abs() <= p.axial_m + 1e-9 && traverse.abs() <= p.traverse_m + 1e-9
-}
-
-/// Sub-pixel offset of the minimum of a parabola through three samples.
-fn parabola(a: f64, b: f64, c: f64) -> f64 {
-    let d = a - 2.0 * b + c;
-    if !(a.is_finite() && b.is_finite() && c.is_finite()) || d <= 1e-12 {
-        return 0.0;
-    }
-    (0.5 * (a - c) / d).clamp(-0.5, 0.5)
-}
-
-/// Moves `at` (heading index, dx, dy) to the best of its neighbours (one pixel, and
-/// `turn` heading steps up to index `last`) until none is better than `best`; returns
-/// where it stopped and its score.
-fn descend(
-    score_of: &mut impl FnMut(usize, i64, i64) -> f64,
-    mut at: (usize, i64, i64),
-    mut best: f64,
-    turn: usize,
-    last: usize,
-) -> ((usize, i64, i64), f64) {
-    for _ in 0..32 {
-        let mut moved = None;
-        for kk in at.0.saturating_sub(turn)..=(at.0 + turn).min(last) {
-            for dy in at.2 - 1..=at.2 + 1 {
-                for dx in at.1 - 1..=at.1 + 1 {
-                    let s = score_of(kk, dx, dy);
-                    if s < best {
-                        best = s;
-                        moved = Some((kk, dx, dy));
-                    }
-                }
-            }
-        }
-        match moved {
-            Some(m) => at = m,
-            None => break,
-        }
-    }
-    (at, best)
-}
-
-/// Indices of `n` headings taken every `stride`-th from the centre, both ends included:
-/// the headings scored on the coarsest level.
-fn heading_set(n: usize, stride: usize) -> Vec<usize> {
-    let centre = n / 2;
-    let stride = stride.max(1);
-    let mut ks: Vec<usize> = (0..n)
-        .filter(|&k| k.abs_diff(centre) % stride == 0)
-        .collect();
-    for end in [0, n.saturating_sub(1)] {
-        if n > 0 && !ks.contains(&end) {
-            ks.push(end);
-        }
-    }
-    ks.sort_unstable();
-    ks
-}
-
 /// Refines `coarse` (`world_from_vehicle`) for a query frame from `camera` against
 /// one level of the map.
 ///
@@ -511,84 +443,18 @@ pub fn refine(
     options: SearchOptions,
 ) -> Refinement {
     let r = resolution_m;
-    let kind = ScoreKind::from_name(&params.score).unwrap_or(ScoreKind::PaperSad);
-    let steps = (params.rot_rad / params.rot_step_rad + 1e-9).floor() as i64;
-    let offsets: Vec<f64> = (-steps..=steps)
-        .map(|k| k as f64 * params.rot_step_rad)
-        .collect();
+    let factors: &[usize] = if options.exhaustive { &[1] } else { &FACTORS };
+    let window = search::Window::new(coarse, camera, params, r, factors[0]);
     let mut patches = QueryPatches::new(
         image,
         camera,
         coarse,
-        &offsets,
+        &window.offsets,
         r,
         mosaic.l_patch,
         params.gamma_q,
         [params.query_width_m, params.query_height_m],
     );
-    let factors: &[usize] = if options.exhaustive { &[1] } else { &FACTORS };
-
-    // The whole window on the coarsest level.
-    let f0 = factors[0];
-    let view0 = level.at_factor(f0, r);
-    let r0 = r * f0 as f64;
-    // The window is a rectangle turned by the coarse heading: the grid covers its
-    // bounding box.
-    let (sin, cos) = coarse.theta.sin_cos();
-    let extent = |a: f64, b: f64| (((a + b) / r0 + 1e-9).ceil() as i64).max(0);
-    let half_x = extent(params.axial_m * cos.abs(), params.traverse_m * sin.abs());
-    let half_y = extent(params.axial_m * sin.abs(), params.traverse_m * cos.abs());
-    let (nx, ny) = ((2 * half_x + 1) as usize, (2 * half_y + 1) as usize);
-    // How far one heading step moves the window's farthest corner.
-    let reach_m = {
-        let v = camera.vehicle_from_camera;
-        let (hx, hy) = (params.query_width_m / 2.0, params.query_height_m / 2.0);
-        (v.x.abs() + hx).hypot(v.y.abs() + hy)
-    };
-    let stride = if f0 == 1 {
-        1
-    } else {
-        ((0.5 * r0 / (reach_m * params.rot_step_rad).max(1e-9)).floor() as usize).clamp(1, 8)
-    };
-    let mut slices = Vec::new();
-    let mut cells: Vec<(f64, usize, usize, usize)> = Vec::new();
-    for k in heading_set(offsets.len(), stride) {
-        let query = patches.get(k, f0);
-        let slice = slices.len();
-        let mut scores = vec![f32::NAN; nx * ny];
-        for iy in 0..ny {
-            let dy = iy as i64 - half_y;
-            for ix in 0..nx {
-                let dx = ix as i64 - half_x;
-                if !in_window(dx, dy, r0, coarse.theta, params) {
-                    continue;
-                }
-                let (score, overlap) = score_at(kind, &view0, &query, dx, dy);
-                if overlap >= params.min_overlap && score.is_finite() {
-                    scores[iy * nx + ix] = score as f32;
-                    cells.push((score, slice, ix, iy));
-                }
-            }
-        }
-        slices.push((k, scores));
-    }
-    let heading_of_slice: Vec<usize> = slices.iter().map(|(k, _)| *k).collect();
-    let mut surface = ScoreSurface {
-        stride: f0,
-        half_x: half_x * f0 as i64,
-        half_y: half_y * f0 as i64,
-        nx,
-        ny,
-        slices: slices
-            .into_iter()
-            .map(|(k, scores)| SurfaceSlice {
-                heading_offset_rad: offsets[k],
-                scores,
-            })
-            .collect(),
-        best: None,
-        runner_up: None,
-    };
     let none = |surface: ScoreSurface, reason: &str| Refinement {
         coarse,
         refined: coarse,
@@ -601,163 +467,44 @@ pub fn refine(
         surface,
         reason: Some(reason.to_string()),
     };
-    if cells.is_empty() {
-        return none(surface, "no candidate overlaps the mosaic enough");
-    }
-    cells.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let cell_m = |a: (usize, usize, usize), b: (usize, usize, usize)| {
-        (((a.1 as f64 - b.1 as f64).powi(2) + (a.2 as f64 - b.2 as f64).powi(2)).sqrt()) * r0
-    };
-    let best_cell = (cells[0].1, cells[0].2, cells[0].3);
-    surface.best = Some(best_cell);
-    let alt = cells
-        .iter()
-        .find(|c| cell_m((c.1, c.2, c.3), best_cell) > params.exclusion_m.max(r0 * 1.5));
-    surface.runner_up = alt.map(|c| (c.1, c.2, c.3));
-    let alt_score = alt.map(|c| c.0).unwrap_or(f64::INFINITY);
-    let confidence = if alt_score.is_finite() && alt_score > 0.0 {
-        (1.0 - cells[0].0 / alt_score).max(0.0)
-    } else {
-        0.0
-    };
 
-    // The best distinct candidates: (score, heading index, dx, dy). Where the surface
-    // is ambiguous the coarse level cannot tell the basins apart, so four times as many
-    // are followed, all of them to full resolution: the best fit then is the true
-    // minimum of the window, as an exhaustive search would find it.
-    let ambiguous = confidence < params.threshold;
-    let keep = options.keep.max(1) * if ambiguous { 4 } else { 1 };
-    let mut seeds: Vec<(f64, usize, i64, i64)> = Vec::new();
-    for c in &cells {
-        if seeds.len() >= keep {
-            break;
-        }
-        let (k, dx, dy) = (
-            heading_of_slice[c.1],
-            c.2 as i64 - half_x,
-            c.3 as i64 - half_y,
-        );
-        if seeds
-            .iter()
-            .all(|s| s.1.abs_diff(k) > stride || (s.2 - dx).abs() > 1 || (s.3 - dy).abs() > 1)
-        {
-            seeds.push((c.0, k, dx, dy));
-        }
-    }
-    // Raw (score, overlap) per (factor, heading, dx, dy), shared by the descent and the
-    // sub-pixel fit.
-    let mut raw: HashMap<(usize, usize, i64, i64), (f64, f64)> = HashMap::new();
-    let mut raw_at = |f: usize, k: usize, dx: i64, dy: i64| -> (f64, f64) {
-        *raw.entry((f, k, dx, dy))
-            .or_insert_with(|| score_at(kind, &level.at_factor(f, r), &patches.get(k, f), dx, dy))
-    };
-    let overlapping = |(score, overlap): (f64, f64)| {
-        if overlap >= params.min_overlap {
-            score
-        } else {
-            f64::INFINITY
-        }
-    };
-    let last = offsets.len() - 1;
-    let mut previous = f0;
-    for &f in &factors[1..] {
-        let rf = r * f as f64;
-        let scale = (previous / f) as i64;
-        // Heading moves only where a step turns the far corner by half a pixel or more.
-        let turn = (reach_m * params.rot_step_rad >= 0.5 * rf) as usize;
-        let mut score_of = |k: usize, dx: i64, dy: i64| -> f64 {
-            if !in_window(dx, dy, rf, coarse.theta, params) {
-                return f64::INFINITY;
-            }
-            overlapping(raw_at(f, k, dx, dy))
-        };
-        let mut next: Vec<(f64, usize, i64, i64)> = Vec::with_capacity(seeds.len());
-        for &(_, k, sx, sy) in &seeds {
-            // Descend from the seed's position at this resolution.
-            let start = (k, sx * scale, sy * scale);
-            let mut best = score_of(start.0, start.1, start.2);
-            let mut at;
-            if f > 1 {
-                (at, best) = descend(&mut score_of, start, best, turn, last);
-            } else {
-                // Full resolution: each heading costs an exact warp, so position and
-                // heading are searched in turn: the position's neighbours at this
-                // heading, then the neighbouring headings at that position.
-                at = start;
-                for _ in 0..=2 * last {
-                    (at, best) = descend(&mut score_of, at, best, 0, last);
-                    let mut turned = None;
-                    for kk in [at.0.wrapping_sub(1), at.0 + 1] {
-                        if kk <= last {
-                            let s = score_of(kk, at.1, at.2);
-                            if s < best {
-                                best = s;
-                                turned = Some((kk, at.1, at.2));
-                            }
-                        }
-                    }
-                    match turned {
-                        Some(t) => at = t,
-                        None => break,
-                    }
-                }
-            }
-            if best.is_finite() {
-                next.push((best, at.0, at.1, at.2));
-            }
-        }
-        next.sort_by(|a, b| a.0.total_cmp(&b.0));
-        // Candidates that ended in the same basin (within a pixel and a heading step of
-        // a better one) are one.
-        let mut distinct: Vec<(f64, usize, i64, i64)> = Vec::with_capacity(next.len());
-        for c in next {
-            if distinct
-                .iter()
-                .all(|d| d.1.abs_diff(c.1) > 1 || (d.2 - c.2).abs() > 1 || (d.3 - c.3).abs() > 1)
-            {
-                distinct.push(c);
-            }
-        }
-        let mut next = distinct;
-        if !ambiguous {
-            // A clear surface: the better half goes on, less those scoring clearly
-            // worse than the best (more than `SEED_MARGIN` above it).
-            let limit = next.first().map_or(0.0, |b| b.0 * (1.0 + SEED_MARGIN));
-            next.retain(|c| c.0 <= limit);
-            next.truncate((seeds.len() / 2).max(1));
-        }
-        seeds = next;
-        previous = f;
-    }
-    let Some(&(score, k, dx, dy)) = seeds.first() else {
+    // The whole window on the coarsest level: the score surface and the confidence.
+    let (mut surface, cells) = search::score_window(level, &window, &mut patches, params);
+    let Some(ratio) = search::ratio_confidence(&cells, params.exclusion_m, window.r0) else {
         return none(surface, "no candidate overlaps the mosaic enough");
     };
-    let (_, overlap) = raw_at(1, k, dx, dy);
-    // Sub-pixel: parabolas through the neighbours in x, y and heading.
-    let mut at = |kk: usize, x: i64, y: i64| overlapping(raw_at(1, kk, x, y));
-    let fx = parabola(at(k, dx - 1, dy), score, at(k, dx + 1, dy));
-    let fy = parabola(at(k, dx, dy - 1), score, at(k, dx, dy + 1));
-    let fk = if k > 0 && k < last {
-        parabola(at(k - 1, dx, dy), score, at(k + 1, dx, dy))
-    } else {
-        0.0
+    surface.best = Some(ratio.best);
+    surface.runner_up = ratio.runner_up;
+
+    // The best distinct candidates go down the pyramid. Where the surface is ambiguous
+    // the coarse level cannot tell the basins apart, so four times as many are
+    // followed, all of them to full resolution: the best fit then is the true minimum
+    // of the window, as an exhaustive search would find it.
+    let ambiguous = ratio.confidence < params.threshold;
+    let keep = options.keep.max(1) * if ambiguous { 4 } else { 1 };
+    let seeds = search::distinct_seeds(&cells, &window, keep);
+    let mut scores = search::Scores::new(level, &mut patches, params);
+    let Some(best) = search::descend_pyramid(&mut scores, &window, factors, seeds, ambiguous)
+    else {
+        return none(surface, "no candidate overlaps the mosaic enough");
     };
-    let heading = wrap_angle(coarse.theta + offsets[k] + fk * params.rot_step_rad);
+    let fit = search::sub_pixel(&mut scores, &window, best);
     let refined = Pose2::new(
-        coarse.x + (dx as f64 + fx) * r,
-        coarse.y - (dy as f64 + fy) * r,
-        heading,
+        coarse.x + fit.dx * r,
+        coarse.y - fit.dy * r,
+        wrap_angle(coarse.theta + fit.heading_offset_rad + fit.heading_fraction_rad),
     );
+    let confidence = ratio.confidence;
     let applied = confidence >= params.threshold;
     Refinement {
         coarse,
         refined,
         final_pose: if applied { refined } else { coarse },
         applied,
-        score,
-        alt_score,
+        score: best.0,
+        alt_score: ratio.alt_score,
         confidence,
-        overlap,
+        overlap: fit.overlap,
         surface,
         reason: (!applied).then(|| {
             format!(

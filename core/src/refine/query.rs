@@ -10,8 +10,9 @@ use std::rc::Rc;
 use super::score::Patch;
 use crate::camera::Camera;
 use crate::geometry::{Pose2, wrap_angle};
+use crate::grid::box_rect;
 use crate::imageio::GrayImage;
-use crate::preprocess::{PreparedFrame, ProjectionTable, box_rect, prepare_frame};
+use crate::preprocess::{PreparedFrame, ProjectionTable, prepare_frame};
 
 /// The patches of one query, by heading index and pyramid factor.
 pub(super) struct QueryPatches<'a> {
@@ -110,7 +111,7 @@ impl<'a> QueryPatches<'a> {
         // Camera axes and sampler pixel coordinates (pixel centres at integers) are
         // both affine in the output pixel's (column, row).
         let affine = |col: f64, row: f64| {
-            let world = crate::preprocess::pixel_centre_in_world(rect.c0, rect.q0, rf);
+            let world = crate::grid::pixel_centre_in_world(rect.c0, rect.q0, rf);
             let world = [world[0] + col * rf, world[1] - row * rf];
             let in_camera = k_from_world.transform(world);
             let at = world_from_base.transform(in_camera);
@@ -159,20 +160,13 @@ impl<'a> QueryPatches<'a> {
                     (1.0 - fu) * fv,
                     fu * fv,
                 );
-                // SAFETY: u0 <= bw - 2 and v0 <= bh - 2 (u < u_max = bw - 1, likewise v),
-                // so i + bw + 1 <= bw * bh - 1, within both slices (checked above).
-                let (weight, sum) = unsafe {
-                    (
-                        a * weights.get_unchecked(i)
-                            + b * weights.get_unchecked(i + 1)
-                            + cc * weights.get_unchecked(i + bw)
-                            + d * weights.get_unchecked(i + bw + 1),
-                        a * sums.get_unchecked(i)
-                            + b * sums.get_unchecked(i + 1)
-                            + cc * sums.get_unchecked(i + bw)
-                            + d * sums.get_unchecked(i + bw + 1),
-                    )
-                };
+                // u0 <= bw - 2 and v0 <= bh - 2 (u < u_max = bw - 1, likewise v), so the
+                // four neighbours lie in `i..i + bw + 2`: one bounds check for all four.
+                let (wq, sq) = (&weights[i..i + bw + 2], &sums[i..i + bw + 2]);
+                let (weight, sum) = (
+                    a * wq[0] + b * wq[1] + cc * wq[bw] + d * wq[bw + 1],
+                    a * sq[0] + b * sq[1] + cc * sq[bw] + d * sq[bw + 1],
+                );
                 let good = inside && weight >= 0.5;
                 *out = if good {
                     (sum / weight + 0.5).min(255.0) as u8

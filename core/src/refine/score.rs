@@ -4,27 +4,10 @@
 //! kernels are branch-free; `paper_sad` has an AVX2 path, tested equal to the scalar one.
 
 use super::MosaicView;
-use crate::preprocess::{PixelRect, PreparedFrame};
+use crate::grid::PixelRect;
+use crate::preprocess::PreparedFrame;
 
-/// How a candidate is scored (lower is better), chosen by `refine.score`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ScoreKind {
-    /// The first paper's: W-weighted mean absolute difference over valid pixels.
-    PaperSad,
-    /// `1 - ZNCC`, the W-weighted zero-mean normalised cross-correlation: insensitive
-    /// to the contrast and brightness differences a new lamp or exposure brings.
-    Zncc,
-}
-
-impl ScoreKind {
-    pub fn from_name(name: &str) -> Option<ScoreKind> {
-        match name {
-            "paper_sad" => Some(ScoreKind::PaperSad),
-            "zncc" => Some(ScoreKind::Zncc),
-            _ => None,
-        }
-    }
-}
+pub use crate::params::ScoreKind;
 
 /// Row padding of a [`Patch`]: the AVX2 kernel takes 16 pixels at a time.
 const LANES: usize = 16;
@@ -197,11 +180,8 @@ struct Sums {
 impl Sums {
     /// A whole candidate: the AVX2 kernel keeps its sums in registers across rows.
     fn add_sad_block(&mut self, block: &Block) {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
+        if let Some((overlap, sw, sad)) = simd::sad_block(block) {
             let tail = block.len % 16;
-            // SAFETY: AVX2 is present (checked above).
-            let (overlap, sw, sad) = unsafe { simd::sad_block_avx2(block) };
             self.overlap += overlap;
             self.sw += sw;
             self.sad += sad;
@@ -285,11 +265,27 @@ impl Sums {
     }
 }
 
-#[cfg(target_arch = "x86_64")]
+/// The `paper_sad` AVX2 kernel and its safe entry point (chosen at run time by
+/// [`crate::cpu::features`]; `TIMTAM_SCALAR=1` forces the scalar sums).
+#[allow(unsafe_code)]
 mod simd {
+    #[cfg(target_arch = "x86_64")]
     use std::arch::x86_64::*;
 
+    /// The sums of the leading multiple of 16 columns of every row of `block` (see
+    /// [`sad_block_avx2`]), or None where the processor lacks AVX2.
+    pub fn sad_block(block: &super::Block) -> Option<(u64, u64, u64)> {
+        #[cfg(target_arch = "x86_64")]
+        if crate::cpu::features().avx2 {
+            // SAFETY: the processor has AVX2 (detected by `cpu::features`).
+            return Some(unsafe { sad_block_avx2(block) });
+        }
+        let _ = block;
+        None
+    }
+
     /// Horizontal sum of eight `u32` lanes.
+    #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     fn sum_u32(v: __m256i) -> u64 {
         let mut lanes = [0u32; 8];
@@ -303,6 +299,7 @@ mod simd {
     ///
     /// # Safety
     /// The processor must support AVX2.
+    #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     pub unsafe fn sad_block_avx2(block: &super::Block) -> (u64, u64, u64) {
         let n = block.len / 16 * 16;
@@ -436,6 +433,42 @@ mod tests {
             let mut slow = Sums::default();
             slow.add_sad_scalar(&q, &qv, &m, &mv, &wv);
             assert_eq!(fast, slow, "{n} pixels, weights up to {max_w}");
+            // The kernel itself, called directly (whatever `TIMTAM_SCALAR` says), on
+            // the columns it covers.
+            #[cfg(target_arch = "x86_64")]
+            if crate::cpu::Features::detected().avx2 {
+                let block = Block {
+                    q: &q,
+                    qv: &qv,
+                    q_stride: q.len(),
+                    m: &m,
+                    v: &mv,
+                    wv: &wv,
+                    m_stride: m.len(),
+                    rows: 0..1,
+                    q_col: 0,
+                    m_col: 0,
+                    m_row: 0,
+                    len: n,
+                };
+                // SAFETY: AVX2 was detected just above.
+                #[allow(unsafe_code)]
+                let (overlap, sw, sad) = unsafe { simd::sad_block_avx2(&block) };
+                let head = n / 16 * 16;
+                let mut slow = Sums::default();
+                slow.add_sad_scalar(
+                    &q[..head],
+                    &qv[..head],
+                    &m[..head],
+                    &mv[..head],
+                    &wv[..head],
+                );
+                assert_eq!(
+                    (overlap, sw, sad),
+                    (slow.overlap, slow.sw, slow.sad),
+                    "{n} pixels"
+                );
+            }
         }
     }
 

@@ -91,11 +91,15 @@ pub(crate) fn parse(path: &Path, text: &str) -> Result<Manifest> {
                 format!("camera id `{}` appears twice", c.id),
             ));
         }
-        if c.width == 0 || c.height == 0 {
-            return Err(FormatError::invalid(
-                at("width"),
-                "image size must be positive",
-            ));
+        // Bilinear sampling needs a 2 × 2 neighbourhood; the largest bound keeps the
+        // pixel count of one frame (and its warp's offsets) well inside 32 bits.
+        for (name, v) in [("width", c.width), ("height", c.height)] {
+            if !(2..=16_384).contains(&v) {
+                return Err(FormatError::invalid(
+                    at(name),
+                    format!("image {name} must be 2 to 16384 pixels, found {v}"),
+                ));
+            }
         }
         for (name, v) in [("fx", c.fx), ("fy", c.fy)] {
             if !(v.is_finite() && v > 0.0) {
@@ -220,6 +224,21 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.starts_with("survey.json:5: missing field `fx`"), "{e}");
+        for (from, to, field) in [
+            ("\"width\": 640", "\"width\": 1", "width"),
+            ("\"height\": 480", "\"height\": 0", "height"),
+            ("\"width\": 640", "\"width\": 100000", "width"),
+        ] {
+            let e = parse(Path::new("survey.json"), &GOOD.replace(from, to))
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.starts_with(&format!(
+                    "survey.json: `cameras[0].{field}`: image {field} must be 2 to 16384"
+                )),
+                "{e}"
+            );
+        }
         let bad = GOOD.replace("timtam-survey/1", "timtam-survey/9");
         assert!(
             parse(Path::new("s"), &bad)

@@ -132,6 +132,30 @@ impl PoseGraph {
     pub fn node_index(&self, node_id: &str) -> Option<usize> {
         self.nodes.iter().position(|n| n.node_id == node_id)
     }
+
+    /// Writes the graph as a survey's `nodes.csv` and `edges.csv` in `root`.
+    pub fn write_csv(&self, root: &Path) -> Result<()> {
+        write_csv(
+            &root.join("nodes.csv"),
+            &["node_id", "x", "y", "z", "gallery"],
+            self.nodes.iter().map(|n| {
+                let mut row = vec![n.node_id.clone()];
+                row.extend(n.position.iter().map(|v| v.to_string()));
+                row.push(n.gallery.clone().unwrap_or_default());
+                row
+            }),
+        )?;
+        write_csv(
+            &root.join("edges.csv"),
+            &["from", "to"],
+            self.edges.iter().filter_map(|&(a, b)| {
+                Some(vec![
+                    self.nodes.get(a)?.node_id.clone(),
+                    self.nodes.get(b)?.node_id.clone(),
+                ])
+            }),
+        )
+    }
 }
 
 /// A frame left out of processing, with the reason.
@@ -180,6 +204,29 @@ impl std::ops::Deref for Survey {
 }
 
 impl Survey {
+    /// The survey with `anchors` in place of its own: `anchors.csv` and the surveyed
+    /// poses of `frames.csv` (which an editor's anchors are seeded from) give way.
+    pub fn with_anchors(&self, anchors: Vec<Anchor>) -> Survey {
+        let mut out = self.clone();
+        out.data.anchors = anchors;
+        for f in out.data.frames.iter_mut() {
+            f.surveyed = None;
+        }
+        out
+    }
+
+    /// The survey with these query frames' coarse estimates replaced (an operator's
+    /// initial poses); frames not named keep theirs.
+    pub fn with_coarse_poses(&self, poses: &std::collections::BTreeMap<String, Pose2>) -> Survey {
+        let mut out = self.clone();
+        for f in out.data.frames.iter_mut() {
+            if let Some(p) = poses.get(&f.frame_id) {
+                f.coarse = Some(*p);
+            }
+        }
+        out
+    }
+
     /// Loads and validates a survey folder, checking every image header.
     pub fn load(root: &Path) -> Result<Survey> {
         Self::load_with(root, ImageCheck::Headers)
@@ -669,8 +716,14 @@ impl SurveyData {
     pub fn write(&self, root: &Path) -> Result<()> {
         crate::io::create_dir_all(root)?;
         let json = manifest_to_json(&self.manifest);
-        let text = serde_json::to_string_pretty(&json).unwrap_or_default() + "\n";
-        crate::io::write_atomic(&root.join("survey.json"), text.as_bytes())?;
+        let path = root.join("survey.json");
+        let text = serde_json::to_string_pretty(&json).map_err(|e| {
+            FormatError::invalid(
+                Location::file(&path),
+                format!("cannot serialise the manifest: {e}"),
+            )
+        })? + "\n";
+        crate::io::write_atomic(&path, text.as_bytes())?;
         self.write_frames(&root.join("frames.csv"))?;
         if !self.anchors.is_empty() {
             write_csv(
@@ -748,26 +801,7 @@ impl SurveyData {
             )?;
         }
         if let Some(graph) = &self.graph {
-            write_csv(
-                &root.join("nodes.csv"),
-                &["node_id", "x", "y", "z", "gallery"],
-                graph.nodes.iter().map(|n| {
-                    let mut row = vec![n.node_id.clone()];
-                    row.extend(n.position.iter().map(|v| v.to_string()));
-                    row.push(n.gallery.clone().unwrap_or_default());
-                    row
-                }),
-            )?;
-            write_csv(
-                &root.join("edges.csv"),
-                &["from", "to"],
-                graph.edges.iter().map(|&(a, b)| {
-                    vec![
-                        graph.nodes[a].node_id.clone(),
-                        graph.nodes[b].node_id.clone(),
-                    ]
-                }),
-            )?;
+            graph.write_csv(root)?;
         }
         Ok(())
     }

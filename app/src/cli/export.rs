@@ -1,6 +1,7 @@
-//! The export and import subcommands: Rerun recordings, GeoJSON, g2o.
+//! `timtam export-rrd`, `export-geojson`, `export-g2o` and `import-g2o`: Rerun
+//! recordings, GeoJSON and g2o pose graphs for other tools.
 
-use crate::cli::{load_params, load_survey, progress_bar, write_json};
+use super::{load_params, load_survey, progress_bar, write_json};
 use anyhow::{Context, Result};
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
@@ -26,6 +27,9 @@ pub fn rrd(
     )
     .with_context(|| format!("exporting {} to {}", survey_path.display(), out.display()))?;
     bar.finish_and_clear();
+    for l in &summary.left_out {
+        eprintln!("warning: left out of the recording: {l}");
+    }
     eprintln!(
         "wrote {}: {} levels, {} reference frames, {} queries, {} scans",
         out.display(),
@@ -65,21 +69,13 @@ pub fn g2o(survey_path: &Path, out: &Path) -> Result<()> {
     let survey = load_survey(survey_path)?;
     let noise = AdjustmentNoise::default();
     let poses = solve_reference_poses(&survey.frames, &survey.all_anchors(), &noise);
-    timtam_core::io::create_dir_all(out)?;
-    let (text, ids) = export::trajectory_g2o(&survey, &poses, &noise);
-    timtam_core::io::write_atomic(&out.join("trajectory.g2o"), text.as_bytes())?;
-    let mut map = String::from("vertex,frame_id\n");
-    for (i, id) in ids.iter().enumerate() {
-        map.push_str(&format!("{i},{id}\n"));
-    }
-    timtam_core::io::write_atomic(&out.join("trajectory_vertices.csv"), map.as_bytes())?;
+    let written = export::write_g2o(out, &survey, &poses, &noise)?;
     eprintln!(
-        "wrote {}: {} vertices",
+        "wrote {}: {} vertices (ids in trajectory_vertices.csv)",
         out.join("trajectory.g2o").display(),
-        ids.len()
+        written.trajectory_vertices
     );
-    if let Some(text) = export::pose_graph_g2o(&survey, 0.5) {
-        timtam_core::io::write_atomic(&out.join("pose_graph.g2o"), text.as_bytes())?;
+    if written.pose_graph {
         eprintln!("wrote {}", out.join("pose_graph.g2o").display());
     }
     Ok(())
@@ -116,22 +112,7 @@ pub fn import_g2o(file: &Path, out: Option<&Path>) -> Result<()> {
     if let Some(dir) = out {
         let graph = g.to_pose_graph(&[]);
         timtam_core::io::create_dir_all(dir)?;
-        let mut nodes = String::from("node_id,x,y,z,gallery\n");
-        for n in &graph.nodes {
-            nodes.push_str(&format!(
-                "{},{},{},{},\n",
-                n.node_id, n.position[0], n.position[1], n.position[2]
-            ));
-        }
-        let mut edges = String::from("from,to\n");
-        for (a, b) in &graph.edges {
-            edges.push_str(&format!(
-                "{},{}\n",
-                graph.nodes[*a].node_id, graph.nodes[*b].node_id
-            ));
-        }
-        timtam_core::io::write_atomic(&dir.join("nodes.csv"), nodes.as_bytes())?;
-        timtam_core::io::write_atomic(&dir.join("edges.csv"), edges.as_bytes())?;
+        graph.write_csv(dir)?;
         eprintln!("wrote {}/nodes.csv and edges.csv", dir.display());
     }
     Ok(())

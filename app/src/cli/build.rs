@@ -1,0 +1,51 @@
+//! `timtam build`: a survey's ceiling mosaics into a map folder.
+
+use super::{load_params, load_survey, progress_bar};
+use anyhow::{Context, Result};
+use std::sync::atomic::AtomicBool;
+use timtam_core::pipeline;
+
+pub fn build(
+    survey_path: &std::path::Path,
+    out: &std::path::Path,
+    params: Option<&std::path::Path>,
+) -> Result<()> {
+    let params = load_params(params)?;
+    let survey = load_survey(survey_path)?;
+    let bar = progress_bar("building mosaic");
+    let cancel = AtomicBool::new(false);
+    let report = pipeline::build_map(
+        &survey,
+        &params,
+        out,
+        &mut |p| {
+            bar.set_length(p.total as u64);
+            bar.set_position(p.done as u64);
+        },
+        &cancel,
+    )
+    .with_context(|| format!("building {}", out.display()))?;
+    bar.finish_and_clear();
+    for s in &report.skipped {
+        eprintln!("skipped frame {}: {}", s.frame_id, s.reason);
+    }
+    let m = &report.manifest;
+    for level in &m.levels {
+        eprintln!(
+            "level {}: {} frames, {}x{} px at {} m/px",
+            level.level.as_deref().unwrap_or("(single)"),
+            level.frames,
+            level.width,
+            level.height,
+            level.resolution_m
+        );
+    }
+    eprintln!(
+        "wrote {}/map.json: {} frames used, {} skipped, {:.2} s",
+        out.display(),
+        m.frames_used,
+        m.frames_skipped.len(),
+        report.build_s
+    );
+    Ok(())
+}

@@ -1,0 +1,83 @@
+//! `timtam eval`: build the map, refine every query, and evaluate against ground truth,
+//! with PNG plots beside the JSON.
+
+use super::{CoarseArgs, load_params, load_survey, progress_bar, write_json};
+use anyhow::{Context, Result};
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+use timtam_core::report;
+
+pub fn eval(
+    survey_path: &Path,
+    json: &Path,
+    params: Option<&Path>,
+    coarse: &CoarseArgs,
+) -> Result<()> {
+    let params = load_params(params)?;
+    let survey = load_survey(survey_path)?;
+    let build_bar = progress_bar("building mosaic");
+    let refine_bar = progress_bar("refining queries");
+    let evaluation = report::evaluate_survey(
+        &survey,
+        survey_path.display().to_string(),
+        &params,
+        &coarse.spec(),
+        &mut |p| {
+            build_bar.set_length(p.total as u64);
+            build_bar.set_position(p.done as u64);
+        },
+        &|done, total| {
+            refine_bar.set_length(total as u64);
+            refine_bar.set_position(done as u64);
+        },
+        &AtomicBool::new(false),
+    )
+    .with_context(|| format!("evaluating {}", survey_path.display()))?;
+    build_bar.finish_and_clear();
+    refine_bar.finish_and_clear();
+    for w in &evaluation.warnings {
+        eprintln!("warning: {w}");
+    }
+    let report = &evaluation.report;
+    for s in &report.skipped_frames {
+        eprintln!("skipped frame {}: {}", s.frame_id, s.reason);
+    }
+    write_json(json, &serde_json::to_value(report)?)?;
+    if let Some(plots) =
+        report::write_eval_plots(json, &survey, &evaluation.map, &params, &report.results)?
+    {
+        eprintln!(
+            "plots: {}, {}, {}",
+            plots.error_cdf.display(),
+            plots.confidence.display(),
+            plots.worst.display()
+        );
+    }
+    let s = &report.summary;
+    eprintln!(
+        "{} queries: mean error {:.3} m coarse, {:.3} m final ({:.0}% reduction), median final {:.3} m, {} applied, {} harmful, confidence AUC {}",
+        s.queries,
+        s.coarse_error_m.mean,
+        s.final_error_m.mean,
+        100.0 * s.mean_error_reduction,
+        s.final_error_m.median,
+        s.applied,
+        s.harmful,
+        s.confidence_auc
+            .map(|a| format!("{a:.3}"))
+            .unwrap_or_else(|| "n/a".into())
+    );
+    if let Some(t) = &report.two_stage {
+        eprintln!(
+            "two-stage (Wi-Fi coarse): {} of {} queries had a Wi-Fi coarse pose ({:.1}%), {} ended within {} m of the truth ({:.1}%), Wi-Fi coarse error median {:.2} m",
+            t.wifi_available,
+            t.queries,
+            100.0 * t.availability,
+            t.succeeded,
+            t.success_m,
+            100.0 * t.success_rate,
+            t.wifi_coarse_error_m.median
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,386 @@
+//! Argument parsing and the subcommands, one module each: [`build`], [`refine`],
+//! [`eval`], [`rssi`], [`simulate`], [`export`] (exports and imports), [`bench`].
+//! Every subcommand is a thin shell over `timtam-core`: it parses, calls the core, and
+//! prints one line of what it did (errors once, with context, from `main`).
+
+mod bench;
+mod build;
+mod eval;
+mod export;
+mod refine;
+mod rssi;
+mod simulate;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand, ValueEnum};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use timtam_core::Survey;
+use timtam_core::params::Params;
+
+#[derive(Parser)]
+#[command(
+    name = "timtam",
+    version,
+    about = "Ceiling-mosaic maps of mine tunnels and single-camera localisation against them",
+    long_about = "Ceiling-mosaic maps of mine tunnels and single-camera localisation against them.\n\nWith no subcommand, opens the desktop studio on the bundled sample survey."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum CoarseMode {
+    /// The survey's coarse columns; simulated from ground truth where absent.
+    Survey,
+    /// Wi-Fi localisation on the pose graph, aligned with the query run's odometry.
+    Wifi,
+}
+
+/// Where the queries' coarse poses come from, and how missing ones are simulated.
+#[derive(clap::Args, Clone, Copy)]
+struct CoarseArgs {
+    /// The coarse stage.
+    #[arg(long = "coarse", value_enum, default_value = "survey")]
+    mode: CoarseMode,
+    /// Axial sigma, metres.
+    #[arg(long = "coarse-axial-m", default_value_t = 0.5)]
+    coarse_axial_m: f64,
+    /// Traverse sigma, metres.
+    #[arg(long = "coarse-traverse-m", default_value_t = 0.2)]
+    coarse_traverse_m: f64,
+    /// Heading sigma, degrees.
+    #[arg(long = "coarse-heading-deg", default_value_t = 3.0)]
+    coarse_heading_deg: f64,
+    /// Seed of the simulated coarse estimates.
+    #[arg(long = "coarse-seed", default_value_t = 1)]
+    coarse_seed: u64,
+}
+
+impl CoarseArgs {
+    fn spec(&self) -> timtam_core::report::CoarseSpec {
+        timtam_core::report::CoarseSpec {
+            mode: self.mode(),
+            noise: self.noise(),
+        }
+    }
+
+    fn mode(&self) -> timtam_core::report::CoarseMode {
+        match self.mode {
+            CoarseMode::Survey => timtam_core::report::CoarseMode::Survey,
+            CoarseMode::Wifi => timtam_core::report::CoarseMode::Wifi,
+        }
+    }
+
+    fn noise(&self) -> timtam_core::evaluate::CoarseNoise {
+        timtam_core::evaluate::CoarseNoise {
+            axial_m: self.coarse_axial_m,
+            traverse_m: self.coarse_traverse_m,
+            heading_rad: self.coarse_heading_deg.to_radians(),
+            seed: self.coarse_seed,
+        }
+    }
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// Mosaic build throughput on 640x480 frames rendered in memory, 1 cm/px.
+    Build {
+        /// Tunnel lengths to build, metres (comma-separated): shows how time grows.
+        #[arg(long = "length-m", value_delimiter = ',', default_values_t = vec![125.0, 250.0, 500.0, 1000.0])]
+        lengths_m: Vec<f64>,
+        /// Distance between frames.
+        #[arg(long = "spacing-m", default_value_t = 0.5)]
+        spacing_m: f64,
+        /// Tiles kept in memory before spilling to disk (default: the parameter default).
+        #[arg(long = "max-resident-tiles")]
+        max_resident_tiles: Option<usize>,
+        /// One thread only.
+        #[arg(long)]
+        serial: bool,
+        /// How many distinct frames to render for the benchmark.
+        #[arg(long = "distinct-frames", default_value_t = 48)]
+        distinct_frames: usize,
+        /// Also write the figures as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Per-stage cost of the mosaic build on one thread (warp, normalise, accord).
+    Stages {
+        #[arg(long, default_value_t = 200)]
+        frames: usize,
+    },
+    /// Per-query refinement time over growing search windows (one thread).
+    Refine {
+        /// The survey to build and refine (default: the bundled sample).
+        #[arg(long, default_value = "assets/sample-survey")]
+        survey: PathBuf,
+        /// Matched footprint along the camera's forward axis, metres.
+        #[arg(long = "width-m", default_value_t = 2.0)]
+        width_m: f64,
+        /// Matched footprint across, metres.
+        #[arg(long = "height-m", default_value_t = 1.5)]
+        height_m: f64,
+        /// Compare the fast search with the exhaustive one on every query instead.
+        #[arg(long = "exhaustive-check")]
+        exhaustive_check: bool,
+    },
+    /// The studio's UI-thread cost per frame on a long simulated map (no GPU).
+    Studio {
+        #[arg(long = "length-m", default_value_t = 1000.0)]
+        length_m: f64,
+        #[arg(long, default_value_t = 60)]
+        frames: usize,
+    },
+    /// The anchor adjustment (reference poses) on a long drifting odometry chain.
+    Poses {
+        #[arg(long, default_value_t = 5000)]
+        frames: usize,
+        /// An anchor every this many frames (and one on the last).
+        #[arg(long = "anchor-every", default_value_t = 250)]
+        anchor_every: usize,
+    },
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Open the desktop studio on a survey folder or project file (default: the sample).
+    Studio { path: Option<PathBuf> },
+    /// Benchmarks (throughput, memory).
+    #[command(subcommand)]
+    Bench(BenchCommand),
+    /// Refine every query frame's coarse pose against a built map.
+    Refine {
+        map: PathBuf,
+        survey: PathBuf,
+        /// Where to write the results (JSON).
+        #[arg(long)]
+        json: PathBuf,
+        /// Refinement parameters (the mosaic parameters are always the map's).
+        #[arg(long)]
+        params: Option<PathBuf>,
+        #[command(flatten)]
+        coarse: CoarseArgs,
+    },
+    /// Build the map, refine every query and evaluate against ground truth.
+    Eval {
+        survey: PathBuf,
+        /// Where to write the evaluation (JSON).
+        #[arg(long)]
+        json: PathBuf,
+        #[arg(long)]
+        params: Option<PathBuf>,
+        #[command(flatten)]
+        coarse: CoarseArgs,
+    },
+    /// Wi-Fi coarse localisation: every scan's likelihood over the pose-graph nodes.
+    Rssi {
+        survey: PathBuf,
+        /// Where to write the likelihoods (JSON).
+        #[arg(long)]
+        json: PathBuf,
+        /// A PARAMS.json (its `wifi` section is the path-loss model).
+        #[arg(long)]
+        params: Option<PathBuf>,
+    },
+    /// Fit the path-loss model (global and per AP) to scans with known positions.
+    RssiFit {
+        survey: PathBuf,
+        /// Write a PARAMS.json holding the fitted model (other sections from --params).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Also write the whole fit report (JSON).
+        #[arg(long)]
+        json: Option<PathBuf>,
+        #[arg(long)]
+        params: Option<PathBuf>,
+    },
+    /// Write a Rerun recording: mosaic layers, trajectories, pose graph with RSSI
+    /// likelihoods, access points and every query's refinement.
+    ExportRrd {
+        survey: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        params: Option<PathBuf>,
+        #[command(flatten)]
+        coarse: CoarseArgs,
+    },
+    /// Write anchors, pose-graph nodes and edges, access points (and, with --results,
+    /// refinement results) as GeoJSON in the survey's local metric frame.
+    ExportGeojson {
+        survey: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// A `timtam refine` or `timtam eval` JSON whose results to include.
+        #[arg(long)]
+        results: Option<PathBuf>,
+    },
+    /// Write the anchored reference trajectory and the pose graph as g2o
+    /// (`OUT/trajectory.g2o`, `OUT/pose_graph.g2o`).
+    ExportG2o {
+        survey: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Read a g2o pose graph (2-D or 3-D, e.g. a public SLAM dataset) and summarise it.
+    ImportG2o {
+        file: PathBuf,
+        /// Also write it as timtam `nodes.csv` / `edges.csv` into this folder.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Build the ceiling mosaic of every level of a survey into a map folder.
+    Build {
+        survey: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// A PARAMS.json with any subset of the tunables.
+        #[arg(long)]
+        params: Option<PathBuf>,
+    },
+    /// Write a simulated survey log (two-level mine, mapping and query runs, Wi-Fi).
+    Simulate(simulate::SimulateArgs),
+}
+
+pub fn run() -> Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        None => crate::studio::run(default_survey()),
+        Some(Command::Studio { path }) => crate::studio::run(path.unwrap_or_else(default_survey)),
+        Some(Command::Bench(BenchCommand::Build {
+            lengths_m,
+            spacing_m,
+            max_resident_tiles,
+            serial,
+            distinct_frames,
+            json,
+        })) => bench::build(&bench::BuildBench {
+            lengths_m,
+            spacing_m,
+            max_resident_tiles,
+            serial,
+            distinct_frames,
+            json,
+        }),
+        Some(Command::Bench(BenchCommand::Refine {
+            survey,
+            width_m,
+            height_m,
+            exhaustive_check,
+        })) => {
+            if exhaustive_check {
+                bench::refine_agreement(&survey, width_m, height_m)
+            } else {
+                bench::refine(&survey, width_m, height_m)
+            }
+        }
+        Some(Command::Bench(BenchCommand::Studio { length_m, frames })) => {
+            bench::studio(length_m, frames)
+        }
+        Some(Command::Bench(BenchCommand::Stages { frames })) => bench::stages(frames.max(1)),
+        Some(Command::Bench(BenchCommand::Poses {
+            frames,
+            anchor_every,
+        })) => bench::poses(frames.max(2), anchor_every),
+        Some(Command::Refine {
+            map,
+            survey,
+            json,
+            params,
+            coarse,
+        }) => refine::refine(&map, &survey, &json, params.as_deref(), &coarse),
+        Some(Command::Eval {
+            survey,
+            json,
+            params,
+            coarse,
+        }) => eval::eval(&survey, &json, params.as_deref(), &coarse),
+        Some(Command::Build {
+            survey,
+            out,
+            params,
+        }) => build::build(&survey, &out, params.as_deref()),
+        Some(Command::Rssi {
+            survey,
+            json,
+            params,
+        }) => rssi::rssi(&survey, &json, params.as_deref()),
+        Some(Command::ExportRrd {
+            survey,
+            out,
+            params,
+            coarse,
+        }) => export::rrd(&survey, &out, params.as_deref(), &coarse.noise()),
+        Some(Command::ExportGeojson {
+            survey,
+            out,
+            results,
+        }) => export::geojson(&survey, &out, results.as_deref()),
+        Some(Command::ExportG2o { survey, out }) => export::g2o(&survey, &out),
+        Some(Command::ImportG2o { file, out }) => export::import_g2o(&file, out.as_deref()),
+        Some(Command::RssiFit {
+            survey,
+            out,
+            json,
+            params,
+        }) => rssi::rssi_fit(&survey, out.as_deref(), json.as_deref(), params.as_deref()),
+        Some(Command::Simulate(args)) => simulate::simulate(&args),
+    }
+}
+
+/// The bundled sample survey: beside the executable's workspace when run from a
+/// checkout, else `assets/sample-survey` under the current folder.
+fn default_survey() -> PathBuf {
+    let built_in = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets/sample-survey");
+    if built_in.join("survey.json").exists() {
+        built_in
+    } else {
+        PathBuf::from("assets/sample-survey")
+    }
+}
+
+/// A progress bar on stderr when it is a terminal; hidden otherwise.
+pub(crate) fn progress_bar(message: &'static str) -> ProgressBar {
+    let bar = ProgressBar::new(0);
+    if std::io::stderr().is_terminal() {
+        bar.set_draw_target(ProgressDrawTarget::stderr());
+        bar.set_style(
+            ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} ({eta})")
+                .unwrap_or_else(|_| ProgressStyle::default_bar())
+                .progress_chars("=> "),
+        );
+    } else {
+        bar.set_draw_target(ProgressDrawTarget::hidden());
+    }
+    bar.set_message(message);
+    bar
+}
+
+pub(crate) fn load_params(path: Option<&std::path::Path>) -> Result<Params> {
+    match path {
+        Some(p) => Ok(Params::load(p)?),
+        None => Ok(Params::default()),
+    }
+}
+
+pub(crate) fn load_survey(path: &std::path::Path) -> Result<Survey> {
+    let survey =
+        Survey::load(path).with_context(|| format!("loading survey {}", path.display()))?;
+    for w in &survey.warnings {
+        eprintln!("warning: {w}");
+    }
+    Ok(survey)
+}
+
+pub(crate) fn write_json(path: &std::path::Path, value: &serde_json::Value) -> Result<()> {
+    let text = serde_json::to_string_pretty(value)? + "\n";
+    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        timtam_core::io::create_dir_all(parent)?;
+    }
+    // The error names the file already.
+    timtam_core::io::write_atomic(path, text.as_bytes())?;
+    Ok(())
+}

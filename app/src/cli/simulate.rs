@@ -1,0 +1,110 @@
+//! `timtam simulate`: a complete simulated survey log.
+
+use super::progress_bar;
+use anyhow::{Context, Result};
+use clap::ValueEnum;
+use std::path::PathBuf;
+use timtam_core::simulate::{self, ImageFormat, SimConfig, SimLens};
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum LensArg {
+    Pinhole,
+    Fisheye,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum FormatArg {
+    Png,
+    Jpeg,
+}
+
+/// `timtam simulate`'s arguments.
+#[derive(clap::Args)]
+pub struct SimulateArgs {
+    /// Output folder (created; existing files of a survey are replaced).
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Length of the main drift; the other galleries scale with it.
+    #[arg(long = "length-m", default_value_t = 60.0)]
+    pub length_m: f64,
+    /// A photograph to use as the ceiling's texture (tiled, mirrored).
+    #[arg(long)]
+    pub texture: Option<PathBuf>,
+    /// Metres one texture pixel covers (default: the photo's shorter side spans 6 m).
+    #[arg(long = "texture-m-per-px")]
+    pub texture_m_per_px: Option<f64>,
+    #[arg(long, value_enum, default_value = "pinhole")]
+    pub lens: LensArg,
+    /// Number of upward cameras: 1 (middle) or 3 (left, middle, right).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=3))]
+    pub cameras: u8,
+    #[arg(long = "image-format", value_enum, default_value = "png")]
+    pub image_format: FormatArg,
+    /// JPEG quality, 1 to 100 (with --image-format jpeg).
+    #[arg(long = "jpeg-quality", default_value_t = 90)]
+    pub jpeg_quality: u8,
+    #[arg(long = "ref-spacing-m", default_value_t = 0.5)]
+    pub ref_spacing_m: f64,
+    #[arg(long = "query-spacing-m", default_value_t = 2.0)]
+    pub query_spacing_m: f64,
+    /// Coarse-estimate noise sigmas for queries: axial metres.
+    #[arg(long = "coarse-axial-m", default_value_t = 0.5)]
+    pub coarse_axial_m: f64,
+    /// Coarse-estimate noise: traverse metres.
+    #[arg(long = "coarse-traverse-m", default_value_t = 0.2)]
+    pub coarse_traverse_m: f64,
+    /// Coarse-estimate noise: heading degrees.
+    #[arg(long = "coarse-heading-deg", default_value_t = 3.0)]
+    pub coarse_heading_deg: f64,
+}
+
+pub fn simulate(args: &SimulateArgs) -> Result<()> {
+    let out = &args.out;
+    let config = SimConfig {
+        seed: args.seed,
+        length_m: args.length_m,
+        reference_spacing_m: args.ref_spacing_m,
+        query_spacing_m: args.query_spacing_m,
+        coarse_sigma: [
+            args.coarse_axial_m,
+            args.coarse_traverse_m,
+            args.coarse_heading_deg.to_radians(),
+        ],
+        lens: match args.lens {
+            LensArg::Pinhole => SimLens::Pinhole,
+            LensArg::Fisheye => SimLens::Fisheye,
+        },
+        cameras: args.cameras as usize,
+        image_format: match args.image_format {
+            FormatArg::Png => ImageFormat::Png,
+            FormatArg::Jpeg => ImageFormat::Jpeg,
+        },
+        jpeg_quality: args.jpeg_quality,
+        render_images: true,
+        texture: args.texture.clone(),
+        texture_metres_per_pixel: args.texture_m_per_px,
+    };
+    let bar = progress_bar("rendering frames");
+    let data = simulate::simulate_with_progress(&config, out, &|done, total| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    })
+    .with_context(|| format!("simulating into {}", out.display()))?;
+    bar.finish_and_clear();
+    let refs = data
+        .frames
+        .iter()
+        .filter(|f| f.role == timtam_core::Role::Reference)
+        .count();
+    eprintln!(
+        "wrote {}: {} reference and {} query frames, {} anchors, {} access points, {} scans",
+        out.display(),
+        refs,
+        data.frames.len() - refs,
+        data.all_anchors().len(),
+        data.access_points.len(),
+        data.scans.len()
+    );
+    Ok(())
+}

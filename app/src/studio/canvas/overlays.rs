@@ -1,0 +1,479 @@
+//! What the canvas draws over the map: the mosaic layers from tile textures, then the
+//! overlays, each its own function over the shown level (trajectories, footprints, the
+//! pose graph coloured by the selected scan, access points, refinement results, anchors,
+//! an imported graph, initial poses, the drag in progress, the measure line).
+
+use super::super::display::Layer;
+use super::super::{Selection, Studio, style};
+use super::DragKind;
+use egui::{Align2, Color32, FontId, Pos2, Rect, Shape, Stroke, pos2, vec2};
+use timtam_core::Pose2;
+use timtam_core::survey::{Role, Survey};
+
+pub(super) fn arrow(painter: &egui::Painter, from: Pos2, theta: f64, length: f32, stroke: Stroke) {
+    let dir = vec2(theta.cos() as f32, -(theta.sin() as f32));
+    let tip = from + dir * length;
+    painter.line_segment([from, tip], stroke);
+    let back = -dir * (length * 0.35).min(9.0);
+    let side = vec2(-dir.y, dir.x) * (length * 0.2).min(5.0);
+    painter.add(Shape::convex_polygon(
+        vec![tip, tip + back + side, tip + back - side],
+        stroke.color,
+        Stroke::NONE,
+    ));
+}
+
+pub(super) fn draw_layers(
+    studio: &mut Studio,
+    ctx: &egui::Context,
+    painter: &egui::Painter,
+    rect: Rect,
+) {
+    let view = studio.view;
+    let level_index = studio.level;
+    let layers = studio.layers.clone();
+    let map = studio.shown_map();
+    let Some(level) = map.levels.get_mut(level_index) else {
+        return;
+    };
+    // A quarter-resolution texture once a mosaic pixel is under half a point.
+    let points_per_pixel = level.resolution_m / view.metres_per_point;
+    let quarter = points_per_pixel < 0.5;
+    let keys: Vec<(i64, i64)> = level.tiles.keys().copied().collect();
+    for layer in Layer::ALL {
+        let layer_style = *layers.style(layer);
+        if !layer_style.visible || layer_style.opacity <= 0.0 {
+            continue;
+        }
+        let tint = Color32::WHITE.gamma_multiply(layer_style.opacity);
+        for &key in &keys {
+            let [x0, y_top, x1, y_bottom] = level.tile_world_rect(key);
+            let screen = Rect::from_min_max(
+                view.screen_from_world(rect, [x0, y_top]),
+                view.screen_from_world(rect, [x1, y_bottom]),
+            );
+            if !screen.intersects(rect) {
+                continue;
+            }
+            if let Some(texture) = level.texture(ctx, key, layer, quarter, layers.weight_range) {
+                painter.image(
+                    texture.id(),
+                    screen,
+                    Rect::from_min_max(pos2(0.0, 0.0), pos2(1.0, 1.0)),
+                    tint,
+                );
+            }
+        }
+    }
+}
+
+pub(super) fn viridis32(t: f64) -> Color32 {
+    let [r, g, b] = timtam_core::colormap::viridis(t.clamp(0.0, 1.0));
+    Color32::from_rgb(r, g, b)
+}
+
+/// What every overlay draws with: the studio, the survey, where to paint, and the
+/// shown level's name and placed reference frames.
+struct Overlay<'a> {
+    studio: &'a Studio,
+    survey: &'a Survey,
+    painter: &'a egui::Painter,
+    rect: Rect,
+    level: Option<String>,
+    placed: Vec<(usize, Pose2)>,
+}
+
+impl Overlay<'_> {
+    fn to(&self, p: [f64; 2]) -> Pos2 {
+        self.studio.view.screen_from_world(self.rect, p)
+    }
+}
+
+/// Every overlay that is switched on, in drawing order.
+pub(super) fn draw_overlays(studio: &Studio, painter: &egui::Painter, rect: Rect) {
+    let Some(survey) = &studio.survey else {
+        return;
+    };
+    let o = Overlay {
+        studio,
+        survey,
+        painter,
+        rect,
+        level: studio.level_name(),
+        placed: studio.placed_frames(),
+    };
+    let draws: [fn(&Overlay); 11] = [
+        draw_odometry,
+        draw_footprints,
+        draw_anchored,
+        draw_graph,
+        draw_access_points,
+        draw_results,
+        draw_anchors,
+        draw_imported,
+        draw_initial_poses,
+        draw_drag,
+        draw_measure,
+    ];
+    for draw in draws {
+        draw(&o);
+    }
+}
+
+fn draw_odometry(o: &Overlay) {
+    let Overlay {
+        studio,
+        survey,
+        painter,
+        level,
+        ..
+    } = o;
+    let to = |p: [f64; 2]| o.to(p);
+    if studio.overlays.odometry {
+        let mut frames: Vec<&timtam_core::Frame> = survey
+            .frames
+            .iter()
+            .filter(|f| f.role == Role::Reference && f.level == *level)
+            .collect();
+        frames.sort_by(|a, b| a.time_s.total_cmp(&b.time_s));
+        let pts: Vec<Pos2> = frames
+            .iter()
+            .filter_map(|f| f.odom.map(|o| to([o.x, o.y])))
+            .collect();
+        painter.add(Shape::line(pts, Stroke::new(1.5, style::ODOMETRY)));
+    }
+}
+
+fn draw_footprints(o: &Overlay) {
+    let Overlay {
+        studio,
+        survey,
+        painter,
+        placed,
+        ..
+    } = o;
+    let to = |p: [f64; 2]| o.to(p);
+    if studio.overlays.footprints {
+        for (i, pose) in placed.iter() {
+            if let Some(f) = survey.frames.get(*i) {
+                let cam = survey.camera(f);
+                let (w, h) = (cam.intrinsics.width as f64, cam.intrinsics.height as f64);
+                let border = [[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]];
+                let pts: Vec<Pos2> = border
+                    .iter()
+                    .filter_map(|px| cam.pixel_to_world(pose, *px).map(to))
+                    .collect();
+                if pts.len() == 4 {
+                    painter.add(Shape::closed_line(pts, Stroke::new(0.8, style::FOOTPRINT)));
+                }
+            }
+        }
+    }
+}
+
+fn draw_anchored(o: &Overlay) {
+    let Overlay {
+        studio,
+        survey,
+        painter,
+        placed,
+        ..
+    } = o;
+    let to = |p: [f64; 2]| o.to(p);
+    if studio.overlays.anchored {
+        // One polyline per stretch of consecutive frames (a jump means another leg).
+        let mut by_time = placed.clone();
+        by_time.sort_by(|a, b| {
+            let t = |i: usize| survey.frames.get(i).map(|f| f.time_s).unwrap_or(0.0);
+            t(a.0).total_cmp(&t(b.0))
+        });
+        let mut run: Vec<Pos2> = Vec::new();
+        let mut last: Option<Pose2> = None;
+        for (_, p) in &by_time {
+            if last.is_some_and(|l| l.distance(p) > 3.0) {
+                painter.add(Shape::line(
+                    std::mem::take(&mut run),
+                    Stroke::new(2.0, style::ANCHORED),
+                ));
+            }
+            run.push(to([p.x, p.y]));
+            last = Some(*p);
+        }
+        painter.add(Shape::line(run, Stroke::new(2.0, style::ANCHORED)));
+        if let Some(Selection::Frame(i)) = &studio.selection
+            && let Some((_, p)) = placed.iter().find(|(j, _)| j == i)
+        {
+            painter.circle_stroke(to([p.x, p.y]), 7.0, Stroke::new(2.0, style::HIGHLIGHT));
+        }
+    }
+}
+
+fn draw_graph(o: &Overlay) {
+    let Overlay {
+        studio,
+        survey,
+        painter,
+        ..
+    } = o;
+    let to = |p: [f64; 2]| o.to(p);
+    if studio.overlays.graph
+        && let Some(g) = &survey.graph
+    {
+        let scan = studio.rssi.as_ref().and_then(|r| r.scans.get(studio.scan));
+        let max_p = scan
+            .map(|s| {
+                s.likelihood
+                    .probability
+                    .iter()
+                    .flatten()
+                    .fold(0.0f64, |a, b| a.max(*b))
+            })
+            .unwrap_or(0.0);
+        for &(a, b) in &g.edges {
+            if let (Some(na), Some(nb)) = (g.nodes.get(a), g.nodes.get(b)) {
+                painter.line_segment(
+                    [
+                        to([na.position[0], na.position[1]]),
+                        to([nb.position[0], nb.position[1]]),
+                    ],
+                    Stroke::new(1.0, style::GRAPH_EDGE),
+                );
+            }
+        }
+        for (i, n) in g.nodes.iter().enumerate() {
+            let colour = match scan {
+                Some(s) => match s.likelihood.probability.get(i).copied().flatten() {
+                    Some(p) if max_p > 0.0 => viridis32(p / max_p),
+                    Some(_) => viridis32(0.0),
+                    None => style::EXCLUDED,
+                },
+                None => style::GRAPH_NODE,
+            };
+            let pos = to([n.position[0], n.position[1]]);
+            painter.circle_filled(pos, 4.0, colour);
+            if scan.is_some_and(|s| s.likelihood.best_node == Some(i)) {
+                painter.circle_stroke(pos, 7.0, Stroke::new(2.0, style::HIGHLIGHT));
+            }
+            if scan.is_some_and(|s| s.gt_node == Some(i)) {
+                painter.circle_stroke(pos, 10.0, Stroke::new(1.5, style::TRUTH));
+            }
+        }
+    }
+}
+
+fn draw_access_points(o: &Overlay) {
+    let Overlay {
+        studio,
+        survey,
+        painter,
+        ..
+    } = o;
+    let to = |p: [f64; 2]| o.to(p);
+    let v = &studio.view;
+    if studio.overlays.access_points {
+        let heard: Vec<&str> = survey
+            .scans
+            .get(studio.scan)
+            .filter(|_| studio.rssi.is_some())
+            .map(|scan| scan.readings.iter().map(|r| r.bssid.as_str()).collect())
+            .unwrap_or_default();
+        for ap in &survey.access_points {
+            let c = to([ap.position[0], ap.position[1]]);
+            let is_heard = heard.contains(&ap.bssid.as_str());
+            let colour = if is_heard {
+                style::AP_HEARD
+            } else {
+                style::AP_SILENT
+            };
+            painter.add(Shape::convex_polygon(
+                vec![c + vec2(0.0, -7.0), c + vec2(6.0, 5.0), c + vec2(-6.0, 5.0)],
+                colour,
+                Stroke::new(1.0, style::OUTLINE),
+            ));
+            let n = [ap.normal[0], ap.normal[1]];
+            if n[0].hypot(n[1]) > 1e-9 {
+                let end = to([ap.position[0] + n[0], ap.position[1] + n[1]]);
+                painter.line_segment([c, end], Stroke::new(1.0, colour));
+            }
+            if v.metres_per_point < 0.08 {
+                painter.text(
+                    c + vec2(8.0, -8.0),
+                    Align2::LEFT_BOTTOM,
+                    &ap.bssid,
+                    FontId::monospace(10.0),
+                    colour,
+                );
+            }
+        }
+    }
+}
+
+fn draw_results(o: &Overlay) {
+    let Overlay {
+        studio,
+        painter,
+        level,
+        ..
+    } = o;
+    let to = |p: [f64; 2]| o.to(p);
+    if studio.overlays.results
+        && let Some(run) = studio.current_run.and_then(|i| studio.project.runs.get(i))
+    {
+        let selected = match &studio.selection {
+            Some(Selection::Result { index, .. }) => Some(*index),
+            _ => None,
+        };
+        for (index, r) in run
+            .results
+            .iter()
+            .enumerate()
+            .filter(|(_, r)| r.level == *level)
+        {
+            let c = r.coarse;
+            if selected == Some(index) {
+                // The search window, in the coarse pose's axes.
+                let [a, t] = [r.window[0], r.window[1]];
+                let corners = [[-a, -t], [a, -t], [a, t], [-a, t]];
+                let pts: Vec<Pos2> = corners.iter().map(|p| to(c.transform(*p))).collect();
+                painter.add(Shape::closed_line(pts, Stroke::new(1.5, style::COARSE)));
+            }
+            arrow(
+                painter,
+                to([c.x, c.y]),
+                c.theta,
+                14.0,
+                Stroke::new(2.0, style::COARSE),
+            );
+            let colour = if r.applied {
+                style::APPLIED
+            } else {
+                style::NOT_APPLIED
+            };
+            arrow(
+                painter,
+                to(r.refined.translation()),
+                r.refined.theta,
+                14.0,
+                Stroke::new(2.0, colour),
+            );
+            if let Some(g) = r.gt {
+                painter.circle_stroke(to(g.translation()), 4.0, Stroke::new(1.5, style::HIGHLIGHT));
+            }
+            if selected == Some(index) {
+                painter.circle_stroke(
+                    to(r.refined.translation()),
+                    9.0,
+                    Stroke::new(2.0, style::HIGHLIGHT),
+                );
+            }
+        }
+    }
+}
+
+fn draw_anchors(o: &Overlay) {
+    let Overlay {
+        studio, painter, ..
+    } = o;
+    let to = |p: [f64; 2]| o.to(p);
+    if studio.overlays.anchors {
+        for (i, a) in studio.project.editable.anchors.iter().enumerate() {
+            let c = to([a.pose.x, a.pose.y]);
+            let colour = style::ANCHOR;
+            match a.pose.theta {
+                Some(t) => {
+                    painter.circle_filled(c, 5.0, colour);
+                    arrow(painter, c, t, 18.0, Stroke::new(2.0, colour));
+                }
+                None => {
+                    painter.circle_filled(c, 5.0, colour);
+                    painter.circle_stroke(c, 9.0, Stroke::new(1.0, colour));
+                }
+            }
+            if studio.selection == Some(Selection::Anchor(i)) {
+                painter.circle_stroke(c, 12.0, Stroke::new(2.0, style::HIGHLIGHT));
+            }
+        }
+    }
+}
+
+fn draw_imported(o: &Overlay) {
+    let Overlay {
+        studio, painter, ..
+    } = o;
+    let to = |p: [f64; 2]| o.to(p);
+    if studio.overlays.imported
+        && let Some((_, g)) = &studio.imported_graph
+    {
+        let colour = style::IMPORTED;
+        for &(a, b) in &g.edges {
+            if let (Some(na), Some(nb)) = (g.nodes.get(a), g.nodes.get(b)) {
+                painter.line_segment(
+                    [
+                        to([na.position[0], na.position[1]]),
+                        to([nb.position[0], nb.position[1]]),
+                    ],
+                    Stroke::new(1.0, colour),
+                );
+            }
+        }
+        for n in &g.nodes {
+            painter.circle_filled(to([n.position[0], n.position[1]]), 2.5, colour);
+        }
+    }
+}
+
+fn draw_initial_poses(o: &Overlay) {
+    let Overlay {
+        studio, painter, ..
+    } = o;
+    let to = |p: [f64; 2]| o.to(p);
+    if studio.overlays.initial_poses {
+        for p in studio.project.editable.initial_poses.values() {
+            arrow(
+                painter,
+                to([p[0], p[1]]),
+                p[2],
+                22.0,
+                Stroke::new(3.0, style::INITIAL_POSE),
+            );
+        }
+    }
+}
+
+fn draw_drag(o: &Overlay) {
+    let Overlay {
+        studio, painter, ..
+    } = o;
+    let to = |p: [f64; 2]| o.to(p);
+    if let Some(d) = &studio.drag {
+        let (a, b) = (to(d.start_in_world), to(d.now_in_world));
+        match d.kind {
+            DragKind::PlaceAnchor | DragKind::InitialPose => {
+                painter.line_segment([a, b], Stroke::new(2.0, style::INITIAL_POSE));
+            }
+            DragKind::MoveAnchor(_) => {
+                painter.circle_stroke(b, 8.0, Stroke::new(2.0, style::ANCHOR));
+            }
+            _ => {}
+        }
+    }
+}
+
+fn draw_measure(o: &Overlay) {
+    let Overlay {
+        studio, painter, ..
+    } = o;
+    let to = |p: [f64; 2]| o.to(p);
+    if let Some((a, b)) = studio.measure {
+        let (pa, pb) = (to(a), to(b));
+        painter.line_segment([pa, pb], Stroke::new(2.0, style::HIGHLIGHT));
+        let d = Pose2::new(a[0], a[1], 0.0).distance(&Pose2::new(b[0], b[1], 0.0));
+        painter.text(
+            pb + vec2(8.0, 0.0),
+            Align2::LEFT_CENTER,
+            format!("{d:.3} m"),
+            FontId::proportional(14.0),
+            style::CANVAS_TEXT,
+        );
+    }
+}

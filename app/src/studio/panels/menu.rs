@@ -1,0 +1,284 @@
+//! The menu bar (File, Edit, View, tools, jobs with progress and cancel) and the
+//! status bar.
+
+use super::super::canvas::Tool;
+use super::super::{Studio, style};
+use egui::RichText;
+
+pub fn top_bar_ui(studio: &mut Studio, ui: &mut egui::Ui) {
+    egui::Panel::top("top_bar").show(ui, |ui| {
+        ui.horizontal_wrapped(|ui| {
+            file_menu_ui(studio, ui);
+            ui.menu_button("Edit", |ui| {
+                let undo = studio.history.can_undo().map(|s| format!("Undo {s}"));
+                if ui
+                    .add_enabled(
+                        undo.is_some(),
+                        egui::Button::new(undo.unwrap_or("Undo".into())),
+                    )
+                    .clicked()
+                {
+                    studio.undo();
+                }
+                let redo = studio.history.can_redo().map(|s| format!("Redo {s}"));
+                if ui
+                    .add_enabled(
+                        redo.is_some(),
+                        egui::Button::new(redo.unwrap_or("Redo".into())),
+                    )
+                    .clicked()
+                {
+                    studio.redo();
+                }
+            });
+            ui.menu_button("View", |ui| {
+                if ui.button("Fit map (F)").clicked() {
+                    studio.fit_pending = true;
+                }
+                if ui.button("Messages").clicked() {
+                    studio.show_messages = true;
+                }
+                if ui.button("Survey problems").clicked() {
+                    studio.show_problems = true;
+                }
+            });
+            ui.separator();
+            for tool in Tool::ALL {
+                if ui
+                    .selectable_label(studio.tool == tool, tool.label())
+                    .on_hover_text(tool.hint())
+                    .clicked()
+                {
+                    studio.tool = tool;
+                }
+            }
+            ui.separator();
+            if ui
+                .button("Fit")
+                .on_hover_text("Fit the map in view (F)")
+                .clicked()
+            {
+                studio.fit_pending = true;
+            }
+            if ui
+                .add_enabled(
+                    studio.history.can_undo().is_some(),
+                    egui::Button::new("Undo"),
+                )
+                .on_hover_text("Ctrl+Z")
+                .clicked()
+            {
+                studio.undo();
+            }
+            if ui
+                .add_enabled(
+                    studio.history.can_redo().is_some(),
+                    egui::Button::new("Redo"),
+                )
+                .on_hover_text("Ctrl+Shift+Z")
+                .clicked()
+            {
+                studio.redo();
+            }
+            ui.separator();
+            jobs_ui(studio, ui);
+        });
+    });
+}
+
+pub(super) fn file_menu_ui(studio: &mut Studio, ui: &mut egui::Ui) {
+    ui.menu_button("File", |ui| {
+        if ui.button("Open survey…").clicked()
+            && let Some(dir) = rfd::FileDialog::new()
+                .set_title("Open a survey folder")
+                .pick_folder()
+        {
+            studio.open_survey(&dir);
+        }
+        if ui.button("Open project…").clicked()
+            && let Some(file) = rfd::FileDialog::new()
+                .add_filter("timtam project", &["json"])
+                .pick_file()
+        {
+            studio.open_project(&file);
+        }
+        ui.menu_button("Recent", |ui| {
+            if studio.recent.paths.is_empty() {
+                ui.label("(none yet)");
+            }
+            for path in studio.recent.paths.clone() {
+                if ui.button(path.display().to_string()).clicked() {
+                    studio.open(&path);
+                }
+            }
+        });
+        ui.separator();
+        if ui
+            .add_enabled(
+                studio.project_path.is_some(),
+                egui::Button::new("Save project"),
+            )
+            .clicked()
+        {
+            studio.save_project(None);
+        }
+        if ui.button("Save project as…").clicked()
+            && let Some(file) = rfd::FileDialog::new()
+                .add_filter("timtam project", &["json"])
+                .set_file_name("project.timtam.json")
+                .save_file()
+        {
+            studio.save_project(Some(file));
+        }
+        ui.separator();
+        if ui
+            .add_enabled(
+                studio.survey.is_some(),
+                egui::Button::new("Export map layers…"),
+            )
+            .on_hover_text("mosaic, validity and weight PNGs with world files, map.json")
+            .clicked()
+            && let Some(dir) = rfd::FileDialog::new()
+                .set_title("Export the map folder")
+                .pick_folder()
+            && let Some(survey) = studio.survey.clone()
+        {
+            studio.jobs.export(
+                survey,
+                studio.project.editable.params.clone(),
+                studio.project.editable.anchors.clone(),
+                dir,
+            );
+        }
+        let has_survey = studio.survey.is_some();
+        if ui
+            .add_enabled(has_survey, egui::Button::new("Export to Rerun…"))
+            .on_hover_text("mosaic layers, trajectories, pose graph with RSSI, refinements (.rrd)")
+            .clicked()
+            && let Some(file) = rfd::FileDialog::new()
+                .add_filter("Rerun recording", &["rrd"])
+                .set_file_name("survey.rrd")
+                .save_file()
+            && let Some(survey) = studio.survey.clone()
+        {
+            studio.jobs.export_rrd(
+                survey,
+                studio.project.editable.params.clone(),
+                studio.project.editable.anchors.clone(),
+                Some(file),
+            );
+        }
+        if ui
+            .add_enabled(has_survey, egui::Button::new("Stream to Rerun viewer"))
+            .on_hover_text("to a viewer already running on this machine (`rerun`)")
+            .clicked()
+            && let Some(survey) = studio.survey.clone()
+        {
+            studio.jobs.export_rrd(
+                survey,
+                studio.project.editable.params.clone(),
+                studio.project.editable.anchors.clone(),
+                None,
+            );
+        }
+        if ui
+            .add_enabled(has_survey, egui::Button::new("Export GeoJSON…"))
+            .on_hover_text("anchors, nodes, edges, access points, the current run's results")
+            .clicked()
+            && let Some(file) = rfd::FileDialog::new()
+                .add_filter("GeoJSON", &["geojson", "json"])
+                .set_file_name("survey.geojson")
+                .save_file()
+        {
+            studio.export_geojson(&file);
+        }
+        if ui
+            .add_enabled(has_survey, egui::Button::new("Export g2o…"))
+            .on_hover_text("the anchored trajectory and the pose graph")
+            .clicked()
+            && let Some(dir) = rfd::FileDialog::new().pick_folder()
+        {
+            studio.export_g2o(&dir);
+        }
+        if ui
+            .button("Import g2o…")
+            .on_hover_text("show a pose graph (2-D or 3-D) on the map")
+            .clicked()
+            && let Some(file) = rfd::FileDialog::new()
+                .add_filter("g2o", &["g2o", "txt"])
+                .pick_file()
+        {
+            studio.import_g2o(&file);
+        }
+    });
+}
+
+pub(super) fn jobs_ui(studio: &mut Studio, ui: &mut egui::Ui) {
+    let mut cancel = None;
+    for job in &studio.jobs.running {
+        let fraction = job.fraction();
+        ui.add(
+            egui::ProgressBar::new(fraction)
+                .desired_width(140.0)
+                .text(format!("{} {:.0}%", job.kind.label(), fraction * 100.0)),
+        );
+        if ui
+            .small_button(format!("Cancel {}", job.kind.label()))
+            .clicked()
+        {
+            cancel = Some(job.kind);
+        }
+    }
+    if let Some(kind) = cancel {
+        studio.jobs.cancel(kind);
+    }
+}
+
+pub fn status_bar_ui(studio: &mut Studio, ui: &mut egui::Ui) {
+    egui::Panel::bottom("status_bar").show(ui, |ui| {
+        ui.horizontal(|ui| {
+            match &studio.survey {
+                Some(s) => {
+                    let refs = s
+                        .frames
+                        .iter()
+                        .filter(|f| f.role == timtam_core::Role::Reference)
+                        .count();
+                    ui.label(format!(
+                        "{} — {} reference, {} query frames, {} anchors",
+                        s.manifest.name,
+                        refs,
+                        s.frames.len() - refs,
+                        studio.project.editable.anchors.len()
+                    ));
+                }
+                None => {
+                    ui.label("No survey open");
+                }
+            }
+            ui.separator();
+            ui.label(studio.tool.hint());
+            if !studio.survey_problems.is_empty()
+                && ui
+                    .button(
+                        RichText::new(format!("{} problems", studio.survey_problems.len()))
+                            .color(style::ATTENTION),
+                    )
+                    .clicked()
+            {
+                studio.show_problems = true;
+            }
+            if let Some(last) = studio.notifications.last() {
+                ui.separator();
+                let colour = if last.error {
+                    style::ERROR
+                } else {
+                    style::WEAK_TEXT
+                };
+                if ui.link(RichText::new(&last.text).color(colour)).clicked() {
+                    studio.show_messages = true;
+                }
+            }
+        });
+    });
+}

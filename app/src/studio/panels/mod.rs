@@ -1,0 +1,49 @@
+//! The studio's panels and windows around the canvas, one module each: [`menu`] (menus,
+//! tools, jobs, status bar), the side panel's tabs ([`layers`], [`params`], [`runs`],
+//! [`wifi`]), the [`timeline`], the [`inspector`] and the other [`windows`]. Each reads
+//! the studio's state and turns clicks into plain changes of it.
+
+mod inspector;
+mod layers;
+mod menu;
+mod params;
+mod runs;
+mod timeline;
+mod wifi;
+mod windows;
+
+pub use inspector::{InspectorPanel, inspector_window_ui};
+pub use menu::{status_bar_ui, top_bar_ui};
+pub use params::{ParamsEditor, params_fields};
+pub use runs::{ResultsFilter, SortKey};
+pub use timeline::{Timeline, timeline_ui};
+pub use windows::{messages_window_ui, problems_window_ui, toasts_ui};
+
+use super::{Studio, Tab};
+
+pub fn side_panel_ui(studio: &mut Studio, ui: &mut egui::Ui) {
+    egui::Panel::right("side_panel")
+        .resizable(true)
+        .default_size(380.0)
+        .show(ui, |ui| {
+            ui.horizontal(|ui| {
+                for tab in Tab::ALL {
+                    if ui
+                        .selectable_label(studio.tab == tab, tab.label())
+                        .clicked()
+                    {
+                        studio.tab = tab;
+                    }
+                }
+            });
+            ui.separator();
+            egui::ScrollArea::vertical()
+                .auto_shrink([false, false])
+                .show(ui, |ui| match studio.tab {
+                    Tab::Layers => layers::layers_tab_ui(studio, ui),
+                    Tab::Parameters => params::params_tab_ui(studio, ui),
+                    Tab::Runs => runs::runs_tab_ui(studio, ui),
+                    Tab::WiFi => wifi::wifi_tab_ui(studio, ui),
+                });
+        });
+}

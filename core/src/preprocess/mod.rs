@@ -1,0 +1,330 @@
+//! Per-frame preprocessing (spec §4.1): undistort and project a frame onto the ceiling
+//! plane at the mosaic resolution in one inverse-mapping pass ([`warp`]: bilinear;
+//! pixels outside the source image are invalid), then patch-normalise it
+//! ([`normalise`]: the first paper's Algorithm 1, the box mean over valid pixels only,
+//! O(1) per pixel). The vector kernels of both are in [`simd`].
+
+mod normalise;
+mod simd;
+mod warp;
+
+use crate::grid::PixelRect;
+pub use normalise::{NormaliseScratch, patch_normalise, patch_normalise_into};
+pub use warp::{ProjectionTable, footprint_rect, warp_into, warp_to_mosaic};
+
+use crate::geometry::Pose2;
+use crate::imageio::GrayImage;
+
+/// The mid-grey of patch normalisation (`2^7 - 1`).
+pub const I0: f32 = 127.0;
+
+/// A frame warped onto the mosaic grid: values (0–255 scale in 8.8 fixed point, as in
+/// [`GrayImage`]) and validity per pixel.
+#[derive(Clone, Debug, PartialEq)]
+pub struct WarpedPatch {
+    pub rect: PixelRect,
+    pub value: Vec<u16>,
+    pub valid: Vec<u8>,
+}
+
+/// The patch-normalised frame on the mosaic grid, ready to add to a mosaic.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PreparedFrame {
+    pub rect: PixelRect,
+    pub value: Vec<u8>,
+    pub valid: Vec<u8>,
+}
+
+struct PrepareScratch {
+    value: Vec<u16>,
+    normalise: NormaliseScratch,
+}
+
+thread_local! {
+    static SCRATCH: std::cell::RefCell<PrepareScratch> =
+        std::cell::RefCell::new(PrepareScratch { value: Vec::new(), normalise: NormaliseScratch::default() });
+}
+
+/// Both steps: a frame ready for the mosaic. `reuse` may hand in the buffers of a
+/// frame already added, to save allocating them again.
+pub fn prepare_frame(
+    image: &GrayImage,
+    table: &ProjectionTable,
+    world_from_camera: &Pose2,
+    resolution_m: f64,
+    l_patch: u32,
+    gamma: f64,
+    reuse: Option<PreparedFrame>,
+) -> PreparedFrame {
+    let (mut out, mut valid) = match reuse {
+        Some(f) => (f.value, f.valid),
+        None => (Vec::new(), Vec::new()),
+    };
+    let rect = SCRATCH.with(|cell| {
+        let mut guard = cell.borrow_mut();
+        let scratch = &mut *guard;
+        let rect = warp_into(
+            image,
+            table,
+            world_from_camera,
+            resolution_m,
+            &mut scratch.value,
+            &mut valid,
+        );
+        let (w, h) = (rect.width as usize, rect.height as usize);
+        patch_normalise_into(
+            &scratch.value,
+            &valid,
+            w,
+            h,
+            l_patch as usize,
+            gamma as f32,
+            &mut scratch.normalise,
+            &mut out,
+        );
+        rect
+    });
+    PreparedFrame {
+        rect,
+        value: out,
+        valid,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::normalise::{output_row, prefix_row};
+    use super::*;
+    use crate::camera::{Camera, Intrinsics, Lens};
+    use crate::geometry::Pose2;
+    use crate::grid::pixel_centre_in_world;
+    use crate::imageio::GrayImage;
+
+    /// Reference box mean over valid pixels, by brute force.
+    fn brute(value: &[f32], valid: &[u8], w: usize, h: usize, l: usize, gamma: f32) -> Vec<u8> {
+        let r = l as i64 / 2;
+        let mut out = vec![0u8; w * h];
+        for y in 0..h as i64 {
+            for x in 0..w as i64 {
+                let i = (y as usize) * w + x as usize;
+                if valid[i] == 0 {
+                    continue;
+                }
+                let (mut s, mut c) = (0.0f64, 0.0f64);
+                for yy in (y - r).max(0)..=(y + r).min(h as i64 - 1) {
+                    for xx in (x - r).max(0)..=(x + r).min(w as i64 - 1) {
+                        let j = yy as usize * w + xx as usize;
+                        if valid[j] != 0 {
+                            s += value[j] as f64;
+                            c += 1.0;
+                        }
+                    }
+                }
+                out[i] = (127.0 + gamma as f64 * (value[i] as f64 - s / c))
+                    .round()
+                    .clamp(0.0, 255.0) as u8;
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn constant_image_normalises_to_mid_grey() {
+        let (w, h) = (9, 7);
+        let out = patch_normalise(&vec![42.0; w * h], &vec![1; w * h], w, h, 3, 2.0);
+        assert!(out.iter().all(|&v| v == 127));
+    }
+
+    #[test]
+    fn step_edge_hand_computed() {
+        // One row: 10 10 10 40 40 40, window 3, gamma 2.
+        let value = [10.0, 10.0, 10.0, 40.0, 40.0, 40.0];
+        let out = patch_normalise(&value, &[1; 6], 6, 1, 3, 2.0);
+        // Means: 10, 10, 20, 30, 40, 40 (the border windows are clipped).
+        assert_eq!(out, vec![127, 127, 107, 147, 127, 127]);
+    }
+
+    #[test]
+    fn invalid_pixels_do_not_enter_the_mean() {
+        // The middle pixel is invalid and holds a huge value that must be ignored.
+        let value = [100.0, 100.0, 9999.0, 100.0, 100.0];
+        let valid = [1, 1, 0, 1, 1];
+        let out = patch_normalise(&value, &valid, 5, 1, 3, 3.0);
+        assert_eq!(out, vec![127, 127, 0, 127, 127]);
+    }
+
+    #[test]
+    fn clamps_to_the_8_bit_range() {
+        let value = [0.0, 0.0, 255.0, 0.0, 0.0];
+        let out = patch_normalise(&value, &[1; 5], 5, 1, 5, 4.0);
+        assert_eq!(out[2], 255);
+        assert_eq!(out[1], 0);
+    }
+
+    #[test]
+    fn vector_output_row_gives_the_scalar_bytes() {
+        let mut rng = crate::rng::Rng::new(5);
+        let n = 203;
+        let vals: Vec<u16> = (0..n).map(|_| (rng.next_u64() % 65_536) as u16).collect();
+        let oks: Vec<u8> = (0..n).map(|_| (rng.uniform() > 0.3) as u8).collect();
+        let vc: Vec<u32> = (0..n).map(|_| (rng.next_u64() % 442) as u32).collect();
+        let vs: Vec<u32> = vc
+            .iter()
+            .map(|&c| (rng.next_u64() % (c as u64 * 65_535 + 1)) as u32)
+            .collect();
+        for gamma in [0.5f32, 2.0, 7.3] {
+            let mut fast = vec![9u8; n];
+            output_row(&vals, &oks, &vs, &vc, gamma, &mut fast);
+            let slow: Vec<u8> = (0..n)
+                .map(|i| {
+                    let mean = vs[i] as f32 / (vc[i].max(1) as f32);
+                    let y = ((I0 + gamma * (vals[i] as f32 - mean) * (1.0 / 256.0))
+                        .clamp(0.0, 255.0)
+                        + 0.5) as u8;
+                    if oks[i] != 0 { y } else { 0 }
+                })
+                .collect();
+            assert_eq!(fast, slow, "gamma {gamma}");
+        }
+    }
+
+    #[test]
+    fn running_sums_match_brute_force() {
+        let (w, h) = (37, 23);
+        let mut rng = crate::rng::Rng::new(9);
+        let value: Vec<f32> = (0..w * h).map(|_| rng.range(0.0, 255.0) as f32).collect();
+        let valid: Vec<u8> = (0..w * h).map(|_| (rng.uniform() > 0.2) as u8).collect();
+        for l in [3, 7, 15] {
+            let fast = patch_normalise(&value, &valid, w, h, l, 2.0);
+            let slow = brute(&value, &valid, w, h, l, 2.0);
+            let worst = fast
+                .iter()
+                .zip(&slow)
+                .map(|(a, b)| (*a as i32 - *b as i32).abs())
+                .max()
+                .unwrap();
+            assert!(worst <= 1, "l={l}: worst difference {worst}");
+        }
+    }
+
+    #[test]
+    fn row_prefix_sums_are_exact() {
+        let mut rng = crate::rng::Rng::new(4);
+        for n in [0, 1, 15, 16, 17, 47, 48, 700] {
+            let vals: Vec<u16> = (0..n)
+                .map(|i| {
+                    if i % 5 == 0 {
+                        u16::MAX
+                    } else {
+                        (rng.uniform() * 65535.0) as u16
+                    }
+                })
+                .collect();
+            let oks: Vec<u8> = (0..n).map(|_| (rng.uniform() > 0.3) as u8).collect();
+            let (mut ps, mut pc) = (vec![0u32; n], vec![0u32; n]);
+            prefix_row(&vals, &oks, &mut ps, &mut pc);
+            let (mut s, mut c) = (0u32, 0u32);
+            for i in 0..n {
+                s += if oks[i] != 0 { vals[i] as u32 } else { 0 };
+                c += oks[i] as u32;
+                assert_eq!((ps[i], pc[i]), (s, c), "n={n}, i={i}");
+            }
+        }
+    }
+
+    /// A 64×48 pinhole camera with some distortion, 2 m below the ceiling.
+    fn small_camera(vehicle_from_camera: Pose2) -> Camera {
+        Camera {
+            id: "c".into(),
+            intrinsics: Intrinsics::new(
+                64,
+                48,
+                40.0,
+                40.0,
+                31.5,
+                23.5,
+                Lens::Pinhole([-0.1, 0.01, 0.0, 0.0, 0.0]),
+            ),
+            vehicle_from_camera,
+            ceiling_distance_m: 2.0,
+        }
+    }
+
+    #[test]
+    fn a_cropped_table_knows_the_image_rows_it_reads() {
+        let camera = small_camera(Pose2::new(0.0, 0.0, 0.0));
+        // Values encode the image row, so a warped pixel tells which rows it read.
+        let mut image = GrayImage::new(64, 48);
+        for v in 0..48 {
+            for u in 0..64 {
+                image.set(u, v, v as f32 * 4.0);
+            }
+        }
+        let res = 0.02;
+        let full = ProjectionTable::new(&camera, res * 4.0);
+        assert_eq!(full.source_rows, [0, 48]);
+        let table = full.cropped(1.2, 0.8);
+        let [first, end] = table.source_rows;
+        assert!(first > 0 && end < 48, "{first}..{end}");
+        for heading in [0.0, 0.4, 1.3] {
+            let patch = warp_to_mosaic(&image, &table, &Pose2::new(1.0, 2.0, heading), res);
+            let mut checked = 0;
+            for (&x, &ok) in patch.value.iter().zip(&patch.valid) {
+                if ok == 1 {
+                    let v = x as f32 / 256.0 / 4.0;
+                    assert!(
+                        v >= first as f32 && v <= (end - 1) as f32,
+                        "{v}: {first}..{end}"
+                    );
+                    checked += 1;
+                }
+            }
+            assert!(checked > 500, "{checked}");
+        }
+    }
+
+    #[test]
+    fn warp_places_pixels_where_the_camera_model_says() {
+        let camera = small_camera(Pose2::new(0.3, 0.1, 0.2));
+        // An image whose value encodes its column: the warped value must match the
+        // column the lens model gives for each mosaic pixel.
+        let mut image = GrayImage::new(64, 48);
+        for v in 0..48 {
+            for u in 0..64 {
+                image.set(u, v, u as f32 * 2.0);
+            }
+        }
+        let res = 0.02;
+        let table = ProjectionTable::new(&camera, res * 4.0);
+        let world_from_vehicle = Pose2::new(3.0, -1.0, 0.7);
+        let world_from_camera = world_from_vehicle * camera.vehicle_from_camera;
+        let patch = warp_to_mosaic(&image, &table, &world_from_camera, res);
+        let mut checked = 0;
+        for row in 0..patch.rect.height as i64 {
+            for col in 0..patch.rect.width as i64 {
+                let i = (row * patch.rect.width as i64 + col) as usize;
+                let world = pixel_centre_in_world(patch.rect.c0 + col, patch.rect.q0 + row, res);
+                let pixel = camera.world_to_pixel(&world_from_vehicle, world);
+                let inside = pixel
+                    .is_some_and(|p| p[0] >= 0.5 && p[1] >= 0.5 && p[0] <= 62.5 && p[1] <= 46.5);
+                if patch.valid[i] == 1 {
+                    let p = pixel.expect("valid pixels are imaged");
+                    // 8.8 fixed point: one step is 1/256 of a grey level.
+                    let got = patch.value[i] as f32 / 256.0;
+                    assert!(
+                        (got - 2.0 * p[0] as f32).abs() < 0.02,
+                        "{got} vs {}",
+                        2.0 * p[0]
+                    );
+                    checked += 1;
+                } else {
+                    assert!(
+                        !inside,
+                        "pixel {pixel:?} inside the image but marked invalid"
+                    );
+                }
+            }
+        }
+        assert!(checked > 500, "{checked}");
+    }
+}

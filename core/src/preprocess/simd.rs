@@ -1,0 +1,609 @@
+//! The preprocessing's vector kernels (x86-64: AVX2, AVX-512) and the safe entry points
+//! that choose them at run time ([`crate::cpu::features`]; `TIMTAM_SCALAR=1` forces the
+//! scalar code). Each kernel does the same operations in the same order as its scalar
+//! counterpart in [`super::warp`] or [`super::normalise`], except the bilinear gather,
+//! which fuses its multiply-adds (see [`gather_row_head`]); the tests below call both
+//! directly and compare.
+#![allow(unsafe_code)]
+
+use super::NormaliseScratch;
+use super::warp::PinholeDirect;
+
+/// The pinhole projection of a row of ceiling points, compiled for the widest
+/// instruction set the processor has.
+pub(super) fn project_pinhole_row(
+    d: &PinholeDirect,
+    start: [f64; 2],
+    step: [f64; 2],
+    us: &mut [f32],
+    vs: &mut [f32],
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let f = crate::cpu::features();
+        if f.avx512f {
+            // SAFETY: the processor has AVX-512F (detected by `cpu::features`).
+            return unsafe { x86::project_pinhole_avx512(d, start, step, us, vs) };
+        }
+        if f.avx2_fma() {
+            // SAFETY: the processor has AVX2 and FMA (detected by `cpu::features`).
+            return unsafe { x86::project_pinhole_avx2(d, start, step, us, vs) };
+        }
+    }
+    super::warp::project_pinhole(d, start, step, us, vs)
+}
+
+/// Patch normalisation compiled for the widest instruction set the processor has.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn normalise(
+    value: &[u16],
+    valid: &[u8],
+    width: usize,
+    height: usize,
+    l_patch: usize,
+    gamma: f32,
+    scratch: &mut NormaliseScratch,
+    out: &mut Vec<u8>,
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let f = crate::cpu::features();
+        if f.avx512f {
+            // SAFETY: the processor has AVX-512F (detected by `cpu::features`).
+            return unsafe {
+                x86::normalise_avx512(value, valid, width, height, l_patch, gamma, scratch, out)
+            };
+        }
+        if f.avx2_fma() {
+            // SAFETY: the processor has AVX2 and FMA (detected by `cpu::features`).
+            return unsafe {
+                x86::normalise_avx2(value, valid, width, height, l_patch, gamma, scratch, out)
+            };
+        }
+    }
+    super::normalise::normalise_impl(value, valid, width, height, l_patch, gamma, scratch, out)
+}
+
+/// The leading pixels of a row's running sums, sixteen at a time where the processor
+/// has AVX-512: how many it did and the two totals there (`(0, 0, 0)` otherwise).
+#[inline(always)]
+pub(super) fn prefix_row_head(
+    vals: &[u16],
+    oks: &[u8],
+    ps: &mut [u32],
+    pc: &mut [u32],
+) -> (usize, u32, u32) {
+    #[cfg(target_arch = "x86_64")]
+    if crate::cpu::features().avx512f {
+        // SAFETY: the processor has AVX-512F (detected by `cpu::features`).
+        return unsafe { x86::prefix_row_avx512(vals, oks, ps, pc) };
+    }
+    let _ = (vals, oks, ps, pc);
+    (0, 0, 0)
+}
+
+/// The leading pixels of a normalised row, eight at a time where the processor has
+/// AVX2; returns how many it did.
+#[inline(always)]
+pub(super) fn output_row_head(
+    vals: &[u16],
+    oks: &[u8],
+    vs: &[u32],
+    vc: &[u32],
+    gamma: f32,
+    dst: &mut [u8],
+) -> usize {
+    #[cfg(target_arch = "x86_64")]
+    if crate::cpu::features().avx2 {
+        // SAFETY: the processor has AVX2 (detected by `cpu::features`).
+        return unsafe { x86::output_row_avx2(vals, oks, vs, vc, gamma, dst) };
+    }
+    let _ = (vals, oks, vs, vc, gamma, dst);
+    0
+}
+
+/// The leading columns of a row of bilinear samples, eight at a time where the
+/// processor has AVX2 and FMA; returns how many it did. The kernel computes each
+/// interpolation as a fused multiply-add where the scalar code rounds the product
+/// first: a sample may differ from the scalar one by one step of the 8.8 fixed point
+/// (1/256 of a grey level; tested), never more.
+pub(super) fn gather_row_head(
+    src: &[u16],
+    iw: usize,
+    ih: usize,
+    us: &[f32],
+    vs: &[f32],
+    out: &mut [u16],
+    ok: &mut [u8],
+) -> usize {
+    #[cfg(target_arch = "x86_64")]
+    if crate::cpu::features().avx2_fma()
+        && iw >= 2
+        && ih >= 2
+        && src.len() == iw * ih
+        && iw * ih < i32::MAX as usize / 2
+        && us.len() == vs.len()
+        && out.len() >= us.len()
+        && ok.len() >= us.len()
+    {
+        // SAFETY: AVX2 and FMA are present, the image is exactly iw × ih (both at least
+        // 2) and small enough for 32-bit offsets, and the outputs cover every column.
+        return unsafe { x86::gather_row_avx2(src, iw, ih, us, vs, out, ok) };
+    }
+    let _ = (src, iw, ih, us, vs, out, ok);
+    0
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use std::arch::x86_64::*;
+
+    /// [`super::super::normalise::output_row`] eight pixels at a time, with the same operations in the same
+    /// order (so the same bytes); returns how many leading pixels it did.
+    ///
+    /// # Safety
+    /// The processor must support AVX2.
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn output_row_avx2(
+        vals: &[u16],
+        oks: &[u8],
+        vs: &[u32],
+        vc: &[u32],
+        gamma: f32,
+        dst: &mut [u8],
+    ) -> usize {
+        let len = vals
+            .len()
+            .min(oks.len())
+            .min(vs.len())
+            .min(vc.len())
+            .min(dst.len());
+        let n = len / 8 * 8;
+        let (i0, g, scale) = (
+            _mm256_set1_ps(super::super::I0),
+            _mm256_set1_ps(gamma),
+            _mm256_set1_ps(1.0 / 256.0),
+        );
+        let (lo, hi, half) = (
+            _mm256_setzero_ps(),
+            _mm256_set1_ps(255.0),
+            _mm256_set1_ps(0.5),
+        );
+        let one = _mm256_set1_epi32(1);
+        let mut i = 0;
+        while i < n {
+            // SAFETY: i + 8 <= n <= every slice's length.
+            let (x, ok, s, c) = unsafe {
+                (
+                    _mm_loadu_si128(vals.as_ptr().add(i) as *const __m128i),
+                    _mm_loadl_epi64(oks.as_ptr().add(i) as *const __m128i),
+                    _mm256_loadu_si256(vs.as_ptr().add(i) as *const __m256i),
+                    _mm256_loadu_si256(vc.as_ptr().add(i) as *const __m256i),
+                )
+            };
+            // Window sums stay below 2^31, so the signed conversions are exact as
+            // the scalar `u32 as f32`.
+            let mean = _mm256_div_ps(
+                _mm256_cvtepi32_ps(s),
+                _mm256_cvtepi32_ps(_mm256_max_epi32(c, one)),
+            );
+            let xf = _mm256_cvtepi32_ps(_mm256_cvtepu16_epi32(x));
+            let y = _mm256_add_ps(
+                i0,
+                _mm256_mul_ps(_mm256_mul_ps(g, _mm256_sub_ps(xf, mean)), scale),
+            );
+            let y = _mm256_add_ps(_mm256_min_ps(_mm256_max_ps(y, lo), hi), half);
+            let y = _mm256_cvttps_epi32(y);
+            let packed16 = _mm256_packus_epi32(y, y);
+            let packed16 = _mm256_permute4x64_epi64::<0b11_01_10_00>(packed16);
+            let packed8 = _mm_packus_epi16(
+                _mm256_castsi256_si128(packed16),
+                _mm256_castsi256_si128(packed16),
+            );
+            let valid =
+                _mm_cmpeq_epi8(_mm_cmpeq_epi8(ok, _mm_setzero_si128()), _mm_setzero_si128());
+            let out = _mm_and_si128(packed8, valid);
+            // SAFETY: as for the loads.
+            unsafe { _mm_storel_epi64(dst.as_mut_ptr().add(i) as *mut __m128i, out) };
+            i += 8;
+        }
+        n
+    }
+
+    /// [`super::super::normalise::prefix_row`] sixteen pixels at a time: a scan in four shifted adds,
+    /// plus the running total of the pixels before. Returns how many leading pixels it
+    /// did and the two totals there.
+    ///
+    /// # Safety
+    /// The processor must support AVX-512F.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn prefix_row_avx512(
+        vals: &[u16],
+        oks: &[u8],
+        ps: &mut [u32],
+        pc: &mut [u32],
+    ) -> (usize, u32, u32) {
+        let n = vals.len().min(oks.len()).min(ps.len()).min(pc.len()) / 16 * 16;
+        let zero = _mm512_setzero_si512();
+        let last = _mm512_set1_epi32(15);
+        let scan = |x: __m512i| {
+            let x = _mm512_add_epi32(x, _mm512_alignr_epi32::<15>(x, zero));
+            let x = _mm512_add_epi32(x, _mm512_alignr_epi32::<14>(x, zero));
+            let x = _mm512_add_epi32(x, _mm512_alignr_epi32::<12>(x, zero));
+            _mm512_add_epi32(x, _mm512_alignr_epi32::<8>(x, zero))
+        };
+        let (mut carry_s, mut carry_c) = (zero, zero);
+        let mut i = 0;
+        while i < n {
+            // SAFETY: i + 16 <= n <= every slice's length.
+            let (x, ok) = unsafe {
+                (
+                    _mm512_cvtepu16_epi32(_mm256_loadu_si256(
+                        vals.as_ptr().add(i) as *const __m256i
+                    )),
+                    _mm512_cvtepu8_epi32(_mm_loadu_si128(oks.as_ptr().add(i) as *const __m128i)),
+                )
+            };
+            let x = _mm512_maskz_mov_epi32(_mm512_test_epi32_mask(ok, ok), x);
+            let s = _mm512_add_epi32(scan(x), carry_s);
+            let c = _mm512_add_epi32(scan(ok), carry_c);
+            // SAFETY: as for the loads.
+            unsafe {
+                _mm512_storeu_si512(ps.as_mut_ptr().add(i) as *mut __m512i, s);
+                _mm512_storeu_si512(pc.as_mut_ptr().add(i) as *mut __m512i, c);
+            }
+            carry_s = _mm512_permutexvar_epi32(last, s);
+            carry_c = _mm512_permutexvar_epi32(last, c);
+            i += 16;
+        }
+        let lane = |v: __m512i| _mm_cvtsi128_si32(_mm512_castsi512_si128(v)) as u32;
+        (n, lane(carry_s), lane(carry_c))
+    }
+
+    /// Eight bilinear samples at a time with AVX2 gathers: one 32-bit gather fetches
+    /// two horizontally adjacent 16-bit pixels. Returns how many leading columns it did
+    /// (a multiple of 8); the caller does the rest.
+    ///
+    /// # Safety
+    /// The processor must support AVX2 and FMA, and `src.len() == iw * ih` with
+    /// `iw, ih >= 2` and `2 * iw * ih < i32::MAX`.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn gather_row_avx2(
+        src: &[u16],
+        iw: usize,
+        ih: usize,
+        us: &[f32],
+        vs: &[f32],
+        out: &mut [u16],
+        ok: &mut [u8],
+    ) -> usize {
+        let n = us.len() / 8 * 8;
+        let zero = _mm256_setzero_ps();
+        let half = _mm256_set1_ps(0.5);
+        let umax = _mm256_set1_ps((iw - 1) as f32);
+        let vmax = _mm256_set1_ps((ih - 1) as f32);
+        let umax_i = _mm256_set1_epi32(iw as i32 - 2);
+        let vmax_i = _mm256_set1_epi32(ih as i32 - 2);
+        let stride = _mm256_set1_epi32(iw as i32);
+        let low16 = _mm256_set1_epi32(0xffff);
+        let row0 = src.as_ptr() as *const i32;
+        // SAFETY: iw < src.len(), so the pointer stays inside the slice.
+        let row1 = unsafe { src.as_ptr().add(iw) } as *const i32;
+        let mut col = 0;
+        while col < n {
+            // SAFETY: col + 8 <= n <= the slices' lengths.
+            let u = unsafe { _mm256_loadu_ps(us.as_ptr().add(col)) };
+            // SAFETY: as for `u`.
+            let v = unsafe { _mm256_loadu_ps(vs.as_ptr().add(col)) };
+            let inside = _mm256_and_ps(
+                _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_GE_OQ>(u, zero),
+                    _mm256_cmp_ps::<_CMP_GE_OQ>(v, zero),
+                ),
+                _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_LE_OQ>(u, umax),
+                    _mm256_cmp_ps::<_CMP_LE_OQ>(v, vmax),
+                ),
+            );
+            let mask = _mm256_movemask_ps(inside);
+            if mask != 0 {
+                let uc = _mm256_and_ps(u, inside);
+                let vc = _mm256_and_ps(v, inside);
+                let u0 = _mm256_min_epi32(_mm256_cvttps_epi32(uc), umax_i);
+                let v0 = _mm256_min_epi32(_mm256_cvttps_epi32(vc), vmax_i);
+                let fu = _mm256_sub_ps(uc, _mm256_cvtepi32_ps(u0));
+                let fv = _mm256_sub_ps(vc, _mm256_cvtepi32_ps(v0));
+                let idx = _mm256_add_epi32(_mm256_mullo_epi32(v0, stride), u0);
+                // SAFETY: 0 <= u0 <= iw-2 and 0 <= v0 <= ih-2, so the 4 bytes at pixel
+                // idx (pixels idx, idx+1) and at idx+iw (idx+iw, idx+iw+1) lie in src.
+                // Scalar loads beat the gather instruction on processors where it is
+                // microcoded, and cost little elsewhere.
+                let mut lanes = [0i32; 8];
+                // SAFETY: lanes holds exactly eight i32.
+                unsafe { _mm256_storeu_si256(lanes.as_mut_ptr() as *mut __m256i, idx) };
+                let pair = |base: *const i32, k: usize| {
+                    // SAFETY: as above, every lane's index is a valid pair offset.
+                    unsafe {
+                        (base as *const u8)
+                            .add(2 * lanes[k] as usize)
+                            .cast::<i32>()
+                            .read_unaligned()
+                    }
+                };
+                let top_pair = _mm256_setr_epi32(
+                    pair(row0, 0),
+                    pair(row0, 1),
+                    pair(row0, 2),
+                    pair(row0, 3),
+                    pair(row0, 4),
+                    pair(row0, 5),
+                    pair(row0, 6),
+                    pair(row0, 7),
+                );
+                let bottom_pair = _mm256_setr_epi32(
+                    pair(row1, 0),
+                    pair(row1, 1),
+                    pair(row1, 2),
+                    pair(row1, 3),
+                    pair(row1, 4),
+                    pair(row1, 5),
+                    pair(row1, 6),
+                    pair(row1, 7),
+                );
+                let a = _mm256_cvtepi32_ps(_mm256_and_si256(top_pair, low16));
+                let b = _mm256_cvtepi32_ps(_mm256_srli_epi32::<16>(top_pair));
+                let c = _mm256_cvtepi32_ps(_mm256_and_si256(bottom_pair, low16));
+                let d = _mm256_cvtepi32_ps(_mm256_srli_epi32::<16>(bottom_pair));
+                let top = _mm256_fmadd_ps(_mm256_sub_ps(b, a), fu, a);
+                let bottom = _mm256_fmadd_ps(_mm256_sub_ps(d, c), fu, c);
+                let value = _mm256_fmadd_ps(_mm256_sub_ps(bottom, top), fv, top);
+                // Eight samples (each below 65 536) as u16, in order; blended into
+                // the outputs where inside.
+                let samples = _mm256_cvttps_epi32(_mm256_add_ps(value, half));
+                let packed = _mm256_permute4x64_epi64::<0b11_01_10_00>(_mm256_packus_epi32(
+                    samples, samples,
+                ));
+                let inside16 = _mm256_castsi256_si128(_mm256_permute4x64_epi64::<0b11_01_10_00>(
+                    _mm256_packs_epi32(_mm256_castps_si256(inside), _mm256_castps_si256(inside)),
+                ));
+                let inside8 = _mm_packs_epi16(inside16, inside16);
+                // SAFETY: col + 8 <= n <= the lengths of out and ok.
+                unsafe {
+                    let out_ptr = out.as_mut_ptr().add(col) as *mut __m128i;
+                    let old = _mm_loadu_si128(out_ptr);
+                    _mm_storeu_si128(
+                        out_ptr,
+                        _mm_blendv_epi8(old, _mm256_castsi256_si128(packed), inside16),
+                    );
+                    let ok_ptr = ok.as_mut_ptr().add(col) as *mut i64;
+                    let old_ok = _mm_loadl_epi64(ok_ptr as *const __m128i);
+                    let new_ok = _mm_blendv_epi8(old_ok, _mm_set1_epi8(1), inside8);
+                    _mm_storel_epi64(ok_ptr as *mut __m128i, new_ok);
+                }
+            }
+            col += 8;
+        }
+        n
+    }
+
+    #[target_feature(enable = "avx512f")]
+    /// Sixteen lanes and twice the registers where the processor has AVX-512.
+    ///
+    /// # Safety
+    /// The processor must support AVX-512F.
+    pub unsafe fn project_pinhole_avx512(
+        d: &super::super::warp::PinholeDirect,
+        start: [f64; 2],
+        step: [f64; 2],
+        us: &mut [f32],
+        vs: &mut [f32],
+    ) {
+        super::super::warp::project_pinhole(d, start, step, us, vs)
+    }
+
+    #[target_feature(enable = "avx2,fma")]
+    /// # Safety
+    /// The processor must support AVX2 and FMA.
+    pub unsafe fn project_pinhole_avx2(
+        d: &super::super::warp::PinholeDirect,
+        start: [f64; 2],
+        step: [f64; 2],
+        us: &mut [f32],
+        vs: &mut [f32],
+    ) {
+        super::super::warp::project_pinhole(d, start, step, us, vs)
+    }
+
+    #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
+    /// # Safety
+    /// The processor must support AVX-512F.
+    pub unsafe fn normalise_avx512(
+        value: &[u16],
+        valid: &[u8],
+        width: usize,
+        height: usize,
+        l_patch: usize,
+        gamma: f32,
+        scratch: &mut super::super::NormaliseScratch,
+        out: &mut Vec<u8>,
+    ) {
+        super::super::normalise::normalise_impl(
+            value, valid, width, height, l_patch, gamma, scratch, out,
+        )
+    }
+
+    #[target_feature(enable = "avx2,fma")]
+    #[allow(clippy::too_many_arguments)]
+    /// # Safety
+    /// The processor must support AVX2 and FMA.
+    pub unsafe fn normalise_avx2(
+        value: &[u16],
+        valid: &[u8],
+        width: usize,
+        height: usize,
+        l_patch: usize,
+        gamma: f32,
+        scratch: &mut super::super::NormaliseScratch,
+        out: &mut Vec<u8>,
+    ) {
+        super::super::normalise::normalise_impl(
+            value, valid, width, height, l_patch, gamma, scratch, out,
+        )
+    }
+}
+
+#[cfg(all(test, target_arch = "x86_64"))]
+mod tests {
+    use super::super::normalise::{output_row, prefix_row};
+    use super::super::warp::{ProjectionTable, gather_row_scalar};
+    use super::x86;
+    use crate::cpu::Features;
+
+    fn skip(what: &str) {
+        eprintln!(
+            "{what}: the processor lacks the instructions; the vector kernel is not tested here"
+        );
+    }
+
+    /// The scalar rows, computed without any vector head.
+    fn scalar_output_row(vals: &[u16], oks: &[u8], vs: &[u32], vc: &[u32], gamma: f32) -> Vec<u8> {
+        (0..vals.len())
+            .map(|i| {
+                let mean = vs[i] as f32 / (vc[i].max(1) as f32);
+                let y = ((super::super::I0 + gamma * (vals[i] as f32 - mean) * (1.0 / 256.0))
+                    .clamp(0.0, 255.0)
+                    + 0.5) as u8;
+                if oks[i] != 0 { y } else { 0 }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_avx2_output_row_gives_the_scalar_bytes() {
+        if !Features::detected().avx2 {
+            return skip("output_row_avx2");
+        }
+        let mut rng = crate::rng::Rng::new(5);
+        let n = 203;
+        let vals: Vec<u16> = (0..n).map(|_| (rng.next_u64() % 65_536) as u16).collect();
+        let oks: Vec<u8> = (0..n).map(|_| (rng.uniform() > 0.3) as u8).collect();
+        let vc: Vec<u32> = (0..n).map(|_| (rng.next_u64() % 442) as u32).collect();
+        let vs: Vec<u32> = vc
+            .iter()
+            .map(|&c| (rng.next_u64() % (c as u64 * 65_535 + 1)) as u32)
+            .collect();
+        for gamma in [0.5f32, 2.0, 7.3] {
+            let mut fast = vec![9u8; n];
+            // SAFETY: AVX2 was detected above.
+            let done = unsafe { x86::output_row_avx2(&vals, &oks, &vs, &vc, gamma, &mut fast) };
+            assert_eq!(done, n / 8 * 8);
+            let slow = scalar_output_row(&vals, &oks, &vs, &vc, gamma);
+            assert_eq!(fast[..done], slow[..done], "gamma {gamma}");
+            // And the dispatching row (vector head, scalar tail) equals it whole.
+            let mut whole = vec![9u8; n];
+            output_row(&vals, &oks, &vs, &vc, gamma, &mut whole);
+            assert_eq!(whole, slow, "gamma {gamma}");
+        }
+    }
+
+    #[test]
+    fn the_avx512_prefix_sums_are_the_scalar_integers() {
+        if !Features::detected().avx512f {
+            return skip("prefix_row_avx512");
+        }
+        let mut rng = crate::rng::Rng::new(4);
+        for n in [0, 1, 15, 16, 17, 47, 48, 700] {
+            let vals: Vec<u16> = (0..n)
+                .map(|i| {
+                    if i % 5 == 0 {
+                        u16::MAX
+                    } else {
+                        (rng.uniform() * 65535.0) as u16
+                    }
+                })
+                .collect();
+            let oks: Vec<u8> = (0..n).map(|_| (rng.uniform() > 0.3) as u8).collect();
+            let (mut ps, mut pc) = (vec![0u32; n], vec![0u32; n]);
+            // SAFETY: AVX-512F was detected above.
+            let (done, s_end, c_end) =
+                unsafe { x86::prefix_row_avx512(&vals, &oks, &mut ps, &mut pc) };
+            assert_eq!(done, n / 16 * 16);
+            let (mut s, mut c) = (0u32, 0u32);
+            for i in 0..done {
+                s += if oks[i] != 0 { vals[i] as u32 } else { 0 };
+                c += oks[i] as u32;
+                assert_eq!((ps[i], pc[i]), (s, c), "n={n}, i={i}");
+            }
+            assert_eq!((s_end, c_end), (s, c), "n={n}");
+            let (mut ps2, mut pc2) = (vec![0u32; n], vec![0u32; n]);
+            prefix_row(&vals, &oks, &mut ps2, &mut pc2);
+            assert_eq!(ps2[..done], ps[..done]);
+        }
+    }
+
+    /// A 640×480 pinhole camera with strong radial and tangential distortion.
+    fn distorted_camera() -> crate::camera::Camera {
+        crate::camera::Camera {
+            id: "c".into(),
+            intrinsics: crate::camera::Intrinsics::new(
+                640,
+                480,
+                420.0,
+                415.0,
+                322.5,
+                241.0,
+                crate::camera::Lens::Pinhole([-0.28, 0.09, 0.0015, -0.0011, -0.012]),
+            ),
+            vehicle_from_camera: crate::Pose2::IDENTITY,
+            ceiling_distance_m: 2.2,
+        }
+    }
+
+    #[test]
+    fn the_avx2_gather_differs_from_the_scalar_samples_by_at_most_one_step() {
+        if !Features::detected().avx2_fma() {
+            return skip("gather_row_avx2");
+        }
+        let camera = distorted_camera();
+        let (iw, ih) = (640usize, 480usize);
+        let mut rng = crate::rng::Rng::new(17);
+        let src: Vec<u16> = (0..iw * ih)
+            .map(|_| (rng.next_u64() % 65_536) as u16)
+            .collect();
+        let table = ProjectionTable::new(&camera, 0.04);
+        let (mut compared, mut differ, mut worst) = (0usize, 0usize, 0i32);
+        for row in 0..120 {
+            let start = [
+                table.footprint_in_camera[0] - 0.05,
+                table.footprint_in_camera[1] + row as f64 * 0.013,
+            ];
+            let step = [0.0071, 0.0009];
+            let n = 517;
+            let (mut us, mut vs) = (vec![0f32; n], vec![0f32; n]);
+            table.project_row(start, step, &mut us, &mut vs);
+            let (mut fast, mut fast_ok) = (vec![7u16; n], vec![0u8; n]);
+            // SAFETY: AVX2 and FMA were detected above; the image is exactly iw × ih.
+            let done =
+                unsafe { x86::gather_row_avx2(&src, iw, ih, &us, &vs, &mut fast, &mut fast_ok) };
+            assert_eq!(done, n / 8 * 8);
+            // The scalar samples of the same columns: the tail loop over all of them.
+            let (mut slow, mut slow_ok) = (vec![7u16; n], vec![0u8; n]);
+            gather_row_scalar(&src, iw, ih, &us, &vs, &mut slow, &mut slow_ok, 0);
+            for col in 0..done {
+                assert_eq!(fast_ok[col], slow_ok[col], "row {row} col {col}: validity");
+                let d = (fast[col] as i32 - slow[col] as i32).abs();
+                if slow_ok[col] == 1 {
+                    compared += 1;
+                    differ += (d > 0) as usize;
+                    worst = worst.max(d);
+                } else {
+                    assert_eq!(fast[col], 7, "untouched outside the image");
+                }
+            }
+        }
+        assert!(compared > 30_000, "{compared}");
+        assert!(worst <= 1, "worst difference {worst} steps of 1/256");
+        eprintln!("gather: {differ} of {compared} samples differ by one step of 1/256");
+    }
+}

@@ -1,0 +1,398 @@
+//! Undistort and project (spec §4.1): every mosaic pixel of a frame's footprint is
+//! mapped back through the lens into the raw image and sampled bilinearly; pixels the
+//! lens does not image are invalid. [`ProjectionTable`] holds a camera's ceiling-to-pixel
+//! mapping (closed form for pinhole lenses, an interpolated table for fisheye).
+
+use super::WarpedPatch;
+use crate::camera::Camera;
+use crate::geometry::Pose2;
+use crate::grid::{PixelRect, box_rect, pixel_centre_in_world};
+use crate::imageio::GrayImage;
+
+/// A camera's ceiling-to-pixel mapping sampled on a coarse grid of ceiling points in the
+/// camera's (forward, left) axes. The mapping is smooth, so bilinear interpolation of
+/// this table reproduces the lens model to well under a hundredth of a pixel while
+/// costing a few operations per mosaic pixel.
+#[derive(Clone, Debug)]
+pub struct ProjectionTable {
+    /// Ceiling point of node (0, 0), camera axes, metres.
+    origin_in_camera: [f64; 2],
+    step_m: f64,
+    nx: usize,
+    ny: usize,
+    /// `(u, v)` per node; NaN where the lens does not image the point.
+    uv: Vec<[f32; 2]>,
+    pub(super) image_width: u32,
+    pub(super) image_height: u32,
+    /// Footprint bounding box in camera axes: `[x_min, y_min, x_max, y_max]`.
+    pub footprint_in_camera: [f64; 4],
+    /// For pinhole lenses the closed-form projection is cheaper than the table.
+    direct: Option<PinholeDirect>,
+    /// Points outside this camera-axes rectangle are not used (see [`ProjectionTable::cropped`]).
+    crop: Option<[f64; 4]>,
+    /// The image rows `[first, end)` the footprint reads from.
+    pub(super) source_rows: [u32; 2],
+}
+
+/// The pinhole projection of ceiling points in camera axes, in `f32`.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct PinholeDirect {
+    pub(super) inv_h: f32,
+    pub(super) fx: f32,
+    pub(super) fy: f32,
+    pub(super) cx: f32,
+    pub(super) cy: f32,
+    pub(super) k: [f32; 5],
+    pub(super) r2_max: f32,
+    /// Crop in camera axes `[x_min, y_min, x_max, y_max]` (infinite when uncropped).
+    pub(super) crop: [f32; 4],
+}
+
+impl ProjectionTable {
+    /// Builds the table for a camera, with nodes every `step_m` metres.
+    pub fn new(camera: &Camera, step_m: f64) -> ProjectionTable {
+        let k = &camera.intrinsics;
+        let (w, h) = (k.width as f64, k.height as f64);
+        // The footprint: ceiling points of the image border.
+        let mut bbox = [f64::MAX, f64::MAX, f64::MIN, f64::MIN];
+        let mut grow = |p: [f64; 2]| {
+            bbox[0] = bbox[0].min(p[0]);
+            bbox[1] = bbox[1].min(p[1]);
+            bbox[2] = bbox[2].max(p[0]);
+            bbox[3] = bbox[3].max(p[1]);
+        };
+        let n = 64;
+        for i in 0..=n {
+            let t = i as f64 / n as f64;
+            for pixel in [
+                [t * w - 0.5, -0.5],
+                [t * w - 0.5, h - 0.5],
+                [-0.5, t * h - 0.5],
+                [w - 0.5, t * h - 0.5],
+                [w / 2.0, t * h],
+                [t * w, h / 2.0],
+            ] {
+                if let Some(p) = camera.pixel_to_ceiling_in_camera(pixel) {
+                    grow(p);
+                }
+            }
+        }
+        let limit = camera.ceiling_distance_m * k.max_radius().min(50.0);
+        let bbox = [
+            bbox[0].max(-limit),
+            bbox[1].max(-limit),
+            bbox[2].min(limit),
+            bbox[3].min(limit),
+        ];
+        let origin = [bbox[0] - step_m, bbox[1] - step_m];
+        let nx = (((bbox[2] - bbox[0]) / step_m).ceil() as usize + 3).max(2);
+        let ny = (((bbox[3] - bbox[1]) / step_m).ceil() as usize + 3).max(2);
+        let mut uv = Vec::with_capacity(nx * ny);
+        for j in 0..ny {
+            for i in 0..nx {
+                let p = [origin[0] + i as f64 * step_m, origin[1] + j as f64 * step_m];
+                uv.push(match camera.ceiling_in_camera_to_pixel(p) {
+                    Some([u, v]) => [u as f32, v as f32],
+                    None => [f32::NAN, f32::NAN],
+                });
+            }
+        }
+        let direct = match k.lens {
+            crate::camera::Lens::Pinhole(c) => Some(PinholeDirect {
+                inv_h: (1.0 / camera.ceiling_distance_m) as f32,
+                fx: k.fx as f32,
+                fy: k.fy as f32,
+                cx: k.cx as f32,
+                cy: k.cy as f32,
+                k: c.map(|v| v as f32),
+                r2_max: k.max_radius().min(1e6).powi(2) as f32,
+                crop: [
+                    f32::NEG_INFINITY,
+                    f32::NEG_INFINITY,
+                    f32::INFINITY,
+                    f32::INFINITY,
+                ],
+            }),
+            crate::camera::Lens::Fisheye(_) => None,
+        };
+        ProjectionTable {
+            direct,
+            crop: None,
+            origin_in_camera: origin,
+            step_m,
+            nx,
+            ny,
+            uv,
+            image_width: k.width,
+            image_height: k.height,
+            footprint_in_camera: bbox,
+            source_rows: [0, k.height],
+        }
+    }
+
+    /// Pixels `(u, v)` of the ceiling points `start + col * step` (camera axes) for
+    /// every column of a row; NaN where the lens does not image the point.
+    pub(super) fn project_row(
+        &self,
+        start: [f64; 2],
+        step: [f64; 2],
+        us: &mut [f32],
+        vs: &mut [f32],
+    ) {
+        if let Some(d) = self.direct {
+            super::simd::project_pinhole_row(&d, start, step, us, vs);
+        } else {
+            for (col, (u, v)) in us.iter_mut().zip(vs.iter_mut()).enumerate() {
+                let c = col as f64;
+                let [pu, pv] = self.lookup(start[0] + c * step[0], start[1] + c * step[1]);
+                *u = pu;
+                *v = pv;
+            }
+        }
+    }
+
+    /// The same mapping restricted to the central `width_m` × `height_m` of the
+    /// ceiling in camera axes (forward × left): a query's matching window.
+    pub fn cropped(&self, width_m: f64, height_m: f64) -> ProjectionTable {
+        let mut t = self.clone();
+        let [x0, y0, x1, y1] = self.footprint_in_camera;
+        let (hx, hy) = (width_m / 2.0, height_m / 2.0);
+        t.footprint_in_camera = [x0.max(-hx), y0.max(-hy), x1.min(hx), y1.min(hy)];
+        t.crop = Some(t.footprint_in_camera);
+        if let Some(d) = &mut t.direct {
+            let c = t.footprint_in_camera;
+            d.crop = [c[0] as f32, c[1] as f32, c[2] as f32, c[3] as f32];
+        }
+        // Image rows under the crop's border, which bounds them (the lens maps the
+        // rectangle's inside to the inside of its image).
+        let [x0, y0, x1, y1] = t.footprint_in_camera;
+        let (mut v_lo, mut v_hi) = (f32::MAX, f32::MIN);
+        let n = 64;
+        for i in 0..=n {
+            let s = i as f64 / n as f64;
+            let (x, y) = (x0 + s * (x1 - x0), y0 + s * (y1 - y0));
+            for [cx, cy] in [[x, y0], [x, y1], [x0, y], [x1, y]] {
+                let [_, v] = self.lookup(cx, cy);
+                if v.is_finite() {
+                    v_lo = v_lo.min(v);
+                    v_hi = v_hi.max(v);
+                }
+            }
+        }
+        t.source_rows = if v_lo <= v_hi {
+            let first = (v_lo.floor().max(0.0) as u32).min(self.image_height);
+            let end = ((v_hi.ceil() + 2.0).max(0.0) as u32).min(self.image_height);
+            [first, end.max(first)]
+        } else {
+            [0, self.image_height]
+        };
+        t
+    }
+
+    /// Interpolated pixel for a ceiling point in camera axes; NaN when not imaged.
+    #[inline]
+    fn lookup(&self, x: f64, y: f64) -> [f32; 2] {
+        if let Some([x0, y0, x1, y1]) = self.crop
+            && !(x >= x0 && x <= x1 && y >= y0 && y <= y1)
+        {
+            return [f32::NAN; 2];
+        }
+        let gx = (x - self.origin_in_camera[0]) / self.step_m;
+        let gy = (y - self.origin_in_camera[1]) / self.step_m;
+        if !(gx >= 0.0 && gy >= 0.0) {
+            return [f32::NAN; 2];
+        }
+        let (ix, iy) = (gx as usize, gy as usize);
+        if ix + 1 >= self.nx || iy + 1 >= self.ny {
+            return [f32::NAN; 2];
+        }
+        let (fx, fy) = ((gx - ix as f64) as f32, (gy - iy as f64) as f32);
+        let i = iy * self.nx + ix;
+        let (a, b, c, d) = (
+            self.uv[i],
+            self.uv[i + 1],
+            self.uv[i + self.nx],
+            self.uv[i + self.nx + 1],
+        );
+        let top = [a[0] + (b[0] - a[0]) * fx, a[1] + (b[1] - a[1]) * fx];
+        let bottom = [c[0] + (d[0] - c[0]) * fx, c[1] + (d[1] - c[1]) * fx];
+        [
+            top[0] + (bottom[0] - top[0]) * fy,
+            top[1] + (bottom[1] - top[1]) * fy,
+        ]
+    }
+}
+
+/// The closed-form pinhole projection of a row of ceiling points.
+#[inline(always)]
+pub(super) fn project_pinhole(
+    d: &PinholeDirect,
+    start: [f64; 2],
+    step: [f64; 2],
+    us: &mut [f32],
+    vs: &mut [f32],
+) {
+    let (x0, y0, dx, dy) = (
+        start[0] as f32,
+        start[1] as f32,
+        step[0] as f32,
+        step[1] as f32,
+    );
+    let [k1, k2, p1, p2, k3] = d.k;
+    let [cx0, cy0, cx1, cy1] = d.crop;
+    for (col, (u, v)) in us.iter_mut().zip(vs.iter_mut()).enumerate() {
+        let c = col as i32 as f32; // via i32: converts eight at a time
+        let (x, y) = (x0 + c * dx, y0 + c * dy);
+        let xn = x * d.inv_h;
+        let yn = y * d.inv_h;
+        let r2 = xn * xn + yn * yn;
+        let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+        let xd = xn * radial + 2.0 * p1 * xn * yn + p2 * (r2 + 2.0 * xn * xn);
+        let yd = yn * radial + p1 * (r2 + 2.0 * yn * yn) + 2.0 * p2 * xn * yn;
+        let ok = r2 <= d.r2_max && x >= cx0 && x <= cx1 && y >= cy0 && y <= cy1;
+        *u = if ok { d.fx * xd + d.cx } else { f32::NAN };
+        *v = if ok { d.fy * yd + d.cy } else { f32::NAN };
+    }
+}
+
+/// The mosaic-pixel rectangle a camera at `world_from_camera` can see.
+pub fn footprint_rect(
+    table: &ProjectionTable,
+    world_from_camera: &Pose2,
+    resolution_m: f64,
+) -> PixelRect {
+    box_rect(table.footprint_in_camera, world_from_camera, resolution_m)
+}
+
+/// Undistorts and projects a frame onto the mosaic grid (inverse mapping, bilinear).
+pub fn warp_to_mosaic(
+    image: &GrayImage,
+    table: &ProjectionTable,
+    world_from_camera: &Pose2,
+    resolution_m: f64,
+) -> WarpedPatch {
+    let (mut value, mut valid) = (Vec::new(), Vec::new());
+    let rect = warp_into(
+        image,
+        table,
+        world_from_camera,
+        resolution_m,
+        &mut value,
+        &mut valid,
+    );
+    WarpedPatch { rect, value, valid }
+}
+
+/// [`warp_to_mosaic`] into caller-owned buffers (resized), returning the rectangle.
+pub fn warp_into(
+    image: &GrayImage,
+    table: &ProjectionTable,
+    world_from_camera: &Pose2,
+    resolution_m: f64,
+    value: &mut Vec<u16>,
+    valid: &mut Vec<u8>,
+) -> PixelRect {
+    let rect = footprint_rect(table, world_from_camera, resolution_m);
+    let (w, h) = (rect.width as usize, rect.height as usize);
+    value.clear();
+    value.resize(w * h, 0);
+    valid.clear();
+    valid.resize(w * h, 0);
+    let camera_from_world = world_from_camera.inverse();
+    let (s, c) = camera_from_world.theta.sin_cos();
+    // Camera-axes position of a pixel centre is affine in (column, row).
+    let start = camera_from_world.transform(pixel_centre_in_world(rect.c0, rect.q0, resolution_m));
+    let d_col = [c * resolution_m, s * resolution_m];
+    let d_row = [s * resolution_m, -c * resolution_m];
+    let (iw, ih) = (table.image_width as usize, table.image_height as usize);
+    let src = &image.data;
+    warm_rows(src, iw, table.source_rows);
+    let mut us = vec![0.0f32; w];
+    let mut vs = vec![0.0f32; w];
+    for row in 0..h {
+        let row_start = [
+            start[0] + d_row[0] * row as f64,
+            start[1] + d_row[1] * row as f64,
+        ];
+        table.project_row(row_start, d_col, &mut us, &mut vs);
+        let out = &mut value[row * w..(row + 1) * w];
+        let ok = &mut valid[row * w..(row + 1) * w];
+        gather_row(src, iw, ih, &us, &vs, out, ok);
+    }
+    rect
+}
+
+/// Reads one pixel per cache line of the image rows `[first, end)`. The warp's
+/// bilinear reads walk along lines through the image and stall on each cache line
+/// not yet cached; a sequential pass streams the rows in first (and halves the warp
+/// of a frame that is not already in cache).
+fn warm_rows(src: &[u16], iw: usize, rows: [u32; 2]) {
+    let lo = (rows[0] as usize).saturating_mul(iw).min(src.len());
+    let hi = (rows[1] as usize).saturating_mul(iw).min(src.len()).max(lo);
+    let mut acc = 0u16;
+    for &x in src[lo..hi].iter().step_by(32) {
+        acc = acc.wrapping_add(x);
+    }
+    std::hint::black_box(acc);
+}
+
+/// Bilinear samples of `src` (an `iw` × `ih` image in 8.8 fixed point) at `(us, vs)`;
+/// points outside the image (or NaN) leave `out`/`ok` untouched. The vector kernel
+/// does the leading columns where the processor has AVX2 (see [`super::simd`]).
+pub(super) fn gather_row(
+    src: &[u16],
+    iw: usize,
+    ih: usize,
+    us: &[f32],
+    vs: &[f32],
+    out: &mut [u16],
+    ok: &mut [u8],
+) {
+    let n = us.len().min(vs.len()).min(out.len()).min(ok.len());
+    if iw < 2 || ih < 2 || src.len() < iw * ih {
+        // No 2 × 2 neighbourhood to sample (the survey's checks refuse such images).
+        return;
+    }
+    let done =
+        super::simd::gather_row_head(src, iw, ih, &us[..n], &vs[..n], &mut out[..n], &mut ok[..n]);
+    gather_row_scalar(src, iw, ih, us, vs, out, ok, done);
+}
+
+/// The scalar bilinear samples of columns `from..` (see [`gather_row`]); the image must
+/// be at least 2 × 2.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn gather_row_scalar(
+    src: &[u16],
+    iw: usize,
+    ih: usize,
+    us: &[f32],
+    vs: &[f32],
+    out: &mut [u16],
+    ok: &mut [u8],
+    from: usize,
+) {
+    let n = us.len().min(vs.len()).min(out.len()).min(ok.len());
+    if iw < 2 || ih < 2 || src.len() < iw * ih {
+        return;
+    }
+    let (umax, vmax) = ((iw - 1) as f32, (ih - 1) as f32);
+    for col in from..n {
+        let (u, v) = (us[col], vs[col]);
+        if !(u >= 0.0 && v >= 0.0 && u <= umax && v <= vmax) {
+            continue;
+        }
+        let (u0, v0) = ((u as usize).min(iw - 2), (v as usize).min(ih - 2));
+        let (fu, fv) = (u - u0 as f32, v - v0 as f32);
+        let i = v0 * iw + u0;
+        let (a, b, c, d) = (
+            src[i] as f32,
+            src[i + 1] as f32,
+            src[i + iw] as f32,
+            src[i + iw + 1] as f32,
+        );
+        let top = a + (b - a) * fu;
+        let bottom = c + (d - c) * fu;
+        out[col] = (top + (bottom - top) * fv + 0.5) as u16;
+        ok[col] = 1;
+    }
+}
