@@ -65,7 +65,10 @@ fn the_rerun_recording_reads_back_with_rerun_s_decoder() {
         assert_eq!(rows.get(path), Some(&1), "{path}");
     }
     let queries = summary.queries;
-    assert_eq!(queries, 21);
+    assert_eq!(
+        queries,
+        survey.usable_frames(timtam_core::Role::Query).count()
+    );
     for path in [
         "/world/queries/coarse",
         "/world/queries/refined",
@@ -84,7 +87,8 @@ fn the_rerun_recording_reads_back_with_rerun_s_decoder() {
 }
 
 /// Runs Python with rasterio (GDAL underneath) on the sample's map; `None` when
-/// rasterio is not installed.
+/// rasterio is not installed, which fails the test under CI (`CI=true`, where `.ci/run`
+/// installs it).
 fn rasterio_reads(png: &Path) -> Option<serde_json::Value> {
     let script = r#"
 import json, sys
@@ -111,6 +115,36 @@ with rasterio.open(sys.argv[1]) as d:
         return None;
     }
     serde_json::from_str(&text).ok()
+}
+
+#[test]
+fn a_recording_says_what_it_left_out() {
+    // A copy of the sample without its pose graph: no Wi-Fi likelihoods to record.
+    let dir = tempfile::tempdir().unwrap();
+    let copy = dir.path().join("survey");
+    timtam_tests::copy_dir(&timtam_tests::sample_survey(), &copy);
+    std::fs::remove_file(copy.join("nodes.csv")).unwrap();
+    std::fs::remove_file(copy.join("edges.csv")).unwrap();
+    let survey = Survey::load(&copy).expect("loads without a graph");
+    let out = dir.path().join("no-graph.rrd");
+    let summary = timtam_core::export::rerun::export_survey(
+        &survey,
+        &Params::default(),
+        &Default::default(),
+        timtam_core::export::rerun::Sink::File(&out),
+        &AtomicBool::new(false),
+    )
+    .expect("exports");
+    assert!(out.exists());
+    assert_eq!(summary.scans, 0);
+    assert!(
+        summary
+            .left_out
+            .iter()
+            .any(|l| l.contains("Wi-Fi likelihoods") && l.contains("pose graph")),
+        "{:?}",
+        summary.left_out
+    );
 }
 
 #[test]
@@ -143,6 +177,10 @@ fn world_files_place_the_layers_where_map_json_says_gdal_agrees() {
             assert!((v[5] - (level.y_max - 0.5 * r)).abs() < 1e-9);
             // Then GDAL's.
             let Some(gdal) = rasterio_reads(&png) else {
+                assert!(
+                    std::env::var("CI").map_or(true, |v| v != "true"),
+                    "rasterio (GDAL) is not installed: CI must run the GDAL check"
+                );
                 println!(
                     "skipped the GDAL check: rasterio is not installed (pip install rasterio); .ci/run installs it"
                 );
@@ -174,9 +212,11 @@ fn g2o_round_trip_and_a_public_format_graph() {
     let poses =
         timtam_core::anchors::solve_reference_poses(&survey.frames, &survey.all_anchors(), &noise);
     let (text, ids) = timtam_core::export::trajectory_g2o(&survey, &poses, &noise);
-    assert_eq!(ids.len(), 111);
+    let placed = poses.world_from_vehicle.iter().flatten().count();
+    assert!(placed > 100, "{placed}");
+    assert_eq!(ids.len(), placed);
     let g = timtam_core::survey::parse_g2o(Path::new("trajectory.g2o"), &text).expect("parses");
-    assert_eq!(g.vertices.len(), 111);
+    assert_eq!(g.vertices.len(), placed);
     assert!(
         g.edges.len() >= 108,
         "consecutive frames of a level are joined"

@@ -407,7 +407,12 @@ fn exports_and_imports_for_other_tools() {
             .arg("--out")
             .arg(&rrd),
     );
-    assert!(err.contains("21 queries"), "{err}");
+    let survey = timtam_core::Survey::load(&sample()).unwrap();
+    let queries = survey.usable_frames(timtam_core::Role::Query).count();
+    let references = survey.usable_frames(timtam_core::Role::Reference).count();
+    let nodes = survey.graph.as_ref().map_or(0, |g| g.nodes.len());
+    assert!(queries > 10 && references > 100 && nodes > 10);
+    assert!(err.contains(&format!("{queries} queries")), "{err}");
     assert!(std::fs::metadata(&rrd).unwrap().len() > 100_000);
 
     let geojson = tmp.path().join("sample.geojson");
@@ -434,8 +439,10 @@ fn exports_and_imports_for_other_tools() {
     let text = std::fs::read_to_string(g2o.join("trajectory.g2o")).unwrap();
     assert_eq!(
         text.lines().filter(|l| l.starts_with("VERTEX_SE2")).count(),
-        111
+        references
     );
+    let ids = std::fs::read_to_string(g2o.join("trajectory_vertices.csv")).unwrap();
+    assert_eq!(ids.lines().count(), references + 1, "a header and one row a vertex");
     assert!(g2o.join("pose_graph.g2o").exists());
 
     let out = timtam()
@@ -446,7 +453,7 @@ fn exports_and_imports_for_other_tools() {
         .output()
         .unwrap();
     assert!(out.status.success());
-    assert!(String::from_utf8_lossy(&out.stdout).contains("42 vertices"));
+    assert!(String::from_utf8_lossy(&out.stdout).contains(&format!("{nodes} vertices")));
     assert!(tmp.path().join("imported/nodes.csv").exists());
 
     std::fs::write(tmp.path().join("bad.g2o"), "VERTEX_SE2 0 0 0\n").unwrap();

@@ -68,8 +68,8 @@ enum Region {
     Canvas,
     /// The side panel beside the canvas.
     SidePanel,
-    /// The window (egui::Window) titled so.
-    Titled(&'static str),
+    /// The window (egui::Window) whose id is made from this.
+    Area(&'static str),
 }
 
 /// Checks `region` of the current frame against the stored snapshot
@@ -92,13 +92,10 @@ fn picture(h: &mut Harness<'static, Studio>, name: &str, region: Region) {
             egui::pos2(canvas.max.x, canvas.min.y),
             egui::pos2(WINDOW.x, canvas.max.y),
         ),
-        Region::Titled(title) => h.get_by_label(title).rect().union(
-            // The title bar's label, and the window below it down to its frame.
-            h.get_all_by_role(egui::accesskit::Role::Window)
-                .map(|n| n.rect())
-                .find(|r| r.contains(h.get_by_label(title).rect().center()))
-                .unwrap_or(egui::Rect::NOTHING),
-        ),
+        Region::Area(id) => h
+            .ctx
+            .memory(|m| m.area_rect(egui::Id::unique(id)))
+            .expect("the window is open"),
     };
     let ppp = h.ctx.pixels_per_point();
     let (x0, y0) = (
@@ -308,7 +305,15 @@ fn a_refinement_run_opens_the_inspector_on_a_failed_query() {
     h.get_by_label("Refine queries").click();
     settle(&mut h);
     let run = h.state().project.runs.last().expect("a run").clone();
-    assert_eq!(run.results.len(), 21);
+    let queries = h
+        .state()
+        .survey
+        .as_ref()
+        .unwrap()
+        .usable_frames(timtam_core::Role::Query)
+        .count();
+    assert!(queries > 10);
+    assert_eq!(run.results.len(), queries);
     let failed = run.results.iter().find(|r| r.frame_id == "q00005").unwrap();
     assert!(!failed.applied, "3 m off is outside the window");
     assert!(run.results.iter().filter(|r| r.applied).count() >= 19);
@@ -333,11 +338,43 @@ fn a_refinement_run_opens_the_inspector_on_a_failed_query() {
         v.kind,
         timtam_studio::studio::project::VerdictKind::NeedsResurvey
     );
-    picture(&mut h, "studio-inspector", Region::Titled("Inspector"));
+    picture(&mut h, "studio-inspector", Region::Area("inspector"));
+    // The note is typed into a draft and becomes one undoable edit when the field
+    // loses focus; undo brings back the note before it, redo the new one.
+    let note = h.get_by_label("Note");
+    note.focus();
+    note.set_text_value_accesskit("fall of ground since the survey");
+    h.run_steps(2);
+    let note_of = |h: &Harness<'static, Studio>| {
+        h.state().project.editable.verdicts[&0]["q00005"].note.clone()
+    };
+    assert_eq!(note_of(&h), "", "nothing is recorded while typing");
+    h.key_press(egui::Key::Escape);
+    h.run_steps(4);
+    assert_eq!(note_of(&h), "fall of ground since the survey");
+    assert_eq!(h.state().history.can_undo(), Some("Note on q00005"));
+    h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::Z);
+    h.run_steps(4);
+    assert_eq!(note_of(&h), "");
+    assert_eq!(
+        h.state().project.editable.verdicts[&0]["q00005"].kind,
+        timtam_studio::studio::project::VerdictKind::NeedsResurvey,
+        "undoing the note keeps the verdict"
+    );
+    h.key_press_modifiers(
+        egui::Modifiers::COMMAND | egui::Modifiers::SHIFT,
+        egui::Key::Z,
+    );
+    h.run_steps(4);
+    assert_eq!(note_of(&h), "fall of ground since the survey");
     let path = dir.path().join("review.timtam.json");
     h.state_mut().save_project(Some(path.clone()));
     let saved = timtam_studio::studio::project::Project::load(&path).unwrap();
     assert_eq!(saved.runs[0].verdicts["q00005"].kind, v.kind);
+    assert_eq!(
+        saved.runs[0].verdicts["q00005"].note,
+        "fall of ground since the survey"
+    );
 }
 
 #[test]
@@ -449,4 +486,6 @@ fn g2o_imports_onto_the_map_and_geojson_exports() {
     assert!(doc["crs"].is_object());
     h.state_mut().export_g2o(dir.path());
     assert!(dir.path().join("trajectory.g2o").exists());
+    // The same files as `timtam export-g2o` writes, the vertex ids included.
+    assert!(dir.path().join("trajectory_vertices.csv").exists());
 }

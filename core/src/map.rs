@@ -213,18 +213,7 @@ pub fn write_map(
             // their place; the staging folder (and what is left in it) goes, unless
             // a folder of the previous map could not be put back: then it stays
             // there, and the error says where.
-            let mut stranded = Vec::new();
-            for (spot, original) in &parked {
-                if !original.exists()
-                    && let Err(back) = std::fs::rename(spot, original)
-                {
-                    stranded.push(format!(
-                        "{} (kept at {}: {back})",
-                        original.display(),
-                        spot.display()
-                    ));
-                }
-            }
+            let stranded = restore_parked(&parked);
             if stranded.is_empty() {
                 return Err(e);
             }
@@ -249,6 +238,25 @@ pub fn write_map(
         let _ = std::fs::remove_dir_all(&staging);
     }
     result
+}
+
+/// Moves the previous map's folders parked at `(spot, original)` back where no new one
+/// took their place; returns, for each that could not be put back, where it is kept
+/// and why.
+fn restore_parked(parked: &[(PathBuf, PathBuf)]) -> Vec<String> {
+    let mut stranded = Vec::new();
+    for (spot, original) in parked {
+        if !original.exists()
+            && let Err(back) = std::fs::rename(spot, original)
+        {
+            stranded.push(format!(
+                "{} (kept at {}: {back})",
+                original.display(),
+                spot.display()
+            ));
+        }
+    }
+    stranded
 }
 
 /// Streams the three full-level PNGs, one tile row at a time.
@@ -551,5 +559,35 @@ impl Map {
             v: v.iter().map(|&x| (x != 0) as u8).collect(),
             w: wt,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parked_folders_go_back_and_one_that_cannot_is_reported() {
+        let dir = tempfile::tempdir().unwrap();
+        let parked_ok = (dir.path().join("spot0"), dir.path().join("L1"));
+        std::fs::create_dir(&parked_ok.0).unwrap();
+        std::fs::write(parked_ok.0.join("mosaic.png"), b"old").unwrap();
+        // A folder whose parked copy went missing cannot be put back.
+        let lost = (dir.path().join("spot1"), dir.path().join("L2"));
+        // One a new folder already replaced stays parked, silently (it is the old one).
+        let replaced = (dir.path().join("spot2"), dir.path().join("L3"));
+        std::fs::create_dir(&replaced.0).unwrap();
+        std::fs::create_dir(&replaced.1).unwrap();
+        let stranded = restore_parked(&[parked_ok.clone(), lost.clone(), replaced.clone()]);
+        assert_eq!(
+            std::fs::read(parked_ok.1.join("mosaic.png")).unwrap(),
+            b"old"
+        );
+        assert_eq!(stranded.len(), 1, "{stranded:?}");
+        assert!(
+            stranded[0].contains("L2") && stranded[0].contains("spot1"),
+            "{stranded:?}"
+        );
+        assert!(replaced.0.exists(), "not moved over the new folder");
     }
 }

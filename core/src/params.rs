@@ -239,7 +239,7 @@ impl Params {
         Ok(params)
     }
 
-    /// Every scalar parameter as `(key path, text)`, in file order: numbers as JSON
+    /// Every scalar parameter as `(key path, text)`, by section and key: numbers as JSON
     /// writes them, named values by their names. Per-AP models are left out.
     pub fn fields(&self) -> Vec<ParamField> {
         let mut fields = Vec::new();
@@ -572,7 +572,7 @@ mod tests {
         let keys: Vec<&str> = errors.iter().map(|e| e.key.as_str()).collect();
         assert_eq!(
             keys,
-            ["refine.threshold", "refine.score", "mosaic.l_patch"],
+            ["refine.score", "refine.threshold", "mosaic.l_patch"],
             "{errors:?}"
         );
         assert_eq!(

@@ -129,6 +129,18 @@ mod tests {
     }
 
     #[test]
+    fn an_image_without_a_two_by_two_neighbourhood_samples_nothing() {
+        // One pixel wide (the survey refuses such cameras; the warp must not underflow).
+        for (iw, ih) in [(1usize, 5usize), (5, 1), (1, 1), (0, 0)] {
+            let src = vec![1000u16; iw * ih];
+            let (us, vs) = (vec![0.0f32; 9], vec![0.0f32; 9]);
+            let (mut out, mut ok) = (vec![7u16; 9], vec![0u8; 9]);
+            warp::gather_row(&src, iw, ih, &us, &vs, &mut out, &mut ok);
+            assert!(out.iter().all(|&v| v == 7) && ok.iter().all(|&v| v == 0));
+        }
+    }
+
+    #[test]
     fn constant_image_normalises_to_mid_grey() {
         let (w, h) = (9, 7);
         let out = patch_normalise(&vec![42.0; w * h], &vec![1; w * h], w, h, 3, 2.0);

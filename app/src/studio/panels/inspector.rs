@@ -299,11 +299,14 @@ pub(super) fn verdict_ui(studio: &mut Studio, ui: &mut egui::Ui, run: usize, fra
             },
         };
         let mut text = draft.text;
-        let response = ui.add(
-            egui::TextEdit::multiline(&mut text)
-                .hint_text("note")
-                .desired_rows(2),
-        );
+        let label = ui.label("Note");
+        let response = ui
+            .add(
+                egui::TextEdit::multiline(&mut text)
+                    .hint_text("what the reviewer saw")
+                    .desired_rows(2),
+            )
+            .labelled_by(label.id);
         if response.lost_focus() {
             let id = frame_id.to_string();
             let kind = v.kind;
