@@ -442,7 +442,11 @@ fn exports_and_imports_for_other_tools() {
         references
     );
     let ids = std::fs::read_to_string(g2o.join("trajectory_vertices.csv")).unwrap();
-    assert_eq!(ids.lines().count(), references + 1, "a header and one row a vertex");
+    assert_eq!(
+        ids.lines().count(),
+        references + 1,
+        "a header and one row a vertex"
+    );
     assert!(g2o.join("pose_graph.g2o").exists());
 
     let out = timtam()

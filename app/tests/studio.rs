@@ -317,6 +317,12 @@ fn a_refinement_run_opens_the_inspector_on_a_failed_query() {
     let failed = run.results.iter().find(|r| r.frame_id == "q00005").unwrap();
     assert!(!failed.applied, "3 m off is outside the window");
     assert!(run.results.iter().filter(|r| r.applied).count() >= 19);
+    // The Runs tab shows the run against ground truth, as `timtam eval` reports it.
+    let summary = timtam_core::pipeline::evaluate_results(&run.results);
+    h.get_by_label_contains(&format!(
+        "Against ground truth ({} queries): mean error {:.3} m coarse",
+        summary.queries, summary.coarse_error_m.mean
+    ));
     // Filter to the queries not applied and open the failed one.
     h.get_by_label("not applied").click();
     h.run_steps(4);
@@ -346,7 +352,9 @@ fn a_refinement_run_opens_the_inspector_on_a_failed_query() {
     note.set_text_value_accesskit("fall of ground since the survey");
     h.run_steps(2);
     let note_of = |h: &Harness<'static, Studio>| {
-        h.state().project.editable.verdicts[&0]["q00005"].note.clone()
+        h.state().project.editable.verdicts[&0]["q00005"]
+            .note
+            .clone()
     };
     assert_eq!(note_of(&h), "", "nothing is recorded while typing");
     h.key_press(egui::Key::Escape);

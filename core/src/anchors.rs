@@ -355,18 +355,7 @@ mod tests {
     use crate::survey::AnchorPose;
 
     fn frame(i: usize, odom: Pose2) -> Frame {
-        Frame {
-            frame_id: format!("f{i}"),
-            time_s: i as f64,
-            camera: 0,
-            image: String::new(),
-            role: Role::Reference,
-            level: None,
-            odom: Some(odom),
-            surveyed: None,
-            coarse: None,
-            gt: None,
-        }
+        Frame::odometry_only(format!("f{i}"), i as f64, odom)
     }
 
     /// A curved true path, and odometry with a scale error and a heading bias.

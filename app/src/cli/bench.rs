@@ -120,7 +120,7 @@ pub fn build(opts: &BuildBench) -> Result<()> {
 /// `timtam bench poses`: the anchor adjustment on a long drifting odometry chain.
 pub fn poses(frames: usize, anchor_every: usize) -> Result<()> {
     use timtam_core::anchors::{AdjustmentNoise, solve_reference_poses};
-    use timtam_core::survey::{Anchor, AnchorPose, Frame, Role};
+    use timtam_core::survey::{Anchor, AnchorPose, Frame};
     let mut truth = vec![Pose2::new(0.0, 0.0, 0.0)];
     let mut odom = vec![Pose2::IDENTITY];
     for k in 1..frames {
@@ -131,18 +131,7 @@ pub fn poses(frames: usize, anchor_every: usize) -> Result<()> {
     let list: Vec<Frame> = odom
         .iter()
         .enumerate()
-        .map(|(i, o)| Frame {
-            frame_id: format!("f{i}"),
-            time_s: i as f64,
-            camera: 0,
-            image: String::new(),
-            role: Role::Reference,
-            level: None,
-            odom: Some(*o),
-            surveyed: None,
-            coarse: None,
-            gt: None,
-        })
+        .map(|(i, o)| Frame::odometry_only(format!("f{i}"), i as f64, *o))
         .collect();
     let anchors: Vec<Anchor> = (0..frames)
         .step_by(anchor_every.max(1))

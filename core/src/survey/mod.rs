@@ -68,6 +68,25 @@ pub struct Frame {
     pub gt: Option<Pose2>,
 }
 
+impl Frame {
+    /// A reference frame with only its odometry (no image, level, survey or truth):
+    /// for pose-graph work that needs no pictures.
+    pub fn odometry_only(frame_id: String, time_s: f64, odom: Pose2) -> Frame {
+        Frame {
+            frame_id,
+            time_s,
+            camera: 0,
+            image: String::new(),
+            role: Role::Reference,
+            level: None,
+            odom: Some(odom),
+            surveyed: None,
+            coarse: None,
+            gt: None,
+        }
+    }
+}
+
 /// One row of `anchors.csv`: the operator fixes `frame_id` at a surveyed pose.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Anchor {

@@ -76,6 +76,7 @@ pub(super) fn runs_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
         run.skipped.len(),
         run.params.refine.threshold
     ));
+    evaluation_ui(ui, &run.results);
     ui.horizontal(|ui| {
         ui.label("Show");
         let f = &mut studio.filter;
@@ -280,4 +281,25 @@ pub(super) fn run_plots_ui(studio: &Studio, ui: &mut egui::Ui, run_index: usize)
             p.hline(egui_plot::HLine::new("threshold", threshold).color(style::THRESHOLD));
             p.vline(VLine::new("10 cm", 0.10).color(style::REFERENCE_LINE));
         });
+}
+
+/// The run against ground truth, as `timtam eval` reports it (the core's summary of
+/// spec §4.5), where the survey has ground truth.
+fn evaluation_ui(ui: &mut egui::Ui, results: &[timtam_core::pipeline::QueryResult]) {
+    let s = timtam_core::pipeline::evaluate_results(results);
+    if s.queries == 0 {
+        return;
+    }
+    ui.label(format!(
+        "Against ground truth ({} queries): mean error {:.3} m coarse, {:.3} m final ({:.0}% reduction), median final {:.3} m, {} harmful, confidence AUC {}",
+        s.queries,
+        s.coarse_error_m.mean,
+        s.final_error_m.mean,
+        100.0 * s.mean_error_reduction,
+        s.final_error_m.median,
+        s.harmful,
+        s.confidence_auc
+            .map(|a| format!("{a:.2}"))
+            .unwrap_or_else(|| "n/a".into())
+    ));
 }
