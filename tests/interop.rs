@@ -30,19 +30,24 @@ fn rrd_rows(path: &Path) -> BTreeMap<String, usize> {
     rows
 }
 
+/// Builds, refines and records `survey` into the `.rrd` file `out`.
+fn record(survey: &Survey, out: &Path) -> timtam_core::export::rerun::ExportSummary {
+    timtam_core::export::rerun::export_survey(
+        survey,
+        &Params::default(),
+        &Default::default(),
+        timtam_core::export::rerun::Sink::File(out),
+        &AtomicBool::new(false),
+    )
+    .expect("exports")
+}
+
 #[test]
 fn the_rerun_recording_reads_back_with_rerun_s_decoder() {
     let survey = sample();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("sample.rrd");
-    let summary = timtam_core::export::rerun::export_survey(
-        &survey,
-        &Params::default(),
-        &Default::default(),
-        timtam_core::export::rerun::Sink::File(&out),
-        &AtomicBool::new(false),
-    )
-    .expect("exports");
+    let summary = record(&survey, &out);
     assert!(!dir.path().join("sample.rrd.partial").exists());
     let rows = rrd_rows(&out);
     println!("{summary:?}\n{rows:#?}");
@@ -127,14 +132,7 @@ fn a_recording_says_what_it_left_out() {
     std::fs::remove_file(copy.join("edges.csv")).unwrap();
     let survey = Survey::load(&copy).expect("loads without a graph");
     let out = dir.path().join("no-graph.rrd");
-    let summary = timtam_core::export::rerun::export_survey(
-        &survey,
-        &Params::default(),
-        &Default::default(),
-        timtam_core::export::rerun::Sink::File(&out),
-        &AtomicBool::new(false),
-    )
-    .expect("exports");
+    let summary = record(&survey, &out);
     assert!(out.exists());
     assert_eq!(summary.scans, 0);
     assert!(

@@ -173,8 +173,12 @@ mod tests {
         assert_eq!(out[1], 0);
     }
 
-    #[test]
-    fn vector_output_row_gives_the_scalar_bytes() {
+    /// A row of normalisation inputs: values, validity, window sums and counts.
+    pub(super) type OutputRowCase = (Vec<u16>, Vec<u8>, Vec<u32>, Vec<u32>);
+
+    /// Random window sums of a row of 203 pixels (an odd length, so every kernel has a
+    /// tail), some pixels invalid.
+    pub(super) fn output_row_case() -> OutputRowCase {
         let mut rng = crate::rng::Rng::new(5);
         let n = 203;
         let vals: Vec<u16> = (0..n).map(|_| (rng.next_u64() % 65_536) as u16).collect();
@@ -184,19 +188,45 @@ mod tests {
             .iter()
             .map(|&c| (rng.next_u64() % (c as u64 * 65_535 + 1)) as u32)
             .collect();
+        (vals, oks, vs, vc)
+    }
+
+    /// Algorithm 1's output row, one pixel at a time.
+    pub(super) fn reference_output_row(case: &OutputRowCase, gamma: f32) -> Vec<u8> {
+        let (vals, oks, vs, vc) = case;
+        (0..vals.len())
+            .map(|i| {
+                let mean = vs[i] as f32 / (vc[i].max(1) as f32);
+                let y = ((I0 + gamma * (vals[i] as f32 - mean) * (1.0 / 256.0)).clamp(0.0, 255.0)
+                    + 0.5) as u8;
+                if oks[i] != 0 { y } else { 0 }
+            })
+            .collect()
+    }
+
+    /// Rows of `n` values (every fifth saturated) and validity flags, for prefix sums.
+    pub(super) fn prefix_case(rng: &mut crate::rng::Rng, n: usize) -> (Vec<u16>, Vec<u8>) {
+        let vals: Vec<u16> = (0..n)
+            .map(|i| {
+                if i % 5 == 0 {
+                    u16::MAX
+                } else {
+                    (rng.uniform() * 65535.0) as u16
+                }
+            })
+            .collect();
+        let oks: Vec<u8> = (0..n).map(|_| (rng.uniform() > 0.3) as u8).collect();
+        (vals, oks)
+    }
+
+    #[test]
+    fn the_output_row_gives_algorithm_1_s_bytes() {
+        let case = output_row_case();
+        let (vals, oks, vs, vc) = &case;
         for gamma in [0.5f32, 2.0, 7.3] {
-            let mut fast = vec![9u8; n];
-            output_row(&vals, &oks, &vs, &vc, gamma, &mut fast);
-            let slow: Vec<u8> = (0..n)
-                .map(|i| {
-                    let mean = vs[i] as f32 / (vc[i].max(1) as f32);
-                    let y = ((I0 + gamma * (vals[i] as f32 - mean) * (1.0 / 256.0))
-                        .clamp(0.0, 255.0)
-                        + 0.5) as u8;
-                    if oks[i] != 0 { y } else { 0 }
-                })
-                .collect();
-            assert_eq!(fast, slow, "gamma {gamma}");
+            let mut fast = vec![9u8; vals.len()];
+            output_row(vals, oks, vs, vc, gamma, &mut fast);
+            assert_eq!(fast, reference_output_row(&case, gamma), "gamma {gamma}");
         }
     }
 
@@ -223,16 +253,7 @@ mod tests {
     fn row_prefix_sums_are_exact() {
         let mut rng = crate::rng::Rng::new(4);
         for n in [0, 1, 15, 16, 17, 47, 48, 700] {
-            let vals: Vec<u16> = (0..n)
-                .map(|i| {
-                    if i % 5 == 0 {
-                        u16::MAX
-                    } else {
-                        (rng.uniform() * 65535.0) as u16
-                    }
-                })
-                .collect();
-            let oks: Vec<u8> = (0..n).map(|_| (rng.uniform() > 0.3) as u8).collect();
+            let (vals, oks) = prefix_case(&mut rng, n);
             let (mut ps, mut pc) = (vec![0u32; n], vec![0u32; n]);
             prefix_row(&vals, &oks, &mut ps, &mut pc);
             let (mut s, mut c) = (0u32, 0u32);

@@ -456,6 +456,7 @@ mod x86 {
 #[cfg(all(test, target_arch = "x86_64"))]
 mod tests {
     use super::super::normalise::{output_row, prefix_row};
+    use super::super::tests::{output_row_case, prefix_case, reference_output_row};
     use super::super::warp::{ProjectionTable, gather_row_scalar};
     use super::x86;
     use crate::cpu::Features;
@@ -466,43 +467,24 @@ mod tests {
         );
     }
 
-    /// The scalar rows, computed without any vector head.
-    fn scalar_output_row(vals: &[u16], oks: &[u8], vs: &[u32], vc: &[u32], gamma: f32) -> Vec<u8> {
-        (0..vals.len())
-            .map(|i| {
-                let mean = vs[i] as f32 / (vc[i].max(1) as f32);
-                let y = ((super::super::I0 + gamma * (vals[i] as f32 - mean) * (1.0 / 256.0))
-                    .clamp(0.0, 255.0)
-                    + 0.5) as u8;
-                if oks[i] != 0 { y } else { 0 }
-            })
-            .collect()
-    }
-
     #[test]
     fn the_avx2_output_row_gives_the_scalar_bytes() {
         if !Features::detected().avx2 {
             return skip("output_row_avx2");
         }
-        let mut rng = crate::rng::Rng::new(5);
-        let n = 203;
-        let vals: Vec<u16> = (0..n).map(|_| (rng.next_u64() % 65_536) as u16).collect();
-        let oks: Vec<u8> = (0..n).map(|_| (rng.uniform() > 0.3) as u8).collect();
-        let vc: Vec<u32> = (0..n).map(|_| (rng.next_u64() % 442) as u32).collect();
-        let vs: Vec<u32> = vc
-            .iter()
-            .map(|&c| (rng.next_u64() % (c as u64 * 65_535 + 1)) as u32)
-            .collect();
+        let case = output_row_case();
+        let (vals, oks, vs, vc) = &case;
+        let n = vals.len();
         for gamma in [0.5f32, 2.0, 7.3] {
             let mut fast = vec![9u8; n];
             // SAFETY: AVX2 was detected above.
-            let done = unsafe { x86::output_row_avx2(&vals, &oks, &vs, &vc, gamma, &mut fast) };
+            let done = unsafe { x86::output_row_avx2(vals, oks, vs, vc, gamma, &mut fast) };
             assert_eq!(done, n / 8 * 8);
-            let slow = scalar_output_row(&vals, &oks, &vs, &vc, gamma);
+            let slow = reference_output_row(&case, gamma);
             assert_eq!(fast[..done], slow[..done], "gamma {gamma}");
             // And the dispatching row (vector head, scalar tail) equals it whole.
             let mut whole = vec![9u8; n];
-            output_row(&vals, &oks, &vs, &vc, gamma, &mut whole);
+            output_row(vals, oks, vs, vc, gamma, &mut whole);
             assert_eq!(whole, slow, "gamma {gamma}");
         }
     }
@@ -514,16 +496,7 @@ mod tests {
         }
         let mut rng = crate::rng::Rng::new(4);
         for n in [0, 1, 15, 16, 17, 47, 48, 700] {
-            let vals: Vec<u16> = (0..n)
-                .map(|i| {
-                    if i % 5 == 0 {
-                        u16::MAX
-                    } else {
-                        (rng.uniform() * 65535.0) as u16
-                    }
-                })
-                .collect();
-            let oks: Vec<u8> = (0..n).map(|_| (rng.uniform() > 0.3) as u8).collect();
+            let (vals, oks) = prefix_case(&mut rng, n);
             let (mut ps, mut pc) = (vec![0u32; n], vec![0u32; n]);
             // SAFETY: AVX-512F was detected above.
             let (done, s_end, c_end) =

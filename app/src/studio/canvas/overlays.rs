@@ -121,13 +121,7 @@ pub(super) fn draw_overlays(studio: &Studio, painter: &egui::Painter, rect: Rect
 }
 
 fn draw_odometry(o: &Overlay) {
-    let Overlay {
-        studio,
-        survey,
-        painter,
-        level,
-        ..
-    } = o;
+    let (studio, survey, painter, level) = (o.studio, o.survey, o.painter, &o.level);
     let to = |p: [f64; 2]| o.to(p);
     if studio.overlays.odometry {
         let mut frames: Vec<&timtam_core::Frame> = survey
@@ -145,13 +139,7 @@ fn draw_odometry(o: &Overlay) {
 }
 
 fn draw_footprints(o: &Overlay) {
-    let Overlay {
-        studio,
-        survey,
-        painter,
-        placed,
-        ..
-    } = o;
+    let (studio, survey, painter, placed) = (o.studio, o.survey, o.painter, &o.placed);
     let to = |p: [f64; 2]| o.to(p);
     if studio.overlays.footprints {
         for (i, pose) in placed.iter() {
@@ -172,13 +160,7 @@ fn draw_footprints(o: &Overlay) {
 }
 
 fn draw_anchored(o: &Overlay) {
-    let Overlay {
-        studio,
-        survey,
-        painter,
-        placed,
-        ..
-    } = o;
+    let (studio, survey, painter, placed) = (o.studio, o.survey, o.painter, &o.placed);
     let to = |p: [f64; 2]| o.to(p);
     if studio.overlays.anchored {
         // One polyline per stretch of consecutive frames (a jump means another leg).
@@ -209,12 +191,7 @@ fn draw_anchored(o: &Overlay) {
 }
 
 fn draw_graph(o: &Overlay) {
-    let Overlay {
-        studio,
-        survey,
-        painter,
-        ..
-    } = o;
+    let (studio, survey, painter) = (o.studio, o.survey, o.painter);
     let to = |p: [f64; 2]| o.to(p);
     if studio.overlays.graph
         && let Some(g) = &survey.graph
@@ -262,12 +239,7 @@ fn draw_graph(o: &Overlay) {
 }
 
 fn draw_access_points(o: &Overlay) {
-    let Overlay {
-        studio,
-        survey,
-        painter,
-        ..
-    } = o;
+    let (studio, survey, painter) = (o.studio, o.survey, o.painter);
     let to = |p: [f64; 2]| o.to(p);
     let v = &studio.view;
     if studio.overlays.access_points {
@@ -309,12 +281,7 @@ fn draw_access_points(o: &Overlay) {
 }
 
 fn draw_results(o: &Overlay) {
-    let Overlay {
-        studio,
-        painter,
-        level,
-        ..
-    } = o;
+    let (studio, painter, level) = (o.studio, o.painter, &o.level);
     let to = |p: [f64; 2]| o.to(p);
     if studio.overlays.results
         && let Some(run) = studio.current_run.and_then(|i| studio.project.runs.get(i))
@@ -371,9 +338,7 @@ fn draw_results(o: &Overlay) {
 }
 
 fn draw_anchors(o: &Overlay) {
-    let Overlay {
-        studio, painter, ..
-    } = o;
+    let (studio, painter) = (o.studio, o.painter);
     let to = |p: [f64; 2]| o.to(p);
     if studio.overlays.anchors {
         for (i, a) in studio.project.editable.anchors.iter().enumerate() {
@@ -397,9 +362,7 @@ fn draw_anchors(o: &Overlay) {
 }
 
 fn draw_imported(o: &Overlay) {
-    let Overlay {
-        studio, painter, ..
-    } = o;
+    let (studio, painter) = (o.studio, o.painter);
     let to = |p: [f64; 2]| o.to(p);
     if studio.overlays.imported
         && let Some((_, g)) = &studio.imported_graph
@@ -423,9 +386,7 @@ fn draw_imported(o: &Overlay) {
 }
 
 fn draw_initial_poses(o: &Overlay) {
-    let Overlay {
-        studio, painter, ..
-    } = o;
+    let (studio, painter) = (o.studio, o.painter);
     let to = |p: [f64; 2]| o.to(p);
     if studio.overlays.initial_poses {
         for p in studio.project.editable.initial_poses.values() {
@@ -441,9 +402,7 @@ fn draw_initial_poses(o: &Overlay) {
 }
 
 fn draw_drag(o: &Overlay) {
-    let Overlay {
-        studio, painter, ..
-    } = o;
+    let (studio, painter) = (o.studio, o.painter);
     let to = |p: [f64; 2]| o.to(p);
     if let Some(d) = &studio.drag {
         let (a, b) = (to(d.start_in_world), to(d.now_in_world));
@@ -460,9 +419,7 @@ fn draw_drag(o: &Overlay) {
 }
 
 fn draw_measure(o: &Overlay) {
-    let Overlay {
-        studio, painter, ..
-    } = o;
+    let (studio, painter) = (o.studio, o.painter);
     let to = |p: [f64; 2]| o.to(p);
     if let Some((a, b)) = studio.measure {
         let (pa, pb) = (to(a), to(b));
