@@ -5,6 +5,7 @@
 mod g2o;
 mod manifest;
 pub(crate) mod table;
+mod write;
 
 pub use g2o::{G2oGraph, G2oVertex, parse_g2o, write_g2o};
 pub use manifest::{Manifest, manifest_to_json};
@@ -15,7 +16,7 @@ use crate::geometry::Pose2;
 use rayon::prelude::*;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use table::{Table, num, write_csv};
+use table::Table;
 
 pub const SURVEY_FORMAT: &str = "timtam-survey/1";
 
@@ -150,30 +151,6 @@ pub struct PoseGraph {
 impl PoseGraph {
     pub fn node_index(&self, node_id: &str) -> Option<usize> {
         self.nodes.iter().position(|n| n.node_id == node_id)
-    }
-
-    /// Writes the graph as a survey's `nodes.csv` and `edges.csv` in `root`.
-    pub fn write_csv(&self, root: &Path) -> Result<()> {
-        write_csv(
-            &root.join("nodes.csv"),
-            &["node_id", "x", "y", "z", "gallery"],
-            self.nodes.iter().map(|n| {
-                let mut row = vec![n.node_id.clone()];
-                row.extend(n.position.iter().map(|v| v.to_string()));
-                row.push(n.gallery.clone().unwrap_or_default());
-                row
-            }),
-        )?;
-        write_csv(
-            &root.join("edges.csv"),
-            &["from", "to"],
-            self.edges.iter().filter_map(|&(a, b)| {
-                Some(vec![
-                    self.nodes.get(a)?.node_id.clone(),
-                    self.nodes.get(b)?.node_id.clone(),
-                ])
-            }),
-        )
     }
 }
 
@@ -730,149 +707,6 @@ fn read_graph(
 }
 
 impl SurveyData {
-    /// Writes the survey's manifest and tables into `root` (images are the caller's).
-    /// Optional files are written only when they have content.
-    pub fn write(&self, root: &Path) -> Result<()> {
-        crate::io::create_dir_all(root)?;
-        let json = manifest_to_json(&self.manifest);
-        let path = root.join("survey.json");
-        let text = serde_json::to_string_pretty(&json).map_err(|e| {
-            FormatError::invalid(
-                Location::file(&path),
-                format!("cannot serialise the manifest: {e}"),
-            )
-        })? + "\n";
-        crate::io::write_atomic(&path, text.as_bytes())?;
-        self.write_frames(&root.join("frames.csv"))?;
-        if !self.anchors.is_empty() {
-            write_csv(
-                &root.join("anchors.csv"),
-                &["frame_id", "x", "y", "theta"],
-                self.anchors.iter().map(|a| {
-                    vec![
-                        a.frame_id.clone(),
-                        a.pose.x.to_string(),
-                        a.pose.y.to_string(),
-                        num(a.pose.theta),
-                    ]
-                }),
-            )?;
-        }
-        if !self.galleries.is_empty() {
-            write_csv(
-                &root.join("galleries.csv"),
-                &["gallery", "z_min", "z_max", "width_m"],
-                self.galleries.iter().map(|g| {
-                    vec![
-                        g.gallery.clone(),
-                        g.z_min.to_string(),
-                        g.z_max.to_string(),
-                        g.width_m.to_string(),
-                    ]
-                }),
-            )?;
-        }
-        if !self.access_points.is_empty() {
-            write_csv(
-                &root.join("access_points.csv"),
-                &[
-                    "bssid",
-                    "x",
-                    "y",
-                    "z",
-                    "normal_x",
-                    "normal_y",
-                    "gallery",
-                    "rssi_d0_dbm",
-                    "eta",
-                ],
-                self.access_points.iter().map(|a| {
-                    let mut row: Vec<String> = vec![a.bssid.clone()];
-                    row.extend(
-                        a.position
-                            .iter()
-                            .chain(a.normal.iter())
-                            .map(|v| v.to_string()),
-                    );
-                    row.extend([a.gallery.clone(), num(a.rssi_d0_dbm), num(a.eta)]);
-                    row
-                }),
-            )?;
-        }
-        if !self.scans.is_empty() {
-            let rows = self.scans.iter().flat_map(|s| {
-                s.readings.iter().map(move |r| {
-                    let gt = s.gt.map(|g| g.map(Some)).unwrap_or([None; 3]);
-                    vec![
-                        s.time_s.to_string(),
-                        r.bssid.clone(),
-                        r.rssi_dbm.to_string(),
-                        num(gt[0]),
-                        num(gt[1]),
-                        num(gt[2]),
-                    ]
-                })
-            });
-            write_csv(
-                &root.join("rssi.csv"),
-                &["time_s", "bssid", "rssi_dbm", "gt_x", "gt_y", "gt_z"],
-                rows,
-            )?;
-        }
-        if let Some(graph) = &self.graph {
-            graph.write_csv(root)?;
-        }
-        Ok(())
-    }
-
-    fn write_frames(&self, path: &Path) -> Result<()> {
-        let header = [
-            "frame_id",
-            "time_s",
-            "camera",
-            "image",
-            "role",
-            "level",
-            "odom_x",
-            "odom_y",
-            "odom_theta",
-            "x",
-            "y",
-            "theta",
-            "coarse_x",
-            "coarse_y",
-            "coarse_theta",
-            "gt_x",
-            "gt_y",
-            "gt_theta",
-        ];
-        let pose_cells = |p: Option<Pose2>| -> [String; 3] {
-            match p {
-                Some(p) => [p.x.to_string(), p.y.to_string(), p.theta.to_string()],
-                None => Default::default(),
-            }
-        };
-        let rows = self.frames.iter().map(|f| {
-            let mut row = vec![
-                f.frame_id.clone(),
-                f.time_s.to_string(),
-                self.manifest.cameras[f.camera].id.clone(),
-                f.image.clone(),
-                f.role.as_str().to_string(),
-                f.level.clone().unwrap_or_default(),
-            ];
-            row.extend(pose_cells(f.odom));
-            match f.surveyed {
-                Some(a) => row.extend([a.x.to_string(), a.y.to_string(), num(a.theta)]),
-                None => row.extend([String::new(), String::new(), String::new()]),
-            }
-            row.extend(pose_cells(f.coarse));
-            row.extend(pose_cells(f.gt));
-            row
-        });
-        write_csv(path, &header, rows)
-    }
-
     /// Every anchor of the survey: rows of `anchors.csv`, then reference frames with a
     /// surveyed pose in `frames.csv` (an `anchors.csv` row wins for the same frame).
     pub fn all_anchors(&self) -> Vec<Anchor> {
