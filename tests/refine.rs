@@ -361,3 +361,56 @@ fn the_candidate_grid_covers_a_turned_window() {
     }
     assert_eq!(s.nx, 2 * (s.half_x / s.stride as i64) as usize + 1);
 }
+
+#[test]
+fn a_non_finite_coarse_pose_is_skipped_with_its_reason_not_refined() {
+    // No coarse columns, and simulated coarse poses from a NaN sigma: every query is
+    // skipped, saying why; nothing panics.
+    let mut survey = Survey::load(&timtam_tests::sample_survey()).expect("sample loads");
+    for f in survey.data.frames.iter_mut() {
+        f.coarse = None;
+    }
+    let params = Params::default();
+    let (mut built, _) =
+        build_in_memory(&survey, &params, &mut |_| {}, &AtomicBool::new(false)).expect("builds");
+    let map = RefineMap::from_built(&mut built, params.mosaic.resolution_m).expect("layers");
+    let noise = timtam_core::evaluate::CoarseNoise {
+        axial_m: f64::NAN,
+        ..Default::default()
+    };
+    let (results, skipped) = timtam_core::pipeline::refine_queries(
+        &survey,
+        &map,
+        &params,
+        &timtam_core::pipeline::CoarseSource::Survey(&noise),
+        &|_, _| {},
+        &AtomicBool::new(false),
+    )
+    .expect("runs");
+    assert!(results.is_empty());
+    let queries = survey.usable_frames(Role::Query).count();
+    assert_eq!(skipped.len(), queries);
+    assert!(
+        skipped.iter().all(|s| s.reason.contains("not finite")),
+        "{skipped:?}"
+    );
+    // And the refinement itself refuses one.
+    let f = survey
+        .frames
+        .iter()
+        .find(|f| f.role == Role::Query)
+        .unwrap();
+    let image = timtam_core::imageio::load_gray(&survey.image_path(f)).expect("decodes");
+    let level = map.level(&f.level).expect("its level");
+    let r = refine(
+        level,
+        map.resolution_m,
+        &image,
+        survey.camera(f),
+        timtam_core::Pose2::new(f64::INFINITY, 0.0, 0.0),
+        &params.refine,
+        &params.mosaic,
+        SearchOptions::default(),
+    );
+    assert!(!r.applied && r.reason.is_some_and(|m| m.contains("not finite")));
+}

@@ -464,3 +464,70 @@ fn exports_and_imports_for_other_tools() {
     let err = run_err(timtam().arg("import-g2o").arg(tmp.path().join("bad.g2o")));
     assert!(err.contains("bad.g2o:1:"), "{err}");
 }
+
+#[test]
+fn non_finite_or_absurd_numbers_on_the_command_line_are_refused_by_name() {
+    let tmp = tempfile::tempdir().unwrap();
+    let json = tmp.path().join("e.json");
+    let cases: [(&[&str], &str); 6] = [
+        (
+            &["eval", "SURVEY", "--json", "J", "--coarse-axial-m", "nan"],
+            "--coarse-axial-m",
+        ),
+        (
+            &[
+                "eval",
+                "SURVEY",
+                "--json",
+                "J",
+                "--coarse-heading-deg",
+                "inf",
+            ],
+            "--coarse-heading-deg",
+        ),
+        (
+            &["eval", "SURVEY", "--json", "J", "--coarse-traverse-m=-0.2"],
+            "--coarse-traverse-m",
+        ),
+        (
+            &[
+                "refine",
+                "MAP",
+                "SURVEY",
+                "--json",
+                "J",
+                "--coarse-axial-m",
+                "NaN",
+            ],
+            "--coarse-axial-m",
+        ),
+        (
+            &["simulate", "OUT", "--texture-m-per-px", "0"],
+            "--texture-m-per-px",
+        ),
+        (&["simulate", "OUT", "--length-m", "1e12"], "--length-m"),
+    ];
+    for (args, flag) in cases {
+        let args: Vec<std::ffi::OsString> = args
+            .iter()
+            .map(|a| match *a {
+                "SURVEY" => sample().into_os_string(),
+                "MAP" | "OUT" => tmp.path().join("out").into_os_string(),
+                "J" => json.clone().into_os_string(),
+                other => other.into(),
+            })
+            .collect();
+        let out = timtam().args(&args).output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {stderr}");
+        assert!(
+            stderr.contains(flag) && stderr.contains("must be a number"),
+            "{stderr}"
+        );
+        assert!(!stderr.contains("panicked"), "{stderr}");
+    }
+    assert!(
+        !json.exists() && !tmp.path().join("out").exists(),
+        "nothing written"
+    );
+}

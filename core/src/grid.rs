@@ -80,14 +80,42 @@ pub fn box_rect(
         lo = [lo[0].min(p[0]), lo[1].min(p[1])];
         hi = [hi[0].max(p[0]), hi[1].max(p[1])];
     }
+    // Casts saturate (NaN gives 0), and the differences are taken without overflow:
+    // a non-finite or absurd pose gives an empty or clamped rectangle, never a panic.
     let c0 = (lo[0] / resolution_m).floor() as i64;
     let c1 = (hi[0] / resolution_m).ceil() as i64;
     let q0 = (-hi[1] / resolution_m).floor() as i64;
     let q1 = (-lo[1] / resolution_m).ceil() as i64;
+    let span = |a: i64, b: i64| b.saturating_sub(a).clamp(0, u32::MAX as i64) as u32;
     PixelRect {
         c0,
         q0,
-        width: (c1 - c0).max(0) as u32,
-        height: (q1 - q0).max(0) as u32,
+        width: span(c0, c1),
+        height: span(q0, q1),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_box_at_a_non_finite_or_absurd_pose_gives_no_panic() {
+        let b = [-1.0, -0.5, 1.0, 0.5];
+        let r = box_rect(b, &Pose2::new(2.0, 3.0, 0.0), 0.01);
+        assert_eq!((r.width, r.height), (200, 100));
+        for pose in [
+            Pose2::new(f64::NAN, 0.0, 0.0),
+            Pose2::new(f64::INFINITY, 0.0, 0.0),
+            Pose2::new(0.0, f64::NEG_INFINITY, 0.3),
+            Pose2::new(1e300, -1e300, 0.0),
+            Pose2::new(0.0, 0.0, f64::NAN),
+        ] {
+            let r = box_rect(b, &pose, 0.01);
+            assert!(
+                r.width <= u32::MAX && r.height <= u32::MAX,
+                "{pose:?}: {r:?}"
+            );
+        }
     }
 }

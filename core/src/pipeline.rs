@@ -235,6 +235,16 @@ pub fn refine_queries(
                 }
             },
         };
+        if !coarse.0.is_finite() {
+            skipped.push(SkippedFrame {
+                frame_id: f.frame_id.clone(),
+                reason: format!(
+                    "the coarse pose ({}) is not finite: {:?}",
+                    coarse.1, coarse.0
+                ),
+            });
+            continue;
+        }
         if map.level(&f.level).is_none() {
             let level = f.level.clone().unwrap_or_else(|| "(single)".into());
             skipped.push(SkippedFrame {

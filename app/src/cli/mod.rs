@@ -46,13 +46,13 @@ struct CoarseArgs {
     #[arg(long = "coarse", value_enum, default_value = "survey")]
     mode: CoarseMode,
     /// Axial sigma, metres.
-    #[arg(long = "coarse-axial-m", default_value_t = 0.5)]
+    #[arg(long = "coarse-axial-m", default_value_t = 0.5, value_parser = number_in(0.0, 100.0, "m"))]
     coarse_axial_m: f64,
     /// Traverse sigma, metres.
-    #[arg(long = "coarse-traverse-m", default_value_t = 0.2)]
+    #[arg(long = "coarse-traverse-m", default_value_t = 0.2, value_parser = number_in(0.0, 100.0, "m"))]
     coarse_traverse_m: f64,
     /// Heading sigma, degrees.
-    #[arg(long = "coarse-heading-deg", default_value_t = 3.0)]
+    #[arg(long = "coarse-heading-deg", default_value_t = 3.0, value_parser = number_in(0.0, 180.0, "°"))]
     coarse_heading_deg: f64,
     /// Seed of the simulated coarse estimates.
     #[arg(long = "coarse-seed", default_value_t = 1)]
@@ -328,6 +328,30 @@ pub fn run() -> Result<()> {
             params,
         }) => rssi::rssi_fit(&survey, out.as_deref(), json.as_deref(), params.as_deref()),
         Some(Command::Simulate(args)) => simulate::simulate(&args),
+    }
+}
+
+/// A value parser for a finite number in `lo..=hi`: `nan`, `inf` or an absurd value is
+/// refused by the argument's name before anything runs.
+pub(crate) fn number_in(
+    lo: f64,
+    hi: f64,
+    unit: &'static str,
+) -> impl Fn(&str) -> std::result::Result<f64, String> + Clone + Send + Sync + 'static {
+    move |text: &str| {
+        let shown: String = text.chars().take(24).collect();
+        let ellipsis = if text.chars().count() > 24 { "…" } else { "" };
+        let v: f64 = text
+            .trim()
+            .parse()
+            .map_err(|_| format!("`{shown}{ellipsis}` is not a number"))?;
+        if v.is_finite() && (lo..=hi).contains(&v) {
+            Ok(v)
+        } else {
+            Err(format!(
+                "must be a number from {lo} to {hi} {unit}, found `{shown}{ellipsis}`"
+            ))
+        }
     }
 }
 

@@ -1,6 +1,6 @@
 //! `timtam simulate`: a complete simulated survey log.
 
-use super::progress_bar;
+use super::{number_in, progress_bar};
 use anyhow::{Context, Result};
 use clap::ValueEnum;
 use std::path::PathBuf;
@@ -26,13 +26,13 @@ pub struct SimulateArgs {
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Length of the main drift; the other galleries scale with it.
-    #[arg(long = "length-m", default_value_t = 60.0)]
+    #[arg(long = "length-m", default_value_t = 60.0, value_parser = number_in(5.0, 20_000.0, "m"))]
     pub length_m: f64,
     /// A photograph to use as the ceiling's texture (tiled, mirrored).
     #[arg(long)]
     pub texture: Option<PathBuf>,
     /// Metres one texture pixel covers (default: the photo's shorter side spans 6 m).
-    #[arg(long = "texture-m-per-px")]
+    #[arg(long = "texture-m-per-px", value_parser = number_in(1e-5, 1.0, "m"))]
     pub texture_m_per_px: Option<f64>,
     #[arg(long, value_enum, default_value = "pinhole")]
     pub lens: LensArg,
@@ -42,20 +42,20 @@ pub struct SimulateArgs {
     #[arg(long = "image-format", value_enum, default_value = "png")]
     pub image_format: FormatArg,
     /// JPEG quality, 1 to 100 (with --image-format jpeg).
-    #[arg(long = "jpeg-quality", default_value_t = 90)]
+    #[arg(long = "jpeg-quality", default_value_t = 90, value_parser = clap::value_parser!(u8).range(1..=100))]
     pub jpeg_quality: u8,
-    #[arg(long = "ref-spacing-m", default_value_t = 0.5)]
+    #[arg(long = "ref-spacing-m", default_value_t = 0.5, value_parser = number_in(0.05, 50.0, "m"))]
     pub ref_spacing_m: f64,
-    #[arg(long = "query-spacing-m", default_value_t = 2.0)]
+    #[arg(long = "query-spacing-m", default_value_t = 2.0, value_parser = number_in(0.05, 500.0, "m"))]
     pub query_spacing_m: f64,
     /// Coarse-estimate noise sigmas for queries: axial metres.
-    #[arg(long = "coarse-axial-m", default_value_t = 0.5)]
+    #[arg(long = "coarse-axial-m", default_value_t = 0.5, value_parser = number_in(0.0, 100.0, "m"))]
     pub coarse_axial_m: f64,
     /// Coarse-estimate noise: traverse metres.
-    #[arg(long = "coarse-traverse-m", default_value_t = 0.2)]
+    #[arg(long = "coarse-traverse-m", default_value_t = 0.2, value_parser = number_in(0.0, 100.0, "m"))]
     pub coarse_traverse_m: f64,
     /// Coarse-estimate noise: heading degrees.
-    #[arg(long = "coarse-heading-deg", default_value_t = 3.0)]
+    #[arg(long = "coarse-heading-deg", default_value_t = 3.0, value_parser = number_in(0.0, 180.0, "°"))]
     pub coarse_heading_deg: f64,
 }
 

@@ -365,7 +365,7 @@ pub struct SurfaceSlice {
 
 /// The score surface: candidate shifts `dx, dy` (mosaic pixels) from `-half_x..=half_x`
 /// and `-half_y..=half_y` in steps of `stride`, per heading.
-#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct ScoreSurface {
     pub stride: usize,
     pub half_x: i64,
@@ -395,6 +395,24 @@ pub struct Refinement {
     pub surface: ScoreSurface,
     /// Why the refinement was not applied, when it was not.
     pub reason: Option<String>,
+}
+
+impl Refinement {
+    /// No refinement: the coarse pose stands, with the reason.
+    pub fn not_refined(coarse: Pose2, surface: ScoreSurface, reason: &str) -> Refinement {
+        Refinement {
+            coarse,
+            refined: coarse,
+            final_pose: coarse,
+            applied: false,
+            score: f64::INFINITY,
+            alt_score: f64::INFINITY,
+            confidence: 0.0,
+            overlap: 0.0,
+            surface,
+            reason: Some(reason.to_string()),
+        }
+    }
 }
 
 /// Search settings beyond the parameters.
@@ -443,6 +461,13 @@ pub fn refine(
     options: SearchOptions,
 ) -> Refinement {
     let r = resolution_m;
+    if !(coarse.is_finite() && r.is_finite() && r > 0.0) {
+        return Refinement::not_refined(
+            coarse,
+            ScoreSurface::default(),
+            "the coarse pose or the resolution is not finite",
+        );
+    }
     let factors: &[usize] = if options.exhaustive { &[1] } else { &FACTORS };
     let window = search::Window::new(coarse, camera, params, r, factors[0]);
     let mut patches = QueryPatches::new(
@@ -455,18 +480,7 @@ pub fn refine(
         params.gamma_q,
         [params.query_width_m, params.query_height_m],
     );
-    let none = |surface: ScoreSurface, reason: &str| Refinement {
-        coarse,
-        refined: coarse,
-        final_pose: coarse,
-        applied: false,
-        score: f64::INFINITY,
-        alt_score: f64::INFINITY,
-        confidence: 0.0,
-        overlap: 0.0,
-        surface,
-        reason: Some(reason.to_string()),
-    };
+    let none = |surface, reason| Refinement::not_refined(coarse, surface, reason);
 
     // The whole window on the coarsest level: the score surface and the confidence.
     let (mut surface, cells) = search::score_window(level, &window, &mut patches, params);
