@@ -260,6 +260,7 @@ fn large_levels_export_tiles_and_a_rebuild_replaces_them_whole() {
         "s",
         &params,
         info.clone(),
+        &[],
     )
     .expect("writes");
     let tiles = manifest.levels[0].tiles.as_ref().expect("tiled");
@@ -291,13 +292,21 @@ fn large_levels_export_tiles_and_a_rebuild_replaces_them_whole() {
         "s",
         &params,
         info.clone(),
+        &[],
     )
     .expect("writes");
     let second = tile_files(&level_dir);
     assert_eq!(second.len(), 3 * 4 * 2, "{second:?}");
     // A small map has no tiles folder at all.
-    let manifest =
-        write_map(dir.path(), &mut sparse_level(2, 100), "s", &params, info).expect("writes");
+    let manifest = write_map(
+        dir.path(),
+        &mut sparse_level(2, 100),
+        "s",
+        &params,
+        info,
+        &[],
+    )
+    .expect("writes");
     assert!(manifest.levels[0].tiles.is_none());
     assert!(!level_dir.join("tiles").exists());
     assert!(level_dir.join("mosaic.png").exists());
@@ -308,4 +317,18 @@ fn large_levels_export_tiles_and_a_rebuild_replaces_them_whole() {
         .filter(|n| n.starts_with('.'))
         .collect();
     assert!(leftovers.is_empty(), "{leftovers:?}");
+    // Nor beside it (the staging folder is a sibling of the map folder).
+    let name = dir
+        .path()
+        .file_name()
+        .unwrap()
+        .to_string_lossy()
+        .into_owned();
+    let siblings: Vec<_> = std::fs::read_dir(dir.path().parent().unwrap())
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(&format!(".{name}.")))
+        .collect();
+    assert!(siblings.is_empty(), "{siblings:?}");
 }

@@ -505,7 +505,10 @@ fn non_finite_or_absurd_numbers_on_the_command_line_are_refused_by_name() {
             &["simulate", "OUT", "--texture-m-per-px", "0"],
             "--texture-m-per-px",
         ),
-        (&["simulate", "OUT", "--length-m", "1e12"], "--length-m"),
+        (
+            &["simulate", "OUT", "--ref-spacing-m", "inf"],
+            "--ref-spacing-m",
+        ),
     ];
     for (args, flag) in cases {
         let args: Vec<std::ffi::OsString> = args
@@ -530,4 +533,133 @@ fn non_finite_or_absurd_numbers_on_the_command_line_are_refused_by_name() {
         !json.exists() && !tmp.path().join("out").exists(),
         "nothing written"
     );
+}
+
+/// Every file below `root` (relative path, bytes), `map.json` without its timing.
+fn map_tree(root: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        for entry in std::fs::read_dir(&dir).unwrap().flatten() {
+            let path = entry.path();
+            if path.is_dir() {
+                stack.push(path);
+                continue;
+            }
+            let rel = path.strip_prefix(root).unwrap().display().to_string();
+            let mut bytes = std::fs::read(&path).unwrap();
+            if rel == "map.json" {
+                let mut doc: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
+                doc["build"]["build_s"] = serde_json::Value::Null;
+                bytes = doc.to_string().into_bytes();
+            }
+            out.push((rel, bytes));
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn a_rebuild_killed_at_any_moment_leaves_the_previous_map_or_the_new_one_whole() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Two maps of the sample that differ in every layer: the default tolerance, and 20.
+    let params = [tmp.path().join("a.json"), tmp.path().join("b.json")];
+    std::fs::write(&params[0], "{}").unwrap();
+    std::fs::write(&params[1], r#"{"mosaic": {"tau": 20}}"#).unwrap();
+    let map = tmp.path().join("map");
+    let build = |which: usize| {
+        let mut cmd = timtam();
+        cmd.arg("build")
+            .arg(sample())
+            .arg("--out")
+            .arg(&map)
+            .arg("--params")
+            .arg(&params[which]);
+        cmd
+    };
+    let mut expected = Vec::new();
+    for which in 0..2 {
+        run_ok(&mut build(which));
+        expected.push(map_tree(&map));
+    }
+    assert_ne!(expected[0], expected[1]);
+    // A file of the user's beside the map survives every rebuild.
+    std::fs::write(map.join("notes.txt"), b"surveyed 2026-12-14").unwrap();
+    let notes = ("notes.txt".to_string(), b"surveyed 2026-12-14".to_vec());
+    for e in expected.iter_mut() {
+        e.push(notes.clone());
+        e.sort();
+    }
+    let mut current = 1;
+    let (mut kept, mut replaced) = (0, 0);
+    for k in 0..24u64 {
+        let next = 1 - current;
+        let mut child = build(next)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(k * 45));
+        // SIGKILL: no chance to clean up.
+        let _ = child.kill();
+        child.wait().unwrap();
+        let now = map_tree(&map);
+        if now == expected[current] {
+            kept += 1;
+        } else {
+            assert!(
+                now == expected[next],
+                "killed after {} ms: the map folder is neither the previous map nor the new one",
+                k * 45
+            );
+            replaced += 1;
+            current = next;
+        }
+    }
+    println!("{kept} kills left the previous map, {replaced} the new one");
+    assert!(kept > 0, "some kills came before the commit");
+    // The next build runs to the end and removes what the killed ones left beside it.
+    run_ok(&mut build(0));
+    assert_eq!(map_tree(&map), expected[0]);
+    let leftovers: Vec<String> = std::fs::read_dir(tmp.path())
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(".map."))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+}
+
+#[test]
+fn a_simulation_killed_over_a_survey_leaves_that_survey_whole() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("survey");
+    let simulate = |seed: &str| {
+        let mut cmd = timtam();
+        cmd.args(["simulate", "--length-m", "20", "--seed", seed])
+            .arg(&out)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null());
+        cmd
+    };
+    run_ok(&mut simulate("3"));
+    std::fs::write(out.join("README.txt"), b"ours").unwrap();
+    let before = map_tree(&out);
+    for delay_ms in [50u64, 400, 1500] {
+        let mut child = simulate("4").spawn().unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(delay_ms));
+        let _ = child.kill();
+        child.wait().unwrap();
+        assert!(
+            map_tree(&out) == before,
+            "killed after {delay_ms} ms: the survey changed"
+        );
+    }
+    // A simulation that runs to the end replaces it, keeping the user's file.
+    run_ok(&mut simulate("4"));
+    let after = map_tree(&out);
+    assert_ne!(after, before);
+    assert_eq!(std::fs::read(out.join("README.txt")).unwrap(), b"ours");
+    assert!(timtam_core::Survey::load(&out).is_ok());
 }

@@ -100,7 +100,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_box_at_a_non_finite_or_absurd_pose_gives_no_panic() {
+    fn a_box_at_a_non_finite_or_absurd_pose_is_empty() {
         let b = [-1.0, -0.5, 1.0, 0.5];
         let r = box_rect(b, &Pose2::new(2.0, 3.0, 0.0), 0.01);
         assert_eq!((r.width, r.height), (200, 100));
@@ -112,10 +112,8 @@ mod tests {
             Pose2::new(0.0, 0.0, f64::NAN),
         ] {
             let r = box_rect(b, &pose, 0.01);
-            assert!(
-                r.width <= u32::MAX && r.height <= u32::MAX,
-                "{pose:?}: {r:?}"
-            );
+            // Nothing to warp there: an empty rectangle, not a panic or a huge one.
+            assert!(r.is_empty(), "{pose:?}: {r:?}");
         }
     }
 }

@@ -101,162 +101,114 @@ fn level_dir_name(level: &Option<String>) -> String {
     }
 }
 
-/// Writes a built map into `dir`. `survey` is recorded as given.
+/// Writes a built map into `dir` as one transaction: every file (`map.json`, the
+/// layers with their world files, tiles, and `extra` files such as
+/// `reference_poses.csv`) is written into a staging folder beside `dir`, which then
+/// replaces `dir` whole ([`crate::io::FolderTransaction`]). A build that fails, or is
+/// killed, before that leaves the previous map as it was; files of the user's in `dir`
+/// that are no part of a map are kept. `survey` is recorded as given.
 pub fn write_map(
     dir: &Path,
     built: &mut BuiltMap,
     survey: &str,
     params: &Params,
     build_info: serde_json::Value,
+    extra: &[(&str, &[u8])],
 ) -> Result<MapManifest> {
-    crate::io::create_dir_all(dir)?;
-    let staging = dir.join(format!(".staging-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&staging);
-    crate::io::create_dir_all(&staging)?;
-    // Set when a folder of the previous map could not be put back after a failed
-    // swap: it is still in the staging folder, which then stays.
-    let mut keep_staging = false;
-    let result = (|| -> Result<MapManifest> {
-        let mut levels = Vec::new();
-        let mut moves: Vec<(PathBuf, PathBuf)> = Vec::new();
-        // Folders of the previous map that the new one does not have.
-        let mut stale: Vec<PathBuf> = Vec::new();
-        for mosaic in built.levels.iter_mut().filter(|m| m.frames_added > 0) {
-            let name = level_dir_name(&mosaic.level);
-            crate::io::create_dir_all(&staging.join(&name))?;
-            let layers = LayerPaths {
-                mosaic: format!("{name}/mosaic.png"),
-                validity: format!("{name}/validity.png"),
-                weight: format!("{name}/weight.png"),
-            };
-            write_level_layers(mosaic, &staging, &layers)?;
-            let (x_min, y_max) = mosaic.origin();
-            let wf = world_file(mosaic.resolution_m, x_min, y_max);
-            for p in [&layers.mosaic, &layers.validity, &layers.weight] {
-                let pgw = p.replace(".png", ".pgw");
-                crate::io::write_atomic(&staging.join(&pgw), wf.as_bytes())?;
-                moves.push((staging.join(&pgw), dir.join(&pgw)));
-                moves.push((staging.join(p), dir.join(p)));
-            }
-            let preview = format!("{name}/weight_color.png");
-            write_weight_preview(mosaic, &staging.join(&preview))?;
-            moves.push((staging.join(&preview), dir.join(&preview)));
-            let bounds = mosaic.bounds;
-            let tdir = format!("{name}/tiles");
-            let tiles = if bounds.width > TILE_EXPORT_THRESHOLD_PX
-                || bounds.height > TILE_EXPORT_THRESHOLD_PX
-            {
-                let count = write_level_tiles(mosaic, &staging.join(&tdir))?;
-                // The folder replaces the previous one whole, so no tile of an
-                // earlier, larger map is left behind.
-                moves.push((staging.join(&tdir), dir.join(&tdir)));
-                Some(TileIndex {
-                    tile_px: mosaic.tiles.tile_px,
-                    dir: tdir,
-                    count,
-                })
-            } else {
-                stale.push(dir.join(&tdir));
-                None
-            };
-            levels.push(MapLevel {
-                level: mosaic.level.clone(),
-                resolution_m: mosaic.resolution_m,
-                x_min,
-                y_max,
-                width: bounds.width,
-                height: bounds.height,
-                frames: mosaic.frames_added,
-                layers,
-                tiles,
-            });
-        }
-        let manifest = MapManifest {
-            format: MAP_FORMAT.into(),
-            survey: survey.to_string(),
-            frames_used: built.frames_used,
-            frames_skipped: built.skipped.clone(),
-            params: params.clone(),
-            levels,
-            build: build_info,
+    let transaction = crate::io::FolderTransaction::begin(dir)?;
+    let staging = transaction.path().to_path_buf();
+    let mut levels = Vec::new();
+    for mosaic in built.levels.iter_mut().filter(|m| m.frames_added > 0) {
+        let name = level_dir_name(&mosaic.level);
+        crate::io::create_dir_all(&staging.join(&name))?;
+        let layers = LayerPaths {
+            mosaic: format!("{name}/mosaic.png"),
+            validity: format!("{name}/validity.png"),
+            weight: format!("{name}/weight.png"),
         };
-        let json = serde_json::to_string_pretty(&manifest).map_err(|e| {
-            FormatError::invalid(
-                Location::file(staging.join("map.json")),
-                format!("cannot serialise the manifest: {e}"),
-            )
-        })? + "\n";
-        crate::io::write_atomic(&staging.join("map.json"), json.as_bytes())?;
-        // A folder cannot be renamed over a full one: the old one moves into the
-        // staging folder first and goes with it.
-        let replaced = staging.join("replaced");
-        crate::io::create_dir_all(&replaced)?;
-        let mut parked: Vec<(PathBuf, PathBuf)> = Vec::new();
-        let swapped = (|| -> Result<()> {
-            for to in moves.iter().map(|(_, to)| to).chain(&stale) {
-                if to.is_dir() {
-                    let spot = replaced.join(parked.len().to_string());
-                    std::fs::rename(to, &spot).map_err(|e| FormatError::io(to, e))?;
-                    parked.push((spot, to.clone()));
-                }
-            }
-            for (from, to) in &moves {
-                if let Some(parent) = to.parent() {
-                    crate::io::create_dir_all(parent)?;
-                }
-                std::fs::rename(from, to).map_err(|e| FormatError::io(to, e))?;
-            }
-            Ok(())
-        })();
-        if let Err(e) = swapped {
-            // Put the previous map's folders back where a new one did not take
-            // their place; the staging folder (and what is left in it) goes, unless
-            // a folder of the previous map could not be put back: then it stays
-            // there, and the error says where.
-            let stranded = restore_parked(&parked);
-            if stranded.is_empty() {
-                return Err(e);
-            }
-            keep_staging = true;
-            return Err(FormatError::invalid(
-                Location::file(dir),
-                format!(
-                    "{e}; the previous map's folders could not all be put back: {}",
-                    stranded.join(", ")
-                ),
-            ));
+        write_level_layers(mosaic, &staging, &layers)?;
+        let (x_min, y_max) = mosaic.origin();
+        let wf = world_file(mosaic.resolution_m, x_min, y_max);
+        for p in [&layers.mosaic, &layers.validity, &layers.weight] {
+            let pgw = p.replace(".png", ".pgw");
+            crate::io::write_atomic(&staging.join(&pgw), wf.as_bytes())?;
         }
-        let target = dir.join("map.json");
-        std::fs::rename(staging.join("map.json"), &target)
-            .map_err(|e| FormatError::io(&target, e))?;
-        Ok(manifest)
-    })();
-    // Scratch and the previous map's replaced folders only; a folder that could not
-    // be put back stays (the error names it).
-    if !keep_staging {
-        // Best effort: a staging folder left behind holds nothing of the map.
-        let _ = std::fs::remove_dir_all(&staging);
+        write_weight_preview(mosaic, &staging.join(format!("{name}/weight_color.png")))?;
+        let bounds = mosaic.bounds;
+        let tdir = format!("{name}/tiles");
+        let tiles = if bounds.width > TILE_EXPORT_THRESHOLD_PX
+            || bounds.height > TILE_EXPORT_THRESHOLD_PX
+        {
+            let count = write_level_tiles(mosaic, &staging.join(&tdir))?;
+            Some(TileIndex {
+                tile_px: mosaic.tiles.tile_px,
+                dir: tdir,
+                count,
+            })
+        } else {
+            None
+        };
+        levels.push(MapLevel {
+            level: mosaic.level.clone(),
+            resolution_m: mosaic.resolution_m,
+            x_min,
+            y_max,
+            width: bounds.width,
+            height: bounds.height,
+            frames: mosaic.frames_added,
+            layers,
+            tiles,
+        });
     }
-    result
+    for (name, bytes) in extra {
+        crate::io::write_atomic(&staging.join(name), bytes)?;
+    }
+    let manifest = MapManifest {
+        format: MAP_FORMAT.into(),
+        survey: survey.to_string(),
+        frames_used: built.frames_used,
+        frames_skipped: built.skipped.clone(),
+        params: params.clone(),
+        levels,
+        build: build_info,
+    };
+    let json = serde_json::to_string_pretty(&manifest).map_err(|e| {
+        FormatError::invalid(
+            Location::file(staging.join("map.json")),
+            format!("cannot serialise the manifest: {e}"),
+        )
+    })? + "\n";
+    crate::io::write_atomic(&staging.join("map.json"), json.as_bytes())?;
+    // What the previous map owned goes with it; anything else in the folder stays.
+    let owned = previous_map_entries(transaction.target());
+    transaction
+        .carry_over(|name| !owned.iter().any(|o| o == name) && !name.starts_with(".staging-"))?;
+    transaction.commit()?;
+    Ok(manifest)
 }
 
-/// Moves the previous map's folders parked at `(spot, original)` back where no new one
-/// took their place; returns, for each that could not be put back, where it is kept
-/// and why.
-fn restore_parked(parked: &[(PathBuf, PathBuf)]) -> Vec<String> {
-    let mut stranded = Vec::new();
-    for (spot, original) in parked {
-        if !original.exists()
-            && let Err(back) = std::fs::rename(spot, original)
-        {
-            stranded.push(format!(
-                "{} (kept at {}: {back})",
-                original.display(),
-                spot.display()
-            ));
+/// The top-level entries of the map in `dir`, by its `map.json` (the manifest, the
+/// reference poses, every level's folder); empty where there is no readable map.
+fn previous_map_entries(dir: &Path) -> Vec<String> {
+    let Ok(text) = std::fs::read_to_string(dir.join("map.json")) else {
+        return Vec::new();
+    };
+    let Ok(manifest) = serde_json::from_str::<MapManifest>(&text) else {
+        return Vec::new();
+    };
+    let mut owned = vec!["map.json".to_string(), "reference_poses.csv".to_string()];
+    for level in &manifest.levels {
+        for path in [
+            &level.layers.mosaic,
+            &level.layers.validity,
+            &level.layers.weight,
+        ] {
+            if let Some(first) = Path::new(path).components().next() {
+                owned.push(first.as_os_str().to_string_lossy().into_owned());
+            }
         }
     }
-    stranded
+    owned
 }
 
 /// Streams the three full-level PNGs, one tile row at a time.
@@ -559,35 +511,5 @@ impl Map {
             v: v.iter().map(|&x| (x != 0) as u8).collect(),
             w: wt,
         })
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn parked_folders_go_back_and_one_that_cannot_is_reported() {
-        let dir = tempfile::tempdir().unwrap();
-        let parked_ok = (dir.path().join("spot0"), dir.path().join("L1"));
-        std::fs::create_dir(&parked_ok.0).unwrap();
-        std::fs::write(parked_ok.0.join("mosaic.png"), b"old").unwrap();
-        // A folder whose parked copy went missing cannot be put back.
-        let lost = (dir.path().join("spot1"), dir.path().join("L2"));
-        // One a new folder already replaced stays parked, silently (it is the old one).
-        let replaced = (dir.path().join("spot2"), dir.path().join("L3"));
-        std::fs::create_dir(&replaced.0).unwrap();
-        std::fs::create_dir(&replaced.1).unwrap();
-        let stranded = restore_parked(&[parked_ok.clone(), lost.clone(), replaced.clone()]);
-        assert_eq!(
-            std::fs::read(parked_ok.1.join("mosaic.png")).unwrap(),
-            b"old"
-        );
-        assert_eq!(stranded.len(), 1, "{stranded:?}");
-        assert!(
-            stranded[0].contains("L2") && stranded[0].contains("spot1"),
-            "{stranded:?}"
-        );
-        assert!(replaced.0.exists(), "not moved over the new folder");
     }
 }

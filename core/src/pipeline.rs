@@ -81,14 +81,14 @@ pub fn build_map(
         "build_s": build_s,
         "reference_poses": "reference_poses.csv",
     });
-    crate::io::create_dir_all(out)?;
-    write_poses_csv(survey, &poses, &out.join("reference_poses.csv"))?;
+    let poses_csv = poses_csv(survey, &poses);
     let manifest = write_map(
         out,
         &mut built,
         &survey.root.display().to_string(),
         params,
         info,
+        &[("reference_poses.csv", poses_csv.as_bytes())],
     )?;
     Ok(BuildReport {
         manifest,
@@ -98,18 +98,15 @@ pub fn build_map(
     })
 }
 
-fn write_poses_csv(
-    survey: &Survey,
-    poses: &ReferencePoses,
-    path: &Path,
-) -> Result<(), FormatError> {
+/// `reference_poses.csv`: every placed reference frame's `world_from_vehicle`.
+fn poses_csv(survey: &Survey, poses: &ReferencePoses) -> String {
     let mut text = String::from("frame_id,x,y,theta\n");
     for (f, p) in survey.frames.iter().zip(&poses.world_from_vehicle) {
         if let Some(p) = p {
             text.push_str(&format!("{},{},{},{}\n", f.frame_id, p.x, p.y, p.theta));
         }
     }
-    crate::io::write_atomic(path, text.as_bytes())
+    text
 }
 
 /// One query's refinement, as `timtam refine` reports it.

@@ -26,7 +26,7 @@ pub struct SimulateArgs {
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Length of the main drift; the other galleries scale with it.
-    #[arg(long = "length-m", default_value_t = 60.0, value_parser = number_in(5.0, 20_000.0, "m"))]
+    #[arg(long = "length-m", default_value_t = 60.0)]
     pub length_m: f64,
     /// A photograph to use as the ceiling's texture (tiled, mirrored).
     #[arg(long)]

@@ -284,7 +284,37 @@ pub fn simulate_with_progress(
         ));
     }
     let photo = load_photo(config)?;
-    prepare_output(out)?;
+    check_output(out)?;
+    // The survey is written whole into a staging folder that then replaces `out`: a
+    // simulation that fails or is killed leaves the survey that was there as it was.
+    let transaction = crate::io::FolderTransaction::begin(out)?;
+    let data = simulate_into(config, photo, transaction.path(), progress)?;
+    transaction.carry_over(|name| !SIMULATED_ENTRIES.contains(&name))?;
+    transaction.commit()?;
+    Ok(data)
+}
+
+/// What a simulation writes in its folder (anything else there is the user's, kept).
+const SIMULATED_ENTRIES: [&str; 10] = [
+    "survey.json",
+    "frames.csv",
+    "anchors.csv",
+    "galleries.csv",
+    "access_points.csv",
+    "rssi.csv",
+    "nodes.csv",
+    "edges.csv",
+    "simulation.json",
+    "images",
+];
+
+/// The simulation, written into the (empty) folder `out`.
+fn simulate_into(
+    config: &SimConfig,
+    photo: Option<PhotoTexture>,
+    out: &Path,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> std::result::Result<SurveyData, SimError> {
     let mine = Mine::new(config.length_m);
     let mut rng = Rng::derive(config.seed, 1);
     let truth = SimTruth {
@@ -455,7 +485,9 @@ pub fn simulate_with_progress(
     };
     crate::io::create_dir_all(&out.join("images"))?;
     data.write(out)?;
-    let truth_json = serde_json::to_string_pretty(&truth).unwrap_or_default() + "\n";
+    let truth_json = serde_json::to_string_pretty(&truth)
+        .map_err(|e| SimError::Config(format!("cannot serialise the simulation's truth: {e}")))?
+        + "\n";
     crate::io::write_atomic(&out.join("simulation.json"), truth_json.as_bytes())?;
 
     if !config.render_images {
@@ -528,9 +560,8 @@ fn round_pose(p: Pose2) -> Pose2 {
     )
 }
 
-/// Refuses to write into a non-empty folder that is not a survey; in a survey folder,
-/// removes the frames an earlier simulation wrote so none are left stale.
-fn prepare_output(out: &Path) -> std::result::Result<(), SimError> {
+/// Refuses to write into a non-empty folder that is not a survey.
+fn check_output(out: &Path) -> std::result::Result<(), SimError> {
     let Ok(entries) = std::fs::read_dir(out) else {
         return Ok(());
     };
@@ -540,19 +571,6 @@ fn prepare_output(out: &Path) -> std::result::Result<(), SimError> {
             "{} is not empty and holds no survey: choose an empty or new folder",
             out.display()
         )));
-    }
-    let images = out.join("images");
-    if let Ok(entries) = std::fs::read_dir(&images) {
-        for entry in entries.flatten() {
-            let name = entry.file_name().to_string_lossy().into_owned();
-            let simulated = (name.starts_with('r') || name.starts_with('q'))
-                && (name.ends_with(".png") || name.ends_with(".jpg"))
-                && name[1..].chars().take(5).all(|c| c.is_ascii_digit());
-            if simulated {
-                std::fs::remove_file(entry.path())
-                    .map_err(|e| crate::error::FormatError::io(&entry.path(), e))?;
-            }
-        }
     }
     Ok(())
 }
