@@ -663,3 +663,60 @@ fn a_simulation_killed_over_a_survey_leaves_that_survey_whole() {
     assert_eq!(std::fs::read(out.join("README.txt")).unwrap(), b"ours");
     assert!(timtam_core::Survey::load(&out).is_ok());
 }
+
+#[test]
+fn a_build_that_fails_late_leaves_the_previous_map_as_it_was() {
+    let tmp = tempfile::tempdir().unwrap();
+    let map = tmp.path().join("map");
+    run_ok(timtam().arg("build").arg(sample()).arg("--out").arg(&map));
+    let before = map_tree(&map);
+    // A level name too long for a folder: the build fails while writing the layers,
+    // after the mosaic is built.
+    let survey = tmp.path().join("survey");
+    copy_dir(&sample(), &survey);
+    let frames = std::fs::read_to_string(survey.join("frames.csv")).unwrap();
+    std::fs::write(
+        survey.join("frames.csv"),
+        frames.replace(",L1,", &format!(",{},", "L".repeat(300))),
+    )
+    .unwrap();
+    let err = run_err(timtam().arg("build").arg(&survey).arg("--out").arg(&map));
+    assert!(
+        err.contains("name too long") || err.contains("File name"),
+        "{err}"
+    );
+    assert!(map_tree(&map) == before, "the previous map changed");
+    let leftovers: Vec<String> = std::fs::read_dir(tmp.path())
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(".map."))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+}
+
+#[test]
+fn an_os_error_is_said_once() {
+    let tmp = tempfile::tempdir().unwrap();
+    let missing = tmp.path().join("no-such-survey");
+    for args in [
+        vec![
+            "build".into(),
+            missing.clone().into_os_string(),
+            "--out".into(),
+            tmp.path().join("m").into_os_string(),
+        ],
+        vec![
+            "refine".into(),
+            missing.clone().into_os_string(),
+            sample().into_os_string(),
+            "--json".into(),
+            tmp.path().join("r.json").into_os_string(),
+        ],
+    ] {
+        let args: Vec<std::ffi::OsString> = args;
+        let err = run_err(timtam().args(&args));
+        assert_eq!(err.matches("No such file or directory").count(), 1, "{err}");
+        assert!(err.contains("no-such-survey"), "{err}");
+    }
+}

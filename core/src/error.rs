@@ -53,11 +53,12 @@ impl fmt::Display for Location {
 /// An error in a timtam input or output file.
 #[derive(Debug, thiserror::Error)]
 pub enum FormatError {
-    #[error("{}: {source}", .path.display())]
+    /// The OS error is part of the message, not a separate source: a chain printed
+    /// in full (`{:#}`) says it once.
+    #[error("{}: {error}", .path.display())]
     Io {
         path: PathBuf,
-        #[source]
-        source: std::io::Error,
+        error: std::io::Error,
     },
     #[error("{location}: {message}")]
     Invalid { location: Location, message: String },
@@ -67,7 +68,7 @@ impl FormatError {
     pub fn io(path: &Path, source: std::io::Error) -> Self {
         FormatError::Io {
             path: path.to_path_buf(),
-            source,
+            error: source,
         }
     }
     pub fn invalid(location: Location, message: impl Into<String>) -> Self {

@@ -24,9 +24,16 @@ pub enum JobError {
     #[error("no reference frame could be placed: {0}")]
     NothingToBuild(String),
     #[error("reading the mosaic: {0}")]
-    Mosaic(#[source] std::io::Error),
+    Mosaic(std::io::Error),
     #[error("Wi-Fi coarse poses: {0}")]
-    Wifi(#[from] crate::wifi::WifiError),
+    Wifi(crate::wifi::WifiError),
+}
+
+// The cause is in the message, not a source: a chain printed in full says it once.
+impl From<crate::wifi::WifiError> for JobError {
+    fn from(e: crate::wifi::WifiError) -> Self {
+        JobError::Wifi(e)
+    }
 }
 
 /// What a build did.

@@ -31,9 +31,17 @@ mod rr {
 #[derive(Debug, thiserror::Error)]
 pub enum RerunError {
     #[error("rerun: {0}")]
-    Stream(#[from] rr::RecordingStreamError),
+    Stream(rr::RecordingStreamError),
     #[error("rerun: {0}")]
     Flush(String),
+}
+
+// The errors carry their cause in their message, not as a source, so a chain printed
+// in full says it once.
+impl From<rr::RecordingStreamError> for RerunError {
+    fn from(e: rr::RecordingStreamError) -> Self {
+        RerunError::Stream(e)
+    }
 }
 
 /// What goes into a recording.
@@ -459,9 +467,15 @@ pub enum ExportError {
     #[error(transparent)]
     Job(#[from] crate::pipeline::JobError),
     #[error("reading the mosaic: {0}")]
-    Mosaic(#[from] std::io::Error),
+    Mosaic(std::io::Error),
     #[error(transparent)]
     Rerun(#[from] RerunError),
+}
+
+impl From<std::io::Error> for ExportError {
+    fn from(e: std::io::Error) -> Self {
+        ExportError::Mosaic(e)
+    }
 }
 
 /// Builds the map, refines the queries (coarse estimates from the survey, simulated with

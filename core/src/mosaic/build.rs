@@ -74,7 +74,14 @@ pub enum BuildError {
     #[error("cancelled")]
     Cancelled,
     #[error("tile storage: {0}")]
-    Tiles(#[from] std::io::Error),
+    Tiles(std::io::Error),
+}
+
+// The cause is in the message, not a source: a chain printed in full says it once.
+impl From<std::io::Error> for BuildError {
+    fn from(e: std::io::Error) -> Self {
+        BuildError::Tiles(e)
+    }
 }
 
 /// The reference frames of a survey that can be added, in time order, with their
