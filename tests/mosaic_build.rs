@@ -332,3 +332,60 @@ fn large_levels_export_tiles_and_a_rebuild_replaces_them_whole() {
         .collect();
     assert!(siblings.is_empty(), "{siblings:?}");
 }
+
+#[test]
+fn a_map_json_naming_files_outside_its_folder_or_bad_parameters_is_refused() {
+    let survey = Survey::load(&timtam_tests::sample_survey()).expect("loads");
+    let dir = tempfile::tempdir().unwrap();
+    timtam_core::pipeline::build_map(
+        &survey,
+        &Params::default(),
+        dir.path(),
+        &mut |_| {},
+        &AtomicBool::new(false),
+    )
+    .expect("builds");
+    let path = dir.path().join("map.json");
+    let good: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    assert!(timtam_core::map::Map::load(dir.path()).is_ok());
+    let cases: [(&str, serde_json::Value, &str); 5] = [
+        (
+            "/levels/0/layers/mosaic",
+            "../../etc/x.png".into(),
+            "`levels[0].layers.mosaic`",
+        ),
+        (
+            "/levels/1/layers/weight",
+            "/tmp/w.png".into(),
+            "`levels[1].layers.weight`",
+        ),
+        (
+            "/params/mosaic/resolution_m",
+            0.0.into(),
+            "`params.mosaic.resolution_m`",
+        ),
+        (
+            "/params/mosaic/l_patch",
+            20.into(),
+            "`params.mosaic.l_patch`",
+        ),
+        (
+            "/params/refine/threshold",
+            7.into(),
+            "`params.refine.threshold`",
+        ),
+    ];
+    for (pointer, value, field) in cases {
+        let mut doc = good.clone();
+        *doc.pointer_mut(pointer).expect("the key exists") = value;
+        std::fs::write(&path, doc.to_string()).unwrap();
+        let e = timtam_core::map::Map::load(dir.path())
+            .expect_err(pointer)
+            .to_string();
+        assert!(
+            e.contains("map.json") && e.contains(field),
+            "{pointer}: {e}"
+        );
+    }
+}

@@ -39,6 +39,45 @@ fn temp_path(path: &Path) -> PathBuf {
     path.with_file_name(format!(".{name}.tmp-{}", std::process::id()))
 }
 
+/// A path from a file (an image of `frames.csv`, a layer of `map.json`) checked to stay
+/// inside the folder it is relative to: relative, and no `..` climbing above that
+/// folder (`a/../b` is fine). The check is on the text; symbolic links inside the folder
+/// are followed, the user's own business. Returns the path with `.` and `a/..` folded.
+pub fn contained(path: &str) -> std::result::Result<PathBuf, String> {
+    use std::path::Component;
+    let mut parts: Vec<&std::ffi::OsStr> = Vec::new();
+    for c in Path::new(path).components() {
+        match c {
+            Component::Normal(p) => parts.push(p),
+            Component::CurDir => {}
+            Component::ParentDir => {
+                if parts.pop().is_none() {
+                    return Err(format!("`{}` leaves its folder", shorten(path, 80)));
+                }
+            }
+            Component::RootDir | Component::Prefix(_) => {
+                return Err(format!(
+                    "`{}` is absolute: paths must be relative to the folder",
+                    shorten(path, 80)
+                ));
+            }
+        }
+    }
+    if parts.is_empty() {
+        return Err(format!("`{}` names no file", shorten(path, 80)));
+    }
+    Ok(parts.iter().collect())
+}
+
+/// `text` cut to `max` characters with an ellipsis, for messages that quote input.
+pub fn shorten(text: &str, max: usize) -> String {
+    if text.chars().count() <= max {
+        return text.to_string();
+    }
+    let cut: String = text.chars().take(max).collect();
+    format!("{cut}…")
+}
+
 /// Creates a folder and its parents, with the error naming it.
 pub fn create_dir_all(path: &Path) -> Result<()> {
     std::fs::create_dir_all(path).map_err(|e| FormatError::io(path, e))
@@ -297,6 +336,28 @@ fn move_entries_over(staging: &Path, target: &Path) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn contained_paths_stay_inside_their_folder() {
+        assert_eq!(
+            contained("images/r1.png"),
+            Ok(PathBuf::from("images/r1.png"))
+        );
+        assert_eq!(contained("./images/../r1.png"), Ok(PathBuf::from("r1.png")));
+        for bad in [
+            "../outside.png",
+            "images/../../x.png",
+            "/etc/passwd",
+            "",
+            ".",
+        ] {
+            assert!(contained(bad).is_err(), "{bad}");
+        }
+        assert!(contained("../x").unwrap_err().contains("leaves its folder"));
+        assert!(contained("/x").unwrap_err().contains("absolute"));
+        let long = "a/".repeat(500) + "../".repeat(501).as_str();
+        assert!(contained(&long).unwrap_err().chars().count() < 120);
+    }
 
     fn tree(root: &Path) -> Vec<(String, Vec<u8>)> {
         let mut out = Vec::new();

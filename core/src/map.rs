@@ -475,6 +475,32 @@ impl Map {
                 format!("expected `{MAP_FORMAT}`, found `{}`", manifest.format),
             ));
         }
+        // The parameters it was built with, in range (a refinement reads them).
+        manifest.params.validate().map_err(|(field, message)| {
+            FormatError::invalid(
+                Location::field(&path, None, format!("params.{field}")),
+                message,
+            )
+        })?;
+        // Every file it names stays inside the map folder.
+        for (i, level) in manifest.levels.iter().enumerate() {
+            let tiles = level.tiles.as_ref().map(|t| ("tiles.dir", &t.dir));
+            for (key, rel) in [
+                ("layers.mosaic", &level.layers.mosaic),
+                ("layers.validity", &level.layers.validity),
+                ("layers.weight", &level.layers.weight),
+            ]
+            .into_iter()
+            .chain(tiles)
+            {
+                crate::io::contained(rel).map_err(|why| {
+                    FormatError::invalid(
+                        Location::field(&path, None, format!("levels[{i}].{key}")),
+                        why,
+                    )
+                })?;
+            }
+        }
         Ok(Map {
             dir: dir.to_path_buf(),
             manifest,

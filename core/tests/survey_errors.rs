@@ -257,3 +257,57 @@ fn survey_round_trips_through_write() {
     assert_eq!(again.frames, s.frames);
     assert_eq!(again.manifest, s.manifest);
 }
+
+#[test]
+fn images_outside_the_survey_folder_skip_their_frames_with_a_warning() {
+    // An image that exists but lies outside the folder, and an absolute path.
+    let outside = tempfile::tempdir().expect("tempdir");
+    let png = outside.path().join("outside.png");
+    write_png(&png, 8, 6);
+    let dir = survey_dir(FRAMES);
+    let rel = pathdiff(&png, dir.path());
+    let frames = FRAMES
+        .replace("images/a.png", &rel)
+        .replace("images/c.png", &png.display().to_string());
+    std::fs::write(dir.path().join("frames.csv"), frames).expect("write");
+    for check in [ImageCheck::Headers, ImageCheck::None] {
+        let s = Survey::load_with(dir.path(), check).expect("load goes on");
+        let skipped: Vec<&str> = s.skipped.iter().map(|k| k.frame_id.as_str()).collect();
+        assert_eq!(skipped, ["a", "c"], "{:?}", s.skipped);
+        assert!(
+            s.skipped[0].reason.contains("leaves its folder"),
+            "{:?}",
+            s.skipped
+        );
+        assert!(
+            s.skipped[1].reason.contains("is absolute"),
+            "{:?}",
+            s.skipped
+        );
+        let w: Vec<String> = s.warnings.iter().map(|w| w.to_string()).collect();
+        assert!(
+            w.iter()
+                .any(|w| w.contains("frames.csv:2: `image`") && w.contains("`a`")),
+            "{w:?}"
+        );
+        assert!(
+            w.iter().any(|w| w.contains("frames.csv:4: `image`")),
+            "{w:?}"
+        );
+        // The frame inside is used.
+        assert_eq!(s.usable_frames(timtam_core::Role::Reference).count(), 1);
+    }
+}
+
+/// `to` as a path relative to `from` (both absolute), climbing with `..`.
+fn pathdiff(to: &Path, from: &Path) -> String {
+    let depth = from.components().count() - 1;
+    let mut rel = "../".repeat(depth);
+    rel.push_str(
+        to.strip_prefix("/")
+            .expect("absolute")
+            .to_str()
+            .expect("utf-8"),
+    );
+    rel
+}

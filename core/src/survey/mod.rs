@@ -260,6 +260,7 @@ impl Survey {
             skipped: Vec::new(),
             warnings,
         };
+        survey.check_image_paths();
         if check == ImageCheck::Headers {
             survey.check_images();
         }
@@ -295,11 +296,41 @@ impl Survey {
         });
     }
 
+    /// Frames whose image path leaves the survey folder (absolute, or `..` above it)
+    /// are skipped, with a warning that names the file, the line and the path.
+    fn check_image_paths(&mut self) {
+        let csv = self.root.join("frames.csv");
+        let escaping: Vec<(usize, String, String)> = self
+            .data
+            .frames
+            .iter()
+            .enumerate()
+            .filter_map(|(i, f)| {
+                crate::io::contained(&f.image)
+                    .err()
+                    .map(|why| (i, f.frame_id.clone(), why))
+            })
+            .collect();
+        for (i, frame_id, why) in escaping {
+            // Line 1 is the header.
+            let at = Location::field(&csv, Some(i as u64 + 2), "image");
+            self.warnings.push(Warning::new(
+                &at,
+                format!("frame `{frame_id}` skipped: its image {why}"),
+            ));
+            self.skipped.push(SkippedFrame {
+                frame_id,
+                reason: format!("its image {why}"),
+            });
+        }
+    }
+
     fn check_images(&mut self) {
         let problems: Vec<(String, String)> = self
             .data
             .frames
             .par_iter()
+            .filter(|frame| !self.skipped.iter().any(|s| s.frame_id == frame.frame_id))
             .filter_map(|frame| {
                 let camera = &self.data.manifest.cameras[frame.camera];
                 let expected = (camera.intrinsics.width, camera.intrinsics.height);
