@@ -90,9 +90,33 @@ impl FormatError {
         )
     }
 
-    /// Parses JSON text into `T`, errors naming the file and line.
+    /// Parses JSON text into `T`, errors naming the file, the line and the field's path
+    /// (`cameras[0].fx`). A byte-order mark is skipped, as the CSV reader does.
     pub fn parse_json<T: serde::de::DeserializeOwned>(path: &Path, text: &str) -> Result<T> {
-        serde_json::from_str(text).map_err(|e| Self::json(path, e))
+        let text = text.strip_prefix('\u{feff}').unwrap_or(text);
+        let mut de = serde_json::Deserializer::from_str(text);
+        let value: T = serde_path_to_error::deserialize(&mut de).map_err(|e| {
+            let field = e.path().to_string();
+            let inner = e.into_inner();
+            let line = (inner.line() > 0).then_some(inner.line() as u64);
+            // serde's message carries " at line L column C": the location says the line.
+            let message = inner.to_string();
+            let message = match message.rfind(" at line ") {
+                Some(i) => message[..i].to_string(),
+                None => message,
+            };
+            FormatError::invalid(
+                Location {
+                    path: path.to_path_buf(),
+                    line,
+                    field: (field != "." && !field.is_empty()).then_some(field),
+                },
+                crate::io::shorten(&message, 200),
+            )
+        })?;
+        // Trailing characters after the value.
+        de.end().map_err(|e| Self::json(path, e))?;
+        Ok(value)
     }
 
     /// The location the error names, if it is about content rather than I/O.

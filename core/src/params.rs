@@ -232,6 +232,14 @@ impl Params {
     }
 
     pub fn parse(path: &Path, text: &str) -> Result<Params> {
+        // An object, possibly empty: serde would take a list (`[]`) for the struct too.
+        let trimmed = text.trim_start_matches('\u{feff}').trim_start();
+        if !trimmed.starts_with('{') {
+            return Err(FormatError::invalid(
+                Location::file(path),
+                "PARAMS.json must be a JSON object of sections (`{\"mosaic\": {...}}`)",
+            ));
+        }
         let params: Params = FormatError::parse_json(path, text)?;
         params.validate().map_err(|(field, message)| {
             FormatError::invalid(Location::field(path, None, field), message)
@@ -519,6 +527,23 @@ mod tests {
             e.contains("unknown variant `ssd`") && e.contains("paper_sad") && e.contains("zncc"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn a_list_or_a_wrong_type_is_an_error_naming_the_field() {
+        let e = Params::parse(Path::new("p.json"), "[]")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("must be a JSON object"), "{e}");
+        let e = Params::parse(Path::new("p.json"), r#"{"refine": {"axial_m": "1"}}"#)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("p.json:1: `refine.axial_m`: invalid type"),
+            "{e}"
+        );
+        // A byte-order mark is fine, as in CSV.
+        assert!(Params::parse(Path::new("p.json"), "\u{feff}{}").is_ok());
     }
 
     #[test]

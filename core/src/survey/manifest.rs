@@ -101,35 +101,35 @@ pub(crate) fn parse(path: &Path, text: &str) -> Result<Manifest> {
                 ));
             }
         }
-        for (name, v) in [("fx", c.fx), ("fy", c.fy)] {
-            if !(v.is_finite() && v > 0.0) {
+        // Physical ranges, checked before anything is sized by them: a focal length of a
+        // real lens in pixels, a principal point near the image, a mount on the
+        // vehicle, a ceiling a camera can see.
+        let (w, h) = (c.width as f64, c.height as f64);
+        let checks: [(&str, f64, f64, f64, &str); 8] = [
+            ("fx", c.fx, 1.0, 100_000.0, "px"),
+            ("fy", c.fy, 1.0, 100_000.0, "px"),
+            ("cx", c.cx, -w, 2.0 * w, "px"),
+            ("cy", c.cy, -h, 2.0 * h, "px"),
+            ("mount.x", c.mount.x, -50.0, 50.0, "m"),
+            ("mount.y", c.mount.y, -50.0, 50.0, "m"),
+            ("mount.theta", c.mount.theta, -10.0, 10.0, "rad"),
+            ("ceiling_distance_m", c.ceiling_distance_m, 0.1, 50.0, "m"),
+        ];
+        for (name, v, lo, hi, unit) in checks {
+            if !(v.is_finite() && (lo..=hi).contains(&v)) {
                 return Err(FormatError::invalid(
                     at(name),
-                    format!("focal length must be positive, found {v}"),
+                    format!("must be from {lo} to {hi} {unit}, found {}", shown(v)),
                 ));
             }
         }
-        for (name, v) in [
-            ("cx", c.cx),
-            ("cy", c.cy),
-            ("mount.x", c.mount.x),
-            ("mount.y", c.mount.y),
-            ("mount.theta", c.mount.theta),
-        ] {
-            if !v.is_finite() {
-                return Err(FormatError::invalid(at(name), "not a finite number"));
-            }
-        }
-        if !(c.ceiling_distance_m.is_finite() && c.ceiling_distance_m > 0.0) {
-            return Err(FormatError::invalid(
-                at("ceiling_distance_m"),
-                format!("must be positive, found {}", c.ceiling_distance_m),
-            ));
-        }
-        if c.distortion.iter().any(|v| !v.is_finite()) {
+        if c.distortion
+            .iter()
+            .any(|v| !(v.is_finite() && v.abs() <= 1000.0))
+        {
             return Err(FormatError::invalid(
                 at("distortion"),
-                "coefficients must be finite",
+                "coefficients must be finite, at most 1000 in magnitude",
             ));
         }
         let lens = match c.model.as_str() {
@@ -188,6 +188,15 @@ pub fn manifest_to_json(manifest: &Manifest) -> serde_json::Value {
     json!({"format": super::SURVEY_FORMAT, "name": manifest.name, "cameras": cameras})
 }
 
+/// A number for a message: short, whatever its size.
+fn shown(v: f64) -> String {
+    if v.is_finite() && v.abs() < 1e6 {
+        format!("{v}")
+    } else {
+        format!("{v:e}")
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -223,7 +232,10 @@ mod tests {
         let e = parse(Path::new("survey.json"), &bad)
             .unwrap_err()
             .to_string();
-        assert!(e.starts_with("survey.json:5: missing field `fx`"), "{e}");
+        assert!(
+            e.starts_with("survey.json:5: `cameras[0]`: missing field `fx`"),
+            "{e}"
+        );
         for (from, to, field) in [
             ("\"width\": 640", "\"width\": 1", "width"),
             ("\"height\": 480", "\"height\": 0", "height"),
@@ -238,6 +250,30 @@ mod tests {
                 )),
                 "{e}"
             );
+        }
+        for (from, to, field) in [
+            ("\"fx\": 300.0", "\"fx\": 1e308", "fx"),
+            ("\"cx\": 320.0", "\"cx\": -5000", "cx"),
+            ("\"x\": 0.0", "\"x\": 1e15", "mount.x"),
+            (
+                "\"ceiling_distance_m\": 2.5",
+                "\"ceiling_distance_m\": 1e6",
+                "ceiling_distance_m",
+            ),
+            (
+                "\"ceiling_distance_m\": 2.5",
+                "\"ceiling_distance_m\": 0",
+                "ceiling_distance_m",
+            ),
+        ] {
+            let e = parse(Path::new("survey.json"), &GOOD.replace(from, to))
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.starts_with(&format!("survey.json: `cameras[0].{field}`: must be from")),
+                "{e}"
+            );
+            assert!(e.len() < 120, "{e}");
         }
         let bad = GOOD.replace("timtam-survey/1", "timtam-survey/9");
         assert!(
