@@ -79,7 +79,7 @@ fn parallel_build_equals_serial_and_spilling_changes_nothing() {
         &survey.all_anchors(),
         &AdjustmentNoise::default(),
     );
-    let mut inc = IncrementalBuild::new(&survey, &poses, &params);
+    let mut inc = IncrementalBuild::new(&survey, &poses, &params).expect("plans");
     let mut touched = 0;
     for n in [1, 7, 3].iter().cycle() {
         if inc.done() == inc.total() {

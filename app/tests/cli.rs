@@ -720,3 +720,48 @@ fn an_os_error_is_said_once() {
         assert!(err.contains("no-such-survey"), "{err}");
     }
 }
+
+#[test]
+fn an_absurd_pose_or_anchor_is_refused_before_anything_is_allocated() {
+    let tmp = tempfile::tempdir().unwrap();
+    // An anchor 1e12 m away, and (another copy) one frame's odometry 1e7 m off.
+    let far_anchor = tmp.path().join("far-anchor");
+    copy_dir(&sample(), &far_anchor);
+    let anchors = std::fs::read_to_string(far_anchor.join("anchors.csv")).unwrap();
+    let mut lines: Vec<String> = anchors.lines().map(String::from).collect();
+    let mut cells: Vec<String> = lines[2].split(',').map(String::from).collect();
+    cells[1] = "1e12".into();
+    lines[2] = cells.join(",");
+    std::fs::write(far_anchor.join("anchors.csv"), lines.join("\n") + "\n").unwrap();
+    let far_odometry = tmp.path().join("far-odometry");
+    copy_dir(&sample(), &far_odometry);
+    let frames = std::fs::read_to_string(far_odometry.join("frames.csv")).unwrap();
+    let mut lines: Vec<String> = frames.lines().map(String::from).collect();
+    let header: Vec<&str> = lines[0].split(',').collect();
+    let odom_x = header.iter().position(|c| *c == "odom_x").unwrap();
+    let row = lines.iter().position(|l| l.starts_with("r00010,")).unwrap();
+    let mut cells: Vec<String> = lines[row].split(',').map(String::from).collect();
+    cells[odom_x] = "1e7".into();
+    lines[row] = cells.join(",");
+    std::fs::write(far_odometry.join("frames.csv"), lines.join("\n") + "\n").unwrap();
+    for (survey, frame) in [(&far_anchor, "r00054"), (&far_odometry, "r00010")] {
+        let out = tmp.path().join("map");
+        let err = run_err(timtam().arg("build").arg(survey).arg("--out").arg(&out));
+        assert!(
+            err.contains("would span") && err.contains("over the limit") && err.contains(frame),
+            "{err}"
+        );
+        assert!(err.contains("--max-level-pixels"), "{err}");
+        assert!(!out.exists(), "nothing written");
+    }
+    // The limit is checked too: an absurd one is refused by name.
+    let err = run_err(
+        timtam()
+            .arg("build")
+            .arg(sample())
+            .arg("--out")
+            .arg(tmp.path().join("m"))
+            .args(["--max-level-pixels", "10"]),
+    );
+    assert!(err.contains("--max-level-pixels"), "{err}");
+}

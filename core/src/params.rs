@@ -24,6 +24,10 @@ pub struct MosaicParams {
     /// Tiles kept in memory per level before the least recently used spill to disk.
     /// Default 2048 (512 MiB at 256 px tiles).
     pub max_resident_tiles: usize,
+    /// The largest level a build accepts, in pixels of its bounding box (a map holds and
+    /// writes full-level layers of that size, about 4 bytes a pixel); checked before
+    /// anything is allocated. Default 1 000 000 000 (10 km² at 1 cm/px).
+    pub max_level_pixels: u64,
 }
 
 impl Default for MosaicParams {
@@ -35,6 +39,7 @@ impl Default for MosaicParams {
             tau: 10.0,
             tile_px: 256,
             max_resident_tiles: 2048,
+            max_level_pixels: 1_000_000_000,
         }
     }
 }
@@ -367,7 +372,7 @@ impl Params {
         let m = &self.mosaic;
         let r = &self.refine;
         let w = &self.wifi;
-        let checks: [(&str, bool, &str); 19] = [
+        let checks: [(&str, bool, &str); 20] = [
             (
                 "mosaic.resolution_m",
                 m.resolution_m.is_finite() && (0.001..=1.0).contains(&m.resolution_m),
@@ -397,6 +402,11 @@ impl Params {
                 "mosaic.max_resident_tiles",
                 m.max_resident_tiles >= 16,
                 "must be at least 16",
+            ),
+            (
+                "mosaic.max_level_pixels",
+                (1_000_000..=1_000_000_000_000).contains(&m.max_level_pixels),
+                "must be from 1e6 to 1e12 pixels",
             ),
             (
                 "refine.gamma_q",

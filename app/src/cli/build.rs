@@ -1,6 +1,6 @@
 //! `timtam build`: a survey's ceiling mosaics into a map folder.
 
-use super::{load_params, load_survey, progress_bar};
+use super::{load_params, load_survey, progress_bar, with_level_limit};
 use anyhow::{Context, Result};
 use std::sync::atomic::AtomicBool;
 use timtam_core::pipeline;
@@ -9,8 +9,9 @@ pub fn build(
     survey_path: &std::path::Path,
     out: &std::path::Path,
     params: Option<&std::path::Path>,
+    max_level_pixels: Option<u64>,
 ) -> Result<()> {
-    let params = load_params(params)?;
+    let params = with_level_limit(load_params(params)?, max_level_pixels)?;
     let survey = load_survey(survey_path)?;
     let bar = progress_bar("building mosaic");
     let cancel = AtomicBool::new(false);

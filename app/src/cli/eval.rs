@@ -1,7 +1,7 @@
 //! `timtam eval`: build the map, refine every query, and evaluate against ground truth,
 //! with PNG plots beside the JSON.
 
-use super::{CoarseArgs, load_params, load_survey, progress_bar, write_json};
+use super::{CoarseArgs, load_params, load_survey, progress_bar, with_level_limit, write_json};
 use anyhow::{Context, Result};
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
@@ -11,9 +11,10 @@ pub fn eval(
     survey_path: &Path,
     json: &Path,
     params: Option<&Path>,
+    max_level_pixels: Option<u64>,
     coarse: &CoarseArgs,
 ) -> Result<()> {
-    let params = load_params(params)?;
+    let params = with_level_limit(load_params(params)?, max_level_pixels)?;
     let survey = load_survey(survey_path)?;
     let build_bar = progress_bar("building mosaic");
     let refine_bar = progress_bar("refining queries");

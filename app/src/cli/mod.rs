@@ -172,6 +172,10 @@ enum Command {
         json: PathBuf,
         #[arg(long)]
         params: Option<PathBuf>,
+        /// The largest level accepted, in pixels of its bounding box (default: the
+        /// parameter `mosaic.max_level_pixels`, 1e9).
+        #[arg(long = "max-level-pixels")]
+        max_level_pixels: Option<u64>,
         #[command(flatten)]
         coarse: CoarseArgs,
     },
@@ -240,6 +244,10 @@ enum Command {
         /// A PARAMS.json with any subset of the tunables.
         #[arg(long)]
         params: Option<PathBuf>,
+        /// The largest level accepted, in pixels of its bounding box (default: the
+        /// parameter `mosaic.max_level_pixels`, 1e9).
+        #[arg(long = "max-level-pixels")]
+        max_level_pixels: Option<u64>,
     },
     /// Write a simulated survey log (two-level mine, mapping and query runs, Wi-Fi).
     Simulate(simulate::SimulateArgs),
@@ -296,13 +304,15 @@ pub fn run() -> Result<()> {
             survey,
             json,
             params,
+            max_level_pixels,
             coarse,
-        }) => eval::eval(&survey, &json, params.as_deref(), &coarse),
+        }) => eval::eval(&survey, &json, params.as_deref(), max_level_pixels, &coarse),
         Some(Command::Build {
             survey,
             out,
             params,
-        }) => build::build(&survey, &out, params.as_deref()),
+            max_level_pixels,
+        }) => build::build(&survey, &out, params.as_deref(), max_level_pixels),
         Some(Command::Rssi {
             survey,
             json,
@@ -388,6 +398,20 @@ pub(crate) fn load_params(path: Option<&std::path::Path>) -> Result<Params> {
         Some(p) => Ok(Params::load(p)?),
         None => Ok(Params::default()),
     }
+}
+
+/// The parameters with `--max-level-pixels` in place of `mosaic.max_level_pixels`.
+pub(crate) fn with_level_limit(
+    mut params: Params,
+    max_level_pixels: Option<u64>,
+) -> Result<Params> {
+    if let Some(n) = max_level_pixels {
+        params.mosaic.max_level_pixels = n;
+        if let Err((_, message)) = params.validate() {
+            anyhow::bail!("--max-level-pixels: {message}");
+        }
+    }
+    Ok(params)
 }
 
 pub(crate) fn load_survey(path: &std::path::Path) -> Result<Survey> {

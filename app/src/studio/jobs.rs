@@ -270,7 +270,13 @@ impl Jobs {
                 &anchors,
                 &AdjustmentNoise::default(),
             ));
-            let mut build = IncrementalBuild::new(&survey, &poses, &params.mosaic);
+            let mut build = match IncrementalBuild::new(&survey, &poses, &params.mosaic) {
+                Ok(build) => build,
+                Err(e) => {
+                    r.send(JobMsg::Failed(format!("building the mosaic: {e}")));
+                    return;
+                }
+            };
             let total = build.total();
             let target = stop_at.unwrap_or(total).min(total);
             r.total.store(target, Ordering::Relaxed);

@@ -75,6 +75,101 @@ pub enum BuildError {
     Cancelled,
     #[error("tile storage: {0}")]
     Tiles(std::io::Error),
+    #[error("{0}")]
+    TooLarge(Box<Oversize>),
+}
+
+/// A level whose extent exceeds the limit, with what spans it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Oversize {
+    pub level: Option<String>,
+    pub width: u64,
+    pub height: u64,
+    pub resolution_m: f64,
+    pub limit: u64,
+    /// The frames at the extent's four edges (west, east, north, south), with the
+    /// world position of their camera.
+    pub extremes: Vec<(String, [f64; 2])>,
+}
+
+impl std::fmt::Display for Oversize {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let pixels = self.width.saturating_mul(self.height);
+        let extremes: Vec<String> = self
+            .extremes
+            .iter()
+            .map(|(id, p)| format!("{id} at ({:.1e}, {:.1e}) m", p[0], p[1]))
+            .collect();
+        write!(
+            f,
+            "level {} would span {} x {} px at {} m/px ({:.2e} pixels, about {:.1e} bytes of layers), over the limit of {:.2e} pixels; its extent comes from frames {}: check their poses and anchors, or raise the limit (`mosaic.max_level_pixels`, or --max-level-pixels)",
+            self.level.as_deref().unwrap_or("(single)"),
+            self.width,
+            self.height,
+            self.resolution_m,
+            pixels as f64,
+            4.0 * pixels as f64,
+            self.limit as f64,
+            extremes.join(", ")
+        )
+    }
+}
+
+/// Checks, before anything is allocated, that every level's bounding box (the union of
+/// its frames' footprints) stays within `max_pixels`.
+pub fn check_extent(
+    cameras: &[Camera],
+    tables: &[ProjectionTable],
+    levels: &[Option<String>],
+    jobs: &[FrameJob],
+    resolution_m: f64,
+    max_pixels: u64,
+) -> Result<(), BuildError> {
+    for (index, level) in levels.iter().enumerate() {
+        let mut rect: Option<PixelRect> = None;
+        // (west, east, north, south): the frame and its camera's world position.
+        let mut extremes: [Option<(i64, usize)>; 4] = [None; 4];
+        for (k, job) in jobs.iter().enumerate().filter(|(_, j)| j.level == index) {
+            let (Some(_), Some(table)) = (cameras.get(job.camera), tables.get(job.camera)) else {
+                continue;
+            };
+            let r = crate::preprocess::footprint_rect(table, &job.world_from_camera, resolution_m);
+            rect = Some(rect.map_or(r, |u| u.union(&r)));
+            let edges = [
+                -r.c0,
+                r.c0.saturating_add(r.width as i64),
+                -r.q0,
+                r.q0.saturating_add(r.height as i64),
+            ];
+            for (slot, edge) in extremes.iter_mut().zip(edges) {
+                if slot.is_none_or(|(best, _)| edge > best) {
+                    *slot = Some((edge, k));
+                }
+            }
+        }
+        let Some(rect) = rect else { continue };
+        let (width, height) = (rect.width as u64, rect.height as u64);
+        // A union clamped at u32::MAX is over any limit too.
+        if width.saturating_mul(height) > max_pixels {
+            let mut named: Vec<(String, [f64; 2])> = Vec::new();
+            for (_, k) in extremes.iter().flatten() {
+                let job = &jobs[*k];
+                if !named.iter().any(|(id, _)| *id == job.frame_id) {
+                    let p = job.world_from_camera;
+                    named.push((job.frame_id.clone(), [p.x, p.y]));
+                }
+            }
+            return Err(BuildError::TooLarge(Box::new(Oversize {
+                level: level.clone(),
+                width,
+                height,
+                resolution_m,
+                limit: max_pixels,
+                extremes: named,
+            })));
+        }
+    }
+    Ok(())
 }
 
 // The cause is in the message, not a source: a chain printed in full says it once.
@@ -165,17 +260,31 @@ pub struct IncrementalBuild {
 }
 
 impl IncrementalBuild {
-    pub fn new(survey: &Survey, poses: &ReferencePoses, params: &MosaicParams) -> Self {
+    /// Plans the build; refused where a level would be larger than
+    /// `params.max_level_pixels` (see [`check_extent`]).
+    pub fn new(
+        survey: &Survey,
+        poses: &ReferencePoses,
+        params: &MosaicParams,
+    ) -> Result<Self, BuildError> {
         let (levels, jobs, skipped) = frame_jobs(survey, poses);
         let images = jobs
             .iter()
             .map(|j| survey.image_path(&survey.frames[j.frame_index]))
             .collect();
         let cameras = survey.manifest.cameras.clone();
-        let tables = cameras
+        let tables: Vec<ProjectionTable> = cameras
             .iter()
             .map(|c| ProjectionTable::new(c, params.resolution_m * 4.0))
             .collect();
+        check_extent(
+            &cameras,
+            &tables,
+            &levels,
+            &jobs,
+            params.resolution_m,
+            params.max_level_pixels,
+        )?;
         let mosaics = levels
             .into_iter()
             .map(|level| {
@@ -187,7 +296,7 @@ impl IncrementalBuild {
                 )
             })
             .collect();
-        Self {
+        Ok(Self {
             cameras,
             tables,
             jobs,
@@ -197,7 +306,7 @@ impl IncrementalBuild {
             next: 0,
             used: 0,
             skipped,
-        }
+        })
     }
 
     /// Frames to add in all.
@@ -293,6 +402,14 @@ pub fn build_from_jobs(
         .iter()
         .map(|c| ProjectionTable::new(c, p.resolution_m * 4.0))
         .collect();
+    check_extent(
+        cameras,
+        &tables,
+        &levels,
+        jobs,
+        p.resolution_m,
+        p.max_level_pixels,
+    )?;
     let mut mosaics: Vec<LevelMosaic> = levels
         .into_iter()
         .map(|level| {
