@@ -535,6 +535,18 @@ fn non_finite_or_absurd_numbers_on_the_command_line_are_refused_by_name() {
     );
 }
 
+/// Asserts that no staging or old copy of the folder `dir` is left beside it.
+fn assert_no_staging_beside(dir: &Path) {
+    let prefix = format!(".{}.", dir.file_name().unwrap().to_string_lossy());
+    let leftovers: Vec<String> = std::fs::read_dir(dir.parent().unwrap())
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(&prefix))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+}
+
 /// Every file below `root` (relative path, bytes), `map.json` without its timing.
 fn map_tree(root: &Path) -> Vec<(String, Vec<u8>)> {
     let mut out = Vec::new();
@@ -622,13 +634,7 @@ fn a_rebuild_killed_at_any_moment_leaves_the_previous_map_or_the_new_one_whole()
     // The next build runs to the end and removes what the killed ones left beside it.
     run_ok(&mut build(0));
     assert_eq!(map_tree(&map), expected[0]);
-    let leftovers: Vec<String> = std::fs::read_dir(tmp.path())
-        .unwrap()
-        .flatten()
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|n| n.starts_with(".map."))
-        .collect();
-    assert!(leftovers.is_empty(), "{leftovers:?}");
+    assert_no_staging_beside(&map);
 }
 
 #[test]
@@ -662,6 +668,7 @@ fn a_simulation_killed_over_a_survey_leaves_that_survey_whole() {
     assert_ne!(after, before);
     assert_eq!(std::fs::read(out.join("README.txt")).unwrap(), b"ours");
     assert!(timtam_core::Survey::load(&out).is_ok());
+    assert_no_staging_beside(&out);
 }
 
 #[test]
@@ -686,13 +693,7 @@ fn a_build_that_fails_late_leaves_the_previous_map_as_it_was() {
         "{err}"
     );
     assert!(map_tree(&map) == before, "the previous map changed");
-    let leftovers: Vec<String> = std::fs::read_dir(tmp.path())
-        .unwrap()
-        .flatten()
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|n| n.starts_with(".map."))
-        .collect();
-    assert!(leftovers.is_empty(), "{leftovers:?}");
+    assert_no_staging_beside(&map);
 }
 
 #[test]
