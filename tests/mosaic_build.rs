@@ -389,3 +389,26 @@ fn a_map_json_naming_files_outside_its_folder_or_bad_parameters_is_refused() {
         );
     }
 }
+
+#[test]
+fn a_layer_of_the_wrong_size_is_named() {
+    let survey = Survey::load(&timtam_tests::sample_survey()).expect("loads");
+    let dir = tempfile::tempdir().unwrap();
+    let report = timtam_core::pipeline::build_map(
+        &survey,
+        &Params::default(),
+        dir.path(),
+        &mut |_| {},
+        &AtomicBool::new(false),
+    )
+    .expect("builds");
+    let level = &report.manifest.levels[1];
+    timtam_core::imageio::save_png_u8(&dir.path().join(&level.layers.validity), 5, 4, &[0; 20])
+        .expect("writes");
+    let map = timtam_core::map::Map::load(dir.path()).expect("loads");
+    let e = map.read_layers(level).expect_err("wrong size").to_string();
+    assert!(
+        e.contains(&level.layers.validity) && e.contains("the layer is 5x4"),
+        "{e}"
+    );
+}

@@ -519,16 +519,23 @@ impl Map {
             Ok((img.width(), img.height(), img.into_raw()))
         };
         let (w, h, m) = read8(&level.layers.mosaic)?;
-        let (_, _, v) = read8(&level.layers.validity)?;
-        let (_, _, wt) = crate::imageio::load_png_u16(&self.dir.join(&level.layers.weight))?;
-        if (w, h) != (level.width, level.height) || v.len() != m.len() || wt.len() != m.len() {
-            return Err(FormatError::invalid(
-                Location::file(self.dir.join("map.json")),
-                format!(
-                    "level layers are not {}x{} as map.json says",
-                    level.width, level.height
-                ),
-            ));
+        let (vw, vh, v) = read8(&level.layers.validity)?;
+        let weight_path = self.dir.join(&level.layers.weight);
+        let (ww, wh, wt) = crate::imageio::load_png_u16(&weight_path)?;
+        for (rel, size) in [
+            (&level.layers.mosaic, (w, h)),
+            (&level.layers.validity, (vw, vh)),
+            (&level.layers.weight, (ww, wh)),
+        ] {
+            if size != (level.width, level.height) {
+                return Err(FormatError::invalid(
+                    Location::file(self.dir.join(rel)),
+                    format!(
+                        "the layer is {}x{}, map.json says its level is {}x{}",
+                        size.0, size.1, level.width, level.height
+                    ),
+                ));
+            }
         }
         Ok(LevelLayers {
             width: w,

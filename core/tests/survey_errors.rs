@@ -311,3 +311,29 @@ fn pathdiff(to: &Path, from: &Path) -> String {
     );
     rel
 }
+
+#[test]
+fn an_anchor_into_a_header_only_frames_csv_says_frames_csv_is_empty() {
+    let header = FRAMES.lines().next().expect("header").to_string() + "\n";
+    let dir = survey_dir(&header);
+    std::fs::write(
+        dir.path().join("anchors.csv"),
+        "frame_id,x,y,theta\na,0,0,0\n",
+    )
+    .expect("write");
+    let e = Survey::load(dir.path()).expect_err("no frames").to_string();
+    let e = e.replace(&dir.path().display().to_string(), "SURVEY");
+    assert_eq!(
+        e,
+        "SURVEY/anchors.csv:2: `frame_id`: no frame `a`: frames.csv has no frames (only its header)"
+    );
+}
+
+#[test]
+fn a_g2o_edge_to_an_unknown_vertex_names_its_line() {
+    let text = "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nEDGE_SE2 0 1 1 0 0 1 0 0 1 0 1\nEDGE_SE2 1 7 1 0 0 1 0 0 1 0 1\n";
+    let e = timtam_core::survey::parse_g2o(Path::new("g.g2o"), text)
+        .expect_err("vertex 7 is not defined")
+        .to_string();
+    assert_eq!(e, "g.g2o:4: the edge names vertex 7, which is not defined");
+}

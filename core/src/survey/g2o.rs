@@ -83,6 +83,8 @@ pub fn parse_g2o(path: &Path, text: &str) -> Result<G2oGraph> {
     let mut graph = G2oGraph::default();
     let mut skipped: HashMap<String, (usize, u64)> = HashMap::new();
     let mut seen: HashMap<i64, u64> = HashMap::new();
+    // The line of each edge, for errors found once every vertex is known.
+    let mut edge_lines: Vec<u64> = Vec::new();
     for (i, raw) in text.lines().enumerate() {
         let line = i as u64 + 1;
         let content = raw.split('#').next().unwrap_or("").trim();
@@ -134,6 +136,7 @@ pub fn parse_g2o(path: &Path, text: &str) -> Result<G2oGraph> {
                 }
                 let (from, to) = (id(path, line, rest[0])?, id(path, line, rest[1])?);
                 let v = numbers(path, line, tag, &rest[2..], n_meas + n_info)?;
+                edge_lines.push(line);
                 graph.edges.push(G2oEdge {
                     from,
                     to,
@@ -147,12 +150,12 @@ pub fn parse_g2o(path: &Path, text: &str) -> Result<G2oGraph> {
             }
         }
     }
-    for edge in &graph.edges {
+    for (edge, line) in graph.edges.iter().zip(&edge_lines) {
         for end in [edge.from, edge.to] {
             if !seen.contains_key(&end) {
                 return Err(FormatError::invalid(
-                    Location::file(path),
-                    format!("an edge names vertex {end}, which is not defined"),
+                    Location::line(path, *line),
+                    format!("the edge names vertex {end}, which is not defined"),
                 ));
             }
         }

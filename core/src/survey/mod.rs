@@ -476,11 +476,12 @@ fn read_anchors(path: &Path, frames: &[Frame], warnings: &mut Vec<Warning>) -> R
     for row in &t.rows {
         let frame_id = t.req_str(row, c_id)?.to_string();
         let Some(frame) = frames.iter().find(|f| f.frame_id == frame_id) else {
-            return Err(t.err(
-                row,
-                "frame_id",
-                format!("no frame `{frame_id}` in frames.csv"),
-            ));
+            let why = if frames.is_empty() {
+                format!("no frame `{frame_id}`: frames.csv has no frames (only its header)")
+            } else {
+                format!("no frame `{frame_id}` in frames.csv")
+            };
+            return Err(t.err(row, "frame_id", why));
         };
         if frame.role != Role::Reference {
             warnings.push(Warning::new(
