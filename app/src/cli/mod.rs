@@ -349,17 +349,16 @@ pub(crate) fn number_in(
     unit: &'static str,
 ) -> impl Fn(&str) -> std::result::Result<f64, String> + Clone + Send + Sync + 'static {
     move |text: &str| {
-        let shown: String = text.chars().take(24).collect();
-        let ellipsis = if text.chars().count() > 24 { "…" } else { "" };
+        let shown = timtam_core::io::shorten(text, 24);
         let v: f64 = text
             .trim()
             .parse()
-            .map_err(|_| format!("`{shown}{ellipsis}` is not a number"))?;
+            .map_err(|_| format!("`{shown}` is not a number"))?;
         if v.is_finite() && (lo..=hi).contains(&v) {
             Ok(v)
         } else {
             Err(format!(
-                "must be a number from {lo} to {hi} {unit}, found `{shown}{ellipsis}`"
+                "must be a number from {lo} to {hi} {unit}, found `{shown}`"
             ))
         }
     }

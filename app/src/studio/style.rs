@@ -12,8 +12,6 @@ pub const CANVAS_PLATE: Color32 = Color32::from_black_alpha(150);
 pub const HIGHLIGHT: Color32 = Color32::WHITE;
 /// Plain text over the map.
 pub const CANVAS_TEXT: Color32 = Color32::WHITE;
-/// Secondary strokes of the furniture (scale bar's dark half, colour bar frame).
-pub const FURNITURE_DARK: Color32 = Color32::from_gray(90);
 /// Light text of the furniture (legend labels).
 pub const FURNITURE_LIGHT: Color32 = Color32::from_gray(200);
 
