@@ -67,18 +67,12 @@ fn fit_and_localisation_on_the_default_simulation() {
     ] {
         let report = localise_survey(&survey, &params).expect("localises");
         let s = &report.summary;
-        println!(
-            "{label}: {} scans, availability {:.3}, top-1 {:.3}, top-3 {:.3}, median error {:.2} m, unknown {:?}",
-            s.scans,
-            s.availability,
-            s.top1,
-            s.top3,
-            s.median_error_m.unwrap_or(f64::NAN),
-            s.unknown_bssids
-        );
+        println!("{label}: {}, unknown {:?}", s.describe(), s.unknown_bssids);
+        let (availability, top1, top3) =
+            (s.availability.unwrap(), s.top1.unwrap(), s.top3.unwrap());
         // The crosscut's far end hears no known AP: availability is high but not total.
-        assert!(s.availability > 0.8 && s.availability < 1.0, "{s:?}");
-        assert!(s.top3 > s.top1 && s.top3 > 0.4, "{s:?}");
+        assert!(availability > 0.8 && availability < 1.0, "{s:?}");
+        assert!(top3 > top1 && top3 > 0.4, "{s:?}");
         assert!(s.median_error_m.is_some_and(|e| e < 4.0), "{s:?}");
         assert_eq!(s.unknown_bssids.len(), 2);
         for scan in &report.scans {
@@ -238,7 +232,7 @@ fn awkward_wifi_input_has_defined_behaviour() {
     // wall plane, so still in front; the one below is excluded by height.
     assert_eq!(s3.likelihood.log_likelihood[3], None);
     assert_eq!(report.summary.unknown_readings, 2);
-    assert!((report.summary.availability - 2.0 / 3.0).abs() < 1e-12);
+    assert!((report.summary.availability.unwrap() - 2.0 / 3.0).abs() < 1e-12);
     assert_eq!(report.summary.median_error_m, None, "no ground truth");
     let graph = survey.graph.as_ref().expect("graph");
     let text = report_json(&report, graph, &params).to_string();

@@ -722,39 +722,152 @@ fn an_os_error_is_said_once() {
     }
 }
 
-#[test]
-fn an_absurd_pose_or_anchor_is_refused_before_anything_is_allocated() {
-    let tmp = tempfile::tempdir().unwrap();
-    // An anchor 1e12 m away, and (another copy) one frame's odometry 1e7 m off.
-    let far_anchor = tmp.path().join("far-anchor");
-    copy_dir(&sample(), &far_anchor);
-    let anchors = std::fs::read_to_string(far_anchor.join("anchors.csv")).unwrap();
-    let mut lines: Vec<String> = anchors.lines().map(String::from).collect();
-    let mut cells: Vec<String> = lines[2].split(',').map(String::from).collect();
-    cells[1] = "1e12".into();
-    lines[2] = cells.join(",");
-    std::fs::write(far_anchor.join("anchors.csv"), lines.join("\n") + "\n").unwrap();
-    let far_odometry = tmp.path().join("far-odometry");
-    copy_dir(&sample(), &far_odometry);
-    let frames = std::fs::read_to_string(far_odometry.join("frames.csv")).unwrap();
-    let mut lines: Vec<String> = frames.lines().map(String::from).collect();
+/// A copy of the sample survey with one cell of `file` changed: the row whose first
+/// cell is `row_id`, the column `column`, to `edit(old value)`.
+fn sample_with_cell(
+    dir: &Path,
+    file: &str,
+    row_id: &str,
+    column: &str,
+    edit: &dyn Fn(&str) -> String,
+) -> PathBuf {
+    copy_dir(&sample(), dir);
+    let text = std::fs::read_to_string(dir.join(file)).unwrap();
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
     let header: Vec<&str> = lines[0].split(',').collect();
-    let odom_x = header.iter().position(|c| *c == "odom_x").unwrap();
-    let row = lines.iter().position(|l| l.starts_with("r00010,")).unwrap();
+    let col = header.iter().position(|c| *c == column).unwrap();
+    let row = lines
+        .iter()
+        .position(|l| l.split(',').next() == Some(row_id))
+        .unwrap();
     let mut cells: Vec<String> = lines[row].split(',').map(String::from).collect();
-    cells[odom_x] = "1e7".into();
+    cells[col] = edit(&cells[col]);
     lines[row] = cells.join(",");
-    std::fs::write(far_odometry.join("frames.csv"), lines.join("\n") + "\n").unwrap();
-    for (survey, frame) in [(&far_anchor, "r00054"), (&far_odometry, "r00010")] {
+    std::fs::write(dir.join(file), lines.join("\n") + "\n").unwrap();
+    dir.to_path_buf()
+}
+
+#[test]
+fn an_absurd_coordinate_is_refused_by_file_line_and_field() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (file, row, column, line) in [
+        ("anchors.csv", "r00054", "x", 3),
+        ("frames.csv", "r00020", "x", 22),
+        ("frames.csv", "r00020", "odom_y", 22),
+    ] {
+        let survey = sample_with_cell(&tmp.path().join(column), file, row, column, &|_| {
+            "1e12".into()
+        });
         let out = tmp.path().join("map");
-        let err = run_err(timtam().arg("build").arg(survey).arg("--out").arg(&out));
+        let err = run_err(timtam().arg("build").arg(&survey).arg("--out").arg(&out));
         assert!(
-            err.contains("would span") && err.contains("over the limit") && err.contains(frame),
+            err.contains(&format!("{file}:{line}")) && err.contains(&format!("`{column}`")),
             "{err}"
         );
-        assert!(err.contains("--max-level-pixels"), "{err}");
+        assert!(
+            err.contains("outside the plausible range of a coordinate"),
+            "{err}"
+        );
         assert!(!out.exists(), "nothing written");
+        std::fs::remove_dir_all(&survey).unwrap();
     }
+}
+
+#[test]
+fn an_outlying_pose_or_anchor_is_reported_and_left_out() {
+    let tmp = tempfile::tempdir().unwrap();
+    // One frame's odometry 10 000 km off: that frame is an outlier.
+    let survey = sample_with_cell(
+        &tmp.path().join("far-odometry"),
+        "frames.csv",
+        "r00010",
+        "odom_x",
+        &|_| "1e7".into(),
+    );
+    let map = tmp.path().join("map");
+    let stderr = run_ok(timtam().arg("build").arg(&survey).arg("--out").arg(&map));
+    assert!(
+        stderr.contains("skipped frame r00010: odometry outlier"),
+        "{stderr}"
+    );
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(map.join("map.json")).unwrap()).unwrap();
+    assert_eq!(manifest["frames_used"], 110);
+    assert_eq!(manifest["frames_skipped"][0]["frame_id"], "r00010");
+    // An anchor 1 km from where odometry and the other anchors put it is left out.
+    let survey = sample_with_cell(
+        &tmp.path().join("far-anchor"),
+        "anchors.csv",
+        "r00054",
+        "x",
+        &|x| format!("{}", x.parse::<f64>().unwrap() + 1000.0),
+    );
+    let stderr = run_ok(timtam().arg("build").arg(&survey).arg("--out").arg(&map));
+    assert!(
+        stderr.contains("warning: anchor `r00054`: disagrees with odometry")
+            && stderr.contains("left out as an outlier"),
+        "{stderr}"
+    );
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(map.join("map.json")).unwrap()).unwrap();
+    // Six anchors: five in anchors.csv, one surveyed in frames.csv.
+    assert_eq!(manifest["build"]["anchors_used"], 5);
+    assert!(
+        manifest["build"]["pose_warnings"][0]
+            .as_str()
+            .unwrap()
+            .contains("r00054")
+    );
+    // The level stays the size of the tunnel, not a kilometre wide.
+    assert!(manifest["levels"][0]["width"].as_u64().unwrap() < 4000);
+}
+
+#[test]
+fn an_evaluation_without_queries_says_none() {
+    let tmp = tempfile::tempdir().unwrap();
+    let survey = tmp.path().join("survey");
+    copy_dir(&sample(), &survey);
+    let frames = std::fs::read_to_string(survey.join("frames.csv")).unwrap();
+    let kept: Vec<&str> = frames.lines().filter(|l| !l.contains(",query,")).collect();
+    std::fs::write(survey.join("frames.csv"), kept.join("\n") + "\n").unwrap();
+    let json = tmp.path().join("e.json");
+    let stderr = run_ok(timtam().arg("eval").arg(&survey).arg("--json").arg(&json));
+    assert!(
+        stderr.contains("0 queries: mean error coarse none, final none (reduction none)"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("NaN"), "{stderr}");
+    let text = std::fs::read_to_string(&json).unwrap();
+    let doc: serde_json::Value = serde_json::from_str(&text).unwrap();
+    for key in [
+        "coarse_error_m",
+        "final_error_m",
+        "mean_error_reduction",
+        "confidence_auc",
+    ] {
+        assert_eq!(doc[key], "none", "{key}");
+    }
+    assert!(!text.contains("null") && !text.contains("NaN"));
+}
+
+#[test]
+fn a_level_too_large_is_refused_before_anything_is_allocated() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("map");
+    let err = run_err(
+        timtam()
+            .arg("build")
+            .arg(sample())
+            .arg("--out")
+            .arg(&out)
+            .args(["--max-level-pixels", "1000000"]),
+    );
+    assert!(
+        err.contains("would span") && err.contains("over the limit") && err.contains("r000"),
+        "{err}"
+    );
+    assert!(err.contains("--max-level-pixels"), "{err}");
+    assert!(!out.exists(), "nothing written");
     // The limit is checked too: an absurd one is refused by name.
     let err = run_err(
         timtam()

@@ -320,8 +320,9 @@ fn a_refinement_run_opens_the_inspector_on_a_failed_query() {
     // The Runs tab shows the run against ground truth, as `timtam eval` reports it.
     let summary = timtam_core::pipeline::evaluate_results(&run.results);
     h.get_by_label_contains(&format!(
-        "Against ground truth ({} queries): mean error {:.3} m coarse",
-        summary.queries, summary.coarse_error_m.mean
+        "Against ground truth ({} queries): {}",
+        summary.queries,
+        summary.describe()
     ));
     // Filter to the queries not applied and open the failed one.
     h.get_by_label("not applied").click();

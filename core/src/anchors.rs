@@ -63,6 +63,7 @@ pub struct ReferencePoses {
 
 struct State {
     odom: Pose2,
+    time_s: f64,
     frames: Vec<usize>,
 }
 
@@ -103,6 +104,7 @@ pub fn solve_reference_poses(
                 let s = *state_key.entry(key).or_insert_with(|| {
                     states.push(State {
                         odom,
+                        time_s: f.time_s,
                         frames: Vec::new(),
                     });
                     states.len() - 1
@@ -126,20 +128,84 @@ pub fn solve_reference_poses(
         }
     }
 
-    // Anchors on states.
-    let mut priors: Vec<(usize, [f64; 2], Option<f64>)> = Vec::new();
-    for (s, state) in states.iter().enumerate() {
-        if let Some(a) = state
-            .frames
-            .iter()
-            .find_map(|&i| anchor_of.get(frames[i].frame_id.as_str()))
-        {
-            priors.push((s, [a.pose.x, a.pose.y], a.pose.theta));
+    // Odometry that leaves its neighbours and comes back is an outlier, not a path.
+    for run in odometry_spikes(&states) {
+        for s in run.states.clone() {
+            for &i in &states[s].frames {
+                result.skipped.push(SkippedFrame {
+                    frame_id: frames[i].frame_id.clone(),
+                    reason: format!(
+                        "odometry outlier: jumps {:.1} m away from its neighbours and back (limit {:.1} m)",
+                        run.jump_m, run.limit_m
+                    ),
+                });
+            }
         }
     }
+    let outlying: std::collections::HashSet<&str> =
+        result.skipped.iter().map(|s| s.frame_id.as_str()).collect();
+    let kept: Vec<State> = states
+        .into_iter()
+        .filter(|s| {
+            !s.frames
+                .iter()
+                .any(|&i| outlying.contains(frames[i].frame_id.as_str()))
+        })
+        .collect();
+    let states = kept;
+    for (a, b, step) in odometry_jumps(&states) {
+        result.warnings.push(Warning {
+            location: format!("frames `{}` to `{}`", frames[states[a].frames[0]].frame_id, frames[states[b].frames[0]].frame_id),
+            message: format!("odometry jumps {step:.1} m between consecutive frames and stays there: check the odometry"),
+        });
+    }
+
+    // Anchors on states.
+    let mut priors: Vec<(usize, [f64; 2], Option<f64>)> = Vec::new();
+    let mut prior_frame: Vec<usize> = Vec::new();
+    for (s, state) in states.iter().enumerate() {
+        if let Some((i, a)) = state
+            .frames
+            .iter()
+            .find_map(|&i| anchor_of.get(frames[i].frame_id.as_str()).map(|a| (i, a)))
+        {
+            priors.push((s, [a.pose.x, a.pose.y], a.pose.theta));
+            prior_frame.push(i);
+        }
+    }
+    let odom: Vec<Pose2> = states.iter().map(|s| s.odom).collect();
+    let verdict = anchor_outliers(&odom, &priors);
+    for o in &verdict.outliers {
+        result.warnings.push(Warning {
+            location: format!("anchor `{}`", frames[prior_frame[o.prior]].frame_id),
+            message: format!(
+                "disagrees with odometry and {} of its {} neighbouring anchors (worst: {:.1} m apart, odometry says {:.1} m): left out as an outlier",
+                o.disagreeing, o.checked, o.world_m, o.odom_m
+            ),
+        });
+    }
+    for &(a, b, world_m, odom_m) in &verdict.unresolved {
+        result.warnings.push(Warning {
+            location: format!(
+                "anchors `{}` and `{}`",
+                frames[prior_frame[a]].frame_id,
+                frames[prior_frame[b]].frame_id
+            ),
+            message: format!(
+                "are {world_m:.1} m apart but odometry puts them {odom_m:.1} m apart, and no other anchor says which is wrong"
+            ),
+        });
+    }
+    let left_out: std::collections::HashSet<usize> =
+        verdict.outliers.iter().map(|o| o.prior).collect();
+    let priors: Vec<(usize, [f64; 2], Option<f64>)> = priors
+        .into_iter()
+        .enumerate()
+        .filter(|(k, _)| !left_out.contains(k))
+        .map(|(_, p)| p)
+        .collect();
     result.anchors_used += priors.len();
 
-    let odom: Vec<Pose2> = states.iter().map(|s| s.odom).collect();
     let mut poses = rigid_alignment(&odom, &priors)
         .map(|t| odom.iter().map(|o| t * *o).collect())
         .unwrap_or_else(|| odom.clone());
@@ -166,6 +232,226 @@ pub fn solve_reference_poses(
         }
     }
     result
+}
+
+/// The smallest jump between consecutive states that counts as implausible, metres.
+pub const ODOMETRY_JUMP_MIN_M: f64 = 2.0;
+/// A jump is implausible when it is also this many times the run's median step.
+pub const ODOMETRY_JUMP_MEDIAN_FACTOR: f64 = 20.0;
+/// The fastest a survey vehicle drives between two frames (54 km/h): a gap in the
+/// frames (the camera paused while the vehicle drove on) allows this much more.
+pub const VEHICLE_MAX_SPEED_M_S: f64 = 15.0;
+/// The longest run of states that can be an odometry spike.
+const SPIKE_MAX_STATES: usize = 3;
+
+/// A run of consecutive states whose odometry leaves its neighbours and comes back.
+struct Spike {
+    states: std::ops::Range<usize>,
+    jump_m: f64,
+    limit_m: f64,
+}
+
+/// How far odometry may plausibly move between states `a` and `b`:
+/// `max(2 m, 20 × the median step) + 15 m/s × the time between them`.
+struct JumpLimit<'a> {
+    states: &'a [State],
+    base_m: f64,
+}
+
+impl<'a> JumpLimit<'a> {
+    fn new(states: &'a [State]) -> Self {
+        let mut steps: Vec<f64> = states
+            .windows(2)
+            .map(|w| w[0].odom.distance(&w[1].odom))
+            .collect();
+        let base_m = if steps.is_empty() {
+            ODOMETRY_JUMP_MIN_M
+        } else {
+            let mid = steps.len() / 2;
+            let (_, median, _) = steps.select_nth_unstable_by(mid, f64::total_cmp);
+            ODOMETRY_JUMP_MIN_M.max(ODOMETRY_JUMP_MEDIAN_FACTOR * *median)
+        };
+        Self { states, base_m }
+    }
+
+    fn step(&self, a: usize, b: usize) -> f64 {
+        self.states[a].odom.distance(&self.states[b].odom)
+    }
+
+    fn limit(&self, a: usize, b: usize) -> f64 {
+        let dt = (self.states[b].time_s - self.states[a].time_s).abs();
+        self.base_m + VEHICLE_MAX_SPEED_M_S * dt
+    }
+
+    fn implausible(&self, a: usize, b: usize) -> bool {
+        self.step(a, b) > self.limit(a, b)
+    }
+}
+
+/// Runs of at most three states entered and left by implausible jumps, while the
+/// states on either side of the run are plausibly close: one bad odometry reading (or
+/// a few), not a path.
+fn odometry_spikes(states: &[State]) -> Vec<Spike> {
+    let j = JumpLimit::new(states);
+    let spike = |run: std::ops::Range<usize>| {
+        // The jump into the run from the state before it (after it, for the first).
+        let (a, b) = match run.start {
+            0 => (run.end, 0),
+            s => (s - 1, s),
+        };
+        Spike {
+            jump_m: j.step(a, b),
+            limit_m: j.limit(a, b),
+            states: run,
+        }
+    };
+    let mut out = Vec::new();
+    let mut s = 1;
+    // A first state far from the second, which is near the third.
+    if states.len() >= 3 && j.implausible(0, 1) && !j.implausible(1, 2) {
+        out.push(spike(0..1));
+        s = 2;
+    }
+    while s < states.len() {
+        if !j.implausible(s - 1, s) {
+            s += 1;
+            continue;
+        }
+        let found = (s + 1..=(s + SPIKE_MAX_STATES).min(states.len())).find(|&end| {
+            // The run is s..end; the state after it (if any) is back near s - 1.
+            if end == states.len() {
+                end - s == 1
+            } else {
+                j.implausible(end - 1, end) && !j.implausible(s - 1, end)
+            }
+        });
+        match found {
+            Some(end) => {
+                out.push(spike(s..end));
+                s = end + 1;
+            }
+            None => s += 1,
+        }
+    }
+    out
+}
+
+/// Consecutive states (after spikes are removed) still implausibly far apart.
+fn odometry_jumps(states: &[State]) -> Vec<(usize, usize, f64)> {
+    let j = JumpLimit::new(states);
+    (1..states.len())
+        .filter(|&s| j.implausible(s - 1, s))
+        .map(|s| (s - 1, s, j.step(s - 1, s)))
+        .collect()
+}
+
+/// An anchor left out because it disagrees with its neighbours.
+struct AnchorOutlier {
+    /// Index into the priors.
+    prior: usize,
+    checked: usize,
+    disagreeing: usize,
+    /// The worst disagreeing pair's distances, in the world and by odometry.
+    world_m: f64,
+    odom_m: f64,
+}
+
+struct AnchorVerdict {
+    outliers: Vec<AnchorOutlier>,
+    /// Pairs that disagree where no third anchor can say which one is wrong.
+    unresolved: Vec<(usize, usize, f64, f64)>,
+}
+
+/// How far two anchors' distance may differ from odometry's: 1 m, plus 10 % of the
+/// odometry path between them (percent-level scale error, slip, heading drift).
+pub const ANCHOR_TOLERANCE_M: f64 = 1.0;
+pub const ANCHOR_TOLERANCE_PER_M: f64 = 0.1;
+/// How far two anchors' heading change may differ from odometry's: 0.2 rad plus
+/// 0.01 rad per metre of path.
+const ANCHOR_HEADING_TOLERANCE: (f64, f64) = (0.2, 0.01);
+/// How many anchors on each side (in time) each anchor is checked against.
+const ANCHOR_NEIGHBOURS: usize = 2;
+
+/// Anchors that disagree with odometry and most of their neighbouring anchors. Each
+/// anchor is compared with up to two anchors before and two after it: their distance
+/// (and heading change, where both have one) against odometry's, within the
+/// tolerance. The anchor that disagrees with the largest share of its neighbours (more
+/// than half, at least two) is left out, and the rest compared again, until none does.
+fn anchor_outliers(odom: &[Pose2], priors: &[(usize, [f64; 2], Option<f64>)]) -> AnchorVerdict {
+    let mut path = vec![0.0; odom.len()];
+    for s in 1..odom.len() {
+        path[s] = path[s - 1] + odom[s - 1].distance(&odom[s]);
+    }
+    let mut order: Vec<usize> = (0..priors.len()).collect();
+    order.sort_by_key(|&k| priors[k].0);
+    // (world distance, odometry distance) of a disagreeing pair, None if they agree.
+    let disagree = |a: usize, b: usize| -> Option<(f64, f64)> {
+        let ((sa, pa, ta), (sb, pb, tb)) = (priors[a], priors[b]);
+        let world = (pb[0] - pa[0]).hypot(pb[1] - pa[1]);
+        let by_odometry = odom[sa].distance(&odom[sb]);
+        let travelled = (path[sb] - path[sa]).abs();
+        let heading_off = match (ta, tb) {
+            (Some(ta), Some(tb)) => {
+                let turned = odom[sb].theta - odom[sa].theta;
+                angle_diff(tb - ta, turned).abs()
+                    > ANCHOR_HEADING_TOLERANCE.0 + ANCHOR_HEADING_TOLERANCE.1 * travelled
+            }
+            _ => false,
+        };
+        ((world - by_odometry).abs() > ANCHOR_TOLERANCE_M + ANCHOR_TOLERANCE_PER_M * travelled
+            || heading_off)
+            .then_some((world, by_odometry))
+    };
+    let mut outliers = Vec::new();
+    loop {
+        let mut worst: Option<(f64, AnchorOutlier)> = None;
+        for (pos, &k) in order.iter().enumerate() {
+            let lo = pos.saturating_sub(ANCHOR_NEIGHBOURS);
+            let hi = (pos + ANCHOR_NEIGHBOURS + 1).min(order.len());
+            let neighbours = order[lo..hi].iter().filter(|&&j| j != k);
+            let (mut checked, mut disagreeing, mut pair) = (0usize, 0usize, (0.0f64, 0.0f64));
+            for &j in neighbours {
+                checked += 1;
+                if let Some((w, o)) = disagree(k, j) {
+                    disagreeing += 1;
+                    if (w - o).abs() >= (pair.0 - pair.1).abs() {
+                        pair = (w, o);
+                    }
+                }
+            }
+            if checked < 2 || 2 * disagreeing <= checked {
+                continue;
+            }
+            let share = disagreeing as f64 / checked as f64 + 1e-9 * (pair.0 - pair.1).abs();
+            if worst.as_ref().is_none_or(|(w, _)| share > *w) {
+                worst = Some((
+                    share,
+                    AnchorOutlier {
+                        prior: k,
+                        checked,
+                        disagreeing,
+                        world_m: pair.0,
+                        odom_m: pair.1,
+                    },
+                ));
+            }
+        }
+        let Some((_, outlier)) = worst else { break };
+        order.retain(|&k| k != outlier.prior);
+        outliers.push(outlier);
+    }
+    let unresolved = if order.len() == 2 {
+        disagree(order[0], order[1])
+            .map(|(w, o)| (order[0], order[1], w, o))
+            .into_iter()
+            .collect()
+    } else {
+        Vec::new()
+    };
+    AnchorVerdict {
+        outliers,
+        unresolved,
+    }
 }
 
 /// The rigid transform `world_from_odom` that best puts the anchored states on their
@@ -451,6 +737,133 @@ mod tests {
             let i: usize = a.frame_id[1..].parse().unwrap();
             assert!(r.world_from_vehicle[i].unwrap().distance(&truth[i]) < 0.03);
         }
+    }
+
+    #[test]
+    fn realistic_drift_raises_no_outlier() {
+        let (truth, frames) = drifting(400);
+        let anchors: Vec<Anchor> = (0..400)
+            .step_by(40)
+            .map(|i| anchor(&frames, &truth, i, true))
+            .collect();
+        let r = solve_reference_poses(&frames, &anchors, &AdjustmentNoise::default());
+        assert!(
+            r.warnings.is_empty() && r.skipped.is_empty(),
+            "{:?}",
+            r.warnings
+        );
+        assert_eq!(r.anchors_used, anchors.len());
+    }
+
+    #[test]
+    fn an_odometry_spike_is_skipped_as_an_outlier() {
+        let (truth, mut frames) = drifting(60);
+        for (i, dx) in [(0, 300.0), (10, 1e7), (30, -500.0), (31, -500.0), (59, 1e6)] {
+            if let Some(o) = frames[i].odom.as_mut() {
+                o.x += dx;
+            }
+        }
+        let anchors = [1, 20, 40, 50].map(|i| anchor(&frames, &truth, i, true));
+        let r = solve_reference_poses(&frames, &anchors, &AdjustmentNoise::default());
+        let skipped: Vec<&str> = r.skipped.iter().map(|s| s.frame_id.as_str()).collect();
+        assert_eq!(
+            skipped,
+            ["f0", "f10", "f30", "f31", "f59"],
+            "{:?}",
+            r.skipped
+        );
+        assert!(
+            r.skipped[1]
+                .reason
+                .contains("odometry outlier: jumps 10000000"),
+            "{}",
+            r.skipped[1].reason
+        );
+        assert!(r.warnings.is_empty(), "{:?}", r.warnings);
+        for i in [9, 11, 29, 32, 58] {
+            assert!(r.world_from_vehicle[i].unwrap().distance(&truth[i]) < 0.15);
+        }
+        assert!(r.world_from_vehicle[10].is_none());
+    }
+
+    #[test]
+    fn a_gap_in_time_allows_a_longer_step() {
+        let (_, mut frames) = drifting(30);
+        for (k, f) in frames.iter_mut().enumerate().skip(15) {
+            f.time_s = k as f64 + 20.0;
+            if let Some(o) = f.odom.as_mut() {
+                o.y += 40.0;
+            }
+        }
+        let r = solve_reference_poses(&frames, &[], &AdjustmentNoise::default());
+        assert!(
+            r.skipped.is_empty() && r.warnings.is_empty(),
+            "{:?}",
+            r.warnings
+        );
+    }
+
+    #[test]
+    fn a_jump_that_stays_is_warned_about() {
+        let (_, mut frames) = drifting(30);
+        for f in &mut frames[15..] {
+            if let Some(o) = f.odom.as_mut() {
+                o.y += 40.0;
+            }
+        }
+        let r = solve_reference_poses(&frames, &[], &AdjustmentNoise::default());
+        assert!(r.skipped.is_empty());
+        assert_eq!(r.warnings.len(), 1, "{:?}", r.warnings);
+        assert!(
+            r.warnings[0].location.contains("`f14` to `f15`"),
+            "{}",
+            r.warnings[0]
+        );
+        assert!(
+            r.warnings[0].message.contains("40.0 m"),
+            "{}",
+            r.warnings[0]
+        );
+    }
+
+    #[test]
+    fn an_anchor_far_from_its_neighbours_is_left_out() {
+        let (truth, frames) = drifting(200);
+        let mut anchors: Vec<Anchor> = [0, 40, 80, 120, 160, 199]
+            .iter()
+            .map(|&i| anchor(&frames, &truth, i, true))
+            .collect();
+        anchors[2].pose.y += 1000.0;
+        // A heading off by half a turn is as wrong.
+        anchors[4].pose.theta = anchors[4].pose.theta.map(|t| t + 3.0);
+        let r = solve_reference_poses(&frames, &anchors, &AdjustmentNoise::default());
+        let flagged: Vec<&str> = r.warnings.iter().map(|w| w.location.as_str()).collect();
+        assert_eq!(flagged.len(), 2, "{:?}", r.warnings);
+        assert!(flagged.contains(&"anchor `f80`") && flagged.contains(&"anchor `f160`"));
+        assert!(
+            r.warnings
+                .iter()
+                .all(|w| w.message.contains("left out as an outlier"))
+        );
+        assert_eq!(r.anchors_used, 4);
+        for i in [80, 160] {
+            assert!(r.world_from_vehicle[i].unwrap().distance(&truth[i]) < 0.5);
+        }
+    }
+
+    #[test]
+    fn two_anchors_that_disagree_are_both_kept_and_reported() {
+        let (truth, frames) = drifting(100);
+        let mut anchors = [0, 99].map(|i| anchor(&frames, &truth, i, false));
+        anchors[1].pose.x += 300.0;
+        let r = solve_reference_poses(&frames, &anchors, &AdjustmentNoise::default());
+        assert_eq!(r.anchors_used, 2);
+        assert_eq!(r.warnings.len(), 1, "{:?}", r.warnings);
+        assert!(
+            r.warnings[0].message.contains("no other anchor says which"),
+            "{}",
+            r.warnings[0]
+        );
     }
 
     #[test]

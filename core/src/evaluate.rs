@@ -8,28 +8,55 @@ use crate::geometry::{Pose2, angle_diff, wrap_angle};
 use crate::rng::Rng;
 use serde::Serialize;
 
-/// Mean, median and 95th percentile of a sample (NaN-free; empty gives zeros).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+/// Mean, median and 95th percentile of a sample.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct Stats {
     pub mean: f64,
     pub median: f64,
     pub p95: f64,
+    /// How many values it summarises.
+    pub count: usize,
 }
 
 impl Stats {
-    pub fn of(values: &[f64]) -> Stats {
+    /// The statistics of the finite values, `None` when there are none (an empty set
+    /// has no mean: reports say "none", never 0 or NaN).
+    pub fn of(values: &[f64]) -> Option<Stats> {
         let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
         if v.is_empty() {
-            return Stats::default();
+            return None;
         }
         v.sort_by(f64::total_cmp);
         let mean = v.iter().sum::<f64>() / v.len() as f64;
-        Stats {
+        Some(Stats {
             mean,
             median: percentile(&v, 0.5),
             p95: percentile(&v, 0.95),
-        }
+            count: v.len(),
+        })
     }
+}
+
+/// `n / d`, `None` for an empty denominator.
+pub fn fraction(n: usize, d: usize) -> Option<f64> {
+    (d > 0).then(|| n as f64 / d as f64)
+}
+
+/// Serialises a figure that an empty set does not have as the string `"none"`, so a
+/// report never holds NaN, nor a `null` beside numbers (`#[serde(serialize_with)]`).
+pub fn or_none<T: Serialize, S: serde::Serializer>(
+    value: &Option<T>,
+    serializer: S,
+) -> Result<S::Ok, S::Error> {
+    match value {
+        Some(v) => v.serialize(serializer),
+        None => serializer.serialize_str("none"),
+    }
+}
+
+/// A figure for people: `show(value)`, or "none" when there is none.
+pub fn or_none_text<T>(value: Option<T>, show: impl FnOnce(T) -> String) -> String {
+    value.map(show).unwrap_or_else(|| "none".into())
 }
 
 /// Linear-interpolated percentile of sorted values.
@@ -121,21 +148,49 @@ pub struct Summary {
     pub queries: usize,
     pub applied: usize,
     pub harmful: usize,
-    pub coarse_error_m: Stats,
-    pub refined_error_m: Stats,
-    pub final_error_m: Stats,
-    pub mean_error_reduction: f64,
+    #[serde(serialize_with = "or_none")]
+    pub coarse_error_m: Option<Stats>,
+    #[serde(serialize_with = "or_none")]
+    pub refined_error_m: Option<Stats>,
+    #[serde(serialize_with = "or_none")]
+    pub final_error_m: Option<Stats>,
+    /// `1 - mean(final) / mean(coarse)`; none without queries or with zero coarse error.
+    #[serde(serialize_with = "or_none")]
+    pub mean_error_reduction: Option<f64>,
+    /// None when every query succeeded, or none did.
+    #[serde(serialize_with = "or_none")]
     pub confidence_auc: Option<f64>,
     pub heading_error_deg: HeadingErrors,
+}
+
+impl Summary {
+    /// The summary in one line for people, "none" where a figure has no values.
+    pub fn describe(&self) -> String {
+        let m = |s: Option<Stats>, pick: fn(&Stats) -> f64| {
+            or_none_text(s, |s| format!("{:.3} m", pick(&s)))
+        };
+        format!(
+            "mean error coarse {}, final {} (reduction {}), median final {}, {} applied, {} harmful, confidence AUC {}",
+            m(self.coarse_error_m, |s| s.mean),
+            m(self.final_error_m, |s| s.mean),
+            or_none_text(self.mean_error_reduction, |r| format!("{:.0}%", 100.0 * r)),
+            m(self.final_error_m, |s| s.median),
+            self.applied,
+            self.harmful,
+            or_none_text(self.confidence_auc, |a| format!("{a:.3}")),
+        )
+    }
 }
 
 /// Heading errors (degrees) of coarse, refined and final poses.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct HeadingErrors {
-    pub coarse: Stats,
-    pub refined: Stats,
-    #[serde(rename = "final")]
-    pub final_: Stats,
+    #[serde(serialize_with = "or_none")]
+    pub coarse: Option<Stats>,
+    #[serde(serialize_with = "or_none")]
+    pub refined: Option<Stats>,
+    #[serde(rename = "final", serialize_with = "or_none")]
+    pub final_: Option<Stats>,
 }
 
 /// Refined errors below this count as successes for the confidence AUC.
@@ -163,10 +218,9 @@ pub fn summarise(results: &[Evaluated]) -> Summary {
         coarse_error_m: coarse_stats,
         refined_error_m: Stats::of(&refined),
         final_error_m: final_stats,
-        mean_error_reduction: if coarse_stats.mean > 0.0 {
-            1.0 - final_stats.mean / coarse_stats.mean
-        } else {
-            0.0
+        mean_error_reduction: match (coarse_stats, final_stats) {
+            (Some(c), Some(f)) if c.mean > 0.0 => Some(1.0 - f.mean / c.mean),
+            _ => None,
         },
         confidence_auc: roc_auc(&confidences, &labels),
         heading_error_deg: HeadingErrors {
@@ -198,11 +252,34 @@ mod tests {
 
     #[test]
     fn stats_and_percentiles() {
-        let s = Stats::of(&[4.0, 1.0, 3.0, 2.0, 5.0]);
+        let s = Stats::of(&[4.0, 1.0, 3.0, 2.0, 5.0]).unwrap();
         assert_eq!(s.mean, 3.0);
         assert_eq!(s.median, 3.0);
         assert!((s.p95 - 4.8).abs() < 1e-12);
-        assert_eq!(Stats::of(&[]), Stats::default());
+        assert_eq!(s.count, 5);
+        assert_eq!(Stats::of(&[]), None);
+        assert_eq!(Stats::of(&[f64::NAN]), None);
+    }
+
+    #[test]
+    fn an_empty_summary_says_none() {
+        let s = summarise(&[]);
+        let json = serde_json::to_value(&s).unwrap();
+        for key in [
+            "coarse_error_m",
+            "refined_error_m",
+            "final_error_m",
+            "mean_error_reduction",
+            "confidence_auc",
+        ] {
+            assert_eq!(json[key], "none", "{key}");
+        }
+        assert_eq!(json["heading_error_deg"]["final"], "none");
+        assert!(!json.to_string().contains("null") && !json.to_string().contains("NaN"));
+        assert_eq!(
+            s.describe(),
+            "mean error coarse none, final none (reduction none), median final none, 0 applied, 0 harmful, confidence AUC none"
+        );
     }
 
     #[test]
@@ -262,7 +339,9 @@ mod tests {
         ]);
         assert_eq!((s.queries, s.applied, s.harmful), (3, 2, 1));
         assert!(
-            (s.mean_error_reduction - (1.0 - (0.01 + 0.5 + 0.4) / 3.0 / (1.0 / 3.0))).abs() < 1e-12
+            (s.mean_error_reduction.unwrap() - (1.0 - (0.01 + 0.5 + 0.4) / 3.0 / (1.0 / 3.0)))
+                .abs()
+                < 1e-12
         );
         assert_eq!(s.confidence_auc, Some(1.0));
     }

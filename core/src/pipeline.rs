@@ -87,6 +87,7 @@ pub fn build_map(
         "anchors_used": poses.anchors_used,
         "build_s": build_s,
         "reference_poses": "reference_poses.csv",
+        "pose_warnings": poses.warnings.iter().map(|w| w.to_string()).collect::<Vec<_>>(),
     });
     let poses_csv = poses_csv(survey, &poses);
     let manifest = write_map(

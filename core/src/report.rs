@@ -3,7 +3,7 @@
 //! evaluation's PNG plots. The command line serialises these; the studio shows them.
 
 use crate::error::FormatError;
-use crate::evaluate::{CoarseNoise, SUCCESS_M, Stats, Summary};
+use crate::evaluate::{CoarseNoise, SUCCESS_M, Stats, Summary, fraction, or_none};
 use crate::mosaic::BuildProgress;
 use crate::params::{ConfidenceKind, Params, ScoreKind};
 use crate::pipeline::{self, CoarseSource, JobError, QueryResult};
@@ -56,11 +56,14 @@ pub struct MeanMedian {
 pub struct TwoStageSummary {
     pub queries: usize,
     pub wifi_available: usize,
-    pub availability: f64,
+    #[serde(serialize_with = "or_none")]
+    pub availability: Option<f64>,
     pub succeeded: usize,
-    pub success_rate: f64,
+    #[serde(serialize_with = "or_none")]
+    pub success_rate: Option<f64>,
     pub success_m: f64,
-    pub wifi_coarse_error_m: Stats,
+    #[serde(serialize_with = "or_none")]
+    pub wifi_coarse_error_m: Option<Stats>,
 }
 
 impl TwoStageSummary {
@@ -76,7 +79,6 @@ impl TwoStageSummary {
             .iter()
             .filter(|r| r.error_m().is_some_and(|e| e < SUCCESS_M))
             .count();
-        let frac = |n: usize, d: usize| if d == 0 { 0.0 } else { n as f64 / d as f64 };
         let coarse: Vec<f64> = results
             .iter()
             .filter_map(QueryResult::coarse_error_m)
@@ -84,9 +86,9 @@ impl TwoStageSummary {
         TwoStageSummary {
             queries: usable.len(),
             wifi_available: available,
-            availability: frac(available, usable.len()),
+            availability: fraction(available, usable.len()),
             succeeded,
-            success_rate: frac(succeeded, with_gt),
+            success_rate: fraction(succeeded, with_gt),
             success_m: SUCCESS_M,
             wifi_coarse_error_m: Stats::of(&coarse),
         }
@@ -209,7 +211,8 @@ pub struct EvalReport {
     pub score: ScoreKind,
     pub confidence: ConfidenceKind,
     pub build_s: f64,
-    pub refine_ms_per_query: MeanMedian,
+    #[serde(serialize_with = "or_none")]
+    pub refine_ms_per_query: Option<MeanMedian>,
     pub skipped_frames: Vec<SkippedFrame>,
     pub coarse_mode: CoarseMode,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -222,7 +225,8 @@ pub struct EvalReport {
 pub struct Evaluation {
     pub report: EvalReport,
     pub map: RefineMap,
-    /// Problems that did not stop the evaluation (the Wi-Fi scene's).
+    /// Problems that did not stop the evaluation (the reference poses', the Wi-Fi
+    /// scene's).
     pub warnings: Vec<String>,
 }
 
@@ -238,7 +242,7 @@ pub fn evaluate_survey(
     cancel: &AtomicBool,
 ) -> Result<Evaluation, JobError> {
     let start = Instant::now();
-    let (mut built, _) = pipeline::build_in_memory(survey, params, on_frame, cancel)?;
+    let (mut built, poses) = pipeline::build_in_memory(survey, params, on_frame, cancel)?;
     let build_s = start.elapsed().as_secs_f64();
     let mut skipped = built.skipped.clone();
     let map =
@@ -257,10 +261,10 @@ pub fn evaluate_survey(
             score: params.refine.score,
             confidence: params.refine.confidence,
             build_s,
-            refine_ms_per_query: MeanMedian {
+            refine_ms_per_query: t.map(|t| MeanMedian {
                 mean: t.mean,
                 median: t.median,
-            },
+            }),
             skipped_frames: skipped,
             coarse_mode: coarse.mode,
             two_stage,
@@ -268,7 +272,12 @@ pub fn evaluate_survey(
             results: run.results,
         },
         map,
-        warnings: run.warnings,
+        warnings: poses
+            .warnings
+            .iter()
+            .map(|w| w.to_string())
+            .chain(run.warnings)
+            .collect(),
     })
 }
 
@@ -408,10 +417,10 @@ mod tests {
             score: ScoreKind::Zncc,
             confidence: ConfidenceKind::Ratio,
             build_s: 1.0,
-            refine_ms_per_query: MeanMedian {
+            refine_ms_per_query: Some(MeanMedian {
                 mean: 2.0,
                 median: 1.5,
-            },
+            }),
             skipped_frames: Vec::new(),
             coarse_mode: CoarseMode::Survey,
             two_stage: None,

@@ -314,7 +314,9 @@ pub fn refine(survey_path: &std::path::Path, width_m: f64, height_m: f64) -> Res
                 applied += r.applied as usize;
             }
         });
-        let t = timtam_core::evaluate::Stats::of(&times);
+        let Some(t) = timtam_core::evaluate::Stats::of(&times) else {
+            continue;
+        };
         println!(
             "{:>10} {:>12.1} {:>12.1} {:>12} {:>10}",
             format!("±{axial}x±{traverse}"),
@@ -395,14 +397,21 @@ pub fn refine_agreement(survey_path: &std::path::Path, width_m: f64, height_m: f
             "  {id}: fast and exhaustive differ (fast {fast:.0} ms, exhaustive {full:.0} ms): {detail}"
         );
     }
-    let fast = timtam_core::evaluate::Stats::of(&rows.iter().map(|r| r.2).collect::<Vec<_>>());
-    let full = timtam_core::evaluate::Stats::of(&rows.iter().map(|r| r.3).collect::<Vec<_>>());
+    let median = |k: fn(&(String, bool, f64, f64, String)) -> f64, digits: usize| {
+        let values: Vec<f64> = rows.iter().map(k).collect();
+        timtam_core::evaluate::or_none_text(timtam_core::evaluate::Stats::of(&values), |s| {
+            format!("{:.digits$} ms", s.median)
+        })
+    };
     println!(
-        "{agree}/{} queries agree ({:.1}%) within one pixel and one heading step; median {:.1} ms fast, {:.0} ms exhaustive",
+        "{agree}/{} queries agree ({}) within one pixel and one heading step; median {} fast, {} exhaustive",
         rows.len(),
-        100.0 * agree as f64 / rows.len().max(1) as f64,
-        fast.median,
-        full.median
+        timtam_core::evaluate::or_none_text(
+            timtam_core::evaluate::fraction(agree, rows.len()),
+            |f| format!("{:.1}%", 100.0 * f)
+        ),
+        median(|r| r.2, 1),
+        median(|r| r.3, 0),
     );
     Ok(())
 }
@@ -491,7 +500,9 @@ pub fn studio(length_m: f64, frames: usize) -> Result<()> {
             std::hint::black_box(ctx.tessellate(out.shapes, out.pixels_per_point));
             times.push(t.elapsed().as_secs_f64() * 1e3);
         }
-        let s = timtam_core::evaluate::Stats::of(&times[1..]);
+        let Some(s) = timtam_core::evaluate::Stats::of(&times[1..]) else {
+            return;
+        };
         println!(
             "{label:<40} first frame {:7.1} ms, then median {:5.2} ms, p95 {:5.2} ms, max {:5.2} ms",
             times[0],

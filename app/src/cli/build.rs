@@ -27,6 +27,9 @@ pub fn build(
     )
     .with_context(|| format!("building {}", out.display()))?;
     bar.finish_and_clear();
+    for w in &report.poses.warnings {
+        eprintln!("warning: {w}");
+    }
     for s in &report.skipped {
         eprintln!("skipped frame {}: {}", s.frame_id, s.reason);
     }

@@ -5,6 +5,7 @@ use super::{CoarseArgs, load_params, load_survey, progress_bar, with_level_limit
 use anyhow::{Context, Result};
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
+use timtam_core::evaluate::or_none_text;
 use timtam_core::report;
 
 pub fn eval(
@@ -55,29 +56,18 @@ pub fn eval(
         );
     }
     let s = &report.summary;
-    eprintln!(
-        "{} queries: mean error {:.3} m coarse, {:.3} m final ({:.0}% reduction), median final {:.3} m, {} applied, {} harmful, confidence AUC {}",
-        s.queries,
-        s.coarse_error_m.mean,
-        s.final_error_m.mean,
-        100.0 * s.mean_error_reduction,
-        s.final_error_m.median,
-        s.applied,
-        s.harmful,
-        s.confidence_auc
-            .map(|a| format!("{a:.3}"))
-            .unwrap_or_else(|| "n/a".into())
-    );
+    eprintln!("{} queries: {}", s.queries, s.describe());
     if let Some(t) = &report.two_stage {
+        let pct = |v: Option<f64>| or_none_text(v, |v| format!("{:.1}%", 100.0 * v));
         eprintln!(
-            "two-stage (Wi-Fi coarse): {} of {} queries had a Wi-Fi coarse pose ({:.1}%), {} ended within {} m of the truth ({:.1}%), Wi-Fi coarse error median {:.2} m",
+            "two-stage (Wi-Fi coarse): {} of {} queries had a Wi-Fi coarse pose ({}), {} ended within {} m of the truth ({}), Wi-Fi coarse error median {}",
             t.wifi_available,
             t.queries,
-            100.0 * t.availability,
+            pct(t.availability),
             t.succeeded,
             t.success_m,
-            100.0 * t.success_rate,
-            t.wifi_coarse_error_m.median
+            pct(t.success_rate),
+            or_none_text(t.wifi_coarse_error_m, |s| format!("{:.2} m", s.median)),
         );
     }
     Ok(())

@@ -27,16 +27,9 @@ pub fn rssi(
     write_json(json, &doc)?;
     let s = &report.summary;
     eprintln!(
-        "wrote {}: {} scans, availability {:.1}% ({} available), top-1 {:.1}%, top-3 {:.1}%, median error {}, {} readings of {} unknown BSSIDs",
+        "wrote {}: {}, {} readings of {} unknown BSSIDs",
         json.display(),
-        s.scans,
-        100.0 * s.availability,
-        s.available,
-        100.0 * s.top1,
-        100.0 * s.top3,
-        s.median_error_m
-            .map(|e| format!("{e:.2} m"))
-            .unwrap_or_else(|| "n/a".into()),
+        s.describe(),
         s.unknown_readings,
         s.unknown_bssids.len()
     );

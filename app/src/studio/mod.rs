@@ -74,6 +74,8 @@ pub struct Studio {
     pub survey: Option<Arc<Survey>>,
     /// Problems of the survey as opened (file, line, field), or why it did not open.
     pub survey_problems: Vec<String>,
+    /// What the last pose solve reported: outlying odometry and anchors.
+    pub pose_problems: Vec<String>,
     pub show_problems: bool,
     pub map: DisplayMap,
     /// The mosaic of a build in progress, shown while it grows; dropped if it fails.
@@ -125,6 +127,7 @@ impl Studio {
             recent,
             survey: None,
             survey_problems: Vec::new(),
+            pose_problems: Vec::new(),
             show_problems: false,
             map: DisplayMap::default(),
             building: None,
@@ -211,6 +214,7 @@ impl Studio {
         self.history.clear();
         self.survey = None;
         self.survey_problems.clear();
+        self.pose_problems.clear();
         self.map = DisplayMap::default();
         self.building = None;
         self.refine_map = None;
@@ -403,6 +407,25 @@ impl Studio {
                     resolution_m,
                     total,
                 } => {
+                    let problems: Vec<String> = poses
+                        .warnings
+                        .iter()
+                        .map(|w| w.to_string())
+                        .chain(
+                            poses
+                                .skipped
+                                .iter()
+                                .map(|s| format!("skipped frame {}: {}", s.frame_id, s.reason)),
+                        )
+                        .collect();
+                    // Said once, not at every rebuild an anchor drag starts.
+                    if !problems.is_empty() && problems != self.pose_problems {
+                        self.notify_error(format!(
+                            "the reference poses have {} problems (see Survey problems)",
+                            problems.len()
+                        ));
+                    }
+                    self.pose_problems = problems;
                     self.poses = Some(poses);
                     self.building = Some(DisplayMap::new(&levels, tile_px, resolution_m, total));
                 }
@@ -505,7 +528,13 @@ impl Studio {
         }
     }
 
+    /// The survey's problems and the last pose solve's, as the status bar counts them.
+    pub fn problem_count(&self) -> usize {
+        self.survey_problems.len() + self.pose_problems.len()
+    }
+
     fn survey_loaded(&mut self, survey: Survey) {
+        self.pose_problems.clear();
         self.survey_problems = survey.warnings.iter().map(|w| w.to_string()).collect();
         for s in &survey.skipped {
             self.survey_problems

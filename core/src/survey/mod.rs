@@ -628,13 +628,6 @@ fn read_rssi(path: &Path, warnings: &mut Vec<Warning>) -> Result<Vec<Scan>> {
         let time_s = t.req_f64(row, ct)?;
         let bssid = t.req_str(row, cb)?.to_ascii_lowercase();
         let rssi_dbm = t.req_f64(row, cr)?;
-        // Received power: a phone's radio reports -120 to about 0 dBm.
-        if !(-150.0..=30.0).contains(&rssi_dbm) {
-            return Err(FormatError::invalid(
-                t.loc(row, "rssi_dbm"),
-                format!("must be from -150 to 30 dBm, found {rssi_dbm:e}"),
-            ));
-        }
         let gt = t
             .group(row, gt_cols, &[])?
             .map(|[x, y, z]| [x.unwrap_or(0.0), y.unwrap_or(0.0), z.unwrap_or(0.0)]);

@@ -127,15 +127,35 @@ impl Table {
             .ok_or_else(|| self.err(row, col.name, "value is required but empty"))
     }
 
+    /// The cell as a number, `None` when absent; a number outside its column's
+    /// physical range (see [`range_of`]) is an error.
     pub fn f64(&self, row: &Row, col: Col) -> Result<Option<f64>> {
         let Some(s) = self.str(row, col) else {
             return Ok(None);
         };
-        match s.parse::<f64>() {
-            Ok(v) if v.is_finite() => Ok(Some(v)),
-            Ok(_) => Err(self.err(row, col.name, format!("`{s}` is not a finite number"))),
-            Err(_) => Err(self.err(row, col.name, format!("expected a number, found `{s}`"))),
+        let shown = crate::io::shorten(s, 40);
+        let v = match s.parse::<f64>() {
+            Ok(v) if v.is_finite() => v,
+            Ok(_) => {
+                return Err(self.err(row, col.name, format!("`{shown}` is not a finite number")));
+            }
+            Err(_) => {
+                return Err(self.err(row, col.name, format!("expected a number, found `{shown}`")));
+            }
+        };
+        if let Some(range) = range_of(col.name)
+            && !(range.min..=range.max).contains(&v)
+        {
+            return Err(self.err(
+                row,
+                col.name,
+                format!(
+                    "{shown} is outside the plausible range of {}: {} to {} {}",
+                    range.what, range.min, range.max, range.unit
+                ),
+            ));
         }
+        Ok(Some(v))
     }
 
     pub fn req_f64(&self, row: &Row, col: Col) -> Result<f64> {
@@ -175,6 +195,99 @@ impl Table {
         }
         Ok(Some(values))
     }
+}
+
+/// The physical range a numeric survey column must lie in, checked as it is read, so
+/// that one absurd but finite number cannot size an allocation or a search.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Range {
+    pub min: f64,
+    pub max: f64,
+    pub unit: &'static str,
+    pub what: &'static str,
+}
+
+/// World and odometry coordinates: 10 000 km either way holds any local mine grid and
+/// projected coordinates such as UTM northings.
+const COORDINATE: Range = Range {
+    min: -1e7,
+    max: 1e7,
+    unit: "m",
+    what: "a coordinate",
+};
+/// Headings may be unwrapped (odometry that has turned many times).
+const HEADING: Range = Range {
+    min: -1e4,
+    max: 1e4,
+    unit: "rad",
+    what: "a heading",
+};
+const ELEVATION: Range = Range {
+    min: -1e5,
+    max: 1e5,
+    unit: "m",
+    what: "an elevation",
+};
+
+/// The documented range of every numeric column of the survey's CSV files, by name
+/// (a name means the same in every file); `None` for columns without one.
+pub fn range_of(column: &str) -> Option<Range> {
+    Some(match column {
+        "x" | "y" | "odom_x" | "odom_y" | "coarse_x" | "coarse_y" | "gt_x" | "gt_y" => COORDINATE,
+        "theta" | "odom_theta" | "coarse_theta" | "gt_theta" => HEADING,
+        "z" | "z_min" | "z_max" | "gt_z" => ELEVATION,
+        // Seconds: Unix time in seconds is about 1.7e9; nanoseconds are refused.
+        "time_s" => Range {
+            min: -1e11,
+            max: 1e11,
+            unit: "s",
+            what: "a time",
+        },
+        "coarse_sigma_axial_m" | "coarse_sigma_traverse_m" => Range {
+            min: 0.0,
+            max: 1e3,
+            unit: "m",
+            what: "a position sigma",
+        },
+        "coarse_sigma_theta_rad" => Range {
+            min: 0.0,
+            max: std::f64::consts::PI,
+            unit: "rad",
+            what: "a heading sigma",
+        },
+        "normal_x" | "normal_y" => Range {
+            min: -1e3,
+            max: 1e3,
+            unit: "",
+            what: "a wall normal component",
+        },
+        "width_m" => Range {
+            min: 0.0,
+            max: 1e3,
+            unit: "m",
+            what: "a gallery width",
+        },
+        "size_m" => Range {
+            min: 0.0,
+            max: 10.0,
+            unit: "m",
+            what: "a marker size",
+        },
+        // Received power: radios report about -120 to 0 dBm.
+        "rssi_dbm" | "rssi_d0_dbm" => Range {
+            min: -150.0,
+            max: 30.0,
+            unit: "dBm",
+            what: "a received power",
+        },
+        "eta" => Range {
+            min: 0.0,
+            max: 10.0,
+            unit: "",
+            what: "a path-loss exponent",
+        },
+        _ => return None,
+    })
 }
 
 /// Writes a CSV file from a header and rows of already formatted cells.

@@ -25,19 +25,40 @@ pub struct RssiSummary {
     pub scans: usize,
     /// Scans that gave a best node.
     pub available: usize,
-    /// `available / scans`.
-    pub availability: f64,
+    /// `available / scans` ("none" without scans).
+    #[serde(serialize_with = "crate::evaluate::or_none")]
+    pub availability: Option<f64>,
     /// Available scans with ground truth.
     pub evaluated: usize,
     /// Fraction of evaluated scans whose best node is the node nearest the truth.
-    pub top1: f64,
+    #[serde(serialize_with = "crate::evaluate::or_none")]
+    pub top1: Option<f64>,
     /// Fraction of evaluated scans whose three most likely nodes hold it.
-    pub top3: f64,
-    /// Median distance from the best node to the truth, metres (null without truth).
+    #[serde(serialize_with = "crate::evaluate::or_none")]
+    pub top3: Option<f64>,
+    /// Median distance from the best node to the truth, metres ("none" without truth).
+    #[serde(serialize_with = "crate::evaluate::or_none")]
     pub median_error_m: Option<f64>,
     /// Readings of unknown BSSIDs, and how many distinct ones.
     pub unknown_readings: usize,
     pub unknown_bssids: BTreeMap<String, usize>,
+}
+
+impl RssiSummary {
+    /// The summary in one line for people, "none" where a figure has no values.
+    pub fn describe(&self) -> String {
+        use crate::evaluate::or_none_text;
+        let pct = |v: Option<f64>| or_none_text(v, |v| format!("{:.1}%", 100.0 * v));
+        format!(
+            "{} scans: availability {} ({} available), top-1 {}, top-3 {}, median error {}",
+            self.scans,
+            pct(self.availability),
+            self.available,
+            pct(self.top1),
+            pct(self.top3),
+            or_none_text(self.median_error_m, |e| format!("{e:.2} m")),
+        )
+    }
 }
 
 /// Every scan of a survey localised, with its summary.
@@ -93,7 +114,7 @@ fn summarise(scans: &[ScanReport]) -> RssiSummary {
         .iter()
         .filter(|s| s.likelihood.available() && s.gt_node.is_some())
         .collect();
-    let frac = |n: usize, d: usize| if d == 0 { 0.0 } else { n as f64 / d as f64 };
+    let frac = crate::evaluate::fraction;
     let top = |k: usize| {
         frac(
             evaluated

@@ -258,10 +258,10 @@ pub fn status_bar_ui(studio: &mut Studio, ui: &mut egui::Ui) {
             }
             ui.separator();
             ui.label(studio.tool.hint());
-            if !studio.survey_problems.is_empty()
+            if studio.problem_count() > 0
                 && ui
                     .button(
-                        RichText::new(format!("{} problems", studio.survey_problems.len()))
+                        RichText::new(format!("{} problems", studio.problem_count()))
                             .color(style::ATTENTION),
                     )
                     .clicked()

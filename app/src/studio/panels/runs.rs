@@ -291,15 +291,8 @@ fn evaluation_ui(ui: &mut egui::Ui, results: &[timtam_core::pipeline::QueryResul
         return;
     }
     ui.label(format!(
-        "Against ground truth ({} queries): mean error {:.3} m coarse, {:.3} m final ({:.0}% reduction), median final {:.3} m, {} harmful, confidence AUC {}",
+        "Against ground truth ({} queries): {}",
         s.queries,
-        s.coarse_error_m.mean,
-        s.final_error_m.mean,
-        100.0 * s.mean_error_reduction,
-        s.final_error_m.median,
-        s.harmful,
-        s.confidence_auc
-            .map(|a| format!("{a:.2}"))
-            .unwrap_or_else(|| "n/a".into())
+        s.describe()
     ));
 }

@@ -19,16 +19,7 @@ pub(super) fn wifi_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
         return;
     };
     let s = &report.summary;
-    ui.label(format!(
-        "{} scans: availability {:.1}%, top-1 {:.1}%, top-3 {:.1}%, median error {}",
-        s.scans,
-        100.0 * s.availability,
-        100.0 * s.top1,
-        100.0 * s.top3,
-        s.median_error_m
-            .map(|e| format!("{e:.2} m"))
-            .unwrap_or("n/a".into())
-    ));
+    ui.label(s.describe());
     if report.scans.is_empty() {
         return;
     }

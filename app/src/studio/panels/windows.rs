@@ -9,7 +9,7 @@ pub fn problems_window_ui(studio: &mut Studio, ctx: &egui::Context) {
         .open(&mut open)
         .default_width(520.0)
         .show(ctx, |ui| {
-            if studio.survey_problems.is_empty() {
+            if studio.problem_count() == 0 {
                 ui.label("None.");
             }
             egui::ScrollArea::vertical()
@@ -17,6 +17,13 @@ pub fn problems_window_ui(studio: &mut Studio, ctx: &egui::Context) {
                 .show(ui, |ui| {
                     for p in &studio.survey_problems {
                         ui.label(RichText::new(p).monospace());
+                    }
+                    if !studio.pose_problems.is_empty() {
+                        ui.separator();
+                        ui.strong("Reference poses");
+                        for p in &studio.pose_problems {
+                            ui.label(RichText::new(p).monospace());
+                        }
                     }
                 });
         });
