@@ -28,11 +28,13 @@ impl Location {
             field: None,
         }
     }
+    /// A field of a file; a name taken from the input (a CSV header) is quoted cut
+    /// short, with its control characters escaped.
     pub fn field(path: impl Into<PathBuf>, line: Option<u64>, field: impl Into<String>) -> Self {
         Self {
             path: path.into(),
             line,
-            field: Some(field.into()),
+            field: Some(crate::io::shorten(&field.into(), 80)),
         }
     }
 }
@@ -71,10 +73,12 @@ impl FormatError {
             error: source,
         }
     }
+    /// An error in the content; the message, which may quote input, is kept to one
+    /// line of at most 600 characters.
     pub fn invalid(location: Location, message: impl Into<String>) -> Self {
         FormatError::Invalid {
             location,
-            message: message.into(),
+            message: crate::io::shorten(&message.into(), 600),
         }
     }
     /// A JSON syntax or shape error, with the line serde found it on.
@@ -146,7 +150,13 @@ impl Warning {
 
 impl fmt::Display for Warning {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}: {}", self.location, self.message)
+        // One line, whatever input it quotes.
+        write!(
+            f,
+            "{}: {}",
+            crate::io::shorten(&self.location, 300),
+            crate::io::shorten(&self.message, 600)
+        )
     }
 }
 

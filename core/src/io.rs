@@ -69,13 +69,22 @@ pub fn contained(path: &str) -> std::result::Result<PathBuf, String> {
     Ok(parts.iter().collect())
 }
 
-/// `text` cut to `max` characters with an ellipsis, for messages that quote input.
+/// `text` cut to `max` characters with an ellipsis, its control characters escaped
+/// (`\n`), for messages that quote input: a message stays one short line.
 pub fn shorten(text: &str, max: usize) -> String {
-    if text.chars().count() <= max {
-        return text.to_string();
+    let mut out = String::with_capacity(text.len().min(max + 8));
+    for (count, c) in text.chars().enumerate() {
+        if count == max {
+            out.push('…');
+            break;
+        }
+        if c.is_control() {
+            out.extend(c.escape_default());
+        } else {
+            out.push(c);
+        }
     }
-    let cut: String = text.chars().take(max).collect();
-    format!("{cut}…")
+    out
 }
 
 /// Creates a folder and its parents, with the error naming it.

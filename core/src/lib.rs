@@ -18,6 +18,7 @@ pub mod cpu;
 pub mod error;
 pub mod evaluate;
 pub mod export;
+pub mod fuzz;
 pub mod geometry;
 pub mod grid;
 pub mod imageio;

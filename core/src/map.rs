@@ -507,36 +507,57 @@ impl Map {
         })
     }
 
-    /// Reads a level's three layers.
+    /// Reads a level's three layers. Each file's size is read from its header and
+    /// checked against `map.json` before its pixels are decoded, so a layer cannot ask
+    /// for more memory than the level it belongs to (itself within the parameters'
+    /// `max_level_pixels`).
     pub fn read_layers(&self, level: &MapLevel) -> Result<LevelLayers> {
-        let read8 = |rel: &str| -> Result<(u32, u32, Vec<u8>)> {
+        let pixels = level.width as u64 * level.height as u64;
+        if pixels > self.manifest.params.mosaic.max_level_pixels {
+            return Err(FormatError::invalid(
+                Location::field(self.dir.join("map.json"), None, "levels.width"),
+                format!(
+                    "the level is {}x{} pixels, over mosaic.max_level_pixels ({})",
+                    level.width, level.height, self.manifest.params.mosaic.max_level_pixels
+                ),
+            ));
+        }
+        let open = |rel: &str| -> Result<image::ImageReader<std::io::BufReader<std::fs::File>>> {
             let path = self.dir.join(rel);
-            let img = image::ImageReader::open(&path)
+            let reader = image::ImageReader::open(&path)
                 .map_err(|e| FormatError::io(&path, e))?
-                .decode()
-                .map_err(|e| FormatError::invalid(Location::file(&path), e.to_string()))?
-                .to_luma8();
-            Ok((img.width(), img.height(), img.into_raw()))
-        };
-        let (w, h, m) = read8(&level.layers.mosaic)?;
-        let (vw, vh, v) = read8(&level.layers.validity)?;
-        let weight_path = self.dir.join(&level.layers.weight);
-        let (ww, wh, wt) = crate::imageio::load_png_u16(&weight_path)?;
-        for (rel, size) in [
-            (&level.layers.mosaic, (w, h)),
-            (&level.layers.validity, (vw, vh)),
-            (&level.layers.weight, (ww, wh)),
-        ] {
-            if size != (level.width, level.height) {
+                .with_guessed_format()
+                .map_err(|e| FormatError::io(&path, e))?;
+            let (w, h) = image::ImageReader::open(&path)
+                .and_then(|r| r.with_guessed_format())
+                .map_err(|e| FormatError::io(&path, e))?
+                .into_dimensions()
+                .map_err(|e| FormatError::invalid(Location::file(&path), e.to_string()))?;
+            if (w, h) != (level.width, level.height) {
                 return Err(FormatError::invalid(
-                    Location::file(self.dir.join(rel)),
+                    Location::file(&path),
                     format!(
-                        "the layer is {}x{}, map.json says its level is {}x{}",
-                        size.0, size.1, level.width, level.height
+                        "the layer is {w}x{h}, map.json says its level is {}x{}",
+                        level.width, level.height
                     ),
                 ));
             }
-        }
+            let mut reader = reader;
+            let mut limits = image::Limits::default();
+            // Room for a 16-bit RGBA layer of the level's size, and no more.
+            limits.max_alloc = Some(pixels.saturating_mul(8).max(1 << 20));
+            reader.limits(limits);
+            Ok(reader)
+        };
+        let decode = |rel: &str| -> Result<image::DynamicImage> {
+            open(rel)?.decode().map_err(|e| {
+                FormatError::invalid(Location::file(self.dir.join(rel)), e.to_string())
+            })
+        };
+        let (w, h) = (level.width, level.height);
+        let m = decode(&level.layers.mosaic)?.to_luma8().into_raw();
+        let v = decode(&level.layers.validity)?.to_luma8().into_raw();
+        let wt = decode(&level.layers.weight)?.to_luma16().into_raw();
         Ok(LevelLayers {
             width: w,
             height: h,

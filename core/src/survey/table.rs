@@ -75,6 +75,20 @@ impl Table {
             if record.iter().all(|f| f.is_empty()) {
                 continue;
             }
+            // Ids, names and paths are one line of printable text: a quoted cell
+            // holding a line break or a control character is a broken file, not a name.
+            for (field, header) in record.iter().zip(&headers) {
+                if let Some(c) = field.chars().find(|c| c.is_control()) {
+                    return Err(FormatError::invalid(
+                        Location::field(path, Some(line), header.clone()),
+                        format!(
+                            "the cell holds a control character ({}): `{}`",
+                            c.escape_default(),
+                            crate::io::shorten(field, 40)
+                        ),
+                    ));
+                }
+            }
             rows.push(Row {
                 line,
                 fields: record.iter().map(str::to_string).collect(),
@@ -101,7 +115,11 @@ impl Table {
                 Location::field(&self.path, Some(1), name),
                 format!(
                     "required column is missing (header has: {})",
-                    self.headers.join(", ")
+                    self.headers
+                        .iter()
+                        .map(|h| crate::io::shorten(h, 40))
+                        .collect::<Vec<_>>()
+                        .join(", ")
                 ),
             ));
         }
