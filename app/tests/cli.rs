@@ -563,6 +563,10 @@ fn map_tree(root: &Path) -> Vec<(String, Vec<u8>)> {
             if rel == "map.json" {
                 let mut doc: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
                 doc["build"]["build_s"] = serde_json::Value::Null;
+                if doc["build"]["registration"].is_object() {
+                    doc["build"]["registration"]["seconds"] = serde_json::Value::Null;
+                    doc["build"]["registration"]["ms_per_pair"] = serde_json::Value::Null;
+                }
                 bytes = doc.to_string().into_bytes();
             }
             out.push((rel, bytes));
@@ -591,10 +595,13 @@ fn a_rebuild_killed_at_any_moment_leaves_the_previous_map_or_the_new_one_whole()
         cmd
     };
     let mut expected = Vec::new();
+    let started = std::time::Instant::now();
     for which in 0..2 {
         run_ok(&mut build(which));
         expected.push(map_tree(&map));
     }
+    // Kills spread over the whole of a build, its writing included.
+    let step_ms = (started.elapsed().as_millis() as u64 / 2 / 20).max(20);
     assert_ne!(expected[0], expected[1]);
     // A file of the user's beside the map survives every rebuild.
     std::fs::write(map.join("notes.txt"), b"surveyed 2026-12-14").unwrap();
@@ -612,7 +619,7 @@ fn a_rebuild_killed_at_any_moment_leaves_the_previous_map_or_the_new_one_whole()
             .stderr(std::process::Stdio::null())
             .spawn()
             .unwrap();
-        std::thread::sleep(std::time::Duration::from_millis(k * 45));
+        std::thread::sleep(std::time::Duration::from_millis(k * step_ms));
         // SIGKILL: no chance to clean up.
         let _ = child.kill();
         child.wait().unwrap();
@@ -623,7 +630,7 @@ fn a_rebuild_killed_at_any_moment_leaves_the_previous_map_or_the_new_one_whole()
             assert!(
                 now == expected[next],
                 "killed after {} ms: the map folder is neither the previous map nor the new one",
-                k * 45
+                k * step_ms
             );
             replaced += 1;
             current = next;
@@ -820,6 +827,47 @@ fn an_outlying_pose_or_anchor_is_reported_and_left_out() {
     );
     // The level stays the size of the tunnel, not a kilometre wide.
     assert!(manifest["levels"][0]["width"].as_u64().unwrap() < 4000);
+}
+
+#[test]
+fn a_build_with_registration_reports_every_edge() {
+    let tmp = tempfile::tempdir().unwrap();
+    let params = tmp.path().join("p.json");
+    std::fs::write(&params, r#"{"register": {"neighbours": 2}}"#).unwrap();
+    let map = tmp.path().join("map");
+    let stderr = run_ok(
+        timtam()
+            .arg("build")
+            .arg(sample())
+            .arg("--out")
+            .arg(&map)
+            .arg("--params")
+            .arg(&params),
+    );
+    assert!(stderr.contains("frame pairs registered"), "{stderr}");
+    assert!(
+        stderr.contains("reference poses against ground truth"),
+        "{stderr}"
+    );
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(map.join("map.json")).unwrap()).unwrap();
+    let registration = &manifest["build"]["registration"];
+    assert!(
+        registration["edges"].as_u64().unwrap() > 150,
+        "{registration}"
+    );
+    let error = &manifest["build"]["reference_pose_error_m"];
+    assert!(error["rms"].as_f64().unwrap() < 0.02, "{error}");
+    let graph = std::fs::read_to_string(map.join("pose_graph.csv")).unwrap();
+    let mut lines = graph.lines();
+    assert_eq!(
+        lines.next(),
+        Some(
+            "kind,from,to,residual_mm,residual_deg,normalised,weight,sigma_mm,sigma_deg,disagrees"
+        )
+    );
+    let kinds: Vec<&str> = lines.filter_map(|l| l.split(',').next()).collect();
+    assert!(kinds.contains(&"odometry") && kinds.contains(&"registration"));
 }
 
 #[test]

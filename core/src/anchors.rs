@@ -6,6 +6,7 @@
 
 use crate::error::Warning;
 use crate::geometry::{Pose2, angle_diff, wrap_angle};
+use crate::register::Registration;
 use crate::survey::{Anchor, Frame, Role, SkippedFrame};
 use nalgebra::DVector;
 use nalgebra_sparse::{CooMatrix, CscMatrix, factorization::CscCholesky};
@@ -59,7 +60,66 @@ pub struct ReferencePoses {
     /// Reference frames with neither odometry nor an anchor with heading.
     pub skipped: Vec<SkippedFrame>,
     pub warnings: Vec<Warning>,
+    /// Every odometry and registration edge of the solve, with its residual.
+    pub edges: Vec<EdgeResidual>,
+    /// What registration did, where it ran.
+    pub registration: Option<crate::register::RegistrationSummary>,
 }
+
+/// What an edge of the pose solve measured.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EdgeKind {
+    Odometry,
+    /// A registration of a frame with one of the next frames of its camera.
+    Registration,
+    /// A registration of frames of different passes.
+    LoopClosure,
+}
+
+impl EdgeKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            EdgeKind::Odometry => "odometry",
+            EdgeKind::Registration => "registration",
+            EdgeKind::LoopClosure => "loop_closure",
+        }
+    }
+}
+
+/// One edge after the solve.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct EdgeResidual {
+    pub kind: EdgeKind,
+    pub from: String,
+    pub to: String,
+    /// How far the solved poses are from what the edge measured.
+    pub residual_mm: f64,
+    pub residual_deg: f64,
+    /// The residual in the edge's own standard deviations.
+    pub normalised: f64,
+    /// The weight the robust loss left it, 0 to 1.
+    pub weight: f64,
+    /// The edge's standard deviations: position (mm), heading (degrees).
+    pub sigma_mm: f64,
+    pub sigma_deg: f64,
+}
+
+impl EdgeResidual {
+    /// Whether the edge disagrees with the rest: more than [`CAUCHY_SCALE`] of its sigmas
+    /// off, so the loss left it under half its weight.
+    pub fn disagrees(&self) -> bool {
+        self.normalised > CAUCHY_SCALE
+    }
+}
+
+/// The Cauchy loss' scale, in an edge's standard deviations: `rho(r) = c²/2 ·
+/// ln(1 + (r/c)²)`, weight `1 / (1 + (r/c)²)`. Cauchy rather than Huber because a
+/// slipping wheel is wrong by tens of sigmas over many consecutive edges: Huber keeps a
+/// constant pull per edge, which many such edges add up to a bend; Cauchy's pull fades.
+/// The first iterations are plain least squares (from the odometry-and-anchor guess,
+/// where the loss could not yet tell good edges from bad).
+pub const CAUCHY_SCALE: f64 = 3.0;
 
 struct State {
     odom: Pose2,
@@ -67,11 +127,24 @@ struct State {
     frames: Vec<usize>,
 }
 
-/// Solves the reference poses of `frames` given `anchors`.
+/// Solves the reference poses of `frames` given `anchors`, from odometry alone.
 pub fn solve_reference_poses(
     frames: &[Frame],
     anchors: &[Anchor],
     noise: &AdjustmentNoise,
+) -> ReferencePoses {
+    solve_reference_poses_with(frames, anchors, noise, &[])
+}
+
+/// Solves the reference poses of `frames` from odometry, `anchors` and the frames'
+/// registrations against each other: one least-squares problem, with a Cauchy loss on
+/// the odometry and registration edges so that a slipping wheel or a wrong registration
+/// is outvoted rather than bending the map (see [`CAUCHY_SCALE`]).
+pub fn solve_reference_poses_with(
+    frames: &[Frame],
+    anchors: &[Anchor],
+    noise: &AdjustmentNoise,
+    registrations: &[Registration],
 ) -> ReferencePoses {
     let mut result = ReferencePoses {
         world_from_vehicle: vec![None; frames.len()],
@@ -79,6 +152,8 @@ pub fn solve_reference_poses(
         anchors_used: 0,
         skipped: Vec::new(),
         warnings: Vec::new(),
+        edges: Vec::new(),
+        registration: None,
     };
     let anchor_of: HashMap<&str, &Anchor> =
         anchors.iter().map(|a| (a.frame_id.as_str(), a)).collect();
@@ -212,20 +287,85 @@ pub fn solve_reference_poses(
     if priors.len() >= 2 {
         piecewise_initial_guess(&odom, &priors, &mut poses);
     }
+    // The edges: odometry between consecutive states, registrations between theirs.
+    let mut edges: Vec<Edge> = odom
+        .windows(2)
+        .enumerate()
+        .map(|(k, w)| {
+            let z = w[0].between(&w[1]);
+            let d = z.x.hypot(z.y);
+            let st = noise.odom_translation.0 + noise.odom_translation.1 * d;
+            let sr = noise.odom_rotation.0 + noise.odom_rotation.1 * d;
+            Edge {
+                kind: EdgeKind::Odometry,
+                a: k,
+                b: k + 1,
+                z,
+                sigma: [st, st, sr],
+            }
+        })
+        .collect();
+    let mut state_of: HashMap<usize, usize> = HashMap::new();
+    for (s, state) in states.iter().enumerate() {
+        for &i in &state.frames {
+            state_of.insert(i, s);
+        }
+    }
+    for r in registrations {
+        if let (Some(&a), Some(&b)) = (state_of.get(&r.pair.from), state_of.get(&r.pair.to))
+            && a != b
+        {
+            // The registration relates vehicles, as the states are.
+            edges.push(Edge {
+                kind: if r.pair.loop_closure {
+                    EdgeKind::LoopClosure
+                } else {
+                    EdgeKind::Registration
+                },
+                a,
+                b,
+                z: r.from_from_to,
+                sigma: [r.sigma_m, r.sigma_m, r.sigma_rad],
+            });
+        }
+    }
+    let registered = edges.len() > odom.len().saturating_sub(1);
     result.alignment = match priors.len() {
-        0 => Alignment::Odometry,
-        1 => Alignment::Rigid,
-        _ => match adjust(&odom, &priors, noise, &mut poses) {
+        0 if !registered => Alignment::Odometry,
+        1 if !registered => Alignment::Rigid,
+        _ => match adjust(&edges, &priors, noise, &mut poses) {
             Ok(alignment) => alignment,
             Err(message) => {
                 result.warnings.push(Warning {
                     location: "anchors".into(),
                     message: format!("{message}; using the rigid alignment"),
                 });
+                poses = rigid_alignment(&odom, &priors)
+                    .map(|t| odom.iter().map(|o| t * *o).collect())
+                    .unwrap_or_else(|| odom.clone());
                 Alignment::Rigid
             }
         },
     };
+    let frame_of = |s: usize| frames[states[s].frames[0]].frame_id.clone();
+    result.edges = edges
+        .iter()
+        .map(|e| {
+            let (t, r) = e.residual(&poses[e.a], &poses[e.b]);
+            let normalised = e.normalised(&poses[e.a], &poses[e.b]);
+            EdgeResidual {
+                kind: e.kind,
+                from: frame_of(e.a),
+                to: frame_of(e.b),
+                residual_mm: t * 1e3,
+                residual_deg: r.to_degrees(),
+                normalised,
+                weight: cauchy_weight(normalised),
+                sigma_mm: e.sigma[0] * 1e3,
+                sigma_deg: e.sigma[2].to_degrees(),
+            }
+        })
+        .collect();
     for (state, pose) in states.iter().zip(&poses) {
         for &i in &state.frames {
             result.world_from_vehicle[i] = Some(pose.normalized());
@@ -526,34 +666,87 @@ fn piecewise_initial_guess(
     }
 }
 
+/// A relative-pose edge between two states: `b` seen from `a` is `z`.
+struct Edge {
+    kind: EdgeKind,
+    a: usize,
+    b: usize,
+    z: Pose2,
+    /// Standard deviations of the residual's x, y (metres) and heading (radians).
+    sigma: [f64; 3],
+}
+
+impl Edge {
+    /// The residual `[x, y, theta]` in `a`'s frame.
+    fn error(&self, a: &Pose2, b: &Pose2) -> [f64; 3] {
+        let (s, c) = a.theta.sin_cos();
+        let (dx, dy) = (b.x - a.x, b.y - a.y);
+        [
+            c * dx + s * dy - self.z.x,
+            -s * dx + c * dy - self.z.y,
+            angle_diff(b.theta - a.theta, self.z.theta),
+        ]
+    }
+
+    /// Position (metres) and heading (radians) residuals.
+    fn residual(&self, a: &Pose2, b: &Pose2) -> (f64, f64) {
+        let e = self.error(a, b);
+        (e[0].hypot(e[1]), e[2].abs())
+    }
+
+    /// The residual in standard deviations (the Mahalanobis norm).
+    fn normalised(&self, a: &Pose2, b: &Pose2) -> f64 {
+        let e = self.error(a, b);
+        e.iter()
+            .zip(&self.sigma)
+            .map(|(e, s)| (e / s).powi(2))
+            .sum::<f64>()
+            .sqrt()
+    }
+}
+
+/// The Cauchy loss' weight of a residual of `r` standard deviations.
+fn cauchy_weight(r: f64) -> f64 {
+    1.0 / (1.0 + (r / CAUCHY_SCALE).powi(2))
+}
+
+/// Iterations of plain least squares before the robust loss weighs the edges.
+const PLAIN_ITERATIONS: usize = 3;
+
 #[allow(clippy::needless_range_loop)] // 3×3 block algebra reads best with indices
 fn adjust(
-    odom: &[Pose2],
+    edges: &[Edge],
     priors: &[(usize, [f64; 2], Option<f64>)],
     noise: &AdjustmentNoise,
     poses: &mut [Pose2],
 ) -> Result<Alignment, String> {
     let n = poses.len();
-    let measurements: Vec<Pose2> = odom.windows(2).map(|w| w[0].between(&w[1])).collect();
+    if n == 0 {
+        return Ok(Alignment::Odometry);
+    }
+    // Without an anchor with a heading, the first state keeps its guessed heading (and,
+    // without any anchor, its position): the gauge the edges leave free.
+    let gauge = poses[0];
+    let fix_heading = !priors.iter().any(|p| p.2.is_some());
+    let fix_position = priors.is_empty();
+    let robust_edges = edges.len() > n.saturating_sub(1);
     let mut iterations = 0;
-    for _ in 0..30 {
+    for iteration in 0..40 {
         iterations += 1;
+        let robust = robust_edges && iteration >= PLAIN_ITERATIONS;
         let mut coo = CooMatrix::new(3 * n, 3 * n);
         let mut g = DVector::<f64>::zeros(3 * n);
-        // Odometry factors.
-        for (k, z) in measurements.iter().enumerate() {
-            let (a, b) = (poses[k], poses[k + 1]);
+        for edge in edges {
+            let (a, b) = (poses[edge.a], poses[edge.b]);
             let (s, c) = a.theta.sin_cos();
             let (dx, dy) = (b.x - a.x, b.y - a.y);
-            let e = [
-                c * dx + s * dy - z.x,
-                -s * dx + c * dy - z.y,
-                angle_diff(b.theta - a.theta, z.theta),
-            ];
-            let d = z.x.hypot(z.y);
-            let st = noise.odom_translation.0 + noise.odom_translation.1 * d;
-            let sr = noise.odom_rotation.0 + noise.odom_rotation.1 * d;
-            let w = [1.0 / (st * st), 1.0 / (st * st), 1.0 / (sr * sr)];
+            let e = edge.error(&a, &b);
+            let rho = if robust {
+                cauchy_weight(edge.normalised(&a, &b))
+            } else {
+                1.0
+            };
+            let w = edge.sigma.map(|s| rho / (s * s));
             // Jacobians w.r.t. (xa, ya, tha) and (xb, yb, thb).
             let ja = [
                 [-c, -s, -s * dx + c * dy],
@@ -561,7 +754,7 @@ fn adjust(
                 [0.0, 0.0, -1.0],
             ];
             let jb = [[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]];
-            let blocks = [(3 * k, &ja), (3 * (k + 1), &jb)];
+            let blocks = [(3 * edge.a, &ja), (3 * edge.b, &jb)];
             for &(ri, ji) in &blocks {
                 for p in 0..3 {
                     let mut grad = 0.0;
@@ -597,6 +790,16 @@ fn adjust(
                 coo.push(3 * s + 2, 3 * s + 2, wh);
             }
         }
+        if fix_heading {
+            g[2] += wh * angle_diff(poses[0].theta, gauge.theta);
+            coo.push(2, 2, wh);
+        }
+        if fix_position {
+            g[0] += wp * (poses[0].x - gauge.x);
+            g[1] += wp * (poses[0].y - gauge.y);
+            coo.push(0, 0, wp);
+            coo.push(1, 1, wp);
+        }
         // A whisper of damping keeps gauge-free directions (collinear heading-free
         // anchors) solvable without moving anything measurable.
         for i in 0..3 * n {
@@ -619,16 +822,20 @@ fn adjust(
         if !largest.is_finite() {
             return Err("the anchor adjustment diverged".into());
         }
-        if largest < 1e-7 {
+        if largest < 1e-7 && (robust || !robust_edges) {
             break;
         }
     }
-    let rms = (priors
-        .iter()
-        .map(|&(s, p, _)| (poses[s].x - p[0]).powi(2) + (poses[s].y - p[1]).powi(2))
-        .sum::<f64>()
-        / priors.len() as f64)
-        .sqrt();
+    let rms = if priors.is_empty() {
+        0.0
+    } else {
+        (priors
+            .iter()
+            .map(|&(s, p, _)| (poses[s].x - p[0]).powi(2) + (poses[s].y - p[1]).powi(2))
+            .sum::<f64>()
+            / priors.len() as f64)
+            .sqrt()
+    };
     Ok(Alignment::LeastSquares {
         iterations,
         rms_anchor_residual_m: rms,
@@ -863,6 +1070,116 @@ mod tests {
             r.warnings[0].message.contains("no other anchor says which"),
             "{}",
             r.warnings[0]
+        );
+    }
+
+    /// Registrations of each frame with the next, from the truth with a little noise.
+    fn registrations(truth: &[Pose2], wrong: Option<usize>) -> Vec<Registration> {
+        let mut rng = crate::rng::Rng::new(3);
+        (0..truth.len() - 1)
+            .map(|k| {
+                let z = truth[k].between(&truth[k + 1]);
+                let mut z = Pose2::new(z.x + rng.gauss(0.0005), z.y + rng.gauss(0.0005), z.theta);
+                if wrong == Some(k) {
+                    z.x += 0.2;
+                }
+                Registration {
+                    pair: crate::register::Pair {
+                        from: k,
+                        to: k + 1,
+                        loop_closure: false,
+                    },
+                    from_from_to: z,
+                    sigma_m: 0.0007,
+                    sigma_rad: 0.0005,
+                    confidence: 0.5,
+                    score: 10.0,
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn registrations_outvote_a_slip_and_a_wrong_edge() {
+        let (truth, mut frames) = drifting(120);
+        // Wheel slip over frames 50 to 60: odometry reports 60 % of the motion.
+        let mut odom = frames[0].odom.unwrap();
+        let increments: Vec<Pose2> = frames
+            .windows(2)
+            .map(|w| w[0].odom.unwrap().between(&w[1].odom.unwrap()))
+            .collect();
+        for (k, inc) in increments.iter().enumerate() {
+            let factor = if (50..60).contains(&k) { 0.6 } else { 1.0 };
+            odom = odom * Pose2::new(inc.x * factor, inc.y * factor, inc.theta);
+            frames[k + 1].odom = Some(odom);
+        }
+        let anchors = [0, 40, 80, 119].map(|i| anchor(&frames, &truth, i, true));
+        let rms = |r: &ReferencePoses| {
+            (r.world_from_vehicle
+                .iter()
+                .zip(&truth)
+                .map(|(p, t)| p.unwrap().distance(t).powi(2))
+                .sum::<f64>()
+                / truth.len() as f64)
+                .sqrt()
+        };
+        let odometry_only = solve_reference_poses(&frames, &anchors, &AdjustmentNoise::default());
+        let edges = registrations(&truth, Some(90));
+        let r = solve_reference_poses_with(&frames, &anchors, &AdjustmentNoise::default(), &edges);
+        let (before, after) = (rms(&odometry_only), rms(&r));
+        println!(
+            "odometry and anchors {:.1} mm RMS, with registrations {:.2} mm",
+            before * 1e3,
+            after * 1e3
+        );
+        assert!(
+            before > 0.05,
+            "the slip bends the odometry-only map: {before}"
+        );
+        assert!(after < 0.005, "{after}");
+        // The wrong registration and the slipping odometry are the edges that disagree.
+        let disagreeing: Vec<&EdgeResidual> = r.edges.iter().filter(|e| e.disagrees()).collect();
+        assert!(
+            disagreeing
+                .iter()
+                .any(|e| e.kind == EdgeKind::Registration && e.from == "f90" && e.weight < 0.01)
+        );
+        assert!(
+            disagreeing
+                .iter()
+                .any(|e| e.kind == EdgeKind::Odometry && e.from == "f55")
+        );
+        assert!(
+            disagreeing
+                .iter()
+                .all(|e| e.kind == EdgeKind::Odometry || e.from == "f90")
+        );
+    }
+
+    #[test]
+    fn registrations_without_anchors_correct_odometry_in_its_frame() {
+        let (truth, frames) = drifting(60);
+        let r = solve_reference_poses_with(
+            &frames,
+            &[],
+            &AdjustmentNoise::default(),
+            &registrations(&truth, None),
+        );
+        // The first frame stays where odometry put it; the shape follows the images.
+        assert!(
+            r.world_from_vehicle[0]
+                .unwrap()
+                .distance(&frames[0].odom.unwrap())
+                < 1e-6
+        );
+        let start = truth[0].between(&truth[59]);
+        let solved = r.world_from_vehicle[0]
+            .unwrap()
+            .between(&r.world_from_vehicle[59].unwrap());
+        assert!(
+            start.distance(&solved) < 0.03,
+            "{}",
+            start.distance(&solved)
         );
     }
 

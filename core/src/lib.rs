@@ -31,6 +31,7 @@ pub mod plots;
 pub mod preprocess;
 pub mod raster;
 pub mod refine;
+pub mod register;
 pub mod report;
 pub mod rng;
 pub mod simulate;

@@ -159,6 +159,47 @@ impl std::fmt::Display for ConfidenceKind {
     }
 }
 
+/// Registration of reference frames against each other (spec §4.2, v2): each frame is
+/// registered to the frames after it and to frames of other passes over the same
+/// ceiling, and the registrations join odometry and anchors in the pose solve.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RegisterParams {
+    /// How many following frames of the same camera each frame is registered to; 0
+    /// turns registration off. Default 0 (off) while registration's heading bias is
+    /// worked on; 2 is the setting to use.
+    pub neighbours: u32,
+    /// At most this many frames of other passes (loops, a drift driven twice) each
+    /// frame is registered to. Default 2.
+    pub loop_pairs: u32,
+    /// Search half-range along the vehicle's heading around odometry's relative pose,
+    /// metres: wide enough for wheel slip. Default 0.3.
+    pub axial_m: f64,
+    /// Search half-range across it, metres. Default 0.15.
+    pub traverse_m: f64,
+    /// Heading search half-range, radians. Default 0.035 (2°).
+    pub rot_rad: f64,
+    /// Heading step, radians: finer than the refinement's, since a registration's
+    /// heading carries over the whole map. Default 0.0035 (0.2°).
+    pub rot_step_rad: f64,
+    /// Confidence (`1 - best/alt`) a registration needs to become an edge. Default 0.15.
+    pub min_confidence: f64,
+}
+
+impl Default for RegisterParams {
+    fn default() -> Self {
+        Self {
+            neighbours: 0,
+            loop_pairs: 2,
+            axial_m: 0.3,
+            traverse_m: 0.15,
+            rot_rad: 0.035,
+            rot_step_rad: 0.0035,
+            min_confidence: 0.15,
+        }
+    }
+}
+
 /// Wi-Fi path-loss model (spec §4.6).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -227,6 +268,7 @@ pub struct Params {
     pub mosaic: MosaicParams,
     pub refine: RefineParams,
     pub wifi: WifiParams,
+    pub register: RegisterParams,
 }
 
 impl Params {
@@ -372,7 +414,39 @@ impl Params {
         let m = &self.mosaic;
         let r = &self.refine;
         let w = &self.wifi;
-        let checks: [(&str, bool, &str); 20] = [
+        let g = &self.register;
+        let checks: [(&str, bool, &str); 27] = [
+            (
+                "register.rot_step_rad",
+                g.rot_step_rad.is_finite() && g.rot_step_rad > 1e-5 && g.rot_step_rad <= 0.1,
+                "must be in (1e-5, 0.1]",
+            ),
+            (
+                "register.neighbours",
+                g.neighbours <= 8,
+                "must be 0 (off) to 8",
+            ),
+            ("register.loop_pairs", g.loop_pairs <= 8, "must be 0 to 8"),
+            (
+                "register.axial_m",
+                g.axial_m.is_finite() && (0.01..=5.0).contains(&g.axial_m),
+                "must be between 0.01 and 5 m",
+            ),
+            (
+                "register.traverse_m",
+                g.traverse_m.is_finite() && (0.01..=5.0).contains(&g.traverse_m),
+                "must be between 0.01 and 5 m",
+            ),
+            (
+                "register.rot_rad",
+                g.rot_rad.is_finite() && (0.0..=0.5).contains(&g.rot_rad),
+                "must be between 0 and 0.5 rad",
+            ),
+            (
+                "register.min_confidence",
+                g.min_confidence.is_finite() && (0.0..=1.0).contains(&g.min_confidence),
+                "must be between 0 and 1",
+            ),
             (
                 "mosaic.resolution_m",
                 m.resolution_m.is_finite() && (0.001..=1.0).contains(&m.resolution_m),

@@ -53,7 +53,33 @@ pub fn build_in_memory(
     cancel: &AtomicBool,
 ) -> Result<(BuiltMap, ReferencePoses), JobError> {
     let anchors = survey.all_anchors();
-    let poses = solve_reference_poses(&survey.frames, &anchors, &AdjustmentNoise::default());
+    let progress = std::sync::Mutex::new(&mut *on_frame);
+    let poses = solve_poses(
+        survey,
+        &anchors,
+        params,
+        &|done, total| {
+            if let Ok(mut on_frame) = progress.lock() {
+                on_frame(&BuildProgress {
+                    stage: crate::mosaic::BuildStage::Registering,
+                    done,
+                    total,
+                    level: 0,
+                    rect: crate::grid::PixelRect {
+                        c0: 0,
+                        q0: 0,
+                        width: 0,
+                        height: 0,
+                    },
+                    frame_id: String::new(),
+                });
+            }
+        },
+        cancel,
+    );
+    if cancel.load(std::sync::atomic::Ordering::Relaxed) {
+        return Err(JobError::Build(BuildError::Cancelled));
+    }
     let options = BuildOptions::new(params.mosaic.clone());
     let mut built = build_mosaics(survey, &poses, &options, on_frame, cancel)?;
     let mut skipped = survey.skipped_frames(Role::Reference);
@@ -61,6 +87,42 @@ pub fn build_in_memory(
     skipped.append(&mut built.skipped);
     built.skipped = skipped;
     Ok((built, poses))
+}
+
+/// The reference poses of a survey (spec §4.2): odometry and `anchors` first, then,
+/// unless `register.neighbours` is 0, every overlapping pair of reference frames
+/// registered (`progress(done, total)` counts pairs) and all solved together. Stretches
+/// where no pair registered (featureless ceiling) keep odometry and are reported.
+pub fn solve_poses(
+    survey: &Survey,
+    anchors: &[crate::survey::Anchor],
+    params: &Params,
+    progress: &(dyn Fn(usize, usize) + Sync),
+    cancel: &AtomicBool,
+) -> ReferencePoses {
+    let noise = AdjustmentNoise::default();
+    let guess = solve_reference_poses(&survey.frames, anchors, &noise);
+    let pairs = crate::register::candidate_pairs(survey, &guess, &params.register);
+    if pairs.is_empty() {
+        return guess;
+    }
+    let registration =
+        crate::register::register_pairs(survey, &guess, &pairs, params, progress, cancel);
+    let mut poses = crate::anchors::solve_reference_poses_with(
+        &survey.frames,
+        anchors,
+        &noise,
+        &registration.edges,
+    );
+    poses.registration = Some(crate::register::summarise(survey, &pairs, &registration));
+    poses
+        .warnings
+        .extend(crate::register::unregistered_stretches(
+            survey,
+            &pairs,
+            &registration,
+        ));
+    poses
 }
 
 /// Builds the map of a survey into `out` (`map.json`, layers, world files, poses).
@@ -82,21 +144,32 @@ pub fn build_map(
         return Err(JobError::NothingToBuild(why));
     }
     let build_s = start.elapsed().as_secs_f64();
+    let disagreeing: Vec<&crate::anchors::EdgeResidual> =
+        poses.edges.iter().filter(|e| e.disagrees()).collect();
     let info = serde_json::json!({
         "alignment": poses.alignment,
         "anchors_used": poses.anchors_used,
         "build_s": build_s,
         "reference_poses": "reference_poses.csv",
+        "pose_graph": "pose_graph.csv",
         "pose_warnings": poses.warnings.iter().map(|w| w.to_string()).collect::<Vec<_>>(),
+        "registration": poses.registration,
+        "edges": poses.edges.len(),
+        "edges_disagreeing": disagreeing,
+        "reference_pose_error_m": reference_pose_error(survey, &poses),
     });
     let poses_csv = poses_csv(survey, &poses);
+    let graph_csv = pose_graph_csv(&poses);
     let manifest = write_map(
         out,
         &mut built,
         &survey.root.display().to_string(),
         params,
         info,
-        &[("reference_poses.csv", poses_csv.as_bytes())],
+        &[
+            ("reference_poses.csv", poses_csv.as_bytes()),
+            ("pose_graph.csv", graph_csv.as_bytes()),
+        ],
     )?;
     Ok(BuildReport {
         manifest,
@@ -104,6 +177,57 @@ pub fn build_map(
         build_s,
         skipped: built.skipped,
     })
+}
+
+/// How far the solved reference poses are from the ground truth, where reference
+/// frames have one.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct PoseError {
+    pub rms: f64,
+    pub median: f64,
+    pub max: f64,
+    pub frames: usize,
+}
+
+/// The reference poses' error against `gt_*`, or none without ground truth.
+pub fn reference_pose_error(survey: &Survey, poses: &ReferencePoses) -> Option<PoseError> {
+    let errors: Vec<f64> = survey
+        .frames
+        .iter()
+        .zip(&poses.world_from_vehicle)
+        .filter(|(f, _)| f.role == Role::Reference)
+        .filter_map(|(f, p)| Some(p.as_ref()?.distance(f.gt.as_ref()?)))
+        .collect();
+    let stats = crate::evaluate::Stats::of(&errors)?;
+    Some(PoseError {
+        rms: (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt(),
+        median: stats.median,
+        max: errors.iter().copied().fold(0.0, f64::max),
+        frames: stats.count,
+    })
+}
+
+/// `pose_graph.csv`: every edge of the pose solve with its residual and robust weight.
+pub fn pose_graph_csv(poses: &ReferencePoses) -> String {
+    let mut text = String::from(
+        "kind,from,to,residual_mm,residual_deg,normalised,weight,sigma_mm,sigma_deg,disagrees\n",
+    );
+    for e in &poses.edges {
+        text.push_str(&format!(
+            "{},{},{},{:.4},{:.5},{:.3},{:.4},{:.4},{:.5},{}\n",
+            e.kind.name(),
+            e.from,
+            e.to,
+            e.residual_mm,
+            e.residual_deg,
+            e.normalised,
+            e.weight,
+            e.sigma_mm,
+            e.sigma_deg,
+            e.disagrees()
+        ));
+    }
+    text
 }
 
 /// `reference_poses.csv`: every placed reference frame's `world_from_vehicle`.

@@ -211,6 +211,9 @@ pub struct EvalReport {
     pub score: ScoreKind,
     pub confidence: ConfidenceKind,
     pub build_s: f64,
+    /// The map's reference poses against their ground truth ("none" without it).
+    #[serde(serialize_with = "or_none")]
+    pub reference_pose_error_m: Option<pipeline::PoseError>,
     #[serde(serialize_with = "or_none")]
     pub refine_ms_per_query: Option<MeanMedian>,
     pub skipped_frames: Vec<SkippedFrame>,
@@ -261,6 +264,7 @@ pub fn evaluate_survey(
             score: params.refine.score,
             confidence: params.refine.confidence,
             build_s,
+            reference_pose_error_m: pipeline::reference_pose_error(survey, &poses),
             refine_ms_per_query: t.map(|t| MeanMedian {
                 mean: t.mean,
                 median: t.median,
@@ -417,6 +421,7 @@ mod tests {
             score: ScoreKind::Zncc,
             confidence: ConfidenceKind::Ratio,
             build_s: 1.0,
+            reference_pose_error_m: None,
             refine_ms_per_query: Some(MeanMedian {
                 mean: 2.0,
                 median: 1.5,

@@ -20,6 +20,7 @@ pub fn build(
         &params,
         out,
         &mut |p| {
+            bar.set_message(p.stage.label());
             bar.set_length(p.total as u64);
             bar.set_position(p.done as u64);
         },
@@ -32,6 +33,47 @@ pub fn build(
     }
     for s in &report.skipped {
         eprintln!("skipped frame {}: {}", s.frame_id, s.reason);
+    }
+    let poses = &report.poses;
+    if let Some(r) = &poses.registration {
+        let disagreeing: Vec<&timtam_core::anchors::EdgeResidual> =
+            poses.edges.iter().filter(|e| e.disagrees()).collect();
+        eprintln!(
+            "poses: {} of {} frame pairs registered ({} loop closures, {:.1} ms a pair), {} edges, {} disagree with the rest",
+            r.edges,
+            r.pairs,
+            r.loop_closures,
+            r.ms_per_pair,
+            poses.edges.len(),
+            disagreeing.len()
+        );
+        for e in disagreeing.iter().take(10) {
+            eprintln!(
+                "  disagrees: {} {} -> {}: {:.1} mm, {:.2} deg off ({:.1} sigma, weight {:.2})",
+                e.kind.name(),
+                e.from,
+                e.to,
+                e.residual_mm,
+                e.residual_deg,
+                e.normalised,
+                e.weight
+            );
+        }
+        if disagreeing.len() > 10 {
+            eprintln!(
+                "  ... and {} more in pose_graph.csv",
+                disagreeing.len() - 10
+            );
+        }
+    }
+    if let Some(e) = pipeline::reference_pose_error(&survey, poses) {
+        eprintln!(
+            "reference poses against ground truth: {:.1} mm RMS, {:.1} mm median, {:.1} mm max ({} frames)",
+            e.rms * 1e3,
+            e.median * 1e3,
+            e.max * 1e3,
+            e.frames
+        );
     }
     let m = &report.manifest;
     for level in &m.levels {

@@ -25,6 +25,7 @@ pub fn eval(
         &params,
         &coarse.spec(),
         &mut |p| {
+            build_bar.set_message(p.stage.label());
             build_bar.set_length(p.total as u64);
             build_bar.set_position(p.done as u64);
         },

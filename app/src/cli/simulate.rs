@@ -57,6 +57,9 @@ pub struct SimulateArgs {
     /// Coarse-estimate noise: heading degrees.
     #[arg(long = "coarse-heading-deg", default_value_t = 3.0, value_parser = number_in(0.0, 180.0, "°"))]
     pub coarse_heading_deg: f64,
+    /// Wheel slip: over 6 % of the mapping run odometry reports 60 % of the motion.
+    #[arg(long)]
+    pub slip: bool,
 }
 
 pub fn simulate(args: &SimulateArgs) -> Result<()> {
@@ -84,6 +87,7 @@ pub fn simulate(args: &SimulateArgs) -> Result<()> {
         render_images: true,
         texture: args.texture.clone(),
         texture_metres_per_pixel: args.texture_m_per_px,
+        slip: args.slip,
     };
     let bar = progress_bar("rendering frames");
     let data = simulate::simulate_with_progress(&config, out, &|done, total| {

@@ -9,7 +9,7 @@ use std::sync::mpsc::{Receiver, Sender, channel};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use timtam_core::Survey;
-use timtam_core::anchors::{AdjustmentNoise, ReferencePoses, solve_reference_poses};
+use timtam_core::anchors::ReferencePoses;
 use timtam_core::mosaic::IncrementalBuild;
 use timtam_core::params::Params;
 use timtam_core::pipeline::{self, CoarseSource};
@@ -265,11 +265,21 @@ impl Jobs {
     ) {
         let throttle = self.build_throttle;
         self.spawn(JobKind::Build, move |r| {
-            let poses = Arc::new(solve_reference_poses(
-                &survey.frames,
+            r.total.store(0, Ordering::Relaxed);
+            let poses = Arc::new(pipeline::solve_poses(
+                &survey,
                 &anchors,
-                &AdjustmentNoise::default(),
+                &params,
+                &|done, total| {
+                    r.total.store(total, Ordering::Relaxed);
+                    r.done.store(done, Ordering::Relaxed);
+                },
+                &r.cancel,
             ));
+            if r.cancelled() {
+                r.send(JobMsg::Cancelled);
+                return;
+            }
             let mut build = match IncrementalBuild::new(&survey, &poses, &params.mosaic) {
                 Ok(build) => build,
                 Err(e) => {

@@ -42,6 +42,8 @@ impl BuildOptions {
 /// Reported after each frame is added.
 #[derive(Clone, Debug)]
 pub struct BuildProgress {
+    /// What is being counted: frame pairs registered, then frames added.
+    pub stage: BuildStage,
     pub done: usize,
     pub total: usize,
     /// Index into [`BuiltMap::levels`] of the level the frame went to.
@@ -49,6 +51,24 @@ pub struct BuildProgress {
     /// The mosaic pixels it touched.
     pub rect: PixelRect,
     pub frame_id: String,
+}
+
+/// The stages of a build, in order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BuildStage {
+    /// Registering reference frames against each other (`done` and `total` count pairs).
+    Registering,
+    /// Adding frames to the mosaics.
+    Mosaic,
+}
+
+impl BuildStage {
+    pub fn label(self) -> &'static str {
+        match self {
+            BuildStage::Registering => "registering frames",
+            BuildStage::Mosaic => "building mosaic",
+        }
+    }
 }
 
 /// One reference frame to add.
@@ -491,6 +511,7 @@ pub fn build_from_jobs(
                     }
                 };
                 on_frame(&BuildProgress {
+                    stage: BuildStage::Mosaic,
                     done,
                     total,
                     level: job.level,

@@ -395,6 +395,9 @@ pub struct Refinement {
     pub surface: ScoreSurface,
     /// Why the refinement was not applied, when it was not.
     pub reason: Option<String>,
+    /// How sharp the minimum is: the score's second differences at the best fit, per
+    /// full-resolution pixel² in x and y and per heading step² (0 where unknown).
+    pub curvature: [f64; 3],
 }
 
 impl Refinement {
@@ -411,6 +414,7 @@ impl Refinement {
             overlap: 0.0,
             surface,
             reason: Some(reason.to_string()),
+            curvature: [0.0; 3],
         }
     }
 }
@@ -519,6 +523,7 @@ pub fn refine(
         alt_score: ratio.alt_score,
         confidence,
         overlap: fit.overlap,
+        curvature: fit.curvature,
         surface,
         reason: (!applied).then(|| {
             format!(

@@ -433,6 +433,15 @@ pub(super) struct SubPixel {
     pub heading_fraction_rad: f64,
     /// The overlap of the whole-pixel best.
     pub overlap: f64,
+    /// Second differences of the score at the best: per pixel² in x and y, per heading
+    /// step² (0 where a neighbour is missing): how sharply the fit is determined.
+    pub curvature: [f64; 3],
+}
+
+/// The second difference `a - 2b + c`, 0 where a sample is missing or it is negative.
+fn second_difference(a: f64, b: f64, c: f64) -> f64 {
+    let d = a - 2.0 * b + c;
+    if d.is_finite() && d > 0.0 { d } else { 0.0 }
 }
 
 /// Parabolas through the full-resolution neighbours of `best` in x, y and heading (not
@@ -443,14 +452,22 @@ pub(super) fn sub_pixel(scores: &mut Scores, window: &Window, best: Candidate) -
     let last = window.last();
     let (_, overlap) = scores.raw(1, k, dx, dy, r);
     let mut at = |kk: usize, x: i64, y: i64| scores.overlapping(1, kk, x, y, r);
-    let fx = parabola(at(k, dx - 1, dy), score, at(k, dx + 1, dy));
-    let fy = parabola(at(k, dx, dy - 1), score, at(k, dx, dy + 1));
-    let fk = if k > 0 && k < last {
-        parabola(at(k - 1, dx, dy), score, at(k + 1, dx, dy))
+    let (xa, xc) = (at(k, dx - 1, dy), at(k, dx + 1, dy));
+    let (ya, yc) = (at(k, dx, dy - 1), at(k, dx, dy + 1));
+    let fx = parabola(xa, score, xc);
+    let fy = parabola(ya, score, yc);
+    let (fk, ck) = if k > 0 && k < last {
+        let (ka, kc) = (at(k - 1, dx, dy), at(k + 1, dx, dy));
+        (parabola(ka, score, kc), second_difference(ka, score, kc))
     } else {
-        0.0
+        (0.0, 0.0)
     };
     SubPixel {
+        curvature: [
+            second_difference(xa, score, xc),
+            second_difference(ya, score, yc),
+            ck,
+        ],
         dx: dx as f64 + fx,
         dy: dy as f64 + fy,
         heading_offset_rad: window.offsets.get(k).copied().unwrap_or(0.0),

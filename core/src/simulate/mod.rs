@@ -63,7 +63,15 @@ pub struct SimConfig {
     pub texture: Option<std::path::PathBuf>,
     /// Metres one photo pixel covers on the ceiling. Default: the photo's shorter side spans 6 m.
     pub texture_metres_per_pixel: Option<f64>,
+    /// Wheel slip on the mapping run: over a stretch of 6 % of its length (starting at
+    /// 40 %), odometry reports 60 % of the true motion. Default off.
+    #[serde(default)]
+    pub slip: bool,
 }
+
+/// Where the mapping run slips, as fractions of its length, and the fraction of the
+/// motion odometry reports there.
+pub const SLIP_STRETCH: (f64, f64, f64) = (0.40, 0.46, 0.6);
 
 impl Default for SimConfig {
     fn default() -> Self {
@@ -80,6 +88,7 @@ impl Default for SimConfig {
             render_images: true,
             texture: None,
             texture_metres_per_pixel: None,
+            slip: false,
         }
     }
 }
@@ -189,21 +198,33 @@ fn drive(
     speed: f64,
     t0: f64,
     odo: (f64, f64),
+    slip: bool,
     rng: &mut Rng,
 ) -> Run {
     let samples = mine::resample(legs, DS);
     let poses = mine::vehicle_poses(&samples, wander);
+    let length = samples.last().map(|s| s.s).unwrap_or(0.0);
+    let (slip_from, slip_to, slip_factor) = SLIP_STRETCH;
     // Odometry: integrate measured increments (scale error, gyro bias, noise) from the origin.
     let (scale_error, gyro_bias) = odo;
     let mut odom = Vec::with_capacity(poses.len());
     let mut current = Pose2::IDENTITY;
     odom.push(current);
-    for w in poses.windows(2) {
+    for (k, w) in poses.windows(2).enumerate() {
         let truth = w[0].between(&w[1]);
         let dist = truth.x.hypot(truth.y);
+        let along = samples
+            .get(k)
+            .map(|s| s.s / length.max(1e-9))
+            .unwrap_or(0.0);
+        let wheel = if slip && (slip_from..slip_to).contains(&along) {
+            slip_factor
+        } else {
+            1.0
+        };
         let measured = Pose2::new(
-            truth.x * (1.0 + scale_error) + rng.gauss(0.0003),
-            truth.y + rng.gauss(0.0002),
+            truth.x * wheel * (1.0 + scale_error) + rng.gauss(0.0003),
+            truth.y * wheel + rng.gauss(0.0002),
             truth.theta + gyro_bias * dist + rng.gauss(0.0001),
         );
         current = current * measured;
@@ -322,7 +343,8 @@ fn simulate_into(
         rssi_d0_dbm: -38.0,
         eta: 2.3,
         sigma_db: 4.0,
-        odometry_scale_error: rng.range(-0.015, 0.015),
+        // About 1.5 % either way, as a real wheel's (tyre wear, pressure, load).
+        odometry_scale_error: rng.range(0.01, 0.02) * if rng.uniform() < 0.5 { -1.0 } else { 1.0 },
         gyro_bias_rad_per_m: rng.range(-1.0, 1.0) * 0.02f64.to_radians(),
     };
     let cams = cameras(config);
@@ -347,8 +369,24 @@ fn simulate_into(
         yaw_seed: rng.next_u64() as u32,
     };
     let mut odo_rng = Rng::derive(config.seed, 2);
-    let mapping = drive(&mapping_legs, &map_wander, 1.2, 0.0, odo, &mut odo_rng);
-    let query = drive(&query_legs, &query_wander, 2.5, 86_400.0, odo, &mut odo_rng);
+    let mapping = drive(
+        &mapping_legs,
+        &map_wander,
+        1.2,
+        0.0,
+        odo,
+        config.slip,
+        &mut odo_rng,
+    );
+    let query = drive(
+        &query_legs,
+        &query_wander,
+        2.5,
+        86_400.0,
+        odo,
+        false,
+        &mut odo_rng,
+    );
     let mut shot_rng = Rng::derive(config.seed, 3);
     let ref_shots = shots(
         &mapping,

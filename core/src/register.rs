@@ -1,0 +1,630 @@
+//! Registration of reference frames against each other on the ceiling plane (spec
+//! §4.2, v2). Pairs of frames whose footprints overlap (the next frames of the same
+//! camera, and frames of other passes over the same ceiling) are registered directly:
+//! one frame, preprocessed as for the mosaic, is the map, and the other is refined
+//! against it with the refinement's search, seeded by the guessed relative pose. Each
+//! confident registration is a relative-pose edge with a standard deviation taken from
+//! the sharpness of the score's minimum; a featureless or ambiguous pair gives no edge.
+
+use crate::anchors::ReferencePoses;
+use crate::camera::Camera;
+use crate::geometry::{Pose2, angle_diff};
+use crate::imageio::GrayImage;
+use crate::params::{MosaicParams, Params, RefineParams, RegisterParams};
+use crate::preprocess::{ProjectionTable, prepare_frame};
+use crate::refine::{RefineLevel, SearchOptions, refine};
+use crate::survey::{Role, Survey};
+use rayon::prelude::*;
+use std::collections::HashMap;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+/// Two reference frames to register, by index into the survey's frames.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Pair {
+    pub from: usize,
+    pub to: usize,
+    /// Frames of different passes (not the next frames of one camera).
+    pub loop_closure: bool,
+}
+
+/// A registration: the relative pose of two frames' vehicles, and how well the images
+/// determine it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Registration {
+    pub pair: Pair,
+    /// `from_from_to`: the vehicle of `to` in the frame of the vehicle of `from`.
+    pub from_from_to: Pose2,
+    /// Standard deviation of the position, metres, and of the heading, radians.
+    pub sigma_m: f64,
+    pub sigma_rad: f64,
+    pub confidence: f64,
+    pub score: f64,
+}
+
+/// A pair that gave no edge, and why.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Unregistered {
+    pub pair: Pair,
+    pub reason: String,
+}
+
+/// Every pair's outcome.
+#[derive(Clone, Debug, Default)]
+pub struct RegistrationReport {
+    pub edges: Vec<Registration>,
+    pub failed: Vec<Unregistered>,
+    pub seconds: f64,
+}
+
+/// The sharpness a registration's standard deviation is read from: one sigma is the
+/// shift at which the score's parabola rises by this fraction of its minimum. Chosen so
+/// that the sigmas match the errors measured on simulated photographs (the `register`
+/// tests check it).
+pub const SIGMA_RISE: f64 = 0.02;
+/// No registration is trusted below these standard deviations.
+pub const SIGMA_FLOOR_M: f64 = 0.000_2;
+pub const SIGMA_FLOOR_RAD: f64 = 0.003;
+
+/// The central part of a frame that is registered (forward, left), metres: more of the
+/// frame than a query's, since consecutive frames overlap by most of their footprint.
+pub const REGISTER_PATCH_M: [f64; 2] = [4.0, 3.0];
+
+/// The refinement parameters a registration searches with: the registration's window
+/// around the guess, the reference frames' gain for the frame being registered.
+fn search_params(params: &Params) -> RefineParams {
+    RefineParams {
+        gamma_q: params.mosaic.gamma_r,
+        axial_m: params.register.axial_m,
+        traverse_m: params.register.traverse_m,
+        rot_rad: params.register.rot_rad,
+        rot_step_rad: params.register.rot_step_rad,
+        threshold: params.register.min_confidence,
+        query_width_m: REGISTER_PATCH_M[0],
+        query_height_m: REGISTER_PATCH_M[1],
+        ..params.refine.clone()
+    }
+}
+
+/// One frame as the map another is registered against.
+pub struct FrameMap {
+    level: RefineLevel,
+    world_from_vehicle: Pose2,
+}
+
+impl FrameMap {
+    /// `image` preprocessed as a reference frame at `world_from_vehicle`.
+    pub fn new(
+        image: &GrayImage,
+        camera: &Camera,
+        table: &ProjectionTable,
+        world_from_vehicle: Pose2,
+        mosaic: &MosaicParams,
+    ) -> FrameMap {
+        let prepared = prepare_frame(
+            image,
+            table,
+            &(world_from_vehicle * camera.vehicle_from_camera),
+            mosaic.resolution_m,
+            mosaic.l_patch,
+            mosaic.gamma_r,
+            None,
+        );
+        let v: Vec<u8> = prepared.valid.iter().map(|&x| (x != 0) as u8).collect();
+        let w: Vec<u16> = v.iter().map(|&x| x as u16).collect();
+        let layers = crate::map::LevelLayers {
+            width: prepared.rect.width,
+            height: prepared.rect.height,
+            m: prepared.value,
+            v,
+            w,
+        };
+        FrameMap {
+            level: RefineLevel::new(None, prepared.rect.c0, prepared.rect.q0, layers),
+            world_from_vehicle,
+        }
+    }
+}
+
+/// Registers the frame `image` (seen by `camera`, guessed at `world_from_vehicle`)
+/// against `map`. The error says why the pair gives no edge.
+pub fn register(
+    map: &FrameMap,
+    image: &GrayImage,
+    camera: &Camera,
+    world_from_vehicle: Pose2,
+    params: &Params,
+) -> Result<(Pose2, f64, f64, f64, f64), String> {
+    let search = search_params(params);
+    let r = params.mosaic.resolution_m;
+    let fit = refine(
+        &map.level,
+        r,
+        image,
+        camera,
+        world_from_vehicle,
+        &search,
+        &params.mosaic,
+        SearchOptions::default(),
+    );
+    if !fit.score.is_finite() {
+        return Err(fit.reason.unwrap_or_else(|| "no overlap".into()));
+    }
+    if fit.confidence < params.register.min_confidence {
+        return Err(format!(
+            "ambiguous: confidence {:.3} below {:.3}",
+            fit.confidence, params.register.min_confidence
+        ));
+    }
+    // A best fit on the window's edge is a minimum outside it, not a registration.
+    let moved = world_from_vehicle.between(&fit.refined);
+    let (c, s) = (
+        world_from_vehicle.theta.cos(),
+        world_from_vehicle.theta.sin(),
+    );
+    let (dx, dy) = (
+        fit.refined.x - world_from_vehicle.x,
+        fit.refined.y - world_from_vehicle.y,
+    );
+    let (axial, traverse) = (c * dx + s * dy, -s * dx + c * dy);
+    let g = &params.register;
+    if axial.abs() > g.axial_m - 2.0 * r
+        || traverse.abs() > g.traverse_m - 2.0 * r
+        || (g.rot_rad > search.rot_step_rad && moved.theta.abs() > g.rot_rad - search.rot_step_rad)
+    {
+        return Err("the best fit is at the edge of the search window".into());
+    }
+    let [cx, cy, ck] = fit.curvature;
+    if cx <= 0.0 || cy <= 0.0 {
+        return Err("featureless: the score has no sharp minimum".into());
+    }
+    let rise = SIGMA_RISE * fit.score.max(1e-3);
+    let sigma_px = ((rise / cx + rise / cy) / 2.0).sqrt();
+    let sigma_m = (sigma_px * r).max(SIGMA_FLOOR_M);
+    let sigma_rad = if ck > 0.0 {
+        ((rise / ck).sqrt() * search.rot_step_rad).max(SIGMA_FLOOR_RAD)
+    } else {
+        search.rot_rad.max(search.rot_step_rad)
+    };
+    let from_from_to = map.world_from_vehicle.between(&fit.refined);
+    Ok((from_from_to, sigma_m, sigma_rad, fit.confidence, fit.score))
+}
+
+/// The pairs to register: each reference frame with the next `neighbours` frames of its
+/// camera on its level, and with up to `loop_pairs` frames of other passes whose
+/// guessed footprint centres are close (within 40 % of the footprint's short side),
+/// never two frames of one instant.
+pub fn candidate_pairs(
+    survey: &Survey,
+    guess: &ReferencePoses,
+    params: &RegisterParams,
+) -> Vec<Pair> {
+    if params.neighbours == 0 {
+        return Vec::new();
+    }
+    let frames = &survey.frames;
+    let placed: Vec<usize> = (0..frames.len())
+        .filter(|&i| {
+            frames[i].role == Role::Reference
+                && !survey.is_skipped(&frames[i].frame_id)
+                && guess.world_from_vehicle.get(i).copied().flatten().is_some()
+        })
+        .collect();
+    let pose = |i: usize| guess.world_from_vehicle[i].unwrap_or(Pose2::IDENTITY);
+    let camera = |i: usize| &survey.manifest.cameras[frames[i].camera];
+    let centre = |i: usize| {
+        let c = pose(i) * camera(i).vehicle_from_camera;
+        [c.x, c.y]
+    };
+    let short_side = |i: usize| {
+        let cam = camera(i);
+        let k = &cam.intrinsics;
+        let h = cam.ceiling_distance_m;
+        (h * k.width as f64 / k.fx).min(h * k.height as f64 / k.fy)
+    };
+    let near = |a: usize, b: usize, fraction: f64| {
+        let (pa, pb) = (centre(a), centre(b));
+        (pa[0] - pb[0]).hypot(pa[1] - pb[1]) < fraction * short_side(a).min(short_side(b))
+    };
+    // Per level and camera, in time order.
+    let mut runs: HashMap<(Option<&str>, usize), Vec<usize>> = HashMap::new();
+    for &i in &placed {
+        runs.entry((frames[i].level.as_deref(), frames[i].camera))
+            .or_default()
+            .push(i);
+    }
+    let mut pairs = Vec::new();
+    let mut consecutive: std::collections::HashSet<(usize, usize)> = Default::default();
+    let mut keys: Vec<_> = runs.keys().copied().collect();
+    keys.sort();
+    for key in keys {
+        let run = &mut runs.get_mut(&key).map(std::mem::take).unwrap_or_default();
+        run.sort_by(|&a, &b| frames[a].time_s.total_cmp(&frames[b].time_s));
+        for (k, &a) in run.iter().enumerate() {
+            for &b in run.iter().skip(k + 1).take(params.neighbours as usize) {
+                if frames[a].time_s != frames[b].time_s && near(a, b, 0.6) {
+                    pairs.push(Pair {
+                        from: a,
+                        to: b,
+                        loop_closure: false,
+                    });
+                    consecutive.insert((a, b));
+                }
+            }
+        }
+    }
+    if params.loop_pairs > 0 {
+        // Frames of other passes: a grid of footprint centres, one cell a short side.
+        let cell = placed
+            .iter()
+            .map(|&i| short_side(i))
+            .fold(f64::INFINITY, f64::min)
+            .max(0.05);
+        let key = |p: [f64; 2]| ((p[0] / cell).floor() as i64, (p[1] / cell).floor() as i64);
+        let mut grid: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
+        for &i in &placed {
+            grid.entry(key(centre(i))).or_default().push(i);
+        }
+        // Time order within a camera's run, to tell the next frames from other passes.
+        let mut rank: HashMap<usize, usize> = HashMap::new();
+        for run in runs.values() {
+            for (k, &i) in run.iter().enumerate() {
+                rank.insert(i, k);
+            }
+        }
+        let gap = params.neighbours as usize + 3;
+        for &a in &placed {
+            let (cx, cy) = key(centre(a));
+            let mut found: Vec<(f64, usize)> = Vec::new();
+            for gx in cx - 1..=cx + 1 {
+                for gy in cy - 1..=cy + 1 {
+                    for &b in grid.get(&(gx, gy)).map(Vec::as_slice).unwrap_or(&[]) {
+                        let other_pass = frames[a].camera != frames[b].camera
+                            || rank
+                                .get(&a)
+                                .copied()
+                                .unwrap_or(0)
+                                .abs_diff(rank.get(&b).copied().unwrap_or(0))
+                                > gap;
+                        if frames[b].time_s > frames[a].time_s
+                            && frames[a].level == frames[b].level
+                            && other_pass
+                            && !consecutive.contains(&(a, b))
+                            && near(a, b, 0.4)
+                        {
+                            let (pa, pb) = (centre(a), centre(b));
+                            found.push(((pa[0] - pb[0]).hypot(pa[1] - pb[1]), b));
+                        }
+                    }
+                }
+            }
+            found.sort_by(|x, y| x.0.total_cmp(&y.0));
+            pairs.extend(
+                found
+                    .into_iter()
+                    .take(params.loop_pairs as usize)
+                    .map(|(_, b)| Pair {
+                        from: a,
+                        to: b,
+                        loop_closure: true,
+                    }),
+            );
+        }
+    }
+    pairs
+}
+
+/// Registers every pair, in parallel, `from` frames in time order in chunks (so only a
+/// chunk's images are held at once). `progress(done, total)` is called as pairs finish.
+pub fn register_pairs(
+    survey: &Survey,
+    guess: &ReferencePoses,
+    pairs: &[Pair],
+    params: &Params,
+    progress: &(dyn Fn(usize, usize) + Sync),
+    cancel: &AtomicBool,
+) -> RegistrationReport {
+    let start = std::time::Instant::now();
+    let tables: Vec<ProjectionTable> = survey
+        .manifest
+        .cameras
+        .iter()
+        .map(|c| ProjectionTable::new(c, params.mosaic.resolution_m * 4.0))
+        .collect();
+    let mut by_from: Vec<(usize, Vec<Pair>)> = Vec::new();
+    let mut index: HashMap<usize, usize> = HashMap::new();
+    for p in pairs {
+        let k = *index.entry(p.from).or_insert_with(|| {
+            by_from.push((p.from, Vec::new()));
+            by_from.len() - 1
+        });
+        by_from[k].1.push(*p);
+    }
+    by_from.sort_by(|a, b| {
+        survey.frames[a.0]
+            .time_s
+            .total_cmp(&survey.frames[b.0].time_s)
+    });
+    let done = AtomicUsize::new(0);
+    let mut report = RegistrationReport::default();
+    for chunk in by_from.chunks(32) {
+        if cancel.load(Ordering::Relaxed) {
+            break;
+        }
+        let mut needed: Vec<usize> = chunk
+            .iter()
+            .flat_map(|(a, ps)| std::iter::once(*a).chain(ps.iter().map(|p| p.to)))
+            .collect();
+        needed.sort_unstable();
+        needed.dedup();
+        let images: HashMap<usize, Result<Arc<GrayImage>, String>> = needed
+            .par_iter()
+            .map(|&i| {
+                let frame = &survey.frames[i];
+                (
+                    i,
+                    crate::imageio::load_gray(&survey.image_path(frame)).map(Arc::new),
+                )
+            })
+            .collect();
+        let outcomes: Vec<Vec<Result<Registration, Unregistered>>> = chunk
+            .par_iter()
+            .map(|(a, ps)| {
+                let fail = |p: &Pair, reason: String| Err(Unregistered { pair: *p, reason });
+                let frame_a = &survey.frames[*a];
+                let (Some(Ok(image_a)), Some(pose_a)) =
+                    (images.get(a), guess.world_from_vehicle[*a])
+                else {
+                    return ps
+                        .iter()
+                        .map(|p| fail(p, "its image cannot be read".into()))
+                        .collect();
+                };
+                let camera_a = &survey.manifest.cameras[frame_a.camera];
+                let map = FrameMap::new(
+                    image_a,
+                    camera_a,
+                    &tables[frame_a.camera],
+                    pose_a,
+                    &params.mosaic,
+                );
+                ps.iter()
+                    .map(|p| {
+                        let frame_b = &survey.frames[p.to];
+                        let out = match (images.get(&p.to), guess.world_from_vehicle[p.to]) {
+                            (Some(Ok(image_b)), Some(pose_b)) => {
+                                let camera_b = &survey.manifest.cameras[frame_b.camera];
+                                match register(&map, image_b, camera_b, pose_b, params) {
+                                    Ok((from_from_to, sigma_m, sigma_rad, confidence, score)) => {
+                                        Ok(Registration {
+                                            pair: *p,
+                                            from_from_to,
+                                            sigma_m,
+                                            sigma_rad,
+                                            confidence,
+                                            score,
+                                        })
+                                    }
+                                    Err(reason) => fail(p, reason),
+                                }
+                            }
+                            _ => fail(p, "its image cannot be read".into()),
+                        };
+                        progress(done.fetch_add(1, Ordering::Relaxed) + 1, pairs.len());
+                        out
+                    })
+                    .collect()
+            })
+            .collect();
+        for outcome in outcomes.into_iter().flatten() {
+            match outcome {
+                Ok(e) => report.edges.push(e),
+                Err(u) => report.failed.push(u),
+            }
+        }
+    }
+    report.seconds = start.elapsed().as_secs_f64();
+    report
+}
+
+/// What registration did, for the build's report.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct RegistrationSummary {
+    pub pairs: usize,
+    pub edges: usize,
+    pub loop_closures: usize,
+    /// Pairs that gave no edge, by reason (featureless, ambiguous, window edge, ...).
+    pub failed: std::collections::BTreeMap<String, usize>,
+    pub seconds: f64,
+    /// Wall time per pair on all cores, milliseconds.
+    pub ms_per_pair: f64,
+}
+
+/// The report's summary of a registration run.
+pub fn summarise(
+    _survey: &Survey,
+    pairs: &[Pair],
+    report: &RegistrationReport,
+) -> RegistrationSummary {
+    let mut failed = std::collections::BTreeMap::new();
+    for f in &report.failed {
+        // The reason without its numbers, so like reasons count together.
+        let kind = f.reason.split(':').next().unwrap_or(&f.reason).to_string();
+        *failed.entry(kind).or_insert(0) += 1;
+    }
+    RegistrationSummary {
+        pairs: pairs.len(),
+        edges: report.edges.len(),
+        loop_closures: report.edges.iter().filter(|e| e.pair.loop_closure).count(),
+        failed,
+        seconds: report.seconds,
+        ms_per_pair: if pairs.is_empty() {
+            0.0
+        } else {
+            report.seconds * 1e3 / pairs.len() as f64
+        },
+    }
+}
+
+/// Runs of at least three consecutive frames (of one camera) that registered to none of
+/// their neighbours: there odometry alone places the map, and the build says so.
+pub fn unregistered_stretches(
+    survey: &Survey,
+    pairs: &[Pair],
+    report: &RegistrationReport,
+) -> Vec<crate::error::Warning> {
+    let mut registered: std::collections::HashSet<usize> = Default::default();
+    for e in report.edges.iter().filter(|e| !e.pair.loop_closure) {
+        registered.insert(e.pair.from);
+        registered.insert(e.pair.to);
+    }
+    let reason_of: HashMap<usize, &str> = report
+        .failed
+        .iter()
+        .map(|f| (f.pair.from, f.reason.as_str()))
+        .collect();
+    let mut tried: Vec<usize> = pairs
+        .iter()
+        .filter(|p| !p.loop_closure)
+        .flat_map(|p| [p.from, p.to])
+        .collect();
+    tried.sort_by(|&a, &b| {
+        let (fa, fb) = (&survey.frames[a], &survey.frames[b]);
+        (fa.camera, fa.time_s)
+            .partial_cmp(&(fb.camera, fb.time_s))
+            .unwrap_or(std::cmp::Ordering::Equal)
+    });
+    tried.dedup();
+    let mut out = Vec::new();
+    let mut run: Vec<usize> = Vec::new();
+    let mut flush = |run: &mut Vec<usize>| {
+        if run.len() >= 3 {
+            let (first, last) = (run[0], run[run.len() - 1]);
+            let why = run
+                .iter()
+                .find_map(|i| reason_of.get(i))
+                .copied()
+                .unwrap_or("no confident registration");
+            out.push(crate::error::Warning {
+                location: format!(
+                    "frames `{}` to `{}`",
+                    survey.frames[first].frame_id, survey.frames[last].frame_id
+                ),
+                message: format!(
+                    "{} frames registered to none of their neighbours ({why}): odometry alone places them",
+                    run.len()
+                ),
+            });
+        }
+        run.clear();
+    };
+    let mut camera = None;
+    for &i in &tried {
+        if camera != Some(survey.frames[i].camera) {
+            flush(&mut run);
+            camera = Some(survey.frames[i].camera);
+        }
+        if registered.contains(&i) {
+            flush(&mut run);
+        } else {
+            run.push(i);
+        }
+    }
+    flush(&mut run);
+    out
+}
+
+/// Whether a registration agrees with a relative pose within `k` of its sigmas.
+pub fn agrees(r: &Registration, from_from_to: &Pose2, k: f64) -> bool {
+    let d = r.from_from_to.distance(from_from_to);
+    let a = angle_diff(r.from_from_to.theta, from_from_to.theta).abs();
+    d <= k * r.sigma_m && a <= k * r.sigma_rad
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn map_and_frames(spacing: f64) -> (Camera, Vec<GrayImage>, Params, FrameMap) {
+        let (camera, frames) = crate::simulate::render_drift_frames(7, 3, spacing);
+        let params = Params::default();
+        let table = ProjectionTable::new(&camera, params.mosaic.resolution_m * 4.0);
+        let map = FrameMap::new(
+            &frames[0],
+            &camera,
+            &table,
+            Pose2::new(3.0, 0.2, 0.0),
+            &params.mosaic,
+        );
+        (camera, frames, params, map)
+    }
+
+    #[test]
+    fn a_known_offset_is_recovered_to_a_fraction_of_a_millimetre() {
+        let (camera, frames, params, map) = map_and_frames(0.5);
+        for (k, guess_error) in [(1, [0.12, -0.05, 0.01]), (2, [-0.2, 0.08, -0.015])] {
+            let truth = Pose2::new(3.0 + 0.5 * k as f64, 0.2, 0.0);
+            let guess = Pose2::new(
+                truth.x + guess_error[0],
+                truth.y + guess_error[1],
+                guess_error[2],
+            );
+            let (from_from_to, sigma_m, sigma_rad, confidence, _) =
+                register(&map, &frames[k], &camera, guess, &params).unwrap();
+            let expected = Pose2::new(0.5 * k as f64, 0.0, 0.0);
+            let error_m = from_from_to.distance(&expected);
+            let error_rad = angle_diff(from_from_to.theta, 0.0).abs();
+            println!(
+                "frame {k}: error {:.3} mm, {:.4} deg; sigma {:.3} mm, {:.4} deg; confidence {confidence:.3}",
+                error_m * 1e3,
+                error_rad.to_degrees(),
+                sigma_m * 1e3,
+                sigma_rad.to_degrees()
+            );
+            assert!(error_m < 0.001, "{} mm", error_m * 1e3);
+            assert!(
+                error_rad < 0.1f64.to_radians(),
+                "{} deg",
+                error_rad.to_degrees()
+            );
+            // The sigmas are honest: the errors lie within two of them.
+            assert!(error_m < 2.0 * sigma_m && error_rad < 2.0 * sigma_rad);
+            assert!((SIGMA_FLOOR_M..0.003).contains(&sigma_m));
+        }
+    }
+
+    #[test]
+    fn a_featureless_pair_gives_no_edge() {
+        let (camera, frames, params, _) = map_and_frames(0.5);
+        let flat = GrayImage::from_u8(
+            frames[0].width,
+            frames[0].height,
+            &vec![128u8; (frames[0].width * frames[0].height) as usize],
+        );
+        let table = ProjectionTable::new(&camera, params.mosaic.resolution_m * 4.0);
+        let map = FrameMap::new(
+            &flat,
+            &camera,
+            &table,
+            Pose2::new(3.0, 0.2, 0.0),
+            &params.mosaic,
+        );
+        let got = register(&map, &flat, &camera, Pose2::new(3.5, 0.2, 0.0), &params);
+        assert!(got.is_err(), "{got:?}");
+    }
+
+    #[test]
+    fn a_fit_at_the_window_edge_gives_no_edge() {
+        let (camera, frames, params, map) = map_and_frames(0.5);
+        // The guess is 0.6 m off, twice the window's half-range: the true pose is
+        // outside, and the best fit inside sits on its edge or is ambiguous.
+        let got = register(
+            &map,
+            &frames[1],
+            &camera,
+            Pose2::new(4.1, 0.2, 0.0),
+            &params,
+        );
+        assert!(got.is_err(), "{got:?}");
+    }
+}
