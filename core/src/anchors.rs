@@ -865,6 +865,17 @@ mod tests {
         (truth, frames)
     }
 
+    /// RMS distance of solved poses from the truth.
+    fn rms_error(poses: &[Option<Pose2>], truth: &[Pose2]) -> f64 {
+        (poses
+            .iter()
+            .zip(truth)
+            .map(|(p, t)| p.unwrap().distance(t).powi(2))
+            .sum::<f64>()
+            / truth.len() as f64)
+            .sqrt()
+    }
+
     fn anchor(frames: &[Frame], truth: &[Pose2], i: usize, heading: bool) -> Anchor {
         Anchor {
             frame_id: frames[i].frame_id.clone(),
@@ -926,16 +937,10 @@ mod tests {
             "{:?}",
             r.alignment
         );
-        let rms = |poses: &[Option<Pose2>]| {
-            (poses
-                .iter()
-                .zip(&truth)
-                .map(|(p, t)| p.unwrap().distance(t).powi(2))
-                .sum::<f64>()
-                / truth.len() as f64)
-                .sqrt()
-        };
-        let (before, after) = (rms(&rigid.world_from_vehicle), rms(&r.world_from_vehicle));
+        let (before, after) = (
+            rms_error(&rigid.world_from_vehicle, &truth),
+            rms_error(&r.world_from_vehicle, &truth),
+        );
         assert!(
             after < 0.1 * before && after < 0.05,
             "rigid {before} m, adjusted {after} m"
@@ -1114,15 +1119,7 @@ mod tests {
             frames[k + 1].odom = Some(odom);
         }
         let anchors = [0, 40, 80, 119].map(|i| anchor(&frames, &truth, i, true));
-        let rms = |r: &ReferencePoses| {
-            (r.world_from_vehicle
-                .iter()
-                .zip(&truth)
-                .map(|(p, t)| p.unwrap().distance(t).powi(2))
-                .sum::<f64>()
-                / truth.len() as f64)
-                .sqrt()
-        };
+        let rms = |r: &ReferencePoses| rms_error(&r.world_from_vehicle, &truth);
         let odometry_only = solve_reference_poses(&frames, &anchors, &AdjustmentNoise::default());
         let edges = registrations(&truth, Some(90));
         let r = solve_reference_poses_with(&frames, &anchors, &AdjustmentNoise::default(), &edges);

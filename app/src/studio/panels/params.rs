@@ -36,42 +36,53 @@ pub(super) fn params_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
     let mut changed = false;
     let editor = &mut studio.params_editor;
     let errors = editor.errors.clone();
-    egui::Grid::new("params")
-        .striped(true)
-        .num_columns(2)
+    // The fields scroll; the errors and the buttons below them stay in view.
+    let below = 60.0 + 20.0 * errors.len().min(4) as f32;
+    egui::ScrollArea::vertical()
+        .max_height((ui.available_height() - below).max(120.0))
+        .auto_shrink([false, true])
         .show(ui, |ui| {
-            for field in editor.fields.iter_mut() {
-                let wrong = errors.iter().any(|e| e.key == field.key);
-                let text = egui::RichText::new(field.key.as_str());
-                let label = ui.label(if wrong {
-                    text.color(style::ERROR)
-                } else {
-                    text
-                });
-                match field.choices {
-                    Some(names) => {
-                        egui::ComboBox::from_id_salt(field.key.as_str())
-                            .selected_text(field.text.as_str())
-                            .show_ui(ui, |ui| {
-                                for name in names {
-                                    if ui.selectable_label(field.text == *name, *name).clicked() {
-                                        field.text = (*name).to_string();
-                                        changed = true;
-                                    }
+            egui::Grid::new("params")
+                .striped(true)
+                .num_columns(2)
+                .show(ui, |ui| {
+                    for field in editor.fields.iter_mut() {
+                        let wrong = errors.iter().any(|e| e.key == field.key);
+                        let text = egui::RichText::new(field.key.as_str());
+                        let label = ui.label(if wrong {
+                            text.color(style::ERROR)
+                        } else {
+                            text
+                        });
+                        match field.choices {
+                            Some(names) => {
+                                egui::ComboBox::from_id_salt(field.key.as_str())
+                                    .selected_text(field.text.as_str())
+                                    .show_ui(ui, |ui| {
+                                        for name in names {
+                                            if ui
+                                                .selectable_label(field.text == *name, *name)
+                                                .clicked()
+                                            {
+                                                field.text = (*name).to_string();
+                                                changed = true;
+                                            }
+                                        }
+                                    })
+                                    .response
+                                    .labelled_by(label.id);
+                            }
+                            None => {
+                                let edit = egui::TextEdit::singleline(&mut field.text)
+                                    .desired_width(120.0);
+                                if ui.add(edit).labelled_by(label.id).changed() {
+                                    changed = true;
                                 }
-                            })
-                            .response
-                            .labelled_by(label.id);
-                    }
-                    None => {
-                        let edit = egui::TextEdit::singleline(&mut field.text).desired_width(120.0);
-                        if ui.add(edit).labelled_by(label.id).changed() {
-                            changed = true;
+                            }
                         }
+                        ui.end_row();
                     }
-                }
-                ui.end_row();
-            }
+                });
         });
     let parsed = studio
         .project
