@@ -166,8 +166,7 @@ impl std::fmt::Display for ConfidenceKind {
 #[serde(default, deny_unknown_fields)]
 pub struct RegisterParams {
     /// How many following frames of the same camera each frame is registered to; 0
-    /// turns registration off. Default 0 (off) while registration's heading bias is
-    /// worked on; 2 is the setting to use.
+    /// turns registration off. Default 2.
     pub neighbours: u32,
     /// At most this many frames of other passes (loops, a drift driven twice) each
     /// frame is registered to. Default 2.
@@ -189,7 +188,7 @@ pub struct RegisterParams {
 impl Default for RegisterParams {
     fn default() -> Self {
         Self {
-            neighbours: 0,
+            neighbours: 2,
             loop_pairs: 2,
             axial_m: 0.3,
             traverse_m: 0.15,

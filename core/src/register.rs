@@ -65,6 +65,10 @@ pub const SIGMA_RISE: f64 = 0.02;
 /// No registration is trusted below these standard deviations.
 pub const SIGMA_FLOOR_M: f64 = 0.000_2;
 pub const SIGMA_FLOOR_RAD: f64 = 0.003;
+/// And not below this fraction of the distance between the two frames: where the
+/// ceiling is not a plane (relief of centimetres), the apparent motion on the assumed
+/// plane is off by up to a few tenths of a percent.
+pub const SIGMA_PER_M: f64 = 0.005;
 
 /// The central part of a frame that is registered (forward, left), metres: more of the
 /// frame than a query's, since consecutive frames overlap by most of their footprint.
@@ -180,7 +184,9 @@ pub fn register(
     }
     let rise = SIGMA_RISE * fit.score.max(1e-3);
     let sigma_px = ((rise / cx + rise / cy) / 2.0).sqrt();
-    let sigma_m = (sigma_px * r).max(SIGMA_FLOOR_M);
+    let from_from_to_guess = map.world_from_vehicle.between(&world_from_vehicle);
+    let span = from_from_to_guess.x.hypot(from_from_to_guess.y);
+    let sigma_m = (sigma_px * r).max(SIGMA_FLOOR_M + SIGMA_PER_M * span);
     let sigma_rad = if ck > 0.0 {
         ((rise / ck).sqrt() * search.rot_step_rad).max(SIGMA_FLOOR_RAD)
     } else {

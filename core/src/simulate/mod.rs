@@ -63,14 +63,15 @@ pub struct SimConfig {
     pub texture: Option<std::path::PathBuf>,
     /// Metres one photo pixel covers on the ceiling. Default: the photo's shorter side spans 6 m.
     pub texture_metres_per_pixel: Option<f64>,
-    /// Wheel slip on the mapping run: over a stretch of 6 % of its length (starting at
-    /// 40 %), odometry reports 60 % of the true motion. Default off.
+    /// Wheel slip on the mapping run: over a stretch of the upper drift 6 % of its length
+    /// long (from 40 % of the way along), odometry reports 60 % of the true motion.
+    /// Default off.
     #[serde(default)]
     pub slip: bool,
 }
 
-/// Where the mapping run slips, as fractions of its length, and the fraction of the
-/// motion odometry reports there.
+/// Where the mapping run slips, as fractions of the upper drift's length from the run's
+/// start, and the fraction of the motion odometry reports there.
 pub const SLIP_STRETCH: (f64, f64, f64) = (0.40, 0.46, 0.6);
 
 impl Default for SimConfig {
@@ -198,13 +199,11 @@ fn drive(
     speed: f64,
     t0: f64,
     odo: (f64, f64),
-    slip: bool,
+    slip: Option<std::ops::Range<f64>>,
     rng: &mut Rng,
 ) -> Run {
     let samples = mine::resample(legs, DS);
     let poses = mine::vehicle_poses(&samples, wander);
-    let length = samples.last().map(|s| s.s).unwrap_or(0.0);
-    let (slip_from, slip_to, slip_factor) = SLIP_STRETCH;
     // Odometry: integrate measured increments (scale error, gyro bias, noise) from the origin.
     let (scale_error, gyro_bias) = odo;
     let mut odom = Vec::with_capacity(poses.len());
@@ -213,14 +212,10 @@ fn drive(
     for (k, w) in poses.windows(2).enumerate() {
         let truth = w[0].between(&w[1]);
         let dist = truth.x.hypot(truth.y);
-        let along = samples
-            .get(k)
-            .map(|s| s.s / length.max(1e-9))
-            .unwrap_or(0.0);
-        let wheel = if slip && (slip_from..slip_to).contains(&along) {
-            slip_factor
-        } else {
-            1.0
+        let along = samples.get(k).map(|s| s.s).unwrap_or(0.0);
+        let wheel = match &slip {
+            Some(stretch) if stretch.contains(&along) => SLIP_STRETCH.2,
+            _ => 1.0,
         };
         let measured = Pose2::new(
             truth.x * wheel * (1.0 + scale_error) + rng.gauss(0.0003),
@@ -369,13 +364,16 @@ fn simulate_into(
         yaw_seed: rng.next_u64() as u32,
     };
     let mut odo_rng = Rng::derive(config.seed, 2);
+    let slip = config
+        .slip
+        .then(|| SLIP_STRETCH.0 * config.length_m..SLIP_STRETCH.1 * config.length_m);
     let mapping = drive(
         &mapping_legs,
         &map_wander,
         1.2,
         0.0,
         odo,
-        config.slip,
+        slip,
         &mut odo_rng,
     );
     let query = drive(
@@ -384,7 +382,7 @@ fn simulate_into(
         2.5,
         86_400.0,
         odo,
-        false,
+        None,
         &mut odo_rng,
     );
     let mut shot_rng = Rng::derive(config.seed, 3);
