@@ -366,7 +366,7 @@ fn simulate_into(
     let mut odo_rng = Rng::derive(config.seed, 2);
     let slip = config
         .slip
-        .then(|| SLIP_STRETCH.0 * config.length_m..SLIP_STRETCH.1 * config.length_m);
+        .then_some(SLIP_STRETCH.0 * config.length_m..SLIP_STRETCH.1 * config.length_m);
     let mapping = drive(
         &mapping_legs,
         &map_wander,
