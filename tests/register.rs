@@ -29,6 +29,7 @@ fn poses(survey: &Survey, neighbours: u32) -> timtam_core::anchors::ReferencePos
     solve_poses(
         survey,
         &survey.all_anchors(),
+        &Default::default(),
         &params,
         &|_, _| {},
         &AtomicBool::new(false),

@@ -498,3 +498,103 @@ fn g2o_imports_onto_the_map_and_geojson_exports() {
     // The same files as `timtam export-g2o` writes, the vertex ids included.
     assert!(dir.path().join("trajectory_vertices.csv").exists());
 }
+
+/// The sample with a wheel that slips once: every odometry pose from `r00020` on is
+/// 0.8 m short, so the odometry edge into it disagrees with the registrations.
+fn slipping_sample(dir: &Path) -> PathBuf {
+    let survey = dir.join("slipping");
+    std::fs::create_dir_all(survey.join("images")).unwrap();
+    for entry in std::fs::read_dir(sample()).unwrap().flatten() {
+        if entry.path().is_file() {
+            std::fs::copy(entry.path(), survey.join(entry.file_name())).unwrap();
+        }
+    }
+    for entry in std::fs::read_dir(sample().join("images"))
+        .unwrap()
+        .flatten()
+    {
+        std::fs::copy(entry.path(), survey.join("images").join(entry.file_name())).unwrap();
+    }
+    let text = std::fs::read_to_string(survey.join("frames.csv")).unwrap();
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    let header: Vec<String> = lines[0].split(',').map(String::from).collect();
+    let col = header.iter().position(|c| c == "odom_x").unwrap();
+    for line in lines.iter_mut().skip(1) {
+        let mut cells: Vec<String> = line.split(',').map(String::from).collect();
+        let id: u32 = cells[0][1..].parse().unwrap();
+        if cells[0].starts_with('r') && id >= 20 {
+            let x: f64 = cells[col].parse().unwrap();
+            cells[col] = format!("{}", x - 0.8);
+            *line = cells.join(",");
+        }
+    }
+    std::fs::write(survey.join("frames.csv"), lines.join("\n") + "\n").unwrap();
+    survey
+}
+
+#[test]
+fn a_disagreeing_edge_is_drawn_listed_rejected_and_the_rejection_undone() {
+    let dir = tempfile::tempdir().unwrap();
+    let survey = slipping_sample(dir.path());
+    let mut studio = Studio::new(Some(dir.path().join("config")));
+    studio.open(&survey);
+    let mut h = harness(studio);
+    settle(&mut h);
+    // The edge into the slip disagrees, and the Layers tab lists it.
+    let disagreeing: Vec<String> = h
+        .state()
+        .poses
+        .as_ref()
+        .unwrap()
+        .edges
+        .iter()
+        .filter(|e| e.disagrees())
+        .map(|e| format!("{} {} - {}", e.kind.name(), e.from, e.to))
+        .collect();
+    assert!(
+        disagreeing.iter().any(|e| e.contains("r00019 - r00020")),
+        "{disagreeing:?}"
+    );
+    h.get_by_label_contains("disagree with the rest");
+    h.get_by_label("Registration edges (by residual)").click();
+    h.run_steps(4);
+    assert!(h.state().overlays.edges);
+    h.get_by_label_contains("odometry r00019 - r00020").click();
+    h.run_steps(4);
+    picture(&mut h, "studio-edges", Region::Canvas);
+    // Reject it: the poses re-solve without it and the list says so.
+    h.get_by_label("Reject").click();
+    h.run_steps(4);
+    assert_eq!(h.state().project.editable.edge_reviews.len(), 1);
+    settle(&mut h);
+    let rejected = h
+        .state()
+        .poses
+        .as_ref()
+        .unwrap()
+        .edges
+        .iter()
+        .find(|e| e.from == "r00019" && e.to == "r00020")
+        .cloned()
+        .unwrap();
+    assert_eq!(
+        rejected.review,
+        Some(timtam_core::anchors::EdgeReview::Rejected)
+    );
+    assert_eq!(rejected.weight, 0.0);
+    h.get_by_label("rejected");
+    // Undo brings the edge back to the solver's judgement.
+    h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::Z);
+    h.run_steps(4);
+    assert!(h.state().project.editable.edge_reviews.is_empty());
+    settle(&mut h);
+    let back = h
+        .state()
+        .poses
+        .as_ref()
+        .unwrap()
+        .edges
+        .iter()
+        .any(|e| e.from == "r00019" && e.to == "r00020" && e.review.is_none() && e.disagrees());
+    assert!(back);
+}

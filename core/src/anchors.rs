@@ -67,7 +67,9 @@ pub struct ReferencePoses {
 }
 
 /// What an edge of the pose solve measured.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum EdgeKind {
     Odometry,
@@ -103,13 +105,20 @@ pub struct EdgeResidual {
     /// The edge's standard deviations: position (mm), heading (degrees).
     pub sigma_mm: f64,
     pub sigma_deg: f64,
+    /// A reviewer's word on it, if any (a rejected edge is left out, weight 0).
+    pub review: Option<EdgeReview>,
 }
 
 impl EdgeResidual {
     /// Whether the edge disagrees with the rest: more than [`CAUCHY_SCALE`] of its sigmas
     /// off, so the loss left it under half its weight.
     pub fn disagrees(&self) -> bool {
-        self.normalised > CAUCHY_SCALE
+        self.normalised > CAUCHY_SCALE && self.review.is_none()
+    }
+
+    /// The key reviews are stored under.
+    pub fn key(&self) -> (EdgeKind, String, String) {
+        (self.kind, self.from.clone(), self.to.clone())
     }
 }
 
@@ -145,6 +154,30 @@ pub fn solve_reference_poses_with(
     anchors: &[Anchor],
     noise: &AdjustmentNoise,
     registrations: &[Registration],
+) -> ReferencePoses {
+    solve_reference_poses_reviewed(frames, anchors, noise, registrations, &EdgeReviews::new())
+}
+
+/// A reviewer's word on an edge of the pose solve.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EdgeReview {
+    /// Left out of the solve.
+    Rejected,
+    /// Kept at full weight: the robust loss does not down-weight it.
+    Accepted,
+}
+
+/// Reviews by edge: `(kind, from frame id, to frame id)`.
+pub type EdgeReviews = std::collections::BTreeMap<(EdgeKind, String, String), EdgeReview>;
+
+/// [`solve_reference_poses_with`], with a reviewer's rejected and accepted edges.
+pub fn solve_reference_poses_reviewed(
+    frames: &[Frame],
+    anchors: &[Anchor],
+    noise: &AdjustmentNoise,
+    registrations: &[Registration],
+    reviews: &EdgeReviews,
 ) -> ReferencePoses {
     let mut result = ReferencePoses {
         world_from_vehicle: vec![None; frames.len()],
@@ -302,6 +335,7 @@ pub fn solve_reference_poses_with(
                 b: k + 1,
                 z,
                 sigma: [st, st, sr],
+                review: None,
             }
         })
         .collect();
@@ -326,10 +360,17 @@ pub fn solve_reference_poses_with(
                 b,
                 z: r.from_from_to,
                 sigma: [r.sigma_m, r.sigma_m, r.sigma_rad],
+                review: None,
             });
         }
     }
-    let registered = edges.len() > odom.len().saturating_sub(1);
+    let frame_of = |s: usize| frames[states[s].frames[0]].frame_id.clone();
+    for e in &mut edges {
+        e.review = reviews
+            .get(&(e.kind, frame_of(e.a), frame_of(e.b)))
+            .copied();
+    }
+    let registered = edges.len() > odom.len().saturating_sub(1) || !reviews.is_empty();
     result.alignment = match priors.len() {
         0 if !registered => Alignment::Odometry,
         1 if !registered => Alignment::Rigid,
@@ -347,7 +388,6 @@ pub fn solve_reference_poses_with(
             }
         },
     };
-    let frame_of = |s: usize| frames[states[s].frames[0]].frame_id.clone();
     result.edges = edges
         .iter()
         .map(|e| {
@@ -360,9 +400,14 @@ pub fn solve_reference_poses_with(
                 residual_mm: t * 1e3,
                 residual_deg: r.to_degrees(),
                 normalised,
-                weight: cauchy_weight(normalised),
+                weight: match e.review {
+                    Some(EdgeReview::Rejected) => 0.0,
+                    Some(EdgeReview::Accepted) => 1.0,
+                    None => cauchy_weight(normalised),
+                },
                 sigma_mm: e.sigma[0] * 1e3,
                 sigma_deg: e.sigma[2].to_degrees(),
+                review: e.review,
             }
         })
         .collect();
@@ -674,6 +719,7 @@ struct Edge {
     z: Pose2,
     /// Standard deviations of the residual's x, y (metres) and heading (radians).
     sigma: [f64; 3],
+    review: Option<EdgeReview>,
 }
 
 impl Edge {
@@ -737,11 +783,14 @@ fn adjust(
         let mut coo = CooMatrix::new(3 * n, 3 * n);
         let mut g = DVector::<f64>::zeros(3 * n);
         for edge in edges {
+            if edge.review == Some(EdgeReview::Rejected) {
+                continue;
+            }
             let (a, b) = (poses[edge.a], poses[edge.b]);
             let (s, c) = a.theta.sin_cos();
             let (dx, dy) = (b.x - a.x, b.y - a.y);
             let e = edge.error(&a, &b);
-            let rho = if robust {
+            let rho = if robust && edge.review.is_none() {
                 cauchy_weight(edge.normalised(&a, &b))
             } else {
                 1.0
@@ -1151,6 +1200,46 @@ mod tests {
                 .iter()
                 .all(|e| e.kind == EdgeKind::Odometry || e.from == "f90")
         );
+    }
+
+    #[test]
+    fn a_reviewer_can_reject_or_force_an_edge() {
+        let (truth, frames) = drifting(60);
+        let anchors = [0, 59].map(|i| anchor(&frames, &truth, i, true));
+        let edges = registrations(&truth, Some(30));
+        let key = (EdgeKind::Registration, "f30".to_string(), "f31".to_string());
+        let solve = |review: Option<EdgeReview>| {
+            let reviews: EdgeReviews = review.map(|r| (key.clone(), r)).into_iter().collect();
+            solve_reference_poses_reviewed(
+                &frames,
+                &anchors,
+                &AdjustmentNoise::default(),
+                &edges,
+                &reviews,
+            )
+        };
+        let (free, rejected, accepted) = (
+            solve(None),
+            solve(Some(EdgeReview::Rejected)),
+            solve(Some(EdgeReview::Accepted)),
+        );
+        let edge = |r: &ReferencePoses| r.edges.iter().find(|e| e.key() == key).cloned().unwrap();
+        assert!(edge(&free).disagrees() && edge(&free).weight < 0.01);
+        assert_eq!(
+            (edge(&rejected).weight, edge(&rejected).review),
+            (0.0, Some(EdgeReview::Rejected))
+        );
+        assert!(
+            !edge(&rejected).disagrees(),
+            "a reviewed edge is no longer listed"
+        );
+        // Forced in at full weight, the wrong edge bends the map by centimetres.
+        let (r_free, r_accepted) = (
+            rms_error(&free.world_from_vehicle, &truth),
+            rms_error(&accepted.world_from_vehicle, &truth),
+        );
+        assert!(r_accepted > 3.0 * r_free, "{r_free} {r_accepted}");
+        assert!(rms_error(&rejected.world_from_vehicle, &truth) < 0.005);
     }
 
     #[test]

@@ -57,6 +57,7 @@ pub fn build_in_memory(
     let poses = solve_poses(
         survey,
         &anchors,
+        &Default::default(),
         params,
         &|done, total| {
             if let Ok(mut on_frame) = progress.lock() {
@@ -96,6 +97,7 @@ pub fn build_in_memory(
 pub fn solve_poses(
     survey: &Survey,
     anchors: &[crate::survey::Anchor],
+    reviews: &crate::anchors::EdgeReviews,
     params: &Params,
     progress: &(dyn Fn(usize, usize) + Sync),
     cancel: &AtomicBool,
@@ -103,16 +105,17 @@ pub fn solve_poses(
     let noise = AdjustmentNoise::default();
     let guess = solve_reference_poses(&survey.frames, anchors, &noise);
     let pairs = crate::register::candidate_pairs(survey, &guess, &params.register);
-    if pairs.is_empty() {
+    if pairs.is_empty() && reviews.is_empty() {
         return guess;
     }
     let registration =
         crate::register::register_pairs(survey, &guess, &pairs, params, progress, cancel);
-    let mut poses = crate::anchors::solve_reference_poses_with(
+    let mut poses = crate::anchors::solve_reference_poses_reviewed(
         &survey.frames,
         anchors,
         &noise,
         &registration.edges,
+        reviews,
     );
     poses.registration = Some(crate::register::summarise(survey, &pairs, &registration));
     poses

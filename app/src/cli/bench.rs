@@ -119,7 +119,8 @@ pub fn build(opts: &BuildBench) -> Result<()> {
 
 /// `timtam bench poses`: the anchor adjustment on a long drifting odometry chain.
 pub fn poses(frames: usize, anchor_every: usize) -> Result<()> {
-    use timtam_core::anchors::{AdjustmentNoise, solve_reference_poses};
+    use timtam_core::anchors::{AdjustmentNoise, solve_reference_poses_with};
+    use timtam_core::register::{Pair, Registration};
     use timtam_core::survey::{Anchor, AnchorPose, Frame};
     let mut truth = vec![Pose2::new(0.0, 0.0, 0.0)];
     let mut odom = vec![Pose2::IDENTITY];
@@ -145,23 +146,105 @@ pub fn poses(frames: usize, anchor_every: usize) -> Result<()> {
             },
         })
         .collect();
+    // Registrations of each frame with its next two, from the truth with 0.5 mm noise.
+    let mut rng = timtam_core::rng::Rng::new(9);
+    let registrations: Vec<Registration> = (0..frames)
+        .flat_map(|a| (a + 1..(a + 3).min(frames)).map(move |b| (a, b)))
+        .map(|(a, b)| {
+            let z = truth[a].between(&truth[b]);
+            Registration {
+                pair: Pair {
+                    from: a,
+                    to: b,
+                    loop_closure: false,
+                },
+                from_from_to: Pose2::new(z.x + rng.gauss(0.0005), z.y + rng.gauss(0.0005), z.theta),
+                sigma_m: 0.003,
+                sigma_rad: 0.003,
+                confidence: 0.5,
+                score: 10.0,
+            }
+        })
+        .collect();
+    for (label, edges) in [
+        ("odometry and anchors", &[][..]),
+        ("with registrations", &registrations[..]),
+    ] {
+        let start = Instant::now();
+        let solved =
+            solve_reference_poses_with(&list, &anchors, &AdjustmentNoise::default(), edges);
+        let secs = start.elapsed().as_secs_f64();
+        let rms = (solved
+            .world_from_vehicle
+            .iter()
+            .zip(&truth)
+            .map(|(p, t)| p.map(|p| p.distance(t).powi(2)).unwrap_or(0.0))
+            .sum::<f64>()
+            / frames as f64)
+            .sqrt();
+        let method = match solved.alignment {
+            timtam_core::anchors::Alignment::LeastSquares { iterations, .. } => {
+                format!("least squares, {iterations} iterations")
+            }
+            timtam_core::anchors::Alignment::Rigid => "rigid".into(),
+            timtam_core::anchors::Alignment::Odometry => "odometry".into(),
+        };
+        println!(
+            "{frames} frames, {} anchors, {} edges ({label}): solved in {:.1} ms ({method}), RMS error {:.4} m",
+            anchors.len(),
+            solved.edges.len(),
+            secs * 1e3,
+            rms
+        );
+    }
+    Ok(())
+}
+
+/// `timtam bench register`: each rendered frame registered to its next two, on one
+/// thread and on all cores, with the error against the poses they were rendered at.
+pub fn register(frames: usize, spacing_m: f64) -> Result<()> {
+    use rayon::prelude::*;
+    use timtam_core::preprocess::ProjectionTable;
+    use timtam_core::register::{FrameMap, register};
+    eprintln!("rendering {frames} 640x480 frames...");
+    let (camera, images) = timtam_core::simulate::render_drift_frames(7, frames, spacing_m);
+    let params = timtam_core::params::Params::default();
+    let table = ProjectionTable::new(&camera, params.mosaic.resolution_m * 4.0);
+    let truth = |i: usize| Pose2::new(3.0 + i as f64 * spacing_m, 0.2, 0.0);
+    let pairs: Vec<(usize, usize)> = (0..frames)
+        .flat_map(|a| (a + 1..(a + 3).min(frames)).map(move |b| (a, b)))
+        .collect();
+    // The guess is off as odometry with slip would be: 3 cm and 0.3 degrees.
+    let one = |&(a, b): &(usize, usize)| {
+        let map = FrameMap::new(&images[a], &camera, &table, truth(a), &params.mosaic);
+        let t = truth(b);
+        let guess = Pose2::new(t.x + 0.03, t.y - 0.01, 0.005);
+        register(&map, &images[b], &camera, guess, &params)
+            .ok()
+            .map(|(z, ..)| z.distance(&truth(a).between(&t)))
+    };
     let start = Instant::now();
-    let solved = solve_reference_poses(&list, &anchors, &AdjustmentNoise::default());
-    let secs = start.elapsed().as_secs_f64();
-    let rms = (solved
-        .world_from_vehicle
-        .iter()
-        .zip(&truth)
-        .map(|(p, t)| p.map(|p| p.distance(t).powi(2)).unwrap_or(0.0))
-        .sum::<f64>()
-        / frames as f64)
-        .sqrt();
+    let serial: Vec<Option<f64>> = pairs.iter().map(one).collect();
+    let serial_s = start.elapsed().as_secs_f64();
+    let start = Instant::now();
+    let parallel: Vec<Option<f64>> = pairs.par_iter().map(one).collect();
+    let parallel_s = start.elapsed().as_secs_f64();
+    let errors: Vec<f64> = serial.iter().flatten().copied().collect();
+    let stats = timtam_core::evaluate::Stats::of(&errors);
     println!(
-        "{frames} frames, {} anchors: solved in {:.1} ms ({:?}), RMS error {:.3} m",
-        anchors.len(),
-        secs * 1e3,
-        solved.alignment,
-        rms
+        "{} pairs ({} registered, {} agree between runs): {:.1} ms a pair on one thread, {:.1} ms on {} cores ({:.0} pairs/s); error {}",
+        pairs.len(),
+        errors.len(),
+        serial.iter().zip(&parallel).filter(|(a, b)| a == b).count(),
+        1e3 * serial_s / pairs.len() as f64,
+        1e3 * parallel_s / pairs.len() as f64,
+        rayon::current_num_threads(),
+        pairs.len() as f64 / parallel_s,
+        timtam_core::evaluate::or_none_text(stats, |s| format!(
+            "median {:.2} mm, p95 {:.2} mm",
+            s.median * 1e3,
+            s.p95 * 1e3
+        ))
     );
     Ok(())
 }

@@ -134,13 +134,23 @@ enum BenchCommand {
         #[arg(long, default_value_t = 60)]
         frames: usize,
     },
-    /// The anchor adjustment (reference poses) on a long drifting odometry chain.
+    /// The pose solve on a long drifting odometry chain, with and without registration
+    /// edges (each frame to its next two).
     Poses {
         #[arg(long, default_value_t = 5000)]
         frames: usize,
         /// An anchor every this many frames (and one on the last).
         #[arg(long = "anchor-every", default_value_t = 250)]
         anchor_every: usize,
+    },
+    /// Registration of consecutive frames (each to its next two) on 640x480 frames
+    /// rendered in memory: time per pair on one thread and on all, and the error.
+    Register {
+        /// Frames to render and register.
+        #[arg(long, default_value_t = 40)]
+        frames: usize,
+        #[arg(long = "spacing-m", default_value_t = 0.5)]
+        spacing_m: f64,
     },
 }
 
@@ -289,6 +299,9 @@ pub fn run() -> Result<()> {
             bench::studio(length_m, frames)
         }
         Some(Command::Bench(BenchCommand::Stages { frames })) => bench::stages(frames.max(1)),
+        Some(Command::Bench(BenchCommand::Register { frames, spacing_m })) => {
+            bench::register(frames.max(3), spacing_m)
+        }
         Some(Command::Bench(BenchCommand::Poses {
             frames,
             anchor_every,

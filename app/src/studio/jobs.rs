@@ -260,6 +260,7 @@ impl Jobs {
         &mut self,
         survey: Arc<Survey>,
         anchors: Vec<Anchor>,
+        reviews: timtam_core::anchors::EdgeReviews,
         params: Params,
         stop_at: Option<usize>,
     ) {
@@ -269,6 +270,7 @@ impl Jobs {
             let poses = Arc::new(pipeline::solve_poses(
                 &survey,
                 &anchors,
+                &reviews,
                 &params,
                 &|done, total| {
                     r.total.store(total, Ordering::Relaxed);

@@ -38,7 +38,12 @@ pub enum Selection {
     Node(usize),
     AccessPoint(usize),
     Anchor(usize),
-    Result { run: usize, index: usize },
+    Result {
+        run: usize,
+        index: usize,
+    },
+    /// An edge of the pose solve, by its review key.
+    Edge((timtam_core::anchors::EdgeKind, String, String)),
 }
 
 /// The right-hand panel's tabs.
@@ -301,7 +306,7 @@ impl Studio {
     fn after_edit(&mut self, kind: EditKind, before: &Editable) {
         self.autosave();
         match kind {
-            EditKind::Anchors => self.start_build(None),
+            EditKind::Anchors | EditKind::Edges => self.start_build(None),
             EditKind::Params => {
                 self.reset_params_editor();
                 if before.params.mosaic != self.project.editable.params.mosaic {
@@ -337,6 +342,7 @@ impl Studio {
             self.jobs.build(
                 survey.clone(),
                 self.project.editable.anchors.clone(),
+                self.project.editable.reviews(),
                 self.project.editable.params.clone(),
                 stop_at,
             );

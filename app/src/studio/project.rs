@@ -66,9 +66,50 @@ pub struct Editable {
     /// Operator's initial poses for query frames, by frame id: `[x, y, theta]`.
     pub initial_poses: BTreeMap<String, [f64; 3]>,
     pub params: Params,
+    /// A reviewer's rejected and accepted edges of the pose solve.
+    #[serde(default)]
+    pub edge_reviews: Vec<EdgeReviewEntry>,
     /// Verdicts by run index, then frame id (stored in the file with their runs).
     #[serde(skip)]
     pub verdicts: BTreeMap<usize, BTreeMap<String, Verdict>>,
+}
+
+/// One reviewed edge, as the project file stores it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EdgeReviewEntry {
+    pub kind: timtam_core::anchors::EdgeKind,
+    pub from: String,
+    pub to: String,
+    pub review: timtam_core::anchors::EdgeReview,
+}
+
+impl Editable {
+    /// The reviews as the pose solve takes them.
+    pub fn reviews(&self) -> timtam_core::anchors::EdgeReviews {
+        self.edge_reviews
+            .iter()
+            .map(|e| ((e.kind, e.from.clone(), e.to.clone()), e.review))
+            .collect()
+    }
+
+    /// Sets (or, with `None`, clears) the review of the edge `key`.
+    pub fn review_edge(
+        &mut self,
+        key: &(timtam_core::anchors::EdgeKind, String, String),
+        review: Option<timtam_core::anchors::EdgeReview>,
+    ) {
+        self.edge_reviews.retain(|e| {
+            (e.kind, e.from.as_str(), e.to.as_str()) != (key.0, key.1.as_str(), key.2.as_str())
+        });
+        if let Some(review) = review {
+            self.edge_reviews.push(EdgeReviewEntry {
+                kind: key.0,
+                from: key.1.clone(),
+                to: key.2.clone(),
+                review,
+            });
+        }
+    }
 }
 
 /// The project file.
@@ -150,6 +191,8 @@ impl Project {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum EditKind {
     Anchors,
+    /// Reviews of the pose solve's edges.
+    Edges,
     InitialPoses,
     Params,
     Verdicts,

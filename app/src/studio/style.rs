@@ -67,3 +67,10 @@ pub const NO_SCORE: Color32 = Color32::from_gray(30);
 /// Validity layer: valid and invalid pixels.
 pub const VALID: Color32 = Color32::from_rgb(255, 255, 255);
 pub const INVALID: Color32 = Color32::from_rgb(40, 40, 40);
+
+/// A pose-solve edge within one sigma of the solution.
+pub const EDGE_AGREES: Color32 = Color32::from_rgb(90, 220, 110);
+/// Between one and three sigmas off.
+pub const EDGE_STRAINED: Color32 = Color32::from_rgb(250, 200, 60);
+/// More than three sigmas off: it disagrees with the rest.
+pub const EDGE_DISAGREES: Color32 = Color32::from_rgb(240, 60, 60);

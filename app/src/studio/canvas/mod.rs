@@ -8,6 +8,7 @@ mod overlays;
 mod tools;
 mod view;
 
+pub use overlays::edge_colour;
 pub use view::{CanvasView, nice_length};
 
 use super::{Studio, style};
@@ -25,6 +26,8 @@ pub struct Overlays {
     pub initial_poses: bool,
     pub results: bool,
     pub imported: bool,
+    /// The pose solve's registration edges, coloured by residual.
+    pub edges: bool,
 }
 
 impl Default for Overlays {
@@ -39,6 +42,7 @@ impl Default for Overlays {
             initial_poses: true,
             results: true,
             imported: true,
+            edges: false,
         }
     }
 }

@@ -102,10 +102,11 @@ pub(super) fn draw_overlays(studio: &Studio, painter: &egui::Painter, rect: Rect
         level: studio.level_name(),
         placed: studio.placed_frames(),
     };
-    let draws: [fn(&Overlay); 11] = [
+    let draws: [fn(&Overlay); 12] = [
         draw_odometry,
         draw_footprints,
         draw_anchored,
+        draw_edges,
         draw_graph,
         draw_access_points,
         draw_results,
@@ -187,6 +188,55 @@ fn draw_anchored(o: &Overlay) {
         {
             painter.circle_stroke(to([p.x, p.y]), 7.0, Stroke::new(2.0, style::HIGHLIGHT));
         }
+    }
+}
+
+/// The colour of a pose-solve edge: by its residual in sigmas, grey when rejected.
+pub fn edge_colour(e: &timtam_core::anchors::EdgeResidual) -> Color32 {
+    use timtam_core::anchors::EdgeReview;
+    match e.review {
+        Some(EdgeReview::Rejected) => style::EXCLUDED,
+        _ if e.normalised > timtam_core::anchors::CAUCHY_SCALE => style::EDGE_DISAGREES,
+        _ if e.normalised > 1.0 => style::EDGE_STRAINED,
+        _ => style::EDGE_AGREES,
+    }
+}
+
+/// Registration edges (and odometry edges that disagree) between the solved poses of
+/// their frames, on the current level.
+fn draw_edges(o: &Overlay) {
+    use timtam_core::anchors::EdgeKind;
+    let (studio, survey, painter) = (o.studio, o.survey, o.painter);
+    let (true, Some(poses)) = (studio.overlays.edges, studio.poses.as_ref()) else {
+        return;
+    };
+    let index: std::collections::HashMap<&str, usize> = survey
+        .frames
+        .iter()
+        .enumerate()
+        .filter(|(_, f)| f.level == o.level)
+        .map(|(i, f)| (f.frame_id.as_str(), i))
+        .collect();
+    let at = |id: &str| {
+        let i = *index.get(id)?;
+        poses.world_from_vehicle.get(i).copied().flatten()
+    };
+    let selected = match &studio.selection {
+        Some(Selection::Edge(key)) => Some(key),
+        _ => None,
+    };
+    for e in &poses.edges {
+        if e.kind == EdgeKind::Odometry && !e.disagrees() && e.review.is_none() {
+            continue;
+        }
+        let (Some(a), Some(b)) = (at(&e.from), at(&e.to)) else {
+            continue;
+        };
+        let width = if selected == Some(&e.key()) { 4.0 } else { 1.5 };
+        painter.line_segment(
+            [o.to([a.x, a.y]), o.to([b.x, b.y])],
+            Stroke::new(width, edge_colour(e)),
+        );
     }
 }
 

@@ -4,6 +4,7 @@
 use super::super::display::Layer;
 use super::super::project::EditKind;
 use super::super::{Selection, Studio};
+use egui::RichText;
 
 pub(super) fn layers_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
     let names: Vec<String> = studio.map.levels.iter().map(|l| l.name()).collect();
@@ -51,12 +52,109 @@ pub(super) fn layers_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
     if studio.imported_graph.is_some() {
         ui.checkbox(&mut o.imported, "Imported g2o graph");
     }
+    ui.checkbox(&mut o.edges, "Registration edges (by residual)");
+    ui.separator();
+    edges_ui(studio, ui);
     ui.separator();
     anchors_ui(studio, ui);
     ui.separator();
     initial_poses_ui(studio, ui);
     ui.separator();
     selection_ui(studio, ui);
+}
+
+/// The pose solve's edges for review: how many there are, the ones that disagree with
+/// the rest and the ones a reviewer decided on, each to reject, accept or leave to the
+/// solver (with undo, like every edit); the poses re-solve and the mosaic rebuilds.
+pub(super) fn edges_ui(studio: &mut Studio, ui: &mut egui::Ui) {
+    use timtam_core::anchors::EdgeReview;
+    ui.heading("Pose graph");
+    let Some(poses) = studio.poses.clone() else {
+        ui.label("Not solved yet.");
+        return;
+    };
+    let registrations = poses
+        .edges
+        .iter()
+        .filter(|e| e.kind != timtam_core::anchors::EdgeKind::Odometry)
+        .count();
+    let listed: Vec<&timtam_core::anchors::EdgeResidual> = poses
+        .edges
+        .iter()
+        .filter(|e| e.disagrees() || e.review.is_some())
+        .collect();
+    let disagreeing = listed.iter().filter(|e| e.disagrees()).count();
+    ui.label(format!(
+        "{} edges ({registrations} registrations), {disagreeing} disagree with the rest",
+        poses.edges.len()
+    ));
+    if listed.is_empty() {
+        return;
+    }
+    let mut decision = None;
+    let mut centre = None;
+    egui::ScrollArea::vertical()
+        .id_salt("edges")
+        .max_height(160.0)
+        .show(ui, |ui| {
+            egui::Grid::new("edges").striped(true).show(ui, |ui| {
+                for e in listed.iter().take(200) {
+                    let key = e.key();
+                    let selected = studio.selection == Some(Selection::Edge(key.clone()));
+                    let name = format!("{} {} - {}", e.kind.name(), e.from, e.to);
+                    if ui
+                        .selectable_label(
+                            selected,
+                            RichText::new(name).color(super::super::canvas::edge_colour(e)),
+                        )
+                        .clicked()
+                    {
+                        studio.selection = Some(Selection::Edge(key.clone()));
+                        studio.overlays.edges = true;
+                        centre = Some((e.from.clone(), e.to.clone()));
+                    }
+                    ui.label(format!(
+                        "{:.1} mm, {:.1} sigma",
+                        e.residual_mm, e.normalised
+                    ));
+                    match e.review {
+                        None => {
+                            if ui.small_button("Reject").clicked() {
+                                decision =
+                                    Some((key.clone(), Some(EdgeReview::Rejected), "Reject edge"));
+                            }
+                            if ui.small_button("Accept").clicked() {
+                                decision =
+                                    Some((key.clone(), Some(EdgeReview::Accepted), "Accept edge"));
+                            }
+                        }
+                        Some(review) => {
+                            ui.label(match review {
+                                EdgeReview::Rejected => "rejected",
+                                EdgeReview::Accepted => "accepted",
+                            });
+                            if ui.small_button("Clear").clicked() {
+                                decision = Some((key.clone(), None, "Clear edge review"));
+                            }
+                        }
+                    }
+                    ui.end_row();
+                }
+            });
+        });
+    // Centre the map on the edge picked from the list.
+    if let (Some((from, to)), Some(survey)) = (centre, studio.survey.clone()) {
+        let at = |id: &str| {
+            let i = survey.frames.iter().position(|f| f.frame_id == id)?;
+            poses.world_from_vehicle.get(i).copied().flatten()
+        };
+        if let (Some(a), Some(b)) = (at(&from), at(&to)) {
+            studio.view.centre_in_world = [(a.x + b.x) / 2.0, (a.y + b.y) / 2.0];
+        }
+    }
+    if let Some((key, review, label)) = decision {
+        studio.edit(EditKind::Edges, label, |e| e.review_edge(&key, review));
+    }
 }
 
 pub(super) fn anchors_ui(studio: &mut Studio, ui: &mut egui::Ui) {
@@ -273,6 +371,9 @@ pub(super) fn selection_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                     studio.delete_anchor(i);
                 }
             }
+        }
+        Selection::Edge(key) => {
+            ui.label(format!("{} {} to {}", key.0.name(), key.1, key.2));
         }
         Selection::Result { run, index } => {
             if let Some(r) = studio
