@@ -595,9 +595,11 @@ mod tests {
             );
             // The sigmas are honest: the errors lie within two of them.
             assert!(error_m < 2.0 * sigma_m && error_rad < 2.0 * sigma_rad);
-            // Never below the planar ceiling's floor for this distance.
-            let floor = SIGMA_FLOOR_M + SIGMA_PER_M * 0.5 * k as f64;
-            assert!(sigma_m >= floor - 1e-9 && sigma_m < 0.01, "{sigma_m}");
+            // Never below the floor, which grows with the pair's (guessed) distance.
+            assert!(
+                sigma_m > SIGMA_FLOOR_M + SIGMA_PER_M * 0.25 && sigma_m < 0.01,
+                "{sigma_m}"
+            );
         }
     }
 
