@@ -567,16 +567,7 @@ fn a_disagreeing_edge_is_drawn_listed_rejected_and_the_rejection_undone() {
     h.run_steps(4);
     assert_eq!(h.state().project.editable.edge_reviews.len(), 1);
     settle(&mut h);
-    let rejected = h
-        .state()
-        .poses
-        .as_ref()
-        .unwrap()
-        .edges
-        .iter()
-        .find(|e| e.from == "r00019" && e.to == "r00020")
-        .cloned()
-        .unwrap();
+    let rejected = slip_edge(&h);
     assert_eq!(
         rejected.review,
         Some(timtam_core::anchors::EdgeReview::Rejected)
@@ -588,13 +579,19 @@ fn a_disagreeing_edge_is_drawn_listed_rejected_and_the_rejection_undone() {
     h.run_steps(4);
     assert!(h.state().project.editable.edge_reviews.is_empty());
     settle(&mut h);
-    let back = h
-        .state()
+    let back = slip_edge(&h);
+    assert!(back.review.is_none() && back.disagrees(), "{back:?}");
+}
+
+/// The odometry edge into the slip of [`slipping_sample`], as last solved.
+fn slip_edge(h: &Harness<'static, Studio>) -> timtam_core::anchors::EdgeResidual {
+    h.state()
         .poses
         .as_ref()
         .unwrap()
         .edges
         .iter()
-        .any(|e| e.from == "r00019" && e.to == "r00020" && e.review.is_none() && e.disagrees());
-    assert!(back);
+        .find(|e| e.from == "r00019" && e.to == "r00020")
+        .cloned()
+        .unwrap()
 }
