@@ -421,10 +421,14 @@ fn the_timeline_shows_the_mosaic_after_frame_n() {
     let dir = tempfile::tempdir().unwrap();
     let mut h = opened(dir.path());
     let full: usize = h.state().map.levels.iter().map(|l| l.tiles.len()).sum();
+    let solved = h.state().poses.clone().unwrap();
     h.state_mut().start_build(Some(30));
     settle(&mut h);
     let s = h.state();
     assert_eq!(s.map.frames_done, 30);
+    // Nothing the poses depend on changed: the timeline reuses them, not registering
+    // every pair again.
+    assert!(std::sync::Arc::ptr_eq(&solved, s.poses.as_ref().unwrap()));
     let partial: usize = s.map.levels.iter().map(|l| l.tiles.len()).sum();
     assert!(partial < full, "{partial} of {full} tiles after 30 frames");
     assert!(

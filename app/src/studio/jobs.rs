@@ -148,6 +148,18 @@ impl Default for Jobs {
     }
 }
 
+/// Where a build's reference poses come from.
+pub enum PoseSource {
+    /// Solved from the anchors and the edge reviews (registering the frames).
+    Solve {
+        anchors: Vec<Anchor>,
+        reviews: timtam_core::anchors::EdgeReviews,
+    },
+    /// The poses of the last solve, when nothing they depend on changed (the timeline
+    /// rebuilds to frame N without registering every pair again).
+    Solved(Arc<ReferencePoses>),
+}
+
 /// What a job's thread has to report with.
 struct Reporter {
     id: u64,
@@ -254,30 +266,32 @@ impl Jobs {
         });
     }
 
-    /// Solves the reference poses with `anchors` and builds the mosaics, streaming
-    /// tiles; stops after `stop_at` frames (the timeline) if given.
+    /// Solves the reference poses (or takes the ones given) and builds the mosaics,
+    /// streaming tiles; stops after `stop_at` frames (the timeline) if given.
     pub fn build(
         &mut self,
         survey: Arc<Survey>,
-        anchors: Vec<Anchor>,
-        reviews: timtam_core::anchors::EdgeReviews,
+        poses: PoseSource,
         params: Params,
         stop_at: Option<usize>,
     ) {
         let throttle = self.build_throttle;
         self.spawn(JobKind::Build, move |r| {
             r.total.store(0, Ordering::Relaxed);
-            let poses = Arc::new(pipeline::solve_poses(
-                &survey,
-                &anchors,
-                &reviews,
-                &params,
-                &|done, total| {
-                    r.total.store(total, Ordering::Relaxed);
-                    r.done.store(done, Ordering::Relaxed);
-                },
-                &r.cancel,
-            ));
+            let poses = match poses {
+                PoseSource::Solved(poses) => poses,
+                PoseSource::Solve { anchors, reviews } => Arc::new(pipeline::solve_poses(
+                    &survey,
+                    &anchors,
+                    &reviews,
+                    &params,
+                    &|done, total| {
+                        r.total.store(total, Ordering::Relaxed);
+                        r.done.store(done, Ordering::Relaxed);
+                    },
+                    &r.cancel,
+                )),
+            };
             if r.cancelled() {
                 r.send(JobMsg::Cancelled);
                 return;

@@ -31,6 +31,15 @@ pub struct Notification {
     pub at: Instant,
 }
 
+/// Everything the reference poses depend on besides the survey.
+#[derive(Clone, Debug, PartialEq)]
+struct PoseInputs {
+    anchors: Vec<timtam_core::survey::Anchor>,
+    reviews: Vec<project::EdgeReviewEntry>,
+    register: timtam_core::params::RegisterParams,
+    resolution_m: f64,
+}
+
 /// What the canvas or a table has selected.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Selection {
@@ -87,6 +96,9 @@ pub struct Studio {
     pub building: Option<DisplayMap>,
     pub refine_map: Option<Arc<RefineMap>>,
     pub poses: Option<Arc<ReferencePoses>>,
+    /// What `poses` were solved from, and what the running build solves from.
+    poses_inputs: Option<PoseInputs>,
+    pending_pose_inputs: Option<PoseInputs>,
     pub rssi: Option<RssiReport>,
     pub scan: usize,
     pub level: usize,
@@ -138,6 +150,8 @@ impl Studio {
             building: None,
             refine_map: None,
             poses: None,
+            poses_inputs: None,
+            pending_pose_inputs: None,
             rssi: None,
             scan: 0,
             level: 0,
@@ -224,6 +238,7 @@ impl Studio {
         self.building = None;
         self.refine_map = None;
         self.poses = None;
+        self.poses_inputs = None;
         self.rssi = None;
         self.selection = None;
         self.inspection = None;
@@ -338,15 +353,28 @@ impl Studio {
 
     /// Rebuilds the mosaic in the background (to frame `stop_at` for the timeline).
     pub fn start_build(&mut self, stop_at: Option<usize>) {
-        if let Some(survey) = &self.survey {
-            self.jobs.build(
-                survey.clone(),
-                self.project.editable.anchors.clone(),
-                self.project.editable.reviews(),
-                self.project.editable.params.clone(),
-                stop_at,
-            );
-        }
+        let Some(survey) = &self.survey else {
+            return;
+        };
+        let e = &self.project.editable;
+        let inputs = PoseInputs {
+            anchors: e.anchors.clone(),
+            reviews: e.edge_reviews.clone(),
+            register: e.params.register.clone(),
+            resolution_m: e.params.mosaic.resolution_m,
+        };
+        let source = match (&self.poses, &self.poses_inputs) {
+            (Some(poses), Some(solved)) if *solved == inputs => {
+                jobs::PoseSource::Solved(poses.clone())
+            }
+            _ => jobs::PoseSource::Solve {
+                anchors: e.anchors.clone(),
+                reviews: e.reviews(),
+            },
+        };
+        self.pending_pose_inputs = Some(inputs);
+        self.jobs
+            .build(survey.clone(), source, e.params.clone(), stop_at);
     }
 
     pub fn start_rssi(&mut self) {
@@ -433,6 +461,7 @@ impl Studio {
                     }
                     self.pose_problems = problems;
                     self.poses = Some(poses);
+                    self.poses_inputs = self.pending_pose_inputs.clone();
                     self.building = Some(DisplayMap::new(&levels, tile_px, resolution_m, total));
                 }
                 JobMsg::Tiles { tiles, frames_done } => {
