@@ -244,7 +244,9 @@ pub fn candidate_pairs(
     let mut keys: Vec<_> = runs.keys().copied().collect();
     keys.sort();
     for key in keys {
-        let run = &mut runs.get_mut(&key).map(std::mem::take).unwrap_or_default();
+        let Some(run) = runs.get_mut(&key) else {
+            continue;
+        };
         run.sort_by(|&a, &b| frames[a].time_s.total_cmp(&frames[b].time_s));
         for (k, &a) in run.iter().enumerate() {
             for &b in run.iter().skip(k + 1).take(params.neighbours as usize) {
@@ -601,6 +603,75 @@ mod tests {
                 "{sigma_m}"
             );
         }
+    }
+
+    /// A survey of one camera driving 10 m east and back west over the same ceiling.
+    fn out_and_back() -> (Survey, ReferencePoses) {
+        let camera = crate::simulate::render_drift_frames(1, 1, 0.5).0;
+        let mut frames = Vec::new();
+        let mut poses = Vec::new();
+        for k in 0..40 {
+            let (x, theta) = if k < 20 {
+                (k as f64 * 0.5, 0.0)
+            } else {
+                ((39 - k) as f64 * 0.5 + 0.1, std::f64::consts::PI)
+            };
+            let pose = Pose2::new(x, 0.05 * (k % 3) as f64, theta);
+            frames.push(crate::survey::Frame::odometry_only(
+                format!("r{k}"),
+                k as f64,
+                pose,
+            ));
+            poses.push(Some(pose));
+        }
+        let survey = Survey {
+            root: std::path::PathBuf::new(),
+            data: crate::survey::SurveyData {
+                manifest: crate::survey::Manifest {
+                    name: "out and back".into(),
+                    cameras: vec![camera],
+                },
+                frames,
+                ..Default::default()
+            },
+            skipped: Vec::new(),
+            warnings: Vec::new(),
+        };
+        let guess = crate::anchors::solve_reference_poses(&survey.frames, &[], &Default::default());
+        assert_eq!(guess.world_from_vehicle, poses);
+        (survey, guess)
+    }
+
+    #[test]
+    fn pairs_are_the_next_frames_and_the_other_pass() {
+        let (survey, guess) = out_and_back();
+        let pairs = candidate_pairs(&survey, &guess, &RegisterParams::default());
+        let next: Vec<&Pair> = pairs.iter().filter(|p| !p.loop_closure).collect();
+        let loops: Vec<&Pair> = pairs.iter().filter(|p| p.loop_closure).collect();
+        // Each frame with its next two (the turn at the far end breaks none: the
+        // footprints still overlap).
+        assert_eq!(next.len(), 39 + 38, "{next:?}");
+        assert!(
+            next.iter()
+                .all(|p| p.to == p.from + 1 || p.to == p.from + 2)
+        );
+        // Every frame of the first pass meets the second pass over the same ceiling,
+        // at most twice, and never a frame of its own stretch of the run.
+        assert!(loops.len() >= 30, "{}", loops.len());
+        assert!(
+            loops
+                .iter()
+                .all(|p| p.from < 20 && p.to >= 20 && p.to.abs_diff(p.from) > 3)
+        );
+        for a in 0..20 {
+            assert!(loops.iter().filter(|p| p.from == a).count() <= 2);
+        }
+        // Turned off with neighbours = 0.
+        let off = RegisterParams {
+            neighbours: 0,
+            ..Default::default()
+        };
+        assert!(candidate_pairs(&survey, &guess, &off).is_empty());
     }
 
     #[test]
