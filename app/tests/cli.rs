@@ -884,6 +884,11 @@ fn an_evaluation_without_queries_says_none() {
         stderr.contains("0 queries: mean error coarse none, final none (reduction none)"),
         "{stderr}"
     );
+    // The reference frames have ground truth: their poses' error is reported.
+    assert!(
+        stderr.contains("reference poses against ground truth"),
+        "{stderr}"
+    );
     assert!(!stderr.contains("NaN"), "{stderr}");
     let text = std::fs::read_to_string(&json).unwrap();
     let doc: serde_json::Value = serde_json::from_str(&text).unwrap();

@@ -57,6 +57,15 @@ pub fn eval(
         );
     }
     let s = &report.summary;
+    if let Some(e) = &report.reference_pose_error_m {
+        eprintln!(
+            "reference poses against ground truth: {:.1} mm RMS, {:.1} mm median, {:.1} mm max ({} frames)",
+            e.rms * 1e3,
+            e.median * 1e3,
+            e.max * 1e3,
+            e.frames
+        );
+    }
     eprintln!("{} queries: {}", s.queries, s.describe());
     if let Some(t) = &report.two_stage {
         let pct = |v: Option<f64>| or_none_text(v, |v| format!("{:.1}%", 100.0 * v));
