@@ -117,7 +117,7 @@ pub fn solve_poses(
         &registration.edges,
         reviews,
     );
-    poses.registration = Some(crate::register::summarise(survey, &pairs, &registration));
+    poses.registration = Some(crate::register::summarise(&pairs, &registration));
     poses
         .warnings
         .extend(crate::register::unregistered_stretches(
@@ -190,6 +190,19 @@ pub struct PoseError {
     pub median: f64,
     pub max: f64,
     pub frames: usize,
+}
+
+impl PoseError {
+    /// The error in one line for people.
+    pub fn describe(&self) -> String {
+        format!(
+            "{:.1} mm RMS, {:.1} mm median, {:.1} mm max ({} frames)",
+            self.rms * 1e3,
+            self.median * 1e3,
+            self.max * 1e3,
+            self.frames
+        )
+    }
 }
 
 /// The reference poses' error against `gt_*`, or none without ground truth.

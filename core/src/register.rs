@@ -8,7 +8,7 @@
 
 use crate::anchors::ReferencePoses;
 use crate::camera::Camera;
-use crate::geometry::{Pose2, angle_diff};
+use crate::geometry::Pose2;
 use crate::imageio::GrayImage;
 use crate::params::{MosaicParams, Params, RefineParams, RegisterParams};
 use crate::preprocess::{ProjectionTable, prepare_frame};
@@ -449,11 +449,7 @@ pub struct RegistrationSummary {
 }
 
 /// The report's summary of a registration run.
-pub fn summarise(
-    _survey: &Survey,
-    pairs: &[Pair],
-    report: &RegistrationReport,
-) -> RegistrationSummary {
+pub fn summarise(pairs: &[Pair], report: &RegistrationReport) -> RegistrationSummary {
     let mut failed = std::collections::BTreeMap::new();
     for f in &report.failed {
         // The reason without its numbers, so like reasons count together.
@@ -542,16 +538,10 @@ pub fn unregistered_stretches(
     out
 }
 
-/// Whether a registration agrees with a relative pose within `k` of its sigmas.
-pub fn agrees(r: &Registration, from_from_to: &Pose2, k: f64) -> bool {
-    let d = r.from_from_to.distance(from_from_to);
-    let a = angle_diff(r.from_from_to.theta, from_from_to.theta).abs();
-    d <= k * r.sigma_m && a <= k * r.sigma_rad
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::geometry::angle_diff;
 
     fn map_and_frames(spacing: f64) -> (Camera, Vec<GrayImage>, Params, FrameMap) {
         let (camera, frames) = crate::simulate::render_drift_frames(7, 3, spacing);

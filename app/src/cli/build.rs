@@ -67,13 +67,7 @@ pub fn build(
         }
     }
     if let Some(e) = pipeline::reference_pose_error(&survey, poses) {
-        eprintln!(
-            "reference poses against ground truth: {:.1} mm RMS, {:.1} mm median, {:.1} mm max ({} frames)",
-            e.rms * 1e3,
-            e.median * 1e3,
-            e.max * 1e3,
-            e.frames
-        );
+        eprintln!("reference poses against ground truth: {}", e.describe());
     }
     let m = &report.manifest;
     for level in &m.levels {

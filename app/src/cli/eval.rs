@@ -58,13 +58,7 @@ pub fn eval(
     }
     let s = &report.summary;
     if let Some(e) = &report.reference_pose_error_m {
-        eprintln!(
-            "reference poses against ground truth: {:.1} mm RMS, {:.1} mm median, {:.1} mm max ({} frames)",
-            e.rms * 1e3,
-            e.median * 1e3,
-            e.max * 1e3,
-            e.frames
-        );
+        eprintln!("reference poses against ground truth: {}", e.describe());
     }
     eprintln!("{} queries: {}", s.queries, s.describe());
     if let Some(t) = &report.two_stage {
