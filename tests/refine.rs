@@ -103,6 +103,24 @@ fn refine_first(
         .iter()
         .find(|f| f.role == Role::Query && f.level.as_deref() == Some("L1"))
         .expect("a query");
+    refine_query(fx, &f.frame_id, coarse, &fx.params.refine, edit)
+}
+
+/// Refines query `id` of the sample from `coarse` (its own where None) with `params`,
+/// its image passed through `edit`; returns the refinement and the ground truth.
+fn refine_query(
+    fx: &Fixture,
+    id: &str,
+    coarse: Option<timtam_core::Pose2>,
+    params: &timtam_core::params::RefineParams,
+    edit: &dyn Fn(&mut timtam_core::imageio::GrayImage),
+) -> (timtam_core::refine::Refinement, timtam_core::Pose2) {
+    let f = fx
+        .survey
+        .frames
+        .iter()
+        .find(|f| f.frame_id == id)
+        .expect("the query");
     let mut image = timtam_core::imageio::load_gray(&fx.survey.image_path(f)).expect("decodes");
     edit(&mut image);
     let level = fx.map.level(&f.level).expect("level");
@@ -113,11 +131,117 @@ fn refine_first(
         &image,
         fx.survey.camera(f),
         coarse,
-        &fx.params.refine,
+        params,
         &fx.params.mosaic,
         SearchOptions::default(),
     );
     (r, f.gt.expect("gt"))
+}
+
+/// The default refinement with the calibrated confidence at 0.9.
+fn calibrated(params: &timtam_core::params::RefineParams) -> timtam_core::params::RefineParams {
+    timtam_core::params::RefineParams {
+        confidence: timtam_core::params::ConfidenceKind::Calibrated,
+        threshold: 0.9,
+        ..params.clone()
+    }
+}
+
+#[test]
+fn a_query_far_outside_the_fixed_window_is_found_within_its_sigmas() {
+    let fx = fixture();
+    let (_, gt) = refine_query(&fx, "q00016", None, &fx.params.refine, &|_| {});
+    // 2.5 m along its heading and 0.2 m across, with a 1 m axial sigma.
+    let [dx, dy] = gt.rotate([2.5, 0.2]);
+    let coarse = timtam_core::Pose2::new(gt.x + dx, gt.y + dy, gt.theta + 0.01);
+    let sigma = timtam_core::survey::CoarseSigma {
+        axial_m: 1.0,
+        traverse_m: 0.2,
+        theta_rad: 2f64.to_radians(),
+    };
+    let fixed = calibrated(&fx.params.refine);
+    let (r, _) = refine_query(&fx, "q00016", Some(coarse), &fixed, &|_| {});
+    assert!(
+        r.refined.distance(&gt) > 0.5,
+        "the fixed ±1 m window cannot reach it"
+    );
+    assert!(!r.applied, "nor is a fit in it applied: {}", r.confidence);
+    let wide = timtam_core::refine::sigma_window(&fixed, &sigma);
+    assert!((wide.axial_m - 3.0).abs() < 1e-12 && (wide.traverse_m - 0.6).abs() < 1e-12);
+    let (r, _) = refine_query(&fx, "q00016", Some(coarse), &wide, &|_| {});
+    assert!(
+        r.applied && r.refined.distance(&gt) < 0.02,
+        "found within 3 sigma: {:.3} m off, confidence {:.3}",
+        r.refined.distance(&gt),
+        r.confidence
+    );
+}
+
+#[test]
+fn a_heading_error_beyond_the_fixed_window_is_found_within_its_sigmas() {
+    let fx = fixture();
+    let (_, gt) = refine_query(&fx, "q00016", None, &fx.params.refine, &|_| {});
+    let coarse = timtam_core::Pose2::new(gt.x + 0.1, gt.y - 0.05, gt.theta + 7f64.to_radians());
+    let sigma = timtam_core::survey::CoarseSigma {
+        axial_m: 0.2,
+        traverse_m: 0.1,
+        theta_rad: 3f64.to_radians(),
+    };
+    let fixed = calibrated(&fx.params.refine);
+    let (r, _) = refine_query(&fx, "q00016", Some(coarse), &fixed, &|_| {});
+    let heading_off = |p: timtam_core::Pose2| {
+        timtam_core::geometry::angle_diff(p.theta, gt.theta)
+            .abs()
+            .to_degrees()
+    };
+    assert!(
+        heading_off(r.refined) > 3.5 && !r.applied,
+        "±3° cannot turn 7°: {:.2}° off, applied {}",
+        heading_off(r.refined),
+        r.applied
+    );
+    let wide = timtam_core::refine::sigma_window(&fixed, &sigma);
+    let (r, _) = refine_query(&fx, "q00016", Some(coarse), &wide, &|_| {});
+    assert!(
+        r.applied && r.refined.distance(&gt) < 0.02 && heading_off(r.refined) < 0.3,
+        "found within ±9°: {:.3} m, {:.2}° off, confidence {:.3}",
+        r.refined.distance(&gt),
+        heading_off(r.refined),
+        r.confidence
+    );
+}
+
+#[test]
+fn the_calibrated_confidence_falls_as_the_query_degrades() {
+    let fx = fixture();
+    let params = calibrated(&fx.params.refine);
+    // The query blended step by step with a fixed pattern of noise.
+    let mut noise = timtam_core::rng::Rng::new(5);
+    let pattern: Vec<f64> = (0..640 * 480).map(|_| noise.uniform()).collect();
+    let mut previous = f64::INFINITY;
+    let mut confidences = Vec::new();
+    for step in 0..6 {
+        let alpha = step as f64 * 0.18;
+        let (r, gt) = refine_query(&fx, "q00016", None, &params, &|img| {
+            for (v, n) in img.data.iter_mut().zip(&pattern) {
+                *v = ((1.0 - alpha) * *v as f64 + alpha * n * u16::MAX as f64) as u16;
+            }
+        });
+        confidences.push((alpha, r.confidence, r.refined.distance(&gt)));
+        assert!(
+            r.confidence <= previous + 1e-9,
+            "not monotone: {confidences:?}"
+        );
+        previous = r.confidence;
+    }
+    assert!(
+        confidences[0].1 >= 0.9,
+        "the clean query is confident: {confidences:?}"
+    );
+    assert!(
+        confidences.last().map_or(1.0, |c| c.1) < 0.5,
+        "the degraded query is not: {confidences:?}"
+    );
 }
 
 #[test]
@@ -185,9 +309,16 @@ fn a_featureless_ceiling_gives_no_confidence() {
     };
     let level = timtam_core::refine::RefineLevel::new(f.level.clone(), c0, q0, layers);
     let image = timtam_core::imageio::load_gray(&fx.survey.image_path(f)).expect("decodes");
-    for score in timtam_core::params::ScoreKind::ALL {
+    for (score, confidence) in timtam_core::params::ScoreKind::ALL
+        .into_iter()
+        .flat_map(|s| timtam_core::params::ConfidenceKind::ALL.map(|c| (s, c)))
+    {
         let mut params = fx.params.refine.clone();
         params.score = score;
+        params.confidence = confidence;
+        if confidence == timtam_core::params::ConfidenceKind::Calibrated {
+            params.threshold = 0.9;
+        }
         let r = refine(
             &level,
             0.01,
@@ -200,7 +331,7 @@ fn a_featureless_ceiling_gives_no_confidence() {
         );
         assert!(
             !r.applied && r.confidence < 0.05,
-            "{score}: confidence {} on a featureless ceiling",
+            "{score}, {confidence:?}: confidence {} on a featureless ceiling",
             r.confidence
         );
     }
@@ -382,7 +513,7 @@ fn a_non_finite_coarse_pose_is_skipped_with_its_reason_not_refined() {
         &survey,
         &map,
         &params,
-        &timtam_core::pipeline::CoarseSource::Survey(&noise),
+        &timtam_core::pipeline::CoarseSource::Survey(&noise, Default::default()),
         &|_, _| {},
         &AtomicBool::new(false),
     )
@@ -413,4 +544,37 @@ fn a_non_finite_coarse_pose_is_skipped_with_its_reason_not_refined() {
         SearchOptions::default(),
     );
     assert!(!r.applied && r.reason.is_some_and(|m| m.contains("not finite")));
+}
+
+#[test]
+fn sigma_windows_follow_the_sigmas_within_their_bounds() {
+    use timtam_core::refine::{SIGMA_WINDOW_MAX, SIGMA_WINDOW_MIN, sigma_window};
+    use timtam_core::survey::CoarseSigma;
+    let params = Params::default().refine;
+    let sigma = |a, t, th| CoarseSigma {
+        axial_m: a,
+        traverse_m: t,
+        theta_rad: th,
+    };
+    let w = sigma_window(&params, &sigma(0.5, 0.2, 3f64.to_radians()));
+    assert!((w.axial_m - 1.5).abs() < 1e-12 && (w.traverse_m - 0.6).abs() < 1e-12);
+    assert!((w.rot_rad - 9f64.to_radians()).abs() < 1e-12);
+    // Tiny sigmas keep room for a runner-up and a heading step; absurd ones are capped.
+    let w = sigma_window(&params, &sigma(0.0, 0.001, 0.0));
+    assert_eq!(
+        [w.axial_m, w.traverse_m],
+        [SIGMA_WINDOW_MIN[0], SIGMA_WINDOW_MIN[1]]
+    );
+    assert!(w.rot_rad >= params.rot_step_rad && w.rot_rad >= SIGMA_WINDOW_MIN[2]);
+    let w = sigma_window(&params, &sigma(900.0, 900.0, 3.0));
+    assert_eq!([w.axial_m, w.traverse_m, w.rot_rad], SIGMA_WINDOW_MAX);
+    // A sigma that is not a number leaves that axis' fixed half-width.
+    let w = sigma_window(&params, &sigma(f64::NAN, 0.2, 0.01));
+    assert_eq!(w.axial_m, params.axial_m);
+    // window_sigmas scales it.
+    let two = timtam_core::params::RefineParams {
+        window_sigmas: 2.0,
+        ..params.clone()
+    };
+    assert!((sigma_window(&two, &sigma(0.5, 0.2, 0.05)).axial_m - 1.0).abs() < 1e-12);
 }

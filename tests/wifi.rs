@@ -165,6 +165,60 @@ fn two_stage_wifi_then_mosaic_localises_the_queries() {
     assert_eq!(harmful, 0);
     // Each query searched the window its Wi-Fi fit asked for, at least the default.
     assert!(results.iter().all(|r| r.window[0] >= params.refine.axial_m));
+
+    // Without the query run's odometry: each query's position from the scans heard
+    // near it, its heading from the gallery (both ways tried).
+    let mut blind = survey.clone();
+    for f in blind
+        .data
+        .frames
+        .iter_mut()
+        .filter(|f| f.role == timtam_core::Role::Query)
+    {
+        f.odom = None;
+    }
+    let coarse = query_coarse_poses(&blind, &scene, &WifiCoarseOptions::default());
+    let with_pose: Vec<&timtam_core::wifi::WifiCoarse> =
+        coarse.values().filter_map(|c| c.as_ref().ok()).collect();
+    assert!(
+        with_pose.len() as f64 >= 0.9 * queries as f64
+            && with_pose.iter().all(|c| c.either_direction),
+        "a coarse pose from the scans alone: {} of {queries}, misses {:?}",
+        with_pose.len(),
+        coarse
+            .values()
+            .filter_map(|c| c.as_ref().err())
+            .collect::<Vec<_>>()
+    );
+    let mut calibrated = params.clone();
+    calibrated.refine.confidence = timtam_core::params::ConfidenceKind::Calibrated;
+    calibrated.refine.threshold = 0.9;
+    let (results, _) = refine_queries(
+        &blind,
+        &map,
+        &calibrated,
+        &CoarseSource::Wifi(&coarse),
+        &|_, _| {},
+        &AtomicBool::new(false),
+    )
+    .expect("refines");
+    let succeeded = results
+        .iter()
+        .filter(|r| r.error_m().is_some_and(|e| e < SUCCESS_M))
+        .count();
+    let harmful = results
+        .iter()
+        .filter(|r| r.applied && r.error_m() > r.coarse_error_m())
+        .count();
+    println!(
+        "two-stage without query odometry: {} with a Wi-Fi coarse pose, {succeeded} within {SUCCESS_M} m, {harmful} harmful",
+        results.len()
+    );
+    assert!(
+        succeeded * 2 > queries,
+        "most of them localised: {succeeded} of {queries}"
+    );
+    assert_eq!(harmful, 0);
 }
 
 /// A hand-written survey with every awkward Wi-Fi case: a scan of unknown APs only, an

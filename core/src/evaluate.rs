@@ -119,6 +119,17 @@ impl Default for CoarseNoise {
     }
 }
 
+impl CoarseNoise {
+    /// The noise as the sigmas of the coarse poses it simulates.
+    pub fn sigma(&self) -> crate::survey::CoarseSigma {
+        crate::survey::CoarseSigma {
+            axial_m: self.axial_m,
+            traverse_m: self.traverse_m,
+            theta_rad: self.heading_rad,
+        }
+    }
+}
+
 /// A coarse estimate simulated from ground truth for the `index`-th query.
 pub fn simulated_coarse(gt: Pose2, noise: &CoarseNoise, index: usize) -> Pose2 {
     let mut rng = Rng::derive(noise.seed, 0xc0a5 + index as u64);
@@ -160,7 +171,54 @@ pub struct Summary {
     /// None when every query succeeded, or none did.
     #[serde(serialize_with = "or_none")]
     pub confidence_auc: Option<f64>,
+    /// Of the queries whose best fit is within [`CLOSE_M`] of the truth, the fraction
+    /// applied: how many good fits the confidence lets through.
+    #[serde(serialize_with = "or_none")]
+    pub close_fits_applied: Option<f64>,
+    /// Confidence against the observed rate of success (best fit within [`SUCCESS_M`]),
+    /// in ten bins of confidence: a calibrated confidence lies on the diagonal.
+    pub reliability: Vec<ReliabilityBin>,
     pub heading_error_deg: HeadingErrors,
+}
+
+/// One bin of a reliability diagram.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct ReliabilityBin {
+    /// The bin's confidences, `from <= c < to` (the last bin includes 1).
+    pub from: f64,
+    pub to: f64,
+    /// Mean confidence of the queries in it.
+    pub predicted: f64,
+    /// Fraction of them whose best fit is within [`SUCCESS_M`] of the truth.
+    pub observed: f64,
+    pub queries: usize,
+}
+
+/// The reliability diagram of `confidences` against `successes`, in `bins` equal bins
+/// of [0, 1]; empty bins are left out.
+pub fn reliability(confidences: &[f64], successes: &[bool], bins: usize) -> Vec<ReliabilityBin> {
+    let bins = bins.max(1);
+    let mut sums = vec![(0.0, 0usize, 0usize); bins];
+    for (&c, &ok) in confidences.iter().zip(successes) {
+        if !c.is_finite() {
+            continue;
+        }
+        let k = ((c.clamp(0.0, 1.0) * bins as f64) as usize).min(bins - 1);
+        sums[k].0 += c;
+        sums[k].1 += ok as usize;
+        sums[k].2 += 1;
+    }
+    sums.iter()
+        .enumerate()
+        .filter(|(_, s)| s.2 > 0)
+        .map(|(k, &(sum, ok, n))| ReliabilityBin {
+            from: k as f64 / bins as f64,
+            to: (k + 1) as f64 / bins as f64,
+            predicted: sum / n as f64,
+            observed: ok as f64 / n as f64,
+            queries: n,
+        })
+        .collect()
 }
 
 impl Summary {
@@ -170,7 +228,7 @@ impl Summary {
             or_none_text(s, |s| format!("{:.3} m", pick(&s)))
         };
         format!(
-            "mean error coarse {}, final {} (reduction {}), median final {}, {} applied, {} harmful, confidence AUC {}",
+            "mean error coarse {}, final {} (reduction {}), median final {}, {} applied, {} harmful, confidence AUC {}, fits within 2 cm applied {}",
             m(self.coarse_error_m, |s| s.mean),
             m(self.final_error_m, |s| s.mean),
             or_none_text(self.mean_error_reduction, |r| format!("{:.0}%", 100.0 * r)),
@@ -178,6 +236,7 @@ impl Summary {
             self.applied,
             self.harmful,
             or_none_text(self.confidence_auc, |a| format!("{a:.3}")),
+            or_none_text(self.close_fits_applied, |a| format!("{:.0}%", 100.0 * a)),
         )
     }
 }
@@ -196,6 +255,9 @@ pub struct HeadingErrors {
 /// Refined errors below this count as successes for the confidence AUC.
 pub const SUCCESS_M: f64 = 0.10;
 
+/// Best fits this close to the truth are good fits that should be applied.
+pub const CLOSE_M: f64 = 0.02;
+
 pub fn summarise(results: &[Evaluated]) -> Summary {
     let err = |p: &Pose2, g: &Pose2| p.distance(g);
     let deg = |p: &Pose2, g: &Pose2| angle_diff(p.theta, g.theta).abs().to_degrees();
@@ -211,6 +273,12 @@ pub fn summarise(results: &[Evaluated]) -> Summary {
         .count();
     let labels: Vec<bool> = refined.iter().map(|e| *e < SUCCESS_M).collect();
     let confidences: Vec<f64> = results.iter().map(|r| r.confidence).collect();
+    let close: Vec<&Evaluated> = results
+        .iter()
+        .zip(&refined)
+        .filter(|(_, e)| **e < CLOSE_M)
+        .map(|(r, _)| r)
+        .collect();
     Summary {
         queries: results.len(),
         applied: results.iter().filter(|r| r.applied).count(),
@@ -223,6 +291,8 @@ pub fn summarise(results: &[Evaluated]) -> Summary {
             _ => None,
         },
         confidence_auc: roc_auc(&confidences, &labels),
+        close_fits_applied: fraction(close.iter().filter(|r| r.applied).count(), close.len()),
+        reliability: reliability(&confidences, &labels, 10),
         heading_error_deg: HeadingErrors {
             coarse: Stats::of(
                 &results
@@ -271,6 +341,7 @@ mod tests {
             "final_error_m",
             "mean_error_reduction",
             "confidence_auc",
+            "close_fits_applied",
         ] {
             assert_eq!(json[key], "none", "{key}");
         }
@@ -278,8 +349,25 @@ mod tests {
         assert!(!json.to_string().contains("null") && !json.to_string().contains("NaN"));
         assert_eq!(
             s.describe(),
-            "mean error coarse none, final none (reduction none), median final none, 0 applied, 0 harmful, confidence AUC none"
+            "mean error coarse none, final none (reduction none), median final none, 0 applied, 0 harmful, confidence AUC none, fits within 2 cm applied none"
         );
+    }
+
+    #[test]
+    fn reliability_bins_confidence_against_success() {
+        let confidences = [0.05, 0.15, 0.12, 0.95, 1.0, 0.92, f64::NAN];
+        let successes = [false, false, true, true, true, false, true];
+        let bins = reliability(&confidences, &successes, 10);
+        assert_eq!(bins.len(), 3, "{bins:?}");
+        assert_eq!(
+            (bins[0].from, bins[0].queries, bins[0].observed),
+            (0.0, 1, 0.0)
+        );
+        assert_eq!((bins[1].queries, bins[1].observed), (2, 0.5));
+        assert!((bins[1].predicted - 0.135).abs() < 1e-12);
+        // 1.0 falls in the last bin.
+        assert_eq!((bins[2].from, bins[2].to, bins[2].queries), (0.9, 1.0, 3));
+        assert!((bins[2].observed - 2.0 / 3.0).abs() < 1e-12);
     }
 
     #[test]

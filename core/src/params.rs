@@ -69,6 +69,11 @@ pub struct RefineParams {
     pub exclusion_m: f64,
     /// Minimum overlap (fraction of the query's valid pixels) of a candidate. Default 0.5.
     pub min_overlap: f64,
+    /// Where a coarse pose carries sigmas (the survey's `coarse_sigma_*` columns, the
+    /// Wi-Fi stage's covariance, the evaluation's simulated noise), the window covers
+    /// this many of them on each axis; `axial_m`, `traverse_m` and `rot_rad` stand where
+    /// none are known. Default 3.
+    pub window_sigmas: f64,
     /// Size of the central part of a query frame that is matched, metres along the
     /// camera's forward axis. Default 3.0.
     pub query_width_m: f64,
@@ -89,6 +94,7 @@ impl Default for RefineParams {
             threshold: 0.1,
             exclusion_m: 0.1,
             min_overlap: 0.5,
+            window_sigmas: 3.0,
             query_width_m: 3.0,
             query_height_m: 2.0,
         }
@@ -136,15 +142,21 @@ pub enum ConfidenceKind {
     /// `1 - best / alt`, `alt` the best score further than `exclusion_m` from the best.
     #[default]
     Ratio,
+    /// The probability that the fit is within 10 cm of the truth, from the margin over
+    /// the best distinct basin against the surface's noise, the peak's depth, the
+    /// full-resolution margin, the overlap and the sharpness (`refine::FitFeatures`),
+    /// calibrated on rendered photographs. Its threshold reads as a probability.
+    Calibrated,
 }
 
 impl ConfidenceKind {
-    pub const ALL: [ConfidenceKind; 1] = [ConfidenceKind::Ratio];
+    pub const ALL: [ConfidenceKind; 2] = [ConfidenceKind::Ratio, ConfidenceKind::Calibrated];
 
     /// The name `PARAMS.json` and the reports use.
     pub fn name(&self) -> &'static str {
         match self {
             ConfidenceKind::Ratio => "ratio",
+            ConfidenceKind::Calibrated => "calibrated",
         }
     }
 
@@ -328,7 +340,7 @@ impl Params {
     pub fn choices(key: &str) -> Option<&'static [&'static str]> {
         match key {
             "refine.score" => Some(&["paper_sad", "zncc"]),
-            "refine.confidence" => Some(&["ratio"]),
+            "refine.confidence" => Some(&["ratio", "calibrated"]),
             _ => None,
         }
     }
@@ -414,7 +426,7 @@ impl Params {
         let r = &self.refine;
         let w = &self.wifi;
         let g = &self.register;
-        let checks: [(&str, bool, &str); 27] = [
+        let checks: [(&str, bool, &str); 29] = [
             (
                 "register.rot_step_rad",
                 g.rot_step_rad.is_finite() && g.rot_step_rad > 1e-5 && g.rot_step_rad <= 0.1,
@@ -512,6 +524,11 @@ impl Params {
                 "must be between 0 and 1",
             ),
             (
+                "refine.threshold",
+                r.confidence != ConfidenceKind::Calibrated || r.threshold >= 0.5,
+                "the calibrated confidence is a probability: below 0.5 it applies fits more likely wrong than right (0.9 is a good start)",
+            ),
+            (
                 "refine.exclusion_m",
                 r.exclusion_m.is_finite() && (0.0..=100.0).contains(&r.exclusion_m),
                 "must be between 0 and 100 m",
@@ -520,6 +537,11 @@ impl Params {
                 "refine.min_overlap",
                 r.min_overlap.is_finite() && r.min_overlap > 0.0 && r.min_overlap <= 1.0,
                 "must be in (0, 1]",
+            ),
+            (
+                "refine.window_sigmas",
+                r.window_sigmas.is_finite() && r.window_sigmas > 0.0 && r.window_sigmas <= 10.0,
+                "must be in (0, 10]",
             ),
             (
                 "refine.query_width_m",

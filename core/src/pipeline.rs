@@ -280,6 +280,12 @@ pub struct QueryResult {
     pub gt: Option<Pose2>,
     /// The search half-widths used: axial (m), traverse (m), heading (rad).
     pub window: [f64; 3],
+    /// What the confidence was read from.
+    #[serde(default)]
+    pub fit: crate::refine::FitFeatures,
+    /// Whether the search took a second, wider look (see [`crate::refine::refine`]).
+    #[serde(default)]
+    pub second_look: bool,
     pub time_ms: f64,
     /// Why the refinement was not applied.
     pub reason: Option<String>,
@@ -320,11 +326,23 @@ impl QueryResult {
     }
 }
 
+/// Which window a coarse pose with known sigmas is searched over.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WindowKind {
+    /// `refine.window_sigmas` of the sigmas on each axis (spec §4.4, v2).
+    #[default]
+    Sigma,
+    /// The fixed `refine.axial_m`, `traverse_m` and `rot_rad`, whatever the sigmas.
+    Fixed,
+}
+
 /// Where query frames' coarse poses come from.
 pub enum CoarseSource<'a> {
     /// The survey's `coarse_*` columns; where a query has none, one simulated from its
-    /// ground truth with this noise.
-    Survey(&'a crate::evaluate::CoarseNoise),
+    /// ground truth with this noise. The window follows the sigmas (the survey's, or the
+    /// noise's for a simulated pose) unless told otherwise.
+    Survey(&'a crate::evaluate::CoarseNoise, WindowKind),
     /// Wi-Fi (see [`crate::wifi::query_coarse_poses`]), each with its own search window.
     Wifi(&'a HashMap<String, Result<WifiCoarse, WifiCoarseMiss>>),
 }
@@ -345,10 +363,21 @@ pub fn refine_queries(
     let mut work = Vec::new();
     for (k, (_, f)) in survey.usable_frames(Role::Query).enumerate() {
         let mut refine_params = params.refine.clone();
+        let mut either_direction = false;
         let coarse = match source {
-            CoarseSource::Survey(noise) => match (f.coarse, f.gt) {
-                (Some(c), _) => (c, "survey"),
-                (None, Some(gt)) => (crate::evaluate::simulated_coarse(gt, noise, k), "simulated"),
+            CoarseSource::Survey(noise, window) => match (f.coarse, f.gt) {
+                (Some(c), _) => {
+                    if let (Some(sigma), WindowKind::Sigma) = (&f.coarse_sigma, window) {
+                        refine_params = crate::refine::sigma_window(&refine_params, sigma);
+                    }
+                    (c, "survey")
+                }
+                (None, Some(gt)) => {
+                    if *window == WindowKind::Sigma {
+                        refine_params = crate::refine::sigma_window(&refine_params, &noise.sigma());
+                    }
+                    (crate::evaluate::simulated_coarse(gt, noise, k), "simulated")
+                }
                 (None, None) => {
                     skipped.push(SkippedFrame {
                         frame_id: f.frame_id.clone(),
@@ -362,6 +391,7 @@ pub fn refine_queries(
                     refine_params.axial_m = refine_params.axial_m.max(w.axial_m);
                     refine_params.traverse_m = refine_params.traverse_m.max(w.traverse_m);
                     refine_params.rot_rad = refine_params.rot_rad.max(w.rot_rad);
+                    either_direction = w.either_direction;
                     (w.pose, "wifi")
                 }
                 Some(Err(miss)) => {
@@ -398,13 +428,13 @@ pub fn refine_queries(
             });
             continue;
         }
-        work.push((f, coarse, refine_params));
+        work.push((f, coarse, refine_params, either_direction));
     }
     let done = std::sync::atomic::AtomicUsize::new(0);
     let total = work.len();
     let outcomes: Vec<Result<QueryResult, SkippedFrame>> =
         work.par_iter()
-            .map(|(f, (coarse, source), refine_params)| {
+            .map(|(f, (coarse, source), refine_params, either_direction)| {
                 if cancel.load(std::sync::atomic::Ordering::Relaxed) {
                     return Err(SkippedFrame {
                         frame_id: f.frame_id.clone(),
@@ -412,11 +442,35 @@ pub fn refine_queries(
                     });
                 }
                 let start = Instant::now();
-                let r = refine_frame(survey, map, f, *coarse, refine_params, &params.mosaic)
-                    .map_err(|reason| SkippedFrame {
-                        frame_id: f.frame_id.clone(),
-                        reason,
-                    })?;
+                let skip = |reason| SkippedFrame {
+                    frame_id: f.frame_id.clone(),
+                    reason,
+                };
+                let mut r = refine_frame(survey, map, f, *coarse, refine_params, &params.mosaic)
+                    .map_err(skip)?;
+                let mut coarse = *coarse;
+                if *either_direction {
+                    // A gallery's direction: the vehicle may face either way along it.
+                    let reversed =
+                        Pose2::new(coarse.x, coarse.y, crate::geometry::wrap_angle(coarse.theta + std::f64::consts::PI));
+                    let mut other =
+                        refine_frame(survey, map, f, reversed, refine_params, &params.mosaic)
+                            .map_err(skip)?;
+                    if other.score < r.score || !r.score.is_finite() {
+                        std::mem::swap(&mut r, &mut other);
+                        coarse = reversed;
+                    }
+                    // Both ways confident, at different places: the ceiling repeats
+                    // within the window, and neither can be trusted.
+                    let apart = r.refined.distance(&other.refined);
+                    if r.applied && other.applied && apart > refine_params.exclusion_m {
+                        r.applied = false;
+                        r.final_pose = r.coarse;
+                        r.reason = Some(format!(
+                            "both directions along the gallery fit confidently, {apart:.2} m apart: the ceiling repeats within the window"
+                        ));
+                    }
+                }
                 on_query(
                     done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1,
                     total,
@@ -424,7 +478,7 @@ pub fn refine_queries(
                 Ok(QueryResult {
                     frame_id: f.frame_id.clone(),
                     level: f.level.clone(),
-                    coarse: *coarse,
+                    coarse,
                     coarse_source: source.to_string(),
                     refined: r.refined,
                     final_pose: r.final_pose,
@@ -438,6 +492,8 @@ pub fn refine_queries(
                         refine_params.rot_rad,
                     ],
                     time_ms: start.elapsed().as_secs_f64() * 1e3,
+                    fit: r.features,
+                    second_look: r.second_look,
                     reason: r.reason,
                 })
             })

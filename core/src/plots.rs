@@ -10,8 +10,10 @@ pub const GREEN: Rgb = [44, 160, 44];
 pub const RED: Rgb = [214, 39, 40];
 const GREY: Rgb = [200, 200, 200];
 
-/// A plot area with a log-scaled x axis (metres) and a linear y axis.
+/// A plot area with a log-scaled x axis (metres; or linear from `x_min` to `x_max`
+/// where `linear_x`) and a linear y axis.
 struct Axes {
+    linear_x: bool,
     left: i64,
     top: i64,
     width: i64,
@@ -24,8 +26,12 @@ struct Axes {
 
 impl Axes {
     fn px(&self, x: f64, y: f64) -> (i64, i64) {
-        let lx = (x.max(self.x_min).log10() - self.x_min.log10())
-            / (self.x_max.log10() - self.x_min.log10());
+        let lx = if self.linear_x {
+            (x - self.x_min) / (self.x_max - self.x_min)
+        } else {
+            (x.max(self.x_min).log10() - self.x_min.log10())
+                / (self.x_max.log10() - self.x_min.log10())
+        };
         let ly = (y - self.y_min) / (self.y_max - self.y_min);
         (
             self.left + (lx.clamp(0.0, 1.0) * self.width as f64) as i64,
@@ -35,7 +41,7 @@ impl Axes {
 
     fn draw(&self, c: &mut Canvas, x_label: &str, y_label: &str, y_ticks: &[f64]) {
         let mut decade = self.x_min;
-        while decade <= self.x_max * 1.0001 {
+        while !self.linear_x && decade <= self.x_max * 1.0001 {
             let (x, _) = self.px(decade, self.y_min);
             c.line(x, self.top, x, self.top + self.height, GREY);
             let label = if decade < 0.01 {
@@ -48,6 +54,15 @@ impl Axes {
             let w = Canvas::text_width(&label, 2);
             c.text(x - w / 2, self.top + self.height + 8, &label, 2, BLACK);
             decade *= 10.0;
+        }
+        if self.linear_x {
+            for &t in y_ticks {
+                let (x, _) = self.px(t, self.y_min);
+                c.line(x, self.top, x, self.top + self.height, GREY);
+                let label = format!("{t:.1}");
+                let w = Canvas::text_width(&label, 2);
+                c.text(x - w / 2, self.top + self.height + 8, &label, 2, BLACK);
+            }
         }
         for &t in y_ticks {
             let (_, y) = self.px(self.x_min, t);
@@ -84,6 +99,7 @@ fn canvas_with_title(title: &str) -> (Canvas, Axes) {
     let mut c = Canvas::new(900, 620, WHITE);
     c.text(90, 16, title, 3, BLACK);
     let axes = Axes {
+        linear_x: false,
         left: 90,
         top: 70,
         width: 770,
@@ -185,6 +201,61 @@ pub fn confidence_vs_error(
     legend(
         &mut c,
         &[("APPLIED", GREEN), ("NOT APPLIED", RED), ("10 CM", BLUE)],
+        axes.left + 20,
+        axes.top + 20,
+    );
+    c.save_png(path)
+}
+
+/// A reliability diagram: each bin's observed success rate against its mean
+/// confidence, dot size by the number of queries, with the diagonal a calibrated
+/// confidence lies on.
+pub fn reliability(
+    path: &Path,
+    title: &str,
+    bins: &[crate::evaluate::ReliabilityBin],
+) -> crate::error::Result<()> {
+    let (mut c, mut axes) = canvas_with_title(title);
+    axes.linear_x = true;
+    axes.x_min = 0.0;
+    axes.x_max = 1.0;
+    let ticks = [0.0, 0.2, 0.4, 0.6, 0.8, 1.0];
+    axes.draw(&mut c, "CONFIDENCE", "OBSERVED SUCCESS (< 10 CM)", &ticks);
+    let (x0, y0) = axes.px(0.0, 0.0);
+    let (x1, y1) = axes.px(1.0, 1.0);
+    let steps = 60;
+    for k in (0..steps).step_by(2) {
+        let at = |k: i64| (x0 + (x1 - x0) * k / steps, y0 + (y1 - y0) * k / steps);
+        let (a, b) = (at(k), at(k + 1));
+        c.line(a.0, a.1, b.0, b.1, BLUE);
+    }
+    let most = bins.iter().map(|b| b.queries).max().unwrap_or(1).max(1) as f64;
+    let mut last: Option<(i64, i64)> = None;
+    for b in bins {
+        let (x, y) = axes.px(b.predicted, b.observed);
+        if let Some((lx, ly)) = last {
+            for d in -1..=1 {
+                c.line(lx, ly + d, x, y + d, GREEN);
+            }
+        }
+        last = Some((x, y));
+    }
+    for b in bins {
+        let (x, y) = axes.px(b.predicted, b.observed);
+        let radius = 3 + (9.0 * (b.queries as f64 / most).sqrt()) as i64;
+        c.dot(x, y, radius, GREEN);
+        let label = format!("{}", b.queries);
+        let w = Canvas::text_width(&label, 2);
+        let lx = if x + radius + 4 + w > axes.left + axes.width {
+            x - radius - 4 - w
+        } else {
+            x + radius + 4
+        };
+        c.text(lx, y - 7, &label, 2, BLACK);
+    }
+    legend(
+        &mut c,
+        &[("BINS (QUERIES)", GREEN), ("CALIBRATED", BLUE)],
         axes.left + 20,
         axes.top + 20,
     );

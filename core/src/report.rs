@@ -6,7 +6,7 @@ use crate::error::FormatError;
 use crate::evaluate::{CoarseNoise, SUCCESS_M, Stats, Summary, fraction, or_none};
 use crate::mosaic::BuildProgress;
 use crate::params::{ConfidenceKind, Params, ScoreKind};
-use crate::pipeline::{self, CoarseSource, JobError, QueryResult};
+use crate::pipeline::{self, CoarseSource, JobError, QueryResult, WindowKind};
 use crate::refine::RefineMap;
 use crate::survey::{Role, SkippedFrame, Survey};
 use crate::wifi::{WifiCoarse, WifiCoarseMiss};
@@ -38,6 +38,7 @@ pub enum CoarseMode {
 pub struct CoarseSpec {
     pub mode: CoarseMode,
     pub noise: CoarseNoise,
+    pub window: WindowKind,
 }
 
 /// Every query's Wi-Fi coarse pose, or why it has none, by frame id.
@@ -152,7 +153,7 @@ pub fn refine_survey(
         }
     };
     let source = match &wifi {
-        None => CoarseSource::Survey(&coarse.noise),
+        None => CoarseSource::Survey(&coarse.noise, coarse.window),
         Some(w) => CoarseSource::Wifi(w),
     };
     let (results, skipped) =
@@ -290,6 +291,7 @@ pub fn evaluate_survey(
 pub struct EvalPlots {
     pub error_cdf: PathBuf,
     pub confidence: PathBuf,
+    pub reliability: PathBuf,
     pub worst: PathBuf,
 }
 
@@ -359,6 +361,16 @@ pub fn write_eval_plots(
         params.refine.threshold,
         SUCCESS_M,
     )?;
+    let evaluated = pipeline::evaluate_results(results);
+    let reliability = dir.join(format!("{stem}_reliability.png"));
+    plots::reliability(
+        &reliability,
+        &format!(
+            "RELIABILITY OF THE {} CONFIDENCE",
+            params.refine.confidence.name().to_uppercase()
+        ),
+        &evaluated.reliability,
+    )?;
     let cases: Vec<plots::WorstCase> = worst_results(results, WORST_CASES)
         .into_iter()
         .filter_map(|r| pipeline::best_fit_patches(survey, map, params, r))
@@ -368,6 +380,7 @@ pub fn write_eval_plots(
     Ok(Some(EvalPlots {
         error_cdf,
         confidence,
+        reliability,
         worst,
     }))
 }
@@ -391,6 +404,8 @@ mod tests {
             gt: Some(Pose2::IDENTITY),
             window: [1.0, 0.5, 0.05],
             time_ms: 1.0,
+            fit: Default::default(),
+            second_look: false,
             reason: None,
         }
     }

@@ -337,3 +337,26 @@ fn a_g2o_edge_to_an_unknown_vertex_names_its_line() {
         .to_string();
     assert_eq!(e, "g.g2o:4: the edge names vertex 7, which is not defined");
 }
+
+#[test]
+fn coarse_sigmas_need_their_coarse_pose_and_all_three_columns() {
+    let header = "frame_id,time_s,camera,image,role,coarse_x,coarse_y,coarse_theta,coarse_sigma_axial_m,coarse_sigma_traverse_m,coarse_sigma_theta_rad\n";
+    let good = format!(
+        "{header}a,0,cam_m,images/a.png,reference,,,,,,\nc,2,cam_m,images/c.png,query,2,0,0,0.5,0.2,0.05\n"
+    );
+    let dir = survey_dir(&good);
+    let s = Survey::load(dir.path()).expect("loads");
+    let sigma = s.frames[1].coarse_sigma.expect("sigmas");
+    assert_eq!(
+        [sigma.axial_m, sigma.traverse_m, sigma.theta_rad],
+        [0.5, 0.2, 0.05]
+    );
+    assert_eq!(
+        load_err(&good.replace("query,2,0,0,0.5", "query,,,,0.5")),
+        "SURVEY/frames.csv:3: `coarse_sigma_axial_m`: a coarse sigma is given without coarse_x, coarse_y, coarse_theta"
+    );
+    assert_eq!(
+        load_err(&good.replace("0.5,0.2,0.05", "0.5,,0.05")),
+        "SURVEY/frames.csv:3: `coarse_sigma_traverse_m`: value is missing while coarse_sigma_axial_m, coarse_sigma_theta_rad is given"
+    );
+}

@@ -367,13 +367,39 @@ pub fn refine(survey_path: &std::path::Path, width_m: f64, height_m: f64) -> Res
         2 * (params.refine.rot_rad / params.refine.rot_step_rad + 1e-9).floor() as usize + 1
     );
     println!(
-        "{:>10} {:>12} {:>12} {:>12} {:>10}",
-        "window_m", "median_ms", "mean_ms", "within_5cm", "applied"
+        "{:>34} {:>10} {:>9} {:>9} {:>11} {:>8}",
+        "window, confidence", "median_ms", "mean_ms", "p95_ms", "within_5cm", "applied"
     );
+    let sigma = timtam_core::survey::CoarseSigma {
+        axial_m: 0.5,
+        traverse_m: 0.2,
+        theta_rad: 3f64.to_radians(),
+    };
+    let mut runs: Vec<(String, timtam_core::params::RefineParams)> = Vec::new();
     for (axial, traverse) in [(0.5, 0.25), (1.0, 0.5), (2.0, 1.0)] {
         let mut p = params.refine.clone();
         p.axial_m = axial;
         p.traverse_m = traverse;
+        runs.push((format!("±{axial} x ±{traverse} m, ratio"), p));
+    }
+    for kind in timtam_core::params::ConfidenceKind::ALL {
+        let mut p = timtam_core::refine::sigma_window(&params.refine, &sigma);
+        p.confidence = kind;
+        if kind == timtam_core::params::ConfidenceKind::Calibrated {
+            p.threshold = 0.9;
+        }
+        runs.push((
+            format!(
+                "3 sigma (±{:.1} x ±{:.1} m x ±{:.0}°), {}",
+                p.axial_m,
+                p.traverse_m,
+                p.rot_rad.to_degrees(),
+                kind.name()
+            ),
+            p,
+        ));
+    }
+    for (label, p) in &runs {
         let mut times = Vec::new();
         let (mut good, mut applied) = (0, 0);
         pool.install(|| {
@@ -388,7 +414,7 @@ pub fn refine(survey_path: &std::path::Path, width_m: f64, height_m: f64) -> Res
                     image,
                     survey.camera(f),
                     *coarse,
-                    &p,
+                    p,
                     &params.mosaic,
                     SearchOptions::default(),
                 );
@@ -401,12 +427,8 @@ pub fn refine(survey_path: &std::path::Path, width_m: f64, height_m: f64) -> Res
             continue;
         };
         println!(
-            "{:>10} {:>12.1} {:>12.1} {:>12} {:>10}",
-            format!("±{axial}x±{traverse}"),
-            t.median,
-            t.mean,
-            good,
-            applied
+            "{label:>34} {:>10.1} {:>9.1} {:>9.1} {:>11} {:>8}",
+            t.median, t.mean, t.p95, good, applied
         );
     }
     Ok(())

@@ -50,9 +50,10 @@ pub fn eval(
         report::write_eval_plots(json, &survey, &evaluation.map, &params, &report.results)?
     {
         eprintln!(
-            "plots: {}, {}, {}",
+            "plots: {}, {}, {}, {}",
             plots.error_cdf.display(),
             plots.confidence.display(),
+            plots.reliability.display(),
             plots.worst.display()
         );
     }

@@ -57,6 +57,10 @@ struct CoarseArgs {
     /// Seed of the simulated coarse estimates.
     #[arg(long = "coarse-seed", default_value_t = 1)]
     coarse_seed: u64,
+    /// Search the fixed window (`refine.axial_m`, `traverse_m`, `rot_rad`) even where
+    /// the coarse pose's sigmas are known (the survey's columns or the simulated noise).
+    #[arg(long = "fixed-window")]
+    fixed_window: bool,
 }
 
 impl CoarseArgs {
@@ -64,6 +68,11 @@ impl CoarseArgs {
         timtam_core::report::CoarseSpec {
             mode: self.mode(),
             noise: self.noise(),
+            window: if self.fixed_window {
+                timtam_core::pipeline::WindowKind::Fixed
+            } else {
+                timtam_core::pipeline::WindowKind::Sigma
+            },
         }
     }
 

@@ -386,7 +386,7 @@ impl Jobs {
                 &survey,
                 &map,
                 &params,
-                &CoarseSource::Survey(&noise),
+                &CoarseSource::Survey(&noise, Default::default()),
                 &|d, t| {
                     done.store(d, Ordering::Relaxed);
                     total.store(t, Ordering::Relaxed);

@@ -494,7 +494,7 @@ pub fn export_survey(
         survey,
         &map,
         params,
-        &crate::pipeline::CoarseSource::Survey(noise),
+        &crate::pipeline::CoarseSource::Survey(noise, Default::default()),
         &|_, _| {},
         cancel,
     )?;

@@ -8,16 +8,19 @@
 //! full resolution and the winner is refined to sub-pixel accuracy by parabola fits
 //! ([`refine`]). [`SearchOptions::exhaustive`] scores every candidate at full resolution.
 
+mod confidence;
 mod query;
 mod score;
 mod search;
+
+pub use confidence::FitFeatures;
 
 pub use score::ScoreKind;
 
 use crate::camera::Camera;
 use crate::geometry::{Pose2, wrap_angle};
 use crate::imageio::GrayImage;
-use crate::params::{MosaicParams, RefineParams};
+use crate::params::{ConfidenceKind, MosaicParams, RefineParams};
 use crate::preprocess::PreparedFrame;
 use query::QueryPatches;
 
@@ -84,6 +87,10 @@ struct Coarse {
 /// Below the full resolution, candidates scoring more than this fraction above the
 /// level's best are not followed further (unless the surface is ambiguous).
 const SEED_MARGIN: f64 = 0.1;
+
+/// With the calibrated confidence, a coarse surface whose ratio is below this is
+/// ambiguous from the first look (the ratio's own default threshold).
+const RATIO_AMBIGUOUS: f64 = 0.1;
 
 /// Pyramid factors, coarsest first; 1 is the map itself.
 const FACTORS: [usize; 4] = [8, 4, 2, 1];
@@ -398,6 +405,11 @@ pub struct Refinement {
     /// How sharp the minimum is: the score's second differences at the best fit, per
     /// full-resolution pixel² in x and y and per heading step² (0 where unknown).
     pub curvature: [f64; 3],
+    /// What the confidence was read from.
+    pub features: FitFeatures,
+    /// Whether the search followed four times as many candidates to full resolution
+    /// (the coarse surface was ambiguous, or the first look was unsure).
+    pub second_look: bool,
 }
 
 impl Refinement {
@@ -415,7 +427,40 @@ impl Refinement {
             surface,
             reason: Some(reason.to_string()),
             curvature: [0.0; 3],
+            features: FitFeatures::default(),
+            second_look: false,
         }
+    }
+}
+
+/// The narrowest window sigmas give, axial and traverse (metres) and heading
+/// (radians): a runner-up further than the default `exclusion_m` must fit in it, and
+/// the heading search needs a step either side.
+pub const SIGMA_WINDOW_MIN: [f64; 3] = [0.15, 0.15, 0.0175];
+/// The widest: a coarse pose that is lost by more than this is better found again by a
+/// coarse stage than by searching the whole mine.
+pub const SIGMA_WINDOW_MAX: [f64; 3] = [10.0, 10.0, std::f64::consts::FRAC_PI_2];
+
+/// The refinement parameters for a coarse pose with known sigmas: the window covers
+/// `window_sigmas` of them on each axis (spec §4.4, v2), within [`SIGMA_WINDOW_MIN`]
+/// and [`SIGMA_WINDOW_MAX`]; a non-finite sigma leaves that axis' fixed half-width.
+pub fn sigma_window(params: &RefineParams, sigma: &crate::survey::CoarseSigma) -> RefineParams {
+    let k = params.window_sigmas;
+    let half = |sigma: f64, fixed: f64, axis: usize| {
+        if sigma.is_finite() && sigma >= 0.0 {
+            (k * sigma).clamp(
+                SIGMA_WINDOW_MIN[axis].max(if axis == 2 { params.rot_step_rad } else { 0.0 }),
+                SIGMA_WINDOW_MAX[axis],
+            )
+        } else {
+            fixed
+        }
+    };
+    RefineParams {
+        axial_m: half(sigma.axial_m, params.axial_m, 0),
+        traverse_m: half(sigma.traverse_m, params.traverse_m, 1),
+        rot_rad: half(sigma.theta_rad, params.rot_rad, 2),
+        ..params.clone()
     }
 }
 
@@ -498,21 +543,58 @@ pub fn refine(
     // the coarse level cannot tell the basins apart, so four times as many are
     // followed, all of them to full resolution: the best fit then is the true minimum
     // of the window, as an exhaustive search would find it.
-    let ambiguous = ratio.confidence < params.threshold;
-    let keep = options.keep.max(1) * if ambiguous { 4 } else { 1 };
-    let seeds = search::distinct_seeds(&cells, &window, keep);
+    // With the calibrated confidence the first look is ambiguous where the ratio is
+    // below its own default threshold; where the fit is still unsure after it, a second
+    // look follows four times as many candidates, all to full resolution, and the
+    // confidence is taken again from what it found.
+    let ratio_threshold = match params.confidence {
+        ConfidenceKind::Ratio => params.threshold,
+        ConfidenceKind::Calibrated => RATIO_AMBIGUOUS,
+    };
     let mut scores = search::Scores::new(level, &mut patches, params);
-    let Some(best) = search::descend_pyramid(&mut scores, &window, factors, seeds, ambiguous)
-    else {
+    let mut look = |ambiguous: bool| {
+        let keep = options.keep.max(1) * if ambiguous { 4 } else { 1 };
+        let seeds = search::distinct_seeds(&cells, &window, keep);
+        let descent = search::descend_pyramid(
+            &mut scores,
+            &window,
+            factors,
+            seeds,
+            ambiguous,
+            params.exclusion_m,
+        )?;
+        let fit = search::sub_pixel(&mut scores, &window, descent.best);
+        let features = FitFeatures::of(
+            &cells,
+            ratio.confidence,
+            ratio.alt_score,
+            (descent.best.0, descent.rival.map(|c| c.0)),
+            fit.overlap,
+            fit.curvature,
+        );
+        let confidence = match params.confidence {
+            ConfidenceKind::Ratio => features.ratio,
+            ConfidenceKind::Calibrated => features.calibrated(),
+        };
+        Some((descent.best, fit, features, confidence))
+    };
+    let first_ambiguous = ratio.confidence < ratio_threshold;
+    let Some(mut outcome) = look(first_ambiguous) else {
         return none(surface, "no candidate overlaps the mosaic enough");
     };
-    let fit = search::sub_pixel(&mut scores, &window, best);
+    let mut second_look = false;
+    if outcome.3 < params.threshold && !first_ambiguous {
+        if let Some(again) = look(true) {
+            outcome = again;
+        }
+        second_look = true;
+    }
+    let (best, fit, features, confidence) = outcome;
     let refined = Pose2::new(
         coarse.x + fit.dx * r,
         coarse.y - fit.dy * r,
         wrap_angle(coarse.theta + fit.heading_offset_rad + fit.heading_fraction_rad),
     );
-    let confidence = ratio.confidence;
     let applied = confidence >= params.threshold;
     Refinement {
         coarse,
@@ -524,6 +606,8 @@ pub fn refine(
         confidence,
         overlap: fit.overlap,
         curvature: fit.curvature,
+        features,
+        second_look: second_look || first_ambiguous,
         surface,
         reason: (!applied).then(|| {
             format!(

@@ -360,18 +360,37 @@ pub(super) fn merge_basins(sorted: Vec<Candidate>) -> Vec<Candidate> {
     distinct
 }
 
+/// The outcome of the descent: the best full-resolution candidate, and the best one
+/// further than the exclusion distance from it (the rival basin), where one was followed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(super) struct Descent {
+    pub best: Candidate,
+    pub rival: Option<Candidate>,
+}
+
+/// The best of `sorted` candidates (at pixel size `rf`) further than `exclusion_m`
+/// from the first.
+fn rival_of(sorted: &[Candidate], exclusion_m: f64, rf: f64) -> Option<Candidate> {
+    let first = sorted.first()?;
+    sorted.iter().skip(1).copied().find(|c| {
+        (((c.2 - first.2).pow(2) + (c.3 - first.3).pow(2)) as f64).sqrt() * rf > exclusion_m
+    })
+}
+
 /// Follows `seeds` (at the first factor) down the pyramid `factors` to full
 /// resolution: at each level every candidate descends from its position scaled to that
 /// level, candidates in one basin merge, and unless the surface is `ambiguous` the
-/// better half goes on, less those more than `SEED_MARGIN` worse than the best.
-/// Returns the best full-resolution candidate.
+/// better half goes on, less those more than `SEED_MARGIN` worse than the best, and
+/// with the best rival further than `exclusion_m` from the best (so that the fit's
+/// margin over another basin is known at full resolution).
 pub(super) fn descend_pyramid(
     scores: &mut Scores,
     window: &Window,
     factors: &[usize],
     mut seeds: Vec<Candidate>,
     ambiguous: bool,
-) -> Option<Candidate> {
+    exclusion_m: f64,
+) -> Option<Descent> {
     let last = window.last();
     let r = window.r;
     let mut previous = *factors.first()?;
@@ -402,14 +421,23 @@ pub(super) fn descend_pyramid(
         next.sort_by(|a, b| a.0.total_cmp(&b.0));
         let mut next = merge_basins(next);
         if !ambiguous {
+            let rival = rival_of(&next, exclusion_m, rf);
             let limit = next.first().map_or(0.0, |b| b.0 * (1.0 + SEED_MARGIN));
             next.retain(|c| c.0 <= limit);
             next.truncate((seeds.len() / 2).max(1));
+            if let Some(rival) = rival
+                && !next.contains(&rival)
+            {
+                next.push(rival);
+            }
         }
         seeds = next;
         previous = f;
     }
-    seeds.first().copied()
+    Some(Descent {
+        best: *seeds.first()?,
+        rival: rival_of(&seeds, exclusion_m, r),
+    })
 }
 
 /// Sub-pixel parabola offset of the minimum through three samples, in `[-0.5, 0.5]`

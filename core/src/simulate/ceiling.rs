@@ -1,6 +1,7 @@
 //! The simulated ceiling: a procedural albedo of blasted rock under shotcrete and mesh,
-//! with cracks, rock bolts and bearing plates; or the pixels of a photograph tiled over
-//! the ceiling. A function of world position, so any point of any level can be sampled
+//! with cracks, rock bolts and bearing plates; or the pixels of a photograph laid over
+//! the ceiling twice, turned against each other, through a blotchy mask, so that the
+//! ceiling is self-similar without repeating itself exactly. A function of world position, so any point of any level can be sampled
 //! at any resolution (and re-sampled as ground truth).
 
 use crate::imageio::GrayImage;
@@ -79,15 +80,45 @@ fn band_limit(wavelength: f64, footprint: f64) -> f64 {
     1.0 - smoothstep(0.25, 0.6, footprint / wavelength)
 }
 
-/// A photograph used as ceiling albedo, mirrored-tiled at `metres_per_pixel`.
+/// A photograph used as ceiling albedo at `metres_per_pixel`: mirrored tiles of it,
+/// and a second layer of them turned by [`PHOTO_TURN_RAD`], scaled and shifted, the two
+/// mixed by a smooth mask of patches a few metres across. Mirrored tiles alone repeat
+/// exactly (every 2 tiles, and turned by 180° about each tile corner), which a search
+/// wider than a tile would find; the mix does not.
 #[derive(Clone, Debug)]
 pub struct PhotoTexture {
     pub image: GrayImage,
     pub metres_per_pixel: f64,
 }
 
+/// The second layer's turn, scale and shift (metres) against the first.
+const PHOTO_TURN_RAD: f64 = 0.61;
+const PHOTO_SCALE: f64 = 0.83;
+const PHOTO_SHIFT_M: [f64; 2] = [3.1, 1.7];
+/// The mask's patch size, metres.
+const PHOTO_MASK_M: f64 = 2.5;
+
 impl PhotoTexture {
     fn sample(&self, x: f64, y: f64) -> f64 {
+        let first = self.tiled(x, y);
+        let m = smoothstep(
+            -0.25,
+            0.25,
+            perlin(0x9e37, x / PHOTO_MASK_M, y / PHOTO_MASK_M),
+        );
+        if m <= 0.0 {
+            return first;
+        }
+        let (s, c) = PHOTO_TURN_RAD.sin_cos();
+        let (tx, ty) = (
+            (c * x - s * y) / PHOTO_SCALE + PHOTO_SHIFT_M[0],
+            (s * x + c * y) / PHOTO_SCALE + PHOTO_SHIFT_M[1],
+        );
+        first * (1.0 - m) + self.tiled(tx, ty) * m
+    }
+
+    /// The photograph mirrored-tiled.
+    fn tiled(&self, x: f64, y: f64) -> f64 {
         let (w, h) = (self.image.width as f64, self.image.height as f64);
         let mirror = |t: f64, n: f64| {
             let period = 2.0 * n;

@@ -453,6 +453,11 @@ fn simulate_into(
                     odom: Some(round_pose(run.odom[i])),
                     surveyed: None,
                     coarse: coarse.map(round_pose),
+                    coarse_sigma: coarse.map(|_| crate::survey::CoarseSigma {
+                        axial_m: config.coarse_sigma[0],
+                        traverse_m: config.coarse_sigma[1],
+                        theta_rad: config.coarse_sigma[2],
+                    }),
                     gt: Some(round_pose(gt)),
                 });
             }

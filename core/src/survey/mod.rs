@@ -65,8 +65,19 @@ pub struct Frame {
     pub surveyed: Option<AnchorPose>,
     /// Coarse world estimate (query frames).
     pub coarse: Option<Pose2>,
+    /// How uncertain the coarse estimate is (the `coarse_sigma_*` columns).
+    pub coarse_sigma: Option<CoarseSigma>,
     /// Ground truth: evaluation only.
     pub gt: Option<Pose2>,
+}
+
+/// One-sigma uncertainty of a coarse pose: along and across its heading (metres) and of
+/// its heading (radians). The refinement searches `refine.window_sigmas` of them.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CoarseSigma {
+    pub axial_m: f64,
+    pub traverse_m: f64,
+    pub theta_rad: f64,
 }
 
 impl Frame {
@@ -83,6 +94,7 @@ impl Frame {
             odom: Some(odom),
             surveyed: None,
             coarse: None,
+            coarse_sigma: None,
             gt: None,
         }
     }
@@ -450,6 +462,26 @@ fn read_frames(path: &Path, manifest: &Manifest) -> Result<Vec<Frame>> {
                 y: y.unwrap_or(0.0),
                 theta,
             });
+        let coarse = pose_group(&t, row, ["coarse_x", "coarse_y", "coarse_theta"])?;
+        let sigma_names = [
+            "coarse_sigma_axial_m",
+            "coarse_sigma_traverse_m",
+            "coarse_sigma_theta_rad",
+        ];
+        let coarse_sigma = t
+            .group(row, sigma_names.map(|n| t.col(n)), &[])?
+            .map(|[a, tr, th]| CoarseSigma {
+                axial_m: a.unwrap_or(0.0),
+                traverse_m: tr.unwrap_or(0.0),
+                theta_rad: th.unwrap_or(0.0),
+            });
+        if coarse_sigma.is_some() && coarse.is_none() {
+            return Err(t.err(
+                row,
+                sigma_names[0],
+                "a coarse sigma is given without coarse_x, coarse_y, coarse_theta",
+            ));
+        }
         frames.push(Frame {
             frame_id,
             time_s,
@@ -459,7 +491,8 @@ fn read_frames(path: &Path, manifest: &Manifest) -> Result<Vec<Frame>> {
             level: t.str(row, c_level).map(str::to_string),
             odom: pose_group(&t, row, ["odom_x", "odom_y", "odom_theta"])?,
             surveyed,
-            coarse: pose_group(&t, row, ["coarse_x", "coarse_y", "coarse_theta"])?,
+            coarse,
+            coarse_sigma,
             gt: pose_group(&t, row, ["gt_x", "gt_y", "gt_theta"])?,
         });
     }

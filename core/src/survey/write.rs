@@ -120,6 +120,9 @@ impl SurveyData {
             "coarse_x",
             "coarse_y",
             "coarse_theta",
+            "coarse_sigma_axial_m",
+            "coarse_sigma_traverse_m",
+            "coarse_sigma_theta_rad",
             "gt_x",
             "gt_y",
             "gt_theta",
@@ -145,6 +148,14 @@ impl SurveyData {
                 None => row.extend([String::new(), String::new(), String::new()]),
             }
             row.extend(pose_cells(f.coarse));
+            match f.coarse_sigma {
+                Some(s) => row.extend([
+                    s.axial_m.to_string(),
+                    s.traverse_m.to_string(),
+                    s.theta_rad.to_string(),
+                ]),
+                None => row.extend([String::new(), String::new(), String::new()]),
+            }
             row.extend(pose_cells(f.gt));
             row
         });

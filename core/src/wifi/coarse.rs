@@ -5,7 +5,10 @@
 //! around a query are aligned with its odometry (a rigid 2-D fit of odometry onto the
 //! scans' probability-weighted positions, with outliers trimmed); the query's odometry
 //! pose through that fit is its coarse pose, heading included, and the fit's residual
-//! sets how wide the refinement must search.
+//! sets how wide the refinement must search. A query without odometry takes the
+//! positions of the scans heard within seconds of it, snapped to the nearest edge of
+//! the pose graph, with the edge's heading in both directions (the refinement tries
+//! each) and a window as wide as those scans scatter.
 
 use super::{ScanLikelihood, WifiScene};
 use crate::geometry::{Pose2, wrap_angle};
@@ -67,14 +70,27 @@ pub struct WifiCoarse {
     pub axial_m: f64,
     pub traverse_m: f64,
     pub rot_rad: f64,
+    /// The heading is a gallery's direction, not the vehicle's (a query without
+    /// odometry): the refinement tries it and its reverse.
+    pub either_direction: bool,
 }
 
 /// Why a query has no Wi-Fi coarse pose.
 #[derive(Clone, Debug, PartialEq)]
 pub enum WifiCoarseMiss {
     NoOdometry,
-    TooFewScans { available: usize, needed: usize },
-    ShortBaseline { baseline_m: f64 },
+    /// No odometry, and no scan with a known AP within [`SCAN_FALLBACK_S`] of the frame.
+    NoScanNearby,
+    /// No odometry, and the scans' position is further than the snap radius from any
+    /// edge of the pose graph on its level: no gallery to take a heading from.
+    NoGalleryNearby,
+    TooFewScans {
+        available: usize,
+        needed: usize,
+    },
+    ShortBaseline {
+        baseline_m: f64,
+    },
 }
 
 impl std::fmt::Display for WifiCoarseMiss {
@@ -83,6 +99,14 @@ impl std::fmt::Display for WifiCoarseMiss {
             WifiCoarseMiss::NoOdometry => {
                 write!(f, "no Wi-Fi coarse pose: the frame has no odometry")
             }
+            WifiCoarseMiss::NoScanNearby => write!(
+                f,
+                "no Wi-Fi coarse pose: no odometry, and no scan of a known AP within {SCAN_FALLBACK_S} s of the frame"
+            ),
+            WifiCoarseMiss::NoGalleryNearby => write!(
+                f,
+                "no Wi-Fi coarse pose: no odometry, and the scans place it more than {SNAP_RADIUS_M} m from any gallery of the pose graph"
+            ),
             WifiCoarseMiss::TooFewScans { available, needed } => write!(
                 f,
                 "no Wi-Fi coarse pose: {available} localised scans near it, {needed} needed"
@@ -165,15 +189,23 @@ pub fn query_coarse_poses(
     run.sort_by(|a, b| a.0.total_cmp(&b.0));
     let max_gap_s = 5.0;
     // Each localised scan: time, Wi-Fi position (horizontal), odometry at that time.
-    let located: Vec<(f64, [f64; 3], Pose2)> = survey
+    // Each scan's Wi-Fi position, by time; those with odometry at their time are
+    // `located` for the fits.
+    let mut positions: Vec<(f64, [f64; 3])> = survey
         .scans
         .iter()
         .filter_map(|scan| {
-            let odom = odometry_at(&run, scan.time_s, max_gap_s)?;
             let l: ScanLikelihood = scene.localise(scan);
-            let p = l.weighted_position(scene.graph, options.top_nodes)?;
-            Some((scan.time_s, p, odom))
+            Some((
+                scan.time_s,
+                l.weighted_position(scene.graph, options.top_nodes)?,
+            ))
         })
+        .collect();
+    positions.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let located: Vec<(f64, [f64; 3], Pose2)> = positions
+        .iter()
+        .filter_map(|&(t, p)| Some((t, p, odometry_at(&run, t, max_gap_s)?)))
         .collect();
     survey
         .frames
@@ -182,7 +214,11 @@ pub fn query_coarse_poses(
         .map(|f| {
             (
                 f.frame_id.clone(),
-                coarse_for(f, &located, scene.graph, options),
+                if f.odom.is_some() {
+                    coarse_for(f, &located, scene.graph, options)
+                } else {
+                    coarse_from_scans(f, &positions, scene.graph, options)
+                },
             )
         })
         .collect()
@@ -316,6 +352,63 @@ fn coarse_for(
         traverse_m: (k * var(across).sqrt()).clamp(options.min_traverse_m, options.max_traverse_m),
         rot_rad: (k * covariance[2][2].max(0.0).sqrt())
             .clamp(options.min_rot_rad, options.max_rot_rad),
+        either_direction: false,
+    })
+}
+
+/// Scans within this many seconds of a query without odometry give its position.
+pub const SCAN_FALLBACK_S: f64 = 3.0;
+
+/// How far a vehicle's heading strays from its gallery's direction (one sigma,
+/// radians): the fallback's heading uncertainty.
+const GALLERY_HEADING_SIGMA_RAD: f64 = 0.05;
+
+/// A single scan's position error (one sigma, metres) where the scans near a query do
+/// not scatter more: a floor on the fallback's position uncertainty.
+const SCAN_POSITION_SIGMA_M: f64 = 1.0;
+
+/// The coarse pose of a query without odometry: the scans heard within
+/// [`SCAN_FALLBACK_S`] of it, nearer ones weighing more, averaged; that position moved
+/// onto the nearest edge of the pose graph on its level, with the edge's direction as
+/// the heading (either way along it); the window from the scans' scatter along the
+/// edge (at least [`SCAN_POSITION_SIGMA_M`]), the gallery's width across, and
+/// [`GALLERY_HEADING_SIGMA_RAD`] in heading.
+fn coarse_from_scans(
+    frame: &Frame,
+    positions: &[(f64, [f64; 3])],
+    graph: &PoseGraph,
+    options: &WifiCoarseOptions,
+) -> Result<WifiCoarse, WifiCoarseMiss> {
+    let near: Vec<(f64, [f64; 3])> = positions
+        .iter()
+        .filter(|(t, _)| (t - frame.time_s).abs() <= SCAN_FALLBACK_S)
+        .map(|&(t, p)| (1.0 / (1.0 + (t - frame.time_s).abs()), p))
+        .collect();
+    let total: f64 = near.iter().map(|n| n.0).sum();
+    if near.is_empty() || total <= 0.0 {
+        return Err(WifiCoarseMiss::NoScanNearby);
+    }
+    let mut mean = [0.0; 3];
+    for (w, p) in &near {
+        for (m, v) in mean.iter_mut().zip(p) {
+            *m += w * v / total;
+        }
+    }
+    let (q, _, heading) =
+        closest_edge(graph, [mean[0], mean[1]], mean[2]).ok_or(WifiCoarseMiss::NoGalleryNearby)?;
+    let (s, c) = heading.sin_cos();
+    let along = |p: &[f64; 3]| (p[0] - q[0]) * c + (p[1] - q[1]) * s;
+    let scatter = (near.iter().map(|(w, p)| w * along(p).powi(2)).sum::<f64>() / total).sqrt();
+    let k = options.window_sigmas;
+    Ok(WifiCoarse {
+        pose: Pose2::new(q[0], q[1], heading),
+        scans_used: near.len(),
+        residual_m: scatter,
+        axial_m: (k * scatter.max(SCAN_POSITION_SIGMA_M))
+            .clamp(options.min_axial_m, options.max_axial_m),
+        traverse_m: (k * CENTRELINE_SIGMA_M).clamp(options.min_traverse_m, options.max_traverse_m),
+        rot_rad: (k * GALLERY_HEADING_SIGMA_RAD).clamp(options.min_rot_rad, options.max_rot_rad),
+        either_direction: true,
     })
 }
 
@@ -346,7 +439,13 @@ const LEVEL_TOLERANCE_M: f64 = 3.0;
 
 /// The closest point to `p` on the graph's edges near height `z`, if within reach.
 fn closest_on_graph(graph: &PoseGraph, p: [f64; 2], z: f64) -> Option<([f64; 2], f64)> {
-    let mut best: Option<([f64; 2], f64)> = None;
+    closest_edge(graph, p, z).map(|(q, dist, _)| (q, dist))
+}
+
+/// The closest point of the graph's edges on `z`'s level to `p` within
+/// [`SNAP_RADIUS_M`], its distance, and the edge's direction there (radians).
+fn closest_edge(graph: &PoseGraph, p: [f64; 2], z: f64) -> Option<([f64; 2], f64, f64)> {
+    let mut best: Option<([f64; 2], f64, f64)> = None;
     for &(i, j) in &graph.edges {
         let (Some(a), Some(b)) = (graph.nodes.get(i), graph.nodes.get(j)) else {
             continue;
@@ -369,8 +468,8 @@ fn closest_on_graph(graph: &PoseGraph, p: [f64; 2], z: f64) -> Option<([f64; 2],
         };
         let q = [a[0] + t * d[0], a[1] + t * d[1]];
         let dist = (p[0] - q[0]).hypot(p[1] - q[1]);
-        if dist <= SNAP_RADIUS_M && best.is_none_or(|(_, bd)| dist < bd) {
-            best = Some((q, dist));
+        if dist <= SNAP_RADIUS_M && best.is_none_or(|(_, bd, _)| dist < bd) {
+            best = Some((q, dist, d[1].atan2(d[0])));
         }
     }
     best

@@ -439,7 +439,16 @@ fn draw_initial_poses(o: &Overlay) {
     let (studio, painter) = (o.studio, o.painter);
     let to = |p: [f64; 2]| o.to(p);
     if studio.overlays.initial_poses {
+        // An operator's initial pose carries no sigmas: the fixed window is searched.
+        let refine = &studio.project.editable.params.refine;
         for p in studio.project.editable.initial_poses.values() {
+            let pose = Pose2::new(p[0], p[1], p[2]);
+            window_outline(
+                painter,
+                &|q| to(pose.transform(q)),
+                refine.axial_m,
+                refine.traverse_m,
+            );
             arrow(
                 painter,
                 to([p[0], p[1]]),
@@ -457,8 +466,21 @@ fn draw_drag(o: &Overlay) {
     if let Some(d) = &studio.drag {
         let (a, b) = (to(d.start_in_world), to(d.now_in_world));
         match d.kind {
-            DragKind::PlaceAnchor | DragKind::InitialPose => {
+            DragKind::PlaceAnchor => {
                 painter.line_segment([a, b], Stroke::new(2.0, style::INITIAL_POSE));
+            }
+            DragKind::InitialPose => {
+                painter.line_segment([a, b], Stroke::new(2.0, style::INITIAL_POSE));
+                // The window the refinement will search from the pose being set.
+                let (s, e) = (d.start_in_world, d.now_in_world);
+                let pose = Pose2::new(s[0], s[1], super::tools::heading_of(s, e));
+                let refine = &studio.project.editable.params.refine;
+                window_outline(
+                    painter,
+                    &|q| to(pose.transform(q)),
+                    refine.axial_m,
+                    refine.traverse_m,
+                );
             }
             DragKind::MoveAnchor(_) => {
                 painter.circle_stroke(b, 8.0, Stroke::new(2.0, style::ANCHOR));
@@ -466,6 +488,30 @@ fn draw_drag(o: &Overlay) {
             _ => {}
         }
     }
+}
+
+/// The search window `±axial × ±traverse` of a pose, dashed, `to` taking points in the
+/// pose's frame to the screen.
+fn window_outline(
+    painter: &egui::Painter,
+    to: &dyn Fn([f64; 2]) -> Pos2,
+    axial: f64,
+    traverse: f64,
+) {
+    let corners = [
+        [-axial, -traverse],
+        [axial, -traverse],
+        [axial, traverse],
+        [-axial, traverse],
+        [-axial, -traverse],
+    ];
+    let points: Vec<Pos2> = corners.iter().map(|c| to(*c)).collect();
+    painter.extend(Shape::dashed_line(
+        &points,
+        Stroke::new(1.5, style::INITIAL_POSE),
+        6.0,
+        4.0,
+    ));
 }
 
 fn draw_measure(o: &Overlay) {

@@ -10,7 +10,7 @@ use timtam_core::survey::{Anchor, AnchorPose, Role};
 
 const PICK_RADIUS_PT: f32 = 10.0;
 
-fn heading_of(a: [f64; 2], b: [f64; 2]) -> f64 {
+pub(super) fn heading_of(a: [f64; 2], b: [f64; 2]) -> f64 {
     (b[1] - a[1]).atan2(b[0] - a[0])
 }
 

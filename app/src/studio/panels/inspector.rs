@@ -174,6 +174,17 @@ pub fn inspector_window_ui(studio: &mut Studio, ctx: &egui::Context) {
                     row(ui, "refined", Some(result.refined));
                     row(ui, "ground truth", result.gt);
                 });
+            ui.label(format!(
+                "searched ±{:.2} m along × ±{:.2} m across × ±{:.1}° around the coarse pose{}",
+                result.window[0],
+                result.window[1],
+                result.window[2].to_degrees(),
+                if result.second_look {
+                    ", with a second look (four times the candidates to full resolution)"
+                } else {
+                    ""
+                }
+            ));
             ui.label(match (&result.applied, &result.reason) {
                 (true, _) => "applied".to_string(),
                 (false, Some(r)) => format!("not applied: {r}"),

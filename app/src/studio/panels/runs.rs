@@ -281,6 +281,53 @@ pub(super) fn run_plots_ui(studio: &Studio, ui: &mut egui::Ui, run_index: usize)
             p.hline(egui_plot::HLine::new("threshold", threshold).color(style::THRESHOLD));
             p.vline(VLine::new("10 cm", 0.10).color(style::REFERENCE_LINE));
         });
+    reliability_plot_ui(ui, run);
+}
+
+/// Each bin of confidence against the share of its queries whose best fit is within
+/// 10 cm: a calibrated confidence follows the diagonal.
+fn reliability_plot_ui(ui: &mut egui::Ui, run: &crate::studio::project::Run) {
+    use egui_plot::{Legend, Line, Plot, PlotPoints, Points};
+    let bins = timtam_core::pipeline::evaluate_results(&run.results).reliability;
+    if bins.is_empty() {
+        return;
+    }
+    ui.label(format!(
+        "Reliability of the {} confidence (observed share within 10 cm)",
+        run.params.refine.confidence.name()
+    ));
+    let observed: PlotPoints = bins.iter().map(|b| [b.predicted, b.observed]).collect();
+    Plot::new("reliability")
+        .height(150.0)
+        .legend(Legend::default())
+        .x_axis_label("confidence")
+        .y_axis_label("observed")
+        .include_x(0.0)
+        .include_x(1.0)
+        .include_y(0.0)
+        .include_y(1.0)
+        .show(ui, |p| {
+            p.line(
+                Line::new("calibrated", vec![[0.0, 0.0], [1.0, 1.0]])
+                    .color(style::REFERENCE_LINE)
+                    .allow_band(false),
+            );
+            p.line(
+                Line::new(
+                    "bins",
+                    bins.iter()
+                        .map(|b| [b.predicted, b.observed])
+                        .collect::<PlotPoints>(),
+                )
+                .color(style::APPLIED)
+                .allow_band(false),
+            );
+            p.points(
+                Points::new("bins", observed)
+                    .radius(4.0)
+                    .color(style::APPLIED),
+            );
+        });
 }
 
 /// The run against ground truth, as `timtam eval` reports it (the core's summary of
