@@ -34,6 +34,7 @@ def inputs(fit):
         fit["full_margin"],
         fit["overlap"],
         ln(100.0 * fit["sharpness"]),
+        fit["search_cells"],
     ]
 
 
@@ -116,7 +117,7 @@ def main(argv):
         reliability(predict(x[test], w, b), y[test], f"held-out reports ({holdout})")
     w, b = fit_logistic(x, y)
     reliability(predict(x, w, b), y, "all reports")
-    print("pub const CALIBRATION_WEIGHTS: [f64; 6] = [" + ", ".join(f"{v:.4}" for v in w) + "];")
+    print("pub const CALIBRATION_WEIGHTS: [f64; 7] = [" + ", ".join(f"{v:.4}" for v in w) + "];")
     print(f"pub const CALIBRATION_BIAS: f64 = {b:.4};")
 
 

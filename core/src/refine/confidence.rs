@@ -25,6 +25,10 @@ pub struct FitFeatures {
     /// The score's mean second difference in x and y at the best fit over the best
     /// score: how sharp the minimum is, per pixel².
     pub sharpness: f64,
+    /// `ln` of the candidates in the window (coarse cells × headings): the more places
+    /// searched, the likelier one of them looks right by chance.
+    #[serde(default)]
+    pub search_cells: f64,
 }
 
 /// The coarse surface's statistics the features need: `cells` sorted best first.
@@ -48,6 +52,7 @@ impl FitFeatures {
         full: (f64, Option<f64>),
         overlap: f64,
         curvature: [f64; 3],
+        candidates: usize,
     ) -> FitFeatures {
         let best = cells.first().map_or(f64::INFINITY, |c| c.0);
         let (median, spread) = surface_spread(cells).unwrap_or((best, 0.0));
@@ -75,11 +80,12 @@ impl FitFeatures {
             full_margin,
             overlap,
             sharpness,
+            search_cells: (candidates.max(1) as f64).ln(),
         }
     }
 
     /// The model's inputs: the features, the unbounded ones compressed by `ln(1 + x)`.
-    pub fn inputs(&self) -> [f64; 6] {
+    pub fn inputs(&self) -> [f64; 7] {
         let l = |x: f64| x.max(0.0).ln_1p();
         [
             self.ratio,
@@ -88,6 +94,7 @@ impl FitFeatures {
             self.full_margin,
             self.overlap,
             l(100.0 * self.sharpness),
+            self.search_cells,
         ]
     }
 
@@ -115,5 +122,5 @@ impl FitFeatures {
 }
 
 /// The logistic model's weights on [`FitFeatures::inputs`] and its bias.
-pub const CALIBRATION_WEIGHTS: [f64; 6] = [35.25, 1.809, -2.158, 45.96, 6.029, -0.1904];
-pub const CALIBRATION_BIAS: f64 = -6.146;
+pub const CALIBRATION_WEIGHTS: [f64; 7] = [53.83, -3.765, -0.5687, 14.44, 4.183, 0.8306, -1.412];
+pub const CALIBRATION_BIAS: f64 = 6.466;

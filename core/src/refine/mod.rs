@@ -571,6 +571,7 @@ pub fn refine(
             (descent.best.0, descent.rival.map(|c| c.0)),
             fit.overlap,
             fit.curvature,
+            window.nx * window.ny * window.offsets.len(),
         );
         let confidence = match params.confidence {
             ConfidenceKind::Ratio => features.ratio,

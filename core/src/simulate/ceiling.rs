@@ -82,13 +82,16 @@ fn band_limit(wavelength: f64, footprint: f64) -> f64 {
 
 /// A photograph used as ceiling albedo at `metres_per_pixel`: mirrored tiles of it,
 /// and a second layer of them turned by [`PHOTO_TURN_RAD`], scaled and shifted, the two
-/// mixed by a smooth mask of patches a few metres across. Mirrored tiles alone repeat
-/// exactly (every 2 tiles, and turned by 180° about each tile corner), which a search
-/// wider than a tile would find; the mix does not.
+/// mixed everywhere in proportions that wander over patches a few metres across (the
+/// contrast kept). Mirrored tiles alone repeat exactly (every 2 tiles, and turned by
+/// 180° about each tile corner), which a search wider than a tile would find; two
+/// incommensurate lattices mixed never line up again.
 #[derive(Clone, Debug)]
 pub struct PhotoTexture {
-    pub image: GrayImage,
-    pub metres_per_pixel: f64,
+    image: GrayImage,
+    metres_per_pixel: f64,
+    /// The photograph's mean value, 0–1.
+    mean: f64,
 }
 
 /// The second layer's turn, scale and shift (metres) against the first.
@@ -99,22 +102,29 @@ const PHOTO_SHIFT_M: [f64; 2] = [3.1, 1.7];
 const PHOTO_MASK_M: f64 = 2.5;
 
 impl PhotoTexture {
-    fn sample(&self, x: f64, y: f64) -> f64 {
-        let first = self.tiled(x, y);
-        let m = smoothstep(
-            -0.25,
-            0.25,
-            perlin(0x9e37, x / PHOTO_MASK_M, y / PHOTO_MASK_M),
-        );
-        if m <= 0.0 {
-            return first;
+    pub fn new(image: GrayImage, metres_per_pixel: f64) -> PhotoTexture {
+        let n = image.data.len().max(1) as f64;
+        // On the scale `tiled` samples: `GrayImage::get` / 255.
+        let mean = image.data.iter().map(|&v| v as f64).sum::<f64>() / n / 256.0 / 255.0;
+        PhotoTexture {
+            image,
+            metres_per_pixel,
+            mean,
         }
+    }
+
+    fn sample(&self, x: f64, y: f64) -> f64 {
+        let wander = perlin(0x9e37, x / PHOTO_MASK_M, y / PHOTO_MASK_M);
+        let m = 0.5 + 0.3 * (1.5 * wander).clamp(-1.0, 1.0);
         let (s, c) = PHOTO_TURN_RAD.sin_cos();
         let (tx, ty) = (
             (c * x - s * y) / PHOTO_SCALE + PHOTO_SHIFT_M[0],
             (s * x + c * y) / PHOTO_SCALE + PHOTO_SHIFT_M[1],
         );
-        first * (1.0 - m) + self.tiled(tx, ty) * m
+        let mixed = self.tiled(x, y) * (1.0 - m) + self.tiled(tx, ty) * m;
+        // Two uncorrelated layers mixed lose contrast by this factor: give it back.
+        let gain = 1.0 / (m * m + (1.0 - m) * (1.0 - m)).sqrt();
+        (self.mean + (mixed - self.mean) * gain).clamp(0.0, 1.0)
     }
 
     /// The photograph mirrored-tiled.

@@ -147,10 +147,7 @@ pub fn load_photo(config: &SimConfig) -> std::result::Result<Option<PhotoTexture
     let metres_per_pixel = config
         .texture_metres_per_pixel
         .unwrap_or(6.0 / image.width.min(image.height) as f64);
-    Ok(Some(PhotoTexture {
-        image,
-        metres_per_pixel,
-    }))
+    Ok(Some(PhotoTexture::new(image, metres_per_pixel)))
 }
 
 /// The simulated cameras.
