@@ -446,16 +446,18 @@ pub fn refine_queries(
                     frame_id: f.frame_id.clone(),
                     reason,
                 };
-                let mut r = refine_frame(survey, map, f, *coarse, refine_params, &params.mosaic)
-                    .map_err(skip)?;
+                let image = crate::imageio::load_gray(&survey.image_path(f)).map_err(skip)?;
+                let refine_from = |coarse: Pose2| {
+                    refine_decoded(survey, map, f, &image, coarse, refine_params, &params.mosaic)
+                        .map_err(skip)
+                };
+                let mut r = refine_from(*coarse)?;
                 let mut coarse = *coarse;
                 if *either_direction {
                     // A gallery's direction: the vehicle may face either way along it.
                     let reversed =
                         Pose2::new(coarse.x, coarse.y, crate::geometry::wrap_angle(coarse.theta + std::f64::consts::PI));
-                    let mut other =
-                        refine_frame(survey, map, f, reversed, refine_params, &params.mosaic)
-                            .map_err(skip)?;
+                    let mut other = refine_from(reversed)?;
                     if other.score < r.score || !r.score.is_finite() {
                         std::mem::swap(&mut r, &mut other);
                         coarse = reversed;
@@ -522,13 +524,34 @@ pub fn refine_frame(
     mosaic_params: &crate::params::MosaicParams,
 ) -> Result<crate::refine::Refinement, String> {
     let image = crate::imageio::load_gray(&survey.image_path(frame))?;
+    refine_decoded(
+        survey,
+        map,
+        frame,
+        &image,
+        coarse,
+        refine_params,
+        mosaic_params,
+    )
+}
+
+/// [`refine_frame`] with the frame's image already decoded.
+fn refine_decoded(
+    survey: &Survey,
+    map: &crate::refine::RefineMap,
+    frame: &crate::survey::Frame,
+    image: &crate::imageio::GrayImage,
+    coarse: Pose2,
+    refine_params: &crate::params::RefineParams,
+    mosaic_params: &crate::params::MosaicParams,
+) -> Result<crate::refine::Refinement, String> {
     let level = map
         .level(&frame.level)
         .ok_or_else(|| "the map has no mosaic of the frame's level".to_string())?;
     Ok(crate::refine::refine(
         level,
         map.resolution_m,
-        &image,
+        image,
         survey.camera(frame),
         coarse,
         refine_params,
