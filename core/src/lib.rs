@@ -4,6 +4,7 @@
 //!
 //! Modules, in the order data flows through them:
 //! - [`survey`]: the `timtam-survey/1` log (manifest, frames, anchors, Wi-Fi, pose graph).
+//! - [`bag`]: ROS 2 bags (MCAP, sqlite3) imported into a survey log.
 //! - [`camera`]: pinhole and fisheye lens models and the pixel ↔ ceiling-plane mapping.
 //! - [`wifi`]: path-loss model, its fit, and scan likelihoods over the pose graph.
 //! - [`pipeline`], [`report`]: the jobs a user runs end to end and the reports they write.
@@ -12,6 +13,7 @@
 //! - [`geometry`], [`error`], [`io`], [`imageio`], [`rng`]: shared foundations.
 
 pub mod anchors;
+pub mod bag;
 pub mod camera;
 pub mod colormap;
 pub mod cpu;

@@ -1,8 +1,10 @@
 //! Argument parsing and the subcommands, one module each: [`build`], [`refine`],
-//! [`eval`], [`rssi`], [`simulate`], [`export`] (exports and imports), [`bench`].
+//! [`eval`], [`rssi`], [`simulate`], [`export`] (exports and imports), [`bag`] (ROS 2
+//! bags in), [`bench`].
 //! Every subcommand is a thin shell over `timtam-core`: it parses, calls the core, and
 //! prints one line of what it did (errors once, with context, from `main`).
 
+mod bag;
 mod bench;
 mod build;
 mod eval;
@@ -270,6 +272,8 @@ enum Command {
     },
     /// Write a simulated survey log (two-level mine, mapping and query runs, Wi-Fi).
     Simulate(simulate::SimulateArgs),
+    /// Turn a ROS 2 bag (MCAP, rosbag2 folder or sqlite3) into a survey log.
+    ImportBag(bag::ImportBagArgs),
 }
 
 pub fn run() -> Result<()> {
@@ -360,6 +364,7 @@ pub fn run() -> Result<()> {
             params,
         }) => rssi::rssi_fit(&survey, out.as_deref(), json.as_deref(), params.as_deref()),
         Some(Command::Simulate(args)) => simulate::simulate(&args),
+        Some(Command::ImportBag(args)) => bag::import(&args),
     }
 }
 
