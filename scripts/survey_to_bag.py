@@ -139,6 +139,38 @@ def raw_image(ns, gray, encoding):
     )
 
 
+class FoxgloveMcapWriter:
+    """The `mcap` package's own writer (zstd-compressed chunks, summary and indexes),
+    with the messages serialised by rosbags: a single .mcap file, as `ros2 bag record
+    -s mcap` or Foxglove write them."""
+
+    def __init__(self, path):
+        from mcap.writer import CompressionType, Writer as McapWriter
+
+        self.file = open(path, "wb")
+        self.writer = McapWriter(self.file, compression=CompressionType.ZSTD, chunk_size=4 << 20)
+        self.writer.start(profile="ros2", library="survey_to_bag.py")
+        self.schemas = {}
+
+    def add_connection(self, topic, msgtype, typestore):
+        if msgtype not in self.schemas:
+            text, _ = typestore.generate_msgdef(msgtype, ros_version=2)
+            self.schemas[msgtype] = self.writer.register_schema(
+                name=msgtype, encoding="ros2msg", data=text.encode()
+            )
+        return self.writer.register_channel(topic=topic, message_encoding="cdr", schema_id=self.schemas[msgtype])
+
+    def write(self, channel, ns, data):
+        self.writer.add_message(channel_id=channel, log_time=ns, data=bytes(data), publish_time=ns)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.writer.finish()
+        self.file.close()
+
+
 def load_gray(path):
     from PIL import Image
 
@@ -149,7 +181,9 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("survey", nargs="?")
     ap.add_argument("out")
-    ap.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap")
+    ap.add_argument("--storage", choices=["mcap", "sqlite3", "mcap-zstd"], default="mcap",
+                    help="rosbag2 folder with MCAP or sqlite3 storage (rosbags' writer), or one "
+                    "zstd-chunked .mcap file (the mcap package's writer)")
     ap.add_argument("--images", choices=["raw", "compressed"], default="compressed")
     ap.add_argument("--encoding", default="mono8")
     ap.add_argument("--role", default="reference")
@@ -162,9 +196,15 @@ def main():
     ap.add_argument("--synthetic", type=int, default=0)
     args = ap.parse_args()
 
+    if args.synthetic:
+        args.images = "raw"
     plugin = StoragePlugin.MCAP if args.storage == "mcap" else StoragePlugin.SQLITE3
     out = pathlib.Path(args.out)
-    with Writer(out, version=9, storage_plugin=plugin) as writer:
+    if args.storage == "mcap-zstd":
+        opened = FoxgloveMcapWriter(out)
+    else:
+        opened = Writer(out, version=9, storage_plugin=plugin)
+    with opened as writer:
         image_type = "sensor_msgs/msg/CompressedImage" if args.images == "compressed" else "sensor_msgs/msg/Image"
         image_topic = "/camera/image/compressed" if args.images == "compressed" else "/camera/image_raw"
         c_img = writer.add_connection(image_topic, image_type, typestore=TS)

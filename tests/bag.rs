@@ -1,9 +1,10 @@
-//! ROS 2 bags written by an independent writer (the Python `rosbags` package, through
+//! ROS 2 bags written by independent writers (the Python `rosbags` package's rosbag2
+//! writer, MCAP and sqlite3, and the `mcap` package's zstd-chunked writer, through
 //! `scripts/survey_to_bag.py`) from the bundled sample, imported and compared with the
 //! sample: camera, mount, frames, odometry, ground truth, images and the map built.
 //! Then the bad bags: cut short, unknown encoding, no CameraInfo, an odometry gap,
 //! stamps out of order, a camera that does not look up, an unsupported lens model.
-//! Without `rosbags` the tests say so and pass, except under CI (`CI=true`), where
+//! Without those packages the tests say so and pass, except under CI (`CI=true`), where
 //! `.ci/run` installs it.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
@@ -41,9 +42,9 @@ fn write_bag_of(survey: &Path, dir: &Path, name: &str, flags: &[&str]) -> Option
     );
     assert!(
         std::env::var("CI").map_or(true, |v| v != "true"),
-        "the Python rosbags package is not installed: CI must check bags written by it ({missing})"
+        "the Python rosbags or mcap package is not installed: CI must check bags written by them ({missing})"
     );
-    eprintln!("skipped: rosbags is not installed ({missing})");
+    eprintln!("skipped: rosbags or mcap is not installed ({missing})");
     None
 }
 
@@ -217,11 +218,15 @@ fn raw_images_in_sqlite3_and_every_raw_encoding_keep_their_pixels() {
     let refs = sample_references(&sample);
     for (storage, encoding) in [
         ("sqlite3", "mono8"),
+        ("mcap-zstd", "mono8"),
         ("mcap", "mono16"),
         ("mcap", "rgb8"),
         ("sqlite3", "bgra8"),
     ] {
-        let name = format!("{storage}_{encoding}");
+        let mut name = format!("{storage}_{encoding}");
+        if storage == "mcap-zstd" {
+            name.push_str(".mcap");
+        }
         let flags = [
             "--storage",
             storage,

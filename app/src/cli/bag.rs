@@ -155,3 +155,37 @@ pub fn import(args: &ImportBagArgs) -> Result<()> {
     );
     Ok(())
 }
+
+/// `timtam bench import`: images and megabytes per second, and the peak memory, of an
+/// import into a scratch folder (removed afterwards).
+pub fn bench(bag_path: &std::path::Path, keyframe_m: f64) -> Result<()> {
+    let bag = Bag::open(bag_path).with_context(|| format!("opening {}", bag_path.display()))?;
+    let scratch = std::env::temp_dir().join(format!("timtam-bench-import-{}", std::process::id()));
+    let options = ImportOptions {
+        keyframe_m,
+        ..Default::default()
+    };
+    let result = import_bag(
+        &bag,
+        &options,
+        &scratch,
+        &mut |_| {},
+        &AtomicBool::new(false),
+    );
+    let _ = std::fs::remove_dir_all(&scratch);
+    let report = result.with_context(|| format!("importing {}", bag_path.display()))?;
+    let peak = super::bench::peak_rss_mib().unwrap_or(f64::NAN);
+    println!(
+        "{}: {:.0} MB, {} images, {} frames written (keyframe {} m): {:.2} s, {:.0} images/s, {:.0} MB/s, peak memory {:.0} MiB",
+        bag_path.display(),
+        report.bytes as f64 / 1e6,
+        report.images_seen,
+        report.frames,
+        keyframe_m,
+        report.seconds,
+        report.images_seen as f64 / report.seconds.max(1e-9),
+        report.bytes as f64 / 1e6 / report.seconds.max(1e-9),
+        peak
+    );
+    Ok(())
+}

@@ -154,6 +154,13 @@ enum BenchCommand {
         #[arg(long = "anchor-every", default_value_t = 250)]
         anchor_every: usize,
     },
+    /// Import speed and peak memory on a bag (e.g. one written by
+    /// `scripts/survey_to_bag.py --synthetic N`), into a scratch folder.
+    Import {
+        bag: PathBuf,
+        #[arg(long = "keyframe-m", default_value_t = timtam_core::bag::ImportOptions::default().keyframe_m)]
+        keyframe_m: f64,
+    },
     /// Registration of consecutive frames (each to its next two) on 640x480 frames
     /// rendered in memory: time per pair on one thread and on all, and the error.
     Register {
@@ -314,6 +321,9 @@ pub fn run() -> Result<()> {
         Some(Command::Bench(BenchCommand::Stages { frames })) => bench::stages(frames.max(1)),
         Some(Command::Bench(BenchCommand::Register { frames, spacing_m })) => {
             bench::register(frames.max(3), spacing_m)
+        }
+        Some(Command::Bench(BenchCommand::Import { bag, keyframe_m })) => {
+            bag::bench(&bag, keyframe_m)
         }
         Some(Command::Bench(BenchCommand::Poses {
             frames,

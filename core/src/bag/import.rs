@@ -191,12 +191,16 @@ fn pick_topic(
         }
         return Ok(i);
     }
-    let found: Vec<usize> = (0..topics.len())
+    let mut found: Vec<usize> = (0..topics.len())
         .filter(|&i| {
             types.contains(&topics[i].type_name.as_str())
                 && !exclude.contains(&topics[i].name.as_str())
         })
         .collect();
+    // A topic advertised but never published does not count against the one that was.
+    if found.iter().any(|&i| topics[i].count > 0) {
+        found.retain(|&i| topics[i].count > 0);
+    }
     match found.as_slice() {
         [i] => Ok(*i),
         [] => Err(BagError::Topic(format!(
