@@ -404,3 +404,42 @@ fn bad_bags_are_reported_with_topic_and_stamp_never_a_panic() {
     let err = import(&garbage, &out, &options()).unwrap_err().to_string();
     assert!(err.contains("image"), "{err}");
 }
+
+#[test]
+fn a_cancelled_or_failed_import_leaves_the_previous_survey_as_it_was() {
+    // Written by the core's own MCAP fixture writer: no Python needed.
+    let dir = tempfile::tempdir().unwrap();
+    let sample = Survey::load(&timtam_tests::sample_survey()).unwrap();
+    let bag = dir.path().join("fixture.mcap");
+    timtam_core::bag::fixture::write_mcap(&sample, Role::Reference, &bag).unwrap();
+    let out = dir.path().join("survey");
+    let report = import(&bag, &out, &options()).unwrap();
+    assert_eq!(report.frames, sample_references(&sample).len());
+    let before = timtam_tests::tree_bytes(&out);
+
+    let opened = Bag::open(&bag).unwrap();
+    let cancelled = import_bag(
+        &opened,
+        &options(),
+        &out,
+        &mut |_| {},
+        &AtomicBool::new(true),
+    );
+    assert!(
+        matches!(cancelled, Err(BagError::Cancelled)),
+        "{cancelled:?}"
+    );
+    let wrong_topic = ImportOptions {
+        odom_topic: Some("/camera/camera_info".into()),
+        ..options()
+    };
+    let err = import(&bag, &out, &wrong_topic).unwrap_err().to_string();
+    assert!(err.contains("not nav_msgs/msg/Odometry"), "{err}");
+    assert_eq!(timtam_tests::tree_bytes(&out), before);
+    let staging: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().contains("staging"))
+        .collect();
+    assert!(staging.is_empty(), "{staging:?}");
+}

@@ -599,3 +599,83 @@ fn slip_edge(h: &Harness<'static, Studio>) -> timtam_core::anchors::EdgeResidual
         .cloned()
         .unwrap()
 }
+
+/// A file dropped on the window, as the windowing integration hands it over.
+#[derive(Debug)]
+struct Dropped(PathBuf);
+
+impl egui::DroppedFile for Dropped {
+    fn path(&self) -> &Path {
+        &self.0
+    }
+    fn bytes(&self) -> Result<Vec<u8>, String> {
+        std::fs::read(&self.0).map_err(|e| e.to_string())
+    }
+}
+
+#[test]
+fn a_ros2_bag_dropped_on_the_window_imports_through_its_dialog_and_opens() {
+    // A fixed folder, so that the paths the dialog shows are the same in every run.
+    let root = std::env::temp_dir().join("timtam-studio-bag");
+    let _ = std::fs::remove_dir_all(&root);
+    std::fs::create_dir_all(&root).unwrap();
+    let bag = root.join("drive.mcap");
+    let sample_survey = timtam_core::Survey::load(&sample()).unwrap();
+    timtam_core::bag::fixture::write_mcap(&sample_survey, timtam_core::Role::Reference, &bag)
+        .unwrap();
+    let references = sample_survey
+        .frames
+        .iter()
+        .filter(|f| f.role == timtam_core::Role::Reference)
+        .count();
+    let config = tempfile::tempdir().unwrap();
+    let mut h = harness(Studio::new(Some(config.path().to_path_buf())));
+    h.input_mut()
+        .dropped_files
+        .push(std::sync::Arc::new(Dropped(bag.clone())));
+    settle(&mut h);
+    {
+        let dialog = h.state().import_bag.as_ref().expect("the dialog is open");
+        let o = &dialog.options;
+        assert_eq!(o.image_topic.as_deref(), Some("/camera/image/compressed"));
+        assert_eq!(o.camera_info_topic.as_deref(), Some("/camera/camera_info"));
+        assert_eq!(o.odom_topic.as_deref(), Some("/odom"));
+        assert_eq!(o.gt_topic.as_deref(), Some("/ground_truth"));
+        assert_eq!(dialog.out, root.join("drive-survey").display().to_string());
+        assert!(dialog.not_ready().is_none());
+    }
+    h.get_by_label("Import").click();
+    settle(&mut h);
+    let survey = h
+        .state()
+        .survey
+        .clone()
+        .expect("the imported survey opened");
+    assert_eq!(survey.frames.len(), references);
+    assert_eq!(survey.root, root.join("drive-survey"));
+    let report = h
+        .state()
+        .import_bag
+        .as_ref()
+        .unwrap()
+        .report
+        .clone()
+        .unwrap();
+    assert_eq!(report.frames, references);
+    assert!(report.problems.is_empty(), "{:?}", report.problems);
+    assert!(
+        !h.state().map.levels.is_empty(),
+        "the mosaic of the imported survey"
+    );
+    // The time it took varies from run to run; the picture shows the rest.
+    h.state_mut()
+        .import_bag
+        .as_mut()
+        .unwrap()
+        .report
+        .as_mut()
+        .unwrap()
+        .seconds = 0.1;
+    h.run_steps(2);
+    picture(&mut h, "studio-import-bag", Region::Area("import_bag"));
+}

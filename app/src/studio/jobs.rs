@@ -25,6 +25,8 @@ pub enum JobKind {
     Rssi,
     Inspect,
     Export,
+    ListBag,
+    ImportBag,
 }
 
 impl JobKind {
@@ -36,6 +38,8 @@ impl JobKind {
             JobKind::Rssi => "Wi-Fi likelihoods",
             JobKind::Inspect => "Inspecting query",
             JobKind::Export => "Exporting map",
+            JobKind::ListBag => "Reading bag topics",
+            JobKind::ImportBag => "Importing bag",
         }
     }
 }
@@ -73,6 +77,14 @@ pub struct Exported {
     pub left_out: Vec<String>,
 }
 
+/// A bag's topics, and what was odd about reading them.
+pub struct BagListing {
+    pub topics: Vec<timtam_core::bag::Topic>,
+    pub total_bytes: u64,
+    /// Where a bag cut short stops, and the opener's warnings.
+    pub warnings: Vec<String>,
+}
+
 /// What a job sends back.
 pub enum JobMsg {
     Loaded(Box<Result<Survey, String>>),
@@ -97,6 +109,8 @@ pub enum JobMsg {
     Rssi(Box<Result<RssiReport, String>>),
     Inspected(Box<Result<Inspection, String>>),
     Exported(Result<Exported, String>),
+    BagListed(Box<Result<BagListing, String>>),
+    BagImported(Box<Result<(PathBuf, timtam_core::bag::ImportReport), String>>),
     Failed(String),
     Cancelled,
 }
@@ -263,6 +277,59 @@ impl Jobs {
             let result = Survey::load(&path).map_err(|e| e.to_string());
             r.done.store(1, Ordering::Relaxed);
             r.send(JobMsg::Loaded(Box::new(result)));
+        });
+    }
+
+    /// Lists a bag's topics with their types and counts.
+    pub fn list_bag(&mut self, path: PathBuf) {
+        self.spawn(JobKind::ListBag, move |r| {
+            let result = timtam_core::bag::Bag::open(&path).and_then(|bag| {
+                let (topics, end) = bag.topics()?;
+                let mut warnings = bag.warnings.clone();
+                if let timtam_core::bag::ReadEnd::Truncated { at_byte, why } = end {
+                    warnings.push(format!(
+                        "the bag is cut short after {at_byte} bytes ({why}): the counts are of what it holds"
+                    ));
+                }
+                Ok(BagListing {
+                    topics,
+                    total_bytes: bag.total_bytes,
+                    warnings,
+                })
+            });
+            r.send(JobMsg::BagListed(Box::new(result.map_err(|e| e.to_string()))));
+        });
+    }
+
+    /// Imports a bag into the survey folder `out` (replaced whole when it succeeds).
+    pub fn import_bag(
+        &mut self,
+        path: PathBuf,
+        options: timtam_core::bag::ImportOptions,
+        out: PathBuf,
+    ) {
+        self.spawn(JobKind::ImportBag, move |r| {
+            const STEPS: usize = 1000;
+            r.total.store(STEPS, Ordering::Relaxed);
+            let result = timtam_core::bag::Bag::open(&path).and_then(|bag| {
+                timtam_core::bag::import_bag(
+                    &bag,
+                    &options,
+                    &out,
+                    &mut |p| {
+                        let done = (p.fraction() * STEPS as f32) as usize;
+                        r.done.store(done.min(STEPS), Ordering::Relaxed);
+                        r.wake();
+                    },
+                    &r.cancel,
+                )
+            });
+            match result {
+                Err(timtam_core::bag::BagError::Cancelled) => r.send(JobMsg::Cancelled),
+                other => r.send(JobMsg::BagImported(Box::new(
+                    other.map(|report| (out, report)).map_err(|e| e.to_string()),
+                ))),
+            }
         });
     }
 

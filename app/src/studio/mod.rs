@@ -5,6 +5,7 @@
 
 pub mod canvas;
 pub mod display;
+pub mod import_bag;
 pub mod jobs;
 mod panels;
 pub mod project;
@@ -130,6 +131,8 @@ pub struct Studio {
     pub imported_graph: Option<(PathBuf, timtam_core::survey::PoseGraph)>,
     /// When the window opened (to report how soon the map was on screen).
     pub launched: Option<Instant>,
+    /// File ▸ Import ROS 2 bag, while its window is open.
+    pub import_bag: Option<import_bag::ImportDialog>,
 }
 
 impl Studio {
@@ -178,15 +181,21 @@ impl Studio {
             inspector_panel: Default::default(),
             launched: None,
             imported_graph: None,
+            import_bag: None,
         };
         studio.reset_params_editor();
         studio
     }
 
-    /// Opens a survey folder or a project file (by what it is).
+    /// Opens a survey folder, a project file or a ROS 2 bag (by what it is).
     pub fn open(&mut self, path: &Path) {
         if path.extension().is_some_and(|e| e == "g2o") {
             self.import_g2o(path);
+        } else if !path.join("survey.json").exists()
+            && (timtam_core::bag::looks_like_bag(path)
+                || path.file_name().is_some_and(|n| n == "metadata.yaml"))
+        {
+            self.start_bag_import(path);
         } else if path.is_dir() {
             self.open_survey(path);
         } else if path.file_name().is_some_and(|n| n == "survey.json")
@@ -541,6 +550,8 @@ impl Studio {
                     }
                     Err(e) => self.notify_error(format!("export failed (nothing replaced): {e}")),
                 },
+                JobMsg::BagListed(result) => self.bag_listed(*result),
+                JobMsg::BagImported(result) => self.bag_imported(*result),
                 JobMsg::Failed(e) => {
                     if kind == JobKind::Build {
                         self.building = None;
@@ -622,6 +633,7 @@ impl Studio {
         panels::problems_window_ui(self, &ctx);
         panels::messages_window_ui(self, &ctx);
         panels::inspector_window_ui(self, &ctx);
+        panels::import_bag_window_ui(self, &ctx);
         panels::toasts_ui(self, &ctx);
         if self.jobs.any_running() || self.timeline.playing {
             ctx.request_repaint_after(std::time::Duration::from_millis(50));

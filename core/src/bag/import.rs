@@ -168,8 +168,9 @@ impl ImportProgress {
     }
 }
 
-/// The topic `flag` names, or the only one of `types`.
-fn pick_topic(
+/// The topic `flag` names, or the only one of `types` (not counting `exclude`, nor
+/// topics without messages when another has some): an index into `topics`.
+pub fn pick_topic(
     topics: &[Topic],
     named: Option<&str>,
     types: &[&str],

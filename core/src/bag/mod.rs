@@ -4,6 +4,7 @@
 //! needs; [`storage`] reads the two storage formats.
 
 pub mod cdr;
+pub mod fixture;
 pub mod import;
 pub mod storage;
 
@@ -164,7 +165,7 @@ impl Bag {
     }
 
     /// Every topic with its type and message count (from the MCAP summary where there
-    /// is one, else by reading the bag through), and how the reading ended.
+    /// is one, else by reading the bag through), by name, and how the reading ended.
     pub fn topics(&self) -> Result<(Vec<Topic>, ReadEnd), BagError> {
         let mut all: Vec<Topic> = Vec::new();
         let mut end = ReadEnd::Complete;
@@ -183,6 +184,7 @@ impl Bag {
                 end = file_end;
             }
         }
+        all.sort_by(|a, b| (&a.name, &a.type_name).cmp(&(&b.name, &b.type_name)));
         Ok((all, end))
     }
 }

@@ -118,7 +118,7 @@ pub(super) fn draw_furniture(
     }
     if studio.map.levels.is_empty() && studio.building.is_none() {
         let text = if studio.survey.is_none() {
-            "Open a survey (File > Open survey…) or drop its folder here"
+            "Open a survey (File > Open survey…) or drop its folder, or a ROS 2 bag, here"
         } else {
             "Building the mosaic…"
         };

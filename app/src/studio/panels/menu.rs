@@ -201,6 +201,19 @@ pub(super) fn file_menu_ui(studio: &mut Studio, ui: &mut egui::Ui) {
             studio.export_g2o(&dir);
         }
         if ui
+            .button("Import ROS 2 bag…")
+            .on_hover_text(
+                "an MCAP file, a rosbag2 folder (its metadata.yaml) or a .db3, into a survey",
+            )
+            .clicked()
+            && let Some(file) = rfd::FileDialog::new()
+                .set_title("A ROS 2 bag")
+                .add_filter("ROS 2 bag", &["mcap", "db3", "yaml"])
+                .pick_file()
+        {
+            studio.start_bag_import(&file);
+        }
+        if ui
             .button("Import g2o…")
             .on_hover_text("show a pose graph (2-D or 3-D) on the map")
             .clicked()

@@ -1,8 +1,10 @@
 //! The studio's panels and windows around the canvas, one module each: [`menu`] (menus,
 //! tools, jobs, status bar), the side panel's tabs ([`layers`], [`params`], [`runs`],
-//! [`wifi`]), the [`timeline`], the [`inspector`] and the other [`windows`]. Each reads
+//! [`wifi`]), the [`timeline`], the [`inspector`], the [`import_bag`] dialog and the
+//! other [`windows`]. Each reads
 //! the studio's state and turns clicks into plain changes of it.
 
+mod import_bag;
 mod inspector;
 mod layers;
 mod menu;
@@ -12,6 +14,7 @@ mod timeline;
 mod wifi;
 mod windows;
 
+pub use import_bag::import_bag_window_ui;
 pub use inspector::{InspectorPanel, inspector_window_ui};
 pub use menu::{status_bar_ui, top_bar_ui};
 pub use params::{ParamsEditor, params_fields};
