@@ -32,14 +32,16 @@ fn write_bag_of(survey: &Path, dir: &Path, name: &str, flags: &[&str]) -> Option
         .output();
     let missing = match &result {
         Ok(o) if o.status.success() => return Some(out),
-        Ok(o) => String::from_utf8_lossy(&o.stderr).to_string(),
-        Err(e) => e.to_string(),
+        Ok(o) => {
+            let stderr = String::from_utf8_lossy(&o.stderr).to_string();
+            assert!(
+                stderr.contains("No module named"),
+                "survey_to_bag.py {flags:?} failed: {stderr}"
+            );
+            stderr
+        }
+        Err(e) => format!("python3 cannot be started: {e}"),
     };
-    let is_missing_module = missing.contains("No module named");
-    assert!(
-        is_missing_module,
-        "survey_to_bag.py {flags:?} failed: {missing}"
-    );
     assert!(
         std::env::var("CI").map_or(true, |v| v != "true"),
         "the Python rosbags or mcap package is not installed: CI must check bags written by them ({missing})"

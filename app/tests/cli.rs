@@ -932,3 +932,86 @@ fn a_level_too_large_is_refused_before_anything_is_allocated() {
     );
     assert!(err.contains("--max-level-pixels"), "{err}");
 }
+
+#[test]
+fn import_bag_lists_topics_imports_and_names_what_is_wrong() {
+    let dir = tempfile::tempdir().unwrap();
+    let survey = timtam_core::Survey::load(&sample()).unwrap();
+    let bag = dir.path().join("run.mcap");
+    timtam_core::bag::fixture::write_mcap(&survey, timtam_core::Role::Reference, &bag).unwrap();
+    let out = timtam()
+        .args(["import-bag", "--list"])
+        .arg(&bag)
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let listing = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        listing.contains("/camera/image/compressed  sensor_msgs/msg/CompressedImage       111"),
+        "{listing}"
+    );
+    assert!(listing.contains("/tf_static"), "{listing}");
+    let imported = dir.path().join("survey");
+    let report = dir.path().join("report.json");
+    let out = timtam()
+        .arg("import-bag")
+        .arg(&bag)
+        .arg("--out")
+        .arg(&imported)
+        .args([
+            "--ceiling-distance-m",
+            "2.5",
+            "--gt-topic",
+            "/ground_truth",
+            "--role",
+            "query",
+            "--json",
+        ])
+        .arg(&report)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let line = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        line.contains("frames from 111 images") && line.contains("MB/s"),
+        "{line}"
+    );
+    let loaded = timtam_core::Survey::load(&imported).unwrap();
+    assert!(
+        loaded
+            .frames
+            .iter()
+            .all(|f| f.role == timtam_core::Role::Query && f.gt.is_some())
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(json["frames"], loaded.frames.len());
+    assert_eq!(json["image_topic"], "/camera/image/compressed");
+    // Without the ceiling distance (clap's usage message), and with a topic that is
+    // not there (one line).
+    let out = timtam()
+        .arg("import-bag")
+        .arg(&bag)
+        .arg("--out")
+        .arg(&imported)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--ceiling-distance-m"));
+    let err = run_err(
+        timtam()
+            .arg("import-bag")
+            .arg(&bag)
+            .arg("--out")
+            .arg(&imported)
+            .args(["--ceiling-distance-m", "2.5", "--odom-topic", "/wheel"]),
+    );
+    assert!(
+        err.contains("--odom-topic /wheel: the bag has no such topic"),
+        "{err}"
+    );
+}
