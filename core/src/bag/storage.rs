@@ -45,9 +45,10 @@ pub struct RawMessage<'a> {
     pub data: &'a [u8],
 }
 
-/// Record lengths above this are refused (an image of 64k × 64k × 4 bytes is 16 GiB;
-/// anything near it is a corrupt length, not a frame).
-const RECORD_LIMIT: usize = 1 << 31;
+/// Records (and decompressed chunks) longer than this are refused as corrupt lengths,
+/// so a damaged file cannot make the reader buffer gigabytes: 512 MiB is four times an
+/// 8K 16-bit RGB frame.
+const RECORD_LIMIT: usize = 1 << 29;
 
 /// Reads `file`'s topics: from the MCAP summary where the file has one, else by reading
 /// it through (a file cut short has no summary).
