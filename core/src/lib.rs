@@ -31,6 +31,7 @@ pub mod params;
 pub mod pipeline;
 pub mod plots;
 pub mod preprocess;
+pub mod provenance;
 pub mod raster;
 pub mod refine;
 pub mod register;

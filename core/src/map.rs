@@ -66,6 +66,9 @@ pub struct MapManifest {
     /// Extra facts about the build (alignment, anchors, timings).
     #[serde(default)]
     pub build: serde_json::Value,
+    /// What the map was built from (absent in maps written before it was recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub provenance: Option<crate::provenance::Provenance>,
 }
 
 /// A world file: pixel size and the world position of the upper-left pixel's centre.
@@ -113,6 +116,7 @@ pub fn write_map(
     survey: &str,
     params: &Params,
     build_info: serde_json::Value,
+    provenance: Option<crate::provenance::Provenance>,
     extra: &[(&str, &[u8])],
 ) -> Result<MapManifest> {
     let transaction = crate::io::FolderTransaction::begin(dir)?;
@@ -171,6 +175,7 @@ pub fn write_map(
         params: params.clone(),
         levels,
         build: build_info,
+        provenance,
     };
     let json = serde_json::to_string_pretty(&manifest).map_err(|e| {
         FormatError::invalid(

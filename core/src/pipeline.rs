@@ -103,9 +103,10 @@ pub fn solve_poses(
     cancel: &AtomicBool,
 ) -> ReferencePoses {
     let noise = AdjustmentNoise::default();
-    let guess = solve_reference_poses(&survey.frames, anchors, &noise);
+    let mut guess = solve_reference_poses(&survey.frames, anchors, &noise);
     let pairs = crate::register::candidate_pairs(survey, &guess, &params.register);
     if pairs.is_empty() && reviews.is_empty() {
+        leave_out_excluded(survey, &mut guess);
         return guess;
     }
     let registration =
@@ -125,7 +126,26 @@ pub fn solve_poses(
             &pairs,
             &registration,
         ));
+    leave_out_excluded(survey, &mut poses);
     poses
+}
+
+/// Frames a curator excluded keep their place in the odometry chain (their odometry
+/// and anchors are sound; their pictures are not) but get no pose: they are not in the
+/// map nor in `reference_poses.csv`, and the survey lists them as skipped.
+fn leave_out_excluded(survey: &Survey, poses: &mut ReferencePoses) {
+    if survey.exclusions.is_empty() {
+        return;
+    }
+    for (frame, pose) in survey
+        .frames
+        .iter()
+        .zip(poses.world_from_vehicle.iter_mut())
+    {
+        if survey.is_excluded(&frame.frame_id) {
+            *pose = None;
+        }
+    }
 }
 
 /// Builds the map of a survey into `out` (`map.json`, layers, world files, poses).
@@ -169,6 +189,7 @@ pub fn build_map(
         &survey.root.display().to_string(),
         params,
         info,
+        Some(crate::provenance::of(survey, &survey.all_anchors())),
         &[
             ("reference_poses.csv", poses_csv.as_bytes()),
             ("pose_graph.csv", graph_csv.as_bytes()),
@@ -359,6 +380,9 @@ pub fn refine_queries(
     cancel: &AtomicBool,
 ) -> Result<(Vec<QueryResult>, Vec<SkippedFrame>), JobError> {
     use rayon::prelude::*;
+    // The survey's `no_match` masks: those pixels do not count in any score.
+    let masked = map.with_no_match(&survey.masks);
+    let map = masked.as_ref().unwrap_or(map);
     let mut skipped = survey.skipped_frames(Role::Query);
     let mut work = Vec::new();
     for (k, (_, f)) in survey.usable_frames(Role::Query).enumerate() {

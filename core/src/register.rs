@@ -130,6 +130,28 @@ impl FrameMap {
     }
 }
 
+impl FrameMap {
+    /// The pixels inside the `no_match` masks of `level` (placed by the guessed pose)
+    /// do not count in the registration's score.
+    pub fn mask_no_match(&mut self, masks: &[crate::survey::Mask], level: Option<&str>, r: f64) {
+        let layers = &mut self.level.layers;
+        let (w, h) = (layers.width as usize, layers.height as usize);
+        let (c0, q0) = (self.level.c0, self.level.q0);
+        let (v, weights) = (&mut layers.v, &mut layers.w);
+        crate::survey::curation::for_pixels_inside(
+            crate::survey::curation::masks_on(masks, crate::survey::MaskKind::NoMatch, level),
+            r,
+            (c0, q0),
+            (w, h),
+            |i| {
+                if let (Some(x), Some(y)) = (v.get_mut(i), weights.get_mut(i)) {
+                    (*x, *y) = (0, 0);
+                }
+            },
+        );
+    }
+}
+
 /// Registers the frame `image` (seen by `camera`, guessed at `world_from_vehicle`)
 /// against `map`. The error says why the pair gives no edge.
 pub fn register(
@@ -389,12 +411,17 @@ pub fn register_pairs(
                         .collect();
                 };
                 let camera_a = &survey.manifest.cameras[frame_a.camera];
-                let map = FrameMap::new(
+                let mut map = FrameMap::new(
                     image_a,
                     camera_a,
                     &tables[frame_a.camera],
                     pose_a,
                     &params.mosaic,
+                );
+                map.mask_no_match(
+                    &survey.masks,
+                    frame_a.level.as_deref(),
+                    params.mosaic.resolution_m,
                 );
                 ps.iter()
                     .map(|p| {

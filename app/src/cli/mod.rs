@@ -9,6 +9,7 @@ mod bench;
 mod build;
 mod eval;
 mod export;
+mod info;
 mod refine;
 mod rssi;
 mod simulate;
@@ -277,6 +278,12 @@ enum Command {
         #[arg(long = "max-level-pixels")]
         max_level_pixels: Option<u64>,
     },
+    /// What a map folder holds and was built from (surveys with content hashes,
+    /// curation, version), and whether the surveys on disk still match it.
+    Info {
+        /// The map folder (`map.json`).
+        map: PathBuf,
+    },
     /// Write a simulated survey log (two-level mine, mapping and query runs, Wi-Fi).
     Simulate(simulate::SimulateArgs),
     /// Turn a ROS 2 bag (MCAP, rosbag2 folder or sqlite3) into a survey log.
@@ -375,6 +382,7 @@ pub fn run() -> Result<()> {
         }) => rssi::rssi_fit(&survey, out.as_deref(), json.as_deref(), params.as_deref()),
         Some(Command::Simulate(args)) => simulate::simulate(&args),
         Some(Command::ImportBag(args)) => bag::import(&args),
+        Some(Command::Info { map }) => info::info(&map),
     }
 }
 

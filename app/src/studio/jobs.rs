@@ -427,7 +427,8 @@ impl Jobs {
             let skipped = std::mem::take(&mut built.skipped);
             match RefineMap::from_built(&mut built, resolution_m) {
                 Ok(map) => r.send(JobMsg::Built {
-                    map: Arc::new(map),
+                    // The survey's `no_match` masks, for the inspector as for a run.
+                    map: Arc::new(map.with_no_match(&survey.masks).unwrap_or(map)),
                     frames_done,
                     skipped,
                 }),

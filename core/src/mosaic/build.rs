@@ -11,6 +11,7 @@ use crate::grid::PixelRect;
 use crate::imageio::GrayImage;
 use crate::params::MosaicParams;
 use crate::preprocess::{PreparedFrame, ProjectionTable, prepare_frame};
+use crate::survey::{Mask, MaskKind};
 use crate::survey::{Role, SkippedFrame, Survey};
 use rayon::prelude::*;
 use std::sync::Arc;
@@ -26,6 +27,8 @@ pub struct BuildOptions {
     pub parallel: bool,
     /// Spill tiles to disk beyond `params.max_resident_tiles` per level.
     pub spill: bool,
+    /// `no_map` masks (`masks.geojson`): no frame writes the mosaic inside them.
+    pub no_map: Vec<Mask>,
 }
 
 impl BuildOptions {
@@ -35,6 +38,7 @@ impl BuildOptions {
             chunk: 32,
             parallel: true,
             spill: true,
+            no_map: Vec::new(),
         }
     }
 }
@@ -250,6 +254,21 @@ pub fn build_mosaics(
     let load = |job: &FrameJob| {
         crate::imageio::load_gray(&survey.image_path(&survey.frames[job.frame_index])).map(Arc::new)
     };
+    let with_masks;
+    let options = if survey.masks.iter().any(|m| m.kind == MaskKind::NoMap) {
+        let mut o = options.clone();
+        o.no_map.extend(
+            survey
+                .masks
+                .iter()
+                .filter(|m| m.kind == MaskKind::NoMap)
+                .cloned(),
+        );
+        with_masks = o;
+        &with_masks
+    } else {
+        options
+    };
     let mut built = build_from_jobs(
         &survey.manifest.cameras,
         levels,
@@ -273,6 +292,8 @@ pub struct IncrementalBuild {
     jobs: Vec<FrameJob>,
     images: Vec<std::path::PathBuf>,
     params: MosaicParams,
+    /// Each level's `no_map` masks.
+    no_map: Vec<Vec<Mask>>,
     pub mosaics: Vec<LevelMosaic>,
     next: usize,
     used: usize,
@@ -305,6 +326,7 @@ impl IncrementalBuild {
             params.resolution_m,
             params.max_level_pixels,
         )?;
+        let no_map = levels_no_map(&levels, &survey.masks);
         let mosaics = levels
             .into_iter()
             .map(|level| {
@@ -322,6 +344,7 @@ impl IncrementalBuild {
             jobs,
             images,
             params: params.clone(),
+            no_map,
             mosaics,
             next: 0,
             used: 0,
@@ -366,7 +389,7 @@ impl IncrementalBuild {
                         camera.intrinsics.height
                     ));
                 }
-                Ok(prepare_frame(
+                let mut frame = prepare_frame(
                     &image,
                     &self.tables[job.camera],
                     &job.world_from_camera,
@@ -374,7 +397,9 @@ impl IncrementalBuild {
                     p.l_patch,
                     p.gamma_r,
                     None,
-                ))
+                );
+                apply_no_map(&mut frame, &self.no_map[job.level], p.resolution_m);
+                Ok(frame)
             })
             .collect();
         let mut touched = Vec::new();
@@ -406,6 +431,40 @@ impl IncrementalBuild {
     }
 }
 
+/// Each level's `no_map` masks (a mask without a level is on every level).
+fn levels_no_map(levels: &[Option<String>], masks: &[Mask]) -> Vec<Vec<Mask>> {
+    levels
+        .iter()
+        .map(|l| {
+            crate::survey::curation::masks_on(masks, MaskKind::NoMap, l.as_deref())
+                .cloned()
+                .collect()
+        })
+        .collect()
+}
+
+/// A prepared frame's pixels inside `no_map` masks become invalid, so that no frame
+/// writes the mosaic there; every other pixel is as it was (the normalisation ran
+/// before, on the whole frame).
+fn apply_no_map(frame: &mut PreparedFrame, masks: &[Mask], resolution_m: f64) {
+    if masks.is_empty() {
+        return;
+    }
+    let r = frame.rect;
+    let valid = &mut frame.valid;
+    crate::survey::curation::for_pixels_inside(
+        masks.iter(),
+        resolution_m,
+        (r.c0, r.q0),
+        (r.width as usize, r.height as usize),
+        |i| {
+            if let Some(v) = valid.get_mut(i) {
+                *v = 0;
+            }
+        },
+    );
+}
+
 /// The pipeline over prepared job lists, with frames supplied by `load` (the survey's
 /// images, or in-memory frames for benchmarks).
 pub fn build_from_jobs(
@@ -430,6 +489,7 @@ pub fn build_from_jobs(
         p.resolution_m,
         p.max_level_pixels,
     )?;
+    let no_map = levels_no_map(&levels, &options.no_map);
     let mut mosaics: Vec<LevelMosaic> = levels
         .into_iter()
         .map(|level| {
@@ -453,7 +513,7 @@ pub fn build_from_jobs(
             ));
         }
         let reuse = pool.lock().ok().and_then(|mut v| v.pop());
-        Ok(prepare_frame(
+        let mut frame = prepare_frame(
             &image,
             &tables[job.camera],
             &job.world_from_camera,
@@ -461,7 +521,11 @@ pub fn build_from_jobs(
             p.l_patch,
             p.gamma_r,
             reuse,
-        ))
+        );
+        if let Some(masks) = no_map.get(job.level) {
+            apply_no_map(&mut frame, masks, p.resolution_m);
+        }
+        Ok(frame)
     };
     let total = jobs.len();
     let chunk_len = options.chunk.max(1);

@@ -53,6 +53,9 @@ fn valid_weights(v: &[u8], w: &[u16]) -> Vec<u16> {
 pub struct RefineMap {
     pub resolution_m: f64,
     pub levels: Vec<RefineLevel>,
+    /// The `no_match` masks whose pixels are invalid for matching (see
+    /// [`RefineMap::with_no_match`]).
+    pub no_match: Vec<crate::survey::Mask>,
 }
 
 /// One level's layers and its place in the global pixel grid.
@@ -277,6 +280,7 @@ impl RefineMap {
         Ok(RefineMap {
             resolution_m,
             levels,
+            no_match: Vec::new(),
         })
     }
 
@@ -307,7 +311,48 @@ impl RefineMap {
         Ok(RefineMap {
             resolution_m,
             levels,
+            no_match: Vec::new(),
         })
+    }
+
+    /// The map with the pixels inside `no_match` masks invalid for matching (the
+    /// mosaic itself keeps them): `None` when the map already has exactly these masks
+    /// applied, or none of `masks` is a `no_match` one (masks once applied stay: a map
+    /// without them is the one built or read again).
+    pub fn with_no_match(&self, masks: &[crate::survey::Mask]) -> Option<RefineMap> {
+        use crate::survey::MaskKind;
+        let wanted: Vec<crate::survey::Mask> = masks
+            .iter()
+            .filter(|m| m.kind == MaskKind::NoMatch)
+            .cloned()
+            .collect();
+        if wanted.is_empty() || wanted == self.no_match {
+            return None;
+        }
+        let mut out = self.clone();
+        out.no_match = wanted;
+        for level in &mut out.levels {
+            let (w, h) = (level.layers.width as usize, level.layers.height as usize);
+            let v = &mut level.layers.v;
+            crate::survey::curation::for_pixels_inside(
+                crate::survey::curation::masks_on(
+                    &out.no_match,
+                    MaskKind::NoMatch,
+                    level.level.as_deref(),
+                ),
+                self.resolution_m,
+                (level.c0, level.q0),
+                (w, h),
+                |i| {
+                    if let Some(x) = v.get_mut(i) {
+                        *x = 0;
+                    }
+                },
+            );
+            level.pyramid = std::sync::OnceLock::new();
+            level.weights = std::sync::OnceLock::new();
+        }
+        Some(out)
     }
 
     /// The level by name.

@@ -520,6 +520,7 @@ fn simulate_into(
         galleries: wifi.galleries,
         scans: wifi.scans,
         graph: Some(wifi.graph),
+        ..Default::default()
     };
     crate::io::create_dir_all(&out.join("images"))?;
     data.write(out)?;

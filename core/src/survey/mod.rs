@@ -2,11 +2,13 @@
 //! anchors, Wi-Fi and pose-graph files. [`Survey::load`] reads and validates all of it;
 //! [`SurveyData::write`] writes it back. See `docs/formats.md` for the format.
 
+pub mod curation;
 mod g2o;
 mod manifest;
 pub(crate) mod table;
 mod write;
 
+pub use curation::{Exclusion, Mask, MaskKind};
 pub use g2o::{G2oGraph, G2oVertex, parse_g2o, write_g2o};
 pub use manifest::{Manifest, manifest_to_json};
 
@@ -183,6 +185,10 @@ pub struct SurveyData {
     pub galleries: Vec<Gallery>,
     pub scans: Vec<Scan>,
     pub graph: Option<PoseGraph>,
+    /// Frames a curator left out of the map (`exclusions.csv`).
+    pub exclusions: Vec<Exclusion>,
+    /// Polygons where no frame maps or refinement does not look (`masks.geojson`).
+    pub masks: Vec<Mask>,
 }
 
 /// A loaded survey log: its content, its folder, and what was wrong but not fatal.
@@ -266,12 +272,21 @@ impl Survey {
             data.scans = read_rssi(&path, &mut warnings)?;
         }
         data.graph = read_graph(root, &data.galleries, &mut warnings)?;
+        let path = root.join("exclusions.csv");
+        if path.exists() {
+            data.exclusions = curation::read_exclusions(&path, &data.frames)?;
+        }
+        let path = root.join("masks.geojson");
+        if path.exists() {
+            data.masks = curation::read_masks(&path, &data.frames)?;
+        }
         let mut survey = Survey {
             root: root.to_path_buf(),
             data,
             skipped: Vec::new(),
             warnings,
         };
+        survey.apply_exclusions();
         survey.check_image_paths();
         if check == ImageCheck::Headers {
             survey.check_images();
@@ -306,6 +321,56 @@ impl Survey {
             frame_id: frame_id.to_string(),
             reason,
         });
+    }
+
+    /// Whether a curator left the frame out of the map.
+    pub fn is_excluded(&self, frame_id: &str) -> bool {
+        self.data.exclusions.iter().any(|e| e.frame_id == frame_id)
+    }
+
+    /// Excluded frames are skipped, with their reason (before anything else can skip
+    /// them, so that the report says why a curator took them out).
+    fn apply_exclusions(&mut self) {
+        let excluded: Vec<(String, String)> = self
+            .data
+            .exclusions
+            .iter()
+            .map(|e| (e.frame_id.clone(), e.reason.clone()))
+            .collect();
+        for (frame_id, reason) in excluded {
+            let why = if reason.is_empty() {
+                "excluded (exclusions.csv)".to_string()
+            } else {
+                format!("excluded (exclusions.csv): {reason}")
+            };
+            self.skip(&frame_id, why);
+        }
+    }
+
+    /// The survey with `exclusions` in place of its own (a curator's edits): the frames
+    /// skipped for an exclusion are those of the new list.
+    pub fn with_exclusions(&self, exclusions: Vec<Exclusion>) -> Survey {
+        let mut out = self.clone();
+        let old: Vec<String> = out
+            .data
+            .exclusions
+            .iter()
+            .map(|e| e.frame_id.clone())
+            .collect();
+        out.skipped
+            .retain(|s| !(old.contains(&s.frame_id) && s.reason.starts_with("excluded")));
+        out.warnings
+            .retain(|w| !w.message.contains("skipped: excluded"));
+        out.data.exclusions = exclusions;
+        out.apply_exclusions();
+        out
+    }
+
+    /// The survey with `masks` in place of its own.
+    pub fn with_masks(&self, masks: Vec<Mask>) -> Survey {
+        let mut out = self.clone();
+        out.data.masks = masks;
+        out
     }
 
     /// Frames whose image path leaves the survey folder (absolute, or `..` above it)

@@ -100,6 +100,28 @@ impl SurveyData {
         if let Some(graph) = &self.graph {
             graph.write_csv(root)?;
         }
+        self.write_curation(root)
+    }
+
+    /// Writes `exclusions.csv` and `masks.geojson` (atomically); an empty list removes
+    /// its file, so the files on disk are what the survey holds.
+    pub fn write_curation(&self, root: &Path) -> Result<()> {
+        let path = root.join("exclusions.csv");
+        if self.exclusions.is_empty() {
+            remove_if_present(&path)?;
+        } else {
+            super::curation::write_exclusions(&path, &self.exclusions)?;
+        }
+        let path = root.join("masks.geojson");
+        if self.masks.is_empty() {
+            remove_if_present(&path)?;
+        } else {
+            let doc = super::curation::masks_to_geojson(&self.masks);
+            let text = serde_json::to_string_pretty(&doc).map_err(|e| {
+                FormatError::invalid(Location::file(&path), format!("cannot serialise: {e}"))
+            })? + "\n";
+            crate::io::write_atomic(&path, text.as_bytes())?;
+        }
         Ok(())
     }
 
@@ -160,6 +182,13 @@ impl SurveyData {
             row
         });
         write_csv(path, &header, rows)
+    }
+}
+
+fn remove_if_present(path: &Path) -> Result<()> {
+    match std::fs::remove_file(path) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(FormatError::io(path, e)),
+        _ => Ok(()),
     }
 }
 
