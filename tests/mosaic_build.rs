@@ -260,6 +260,7 @@ fn large_levels_export_tiles_and_a_rebuild_replaces_them_whole() {
         "s",
         &params,
         info.clone(),
+        None,
         &[],
     )
     .expect("writes");
@@ -292,6 +293,7 @@ fn large_levels_export_tiles_and_a_rebuild_replaces_them_whole() {
         "s",
         &params,
         info.clone(),
+        None,
         &[],
     )
     .expect("writes");
@@ -304,6 +306,7 @@ fn large_levels_export_tiles_and_a_rebuild_replaces_them_whole() {
         "s",
         &params,
         info,
+        None,
         &[],
     )
     .expect("writes");
