@@ -679,3 +679,170 @@ fn a_ros2_bag_dropped_on_the_window_imports_through_its_dialog_and_opens() {
     h.run_steps(2);
     picture(&mut h, "studio-import-bag", Region::Area("import_bag"));
 }
+
+fn click_at(h: &mut Harness<'static, Studio>, at: egui::Pos2) {
+    h.event(egui::Event::PointerMoved(at));
+    h.step();
+    for pressed in [true, false] {
+        h.event(egui::Event::PointerButton {
+            pos: at,
+            button: egui::PointerButton::Primary,
+            pressed,
+            modifiers: egui::Modifiers::NONE,
+        });
+        h.step();
+    }
+    h.run_steps(2);
+}
+
+/// Whether the finished map's validity is set at a world point of the shown level.
+fn valid_at(h: &Harness<'static, Studio>, p: [f64; 2]) -> bool {
+    let s = h.state();
+    let map = s.refine_map.as_ref().expect("a finished map");
+    let level = map.level(&s.level_name()).expect("the shown level");
+    let r = map.resolution_m;
+    let (c, q) = (
+        (p[0] / r).floor() as i64 - level.c0,
+        (-p[1] / r).floor() as i64 - level.q0,
+    );
+    let (w, h2) = (level.layers.width as i64, level.layers.height as i64);
+    c >= 0 && q >= 0 && c < w && q < h2 && level.layers.v[(q * w + c) as usize] != 0
+}
+
+#[test]
+fn a_mask_is_drawn_edited_and_undone_and_a_frame_excluded_each_in_the_rebuilt_map() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = opened(dir.path());
+    let rect = h.get_by_label("Map canvas").rect();
+    // Around a reference frame in the middle of the shown level.
+    let placed = h.state().placed_frames();
+    let (frame, pose) = placed[placed.len() / 2];
+    let centre_world = [pose.x, pose.y];
+    let centre = h.state().view.screen_from_world(rect, centre_world);
+    assert!(valid_at(&h, centre_world), "mapped before the mask");
+    h.get_by_label("Mask").click();
+    h.run_steps(2);
+    let corners = [
+        centre + egui::vec2(-70.0, -45.0),
+        centre + egui::vec2(70.0, -45.0),
+        centre + egui::vec2(70.0, 45.0),
+        centre + egui::vec2(-70.0, 45.0),
+    ];
+    for p in corners {
+        click_at(&mut h, p);
+    }
+    assert_eq!(h.state().drawing.len(), 4);
+    click_at(&mut h, corners[0]);
+    let masks = h.state().project.editable.masks.clone().unwrap();
+    assert_eq!(masks.len(), 1);
+    assert_eq!(masks[0].kind, timtam_core::survey::MaskKind::NoMap);
+    assert_eq!(masks[0].level, h.state().level_name());
+    assert_eq!(masks[0].rings[0].len(), 5, "closed");
+    settle(&mut h);
+    assert!(
+        !valid_at(&h, centre_world),
+        "the rebuilt map has no validity inside the mask"
+    );
+    h.get_by_label("Delete mask 1");
+    picture(&mut h, "studio-mask", Region::Canvas);
+
+    // Drag a corner 40 points to the right: one edit, snapped to the pixel grid.
+    let before = h.state().project.editable.masks.clone().unwrap()[0].rings[0].clone();
+    // Where the corner is now (the side panel may have changed the canvas).
+    let rect = h.get_by_label("Map canvas").rect();
+    let corner = h.state().view.screen_from_world(rect, before[1]);
+    drag(&mut h, corner, corner + egui::vec2(40.0, 0.0));
+    let moved = h.state().project.editable.masks.clone().unwrap()[0].rings[0].clone();
+    let mpp = h.state().view.metres_per_point;
+    assert!(
+        (moved[1][0] - before[1][0] - 40.0 * mpp).abs() < 0.02,
+        "{moved:?} {before:?}"
+    );
+    assert_eq!(moved[0], before[0]);
+    let r = 0.01;
+    assert!(
+        ((moved[1][0] / r).round() * r - moved[1][0]).abs() < 1e-9,
+        "snapped"
+    );
+    settle(&mut h);
+    // Undo puts the corner back, redo moves it again.
+    h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::Z);
+    h.run_steps(3);
+    assert_eq!(
+        h.state().project.editable.masks.clone().unwrap()[0].rings[0],
+        before
+    );
+    h.key_press_modifiers(
+        egui::Modifiers::COMMAND | egui::Modifiers::SHIFT,
+        egui::Key::Z,
+    );
+    h.run_steps(3);
+    assert_eq!(
+        h.state().project.editable.masks.clone().unwrap()[0].rings[0],
+        moved
+    );
+    settle(&mut h);
+
+    // Exclude the frame: it leaves the poses and the map; undo brings it back.
+    let frames_before = h.state().map.frames_total;
+    h.get_by_label("Select").click();
+    h.state_mut().selection = Some(timtam_studio::studio::Selection::Frame(frame));
+    h.run_steps(2);
+    h.get_by_label("Exclude from the map").scroll_to_me();
+    h.run_steps(3);
+    h.get_by_label("Exclude from the map").click();
+    h.run_steps(2);
+    settle(&mut h);
+    let s = h.state();
+    assert_eq!(s.exclusions().len(), 1);
+    assert!(s.poses.as_ref().unwrap().world_from_vehicle[frame].is_none());
+    assert_eq!(s.map.frames_total, frames_before - 1);
+    let frame_id = s.survey.as_ref().unwrap().frames[frame].frame_id.clone();
+    h.get_by_label(&format!("Bring back {frame_id}"));
+    h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::Z);
+    h.run_steps(2);
+    settle(&mut h);
+    assert!(h.state().exclusions().is_empty());
+    assert_eq!(h.state().map.frames_total, frames_before);
+    // Written to the survey on request: a copy, so the sample stays as it is.
+    let copy = dir.path().join("survey");
+    copy_dir(&sample(), &copy);
+    let mut h2 = opened_at(dir.path(), &copy);
+    h2.state_mut().project.editable.masks = h.state().project.editable.masks.clone();
+    h2.run_steps(2);
+    h2.get_by_label("Write to the survey").scroll_to_me();
+    h2.run_steps(3);
+    h2.get_by_label("Write to the survey").click();
+    h2.run_steps(2);
+    let reread = timtam_core::Survey::load(&copy).unwrap();
+    let edited = h.state().project.editable.masks.clone().unwrap();
+    assert_eq!(reread.masks.len(), edited.len());
+    for (a, b) in reread.masks[0].rings[0].iter().zip(&edited[0].rings[0]) {
+        assert!(
+            (a[0] - b[0]).abs() < 1e-9 && (a[1] - b[1]).abs() < 1e-9,
+            "{a:?} {b:?}"
+        );
+    }
+    assert_eq!(reread.masks[0].kind, edited[0].kind);
+    settle(&mut h2);
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap().flatten() {
+        let target = to.join(entry.file_name());
+        if entry.path().is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), target).unwrap();
+        }
+    }
+}
+
+fn opened_at(config: &Path, survey: &Path) -> Harness<'static, Studio> {
+    let mut studio = Studio::new(Some(config.join("other")));
+    studio.open(survey);
+    let mut h = harness(studio);
+    settle(&mut h);
+    h
+}

@@ -4,6 +4,7 @@
 //! frame and turns input into plain-data changes. Heavy work runs in [`jobs`].
 
 pub mod canvas;
+mod curation;
 pub mod display;
 pub mod import_bag;
 pub mod jobs;
@@ -36,6 +37,9 @@ pub struct Notification {
 #[derive(Clone, Debug, PartialEq)]
 struct PoseInputs {
     anchors: Vec<timtam_core::survey::Anchor>,
+    /// Excluded frames get no pose; `no_match` masks change registrations.
+    exclusions: Vec<timtam_core::survey::Exclusion>,
+    masks: Vec<timtam_core::survey::Mask>,
     reviews: Vec<project::EdgeReviewEntry>,
     register: timtam_core::params::RegisterParams,
     resolution_m: f64,
@@ -133,6 +137,12 @@ pub struct Studio {
     pub launched: Option<Instant>,
     /// File ▸ Import ROS 2 bag, while its window is open.
     pub import_bag: Option<import_bag::ImportDialog>,
+    /// The kind of mask the Mask tool draws.
+    pub mask_kind: timtam_core::survey::MaskKind,
+    /// The corners of the mask being drawn (world metres).
+    pub drawing: Vec<[f64; 2]>,
+    /// The reason typed for excluding the selected frame.
+    pub exclude_reason: String,
 }
 
 impl Studio {
@@ -182,6 +192,9 @@ impl Studio {
             launched: None,
             imported_graph: None,
             import_bag: None,
+            mask_kind: timtam_core::survey::MaskKind::NoMap,
+            drawing: Vec::new(),
+            exclude_reason: String::new(),
         };
         studio.reset_params_editor();
         studio
@@ -330,7 +343,7 @@ impl Studio {
     fn after_edit(&mut self, kind: EditKind, before: &Editable) {
         self.autosave();
         match kind {
-            EditKind::Anchors | EditKind::Edges => self.start_build(None),
+            EditKind::Anchors | EditKind::Edges | EditKind::Curation => self.start_build(None),
             EditKind::Params => {
                 self.reset_params_editor();
                 if before.params.mosaic != self.project.editable.params.mosaic {
@@ -362,12 +375,14 @@ impl Studio {
 
     /// Rebuilds the mosaic in the background (to frame `stop_at` for the timeline).
     pub fn start_build(&mut self, stop_at: Option<usize>) {
-        let Some(survey) = &self.survey else {
+        let Some(survey) = self.curated_survey() else {
             return;
         };
         let e = &self.project.editable;
         let inputs = PoseInputs {
             anchors: e.anchors.clone(),
+            exclusions: survey.exclusions.clone(),
+            masks: survey.masks.clone(),
             reviews: e.edge_reviews.clone(),
             register: e.params.register.clone(),
             resolution_m: e.params.mosaic.resolution_m,
@@ -382,8 +397,7 @@ impl Studio {
             },
         };
         self.pending_pose_inputs = Some(inputs);
-        self.jobs
-            .build(survey.clone(), source, e.params.clone(), stop_at);
+        self.jobs.build(survey, source, e.params.clone(), stop_at);
     }
 
     pub fn start_rssi(&mut self) {
@@ -396,9 +410,9 @@ impl Studio {
     }
 
     pub fn start_refine(&mut self) {
-        match (&self.survey, &self.refine_map) {
+        match (self.curated_survey(), &self.refine_map) {
             (Some(survey), Some(map)) => self.jobs.refine(
-                survey.clone(),
+                survey,
                 map.clone(),
                 self.project.editable.params.clone(),
                 self.project
@@ -590,6 +604,10 @@ impl Studio {
         if self.project.editable.anchors.is_empty() {
             self.project.editable.anchors = survey.all_anchors();
         }
+        let e = &mut self.project.editable;
+        e.exclusions
+            .get_or_insert_with(|| survey.exclusions.clone());
+        e.masks.get_or_insert_with(|| survey.masks.clone());
         self.initial_pose_frame = survey
             .frames
             .iter()

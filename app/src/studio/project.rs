@@ -69,6 +69,12 @@ pub struct Editable {
     /// A reviewer's rejected and accepted edges of the pose solve.
     #[serde(default)]
     pub edge_reviews: Vec<EdgeReviewEntry>,
+    /// Frames left out of the map (seeded from the survey's `exclusions.csv`).
+    #[serde(default)]
+    pub exclusions: Option<Vec<timtam_core::survey::Exclusion>>,
+    /// `no_map` and `no_match` polygons (seeded from the survey's `masks.geojson`).
+    #[serde(default)]
+    pub masks: Option<Vec<timtam_core::survey::Mask>>,
     /// Verdicts by run index, then frame id (stored in the file with their runs).
     #[serde(skip)]
     pub verdicts: BTreeMap<usize, BTreeMap<String, Verdict>>,
@@ -191,6 +197,8 @@ impl Project {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum EditKind {
     Anchors,
+    /// Exclusions and masks.
+    Curation,
     /// Reviews of the pose solve's edges.
     Edges,
     InitialPoses,

@@ -74,3 +74,10 @@ pub const EDGE_AGREES: Color32 = Color32::from_rgb(90, 220, 110);
 pub const EDGE_STRAINED: Color32 = Color32::from_rgb(250, 200, 60);
 /// More than three sigmas off: it disagrees with the rest.
 pub const EDGE_DISAGREES: Color32 = Color32::from_rgb(240, 60, 60);
+
+/// A `no_map` mask (no frame maps inside).
+pub const MASK_NO_MAP: Color32 = Color32::from_rgb(240, 70, 70);
+/// A `no_match` mask (refinement does not look inside).
+pub const MASK_NO_MATCH: Color32 = Color32::from_rgb(250, 170, 40);
+/// A frame a curator left out of the map.
+pub const EXCLUDED_FRAME: Color32 = Color32::from_rgb(160, 160, 160);

@@ -276,6 +276,24 @@ pub(crate) fn parse_masks(path: &Path, text: &str, frames: &[Frame]) -> Result<V
     Ok(masks)
 }
 
+/// Whether a mask's rings are each closed, with an area and not crossing themselves:
+/// what reading `masks.geojson` checks, for masks drawn by hand.
+pub fn check_mask(mask: &Mask) -> std::result::Result<(), String> {
+    if mask.rings.is_empty() {
+        return Err("the mask has no ring".into());
+    }
+    for (r, ring) in mask.rings.iter().enumerate() {
+        check_ring(ring).map_err(|why| {
+            if r == 0 {
+                why
+            } else {
+                format!("hole {r}: {why}")
+            }
+        })?;
+    }
+    Ok(())
+}
+
 fn parse_ring(raw: &serde_json::Value) -> std::result::Result<Vec<[f64; 2]>, String> {
     let Some(positions) = raw.as_array() else {
         return Err("expected an array of positions".into());

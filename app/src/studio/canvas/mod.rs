@@ -1,13 +1,16 @@
 //! The map canvas: world ↔ screen ([`view`]: north up, metres), pan and zoom around
 //! the cursor, the mosaic layers drawn from tile textures and the overlays
-//! ([`overlays`]), the tools ([`tools`]: select, anchor, initial pose, measure), and
+//! ([`overlays`]), the tools ([`tools`]: select, anchor, initial pose, measure;
+//! [`masks`]: drawing and editing mask polygons), and
 //! the furniture ([`furniture`]: scale bar, north arrow, cursor readout, legends).
 
 mod furniture;
+mod masks;
 mod overlays;
 mod tools;
 mod view;
 
+pub use masks::mask_colour;
 pub use overlays::edge_colour;
 pub use view::{CanvasView, nice_length};
 
@@ -54,10 +57,18 @@ pub enum Tool {
     Anchor,
     InitialPose,
     Measure,
+    /// Draw a mask polygon (of the studio's `mask_kind`), move its corners.
+    Mask,
 }
 
 impl Tool {
-    pub const ALL: [Tool; 4] = [Tool::Select, Tool::Anchor, Tool::InitialPose, Tool::Measure];
+    pub const ALL: [Tool; 5] = [
+        Tool::Select,
+        Tool::Anchor,
+        Tool::InitialPose,
+        Tool::Measure,
+        Tool::Mask,
+    ];
 
     pub fn label(&self) -> &'static str {
         match self {
@@ -65,6 +76,7 @@ impl Tool {
             Tool::Anchor => "Anchor",
             Tool::InitialPose => "Initial pose",
             Tool::Measure => "Measure",
+            Tool::Mask => "Mask",
         }
     }
 
@@ -80,6 +92,9 @@ impl Tool {
                 "Press at the position and drag towards the heading (the chosen query frame)."
             }
             Tool::Measure => "Drag to measure a distance.",
+            Tool::Mask => {
+                "Click the corners of a mask, then its first corner to close it (Esc cancels); drag a corner to move it."
+            }
         }
     }
 }
@@ -91,6 +106,8 @@ pub enum DragKind {
     MoveAnchor(usize),
     InitialPose,
     Measure,
+    /// A mask's corner: mask index, corner index in its outer ring.
+    MoveCorner(usize, usize),
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -152,6 +169,7 @@ pub fn canvas_ui(studio: &mut Studio, ui: &mut egui::Ui) {
     tools::tool_input(studio, &response, rect, pointer_world);
 
     overlays::draw_layers(studio, ui.ctx(), &painter, rect);
+    masks::draw_masks(studio, &painter, rect);
     overlays::draw_overlays(studio, &painter, rect);
     furniture::draw_furniture(studio, &painter, rect, response.hover_pos());
 }

@@ -1,5 +1,5 @@
-//! The canvas tools: what a click or a drag does in Select, Anchor, Initial pose and
-//! Measure, and the picking, placing and moving they need.
+//! The canvas tools: what a click or a drag does in Select, Anchor, Initial pose,
+//! Measure and Mask, and the picking, placing and moving they need.
 
 use super::super::project::EditKind;
 use super::super::{Selection, Studio};
@@ -242,7 +242,11 @@ pub(super) fn tool_input(
                 studio.set_initial_pose(p, theta);
             }
             Tool::Measure => studio.measure = None,
+            Tool::Mask => studio.mask_click(p, rect),
         }
+    }
+    if studio.tool == Tool::Mask {
+        studio.mask_keys(&response.ctx);
     }
     if response.secondary_clicked()
         && studio.tool == Tool::Anchor
@@ -267,6 +271,10 @@ pub(super) fn tool_input(
             },
             Tool::InitialPose => DragKind::InitialPose,
             Tool::Measure => DragKind::Measure,
+            Tool::Mask => match studio.corner_at(rect, start_screen) {
+                Some((m, k)) => DragKind::MoveCorner(m, k),
+                None => DragKind::Pan,
+            },
         };
         studio.drag = Some(DragState {
             kind,
@@ -298,6 +306,7 @@ pub(super) fn tool_input(
             }
             DragKind::InitialPose => studio.set_initial_pose(a, heading_of(a, b)),
             DragKind::Measure => studio.measure = Some((a, b)),
+            DragKind::MoveCorner(m, k) => studio.move_corner(m, k, b),
         }
     }
 }

@@ -60,6 +60,8 @@ pub(super) fn layers_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
     ui.separator();
     initial_poses_ui(studio, ui);
     ui.separator();
+    super::curation::curation_ui(studio, ui);
+    ui.separator();
     selection_ui(studio, ui);
 }
 
@@ -303,6 +305,9 @@ pub(super) fn selection_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                     ));
                 }
                 ui.label(format!("image {}", f.image));
+                if f.role == timtam_core::Role::Reference {
+                    super::curation::frame_exclusion_ui(studio, ui, &f.frame_id);
+                }
                 if ui.button("Anchor this frame here").clicked()
                     && let Some(p) = studio
                         .poses

@@ -1,9 +1,11 @@
 //! The studio's panels and windows around the canvas, one module each: [`menu`] (menus,
-//! tools, jobs, status bar), the side panel's tabs ([`layers`], [`params`], [`runs`],
+//! tools, jobs, status bar), the side panel's tabs ([`layers`] with [`curation`],
+//! [`params`], [`runs`],
 //! [`wifi`]), the [`timeline`], the [`inspector`], the [`import_bag`] dialog and the
 //! other [`windows`]. Each reads
 //! the studio's state and turns clicks into plain changes of it.
 
+mod curation;
 mod import_bag;
 mod inspector;
 mod layers;
