@@ -1015,3 +1015,47 @@ fn import_bag_lists_topics_imports_and_names_what_is_wrong() {
         "{err}"
     );
 }
+
+#[test]
+fn info_says_what_a_map_was_built_from_and_whether_the_survey_changed() {
+    let dir = tempfile::tempdir().unwrap();
+    let survey = dir.path().join("survey");
+    copy_dir(&sample(), &survey);
+    std::fs::write(
+        survey.join("exclusions.csv"),
+        "frame_id,reason\nr00003,blurred\n",
+    )
+    .unwrap();
+    let map = dir.path().join("map");
+    let params = dir.path().join("params.json");
+    std::fs::write(&params, r#"{"register": {"neighbours": 0}}"#).unwrap();
+    run_ok(
+        timtam()
+            .arg("build")
+            .arg(&survey)
+            .arg("--out")
+            .arg(&map)
+            .arg("--params")
+            .arg(&params),
+    );
+    let out = timtam().arg("info").arg(&map).output().unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("1 exclusions, 0 masks") && text.contains("unchanged since the build"),
+        "{text}"
+    );
+    assert!(
+        text.contains("frames.csv") && text.contains(env!("CARGO_PKG_VERSION")),
+        "{text}"
+    );
+    std::fs::remove_file(survey.join("exclusions.csv")).unwrap();
+    let text = String::from_utf8_lossy(&timtam().arg("info").arg(&map).output().unwrap().stdout)
+        .to_string();
+    assert!(
+        text.contains("CHANGED since the build: exclusions.csv"),
+        "{text}"
+    );
+    let err = run_err(timtam().arg("info").arg(dir.path()));
+    assert!(err.contains("map.json"), "{err}");
+}

@@ -141,7 +141,7 @@ pub(super) fn file_menu_ui(studio: &mut Studio, ui: &mut egui::Ui) {
             && let Some(dir) = rfd::FileDialog::new()
                 .set_title("Export the map folder")
                 .pick_folder()
-            && let Some(survey) = studio.survey.clone()
+            && let Some(survey) = studio.curated_survey()
         {
             studio.jobs.export(
                 survey,
@@ -159,7 +159,7 @@ pub(super) fn file_menu_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                 .add_filter("Rerun recording", &["rrd"])
                 .set_file_name("survey.rrd")
                 .save_file()
-            && let Some(survey) = studio.survey.clone()
+            && let Some(survey) = studio.curated_survey()
         {
             studio.jobs.export_rrd(
                 survey,
@@ -172,7 +172,7 @@ pub(super) fn file_menu_ui(studio: &mut Studio, ui: &mut egui::Ui) {
             .add_enabled(has_survey, egui::Button::new("Stream to Rerun viewer"))
             .on_hover_text("to a viewer already running on this machine (`rerun`)")
             .clicked()
-            && let Some(survey) = studio.survey.clone()
+            && let Some(survey) = studio.curated_survey()
         {
             studio.jobs.export_rrd(
                 survey,
