@@ -1,11 +1,14 @@
 //! ROS 2 bags in: an MCAP file, a rosbag2 folder (`metadata.yaml` beside its `*.mcap`
 //! or `*.db3` files) or a lone `*.db3`, read streaming and turned into a survey log
 //! ([`import::import_bag`], spec 3.1). [`cdr`] decodes the few message types a survey
-//! needs; [`storage`] reads the two storage formats.
+//! needs; [`storage`] reads the two storage formats; `sensors` turns messages into
+//! odometry, camera and mount, `images` writes the frames' files.
 
 pub mod cdr;
 pub mod fixture;
+mod images;
 pub mod import;
+mod sensors;
 pub mod storage;
 
 pub use import::{ImportOptions, ImportProgress, ImportReport, Problem, import_bag};
