@@ -783,6 +783,22 @@ fn a_mask_is_drawn_edited_and_undone_and_a_frame_excluded_each_in_the_rebuilt_ma
     );
     settle(&mut h);
 
+    // Drag the whole mask 30 points down: every corner moves by the same whole pixels.
+    let rect = h.get_by_label("Map canvas").rect();
+    let inside = h.state().view.screen_from_world(rect, centre_world);
+    let before = h.state().project.editable.masks.clone().unwrap()[0].rings[0].clone();
+    drag(&mut h, inside, inside + egui::vec2(0.0, 30.0));
+    let shifted = h.state().project.editable.masks.clone().unwrap()[0].rings[0].clone();
+    let dy = shifted[0][1] - before[0][1];
+    assert!((dy + 30.0 * mpp).abs() < 0.02, "{dy}");
+    for (a, b) in shifted.iter().zip(&before) {
+        assert!(
+            (a[0] - b[0]).abs() < 1e-9 && (a[1] - b[1] - dy).abs() < 1e-9,
+            "{a:?} {b:?}"
+        );
+    }
+    settle(&mut h);
+
     // Exclude the frame: it leaves the poses and the map; undo brings it back.
     let frames_before = h.state().map.frames_total;
     h.get_by_label("Select").click();

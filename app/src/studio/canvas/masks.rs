@@ -1,7 +1,8 @@
 //! Mask polygons on the canvas: the Mask tool's clicks (a corner per click, snapped to
 //! the mosaic's pixel corners; a click on the first corner closes the polygon; Esc
-//! drops it), moving a corner by dragging it, and drawing every mask of the shown
-//! level (`no_map` red, `no_match` amber) with the polygon being drawn.
+//! drops it), moving a corner or a whole mask by dragging it, and drawing every mask
+//! of the shown
+//! level (`no_map` red, `no_match` amber) with the polygon being drawn or dragged.
 
 use super::super::project::EditKind;
 use super::super::{Studio, style};
@@ -145,6 +146,35 @@ impl Studio {
         self.edit(EditKind::Curation, "Move mask corner", |e| {
             e.masks = Some(masks)
         });
+    }
+
+    /// The mask of the shown level a world point is inside (the last drawn on top).
+    pub(super) fn mask_at(&self, p: [f64; 2]) -> Option<usize> {
+        let level = self.level_name();
+        self.masks()
+            .iter()
+            .enumerate()
+            .rev()
+            .find(|(_, m)| m.on_level(level.as_deref()) && m.contains(p))
+            .map(|(i, _)| i)
+    }
+
+    /// Moves mask `m` by `delta` (snapped to whole pixels), as one undoable edit.
+    pub(super) fn move_mask(&mut self, m: usize, delta: [f64; 2]) {
+        let d = self.snap(delta);
+        let mut masks = self.masks();
+        let Some(mask) = masks.get_mut(m) else {
+            return;
+        };
+        if d == [0.0, 0.0] {
+            return;
+        }
+        for ring in &mut mask.rings {
+            for corner in ring.iter_mut() {
+                *corner = self.snap([corner[0] + d[0], corner[1] + d[1]]);
+            }
+        }
+        self.edit(EditKind::Curation, "Move mask", |e| e.masks = Some(masks));
     }
 
     /// Deletes mask `m`, as an undoable edit.

@@ -93,7 +93,7 @@ impl Tool {
             }
             Tool::Measure => "Drag to measure a distance.",
             Tool::Mask => {
-                "Click the corners of a mask, then its first corner to close it (Esc cancels); drag a corner to move it."
+                "Click the corners of a mask, then its first corner to close it (Esc cancels); drag a corner, or the mask, to move it."
             }
         }
     }
@@ -108,6 +108,8 @@ pub enum DragKind {
     Measure,
     /// A mask's corner: mask index, corner index in its outer ring.
     MoveCorner(usize, usize),
+    /// A whole mask, by index.
+    MoveMask(usize),
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -271,9 +271,10 @@ pub(super) fn tool_input(
             },
             Tool::InitialPose => DragKind::InitialPose,
             Tool::Measure => DragKind::Measure,
-            Tool::Mask => match studio.corner_at(rect, start_screen) {
-                Some((m, k)) => DragKind::MoveCorner(m, k),
-                None => DragKind::Pan,
+            Tool::Mask => match (studio.corner_at(rect, start_screen), studio.mask_at(start)) {
+                (Some((m, k)), _) => DragKind::MoveCorner(m, k),
+                (None, Some(m)) => DragKind::MoveMask(m),
+                (None, None) => DragKind::Pan,
             },
         };
         studio.drag = Some(DragState {
@@ -307,6 +308,7 @@ pub(super) fn tool_input(
             DragKind::InitialPose => studio.set_initial_pose(a, heading_of(a, b)),
             DragKind::Measure => studio.measure = Some((a, b)),
             DragKind::MoveCorner(m, k) => studio.move_corner(m, k, b),
+            DragKind::MoveMask(m) => studio.move_mask(m, [b[0] - a[0], b[1] - a[1]]),
         }
     }
 }
