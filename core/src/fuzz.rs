@@ -31,10 +31,12 @@ pub enum Target {
     FrameImage,
     /// A map's 16-bit weight layer.
     WeightLayer,
+    ExclusionsCsv,
+    MasksGeojson,
 }
 
 impl Target {
-    pub const ALL: [Target; 13] = [
+    pub const ALL: [Target; 15] = [
         Target::SurveyJson,
         Target::FramesCsv,
         Target::AnchorsCsv,
@@ -48,6 +50,8 @@ impl Target {
         Target::MapJson,
         Target::FrameImage,
         Target::WeightLayer,
+        Target::ExclusionsCsv,
+        Target::MasksGeojson,
     ];
 
     /// The target's name: the cargo-fuzz target and the corpus folder.
@@ -66,6 +70,8 @@ impl Target {
             Target::MapJson => "map_json",
             Target::FrameImage => "frame_image",
             Target::WeightLayer => "weight_layer",
+            Target::ExclusionsCsv => "exclusions_csv",
+            Target::MasksGeojson => "masks_geojson",
         }
     }
 
@@ -94,6 +100,8 @@ impl Target {
             Target::MapJson => "map/map.json",
             Target::FrameImage => "survey/images/r1.png",
             Target::WeightLayer => "map/L1/weight.png",
+            Target::ExclusionsCsv => "survey/exclusions.csv",
+            Target::MasksGeojson => "survey/masks.geojson",
         }
     }
 }
@@ -124,6 +132,14 @@ q1,5,cam,images/q1.png,query,L1,1.2,0,0,,,,,,,,,,1.2,0.01,0.02
 ";
 
 const ANCHORS_CSV: &str = "frame_id,x,y,theta\nr0,0,0,0\nr2,1.0,0.01,\n";
+const EXCLUSIONS_CSV: &str = "frame_id,reason\nr1,blurred\n";
+const MASKS_GEOJSON: &str = r#"{"type": "FeatureCollection", "features": [
+ {"type": "Feature", "properties": {"kind": "no_map", "level": "L1"},
+  "geometry": {"type": "Polygon", "coordinates": [[[0.2, -0.3], [0.4, -0.3], [0.4, 0.3], [0.2, 0.3], [0.2, -0.3]]]}},
+ {"type": "Feature", "properties": {"kind": "no_match"},
+  "geometry": {"type": "Polygon", "coordinates": [[[0.9, -0.5], [1.1, -0.5], [1.1, 0.5], [0.9, 0.5], [0.9, -0.5]],
+   [[0.95, -0.1], [0.95, 0.1], [1.05, 0.1], [1.05, -0.1], [0.95, -0.1]]]}}]}
+"#;
 const GALLERIES_CSV: &str = "gallery,z_min,z_max,width_m\ng1,-5,5,10\n";
 const ACCESS_POINTS_CSV: &str = "bssid,x,y,z,normal_x,normal_y,gallery,rssi_d0_dbm,eta\naa:bb:cc:00:00:01,0,-2,1,0,1,g1,-38,2.1\naa:bb:cc:00:00:02,2,2,1,0,-1,g1,,\n";
 const RSSI_CSV: &str = "time_s,bssid,rssi_dbm,gt_x,gt_y,gt_z\n4,aa:bb:cc:00:00:01,-45,0.75,0,0\n4,aa:bb:cc:00:00:02,-50,0.75,0,0\n5,aa:bb:cc:00:00:02,-47,1.2,0,0\n5,ff:ff:ff:00:00:09,-60,1.2,0,0\n";
@@ -176,6 +192,8 @@ impl Scratch {
             ("rssi.csv", RSSI_CSV),
             ("nodes.csv", NODES_CSV),
             ("edges.csv", EDGES_CSV),
+            ("exclusions.csv", EXCLUSIONS_CSV),
+            ("masks.geojson", MASKS_GEOJSON),
         ] {
             write(&survey.join(name), text.as_bytes())?;
         }

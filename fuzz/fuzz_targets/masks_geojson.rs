@@ -1,0 +1,2 @@
+#![no_main]
+timtam_fuzz::fuzz_target_for!("masks_geojson");
