@@ -6,6 +6,10 @@ use super::BagError;
 use super::cdr;
 use std::path::Path;
 
+fn size_mismatch((w, h): (u32, u32), (width, height): (u32, u32)) -> String {
+    format!("the image is {w}x{h}, the camera's calibration is for {width}x{height}")
+}
+
 /// The file a compressed image is kept in, its bytes as they are; `Ok(Err)` for an
 /// image left out, `Err` for a failed write.
 pub(super) fn write_compressed(
@@ -42,11 +46,7 @@ pub(super) fn write_compressed(
         .and_then(|r| r.into_dimensions().map_err(|e| e.to_string()));
     match size {
         Ok((w, h)) if (w, h) == (width, height) => {}
-        Ok((w, h)) => {
-            return Ok(Err(format!(
-                "the image is {w}x{h}, the camera's calibration is for {width}x{height}"
-            )));
-        }
+        Ok((w, h)) => return Ok(Err(size_mismatch((w, h), (width, height)))),
         Err(e) => return Ok(Err(format!("the {ext} cannot be read: {e}"))),
     }
     let name = format!("images/{frame_id}.{ext}");
@@ -67,10 +67,7 @@ pub(super) fn write_raw(
         Err(e) => return Ok(Err(format!("undecodable: {e}"))),
     };
     if (msg.width, msg.height) != (width, height) {
-        return Ok(Err(format!(
-            "the image is {}x{}, the camera's calibration is for {width}x{height}",
-            msg.width, msg.height
-        )));
+        return Ok(Err(size_mismatch((msg.width, msg.height), (width, height))));
     }
     let (channels, bytes_per_sample) = match msg.encoding.as_str() {
         "mono8" | "8UC1" => (1, 1),
