@@ -30,8 +30,9 @@ fn poses(survey: &Survey, neighbours: u32) -> timtam_core::anchors::ReferencePos
         survey,
         &survey.all_anchors(),
         &Default::default(),
+        &Default::default(),
         &params,
-        &|_, _| {},
+        &|_, _, _| {},
         &AtomicBool::new(false),
     )
 }

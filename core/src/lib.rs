@@ -26,6 +26,7 @@ pub mod grid;
 pub mod imageio;
 pub mod io;
 pub mod map;
+pub mod markers;
 pub mod mosaic;
 pub mod params;
 pub mod pipeline;

@@ -58,11 +58,12 @@ pub fn build_in_memory(
         survey,
         &anchors,
         &Default::default(),
+        &Default::default(),
         params,
-        &|done, total| {
+        &|stage, done, total| {
             if let Ok(mut on_frame) = progress.lock() {
                 on_frame(&BuildProgress {
-                    stage: crate::mosaic::BuildStage::Registering,
+                    stage,
                     done,
                     total,
                     level: 0,
@@ -90,44 +91,247 @@ pub fn build_in_memory(
     Ok((built, poses))
 }
 
-/// The reference poses of a survey (spec §4.2): odometry and `anchors` first, then,
-/// unless `register.neighbours` is 0, every overlapping pair of reference frames
-/// registered (`progress(done, total)` counts pairs) and all solved together. Stretches
-/// where no pair registered (featureless ceiling) keep odometry and are reported.
+/// The reference poses of a survey (spec §4.2): the surveyed markers found in the
+/// frames first (each sighting an anchor, spec §4.8), odometry and anchors, then, unless
+/// `register.neighbours` is 0, every overlapping pair of reference frames registered
+/// and all solved together. A marker whose sightings disagree with the map the others
+/// give is left out; `rejected_markers` are a reviewer's. `progress(stage, done,
+/// total)` counts frames searched for markers, then pairs registered. Stretches where
+/// no pair registered (featureless ceiling) keep odometry and are reported.
 pub fn solve_poses(
     survey: &Survey,
     anchors: &[crate::survey::Anchor],
     reviews: &crate::anchors::EdgeReviews,
+    rejected_markers: &std::collections::BTreeSet<u32>,
     params: &Params,
-    progress: &(dyn Fn(usize, usize) + Sync),
+    progress: &(dyn Fn(crate::mosaic::BuildStage, usize, usize) + Sync),
     cancel: &AtomicBool,
 ) -> ReferencePoses {
+    use crate::mosaic::BuildStage;
     let noise = AdjustmentNoise::default();
-    let mut guess = solve_reference_poses(&survey.frames, anchors, &noise);
+    let markers = find_markers(survey, progress, cancel);
+    let mut all_anchors = anchors.to_vec();
+    if let Some(m) = &markers {
+        let usable: std::collections::BTreeSet<u32> = m
+            .poses
+            .keys()
+            .copied()
+            .filter(|id| !rejected_markers.contains(id))
+            .collect();
+        all_anchors.extend(crate::markers::anchors_of(&m.poses, &usable, anchors));
+    }
+    let mut guess = solve_reference_poses(&survey.frames, &all_anchors, &noise);
     let pairs = crate::register::candidate_pairs(survey, &guess, &params.register);
-    if pairs.is_empty() && reviews.is_empty() {
+    if pairs.is_empty() && reviews.is_empty() && markers.is_none() {
         leave_out_excluded(survey, &mut guess);
         return guess;
     }
-    let registration =
-        crate::register::register_pairs(survey, &guess, &pairs, params, progress, cancel);
-    let mut poses = crate::anchors::solve_reference_poses_reviewed(
-        &survey.frames,
-        anchors,
-        &noise,
-        &registration.edges,
-        reviews,
+    let registration = crate::register::register_pairs(
+        survey,
+        &guess,
+        &pairs,
+        params,
+        &|done, total| progress(BuildStage::Registering, done, total),
+        cancel,
     );
-    poses.registration = Some(crate::register::summarise(&pairs, &registration));
-    poses
-        .warnings
-        .extend(crate::register::unregistered_stretches(
-            survey,
-            &pairs,
-            &registration,
-        ));
+    let solve = |anchors: &[crate::survey::Anchor]| {
+        crate::anchors::solve_reference_poses_reviewed(
+            &survey.frames,
+            anchors,
+            &noise,
+            &registration.edges,
+            reviews,
+        )
+    };
+    let (anchors, summary) = match markers {
+        Some(found) => {
+            let (used, summary) = marker_anchors(
+                survey,
+                anchors,
+                rejected_markers,
+                found,
+                &|a| solve(a).world_from_vehicle,
+                cancel,
+            );
+            (used, Some(summary))
+        }
+        None => (anchors.to_vec(), None),
+    };
+    let mut poses = solve(&anchors);
+    if let Some(mut summary) = summary {
+        for report in summary.markers.iter_mut() {
+            if report.status == crate::markers::MarkerStatus::Used {
+                let mine: Vec<crate::markers::SightingPose> = summary
+                    .sightings
+                    .iter()
+                    .filter(|s| s.marker_id == report.marker_id)
+                    .cloned()
+                    .collect();
+                if let Some((d, h)) = crate::markers::residual_of(&mine, &poses.world_from_vehicle) {
+                    report.residual_mm = Some(d * 1e3);
+                    report.residual_deg = Some(h);
+                }
+            }
+        }
+        poses.warnings.extend(marker_warnings(&summary));
+        poses.markers = Some(summary);
+    }
+    if !pairs.is_empty() || !reviews.is_empty() {
+        poses.registration = Some(crate::register::summarise(&pairs, &registration));
+        poses
+            .warnings
+            .extend(crate::register::unregistered_stretches(
+                survey,
+                &pairs,
+                &registration,
+            ));
+    }
     leave_out_excluded(survey, &mut poses);
     poses
+}
+
+/// The sightings of a survey's markers and the pose each implies.
+struct FoundMarkers {
+    poses: std::collections::BTreeMap<u32, Vec<crate::markers::SightingPose>>,
+    scales: std::collections::BTreeMap<u32, f64>,
+    problems: Vec<crate::markers::SightingProblem>,
+    searched: usize,
+    detect_s: f64,
+}
+
+fn find_markers(
+    survey: &Survey,
+    progress: &(dyn Fn(crate::mosaic::BuildStage, usize, usize) + Sync),
+    cancel: &AtomicBool,
+) -> Option<FoundMarkers> {
+    if survey.markers.is_empty() {
+        return None;
+    }
+    let start = Instant::now();
+    let (sightings, searched) = crate::markers::detect_in_survey(
+        survey,
+        &|done, total| progress(crate::mosaic::BuildStage::Markers, done, total),
+        cancel,
+    );
+    let detect_s = start.elapsed().as_secs_f64();
+    let (poses, scales, problems) = crate::markers::sighting_poses(survey, &sightings);
+    Some(FoundMarkers {
+        poses,
+        scales,
+        problems,
+        searched,
+        detect_s,
+    })
+}
+
+/// The anchors of the final solve (the manual ones and those of the consistent,
+/// unrejected markers) and what became of every marker.
+fn marker_anchors(
+    survey: &Survey,
+    manual: &[crate::survey::Anchor],
+    rejected: &std::collections::BTreeSet<u32>,
+    found: FoundMarkers,
+    solve: &(dyn Fn(&[crate::survey::Anchor]) -> Vec<Option<Pose2>> + Sync),
+    cancel: &AtomicBool,
+) -> (Vec<crate::survey::Anchor>, crate::markers::MarkerSummary) {
+    use crate::markers::MarkerStatus;
+    let candidates: std::collections::BTreeSet<u32> = found
+        .poses
+        .keys()
+        .copied()
+        .filter(|id| !rejected.contains(id))
+        .collect();
+    let inconsistent =
+        crate::markers::check_consistency(survey, &found.poses, &candidates, manual, solve, cancel);
+    let used: std::collections::BTreeSet<u32> = candidates
+        .iter()
+        .copied()
+        .filter(|id| !inconsistent.contains_key(id))
+        .collect();
+    let mut anchors = manual.to_vec();
+    anchors.extend(crate::markers::anchors_of(&found.poses, &used, manual));
+    let reports = survey
+        .markers
+        .iter()
+        .map(|m| {
+            let sightings = found.poses.get(&m.marker_id);
+            let status = if rejected.contains(&m.marker_id) {
+                MarkerStatus::Rejected
+            } else if let Some(&(offset_m, heading_deg)) = inconsistent.get(&m.marker_id) {
+                MarkerStatus::Inconsistent {
+                    offset_m,
+                    heading_deg,
+                }
+            } else if sightings.is_none_or(|s| s.is_empty()) {
+                MarkerStatus::NotSeen
+            } else {
+                MarkerStatus::Used
+            };
+            let (residual_mm, residual_deg) = match status {
+                MarkerStatus::Inconsistent {
+                    offset_m,
+                    heading_deg,
+                } => (Some(offset_m * 1e3), Some(heading_deg)),
+                _ => (None, None),
+            };
+            crate::markers::MarkerReport {
+                marker_id: m.marker_id,
+                level: m.level.clone(),
+                frames: sightings
+                    .map(|s| s.iter().map(|s| s.frame_id.clone()).collect())
+                    .unwrap_or_default(),
+                status,
+                height_offset_m: found.scales.get(&m.marker_id).map(|&scale| {
+                    let h = sightings
+                        .and_then(|s| s.first())
+                        .map(|s| survey.camera(&survey.frames[s.frame]).ceiling_distance_m)
+                        .unwrap_or(0.0);
+                    h / scale - h
+                }),
+                residual_mm,
+                residual_deg,
+            }
+        })
+        .collect();
+    let summary = crate::markers::MarkerSummary {
+        markers: reports,
+        problems: found.problems,
+        frames_searched: found.searched,
+        detect_s: found.detect_s,
+        sightings: found.poses.into_values().flatten().collect(),
+    };
+    (anchors, summary)
+}
+
+/// The markers' news for the build's warnings: ids seen but not surveyed, poor
+/// sightings, markers left out.
+fn marker_warnings(summary: &crate::markers::MarkerSummary) -> Vec<crate::error::Warning> {
+    use crate::markers::MarkerStatus;
+    let mut out: Vec<crate::error::Warning> = summary
+        .problems
+        .iter()
+        .map(|p| crate::error::Warning {
+            location: format!("marker {} in frame `{}`", p.marker_id, p.frame_id),
+            message: p.reason.clone(),
+        })
+        .collect();
+    for m in &summary.markers {
+        if let MarkerStatus::Inconsistent {
+            offset_m,
+            heading_deg,
+        } = m.status
+        {
+            out.push(crate::error::Warning {
+                location: format!("marker {}", m.marker_id),
+                message: format!(
+                    "its {} sightings are {:.0} mm and {heading_deg:.1}° from where the odometry, the images and the other anchors put those frames: moved, knocked off or surveyed wrong; left out",
+                    m.frames.len(),
+                    offset_m * 1e3
+                ),
+            });
+        }
+    }
+    out
 }
 
 /// Frames a curator excluded keep their place in the odometry chain (their odometry

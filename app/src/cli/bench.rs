@@ -138,6 +138,7 @@ pub fn poses(frames: usize, anchor_every: usize) -> Result<()> {
         .step_by(anchor_every.max(1))
         .chain(std::iter::once(frames - 1))
         .map(|i| Anchor {
+            sigma: None,
             frame_id: format!("f{i}"),
             pose: AnchorPose {
                 x: truth[i].x,

@@ -10,6 +10,8 @@ use timtam_core::simulate::{self, ImageFormat, SimConfig, SimLens};
 pub enum LensArg {
     Pinhole,
     Fisheye,
+    /// A wide-angle pinhole with strong barrel distortion.
+    Wide,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -60,6 +62,17 @@ pub struct SimulateArgs {
     /// Wheel slip: over 6 % of the mapping run odometry reports 60 % of the motion.
     #[arg(long)]
     pub slip: bool,
+    /// Survey marks (AprilTag 36h11) on the ceiling every this many metres along the
+    /// mapping run, written to markers.csv.
+    #[arg(long = "marker-spacing-m", value_parser = number_in(0.2, 1e4, "m"))]
+    pub marker_spacing_m: Option<f64>,
+    /// Edge of the marks' black square.
+    #[arg(long = "marker-size-m", default_value_t = 0.25, value_parser = number_in(0.05, 2.0, "m"))]
+    pub marker_size_m: f64,
+    /// Write no operator anchors (anchors.csv, surveyed frames): the markers, if any,
+    /// anchor the map alone.
+    #[arg(long = "no-anchors")]
+    pub no_anchors: bool,
 }
 
 pub fn simulate(args: &SimulateArgs) -> Result<()> {
@@ -77,6 +90,7 @@ pub fn simulate(args: &SimulateArgs) -> Result<()> {
         lens: match args.lens {
             LensArg::Pinhole => SimLens::Pinhole,
             LensArg::Fisheye => SimLens::Fisheye,
+            LensArg::Wide => SimLens::Wide,
         },
         cameras: args.cameras as usize,
         image_format: match args.image_format {
@@ -88,6 +102,9 @@ pub fn simulate(args: &SimulateArgs) -> Result<()> {
         texture: args.texture.clone(),
         texture_metres_per_pixel: args.texture_m_per_px,
         slip: args.slip,
+        marker_spacing_m: args.marker_spacing_m,
+        marker_size_m: args.marker_size_m,
+        anchors: !args.no_anchors,
     };
     let bar = progress_bar("rendering frames");
     let data = simulate::simulate_with_progress(&config, out, &|done, total| {
@@ -102,11 +119,12 @@ pub fn simulate(args: &SimulateArgs) -> Result<()> {
         .filter(|f| f.role == timtam_core::Role::Reference)
         .count();
     eprintln!(
-        "wrote {}: {} reference and {} query frames, {} anchors, {} access points, {} scans",
+        "wrote {}: {} reference and {} query frames, {} anchors, {} markers, {} access points, {} scans",
         out.display(),
         refs,
         data.frames.len() - refs,
         data.all_anchors().len(),
+        data.markers.len(),
         data.access_points.len(),
         data.scans.len()
     );

@@ -168,6 +168,8 @@ pub enum PoseSource {
     Solve {
         anchors: Vec<Anchor>,
         reviews: timtam_core::anchors::EdgeReviews,
+        /// Markers a reviewer left out.
+        rejected_markers: std::collections::BTreeSet<u32>,
     },
     /// The poses of the last solve, when nothing they depend on changed (the timeline
     /// rebuilds to frame N without registering every pair again).
@@ -347,12 +349,17 @@ impl Jobs {
             r.total.store(0, Ordering::Relaxed);
             let poses = match poses {
                 PoseSource::Solved(poses) => poses,
-                PoseSource::Solve { anchors, reviews } => Arc::new(pipeline::solve_poses(
+                PoseSource::Solve {
+                    anchors,
+                    reviews,
+                    rejected_markers,
+                } => Arc::new(pipeline::solve_poses(
                     &survey,
                     &anchors,
                     &reviews,
+                    &rejected_markers,
                     &params,
-                    &|done, total| {
+                    &|_stage, done, total| {
                         r.total.store(total, Ordering::Relaxed);
                         r.done.store(done, Ordering::Relaxed);
                     },

@@ -41,6 +41,7 @@ struct PoseInputs {
     exclusions: Vec<timtam_core::survey::Exclusion>,
     masks: Vec<timtam_core::survey::Mask>,
     reviews: Vec<project::EdgeReviewEntry>,
+    rejected_markers: std::collections::BTreeSet<u32>,
     register: timtam_core::params::RegisterParams,
     resolution_m: f64,
 }
@@ -384,6 +385,7 @@ impl Studio {
             exclusions: survey.exclusions.clone(),
             masks: survey.masks.clone(),
             reviews: e.edge_reviews.clone(),
+            rejected_markers: e.rejected_markers.clone(),
             register: e.params.register.clone(),
             resolution_m: e.params.mosaic.resolution_m,
         };
@@ -394,6 +396,7 @@ impl Studio {
             _ => jobs::PoseSource::Solve {
                 anchors: e.anchors.clone(),
                 reviews: e.reviews(),
+                rejected_markers: e.rejected_markers.clone(),
             },
         };
         self.pending_pose_inputs = Some(inputs);

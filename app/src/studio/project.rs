@@ -5,7 +5,7 @@
 
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use timtam_core::params::Params;
 use timtam_core::pipeline::QueryResult;
@@ -75,6 +75,9 @@ pub struct Editable {
     /// `no_map` and `no_match` polygons (seeded from the survey's `masks.geojson`).
     #[serde(default)]
     pub masks: Option<Vec<timtam_core::survey::Mask>>,
+    /// Surveyed markers a reviewer left out of the solve, by id.
+    #[serde(default, skip_serializing_if = "BTreeSet::is_empty")]
+    pub rejected_markers: BTreeSet<u32>,
     /// Verdicts by run index, then frame id (stored in the file with their runs).
     #[serde(skip)]
     pub verdicts: BTreeMap<usize, BTreeMap<String, Verdict>>,
@@ -321,6 +324,7 @@ mod tests {
 
     fn anchor(id: &str, x: f64) -> Anchor {
         Anchor {
+            sigma: None,
             frame_id: id.into(),
             pose: AnchorPose {
                 x,

@@ -59,6 +59,7 @@ const PLAIN_ITERATIONS: usize = 3;
 pub(super) fn adjust(
     edges: &[Edge],
     priors: &[(usize, [f64; 2], Option<f64>)],
+    prior_sigmas: &[Option<[f64; 2]>],
     noise: &AdjustmentNoise,
     poses: &mut [Pose2],
 ) -> Result<Alignment, String> {
@@ -124,7 +125,13 @@ pub(super) fn adjust(
         // Anchor priors.
         let wp = 1.0 / noise.anchor_position_m.powi(2);
         let wh = 1.0 / noise.anchor_heading_rad.powi(2);
-        for &(s, p, theta) in priors {
+        for (k, &(s, p, theta)) in priors.iter().enumerate() {
+            let [sp, sh] = prior_sigmas
+                .get(k)
+                .copied()
+                .flatten()
+                .unwrap_or([noise.anchor_position_m, noise.anchor_heading_rad]);
+            let (wp, wh) = (1.0 / (sp * sp), 1.0 / (sh * sh));
             let pose = poses[s];
             g[3 * s] += wp * (pose.x - p[0]);
             g[3 * s + 1] += wp * (pose.y - p[1]);

@@ -72,6 +72,8 @@ pub struct ReferencePoses {
     pub edges: Vec<EdgeResidual>,
     /// What registration did, where it ran.
     pub registration: Option<crate::register::RegistrationSummary>,
+    /// What the surveyed markers did, where the survey has any.
+    pub markers: Option<crate::markers::MarkerSummary>,
 }
 
 /// What an edge of the pose solve measured.
@@ -195,6 +197,7 @@ pub fn solve_reference_poses_reviewed(
         warnings: Vec::new(),
         edges: Vec::new(),
         registration: None,
+        markers: None,
     };
     let anchor_of: HashMap<&str, &Anchor> =
         anchors.iter().map(|a| (a.frame_id.as_str(), a)).collect();
@@ -278,6 +281,7 @@ pub fn solve_reference_poses_reviewed(
 
     // Anchors on states.
     let mut priors: Vec<(usize, [f64; 2], Option<f64>)> = Vec::new();
+    let mut prior_sigmas: Vec<Option<[f64; 2]>> = Vec::new();
     let mut prior_frame: Vec<usize> = Vec::new();
     for (s, state) in states.iter().enumerate() {
         if let Some((i, a)) = state
@@ -286,6 +290,7 @@ pub fn solve_reference_poses_reviewed(
             .find_map(|&i| anchor_of.get(frames[i].frame_id.as_str()).map(|a| (i, a)))
         {
             priors.push((s, [a.pose.x, a.pose.y], a.pose.theta));
+            prior_sigmas.push(a.sigma);
             prior_frame.push(i);
         }
     }
@@ -314,6 +319,12 @@ pub fn solve_reference_poses_reviewed(
     }
     let left_out: std::collections::HashSet<usize> =
         verdict.outliers.iter().map(|o| o.prior).collect();
+    let prior_sigmas: Vec<Option<[f64; 2]>> = prior_sigmas
+        .into_iter()
+        .enumerate()
+        .filter(|(k, _)| !left_out.contains(k))
+        .map(|(_, p)| p)
+        .collect();
     let priors: Vec<(usize, [f64; 2], Option<f64>)> = priors
         .into_iter()
         .enumerate()
@@ -382,7 +393,7 @@ pub fn solve_reference_poses_reviewed(
     result.alignment = match priors.len() {
         0 if !registered => Alignment::Odometry,
         1 if !registered => Alignment::Rigid,
-        _ => match adjust(&edges, &priors, noise, &mut poses) {
+        _ => match adjust(&edges, &priors, &prior_sigmas, noise, &mut poses) {
             Ok(alignment) => alignment,
             Err(message) => {
                 result.warnings.push(Warning {

@@ -33,6 +33,7 @@ fn rms_error(poses: &[Option<Pose2>], truth: &[Pose2]) -> f64 {
 
 fn anchor(frames: &[Frame], truth: &[Pose2], i: usize, heading: bool) -> Anchor {
     Anchor {
+        sigma: None,
         frame_id: frames[i].frame_id.clone(),
         pose: AnchorPose {
             x: truth[i].x,

@@ -60,6 +60,8 @@ pub struct BuildProgress {
 /// The stages of a build, in order.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum BuildStage {
+    /// Searching reference frames for surveyed markers (`done` and `total` count frames).
+    Markers,
     /// Registering reference frames against each other (`done` and `total` count pairs).
     Registering,
     /// Adding frames to the mosaics.
@@ -69,6 +71,7 @@ pub enum BuildStage {
 impl BuildStage {
     pub fn label(self) -> &'static str {
         match self {
+            BuildStage::Markers => "finding markers",
             BuildStage::Registering => "registering frames",
             BuildStage::Mosaic => "building mosaic",
         }

@@ -156,6 +156,8 @@ impl PhotoTexture {
 pub struct Ceiling {
     seed: u32,
     photo: Option<PhotoTexture>,
+    /// Survey marks painted on it.
+    tags: Vec<super::markers::PaintedTag>,
 }
 
 impl Ceiling {
@@ -163,7 +165,14 @@ impl Ceiling {
         Self {
             seed: (seed ^ (seed >> 32)) as u32,
             photo,
+            tags: Vec::new(),
         }
+    }
+
+    /// The ceiling with survey marks painted on it.
+    pub fn with_tags(mut self, tags: Vec<super::markers::PaintedTag>) -> Self {
+        self.tags = tags;
+        self
     }
 
     /// Height of the ceiling surface above its nominal plane (metres): the ceiling is
@@ -177,6 +186,16 @@ impl Ceiling {
     /// Albedo in `[0, 1]` at world `(x, y)`, band-limited for a sampling footprint of
     /// `footprint` metres.
     pub fn albedo(&self, x: f64, y: f64, footprint: f64) -> f64 {
+        for tag in &self.tags {
+            if let Some(a) = tag.albedo(x, y, footprint, || self.surface(x, y, footprint)) {
+                return a;
+            }
+        }
+        self.surface(x, y, footprint)
+    }
+
+    /// The albedo of the rock and shotcrete (and the photo), without the marks.
+    fn surface(&self, x: f64, y: f64, footprint: f64) -> f64 {
         if let Some(photo) = &self.photo {
             return photo.sample(x, y);
         }

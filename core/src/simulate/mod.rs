@@ -4,6 +4,7 @@
 //! and a pose graph. The same seed gives the same bytes.
 
 pub mod ceiling;
+pub mod markers;
 pub mod mine;
 pub mod render;
 mod wifi;
@@ -26,6 +27,8 @@ use std::path::Path;
 pub enum SimLens {
     Pinhole,
     Fisheye,
+    /// A wide-angle pinhole (f = 220 px on 640 x 480, strong barrel distortion).
+    Wide,
 }
 
 /// How frames are stored.
@@ -68,6 +71,20 @@ pub struct SimConfig {
     /// Default off.
     #[serde(default)]
     pub slip: bool,
+    /// Survey marks (AprilTag 36h11) on the ceiling every this many metres along the
+    /// mapping run, written to `markers.csv`. Default none.
+    #[serde(default)]
+    pub marker_spacing_m: Option<f64>,
+    /// Edge of the marks' black square. Default 0.25 m.
+    #[serde(default = "default_marker_size")]
+    pub marker_size_m: f64,
+    /// Write the operator's anchors (`anchors.csv` and a surveyed frame). Default on.
+    #[serde(default = "yes")]
+    pub anchors: bool,
+}
+
+fn default_marker_size() -> f64 {
+    0.25
 }
 
 /// Where the mapping run slips, as fractions of the upper drift's length from the run's
@@ -90,6 +107,9 @@ impl Default for SimConfig {
             texture: None,
             texture_metres_per_pixel: None,
             slip: false,
+            marker_spacing_m: None,
+            marker_size_m: default_marker_size(),
+            anchors: true,
         }
     }
 }
@@ -155,10 +175,12 @@ pub fn cameras(config: &SimConfig) -> Vec<Camera> {
     let lens = match config.lens {
         SimLens::Pinhole => Lens::Pinhole([-0.2, 0.05, 0.0005, -0.0003, 0.0]),
         SimLens::Fisheye => Lens::Fisheye([0.04, -0.012, 0.003, -0.0008]),
+        SimLens::Wide => Lens::Pinhole([-0.28, 0.07, 0.0005, -0.0003, 0.0]),
     };
     let f = match config.lens {
         SimLens::Pinhole => 300.0,
         SimLens::Fisheye => 270.0,
+        SimLens::Wide => 220.0,
     };
     let intrinsics = Intrinsics::new(640, 480, f, f, 319.5, 239.5, lens);
     let mounts: Vec<(&str, Pose2)> = if config.cameras >= 3 {
@@ -281,6 +303,20 @@ pub fn simulate_with_progress(
     if !(config.reference_spacing_m > 0.01 && config.query_spacing_m > 0.01) {
         return Err(SimError::Config("frame spacings must be above 1 cm".into()));
     }
+    if let Some(spacing) = config.marker_spacing_m
+        && !(spacing >= 4.0 * config.marker_size_m && spacing <= 1e4)
+    {
+        return Err(SimError::Config(format!(
+            "marker spacing must be at least four marker sizes ({} m), got {spacing} m",
+            4.0 * config.marker_size_m
+        )));
+    }
+    if !(config.marker_size_m >= 0.05 && config.marker_size_m <= 2.0) {
+        return Err(SimError::Config(format!(
+            "marker size must be 0.05 to 2 m, got {} m",
+            config.marker_size_m
+        )));
+    }
     if !(1..=100).contains(&config.jpeg_quality) {
         return Err(SimError::Config(format!(
             "JPEG quality must be 1 to 100, got {}",
@@ -308,8 +344,9 @@ pub fn simulate_with_progress(
 }
 
 /// What a simulation writes in its folder (anything else there is the user's, kept).
-const SIMULATED_ENTRIES: [&str; 10] = [
+const SIMULATED_ENTRIES: [&str; 11] = [
     "survey.json",
+    "markers.csv",
     "frames.csv",
     "anchors.csv",
     "galleries.csv",
@@ -493,12 +530,30 @@ fn simulate_into(
                 frames[fi].surveyed = Some(pose);
             } else {
                 anchors.push(Anchor {
+                    sigma: None,
                     frame_id: frames[fi].frame_id.clone(),
                     pose,
                 });
             }
         }
     }
+
+    if !config.anchors {
+        anchors.clear();
+        for f in frames.iter_mut() {
+            f.surveyed = None;
+        }
+    }
+    let (tags, markers) = match config.marker_spacing_m {
+        Some(spacing) => markers::place(
+            &frames,
+            &leg_frames,
+            spacing,
+            config.marker_size_m,
+            &mut Rng::derive(config.seed, 7),
+        ),
+        None => (Vec::new(), Vec::new()),
+    };
 
     // Wi-Fi and pose graph.
     let mut wifi_rng = Rng::derive(config.seed, 6);
@@ -520,6 +575,7 @@ fn simulate_into(
         galleries: wifi.galleries,
         scans: wifi.scans,
         graph: Some(wifi.graph),
+        markers,
         ..Default::default()
     };
     crate::io::create_dir_all(&out.join("images"))?;
@@ -536,7 +592,17 @@ fn simulate_into(
     let ray_tables: Vec<RayTable> = cams.iter().map(RayTable::new).collect();
     let ceilings: Vec<(&str, Ceiling)> = [mine::LEVEL_UPPER, mine::LEVEL_LOWER]
         .into_iter()
-        .map(|level| (level, level_ceiling(config, level, photo.clone())))
+        .map(|level| {
+            let on_level = tags
+                .iter()
+                .filter(|(l, _)| l == level)
+                .map(|(_, t)| t.clone())
+                .collect();
+            (
+                level,
+                level_ceiling(config, level, photo.clone()).with_tags(on_level),
+            )
+        })
         .collect();
     let scenes: Vec<(&str, Scene)> = ceilings
         .iter()

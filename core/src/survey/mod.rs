@@ -5,12 +5,14 @@
 pub mod curation;
 mod g2o;
 mod manifest;
+pub mod markers;
 pub(crate) mod table;
 mod write;
 
 pub use curation::{Exclusion, Mask, MaskKind};
 pub use g2o::{G2oGraph, G2oVertex, parse_g2o, write_g2o};
 pub use manifest::{Manifest, manifest_to_json};
+pub use markers::{Marker, MarkerFamily};
 
 use crate::camera::Camera;
 use crate::error::{FormatError, Location, Result, Warning};
@@ -107,6 +109,11 @@ impl Frame {
 pub struct Anchor {
     pub frame_id: String,
     pub pose: AnchorPose,
+    /// How well the pose is known (position in metres, heading in radians); `None`: a
+    /// surveyed anchor, at the adjustment's anchor sigmas. Marker sightings carry their
+    /// own.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sigma: Option<[f64; 2]>,
 }
 
 /// One row of `access_points.csv`.
@@ -189,6 +196,8 @@ pub struct SurveyData {
     pub exclusions: Vec<Exclusion>,
     /// Polygons where no frame maps or refinement does not look (`masks.geojson`).
     pub masks: Vec<Mask>,
+    /// Surveyed fiducial markers on the ceiling (`markers.csv`).
+    pub markers: Vec<Marker>,
 }
 
 /// A loaded survey log: its content, its folder, and what was wrong but not fatal.
@@ -272,6 +281,10 @@ impl Survey {
             data.scans = read_rssi(&path, &mut warnings)?;
         }
         data.graph = read_graph(root, &data.galleries, &mut warnings)?;
+        let path = root.join("markers.csv");
+        if path.exists() {
+            data.markers = markers::read_markers(&path, &data.frames)?;
+        }
         let path = root.join("exclusions.csv");
         if path.exists() {
             data.exclusions = curation::read_exclusions(&path, &data.frames)?;
@@ -600,7 +613,11 @@ fn read_anchors(path: &Path, frames: &[Frame], warnings: &mut Vec<Warning>) -> R
             y: t.req_f64(row, cy)?,
             theta: t.f64(row, ct)?,
         };
-        anchors.push(Anchor { frame_id, pose });
+        anchors.push(Anchor {
+            frame_id,
+            pose,
+            sigma: None,
+        });
     }
     Ok(anchors)
 }
@@ -846,6 +863,7 @@ impl SurveyData {
                 && !out.iter().any(|a| a.frame_id == f.frame_id)
             {
                 out.push(Anchor {
+                    sigma: None,
                     frame_id: f.frame_id.clone(),
                     pose,
                 });

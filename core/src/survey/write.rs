@@ -100,6 +100,9 @@ impl SurveyData {
         if let Some(graph) = &self.graph {
             graph.write_csv(root)?;
         }
+        if !self.markers.is_empty() {
+            super::markers::write_markers(&root.join("markers.csv"), &self.markers)?;
+        }
         self.write_curation(root)
     }
 

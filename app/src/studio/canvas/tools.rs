@@ -107,6 +107,7 @@ impl Studio {
             return;
         };
         let anchor = Anchor {
+            sigma: None,
             frame_id: frame_id.clone(),
             pose: AnchorPose {
                 x: p[0],

@@ -318,6 +318,7 @@ pub(super) fn selection_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                     studio.edit(EditKind::Anchors, &format!("Anchor {frame_id}"), |e| {
                         e.anchors.retain(|a| a.frame_id != frame_id);
                         e.anchors.push(timtam_core::survey::Anchor {
+                            sigma: None,
                             frame_id: frame_id.clone(),
                             pose: timtam_core::survey::AnchorPose {
                                 x: p.x,

@@ -1,0 +1,689 @@
+//! AprilTag 36h11 detection in a raw (distorted) frame: an adaptive threshold, dark
+//! connected components of a tag's size, a quadrilateral from each one's convex hull,
+//! its four edges located to a fraction of a pixel along their normals and fitted as
+//! straight lines on the ceiling plane (where the tag is a square, whatever the lens),
+//! and the 6 x 6 code cells sampled through the camera model and decoded.
+//!
+//! Corners come back in the tag's own order (top-left, top-right, bottom-right,
+//! bottom-left of the family's reference image), in raw pixels and on the ceiling plane
+//! in the camera's (forward, left) axes.
+
+use super::tag36h11::{BIT_X, BIT_Y, CODES};
+use crate::camera::Camera;
+use crate::imageio::GrayImage;
+
+/// What the detector looks for.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DetectorSettings {
+    /// The smallest and largest side of a tag's black square in the image, pixels.
+    pub side_px: (f64, f64),
+    /// Least grey-level difference between a tag's white and black cells.
+    pub min_contrast: f64,
+    /// Most code bits that may be wrong (the family corrects up to 5; 2 keeps false ids
+    /// out on rock).
+    pub max_hamming: u32,
+}
+
+impl DetectorSettings {
+    /// Settings for tags of edge `size_m` (the smallest and largest surveyed) seen by
+    /// `camera`: the side in pixels at the image centre, with room for the lens
+    /// shrinking it towards the edges and the ceiling's distance varying.
+    pub fn for_camera(camera: &Camera, size_m: (f64, f64)) -> DetectorSettings {
+        let k = &camera.intrinsics;
+        let px_per_m = k.fx.min(k.fy) / camera.ceiling_distance_m;
+        DetectorSettings {
+            side_px: (size_m.0 * px_per_m * 0.4, size_m.1 * px_per_m * 1.5),
+            min_contrast: 20.0,
+            max_hamming: 2,
+        }
+    }
+}
+
+/// One tag found in a frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Detection {
+    pub id: u32,
+    /// Corners in raw pixels (OpenCV's convention: a pixel's centre at integer
+    /// coordinates), in the tag's order: top-left, top-right, bottom-right, bottom-left.
+    pub corners_px: [[f64; 2]; 4],
+    /// The same corners on the ceiling plane, in the camera's (forward, left) axes,
+    /// metres, at the camera's nominal ceiling distance.
+    pub corners_in_camera: [[f64; 2]; 4],
+    /// Code bits that did not match.
+    pub hamming: u32,
+    /// Grey levels between the white and the black cells.
+    pub contrast: f64,
+    /// RMS distance of the located edge points from their fitted lines on the ceiling
+    /// plane, metres.
+    pub edge_rms_m: f64,
+}
+
+/// Finds every tag36h11 tag seen whole in `image`, a raw frame of `camera`.
+pub fn detect(image: &GrayImage, camera: &Camera, settings: &DetectorSettings) -> Vec<Detection> {
+    let (w, h) = (image.width as usize, image.height as usize);
+    if w < 16 || h < 16 || image.data.len() != w * h {
+        return Vec::new();
+    }
+    // Components are found on a half-resolution image when tags are large enough.
+    let decimate = if settings.side_px.0 >= 24.0 { 2 } else { 1 };
+    let small = Small::new(image, decimate);
+    let tile = ((settings.side_px.0 / decimate as f64 / 8.0).round() as usize).clamp(2, 16);
+    let dark = small.threshold(tile, settings.min_contrast);
+    let d = decimate as f64;
+    let (side_min, side_max) = (settings.side_px.0 / d, settings.side_px.1 / d);
+    let mut found: Vec<Detection> = Vec::new();
+    for component in components(&dark, small.w, small.h) {
+        let (bw, bh) = (
+            (component.x1 - component.x0 + 1) as f64,
+            (component.y1 - component.y0 + 1) as f64,
+        );
+        if bw.max(bh) < side_min * 0.7
+            || bw.max(bh) > side_max * 1.45
+            || (component.pixels as f64) < 0.25 * side_min * side_min
+        {
+            continue;
+        }
+        let Some(quad) = quad_of(&component.outline, side_min) else {
+            continue;
+        };
+        let quad_px = quad.map(|[x, y]| [x * d, y * d]);
+        let Some(detection) = refine_and_decode(image, camera, settings, quad_px) else {
+            continue;
+        };
+        match found.iter_mut().find(|f| f.id == detection.id) {
+            Some(f) if f.edge_rms_m <= detection.edge_rms_m => {}
+            Some(f) => *f = detection,
+            None => found.push(detection),
+        }
+    }
+    found.sort_by_key(|d| d.id);
+    found
+}
+
+/// The frame at full or half resolution, 8-bit.
+struct Small {
+    w: usize,
+    h: usize,
+    pixels: Vec<u8>,
+}
+
+impl Small {
+    fn new(image: &GrayImage, decimate: usize) -> Small {
+        let (w, h) = (image.width as usize, image.height as usize);
+        if decimate == 1 {
+            return Small {
+                w,
+                h,
+                pixels: image.data.iter().map(|&v| (v >> 8) as u8).collect(),
+            };
+        }
+        let (sw, sh) = (w / 2, h / 2);
+        let mut pixels = vec![0u8; sw * sh];
+        for y in 0..sh {
+            let (r0, r1) = (&image.data[2 * y * w..], &image.data[(2 * y + 1) * w..]);
+            for (x, out) in pixels[y * sw..(y + 1) * sw].iter_mut().enumerate() {
+                let sum = r0[2 * x] as u32 + r0[2 * x + 1] as u32 + r1[2 * x] as u32 + r1[2 * x + 1] as u32;
+                *out = (sum >> 10) as u8;
+            }
+        }
+        Small {
+            w: sw,
+            h: sh,
+            pixels,
+        }
+    }
+
+    /// Dark pixels: below the middle of the grey levels around them (the minimum and
+    /// maximum of `tile`-pixel tiles, widened by a tile each way), where those differ by
+    /// at least `min_contrast`.
+    fn threshold(&self, tile: usize, min_contrast: f64) -> Vec<bool> {
+        let (w, h) = (self.w, self.h);
+        let (tw, th) = (w.div_ceil(tile), h.div_ceil(tile));
+        let mut lo = vec![255u8; tw * th];
+        let mut hi = vec![0u8; tw * th];
+        for y in 0..h {
+            let row = &self.pixels[y * w..(y + 1) * w];
+            let t_row = (y / tile) * tw;
+            for (tx, chunk) in row.chunks(tile).enumerate() {
+                let (mut a, mut b) = (lo[t_row + tx], hi[t_row + tx]);
+                for &v in chunk {
+                    a = a.min(v);
+                    b = b.max(v);
+                }
+                lo[t_row + tx] = a;
+                hi[t_row + tx] = b;
+            }
+        }
+        let mut lo3 = vec![255u8; tw * th];
+        let mut hi3 = vec![0u8; tw * th];
+        for ty in 0..th {
+            for tx in 0..tw {
+                let (mut a, mut b) = (255u8, 0u8);
+                for ny in ty.saturating_sub(1)..(ty + 2).min(th) {
+                    for nx in tx.saturating_sub(1)..(tx + 2).min(tw) {
+                        a = a.min(lo[ny * tw + nx]);
+                        b = b.max(hi[ny * tw + nx]);
+                    }
+                }
+                lo3[ty * tw + tx] = a;
+                hi3[ty * tw + tx] = b;
+            }
+        }
+        let min_contrast = min_contrast.clamp(0.0, 255.0) as u8;
+        let threshold: Vec<u8> = lo3
+            .iter()
+            .zip(&hi3)
+            .map(|(&a, &b)| {
+                if b - a < min_contrast {
+                    0
+                } else {
+                    a + (b - a) / 2
+                }
+            })
+            .collect();
+        let mut dark = vec![false; w * h];
+        for y in 0..h {
+            let t_row = &threshold[(y / tile) * tw..(y / tile + 1) * tw];
+            let row = &self.pixels[y * w..(y + 1) * w];
+            for (x, (out, &v)) in dark[y * w..(y + 1) * w].iter_mut().zip(row).enumerate() {
+                *out = v < t_row[x / tile];
+            }
+        }
+        dark
+    }
+}
+
+/// A 4-connected component of dark pixels: its bounding box, size and outline (the
+/// left and right ends of its runs, at pixel edges).
+struct Component {
+    x0: usize,
+    x1: usize,
+    y0: usize,
+    y1: usize,
+    pixels: usize,
+    outline: Vec<[f64; 2]>,
+}
+
+struct Run {
+    y: usize,
+    x0: usize,
+    x1: usize, // exclusive
+}
+
+fn find(parent: &mut [usize], mut i: usize) -> usize {
+    while parent[i] != i {
+        parent[i] = parent[parent[i]];
+        i = parent[i];
+    }
+    i
+}
+
+/// Connected components by runs: each row's dark runs, joined with the overlapping runs
+/// of the row above through union-find.
+fn components(dark: &[bool], w: usize, h: usize) -> Vec<Component> {
+    let mut runs: Vec<Run> = Vec::new();
+    let mut row_start = vec![0usize; h + 1];
+    for y in 0..h {
+        row_start[y] = runs.len();
+        let row = &dark[y * w..(y + 1) * w];
+        let mut x = 0;
+        while x < w {
+            if row[x] {
+                let x0 = x;
+                while x < w && row[x] {
+                    x += 1;
+                }
+                runs.push(Run { y, x0, x1: x });
+            } else {
+                x += 1;
+            }
+        }
+    }
+    row_start[h] = runs.len();
+    let mut parent: Vec<usize> = (0..runs.len()).collect();
+    for y in 1..h {
+        let (mut a, a_end) = (row_start[y - 1], row_start[y]);
+        let (mut b, b_end) = (row_start[y], row_start[y + 1]);
+        while a < a_end && b < b_end {
+            if runs[a].x0 < runs[b].x1 && runs[b].x0 < runs[a].x1 {
+                let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
+                if ra != rb {
+                    parent[ra.max(rb)] = ra.min(rb);
+                }
+            }
+            if runs[a].x1 <= runs[b].x1 {
+                a += 1;
+            } else {
+                b += 1;
+            }
+        }
+    }
+    let mut index_of_root: Vec<usize> = vec![usize::MAX; runs.len()];
+    let mut out: Vec<Component> = Vec::new();
+    for i in 0..runs.len() {
+        let root = find(&mut parent, i);
+        let run = &runs[i];
+        let c = if index_of_root[root] == usize::MAX {
+            index_of_root[root] = out.len();
+            out.push(Component {
+                x0: run.x0,
+                x1: run.x1 - 1,
+                y0: run.y,
+                y1: run.y,
+                pixels: 0,
+                outline: Vec::new(),
+            });
+            out.len() - 1
+        } else {
+            index_of_root[root]
+        };
+        let comp = &mut out[c];
+        comp.x0 = comp.x0.min(run.x0);
+        comp.x1 = comp.x1.max(run.x1 - 1);
+        comp.y1 = comp.y1.max(run.y);
+        comp.pixels += run.x1 - run.x0;
+        // Components far too large for a tag are dropped later; their outlines stay small.
+        if comp.outline.len() < 8192 {
+            let y = run.y as f64;
+            comp.outline.extend([
+                [run.x0 as f64, y],
+                [run.x0 as f64, y + 1.0],
+                [run.x1 as f64, y],
+                [run.x1 as f64, y + 1.0],
+            ]);
+        }
+    }
+    out
+}
+
+fn cross(o: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+    (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+}
+
+/// The convex hull (Andrew's monotone chain), in order of positive signed area.
+fn convex_hull(points: &[[f64; 2]]) -> Vec<[f64; 2]> {
+    let mut p = points.to_vec();
+    p.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+    p.dedup();
+    if p.len() < 3 {
+        return p;
+    }
+    let mut hull: Vec<[f64; 2]> = Vec::with_capacity(2 * p.len());
+    for pass in 0..2 {
+        let start = hull.len();
+        let iter: Box<dyn Iterator<Item = &[f64; 2]>> = if pass == 0 {
+            Box::new(p.iter())
+        } else {
+            Box::new(p.iter().rev())
+        };
+        for &q in iter {
+            while hull.len() >= start + 2 && cross(hull[hull.len() - 2], hull[hull.len() - 1], q) <= 0.0 {
+                hull.pop();
+            }
+            hull.push(q);
+        }
+        hull.pop();
+    }
+    hull
+}
+
+fn polygon_area(p: &[[f64; 2]]) -> f64 {
+    let n = p.len();
+    (0..n)
+        .map(|i| {
+            let (a, b) = (p[i], p[(i + 1) % n]);
+            a[0] * b[1] - b[0] * a[1]
+        })
+        .sum::<f64>()
+        / 2.0
+}
+
+/// The quadrilateral of a component: the hull's diameter and the hull points farthest
+/// from it on either side; `None` unless the hull is nearly that quadrilateral and every
+/// side is long enough.
+fn quad_of(outline: &[[f64; 2]], side_min: f64) -> Option<[[f64; 2]; 4]> {
+    let hull = convex_hull(outline);
+    if hull.len() < 4 {
+        return None;
+    }
+    let n = hull.len();
+    let (mut best, mut bi, mut bj) = (0.0, 0, 0);
+    for i in 0..n {
+        for j in i + 1..n {
+            let d = (hull[i][0] - hull[j][0]).powi(2) + (hull[i][1] - hull[j][1]).powi(2);
+            if d > best {
+                (best, bi, bj) = (d, i, j);
+            }
+        }
+    }
+    let farthest = |range: &mut dyn Iterator<Item = usize>| -> Option<usize> {
+        range.max_by(|&a, &b| {
+            cross(hull[bi], hull[bj], hull[a])
+                .abs()
+                .total_cmp(&cross(hull[bi], hull[bj], hull[b]).abs())
+        })
+    };
+    let k = farthest(&mut (bi + 1..bj))?;
+    let l = farthest(&mut (bj + 1..n).chain(0..bi))?;
+    let quad = [hull[bi], hull[k], hull[bj], hull[l]];
+    let area = polygon_area(&quad);
+    let hull_area = polygon_area(&hull);
+    if area <= 0.0 || area < 0.8 * hull_area {
+        return None;
+    }
+    let sides: Vec<f64> = (0..4)
+        .map(|i| {
+            let (a, b) = (quad[i], quad[(i + 1) % 4]);
+            (a[0] - b[0]).hypot(a[1] - b[1])
+        })
+        .collect();
+    let (shortest, longest) = sides
+        .iter()
+        .fold((f64::MAX, 0.0f64), |(s, l), &v| (s.min(v), l.max(v)));
+    if shortest < 0.5 * side_min || longest > 3.0 * shortest {
+        return None;
+    }
+    Some(quad)
+}
+
+/// Bilinear sample of the frame at continuous pixel coordinates (a pixel's centre at
+/// `i + 0.5`), or `None` outside it.
+fn sample(image: &GrayImage, p: [f64; 2]) -> Option<f64> {
+    let (x, y) = (p[0] - 0.5, p[1] - 0.5);
+    let (w, h) = (image.width as usize, image.height as usize);
+    if !(x >= 0.0 && y >= 0.0 && x <= (w - 1) as f64 && y <= (h - 1) as f64) {
+        return None;
+    }
+    let (x0, y0) = ((x as usize).min(w - 2), (y as usize).min(h - 2));
+    let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+    let at = |xx: usize, yy: usize| image.data[yy * w + xx] as f64 / 256.0;
+    let top = at(x0, y0) * (1.0 - fx) + at(x0 + 1, y0) * fx;
+    let bottom = at(x0, y0 + 1) * (1.0 - fx) + at(x0 + 1, y0 + 1) * fx;
+    Some(top * (1.0 - fy) + bottom * fy)
+}
+
+/// Continuous pixel coordinates → the ceiling plane in camera axes.
+fn to_plane(camera: &Camera, p: [f64; 2]) -> Option<[f64; 2]> {
+    camera.pixel_to_ceiling_in_camera([p[0] - 0.5, p[1] - 0.5])
+}
+
+/// The ceiling plane in camera axes → continuous pixel coordinates.
+fn to_pixel(camera: &Camera, q: [f64; 2]) -> Option<[f64; 2]> {
+    let p = camera.ceiling_in_camera_to_pixel(q)?;
+    Some([p[0] + 0.5, p[1] + 0.5])
+}
+
+/// A line fitted to points: a point on it and its unit direction, and the RMS distance.
+fn fit_line(points: &[[f64; 2]]) -> Option<([f64; 2], [f64; 2], f64)> {
+    let n = points.len() as f64;
+    if points.len() < 4 {
+        return None;
+    }
+    let c = points
+        .iter()
+        .fold([0.0, 0.0], |a, p| [a[0] + p[0] / n, a[1] + p[1] / n]);
+    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+    for p in points {
+        let (dx, dy) = (p[0] - c[0], p[1] - c[1]);
+        sxx += dx * dx;
+        sxy += dx * dy;
+        syy += dy * dy;
+    }
+    let angle = 0.5 * (2.0 * sxy).atan2(sxx - syy);
+    let dir = [angle.cos(), angle.sin()];
+    let rms = (points
+        .iter()
+        .map(|p| ((p[0] - c[0]) * dir[1] - (p[1] - c[1]) * dir[0]).powi(2))
+        .sum::<f64>()
+        / n)
+        .sqrt();
+    Some((c, dir, rms))
+}
+
+fn intersect(a: ([f64; 2], [f64; 2]), b: ([f64; 2], [f64; 2])) -> Option<[f64; 2]> {
+    let ((p, d), (q, e)) = (a, b);
+    let det = d[0] * e[1] - d[1] * e[0];
+    if det.abs() < 1e-9 {
+        return None;
+    }
+    let t = ((q[0] - p[0]) * e[1] - (q[1] - p[1]) * e[0]) / det;
+    Some([p[0] + t * d[0], p[1] + t * d[1]])
+}
+
+/// Where along `normal` (pixels, outward positive) the grey level rises fastest, near
+/// `point`: the peak of the central difference, to a fraction of a pixel.
+fn edge_offset(image: &GrayImage, point: [f64; 2], normal: [f64; 2], reach: f64) -> Option<(f64, f64)> {
+    const STEP: f64 = 0.25;
+    let n = (reach / STEP).ceil() as i32;
+    let mut profile = Vec::with_capacity(2 * n as usize + 1);
+    for k in -n..=n {
+        let s = k as f64 * STEP;
+        profile.push(sample(image, [point[0] + s * normal[0], point[1] + s * normal[1]])?);
+    }
+    // Difference over one pixel (4 steps), centred.
+    let diff: Vec<f64> = (2..profile.len() - 2)
+        .map(|i| profile[i + 2] - profile[i - 2])
+        .collect();
+    let (best, &peak) = diff
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.total_cmp(b.1))?;
+    if best == 0 || best + 1 >= diff.len() || peak <= 0.0 {
+        return None;
+    }
+    let (a, b, c) = (diff[best - 1], peak, diff[best + 1]);
+    let denom = a - 2.0 * b + c;
+    let frac = if denom < 0.0 { (0.5 * (a - c) / denom).clamp(-0.5, 0.5) } else { 0.0 };
+    let s = ((best + 2) as f64 + frac - n as f64) * STEP;
+    Some((s, peak))
+}
+
+/// Edge points of the quad's four sides located in the image, lines fitted on the
+/// ceiling plane, their crossings the corners; then the code read.
+fn refine_and_decode(
+    image: &GrayImage,
+    camera: &Camera,
+    settings: &DetectorSettings,
+    quad_px: [[f64; 2]; 4],
+) -> Option<Detection> {
+    let mut corners_plane = [[0.0; 2]; 4];
+    for (c, p) in corners_plane.iter_mut().zip(quad_px) {
+        *c = to_plane(camera, p)?;
+    }
+    let mut edge_rms = 0.0;
+    // Twice: first along the straight sides of the hull's quad, then along the sides
+    // as the lens bends them (straight on the ceiling).
+    for _ in 0..2 {
+        let side_px = (0..4)
+            .map(|i| {
+                let (a, b) = (to_pixel(camera, corners_plane[i]), to_pixel(camera, corners_plane[(i + 1) % 4]));
+                match (a, b) {
+                    (Some(a), Some(b)) => (a[0] - b[0]).hypot(a[1] - b[1]),
+                    _ => 0.0,
+                }
+            })
+            .fold(f64::MAX, f64::min);
+        if !(side_px >= 0.5 * settings.side_px.0) {
+            return None;
+        }
+        let reach = (side_px / 8.0 * 0.6).clamp(1.5, 6.0);
+        let centre = corners_plane
+            .iter()
+            .fold([0.0, 0.0], |a, p| [a[0] + p[0] / 4.0, a[1] + p[1] / 4.0]);
+        let mut lines = Vec::with_capacity(4);
+        let mut rms_sum = 0.0;
+        for i in 0..4 {
+            let (a, b) = (corners_plane[i], corners_plane[(i + 1) % 4]);
+            let samples = (side_px as usize).clamp(8, 64);
+            let mut points = Vec::with_capacity(samples);
+            for k in 0..samples {
+                let t = 0.12 + 0.76 * (k as f64 + 0.5) / samples as f64;
+                let q = [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])];
+                // The outward normal in the image: from a point a little inside to a
+                // point a little outside, on the plane.
+                let dir = [b[0] - a[0], b[1] - a[1]];
+                let len = dir[0].hypot(dir[1]);
+                let mut out = [dir[1] / len, -dir[0] / len];
+                if (q[0] - centre[0]) * out[0] + (q[1] - centre[1]) * out[1] < 0.0 {
+                    out = [-out[0], -out[1]];
+                }
+                let eps = len * 0.01;
+                let p = to_pixel(camera, q)?;
+                let p_out = to_pixel(camera, [q[0] + eps * out[0], q[1] + eps * out[1]])?;
+                let mut normal = [p_out[0] - p[0], p_out[1] - p[1]];
+                let nl = normal[0].hypot(normal[1]);
+                if nl <= 0.0 {
+                    continue;
+                }
+                normal = [normal[0] / nl, normal[1] / nl];
+                let Some((s, strength)) = edge_offset(image, p, normal, reach) else {
+                    // A side that leaves the frame: the tag is not seen whole.
+                    if sample(image, [p[0] + reach * normal[0], p[1] + reach * normal[1]]).is_none()
+                        || sample(image, [p[0] - reach * normal[0], p[1] - reach * normal[1]]).is_none()
+                    {
+                        return None;
+                    }
+                    continue;
+                };
+                if strength < settings.min_contrast * 0.25 {
+                    continue;
+                }
+                if let Some(plane) = to_plane(camera, [p[0] + s * normal[0], p[1] + s * normal[1]]) {
+                    points.push(plane);
+                }
+            }
+            if points.len() < samples / 2 {
+                return None;
+            }
+            let (c, d, rms) = fit_line(&points)?;
+            rms_sum += rms * rms;
+            lines.push((c, d));
+        }
+        for i in 0..4 {
+            corners_plane[i] = intersect(lines[(i + 3) % 4], lines[i])?;
+        }
+        edge_rms = (rms_sum / 4.0).sqrt();
+    }
+    // Positive signed area in pixel coordinates (the tag's own order, unmirrored).
+    let mut corners_px = [[0.0; 2]; 4];
+    for (p, q) in corners_px.iter_mut().zip(corners_plane) {
+        *p = to_pixel(camera, q)?;
+    }
+    if polygon_area(&corners_px) < 0.0 {
+        corners_px.reverse();
+        corners_plane.reverse();
+    }
+    let (id, rotation, hamming, contrast) = decode(image, camera, settings, &corners_plane)?;
+    corners_px.rotate_left(rotation);
+    corners_plane.rotate_left(rotation);
+    Some(Detection {
+        id,
+        corners_px: corners_px.map(|[x, y]| [x - 0.5, y - 0.5]),
+        corners_in_camera: corners_plane,
+        hamming,
+        contrast,
+        edge_rms_m: edge_rms,
+    })
+}
+
+/// The point of the tag at `(u, v)` (0 to 1 across the black square, `u` from its
+/// first to its second corner, `v` from its first to its fourth) on the ceiling plane:
+/// the projective map of the unit square onto the corners.
+fn square_to_quad(q: &[[f64; 2]; 4], u: f64, v: f64) -> [f64; 2] {
+    let [p0, p1, p2, p3] = *q;
+    let (sx, sy) = (p0[0] - p1[0] + p2[0] - p3[0], p0[1] - p1[1] + p2[1] - p3[1]);
+    let (dx1, dy1) = (p1[0] - p2[0], p1[1] - p2[1]);
+    let (dx2, dy2) = (p3[0] - p2[0], p3[1] - p2[1]);
+    let det = dx1 * dy2 - dx2 * dy1;
+    let (g, h) = if det.abs() < 1e-15 {
+        (0.0, 0.0)
+    } else {
+        ((sx * dy2 - dx2 * sy) / det, (dx1 * sy - sx * dy1) / det)
+    };
+    let a = p1[0] - p0[0] + g * p1[0];
+    let b = p3[0] - p0[0] + h * p3[0];
+    let d = p1[1] - p0[1] + g * p1[1];
+    let e = p3[1] - p0[1] + h * p3[1];
+    let z = g * u + h * v + 1.0;
+    [(a * u + b * v + p0[0]) / z, (d * u + e * v + p0[1]) / z]
+}
+
+/// Mean grey level of the cell at `(column, row)` of the 8 x 8 square (-1 and 8: the
+/// quiet zone around it), from five samples in its middle.
+fn cell_value(
+    image: &GrayImage,
+    camera: &Camera,
+    corners: &[[f64; 2]; 4],
+    column: f64,
+    row: f64,
+) -> Option<f64> {
+    let mut sum = 0.0;
+    for (du, dv) in [(0.0, 0.0), (-0.25, -0.25), (0.25, -0.25), (0.25, 0.25), (-0.25, 0.25)] {
+        let q = square_to_quad(corners, (column + 0.5 + du) / 8.0, (row + 0.5 + dv) / 8.0);
+        sum += sample(image, to_pixel(camera, q)?)?;
+    }
+    Some(sum / 5.0)
+}
+
+/// The id, the corner that is the tag's top-left, the bits wrong and the contrast.
+fn decode(
+    image: &GrayImage,
+    camera: &Camera,
+    settings: &DetectorSettings,
+    corners: &[[f64; 2]; 4],
+) -> Option<(u32, usize, u32, f64)> {
+    let mut cells = [[0.0f64; 8]; 8];
+    for (row, cells_row) in cells.iter_mut().enumerate() {
+        for (column, cell) in cells_row.iter_mut().enumerate() {
+            *cell = cell_value(image, camera, corners, column as f64, row as f64)?;
+        }
+    }
+    let mut border: Vec<f64> = Vec::with_capacity(28);
+    let mut data: Vec<f64> = Vec::with_capacity(36);
+    for (row, cells_row) in cells.iter().enumerate() {
+        for (column, &v) in cells_row.iter().enumerate() {
+            if row == 0 || row == 7 || column == 0 || column == 7 {
+                border.push(v);
+            } else {
+                data.push(v);
+            }
+        }
+    }
+    border.sort_by(f64::total_cmp);
+    data.sort_by(f64::total_cmp);
+    let black = border[border.len() / 2];
+    let white = data[data.len() * 9 / 10];
+    let contrast = white - black;
+    if contrast < settings.min_contrast {
+        return None;
+    }
+    let threshold = black + contrast / 2.0;
+    if border.iter().filter(|&&v| v > threshold).count() > 3 {
+        return None;
+    }
+    // The same bits read with each corner as the top-left: rotation r reads the cell
+    // that sits at (column, row) of the tag when corner r is its top-left.
+    let mut best: Option<(u32, usize, u32)> = None;
+    for rotation in 0..4 {
+        let mut code = 0u64;
+        for i in 0..36 {
+            let (c, r) = (BIT_X[i] as usize, BIT_Y[i] as usize);
+            // Corner order is top-left, top-right, bottom-right, bottom-left; turning
+            // the corners by one moves (c, r) to (r, 7 - c) in the sampled grid.
+            let (mut sc, mut sr) = (c, r);
+            for _ in 0..rotation {
+                (sc, sr) = (7 - sr, sc);
+            }
+            let white = cells[sr][sc] > threshold;
+            code = (code << 1) | white as u64;
+        }
+        for (id, &known) in CODES.iter().enumerate() {
+            let hamming = (code ^ known).count_ones();
+            if hamming <= settings.max_hamming && best.is_none_or(|b| hamming < b.2) {
+                best = Some((id as u32, rotation, hamming));
+            }
+        }
+    }
+    let (id, rotation, hamming) = best?;
+    Some((id, rotation, hamming, contrast))
+}

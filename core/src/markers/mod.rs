@@ -1,0 +1,475 @@
+//! Fiducial markers as anchors (spec 4.8): every reference frame that sees a surveyed
+//! tag of `markers.csv` whole becomes an anchor, with no one clicking. `detect` finds
+//! and decodes the tags in the raw frames; this module turns each sighting into the
+//! vehicle pose it implies, corrects the tag's height from its apparent size, and
+//! leaves out what does not fit: ids not surveyed, poor fits, and markers that disagree
+//! with the odometry, the images and the other anchors (a marker knocked off or moved).
+
+pub mod detect;
+pub mod tag36h11;
+
+pub use detect::{Detection, DetectorSettings, detect};
+
+use crate::geometry::{Pose2, wrap_angle};
+use crate::survey::{Anchor, AnchorPose, Marker, Role, Survey};
+use rayon::prelude::*;
+use std::collections::{BTreeMap, BTreeSet};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+/// One tag seen whole in one reference frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Sighting {
+    /// Index into the survey's frames.
+    pub frame: usize,
+    pub frame_id: String,
+    pub detection: Detection,
+}
+
+/// What became of a surveyed marker.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+#[serde(tag = "status", rename_all = "snake_case")]
+pub enum MarkerStatus {
+    /// Its sightings anchor the map.
+    Used,
+    /// No reference frame saw it whole.
+    NotSeen,
+    /// A reviewer left it out.
+    Rejected,
+    /// Its sightings disagree with the map the rest gives (odometry, registrations and
+    /// the other anchors) by more than the tolerance: knocked off, moved, or surveyed
+    /// wrong. Left out.
+    Inconsistent { offset_m: f64, heading_deg: f64 },
+}
+
+/// A surveyed marker and what its sightings said.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct MarkerReport {
+    pub marker_id: u32,
+    pub level: Option<String>,
+    /// The frames that saw it whole.
+    pub frames: Vec<String>,
+    #[serde(flatten)]
+    pub status: MarkerStatus,
+    /// The tag's height above the nominal ceiling plane its apparent size gives, metres.
+    pub height_offset_m: Option<f64>,
+    /// Median distance between the poses its sightings imply and the solved poses, mm
+    /// (after the solve; for a marker left out, the poses solved without it).
+    pub residual_mm: Option<f64>,
+    /// The same for heading, degrees.
+    pub residual_deg: Option<f64>,
+}
+
+/// A tag seen that is not in `markers.csv`, or a sighting left out.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct SightingProblem {
+    pub marker_id: u32,
+    pub frame_id: String,
+    pub reason: String,
+}
+
+/// Everything the markers did in one solve: for the build report, `map.json` and the
+/// studio.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct MarkerSummary {
+    pub markers: Vec<MarkerReport>,
+    pub problems: Vec<SightingProblem>,
+    /// Reference frames searched for tags, and the time it took (seconds, all threads).
+    pub frames_searched: usize,
+    pub detect_s: f64,
+    /// Every sighting of a surveyed marker: frame, marker, corners in raw pixels (for
+    /// drawing), the vehicle pose it implies.
+    #[serde(skip)]
+    pub sightings: Vec<SightingPose>,
+}
+
+impl MarkerSummary {
+    /// Anchors from markers in the final solve (one per frame that saw a used marker).
+    pub fn anchors_used(&self) -> usize {
+        let used: BTreeSet<u32> = self
+            .markers
+            .iter()
+            .filter(|m| m.status == MarkerStatus::Used)
+            .map(|m| m.marker_id)
+            .collect();
+        self.sightings
+            .iter()
+            .filter(|s| used.contains(&s.marker_id))
+            .map(|s| s.frame)
+            .collect::<BTreeSet<_>>()
+            .len()
+    }
+}
+
+/// One sighting of a surveyed marker with the pose it implies.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SightingPose {
+    pub frame: usize,
+    pub frame_id: String,
+    pub marker_id: u32,
+    pub corners_px: [[f64; 2]; 4],
+    pub world_from_vehicle: Pose2,
+    /// Position and heading sigma of the anchor it gives (metres, radians).
+    pub sigma: [f64; 2],
+}
+
+/// How far a marker's sightings may be from the map the rest gives before it is left
+/// out: 3 cm plus 2 % of the distance to the nearest other anchor (the drift odometry
+/// alone could add over it), and 1.5° in heading.
+pub const MARKER_TOLERANCE_M: f64 = 0.03;
+pub const MARKER_TOLERANCE_PER_M: f64 = 0.02;
+pub const MARKER_TOLERANCE_DEG: f64 = 1.5;
+
+/// How a sighting's position and heading sigmas grow with the tag's distance from
+/// the camera's axis (per metre of it, on the ceiling).
+pub const OFF_AXIS_SIGMA_PER_M: f64 = 0.012;
+pub const OFF_AXIS_HEADING_SIGMA_PER_M: f64 = 0.006;
+
+/// A sighting whose corners fit the surveyed square worse than this (RMS on the
+/// ceiling, after the height correction) is left out: a tag partly hidden, bent, or
+/// mis-located.
+pub const MAX_FIT_RMS_M: f64 = 0.004;
+
+/// Searches every reference frame of the survey (not skipped, not excluded) for tags,
+/// in parallel. `progress(done, total)` counts frames. Frames that cannot be decoded are
+/// left to the mosaic build to report.
+pub fn detect_in_survey(
+    survey: &Survey,
+    progress: &(dyn Fn(usize, usize) + Sync),
+    cancel: &AtomicBool,
+) -> (Vec<Sighting>, usize) {
+    if survey.markers.is_empty() {
+        return (Vec::new(), 0);
+    }
+    let sizes = survey
+        .markers
+        .iter()
+        .fold((f64::MAX, 0.0f64), |(a, b), m| (a.min(m.size_m), b.max(m.size_m)));
+    let frames: Vec<usize> = (0..survey.frames.len())
+        .filter(|&i| {
+            let f = &survey.frames[i];
+            f.role == Role::Reference
+                && !survey.is_skipped(&f.frame_id)
+                && !survey.is_excluded(&f.frame_id)
+                && survey.markers.iter().any(|m| m.on_level(f.level.as_deref()))
+        })
+        .collect();
+    let done = AtomicUsize::new(0);
+    let total = frames.len();
+    let mut sightings: Vec<Sighting> = frames
+        .par_iter()
+        .flat_map_iter(|&i| {
+            if cancel.load(Ordering::Relaxed) {
+                return Vec::new();
+            }
+            let frame = &survey.frames[i];
+            let camera = survey.camera(frame);
+            let settings = DetectorSettings::for_camera(camera, sizes);
+            let found = match crate::imageio::load_gray(&survey.image_path(frame)) {
+                Ok(image) => detect(&image, camera, &settings),
+                Err(_) => Vec::new(),
+            };
+            progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
+            found
+                .into_iter()
+                .map(|detection| Sighting {
+                    frame: i,
+                    frame_id: frame.frame_id.clone(),
+                    detection,
+                })
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    sightings.sort_by(|a, b| {
+        a.frame
+            .cmp(&b.frame)
+            .then(a.detection.id.cmp(&b.detection.id))
+    });
+    (sightings, total)
+}
+
+/// The rigid transform `b_from_a` that best puts points `a` on points `b` (2-D
+/// Procrustes), and the RMS distance left.
+pub fn procrustes(a: &[[f64; 2]], b: &[[f64; 2]]) -> (Pose2, f64) {
+    let n = a.len().min(b.len()).max(1) as f64;
+    let mean = |p: &[[f64; 2]]| {
+        p.iter()
+            .fold([0.0, 0.0], |s, q| [s[0] + q[0] / n, s[1] + q[1] / n])
+    };
+    let (ca, cb) = (mean(a), mean(b));
+    let (mut sxx, mut sxy) = (0.0, 0.0);
+    for (p, q) in a.iter().zip(b) {
+        let (u, v) = ([p[0] - ca[0], p[1] - ca[1]], [q[0] - cb[0], q[1] - cb[1]]);
+        sxx += u[0] * v[0] + u[1] * v[1];
+        sxy += u[0] * v[1] - u[1] * v[0];
+    }
+    let theta = sxy.atan2(sxx);
+    let rotated = Pose2::new(0.0, 0.0, theta).transform(ca);
+    let t = Pose2::new(cb[0] - rotated[0], cb[1] - rotated[1], theta);
+    let rms = (a
+        .iter()
+        .zip(b)
+        .map(|(p, q)| {
+            let r = t.transform(*p);
+            (r[0] - q[0]).powi(2) + (r[1] - q[1]).powi(2)
+        })
+        .sum::<f64>()
+        / n)
+        .sqrt();
+    (t, rms)
+}
+
+/// The size of a detected square relative to the surveyed one: above 1 when the tag is
+/// nearer the camera than the nominal ceiling plane.
+fn apparent_scale(detection: &Detection, size_m: f64) -> f64 {
+    let c = &detection.corners_in_camera;
+    let centre = [
+        (c[0][0] + c[1][0] + c[2][0] + c[3][0]) / 4.0,
+        (c[0][1] + c[1][1] + c[2][1] + c[3][1]) / 4.0,
+    ];
+    let spread = (c
+        .iter()
+        .map(|p| (p[0] - centre[0]).powi(2) + (p[1] - centre[1]).powi(2))
+        .sum::<f64>()
+        / 4.0)
+        .sqrt();
+    spread / (size_m / std::f64::consts::SQRT_2)
+}
+
+/// The vehicle pose a sighting implies, with its corners taken to the tag's height
+/// (`scale`: the marker's apparent scale), and the RMS corner misfit on the ceiling.
+pub fn vehicle_pose(
+    camera: &crate::camera::Camera,
+    marker: &Marker,
+    detection: &Detection,
+    scale: f64,
+) -> (Pose2, f64) {
+    let in_vehicle: Vec<[f64; 2]> = detection
+        .corners_in_camera
+        .iter()
+        .map(|p| {
+            camera
+                .vehicle_from_camera
+                .transform([p[0] / scale, p[1] / scale])
+        })
+        .collect();
+    let in_world = marker.corners_in_world();
+    procrustes(&in_vehicle, &in_world)
+}
+
+fn median(mut v: Vec<f64>) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    Some(v[v.len() / 2])
+}
+
+/// Sightings grouped by surveyed marker, each with its pose, and the problems: ids not
+/// in `markers.csv` (or on another level), and sightings that fit poorly.
+pub fn sighting_poses(
+    survey: &Survey,
+    sightings: &[Sighting],
+) -> (BTreeMap<u32, Vec<SightingPose>>, BTreeMap<u32, f64>, Vec<SightingProblem>) {
+    let mut problems = Vec::new();
+    let mut by_marker: BTreeMap<u32, Vec<&Sighting>> = BTreeMap::new();
+    for s in sightings {
+        let level = survey.frames[s.frame].level.as_deref();
+        match survey
+            .markers
+            .iter()
+            .find(|m| m.marker_id == s.detection.id)
+        {
+            Some(m) if m.on_level(level) => by_marker.entry(m.marker_id).or_default().push(s),
+            Some(m) => problems.push(SightingProblem {
+                marker_id: s.detection.id,
+                frame_id: s.frame_id.clone(),
+                reason: format!(
+                    "seen on level `{}` but surveyed on level `{}`",
+                    level.unwrap_or("-"),
+                    m.level.as_deref().unwrap_or("-")
+                ),
+            }),
+            None => problems.push(SightingProblem {
+                marker_id: s.detection.id,
+                frame_id: s.frame_id.clone(),
+                reason: "seen but not in markers.csv".into(),
+            }),
+        }
+    }
+    let mut poses: BTreeMap<u32, Vec<SightingPose>> = BTreeMap::new();
+    let mut scales: BTreeMap<u32, f64> = BTreeMap::new();
+    for (id, list) in by_marker {
+        let Some(marker) = survey.markers.iter().find(|m| m.marker_id == id) else {
+            continue;
+        };
+        // The tag's height is one number for all its sightings: the median of their
+        // apparent scales (one frame's is noisy; the tag's relief is not).
+        let Some(scale) = median(
+            list.iter()
+                .map(|s| apparent_scale(&s.detection, marker.size_m))
+                .collect(),
+        ) else {
+            continue;
+        };
+        scales.insert(id, scale);
+        for s in list {
+            let camera = survey.camera(&survey.frames[s.frame]);
+            let (pose, rms) = vehicle_pose(camera, marker, &s.detection, scale);
+            if !(rms <= MAX_FIT_RMS_M) {
+                problems.push(SightingProblem {
+                    marker_id: id,
+                    frame_id: s.frame_id.clone(),
+                    reason: format!(
+                        "corners fit the surveyed square to {:.1} mm RMS (limit {:.1} mm): left out",
+                        rms * 1e3,
+                        MAX_FIT_RMS_M * 1e3
+                    ),
+                });
+                continue;
+            }
+            // Off the optical axis a tag on rough rock is seen obliquely: its tilt shears
+            // it, and the pose it gives errs by about a centimetre per metre of offset
+            // (measured on the simulator's relief). Sightings near the axis count most.
+            let c = &s.detection.corners_in_camera;
+            let reach = (c[0][0] + c[2][0]).hypot(c[0][1] + c[2][1]) / 2.0;
+            let sigma_m = 0.001 + rms + s.detection.edge_rms_m + OFF_AXIS_SIGMA_PER_M * reach;
+            let sigma_rad = 0.002 + OFF_AXIS_HEADING_SIGMA_PER_M * reach;
+            poses.entry(id).or_default().push(SightingPose {
+                frame: s.frame,
+                frame_id: s.frame_id.clone(),
+                marker_id: id,
+                corners_px: s.detection.corners_px,
+                world_from_vehicle: pose,
+                sigma: [sigma_m, sigma_rad],
+            });
+        }
+    }
+    (poses, scales, problems)
+}
+
+/// Anchors from the sightings of `markers` (one per frame: a frame that sees several
+/// tags gets their weighted mean), leaving out frames with an anchor in `manual`.
+pub fn anchors_of(
+    poses: &BTreeMap<u32, Vec<SightingPose>>,
+    markers: &BTreeSet<u32>,
+    manual: &[Anchor],
+) -> Vec<Anchor> {
+    let mut by_frame: BTreeMap<usize, Vec<&SightingPose>> = BTreeMap::new();
+    for (id, list) in poses {
+        if markers.contains(id) {
+            for s in list {
+                by_frame.entry(s.frame).or_default().push(s);
+            }
+        }
+    }
+    by_frame
+        .into_values()
+        .filter(|list| !manual.iter().any(|a| a.frame_id == list[0].frame_id))
+        .map(|list| {
+            let weights: Vec<f64> = list.iter().map(|s| 1.0 / (s.sigma[0] * s.sigma[0])).collect();
+            let total: f64 = weights.iter().sum();
+            let first = list[0].world_from_vehicle;
+            let (mut x, mut y, mut dtheta) = (0.0, 0.0, 0.0);
+            for (s, w) in list.iter().zip(&weights) {
+                x += w * s.world_from_vehicle.x / total;
+                y += w * s.world_from_vehicle.y / total;
+                dtheta += w * wrap_angle(s.world_from_vehicle.theta - first.theta) / total;
+            }
+            let sigma = list
+                .iter()
+                .map(|s| s.sigma)
+                .fold([f64::MAX; 2], |a, b| [a[0].min(b[0]), a[1].min(b[1])]);
+            Anchor {
+                frame_id: list[0].frame_id.clone(),
+                pose: AnchorPose {
+                    x,
+                    y,
+                    theta: Some(wrap_angle(first.theta + dtheta)),
+                },
+                sigma: Some(sigma),
+            }
+        })
+        .collect()
+}
+
+/// How far a marker's sightings are from `poses` (median position and heading).
+pub fn residual_of(
+    sightings: &[SightingPose],
+    poses: &[Option<Pose2>],
+) -> Option<(f64, f64)> {
+    let mut d = Vec::new();
+    let mut h = Vec::new();
+    for s in sightings {
+        if let Some(Some(p)) = poses.get(s.frame) {
+            d.push((p.x - s.world_from_vehicle.x).hypot(p.y - s.world_from_vehicle.y));
+            h.push(wrap_angle(p.theta - s.world_from_vehicle.theta).abs());
+        }
+    }
+    Some((median(d)?, median(h)?.to_degrees()))
+}
+
+/// The distance from marker `id` to the nearest of the other markers and the manual
+/// anchors, metres (`None`: nothing else anchors the map).
+fn distance_to_other_anchors(
+    survey: &Survey,
+    id: u32,
+    others: &BTreeSet<u32>,
+    manual: &[Anchor],
+) -> Option<f64> {
+    let at = |m: &Marker| [m.world_from_marker.x, m.world_from_marker.y];
+    let mine = at(survey.markers.iter().find(|m| m.marker_id == id)?);
+    survey
+        .markers
+        .iter()
+        .filter(|m| others.contains(&m.marker_id))
+        .map(at)
+        .chain(manual.iter().map(|a| [a.pose.x, a.pose.y]))
+        .map(|p| (p[0] - mine[0]).hypot(p[1] - mine[1]))
+        .min_by(f64::total_cmp)
+}
+
+/// Markers that disagree with the map the others give. For each marker the poses are
+/// solved with every other anchor (`solve`) and its sightings compared with them; the
+/// one furthest beyond the tolerance is left out and the rest checked again (a moved
+/// marker bends the map near it, and could make its neighbours look wrong before it
+/// is gone). With a single anchor source there is nothing to check against.
+pub fn check_consistency(
+    survey: &Survey,
+    poses: &BTreeMap<u32, Vec<SightingPose>>,
+    candidates: &BTreeSet<u32>,
+    manual: &[Anchor],
+    solve: &(dyn Fn(&[Anchor]) -> Vec<Option<Pose2>> + Sync),
+    cancel: &AtomicBool,
+) -> BTreeMap<u32, (f64, f64)> {
+    let mut inconsistent = BTreeMap::new();
+    let mut remaining = candidates.clone();
+    while remaining.len() + usize::from(!manual.is_empty()) >= 2 && !cancel.load(Ordering::Relaxed) {
+        let checks: Vec<(u32, f64, (f64, f64))> = remaining
+            .par_iter()
+            .filter_map(|&id| {
+                let others: BTreeSet<u32> = remaining.iter().copied().filter(|&o| o != id).collect();
+                let mut anchors = manual.to_vec();
+                anchors.extend(anchors_of(poses, &others, manual));
+                let solved = solve(&anchors);
+                let (offset, heading) = residual_of(poses.get(&id)?, &solved)?;
+                let distance =
+                    distance_to_other_anchors(survey, id, &others, manual).unwrap_or(0.0);
+                let tolerance = MARKER_TOLERANCE_M + MARKER_TOLERANCE_PER_M * distance;
+                let excess = (offset / tolerance).max(heading / MARKER_TOLERANCE_DEG);
+                Some((id, excess, (offset, heading)))
+            })
+            .collect();
+        let Some(&(worst, excess, found)) = checks.iter().max_by(|a, b| a.1.total_cmp(&b.1)) else {
+            break;
+        };
+        if excess <= 1.0 {
+            break;
+        }
+        inconsistent.insert(worst, found);
+        remaining.remove(&worst);
+    }
+    inconsistent
+}
+
+#[cfg(test)]
+mod tests;
