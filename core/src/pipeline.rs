@@ -167,7 +167,8 @@ pub fn solve_poses(
                     .filter(|s| s.marker_id == report.marker_id)
                     .cloned()
                     .collect();
-                if let Some((d, h)) = crate::markers::residual_of(&mine, &poses.world_from_vehicle) {
+                if let Some((d, h)) = crate::markers::residual_of(&mine, &poses.world_from_vehicle)
+                {
                     report.residual_mm = Some(d * 1e3);
                     report.residual_deg = Some(h);
                 }
@@ -307,12 +308,37 @@ fn marker_anchors(
 /// sightings, markers left out.
 fn marker_warnings(summary: &crate::markers::MarkerSummary) -> Vec<crate::error::Warning> {
     use crate::markers::MarkerStatus;
-    let mut out: Vec<crate::error::Warning> = summary
-        .problems
-        .iter()
-        .map(|p| crate::error::Warning {
-            location: format!("marker {} in frame `{}`", p.marker_id, p.frame_id),
-            message: p.reason.clone(),
+    // One line per marker and reason, naming the frames.
+    let mut grouped: std::collections::BTreeMap<(u32, String), Vec<&str>> = Default::default();
+    for p in &summary.problems {
+        let reason = if p.reason.starts_with("corners") {
+            format!(
+                "corners fit the surveyed square worse than {:.0} mm RMS",
+                crate::markers::MAX_FIT_RMS_M * 1e3
+            )
+        } else {
+            p.reason.clone()
+        };
+        grouped
+            .entry((p.marker_id, reason))
+            .or_default()
+            .push(&p.frame_id);
+    }
+    let mut out: Vec<crate::error::Warning> = grouped
+        .into_iter()
+        .map(|((id, reason), frames)| crate::error::Warning {
+            location: format!("marker {id}"),
+            message: format!(
+                "{reason} in {} frame{} ({}){}",
+                frames.len(),
+                if frames.len() == 1 { "" } else { "s" },
+                frames.join(", "),
+                if reason.starts_with("corners") {
+                    ": left out"
+                } else {
+                    ""
+                }
+            ),
         })
         .collect();
     for m in &summary.markers {
@@ -376,6 +402,8 @@ pub fn build_map(
     let info = serde_json::json!({
         "alignment": poses.alignment,
         "anchors_used": poses.anchors_used,
+        "anchors": anchor_counts(survey, &poses),
+        "markers": poses.markers,
         "build_s": build_s,
         "reference_poses": "reference_poses.csv",
         "pose_graph": "pose_graph.csv",
@@ -404,6 +432,16 @@ pub fn build_map(
         poses,
         build_s,
         skipped: built.skipped,
+    })
+}
+
+/// Anchors of the solve by source (spec 5: `{manual, marker, automatic}`).
+pub fn anchor_counts(survey: &Survey, poses: &ReferencePoses) -> serde_json::Value {
+    let marker = poses.markers.as_ref().map_or(0, |m| m.anchors_used());
+    serde_json::json!({
+        "manual": survey.all_anchors().len(),
+        "marker": marker,
+        "automatic": 0,
     })
 }
 

@@ -66,6 +66,24 @@ pub fn build(
             );
         }
     }
+    if let Some(m) = &poses.markers {
+        let count = |f: fn(&timtam_core::markers::MarkerStatus) -> bool| {
+            m.markers.iter().filter(|r| f(&r.status)).count()
+        };
+        use timtam_core::markers::MarkerStatus as S;
+        eprintln!(
+            "markers: {} of {} surveyed used ({} anchors from {} sightings), {} not seen, {} inconsistent, {} rejected; {} frames searched in {:.2} s",
+            count(|s| *s == S::Used),
+            m.markers.len(),
+            m.anchors_used(),
+            m.sightings.len(),
+            count(|s| *s == S::NotSeen),
+            count(|s| matches!(s, S::Inconsistent { .. })),
+            count(|s| *s == S::Rejected),
+            m.frames_searched,
+            m.detect_s
+        );
+    }
     if let Some(e) = pipeline::reference_pose_error(&survey, poses) {
         eprintln!("reference poses against ground truth: {}", e.describe());
     }

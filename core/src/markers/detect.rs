@@ -64,29 +64,36 @@ pub fn detect(image: &GrayImage, camera: &Camera, settings: &DetectorSettings) -
     if w < 16 || h < 16 || image.data.len() != w * h {
         return Vec::new();
     }
-    // Components are found on a half-resolution image when tags are large enough.
+    // Components are found on a half-resolution image when tags are large enough (24
+    // pixels or more wherever they are seen); edges and codes are read at full
+    // resolution.
     let decimate = if settings.side_px.0 >= 24.0 { 2 } else { 1 };
     let small = Small::new(image, decimate);
-    let tile = ((settings.side_px.0 / decimate as f64 / 8.0).round() as usize).clamp(2, 16);
+    let tile = ((settings.side_px.1 / decimate as f64 / 6.0).round() as usize).clamp(2, 16);
     let dark = small.threshold(tile, settings.min_contrast);
     let d = decimate as f64;
     let (side_min, side_max) = (settings.side_px.0 / d, settings.side_px.1 / d);
     let mut found: Vec<Detection> = Vec::new();
-    for component in components(&dark, small.w, small.h) {
-        let (bw, bh) = (
-            (component.x1 - component.x0 + 1) as f64,
-            (component.y1 - component.y0 + 1) as f64,
-        );
-        if bw.max(bh) < side_min * 0.7
-            || bw.max(bh) > side_max * 1.45
-            || (component.pixels as f64) < 0.25 * side_min * side_min
-        {
-            continue;
-        }
-        let Some(quad) = quad_of(&component.outline, side_min) else {
+    let labelled = components(&dark, small.w, small.h);
+    let candidate: Vec<bool> = labelled
+        .components
+        .iter()
+        .map(|c| {
+            let (bw, bh) = ((c.x1 - c.x0 + 1) as f64, (c.y1 - c.y0 + 1) as f64);
+            bw.max(bh) >= side_min * 0.7
+                && bw.max(bh) <= side_max * 1.45
+                && c.pixels as f64 >= 0.25 * side_min * side_min
+                && c.pixels as f64 >= 0.2 * bw * bh
+        })
+        .collect();
+    for outline in labelled.outlines(&candidate) {
+        let Some(quad) = quad_of(&outline, side_min) else {
             continue;
         };
         let quad_px = quad.map(|[x, y]| [x * d, y * d]);
+        if !looks_like_tag(image, settings, &quad_px) {
+            continue;
+        }
         let Some(detection) = refine_and_decode(image, camera, settings, quad_px) else {
             continue;
         };
@@ -122,7 +129,10 @@ impl Small {
         for y in 0..sh {
             let (r0, r1) = (&image.data[2 * y * w..], &image.data[(2 * y + 1) * w..]);
             for (x, out) in pixels[y * sw..(y + 1) * sw].iter_mut().enumerate() {
-                let sum = r0[2 * x] as u32 + r0[2 * x + 1] as u32 + r1[2 * x] as u32 + r1[2 * x + 1] as u32;
+                let sum = r0[2 * x] as u32
+                    + r0[2 * x + 1] as u32
+                    + r1[2 * x] as u32
+                    + r1[2 * x + 1] as u32;
                 *out = (sum >> 10) as u8;
             }
         }
@@ -185,29 +195,79 @@ impl Small {
         for y in 0..h {
             let t_row = &threshold[(y / tile) * tw..(y / tile + 1) * tw];
             let row = &self.pixels[y * w..(y + 1) * w];
-            for (x, (out, &v)) in dark[y * w..(y + 1) * w].iter_mut().zip(row).enumerate() {
-                *out = v < t_row[x / tile];
+            let out = &mut dark[y * w..(y + 1) * w];
+            for ((o, r), &t) in out.chunks_mut(tile).zip(row.chunks(tile)).zip(t_row) {
+                for (o, &v) in o.iter_mut().zip(r) {
+                    *o = v < t;
+                }
             }
         }
         dark
     }
 }
 
-/// A 4-connected component of dark pixels: its bounding box, size and outline (the
-/// left and right ends of its runs, at pixel edges).
+/// A 4-connected component of dark pixels: its bounding box and size.
 struct Component {
     x0: usize,
     x1: usize,
     y0: usize,
     y1: usize,
     pixels: usize,
-    outline: Vec<[f64; 2]>,
 }
 
 struct Run {
     y: usize,
     x0: usize,
     x1: usize, // exclusive
+}
+
+/// The components of a frame, with the runs that make them.
+struct Labelled {
+    components: Vec<Component>,
+    runs: Vec<Run>,
+    component_of_run: Vec<usize>,
+}
+
+impl Labelled {
+    /// The outlines (each row's left and right ends, at pixel edges) of the components
+    /// marked in `wanted`, gathered in one pass over the runs.
+    fn outlines(&self, wanted: &[bool]) -> Vec<Vec<[f64; 2]>> {
+        let mut slot = vec![usize::MAX; self.components.len()];
+        let mut out: Vec<Vec<[f64; 2]>> = Vec::new();
+        for (c, &w) in wanted.iter().enumerate() {
+            if w {
+                slot[c] = out.len();
+                out.push(Vec::new());
+            }
+        }
+        // Each component's leftmost and rightmost dark pixel per row (runs come in row
+        // order): four points a row, whatever the runs inside.
+        let mut row_span: Vec<Option<(usize, usize, usize)>> = vec![None; out.len()];
+        let flush = |k: usize, span: (usize, usize, usize), out: &mut Vec<Vec<[f64; 2]>>| {
+            let (y, x0, x1) = (span.0 as f64, span.1 as f64, span.2 as f64);
+            out[k].extend([[x0, y], [x0, y + 1.0], [x1, y], [x1, y + 1.0]]);
+        };
+        for (run, &c) in self.runs.iter().zip(&self.component_of_run) {
+            let k = slot[c];
+            if k == usize::MAX {
+                continue;
+            }
+            row_span[k] = match row_span[k] {
+                Some((y, x0, x1)) if y == run.y => Some((y, x0.min(run.x0), x1.max(run.x1))),
+                Some(span) => {
+                    flush(k, span, &mut out);
+                    Some((run.y, run.x0, run.x1))
+                }
+                None => Some((run.y, run.x0, run.x1)),
+            };
+        }
+        for (k, span) in row_span.into_iter().enumerate() {
+            if let Some(span) = span {
+                flush(k, span, &mut out);
+            }
+        }
+        out
+    }
 }
 
 fn find(parent: &mut [usize], mut i: usize) -> usize {
@@ -220,7 +280,7 @@ fn find(parent: &mut [usize], mut i: usize) -> usize {
 
 /// Connected components by runs: each row's dark runs, joined with the overlapping runs
 /// of the row above through union-find.
-fn components(dark: &[bool], w: usize, h: usize) -> Vec<Component> {
+fn components(dark: &[bool], w: usize, h: usize) -> Labelled {
     let mut runs: Vec<Run> = Vec::new();
     let mut row_start = vec![0usize; h + 1];
     for y in 0..h {
@@ -259,41 +319,33 @@ fn components(dark: &[bool], w: usize, h: usize) -> Vec<Component> {
         }
     }
     let mut index_of_root: Vec<usize> = vec![usize::MAX; runs.len()];
-    let mut out: Vec<Component> = Vec::new();
-    for i in 0..runs.len() {
+    let mut components: Vec<Component> = Vec::new();
+    let mut component_of_run = Vec::with_capacity(runs.len());
+    for (i, run) in runs.iter().enumerate() {
         let root = find(&mut parent, i);
-        let run = &runs[i];
-        let c = if index_of_root[root] == usize::MAX {
-            index_of_root[root] = out.len();
-            out.push(Component {
+        if index_of_root[root] == usize::MAX {
+            index_of_root[root] = components.len();
+            components.push(Component {
                 x0: run.x0,
                 x1: run.x1 - 1,
                 y0: run.y,
                 y1: run.y,
                 pixels: 0,
-                outline: Vec::new(),
             });
-            out.len() - 1
-        } else {
-            index_of_root[root]
-        };
-        let comp = &mut out[c];
+        }
+        let c = index_of_root[root];
+        component_of_run.push(c);
+        let comp = &mut components[c];
         comp.x0 = comp.x0.min(run.x0);
         comp.x1 = comp.x1.max(run.x1 - 1);
         comp.y1 = comp.y1.max(run.y);
         comp.pixels += run.x1 - run.x0;
-        // Components far too large for a tag are dropped later; their outlines stay small.
-        if comp.outline.len() < 8192 {
-            let y = run.y as f64;
-            comp.outline.extend([
-                [run.x0 as f64, y],
-                [run.x0 as f64, y + 1.0],
-                [run.x1 as f64, y],
-                [run.x1 as f64, y + 1.0],
-            ]);
-        }
     }
-    out
+    Labelled {
+        components,
+        runs,
+        component_of_run,
+    }
 }
 
 fn cross(o: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
@@ -317,7 +369,9 @@ fn convex_hull(points: &[[f64; 2]]) -> Vec<[f64; 2]> {
             Box::new(p.iter().rev())
         };
         for &q in iter {
-            while hull.len() >= start + 2 && cross(hull[hull.len() - 2], hull[hull.len() - 1], q) <= 0.0 {
+            while hull.len() >= start + 2
+                && cross(hull[hull.len() - 2], hull[hull.len() - 1], q) <= 0.0
+            {
                 hull.pop();
             }
             hull.push(q);
@@ -452,28 +506,37 @@ fn intersect(a: ([f64; 2], [f64; 2]), b: ([f64; 2], [f64; 2])) -> Option<[f64; 2
 
 /// Where along `normal` (pixels, outward positive) the grey level rises fastest, near
 /// `point`: the peak of the central difference, to a fraction of a pixel.
-fn edge_offset(image: &GrayImage, point: [f64; 2], normal: [f64; 2], reach: f64) -> Option<(f64, f64)> {
+fn edge_offset(
+    image: &GrayImage,
+    point: [f64; 2],
+    normal: [f64; 2],
+    reach: f64,
+) -> Option<(f64, f64)> {
     const STEP: f64 = 0.25;
     let n = (reach / STEP).ceil() as i32;
     let mut profile = Vec::with_capacity(2 * n as usize + 1);
     for k in -n..=n {
         let s = k as f64 * STEP;
-        profile.push(sample(image, [point[0] + s * normal[0], point[1] + s * normal[1]])?);
+        profile.push(sample(
+            image,
+            [point[0] + s * normal[0], point[1] + s * normal[1]],
+        )?);
     }
     // Difference over one pixel (4 steps), centred.
     let diff: Vec<f64> = (2..profile.len() - 2)
         .map(|i| profile[i + 2] - profile[i - 2])
         .collect();
-    let (best, &peak) = diff
-        .iter()
-        .enumerate()
-        .max_by(|a, b| a.1.total_cmp(b.1))?;
+    let (best, &peak) = diff.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1))?;
     if best == 0 || best + 1 >= diff.len() || peak <= 0.0 {
         return None;
     }
     let (a, b, c) = (diff[best - 1], peak, diff[best + 1]);
     let denom = a - 2.0 * b + c;
-    let frac = if denom < 0.0 { (0.5 * (a - c) / denom).clamp(-0.5, 0.5) } else { 0.0 };
+    let frac = if denom < 0.0 {
+        (0.5 * (a - c) / denom).clamp(-0.5, 0.5)
+    } else {
+        0.0
+    };
     let s = ((best + 2) as f64 + frac - n as f64) * STEP;
     Some((s, peak))
 }
@@ -496,14 +559,17 @@ fn refine_and_decode(
     for _ in 0..2 {
         let side_px = (0..4)
             .map(|i| {
-                let (a, b) = (to_pixel(camera, corners_plane[i]), to_pixel(camera, corners_plane[(i + 1) % 4]));
+                let (a, b) = (
+                    to_pixel(camera, corners_plane[i]),
+                    to_pixel(camera, corners_plane[(i + 1) % 4]),
+                );
                 match (a, b) {
                     (Some(a), Some(b)) => (a[0] - b[0]).hypot(a[1] - b[1]),
                     _ => 0.0,
                 }
             })
             .fold(f64::MAX, f64::min);
-        if !(side_px >= 0.5 * settings.side_px.0) {
+        if side_px.is_nan() || side_px < 0.5 * settings.side_px.0 {
             return None;
         }
         let reach = (side_px / 8.0 * 0.6).clamp(1.5, 6.0);
@@ -539,7 +605,8 @@ fn refine_and_decode(
                 let Some((s, strength)) = edge_offset(image, p, normal, reach) else {
                     // A side that leaves the frame: the tag is not seen whole.
                     if sample(image, [p[0] + reach * normal[0], p[1] + reach * normal[1]]).is_none()
-                        || sample(image, [p[0] - reach * normal[0], p[1] - reach * normal[1]]).is_none()
+                        || sample(image, [p[0] - reach * normal[0], p[1] - reach * normal[1]])
+                            .is_none()
                     {
                         return None;
                     }
@@ -548,7 +615,8 @@ fn refine_and_decode(
                 if strength < settings.min_contrast * 0.25 {
                     continue;
                 }
-                if let Some(plane) = to_plane(camera, [p[0] + s * normal[0], p[1] + s * normal[1]]) {
+                if let Some(plane) = to_plane(camera, [p[0] + s * normal[0], p[1] + s * normal[1]])
+                {
                     points.push(plane);
                 }
             }
@@ -618,14 +686,21 @@ fn cell_value(
     row: f64,
 ) -> Option<f64> {
     let mut sum = 0.0;
-    for (du, dv) in [(0.0, 0.0), (-0.25, -0.25), (0.25, -0.25), (0.25, 0.25), (-0.25, 0.25)] {
+    for (du, dv) in [
+        (0.0, 0.0),
+        (-0.25, -0.25),
+        (0.25, -0.25),
+        (0.25, 0.25),
+        (-0.25, 0.25),
+    ] {
         let q = square_to_quad(corners, (column + 0.5 + du) / 8.0, (row + 0.5 + dv) / 8.0);
         sum += sample(image, to_pixel(camera, q)?)?;
     }
     Some(sum / 5.0)
 }
 
-/// The id, the corner that is the tag's top-left, the bits wrong and the contrast.
+/// The id, the corner that is the tag's top-left, the bits wrong and the contrast, from
+/// the tag's ceiling-plane corners (sampled through the camera model).
 fn decode(
     image: &GrayImage,
     camera: &Camera,
@@ -638,6 +713,32 @@ fn decode(
             *cell = cell_value(image, camera, corners, column as f64, row as f64)?;
         }
     }
+    decode_cells(&cells, settings.min_contrast, settings.max_hamming)
+}
+
+/// Whether the hull's quad (in continuous pixels) looks like a tag before any
+/// refinement: the cells sampled straight in the image (no lens) have a dark border and
+/// decode within two more wrong bits than allowed. Rock, bolts and mesh fail here, at
+/// the cost of 64 samples instead of a refinement.
+fn looks_like_tag(image: &GrayImage, settings: &DetectorSettings, quad: &[[f64; 2]; 4]) -> bool {
+    let mut cells = [[0.0f64; 8]; 8];
+    for (row, cells_row) in cells.iter_mut().enumerate() {
+        for (column, cell) in cells_row.iter_mut().enumerate() {
+            let p = square_to_quad(quad, (column as f64 + 0.5) / 8.0, (row as f64 + 0.5) / 8.0);
+            match sample(image, p) {
+                Some(v) => *cell = v,
+                None => return false,
+            }
+        }
+    }
+    decode_cells(&cells, settings.min_contrast, settings.max_hamming + 2).is_some()
+}
+
+fn decode_cells(
+    cells: &[[f64; 8]; 8],
+    min_contrast: f64,
+    max_hamming: u32,
+) -> Option<(u32, usize, u32, f64)> {
     let mut border: Vec<f64> = Vec::with_capacity(28);
     let mut data: Vec<f64> = Vec::with_capacity(36);
     for (row, cells_row) in cells.iter().enumerate() {
@@ -654,7 +755,7 @@ fn decode(
     let black = border[border.len() / 2];
     let white = data[data.len() * 9 / 10];
     let contrast = white - black;
-    if contrast < settings.min_contrast {
+    if contrast < min_contrast {
         return None;
     }
     let threshold = black + contrast / 2.0;
@@ -679,7 +780,7 @@ fn decode(
         }
         for (id, &known) in CODES.iter().enumerate() {
             let hamming = (code ^ known).count_ones();
-            if hamming <= settings.max_hamming && best.is_none_or(|b| hamming < b.2) {
+            if hamming <= max_hamming && best.is_none_or(|b| hamming < b.2) {
                 best = Some((id as u32, rotation, hamming));
             }
         }

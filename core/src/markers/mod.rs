@@ -113,11 +113,12 @@ pub struct SightingPose {
 }
 
 /// How far a marker's sightings may be from the map the rest gives before it is left
-/// out: 3 cm plus 2 % of the distance to the nearest other anchor (the drift odometry
-/// alone could add over it), and 1.5° in heading.
-pub const MARKER_TOLERANCE_M: f64 = 0.03;
+/// out: 8 cm plus 2 % of the distance to the nearest other anchor (the drift odometry
+/// alone could add over it), and 2° in heading. A marker moved by a decimetre or more is
+/// caught; a survey blunder of a few centimetres is not (its residual shows it).
+pub const MARKER_TOLERANCE_M: f64 = 0.08;
 pub const MARKER_TOLERANCE_PER_M: f64 = 0.02;
-pub const MARKER_TOLERANCE_DEG: f64 = 1.5;
+pub const MARKER_TOLERANCE_DEG: f64 = 2.0;
 
 /// How a sighting's position and heading sigmas grow with the tag's distance from
 /// the camera's axis (per metre of it, on the ceiling).
@@ -140,17 +141,19 @@ pub fn detect_in_survey(
     if survey.markers.is_empty() {
         return (Vec::new(), 0);
     }
-    let sizes = survey
-        .markers
-        .iter()
-        .fold((f64::MAX, 0.0f64), |(a, b), m| (a.min(m.size_m), b.max(m.size_m)));
+    let sizes = survey.markers.iter().fold((f64::MAX, 0.0f64), |(a, b), m| {
+        (a.min(m.size_m), b.max(m.size_m))
+    });
     let frames: Vec<usize> = (0..survey.frames.len())
         .filter(|&i| {
             let f = &survey.frames[i];
             f.role == Role::Reference
                 && !survey.is_skipped(&f.frame_id)
                 && !survey.is_excluded(&f.frame_id)
-                && survey.markers.iter().any(|m| m.on_level(f.level.as_deref()))
+                && survey
+                    .markers
+                    .iter()
+                    .any(|m| m.on_level(f.level.as_deref()))
         })
         .collect();
     let done = AtomicUsize::new(0);
@@ -264,12 +267,16 @@ fn median(mut v: Vec<f64>) -> Option<f64> {
     Some(v[v.len() / 2])
 }
 
+/// Sightings by marker, each marker's apparent scale, and the problems.
+pub type SightingPoses = (
+    BTreeMap<u32, Vec<SightingPose>>,
+    BTreeMap<u32, f64>,
+    Vec<SightingProblem>,
+);
+
 /// Sightings grouped by surveyed marker, each with its pose, and the problems: ids not
 /// in `markers.csv` (or on another level), and sightings that fit poorly.
-pub fn sighting_poses(
-    survey: &Survey,
-    sightings: &[Sighting],
-) -> (BTreeMap<u32, Vec<SightingPose>>, BTreeMap<u32, f64>, Vec<SightingProblem>) {
+pub fn sighting_poses(survey: &Survey, sightings: &[Sighting]) -> SightingPoses {
     let mut problems = Vec::new();
     let mut by_marker: BTreeMap<u32, Vec<&Sighting>> = BTreeMap::new();
     for s in sightings {
@@ -315,7 +322,7 @@ pub fn sighting_poses(
         for s in list {
             let camera = survey.camera(&survey.frames[s.frame]);
             let (pose, rms) = vehicle_pose(camera, marker, &s.detection, scale);
-            if !(rms <= MAX_FIT_RMS_M) {
+            if rms.is_nan() || rms > MAX_FIT_RMS_M {
                 problems.push(SightingProblem {
                     marker_id: id,
                     frame_id: s.frame_id.clone(),
@@ -366,7 +373,10 @@ pub fn anchors_of(
         .into_values()
         .filter(|list| !manual.iter().any(|a| a.frame_id == list[0].frame_id))
         .map(|list| {
-            let weights: Vec<f64> = list.iter().map(|s| 1.0 / (s.sigma[0] * s.sigma[0])).collect();
+            let weights: Vec<f64> = list
+                .iter()
+                .map(|s| 1.0 / (s.sigma[0] * s.sigma[0]))
+                .collect();
             let total: f64 = weights.iter().sum();
             let first = list[0].world_from_vehicle;
             let (mut x, mut y, mut dtheta) = (0.0, 0.0, 0.0);
@@ -393,10 +403,7 @@ pub fn anchors_of(
 }
 
 /// How far a marker's sightings are from `poses` (median position and heading).
-pub fn residual_of(
-    sightings: &[SightingPose],
-    poses: &[Option<Pose2>],
-) -> Option<(f64, f64)> {
+pub fn residual_of(sightings: &[SightingPose], poses: &[Option<Pose2>]) -> Option<(f64, f64)> {
     let mut d = Vec::new();
     let mut h = Vec::new();
     for s in sightings {
@@ -443,11 +450,13 @@ pub fn check_consistency(
 ) -> BTreeMap<u32, (f64, f64)> {
     let mut inconsistent = BTreeMap::new();
     let mut remaining = candidates.clone();
-    while remaining.len() + usize::from(!manual.is_empty()) >= 2 && !cancel.load(Ordering::Relaxed) {
+    while remaining.len() + usize::from(!manual.is_empty()) >= 2 && !cancel.load(Ordering::Relaxed)
+    {
         let checks: Vec<(u32, f64, (f64, f64))> = remaining
             .par_iter()
             .filter_map(|&id| {
-                let others: BTreeSet<u32> = remaining.iter().copied().filter(|&o| o != id).collect();
+                let others: BTreeSet<u32> =
+                    remaining.iter().copied().filter(|&o| o != id).collect();
                 let mut anchors = manual.to_vec();
                 anchors.extend(anchors_of(poses, &others, manual));
                 let solved = solve(&anchors);
@@ -467,6 +476,26 @@ pub fn check_consistency(
         }
         inconsistent.insert(worst, found);
         remaining.remove(&worst);
+    }
+    // A marker that shares frames with a moved one can look as wrong as it while the
+    // moved one is in: each marker left out is checked again against the markers kept,
+    // and comes back if it fits them.
+    let left_out: Vec<u32> = inconsistent.keys().copied().collect();
+    for id in left_out {
+        let mut anchors = manual.to_vec();
+        anchors.extend(anchors_of(poses, &remaining, manual));
+        let solved = solve(&anchors);
+        let Some((offset, heading)) = poses.get(&id).and_then(|s| residual_of(s, &solved)) else {
+            continue;
+        };
+        let distance = distance_to_other_anchors(survey, id, &remaining, manual).unwrap_or(0.0);
+        let tolerance = MARKER_TOLERANCE_M + MARKER_TOLERANCE_PER_M * distance;
+        if offset <= tolerance && heading <= MARKER_TOLERANCE_DEG {
+            inconsistent.remove(&id);
+            remaining.insert(id);
+        } else {
+            inconsistent.insert(id, (offset, heading));
+        }
     }
     inconsistent
 }

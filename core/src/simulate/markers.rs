@@ -101,7 +101,11 @@ pub fn place(
         for j in 0..=intervals {
             let target = length * j as f64 / intervals as f64;
             let k = (0..poses.len())
-                .min_by(|&a, &b| (along[a] - target).abs().total_cmp(&(along[b] - target).abs()))
+                .min_by(|&a, &b| {
+                    (along[a] - target)
+                        .abs()
+                        .total_cmp(&(along[b] - target).abs())
+                })
                 .unwrap_or(0);
             if !picked.contains(&k) {
                 picked.push(k);

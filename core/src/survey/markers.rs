@@ -201,11 +201,16 @@ mod tests {
             let e = parse(&format!("marker_id,family,x,y,theta,size_m\n{row}\n"))
                 .unwrap_err()
                 .to_string();
-            assert!(e.contains(&format!("`{field}`")) && e.contains(":2"), "{row}: {e}");
+            assert!(
+                e.contains(&format!("`{field}`")) && e.contains(":2"),
+                "{row}: {e}"
+            );
         }
-        let e = parse("marker_id,family,x,y,theta,size_m\n1,tag36h11,0,0,0,0.3\n1,tag36h11,1,0,0,0.3\n")
-            .unwrap_err()
-            .to_string();
+        let e = parse(
+            "marker_id,family,x,y,theta,size_m\n1,tag36h11,0,0,0,0.3\n1,tag36h11,1,0,0,0.3\n",
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("twice") && e.contains(":3"), "{e}");
     }
 }

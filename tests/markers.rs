@@ -1,0 +1,286 @@
+//! Fiducial markers on rendered simulations: tags painted at surveyed poses anchor the
+//! map alone (no manual anchor), every tag seen whole is found with its id, a moved
+//! marker is left out, and the corner order agrees with the AprilTag library's own
+//! detector (and OpenCV's, turned by 180 degrees).
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+use timtam_core::Survey;
+use timtam_core::markers::{MarkerStatus, detect_in_survey};
+use timtam_core::params::Params;
+use timtam_core::pipeline::{reference_pose_error, solve_poses};
+use timtam_core::simulate::{SimConfig, SimLens, simulate};
+
+fn simulated(lens: SimLens) -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    let config = SimConfig {
+        seed: 5,
+        length_m: 30.0,
+        lens,
+        marker_spacing_m: Some(4.3),
+        anchors: false,
+        ..SimConfig::default()
+    };
+    simulate(&config, dir.path()).expect("simulates");
+    dir
+}
+
+fn poses(survey: &Survey) -> timtam_core::anchors::ReferencePoses {
+    solve_poses(
+        survey,
+        &survey.all_anchors(),
+        &Default::default(),
+        &Default::default(),
+        &Params::default(),
+        &|_, _, _| {},
+        &AtomicBool::new(false),
+    )
+}
+
+#[test]
+fn markers_alone_anchor_the_map_to_millimetres() {
+    for lens in [SimLens::Pinhole, SimLens::Fisheye] {
+        let dir = simulated(lens);
+        let survey = Survey::load(dir.path()).unwrap();
+        assert!(survey.all_anchors().is_empty() && survey.markers.len() >= 8);
+        let poses = poses(&survey);
+        let error = reference_pose_error(&survey, &poses).unwrap();
+        let markers = poses.markers.as_ref().unwrap();
+        println!(
+            "{lens:?}: {} ({} markers, {} anchors from markers)",
+            error.describe(),
+            markers.markers.len(),
+            markers.anchors_used()
+        );
+        assert!(
+            markers
+                .markers
+                .iter()
+                .all(|m| m.status == MarkerStatus::Used),
+            "{:?}",
+            markers.markers
+        );
+        assert!(
+            error.rms <= 0.005 && error.max <= 0.015,
+            "{lens:?}: {}",
+            error.describe()
+        );
+    }
+}
+
+#[test]
+fn every_tag_seen_whole_is_found_with_its_id() {
+    let dir = simulated(SimLens::Pinhole);
+    let survey = Survey::load(dir.path()).unwrap();
+    let (sightings, searched) = detect_in_survey(&survey, &|_, _| {}, &AtomicBool::new(false));
+    assert_eq!(
+        searched,
+        survey
+            .frames
+            .iter()
+            .filter(|f| f.role == timtam_core::Role::Reference)
+            .count()
+    );
+    let (mut expected, mut found) = (0, 0);
+    for (i, frame) in survey.frames.iter().enumerate() {
+        if frame.role != timtam_core::Role::Reference {
+            continue;
+        }
+        let camera = survey.camera(frame);
+        let gt = frame.gt.unwrap();
+        let k = &camera.intrinsics;
+        for marker in survey
+            .markers
+            .iter()
+            .filter(|m| m.on_level(frame.level.as_deref()))
+        {
+            // Whole: the black square and its quiet zone well inside the image.
+            let quiet = timtam_core::survey::Marker {
+                size_m: marker.size_m * 10.0 / 8.0,
+                ..marker.clone()
+            };
+            let inside = quiet.corners_in_world().iter().all(|w| {
+                camera.world_to_pixel(&gt, *w).is_some_and(|p| {
+                    p[0] > 4.0
+                        && p[1] > 4.0
+                        && p[0] < k.width as f64 - 5.0
+                        && p[1] < k.height as f64 - 5.0
+                })
+            });
+            let seen = sightings
+                .iter()
+                .any(|s| s.frame == i && s.detection.id == marker.marker_id);
+            if inside {
+                expected += 1;
+                found += usize::from(seen);
+            }
+        }
+        // No false ids: every detection is a surveyed tag that is in view there.
+        for s in sightings.iter().filter(|s| s.frame == i) {
+            let marker = survey
+                .markers
+                .iter()
+                .find(|m| m.marker_id == s.detection.id)
+                .unwrap_or_else(|| {
+                    panic!("{}: id {} is not painted", frame.frame_id, s.detection.id)
+                });
+            let centre = camera
+                .world_to_pixel(
+                    &gt,
+                    [marker.world_from_marker.x, marker.world_from_marker.y],
+                )
+                .unwrap();
+            let c = &s.detection.corners_px;
+            let detected = [(c[0][0] + c[2][0]) / 2.0, (c[0][1] + c[2][1]) / 2.0];
+            assert!(
+                (centre[0] - detected[0]).hypot(centre[1] - detected[1]) < 4.0,
+                "{}: tag {} detected at {detected:?}, painted at {centre:?}",
+                frame.frame_id,
+                s.detection.id
+            );
+        }
+    }
+    println!("{found} of {expected} tags seen whole were found");
+    assert!(expected > 100);
+    assert!(
+        found as f64 >= 0.97 * expected as f64,
+        "{found} of {expected}"
+    );
+}
+
+#[test]
+fn a_moved_marker_is_left_out() {
+    let dir = simulated(SimLens::Pinhole);
+    let path = dir.path().join("markers.csv");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    let mut fields: Vec<String> = lines[3].split(',').map(str::to_string).collect();
+    let moved: u32 = fields[0].parse().unwrap();
+    fields[2] = (fields[2].parse::<f64>().unwrap() + 0.3).to_string();
+    lines[3] = fields.join(",");
+    std::fs::write(&path, lines.join("\n") + "\n").unwrap();
+    let survey = Survey::load(dir.path()).unwrap();
+    let poses = poses(&survey);
+    let markers = poses.markers.as_ref().unwrap();
+    for m in &markers.markers {
+        if m.marker_id == moved {
+            assert!(
+                matches!(m.status, MarkerStatus::Inconsistent { offset_m, .. } if (0.2..0.4).contains(&offset_m)),
+                "{m:?}"
+            );
+        } else {
+            assert_eq!(m.status, MarkerStatus::Used, "{m:?}");
+        }
+    }
+    assert!(
+        poses
+            .warnings
+            .iter()
+            .any(|w| w.to_string().contains(&format!("marker {moved}"))
+                && w.to_string().contains("left out"))
+    );
+    let error = reference_pose_error(&survey, &poses).unwrap();
+    assert!(error.rms <= 0.005, "{}", error.describe());
+}
+
+/// Runs `code` with Python; `None` where OpenCV or the AprilTag bindings are missing
+/// (outside CI).
+fn python(code: &str, args: &[&Path]) -> Option<String> {
+    let out = std::process::Command::new("python3")
+        .arg("-c")
+        .arg(code)
+        .args(args)
+        .output();
+    let missing = match &out {
+        Ok(o) if o.status.success() => return Some(String::from_utf8_lossy(&o.stdout).to_string()),
+        Ok(o) => {
+            let stderr = String::from_utf8_lossy(&o.stderr).to_string();
+            assert!(
+                stderr.contains("No module named"),
+                "python failed: {stderr}"
+            );
+            stderr
+        }
+        Err(e) => format!("python3 cannot be started: {e}"),
+    };
+    assert!(
+        std::env::var("CI").map_or(true, |v| v != "true"),
+        "pupil-apriltags or OpenCV is not installed: CI must check the tag convention with them ({missing})"
+    );
+    eprintln!("skipped: {missing}");
+    None
+}
+
+#[test]
+fn corners_agree_with_the_apriltag_library_and_opencv() {
+    let dir = simulated(SimLens::Pinhole);
+    let survey = Survey::load(dir.path()).unwrap();
+    let (sightings, _) = detect_in_survey(&survey, &|_, _| {}, &AtomicBool::new(false));
+    // A few frames, each with a tag near the middle of the image.
+    let picks: Vec<_> = sightings
+        .iter()
+        .filter(|s| {
+            let c = s.detection.corners_px[0];
+            (c[0] - 320.0).abs() < 200.0 && (c[1] - 240.0).abs() < 150.0
+        })
+        .take(6)
+        .collect();
+    assert!(picks.len() >= 4);
+    let code = r#"
+import sys, numpy as np, cv2, pupil_apriltags
+from PIL import Image
+apriltag = pupil_apriltags.Detector(families='tag36h11')
+opencv = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11))
+for path in sys.argv[1:]:
+    im = np.array(Image.open(path).convert('L'))
+    for d in apriltag.detect(im):
+        print(path, 'apriltag', d.tag_id, ' '.join('%.3f %.3f' % (x, y) for x, y in d.corners))
+    corners, ids, _ = opencv.detectMarkers(im)
+    for c, i in zip(corners, [] if ids is None else ids.ravel()):
+        print(path, 'opencv', i, ' '.join('%.3f %.3f' % (x, y) for x, y in c.reshape(4, 2)))
+"#;
+    let paths: Vec<std::path::PathBuf> = picks
+        .iter()
+        .map(|s| survey.image_path(&survey.frames[s.frame]))
+        .collect();
+    let args: Vec<&Path> = paths.iter().map(|p| p.as_path()).collect();
+    let Some(out) = python(code, &args) else {
+        return;
+    };
+    let mut checked = [0, 0];
+    for (s, path) in picks.iter().zip(&paths) {
+        for line in out.lines() {
+            let parts: Vec<&str> = line.split_whitespace().collect();
+            if parts[0] != path.display().to_string()
+                || parts[2].parse::<u32>().ok() != Some(s.detection.id)
+            {
+                continue;
+            }
+            let theirs: Vec<[f64; 2]> = parts[3..]
+                .chunks(2)
+                .map(|p| [p[0].parse().unwrap(), p[1].parse().unwrap()])
+                .collect();
+            // The AprilTag library lists bottom-left, bottom-right, top-right,
+            // top-left, with a pixel's centre at +0.5; OpenCV lists its own top-left
+            // first, which is the tag's bottom-right (its image is turned by 180°).
+            // OpenCV refines no corner by default: its corners are whole pixels.
+            let (order, offset, k, tolerance) = match parts[1] {
+                "apriltag" => ([3, 2, 1, 0], 0.5, 0, 0.5),
+                _ => ([2, 3, 0, 1], 0.0, 1, 1.6),
+            };
+            for (mine, &j) in s.detection.corners_px.iter().zip(&order) {
+                let t = [theirs[j][0] - offset, theirs[j][1] - offset];
+                let d = (mine[0] - t[0]).hypot(mine[1] - t[1]);
+                assert!(
+                    d < tolerance,
+                    "{} {line}: corner {mine:?} vs {t:?}",
+                    parts[1]
+                );
+            }
+            checked[k] += 1;
+        }
+    }
+    assert!(checked[0] >= 4 && checked[1] >= 4, "checked {checked:?}");
+}
