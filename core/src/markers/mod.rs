@@ -6,6 +6,7 @@
 //! with the odometry, the images and the other anchors (a marker knocked off or moved).
 
 pub mod detect;
+pub(crate) mod solve;
 pub mod tag36h11;
 
 pub use detect::{Detection, DetectorSettings, detect};
