@@ -80,9 +80,16 @@ pub fn detect(image: &GrayImage, camera: &Camera, settings: &DetectorSettings) -
         .iter()
         .map(|c| {
             let (bw, bh) = ((c.x1 - c.x0 + 1) as f64, (c.y1 - c.y0 + 1) as f64);
+            // A tag seen whole: of its size, off the image's border, with its black
+            // ring and cells filling a fair share of its box.
             bw.max(bh) >= side_min * 0.7
                 && bw.max(bh) <= side_max * 1.45
+                && c.x0 > 0
+                && c.y0 > 0
+                && c.x1 + 1 < small.w
+                && c.y1 + 1 < small.h
                 && c.pixels as f64 >= 0.25 * side_min * side_min
+                && c.pixels as f64 <= side_max * side_max
                 && c.pixels as f64 >= 0.2 * bw * bh
         })
         .collect();
@@ -91,10 +98,10 @@ pub fn detect(image: &GrayImage, camera: &Camera, settings: &DetectorSettings) -
             continue;
         };
         let quad_px = quad.map(|[x, y]| [x * d, y * d]);
-        if !looks_like_tag(image, settings, &quad_px) {
+        if !looks_like_tag(image, settings, &quad_px, decimate) {
             continue;
         }
-        let Some(detection) = refine_and_decode(image, camera, settings, quad_px) else {
+        let Some(detection) = refine_and_decode(image, camera, settings, quad_px, d) else {
             continue;
         };
         match found.iter_mut().find(|f| f.id == detection.id) {
@@ -146,22 +153,26 @@ impl Small {
     /// Dark pixels: below the middle of the grey levels around them (the minimum and
     /// maximum of `tile`-pixel tiles, widened by a tile each way), where those differ by
     /// at least `min_contrast`.
-    fn threshold(&self, tile: usize, min_contrast: f64) -> Vec<bool> {
+    fn threshold(&self, tile: usize, min_contrast: f64) -> DarkMask {
         let (w, h) = (self.w, self.h);
         let (tw, th) = (w.div_ceil(tile), h.div_ceil(tile));
         let mut lo = vec![255u8; tw * th];
         let mut hi = vec![0u8; tw * th];
-        for y in 0..h {
-            let row = &self.pixels[y * w..(y + 1) * w];
-            let t_row = (y / tile) * tw;
-            for (tx, chunk) in row.chunks(tile).enumerate() {
-                let (mut a, mut b) = (lo[t_row + tx], hi[t_row + tx]);
-                for &v in chunk {
-                    a = a.min(v);
-                    b = b.max(v);
+        // Down each band of tile rows element-wise (vectorised), then across each tile.
+        let (mut col_lo, mut col_hi) = (vec![255u8; w], vec![0u8; w]);
+        for ty in 0..th {
+            col_lo.fill(255);
+            col_hi.fill(0);
+            for y in ty * tile..((ty + 1) * tile).min(h) {
+                let row = &self.pixels[y * w..(y + 1) * w];
+                for ((l, u), &v) in col_lo.iter_mut().zip(col_hi.iter_mut()).zip(row) {
+                    *l = (*l).min(v);
+                    *u = (*u).max(v);
                 }
-                lo[t_row + tx] = a;
-                hi[t_row + tx] = b;
+            }
+            for (tx, (l, u)) in col_lo.chunks(tile).zip(col_hi.chunks(tile)).enumerate() {
+                lo[ty * tw + tx] = l.iter().copied().min().unwrap_or(255);
+                hi[ty * tw + tx] = u.iter().copied().max().unwrap_or(0);
             }
         }
         let mut lo3 = vec![255u8; tw * th];
@@ -191,19 +202,37 @@ impl Small {
                 }
             })
             .collect();
-        let mut dark = vec![false; w * h];
+        let words = w.div_ceil(64);
+        let mut dark = vec![0u64; words * h];
+        // Each row of tiles' thresholds spread over the pixels once.
+        let mut t_px = vec![0u8; w];
         for y in 0..h {
-            let t_row = &threshold[(y / tile) * tw..(y / tile + 1) * tw];
-            let row = &self.pixels[y * w..(y + 1) * w];
-            let out = &mut dark[y * w..(y + 1) * w];
-            for ((o, r), &t) in out.chunks_mut(tile).zip(row.chunks(tile)).zip(t_row) {
-                for (o, &v) in o.iter_mut().zip(r) {
-                    *o = v < t;
+            if y % tile == 0 {
+                let t_row = &threshold[(y / tile) * tw..(y / tile + 1) * tw];
+                for (chunk, &t) in t_px.chunks_mut(tile).zip(t_row) {
+                    chunk.fill(t);
                 }
             }
+            let row = &self.pixels[y * w..(y + 1) * w];
+            let bits = &mut dark[y * words..(y + 1) * words];
+            for ((word, pixels), thresholds) in
+                bits.iter_mut().zip(row.chunks(64)).zip(t_px.chunks(64))
+            {
+                let mut acc = 0u64;
+                for (k, (&v, &t)) in pixels.iter().zip(thresholds).enumerate() {
+                    acc |= ((v < t) as u64) << k;
+                }
+                *word = acc;
+            }
         }
-        dark
+        DarkMask { words, bits: dark }
     }
+}
+
+/// Dark pixels as bits, 64 to a word, each row starting a new word.
+struct DarkMask {
+    words: usize,
+    bits: Vec<u64>,
 }
 
 /// A 4-connected component of dark pixels: its bounding box and size.
@@ -229,44 +258,54 @@ struct Labelled {
 }
 
 impl Labelled {
-    /// The outlines (each row's left and right ends, at pixel edges) of the components
-    /// marked in `wanted`, gathered in one pass over the runs.
+    /// The outlines of the components marked in `wanted`, gathered in one pass over the
+    /// runs: at each pixel-edge line `y` the leftmost and rightmost corner of the rows
+    /// above and below it, in order of `y` then `x` (what the hull needs, unsorted).
     fn outlines(&self, wanted: &[bool]) -> Vec<Vec<[f64; 2]>> {
         let mut slot = vec![usize::MAX; self.components.len()];
-        let mut out: Vec<Vec<[f64; 2]>> = Vec::new();
+        let mut spans: Vec<Vec<(usize, usize, usize)>> = Vec::new();
         for (c, &w) in wanted.iter().enumerate() {
             if w {
-                slot[c] = out.len();
-                out.push(Vec::new());
+                slot[c] = spans.len();
+                spans.push(Vec::new());
             }
         }
         // Each component's leftmost and rightmost dark pixel per row (runs come in row
-        // order): four points a row, whatever the runs inside.
-        let mut row_span: Vec<Option<(usize, usize, usize)>> = vec![None; out.len()];
-        let flush = |k: usize, span: (usize, usize, usize), out: &mut Vec<Vec<[f64; 2]>>| {
-            let (y, x0, x1) = (span.0 as f64, span.1 as f64, span.2 as f64);
-            out[k].extend([[x0, y], [x0, y + 1.0], [x1, y], [x1, y + 1.0]]);
-        };
+        // order).
         for (run, &c) in self.runs.iter().zip(&self.component_of_run) {
             let k = slot[c];
             if k == usize::MAX {
                 continue;
             }
-            row_span[k] = match row_span[k] {
-                Some((y, x0, x1)) if y == run.y => Some((y, x0.min(run.x0), x1.max(run.x1))),
-                Some(span) => {
-                    flush(k, span, &mut out);
-                    Some((run.y, run.x0, run.x1))
+            match spans[k].last_mut() {
+                Some((y, x0, x1)) if *y == run.y => {
+                    *x0 = (*x0).min(run.x0);
+                    *x1 = (*x1).max(run.x1);
                 }
-                None => Some((run.y, run.x0, run.x1)),
-            };
-        }
-        for (k, span) in row_span.into_iter().enumerate() {
-            if let Some(span) = span {
-                flush(k, span, &mut out);
+                _ => spans[k].push((run.y, run.x0, run.x1)),
             }
         }
-        out
+        spans
+            .into_iter()
+            .map(|rows| {
+                let mut points = Vec::with_capacity(2 * rows.len() + 2);
+                let mut above: Option<(usize, usize)> = None;
+                for &(y, x0, x1) in &rows {
+                    let (l, r) = match above {
+                        Some((a0, a1)) => (x0.min(a0), x1.max(a1)),
+                        None => (x0, x1),
+                    };
+                    points.push([l as f64, y as f64]);
+                    points.push([r as f64, y as f64]);
+                    above = Some((x0, x1));
+                }
+                if let (Some(&(y, _, _)), Some((a0, a1))) = (rows.last(), above) {
+                    points.push([a0 as f64, (y + 1) as f64]);
+                    points.push([a1 as f64, (y + 1) as f64]);
+                }
+                points
+            })
+            .collect()
     }
 }
 
@@ -280,23 +319,42 @@ fn find(parent: &mut [usize], mut i: usize) -> usize {
 
 /// Connected components by runs: each row's dark runs, joined with the overlapping runs
 /// of the row above through union-find.
-fn components(dark: &[bool], w: usize, h: usize) -> Labelled {
+fn components(dark: &DarkMask, w: usize, h: usize) -> Labelled {
     let mut runs: Vec<Run> = Vec::new();
     let mut row_start = vec![0usize; h + 1];
     for y in 0..h {
         row_start[y] = runs.len();
-        let row = &dark[y * w..(y + 1) * w];
-        let mut x = 0;
-        while x < w {
-            if row[x] {
-                let x0 = x;
-                while x < w && row[x] {
-                    x += 1;
+        // Runs from the bit transitions: bit p of `edges` is set where pixel p differs
+        // from pixel p - 1; the bits past the row's end are clear.
+        let mut carry = 0u64;
+        let mut start = 0usize;
+        for (i, &word) in dark.bits[y * dark.words..(y + 1) * dark.words]
+            .iter()
+            .enumerate()
+        {
+            let mut edges = word ^ ((word << 1) | carry);
+            carry = word >> 63;
+            while edges != 0 {
+                let p = edges.trailing_zeros() as usize;
+                let x = i * 64 + p;
+                if (word >> p) & 1 == 1 {
+                    start = x;
+                } else {
+                    runs.push(Run {
+                        y,
+                        x0: start,
+                        x1: x,
+                    });
                 }
-                runs.push(Run { y, x0, x1: x });
-            } else {
-                x += 1;
+                edges &= edges - 1;
             }
+        }
+        if carry == 1 {
+            runs.push(Run {
+                y,
+                x0: start,
+                x1: w,
+            });
         }
     }
     row_start[h] = runs.len();
@@ -352,10 +410,9 @@ fn cross(o: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
     (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
 }
 
-/// The convex hull (Andrew's monotone chain), in order of positive signed area.
+/// The convex hull (Andrew's monotone chain) of points given in order of `y`, then `x`.
 fn convex_hull(points: &[[f64; 2]]) -> Vec<[f64; 2]> {
     let mut p = points.to_vec();
-    p.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
     p.dedup();
     if p.len() < 3 {
         return p;
@@ -420,8 +477,8 @@ fn quad_of(outline: &[[f64; 2]], side_min: f64) -> Option<[[f64; 2]; 4]> {
     let k = farthest(&mut (bi + 1..bj))?;
     let l = farthest(&mut (bj + 1..n).chain(0..bi))?;
     let quad = [hull[bi], hull[k], hull[bj], hull[l]];
-    let area = polygon_area(&quad);
-    let hull_area = polygon_area(&hull);
+    let area = polygon_area(&quad).abs();
+    let hull_area = polygon_area(&hull).abs();
     if area <= 0.0 || area < 0.8 * hull_area {
         return None;
     }
@@ -548,6 +605,7 @@ fn refine_and_decode(
     camera: &Camera,
     settings: &DetectorSettings,
     quad_px: [[f64; 2]; 4],
+    decimate: f64,
 ) -> Option<Detection> {
     let mut corners_plane = [[0.0; 2]; 4];
     for (c, p) in corners_plane.iter_mut().zip(quad_px) {
@@ -556,7 +614,7 @@ fn refine_and_decode(
     let mut edge_rms = 0.0;
     // Twice: first along the straight sides of the hull's quad, then along the sides
     // as the lens bends them (straight on the ceiling).
-    for _ in 0..2 {
+    for pass in 0..2 {
         let side_px = (0..4)
             .map(|i| {
                 let (a, b) = (
@@ -572,7 +630,12 @@ fn refine_and_decode(
         if side_px.is_nan() || side_px < 0.5 * settings.side_px.0 {
             return None;
         }
-        let reach = (side_px / 8.0 * 0.6).clamp(1.5, 6.0);
+        // The hull's corners are good to a pixel of the image the components were found
+        // on: the first pass looks that far either way.
+        let reach =
+            (side_px / 8.0 * 0.6)
+                .clamp(1.5, 6.0)
+                .max(if pass == 0 { 1.5 * decimate } else { 0.0 });
         let centre = corners_plane
             .iter()
             .fold([0.0, 0.0], |a, p| [a[0] + p[0] / 4.0, a[1] + p[1] / 4.0]);
@@ -720,7 +783,12 @@ fn decode(
 /// refinement: the cells sampled straight in the image (no lens) have a dark border and
 /// decode within two more wrong bits than allowed. Rock, bolts and mesh fail here, at
 /// the cost of 64 samples instead of a refinement.
-fn looks_like_tag(image: &GrayImage, settings: &DetectorSettings, quad: &[[f64; 2]; 4]) -> bool {
+fn looks_like_tag(
+    image: &GrayImage,
+    settings: &DetectorSettings,
+    quad: &[[f64; 2]; 4],
+    decimate: usize,
+) -> bool {
     let mut cells = [[0.0f64; 8]; 8];
     for (row, cells_row) in cells.iter_mut().enumerate() {
         for (column, cell) in cells_row.iter_mut().enumerate() {
@@ -731,7 +799,12 @@ fn looks_like_tag(image: &GrayImage, settings: &DetectorSettings, quad: &[[f64; 
             }
         }
     }
-    decode_cells(&cells, settings.min_contrast, settings.max_hamming + 2).is_some()
+    decode_cells(
+        &cells,
+        settings.min_contrast,
+        settings.max_hamming + 2 * decimate as u32,
+    )
+    .is_some()
 }
 
 fn decode_cells(
