@@ -862,3 +862,84 @@ fn opened_at(config: &Path, survey: &Path) -> Harness<'static, Studio> {
     settle(&mut h);
     h
 }
+
+#[test]
+fn survey_marks_are_drawn_listed_rejected_and_the_rejection_undone() {
+    // A fixed folder: the snapshot shows no temporary path.
+    let survey = Path::new("/tmp/timtam-studio-marks");
+    let _ = std::fs::remove_dir_all(survey);
+    let config = timtam_core::simulate::SimConfig {
+        seed: 3,
+        length_m: 20.0,
+        marker_spacing_m: Some(4.0),
+        anchors: false,
+        ..Default::default()
+    };
+    timtam_core::simulate::simulate(&config, survey).expect("simulates");
+    let dir = tempfile::tempdir().unwrap();
+    let mut studio = Studio::new(Some(dir.path().join("config")));
+    studio.open(survey);
+    let mut h = harness(studio);
+    settle(&mut h);
+    let first = {
+        let markers = h.state().poses.as_ref().unwrap().markers.clone().unwrap();
+        assert!(
+            markers
+                .markers
+                .iter()
+                .all(|m| m.status == timtam_core::markers::MarkerStatus::Used),
+            "{:?}",
+            markers.markers
+        );
+        markers.markers[0].clone()
+    };
+    h.get_by_label_contains("anchors from");
+    // Picking a marker in the list selects it and centres the map on it.
+    let name = format!("{} ({})", first.marker_id, first.level.clone().unwrap());
+    h.get_by_label(&name).scroll_to_me();
+    h.run_steps(2);
+    h.get_by_label(&name).click();
+    h.run_steps(4);
+    assert_eq!(
+        h.state().selection,
+        Some(timtam_studio::studio::Selection::Marker(first.marker_id))
+    );
+    h.get_by_label_contains("seen by");
+    h.state_mut().view.metres_per_point = 0.004;
+    h.run_steps(4);
+    picture(&mut h, "studio-marks", Region::Canvas);
+    // Reject it: the poses re-solve without it.
+    h.get_all_by_label("Reject").next().unwrap().click();
+    h.run_steps(4);
+    assert!(
+        h.state()
+            .project
+            .editable
+            .rejected_markers
+            .contains(&first.marker_id)
+    );
+    settle(&mut h);
+    let status = |h: &Harness<'static, Studio>| {
+        h.state()
+            .poses
+            .as_ref()
+            .unwrap()
+            .markers
+            .as_ref()
+            .unwrap()
+            .markers
+            .iter()
+            .find(|m| m.marker_id == first.marker_id)
+            .unwrap()
+            .status
+            .clone()
+    };
+    assert_eq!(status(&h), timtam_core::markers::MarkerStatus::Rejected);
+    h.get_by_label_contains("rejected,");
+    // Undo brings it back.
+    h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::Z);
+    h.run_steps(4);
+    assert!(h.state().project.editable.rejected_markers.is_empty());
+    settle(&mut h);
+    assert_eq!(status(&h), timtam_core::markers::MarkerStatus::Used);
+}

@@ -203,6 +203,49 @@ pub fn poses(frames: usize, anchor_every: usize) -> Result<()> {
 
 /// `timtam bench register`: each rendered frame registered to its next two, on one
 /// thread and on all cores, with the error against the poses they were rendered at.
+/// `timtam bench markers`: detection time per frame without and with tags in view.
+pub fn markers(frames: usize) -> Result<()> {
+    use rayon::prelude::*;
+    use timtam_core::markers::{DetectorSettings, detect};
+    use timtam_core::simulate::markers::PaintedTag;
+    let spacing_m = 0.5;
+    eprintln!("rendering {frames} 640x480 frames without and {frames} with a tag...");
+    let (camera, plain) = timtam_core::simulate::render_drift_frames(7, frames, spacing_m);
+    // A tag every 4 m along the drift, 0.4 m to the side: each frame sees one or two.
+    let tags: Vec<PaintedTag> = (0..frames.div_ceil(8) + 1)
+        .map(|i| PaintedTag {
+            id: (i * 7 % 587) as u32,
+            world_from_tag: Pose2::new(3.0 + i as f64 * 4.0, 0.6, i as f64 * 0.7),
+            size_m: 0.25,
+        })
+        .collect();
+    let (_, tagged) =
+        timtam_core::simulate::render_drift_frames_with_tags(7, frames, spacing_m, tags);
+    let settings = DetectorSettings::for_camera(&camera, (0.25, 0.25));
+    for (what, images) in [("no tag in view", &plain), ("tags in view", &tagged)] {
+        let start = Instant::now();
+        let found: usize = images
+            .iter()
+            .map(|im| detect(im, &camera, &settings).len())
+            .sum();
+        let serial_s = start.elapsed().as_secs_f64();
+        let start = Instant::now();
+        let again: usize = images
+            .par_iter()
+            .map(|im| detect(im, &camera, &settings).len())
+            .sum();
+        let parallel_s = start.elapsed().as_secs_f64();
+        println!(
+            "frames with {what}: {:.2} ms a frame on one thread, {:.2} ms on {} cores ({:.0} frames/s); {found} tags found ({again} in parallel)",
+            1e3 * serial_s / images.len() as f64,
+            1e3 * parallel_s / images.len() as f64,
+            rayon::current_num_threads(),
+            images.len() as f64 / parallel_s
+        );
+    }
+    Ok(())
+}
+
 pub fn register(frames: usize, spacing_m: f64) -> Result<()> {
     use rayon::prelude::*;
     use timtam_core::preprocess::ProjectionTable;

@@ -171,6 +171,13 @@ enum BenchCommand {
         #[arg(long = "spacing-m", default_value_t = 0.5)]
         spacing_m: f64,
     },
+    /// Survey-mark detection on 640x480 frames rendered in memory, with no tag in view
+    /// and with one: time per frame on one thread and on all.
+    Markers {
+        /// Frames to render of each kind.
+        #[arg(long, default_value_t = 100)]
+        frames: usize,
+    },
 }
 
 #[derive(Subcommand)]
@@ -326,6 +333,7 @@ pub fn run() -> Result<()> {
             bench::studio(length_m, frames)
         }
         Some(Command::Bench(BenchCommand::Stages { frames })) => bench::stages(frames.max(1)),
+        Some(Command::Bench(BenchCommand::Markers { frames })) => bench::markers(frames.max(1)),
         Some(Command::Bench(BenchCommand::Register { frames, spacing_m })) => {
             bench::register(frames.max(3), spacing_m)
         }

@@ -59,6 +59,8 @@ pub enum Selection {
     },
     /// An edge of the pose solve, by its review key.
     Edge((timtam_core::anchors::EdgeKind, String, String)),
+    /// A surveyed marker, by id.
+    Marker(u32),
 }
 
 /// The right-hand panel's tabs.
@@ -344,7 +346,9 @@ impl Studio {
     fn after_edit(&mut self, kind: EditKind, before: &Editable) {
         self.autosave();
         match kind {
-            EditKind::Anchors | EditKind::Edges | EditKind::Curation => self.start_build(None),
+            EditKind::Anchors | EditKind::Edges | EditKind::Curation | EditKind::Markers => {
+                self.start_build(None)
+            }
             EditKind::Params => {
                 self.reset_params_editor();
                 if before.params.mosaic != self.project.editable.params.mosaic {

@@ -205,6 +205,8 @@ pub enum EditKind {
     /// Reviews of the pose solve's edges.
     Edges,
     InitialPoses,
+    /// Markers a reviewer left out or brought back.
+    Markers,
     Params,
     Verdicts,
 }

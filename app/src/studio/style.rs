@@ -81,3 +81,14 @@ pub const MASK_NO_MAP: Color32 = Color32::from_rgb(240, 70, 70);
 pub const MASK_NO_MATCH: Color32 = Color32::from_rgb(250, 170, 40);
 /// A frame a curator left out of the map.
 pub const EXCLUDED_FRAME: Color32 = Color32::from_rgb(160, 160, 160);
+
+/// A surveyed marker whose sightings anchor the map.
+pub const MARKER_USED: Color32 = Color32::from_rgb(90, 220, 110);
+/// A marker left out: its sightings disagree with the rest of the map.
+pub const MARKER_INCONSISTENT: Color32 = Color32::from_rgb(240, 60, 60);
+/// A marker a reviewer left out.
+pub const MARKER_REJECTED: Color32 = Color32::from_rgb(160, 160, 160);
+/// A surveyed marker no frame saw whole.
+pub const MARKER_NOT_SEEN: Color32 = Color32::from_rgb(120, 170, 255);
+/// Where one sighting puts its tag under the solved poses.
+pub const MARKER_SIGHTING: Color32 = Color32::from_rgba_unmultiplied_const(255, 255, 255, 140);

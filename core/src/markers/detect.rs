@@ -321,9 +321,9 @@ fn find(parent: &mut [usize], mut i: usize) -> usize {
 /// of the row above through union-find.
 fn components(dark: &DarkMask, w: usize, h: usize) -> Labelled {
     let mut runs: Vec<Run> = Vec::new();
-    let mut row_start = vec![0usize; h + 1];
+    let mut row_start = Vec::with_capacity(h + 1);
     for y in 0..h {
-        row_start[y] = runs.len();
+        row_start.push(runs.len());
         // Runs from the bit transitions: bit p of `edges` is set where pixel p differs
         // from pixel p - 1; the bits past the row's end are clear.
         let mut carry = 0u64;
@@ -357,7 +357,7 @@ fn components(dark: &DarkMask, w: usize, h: usize) -> Labelled {
             });
         }
     }
-    row_start[h] = runs.len();
+    row_start.push(runs.len());
     let mut parent: Vec<usize> = (0..runs.len()).collect();
     for y in 1..h {
         let (mut a, a_end) = (row_start[y - 1], row_start[y]);

@@ -732,13 +732,23 @@ pub fn render_drift_frames(
     count: usize,
     spacing_m: f64,
 ) -> (Camera, Vec<crate::imageio::GrayImage>) {
+    render_drift_frames_with_tags(seed, count, spacing_m, Vec::new())
+}
+
+/// [`render_drift_frames`] with survey marks painted on the ceiling.
+pub fn render_drift_frames_with_tags(
+    seed: u64,
+    count: usize,
+    spacing_m: f64,
+    tags: Vec<markers::PaintedTag>,
+) -> (Camera, Vec<crate::imageio::GrayImage>) {
     let config = SimConfig {
         seed,
         ..SimConfig::default()
     };
     let camera = cameras(&config).remove(0);
     let mine = Mine::new(60.0);
-    let ceiling = level_ceiling(&config, mine::LEVEL_UPPER, None);
+    let ceiling = level_ceiling(&config, mine::LEVEL_UPPER, None).with_tags(tags);
     let scene = level_scene(&mine, mine::LEVEL_UPPER, &ceiling);
     let rays = RayTable::new(&camera);
     let exposure = mapping_exposure();

@@ -5,11 +5,13 @@
 //! the furniture ([`furniture`]: scale bar, north arrow, cursor readout, legends).
 
 mod furniture;
+mod marks;
 mod masks;
 mod overlays;
 mod tools;
 mod view;
 
+pub use marks::{marker_colour, marker_summary};
 pub use masks::mask_colour;
 pub use overlays::edge_colour;
 pub use view::{CanvasView, nice_length};
@@ -31,6 +33,8 @@ pub struct Overlays {
     pub imported: bool,
     /// The pose solve's registration edges, coloured by residual.
     pub edges: bool,
+    /// Surveyed markers and where their sightings put them.
+    pub marks: bool,
 }
 
 impl Default for Overlays {
@@ -46,6 +50,7 @@ impl Default for Overlays {
             results: true,
             imported: true,
             edges: false,
+            marks: true,
         }
     }
 }

@@ -119,6 +119,7 @@ pub(super) fn draw_overlays(studio: &Studio, painter: &egui::Painter, rect: Rect
     for draw in draws {
         draw(&o);
     }
+    super::marks::draw_marks(studio, painter, rect);
 }
 
 fn draw_odometry(o: &Overlay) {

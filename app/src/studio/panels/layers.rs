@@ -53,8 +53,11 @@ pub(super) fn layers_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
         ui.checkbox(&mut o.imported, "Imported g2o graph");
     }
     ui.checkbox(&mut o.edges, "Registration edges (by residual)");
+    ui.checkbox(&mut o.marks, "Survey marks (by status)");
     ui.separator();
     edges_ui(studio, ui);
+    ui.separator();
+    super::marks::marks_ui(studio, ui);
     ui.separator();
     anchors_ui(studio, ui);
     ui.separator();
@@ -276,6 +279,9 @@ pub(super) fn selection_ui(studio: &mut Studio, ui: &mut egui::Ui) {
     };
     ui.heading("Selected");
     match sel {
+        Selection::Marker(id) => {
+            ui.label(format!("survey mark {id}"));
+        }
         Selection::Frame(i) => {
             if let Some(f) = survey.frames.get(i) {
                 ui.label(format!(

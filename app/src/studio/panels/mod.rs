@@ -9,6 +9,7 @@ mod curation;
 mod import_bag;
 mod inspector;
 mod layers;
+mod marks;
 mod menu;
 mod params;
 mod runs;
