@@ -53,7 +53,9 @@ pub(super) fn layers_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
         ui.checkbox(&mut o.imported, "Imported g2o graph");
     }
     ui.checkbox(&mut o.edges, "Registration edges (by residual)");
-    ui.checkbox(&mut o.marks, "Survey marks (by status)");
+    if studio.survey.as_ref().is_some_and(|s| !s.markers.is_empty()) {
+        ui.checkbox(&mut studio.overlays.marks, "Survey marks (by status)");
+    }
     ui.separator();
     edges_ui(studio, ui);
     ui.separator();
