@@ -65,9 +65,10 @@ pub fn detect(image: &GrayImage, camera: &Camera, settings: &DetectorSettings) -
         return Vec::new();
     }
     // Components are found on a half-resolution image when tags are large enough (24
-    // pixels or more wherever they are seen); edges and codes are read at full
+    // pixels or more where they are largest; the smallest, at the edges of a strongly
+    // distorting lens, may then be missed); edges and codes are read at full
     // resolution.
-    let decimate = if settings.side_px.0 >= 24.0 { 2 } else { 1 };
+    let decimate = if settings.side_px.1 >= 36.0 { 2 } else { 1 };
     let small = Small::new(image, decimate);
     let tile = ((settings.side_px.1 / decimate as f64 / 6.0).round() as usize).clamp(2, 16);
     let dark = small.threshold(tile, settings.min_contrast);
@@ -91,6 +92,7 @@ pub fn detect(image: &GrayImage, camera: &Camera, settings: &DetectorSettings) -
                 && c.pixels as f64 >= 0.25 * side_min * side_min
                 && c.pixels as f64 <= side_max * side_max
                 && c.pixels as f64 >= 0.2 * bw * bh
+                && bw.max(bh) <= 2.0 * bw.min(bh)
         })
         .collect();
     for outline in labelled.outlines(&candidate) {
@@ -479,7 +481,7 @@ fn quad_of(outline: &[[f64; 2]], side_min: f64) -> Option<[[f64; 2]; 4]> {
     let quad = [hull[bi], hull[k], hull[bj], hull[l]];
     let area = polygon_area(&quad).abs();
     let hull_area = polygon_area(&hull).abs();
-    if area <= 0.0 || area < 0.8 * hull_area {
+    if area <= 0.0 || area < 0.7 * hull_area {
         return None;
     }
     let sides: Vec<f64> = (0..4)

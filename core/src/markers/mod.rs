@@ -53,8 +53,9 @@ pub struct MarkerReport {
     pub status: MarkerStatus,
     /// The tag's height above the nominal ceiling plane its apparent size gives, metres.
     pub height_offset_m: Option<f64>,
-    /// Median distance between the poses its sightings imply and the solved poses, mm
-    /// (after the solve; for a marker left out, the poses solved without it).
+    /// Median distance between the poses its sightings imply and the solved poses, mm,
+    /// each sighting weighted as its anchor is (after the solve; for a marker left out,
+    /// the poses solved without it).
     pub residual_mm: Option<f64>,
     /// The same for heading, degrees.
     pub residual_deg: Option<f64>,
@@ -403,17 +404,36 @@ pub fn anchors_of(
         .collect()
 }
 
-/// How far a marker's sightings are from `poses` (median position and heading).
+/// How far a marker's sightings are from `poses`: the medians of position and heading
+/// differences, each sighting weighted as its anchor is (those near the camera's axis
+/// count most).
 pub fn residual_of(sightings: &[SightingPose], poses: &[Option<Pose2>]) -> Option<(f64, f64)> {
     let mut d = Vec::new();
     let mut h = Vec::new();
     for s in sightings {
         if let Some(Some(p)) = poses.get(s.frame) {
-            d.push((p.x - s.world_from_vehicle.x).hypot(p.y - s.world_from_vehicle.y));
-            h.push(wrap_angle(p.theta - s.world_from_vehicle.theta).abs());
+            let w = 1.0 / (s.sigma[0] * s.sigma[0]);
+            d.push((
+                (p.x - s.world_from_vehicle.x).hypot(p.y - s.world_from_vehicle.y),
+                w,
+            ));
+            h.push((wrap_angle(p.theta - s.world_from_vehicle.theta).abs(), w));
         }
     }
-    Some((median(d)?, median(h)?.to_degrees()))
+    Some((weighted_median(d)?, weighted_median(h)?.to_degrees()))
+}
+
+fn weighted_median(mut v: Vec<(f64, f64)>) -> Option<f64> {
+    v.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let total: f64 = v.iter().map(|x| x.1).sum();
+    let mut acc = 0.0;
+    for (value, w) in &v {
+        acc += w;
+        if acc >= total / 2.0 {
+            return Some(*value);
+        }
+    }
+    v.last().map(|x| x.0)
 }
 
 /// The distance from marker `id` to the nearest of the other markers and the manual

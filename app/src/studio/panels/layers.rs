@@ -53,7 +53,11 @@ pub(super) fn layers_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
         ui.checkbox(&mut o.imported, "Imported g2o graph");
     }
     ui.checkbox(&mut o.edges, "Registration edges (by residual)");
-    if studio.survey.as_ref().is_some_and(|s| !s.markers.is_empty()) {
+    if studio
+        .survey
+        .as_ref()
+        .is_some_and(|s| !s.markers.is_empty())
+    {
         ui.checkbox(&mut studio.overlays.marks, "Survey marks (by status)");
     }
     ui.separator();
