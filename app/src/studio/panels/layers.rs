@@ -62,8 +62,14 @@ pub(super) fn layers_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
     }
     ui.separator();
     edges_ui(studio, ui);
-    ui.separator();
-    super::marks::marks_ui(studio, ui);
+    if studio
+        .survey
+        .as_ref()
+        .is_some_and(|s| !s.markers.is_empty())
+    {
+        ui.separator();
+        super::marks::marks_ui(studio, ui);
+    }
     ui.separator();
     anchors_ui(studio, ui);
     ui.separator();
