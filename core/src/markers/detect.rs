@@ -855,7 +855,7 @@ fn decode_cells(
             let white = cells[sr][sc] > threshold;
             code = (code << 1) | white as u64;
         }
-        for id in CodeIndex::get().near(code, max_hamming) {
+        for id in super::tag36h11::near(code, max_hamming) {
             let hamming = (code ^ CODES[id as usize]).count_ones();
             if hamming <= max_hamming && best.is_none_or(|b| hamming < b.2) {
                 best = Some((id, rotation, hamming));
@@ -864,53 +864,4 @@ fn decode_cells(
     }
     let (id, rotation, hamming) = best?;
     Some((id, rotation, hamming, contrast))
-}
-
-/// The family's codes indexed by seven disjoint slices of their 36 bits: a code read
-/// with at most six wrong bits matches one of the known codes exactly on at least one
-/// slice, so only the codes sharing a slice with it need comparing (about a fifth of
-/// the family instead of all of it).
-struct CodeIndex {
-    /// Per slice, per slice value, the ids with that value there.
-    slices: Vec<Vec<Vec<u16>>>,
-}
-
-/// Bit offsets and widths of the slices.
-const SLICES: [(u32, u32); 7] = [(0, 6), (6, 5), (11, 5), (16, 5), (21, 5), (26, 5), (31, 5)];
-
-impl CodeIndex {
-    fn get() -> &'static CodeIndex {
-        static INDEX: std::sync::OnceLock<CodeIndex> = std::sync::OnceLock::new();
-        INDEX.get_or_init(|| {
-            let slices = SLICES
-                .iter()
-                .map(|&(offset, width)| {
-                    let mut table = vec![Vec::new(); 1 << width];
-                    for (id, &code) in CODES.iter().enumerate() {
-                        table[((code >> offset) & ((1 << width) - 1)) as usize].push(id as u16);
-                    }
-                    table
-                })
-                .collect();
-            CodeIndex { slices }
-        })
-    }
-
-    /// The ids that may be within `max_hamming` bits of `code` (all of them when more
-    /// than six bits may be wrong); some ids come more than once.
-    fn near(&self, code: u64, max_hamming: u32) -> Box<dyn Iterator<Item = u32> + '_> {
-        if max_hamming as usize >= SLICES.len() {
-            return Box::new(0..CODES.len() as u32);
-        }
-        Box::new(
-            SLICES
-                .iter()
-                .zip(&self.slices)
-                .flat_map(move |(&(offset, width), table)| {
-                    table[((code >> offset) & ((1 << width) - 1)) as usize]
-                        .iter()
-                        .map(|&id| id as u32)
-                }),
-        )
-    }
 }

@@ -628,3 +628,57 @@ pub fn cell_is_white(id: u32, column: usize, row: usize) -> Option<bool> {
         BIT_X[i] as usize == column && BIT_Y[i] as usize == row && code >> (35 - i) & 1 == 1
     }))
 }
+
+/// The family's codes indexed by seven disjoint slices of their 36 bits: a code read
+/// with at most six wrong bits matches one of the known codes exactly on at least one
+/// slice, so only the codes sharing a slice with it need comparing (about a fifth of
+/// the family instead of all of it).
+pub(crate) struct CodeIndex {
+    /// Per slice, per slice value, the ids with that value there.
+    slices: Vec<Vec<Vec<u16>>>,
+}
+
+/// Bit offsets and widths of the slices.
+const SLICES: [(u32, u32); 7] = [(0, 6), (6, 5), (11, 5), (16, 5), (21, 5), (26, 5), (31, 5)];
+
+impl CodeIndex {
+    fn get() -> &'static CodeIndex {
+        static INDEX: std::sync::OnceLock<CodeIndex> = std::sync::OnceLock::new();
+        INDEX.get_or_init(|| {
+            let slices = SLICES
+                .iter()
+                .map(|&(offset, width)| {
+                    let mut table = vec![Vec::new(); 1 << width];
+                    for (id, &code) in CODES.iter().enumerate() {
+                        table[((code >> offset) & ((1 << width) - 1)) as usize].push(id as u16);
+                    }
+                    table
+                })
+                .collect();
+            CodeIndex { slices }
+        })
+    }
+
+    /// The ids that may be within `max_hamming` bits of `code` (all of them when more
+    /// than six bits may be wrong); some ids come more than once.
+    fn near(&self, code: u64, max_hamming: u32) -> Box<dyn Iterator<Item = u32> + '_> {
+        if max_hamming as usize >= SLICES.len() {
+            return Box::new(0..CODES.len() as u32);
+        }
+        Box::new(
+            SLICES
+                .iter()
+                .zip(&self.slices)
+                .flat_map(move |(&(offset, width), table)| {
+                    table[((code >> offset) & ((1 << width) - 1)) as usize]
+                        .iter()
+                        .map(|&id| id as u32)
+                }),
+        )
+    }
+}
+
+/// The ids whose codes may be within `max_hamming` bits of `code` (some more than once).
+pub fn near(code: u64, max_hamming: u32) -> impl Iterator<Item = u32> {
+    CodeIndex::get().near(code, max_hamming)
+}
