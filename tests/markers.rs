@@ -14,12 +14,16 @@ use timtam_core::pipeline::{reference_pose_error, solve_poses};
 use timtam_core::simulate::{SimConfig, SimLens, simulate};
 
 fn simulated(lens: SimLens) -> tempfile::TempDir {
+    simulated_with(lens, 30.0, 4.3)
+}
+
+fn simulated_with(lens: SimLens, length_m: f64, marker_spacing_m: f64) -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();
     let config = SimConfig {
         seed: 5,
-        length_m: 30.0,
+        length_m,
         lens,
-        marker_spacing_m: Some(4.3),
+        marker_spacing_m: Some(marker_spacing_m),
         anchors: false,
         ..SimConfig::default()
     };
@@ -72,17 +76,33 @@ fn markers_alone_anchor_the_map_to_millimetres() {
 
 #[test]
 fn every_tag_seen_whole_is_found_with_its_id() {
-    let dir = simulated(SimLens::Pinhole);
-    let survey = Survey::load(dir.path()).unwrap();
-    let (sightings, searched) = detect_in_survey(&survey, &|_, _| {}, &AtomicBool::new(false));
-    assert_eq!(
-        searched,
-        survey
+    // Tags every 4.3 m (nearly every frame sees one) and every 20 m (the two-pass search
+    // passes over the frames between them).
+    for (length_m, spacing_m) in [(30.0, 4.3), (70.0, 20.0)] {
+        let dir = simulated_with(SimLens::Pinhole, length_m, spacing_m);
+        let survey = Survey::load(dir.path()).unwrap();
+        let search = detect_in_survey(&survey, &|_, _| {}, &AtomicBool::new(false));
+        let (sightings, searched) = (search.sightings, search.frames_searched);
+        let reference = survey
             .frames
             .iter()
             .filter(|f| f.role == timtam_core::Role::Reference)
-            .count()
-    );
+            .count();
+        println!("markers every {spacing_m} m: {searched} of {reference} frames searched");
+        assert!(searched <= reference);
+        if spacing_m > 10.0 {
+            assert!(
+                (searched as f64) < 0.8 * reference as f64,
+                "{searched} of {reference} frames searched"
+            );
+        }
+        every_tag_found(&survey, &sightings);
+    }
+}
+
+/// Every tag whole in view in a reference frame (by the ground truth) is found there,
+/// 97 % of them at least, and every detection is a painted tag where it is painted.
+fn every_tag_found(survey: &Survey, sightings: &[timtam_core::markers::Sighting]) {
     let (mut expected, mut found) = (0, 0);
     for (i, frame) in survey.frames.iter().enumerate() {
         if frame.role != timtam_core::Role::Reference {
@@ -143,7 +163,7 @@ fn every_tag_seen_whole_is_found_with_its_id() {
         }
     }
     println!("{found} of {expected} tags seen whole were found");
-    assert!(expected > 100);
+    assert!(expected > 40, "{expected} tags in view");
     assert!(
         found as f64 >= 0.97 * expected as f64,
         "{found} of {expected}"
@@ -217,7 +237,7 @@ fn python(code: &str, args: &[&Path]) -> Option<String> {
 fn corners_agree_with_the_apriltag_library_and_opencv() {
     let dir = simulated(SimLens::Pinhole);
     let survey = Survey::load(dir.path()).unwrap();
-    let (sightings, _) = detect_in_survey(&survey, &|_, _| {}, &AtomicBool::new(false));
+    let sightings = detect_in_survey(&survey, &|_, _| {}, &AtomicBool::new(false)).sightings;
     // A few frames, each with a tag near the middle of the image.
     let picks: Vec<_> = sightings
         .iter()

@@ -72,7 +72,7 @@ pub fn build(
         };
         use timtam_core::markers::MarkerStatus as S;
         eprintln!(
-            "markers: {} of {} surveyed used ({} anchors from {} sightings), {} not seen, {} inconsistent, {} rejected; {} frames searched in {:.2} s",
+            "markers: {} of {} surveyed used ({} anchors from {} sightings), {} not seen, {} inconsistent, {} rejected; {} of {} frames searched in {:.2} s",
             count(|s| *s == S::Used),
             m.markers.len(),
             m.anchors_used(),
@@ -81,6 +81,7 @@ pub fn build(
             count(|s| matches!(s, S::Inconsistent { .. })),
             count(|s| *s == S::Rejected),
             m.frames_searched,
+            m.frames_considered,
             m.detect_s
         );
     }

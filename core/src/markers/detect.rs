@@ -222,15 +222,42 @@ impl Small {
             for ((word, pixels), thresholds) in
                 bits.iter_mut().zip(row.chunks(64)).zip(t_px.chunks(64))
             {
-                let mut acc = 0u64;
-                for (k, (&v, &t)) in pixels.iter().zip(thresholds).enumerate() {
-                    acc |= ((v < t) as u64) << k;
-                }
-                *word = acc;
+                *word = match (
+                    <&[u8; 64]>::try_from(pixels),
+                    <&[u8; 64]>::try_from(thresholds),
+                ) {
+                    (Ok(pixels), Ok(thresholds)) => dark_bits(pixels, thresholds),
+                    // The row's last, partial word: the bits past its end stay clear.
+                    _ => {
+                        let (mut p, mut t) = ([255u8; 64], [0u8; 64]);
+                        p[..pixels.len()].copy_from_slice(pixels);
+                        t[..thresholds.len()].copy_from_slice(thresholds);
+                        dark_bits(&p, &t)
+                    }
+                };
             }
         }
         DarkMask { words, bits: dark }
     }
+}
+
+/// Bit `k` set where `pixels[k] < thresholds[k]`: on whole blocks of 64, which the
+/// compiler turns into vector compares and mask moves.
+#[inline]
+pub(super) fn dark_bits(pixels: &[u8; 64], thresholds: &[u8; 64]) -> u64 {
+    let mut below = [0u8; 64];
+    for ((b, &v), &t) in below.iter_mut().zip(pixels).zip(thresholds) {
+        *b = u8::from(v < t);
+    }
+    let mut acc = 0u64;
+    for (k, chunk) in below.chunks_exact(8).enumerate() {
+        // Eight 0/1 bytes gathered into the eight bits of one byte.
+        let x = u64::from_le_bytes([
+            chunk[0], chunk[1], chunk[2], chunk[3], chunk[4], chunk[5], chunk[6], chunk[7],
+        ]);
+        acc |= (x.wrapping_mul(0x0102_0408_1020_4080) >> 56) << (8 * k);
+    }
+    acc
 }
 
 /// Dark pixels as bits, 64 to a word, each row starting a new word.
@@ -422,23 +449,23 @@ fn convex_hull(points: &[[f64; 2]]) -> Vec<[f64; 2]> {
         return p;
     }
     let mut hull: Vec<[f64; 2]> = Vec::with_capacity(2 * p.len());
-    for pass in 0..2 {
-        let start = hull.len();
-        let iter: Box<dyn Iterator<Item = &[f64; 2]>> = if pass == 0 {
-            Box::new(p.iter())
-        } else {
-            Box::new(p.iter().rev())
-        };
-        for &q in iter {
-            while hull.len() >= start + 2
-                && cross(hull[hull.len() - 2], hull[hull.len() - 1], q) <= 0.0
-            {
-                hull.pop();
-            }
-            hull.push(q);
+    let push = |hull: &mut Vec<[f64; 2]>, start: usize, q: [f64; 2]| {
+        while hull.len() >= start + 2 && cross(hull[hull.len() - 2], hull[hull.len() - 1], q) <= 0.0
+        {
+            hull.pop();
         }
-        hull.pop();
+        hull.push(q);
+    };
+    // The lower chain forwards, the upper one backwards.
+    for &q in &p {
+        push(&mut hull, 0, q);
     }
+    hull.pop();
+    let start = hull.len();
+    for &q in p.iter().rev() {
+        push(&mut hull, start, q);
+    }
+    hull.pop();
     hull
 }
 
@@ -827,10 +854,10 @@ fn decode_cells(
             }
         }
     }
-    border.sort_by(f64::total_cmp);
-    data.sort_by(f64::total_cmp);
-    let black = border[border.len() / 2];
-    let white = data[data.len() * 9 / 10];
+    let half = border.len() / 2;
+    let black = *border.select_nth_unstable_by(half, f64::total_cmp).1;
+    let tenth = data.len() * 9 / 10;
+    let white = *data.select_nth_unstable_by(tenth, f64::total_cmp).1;
     let contrast = white - black;
     if contrast < min_contrast {
         return None;

@@ -75,7 +75,9 @@ pub struct SightingProblem {
 pub struct MarkerSummary {
     pub markers: Vec<MarkerReport>,
     pub problems: Vec<SightingProblem>,
-    /// Reference frames searched for tags, and the time it took (seconds, all threads).
+    /// Reference frames on a level with surveyed markers, those searched for tags (see
+    /// [`detect_in_survey`]), and the time it took (seconds, all threads).
+    pub frames_considered: usize,
     pub frames_searched: usize,
     pub detect_s: f64,
     /// Every sighting of a surveyed marker: frame, marker, corners in raw pixels (for
@@ -132,16 +134,20 @@ pub const OFF_AXIS_HEADING_SIGMA_PER_M: f64 = 0.006;
 /// mis-located.
 pub const MAX_FIT_RMS_M: f64 = 0.004;
 
-/// Searches every reference frame of the survey (not skipped, not excluded) for tags,
-/// in parallel. `progress(done, total)` counts frames. Frames that cannot be decoded are
-/// left to the mosaic build to report.
+/// Searches the reference frames of the survey (not skipped, not excluded) for tags, in
+/// parallel and in two passes: first the frames [`first_pass`] picks (one every third
+/// of the travel over which a tag stays whole in view), then every frame between the
+/// first-pass frames either side of one that saw a tag. A tag seen whole over that much
+/// travel is found in every frame that sees it, at a third of the cost where frames see
+/// none. `progress(done, total)` counts frames, searched or passed over. Frames that
+/// cannot be decoded are left to the mosaic build to report.
 pub fn detect_in_survey(
     survey: &Survey,
     progress: &(dyn Fn(usize, usize) + Sync),
     cancel: &AtomicBool,
-) -> (Vec<Sighting>, usize) {
+) -> SurveySearch {
     if survey.markers.is_empty() {
-        return (Vec::new(), 0);
+        return SurveySearch::default();
     }
     let sizes = survey.markers.iter().fold((f64::MAX, 0.0f64), |(a, b), m| {
         (a.min(m.size_m), b.max(m.size_m))
@@ -158,30 +164,56 @@ pub fn detect_in_survey(
                     .any(|m| m.on_level(f.level.as_deref()))
         })
         .collect();
-    let done = AtomicUsize::new(0);
     let total = frames.len();
-    let mut sightings: Vec<Sighting> = frames
-        .par_iter()
-        .flat_map_iter(|&i| {
-            if cancel.load(Ordering::Relaxed) {
-                return Vec::new();
+    let done = AtomicUsize::new(0);
+    let search = |positions: &[usize]| -> Vec<(usize, Vec<Detection>)> {
+        positions
+            .par_iter()
+            .map(|&k| {
+                if cancel.load(Ordering::Relaxed) {
+                    return (k, Vec::new());
+                }
+                let frame = &survey.frames[frames[k]];
+                let camera = survey.camera(frame);
+                let settings = DetectorSettings::for_camera(camera, sizes);
+                let found = match crate::imageio::load_gray(&survey.image_path(frame)) {
+                    Ok(image) => detect(&image, camera, &settings),
+                    Err(_) => Vec::new(),
+                };
+                progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
+                (k, found)
+            })
+            .collect()
+    };
+    let plan = first_pass(survey, &frames, sizes.1);
+    let first: Vec<usize> = (0..total).filter(|&k| plan.first[k]).collect();
+    let mut results = search(&first);
+    let mut second = vec![false; total];
+    for (k, found) in &results {
+        if found.is_empty() {
+            continue;
+        }
+        let span = plan.before[*k]..plan.after[*k];
+        for (j, wanted) in second.iter_mut().enumerate().take(span.end).skip(span.start) {
+            if plan.sequence_of[j] == plan.sequence_of[*k] && !plan.first[j] {
+                *wanted = true;
             }
-            let frame = &survey.frames[i];
-            let camera = survey.camera(frame);
-            let settings = DetectorSettings::for_camera(camera, sizes);
-            let found = match crate::imageio::load_gray(&survey.image_path(frame)) {
-                Ok(image) => detect(&image, camera, &settings),
-                Err(_) => Vec::new(),
-            };
-            progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
-            found
-                .into_iter()
-                .map(|detection| Sighting {
-                    frame: i,
-                    frame_id: frame.frame_id.clone(),
-                    detection,
-                })
-                .collect::<Vec<_>>()
+        }
+    }
+    let second: Vec<usize> = (0..total).filter(|&k| second[k]).collect();
+    done.fetch_add(total - first.len() - second.len(), Ordering::Relaxed);
+    results.extend(search(&second));
+    let searched = first.len() + second.len();
+    let frames = &frames;
+    let mut sightings: Vec<Sighting> = results
+        .into_iter()
+        .flat_map(|(k, found)| {
+            let frame = &survey.frames[frames[k]];
+            found.into_iter().map(move |detection| Sighting {
+                frame: frames[k],
+                frame_id: frame.frame_id.clone(),
+                detection,
+            })
         })
         .collect();
     sightings.sort_by(|a, b| {
@@ -189,7 +221,101 @@ pub fn detect_in_survey(
             .cmp(&b.frame)
             .then(a.detection.id.cmp(&b.detection.id))
     });
-    (sightings, total)
+    SurveySearch {
+        sightings,
+        frames_considered: total,
+        frames_searched: searched,
+    }
+}
+
+/// The tags found in a survey's frames.
+#[derive(Clone, Debug, Default)]
+pub struct SurveySearch {
+    /// In order of frame, then id.
+    pub sightings: Vec<Sighting>,
+    /// Reference frames on a level with surveyed markers.
+    pub frames_considered: usize,
+    /// Those of them searched (the others lay between first-pass frames that saw none).
+    pub frames_searched: usize,
+}
+
+/// Which frames the first pass searches, and for each frame the span of frames
+/// (`before[k]..after[k]`, positions in the list searched, those of its sequence only)
+/// between the first-pass frames either side of it in its camera's sequence.
+struct SearchPlan {
+    first: Vec<bool>,
+    /// A sequence's first position stands for it.
+    sequence_of: Vec<usize>,
+    before: Vec<usize>,
+    after: Vec<usize>,
+}
+
+/// Plans the first pass over `frames` (survey indices, in order): in each camera's
+/// sequence on each level the first and last frame, every frame without odometry, and
+/// enough others that the camera never moves more than `step` (a third of the short
+/// side of its footprint, less two tag sizes) or turns more than 15° between two of
+/// them by the odometry. Odometry that under-reports the motion by even 60 % (a
+/// slipping wheel) leaves every tag whole in view over two thirds of that side in a
+/// first-pass frame.
+fn first_pass(survey: &Survey, frames: &[usize], tag_size_m: f64) -> SearchPlan {
+    let n = frames.len();
+    let mut first = vec![false; n];
+    let mut sequences: BTreeMap<(usize, Option<&str>), Vec<usize>> = BTreeMap::new();
+    for (k, &i) in frames.iter().enumerate() {
+        let f = &survey.frames[i];
+        sequences
+            .entry((f.camera, f.level.as_deref()))
+            .or_default()
+            .push(k);
+    }
+    let (mut before, mut after, mut sequence_of) = (vec![0; n], vec![0; n], vec![0; n]);
+    for sequence in sequences.values() {
+        let camera = survey.camera(&survey.frames[frames[sequence[0]]]);
+        let k = &camera.intrinsics;
+        let short_m = f64::from(k.width.min(k.height)) / k.fx.max(k.fy) * camera.ceiling_distance_m;
+        let step = ((short_m - 2.0 * tag_size_m) / 3.0).max(0.0);
+        let pose_of = |k: usize| {
+            survey.frames[frames[k]]
+                .odom
+                .map(|odom| odom * camera.vehicle_from_camera)
+        };
+        let mut last: Option<Pose2> = None;
+        for (s, &k) in sequence.iter().enumerate() {
+            let next = sequence.get(s + 1).and_then(|&j| pose_of(j));
+            let take = match (last, pose_of(k), next) {
+                (Some(last), Some(_), Some(next)) => {
+                    last.distance(&next) > step
+                        || wrap_angle(next.theta - last.theta).abs() > 15f64.to_radians()
+                }
+                _ => true,
+            };
+            if take {
+                first[k] = true;
+                last = pose_of(k);
+            }
+        }
+        // Each first-pass frame's span: up to the first-pass frames either side.
+        let firsts: Vec<usize> = sequence.iter().copied().filter(|&k| first[k]).collect();
+        for (f, &k) in firsts.iter().enumerate() {
+            before[k] = match f.checked_sub(1) {
+                Some(p) => firsts[p] + 1,
+                None => sequence[0],
+            };
+            after[k] = firsts
+                .get(f + 1)
+                .copied()
+                .unwrap_or(sequence[sequence.len() - 1] + 1);
+        }
+        for &k in sequence {
+            sequence_of[k] = sequence[0];
+        }
+    }
+    SearchPlan {
+        first,
+        sequence_of,
+        before,
+        after,
+    }
 }
 
 /// The rigid transform `b_from_a` that best puts points `a` on points `b` (2-D

@@ -12,6 +12,7 @@ pub(crate) struct FoundMarkers {
     pub(crate) poses: std::collections::BTreeMap<u32, Vec<crate::markers::SightingPose>>,
     scales: std::collections::BTreeMap<u32, f64>,
     problems: Vec<crate::markers::SightingProblem>,
+    considered: usize,
     searched: usize,
     detect_s: f64,
 }
@@ -25,18 +26,19 @@ pub(crate) fn find_markers(
         return None;
     }
     let start = Instant::now();
-    let (sightings, searched) = crate::markers::detect_in_survey(
+    let search = crate::markers::detect_in_survey(
         survey,
         &|done, total| progress(crate::mosaic::BuildStage::Markers, done, total),
         cancel,
     );
     let detect_s = start.elapsed().as_secs_f64();
-    let (poses, scales, problems) = crate::markers::sighting_poses(survey, &sightings);
+    let (poses, scales, problems) = crate::markers::sighting_poses(survey, &search.sightings);
     Some(FoundMarkers {
         poses,
         scales,
         problems,
-        searched,
+        considered: search.frames_considered,
+        searched: search.frames_searched,
         detect_s,
     })
 }
@@ -113,6 +115,7 @@ pub(crate) fn marker_anchors(
     let summary = crate::markers::MarkerSummary {
         markers: reports,
         problems: found.problems,
+        frames_considered: found.considered,
         frames_searched: found.searched,
         detect_s: found.detect_s,
         sightings: found.poses.into_values().flatten().collect(),

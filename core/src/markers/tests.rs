@@ -136,3 +136,18 @@ fn codes_match_the_apriltag_layout() {
     assert!(tag36h11::cell_is_white(0, 0, 3) == Some(false));
     assert!(tag36h11::cell_is_white(587, 1, 1).is_none());
 }
+
+#[test]
+fn dark_bits_match_the_comparison_pixel_by_pixel() {
+    let mut rng = crate::rng::Rng::new(3);
+    for _ in 0..200 {
+        let pixels: [u8; 64] = std::array::from_fn(|_| rng.range(0.0, 256.0) as u8);
+        let thresholds: [u8; 64] = std::array::from_fn(|_| rng.range(0.0, 256.0) as u8);
+        let bits = detect::dark_bits(&pixels, &thresholds);
+        for k in 0..64 {
+            assert_eq!((bits >> k) & 1 == 1, pixels[k] < thresholds[k], "bit {k}");
+        }
+    }
+    assert_eq!(detect::dark_bits(&[0; 64], &[1; 64]), u64::MAX);
+    assert_eq!(detect::dark_bits(&[1; 64], &[1; 64]), 0);
+}
