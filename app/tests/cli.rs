@@ -448,6 +448,17 @@ fn exports_and_imports_for_other_tools() {
         "a header and one row a vertex"
     );
     assert!(g2o.join("pose_graph.g2o").exists());
+    let node_ids = std::fs::read_to_string(g2o.join("pose_graph_vertices.csv")).unwrap();
+    let mut rows = node_ids.lines();
+    assert_eq!(rows.next(), Some("vertex,node_id,z,gallery"));
+    let graph = survey.graph.as_ref().unwrap();
+    for (i, (row, node)) in rows.zip(&graph.nodes).enumerate() {
+        let cells: Vec<&str> = row.split(',').collect();
+        assert_eq!(cells[0], i.to_string());
+        assert_eq!(cells[1], node.node_id);
+        assert_eq!(cells[2].parse::<f64>().unwrap(), node.position[2]);
+    }
+    assert_eq!(node_ids.lines().count(), nodes + 1);
 
     let out = timtam()
         .arg("import-g2o")
@@ -463,6 +474,9 @@ fn exports_and_imports_for_other_tools() {
     std::fs::write(tmp.path().join("bad.g2o"), "VERTEX_SE2 0 0 0\n").unwrap();
     let err = run_err(timtam().arg("import-g2o").arg(tmp.path().join("bad.g2o")));
     assert!(err.contains("bad.g2o:1:"), "{err}");
+    // Another format given by mistake is refused, not read as an empty graph.
+    let err = run_err(timtam().arg("import-g2o").arg(&geojson));
+    assert!(err.contains("sample.geojson:1: not a g2o file"), "{err}");
 }
 
 #[test]
@@ -1058,4 +1072,32 @@ fn info_says_what_a_map_was_built_from_and_whether_the_survey_changed() {
     );
     let err = run_err(timtam().arg("info").arg(dir.path()));
     assert!(err.contains("map.json"), "{err}");
+}
+
+/// Every subcommand and every argument, down the whole tree, says what it is for.
+#[test]
+fn every_command_and_argument_has_help_text() {
+    fn walk(command: &clap::Command, path: &str, missing: &mut Vec<String>) {
+        let path = format!("{path} {}", command.get_name());
+        if command.get_about().is_none() && path != " timtam" {
+            missing.push(format!("{path}: no about"));
+        }
+        for arg in command.get_arguments() {
+            let id = arg.get_id().as_str();
+            if id == "help" || id == "version" {
+                continue;
+            }
+            if arg.get_help().is_none() && arg.get_long_help().is_none() {
+                missing.push(format!("{path} <{id}>"));
+            }
+        }
+        for sub in command.get_subcommands() {
+            if sub.get_name() != "help" {
+                walk(sub, &path, missing);
+            }
+        }
+    }
+    let mut missing = Vec::new();
+    walk(&timtam_studio::cli::command(), "", &mut missing);
+    assert!(missing.is_empty(), "no help text:\n{}", missing.join("\n"));
 }

@@ -72,13 +72,29 @@ pub struct MapManifest {
 }
 
 /// A world file: pixel size and the world position of the upper-left pixel's centre.
+/// Each number is written as the shortest decimal that reads back to it, after
+/// rounding to a nanometre: the sum `x_min + resolution / 2` carries binary noise
+/// (`-1.8350000000000002`) that no survey means.
 pub fn world_file(resolution_m: f64, x_min: f64, y_max: f64) -> String {
     format!(
-        "{resolution_m}\n0\n0\n{}\n{}\n{}\n",
-        -resolution_m,
-        x_min + resolution_m / 2.0,
-        y_max - resolution_m / 2.0
+        "{}\n0\n0\n{}\n{}\n{}\n",
+        clean_decimal(resolution_m),
+        clean_decimal(-resolution_m),
+        clean_decimal(x_min + resolution_m / 2.0),
+        clean_decimal(y_max - resolution_m / 2.0)
     )
+}
+
+/// `v` rounded to a nanometre (values beyond ±1e6 km are left alone), so that its
+/// shortest decimal form has no binary noise.
+pub fn clean_decimal(v: f64) -> f64 {
+    let scaled = v * 1e9;
+    if scaled.is_finite() && scaled.abs() < 1e18 {
+        let rounded = scaled.round() / 1e9;
+        if rounded == 0.0 { 0.0 } else { rounded }
+    } else {
+        v
+    }
 }
 
 fn level_dir_name(level: &Option<String>) -> String {
@@ -570,5 +586,28 @@ impl Map {
             v: v.iter().map(|&x| (x != 0) as u8).collect(),
             w: wt,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn world_files_carry_no_binary_noise() {
+        // -1.84 + 0.005 is -1.8350000000000002 in binary arithmetic.
+        assert_eq!(-1.84 + 0.01 / 2.0, -1.8350000000000002);
+        assert_eq!(
+            world_file(0.01, -1.84, 7.3),
+            "0.01\n0\n0\n-0.01\n-1.835\n7.295\n"
+        );
+        for (x, y) in [(-3.17, 12.09), (1234.56, -0.07), (0.0, 0.0)] {
+            let text = world_file(0.02, x, y);
+            let v: Vec<f64> = text.lines().map(|l| l.parse().unwrap()).collect();
+            assert!((v[4] - (x + 0.01)).abs() < 1e-9 && (v[5] - (y - 0.01)).abs() < 1e-9);
+            assert!(text.lines().all(|l| l.len() < 12), "{text}");
+        }
+        assert_eq!(clean_decimal(-0.0), 0.0);
+        assert!(clean_decimal(f64::NAN).is_nan());
     }
 }

@@ -47,6 +47,7 @@ pub struct ImportBagArgs {
     /// ... or every this many radians of turn.
     #[arg(long = "keyframe-rad", default_value_t = ImportOptions::default().keyframe_rad, value_parser = number_in(0.0, 7.0, "rad"))]
     pub keyframe_rad: f64,
+    /// What the frames are: reference frames for a map, or queries to localise.
     #[arg(long, value_enum, default_value = "reference")]
     pub role: RoleArg,
     /// The survey's name (default: the bag's file name).

@@ -76,7 +76,10 @@ pub fn g2o(survey_path: &Path, out: &Path) -> Result<()> {
         written.trajectory_vertices
     );
     if written.pose_graph {
-        eprintln!("wrote {}", out.join("pose_graph.g2o").display());
+        eprintln!(
+            "wrote {} (node ids, heights and galleries in pose_graph_vertices.csv)",
+            out.join("pose_graph.g2o").display()
+        );
     }
     Ok(())
 }

@@ -27,7 +27,8 @@ use timtam_core::params::Params;
     name = "timtam",
     version,
     about = "Ceiling-mosaic maps of mine tunnels and single-camera localisation against them",
-    long_about = "Ceiling-mosaic maps of mine tunnels and single-camera localisation against them.\n\nWith no subcommand, opens the desktop studio on the bundled sample survey."
+    long_about = "Ceiling-mosaic maps of mine tunnels and single-camera localisation against them.\n\nWith no subcommand, opens the desktop studio on the bundled sample survey.",
+    after_help = "A first session:\n  timtam simulate /tmp/mine          a survey log to try things on\n  timtam build /tmp/mine --out /tmp/map\n  timtam eval /tmp/mine --json /tmp/eval.json\n  timtam studio /tmp/mine            curate, anchor, refine and review\n\nEach command's --help says more."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -121,14 +122,15 @@ enum BenchCommand {
     },
     /// Per-stage cost of the mosaic build on one thread (warp, normalise, accord).
     Stages {
+        /// Frames to render and build.
         #[arg(long, default_value_t = 200)]
         frames: usize,
     },
     /// Per-query refinement time over growing search windows (one thread).
     Refine {
         /// The survey to build and refine (default: the bundled sample).
-        #[arg(long, default_value = "assets/sample-survey")]
-        survey: PathBuf,
+        #[arg(long)]
+        survey: Option<PathBuf>,
         /// Matched footprint along the camera's forward axis, metres.
         #[arg(long = "width-m", default_value_t = 2.0)]
         width_m: f64,
@@ -141,14 +143,17 @@ enum BenchCommand {
     },
     /// The studio's UI-thread cost per frame on a long simulated map (no GPU).
     Studio {
+        /// Length of the simulated map, metres.
         #[arg(long = "length-m", default_value_t = 1000.0)]
         length_m: f64,
+        /// UI frames to time.
         #[arg(long, default_value_t = 60)]
         frames: usize,
     },
     /// The pose solve on a long drifting odometry chain, with and without registration
     /// edges (each frame to its next two).
     Poses {
+        /// Frames in the chain.
         #[arg(long, default_value_t = 5000)]
         frames: usize,
         /// An anchor every this many frames (and one on the last).
@@ -158,7 +163,9 @@ enum BenchCommand {
     /// Import speed and peak memory on a bag (e.g. one written by
     /// `scripts/survey_to_bag.py --synthetic N`), into a scratch folder.
     Import {
+        /// The bag (`.mcap`, `.db3` or a rosbag2 folder).
         bag: PathBuf,
+        /// Keep a frame every this many metres of odometry travel.
         #[arg(long = "keyframe-m", default_value_t = timtam_core::bag::ImportOptions::default().keyframe_m)]
         keyframe_m: f64,
     },
@@ -168,6 +175,7 @@ enum BenchCommand {
         /// Frames to render and register.
         #[arg(long, default_value_t = 40)]
         frames: usize,
+        /// Distance between frames.
         #[arg(long = "spacing-m", default_value_t = 0.5)]
         spacing_m: f64,
     },
@@ -182,99 +190,23 @@ enum BenchCommand {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Open the desktop studio on a survey folder or project file (default: the sample).
-    Studio { path: Option<PathBuf> },
-    /// Benchmarks (throughput, memory).
-    #[command(subcommand)]
-    Bench(BenchCommand),
-    /// Refine every query frame's coarse pose against a built map.
-    Refine {
-        map: PathBuf,
-        survey: PathBuf,
-        /// Where to write the results (JSON).
-        #[arg(long)]
-        json: PathBuf,
-        /// Refinement parameters (the mosaic parameters are always the map's).
-        #[arg(long)]
-        params: Option<PathBuf>,
-        #[command(flatten)]
-        coarse: CoarseArgs,
-    },
-    /// Build the map, refine every query and evaluate against ground truth.
-    Eval {
-        survey: PathBuf,
-        /// Where to write the evaluation (JSON).
-        #[arg(long)]
-        json: PathBuf,
-        #[arg(long)]
-        params: Option<PathBuf>,
-        /// The largest level accepted, in pixels of its bounding box (default: the
-        /// parameter `mosaic.max_level_pixels`, 1e9).
-        #[arg(long = "max-level-pixels")]
-        max_level_pixels: Option<u64>,
-        #[command(flatten)]
-        coarse: CoarseArgs,
-    },
-    /// Wi-Fi coarse localisation: every scan's likelihood over the pose-graph nodes.
-    Rssi {
-        survey: PathBuf,
-        /// Where to write the likelihoods (JSON).
-        #[arg(long)]
-        json: PathBuf,
-        /// A PARAMS.json (its `wifi` section is the path-loss model).
-        #[arg(long)]
-        params: Option<PathBuf>,
-    },
-    /// Fit the path-loss model (global and per AP) to scans with known positions.
-    RssiFit {
-        survey: PathBuf,
-        /// Write a PARAMS.json holding the fitted model (other sections from --params).
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Also write the whole fit report (JSON).
-        #[arg(long)]
-        json: Option<PathBuf>,
-        #[arg(long)]
-        params: Option<PathBuf>,
-    },
-    /// Write a Rerun recording: mosaic layers, trajectories, pose graph with RSSI
-    /// likelihoods, access points and every query's refinement.
-    ExportRrd {
-        survey: PathBuf,
-        #[arg(long)]
-        out: PathBuf,
-        #[arg(long)]
-        params: Option<PathBuf>,
-        #[command(flatten)]
-        coarse: CoarseArgs,
-    },
-    /// Write anchors, pose-graph nodes and edges, access points (and, with --results,
-    /// refinement results) as GeoJSON in the survey's local metric frame.
-    ExportGeojson {
-        survey: PathBuf,
-        #[arg(long)]
-        out: PathBuf,
-        /// A `timtam refine` or `timtam eval` JSON whose results to include.
-        #[arg(long)]
-        results: Option<PathBuf>,
-    },
-    /// Write the anchored reference trajectory and the pose graph as g2o
-    /// (`OUT/trajectory.g2o`, `OUT/pose_graph.g2o`).
-    ExportG2o {
-        survey: PathBuf,
-        #[arg(long)]
-        out: PathBuf,
-    },
-    /// Read a g2o pose graph (2-D or 3-D, e.g. a public SLAM dataset) and summarise it.
-    ImportG2o {
-        file: PathBuf,
-        /// Also write it as timtam `nodes.csv` / `edges.csv` into this folder.
-        #[arg(long)]
-        out: Option<PathBuf>,
-    },
+    /// Write a simulated survey log (two-level mine, mapping and query runs, Wi-Fi).
+    #[command(
+        after_help = "Examples:\n  timtam simulate /tmp/mine --length-m 200 --slip\n  timtam simulate /tmp/marks --marker-spacing-m 5 --no-anchors --lens fisheye"
+    )]
+    Simulate(simulate::SimulateArgs),
+    /// Turn a ROS 2 bag (MCAP, rosbag2 folder or sqlite3) into a survey log.
+    #[command(
+        after_help = "Examples:\n  timtam import-bag run.mcap --list\n  timtam import-bag run.mcap --out /tmp/run --ceiling-distance-m 2.5"
+    )]
+    ImportBag(bag::ImportBagArgs),
     /// Build the ceiling mosaic of every level of a survey into a map folder.
+    #[command(after_help = "Example:\n  timtam build assets/sample-survey --out /tmp/map")]
     Build {
+        /// The survey folder (`survey.json`, `frames.csv`, images).
         survey: PathBuf,
+        /// The map folder to write (`map.json`, layers); a previous map there is
+        /// replaced only when the build succeeds.
         #[arg(long)]
         out: PathBuf,
         /// A PARAMS.json with any subset of the tunables.
@@ -291,10 +223,125 @@ enum Command {
         /// The map folder (`map.json`).
         map: PathBuf,
     },
-    /// Write a simulated survey log (two-level mine, mapping and query runs, Wi-Fi).
-    Simulate(simulate::SimulateArgs),
-    /// Turn a ROS 2 bag (MCAP, rosbag2 folder or sqlite3) into a survey log.
-    ImportBag(bag::ImportBagArgs),
+    /// Refine every query frame's coarse pose against a built map.
+    #[command(
+        after_help = "Example:\n  timtam refine /tmp/map assets/sample-survey --json /tmp/results.json"
+    )]
+    Refine {
+        /// The map folder written by `timtam build`.
+        map: PathBuf,
+        /// The survey whose query frames to refine.
+        survey: PathBuf,
+        /// Where to write the results (JSON).
+        #[arg(long)]
+        json: PathBuf,
+        /// Refinement parameters (the mosaic parameters are always the map's).
+        #[arg(long)]
+        params: Option<PathBuf>,
+        #[command(flatten)]
+        coarse: CoarseArgs,
+    },
+    /// Build the map, refine every query and evaluate against ground truth.
+    #[command(
+        after_help = "Example:\n  timtam eval assets/sample-survey --json /tmp/eval.json --coarse wifi"
+    )]
+    Eval {
+        /// The survey (with ground truth on its frames).
+        survey: PathBuf,
+        /// Where to write the evaluation (JSON; plots are written beside it).
+        #[arg(long)]
+        json: PathBuf,
+        /// A PARAMS.json with any subset of the tunables.
+        #[arg(long)]
+        params: Option<PathBuf>,
+        /// The largest level accepted, in pixels of its bounding box (default: the
+        /// parameter `mosaic.max_level_pixels`, 1e9).
+        #[arg(long = "max-level-pixels")]
+        max_level_pixels: Option<u64>,
+        #[command(flatten)]
+        coarse: CoarseArgs,
+    },
+    /// Wi-Fi coarse localisation: every scan's likelihood over the pose-graph nodes.
+    Rssi {
+        /// The survey (`access_points.csv`, `scans.csv`, the pose graph).
+        survey: PathBuf,
+        /// Where to write the likelihoods (JSON).
+        #[arg(long)]
+        json: PathBuf,
+        /// A PARAMS.json (its `wifi` section is the path-loss model).
+        #[arg(long)]
+        params: Option<PathBuf>,
+    },
+    /// Fit the path-loss model (global and per AP) to scans with known positions.
+    RssiFit {
+        /// The survey whose scans to fit.
+        survey: PathBuf,
+        /// Write a PARAMS.json holding the fitted model (other sections from --params).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Also write the whole fit report (JSON).
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// A PARAMS.json whose other sections the written one keeps.
+        #[arg(long)]
+        params: Option<PathBuf>,
+    },
+    /// Write a Rerun recording: mosaic layers, trajectories, pose graph with RSSI
+    /// likelihoods, access points and every query's refinement.
+    ExportRrd {
+        /// The survey to build, refine and record.
+        survey: PathBuf,
+        /// The `.rrd` file to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// A PARAMS.json with any subset of the tunables.
+        #[arg(long)]
+        params: Option<PathBuf>,
+        #[command(flatten)]
+        coarse: CoarseArgs,
+    },
+    /// Write anchors, pose-graph nodes and edges, access points (and, with --results,
+    /// refinement results) as GeoJSON in the survey's local metric frame.
+    ExportGeojson {
+        /// The survey to export.
+        survey: PathBuf,
+        /// The `.geojson` file to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// A `timtam refine` or `timtam eval` JSON whose results to include.
+        #[arg(long)]
+        results: Option<PathBuf>,
+    },
+    /// Write the anchored reference trajectory and the pose graph as g2o
+    /// (`OUT/trajectory.g2o`, `OUT/pose_graph.g2o`).
+    ExportG2o {
+        /// The survey to export.
+        survey: PathBuf,
+        /// The folder to write the `.g2o` files into.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Read a g2o pose graph (2-D or 3-D, e.g. a public SLAM dataset) and summarise it.
+    ImportG2o {
+        /// The `.g2o` file.
+        file: PathBuf,
+        /// Also write it as timtam `nodes.csv` / `edges.csv` into this folder.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Open the desktop studio on a survey folder or project file (default: the sample).
+    Studio {
+        /// A survey folder or a `.timtam.json` project (default: the bundled sample).
+        path: Option<PathBuf>,
+    },
+    /// Benchmarks (throughput, memory).
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+/// The command line's definition (for `--help` and the tests that walk it).
+pub fn command() -> clap::Command {
+    <Cli as clap::CommandFactory>::command()
 }
 
 pub fn run() -> Result<()> {
@@ -323,6 +370,7 @@ pub fn run() -> Result<()> {
             height_m,
             exhaustive_check,
         })) => {
+            let survey = survey.unwrap_or_else(default_survey);
             if exhaustive_check {
                 bench::refine_agreement(&survey, width_m, height_m)
             } else {

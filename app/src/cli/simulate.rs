@@ -8,7 +8,9 @@ use timtam_core::simulate::{self, ImageFormat, SimConfig, SimLens};
 
 #[derive(Clone, Copy, ValueEnum)]
 pub enum LensArg {
+    /// Pinhole with OpenCV radial-tangential distortion (f = 300 px, k1 = -0.2).
     Pinhole,
+    /// Equidistant fisheye (f = 270 px).
     Fisheye,
     /// A wide-angle pinhole with strong barrel distortion.
     Wide,
@@ -16,7 +18,9 @@ pub enum LensArg {
 
 #[derive(Clone, Copy, ValueEnum)]
 pub enum FormatArg {
+    /// 8-bit grey PNG (lossless).
     Png,
+    /// JPEG at --jpeg-quality.
     Jpeg,
 }
 
@@ -25,6 +29,7 @@ pub enum FormatArg {
 pub struct SimulateArgs {
     /// Output folder (created; existing files of a survey are replaced).
     pub out: PathBuf,
+    /// Seed of everything random: the mine, the ceiling, the runs, the noise.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Length of the main drift; the other galleries scale with it.
@@ -36,18 +41,22 @@ pub struct SimulateArgs {
     /// Metres one texture pixel covers (default: the photo's shorter side spans 6 m).
     #[arg(long = "texture-m-per-px", value_parser = number_in(1e-5, 1.0, "m"))]
     pub texture_m_per_px: Option<f64>,
+    /// The cameras' lens.
     #[arg(long, value_enum, default_value = "pinhole")]
     pub lens: LensArg,
     /// Number of upward cameras: 1 (middle) or 3 (left, middle, right).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=3))]
     pub cameras: u8,
+    /// How the frames are written.
     #[arg(long = "image-format", value_enum, default_value = "png")]
     pub image_format: FormatArg,
     /// JPEG quality, 1 to 100 (with --image-format jpeg).
     #[arg(long = "jpeg-quality", default_value_t = 90, value_parser = clap::value_parser!(u8).range(1..=100))]
     pub jpeg_quality: u8,
+    /// Distance between the mapping run's reference frames.
     #[arg(long = "ref-spacing-m", default_value_t = 0.5, value_parser = number_in(0.05, 50.0, "m"))]
     pub ref_spacing_m: f64,
+    /// Distance between the localisation run's query frames.
     #[arg(long = "query-spacing-m", default_value_t = 2.0, value_parser = number_in(0.05, 500.0, "m"))]
     pub query_spacing_m: f64,
     /// Coarse-estimate noise sigmas for queries: axial metres.

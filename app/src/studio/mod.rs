@@ -740,7 +740,7 @@ impl Studio {
                 "wrote trajectory.g2o ({} vertices, ids in trajectory_vertices.csv){} in {}",
                 written.trajectory_vertices,
                 if written.pose_graph {
-                    " and pose_graph.g2o"
+                    " and pose_graph.g2o (nodes in pose_graph_vertices.csv)"
                 } else {
                     ""
                 },

@@ -187,7 +187,8 @@ pub struct G2oFiles {
 }
 
 /// Writes the anchored trajectory (`trajectory.g2o` with `trajectory_vertices.csv`,
-/// vertex id → frame id) and the mine's pose graph (`pose_graph.g2o`, where the survey
+/// vertex id → frame id) and the mine's pose graph (`pose_graph.g2o` with
+/// `pose_graph_vertices.csv`, vertex id → node id, height and gallery, where the survey
 /// has one) into `dir`, each file atomically.
 pub fn write_g2o(
     dir: &std::path::Path,
@@ -204,8 +205,21 @@ pub fn write_g2o(
     }
     crate::io::write_atomic(&dir.join("trajectory_vertices.csv"), map.as_bytes())?;
     let graph = pose_graph_g2o(survey, 0.5);
-    if let Some(text) = &graph {
+    if let (Some(text), Some(nodes)) = (&graph, survey.graph.as_ref()) {
         crate::io::write_atomic(&dir.join("pose_graph.g2o"), text.as_bytes())?;
+        // What planar g2o cannot hold: each vertex's node id, height and gallery.
+        crate::survey::table::write_csv(
+            &dir.join("pose_graph_vertices.csv"),
+            &["vertex", "node_id", "z", "gallery"],
+            nodes.nodes.iter().enumerate().map(|(i, node)| {
+                vec![
+                    i.to_string(),
+                    node.node_id.clone(),
+                    node.position[2].to_string(),
+                    node.gallery.clone().unwrap_or_default(),
+                ]
+            }),
+        )?;
     }
     Ok(G2oFiles {
         trajectory_vertices: ids.len(),

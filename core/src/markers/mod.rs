@@ -194,7 +194,12 @@ pub fn detect_in_survey(
             continue;
         }
         let span = plan.before[*k]..plan.after[*k];
-        for (j, wanted) in second.iter_mut().enumerate().take(span.end).skip(span.start) {
+        for (j, wanted) in second
+            .iter_mut()
+            .enumerate()
+            .take(span.end)
+            .skip(span.start)
+        {
             if plan.sequence_of[j] == plan.sequence_of[*k] && !plan.first[j] {
                 *wanted = true;
             }

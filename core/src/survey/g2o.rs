@@ -162,6 +162,20 @@ pub fn parse_g2o(path: &Path, text: &str) -> Result<G2oGraph> {
     }
     let mut skipped: Vec<(String, (usize, u64))> = skipped.into_iter().collect();
     skipped.sort_by_key(|(_, (_, first))| *first);
+    // Nothing a g2o reader knows: another format (a JSON or CSV file given by mistake),
+    // not an empty graph.
+    if graph.vertices.is_empty()
+        && graph.edges.is_empty()
+        && let Some((tag, (_, first))) = skipped.iter().find(|(tag, _)| tag != "FIX")
+    {
+        return Err(FormatError::invalid(
+            Location::line(path, *first),
+            format!(
+                "not a g2o file: no VERTEX_SE2, VERTEX_SE3:QUAT, EDGE_SE2 or EDGE_SE3:QUAT line, and this one starts with `{}`",
+                crate::io::shorten(tag, 40)
+            ),
+        ));
+    }
     for (tag, (count, first)) in skipped {
         if tag != "FIX" {
             graph.warnings.push(Warning::new(
@@ -254,6 +268,20 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.starts_with("g.g2o:1: EDGE_SE2 expects 9 values"), "{e}");
+    }
+
+    #[test]
+    fn another_format_is_refused_not_read_as_an_empty_graph() {
+        let e = parse_g2o(
+            Path::new("map.json"),
+            "{\n  \"format\": \"timtam-map/1\"\n}\n",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.starts_with("map.json:1: not a g2o file"), "{e}");
+        // An empty file, or one of comments, is an empty graph.
+        let g = parse_g2o(Path::new("e.g2o"), "# nothing yet\n\n").unwrap();
+        assert!(g.vertices.is_empty() && g.warnings.is_empty());
     }
 
     #[test]
