@@ -753,13 +753,16 @@ pub fn best_fit_patches(
         .collect();
     let err = |p: Pose2| result.error_of(p);
     let label = format!(
-        "{}  COARSE {}  BEST FIT {}  CONF {:.3}{}",
+        "{}  COARSE {}  BEST FIT {}  FINAL {}  CONF {:.3}{}",
         result.frame_id.to_uppercase(),
         err(result.coarse)
             .map(|e| format!("{e:.2} M"))
             .unwrap_or_default(),
         err(result.refined)
-            .map(|e| format!("{e:.2} M"))
+            .map(|e| format!("{:.1} MM", 1e3 * e))
+            .unwrap_or_default(),
+        err(result.final_pose)
+            .map(|e| format!("{e:.3} M"))
             .unwrap_or_default(),
         result.confidence,
         if result.applied {

@@ -293,18 +293,39 @@ pub struct EvalPlots {
     pub confidence: PathBuf,
     pub reliability: PathBuf,
     pub worst: PathBuf,
+    /// Where the best fit was within [`SUCCESS_M`] of the truth but the gate did not
+    /// apply it (written only when there are such queries).
+    pub good_not_applied: Option<PathBuf>,
 }
 
 /// How many worst cases the worst-case plot shows.
 pub const WORST_CASES: usize = 3;
 
-/// The results with ground truth ranked worst first by the best fit's error (what the
-/// matching got wrong, applied or not), at most `n`.
+/// The results with ground truth ranked worst first by the final pose's error (what
+/// the vehicle was left with: a wrong fit applied, or a good one not applied and the
+/// coarse pose kept), at most `n`.
 pub fn worst_results(results: &[QueryResult], n: usize) -> Vec<&QueryResult> {
-    let mut ranked: Vec<(&QueryResult, f64)> = results
-        .iter()
-        .filter_map(|r| Some((r, r.refined_error_m()?)))
-        .collect();
+    ranked_by_final_error(results.iter(), n)
+}
+
+/// The results whose best fit was within [`SUCCESS_M`] of the truth but was not
+/// applied (the confidence gate turned a good fit down), worst final error first, at
+/// most `n`.
+pub fn good_fits_not_applied(results: &[QueryResult], n: usize) -> Vec<&QueryResult> {
+    ranked_by_final_error(
+        results
+            .iter()
+            .filter(|r| !r.applied && r.refined_error_m().is_some_and(|e| e < SUCCESS_M)),
+        n,
+    )
+}
+
+fn ranked_by_final_error<'r>(
+    results: impl Iterator<Item = &'r QueryResult>,
+    n: usize,
+) -> Vec<&'r QueryResult> {
+    let mut ranked: Vec<(&QueryResult, f64)> =
+        results.filter_map(|r| Some((r, r.error_m()?))).collect();
     ranked.sort_by(|a, b| b.1.total_cmp(&a.1));
     ranked.into_iter().take(n).map(|(r, _)| r).collect()
 }
@@ -371,17 +392,28 @@ pub fn write_eval_plots(
         ),
         &evaluated.reliability,
     )?;
-    let cases: Vec<plots::WorstCase> = worst_results(results, WORST_CASES)
-        .into_iter()
-        .filter_map(|r| pipeline::best_fit_patches(survey, map, params, r))
-        .collect();
+    let patches = |picked: Vec<&QueryResult>| -> Vec<plots::WorstCase> {
+        picked
+            .into_iter()
+            .filter_map(|r| pipeline::best_fit_patches(survey, map, params, r))
+            .collect()
+    };
     let worst = dir.join(format!("{stem}_worst.png"));
-    plots::worst_cases(&worst, &cases)?;
+    plots::worst_cases(&worst, &patches(worst_results(results, WORST_CASES)))?;
+    let good = patches(good_fits_not_applied(results, WORST_CASES));
+    let good_not_applied = if good.is_empty() {
+        None
+    } else {
+        let path = dir.join(format!("{stem}_good_not_applied.png"));
+        plots::worst_cases(&path, &good)?;
+        Some(path)
+    };
     Ok(Some(EvalPlots {
         error_cdf,
         confidence,
         reliability,
         worst,
+        good_not_applied,
     }))
 }
 
@@ -411,20 +443,22 @@ mod tests {
     }
 
     #[test]
-    fn worst_results_rank_by_the_best_fit_s_error() {
+    fn worst_results_rank_by_the_final_error() {
         let mut no_gt = result("q3", 9.0, 9.0);
         no_gt.gt = None;
         let results = [
             result("q0", 0.01, 0.01),
             result("q1", 0.3, 0.5),
             result("q2", 0.2, 0.2),
+            // A good fit turned down: the coarse pose, 0.74 m off, was kept.
+            result("q4", 0.0047, 0.74),
             no_gt,
         ];
-        let ids: Vec<&str> = worst_results(&results, 2)
-            .iter()
-            .map(|r| r.frame_id.as_str())
-            .collect();
-        assert_eq!(ids, ["q1", "q2"]);
+        let ids = |picked: Vec<&QueryResult>| -> Vec<String> {
+            picked.iter().map(|r| r.frame_id.clone()).collect()
+        };
+        assert_eq!(ids(worst_results(&results, 2)), ["q4", "q1"]);
+        assert_eq!(ids(good_fits_not_applied(&results, 3)), ["q4"]);
     }
 
     #[test]

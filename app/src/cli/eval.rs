@@ -50,11 +50,16 @@ pub fn eval(
         report::write_eval_plots(json, &survey, &evaluation.map, &params, &report.results)?
     {
         eprintln!(
-            "plots: {}, {}, {}, {}",
+            "plots: {}, {}, {}, {}{}",
             plots.error_cdf.display(),
             plots.confidence.display(),
             plots.reliability.display(),
-            plots.worst.display()
+            plots.worst.display(),
+            plots
+                .good_not_applied
+                .as_ref()
+                .map(|p| format!(", {}", p.display()))
+                .unwrap_or_default()
         );
     }
     let s = &report.summary;
