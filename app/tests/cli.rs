@@ -122,9 +122,10 @@ fn skipped_frames_are_listed_and_a_failed_build_keeps_the_previous_map() {
     std::fs::write(survey.join("images/r00003.jpg"), b"broken").unwrap();
     let out = tmp.path().join("map");
     let stderr = run_ok(timtam().arg("build").arg(&survey).arg("--out").arg(&out));
-    assert!(
-        stderr.contains("r00003"),
-        "stderr names the skipped frame: {stderr}"
+    assert_eq!(
+        stderr.matches("r00003").count(),
+        1,
+        "stderr names the skipped frame once: {stderr}"
     );
     let text = std::fs::read_to_string(out.join("map.json")).unwrap();
     let map: serde_json::Value = serde_json::from_str(&text).unwrap();

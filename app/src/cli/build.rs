@@ -31,7 +31,8 @@ pub fn build(
     for w in &report.poses.warnings {
         eprintln!("warning: {w}");
     }
-    for s in &report.skipped {
+    // Those skipped at load were said with the survey's warnings.
+    for s in report.skipped.iter().filter(|s| !survey.is_skipped(&s.frame_id)) {
         eprintln!("skipped frame {}: {}", s.frame_id, s.reason);
     }
     let poses = &report.poses;

@@ -33,7 +33,8 @@ pub(super) fn refine_with_progress(
     for w in &run.warnings {
         eprintln!("warning: {w}");
     }
-    for s in &run.skipped {
+    // Those skipped at load were said with the survey's warnings.
+    for s in run.skipped.iter().filter(|s| !survey.is_skipped(&s.frame_id)) {
         eprintln!("skipped frame {}: {}", s.frame_id, s.reason);
     }
     Ok(run)
