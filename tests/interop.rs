@@ -287,28 +287,123 @@ fn g2o_round_trip_and_a_public_format_graph() {
 }
 
 #[test]
-fn geojson_holds_every_kind_with_its_local_crs() {
+fn geojson_layers_hold_one_geometry_type_each_with_ids_and_levels_gdal_agrees() {
     let survey = sample();
-    let doc = timtam_core::export::geojson(&survey, &survey.all_anchors(), &[]);
-    let features = doc["features"].as_array().unwrap();
-    let count = |kind: &str| {
-        features
+    let poses = timtam_core::anchors::solve_reference_poses(
+        &survey.frames,
+        &survey.all_anchors(),
+        &Default::default(),
+    );
+    let layers = timtam_core::export::geojson_layers(
+        &survey,
+        &survey.all_anchors(),
+        &[],
+        &poses.world_from_vehicle,
+    );
+    let count = |name: &str| {
+        layers
             .iter()
-            .filter(|f| f["properties"]["kind"] == kind)
+            .find(|l| l.name == name)
+            .map_or(0, |l| l.document["features"].as_array().unwrap().len())
+    };
+    let graph = survey.graph.as_ref().unwrap();
+    assert_eq!(count("anchors"), survey.all_anchors().len());
+    assert_eq!(count("nodes"), graph.nodes.len());
+    assert_eq!(count("edges"), graph.edges.len());
+    assert_eq!(count("access_points"), survey.access_points.len());
+    let levels: std::collections::BTreeSet<Option<String>> = survey.levels().into_iter().collect();
+    let mut with_level = 0;
+    for layer in &layers {
+        let doc = &layer.document;
+        assert!(
+            doc["crs"]["properties"]["name"]
+                .as_str()
+                .unwrap()
+                .contains("metre")
+        );
+        for f in doc["features"].as_array().unwrap() {
+            assert_eq!(f["geometry"]["type"], layer.geometry, "{}", layer.name);
+            let p = &f["properties"];
+            assert!(p["id"].is_string(), "{}: {p}", layer.name);
+            // Every feature says its level: one of the survey's, or null (a ramp).
+            let level: Option<String> = serde_json::from_value(p["level"].clone()).unwrap();
+            assert!(
+                p.get("level").is_some() && (level.is_none() || levels.contains(&level)),
+                "{p}"
+            );
+            with_level += usize::from(level.is_some());
+        }
+    }
+    // The sample's two levels: its nodes and access points split between them.
+    let on = |layer: &str, level: &str| {
+        layers
+            .iter()
+            .filter(|l| l.name == layer)
+            .flat_map(|l| l.document["features"].as_array().unwrap().clone())
+            .filter(|f| f["properties"]["level"] == level)
             .count()
     };
-    assert_eq!(count("anchor"), survey.all_anchors().len());
-    assert_eq!(count("node"), survey.graph.as_ref().unwrap().nodes.len());
-    assert_eq!(count("edge"), survey.graph.as_ref().unwrap().edges.len());
-    assert_eq!(count("access_point"), survey.access_points.len());
-    assert!(
-        doc["crs"]["properties"]["name"]
-            .as_str()
+    assert!(on("nodes", "L1") > 0 && on("nodes", "L2") > 0);
+    assert!(on("access_points", "L1") > 0 && on("access_points", "L2") > 0);
+    assert!(with_level > count("nodes"), "{with_level}");
+
+    // GDAL reads each file as one layer of one geometry type.
+    let dir = tempfile::tempdir().unwrap();
+    let paths = timtam_core::export::write_geojson(dir.path(), &layers).unwrap();
+    let script = r#"
+import json, sys
+try:
+    import pyogrio
+except ImportError:
+    print("MISSING")
+    sys.exit(0)
+out = {}
+for path in sys.argv[1:]:
+    layers = pyogrio.list_layers(path)
+    info = pyogrio.read_info(path)
+    out[path] = {"layers": len(layers), "geometry": info["geometry_type"], "features": info["features"], "fields": list(info["fields"])}
+print(json.dumps(out))
+"#;
+    let output = std::process::Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .args(&paths)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&output.stdout).trim().to_string();
+    if text == "MISSING" || !output.status.success() {
+        assert!(
+            std::env::var("CI").map_or(true, |v| v != "true"),
+            "pyogrio (GDAL) is not installed: CI must run the GeoJSON check: {}",
+            String::from_utf8_lossy(&output.stderr)
+        );
+        println!("skipped the GDAL check: pyogrio is not installed (pip install pyogrio)");
+        return;
+    }
+    let gdal: serde_json::Value = serde_json::from_str(&text).unwrap();
+    for (layer, path) in layers.iter().zip(&paths) {
+        let info = &gdal[path.to_str().unwrap()];
+        let geometry = info["geometry"].as_str().unwrap();
+        println!("{}: {geometry}, {} features", layer.name, info["features"]);
+        assert_eq!(info["layers"], 1);
+        assert!(
+            geometry.starts_with(layer.geometry),
+            "{}: {geometry}",
+            layer.name
+        );
+        assert_eq!(
+            info["features"].as_u64().unwrap() as usize,
+            layer.document["features"].as_array().unwrap().len()
+        );
+        let fields: Vec<&str> = info["fields"]
+            .as_array()
             .unwrap()
-            .contains("metre")
-    );
-    for f in features {
-        let coords = &f["geometry"]["coordinates"];
-        assert!(coords.is_array());
+            .iter()
+            .map(|f| f.as_str().unwrap())
+            .collect();
+        assert!(
+            fields.contains(&"level") && fields.contains(&"id"),
+            "{fields:?}"
+        );
     }
 }

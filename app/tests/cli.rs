@@ -416,18 +416,29 @@ fn exports_and_imports_for_other_tools() {
     assert!(err.contains(&format!("{queries} queries")), "{err}");
     assert!(std::fs::metadata(&rrd).unwrap().len() > 100_000);
 
-    let geojson = tmp.path().join("sample.geojson");
-    run_ok(
+    let geojson = tmp.path().join("geojson");
+    let err = run_ok(
         timtam()
             .arg("export-geojson")
             .arg(sample())
             .arg("--out")
             .arg(&geojson),
     );
-    let doc: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&geojson).unwrap()).unwrap();
-    assert_eq!(doc["type"], "FeatureCollection");
-    assert!(doc["features"].as_array().unwrap().len() > 50);
+    assert!(err.contains("edges.geojson (41 LineString)"), "{err}");
+    for (layer, geometry) in [
+        ("anchors", "Point"),
+        ("nodes", "Point"),
+        ("edges", "LineString"),
+        ("access_points", "Point"),
+    ] {
+        let path = geojson.join(format!("{layer}.geojson"));
+        let doc: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        assert_eq!(doc["type"], "FeatureCollection");
+        let features = doc["features"].as_array().unwrap();
+        assert!(!features.is_empty(), "{layer}");
+        assert!(features.iter().all(|f| f["geometry"]["type"] == geometry));
+    }
 
     let g2o = tmp.path().join("g2o");
     run_ok(
@@ -476,8 +487,12 @@ fn exports_and_imports_for_other_tools() {
     let err = run_err(timtam().arg("import-g2o").arg(tmp.path().join("bad.g2o")));
     assert!(err.contains("bad.g2o:1:"), "{err}");
     // Another format given by mistake is refused, not read as an empty graph.
-    let err = run_err(timtam().arg("import-g2o").arg(&geojson));
-    assert!(err.contains("sample.geojson:1: not a g2o file"), "{err}");
+    let err = run_err(
+        timtam()
+            .arg("import-g2o")
+            .arg(geojson.join("nodes.geojson")),
+    );
+    assert!(err.contains("nodes.geojson:1: not a g2o file"), "{err}");
 }
 
 #[test]

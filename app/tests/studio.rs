@@ -492,11 +492,13 @@ fn g2o_imports_onto_the_map_and_geojson_exports() {
     let (_, graph) = h.state().imported_graph.as_ref().expect("imported");
     assert_eq!((graph.nodes.len(), graph.edges.len()), (9, 8));
     h.get_by_label("Imported g2o graph");
-    let out = dir.path().join("s.geojson");
+    let out = dir.path().join("geojson");
     h.state_mut().export_geojson(&out);
     let doc: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(out.join("anchors.geojson")).unwrap())
+            .unwrap();
     assert!(doc["crs"].is_object());
+    assert!(out.join("edges.geojson").exists());
     h.state_mut().export_g2o(dir.path());
     assert!(dir.path().join("trajectory.g2o").exists());
     // The same files as `timtam export-g2o` writes, the vertex ids included.

@@ -32,7 +32,11 @@ pub fn build(
         eprintln!("warning: {w}");
     }
     // Those skipped at load were said with the survey's warnings.
-    for s in report.skipped.iter().filter(|s| !survey.is_skipped(&s.frame_id)) {
+    for s in report
+        .skipped
+        .iter()
+        .filter(|s| !survey.is_skipped(&s.frame_id))
+    {
         eprintln!("skipped frame {}: {}", s.frame_id, s.reason);
     }
     let poses = &report.poses;

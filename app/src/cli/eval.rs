@@ -43,7 +43,11 @@ pub fn eval(
     }
     let report = &evaluation.report;
     // Those skipped at load were said with the survey's warnings.
-    for s in report.skipped_frames.iter().filter(|s| !survey.is_skipped(&s.frame_id)) {
+    for s in report
+        .skipped_frames
+        .iter()
+        .filter(|s| !survey.is_skipped(&s.frame_id))
+    {
         eprintln!("skipped frame {}: {}", s.frame_id, s.reason);
     }
     write_json(json, &serde_json::to_value(report)?)?;

@@ -1,7 +1,7 @@
 //! `timtam export-rrd`, `export-geojson`, `export-g2o` and `import-g2o`: Rerun
 //! recordings, GeoJSON and g2o pose graphs for other tools.
 
-use super::{load_params, load_survey, progress_bar, write_json};
+use super::{load_params, load_survey, progress_bar};
 use anyhow::{Context, Result};
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
@@ -55,13 +55,26 @@ pub fn geojson(survey_path: &Path, out: &Path, results: Option<&Path>) -> Result
         }
         None => Vec::new(),
     };
-    let doc = export::geojson(&survey, &survey.all_anchors(), &results);
-    write_json(out, &doc)?;
-    eprintln!(
-        "wrote {}: {} features",
-        out.display(),
-        doc["features"].as_array().map(|f| f.len()).unwrap_or(0)
+    let poses = solve_reference_poses(
+        &survey.frames,
+        &survey.all_anchors(),
+        &AdjustmentNoise::default(),
     );
+    let layers = export::geojson_layers(
+        &survey,
+        &survey.all_anchors(),
+        &results,
+        &poses.world_from_vehicle,
+    );
+    export::write_geojson(out, &layers)?;
+    let counts: Vec<String> = layers
+        .iter()
+        .map(|l| {
+            let n = l.document["features"].as_array().map_or(0, |f| f.len());
+            format!("{}.geojson ({n} {})", l.name, l.geometry)
+        })
+        .collect();
+    eprintln!("wrote {}: {}", out.display(), counts.join(", "));
     Ok(())
 }
 

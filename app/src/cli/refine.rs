@@ -34,7 +34,11 @@ pub(super) fn refine_with_progress(
         eprintln!("warning: {w}");
     }
     // Those skipped at load were said with the survey's warnings.
-    for s in run.skipped.iter().filter(|s| !survey.is_skipped(&s.frame_id)) {
+    for s in run
+        .skipped
+        .iter()
+        .filter(|s| !survey.is_skipped(&s.frame_id))
+    {
         eprintln!("skipped frame {}: {}", s.frame_id, s.reason);
     }
     Ok(run)

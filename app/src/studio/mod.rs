@@ -706,8 +706,9 @@ impl Studio {
         }
     }
 
-    /// Anchors, nodes, edges, access points and the current run's results as GeoJSON.
-    pub fn export_geojson(&mut self, path: &Path) {
+    /// Anchors, nodes, edges, access points and the current run's results as GeoJSON,
+    /// one file of each kind into `dir`.
+    pub fn export_geojson(&mut self, dir: &Path) {
         let Some(survey) = &self.survey else {
             return;
         };
@@ -716,14 +717,24 @@ impl Studio {
             .and_then(|i| self.project.runs.get(i))
             .map(|r| r.results.clone())
             .unwrap_or_default();
-        let doc = timtam_core::export::geojson(survey, &self.project.editable.anchors, &results);
-        let written = serde_json::to_string_pretty(&doc)
-            .map_err(|e| e.to_string())
-            .and_then(|t| {
-                timtam_core::io::write_atomic(path, t.as_bytes()).map_err(|e| e.to_string())
-            });
-        match written {
-            Ok(()) => self.notify(format!("wrote {}", path.display())),
+        let placed = self
+            .poses
+            .as_ref()
+            .map(|p| p.world_from_vehicle.clone())
+            .unwrap_or_default();
+        let layers = timtam_core::export::geojson_layers(
+            survey,
+            &self.project.editable.anchors,
+            &results,
+            &placed,
+        );
+        match timtam_core::export::write_geojson(dir, &layers) {
+            Ok(paths) => self.notify(format!(
+                "wrote {} GeoJSON layers ({}) in {}",
+                paths.len(),
+                layers.iter().map(|l| l.name).collect::<Vec<_>>().join(", "),
+                dir.display()
+            )),
             Err(e) => self.notify_error(format!("GeoJSON export: {e}")),
         }
     }

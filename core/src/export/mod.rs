@@ -36,55 +36,122 @@ fn point(x: f64, y: f64, z: Option<f64>, properties: Value) -> Value {
     })
 }
 
-/// Anchors, pose-graph nodes and edges, access points and (optionally) refinement
-/// results as one GeoJSON FeatureCollection; each feature's `kind` says what it is.
-pub fn geojson(
+/// One GeoJSON file's worth: a FeatureCollection whose features share one geometry
+/// type, so GIS tools read it as one layer.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GeoJsonLayer {
+    /// The file stem: `anchors`, `nodes`, `edges`, `access_points` or `results`.
+    pub name: &'static str,
+    pub geometry: &'static str,
+    pub document: Value,
+}
+
+/// Anchors, pose-graph nodes, edges, access points and (optionally) refinement
+/// results as GeoJSON layers, one per kind (each of one geometry type; empty kinds
+/// left out). Every feature has an `id`, a `kind` and a `level` (the frames' own level
+/// for anchors and results; for nodes, edges and access points their gallery's level
+/// by [`crate::survey::gallery_levels`] from `world_from_vehicle`, null where no frame
+/// was near or an edge joins two levels).
+pub fn geojson_layers(
     survey: &SurveyData,
     anchors: &[crate::survey::Anchor],
     results: &[QueryResult],
-) -> Value {
-    let mut features = Vec::new();
-    for a in anchors {
-        features.push(point(
-            a.pose.x,
-            a.pose.y,
-            None,
-            json!({"kind": "anchor", "frame_id": a.frame_id, "theta": a.pose.theta}),
-        ));
-    }
+    world_from_vehicle: &[Option<Pose2>],
+) -> Vec<GeoJsonLayer> {
+    let gallery_levels = crate::survey::gallery_levels(survey, world_from_vehicle);
+    let level_of_gallery = |g: Option<&str>| -> Option<String> {
+        g.and_then(|g| gallery_levels.get(g).cloned().flatten())
+    };
+    let frame_level: std::collections::HashMap<&str, &Option<String>> = survey
+        .frames
+        .iter()
+        .map(|f| (f.frame_id.as_str(), &f.level))
+        .collect();
+    let mut layers: Vec<(&'static str, &'static str, Vec<Value>)> = Vec::new();
+    let anchors = anchors
+        .iter()
+        .map(|a| {
+            point(
+                a.pose.x,
+                a.pose.y,
+                None,
+                json!({
+                    "id": a.frame_id,
+                    "kind": "anchor",
+                    "level": frame_level.get(a.frame_id.as_str()).copied().cloned().flatten(),
+                    "frame_id": a.frame_id,
+                    "theta": a.pose.theta,
+                }),
+            )
+        })
+        .collect();
+    layers.push(("anchors", "Point", anchors));
     if let Some(graph) = &survey.graph {
-        for n in &graph.nodes {
-            features.push(point(
-                n.position[0],
-                n.position[1],
-                Some(n.position[2]),
-                json!({"kind": "node", "node_id": n.node_id, "gallery": n.gallery}),
-            ));
-        }
-        for &(a, b) in &graph.edges {
-            if let (Some(na), Some(nb)) = (graph.nodes.get(a), graph.nodes.get(b)) {
-                features.push(json!({
+        let nodes = graph
+            .nodes
+            .iter()
+            .map(|n| {
+                point(
+                    n.position[0],
+                    n.position[1],
+                    Some(n.position[2]),
+                    json!({
+                        "id": n.node_id,
+                        "kind": "node",
+                        "level": level_of_gallery(n.gallery.as_deref()),
+                        "node_id": n.node_id,
+                        "gallery": n.gallery,
+                    }),
+                )
+            })
+            .collect();
+        layers.push(("nodes", "Point", nodes));
+        let edges = graph
+            .edges
+            .iter()
+            .filter_map(|&(a, b)| {
+                let (na, nb) = (graph.nodes.get(a)?, graph.nodes.get(b)?);
+                let (la, lb) = (
+                    level_of_gallery(na.gallery.as_deref()),
+                    level_of_gallery(nb.gallery.as_deref()),
+                );
+                Some(json!({
                     "type": "Feature",
                     "geometry": {"type": "LineString", "coordinates": [na.position, nb.position]},
-                    "properties": {"kind": "edge", "from": na.node_id, "to": nb.node_id},
-                }));
-            }
-        }
+                    "properties": {
+                        "id": format!("{}-{}", na.node_id, nb.node_id),
+                        "kind": "edge",
+                        "level": if la == lb { la } else { None },
+                        "from": na.node_id,
+                        "to": nb.node_id,
+                    },
+                }))
+            })
+            .collect();
+        layers.push(("edges", "LineString", edges));
     }
-    for ap in &survey.access_points {
-        features.push(point(
-            ap.position[0],
-            ap.position[1],
-            Some(ap.position[2]),
-            json!({
-                "kind": "access_point",
-                "bssid": ap.bssid,
-                "gallery": ap.gallery,
-                "normal_x": ap.normal[0],
-                "normal_y": ap.normal[1],
-            }),
-        ));
-    }
+    let access_points = survey
+        .access_points
+        .iter()
+        .map(|ap| {
+            point(
+                ap.position[0],
+                ap.position[1],
+                Some(ap.position[2]),
+                json!({
+                    "id": ap.bssid,
+                    "kind": "access_point",
+                    "level": level_of_gallery(Some(&ap.gallery)),
+                    "bssid": ap.bssid,
+                    "gallery": ap.gallery,
+                    "normal_x": ap.normal[0],
+                    "normal_y": ap.normal[1],
+                }),
+            )
+        })
+        .collect();
+    layers.push(("access_points", "Point", access_points));
+    let mut result_points = Vec::new();
     for r in results {
         for (which, p) in [
             ("coarse", Some(r.coarse)),
@@ -92,14 +159,15 @@ pub fn geojson(
             ("gt", r.gt),
         ] {
             let Some(p) = p else { continue };
-            features.push(point(
+            result_points.push(point(
                 p.x,
                 p.y,
                 None,
                 json!({
+                    "id": format!("{}/{which}", r.frame_id),
                     "kind": format!("result_{which}"),
-                    "frame_id": r.frame_id,
                     "level": r.level,
+                    "frame_id": r.frame_id,
                     "theta": p.theta,
                     "applied": r.applied,
                     "confidence": r.confidence,
@@ -107,12 +175,37 @@ pub fn geojson(
             ));
         }
     }
-    json!({
-        "type": "FeatureCollection",
-        "name": survey.manifest.name,
-        "crs": local_crs(),
-        "features": features,
-    })
+    layers.push(("results", "Point", result_points));
+    layers
+        .into_iter()
+        .filter(|(_, _, features)| !features.is_empty())
+        .map(|(name, geometry, features)| GeoJsonLayer {
+            name,
+            geometry,
+            document: json!({
+                "type": "FeatureCollection",
+                "name": format!("{} {name}", survey.manifest.name),
+                "crs": local_crs(),
+                "features": features,
+            }),
+        })
+        .collect()
+}
+
+/// Writes each layer as `dir/<name>.geojson`, each file atomically; returns the paths.
+pub fn write_geojson(
+    dir: &std::path::Path,
+    layers: &[GeoJsonLayer],
+) -> Result<Vec<std::path::PathBuf>, crate::error::FormatError> {
+    crate::io::create_dir_all(dir)?;
+    let mut written = Vec::new();
+    for layer in layers {
+        let path = dir.join(format!("{}.geojson", layer.name));
+        let text = format!("{:#}\n", layer.document);
+        crate::io::write_atomic(&path, text.as_bytes())?;
+        written.push(path);
+    }
+    Ok(written)
 }
 
 /// Upper-triangular information `[I11, I12, I13, I22, I23, I33]` of an odometry step
@@ -293,14 +386,29 @@ mod tests {
     }
 
     #[test]
-    fn geojson_names_its_local_crs() {
-        let doc = geojson(&SurveyData::default(), &[], &[]);
-        assert_eq!(doc["type"], "FeatureCollection");
+    fn geojson_layers_name_their_local_crs_and_leave_empty_kinds_out() {
+        let anchor = crate::survey::Anchor {
+            frame_id: "r1".into(),
+            pose: crate::survey::AnchorPose {
+                x: 1.0,
+                y: 2.0,
+                theta: Some(0.5),
+            },
+            sigma: None,
+        };
+        let layers = geojson_layers(&SurveyData::default(), &[anchor], &[], &[]);
+        assert_eq!(layers.len(), 1);
+        let doc = &layers[0].document;
+        assert_eq!(
+            (layers[0].name, doc["type"].as_str()),
+            ("anchors", Some("FeatureCollection"))
+        );
         assert!(
             doc["crs"]["properties"]["name"]
                 .as_str()
                 .unwrap()
                 .starts_with("LOCAL_CS")
         );
+        assert_eq!(doc["features"][0]["properties"]["id"], "r1");
     }
 }

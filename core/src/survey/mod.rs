@@ -4,6 +4,7 @@
 
 pub mod curation;
 mod g2o;
+pub mod levels;
 mod manifest;
 pub mod markers;
 pub(crate) mod table;
@@ -11,6 +12,7 @@ mod write;
 
 pub use curation::{Exclusion, Mask, MaskKind};
 pub use g2o::{G2oGraph, G2oVertex, parse_g2o, write_g2o};
+pub use levels::gallery_levels;
 pub use manifest::{Manifest, manifest_to_json};
 pub use markers::{Marker, MarkerFamily};
 

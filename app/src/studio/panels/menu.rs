@@ -183,14 +183,14 @@ pub(super) fn file_menu_ui(studio: &mut Studio, ui: &mut egui::Ui) {
         }
         if ui
             .add_enabled(has_survey, egui::Button::new("Export GeoJSON…"))
-            .on_hover_text("anchors, nodes, edges, access points, the current run's results")
+            .on_hover_text(
+                "anchors, nodes, edges, access points and the current run's results: one \
+                 .geojson file of each into the folder chosen",
+            )
             .clicked()
-            && let Some(file) = rfd::FileDialog::new()
-                .add_filter("GeoJSON", &["geojson", "json"])
-                .set_file_name("survey.geojson")
-                .save_file()
+            && let Some(dir) = rfd::FileDialog::new().pick_folder()
         {
-            studio.export_geojson(&file);
+            studio.export_geojson(&dir);
         }
         if ui
             .add_enabled(has_survey, egui::Button::new("Export g2o…"))
