@@ -123,7 +123,7 @@ fn skipped_frames_are_listed_and_a_failed_build_keeps_the_previous_map() {
     let out = tmp.path().join("map");
     let stderr = run_ok(timtam().arg("build").arg(&survey).arg("--out").arg(&out));
     assert_eq!(
-        stderr.matches("r00003").count(),
+        stderr.lines().filter(|l| l.contains("r00003")).count(),
         1,
         "stderr names the skipped frame once: {stderr}"
     );

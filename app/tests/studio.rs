@@ -945,3 +945,56 @@ fn survey_marks_are_drawn_listed_rejected_and_the_rejection_undone() {
     settle(&mut h);
     assert_eq!(status(&h), timtam_core::markers::MarkerStatus::Used);
 }
+
+#[test]
+fn other_levels_items_are_greyed_or_hidden() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = opened(dir.path());
+    // Every gallery the sample's frames drove has its level.
+    let levels = h.state().gallery_levels.clone();
+    let on = |level: &str| {
+        levels
+            .values()
+            .filter(|l| l.as_deref() == Some(level))
+            .count()
+    };
+    assert!(on("L1") > 0 && on("L2") > 0, "{levels:?}");
+    let l2 = h
+        .state()
+        .map
+        .levels
+        .iter()
+        .position(|l| l.name() == "L2")
+        .expect("an L2 level");
+    let survey = h.state().survey.clone().unwrap();
+    let graph = survey.graph.as_ref().unwrap();
+    // Centre on where the two levels' galleries meet in plan: the ramp's nodes.
+    let ramp: Vec<[f64; 3]> = graph
+        .nodes
+        .iter()
+        .filter(|n| levels.get(n.gallery.as_deref().unwrap_or("")) == Some(&None))
+        .map(|n| n.position)
+        .collect();
+    assert!(
+        !ramp.is_empty(),
+        "the ramp joins the levels and belongs to neither"
+    );
+    let mid = ramp[ramp.len() / 2];
+    {
+        let s = h.state_mut();
+        s.level = l2;
+        s.overlays.graph = true;
+        s.view.centre_in_world = [mid[0], mid[1]];
+        s.view.metres_per_point = 0.08;
+    }
+    h.run_steps(4);
+    picture(&mut h, "studio-other-levels", Region::Canvas);
+    // Hidden instead of greyed.
+    let toggle = "Other levels' items greyed (off: hidden)";
+    h.get_by_label(toggle).scroll_to_me();
+    h.run_steps(2);
+    h.get_by_label(toggle).click();
+    h.run_steps(4);
+    assert!(!h.state().overlays.other_levels_greyed);
+    picture(&mut h, "studio-other-levels-hidden", Region::Canvas);
+}

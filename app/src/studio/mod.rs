@@ -104,6 +104,9 @@ pub struct Studio {
     pub building: Option<DisplayMap>,
     pub refine_map: Option<Arc<RefineMap>>,
     pub poses: Option<Arc<ReferencePoses>>,
+    /// The level of each pose-graph gallery, from where the solved frames are (see
+    /// `timtam_core::survey::gallery_levels`).
+    pub gallery_levels: std::collections::BTreeMap<String, Option<String>>,
     /// What `poses` were solved from, and what the running build solves from.
     poses_inputs: Option<PoseInputs>,
     pending_pose_inputs: Option<PoseInputs>,
@@ -166,6 +169,7 @@ impl Studio {
             building: None,
             refine_map: None,
             poses: None,
+            gallery_levels: Default::default(),
             poses_inputs: None,
             pending_pose_inputs: None,
             rssi: None,
@@ -263,6 +267,7 @@ impl Studio {
         self.building = None;
         self.refine_map = None;
         self.poses = None;
+        self.gallery_levels.clear();
         self.poses_inputs = None;
         self.rssi = None;
         self.selection = None;
@@ -490,6 +495,10 @@ impl Studio {
                         ));
                     }
                     self.pose_problems = problems;
+                    if let Some(survey) = &self.survey {
+                        self.gallery_levels =
+                            timtam_core::survey::gallery_levels(survey, &poses.world_from_vehicle);
+                    }
                     self.poses = Some(poses);
                     self.poses_inputs = self.pending_pose_inputs.clone();
                     self.building = Some(DisplayMap::new(&levels, tile_px, resolution_m, total));

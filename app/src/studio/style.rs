@@ -43,6 +43,8 @@ pub const APPLIED: Color32 = Color32::from_rgb(90, 220, 110);
 pub const NOT_APPLIED: Color32 = Color32::from_rgb(235, 70, 70);
 /// Anchors.
 pub const ANCHOR: Color32 = Color32::from_rgb(250, 230, 80);
+/// Anchors, nodes and access points of a level other than the one shown.
+pub const OTHER_LEVEL: Color32 = Color32::from_rgba_unmultiplied_const(90, 90, 110, 70);
 /// A pose graph imported from g2o.
 pub const IMPORTED: Color32 = Color32::from_rgb(230, 120, 255);
 /// Operator's initial poses, and the drag that sets one.

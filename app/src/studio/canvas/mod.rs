@@ -35,6 +35,9 @@ pub struct Overlays {
     pub edges: bool,
     /// Surveyed markers and where their sightings put them.
     pub marks: bool,
+    /// Anchors, pose-graph nodes and access points of other levels: greyed (true) or
+    /// hidden.
+    pub other_levels_greyed: bool,
 }
 
 impl Default for Overlays {
@@ -51,6 +54,7 @@ impl Default for Overlays {
             imported: true,
             edges: false,
             marks: true,
+            other_levels_greyed: true,
         }
     }
 }

@@ -87,6 +87,28 @@ impl Overlay<'_> {
     fn to(&self, p: [f64; 2]) -> Pos2 {
         self.studio.view.screen_from_world(self.rect, p)
     }
+
+    /// How an item of `level` is drawn on the shown level: `Some(colour)` in its own
+    /// colour where it belongs here (or to no level known, like a ramp), greyed
+    /// elsewhere, `None` (not drawn) elsewhere when other levels are hidden.
+    fn on_level(&self, level: Option<&Option<String>>, colour: Color32) -> Option<Color32> {
+        match level {
+            Some(l) if *l != self.level => self
+                .studio
+                .overlays
+                .other_levels_greyed
+                .then_some(style::OTHER_LEVEL),
+            _ => Some(colour),
+        }
+    }
+
+    /// The level of a pose-graph gallery, where known.
+    fn gallery_level(&self, gallery: Option<&str>) -> Option<&Option<String>> {
+        self.studio
+            .gallery_levels
+            .get(gallery?)
+            .filter(|l| l.is_some())
+    }
 }
 
 /// Every overlay that is switched on, in drawing order.
@@ -259,17 +281,31 @@ fn draw_graph(o: &Overlay) {
             .unwrap_or(0.0);
         for &(a, b) in &g.edges {
             if let (Some(na), Some(nb)) = (g.nodes.get(a), g.nodes.get(b)) {
+                // An edge between levels (a ramp's end) belongs to both.
+                let (la, lb) = (
+                    o.gallery_level(na.gallery.as_deref()),
+                    o.gallery_level(nb.gallery.as_deref()),
+                );
+                let level = if la == lb { la } else { None };
+                let Some(colour) = o.on_level(level, style::GRAPH_EDGE) else {
+                    continue;
+                };
                 painter.line_segment(
                     [
                         to([na.position[0], na.position[1]]),
                         to([nb.position[0], nb.position[1]]),
                     ],
-                    Stroke::new(1.0, style::GRAPH_EDGE),
+                    Stroke::new(1.0, colour),
                 );
             }
         }
         for (i, n) in g.nodes.iter().enumerate() {
+            let level = o.gallery_level(n.gallery.as_deref());
+            let Some(grey) = o.on_level(level, style::GRAPH_NODE) else {
+                continue;
+            };
             let colour = match scan {
+                _ if grey == style::OTHER_LEVEL => grey,
                 Some(s) => match s.likelihood.probability.get(i).copied().flatten() {
                     Some(p) if max_p > 0.0 => viridis32(p / max_p),
                     Some(_) => viridis32(0.0),
@@ -303,10 +339,13 @@ fn draw_access_points(o: &Overlay) {
         for ap in &survey.access_points {
             let c = to([ap.position[0], ap.position[1]]);
             let is_heard = heard.contains(&ap.bssid.as_str());
-            let colour = if is_heard {
+            let own = if is_heard {
                 style::AP_HEARD
             } else {
                 style::AP_SILENT
+            };
+            let Some(colour) = o.on_level(o.gallery_level(Some(&ap.gallery)), own) else {
+                continue;
             };
             painter.add(Shape::convex_polygon(
                 vec![c + vec2(0.0, -7.0), c + vec2(6.0, 5.0), c + vec2(-6.0, 5.0)],
@@ -394,7 +433,15 @@ fn draw_anchors(o: &Overlay) {
     if studio.overlays.anchors {
         for (i, a) in studio.project.editable.anchors.iter().enumerate() {
             let c = to([a.pose.x, a.pose.y]);
-            let colour = style::ANCHOR;
+            let level = o
+                .survey
+                .frames
+                .iter()
+                .find(|f| f.frame_id == a.frame_id)
+                .map(|f| &f.level);
+            let Some(colour) = o.on_level(level, style::ANCHOR) else {
+                continue;
+            };
             match a.pose.theta {
                 Some(t) => {
                     painter.circle_filled(c, 5.0, colour);

@@ -53,6 +53,13 @@ pub(super) fn layers_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
         ui.checkbox(&mut o.imported, "Imported g2o graph");
     }
     ui.checkbox(&mut o.edges, "Registration edges (by residual)");
+    if studio.survey.as_ref().is_some_and(|s| s.levels().len() > 1) {
+        ui.checkbox(
+            &mut studio.overlays.other_levels_greyed,
+            "Other levels' items greyed (off: hidden)",
+        )
+        .on_hover_text("anchors, pose-graph nodes and access points of the levels not shown");
+    }
     if studio
         .survey
         .as_ref()
