@@ -298,7 +298,7 @@ fn geojson_layers_hold_one_geometry_type_each_with_ids_and_levels_gdal_agrees() 
         &survey,
         &survey.all_anchors(),
         &[],
-        &poses.world_from_vehicle,
+        &timtam_core::survey::gallery_levels(&survey, &poses.world_from_vehicle),
     );
     let count = |name: &str| {
         layers

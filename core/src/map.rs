@@ -87,7 +87,7 @@ pub fn world_file(resolution_m: f64, x_min: f64, y_max: f64) -> String {
 
 /// `v` rounded to a nanometre (values beyond ±1e6 km are left alone), so that its
 /// shortest decimal form has no binary noise.
-pub fn clean_decimal(v: f64) -> f64 {
+fn clean_decimal(v: f64) -> f64 {
     let scaled = v * 1e9;
     if scaled.is_finite() && scaled.abs() < 1e18 {
         let rounded = scaled.round() / 1e9;

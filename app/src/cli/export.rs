@@ -64,7 +64,7 @@ pub fn geojson(survey_path: &Path, out: &Path, results: Option<&Path>) -> Result
         &survey,
         &survey.all_anchors(),
         &results,
-        &poses.world_from_vehicle,
+        &timtam_core::survey::gallery_levels(&survey, &poses.world_from_vehicle),
     );
     export::write_geojson(out, &layers)?;
     let counts: Vec<String> = layers

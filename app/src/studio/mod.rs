@@ -726,16 +726,12 @@ impl Studio {
             .and_then(|i| self.project.runs.get(i))
             .map(|r| r.results.clone())
             .unwrap_or_default();
-        let placed = self
-            .poses
-            .as_ref()
-            .map(|p| p.world_from_vehicle.clone())
-            .unwrap_or_default();
+        // The levels the map draws with, solved with the poses.
         let layers = timtam_core::export::geojson_layers(
             survey,
             &self.project.editable.anchors,
             &results,
-            &placed,
+            &self.gallery_levels,
         );
         match timtam_core::export::write_geojson(dir, &layers) {
             Ok(paths) => self.notify(format!(

@@ -50,15 +50,14 @@ pub struct GeoJsonLayer {
 /// results as GeoJSON layers, one per kind (each of one geometry type; empty kinds
 /// left out). Every feature has an `id`, a `kind` and a `level` (the frames' own level
 /// for anchors and results; for nodes, edges and access points their gallery's level
-/// by [`crate::survey::gallery_levels`] from `world_from_vehicle`, null where no frame
+/// as `gallery_levels` gives it ([`crate::survey::gallery_levels`]), null where no frame
 /// was near or an edge joins two levels).
 pub fn geojson_layers(
     survey: &SurveyData,
     anchors: &[crate::survey::Anchor],
     results: &[QueryResult],
-    world_from_vehicle: &[Option<Pose2>],
+    gallery_levels: &std::collections::BTreeMap<String, Option<String>>,
 ) -> Vec<GeoJsonLayer> {
-    let gallery_levels = crate::survey::gallery_levels(survey, world_from_vehicle);
     let level_of_gallery = |g: Option<&str>| -> Option<String> {
         g.and_then(|g| gallery_levels.get(g).cloned().flatten())
     };
@@ -396,7 +395,7 @@ mod tests {
             },
             sigma: None,
         };
-        let layers = geojson_layers(&SurveyData::default(), &[anchor], &[], &[]);
+        let layers = geojson_layers(&SurveyData::default(), &[anchor], &[], &Default::default());
         assert_eq!(layers.len(), 1);
         let doc = &layers[0].document;
         assert_eq!(

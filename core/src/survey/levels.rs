@@ -32,15 +32,11 @@ pub fn gallery_levels(
             levels.insert(gallery.clone(), None);
         }
     }
-    let placed: Vec<(&Option<String>, Pose2)> = survey
-        .frames
-        .iter()
-        .zip(world_from_vehicle)
-        .filter_map(|(frame, pose)| Some((&frame.level, (*pose)?)))
-        .collect();
     let mut by_level: BTreeMap<&Option<String>, Vec<Pose2>> = BTreeMap::new();
-    for (level, pose) in placed {
-        by_level.entry(level).or_default().push(pose);
+    for (frame, pose) in survey.frames.iter().zip(world_from_vehicle) {
+        if let Some(pose) = pose {
+            by_level.entry(&frame.level).or_default().push(*pose);
+        }
     }
     // votes[gallery][level]
     let mut votes: BTreeMap<&str, BTreeMap<&Option<String>, usize>> = BTreeMap::new();

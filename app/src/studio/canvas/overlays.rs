@@ -88,18 +88,23 @@ impl Overlay<'_> {
         self.studio.view.screen_from_world(self.rect, p)
     }
 
-    /// How an item of `level` is drawn on the shown level: `Some(colour)` in its own
-    /// colour where it belongs here (or to no level known, like a ramp), greyed
-    /// elsewhere, `None` (not drawn) elsewhere when other levels are hidden.
-    fn on_level(&self, level: Option<&Option<String>>, colour: Color32) -> Option<Color32> {
+    /// Whether an item of `level` is drawn in its own colours on the shown level:
+    /// `Some(true)` where it belongs here (or to no level known, like a ramp),
+    /// `Some(false)` (greyed) elsewhere, `None` (not drawn) elsewhere when other levels
+    /// are hidden.
+    fn own_level(&self, level: Option<&Option<String>>) -> Option<bool> {
         match level {
-            Some(l) if *l != self.level => self
-                .studio
-                .overlays
-                .other_levels_greyed
-                .then_some(style::OTHER_LEVEL),
-            _ => Some(colour),
+            Some(l) if *l != self.level => {
+                self.studio.overlays.other_levels_greyed.then_some(false)
+            }
+            _ => Some(true),
         }
+    }
+
+    /// `colour` on the item's own level, greyed elsewhere, `None` where hidden.
+    fn on_level(&self, level: Option<&Option<String>>, colour: Color32) -> Option<Color32> {
+        self.own_level(level)
+            .map(|own| if own { colour } else { style::OTHER_LEVEL })
     }
 
     /// The level of a pose-graph gallery, where known.
@@ -300,12 +305,11 @@ fn draw_graph(o: &Overlay) {
             }
         }
         for (i, n) in g.nodes.iter().enumerate() {
-            let level = o.gallery_level(n.gallery.as_deref());
-            let Some(grey) = o.on_level(level, style::GRAPH_NODE) else {
+            let Some(own) = o.own_level(o.gallery_level(n.gallery.as_deref())) else {
                 continue;
             };
             let colour = match scan {
-                _ if grey == style::OTHER_LEVEL => grey,
+                _ if !own => style::OTHER_LEVEL,
                 Some(s) => match s.likelihood.probability.get(i).copied().flatten() {
                     Some(p) if max_p > 0.0 => viridis32(p / max_p),
                     Some(_) => viridis32(0.0),
