@@ -10,7 +10,7 @@ use egui_kittest::Harness;
 use egui_kittest::kittest::Queryable;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
-use timtam_studio::studio::Studio;
+use timtam_studio::studio::{Selection, Studio};
 
 fn sample() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/sample-survey")
@@ -257,8 +257,8 @@ fn an_initial_pose_is_set_by_click_and_drag() {
         .project
         .editable
         .initial_poses
-        .get("q00000")
-        .expect("the chosen query frame got an initial pose");
+        .get("q00010")
+        .expect("the first query frame on the shown level got an initial pose");
     let start = s
         .view
         .world_from_screen(h.get_by_label("Map canvas").rect(), c);
@@ -997,4 +997,93 @@ fn other_levels_items_are_greyed_or_hidden() {
     h.run_steps(4);
     assert!(!h.state().overlays.other_levels_greyed);
     picture(&mut h, "studio-other-levels-hidden", Region::Canvas);
+}
+
+/// The index of level `name` in the shown map.
+fn level_index(h: &Harness<'static, Studio>, name: &str) -> usize {
+    h.state()
+        .map
+        .levels
+        .iter()
+        .position(|l| l.name() == name)
+        .unwrap_or_else(|| panic!("a level {name}"))
+}
+
+#[test]
+fn selecting_another_levels_item_shows_its_level_and_tools_refuse_to_cross_levels() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = opened(dir.path());
+    let (l1, l2) = (level_index(&h, "L1"), level_index(&h, "L2"));
+    assert_eq!(h.state().level, l1, "the map opens on L1");
+    // The anchor list: r00069 is anchored on L2.
+    let (at, anchor) = {
+        let anchors = &h.state().project.editable.anchors;
+        let i = anchors.iter().position(|a| a.frame_id == "r00069").unwrap();
+        ([anchors[i].pose.x, anchors[i].pose.y], i)
+    };
+    // (The panel's scrolling animates: wait for it to stop before clicking.)
+    h.get_by_label("r00069").scroll_to_me();
+    h.run_steps(30);
+    h.get_by_label("r00069").click();
+    h.run_steps(3);
+    let s = h.state();
+    assert_eq!(s.level, l2, "selecting an L2 anchor shows L2");
+    assert_eq!(s.selection, Some(Selection::Anchor(anchor)));
+    assert_eq!(s.view.centre_in_world, at, "and centres on it");
+    assert!(
+        s.notifications
+            .iter()
+            .any(|n| n.text.contains("showing level L2")),
+        "the switch is said"
+    );
+    // The Initial pose tool refuses to put q00000, an L2 query, on the L1 map.
+    let q00000 = {
+        let survey = h.state().survey.clone().unwrap();
+        survey
+            .frames
+            .iter()
+            .position(|f| f.frame_id == "q00000")
+            .unwrap()
+    };
+    {
+        let s = h.state_mut();
+        s.level = l1;
+        s.initial_pose_frame = Some(q00000);
+    }
+    h.get_by_label("Initial pose").click();
+    h.run_steps(3);
+    let c = canvas_centre(&h);
+    click_at(&mut h, c);
+    h.run_steps(3);
+    let s = h.state();
+    assert!(
+        !s.project.editable.initial_poses.contains_key("q00000"),
+        "nothing placed across levels"
+    );
+    let refusal = s
+        .notifications
+        .iter()
+        .rev()
+        .find(|n| n.error)
+        .expect("the refusal is said");
+    assert!(
+        refusal
+            .text
+            .contains("query q00000 is on level L2, the map shows L1"),
+        "{}",
+        refusal.text
+    );
+    picture(&mut h, "studio-level-refusal", Region::Window);
+    // On its own level it is placed.
+    h.state_mut().level = l2;
+    h.run_steps(3);
+    click_at(&mut h, c);
+    h.run_steps(3);
+    assert!(
+        h.state()
+            .project
+            .editable
+            .initial_poses
+            .contains_key("q00000")
+    );
 }

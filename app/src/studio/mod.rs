@@ -6,6 +6,7 @@
 pub mod canvas;
 mod curation;
 pub mod display;
+pub mod focus;
 pub mod import_bag;
 pub mod jobs;
 mod panels;
@@ -624,10 +625,14 @@ impl Studio {
         e.exclusions
             .get_or_insert_with(|| survey.exclusions.clone());
         e.masks.get_or_insert_with(|| survey.masks.clone());
+        // The first query frame on the level the map opens on.
+        let first_level = survey.levels().into_iter().next().flatten();
+        let is_query = |f: &&timtam_core::survey::Frame| f.role == timtam_core::Role::Query;
         self.initial_pose_frame = survey
             .frames
             .iter()
-            .position(|f| f.role == timtam_core::Role::Query);
+            .position(|f| is_query(&f) && f.level == first_level)
+            .or_else(|| survey.frames.iter().position(|f| is_query(&f)));
         let name = survey.manifest.name.clone();
         self.survey = Some(Arc::new(survey));
         self.notify(format!("opened survey “{name}”"));

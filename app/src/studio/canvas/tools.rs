@@ -98,14 +98,18 @@ impl Studio {
             self.notify_error("no reference frame to anchor on this level".into());
             return;
         };
-        let Some(frame_id) = self
+        let Some((frame_id, level)) = self
             .survey
             .as_ref()
             .and_then(|s| s.frames.get(frame))
-            .map(|f| f.frame_id.clone())
+            .map(|f| (f.frame_id.clone(), f.level.clone()))
         else {
             return;
         };
+        if let Err(refusal) = self.check_same_level(&format!("frame {frame_id}"), &level) {
+            self.notify_error(refusal);
+            return;
+        }
         let anchor = Anchor {
             sigma: None,
             frame_id: frame_id.clone(),
@@ -133,14 +137,18 @@ impl Studio {
     }
 
     fn set_initial_pose(&mut self, p: [f64; 2], theta: f64) {
-        let Some(frame_id) = self
+        let Some((frame_id, level)) = self
             .initial_pose_frame
             .and_then(|i| self.survey.as_ref()?.frames.get(i))
-            .map(|f| f.frame_id.clone())
+            .map(|f| (f.frame_id.clone(), f.level.clone()))
         else {
             self.notify_error("choose a query frame for the initial pose".into());
             return;
         };
+        if let Err(refusal) = self.check_same_level(&format!("query {frame_id}"), &level) {
+            self.notify_error(refusal);
+            return;
+        }
         self.edit(
             EditKind::InitialPoses,
             &format!("Initial pose of {frame_id}"),

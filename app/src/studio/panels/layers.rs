@@ -205,11 +205,12 @@ pub(super) fn anchors_ui(studio: &mut Studio, ui: &mut egui::Ui) {
     }
     let mut delete = None;
     let mut free = None;
+    let mut picked = None;
     egui::Grid::new("anchors").striped(true).show(ui, |ui| {
         for (i, a) in studio.project.editable.anchors.iter().enumerate() {
             let selected = studio.selection == Some(Selection::Anchor(i));
             if ui.selectable_label(selected, &a.frame_id).clicked() {
-                studio.selection = Some(Selection::Anchor(i));
+                picked = Some(i);
             }
             ui.label(format!("{:.2}, {:.2}", a.pose.x, a.pose.y));
             match a.pose.theta {
@@ -232,6 +233,9 @@ pub(super) fn anchors_ui(studio: &mut Studio, ui: &mut egui::Ui) {
             ui.end_row();
         }
     });
+    if let Some(i) = picked {
+        studio.select_and_show(Selection::Anchor(i));
+    }
     if let Some(i) = delete {
         studio.delete_anchor(i);
     }
@@ -254,8 +258,12 @@ pub(super) fn initial_poses_ui(studio: &mut Studio, ui: &mut egui::Ui) {
         .iter()
         .enumerate()
         .filter(|(_, f)| f.role == timtam_core::Role::Query)
-        .map(|(i, f)| (i, f.frame_id.clone()))
+        .map(|(i, f)| match &f.level {
+            Some(level) => (i, format!("{} ({level})", f.frame_id)),
+            None => (i, f.frame_id.clone()),
+        })
         .collect();
+    let before = studio.initial_pose_frame;
     let label = studio
         .initial_pose_frame
         .and_then(|i| survey.frames.get(i))
@@ -268,6 +276,15 @@ pub(super) fn initial_poses_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                 ui.selectable_value(&mut studio.initial_pose_frame, Some(*i), id);
             }
         });
+    if studio.initial_pose_frame != before
+        && let Some(f) = studio.initial_pose_frame.and_then(|i| survey.frames.get(i))
+    {
+        // The query's level, centred on where its coarse pose (if any) puts it.
+        studio.show_place(&crate::studio::focus::Place {
+            level: Some(f.level.clone()),
+            at_in_world: f.coarse.map(|c| c.translation()),
+        });
+    }
     let mut remove = None;
     for (id, p) in &studio.project.editable.initial_poses {
         ui.horizontal(|ui| {

@@ -96,16 +96,8 @@ pub(super) fn marks_ui(studio: &mut Studio, ui: &mut egui::Ui) {
         ui.label(format!("seen by {}", report.frames.join(", ")));
     }
     if let Some(id) = picked {
-        studio.selection = Some(Selection::Marker(id));
         studio.overlays.marks = true;
-        if let Some(marker) = survey.markers.iter().find(|m| m.marker_id == id) {
-            if let Some(level) = &marker.level
-                && let Some(i) = studio.map.levels.iter().position(|l| l.name() == *level)
-            {
-                studio.level = i;
-            }
-            studio.view.centre_in_world = marker.world_from_marker.translation();
-        }
+        studio.select_and_show(Selection::Marker(id));
     }
     if let Some((id, reject)) = decision {
         let label = if reject {

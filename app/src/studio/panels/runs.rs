@@ -209,7 +209,7 @@ pub(super) fn runs_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
         }
     }
     if let Some(i) = clicked_row {
-        studio.selection = Some(Selection::Result {
+        studio.select_and_show(Selection::Result {
             run: run_index,
             index: i,
         });

@@ -4,6 +4,14 @@
 use super::super::{Studio, style};
 
 pub(super) fn wifi_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
+    let before = studio.scan;
+    scans_ui(studio, ui);
+    if studio.scan != before {
+        studio.show_scan(studio.scan);
+    }
+}
+
+fn scans_ui(studio: &mut Studio, ui: &mut egui::Ui) {
     let Some(survey) = studio.survey.clone() else {
         ui.label("No survey open.");
         return;
