@@ -804,7 +804,7 @@ fn a_mask_is_drawn_edited_and_undone_and_a_frame_excluded_each_in_the_rebuilt_ma
     // Exclude the frame: it leaves the poses and the map; undo brings it back.
     let frames_before = h.state().map.frames_total;
     h.get_by_label("Select").click();
-    h.state_mut().selection = Some(timtam_studio::studio::Selection::Frame(frame));
+    h.state_mut().selection = Some(Selection::Frame(frame));
     h.run_steps(2);
     h.get_by_label("Exclude from the map").scroll_to_me();
     h.run_steps(3);
@@ -904,7 +904,7 @@ fn survey_marks_are_drawn_listed_rejected_and_the_rejection_undone() {
     h.run_steps(4);
     assert_eq!(
         h.state().selection,
-        Some(timtam_studio::studio::Selection::Marker(first.marker_id))
+        Some(Selection::Marker(first.marker_id))
     );
     h.get_by_label_contains("seen by");
     h.state_mut().view.metres_per_point = 0.004;
