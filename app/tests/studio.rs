@@ -1087,3 +1087,80 @@ fn selecting_another_levels_item_shows_its_level_and_tools_refuse_to_cross_level
             .contains_key("q00000")
     );
 }
+
+#[test]
+fn work_and_view_are_restored_after_a_restart_and_recent_lists_projects() {
+    use timtam_studio::studio::project::{EditKind, Run, Verdict, VerdictKind};
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = opened(dir.path());
+    let l2 = level_index(&h, "L2");
+    {
+        let s = h.state_mut();
+        s.project.runs.push(Run {
+            name: "Run 1".into(),
+            params: s.project.editable.params.clone(),
+            results: Vec::new(),
+            skipped: Vec::new(),
+            verdicts: Default::default(),
+        });
+        s.edit(EditKind::Verdicts, "Verdict", |e| {
+            e.verdicts.entry(0).or_default().insert(
+                "q00003".into(),
+                Verdict {
+                    kind: VerdictKind::NeedsResurvey,
+                    note: "roof bolts replaced".into(),
+                },
+            );
+            e.initial_poses.insert("q00003".into(), [4.0, 3.0, 0.5]);
+        });
+        s.level = l2;
+        s.view.centre_in_world = [5.0, 6.0];
+        s.view.metres_per_point = 0.03;
+    }
+    h.run_steps(2);
+    // The window closes (eframe calls on_exit, which writes the session).
+    h.state_mut().save_session(false);
+    drop(h);
+
+    // Started again with nothing named: the survey, its autosaved work and the view.
+    let mut studio = Studio::new(Some(dir.path().to_path_buf()));
+    assert!(studio.restore_last_session(), "there was a session");
+    let mut h = harness(studio);
+    settle(&mut h);
+    let s = h.state();
+    assert_eq!(s.project.runs.len(), 1, "the run is back");
+    assert_eq!(
+        s.project.editable.verdicts[&0]["q00003"].note,
+        "roof bolts replaced"
+    );
+    assert_eq!(s.project.editable.initial_poses["q00003"], [4.0, 3.0, 0.5]);
+    assert_eq!(s.level, l2, "on the level it was left on");
+    assert_eq!(s.view.centre_in_world, [5.0, 6.0]);
+    assert!((s.view.metres_per_point - 0.03).abs() < 1e-12);
+    assert!(
+        s.notifications.iter().any(|n| n
+            .text
+            .contains("restored the autosaved work on this survey: 1 runs, 1 verdicts")),
+        "the restore is said"
+    );
+    h.get_by_label("Runs").click();
+    h.run_steps(4);
+    assert!(h.query_by_label_contains("No run yet").is_none());
+    picture(&mut h, "studio-restored", Region::Window);
+
+    // A project saved to its own file is listed in File ▸ Recent as a project, and
+    // reopened next time.
+    let file = dir.path().join("shift.timtam.json");
+    h.state_mut().save_project(Some(file.clone()));
+    h.state_mut().save_session(false);
+    h.get_by_label("File").click();
+    h.run_steps(2);
+    h.get_by_label("Recent").hover();
+    h.run_steps(3);
+    let listed = format!("project  {}", file.canonicalize().unwrap().display());
+    assert!(h.query_by_label(&listed).is_some(), "{listed} in Recent");
+    drop(h);
+    let mut studio = Studio::new(Some(dir.path().to_path_buf()));
+    assert!(studio.restore_last_session());
+    assert_eq!(studio.project_path.as_deref(), Some(file.as_path()));
+}

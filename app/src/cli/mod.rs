@@ -27,7 +27,7 @@ use timtam_core::params::Params;
     name = "timtam",
     version,
     about = "Ceiling-mosaic maps of mine tunnels and single-camera localisation against them",
-    long_about = "Ceiling-mosaic maps of mine tunnels and single-camera localisation against them.\n\nWith no subcommand, opens the desktop studio on the bundled sample survey.",
+    long_about = "Ceiling-mosaic maps of mine tunnels and single-camera localisation against them.\n\nWith no subcommand, opens the desktop studio on what was open last (the bundled sample survey the first time).",
     after_help = "A first session:\n  timtam simulate /tmp/mine          a survey log to try things on\n  timtam build /tmp/mine --out /tmp/map\n  timtam eval /tmp/mine --json /tmp/eval.json\n  timtam studio /tmp/mine            curate, anchor, refine and review\n\nEach command's --help says more."
 )]
 struct Cli {
@@ -329,9 +329,10 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
-    /// Open the desktop studio on a survey folder or project file (default: the sample).
+    /// Open the desktop studio on a survey folder or project file (default: what was open last).
     Studio {
-        /// A survey folder or a `.timtam.json` project (default: the bundled sample).
+        /// A survey folder or a `.timtam.json` project (default: the project or survey open
+        /// last, with its autosaved work and view; else the bundled sample).
         path: Option<PathBuf>,
     },
     /// Benchmarks (throughput, memory).
@@ -347,8 +348,8 @@ pub fn command() -> clap::Command {
 pub fn run() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
-        None => crate::studio::run(default_survey()),
-        Some(Command::Studio { path }) => crate::studio::run(path.unwrap_or_else(default_survey)),
+        None => crate::studio::run(None, default_survey()),
+        Some(Command::Studio { path }) => crate::studio::run(path, default_survey()),
         Some(Command::Bench(BenchCommand::Build {
             lengths_m,
             spacing_m,

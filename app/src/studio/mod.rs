@@ -11,6 +11,7 @@ pub mod import_bag;
 pub mod jobs;
 mod panels;
 pub mod project;
+pub mod session;
 pub mod style;
 
 use canvas::{CanvasView, Overlays, Tool};
@@ -150,6 +151,11 @@ pub struct Studio {
     pub drawing: Vec<[f64; 2]>,
     /// The reason typed for excluding the selected frame.
     pub exclude_reason: String,
+    /// A restored view, put back once the map has its levels.
+    pub pending_view: Option<session::SavedView>,
+    /// The session file as last written, and when.
+    saved_session: Option<session::Session>,
+    session_saved_at: Option<Instant>,
 }
 
 impl Studio {
@@ -159,7 +165,7 @@ impl Studio {
         let mut studio = Studio {
             project: Project::default(),
             project_path: None,
-            autosave_path: studio_dir.as_ref().map(|d| d.join("autosave.timtam.json")),
+            autosave_path: None,
             studio_dir,
             recent,
             survey: None,
@@ -203,6 +209,9 @@ impl Studio {
             mask_kind: timtam_core::survey::MaskKind::NoMap,
             drawing: Vec::new(),
             exclude_reason: String::new(),
+            pending_view: None,
+            saved_session: None,
+            session_saved_at: None,
         };
         studio.reset_params_editor();
         studio
@@ -235,6 +244,8 @@ impl Studio {
             ..Project::default()
         };
         self.project_path = None;
+        self.autosave_path = self.autosave_for(path);
+        self.restore_autosave(path);
         self.after_project_change();
         self.recent.push(path);
         self.save_recent();
@@ -669,6 +680,10 @@ impl Studio {
             );
             self.launched = None;
         }
+        self.apply_pending_view();
+        if !self.fit_pending {
+            self.save_session(true);
+        }
         panels::problems_window_ui(self, &ctx);
         panels::messages_window_ui(self, &ctx);
         panels::inspector_window_ui(self, &ctx);
@@ -843,13 +858,25 @@ impl eframe::App for StudioApp {
     fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
         self.studio.ui(ui);
     }
+
+    fn on_exit(&mut self) {
+        self.studio.save_session(false);
+    }
 }
 
-/// Opens the studio window on `path` (a survey folder or project file).
-pub fn run(path: PathBuf) -> anyhow::Result<()> {
+/// Opens the studio window on `path` (a survey folder or project file); with none,
+/// on what was open last (else `fallback`).
+pub fn run(path: Option<PathBuf>, fallback: PathBuf) -> anyhow::Result<()> {
     let mut studio = Studio::new(project::studio_dir());
     studio.launched = Some(Instant::now());
-    studio.open(&path);
+    match path {
+        Some(path) => studio.open(&path),
+        None => {
+            if !studio.restore_last_session() {
+                studio.open(&fallback);
+            }
+        }
+    }
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
             .with_title("timtam studio")

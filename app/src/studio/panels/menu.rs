@@ -107,7 +107,8 @@ pub(super) fn file_menu_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                 ui.label("(none yet)");
             }
             for path in studio.recent.paths.clone() {
-                if ui.button(path.display().to_string()).clicked() {
+                let kind = if path.is_dir() { "survey" } else { "project" };
+                if ui.button(format!("{kind}  {}", path.display())).clicked() {
                     studio.open(&path);
                 }
             }
