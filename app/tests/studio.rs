@@ -7,7 +7,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use egui_kittest::Harness;
-use egui_kittest::kittest::Queryable;
+use egui_kittest::kittest::{NodeT, Queryable};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use timtam_studio::studio::{Selection, Studio};
@@ -237,7 +237,9 @@ fn a_click_in_anchor_mode_adds_an_anchor_and_undo_removes_it() {
     h.run_steps(4);
     assert_eq!(h.state().project.editable.anchors.len(), before + 1);
     // The edit was autosaved: a crash loses nothing.
-    let autosave = dir.path().join("autosave.timtam.json");
+    // (to the survey's own autosave file, in the studio's folder).
+    let autosave = h.state().autosave_path.clone().expect("an autosave file");
+    assert!(autosave.starts_with(dir.path()), "{}", autosave.display());
     let saved = timtam_studio::studio::project::Project::load(&autosave).expect("autosaved");
     assert_eq!(saved.editable.anchors.len(), before + 1);
     settle(&mut h);
@@ -387,7 +389,7 @@ fn a_refinement_run_opens_the_inspector_on_a_failed_query() {
 }
 
 #[test]
-fn the_parameters_panel_names_the_field_in_error() {
+fn the_parameters_panel_names_every_field_in_error_at_once() {
     let dir = tempfile::tempdir().unwrap();
     let mut h = opened(dir.path());
     h.get_by_label("Parameters").click();
@@ -396,11 +398,25 @@ fn the_parameters_panel_names_the_field_in_error() {
     field.focus();
     field.set_text_value_accesskit("20");
     h.run_steps(4);
+    let field = h.get_by_label("refine.threshold");
+    field.focus();
+    field.set_text_value_accesskit("abc");
+    h.run_steps(4);
+    // Both wrong fields at once, each named.
     let errors = h.state().params_editor.errors.clone();
-    assert_eq!(errors.len(), 1, "{errors:?}");
-    assert_eq!(errors[0].key, "mosaic.l_patch");
-    assert!(errors[0].message.contains("odd"), "{errors:?}");
+    assert_eq!(errors.len(), 2, "{errors:?}");
+    let keys: Vec<&str> = errors.iter().map(|e| e.key.as_str()).collect();
+    assert!(keys.contains(&"mosaic.l_patch") && keys.contains(&"refine.threshold"));
+    let l_patch = errors.iter().find(|e| e.key == "mosaic.l_patch").unwrap();
+    assert!(l_patch.message.contains("odd"), "{errors:?}");
     h.get_by_label_contains("must be odd");
+    h.get_by_label_contains("`refine.threshold`:");
+    // A named value is a choice, not free text.
+    h.get_by_label("refine.score").click();
+    h.run_steps(3);
+    h.get_by_label("zncc");
+    h.key_press(egui::Key::Escape);
+    h.run_steps(3);
     // Apply does nothing while the fields are invalid.
     h.get_by_label("Apply").click();
     h.run_steps(4);
@@ -408,6 +424,9 @@ fn the_parameters_panel_names_the_field_in_error() {
     picture(&mut h, "studio-params-error", Region::SidePanel);
     let field = h.get_by_label("mosaic.l_patch");
     field.set_text_value_accesskit("19");
+    h.run_steps(4);
+    let field = h.get_by_label("refine.threshold");
+    field.set_text_value_accesskit("0.1");
     h.run_steps(4);
     assert!(h.state().params_editor.errors.is_empty());
     h.get_by_label("Apply").click();
@@ -1163,4 +1182,164 @@ fn work_and_view_are_restored_after_a_restart_and_recent_lists_projects() {
     let mut studio = Studio::new(Some(dir.path().to_path_buf()));
     assert!(studio.restore_last_session());
     assert_eq!(studio.project_path.as_deref(), Some(file.as_path()));
+}
+
+#[test]
+fn a_file_dialog_that_cannot_open_is_reported_and_the_studios_own_picker_takes_over() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = opened(dir.path());
+    // A system dialog cancelled by the user (it stayed open a while): nothing happens.
+    h.state_mut().system_dialog = |_| {
+        std::thread::sleep(Duration::from_millis(450));
+        None
+    };
+    h.get_by_label("File").click();
+    h.run_steps(2);
+    h.get_by_label("Open survey…").click();
+    h.run_steps(2);
+    assert!(h.state().file_picker.is_none());
+    assert!(!h.state().notifications.iter().any(|n| n.error));
+    // No portal: rfd answers at once with nothing.
+    h.state_mut().system_dialog = |_| None;
+    h.get_by_label("File").click();
+    h.run_steps(2);
+    h.get_by_label("Open survey…").click();
+    h.run_steps(4);
+    let said = "the system file dialog did not open";
+    assert!(
+        h.state()
+            .notifications
+            .iter()
+            .any(|n| n.error && n.text.contains(said)),
+        "said in Messages"
+    );
+    assert!(
+        h.state().file_picker.is_some(),
+        "the studio's picker is open"
+    );
+    // The picker opens by the open survey: its folder is listed.
+    h.get_by_label("sample-survey/");
+    let assets = h.state().file_picker.as_ref().unwrap().dir.clone();
+    // The picture shows a folder of the same path on every machine.
+    let shown = std::env::temp_dir().join("timtam-file-picker-picture");
+    for sub in ["mine-2026-11-02", "mine-2026-12-14"] {
+        std::fs::create_dir_all(shown.join(sub)).unwrap();
+    }
+    std::fs::write(shown.join("notes.txt"), "").unwrap();
+    h.state_mut().file_picker.as_mut().unwrap().enter(shown);
+    h.run_steps(2);
+    picture(&mut h, "studio-file-picker", Region::Window);
+    h.state_mut().file_picker.as_mut().unwrap().enter(assets);
+    h.run_steps(2);
+    // The toast and the Messages window both say it.
+    h.get_by_label("View").click();
+    h.run_steps(2);
+    h.get_by_label("Messages").click();
+    h.run_steps(3);
+    assert!(h.get_all_by_label_contains(said).count() >= 2);
+    // Into the sample's folder, and choose it.
+    h.get_by_label("sample-survey/").click();
+    h.run_steps(2);
+    assert!(
+        h.state()
+            .file_picker
+            .as_ref()
+            .unwrap()
+            .dir
+            .ends_with("sample-survey")
+    );
+    h.get_by_label("Choose this folder").click();
+    h.run_steps(2);
+    assert!(h.state().file_picker.is_none());
+    settle(&mut h);
+    let survey = h.state().project.survey.clone().unwrap();
+    assert!(survey.ends_with("sample-survey"), "{}", survey.display());
+    assert!(h.state().survey.is_some(), "the chosen survey opened");
+    // From now on the studio's picker is used at once.
+    h.get_by_label("File").click();
+    h.run_steps(2);
+    h.get_by_label("Open project…").click();
+    h.run_steps(2);
+    let picker = h.state().file_picker.clone().expect("the picker opened");
+    assert_eq!(picker.request.title, "Open a project");
+    assert_eq!(
+        picker.choice(),
+        Err("choose a file".into()),
+        "no file chosen yet"
+    );
+}
+
+/// The frames the shown map holds, and the timeline slider's value.
+fn timeline_reading(h: &Harness<'static, Studio>) -> (usize, usize) {
+    let s = h.state();
+    let shown = s
+        .building
+        .as_ref()
+        .map_or(s.map.frames_done, |b| b.frames_done);
+    // The label says it too.
+    let said = format!("showing the mosaic after frame {shown} of");
+    assert!(h.get_all_by_label_contains(&said).count() > 0, "{said}");
+    let slider = h
+        .get_all_by_label("frames in the mosaic")
+        .find_map(|n| n.accesskit_node().numeric_value())
+        .expect("the slider's value") as usize;
+    (shown, slider)
+}
+
+#[test]
+fn play_replays_one_build_with_the_slider_on_the_frame_shown_and_pause_holds_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = opened(dir.path());
+    let total = h.state().map.frames_total;
+    let started = h.state().builds_started;
+    h.get_by_label("Play").click();
+    let mut last = 0;
+    let mut paused_at = None;
+    for step in 0..20_000 {
+        h.step();
+        std::thread::sleep(Duration::from_millis(1));
+        let (shown, slider) = timeline_reading(&h);
+        let replaying = h.state().building.is_some();
+        if replaying {
+            assert!(
+                shown >= last,
+                "the replay never goes back ({last} then {shown})"
+            );
+            assert_eq!(slider, shown, "the slider says what the map shows");
+            last = shown;
+        }
+        if replaying && paused_at.is_none() && shown >= total / 2 {
+            h.get_by_label("Pause").click();
+            // The frame already let through may still arrive; then nothing more.
+            for _ in 0..20 {
+                h.step();
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            let held = timeline_reading(&h).0;
+            assert!(held <= shown + 2, "paused at {shown}, held at {held}");
+            for _ in 0..40 {
+                h.step();
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            assert_eq!(timeline_reading(&h).0, held, "paused: no frame is added");
+            picture(&mut h, "studio-timeline-replay", Region::Window);
+            paused_at = Some(held);
+            h.get_by_label("Play").click();
+        }
+        if paused_at.is_some() && !h.state().timeline.playing && !h.state().jobs.any_running() {
+            break;
+        }
+        assert!(step < 19_999, "the replay did not finish");
+    }
+    settle(&mut h);
+    let s = h.state();
+    assert_eq!(
+        s.map.frames_done, total,
+        "the replay ends with the whole map"
+    );
+    assert_eq!(
+        s.builds_started,
+        started + 1,
+        "one build, stepped on, not a rebuild per step"
+    );
 }

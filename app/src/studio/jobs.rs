@@ -343,6 +343,7 @@ impl Jobs {
         poses: PoseSource,
         params: Params,
         stop_at: Option<usize>,
+        pace: Option<Arc<AtomicUsize>>,
     ) {
         let throttle = self.build_throttle;
         self.spawn(JobKind::Build, move |r| {
@@ -395,7 +396,16 @@ impl Jobs {
                     r.send(JobMsg::Cancelled);
                     return;
                 }
-                let n = step.min(target - build.done());
+                // A replay goes only as far as the timeline has played (it waits while
+                // paused), stepping the same build on.
+                let allowed = pace
+                    .as_ref()
+                    .map_or(target, |p| p.load(Ordering::Relaxed).min(target));
+                if build.done() >= allowed {
+                    std::thread::sleep(Duration::from_millis(5));
+                    continue;
+                }
+                let n = step.min(allowed - build.done());
                 let touched = match build.step(n) {
                     Ok(t) => t,
                     Err(e) => {
@@ -413,7 +423,7 @@ impl Jobs {
                 if !throttle.is_zero() {
                     std::thread::sleep(throttle);
                 }
-                if last_send.elapsed() > Duration::from_millis(60) || build.done() >= target {
+                if last_send.elapsed() > Duration::from_millis(60) || build.done() >= allowed {
                     let tiles = match copy_tiles(&mut build, std::mem::take(&mut dirty)) {
                         Ok(tiles) => tiles,
                         Err(e) => {

@@ -5,6 +5,7 @@
 
 pub mod canvas;
 mod curation;
+pub mod dialogs;
 pub mod display;
 pub mod focus;
 pub mod import_bag;
@@ -151,8 +152,16 @@ pub struct Studio {
     pub drawing: Vec<[f64; 2]>,
     /// The reason typed for excluding the selected frame.
     pub exclude_reason: String,
+    /// Mosaic builds started (each rebuild, each replay), for the status of the jobs.
+    pub builds_started: usize,
     /// A restored view, put back once the map has its levels.
     pub pending_view: Option<session::SavedView>,
+    /// Which file dialog is shown; the system's is tried until it fails to open.
+    pub dialog_backend: dialogs::DialogBackend,
+    /// The system's file dialog (tests put in their own).
+    pub system_dialog: dialogs::SystemDialog,
+    /// The studio's own file picker, while open.
+    pub file_picker: Option<dialogs::FilePicker>,
     /// The session file as last written, and when.
     saved_session: Option<session::Session>,
     session_saved_at: Option<Instant>,
@@ -210,6 +219,10 @@ impl Studio {
             drawing: Vec::new(),
             exclude_reason: String::new(),
             pending_view: None,
+            builds_started: 0,
+            dialog_backend: dialogs::DialogBackend::from_env(),
+            system_dialog: dialogs::rfd_dialog,
+            file_picker: None,
             saved_session: None,
             session_saved_at: None,
         };
@@ -397,6 +410,24 @@ impl Studio {
 
     /// Rebuilds the mosaic in the background (to frame `stop_at` for the timeline).
     pub fn start_build(&mut self, stop_at: Option<usize>) {
+        self.timeline.pace = None;
+        self.start_build_paced(stop_at, None);
+    }
+
+    /// Starts a replay: one build of every frame that goes as far as `pace` allows,
+    /// which the timeline moves on while it plays.
+    pub fn start_replay(&mut self, from: usize) {
+        let pace = Arc::new(std::sync::atomic::AtomicUsize::new(from));
+        self.timeline.pace = Some(pace.clone());
+        self.start_build_paced(None, Some(pace));
+    }
+
+    fn start_build_paced(
+        &mut self,
+        stop_at: Option<usize>,
+        pace: Option<Arc<std::sync::atomic::AtomicUsize>>,
+    ) {
+        self.builds_started += 1;
         let Some(survey) = self.curated_survey() else {
             return;
         };
@@ -421,7 +452,8 @@ impl Studio {
             },
         };
         self.pending_pose_inputs = Some(inputs);
-        self.jobs.build(survey, source, e.params.clone(), stop_at);
+        self.jobs
+            .build(survey, source, e.params.clone(), stop_at, pace);
     }
 
     pub fn start_rssi(&mut self) {
@@ -686,6 +718,7 @@ impl Studio {
         }
         panels::problems_window_ui(self, &ctx);
         panels::messages_window_ui(self, &ctx);
+        dialogs::file_picker_ui(self, &ctx);
         panels::inspector_window_ui(self, &ctx);
         panels::import_bag_window_ui(self, &ctx);
         panels::toasts_ui(self, &ctx);
@@ -819,20 +852,32 @@ impl Studio {
         }
     }
 
-    /// Playback: the timeline's target moves on while playing, rebuilding to it.
+    /// Playback: while playing, the replay's build may go a few frames further each
+    /// painted frame (about four seconds for the whole survey); it ends when the
+    /// replay has added every frame.
     fn advance_timeline(&mut self) {
-        if !self.timeline.playing || self.jobs.is_running(JobKind::Build) {
+        if !self.timeline.playing {
+            return;
+        }
+        let Some(pace) = &self.timeline.pace else {
+            return;
+        };
+        if !self.jobs.is_running(JobKind::Build) {
+            // The replay finished (or failed, which the job reports).
+            self.timeline.playing = false;
+            self.timeline.pace = None;
+            self.timeline.target = None;
             return;
         }
         let total = self.map.frames_total;
-        let next = self.timeline.target.unwrap_or(0) + (total / 60).max(1);
-        if next >= total {
-            self.timeline.playing = false;
-            self.timeline.target = None;
-            self.start_build(None);
-        } else {
-            self.timeline.target = Some(next);
-            self.start_build(Some(next));
+        let shown = self.building.as_ref().map_or(0, |b| b.frames_done);
+        let allowed = pace.load(std::sync::atomic::Ordering::Relaxed);
+        // Not further ahead of what is drawn than one step: the slider says what is seen.
+        if allowed <= shown + (total / 240).max(1) {
+            pace.store(
+                (allowed + (total / 240).max(1)).min(total),
+                std::sync::atomic::Ordering::Relaxed,
+            );
         }
     }
 

@@ -54,6 +54,7 @@ pub fn import_bag_window_ui(studio: &mut Studio, ctx: &egui::Context) {
     let mut open = true;
     let mut start = false;
     let mut cancel = false;
+    let mut choose_out = false;
     egui::Window::new("Import ROS 2 bag")
         .id(egui::Id::unique("import_bag"))
         .open(&mut open)
@@ -187,12 +188,8 @@ pub fn import_bag_window_ui(studio: &mut Studio, ctx: &egui::Context) {
                             ui.add(
                                 egui::TextEdit::singleline(&mut dialog.out).desired_width(380.0),
                             );
-                            if ui.button("Choose…").clicked()
-                                && let Some(dir) = rfd::FileDialog::new()
-                                    .set_title("The survey folder to write")
-                                    .pick_folder()
-                            {
-                                dialog.out = dir.display().to_string();
+                            if ui.button("Choose…").clicked() {
+                                choose_out = true;
                             }
                         });
                         ui.end_row();
@@ -251,5 +248,8 @@ pub fn import_bag_window_ui(studio: &mut Studio, ctx: &egui::Context) {
     }
     if start {
         studio.run_bag_import();
+    }
+    if choose_out {
+        studio.choose_path(crate::studio::dialogs::Purpose::BagOutput);
     }
 }

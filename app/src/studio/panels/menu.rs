@@ -2,6 +2,7 @@
 //! status bar.
 
 use super::super::canvas::Tool;
+use super::super::dialogs::{DialogBackend, Purpose};
 use super::super::{Studio, style};
 use egui::RichText;
 
@@ -40,6 +41,21 @@ pub fn top_bar_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                 }
                 if ui.button("Survey problems").clicked() {
                     studio.show_problems = true;
+                }
+                ui.separator();
+                let mut builtin = studio.dialog_backend == DialogBackend::Builtin;
+                if ui
+                    .checkbox(&mut builtin, "The studio's own file picker")
+                    .on_hover_text(
+                        "instead of the system's dialog (which needs xdg-desktop-portal)",
+                    )
+                    .changed()
+                {
+                    studio.dialog_backend = if builtin {
+                        DialogBackend::Builtin
+                    } else {
+                        DialogBackend::System
+                    };
                 }
             });
             ui.separator();
@@ -88,19 +104,11 @@ pub fn top_bar_ui(studio: &mut Studio, ui: &mut egui::Ui) {
 
 pub(super) fn file_menu_ui(studio: &mut Studio, ui: &mut egui::Ui) {
     ui.menu_button("File", |ui| {
-        if ui.button("Open survey…").clicked()
-            && let Some(dir) = rfd::FileDialog::new()
-                .set_title("Open a survey folder")
-                .pick_folder()
-        {
-            studio.open_survey(&dir);
+        if ui.button("Open survey…").clicked() {
+            studio.choose_path(Purpose::OpenSurvey);
         }
-        if ui.button("Open project…").clicked()
-            && let Some(file) = rfd::FileDialog::new()
-                .add_filter("timtam project", &["json"])
-                .pick_file()
-        {
-            studio.open_project(&file);
+        if ui.button("Open project…").clicked() {
+            studio.choose_path(Purpose::OpenProject);
         }
         ui.menu_button("Recent", |ui| {
             if studio.recent.paths.is_empty() {
@@ -123,13 +131,8 @@ pub(super) fn file_menu_ui(studio: &mut Studio, ui: &mut egui::Ui) {
         {
             studio.save_project(None);
         }
-        if ui.button("Save project as…").clicked()
-            && let Some(file) = rfd::FileDialog::new()
-                .add_filter("timtam project", &["json"])
-                .set_file_name("project.timtam.json")
-                .save_file()
-        {
-            studio.save_project(Some(file));
+        if ui.button("Save project as…").clicked() {
+            studio.choose_path(Purpose::SaveProjectAs);
         }
         ui.separator();
         if ui
@@ -139,35 +142,16 @@ pub(super) fn file_menu_ui(studio: &mut Studio, ui: &mut egui::Ui) {
             )
             .on_hover_text("mosaic, validity and weight PNGs with world files, map.json")
             .clicked()
-            && let Some(dir) = rfd::FileDialog::new()
-                .set_title("Export the map folder")
-                .pick_folder()
-            && let Some(survey) = studio.curated_survey()
         {
-            studio.jobs.export(
-                survey,
-                studio.project.editable.params.clone(),
-                studio.project.editable.anchors.clone(),
-                dir,
-            );
+            studio.choose_path(Purpose::ExportLayers);
         }
         let has_survey = studio.survey.is_some();
         if ui
             .add_enabled(has_survey, egui::Button::new("Export to Rerun…"))
             .on_hover_text("mosaic layers, trajectories, pose graph with RSSI, refinements (.rrd)")
             .clicked()
-            && let Some(file) = rfd::FileDialog::new()
-                .add_filter("Rerun recording", &["rrd"])
-                .set_file_name("survey.rrd")
-                .save_file()
-            && let Some(survey) = studio.curated_survey()
         {
-            studio.jobs.export_rrd(
-                survey,
-                studio.project.editable.params.clone(),
-                studio.project.editable.anchors.clone(),
-                Some(file),
-            );
+            studio.choose_path(Purpose::ExportRerun);
         }
         if ui
             .add_enabled(has_survey, egui::Button::new("Stream to Rerun viewer"))
@@ -189,17 +173,15 @@ pub(super) fn file_menu_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                  .geojson file of each into the folder chosen",
             )
             .clicked()
-            && let Some(dir) = rfd::FileDialog::new().pick_folder()
         {
-            studio.export_geojson(&dir);
+            studio.choose_path(Purpose::ExportGeojson);
         }
         if ui
             .add_enabled(has_survey, egui::Button::new("Export g2o…"))
             .on_hover_text("the anchored trajectory and the pose graph")
             .clicked()
-            && let Some(dir) = rfd::FileDialog::new().pick_folder()
         {
-            studio.export_g2o(&dir);
+            studio.choose_path(Purpose::ExportG2o);
         }
         if ui
             .button("Import ROS 2 bag…")
@@ -207,22 +189,15 @@ pub(super) fn file_menu_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                 "an MCAP file, a rosbag2 folder (its metadata.yaml) or a .db3, into a survey",
             )
             .clicked()
-            && let Some(file) = rfd::FileDialog::new()
-                .set_title("A ROS 2 bag")
-                .add_filter("ROS 2 bag", &["mcap", "db3", "yaml"])
-                .pick_file()
         {
-            studio.start_bag_import(&file);
+            studio.choose_path(Purpose::ImportBag);
         }
         if ui
             .button("Import g2o…")
             .on_hover_text("show a pose graph (2-D or 3-D) on the map")
             .clicked()
-            && let Some(file) = rfd::FileDialog::new()
-                .add_filter("g2o", &["g2o", "txt"])
-                .pick_file()
         {
-            studio.import_g2o(&file);
+            studio.choose_path(Purpose::ImportG2o);
         }
     });
 }
@@ -289,7 +264,15 @@ pub fn status_bar_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                 } else {
                     style::WEAK_TEXT
                 };
-                if ui.link(RichText::new(&last.text).color(colour)).clicked() {
+                // Cut to the bar's width with an ellipsis; the whole text on hover.
+                let message = egui::Label::new(RichText::new(&last.text).color(colour))
+                    .truncate()
+                    .sense(egui::Sense::click());
+                if ui
+                    .add(message)
+                    .on_hover_text(format!("{}\n\n(click: all messages)", last.text))
+                    .clicked()
+                {
                     studio.show_messages = true;
                 }
             }

@@ -1,6 +1,11 @@
-//! The timeline: the mosaic after frame N, with play and pause.
+//! The timeline: the mosaic after frame N, with play and pause. Play replays the
+//! build: one build that adds the frames as the timeline plays (pausing when paused),
+//! so what the slider says is what the map shows; a step back rebuilds to that frame.
 
 use super::super::Studio;
+use super::super::jobs::JobKind;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// The timeline: which state of the accumulating mosaic is shown.
 #[derive(Clone, Debug, Default)]
@@ -8,6 +13,8 @@ pub struct Timeline {
     /// Frames the user asked to see (None: all).
     pub target: Option<usize>,
     pub playing: bool,
+    /// How far the running replay may build; `None` when no replay runs.
+    pub pace: Option<Arc<AtomicUsize>>,
 }
 
 pub fn timeline_ui(studio: &mut Studio, ui: &mut egui::Ui) {
@@ -25,6 +32,8 @@ pub fn timeline_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                 .as_ref()
                 .map(|b| b.frames_done)
                 .unwrap_or(studio.map.frames_done);
+            let replaying =
+                studio.timeline.pace.is_some() && studio.jobs.is_running(JobKind::Build);
             let play = if studio.timeline.playing {
                 "Pause"
             } else {
@@ -32,17 +41,34 @@ pub fn timeline_ui(studio: &mut Studio, ui: &mut egui::Ui) {
             };
             if ui.add_enabled(total > 0, egui::Button::new(play)).clicked() {
                 studio.timeline.playing = !studio.timeline.playing;
-                if studio.timeline.playing && studio.timeline.target.is_none() {
-                    studio.timeline.target = Some(0);
+                if studio.timeline.playing && !replaying {
+                    // From the start when the whole map is shown, else from here.
+                    let from = studio.timeline.target.filter(|&n| n < total).unwrap_or(0);
+                    studio.timeline.target = Some(from);
+                    studio.start_replay(from);
                 }
             }
-            let mut n = studio.timeline.target.unwrap_or(shown);
+            // While a build runs the slider shows what the map shows.
+            let mut n = if studio.jobs.is_running(JobKind::Build) {
+                shown
+            } else {
+                studio.timeline.target.unwrap_or(shown)
+            };
             let slider = egui::Slider::new(&mut n, 0..=total.max(1)).text("frames in the mosaic");
             let response = ui.add_enabled(total > 0, slider);
             if response.drag_stopped() || (response.changed() && !response.dragged()) {
-                studio.timeline.playing = false;
                 studio.timeline.target = (n < total).then_some(n);
-                studio.start_build(Some(n));
+                match &studio.timeline.pace {
+                    // Forward in a replay: the same build goes on to there.
+                    Some(pace) if replaying && n >= shown => {
+                        pace.store(n, Ordering::Relaxed);
+                        studio.timeline.playing = false;
+                    }
+                    _ => {
+                        studio.timeline.playing = false;
+                        studio.start_build(Some(n));
+                    }
+                }
             }
             ui.label(format!("showing the mosaic after frame {shown} of {total}"));
         });

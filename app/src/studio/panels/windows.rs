@@ -8,6 +8,7 @@ pub fn problems_window_ui(studio: &mut Studio, ctx: &egui::Context) {
     egui::Window::new("Survey problems")
         .open(&mut open)
         .default_width(520.0)
+        .default_pos(egui::pos2(60.0, 60.0))
         .show(ctx, |ui| {
             if studio.problem_count() == 0 {
                 ui.label("None.");
@@ -35,6 +36,7 @@ pub fn messages_window_ui(studio: &mut Studio, ctx: &egui::Context) {
     egui::Window::new("Messages")
         .open(&mut open)
         .default_width(520.0)
+        .default_pos(egui::pos2(90.0, 90.0))
         .show(ctx, |ui| {
             egui::ScrollArea::vertical()
                 .max_height(300.0)
