@@ -53,10 +53,16 @@ fn the_rerun_recording_reads_back_with_rerun_s_decoder() {
     println!("{summary:?}\n{rows:#?}");
     for level in ["L1", "L2"] {
         for layer in ["mosaic", "validity", "weight"] {
-            assert_eq!(
-                rows.get(&format!("/world/{level}/{layer}")),
-                Some(&1),
-                "{level}/{layer}"
+            // One mesh, or one per tile of a level wider than a texture may be.
+            let entity = format!("/world/{level}/{layer}");
+            let meshes = rows
+                .iter()
+                .filter(|(path, _)| **path == entity || path.starts_with(&format!("{entity}/")))
+                .map(|(_, n)| *n)
+                .collect::<Vec<_>>();
+            assert!(
+                !meshes.is_empty() && meshes.iter().all(|&n| n == 1),
+                "{level}/{layer}: {meshes:?}"
             );
         }
     }
@@ -404,6 +410,236 @@ print(json.dumps(out))
         assert!(
             fields.contains(&"level") && fields.contains(&"id"),
             "{fields:?}"
+        );
+    }
+}
+
+/// What GDAL (through rasterio) makes of a GeoTIFF: CRS, nodata, transform, and a
+/// digest of the values and of the mask it reads; `None` without rasterio.
+fn rasterio_reads_geotiff(tif: &Path) -> Option<serde_json::Value> {
+    let script = r#"
+import json, sys
+try:
+    import rasterio
+    import numpy as np
+except ImportError:
+    print("MISSING")
+    sys.exit(0)
+with rasterio.open(sys.argv[1]) as d:
+    band = d.read(1)
+    mask = d.dataset_mask()
+    t = d.transform
+    print(json.dumps({
+        "driver": d.driver, "dtype": d.dtypes[0], "width": d.width, "height": d.height,
+        "crs": d.crs.to_wkt() if d.crs else None,
+        "nodata": d.nodata,
+        "mask_flags": [f.name for f in d.mask_flag_enums[0]],
+        "x0": t.c, "y0": t.f, "a": t.a, "e": t.e,
+        "masked": int((mask == 0).sum()), "valid": int((mask == 255).sum()),
+        "sum_valid": int(band[mask == 255].astype(np.int64).sum()),
+        "zero_where_masked": bool((band[mask == 0] == 0).all()),
+        "zero_where_valid": int((band[mask == 255] == 0).sum()),
+    }))
+"#;
+    let out = std::process::Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .arg(tif)
+        .output()
+        .ok()?;
+    let text = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    if !out.status.success() || text == "MISSING" || text.is_empty() {
+        eprintln!("{}", String::from_utf8_lossy(&out.stderr));
+        return None;
+    }
+    serde_json::from_str(&text).ok()
+}
+
+#[test]
+fn geotiff_layers_carry_the_local_crs_nodata_and_validity_mask_gdal_reads() {
+    let survey = sample();
+    let dir = tempfile::tempdir().unwrap();
+    timtam_core::pipeline::build_map(
+        &survey,
+        &Params::default(),
+        dir.path(),
+        &mut |_| {},
+        &AtomicBool::new(false),
+    )
+    .expect("builds");
+    let map = timtam_core::map::Map::load(dir.path()).unwrap();
+    let out = dir.path().join("gis");
+    let written = timtam_core::export::geotiff::write_map(&map, &out).expect("writes");
+    assert_eq!(written.len(), 2 * map.manifest.levels.len());
+    let mut checked = 0;
+    for level in &map.manifest.levels {
+        let layers = map.read_layers(level).unwrap();
+        let valid = layers.v.iter().filter(|&&v| v != 0).count();
+        let mosaic_sum: u64 = layers
+            .m
+            .iter()
+            .zip(&layers.v)
+            .filter(|(_, v)| **v != 0)
+            .map(|(&m, _)| u64::from(m.max(1)))
+            .sum();
+        let weight_sum: u64 = layers
+            .w
+            .iter()
+            .zip(&layers.v)
+            .filter(|(_, v)| **v != 0)
+            .map(|(&w, _)| u64::from(w))
+            .sum();
+        for (file, dtype, sum) in [
+            ("mosaic.tif", "uint8", mosaic_sum),
+            ("weight.tif", "uint16", weight_sum),
+        ] {
+            // Each level's GeoTIFFs are in the folder its PNGs are in.
+            let folder = level.layers.mosaic.split('/').next().unwrap();
+            let tif = out.join(folder).join(file);
+            assert!(written.contains(&tif));
+            assert!(tif.exists(), "{}", tif.display());
+            let Some(gdal) = rasterio_reads_geotiff(&tif) else {
+                assert!(
+                    std::env::var("CI").map_or(true, |v| v != "true"),
+                    "rasterio (GDAL) is not installed: CI must run the GeoTIFF check"
+                );
+                println!("skipped the GeoTIFF check: rasterio is not installed");
+                return;
+            };
+            let r = level.resolution_m;
+            assert_eq!(gdal["driver"], "GTiff", "{gdal}");
+            assert_eq!(gdal["dtype"], dtype, "{gdal}");
+            assert_eq!(gdal["width"].as_u64(), Some(u64::from(level.width)));
+            assert_eq!(gdal["height"].as_u64(), Some(u64::from(level.height)));
+            let crs = gdal["crs"].as_str().expect("a CRS");
+            assert!(
+                crs.contains(timtam_core::export::geotiff::CRS_NAME),
+                "the local engineering CRS by name: {crs}"
+            );
+            assert!(crs.contains(r#"UNIT["metre",1"#), "in metres: {crs}");
+            assert_eq!(gdal["nodata"].as_f64(), Some(0.0), "{gdal}");
+            assert_eq!(
+                gdal["mask_flags"],
+                serde_json::json!(["per_dataset"]),
+                "{gdal}"
+            );
+            assert!(
+                (gdal["x0"].as_f64().unwrap() - level.x_min).abs() < 1e-9,
+                "{gdal}"
+            );
+            assert!(
+                (gdal["y0"].as_f64().unwrap() - level.y_max).abs() < 1e-9,
+                "{gdal}"
+            );
+            assert!((gdal["a"].as_f64().unwrap() - r).abs() < 1e-12);
+            assert!((gdal["e"].as_f64().unwrap() + r).abs() < 1e-12);
+            // The mask is the validity layer, pixel for pixel in count, and the values
+            // under it are the map's.
+            assert_eq!(gdal["valid"].as_u64(), Some(valid as u64), "{gdal}");
+            assert_eq!(
+                gdal["masked"].as_u64(),
+                Some(u64::from(level.width) * u64::from(level.height) - valid as u64)
+            );
+            assert_eq!(gdal["sum_valid"].as_u64(), Some(sum), "{file}: {gdal}");
+            assert_eq!(gdal["zero_where_masked"], true, "nodata outside the mask");
+            if file == "mosaic.tif" {
+                assert_eq!(
+                    gdal["zero_where_valid"].as_u64(),
+                    Some(0),
+                    "0 is only nodata"
+                );
+            }
+            checked += 1;
+        }
+    }
+    println!("GDAL read {checked} GeoTIFF layers with the local CRS, nodata 0 and the mask");
+    assert_eq!(checked, 2 * map.manifest.levels.len());
+}
+
+/// Per entity under `prefix`: the mesh vertices' heights and the albedo textures'
+/// `(width, height, colour model)`, decoded by Rerun's own decoder.
+type MeshFacts = BTreeMap<String, (Vec<f32>, Vec<(u32, u32, String)>)>;
+
+fn rrd_meshes(path: &Path, prefix: &str) -> MeshFacts {
+    use re_sdk_types::archetypes::Mesh3D;
+    use re_sdk_types::components::{ImageFormat, Position3D};
+    let file = std::io::BufReader::new(std::fs::File::open(path).expect("opens"));
+    let mut out = MeshFacts::new();
+    for msg in re_log_encoding::DecoderApp::decode_lazy(file) {
+        let msg = msg.expect("decodes");
+        let re_sdk::log::LogMsg::ArrowMsg(_, arrow) = msg else {
+            continue;
+        };
+        let chunk = re_sdk::log::Chunk::from_arrow_msg(&arrow).expect("a chunk");
+        let entity = chunk.entity_path().to_string();
+        if !entity.starts_with(prefix) {
+            continue;
+        }
+        let facts = out.entry(entity).or_default();
+        for row in
+            chunk.iter_component::<Position3D>(Mesh3D::descriptor_vertex_positions().component)
+        {
+            facts.0.extend(row.iter().map(|p| p.0.z()));
+        }
+        for row in chunk
+            .iter_component::<ImageFormat>(Mesh3D::descriptor_albedo_texture_format().component)
+        {
+            facts.1.extend(
+                row.iter()
+                    .map(|f| (f.0.width, f.0.height, format!("{:?}", f.0.color_model))),
+            );
+        }
+    }
+    out
+}
+
+#[test]
+fn the_recording_places_each_mosaic_on_its_level_s_back_at_full_resolution_in_grey() {
+    let survey = sample();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("sample.rrd");
+    record(&survey, &out);
+    // The map the recording was made from, built the same way.
+    let map_dir = dir.path().join("map");
+    let report = timtam_core::pipeline::build_map(
+        &survey,
+        &Params::default(),
+        &map_dir,
+        &mut |_| {},
+        &AtomicBool::new(false),
+    )
+    .expect("builds");
+    // The sample's galleries: L1's drift and crosscut have their back at 5.5 m, L2's
+    // drift at -14.5 m (galleries.csv); the ramp between belongs to neither.
+    for (level, back) in [("L1", 5.5f32), ("L2", -14.5f32)] {
+        let meshes = rrd_meshes(&out, &format!("/world/{level}/mosaic"));
+        assert!(!meshes.is_empty(), "{level}: a mosaic");
+        let mut texels = 0u64;
+        for (entity, (heights, formats)) in &meshes {
+            assert!(!heights.is_empty(), "{entity}: vertices");
+            assert!(
+                heights.iter().all(|z| (z - back).abs() < 1e-4),
+                "{entity} at {heights:?}, its back at {back}"
+            );
+            for (w, h, model) in formats {
+                assert_eq!(model, "Some(L)", "{entity}: one grey channel");
+                texels += u64::from(*w) * u64::from(*h);
+            }
+        }
+        let built = report
+            .manifest
+            .levels
+            .iter()
+            .find(|l| l.level.as_deref() == Some(level))
+            .unwrap();
+        assert_eq!(
+            texels,
+            u64::from(built.width) * u64::from(built.height),
+            "{level}: every map pixel is a texel (full resolution)"
+        );
+        println!(
+            "{level}: mosaic at z = {back} m in {} mesh(es), {texels} texels",
+            meshes.len()
         );
     }
 }

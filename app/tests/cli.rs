@@ -1117,3 +1117,39 @@ fn every_command_and_argument_has_help_text() {
     walk(&timtam_studio::cli::command(), "", &mut missing);
     assert!(missing.is_empty(), "no help text:\n{}", missing.join("\n"));
 }
+
+#[test]
+fn export_geotiff_writes_each_level_s_layers_and_refuses_a_folder_without_a_map() {
+    let tmp = tempfile::tempdir().unwrap();
+    let map = tmp.path().join("map");
+    run_ok(timtam().arg("build").arg(sample()).arg("--out").arg(&map));
+    let gis = tmp.path().join("gis");
+    let out = timtam()
+        .arg("export-geotiff")
+        .arg(&map)
+        .arg("--out")
+        .arg(&gis)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("4 GeoTIFF layers"), "{stdout}");
+    for level in ["L1", "L2"] {
+        for layer in ["mosaic.tif", "weight.tif"] {
+            let bytes = std::fs::read(gis.join(level).join(layer)).unwrap();
+            assert_eq!(
+                &bytes[..4],
+                b"II*\0",
+                "{level}/{layer} is a little-endian TIFF"
+            );
+        }
+    }
+    // No partial file is left beside them.
+    assert!(!gis.join("L1").join("mosaic.tif.partial").exists());
+    let err = run_err(timtam().arg("export-geotiff").arg(tmp.path()));
+    assert!(err.contains("map.json"), "{err}");
+}

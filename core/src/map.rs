@@ -97,7 +97,8 @@ fn clean_decimal(v: f64) -> f64 {
     }
 }
 
-fn level_dir_name(level: &Option<String>) -> String {
+/// The folder a level's layers are written in.
+pub(crate) fn level_dir_name(level: &Option<String>) -> String {
     match level {
         Some(name) => {
             let safe: String = name

@@ -41,6 +41,22 @@ pub fn rrd(
     Ok(())
 }
 
+/// `timtam export-geotiff`.
+pub fn geotiff(map_dir: &Path, out: Option<&Path>) -> Result<()> {
+    let map = timtam_core::map::Map::load(map_dir)?;
+    let out = out.unwrap_or(map_dir);
+    let written = timtam_core::export::geotiff::write_map(&map, out)?;
+    for path in &written {
+        println!("wrote {}", path.display());
+    }
+    println!(
+        "{} GeoTIFF layers in the CRS \"{}\", nodata 0, validity as the mask",
+        written.len(),
+        timtam_core::export::geotiff::CRS_NAME
+    );
+    Ok(())
+}
+
 pub fn geojson(survey_path: &Path, out: &Path, results: Option<&Path>) -> Result<()> {
     let survey = load_survey(survey_path)?;
     let results: Vec<timtam_core::pipeline::QueryResult> = match results {

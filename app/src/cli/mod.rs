@@ -301,16 +301,29 @@ enum Command {
         coarse: CoarseArgs,
     },
     /// Write anchors, pose-graph nodes and edges, access points (and, with --results,
-    /// refinement results) as GeoJSON in the survey's local metric frame.
+    /// refinement results) as GeoJSON in the survey's local metric frame: one file of
+    /// one geometry type per kind (`OUT/anchors.geojson`, `nodes`, `edges`,
+    /// `access_points`, `results`), each feature with its id and level.
     ExportGeojson {
         /// The survey to export.
         survey: PathBuf,
-        /// The `.geojson` file to write.
+        /// The folder to write the `.geojson` files into.
         #[arg(long)]
         out: PathBuf,
         /// A `timtam refine` or `timtam eval` JSON whose results to include.
         #[arg(long)]
         results: Option<PathBuf>,
+    },
+    /// Write a built map's layers as GeoTIFFs for GIS (`OUT/LEVEL/mosaic.tif`,
+    /// `weight.tif`): the mine's local engineering CRS in metres, nodata 0, and the
+    /// validity as the mask GDAL reads.
+    #[command(after_help = "Example:\n  timtam export-geotiff /tmp/map --out /tmp/map-gis")]
+    ExportGeotiff {
+        /// A map folder written by `timtam build`.
+        map: PathBuf,
+        /// The folder to write into (default: the map folder, beside the PNG layers).
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Write the anchored reference trajectory and the pose graph as g2o
     /// (`OUT/trajectory.g2o`, `OUT/pose_graph.g2o`).
@@ -430,6 +443,7 @@ pub fn run() -> Result<()> {
             results,
         }) => export::geojson(&survey, &out, results.as_deref()),
         Some(Command::ExportG2o { survey, out }) => export::g2o(&survey, &out),
+        Some(Command::ExportGeotiff { map, out }) => export::geotiff(&map, out.as_deref()),
         Some(Command::ImportG2o { file, out }) => export::import_g2o(&file, out.as_deref()),
         Some(Command::RssiFit {
             survey,

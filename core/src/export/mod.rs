@@ -1,8 +1,10 @@
 //! Data out to the tools engineers already use: GeoJSON of anchors, nodes, access
 //! points and results (local metric coordinates); g2o of the anchored reference
 //! trajectory and of the pose graph; Rerun recordings ([`rerun`]). The mosaic layers go
-//! to GIS with the world files `map::write_map` writes beside them.
+//! to GIS with the world files `map::write_map` writes beside them, or as GeoTIFFs with
+//! their CRS, nodata and mask ([`geotiff`]).
 
+pub mod geotiff;
 #[cfg(feature = "rerun")]
 pub mod rerun;
 

@@ -17,6 +17,7 @@ use crate::refine::RefineMap;
 use crate::survey::{Role, Survey};
 use crate::wifi::RssiReport;
 use rr::RecordingStream;
+use std::collections::BTreeMap;
 
 /// The Rerun types used here, from the SDK crates the `rerun` umbrella crate re-exports.
 mod rr {
@@ -76,28 +77,75 @@ fn sanitise(s: &str) -> String {
         .collect()
 }
 
-/// Height at which a level is drawn: levels stack 20 m apart below the first, in the
-/// order the survey lists them (frames carry no height); nodes and access points keep
-/// their own heights.
-fn level_height(survey: &Survey, level: &Option<String>) -> f32 {
-    let index = survey.levels().iter().position(|l| l == level).unwrap_or(0);
-    -20.0 * index as f32
+/// Where a level is drawn: its back (the ceiling the mosaic shows) and, the camera's
+/// ceiling distance below it, the camera (trajectories, queries).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LevelHeight {
+    pub ceiling: f32,
+    pub camera: f32,
 }
 
-fn rgba_texture(
+/// Each level's heights. The ceiling is the median `z_max` of the galleries the
+/// level's frames drove (`galleries.csv`, by where the solved frames are); where no
+/// gallery tells it, levels stack 20 m apart below the first in the survey's order.
+/// Nodes and access points keep their own heights.
+pub fn level_heights(
+    survey: &Survey,
+    poses: &ReferencePoses,
+) -> BTreeMap<Option<String>, LevelHeight> {
+    let gallery_levels = crate::survey::gallery_levels(survey, &poses.world_from_vehicle);
+    let levels = survey.levels();
+    levels
+        .iter()
+        .enumerate()
+        .map(|(index, level)| {
+            let distance = survey
+                .frames
+                .iter()
+                .find(|f| &f.level == level)
+                .map_or(0.0, |f| survey.camera(f).ceiling_distance_m);
+            let mut backs: Vec<f64> = survey
+                .galleries
+                .iter()
+                .filter(|g| gallery_levels.get(&g.gallery) == Some(level) && level.is_some())
+                .map(|g| g.z_max)
+                .filter(|z| z.is_finite())
+                .collect();
+            backs.sort_by(f64::total_cmp);
+            let height = match backs.get(backs.len() / 2) {
+                Some(&ceiling) => LevelHeight {
+                    ceiling: ceiling as f32,
+                    camera: (ceiling - distance) as f32,
+                },
+                None => LevelHeight {
+                    ceiling: (-20.0 * index as f64 + distance) as f32,
+                    camera: -20.0 * index as f32,
+                },
+            };
+            (level.clone(), height)
+        })
+        .collect()
+}
+
+/// The largest texture side the viewer is sent; a larger layer goes in several tiles.
+const MAX_TEXTURE_PX: usize = 2048;
+
+/// One layer tile at full resolution: its pixels (`channels` per pixel, row-major)
+/// from `pixel(index into the level)`.
+fn texture(
     width: usize,
-    height: usize,
-    step: usize,
-    pixel: impl Fn(usize) -> [u8; 4],
-) -> (Vec<u8>, [u32; 2]) {
-    let (w, h) = (width.div_ceil(step), height.div_ceil(step));
-    let mut out = Vec::with_capacity(w * h * 4);
-    for row in 0..h {
-        for col in 0..w {
-            out.extend_from_slice(&pixel(row * step * width + col * step));
+    cols: std::ops::Range<usize>,
+    rows: std::ops::Range<usize>,
+    channels: usize,
+    pixel: &dyn Fn(usize, &mut Vec<u8>),
+) -> Vec<u8> {
+    let mut out = Vec::with_capacity(cols.len() * rows.len() * channels);
+    for row in rows {
+        for col in cols.clone() {
+            pixel(row * width + col, &mut out);
         }
     }
-    (out, [w as u32, h as u32])
+    out
 }
 
 /// Writes the recording to `rec`.
@@ -109,7 +157,12 @@ pub fn record(rec: &RecordingStream, input: &RecordingInput) -> Result<Vec<Strin
     let r = input.map.resolution_m;
     rec.log_static("world", &rr::ViewCoordinates::RIGHT_HAND_Z_UP())?;
 
-    // Mosaic layers as textured quads (long side at most 2048 texels).
+    // Mosaic layers as textured quads on the level's back, seen from below, at full
+    // resolution (tiles of at most 2048 texels a side where a level is larger): the
+    // mosaic and the validity single-channel, the weight in its colour map. The map is
+    // north up as the camera's mosaic is; its validity also shows where the mosaic
+    // (grey, 0 where unmapped) holds a value.
+    let heights = level_heights(survey, input.poses);
     for level in &input.map.levels {
         let layers = &level.layers;
         let (w, h) = (layers.width as usize, layers.height as usize);
@@ -117,58 +170,77 @@ pub fn record(rec: &RecordingStream, input: &RecordingInput) -> Result<Vec<Strin
             continue;
         }
         let path = level_path(&level.level);
-        let z = level_height(survey, &level.level);
-        let x0 = level.c0 as f32 * r as f32;
-        let y_top = -(level.q0 as f32) * r as f32;
-        let (x1, y_bottom) = (x0 + w as f32 * r as f32, y_top - h as f32 * r as f32);
-        let step = w.max(h).div_ceil(2048).max(1);
+        let z = heights.get(&level.level).map_or(0.0, |h| h.ceiling);
+        let x0 = level.c0 as f64 * r;
+        let y_top = -(level.q0 as f64) * r;
         let wmax = crate::map::weight_scale_max(&layers.w, &layers.v).max(1.0);
-        type PixelFn<'f> = Box<dyn Fn(usize) -> [u8; 4] + 'f>;
-        let textures: [(&str, f32, PixelFn); 3] = [
+        type PixelFn<'f> = Box<dyn Fn(usize, &mut Vec<u8>) + 'f>;
+        let textures: [(
+            &str,
+            f32,
+            re_sdk_types::datatypes::ColorModel,
+            usize,
+            PixelFn,
+        ); 3] = [
             (
                 "mosaic",
                 0.0,
-                Box::new(|i| {
-                    let g = layers.m[i];
-                    [g, g, g, if layers.v[i] != 0 { 255 } else { 0 }]
-                }),
+                re_sdk_types::datatypes::ColorModel::L,
+                1,
+                Box::new(|i, out| out.push(if layers.v[i] != 0 { layers.m[i] } else { 0 })),
             ),
             (
                 "validity",
-                0.01,
-                Box::new(|i| {
-                    if layers.v[i] != 0 {
-                        [255, 255, 255, 255]
-                    } else {
-                        [0, 0, 0, 0]
-                    }
-                }),
+                -0.01,
+                re_sdk_types::datatypes::ColorModel::L,
+                1,
+                Box::new(|i, out| out.push(if layers.v[i] != 0 { 255 } else { 0 })),
             ),
             (
                 "weight",
-                0.02,
-                Box::new(move |i| {
+                -0.02,
+                re_sdk_types::datatypes::ColorModel::RGBA,
+                4,
+                Box::new(move |i, out| {
                     if layers.v[i] == 0 {
-                        return [0, 0, 0, 0];
+                        out.extend_from_slice(&[0, 0, 0, 0]);
+                    } else {
+                        let [a, b, c] = crate::colormap::viridis(layers.w[i] as f64 / wmax);
+                        out.extend_from_slice(&[a, b, c, 255]);
                     }
-                    let [a, b, c] = crate::colormap::viridis(layers.w[i] as f64 / wmax);
-                    [a, b, c, 255]
                 }),
             ),
         ];
-        for (name, dz, pixel) in textures {
-            let (bytes, resolution) = rgba_texture(w, h, step, pixel);
-            let zz = z + dz;
-            let mesh = rr::Mesh3D::new([
-                [x0, y_top, zz],
-                [x1, y_top, zz],
-                [x1, y_bottom, zz],
-                [x0, y_bottom, zz],
-            ])
-            .with_triangle_indices([[0, 1, 2], [0, 2, 3]])
-            .with_vertex_texcoords([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
-            .with_albedo_texture_image(rr::Image::from_rgba32(bytes, resolution));
-            rec.log_static(format!("{path}/{name}"), &mesh)?;
+        let (tiles_x, tiles_y) = (w.div_ceil(MAX_TEXTURE_PX), h.div_ceil(MAX_TEXTURE_PX));
+        for (name, dz, model, channels, pixel) in &textures {
+            for ty in 0..tiles_y {
+                for tx in 0..tiles_x {
+                    let cols = tx * MAX_TEXTURE_PX..((tx + 1) * MAX_TEXTURE_PX).min(w);
+                    let rows = ty * MAX_TEXTURE_PX..((ty + 1) * MAX_TEXTURE_PX).min(h);
+                    let (xa, xb) = (x0 + cols.start as f64 * r, x0 + cols.end as f64 * r);
+                    let (ya, yb) = (y_top - rows.start as f64 * r, y_top - rows.end as f64 * r);
+                    let size = [cols.len() as u32, rows.len() as u32];
+                    let bytes = texture(w, cols, rows, *channels, pixel.as_ref());
+                    let zz = z + dz;
+                    let (xa, xb, ya, yb) = (xa as f32, xb as f32, ya as f32, yb as f32);
+                    let mesh =
+                        rr::Mesh3D::new([[xa, ya, zz], [xb, ya, zz], [xb, yb, zz], [xa, yb, zz]])
+                            .with_triangle_indices([[0, 1, 2], [0, 2, 3]])
+                            .with_vertex_texcoords([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+                            .with_albedo_texture_image(rr::Image::from_color_model_and_bytes(
+                                bytes,
+                                size,
+                                *model,
+                                re_sdk_types::datatypes::ChannelDatatype::U8,
+                            ));
+                    let entity = if tiles_x * tiles_y == 1 {
+                        format!("{path}/{name}")
+                    } else {
+                        format!("{path}/{name}/{tx}_{ty}")
+                    };
+                    rec.log_static(entity, &mesh)?;
+                }
+            }
         }
     }
 
@@ -178,7 +250,9 @@ pub fn record(rec: &RecordingStream, input: &RecordingInput) -> Result<Vec<Strin
     let mut odometry: Vec<Vec<[f32; 3]>> = Vec::new();
     let mut footprints: Vec<Vec<[f32; 3]>> = Vec::new();
     for level in &levels {
-        let z = level_height(survey, level);
+        let z = heights.get(level).map_or(0.0, |h| h.camera);
+        // Footprints on the back, just below the mosaic.
+        let z_back = heights.get(level).map_or(0.0, |h| h.ceiling) - 0.03;
         let mut frames: Vec<usize> = (0..survey.frames.len())
             .filter(|&i| {
                 survey.frames[i].role == Role::Reference && &survey.frames[i].level == level
@@ -202,7 +276,7 @@ pub fn record(rec: &RecordingStream, input: &RecordingInput) -> Result<Vec<Strin
             let corners: Vec<[f32; 3]> = [[0.0, 0.0], [cw, 0.0], [cw, ch], [0.0, ch], [0.0, 0.0]]
                 .iter()
                 .filter_map(|px| cam.pixel_to_world(&p, *px))
-                .map(|q| [q[0] as f32, q[1] as f32, z + 0.03])
+                .map(|q| [q[0] as f32, q[1] as f32, z_back])
                 .collect();
             if corners.len() == 5 {
                 footprints.push(corners);
@@ -333,7 +407,7 @@ pub fn record(rec: &RecordingStream, input: &RecordingInput) -> Result<Vec<Strin
         };
         rec.set_time_sequence("frame", k as i64);
         rec.set_duration_secs("time", frame.time_s);
-        let z = level_height(survey, &frame.level) - 0.2;
+        let z = heights.get(&frame.level).map_or(0.0, |h| h.camera) - 0.2;
         let pose_arrow = |p: Pose2| {
             (
                 [p.x as f32, p.y as f32, z],

@@ -92,8 +92,22 @@ pub(super) fn draw_furniture(
         );
     }
 
-    // Legends: the weight colour scale, the node probability scale.
-    let mut y = rect.top() + 60.0;
+    // Legends, below the north arrow: the validity key, the weight colour scale, the
+    // node probability scale.
+    let mut y = rect.top() + 96.0;
+    if studio.layers.style(Layer::Validity).visible {
+        let keys = [
+            (style::VALID, "valid"),
+            (style::INVALID, "seen, no agreed value"),
+            (egui::Color32::TRANSPARENT, "not mapped"),
+        ];
+        y += swatches(
+            painter,
+            pos2(rect.right() - 12.0, y - 18.0),
+            "validity",
+            &keys,
+        ) + 12.0;
+    }
     if studio.layers.style(Layer::Weight).visible {
         let (lo, hi) = studio.layers.weight_range;
         colour_bar(
@@ -130,6 +144,46 @@ pub(super) fn draw_furniture(
             style::FURNITURE_LIGHT,
         );
     }
+}
+
+/// A key of colour swatches and their meanings, right-aligned at `top_right`; its
+/// height.
+fn swatches(
+    painter: &egui::Painter,
+    top_right: Pos2,
+    title: &str,
+    keys: &[(egui::Color32, &str)],
+) -> f32 {
+    let (row, width) = (16.0, 170.0);
+    let height = 22.0 + row * keys.len() as f32;
+    let plate = Rect::from_min_size(top_right + vec2(-width, 0.0), vec2(width, height));
+    painter.rect_filled(plate, 4.0, style::CANVAS_PLATE);
+    painter.text(
+        plate.left_top() + vec2(8.0, 4.0),
+        Align2::LEFT_TOP,
+        title,
+        FontId::proportional(11.0),
+        style::CANVAS_TEXT,
+    );
+    for (k, (colour, label)) in keys.iter().enumerate() {
+        let y = plate.top() + 20.0 + row * k as f32;
+        let swatch = Rect::from_min_size(pos2(plate.left() + 8.0, y + 2.0), vec2(12.0, 10.0));
+        painter.rect_filled(swatch, 1.0, *colour);
+        painter.rect_stroke(
+            swatch,
+            1.0,
+            Stroke::new(1.0, style::FURNITURE_LIGHT),
+            egui::StrokeKind::Inside,
+        );
+        painter.text(
+            pos2(swatch.right() + 6.0, y),
+            Align2::LEFT_TOP,
+            *label,
+            FontId::proportional(11.0),
+            style::CANVAS_TEXT,
+        );
+    }
+    height
 }
 
 fn colour_bar(painter: &egui::Painter, top: Pos2, low: &str, high: &str, title: &str) {

@@ -5,6 +5,7 @@
 //! the furniture ([`furniture`]: scale bar, north arrow, cursor readout, legends).
 
 mod furniture;
+mod labels;
 mod marks;
 mod masks;
 mod overlays;

@@ -340,7 +340,12 @@ fn draw_access_points(o: &Overlay) {
             .filter(|_| studio.rssi.is_some())
             .map(|scan| scan.readings.iter().map(|r| r.bssid.as_str()).collect())
             .unwrap_or_default();
-        for ap in &survey.access_points {
+        // Heard ones first: where labels would pile up (a junction), theirs are kept.
+        let mut order: Vec<&timtam_core::survey::AccessPoint> =
+            survey.access_points.iter().collect();
+        order.sort_by_key(|ap| !heard.contains(&ap.bssid.as_str()));
+        let mut labels = super::labels::LabelPlacer::default();
+        for ap in order {
             let c = to([ap.position[0], ap.position[1]]);
             let is_heard = heard.contains(&ap.bssid.as_str());
             let own = if is_heard {
@@ -362,13 +367,7 @@ fn draw_access_points(o: &Overlay) {
                 painter.line_segment([c, end], Stroke::new(1.0, colour));
             }
             if v.metres_per_point < 0.08 {
-                painter.text(
-                    c + vec2(8.0, -8.0),
-                    Align2::LEFT_BOTTOM,
-                    &ap.bssid,
-                    FontId::monospace(10.0),
-                    colour,
-                );
+                labels.text(painter, c, &ap.bssid, FontId::monospace(10.0), colour);
             }
         }
     }

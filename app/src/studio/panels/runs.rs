@@ -219,6 +219,20 @@ pub(super) fn runs_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
     run_plots_ui(studio, ui, run_index);
 }
 
+/// A plot's x axis with its label, and tick labels as dense as a side panel allows
+/// (egui_plot's defaults leave two or three on a plot this narrow).
+fn x_axis(label: &str) -> egui_plot::AxisHints<'static> {
+    egui_plot::AxisHints::new_x()
+        .label(label.to_string())
+        .label_spacing(28.0..=44.0)
+}
+
+fn y_axis(label: &str) -> egui_plot::AxisHints<'static> {
+    egui_plot::AxisHints::new_y()
+        .label(label.to_string())
+        .label_spacing(14.0..=22.0)
+}
+
 pub(super) fn run_plots_ui(studio: &Studio, ui: &mut egui::Ui, run_index: usize) {
     use egui_plot::{Legend, Line, Plot, PlotPoints, Points, VLine};
     let Some(run) = studio.project.runs.get(run_index) else {
@@ -247,8 +261,8 @@ pub(super) fn run_plots_ui(studio: &Studio, ui: &mut egui::Ui, run_index: usize)
     Plot::new("error_cdf")
         .height(150.0)
         .legend(Legend::default())
-        .x_axis_label("error m")
-        .y_axis_label("fraction")
+        .custom_x_axes(vec![x_axis("error (m)")])
+        .custom_y_axes(vec![y_axis("fraction of queries")])
         .show(ui, |p| {
             p.line(
                 Line::new("coarse", cdf(&coarse))
@@ -270,8 +284,8 @@ pub(super) fn run_plots_ui(studio: &Studio, ui: &mut egui::Ui, run_index: usize)
     let threshold = run.params.refine.threshold;
     Plot::new("confidence")
         .height(150.0)
-        .x_axis_label("refined error m")
-        .y_axis_label("confidence")
+        .custom_x_axes(vec![x_axis("refined error (m)")])
+        .custom_y_axes(vec![y_axis("confidence")])
         .show(ui, |p| {
             p.points(
                 Points::new("queries", pts)
@@ -300,8 +314,8 @@ fn reliability_plot_ui(ui: &mut egui::Ui, run: &crate::studio::project::Run) {
     Plot::new("reliability")
         .height(150.0)
         .legend(Legend::default())
-        .x_axis_label("confidence")
-        .y_axis_label("observed")
+        .custom_x_axes(vec![x_axis("confidence")])
+        .custom_y_axes(vec![y_axis("share within 10 cm")])
         .include_x(0.0)
         .include_x(1.0)
         .include_y(0.0)
