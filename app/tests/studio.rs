@@ -1310,10 +1310,24 @@ fn play_replays_one_build_with_the_slider_on_the_frame_shown_and_pause_holds_it(
         }
         if replaying && paused_at.is_none() && shown >= total / 2 {
             h.get_by_label("Pause").click();
-            // The frame already let through may still arrive; then nothing more.
-            for _ in 0..20 {
+            // The frames already let through may still arrive; then nothing more.
+            let start = Instant::now();
+            loop {
                 h.step();
                 std::thread::sleep(Duration::from_millis(2));
+                let allowed = h
+                    .state()
+                    .timeline
+                    .pace
+                    .as_ref()
+                    .map_or(0, |p| p.load(std::sync::atomic::Ordering::Relaxed));
+                if timeline_reading(&h).0 >= allowed {
+                    break;
+                }
+                assert!(
+                    start.elapsed() < Duration::from_secs(60),
+                    "the replay caught up"
+                );
             }
             let held = timeline_reading(&h).0;
             assert!(held <= shown + 2, "paused at {shown}, held at {held}");
