@@ -1330,12 +1330,28 @@ fn play_replays_one_build_with_the_slider_on_the_frame_shown_and_pause_holds_it(
                 );
             }
             let held = timeline_reading(&h).0;
-            assert!(held <= shown + 2, "paused at {shown}, held at {held}");
+            // (At most what was let through by then: two frames ahead of what was drawn,
+            // and drawn by the frame that took the click.)
+            assert!(held <= shown + 4, "paused at {shown}, held at {held}");
             for _ in 0..40 {
                 h.step();
                 std::thread::sleep(Duration::from_millis(2));
             }
             assert_eq!(timeline_reading(&h).0, held, "paused: no frame is added");
+            // The slider moved on while paused: the same build goes on to there.
+            let to = total * 3 / 4;
+            h.get_all_by_label("frames in the mosaic")
+                .find(|n| n.accesskit_node().numeric_value().is_some())
+                .unwrap()
+                .set_value_accesskit(to as f64);
+            let start = Instant::now();
+            while timeline_reading(&h).0 < to {
+                h.step();
+                std::thread::sleep(Duration::from_millis(2));
+                assert!(start.elapsed() < Duration::from_secs(60), "it went on to {to}");
+            }
+            h.run_steps(3);
+            assert_eq!(timeline_reading(&h), (to, to), "and stops there");
             picture(&mut h, "studio-timeline-replay", Region::Window);
             paused_at = Some(held);
             h.get_by_label("Play").click();

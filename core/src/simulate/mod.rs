@@ -31,6 +31,48 @@ pub enum SimLens {
     Wide,
 }
 
+impl SimLens {
+    pub fn name(self) -> &'static str {
+        match self {
+            SimLens::Pinhole => "pinhole",
+            SimLens::Fisheye => "fisheye",
+            SimLens::Wide => "wide-angle",
+        }
+    }
+}
+
+/// A simulated survey's name: what it is (length, lens, what is harsh about it, the
+/// seed), so two simulations, or one and the bundled sample, are told apart.
+pub fn survey_name(config: &SimConfig) -> String {
+    let mut parts = vec![
+        format!("{} m", clean_metres(config.length_m)),
+        format!("{} lens", config.lens.name()),
+    ];
+    if config.cameras > 1 {
+        parts.push(format!("{} cameras", config.cameras));
+    }
+    if config.slip {
+        parts.push("slipping odometry".into());
+    }
+    if let Some(spacing) = config.marker_spacing_m {
+        parts.push(format!("a marker every {} m", clean_metres(spacing)));
+    }
+    if !config.anchors {
+        parts.push("no anchors".into());
+    }
+    if config.texture.is_some() {
+        parts.push("photographed texture".into());
+    }
+    parts.push(format!("seed {}", config.seed));
+    format!("Simulated two-level mine ({})", parts.join(", "))
+}
+
+/// Metres as a user typed them: `30`, `2.5`.
+fn clean_metres(m: f64) -> String {
+    let rounded = (m * 100.0).round() / 100.0;
+    format!("{rounded}")
+}
+
 /// How frames are stored.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -566,7 +608,7 @@ fn simulate_into(
 
     let data = SurveyData {
         manifest: Manifest {
-            name: format!("Simulated two-level mine, seed {}", config.seed),
+            name: survey_name(config),
             cameras: cams.clone(),
         },
         frames,
@@ -772,4 +814,34 @@ pub fn render_drift_frames_with_tags(
 pub fn read_truth(survey_root: &Path) -> Option<SimTruth> {
     let text = std::fs::read_to_string(survey_root.join("simulation.json")).ok()?;
     serde_json::from_str(&text).ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_simulation_is_named_by_what_it_is() {
+        let plain = SimConfig {
+            length_m: 30.0,
+            ..SimConfig::default()
+        };
+        assert_eq!(
+            survey_name(&plain),
+            "Simulated two-level mine (30 m, pinhole lens, seed 1)"
+        );
+        let harsh = SimConfig {
+            slip: true,
+            lens: SimLens::Fisheye,
+            marker_spacing_m: Some(3.75),
+            anchors: false,
+            seed: 7,
+            ..plain.clone()
+        };
+        assert_eq!(
+            survey_name(&harsh),
+            "Simulated two-level mine (30 m, fisheye lens, slipping odometry, \
+             a marker every 3.75 m, no anchors, seed 7)"
+        );
+    }
 }
