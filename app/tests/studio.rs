@@ -1348,7 +1348,10 @@ fn play_replays_one_build_with_the_slider_on_the_frame_shown_and_pause_holds_it(
             while timeline_reading(&h).0 < to {
                 h.step();
                 std::thread::sleep(Duration::from_millis(2));
-                assert!(start.elapsed() < Duration::from_secs(60), "it went on to {to}");
+                assert!(
+                    start.elapsed() < Duration::from_secs(60),
+                    "it went on to {to}"
+                );
             }
             h.run_steps(3);
             assert_eq!(timeline_reading(&h), (to, to), "and stops there");

@@ -45,14 +45,19 @@ pub fn rrd(
 pub fn geotiff(map_dir: &Path, out: Option<&Path>) -> Result<()> {
     let map = timtam_core::map::Map::load(map_dir)?;
     let out = out.unwrap_or(map_dir);
-    let written = timtam_core::export::geotiff::write_map(&map, out)?;
+    let bar = progress_bar("writing GeoTIFF layers");
+    let written = export::geotiff::write_map(&map, out, &|done, total| {
+        bar.set_length(total);
+        bar.set_position(done);
+    })?;
+    bar.finish_and_clear();
     for path in &written {
         println!("wrote {}", path.display());
     }
     println!(
         "{} GeoTIFF layers in the CRS \"{}\", nodata 0, validity as the mask",
         written.len(),
-        timtam_core::export::geotiff::CRS_NAME
+        export::geotiff::CRS_NAME
     );
     Ok(())
 }

@@ -30,9 +30,21 @@ pub struct LevelPngs<'a> {
 }
 
 /// Writes every level of `map` into `out` (`LEVEL/mosaic.tif`, `LEVEL/weight.tif`,
-/// the level folders named as in the map); the paths written.
-pub fn write_map(map: &crate::map::Map, out: &Path) -> Result<Vec<PathBuf>> {
+/// the level folders named as in the map); the paths written. `progress(done, total)`
+/// counts rows written over all layers.
+pub fn write_map(
+    map: &crate::map::Map,
+    out: &Path,
+    progress: &dyn Fn(u64, u64),
+) -> Result<Vec<PathBuf>> {
     let mut written = Vec::new();
+    let total: u64 = map
+        .manifest
+        .levels
+        .iter()
+        .map(|l| 2 * u64::from(l.height))
+        .sum();
+    let mut done = 0u64;
     for level in &map.manifest.levels {
         let pngs = LevelPngs {
             mosaic_png: &map.dir.join(&level.layers.mosaic),
@@ -43,19 +55,22 @@ pub fn write_map(map: &crate::map::Map, out: &Path) -> Result<Vec<PathBuf>> {
             y_max: level.y_max,
         };
         let dir = out.join(crate::map::level_dir_name(&level.level));
-        written.extend(write_level(&pngs, &dir)?);
+        let rows = &|n: u64| progress(done + n, total);
+        written.extend(write_level(&pngs, &dir, rows)?);
+        done += 2 * u64::from(level.height);
     }
     Ok(written)
 }
 
 /// Writes `mosaic.tif` and `weight.tif` for one level into `out_dir` (each atomically),
-/// and returns their paths.
-pub fn write_level(level: &LevelPngs, out_dir: &Path) -> Result<[PathBuf; 2]> {
+/// and returns their paths; `rows(n)` says how many of its layers' rows are written.
+pub fn write_level(level: &LevelPngs, out_dir: &Path, rows: &dyn Fn(u64)) -> Result<[PathBuf; 2]> {
     crate::io::create_dir_all(out_dir)?;
     let mosaic = out_dir.join("mosaic.tif");
     let weight = out_dir.join("weight.tif");
-    write_layer(level, Layer::Mosaic, &mosaic)?;
-    write_layer(level, Layer::Weight, &weight)?;
+    write_layer(level, Layer::Mosaic, &mosaic, rows)?;
+    let height = u64::from(Rows::open(level.validity_png)?.height);
+    write_layer(level, Layer::Weight, &weight, &|n| rows(height + n))?;
     Ok([mosaic, weight])
 }
 
@@ -127,7 +142,12 @@ impl Rows {
     }
 }
 
-fn write_layer(level: &LevelPngs, layer: Layer, path: &Path) -> Result<()> {
+fn write_layer(
+    level: &LevelPngs,
+    layer: Layer,
+    path: &Path,
+    rows_done: &dyn Fn(u64),
+) -> Result<()> {
     let mut values = Rows::open(match layer {
         Layer::Mosaic => level.mosaic_png,
         Layer::Weight => level.weight_png,
@@ -184,6 +204,7 @@ fn write_layer(level: &LevelPngs, layer: Layer, path: &Path) -> Result<()> {
         offset += compressed.len() as u64;
         mask_data.push(miniz_oxide::deflate::compress_to_vec_zlib(&mask, 6));
         y += rows;
+        rows_done(u64::from(y));
     }
     let mut mask_strips = Vec::new();
     for data in &mask_data {
