@@ -97,6 +97,35 @@ fn the_rerun_recording_reads_back_with_rerun_s_decoder() {
     assert!(summary.scans > 100);
 }
 
+/// Runs the Python `script` on `args` and parses the JSON it prints; `None` where a
+/// module it imports is missing (it prints `MISSING`) or it fails (its stderr shown).
+fn python_json(script: &str, args: &[&Path]) -> Option<serde_json::Value> {
+    let out = std::process::Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .args(args)
+        .output()
+        .ok()?;
+    let text = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    if !out.status.success() || text == "MISSING" || text.is_empty() {
+        eprintln!("{}", String::from_utf8_lossy(&out.stderr));
+        return None;
+    }
+    serde_json::from_str(&text).ok()
+}
+
+/// Builds the map of `survey` into `dir` with the default parameters.
+fn build(survey: &Survey, dir: &Path) -> timtam_core::pipeline::BuildReport {
+    timtam_core::pipeline::build_map(
+        survey,
+        &Params::default(),
+        dir,
+        &mut |_| {},
+        &AtomicBool::new(false),
+    )
+    .expect("builds")
+}
+
 /// Runs Python with rasterio (GDAL underneath) on the sample's map; `None` when
 /// rasterio is not installed, which fails the test under CI (`CI=true`, where `.ci/run`
 /// installs it).
@@ -115,17 +144,7 @@ with rasterio.open(sys.argv[1]) as d:
     x, y = t * (0.5, 0.5)
     print(json.dumps({"x": x, "y": y, "a": t.a, "e": t.e, "width": d.width, "height": d.height, "driver": d.driver}))
 "#;
-    let out = std::process::Command::new("python3")
-        .arg("-c")
-        .arg(script)
-        .arg(png)
-        .output()
-        .ok()?;
-    let text = String::from_utf8_lossy(&out.stdout).trim().to_string();
-    if !out.status.success() || text == "MISSING" || text.is_empty() {
-        return None;
-    }
-    serde_json::from_str(&text).ok()
+    python_json(script, &[png])
 }
 
 #[test]
@@ -155,14 +174,7 @@ fn a_recording_says_what_it_left_out() {
 fn world_files_place_the_layers_where_map_json_says_gdal_agrees() {
     let survey = sample();
     let dir = tempfile::tempdir().unwrap();
-    let report = timtam_core::pipeline::build_map(
-        &survey,
-        &Params::default(),
-        dir.path(),
-        &mut |_| {},
-        &AtomicBool::new(false),
-    )
-    .expect("builds");
+    let report = build(&survey, dir.path());
     let mut checked = 0;
     for level in &report.manifest.levels {
         for layer in [
@@ -441,32 +453,14 @@ with rasterio.open(sys.argv[1]) as d:
         "zero_where_valid": int((band[mask == 255] == 0).sum()),
     }))
 "#;
-    let out = std::process::Command::new("python3")
-        .arg("-c")
-        .arg(script)
-        .arg(tif)
-        .output()
-        .ok()?;
-    let text = String::from_utf8_lossy(&out.stdout).trim().to_string();
-    if !out.status.success() || text == "MISSING" || text.is_empty() {
-        eprintln!("{}", String::from_utf8_lossy(&out.stderr));
-        return None;
-    }
-    serde_json::from_str(&text).ok()
+    python_json(script, &[tif])
 }
 
 #[test]
 fn geotiff_layers_carry_the_local_crs_nodata_and_validity_mask_gdal_reads() {
     let survey = sample();
     let dir = tempfile::tempdir().unwrap();
-    timtam_core::pipeline::build_map(
-        &survey,
-        &Params::default(),
-        dir.path(),
-        &mut |_| {},
-        &AtomicBool::new(false),
-    )
-    .expect("builds");
+    build(&survey, dir.path());
     let map = timtam_core::map::Map::load(dir.path()).unwrap();
     let out = dir.path().join("gis");
     let written = timtam_core::export::geotiff::write_map(&map, &out, &|_, _| {}).expect("writes");
@@ -601,14 +595,7 @@ fn the_recording_places_each_mosaic_on_its_level_s_back_at_full_resolution_in_gr
     record(&survey, &out);
     // The map the recording was made from, built the same way.
     let map_dir = dir.path().join("map");
-    let report = timtam_core::pipeline::build_map(
-        &survey,
-        &Params::default(),
-        &map_dir,
-        &mut |_| {},
-        &AtomicBool::new(false),
-    )
-    .expect("builds");
+    let report = build(&survey, &map_dir);
     // The sample's galleries: L1's drift and crosscut have their back at 5.5 m, L2's
     // drift at -14.5 m (galleries.csv); the ramp between belongs to neither.
     for (level, back) in [("L1", 5.5f32), ("L2", -14.5f32)] {

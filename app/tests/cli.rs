@@ -33,6 +33,17 @@ fn run_ok(cmd: &mut Command) -> String {
     stderr
 }
 
+/// Runs `cmd`, which must succeed; its standard output.
+fn run_stdout(cmd: &mut Command) -> String {
+    let out = cmd.output().expect("runs");
+    assert!(
+        out.status.success(),
+        "failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
 fn run_err(cmd: &mut Command) -> String {
     let out = cmd.output().expect("runs");
     assert!(!out.status.success(), "should fail");
@@ -1124,19 +1135,13 @@ fn export_geotiff_writes_each_level_s_layers_and_refuses_a_folder_without_a_map(
     let map = tmp.path().join("map");
     run_ok(timtam().arg("build").arg(sample()).arg("--out").arg(&map));
     let gis = tmp.path().join("gis");
-    let out = timtam()
-        .arg("export-geotiff")
-        .arg(&map)
-        .arg("--out")
-        .arg(&gis)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let stdout = run_stdout(
+        timtam()
+            .arg("export-geotiff")
+            .arg(&map)
+            .arg("--out")
+            .arg(&gis),
     );
-    let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("4 GeoTIFF layers"), "{stdout}");
     for level in ["L1", "L2"] {
         for layer in ["mosaic.tif", "weight.tif"] {

@@ -348,6 +348,8 @@ fn a_refinement_run_opens_the_inspector_on_a_failed_query() {
         timtam_studio::studio::project::VerdictKind::NeedsResurvey
     );
     picture(&mut h, "studio-inspector", Region::Area("inspector"));
+    // The run's table (filtered) and plots, with their axes' units and tick labels.
+    picture(&mut h, "studio-runs", Region::SidePanel);
     // The note is typed into a draft and becomes one undoable edit when the field
     // loses focus; undo brings back the note before it, redo the new one.
     let note = h.get_by_label("Note");
