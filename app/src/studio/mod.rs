@@ -414,14 +414,6 @@ impl Studio {
         self.start_build_paced(stop_at, None);
     }
 
-    /// Starts a replay: one build of every frame that goes as far as `pace` allows,
-    /// which the timeline moves on while it plays.
-    pub fn start_replay(&mut self, from: usize) {
-        let pace = Arc::new(std::sync::atomic::AtomicUsize::new(from));
-        self.timeline.pace = Some(pace.clone());
-        self.start_build_paced(None, Some(pace));
-    }
-
     fn start_build_paced(
         &mut self,
         stop_at: Option<usize>,
@@ -852,45 +844,12 @@ impl Studio {
         }
     }
 
-    /// Playback: while playing, the replay's build may go a few frames further each
-    /// painted frame (about four seconds for the whole survey); it ends when the
-    /// replay has added every frame.
-    fn advance_timeline(&mut self) {
-        if !self.timeline.playing {
-            return;
-        }
-        let Some(pace) = &self.timeline.pace else {
-            return;
-        };
-        if !self.jobs.is_running(JobKind::Build) {
-            // The replay finished (or failed, which the job reports).
-            self.timeline.playing = false;
-            self.timeline.pace = None;
-            self.timeline.target = None;
-            return;
-        }
-        let total = self.map.frames_total;
-        let shown = self.building.as_ref().map_or(0, |b| b.frames_done);
-        let allowed = pace.load(std::sync::atomic::Ordering::Relaxed);
-        // Not further ahead of what is drawn than one step: the slider says what is seen.
-        if allowed <= shown + (total / 240).max(1) {
-            pace.store(
-                (allowed + (total / 240).max(1)).min(total),
-                std::sync::atomic::Ordering::Relaxed,
-            );
-        }
-    }
-
     /// The display map the canvas draws: the growing one while a build runs.
     pub fn shown_map(&mut self) -> &mut DisplayMap {
         match &mut self.building {
             Some(b) if !b.levels.is_empty() => b,
             _ => &mut self.map,
         }
-    }
-
-    pub fn reset_params_editor(&mut self) {
-        self.params_editor = panels::params_fields(&self.project.editable.params);
     }
 }
 

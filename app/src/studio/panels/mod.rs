@@ -20,7 +20,7 @@ mod windows;
 pub use import_bag::import_bag_window_ui;
 pub use inspector::{InspectorPanel, inspector_window_ui};
 pub use menu::{status_bar_ui, top_bar_ui};
-pub use params::{ParamsEditor, params_fields};
+pub use params::ParamsEditor;
 pub use runs::{ResultsFilter, SortKey};
 pub use timeline::{Timeline, timeline_ui};
 pub use windows::{messages_window_ui, problems_window_ui, toasts_ui};

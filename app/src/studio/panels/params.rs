@@ -22,6 +22,13 @@ impl ParamsEditor {
     }
 }
 
+impl Studio {
+    /// The form's fields back to the project's parameters.
+    pub fn reset_params_editor(&mut self) {
+        self.params_editor = params_fields(&self.project.editable.params);
+    }
+}
+
 /// The parameters as form fields.
 pub fn params_fields(params: &Params) -> ParamsEditor {
     ParamsEditor {

@@ -74,3 +74,42 @@ pub fn timeline_ui(studio: &mut Studio, ui: &mut egui::Ui) {
         });
     });
 }
+
+impl Studio {
+    /// Starts a replay: one build of every frame that goes as far as `pace` allows,
+    /// which the timeline moves on while it plays.
+    pub fn start_replay(&mut self, from: usize) {
+        let pace = Arc::new(AtomicUsize::new(from));
+        self.timeline.pace = Some(pace.clone());
+        self.start_build_paced(None, Some(pace));
+    }
+
+    /// Playback: while playing, the replay's build may go a few frames further each
+    /// painted frame (about four seconds for the whole survey); it ends when the
+    /// replay has added every frame.
+    pub(in crate::studio) fn advance_timeline(&mut self) {
+        if !self.timeline.playing {
+            return;
+        }
+        let Some(pace) = &self.timeline.pace else {
+            return;
+        };
+        if !self.jobs.is_running(JobKind::Build) {
+            // The replay finished (or failed, which the job reports).
+            self.timeline.playing = false;
+            self.timeline.pace = None;
+            self.timeline.target = None;
+            return;
+        }
+        let total = self.map.frames_total;
+        let shown = self.building.as_ref().map_or(0, |b| b.frames_done);
+        let allowed = pace.load(Ordering::Relaxed);
+        // Not further ahead of what is drawn than one step: the slider says what is seen.
+        if allowed <= shown + (total / 240).max(1) {
+            pace.store(
+                (allowed + (total / 240).max(1)).min(total),
+                Ordering::Relaxed,
+            );
+        }
+    }
+}
