@@ -15,11 +15,7 @@ pub struct Place {
 impl Studio {
     /// The index of `level` among the shown map's levels.
     pub fn level_index(&self, level: &Option<String>) -> Option<usize> {
-        let levels = match &self.building {
-            Some(b) if !b.levels.is_empty() => &b.levels,
-            _ => &self.map.levels,
-        };
-        levels.iter().position(|l| l.level == *level)
+        self.shown_levels().iter().position(|l| l.level == *level)
     }
 
     /// The level of survey frame `i`.
@@ -35,11 +31,8 @@ impl Studio {
     }
 
     /// The level of a pose-graph gallery, where the solved frames tell it.
-    fn gallery_level(&self, gallery: Option<&str>) -> Option<Option<String>> {
-        self.gallery_levels
-            .get(gallery?)
-            .filter(|l| l.is_some())
-            .cloned()
+    pub fn gallery_level(&self, gallery: Option<&str>) -> Option<&Option<String>> {
+        self.gallery_levels.get(gallery?).filter(|l| l.is_some())
     }
 
     /// Where the selected item is.
@@ -81,14 +74,14 @@ impl Studio {
             }
             Selection::Node(i) => match survey.and_then(|s| s.graph.as_ref()?.nodes.get(*i)) {
                 Some(n) => Place {
-                    level: self.gallery_level(n.gallery.as_deref()),
+                    level: self.gallery_level(n.gallery.as_deref()).cloned(),
                     at_in_world: Some([n.position[0], n.position[1]]),
                 },
                 None => none,
             },
             Selection::AccessPoint(i) => match survey.and_then(|s| s.access_points.get(*i)) {
                 Some(ap) => Place {
-                    level: self.gallery_level(Some(&ap.gallery)),
+                    level: self.gallery_level(Some(&ap.gallery)).cloned(),
                     at_in_world: Some([ap.position[0], ap.position[1]]),
                 },
                 None => none,

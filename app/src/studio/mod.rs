@@ -152,7 +152,7 @@ pub struct Studio {
     pub drawing: Vec<[f64; 2]>,
     /// The reason typed for excluding the selected frame.
     pub exclude_reason: String,
-    /// Mosaic builds started (each rebuild, each replay), for the status of the jobs.
+    /// Mosaic builds started (each rebuild, each replay): a replay is one build.
     pub builds_started: usize,
     /// A restored view, put back once the map has its levels.
     pub pending_view: Option<session::SavedView>,

@@ -68,8 +68,7 @@ pub fn write_level(level: &LevelPngs, out_dir: &Path, rows: &dyn Fn(u64)) -> Res
     crate::io::create_dir_all(out_dir)?;
     let mosaic = out_dir.join("mosaic.tif");
     let weight = out_dir.join("weight.tif");
-    write_layer(level, Layer::Mosaic, &mosaic, rows)?;
-    let height = u64::from(Rows::open(level.validity_png)?.height);
+    let height = u64::from(write_layer(level, Layer::Mosaic, &mosaic, rows)?);
     write_layer(level, Layer::Weight, &weight, &|n| rows(height + n))?;
     Ok([mosaic, weight])
 }
@@ -142,12 +141,13 @@ impl Rows {
     }
 }
 
+/// Writes one layer; the rows it has.
 fn write_layer(
     level: &LevelPngs,
     layer: Layer,
     path: &Path,
     rows_done: &dyn Fn(u64),
-) -> Result<()> {
+) -> Result<u32> {
     let mut values = Rows::open(match layer {
         Layer::Mosaic => level.mosaic_png,
         Layer::Weight => level.weight_png,
@@ -239,7 +239,7 @@ fn write_layer(
     file.sync_all().map_err(io)?;
     drop(file);
     std::fs::rename(&tmp, path).map_err(io)?;
-    Ok(())
+    Ok(h)
 }
 
 /// A TIFF field's values.

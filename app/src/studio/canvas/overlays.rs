@@ -109,10 +109,7 @@ impl Overlay<'_> {
 
     /// The level of a pose-graph gallery, where known.
     fn gallery_level(&self, gallery: Option<&str>) -> Option<&Option<String>> {
-        self.studio
-            .gallery_levels
-            .get(gallery?)
-            .filter(|l| l.is_some())
+        self.studio.gallery_level(gallery)
     }
 }
 

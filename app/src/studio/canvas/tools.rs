@@ -17,11 +17,17 @@ pub(super) fn heading_of(a: [f64; 2], b: [f64; 2]) -> f64 {
 impl Studio {
     /// The name of the level the canvas shows.
     pub fn level_name(&self) -> Option<String> {
-        let levels = match &self.building {
+        self.shown_levels()
+            .get(self.level)
+            .and_then(|l| l.level.clone())
+    }
+
+    /// The levels of the map the canvas draws: the growing one while a build runs.
+    pub fn shown_levels(&self) -> &[super::super::display::DisplayLevel] {
+        match &self.building {
             Some(b) if !b.levels.is_empty() => &b.levels,
             _ => &self.map.levels,
-        };
-        levels.get(self.level).and_then(|l| l.level.clone())
+        }
     }
 
     /// Reference frames on the shown level with their anchored poses.
