@@ -36,6 +36,20 @@ impl PixelRect {
         keys
     }
 
+    /// The pixels in both (empty where they do not meet).
+    pub fn intersect(&self, other: &PixelRect) -> PixelRect {
+        let c0 = self.c0.max(other.c0);
+        let q0 = self.q0.max(other.q0);
+        let c1 = (self.c0 + self.width as i64).min(other.c0 + other.width as i64);
+        let q1 = (self.q0 + self.height as i64).min(other.q0 + other.height as i64);
+        PixelRect {
+            c0,
+            q0,
+            width: (c1 - c0).max(0) as u32,
+            height: (q1 - q0).max(0) as u32,
+        }
+    }
+
     pub fn union(&self, other: &PixelRect) -> PixelRect {
         if self.is_empty() {
             return *other;

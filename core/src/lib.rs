@@ -8,6 +8,8 @@
 //! - [`camera`]: pinhole and fisheye lens models and the pixel ↔ ceiling-plane mapping.
 //! - [`wifi`]: path-loss model, its fit, and scan likelihoods over the pose graph.
 //! - [`pipeline`], [`report`]: the jobs a user runs end to end and the reports they write.
+//! - [`runs`]: maps from several runs: registering a later run to the map, extension,
+//!   change.
 //! - [`export`]: GeoJSON, g2o and Rerun recordings for other tools.
 //! - [`simulate`]: a deterministic survey simulator (ceiling texture, mine, runs, Wi-Fi).
 //! - [`geometry`], [`error`], [`io`], [`imageio`], [`rng`]: shared foundations.
@@ -38,6 +40,7 @@ pub mod refine;
 pub mod register;
 pub mod report;
 pub mod rng;
+pub mod runs;
 pub mod simulate;
 pub mod survey;
 pub mod wifi;

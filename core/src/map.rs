@@ -25,6 +25,10 @@ pub struct LayerPaths {
     pub mosaic: String,
     pub validity: String,
     pub weight: String,
+    /// Maps of several runs: where a later run found the ceiling changed (8-bit PNG,
+    /// 0 unchanged, 255 changed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub change: Option<String>,
 }
 
 /// Per-tile exports of a large level.
@@ -69,6 +73,12 @@ pub struct MapManifest {
     /// What the map was built from (absent in maps written before it was recorded).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub provenance: Option<crate::provenance::Provenance>,
+    /// Maps of several runs: one entry per run, in the order given.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub runs: Vec<crate::runs::RunEntry>,
+    /// Maps of several runs: where a later run found the ceiling changed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub changes: Option<Vec<crate::runs::Change>>,
 }
 
 /// A world file: pixel size and the world position of the upper-left pixel's centre.
@@ -136,6 +146,33 @@ pub fn write_map(
     provenance: Option<crate::provenance::Provenance>,
     extra: &[(&str, &[u8])],
 ) -> Result<MapManifest> {
+    write_map_of_runs(
+        dir,
+        built,
+        survey,
+        params,
+        build_info,
+        provenance,
+        extra,
+        &[],
+        &[],
+    )
+}
+
+/// [`write_map`] for a map of several runs: `map.json` gets `runs` and `changes`, and
+/// each level a `change` layer.
+#[allow(clippy::too_many_arguments)]
+pub fn write_map_of_runs(
+    dir: &Path,
+    built: &mut BuiltMap,
+    survey: &str,
+    params: &Params,
+    build_info: serde_json::Value,
+    provenance: Option<crate::provenance::Provenance>,
+    extra: &[(&str, &[u8])],
+    runs: &[crate::runs::RunEntry],
+    changes: &[crate::runs::Change],
+) -> Result<MapManifest> {
     let transaction = crate::io::FolderTransaction::begin(dir)?;
     let staging = transaction.path().to_path_buf();
     let mut levels = Vec::new();
@@ -146,11 +183,15 @@ pub fn write_map(
             mosaic: format!("{name}/mosaic.png"),
             validity: format!("{name}/validity.png"),
             weight: format!("{name}/weight.png"),
+            change: (runs.len() > 1).then(|| format!("{name}/change.png")),
         };
         write_level_layers(mosaic, &staging, &layers)?;
         let (x_min, y_max) = mosaic.origin();
         let wf = world_file(mosaic.resolution_m, x_min, y_max);
-        for p in [&layers.mosaic, &layers.validity, &layers.weight] {
+        for p in [&layers.mosaic, &layers.validity, &layers.weight]
+            .into_iter()
+            .chain(layers.change.as_ref())
+        {
             let pgw = p.replace(".png", ".pgw");
             crate::io::write_atomic(&staging.join(&pgw), wf.as_bytes())?;
         }
@@ -193,6 +234,8 @@ pub fn write_map(
         levels,
         build: build_info,
         provenance,
+        changes: (runs.len() > 1).then(|| changes.to_vec()),
+        runs: runs.to_vec(),
     };
     let json = serde_json::to_string_pretty(&manifest).map_err(|e| {
         FormatError::invalid(
@@ -257,6 +300,15 @@ fn write_level_layers(mosaic: &mut LevelMosaic, root: &Path, layers: &LayerPaths
     let mut m_out = open(&layers.mosaic, png::BitDepth::Eight)?;
     let mut v_out = open(&layers.validity, png::BitDepth::Eight)?;
     let mut w_out = open(&layers.weight, png::BitDepth::Sixteen)?;
+    // The changed cells' columns, by cell row.
+    let mut changed_rows: std::collections::BTreeMap<i64, Vec<i64>> = Default::default();
+    for &(cx, cy) in mosaic.change.iter().flat_map(|c| c.cells.keys()) {
+        changed_rows.entry(cy).or_default().push(cx);
+    }
+    let mut c_out = match &layers.change {
+        Some(path) => Some((path.as_str(), open(path, png::BitDepth::Eight)?)),
+        None => None,
+    };
     let tp = mosaic.tiles.tile_px as i64;
     let mut q = bounds.q0;
     let q_end = bounds.q0 + h as i64;
@@ -295,7 +347,28 @@ fn write_level_layers(mosaic: &mut LevelMosaic, root: &Path, layers: &LayerPaths
         m_done.map_err(|e| io_err(&layers.mosaic, e))?;
         v_done.map_err(|e| io_err(&layers.validity, e))?;
         w_done.map_err(|e| io_err(&layers.weight, e))?;
+        if let Some((path, out)) = c_out.as_mut() {
+            let mut rows = vec![0u8; w as usize * band.height as usize];
+            if let Some(change) = &mosaic.change {
+                let cp = change.cell_px.max(1) as i64;
+                for (row, line) in rows.chunks_mut(w as usize).enumerate() {
+                    let cy = (q + row as i64).div_euclid(cp);
+                    for &cx in changed_rows.get(&cy).into_iter().flatten() {
+                        let a = (cx * cp - bounds.c0).clamp(0, w as i64) as usize;
+                        let b = ((cx + 1) * cp - bounds.c0).clamp(0, w as i64) as usize;
+                        if let Some(span) = line.get_mut(a..b) {
+                            span.fill(255);
+                        }
+                    }
+                }
+            }
+            out.write_all(&rows).map_err(|e| io_err(path, e))?;
+        }
         q = band_end;
+    }
+    if let Some((path, out)) = c_out {
+        out.finish()
+            .map_err(|e| io_err(path, std::io::Error::other(e)))?;
     }
     m_out
         .finish()

@@ -211,6 +211,47 @@ impl Default for RegisterParams {
     }
 }
 
+/// Change between runs (spec §4.7): where a later run's ceiling conflicts with the map
+/// of the runs before it. The two mosaics are compared in square cells; a cell where
+/// enough of the pixels both see conflict under the accordance rule is changed, and a
+/// connected area of changed cells at least `min_area_m2` large is a change.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ChangeParams {
+    /// The smallest connected changed area reported, m². Default 0.5 (smaller
+    /// conflicts are noise: a loose rock, a cable moved).
+    pub min_area_m2: f64,
+    /// Edge of the comparison cells, metres. Default 0.1.
+    pub cell_m: f64,
+    /// Fraction of the pixels both runs see around a cell (3 x 3 cells) that must
+    /// conflict, at every displacement up to `parallax_m`, for the cell to be changed.
+    /// Default 0.05 (the same ceiling conflicts on under 1 % of its pixels across runs;
+    /// a re-sprayed patch on about a tenth: mosaics are averages, and many of their
+    /// pixels are neither dark nor bright).
+    pub min_conflict: f64,
+    /// Displacement a conflict may be explained by, metres: a cable or pipe hanging
+    /// below the back, seen from another side of the gallery, moves by a few
+    /// centimetres on the ceiling plane. Default 0.08.
+    pub parallax_m: f64,
+    /// A change is an area at least this wide, metres: the changed cells are opened
+    /// with a square this wide, so that strips (a hanging cable or pipe conflicts
+    /// along the strip where it is seen from another side, whatever the displacement)
+    /// are not changes. Default 0.5.
+    pub min_width_m: f64,
+}
+
+impl Default for ChangeParams {
+    fn default() -> Self {
+        Self {
+            min_area_m2: 0.5,
+            cell_m: 0.1,
+            min_conflict: 0.05,
+            parallax_m: 0.08,
+            min_width_m: 0.5,
+        }
+    }
+}
+
 /// Wi-Fi path-loss model (spec §4.6).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -280,6 +321,7 @@ pub struct Params {
     pub refine: RefineParams,
     pub wifi: WifiParams,
     pub register: RegisterParams,
+    pub change: ChangeParams,
 }
 
 impl Params {
@@ -426,7 +468,35 @@ impl Params {
         let r = &self.refine;
         let w = &self.wifi;
         let g = &self.register;
-        let checks: [(&str, bool, &str); 29] = [
+        let c = &self.change;
+        let checks: [(&str, bool, &str); 34] = [
+            (
+                "change.min_width_m",
+                c.min_width_m.is_finite() && (0.0..=20.0).contains(&c.min_width_m),
+                "must be between 0 and 20 m",
+            ),
+            (
+                "change.parallax_m",
+                c.parallax_m.is_finite() && (0.0..=0.5).contains(&c.parallax_m),
+                "must be between 0 and 0.5 m",
+            ),
+            (
+                "change.min_area_m2",
+                c.min_area_m2.is_finite() && (0.0..=10_000.0).contains(&c.min_area_m2),
+                "must be between 0 and 10000 m²",
+            ),
+            (
+                "change.cell_m",
+                c.cell_m.is_finite()
+                    && (0.01..=2.0).contains(&c.cell_m)
+                    && c.cell_m >= m.resolution_m,
+                "must be between 0.01 and 2 m, and no finer than mosaic.resolution_m",
+            ),
+            (
+                "change.min_conflict",
+                c.min_conflict.is_finite() && c.min_conflict > 0.0 && c.min_conflict <= 1.0,
+                "must be in (0, 1]",
+            ),
             (
                 "register.rot_step_rad",
                 g.rot_step_rad.is_finite() && g.rot_step_rad > 1e-5 && g.rot_step_rad <= 0.1,

@@ -86,6 +86,22 @@ pub fn of(survey: &Survey, anchors: &[crate::survey::Anchor]) -> Provenance {
     }
 }
 
+/// The provenance of a map of several runs: every survey, and the curation of all.
+pub fn of_runs(runs: &[(&Survey, &[crate::survey::Anchor])]) -> Provenance {
+    let parts: Vec<Provenance> = runs.iter().map(|(s, a)| of(s, a)).collect();
+    let digest: Vec<&str> = parts.iter().map(|p| p.used.sha256.as_str()).collect();
+    Provenance {
+        timtam_version: env!("CARGO_PKG_VERSION").to_string(),
+        surveys: parts.iter().flat_map(|p| p.surveys.clone()).collect(),
+        used: UsedEdits {
+            anchors: parts.iter().map(|p| p.used.anchors).sum(),
+            exclusions: parts.iter().map(|p| p.used.exclusions).sum(),
+            masks: parts.iter().map(|p| p.used.masks).sum(),
+            sha256: sha256_hex(digest.join(",").as_bytes()),
+        },
+    }
+}
+
 /// How a survey on disk compares with what a map was built from.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum SurveyState {

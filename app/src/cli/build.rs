@@ -113,3 +113,152 @@ pub fn build(
     );
     Ok(())
 }
+
+/// `timtam build S1 S2 ...`: a map of several runs.
+pub fn build_runs(
+    survey_paths: &[std::path::PathBuf],
+    initial_poses: &[String],
+    out: &std::path::Path,
+    params: Option<&std::path::Path>,
+    max_level_pixels: Option<u64>,
+) -> Result<()> {
+    use timtam_core::runs;
+    let params = with_level_limit(load_params(params)?, max_level_pixels)?;
+    let surveys: Vec<timtam_core::Survey> = survey_paths
+        .iter()
+        .map(|p| load_survey(p))
+        .collect::<Result<_>>()?;
+    let mut inputs: Vec<runs::RunInput> = surveys.iter().map(runs::RunInput::of).collect();
+    for text in initial_poses {
+        let (run, pose) =
+            parse_initial_pose(text, &surveys).with_context(|| format!("--initial-pose {text}"))?;
+        inputs[run].initial_pose = Some(pose);
+    }
+    let bar = progress_bar("building mosaic");
+    let cancel = AtomicBool::new(false);
+    let report = runs::build_runs_map(
+        &inputs,
+        &params,
+        out,
+        &mut |p| {
+            bar.set_message(p.stage.label());
+            bar.set_length(p.total as u64);
+            bar.set_position(p.done as u64);
+        },
+        &cancel,
+    )
+    .with_context(|| format!("building {}", out.display()))?;
+    bar.finish_and_clear();
+    for (k, (run, survey)) in report.runs.iter().zip(&surveys).enumerate() {
+        let label = format!("run {} ({})", k + 1, run.survey);
+        if !run.placed {
+            eprintln!("warning: {label}: {}", run.message);
+            continue;
+        }
+        if let Some(poses) = &run.poses {
+            for w in &poses.warnings {
+                eprintln!("warning: {label}: {w}");
+            }
+        }
+        let a = run.anchors;
+        let mut line = format!(
+            "{label}: {} frames, anchors {} manual, {} marker, {} automatic; {:.1} m² new, {:.1} m² over the map before it",
+            run.frames_used, a.manual, a.marker, a.automatic, run.new_area_m2, run.overlap_m2
+        );
+        if let Some(r) = &run.registration {
+            line.push_str(&format!(
+                "; registered: {} of {} frames confident, {} inconsistent left out, {:.1} frames/s",
+                r.confident, r.tried, r.inconsistent, r.frames_per_s
+            ));
+        }
+        eprintln!("{line}");
+        if let Some(e) = run
+            .poses
+            .as_ref()
+            .and_then(|p| pipeline::reference_pose_error(survey, p))
+        {
+            eprintln!("  reference poses against ground truth: {}", e.describe());
+        }
+    }
+    for c in &report.changes {
+        eprintln!(
+            "change: level {}, run {}: {:.2} m² in x {:.2}..{:.2}, y {:.2}..{:.2} ({:.0} % of pixels conflict)",
+            c.level.as_deref().unwrap_or("(single)"),
+            c.run + 1,
+            c.area_m2,
+            c.x_min,
+            c.x_max,
+            c.y_min,
+            c.y_max,
+            100.0 * c.conflict
+        );
+    }
+    for s in &report.skipped {
+        if !surveys.iter().any(|v| v.is_skipped(&s.frame_id)) {
+            eprintln!("skipped frame {}: {}", s.frame_id, s.reason);
+        }
+    }
+    let m = &report.manifest;
+    for level in &m.levels {
+        eprintln!(
+            "level {}: {} frames, {}x{} px at {} m/px",
+            level.level.as_deref().unwrap_or("(single)"),
+            level.frames,
+            level.width,
+            level.height,
+            level.resolution_m
+        );
+    }
+    eprintln!(
+        "wrote {}/map.json: {} runs ({} placed), {} frames used, {} changes, {:.2} s",
+        out.display(),
+        report.runs.len(),
+        report.runs.iter().filter(|r| r.placed).count(),
+        m.frames_used,
+        report.changes.len(),
+        report.build_s
+    );
+    Ok(())
+}
+
+/// `RUN:FRAME:X,Y,THETA` → the run's index and its initial pose.
+fn parse_initial_pose(
+    text: &str,
+    surveys: &[timtam_core::Survey],
+) -> Result<(usize, timtam_core::runs::InitialPose)> {
+    let mut parts = text.splitn(3, ':');
+    let (Some(run), Some(frame), Some(pose)) = (parts.next(), parts.next(), parts.next()) else {
+        anyhow::bail!("expected RUN:FRAME:X,Y,THETA");
+    };
+    let run: usize = run
+        .trim()
+        .parse()
+        .ok()
+        .filter(|r| (1..=surveys.len()).contains(r))
+        .with_context(|| format!("RUN must be 1 to {}, got `{run}`", surveys.len()))?;
+    let survey = &surveys[run - 1];
+    if !survey.frames.iter().any(|f| f.frame_id == frame) {
+        anyhow::bail!(
+            "run {run} ({}) has no frame `{frame}`",
+            survey.root.display()
+        );
+    }
+    let numbers: Vec<f64> = pose
+        .split(',')
+        .map(|v| v.trim().parse::<f64>())
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|_| anyhow::anyhow!("X,Y,THETA must be three numbers, got `{pose}`"))?;
+    let [x, y, theta] = numbers.as_slice() else {
+        anyhow::bail!("X,Y,THETA must be three numbers, got `{pose}`");
+    };
+    if !(x.is_finite() && y.is_finite() && theta.is_finite()) {
+        anyhow::bail!("X,Y,THETA must be finite, got `{pose}`");
+    }
+    Ok((
+        run - 1,
+        timtam_core::runs::InitialPose {
+            frame_id: frame.to_string(),
+            world_from_vehicle: timtam_core::Pose2::new(*x, *y, *theta),
+        },
+    ))
+}

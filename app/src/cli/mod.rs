@@ -200,11 +200,23 @@ enum Command {
         after_help = "Examples:\n  timtam import-bag run.mcap --list\n  timtam import-bag run.mcap --out /tmp/run --ceiling-distance-m 2.5"
     )]
     ImportBag(bag::ImportBagArgs),
-    /// Build the ceiling mosaic of every level of a survey into a map folder.
-    #[command(after_help = "Example:\n  timtam build assets/sample-survey --out /tmp/map")]
+    /// Build the ceiling mosaic of every level of a survey, or of several runs of one
+    /// mine, into a map folder.
+    #[command(
+        after_help = "Examples:\n  timtam build assets/sample-survey --out /tmp/map\n  timtam build day1 day2 --out /tmp/map    (day2 registered to day1's map; changes found)\n  timtam build day1 day2 --out /tmp/map --initial-pose 2:d2r00000:10.5,-0.25,0.08"
+    )]
     Build {
-        /// The survey folder (`survey.json`, `frames.csv`, images).
-        survey: PathBuf,
+        /// The survey folder (`survey.json`, `frames.csv`, images); several make one map
+        /// of several runs, in the order given: a run without anchors or markers is
+        /// registered to the map of the runs before it, extends it, and replaces it
+        /// where the ceiling changed.
+        #[arg(required = true, num_args = 1..)]
+        surveys: Vec<PathBuf>,
+        /// Where one frame of a run was (`RUN:FRAME:X,Y,THETA`, RUN counting from 1):
+        /// the start for registering a run whose frames have no coarse estimates. May be
+        /// given once per run.
+        #[arg(long = "initial-pose")]
+        initial_poses: Vec<String>,
         /// The map folder to write (`map.json`, layers); a previous map there is
         /// replaced only when the build succeeds.
         #[arg(long)]
@@ -421,11 +433,23 @@ pub fn run() -> Result<()> {
             coarse,
         }) => eval::eval(&survey, &json, params.as_deref(), max_level_pixels, &coarse),
         Some(Command::Build {
-            survey,
+            surveys,
+            initial_poses,
             out,
             params,
             max_level_pixels,
-        }) => build::build(&survey, &out, params.as_deref(), max_level_pixels),
+        }) => match surveys.as_slice() {
+            [survey] if initial_poses.is_empty() => {
+                build::build(survey, &out, params.as_deref(), max_level_pixels)
+            }
+            _ => build::build_runs(
+                &surveys,
+                &initial_poses,
+                &out,
+                params.as_deref(),
+                max_level_pixels,
+            ),
+        },
         Some(Command::Rssi {
             survey,
             json,

@@ -82,6 +82,12 @@ pub struct SimulateArgs {
     /// anchor the map alone.
     #[arg(long = "no-anchors")]
     pub no_anchors: bool,
+    /// Which run of the mine: 1 the first day's mapping and query runs; 2 or later a
+    /// run a week apart each over the same ceiling (the same seed), for
+    /// `timtam build DAY1 DAY2`: the upper drift has advanced 6 m, a 1.5 m² patch of the
+    /// back has changed, the path and lighting differ, and there are no anchors.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=52))]
+    pub day: u32,
 }
 
 pub fn simulate(args: &SimulateArgs) -> Result<()> {
@@ -114,6 +120,7 @@ pub fn simulate(args: &SimulateArgs) -> Result<()> {
         marker_spacing_m: args.marker_spacing_m,
         marker_size_m: args.marker_size_m,
         anchors: !args.no_anchors,
+        day: args.day,
     };
     let bar = progress_bar("rendering frames");
     let data = simulate::simulate_with_progress(&config, out, &|done, total| {

@@ -64,6 +64,9 @@ pub enum BuildStage {
     Markers,
     /// Registering reference frames against each other (`done` and `total` count pairs).
     Registering,
+    /// Registering a later run's frames to the map of the runs before it (`done` and
+    /// `total` count frames).
+    RunToMap,
     /// Adding frames to the mosaics.
     Mosaic,
 }
@@ -73,6 +76,7 @@ impl BuildStage {
         match self {
             BuildStage::Markers => "finding markers",
             BuildStage::Registering => "registering frames",
+            BuildStage::RunToMap => "registering the run to the map",
             BuildStage::Mosaic => "building mosaic",
         }
     }

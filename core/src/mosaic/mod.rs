@@ -166,6 +166,26 @@ pub struct LevelMosaic {
     /// Union of all footprints added so far.
     pub bounds: PixelRect,
     pub frames_added: usize,
+    /// Where a later run found the ceiling changed (maps of several runs, spec §4.7).
+    pub change: Option<ChangeLayer>,
+}
+
+/// The `change` layer of a level: the square cells (`cell_px` mosaic pixels a side,
+/// cell `(cx, cy)` covering columns `cx * cell_px ..` and rows `cy * cell_px ..` of the
+/// global grid) where a later run's ceiling differs from the map before it, each with
+/// the run (index into the build's runs) that changed it.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ChangeLayer {
+    pub cell_px: u32,
+    pub cells: std::collections::BTreeMap<(i64, i64), usize>,
+}
+
+impl ChangeLayer {
+    /// Whether mosaic pixel `(c, q)` lies in a changed cell.
+    pub fn contains_pixel(&self, c: i64, q: i64) -> bool {
+        let p = self.cell_px.max(1) as i64;
+        self.cells.contains_key(&(c.div_euclid(p), q.div_euclid(p)))
+    }
 }
 
 impl LevelMosaic {
@@ -182,6 +202,7 @@ impl LevelMosaic {
                 height: 0,
             },
             frames_added: 0,
+            change: None,
         }
     }
 

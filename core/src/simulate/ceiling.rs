@@ -158,6 +158,11 @@ pub struct Ceiling {
     photo: Option<PhotoTexture>,
     /// Survey marks painted on it.
     tags: Vec<super::markers::PaintedTag>,
+    /// Where the photograph is sampled from: world `(x, y)` plus this.
+    photo_shift: [f64; 2],
+    /// A patch that looks different (fresh shotcrete over a fall of ground): inside
+    /// `[x_min, y_min, x_max, y_max]` the surface is that of the other ceiling.
+    changed: Option<([f64; 4], Box<Ceiling>)>,
 }
 
 impl Ceiling {
@@ -166,7 +171,21 @@ impl Ceiling {
             seed: (seed ^ (seed >> 32)) as u32,
             photo,
             tags: Vec::new(),
+            photo_shift: [0.0, 0.0],
+            changed: None,
         }
+    }
+
+    /// The ceiling with a changed patch: inside `rect` (`[x_min, y_min, x_max, y_max]`)
+    /// its surface is a different one (another seed; another part of the photo).
+    pub fn with_changed_patch(mut self, rect: [f64; 4]) -> Self {
+        let mut other = Ceiling::new(
+            crate::rng::mix(self.seed as u64 ^ 0xc4a9_6e00),
+            self.photo.clone(),
+        );
+        other.photo_shift = [17.3, 5.1];
+        self.changed = Some((rect, Box::new(other)));
+        self
     }
 
     /// The ceiling with survey marks painted on it.
@@ -196,8 +215,16 @@ impl Ceiling {
 
     /// The albedo of the rock and shotcrete (and the photo), without the marks.
     fn surface(&self, x: f64, y: f64, footprint: f64) -> f64 {
+        if let Some((r, other)) = &self.changed
+            && x >= r[0]
+            && x <= r[2]
+            && y >= r[1]
+            && y <= r[3]
+        {
+            return other.surface(x, y, footprint);
+        }
         if let Some(photo) = &self.photo {
-            return photo.sample(x, y);
+            return photo.sample(x + self.photo_shift[0], y + self.photo_shift[1]);
         }
         let s = self.seed;
         // Shotcrete: multi-scale noise.

@@ -53,7 +53,7 @@ pub struct Leg {
     pub floor_z: (f64, f64),
 }
 
-fn line(a: [f64; 2], b: [f64; 2]) -> Vec<[f64; 2]> {
+pub(super) fn line(a: [f64; 2], b: [f64; 2]) -> Vec<[f64; 2]> {
     let n = ((a[0] - b[0]).hypot(a[1] - b[1]) / 0.02).ceil().max(1.0) as usize;
     (0..=n).map(|i| lerp2(a, b, i as f64 / n as f64)).collect()
 }

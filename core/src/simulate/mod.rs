@@ -4,6 +4,7 @@
 //! and a pose graph. The same seed gives the same bytes.
 
 pub mod ceiling;
+pub mod later;
 pub mod markers;
 pub mod mine;
 pub mod render;
@@ -54,14 +55,20 @@ pub fn survey_name(config: &SimConfig) -> String {
     if config.slip {
         parts.push("slipping odometry".into());
     }
-    if let Some(spacing) = config.marker_spacing_m {
+    if let Some(spacing) = config.marker_spacing_m.filter(|_| config.day < 2) {
         parts.push(format!("a marker every {} m", clean_metres(spacing)));
     }
-    if !config.anchors {
+    if !config.anchors || config.day >= 2 {
         parts.push("no anchors".into());
     }
     if config.texture.is_some() {
         parts.push("photographed texture".into());
+    }
+    if config.day >= 2 {
+        parts.push(format!(
+            "day {}: drift advanced, a patch of the back changed",
+            config.day
+        ));
     }
     parts.push(format!("seed {}", config.seed));
     format!("Simulated two-level mine ({})", parts.join(", "))
@@ -123,6 +130,15 @@ pub struct SimConfig {
     /// Write the operator's anchors (`anchors.csv` and a surveyed frame). Default on.
     #[serde(default = "yes")]
     pub anchors: bool,
+    /// Which run of the mine: 1, the mapping and query runs of the first day; 2 and
+    /// after, a later run a week apart each ([`later`]: the drift advanced, a patch of
+    /// the back changed, another path and lighting, no anchors). Default 1.
+    #[serde(default = "first_day")]
+    pub day: u32,
+}
+
+fn first_day() -> u32 {
+    1
 }
 
 fn default_marker_size() -> f64 {
@@ -152,6 +168,7 @@ impl Default for SimConfig {
             marker_spacing_m: None,
             marker_size_m: default_marker_size(),
             anchors: true,
+            day: 1,
         }
     }
 }
@@ -170,6 +187,15 @@ pub struct SimTruth {
     pub sigma_db: f64,
     pub odometry_scale_error: f64,
     pub gyro_bias_rad_per_m: f64,
+    /// A later run's changed patch of the back, `[x_min, y_min, x_max, y_max]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub changed_patch: Option<[f64; 4]>,
+    /// The level of the changed patch.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub changed_level: Option<String>,
+    /// A later run's new stretch of the upper drift, `[x_from, x_to]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub extension_x: Option<[f64; 2]>,
 }
 
 /// Error of a simulation: bad configuration or a failed write.
@@ -359,6 +385,12 @@ pub fn simulate_with_progress(
             config.marker_size_m
         )));
     }
+    if !(1..=52).contains(&config.day) {
+        return Err(SimError::Config(format!(
+            "the day must be 1 (the first run) to 52 (a year of weekly runs), got {}",
+            config.day
+        )));
+    }
     if !(1..=100).contains(&config.jpeg_quality) {
         return Err(SimError::Config(format!(
             "JPEG quality must be 1 to 100, got {}",
@@ -379,7 +411,11 @@ pub fn simulate_with_progress(
     // The survey is written whole into a staging folder that then replaces `out`: a
     // simulation that fails or is killed leaves the survey that was there as it was.
     let transaction = crate::io::FolderTransaction::begin(out)?;
-    let data = simulate_into(config, photo, transaction.path(), progress)?;
+    let data = if config.day >= 2 {
+        later::simulate_later(config, photo, transaction.path(), progress)?
+    } else {
+        simulate_into(config, photo, transaction.path(), progress)?
+    };
     transaction.carry_over(|name| !SIMULATED_ENTRIES.contains(&name))?;
     transaction.commit()?;
     Ok(data)
@@ -417,6 +453,9 @@ fn simulate_into(
         // About 1.5 % either way, as a real wheel's (tyre wear, pressure, load).
         odometry_scale_error: rng.range(0.01, 0.02) * if rng.uniform() < 0.5 { -1.0 } else { 1.0 },
         gyro_bias_rad_per_m: rng.range(-1.0, 1.0) * 0.02f64.to_radians(),
+        changed_patch: None,
+        changed_level: None,
+        extension_x: None,
     };
     let cams = cameras(config);
     let odo = (truth.odometry_scale_error, truth.gyro_bias_rad_per_m);
@@ -482,62 +521,26 @@ fn simulate_into(
     // Frames (one per camera per shot) with their poses.
     let mut frames: Vec<Frame> = Vec::new();
     let mut coarse_rng = Rng::derive(config.seed, 4);
-    let ext = match config.image_format {
-        ImageFormat::Png => "png",
-        ImageFormat::Jpeg => "jpg",
-    };
-    let mut jobs: Vec<(usize, Pose2, &'static str)> = Vec::new(); // frame index, world_from_vehicle, level
-    for (role, run, legs, list) in [
-        (Role::Reference, &mapping, &mapping_legs, &ref_shots),
-        (Role::Query, &query, &query_legs, &query_shots),
+    let mut jobs: Vec<RenderJob> = Vec::new();
+    for (run, legs, list, coarse) in [
+        (&mapping, &mapping_legs, &ref_shots, None),
+        (&query, &query_legs, &query_shots, Some(config.coarse_sigma)),
     ] {
-        for (k, shot) in list.iter().enumerate() {
-            let i = shot.run_sample;
-            let gt = run.poses[i].normalized();
-            let level = legs[run.samples[i].leg].level.unwrap_or(mine::LEVEL_UPPER);
-            let coarse = (role == Role::Query).then(|| {
-                let (axial, traverse) = (
-                    coarse_rng.gauss(config.coarse_sigma[0]),
-                    coarse_rng.gauss(config.coarse_sigma[1]),
-                );
-                let [dx, dy] = gt.rotate([axial, traverse]);
-                Pose2::new(
-                    gt.x + dx,
-                    gt.y + dy,
-                    wrap_angle(gt.theta + coarse_rng.gauss(config.coarse_sigma[2])),
-                )
-            });
-            for (c, cam) in cams.iter().enumerate() {
-                let prefix = if shot.role == Role::Reference {
-                    "r"
-                } else {
-                    "q"
-                };
-                let frame_id = if cams.len() == 1 {
-                    format!("{prefix}{k:05}")
-                } else {
-                    format!("{prefix}{k:05}_{}", cam.id)
-                };
-                jobs.push((frames.len(), gt, level));
-                frames.push(Frame {
-                    image: format!("images/{frame_id}.{ext}"),
-                    frame_id,
-                    time_s: round_to(run.times[i], 1e-3),
-                    camera: c,
-                    role,
-                    level: Some(level.to_string()),
-                    odom: Some(round_pose(run.odom[i])),
-                    surveyed: None,
-                    coarse: coarse.map(round_pose),
-                    coarse_sigma: coarse.map(|_| crate::survey::CoarseSigma {
-                        axial_m: config.coarse_sigma[0],
-                        traverse_m: config.coarse_sigma[1],
-                        theta_rad: config.coarse_sigma[2],
-                    }),
-                    gt: Some(round_pose(gt)),
-                });
-            }
-        }
+        push_frames(
+            &mut frames,
+            &mut jobs,
+            &Capture {
+                run,
+                legs,
+                shots: list,
+                coarse_sigma: coarse,
+                first_index: 0,
+                id_prefix: "",
+            },
+            &cams,
+            config,
+            &mut coarse_rng,
+        );
     }
 
     // Anchors on reference frames of the middle camera: the ends of every mapped
@@ -630,8 +633,6 @@ fn simulate_into(
     if !config.render_images {
         return Ok(data);
     }
-    // Render every frame in parallel; each frame has its own noise stream.
-    let ray_tables: Vec<RayTable> = cams.iter().map(RayTable::new).collect();
     let ceilings: Vec<(&str, Ceiling)> = [mine::LEVEL_UPPER, mine::LEVEL_LOWER]
         .into_iter()
         .map(|level| {
@@ -650,7 +651,110 @@ fn simulate_into(
         .iter()
         .map(|(level, ceiling)| (*level, level_scene(&mine, level, ceiling)))
         .collect();
-    let (map_exposure, query_exposure) = (mapping_exposure(), query_exposure());
+    let exposures = [mapping_exposure(), query_exposure()];
+    render_frames(
+        config, &cams, &data, &jobs, &scenes, &exposures, out, progress,
+    )?;
+    Ok(data)
+}
+
+/// The frames of one capture run.
+struct Capture<'a> {
+    run: &'a Run,
+    legs: &'a [Leg],
+    shots: &'a [Shot],
+    /// Coarse-estimate sigmas (axial, traverse, heading) where the frames get
+    /// `coarse_*` columns.
+    coarse_sigma: Option<[f64; 3]>,
+    /// Number of the first shot in frame ids (`r00040`).
+    first_index: usize,
+    /// Put before the frame ids (`d2` makes `d2r00000`): a later run's frames are told
+    /// from the first run's.
+    id_prefix: &'a str,
+}
+
+/// A frame to render: its index, true `world_from_vehicle` and level.
+type RenderJob = (usize, Pose2, &'static str);
+
+/// Appends one frame per camera per shot, with ground truth, odometry and (where
+/// asked) a coarse estimate drawn around the truth.
+fn push_frames(
+    frames: &mut Vec<Frame>,
+    jobs: &mut Vec<RenderJob>,
+    capture: &Capture,
+    cams: &[Camera],
+    config: &SimConfig,
+    coarse_rng: &mut Rng,
+) {
+    let ext = match config.image_format {
+        ImageFormat::Png => "png",
+        ImageFormat::Jpeg => "jpg",
+    };
+    let run = capture.run;
+    for (k, shot) in capture.shots.iter().enumerate() {
+        let k = k + capture.first_index;
+        let i = shot.run_sample;
+        let gt = run.poses[i].normalized();
+        let level = capture.legs[run.samples[i].leg]
+            .level
+            .unwrap_or(mine::LEVEL_UPPER);
+        let coarse = capture.coarse_sigma.map(|sigma| {
+            let (axial, traverse) = (coarse_rng.gauss(sigma[0]), coarse_rng.gauss(sigma[1]));
+            let [dx, dy] = gt.rotate([axial, traverse]);
+            let pose = Pose2::new(
+                gt.x + dx,
+                gt.y + dy,
+                wrap_angle(gt.theta + coarse_rng.gauss(sigma[2])),
+            );
+            (pose, sigma)
+        });
+        for (c, cam) in cams.iter().enumerate() {
+            let prefix = if shot.role == Role::Reference {
+                "r"
+            } else {
+                "q"
+            };
+            let frame_id = if cams.len() == 1 {
+                format!("{}{prefix}{k:05}", capture.id_prefix)
+            } else {
+                format!("{}{prefix}{k:05}_{}", capture.id_prefix, cam.id)
+            };
+            jobs.push((frames.len(), gt, level));
+            frames.push(Frame {
+                image: format!("images/{frame_id}.{ext}"),
+                frame_id,
+                time_s: round_to(run.times[i], 1e-3),
+                camera: c,
+                role: shot.role,
+                level: Some(level.to_string()),
+                odom: Some(round_pose(run.odom[i])),
+                surveyed: None,
+                coarse: coarse.map(|(p, _)| round_pose(p)),
+                coarse_sigma: coarse.map(|(_, sigma)| crate::survey::CoarseSigma {
+                    axial_m: sigma[0],
+                    traverse_m: sigma[1],
+                    theta_rad: sigma[2],
+                }),
+                gt: Some(round_pose(gt)),
+            });
+        }
+    }
+}
+
+/// Renders every frame in parallel (each with its own noise stream) and writes its
+/// image; `exposures` are the reference and the query runs' lighting.
+#[allow(clippy::too_many_arguments)]
+fn render_frames(
+    config: &SimConfig,
+    cams: &[Camera],
+    data: &SurveyData,
+    jobs: &[RenderJob],
+    scenes: &[(&str, Scene)],
+    exposures: &[Exposure; 2],
+    out: &Path,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<()> {
+    let ray_tables: Vec<RayTable> = cams.iter().map(RayTable::new).collect();
     let done = std::sync::atomic::AtomicUsize::new(0);
     let total = jobs.len();
     jobs.par_iter()
@@ -663,9 +767,9 @@ fn simulate_into(
                 .unwrap_or(&scenes[0])
                 .1;
             let exposure = if frame.role == Role::Reference {
-                &map_exposure
+                &exposures[0]
             } else {
-                &query_exposure
+                &exposures[1]
             };
             let mut noise = Rng::derive(config.seed, 1000 + fi as u64);
             let pixels = render::render_frame(
@@ -689,8 +793,7 @@ fn simulate_into(
                 total,
             );
             Ok(())
-        })?;
-    Ok(data)
+        })
 }
 
 /// Rounds to a decimal step (1e-3, 1e-5, ...) so the CSV shows short numbers.

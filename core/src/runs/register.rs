@@ -1,0 +1,474 @@
+//! Registering a run that has no anchors of its own to the map of the runs before it
+//! (spec §4.7): its reference frames are refined against that map, in time order, and
+//! the confident results become automatic anchors. The first frames start from their
+//! coarse estimates (the survey's `coarse_*` columns, or an initial pose an operator
+//! set); once some have registered, the run's own odometry carries the alignment to
+//! the next frames, with a window that grows with the distance driven since.
+
+use crate::geometry::{Pose2, wrap_angle};
+use crate::mosaic::LevelMosaic;
+use crate::params::{Params, RefineParams};
+use crate::preprocess::{ProjectionTable, footprint_rect};
+use crate::refine::RefineLevel;
+use crate::survey::{Anchor, AnchorPose, CoarseSigma, Role, Survey};
+use rayon::prelude::*;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Frames refined together (in parallel) from one prediction of the alignment.
+const CHUNK: usize = 12;
+
+/// Confident registrations a run needs before it counts as registered: three frames
+/// whose places agree with the run's odometry are not a coincidence of a self-similar
+/// ceiling.
+pub const MIN_AUTOMATIC: usize = 3;
+
+/// How well an automatic anchor is known: the refinement's own precision on a map
+/// itself good to a few millimetres (position m, heading rad). The heading is held
+/// loosely: many anchors' positions and the run's frame-to-frame registrations fix it
+/// better than one fit does.
+pub const AUTOMATIC_SIGMA: [f64; 2] = [0.004, 0.01];
+
+/// A registration becomes an anchor only where this much of the frame's footprint
+/// lies on the map: fits at the map's edge are weaker than the confidence says.
+const MIN_ANCHOR_OVERLAP: f64 = 0.8;
+
+/// An automatic anchor further than this from the solved pose (and than five of its
+/// sigmas) disagrees with the run's odometry and its other anchors, and is left out.
+const INCONSISTENT_M: f64 = 0.03;
+
+/// Recent anchors the alignment that predicts the next frames is fitted to.
+const TRACK_LEN: usize = 6;
+
+/// Where an operator placed one frame of the run (the studio's initial pose).
+#[derive(Clone, Debug, PartialEq)]
+pub struct InitialPose {
+    pub frame_id: String,
+    pub world_from_vehicle: Pose2,
+}
+
+/// One registration of a run's reference frame against the map.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct FrameRegistration {
+    pub frame_id: String,
+    /// Where the search started from: `coarse`, `initial_pose` or `odometry`.
+    pub seed: &'static str,
+    #[serde(with = "crate::geometry::pose_array")]
+    pub predicted: Pose2,
+    #[serde(with = "crate::geometry::pose_array")]
+    pub refined: Pose2,
+    pub confidence: f64,
+    /// Whether it became an automatic anchor (confident, and not inconsistent).
+    pub anchor: bool,
+    /// Why not, where it did not.
+    pub reason: Option<String>,
+    #[serde(with = "crate::geometry::pose_array::option")]
+    pub gt: Option<Pose2>,
+}
+
+/// What registering a run did.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct RunRegistration {
+    pub frames: Vec<FrameRegistration>,
+    /// Frames refined against the map.
+    pub tried: usize,
+    /// Of those, confident.
+    pub confident: usize,
+    /// Confident ones left out as inconsistent with the rest.
+    pub inconsistent: usize,
+    pub frames_per_s: f64,
+    pub seconds: f64,
+}
+
+impl RunRegistration {
+    /// The automatic anchors: every registration kept.
+    pub fn anchors(&self, rejected: &std::collections::BTreeSet<String>) -> Vec<Anchor> {
+        self.frames
+            .iter()
+            .filter(|r| r.anchor && !rejected.contains(&r.frame_id))
+            .map(|r| Anchor {
+                frame_id: r.frame_id.clone(),
+                pose: AnchorPose {
+                    x: r.refined.x,
+                    y: r.refined.y,
+                    theta: Some(r.refined.theta),
+                },
+                sigma: Some(AUTOMATIC_SIGMA),
+            })
+            .collect()
+    }
+
+    /// The most confident registration, for a message on a run that did not register.
+    pub fn best(&self) -> Option<&FrameRegistration> {
+        self.frames
+            .iter()
+            .max_by(|a, b| a.confidence.total_cmp(&b.confidence))
+    }
+}
+
+/// The rigid `world_from_odom` that best maps recent anchors' odometry poses onto their
+/// registered poses.
+fn fit_alignment(track: &[(Pose2, Pose2)]) -> Option<Pose2> {
+    let recent = &track[track.len().saturating_sub(TRACK_LEN)..];
+    if recent.is_empty() {
+        return None;
+    }
+    let (mut s, mut c) = (0.0, 0.0);
+    for (odom, world) in recent {
+        let d = wrap_angle(world.theta - odom.theta);
+        s += d.sin();
+        c += d.cos();
+    }
+    let theta = s.atan2(c);
+    let rotation = Pose2::new(0.0, 0.0, theta);
+    let (mut x, mut y) = (0.0, 0.0);
+    for (odom, world) in recent {
+        let [rx, ry] = rotation.rotate([odom.x, odom.y]);
+        x += world.x - rx;
+        y += world.y - ry;
+    }
+    let n = recent.len() as f64;
+    Some(Pose2::new(x / n, y / n, theta))
+}
+
+/// The search window around a pose carried by odometry `driven_m` metres from the
+/// nearest anchor: a few centimetres, growing by what a wheel's scale error and a
+/// gyro's drift make of that distance; never wider than the refinement's own.
+fn carried_window(base: &RefineParams, driven_m: f64) -> RefineParams {
+    let mut p = base.clone();
+    // At least twice the exclusion radius: the confidence compares the best fit with
+    // the best one outside that radius, which must lie in the window.
+    let least = 2.5 * base.exclusion_m;
+    p.axial_m = (0.1 + 0.04 * driven_m).max(least).min(base.axial_m);
+    p.traverse_m = (0.08 + 0.025 * driven_m).max(least).min(base.traverse_m);
+    p.rot_rad = (1f64.to_radians() + 0.15f64.to_radians() * driven_m).min(base.rot_rad);
+    p
+}
+
+struct Planned<'a> {
+    index: usize,
+    frame: &'a crate::survey::Frame,
+    seed: &'static str,
+    predicted: Pose2,
+    window: RefineParams,
+}
+
+/// Registers the reference frames of `survey` against `prior` (the map of the runs
+/// placed before it, one mosaic per level). Frames beyond the map or over ceiling it
+/// does not know simply do not register; the result lists every frame tried.
+#[allow(clippy::too_many_arguments)]
+pub fn register_run(
+    survey: &Survey,
+    prior: &mut [LevelMosaic],
+    initial: Option<&InitialPose>,
+    params: &Params,
+    progress: &(dyn Fn(usize, usize) + Sync),
+    cancel: &AtomicBool,
+) -> RunRegistration {
+    let start = std::time::Instant::now();
+    let resolution_m = params.mosaic.resolution_m;
+    let tables: Vec<ProjectionTable> = survey
+        .manifest
+        .cameras
+        .iter()
+        .map(|c| ProjectionTable::new(c, resolution_m * 4.0))
+        .collect();
+    let mut order: Vec<usize> = survey
+        .usable_frames(Role::Reference)
+        .filter(|(_, f)| !survey.is_excluded(&f.frame_id))
+        .filter(|(_, f)| {
+            prior
+                .iter()
+                .any(|m| m.level == f.level && m.frames_added > 0)
+        })
+        .map(|(i, _)| i)
+        .collect();
+    order.sort_by(|&a, &b| survey.frames[a].time_s.total_cmp(&survey.frames[b].time_s));
+    let total = order.len();
+    let mut out = RunRegistration::default();
+    // (odometry, registered world pose) of every confident registration so far.
+    let mut track: Vec<(Pose2, Pose2)> = Vec::new();
+    // The initial pose as an alignment of the odometry, where it names a frame that has
+    // odometry.
+    let initial_alignment = initial.and_then(|init| {
+        let f = survey.frames.iter().find(|f| f.frame_id == init.frame_id)?;
+        Some((init.world_from_vehicle * f.odom?.inverse(), f.odom?))
+    });
+    for chunk in order.chunks(CHUNK) {
+        if cancel.load(Ordering::Relaxed) {
+            break;
+        }
+        let alignment = fit_alignment(&track);
+        let mut planned = Vec::new();
+        for &i in chunk {
+            let f = &survey.frames[i];
+            let from_track = match (alignment, f.odom, track.last()) {
+                (Some(world_from_odom), Some(odom), Some(_)) => {
+                    let driven = track
+                        .iter()
+                        .map(|(o, _)| o.distance(&odom))
+                        .fold(f64::INFINITY, f64::min);
+                    let window = carried_window(&params.refine, driven);
+                    // Beyond what the window can hold, a coarse estimate does better.
+                    (driven < 12.0).then(|| ("odometry", world_from_odom * odom, window))
+                }
+                _ => None,
+            };
+            let from_initial = || {
+                let (world_from_odom, odom0) = initial_alignment?;
+                let odom = f.odom?;
+                let driven = odom0.distance(&odom);
+                let sigma = CoarseSigma {
+                    axial_m: 0.3 + 0.02 * driven,
+                    traverse_m: 0.15 + 0.01 * driven,
+                    theta_rad: 3f64.to_radians(),
+                };
+                Some((
+                    "initial_pose",
+                    world_from_odom * odom,
+                    crate::refine::sigma_window(&params.refine, &sigma),
+                ))
+            };
+            let from_coarse = || {
+                let coarse = f.coarse?;
+                let window = match &f.coarse_sigma {
+                    Some(sigma) => crate::refine::sigma_window(&params.refine, sigma),
+                    None => params.refine.clone(),
+                };
+                Some(("coarse", coarse, window))
+            };
+            let Some((seed, predicted, window)) =
+                from_track.or_else(from_initial).or_else(from_coarse)
+            else {
+                out.frames.push(FrameRegistration {
+                    frame_id: f.frame_id.clone(),
+                    seed: "none",
+                    predicted: Pose2::IDENTITY,
+                    refined: Pose2::IDENTITY,
+                    confidence: 0.0,
+                    anchor: false,
+                    reason: Some(
+                        "no coarse estimate, no initial pose, and no registered frame before it"
+                            .into(),
+                    ),
+                    gt: f.gt,
+                });
+                continue;
+            };
+            planned.push(Planned {
+                index: i,
+                frame: f,
+                seed,
+                predicted,
+                window,
+            });
+        }
+        let results = refine_chunk(survey, prior, &tables, &planned, params);
+        for (plan, result) in planned.iter().zip(results) {
+            out.tried += 1;
+            let (refined, confidence, applied, reason) = match result {
+                Ok(r) if r.applied && r.overlap < MIN_ANCHOR_OVERLAP => (
+                    r.refined,
+                    r.confidence,
+                    false,
+                    Some(format!(
+                        "at the map's edge: {:.0} % of the frame on the map, {:.0} % needed",
+                        100.0 * r.overlap,
+                        100.0 * MIN_ANCHOR_OVERLAP
+                    )),
+                ),
+                Ok(r) => (r.refined, r.confidence, r.applied, r.reason),
+                Err(e) => (plan.predicted, 0.0, false, Some(e)),
+            };
+            if applied {
+                out.confident += 1;
+                if let Some(odom) = plan.frame.odom {
+                    track.push((odom, refined));
+                }
+            }
+            out.frames.push(FrameRegistration {
+                frame_id: plan.frame.frame_id.clone(),
+                seed: plan.seed,
+                predicted: plan.predicted,
+                refined,
+                confidence,
+                anchor: applied,
+                reason,
+                gt: plan.frame.gt,
+            });
+            let _ = plan.index;
+        }
+        progress(out.frames.len(), total);
+    }
+    out.seconds = start.elapsed().as_secs_f64();
+    out.frames_per_s = out.tried as f64 / out.seconds.max(1e-9);
+    out
+}
+
+/// Refines a chunk of planned frames in parallel against the part of the map their
+/// windows can reach.
+fn refine_chunk(
+    survey: &Survey,
+    prior: &mut [LevelMosaic],
+    tables: &[ProjectionTable],
+    planned: &[Planned],
+    params: &Params,
+) -> Vec<Result<crate::refine::Refinement, String>> {
+    let resolution_m = params.mosaic.resolution_m;
+    // Each level's rectangle: every planned footprint, grown by its window.
+    let mut levels: Vec<(Option<String>, crate::grid::PixelRect)> = Vec::new();
+    for p in planned {
+        let camera = survey.camera(p.frame);
+        let Some(table) = tables.get(p.frame.camera) else {
+            continue;
+        };
+        let reach = p.window.axial_m.max(p.window.traverse_m) + 0.2;
+        let grow = (reach / resolution_m).ceil() as i64;
+        let r = footprint_rect(
+            table,
+            &(p.predicted * camera.vehicle_from_camera),
+            resolution_m,
+        );
+        let r = crate::grid::PixelRect {
+            c0: r.c0 - grow,
+            q0: r.q0 - grow,
+            width: r.width.saturating_add(2 * grow as u32),
+            height: r.height.saturating_add(2 * grow as u32),
+        };
+        match levels.iter_mut().find(|(l, _)| *l == p.frame.level) {
+            Some((_, u)) => *u = u.union(&r),
+            None => levels.push((p.frame.level.clone(), r)),
+        }
+    }
+    let mut maps: Vec<(Option<String>, Result<RefineLevel, String>)> = Vec::new();
+    for (level, rect) in levels {
+        let map = match prior.iter_mut().find(|m| m.level == level) {
+            Some(mosaic) => {
+                let rect = rect.intersect(&mosaic.bounds);
+                if rect.is_empty() {
+                    Err("outside the map".to_string())
+                } else {
+                    mosaic
+                        .read_rect(rect)
+                        .map(|(m, v, w)| {
+                            RefineLevel::new(
+                                level.clone(),
+                                rect.c0,
+                                rect.q0,
+                                crate::map::LevelLayers {
+                                    width: rect.width,
+                                    height: rect.height,
+                                    m,
+                                    v: v.iter().map(|&x| (x != 0) as u8).collect(),
+                                    w,
+                                },
+                            )
+                        })
+                        .map_err(|e| format!("reading the map: {e}"))
+                }
+            }
+            None => Err("the map has no mosaic of the frame's level".to_string()),
+        };
+        maps.push((level, map));
+    }
+    planned
+        .par_iter()
+        .map(|p| {
+            let level = maps
+                .iter()
+                .find(|(l, _)| *l == p.frame.level)
+                .ok_or_else(|| "the map has no mosaic of the frame's level".to_string())?
+                .1
+                .as_ref()
+                .map_err(|e| e.clone())?;
+            let image = crate::imageio::load_gray(&survey.image_path(p.frame))?;
+            Ok(crate::refine::refine(
+                level,
+                resolution_m,
+                &image,
+                survey.camera(p.frame),
+                p.predicted,
+                &p.window,
+                &params.mosaic,
+                crate::refine::SearchOptions::default(),
+            ))
+        })
+        .collect()
+}
+
+/// Leaves out automatic anchors that disagree with the solve of the run's odometry,
+/// registrations and other anchors: the worst beyond [`INCONSISTENT_M`] (and five of its
+/// sigmas) first, then solving again, until all agree. Returns how many were left out.
+pub fn drop_inconsistent(
+    registration: &mut RunRegistration,
+    solve: &dyn Fn(&[Anchor]) -> Vec<Option<Pose2>>,
+    survey: &Survey,
+    rejected: &std::collections::BTreeSet<String>,
+) -> usize {
+    let limit = INCONSISTENT_M.max(5.0 * AUTOMATIC_SIGMA[0]);
+    let mut dropped = 0;
+    for _ in 0..8 {
+        let anchors = registration.anchors(rejected);
+        if anchors.len() < MIN_AUTOMATIC {
+            break;
+        }
+        let poses = solve(&anchors);
+        let mut worst: Option<(usize, f64)> = None;
+        for (k, r) in registration.frames.iter().enumerate() {
+            if !r.anchor || rejected.contains(&r.frame_id) {
+                continue;
+            }
+            let Some(i) = survey.frames.iter().position(|f| f.frame_id == r.frame_id) else {
+                continue;
+            };
+            let Some(Some(solved)) = poses.get(i) else {
+                continue;
+            };
+            let d = solved.distance(&r.refined);
+            if d > limit && worst.is_none_or(|(_, w)| d > w) {
+                worst = Some((k, d));
+            }
+        }
+        let Some((k, d)) = worst else { break };
+        let r = &mut registration.frames[k];
+        r.anchor = false;
+        r.reason = Some(format!(
+            "{:.0} mm from where the run's odometry and other anchors put it",
+            d * 1e3
+        ));
+        dropped += 1;
+    }
+    registration.inconsistent += dropped;
+    dropped
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_alignment_maps_odometry_onto_the_registered_poses() {
+        let world_from_odom = Pose2::new(10.0, -3.0, 0.4);
+        let track: Vec<(Pose2, Pose2)> = (0..5)
+            .map(|k| {
+                let odom = Pose2::new(k as f64 * 0.5, 0.02 * k as f64, 0.01 * k as f64);
+                (odom, world_from_odom * odom)
+            })
+            .collect();
+        let fitted = fit_alignment(&track).expect("fitted");
+        assert!(fitted.distance(&world_from_odom) < 1e-9, "{fitted:?}");
+        assert!((fitted.theta - 0.4).abs() < 1e-9);
+        assert!(fit_alignment(&[]).is_none());
+    }
+
+    #[test]
+    fn the_carried_window_grows_with_distance_and_stays_within_the_refinements() {
+        let base = RefineParams::default();
+        let near = carried_window(&base, 0.5);
+        let far = carried_window(&base, 5.0);
+        let beyond = carried_window(&base, 500.0);
+        assert!(near.axial_m < far.axial_m && far.axial_m <= base.axial_m);
+        assert!(near.traverse_m < far.traverse_m);
+        assert_eq!(beyond.axial_m, base.axial_m);
+        assert_eq!(beyond.rot_rad, base.rot_rad);
+    }
+}
