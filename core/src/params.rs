@@ -224,15 +224,15 @@ pub struct ChangeParams {
     /// Edge of the comparison cells, metres. Default 0.1.
     pub cell_m: f64,
     /// Fraction of the pixels both runs see around a cell (3 x 3 cells) that must
-    /// conflict, at every displacement up to `parallax_m`, for the cell to be changed.
-    /// Default 0.05 (the same ceiling conflicts on under 1 % of its pixels across runs;
-    /// a re-sprayed patch on about a tenth: mosaics are averages, and many of their
+    /// conflict under the accordance rule for the cell to be changed. Default 0.03
+    /// (the same ceiling conflicts on under 1 % of its pixels across runs; a
+    /// re-sprayed patch on about a tenth: mosaics are averages, and many of their
     /// pixels are neither dark nor bright).
     pub min_conflict: f64,
-    /// Displacement a conflict may be explained by, metres: a cable or pipe hanging
-    /// below the back, seen from another side of the gallery, moves by a few
-    /// centimetres on the ceiling plane. Default 0.08.
-    pub parallax_m: f64,
+    /// The highest correlation of the two runs' mosaics around a changed cell. Default
+    /// 0.4 (the same ceiling on another day, under other lamps, correlates at 0.8 and
+    /// more; a changed surface near 0).
+    pub max_correlation: f64,
     /// A change is an area at least this wide, metres: the changed cells are opened
     /// with a square this wide, so that strips (a hanging cable or pipe conflicts
     /// along the strip where it is seen from another side, whatever the displacement)
@@ -245,8 +245,8 @@ impl Default for ChangeParams {
         Self {
             min_area_m2: 0.5,
             cell_m: 0.1,
-            min_conflict: 0.05,
-            parallax_m: 0.08,
+            min_conflict: 0.03,
+            max_correlation: 0.4,
             min_width_m: 0.5,
         }
     }
@@ -476,9 +476,9 @@ impl Params {
                 "must be between 0 and 20 m",
             ),
             (
-                "change.parallax_m",
-                c.parallax_m.is_finite() && (0.0..=0.5).contains(&c.parallax_m),
-                "must be between 0 and 0.5 m",
+                "change.max_correlation",
+                c.max_correlation.is_finite() && (-1.0..=1.0).contains(&c.max_correlation),
+                "must be between -1 and 1",
             ),
             (
                 "change.min_area_m2",

@@ -50,8 +50,48 @@ pub struct Comparison {
     pub conflict: f64,
 }
 
-/// Per-cell counts: pixels both saw, of those conflicting, pixels only the run saw.
-type Counts = [u32; 3];
+/// What one cell (or a neighbourhood of cells) holds: pixels both mosaics saw, of
+/// those conflicting under the accordance rule, pixels only the run saw, and the sums
+/// of the two mosaics' values over the shared pixels for their correlation.
+#[derive(Clone, Copy, Debug, Default)]
+struct CellStats {
+    both: u32,
+    conflict: u32,
+    only: u32,
+    sa: f64,
+    sb: f64,
+    saa: f64,
+    sbb: f64,
+    sab: f64,
+}
+
+impl CellStats {
+    fn add(&mut self, o: &CellStats) {
+        self.both += o.both;
+        self.conflict += o.conflict;
+        self.only += o.only;
+        self.sa += o.sa;
+        self.sb += o.sb;
+        self.saa += o.saa;
+        self.sbb += o.sbb;
+        self.sab += o.sab;
+    }
+
+    /// The normalised cross-correlation of the two mosaics over the shared pixels
+    /// (1 where either is flat: no evidence of a change).
+    fn correlation(&self) -> f64 {
+        let n = self.both as f64;
+        if n < 2.0 {
+            return 1.0;
+        }
+        let va = self.saa - self.sa * self.sa / n;
+        let vb = self.sbb - self.sb * self.sb / n;
+        if va <= 1e-9 * n || vb <= 1e-9 * n {
+            return 1.0;
+        }
+        (self.sab - self.sa * self.sb / n) / (va * vb).sqrt()
+    }
+}
 
 fn disagree(a: u8, b: u8, rule: &AccordRule) -> bool {
     (a <= rule.dark_max && b >= rule.bright_min) || (a >= rule.bright_min && b <= rule.dark_max)
@@ -61,8 +101,14 @@ fn disagree(a: u8, b: u8, rule: &AccordRule) -> bool {
 const TILE_BATCH: usize = 64;
 
 /// Compares `run` (one run's mosaic of a level) with `map` (the same level of the runs
-/// before it). A pixel counts where it is valid with some weight in both; it
-/// conflicts where one is dark and the other bright (the accordance rule).
+/// before it). A pixel counts where it is valid with some weight in both. A cell is
+/// changed where, over its neighbourhood of 3 x 3 cells, enough of those pixels
+/// conflict under the accordance rule and the two mosaics do not correlate (the same
+/// ceiling seen on another day correlates strongly, whatever the lighting, a
+/// re-sprayed patch not at all). Changed cells are opened with a square
+/// `change.min_width_m` wide (a hanging cable seen from another side conflicts along a
+/// strip, not over an area), and connected areas of at least `change.min_area_m2` are
+/// the changes.
 pub fn compare(
     map: &mut LevelMosaic,
     run: &mut LevelMosaic,
@@ -73,7 +119,7 @@ pub fn compare(
     let cell_px = ((params.cell_m / r).round() as i64).max(1);
     let rule = map.rule;
     let tp = run.tiles.tile_px as i64;
-    let mut cells: HashMap<(i64, i64), Counts> = HashMap::new();
+    let mut cells: HashMap<(i64, i64), CellStats> = HashMap::new();
     let keys = run.tiles.keys();
     for batch in keys.chunks(TILE_BATCH) {
         let mut work: Vec<((i64, i64), Tile, Option<Tile>)> = Vec::with_capacity(batch.len());
@@ -86,7 +132,7 @@ pub fn compare(
             work.push((key, theirs, ours));
         }
         use rayon::prelude::*;
-        let counted: Vec<HashMap<(i64, i64), Counts>> = work
+        let counted: Vec<HashMap<(i64, i64), CellStats>> = work
             .par_iter()
             .map(|((tx, ty), theirs, ours)| {
                 count_tile(*tx, *ty, tp, cell_px, theirs, ours.as_ref(), &rule)
@@ -94,10 +140,7 @@ pub fn compare(
             .collect();
         for part in counted {
             for (k, c) in part {
-                let e = cells.entry(k).or_insert([0; 3]);
-                e[0] += c[0];
-                e[1] += c[1];
-                e[2] += c[2];
+                cells.entry(k).or_default().add(&c);
             }
         }
         for (key, theirs, ours) in work {
@@ -112,88 +155,39 @@ pub fn compare(
     let cell_area = (cell_px as f64 * r).powi(2);
     let pixel_area = r * r;
     let full = (cell_px * cell_px) as f64;
-    let (mut both, mut conflicting, mut only) = (0u64, 0u64, 0u64);
+    let mut total = CellStats::default();
     for c in cells.values() {
-        both += c[0] as u64;
-        conflicting += c[1] as u64;
-        only += c[2] as u64;
+        total.add(c);
     }
-    // Candidates: cells whose neighbourhood (3 x 3 cells) conflicts enough.
-    let mut candidates: Vec<(i64, i64)> = Vec::new();
+    let mut changed: BTreeSet<(i64, i64)> = BTreeSet::new();
     for &(cx, cy) in cells.keys() {
-        let (mut b, mut k) = (0u64, 0u64);
+        let mut around = CellStats::default();
         for dy in -1..=1 {
             for dx in -1..=1 {
                 if let Some(c) = cells.get(&(cx + dx, cy + dy)) {
-                    b += c[0] as u64;
-                    k += c[1] as u64;
+                    around.add(c);
                 }
             }
         }
-        if b as f64 >= 0.3 * 9.0 * full && k as f64 >= params.min_conflict * b as f64 {
-            candidates.push((cx, cy));
+        if (around.both as f64) < 0.3 * 9.0 * full {
+            continue;
         }
-    }
-    // A candidate stays where no small displacement explains its conflicts: a cable or
-    // pipe hanging below the back, or its relief, seen from another side moves by a few
-    // centimetres; a changed surface does not match at any.
-    let shift_px = (params.parallax_m / r).round().max(0.0) as i64;
-    let mut changed: BTreeSet<(i64, i64)> = BTreeSet::new();
-    for chunk in candidates.chunks(256) {
-        let mut blocks = Vec::with_capacity(chunk.len());
-        for &(cx, cy) in chunk {
-            let inner = crate::grid::PixelRect {
-                c0: (cx - 1) * cell_px,
-                q0: (cy - 1) * cell_px,
-                width: 3 * cell_px as u32,
-                height: 3 * cell_px as u32,
-            };
-            let outer = crate::grid::PixelRect {
-                c0: inner.c0 - shift_px,
-                q0: inner.q0 - shift_px,
-                width: inner.width + 2 * shift_px as u32,
-                height: inner.height + 2 * shift_px as u32,
-            };
-            blocks.push(((cx, cy), run.read_rect(inner)?, map.read_rect(outer)?));
+        let conflict = around.conflict as f64 / around.both as f64;
+        let correlation = around.correlation();
+        if conflict >= params.min_conflict && correlation <= params.max_correlation {
+            changed.insert((cx, cy));
         }
-        use rayon::prelude::*;
-        let kept: Vec<(i64, i64)> = blocks
-            .par_iter()
-            .filter(|(_, theirs, ours)| {
-                let side = 3 * cell_px as usize;
-                least_conflict(
-                    theirs,
-                    ours,
-                    side,
-                    shift_px as usize,
-                    &rule,
-                    0.3 * 9.0 * full,
-                ) >= params.min_conflict
-            })
-            .map(|(key, _, _)| *key)
-            .collect();
-        changed.extend(kept);
-        run.tiles.after_frame()?;
-        map.tiles.after_frame()?;
     }
     let radius = ((params.min_width_m / params.cell_m.max(1e-9)).ceil() as i64 - 1).max(0) / 2;
     // The opened cells are the seeds; the changed cells joined to them are the change
     // (an opening alone would shave its edges), its holes closed.
     let seeds = opening(&changed, radius);
     let changed = closing(&reconstruct(&seeds, &changed));
-    if std::env::var_os("TIMTAM_DEBUG_CHANGE").is_some() {
-        eprintln!(
-            "change: {} cells, {} candidates, {} changed after the displacement test and opening",
-            cells.len(),
-            candidates.len(),
-            changed.len()
-        );
-    }
     let mut out = Comparison {
-        new_area_m2: only as f64 * pixel_area,
-        overlap_m2: both as f64 * pixel_area,
-        conflict: if both > 0 {
-            conflicting as f64 / both as f64
+        new_area_m2: total.only as f64 * pixel_area,
+        overlap_m2: total.both as f64 * pixel_area,
+        conflict: if total.both > 0 {
+            total.conflict as f64 / total.both as f64
         } else {
             0.0
         },
@@ -211,35 +205,40 @@ pub fn compare(
             continue;
         }
         let (mut cx0, mut cy0, mut cx1, mut cy1) = (i64::MAX, i64::MAX, i64::MIN, i64::MIN);
-        let (mut b, mut k) = (0u64, 0u64);
+        let mut inside = CellStats::default();
         for &(cx, cy) in &component {
             cx0 = cx0.min(cx);
             cx1 = cx1.max(cx);
             cy0 = cy0.min(cy);
             cy1 = cy1.max(cy);
             if let Some(c) = cells.get(&(cx, cy)) {
-                b += c[0] as u64;
-                k += c[1] as u64;
+                inside.add(c);
             }
             for dy in -1..=1 {
                 for dx in -1..=1 {
                     let n = (cx + dx, cy + dy);
-                    if cells.get(&n).is_some_and(|c| c[0] + c[2] > 0) {
+                    if cells.get(&n).is_some_and(|c| c.both + c.only > 0) {
                         out.replace.insert(n);
                     }
                 }
             }
         }
         let size = cell_px as f64 * r;
+        // Millimetres and square centimetres: what a cell grid can say.
+        let mm = |v: f64| (v * 1e3).round() / 1e3;
         out.changes.push(Change {
             level: map.level.clone(),
             run: run_index,
-            x_min: cx0 as f64 * size,
-            x_max: (cx1 + 1) as f64 * size,
-            y_min: -((cy1 + 1) as f64) * size,
-            y_max: -(cy0 as f64) * size,
-            area_m2: area,
-            conflict: if b > 0 { k as f64 / b as f64 } else { 0.0 },
+            x_min: mm(cx0 as f64 * size),
+            x_max: mm((cx1 + 1) as f64 * size),
+            y_min: mm(-((cy1 + 1) as f64) * size),
+            y_max: mm(-(cy0 as f64) * size),
+            area_m2: (area * 1e4).round() / 1e4,
+            conflict: if inside.both > 0 {
+                (inside.conflict as f64 / inside.both as f64 * 1e4).round() / 1e4
+            } else {
+                0.0
+            },
         });
     }
     Ok(out)
@@ -254,8 +253,8 @@ fn count_tile(
     theirs: &Tile,
     ours: Option<&Tile>,
     rule: &AccordRule,
-) -> HashMap<(i64, i64), Counts> {
-    let mut out: HashMap<(i64, i64), Counts> = HashMap::new();
+) -> HashMap<(i64, i64), CellStats> {
+    let mut out: HashMap<(i64, i64), CellStats> = HashMap::new();
     let (rm, rv, rw) = theirs.layers();
     let (c0, q0) = (tx * tp, ty * tp);
     for row in 0..tp {
@@ -263,78 +262,36 @@ fn count_tile(
         let cy = q.div_euclid(cell_px);
         for col in 0..tp {
             let i = (row * tp + col) as usize;
-            let (Some(&v), Some(&w)) = (rv.get(i), rw.get(i)) else {
+            let (Some(&m), Some(&v), Some(&w)) = (rm.get(i), rv.get(i), rw.get(i)) else {
                 continue;
             };
             if v == 0 || w == 0 {
                 continue;
             }
-            let c = c0 + col;
-            let key = (c.div_euclid(cell_px), cy);
+            let key = ((c0 + col).div_euclid(cell_px), cy);
             let seen_by_map = ours.and_then(|t| {
                 let (m, v, w) = t.layers();
                 Some((*m.get(i)?, *v.get(i)?, *w.get(i)?))
             });
+            let e = out.entry(key).or_default();
             match seen_by_map {
                 Some((pm, pv, pw)) if pv != 0 => {
                     if pw > 0 {
-                        let e = out.entry(key).or_insert([0; 3]);
-                        e[0] += 1;
-                        if disagree(pm, rm[i], rule) {
-                            e[1] += 1;
-                        }
+                        let (a, b) = (m as f64, pm as f64);
+                        e.both += 1;
+                        e.conflict += disagree(pm, m, rule) as u32;
+                        e.sa += a;
+                        e.sb += b;
+                        e.saa += a * a;
+                        e.sbb += b * b;
+                        e.sab += a * b;
                     }
                 }
-                _ => out.entry(key).or_insert([0; 3])[2] += 1,
+                _ => e.only += 1,
             }
         }
     }
     out
-}
-
-/// The smallest conflict fraction of a block of the run (`side` pixels square) over
-/// the map's block displaced by up to `shift` pixels either way (every second pixel),
-/// among displacements where at least `min_both` pixels are seen by both. Layers are
-/// `(M, V, W)` as [`LevelMosaic::read_rect`] gives them; the map's block is `side + 2
-/// shift` square, centred on the run's.
-fn least_conflict(
-    theirs: &(Vec<u8>, Vec<u8>, Vec<u16>),
-    ours: &(Vec<u8>, Vec<u8>, Vec<u16>),
-    side: usize,
-    shift: usize,
-    rule: &AccordRule,
-    min_both: f64,
-) -> f64 {
-    let outer = side + 2 * shift;
-    let (rm, rv, rw) = theirs;
-    let (pm, pv, pw) = ours;
-    let mut least = f64::INFINITY;
-    let step = if shift >= 2 { 2 } else { 1 };
-    for dy in (0..=2 * shift).step_by(step) {
-        for dx in (0..=2 * shift).step_by(step) {
-            let (mut b, mut k) = (0u32, 0u32);
-            for row in 0..side {
-                for col in 0..side {
-                    let i = row * side + col;
-                    let j = (row + dy) * outer + col + dx;
-                    let (Some(&m), Some(&v), Some(&w)) = (rm.get(i), rv.get(i), rw.get(i)) else {
-                        continue;
-                    };
-                    let (Some(&q), Some(&u), Some(&x)) = (pm.get(j), pv.get(j), pw.get(j)) else {
-                        continue;
-                    };
-                    if v != 0 && w > 0 && u != 0 && x > 0 {
-                        b += 1;
-                        k += disagree(m, q, rule) as u32;
-                    }
-                }
-            }
-            if b as f64 >= min_both {
-                least = least.min(k as f64 / b as f64);
-            }
-        }
-    }
-    if least.is_finite() { least } else { 0.0 }
 }
 
 /// Cells kept where a square of `2 radius + 1` changed cells a side holds them
@@ -504,5 +461,172 @@ pub fn mark_changes(
     });
     for &key in &comparison.replace {
         layer.cells.insert(key, run_index);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grid::PixelRect;
+    use crate::mosaic::TileStore;
+
+    const R: f64 = 0.01;
+
+    /// A level whose pixels `(c, q)` in `rect` take `value(c, q)` (weight 3).
+    fn level(rect: PixelRect, value: &dyn Fn(i64, i64) -> u8) -> LevelMosaic {
+        let mut mosaic =
+            LevelMosaic::new(Some("L1".into()), R, 10.0, TileStore::in_memory(64, 10_000));
+        for (tx, ty) in rect.tile_keys(64) {
+            let mut tile = mosaic.tiles.take((tx, ty)).unwrap();
+            let (m, v, w) = tile.layers_mut();
+            for row in 0..64i64 {
+                for col in 0..64i64 {
+                    let (c, q) = (tx * 64 + col, ty * 64 + row);
+                    let inside = c >= rect.c0
+                        && c < rect.c0 + rect.width as i64
+                        && q >= rect.q0
+                        && q < rect.q0 + rect.height as i64;
+                    if inside {
+                        let i = (row * 64 + col) as usize;
+                        (m[i], v[i], w[i]) = (value(c, q), 1, 3);
+                    }
+                }
+            }
+            mosaic.tiles.put((tx, ty), tile);
+        }
+        mosaic.bounds = rect;
+        mosaic.frames_added = 10;
+        mosaic
+    }
+
+    /// Rock-like texture: blobs a few centimetres across, values spread around 127.
+    fn rock(seed: u64) -> impl Fn(i64, i64) -> u8 {
+        move |c, q| {
+            let cell = |a: i64, b: i64| {
+                let h = crate::rng::mix(seed ^ ((a as u64) << 32) ^ (b as u64 & 0xffff_ffff));
+                (h % 160) as f64 + 47.0
+            };
+            // Bilinear between 4 px lattice values.
+            let (a, b) = (c.div_euclid(4), q.div_euclid(4));
+            let (fa, fb) = (c.rem_euclid(4) as f64 / 4.0, q.rem_euclid(4) as f64 / 4.0);
+            let top = cell(a, b) * (1.0 - fa) + cell(a + 1, b) * fa;
+            let bottom = cell(a, b + 1) * (1.0 - fa) + cell(a + 1, b + 1) * fa;
+            (top * (1.0 - fb) + bottom * fb) as u8
+        }
+    }
+
+    fn rect(x0: f64, y0: f64, x1: f64, y1: f64) -> PixelRect {
+        // World y up, rows down.
+        PixelRect {
+            c0: (x0 / R).round() as i64,
+            q0: (-y1 / R).round() as i64,
+            width: ((x1 - x0) / R).round() as u32,
+            height: ((y1 - y0) / R).round() as u32,
+        }
+    }
+
+    fn inside(r: PixelRect, c: i64, q: i64) -> bool {
+        c >= r.c0 && c < r.c0 + r.width as i64 && q >= r.q0 && q < r.q0 + r.height as i64
+    }
+
+    #[test]
+    fn the_same_ceiling_again_is_no_change_and_merges_by_weight() {
+        let area = rect(0.0, -1.5, 5.0, 1.5);
+        let old = rock(1);
+        let mut map = level(area, &old);
+        // The same rock, a little noisy, and half a metre more of tunnel.
+        let mut run = level(rect(0.0, -1.5, 5.5, 1.5), &|c, q| {
+            let n = (crate::rng::mix((c * 7919 + q) as u64) % 7) as i64 - 3;
+            (old(c, q) as i64 + n).clamp(0, 255) as u8
+        });
+        let params = ChangeParams::default();
+        let found = compare(&mut map, &mut run, 1, &params).unwrap();
+        assert!(found.changes.is_empty(), "{:?}", found.changes);
+        assert!(found.conflict < 0.01, "{}", found.conflict);
+        assert!(
+            (found.new_area_m2 - 1.5).abs() < 0.05,
+            "{}",
+            found.new_area_m2
+        );
+        assert!((found.overlap_m2 - 15.0).abs() < 0.05);
+        merge(&mut map, &mut run, &found.replace, 10).unwrap();
+        let (m, v, w) = map.read_rect(rect(1.0, 0.0, 1.1, 0.1)).unwrap();
+        assert!(v.iter().all(|&x| x == 1));
+        assert!(w.iter().all(|&x| x == 6), "weights add");
+        let c0 = (1.0 / R) as i64;
+        let q0 = (-0.1 / R) as i64;
+        for (k, &value) in m.iter().enumerate() {
+            let (c, q) = (c0 + (k % 10) as i64, q0 + (k / 10) as i64);
+            assert!((value as i64 - old(c, q) as i64).abs() <= 2);
+        }
+        assert_eq!(map.bounds, rect(0.0, -1.5, 5.5, 1.5));
+    }
+
+    #[test]
+    fn a_resprayed_patch_is_one_change_and_takes_the_new_look() {
+        let area = rect(0.0, -1.5, 6.0, 1.5);
+        let patch = rect(2.0, -0.6, 3.2, 0.6);
+        let (old, new) = (rock(1), rock(2));
+        let mut map = level(area, &old);
+        let mut run = level(area, &|c, q| {
+            if inside(patch, c, q) {
+                new(c, q)
+            } else {
+                old(c, q)
+            }
+        });
+        let found = compare(&mut map, &mut run, 1, &ChangeParams::default()).unwrap();
+        assert_eq!(found.changes.len(), 1, "{:?}", found.changes);
+        let change = &found.changes[0];
+        for (got, want) in [
+            (change.x_min, 2.0),
+            (change.x_max, 3.2),
+            (change.y_min, -0.6),
+            (change.y_max, 0.6),
+        ] {
+            assert!((got - want).abs() <= 0.15, "{change:?}");
+        }
+        assert!((change.area_m2 - 1.44).abs() < 0.3, "{change:?}");
+        assert_eq!(change.run, 1);
+        merge(&mut map, &mut run, &found.replace, 10).unwrap();
+        let centre = rect(2.4, -0.2, 2.8, 0.2);
+        let (m, _, _) = map.read_rect(centre).unwrap();
+        for (k, &value) in m.iter().enumerate() {
+            let (c, q) = (centre.c0 + (k % 40) as i64, centre.q0 + (k / 40) as i64);
+            assert_eq!(value, new(c, q), "the run's look replaces the map's");
+        }
+        mark_changes(&mut map, &found, 1, 10);
+        let layer = map.change.as_ref().unwrap();
+        assert!(layer.contains_pixel(centre.c0, centre.q0));
+        assert!(!layer.contains_pixel(rect(5.0, 1.0, 5.1, 1.1).c0, rect(5.0, 1.0, 5.1, 1.1).q0));
+    }
+
+    #[test]
+    fn a_strip_that_conflicts_is_not_a_change_nor_a_small_patch() {
+        let area = rect(0.0, -1.5, 8.0, 1.5);
+        // A cable seen from another side: a strip 20 cm wide along the drift; and a
+        // loose slab of 0.3 m², under the default smallest change.
+        let strip = rect(0.5, 1.0, 7.5, 1.2);
+        let slab = rect(3.0, -1.0, 3.55, -0.45);
+        let (old, new) = (rock(1), rock(3));
+        let mut map = level(area, &old);
+        let mut run = level(area, &|c, q| {
+            if inside(strip, c, q) || inside(slab, c, q) {
+                new(c, q)
+            } else {
+                old(c, q)
+            }
+        });
+        let found = compare(&mut map, &mut run, 1, &ChangeParams::default()).unwrap();
+        assert!(found.changes.is_empty(), "{:?}", found.changes);
+        // The same slab counts where the smallest change is smaller.
+        let small = ChangeParams {
+            min_area_m2: 0.2,
+            min_width_m: 0.3,
+            ..ChangeParams::default()
+        };
+        let found = compare(&mut map, &mut run, 1, &small).unwrap();
+        assert_eq!(found.changes.len(), 1, "{:?}", found.changes);
+        assert!(found.changes[0].x_min >= 2.8 && found.changes[0].x_max <= 3.75);
     }
 }

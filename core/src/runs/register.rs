@@ -32,9 +32,14 @@ pub const AUTOMATIC_SIGMA: [f64; 2] = [0.004, 0.01];
 /// lies on the map: fits at the map's edge are weaker than the confidence says.
 const MIN_ANCHOR_OVERLAP: f64 = 0.8;
 
-/// An automatic anchor further than this from the solved pose (and than five of its
-/// sigmas) disagrees with the run's odometry and its other anchors, and is left out.
-const INCONSISTENT_M: f64 = 0.03;
+/// An automatic anchor further than this from the solved pose disagrees with the run's
+/// odometry and its other anchors, and is left out.
+const INCONSISTENT_M: f64 = 0.015;
+
+/// The same for its heading, radians (0.3°): over a stretch of tens of centimetres
+/// odometry holds the heading to hundredths of a degree, and an anchor turned by more
+/// is a fit biased by ceiling that is not what the map shows (an advanced face).
+const INCONSISTENT_RAD: f64 = 0.005;
 
 /// Recent anchors the alignment that predicts the next frames is fitted to.
 const TRACK_LEN: usize = 6;
@@ -395,24 +400,24 @@ fn refine_chunk(
         .collect()
 }
 
-/// Leaves out automatic anchors that disagree with the solve of the run's odometry,
-/// registrations and other anchors: the worst beyond [`INCONSISTENT_M`] (and five of its
-/// sigmas) first, then solving again, until all agree. Returns how many were left out.
+/// Leaves out automatic anchors that disagree with the solve of the run's odometry and
+/// other anchors: the worst beyond [`INCONSISTENT_M`] or [`INCONSISTENT_RAD`] first,
+/// then solving again, until all agree. Returns how many were left out.
 pub fn drop_inconsistent(
     registration: &mut RunRegistration,
     solve: &dyn Fn(&[Anchor]) -> Vec<Option<Pose2>>,
     survey: &Survey,
     rejected: &std::collections::BTreeSet<String>,
 ) -> usize {
-    let limit = INCONSISTENT_M.max(5.0 * AUTOMATIC_SIGMA[0]);
     let mut dropped = 0;
-    for _ in 0..8 {
+    for _ in 0..registration.frames.len() {
         let anchors = registration.anchors(rejected);
         if anchors.len() < MIN_AUTOMATIC {
             break;
         }
         let poses = solve(&anchors);
-        let mut worst: Option<(usize, f64)> = None;
+        // The worst, by how far beyond its limits it is.
+        let mut worst: Option<(usize, f64, f64, f64)> = None;
         for (k, r) in registration.frames.iter().enumerate() {
             if !r.anchor || rejected.contains(&r.frame_id) {
                 continue;
@@ -424,16 +429,19 @@ pub fn drop_inconsistent(
                 continue;
             };
             let d = solved.distance(&r.refined);
-            if d > limit && worst.is_none_or(|(_, w)| d > w) {
-                worst = Some((k, d));
+            let h = wrap_angle(solved.theta - r.refined.theta).abs();
+            let excess = (d / INCONSISTENT_M).max(h / INCONSISTENT_RAD);
+            if excess > 1.0 && worst.is_none_or(|(_, e, _, _)| excess > e) {
+                worst = Some((k, excess, d, h));
             }
         }
-        let Some((k, d)) = worst else { break };
+        let Some((k, _, d, h)) = worst else { break };
         let r = &mut registration.frames[k];
         r.anchor = false;
         r.reason = Some(format!(
-            "{:.0} mm from where the run's odometry and other anchors put it",
-            d * 1e3
+            "inconsistent: {:.0} mm and {:.2}° from where the run's odometry and other anchors put it",
+            d * 1e3,
+            h.to_degrees()
         ));
         dropped += 1;
     }
@@ -464,9 +472,13 @@ mod tests {
     fn the_carried_window_grows_with_distance_and_stays_within_the_refinements() {
         let base = RefineParams::default();
         let near = carried_window(&base, 0.5);
-        let far = carried_window(&base, 5.0);
+        let far = carried_window(&base, 10.0);
         let beyond = carried_window(&base, 500.0);
         assert!(near.axial_m < far.axial_m && far.axial_m <= base.axial_m);
+        assert!(
+            near.axial_m >= 2.0 * base.exclusion_m,
+            "the confidence needs room"
+        );
         assert!(near.traverse_m < far.traverse_m);
         assert_eq!(beyond.axial_m, base.axial_m);
         assert_eq!(beyond.rot_rad, base.rot_rad);
