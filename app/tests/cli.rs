@@ -1158,3 +1158,63 @@ fn export_geotiff_writes_each_level_s_layers_and_refuses_a_folder_without_a_map(
     let err = run_err(timtam().arg("export-geotiff").arg(tmp.path()));
     assert!(err.contains("map.json"), "{err}");
 }
+
+#[test]
+fn build_of_several_runs_writes_runs_changes_and_the_change_layer() {
+    let tmp = tempfile::tempdir().unwrap();
+    let again = tmp.path().join("again");
+    copy_dir(&sample(), &again);
+    let map = tmp.path().join("map");
+    // Bad initial poses are refused before anything is built, each saying why.
+    for (pose, says) in [
+        ("3:r00000:1,2,3", "RUN must be 1 to 2"),
+        ("2:nope:1,2,3", "has no frame `nope`"),
+        ("2:r00000:1,2", "three numbers"),
+        ("2:r00000", "RUN:FRAME:X,Y,THETA"),
+    ] {
+        let err = run_err(
+            timtam()
+                .arg("build")
+                .arg(sample())
+                .arg(&again)
+                .arg("--out")
+                .arg(&map)
+                .args(["--initial-pose", pose]),
+        );
+        assert!(err.contains(says), "{pose}: {err}");
+        assert!(!map.join("map.json").exists());
+    }
+    let out = timtam()
+        .arg("build")
+        .arg(sample())
+        .arg(&again)
+        .arg("--out")
+        .arg(&map)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    // Both runs have anchors: each is placed by its own, and they show the same ceiling.
+    assert!(stderr.contains("run 2 ("), "{stderr}");
+    assert!(stderr.contains("2 runs (2 placed)"), "{stderr}");
+    assert!(stderr.contains("0 changes"), "{stderr}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(map.join("map.json")).unwrap()).unwrap();
+    let runs = json["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 2);
+    for run in runs {
+        assert_eq!(run["placed"], true);
+        assert_eq!(run["registered"], false);
+        assert!(run["anchors"]["manual"].as_u64().unwrap() > 0);
+        assert_eq!(run["anchors"]["automatic"], 0);
+    }
+    assert!(runs[1]["overlap_m2"].as_f64().unwrap() > 10.0);
+    assert_eq!(json["changes"], serde_json::json!([]));
+    for level in json["levels"].as_array().unwrap() {
+        let change = level["layers"]["change"].as_str().unwrap();
+        assert!(map.join(change).exists() && map.join(change.replace(".png", ".pgw")).exists());
+    }
+    let poses = std::fs::read_to_string(map.join("reference_poses.csv")).unwrap();
+    assert!(poses.starts_with("frame_id,x,y,theta,run\n"));
+    assert!(poses.lines().any(|l| l.ends_with(",0")) && poses.lines().any(|l| l.ends_with(",1")));
+}

@@ -1378,3 +1378,88 @@ fn play_replays_one_build_with_the_slider_on_the_frame_shown_and_pause_holds_it(
         "one build, stepped on, not a rebuild per step"
     );
 }
+
+#[test]
+fn a_later_run_registers_its_change_is_listed_and_its_automatic_anchors_are_reviewed() {
+    // The sample's mine a week later, in a fixed folder: the snapshot shows no
+    // temporary path.
+    let day2 = Path::new("/tmp/timtam-studio-day2");
+    let _ = std::fs::remove_dir_all(day2);
+    let config = timtam_core::simulate::SimConfig {
+        seed: 1,
+        length_m: 30.0,
+        day: 2,
+        image_format: timtam_core::simulate::ImageFormat::Jpeg,
+        jpeg_quality: 85,
+        ..Default::default()
+    };
+    timtam_core::simulate::simulate(&config, day2).expect("simulates");
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = opened(dir.path());
+    let single_frames = h.state().map.frames_total;
+    h.state_mut().add_map_run(day2);
+    settle(&mut h);
+    let automatic = |h: &Harness<'static, Studio>| {
+        h.state()
+            .map_run_outcome(0)
+            .map(|o| (o.registered, o.anchors.automatic))
+    };
+    let (registered, before) = automatic(&h).expect("built");
+    assert!(registered && before >= 20, "{before} automatic anchors");
+    assert!(
+        h.state().map.frames_total > single_frames,
+        "the run's frames are in the map: {} against {single_frames}",
+        h.state().map.frames_total
+    );
+    h.get_by_label("registered");
+    h.get_by_label("Changes (1)");
+    // A click on the change shows it: its level, centred.
+    let change = h.state().map_runs.outcome.as_ref().unwrap().1[0].clone();
+    h.get_by_label_contains("1: level L1, run 2").click();
+    h.run_steps(4);
+    assert_eq!(h.state().level_name().as_deref(), Some("L1"));
+    let centre = h.state().view.centre_in_world;
+    assert!(
+        (centre[0] - change.centre()[0]).abs() < 0.01
+            && (centre[1] - change.centre()[1]).abs() < 0.01,
+        "{centre:?}"
+    );
+    picture(&mut h, "studio-map-runs", Region::Area("map_runs"));
+    h.state_mut().map_runs.show = false;
+    h.state_mut().view.metres_per_point = 0.006;
+    h.run_steps(4);
+    picture(&mut h, "studio-change", Region::Canvas);
+    h.state_mut().map_runs.show = true;
+    h.run_steps(4);
+    // Reject an automatic anchor: the run registers again without it.
+    h.get_all_by_label("Reject").next().unwrap().click();
+    h.run_steps(4);
+    assert_eq!(
+        h.state().project.editable.map_runs[0]
+            .rejected_automatic
+            .len(),
+        1
+    );
+    settle(&mut h);
+    assert_eq!(automatic(&h), Some((true, before - 1)));
+    h.get_by_label("Restore");
+    // Undo brings it back.
+    h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::Z);
+    h.run_steps(4);
+    assert!(
+        h.state().project.editable.map_runs[0]
+            .rejected_automatic
+            .is_empty()
+    );
+    settle(&mut h);
+    assert_eq!(automatic(&h), Some((true, before)));
+    // Hidden, the run leaves the map: the survey's own again.
+    h.state_mut().edit(
+        timtam_studio::studio::project::EditKind::MapRuns,
+        "Hide run from the map",
+        |e| e.map_runs[0].shown = false,
+    );
+    settle(&mut h);
+    assert_eq!(h.state().map.frames_total, single_frames);
+    assert!(h.state().map_runs.outcome.is_none());
+}

@@ -68,4 +68,27 @@ impl Studio {
             Err(e) => self.notify_error(format!("writing the curation: {e}")),
         }
     }
+
+    /// The reference poses' warnings and skipped frames become the survey's problems;
+    /// said once, not at every rebuild an anchor drag starts.
+    pub(super) fn take_pose_problems(&mut self, poses: &timtam_core::anchors::ReferencePoses) {
+        let problems: Vec<String> = poses
+            .warnings
+            .iter()
+            .map(|w| w.to_string())
+            .chain(
+                poses
+                    .skipped
+                    .iter()
+                    .map(|s| format!("skipped frame {}: {}", s.frame_id, s.reason)),
+            )
+            .collect();
+        if !problems.is_empty() && problems != self.pose_problems {
+            self.notify_error(format!(
+                "the reference poses have {} problems (see Survey problems)",
+                problems.len()
+            ));
+        }
+        self.pose_problems = problems;
+    }
 }

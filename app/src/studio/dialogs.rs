@@ -21,6 +21,8 @@ pub enum Purpose {
     ImportG2o,
     /// The survey folder a bag import writes.
     BagOutput,
+    /// A later run of the map's mine.
+    AddRun,
 }
 
 /// What kind of path is asked for.
@@ -75,6 +77,7 @@ impl Purpose {
                 Some(("g2o", &["g2o", "txt"])),
             ),
             Purpose::BagOutput => ("The survey folder to write", Pick::Folder, None),
+            Purpose::AddRun => ("Add a later run (a survey folder)", Pick::Folder, None),
         };
         Request {
             purpose: self,
@@ -279,6 +282,7 @@ impl Studio {
             Purpose::ExportG2o => self.export_g2o(&path),
             Purpose::ImportBag => self.start_bag_import(&path),
             Purpose::ImportG2o => self.import_g2o(&path),
+            Purpose::AddRun => self.add_map_run(&path),
             Purpose::BagOutput => {
                 if let Some(dialog) = &mut self.import_bag {
                     dialog.out = path.display().to_string();

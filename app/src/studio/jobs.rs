@@ -105,6 +105,13 @@ pub enum JobMsg {
         frames_done: usize,
         skipped: Vec<SkippedFrame>,
     },
+    /// What became of each run of a map of several runs, and the changes found.
+    RunsBuilt(
+        Box<(
+            Vec<timtam_core::runs::RunOutcome>,
+            Vec<timtam_core::runs::Change>,
+        )>,
+    ),
     Refined(Box<RefineOutcome>),
     Rssi(Box<Result<RssiReport, String>>),
     Inspected(Box<Result<Inspection, String>>),
@@ -231,7 +238,10 @@ impl Jobs {
                 continue;
             };
             let kind = self.running[pos].kind;
-            let finished = !matches!(msg, JobMsg::Tiles { .. } | JobMsg::BuildStarted { .. });
+            let finished = !matches!(
+                msg,
+                JobMsg::Tiles { .. } | JobMsg::BuildStarted { .. } | JobMsg::RunsBuilt(_)
+            );
             if finished {
                 self.running.remove(pos);
             }
@@ -424,7 +434,7 @@ impl Jobs {
                     std::thread::sleep(throttle);
                 }
                 if last_send.elapsed() > Duration::from_millis(60) || build.done() >= allowed {
-                    let tiles = match copy_tiles(&mut build, std::mem::take(&mut dirty)) {
+                    let tiles = match copy_tiles(&mut build.mosaics, std::mem::take(&mut dirty)) {
                         Ok(tiles) => tiles,
                         Err(e) => {
                             r.send(JobMsg::Failed(format!("building the mosaic: {e}")));
@@ -447,6 +457,87 @@ impl Jobs {
                     // The survey's `no_match` masks, for the inspector as for a run.
                     map: Arc::new(map.with_no_match(&survey.masks).unwrap_or(map)),
                     frames_done,
+                    skipped,
+                }),
+                Err(e) => r.send(JobMsg::Failed(format!("reading the mosaic: {e}"))),
+            }
+        });
+    }
+
+    /// Builds the map of the survey and its later runs (each with what the operator
+    /// set for it): the runs registered and merged, then every tile sent at once.
+    pub fn build_runs(
+        &mut self,
+        main: Arc<Survey>,
+        anchors: Vec<Anchor>,
+        runs: Vec<(Arc<Survey>, super::project::MapRun)>,
+        params: Params,
+    ) {
+        self.spawn(JobKind::Build, move |r| {
+            use timtam_core::runs::{InitialPose, RunInput, build_runs_in_memory};
+            let mut inputs = vec![RunInput {
+                anchors,
+                ..RunInput::of(&main)
+            }];
+            for (survey, run) in &runs {
+                inputs.push(RunInput {
+                    initial_pose: run.initial_pose.as_ref().map(|(frame_id, p)| InitialPose {
+                        frame_id: frame_id.clone(),
+                        world_from_vehicle: timtam_core::Pose2::new(p[0], p[1], p[2]),
+                    }),
+                    rejected_automatic: run.rejected_automatic.clone(),
+                    ..RunInput::of(survey)
+                });
+            }
+            let built = build_runs_in_memory(
+                &inputs,
+                &params,
+                &mut |p| {
+                    r.total.store(p.total, Ordering::Relaxed);
+                    r.done.store(p.done, Ordering::Relaxed);
+                },
+                &r.cancel,
+            );
+            let mut b = match built {
+                Ok(b) => b,
+                Err(pipeline::JobError::Build(timtam_core::mosaic::BuildError::Cancelled)) => {
+                    return r.send(JobMsg::Cancelled);
+                }
+                Err(e) => return r.send(JobMsg::Failed(format!("building the map of runs: {e}"))),
+            };
+            let Some(poses) = b.runs.first().and_then(|run| run.poses.clone()) else {
+                return r.send(JobMsg::Failed(
+                    "the survey itself could not be placed".into(),
+                ));
+            };
+            let total = b.built.frames_used;
+            r.send(JobMsg::BuildStarted {
+                poses: Arc::new(poses),
+                levels: b.built.levels.iter().map(|m| m.level.clone()).collect(),
+                tile_px: params.mosaic.tile_px,
+                resolution_m: params.mosaic.resolution_m,
+                total,
+            });
+            let keys = b
+                .built
+                .levels
+                .iter()
+                .enumerate()
+                .flat_map(|(i, m)| m.tiles.keys().into_iter().map(move |k| (i, k)))
+                .collect();
+            match copy_tiles(&mut b.built.levels, keys) {
+                Ok(tiles) => r.send(JobMsg::Tiles {
+                    tiles,
+                    frames_done: total,
+                }),
+                Err(e) => return r.send(JobMsg::Failed(format!("building the map of runs: {e}"))),
+            }
+            r.send(JobMsg::RunsBuilt(Box::new((b.runs, b.changes))));
+            let skipped = std::mem::take(&mut b.built.skipped);
+            match RefineMap::from_built(&mut b.built, params.mosaic.resolution_m) {
+                Ok(map) => r.send(JobMsg::Built {
+                    map: Arc::new(map.with_no_match(&main.masks).unwrap_or(map)),
+                    frames_done: total,
                     skipped,
                 }),
                 Err(e) => r.send(JobMsg::Failed(format!("reading the mosaic: {e}"))),
@@ -589,12 +680,12 @@ impl Jobs {
 /// Copies of the tiles `keys` names; an error names the tile that could not be read
 /// back (a spilled tile whose file went).
 fn copy_tiles(
-    build: &mut IncrementalBuild,
+    mosaics: &mut [timtam_core::mosaic::LevelMosaic],
     keys: std::collections::BTreeSet<(usize, (i64, i64))>,
 ) -> Result<Vec<TileUpdate>, String> {
     let mut out = Vec::new();
     for (level, key) in keys {
-        let Some(mosaic) = build.mosaics.get_mut(level) else {
+        let Some(mosaic) = mosaics.get_mut(level) else {
             continue;
         };
         let tile = mosaic

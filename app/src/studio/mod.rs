@@ -10,6 +10,7 @@ pub mod display;
 pub mod focus;
 pub mod import_bag;
 pub mod jobs;
+pub mod map_runs;
 mod panels;
 pub mod project;
 pub mod session;
@@ -102,6 +103,7 @@ pub struct Studio {
     /// What the last pose solve reported: outlying odometry and anchors.
     pub pose_problems: Vec<String>,
     pub show_problems: bool,
+    pub map_runs: map_runs::MapRunsState,
     pub map: DisplayMap,
     /// The mosaic of a build in progress, shown while it grows; dropped if it fails.
     pub building: Option<DisplayMap>,
@@ -181,6 +183,7 @@ impl Studio {
             survey_problems: Vec::new(),
             pose_problems: Vec::new(),
             show_problems: false,
+            map_runs: Default::default(),
             map: DisplayMap::default(),
             building: None,
             refine_map: None,
@@ -376,9 +379,11 @@ impl Studio {
     fn after_edit(&mut self, kind: EditKind, before: &Editable) {
         self.autosave();
         match kind {
-            EditKind::Anchors | EditKind::Edges | EditKind::Curation | EditKind::Markers => {
-                self.start_build(None)
-            }
+            EditKind::Anchors
+            | EditKind::Edges
+            | EditKind::Curation
+            | EditKind::Markers
+            | EditKind::MapRuns => self.start_build(None),
             EditKind::Params => {
                 self.reset_params_editor();
                 if before.params.mosaic != self.project.editable.params.mosaic {
@@ -420,6 +425,9 @@ impl Studio {
         pace: Option<Arc<std::sync::atomic::AtomicUsize>>,
     ) {
         self.builds_started += 1;
+        if self.start_runs_build() {
+            return;
+        }
         let Some(survey) = self.curated_survey() else {
             return;
         };
@@ -512,25 +520,7 @@ impl Studio {
                     resolution_m,
                     total,
                 } => {
-                    let problems: Vec<String> = poses
-                        .warnings
-                        .iter()
-                        .map(|w| w.to_string())
-                        .chain(
-                            poses
-                                .skipped
-                                .iter()
-                                .map(|s| format!("skipped frame {}: {}", s.frame_id, s.reason)),
-                        )
-                        .collect();
-                    // Said once, not at every rebuild an anchor drag starts.
-                    if !problems.is_empty() && problems != self.pose_problems {
-                        self.notify_error(format!(
-                            "the reference poses have {} problems (see Survey problems)",
-                            problems.len()
-                        ));
-                    }
-                    self.pose_problems = problems;
+                    self.take_pose_problems(&poses);
                     if let Some(survey) = &self.survey {
                         self.gallery_levels =
                             timtam_core::survey::gallery_levels(survey, &poses.world_from_vehicle);
@@ -566,6 +556,7 @@ impl Studio {
                         self.notify_error(format!("skipped frame {}: {}", s.frame_id, s.reason));
                     }
                 }
+                JobMsg::RunsBuilt(b) => self.runs_built(b.0, b.1),
                 JobMsg::Refined(outcome) => {
                     let jobs::RefineOutcome {
                         results,
@@ -710,6 +701,7 @@ impl Studio {
         }
         panels::problems_window_ui(self, &ctx);
         panels::messages_window_ui(self, &ctx);
+        panels::map_runs_window_ui(self, &ctx);
         dialogs::file_picker_ui(self, &ctx);
         panels::inspector_window_ui(self, &ctx);
         panels::import_bag_window_ui(self, &ctx);

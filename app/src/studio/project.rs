@@ -78,9 +78,33 @@ pub struct Editable {
     /// Surveyed markers a reviewer left out of the solve, by id.
     #[serde(default, skip_serializing_if = "BTreeSet::is_empty")]
     pub rejected_markers: BTreeSet<u32>,
+    /// Later runs of the same mine that the map is built from too, in order.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub map_runs: Vec<MapRun>,
     /// Verdicts by run index, then frame id (stored in the file with their runs).
     #[serde(skip)]
     pub verdicts: BTreeMap<usize, BTreeMap<String, Verdict>>,
+}
+
+/// A later run of the map (another survey of the same mine), as the project stores it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MapRun {
+    /// The survey folder.
+    pub survey: PathBuf,
+    /// In the map (off: left out of the build, kept in the project).
+    #[serde(default = "in_the_map")]
+    pub shown: bool,
+    /// Automatic anchors a reviewer rejected, by frame id.
+    #[serde(default, skip_serializing_if = "BTreeSet::is_empty")]
+    pub rejected_automatic: BTreeSet<String>,
+    /// Where the operator placed one of its frames (frame id, `[x, y, theta]`): the
+    /// start of its registration when its frames have no coarse estimates.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub initial_pose: Option<(String, [f64; 3])>,
+}
+
+fn in_the_map() -> bool {
+    true
 }
 
 /// One reviewed edge, as the project file stores it.
@@ -207,6 +231,9 @@ pub enum EditKind {
     InitialPoses,
     /// Markers a reviewer left out or brought back.
     Markers,
+    /// Runs of the map added, removed, shown or hidden; their automatic anchors
+    /// reviewed.
+    MapRuns,
     Params,
     Verdicts,
 }

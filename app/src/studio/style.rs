@@ -94,3 +94,9 @@ pub const MARKER_REJECTED: Color32 = Color32::from_rgb(160, 160, 160);
 pub const MARKER_NOT_SEEN: Color32 = Color32::from_rgb(120, 170, 255);
 /// Where one sighting puts its tag under the solved poses.
 pub const MARKER_SIGHTING: Color32 = Color32::from_rgba_unmultiplied_const(255, 255, 255, 140);
+
+/// A change between runs (its box and the `change` layer's cells).
+pub const CHANGE: Color32 = Color32::from_rgb(255, 140, 0);
+/// A later run's automatic anchor, kept; rejected or left out.
+pub const AUTOMATIC_ANCHOR: Color32 = Color32::from_rgb(80, 220, 255);
+pub const AUTOMATIC_ANCHOR_OUT: Color32 = Color32::from_rgb(150, 150, 150);

@@ -9,6 +9,7 @@ mod labels;
 mod marks;
 mod masks;
 mod overlays;
+mod runs;
 mod tools;
 mod view;
 
@@ -36,6 +37,8 @@ pub struct Overlays {
     pub edges: bool,
     /// Surveyed markers and where their sightings put them.
     pub marks: bool,
+    /// Maps of several runs: the changes found and the later runs' automatic anchors.
+    pub map_runs: bool,
     /// Anchors, pose-graph nodes and access points of other levels: greyed (true) or
     /// hidden.
     pub other_levels_greyed: bool,
@@ -55,6 +58,7 @@ impl Default for Overlays {
             imported: true,
             edges: false,
             marks: true,
+            map_runs: true,
             other_levels_greyed: true,
         }
     }

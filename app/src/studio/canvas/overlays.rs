@@ -144,6 +144,7 @@ pub(super) fn draw_overlays(studio: &Studio, painter: &egui::Painter, rect: Rect
         draw(&o);
     }
     super::marks::draw_marks(studio, painter, rect);
+    super::runs::draw_map_runs(studio, painter, rect);
 }
 
 fn draw_odometry(o: &Overlay) {

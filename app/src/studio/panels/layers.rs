@@ -67,6 +67,12 @@ pub(super) fn layers_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
     {
         ui.checkbox(&mut studio.overlays.marks, "Survey marks (by status)");
     }
+    if studio.map_runs.outcome.is_some() {
+        ui.checkbox(
+            &mut studio.overlays.map_runs,
+            "Changes between runs, automatic anchors",
+        );
+    }
     ui.separator();
     edges_ui(studio, ui);
     if studio

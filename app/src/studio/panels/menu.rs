@@ -42,6 +42,9 @@ pub fn top_bar_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                 if ui.button("Survey problems").clicked() {
                     studio.show_problems = true;
                 }
+                if ui.button("Runs of the map").clicked() {
+                    studio.map_runs.show = true;
+                }
                 ui.separator();
                 let mut builtin = studio.dialog_backend == DialogBackend::Builtin;
                 if ui
@@ -109,6 +112,13 @@ pub(super) fn file_menu_ui(studio: &mut Studio, ui: &mut egui::Ui) {
         }
         if ui.button("Open project…").clicked() {
             studio.choose_path(Purpose::OpenProject);
+        }
+        if ui
+            .add_enabled(studio.survey.is_some(), egui::Button::new("Add run…"))
+            .on_hover_text("a later survey of the same mine: registered to the map, extends it, shows what changed")
+            .clicked()
+        {
+            studio.choose_path(Purpose::AddRun);
         }
         ui.menu_button("Recent", |ui| {
             if studio.recent.paths.is_empty() {

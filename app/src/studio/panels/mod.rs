@@ -1,14 +1,15 @@
 //! The studio's panels and windows around the canvas, one module each: [`menu`] (menus,
 //! tools, jobs, status bar), the side panel's tabs ([`layers`] with [`curation`],
 //! [`params`], [`runs`],
-//! [`wifi`]), the [`timeline`], the [`inspector`], the [`import_bag`] dialog and the
-//! other [`windows`]. Each reads
+//! [`wifi`]), the [`timeline`], the [`inspector`], the [`import_bag`] dialog, the
+//! [`map_runs`] window and the other [`windows`]. Each reads
 //! the studio's state and turns clicks into plain changes of it.
 
 mod curation;
 mod import_bag;
 mod inspector;
 mod layers;
+mod map_runs;
 mod marks;
 mod menu;
 mod params;
@@ -19,6 +20,7 @@ mod windows;
 
 pub use import_bag::import_bag_window_ui;
 pub use inspector::{InspectorPanel, inspector_window_ui};
+pub use map_runs::map_runs_window_ui;
 pub use menu::{status_bar_ui, top_bar_ui};
 pub use params::ParamsEditor;
 pub use runs::{ResultsFilter, SortKey};
