@@ -162,17 +162,18 @@ fn a_later_run_registers_extends_the_map_and_its_change_is_found() {
     assert_eq!(summary.harmful, 0);
     assert!(summary.applied as f64 >= 0.9 * summary.queries as f64);
     assert!(summary.final_error_m.as_ref().unwrap().median <= 0.01);
-    let over = |x: f64| {
+    let over = |from: f64, to: f64| {
         results
             .iter()
-            .any(|r| r.applied && r.gt.is_some_and(|g| (g.x - x).abs() < 1.0))
+            .any(|r| r.applied && r.gt.is_some_and(|g| g.x >= from && g.x <= to))
     };
     assert!(
-        over(0.5 * (patch[0] + patch[2])),
+        over(patch[0] - 0.5, patch[2] + 0.5),
         "a query over the change is applied"
     );
+    // Beyond the first run's map, which ends a metre past the old face.
     assert!(
-        over(LENGTH_M + 3.0),
+        over(LENGTH_M + 1.5, LENGTH_M + EXTENSION_M),
         "a query over the extension is applied"
     );
 

@@ -153,9 +153,10 @@ impl Studio {
             }
         }
         if !changes.is_empty() {
+            let n = changes.len();
             self.notify(format!(
-                "{} changes between runs (View > Runs of the map)",
-                changes.len()
+                "{n} {} between runs (View > Runs of the map)",
+                if n == 1 { "change" } else { "changes" }
             ));
         }
         self.map_runs.outcome = Some((runs, changes));

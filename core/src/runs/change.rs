@@ -414,12 +414,10 @@ pub fn merge(
                         (pm[col], pw[col]) = (I0 as u8, 0);
                     } else {
                         let total = pw[col] as u32 + w as u32;
-                        if total > 0 {
-                            let sum = pm[col] as u32 * pw[col] as u32 + m as u32 * w as u32;
-                            pm[col] = ((sum + total / 2) / total).min(255) as u8;
-                        } else {
-                            pm[col] = m;
-                        }
+                        let sum = pm[col] as u32 * pw[col] as u32 + m as u32 * w as u32;
+                        pm[col] = (sum + total / 2)
+                            .checked_div(total)
+                            .map_or(m, |mean| mean.min(255) as u8);
                         pw[col] = total.min(u16::MAX as u32) as u16;
                     }
                 }

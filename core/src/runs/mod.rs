@@ -263,7 +263,6 @@ pub fn build_runs_in_memory(
             &report,
             cancel,
         );
-        drop(progress);
         outcome.anchors.marker = poses.markers.as_ref().map_or(0, |m| m.anchors_used());
         let options = BuildOptions::new(params.mosaic.clone());
         let mut built = build_mosaics(survey, &poses, &options, on_frame, cancel)?;
