@@ -60,23 +60,7 @@ pub fn build_in_memory(
         &Default::default(),
         &Default::default(),
         params,
-        &|stage, done, total| {
-            if let Ok(mut on_frame) = progress.lock() {
-                on_frame(&BuildProgress {
-                    stage,
-                    done,
-                    total,
-                    level: 0,
-                    rect: crate::grid::PixelRect {
-                        c0: 0,
-                        q0: 0,
-                        width: 0,
-                        height: 0,
-                    },
-                    frame_id: String::new(),
-                });
-            }
-        },
+        &|stage, done, total| stage_progress(&progress, stage, done, total),
         cancel,
     );
     if cancel.load(std::sync::atomic::Ordering::Relaxed) {
@@ -89,6 +73,30 @@ pub fn build_in_memory(
     skipped.append(&mut built.skipped);
     built.skipped = skipped;
     Ok((built, poses))
+}
+
+/// Reports a stage's progress (no frame, no rectangle) through a build's frame callback.
+pub(crate) fn stage_progress<F: FnMut(&BuildProgress) + ?Sized>(
+    on_frame: &std::sync::Mutex<&mut F>,
+    stage: crate::mosaic::BuildStage,
+    done: usize,
+    total: usize,
+) {
+    if let Ok(mut on_frame) = on_frame.lock() {
+        on_frame(&BuildProgress {
+            stage,
+            done,
+            total,
+            level: 0,
+            rect: crate::grid::PixelRect {
+                c0: 0,
+                q0: 0,
+                width: 0,
+                height: 0,
+            },
+            frame_id: String::new(),
+        });
+    }
 }
 
 /// The reference poses of a survey (spec §4.2): the surveyed markers found in the

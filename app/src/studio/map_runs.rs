@@ -1,5 +1,6 @@
 //! Maps from several runs in the studio: later surveys of the same mine added to the
-//! project (File ▸ Add run…, or a survey folder dropped onto the window), built into
+//! project (File ▸ Add run…, or a survey folder dropped onto the window while the
+//! window of runs is open), built into
 //! one map with the survey (each later run registered to the map before it), and what
 //! became of each: its anchors by source, its automatic anchors for review, the
 //! changes found. The window that shows it is `panels::map_runs`.
@@ -117,28 +118,6 @@ impl Studio {
                 self.edit(EditKind::MapRuns, "Add run", |e| e.map_runs.push(run));
             }
             Err(e) => self.notify_error(e),
-        }
-    }
-
-    /// Survey folders dropped onto the window become runs of the map.
-    pub fn take_dropped_runs(&mut self, ctx: &egui::Context) {
-        let dropped: Vec<PathBuf> = ctx.input(|i| {
-            i.raw
-                .dropped_files
-                .iter()
-                .map(|f| f.path().to_path_buf())
-                .filter(|p| !p.as_os_str().is_empty())
-                .collect()
-        });
-        for path in dropped {
-            if path.join("survey.json").is_file() {
-                self.add_map_run(&path);
-            } else {
-                self.notify_error(format!(
-                    "{} is not a survey folder (no survey.json): only surveys can be dropped as runs",
-                    path.display()
-                ));
-            }
         }
     }
 

@@ -720,8 +720,13 @@ impl Studio {
                 .filter(|p| !p.as_os_str().is_empty())
                 .collect()
         });
-        if let Some(path) = dropped.first() {
-            self.open(path);
+        match dropped.first() {
+            // With the runs window open, a survey dropped is a later run of the map.
+            Some(path) if self.map_runs.show && path.join("survey.json").is_file() => {
+                self.add_map_run(path)
+            }
+            Some(path) => self.open(path),
+            None => {}
         }
     }
 

@@ -197,21 +197,7 @@ pub fn build_runs_in_memory(
         };
         let progress = std::sync::Mutex::new(&mut *on_frame);
         let report = |stage: BuildStage, done: usize, total: usize| {
-            if let Ok(mut f) = progress.lock() {
-                f(&BuildProgress {
-                    stage,
-                    done,
-                    total,
-                    level: 0,
-                    rect: crate::grid::PixelRect {
-                        c0: 0,
-                        q0: 0,
-                        width: 0,
-                        height: 0,
-                    },
-                    frame_id: String::new(),
-                });
-            }
+            crate::pipeline::stage_progress(&progress, stage, done, total)
         };
         let mut anchors = input.anchors.clone();
         if placed_before > 0 && !input.anchored() {

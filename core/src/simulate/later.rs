@@ -191,12 +191,7 @@ pub(super) fn simulate_later(
         graph: Some(wifi.graph),
         ..Default::default()
     };
-    crate::io::create_dir_all(&out.join("images"))?;
-    data.write(out)?;
-    let truth_json = serde_json::to_string_pretty(&truth)
-        .map_err(|e| SimError::Config(format!("cannot serialise the simulation's truth: {e}")))?
-        + "\n";
-    crate::io::write_atomic(&out.join("simulation.json"), truth_json.as_bytes())?;
+    super::write_tables(out, &data, &truth)?;
     if !config.render_images {
         return Ok(data);
     }

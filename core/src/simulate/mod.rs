@@ -623,12 +623,7 @@ fn simulate_into(
         markers,
         ..Default::default()
     };
-    crate::io::create_dir_all(&out.join("images"))?;
-    data.write(out)?;
-    let truth_json = serde_json::to_string_pretty(&truth)
-        .map_err(|e| SimError::Config(format!("cannot serialise the simulation's truth: {e}")))?
-        + "\n";
-    crate::io::write_atomic(&out.join("simulation.json"), truth_json.as_bytes())?;
+    write_tables(out, &data, &truth)?;
 
     if !config.render_images {
         return Ok(data);
@@ -794,6 +789,22 @@ fn render_frames(
             );
             Ok(())
         })
+}
+
+/// Writes the survey's tables and `simulation.json` into `out`, with its `images/`
+/// folder ready for the frames.
+fn write_tables(
+    out: &Path,
+    data: &SurveyData,
+    truth: &SimTruth,
+) -> std::result::Result<(), SimError> {
+    crate::io::create_dir_all(&out.join("images"))?;
+    data.write(out)?;
+    let truth_json = serde_json::to_string_pretty(truth)
+        .map_err(|e| SimError::Config(format!("cannot serialise the simulation's truth: {e}")))?
+        + "\n";
+    crate::io::write_atomic(&out.join("simulation.json"), truth_json.as_bytes())?;
+    Ok(())
 }
 
 /// Rounds to a decimal step (1e-3, 1e-5, ...) so the CSV shows short numbers.

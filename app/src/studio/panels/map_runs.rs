@@ -9,7 +9,6 @@ use crate::studio::dialogs::Purpose;
 use egui::RichText;
 
 pub fn map_runs_window_ui(studio: &mut Studio, ctx: &egui::Context) {
-    studio.take_dropped_runs(ctx);
     let mut open = studio.map_runs.show;
     egui::Window::new("Runs of the map")
         .id(egui::Id::unique("map_runs"))
@@ -26,7 +25,7 @@ fn runs_list_ui(studio: &mut Studio, ui: &mut egui::Ui) {
             studio.choose_path(Purpose::AddRun);
         }
         ui.label(
-            RichText::new("or drop a survey folder onto the window")
+            RichText::new("or drop a survey folder here while this window is open")
                 .small()
                 .weak(),
         );
