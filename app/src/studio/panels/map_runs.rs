@@ -168,11 +168,10 @@ fn automatic_anchors_ui(studio: &mut Studio, ui: &mut egui::Ui) {
             .cloned();
         ui.separator();
         egui::CollapsingHeader::new(format!(
-            "Automatic anchors of run {} ({} of {} frames, {:.0} frames/s)",
+            "Automatic anchors of run {} ({} of {} frames)",
             i + 2,
             outcome.anchors.automatic,
-            registration.tried,
-            registration.frames_per_s
+            registration.tried
         ))
         .id_salt(("automatic", i))
         .default_open(true)
@@ -225,7 +224,12 @@ fn automatic_anchors_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                             }
                         });
                 });
-        });
+        })
+        .header_response
+        .on_hover_text(format!(
+            "registered in {:.1} s, {:.0} frames/s (the time varies with the machine and its load)",
+            registration.seconds, registration.frames_per_s
+        ));
     }
     if let Some((i, frame_id, reject)) = action {
         studio.review_automatic_anchor(i, &frame_id, reject);
