@@ -150,7 +150,6 @@ fn carried_window(base: &RefineParams, driven_m: f64) -> RefineParams {
 }
 
 struct Planned<'a> {
-    index: usize,
     frame: &'a crate::survey::Frame,
     seed: &'static str,
     predicted: Pose2,
@@ -160,7 +159,6 @@ struct Planned<'a> {
 /// Registers the reference frames of `survey` against `prior` (the map of the runs
 /// placed before it, one mosaic per level). Frames beyond the map or over ceiling it
 /// does not know simply do not register; the result lists every frame tried.
-#[allow(clippy::too_many_arguments)]
 pub fn register_run(
     survey: &Survey,
     prior: &mut [LevelMosaic],
@@ -260,7 +258,6 @@ pub fn register_run(
                 continue;
             };
             planned.push(Planned {
-                index: i,
                 frame: f,
                 seed,
                 predicted,
@@ -300,7 +297,6 @@ pub fn register_run(
                 reason,
                 gt: plan.frame.gt,
             });
-            let _ = plan.index;
         }
         progress(out.frames.len(), total);
     }
