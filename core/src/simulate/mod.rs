@@ -4,6 +4,7 @@
 //! and a pose graph. The same seed gives the same bytes.
 
 pub mod ceiling;
+mod frames;
 pub mod later;
 pub mod markers;
 pub mod mine;
@@ -11,11 +12,12 @@ pub mod render;
 mod wifi;
 
 use crate::camera::{Camera, Intrinsics, Lens};
-use crate::error::Result;
-use crate::geometry::{Pose2, wrap_angle};
+
+use crate::geometry::Pose2;
 use crate::rng::Rng;
 use crate::survey::{Anchor, AnchorPose, Frame, Manifest, Role, SurveyData};
 use ceiling::{Ceiling, PhotoTexture};
+use frames::{Capture, RenderJob, push_frames, render_frames, write_tables};
 use mine::{Leg, Mine, PathSample, Wander};
 use rayon::prelude::*;
 use render::{Cable, Exposure, RayTable, Scene};
@@ -219,7 +221,7 @@ pub fn level_ceiling(config: &SimConfig, level: &str, photo: Option<PhotoTexture
 }
 
 /// Loads the `--texture` photograph, if any.
-pub fn load_photo(config: &SimConfig) -> std::result::Result<Option<PhotoTexture>, SimError> {
+pub fn load_photo(config: &SimConfig) -> Result<Option<PhotoTexture>, SimError> {
     let Some(path) = &config.texture else {
         return Ok(None);
     };
@@ -352,7 +354,7 @@ fn shots(
 }
 
 /// Simulates a survey and writes it to `out`. Returns the survey content written.
-pub fn simulate(config: &SimConfig, out: &Path) -> std::result::Result<SurveyData, SimError> {
+pub fn simulate(config: &SimConfig, out: &Path) -> Result<SurveyData, SimError> {
     simulate_with_progress(config, out, &|_, _| {})
 }
 
@@ -361,7 +363,7 @@ pub fn simulate_with_progress(
     config: &SimConfig,
     out: &Path,
     progress: &(dyn Fn(usize, usize) + Sync),
-) -> std::result::Result<SurveyData, SimError> {
+) -> Result<SurveyData, SimError> {
     if !(config.length_m >= 20.0 && config.length_m <= 20_000.0) {
         return Err(SimError::Config(format!(
             "length must be between 20 m and 20 km, got {} m",
@@ -442,7 +444,7 @@ fn simulate_into(
     photo: Option<PhotoTexture>,
     out: &Path,
     progress: &(dyn Fn(usize, usize) + Sync),
-) -> std::result::Result<SurveyData, SimError> {
+) -> Result<SurveyData, SimError> {
     let mine = Mine::new(config.length_m);
     let mut rng = Rng::derive(config.seed, 1);
     let truth = SimTruth {
@@ -653,160 +655,6 @@ fn simulate_into(
     Ok(data)
 }
 
-/// The frames of one capture run.
-struct Capture<'a> {
-    run: &'a Run,
-    legs: &'a [Leg],
-    shots: &'a [Shot],
-    /// Coarse-estimate sigmas (axial, traverse, heading) where the frames get
-    /// `coarse_*` columns.
-    coarse_sigma: Option<[f64; 3]>,
-    /// Number of the first shot in frame ids (`r00040`).
-    first_index: usize,
-    /// Put before the frame ids (`d2` makes `d2r00000`): a later run's frames are told
-    /// from the first run's.
-    id_prefix: &'a str,
-}
-
-/// A frame to render: its index, true `world_from_vehicle` and level.
-type RenderJob = (usize, Pose2, &'static str);
-
-/// Appends one frame per camera per shot, with ground truth, odometry and (where
-/// asked) a coarse estimate drawn around the truth.
-fn push_frames(
-    frames: &mut Vec<Frame>,
-    jobs: &mut Vec<RenderJob>,
-    capture: &Capture,
-    cams: &[Camera],
-    config: &SimConfig,
-    coarse_rng: &mut Rng,
-) {
-    let ext = match config.image_format {
-        ImageFormat::Png => "png",
-        ImageFormat::Jpeg => "jpg",
-    };
-    let run = capture.run;
-    for (k, shot) in capture.shots.iter().enumerate() {
-        let k = k + capture.first_index;
-        let i = shot.run_sample;
-        let gt = run.poses[i].normalized();
-        let level = capture.legs[run.samples[i].leg]
-            .level
-            .unwrap_or(mine::LEVEL_UPPER);
-        let coarse = capture.coarse_sigma.map(|sigma| {
-            let (axial, traverse) = (coarse_rng.gauss(sigma[0]), coarse_rng.gauss(sigma[1]));
-            let [dx, dy] = gt.rotate([axial, traverse]);
-            let pose = Pose2::new(
-                gt.x + dx,
-                gt.y + dy,
-                wrap_angle(gt.theta + coarse_rng.gauss(sigma[2])),
-            );
-            (pose, sigma)
-        });
-        for (c, cam) in cams.iter().enumerate() {
-            let prefix = if shot.role == Role::Reference {
-                "r"
-            } else {
-                "q"
-            };
-            let frame_id = if cams.len() == 1 {
-                format!("{}{prefix}{k:05}", capture.id_prefix)
-            } else {
-                format!("{}{prefix}{k:05}_{}", capture.id_prefix, cam.id)
-            };
-            jobs.push((frames.len(), gt, level));
-            frames.push(Frame {
-                image: format!("images/{frame_id}.{ext}"),
-                frame_id,
-                time_s: round_to(run.times[i], 1e-3),
-                camera: c,
-                role: shot.role,
-                level: Some(level.to_string()),
-                odom: Some(round_pose(run.odom[i])),
-                surveyed: None,
-                coarse: coarse.map(|(p, _)| round_pose(p)),
-                coarse_sigma: coarse.map(|(_, sigma)| crate::survey::CoarseSigma {
-                    axial_m: sigma[0],
-                    traverse_m: sigma[1],
-                    theta_rad: sigma[2],
-                }),
-                gt: Some(round_pose(gt)),
-            });
-        }
-    }
-}
-
-/// Renders every frame in parallel (each with its own noise stream) and writes its
-/// image; `exposures` are the reference and the query runs' lighting.
-#[allow(clippy::too_many_arguments)]
-fn render_frames(
-    config: &SimConfig,
-    cams: &[Camera],
-    data: &SurveyData,
-    jobs: &[RenderJob],
-    scenes: &[(&str, Scene)],
-    exposures: &[Exposure; 2],
-    out: &Path,
-    progress: &(dyn Fn(usize, usize) + Sync),
-) -> Result<()> {
-    let ray_tables: Vec<RayTable> = cams.iter().map(RayTable::new).collect();
-    let done = std::sync::atomic::AtomicUsize::new(0);
-    let total = jobs.len();
-    jobs.par_iter()
-        .try_for_each(|&(fi, world_from_vehicle, level)| -> Result<()> {
-            let frame = &data.frames[fi];
-            let camera = &cams[frame.camera];
-            let scene = &scenes
-                .iter()
-                .find(|(l, _)| *l == level)
-                .unwrap_or(&scenes[0])
-                .1;
-            let exposure = if frame.role == Role::Reference {
-                &exposures[0]
-            } else {
-                &exposures[1]
-            };
-            let mut noise = Rng::derive(config.seed, 1000 + fi as u64);
-            let pixels = render::render_frame(
-                camera,
-                &ray_tables[frame.camera],
-                scene,
-                &world_from_vehicle,
-                exposure,
-                &mut noise,
-            );
-            let (w, h) = (camera.intrinsics.width, camera.intrinsics.height);
-            let path = out.join(&frame.image);
-            match config.image_format {
-                ImageFormat::Png => crate::imageio::save_png_u8(&path, w, h, &pixels)?,
-                ImageFormat::Jpeg => {
-                    crate::imageio::save_jpeg_u8(&path, w, h, &pixels, config.jpeg_quality)?
-                }
-            }
-            progress(
-                done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1,
-                total,
-            );
-            Ok(())
-        })
-}
-
-/// Writes the survey's tables and `simulation.json` into `out`, with its `images/`
-/// folder ready for the frames.
-fn write_tables(
-    out: &Path,
-    data: &SurveyData,
-    truth: &SimTruth,
-) -> std::result::Result<(), SimError> {
-    crate::io::create_dir_all(&out.join("images"))?;
-    data.write(out)?;
-    let truth_json = serde_json::to_string_pretty(truth)
-        .map_err(|e| SimError::Config(format!("cannot serialise the simulation's truth: {e}")))?
-        + "\n";
-    crate::io::write_atomic(&out.join("simulation.json"), truth_json.as_bytes())?;
-    Ok(())
-}
-
 /// Rounds to a decimal step (1e-3, 1e-5, ...) so the CSV shows short numbers.
 fn round_to(v: f64, step: f64) -> f64 {
     let decimals = (-step.log10()).round().max(0.0) as usize;
@@ -822,7 +670,7 @@ fn round_pose(p: Pose2) -> Pose2 {
 }
 
 /// Refuses to write into a non-empty folder that is not a survey.
-fn check_output(out: &Path) -> std::result::Result<(), SimError> {
+fn check_output(out: &Path) -> Result<(), SimError> {
     let Ok(entries) = std::fs::read_dir(out) else {
         return Ok(());
     };
