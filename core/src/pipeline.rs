@@ -279,10 +279,10 @@ pub fn build_map(
 /// Anchors of the solve by source (spec 5: `{manual, marker, automatic}`).
 pub fn anchor_counts(survey: &Survey, poses: &ReferencePoses) -> serde_json::Value {
     let marker = poses.markers.as_ref().map_or(0, |m| m.anchors_used());
-    serde_json::json!({
-        "manual": survey.all_anchors().len(),
-        "marker": marker,
-        "automatic": 0,
+    serde_json::json!(crate::runs::AnchorCounts {
+        manual: survey.all_anchors().len(),
+        marker,
+        automatic: 0,
     })
 }
 

@@ -19,11 +19,7 @@ pub fn build(
         &survey,
         &params,
         out,
-        &mut |p| {
-            bar.set_message(p.stage.label());
-            bar.set_length(p.total as u64);
-            bar.set_position(p.done as u64);
-        },
+        &mut |p| show_progress(&bar, p),
         &cancel,
     )
     .with_context(|| format!("building {}", out.display()))?;
@@ -94,16 +90,7 @@ pub fn build(
         eprintln!("reference poses against ground truth: {}", e.describe());
     }
     let m = &report.manifest;
-    for level in &m.levels {
-        eprintln!(
-            "level {}: {} frames, {}x{} px at {} m/px",
-            level.level.as_deref().unwrap_or("(single)"),
-            level.frames,
-            level.width,
-            level.height,
-            level.resolution_m
-        );
-    }
+    print_levels(m);
     eprintln!(
         "wrote {}/map.json: {} frames used, {} skipped, {:.2} s",
         out.display(),
@@ -140,11 +127,7 @@ pub fn build_runs(
         &inputs,
         &params,
         out,
-        &mut |p| {
-            bar.set_message(p.stage.label());
-            bar.set_length(p.total as u64);
-            bar.set_position(p.done as u64);
-        },
+        &mut |p| show_progress(&bar, p),
         &cancel,
     )
     .with_context(|| format!("building {}", out.display()))?;
@@ -199,16 +182,7 @@ pub fn build_runs(
         }
     }
     let m = &report.manifest;
-    for level in &m.levels {
-        eprintln!(
-            "level {}: {} frames, {}x{} px at {} m/px",
-            level.level.as_deref().unwrap_or("(single)"),
-            level.frames,
-            level.width,
-            level.height,
-            level.resolution_m
-        );
-    }
+    print_levels(m);
     eprintln!(
         "wrote {}/map.json: {} runs ({} placed), {} frames used, {} changes, {:.2} s",
         out.display(),
@@ -261,4 +235,25 @@ fn parse_initial_pose(
             world_from_vehicle: timtam_core::Pose2::new(*x, *y, *theta),
         },
     ))
+}
+
+/// A build's progress on the bar: its stage, and how far it is.
+fn show_progress(bar: &indicatif::ProgressBar, p: &timtam_core::mosaic::BuildProgress) {
+    bar.set_message(p.stage.label());
+    bar.set_length(p.total as u64);
+    bar.set_position(p.done as u64);
+}
+
+/// One line per level of the map written.
+fn print_levels(m: &timtam_core::map::MapManifest) {
+    for level in &m.levels {
+        eprintln!(
+            "level {}: {} frames, {}x{} px at {} m/px",
+            level.level.as_deref().unwrap_or("(single)"),
+            level.frames,
+            level.width,
+            level.height,
+            level.resolution_m
+        );
+    }
 }
