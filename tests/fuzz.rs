@@ -267,8 +267,11 @@ fn every_reader_survives_its_fuzz_budget() {
         let start = Instant::now();
         let (mut runs, mut accepted) = (0u64, 0u64);
         let mut k = 0usize;
-        while k < corpus.len() || start.elapsed() < budget() {
-            let input = if k < corpus.len() {
+        // The corpus itself is run once, then mutations until the budget is spent.
+        let seeds = corpus.len();
+        while k < seeds || start.elapsed() < budget() {
+            let mutated = k >= seeds;
+            let input = if !mutated {
                 corpus[k].clone()
             } else {
                 let base = &corpus[rng.below(corpus.len())];
@@ -281,7 +284,7 @@ fn every_reader_survives_its_fuzz_budget() {
                 Ok(Outcome::Accepted) => {
                     accepted += 1;
                     // Inputs that load are the interesting ones to mutate further.
-                    if corpus.len() < 512 {
+                    if mutated && corpus.len() < 512 {
                         corpus.push(input);
                     }
                 }

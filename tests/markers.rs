@@ -13,22 +13,39 @@ use timtam_core::params::Params;
 use timtam_core::pipeline::{reference_pose_error, solve_poses};
 use timtam_core::simulate::{SimConfig, SimLens, simulate};
 
+/// The 30 m survey with a tag every 4.3 m for the pinhole lens, simulated afresh once
+/// per run of these tests (four tests read it, none writes to it) in cargo's folder
+/// for test files, so nothing is left in the system's temporary folder.
+fn pinhole_survey() -> &'static Path {
+    static DIR: std::sync::OnceLock<std::path::PathBuf> = std::sync::OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("markers-pinhole-seed5");
+        let _ = std::fs::remove_dir_all(&dir);
+        simulate(&config(SimLens::Pinhole, 30.0, 4.3), &dir).expect("simulates");
+        dir
+    })
+}
+
 fn simulated(lens: SimLens) -> tempfile::TempDir {
     simulated_with(lens, 30.0, 4.3)
 }
 
 fn simulated_with(lens: SimLens, length_m: f64, marker_spacing_m: f64) -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();
-    let config = SimConfig {
+    simulate(&config(lens, length_m, marker_spacing_m), dir.path()).expect("simulates");
+    dir
+}
+
+/// Seed 5, no manual anchors, a tag every `marker_spacing_m`.
+fn config(lens: SimLens, length_m: f64, marker_spacing_m: f64) -> SimConfig {
+    SimConfig {
         seed: 5,
         length_m,
         lens,
         marker_spacing_m: Some(marker_spacing_m),
         anchors: false,
         ..SimConfig::default()
-    };
-    simulate(&config, dir.path()).expect("simulates");
-    dir
+    }
 }
 
 fn poses(survey: &Survey) -> timtam_core::anchors::ReferencePoses {
@@ -46,8 +63,15 @@ fn poses(survey: &Survey) -> timtam_core::anchors::ReferencePoses {
 #[test]
 fn markers_alone_anchor_the_map_to_millimetres() {
     for lens in [SimLens::Pinhole, SimLens::Fisheye] {
-        let dir = simulated(lens);
-        let survey = Survey::load(dir.path()).unwrap();
+        let fisheye;
+        let dir = match lens {
+            SimLens::Pinhole => pinhole_survey(),
+            _ => {
+                fisheye = simulated(lens);
+                fisheye.path()
+            }
+        };
+        let survey = Survey::load(dir).unwrap();
         assert!(survey.all_anchors().is_empty() && survey.markers.len() >= 8);
         let poses = poses(&survey);
         let error = reference_pose_error(&survey, &poses).unwrap();
@@ -79,8 +103,14 @@ fn every_tag_seen_whole_is_found_with_its_id() {
     // Tags every 4.3 m (nearly every frame sees one) and every 20 m (the two-pass search
     // passes over the frames between them).
     for (length_m, spacing_m) in [(30.0, 4.3), (70.0, 20.0)] {
-        let dir = simulated_with(SimLens::Pinhole, length_m, spacing_m);
-        let survey = Survey::load(dir.path()).unwrap();
+        let longer;
+        let dir = if spacing_m < 10.0 {
+            pinhole_survey()
+        } else {
+            longer = simulated_with(SimLens::Pinhole, length_m, spacing_m);
+            longer.path()
+        };
+        let survey = Survey::load(dir).unwrap();
         let search = detect_in_survey(&survey, &|_, _| {}, &AtomicBool::new(false));
         let (sightings, searched) = (search.sightings, search.frames_searched);
         let reference = survey
@@ -172,16 +202,11 @@ fn every_tag_found(survey: &Survey, sightings: &[timtam_core::markers::Sighting]
 
 #[test]
 fn a_moved_marker_is_left_out() {
-    let dir = simulated(SimLens::Pinhole);
-    let path = dir.path().join("markers.csv");
-    let text = std::fs::read_to_string(&path).unwrap();
-    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
-    let mut fields: Vec<String> = lines[3].split(',').map(str::to_string).collect();
-    let moved: u32 = fields[0].parse().unwrap();
-    fields[2] = (fields[2].parse::<f64>().unwrap() + 0.3).to_string();
-    lines[3] = fields.join(",");
-    std::fs::write(&path, lines.join("\n") + "\n").unwrap();
-    let survey = Survey::load(dir.path()).unwrap();
+    // The third surveyed marker's pose 0.3 m off in x (as if knocked and refixed).
+    let mut survey = Survey::load(pinhole_survey()).unwrap();
+    let marker = &mut survey.data.markers[2];
+    let moved = marker.marker_id;
+    marker.world_from_marker.x += 0.3;
     let poses = poses(&survey);
     let markers = poses.markers.as_ref().unwrap();
     for m in &markers.markers {
@@ -235,8 +260,7 @@ fn python(code: &str, args: &[&Path]) -> Option<String> {
 
 #[test]
 fn corners_agree_with_the_apriltag_library_and_opencv() {
-    let dir = simulated(SimLens::Pinhole);
-    let survey = Survey::load(dir.path()).unwrap();
+    let survey = Survey::load(pinhole_survey()).unwrap();
     let sightings = detect_in_survey(&survey, &|_, _| {}, &AtomicBool::new(false)).sightings;
     // A few frames, each with a tag near the middle of the image.
     let picks: Vec<_> = sightings

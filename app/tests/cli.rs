@@ -621,9 +621,15 @@ fn map_tree(root: &Path) -> Vec<(String, Vec<u8>)> {
 fn a_rebuild_killed_at_any_moment_leaves_the_previous_map_or_the_new_one_whole() {
     let tmp = tempfile::tempdir().unwrap();
     // Two maps of the sample that differ in every layer: the default tolerance, and 20.
+    // Without registration: the kills are spread over a build's stages and its writing,
+    // and a build registering frame pairs would only make each of the 24 longer.
     let params = [tmp.path().join("a.json"), tmp.path().join("b.json")];
-    std::fs::write(&params[0], "{}").unwrap();
-    std::fs::write(&params[1], r#"{"mosaic": {"tau": 20}}"#).unwrap();
+    std::fs::write(&params[0], r#"{"register": {"neighbours": 0}}"#).unwrap();
+    std::fs::write(
+        &params[1],
+        r#"{"mosaic": {"tau": 20}, "register": {"neighbours": 0}}"#,
+    )
+    .unwrap();
     let map = tmp.path().join("map");
     let build = |which: usize| {
         let mut cmd = timtam();

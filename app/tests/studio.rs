@@ -1453,6 +1453,35 @@ fn a_later_run_registers_its_change_is_listed_and_its_automatic_anchors_are_revi
     );
     settle(&mut h);
     assert_eq!(automatic(&h), Some((true, before)));
+    // The survey's own reviews hold in the map of runs: an edge rejected there is left
+    // out of its solve.
+    let edge = h.state().poses.as_ref().unwrap().edges[0].clone();
+    h.state_mut().edit(
+        timtam_studio::studio::project::EditKind::Edges,
+        "Reject edge",
+        |e| {
+            e.edge_reviews
+                .push(timtam_studio::studio::project::EdgeReviewEntry {
+                    kind: edge.kind,
+                    from: edge.from.clone(),
+                    to: edge.to.clone(),
+                    review: timtam_core::anchors::EdgeReview::Rejected,
+                })
+        },
+    );
+    settle(&mut h);
+    let survey_run = &h.state().map_runs.outcome.as_ref().unwrap().0[0];
+    let reviewed = survey_run
+        .poses
+        .as_ref()
+        .unwrap()
+        .edges
+        .iter()
+        .find(|e| (e.kind, &e.from, &e.to) == (edge.kind, &edge.from, &edge.to));
+    assert_eq!(
+        reviewed.and_then(|e| e.review),
+        Some(timtam_core::anchors::EdgeReview::Rejected)
+    );
     // Hidden, the run leaves the map: the survey's own again.
     h.state_mut().edit(
         timtam_studio::studio::project::EditKind::MapRuns,
@@ -1462,4 +1491,115 @@ fn a_later_run_registers_its_change_is_listed_and_its_automatic_anchors_are_revi
     settle(&mut h);
     assert_eq!(h.state().map.frames_total, single_frames);
     assert!(h.state().map_runs.outcome.is_none());
+}
+
+#[test]
+fn a_run_without_coarse_estimates_registers_from_a_start_placed_by_hand() {
+    // The sample's mine a week later, its coarse columns blanked: nothing says where
+    // the run is, so it is left out until the operator places its first frame.
+    let day2 = Path::new("/tmp/timtam-studio-day2-placed");
+    let _ = std::fs::remove_dir_all(day2);
+    let config = timtam_core::simulate::SimConfig {
+        seed: 1,
+        length_m: 30.0,
+        day: 2,
+        image_format: timtam_core::simulate::ImageFormat::Jpeg,
+        jpeg_quality: 85,
+        ..Default::default()
+    };
+    timtam_core::simulate::simulate(&config, day2).expect("simulates");
+    let frames_csv = day2.join("frames.csv");
+    let text = std::fs::read_to_string(&frames_csv).unwrap();
+    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+    let coarse: Vec<usize> = (0..header.len())
+        .filter(|&k| header[k].starts_with("coarse_"))
+        .collect();
+    assert_eq!(coarse.len(), 6, "{header:?}");
+    let blanked: String = text
+        .lines()
+        .enumerate()
+        .map(|(n, line)| {
+            let mut fields: Vec<&str> = line.split(',').collect();
+            if n > 0 {
+                for &k in &coarse {
+                    fields[k] = "";
+                }
+            }
+            fields.join(",") + "\n"
+        })
+        .collect();
+    std::fs::write(&frames_csv, blanked).unwrap();
+    let survey = timtam_core::Survey::load(day2).unwrap();
+    let first = timtam_core::runs::start_frame(&survey).unwrap().clone();
+    assert_eq!(first.frame_id, "d2r00000");
+    let truth = first.gt.unwrap();
+
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = opened(dir.path());
+    h.state_mut().add_map_run(day2);
+    settle(&mut h);
+    let outcome = |h: &Harness<'static, Studio>| {
+        h.state()
+            .map_run_outcome(0)
+            .map(|o| (o.placed, o.registered, o.anchors.automatic))
+    };
+    assert_eq!(outcome(&h), Some((false, false, 0)), "left out at first");
+    h.get_by_label("left out");
+    // Place its start: the window's button arms the Initial pose tool for the run.
+    h.get_by_label("Place…").click();
+    h.run_steps(4);
+    assert_eq!(h.state().map_runs.placing_start, Some(0));
+    assert_eq!(
+        h.state().tool,
+        timtam_studio::studio::canvas::Tool::InitialPose
+    );
+    h.get_by_label_contains("Placing the start of run 2");
+    h.state_mut().map_runs.show = false;
+    h.state_mut().view.centre_in_world = [truth.x, truth.y];
+    h.state_mut().view.metres_per_point = 0.005;
+    h.run_steps(4);
+    // Pressed where the frame is and dragged along its heading (a hand placement is a
+    // few centimetres and a degree out; the registration's window takes that).
+    let c = canvas_centre(&h);
+    let heading = egui::vec2(truth.theta.cos() as f32, -truth.theta.sin() as f32);
+    drag(&mut h, c + egui::vec2(2.0, 1.0), c + heading * 90.0);
+    h.run_steps(4);
+    let (frame_id, placed) = h.state().project.editable.map_runs[0]
+        .initial_pose
+        .clone()
+        .expect("the run's start is set");
+    assert_eq!(frame_id, "d2r00000");
+    assert!(
+        (placed[0] - truth.x).hypot(placed[1] - truth.y) < 0.03
+            && (placed[2] - truth.theta).abs() < 0.03,
+        "{placed:?} against {truth:?}"
+    );
+    assert_eq!(h.state().map_runs.placing_start, None);
+    settle(&mut h);
+    let (placed_in_map, registered, automatic) = outcome(&h).expect("built");
+    assert!(
+        placed_in_map && registered && automatic >= 20,
+        "{automatic}"
+    );
+    let registration = h
+        .state()
+        .map_run_outcome(0)
+        .unwrap()
+        .registration
+        .clone()
+        .unwrap();
+    assert_eq!(registration.frames[0].seed, "initial_pose");
+    h.state_mut().view.metres_per_point = 0.006;
+    h.run_steps(4);
+    picture(&mut h, "studio-run-start", Region::Canvas);
+    // Undo takes the start back.
+    h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::Z);
+    h.run_steps(4);
+    assert!(
+        h.state().project.editable.map_runs[0]
+            .initial_pose
+            .is_none()
+    );
+    settle(&mut h);
+    assert_eq!(outcome(&h), Some((false, false, 0)));
 }

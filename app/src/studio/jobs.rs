@@ -105,6 +105,8 @@ pub enum JobMsg {
         frames_done: usize,
         skipped: Vec<SkippedFrame>,
     },
+    /// The later runs' surveys a build of several runs read (or why one could not be).
+    RunSurveys(Vec<(PathBuf, Result<Arc<Survey>, String>)>),
     /// What became of each run of a map of several runs, and the changes found.
     RunsBuilt(
         Box<(
@@ -240,7 +242,10 @@ impl Jobs {
             let kind = self.running[pos].kind;
             let finished = !matches!(
                 msg,
-                JobMsg::Tiles { .. } | JobMsg::BuildStarted { .. } | JobMsg::RunsBuilt(_)
+                JobMsg::Tiles { .. }
+                    | JobMsg::BuildStarted { .. }
+                    | JobMsg::RunSurveys(_)
+                    | JobMsg::RunsBuilt(_)
             );
             if finished {
                 self.running.remove(pos);
@@ -464,19 +469,43 @@ impl Jobs {
         });
     }
 
-    /// Builds the map of the survey and its later runs (each with what the operator
-    /// set for it): the runs registered and merged, then every tile sent at once.
+    /// Builds the map of the survey (with its anchors, edge reviews and rejected
+    /// markers) and its later runs (each with what the operator set for it): the runs registered and merged, then every tile sent at once.
     pub fn build_runs(
         &mut self,
         main: Arc<Survey>,
-        anchors: Vec<Anchor>,
-        runs: Vec<(Arc<Survey>, super::project::MapRun)>,
+        (anchors, edge_reviews, rejected_markers): (
+            Vec<Anchor>,
+            timtam_core::anchors::EdgeReviews,
+            std::collections::BTreeSet<u32>,
+        ),
+        runs: Vec<(Option<Arc<Survey>>, super::project::MapRun)>,
         params: Params,
     ) {
         self.spawn(JobKind::Build, move |r| {
+            // The runs' surveys not read yet are read here, and sent back to be kept.
+            let mut read = Vec::new();
+            let runs: Vec<(Arc<Survey>, super::project::MapRun)> = runs
+                .into_iter()
+                .filter_map(|(survey, run)| match survey {
+                    Some(s) => Some((s, run)),
+                    None => {
+                        let loaded = Survey::load(&run.survey)
+                            .map(Arc::new)
+                            .map_err(|e| e.to_string());
+                        read.push((run.survey.clone(), loaded.clone()));
+                        loaded.ok().map(|s| (s, run))
+                    }
+                })
+                .collect();
+            if !read.is_empty() {
+                r.send(JobMsg::RunSurveys(read));
+            }
             use timtam_core::runs::{InitialPose, RunInput, build_runs_in_memory};
             let mut inputs = vec![RunInput {
                 anchors,
+                edge_reviews,
+                rejected_markers,
                 ..RunInput::of(&main)
             }];
             for (survey, run) in &runs {

@@ -556,6 +556,7 @@ impl Studio {
                         self.notify_error(format!("skipped frame {}: {}", s.frame_id, s.reason));
                     }
                 }
+                JobMsg::RunSurveys(read) => self.run_surveys_read(read),
                 JobMsg::RunsBuilt(b) => self.runs_built(b.0, b.1),
                 JobMsg::Refined(outcome) => {
                     let jobs::RefineOutcome {

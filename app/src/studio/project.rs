@@ -232,7 +232,7 @@ pub enum EditKind {
     /// Markers a reviewer left out or brought back.
     Markers,
     /// Runs of the map added, removed, shown or hidden; their automatic anchors
-    /// reviewed.
+    /// reviewed; their starts placed by hand.
     MapRuns,
     Params,
     Verdicts,

@@ -14,7 +14,7 @@ use crate::params::Params;
 use crate::pipeline::JobError;
 use crate::survey::{Anchor, SkippedFrame, Survey};
 pub use change::Change;
-pub use register::{InitialPose, RunRegistration};
+pub use register::{InitialPose, RunRegistration, initial_pose_sigma, start_frame};
 use std::collections::BTreeSet;
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -27,6 +27,10 @@ pub struct RunInput<'a> {
     pub initial_pose: Option<InitialPose>,
     /// Automatic anchors a reviewer rejected, by frame id.
     pub rejected_automatic: BTreeSet<String>,
+    /// A reviewer's decisions on the edges of the run's own pose solve.
+    pub edge_reviews: crate::anchors::EdgeReviews,
+    /// Surveyed markers a reviewer left out of the run's solve, by id.
+    pub rejected_markers: BTreeSet<u32>,
 }
 
 impl<'a> RunInput<'a> {
@@ -37,6 +41,8 @@ impl<'a> RunInput<'a> {
             anchors: survey.all_anchors(),
             initial_pose: None,
             rejected_automatic: BTreeSet::new(),
+            edge_reviews: Default::default(),
+            rejected_markers: BTreeSet::new(),
         }
     }
 
@@ -243,8 +249,8 @@ pub fn build_runs_in_memory(
         let poses = crate::pipeline::solve_poses(
             survey,
             &anchors,
-            &Default::default(),
-            &Default::default(),
+            &input.edge_reviews,
+            &input.rejected_markers,
             params,
             &report,
             cancel,

@@ -51,6 +51,28 @@ pub struct InitialPose {
     pub world_from_vehicle: Pose2,
 }
 
+/// How far a frame may be from where an operator's initial pose puts it, `driven_m`
+/// metres of odometry from the placed frame: a hand placement is good to a few
+/// decimetres and degrees, and the odometry carried from it loses a few percent.
+pub fn initial_pose_sigma(driven_m: f64) -> CoarseSigma {
+    CoarseSigma {
+        axial_m: 0.3 + 0.02 * driven_m,
+        traverse_m: 0.15 + 0.01 * driven_m,
+        theta_rad: 3f64.to_radians(),
+    }
+}
+
+/// The frame an operator places to start a run's registration: its first reference
+/// frame in time that has odometry (the registration carries the placement along the
+/// odometry from there).
+pub fn start_frame(survey: &Survey) -> Option<&crate::survey::Frame> {
+    survey
+        .usable_frames(Role::Reference)
+        .filter(|(_, f)| f.odom.is_some() && !survey.is_excluded(&f.frame_id))
+        .map(|(_, f)| f)
+        .min_by(|a, b| a.time_s.total_cmp(&b.time_s))
+}
+
 /// One registration of a run's reference frame against the map.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct FrameRegistration {
@@ -219,16 +241,13 @@ pub fn register_run(
             let from_initial = || {
                 let (world_from_odom, odom0) = initial_alignment?;
                 let odom = f.odom?;
-                let driven = odom0.distance(&odom);
-                let sigma = CoarseSigma {
-                    axial_m: 0.3 + 0.02 * driven,
-                    traverse_m: 0.15 + 0.01 * driven,
-                    theta_rad: 3f64.to_radians(),
-                };
                 Some((
                     "initial_pose",
                     world_from_odom * odom,
-                    crate::refine::sigma_window(&params.refine, &sigma),
+                    crate::refine::sigma_window(
+                        &params.refine,
+                        &initial_pose_sigma(odom0.distance(&odom)),
+                    ),
                 ))
             };
             let from_coarse = || {

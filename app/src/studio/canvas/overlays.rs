@@ -541,7 +541,7 @@ fn draw_drag(o: &Overlay) {
 
 /// The search window `±axial × ±traverse` of a pose, dashed, `to` taking points in the
 /// pose's frame to the screen.
-fn window_outline(
+pub(super) fn window_outline(
     painter: &egui::Painter,
     to: &dyn Fn([f64; 2]) -> Pos2,
     axial: f64,

@@ -1,19 +1,21 @@
 //! The overlay of a map of several runs: each change between runs on the shown level
 //! as an orange box with its run and area, and each later run's registered frames as
-//! small diamonds, cyan where they anchor the run, grey where rejected or left out.
+//! small diamonds, cyan where they anchor the run, grey where rejected or left out;
+//! each start placed by hand as an arrow with the window its first frames search.
 
 use super::super::{Studio, style};
 use egui::{Align2, FontId, Painter, Pos2, Rect, Shape, Stroke};
 
 pub(super) fn draw_map_runs(studio: &Studio, painter: &Painter, rect: Rect) {
-    let Some((runs, changes)) = &studio.map_runs.outcome else {
-        return;
-    };
     if !studio.overlays.map_runs {
         return;
     }
     let level = studio.level_name();
     let to = |p: [f64; 2]| -> Pos2 { studio.view.screen_from_world(rect, p) };
+    draw_run_starts(studio, painter, &to, &level);
+    let Some((runs, changes)) = &studio.map_runs.outcome else {
+        return;
+    };
     for run in runs.iter().skip(1) {
         let Some(registration) = &run.registration else {
             continue;
@@ -80,5 +82,49 @@ pub(super) fn draw_map_runs(studio: &Studio, painter: &Painter, rect: Rect) {
             Align2::LEFT_BOTTOM.anchor_size(r.left_top() + egui::vec2(0.0, -3.0), galley.size());
         painter.rect_filled(at.expand(2.0), 2.0, egui::Color32::from_black_alpha(170));
         painter.galley(at.min, galley, style::CHANGE);
+    }
+}
+
+/// The starts placed by hand: the placed frame's pose as an arrow labelled with its run,
+/// inside the window the registration searches around it.
+fn draw_run_starts(
+    studio: &Studio,
+    painter: &Painter,
+    to: &dyn Fn([f64; 2]) -> Pos2,
+    level: &Option<String>,
+) {
+    for (i, run) in studio.project.editable.map_runs.iter().enumerate() {
+        let Some((_, p)) = &run.initial_pose else {
+            continue;
+        };
+        if studio.run_start_frame(i).is_some_and(|(_, l)| l != *level) {
+            continue;
+        }
+        let world_from_vehicle = timtam_core::Pose2::new(p[0], p[1], p[2]);
+        let window = timtam_core::refine::sigma_window(
+            &studio.project.editable.params.refine,
+            &timtam_core::runs::initial_pose_sigma(0.0),
+        );
+        super::overlays::window_outline(
+            painter,
+            &|q| to(world_from_vehicle.transform(q)),
+            window.axial_m,
+            window.traverse_m,
+        );
+        let at = to([p[0], p[1]]);
+        super::overlays::arrow(
+            painter,
+            at,
+            p[2],
+            22.0,
+            Stroke::new(3.0, style::INITIAL_POSE),
+        );
+        painter.text(
+            at + egui::vec2(8.0, 8.0),
+            Align2::LEFT_TOP,
+            format!("start of run {}", i + 2),
+            FontId::proportional(12.0),
+            style::INITIAL_POSE,
+        );
     }
 }

@@ -143,6 +143,10 @@ impl Studio {
     }
 
     fn set_initial_pose(&mut self, p: [f64; 2], theta: f64) {
+        if let Some(run) = self.map_runs.placing_start {
+            self.place_run_start(run, p, theta);
+            return;
+        }
         let Some((frame_id, level)) = self
             .initial_pose_frame
             .and_then(|i| self.survey.as_ref()?.frames.get(i))
@@ -247,6 +251,9 @@ pub(super) fn tool_input(
                     Some(i) => studio.selection = Some(Selection::Anchor(i)),
                     None => studio.place_anchor(p, None),
                 }
+            }
+            Tool::InitialPose if studio.map_runs.placing_start.is_some() => {
+                studio.set_initial_pose(p, 0.0);
             }
             Tool::InitialPose => {
                 let theta = studio

@@ -38,7 +38,7 @@ fn runs_list_ui(studio: &mut Studio, ui: &mut egui::Ui) {
     let outcomes = studio.map_runs.outcome.as_ref().map(|(r, _)| r.clone());
     egui::Grid::new("map_runs_grid")
         .striped(true)
-        .num_columns(6)
+        .num_columns(7)
         .show(ui, |ui| {
             for h in [
                 "run",
@@ -46,6 +46,7 @@ fn runs_list_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                 "frames",
                 "anchors (manual / marker / automatic)",
                 "in the map",
+                "start",
                 "",
             ] {
                 ui.strong(h);
@@ -58,10 +59,13 @@ fn runs_list_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                 ui.label(anchors_text(first));
                 ui.label(&first.message);
                 ui.label("");
+                ui.label("");
                 ui.end_row();
             }
             let mut remove = None;
             let mut toggle = None;
+            let mut start: Option<(usize, bool)> = None;
+            let placing = studio.map_runs.placing_start;
             for (i, run) in studio.project.editable.map_runs.iter().enumerate() {
                 let outcome = studio.map_run_outcome(i);
                 ui.label((i + 2).to_string());
@@ -74,8 +78,12 @@ fn runs_list_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                 ui.label(outcome.map_or("–".into(), |o| o.frames_used.to_string()));
                 ui.label(outcome.map_or("–".into(), anchors_text));
                 let mut shown = run.shown;
+                let unreadable = studio.map_runs.unreadable.get(&run.survey);
                 let status = match outcome {
                     _ if !run.shown => RichText::new("hidden"),
+                    _ if unreadable.is_some() => {
+                        RichText::new("unreadable").color(style::MARKER_INCONSISTENT)
+                    }
                     Some(o) if !o.placed => {
                         RichText::new("left out").color(style::MARKER_INCONSISTENT)
                     }
@@ -91,14 +99,53 @@ fn runs_list_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                         toggle = Some(i);
                     }
                     let label = ui.label(status);
-                    if let Some(o) = outcome {
+                    if let Some(why) = unreadable {
+                        label.on_hover_text(why);
+                    } else if let Some(o) = outcome {
                         label.on_hover_text(&o.message);
                     }
                 });
+                match &run.initial_pose {
+                    _ if placing == Some(i) => {
+                        ui.label(RichText::new("placing…").color(style::INITIAL_POSE));
+                    }
+                    Some((frame_id, p)) => {
+                        ui.horizontal(|ui| {
+                            ui.label(format!(
+                                "({:.1}, {:.1}) {:.0}°",
+                                p[0],
+                                p[1],
+                                p[2].to_degrees()
+                            ))
+                            .on_hover_text(format!(
+                                "frame {frame_id} placed by hand: the registration starts from it"
+                            ));
+                            if ui.small_button("Clear").clicked() {
+                                start = Some((i, false));
+                            }
+                        });
+                    }
+                    None => {
+                        if ui
+                            .small_button("Place…")
+                            .on_hover_text(
+                                "Place the run's first frame on the map by hand (for a run whose frames have no coarse estimates): press where it is, drag towards its heading",
+                            )
+                            .clicked()
+                        {
+                            start = Some((i, true));
+                        }
+                    }
+                }
                 if ui.small_button("Remove").clicked() {
                     remove = Some(i);
                 }
                 ui.end_row();
+            }
+            match start {
+                Some((i, true)) => studio.begin_placing_run_start(i),
+                Some((i, false)) => studio.clear_run_start(i),
+                None => {}
             }
             if let Some(i) = toggle {
                 let shown = !studio.project.editable.map_runs[i].shown;
@@ -114,6 +161,7 @@ fn runs_list_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                 });
             }
             if let Some(i) = remove {
+                studio.map_runs.placing_start = None;
                 studio.edit(
                     super::super::project::EditKind::MapRuns,
                     "Remove run",
@@ -125,6 +173,13 @@ fn runs_list_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                 );
             }
         });
+    for (i, run) in studio.project.editable.map_runs.iter().enumerate() {
+        if let Some(why) = studio.map_runs.unreadable.get(&run.survey) {
+            ui.label(
+                RichText::new(format!("run {}: {why}", i + 2)).color(style::MARKER_INCONSISTENT),
+            );
+        }
+    }
     for i in 0..studio.project.editable.map_runs.len() {
         if let Some(o) = studio.map_run_outcome(i)
             && !o.placed

@@ -69,6 +69,8 @@ pub fn top_bar_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                     .clicked()
                 {
                     studio.tool = tool;
+                    // Another tool, or the tool chosen again: no run's start is armed.
+                    studio.map_runs.placing_start = None;
                 }
             }
             ui.separator();
@@ -256,7 +258,21 @@ pub fn status_bar_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                 }
             }
             ui.separator();
-            ui.label(studio.tool.hint());
+            match studio.map_runs.placing_start {
+                Some(i) if studio.tool == Tool::InitialPose => {
+                    let frame = studio.run_start_frame(i).map(|(f, _)| f).unwrap_or_default();
+                    ui.label(
+                        RichText::new(format!(
+                            "Placing the start of run {}: press where its frame {frame} is and drag towards its heading.",
+                            i + 2
+                        ))
+                        .color(style::INITIAL_POSE),
+                    );
+                }
+                _ => {
+                    ui.label(studio.tool.hint());
+                }
+            }
             if studio.problem_count() > 0
                 && ui
                     .button(
