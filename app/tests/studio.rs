@@ -1413,6 +1413,7 @@ fn a_later_run_registers_its_change_is_listed_and_its_automatic_anchors_are_revi
     );
     h.get_by_label("registered");
     h.get_by_label("Changes (1)");
+    h.get_by_label_contains("The timeline replays the survey's own build");
     // A click on the change shows it: its level, centred.
     let change = h.state().map_runs.outcome.as_ref().unwrap().1[0].clone();
     h.get_by_label_contains("1: level L1, run 2").click();

@@ -1,6 +1,7 @@
 //! The timeline: the mosaic after frame N, with play and pause. Play replays the
 //! build: one build that adds the frames as the timeline plays (pausing when paused),
 //! so what the slider says is what the map shows; a step back rebuilds to that frame.
+//! A map of several runs, built in one piece, has no timeline.
 
 use super::super::Studio;
 use super::super::jobs::JobKind;
@@ -20,6 +21,15 @@ pub struct Timeline {
 pub fn timeline_ui(studio: &mut Studio, ui: &mut egui::Ui) {
     egui::Panel::bottom("timeline").show(ui, |ui| {
         ui.horizontal(|ui| {
+            // A map of several runs is built in one piece (each run registered to the
+            // map before it): there is no frame N of it to show.
+            if studio.project.editable.map_runs.iter().any(|r| r.shown) {
+                ui.add_enabled(false, egui::Button::new("Play"));
+                ui.label(
+                    "The timeline replays the survey's own build: the map holds later runs. Hide them (View > Runs of the map) to replay it.",
+                );
+                return;
+            }
             let total = studio.map.frames_total.max(
                 studio
                     .building
