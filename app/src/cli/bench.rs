@@ -167,13 +167,26 @@ pub fn poses(frames: usize, anchor_every: usize) -> Result<()> {
             }
         })
         .collect();
-    for (label, edges) in [
-        ("odometry and anchors", &[][..]),
-        ("with registrations", &registrations[..]),
+    let plain = AdjustmentNoise {
+        odometry_calibration: None,
+        ..AdjustmentNoise::default()
+    };
+    for (label, edges, noise) in [
+        ("odometry and anchors", &[][..], plain),
+        ("with registrations", &registrations[..], plain),
+        (
+            "odometry and anchors, odometry calibrated",
+            &[][..],
+            AdjustmentNoise::default(),
+        ),
+        (
+            "with registrations, odometry calibrated",
+            &registrations[..],
+            AdjustmentNoise::default(),
+        ),
     ] {
         let start = Instant::now();
-        let solved =
-            solve_reference_poses_with(&list, &anchors, &AdjustmentNoise::default(), edges);
+        let solved = solve_reference_poses_with(&list, &anchors, &noise, edges);
         let secs = start.elapsed().as_secs_f64();
         let rms = (solved
             .world_from_vehicle

@@ -86,6 +86,13 @@ pub fn build(
             m.detect_s
         );
     }
+    if let Some(k) = &poses.odometry_calibration {
+        eprintln!(
+            "odometry as the solve calibrated it: distances {:+.2} %, heading drift {:+.4}°/m",
+            100.0 * k.scale_error,
+            k.heading_drift_rad_per_m.to_degrees()
+        );
+    }
     if let Some(e) = pipeline::reference_pose_error(&survey, poses) {
         eprintln!("reference poses against ground truth: {}", e.describe());
     }

@@ -4,7 +4,7 @@
 
 use super::{AdjustmentNoise, Alignment, CAUCHY_SCALE, EdgeKind, EdgeReview};
 use crate::geometry::{Pose2, angle_diff, wrap_angle};
-use nalgebra::DVector;
+use nalgebra::{DMatrix, DVector, Matrix2, Vector2};
 use nalgebra_sparse::{CooMatrix, CscMatrix, factorization::CscCholesky};
 
 /// A relative-pose edge between two states: `b` seen from `a` is `z`.
@@ -21,13 +21,7 @@ pub(super) struct Edge {
 impl Edge {
     /// The residual `[x, y, theta]` in `a`'s frame.
     pub(super) fn error(&self, a: &Pose2, b: &Pose2) -> [f64; 3] {
-        let (s, c) = a.theta.sin_cos();
-        let (dx, dy) = (b.x - a.x, b.y - a.y);
-        [
-            c * dx + s * dy - self.z.x,
-            -s * dx + c * dy - self.z.y,
-            angle_diff(b.theta - a.theta, self.z.theta),
-        ]
+        error_against(&self.z, a, b)
     }
 
     /// Position (metres) and heading (radians) residuals.
@@ -38,12 +32,51 @@ impl Edge {
 
     /// The residual in standard deviations (the Mahalanobis norm).
     pub(super) fn normalised(&self, a: &Pose2, b: &Pose2) -> f64 {
-        let e = self.error(a, b);
-        e.iter()
-            .zip(&self.sigma)
-            .map(|(e, s)| (e / s).powi(2))
-            .sum::<f64>()
-            .sqrt()
+        normalised(&self.error(a, b), &self.sigma)
+    }
+}
+
+/// A residual in standard deviations (the Mahalanobis norm).
+fn normalised(e: &[f64; 3], sigma: &[f64; 3]) -> f64 {
+    e.iter()
+        .zip(sigma)
+        .map(|(e, s)| (e / s).powi(2))
+        .sum::<f64>()
+        .sqrt()
+}
+
+/// The residual `[x, y, theta]` of `b` seen from `a` against `z`, in `a`'s frame.
+fn error_against(z: &Pose2, a: &Pose2, b: &Pose2) -> [f64; 3] {
+    let (s, c) = a.theta.sin_cos();
+    let (dx, dy) = (b.x - a.x, b.y - a.y);
+    [
+        c * dx + s * dy - z.x,
+        -s * dx + c * dy - z.y,
+        angle_diff(b.theta - a.theta, z.theta),
+    ]
+}
+
+/// The odometry's systematic errors the solve estimates with the poses: a scale error
+/// of its distances and a heading drift per metre driven (a wheel's radius, a gyro's
+/// bias). Both are constant over a run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct OdometryCalibration {
+    /// The true distance is the odometry's times `1 + scale_error`.
+    pub scale_error: f64,
+    /// The true heading change is the odometry's plus this times the distance driven,
+    /// radians per metre.
+    pub heading_drift_rad_per_m: f64,
+}
+
+impl OdometryCalibration {
+    /// An odometry step `z` corrected by the calibration.
+    pub fn correct(&self, z: &Pose2) -> Pose2 {
+        let d = z.x.hypot(z.y);
+        Pose2::new(
+            z.x * (1.0 + self.scale_error),
+            z.y * (1.0 + self.scale_error),
+            z.theta + self.heading_drift_rad_per_m * d,
+        )
     }
 }
 
@@ -62,11 +95,15 @@ pub(super) fn adjust(
     prior_sigmas: &[Option<[f64; 2]>],
     noise: &AdjustmentNoise,
     poses: &mut [Pose2],
-) -> Result<Alignment, String> {
+) -> Result<(Alignment, Option<OdometryCalibration>), String> {
     let n = poses.len();
     if n == 0 {
-        return Ok(Alignment::Odometry);
+        return Ok((Alignment::Odometry, None));
     }
+    // The calibration's two unknowns follow the poses' 3 n.
+    let calibrate = noise.odometry_calibration;
+    let unknowns = 3 * n + if calibrate.is_some() { 2 } else { 0 };
+    let mut calibration = OdometryCalibration::default();
     // Without an anchor with a heading, the first state keeps its guessed heading (and,
     // without any anchor, its position): the gauge the edges leave free.
     let gauge = poses[0];
@@ -77,8 +114,14 @@ pub(super) fn adjust(
     for iteration in 0..40 {
         iterations += 1;
         let robust = robust_edges && iteration >= PLAIN_ITERATIONS;
+        // The poses' block is sparse and factored; the calibration's two unknowns touch
+        // every odometry edge, so their rows (`border`, `corner`) are kept dense and
+        // eliminated through the Schur complement instead of filling the factor.
         let mut coo = CooMatrix::new(3 * n, 3 * n);
-        let mut g = DVector::<f64>::zeros(3 * n);
+        let mut border = DMatrix::<f64>::zeros(3 * n, 2);
+        let mut corner = Matrix2::<f64>::zeros();
+        let mut g = DVector::<f64>::zeros(unknowns);
+        let mut columns: Vec<(usize, [f64; 3])> = Vec::with_capacity(8);
         for edge in edges {
             if edge.review == Some(EdgeReview::Rejected) {
                 continue;
@@ -86,41 +129,59 @@ pub(super) fn adjust(
             let (a, b) = (poses[edge.a], poses[edge.b]);
             let (s, c) = a.theta.sin_cos();
             let (dx, dy) = (b.x - a.x, b.y - a.y);
-            let e = edge.error(&a, &b);
+            let calibrated = calibrate.is_some() && edge.kind == EdgeKind::Odometry;
+            let z = if calibrated {
+                calibration.correct(&edge.z)
+            } else {
+                edge.z
+            };
+            let e = error_against(&z, &a, &b);
             let rho = if robust && edge.review.is_none() {
-                cauchy_weight(edge.normalised(&a, &b))
+                cauchy_weight(normalised(&e, &edge.sigma))
             } else {
                 1.0
             };
             let w = edge.sigma.map(|s| rho / (s * s));
-            // Jacobians w.r.t. (xa, ya, tha) and (xb, yb, thb).
-            let ja = [
-                [-c, -s, -s * dx + c * dy],
-                [s, -c, -c * dx - s * dy],
-                [0.0, 0.0, -1.0],
-            ];
-            let jb = [[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]];
-            let blocks = [(3 * edge.a, &ja), (3 * edge.b, &jb)];
-            for &(ri, ji) in &blocks {
-                for p in 0..3 {
-                    let mut grad = 0.0;
-                    for r in 0..3 {
-                        grad += ji[r][p] * w[r] * e[r];
+            // The Jacobian's columns: (xa, ya, tha), (xb, yb, thb), and for odometry
+            // the calibration's scale error and heading drift.
+            columns.clear();
+            columns.extend([
+                (3 * edge.a, [-c, s, 0.0]),
+                (3 * edge.a + 1, [-s, -c, 0.0]),
+                (3 * edge.a + 2, [-s * dx + c * dy, -c * dx - s * dy, -1.0]),
+                (3 * edge.b, [c, -s, 0.0]),
+                (3 * edge.b + 1, [s, c, 0.0]),
+                (3 * edge.b + 2, [0.0, 0.0, 1.0]),
+            ]);
+            if calibrated {
+                columns.push((3 * n, [-edge.z.x, -edge.z.y, 0.0]));
+                columns.push((3 * n + 1, [0.0, 0.0, -edge.z.x.hypot(edge.z.y)]));
+            }
+            for &(i, ci) in &columns {
+                g[i] += (0..3).map(|r| ci[r] * w[r] * e[r]).sum::<f64>();
+                for &(j, cj) in &columns {
+                    let h: f64 = (0..3).map(|r| ci[r] * w[r] * cj[r]).sum();
+                    if h == 0.0 {
+                        continue;
                     }
-                    g[ri + p] += grad;
-                    for &(rj, jj) in &blocks {
-                        for q in 0..3 {
-                            let mut h = 0.0;
-                            for r in 0..3 {
-                                h += ji[r][p] * w[r] * jj[r][q];
-                            }
-                            if h != 0.0 {
-                                coo.push(ri + p, rj + q, h);
-                            }
-                        }
+                    match (i < 3 * n, j < 3 * n) {
+                        (true, true) => coo.push(i, j, h),
+                        (true, false) => border[(i, j - 3 * n)] += h,
+                        (false, false) => corner[(i - 3 * n, j - 3 * n)] += h,
+                        (false, true) => {} // the border's transpose
                     }
                 }
             }
+        }
+        // The calibration's priors: an odometry is calibrated to a few percent and a
+        // fraction of a degree per metre, and a run without anchors or registrations
+        // to measure it keeps its odometry as it is.
+        if let Some([sigma_scale, sigma_drift]) = calibrate {
+            let (ws, wd) = (1.0 / sigma_scale.powi(2), 1.0 / sigma_drift.powi(2));
+            g[3 * n] += ws * calibration.scale_error;
+            g[3 * n + 1] += wd * calibration.heading_drift_rad_per_m;
+            corner[(0, 0)] += ws;
+            corner[(1, 1)] += wd;
         }
         // Anchor priors.
         let wp = 1.0 / noise.anchor_position_m.powi(2);
@@ -160,7 +221,22 @@ pub(super) fn adjust(
         let h = CscMatrix::from(&coo);
         let chol = CscCholesky::factor(&h)
             .map_err(|e| format!("the anchor adjustment is singular ({e:?})"))?;
-        let step = chol.solve(&(-g));
+        let minus_g_poses = -g.rows(0, 3 * n);
+        let mut step = chol.solve(&minus_g_poses);
+        let mut calibration_step = [0.0; 2];
+        if calibrate.is_some() {
+            // [A B; Bᵀ C] [δp; δc] = -[g_p; g_c]: δp = y - X δc with y = A⁻¹(-g_p),
+            // X = A⁻¹ B, and (C - Bᵀ X) δc = -g_c - Bᵀ y.
+            let x = chol.solve(&border);
+            let schur = corner - border.transpose() * &x;
+            let rhs = Vector2::new(-g[3 * n], -g[3 * n + 1]) - border.transpose() * &step;
+            let delta = schur
+                .try_inverse()
+                .ok_or("the odometry calibration is singular")?
+                * rhs;
+            step -= &x * delta;
+            calibration_step = [delta[0], delta[1]];
+        }
         let mut largest: f64 = 0.0;
         for (i, pose) in poses.iter_mut().enumerate() {
             pose.x += step[3 * i];
@@ -170,6 +246,13 @@ pub(super) fn adjust(
                 .max(step[3 * i].abs())
                 .max(step[3 * i + 1].abs())
                 .max(step[3 * i + 2].abs());
+        }
+        if calibrate.is_some() {
+            calibration.scale_error += calibration_step[0];
+            calibration.heading_drift_rad_per_m += calibration_step[1];
+            largest = largest
+                .max(calibration_step[0].abs())
+                .max(calibration_step[1].abs());
         }
         if !largest.is_finite() {
             return Err("the anchor adjustment diverged".into());
@@ -188,8 +271,11 @@ pub(super) fn adjust(
             / priors.len() as f64)
             .sqrt()
     };
-    Ok(Alignment::LeastSquares {
-        iterations,
-        rms_anchor_residual_m: rms,
-    })
+    Ok((
+        Alignment::LeastSquares {
+            iterations,
+            rms_anchor_residual_m: rms,
+        },
+        calibrate.map(|_| calibration),
+    ))
 }

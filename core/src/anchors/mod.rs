@@ -12,6 +12,7 @@ use crate::survey::{Anchor, Frame, Role, SkippedFrame};
 mod adjust;
 mod outliers;
 
+pub use adjust::OdometryCalibration;
 use adjust::{Edge, adjust, cauchy_weight};
 pub use outliers::{
     ANCHOR_TOLERANCE_M, ANCHOR_TOLERANCE_PER_M, ODOMETRY_JUMP_MEDIAN_FACTOR, ODOMETRY_JUMP_MIN_M,
@@ -44,6 +45,10 @@ pub struct AdjustmentNoise {
     pub odom_rotation: (f64, f64),
     pub anchor_position_m: f64,
     pub anchor_heading_rad: f64,
+    /// Where set, the solve estimates the odometry's scale error and heading drift
+    /// ([`OdometryCalibration`]) with the poses, with these prior standard deviations
+    /// (scale error; radians per metre).
+    pub odometry_calibration: Option<[f64; 2]>,
 }
 
 impl Default for AdjustmentNoise {
@@ -53,7 +58,52 @@ impl Default for AdjustmentNoise {
             odom_rotation: (0.0005, 0.001),
             anchor_position_m: 0.005,
             anchor_heading_rad: 0.003,
+            odometry_calibration: Some([0.05, 0.002]),
         }
+    }
+}
+
+/// Anchors further apart than this along the odometry (or a run going this far beyond
+/// its first or last anchor) let the odometry's systematic errors bend the map between
+/// them: the solve then calibrates the odometry. Closer anchors hold those errors
+/// better than the registrations can measure them (their headings carry the ceiling
+/// relief's bias of about 0.02° a metre, as large as a gyro's drift), and calibrating
+/// there made the maps of 30 m runs a millimetre or two worse.
+pub const CALIBRATION_MIN_GAP_M: f64 = 100.0;
+
+/// `noise` with the odometry calibration kept only where two anchors or more leave a
+/// stretch of more than [`CALIBRATION_MIN_GAP_M`] of odometry between them or beyond
+/// them.
+fn calibrating(
+    noise: &AdjustmentNoise,
+    odom: &[Pose2],
+    priors: &[(usize, [f64; 2], Option<f64>)],
+) -> AdjustmentNoise {
+    let mut along = Vec::with_capacity(odom.len());
+    let mut total = 0.0;
+    for (k, o) in odom.iter().enumerate() {
+        if k > 0 {
+            total += o.distance(&odom[k - 1]);
+        }
+        along.push(total);
+    }
+    let mut anchored: Vec<f64> = priors
+        .iter()
+        .filter_map(|p| along.get(p.0).copied())
+        .collect();
+    anchored.sort_by(f64::total_cmp);
+    let longest_gap = match (anchored.first(), anchored.last()) {
+        (Some(&first), Some(&last)) if anchored.len() >= 2 => anchored
+            .windows(2)
+            .map(|w| w[1] - w[0])
+            .fold(first.max(total - last), f64::max),
+        _ => 0.0,
+    };
+    AdjustmentNoise {
+        odometry_calibration: noise
+            .odometry_calibration
+            .filter(|_| longest_gap > CALIBRATION_MIN_GAP_M),
+        ..*noise
     }
 }
 
@@ -74,6 +124,9 @@ pub struct ReferencePoses {
     pub registration: Option<crate::register::RegistrationSummary>,
     /// What the surveyed markers did, where the survey has any.
     pub markers: Option<crate::markers::MarkerSummary>,
+    /// The odometry's scale error and heading drift, where the least squares estimated
+    /// them.
+    pub odometry_calibration: Option<OdometryCalibration>,
 }
 
 /// What an edge of the pose solve measured.
@@ -198,6 +251,7 @@ pub fn solve_reference_poses_reviewed(
         edges: Vec::new(),
         registration: None,
         markers: None,
+        odometry_calibration: None,
     };
     let anchor_of: HashMap<&str, &Anchor> =
         anchors.iter().map(|a| (a.frame_id.as_str(), a)).collect();
@@ -393,8 +447,24 @@ pub fn solve_reference_poses_reviewed(
     result.alignment = match priors.len() {
         0 if !registered => Alignment::Odometry,
         1 if !registered => Alignment::Rigid,
-        _ => match adjust(&edges, &priors, &prior_sigmas, noise, &mut poses) {
-            Ok(alignment) => alignment,
+        _ => match adjust(
+            &edges,
+            &priors,
+            &prior_sigmas,
+            &calibrating(noise, &odom, &priors),
+            &mut poses,
+        ) {
+            Ok((alignment, calibration)) => {
+                // The odometry edges' residuals are reported against the calibrated
+                // odometry the poses were solved with.
+                if let Some(k) = calibration {
+                    for e in edges.iter_mut().filter(|e| e.kind == EdgeKind::Odometry) {
+                        e.z = k.correct(&e.z);
+                    }
+                }
+                result.odometry_calibration = calibration;
+                alignment
+            }
             Err(message) => {
                 result.warnings.push(Warning {
                     location: "anchors".into(),

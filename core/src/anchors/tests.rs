@@ -393,3 +393,48 @@ fn cameras_at_one_instant_share_a_pose() {
     );
     assert_eq!(r.world_from_vehicle[4], r.world_from_vehicle[10]);
 }
+
+#[test]
+fn the_odometry_s_scale_error_and_heading_drift_are_estimated_with_the_poses() {
+    // 1 km of odometry 2 % long with a heading bias of 0.0004 rad/m, anchored every
+    // 500 m: uncalibrated, the bias bows the run by metres between the anchors.
+    let (truth, frames) = drifting(2001);
+    let anchors: Vec<Anchor> = [0, 1000, 2000]
+        .iter()
+        .map(|&i| anchor(&frames, &truth, i, i == 0))
+        .collect();
+    let calibrated = solve_reference_poses(&frames, &anchors, &AdjustmentNoise::default());
+    let k = calibrated.odometry_calibration.expect("calibrated");
+    assert!(
+        (k.scale_error - (1.0 / 1.02 - 1.0)).abs() < 2e-4,
+        "scale error {}",
+        k.scale_error
+    );
+    assert!(
+        (k.heading_drift_rad_per_m + 0.0002 / (0.5 * 1.02)).abs() < 2e-6,
+        "heading drift {}",
+        k.heading_drift_rad_per_m
+    );
+    let plain = solve_reference_poses(
+        &frames,
+        &anchors,
+        &AdjustmentNoise {
+            odometry_calibration: None,
+            ..AdjustmentNoise::default()
+        },
+    );
+    assert!(plain.odometry_calibration.is_none());
+    let (with, without) = (
+        rms_error(&calibrated.world_from_vehicle, &truth),
+        rms_error(&plain.world_from_vehicle, &truth),
+    );
+    assert!(with < 0.01 && without > 1.0, "{with} m against {without} m");
+    // The odometry edges' residuals are against the calibrated steps: all small.
+    assert!(
+        calibrated
+            .edges
+            .iter()
+            .filter(|e| e.kind == EdgeKind::Odometry)
+            .all(|e| e.residual_mm < 1.0),
+    );
+}
