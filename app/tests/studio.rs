@@ -1379,11 +1379,10 @@ fn play_replays_one_build_with_the_slider_on_the_frame_shown_and_pause_holds_it(
     );
 }
 
-#[test]
-fn a_later_run_registers_its_change_is_listed_and_its_automatic_anchors_are_reviewed() {
-    // The sample's mine a week later, in a fixed folder: the snapshot shows no
-    // temporary path.
-    let day2 = Path::new("/tmp/timtam-studio-day2");
+/// The sample survey's mine simulated a week later (day 2, no anchors) into `folder`,
+/// emptied first.
+fn sample_a_week_later(folder: &'static str) -> &'static Path {
+    let day2 = Path::new(folder);
     let _ = std::fs::remove_dir_all(day2);
     let config = timtam_core::simulate::SimConfig {
         seed: 1,
@@ -1394,6 +1393,14 @@ fn a_later_run_registers_its_change_is_listed_and_its_automatic_anchors_are_revi
         ..Default::default()
     };
     timtam_core::simulate::simulate(&config, day2).expect("simulates");
+    day2
+}
+
+#[test]
+fn a_later_run_registers_its_change_is_listed_and_its_automatic_anchors_are_reviewed() {
+    // The sample's mine a week later, in a fixed folder: the snapshot shows no
+    // temporary path.
+    let day2 = sample_a_week_later("/tmp/timtam-studio-day2");
     let dir = tempfile::tempdir().unwrap();
     let mut h = opened(dir.path());
     let single_frames = h.state().map.frames_total;
@@ -1498,17 +1505,7 @@ fn a_later_run_registers_its_change_is_listed_and_its_automatic_anchors_are_revi
 fn a_run_without_coarse_estimates_registers_from_a_start_placed_by_hand() {
     // The sample's mine a week later, its coarse columns blanked: nothing says where
     // the run is, so it is left out until the operator places its first frame.
-    let day2 = Path::new("/tmp/timtam-studio-day2-placed");
-    let _ = std::fs::remove_dir_all(day2);
-    let config = timtam_core::simulate::SimConfig {
-        seed: 1,
-        length_m: 30.0,
-        day: 2,
-        image_format: timtam_core::simulate::ImageFormat::Jpeg,
-        jpeg_quality: 85,
-        ..Default::default()
-    };
-    timtam_core::simulate::simulate(&config, day2).expect("simulates");
+    let day2 = sample_a_week_later("/tmp/timtam-studio-day2-placed");
     let frames_csv = day2.join("frames.csv");
     let text = std::fs::read_to_string(&frames_csv).unwrap();
     let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
