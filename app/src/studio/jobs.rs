@@ -470,7 +470,8 @@ impl Jobs {
     }
 
     /// Builds the map of the survey (with its anchors, edge reviews and rejected
-    /// markers) and its later runs (each with what the operator set for it): the runs registered and merged, then every tile sent at once.
+    /// markers) and its later runs (each with what the operator set for it): the runs
+    /// registered and merged, then every tile sent at once.
     pub fn build_runs(
         &mut self,
         main: Arc<Survey>,

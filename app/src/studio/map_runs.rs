@@ -109,13 +109,14 @@ impl Studio {
     /// the window's names; one that could not be read is said and listed.
     pub fn run_surveys_read(&mut self, read: Vec<(PathBuf, Result<Arc<Survey>, String>)>) {
         for (path, survey) in read {
+            // "run N" where it is still in the list, its folder where it was removed.
             let index = self
                 .project
                 .editable
                 .map_runs
                 .iter()
                 .position(|r| r.survey == path)
-                .map_or(0, |i| i + 2);
+                .map_or_else(|| path.display().to_string(), |i| (i + 2).to_string());
             match survey {
                 Ok(survey) => {
                     self.notify(format!(

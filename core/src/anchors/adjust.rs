@@ -118,7 +118,7 @@ pub(super) fn adjust(
         // every odometry edge, so their rows (`border`, `corner`) are kept dense and
         // eliminated through the Schur complement instead of filling the factor.
         let mut coo = CooMatrix::new(3 * n, 3 * n);
-        let mut border = DMatrix::<f64>::zeros(3 * n, 2);
+        let mut border = DMatrix::<f64>::zeros(if calibrate.is_some() { 3 * n } else { 0 }, 2);
         let mut corner = Matrix2::<f64>::zeros();
         let mut g = DVector::<f64>::zeros(unknowns);
         let mut columns: Vec<(usize, [f64; 3])> = Vec::with_capacity(8);
