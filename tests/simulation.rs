@@ -5,6 +5,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use timtam_core::simulate::{SimConfig, simulate};
+use timtam_core::survey::ImageCheck;
 use timtam_core::{Role, Survey};
 
 fn small(seed: u64) -> SimConfig {
@@ -165,4 +166,46 @@ fn bad_configuration_is_an_error() {
         dir.path().join("notes.txt").exists(),
         "nothing of the user's is touched"
     );
+}
+
+#[test]
+fn anchors_without_noise_sit_on_the_truth_and_the_defaults_keep_theirs() {
+    let tables = |config: &SimConfig| {
+        let dir = tempfile::tempdir().unwrap();
+        simulate(
+            &SimConfig {
+                render_images: false,
+                ..config.clone()
+            },
+            dir.path(),
+        )
+        .expect("simulates");
+        let survey = Survey::load_with(dir.path(), ImageCheck::None).expect("loads");
+        survey
+            .all_anchors()
+            .iter()
+            .map(|a| {
+                let frame = survey
+                    .frames
+                    .iter()
+                    .find(|f| f.frame_id == a.frame_id)
+                    .unwrap();
+                let gt = frame.gt.unwrap();
+                let heading = a.pose.theta.map(|t| (t - gt.theta).abs());
+                ((a.pose.x - gt.x).hypot(a.pose.y - gt.y), heading)
+            })
+            .collect::<Vec<_>>()
+    };
+    let exact = tables(&SimConfig {
+        anchor_sigma_m: 0.0,
+        ..small(3)
+    });
+    let noisy = tables(&small(3));
+    assert!(exact.len() >= 3 && exact.len() == noisy.len());
+    // Positions rounded to 0.1 mm, headings to 1e-5 rad.
+    for (d, h) in &exact {
+        assert!(*d < 1e-4 && h.is_none_or(|h| h < 1e-5), "{d} {h:?}");
+    }
+    let worst = noisy.iter().map(|(d, _)| *d).fold(0.0, f64::max);
+    assert!(worst > 1e-3 && worst < 0.02, "{worst}");
 }

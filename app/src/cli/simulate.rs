@@ -88,6 +88,14 @@ pub struct SimulateArgs {
     /// back has changed, the path and lighting differ, and there are no anchors.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=52))]
     pub day: u32,
+    /// Height of the ceiling's relief over metres (the mosaic assumes a plane; 0 makes
+    /// the back that plane), decimetre-scale relief in proportion.
+    #[arg(long = "ceiling-relief-m", default_value_t = timtam_core::simulate::ceiling::DEFAULT_RELIEF_M, value_parser = number_in(0.0, 0.5, "m"))]
+    pub ceiling_relief_m: f64,
+    /// Noise of the operator's anchors' positions, per axis (their headings' is 0.1°
+    /// per 3 mm of it; 0 puts them on the truth).
+    #[arg(long = "anchor-sigma-m", default_value_t = timtam_core::simulate::DEFAULT_ANCHOR_SIGMA_M, value_parser = number_in(0.0, 1.0, "m"))]
+    pub anchor_sigma_m: f64,
 }
 
 pub fn simulate(args: &SimulateArgs) -> Result<()> {
@@ -121,6 +129,8 @@ pub fn simulate(args: &SimulateArgs) -> Result<()> {
         marker_size_m: args.marker_size_m,
         anchors: !args.no_anchors,
         day: args.day,
+        ceiling_relief_m: args.ceiling_relief_m,
+        anchor_sigma_m: args.anchor_sigma_m,
     };
     let bar = progress_bar("rendering frames");
     let data = simulate::simulate_with_progress(&config, out, &|done, total| {

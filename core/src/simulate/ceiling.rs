@@ -151,6 +151,9 @@ impl PhotoTexture {
     }
 }
 
+/// The height of the simulated ceiling's relief over metres, by default.
+pub const DEFAULT_RELIEF_M: f64 = 0.03;
+
 /// The albedo of one level's ceiling.
 #[derive(Clone, Debug)]
 pub struct Ceiling {
@@ -163,6 +166,9 @@ pub struct Ceiling {
     /// A patch that looks different (fresh shotcrete over a fall of ground): inside
     /// `[x_min, y_min, x_max, y_max]` the surface is that of the other ceiling.
     changed: Option<([f64; 4], Box<Ceiling>)>,
+    /// The relief's height as a multiple of the default (3 cm over metres, 8 mm over
+    /// decimetres).
+    relief_scale: f64,
 }
 
 impl Ceiling {
@@ -173,7 +179,15 @@ impl Ceiling {
             tags: Vec::new(),
             photo_shift: [0.0, 0.0],
             changed: None,
+            relief_scale: 1.0,
         }
+    }
+
+    /// The ceiling with its relief `relief_m` high over metres instead of 3 cm (the
+    /// fine relief in proportion); 0 makes it the plane the mosaic assumes.
+    pub fn with_relief(mut self, relief_m: f64) -> Self {
+        self.relief_scale = relief_m / DEFAULT_RELIEF_M;
+        self
     }
 
     /// The ceiling with a changed patch: inside `rect` (`[x_min, y_min, x_max, y_max]`)
@@ -198,8 +212,11 @@ impl Ceiling {
     /// only roughly planar.
     #[inline]
     pub fn relief(&self, x: f64, y: f64) -> f64 {
-        0.03 * perlin(self.seed ^ 0x51, x / 2.5, y / 2.5)
-            + 0.008 * perlin(self.seed ^ 0x52, x / 0.6, y / 0.6)
+        if self.relief_scale == 0.0 {
+            return 0.0;
+        }
+        DEFAULT_RELIEF_M * self.relief_scale * perlin(self.seed ^ 0x51, x / 2.5, y / 2.5)
+            + 0.008 * self.relief_scale * perlin(self.seed ^ 0x52, x / 0.6, y / 0.6)
     }
 
     /// Albedo in `[0, 1]` at world `(x, y)`, band-limited for a sampling footprint of
@@ -343,6 +360,22 @@ fn worley(seed: u32, x: f64, y: f64) -> (f64, f64, u32) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_relief_scales_and_a_flat_ceiling_is_the_plane() {
+        let rough = Ceiling::new(7, None);
+        let halved = Ceiling::new(7, None).with_relief(DEFAULT_RELIEF_M / 2.0);
+        let flat = Ceiling::new(7, None).with_relief(0.0);
+        let mut largest = 0.0f64;
+        for i in 0..400 {
+            let (x, y) = (i as f64 * 0.13, (i % 7) as f64 * 0.3 - 1.0);
+            let r = rough.relief(x, y);
+            largest = largest.max(r.abs());
+            assert!((halved.relief(x, y) - r / 2.0).abs() < 1e-12);
+            assert_eq!(flat.relief(x, y), 0.0);
+        }
+        assert!(largest > 0.005 && largest < 0.05, "{largest}");
+    }
 
     #[test]
     fn albedo_is_bounded_and_varied() {

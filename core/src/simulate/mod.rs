@@ -66,6 +66,12 @@ pub fn survey_name(config: &SimConfig) -> String {
     if config.texture.is_some() {
         parts.push("photographed texture".into());
     }
+    if config.ceiling_relief_m != default_relief() {
+        parts.push(format!("relief {} m", config.ceiling_relief_m));
+    }
+    if config.anchor_sigma_m != default_anchor_sigma() && config.anchors && config.day < 2 {
+        parts.push(format!("anchors ±{} m", config.anchor_sigma_m));
+    }
     if config.day >= 2 {
         parts.push(format!(
             "day {}: drift advanced, a patch of the back changed",
@@ -137,7 +143,26 @@ pub struct SimConfig {
     /// the back changed, another path and lighting, no anchors). Default 1.
     #[serde(default = "first_day")]
     pub day: u32,
+    /// Height of the ceiling's relief over metres (the back is only roughly the plane
+    /// the mosaic assumes; decimetre-scale relief in proportion). Default 0.03 m.
+    #[serde(default = "default_relief")]
+    pub ceiling_relief_m: f64,
+    /// Standard deviation of the operator's anchors' positions, per axis (their headings'
+    /// is 0.1° per 3 mm of it). Default 0.003 m.
+    #[serde(default = "default_anchor_sigma")]
+    pub anchor_sigma_m: f64,
 }
+
+fn default_relief() -> f64 {
+    ceiling::DEFAULT_RELIEF_M
+}
+
+fn default_anchor_sigma() -> f64 {
+    DEFAULT_ANCHOR_SIGMA_M
+}
+
+/// How far the simulated anchors are from the truth, per axis, by default.
+pub const DEFAULT_ANCHOR_SIGMA_M: f64 = 0.003;
 
 fn first_day() -> u32 {
     1
@@ -171,6 +196,8 @@ impl Default for SimConfig {
             marker_size_m: default_marker_size(),
             anchors: true,
             day: 1,
+            ceiling_relief_m: default_relief(),
+            anchor_sigma_m: default_anchor_sigma(),
         }
     }
 }
@@ -218,6 +245,7 @@ pub fn level_ceiling(config: &SimConfig, level: &str, photo: Option<PhotoTexture
         crate::rng::mix(config.seed ^ salt.wrapping_mul(0x9e37)),
         photo,
     )
+    .with_relief(config.ceiling_relief_m)
 }
 
 /// Loads the `--texture` photograph, if any.
@@ -408,6 +436,18 @@ pub fn simulate_with_progress(
             "coarse sigmas must be non-negative".into(),
         ));
     }
+    if !(config.ceiling_relief_m.is_finite() && (0.0..=0.5).contains(&config.ceiling_relief_m)) {
+        return Err(SimError::Config(format!(
+            "the ceiling's relief must be between 0 and 0.5 m, not {}",
+            config.ceiling_relief_m
+        )));
+    }
+    if !(config.anchor_sigma_m.is_finite() && (0.0..=1.0).contains(&config.anchor_sigma_m)) {
+        return Err(SimError::Config(format!(
+            "the anchors' noise must be between 0 and 1 m, not {}",
+            config.anchor_sigma_m
+        )));
+    }
     let photo = load_photo(config)?;
     check_output(out)?;
     // The survey is written whole into a staging folder that then replaces `out`: a
@@ -549,6 +589,8 @@ fn simulate_into(
     // gallery and the middle of the long ones; some are heading-free, one lives in
     // frames.csv as a surveyed pose.
     let mut anchor_rng = Rng::derive(config.seed, 5);
+    let sigma_m = config.anchor_sigma_m;
+    let sigma_rad = 0.1f64.to_radians() * (sigma_m / DEFAULT_ANCHOR_SIGMA_M);
     let mut anchors = Vec::new();
     let central = cams.iter().position(|c| c.id == "cam_m").unwrap_or(0);
     let mut leg_frames: Vec<Vec<usize>> = vec![Vec::new(); mapping_legs.len()];
@@ -568,10 +610,9 @@ fn simulate_into(
         for (pi, (fi, with_heading)) in picks.into_iter().enumerate() {
             let Some(gt) = frames[fi].gt else { continue };
             let pose = AnchorPose {
-                x: round_to(gt.x + anchor_rng.gauss(0.003), 1e-4),
-                y: round_to(gt.y + anchor_rng.gauss(0.003), 1e-4),
-                theta: with_heading
-                    .then(|| round_to(gt.theta + anchor_rng.gauss(0.1f64.to_radians()), 1e-5)),
+                x: round_to(gt.x + anchor_rng.gauss(sigma_m), 1e-4),
+                y: round_to(gt.y + anchor_rng.gauss(sigma_m), 1e-4),
+                theta: with_heading.then(|| round_to(gt.theta + anchor_rng.gauss(sigma_rad), 1e-5)),
             };
             if li + 1 == n_legs && pi == 1 {
                 frames[fi].surveyed = Some(pose);
