@@ -66,11 +66,17 @@ pub fn survey_name(config: &SimConfig) -> String {
     if config.texture.is_some() {
         parts.push("photographed texture".into());
     }
-    if config.ceiling_relief_m != default_relief() {
+    if config.ceiling_relief_m == 0.0 {
+        parts.push("flat ceiling".into());
+    } else if config.ceiling_relief_m != default_relief() {
         parts.push(format!("relief {} m", config.ceiling_relief_m));
     }
-    if config.anchor_sigma_m != default_anchor_sigma() && config.anchors && config.day < 2 {
-        parts.push(format!("anchors ±{} m", config.anchor_sigma_m));
+    if config.anchors && config.day < 2 {
+        if config.anchor_sigma_m == 0.0 {
+            parts.push("exact anchors".into());
+        } else if config.anchor_sigma_m != default_anchor_sigma() {
+            parts.push(format!("anchors ±{} m", config.anchor_sigma_m));
+        }
     }
     if config.day >= 2 {
         parts.push(format!(
@@ -845,6 +851,15 @@ mod tests {
             survey_name(&harsh),
             "Simulated two-level mine (30 m, fisheye lens, slipping odometry, \
              a marker every 3.75 m, no anchors, seed 7)"
+        );
+        let ideal = SimConfig {
+            ceiling_relief_m: 0.0,
+            anchor_sigma_m: 0.0,
+            ..plain.clone()
+        };
+        assert_eq!(
+            survey_name(&ideal),
+            "Simulated two-level mine (30 m, pinhole lens, flat ceiling, exact anchors, seed 1)"
         );
     }
 }
