@@ -17,6 +17,9 @@ pub struct BuildBench {
     pub max_resident_tiles: Option<usize>,
     pub serial: bool,
     pub distinct_frames: usize,
+    /// Search the frames for survey marks before the mosaic, as a build with
+    /// `markers.csv` does.
+    pub markers: bool,
     pub json: Option<std::path::PathBuf>,
 }
 
@@ -50,9 +53,23 @@ pub fn build(opts: &BuildBench) -> Result<()> {
         params.max_resident_tiles = n;
     }
     let mut rows = Vec::new();
+    // The simulator's survey marks: the search's first pass depends on their size.
+    let tag_size_m = 0.25;
     println!(
-        "{:>9} {:>7} {:>9} {:>10} {:>12} {:>10} {:>9} {:>8}",
-        "length_m", "frames", "build_s", "frames/s", "ms/frame", "peak_MiB", "tiles", "spilled"
+        "{:>9} {:>7} {:>9} {:>10} {:>12} {:>10} {:>9} {:>8}{}",
+        "length_m",
+        "frames",
+        "build_s",
+        "frames/s",
+        "ms/frame",
+        "peak_MiB",
+        "tiles",
+        "spilled",
+        if opts.markers {
+            format!(" {:>9} {:>9} {:>9}", "searched", "search_s", "mosaic_s")
+        } else {
+            String::new()
+        }
     );
     for &length in &opts.lengths_m {
         let n = (length / opts.spacing_m).round() as usize;
@@ -80,6 +97,12 @@ pub fn build(opts: &BuildBench) -> Result<()> {
         };
         reset_peak_rss();
         let start = Instant::now();
+        let searched = if opts.markers {
+            search_for_markers(&camera, tag_size_m, &jobs, &frames, !opts.serial)
+        } else {
+            0
+        };
+        let search_s = start.elapsed().as_secs_f64();
         let built = build_from_jobs(
             std::slice::from_ref(&camera),
             vec![None],
@@ -97,13 +120,24 @@ pub fn build(opts: &BuildBench) -> Result<()> {
         let spilled = level.tiles.spilled_count();
         let fps = n as f64 / secs;
         println!(
-            "{length:>9.0} {n:>7} {secs:>9.3} {fps:>10.0} {:>12.3} {peak:>10.0} {tiles:>9} {spilled:>8}",
-            1000.0 * secs / n as f64
+            "{length:>9.0} {n:>7} {secs:>9.3} {fps:>10.0} {:>12.3} {peak:>10.0} {tiles:>9} {spilled:>8}{}",
+            1000.0 * secs / n as f64,
+            if opts.markers {
+                format!(" {searched:>9} {search_s:>9.3} {:>9.3}", secs - search_s)
+            } else {
+                String::new()
+            }
         );
-        rows.push(serde_json::json!({
+        let mut row = serde_json::json!({
             "length_m": length, "frames": n, "build_s": secs, "frames_per_s": fps,
             "ms_per_frame": 1000.0 * secs / n as f64, "peak_rss_mib": peak, "tiles": tiles, "spilled_tiles": spilled,
-        }));
+        });
+        if opts.markers {
+            row["frames_searched"] = searched.into();
+            row["search_s"] = search_s.into();
+            row["mosaic_s"] = (secs - search_s).into();
+        }
+        rows.push(row);
     }
     println!(
         "cores: {cores}, parallel: {}, frame 640x480, resolution 0.01 m/px, l_patch {}",
@@ -115,6 +149,40 @@ pub fn build(opts: &BuildBench) -> Result<()> {
             .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
+}
+
+/// The marker search's first pass over the benchmark's frames (which show no tag): the
+/// frames it picks, searched in parallel as `markers::detect_in_survey` searches them.
+/// Returns how many were searched.
+fn search_for_markers(
+    camera: &timtam_core::camera::Camera,
+    tag_size_m: f64,
+    jobs: &[FrameJob],
+    frames: &[Arc<timtam_core::imageio::GrayImage>],
+    parallel: bool,
+) -> usize {
+    use rayon::prelude::*;
+    use timtam_core::markers::{DetectorSettings, detect, first_pass_of_sequence};
+    let odom_from_camera: Vec<Option<Pose2>> =
+        jobs.iter().map(|j| Some(j.world_from_camera)).collect();
+    let picked: Vec<usize> = first_pass_of_sequence(camera, tag_size_m, &odom_from_camera)
+        .iter()
+        .enumerate()
+        .filter_map(|(k, &take)| take.then_some(k))
+        .collect();
+    // As the survey's first pass searches: components that enclose a light region only.
+    let settings = DetectorSettings {
+        enclosing_only: true,
+        ..DetectorSettings::for_camera(camera, (tag_size_m, tag_size_m))
+    };
+    let search = |&k: &usize| detect(&frames[k % frames.len()], camera, &settings).len();
+    let found: usize = if parallel {
+        picked.par_iter().map(search).sum()
+    } else {
+        picked.iter().map(search).sum()
+    };
+    std::hint::black_box(found);
+    picked.len()
 }
 
 /// `timtam bench poses`: the anchor adjustment on a long drifting odometry chain.
@@ -214,18 +282,18 @@ pub fn poses(frames: usize, anchor_every: usize) -> Result<()> {
     Ok(())
 }
 
-/// `timtam bench register`: each rendered frame registered to its next two, on one
-/// thread and on all cores, with the error against the poses they were rendered at.
-/// `timtam bench markers`: detection time per frame without and with tags in view.
+/// `timtam bench markers`: detection time per frame without and with tags in view, for
+/// the whole search and the first pass's quick one.
 pub fn markers(frames: usize) -> Result<()> {
     use rayon::prelude::*;
     use timtam_core::markers::{DetectorSettings, detect};
     use timtam_core::simulate::markers::PaintedTag;
-    let spacing_m = 0.5;
+    // Every frame over the rendered drift's rock (it is 60 m long), however many.
+    let spacing_m = (54.0 / frames.max(1) as f64).min(0.5);
     eprintln!("rendering {frames} 640x480 frames without and {frames} with a tag...");
     let (camera, plain) = timtam_core::simulate::render_drift_frames(7, frames, spacing_m);
     // A tag every 4 m along the drift, 0.4 m to the side: each frame sees one or two.
-    let tags: Vec<PaintedTag> = (0..frames.div_ceil(8) + 1)
+    let tags: Vec<PaintedTag> = (0..15)
         .map(|i| PaintedTag {
             id: (i * 7 % 587) as u32,
             world_from_tag: Pose2::new(3.0 + i as f64 * 4.0, 0.6, i as f64 * 0.7),
@@ -234,8 +302,17 @@ pub fn markers(frames: usize) -> Result<()> {
         .collect();
     let (_, tagged) =
         timtam_core::simulate::render_drift_frames_with_tags(7, frames, spacing_m, tags);
-    let settings = DetectorSettings::for_camera(&camera, (0.25, 0.25));
-    for (what, images) in [("no tag in view", &plain), ("tags in view", &tagged)] {
+    let whole = DetectorSettings::for_camera(&camera, (0.25, 0.25));
+    let quick = DetectorSettings {
+        enclosing_only: true,
+        ..whole
+    };
+    for (what, images, settings) in [
+        ("no tag in view, whole search", &plain, whole),
+        ("no tag in view, first pass", &plain, quick),
+        ("tags in view, whole search", &tagged, whole),
+        ("tags in view, first pass", &tagged, quick),
+    ] {
         let start = Instant::now();
         let found: usize = images
             .iter()
@@ -259,6 +336,8 @@ pub fn markers(frames: usize) -> Result<()> {
     Ok(())
 }
 
+/// `timtam bench register`: each rendered frame registered to its next two, on one
+/// thread and on all cores, with the error against the poses they were rendered at.
 pub fn register(frames: usize, spacing_m: f64) -> Result<()> {
     use rayon::prelude::*;
     use timtam_core::preprocess::ProjectionTable;

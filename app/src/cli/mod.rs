@@ -116,6 +116,10 @@ enum BenchCommand {
         /// How many distinct frames to render for the benchmark.
         #[arg(long = "distinct-frames", default_value_t = 48)]
         distinct_frames: usize,
+        /// Also search the frames for survey marks first, as a build with `markers.csv`
+        /// does (its first pass; no tag is in view), and report the two together.
+        #[arg(long)]
+        markers: bool,
         /// Also write the figures as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -381,6 +385,7 @@ pub fn run() -> Result<()> {
             max_resident_tiles,
             serial,
             distinct_frames,
+            markers,
             json,
         })) => bench::build(&bench::BuildBench {
             lengths_m,
@@ -388,6 +393,7 @@ pub fn run() -> Result<()> {
             max_resident_tiles,
             serial,
             distinct_frames,
+            markers,
             json,
         }),
         Some(Command::Bench(BenchCommand::Refine {

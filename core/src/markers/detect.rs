@@ -8,6 +8,7 @@
 //! bottom-left of the family's reference image), in raw pixels and on the ceiling plane
 //! in the camera's (forward, left) axes.
 
+use super::components::{Small, components};
 use super::tag36h11::{BIT_X, BIT_Y, CODES};
 use crate::camera::Camera;
 use crate::imageio::GrayImage;
@@ -22,6 +23,12 @@ pub struct DetectorSettings {
     /// Most code bits that may be wrong (the family corrects up to 5; 2 keeps false ids
     /// out on rock).
     pub max_hamming: u32,
+    /// Only dark components that enclose a light region (a tag's black ring encloses
+    /// its white cells; five in six of rock's components enclose none): about half the
+    /// work on rock, but about one tag in a hundred is missed, where its ring breaks up
+    /// (small, at the image's edge). A survey's first pass sets it: each tag is then
+    /// found where it is seen nearer the centre.
+    pub enclosing_only: bool,
 }
 
 impl DetectorSettings {
@@ -35,6 +42,7 @@ impl DetectorSettings {
             side_px: (size_m.0 * px_per_m * 0.4, size_m.1 * px_per_m * 1.5),
             min_contrast: 20.0,
             max_hamming: 2,
+            enclosing_only: false,
         }
     }
 }
@@ -93,6 +101,7 @@ pub fn detect(image: &GrayImage, camera: &Camera, settings: &DetectorSettings) -
                 && c.pixels as f64 <= side_max * side_max
                 && c.pixels as f64 >= 0.2 * bw * bh
                 && bw.max(bh) <= 2.0 * bw.min(bh)
+                && (!settings.enclosing_only || c.holes() > 0)
         })
         .collect();
     for outline in labelled.outlines(&candidate) {
@@ -114,327 +123,6 @@ pub fn detect(image: &GrayImage, camera: &Camera, settings: &DetectorSettings) -
     }
     found.sort_by_key(|d| d.id);
     found
-}
-
-/// The frame at full or half resolution, 8-bit.
-struct Small {
-    w: usize,
-    h: usize,
-    pixels: Vec<u8>,
-}
-
-impl Small {
-    fn new(image: &GrayImage, decimate: usize) -> Small {
-        let (w, h) = (image.width as usize, image.height as usize);
-        if decimate == 1 {
-            return Small {
-                w,
-                h,
-                pixels: image.data.iter().map(|&v| (v >> 8) as u8).collect(),
-            };
-        }
-        let (sw, sh) = (w / 2, h / 2);
-        let mut pixels = vec![0u8; sw * sh];
-        for y in 0..sh {
-            let r0 = &image.data[2 * y * w..2 * y * w + 2 * sw];
-            let r1 = &image.data[(2 * y + 1) * w..(2 * y + 1) * w + 2 * sw];
-            for ((out, a), b) in pixels[y * sw..(y + 1) * sw]
-                .iter_mut()
-                .zip(r0.chunks_exact(2))
-                .zip(r1.chunks_exact(2))
-            {
-                let sum = a[0] as u32 + a[1] as u32 + b[0] as u32 + b[1] as u32;
-                *out = (sum >> 10) as u8;
-            }
-        }
-        Small {
-            w: sw,
-            h: sh,
-            pixels,
-        }
-    }
-
-    /// Dark pixels: below the middle of the grey levels around them (the minimum and
-    /// maximum of `tile`-pixel tiles, widened by a tile each way), where those differ by
-    /// at least `min_contrast`.
-    fn threshold(&self, tile: usize, min_contrast: f64) -> DarkMask {
-        let (w, h) = (self.w, self.h);
-        let (tw, th) = (w.div_ceil(tile), h.div_ceil(tile));
-        let mut lo = vec![255u8; tw * th];
-        let mut hi = vec![0u8; tw * th];
-        // Down each band of tile rows element-wise (vectorised), then across each tile.
-        let (mut col_lo, mut col_hi) = (vec![255u8; w], vec![0u8; w]);
-        for ty in 0..th {
-            col_lo.fill(255);
-            col_hi.fill(0);
-            for y in ty * tile..((ty + 1) * tile).min(h) {
-                let row = &self.pixels[y * w..(y + 1) * w];
-                for ((l, u), &v) in col_lo.iter_mut().zip(col_hi.iter_mut()).zip(row) {
-                    *l = (*l).min(v);
-                    *u = (*u).max(v);
-                }
-            }
-            for (tx, (l, u)) in col_lo.chunks(tile).zip(col_hi.chunks(tile)).enumerate() {
-                lo[ty * tw + tx] = l.iter().copied().min().unwrap_or(255);
-                hi[ty * tw + tx] = u.iter().copied().max().unwrap_or(0);
-            }
-        }
-        let mut lo3 = vec![255u8; tw * th];
-        let mut hi3 = vec![0u8; tw * th];
-        for ty in 0..th {
-            for tx in 0..tw {
-                let (mut a, mut b) = (255u8, 0u8);
-                for ny in ty.saturating_sub(1)..(ty + 2).min(th) {
-                    for nx in tx.saturating_sub(1)..(tx + 2).min(tw) {
-                        a = a.min(lo[ny * tw + nx]);
-                        b = b.max(hi[ny * tw + nx]);
-                    }
-                }
-                lo3[ty * tw + tx] = a;
-                hi3[ty * tw + tx] = b;
-            }
-        }
-        let min_contrast = min_contrast.clamp(0.0, 255.0) as u8;
-        let threshold: Vec<u8> = lo3
-            .iter()
-            .zip(&hi3)
-            .map(|(&a, &b)| {
-                if b - a < min_contrast {
-                    0
-                } else {
-                    a + (b - a) / 2
-                }
-            })
-            .collect();
-        let words = w.div_ceil(64);
-        let mut dark = vec![0u64; words * h];
-        // Each row of tiles' thresholds spread over the pixels once.
-        let mut t_px = vec![0u8; w];
-        for y in 0..h {
-            if y % tile == 0 {
-                let t_row = &threshold[(y / tile) * tw..(y / tile + 1) * tw];
-                for (chunk, &t) in t_px.chunks_mut(tile).zip(t_row) {
-                    chunk.fill(t);
-                }
-            }
-            let row = &self.pixels[y * w..(y + 1) * w];
-            let bits = &mut dark[y * words..(y + 1) * words];
-            for ((word, pixels), thresholds) in
-                bits.iter_mut().zip(row.chunks(64)).zip(t_px.chunks(64))
-            {
-                *word = match (
-                    <&[u8; 64]>::try_from(pixels),
-                    <&[u8; 64]>::try_from(thresholds),
-                ) {
-                    (Ok(pixels), Ok(thresholds)) => dark_bits(pixels, thresholds),
-                    // The row's last, partial word: the bits past its end stay clear.
-                    _ => {
-                        let (mut p, mut t) = ([255u8; 64], [0u8; 64]);
-                        p[..pixels.len()].copy_from_slice(pixels);
-                        t[..thresholds.len()].copy_from_slice(thresholds);
-                        dark_bits(&p, &t)
-                    }
-                };
-            }
-        }
-        DarkMask { words, bits: dark }
-    }
-}
-
-/// Bit `k` set where `pixels[k] < thresholds[k]`: on whole blocks of 64, which the
-/// compiler turns into vector compares and mask moves.
-#[inline]
-pub(super) fn dark_bits(pixels: &[u8; 64], thresholds: &[u8; 64]) -> u64 {
-    let mut below = [0u8; 64];
-    for ((b, &v), &t) in below.iter_mut().zip(pixels).zip(thresholds) {
-        *b = u8::from(v < t);
-    }
-    let mut acc = 0u64;
-    for (k, chunk) in below.chunks_exact(8).enumerate() {
-        // Eight 0/1 bytes gathered into the eight bits of one byte.
-        let x = u64::from_le_bytes([
-            chunk[0], chunk[1], chunk[2], chunk[3], chunk[4], chunk[5], chunk[6], chunk[7],
-        ]);
-        acc |= (x.wrapping_mul(0x0102_0408_1020_4080) >> 56) << (8 * k);
-    }
-    acc
-}
-
-/// Dark pixels as bits, 64 to a word, each row starting a new word.
-struct DarkMask {
-    words: usize,
-    bits: Vec<u64>,
-}
-
-/// A 4-connected component of dark pixels: its bounding box and size.
-struct Component {
-    x0: usize,
-    x1: usize,
-    y0: usize,
-    y1: usize,
-    pixels: usize,
-}
-
-struct Run {
-    y: usize,
-    x0: usize,
-    x1: usize, // exclusive
-}
-
-/// The components of a frame, with the runs that make them.
-struct Labelled {
-    components: Vec<Component>,
-    runs: Vec<Run>,
-    component_of_run: Vec<usize>,
-}
-
-impl Labelled {
-    /// The outlines of the components marked in `wanted`, gathered in one pass over the
-    /// runs: at each pixel-edge line `y` the leftmost and rightmost corner of the rows
-    /// above and below it, in order of `y` then `x` (what the hull needs, unsorted).
-    fn outlines(&self, wanted: &[bool]) -> Vec<Vec<[f64; 2]>> {
-        let mut slot = vec![usize::MAX; self.components.len()];
-        let mut spans: Vec<Vec<(usize, usize, usize)>> = Vec::new();
-        for (c, &w) in wanted.iter().enumerate() {
-            if w {
-                slot[c] = spans.len();
-                spans.push(Vec::new());
-            }
-        }
-        // Each component's leftmost and rightmost dark pixel per row (runs come in row
-        // order).
-        for (run, &c) in self.runs.iter().zip(&self.component_of_run) {
-            let k = slot[c];
-            if k == usize::MAX {
-                continue;
-            }
-            match spans[k].last_mut() {
-                Some((y, x0, x1)) if *y == run.y => {
-                    *x0 = (*x0).min(run.x0);
-                    *x1 = (*x1).max(run.x1);
-                }
-                _ => spans[k].push((run.y, run.x0, run.x1)),
-            }
-        }
-        spans
-            .into_iter()
-            .map(|rows| {
-                let mut points = Vec::with_capacity(2 * rows.len() + 2);
-                let mut above: Option<(usize, usize)> = None;
-                for &(y, x0, x1) in &rows {
-                    let (l, r) = match above {
-                        Some((a0, a1)) => (x0.min(a0), x1.max(a1)),
-                        None => (x0, x1),
-                    };
-                    points.push([l as f64, y as f64]);
-                    points.push([r as f64, y as f64]);
-                    above = Some((x0, x1));
-                }
-                if let (Some(&(y, _, _)), Some((a0, a1))) = (rows.last(), above) {
-                    points.push([a0 as f64, (y + 1) as f64]);
-                    points.push([a1 as f64, (y + 1) as f64]);
-                }
-                points
-            })
-            .collect()
-    }
-}
-
-fn find(parent: &mut [usize], mut i: usize) -> usize {
-    while parent[i] != i {
-        parent[i] = parent[parent[i]];
-        i = parent[i];
-    }
-    i
-}
-
-/// Connected components by runs: each row's dark runs, joined with the overlapping runs
-/// of the row above through union-find.
-fn components(dark: &DarkMask, w: usize, h: usize) -> Labelled {
-    let mut runs: Vec<Run> = Vec::new();
-    let mut row_start = Vec::with_capacity(h + 1);
-    for y in 0..h {
-        row_start.push(runs.len());
-        // Runs from the bit transitions: bit p of `edges` is set where pixel p differs
-        // from pixel p - 1; the bits past the row's end are clear.
-        let mut carry = 0u64;
-        let mut start = 0usize;
-        for (i, &word) in dark.bits[y * dark.words..(y + 1) * dark.words]
-            .iter()
-            .enumerate()
-        {
-            let mut edges = word ^ ((word << 1) | carry);
-            carry = word >> 63;
-            while edges != 0 {
-                let p = edges.trailing_zeros() as usize;
-                let x = i * 64 + p;
-                if (word >> p) & 1 == 1 {
-                    start = x;
-                } else {
-                    runs.push(Run {
-                        y,
-                        x0: start,
-                        x1: x,
-                    });
-                }
-                edges &= edges - 1;
-            }
-        }
-        if carry == 1 {
-            runs.push(Run {
-                y,
-                x0: start,
-                x1: w,
-            });
-        }
-    }
-    row_start.push(runs.len());
-    let mut parent: Vec<usize> = (0..runs.len()).collect();
-    for y in 1..h {
-        let (mut a, a_end) = (row_start[y - 1], row_start[y]);
-        let (mut b, b_end) = (row_start[y], row_start[y + 1]);
-        while a < a_end && b < b_end {
-            if runs[a].x0 < runs[b].x1 && runs[b].x0 < runs[a].x1 {
-                let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
-                if ra != rb {
-                    parent[ra.max(rb)] = ra.min(rb);
-                }
-            }
-            if runs[a].x1 <= runs[b].x1 {
-                a += 1;
-            } else {
-                b += 1;
-            }
-        }
-    }
-    let mut index_of_root: Vec<usize> = vec![usize::MAX; runs.len()];
-    let mut components: Vec<Component> = Vec::new();
-    let mut component_of_run = Vec::with_capacity(runs.len());
-    for (i, run) in runs.iter().enumerate() {
-        let root = find(&mut parent, i);
-        if index_of_root[root] == usize::MAX {
-            index_of_root[root] = components.len();
-            components.push(Component {
-                x0: run.x0,
-                x1: run.x1 - 1,
-                y0: run.y,
-                y1: run.y,
-                pixels: 0,
-            });
-        }
-        let c = index_of_root[root];
-        component_of_run.push(c);
-        let comp = &mut components[c];
-        comp.x0 = comp.x0.min(run.x0);
-        comp.x1 = comp.x1.max(run.x1 - 1);
-        comp.y1 = comp.y1.max(run.y);
-        comp.pixels += run.x1 - run.x0;
-    }
-    Labelled {
-        components,
-        runs,
-        component_of_run,
-    }
 }
 
 fn cross(o: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
@@ -748,26 +436,50 @@ fn refine_and_decode(
     })
 }
 
-/// The point of the tag at `(u, v)` (0 to 1 across the black square, `u` from its
-/// first to its second corner, `v` from its first to its fourth) on the ceiling plane:
-/// the projective map of the unit square onto the corners.
-fn square_to_quad(q: &[[f64; 2]; 4], u: f64, v: f64) -> [f64; 2] {
-    let [p0, p1, p2, p3] = *q;
-    let (sx, sy) = (p0[0] - p1[0] + p2[0] - p3[0], p0[1] - p1[1] + p2[1] - p3[1]);
-    let (dx1, dy1) = (p1[0] - p2[0], p1[1] - p2[1]);
-    let (dx2, dy2) = (p3[0] - p2[0], p3[1] - p2[1]);
-    let det = dx1 * dy2 - dx2 * dy1;
-    let (g, h) = if det.abs() < 1e-15 {
-        (0.0, 0.0)
-    } else {
-        ((sx * dy2 - dx2 * sy) / det, (dx1 * sy - sx * dy1) / det)
-    };
-    let a = p1[0] - p0[0] + g * p1[0];
-    let b = p3[0] - p0[0] + h * p3[0];
-    let d = p1[1] - p0[1] + g * p1[1];
-    let e = p3[1] - p0[1] + h * p3[1];
-    let z = g * u + h * v + 1.0;
-    [(a * u + b * v + p0[0]) / z, (d * u + e * v + p0[1]) / z]
+/// The projective map of the unit square onto a tag's four corners: the point at
+/// `(u, v)` (0 to 1 across the black square, `u` from its first to its second corner,
+/// `v` from its first to its fourth), its coefficients computed once per quad.
+struct SquareToQuad {
+    origin: [f64; 2],
+    a: f64,
+    b: f64,
+    d: f64,
+    e: f64,
+    g: f64,
+    h: f64,
+}
+
+impl SquareToQuad {
+    fn new(q: &[[f64; 2]; 4]) -> SquareToQuad {
+        let [p0, p1, p2, p3] = *q;
+        let (sx, sy) = (p0[0] - p1[0] + p2[0] - p3[0], p0[1] - p1[1] + p2[1] - p3[1]);
+        let (dx1, dy1) = (p1[0] - p2[0], p1[1] - p2[1]);
+        let (dx2, dy2) = (p3[0] - p2[0], p3[1] - p2[1]);
+        let det = dx1 * dy2 - dx2 * dy1;
+        let (g, h) = if det.abs() < 1e-15 {
+            (0.0, 0.0)
+        } else {
+            ((sx * dy2 - dx2 * sy) / det, (dx1 * sy - sx * dy1) / det)
+        };
+        SquareToQuad {
+            origin: p0,
+            a: p1[0] - p0[0] + g * p1[0],
+            b: p3[0] - p0[0] + h * p3[0],
+            d: p1[1] - p0[1] + g * p1[1],
+            e: p3[1] - p0[1] + h * p3[1],
+            g,
+            h,
+        }
+    }
+
+    #[inline]
+    fn at(&self, u: f64, v: f64) -> [f64; 2] {
+        let z = self.g * u + self.h * v + 1.0;
+        [
+            (self.a * u + self.b * v + self.origin[0]) / z,
+            (self.d * u + self.e * v + self.origin[1]) / z,
+        ]
+    }
 }
 
 /// Mean grey level of the cell at `(column, row)` of the 8 x 8 square (-1 and 8: the
@@ -775,7 +487,7 @@ fn square_to_quad(q: &[[f64; 2]; 4], u: f64, v: f64) -> [f64; 2] {
 fn cell_value(
     image: &GrayImage,
     camera: &Camera,
-    corners: &[[f64; 2]; 4],
+    corners: &SquareToQuad,
     column: f64,
     row: f64,
 ) -> Option<f64> {
@@ -787,7 +499,7 @@ fn cell_value(
         (0.25, 0.25),
         (-0.25, 0.25),
     ] {
-        let q = square_to_quad(corners, (column + 0.5 + du) / 8.0, (row + 0.5 + dv) / 8.0);
+        let q = corners.at((column + 0.5 + du) / 8.0, (row + 0.5 + dv) / 8.0);
         sum += sample(image, to_pixel(camera, q)?)?;
     }
     Some(sum / 5.0)
@@ -801,10 +513,11 @@ fn decode(
     settings: &DetectorSettings,
     corners: &[[f64; 2]; 4],
 ) -> Option<(u32, usize, u32, f64)> {
+    let square = SquareToQuad::new(corners);
     let mut cells = [[0.0f64; 8]; 8];
     for (row, cells_row) in cells.iter_mut().enumerate() {
         for (column, cell) in cells_row.iter_mut().enumerate() {
-            *cell = cell_value(image, camera, corners, column as f64, row as f64)?;
+            *cell = cell_value(image, camera, &square, column as f64, row as f64)?;
         }
     }
     decode_cells(&cells, settings.min_contrast, settings.max_hamming)
@@ -820,10 +533,11 @@ fn looks_like_tag(
     quad: &[[f64; 2]; 4],
     decimate: usize,
 ) -> bool {
+    let square = SquareToQuad::new(quad);
     let mut cells = [[0.0f64; 8]; 8];
     for (row, cells_row) in cells.iter_mut().enumerate() {
         for (column, cell) in cells_row.iter_mut().enumerate() {
-            let p = square_to_quad(quad, (column as f64 + 0.5) / 8.0, (row as f64 + 0.5) / 8.0);
+            let p = square.at((column as f64 + 0.5) / 8.0, (row as f64 + 0.5) / 8.0);
             match sample(image, p) {
                 Some(v) => *cell = v,
                 None => return false,

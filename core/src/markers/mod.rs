@@ -5,12 +5,14 @@
 //! leaves out what does not fit: ids not surveyed, poor fits, and markers that disagree
 //! with the odometry, the images and the other anchors (a marker knocked off or moved).
 
+mod components;
 pub mod detect;
 pub(crate) mod solve;
 pub mod tag36h11;
 
 pub use detect::{Detection, DetectorSettings, detect};
 
+use crate::camera::Camera;
 use crate::geometry::{Pose2, wrap_angle};
 use crate::survey::{Anchor, AnchorPose, Marker, Role, Survey};
 use rayon::prelude::*;
@@ -135,11 +137,13 @@ pub const OFF_AXIS_HEADING_SIGMA_PER_M: f64 = 0.006;
 pub const MAX_FIT_RMS_M: f64 = 0.004;
 
 /// Searches the reference frames of the survey (not skipped, not excluded) for tags, in
-/// parallel and in two passes: first the frames [`first_pass`] picks (one every third
-/// of the travel over which a tag stays whole in view), then every frame between the
-/// first-pass frames either side of one that saw a tag. A tag seen whole over that much
-/// travel is found in every frame that sees it, at a third of the cost where frames see
-/// none. `progress(done, total)` counts frames, searched or passed over. Frames that
+/// parallel and in two passes: first the frames [`first_pass`] picks (one every half
+/// of the travel over which a tag stays whole in view), with the quick search of
+/// [`DetectorSettings::enclosing_only`]; then, in full, every frame up to the
+/// first-pass frames either side of one that saw a tag, and those two, and so on while
+/// they see one. A tag seen whole over that much travel is found in every frame that
+/// sees it; where frames see none, the search costs an eighth of searching each in full
+/// (the simulator's camera at the default 0.5 m spacing). `progress(done, total)` counts frames, searched or passed over. Frames that
 /// cannot be decoded are left to the mosaic build to report.
 pub fn detect_in_survey(
     survey: &Survey,
@@ -165,8 +169,9 @@ pub fn detect_in_survey(
         })
         .collect();
     let total = frames.len();
+    let plan = first_pass(survey, &frames, sizes.1);
     let done = AtomicUsize::new(0);
-    let search = |positions: &[usize]| -> Vec<(usize, Vec<Detection>)> {
+    let search = |positions: &[usize], enclosing_only: bool| -> Vec<(usize, Vec<Detection>)> {
         positions
             .par_iter()
             .map(|&k| {
@@ -177,38 +182,73 @@ pub fn detect_in_survey(
                 let camera = survey.camera(frame);
                 let settings = DetectorSettings::for_camera(camera, sizes);
                 let found = match crate::imageio::load_gray(&survey.image_path(frame)) {
+                    // A frame that shows a tag to the quick search is searched whole:
+                    // another tag there may have a broken ring.
+                    Ok(image) if enclosing_only => {
+                        let quick = DetectorSettings {
+                            enclosing_only: true,
+                            ..settings
+                        };
+                        if detect(&image, camera, &quick).is_empty() {
+                            Vec::new()
+                        } else {
+                            detect(&image, camera, &settings)
+                        }
+                    }
                     Ok(image) => detect(&image, camera, &settings),
                     Err(_) => Vec::new(),
                 };
-                progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
+                // A first-pass frame searched again in full was counted already.
+                if enclosing_only || !plan.first[k] {
+                    progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
+                }
                 (k, found)
             })
             .collect()
     };
-    let plan = first_pass(survey, &frames, sizes.1);
     let first: Vec<usize> = (0..total).filter(|&k| plan.first[k]).collect();
-    let mut results = search(&first);
-    let mut second = vec![false; total];
-    for (k, found) in &results {
-        if found.is_empty() {
-            continue;
-        }
-        let span = plan.before[*k]..plan.after[*k];
-        for (j, wanted) in second
-            .iter_mut()
-            .enumerate()
-            .take(span.end)
-            .skip(span.start)
-        {
-            if plan.sequence_of[j] == plan.sequence_of[*k] && !plan.first[j] {
-                *wanted = true;
+    // The first pass only has to find each tag once: where it is seen whole nearer the
+    // centre, its ring is whole too.
+    let mut results: BTreeMap<usize, Vec<Detection>> = search(&first, true).into_iter().collect();
+    // Frames searched in full: first-pass frames where the quick search found a tag were.
+    let mut whole: Vec<bool> = (0..total)
+        .map(|k| results.get(&k).is_some_and(|found| !found.is_empty()))
+        .collect();
+    let mut grow: Vec<usize> = (0..total).filter(|&k| whole[k]).collect();
+    let mut searched = first.len();
+    // Around each first-pass frame that saw a tag: every frame up to its first-pass
+    // neighbours, and those neighbours in full (the quick search may have missed the tag
+    // there, towards the image's edge); again around a neighbour that sees one.
+    while !grow.is_empty() && !cancel.load(Ordering::Relaxed) {
+        let mut wanted = vec![false; total];
+        for &k in &grow {
+            for (j, want) in wanted
+                .iter_mut()
+                .enumerate()
+                .take(plan.after[k])
+                .skip(plan.before[k])
+            {
+                *want |= plan.sequence_of[j] == plan.sequence_of[k] && !whole[j];
+            }
+            for j in plan.neighbours[k].into_iter().flatten() {
+                wanted[j] |= !whole[j];
             }
         }
+        let batch: Vec<usize> = (0..total).filter(|&j| wanted[j]).collect();
+        searched += batch.iter().filter(|&&j| !plan.first[j]).count();
+        for &j in &batch {
+            whole[j] = true;
+        }
+        let found = search(&batch, false);
+        grow = found
+            .iter()
+            .filter(|(j, found)| plan.first[*j] && !found.is_empty())
+            .map(|(j, _)| *j)
+            .collect();
+        results.extend(found);
     }
-    let second: Vec<usize> = (0..total).filter(|&k| second[k]).collect();
-    done.fetch_add(total - first.len() - second.len(), Ordering::Relaxed);
-    results.extend(search(&second));
-    let searched = first.len() + second.len();
+    done.fetch_add(total - searched, Ordering::Relaxed);
+    progress(done.load(Ordering::Relaxed).min(total), total);
     let frames = &frames;
     let mut sightings: Vec<Sighting> = results
         .into_iter()
@@ -246,22 +286,20 @@ pub struct SurveySearch {
 
 /// Which frames the first pass searches, and for each frame the span of frames
 /// (`before[k]..after[k]`, positions in the list searched, those of its sequence only)
-/// between the first-pass frames either side of it in its camera's sequence.
+/// between the first-pass frames either side of it in its camera's sequence, and those
+/// two frames.
 struct SearchPlan {
     first: Vec<bool>,
     /// A sequence's first position stands for it.
     sequence_of: Vec<usize>,
     before: Vec<usize>,
     after: Vec<usize>,
+    /// A first-pass frame's first-pass neighbours in its sequence.
+    neighbours: Vec<[Option<usize>; 2]>,
 }
 
-/// Plans the first pass over `frames` (survey indices, in order): in each camera's
-/// sequence on each level the first and last frame, every frame without odometry, and
-/// enough others that the camera never moves more than `step` (a third of the short
-/// side of its footprint, less two tag sizes) or turns more than 15° between two of
-/// them by the odometry. Odometry that under-reports the motion by even 60 % (a
-/// slipping wheel) leaves every tag whole in view over two thirds of that side in a
-/// first-pass frame.
+/// Plans the first pass over `frames` (survey indices, in order): each camera's
+/// sequence on each level by [`first_pass_of_sequence`].
 fn first_pass(survey: &Survey, frames: &[usize], tag_size_m: f64) -> SearchPlan {
     let n = frames.len();
     let mut first = vec![false; n];
@@ -274,30 +312,20 @@ fn first_pass(survey: &Survey, frames: &[usize], tag_size_m: f64) -> SearchPlan 
             .push(k);
     }
     let (mut before, mut after, mut sequence_of) = (vec![0; n], vec![0; n], vec![0; n]);
+    let mut neighbours = vec![[None; 2]; n];
     for sequence in sequences.values() {
         let camera = survey.camera(&survey.frames[frames[sequence[0]]]);
-        let k = &camera.intrinsics;
-        let short_m = f64::from(k.width.min(k.height)) / k.fx.max(k.fy) * camera.ceiling_distance_m;
-        let step = ((short_m - 2.0 * tag_size_m) / 3.0).max(0.0);
-        let pose_of = |k: usize| {
-            survey.frames[frames[k]]
-                .odom
-                .map(|odom| odom * camera.vehicle_from_camera)
-        };
-        let mut last: Option<Pose2> = None;
-        for (s, &k) in sequence.iter().enumerate() {
-            let next = sequence.get(s + 1).and_then(|&j| pose_of(j));
-            let take = match (last, pose_of(k), next) {
-                (Some(last), Some(_), Some(next)) => {
-                    last.distance(&next) > step
-                        || wrap_angle(next.theta - last.theta).abs() > 15f64.to_radians()
-                }
-                _ => true,
-            };
-            if take {
-                first[k] = true;
-                last = pose_of(k);
-            }
+        let odom_from_camera: Vec<Option<Pose2>> = sequence
+            .iter()
+            .map(|&k| {
+                survey.frames[frames[k]]
+                    .odom
+                    .map(|odom| odom * camera.vehicle_from_camera)
+            })
+            .collect();
+        let taken = first_pass_of_sequence(camera, tag_size_m, &odom_from_camera);
+        for (&k, take) in sequence.iter().zip(taken) {
+            first[k] = take;
         }
         // Each first-pass frame's span: up to the first-pass frames either side.
         let firsts: Vec<usize> = sequence.iter().copied().filter(|&k| first[k]).collect();
@@ -310,6 +338,10 @@ fn first_pass(survey: &Survey, frames: &[usize], tag_size_m: f64) -> SearchPlan 
                 .get(f + 1)
                 .copied()
                 .unwrap_or(sequence[sequence.len() - 1] + 1);
+            neighbours[k] = [
+                f.checked_sub(1).map(|p| firsts[p]),
+                firsts.get(f + 1).copied(),
+            ];
         }
         for &k in sequence {
             sequence_of[k] = sequence[0];
@@ -320,7 +352,86 @@ fn first_pass(survey: &Survey, frames: &[usize], tag_size_m: f64) -> SearchPlan 
         sequence_of,
         before,
         after,
+        neighbours,
     }
+}
+
+/// How far (metres, by the odometry, in the camera's forward and left axes) the camera
+/// of `camera` may move between two first-pass frames for tags of edge up to
+/// `tag_size_m`: the half-sides of the largest centred rectangle that the lens images
+/// whole on the ceiling (a scaled copy of the footprint's bounding box), less a tag
+/// size each. A tag crossing that rectangle stays whole in view over twice this, so
+/// two first-pass frames see it while the odometry is right, and one even where it
+/// reports only 60 % of the motion (a slipping wheel).
+pub fn first_pass_box_m(camera: &Camera, tag_size_m: f64) -> [f64; 2] {
+    let k = &camera.intrinsics;
+    let (w, h) = (f64::from(k.width), f64::from(k.height));
+    let n = 64;
+    let border: Vec<[f64; 2]> = (0..=n)
+        .flat_map(|i| {
+            let t = f64::from(i) / f64::from(n);
+            [
+                [t * w - 0.5, -0.5],
+                [t * w - 0.5, h - 0.5],
+                [-0.5, t * h - 0.5],
+                [w - 0.5, t * h - 0.5],
+            ]
+        })
+        .filter_map(|pixel| camera.pixel_to_ceiling_in_camera(pixel))
+        .collect();
+    // The footprint's half-extents on either side of the optical axis, then the largest
+    // scale of them that leaves every border point outside the rectangle.
+    let limit = camera.ceiling_distance_m * k.max_radius().min(50.0);
+    let half = |axis: usize| {
+        let (lo, hi) = border.iter().fold((0.0f64, 0.0f64), |(lo, hi), p| {
+            (lo.min(p[axis]), hi.max(p[axis]))
+        });
+        (-lo).min(hi).min(limit)
+    };
+    let (x0, y0) = (half(0), half(1));
+    if !(x0 > 0.0 && y0 > 0.0) {
+        return [0.0, 0.0];
+    }
+    let scale = border
+        .iter()
+        .map(|p| (p[0].abs() / x0).max(p[1].abs() / y0))
+        .fold(1.0f64, f64::min);
+    [
+        (scale * x0 - tag_size_m).max(0.0),
+        (scale * y0 - tag_size_m).max(0.0),
+    ]
+}
+
+/// Which frames of one camera's sequence (their odometry poses of the camera, in order;
+/// `None` without odometry) the first pass searches: the first and the last, every
+/// frame without odometry, and enough others that the camera never moves further than
+/// [`first_pass_box_m`] along either of its axes, or turns more than 15°, between two
+/// of them.
+pub fn first_pass_of_sequence(
+    camera: &Camera,
+    tag_size_m: f64,
+    odom_from_camera: &[Option<Pose2>],
+) -> Vec<bool> {
+    let [reach_x, reach_y] = first_pass_box_m(camera, tag_size_m);
+    let mut taken = vec![false; odom_from_camera.len()];
+    let mut last: Option<Pose2> = None;
+    for (k, &pose) in odom_from_camera.iter().enumerate() {
+        let next = odom_from_camera.get(k + 1).copied().flatten();
+        let take = match (last, pose, next) {
+            (Some(last), Some(_), Some(next)) => {
+                let last_from_next = last.inverse() * next;
+                last_from_next.x.abs() > reach_x
+                    || last_from_next.y.abs() > reach_y
+                    || wrap_angle(last_from_next.theta).abs() > 15f64.to_radians()
+            }
+            _ => true,
+        };
+        if take {
+            taken[k] = true;
+            last = pose;
+        }
+    }
+    taken
 }
 
 /// The rigid transform `b_from_a` that best puts points `a` on points `b` (2-D
@@ -374,7 +485,7 @@ fn apparent_scale(detection: &Detection, size_m: f64) -> f64 {
 /// The vehicle pose a sighting implies, with its corners taken to the tag's height
 /// (`scale`: the marker's apparent scale), and the RMS corner misfit on the ceiling.
 pub fn vehicle_pose(
-    camera: &crate::camera::Camera,
+    camera: &Camera,
     marker: &Marker,
     detection: &Detection,
     scale: f64,

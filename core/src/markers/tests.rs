@@ -68,6 +68,12 @@ fn finds_the_tag_with_its_corners_in_the_tags_order() {
         let found = detect(&image, &camera, &settings(&camera));
         assert_eq!(found.len(), 1, "heading {heading}: {found:?}");
         assert_eq!(found[0].id, tag.id);
+        // The first pass's quick search finds it too: its ring encloses its cells.
+        let quick = DetectorSettings {
+            enclosing_only: true,
+            ..settings(&camera)
+        };
+        assert_eq!(detect(&image, &camera, &quick), found);
         // The first corner is the tag's top-left: (-4, -4) cells from its centre along
         // +x (theta) and +y (theta + pi/2). Turned or mirrored, this fails.
         let marker = Marker {
@@ -143,11 +149,65 @@ fn dark_bits_match_the_comparison_pixel_by_pixel() {
     for _ in 0..200 {
         let pixels: [u8; 64] = std::array::from_fn(|_| rng.range(0.0, 256.0) as u8);
         let thresholds: [u8; 64] = std::array::from_fn(|_| rng.range(0.0, 256.0) as u8);
-        let bits = detect::dark_bits(&pixels, &thresholds);
+        let bits = components::dark_bits(&pixels, &thresholds);
         for k in 0..64 {
             assert_eq!((bits >> k) & 1 == 1, pixels[k] < thresholds[k], "bit {k}");
         }
     }
-    assert_eq!(detect::dark_bits(&[0; 64], &[1; 64]), u64::MAX);
-    assert_eq!(detect::dark_bits(&[1; 64], &[1; 64]), 0);
+    assert_eq!(components::dark_bits(&[0; 64], &[1; 64]), u64::MAX);
+    assert_eq!(components::dark_bits(&[1; 64], &[1; 64]), 0);
+}
+
+#[test]
+fn the_first_pass_sees_each_tag_passage_even_with_a_slipping_wheel() {
+    let camera = camera();
+    let [reach_x, reach_y] = first_pass_box_m(&camera, 0.25);
+    // The simulator's pinhole sees 6.7 m x 5.0 m of a ceiling 2.5 m up.
+    assert!((2.6..3.1).contains(&reach_x), "{reach_x}");
+    assert!((1.8..2.3).contains(&reach_y), "{reach_y}");
+    // Forward, then sideways: a tag crossing the box stays whole over twice the reach;
+    // every such stretch of the drive holds two first-pass frames, and one where the
+    // odometry reports only 60 % of the motion.
+    for (axis, reach) in [(0, reach_x), (1, reach_y)] {
+        for (reported, least) in [(1.0, 2), (0.6, 1)] {
+            let along = |i: usize| 0.1 * i as f64;
+            let pose = |s: f64| match axis {
+                0 => Pose2::new(s, 0.0, 0.0),
+                _ => Pose2::new(0.0, s, 0.0),
+            };
+            let odom: Vec<Option<Pose2>> =
+                (0..300).map(|i| Some(pose(reported * along(i)))).collect();
+            let taken = first_pass_of_sequence(&camera, 0.25, &odom);
+            let first: Vec<f64> = (0..300).filter(|&i| taken[i]).map(along).collect();
+            assert!(first.len() < 300 / 4, "{} of 300 taken", first.len());
+            let mut start = 0.0;
+            while start + 2.0 * reach < along(299) {
+                let seen = first
+                    .iter()
+                    .filter(|&&s| s >= start && s <= start + 2.0 * reach)
+                    .count();
+                assert!(
+                    seen >= least,
+                    "axis {axis}, {reported}: {seen} in {start} m + {}",
+                    2.0 * reach
+                );
+                start += 0.05;
+            }
+        }
+    }
+    // Turning on the spot: a frame at least every 15 degrees.
+    let odom: Vec<Option<Pose2>> = (0..90)
+        .map(|i| Some(Pose2::new(0.0, 0.0, (2.0 * i as f64).to_radians())))
+        .collect();
+    let taken = first_pass_of_sequence(&camera, 0.25, &odom);
+    let turns: Vec<usize> = (0..90).filter(|&i| taken[i]).collect();
+    assert!(
+        turns.windows(2).all(|w| 2 * (w[1] - w[0]) <= 15),
+        "{turns:?}"
+    );
+    // Frames without odometry are all searched.
+    assert_eq!(
+        first_pass_of_sequence(&camera, 0.25, &[None; 5]),
+        vec![true; 5]
+    );
 }
