@@ -359,10 +359,9 @@ fn first_pass(survey: &Survey, frames: &[usize], tag_size_m: f64) -> SearchPlan 
 /// How far (metres, by the odometry, in the camera's forward and left axes) the camera
 /// of `camera` may move between two first-pass frames for tags of edge up to
 /// `tag_size_m`: the half-sides of the largest centred rectangle that the lens images
-/// whole on the ceiling (a scaled copy of the footprint's bounding box), less a tag
-/// size each. A tag crossing that rectangle stays whole in view over twice this, so
-/// two first-pass frames see it while the odometry is right, and one even where it
-/// reports only 60 % of the motion (a slipping wheel).
+/// whole on the ceiling, less a tag size each. A tag crossing that rectangle stays
+/// whole in view over twice this, so two first-pass frames see it while the odometry
+/// is right, and one even where it reports only 60 % of the motion (a slipping wheel).
 pub fn first_pass_box_m(camera: &Camera, tag_size_m: f64) -> [f64; 2] {
     let k = &camera.intrinsics;
     let (w, h) = (f64::from(k.width), f64::from(k.height));
@@ -379,8 +378,10 @@ pub fn first_pass_box_m(camera: &Camera, tag_size_m: f64) -> [f64; 2] {
         })
         .filter_map(|pixel| camera.pixel_to_ceiling_in_camera(pixel))
         .collect();
-    // The footprint's half-extents on either side of the optical axis, then the largest
-    // scale of them that leaves every border point outside the rectangle.
+    // The footprint's half-extents on either side of the optical axis bound the
+    // rectangle; of the rectangles that leave every border point outside, the one of
+    // largest area: for each border point's distance from the forward axis as the
+    // half-height, the half-width the points nearer that axis leave.
     let limit = camera.ceiling_distance_m * k.max_radius().min(50.0);
     let half = |axis: usize| {
         let (lo, hi) = border.iter().fold((0.0f64, 0.0f64), |(lo, hi), p| {
@@ -392,14 +393,25 @@ pub fn first_pass_box_m(camera: &Camera, tag_size_m: f64) -> [f64; 2] {
     if !(x0 > 0.0 && y0 > 0.0) {
         return [0.0, 0.0];
     }
-    let scale = border
+    let [x, y] = border
         .iter()
-        .map(|p| (p[0].abs() / x0).max(p[1].abs() / y0))
-        .fold(1.0f64, f64::min);
-    [
-        (scale * x0 - tag_size_m).max(0.0),
-        (scale * y0 - tag_size_m).max(0.0),
-    ]
+        .map(|p| p[1].abs().min(y0))
+        .chain([y0])
+        .map(|y| {
+            let x = border
+                .iter()
+                .filter(|p| p[1].abs() < y)
+                .fold(x0, |x, p| x.min(p[0].abs()));
+            [x, y]
+        })
+        .fold([0.0, 0.0], |best, r| {
+            if r[0] * r[1] > best[0] * best[1] {
+                r
+            } else {
+                best
+            }
+        });
+    [(x - tag_size_m).max(0.0), (y - tag_size_m).max(0.0)]
 }
 
 /// Which frames of one camera's sequence (their odometry poses of the camera, in order;

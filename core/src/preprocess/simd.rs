@@ -401,9 +401,14 @@ mod x86 {
         super::super::warp::project_pinhole(d, start, step, us, vs)
     }
 
-    #[target_feature(enable = "avx2,fma")]
+    /// [`super::super::warp::project_pinhole`] eight columns at a time, written out: the
+    /// same multiplies and adds in the same order (none fused), so the same bits. Left
+    /// to the compiler, the loop kept its constants on the stack and stored through
+    /// masks, at a quarter of the mosaic build's time.
+    ///
     /// # Safety
     /// The processor must support AVX2 and FMA.
+    #[target_feature(enable = "avx2,fma")]
     pub unsafe fn project_pinhole_avx2(
         d: &super::super::warp::PinholeDirect,
         start: [f64; 2],
@@ -411,7 +416,94 @@ mod x86 {
         us: &mut [f32],
         vs: &mut [f32],
     ) {
-        super::super::warp::project_pinhole(d, start, step, us, vs)
+        use super::super::warp::{PinholeRow, pinhole_at};
+        let row = PinholeRow::new(start, step);
+        let n = us.len().min(vs.len());
+        let (x0, y0) = (_mm256_set1_ps(row.x0), _mm256_set1_ps(row.y0));
+        let (dx, dy) = (_mm256_set1_ps(row.dx), _mm256_set1_ps(row.dy));
+        let [k1, k2, p1, p2, k3] = d.k;
+        let (k1, k2, k3) = (_mm256_set1_ps(k1), _mm256_set1_ps(k2), _mm256_set1_ps(k3));
+        let (two_p1, two_p2) = (_mm256_set1_ps(2.0 * p1), _mm256_set1_ps(2.0 * p2));
+        let (p1, p2) = (_mm256_set1_ps(p1), _mm256_set1_ps(p2));
+        let (one, two, inv_h) = (
+            _mm256_set1_ps(1.0),
+            _mm256_set1_ps(2.0),
+            _mm256_set1_ps(d.inv_h),
+        );
+        let (fx, fy) = (_mm256_set1_ps(d.fx), _mm256_set1_ps(d.fy));
+        let (cx, cy) = (_mm256_set1_ps(d.cx), _mm256_set1_ps(d.cy));
+        let r2_max = _mm256_set1_ps(d.r2_max);
+        let [c0, c1, c2, c3] = d.crop;
+        let (cx0, cy0) = (_mm256_set1_ps(c0), _mm256_set1_ps(c1));
+        let (cx1, cy1) = (_mm256_set1_ps(c2), _mm256_set1_ps(c3));
+        let nan = _mm256_set1_ps(f32::NAN);
+        let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        let mut col = 0;
+        while col + 8 <= n {
+            let c = _mm256_cvtepi32_ps(_mm256_add_epi32(_mm256_set1_epi32(col as i32), lanes));
+            let x = _mm256_add_ps(x0, _mm256_mul_ps(c, dx));
+            let y = _mm256_add_ps(y0, _mm256_mul_ps(c, dy));
+            let xn = _mm256_mul_ps(x, inv_h);
+            let yn = _mm256_mul_ps(y, inv_h);
+            let r2 = _mm256_add_ps(_mm256_mul_ps(xn, xn), _mm256_mul_ps(yn, yn));
+            // 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            let radial = _mm256_add_ps(
+                one,
+                _mm256_mul_ps(
+                    r2,
+                    _mm256_add_ps(
+                        k1,
+                        _mm256_mul_ps(r2, _mm256_add_ps(k2, _mm256_mul_ps(r2, k3))),
+                    ),
+                ),
+            );
+            // xn * radial + 2 p1 xn yn + p2 (r2 + 2 xn xn)
+            let xd = _mm256_add_ps(
+                _mm256_add_ps(
+                    _mm256_mul_ps(xn, radial),
+                    _mm256_mul_ps(_mm256_mul_ps(two_p1, xn), yn),
+                ),
+                _mm256_mul_ps(
+                    p2,
+                    _mm256_add_ps(r2, _mm256_mul_ps(_mm256_mul_ps(two, xn), xn)),
+                ),
+            );
+            // yn * radial + p1 (r2 + 2 yn yn) + 2 p2 xn yn
+            let yd = _mm256_add_ps(
+                _mm256_add_ps(
+                    _mm256_mul_ps(yn, radial),
+                    _mm256_mul_ps(
+                        p1,
+                        _mm256_add_ps(r2, _mm256_mul_ps(_mm256_mul_ps(two, yn), yn)),
+                    ),
+                ),
+                _mm256_mul_ps(_mm256_mul_ps(two_p2, xn), yn),
+            );
+            let ok = _mm256_and_ps(
+                _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_LE_OQ>(r2, r2_max),
+                    _mm256_and_ps(
+                        _mm256_cmp_ps::<_CMP_GE_OQ>(x, cx0),
+                        _mm256_cmp_ps::<_CMP_LE_OQ>(x, cx1),
+                    ),
+                ),
+                _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_GE_OQ>(y, cy0),
+                    _mm256_cmp_ps::<_CMP_LE_OQ>(y, cy1),
+                ),
+            );
+            let u = _mm256_blendv_ps(nan, _mm256_add_ps(_mm256_mul_ps(fx, xd), cx), ok);
+            let v = _mm256_blendv_ps(nan, _mm256_add_ps(_mm256_mul_ps(fy, yd), cy), ok);
+            // SAFETY: col + 8 <= n <= the lengths of us and vs.
+            unsafe {
+                _mm256_storeu_ps(us.as_mut_ptr().add(col), u);
+                _mm256_storeu_ps(vs.as_mut_ptr().add(col), v);
+            }
+            col += 8;
+        }
+        for (k, (u, v)) in us.iter_mut().zip(vs.iter_mut()).enumerate().skip(col) {
+            [*u, *v] = pinhole_at(d, &row, k);
+        }
     }
 
     #[target_feature(enable = "avx512f")]
@@ -531,6 +623,48 @@ mod tests {
             vehicle_from_camera: crate::Pose2::IDENTITY,
             ceiling_distance_m: 2.2,
         }
+    }
+
+    #[test]
+    fn the_avx2_pinhole_projection_gives_the_scalar_bits() {
+        if !Features::detected().avx2_fma() {
+            return skip("project_pinhole_avx2");
+        }
+        let camera = distorted_camera();
+        let whole = ProjectionTable::new(&camera, 0.04);
+        let cropped = whole.cropped(2.0, 1.5);
+        let mut compared = 0usize;
+        for table in [&whole, &cropped] {
+            let Some(d) = table.direct else {
+                panic!("a pinhole lens projects in closed form");
+            };
+            for (row, n) in (0..60).zip([517usize, 8, 7, 640, 1].into_iter().cycle()) {
+                let start = [
+                    whole.footprint_in_camera[0] - 0.05,
+                    whole.footprint_in_camera[1] + row as f64 * 0.05,
+                ];
+                let step = [0.0071, 0.0009];
+                let (mut us, mut vs) = (vec![0f32; n], vec![0f32; n]);
+                // SAFETY: AVX2 and FMA were detected above.
+                unsafe { x86::project_pinhole_avx2(&d, start, step, &mut us, &mut vs) };
+                let (mut su, mut sv) = (vec![0f32; n], vec![0f32; n]);
+                super::super::warp::project_pinhole(&d, start, step, &mut su, &mut sv);
+                for col in 0..n {
+                    assert_eq!(
+                        us[col].to_bits(),
+                        su[col].to_bits(),
+                        "row {row} col {col}: u"
+                    );
+                    assert_eq!(
+                        vs[col].to_bits(),
+                        sv[col].to_bits(),
+                        "row {row} col {col}: v"
+                    );
+                    compared += usize::from(su[col].is_finite());
+                }
+            }
+        }
+        assert!(compared > 5_000, "{compared} projected points");
     }
 
     #[test]

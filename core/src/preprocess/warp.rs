@@ -27,7 +27,7 @@ pub struct ProjectionTable {
     /// Footprint bounding box in camera axes: `[x_min, y_min, x_max, y_max]`.
     pub footprint_in_camera: [f64; 4],
     /// For pinhole lenses the closed-form projection is cheaper than the table.
-    direct: Option<PinholeDirect>,
+    pub(super) direct: Option<PinholeDirect>,
     /// Points outside this camera-axes rectangle are not used (see [`ProjectionTable::cropped`]).
     crop: Option<[f64; 4]>,
     /// The image rows `[first, end)` the footprint reads from.
@@ -223,6 +223,47 @@ impl ProjectionTable {
     }
 }
 
+/// A row of ceiling points in `f32`: `(x0 + col * dx, y0 + col * dy)` in camera axes.
+pub(super) struct PinholeRow {
+    pub(super) x0: f32,
+    pub(super) y0: f32,
+    pub(super) dx: f32,
+    pub(super) dy: f32,
+}
+
+impl PinholeRow {
+    pub(super) fn new(start: [f64; 2], step: [f64; 2]) -> PinholeRow {
+        PinholeRow {
+            x0: start[0] as f32,
+            y0: start[1] as f32,
+            dx: step[0] as f32,
+            dy: step[1] as f32,
+        }
+    }
+}
+
+/// The pixel of column `col` of `row`, NaN where the lens does not image it or it lies
+/// outside the crop.
+#[inline(always)]
+pub(super) fn pinhole_at(d: &PinholeDirect, row: &PinholeRow, col: usize) -> [f32; 2] {
+    let [k1, k2, p1, p2, k3] = d.k;
+    let [cx0, cy0, cx1, cy1] = d.crop;
+    let c = col as i32 as f32; // via i32: converts eight at a time
+    let (x, y) = (row.x0 + c * row.dx, row.y0 + c * row.dy);
+    let xn = x * d.inv_h;
+    let yn = y * d.inv_h;
+    let r2 = xn * xn + yn * yn;
+    let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+    let xd = xn * radial + 2.0 * p1 * xn * yn + p2 * (r2 + 2.0 * xn * xn);
+    let yd = yn * radial + p1 * (r2 + 2.0 * yn * yn) + 2.0 * p2 * xn * yn;
+    let ok = r2 <= d.r2_max && x >= cx0 && x <= cx1 && y >= cy0 && y <= cy1;
+    if ok {
+        [d.fx * xd + d.cx, d.fy * yd + d.cy]
+    } else {
+        [f32::NAN; 2]
+    }
+}
+
 /// The closed-form pinhole projection of a row of ceiling points.
 #[inline(always)]
 pub(super) fn project_pinhole(
@@ -232,26 +273,9 @@ pub(super) fn project_pinhole(
     us: &mut [f32],
     vs: &mut [f32],
 ) {
-    let (x0, y0, dx, dy) = (
-        start[0] as f32,
-        start[1] as f32,
-        step[0] as f32,
-        step[1] as f32,
-    );
-    let [k1, k2, p1, p2, k3] = d.k;
-    let [cx0, cy0, cx1, cy1] = d.crop;
+    let row = PinholeRow::new(start, step);
     for (col, (u, v)) in us.iter_mut().zip(vs.iter_mut()).enumerate() {
-        let c = col as i32 as f32; // via i32: converts eight at a time
-        let (x, y) = (x0 + c * dx, y0 + c * dy);
-        let xn = x * d.inv_h;
-        let yn = y * d.inv_h;
-        let r2 = xn * xn + yn * yn;
-        let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
-        let xd = xn * radial + 2.0 * p1 * xn * yn + p2 * (r2 + 2.0 * xn * xn);
-        let yd = yn * radial + p1 * (r2 + 2.0 * yn * yn) + 2.0 * p2 * xn * yn;
-        let ok = r2 <= d.r2_max && x >= cx0 && x <= cx1 && y >= cy0 && y <= cy1;
-        *u = if ok { d.fx * xd + d.cx } else { f32::NAN };
-        *v = if ok { d.fy * yd + d.cy } else { f32::NAN };
+        [*u, *v] = pinhole_at(d, &row, col);
     }
 }
 
