@@ -300,23 +300,21 @@ pub(super) fn components(dark: &DarkMask, w: usize, h: usize) -> Labelled {
     }
     row_start.push(runs.len());
     let mut parent: Vec<usize> = (0..runs.len()).collect();
-    // The runs' ends packed together; the merge of two rows advances without branching
-    // (which of two runs ends first is a coin toss on rock).
-    let ends: Vec<[u32; 2]> = runs.iter().map(|r| [r.x0 as u32, r.x1 as u32]).collect();
     let mut links = vec![0u32; runs.len()];
     for y in 1..h {
         let (mut a, a_end) = (row_start[y - 1], row_start[y]);
         let (mut b, b_end) = (row_start[y], row_start[y + 1]);
         while a < a_end && b < b_end {
-            let ([a0, a1], [b0, b1]) = (ends[a], ends[b]);
-            if a0 < b1 && b0 < a1 {
+            if runs[a].x0 < runs[b].x1 && runs[b].x0 < runs[a].x1 {
                 links[b] += 1;
                 let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
                 parent[ra.max(rb)] = ra.min(rb);
             }
-            let a_first = usize::from(a1 <= b1);
-            a += a_first;
-            b += 1 - a_first;
+            if runs[a].x1 <= runs[b].x1 {
+                a += 1;
+            } else {
+                b += 1;
+            }
         }
     }
     // Unions point the larger root at the smaller, and path halving keeps every
