@@ -195,6 +195,12 @@ pub struct RegisterParams {
     pub rot_step_rad: f64,
     /// Confidence (`1 - best/alt`) a registration needs to become an edge. Default 0.15.
     pub min_confidence: f64,
+    /// Divide each camera's flat field (the mean of its frames) out of the frames
+    /// before registering them. Default on.
+    pub flat_field: bool,
+    /// Refine each rigid registration by the affine misfit of the two frames, whose
+    /// rotation the ceiling's relief cannot bias. Default on.
+    pub affine: bool,
 }
 
 impl Default for RegisterParams {
@@ -207,6 +213,8 @@ impl Default for RegisterParams {
             rot_rad: 0.035,
             rot_step_rad: 0.0035,
             min_confidence: 0.15,
+            flat_field: true,
+            affine: true,
         }
     }
 }

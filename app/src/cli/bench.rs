@@ -229,6 +229,7 @@ pub fn poses(frames: usize, anchor_every: usize) -> Result<()> {
                 },
                 from_from_to: Pose2::new(z.x + rng.gauss(0.0005), z.y + rng.gauss(0.0005), z.theta),
                 sigma_m: 0.003,
+                sigma_across_m: 0.003,
                 sigma_rad: 0.003,
                 confidence: 0.5,
                 score: 10.0,
@@ -355,9 +356,9 @@ pub fn register(frames: usize, spacing_m: f64) -> Result<()> {
         let map = FrameMap::new(&images[a], &camera, &table, truth(a), &params.mosaic);
         let t = truth(b);
         let guess = Pose2::new(t.x + 0.03, t.y - 0.01, 0.005);
-        register(&map, &images[b], &camera, guess, &params)
+        register(&map, &images[b], &camera, &table, guess, &params)
             .ok()
-            .map(|(z, ..)| z.distance(&truth(a).between(&t)))
+            .map(|r| r.from_from_to.distance(&truth(a).between(&t)))
     };
     let start = Instant::now();
     let serial: Vec<Option<f64>> = pairs.iter().map(one).collect();

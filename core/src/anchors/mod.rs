@@ -185,6 +185,23 @@ impl EdgeResidual {
     }
 }
 
+/// A registration's standard deviations along its vehicle `from`'s axes: the
+/// position's along the motion and across it, projected (without their correlation).
+fn registration_sigma(r: &Registration) -> [f64; 3] {
+    let (x, y) = (r.from_from_to.x, r.from_from_to.y);
+    let d = x.hypot(y);
+    let (along, across) = (r.sigma_m, r.sigma_across_m.min(r.sigma_m));
+    if d < 1e-9 {
+        return [along, along, r.sigma_rad];
+    }
+    let (c, s) = (x / d, y / d);
+    [
+        (along * along * c * c + across * across * s * s).sqrt(),
+        (along * along * s * s + across * across * c * c).sqrt(),
+        r.sigma_rad,
+    ]
+}
+
 /// The Cauchy loss' scale, in an edge's standard deviations: `rho(r) = c²/2 ·
 /// ln(1 + (r/c)²)`, weight `1 / (1 + (r/c)²)`. Cauchy rather than Huber because a
 /// slipping wheel is wrong by tens of sigmas over many consecutive edges: Huber keeps a
@@ -432,7 +449,7 @@ pub fn solve_reference_poses_reviewed(
                 a,
                 b,
                 z: r.from_from_to,
-                sigma: [r.sigma_m, r.sigma_m, r.sigma_rad],
+                sigma: registration_sigma(r),
                 review: None,
             });
         }

@@ -252,6 +252,7 @@ fn registrations(truth: &[Pose2], wrong: Option<usize>) -> Vec<Registration> {
                 },
                 from_from_to: z,
                 sigma_m: 0.0007,
+                sigma_across_m: 0.0007,
                 sigma_rad: 0.0005,
                 confidence: 0.5,
                 score: 10.0,

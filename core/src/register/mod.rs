@@ -19,6 +19,9 @@ use std::collections::HashMap;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
+pub mod affine;
+mod flat_field;
+
 /// Two reference frames to register, by index into the survey's frames.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Pair {
@@ -35,8 +38,21 @@ pub struct Registration {
     pub pair: Pair,
     /// `from_from_to`: the vehicle of `to` in the frame of the vehicle of `from`.
     pub from_from_to: Pose2,
-    /// Standard deviation of the position, metres, and of the heading, radians.
+    /// Standard deviation of the position along the motion (the largest), and across
+    /// it, metres, and of the heading, radians.
     pub sigma_m: f64,
+    pub sigma_across_m: f64,
+    pub sigma_rad: f64,
+    pub confidence: f64,
+    pub score: f64,
+}
+
+/// What [`register`] measured of one pair.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Registered {
+    pub from_from_to: Pose2,
+    pub sigma_m: f64,
+    pub sigma_across_m: f64,
     pub sigma_rad: f64,
     pub confidence: f64,
     pub score: f64,
@@ -94,6 +110,7 @@ fn search_params(params: &Params) -> RefineParams {
 pub struct FrameMap {
     level: RefineLevel,
     world_from_vehicle: Pose2,
+    world_from_camera: Pose2,
 }
 
 impl FrameMap {
@@ -105,10 +122,11 @@ impl FrameMap {
         world_from_vehicle: Pose2,
         mosaic: &MosaicParams,
     ) -> FrameMap {
+        let world_from_camera = world_from_vehicle * camera.vehicle_from_camera;
         let prepared = prepare_frame(
             image,
             table,
-            &(world_from_vehicle * camera.vehicle_from_camera),
+            &world_from_camera,
             mosaic.resolution_m,
             mosaic.l_patch,
             mosaic.gamma_r,
@@ -126,6 +144,7 @@ impl FrameMap {
         FrameMap {
             level: RefineLevel::new(None, prepared.rect.c0, prepared.rect.q0, layers),
             world_from_vehicle,
+            world_from_camera,
         }
     }
 }
@@ -158,9 +177,10 @@ pub fn register(
     map: &FrameMap,
     image: &GrayImage,
     camera: &Camera,
+    table: &ProjectionTable,
     world_from_vehicle: Pose2,
     params: &Params,
-) -> Result<(Pose2, f64, f64, f64, f64), String> {
+) -> Result<Registered, String> {
     let search = search_params(params);
     let r = params.mosaic.resolution_m;
     let fit = refine(
@@ -208,14 +228,108 @@ pub fn register(
     let sigma_px = ((rise / cx + rise / cy) / 2.0).sqrt();
     let from_from_to_guess = map.world_from_vehicle.between(&world_from_vehicle);
     let span = from_from_to_guess.x.hypot(from_from_to_guess.y);
+    // The relief's error is a scaling of the motion: across it, only the fit's own.
     let sigma_m = (sigma_px * r).max(SIGMA_FLOOR_M + SIGMA_PER_M * span);
+    let sigma_across_m = (sigma_px * r).max(SIGMA_FLOOR_M);
     let sigma_rad = if ck > 0.0 {
         ((rise / ck).sqrt() * search.rot_step_rad).max(SIGMA_FLOOR_RAD)
     } else {
         search.rot_rad.max(search.rot_step_rad)
     };
-    let from_from_to = map.world_from_vehicle.between(&fit.refined);
-    Ok((from_from_to, sigma_m, sigma_rad, fit.confidence, fit.score))
+    // The affine misfit refines the fit where the frames overlap widely; the heading's
+    // sigma stays the rigid fit's (the relief's slopes bias both alike, in step along
+    // the gallery).
+    let refined = params
+        .register
+        .affine
+        .then(|| affine_correction(map, image, camera, table, &fit.refined, params))
+        .flatten()
+        .unwrap_or(fit.refined);
+    Ok(Registered {
+        from_from_to: map.world_from_vehicle.between(&refined),
+        sigma_m,
+        sigma_across_m,
+        sigma_rad,
+        confidence: fit.confidence,
+        score: fit.score,
+    })
+}
+
+/// The part of a frame the affine misfit is fitted over, as a multiple of
+/// [`REGISTER_PATCH_M`] (6 m × 4.5 m): all of a pinhole's footprint on a ceiling 2.5 m
+/// away, and not a fisheye's far field, where the ceiling is resolved coarsely and the
+/// projection's interpolation errors move with the camera.
+pub const AFFINE_PATCH_SCALE: f64 = 1.5;
+
+/// `b` (the registered frame, at `world_from_vehicle`) warped again and aligned with
+/// the map's frame by an affine misfit ([`affine`]): the vehicle's pose moved by the
+/// misfit's shift and by the rotation a depth gradient cannot fake. `None` where the
+/// misfit cannot be fitted (too little overlap, a singular fit, no motion).
+fn affine_correction(
+    map: &FrameMap,
+    image: &GrayImage,
+    camera: &Camera,
+    table: &ProjectionTable,
+    world_from_vehicle: &Pose2,
+    params: &Params,
+) -> Option<Pose2> {
+    let r = params.mosaic.resolution_m;
+    let world_from_camera = *world_from_vehicle * camera.vehicle_from_camera;
+    let b = prepare_frame(
+        image,
+        table,
+        &world_from_camera,
+        r,
+        params.mosaic.l_patch,
+        params.mosaic.gamma_r,
+        None,
+    );
+    let mut b = b;
+    let half = REGISTER_PATCH_M.map(|m| AFFINE_PATCH_SCALE * m / 2.0);
+    let camera_from_world = world_from_camera.inverse();
+    let w = (b.rect.width as usize).max(1);
+    for (i, v) in b.valid.iter_mut().enumerate() {
+        let (col, row) = ((i % w) as i64 + b.rect.c0, (i / w) as i64 + b.rect.q0);
+        let point_in_world = [(col as f64 + 0.5) * r, -(row as f64 + 0.5) * r];
+        let [forward, left] = camera_from_world.transform(point_in_world);
+        if forward.abs() > half[0] || left.abs() > half[1] {
+            *v = 0;
+        }
+    }
+    let layers = &map.level.layers;
+    let grid_a = affine::GridImage {
+        c0: map.level.c0,
+        q0: map.level.q0,
+        width: layers.width as usize,
+        height: layers.height as usize,
+        value: &layers.m,
+        valid: &layers.v,
+    };
+    let grid_b = affine::GridImage {
+        c0: b.rect.c0,
+        q0: b.rect.q0,
+        width: b.rect.width as usize,
+        height: b.rect.height as usize,
+        value: &b.value,
+        valid: &b.valid,
+    };
+    let misfit = affine::affine_misfit(&grid_a, &grid_b, r)?;
+    let t_world = [
+        world_from_camera.x - map.world_from_camera.x,
+        world_from_camera.y - map.world_from_camera.y,
+    ];
+    let rotation = misfit.rotation(t_world)?;
+    // The camera moved by the misfit: x + shift + rotation J (x - centre).
+    let (dx, dy) = (
+        world_from_camera.x - misfit.centre[0],
+        world_from_camera.y - misfit.centre[1],
+    );
+    let moved = Pose2::new(
+        world_from_camera.x + misfit.shift[0] - rotation * dy,
+        world_from_camera.y + misfit.shift[1] + rotation * dx,
+        world_from_camera.theta + rotation,
+    );
+    Some(moved * camera.vehicle_from_camera.inverse())
 }
 
 /// The pairs to register: each reference frame with the next `neighbours` frames of its
@@ -361,6 +475,15 @@ pub fn register_pairs(
         .iter()
         .map(|c| ProjectionTable::new(c, params.mosaic.resolution_m * 4.0))
         .collect();
+    let flats: Vec<Option<flat_field::FlatField>> = (0..survey.manifest.cameras.len())
+        .map(|camera| {
+            params
+                .register
+                .flat_field
+                .then(|| flat_field::of_camera(survey, pairs, camera))
+                .flatten()
+        })
+        .collect();
     let mut by_from: Vec<(usize, Vec<Pair>)> = Vec::new();
     let mut index: HashMap<usize, usize> = HashMap::new();
     for p in pairs {
@@ -391,9 +514,15 @@ pub fn register_pairs(
             .par_iter()
             .map(|&i| {
                 let frame = &survey.frames[i];
+                let flat = flats.get(frame.camera).and_then(|f| f.as_ref());
                 (
                     i,
-                    crate::imageio::load_gray(&survey.image_path(frame)).map(Arc::new),
+                    crate::imageio::load_gray(&survey.image_path(frame)).map(|image| {
+                        Arc::new(match flat {
+                            Some(f) => f.flattened(&image),
+                            None => image,
+                        })
+                    }),
                 )
             })
             .collect();
@@ -429,17 +558,17 @@ pub fn register_pairs(
                         let out = match (images.get(&p.to), guess.world_from_vehicle[p.to]) {
                             (Some(Ok(image_b)), Some(pose_b)) => {
                                 let camera_b = &survey.manifest.cameras[frame_b.camera];
-                                match register(&map, image_b, camera_b, pose_b, params) {
-                                    Ok((from_from_to, sigma_m, sigma_rad, confidence, score)) => {
-                                        Ok(Registration {
-                                            pair: *p,
-                                            from_from_to,
-                                            sigma_m,
-                                            sigma_rad,
-                                            confidence,
-                                            score,
-                                        })
-                                    }
+                                let table_b = &tables[frame_b.camera];
+                                match register(&map, image_b, camera_b, table_b, pose_b, params) {
+                                    Ok(r) => Ok(Registration {
+                                        pair: *p,
+                                        from_from_to: r.from_from_to,
+                                        sigma_m: r.sigma_m,
+                                        sigma_across_m: r.sigma_across_m,
+                                        sigma_rad: r.sigma_rad,
+                                        confidence: r.confidence,
+                                        score: r.score,
+                                    }),
                                     Err(reason) => fail(p, reason),
                                 }
                             }
@@ -594,8 +723,14 @@ mod tests {
                 truth.y + guess_error[1],
                 guess_error[2],
             );
-            let (from_from_to, sigma_m, sigma_rad, confidence, _) =
-                register(&map, &frames[k], &camera, guess, &params).unwrap();
+            let table = ProjectionTable::new(&camera, params.mosaic.resolution_m * 4.0);
+            let Registered {
+                from_from_to,
+                sigma_m,
+                sigma_rad,
+                confidence,
+                ..
+            } = register(&map, &frames[k], &camera, &table, guess, &params).unwrap();
             let expected = Pose2::new(0.5 * k as f64, 0.0, 0.0);
             let error_m = from_from_to.distance(&expected);
             let error_rad = angle_diff(from_from_to.theta, 0.0).abs();
@@ -707,7 +842,14 @@ mod tests {
             Pose2::new(3.0, 0.2, 0.0),
             &params.mosaic,
         );
-        let got = register(&map, &flat, &camera, Pose2::new(3.5, 0.2, 0.0), &params);
+        let got = register(
+            &map,
+            &flat,
+            &camera,
+            &table,
+            Pose2::new(3.5, 0.2, 0.0),
+            &params,
+        );
         assert!(got.is_err(), "{got:?}");
     }
 
@@ -716,10 +858,12 @@ mod tests {
         let (camera, frames, params, map) = map_and_frames(0.5);
         // The guess is 0.6 m off, twice the window's half-range: the true pose is
         // outside, and the best fit inside sits on its edge or is ambiguous.
+        let table = ProjectionTable::new(&camera, params.mosaic.resolution_m * 4.0);
         let got = register(
             &map,
             &frames[1],
             &camera,
+            &table,
             Pose2::new(4.1, 0.2, 0.0),
             &params,
         );

@@ -1,0 +1,313 @@
+//! What the rigid registration cannot see: the affine misfit of two registered frames on
+//! the ceiling grid, found by Gauss–Newton image alignment. Where the back is not the
+//! plane the mosaic assumes, the apparent motion of a point is the camera's motion
+//! scaled by `1 - h/Z` of its depth `Z`, so a ceiling that slopes across the overlap
+//! turns the apparent motion (a rotation bias) and one that slopes along it stretches it.
+//! From the misfit's linear part this module reads the rotation the relief cannot bias.
+
+/// The misfit `d(x) = shift + linear · (x - centre)` (world metres) that takes a point
+/// of the registered frame `b` to where frame `a` shows the same ceiling: `b(x) = a(x +
+/// d(x))`, with the standard deviations of its parameters.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AffineMisfit {
+    /// World position the misfit is centred on (the overlap's centroid), metres.
+    pub centre: [f64; 2],
+    pub shift: [f64; 2],
+    /// Row-major: `[[dxx, dxy], [dyx, dyy]]`.
+    pub linear: [[f64; 2]; 2],
+    /// Standard deviations of `shift` (metres) and of the linear part's entries.
+    pub sigma_shift: f64,
+    pub sigma_linear: f64,
+    /// Pixels the fit used.
+    pub pixels: usize,
+}
+
+impl AffineMisfit {
+    /// The rotation frame `b` needs (radians, anticlockwise), read where a depth
+    /// gradient cannot fake one: with `t_world` the motion of `b`'s camera centre from
+    /// `a`'s, the relief displaces every point along `t_world` only (by `-t (g·(x -
+    /// centre)) / h` for a depth gradient `g`), so the rotation is how the misfit across
+    /// the motion varies along it. (Along the motion, the misfit's stretch is `-(depth
+    /// change) / h`.) `None` where the motion is too short to give a direction.
+    pub fn rotation(&self, t_world: [f64; 2]) -> Option<f64> {
+        let len = t_world[0].hypot(t_world[1]);
+        if len < 0.05 {
+            return None;
+        }
+        let u = [t_world[0] / len, t_world[1] / len];
+        let n = [-u[1], u[0]];
+        let l = &self.linear;
+        Some(n[0] * (l[0][0] * u[0] + l[0][1] * u[1]) + n[1] * (l[1][0] * u[0] + l[1][1] * u[1]))
+    }
+}
+
+/// A frame's pixels on the level's global grid (pixel `(c, q)` centred at world
+/// `((c + 0.5) r, -(q + 0.5) r)`).
+pub struct GridImage<'a> {
+    pub c0: i64,
+    pub q0: i64,
+    pub width: usize,
+    pub height: usize,
+    pub value: &'a [u8],
+    /// Non-zero where the pixel is seen.
+    pub valid: &'a [u8],
+}
+
+impl GridImage<'_> {
+    fn at(&self, c: i64, q: i64) -> Option<f64> {
+        let (x, y) = (c - self.c0, q - self.q0);
+        if x < 0 || y < 0 || x as usize >= self.width || y as usize >= self.height {
+            return None;
+        }
+        let i = y as usize * self.width + x as usize;
+        match (self.valid.get(i), self.value.get(i)) {
+            (Some(&v), Some(&m)) if v != 0 => Some(m as f64),
+            _ => None,
+        }
+    }
+
+    /// Bilinear sample and gradient (per pixel) at global pixel coordinates.
+    fn sample(&self, c: f64, q: f64) -> Option<(f64, f64, f64)> {
+        // Pixel centres at integer + 0.5: the sample between the four around.
+        let (fc, fq) = (c - 0.5, q - 0.5);
+        let (c0, q0) = (fc.floor(), fq.floor());
+        let (ac, aq) = (fc - c0, fq - q0);
+        let (ci, qi) = (c0 as i64, q0 as i64);
+        let p00 = self.at(ci, qi)?;
+        let p10 = self.at(ci + 1, qi)?;
+        let p01 = self.at(ci, qi + 1)?;
+        let p11 = self.at(ci + 1, qi + 1)?;
+        let top = p00 + ac * (p10 - p00);
+        let bottom = p01 + ac * (p11 - p01);
+        let value = top + aq * (bottom - top);
+        let gc = (p10 - p00) * (1.0 - aq) + (p11 - p01) * aq;
+        let gq = bottom - top;
+        Some((value, gc, gq))
+    }
+}
+
+/// Samples every this many pixels in each direction: neighbouring pixels of the grid
+/// share most of a camera pixel, so denser sampling adds time, not information.
+const STRIDE: usize = 2;
+/// How many grid pixels a camera pixel's blur correlates, for honest sigmas.
+const CORRELATED_SAMPLES: f64 = 4.0;
+
+/// The affine misfit of `b` against `a` (both on one grid of `resolution_m`), by
+/// Gauss–Newton from zero, with a Huber weight on the intensity residuals. `None` where
+/// too little overlaps or the fit is singular.
+pub fn affine_misfit(a: &GridImage, b: &GridImage, resolution_m: f64) -> Option<AffineMisfit> {
+    // The samples of b that a sees, in global pixel coordinates.
+    let mut samples: Vec<(f64, f64, f64)> = Vec::new();
+    for y in (STRIDE / 2..b.height).step_by(STRIDE) {
+        for x in (STRIDE / 2..b.width).step_by(STRIDE) {
+            let i = y * b.width + x;
+            if b.valid.get(i).copied().unwrap_or(0) == 0 {
+                continue;
+            }
+            let (c, q) = (
+                (b.c0 + x as i64) as f64 + 0.5,
+                (b.q0 + y as i64) as f64 + 0.5,
+            );
+            if a.sample(c, q).is_some() {
+                samples.push((c, q, b.value.get(i).copied().unwrap_or(0) as f64));
+            }
+        }
+    }
+    if samples.len() < 2000 {
+        return None;
+    }
+    let n = samples.len() as f64;
+    let (mc, mq) = samples
+        .iter()
+        .fold((0.0, 0.0), |s, p| (s.0 + p.0 / n, s.1 + p.1 / n));
+    // Parameters in pixels: shift (c, q), linear [[cc, cq], [qc, qq]].
+    let mut p = [0.0f64; 6];
+    let mut huber = f64::INFINITY;
+    let mut last = None;
+    for iteration in 0..8 {
+        let mut h = nalgebra::Matrix6::<f64>::zeros();
+        let mut g = nalgebra::Vector6::<f64>::zeros();
+        let mut abs_residuals = Vec::with_capacity(if iteration == 0 { samples.len() } else { 0 });
+        let (mut sum_sq, mut used) = (0.0, 0usize);
+        for &(c, q, target) in &samples {
+            let (dc, dq) = (c - mc, q - mq);
+            let wc = c + p[0] + p[2] * dc + p[3] * dq;
+            let wq = q + p[1] + p[4] * dc + p[5] * dq;
+            let Some((value, gc, gq)) = a.sample(wc, wq) else {
+                continue;
+            };
+            let e = value - target;
+            if iteration == 0 {
+                abs_residuals.push(e.abs());
+            }
+            let w = if e.abs() <= huber {
+                1.0
+            } else {
+                huber / e.abs()
+            };
+            let j = nalgebra::Vector6::new(gc, gq, gc * dc, gc * dq, gq * dc, gq * dq);
+            h += w * j * j.transpose();
+            g += w * e * j;
+            sum_sq += w * e * e;
+            used += 1;
+        }
+        if used < 2000 {
+            return None;
+        }
+        if iteration == 0 {
+            let mid = abs_residuals.len() / 2;
+            let (_, median, _) = abs_residuals.select_nth_unstable_by(mid, f64::total_cmp);
+            huber = (1.5 * 1.4826 * *median).max(1.0);
+        }
+        let cholesky = h.cholesky()?;
+        let step = cholesky.solve(&g);
+        for (k, s) in step.iter().enumerate() {
+            p[k] -= s;
+        }
+        let variance = sum_sq / (used as f64 - 6.0).max(1.0) * CORRELATED_SAMPLES;
+        last = Some((cholesky.inverse() * variance, used));
+        if step.iter().take(2).all(|s| s.abs() < 1e-3)
+            && step.iter().skip(2).all(|s| s.abs() < 1e-6)
+        {
+            break;
+        }
+    }
+    let (covariance, used) = last?;
+    // Grid pixels to world metres: x = r (c + 0.5), y = -r (q + 0.5), so shifts scale by
+    // (r, -r) and the linear part's off-diagonal entries change sign.
+    let r = resolution_m;
+    let sigma_shift = ((covariance[(0, 0)] + covariance[(1, 1)]) / 2.0).sqrt() * r;
+    let sigma_linear =
+        ((covariance[(2, 2)] + covariance[(3, 3)] + covariance[(4, 4)] + covariance[(5, 5)]) / 4.0)
+            .sqrt();
+    Some(AffineMisfit {
+        centre: [r * mc, -r * mq],
+        shift: [r * p[0], -r * p[1]],
+        linear: [[p[2], -p[3]], [-p[4], p[5]]],
+        sigma_shift,
+        sigma_linear,
+        pixels: used,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A smooth random texture on the grid, sampled at arbitrary points.
+    fn texture(c: f64, q: f64) -> f64 {
+        let mut v = 128.0;
+        for (k, (fx, fy, ph)) in [
+            (0.31, 0.17, 0.3),
+            (0.13, -0.29, 1.1),
+            (-0.21, 0.23, 2.0),
+            (0.07, 0.11, 0.7),
+            (0.41, 0.05, 2.9),
+        ]
+        .iter()
+        .enumerate()
+        {
+            v += (30.0 - 4.0 * k as f64) * (fx * c + fy * q + ph).sin();
+        }
+        v.clamp(0.0, 255.0)
+    }
+
+    fn grid(
+        c0: i64,
+        q0: i64,
+        w: usize,
+        h: usize,
+        warp: impl Fn(f64, f64) -> (f64, f64),
+    ) -> (Vec<u8>, Vec<u8>) {
+        let mut value = vec![0u8; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let (c, q) = ((c0 + x as i64) as f64 + 0.5, (q0 + y as i64) as f64 + 0.5);
+                let (sc, sq) = warp(c, q);
+                value[y * w + x] = texture(sc, sq).round() as u8;
+            }
+        }
+        (value, vec![1u8; w * h])
+    }
+
+    #[test]
+    fn a_known_affine_misfit_is_recovered() {
+        let r = 0.01;
+        let (va, ma) = grid(0, 0, 300, 240, |c, q| (c, q));
+        // b(x) = a(x + d(x)) with d = shift + linear (x - centre), in pixels.
+        let (shift, lin) = ([0.4, -0.3], [[0.002, -0.003], [0.001, -0.0015]]);
+        let (centre_c, centre_q) = (150.5, 120.5);
+        let (vb, mb) = grid(40, 30, 220, 180, |c, q| {
+            let (dc, dq) = (c - centre_c, q - centre_q);
+            (
+                c + shift[0] + lin[0][0] * dc + lin[0][1] * dq,
+                q + shift[1] + lin[1][0] * dc + lin[1][1] * dq,
+            )
+        });
+        let a = GridImage {
+            c0: 0,
+            q0: 0,
+            width: 300,
+            height: 240,
+            value: &va,
+            valid: &ma,
+        };
+        let b = GridImage {
+            c0: 40,
+            q0: 30,
+            width: 220,
+            height: 180,
+            value: &vb,
+            valid: &mb,
+        };
+        let fit = affine_misfit(&a, &b, r).unwrap();
+        // The centroid of b's samples is its centre (150, 120) in pixels.
+        assert!((fit.centre[0] - 1.5).abs() < 0.01 && (fit.centre[1] + 1.2).abs() < 0.01);
+        assert!(
+            (fit.shift[0] - shift[0] * r).abs() < 2e-5,
+            "{:?}",
+            fit.shift
+        );
+        assert!(
+            (fit.shift[1] + shift[1] * r).abs() < 2e-5,
+            "{:?}",
+            fit.shift
+        );
+        let expected = [[lin[0][0], -lin[0][1]], [-lin[1][0], lin[1][1]]];
+        for i in 0..2 {
+            for j in 0..2 {
+                assert!(
+                    (fit.linear[i][j] - expected[i][j]).abs() < 1e-4,
+                    "{:?} against {expected:?}",
+                    fit.linear
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_depth_gradient_does_not_rotate() {
+        // Motion t along world x, a ceiling 2.5 m away rising 1 cm a metre along x and
+        // 2 cm a metre across: d = -t (g·x) / h plus a true rotation of 1 mrad.
+        let (t, h, g, rot) = (0.5, 2.5, [0.01, 0.02], 0.001);
+        let misfit = AffineMisfit {
+            centre: [0.0, 0.0],
+            shift: [0.0, 0.0],
+            linear: [[-t * g[0] / h, -t * g[1] / h - rot], [rot, 0.0]],
+            sigma_shift: 0.0,
+            sigma_linear: 0.0,
+            pixels: 0,
+        };
+        assert!((misfit.rotation([t, 0.0]).unwrap() - rot).abs() < 1e-12);
+        // The antisymmetric part, which a rigid fit reads, is biased by t g_y / (2 h).
+        let antisymmetric = (misfit.linear[1][0] - misfit.linear[0][1]) / 2.0;
+        assert!((antisymmetric - rot - t * g[1] / (2.0 * h)).abs() < 1e-12);
+        // The same seen driving along y.
+        let misfit = AffineMisfit {
+            linear: [[0.0, -rot], [rot - t * g[0] / h, -t * g[1] / h]],
+            ..misfit
+        };
+        assert!((misfit.rotation([0.0, t]).unwrap() - rot).abs() < 1e-12);
+        assert!(misfit.rotation([0.01, 0.0]).is_none());
+    }
+}

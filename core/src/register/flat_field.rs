@@ -1,0 +1,184 @@
+//! The flat field of a camera: what its lamp, vignetting and sensor put in every frame
+//! alike, as the mean of the frames to register, blurred. Registration divides it out
+//! first. A pattern fixed to the camera moves with it, so it pulls a fit towards no
+//! motion at all; in the simulator's frames it biased the affine misfit's rotation by
+//! 0.4 mrad a pair, and divided out the bias is gone.
+
+use super::Pair;
+use crate::imageio::GrayImage;
+use crate::survey::Survey;
+use rayon::prelude::*;
+
+/// Frames averaged per camera, at most.
+const FRAMES: usize = 64;
+/// Half-width of the box blur (applied twice), pixels: wider than the ceiling's texture,
+/// narrower than the lamp's falloff.
+const BLUR_HALF_PX: usize = 15;
+
+/// A camera's gain per pixel: the mean image's mean over the mean image.
+pub struct FlatField {
+    width: u32,
+    height: u32,
+    gain: Vec<f32>,
+}
+
+/// The flat field of `camera` from up to [`FRAMES`] of the frames `pairs` register;
+/// `None` with fewer than 8 such frames (too few to average the ceiling away) or no
+/// readable image.
+pub fn of_camera(survey: &Survey, pairs: &[Pair], camera: usize) -> Option<FlatField> {
+    let mut frames: Vec<usize> = pairs
+        .iter()
+        .flat_map(|p| [p.from, p.to])
+        .filter(|&i| survey.frames.get(i).map(|f| f.camera) == Some(camera))
+        .collect();
+    frames.sort_unstable();
+    frames.dedup();
+    if frames.len() < 8 {
+        return None;
+    }
+    let step = frames.len().div_ceil(FRAMES);
+    let picked: Vec<usize> = frames.iter().step_by(step).copied().collect();
+    let images: Vec<GrayImage> = picked
+        .par_iter()
+        .filter_map(|&i| {
+            let frame = survey.frames.get(i)?;
+            crate::imageio::load_gray(&survey.image_path(frame)).ok()
+        })
+        .collect();
+    mean_of(&images)
+}
+
+/// The flat field of these images (of one size; others are left out).
+pub fn mean_of(images: &[GrayImage]) -> Option<FlatField> {
+    let first = images.first()?;
+    let (width, height) = (first.width, first.height);
+    let (w, h) = (width as usize, height as usize);
+    let mut sum = vec![0f64; w * h];
+    let mut n = 0.0;
+    for image in images
+        .iter()
+        .filter(|im| im.width == width && im.height == height)
+    {
+        for (s, &v) in sum.iter_mut().zip(&image.data) {
+            *s += v as f64;
+        }
+        n += 1.0;
+    }
+    if w == 0 || h == 0 || n == 0.0 {
+        return None;
+    }
+    let mean: Vec<f64> = sum.iter().map(|s| s / n).collect();
+    let field = blur(&blur(&mean, w, h), w, h);
+    let overall = field.iter().sum::<f64>() / field.len() as f64;
+    Some(FlatField {
+        width,
+        height,
+        gain: field
+            .iter()
+            .map(|&f| (overall / f.max(1.0)) as f32)
+            .collect(),
+    })
+}
+
+/// A box blur of `BLUR_HALF_PX` each side, separable, by running sums (the box shrinks
+/// at the borders).
+fn blur(src: &[f64], w: usize, h: usize) -> Vec<f64> {
+    let k = BLUR_HALF_PX;
+    let mut rows = vec![0f64; w * h];
+    for y in 0..h {
+        let line = &src[y * w..(y + 1) * w];
+        let mut prefix = vec![0f64; w + 1];
+        for x in 0..w {
+            prefix[x + 1] = prefix[x] + line[x];
+        }
+        for x in 0..w {
+            let (a, b) = (x.saturating_sub(k), (x + k).min(w - 1));
+            rows[y * w + x] = (prefix[b + 1] - prefix[a]) / (b - a + 1) as f64;
+        }
+    }
+    let mut out = vec![0f64; w * h];
+    let mut prefix = vec![0f64; h + 1];
+    for x in 0..w {
+        for y in 0..h {
+            prefix[y + 1] = prefix[y] + rows[y * w + x];
+        }
+        for y in 0..h {
+            let (a, b) = (y.saturating_sub(k), (y + k).min(h - 1));
+            out[y * w + x] = (prefix[b + 1] - prefix[a]) / (b - a + 1) as f64;
+        }
+    }
+    out
+}
+
+impl FlatField {
+    /// `image` with the field divided out; an image of another size as it is.
+    pub fn flattened(&self, image: &GrayImage) -> GrayImage {
+        if image.width != self.width || image.height != self.height {
+            return image.clone();
+        }
+        GrayImage {
+            width: image.width,
+            height: image.height,
+            data: image
+                .data
+                .iter()
+                .zip(&self.gain)
+                .map(|(&v, &g)| (v as f32 * g).round().clamp(0.0, u16::MAX as f32) as u16)
+                .collect(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_pattern_every_frame_shares_is_divided_out() {
+        // A lamp's falloff fixed to the camera over a texture that moves frame to frame.
+        let (w, h) = (120u32, 90u32);
+        let lamp = |x: u32, y: u32| {
+            let (dx, dy) = (x as f64 - 40.0, y as f64 - 30.0);
+            0.4 + 0.6 * (-(dx * dx + dy * dy) / 3000.0).exp()
+        };
+        let texture = |x: u32, y: u32, k: u32| {
+            let v = ((x + 7 * k) * 2654435761u32 ^ (y * 40503)) % 97;
+            100.0 + v as f64
+        };
+        let images: Vec<GrayImage> = (0..40)
+            .map(|k| GrayImage {
+                width: w,
+                height: h,
+                data: (0..h)
+                    .flat_map(|y| {
+                        (0..w).map(move |x| (lamp(x, y) * texture(x, y, k)).round() as u16)
+                    })
+                    .collect(),
+            })
+            .collect();
+        let field = mean_of(&images).unwrap();
+        let flat = field.flattened(&images[3]);
+        // Away from the borders the lamp's 2.5 : 1 falloff is gone to a few percent:
+        // compare the mean of a bright and a dark block.
+        let block = |im: &GrayImage, x0: u32, y0: u32| {
+            let mut s = 0.0;
+            for y in y0..y0 + 20 {
+                for x in x0..x0 + 20 {
+                    s += im.data[(y * w + x) as usize] as f64;
+                }
+            }
+            s / 400.0
+        };
+        let before = block(&images[3], 30, 20) / block(&images[3], 95, 65);
+        let after = block(&flat, 30, 20) / block(&flat, 95, 65);
+        assert!(before > 1.8, "{before}");
+        assert!((after - 1.0).abs() < 0.08, "{after}");
+        // An image of another size passes unchanged.
+        let other = GrayImage {
+            width: 3,
+            height: 1,
+            data: vec![1, 2, 3],
+        };
+        assert_eq!(field.flattened(&other).data, vec![1, 2, 3]);
+    }
+}
