@@ -136,13 +136,13 @@ mod tests {
     #[test]
     fn a_pattern_every_frame_shares_is_divided_out() {
         // A lamp's falloff fixed to the camera over a texture that moves frame to frame.
-        let (w, h) = (120u32, 90u32);
+        let (w, h) = (320u32, 240u32);
         let lamp = |x: u32, y: u32| {
-            let (dx, dy) = (x as f64 - 40.0, y as f64 - 30.0);
-            0.4 + 0.6 * (-(dx * dx + dy * dy) / 3000.0).exp()
+            let (dx, dy) = (x as f64 - 110.0, y as f64 - 90.0);
+            0.35 + 0.65 * (-(dx * dx + dy * dy) / 30_000.0).exp()
         };
         let texture = |x: u32, y: u32, k: u32| {
-            let v = ((x + 7 * k) * 2654435761u32 ^ (y * 40503)) % 97;
+            let v = ((x + 7 * k).wrapping_mul(2_654_435_761) ^ y.wrapping_mul(40_503)) % 97;
             100.0 + v as f64
         };
         let images: Vec<GrayImage> = (0..40)
@@ -158,8 +158,8 @@ mod tests {
             .collect();
         let field = mean_of(&images).unwrap();
         let flat = field.flattened(&images[3]);
-        // Away from the borders the lamp's 2.5 : 1 falloff is gone to a few percent:
-        // compare the mean of a bright and a dark block.
+        // Away from the borders the lamp's falloff (2.2 : 1 between these blocks) is
+        // gone to a few percent: compare the mean of a bright and a dark block.
         let block = |im: &GrayImage, x0: u32, y0: u32| {
             let mut s = 0.0;
             for y in y0..y0 + 20 {
@@ -169,10 +169,10 @@ mod tests {
             }
             s / 400.0
         };
-        let before = block(&images[3], 30, 20) / block(&images[3], 95, 65);
-        let after = block(&flat, 30, 20) / block(&flat, 95, 65);
+        let before = block(&images[3], 100, 80) / block(&images[3], 260, 190);
+        let after = block(&flat, 100, 80) / block(&flat, 260, 190);
         assert!(before > 1.8, "{before}");
-        assert!((after - 1.0).abs() < 0.08, "{after}");
+        assert!((after - 1.0).abs() < 0.04, "{after}");
         // An image of another size passes unchanged.
         let other = GrayImage {
             width: 3,
