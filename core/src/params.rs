@@ -196,10 +196,11 @@ pub struct RegisterParams {
     /// Confidence (`1 - best/alt`) a registration needs to become an edge. Default 0.15.
     pub min_confidence: f64,
     /// Divide each camera's flat field (the mean of its frames) out of the frames
-    /// before registering them. Default on.
+    /// before registering them. Default off.
     pub flat_field: bool,
     /// Refine each rigid registration by the affine misfit of the two frames, whose
-    /// rotation the ceiling's relief cannot bias. Default on.
+    /// rotation the ceiling's relief cannot bias, and hold the position across the
+    /// motion to the fit's own sigma. Default off.
     pub affine: bool,
 }
 
@@ -213,8 +214,8 @@ impl Default for RegisterParams {
             rot_rad: 0.035,
             rot_step_rad: 0.0035,
             min_confidence: 0.15,
-            flat_field: true,
-            affine: true,
+            flat_field: false,
+            affine: false,
         }
     }
 }

@@ -2,9 +2,9 @@
 //! §4.2, v2). Pairs of frames whose footprints overlap (the next frames of the same
 //! camera, and frames of other passes over the same ceiling) are registered directly:
 //! one frame, preprocessed as for the mosaic, is the map, and the other is refined
-//! against it with the refinement's search, seeded by the guessed relative pose, after
-//! the camera's flat field is divided out of both (`flat_field`), and then refined by
-//! the two frames' affine misfit ([`affine`]). Each confident registration is a
+//! against it with the refinement's search, seeded by the guessed relative pose; where
+//! switched on, the camera's flat field is divided out of both first (`flat_field`),
+//! and the heading refined by the two frames' affine misfit ([`affine`]). Each confident registration is a
 //! relative-pose edge with standard deviations taken from the sharpness of the score's
 //! minimum; a featureless or ambiguous pair gives no edge.
 
@@ -230,9 +230,14 @@ pub fn register(
     let sigma_px = ((rise / cx + rise / cy) / 2.0).sqrt();
     let from_from_to_guess = map.world_from_vehicle.between(&world_from_vehicle);
     let span = from_from_to_guess.x.hypot(from_from_to_guess.y);
-    // The relief's error is a scaling of the motion: across it, only the fit's own.
+    // The relief's error is a scaling of the motion: across it, with the affine step,
+    // only the fit's own.
     let sigma_m = (sigma_px * r).max(SIGMA_FLOOR_M + SIGMA_PER_M * span);
-    let sigma_across_m = (sigma_px * r).max(SIGMA_FLOOR_M);
+    let sigma_across_m = if params.register.affine {
+        (sigma_px * r).max(SIGMA_FLOOR_M)
+    } else {
+        sigma_m
+    };
     let sigma_rad = if ck > 0.0 {
         ((rise / ck).sqrt() * search.rot_step_rad).max(SIGMA_FLOOR_RAD)
     } else {
