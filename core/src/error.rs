@@ -100,7 +100,9 @@ impl FormatError {
         let text = text.strip_prefix('\u{feff}').unwrap_or(text);
         let mut de = serde_json::Deserializer::from_str(text);
         let value: T = serde_path_to_error::deserialize(&mut de).map_err(|e| {
-            let field = e.path().to_string();
+            // A key of the file's own (a mutated one, say) can hold line breaks: the
+            // message stays one line with them escaped.
+            let field = escape_controls(&e.path().to_string());
             let inner = e.into_inner();
             let line = (inner.line() > 0).then_some(inner.line() as u64);
             // serde's message carries " at line L column C": the location says the line.
@@ -109,6 +111,7 @@ impl FormatError {
                 Some(i) => message[..i].to_string(),
                 None => message,
             };
+            let message = escape_controls(&message);
             FormatError::invalid(
                 Location {
                     path: path.to_path_buf(),
@@ -161,3 +164,20 @@ impl fmt::Display for Warning {
 }
 
 pub type Result<T, E = FormatError> = std::result::Result<T, E>;
+
+/// `text` with its control characters (line breaks, tabs, ...) escaped as Rust writes
+/// them, so that a message quoting user text stays on one line.
+fn escape_controls(text: &str) -> String {
+    if !text.chars().any(char::is_control) {
+        return text.to_string();
+    }
+    text.chars()
+        .map(|c| {
+            if c.is_control() {
+                c.escape_default().to_string()
+            } else {
+                c.to_string()
+            }
+        })
+        .collect()
+}
