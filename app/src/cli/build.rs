@@ -87,10 +87,17 @@ pub fn build(
         );
     }
     if let Some(k) = &poses.odometry_calibration {
+        let drift = if k.heading_drift_estimated {
+            format!(
+                "heading drift {:+.4}°/m",
+                k.heading_drift_rad_per_m.to_degrees()
+            )
+        } else {
+            "heading drift held (no anchors 100 m apart)".to_string()
+        };
         eprintln!(
-            "odometry as the solve calibrated it: distances {:+.2} %, heading drift {:+.4}°/m",
-            100.0 * k.scale_error,
-            k.heading_drift_rad_per_m.to_degrees()
+            "odometry as the solve calibrated it: distances {:+.2} %, {drift}",
+            100.0 * k.scale_error
         );
     }
     if let Some(e) = pipeline::reference_pose_error(&survey, poses) {

@@ -66,6 +66,9 @@ pub struct OdometryCalibration {
     /// The true heading change is the odometry's plus this times the distance driven,
     /// radians per metre.
     pub heading_drift_rad_per_m: f64,
+    /// Whether the heading drift was estimated (or held at zero: anchors close
+    /// enough hold it better, see [`super::CALIBRATION_MIN_GAP_M`]).
+    pub heading_drift_estimated: bool,
 }
 
 impl OdometryCalibration {
@@ -102,8 +105,13 @@ pub(super) fn adjust(
     }
     // The calibration's two unknowns follow the poses' 3 n.
     let calibrate = noise.odometry_calibration;
+    // A drift prior of zero holds the drift at zero: its column is left out.
+    let drift_free = calibrate.is_some_and(|[_, drift]| drift > 0.0);
     let unknowns = 3 * n + if calibrate.is_some() { 2 } else { 0 };
-    let mut calibration = OdometryCalibration::default();
+    let mut calibration = OdometryCalibration {
+        heading_drift_estimated: drift_free,
+        ..OdometryCalibration::default()
+    };
     // Without an anchor with a heading, the first state keeps its guessed heading (and,
     // without any anchor, its position): the gauge the edges leave free.
     let gauge = poses[0];
@@ -155,7 +163,9 @@ pub(super) fn adjust(
             ]);
             if calibrated {
                 columns.push((3 * n, [-edge.z.x, -edge.z.y, 0.0]));
-                columns.push((3 * n + 1, [0.0, 0.0, -edge.z.x.hypot(edge.z.y)]));
+                if drift_free {
+                    columns.push((3 * n + 1, [0.0, 0.0, -edge.z.x.hypot(edge.z.y)]));
+                }
             }
             for &(i, ci) in &columns {
                 g[i] += (0..3).map(|r| ci[r] * w[r] * e[r]).sum::<f64>();
@@ -177,11 +187,17 @@ pub(super) fn adjust(
         // fraction of a degree per metre, and a run without anchors or registrations
         // to measure it keeps its odometry as it is.
         if let Some([sigma_scale, sigma_drift]) = calibrate {
-            let (ws, wd) = (1.0 / sigma_scale.powi(2), 1.0 / sigma_drift.powi(2));
+            let ws = 1.0 / sigma_scale.powi(2);
             g[3 * n] += ws * calibration.scale_error;
-            g[3 * n + 1] += wd * calibration.heading_drift_rad_per_m;
             corner[(0, 0)] += ws;
-            corner[(1, 1)] += wd;
+            if drift_free {
+                let wd = 1.0 / sigma_drift.powi(2);
+                g[3 * n + 1] += wd * calibration.heading_drift_rad_per_m;
+                corner[(1, 1)] += wd;
+            } else {
+                // Nothing touches the held drift: a unit diagonal leaves its step zero.
+                corner[(1, 1)] += 1.0;
+            }
         }
         // Anchor priors.
         let wp = 1.0 / noise.anchor_position_m.powi(2);

@@ -47,7 +47,7 @@ pub struct AdjustmentNoise {
     pub anchor_heading_rad: f64,
     /// Where set, the solve estimates the odometry's scale error and heading drift
     /// ([`OdometryCalibration`]) with the poses, with these prior standard deviations
-    /// (scale error; radians per metre).
+    /// (scale error; radians per metre); a drift sigma of zero holds the drift at zero.
     pub odometry_calibration: Option<[f64; 2]>,
 }
 
@@ -64,16 +64,18 @@ impl Default for AdjustmentNoise {
 }
 
 /// Anchors further apart than this along the odometry (or a run going this far beyond
-/// its first or last anchor) let the odometry's systematic errors bend the map between
-/// them: the solve then calibrates the odometry. Closer anchors hold those errors
-/// better than the registrations can measure them (their headings carry the ceiling
-/// relief's bias of about 0.02° a metre, as large as a gyro's drift), and calibrating
-/// there made the maps of 30 m runs a millimetre or two worse.
+/// its first or last anchor) let the odometry's heading drift bend the map between
+/// them: the solve then estimates the drift. Closer anchors hold it better than the
+/// registrations can measure it (their headings carry the ceiling relief's bias of
+/// about 0.02° a metre, as large as a gyro's drift), and estimating it there made the
+/// maps of 30 m runs a millimetre or two worse. The odometry's scale error is always
+/// estimated: registrations and anchors measure distances without that bias, and an
+/// uncalibrated scale pushes a run's ends off its anchors by millimetres.
 pub const CALIBRATION_MIN_GAP_M: f64 = 100.0;
 
-/// `noise` with the odometry calibration kept only where two anchors or more leave a
-/// stretch of more than [`CALIBRATION_MIN_GAP_M`] of odometry between them or beyond
-/// them.
+/// `noise` with the odometry's heading drift estimated only where two anchors or more
+/// leave a stretch of more than [`CALIBRATION_MIN_GAP_M`] of odometry between them or
+/// beyond them, and held at zero elsewhere.
 fn calibrating(
     noise: &AdjustmentNoise,
     odom: &[Pose2],
@@ -99,10 +101,12 @@ fn calibrating(
             .fold(first.max(total - last), f64::max),
         _ => 0.0,
     };
+    let held = longest_gap <= CALIBRATION_MIN_GAP_M;
+    let cal = noise
+        .odometry_calibration
+        .map(|[scale, drift]| [scale, if held { 0.0 } else { drift }]);
     AdjustmentNoise {
-        odometry_calibration: noise
-            .odometry_calibration
-            .filter(|_| longest_gap > CALIBRATION_MIN_GAP_M),
+        odometry_calibration: cal,
         ..*noise
     }
 }

@@ -439,3 +439,50 @@ fn the_odometry_s_scale_error_and_heading_drift_are_estimated_with_the_poses() {
             .all(|e| e.residual_mm < 1.0),
     );
 }
+
+#[test]
+fn close_anchors_estimate_the_scale_and_hold_the_drift() {
+    // 40 m of odometry 2 % long, registrations of the true motion, exact anchors 20 m
+    // apart: the scale is estimated, the drift held (anchors closer than 100 m), and
+    // the odometry's length no longer pushes the ends off their anchors.
+    let (truth, frames) = drifting(81);
+    let anchors: Vec<Anchor> = [0, 40, 80]
+        .iter()
+        .map(|&i| anchor(&frames, &truth, i, i == 0))
+        .collect();
+    let edges: Vec<Registration> = registrations(&truth, None)
+        .into_iter()
+        .map(|r| Registration {
+            from_from_to: truth[r.pair.from].between(&truth[r.pair.to]),
+            ..r
+        })
+        .collect();
+    let solved = solve_reference_poses_with(&frames, &anchors, &AdjustmentNoise::default(), &edges);
+    let k = solved.odometry_calibration.expect("calibrated");
+    assert!(
+        !k.heading_drift_estimated && k.heading_drift_rad_per_m == 0.0,
+        "{k:?}"
+    );
+    assert!((k.scale_error - (1.0 / 1.02 - 1.0)).abs() < 2e-3, "{k:?}");
+    let uncalibrated = solve_reference_poses_with(
+        &frames,
+        &anchors,
+        &AdjustmentNoise {
+            odometry_calibration: None,
+            ..AdjustmentNoise::default()
+        },
+        &edges,
+    );
+    let off_anchor = |r: &ReferencePoses| {
+        [0, 80]
+            .iter()
+            .map(|&i| r.world_from_vehicle[i].unwrap().distance(&truth[i]))
+            .fold(0.0, f64::max)
+    };
+    let (with, without) = (off_anchor(&solved), off_anchor(&uncalibrated));
+    println!("ends off their anchors: {with} m calibrated, {without} m not");
+    assert!(
+        with < 0.5e-3 && without > 1e-3,
+        "{with} m against {without} m"
+    );
+}
