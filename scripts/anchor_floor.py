@@ -27,8 +27,11 @@ JUMP_M = 1.5
 
 
 def read_csv(path):
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
+    try:
+        with open(path, newline="") as f:
+            return list(csv.DictReader(f))
+    except OSError as e:
+        raise SystemExit(f"{path}: {e.strerror}")
 
 
 def pieces_of(references, truth):
@@ -101,6 +104,8 @@ def main():
     args = parser.parse_args()
 
     frames = read_csv(os.path.join(args.survey, "frames.csv"))
+    if frames and "gt_x" not in frames[0]:
+        raise SystemExit(f"{args.survey}/frames.csv: no ground truth (`gt_x`, `gt_y`, `gt_theta`)")
     references = [r for r in frames if r["role"] == "reference" and r.get("gt_x")]
     references.sort(key=lambda r: float(r["time_s"]))
     truth = {
