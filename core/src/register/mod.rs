@@ -4,9 +4,9 @@
 //! one frame, preprocessed as for the mosaic, is the map, and the other is refined
 //! against it with the refinement's search, seeded by the guessed relative pose; where
 //! switched on, the camera's flat field is divided out of both first (`flat_field`),
-//! and the heading refined by the two frames' affine misfit ([`affine`]). Each confident registration is a
-//! relative-pose edge with standard deviations taken from the sharpness of the score's
-//! minimum; a featureless or ambiguous pair gives no edge.
+//! and the heading refined by the two frames' affine misfit ([`affine`]). Each
+//! confident registration is a relative-pose edge with standard deviations taken from
+//! the sharpness of the score's minimum; a featureless or ambiguous pair gives no edge.
 
 use crate::anchors::ReferencePoses;
 use crate::camera::Camera;
@@ -22,7 +22,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 pub mod affine;
-pub mod flat_field;
+mod flat_field;
 
 /// Two reference frames to register, by index into the survey's frames.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
