@@ -116,3 +116,92 @@ fn a_featureless_stretch_keeps_odometry_and_says_so() {
         assert!(p.distance(&gt) < 0.05, "{id}: {} m", p.distance(&gt));
     }
 }
+
+/// The relief step reads the ceiling's depth from the registrations: summed along the
+/// survey, the depth steps the affine misfits give follow the true relief under each
+/// frame's registered patch (its sign included: a depth read the wrong way round bends
+/// the map more than none).
+#[test]
+fn the_ceilings_depth_is_read_from_the_registrations() {
+    use timtam_core::anchors::{AdjustmentNoise, solve_reference_poses};
+    use timtam_core::register::{REGISTER_PATCH_M, candidate_pairs, register_pairs, relief};
+    let config = SimConfig {
+        seed: 21,
+        length_m: 24.0,
+        // Twice the default relief, so that the depth is well above the steps' noise.
+        ceiling_relief_m: 0.06,
+        ..SimConfig::default()
+    };
+    let dir = tempfile::tempdir().unwrap();
+    simulate(&config, dir.path()).expect("simulates");
+    let survey = Survey::load(dir.path()).expect("loads");
+    let mut params = Params::default();
+    params.register.flat_field = true;
+    params.register.relief = true;
+    let guess = solve_reference_poses(
+        &survey.frames,
+        &survey.all_anchors(),
+        &AdjustmentNoise::default(),
+    );
+    let pairs = candidate_pairs(&survey, &guess, &params.register);
+    let registration = register_pairs(
+        &survey,
+        &guess,
+        &pairs,
+        &params,
+        &|_, _| {},
+        &AtomicBool::new(false),
+    );
+    let depth = relief::depth_profile(&registration.edges, survey.frames.len());
+    // The truth: the relief's mean over each frame's registered patch.
+    let mut pairs_of_depths = Vec::new();
+    for (frame, estimated) in survey.frames.iter().zip(&depth) {
+        let (Some(estimated), Some(gt)) = (estimated, frame.gt) else {
+            continue;
+        };
+        let camera = &survey.manifest.cameras[frame.camera];
+        let world_from_camera = gt * camera.vehicle_from_camera;
+        let ceiling = timtam_core::simulate::level_ceiling(
+            &config,
+            frame.level.as_deref().unwrap_or(""),
+            None,
+        );
+        let n = 20;
+        let mut sum = 0.0;
+        for a in -n..=n {
+            for b in -n..=n {
+                let point_in_camera = [
+                    REGISTER_PATCH_M[0] / 2.0 * a as f64 / n as f64,
+                    REGISTER_PATCH_M[1] / 2.0 * b as f64 / n as f64,
+                ];
+                let [x, y] = world_from_camera.transform(point_in_camera);
+                sum += ceiling.relief(x, y);
+            }
+        }
+        pairs_of_depths.push((*estimated, sum / ((2 * n + 1) * (2 * n + 1)) as f64));
+    }
+    let frames = pairs_of_depths.len() as f64;
+    assert!(
+        frames > 0.8 * survey.frames.len() as f64 / 2.0,
+        "{frames} frames with a depth"
+    );
+    let mean = |f: fn(&(f64, f64)) -> f64| pairs_of_depths.iter().map(f).sum::<f64>() / frames;
+    let (mean_e, mean_t) = (mean(|p| p.0), mean(|p| p.1));
+    let (mut ee, mut tt, mut et) = (0.0, 0.0, 0.0);
+    for (e, t) in &pairs_of_depths {
+        ee += (e - mean_e) * (e - mean_e);
+        tt += (t - mean_t) * (t - mean_t);
+        et += (e - mean_e) * (t - mean_t);
+    }
+    let correlation = et / (ee * tt).sqrt();
+    let gain = et / tt;
+    println!(
+        "depth profile over {frames} frames: correlation {correlation:.2} with the truth, gain {gain:.2}, truth {:.1} mm RMS",
+        (tt / frames).sqrt() * 1e3
+    );
+    // On this procedural ceiling the steps are noisier than on photographs, and the
+    // prior (3 mm, the default relief's) shrinks the swing: the profile must follow
+    // the truth, the right way up.
+    assert!(correlation > 0.3, "correlation {correlation}");
+    assert!((0.15..2.0).contains(&gain), "gain {gain}");
+}

@@ -202,6 +202,11 @@ pub struct RegisterParams {
     /// rotation the ceiling's relief cannot bias, and hold the position across the
     /// motion to the fit's own sigma. Default off.
     pub affine: bool,
+    /// Correct each registration's length by the ceiling's depth over its frames'
+    /// footprints, pieced together along the survey from the affine misfits' stretch
+    /// ([`crate::register::relief`]). Needs `flat_field` (without it the stretch reads
+    /// the lamp's falloff, not the ceiling). Default off.
+    pub relief: bool,
 }
 
 impl Default for RegisterParams {
@@ -216,6 +221,7 @@ impl Default for RegisterParams {
             min_confidence: 0.15,
             flat_field: false,
             affine: false,
+            relief: false,
         }
     }
 }

@@ -105,7 +105,9 @@ pub(crate) fn stage_progress<F: FnMut(&BuildProgress) + ?Sized>(
 /// and all solved together. A marker whose sightings disagree with the map the others
 /// give is left out; `rejected_markers` are a reviewer's. `progress(stage, done,
 /// total)` counts frames searched for markers, then pairs registered. Stretches where
-/// no pair registered (featureless ceiling) keep odometry and are reported.
+/// no pair registered (featureless ceiling) keep odometry and are reported. With
+/// `register.relief`, the registrations' lengths are first corrected by the ceiling's
+/// depth ([`crate::register::relief`]).
 pub fn solve_poses(
     survey: &Survey,
     anchors: &[crate::survey::Anchor],
@@ -134,7 +136,7 @@ pub fn solve_poses(
         leave_out_excluded(survey, &mut guess);
         return guess;
     }
-    let registration = crate::register::register_pairs(
+    let mut registration = crate::register::register_pairs(
         survey,
         &guess,
         &pairs,
@@ -142,6 +144,18 @@ pub fn solve_poses(
         &|done, total| progress(BuildStage::Registering, done, total),
         cancel,
     );
+    if params.register.relief {
+        let depth =
+            crate::register::relief::depth_profile(&registration.edges, survey.frames.len());
+        let cameras = &survey.manifest.cameras;
+        crate::register::relief::correct_lengths(&mut registration.edges, &depth, |i| {
+            survey
+                .frames
+                .get(i)
+                .and_then(|f| cameras.get(f.camera))
+                .map_or(f64::NAN, |c| c.ceiling_distance_m)
+        });
+    }
     let solve = |anchors: &[crate::survey::Anchor]| {
         crate::anchors::solve_reference_poses_reviewed(
             &survey.frames,

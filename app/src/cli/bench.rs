@@ -233,6 +233,7 @@ pub fn poses(frames: usize, anchor_every: usize) -> Result<()> {
                 sigma_rad: 0.003,
                 confidence: 0.5,
                 score: 10.0,
+                depth_step: None,
             }
         })
         .collect();
@@ -339,13 +340,12 @@ pub fn markers(frames: usize) -> Result<()> {
 
 /// `timtam bench register`: each rendered frame registered to its next two, on one
 /// thread and on all cores, with the error against the poses they were rendered at.
-pub fn register(frames: usize, spacing_m: f64) -> Result<()> {
+pub fn register(frames: usize, spacing_m: f64, params: timtam_core::params::Params) -> Result<()> {
     use rayon::prelude::*;
     use timtam_core::preprocess::ProjectionTable;
     use timtam_core::register::{FrameMap, register};
     eprintln!("rendering {frames} 640x480 frames...");
     let (camera, images) = timtam_core::simulate::render_drift_frames(7, frames, spacing_m);
-    let params = timtam_core::params::Params::default();
     let table = ProjectionTable::new(&camera, params.mosaic.resolution_m * 4.0);
     let truth = |i: usize| Pose2::new(3.0 + i as f64 * spacing_m, 0.2, 0.0);
     let pairs: Vec<(usize, usize)> = (0..frames)

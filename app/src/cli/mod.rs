@@ -182,6 +182,11 @@ enum BenchCommand {
         /// Distance between frames.
         #[arg(long = "spacing-m", default_value_t = 0.5)]
         spacing_m: f64,
+        /// Parameters to register with (`register.affine` and `register.relief` each
+        /// add an affine misfit to a pair's cost; the flat field, a survey's, is not
+        /// applied here); the defaults if not given.
+        #[arg(long)]
+        params: Option<PathBuf>,
     },
     /// Survey-mark detection on 640x480 frames rendered in memory, with no tag in view
     /// and with one: time per frame on one thread and on all.
@@ -414,9 +419,11 @@ pub fn run() -> Result<()> {
         }
         Some(Command::Bench(BenchCommand::Stages { frames })) => bench::stages(frames.max(1)),
         Some(Command::Bench(BenchCommand::Markers { frames })) => bench::markers(frames.max(1)),
-        Some(Command::Bench(BenchCommand::Register { frames, spacing_m })) => {
-            bench::register(frames.max(3), spacing_m)
-        }
+        Some(Command::Bench(BenchCommand::Register {
+            frames,
+            spacing_m,
+            params,
+        })) => bench::register(frames.max(3), spacing_m, load_params(params.as_deref())?),
         Some(Command::Bench(BenchCommand::Import { bag, keyframe_m })) => {
             bag::bench(&bag, keyframe_m)
         }

@@ -256,6 +256,7 @@ fn registrations(truth: &[Pose2], wrong: Option<usize>) -> Vec<Registration> {
                 sigma_rad: 0.0005,
                 confidence: 0.5,
                 score: 10.0,
+                depth_step: None,
             }
         })
         .collect()

@@ -3,7 +3,15 @@
 //! plane the mosaic assumes, the apparent motion of a point is the camera's motion
 //! scaled by `1 - h/Z` of its depth `Z`, so a ceiling that slopes across the overlap
 //! turns the apparent motion (a rotation bias) and one that slopes along it stretches it.
-//! From the misfit's linear part this module reads the rotation the relief cannot bias.
+//! From the misfit's linear part this module reads the rotation the relief cannot bias
+//! and, along the motion, how much the depth changes ([`super::relief`]).
+
+use super::{DepthStep, FrameMap, REGISTER_PATCH_M};
+use crate::camera::Camera;
+use crate::geometry::Pose2;
+use crate::imageio::GrayImage;
+use crate::params::Params;
+use crate::preprocess::{ProjectionTable, prepare_frame};
 
 /// The misfit `d(x) = shift + linear · (x - centre)` (world metres) that takes a point
 /// of the registered frame `b` to where frame `a` shows the same ceiling: `b(x) = a(x +
@@ -27,18 +35,32 @@ impl AffineMisfit {
     /// gradient cannot fake one: with `t_world` the motion of `b`'s camera centre from
     /// `a`'s, the relief displaces every point along `t_world` only (by `-t (g·(x -
     /// centre)) / h` for a depth gradient `g`), so the rotation is how the misfit across
-    /// the motion varies along it. (Along the motion, the misfit's stretch is `-(depth
-    /// change) / h`.) `None` where the motion is too short to give a direction.
+    /// the motion varies along it. `None` where the motion is too short to give a
+    /// direction.
     pub fn rotation(&self, t_world: [f64; 2]) -> Option<f64> {
-        let len = t_world[0].hypot(t_world[1]);
-        if len < 0.05 {
-            return None;
-        }
-        let u = [t_world[0] / len, t_world[1] / len];
-        let n = [-u[1], u[0]];
-        let l = &self.linear;
-        Some(n[0] * (l[0][0] * u[0] + l[0][1] * u[1]) + n[1] * (l[1][0] * u[0] + l[1][1] * u[1]))
+        let u = direction(t_world)?;
+        Some(self.linear_form([-u[1], u[0]], u))
     }
+
+    /// The misfit's stretch along the motion `t_world` (dimensionless): `-(depth
+    /// change) / h` between the two frames' footprints. `None` where the motion is too
+    /// short to give a direction.
+    pub fn stretch(&self, t_world: [f64; 2]) -> Option<f64> {
+        let u = direction(t_world)?;
+        Some(self.linear_form(u, u))
+    }
+
+    /// `aᵀ · linear · b`: how the misfit's component along `a` varies along `b`.
+    fn linear_form(&self, a: [f64; 2], b: [f64; 2]) -> f64 {
+        let l = &self.linear;
+        a[0] * (l[0][0] * b[0] + l[0][1] * b[1]) + a[1] * (l[1][0] * b[0] + l[1][1] * b[1])
+    }
+}
+
+/// The unit vector along `t_world`, `None` for a motion under 5 cm.
+fn direction(t_world: [f64; 2]) -> Option<[f64; 2]> {
+    let len = t_world[0].hypot(t_world[1]);
+    (len >= 0.05).then(|| [t_world[0] / len, t_world[1] / len])
 }
 
 /// A frame's pixels on the level's global grid (pixel `(c, q)` centred at world
@@ -190,6 +212,135 @@ pub fn affine_misfit(a: &GridImage, b: &GridImage, resolution_m: f64) -> Option<
     })
 }
 
+/// The part of a frame the misfit that turns a registration is fitted over, as a
+/// multiple of [`REGISTER_PATCH_M`] (6 m × 4.5 m): all of a pinhole's footprint on a
+/// ceiling 2.5 m away, and not a fisheye's far field, where the ceiling is resolved
+/// coarsely and the projection's interpolation errors move with the camera.
+pub const AFFINE_PATCH_SCALE: f64 = 1.5;
+
+/// The part of a frame the misfit that gives a registration's depth step is fitted
+/// over, as a multiple of [`REGISTER_PATCH_M`]: the rigid fit's own patch, since the
+/// depth that scales the motion the rigid fit measured is the depth over the pixels it
+/// matched. (Over the rotation's wider patch, the steps put the 8 photograph surveys'
+/// poses 6.3 mm RMS from the truth on average, against 5.4 mm.)
+pub const DEPTH_PATCH_SCALE: f64 = 1.0;
+
+/// What the affine misfits add to a rigid registration.
+pub(super) struct Correction {
+    /// The vehicle's pose turned by the rotation a depth gradient cannot fake (with
+    /// `register.affine`).
+    pub turned: Option<Pose2>,
+    /// The change of the ceiling's depth from the map's footprint to the frame's (with
+    /// `register.relief`).
+    pub depth_step: Option<DepthStep>,
+}
+
+/// `image` (the registered frame, at `world_from_vehicle`) warped again and aligned
+/// with the map's frame by affine misfits: each part `None` where it is not switched on
+/// or its misfit cannot be fitted (too little overlap, a singular fit, no motion).
+pub(super) fn correct(
+    map: &FrameMap,
+    image: &GrayImage,
+    camera: &Camera,
+    table: &ProjectionTable,
+    world_from_vehicle: &Pose2,
+    params: &Params,
+) -> Correction {
+    let (turn, relief) = (params.register.affine, params.register.relief);
+    if !(turn || relief) {
+        return Correction {
+            turned: None,
+            depth_step: None,
+        };
+    }
+    let r = params.mosaic.resolution_m;
+    let world_from_camera = *world_from_vehicle * camera.vehicle_from_camera;
+    let b = prepare_frame(
+        image,
+        table,
+        &world_from_camera,
+        r,
+        params.mosaic.l_patch,
+        params.mosaic.gamma_r,
+        None,
+    );
+    let camera_from_world = world_from_camera.inverse();
+    let layers = &map.level.layers;
+    let grid_a = GridImage {
+        c0: map.level.c0,
+        q0: map.level.q0,
+        width: layers.width as usize,
+        height: layers.height as usize,
+        value: &layers.m,
+        valid: &layers.v,
+    };
+    // The misfit over the central `scale` of the registered patch.
+    let misfit_over = |scale: f64| {
+        let half = REGISTER_PATCH_M.map(|m| scale * m / 2.0);
+        let w = (b.rect.width as usize).max(1);
+        let valid: Vec<u8> = b
+            .valid
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| {
+                let (col, row) = ((i % w) as i64 + b.rect.c0, (i / w) as i64 + b.rect.q0);
+                let point_in_world = [(col as f64 + 0.5) * r, -(row as f64 + 0.5) * r];
+                let [forward, left] = camera_from_world.transform(point_in_world);
+                if forward.abs() > half[0] || left.abs() > half[1] {
+                    0
+                } else {
+                    v
+                }
+            })
+            .collect();
+        let grid_b = GridImage {
+            c0: b.rect.c0,
+            q0: b.rect.q0,
+            width: b.rect.width as usize,
+            height: b.rect.height as usize,
+            value: &b.value,
+            valid: &valid,
+        };
+        affine_misfit(&grid_a, &grid_b, r)
+    };
+    let t_world = [
+        world_from_camera.x - map.world_from_camera.x,
+        world_from_camera.y - map.world_from_camera.y,
+    ];
+    let h = camera.ceiling_distance_m;
+    let depth_step = relief
+        .then(|| misfit_over(DEPTH_PATCH_SCALE))
+        .flatten()
+        .and_then(|misfit| {
+            Some(DepthStep {
+                metres: -h * misfit.stretch(t_world)?,
+                sigma_m: h * misfit.sigma_linear,
+            })
+        });
+    let turned = turn
+        .then(|| misfit_over(AFFINE_PATCH_SCALE))
+        .flatten()
+        .and_then(|misfit| {
+            let rotation = misfit.rotation(t_world)?;
+            // The camera turned about the misfit's centre by the rotation. The
+            // misfit's shift is left to the rigid fit: over the wider patch it carries
+            // more of what the plane model does not hold (the relief's depth where the
+            // patches differ, the lamp's shading of the relief, which moves with the
+            // vehicle).
+            let (dx, dy) = (
+                world_from_camera.x - misfit.centre[0],
+                world_from_camera.y - misfit.centre[1],
+            );
+            let moved = Pose2::new(
+                world_from_camera.x - rotation * dy,
+                world_from_camera.y + rotation * dx,
+                world_from_camera.theta + rotation,
+            );
+            Some(moved * camera.vehicle_from_camera.inverse())
+        });
+    Correction { turned, depth_step }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -309,5 +460,36 @@ mod tests {
         };
         assert!((misfit.rotation([0.0, t]).unwrap() - rot).abs() < 1e-12);
         assert!(misfit.rotation([0.01, 0.0]).is_none());
+    }
+
+    #[test]
+    fn the_stretch_along_the_motion_is_the_depth_change() {
+        // As above: over the motion t the ceiling gets deeper by t g_x driving along x,
+        // by t g_y driving along y, and the stretch is minus that over h.
+        let (t, h, g, rot) = (0.5, 2.5, [0.01, 0.02], 0.001);
+        let along_x = AffineMisfit {
+            centre: [0.0, 0.0],
+            shift: [0.0, 0.0],
+            linear: [[-t * g[0] / h, -t * g[1] / h - rot], [rot, 0.0]],
+            sigma_shift: 0.0,
+            sigma_linear: 0.0,
+            pixels: 0,
+        };
+        let step = -h * along_x.stretch([t, 0.0]).unwrap();
+        assert!((step - t * g[0]).abs() < 1e-12, "{step}");
+        let along_y = AffineMisfit {
+            linear: [[0.0, -rot], [rot - t * g[0] / h, -t * g[1] / h]],
+            ..along_x
+        };
+        let step = -h * along_y.stretch([0.0, t]).unwrap();
+        assert!((step - t * g[1]).abs() < 1e-12, "{step}");
+        // Driving back along -y, the ceiling gets shallower by t g_y.
+        let back = AffineMisfit {
+            linear: [[0.0, -rot], [rot + t * g[0] / h, t * g[1] / h]],
+            ..along_x
+        };
+        let step = -h * back.stretch([0.0, -t]).unwrap();
+        assert!((step + t * g[1]).abs() < 1e-12, "{step}");
+        assert!(along_x.stretch([0.0, 0.01]).is_none());
     }
 }

@@ -23,6 +23,7 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 pub mod affine;
 mod flat_field;
+pub mod relief;
 
 /// Two reference frames to register, by index into the survey's frames.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -47,6 +48,20 @@ pub struct Registration {
     pub sigma_rad: f64,
     pub confidence: f64,
     pub score: f64,
+    /// How much farther the ceiling is over `to`'s footprint than over `from`'s, read
+    /// from the affine misfit's stretch along the motion (with `register.relief`).
+    pub depth_step: Option<DepthStep>,
+}
+
+/// The change of the ceiling's depth between two registered frames' footprints: where
+/// the back is not the plane the mosaic assumes, the apparent motion on the plane is
+/// the camera's scaled by `h / Z`, and the misfit's stretch along it is `-(Z_to -
+/// Z_from) / h`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DepthStep {
+    /// `Z_to - Z_from`, metres.
+    pub metres: f64,
+    pub sigma_m: f64,
 }
 
 /// What [`register`] measured of one pair.
@@ -58,6 +73,7 @@ pub struct Registered {
     pub sigma_rad: f64,
     pub confidence: f64,
     pub score: f64,
+    pub depth_step: Option<DepthStep>,
 }
 
 /// A pair that gave no edge, and why.
@@ -245,12 +261,8 @@ pub fn register(
     };
     // The affine misfit refines the heading; its sigma stays the rigid fit's (what is
     // left of the relief's bias is shared by neighbouring pairs).
-    let refined = params
-        .register
-        .affine
-        .then(|| affine_correction(map, image, camera, table, &fit.refined, params))
-        .flatten()
-        .unwrap_or(fit.refined);
+    let correction = affine::correct(map, image, camera, table, &fit.refined, params);
+    let refined = correction.turned.unwrap_or(fit.refined);
     Ok(Registered {
         from_from_to: map.world_from_vehicle.between(&refined),
         sigma_m,
@@ -258,87 +270,8 @@ pub fn register(
         sigma_rad,
         confidence: fit.confidence,
         score: fit.score,
+        depth_step: correction.depth_step,
     })
-}
-
-/// The part of a frame the affine misfit is fitted over, as a multiple of
-/// [`REGISTER_PATCH_M`] (6 m × 4.5 m): all of a pinhole's footprint on a ceiling 2.5 m
-/// away, and not a fisheye's far field, where the ceiling is resolved coarsely and the
-/// projection's interpolation errors move with the camera.
-pub const AFFINE_PATCH_SCALE: f64 = 1.5;
-
-/// `b` (the registered frame, at `world_from_vehicle`) warped again and aligned with
-/// the map's frame by an affine misfit ([`affine`]): the vehicle's pose turned by the
-/// rotation a depth gradient cannot fake. `None` where the
-/// misfit cannot be fitted (too little overlap, a singular fit, no motion).
-fn affine_correction(
-    map: &FrameMap,
-    image: &GrayImage,
-    camera: &Camera,
-    table: &ProjectionTable,
-    world_from_vehicle: &Pose2,
-    params: &Params,
-) -> Option<Pose2> {
-    let r = params.mosaic.resolution_m;
-    let world_from_camera = *world_from_vehicle * camera.vehicle_from_camera;
-    let b = prepare_frame(
-        image,
-        table,
-        &world_from_camera,
-        r,
-        params.mosaic.l_patch,
-        params.mosaic.gamma_r,
-        None,
-    );
-    let mut b = b;
-    let half = REGISTER_PATCH_M.map(|m| AFFINE_PATCH_SCALE * m / 2.0);
-    let camera_from_world = world_from_camera.inverse();
-    let w = (b.rect.width as usize).max(1);
-    for (i, v) in b.valid.iter_mut().enumerate() {
-        let (col, row) = ((i % w) as i64 + b.rect.c0, (i / w) as i64 + b.rect.q0);
-        let point_in_world = [(col as f64 + 0.5) * r, -(row as f64 + 0.5) * r];
-        let [forward, left] = camera_from_world.transform(point_in_world);
-        if forward.abs() > half[0] || left.abs() > half[1] {
-            *v = 0;
-        }
-    }
-    let layers = &map.level.layers;
-    let grid_a = affine::GridImage {
-        c0: map.level.c0,
-        q0: map.level.q0,
-        width: layers.width as usize,
-        height: layers.height as usize,
-        value: &layers.m,
-        valid: &layers.v,
-    };
-    let grid_b = affine::GridImage {
-        c0: b.rect.c0,
-        q0: b.rect.q0,
-        width: b.rect.width as usize,
-        height: b.rect.height as usize,
-        value: &b.value,
-        valid: &b.valid,
-    };
-    let misfit = affine::affine_misfit(&grid_a, &grid_b, r)?;
-    let t_world = [
-        world_from_camera.x - map.world_from_camera.x,
-        world_from_camera.y - map.world_from_camera.y,
-    ];
-    let rotation = misfit.rotation(t_world)?;
-    // The camera turned about the misfit's centre by the rotation. The misfit's shift
-    // is left to the rigid fit: over the wider patch it carries more of what the
-    // plane model does not hold (the relief's depth where the patches differ, the
-    // lamp's shading of the relief, which moves with the vehicle).
-    let (dx, dy) = (
-        world_from_camera.x - misfit.centre[0],
-        world_from_camera.y - misfit.centre[1],
-    );
-    let moved = Pose2::new(
-        world_from_camera.x - rotation * dy,
-        world_from_camera.y + rotation * dx,
-        world_from_camera.theta + rotation,
-    );
-    Some(moved * camera.vehicle_from_camera.inverse())
 }
 
 /// The pairs to register: each reference frame with the next `neighbours` frames of its
@@ -577,6 +510,7 @@ pub fn register_pairs(
                                         sigma_rad: r.sigma_rad,
                                         confidence: r.confidence,
                                         score: r.score,
+                                        depth_step: r.depth_step,
                                     }),
                                     Err(reason) => fail(p, reason),
                                 }
