@@ -436,28 +436,30 @@ mod tests {
         }
     }
 
+    /// A misfit with only a linear part, centred on the origin.
+    fn linear_only(linear: [[f64; 2]; 2]) -> AffineMisfit {
+        AffineMisfit {
+            centre: [0.0, 0.0],
+            shift: [0.0, 0.0],
+            linear,
+            sigma_shift: 0.0,
+            sigma_linear: 0.0,
+            pixels: 0,
+        }
+    }
+
     #[test]
     fn a_depth_gradient_does_not_rotate() {
         // Motion t along world x, a ceiling 2.5 m away rising 1 cm a metre along x and
         // 2 cm a metre across: d = -t (g·x) / h plus a true rotation of 1 mrad.
         let (t, h, g, rot) = (0.5, 2.5, [0.01, 0.02], 0.001);
-        let misfit = AffineMisfit {
-            centre: [0.0, 0.0],
-            shift: [0.0, 0.0],
-            linear: [[-t * g[0] / h, -t * g[1] / h - rot], [rot, 0.0]],
-            sigma_shift: 0.0,
-            sigma_linear: 0.0,
-            pixels: 0,
-        };
+        let misfit = linear_only([[-t * g[0] / h, -t * g[1] / h - rot], [rot, 0.0]]);
         assert!((misfit.rotation([t, 0.0]).unwrap() - rot).abs() < 1e-12);
         // The antisymmetric part, which a rigid fit reads, is biased by t g_y / (2 h).
         let antisymmetric = (misfit.linear[1][0] - misfit.linear[0][1]) / 2.0;
         assert!((antisymmetric - rot - t * g[1] / (2.0 * h)).abs() < 1e-12);
         // The same seen driving along y.
-        let misfit = AffineMisfit {
-            linear: [[0.0, -rot], [rot - t * g[0] / h, -t * g[1] / h]],
-            ..misfit
-        };
+        let misfit = linear_only([[0.0, -rot], [rot - t * g[0] / h, -t * g[1] / h]]);
         assert!((misfit.rotation([0.0, t]).unwrap() - rot).abs() < 1e-12);
         assert!(misfit.rotation([0.01, 0.0]).is_none());
     }
@@ -467,27 +469,14 @@ mod tests {
         // As above: over the motion t the ceiling gets deeper by t g_x driving along x,
         // by t g_y driving along y, and the stretch is minus that over h.
         let (t, h, g, rot) = (0.5, 2.5, [0.01, 0.02], 0.001);
-        let along_x = AffineMisfit {
-            centre: [0.0, 0.0],
-            shift: [0.0, 0.0],
-            linear: [[-t * g[0] / h, -t * g[1] / h - rot], [rot, 0.0]],
-            sigma_shift: 0.0,
-            sigma_linear: 0.0,
-            pixels: 0,
-        };
+        let along_x = linear_only([[-t * g[0] / h, -t * g[1] / h - rot], [rot, 0.0]]);
         let step = -h * along_x.stretch([t, 0.0]).unwrap();
         assert!((step - t * g[0]).abs() < 1e-12, "{step}");
-        let along_y = AffineMisfit {
-            linear: [[0.0, -rot], [rot - t * g[0] / h, -t * g[1] / h]],
-            ..along_x
-        };
+        let along_y = linear_only([[0.0, -rot], [rot - t * g[0] / h, -t * g[1] / h]]);
         let step = -h * along_y.stretch([0.0, t]).unwrap();
         assert!((step - t * g[1]).abs() < 1e-12, "{step}");
         // Driving back along -y, the ceiling gets shallower by t g_y.
-        let back = AffineMisfit {
-            linear: [[0.0, -rot], [rot + t * g[0] / h, t * g[1] / h]],
-            ..along_x
-        };
+        let back = linear_only([[0.0, -rot], [rot + t * g[0] / h, t * g[1] / h]]);
         let step = -h * back.stretch([0.0, -t]).unwrap();
         assert!((step + t * g[1]).abs() < 1e-12, "{step}");
         assert!(along_x.stretch([0.0, 0.01]).is_none());
