@@ -23,8 +23,8 @@ const STEP_SIGMA_FLOOR_M: f64 = 0.000_2;
 const HUBER_K: f64 = 2.0;
 
 /// The depth offset of the ceiling over each frame's footprint from the plane, metres,
-/// from the depth steps by least squares with a Huber loss (a misfit fitted over a
-/// lamp's glare or a cable can be wrong by centimetres), each frame held towards the
+/// from the depth steps by least squares with a Huber loss (one misfit gone wrong is
+/// outvoted by its neighbours' steps instead of bending the profile), each frame held towards the
 /// plane by [`PRIOR_SIGMA_M`]; `None` for frames no registration measured a depth step
 /// of.
 pub fn depth_profile(edges: &[Registration], frames: usize) -> Vec<Option<f64>> {
