@@ -221,8 +221,8 @@ pub const AFFINE_PATCH_SCALE: f64 = 1.5;
 /// The part of a frame the misfit that gives a registration's depth step is fitted
 /// over, as a multiple of [`REGISTER_PATCH_M`]: the rigid fit's own patch, since the
 /// depth that scales the motion the rigid fit measured is the depth over the pixels it
-/// matched. (Over the rotation's wider patch, the steps put the 8 photograph surveys'
-/// poses 6.3 mm RMS from the truth on average, against 5.4 mm.)
+/// matched. (Over the rotation's wider patch, the steps left the 8 photograph surveys'
+/// poses about a millimetre RMS further from the truth on average.)
 pub const DEPTH_PATCH_SCALE: f64 = 1.0;
 
 /// What the affine misfits add to a rigid registration.

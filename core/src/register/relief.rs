@@ -24,30 +24,33 @@ const HUBER_K: f64 = 2.0;
 
 /// The depth offset of the ceiling over each frame's footprint from the plane, metres,
 /// from the depth steps by least squares with a Huber loss (one misfit gone wrong is
-/// outvoted by its neighbours' steps instead of bending the profile), each frame held towards the
-/// plane by [`PRIOR_SIGMA_M`]; `None` for frames no registration measured a depth step
-/// of.
+/// outvoted by its neighbours' steps instead of bending the profile), each frame held
+/// towards the plane by [`PRIOR_SIGMA_M`]; `None` for frames no registration measured a
+/// depth step of.
 pub fn depth_profile(edges: &[Registration], frames: usize) -> Vec<Option<f64>> {
+    // Each frame with a step gets an unknown, in the order the steps name them.
+    let mut index: HashMap<usize, usize> = HashMap::new();
+    let mut unknown = |frame: usize| {
+        let n = index.len();
+        *index.entry(frame).or_insert(n)
+    };
+    // (unknown of `from`, unknown of `to`, step, sigma)
     let steps: Vec<(usize, usize, f64, f64)> = edges
         .iter()
         .filter_map(|e| {
             let s = e.depth_step?;
-            (s.metres.is_finite() && s.sigma_m.is_finite() && e.pair.from != e.pair.to).then_some((
-                e.pair.from,
-                e.pair.to,
-                s.metres,
-                s.sigma_m.max(STEP_SIGMA_FLOOR_M),
-            ))
+            let (a, b) = (e.pair.from, e.pair.to);
+            (s.metres.is_finite() && s.sigma_m.is_finite() && a != b && a < frames && b < frames)
+                .then(|| {
+                    (
+                        unknown(a),
+                        unknown(b),
+                        s.metres,
+                        s.sigma_m.max(STEP_SIGMA_FLOOR_M),
+                    )
+                })
         })
-        .filter(|&(a, b, _, _)| a < frames && b < frames)
         .collect();
-    let mut index: HashMap<usize, usize> = HashMap::new();
-    for &(a, b, _, _) in &steps {
-        let n = index.len();
-        index.entry(a).or_insert(n);
-        let n = index.len();
-        index.entry(b).or_insert(n);
-    }
     let n = index.len();
     let mut out = vec![None; frames];
     if n == 0 {
@@ -62,10 +65,7 @@ pub fn depth_profile(edges: &[Registration], frames: usize) -> Vec<Option<f64>> 
         for i in 0..n {
             coo.push(i, i, prior);
         }
-        for (&(a, b, step, _), &w) in steps.iter().zip(&weights) {
-            let (Some(&i), Some(&j)) = (index.get(&a), index.get(&b)) else {
-                continue;
-            };
+        for (&(i, j, step, _), &w) in steps.iter().zip(&weights) {
             coo.push(i, i, w);
             coo.push(j, j, w);
             coo.push(i, j, -w);
@@ -77,17 +77,14 @@ pub fn depth_profile(edges: &[Registration], frames: usize) -> Vec<Option<f64>> 
             return out;
         };
         depth = cholesky.solve(&rhs).column(0).into_owned();
-        for (s, w) in steps.iter().zip(weights.iter_mut()) {
-            let (Some(&i), Some(&j)) = (index.get(&s.0), index.get(&s.1)) else {
-                continue;
-            };
-            let normalised = ((depth[j] - depth[i] - s.2) / s.3).abs();
+        for (&(i, j, step, sigma), w) in steps.iter().zip(weights.iter_mut()) {
+            let normalised = ((depth[j] - depth[i] - step) / sigma).abs();
             let huber = if normalised <= HUBER_K {
                 1.0
             } else {
                 HUBER_K / normalised
             };
-            *w = huber / (s.3 * s.3);
+            *w = huber / (sigma * sigma);
         }
     }
     for (&frame, &i) in &index {
@@ -107,11 +104,14 @@ pub fn correct_lengths(
     depth: &[Option<f64>],
     ceiling_distance_m: impl Fn(usize) -> f64,
 ) {
-    let known: Vec<f64> = depth.iter().flatten().copied().collect();
-    if known.is_empty() {
+    let (sum, count) = depth
+        .iter()
+        .flatten()
+        .fold((0.0, 0usize), |(sum, count), d| (sum + d, count + 1));
+    if count == 0 {
         return;
     }
-    let mean = known.iter().sum::<f64>() / known.len() as f64;
+    let mean = sum / count as f64;
     for e in edges.iter_mut() {
         let (Some(Some(a)), Some(Some(b))) = (depth.get(e.pair.from), depth.get(e.pair.to)) else {
             continue;
