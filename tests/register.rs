@@ -205,3 +205,51 @@ fn the_ceilings_depth_is_read_from_the_registrations() {
     assert!(correlation > 0.3, "correlation {correlation}");
     assert!((0.15..2.0).contains(&gain), "gain {gain}");
 }
+
+/// With the flat field and the affine step, each registration's heading is read
+/// without the relief's bias and within the sigma it carries into the solve: on a
+/// rendered run (procedural ceiling, the default 3 cm relief) the headings' errors
+/// against the truth are about 0.12 mrad RMS. Misfits of the raw frames, pulled
+/// towards samples between pixel centres, read 0.3 mrad; the rigid fit alone 0.6.
+#[test]
+fn the_turned_headings_are_read_within_their_sigma() {
+    use timtam_core::anchors::{AdjustmentNoise, solve_reference_poses};
+    use timtam_core::register::{candidate_pairs, register_pairs};
+    let (_dir, survey) = simulated(21, false);
+    let mut params = Params::default();
+    params.register.flat_field = true;
+    params.register.affine = true;
+    let guess = solve_reference_poses(
+        &survey.frames,
+        &survey.all_anchors(),
+        &AdjustmentNoise::default(),
+    );
+    let pairs = candidate_pairs(&survey, &guess, &params.register);
+    let registration = register_pairs(
+        &survey,
+        &guess,
+        &pairs,
+        &params,
+        &|_, _| {},
+        &AtomicBool::new(false),
+    );
+    let (mut squared, mut normalised, mut n) = (0.0, 0.0, 0.0);
+    for edge in &registration.edges {
+        let (a, b) = (&survey.frames[edge.pair.from], &survey.frames[edge.pair.to]);
+        let (Some(gt_a), Some(gt_b)) = (a.gt, b.gt) else {
+            continue;
+        };
+        let error = edge.from_from_to.theta - gt_a.between(&gt_b).theta;
+        squared += error * error;
+        normalised += (error / edge.sigma_rad).powi(2);
+        n += 1.0;
+    }
+    assert!(n > 100.0, "{n} registrations");
+    let (rms, normalised_rms) = ((squared / n).sqrt(), (normalised / n).sqrt());
+    println!(
+        "turned headings over {n} registrations: {:.3} mrad RMS from the truth, {normalised_rms:.2} sigma RMS",
+        rms * 1e3
+    );
+    assert!(rms < 0.2e-3, "{:.3} mrad RMS", rms * 1e3);
+    assert!(normalised_rms < 2.0, "{normalised_rms:.2} sigma RMS");
+}

@@ -70,7 +70,7 @@ pub struct GridImage<'a> {
     pub q0: i64,
     pub width: usize,
     pub height: usize,
-    pub value: &'a [u8],
+    pub value: &'a [f32],
     /// Non-zero where the pixel is seen.
     pub valid: &'a [u8],
 }
@@ -108,6 +108,86 @@ impl GridImage<'_> {
     }
 }
 
+/// `value` smoothed by the binomial kernel `[1 4 6 4 1] / 16` along rows and columns
+/// (a Gaussian of one pixel's sigma), each pixel from its seen neighbours only; unseen
+/// pixels are 0. Both frames of a misfit are smoothed alike before it is fitted: sampled
+/// between pixel centres, bilinear interpolation averages the sensor's noise, so the
+/// raw images' misfit is lowest where the samples fall between pixels — a turn of a
+/// fraction of a milliradian away from the truth, to either side. The smoothing leaves
+/// the interpolation little noise to average.
+pub fn smoothed(value: &[u8], valid: &[u8], width: usize, height: usize) -> Vec<f32> {
+    let n = width * height;
+    if value.len() < n || valid.len() < n {
+        return vec![0.0; value.len()];
+    }
+    // The kernel over value × seen and over seen, then their ratio: each pass is the
+    // same 5-tap sum, along rows and then along columns.
+    let mut weighted: Vec<f32> = value[..n]
+        .iter()
+        .zip(&valid[..n])
+        .map(|(&v, &m)| if m != 0 { v as f32 } else { 0.0 })
+        .collect();
+    let mut seen: Vec<f32> = valid[..n].iter().map(|&m| (m != 0) as u8 as f32).collect();
+    let mut scratch = vec![0f32; n];
+    for layer in [&mut weighted, &mut seen] {
+        for (row, out) in layer
+            .chunks_exact(width)
+            .zip(scratch.chunks_exact_mut(width))
+        {
+            binomial_row(row, out);
+        }
+        // Down the columns, a row at a time: each output row the kernel's sum of the
+        // five input rows around it.
+        layer.fill(0.0);
+        for y in 0..height {
+            let out = &mut layer[y * width..(y + 1) * width];
+            for (j, k) in BINOMIAL.iter().enumerate() {
+                let source = y as i64 + j as i64 - 2;
+                if source < 0 || source >= height as i64 {
+                    continue;
+                }
+                let start = source as usize * width;
+                for (o, v) in out.iter_mut().zip(&scratch[start..start + width]) {
+                    *o += k * v;
+                }
+            }
+        }
+    }
+    weighted
+        .iter()
+        .zip(&seen)
+        .zip(&valid[..n])
+        .map(|((&s, &w), &m)| if m != 0 && w > 0.0 { s / w } else { 0.0 })
+        .collect()
+}
+
+/// The binomial kernel `[1 4 6 4 1] / 16`.
+const BINOMIAL: [f32; 5] = [1.0 / 16.0, 4.0 / 16.0, 6.0 / 16.0, 4.0 / 16.0, 1.0 / 16.0];
+
+/// `out[i] = Σ k_j row[i + j - 2]` with the [`BINOMIAL`] kernel, samples off the row
+/// counting 0.
+fn binomial_row(row: &[f32], out: &mut [f32]) {
+    let len = row.len().min(out.len());
+    for (i, o) in out.iter_mut().enumerate().take(len) {
+        *o = if i >= 2 && i + 2 < len {
+            BINOMIAL[0] * row[i - 2]
+                + BINOMIAL[1] * row[i - 1]
+                + BINOMIAL[2] * row[i]
+                + BINOMIAL[3] * row[i + 1]
+                + BINOMIAL[4] * row[i + 2]
+        } else {
+            BINOMIAL
+                .iter()
+                .enumerate()
+                .filter_map(|(j, k)| {
+                    let source = (i + j).checked_sub(2)?;
+                    row.get(source).filter(|_| source < len).map(|v| k * v)
+                })
+                .sum()
+        };
+    }
+}
+
 /// Samples every this many pixels in each direction: neighbouring pixels of the grid
 /// share most of a camera pixel, so denser sampling adds time, not information.
 const STRIDE: usize = 2;
@@ -131,7 +211,7 @@ pub fn affine_misfit(a: &GridImage, b: &GridImage, resolution_m: f64) -> Option<
                 (b.q0 + y as i64) as f64 + 0.5,
             );
             if a.sample(c, q).is_some() {
-                samples.push((c, q, b.value.get(i).copied().unwrap_or(0) as f64));
+                samples.push((c, q, b.value.get(i).copied().unwrap_or(0.0) as f64));
             }
         }
     }
@@ -227,9 +307,9 @@ pub const DEPTH_PATCH_SCALE: f64 = 1.0;
 
 /// What the affine misfits add to a rigid registration.
 pub(super) struct Correction {
-    /// The vehicle's pose turned by the rotation a depth gradient cannot fake (with
-    /// `register.affine`).
-    pub turned: Option<Pose2>,
+    /// The vehicle's pose turned by the rotation a depth gradient cannot fake, and the
+    /// turn's standard deviation (radians), with `register.affine`.
+    pub turned: Option<(Pose2, f64)>,
     /// The change of the ceiling's depth from the map's footprint to the frame's (with
     /// `register.relief`).
     pub depth_step: Option<DepthStep>,
@@ -266,14 +346,32 @@ pub(super) fn correct(
     );
     let camera_from_world = world_from_camera.inverse();
     let layers = &map.level.layers;
+    let value_a = map.smoothed.get_or_init(|| {
+        smoothed(
+            &layers.m,
+            &layers.v,
+            layers.width as usize,
+            layers.height as usize,
+        )
+    });
+    let value_b = smoothed(
+        &b.value,
+        &b.valid,
+        b.rect.width as usize,
+        b.rect.height as usize,
+    );
     let grid_a = GridImage {
         c0: map.level.c0,
         q0: map.level.q0,
         width: layers.width as usize,
         height: layers.height as usize,
-        value: &layers.m,
+        value: value_a,
         valid: &layers.v,
     };
+    let t_world = [
+        world_from_camera.x - map.world_from_camera.x,
+        world_from_camera.y - map.world_from_camera.y,
+    ];
     // The misfit over the central `scale` of the registered patch.
     let misfit_over = |scale: f64| {
         let half = REGISTER_PATCH_M.map(|m| scale * m / 2.0);
@@ -298,15 +396,11 @@ pub(super) fn correct(
             q0: b.rect.q0,
             width: b.rect.width as usize,
             height: b.rect.height as usize,
-            value: &b.value,
+            value: &value_b,
             valid: &valid,
         };
         affine_misfit(&grid_a, &grid_b, r)
     };
-    let t_world = [
-        world_from_camera.x - map.world_from_camera.x,
-        world_from_camera.y - map.world_from_camera.y,
-    ];
     let h = camera.ceiling_distance_m;
     let depth_step = relief
         .then(|| misfit_over(DEPTH_PATCH_SCALE))
@@ -336,7 +430,10 @@ pub(super) fn correct(
                 world_from_camera.y + rotation * dx,
                 world_from_camera.theta + rotation,
             );
-            Some(moved * camera.vehicle_from_camera.inverse())
+            Some((
+                moved * camera.vehicle_from_camera.inverse(),
+                misfit.sigma_linear,
+            ))
         });
     Correction { turned, depth_step }
 }
@@ -369,13 +466,13 @@ mod tests {
         w: usize,
         h: usize,
         warp: impl Fn(f64, f64) -> (f64, f64),
-    ) -> (Vec<u8>, Vec<u8>) {
-        let mut value = vec![0u8; w * h];
+    ) -> (Vec<f32>, Vec<u8>) {
+        let mut value = vec![0f32; w * h];
         for y in 0..h {
             for x in 0..w {
                 let (c, q) = ((c0 + x as i64) as f64 + 0.5, (q0 + y as i64) as f64 + 0.5);
                 let (sc, sq) = warp(c, q);
-                value[y * w + x] = texture(sc, sq).round() as u8;
+                value[y * w + x] = texture(sc, sq).round() as f32;
             }
         }
         (value, vec![1u8; w * h])
@@ -433,6 +530,43 @@ mod tests {
                     fit.linear
                 );
             }
+        }
+    }
+
+    #[test]
+    fn the_smoothing_is_a_binomial_over_the_seen_pixels_only() {
+        let (w, h) = (13usize, 11usize);
+        // A spike in a flat field spreads as [1 4 6 4 1] / 16 in each direction.
+        let mut value = vec![100u8; w * h];
+        value[5 * w + 6] = 116;
+        let valid = vec![1u8; w * h];
+        let out = smoothed(&value, &valid, w, h);
+        let kernel = [1.0, 4.0, 6.0, 4.0, 1.0];
+        for y in 0..h {
+            for x in 0..w {
+                let (dx, dy) = (x as i64 - 6, y as i64 - 5);
+                let expected = if dx.abs() <= 2 && dy.abs() <= 2 {
+                    100.0 + 16.0 * kernel[(dx + 2) as usize] * kernel[(dy + 2) as usize] / 256.0
+                } else {
+                    100.0
+                };
+                assert!(
+                    (out[y * w + x] - expected).abs() < 1e-4,
+                    "({x}, {y}): {}",
+                    out[y * w + x]
+                );
+            }
+        }
+        // Unseen pixels neither count nor get a value: a seen field of 50 beside an
+        // unseen one of 250 stays 50.
+        let value: Vec<u8> = (0..w * h)
+            .map(|i| if i % w < 4 { 50 } else { 250 })
+            .collect();
+        let valid: Vec<u8> = (0..w * h).map(|i| (i % w < 4) as u8).collect();
+        let out = smoothed(&value, &valid, w, h);
+        for (i, v) in out.iter().enumerate() {
+            let expected = if i % w < 4 { 50.0 } else { 0.0 };
+            assert!((v - expected).abs() < 1e-4, "pixel {i}: {v}");
         }
     }
 

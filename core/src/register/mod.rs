@@ -99,6 +99,10 @@ pub const SIGMA_RISE: f64 = 0.02;
 /// No registration is trusted below these standard deviations.
 pub const SIGMA_FLOOR_M: f64 = 0.000_2;
 pub const SIGMA_FLOOR_RAD: f64 = 0.003;
+/// No heading the affine misfit turns is trusted below this: on the photograph surveys
+/// the turned headings' errors have about 0.06 mrad standard deviation with a relief of
+/// centimetres and 0.03 mrad without, where the misfit's own sigma says 0.02.
+pub const TURN_SIGMA_FLOOR_RAD: f64 = 0.000_1;
 /// And not below this fraction of the distance between the two frames: where the
 /// ceiling is not a plane (relief of centimetres), the apparent motion on the assumed
 /// plane is off by up to a few tenths of a percent.
@@ -129,6 +133,9 @@ pub struct FrameMap {
     level: RefineLevel,
     world_from_vehicle: Pose2,
     world_from_camera: Pose2,
+    /// The map's values smoothed for the affine misfits ([`affine::smoothed`]), made
+    /// on first use (after any masking) and shared by every frame registered to it.
+    smoothed: std::sync::OnceLock<Vec<f32>>,
 }
 
 impl FrameMap {
@@ -163,6 +170,7 @@ impl FrameMap {
             level: RefineLevel::new(None, prepared.rect.c0, prepared.rect.q0, layers),
             world_from_vehicle,
             world_from_camera,
+            smoothed: std::sync::OnceLock::new(),
         }
     }
 }
@@ -259,10 +267,13 @@ pub fn register(
     } else {
         search.rot_rad.max(search.rot_step_rad)
     };
-    // The affine misfit refines the heading; its sigma stays the rigid fit's (what is
-    // left of the relief's bias is shared by neighbouring pairs).
+    // The affine misfit refines the heading, and its sigma is the misfit's own (the
+    // rigid fit's floor is the relief's bias, which the misfit does not have).
     let correction = affine::correct(map, image, camera, table, &fit.refined, params);
-    let refined = correction.turned.unwrap_or(fit.refined);
+    let (refined, sigma_rad) = match correction.turned {
+        Some((turned, sigma)) => (turned, sigma.max(TURN_SIGMA_FLOOR_RAD)),
+        None => (fit.refined, sigma_rad),
+    };
     Ok(Registered {
         from_from_to: map.world_from_vehicle.between(&refined),
         sigma_m,
