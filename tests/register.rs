@@ -209,8 +209,9 @@ fn the_ceilings_depth_is_read_from_the_registrations() {
 /// With the flat field and the affine step, each registration's heading is read
 /// without the relief's bias and within the sigma it carries into the solve: on a
 /// rendered run (procedural ceiling, the default 3 cm relief) the headings' errors
-/// against the truth are about 0.12 mrad RMS. Misfits of the raw frames, pulled
-/// towards samples between pixel centres, read 0.3 mrad; the rigid fit alone 0.6.
+/// against the truth are about 0.10 mrad RMS (0.12 with one pass of the smoothing).
+/// Misfits of the raw frames, pulled towards samples between pixel centres, read
+/// 0.32 mrad; the rigid fit alone 0.6.
 #[test]
 fn the_turned_headings_are_read_within_their_sigma() {
     use timtam_core::anchors::{AdjustmentNoise, solve_reference_poses};

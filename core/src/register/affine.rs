@@ -108,13 +108,13 @@ impl GridImage<'_> {
     }
 }
 
-/// `value` smoothed by the binomial kernel `[1 4 6 4 1] / 16` along rows and columns
-/// (a Gaussian of one pixel's sigma), each pixel from its seen neighbours only; unseen
-/// pixels are 0. Both frames of a misfit are smoothed alike before it is fitted: sampled
-/// between pixel centres, bilinear interpolation averages the sensor's noise, so the
-/// raw images' misfit is lowest where the samples fall between pixels — a turn of a
-/// fraction of a milliradian away from the truth, to either side. The smoothing leaves
-/// the interpolation little noise to average.
+/// `value` smoothed by the binomial kernel `[1 4 6 4 1] / 16` along rows and columns,
+/// [`SMOOTHING_PASSES`] times (a Gaussian of two pixels' sigma), each pixel from its
+/// seen neighbours only; unseen pixels are 0. Both frames of a misfit are smoothed
+/// alike before it is fitted: sampled between pixel centres, bilinear interpolation
+/// averages the sensor's noise, so the raw images' misfit is lowest where the samples
+/// fall between pixels, a turn of a fraction of a milliradian away from the truth, to
+/// either side. The smoothing leaves the interpolation little noise to average.
 pub fn smoothed(value: &[u8], valid: &[u8], width: usize, height: usize) -> Vec<f32> {
     let n = width * height;
     if value.len() < n || valid.len() < n {
@@ -130,25 +130,27 @@ pub fn smoothed(value: &[u8], valid: &[u8], width: usize, height: usize) -> Vec<
     let mut seen: Vec<f32> = valid[..n].iter().map(|&m| (m != 0) as u8 as f32).collect();
     let mut scratch = vec![0f32; n];
     for layer in [&mut weighted, &mut seen] {
-        for (row, out) in layer
-            .chunks_exact(width)
-            .zip(scratch.chunks_exact_mut(width))
-        {
-            binomial_row(row, out);
-        }
-        // Down the columns, a row at a time: each output row the kernel's sum of the
-        // five input rows around it.
-        layer.fill(0.0);
-        for y in 0..height {
-            let out = &mut layer[y * width..(y + 1) * width];
-            for (j, k) in BINOMIAL.iter().enumerate() {
-                let source = y as i64 + j as i64 - 2;
-                if source < 0 || source >= height as i64 {
-                    continue;
-                }
-                let start = source as usize * width;
-                for (o, v) in out.iter_mut().zip(&scratch[start..start + width]) {
-                    *o += k * v;
+        for _ in 0..SMOOTHING_PASSES {
+            for (row, out) in layer
+                .chunks_exact(width)
+                .zip(scratch.chunks_exact_mut(width))
+            {
+                binomial_row(row, out);
+            }
+            // Down the columns, a row at a time: each output row the kernel's sum of the
+            // five input rows around it.
+            layer.fill(0.0);
+            for y in 0..height {
+                let out = &mut layer[y * width..(y + 1) * width];
+                for (j, k) in BINOMIAL.iter().enumerate() {
+                    let source = y as i64 + j as i64 - 2;
+                    if source < 0 || source >= height as i64 {
+                        continue;
+                    }
+                    let start = source as usize * width;
+                    for (o, v) in out.iter_mut().zip(&scratch[start..start + width]) {
+                        *o += k * v;
+                    }
                 }
             }
         }
@@ -160,6 +162,13 @@ pub fn smoothed(value: &[u8], valid: &[u8], width: usize, height: usize) -> Vec<
         .map(|((&s, &w), &m)| if m != 0 && w > 0.0 { s / w } else { 0.0 })
         .collect()
 }
+
+/// How many times [`smoothed`] applies the [`BINOMIAL`] kernel: a Gaussian of two
+/// pixels' sigma. On the photograph surveys one pass does as well; on the procedural
+/// ceiling, whose detail is coarser, the poses kept improving to about two pixels (its
+/// 40 m seed 1 survey 6.8, 5.7, 5.4 and 5.2 mm RMS with 1, 2, 3 and 4 passes, and 4.9
+/// with 8, at twice the cost).
+pub const SMOOTHING_PASSES: usize = 4;
 
 /// The binomial kernel `[1 4 6 4 1] / 16`.
 const BINOMIAL: [f32; 5] = [1.0 / 16.0, 4.0 / 16.0, 6.0 / 16.0, 4.0 / 16.0, 1.0 / 16.0];
@@ -535,24 +544,28 @@ mod tests {
 
     #[test]
     fn the_smoothing_is_a_binomial_over_the_seen_pixels_only() {
-        let (w, h) = (13usize, 11usize);
-        // A spike in a flat field spreads as [1 4 6 4 1] / 16 in each direction.
+        let (w, h) = (21usize, 19usize);
+        // A spike in a flat field spreads as the kernel's passes compounded: [1 4 6 4 1]
+        // applied n times is the binomial of order 4n, C(4n, k) / 2^(4n).
         let mut value = vec![100u8; w * h];
-        value[5 * w + 6] = 116;
+        value[9 * w + 10] = 116;
         let valid = vec![1u8; w * h];
         let out = smoothed(&value, &valid, w, h);
-        let kernel = [1.0, 4.0, 6.0, 4.0, 1.0];
+        let order = 4 * SMOOTHING_PASSES as i64;
+        let binomial = |k: i64| -> f64 {
+            if k < 0 || k > order {
+                return 0.0;
+            }
+            (0..k).fold(1.0, |c, i| c * (order - i) as f64 / (i + 1) as f64)
+                / 2f64.powi(order as i32)
+        };
         for y in 0..h {
             for x in 0..w {
-                let (dx, dy) = (x as i64 - 6, y as i64 - 5);
-                let expected = if dx.abs() <= 2 && dy.abs() <= 2 {
-                    100.0 + 16.0 * kernel[(dx + 2) as usize] * kernel[(dy + 2) as usize] / 256.0
-                } else {
-                    100.0
-                };
+                let (dx, dy) = (x as i64 - 10, y as i64 - 9);
+                let expected = 100.0 + 16.0 * binomial(dx + order / 2) * binomial(dy + order / 2);
                 assert!(
-                    (out[y * w + x] - expected).abs() < 1e-4,
-                    "({x}, {y}): {}",
+                    (out[y * w + x] as f64 - expected).abs() < 1e-3,
+                    "({x}, {y}): {} against {expected}",
                     out[y * w + x]
                 );
             }
