@@ -37,6 +37,27 @@ fn poses(survey: &Survey, neighbours: u32) -> timtam_core::anchors::ReferencePos
     )
 }
 
+/// Every candidate pair of `survey` registered with `params`, from the poses odometry
+/// and anchors give.
+fn registered(survey: &Survey, params: &Params) -> timtam_core::register::RegistrationReport {
+    use timtam_core::anchors::{AdjustmentNoise, solve_reference_poses};
+    use timtam_core::register::{candidate_pairs, register_pairs};
+    let guess = solve_reference_poses(
+        &survey.frames,
+        &survey.all_anchors(),
+        &AdjustmentNoise::default(),
+    );
+    let pairs = candidate_pairs(survey, &guess, &params.register);
+    register_pairs(
+        survey,
+        &guess,
+        &pairs,
+        params,
+        &|_, _| {},
+        &AtomicBool::new(false),
+    )
+}
+
 #[test]
 fn registration_outvotes_a_slipping_wheel() {
     let (_dir, survey) = simulated(21, true);
@@ -123,8 +144,7 @@ fn a_featureless_stretch_keeps_odometry_and_says_so() {
 /// the map more than none).
 #[test]
 fn the_ceilings_depth_is_read_from_the_registrations() {
-    use timtam_core::anchors::{AdjustmentNoise, solve_reference_poses};
-    use timtam_core::register::{REGISTER_PATCH_M, candidate_pairs, register_pairs, relief};
+    use timtam_core::register::{REGISTER_PATCH_M, relief};
     let config = SimConfig {
         seed: 21,
         length_m: 24.0,
@@ -138,20 +158,7 @@ fn the_ceilings_depth_is_read_from_the_registrations() {
     let mut params = Params::default();
     params.register.flat_field = true;
     params.register.relief = true;
-    let guess = solve_reference_poses(
-        &survey.frames,
-        &survey.all_anchors(),
-        &AdjustmentNoise::default(),
-    );
-    let pairs = candidate_pairs(&survey, &guess, &params.register);
-    let registration = register_pairs(
-        &survey,
-        &guess,
-        &pairs,
-        &params,
-        &|_, _| {},
-        &AtomicBool::new(false),
-    );
+    let registration = registered(&survey, &params);
     let depth = relief::depth_profile(&registration.edges, survey.frames.len());
     // The truth: the relief's mean over each frame's registered patch.
     let mut pairs_of_depths = Vec::new();
@@ -214,26 +221,11 @@ fn the_ceilings_depth_is_read_from_the_registrations() {
 /// 0.32 mrad; the rigid fit alone 0.6.
 #[test]
 fn the_turned_headings_are_read_within_their_sigma() {
-    use timtam_core::anchors::{AdjustmentNoise, solve_reference_poses};
-    use timtam_core::register::{candidate_pairs, register_pairs};
     let (_dir, survey) = simulated(21, false);
     let mut params = Params::default();
     params.register.flat_field = true;
     params.register.affine = true;
-    let guess = solve_reference_poses(
-        &survey.frames,
-        &survey.all_anchors(),
-        &AdjustmentNoise::default(),
-    );
-    let pairs = candidate_pairs(&survey, &guess, &params.register);
-    let registration = register_pairs(
-        &survey,
-        &guess,
-        &pairs,
-        &params,
-        &|_, _| {},
-        &AtomicBool::new(false),
-    );
+    let registration = registered(&survey, &params);
     let (mut squared, mut normalised, mut n) = (0.0, 0.0, 0.0);
     for edge in &registration.edges {
         let (a, b) = (&survey.frames[edge.pair.from], &survey.frames[edge.pair.to]);

@@ -176,7 +176,7 @@ const BINOMIAL: [f32; 5] = [1.0 / 16.0, 4.0 / 16.0, 6.0 / 16.0, 4.0 / 16.0, 1.0 
 /// `out[i] = Σ k_j row[i + j - 2]` with the [`BINOMIAL`] kernel, samples off the row
 /// counting 0.
 fn binomial_row(row: &[f32], out: &mut [f32]) {
-    let len = row.len().min(out.len());
+    let len = row.len();
     for (i, o) in out.iter_mut().enumerate().take(len) {
         *o = if i >= 2 && i + 2 < len {
             BINOMIAL[0] * row[i - 2]
@@ -188,10 +188,7 @@ fn binomial_row(row: &[f32], out: &mut [f32]) {
             BINOMIAL
                 .iter()
                 .enumerate()
-                .filter_map(|(j, k)| {
-                    let source = (i + j).checked_sub(2)?;
-                    row.get(source).filter(|_| source < len).map(|v| k * v)
-                })
+                .filter_map(|(j, k)| Some(k * row.get((i + j).checked_sub(2)?)?))
                 .sum()
         };
     }
