@@ -38,6 +38,18 @@ impl Pose2 {
         ]
     }
 
+    /// [`Self::transform`] with the sine and cosine taken once, for mapping many points.
+    pub fn transformer(self) -> impl Fn([f64; 2]) -> [f64; 2] + Copy {
+        let (s, c) = self.theta.sin_cos();
+        let (x, y) = (self.x, self.y);
+        move |point| {
+            [
+                x + c * point[0] - s * point[1],
+                y + s * point[0] + c * point[1],
+            ]
+        }
+    }
+
     /// Rotates a direction (no translation).
     #[inline]
     pub fn rotate(&self, v: [f64; 2]) -> [f64; 2] {

@@ -9,6 +9,7 @@
 use super::{DepthStep, FrameMap, REGISTER_PATCH_M};
 use crate::camera::Camera;
 use crate::geometry::Pose2;
+use crate::grid::{PixelRect, box_rect};
 use crate::imageio::GrayImage;
 use crate::params::Params;
 use crate::preprocess::{ProjectionTable, prepare_frame};
@@ -76,35 +77,117 @@ pub struct GridImage<'a> {
 }
 
 impl GridImage<'_> {
-    fn at(&self, c: i64, q: i64) -> Option<f64> {
-        let (x, y) = (c - self.c0, q - self.q0);
-        if x < 0 || y < 0 || x as usize >= self.width || y as usize >= self.height {
-            return None;
-        }
-        let i = y as usize * self.width + x as usize;
-        match (self.valid.get(i), self.value.get(i)) {
-            (Some(&v), Some(&m)) if v != 0 => Some(m as f64),
-            _ => None,
-        }
-    }
-
-    /// Bilinear sample and gradient (per pixel) at global pixel coordinates.
+    /// Bilinear sample and gradient (per pixel) at global pixel coordinates; `None`
+    /// unless all four pixels around it are seen.
+    #[inline]
     fn sample(&self, c: f64, q: f64) -> Option<(f64, f64, f64)> {
         // Pixel centres at integer + 0.5: the sample between the four around.
         let (fc, fq) = (c - 0.5, q - 0.5);
         let (c0, q0) = (fc.floor(), fq.floor());
         let (ac, aq) = (fc - c0, fq - q0);
-        let (ci, qi) = (c0 as i64, q0 as i64);
-        let p00 = self.at(ci, qi)?;
-        let p10 = self.at(ci + 1, qi)?;
-        let p01 = self.at(ci, qi + 1)?;
-        let p11 = self.at(ci + 1, qi + 1)?;
+        let (x, y) = (c0 as i64 - self.c0, q0 as i64 - self.q0);
+        if x < 0 || y < 0 || x as usize + 1 >= self.width || y as usize + 1 >= self.height {
+            return None;
+        }
+        let (w, i) = (self.width, y as usize * self.width + x as usize);
+        let seen = self.valid.get(i..i + w + 2)?;
+        let value = self.value.get(i..i + w + 2)?;
+        if seen[0] == 0 || seen[1] == 0 || seen[w] == 0 || seen[w + 1] == 0 {
+            return None;
+        }
+        let (p00, p10) = (value[0] as f64, value[1] as f64);
+        let (p01, p11) = (value[w] as f64, value[w + 1] as f64);
         let top = p00 + ac * (p10 - p00);
         let bottom = p01 + ac * (p11 - p01);
         let value = top + aq * (bottom - top);
         let gc = (p10 - p00) * (1.0 - aq) + (p11 - p01) * aq;
         let gq = bottom - top;
         Some((value, gc, gq))
+    }
+}
+
+/// The part of a frame's grid that a misfit reads, copied out and [`smoothed`]: the
+/// pixels within a box around the camera and the smoothing's reach beyond it, so that
+/// every pixel inside the box is smoothed as over the whole frame (a fisheye's frame
+/// covers several times the box).
+pub(super) struct SmoothedGrid {
+    rect: PixelRect,
+    value: Vec<f32>,
+    valid: Vec<u8>,
+}
+
+impl SmoothedGrid {
+    /// The pixels of `frame` (values and seen mask over `frame_rect`) within `half_m`
+    /// (forward, left) of the camera at `world_from_camera`, smoothed.
+    pub(super) fn around(
+        frame: (&[u8], &[u8], PixelRect),
+        world_from_camera: &Pose2,
+        half_m: [f64; 2],
+        resolution_m: f64,
+    ) -> SmoothedGrid {
+        let (value, valid, frame_rect) = frame;
+        let reach = 2 * SMOOTHING_PASSES as i64;
+        let inner = box_rect(
+            [-half_m[0], -half_m[1], half_m[0], half_m[1]],
+            world_from_camera,
+            resolution_m,
+        );
+        let grown = PixelRect {
+            c0: inner.c0.saturating_sub(reach),
+            q0: inner.q0.saturating_sub(reach),
+            width: inner.width.saturating_add(2 * reach as u32),
+            height: inner.height.saturating_add(2 * reach as u32),
+        };
+        let mut rect = grown.intersect(&frame_rect);
+        // An even offset into the frame, so that the misfit samples the same pixels of
+        // the crop as of the whole frame (every [`STRIDE`]th from its corner).
+        let odd = |offset: i64| offset.rem_euclid(STRIDE as i64);
+        let (dc, dq) = (odd(rect.c0 - frame_rect.c0), odd(rect.q0 - frame_rect.q0));
+        if !rect.is_empty() {
+            rect.c0 -= dc;
+            rect.q0 -= dq;
+            rect.width += dc as u32;
+            rect.height += dq as u32;
+        }
+        let (w, h) = (rect.width as usize, rect.height as usize);
+        let frame_w = frame_rect.width as usize;
+        let (x0, y0) = (
+            (rect.c0 - frame_rect.c0) as usize,
+            (rect.q0 - frame_rect.q0) as usize,
+        );
+        let mut crop_value = Vec::with_capacity(w * h);
+        let mut crop_valid = Vec::with_capacity(w * h);
+        for y in y0..y0 + h {
+            let start = y * frame_w + x0;
+            match (value.get(start..start + w), valid.get(start..start + w)) {
+                (Some(v), Some(m)) => {
+                    crop_value.extend_from_slice(v);
+                    crop_valid.extend_from_slice(m);
+                }
+                // A frame shorter than its rectangle: nothing of it is seen there.
+                _ => {
+                    crop_value.resize(crop_value.len() + w, 0);
+                    crop_valid.resize(crop_valid.len() + w, 0);
+                }
+            }
+        }
+        SmoothedGrid {
+            rect,
+            value: smoothed(&crop_value, &crop_valid, w, h),
+            valid: crop_valid,
+        }
+    }
+
+    /// The grid with `valid` for its seen mask (this grid's own where `None`).
+    fn image<'a>(&'a self, valid: Option<&'a [u8]>) -> GridImage<'a> {
+        GridImage {
+            c0: self.rect.c0,
+            q0: self.rect.q0,
+            width: self.rect.width as usize,
+            height: self.rect.height as usize,
+            value: &self.value,
+            valid: valid.unwrap_or(&self.valid),
+        }
     }
 }
 
@@ -233,8 +316,9 @@ pub fn affine_misfit(a: &GridImage, b: &GridImage, resolution_m: f64) -> Option<
     let mut huber = f64::INFINITY;
     let mut last = None;
     for iteration in 0..8 {
-        let mut h = nalgebra::Matrix6::<f64>::zeros();
-        let mut g = nalgebra::Vector6::<f64>::zeros();
+        // The normal equations' lower triangle, row by row, and right-hand side.
+        let mut lower = [0.0f64; 21];
+        let mut g = [0.0f64; 6];
         let mut abs_residuals = Vec::with_capacity(if iteration == 0 { samples.len() } else { 0 });
         let (mut sum_sq, mut used) = (0.0, 0usize);
         for &(c, q, target) in &samples {
@@ -253,9 +337,16 @@ pub fn affine_misfit(a: &GridImage, b: &GridImage, resolution_m: f64) -> Option<
             } else {
                 huber / e.abs()
             };
-            let j = nalgebra::Vector6::new(gc, gq, gc * dc, gc * dq, gq * dc, gq * dq);
-            h += w * j * j.transpose();
-            g += w * e * j;
+            let j = [gc, gq, gc * dc, gc * dq, gq * dc, gq * dq];
+            let mut k = 0;
+            for (row, &jr) in j.iter().enumerate() {
+                let wj = w * jr;
+                for &jc in &j[..=row] {
+                    lower[k] += wj * jc;
+                    k += 1;
+                }
+                g[row] += w * e * jr;
+            }
             sum_sq += w * e * e;
             used += 1;
         }
@@ -267,15 +358,24 @@ pub fn affine_misfit(a: &GridImage, b: &GridImage, resolution_m: f64) -> Option<
             let (_, median, _) = abs_residuals.select_nth_unstable_by(mid, f64::total_cmp);
             huber = (1.5 * 1.4826 * *median).max(1.0);
         }
+        let mut h = nalgebra::Matrix6::<f64>::zeros();
+        let mut k = 0;
+        for row in 0..6 {
+            for col in 0..=row {
+                h[(row, col)] = lower[k];
+                h[(col, row)] = lower[k];
+                k += 1;
+            }
+        }
         let cholesky = h.cholesky()?;
-        let step = cholesky.solve(&g);
+        let step = cholesky.solve(&nalgebra::Vector6::from(g));
         for (k, s) in step.iter().enumerate() {
             p[k] -= s;
         }
         let variance = sum_sq / (used as f64 - 6.0).max(1.0) * CORRELATED_SAMPLES;
         last = Some((cholesky.inverse() * variance, used));
         if step.iter().take(2).all(|s| s.abs() < 1e-3)
-            && step.iter().skip(2).all(|s| s.abs() < 1e-6)
+            && step.iter().skip(2).all(|s| s.abs() < 1e-5)
         {
             break;
         }
@@ -350,46 +450,53 @@ pub(super) fn correct(
         params.mosaic.gamma_r,
         None,
     );
-    let camera_from_world = world_from_camera.inverse();
+    let camera_from_world = world_from_camera.inverse().transformer();
+    // The map's frame is smoothed once over twice the widest patch around its camera,
+    // which holds the patch of any frame that overlaps it by much.
+    let widest = AFFINE_PATCH_SCALE.max(DEPTH_PATCH_SCALE);
+    let half_m = |scale: f64| REGISTER_PATCH_M.map(|m| scale * m / 2.0);
     let layers = &map.level.layers;
-    let value_a = map.smoothed.get_or_init(|| {
-        smoothed(
-            &layers.m,
-            &layers.v,
-            layers.width as usize,
-            layers.height as usize,
+    let smoothed_a = map.smoothed.get_or_init(|| {
+        SmoothedGrid::around(
+            (
+                &layers.m,
+                &layers.v,
+                PixelRect {
+                    c0: map.level.c0,
+                    q0: map.level.q0,
+                    width: layers.width,
+                    height: layers.height,
+                },
+            ),
+            &map.world_from_camera,
+            half_m(2.0 * widest),
+            r,
         )
     });
-    let value_b = smoothed(
-        &b.value,
-        &b.valid,
-        b.rect.width as usize,
-        b.rect.height as usize,
+    let smoothed_b = SmoothedGrid::around(
+        (&b.value, &b.valid, b.rect),
+        &world_from_camera,
+        half_m(widest),
+        r,
     );
-    let grid_a = GridImage {
-        c0: map.level.c0,
-        q0: map.level.q0,
-        width: layers.width as usize,
-        height: layers.height as usize,
-        value: value_a,
-        valid: &layers.v,
-    };
+    let grid_a = smoothed_a.image(None);
     let t_world = [
         world_from_camera.x - map.world_from_camera.x,
         world_from_camera.y - map.world_from_camera.y,
     ];
     // The misfit over the central `scale` of the registered patch.
     let misfit_over = |scale: f64| {
-        let half = REGISTER_PATCH_M.map(|m| scale * m / 2.0);
-        let w = (b.rect.width as usize).max(1);
-        let valid: Vec<u8> = b
+        let half = half_m(scale);
+        let rect = smoothed_b.rect;
+        let w = (rect.width as usize).max(1);
+        let valid: Vec<u8> = smoothed_b
             .valid
             .iter()
             .enumerate()
             .map(|(i, &v)| {
-                let (col, row) = ((i % w) as i64 + b.rect.c0, (i / w) as i64 + b.rect.q0);
+                let (col, row) = ((i % w) as i64 + rect.c0, (i / w) as i64 + rect.q0);
                 let point_in_world = [(col as f64 + 0.5) * r, -(row as f64 + 0.5) * r];
-                let [forward, left] = camera_from_world.transform(point_in_world);
+                let [forward, left] = camera_from_world(point_in_world);
                 if forward.abs() > half[0] || left.abs() > half[1] {
                     0
                 } else {
@@ -397,15 +504,7 @@ pub(super) fn correct(
                 }
             })
             .collect();
-        let grid_b = GridImage {
-            c0: b.rect.c0,
-            q0: b.rect.q0,
-            width: b.rect.width as usize,
-            height: b.rect.height as usize,
-            value: &value_b,
-            valid: &valid,
-        };
-        affine_misfit(&grid_a, &grid_b, r)
+        affine_misfit(&grid_a, &smoothed_b.image(Some(&valid)), r)
     };
     let h = camera.ceiling_distance_m;
     let depth_step = relief
@@ -578,6 +677,57 @@ mod tests {
             let expected = if i % w < 4 { 50.0 } else { 0.0 };
             assert!((v - expected).abs() < 1e-4, "pixel {i}: {v}");
         }
+    }
+
+    #[test]
+    fn a_crop_around_the_camera_is_smoothed_as_the_whole_frame_inside_its_box() {
+        // A frame of 300 × 240 grid pixels at 1 cm, a corner of it unseen, and a camera
+        // turned 0.4 rad inside it.
+        let frame_rect = PixelRect {
+            c0: -137,
+            q0: 51,
+            width: 300,
+            height: 240,
+        };
+        let (w, h) = (300usize, 240usize);
+        let value: Vec<u8> = (0..w * h)
+            .map(|i| (texture((i % w) as f64, (i / w) as f64) * 0.5 + 128.0) as u8)
+            .collect();
+        let valid: Vec<u8> = (0..w * h)
+            .map(|i| !(i % w < 40 && i / w < 30) as u8)
+            .collect();
+        let whole = smoothed(&value, &valid, w, h);
+        let r = 0.01;
+        let world_from_camera = Pose2::new(0.1, -1.8, 0.4);
+        let half_m = [0.6, 0.45];
+        let crop = SmoothedGrid::around(
+            (&value, &valid, frame_rect),
+            &world_from_camera,
+            half_m,
+            r,
+        );
+        assert!(crop.rect.width < frame_rect.width && crop.rect.height < frame_rect.height);
+        // The misfit's samples fall on the same pixels of the crop as of the frame.
+        assert_eq!((crop.rect.c0 - frame_rect.c0) % STRIDE as i64, 0);
+        assert_eq!((crop.rect.q0 - frame_rect.q0) % STRIDE as i64, 0);
+        let camera_from_world = world_from_camera.inverse();
+        let mut inside = 0;
+        for y in 0..h {
+            for x in 0..w {
+                let (c, q) = (frame_rect.c0 + x as i64, frame_rect.q0 + y as i64);
+                let [forward, left] = camera_from_world
+                    .transform([(c as f64 + 0.5) * r, -(q as f64 + 0.5) * r]);
+                if forward.abs() > half_m[0] || left.abs() > half_m[1] {
+                    continue;
+                }
+                let (cx, cy) = ((c - crop.rect.c0) as usize, (q - crop.rect.q0) as usize);
+                let i = cy * crop.rect.width as usize + cx;
+                assert_eq!(crop.value[i], whole[y * w + x], "pixel ({c}, {q})");
+                assert_eq!(crop.valid[i], valid[y * w + x]);
+                inside += 1;
+            }
+        }
+        assert!(inside > 8000, "{inside} pixels inside the box");
     }
 
     /// A misfit with only a linear part, centred on the origin.

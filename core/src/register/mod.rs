@@ -133,9 +133,10 @@ pub struct FrameMap {
     level: RefineLevel,
     world_from_vehicle: Pose2,
     world_from_camera: Pose2,
-    /// The map's values smoothed for the affine misfits ([`affine::smoothed`]), made
-    /// on first use (after any masking) and shared by every frame registered to it.
-    smoothed: std::sync::OnceLock<Vec<f32>>,
+    /// The map's values around its camera smoothed for the affine misfits
+    /// ([`affine::smoothed`]), made on first use (after any masking) and shared by
+    /// every frame registered to it.
+    smoothed: std::sync::OnceLock<affine::SmoothedGrid>,
 }
 
 impl FrameMap {
