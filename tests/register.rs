@@ -157,6 +157,7 @@ fn the_ceilings_depth_is_read_from_the_registrations() {
     let survey = Survey::load(dir.path()).expect("loads");
     let mut params = Params::default();
     params.register.flat_field = true;
+    params.register.affine = false;
     params.register.relief = true;
     let registration = registered(&survey, &params);
     let depth = relief::depth_profile(&registration.edges, survey.frames.len());
@@ -225,6 +226,7 @@ fn the_turned_headings_are_read_within_their_sigma() {
     let mut params = Params::default();
     params.register.flat_field = true;
     params.register.affine = true;
+    params.register.relief = false;
     let registration = registered(&survey, &params);
     let (mut squared, mut normalised, mut n) = (0.0, 0.0, 0.0);
     for edge in &registration.edges {

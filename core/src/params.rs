@@ -196,16 +196,16 @@ pub struct RegisterParams {
     /// Confidence (`1 - best/alt`) a registration needs to become an edge. Default 0.15.
     pub min_confidence: f64,
     /// Divide each camera's flat field (the mean of its frames) out of the frames
-    /// before registering them. Default off.
+    /// before registering them. Default on.
     pub flat_field: bool,
     /// Refine each rigid registration by the affine misfit of the two frames, whose
     /// rotation the ceiling's relief cannot bias, and hold the position across the
-    /// motion to the fit's own sigma. Default off.
+    /// motion to the fit's own sigma. Default on.
     pub affine: bool,
     /// Correct each registration's length by the ceiling's depth over its frames'
     /// footprints, pieced together along the survey from the affine misfits' stretch
     /// ([`crate::register::relief`]). Needs `flat_field` (without it the stretch reads
-    /// the lamp's falloff, not the ceiling). Default off.
+    /// the lamp's falloff, not the ceiling). Default on.
     pub relief: bool,
 }
 
@@ -219,9 +219,9 @@ impl Default for RegisterParams {
             rot_rad: 0.035,
             rot_step_rad: 0.0035,
             min_confidence: 0.15,
-            flat_field: false,
-            affine: false,
-            relief: false,
+            flat_field: true,
+            affine: true,
+            relief: true,
         }
     }
 }

@@ -700,12 +700,8 @@ mod tests {
         let r = 0.01;
         let world_from_camera = Pose2::new(0.1, -1.8, 0.4);
         let half_m = [0.6, 0.45];
-        let crop = SmoothedGrid::around(
-            (&value, &valid, frame_rect),
-            &world_from_camera,
-            half_m,
-            r,
-        );
+        let crop =
+            SmoothedGrid::around((&value, &valid, frame_rect), &world_from_camera, half_m, r);
         assert!(crop.rect.width < frame_rect.width && crop.rect.height < frame_rect.height);
         // The misfit's samples fall on the same pixels of the crop as of the frame.
         assert_eq!((crop.rect.c0 - frame_rect.c0) % STRIDE as i64, 0);
@@ -715,8 +711,8 @@ mod tests {
         for y in 0..h {
             for x in 0..w {
                 let (c, q) = (frame_rect.c0 + x as i64, frame_rect.q0 + y as i64);
-                let [forward, left] = camera_from_world
-                    .transform([(c as f64 + 0.5) * r, -(q as f64 + 0.5) * r]);
+                let [forward, left] =
+                    camera_from_world.transform([(c as f64 + 0.5) * r, -(q as f64 + 0.5) * r]);
                 if forward.abs() > half_m[0] || left.abs() > half_m[1] {
                     continue;
                 }

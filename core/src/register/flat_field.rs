@@ -57,7 +57,7 @@ pub fn mean_of(images: &[GrayImage]) -> Option<FlatField> {
     let mut n = 0.0;
     for image in images
         .iter()
-        .filter(|im| im.width == width && im.height == height)
+        .filter(|im| im.width == width && im.height == height && has_texture(im))
     {
         for (s, &v) in sum.iter_mut().zip(&image.data) {
             *s += v as f64;
@@ -79,6 +79,31 @@ pub fn mean_of(images: &[GrayImage]) -> Option<FlatField> {
             .collect(),
     })
 }
+
+/// Whether `image` has texture of its own: at least [`MIN_TEXTURED_FRACTION`] of its
+/// horizontally neighbouring pixels differ. A frame without (plain grey, a frame blown
+/// out white) is neither averaged into the field nor flattened: multiplied by the
+/// field's smooth gain and rounded to whole grey levels, it would show the gain's
+/// contours, a pattern fixed to the camera that registers two such frames to each other
+/// as if they had not moved.
+pub fn has_texture(image: &GrayImage) -> bool {
+    let w = image.width as usize;
+    if w < 2 {
+        return false;
+    }
+    let (mut pairs, mut differ) = (0usize, 0usize);
+    for row in image.data.chunks_exact(w) {
+        for step in row.windows(2) {
+            pairs += 1;
+            differ += (step[0] != step[1]) as usize;
+        }
+    }
+    pairs > 0 && differ as f64 >= MIN_TEXTURED_FRACTION * pairs as f64
+}
+
+/// The fraction of neighbouring pixels that differ in a frame with texture: sensor
+/// noise alone makes most of them differ.
+const MIN_TEXTURED_FRACTION: f64 = 0.01;
 
 /// A box blur of `BLUR_HALF_PX` each side, separable, by running sums (the box shrinks
 /// at the borders).
@@ -111,9 +136,10 @@ fn blur(src: &[f64], w: usize, h: usize) -> Vec<f64> {
 }
 
 impl FlatField {
-    /// `image` with the field divided out; an image of another size as it is.
+    /// `image` with the field divided out; an image of another size, or one without
+    /// texture of its own ([`has_texture`]), as it is.
     pub fn flattened(&self, image: &GrayImage) -> GrayImage {
-        if image.width != self.width || image.height != self.height {
+        if image.width != self.width || image.height != self.height || !has_texture(image) {
             return image.clone();
         }
         GrayImage {
@@ -180,5 +206,17 @@ mod tests {
             data: vec![1, 2, 3],
         };
         assert_eq!(field.flattened(&other).data, vec![1, 2, 3]);
+        // A frame of plain grey stays plain grey (the field's rounded gain would draw
+        // its contours into it), and frames like it do not count in the field.
+        let grey = GrayImage {
+            width: w,
+            height: h,
+            data: vec![120; (w * h) as usize],
+        };
+        assert!(!has_texture(&grey) && has_texture(&images[3]));
+        assert_eq!(field.flattened(&grey).data, grey.data);
+        let mut with_grey = images.clone();
+        with_grey.extend(std::iter::repeat_n(grey, 10));
+        assert_eq!(mean_of(&with_grey).unwrap().gain, field.gain);
     }
 }
