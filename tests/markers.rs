@@ -227,6 +227,7 @@ fn a_moved_marker_is_left_out() {
                 && w.to_string().contains("left out"))
     );
     let error = reference_pose_error(&survey, &poses).unwrap();
+    eprintln!("a marker moved 0.3 m left out: {}", error.describe());
     assert!(error.rms <= 0.005, "{}", error.describe());
 }
 
