@@ -363,10 +363,10 @@ pub fn affine_misfit(a: &GridImage, b: &GridImage, resolution_m: f64) -> Option<
         for row in 0..6 {
             for col in 0..=row {
                 h[(row, col)] = lower[k];
-                h[(col, row)] = lower[k];
                 k += 1;
             }
         }
+        h.fill_upper_triangle_with_lower_triangle();
         let cholesky = h.cholesky()?;
         let step = cholesky.solve(&nalgebra::Vector6::from(g));
         for (k, s) in step.iter().enumerate() {
