@@ -228,10 +228,12 @@ fn peak_rss_mib() -> f64 {
         .unwrap_or(0.0)
 }
 
+/// Each target's corpus and mutations run on one of two threads, each with its own
+/// scratch copy of the fixture (a run replaces one of its files), so the budget per
+/// target is the same as on one thread and the whole takes half as long on two cores.
 #[test]
 fn every_reader_survives_its_fuzz_budget() {
     let tmp = tempfile::tempdir().unwrap();
-    let scratch = Scratch::new(tmp.path()).unwrap();
     let only: Option<Vec<String>> = std::env::var("TIMTAM_FUZZ_TARGETS")
         .ok()
         .map(|s| s.split(',').map(str::to_string).collect());
@@ -239,86 +241,111 @@ fn every_reader_survives_its_fuzz_budget() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(15);
-    let failures = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target/fuzz-failures");
-    // The readers must not print: keep the panic hook's report for a real failure only.
-    for (index, target) in Target::ALL.into_iter().enumerate() {
-        if only
-            .as_ref()
-            .is_some_and(|o| !o.iter().any(|n| n == target.name()))
-        {
-            continue;
-        }
-        // The fixture's own file must load: a target that refuses it fuzzes nothing.
-        assert_eq!(
-            scratch.run(target, scratch.original(target)),
-            Outcome::Accepted,
-            "{}: the fixture itself is refused",
-            target.name()
-        );
-        let mut corpus: Vec<Vec<u8>> = vec![scratch.original(target).to_vec()];
-        if let Ok(entries) = std::fs::read_dir(corpus_dir(target)) {
-            let mut paths: Vec<PathBuf> =
-                entries.filter_map(|e| e.ok().map(|e| e.path())).collect();
-            paths.sort();
-            corpus.extend(paths.iter().filter_map(|p| std::fs::read(p).ok()));
-        }
-        corpus.extend(regressions(target));
-        let mut rng = Rng::derive(seed, index as u64);
-        let start = Instant::now();
-        let (mut runs, mut accepted) = (0u64, 0u64);
-        let mut k = 0usize;
-        // The corpus itself is run once, then mutations until the budget is spent.
-        let seeds = corpus.len();
-        while k < seeds || start.elapsed() < budget() {
-            let mutated = k >= seeds;
-            let input = if !mutated {
-                corpus[k].clone()
-            } else {
-                let base = &corpus[rng.below(corpus.len())];
-                mutate(&mut rng, base, &corpus, target.is_text())
-            };
-            k += 1;
-            let result = std::panic::catch_unwind(AssertUnwindSafe(|| scratch.run(target, &input)));
-            runs += 1;
-            match result {
-                Ok(Outcome::Accepted) => {
-                    accepted += 1;
-                    // Inputs that load are the interesting ones to mutate further.
-                    if mutated && corpus.len() < 512 {
-                        corpus.push(input);
+    let targets: Vec<(usize, Target)> = Target::ALL
+        .into_iter()
+        .enumerate()
+        .filter(|(_, target)| {
+            only.as_ref()
+                .is_none_or(|o| o.iter().any(|n| n == target.name()))
+        })
+        .collect();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    std::thread::scope(|s| {
+        let workers: Vec<_> = (0..2)
+            .map(|w| {
+                let (targets, next) = (&targets, &next);
+                let root = tmp.path().join(format!("worker-{w}"));
+                s.spawn(move || {
+                    let scratch = Scratch::new(&root).unwrap();
+                    loop {
+                        let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        let Some(&(index, target)) = targets.get(k) else {
+                            break;
+                        };
+                        fuzz_target(&scratch, target, Rng::derive(seed, index as u64));
                     }
-                }
-                Ok(Outcome::Refused(message)) => {
-                    assert!(
-                        !message.contains("NaN") && message.lines().count() == 1,
-                        "{}: a message with NaN or several lines: {message}",
-                        target.name()
-                    );
-                    // A message quotes input cut short, never a whole megabyte.
-                    assert!(
-                        message.len() < 2_000,
-                        "{}: a {}-byte message",
-                        target.name(),
-                        message.len()
-                    );
-                }
-                Err(_) => {
-                    std::fs::create_dir_all(&failures).unwrap();
-                    let path = failures.join(format!("{}-{runs}", target.name()));
-                    std::fs::write(&path, &input).unwrap();
-                    panic!(
-                        "{}: panicked on the input saved at {}",
-                        target.name(),
-                        path.display()
-                    );
-                }
+                })
+            })
+            .collect();
+        for worker in workers {
+            if let Err(panic) = worker.join() {
+                std::panic::resume_unwind(panic);
             }
         }
-        println!(
-            "{:<18} {runs:>7} inputs in {:.1} s ({accepted} accepted), peak RSS {:.0} MiB",
-            target.name(),
-            start.elapsed().as_secs_f64(),
-            peak_rss_mib()
-        );
+    });
+}
+
+/// Runs `target`'s corpus once, then its mutations until the budget is spent.
+fn fuzz_target(scratch: &Scratch, target: Target, mut rng: Rng) {
+    let failures = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target/fuzz-failures");
+    // The fixture's own file must load: a target that refuses it fuzzes nothing.
+    assert_eq!(
+        scratch.run(target, scratch.original(target)),
+        Outcome::Accepted,
+        "{}: the fixture itself is refused",
+        target.name()
+    );
+    let mut corpus: Vec<Vec<u8>> = vec![scratch.original(target).to_vec()];
+    if let Ok(entries) = std::fs::read_dir(corpus_dir(target)) {
+        let mut paths: Vec<PathBuf> = entries.filter_map(|e| e.ok().map(|e| e.path())).collect();
+        paths.sort();
+        corpus.extend(paths.iter().filter_map(|p| std::fs::read(p).ok()));
     }
+    corpus.extend(regressions(target));
+    let start = Instant::now();
+    let (mut runs, mut accepted) = (0u64, 0u64);
+    let mut k = 0usize;
+    // The corpus itself is run once, then mutations until the budget is spent.
+    let seeds = corpus.len();
+    while k < seeds || start.elapsed() < budget() {
+        let mutated = k >= seeds;
+        let input = if !mutated {
+            corpus[k].clone()
+        } else {
+            let base = &corpus[rng.below(corpus.len())];
+            mutate(&mut rng, base, &corpus, target.is_text())
+        };
+        k += 1;
+        let result = std::panic::catch_unwind(AssertUnwindSafe(|| scratch.run(target, &input)));
+        runs += 1;
+        match result {
+            Ok(Outcome::Accepted) => {
+                accepted += 1;
+                // Inputs that load are the interesting ones to mutate further.
+                if mutated && corpus.len() < 512 {
+                    corpus.push(input);
+                }
+            }
+            Ok(Outcome::Refused(message)) => {
+                assert!(
+                    !message.contains("NaN") && message.lines().count() == 1,
+                    "{}: a message with NaN or several lines: {message}",
+                    target.name()
+                );
+                // A message quotes input cut short, never a whole megabyte.
+                assert!(
+                    message.len() < 2_000,
+                    "{}: a {}-byte message",
+                    target.name(),
+                    message.len()
+                );
+            }
+            Err(_) => {
+                std::fs::create_dir_all(&failures).unwrap();
+                let path = failures.join(format!("{}-{runs}", target.name()));
+                std::fs::write(&path, &input).unwrap();
+                panic!(
+                    "{}: panicked on the input saved at {}",
+                    target.name(),
+                    path.display()
+                );
+            }
+        }
+    }
+    println!(
+        "{:<18} {runs:>7} inputs in {:.1} s ({accepted} accepted), peak RSS {:.0} MiB",
+        target.name(),
+        start.elapsed().as_secs_f64(),
+        peak_rss_mib()
+    );
 }

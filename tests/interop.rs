@@ -9,7 +9,6 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
-use timtam_core::params::Params;
 use timtam_core::survey::Survey;
 
 fn sample() -> Survey {
@@ -34,7 +33,7 @@ fn rrd_rows(path: &Path) -> BTreeMap<String, usize> {
 fn record(survey: &Survey, out: &Path) -> timtam_core::export::rerun::ExportSummary {
     timtam_core::export::rerun::export_survey(
         survey,
-        &Params::default(),
+        &timtam_tests::params_without_registration(),
         &Default::default(),
         timtam_core::export::rerun::Sink::File(out),
         &AtomicBool::new(false),
@@ -114,11 +113,12 @@ fn python_json(script: &str, args: &[&Path]) -> Option<serde_json::Value> {
     serde_json::from_str(&text).ok()
 }
 
-/// Builds the map of `survey` into `dir` with the default parameters.
+/// Builds the map of `survey` into `dir` (without registration: the layers' places
+/// and formats are what these tests check).
 fn build(survey: &Survey, dir: &Path) -> timtam_core::pipeline::BuildReport {
     timtam_core::pipeline::build_map(
         survey,
-        &Params::default(),
+        &timtam_tests::params_without_registration(),
         dir,
         &mut |_| {},
         &AtomicBool::new(false),

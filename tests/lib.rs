@@ -15,6 +15,17 @@ pub fn sample_survey() -> PathBuf {
     repo_root().join("assets").join("sample-survey")
 }
 
+/// The default parameters with the frames' registration off, for the tests that are not
+/// about it: registering the sample's 213 pairs is most of a build's time. The
+/// registration is tested in `register.rs`, and with the defaults wherever a test
+/// measures a map's accuracy.
+pub fn params_without_registration() -> timtam_core::params::Params {
+    let mut params = timtam_core::params::Params::default();
+    params.register.neighbours = 0;
+    params.register.loop_pairs = 0;
+    params
+}
+
 /// Every file below `root`, relative, sorted, with its bytes.
 pub fn tree_bytes(root: &std::path::Path) -> Vec<(String, Vec<u8>)> {
     let mut out = Vec::new();

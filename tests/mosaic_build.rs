@@ -342,7 +342,7 @@ fn a_map_json_naming_files_outside_its_folder_or_bad_parameters_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     timtam_core::pipeline::build_map(
         &survey,
-        &Params::default(),
+        &timtam_tests::params_without_registration(),
         dir.path(),
         &mut |_| {},
         &AtomicBool::new(false),
@@ -399,7 +399,7 @@ fn a_layer_of_the_wrong_size_is_named() {
     let dir = tempfile::tempdir().unwrap();
     let report = timtam_core::pipeline::build_map(
         &survey,
-        &Params::default(),
+        &timtam_tests::params_without_registration(),
         dir.path(),
         &mut |_| {},
         &AtomicBool::new(false),

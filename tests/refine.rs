@@ -12,11 +12,11 @@ use timtam_core::{Role, Survey};
 
 #[test]
 fn refinement_reduces_the_error_of_simulated_coarse_estimates() {
-    let survey = Survey::load(&timtam_tests::sample_survey()).expect("sample loads");
-    let params = Params::default();
-    let (mut built, _) =
-        build_in_memory(&survey, &params, &mut |_| {}, &AtomicBool::new(false)).expect("builds");
-    let map = RefineMap::from_built(&mut built, params.mosaic.resolution_m).expect("layers");
+    let Fixture {
+        survey,
+        map,
+        params,
+    } = fixture();
     let (mut coarse_sum, mut final_sum, mut refined_sum, mut n, mut applied, mut harmful) =
         (0.0, 0.0, 0.0, 0, 0, 0);
     for f in survey.frames.iter().filter(|f| f.role == Role::Query) {
@@ -77,17 +77,23 @@ struct Fixture {
     params: Params,
 }
 
-fn fixture() -> Fixture {
-    let survey = Survey::load(&timtam_tests::sample_survey()).expect("sample loads");
-    let params = Params::default();
-    let (mut built, _) =
-        build_in_memory(&survey, &params, &mut |_| {}, &AtomicBool::new(false)).expect("builds");
-    let map = RefineMap::from_built(&mut built, params.mosaic.resolution_m).expect("layers");
-    Fixture {
-        survey,
-        map,
-        params,
-    }
+/// The sample and its map built with the default parameters, once for the tests that
+/// refine against it (they only read it).
+fn fixture() -> &'static Fixture {
+    static FIXTURE: std::sync::OnceLock<Fixture> = std::sync::OnceLock::new();
+    FIXTURE.get_or_init(|| {
+        let survey = Survey::load(&timtam_tests::sample_survey()).expect("sample loads");
+        let params = Params::default();
+        let (mut built, _) =
+            build_in_memory(&survey, &params, &mut |_| {}, &AtomicBool::new(false))
+                .expect("builds");
+        let map = RefineMap::from_built(&mut built, params.mosaic.resolution_m).expect("layers");
+        Fixture {
+            survey,
+            map,
+            params,
+        }
+    })
 }
 
 /// Refines the sample's first upper-level query from `coarse`, with its image passed

@@ -47,10 +47,10 @@ fn registered(survey: &Survey, params: &Params) -> timtam_core::register::Regist
         &survey.all_anchors(),
         &AdjustmentNoise::default(),
     );
-    let pairs = candidate_pairs(survey, &guess, &params.register);
+    let pairs = candidate_pairs(survey, &guess.world_from_vehicle, &params.register);
     register_pairs(
         survey,
-        &guess,
+        &guess.world_from_vehicle,
         &pairs,
         params,
         &|_, _| {},

@@ -26,6 +26,36 @@ fn copy_dir(from: &Path, to: &Path) {
     }
 }
 
+/// Where this test binary keeps what its tests share (below the target folder).
+fn shared_dir() -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("cli");
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// `PARAMS.json` with the frames' registration off. Registering the sample's 213 pairs
+/// is most of a build's time and not what the tests that pass this are about: the
+/// registration is checked by [`sample_map`]'s tests and `tests/register.rs`.
+fn no_registration() -> &'static Path {
+    static FILE: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    FILE.get_or_init(|| {
+        let path = shared_dir().join("no-registration.json");
+        std::fs::write(&path, r#"{"register": {"neighbours": 0}}"#).unwrap();
+        path
+    })
+}
+
+/// The sample's map as `timtam build SAMPLE --out MAP` writes it with the default
+/// parameters, built once for the tests that only read it, with the build's stderr.
+fn sample_map() -> &'static (PathBuf, String) {
+    static MAP: std::sync::OnceLock<(PathBuf, String)> = std::sync::OnceLock::new();
+    MAP.get_or_init(|| {
+        let map = shared_dir().join("sample-map");
+        let stderr = run_ok(timtam().arg("build").arg(sample()).arg("--out").arg(&map));
+        (map, stderr)
+    })
+}
+
 fn run_ok(cmd: &mut Command) -> String {
     let out = cmd.output().expect("runs");
     let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
@@ -54,17 +84,9 @@ fn run_err(cmd: &mut Command) -> String {
 
 #[test]
 fn build_writes_the_map_folder() {
-    let out = tempfile::tempdir().unwrap();
-    run_ok(
-        timtam()
-            .arg("build")
-            .arg(sample())
-            .arg("--out")
-            .arg(out.path()),
-    );
+    let (out, _) = sample_map();
     let map: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.path().join("map.json")).unwrap())
-            .unwrap();
+        serde_json::from_str(&std::fs::read_to_string(out.join("map.json")).unwrap()).unwrap();
     assert_eq!(map["format"], "timtam-map/1");
     assert!(map["frames_used"].as_u64().unwrap() >= 100);
     assert!(map["frames_skipped"].as_array().unwrap().is_empty());
@@ -90,7 +112,7 @@ fn build_writes_the_map_folder() {
         );
         for layer in ["mosaic", "validity", "weight"] {
             let rel = level["layers"][layer].as_str().unwrap();
-            let png = out.path().join(rel);
+            let png = out.join(rel);
             let img = image::open(&png).unwrap();
             assert_eq!(
                 (img.width() as u64, img.height() as u64),
@@ -132,7 +154,15 @@ fn skipped_frames_are_listed_and_a_failed_build_keeps_the_previous_map() {
     copy_dir(&sample(), &survey);
     std::fs::write(survey.join("images/r00003.jpg"), b"broken").unwrap();
     let out = tmp.path().join("map");
-    let stderr = run_ok(timtam().arg("build").arg(&survey).arg("--out").arg(&out));
+    let stderr = run_ok(
+        timtam()
+            .arg("build")
+            .arg(&survey)
+            .arg("--out")
+            .arg(&out)
+            .arg("--params")
+            .arg(no_registration()),
+    );
     assert_eq!(
         stderr.lines().filter(|l| l.contains("r00003")).count(),
         1,
@@ -226,13 +256,12 @@ fn simulate_refuses_a_folder_that_is_not_a_survey() {
 #[test]
 fn refine_and_eval_write_the_documented_keys() {
     let tmp = tempfile::tempdir().unwrap();
-    let map = tmp.path().join("map");
-    run_ok(timtam().arg("build").arg(sample()).arg("--out").arg(&map));
+    let (map, _) = sample_map();
     let out = tmp.path().join("refine.json");
     run_ok(
         timtam()
             .arg("refine")
-            .arg(&map)
+            .arg(map)
             .arg(sample())
             .arg("--json")
             .arg(&out),
@@ -262,7 +291,15 @@ fn refine_and_eval_write_the_documented_keys() {
     assert!(applied * 2 > results.len(), "most sample queries refine");
 
     let out = tmp.path().join("eval.json");
-    run_ok(timtam().arg("eval").arg(sample()).arg("--json").arg(&out));
+    run_ok(
+        timtam()
+            .arg("eval")
+            .arg(sample())
+            .arg("--json")
+            .arg(&out)
+            .arg("--params")
+            .arg(no_registration()),
+    );
     let doc: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
     assert_eq!(doc["format"], "timtam-eval/1");
@@ -386,7 +423,9 @@ fn eval_with_wifi_coarse_reports_the_two_stage_figures() {
             .arg("--json")
             .arg(&out)
             .arg("--coarse")
-            .arg("wifi"),
+            .arg("wifi")
+            .arg("--params")
+            .arg(no_registration()),
     );
     let doc: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
@@ -417,7 +456,9 @@ fn exports_and_imports_for_other_tools() {
             .arg("export-rrd")
             .arg(sample())
             .arg("--out")
-            .arg(&rrd),
+            .arg(&rrd)
+            .arg("--params")
+            .arg(no_registration()),
     );
     let survey = timtam_core::Survey::load(&sample()).unwrap();
     let queries = survey.usable_frames(timtam_core::Role::Query).count();
@@ -729,7 +770,7 @@ fn a_simulation_killed_over_a_survey_leaves_that_survey_whole() {
 fn a_build_that_fails_late_leaves_the_previous_map_as_it_was() {
     let tmp = tempfile::tempdir().unwrap();
     let map = tmp.path().join("map");
-    run_ok(timtam().arg("build").arg(sample()).arg("--out").arg(&map));
+    copy_dir(&sample_map().0, &map);
     let before = map_tree(&map);
     // A level name too long for a folder: the build fails while writing the layers,
     // after the mosaic is built.
@@ -741,7 +782,15 @@ fn a_build_that_fails_late_leaves_the_previous_map_as_it_was() {
         frames.replace(",L1,", &format!(",{},", "L".repeat(300))),
     )
     .unwrap();
-    let err = run_err(timtam().arg("build").arg(&survey).arg("--out").arg(&map));
+    let err = run_err(
+        timtam()
+            .arg("build")
+            .arg(&survey)
+            .arg("--out")
+            .arg(&map)
+            .arg("--params")
+            .arg(no_registration()),
+    );
     assert!(
         err.contains("name too long") || err.contains("File name"),
         "{err}"
@@ -839,7 +888,18 @@ fn an_outlying_pose_or_anchor_is_reported_and_left_out() {
         &|_| "1e7".into(),
     );
     let map = tmp.path().join("map");
-    let stderr = run_ok(timtam().arg("build").arg(&survey).arg("--out").arg(&map));
+    let build = |survey: &Path| {
+        run_ok(
+            timtam()
+                .arg("build")
+                .arg(survey)
+                .arg("--out")
+                .arg(&map)
+                .arg("--params")
+                .arg(no_registration()),
+        )
+    };
+    let stderr = build(&survey);
     assert!(
         stderr.contains("skipped frame r00010: odometry outlier"),
         "{stderr}"
@@ -856,7 +916,7 @@ fn an_outlying_pose_or_anchor_is_reported_and_left_out() {
         "x",
         &|x| format!("{}", x.parse::<f64>().unwrap() + 1000.0),
     );
-    let stderr = run_ok(timtam().arg("build").arg(&survey).arg("--out").arg(&map));
+    let stderr = build(&survey);
     assert!(
         stderr.contains("warning: anchor `r00054`: disagrees with odometry")
             && stderr.contains("left out as an outlier"),
@@ -878,19 +938,8 @@ fn an_outlying_pose_or_anchor_is_reported_and_left_out() {
 
 #[test]
 fn a_build_with_registration_reports_every_edge() {
-    let tmp = tempfile::tempdir().unwrap();
-    let params = tmp.path().join("p.json");
-    std::fs::write(&params, r#"{"register": {"neighbours": 2}}"#).unwrap();
-    let map = tmp.path().join("map");
-    let stderr = run_ok(
-        timtam()
-            .arg("build")
-            .arg(sample())
-            .arg("--out")
-            .arg(&map)
-            .arg("--params")
-            .arg(&params),
-    );
+    // The default parameters register each frame with its next two.
+    let (map, stderr) = sample_map();
     assert!(stderr.contains("frame pairs registered"), "{stderr}");
     assert!(
         stderr.contains("reference poses against ground truth"),
@@ -926,7 +975,15 @@ fn an_evaluation_without_queries_says_none() {
     let kept: Vec<&str> = frames.lines().filter(|l| !l.contains(",query,")).collect();
     std::fs::write(survey.join("frames.csv"), kept.join("\n") + "\n").unwrap();
     let json = tmp.path().join("e.json");
-    let stderr = run_ok(timtam().arg("eval").arg(&survey).arg("--json").arg(&json));
+    let stderr = run_ok(
+        timtam()
+            .arg("eval")
+            .arg(&survey)
+            .arg("--json")
+            .arg(&json)
+            .arg("--params")
+            .arg(no_registration()),
+    );
     assert!(
         stderr.contains("0 queries: mean error coarse none, final none (reduction none)"),
         "{stderr}"
@@ -960,7 +1017,9 @@ fn a_level_too_large_is_refused_before_anything_is_allocated() {
             .arg(sample())
             .arg("--out")
             .arg(&out)
-            .args(["--max-level-pixels", "1000000"]),
+            .args(["--max-level-pixels", "1000000"])
+            .arg("--params")
+            .arg(no_registration()),
     );
     assert!(
         err.contains("would span") && err.contains("over the limit") && err.contains("r000"),
@@ -1138,13 +1197,12 @@ fn every_command_and_argument_has_help_text() {
 #[test]
 fn export_geotiff_writes_each_level_s_layers_and_refuses_a_folder_without_a_map() {
     let tmp = tempfile::tempdir().unwrap();
-    let map = tmp.path().join("map");
-    run_ok(timtam().arg("build").arg(sample()).arg("--out").arg(&map));
+    let (map, _) = sample_map();
     let gis = tmp.path().join("gis");
     let stdout = run_stdout(
         timtam()
             .arg("export-geotiff")
-            .arg(&map)
+            .arg(map)
             .arg("--out")
             .arg(&gis),
     );
@@ -1196,6 +1254,8 @@ fn build_of_several_runs_writes_runs_changes_and_the_change_layer() {
         .arg(&again)
         .arg("--out")
         .arg(&map)
+        .arg("--params")
+        .arg(no_registration())
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);

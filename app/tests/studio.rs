@@ -29,10 +29,21 @@ fn harness(studio: Studio) -> Harness<'static, Studio> {
         .build_ui_state(|ui, studio: &mut Studio| studio.ui(ui), studio)
 }
 
+/// The parameters these tests build with: the defaults with the frames' registration
+/// off. Registering the sample's 213 pairs is most of a build's time, and every edit
+/// rebuilds; the registration is tested in `tests/register.rs`, and here by the edge
+/// review's test, which keeps it. Set after `open`, before the load job reports, so
+/// the first build uses them.
+fn without_registration(studio: &mut Studio) {
+    studio.project.editable.params.register.neighbours = 0;
+    studio.reset_params_editor();
+}
+
 /// A studio on the sample survey with its own config folder, every job finished.
 fn opened(dir: &Path) -> Harness<'static, Studio> {
     let mut studio = Studio::new(Some(dir.to_path_buf()));
     studio.open(&sample());
+    without_registration(&mut studio);
     let mut h = harness(studio);
     settle(&mut h);
     h
@@ -479,6 +490,7 @@ fn the_ui_never_waits_for_a_running_build() {
     // 25 ms a frame: the sample's 111 frames take about 3 s.
     studio.jobs.build_throttle = Duration::from_millis(25);
     studio.open(&sample());
+    without_registration(&mut studio);
     let mut h = harness(studio);
     let start = Instant::now();
     let mut frames_while_building = 0;
@@ -894,6 +906,7 @@ fn copy_dir(from: &Path, to: &Path) {
 fn opened_at(config: &Path, survey: &Path) -> Harness<'static, Studio> {
     let mut studio = Studio::new(Some(config.join("other")));
     studio.open(survey);
+    without_registration(&mut studio);
     let mut h = harness(studio);
     settle(&mut h);
     h
@@ -915,6 +928,7 @@ fn survey_marks_are_drawn_listed_rejected_and_the_rejection_undone() {
     let dir = tempfile::tempdir().unwrap();
     let mut studio = Studio::new(Some(dir.path().join("config")));
     studio.open(survey);
+    without_registration(&mut studio);
     let mut h = harness(studio);
     settle(&mut h);
     let first = {
@@ -1392,20 +1406,27 @@ fn play_replays_one_build_with_the_slider_on_the_frame_shown_and_pause_holds_it(
     );
 }
 
-/// The sample survey's mine simulated a week later (day 2, no anchors) into `folder`,
-/// emptied first.
+/// The sample's mine a week later (day 2 of the same simulation, no anchors, JPEG),
+/// simulated once for the tests that add it as a later run and copied into `folder`
+/// (a fixed folder: the snapshots show no temporary path).
 fn sample_a_week_later(folder: &'static str) -> &'static Path {
+    static DAY2: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    let simulated = DAY2.get_or_init(|| {
+        let day2 = Path::new(env!("CARGO_TARGET_TMPDIR")).join("studio-day2");
+        let config = timtam_core::simulate::SimConfig {
+            seed: 1,
+            length_m: 30.0,
+            day: 2,
+            image_format: timtam_core::simulate::ImageFormat::Jpeg,
+            jpeg_quality: 85,
+            ..Default::default()
+        };
+        timtam_core::simulate::simulate(&config, &day2).expect("simulates");
+        day2
+    });
     let day2 = Path::new(folder);
     let _ = std::fs::remove_dir_all(day2);
-    let config = timtam_core::simulate::SimConfig {
-        seed: 1,
-        length_m: 30.0,
-        day: 2,
-        image_format: timtam_core::simulate::ImageFormat::Jpeg,
-        jpeg_quality: 85,
-        ..Default::default()
-    };
-    timtam_core::simulate::simulate(&config, day2).expect("simulates");
+    copy_dir(simulated, day2);
     day2
 }
 

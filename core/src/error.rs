@@ -34,7 +34,7 @@ impl Location {
         Self {
             path: path.into(),
             line,
-            field: Some(crate::io::shorten(&field.into(), 80)),
+            field: Some(shorten(&field.into(), 80)),
         }
     }
 }
@@ -78,7 +78,7 @@ impl FormatError {
     pub fn invalid(location: Location, message: impl Into<String>) -> Self {
         FormatError::Invalid {
             location,
-            message: crate::io::shorten(&message.into(), 600),
+            message: shorten(&message.into(), 600),
         }
     }
     /// A JSON syntax or shape error, with the line serde found it on.
@@ -118,7 +118,7 @@ impl FormatError {
                     line,
                     field: (field != "." && !field.is_empty()).then_some(field),
                 },
-                crate::io::shorten(&message, 200),
+                shorten(&message, 200),
             )
         })?;
         // Trailing characters after the value.
@@ -157,8 +157,8 @@ impl fmt::Display for Warning {
         write!(
             f,
             "{}: {}",
-            crate::io::shorten(&self.location, 300),
-            crate::io::shorten(&self.message, 600)
+            shorten(&self.location, 300),
+            shorten(&self.message, 600)
         )
     }
 }
@@ -180,4 +180,22 @@ fn escape_controls(text: &str) -> String {
             }
         })
         .collect()
+}
+
+/// `text` cut to `max` characters with an ellipsis, its control characters escaped
+/// (`\n`), for messages that quote input: a message stays one short line.
+pub fn shorten(text: &str, max: usize) -> String {
+    let mut out = String::with_capacity(text.len().min(max + 8));
+    for (count, c) in text.chars().enumerate() {
+        if count == max {
+            out.push('…');
+            break;
+        }
+        if c.is_control() {
+            out.extend(c.escape_default());
+        } else {
+            out.push(c);
+        }
+    }
+    out
 }

@@ -1,7 +1,7 @@
 //! Small file-system helpers: atomic writes (temporary file, then rename) so that a
 //! failed or interrupted save never leaves a half-written file behind.
 
-use crate::error::{FormatError, Result};
+use crate::error::{FormatError, Result, shorten};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -67,24 +67,6 @@ pub fn contained(path: &str) -> std::result::Result<PathBuf, String> {
         return Err(format!("`{}` names no file", shorten(path, 80)));
     }
     Ok(parts.iter().collect())
-}
-
-/// `text` cut to `max` characters with an ellipsis, its control characters escaped
-/// (`\n`), for messages that quote input: a message stays one short line.
-pub fn shorten(text: &str, max: usize) -> String {
-    let mut out = String::with_capacity(text.len().min(max + 8));
-    for (count, c) in text.chars().enumerate() {
-        if count == max {
-            out.push('…');
-            break;
-        }
-        if c.is_control() {
-            out.extend(c.escape_default());
-        } else {
-            out.push(c);
-        }
-    }
-    out
 }
 
 /// Creates a folder and its parents, with the error naming it.

@@ -131,14 +131,15 @@ pub fn solve_poses(
         all_anchors.extend(crate::markers::anchors_of(&m.poses, &usable, anchors));
     }
     let mut guess = solve_reference_poses(&survey.frames, &all_anchors, &noise);
-    let pairs = crate::register::candidate_pairs(survey, &guess, &params.register);
+    let pairs =
+        crate::register::candidate_pairs(survey, &guess.world_from_vehicle, &params.register);
     if pairs.is_empty() && reviews.is_empty() && markers.is_none() {
         leave_out_excluded(survey, &mut guess);
         return guess;
     }
     let mut registration = crate::register::register_pairs(
         survey,
-        &guess,
+        &guess.world_from_vehicle,
         &pairs,
         params,
         &|done, total| progress(BuildStage::Registering, done, total),
@@ -293,7 +294,7 @@ pub fn build_map(
 /// Anchors of the solve by source (spec 5: `{manual, marker, automatic}`).
 pub fn anchor_counts(survey: &Survey, poses: &ReferencePoses) -> serde_json::Value {
     let marker = poses.markers.as_ref().map_or(0, |m| m.anchors_used());
-    serde_json::json!(crate::runs::AnchorCounts {
+    serde_json::json!(crate::map::AnchorCounts {
         manual: survey.all_anchors().len(),
         marker,
         automatic: 0,

@@ -502,7 +502,7 @@ pub(crate) fn number_in(
     unit: &'static str,
 ) -> impl Fn(&str) -> std::result::Result<f64, String> + Clone + Send + Sync + 'static {
     move |text: &str| {
-        let shown = timtam_core::io::shorten(text, 24);
+        let shown = timtam_core::error::shorten(text, 24);
         let v: f64 = text
             .trim()
             .parse()

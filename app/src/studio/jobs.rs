@@ -386,7 +386,7 @@ impl Jobs {
                 r.send(JobMsg::Cancelled);
                 return;
             }
-            let mut build = match IncrementalBuild::new(&survey, &poses, &params.mosaic) {
+            let mut build = match IncrementalBuild::new(&survey, &*poses, &params.mosaic) {
                 Ok(build) => build,
                 Err(e) => {
                     r.send(JobMsg::Failed(format!("building the mosaic: {e}")));

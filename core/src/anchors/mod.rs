@@ -133,6 +133,15 @@ pub struct ReferencePoses {
     pub odometry_calibration: Option<OdometryCalibration>,
 }
 
+impl<'a> From<&'a ReferencePoses> for crate::mosaic::FramePoses<'a> {
+    fn from(poses: &'a ReferencePoses) -> Self {
+        crate::mosaic::FramePoses {
+            world_from_vehicle: &poses.world_from_vehicle,
+            solve_skipped: &poses.skipped,
+        }
+    }
+}
+
 /// What an edge of the pose solve measured.
 #[derive(
     Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, serde::Serialize, serde::Deserialize,

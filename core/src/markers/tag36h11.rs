@@ -26,7 +26,7 @@ pub const BIT_Y: [u8; 36] = [
 ];
 
 /// The 587 codes, by tag id.
-pub const CODES: [u64; 587] = [
+pub const CODES: [u64; crate::survey::markers::TAG36H11_CODES as usize] = [
     0xd7e00984b,
     0xdda664ca7,
     0xdc4a1c821,

@@ -4,7 +4,6 @@
 //! while the current one is being added.
 
 use super::{LevelMosaic, TileStore};
-use crate::anchors::ReferencePoses;
 use crate::camera::Camera;
 use crate::geometry::Pose2;
 use crate::grid::PixelRect;
@@ -16,6 +15,15 @@ use crate::survey::{Role, SkippedFrame, Survey};
 use rayon::prelude::*;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Where a build places the frames: `world_from_vehicle` for each frame of the survey
+/// (`None` where the pose solve gave none), and the frames the solve left out, which
+/// it reports itself (a build lists only the other frames without a pose).
+#[derive(Clone, Copy, Debug)]
+pub struct FramePoses<'a> {
+    pub world_from_vehicle: &'a [Option<Pose2>],
+    pub solve_skipped: &'a [SkippedFrame],
+}
 
 /// What to build and how.
 #[derive(Clone, Debug)]
@@ -214,7 +222,7 @@ impl From<std::io::Error> for BuildError {
 /// levels; frames without a pose are listed as skipped.
 pub fn frame_jobs(
     survey: &Survey,
-    poses: &ReferencePoses,
+    poses: FramePoses<'_>,
 ) -> (Vec<Option<String>>, Vec<FrameJob>, Vec<SkippedFrame>) {
     let levels = survey.levels();
     let mut skipped = Vec::new();
@@ -229,7 +237,7 @@ pub fn frame_jobs(
             continue;
         }
         let Some(world_from_vehicle) = poses.world_from_vehicle.get(i).copied().flatten() else {
-            if !poses.skipped.iter().any(|s| s.frame_id == f.frame_id) {
+            if !poses.solve_skipped.iter().any(|s| s.frame_id == f.frame_id) {
                 skipped.push(SkippedFrame {
                     frame_id: f.frame_id.clone(),
                     reason: "no reference pose".into(),
@@ -250,14 +258,14 @@ pub fn frame_jobs(
 }
 
 /// Builds every level's mosaic from a survey's reference frames at their poses.
-pub fn build_mosaics(
+pub fn build_mosaics<'a>(
     survey: &Survey,
-    poses: &ReferencePoses,
+    poses: impl Into<FramePoses<'a>>,
     options: &BuildOptions,
     on_frame: &mut (dyn FnMut(&BuildProgress) + Send),
     cancel: &AtomicBool,
 ) -> Result<BuiltMap, BuildError> {
-    let (levels, jobs, skipped) = frame_jobs(survey, poses);
+    let (levels, jobs, skipped) = frame_jobs(survey, poses.into());
     let load = |job: &FrameJob| {
         crate::imageio::load_gray(&survey.image_path(&survey.frames[job.frame_index])).map(Arc::new)
     };
@@ -310,12 +318,12 @@ pub struct IncrementalBuild {
 impl IncrementalBuild {
     /// Plans the build; refused where a level would be larger than
     /// `params.max_level_pixels` (see [`check_extent`]).
-    pub fn new(
+    pub fn new<'a>(
         survey: &Survey,
-        poses: &ReferencePoses,
+        poses: impl Into<FramePoses<'a>>,
         params: &MosaicParams,
     ) -> Result<Self, BuildError> {
-        let (levels, jobs, skipped) = frame_jobs(survey, poses);
+        let (levels, jobs, skipped) = frame_jobs(survey, poses.into());
         let images = jobs
             .iter()
             .map(|j| survey.image_path(&survey.frames[j.frame_index]))

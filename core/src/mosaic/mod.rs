@@ -8,8 +8,8 @@ mod simd;
 mod tiles;
 
 pub use build::{
-    BuildError, BuildOptions, BuildProgress, BuildStage, BuiltMap, FrameJob, IncrementalBuild,
-    build_from_jobs, build_mosaics, frame_jobs,
+    BuildError, BuildOptions, BuildProgress, BuildStage, BuiltMap, FrameJob, FramePoses,
+    IncrementalBuild, build_from_jobs, build_mosaics, frame_jobs,
 };
 pub use tiles::{Tile, TileStore};
 

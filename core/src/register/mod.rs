@@ -8,7 +8,6 @@
 //! confident registration is a relative-pose edge with standard deviations taken from
 //! the sharpness of the score's minimum; a featureless or ambiguous pair gives no edge.
 
-use crate::anchors::ReferencePoses;
 use crate::camera::Camera;
 use crate::geometry::Pose2;
 use crate::imageio::GrayImage;
@@ -292,7 +291,7 @@ pub fn register(
 /// never two frames of one instant.
 pub fn candidate_pairs(
     survey: &Survey,
-    guess: &ReferencePoses,
+    world_from_vehicle_guess: &[Option<Pose2>],
     params: &RegisterParams,
 ) -> Vec<Pair> {
     if params.neighbours == 0 {
@@ -303,10 +302,10 @@ pub fn candidate_pairs(
         .filter(|&i| {
             frames[i].role == Role::Reference
                 && !survey.is_skipped(&frames[i].frame_id)
-                && guess.world_from_vehicle.get(i).copied().flatten().is_some()
+                && world_from_vehicle_guess.get(i).copied().flatten().is_some()
         })
         .collect();
-    let pose = |i: usize| guess.world_from_vehicle[i].unwrap_or(Pose2::IDENTITY);
+    let pose = |i: usize| world_from_vehicle_guess[i].unwrap_or(Pose2::IDENTITY);
     let camera = |i: usize| &survey.manifest.cameras[frames[i].camera];
     let centre = |i: usize| {
         let c = pose(i) * camera(i).vehicle_from_camera;
@@ -416,7 +415,7 @@ pub fn candidate_pairs(
 /// chunk's images are held at once). `progress(done, total)` is called as pairs finish.
 pub fn register_pairs(
     survey: &Survey,
-    guess: &ReferencePoses,
+    world_from_vehicle_guess: &[Option<Pose2>],
     pairs: &[Pair],
     params: &Params,
     progress: &(dyn Fn(usize, usize) + Sync),
@@ -486,7 +485,7 @@ pub fn register_pairs(
                 let fail = |p: &Pair, reason: String| Err(Unregistered { pair: *p, reason });
                 let frame_a = &survey.frames[*a];
                 let (Some(Ok(image_a)), Some(pose_a)) =
-                    (images.get(a), guess.world_from_vehicle[*a])
+                    (images.get(a), world_from_vehicle_guess[*a])
                 else {
                     return ps
                         .iter()
@@ -509,7 +508,7 @@ pub fn register_pairs(
                 ps.iter()
                     .map(|p| {
                         let frame_b = &survey.frames[p.to];
-                        let out = match (images.get(&p.to), guess.world_from_vehicle[p.to]) {
+                        let out = match (images.get(&p.to), world_from_vehicle_guess[p.to]) {
                             (Some(Ok(image_b)), Some(pose_b)) => {
                                 let camera_b = &survey.manifest.cameras[frame_b.camera];
                                 let table_b = &tables[frame_b.camera];
@@ -721,7 +720,7 @@ mod tests {
     }
 
     /// A survey of one camera driving 10 m east and back west over the same ceiling.
-    fn out_and_back() -> (Survey, ReferencePoses) {
+    fn out_and_back() -> (Survey, crate::anchors::ReferencePoses) {
         let camera = crate::simulate::render_drift_frames(1, 1, 0.5).0;
         let mut frames = Vec::new();
         let mut poses = Vec::new();
@@ -760,7 +759,11 @@ mod tests {
     #[test]
     fn pairs_are_the_next_frames_and_the_other_pass() {
         let (survey, guess) = out_and_back();
-        let pairs = candidate_pairs(&survey, &guess, &RegisterParams::default());
+        let pairs = candidate_pairs(
+            &survey,
+            &guess.world_from_vehicle,
+            &RegisterParams::default(),
+        );
         let next: Vec<&Pair> = pairs.iter().filter(|p| !p.loop_closure).collect();
         let loops: Vec<&Pair> = pairs.iter().filter(|p| p.loop_closure).collect();
         // Each frame with its next two (the turn at the far end breaks none: the
@@ -786,7 +789,7 @@ mod tests {
             neighbours: 0,
             ..Default::default()
         };
-        assert!(candidate_pairs(&survey, &guess, &off).is_empty());
+        assert!(candidate_pairs(&survey, &guess.world_from_vehicle, &off).is_empty());
     }
 
     #[test]

@@ -4,35 +4,11 @@
 //! into the map: the accordance rule between the two mosaics, the later run's
 //! appearance where it changed.
 
+pub use crate::map::Change;
 use crate::mosaic::{AccordRule, ChangeLayer, LevelMosaic, Tile};
 use crate::params::ChangeParams;
 use crate::preprocess::I0;
 use std::collections::{BTreeMap, BTreeSet, HashMap};
-
-/// One change: where a run saw the ceiling differently from the map before it.
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Change {
-    pub level: Option<String>,
-    /// Index of the run in the build's `runs`.
-    pub run: usize,
-    pub x_min: f64,
-    pub y_min: f64,
-    pub x_max: f64,
-    pub y_max: f64,
-    pub area_m2: f64,
-    /// Of the pixels both saw there, the fraction that conflict.
-    pub conflict: f64,
-}
-
-impl Change {
-    /// The centre of its box, world metres.
-    pub fn centre(&self) -> [f64; 2] {
-        [
-            0.5 * (self.x_min + self.x_max),
-            0.5 * (self.y_min + self.y_max),
-        ]
-    }
-}
 
 /// What comparing a run's mosaic with the map found on one level.
 #[derive(Clone, Debug, Default)]

@@ -9,6 +9,7 @@ pub mod change;
 pub mod register;
 
 use crate::anchors::ReferencePoses;
+pub use crate::map::{AnchorCounts, RegistrationCounts, RunEntry};
 use crate::mosaic::{BuildOptions, BuildProgress, BuildStage, BuiltMap, build_mosaics};
 use crate::params::Params;
 use crate::pipeline::JobError;
@@ -52,14 +53,6 @@ impl<'a> RunInput<'a> {
     }
 }
 
-/// Anchors by source (spec 5: `{manual, marker, automatic}`).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub struct AnchorCounts {
-    pub manual: usize,
-    pub marker: usize,
-    pub automatic: usize,
-}
-
 /// What became of one run.
 #[derive(Clone, Debug)]
 pub struct RunOutcome {
@@ -86,33 +79,6 @@ pub struct RunOutcome {
     /// Why it was left out, or how it was placed.
     pub message: String,
     pub skipped: Vec<SkippedFrame>,
-}
-
-/// `map.json`'s `runs` entry of a run.
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct RunEntry {
-    pub survey: String,
-    pub name: String,
-    pub frames_used: usize,
-    pub anchors: AnchorCounts,
-    pub registered: bool,
-    pub placed: bool,
-    pub new_area_m2: f64,
-    pub overlap_m2: f64,
-    pub message: String,
-    /// Frames refined against the map, confident, left out as inconsistent; frames a
-    /// second (where registered).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub registration: Option<RegistrationCounts>,
-}
-
-/// A registration in numbers.
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct RegistrationCounts {
-    pub tried: usize,
-    pub confident: usize,
-    pub inconsistent: usize,
-    pub frames_per_s: f64,
 }
 
 impl RunOutcome {

@@ -212,7 +212,7 @@ pub(crate) fn parse_masks(path: &Path, text: &str, frames: &[Frame]) -> Result<V
                     at(".properties.kind"),
                     format!(
                         "`{}` is not a mask kind (no_map or no_match)",
-                        crate::io::shorten(other, 40)
+                        crate::error::shorten(other, 40)
                     ),
                 ));
             }
@@ -234,7 +234,7 @@ pub(crate) fn parse_masks(path: &Path, text: &str, frames: &[Frame]) -> Result<V
                     };
                     return Err(err(
                         at(".properties.level"),
-                        format!("unknown level `{}` ({known})", crate::io::shorten(l, 40)),
+                        format!("unknown level `{}` ({known})", crate::error::shorten(l, 40)),
                     ));
                 }
                 Some(l.clone())
@@ -250,7 +250,7 @@ pub(crate) fn parse_masks(path: &Path, text: &str, frames: &[Frame]) -> Result<V
                 at(".geometry.type"),
                 format!(
                     "expected a Polygon, found {}",
-                    gtype.map_or("none".to_string(), |t| crate::io::shorten(t, 40))
+                    gtype.map_or("none".to_string(), |t| crate::error::shorten(t, 40))
                 ),
             ));
         }

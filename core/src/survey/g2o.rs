@@ -172,7 +172,7 @@ pub fn parse_g2o(path: &Path, text: &str) -> Result<G2oGraph> {
             Location::line(path, *first),
             format!(
                 "not a g2o file: no VERTEX_SE2, VERTEX_SE3:QUAT, EDGE_SE2 or EDGE_SE3:QUAT line, and this one starts with `{}`",
-                crate::io::shorten(tag, 40)
+                crate::error::shorten(tag, 40)
             ),
         ));
     }

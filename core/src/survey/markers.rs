@@ -26,10 +26,14 @@ impl MarkerFamily {
     /// How many codes the family has (ids are `0..count`).
     pub fn count(&self) -> u32 {
         match self {
-            MarkerFamily::Tag36h11 => crate::markers::tag36h11::CODES.len() as u32,
+            MarkerFamily::Tag36h11 => TAG36H11_CODES,
         }
     }
 }
+
+/// The tag36h11 family's code count (the detector's table, `markers::tag36h11::CODES`,
+/// has exactly this many: checked where the table is).
+pub const TAG36H11_CODES: u32 = 587;
 
 /// One row of `markers.csv`.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -86,7 +90,7 @@ pub(crate) fn read_markers(path: &Path, frames: &[Frame]) -> Result<Vec<Marker>>
                     "family",
                     format!(
                         "unknown marker family `{}` (timtam detects tag36h11)",
-                        crate::io::shorten(other, 40)
+                        crate::error::shorten(other, 40)
                     ),
                 ));
             }
@@ -100,7 +104,7 @@ pub(crate) fn read_markers(path: &Path, frames: &[Frame]) -> Result<Vec<Marker>>
                     "marker_id",
                     format!(
                         "`{}` is not a {} id (0 to {})",
-                        crate::io::shorten(text, 40),
+                        crate::error::shorten(text, 40),
                         family.as_str(),
                         family.count() - 1
                     ),

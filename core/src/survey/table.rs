@@ -84,7 +84,7 @@ impl Table {
                         format!(
                             "the cell holds a control character ({}): `{}`",
                             c.escape_default(),
-                            crate::io::shorten(field, 40)
+                            crate::error::shorten(field, 40)
                         ),
                     ));
                 }
@@ -117,7 +117,7 @@ impl Table {
                     "required column is missing (header has: {})",
                     self.headers
                         .iter()
-                        .map(|h| crate::io::shorten(h, 40))
+                        .map(|h| crate::error::shorten(h, 40))
                         .collect::<Vec<_>>()
                         .join(", ")
                 ),
@@ -151,7 +151,7 @@ impl Table {
         let Some(s) = self.str(row, col) else {
             return Ok(None);
         };
-        let shown = crate::io::shorten(s, 40);
+        let shown = crate::error::shorten(s, 40);
         let v = match s.parse::<f64>() {
             Ok(v) if v.is_finite() => v,
             Ok(_) => {

@@ -14,6 +14,10 @@ use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+mod runs;
+
+pub use runs::{AnchorCounts, Change, RegistrationCounts, RunEntry};
+
 pub const MAP_FORMAT: &str = "timtam-map/1";
 
 /// Levels wider or taller than this many pixels also get per-tile PNGs.
@@ -75,10 +79,10 @@ pub struct MapManifest {
     pub provenance: Option<crate::provenance::Provenance>,
     /// Maps of several runs: one entry per run, in the order given.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub runs: Vec<crate::runs::RunEntry>,
+    pub runs: Vec<RunEntry>,
     /// Maps of several runs: where a later run found the ceiling changed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub changes: Option<Vec<crate::runs::Change>>,
+    pub changes: Option<Vec<Change>>,
 }
 
 /// A world file: pixel size and the world position of the upper-left pixel's centre.
@@ -170,8 +174,8 @@ pub fn write_map_of_runs(
     build_info: serde_json::Value,
     provenance: Option<crate::provenance::Provenance>,
     extra: &[(&str, &[u8])],
-    runs: &[crate::runs::RunEntry],
-    changes: &[crate::runs::Change],
+    runs: &[RunEntry],
+    changes: &[Change],
 ) -> Result<MapManifest> {
     let transaction = crate::io::FolderTransaction::begin(dir)?;
     let staging = transaction.path().to_path_buf();
