@@ -6,7 +6,7 @@
 //!
 //! `TIMTAM_FUZZ_SECONDS` sets the budget per target (default 4 s, what CI runs);
 //! `TIMTAM_FUZZ_TARGETS=a,b` runs only those; `TIMTAM_FUZZ_SEED` varies the mutations.
-//! A long run: `TIMTAM_FUZZ_SECONDS=600 cargo test -p timtam-tests --test fuzz --release
+//! A long run: `TIMTAM_FUZZ_SECONDS=600 cargo test --test fuzz --release
 //! -- --nocapture`; coverage-guided runs use cargo-fuzz (`fuzz/README.md`).
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]

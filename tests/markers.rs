@@ -48,13 +48,13 @@ fn config(lens: SimLens, length_m: f64, marker_spacing_m: f64) -> SimConfig {
     }
 }
 
-fn poses(survey: &Survey) -> timtam_core::anchors::ReferencePoses {
+fn poses(survey: &Survey, params: &Params) -> timtam_core::anchors::ReferencePoses {
     solve_poses(
         survey,
         &survey.all_anchors(),
         &Default::default(),
         &Default::default(),
-        &Params::default(),
+        params,
         &|_, _, _| {},
         &AtomicBool::new(false),
     )
@@ -73,7 +73,8 @@ fn markers_alone_anchor_the_map_to_millimetres() {
         };
         let survey = Survey::load(dir).unwrap();
         assert!(survey.all_anchors().is_empty() && survey.markers.len() >= 8);
-        let poses = poses(&survey);
+        // Without the frames' registration: the markers alone hold the map.
+        let poses = poses(&survey, &timtam_tests::params_without_registration());
         let error = reference_pose_error(&survey, &poses).unwrap();
         let markers = poses.markers.as_ref().unwrap();
         println!(
@@ -207,7 +208,8 @@ fn a_moved_marker_is_left_out() {
     let marker = &mut survey.data.markers[2];
     let moved = marker.marker_id;
     marker.world_from_marker.x += 0.3;
-    let poses = poses(&survey);
+    // Without the frames' registration: the markers' checks are what is tested.
+    let poses = poses(&survey, &timtam_tests::params_without_registration());
     let markers = poses.markers.as_ref().unwrap();
     for m in &markers.markers {
         if m.marker_id == moved {

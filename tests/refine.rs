@@ -156,7 +156,7 @@ fn calibrated(params: &timtam_core::params::RefineParams) -> timtam_core::params
 #[test]
 fn a_query_far_outside_the_fixed_window_is_found_within_its_sigmas() {
     let fx = fixture();
-    let (_, gt) = refine_query(&fx, "q00016", None, &fx.params.refine, &|_| {});
+    let (_, gt) = refine_query(fx, "q00016", None, &fx.params.refine, &|_| {});
     // 2.5 m along its heading and 0.2 m across, with a 1 m axial sigma.
     let [dx, dy] = gt.rotate([2.5, 0.2]);
     let coarse = timtam_core::Pose2::new(gt.x + dx, gt.y + dy, gt.theta + 0.01);
@@ -166,7 +166,7 @@ fn a_query_far_outside_the_fixed_window_is_found_within_its_sigmas() {
         theta_rad: 2f64.to_radians(),
     };
     let fixed = calibrated(&fx.params.refine);
-    let (r, _) = refine_query(&fx, "q00016", Some(coarse), &fixed, &|_| {});
+    let (r, _) = refine_query(fx, "q00016", Some(coarse), &fixed, &|_| {});
     assert!(
         r.refined.distance(&gt) > 0.5,
         "the fixed ±1 m window cannot reach it"
@@ -174,7 +174,7 @@ fn a_query_far_outside_the_fixed_window_is_found_within_its_sigmas() {
     assert!(!r.applied, "nor is a fit in it applied: {}", r.confidence);
     let wide = timtam_core::refine::sigma_window(&fixed, &sigma);
     assert!((wide.axial_m - 3.0).abs() < 1e-12 && (wide.traverse_m - 0.6).abs() < 1e-12);
-    let (r, _) = refine_query(&fx, "q00016", Some(coarse), &wide, &|_| {});
+    let (r, _) = refine_query(fx, "q00016", Some(coarse), &wide, &|_| {});
     assert!(
         r.applied && r.refined.distance(&gt) < 0.02,
         "found within 3 sigma: {:.3} m off, confidence {:.3}",
@@ -186,7 +186,7 @@ fn a_query_far_outside_the_fixed_window_is_found_within_its_sigmas() {
 #[test]
 fn a_heading_error_beyond_the_fixed_window_is_found_within_its_sigmas() {
     let fx = fixture();
-    let (_, gt) = refine_query(&fx, "q00016", None, &fx.params.refine, &|_| {});
+    let (_, gt) = refine_query(fx, "q00016", None, &fx.params.refine, &|_| {});
     let coarse = timtam_core::Pose2::new(gt.x + 0.1, gt.y - 0.05, gt.theta + 7f64.to_radians());
     let sigma = timtam_core::survey::CoarseSigma {
         axial_m: 0.2,
@@ -194,7 +194,7 @@ fn a_heading_error_beyond_the_fixed_window_is_found_within_its_sigmas() {
         theta_rad: 3f64.to_radians(),
     };
     let fixed = calibrated(&fx.params.refine);
-    let (r, _) = refine_query(&fx, "q00016", Some(coarse), &fixed, &|_| {});
+    let (r, _) = refine_query(fx, "q00016", Some(coarse), &fixed, &|_| {});
     let heading_off = |p: timtam_core::Pose2| {
         timtam_core::geometry::angle_diff(p.theta, gt.theta)
             .abs()
@@ -207,7 +207,7 @@ fn a_heading_error_beyond_the_fixed_window_is_found_within_its_sigmas() {
         r.applied
     );
     let wide = timtam_core::refine::sigma_window(&fixed, &sigma);
-    let (r, _) = refine_query(&fx, "q00016", Some(coarse), &wide, &|_| {});
+    let (r, _) = refine_query(fx, "q00016", Some(coarse), &wide, &|_| {});
     assert!(
         r.applied && r.refined.distance(&gt) < 0.02 && heading_off(r.refined) < 0.3,
         "found within ±9°: {:.3} m, {:.2}° off, confidence {:.3}",
@@ -228,7 +228,7 @@ fn the_calibrated_confidence_falls_as_the_query_degrades() {
     let mut confidences = Vec::new();
     for step in 0..6 {
         let alpha = step as f64 * 0.18;
-        let (r, gt) = refine_query(&fx, "q00016", None, &params, &|img| {
+        let (r, gt) = refine_query(fx, "q00016", None, &params, &|img| {
             for (v, n) in img.data.iter_mut().zip(&pattern) {
                 *v = ((1.0 - alpha) * *v as f64 + alpha * n * u16::MAX as f64) as u16;
             }
@@ -255,7 +255,7 @@ fn queries_that_cannot_be_refined_are_not_applied() {
     let fx = fixture();
     // Far outside the map.
     let (r, _) = refine_first(
-        &fx,
+        fx,
         Some(timtam_core::Pose2::new(500.0, 500.0, 0.3)),
         &|_| {},
     );
@@ -267,14 +267,14 @@ fn queries_that_cannot_be_refined_are_not_applied() {
     );
     assert!(r.reason.as_deref().unwrap_or("").contains("overlap"));
     // Beyond the dead end of the drift: too little of the query over the mosaic.
-    let (r, _) = refine_first(&fx, Some(timtam_core::Pose2::new(-6.0, 0.0, 0.0)), &|_| {});
+    let (r, _) = refine_first(fx, Some(timtam_core::Pose2::new(-6.0, 0.0, 0.0)), &|_| {});
     assert!(
         !r.applied,
         "beyond the dead end: confidence {}",
         r.confidence
     );
     // A lighting change never seen: the frame's contrast inverted.
-    let (r, gt) = refine_first(&fx, None, &|img| {
+    let (r, gt) = refine_first(fx, None, &|img| {
         for v in img.data.iter_mut() {
             *v = u16::MAX - *v;
         }

@@ -29,16 +29,13 @@ fn simulated(seed: u64, day: u32) -> (tempfile::TempDir, Survey) {
     (dir, survey)
 }
 
-fn build(surveys: &[&Survey], out: &std::path::Path) -> timtam_core::runs::RunsReport {
+fn build(
+    surveys: &[&Survey],
+    params: &Params,
+    out: &std::path::Path,
+) -> timtam_core::runs::RunsReport {
     let inputs: Vec<RunInput> = surveys.iter().map(|s| RunInput::of(s)).collect();
-    build_runs_map(
-        &inputs,
-        &Params::default(),
-        out,
-        &mut |_| {},
-        &AtomicBool::new(false),
-    )
-    .expect("builds")
+    build_runs_map(&inputs, params, out, &mut |_| {}, &AtomicBool::new(false)).expect("builds")
 }
 
 /// Intersection over union of two boxes `[x_min, y_min, x_max, y_max]`.
@@ -55,7 +52,7 @@ fn a_later_run_registers_extends_the_map_and_its_change_is_found() {
     let (_d1, day1) = simulated(3, 1);
     let (d2, day2) = simulated(3, 2);
     let out = tempfile::tempdir().unwrap();
-    let report = build(&[&day1, &day2], out.path());
+    let report = build(&[&day1, &day2], &Params::default(), out.path());
 
     // The later run is registered: automatic anchors only, its poses near the truth.
     let run = &report.runs[1];
@@ -179,7 +176,7 @@ fn a_later_run_registers_extends_the_map_and_its_change_is_found() {
 
     // Given the other way round, the anchored run is still placed first: the same map.
     let reversed = tempfile::tempdir().unwrap();
-    let again = build(&[&day2, &day1], reversed.path());
+    let again = build(&[&day2, &day1], &Params::default(), reversed.path());
     assert_eq!(again.changes.len(), 1);
     assert!(again.runs[0].registered && !again.runs[1].registered);
     for layer in ["L1/mosaic.png", "L1/change.png", "L2/mosaic.png"] {
@@ -196,10 +193,13 @@ fn a_run_of_another_mine_is_refused_and_the_map_is_unchanged() {
     let (_d1, day1) = simulated(4, 1);
     // Another seed: the same galleries, another ceiling.
     let (_other, other) = simulated(40, 2);
+    // The later run's registration to the map refuses it; the frames' registration
+    // within each run is not what is tested.
+    let params = timtam_tests::params_without_registration();
     let alone = tempfile::tempdir().unwrap();
-    build(&[&day1], alone.path());
+    build(&[&day1], &params, alone.path());
     let both = tempfile::tempdir().unwrap();
-    let report = build(&[&day1, &other], both.path());
+    let report = build(&[&day1, &other], &params, both.path());
     let run = &report.runs[1];
     assert!(!run.registered && !run.placed);
     assert!(

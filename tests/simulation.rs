@@ -8,10 +8,14 @@ use timtam_core::simulate::{SimConfig, simulate};
 use timtam_core::survey::ImageCheck;
 use timtam_core::{Role, Survey};
 
+/// The shortest mine, with half the default frames: what these tests check holds
+/// frame by frame.
 fn small(seed: u64) -> SimConfig {
     SimConfig {
         seed,
         length_m: 20.0,
+        reference_spacing_m: 1.0,
+        query_spacing_m: 4.0,
         ..SimConfig::default()
     }
 }

@@ -232,6 +232,12 @@ fn a_click_in_anchor_mode_adds_an_anchor_and_undo_removes_it() {
     h.get_by_label("Anchor").click();
     h.run_steps(4);
     let centre = canvas_centre(&h);
+    // Where the click lands on the map, read before the rebuild it starts can move the
+    // view.
+    let at = h
+        .state()
+        .view
+        .world_from_screen(h.get_by_label("Map canvas").rect(), centre);
     h.get_by_label("Map canvas").click();
     h.run_steps(4);
     let s = h.state();
@@ -242,9 +248,6 @@ fn a_click_in_anchor_mode_adds_an_anchor_and_undo_removes_it() {
     );
     let added = s.project.editable.anchors.last().unwrap();
     assert_eq!(added.pose.theta, None, "a click leaves the heading free");
-    let at = s
-        .view
-        .world_from_screen(h.get_by_label("Map canvas").rect(), centre);
     assert!((added.pose.x - at[0]).abs() < 0.05 && (added.pose.y - at[1]).abs() < 0.05);
     // The reference poses are solved again and the mosaic follows.
     settle(&mut h);

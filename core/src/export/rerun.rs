@@ -4,7 +4,7 @@
 //! coarse / refined / ground-truth poses, confidence, score surface) on the `frame`
 //! (query index) and `time` (seconds) timelines.
 //!
-//! Entity paths (documented in `docs/formats.md`):
+//! Entity paths (documented in `docs/src/formats/exports.md`):
 //! `world/<level>/{mosaic,validity,weight}`, `world/trajectory/{anchored,odometry}`,
 //! `world/footprints`, `world/graph/{nodes,edges}`, `world/wifi/{best_node,truth}`,
 //! `world/access_points`, `world/queries/{coarse,refined,gt}`, `queries/image`,

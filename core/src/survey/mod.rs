@@ -1,6 +1,6 @@
 //! The survey log `timtam-survey/1`: a folder with a manifest, frames and optional
 //! anchors, Wi-Fi and pose-graph files. [`Survey::load`] reads and validates all of it;
-//! [`SurveyData::write`] writes it back. See `docs/formats.md` for the format.
+//! [`SurveyData::write`] writes it back. See `docs/src/formats/survey.md` for the format.
 
 pub mod curation;
 mod g2o;
