@@ -45,6 +45,9 @@ fn parallel_build_equals_serial_and_spilling_changes_nothing() {
         &SimConfig {
             seed: 21,
             length_m: 20.0,
+            // Every other frame of the default: the frames still overlap, and the
+            // builds compared are as many pixels smaller.
+            reference_spacing_m: 1.0,
             ..SimConfig::default()
         },
         dir.path(),
