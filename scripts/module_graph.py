@@ -5,9 +5,9 @@ Reads every non-test source file under core/src (a file's `#[cfg(test)]` tail an
 files named tests.rs are left out), collects the `crate::MODULE` paths it names
 (in `use` trees and inline), and prints one line per module with the modules it
 imports. Then it lists every strongly connected group of more than one module (an
-import circle) and exits 1 if there is one (otherwise it prints the layers: each module one above
-the highest it imports), so `python3 scripts/module_graph.py`
-is a check as well as a listing. `--dot` prints the graph in Graphviz form instead.
+import circle) and exits 1 if there is one; otherwise it prints the layers, each
+module one above the highest it imports. So `python3 scripts/module_graph.py` is a
+check as well as a listing. `--dot` prints the graph in Graphviz form instead.
 """
 
 import re

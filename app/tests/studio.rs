@@ -617,11 +617,15 @@ fn a_disagreeing_edge_is_drawn_listed_rejected_and_the_rejection_undone() {
     h.get_by_label_contains("odometry r00019 - r00020").click();
     h.run_steps(4);
     picture(&mut h, "studio-edges", Region::Canvas);
-    // Reject it: the poses re-solve without it and the list says so.
+    let first_poses = h.state().poses.as_ref().unwrap().world_from_vehicle.clone();
+    // Reject it: the poses re-solve without it and the list says so. The images, the
+    // guessed poses and the parameters are unchanged, so the registrations are the
+    // last build's.
     h.get_by_label("Reject").click();
     h.run_steps(4);
     assert_eq!(h.state().project.editable.edge_reviews.len(), 1);
     settle(&mut h);
+    assert_eq!(h.state().jobs.registrations_remembered(), 1);
     let rejected = slip_edge(&h);
     assert_eq!(
         rejected.review,
@@ -636,6 +640,12 @@ fn a_disagreeing_edge_is_drawn_listed_rejected_and_the_rejection_undone() {
     settle(&mut h);
     let back = slip_edge(&h);
     assert!(back.review.is_none() && back.disagrees(), "{back:?}");
+    // With the remembered registrations, the same poses as the first solve, bit for bit.
+    assert_eq!(h.state().jobs.registrations_remembered(), 2);
+    assert_eq!(
+        h.state().poses.as_ref().unwrap().world_from_vehicle,
+        first_poses
+    );
 }
 
 /// The odometry edge into the slip of [`slipping_sample`], as last solved.

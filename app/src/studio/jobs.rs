@@ -155,6 +155,9 @@ pub struct Jobs {
     pub waker: Waker,
     /// Slows builds down per frame (tests of responsiveness; the timeline's playback).
     pub build_throttle: Duration,
+    /// The last build's registrations, taken again by a re-solve whose registration
+    /// inputs are unchanged (an edge review).
+    registrations: Arc<timtam_core::register::RegistrationMemo>,
 }
 
 impl Default for Jobs {
@@ -167,6 +170,7 @@ impl Default for Jobs {
             next_id: 1,
             waker: Arc::new(Mutex::new(None)),
             build_throttle: Duration::ZERO,
+            registrations: Default::default(),
         }
     }
 }
@@ -216,6 +220,12 @@ impl Reporter {
 }
 
 impl Jobs {
+    /// How many pose solves took the last build's registrations instead of registering
+    /// again.
+    pub fn registrations_remembered(&self) -> usize {
+        self.registrations.hits()
+    }
+
     pub fn is_running(&self, kind: JobKind) -> bool {
         self.running.iter().any(|j| j.kind == kind)
     }
@@ -361,6 +371,7 @@ impl Jobs {
         pace: Option<Arc<AtomicUsize>>,
     ) {
         let throttle = self.build_throttle;
+        let registrations = self.registrations.clone();
         self.spawn(JobKind::Build, move |r| {
             r.total.store(0, Ordering::Relaxed);
             let poses = match poses {
@@ -369,7 +380,7 @@ impl Jobs {
                     anchors,
                     reviews,
                     rejected_markers,
-                } => Arc::new(pipeline::solve_poses(
+                } => Arc::new(pipeline::solve_poses_remembered(
                     &survey,
                     &anchors,
                     &reviews,
@@ -380,6 +391,7 @@ impl Jobs {
                         r.done.store(done, Ordering::Relaxed);
                     },
                     &r.cancel,
+                    &registrations,
                 )),
             };
             if r.cancelled() {

@@ -16,7 +16,10 @@ mod poses;
 mod queries;
 
 use poses::poses_csv;
-pub use poses::{PoseError, anchor_counts, pose_graph_csv, reference_pose_error, solve_poses};
+pub use poses::{
+    PoseError, anchor_counts, pose_graph_csv, reference_pose_error, solve_poses,
+    solve_poses_remembered,
+};
 pub use queries::{
     CoarseSource, QueryResult, WindowKind, best_fit_patches, evaluate_results, refine_again,
     refine_frame, refine_queries,

@@ -25,6 +25,55 @@ pub fn solve_poses(
     progress: &(dyn Fn(crate::mosaic::BuildStage, usize, usize) + Sync),
     cancel: &AtomicBool,
 ) -> ReferencePoses {
+    solve(
+        survey,
+        anchors,
+        reviews,
+        rejected_markers,
+        params,
+        progress,
+        cancel,
+        None,
+    )
+}
+
+/// [`solve_poses`] that takes the registrations from `memo` where their inputs are the
+/// last solve's (the studio's re-solve after an edge review),
+/// with the same poses as a fresh solve.
+#[allow(clippy::too_many_arguments)]
+pub fn solve_poses_remembered(
+    survey: &Survey,
+    anchors: &[crate::survey::Anchor],
+    reviews: &crate::anchors::EdgeReviews,
+    rejected_markers: &std::collections::BTreeSet<u32>,
+    params: &Params,
+    progress: &(dyn Fn(crate::mosaic::BuildStage, usize, usize) + Sync),
+    cancel: &AtomicBool,
+    memo: &crate::register::RegistrationMemo,
+) -> ReferencePoses {
+    solve(
+        survey,
+        anchors,
+        reviews,
+        rejected_markers,
+        params,
+        progress,
+        cancel,
+        Some(memo),
+    )
+}
+
+#[allow(clippy::too_many_arguments)]
+fn solve(
+    survey: &Survey,
+    anchors: &[crate::survey::Anchor],
+    reviews: &crate::anchors::EdgeReviews,
+    rejected_markers: &std::collections::BTreeSet<u32>,
+    params: &Params,
+    progress: &(dyn Fn(crate::mosaic::BuildStage, usize, usize) + Sync),
+    cancel: &AtomicBool,
+    memo: Option<&crate::register::RegistrationMemo>,
+) -> ReferencePoses {
     use crate::mosaic::BuildStage;
     let noise = AdjustmentNoise::default();
     let markers = crate::markers::solve::find_markers(survey, progress, cancel);
@@ -45,14 +94,25 @@ pub fn solve_poses(
         leave_out_excluded(survey, &mut guess);
         return guess;
     }
-    let mut registration = crate::register::register_pairs(
-        survey,
-        &guess.world_from_vehicle,
-        &pairs,
-        params,
-        &|done, total| progress(BuildStage::Registering, done, total),
-        cancel,
-    );
+    let registering = |done, total| progress(BuildStage::Registering, done, total);
+    let mut registration = match memo {
+        Some(memo) => memo.register_pairs(
+            survey,
+            &guess.world_from_vehicle,
+            &pairs,
+            params,
+            &registering,
+            cancel,
+        ),
+        None => crate::register::register_pairs(
+            survey,
+            &guess.world_from_vehicle,
+            &pairs,
+            params,
+            &registering,
+            cancel,
+        ),
+    };
     if params.register.relief {
         let depth =
             crate::register::relief::depth_profile(&registration.edges, survey.frames.len());

@@ -22,7 +22,10 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 pub mod affine;
 mod flat_field;
+mod memo;
 pub mod relief;
+
+pub use memo::RegistrationMemo;
 
 /// Two reference frames to register, by index into the survey's frames.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
