@@ -57,6 +57,7 @@ fn poses(survey: &Survey, params: &Params) -> timtam_core::anchors::ReferencePos
         params,
         &|_, _, _| {},
         &AtomicBool::new(false),
+        None,
     )
 }
 

@@ -34,6 +34,7 @@ fn poses(survey: &Survey, neighbours: u32) -> timtam_core::anchors::ReferencePos
         &params,
         &|_, _, _| {},
         &AtomicBool::new(false),
+        None,
     )
 }
 

@@ -380,7 +380,7 @@ impl Jobs {
                     anchors,
                     reviews,
                     rejected_markers,
-                } => Arc::new(pipeline::solve_poses_remembered(
+                } => Arc::new(pipeline::solve_poses(
                     &survey,
                     &anchors,
                     &reviews,
@@ -391,7 +391,7 @@ impl Jobs {
                         r.done.store(done, Ordering::Relaxed);
                     },
                     &r.cancel,
-                    &registrations,
+                    Some(&registrations),
                 )),
             };
             if r.cancelled() {

@@ -16,10 +16,7 @@ mod poses;
 mod queries;
 
 use poses::poses_csv;
-pub use poses::{
-    PoseError, anchor_counts, pose_graph_csv, reference_pose_error, solve_poses,
-    solve_poses_remembered,
-};
+pub use poses::{PoseError, anchor_counts, pose_graph_csv, reference_pose_error, solve_poses};
 pub use queries::{
     CoarseSource, QueryResult, WindowKind, best_fit_patches, evaluate_results, refine_again,
     refine_frame, refine_queries,
@@ -73,6 +70,7 @@ pub fn build_in_memory(
         params,
         &|stage, done, total| stage_progress(&progress, stage, done, total),
         cancel,
+        None,
     );
     if cancel.load(std::sync::atomic::Ordering::Relaxed) {
         return Err(JobError::Build(BuildError::Cancelled));

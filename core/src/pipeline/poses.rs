@@ -15,56 +15,11 @@ use std::sync::atomic::AtomicBool;
 /// total)` counts frames searched for markers, then pairs registered. Stretches where
 /// no pair registered (featureless ceiling) keep odometry and are reported. With
 /// `register.relief`, the registrations' lengths are first corrected by the ceiling's
-/// depth ([`crate::register::relief`]).
+/// depth ([`crate::register::relief`]). With a `memo`, the registrations are taken from
+/// it where their inputs are the last solve's (the studio's re-solve after an edge
+/// review), with the same poses as a fresh solve.
+#[allow(clippy::too_many_arguments)]
 pub fn solve_poses(
-    survey: &Survey,
-    anchors: &[crate::survey::Anchor],
-    reviews: &crate::anchors::EdgeReviews,
-    rejected_markers: &std::collections::BTreeSet<u32>,
-    params: &Params,
-    progress: &(dyn Fn(crate::mosaic::BuildStage, usize, usize) + Sync),
-    cancel: &AtomicBool,
-) -> ReferencePoses {
-    solve(
-        survey,
-        anchors,
-        reviews,
-        rejected_markers,
-        params,
-        progress,
-        cancel,
-        None,
-    )
-}
-
-/// [`solve_poses`] that takes the registrations from `memo` where their inputs are the
-/// last solve's (the studio's re-solve after an edge review),
-/// with the same poses as a fresh solve.
-#[allow(clippy::too_many_arguments)]
-pub fn solve_poses_remembered(
-    survey: &Survey,
-    anchors: &[crate::survey::Anchor],
-    reviews: &crate::anchors::EdgeReviews,
-    rejected_markers: &std::collections::BTreeSet<u32>,
-    params: &Params,
-    progress: &(dyn Fn(crate::mosaic::BuildStage, usize, usize) + Sync),
-    cancel: &AtomicBool,
-    memo: &crate::register::RegistrationMemo,
-) -> ReferencePoses {
-    solve(
-        survey,
-        anchors,
-        reviews,
-        rejected_markers,
-        params,
-        progress,
-        cancel,
-        Some(memo),
-    )
-}
-
-#[allow(clippy::too_many_arguments)]
-fn solve(
     survey: &Survey,
     anchors: &[crate::survey::Anchor],
     reviews: &crate::anchors::EdgeReviews,

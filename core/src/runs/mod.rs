@@ -220,6 +220,7 @@ pub fn build_runs_in_memory(
             params,
             &report,
             cancel,
+            None,
         );
         outcome.anchors.marker = poses.markers.as_ref().map_or(0, |m| m.anchors_used());
         let options = BuildOptions::new(params.mosaic.clone());
