@@ -11,9 +11,9 @@
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
+use timtam_core::Survey;
 use timtam_core::bag::{Bag, BagError, ImportOptions, ImportReport, import_bag};
 use timtam_core::survey::{ImageCheck, Role};
-use timtam_core::{Survey, params::Params};
 
 /// Writes a bag from the sample with the given script flags; `None` (after saying why)
 /// where `rosbags` is missing outside CI.
@@ -126,9 +126,7 @@ fn with_sample_ids(imported: &Path, sample: &Survey) {
 }
 
 fn map_layers(survey: &Survey, out: &Path) -> Vec<(String, Vec<u8>)> {
-    let mut params = Params::default();
-    params.register.neighbours = 0;
-    params.register.loop_pairs = 0;
+    let params = timtam_tests::params_without_registration();
     timtam_core::pipeline::build_map(survey, &params, out, &mut |_| {}, &AtomicBool::new(false))
         .unwrap();
     timtam_tests::tree_bytes(out)

@@ -11,12 +11,9 @@ use std::sync::atomic::AtomicBool;
 use timtam_core::params::Params;
 use timtam_core::survey::{Mask, MaskKind, Role, Survey};
 
+/// The pose solve does not see masks' `no_map`; registration is left out for speed.
 fn params() -> Params {
-    let mut p = Params::default();
-    // The pose solve does not see masks' `no_map`; registration is left out for speed.
-    p.register.neighbours = 0;
-    p.register.loop_pairs = 0;
-    p
+    timtam_tests::params_without_registration()
 }
 
 /// Per level: name, bounds origin (c0, q0), width, and the M, V, W layers.

@@ -21,8 +21,8 @@ pub fn sample_survey() -> PathBuf {
 /// measures a map's accuracy.
 pub fn params_without_registration() -> timtam_core::params::Params {
     let mut params = timtam_core::params::Params::default();
+    // No pair is registered without neighbours (loop pairs included).
     params.register.neighbours = 0;
-    params.register.loop_pairs = 0;
     params
 }
 

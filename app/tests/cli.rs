@@ -45,6 +45,18 @@ fn no_registration() -> &'static Path {
     })
 }
 
+/// `timtam build SURVEY --out OUT` with the frames' registration off ([`no_registration`]).
+fn build_without_registration(survey: &Path, out: &Path) -> Command {
+    let mut cmd = timtam();
+    cmd.arg("build")
+        .arg(survey)
+        .arg("--out")
+        .arg(out)
+        .arg("--params")
+        .arg(no_registration());
+    cmd
+}
+
 /// The sample's map as `timtam build SAMPLE --out MAP` writes it with the default
 /// parameters, built once for the tests that only read it, with the build's stderr.
 fn sample_map() -> &'static (PathBuf, String) {
@@ -154,15 +166,7 @@ fn skipped_frames_are_listed_and_a_failed_build_keeps_the_previous_map() {
     copy_dir(&sample(), &survey);
     std::fs::write(survey.join("images/r00003.jpg"), b"broken").unwrap();
     let out = tmp.path().join("map");
-    let stderr = run_ok(
-        timtam()
-            .arg("build")
-            .arg(&survey)
-            .arg("--out")
-            .arg(&out)
-            .arg("--params")
-            .arg(no_registration()),
-    );
+    let stderr = run_ok(&mut build_without_registration(&survey, &out));
     assert_eq!(
         stderr.lines().filter(|l| l.contains("r00003")).count(),
         1,
@@ -782,15 +786,7 @@ fn a_build_that_fails_late_leaves_the_previous_map_as_it_was() {
         frames.replace(",L1,", &format!(",{},", "L".repeat(300))),
     )
     .unwrap();
-    let err = run_err(
-        timtam()
-            .arg("build")
-            .arg(&survey)
-            .arg("--out")
-            .arg(&map)
-            .arg("--params")
-            .arg(no_registration()),
-    );
+    let err = run_err(&mut build_without_registration(&survey, &map));
     assert!(
         err.contains("name too long") || err.contains("File name"),
         "{err}"
@@ -888,17 +884,7 @@ fn an_outlying_pose_or_anchor_is_reported_and_left_out() {
         &|_| "1e7".into(),
     );
     let map = tmp.path().join("map");
-    let build = |survey: &Path| {
-        run_ok(
-            timtam()
-                .arg("build")
-                .arg(survey)
-                .arg("--out")
-                .arg(&map)
-                .arg("--params")
-                .arg(no_registration()),
-        )
-    };
+    let build = |survey: &Path| run_ok(&mut build_without_registration(survey, &map));
     let stderr = build(&survey);
     assert!(
         stderr.contains("skipped frame r00010: odometry outlier"),
@@ -1012,14 +998,7 @@ fn a_level_too_large_is_refused_before_anything_is_allocated() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("map");
     let err = run_err(
-        timtam()
-            .arg("build")
-            .arg(sample())
-            .arg("--out")
-            .arg(&out)
-            .args(["--max-level-pixels", "1000000"])
-            .arg("--params")
-            .arg(no_registration()),
+        build_without_registration(&sample(), &out).args(["--max-level-pixels", "1000000"]),
     );
     assert!(
         err.contains("would span") && err.contains("over the limit") && err.contains("r000"),
