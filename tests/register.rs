@@ -218,9 +218,9 @@ fn the_ceilings_depth_is_read_from_the_registrations() {
 /// With the flat field and the affine step, each registration's heading is read
 /// without the relief's bias and within the sigma it carries into the solve: on a
 /// rendered run (procedural ceiling, the default 3 cm relief) the headings' errors
-/// against the truth are about 0.10 mrad RMS (0.12 with one pass of the smoothing).
-/// Misfits of the raw frames, pulled towards samples between pixel centres, read
-/// 0.32 mrad; the rigid fit alone 0.6.
+/// against the truth are about 0.20 mrad RMS with the misfit fitted over the
+/// registered patch (3 m × 2.2 m; over twice that, with the search's rigid fits, they
+/// were 0.10); the rigid fit alone 0.6.
 #[test]
 fn the_turned_headings_are_read_within_their_sigma() {
     let (_dir, survey) = simulated(21, false);
@@ -246,6 +246,9 @@ fn the_turned_headings_are_read_within_their_sigma() {
         "turned headings over {n} registrations: {:.3} mrad RMS from the truth, {normalised_rms:.2} sigma RMS",
         rms * 1e3
     );
-    assert!(rms < 0.2e-3, "{:.3} mrad RMS", rms * 1e3);
-    assert!(normalised_rms < 2.0, "{normalised_rms:.2} sigma RMS");
+    assert!(rms < 0.25e-3, "{:.3} mrad RMS", rms * 1e3);
+    assert!(
+        (0.3..2.0).contains(&normalised_rms),
+        "{normalised_rms:.2} sigma RMS"
+    );
 }

@@ -351,29 +351,56 @@ pub fn register(frames: usize, spacing_m: f64, params: timtam_core::params::Para
     let pairs: Vec<(usize, usize)> = (0..frames)
         .flat_map(|a| (a + 1..(a + 3).min(frames)).map(move |b| (a, b)))
         .collect();
-    // The guess is off as odometry with slip would be: 3 cm and 0.3 degrees.
-    let one = |&(a, b): &(usize, usize)| {
-        let map = FrameMap::new(&images[a], &camera, &table, truth(a), &params.mosaic);
-        let t = truth(b);
-        let guess = Pose2::new(t.x + 0.03, t.y - 0.01, 0.005);
-        register(&map, &images[b], &camera, &table, guess, &params)
+    // The guess is off as odometry with slip would be: 3 cm and 0.3 degrees. Each frame
+    // is prepared once (as the build does), at its guess, and registered to its next two.
+    let guess = |i: usize| {
+        let t = truth(i);
+        if i == 0 {
+            t
+        } else {
+            Pose2::new(t.x + 0.03, t.y - 0.01, 0.005)
+        }
+    };
+    let prepare = |i: usize| {
+        FrameMap::new(
+            &images[i],
+            &camera,
+            &table,
+            guess(i),
+            &params.mosaic,
+            &[],
+            None,
+        )
+    };
+    let one = |maps: &[FrameMap], &(a, b): &(usize, usize)| {
+        register(&maps[a], &maps[b], &images[b], &camera, &params)
             .ok()
-            .map(|r| r.from_from_to.distance(&truth(a).between(&t)))
+            .map(|r| {
+                (
+                    r.from_from_to.distance(&truth(a).between(&truth(b))),
+                    r.searched,
+                )
+            })
     };
     let start = Instant::now();
-    let serial: Vec<Option<f64>> = pairs.iter().map(one).collect();
+    let maps: Vec<FrameMap> = (0..frames).map(prepare).collect();
+    let prepare_s = start.elapsed().as_secs_f64();
+    let serial: Vec<Option<(f64, bool)>> = pairs.iter().map(|p| one(&maps, p)).collect();
     let serial_s = start.elapsed().as_secs_f64();
     let start = Instant::now();
-    let parallel: Vec<Option<f64>> = pairs.par_iter().map(one).collect();
+    let maps: Vec<FrameMap> = (0..frames).into_par_iter().map(prepare).collect();
+    let parallel: Vec<Option<(f64, bool)>> = pairs.par_iter().map(|p| one(&maps, p)).collect();
     let parallel_s = start.elapsed().as_secs_f64();
-    let errors: Vec<f64> = serial.iter().flatten().copied().collect();
+    let errors: Vec<f64> = serial.iter().flatten().map(|e| e.0).collect();
+    let searched = serial.iter().flatten().filter(|e| e.1).count();
     let stats = timtam_core::evaluate::Stats::of(&errors);
     println!(
-        "{} pairs ({} registered, {} agree between runs): {:.1} ms a pair on one thread, {:.1} ms on {} cores ({:.0} pairs/s); error {}",
+        "{} pairs ({} registered, {searched} by the exhaustive search, {} agree between runs): {:.2} ms a pair on one thread ({:.2} of it preparing the frames), {:.2} ms on {} cores ({:.0} pairs/s); error {}",
         pairs.len(),
         errors.len(),
         serial.iter().zip(&parallel).filter(|(a, b)| a == b).count(),
         1e3 * serial_s / pairs.len() as f64,
+        1e3 * prepare_s / pairs.len() as f64,
         1e3 * parallel_s / pairs.len() as f64,
         rayon::current_num_threads(),
         pairs.len() as f64 / parallel_s,

@@ -56,6 +56,32 @@ pub fn prepare_frame(
     gamma: f64,
     reuse: Option<PreparedFrame>,
 ) -> PreparedFrame {
+    prepare_frame_within(
+        image,
+        table,
+        world_from_camera,
+        resolution_m,
+        l_patch,
+        gamma,
+        None,
+        reuse,
+    )
+}
+
+/// [`prepare_frame`] over the part of the footprint inside `within` (all of it where
+/// `None`): the pixels near its edges are normalised over the part of their patch
+/// inside it.
+#[allow(clippy::too_many_arguments)]
+pub fn prepare_frame_within(
+    image: &GrayImage,
+    table: &ProjectionTable,
+    world_from_camera: &Pose2,
+    resolution_m: f64,
+    l_patch: u32,
+    gamma: f64,
+    within: Option<PixelRect>,
+    reuse: Option<PreparedFrame>,
+) -> PreparedFrame {
     let (mut out, mut valid) = match reuse {
         Some(f) => (f.value, f.valid),
         None => (Vec::new(), Vec::new()),
@@ -63,11 +89,12 @@ pub fn prepare_frame(
     let rect = SCRATCH.with(|cell| {
         let mut guard = cell.borrow_mut();
         let scratch = &mut *guard;
-        let rect = warp_into(
+        let rect = warp::warp_within_into(
             image,
             table,
             world_from_camera,
             resolution_m,
+            within,
             &mut scratch.value,
             &mut valid,
         );

@@ -316,7 +316,33 @@ pub fn warp_into(
     value: &mut Vec<u16>,
     valid: &mut Vec<u8>,
 ) -> PixelRect {
-    let rect = footprint_rect(table, world_from_camera, resolution_m);
+    warp_within_into(
+        image,
+        table,
+        world_from_camera,
+        resolution_m,
+        None,
+        value,
+        valid,
+    )
+}
+
+/// [`warp_into`] over the part of the footprint inside `within` (all of it where
+/// `None`).
+pub fn warp_within_into(
+    image: &GrayImage,
+    table: &ProjectionTable,
+    world_from_camera: &Pose2,
+    resolution_m: f64,
+    within: Option<PixelRect>,
+    value: &mut Vec<u16>,
+    valid: &mut Vec<u8>,
+) -> PixelRect {
+    let footprint = footprint_rect(table, world_from_camera, resolution_m);
+    let rect = match within {
+        Some(within) => footprint.intersect(&within),
+        None => footprint,
+    };
     let (w, h) = (rect.width as usize, rect.height as usize);
     value.clear();
     value.resize(w * h, 0);

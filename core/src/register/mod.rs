@@ -12,7 +12,7 @@ use crate::camera::Camera;
 use crate::geometry::Pose2;
 use crate::imageio::GrayImage;
 use crate::params::{MosaicParams, Params, RefineParams};
-use crate::preprocess::{ProjectionTable, prepare_frame};
+use crate::preprocess::ProjectionTable;
 use crate::refine::{RefineLevel, SearchOptions, refine};
 use crate::survey::Survey;
 use rayon::prelude::*;
@@ -21,6 +21,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 pub mod affine;
+pub mod direct;
 mod flat_field;
 mod memo;
 mod pairs;
@@ -78,6 +79,11 @@ pub struct Registered {
     pub confidence: f64,
     pub score: f64,
     pub depth_step: Option<DepthStep>,
+    /// The guess was far off: the exhaustive search found the fit.
+    pub searched: bool,
+    /// The fit's own standard deviations along the motion and across it (metres) and
+    /// of the heading (radians), from its Hessian and residual, before the floors.
+    pub fit_sigma: [f64; 3],
 }
 
 /// A pair that gave no edge, and why.
@@ -114,7 +120,7 @@ pub const SIGMA_PER_M: f64 = 0.005;
 
 /// The central part of a frame that is registered (forward, left), metres: more of the
 /// frame than a query's, since consecutive frames overlap by most of their footprint.
-pub const REGISTER_PATCH_M: [f64; 2] = [4.0, 3.0];
+pub const REGISTER_PATCH_M: [f64; 2] = [3.0, 2.2];
 
 /// The refinement parameters a registration searches with: the registration's window
 /// around the guess, the reference frames' gain for the frame being registered.
@@ -132,94 +138,223 @@ fn search_params(params: &Params) -> RefineParams {
     }
 }
 
-/// One frame as the map another is registered against.
+/// One reference frame ready for registration, at its guessed pose: on the ceiling grid
+/// as the direct alignment reads it ([`direct::FrameGrids`]), and, made on first use,
+/// as the map the exhaustive search of the fallback reads.
 pub struct FrameMap {
-    level: RefineLevel,
+    grids: direct::FrameGrids,
+    prepared: crate::preprocess::PreparedFrame,
+    level: std::sync::OnceLock<RefineLevel>,
     world_from_vehicle: Pose2,
     world_from_camera: Pose2,
-    /// The map's values around its camera smoothed for the affine misfits
-    /// ([`affine::smoothed`]), made on first use (after any masking) and shared by
-    /// every frame registered to it.
-    smoothed: std::sync::OnceLock<affine::SmoothedGrid>,
 }
 
 impl FrameMap {
-    /// `image` preprocessed as a reference frame at `world_from_vehicle`.
+    /// `image` preprocessed as a reference frame at `world_from_vehicle`; the pixels
+    /// inside the `no_match` masks of its level (placed by the guessed pose) are left
+    /// out.
     pub fn new(
         image: &GrayImage,
         camera: &Camera,
         table: &ProjectionTable,
         world_from_vehicle: Pose2,
         mosaic: &MosaicParams,
+        masks: &[crate::survey::Mask],
+        level: Option<&str>,
     ) -> FrameMap {
         let world_from_camera = world_from_vehicle * camera.vehicle_from_camera;
-        let prepared = prepare_frame(
+        let r = mosaic.resolution_m;
+        let mut prepared = crate::preprocess::prepare_frame_within(
             image,
             table,
             &world_from_camera,
-            mosaic.resolution_m,
+            r,
             mosaic.l_patch,
             mosaic.gamma_r,
+            Some(direct::crop_rect(&world_from_camera, r, REGISTER_PATCH_M)),
             None,
         );
-        let v: Vec<u8> = prepared.valid.iter().map(|&x| (x != 0) as u8).collect();
-        let w: Vec<u16> = v.iter().map(|&x| x as u16).collect();
-        let layers = crate::map::LevelLayers {
-            width: prepared.rect.width,
-            height: prepared.rect.height,
-            m: prepared.value,
-            v,
-            w,
-        };
-        FrameMap {
-            level: RefineLevel::new(None, prepared.rect.c0, prepared.rect.q0, layers),
-            world_from_vehicle,
-            world_from_camera,
-            smoothed: std::sync::OnceLock::new(),
-        }
-    }
-}
-
-impl FrameMap {
-    /// The pixels inside the `no_match` masks of `level` (placed by the guessed pose)
-    /// do not count in the registration's score.
-    pub fn mask_no_match(&mut self, masks: &[crate::survey::Mask], level: Option<&str>, r: f64) {
-        let layers = &mut self.level.layers;
-        let (w, h) = (layers.width as usize, layers.height as usize);
-        let (c0, q0) = (self.level.c0, self.level.q0);
-        let (v, weights) = (&mut layers.v, &mut layers.w);
+        let rect = prepared.rect;
+        let valid = &mut prepared.valid;
         crate::survey::curation::for_pixels_inside(
             crate::survey::curation::masks_on(masks, crate::survey::MaskKind::NoMatch, level),
             r,
-            (c0, q0),
-            (w, h),
+            (rect.c0, rect.q0),
+            (rect.width as usize, rect.height as usize),
             |i| {
-                if let (Some(x), Some(y)) = (v.get_mut(i), weights.get_mut(i)) {
-                    (*x, *y) = (0, 0);
+                if let Some(x) = valid.get_mut(i) {
+                    *x = 0;
                 }
             },
         );
+        let grids = direct::FrameGrids::new(
+            &prepared,
+            world_from_vehicle,
+            world_from_camera,
+            r,
+            REGISTER_PATCH_M,
+        );
+        FrameMap {
+            grids,
+            prepared,
+            level: std::sync::OnceLock::new(),
+            world_from_vehicle,
+            world_from_camera,
+        }
+    }
+
+    /// The frame as a map for the refinement's search.
+    fn refine_level(&self) -> &RefineLevel {
+        self.level.get_or_init(|| {
+            let p = &self.prepared;
+            let v: Vec<u8> = p.valid.iter().map(|&x| (x != 0) as u8).collect();
+            let w: Vec<u16> = v.iter().map(|&x| x as u16).collect();
+            let m: Vec<u8> = p
+                .value
+                .iter()
+                .zip(&v)
+                .map(|(&value, &seen)| if seen != 0 { value } else { 0 })
+                .collect();
+            let layers = crate::map::LevelLayers {
+                width: p.rect.width,
+                height: p.rect.height,
+                m,
+                v,
+                w,
+            };
+            RefineLevel::new(None, p.rect.c0, p.rect.q0, layers)
+        })
     }
 }
 
-/// Registers the frame `image` (seen by `camera`, guessed at `world_from_vehicle`)
-/// against `map`. The error says why the pair gives no edge.
+/// How a registration was found.
+enum Found {
+    /// Gauss–Newton from the guess, with the window's best rival's ratio.
+    Direct(direct::Aligned, f64),
+    /// The exhaustive search's fit, refined by Gauss–Newton.
+    Searched(direct::Aligned, f64),
+}
+
+/// Registers `frame` (the frame `image`, seen by `camera`, prepared at its guessed
+/// pose) against `map`: direct alignment from the guess, and where that is not the
+/// best explanation inside the search window (the guess far off: slip, a loop), the
+/// refinement's exhaustive search, refined by the direct alignment. The error says why
+/// the pair gives no edge.
 pub fn register(
     map: &FrameMap,
+    frame: &FrameMap,
     image: &GrayImage,
     camera: &Camera,
-    table: &ProjectionTable,
-    world_from_vehicle: Pose2,
     params: &Params,
 ) -> Result<Registered, String> {
-    let search = search_params(params);
+    let g = &params.register;
+    let guess = frame.world_from_vehicle;
+    let pivot = [map.world_from_camera.x, map.world_from_camera.y];
+    // The window's shifts on the coarsest level: the best is where Gauss–Newton starts,
+    // the others the rivals it must beat.
+    let cells = direct::scan(
+        &map.grids,
+        &frame.grids,
+        &direct::Warp::IDENTITY,
+        guess.theta,
+        [g.axial_m, g.traverse_m],
+    );
+    let start = cells.first().map_or(direct::Warp::IDENTITY, |c| c.1);
+    let direct = direct::align(&map.grids, &frame.grids, start, direct::LEVELS - 1)
+        .filter(|a| a.converged)
+        .and_then(|a| {
+            let rival = direct::rival(&map.grids, &frame.grids, &cells, &a.warp)?;
+            (rival.best_cost <= rival.rival_cost).then(|| Found::Direct(a, rival.confidence()))
+        });
+    let found = match direct {
+        Some(found) => found,
+        None => search_and_align(map, frame, image, camera, params)?,
+    };
+    let (aligned, confidence, searched) = match found {
+        Found::Direct(a, c) => (a, c, false),
+        Found::Searched(a, c) => (a, c, true),
+    };
+    if confidence < g.min_confidence {
+        return Err(format!(
+            "ambiguous: confidence {confidence:.3} below {:.3}",
+            g.min_confidence
+        ));
+    }
+    // The image's grid shows at `warp(X)` what the map's shows at `X`: its vehicle is
+    // where the warp's inverse takes the guess.
+    let moved = aligned.warp.in_world(pivot);
+    let refined = moved.inverse() * guess;
+    // A fit outside the window is a minimum outside it, not a registration.
+    let (c, s) = (guess.theta.cos(), guess.theta.sin());
+    let (dx, dy) = (refined.x - guess.x, refined.y - guess.y);
+    let (axial, traverse) = (c * dx + s * dy, -s * dx + c * dy);
     let r = params.mosaic.resolution_m;
+    let turned = crate::geometry::angle_diff(refined.theta, guess.theta);
+    if axial.abs() > g.axial_m - 2.0 * r
+        || traverse.abs() > g.traverse_m - 2.0 * r
+        || turned.abs() > g.rot_rad
+    {
+        return Err("the best fit is at the edge of the search window".into());
+    }
+    let from_from_to = map.world_from_vehicle.between(&refined);
+    let [sigma_along, sigma_across, sigma_heading] =
+        relative_sigmas(&aligned, map, &refined, &from_from_to);
+    if !(sigma_along.is_finite() && sigma_across.is_finite() && sigma_heading.is_finite()) {
+        return Err("featureless: the fit has no sharp minimum".into());
+    }
+    let span = from_from_to.x.hypot(from_from_to.y);
+    // The relief's error is a scaling of the motion: across it, with the affine step,
+    // only the fit's own.
+    let sigma_m = sigma_along
+        .max(sigma_across)
+        .max(SIGMA_FLOOR_M + SIGMA_PER_M * span);
+    let sigma_across_m = if g.affine {
+        sigma_across.max(SIGMA_FLOOR_M)
+    } else {
+        sigma_m
+    };
+    let mut registered = Registered {
+        from_from_to,
+        sigma_m,
+        sigma_across_m,
+        sigma_rad: sigma_heading.max(TURN_SIGMA_FLOOR_RAD),
+        confidence,
+        score: aligned.residual_rms,
+        depth_step: None,
+        searched,
+        fit_sigma: [sigma_along, sigma_across, sigma_heading],
+    };
+    if g.affine || g.relief {
+        affine_correction(
+            &mut registered,
+            &aligned,
+            map,
+            frame,
+            camera,
+            &refined,
+            params,
+        );
+    }
+    Ok(registered)
+}
+
+/// The fallback: the refinement's exhaustive search over the window, and the direct
+/// alignment from its fit.
+fn search_and_align(
+    map: &FrameMap,
+    frame: &FrameMap,
+    image: &GrayImage,
+    camera: &Camera,
+    params: &Params,
+) -> Result<Found, String> {
+    let search = search_params(params);
+    let guess = frame.world_from_vehicle;
     let fit = refine(
-        &map.level,
-        r,
+        map.refine_level(),
+        params.mosaic.resolution_m,
         image,
         camera,
-        world_from_vehicle,
+        guess,
         &search,
         &params.mosaic,
         SearchOptions::default(),
@@ -233,61 +368,109 @@ pub fn register(
             fit.confidence, params.register.min_confidence
         ));
     }
-    // A best fit on the window's edge is a minimum outside it, not a registration.
-    let moved = world_from_vehicle.between(&fit.refined);
-    let (c, s) = (
-        world_from_vehicle.theta.cos(),
-        world_from_vehicle.theta.sin(),
-    );
-    let (dx, dy) = (
-        fit.refined.x - world_from_vehicle.x,
-        fit.refined.y - world_from_vehicle.y,
-    );
-    let (axial, traverse) = (c * dx + s * dy, -s * dx + c * dy);
-    let g = &params.register;
-    if axial.abs() > g.axial_m - 2.0 * r
-        || traverse.abs() > g.traverse_m - 2.0 * r
-        || (g.rot_rad > search.rot_step_rad && moved.theta.abs() > g.rot_rad - search.rot_step_rad)
+    let pivot = [map.world_from_camera.x, map.world_from_camera.y];
+    let start = direct::Warp::of_world(&(guess * fit.refined.inverse()), pivot);
+    let aligned = direct::align(&map.grids, &frame.grids, start, 1)
+        .filter(|a| a.converged)
+        .ok_or_else(|| "featureless: the fit has no sharp minimum".to_string())?;
+    let refined = aligned.warp.in_world(pivot).inverse() * guess;
+    if refined.distance(&fit.refined) > 4.0 * params.mosaic.resolution_m {
+        return Err("ambiguous: the direct alignment leaves the search's fit".into());
+    }
+    Ok(Found::Searched(aligned, fit.confidence))
+}
+
+/// The standard deviations of a registration along the motion, across it (metres) and
+/// of its heading (radians), from the alignment's covariance.
+fn relative_sigmas(
+    aligned: &direct::Aligned,
+    map: &FrameMap,
+    refined: &Pose2,
+    from_from_to: &Pose2,
+) -> [f64; 3] {
+    // The vehicle is at `moved⁻¹ · guess`: a turn `dθ` and shift `dt` of the warp about
+    // the map's camera `o` move it by `-(dt + dθ J (p - o))` and turn it by `-dθ`.
+    let (ox, oy) = (map.world_from_camera.x, map.world_from_camera.y);
+    let (px, py) = (refined.x - ox, refined.y - oy);
+    // Rows: the vehicle's x, y (world) and heading; columns: the warp's θ, tx, ty.
+    let jac = [[py, -1.0, 0.0], [-px, 0.0, -1.0], [-1.0, 0.0, 0.0]];
+    let cov = &aligned.covariance;
+    let mut world = [[0.0; 3]; 3];
+    for a in 0..3 {
+        for b in 0..3 {
+            world[a][b] = (0..3)
+                .map(|i| {
+                    (0..3)
+                        .map(|j| jac[a][i] * cov[i][j] * jac[b][j])
+                        .sum::<f64>()
+                })
+                .sum();
+        }
+    }
+    // Along and across the motion, in world axes: the map vehicle's heading turns the
+    // relative pose's direction into the world.
+    let d = from_from_to.x.hypot(from_from_to.y);
+    let heading = map.world_from_vehicle.theta
+        + if d > 1e-9 {
+            from_from_to.y.atan2(from_from_to.x)
+        } else {
+            0.0
+        };
+    let (c, s) = (heading.cos(), heading.sin());
+    let var = |u: [f64; 2]| {
+        u[0] * u[0] * world[0][0] + 2.0 * u[0] * u[1] * world[0][1] + u[1] * u[1] * world[1][1]
+    };
+    [
+        var([c, s]).max(0.0).sqrt(),
+        var([-s, c]).max(0.0).sqrt(),
+        world[2][2].max(0.0).sqrt(),
+    ]
+}
+
+/// The affine misfit's turn of the heading (which the ceiling's relief cannot bias)
+/// and its depth step, with `register.affine` and `register.relief`.
+fn affine_correction(
+    registered: &mut Registered,
+    aligned: &direct::Aligned,
+    map: &FrameMap,
+    frame: &FrameMap,
+    camera: &Camera,
+    refined: &Pose2,
+    params: &Params,
+) {
+    let Some(misfit) = direct::affine_misfit(&map.grids, &frame.grids, aligned) else {
+        return;
+    };
+    let world_from_camera = *refined * camera.vehicle_from_camera;
+    let t_world = [
+        world_from_camera.x - map.world_from_camera.x,
+        world_from_camera.y - map.world_from_camera.y,
+    ];
+    if params.register.relief {
+        let h = camera.ceiling_distance_m;
+        registered.depth_step = misfit.stretch(t_world).map(|stretch| DepthStep {
+            metres: -h * stretch,
+            sigma_m: h * misfit.sigma_linear,
+        });
+    }
+    if params.register.affine
+        && let Some(rotation) = misfit.rotation(t_world)
     {
-        return Err("the best fit is at the edge of the search window".into());
+        // The camera turned about the misfit's centre by the rotation; the shift is
+        // left to the rigid fit.
+        let (dx, dy) = (
+            world_from_camera.x - misfit.centre[0],
+            world_from_camera.y - misfit.centre[1],
+        );
+        let moved = Pose2::new(
+            world_from_camera.x - rotation * dy,
+            world_from_camera.y + rotation * dx,
+            world_from_camera.theta + rotation,
+        );
+        let turned = moved * camera.vehicle_from_camera.inverse();
+        registered.from_from_to = map.world_from_vehicle.between(&turned);
+        registered.sigma_rad = misfit.sigma_linear.max(TURN_SIGMA_FLOOR_RAD);
     }
-    let [cx, cy, ck] = fit.curvature;
-    if cx <= 0.0 || cy <= 0.0 {
-        return Err("featureless: the score has no sharp minimum".into());
-    }
-    let rise = SIGMA_RISE * fit.score.max(1e-3);
-    let sigma_px = ((rise / cx + rise / cy) / 2.0).sqrt();
-    let from_from_to_guess = map.world_from_vehicle.between(&world_from_vehicle);
-    let span = from_from_to_guess.x.hypot(from_from_to_guess.y);
-    // The relief's error is a scaling of the motion: across it, with the affine step,
-    // only the fit's own.
-    let sigma_m = (sigma_px * r).max(SIGMA_FLOOR_M + SIGMA_PER_M * span);
-    let sigma_across_m = if params.register.affine {
-        (sigma_px * r).max(SIGMA_FLOOR_M)
-    } else {
-        sigma_m
-    };
-    let sigma_rad = if ck > 0.0 {
-        ((rise / ck).sqrt() * search.rot_step_rad).max(SIGMA_FLOOR_RAD)
-    } else {
-        search.rot_rad.max(search.rot_step_rad)
-    };
-    // The affine misfit refines the heading, and its sigma is the misfit's own (the
-    // rigid fit's floor is the relief's bias, which the misfit does not have).
-    let correction = affine::correct(map, image, camera, table, &fit.refined, params);
-    let (refined, sigma_rad) = match correction.turned {
-        Some((turned, sigma)) => (turned, sigma.max(TURN_SIGMA_FLOOR_RAD)),
-        None => (fit.refined, sigma_rad),
-    };
-    Ok(Registered {
-        from_from_to: map.world_from_vehicle.between(&refined),
-        sigma_m,
-        sigma_across_m,
-        sigma_rad,
-        confidence: fit.confidence,
-        score: fit.score,
-        depth_step: correction.depth_step,
-    })
 }
 
 /// Registers every pair, in parallel, `from` frames in time order in chunks (so only a
@@ -358,62 +541,64 @@ pub fn register_pairs(
                 )
             })
             .collect();
-        let outcomes: Vec<Vec<Result<Registration, Unregistered>>> = chunk
+        // Every frame of the chunk prepared once, for each pair it is in.
+        let maps: HashMap<usize, FrameMap> = needed
             .par_iter()
-            .map(|(a, ps)| {
-                let fail = |p: &Pair, reason: String| Err(Unregistered { pair: *p, reason });
-                let frame_a = &survey.frames[*a];
-                let (Some(Ok(image_a)), Some(pose_a)) =
-                    (images.get(a), world_from_vehicle_guess[*a])
-                else {
-                    return ps
-                        .iter()
-                        .map(|p| fail(p, "its image cannot be read".into()))
-                        .collect();
-                };
-                let camera_a = &survey.manifest.cameras[frame_a.camera];
-                let mut map = FrameMap::new(
-                    image_a,
-                    camera_a,
-                    &tables[frame_a.camera],
-                    pose_a,
+            .filter_map(|&i| {
+                let frame = &survey.frames[i];
+                let image = images.get(&i)?.as_ref().ok()?;
+                let pose = world_from_vehicle_guess.get(i).copied().flatten()?;
+                let camera = survey.manifest.cameras.get(frame.camera)?;
+                let map = FrameMap::new(
+                    image,
+                    camera,
+                    tables.get(frame.camera)?,
+                    pose,
                     &params.mosaic,
-                );
-                map.mask_no_match(
                     &survey.masks,
-                    frame_a.level.as_deref(),
-                    params.mosaic.resolution_m,
+                    frame.level.as_deref(),
                 );
-                ps.iter()
-                    .map(|p| {
-                        let frame_b = &survey.frames[p.to];
-                        let out = match (images.get(&p.to), world_from_vehicle_guess[p.to]) {
-                            (Some(Ok(image_b)), Some(pose_b)) => {
-                                let camera_b = &survey.manifest.cameras[frame_b.camera];
-                                let table_b = &tables[frame_b.camera];
-                                match register(&map, image_b, camera_b, table_b, pose_b, params) {
-                                    Ok(r) => Ok(Registration {
-                                        pair: *p,
-                                        from_from_to: r.from_from_to,
-                                        sigma_m: r.sigma_m,
-                                        sigma_across_m: r.sigma_across_m,
-                                        sigma_rad: r.sigma_rad,
-                                        confidence: r.confidence,
-                                        score: r.score,
-                                        depth_step: r.depth_step,
-                                    }),
-                                    Err(reason) => fail(p, reason),
-                                }
-                            }
-                            _ => fail(p, "its image cannot be read".into()),
-                        };
-                        progress(done.fetch_add(1, Ordering::Relaxed) + 1, pairs.len());
-                        out
-                    })
-                    .collect()
+                Some((i, map))
             })
             .collect();
-        for outcome in outcomes.into_iter().flatten() {
+        let chunk_pairs: Vec<Pair> = chunk
+            .iter()
+            .flat_map(|(_, ps)| ps.iter().copied())
+            .collect();
+        let outcomes: Vec<Result<Registration, Unregistered>> = chunk_pairs
+            .par_iter()
+            .map(|p| {
+                let frame_b = &survey.frames[p.to];
+                let out = match (
+                    maps.get(&p.from),
+                    maps.get(&p.to),
+                    images.get(&p.to),
+                    survey.manifest.cameras.get(frame_b.camera),
+                ) {
+                    (Some(map), Some(frame), Some(Ok(image)), Some(camera)) => {
+                        register(map, frame, image, camera, params)
+                            .map(|r| Registration {
+                                pair: *p,
+                                from_from_to: r.from_from_to,
+                                sigma_m: r.sigma_m,
+                                sigma_across_m: r.sigma_across_m,
+                                sigma_rad: r.sigma_rad,
+                                confidence: r.confidence,
+                                score: r.score,
+                                depth_step: r.depth_step,
+                            })
+                            .map_err(|reason| Unregistered { pair: *p, reason })
+                    }
+                    _ => Err(Unregistered {
+                        pair: *p,
+                        reason: "its image cannot be read".into(),
+                    }),
+                };
+                progress(done.fetch_add(1, Ordering::Relaxed) + 1, pairs.len());
+                out
+            })
+            .collect();
+        for outcome in outcomes {
             match outcome {
                 Ok(e) => report.edges.push(e),
                 Err(u) => report.failed.push(u),
@@ -548,8 +733,23 @@ mod tests {
             &table,
             Pose2::new(3.0, 0.2, 0.0),
             &params.mosaic,
+            &[],
+            None,
         );
         (camera, frames, params, map)
+    }
+
+    /// Registers `image` at `guess` against `map`.
+    fn register_at(
+        map: &FrameMap,
+        image: &GrayImage,
+        camera: &Camera,
+        guess: Pose2,
+        params: &Params,
+    ) -> Result<Registered, String> {
+        let table = ProjectionTable::new(camera, params.mosaic.resolution_m * 4.0);
+        let frame = FrameMap::new(image, camera, &table, guess, &params.mosaic, &[], None);
+        register(map, &frame, image, camera, params)
     }
 
     #[test]
@@ -562,14 +762,13 @@ mod tests {
                 truth.y + guess_error[1],
                 guess_error[2],
             );
-            let table = ProjectionTable::new(&camera, params.mosaic.resolution_m * 4.0);
             let Registered {
                 from_from_to,
                 sigma_m,
                 sigma_rad,
                 confidence,
                 ..
-            } = register(&map, &frames[k], &camera, &table, guess, &params).unwrap();
+            } = register_at(&map, &frames[k], &camera, guess, &params).unwrap();
             let expected = Pose2::new(0.5 * k as f64, 0.0, 0.0);
             let error_m = from_from_to.distance(&expected);
             let error_rad = angle_diff(from_from_to.theta, 0.0).abs();
@@ -636,6 +835,87 @@ mod tests {
         (survey, guess)
     }
 
+    /// Registrations of rendered frames 0.5 m apart on a flat back (each to its next
+    /// two), guessed 3 cm and 0.3° off where the map frame is exact: their errors
+    /// against the truth, and the errors in units of the fit's own sigmas.
+    fn flat_back_registrations(lens: crate::simulate::SimLens) -> (Vec<f64>, [f64; 3]) {
+        use crate::simulate::{SimConfig, render_drift_frames_of};
+        let config = SimConfig {
+            seed: 7,
+            lens,
+            ceiling_relief_m: 0.0,
+            ..SimConfig::default()
+        };
+        let (camera, frames) = render_drift_frames_of(&config, 14, 0.5, Vec::new());
+        let (_, spread) = render_drift_frames_of(&config, 12, 2.5, Vec::new());
+        let field = flat_field::mean_of(&spread).unwrap();
+        let images: Vec<GrayImage> = frames.iter().map(|f| field.flattened(f)).collect();
+        let params = Params::default();
+        let table = ProjectionTable::new(&camera, params.mosaic.resolution_m * 4.0);
+        let truth = |i: usize| Pose2::new(3.0 + i as f64 * 0.5, 0.2, 0.0);
+        let guess = |i: usize| {
+            let t = truth(i);
+            if i % 3 == 0 {
+                t
+            } else {
+                Pose2::new(t.x + 0.03, t.y - 0.01, 0.005)
+            }
+        };
+        let maps: Vec<FrameMap> = (0..images.len())
+            .map(|i| {
+                FrameMap::new(
+                    &images[i],
+                    &camera,
+                    &table,
+                    guess(i),
+                    &params.mosaic,
+                    &[],
+                    None,
+                )
+            })
+            .collect();
+        let (mut errors, mut normalised) = (Vec::new(), [Vec::new(), Vec::new(), Vec::new()]);
+        for a in 0..images.len() {
+            for b in a + 1..(a + 3).min(images.len()) {
+                let r = register(&maps[a], &maps[b], &images[b], &camera, &params).unwrap();
+                let t = truth(a).between(&truth(b));
+                errors.push(r.from_from_to.distance(&t));
+                let [along, across, heading] = r.fit_sigma;
+                // The motion is along the map vehicle's x.
+                normalised[0].push((r.from_from_to.x - t.x) / along);
+                normalised[1].push((r.from_from_to.y - t.y) / across);
+                normalised[2].push(angle_diff(r.from_from_to.theta, t.theta) / heading);
+            }
+        }
+        let rms = |v: &Vec<f64>| (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt();
+        (errors, normalised.map(|v| rms(&v)))
+    }
+
+    #[test]
+    fn flat_back_registrations_are_a_fraction_of_a_millimetre_with_honest_sigmas() {
+        for lens in [
+            crate::simulate::SimLens::Pinhole,
+            crate::simulate::SimLens::Fisheye,
+        ] {
+            let (errors, normalised) = flat_back_registrations(lens);
+            let stats = crate::evaluate::Stats::of(&errors).unwrap();
+            let max = errors.iter().copied().fold(0.0, f64::max);
+            println!(
+                "{lens:?}: {} pairs, median {:.3} mm, max {:.3} mm; sigma-normalised RMS along {:.2}, across {:.2}, heading {:.2}",
+                errors.len(),
+                stats.median * 1e3,
+                max * 1e3,
+                normalised[0],
+                normalised[1],
+                normalised[2]
+            );
+            assert!(stats.median < 0.4e-3 && max < 1e-3, "{stats:?}, max {max}");
+            for n in normalised {
+                assert!((0.5..2.0).contains(&n), "{normalised:?}");
+            }
+        }
+    }
+
     #[test]
     fn pairs_are_the_next_frames_and_the_other_pass() {
         let (survey, guess) = out_and_back();
@@ -687,15 +967,10 @@ mod tests {
             &table,
             Pose2::new(3.0, 0.2, 0.0),
             &params.mosaic,
+            &[],
+            None,
         );
-        let got = register(
-            &map,
-            &flat,
-            &camera,
-            &table,
-            Pose2::new(3.5, 0.2, 0.0),
-            &params,
-        );
+        let got = register_at(&map, &flat, &camera, Pose2::new(3.5, 0.2, 0.0), &params);
         assert!(got.is_err(), "{got:?}");
     }
 
@@ -704,12 +979,10 @@ mod tests {
         let (camera, frames, params, map) = map_and_frames(0.5);
         // The guess is 0.6 m off, twice the window's half-range: the true pose is
         // outside, and the best fit inside sits on its edge or is ambiguous.
-        let table = ProjectionTable::new(&camera, params.mosaic.resolution_m * 4.0);
-        let got = register(
+        let got = register_at(
             &map,
             &frames[1],
             &camera,
-            &table,
             Pose2::new(4.1, 0.2, 0.0),
             &params,
         );

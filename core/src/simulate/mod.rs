@@ -797,9 +797,21 @@ pub fn render_drift_frames_with_tags(
         seed,
         ..SimConfig::default()
     };
-    let camera = cameras(&config).remove(0);
+    render_drift_frames_of(&config, count, spacing_m, tags)
+}
+
+/// [`render_drift_frames_with_tags`] of the simulation `config` (its seed, lens and
+/// ceiling relief).
+pub fn render_drift_frames_of(
+    config: &SimConfig,
+    count: usize,
+    spacing_m: f64,
+    tags: Vec<markers::PaintedTag>,
+) -> (Camera, Vec<crate::imageio::GrayImage>) {
+    let seed = config.seed;
+    let camera = cameras(config).remove(0);
     let mine = Mine::new(60.0);
-    let ceiling = level_ceiling(&config, mine::LEVEL_UPPER, None).with_tags(tags);
+    let ceiling = level_ceiling(config, mine::LEVEL_UPPER, None).with_tags(tags);
     let scene = level_scene(&mine, mine::LEVEL_UPPER, &ceiling);
     let rays = RayTable::new(&camera);
     let exposure = mapping_exposure();

@@ -1,0 +1,1232 @@
+//! Direct photometric alignment of two reference frames on the ceiling grid (spec §4.2,
+//! v3). Each frame is warped onto the grid once, at its guessed pose, smoothed and made
+//! into a pyramid ([`FrameGrids`]); a pair is aligned by inverse-compositional
+//! Gauss–Newton over the template frame's pixels of strongest gradient, coarse to fine,
+//! with a photometric gain and bias ([`align`]). The template's gradients and
+//! Jacobians are computed once per frame and its Hessian once per pair and level, so an
+//! iteration costs one bilinear sample of the other frame per pixel.
+
+use super::affine::{AffineMisfit, smoothed_by};
+use crate::geometry::Pose2;
+use crate::grid::{PixelRect, box_rect};
+use crate::preprocess::PreparedFrame;
+
+/// Pyramid levels: the grid's resolution and three coarser by two each.
+pub const LEVELS: usize = 4;
+/// Template pixels kept on each level (finest first), those of strongest gradient.
+const BUDGET: [usize; LEVELS] = [12_000, 3_000, 1_500, 800];
+/// The least template pixels that must land on the other frame, on each level.
+const MIN_PIXELS: [usize; LEVELS] = [2_000, 600, 300, 150];
+/// The template's pixels are chosen in squares of this many pixels, each its share.
+const CELL_PX: usize = 8;
+/// No pixel of less gradient (grey levels over two pixels, L1) is chosen: on a plain
+/// part of the ceiling there is only the sensor's noise to align.
+const MIN_GRADIENT: f32 = 1.0;
+/// Gauss–Newton iterations at most on each level.
+const MAX_ITERATIONS: [usize; LEVELS] = [8, 8, 10, 15];
+/// The finest level's iterations stop where a step moves the patch by less than this
+/// fraction of a pixel.
+const FINE_TOLERANCE_PX: f64 = 0.02;
+/// The frame's grid kept around its camera, as a multiple of the registered patch
+/// (forward, left): the part of another frame's patch this frame can see when the two
+/// are a metre apart.
+const CROP_SCALE: [f64; 2] = [1.5, 1.25];
+/// How many grid samples one independent measurement spans (the smoothing and the
+/// warp correlate neighbours, and the pixels of strongest gradient lie together along
+/// the ceiling's edges): the residual's variance is scaled by it for honest sigmas.
+/// Fitted on rendered flat-back surveys, pinhole and fisheye, where the errors were 2.3
+/// times the sigmas with 3; the `register` tests check the ratio stays near 1.
+pub const CORRELATED_SAMPLES: f64 = 16.0;
+
+/// One level of a frame's pyramid on the grid: pixel `(c, q)` is centred at world
+/// `((c + 0.5) r, -(q + 0.5) r)`.
+struct Level {
+    r: f64,
+    c0: i64,
+    q0: i64,
+    width: usize,
+    height: usize,
+    value: Vec<f32>,
+    valid: Vec<u8>,
+    /// Non-zero where this pixel and those right, below and below right of it are
+    /// seen: a bilinear sample whose top-left pixel this is is defined.
+    ok: Vec<u8>,
+}
+
+impl Level {
+    fn new(r: f64, rect: PixelRect, value: Vec<f32>, valid: Vec<u8>) -> Level {
+        let (width, height) = (rect.width as usize, rect.height as usize);
+        let mut ok = vec![0u8; width * height];
+        if width >= 2 {
+            for ((out, row), below) in ok
+                .chunks_exact_mut(width)
+                .zip(valid.chunks_exact(width))
+                .zip(valid.chunks_exact(width).skip(1))
+            {
+                for (o, ((a, b), (c, d))) in out
+                    .iter_mut()
+                    .zip(row.iter().zip(&row[1..]).zip(below.iter().zip(&below[1..])))
+                {
+                    *o = ((*a != 0) & (*b != 0) & (*c != 0) & (*d != 0)) as u8;
+                }
+            }
+        }
+        Level {
+            r,
+            c0: rect.c0,
+            q0: rect.q0,
+            width,
+            height,
+            value,
+            valid,
+            ok,
+        }
+    }
+
+    /// The bilinear sample at continuous pixel coordinates (pixel centres at integers).
+    #[inline]
+    fn sample(&self, fc: f64, fq: f64) -> Option<f32> {
+        // Also refuses NaN.
+        if !(fc >= 0.0 && fq >= 0.0) {
+            return None;
+        }
+        let (ic, iq) = (fc as usize, fq as usize);
+        if ic + 1 >= self.width || iq + 1 >= self.height {
+            return None;
+        }
+        let (w, i) = (self.width, iq * self.width + ic);
+        if self.ok[i] == 0 {
+            return None;
+        }
+        let (ac, aq) = ((fc - ic as f64) as f32, (fq - iq as f64) as f32);
+        let v = &self.value;
+        let top = v[i] + ac * (v[i + 1] - v[i]);
+        let bottom = v[i + w] + ac * (v[i + w + 1] - v[i + w]);
+        Some(top + aq * (bottom - top))
+    }
+
+    /// The level above: 2 × 2 blocks averaged where all four are seen, smoothed once.
+    fn halved(&self) -> Level {
+        let (w, h) = (self.width / 2, self.height / 2);
+        let mut value = vec![0f32; w * h];
+        let mut valid = vec![0u8; w * h];
+        for y in 0..h {
+            let (top, bottom) = (2 * y * self.width, (2 * y + 1) * self.width);
+            let (vt, vb) = (
+                &self.value[top..top + 2 * w],
+                &self.value[bottom..bottom + 2 * w],
+            );
+            let (mt, mb) = (
+                &self.valid[top..top + 2 * w],
+                &self.valid[bottom..bottom + 2 * w],
+            );
+            let out = &mut value[y * w..(y + 1) * w];
+            let seen = &mut valid[y * w..(y + 1) * w];
+            for (((o, m), (a, b)), (ma, mb)) in out
+                .iter_mut()
+                .zip(seen.iter_mut())
+                .zip(vt.chunks_exact(2).zip(vb.chunks_exact(2)))
+                .zip(mt.chunks_exact(2).zip(mb.chunks_exact(2)))
+            {
+                let all = (ma[0] != 0) & (ma[1] != 0) & (mb[0] != 0) & (mb[1] != 0);
+                *o = if all {
+                    0.25 * (a[0] + a[1] + b[0] + b[1])
+                } else {
+                    0.0
+                };
+                *m = all as u8;
+            }
+        }
+        // Smoothed, or the coarser levels alias the ceiling's detail and Gauss–Newton
+        // wanders there.
+        let value = smoothed_by(&value, &valid, w, h, 1);
+        let rect = PixelRect {
+            c0: self.c0.div_euclid(2),
+            q0: self.q0.div_euclid(2),
+            width: w as u32,
+            height: h as u32,
+        };
+        Level::new(2.0 * self.r, rect, value, valid)
+    }
+
+    /// Continuous pixel coordinates of the world point `pivot + (x, y)`: `c = x s +
+    /// off.0`, `q = -y s + off.1` with `s = 1 / r`.
+    fn offsets(&self, pivot: [f64; 2]) -> (f64, f64, f64) {
+        let s = 1.0 / self.r;
+        (
+            s,
+            pivot[0] * s - 0.5 - self.c0 as f64,
+            -pivot[1] * s - 0.5 - self.q0 as f64,
+        )
+    }
+}
+
+/// A frame's pixels chosen for the template on one level: positions relative to the
+/// frame's camera (world axes, metres), values and world gradients (per metre).
+#[derive(Default)]
+struct Template {
+    x: Vec<f64>,
+    y: Vec<f64>,
+    t: Vec<f32>,
+    gx: Vec<f32>,
+    gy: Vec<f32>,
+}
+
+/// One frame on the ceiling grid at its guessed pose, ready to be aligned with others:
+/// its pyramid, and the template pixels of each level.
+pub struct FrameGrids {
+    pub world_from_vehicle: Pose2,
+    pub world_from_camera: Pose2,
+    levels: Vec<Level>,
+    templates: Vec<Template>,
+}
+
+impl FrameGrids {
+    /// The grids of a frame `prepared` (preprocessed as for the mosaic, at the grid's
+    /// resolution `r`) with its camera at `world_from_camera`; the template is the
+    /// central `patch_m` (forward, left) around the camera.
+    pub fn new(
+        prepared: &PreparedFrame,
+        world_from_vehicle: Pose2,
+        world_from_camera: Pose2,
+        r: f64,
+        patch_m: [f64; 2],
+    ) -> FrameGrids {
+        let rect = crop_rect(&world_from_camera, r, patch_m);
+        let (w, h) = (rect.width as usize, rect.height as usize);
+        let mut value = vec![0f32; w * h];
+        let mut valid = vec![0u8; w * h];
+        let from = prepared.rect;
+        let overlap = rect.intersect(&from);
+        let (fw, ow) = (from.width as usize, overlap.width as usize);
+        for q in overlap.q0..overlap.q0 + overlap.height as i64 {
+            let i = ((q - from.q0) as usize) * fw + (overlap.c0 - from.c0) as usize;
+            let j = ((q - rect.q0) as usize) * w + (overlap.c0 - rect.c0) as usize;
+            let (Some(source), Some(seen)) =
+                (prepared.value.get(i..i + ow), prepared.valid.get(i..i + ow))
+            else {
+                continue;
+            };
+            for ((v, m), (&s, &seen)) in value[j..j + ow]
+                .iter_mut()
+                .zip(&mut valid[j..j + ow])
+                .zip(source.iter().zip(seen))
+            {
+                if seen != 0 {
+                    *v = s as f32;
+                    *m = 1;
+                }
+            }
+        }
+        let value = smoothed_by(&value, &valid, w, h, 1);
+        let mut levels = vec![Level::new(r, rect, value, valid)];
+        for _ in 1..LEVELS {
+            let next = levels[levels.len() - 1].halved();
+            levels.push(next);
+        }
+        let templates: Vec<Template> = levels
+            .iter()
+            .zip(BUDGET)
+            .map(|(level, budget)| template_of(level, &world_from_camera, patch_m, budget))
+            .collect();
+        FrameGrids {
+            world_from_vehicle,
+            world_from_camera,
+            levels,
+            templates,
+        }
+    }
+
+    fn pivot(&self) -> [f64; 2] {
+        [self.world_from_camera.x, self.world_from_camera.y]
+    }
+}
+
+/// The grid a frame is kept on around its camera at `world_from_camera`: the
+/// [`CROP_SCALE`] of the registered patch `patch_m`, its corners on multiples of
+/// `2^(LEVELS - 1)` so that every level's pixels are the blocks of the one below.
+pub fn crop_rect(world_from_camera: &Pose2, r: f64, patch_m: [f64; 2]) -> PixelRect {
+    let half = [
+        CROP_SCALE[0] * patch_m[0] / 2.0,
+        CROP_SCALE[1] * patch_m[1] / 2.0,
+    ];
+    let inner = box_rect([-half[0], -half[1], half[0], half[1]], world_from_camera, r);
+    let step = 1i64 << (LEVELS - 1);
+    let c0 = inner.c0.div_euclid(step) * step;
+    let q0 = inner.q0.div_euclid(step) * step;
+    let round_up = |n: i64| (n + step - 1).div_euclid(step) * step;
+    PixelRect {
+        c0,
+        q0,
+        width: round_up(inner.c0 + inner.width as i64 - c0).clamp(0, 1 << 14) as u32,
+        height: round_up(inner.q0 + inner.height as i64 - q0).clamp(0, 1 << 14) as u32,
+    }
+}
+
+/// About `budget` pixels of strongest gradient (L1, in grey levels per two pixels)
+/// within `patch_m` of the camera, an equal share from each [`CELL_PX`] square of the
+/// grid that has any.
+fn template_of(
+    level: &Level,
+    world_from_camera: &Pose2,
+    patch_m: [f64; 2],
+    budget: usize,
+) -> Template {
+    let (w, h, r) = (level.width, level.height, level.r);
+    let (cx, cy) = (world_from_camera.x, world_from_camera.y);
+    let (sin, cos) = world_from_camera.theta.sin_cos();
+    let half = patch_m.map(|m| m / 2.0);
+    // Each row's pixels inside the turned patch: `forward = cos dx + sin dy` and `left
+    // = -sin dx + cos dy` within the half-sizes, solved for the column.
+    let columns = |y: usize| -> std::ops::Range<usize> {
+        let dy = -((level.q0 + y as i64) as f64 * r + 0.5 * r) - cy;
+        let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
+        for (k, offset, limit) in [(cos, sin * dy, half[0]), (-sin, cos * dy, half[1])] {
+            if k.abs() < 1e-12 {
+                if offset.abs() > limit {
+                    return 0..0;
+                }
+                continue;
+            }
+            let (a, b) = ((-limit - offset) / k, (limit - offset) / k);
+            lo = lo.max(a.min(b));
+            hi = hi.min(a.max(b));
+        }
+        // dx = (c0 + x + 0.5) r - cx.
+        let to_x = |dx: f64| (dx + cx) / r - 0.5 - level.c0 as f64;
+        let (x0, x1) = (to_x(lo).ceil(), to_x(hi).floor());
+        if !(x0 <= x1) {
+            return 0..0;
+        }
+        let x0 = x0.clamp(1.0, w.saturating_sub(1) as f64) as usize;
+        let x1 = (x1 + 1.0).clamp(1.0, w.saturating_sub(1) as f64) as usize;
+        x0..x1.max(x0)
+    };
+    let rows = 1..h.saturating_sub(1);
+    let (v, value) = (&level.valid, &level.value);
+    // Each pixel's gradient (L1) inside the patch where it and its four neighbours are
+    // seen, -1 elsewhere: row by row over shifted slices, which the compiler vectorises.
+    let mut gradient = vec![-1f32; w * h];
+    for y in rows.clone() {
+        let xs = columns(y);
+        if xs.is_empty() {
+            continue;
+        }
+        let (i0, i1) = (y * w + xs.start, y * w + xs.end);
+        let out = &mut gradient[i0..i1];
+        let seen = v[i0..i1]
+            .iter()
+            .zip(&v[i0 - 1..i1 - 1])
+            .zip(&v[i0 + 1..i1 + 1])
+            .zip(v[i0 - w..i1 - w].iter().zip(&v[i0 + w..i1 + w]));
+        let grad = value[i0 + 1..i1 + 1]
+            .iter()
+            .zip(&value[i0 - 1..i1 - 1])
+            .zip(value[i0 + w..i1 + w].iter().zip(&value[i0 - w..i1 - w]));
+        for ((o, (((c, l), r), (u, d))), ((right, left), (down, up))) in
+            out.iter_mut().zip(seen).zip(grad)
+        {
+            let all = (*c != 0) & (*l != 0) & (*r != 0) & (*u != 0) & (*d != 0);
+            let g = (right - left).abs() + (down - up).abs();
+            *o = if all && g >= MIN_GRADIENT { g } else { -1.0 };
+        }
+    }
+    // The strongest pixels of each cell of the grid, so that no one structure (a
+    // hanging cable's edges, a bright plate) takes the whole budget.
+    let cells_x = w.div_ceil(CELL_PX);
+    let cells_y = h.div_ceil(CELL_PX);
+    let mut cells: Vec<Vec<(f32, u32)>> = vec![Vec::new(); cells_x * cells_y];
+    for y in rows.clone() {
+        for x in columns(y) {
+            let g = gradient[y * w + x];
+            if g >= 0.0 {
+                cells[(y / CELL_PX) * cells_x + x / CELL_PX].push((g, (y * w + x) as u32));
+            }
+        }
+    }
+    let occupied = cells.iter().filter(|c| !c.is_empty()).count().max(1);
+    let quota = budget.div_ceil(occupied).max(1);
+    let mut chosen: Vec<u32> = Vec::with_capacity(budget + occupied);
+    for cell in &mut cells {
+        if cell.len() > quota {
+            cell.select_nth_unstable_by(quota, |a, b| b.0.total_cmp(&a.0));
+            cell.truncate(quota);
+        }
+        chosen.extend(cell.iter().map(|c| c.1));
+    }
+    // In memory order, so that the other frame is sampled along its rows.
+    chosen.sort_unstable();
+    let mut t = Template::default();
+    for i in chosen {
+        let i = i as usize;
+        let (x, y) = (i % w, i / w);
+        t.x.push((level.c0 + x as i64) as f64 * r + 0.5 * r - cx);
+        t.y.push(-((level.q0 + y as i64) as f64 * r + 0.5 * r) - cy);
+        t.t.push(value[i]);
+        t.gx.push(((value[i + 1] - value[i - 1]) as f64 / (2.0 * r)) as f32);
+        t.gy.push((-(value[i + w] - value[i - w]) as f64 / (2.0 * r)) as f32);
+    }
+    t
+}
+
+/// A planar affine map `X ↦ L X + t` of positions relative to the template's camera.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Warp {
+    pub l: [[f64; 2]; 2],
+    pub t: [f64; 2],
+}
+
+impl Warp {
+    pub const IDENTITY: Warp = Warp {
+        l: [[1.0, 0.0], [0.0, 1.0]],
+        t: [0.0, 0.0],
+    };
+
+    /// A rotation by `theta` about the origin followed by the shift `(tx, ty)`.
+    pub fn rigid(theta: f64, tx: f64, ty: f64) -> Warp {
+        let (s, c) = theta.sin_cos();
+        Warp {
+            l: [[c, -s], [s, c]],
+            t: [tx, ty],
+        }
+    }
+
+    #[inline]
+    fn apply(&self, x: f64, y: f64) -> (f64, f64) {
+        (
+            self.l[0][0] * x + self.l[0][1] * y + self.t[0],
+            self.l[1][0] * x + self.l[1][1] * y + self.t[1],
+        )
+    }
+
+    /// `self ∘ other`: `other` first.
+    pub fn then_after(&self, other: &Warp) -> Warp {
+        let (a, b) = (&self.l, &other.l);
+        let l = [
+            [
+                a[0][0] * b[0][0] + a[0][1] * b[1][0],
+                a[0][0] * b[0][1] + a[0][1] * b[1][1],
+            ],
+            [
+                a[1][0] * b[0][0] + a[1][1] * b[1][0],
+                a[1][0] * b[0][1] + a[1][1] * b[1][1],
+            ],
+        ];
+        let (tx, ty) = self.apply(other.t[0], other.t[1]);
+        Warp { l, t: [tx, ty] }
+    }
+
+    pub fn inverse(&self) -> Option<Warp> {
+        let l = &self.l;
+        let det = l[0][0] * l[1][1] - l[0][1] * l[1][0];
+        if !(det.abs() > 1e-12) {
+            return None;
+        }
+        let inv = [
+            [l[1][1] / det, -l[0][1] / det],
+            [-l[1][0] / det, l[0][0] / det],
+        ];
+        let t = [
+            -(inv[0][0] * self.t[0] + inv[0][1] * self.t[1]),
+            -(inv[1][0] * self.t[0] + inv[1][1] * self.t[1]),
+        ];
+        Some(Warp { l: inv, t })
+    }
+
+    /// The rotation angle of the linear part (exact for a rigid warp).
+    pub fn angle(&self) -> f64 {
+        (self.l[1][0] - self.l[0][1]).atan2(self.l[0][0] + self.l[1][1])
+    }
+
+    /// The warp as a pose in the world, for a template whose camera is at `pivot`:
+    /// `world ↦ pivot + W(world - pivot)`.
+    pub fn in_world(&self, pivot: [f64; 2]) -> Pose2 {
+        let (x, y) = self.apply(-pivot[0], -pivot[1]);
+        Pose2::new(pivot[0] + x, pivot[1] + y, self.angle())
+    }
+
+    /// The rigid warp of the world pose `moved` (`world ↦ moved · world`) about `pivot`.
+    pub fn of_world(moved: &Pose2, pivot: [f64; 2]) -> Warp {
+        let [x, y] = moved.transform(pivot);
+        Warp::rigid(moved.theta, x - pivot[0], y - pivot[1])
+    }
+}
+
+/// What [`align`] found: the warp that takes the template frame's grid onto the image
+/// frame's (`template(X) ≈ gain · image(warp(X)) ...` with positions relative to the
+/// template's camera), and how well it is determined.
+#[derive(Clone, Copy, Debug)]
+pub struct Aligned {
+    pub warp: Warp,
+    /// `image ≈ gain · template + bias` at the warp.
+    pub gain: f64,
+    pub bias: f64,
+    /// Covariance of the warp's rotation (radians) and shift (metres, world axes) about
+    /// the template's camera, from the Gauss–Newton Hessian scaled by the residual.
+    pub covariance: [[f64; 3]; 3],
+    /// The finest level's residual RMS (grey levels) and the pixels it used.
+    pub residual_rms: f64,
+    pub pixels: usize,
+    /// The centroid of the pixels used, relative to the template's camera.
+    pub centroid: [f64; 2],
+    /// Every level converged within its iterations.
+    pub converged: bool,
+}
+
+/// A warp of the template's positions (world metres about its camera) into the image
+/// level's continuous pixel coordinates: `c = a x + b y + c0`, `q = d x + e y + q0`.
+#[derive(Clone, Copy)]
+struct Placement {
+    a: f32,
+    b: f32,
+    c0: f32,
+    d: f32,
+    e: f32,
+    q0: f32,
+}
+
+impl Placement {
+    fn new(warp: &Warp, level: &Level, pivot: [f64; 2]) -> Placement {
+        let (s, oc, oq) = level.offsets(pivot);
+        Placement {
+            a: (s * warp.l[0][0]) as f32,
+            b: (s * warp.l[0][1]) as f32,
+            c0: (s * warp.t[0] + oc) as f32,
+            d: (-s * warp.l[1][0]) as f32,
+            e: (-s * warp.l[1][1]) as f32,
+            q0: (-s * warp.t[1] + oq) as f32,
+        }
+    }
+
+    #[inline(always)]
+    fn sample(&self, level: &Level, x: f32, y: f32) -> Option<f32> {
+        level.sample(
+            (self.a * x + self.b * y + self.c0) as f64,
+            (self.d * x + self.e * y + self.q0) as f64,
+        )
+    }
+}
+
+/// A template pixel: position about the template's camera (metres), value, world
+/// gradient (per metre).
+#[derive(Clone, Copy)]
+struct Pixel {
+    x: f32,
+    y: f32,
+    t: f32,
+    gx: f32,
+    gy: f32,
+}
+
+/// How a fit of the template to the image goes on one level: the template's pixels
+/// that land on the image at the level's start, with their weights.
+struct LevelFit<'a> {
+    image: &'a Level,
+    pivot: [f64; 2],
+    pixels: Vec<Pixel>,
+    /// The image's samples at the start.
+    samples: Vec<f32>,
+    weights: Vec<f32>,
+}
+
+impl<'a> LevelFit<'a> {
+    /// The template pixels of level `k` (every `stride`th) that land on the image at
+    /// `warp`.
+    fn new(
+        template: &'a FrameGrids,
+        image: &'a FrameGrids,
+        k: usize,
+        warp: &Warp,
+        stride: usize,
+    ) -> Self {
+        Self::of(
+            &template.templates[k],
+            template.pivot(),
+            &image.levels[k],
+            warp,
+            stride,
+        )
+    }
+
+    /// The pixels of `t` (every `stride`th, about the template's camera at `pivot`) that
+    /// land on `level` at `warp`.
+    fn of(t: &Template, pivot: [f64; 2], level: &'a Level, warp: &Warp, stride: usize) -> Self {
+        let place = Placement::new(warp, level, pivot);
+        let mut pixels = Vec::with_capacity(t.x.len() / stride.max(1));
+        let mut samples = Vec::with_capacity(t.x.len() / stride.max(1));
+        for i in (0..t.x.len()).step_by(stride.max(1)) {
+            let (x, y) = (t.x[i] as f32, t.y[i] as f32);
+            if let Some(s) = place.sample(level, x, y) {
+                pixels.push(Pixel {
+                    x,
+                    y,
+                    t: t.t[i],
+                    gx: t.gx[i],
+                    gy: t.gy[i],
+                });
+                samples.push(s);
+            }
+        }
+        let weights = vec![1.0; pixels.len()];
+        LevelFit {
+            image: level,
+            pivot,
+            pixels,
+            samples,
+            weights,
+        }
+    }
+
+    /// Huber weights at 1.345 robust sigmas of the residuals `image - (gain T + bias)`
+    /// at `warp`.
+    fn reweight(&mut self, warp: &Warp, gain: f64, bias: f64) {
+        let place = Placement::new(warp, self.image, self.pivot);
+        let (gain, bias) = (gain as f32, bias as f32);
+        let residuals: Vec<Option<f32>> = self
+            .pixels
+            .iter()
+            .map(|p| Some(place.sample(self.image, p.x, p.y)? - gain * p.t - bias))
+            .collect();
+        let mut abs: Vec<f32> = residuals.iter().flatten().map(|e| e.abs()).collect();
+        if abs.is_empty() {
+            return;
+        }
+        let mid = abs.len() / 2;
+        let (_, median, _) = abs.select_nth_unstable_by(mid, f32::total_cmp);
+        let k = (1.345 * 1.4826 * *median).max(0.5);
+        for (w, e) in self.weights.iter_mut().zip(residuals) {
+            *w = match e {
+                Some(e) if e.abs() > k => k / e.abs(),
+                _ => 1.0,
+            };
+        }
+    }
+
+    /// The unit-gain Jacobian of a pixel: `N - 2` geometric entries (rigid: the turn
+    /// about the template's camera and the shift; affine: the linear part row by row
+    /// and the shift), then the template's value and 1.
+    #[inline(always)]
+    fn jacobian<const N: usize>(p: &Pixel) -> [f32; N] {
+        let mut j = [0.0; N];
+        if N == 5 {
+            j[0] = -p.gx * p.y + p.gy * p.x;
+            j[1] = p.gx;
+            j[2] = p.gy;
+        } else {
+            j[0] = p.gx * p.x;
+            j[1] = p.gx * p.y;
+            j[2] = p.gy * p.x;
+            j[3] = p.gy * p.y;
+            j[4] = p.gx;
+            j[5] = p.gy;
+        }
+        j[N - 2] = p.t;
+        j[N - 1] = 1.0;
+        j
+    }
+
+    fn hessian<const N: usize>(&self) -> nalgebra::SMatrix<f64, N, N> {
+        // Accumulated in f32 in blocks, added up in f64.
+        let mut h = nalgebra::SMatrix::<f64, N, N>::zeros();
+        for (pixels, weights) in self.pixels.chunks(256).zip(self.weights.chunks(256)) {
+            let mut block = [[0f32; N]; N];
+            for (p, &w) in pixels.iter().zip(weights) {
+                let j = Self::jacobian::<N>(p);
+                for a in 0..N {
+                    let wa = w * j[a];
+                    for b in 0..=a {
+                        block[a][b] += wa * j[b];
+                    }
+                }
+            }
+            for a in 0..N {
+                for b in 0..=a {
+                    h[(a, b)] += block[a][b] as f64;
+                }
+            }
+        }
+        h.fill_upper_triangle_with_lower_triangle();
+        h
+    }
+
+    /// `Σ w J e`, `Σ w e²`, `Σ w` and the count over the pixels still on the image.
+    fn gradient<const N: usize>(
+        &self,
+        warp: &Warp,
+        gain: f64,
+        bias: f64,
+    ) -> (nalgebra::SVector<f64, N>, f64, f64, usize) {
+        let place = Placement::new(warp, self.image, self.pivot);
+        let (gain, bias) = (gain as f32, bias as f32);
+        let mut g = nalgebra::SVector::<f64, N>::zeros();
+        let (mut sum_sq, mut sum_w, mut n) = (0.0, 0.0, 0usize);
+        for (pixels, weights) in self.pixels.chunks(256).zip(self.weights.chunks(256)) {
+            let mut block = [0f32; N];
+            let (mut sq, mut sw) = (0f32, 0f32);
+            for (p, &w) in pixels.iter().zip(weights) {
+                let Some(s) = place.sample(self.image, p.x, p.y) else {
+                    continue;
+                };
+                let e = s - gain * p.t - bias;
+                let j = Self::jacobian::<N>(p);
+                let we = w * e;
+                for a in 0..N {
+                    block[a] += we * j[a];
+                }
+                sq += we * e;
+                sw += w;
+                n += 1;
+            }
+            for a in 0..N {
+                g[a] += block[a] as f64;
+            }
+            sum_sq += sq as f64;
+            sum_w += sw as f64;
+        }
+        (g, sum_sq, sum_w, n)
+    }
+
+    /// Gauss–Newton iterations from `warp` (rigid with `N = 5`, affine with `N = 8`):
+    /// the warp, gain and bias, whether it converged, and the inverse of the Hessian
+    /// with the residual's variance.
+    fn iterate<const N: usize>(
+        &self,
+        mut warp: Warp,
+        mut gain: f64,
+        mut bias: f64,
+        iterations: usize,
+        tolerance_px: f64,
+    ) -> Option<Iterated<N>> {
+        let h = self.hessian::<N>();
+        let cholesky = h.cholesky()?;
+        let tolerance = tolerance_px * self.image.r;
+        let reach = 2.0 * self.image.r;
+        let mut converged = false;
+        let mut last = (0.0, 0.0, 0);
+        for _ in 0..iterations {
+            let (g, sum_sq, sum_w, n) = self.gradient::<N>(&warp, gain, bias);
+            last = (sum_sq, sum_w, n);
+            let step = cholesky.solve(&g);
+            let geometric = N - 2;
+            let inv_gain = 1.0 / gain.max(1e-3);
+            let delta = if N == 5 {
+                Warp::rigid(step[0] * inv_gain, step[1] * inv_gain, step[2] * inv_gain)
+            } else {
+                let s = |k: usize| step[k] * inv_gain;
+                Warp {
+                    l: [[1.0 + s(0), s(1)], [s(2), 1.0 + s(3)]],
+                    t: [s(4), s(5)],
+                }
+            };
+            // A step that would move the patch by more than two of the level's pixels
+            // is cut to that.
+            let moved = delta_reach(&delta);
+            let delta = if moved > reach {
+                scale_delta(&delta, reach / moved)
+            } else {
+                delta
+            };
+            warp = warp.then_after(&delta.inverse()?);
+            gain += step[geometric];
+            bias += step[geometric + 1];
+            if delta_reach(&delta) < tolerance {
+                converged = true;
+                break;
+            }
+        }
+        let (sum_sq, sum_w, n) = last;
+        if n < N + 1 || !(gain.is_finite() && gain > 0.0) {
+            return None;
+        }
+        let variance = sum_sq / (sum_w - N as f64).max(1.0);
+        Some(Iterated {
+            warp,
+            gain,
+            bias,
+            converged,
+            inverse_hessian: cholesky.inverse(),
+            variance,
+            pixels: n,
+        })
+    }
+
+    /// The gain and bias that best take the template's values to the image's samples
+    /// at the level's start.
+    fn photometric(&self) -> Option<(f64, f64)> {
+        let (mut n, mut st, mut ss, mut stt, mut sts) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for (p, &s) in self.pixels.iter().zip(&self.samples) {
+            let (tv, sv) = (p.t as f64, s as f64);
+            n += 1.0;
+            st += tv;
+            ss += sv;
+            stt += tv * tv;
+            sts += tv * sv;
+        }
+        let var = stt - st * st / n;
+        if n < 10.0 || var <= 1e-9 {
+            return None;
+        }
+        let gain = (sts - st * ss / n) / var;
+        Some((gain, (ss - gain * st) / n))
+    }
+
+    /// The centroid of the pixels, about the template's camera.
+    fn centroid(&self) -> [f64; 2] {
+        let n = self.pixels.len().max(1) as f64;
+        self.pixels.iter().fold([0.0, 0.0], |s, p| {
+            [s[0] + p.x as f64 / n, s[1] + p.y as f64 / n]
+        })
+    }
+}
+
+struct Iterated<const N: usize> {
+    warp: Warp,
+    gain: f64,
+    bias: f64,
+    converged: bool,
+    inverse_hessian: nalgebra::SMatrix<f64, N, N>,
+    variance: f64,
+    pixels: usize,
+}
+
+/// How far a warp near the identity moves the points of a patch 2 m around the
+/// template's camera, metres.
+fn delta_reach(delta: &Warp) -> f64 {
+    let l = &delta.l;
+    let linear = (l[0][0] - 1.0).abs() + l[0][1].abs() + l[1][0].abs() + (l[1][1] - 1.0).abs();
+    delta.t[0].hypot(delta.t[1]) + 2.0 * linear
+}
+
+fn scale_delta(delta: &Warp, k: f64) -> Warp {
+    let l = &delta.l;
+    Warp {
+        l: [
+            [1.0 + k * (l[0][0] - 1.0), k * l[0][1]],
+            [k * l[1][0], 1.0 + k * (l[1][1] - 1.0)],
+        ],
+        t: [k * delta.t[0], k * delta.t[1]],
+    }
+}
+
+/// Aligns `image` to `template` from `start` (the image's grid at its guessed pose,
+/// the template's at its: the identity is the guess), from level `from_level` down to
+/// the finest. `None` where too little overlaps or the fit is singular.
+pub fn align(
+    template: &FrameGrids,
+    image: &FrameGrids,
+    start: Warp,
+    from_level: usize,
+) -> Option<Aligned> {
+    let mut warp = start;
+    let mut photo: Option<(f64, f64)> = None;
+    let mut converged = true;
+    for k in (0..=from_level.min(LEVELS - 1)).rev() {
+        let mut fit = LevelFit::new(template, image, k, &warp, 1);
+        if fit.pixels.len() < MIN_PIXELS[k] {
+            return None;
+        }
+        let (gain, bias) = match photo {
+            Some(p) => p,
+            None => fit.photometric()?,
+        };
+        // The coarser levels only need to bring the finer into its basin.
+        let tolerance = if k == 0 { FINE_TOLERANCE_PX } else { 0.05 };
+        let mut it = fit.iterate::<5>(warp, gain, bias, MAX_ITERATIONS[k], tolerance)?;
+        if k == 0 {
+            // Robust on the finest level: Huber weights from the converged residuals.
+            fit.reweight(&it.warp, it.gain, it.bias);
+            it = fit.iterate::<5>(it.warp, it.gain, it.bias, MAX_ITERATIONS[0], tolerance)?;
+        }
+        converged &= it.converged;
+        warp = it.warp;
+        photo = Some((it.gain, it.bias));
+        if k == 0 {
+            let scale = it.variance * CORRELATED_SAMPLES / (it.gain * it.gain);
+            let mut covariance = [[0.0; 3]; 3];
+            for (a, row) in covariance.iter_mut().enumerate() {
+                for (b, c) in row.iter_mut().enumerate() {
+                    *c = it.inverse_hessian[(a, b)] * scale;
+                }
+            }
+            return Some(Aligned {
+                warp,
+                gain: it.gain,
+                bias: it.bias,
+                covariance,
+                residual_rms: it.variance.sqrt(),
+                pixels: it.pixels,
+                centroid: fit.centroid(),
+                converged,
+            });
+        }
+    }
+    None
+}
+
+/// Every how many of the finest level's template pixels the affine misfit reads: its
+/// eight parameters are as well determined by half of them.
+const AFFINE_STRIDE: usize = 2;
+
+/// The affine misfit of the image against the template on the finest level, from the
+/// rigid alignment `rigid`: how the image, placed by `rigid`, must be stretched and
+/// sheared further to match ([`AffineMisfit`], with `b` the image and `a` the template).
+pub fn affine_misfit(
+    template: &FrameGrids,
+    image: &FrameGrids,
+    rigid: &Aligned,
+) -> Option<AffineMisfit> {
+    let mut fit = LevelFit::new(template, image, 0, &rigid.warp, AFFINE_STRIDE);
+    if fit.pixels.len() < MIN_PIXELS[0] / AFFINE_STRIDE {
+        return None;
+    }
+    fit.reweight(&rigid.warp, rigid.gain, rigid.bias);
+    let it = fit.iterate::<8>(
+        rigid.warp,
+        rigid.gain,
+        rigid.bias,
+        MAX_ITERATIONS[0],
+        FINE_TOLERANCE_PX,
+    )?;
+    // The image placed by the rigid fit shows at X what the template shows at
+    // `affine⁻¹(rigid(X))`: the misfit `d(X) = affine⁻¹ ∘ rigid (X) - X`.
+    let n = it.warp.inverse()?.then_after(&rigid.warp);
+    let centre = fit.centroid();
+    let (sx, sy) = n.apply(centre[0], centre[1]);
+    let pivot = template.pivot();
+    let scale = it.variance * CORRELATED_SAMPLES * AFFINE_STRIDE as f64 / (it.gain * it.gain);
+    let h = &it.inverse_hessian;
+    let sigma_linear = ((h[(0, 0)] + h[(1, 1)] + h[(2, 2)] + h[(3, 3)]) / 4.0 * scale).sqrt();
+    let sigma_shift = ((h[(4, 4)] + h[(5, 5)]) / 2.0 * scale).sqrt();
+    Some(AffineMisfit {
+        centre: [pivot[0] + centre[0], pivot[1] + centre[1]],
+        shift: [sx - centre[0], sy - centre[1]],
+        linear: [[n.l[0][0] - 1.0, n.l[0][1]], [n.l[1][0], n.l[1][1] - 1.0]],
+        sigma_shift,
+        sigma_linear,
+        pixels: it.pixels,
+    })
+}
+
+/// `1 - ZNCC` of the template and the image at `warp` on level `k`; `None` where
+/// under half of the template's pixels land on the image.
+fn zncc_cost(template: &FrameGrids, image: &FrameGrids, k: usize, warp: &Warp) -> Option<f64> {
+    let t = &template.templates[k];
+    let level = &image.levels[k];
+    let place = Placement::new(warp, level, template.pivot());
+    let (mut n, mut st, mut ss, mut stt, mut sss, mut sts) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    for i in 0..t.x.len() {
+        if let Some(s) = place.sample(level, t.x[i] as f32, t.y[i] as f32) {
+            let (tv, sv) = (t.t[i] as f64, s as f64);
+            n += 1.0;
+            st += tv;
+            ss += sv;
+            stt += tv * tv;
+            sss += sv * sv;
+            sts += tv * sv;
+        }
+    }
+    if n < (t.x.len() as f64 / 2.0).max(20.0) {
+        return None;
+    }
+    let (vt, vs) = (stt - st * st / n, sss - ss * ss / n);
+    if vt <= 1e-9 || vs <= 1e-9 {
+        return Some(1.0);
+    }
+    Some(1.0 - (sts - st * ss / n) / (vt * vs).sqrt())
+}
+
+/// What [`rival`] found: the alignment's own cost and the best distinct other minimum's,
+/// on the same level.
+#[derive(Clone, Copy, Debug)]
+pub struct Rival {
+    pub best_cost: f64,
+    pub rival_cost: f64,
+}
+
+impl Rival {
+    /// `1 - best / rival`, as the search's ratio.
+    pub fn confidence(&self) -> f64 {
+        if self.rival_cost <= 0.0 {
+            return 0.0;
+        }
+        1.0 - self.best_cost / self.rival_cost
+    }
+}
+
+/// The search window's shifts on the coarsest level: `half_m` along and across the
+/// image vehicle's `heading` around `centre`, a coarse pixel apart, each with its cost
+/// (`1 - ZNCC`), best first. The best is where Gauss–Newton starts; the others are the
+/// rivals it must beat.
+pub fn scan(
+    template: &FrameGrids,
+    image: &FrameGrids,
+    centre: &Warp,
+    heading: f64,
+    half_m: [f64; 2],
+) -> Vec<(f64, Warp)> {
+    let top = LEVELS - 1;
+    let r = image.levels[top].r;
+    let (u, v) = (
+        [heading.cos(), heading.sin()],
+        [-heading.sin(), heading.cos()],
+    );
+    let (na, nt) = (
+        (half_m[0] / r).floor() as i64,
+        (half_m[1] / r).floor() as i64,
+    );
+    let mut cells: Vec<(f64, Warp)> = Vec::new();
+    for i in -na..=na {
+        for j in -nt..=nt {
+            let (a, b) = (i as f64 * r, j as f64 * r);
+            let w = Warp {
+                l: centre.l,
+                t: [
+                    centre.t[0] + a * u[0] + b * v[0],
+                    centre.t[1] + a * u[1] + b * v[1],
+                ],
+            };
+            if let Some(cost) = zncc_cost(template, image, top, &w) {
+                cells.push((cost, w));
+            }
+        }
+    }
+    cells.sort_by(|a, b| a.0.total_cmp(&b.0));
+    cells
+}
+
+/// The strongest other explanation of the pair than the alignment `aligned`, among the
+/// window's `cells` ([`scan`]): the best three cells a coarse pixel or more from it
+/// descended to their own minimum on the coarsest level, those that fall back into its
+/// basin dropped, and the rest compared with it on the level below. `None` where the
+/// alignment's own cost cannot be computed.
+pub fn rival(
+    template: &FrameGrids,
+    image: &FrameGrids,
+    cells: &[(f64, Warp)],
+    aligned: &Warp,
+) -> Option<Rival> {
+    let top = LEVELS - 1;
+    let below = top - 1;
+    let r = image.levels[top].r;
+    let distance = |w: &Warp| (w.t[0] - aligned.t[0]).hypot(w.t[1] - aligned.t[1]);
+    let same_basin = 0.5 * image.levels[below].r;
+    let far: Vec<&(f64, Warp)> = cells
+        .iter()
+        .filter(|(_, w)| distance(w) >= 0.99 * r)
+        .collect();
+    let mut rival: Option<f64> = None;
+    for &&(_, start) in far.iter().take(3) {
+        let Some(descended) = descend(template, image, start, top) else {
+            continue;
+        };
+        if distance(&descended) < same_basin {
+            continue;
+        }
+        if let Some(cost) = zncc_cost(template, image, below, &descended)
+            && rival.is_none_or(|c| cost < c)
+        {
+            rival = Some(cost);
+        }
+    }
+    match rival {
+        Some(rival_cost) => Some(Rival {
+            best_cost: zncc_cost(template, image, below, aligned)?,
+            rival_cost,
+        }),
+        // Every candidate fell back into the alignment's basin: the best cell outside
+        // it stands for the rest of the window.
+        None => Some(Rival {
+            best_cost: zncc_cost(template, image, top, aligned)?,
+            rival_cost: far
+                .iter()
+                .find(|(_, w)| distance(w) >= 1.5 * r)
+                .map_or(1.0, |c| c.0),
+        }),
+    }
+}
+
+/// Rigid iterations on level `k` from `start`.
+fn descend(template: &FrameGrids, image: &FrameGrids, start: Warp, k: usize) -> Option<Warp> {
+    let fit = LevelFit::new(template, image, k, &start, 1);
+    if fit.pixels.len() < MIN_PIXELS[k] {
+        return None;
+    }
+    let (gain, bias) = fit.photometric()?;
+    Some(fit.iterate::<5>(start, gain, bias, 8, 0.05)?.warp)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn warps_compose_and_invert() {
+        let a = Warp::rigid(0.1, 0.3, -0.2);
+        let b = Warp {
+            l: [[1.01, 0.02], [-0.01, 0.99]],
+            t: [0.05, 0.07],
+        };
+        let ab = a.then_after(&b);
+        let (x, y) = (0.7, -1.3);
+        let (bx, by) = b.apply(x, y);
+        let (e, f) = a.apply(bx, by);
+        let (g, h) = ab.apply(x, y);
+        assert!((e - g).abs() < 1e-12 && (f - h).abs() < 1e-12);
+        let back = ab.then_after(&ab.inverse().unwrap());
+        for (row, expected) in back.l.iter().zip([[1.0, 0.0], [0.0, 1.0]]) {
+            for (v, w) in row.iter().zip(expected) {
+                assert!((v - w).abs() < 1e-12);
+            }
+        }
+        assert!(back.t[0].abs() < 1e-12 && back.t[1].abs() < 1e-12);
+        // As a world pose about a pivot, and back.
+        let pivot = [1000.0, -20.0];
+        let pose = a.in_world(pivot);
+        let again = Warp::of_world(&pose, pivot);
+        assert!((again.t[0] - a.t[0]).abs() < 1e-9 && (again.angle() - 0.1).abs() < 1e-12);
+        let [wx, wy] = pose.transform([pivot[0] + x, pivot[1] + y]);
+        let (rx, ry) = a.apply(x, y);
+        assert!((wx - pivot[0] - rx).abs() < 1e-9 && (wy - pivot[1] - ry).abs() < 1e-9);
+    }
+
+    /// A smooth random texture on the ceiling, world metres.
+    fn texture(x: f64, y: f64) -> f64 {
+        let (c, q) = (x / 0.01, -y / 0.01);
+        let mut v = 128.0;
+        for (k, (fx, fy, ph)) in [
+            (0.31, 0.17, 0.3),
+            (0.13, -0.29, 1.1),
+            (-0.21, 0.23, 2.0),
+            (0.07, 0.11, 0.7),
+            (0.41, 0.05, 2.9),
+            (0.023, 0.031, 0.4),
+            (-0.017, 0.041, 1.9),
+        ]
+        .iter()
+        .enumerate()
+        {
+            v += (26.0 - 3.0 * k as f64) * (fx * c + fy * q + ph).sin();
+        }
+        v.clamp(0.0, 255.0)
+    }
+
+    /// A frame whose grid pixel at world `y` shows the ceiling at `ceiling_from_grid(y)`,
+    /// over 5 m × 4 m around `centre`.
+    fn prepared(
+        centre: [f64; 2],
+        ceiling_from_grid: impl Fn([f64; 2]) -> [f64; 2],
+    ) -> PreparedFrame {
+        let r = 0.01;
+        let rect = PixelRect {
+            c0: ((centre[0] - 2.5) / r).floor() as i64,
+            q0: ((-centre[1] - 2.0) / r).floor() as i64,
+            width: 500,
+            height: 400,
+        };
+        let mut value = Vec::with_capacity(500 * 400);
+        for q in 0..400 {
+            for c in 0..500 {
+                let world = [
+                    (rect.c0 + c) as f64 * r + 0.5 * r,
+                    -((rect.q0 + q) as f64 * r + 0.5 * r),
+                ];
+                let [x, y] = ceiling_from_grid(world);
+                value.push(texture(x, y).round() as u8);
+            }
+        }
+        PreparedFrame {
+            rect,
+            value,
+            valid: vec![1; 500 * 400],
+        }
+    }
+
+    fn frame(guess: Pose2, truth: Pose2) -> FrameGrids {
+        // The grid at the guess shows at `y` the ceiling point `truth · guess⁻¹ · y`.
+        let ceiling_from_grid = truth * guess.inverse();
+        let p = prepared([guess.x, guess.y], |y| ceiling_from_grid.transform(y));
+        FrameGrids::new(&p, guess, guess, 0.01, [4.0, 3.0])
+    }
+
+    #[test]
+    fn a_known_rigid_offset_is_recovered_from_the_guess() {
+        let map_pose = Pose2::new(3.0, 0.2, 0.1);
+        let map = frame(map_pose, map_pose);
+        for (truth, error) in [
+            (Pose2::new(3.5, 0.25, 0.11), [0.03, -0.01, 0.005]),
+            (Pose2::new(4.0, 0.1, 0.08), [-0.08, 0.04, -0.012]),
+        ] {
+            let guess = Pose2::new(
+                truth.x + error[0],
+                truth.y + error[1],
+                truth.theta + error[2],
+            );
+            let image = frame(guess, truth);
+            let aligned = align(&map, &image, Warp::IDENTITY, LEVELS - 1).unwrap();
+            assert!(aligned.converged);
+            let refined = aligned.warp.in_world(map.pivot()).inverse() * guess;
+            let (dx, dy, dt) = (
+                refined.x - truth.x,
+                refined.y - truth.y,
+                crate::geometry::angle_diff(refined.theta, truth.theta),
+            );
+            println!(
+                "error {:.4} mm, {:.4} mm, {:.4} mrad; sigma {:.4} mm; gain {:.3}",
+                dx * 1e3,
+                dy * 1e3,
+                dt * 1e3,
+                aligned.covariance[1][1].sqrt() * 1e3,
+                aligned.gain
+            );
+            assert!(dx.hypot(dy) < 2e-5, "{dx} {dy}");
+            assert!(dt.abs() < 2e-5, "{dt}");
+            assert!((aligned.gain - 1.0).abs() < 0.01);
+            // No rival in the window comes near: the texture is not periodic there.
+            let cells = scan(&map, &image, &Warp::IDENTITY, guess.theta, [0.3, 0.15]);
+            let rival = rival(&map, &image, &cells, &aligned.warp).unwrap();
+            assert!(rival.confidence() > 0.5, "{rival:?}");
+        }
+    }
+
+    #[test]
+    fn a_known_affine_misfit_is_recovered() {
+        let map_pose = Pose2::new(3.0, 0.2, 0.0);
+        let map = frame(map_pose, map_pose);
+        // The image's grid shows at y the ceiling at rigid(y) + linear (y - c): the misfit
+        // is `-linear` after the rigid part.
+        let (lin, centre) = ([[0.002, -0.003], [0.001, -0.0015]], [3.6, 0.25]);
+        let truth = Pose2::new(3.6, 0.25, 0.0);
+        let guess = Pose2::new(3.62, 0.24, 0.003);
+        let rigid = truth * guess.inverse();
+        let p = prepared([guess.x, guess.y], |y| {
+            let [x, yy] = rigid.transform(y);
+            let (dx, dy) = (x - centre[0], yy - centre[1]);
+            [
+                x + lin[0][0] * dx + lin[0][1] * dy,
+                yy + lin[1][0] * dx + lin[1][1] * dy,
+            ]
+        });
+        let image = FrameGrids::new(&p, guess, guess, 0.01, [4.0, 3.0]);
+        let aligned = align(&map, &image, Warp::IDENTITY, LEVELS - 1).unwrap();
+        let misfit = affine_misfit(&map, &image, &aligned).unwrap();
+        // b(x) = a(x + d(x)): d's linear part is the one the image was drawn with,
+        // less what the rigid fit took of its rotation.
+        let l = misfit.linear;
+        let (sym, expected_sym) = (
+            [l[0][0], l[1][1], l[0][1] + l[1][0]],
+            [lin[0][0], lin[1][1], lin[0][1] + lin[1][0]],
+        );
+        for (got, want) in sym.iter().zip(expected_sym) {
+            assert!((got - want).abs() < 1e-4, "{l:?} against {lin:?}");
+        }
+        assert!(misfit.sigma_linear > 0.0 && misfit.sigma_linear < 1e-4);
+    }
+
+    #[test]
+    fn too_little_overlap_gives_no_alignment() {
+        let map_pose = Pose2::new(3.0, 0.2, 0.0);
+        let map = frame(map_pose, map_pose);
+        let far = Pose2::new(9.0, 0.2, 0.0);
+        assert!(align(&map, &frame(far, far), Warp::IDENTITY, LEVELS - 1).is_none());
+    }
+}
