@@ -295,7 +295,8 @@ fn template_of(
         // dx = (c0 + x + 0.5) r - cx.
         let to_x = |dx: f64| (dx + cx) / r - 0.5 - level.c0 as f64;
         let (x0, x1) = (to_x(lo).ceil(), to_x(hi).floor());
-        if !(x0 <= x1) {
+        // Also refuses NaN.
+        if x0.partial_cmp(&x1).is_none_or(|o| o == std::cmp::Ordering::Greater) {
             return 0..0;
         }
         let x0 = x0.clamp(1.0, w.saturating_sub(1) as f64) as usize;
@@ -419,7 +420,7 @@ impl Warp {
     pub fn inverse(&self) -> Option<Warp> {
         let l = &self.l;
         let det = l[0][0] * l[1][1] - l[0][1] * l[1][0];
-        if !(det.abs() > 1e-12) {
+        if det.abs().partial_cmp(&1e-12) != Some(std::cmp::Ordering::Greater) {
             return None;
         }
         let inv = [

@@ -855,7 +855,7 @@ mod tests {
         let truth = |i: usize| Pose2::new(3.0 + i as f64 * 0.5, 0.2, 0.0);
         let guess = |i: usize| {
             let t = truth(i);
-            if i % 3 == 0 {
+            if i.is_multiple_of(3) {
                 t
             } else {
                 Pose2::new(t.x + 0.03, t.y - 0.01, 0.005)
