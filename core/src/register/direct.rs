@@ -296,7 +296,10 @@ fn template_of(
         let to_x = |dx: f64| (dx + cx) / r - 0.5 - level.c0 as f64;
         let (x0, x1) = (to_x(lo).ceil(), to_x(hi).floor());
         // Also refuses NaN.
-        if x0.partial_cmp(&x1).is_none_or(|o| o == std::cmp::Ordering::Greater) {
+        if x0
+            .partial_cmp(&x1)
+            .is_none_or(|o| o == std::cmp::Ordering::Greater)
+        {
             return 0..0;
         }
         let x0 = x0.clamp(1.0, w.saturating_sub(1) as f64) as usize;
