@@ -947,13 +947,21 @@ pub struct Rival {
     pub rival_cost: f64,
 }
 
+/// Added to both costs of [`Rival::confidence`]: a rival that matches within a few
+/// hundredths of a perfect match (`1 - ZNCC`) is as good as the fit whatever the fit's
+/// own cost, so that a near-zero cost (frames without noise, a ceiling of ribs one
+/// period apart) does not look infinitely better than another near-zero one. Real
+/// pairs' fits cost 0.005–0.05 and their rivals 0.2–0.9.
+pub const RIVAL_COST_FLOOR: f64 = 0.15;
+
 impl Rival {
-    /// `1 - best / rival`, as the search's ratio.
+    /// `1 - (best + floor) / (rival + floor)`, as the search's ratio.
     pub fn confidence(&self) -> f64 {
-        if self.rival_cost <= 0.0 {
-            return 0.0;
-        }
-        1.0 - self.best_cost / self.rival_cost
+        let (best, rival) = (
+            self.best_cost.max(0.0) + RIVAL_COST_FLOOR,
+            self.rival_cost.max(0.0) + RIVAL_COST_FLOOR,
+        );
+        1.0 - best / rival
     }
 }
 
@@ -1000,8 +1008,8 @@ pub fn scan(
 
 /// The strongest other explanation of the pair than the alignment `aligned`, among the
 /// window's `cells` ([`scan`]): the best three cells a coarse pixel or more from it
-/// descended to their own minimum on the coarsest level, those that fall back into its
-/// basin dropped, and the rest compared with it on the level below. `None` where the
+/// descended to their own minimum on the coarsest level and the one below, those that
+/// fall back into its basin dropped, and the rest compared with it there. `None` where the
 /// alignment's own cost cannot be computed.
 pub fn rival(
     template: &FrameGrids,
@@ -1049,14 +1057,20 @@ pub fn rival(
     }
 }
 
-/// Rigid iterations on level `k` from `start`.
+/// Rigid iterations on level `k` from `start`, then on the level below, where the
+/// rival is compared with the fit (on the coarsest level alone a fine pattern, a
+/// ceiling's ribs, can send the descent half a period off).
 fn descend(template: &FrameGrids, image: &FrameGrids, start: Warp, k: usize) -> Option<Warp> {
-    let fit = LevelFit::new(template, image, k, &start, 1);
-    if fit.pixels.len() < MIN_PIXELS[k] {
-        return None;
+    let mut warp = start;
+    for level in [k, k.saturating_sub(1)] {
+        let fit = LevelFit::new(template, image, level, &warp, 1);
+        if fit.pixels.len() < MIN_PIXELS[level] {
+            return None;
+        }
+        let (gain, bias) = fit.photometric()?;
+        warp = fit.iterate::<5>(warp, gain, bias, 8, 0.05)?.warp;
     }
-    let (gain, bias) = fit.photometric()?;
-    Some(fit.iterate::<5>(start, gain, bias, 8, 0.05)?.warp)
+    Some(warp)
 }
 
 #[cfg(test)]
@@ -1185,10 +1199,11 @@ mod tests {
             assert!(dx.hypot(dy) < 2e-5, "{dx} {dy}");
             assert!(dt.abs() < 2e-5, "{dt}");
             assert!((aligned.gain - 1.0).abs() < 0.01);
-            // No rival in the window comes near: the texture is not periodic there.
+            // No rival in the window comes as near as the fit (the texture's few waves
+            // make it quasi-periodic).
             let cells = scan(&map, &image, &Warp::IDENTITY, guess.theta, [0.3, 0.15]);
             let rival = rival(&map, &image, &cells, &aligned.warp).unwrap();
-            assert!(rival.confidence() > 0.5, "{rival:?}");
+            assert!(rival.confidence() > 0.15, "{rival:?}");
         }
     }
 
@@ -1224,6 +1239,45 @@ mod tests {
             assert!((got - want).abs() < 1e-4, "{l:?} against {lin:?}");
         }
         assert!(misfit.sigma_linear > 0.0 && misfit.sigma_linear < 1e-4);
+    }
+
+    #[test]
+    fn a_periodic_ceiling_gives_no_confident_alignment() {
+        // Ribs 25 cm apart along x (over a pattern across them that is not periodic):
+        // a shift by a rib fits as well as the truth, and the window holds one.
+        let mesh = |p: [f64; 2]| {
+            let tau = std::f64::consts::TAU;
+            let across = 0.6 + 0.4 * (tau * p[1] / 0.9).sin() * (tau * p[1] / 0.37).cos();
+            [p[0], p[1], (tau * p[0] / 0.25).sin() * across]
+        };
+        let frame = |guess: Pose2, truth: Pose2| {
+            let ceiling_from_grid = truth * guess.inverse();
+            let mut p = prepared([guess.x, guess.y], |y| ceiling_from_grid.transform(y));
+            let r = 0.01;
+            for (k, v) in p.value.iter_mut().enumerate() {
+                let (c, q) = ((k % 500) as i64 + p.rect.c0, (k / 500) as i64 + p.rect.q0);
+                let world = [(c as f64 + 0.5) * r, -((q as f64 + 0.5) * r)];
+                let [.., m] = mesh(ceiling_from_grid.transform(world));
+                *v = (128.0 + 60.0 * m).round() as u8;
+            }
+            FrameGrids::new(&p, guess, guess, r, [3.0, 2.2])
+        };
+        let map_pose = Pose2::new(3.0, 0.2, 0.0);
+        let map = frame(map_pose, map_pose);
+        for error in [0.0, 0.05, 0.07] {
+            let truth = Pose2::new(3.5, 0.2, 0.0);
+            let guess = Pose2::new(truth.x + error, truth.y + 0.5 * error, 0.0);
+            let image = frame(guess, truth);
+            let cells = scan(&map, &image, &Warp::IDENTITY, 0.0, [0.3, 0.15]);
+            assert!(!cells.is_empty());
+            let aligned = align(&map, &image, cells[0].1, LEVELS - 1).unwrap();
+            let rival = rival(&map, &image, &cells, &aligned.warp).unwrap();
+            assert!(
+                rival.confidence() < 0.15,
+                "guess {error} m off: {rival:?}, confidence {}",
+                rival.confidence()
+            );
+        }
     }
 
     #[test]
