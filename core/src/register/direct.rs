@@ -468,9 +468,8 @@ pub struct Aligned {
     /// Covariance of the warp's rotation (radians) and shift (metres, world axes) about
     /// the template's camera, from the Gauss–Newton Hessian scaled by the residual.
     pub covariance: [[f64; 3]; 3],
-    /// The finest level's residual RMS (grey levels) and the pixels it used.
+    /// The finest level's residual RMS (grey levels).
     pub residual_rms: f64,
-    pub pixels: usize,
     /// The centroid of the pixels used, relative to the template's camera.
     pub centroid: [f64; 2],
     /// Every level converged within its iterations.
@@ -543,18 +542,8 @@ impl<'a> LevelFit<'a> {
         warp: &Warp,
         stride: usize,
     ) -> Self {
-        Self::of(
-            &template.templates[k],
-            template.pivot(),
-            &image.levels[k],
-            warp,
-            stride,
-        )
-    }
-
-    /// The pixels of `t` (every `stride`th, about the template's camera at `pivot`) that
-    /// land on `level` at `warp`.
-    fn of(t: &Template, pivot: [f64; 2], level: &'a Level, warp: &Warp, stride: usize) -> Self {
+        let (t, level) = (&template.templates[k], &image.levels[k]);
+        let pivot = template.pivot();
         let place = Placement::new(warp, level, pivot);
         let mut pixels = Vec::with_capacity(t.x.len() / stride.max(1));
         let mut samples = Vec::with_capacity(t.x.len() / stride.max(1));
@@ -858,7 +847,6 @@ pub fn align(
                 bias: it.bias,
                 covariance,
                 residual_rms: it.variance.sqrt(),
-                pixels: it.pixels,
                 centroid: fit.centroid(),
                 converged,
             });

@@ -1,12 +1,13 @@
 //! Registration of reference frames against each other on the ceiling plane (spec
 //! §4.2, v2). Pairs of frames whose footprints overlap (the next frames of the same
 //! camera, and frames of other passes over the same ceiling) are registered directly:
-//! one frame, preprocessed as for the mosaic, is the map, and the other is refined
-//! against it with the refinement's search, seeded by the guessed relative pose; where
-//! switched on, the camera's flat field is divided out of both first (`flat_field`),
-//! and the heading refined by the two frames' affine misfit ([`affine`]). Each
-//! confident registration is a relative-pose edge with standard deviations taken from
-//! the sharpness of the score's minimum; a featureless or ambiguous pair gives no edge.
+//! each frame is prepared once at its guessed pose, and a pair is aligned by
+//! [`direct`] from the guess, with the refinement's exhaustive search as the fallback
+//! where the guess is far off; where switched on, the camera's flat field is divided
+//! out of the frames first (`flat_field`), and the heading refined by the two frames'
+//! affine misfit ([`affine`]). Each confident registration is a relative-pose edge with
+//! standard deviations from the alignment's Hessian; a featureless or ambiguous pair
+//! gives no edge.
 
 use crate::camera::Camera;
 use crate::geometry::Pose2;
@@ -101,15 +102,10 @@ pub struct RegistrationReport {
     pub seconds: f64,
 }
 
-/// The sharpness a registration's standard deviation is read from: one sigma is the
-/// shift at which the score's parabola rises by this fraction of its minimum. Chosen so
-/// that the sigmas match the errors measured on simulated photographs (the `register`
-/// tests check it).
-pub const SIGMA_RISE: f64 = 0.02;
-/// No registration is trusted below these standard deviations.
+/// No registration's position is trusted below this standard deviation.
 pub const SIGMA_FLOOR_M: f64 = 0.000_2;
-pub const SIGMA_FLOOR_RAD: f64 = 0.003;
-/// No heading the affine misfit turns is trusted below this: on the photograph surveys
+/// No registration's heading, the rigid fit's or the one the affine misfit turns, is
+/// trusted below this: on the photograph surveys
 /// the turned headings' errors have about 0.06 mrad standard deviation with a relief of
 /// centimetres and 0.03 mrad without, where the misfit's own sigma says 0.02.
 pub const TURN_SIGMA_FLOOR_RAD: f64 = 0.000_1;
@@ -118,8 +114,9 @@ pub const TURN_SIGMA_FLOOR_RAD: f64 = 0.000_1;
 /// plane is off by up to a few tenths of a percent.
 pub const SIGMA_PER_M: f64 = 0.005;
 
-/// The central part of a frame that is registered (forward, left), metres: more of the
-/// frame than a query's, since consecutive frames overlap by most of their footprint.
+/// The central part of a frame that is registered (forward, left), metres: narrower
+/// than a pinhole's footprint, whose far field (the lens' strongest distortion, the
+/// coarsest ground per camera pixel) biased the fits (see [`direct`]).
 pub const REGISTER_PATCH_M: [f64; 2] = [3.0, 2.2];
 
 /// The refinement parameters a registration searches with: the registration's window
