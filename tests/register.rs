@@ -54,6 +54,7 @@ fn registered(survey: &Survey, params: &Params) -> timtam_core::register::Regist
         &guess.world_from_vehicle,
         &pairs,
         params,
+        None,
         &|_, _| {},
         &AtomicBool::new(false),
     )

@@ -352,7 +352,8 @@ pub fn register(frames: usize, spacing_m: f64, params: timtam_core::params::Para
         .flat_map(|a| (a + 1..(a + 3).min(frames)).map(move |b| (a, b)))
         .collect();
     // The guess is off as odometry with slip would be: 3 cm and 0.3 degrees. Each frame
-    // is prepared once (as the build does), at its guess, and registered to its next two.
+    // is prepared once (as the build does) and registered to its next two from the
+    // guesses' relative pose.
     let guess = |i: usize| {
         let t = truth(i);
         if i == 0 {
@@ -361,19 +362,10 @@ pub fn register(frames: usize, spacing_m: f64, params: timtam_core::params::Para
             Pose2::new(t.x + 0.03, t.y - 0.01, 0.005)
         }
     };
-    let prepare = |i: usize| {
-        FrameMap::new(
-            &images[i],
-            &camera,
-            &table,
-            guess(i),
-            &params.mosaic,
-            &[],
-            None,
-        )
-    };
+    let prepare = |i: usize| FrameMap::new(&images[i], &camera, &table, &params.mosaic, &[]);
     let one = |maps: &[FrameMap], &(a, b): &(usize, usize)| {
-        register(&maps[a], &maps[b], &images[b], &camera, &params)
+        let seed = guess(a).between(&guess(b));
+        register(&maps[a], &maps[b], &images[b], &camera, seed, &params)
             .ok()
             .map(|r| {
                 (

@@ -155,9 +155,9 @@ pub struct Jobs {
     pub waker: Waker,
     /// Slows builds down per frame (tests of responsiveness; the timeline's playback).
     pub build_throttle: Duration,
-    /// The last build's registrations, taken again by a re-solve whose registration
-    /// inputs are unchanged (an edge review).
-    registrations: Arc<timtam_core::register::RegistrationMemo>,
+    /// Every registration of this session's builds, taken again by a re-solve wherever
+    /// its inputs are unchanged (an anchor moved, an edge reviewed, a frame excluded).
+    registrations: Arc<timtam_core::register::RegistrationStore>,
 }
 
 impl Default for Jobs {
@@ -220,8 +220,8 @@ impl Reporter {
 }
 
 impl Jobs {
-    /// How many pose solves took the last build's registrations instead of registering
-    /// again.
+    /// How many registrations pose solves took from the session's earlier builds
+    /// instead of registering again.
     pub fn registrations_remembered(&self) -> usize {
         self.registrations.hits()
     }

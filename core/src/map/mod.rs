@@ -83,6 +83,10 @@ pub struct MapManifest {
     /// Maps of several runs: where a later run found the ceiling changed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub changes: Option<Vec<Change>>,
+    /// The file the build's registrations are remembered in (spec §4.2, v3;
+    /// [`crate::register::store`]), which a rebuild into this folder reuses.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub registrations: Option<String>,
 }
 
 /// A world file: pixel size and the world position of the upper-left pixel's centre.
@@ -240,6 +244,10 @@ pub fn write_map_of_runs(
         provenance,
         changes: (runs.len() > 1).then(|| changes.to_vec()),
         runs: runs.to_vec(),
+        registrations: extra
+            .iter()
+            .any(|(name, _)| *name == crate::register::store::FILE_NAME)
+            .then(|| crate::register::store::FILE_NAME.to_string()),
     };
     let json = serde_json::to_string_pretty(&manifest).map_err(|e| {
         FormatError::invalid(
@@ -266,6 +274,7 @@ fn previous_map_entries(dir: &Path) -> Vec<String> {
         return Vec::new();
     };
     let mut owned = vec!["map.json".to_string(), "reference_poses.csv".to_string()];
+    owned.extend(manifest.registrations.clone());
     for level in &manifest.levels {
         for path in [
             &level.layers.mosaic,

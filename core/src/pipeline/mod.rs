@@ -60,6 +60,18 @@ pub fn build_in_memory(
     on_frame: &mut (dyn FnMut(&BuildProgress) + Send),
     cancel: &AtomicBool,
 ) -> Result<(BuiltMap, ReferencePoses), JobError> {
+    build_in_memory_with(survey, params, None, on_frame, cancel)
+}
+
+/// [`build_in_memory`], taking the registrations a `store` remembers and adding the
+/// ones it registers.
+pub fn build_in_memory_with(
+    survey: &Survey,
+    params: &Params,
+    store: Option<&crate::register::RegistrationStore>,
+    on_frame: &mut (dyn FnMut(&BuildProgress) + Send),
+    cancel: &AtomicBool,
+) -> Result<(BuiltMap, ReferencePoses), JobError> {
     let anchors = survey.all_anchors();
     let progress = std::sync::Mutex::new(&mut *on_frame);
     let poses = solve_poses(
@@ -70,7 +82,7 @@ pub fn build_in_memory(
         params,
         &|stage, done, total| stage_progress(&progress, stage, done, total),
         cancel,
-        None,
+        store,
     );
     if cancel.load(std::sync::atomic::Ordering::Relaxed) {
         return Err(JobError::Build(BuildError::Cancelled));
@@ -108,7 +120,9 @@ pub(crate) fn stage_progress<F: FnMut(&BuildProgress) + ?Sized>(
     }
 }
 
-/// Builds the map of a survey into `out` (`map.json`, layers, world files, poses).
+/// Builds the map of a survey into `out` (`map.json`, layers, world files, poses, and
+/// the registrations, which a rebuild into `out` takes again where their inputs are
+/// unchanged).
 pub fn build_map(
     survey: &Survey,
     params: &Params,
@@ -117,7 +131,10 @@ pub fn build_map(
     cancel: &AtomicBool,
 ) -> Result<BuildReport, JobError> {
     let start = Instant::now();
-    let (mut built, poses) = build_in_memory(survey, params, on_frame, cancel)?;
+    let (store, store_warning) = crate::register::store::beside_map(out);
+    let (mut built, mut poses) =
+        build_in_memory_with(survey, params, Some(&store), on_frame, cancel)?;
+    poses.warnings.extend(store_warning);
     if built.frames_used == 0 {
         let why = built
             .skipped
@@ -145,6 +162,7 @@ pub fn build_map(
     });
     let poses_csv = poses_csv(survey, &poses);
     let graph_csv = pose_graph_csv(&poses);
+    let registrations = (poses.registration.is_some()).then(|| store.encode_used());
     let manifest = write_map(
         out,
         &mut built,
@@ -155,7 +173,14 @@ pub fn build_map(
         &[
             ("reference_poses.csv", poses_csv.as_bytes()),
             ("pose_graph.csv", graph_csv.as_bytes()),
-        ],
+        ]
+        .into_iter()
+        .chain(
+            registrations
+                .as_deref()
+                .map(|b| (crate::register::store::FILE_NAME, b)),
+        )
+        .collect::<Vec<_>>(),
     )?;
     Ok(BuildReport {
         manifest,

@@ -15,9 +15,9 @@ use std::sync::atomic::AtomicBool;
 /// total)` counts frames searched for markers, then pairs registered. Stretches where
 /// no pair registered (featureless ceiling) keep odometry and are reported. With
 /// `register.relief`, the registrations' lengths are first corrected by the ceiling's
-/// depth ([`crate::register::relief`]). With a `memo`, the registrations are taken from
-/// it where their inputs are the last solve's (the studio's re-solve after an edge
-/// review), with the same poses as a fresh solve.
+/// depth ([`crate::register::relief`]). With a `store`, each registration whose inputs
+/// it remembers is taken from it (a rebuild after an anchor, exclusion, mask or review
+/// changed), with the same poses as a fresh solve, bit for bit.
 #[allow(clippy::too_many_arguments)]
 pub fn solve_poses(
     survey: &Survey,
@@ -27,7 +27,7 @@ pub fn solve_poses(
     params: &Params,
     progress: &(dyn Fn(crate::mosaic::BuildStage, usize, usize) + Sync),
     cancel: &AtomicBool,
-    memo: Option<&crate::register::RegistrationMemo>,
+    store: Option<&crate::register::RegistrationStore>,
 ) -> ReferencePoses {
     use crate::mosaic::BuildStage;
     let noise = AdjustmentNoise::default();
@@ -50,24 +50,15 @@ pub fn solve_poses(
         return guess;
     }
     let registering = |done, total| progress(BuildStage::Registering, done, total);
-    let mut registration = match memo {
-        Some(memo) => memo.register_pairs(
-            survey,
-            &guess.world_from_vehicle,
-            &pairs,
-            params,
-            &registering,
-            cancel,
-        ),
-        None => crate::register::register_pairs(
-            survey,
-            &guess.world_from_vehicle,
-            &pairs,
-            params,
-            &registering,
-            cancel,
-        ),
-    };
+    let mut registration = crate::register::register_pairs(
+        survey,
+        &guess.world_from_vehicle,
+        &pairs,
+        params,
+        store,
+        &registering,
+        cancel,
+    );
     if params.register.relief {
         let depth =
             crate::register::relief::depth_profile(&registration.edges, survey.frames.len());

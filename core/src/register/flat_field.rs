@@ -1,10 +1,9 @@
 //! The flat field of a camera: what its lamp, vignetting and sensor put in every frame
-//! alike, as the mean of the frames to register, blurred. Registration divides it out
+//! alike, as the mean of the camera's reference frames, blurred. Registration divides it out
 //! first. A pattern fixed to the camera moves with it, so it pulls a fit towards no
 //! motion at all; in the simulator's frames it biased the affine misfit's rotation by
 //! 0.4 mrad a pair, and divided out the bias is gone.
 
-use super::Pair;
 use crate::imageio::GrayImage;
 use crate::survey::Survey;
 use rayon::prelude::*;
@@ -22,22 +21,34 @@ pub struct FlatField {
     gain: Vec<f32>,
 }
 
-/// The flat field of `camera` from up to [`FRAMES`] of the frames `pairs` register;
-/// `None` with fewer than 8 such frames (too few to average the ceiling away) or no
-/// readable image.
-pub fn of_camera(survey: &Survey, pairs: &[Pair], camera: usize) -> Option<FlatField> {
-    let mut frames: Vec<usize> = pairs
-        .iter()
-        .flat_map(|p| [p.from, p.to])
-        .filter(|&i| survey.frames.get(i).map(|f| f.camera) == Some(camera))
+/// The frames the flat field of `camera` is the mean of: up to [`FRAMES`] of its
+/// reference frames, evenly through the survey; none with fewer than 8 (too few to
+/// average the ceiling away). All of the camera's reference frames, not only those a
+/// build registers, and those a curator excluded too (the lamp lit them alike), so
+/// that no anchor, exclusion or review changes the flat field, and with it every
+/// registration's inputs.
+pub fn frames_of_camera(survey: &Survey, camera: usize) -> Vec<usize> {
+    let frames: Vec<usize> = (0..survey.frames.len())
+        .filter(|&i| {
+            let f = &survey.frames[i];
+            f.camera == camera
+                && f.role == crate::survey::Role::Reference
+                && (!survey.is_skipped(&f.frame_id) || survey.is_excluded(&f.frame_id))
+        })
         .collect();
-    frames.sort_unstable();
-    frames.dedup();
     if frames.len() < 8 {
-        return None;
+        return Vec::new();
     }
     let step = frames.len().div_ceil(FRAMES);
-    let picked: Vec<usize> = frames.iter().step_by(step).copied().collect();
+    frames.iter().step_by(step).copied().collect()
+}
+
+/// The flat field of the frames `picked` ([`frames_of_camera`]); `None` without a
+/// readable image.
+pub fn of_frames(survey: &Survey, picked: &[usize]) -> Option<FlatField> {
+    if picked.is_empty() {
+        return None;
+    }
     let images: Vec<GrayImage> = picked
         .par_iter()
         .filter_map(|&i| {

@@ -24,11 +24,11 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 pub mod affine;
 pub mod direct;
 mod flat_field;
-mod memo;
 mod pairs;
 pub mod relief;
+pub mod store;
 
-pub use memo::RegistrationMemo;
+pub use store::RegistrationStore;
 pub use pairs::candidate_pairs;
 
 /// Two reference frames to register, by index into the survey's frames.
@@ -100,6 +100,8 @@ pub struct RegistrationReport {
     pub edges: Vec<Registration>,
     pub failed: Vec<Unregistered>,
     pub seconds: f64,
+    /// Pairs whose outcome was taken from the store, not registered.
+    pub remembered: usize,
 }
 
 /// No registration's position is trusted below this standard deviation.
@@ -135,46 +137,46 @@ fn search_params(params: &Params) -> RefineParams {
     }
 }
 
-/// One reference frame ready for registration, at its guessed pose: on the ceiling grid
-/// as the direct alignment reads it ([`direct::FrameGrids`]), and, made on first use,
-/// as the map the exhaustive search of the fallback reads.
+/// One reference frame ready for registration, in its own vehicle's frame (the
+/// vehicle at the origin, heading along x): on the ceiling grid as the direct
+/// alignment reads it ([`direct::FrameGrids`]), and, made on first use, as the map the
+/// exhaustive search of the fallback reads. Nothing of it depends on where the frame
+/// is guessed to be, so a pair's registration depends only on its two frames and the
+/// seed between them (spec §4.2, v3), and is remembered by those ([`store`]).
 pub struct FrameMap {
     grids: direct::FrameGrids,
     prepared: crate::preprocess::PreparedFrame,
     level: std::sync::OnceLock<RefineLevel>,
-    world_from_vehicle: Pose2,
-    world_from_camera: Pose2,
+    vehicle_from_camera: Pose2,
 }
 
 impl FrameMap {
-    /// `image` preprocessed as a reference frame at `world_from_vehicle`; the pixels
-    /// inside the `no_match` masks of its level (placed by the guessed pose) are left
-    /// out.
+    /// `image` preprocessed as a reference frame in its vehicle's frame; the pixels
+    /// inside the `no_match` masks (in the vehicle's frame, [`no_match_in_vehicle`])
+    /// are left out.
     pub fn new(
         image: &GrayImage,
         camera: &Camera,
         table: &ProjectionTable,
-        world_from_vehicle: Pose2,
         mosaic: &MosaicParams,
-        masks: &[crate::survey::Mask],
-        level: Option<&str>,
+        no_match: &[crate::survey::Mask],
     ) -> FrameMap {
-        let world_from_camera = world_from_vehicle * camera.vehicle_from_camera;
+        let vehicle_from_camera = camera.vehicle_from_camera;
         let r = mosaic.resolution_m;
         let mut prepared = crate::preprocess::prepare_frame_within(
             image,
             table,
-            &world_from_camera,
+            &vehicle_from_camera,
             r,
             mosaic.l_patch,
             mosaic.gamma_r,
-            Some(direct::crop_rect(&world_from_camera, r, REGISTER_PATCH_M)),
+            Some(direct::crop_rect(&vehicle_from_camera, r, REGISTER_PATCH_M)),
             None,
         );
         let rect = prepared.rect;
         let valid = &mut prepared.valid;
         crate::survey::curation::for_pixels_inside(
-            crate::survey::curation::masks_on(masks, crate::survey::MaskKind::NoMatch, level),
+            no_match.iter(),
             r,
             (rect.c0, rect.q0),
             (rect.width as usize, rect.height as usize),
@@ -184,19 +186,12 @@ impl FrameMap {
                 }
             },
         );
-        let grids = direct::FrameGrids::new(
-            &prepared,
-            world_from_vehicle,
-            world_from_camera,
-            r,
-            REGISTER_PATCH_M,
-        );
+        let grids = direct::FrameGrids::new(&prepared, vehicle_from_camera, r, REGISTER_PATCH_M);
         FrameMap {
             grids,
             prepared,
             level: std::sync::OnceLock::new(),
-            world_from_vehicle,
-            world_from_camera,
+            vehicle_from_camera,
         }
     }
 
@@ -222,6 +217,43 @@ impl FrameMap {
             RefineLevel::new(None, p.rect.c0, p.rect.q0, layers)
         })
     }
+
+    /// The camera's position in the vehicle's frame, where the template's warp pivots.
+    fn pivot(&self) -> [f64; 2] {
+        [self.vehicle_from_camera.x, self.vehicle_from_camera.y]
+    }
+}
+
+/// The `no_match` masks on `level` that reach the registered crop of a frame of
+/// `camera` guessed at `world_from_vehicle`, moved into its vehicle's frame: the only
+/// way a frame's preparation depends on where it is guessed to be.
+pub fn no_match_in_vehicle(
+    masks: &[crate::survey::Mask],
+    level: Option<&str>,
+    world_from_vehicle: &Pose2,
+    camera: &Camera,
+) -> Vec<crate::survey::Mask> {
+    use crate::survey::curation::masks_on;
+    let vehicle_from_world = world_from_vehicle.inverse();
+    let c = camera.vehicle_from_camera;
+    // The crop's circumscribed square about the camera, in the vehicle's frame.
+    let reach = direct::crop_half_m(REGISTER_PATCH_M);
+    let reach = reach[0].hypot(reach[1]);
+    masks_on(masks, crate::survey::MaskKind::NoMatch, level)
+        .map(|m| crate::survey::Mask {
+            kind: m.kind,
+            level: m.level.clone(),
+            rings: m
+                .rings
+                .iter()
+                .map(|ring| ring.iter().map(|&p| vehicle_from_world.transform(p)).collect())
+                .collect(),
+        })
+        .filter(|m| {
+            let [x0, y0, x1, y1] = m.bounds();
+            x0 <= c.x + reach && x1 >= c.x - reach && y0 <= c.y + reach && y1 >= c.y - reach
+        })
+        .collect()
 }
 
 /// How a registration was found.
@@ -232,9 +264,10 @@ enum Found {
     Searched(direct::Aligned, f64),
 }
 
-/// Registers `frame` (the frame `image`, seen by `camera`, prepared at its guessed
-/// pose) against `map`: direct alignment from the guess, and where that is not the
-/// best explanation inside the search window (the guess far off: slip, a loop), the
+/// Registers `frame` (the frame `image`, seen by `camera`) against `map`, with `frame`'s
+/// vehicle guessed at `seed` in `map`'s (the relative pose odometry or the guessed
+/// poses give): direct alignment from the seed, and where that is not the best
+/// explanation inside the search window (the seed far off: slip, a loop), the
 /// refinement's exhaustive search, refined by the direct alignment. The error says why
 /// the pair gives no edge.
 pub fn register(
@@ -242,21 +275,24 @@ pub fn register(
     frame: &FrameMap,
     image: &GrayImage,
     camera: &Camera,
+    seed: Pose2,
     params: &Params,
 ) -> Result<Registered, String> {
     let g = &params.register;
-    let guess = frame.world_from_vehicle;
-    let pivot = [map.world_from_camera.x, map.world_from_camera.y];
+    let pivot = map.pivot();
+    // Both frames are prepared in their own vehicle's frame: the image's grid shows at
+    // `seed⁻¹ · p` what the map's shows at `p`.
+    let centre = direct::Warp::of_world(&seed.inverse(), pivot);
     // The window's shifts on the coarsest level: the best is where Gauss–Newton starts,
     // the others the rivals it must beat.
     let cells = direct::scan(
         &map.grids,
         &frame.grids,
-        &direct::Warp::IDENTITY,
-        guess.theta,
+        &centre,
+        0.0,
         [g.axial_m, g.traverse_m],
     );
-    let start = cells.first().map_or(direct::Warp::IDENTITY, |c| c.1);
+    let start = cells.first().map_or(centre, |c| c.1);
     let direct = direct::align(&map.grids, &frame.grids, start, direct::LEVELS - 1)
         .filter(|a| a.converged)
         .and_then(|a| {
@@ -265,7 +301,7 @@ pub fn register(
         });
     let found = match direct {
         Some(found) => found,
-        None => search_and_align(map, frame, image, camera, params)?,
+        None => search_and_align(map, frame, image, camera, seed, params)?,
     };
     let (aligned, confidence, searched) = match found {
         Found::Direct(a, c) => (a, c, false),
@@ -278,24 +314,22 @@ pub fn register(
         ));
     }
     // The image's grid shows at `warp(X)` what the map's shows at `X`: its vehicle is
-    // where the warp's inverse takes the guess.
-    let moved = aligned.warp.in_world(pivot);
-    let refined = moved.inverse() * guess;
+    // where the warp's inverse takes it, in the map vehicle's frame.
+    let from_from_to = aligned.warp.in_world(pivot).inverse();
     // A fit outside the window is a minimum outside it, not a registration.
-    let (c, s) = (guess.theta.cos(), guess.theta.sin());
-    let (dx, dy) = (refined.x - guess.x, refined.y - guess.y);
+    let (c, s) = (seed.theta.cos(), seed.theta.sin());
+    let (dx, dy) = (from_from_to.x - seed.x, from_from_to.y - seed.y);
     let (axial, traverse) = (c * dx + s * dy, -s * dx + c * dy);
     let r = params.mosaic.resolution_m;
-    let turned = crate::geometry::angle_diff(refined.theta, guess.theta);
+    let turned = crate::geometry::angle_diff(from_from_to.theta, seed.theta);
     if axial.abs() > g.axial_m - 2.0 * r
         || traverse.abs() > g.traverse_m - 2.0 * r
         || turned.abs() > g.rot_rad
     {
         return Err("the best fit is at the edge of the search window".into());
     }
-    let from_from_to = map.world_from_vehicle.between(&refined);
     let [sigma_along, sigma_across, sigma_heading] =
-        relative_sigmas(&aligned, map, &refined, &from_from_to);
+        relative_sigmas(&aligned, map, &from_from_to);
     if !(sigma_along.is_finite() && sigma_across.is_finite() && sigma_heading.is_finite()) {
         return Err("featureless: the fit has no sharp minimum".into());
     }
@@ -322,15 +356,7 @@ pub fn register(
         fit_sigma: [sigma_along, sigma_across, sigma_heading],
     };
     if g.affine || g.relief {
-        affine_correction(
-            &mut registered,
-            &aligned,
-            map,
-            frame,
-            camera,
-            &refined,
-            params,
-        );
+        affine_correction(&mut registered, &aligned, map, frame, camera, params);
     }
     Ok(registered)
 }
@@ -342,16 +368,16 @@ fn search_and_align(
     frame: &FrameMap,
     image: &GrayImage,
     camera: &Camera,
+    seed: Pose2,
     params: &Params,
 ) -> Result<Found, String> {
     let search = search_params(params);
-    let guess = frame.world_from_vehicle;
     let fit = refine(
         map.refine_level(),
         params.mosaic.resolution_m,
         image,
         camera,
-        guess,
+        seed,
         &search,
         &params.mosaic,
         SearchOptions::default(),
@@ -365,12 +391,12 @@ fn search_and_align(
             fit.confidence, params.register.min_confidence
         ));
     }
-    let pivot = [map.world_from_camera.x, map.world_from_camera.y];
-    let start = direct::Warp::of_world(&(guess * fit.refined.inverse()), pivot);
+    let pivot = map.pivot();
+    let start = direct::Warp::of_world(&fit.refined.inverse(), pivot);
     let aligned = direct::align(&map.grids, &frame.grids, start, 1)
         .filter(|a| a.converged)
         .ok_or_else(|| "featureless: the fit has no sharp minimum".to_string())?;
-    let refined = aligned.warp.in_world(pivot).inverse() * guess;
+    let refined = aligned.warp.in_world(pivot).inverse();
     if refined.distance(&fit.refined) > 4.0 * params.mosaic.resolution_m {
         return Err("ambiguous: the direct alignment leaves the search's fit".into());
     }
@@ -379,16 +405,11 @@ fn search_and_align(
 
 /// The standard deviations of a registration along the motion, across it (metres) and
 /// of its heading (radians), from the alignment's covariance.
-fn relative_sigmas(
-    aligned: &direct::Aligned,
-    map: &FrameMap,
-    refined: &Pose2,
-    from_from_to: &Pose2,
-) -> [f64; 3] {
-    // The vehicle is at `moved⁻¹ · guess`: a turn `dθ` and shift `dt` of the warp about
-    // the map's camera `o` move it by `-(dt + dθ J (p - o))` and turn it by `-dθ`.
-    let (ox, oy) = (map.world_from_camera.x, map.world_from_camera.y);
-    let (px, py) = (refined.x - ox, refined.y - oy);
+fn relative_sigmas(aligned: &direct::Aligned, map: &FrameMap, from_from_to: &Pose2) -> [f64; 3] {
+    // The vehicle is at `moved⁻¹`: a turn `dθ` and shift `dt` of the warp about the
+    // map's camera `o` move it by `-(dt + dθ J (p - o))` and turn it by `-dθ`.
+    let [ox, oy] = map.pivot();
+    let (px, py) = (from_from_to.x - ox, from_from_to.y - oy);
     // Rows: the vehicle's x, y (world) and heading; columns: the warp's θ, tx, ty.
     let jac = [[py, -1.0, 0.0], [-px, 0.0, -1.0], [-1.0, 0.0, 0.0]];
     let cov = &aligned.covariance;
@@ -404,15 +425,13 @@ fn relative_sigmas(
                 .sum();
         }
     }
-    // Along and across the motion, in world axes: the map vehicle's heading turns the
-    // relative pose's direction into the world.
+    // Along and across the motion, in the map vehicle's frame.
     let d = from_from_to.x.hypot(from_from_to.y);
-    let heading = map.world_from_vehicle.theta
-        + if d > 1e-9 {
-            from_from_to.y.atan2(from_from_to.x)
-        } else {
-            0.0
-        };
+    let heading = if d > 1e-9 {
+        from_from_to.y.atan2(from_from_to.x)
+    } else {
+        0.0
+    };
     let (c, s) = (heading.cos(), heading.sin());
     let var = |u: [f64; 2]| {
         u[0] * u[0] * world[0][0] + 2.0 * u[0] * u[1] * world[0][1] + u[1] * u[1] * world[1][1]
@@ -432,17 +451,15 @@ fn affine_correction(
     map: &FrameMap,
     frame: &FrameMap,
     camera: &Camera,
-    refined: &Pose2,
     params: &Params,
 ) {
     let Some(misfit) = direct::affine_misfit(&map.grids, &frame.grids, aligned) else {
         return;
     };
-    let world_from_camera = *refined * camera.vehicle_from_camera;
-    let t_world = [
-        world_from_camera.x - map.world_from_camera.x,
-        world_from_camera.y - map.world_from_camera.y,
-    ];
+    // "World" here is the map vehicle's frame.
+    let world_from_camera = registered.from_from_to * camera.vehicle_from_camera;
+    let [ox, oy] = map.pivot();
+    let t_world = [world_from_camera.x - ox, world_from_camera.y - oy];
     if params.register.relief {
         let h = camera.ceiling_distance_m;
         registered.depth_step = misfit.stretch(t_world).map(|stretch| DepthStep {
@@ -464,38 +481,40 @@ fn affine_correction(
             world_from_camera.y + rotation * dx,
             world_from_camera.theta + rotation,
         );
-        let turned = moved * camera.vehicle_from_camera.inverse();
-        registered.from_from_to = map.world_from_vehicle.between(&turned);
+        registered.from_from_to = moved * camera.vehicle_from_camera.inverse();
         registered.sigma_rad = misfit.sigma_linear.max(TURN_SIGMA_FLOOR_RAD);
     }
 }
 
-/// Registers every pair, in parallel, `from` frames in time order in chunks (so only a
-/// chunk's images are held at once). `progress(done, total)` is called as pairs finish.
-pub fn register_pairs(
-    survey: &Survey,
-    world_from_vehicle_guess: &[Option<Pose2>],
-    pairs: &[Pair],
-    params: &Params,
-    progress: &(dyn Fn(usize, usize) + Sync),
-    cancel: &AtomicBool,
-) -> RegistrationReport {
-    let start = std::time::Instant::now();
-    let tables: Vec<ProjectionTable> = survey
-        .manifest
-        .cameras
-        .iter()
-        .map(|c| ProjectionTable::new(c, params.mosaic.resolution_m * 4.0))
-        .collect();
-    let flats: Vec<Option<flat_field::FlatField>> = (0..survey.manifest.cameras.len())
-        .map(|camera| {
-            params
-                .register
-                .flat_field
-                .then(|| flat_field::of_camera(survey, pairs, camera))
-                .flatten()
-        })
-        .collect();
+/// The seed of a pair: `to`'s vehicle in `from`'s. For the next frames of one camera
+/// it is odometry's relative pose (no anchor changes it); across passes, where
+/// odometry has drifted, the guessed poses' relative pose, rounded to [`SEED_STEP_M`]
+/// and [`SEED_STEP_RAD`] so that an anchor moved by millimetres leaves it, and the
+/// registration remembered for it, as they were.
+pub fn seed_of(survey: &Survey, world_from_vehicle_guess: &[Option<Pose2>], p: &Pair) -> Option<Pose2> {
+    let (a, b) = (survey.frames.get(p.from)?, survey.frames.get(p.to)?);
+    if !p.loop_closure
+        && let (Some(oa), Some(ob)) = (a.odom, b.odom)
+    {
+        return Some(oa.between(&ob));
+    }
+    let guess = |i: usize| world_from_vehicle_guess.get(i).copied().flatten();
+    let s = guess(p.from)?.between(&guess(p.to)?);
+    let round = |v: f64, step: f64| (v / step).round() * step;
+    Some(Pose2::new(
+        round(s.x, SEED_STEP_M),
+        round(s.y, SEED_STEP_M),
+        round(s.theta, SEED_STEP_RAD),
+    ))
+}
+
+/// Steps a loop closure's seed is rounded to: far inside the search window.
+pub const SEED_STEP_M: f64 = 0.01;
+pub const SEED_STEP_RAD: f64 = 0.001;
+
+/// The pairs in the order they are registered and reported: grouped by `from` frame,
+/// those in time order.
+fn in_registration_order(survey: &Survey, pairs: &[Pair]) -> Vec<(usize, Vec<Pair>)> {
     let mut by_from: Vec<(usize, Vec<Pair>)> = Vec::new();
     let mut index: HashMap<usize, usize> = HashMap::new();
     for p in pairs {
@@ -510,8 +529,214 @@ pub fn register_pairs(
             .time_s
             .total_cmp(&survey.frames[b.0].time_s)
     });
-    let done = AtomicUsize::new(0);
+    by_from
+}
+
+/// Each pair's key in the store ([`store`]): `None` where an image cannot be read or
+/// the pair has no seed (it is registered, and fails, afresh).
+fn pair_keys(
+    survey: &Survey,
+    world_from_vehicle_guess: &[Option<Pose2>],
+    pairs: &[Pair],
+    params: &Params,
+) -> Vec<Option<store::Key>> {
+    let cameras = &survey.manifest.cameras;
+    let flat_frames: Vec<Vec<usize>> = (0..cameras.len())
+        .map(|c| {
+            if params.register.flat_field {
+                flat_field::frames_of_camera(survey, c)
+            } else {
+                Vec::new()
+            }
+        })
+        .collect();
+    let mut frames: Vec<usize> = pairs
+        .iter()
+        .flat_map(|p| [p.from, p.to])
+        .chain(flat_frames.iter().flatten().copied())
+        .collect();
+    frames.sort_unstable();
+    frames.dedup();
+    let content: HashMap<usize, Option<store::Key>> = frames
+        .par_iter()
+        .map(|&i| {
+            let hash = survey
+                .frames
+                .get(i)
+                .and_then(|f| store::content_hash(&survey.image_path(f)));
+            (i, hash)
+        })
+        .collect();
+    let flat_keys: Vec<store::Key> = flat_frames
+        .iter()
+        .map(|picked| {
+            let mut h = store::KeyHasher::new("flat field");
+            for i in picked {
+                match content.get(i).copied().flatten() {
+                    Some(c) => h.part(&c),
+                    None => h.part(b"unreadable"),
+                };
+            }
+            h.finish()
+        })
+        .collect();
+    let mut parameters = store::KeyHasher::new("parameters");
+    parameters.part(
+        format!(
+            "{:?}\n{:?}\n{:?}",
+            params.mosaic, params.register, params.refine
+        )
+        .as_bytes(),
+    );
+    let parameters = parameters.finish();
+    let frame_keys: HashMap<usize, store::Key> = frames
+        .iter()
+        .filter_map(|&i| {
+            let f = survey.frames.get(i)?;
+            let camera = cameras.get(f.camera)?;
+            let mut h = store::KeyHasher::new("frame");
+            h.part(&content.get(&i).copied().flatten()?)
+                .part(format!("{camera:?}").as_bytes())
+                .part(flat_keys.get(f.camera)?);
+            if !survey.masks.is_empty()
+                && let Some(pose) = world_from_vehicle_guess.get(i).copied().flatten()
+            {
+                let masks = no_match_in_vehicle(&survey.masks, f.level.as_deref(), &pose, camera);
+                h.part(format!("{masks:?}").as_bytes());
+            }
+            Some((i, h.finish()))
+        })
+        .collect();
+    pairs
+        .iter()
+        .map(|p| {
+            let seed = seed_of(survey, world_from_vehicle_guess, p)?;
+            let mut h = store::KeyHasher::new("pair");
+            h.part(&parameters)
+                .part(frame_keys.get(&p.from)?)
+                .part(frame_keys.get(&p.to)?)
+                .pose(&seed);
+            Some(h.finish())
+        })
+        .collect()
+}
+
+/// Registers every pair, in parallel, `from` frames in time order in chunks (so only a
+/// chunk's images are held at once); with a `store`, the pairs it remembers are taken
+/// from it (and the ones registered added), with the report a fresh registration
+/// gives, bit for bit. `progress(done, total)` is called as pairs finish.
+pub fn register_pairs(
+    survey: &Survey,
+    world_from_vehicle_guess: &[Option<Pose2>],
+    pairs: &[Pair],
+    params: &Params,
+    store: Option<&RegistrationStore>,
+    progress: &(dyn Fn(usize, usize) + Sync),
+    cancel: &AtomicBool,
+) -> RegistrationReport {
+    let start = std::time::Instant::now();
+    let ordered = in_registration_order(survey, pairs);
+    let flat: Vec<Pair> = ordered.iter().flat_map(|(_, ps)| ps.iter().copied()).collect();
+    let keys = match store {
+        Some(_) => pair_keys(survey, world_from_vehicle_guess, &flat, params),
+        None => vec![None; flat.len()],
+    };
+    let mut outcomes: HashMap<(usize, usize), store::Outcome> = HashMap::new();
+    if let Some(store) = store {
+        for (p, key) in flat.iter().zip(&keys) {
+            if let Some(o) = key.as_ref().and_then(|k| store.get(k)) {
+                outcomes.insert((p.from, p.to), o);
+            }
+        }
+    }
+    let remembered = outcomes.len();
+    let done = AtomicUsize::new(remembered);
+    if remembered > 0 {
+        progress(remembered, flat.len());
+    }
+    let missing: Vec<(usize, Vec<Pair>)> = ordered
+        .iter()
+        .map(|(a, ps)| {
+            let left: Vec<Pair> = ps
+                .iter()
+                .filter(|p| !outcomes.contains_key(&(p.from, p.to)))
+                .copied()
+                .collect();
+            (*a, left)
+        })
+        .filter(|(_, ps)| !ps.is_empty())
+        .collect();
+    if !missing.is_empty() {
+        let computed = register_afresh(
+            survey,
+            world_from_vehicle_guess,
+            &missing,
+            params,
+            &|| progress(done.fetch_add(1, Ordering::Relaxed) + 1, flat.len()),
+            cancel,
+        );
+        let key_of: HashMap<(usize, usize), store::Key> = flat
+            .iter()
+            .zip(&keys)
+            .filter_map(|(p, k)| Some(((p.from, p.to), (*k)?)))
+            .collect();
+        for (p, outcome) in computed {
+            // An unreadable image is not the registration's outcome: never remembered.
+            if let (Some(store), Some(key)) = (store, key_of.get(&(p.from, p.to))) {
+                store.insert(*key, outcome.clone());
+            }
+            outcomes.insert((p.from, p.to), outcome);
+        }
+    }
     let mut report = RegistrationReport::default();
+    for p in &flat {
+        match outcomes.remove(&(p.from, p.to)) {
+            Some(Ok(r)) => report.edges.push(Registration {
+                pair: *p,
+                from_from_to: r.from_from_to,
+                sigma_m: r.sigma_m,
+                sigma_across_m: r.sigma_across_m,
+                sigma_rad: r.sigma_rad,
+                confidence: r.confidence,
+                score: r.score,
+                depth_step: r.depth_step,
+            }),
+            Some(Err(reason)) => report.failed.push(Unregistered { pair: *p, reason }),
+            // Cancelled before it was registered.
+            None => {}
+        }
+    }
+    report.seconds = start.elapsed().as_secs_f64();
+    report.remembered = remembered;
+    report
+}
+
+/// Registers the pairs `by_from` (grouped by `from` frame, in order), chunk by chunk;
+/// `one_done` is called as each finishes. Pairs a cancel stopped are left out.
+fn register_afresh(
+    survey: &Survey,
+    world_from_vehicle_guess: &[Option<Pose2>],
+    by_from: &[(usize, Vec<Pair>)],
+    params: &Params,
+    one_done: &(dyn Fn() + Sync),
+    cancel: &AtomicBool,
+) -> Vec<(Pair, store::Outcome)> {
+    let tables: Vec<ProjectionTable> = survey
+        .manifest
+        .cameras
+        .iter()
+        .map(|c| ProjectionTable::new(c, params.mosaic.resolution_m * 4.0))
+        .collect();
+    let flats: Vec<Option<flat_field::FlatField>> = (0..survey.manifest.cameras.len())
+        .map(|camera| {
+            params
+                .register
+                .flat_field
+                .then(|| flat_field::of_frames(survey, &flat_field::frames_of_camera(survey, camera)))
+                .flatten()
+        })
+        .collect();
+    let mut out = Vec::new();
     for chunk in by_from.chunks(32) {
         if cancel.load(Ordering::Relaxed) {
             break;
@@ -522,20 +747,19 @@ pub fn register_pairs(
             .collect();
         needed.sort_unstable();
         needed.dedup();
-        let images: HashMap<usize, Result<Arc<GrayImage>, String>> = needed
+        let images: HashMap<usize, Arc<GrayImage>> = needed
             .par_iter()
-            .map(|&i| {
+            .filter_map(|&i| {
                 let frame = &survey.frames[i];
                 let flat = flats.get(frame.camera).and_then(|f| f.as_ref());
-                (
+                let image = crate::imageio::load_gray(&survey.image_path(frame)).ok()?;
+                Some((
                     i,
-                    crate::imageio::load_gray(&survey.image_path(frame)).map(|image| {
-                        Arc::new(match flat {
-                            Some(f) => f.flattened(&image),
-                            None => image,
-                        })
+                    Arc::new(match flat {
+                        Some(f) => f.flattened(&image),
+                        None => image,
                     }),
-                )
+                ))
             })
             .collect();
         // Every frame of the chunk prepared once, for each pair it is in.
@@ -543,17 +767,20 @@ pub fn register_pairs(
             .par_iter()
             .filter_map(|&i| {
                 let frame = &survey.frames[i];
-                let image = images.get(&i)?.as_ref().ok()?;
-                let pose = world_from_vehicle_guess.get(i).copied().flatten()?;
+                let image = images.get(&i)?;
                 let camera = survey.manifest.cameras.get(frame.camera)?;
+                let no_match = match world_from_vehicle_guess.get(i).copied().flatten() {
+                    Some(pose) if !survey.masks.is_empty() => {
+                        no_match_in_vehicle(&survey.masks, frame.level.as_deref(), &pose, camera)
+                    }
+                    _ => Vec::new(),
+                };
                 let map = FrameMap::new(
                     image,
                     camera,
                     tables.get(frame.camera)?,
-                    pose,
                     &params.mosaic,
-                    &survey.masks,
-                    frame.level.as_deref(),
+                    &no_match,
                 );
                 Some((i, map))
             })
@@ -562,7 +789,7 @@ pub fn register_pairs(
             .iter()
             .flat_map(|(_, ps)| ps.iter().copied())
             .collect();
-        let outcomes: Vec<Result<Registration, Unregistered>> = chunk_pairs
+        let outcomes: Vec<(Pair, store::Outcome)> = chunk_pairs
             .par_iter()
             .map(|p| {
                 let frame_b = &survey.frames[p.to];
@@ -571,39 +798,20 @@ pub fn register_pairs(
                     maps.get(&p.to),
                     images.get(&p.to),
                     survey.manifest.cameras.get(frame_b.camera),
+                    seed_of(survey, world_from_vehicle_guess, p),
                 ) {
-                    (Some(map), Some(frame), Some(Ok(image)), Some(camera)) => {
-                        register(map, frame, image, camera, params)
-                            .map(|r| Registration {
-                                pair: *p,
-                                from_from_to: r.from_from_to,
-                                sigma_m: r.sigma_m,
-                                sigma_across_m: r.sigma_across_m,
-                                sigma_rad: r.sigma_rad,
-                                confidence: r.confidence,
-                                score: r.score,
-                                depth_step: r.depth_step,
-                            })
-                            .map_err(|reason| Unregistered { pair: *p, reason })
+                    (Some(map), Some(frame), Some(image), Some(camera), Some(seed)) => {
+                        register(map, frame, image, camera, seed, params)
                     }
-                    _ => Err(Unregistered {
-                        pair: *p,
-                        reason: "its image cannot be read".into(),
-                    }),
+                    _ => Err("its image cannot be read".into()),
                 };
-                progress(done.fetch_add(1, Ordering::Relaxed) + 1, pairs.len());
-                out
+                one_done();
+                (*p, out)
             })
             .collect();
-        for outcome in outcomes {
-            match outcome {
-                Ok(e) => report.edges.push(e),
-                Err(u) => report.failed.push(u),
-            }
-        }
+        out.extend(outcomes);
     }
-    report.seconds = start.elapsed().as_secs_f64();
-    report
+    out
 }
 
 /// What registration did, for the build's report.
@@ -615,8 +823,10 @@ pub struct RegistrationSummary {
     /// Pairs that gave no edge, by reason (featureless, ambiguous, window edge, ...).
     pub failed: std::collections::BTreeMap<String, usize>,
     pub seconds: f64,
-    /// Wall time per pair on all cores, milliseconds.
+    /// Wall time per pair on all cores, milliseconds (the remembered pairs count).
     pub ms_per_pair: f64,
+    /// Pairs taken from the registrations a previous build remembered.
+    pub remembered: usize,
 }
 
 /// The report's summary of a registration run.
@@ -638,6 +848,7 @@ pub fn summarise(pairs: &[Pair], report: &RegistrationReport) -> RegistrationSum
         } else {
             report.seconds * 1e3 / pairs.len() as f64
         },
+        remembered: report.remembered,
     }
 }
 
@@ -724,19 +935,18 @@ mod tests {
         let frames: Vec<GrayImage> = frames.iter().map(|f| field.flattened(f)).collect();
         let params = Params::default();
         let table = ProjectionTable::new(&camera, params.mosaic.resolution_m * 4.0);
-        let map = FrameMap::new(
-            &frames[0],
-            &camera,
-            &table,
-            Pose2::new(3.0, 0.2, 0.0),
-            &params.mosaic,
-            &[],
-            None,
-        );
+        let map = FrameMap::new(&frames[0], &camera, &table, &params.mosaic, &[]);
         (camera, frames, params, map)
     }
 
-    /// Registers `image` at `guess` against `map`.
+    /// Where [`map_and_frames`]'s map frame is.
+    const MAP_POSE: Pose2 = Pose2 {
+        x: 3.0,
+        y: 0.2,
+        theta: 0.0,
+    };
+
+    /// Registers `image` at `guess` against `map` (at [`MAP_POSE`]).
     fn register_at(
         map: &FrameMap,
         image: &GrayImage,
@@ -745,8 +955,8 @@ mod tests {
         params: &Params,
     ) -> Result<Registered, String> {
         let table = ProjectionTable::new(camera, params.mosaic.resolution_m * 4.0);
-        let frame = FrameMap::new(image, camera, &table, guess, &params.mosaic, &[], None);
-        register(map, &frame, image, camera, params)
+        let frame = FrameMap::new(image, camera, &table, &params.mosaic, &[]);
+        register(map, &frame, image, camera, MAP_POSE.between(&guess), params)
     }
 
     #[test]
@@ -858,23 +1068,15 @@ mod tests {
                 Pose2::new(t.x + 0.03, t.y - 0.01, 0.005)
             }
         };
-        let maps: Vec<FrameMap> = (0..images.len())
-            .map(|i| {
-                FrameMap::new(
-                    &images[i],
-                    &camera,
-                    &table,
-                    guess(i),
-                    &params.mosaic,
-                    &[],
-                    None,
-                )
-            })
+        let maps: Vec<FrameMap> = images
+            .iter()
+            .map(|image| FrameMap::new(image, &camera, &table, &params.mosaic, &[]))
             .collect();
         let (mut errors, mut normalised) = (Vec::new(), [Vec::new(), Vec::new(), Vec::new()]);
         for a in 0..images.len() {
             for b in a + 1..(a + 3).min(images.len()) {
-                let r = register(&maps[a], &maps[b], &images[b], &camera, &params).unwrap();
+                let seed = guess(a).between(&guess(b));
+                let r = register(&maps[a], &maps[b], &images[b], &camera, seed, &params).unwrap();
                 let t = truth(a).between(&truth(b));
                 errors.push(r.from_from_to.distance(&t));
                 let [along, across, heading] = r.fit_sigma;
@@ -958,15 +1160,7 @@ mod tests {
             &vec![128u8; (frames[0].width * frames[0].height) as usize],
         );
         let table = ProjectionTable::new(&camera, params.mosaic.resolution_m * 4.0);
-        let map = FrameMap::new(
-            &flat,
-            &camera,
-            &table,
-            Pose2::new(3.0, 0.2, 0.0),
-            &params.mosaic,
-            &[],
-            None,
-        );
+        let map = FrameMap::new(&flat, &camera, &table, &params.mosaic, &[]);
         let got = register_at(&map, &flat, &camera, Pose2::new(3.5, 0.2, 0.0), &params);
         assert!(got.is_err(), "{got:?}");
     }

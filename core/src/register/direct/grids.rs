@@ -154,10 +154,10 @@ pub(super) struct Template {
     pub(super) gy: Vec<f32>,
 }
 
-/// One frame on the ceiling grid at its guessed pose, ready to be aligned with others:
-/// its pyramid, and the template pixels of each level.
+/// One frame on the ceiling grid, ready to be aligned with others: its pyramid, and the
+/// template pixels of each level. The grid's "world" is whatever frame the camera's
+/// pose is given in (the registration's is the frame's own vehicle's).
 pub struct FrameGrids {
-    pub world_from_vehicle: Pose2,
     pub world_from_camera: Pose2,
     pub(super) levels: Vec<Level>,
     pub(super) templates: Vec<Template>,
@@ -169,7 +169,6 @@ impl FrameGrids {
     /// central `patch_m` (forward, left) around the camera.
     pub fn new(
         prepared: &PreparedFrame,
-        world_from_vehicle: Pose2,
         world_from_camera: Pose2,
         r: f64,
         patch_m: [f64; 2],
@@ -212,7 +211,6 @@ impl FrameGrids {
             .map(|(level, budget)| template_of(level, &world_from_camera, patch_m, budget))
             .collect();
         FrameGrids {
-            world_from_vehicle,
             world_from_camera,
             levels,
             templates,
@@ -228,10 +226,7 @@ impl FrameGrids {
 /// [`CROP_SCALE`] of the registered patch `patch_m`, its corners on multiples of
 /// `2^(LEVELS - 1)` so that every level's pixels are the blocks of the one below.
 pub fn crop_rect(world_from_camera: &Pose2, r: f64, patch_m: [f64; 2]) -> PixelRect {
-    let half = [
-        CROP_SCALE[0] * patch_m[0] / 2.0,
-        CROP_SCALE[1] * patch_m[1] / 2.0,
-    ];
+    let half = crop_half_m(patch_m);
     let inner = box_rect([-half[0], -half[1], half[0], half[1]], world_from_camera, r);
     let step = 1i64 << (LEVELS - 1);
     let c0 = inner.c0.div_euclid(step) * step;
@@ -243,6 +238,14 @@ pub fn crop_rect(world_from_camera: &Pose2, r: f64, patch_m: [f64; 2]) -> PixelR
         width: round_up(inner.c0 + inner.width as i64 - c0).clamp(0, 1 << 14) as u32,
         height: round_up(inner.q0 + inner.height as i64 - q0).clamp(0, 1 << 14) as u32,
     }
+}
+
+/// The half-sizes (forward, left) of the crop kept of a frame registered over `patch_m`.
+pub fn crop_half_m(patch_m: [f64; 2]) -> [f64; 2] {
+    [
+        CROP_SCALE[0] * patch_m[0] / 2.0,
+        CROP_SCALE[1] * patch_m[1] / 2.0,
+    ]
 }
 
 /// About `budget` pixels of strongest gradient (L1, in grey levels per two pixels)

@@ -14,7 +14,7 @@ mod grids;
 mod rival;
 
 use grids::Level;
-pub use grids::{FrameGrids, crop_rect};
+pub use grids::{FrameGrids, crop_half_m, crop_rect};
 pub use rival::{RIVAL_COST_FLOOR, Rival, rival, scan};
 
 /// Pyramid levels: the grid's resolution and three coarser by two each.
@@ -651,7 +651,7 @@ mod tests {
         // The grid at the guess shows at `y` the ceiling point `truth · guess⁻¹ · y`.
         let ceiling_from_grid = truth * guess.inverse();
         let p = prepared([guess.x, guess.y], |y| ceiling_from_grid.transform(y));
-        FrameGrids::new(&p, guess, guess, 0.01, [4.0, 3.0])
+        FrameGrids::new(&p, guess, 0.01, [4.0, 3.0])
     }
 
     #[test]
@@ -713,7 +713,7 @@ mod tests {
                 yy + lin[1][0] * dx + lin[1][1] * dy,
             ]
         });
-        let image = FrameGrids::new(&p, guess, guess, 0.01, [4.0, 3.0]);
+        let image = FrameGrids::new(&p, guess, 0.01, [4.0, 3.0]);
         let aligned = align(&map, &image, Warp::IDENTITY, LEVELS - 1).unwrap();
         let misfit = affine_misfit(&map, &image, &aligned).unwrap();
         // b(x) = a(x + d(x)): d's linear part is the one the image was drawn with,
@@ -748,7 +748,7 @@ mod tests {
                 let [.., m] = mesh(ceiling_from_grid.transform(world));
                 *v = (128.0 + 60.0 * m).round() as u8;
             }
-            FrameGrids::new(&p, guess, guess, r, [3.0, 2.2])
+            FrameGrids::new(&p, guess, r, [3.0, 2.2])
         };
         let map_pose = Pose2::new(3.0, 0.2, 0.0);
         let map = frame(map_pose, map_pose);
