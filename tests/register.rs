@@ -253,3 +253,85 @@ fn the_turned_headings_are_read_within_their_sigma() {
         "{normalised_rms:.2} sigma RMS"
     );
 }
+
+/// The sample's reference poses, bit for bit, and its registration summary, from a
+/// build of `survey` into `out`.
+fn built_into(
+    survey: &Survey,
+    out: &std::path::Path,
+) -> (
+    Vec<Option<[u64; 3]>>,
+    timtam_core::register::RegistrationSummary,
+    Vec<String>,
+) {
+    let report = timtam_core::pipeline::build_map(
+        survey,
+        &Params::default(),
+        out,
+        &mut |_| {},
+        &AtomicBool::new(false),
+    )
+    .unwrap();
+    let bits = report
+        .poses
+        .world_from_vehicle
+        .iter()
+        .map(|p| p.map(|p| [p.x.to_bits(), p.y.to_bits(), p.theta.to_bits()]))
+        .collect();
+    let warnings = report
+        .poses
+        .warnings
+        .iter()
+        .map(|w| w.to_string())
+        .collect();
+    (bits, report.poses.registration.unwrap(), warnings)
+}
+
+#[test]
+fn a_rebuild_takes_the_remembered_registrations_and_gives_the_fresh_poses_bit_for_bit() {
+    use timtam_core::register::store::FILE_NAME;
+    let dir = tempfile::tempdir().unwrap();
+    let survey_dir = dir.path().join("survey");
+    timtam_tests::copy_dir(&timtam_tests::sample_survey(), &survey_dir);
+    let (map, fresh_map) = (dir.path().join("map"), dir.path().join("fresh"));
+    let survey = Survey::load(&survey_dir).unwrap();
+    let (first, summary, _) = built_into(&survey, &map);
+    assert_eq!(summary.remembered, 0);
+    assert!(summary.pairs > 100 && summary.edges > 100, "{summary:?}");
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(map.join("map.json")).unwrap()).unwrap();
+    assert_eq!(manifest["registrations"], FILE_NAME);
+    assert!(map.join(FILE_NAME).is_file());
+    // Unchanged: every pair remembered, the same poses.
+    let (again, summary_again, _) = built_into(&survey, &map);
+    assert_eq!(summary_again.remembered, summary.pairs);
+    assert_eq!(again, first);
+    // One anchor moved by 2 mm: every pair remembered (the seeds are odometry's), and
+    // the poses those of a fresh build of the moved anchor.
+    let anchors = survey_dir.join("anchors.csv");
+    let text = std::fs::read_to_string(&anchors).unwrap();
+    std::fs::write(&anchors, text.replacen("1.4988,", "1.5008,", 1)).unwrap();
+    let moved = Survey::load(&survey_dir).unwrap();
+    let (rebuilt, summary_moved, _) = built_into(&moved, &map);
+    assert_eq!(summary_moved.remembered, summary.pairs);
+    assert_ne!(rebuilt, first);
+    let (fresh, summary_fresh, _) = built_into(&moved, &fresh_map);
+    assert_eq!(summary_fresh.remembered, 0);
+    assert_eq!(rebuilt, fresh);
+    // A damaged file is not trusted: a warning names it, every pair is registered
+    // again, and the poses are the fresh ones.
+    let file = map.join(FILE_NAME);
+    let mut bytes = std::fs::read(&file).unwrap();
+    let middle = bytes.len() / 2;
+    bytes[middle] ^= 0x40;
+    std::fs::write(&file, bytes).unwrap();
+    let (damaged, summary_damaged, warnings) = built_into(&moved, &map);
+    assert_eq!(summary_damaged.remembered, 0);
+    assert!(
+        warnings
+            .iter()
+            .any(|w| w.contains(FILE_NAME) && w.contains("damaged")),
+        "{warnings:?}"
+    );
+    assert_eq!(damaged, fresh);
+}

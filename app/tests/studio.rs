@@ -618,14 +618,23 @@ fn a_disagreeing_edge_is_drawn_listed_rejected_and_the_rejection_undone() {
     h.run_steps(4);
     picture(&mut h, "studio-edges", Region::Canvas);
     let first_poses = h.state().poses.as_ref().unwrap().world_from_vehicle.clone();
+    let pairs = h
+        .state()
+        .poses
+        .as_ref()
+        .unwrap()
+        .registration
+        .as_ref()
+        .unwrap()
+        .pairs;
     // Reject it: the poses re-solve without it and the list says so. The images, the
-    // guessed poses and the parameters are unchanged, so the registrations are the
-    // last build's.
+    // seeds and the parameters are unchanged, so every registration is the last
+    // build's.
     h.get_by_label("Reject").click();
     h.run_steps(4);
     assert_eq!(h.state().project.editable.edge_reviews.len(), 1);
     settle(&mut h);
-    assert_eq!(h.state().jobs.registrations_remembered(), 1);
+    assert_eq!(h.state().jobs.registrations_remembered(), pairs);
     let rejected = slip_edge(&h);
     assert_eq!(
         rejected.review,
@@ -641,11 +650,25 @@ fn a_disagreeing_edge_is_drawn_listed_rejected_and_the_rejection_undone() {
     let back = slip_edge(&h);
     assert!(back.review.is_none() && back.disagrees(), "{back:?}");
     // With the remembered registrations, the same poses as the first solve, bit for bit.
-    assert_eq!(h.state().jobs.registrations_remembered(), 2);
+    assert_eq!(h.state().jobs.registrations_remembered(), 2 * pairs);
     assert_eq!(
         h.state().poses.as_ref().unwrap().world_from_vehicle,
         first_poses
     );
+    // An anchor added: every guessed pose moves, but the registrations' seeds are
+    // odometry's, so the re-solve registers nothing again.
+    let anchors = h.state().project.editable.anchors.len();
+    h.get_by_label("Anchor").click();
+    h.run_steps(4);
+    h.get_by_label("Map canvas").click();
+    h.run_steps(4);
+    assert_eq!(h.state().project.editable.anchors.len(), anchors + 1);
+    settle(&mut h);
+    assert_ne!(
+        h.state().poses.as_ref().unwrap().world_from_vehicle,
+        first_poses
+    );
+    assert_eq!(h.state().jobs.registrations_remembered(), 3 * pairs);
 }
 
 /// The odometry edge into the slip of [`slipping_sample`], as last solved.

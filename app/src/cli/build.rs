@@ -39,8 +39,13 @@ pub fn build(
     if let Some(r) = &poses.registration {
         let disagreeing: Vec<&timtam_core::anchors::EdgeResidual> =
             poses.edges.iter().filter(|e| e.disagrees()).collect();
+        let remembered = if r.remembered > 0 {
+            format!(", {} remembered from the last build", r.remembered)
+        } else {
+            String::new()
+        };
         eprintln!(
-            "poses: {} of {} frame pairs registered ({} loop closures, {:.1} ms a pair), {} edges, {} disagree with the rest",
+            "poses: {} of {} frame pairs registered ({} loop closures, {:.1} ms a pair{remembered}), {} edges, {} disagree with the rest",
             r.edges,
             r.pairs,
             r.loop_closures,

@@ -28,8 +28,8 @@ mod pairs;
 pub mod relief;
 pub mod store;
 
-pub use store::RegistrationStore;
 pub use pairs::candidate_pairs;
+pub use store::RegistrationStore;
 
 /// Two reference frames to register, by index into the survey's frames.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -246,7 +246,11 @@ pub fn no_match_in_vehicle(
             rings: m
                 .rings
                 .iter()
-                .map(|ring| ring.iter().map(|&p| vehicle_from_world.transform(p)).collect())
+                .map(|ring| {
+                    ring.iter()
+                        .map(|&p| vehicle_from_world.transform(p))
+                        .collect()
+                })
                 .collect(),
         })
         .filter(|m| {
@@ -328,8 +332,7 @@ pub fn register(
     {
         return Err("the best fit is at the edge of the search window".into());
     }
-    let [sigma_along, sigma_across, sigma_heading] =
-        relative_sigmas(&aligned, map, &from_from_to);
+    let [sigma_along, sigma_across, sigma_heading] = relative_sigmas(&aligned, map, &from_from_to);
     if !(sigma_along.is_finite() && sigma_across.is_finite() && sigma_heading.is_finite()) {
         return Err("featureless: the fit has no sharp minimum".into());
     }
@@ -491,7 +494,11 @@ fn affine_correction(
 /// odometry has drifted, the guessed poses' relative pose, rounded to [`SEED_STEP_M`]
 /// and [`SEED_STEP_RAD`] so that an anchor moved by millimetres leaves it, and the
 /// registration remembered for it, as they were.
-pub fn seed_of(survey: &Survey, world_from_vehicle_guess: &[Option<Pose2>], p: &Pair) -> Option<Pose2> {
+pub fn seed_of(
+    survey: &Survey,
+    world_from_vehicle_guess: &[Option<Pose2>],
+    p: &Pair,
+) -> Option<Pose2> {
     let (a, b) = (survey.frames.get(p.from)?, survey.frames.get(p.to)?);
     if !p.loop_closure
         && let (Some(oa), Some(ob)) = (a.odom, b.odom)
@@ -602,7 +609,9 @@ fn pair_keys(
                 && let Some(pose) = world_from_vehicle_guess.get(i).copied().flatten()
             {
                 let masks = no_match_in_vehicle(&survey.masks, f.level.as_deref(), &pose, camera);
-                h.part(format!("{masks:?}").as_bytes());
+                if !masks.is_empty() {
+                    h.part(format!("{masks:?}").as_bytes());
+                }
             }
             Some((i, h.finish()))
         })
@@ -636,7 +645,10 @@ pub fn register_pairs(
 ) -> RegistrationReport {
     let start = std::time::Instant::now();
     let ordered = in_registration_order(survey, pairs);
-    let flat: Vec<Pair> = ordered.iter().flat_map(|(_, ps)| ps.iter().copied()).collect();
+    let flat: Vec<Pair> = ordered
+        .iter()
+        .flat_map(|(_, ps)| ps.iter().copied())
+        .collect();
     let keys = match store {
         Some(_) => pair_keys(survey, world_from_vehicle_guess, &flat, params),
         None => vec![None; flat.len()],
@@ -732,7 +744,9 @@ fn register_afresh(
             params
                 .register
                 .flat_field
-                .then(|| flat_field::of_frames(survey, &flat_field::frames_of_camera(survey, camera)))
+                .then(|| {
+                    flat_field::of_frames(survey, &flat_field::frames_of_camera(survey, camera))
+                })
                 .flatten()
         })
         .collect();
@@ -1149,6 +1163,127 @@ mod tests {
             ..Default::default()
         };
         assert!(candidate_pairs(&survey, &guess.world_from_vehicle, &off).is_empty());
+    }
+
+    /// The sample copied where its images can be changed, with its guessed poses and a
+    /// few of its candidate pairs: six of the next frames, and two seeded as loop
+    /// closures are (the sample drives no loop).
+    fn sample_pairs() -> (tempfile::TempDir, Survey, Vec<Option<Pose2>>, Vec<Pair>) {
+        let from = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/sample-survey");
+        let dir = tempfile::tempdir().unwrap();
+        for sub in ["", "images"] {
+            std::fs::create_dir_all(dir.path().join(sub)).unwrap();
+            for entry in std::fs::read_dir(from.join(sub)).unwrap().flatten() {
+                if entry.path().is_file() {
+                    std::fs::copy(entry.path(), dir.path().join(sub).join(entry.file_name()))
+                        .unwrap();
+                }
+            }
+        }
+        let survey = Survey::load(dir.path()).unwrap();
+        let guess = crate::anchors::solve_reference_poses(
+            &survey.frames,
+            &survey.all_anchors(),
+            &Default::default(),
+        )
+        .world_from_vehicle;
+        let all = candidate_pairs(&survey, &guess, &Default::default());
+        let mut pairs: Vec<Pair> = all.iter().take(6).copied().collect();
+        pairs.extend(all.iter().skip(20).step_by(2).take(2).map(|p| Pair {
+            loop_closure: true,
+            ..*p
+        }));
+        assert_eq!(pairs.len(), 8);
+        (dir, survey, guess, pairs)
+    }
+
+    #[test]
+    fn only_the_pairs_whose_inputs_changed_are_registered_again() {
+        let (dir, mut survey, guess, pairs) = sample_pairs();
+        let params = Params::default();
+        let store = RegistrationStore::new();
+        let cancel = AtomicBool::new(false);
+        // How many pairs each call registers (not taken from the store).
+        let register = |survey: &Survey, guess: &[Option<Pose2>], params: &Params| {
+            let before = store.misses();
+            let report = register_pairs(
+                survey,
+                guess,
+                &pairs,
+                params,
+                Some(&store),
+                &|_, _| {},
+                &cancel,
+            );
+            (store.misses() - before, report)
+        };
+        let edges = |r: &RegistrationReport| format!("{:?} {:?}", r.edges, r.failed);
+        let (computed, fresh) = register(&survey, &guess, &params);
+        assert_eq!((computed, fresh.remembered), (8, 0));
+        assert!(fresh.edges.len() >= 6, "{:?}", fresh.failed);
+        // Unchanged: every pair remembered, the report bit for bit the fresh one's, in
+        // the same order.
+        let (computed, again) = register(&survey, &guess, &params);
+        assert_eq!((computed, again.remembered), (0, 8));
+        assert_eq!(edges(&again), edges(&fresh));
+        let without = register_pairs(&survey, &guess, &pairs, &params, None, &|_, _| {}, &cancel);
+        assert_eq!(edges(&without), edges(&fresh));
+        // An anchor moved by 2 mm (every guessed pose moves): the next frames are seeded
+        // by odometry and the loop closures by rounded guesses, so nothing is
+        // registered again.
+        let mut anchors = survey.all_anchors();
+        anchors[0].pose.x += 0.002;
+        let moved =
+            crate::anchors::solve_reference_poses(&survey.frames, &anchors, &Default::default())
+                .world_from_vehicle;
+        assert_ne!(moved, guess);
+        assert_eq!(register(&survey, &moved, &params).0, 0);
+        // A parameter changed: every pair again.
+        let mut other = params.clone();
+        other.register.affine = !other.register.affine;
+        assert_eq!(register(&survey, &guess, &other).0, 8);
+        // An image changed on disk under the same name: its pairs only.
+        let changed = pairs[0].to;
+        let image = dir.path().join(&survey.frames[changed].image);
+        let mut bytes = std::fs::read(&image).unwrap();
+        let last = bytes.len() - 3;
+        bytes[last] ^= 1;
+        std::fs::write(&image, bytes).unwrap();
+        let with_it = pairs
+            .iter()
+            .filter(|p| p.from == changed || p.to == changed)
+            .count();
+        assert!(with_it >= 2);
+        assert_eq!(register(&survey, &guess, &params).0, with_it);
+        // A no-match mask over one frame's footprint: that frame's pairs only.
+        let masked = pairs[4].from;
+        let at = guess[masked].unwrap();
+        let ring = vec![
+            [at.x - 0.2, at.y - 0.2],
+            [at.x + 0.2, at.y - 0.2],
+            [at.x + 0.2, at.y + 0.2],
+            [at.x - 0.2, at.y + 0.2],
+            [at.x - 0.2, at.y - 0.2],
+        ];
+        survey.data.masks.push(crate::survey::Mask {
+            kind: crate::survey::MaskKind::NoMatch,
+            level: None,
+            rings: vec![ring],
+        });
+        let camera = &survey.manifest.cameras[0];
+        let near_it = |i: usize| {
+            !no_match_in_vehicle(&survey.masks, None, &guess[i].unwrap(), camera).is_empty()
+        };
+        assert!(near_it(masked));
+        let expected = pairs
+            .iter()
+            .filter(|p| near_it(p.from) || near_it(p.to))
+            .count();
+        assert!(expected >= 2 && expected < 8, "{expected}");
+        assert_eq!(register(&survey, &guess, &params).0, expected);
+        // The camera changed: every pair of it (the sample has one).
+        survey.data.manifest.cameras[0].ceiling_distance_m += 0.01;
+        assert_eq!(register(&survey, &guess, &params).0, 8);
     }
 
     #[test]

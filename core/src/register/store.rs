@@ -94,10 +94,8 @@ impl RegistrationStore {
         let (Ok(entries), Ok(used)) = (self.entries.lock(), self.used.lock()) else {
             return encode(&[]);
         };
-        let mut kept: Vec<(&Key, &Outcome)> = entries
-            .iter()
-            .filter(|(k, _)| used.contains(*k))
-            .collect();
+        let mut kept: Vec<(&Key, &Outcome)> =
+            entries.iter().filter(|(k, _)| used.contains(*k)).collect();
         kept.sort_by(|a, b| a.0.cmp(b.0));
         encode(&kept)
     }
@@ -354,7 +352,10 @@ struct Reader<'a> {
 impl<'a> Reader<'a> {
     fn take(&mut self, n: usize) -> Result<&'a [u8], Option<&'static str>> {
         let end = self.at.checked_add(n).ok_or(Some("truncated entry"))?;
-        let out = self.bytes.get(self.at..end).ok_or(Some("truncated entry"))?;
+        let out = self
+            .bytes
+            .get(self.at..end)
+            .ok_or(Some("truncated entry"))?;
         self.at = end;
         Ok(out)
     }
@@ -437,7 +438,10 @@ mod tests {
             b[at] ^= 0x10;
             std::fs::write(&path, &b).unwrap();
             assert!(
-                matches!(RegistrationStore::load(&path), Err(StoreError::Corrupt { .. })),
+                matches!(
+                    RegistrationStore::load(&path),
+                    Err(StoreError::Corrupt { .. })
+                ),
                 "byte {at}"
             );
         }
