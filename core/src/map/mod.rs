@@ -62,6 +62,10 @@ pub struct MapLevel {
     pub tiles: Option<TileIndex>,
 }
 
+/// The file a build's registrations are remembered in (`registrations` in `map.json`,
+/// written by [`crate::register::store`]).
+pub const REGISTRATIONS_FILE: &str = "registrations.bin";
+
 /// `map.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MapManifest {
@@ -246,8 +250,8 @@ pub fn write_map_of_runs(
         runs: runs.to_vec(),
         registrations: extra
             .iter()
-            .any(|(name, _)| *name == crate::register::store::FILE_NAME)
-            .then(|| crate::register::store::FILE_NAME.to_string()),
+            .any(|(name, _)| *name == REGISTRATIONS_FILE)
+            .then(|| REGISTRATIONS_FILE.to_string()),
     };
     let json = serde_json::to_string_pretty(&manifest).map_err(|e| {
         FormatError::invalid(

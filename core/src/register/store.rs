@@ -18,7 +18,7 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// The file a map keeps its registrations in, named by `registrations` in `map.json`.
-pub const FILE_NAME: &str = "registrations.bin";
+pub const FILE_NAME: &str = crate::map::REGISTRATIONS_FILE;
 /// The file's first bytes: its format and version.
 pub const MAGIC: &[u8; 24] = b"timtam-registrations/1\n\0";
 /// Part of every key: a registration computed by another version of the engine is not
