@@ -1279,7 +1279,7 @@ mod tests {
             .iter()
             .filter(|p| near_it(p.from) || near_it(p.to))
             .count();
-        assert!(expected >= 2 && expected < 8, "{expected}");
+        assert!((2..8).contains(&expected), "{expected}");
         assert_eq!(register(&survey, &guess, &params).0, expected);
         // The camera changed: every pair of it (the sample has one).
         survey.data.manifest.cameras[0].ceiling_distance_m += 0.01;

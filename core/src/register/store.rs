@@ -385,7 +385,7 @@ mod tests {
 
     fn outcome(k: u8) -> (Key, Outcome) {
         let key = [k; 32];
-        if k % 2 == 0 {
+        if k.is_multiple_of(2) {
             (key, Err(format!("ambiguous: {k}")))
         } else {
             (
@@ -397,11 +397,11 @@ mod tests {
                     sigma_rad: 1e-4,
                     confidence: 0.71,
                     score: 3.25,
-                    depth_step: (k % 3 == 0).then_some(DepthStep {
+                    depth_step: k.is_multiple_of(3).then_some(DepthStep {
                         metres: -0.01,
                         sigma_m: 0.002,
                     }),
-                    searched: k % 5 == 0,
+                    searched: k.is_multiple_of(5),
                     fit_sigma: [1e-4, 2e-5, 3e-5],
                 }),
             )
