@@ -162,7 +162,7 @@ pub fn build_map(
     });
     let poses_csv = poses_csv(survey, &poses);
     let graph_csv = pose_graph_csv(&poses);
-    let registrations = (poses.registration.is_some()).then(|| store.encode_used());
+    let registrations = poses.registration.is_some().then(|| store.encode_used());
     let manifest = write_map(
         out,
         &mut built,
