@@ -10,6 +10,8 @@
 //! - [`pipeline`], [`report`]: the jobs a user runs end to end and the reports they write.
 //! - [`runs`]: maps from several runs: registering a later run to the map, extension,
 //!   change.
+//! - [`plan`]: the mine plan (DXF) and the mine grid (`control.csv`), and the
+//!   trajectory checked against the plan.
 //! - [`export`]: GeoJSON, g2o and Rerun recordings for other tools.
 //! - [`simulate`]: a deterministic survey simulator (ceiling texture, mine, runs, Wi-Fi).
 //! - [`geometry`], [`error`], [`io`], [`imageio`], [`rng`]: shared foundations.
@@ -32,6 +34,7 @@ pub mod markers;
 pub mod mosaic;
 pub mod params;
 pub mod pipeline;
+pub mod plan;
 pub mod plots;
 pub mod preprocess;
 pub mod provenance;

@@ -14,6 +14,8 @@ const GREY: Rgb = [200, 200, 200];
 /// where `linear_x`) and a linear y axis.
 struct Axes {
     linear_x: bool,
+    /// Ticks of a linear x axis (empty: the y axis's).
+    x_ticks: Vec<f64>,
     left: i64,
     top: i64,
     width: i64,
@@ -56,7 +58,12 @@ impl Axes {
             decade *= 10.0;
         }
         if self.linear_x {
-            for &t in y_ticks {
+            let x_ticks = if self.x_ticks.is_empty() {
+                y_ticks
+            } else {
+                &self.x_ticks
+            };
+            for &t in x_ticks {
                 let (x, _) = self.px(t, self.y_min);
                 c.line(x, self.top, x, self.top + self.height, GREY);
                 let label = format!("{t:.1}");
@@ -100,6 +107,7 @@ fn canvas_with_title(title: &str) -> (Canvas, Axes) {
     c.text(90, 16, title, 3, BLACK);
     let axes = Axes {
         linear_x: false,
+        x_ticks: Vec::new(),
         left: 90,
         top: 70,
         width: 770,
@@ -259,6 +267,89 @@ pub fn reliability(
         axes.left + 20,
         axes.top + 20,
     );
+    c.save_png(path)
+}
+
+/// Round tick values from `lo` to `hi`, about `count` of them.
+fn ticks(lo: f64, hi: f64, count: usize) -> Vec<f64> {
+    let raw = (hi - lo).abs().max(1e-9) / count.max(1) as f64;
+    let magnitude = 10f64.powf(raw.log10().floor());
+    let step = [1.0, 2.0, 5.0, 10.0]
+        .iter()
+        .map(|m| m * magnitude)
+        .find(|s| *s >= raw)
+        .unwrap_or(10.0 * magnitude);
+    let mut t = (lo / step).ceil() * step;
+    let mut out = Vec::new();
+    while t <= hi + step * 1e-9 && out.len() < 4 * count + 2 {
+        out.push(if t.abs() < step * 1e-9 { 0.0 } else { t });
+        t += step;
+    }
+    out
+}
+
+/// A signed offset (metres) against the distance along a route (metres), one series of
+/// points per level, with `half_width_m` dashed either side of zero.
+pub fn offset_along_route(
+    path: &Path,
+    title: &str,
+    series: &[(String, Vec<[f64; 2]>)],
+    half_width_m: f64,
+) -> crate::error::Result<()> {
+    let (mut c, mut axes) = canvas_with_title(title);
+    let along = series
+        .iter()
+        .flat_map(|(_, p)| p.iter().map(|p| p[0]))
+        .fold(1.0f64, f64::max);
+    let largest = series
+        .iter()
+        .flat_map(|(_, p)| p.iter().map(|p| p[1].abs()))
+        .fold(half_width_m * 1.3, f64::max)
+        .max(0.01);
+    axes.linear_x = true;
+    axes.x_min = 0.0;
+    axes.x_max = along;
+    axes.y_min = -largest;
+    axes.y_max = largest;
+    axes.x_ticks = ticks(0.0, along, 8);
+    axes.draw(
+        &mut c,
+        "ALONG THE ROUTE (M)",
+        "OFFSET, LEFT + (M)",
+        &ticks(-largest, largest, 6),
+    );
+    let (x0, _) = axes.px(0.0, 0.0);
+    let (x1, _) = axes.px(along, 0.0);
+    for w in [-half_width_m, half_width_m] {
+        let (_, y) = axes.px(0.0, w);
+        for xx in (x0..x1).step_by(12) {
+            c.line(xx, y, (xx + 6).min(x1), y, RED);
+        }
+    }
+    let (_, y_zero) = axes.px(0.0, 0.0);
+    c.line(x0, y_zero, x1, y_zero, BLACK);
+    let colours = [BLUE, GREEN, ORANGE, [148, 103, 189], [140, 86, 75]];
+    let mut entries: Vec<(String, Rgb)> = Vec::new();
+    for (i, (name, points)) in series.iter().enumerate() {
+        let colour = colours[i % colours.len()];
+        let mut last: Option<(i64, i64, f64)> = None;
+        for p in points {
+            let (x, y) = axes.px(p[0], p[1]);
+            // Joined where the route runs on; a jump along it (another run) breaks it.
+            if let Some((lx, ly, la)) = last
+                && p[0] >= la
+                && p[0] - la < 5.0
+            {
+                c.line(lx, ly, x, y, colour);
+            }
+            c.dot(x, y, 2, colour);
+            last = Some((x, y, p[0]));
+        }
+        entries.push((name.to_uppercase(), colour));
+    }
+    entries.push(("GALLERY HALF-WIDTH".into(), RED));
+    let refs: Vec<(&str, Rgb)> = entries.iter().map(|(n, c)| (n.as_str(), *c)).collect();
+    legend(&mut c, &refs, axes.left + 20, axes.top + 20);
     c.save_png(path)
 }
 

@@ -2,6 +2,7 @@
 //! anchors, Wi-Fi and pose-graph files. [`Survey::load`] reads and validates all of it;
 //! [`SurveyData::write`] writes it back. See `docs/src/formats/survey.md` for the format.
 
+pub mod control;
 pub mod curation;
 mod g2o;
 pub mod levels;
@@ -11,6 +12,7 @@ mod read;
 pub(crate) mod table;
 mod write;
 
+pub use control::ControlPoint;
 pub use curation::{Exclusion, Mask, MaskKind};
 pub use g2o::{G2oGraph, G2oVertex, parse_g2o, write_g2o};
 pub use levels::gallery_levels;
@@ -200,6 +202,8 @@ pub struct SurveyData {
     pub masks: Vec<Mask>,
     /// Surveyed fiducial markers on the ceiling (`markers.csv`).
     pub markers: Vec<Marker>,
+    /// Points known in the survey's frame and the mine grid (`control.csv`).
+    pub control: Vec<ControlPoint>,
 }
 
 /// A loaded survey log: its content, its folder, and what was wrong but not fatal.
@@ -286,6 +290,10 @@ impl Survey {
         let path = root.join("markers.csv");
         if path.exists() {
             data.markers = markers::read_markers(&path, &data.frames)?;
+        }
+        let path = root.join("control.csv");
+        if path.exists() {
+            data.control = control::read_control(&path)?;
         }
         let path = root.join("exclusions.csv");
         if path.exists() {

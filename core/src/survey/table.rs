@@ -251,9 +251,10 @@ const ELEVATION: Range = Range {
 /// (a name means the same in every file); `None` for columns without one.
 pub fn range_of(column: &str) -> Option<Range> {
     Some(match column {
-        "x" | "y" | "odom_x" | "odom_y" | "coarse_x" | "coarse_y" | "gt_x" | "gt_y" => COORDINATE,
+        "x" | "y" | "odom_x" | "odom_y" | "coarse_x" | "coarse_y" | "gt_x" | "gt_y" | "grid_e"
+        | "grid_n" => COORDINATE,
         "theta" | "odom_theta" | "coarse_theta" | "gt_theta" => HEADING,
-        "z" | "z_min" | "z_max" | "gt_z" => ELEVATION,
+        "z" | "z_min" | "z_max" | "gt_z" | "grid_z" => ELEVATION,
         // Seconds: Unix time in seconds is about 1.7e9; nanoseconds are refused.
         "time_s" => Range {
             min: -1e11,

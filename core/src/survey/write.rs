@@ -103,6 +103,9 @@ impl SurveyData {
         if !self.markers.is_empty() {
             super::markers::write_markers(&root.join("markers.csv"), &self.markers)?;
         }
+        if !self.control.is_empty() {
+            super::control::write_control(&root.join("control.csv"), &self.control)?;
+        }
         self.write_curation(root)
     }
 
