@@ -6,6 +6,9 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+#[path = "cli/plan.rs"]
+mod plan;
+
 fn timtam() -> Command {
     Command::new(env!("CARGO_BIN_EXE_timtam"))
 }

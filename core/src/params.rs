@@ -267,6 +267,25 @@ impl Default for ChangeParams {
     }
 }
 
+/// The survey-to-grid transform's model (spec §4.9, v3; `--rigid-grid`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GridModel {
+    /// Rotation, translation and scale: the least-squares 2-D similarity.
+    #[default]
+    Similarity,
+    /// Rotation and translation, the scale held at 1.
+    Rigid,
+}
+
+/// The mine grid (spec §4.9, v3): how `control.csv` is fitted.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GridParams {
+    /// Default `similarity`; `rigid` holds the scale at 1.
+    pub model: GridModel,
+}
+
 /// Wi-Fi path-loss model (spec §4.6).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -337,6 +356,7 @@ pub struct Params {
     pub wifi: WifiParams,
     pub register: RegisterParams,
     pub change: ChangeParams,
+    pub grid: GridParams,
 }
 
 impl Params {
@@ -398,6 +418,7 @@ impl Params {
         match key {
             "refine.score" => Some(&["paper_sad", "zncc"]),
             "refine.confidence" => Some(&["ratio", "calibrated"]),
+            "grid.model" => Some(&["similarity", "rigid"]),
             _ => None,
         }
     }

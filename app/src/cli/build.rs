@@ -10,8 +10,12 @@ pub fn build(
     out: &std::path::Path,
     params: Option<&std::path::Path>,
     max_level_pixels: Option<u64>,
+    rigid_grid: bool,
 ) -> Result<()> {
-    let params = with_level_limit(load_params(params)?, max_level_pixels)?;
+    let params = with_grid(
+        with_level_limit(load_params(params)?, max_level_pixels)?,
+        rigid_grid,
+    );
     let survey = load_survey(survey_path)?;
     let bar = progress_bar("building mosaic");
     let cancel = AtomicBool::new(false);
@@ -127,9 +131,13 @@ pub fn build_runs(
     out: &std::path::Path,
     params: Option<&std::path::Path>,
     max_level_pixels: Option<u64>,
+    rigid_grid: bool,
 ) -> Result<()> {
     use timtam_core::runs;
-    let params = with_level_limit(load_params(params)?, max_level_pixels)?;
+    let params = with_grid(
+        with_level_limit(load_params(params)?, max_level_pixels)?,
+        rigid_grid,
+    );
     let surveys: Vec<timtam_core::Survey> = survey_paths
         .iter()
         .map(|p| load_survey(p))
@@ -264,7 +272,18 @@ fn show_progress(bar: &indicatif::ProgressBar, p: &timtam_core::mosaic::BuildPro
 }
 
 /// One line per level of the map written.
+/// The parameters with `--rigid-grid` in place of `grid.model`.
+fn with_grid(mut params: timtam_core::params::Params, rigid: bool) -> timtam_core::params::Params {
+    if rigid {
+        params.grid.model = timtam_core::params::GridModel::Rigid;
+    }
+    params
+}
+
 fn print_levels(m: &timtam_core::map::MapManifest) {
+    if let Some(g) = &m.grid {
+        super::plan::print_grid(g);
+    }
     for level in &m.levels {
         eprintln!(
             "level {}: {} frames, {}x{} px at {} m/px",

@@ -42,11 +42,12 @@ pub fn rrd(
 }
 
 /// `timtam export-geotiff`.
-pub fn geotiff(map_dir: &Path, out: Option<&Path>) -> Result<()> {
+pub fn geotiff(map_dir: &Path, out: Option<&Path>, grid: bool) -> Result<()> {
     let map = timtam_core::map::Map::load(map_dir)?;
+    let transform = super::plan::map_grid(&map, grid)?;
     let out = out.unwrap_or(map_dir);
     let bar = progress_bar("writing GeoTIFF layers");
-    let written = export::geotiff::write_map(&map, out, &|done, total| {
+    let written = export::geotiff::write_map(&map, out, transform.as_ref(), &|done, total| {
         bar.set_length(total);
         bar.set_position(done);
     })?;
@@ -55,26 +56,50 @@ pub fn geotiff(map_dir: &Path, out: Option<&Path>) -> Result<()> {
         println!("wrote {}", path.display());
     }
     println!(
-        "{} GeoTIFF layers in the CRS \"{}\", nodata 0, validity as the mask",
+        "{} GeoTIFF layers in the CRS \"{}\", nodata 0, validity as the mask{}",
         written.len(),
-        export::geotiff::CRS_NAME
+        if transform.is_some() {
+            export::geotiff::GRID_CRS_NAME
+        } else {
+            export::geotiff::CRS_NAME
+        },
+        if transform.is_some() {
+            ", a .tfw world file beside each"
+        } else {
+            ""
+        }
     );
     Ok(())
 }
 
-pub fn geojson(survey_path: &Path, out: &Path, results: Option<&Path>) -> Result<()> {
+/// The `results` of a `timtam refine` or `timtam eval` JSON.
+pub fn read_results(path: &Path) -> Result<Vec<timtam_core::pipeline::QueryResult>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let doc: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
+    serde_json::from_value(doc["results"].clone())
+        .with_context(|| format!("{}: no `results` of timtam refine or eval", path.display()))
+}
+
+pub fn geojson(
+    survey_path: &Path,
+    out: &Path,
+    results: Option<&Path>,
+    grid: Option<timtam_core::params::GridModel>,
+) -> Result<()> {
     let survey = load_survey(survey_path)?;
-    let results: Vec<timtam_core::pipeline::QueryResult> = match results {
-        Some(p) => {
-            let text =
-                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            let doc: serde_json::Value = serde_json::from_str(&text)
-                .with_context(|| format!("{}: not JSON", p.display()))?;
-            serde_json::from_value(doc["results"].clone()).with_context(|| {
-                format!("{}: no `results` of timtam refine or eval", p.display())
-            })?
-        }
-        None => Vec::new(),
+    let results = results.map(read_results).transpose()?.unwrap_or_default();
+    let grid = match grid {
+        Some(model) => Some(
+            timtam_core::plan::grid::survey_grid(&survey, model)?.with_context(|| {
+                format!(
+                    "--grid: {} has no control.csv to fit the mine grid with",
+                    survey_path.display()
+                )
+            })?,
+        ),
+        None => None,
     };
     let poses = solve_reference_poses(
         &survey.frames,
@@ -87,6 +112,11 @@ pub fn geojson(survey_path: &Path, out: &Path, results: Option<&Path>) -> Result
         &results,
         &timtam_core::survey::gallery_levels(&survey, &poses.world_from_vehicle),
     );
+    let mut layers = layers;
+    if let Some(g) = &grid {
+        super::plan::print_grid(g);
+        export::layers_in_grid(&mut layers, &g.transform);
+    }
     export::write_geojson(out, &layers)?;
     let counts: Vec<String> = layers
         .iter()

@@ -10,6 +10,7 @@ mod build;
 mod eval;
 mod export;
 mod info;
+mod plan;
 mod refine;
 mod rssi;
 mod simulate;
@@ -237,6 +238,52 @@ enum Command {
         /// parameter `mosaic.max_level_pixels`, 1e9).
         #[arg(long = "max-level-pixels")]
         max_level_pixels: Option<u64>,
+        /// Fit the mine grid through `control.csv` with the scale held at 1 (rotation
+        /// and translation only; the parameter `grid.model` = `rigid`).
+        #[arg(long = "rigid-grid")]
+        rigid_grid: bool,
+    },
+    /// Measure a map's reference poses (and applied queries) against the centrelines
+    /// of the mine plan, in the mine grid: RMSE, signed offsets per level, the
+    /// stretches off the plan, and a PNG of the offset along the route beside OUT.
+    #[command(
+        name = "plan-check",
+        after_help = "Example:\n  timtam plan-check /tmp/map --json /tmp/plan-check.json --plan mine.dxf"
+    )]
+    PlanCheck {
+        /// A map folder written by `timtam build`.
+        map: PathBuf,
+        /// Where to write the check (JSON; the plot `<stem>_offset.png` beside it).
+        #[arg(long)]
+        json: PathBuf,
+        /// The plan (ASCII DXF in the mine grid; default: the survey's `plan.dxf`).
+        /// Layer kinds and levels from `<stem>.json` or `plan.json` beside it.
+        #[arg(long)]
+        plan: Option<PathBuf>,
+        /// A `timtam refine` or `timtam eval` JSON whose applied queries to check too.
+        #[arg(long)]
+        results: Option<PathBuf>,
+        /// The gallery's half-width beyond which the route is off the plan (default:
+        /// half the widest gallery of the level in `galleries.csv`, else 2.5 m).
+        #[arg(long = "half-width-m", value_parser = number_in(0.01, 1000.0, "m"))]
+        half_width_m: Option<f64>,
+    },
+    /// Write a map as an ASCII DXF (R2013) for the mine's planning software:
+    /// trajectories, anchors, markers, changes and each level's mapped outline on the
+    /// TIMTAM_* layers.
+    #[command(
+        name = "export-dxf",
+        after_help = "Example:\n  timtam export-dxf /tmp/map --out /tmp/map.dxf --grid"
+    )]
+    ExportDxf {
+        /// A map folder written by `timtam build`.
+        map: PathBuf,
+        /// The `.dxf` file to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// In the mine grid `map.json` records (from the survey's `control.csv`).
+        #[arg(long)]
+        grid: bool,
     },
     /// What a map folder holds and was built from (surveys with content hashes,
     /// curation, version), and whether the surveys on disk still match it.
@@ -334,6 +381,12 @@ enum Command {
         /// A `timtam refine` or `timtam eval` JSON whose results to include.
         #[arg(long)]
         results: Option<PathBuf>,
+        /// In the mine grid, fitted through the survey's `control.csv`.
+        #[arg(long)]
+        grid: bool,
+        /// With --grid: hold the grid's scale at 1.
+        #[arg(long = "rigid-grid", requires = "grid")]
+        rigid_grid: bool,
     },
     /// Write a built map's layers as GeoTIFFs for GIS (`OUT/LEVEL/mosaic.tif`,
     /// `weight.tif`): the mine's local engineering CRS in metres, nodata 0, and the
@@ -345,6 +398,10 @@ enum Command {
         /// The folder to write into (default: the map folder, beside the PNG layers).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// In the mine grid `map.json` records (a rotated geotransform, and a `.tfw`
+        /// world file beside each GeoTIFF).
+        #[arg(long)]
+        grid: bool,
     },
     /// Write the anchored reference trajectory and the pose graph as g2o
     /// (`OUT/trajectory.g2o`, `OUT/pose_graph.g2o`).
@@ -451,18 +508,38 @@ pub fn run() -> Result<()> {
             out,
             params,
             max_level_pixels,
+            rigid_grid,
         }) => match surveys.as_slice() {
-            [survey] if initial_poses.is_empty() => {
-                build::build(survey, &out, params.as_deref(), max_level_pixels)
-            }
+            [survey] if initial_poses.is_empty() => build::build(
+                survey,
+                &out,
+                params.as_deref(),
+                max_level_pixels,
+                rigid_grid,
+            ),
             _ => build::build_runs(
                 &surveys,
                 &initial_poses,
                 &out,
                 params.as_deref(),
                 max_level_pixels,
+                rigid_grid,
             ),
         },
+        Some(Command::PlanCheck {
+            map,
+            json,
+            plan: plan_file,
+            results,
+            half_width_m,
+        }) => plan::plan_check(
+            &map,
+            &json,
+            plan_file.as_deref(),
+            results.as_deref(),
+            half_width_m,
+        ),
+        Some(Command::ExportDxf { map, out, grid }) => plan::export_dxf(&map, &out, grid),
         Some(Command::Rssi {
             survey,
             json,
@@ -478,9 +555,22 @@ pub fn run() -> Result<()> {
             survey,
             out,
             results,
-        }) => export::geojson(&survey, &out, results.as_deref()),
+            grid,
+            rigid_grid,
+        }) => export::geojson(
+            &survey,
+            &out,
+            results.as_deref(),
+            grid.then_some(if rigid_grid {
+                timtam_core::params::GridModel::Rigid
+            } else {
+                timtam_core::params::GridModel::Similarity
+            }),
+        ),
         Some(Command::ExportG2o { survey, out }) => export::g2o(&survey, &out),
-        Some(Command::ExportGeotiff { map, out }) => export::geotiff(&map, out.as_deref()),
+        Some(Command::ExportGeotiff { map, out, grid }) => {
+            export::geotiff(&map, out.as_deref(), grid)
+        }
         Some(Command::ImportG2o { file, out }) => export::import_g2o(&file, out.as_deref()),
         Some(Command::RssiFit {
             survey,

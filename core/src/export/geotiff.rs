@@ -15,6 +15,9 @@ use std::path::{Path, PathBuf};
 /// The CRS's name, as GDAL reports it (`LOCAL_CS["…"]`).
 pub const CRS_NAME: &str = "timtam local mine grid (metres, north up)";
 
+/// The CRS's name in the mine grid that `control.csv` fixes (`--grid`).
+pub const GRID_CRS_NAME: &str = "mine grid (easting, northing; metres) through control.csv";
+
 /// Rows per compressed strip.
 const ROWS_PER_STRIP: u32 = 16;
 
@@ -27,6 +30,42 @@ pub struct LevelPngs<'a> {
     /// World position of the upper-left pixel's upper-left corner.
     pub x_min: f64,
     pub y_max: f64,
+    /// Written in the mine grid through this transform (a rotated geotransform, with a
+    /// `.tfw` world file beside each layer) instead of the survey's frame.
+    pub grid: Option<crate::plan::GridTransform>,
+}
+
+impl LevelPngs<'_> {
+    /// The geotransform from raster space (column, row; pixel corners) to the CRS:
+    /// `[a, b, c, d, e, f]` with `X = a col + b row + c`, `Y = d col + e row + f`.
+    pub fn geotransform(&self) -> [f64; 6] {
+        let r = self.resolution_m;
+        match &self.grid {
+            None => [r, 0.0, self.x_min, 0.0, -r, self.y_max],
+            Some(t) => {
+                let [a, b, c, d, e, f] = t.affine();
+                [
+                    a * r,
+                    -b * r,
+                    a * self.x_min + b * self.y_max + c,
+                    d * r,
+                    -e * r,
+                    d * self.x_min + e * self.y_max + f,
+                ]
+            }
+        }
+    }
+
+    /// The layer's world file (`A, D, B, E, C, F`, C and F at the upper-left pixel's
+    /// centre), in the CRS its GeoTIFF is in.
+    pub fn world_file(&self) -> String {
+        let [a, b, c, d, e, f] = self.geotransform();
+        format!(
+            "{a}\n{d}\n{b}\n{e}\n{}\n{}\n",
+            c + 0.5 * a + 0.5 * b,
+            f + 0.5 * d + 0.5 * e
+        )
+    }
 }
 
 /// Writes every level of `map` into `out` (`LEVEL/mosaic.tif`, `LEVEL/weight.tif`,
@@ -35,6 +74,7 @@ pub struct LevelPngs<'a> {
 pub fn write_map(
     map: &crate::map::Map,
     out: &Path,
+    grid: Option<&crate::plan::GridTransform>,
     progress: &dyn Fn(u64, u64),
 ) -> Result<Vec<PathBuf>> {
     let mut written = Vec::new();
@@ -53,6 +93,7 @@ pub fn write_map(
             resolution_m: level.resolution_m,
             x_min: level.x_min,
             y_max: level.y_max,
+            grid: grid.copied(),
         };
         let dir = out.join(crate::map::level_dir_name(&level.level));
         let rows = &|n: u64| progress(done + n, total);
@@ -70,6 +111,12 @@ pub fn write_level(level: &LevelPngs, out_dir: &Path, rows: &dyn Fn(u64)) -> Res
     let weight = out_dir.join("weight.tif");
     let height = u64::from(write_layer(level, Layer::Mosaic, &mosaic, rows)?);
     write_layer(level, Layer::Weight, &weight, &|n| rows(height + n))?;
+    if level.grid.is_some() {
+        let world_file = level.world_file();
+        for tif in [&mosaic, &weight] {
+            crate::io::write_atomic(&tif.with_extension("tfw"), world_file.as_bytes())?;
+        }
+    }
     Ok([mosaic, weight])
 }
 
@@ -318,7 +365,14 @@ fn strip_fields(strips: &[(u64, u32)]) -> [(u16, Values); 2] {
 
 fn image_ifd(level: &LevelPngs, w: u32, h: u32, bits: u16, strips: &[(u64, u32)]) -> Ifd {
     let [offsets, counts] = strip_fields(strips);
-    let citation = format!("{CRS_NAME}|");
+    let citation = format!(
+        "{}|",
+        if level.grid.is_some() {
+            GRID_CRS_NAME
+        } else {
+            CRS_NAME
+        }
+    );
     // GeoKeyDirectory: version 1.1.0; model user-defined (an engineering CRS), pixels
     // are areas, the citation names it, linear unit metre (EPSG 9001).
     let keys: Vec<u16> = vec![
@@ -343,7 +397,28 @@ fn image_ifd(level: &LevelPngs, w: u32, h: u32, bits: u16, strips: &[(u64, u32)]
         1,
         9001,
     ];
-    Ifd(vec![
+    // North up: a pixel scale and a tie point; in the grid, rotated: the model
+    // transformation's 4 x 4 matrix (GDAL reads either).
+    let [a, b, c, d, e, f] = level.geotransform();
+    let placement = match level.grid {
+        None => vec![
+            (
+                33550,
+                Values::Double(vec![level.resolution_m, level.resolution_m, 0.0]),
+            ),
+            (
+                33922,
+                Values::Double(vec![0.0, 0.0, 0.0, level.x_min, level.y_max, 0.0]),
+            ),
+        ],
+        Some(_) => vec![(
+            34264,
+            Values::Double(vec![
+                a, b, 0.0, c, d, e, 0.0, f, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0,
+            ]),
+        )],
+    };
+    let mut fields = vec![
         (254, Values::Long(vec![0])),
         (256, Values::Long(vec![w])),
         (257, Values::Long(vec![h])),
@@ -356,18 +431,14 @@ fn image_ifd(level: &LevelPngs, w: u32, h: u32, bits: u16, strips: &[(u64, u32)]
         counts,
         (284, Values::Short(vec![1])),
         (339, Values::Short(vec![1])),
-        (
-            33550,
-            Values::Double(vec![level.resolution_m, level.resolution_m, 0.0]),
-        ),
-        (
-            33922,
-            Values::Double(vec![0.0, 0.0, 0.0, level.x_min, level.y_max, 0.0]),
-        ),
+    ];
+    fields.extend(placement);
+    fields.extend([
         (34735, Values::Short(keys)),
         (34737, Values::Ascii(citation)),
         (42113, Values::Ascii("0".into())),
-    ])
+    ]);
+    Ifd(fields)
 }
 
 /// The internal mask GDAL reads: a 1-bit transparency mask of the same size.

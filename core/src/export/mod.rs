@@ -2,8 +2,10 @@
 //! points and results (local metric coordinates); g2o of the anchored reference
 //! trajectory and of the pose graph; Rerun recordings ([`rerun`]). The mosaic layers go
 //! to GIS with the world files `map::write_map` writes beside them, or as GeoTIFFs with
-//! their CRS, nodata and mask ([`geotiff`]).
+//! their CRS, nodata and mask ([`geotiff`]). The map for the mine's planning software as
+//! DXF ([`dxf`]); GeoJSON and GeoTIFF also in the mine grid ([`layers_in_grid`]).
 
+pub mod dxf;
 pub mod geotiff;
 #[cfg(feature = "rerun")]
 pub mod rerun;
@@ -191,6 +193,49 @@ pub fn geojson_layers(
             }),
         })
         .collect()
+}
+
+/// The `crs` member of a GeoJSON in the mine grid (`--grid`).
+pub fn grid_crs() -> Value {
+    json!({
+        "type": "name",
+        "properties": {
+            "name": "LOCAL_CS[\"mine grid through control.csv\",LOCAL_DATUM[\"mine grid\",0],UNIT[\"metre\",1],AXIS[\"easting\",EAST],AXIS[\"northing\",NORTH]]"
+        }
+    })
+}
+
+/// The layers moved into the mine grid: every coordinate through `grid_from_survey`
+/// (heights kept), every `theta` turned by the grid's rotation, and the grid's CRS.
+pub fn layers_in_grid(layers: &mut [GeoJsonLayer], grid: &crate::plan::GridTransform) {
+    fn coordinates(v: &mut Value, grid: &crate::plan::GridTransform) {
+        let Value::Array(items) = v else { return };
+        if items.first().is_some_and(Value::is_number) {
+            if let (Some(x), Some(y)) = (items[0].as_f64(), items.get(1).and_then(Value::as_f64))
+            {
+                let [e, n] = grid.grid_from_survey([x, y]);
+                items[0] = json!(e);
+                items[1] = json!(n);
+            }
+        } else {
+            for item in items {
+                coordinates(item, grid);
+            }
+        }
+    }
+    for layer in layers {
+        let doc = &mut layer.document;
+        doc["crs"] = grid_crs();
+        let Some(features) = doc["features"].as_array_mut() else {
+            continue;
+        };
+        for f in features {
+            coordinates(&mut f["geometry"]["coordinates"], grid);
+            if let Some(theta) = f["properties"]["theta"].as_f64() {
+                f["properties"]["theta"] = json!(grid.heading_in_grid(theta));
+            }
+        }
+    }
 }
 
 /// Writes each layer as `dir/<name>.geojson`, each file atomically; returns the paths.

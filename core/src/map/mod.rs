@@ -14,8 +14,10 @@ use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+mod poses;
 mod runs;
 
+pub use poses::MapPose;
 pub use runs::{AnchorCounts, Change, RegistrationCounts, RunEntry};
 
 pub const MAP_FORMAT: &str = "timtam-map/1";
@@ -91,6 +93,10 @@ pub struct MapManifest {
     /// [`crate::register::store`]), which a rebuild into this folder reuses.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub registrations: Option<String>,
+    /// The survey-to-grid transform fitted through the survey's `control.csv` (spec
+    /// §4.9, v3); absent: the grid is the survey's own frame.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grid: Option<crate::plan::GridFit>,
 }
 
 /// A world file: pixel size and the world position of the upper-left pixel's centre.
@@ -168,11 +174,13 @@ pub fn write_map(
         extra,
         &[],
         &[],
+        None,
     )
 }
 
-/// [`write_map`] for a map of several runs: `map.json` gets `runs` and `changes`, and
-/// each level a `change` layer.
+/// [`write_map`] for a map of several runs (`map.json` gets `runs` and `changes`, and
+/// each level a `change` layer), and with the survey-to-grid transform where the
+/// survey has one.
 #[allow(clippy::too_many_arguments)]
 pub fn write_map_of_runs(
     dir: &Path,
@@ -184,6 +192,7 @@ pub fn write_map_of_runs(
     extra: &[(&str, &[u8])],
     runs: &[RunEntry],
     changes: &[Change],
+    grid: Option<&crate::plan::GridFit>,
 ) -> Result<MapManifest> {
     let transaction = crate::io::FolderTransaction::begin(dir)?;
     let staging = transaction.path().to_path_buf();
@@ -252,6 +261,7 @@ pub fn write_map_of_runs(
             .iter()
             .any(|(name, _)| *name == REGISTRATIONS_FILE)
             .then(|| REGISTRATIONS_FILE.to_string()),
+        grid: grid.cloned(),
     };
     let json = serde_json::to_string_pretty(&manifest).map_err(|e| {
         FormatError::invalid(

@@ -4,7 +4,7 @@
 
 use crate::anchors::ReferencePoses;
 use crate::error::FormatError;
-use crate::map::{MapManifest, write_map};
+use crate::map::MapManifest;
 use crate::mosaic::{BuildError, BuildOptions, BuildProgress, BuiltMap, build_mosaics};
 use crate::params::Params;
 use crate::survey::{Role, SkippedFrame, Survey};
@@ -12,6 +12,7 @@ use std::path::Path;
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
+pub mod plan;
 mod poses;
 mod queries;
 
@@ -131,6 +132,7 @@ pub fn build_map(
     cancel: &AtomicBool,
 ) -> Result<BuildReport, JobError> {
     let start = Instant::now();
+    let grid = crate::plan::grid::survey_grid(survey, params.grid.model)?;
     let (store, store_warning) = crate::register::store::beside_map(out);
     let (mut built, mut poses) =
         build_in_memory_with(survey, params, Some(&store), on_frame, cancel)?;
@@ -163,7 +165,7 @@ pub fn build_map(
     let poses_csv = poses_csv(survey, &poses);
     let graph_csv = pose_graph_csv(&poses);
     let registrations = poses.registration.is_some().then(|| store.encode_used());
-    let manifest = write_map(
+    let manifest = crate::map::write_map_of_runs(
         out,
         &mut built,
         &survey.root.display().to_string(),
@@ -181,6 +183,9 @@ pub fn build_map(
                 .map(|b| (crate::register::store::FILE_NAME, b)),
         )
         .collect::<Vec<_>>(),
+        &[],
+        &[],
+        grid.as_ref(),
     )?;
     Ok(BuildReport {
         manifest,

@@ -236,7 +236,7 @@ pub fn plot_offsets(path: &std::path::Path, check: &PlanCheck) -> crate::error::
     crate::plots::offset_along_route(
         path,
         &format!(
-            "OFFSET FROM THE PLAN'S CENTRELINE (RMSE {:.3} M)",
+            "OFFSET FROM THE CENTRELINE: RMSE {:.3} M",
             check.trajectory.rmse_m
         ),
         &series,

@@ -174,6 +174,25 @@ pub fn fit_grid(points: &[ControlPoint], rigid: bool) -> Result<GridFit, GridErr
     })
 }
 
+/// The grid of a survey: its `control.csv` fitted with `model`; `None` where it has no
+/// control points. A fit that cannot be a survey in metres is an error naming the file.
+pub fn survey_grid(
+    survey: &crate::survey::Survey,
+    model: crate::params::GridModel,
+) -> crate::error::Result<Option<GridFit>> {
+    if survey.control.is_empty() {
+        return Ok(None);
+    }
+    fit_grid(&survey.control, model == crate::params::GridModel::Rigid)
+        .map(Some)
+        .map_err(|e| {
+            crate::error::FormatError::invalid(
+                crate::error::Location::file(survey.root.join("control.csv")),
+                e.to_string(),
+            )
+        })
+}
+
 /// The closed-form least-squares fit (Umeyama's, in two dimensions), on coordinates
 /// taken about their centroids so that seven-digit northings lose no precision.
 fn fit_transform(points: &[ControlPoint], rigid: bool) -> Result<GridTransform, GridError> {

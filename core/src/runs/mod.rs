@@ -395,6 +395,11 @@ pub fn build_runs_map(
         .first()
         .map(|i| i.survey.root.display().to_string())
         .unwrap_or_default();
+    // The map's world frame is the first run's: its control points give the grid.
+    let grid = match inputs.first() {
+        Some(i) => crate::plan::grid::survey_grid(i.survey, params.grid.model)?,
+        None => None,
+    };
     let manifest = crate::map::write_map_of_runs(
         out,
         &mut build.built,
@@ -409,6 +414,7 @@ pub fn build_runs_map(
         ],
         &entries,
         &build.changes,
+        grid.as_ref(),
     )?;
     Ok(RunsReport {
         manifest,
