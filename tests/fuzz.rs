@@ -62,6 +62,22 @@ fn regressions(target: Target) -> Vec<Vec<u8>> {
             br#"{"format":"timtam-map/1","levels":[{"layers":{"mosaic":"../../x.png"}}]}"#.to_vec(),
         ],
         Target::G2o => vec![b"EDGE_SE2 0 9 1 0 0 1 0 0 1 0 1\n".to_vec()],
+        Target::PlanDxf => {
+            let entities = |body: &str| format!("0\nSECTION\n2\nENTITIES\n{body}0\nENDSEC\n0\nEOF\n").into_bytes();
+            vec![
+                // A block that inserts itself, and a wide array of copies.
+                b"0\nSECTION\n2\nBLOCKS\n0\nBLOCK\n2\nB\n0\nINSERT\n2\nB\n70\n100\n71\n100\n0\nLINE\n10\n0\n20\n0\n11\n1\n21\n0\n0\nENDBLK\n0\nENDSEC\n0\nSECTION\n2\nENTITIES\n0\nINSERT\n2\nB\n0\nENDSEC\n0\nEOF\n".to_vec(),
+                // An arc of a kilometre's radius with a chord error of a centimetre, and
+                // one far beyond any grid.
+                entities("0\nCIRCLE\n8\nCL\n10\n0\n20\n0\n40\n99999999\n0\nARC\n8\nCL\n10\n0\n20\n0\n40\n1e300\n"),
+                entities("0\nLWPOLYLINE\n8\nCL\n90\n999999999\n10\n0\n20\n0\n42\n1e308\n10\n1\n20\n0\n"),
+                b"AutoCAD Binary DXF\r\n\x1a\x00".to_vec(),
+            ]
+        }
+        Target::ControlCsv => vec![
+            b"point_id,x,y,grid_e,grid_n\nA,0,0,0,0\nB,1e-300,0,1e7,0\n".to_vec(),
+            b"point_id,x,y,grid_e,grid_n\nA,0,0,0,0\nB,5,0,0,5e-324\n".to_vec(),
+        ],
         _ => Vec::new(),
     }
 }

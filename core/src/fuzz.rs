@@ -33,10 +33,13 @@ pub enum Target {
     WeightLayer,
     ExclusionsCsv,
     MasksGeojson,
+    ControlCsv,
+    /// The mine plan, read and checked against the fixture's map.
+    PlanDxf,
 }
 
 impl Target {
-    pub const ALL: [Target; 15] = [
+    pub const ALL: [Target; 17] = [
         Target::SurveyJson,
         Target::FramesCsv,
         Target::AnchorsCsv,
@@ -52,6 +55,8 @@ impl Target {
         Target::WeightLayer,
         Target::ExclusionsCsv,
         Target::MasksGeojson,
+        Target::ControlCsv,
+        Target::PlanDxf,
     ];
 
     /// The target's name: the cargo-fuzz target and the corpus folder.
@@ -72,6 +77,8 @@ impl Target {
             Target::WeightLayer => "weight_layer",
             Target::ExclusionsCsv => "exclusions_csv",
             Target::MasksGeojson => "masks_geojson",
+            Target::ControlCsv => "control_csv",
+            Target::PlanDxf => "plan_dxf",
         }
     }
 
@@ -102,6 +109,8 @@ impl Target {
             Target::WeightLayer => "map/L1/weight.png",
             Target::ExclusionsCsv => "survey/exclusions.csv",
             Target::MasksGeojson => "survey/masks.geojson",
+            Target::ControlCsv => "survey/control.csv",
+            Target::PlanDxf => "survey/plan.dxf",
         }
     }
 }
@@ -140,6 +149,10 @@ const MASKS_GEOJSON: &str = r#"{"type": "FeatureCollection", "features": [
   "geometry": {"type": "Polygon", "coordinates": [[[0.9, -0.5], [1.1, -0.5], [1.1, 0.5], [0.9, 0.5], [0.9, -0.5]],
    [[0.95, -0.1], [0.95, 0.1], [1.05, 0.1], [1.05, -0.1], [0.95, -0.1]]]}}]}
 "#;
+const CONTROL_CSV: &str = "point_id,x,y,grid_e,grid_n\nA,0,0,500000,7000000\nB,1.5,0.02,500001.4271,7000000.4624\nC,0.75,1.5,500000.2732,7000001.6546\nD,0,-1.5,500000.4433,6999998.567\n";
+/// A plan in the grid of `CONTROL_CSV`: a centreline (LWPOLYLINE with a bulge), walls
+/// (LINE, ARC), a CIRCLE, a block inserted twice, a TEXT it does not read.
+const PLAN_DXF: &str = "0\nSECTION\n2\nTABLES\n0\nTABLE\n2\nLAYER\n0\nLAYER\n2\nL1_CL\n70\n0\n0\nENDTAB\n0\nENDSEC\n0\nSECTION\n2\nBLOCKS\n0\nBLOCK\n2\nBOLT\n10\n0\n20\n0\n0\nCIRCLE\n8\n0\n10\n0\n20\n0\n40\n0.05\n0\nENDBLK\n0\nENDSEC\n0\nSECTION\n2\nENTITIES\n0\nLWPOLYLINE\n8\nL1_CL\n90\n3\n70\n0\n10\n499999.9\n20\n6999999.97\n10\n500000.8\n20\n7000000.25\n42\n0.1\n10\n500001.5\n20\n7000000.5\n0\nLINE\n8\nWALL_L1\n10\n499999.5\n20\n7000001\n11\n500001\n21\n7000001.5\n0\nARC\n8\nWALL_L1\n10\n500000\n20\n7000000\n40\n2\n50\n10\n51\n80\n0\nINSERT\n8\nBOLTS\n2\nBOLT\n10\n500000.5\n20\n7000000.5\n70\n2\n44\n0.5\n0\nTEXT\n8\nNOTES\n10\n500000\n20\n7000000\n1\nD1\n0\nENDSEC\n0\nEOF\n";
 const GALLERIES_CSV: &str = "gallery,z_min,z_max,width_m\ng1,-5,5,10\n";
 const ACCESS_POINTS_CSV: &str = "bssid,x,y,z,normal_x,normal_y,gallery,rssi_d0_dbm,eta\naa:bb:cc:00:00:01,0,-2,1,0,1,g1,-38,2.1\naa:bb:cc:00:00:02,2,2,1,0,-1,g1,,\n";
 const RSSI_CSV: &str = "time_s,bssid,rssi_dbm,gt_x,gt_y,gt_z\n4,aa:bb:cc:00:00:01,-45,0.75,0,0\n4,aa:bb:cc:00:00:02,-50,0.75,0,0\n5,aa:bb:cc:00:00:02,-47,1.2,0,0\n5,ff:ff:ff:00:00:09,-60,1.2,0,0\n";
@@ -194,6 +207,8 @@ impl Scratch {
             ("edges.csv", EDGES_CSV),
             ("exclusions.csv", EXCLUSIONS_CSV),
             ("masks.geojson", MASKS_GEOJSON),
+            ("control.csv", CONTROL_CSV),
+            ("plan.dxf", PLAN_DXF),
         ] {
             write(&survey.join(name), text.as_bytes())?;
         }
@@ -281,6 +296,27 @@ impl Scratch {
                     }
                 }
                 Outcome::Accepted
+            }
+            Target::ControlCsv => {
+                let survey = match Survey::load_with(&self.root.join("survey"), ImageCheck::None) {
+                    Ok(s) => s,
+                    Err(e) => return Outcome::Refused(e.to_string()),
+                };
+                match crate::plan::grid::survey_grid(&survey, params.grid.model) {
+                    Ok(_) => Outcome::Accepted,
+                    Err(e) => Outcome::Refused(e.to_string()),
+                }
+            }
+            Target::PlanDxf => {
+                let checked = Map::load(&self.root.join("map")).and_then(|map| {
+                    let plan = crate::plan::Plan::load(&self.root.join(target.file()))?;
+                    crate::pipeline::plan::check_map_against_plan(&map, &plan, None, None)?;
+                    crate::export::dxf::content_of_map(&map)
+                });
+                match checked {
+                    Ok(_) => Outcome::Accepted,
+                    Err(e) => Outcome::Refused(e.to_string()),
+                }
             }
             _ => {
                 let dir = if target == Target::G2o {

@@ -17,6 +17,9 @@ pub const MAX_COORDINATE: f64 = 1e8;
 pub const MAX_DEPTH: usize = 16;
 /// At most this many vertices in all after flattening and block expansion.
 pub const MAX_POINTS: usize = 20_000_000;
+/// Block expansion visits at most this many entities in all (arrays of blocks of arrays
+/// multiply).
+pub const MAX_VISITS: usize = 10_000_000;
 /// An arc is cut into at most this many chords.
 const MAX_ARC_SEGMENTS: usize = 100_000;
 /// A MINSERT array has at most this many copies.
@@ -146,6 +149,7 @@ pub fn parse_dxf(path: &Path, bytes: &[u8]) -> Result<DxfDrawing> {
     let mut expander = Expander {
         blocks: &blocks,
         points: 0,
+        visits: 0,
         path,
         drawing: &mut drawing,
     };
@@ -562,6 +566,7 @@ impl Affine {
 struct Expander<'a> {
     blocks: &'a BTreeMap<String, Vec<Entity>>,
     points: usize,
+    visits: usize,
     path: &'a Path,
     drawing: &'a mut DxfDrawing,
 }
@@ -574,6 +579,13 @@ impl Expander<'_> {
         insert_layer: Option<&str>,
         depth: usize,
     ) -> Result<()> {
+        self.visits += 1;
+        if self.visits > MAX_VISITS {
+            return Err(FormatError::invalid(
+                Location::line(self.path, entity.line),
+                format!("the plan's blocks expand to more than {MAX_VISITS} entities"),
+            ));
+        }
         // Entities on layer 0 inside a block take the layer of the INSERT.
         let layer = match insert_layer {
             Some(l) if entity.layer == "0" => l,
@@ -694,6 +706,10 @@ fn flatten_poly(vertices: &[([f64; 2], f64)], closed: bool, tolerance: f64) -> V
                 continue;
             }
             let radius = chord / (2.0 * (angle / 2.0).sin().abs());
+            // A bulge of a near-full turn puts the arc beyond any grid: drawn straight.
+            if !(radius <= MAX_COORDINATE) {
+                continue;
+            }
             let mid = [(p[0] + next[0]) / 2.0, (p[1] + next[1]) / 2.0];
             // The centre lies off the chord's midpoint, to the left for anticlockwise.
             // cos(θ/2) < 0 past a half turn: the centre is then across the chord.

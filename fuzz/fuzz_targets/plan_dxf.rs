@@ -1,0 +1,2 @@
+#![no_main]
+timtam_fuzz::fuzz_target_for!("plan_dxf");
