@@ -1671,3 +1671,144 @@ fn a_run_without_coarse_estimates_registers_from_a_start_placed_by_hand() {
     settle(&mut h);
     assert_eq!(outcome(&h), Some((false, false, 0)));
 }
+
+/// The sample survey with a mine grid and a plan: `control.csv` from four true
+/// positions in a rotated grid with seven-digit northings, and `plan.dxf` drawing each
+/// gallery's centreline and walls, its layers' kinds and levels given in `plan.json`.
+fn sample_with_plan(folder: &Path) {
+    use std::fmt::Write as _;
+    let _ = std::fs::remove_dir_all(folder);
+    copy_dir(&sample(), folder);
+    let grid = timtam_core::plan::GridTransform {
+        scale: 1.0,
+        rotation_rad: 0.6135,
+        e0: 478_123.456,
+        n0: 7_012_345.678,
+    };
+    let survey = timtam_core::Survey::load(folder).unwrap();
+    let reference: Vec<&timtam_core::Frame> = survey
+        .frames
+        .iter()
+        .filter(|f| f.role == timtam_core::Role::Reference)
+        .collect();
+    let mut control = String::from("point_id,x,y,grid_e,grid_n,level\n");
+    for (k, i) in [0, reference.len() / 3, 2 * reference.len() / 3, reference.len() - 1]
+        .into_iter()
+        .enumerate()
+    {
+        let f = reference[i];
+        let gt = f.gt.unwrap();
+        let [e, n] = grid.grid_from_survey([gt.x, gt.y]);
+        let level = f.level.clone().unwrap_or_default();
+        writeln!(control, "CP{},{},{},{e:.4},{n:.4},{level}", k + 1, gt.x, gt.y).unwrap();
+    }
+    std::fs::write(folder.join("control.csv"), control).unwrap();
+    // Each gallery's centreline through its pose-graph nodes (the gallery's middle,
+    // which the vehicle drives off by a few decimetres), walls at its half-width.
+    let mut entities = String::new();
+    let mut kinds = serde_json::Map::new();
+    let graph = survey.graph.as_ref().unwrap();
+    for gallery in &survey.galleries {
+        let nodes: Vec<[f64; 2]> = graph
+            .nodes
+            .iter()
+            .filter(|n| n.gallery.as_deref() == Some(gallery.gallery.as_str()))
+            .map(|n| [n.position[0], n.position[1]])
+            .collect();
+        let level = match gallery.gallery.as_str() {
+            "drift_1" | "crosscut_1" => Some("L1"),
+            "drift_2" => Some("L2"),
+            _ => None,
+        };
+        let polyline = |layer: &str, side: f64, out: &mut String| {
+            writeln!(out, "0\nLWPOLYLINE\n8\n{layer}\n90\n{}\n70\n0", nodes.len()).unwrap();
+            for (i, p) in nodes.iter().enumerate() {
+                let (a, b) = (nodes[i.saturating_sub(1)], nodes[(i + 1).min(nodes.len() - 1)]);
+                let heading = (b[1] - a[1]).atan2(b[0] - a[0]);
+                let at = [p[0] - side * heading.sin(), p[1] + side * heading.cos()];
+                let [e, n] = grid.grid_from_survey(at);
+                writeln!(out, "10\n{e}\n20\n{n}").unwrap();
+            }
+        };
+        let name = gallery.gallery.to_uppercase();
+        let (cl, ribs) = (format!("{name}_CL"), format!("{name}_RIBS"));
+        polyline(&cl, 0.0, &mut entities);
+        polyline(&ribs, gallery.width_m / 2.0, &mut entities);
+        polyline(&ribs, -gallery.width_m / 2.0, &mut entities);
+        // The ramp between the levels is drawn on every level, as other.
+        let (cl_kind, rib_kind) = if level.is_some() {
+            ("centreline", "wall")
+        } else {
+            ("other", "other")
+        };
+        kinds.insert(cl, serde_json::json!({"kind": cl_kind, "level": level}));
+        kinds.insert(ribs, serde_json::json!({"kind": rib_kind, "level": level}));
+    }
+    std::fs::write(
+        folder.join("plan.dxf"),
+        format!("0\nSECTION\n2\nENTITIES\n{entities}0\nTEXT\n8\nNOTES\n1\nD1\n0\nENDSEC\n0\nEOF\n"),
+    )
+    .unwrap();
+    std::fs::write(
+        folder.join("plan.json"),
+        serde_json::json!({ "layers": kinds }).to_string(),
+    )
+    .unwrap();
+}
+
+#[test]
+fn the_mine_plan_is_drawn_under_the_map_with_the_grid_s_control_points_and_offsets() {
+    // A fixed folder: the snapshot shows no temporary path.
+    let survey = Path::new("/tmp/timtam-studio-plan");
+    sample_with_plan(survey);
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = opened_at(dir.path(), survey);
+    let start = Instant::now();
+    while h.state().mine_plan.check.is_none() {
+        assert!(start.elapsed() < Duration::from_secs(60), "the plan did not load");
+        h.step();
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    for n in h.state_mut().notifications.iter_mut() {
+        n.at -= Duration::from_secs(60);
+    }
+    let grid = h.state().mine_plan.grid.clone().expect("a grid");
+    assert_eq!(grid.control.len(), 4);
+    assert!(grid.rms_m < 1e-3 && (grid.transform.rotation_rad - 0.6135).abs() < 1e-5);
+    let check = h.state().mine_plan.check.clone().unwrap();
+    // The vehicle drives a few decimetres off the galleries' middles, inside them.
+    assert_eq!(check.trajectory.frames, 111);
+    let t = &check.trajectory;
+    assert!(t.rmse_m > 0.1 && t.rmse_m < 1.0 && t.max_abs_offset_m < 2.5, "{t:?}");
+    assert!(check.off_plan.is_empty());
+    h.get_by_label_contains("Against the centrelines");
+    h.get_by_label_contains("Grid: scale");
+    // A control point's row centres the map on it.
+    let cp2 = h.state().survey.as_ref().unwrap().control[1].clone();
+    h.get_by_label("CP2").click_accesskit();
+    h.run_steps(3);
+    assert_eq!(h.state().view.centre_in_world, cp2.point_in_survey);
+    // The cursor's readout in the grid.
+    let at = canvas_centre(&h);
+    let world = {
+        let s = h.state();
+        let rect = h.get_by_label("Map canvas").rect();
+        s.view.world_from_screen(rect, at)
+    };
+    let [e, n] = h.state().mine_plan.in_grid(world).unwrap();
+    assert!(n > 7_000_000.0 && e > 478_000.0);
+    h.state_mut().view.metres_per_point = 0.02;
+    h.run_steps(2);
+    h.get_by_label_contains("Against the centrelines").scroll_to_me();
+    h.run_steps(20);
+    h.hover_at(at);
+    h.run_steps(3);
+    picture(&mut h, "studio-plan", Region::Window);
+    // Hidden, the canvas draws no plan; File ▸ Open plan… is there.
+    h.state_mut().mine_plan.style.visible = false;
+    h.run_steps(2);
+    h.get_by_label("File").click();
+    h.run_steps(2);
+    // The menu's item beside the panel's button.
+    assert_eq!(h.get_all_by_label("Open plan…").count(), 2);
+}

@@ -23,6 +23,8 @@ pub enum Purpose {
     BagOutput,
     /// A later run of the map's mine.
     AddRun,
+    /// The mine plan (DXF).
+    OpenPlan,
 }
 
 /// What kind of path is asked for.
@@ -78,6 +80,11 @@ impl Purpose {
             ),
             Purpose::BagOutput => ("The survey folder to write", Pick::Folder, None),
             Purpose::AddRun => ("Add a later run (a survey folder)", Pick::Folder, None),
+            Purpose::OpenPlan => (
+                "Open the mine plan",
+                Pick::File,
+                Some(("DXF drawing", &["dxf"])),
+            ),
         };
         Request {
             purpose: self,
@@ -283,6 +290,7 @@ impl Studio {
             Purpose::ImportBag => self.start_bag_import(&path),
             Purpose::ImportG2o => self.import_g2o(&path),
             Purpose::AddRun => self.add_map_run(&path),
+            Purpose::OpenPlan => self.open_plan(&path),
             Purpose::BagOutput => {
                 if let Some(dialog) = &mut self.import_bag {
                     dialog.out = path.display().to_string();

@@ -11,6 +11,7 @@ pub mod focus;
 pub mod import_bag;
 pub mod jobs;
 pub mod map_runs;
+pub mod mine_plan;
 mod panels;
 pub mod project;
 pub mod session;
@@ -164,6 +165,8 @@ pub struct Studio {
     pub system_dialog: dialogs::SystemDialog,
     /// The studio's own file picker, while open.
     pub file_picker: Option<dialogs::FilePicker>,
+    /// The mine grid of the survey's control points and the plan drawn under the map.
+    pub mine_plan: mine_plan::MinePlan,
     /// The session file as last written, and when.
     saved_session: Option<session::Session>,
     session_saved_at: Option<Instant>,
@@ -226,6 +229,7 @@ impl Studio {
             dialog_backend: dialogs::DialogBackend::from_env(),
             system_dialog: dialogs::rfd_dialog,
             file_picker: None,
+            mine_plan: Default::default(),
             saved_session: None,
             session_saved_at: None,
         };
@@ -237,6 +241,11 @@ impl Studio {
     pub fn open(&mut self, path: &Path) {
         if path.extension().is_some_and(|e| e == "g2o") {
             self.import_g2o(path);
+        } else if path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("dxf"))
+        {
+            self.open_plan(path);
         } else if !path.join("survey.json").exists()
             && (timtam_core::bag::looks_like_bag(path)
                 || path.file_name().is_some_and(|n| n == "metadata.yaml"))
@@ -661,6 +670,15 @@ impl Studio {
             .position(|f| is_query(&f) && f.level == first_level)
             .or_else(|| survey.frames.iter().position(|f| is_query(&f)));
         let name = survey.manifest.name.clone();
+        self.mine_plan.survey_opened(
+            &survey,
+            self.project.editable.params.grid.model,
+            self.project.plan.as_deref(),
+        );
+        if let Some(e) = self.mine_plan.grid_error.clone() {
+            self.survey_problems.push(e);
+            self.show_problems = true;
+        }
         self.survey = Some(Arc::new(survey));
         self.notify(format!("opened survey “{name}”"));
         self.start_build(None);
@@ -677,6 +695,7 @@ impl Studio {
             *w = Some(Box::new(move || c.request_repaint()));
         }
         self.poll_jobs();
+        self.poll_plan(&ctx);
         self.handle_dropped_files(&ctx);
         self.handle_shortcuts(&ctx);
         self.advance_timeline();

@@ -155,6 +155,9 @@ pub struct Project {
     pub editable: Editable,
     #[serde(default)]
     pub runs: Vec<Run>,
+    /// The mine plan opened over the map (default: the survey's `plan.dxf`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plan: Option<PathBuf>,
 }
 
 impl Default for Project {
@@ -164,6 +167,7 @@ impl Default for Project {
             survey: None,
             editable: Editable::default(),
             runs: Vec::new(),
+            plan: None,
         }
     }
 }

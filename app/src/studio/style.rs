@@ -100,3 +100,9 @@ pub const CHANGE: Color32 = Color32::from_rgb(255, 140, 0);
 /// A later run's automatic anchor, kept; rejected or left out.
 pub const AUTOMATIC_ANCHOR: Color32 = Color32::from_rgb(80, 220, 255);
 pub const AUTOMATIC_ANCHOR_OUT: Color32 = Color32::from_rgb(150, 150, 150);
+/// The mine plan's centrelines (dashed), walls and other lines.
+pub const PLAN_CENTRELINE: Color32 = Color32::from_rgb(255, 120, 200);
+pub const PLAN_WALL: Color32 = Color32::from_rgb(170, 190, 255);
+pub const PLAN_OTHER: Color32 = Color32::from_gray(150);
+/// A control point of the mine grid, and one named suspect.
+pub const CONTROL_POINT: Color32 = Color32::from_rgb(120, 255, 200);

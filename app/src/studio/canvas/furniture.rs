@@ -71,6 +71,9 @@ pub(super) fn draw_furniture(
             .get(level)
             .and_then(|l| l.sample(w[0], w[1]));
         let mut text = format!("x {:.2} m   y {:.2} m", w[0], w[1]);
+        if let Some([e, n]) = studio.mine_plan.in_grid(w) {
+            text.push_str(&format!("   E {e:.2}  N {n:.2}"));
+        }
         if let Some((m, v, wt)) = values {
             text.push_str(&format!("   M {m}  V {}  W {wt}", v as u8));
         }

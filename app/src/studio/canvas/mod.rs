@@ -9,6 +9,7 @@ mod labels;
 mod marks;
 mod masks;
 mod overlays;
+mod plan;
 mod runs;
 mod tools;
 mod view;
@@ -185,6 +186,7 @@ pub fn canvas_ui(studio: &mut Studio, ui: &mut egui::Ui) {
     tools::tool_input(studio, &response, rect, pointer_world);
 
     overlays::draw_layers(studio, ui.ctx(), &painter, rect);
+    plan::draw_plan(studio, &painter, rect);
     masks::draw_masks(studio, &painter, rect);
     overlays::draw_overlays(studio, &painter, rect);
     furniture::draw_furniture(studio, &painter, rect, response.hover_pos());

@@ -1,5 +1,5 @@
 //! The Layers tab: the level, each layer with its opacity and colour range, the
-//! overlays, the anchors and initial poses lists, and what is selected.
+//! overlays, the mine plan, the anchors and initial poses lists, and what is selected.
 
 use super::super::display::Layer;
 use super::super::project::EditKind;
@@ -73,6 +73,8 @@ pub(super) fn layers_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
             "Changes between runs, automatic anchors",
         );
     }
+    ui.separator();
+    super::plan::plan_ui(studio, ui);
     ui.separator();
     edges_ui(studio, ui);
     if studio

@@ -122,6 +122,13 @@ pub(super) fn file_menu_ui(studio: &mut Studio, ui: &mut egui::Ui) {
         {
             studio.choose_path(Purpose::AddRun);
         }
+        if ui
+            .button("Open plan…")
+            .on_hover_text("the mine plan as ASCII DXF in the mine grid (control.csv places it)")
+            .clicked()
+        {
+            studio.choose_path(Purpose::OpenPlan);
+        }
         ui.menu_button("Recent", |ui| {
             if studio.recent.paths.is_empty() {
                 ui.label("(none yet)");

@@ -13,6 +13,7 @@ mod map_runs;
 mod marks;
 mod menu;
 mod params;
+mod plan;
 mod runs;
 mod timeline;
 mod wifi;
