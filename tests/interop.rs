@@ -463,7 +463,8 @@ fn geotiff_layers_carry_the_local_crs_nodata_and_validity_mask_gdal_reads() {
     build(&survey, dir.path());
     let map = timtam_core::map::Map::load(dir.path()).unwrap();
     let out = dir.path().join("gis");
-    let written = timtam_core::export::geotiff::write_map(&map, &out, None, &|_, _| {}).expect("writes");
+    let written =
+        timtam_core::export::geotiff::write_map(&map, &out, None, &|_, _| {}).expect("writes");
     assert_eq!(written.len(), 2 * map.manifest.levels.len());
     let mut checked = 0;
     for level in &map.manifest.levels {

@@ -1692,15 +1692,27 @@ fn sample_with_plan(folder: &Path) {
         .filter(|f| f.role == timtam_core::Role::Reference)
         .collect();
     let mut control = String::from("point_id,x,y,grid_e,grid_n,level\n");
-    for (k, i) in [0, reference.len() / 3, 2 * reference.len() / 3, reference.len() - 1]
-        .into_iter()
-        .enumerate()
+    for (k, i) in [
+        0,
+        reference.len() / 3,
+        2 * reference.len() / 3,
+        reference.len() - 1,
+    ]
+    .into_iter()
+    .enumerate()
     {
         let f = reference[i];
         let gt = f.gt.unwrap();
         let [e, n] = grid.grid_from_survey([gt.x, gt.y]);
         let level = f.level.clone().unwrap_or_default();
-        writeln!(control, "CP{},{},{},{e:.4},{n:.4},{level}", k + 1, gt.x, gt.y).unwrap();
+        writeln!(
+            control,
+            "CP{},{},{},{e:.4},{n:.4},{level}",
+            k + 1,
+            gt.x,
+            gt.y
+        )
+        .unwrap();
     }
     std::fs::write(folder.join("control.csv"), control).unwrap();
     // Each gallery's centreline through its pose-graph nodes (the gallery's middle,
@@ -1723,7 +1735,10 @@ fn sample_with_plan(folder: &Path) {
         let polyline = |layer: &str, side: f64, out: &mut String| {
             writeln!(out, "0\nLWPOLYLINE\n8\n{layer}\n90\n{}\n70\n0", nodes.len()).unwrap();
             for (i, p) in nodes.iter().enumerate() {
-                let (a, b) = (nodes[i.saturating_sub(1)], nodes[(i + 1).min(nodes.len() - 1)]);
+                let (a, b) = (
+                    nodes[i.saturating_sub(1)],
+                    nodes[(i + 1).min(nodes.len() - 1)],
+                );
                 let heading = (b[1] - a[1]).atan2(b[0] - a[0]);
                 let at = [p[0] - side * heading.sin(), p[1] + side * heading.cos()];
                 let [e, n] = grid.grid_from_survey(at);
@@ -1765,7 +1780,10 @@ fn the_mine_plan_is_drawn_under_the_map_with_the_grid_s_control_points_and_offse
     let mut h = opened_at(dir.path(), survey);
     let start = Instant::now();
     while h.state().mine_plan.check.is_none() {
-        assert!(start.elapsed() < Duration::from_secs(60), "the plan did not load");
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "the plan did not load"
+        );
         h.step();
         std::thread::sleep(Duration::from_millis(10));
     }
@@ -1779,7 +1797,10 @@ fn the_mine_plan_is_drawn_under_the_map_with_the_grid_s_control_points_and_offse
     // The vehicle drives a few decimetres off the galleries' middles, inside them.
     assert_eq!(check.trajectory.frames, 111);
     let t = &check.trajectory;
-    assert!(t.rmse_m > 0.1 && t.rmse_m < 1.0 && t.max_abs_offset_m < 2.5, "{t:?}");
+    assert!(
+        t.rmse_m > 0.1 && t.rmse_m < 1.0 && t.max_abs_offset_m < 2.5,
+        "{t:?}"
+    );
     assert!(check.off_plan.is_empty());
     h.get_by_label_contains("Against the centrelines");
     h.get_by_label_contains("Grid: scale");
@@ -1799,14 +1820,42 @@ fn the_mine_plan_is_drawn_under_the_map_with_the_grid_s_control_points_and_offse
     assert!(n > 7_000_000.0 && e > 478_000.0);
     h.state_mut().view.metres_per_point = 0.02;
     h.run_steps(2);
-    h.get_by_label_contains("Against the centrelines").scroll_to_me();
+    h.get_by_label_contains("Against the centrelines")
+        .scroll_to_me();
     h.run_steps(20);
     h.hover_at(at);
     h.run_steps(3);
     picture(&mut h, "studio-plan", Region::Window);
-    // Hidden, the canvas draws no plan; File ▸ Open plan… is there.
+    // A DXF dropped on the window replaces the plan (and shows it again).
     h.state_mut().mine_plan.style.visible = false;
+    let other = survey.join("other.dxf");
+    std::fs::write(
+        &other,
+        "0\nSECTION\n2\nENTITIES\n0\nLINE\n8\nDRIVE_CL\n10\n478120\n20\n7012340\n11\n478160\n21\n7012370\n0\nENDSEC\n0\nEOF\n",
+    )
+    .unwrap();
+    h.input_mut()
+        .dropped_files
+        .push(std::sync::Arc::new(Dropped(other.clone())));
+    let start = Instant::now();
+    while h
+        .state()
+        .mine_plan
+        .plan
+        .as_ref()
+        .is_none_or(|p| p.lines.len() != 1)
+    {
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "the dropped plan did not load"
+        );
+        h.step();
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(h.state().mine_plan.style.visible);
+    assert_eq!(h.state().project.plan.as_deref(), Some(other.as_path()));
     h.run_steps(2);
+    // File ▸ Open plan… is in the menu.
     h.get_by_label("File").click();
     h.run_steps(2);
     // The menu's item beside the panel's button.

@@ -67,7 +67,13 @@ pub fn plan_check(
         results.as_deref(),
         half_width_m,
     )
-    .with_context(|| format!("checking {} against {}", map_dir.display(), plan_file.display()))?;
+    .with_context(|| {
+        format!(
+            "checking {} against {}",
+            map_dir.display(),
+            plan_file.display()
+        )
+    })?;
     let stem = json
         .file_stem()
         .map_or("plan-check".into(), |s| s.to_string_lossy().into_owned());
@@ -81,7 +87,12 @@ pub fn plan_check(
     for w in &check.plan.warnings {
         eprintln!("warning: {w}");
     }
-    let read: Vec<String> = check.plan.read.iter().map(|(k, n)| format!("{n} {k}")).collect();
+    let read: Vec<String> = check
+        .plan
+        .read
+        .iter()
+        .map(|(k, n)| format!("{n} {k}"))
+        .collect();
     let skipped: Vec<String> = check
         .plan
         .skipped
@@ -92,7 +103,11 @@ pub fn plan_check(
         "plan {}: {} lines from {}{}",
         plan_file.display(),
         plan.lines.len(),
-        if read.is_empty() { "nothing".into() } else { read.join(", ") },
+        if read.is_empty() {
+            "nothing".into()
+        } else {
+            read.join(", ")
+        },
         if skipped.is_empty() {
             String::new()
         } else {

@@ -161,7 +161,12 @@ impl MinePlan {
                     .iter()
                     .map(|p| grid.survey_from_grid(*p))
                     .collect();
-                let mut bounds = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
+                let mut bounds = [
+                    f64::INFINITY,
+                    f64::INFINITY,
+                    f64::NEG_INFINITY,
+                    f64::NEG_INFINITY,
+                ];
                 for p in &points_in_world {
                     bounds = [
                         bounds[0].min(p[0]),

@@ -56,13 +56,22 @@ fn the_plan_check_agrees_with_numpy_and_shapely_and_ezdxf_reads_the_exported_dra
     };
     let map = tmp.path().join("map");
     let stderr = run_ok(&mut build_without_registration(&survey, &map));
-    assert!(stderr.contains("grid: scale") && stderr.contains("CP3"), "{stderr}");
+    assert!(
+        stderr.contains("grid: scale") && stderr.contains("CP3"),
+        "{stderr}"
+    );
     let manifest = read_json(&map.join("map.json"));
     let grid = &manifest["grid"];
     assert_eq!(grid["control"].as_array().map(Vec::len), Some(5), "{grid}");
 
     let json = tmp.path().join("check.json");
-    let stdout = run_stdout(timtam().arg("plan-check").arg(&map).arg("--json").arg(&json));
+    let stdout = run_stdout(
+        timtam()
+            .arg("plan-check")
+            .arg(&map)
+            .arg("--json")
+            .arg(&json),
+    );
     assert!(stdout.contains("RMSE"), "{stdout}");
     let check = read_json(&json);
     assert_eq!(check["format"], "timtam-plan-check/1");
@@ -74,12 +83,18 @@ fn the_plan_check_agrees_with_numpy_and_shapely_and_ezdxf_reads_the_exported_dra
     assert!((f(&check["grid"]["rotation_rad"]) - f(&independent["rotation_rad"])).abs() < 1e-9);
     for c in check["grid"]["control"].as_array().unwrap() {
         let id = c["point_id"].as_str().unwrap();
-        assert!((f(&c["residual_m"]) - f(&independent["control"][id])).abs() < 1e-6, "{id}");
+        assert!(
+            (f(&c["residual_m"]) - f(&independent["control"][id])).abs() < 1e-6,
+            "{id}"
+        );
     }
     // The trajectory against the centrelines: within 1 mm of shapely's distances.
     let t = &check["trajectory"];
     assert_eq!(t["frames"], independent["frames"]);
-    assert!((f(&t["rmse_m"]) - f(&independent["rmse_m"])).abs() < 1e-3, "{t} {independent}");
+    assert!(
+        (f(&t["rmse_m"]) - f(&independent["rmse_m"])).abs() < 1e-3,
+        "{t} {independent}"
+    );
     assert!((f(&t["max_abs_offset_m"]) - f(&independent["max_abs_offset_m"])).abs() < 1e-3);
     // The plan's centrelines are off the true route by a 0.12 m wave: the offsets
     // see it (an RMSE near 0.085 m on straight stretches), not a plan in the wrong place.
@@ -103,6 +118,37 @@ fn the_plan_check_agrees_with_numpy_and_shapely_and_ezdxf_reads_the_exported_dra
             .iter()
             .any(|l| l == "EMPTY_LAYER")
     );
+    // With the applied queries of a refinement.
+    let refined = tmp.path().join("refine.json");
+    run_ok(
+        timtam()
+            .arg("refine")
+            .arg(&map)
+            .arg(&survey)
+            .arg("--json")
+            .arg(&refined),
+    );
+    let applied = read_json(&refined)["results"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|r| r["applied"] == true)
+        .count();
+    assert!(applied > 10);
+    let with_queries = tmp.path().join("with-queries.json");
+    run_stdout(
+        timtam()
+            .arg("plan-check")
+            .arg(&map)
+            .arg("--json")
+            .arg(&with_queries)
+            .arg("--results")
+            .arg(&refined),
+    );
+    let q = &read_json(&with_queries)["queries"];
+    assert_eq!(q["frames"], applied, "{q}");
+    // The queries drive the same galleries: offsets of the same order as the route's.
+    assert!(f(&q["rmse_m"]) > 0.01 && f(&q["rmse_m"]) < 1.0, "{q}");
     // A gallery half-width below the wave's: the route leaves the plan in stretches.
     let narrow = tmp.path().join("narrow.json");
     run_stdout(
@@ -141,14 +187,29 @@ fn the_plan_check_agrees_with_numpy_and_shapely_and_ezdxf_reads_the_exported_dra
         "TIMTAM_CHANGES",
         "TIMTAM_EXTENT",
     ] {
-        assert!(back["layers"].as_array().unwrap().iter().any(|l| l == layer), "{layer}");
+        assert!(
+            back["layers"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|l| l == layer),
+            "{layer}"
+        );
     }
     assert_eq!(back["trajectories"], 2, "one per run and level: {back}");
     assert_eq!(back["vertices"], back["poses"]);
     assert!(f(&back["max_vertex_error_m"]) < 1e-3, "{back}");
-    let anchors = timtam_core::Survey::load(&survey).unwrap().all_anchors().len();
+    let anchors = timtam_core::Survey::load(&survey)
+        .unwrap()
+        .all_anchors()
+        .len();
     assert_eq!(back["points"]["TIMTAM_ANCHORS"], anchors, "{back}");
-    assert!(!back["closed"]["TIMTAM_EXTENT"].as_array().unwrap().is_empty());
+    assert!(
+        !back["closed"]["TIMTAM_EXTENT"]
+            .as_array()
+            .unwrap()
+            .is_empty()
+    );
 
     // GeoJSON and GeoTIFF in the grid.
     let geojson = tmp.path().join("geojson");
@@ -162,7 +223,10 @@ fn the_plan_check_agrees_with_numpy_and_shapely_and_ezdxf_reads_the_exported_dra
     );
     let anchors = read_json(&geojson.join("anchors.geojson"));
     let first = &anchors["features"][0]["geometry"]["coordinates"];
-    assert!(f(&first[1]) > 7_000_000.0 && f(&first[0]) > 478_000.0, "{first}");
+    assert!(
+        f(&first[1]) > 7_000_000.0 && f(&first[0]) > 478_000.0,
+        "{first}"
+    );
     let tif = tmp.path().join("tif");
     run_ok(
         timtam()
@@ -184,8 +248,13 @@ fn the_plan_check_agrees_with_numpy_and_shapely_and_ezdxf_reads_the_exported_dra
     let (x, y) = (x_min + r / 2.0, y_max - r / 2.0);
     let e = s * (rot.cos() * x - rot.sin() * y) + f(&grid["e0"]);
     let n = s * (rot.sin() * x + rot.cos() * y) + f(&grid["n0"]);
-    assert!((tfw[4] - e).abs() < 1e-6 && (tfw[5] - n).abs() < 1e-6, "{tfw:?}");
-    assert!((tfw[0] - s * r * rot.cos()).abs() < 1e-12 && (tfw[1] - s * r * rot.sin()).abs() < 1e-12);
+    assert!(
+        (tfw[4] - e).abs() < 1e-6 && (tfw[5] - n).abs() < 1e-6,
+        "{tfw:?}"
+    );
+    assert!(
+        (tfw[0] - s * r * rot.cos()).abs() < 1e-12 && (tfw[1] - s * r * rot.sin()).abs() < 1e-12
+    );
 }
 
 #[test]
@@ -196,10 +265,19 @@ fn bad_control_points_and_plans_are_named_and_a_map_without_a_grid_says_so() {
     let map = tmp.path().join("map");
     for (rows, what) in [
         ("A,1,0,500000,7000000\n", "at least 2"),
-        ("A,1,0,500000,7000000\nB,9,0,500008,north\n", "control.csv:3"),
+        (
+            "A,1,0,500000,7000000\nB,9,0,500008,north\n",
+            "control.csv:3",
+        ),
         ("A,1,0,500000,7000000\nA,9,0,500008,7000000\n", "twice"),
-        ("A,1,0,500000,7000000\nB,1,0,500008,7000000\n", "same survey position"),
-        ("A,1,0,500000,7000000\nB,1.2,0.1,500000.2,7000000.1\n", "too close together"),
+        (
+            "A,1,0,500000,7000000\nB,1,0,500008,7000000\n",
+            "same survey position",
+        ),
+        (
+            "A,1,0,500000,7000000\nB,1.2,0.1,500000.2,7000000.1\n",
+            "too close together",
+        ),
         // Feet: 8 m in the survey, 26.25 in the grid.
         ("A,1,0,500000,7000000\nB,9,0,500026.25,7000000\n", "scale"),
     ] {
@@ -223,7 +301,13 @@ fn bad_control_points_and_plans_are_named_and_a_map_without_a_grid_says_so() {
     );
     assert!(e.contains("--grid") && e.contains("control.csv"), "{e}");
     let json = tmp.path().join("check.json");
-    let e = run_err(timtam().arg("plan-check").arg(&map).arg("--json").arg(&json));
+    let e = run_err(
+        timtam()
+            .arg("plan-check")
+            .arg(&map)
+            .arg("--json")
+            .arg(&json),
+    );
     assert!(e.contains("plan.dxf") && e.contains("--plan"), "{e}");
     let binary = tmp.path().join("binary.dxf");
     std::fs::write(&binary, b"AutoCAD Binary DXF\r\n\x1a\x00\x01\x02").unwrap();
@@ -255,7 +339,10 @@ fn bad_control_points_and_plans_are_named_and_a_map_without_a_grid_says_so() {
         .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{stderr}");
-    assert!(stderr.contains("truncated") && stderr.contains("grid: none"), "{stderr}");
+    assert!(
+        stderr.contains("truncated") && stderr.contains("grid: none"),
+        "{stderr}"
+    );
     let check = read_json(&json);
     assert!(check["grid"].is_null());
     assert!(f(&check["levels"][0]["rmse_m"]) > 0.0);

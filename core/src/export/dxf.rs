@@ -69,10 +69,9 @@ pub fn content_of_map(map: &Map) -> Result<DxfContent> {
                 .push((a.frame_id.clone(), [a.pose.x, a.pose.y]));
         }
         for m in &survey.markers {
-            content.markers.push((
-                m.marker_id.to_string(),
-                m.world_from_marker.translation(),
-            ));
+            content
+                .markers
+                .push((m.marker_id.to_string(), m.world_from_marker.translation()));
         }
     }
     for c in map.manifest.changes.iter().flatten() {
@@ -124,7 +123,11 @@ pub fn outline(
         }
     }
     let is_in = |c: i64, q: i64| {
-        c >= 0 && q >= 0 && (c as usize) < cw && (q as usize) < ch && inside[q as usize * cw + c as usize]
+        c >= 0
+            && q >= 0
+            && (c as usize) < cw
+            && (q as usize) < ch
+            && inside[q as usize * cw + c as usize]
     };
     // Directed boundary edges between corners (column, row), with the inside on the
     // left in the world (rows run south): keyed by their start corner.
@@ -152,10 +155,7 @@ pub fn outline(
     while let Some((&start, _)) = edges.iter().next() {
         let mut corners = vec![start];
         let mut at = start;
-        loop {
-            let Some(next) = edges.get_mut(&at).and_then(Vec::pop) else {
-                break;
-            };
+        while let Some(next) = edges.get_mut(&at).and_then(Vec::pop) {
             if edges.get(&at).is_some_and(Vec::is_empty) {
                 edges.remove(&at);
             }
@@ -187,7 +187,11 @@ pub fn outline(
 
 /// Writes `content` as an ASCII DXF R2013 into `path` (atomically), in the grid where
 /// `grid` is given.
-pub fn write_dxf(path: &Path, content: &DxfContent, grid: Option<&GridTransform>) -> Result<DxfSummary> {
+pub fn write_dxf(
+    path: &Path,
+    content: &DxfContent,
+    grid: Option<&GridTransform>,
+) -> Result<DxfSummary> {
     let to = |p: [f64; 2]| grid.map_or(p, |g| g.grid_from_survey(p));
     let mut w = Writer::default();
     let mut summary = DxfSummary::default();
@@ -204,7 +208,11 @@ pub fn write_dxf(path: &Path, content: &DxfContent, grid: Option<&GridTransform>
         for (id, p) in items {
             let p = to(*p);
             w.point(layer, p);
-            w.text(layer, [p[0] + TEXT_HEIGHT_M / 2.0, p[1] + TEXT_HEIGHT_M / 2.0], id);
+            w.text(
+                layer,
+                [p[0] + TEXT_HEIGHT_M / 2.0, p[1] + TEXT_HEIGHT_M / 2.0],
+                id,
+            );
             *count += 1;
         }
     }
@@ -266,7 +274,9 @@ impl Default for Writer {
 
 /// A text value on one line: DXF has no escape for line breaks.
 fn one_line(s: &str) -> String {
-    s.chars().map(|c| if c.is_control() { ' ' } else { c }).collect()
+    s.chars()
+        .map(|c| if c.is_control() { ' ' } else { c })
+        .collect()
 }
 
 impl Writer {
@@ -469,11 +479,22 @@ mod tests {
             n0: 7_234_567.891,
         };
         let summary = write_dxf(&path, &content, Some(&grid)).unwrap();
-        assert_eq!((summary.trajectory_vertices, summary.anchors, summary.outlines), (3, 1, 1));
+        assert_eq!(
+            (
+                summary.trajectory_vertices,
+                summary.anchors,
+                summary.outlines
+            ),
+            (3, 1, 1)
+        );
         let read = crate::plan::dxf::read_dxf(&path).unwrap();
         assert!(read.warnings.is_empty(), "{:?}", read.warnings);
         assert_eq!(read.skipped.get("TEXT"), Some(&2));
-        let trajectory = read.paths.iter().find(|p| p.layer == LAYER_TRAJECTORY).unwrap();
+        let trajectory = read
+            .paths
+            .iter()
+            .find(|p| p.layer == LAYER_TRAJECTORY)
+            .unwrap();
         for (got, want) in trajectory.points.iter().zip(&content.trajectories[0].1) {
             let want = grid.grid_from_survey(*want);
             assert!((got[0] - want[0]).abs() < 1e-9 && (got[1] - want[1]).abs() < 1e-9);

@@ -211,8 +211,7 @@ pub fn layers_in_grid(layers: &mut [GeoJsonLayer], grid: &crate::plan::GridTrans
     fn coordinates(v: &mut Value, grid: &crate::plan::GridTransform) {
         let Value::Array(items) = v else { return };
         if items.first().is_some_and(Value::is_number) {
-            if let (Some(x), Some(y)) = (items[0].as_f64(), items.get(1).and_then(Value::as_f64))
-            {
+            if let (Some(x), Some(y)) = (items[0].as_f64(), items.get(1).and_then(Value::as_f64)) {
                 let [e, n] = grid.grid_from_survey([x, y]);
                 items[0] = json!(e);
                 items[1] = json!(n);

@@ -4,9 +4,9 @@
 
 use super::QueryResult;
 use crate::error::Result;
+use crate::geometry::Pose2;
 use crate::map::Map;
 use crate::plan::{PlacedPose, Plan, PlanCheck, check_against_plan};
-use crate::geometry::Pose2;
 use crate::survey::{ImageCheck, Survey, SurveyData};
 
 /// The half-width of a gallery where the survey gives no `galleries.csv`: a 5 m drift.

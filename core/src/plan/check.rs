@@ -389,7 +389,9 @@ mod tests {
     use super::*;
     use crate::plan::{PlanLayer, PlanLine};
 
-    fn plan(lines: Vec<(LayerKind, Option<&str>, Vec<[f64; 2]>)>) -> Plan {
+    type Drawn<'a> = (LayerKind, Option<&'a str>, Vec<[f64; 2]>);
+
+    fn plan(lines: Vec<Drawn>) -> Plan {
         let mut plan = Plan::default();
         for (i, (kind, level, points)) in lines.into_iter().enumerate() {
             plan.layers.push(PlanLayer {
@@ -417,9 +419,17 @@ mod tests {
     #[test]
     fn offsets_are_signed_per_level_and_off_plan_stretches_found() {
         let p = plan(vec![
-            (LayerKind::Centreline, Some("L1"), vec![[0.0, 0.0], [100.0, 0.0]]),
+            (
+                LayerKind::Centreline,
+                Some("L1"),
+                vec![[0.0, 0.0], [100.0, 0.0]],
+            ),
             (LayerKind::Wall, None, vec![[0.0, 0.3], [100.0, 0.3]]),
-            (LayerKind::Centreline, Some("L2"), vec![[0.0, 50.0], [0.0, 150.0]]),
+            (
+                LayerKind::Centreline,
+                Some("L2"),
+                vec![[0.0, 50.0], [0.0, 150.0]],
+            ),
         ]);
         let mut route: Vec<PlacedPose> = (0..20)
             .map(|i| pose(&format!("a{i}"), Some("L1"), i as f64, 0.1))
@@ -438,7 +448,10 @@ mod tests {
         assert_eq!(check.levels[2].without_centreline, 1);
         assert_eq!(check.off_plan.len(), 1);
         let s = &check.off_plan[0];
-        assert_eq!((s.from_frame.as_str(), s.to_frame.as_str(), s.frames), ("a7", "a8", 2));
+        assert_eq!(
+            (s.from_frame.as_str(), s.to_frame.as_str(), s.frames),
+            ("a7", "a8", 2)
+        );
         let expected_rmse = ((18.0 * 0.01 + 3.2f64.powi(2) + 3.4f64.powi(2) + 0.04) / 21.0).sqrt();
         assert!((check.trajectory.rmse_m - expected_rmse).abs() < 1e-12);
         assert!(check.poses[19].along_m > 18.0);
@@ -450,14 +463,20 @@ mod tests {
         let mut line = vec![[500_000.0, 7_000_000.0]];
         for _ in 0..400 {
             let last = *line.last().unwrap();
-            line.push([last[0] + rng.range(0.0, 8.0), last[1] + rng.range(-6.0, 6.0)]);
+            line.push([
+                last[0] + rng.range(0.0, 8.0),
+                last[1] + rng.range(-6.0, 6.0),
+            ]);
         }
         let index = SegmentIndex::new([line.as_slice()].into_iter());
         for k in 0..300 {
             let p = if k == 0 {
                 [0.0, 0.0]
             } else {
-                [500_000.0 + rng.range(-50.0, 3300.0), 7_000_000.0 + rng.range(-300.0, 300.0)]
+                [
+                    500_000.0 + rng.range(-50.0, 3300.0),
+                    7_000_000.0 + rng.range(-300.0, 300.0),
+                ]
             };
             let brute = line
                 .windows(2)

@@ -300,7 +300,7 @@ fn plan_view(body: &[Group]) -> Option<f64> {
         number(body, 230, 1.0),
     );
     let len = (x * x + y * y + z * z).sqrt();
-    if !(len > 0.0) || (z / len).abs() < 1.0 - 1e-9 {
+    if len.is_nan() || len <= 0.0 || (z / len).abs() < 1.0 - 1e-9 {
         return None;
     }
     Some(z.signum())
@@ -345,11 +345,17 @@ fn read_entities(
             .to_string();
         let mut vertex_run = Vec::new();
         if kind == "POLYLINE" {
-            while reader.peek().is_some_and(|g| g.code == 0 && g.value == "VERTEX") {
+            while reader
+                .peek()
+                .is_some_and(|g| g.code == 0 && g.value == "VERTEX")
+            {
                 reader.at += 1;
                 vertex_run.push(reader.body());
             }
-            if reader.peek().is_some_and(|g| g.code == 0 && g.value == "SEQEND") {
+            if reader
+                .peek()
+                .is_some_and(|g| g.code == 0 && g.value == "SEQEND")
+            {
                 reader.at += 1;
                 reader.body();
             }
@@ -359,7 +365,10 @@ fn read_entities(
             continue;
         };
         if !shape_in_range(&shape) {
-            count(&mut drawing.skipped, &format!("{kind} (coordinates out of range)"));
+            count(
+                &mut drawing.skipped,
+                &format!("{kind} (coordinates out of range)"),
+            );
             drawing.warnings.push(Warning::new(
                 &Location::line(reader.path, line),
                 format!("{kind} skipped: a coordinate beyond {MAX_COORDINATE:e} m or not finite"),
@@ -388,7 +397,13 @@ fn shape_in_range(shape: &Shape) -> bool {
             radius,
             start_rad,
             end_rad,
-        } => ok(centre[0]) && ok(centre[1]) && ok(*radius) && start_rad.is_finite() && end_rad.is_finite(),
+        } => {
+            ok(centre[0])
+                && ok(centre[1])
+                && ok(*radius)
+                && start_rad.is_finite()
+                && end_rad.is_finite()
+        }
         Shape::Insert {
             at,
             scale,
@@ -462,7 +477,11 @@ fn shape_of(
                 return None;
             }
             // 8: a 3-D polyline, in world coordinates (its plan view is x, y).
-            let sign = if flags & 8 != 0 { 1.0 } else { plan_view(body)? };
+            let sign = if flags & 8 != 0 {
+                1.0
+            } else {
+                plan_view(body)?
+            };
             let vertices = vertex_run
                 .iter()
                 .filter(|v| integer(v, 70) & 16 == 0) // spline frame control points
@@ -593,7 +612,9 @@ impl Expander<'_> {
         };
         let tolerance = CHORD_ERROR_M / world_from_local.max_scale().max(1e-12);
         let (points, closed) = match &entity.shape {
-            Shape::Poly { vertices, closed } => (flatten_poly(vertices, *closed, tolerance), *closed),
+            Shape::Poly { vertices, closed } => {
+                (flatten_poly(vertices, *closed, tolerance), *closed)
+            }
             Shape::Arc {
                 centre,
                 radius,
@@ -625,20 +646,27 @@ impl Expander<'_> {
                 let Some(content) = self.blocks.get(block) else {
                     self.drawing.warnings.push(Warning::new(
                         &Location::line(self.path, entity.line),
-                        format!("INSERT of block `{}`, which the file does not define", crate::error::shorten(block, 40)),
+                        format!(
+                            "INSERT of block `{}`, which the file does not define",
+                            crate::error::shorten(block, 40)
+                        ),
                     ));
                     return Ok(());
                 };
                 if depth >= MAX_DEPTH {
                     return Err(FormatError::invalid(
                         Location::line(self.path, entity.line),
-                        format!("blocks nest deeper than {MAX_DEPTH} (a block that inserts itself?)"),
+                        format!(
+                            "blocks nest deeper than {MAX_DEPTH} (a block that inserts itself?)"
+                        ),
                     ));
                 }
                 if columns.saturating_mul(*rows) > MAX_ARRAY {
                     return Err(FormatError::invalid(
                         Location::line(self.path, entity.line),
-                        format!("an INSERT array of {columns} × {rows} copies: more than {MAX_ARRAY}"),
+                        format!(
+                            "an INSERT array of {columns} × {rows} copies: more than {MAX_ARRAY}"
+                        ),
                     ));
                 }
                 let (s, c) = rotation_rad.sin_cos();
@@ -675,7 +703,10 @@ impl Expander<'_> {
         }
         self.drawing.paths.push(DxfPath {
             layer: layer.to_string(),
-            points: points.into_iter().map(|p| world_from_local.apply(p)).collect(),
+            points: points
+                .into_iter()
+                .map(|p| world_from_local.apply(p))
+                .collect(),
             closed,
             entity: entity.kind,
             line: entity.line,
@@ -707,7 +738,7 @@ fn flatten_poly(vertices: &[([f64; 2], f64)], closed: bool, tolerance: f64) -> V
             }
             let radius = chord / (2.0 * (angle / 2.0).sin().abs());
             // A bulge of a near-full turn puts the arc beyond any grid: drawn straight.
-            if !(radius <= MAX_COORDINATE) {
+            if radius.is_nan() || radius > MAX_COORDINATE {
                 continue;
             }
             let mid = [(p[0] + next[0]) / 2.0, (p[1] + next[1]) / 2.0];
@@ -733,8 +764,14 @@ fn flatten_poly(vertices: &[([f64; 2], f64)], closed: bool, tolerance: f64) -> V
 
 /// Points along an arc from `start` through `sweep` (signed, radians), chords within
 /// `tolerance` of the arc, both ends included.
-fn arc_points(centre: [f64; 2], radius: f64, start: f64, sweep: f64, tolerance: f64) -> Vec<[f64; 2]> {
-    if !(radius > 0.0) || !sweep.is_finite() {
+fn arc_points(
+    centre: [f64; 2],
+    radius: f64,
+    start: f64,
+    sweep: f64,
+    tolerance: f64,
+) -> Vec<[f64; 2]> {
+    if radius.is_nan() || radius <= 0.0 || !sweep.is_finite() {
         return Vec::new();
     }
     let step = if tolerance < radius {
@@ -787,7 +824,8 @@ mod tests {
             assert!((p[0].hypot(p[1]) - 10.0).abs() < 1e-9);
         }
         // Chords of a 10 m arc within 1 cm: sagitta r (1 - cos(step / 2)).
-        let step = (arc.points[1][0] - arc.points[0][0]).hypot(arc.points[1][1] - arc.points[0][1]) / 10.0;
+        let step =
+            (arc.points[1][0] - arc.points[0][0]).hypot(arc.points[1][1] - arc.points[0][1]) / 10.0;
         assert!(10.0 * (1.0 - (step / 2.0).cos()) <= CHORD_ERROR_M + 1e-9);
         assert!((arc.points.last().unwrap()[1] - 10.0).abs() < 1e-9);
         let circle = &d.paths[3];
@@ -800,8 +838,10 @@ mod tests {
     #[test]
     fn a_bulge_is_an_arc_and_a_mirrored_arc_is_mirrored() {
         // A half circle of radius 1 from (0,0) to (2,0), anticlockwise: below the chord.
-        let d = parse(&dxf("0\nLWPOLYLINE\n8\nCL\n90\n2\n10\n0\n20\n0\n42\n1\n10\n2\n20\n0\n"))
-            .unwrap();
+        let d = parse(&dxf(
+            "0\nLWPOLYLINE\n8\nCL\n90\n2\n10\n0\n20\n0\n42\n1\n10\n2\n20\n0\n",
+        ))
+        .unwrap();
         let pts = &d.paths[0].points;
         assert!(pts.len() > 10);
         for p in pts {
@@ -815,10 +855,16 @@ mod tests {
         .unwrap();
         let pts = &d.paths[0].points;
         for p in pts {
-            assert!(((p[0] + 5.0).hypot(p[1]) - 1.0).abs() < 1e-9 && p[0] <= -5.0 + 1e-9, "{p:?}");
+            assert!(
+                ((p[0] + 5.0).hypot(p[1]) - 1.0).abs() < 1e-9 && p[0] <= -5.0 + 1e-9,
+                "{p:?}"
+            );
         }
         // Tilted: not in the plan view.
-        let d = parse(&dxf("0\nCIRCLE\n8\nCL\n10\n0\n20\n0\n40\n1\n210\n1\n220\n0\n230\n1\n")).unwrap();
+        let d = parse(&dxf(
+            "0\nCIRCLE\n8\nCL\n10\n0\n20\n0\n40\n1\n210\n1\n220\n0\n230\n1\n",
+        ))
+        .unwrap();
         assert!(d.paths.is_empty() && d.skipped.get("CIRCLE") == Some(&1));
     }
 
@@ -842,7 +888,10 @@ mod tests {
         // Block point (1,0)..(2,0), base (1,0): local (0,0)..(1,0), scaled by 2, turned
         // 90 degrees, at (10,10): (10,10)..(10,12).
         let p = &d.paths[0].points;
-        assert!((p[0][0] - 10.0).abs() < 1e-12 && (p[1][1] - 12.0).abs() < 1e-12, "{p:?}");
+        assert!(
+            (p[0][0] - 10.0).abs() < 1e-12 && (p[1][1] - 12.0).abs() < 1e-12,
+            "{p:?}"
+        );
         assert!((d.paths[3].points[0][0] - 10.0).abs() < 1e-12);
         let looping = format!(
             "{}0\nSECTION\n2\nENTITIES\n0\nINSERT\n8\nX\n2\nLOOP\n10\n0\n20\n0\n0\nENDSEC\n0\nEOF\n",
@@ -854,22 +903,40 @@ mod tests {
 
     #[test]
     fn bad_files_are_reported_not_crashed_on() {
-        let e = parse_dxf(Path::new("plan.dxf"), b"AutoCAD Binary DXF\r\n\x1a\0\x00\x01")
-            .unwrap_err()
-            .to_string();
+        let e = parse_dxf(
+            Path::new("plan.dxf"),
+            b"AutoCAD Binary DXF\r\n\x1a\0\x00\x01",
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("binary DXF") && e.contains("plan.dxf"), "{e}");
         let e = parse("0\nSECTION\nx\nENTITIES\n").unwrap_err().to_string();
         assert!(e.contains("plan.dxf:3") && e.contains("group code"), "{e}");
-        let full = dxf("0\nLINE\n8\nCL\n10\n0\n20\n0\n11\n1\n21\n0\n0\nLINE\n8\nCL\n10\n0\n20\n0\n11\n1\n21\n1\n");
+        let full = dxf(
+            "0\nLINE\n8\nCL\n10\n0\n20\n0\n11\n1\n21\n0\n0\nLINE\n8\nCL\n10\n0\n20\n0\n11\n1\n21\n1\n",
+        );
         let cut = &full[..full.len() - 30];
         let d = parse(cut).unwrap();
-        assert!(d.warnings.iter().any(|w| w.to_string().contains("truncated")), "{:?}", d.warnings);
+        assert!(
+            d.warnings
+                .iter()
+                .any(|w| w.to_string().contains("truncated")),
+            "{:?}",
+            d.warnings
+        );
         assert!(!d.paths.is_empty());
-        let d = parse(&dxf("0\nLINE\n8\nCL\n10\n1e12\n20\n0\n11\n1\n21\n0\n0\nHATCH\n8\nX\n")).unwrap();
+        let d = parse(&dxf(
+            "0\nLINE\n8\nCL\n10\n1e12\n20\n0\n11\n1\n21\n0\n0\nHATCH\n8\nX\n",
+        ))
+        .unwrap();
         assert!(d.paths.is_empty());
         assert_eq!(d.skipped.get("LINE (coordinates out of range)"), Some(&1));
         assert_eq!(d.skipped.get("HATCH"), Some(&1));
-        assert!(d.warnings[0].to_string().contains("plan.dxf:5"), "{:?}", d.warnings);
+        assert!(
+            d.warnings[0].to_string().contains("plan.dxf:5"),
+            "{:?}",
+            d.warnings
+        );
         // Every prefix of a valid file reads or fails cleanly.
         for end in 0..full.len() {
             let _ = parse_dxf(Path::new("plan.dxf"), &full.as_bytes()[..end]);

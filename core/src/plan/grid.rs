@@ -157,15 +157,13 @@ pub fn fit_grid(points: &[ControlPoint], rigid: bool) -> Result<GridFit, GridErr
                 point_id: p.point_id.clone(),
                 residual_m: miss(&transform, p),
                 left_out_residual_m: left_out.map(|(r, _)| r),
-                suspect: left_out.is_some_and(|(r, spread)| {
-                    r > (SUSPECT_FACTOR * spread).max(SUSPECT_FLOOR_M)
-                }),
+                suspect: left_out
+                    .is_some_and(|(r, spread)| r > (SUSPECT_FACTOR * spread).max(SUSPECT_FLOOR_M)),
             }
         })
         .collect();
-    let rms_m = (control.iter().map(|c| c.residual_m.powi(2)).sum::<f64>()
-        / control.len() as f64)
-        .sqrt();
+    let rms_m =
+        (control.iter().map(|c| c.residual_m.powi(2)).sum::<f64>() / control.len() as f64).sqrt();
     Ok(GridFit {
         transform,
         rigid,
@@ -306,7 +304,10 @@ mod tests {
             point("A", 0.0, 0.0, &feet, [0.0; 2]),
             point("B", 30.0, 4.0, &feet, [0.0; 2]),
         ];
-        assert!(matches!(fit_grid(&pts, false), Err(GridError::Scale { .. })));
+        assert!(matches!(
+            fit_grid(&pts, false),
+            Err(GridError::Scale { .. })
+        ));
         assert_eq!(fit_grid(&pts[..1], false), Err(GridError::TooFew(1)));
     }
 }

@@ -8,7 +8,7 @@ pub mod check;
 pub mod dxf;
 pub mod grid;
 
-pub use check::{PlanCheck, PlacedPose, check_against_plan};
+pub use check::{PlacedPose, PlanCheck, check_against_plan};
 pub use grid::{GridFit, GridTransform, fit_grid};
 
 use crate::error::{FormatError, Location, Result, Warning};
@@ -155,7 +155,10 @@ impl Plan {
             .filter(|l| l.lines == 0)
             .map(|l| l.name.clone())
             .collect();
-        if !layers.iter().any(|l| l.kind == LayerKind::Centreline && l.lines > 0) {
+        if !layers
+            .iter()
+            .any(|l| l.kind == LayerKind::Centreline && l.lines > 0)
+        {
             warnings.push(format!(
                 "{}: no centreline: no layer holding lines is named with CL, CENTRE or CENTER \
                  or given \"kind\": \"centreline\" in plan.json",
@@ -194,7 +197,12 @@ impl Plan {
         let mut it = self.lines.iter().flat_map(|l| l.points_in_grid.iter());
         let first = it.next()?;
         Some(it.fold([first[0], first[1], first[0], first[1]], |b, p| {
-            [b[0].min(p[0]), b[1].min(p[1]), b[2].max(p[0]), b[3].max(p[1])]
+            [
+                b[0].min(p[0]),
+                b[1].min(p[1]),
+                b[2].max(p[0]),
+                b[3].max(p[1]),
+            ]
         }))
     }
 }
@@ -248,14 +256,23 @@ mod tests {
         )
         .unwrap();
         let plan = Plan::load(&dxf_path).unwrap();
-        assert!(plan.report.warnings.iter().any(|w| w.contains("no centreline")));
+        assert!(
+            plan.report
+                .warnings
+                .iter()
+                .any(|w| w.contains("no centreline"))
+        );
         std::fs::write(
             dir.path().join("plan.json"),
             r#"{"layers": {"DESIGN": {"kind": "centreline", "level": "L1"}, "UNUSED": {"kind": "wall"}}}"#,
         )
         .unwrap();
         let plan = Plan::load(&dxf_path).unwrap();
-        assert!(plan.report.warnings.is_empty(), "{:?}", plan.report.warnings);
+        assert!(
+            plan.report.warnings.is_empty(),
+            "{:?}",
+            plan.report.warnings
+        );
         assert_eq!(plan.lines_for(LayerKind::Centreline, Some("L1")).count(), 1);
         assert_eq!(plan.lines_for(LayerKind::Centreline, Some("L2")).count(), 0);
         assert_eq!(plan.lines_for(LayerKind::Wall, Some("L2")).count(), 1);

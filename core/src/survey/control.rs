@@ -188,9 +188,12 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("control.csv") && e.contains("at least 2"), "{e}");
-        let e = parse("control.csv", &format!("{HEADER}A,0,0,1,1\nB,0.5,0.2,1.5,1.2\n"))
-            .unwrap_err()
-            .to_string();
+        let e = parse(
+            "control.csv",
+            &format!("{HEADER}A,0,0,1,1\nB,0.5,0.2,1.5,1.2\n"),
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("too close together"), "{e}");
         let e = parse("control.csv", "point_id,x,y,grid_e\nA,0,0,1\n")
             .unwrap_err()

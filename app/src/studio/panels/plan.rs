@@ -64,8 +64,10 @@ pub(super) fn plan_ui(studio: &mut Studio, ui: &mut egui::Ui) {
 }
 
 fn file_name(path: &std::path::Path) -> String {
-    path.file_name()
-        .map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned())
+    path.file_name().map_or_else(
+        || path.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    )
 }
 
 fn key(ui: &mut egui::Ui, colour: egui::Color32, label: &str) {
@@ -85,8 +87,10 @@ fn grid_ui(studio: &mut Studio, ui: &mut egui::Ui) {
     }
     let Some(grid) = studio.mine_plan.grid.clone() else {
         ui.label(
-            RichText::new("No grid: the survey has no control.csv (the plan is taken in the survey's frame).")
-                .color(style::WEAK_TEXT),
+            RichText::new(
+                "No grid: the survey has no control.csv (the plan is taken in the survey's frame).",
+            )
+            .color(style::WEAK_TEXT),
         );
         return;
     };
@@ -176,7 +180,12 @@ fn check_ui(studio: &Studio, ui: &mut egui::Ui) {
         .iter()
         .map(|l| l.half_width_m)
         .fold(0.0f64, f64::max);
-    let colours = [style::ANCHORED, style::APPLIED, style::COARSE, style::IMPORTED];
+    let colours = [
+        style::ANCHORED,
+        style::APPLIED,
+        style::COARSE,
+        style::IMPORTED,
+    ];
     Plot::new("plan_offset")
         .height(160.0)
         .legend(Legend::default().position(egui_plot::Corner::LeftBottom))
