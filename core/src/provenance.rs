@@ -1,6 +1,7 @@
 //! What a map was built from, recorded in `map.json` (`provenance`): timtam's version,
 //! each survey's folder with a SHA-256 of the files that decide the map
-//! (`frames.csv`, `anchors.csv`, `exclusions.csv`, `masks.geojson`), and a digest of
+//! (`frames.csv`, `anchors.csv`, `exclusions.csv`, `masks.geojson`, and `control.csv`,
+//! which fixes the map's grid), and a digest of
 //! the anchors, exclusions and masks the build actually used (a studio's edits may
 //! differ from the files). [`check`] says whether the surveys on disk still match.
 
@@ -10,11 +11,12 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 /// The survey files whose content decides the map.
-pub const HASHED_FILES: [&str; 4] = [
+pub const HASHED_FILES: [&str; 5] = [
     "frames.csv",
     "anchors.csv",
     "exclusions.csv",
     "masks.geojson",
+    "control.csv",
 ];
 
 /// `map.json`'s `provenance`.

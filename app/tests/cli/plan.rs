@@ -60,6 +60,11 @@ fn the_plan_check_agrees_with_numpy_and_shapely_and_ezdxf_reads_the_exported_dra
         stderr.contains("grid: scale") && stderr.contains("CP3"),
         "{stderr}"
     );
+    let info = run_stdout(timtam().arg("info").arg(&map));
+    assert!(
+        info.contains("mine grid: scale") && info.contains("5 control points"),
+        "{info}"
+    );
     let manifest = read_json(&map.join("map.json"));
     let grid = &manifest["grid"];
     assert_eq!(grid["control"].as_array().map(Vec::len), Some(5), "{grid}");
@@ -291,6 +296,18 @@ fn bad_control_points_and_plans_are_named_and_a_map_without_a_grid_says_so() {
     }
     std::fs::remove_file(survey.join("control.csv")).unwrap();
     run_ok(&mut build_without_registration(&survey, &map));
+    // A control.csv added after the build: the map's grid is stale, and info says so.
+    std::fs::write(
+        survey.join("control.csv"),
+        "point_id,x,y,grid_e,grid_n\nA,1,0,500000,7000000\nB,9,0,500008,7000000\n",
+    )
+    .unwrap();
+    let info = run_stdout(timtam().arg("info").arg(&map));
+    assert!(
+        info.contains("mine grid: none") && info.contains("CHANGED since the build: control.csv"),
+        "{info}"
+    );
+    std::fs::remove_file(survey.join("control.csv")).unwrap();
     let e = run_err(
         timtam()
             .arg("export-dxf")
