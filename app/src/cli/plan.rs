@@ -84,7 +84,7 @@ pub fn plan_check(
     doc["plot"] = serde_json::json!(plot.file_name().map(|n| n.to_string_lossy().into_owned()));
     write_json(json, &doc)?;
     timtam_core::plan::check::plot_offsets(&plot, &check)?;
-    for w in &check.plan.warnings {
+    for w in check.plan.warnings.iter().chain(&check.warnings) {
         eprintln!("warning: {w}");
     }
     let read: Vec<String> = check

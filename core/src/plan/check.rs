@@ -106,7 +106,13 @@ pub struct PlanCheck {
     pub poses: Vec<PoseOffset>,
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub query_offsets: Vec<PoseOffset>,
+    /// What looks wrong with the check as a whole (a route nowhere near the plan).
+    pub warnings: Vec<String>,
 }
+
+/// A route whose median distance from the centrelines is beyond this (metres) is not
+/// on the plan at all: the plan is in another grid, or the grid is wrong.
+pub const FAR_FROM_PLAN_M: f64 = 1000.0;
 
 /// Measures `reference` (in route order) and `queries` against the plan's
 /// centrelines. `half_width_m` gives each level's gallery half-width.
@@ -203,7 +209,24 @@ pub fn check_against_plan(
         }
     }
     off_plan.extend(open);
+    let mut warnings = Vec::new();
+    let mut distances: Vec<f64> = poses
+        .iter()
+        .filter_map(|p| p.offset_m.map(f64::abs))
+        .collect();
+    if !distances.is_empty() {
+        distances.sort_by(f64::total_cmp);
+        let median = distances[distances.len() / 2];
+        if median > FAR_FROM_PLAN_M {
+            warnings.push(format!(
+                "the route lies a median {:.1} km from the plan's centrelines: the plan is in \
+                 another grid, or the survey's control.csv is missing or wrong",
+                median / 1000.0
+            ));
+        }
+    }
     PlanCheck {
+        warnings,
         format: PLAN_CHECK_FORMAT,
         grid: grid.cloned(),
         trajectory: OffsetStats::of(poses.iter().filter_map(|p| p.offset_m)),
@@ -455,6 +478,25 @@ mod tests {
         let expected_rmse = ((18.0 * 0.01 + 3.2f64.powi(2) + 3.4f64.powi(2) + 0.04) / 21.0).sqrt();
         assert!((check.trajectory.rmse_m - expected_rmse).abs() < 1e-12);
         assert!(check.poses[19].along_m > 18.0);
+        assert!(check.warnings.is_empty());
+        // The same plan read in a seven-digit grid without the grid: a warning.
+        let far: Vec<PlacedPose> = route
+            .iter()
+            .map(|p| PlacedPose {
+                world_from_vehicle: Pose2::new(
+                    p.world_from_vehicle.x + 500_000.0,
+                    p.world_from_vehicle.y,
+                    0.0,
+                ),
+                ..p.clone()
+            })
+            .collect();
+        let check = check_against_plan(&p, None, &far, None, &|_| 2.5);
+        assert!(
+            check.warnings[0].contains("control.csv"),
+            "{:?}",
+            check.warnings
+        );
     }
 
     #[test]

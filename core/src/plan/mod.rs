@@ -155,6 +155,15 @@ impl Plan {
             .filter(|l| l.lines == 0)
             .map(|l| l.name.clone())
             .collect();
+        let stray = stray_lines(&lines);
+        if stray > 0 {
+            warnings.push(format!(
+                "{}: {stray} line{} more than {STRAY_KM} km from the rest of the plan (stray \
+                 entities, or a drawing in two grids?)",
+                file.display(),
+                if stray == 1 { " lies" } else { "s lie" }
+            ));
+        }
         if !layers
             .iter()
             .any(|l| l.kind == LayerKind::Centreline && l.lines > 0)
@@ -205,6 +214,30 @@ impl Plan {
             ]
         }))
     }
+}
+
+/// A line farther than this from the median of the plan's lines is stray.
+pub const STRAY_KM: f64 = 100.0;
+
+/// How many lines lie more than [`STRAY_KM`] from the median of all lines' first points.
+fn stray_lines(lines: &[PlanLine]) -> usize {
+    let firsts: Vec<[f64; 2]> = lines
+        .iter()
+        .filter_map(|l| l.points_in_grid.first().copied())
+        .collect();
+    if firsts.len() < 3 {
+        return 0;
+    }
+    let median = |k: usize| {
+        let mut v: Vec<f64> = firsts.iter().map(|p| p[k]).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let centre = [median(0), median(1)];
+    firsts
+        .iter()
+        .filter(|p| (p[0] - centre[0]).hypot(p[1] - centre[1]) > STRAY_KM * 1000.0)
+        .count()
 }
 
 /// The layer-kinds file of a plan drawing, if there is one.
@@ -278,6 +311,21 @@ mod tests {
         assert_eq!(plan.lines_for(LayerKind::Wall, Some("L2")).count(), 1);
         assert_eq!(plan.report.empty_layers, ["UNUSED"]);
         assert_eq!(plan.extent(), Some([0.0, 0.0, 5.0, 2.0]));
+        // A stray line at the origin of a plan in a seven-digit grid is named.
+        std::fs::write(
+            &dxf_path,
+            "0\nSECTION\n2\nENTITIES\n0\nLINE\n8\nDESIGN\n10\n500000\n20\n7000000\n11\n500005\n21\n7000000\n0\nLINE\n8\nDESIGN\n10\n500005\n20\n7000000\n11\n500009\n21\n7000001\n0\nLINE\n8\nRIB\n10\n0\n20\n0\n11\n1\n21\n0\n0\nENDSEC\n0\nEOF\n",
+        )
+        .unwrap();
+        let plan = Plan::load(&dxf_path).unwrap();
+        assert!(
+            plan.report
+                .warnings
+                .iter()
+                .any(|w| w.contains("1 line lies more than 100 km")),
+            "{:?}",
+            plan.report.warnings
+        );
         std::fs::write(
             dir.path().join("plan.json"),
             r#"{"layers": {"DESIGN": {"kind": "road"}}}"#,

@@ -159,6 +159,9 @@ fn check_ui(studio: &Studio, ui: &mut egui::Ui) {
     let Some(check) = &studio.mine_plan.check else {
         return;
     };
+    for w in &check.warnings {
+        ui.label(RichText::new(w).color(style::ATTENTION));
+    }
     let t = &check.trajectory;
     if t.frames == 0 {
         ui.label(
