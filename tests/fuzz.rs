@@ -71,6 +71,8 @@ fn regressions(target: Target) -> Vec<Vec<u8>> {
                 // one far beyond any grid.
                 entities("0\nCIRCLE\n8\nCL\n10\n0\n20\n0\n40\n99999999\n0\nARC\n8\nCL\n10\n0\n20\n0\n40\n1e300\n"),
                 entities("0\nLWPOLYLINE\n8\nCL\n90\n999999999\n10\n0\n20\n0\n42\n1e308\n10\n1\n20\n0\n"),
+                // Angles of 1e300 degrees: a sweep found by division, not by turns.
+                entities("0\nARC\n8\nCL\n10\n0\n20\n0\n40\n1\n50\n-1e300\n51\n1e300\n"),
                 b"AutoCAD Binary DXF\r\n\x1a\x00".to_vec(),
             ]
         }

@@ -278,8 +278,9 @@ struct SegmentIndex {
     cells: Vec<Vec<u32>>,
 }
 
-/// The index has at most this many cells.
+/// The index has at most this many cells, and at most this many entries in them.
 const MAX_CELLS: usize = 1 << 20;
+const MAX_ENTRIES: usize = 1 << 24;
 
 impl SegmentIndex {
     fn new<'a>(lines: impl Iterator<Item = &'a [[f64; 2]]>) -> SegmentIndex {
@@ -312,20 +313,39 @@ impl SegmentIndex {
             };
         }
         let span = (hi[0] - lo[0]).max(hi[1] - lo[1]).max(1.0);
-        let cell_m = (span / (MAX_CELLS as f64).sqrt()).max(5.0);
-        let columns = ((hi[0] - lo[0]) / cell_m) as usize + 1;
-        let rows = ((hi[1] - lo[1]) / cell_m) as usize + 1;
+        let mut cell_m = (span / (MAX_CELLS as f64).sqrt()).max(5.0);
+        // The cells each segment's box covers, at a cell size: coarser cells until the
+        // entries fit MAX_ENTRIES (long diagonal lines over a fine grid would not).
+        let boxes = |cell_m: f64| {
+            let columns = ((hi[0] - lo[0]) / cell_m) as usize + 1;
+            let rows = ((hi[1] - lo[1]) / cell_m) as usize + 1;
+            let cell_of = move |v: f64, o: f64, n: usize| (((v - o) / cell_m) as usize).min(n - 1);
+            let ranges: Vec<[usize; 4]> = segments
+                .iter()
+                .map(|(a, b)| {
+                    [
+                        cell_of(a[0].min(b[0]), lo[0], columns),
+                        cell_of(a[0].max(b[0]), lo[0], columns),
+                        cell_of(a[1].min(b[1]), lo[1], rows),
+                        cell_of(a[1].max(b[1]), lo[1], rows),
+                    ]
+                })
+                .collect();
+            (columns, rows, ranges)
+        };
+        let (mut columns, mut rows, mut ranges) = boxes(cell_m);
+        while ranges
+            .iter()
+            .map(|r| (r[1] - r[0] + 1) * (r[3] - r[2] + 1))
+            .sum::<usize>()
+            > MAX_ENTRIES
+            && columns * rows > 1
+        {
+            cell_m *= 2.0;
+            (columns, rows, ranges) = boxes(cell_m);
+        }
         let mut cells: Vec<Vec<u32>> = vec![Vec::new(); columns * rows];
-        let cell_of = |v: f64, o: f64, n: usize| (((v - o) / cell_m) as usize).min(n - 1);
-        for (i, (a, b)) in segments.iter().enumerate() {
-            let (c0, c1) = (
-                cell_of(a[0].min(b[0]), lo[0], columns),
-                cell_of(a[0].max(b[0]), lo[0], columns),
-            );
-            let (r0, r1) = (
-                cell_of(a[1].min(b[1]), lo[1], rows),
-                cell_of(a[1].max(b[1]), lo[1], rows),
-            );
+        for (i, [c0, c1, r0, r1]) in ranges.into_iter().enumerate() {
             for r in r0..=r1 {
                 for c in c0..=c1 {
                     cells[r * columns + c].push(i as u32);
@@ -511,6 +531,26 @@ mod tests {
             ]);
         }
         let index = SegmentIndex::new([line.as_slice()].into_iter());
+        // Lines crossing the whole extent many times over: the cells coarsen, the
+        // distances stay exact.
+        let crossing: Vec<[f64; 2]> = (0..2000)
+            .map(|i| {
+                let (x0, y0) = (500_000.0, 7_000_000.0);
+                if i % 2 == 0 {
+                    [x0, y0 - 300.0]
+                } else {
+                    [x0 + 3300.0, y0 + 300.0]
+                }
+            })
+            .collect();
+        let dense = SegmentIndex::new([crossing.as_slice()].into_iter());
+        assert!(dense.cells.iter().map(Vec::len).sum::<usize>() <= MAX_ENTRIES);
+        let p = [501_000.0, 7_000_010.0];
+        let brute = crossing
+            .windows(2)
+            .map(|w| distance_to_segment(p, w[0], w[1]).0)
+            .fold(f64::INFINITY, f64::min);
+        assert!((dense.signed_distance(p).unwrap().abs() - brute).abs() < 1e-9);
         for k in 0..300 {
             let p = if k == 0 {
                 [0.0, 0.0]
