@@ -1375,29 +1375,36 @@ fn play_replays_one_build_with_the_slider_on_the_frame_shown_and_pause_holds_it(
         }
         if replaying && paused_at.is_none() && shown >= total / 2 {
             h.get_by_label("Pause").click();
-            // The frames already let through may still arrive; then nothing more.
-            let start = Instant::now();
-            loop {
-                h.step();
-                std::thread::sleep(Duration::from_millis(2));
-                let allowed = h
-                    .state()
+            // The frame that takes the click may let the build one step further (the
+            // timeline advances before the panel sees the click); from then on the
+            // allowance is frozen.
+            h.step();
+            let pace = |h: &Harness<'static, Studio>| {
+                h.state()
                     .timeline
                     .pace
                     .as_ref()
-                    .map_or(0, |p| p.load(std::sync::atomic::Ordering::Relaxed));
-                if timeline_reading(&h).0 >= allowed {
-                    break;
-                }
+                    .map_or(0, |p| p.load(std::sync::atomic::Ordering::Relaxed))
+            };
+            let (at_pause, allowed) = (timeline_reading(&h).0, pace(&h));
+            let step_frames = (total / 240).max(1);
+            assert!(
+                allowed <= at_pause + 2 * step_frames,
+                "let through {allowed} with {at_pause} drawn"
+            );
+            // The frames already let through may still arrive; then nothing more.
+            let start = Instant::now();
+            while timeline_reading(&h).0 < allowed {
+                h.step();
+                std::thread::sleep(Duration::from_millis(2));
                 assert!(
                     start.elapsed() < Duration::from_secs(60),
-                    "the replay caught up"
+                    "the frames let through arrive"
                 );
             }
             let held = timeline_reading(&h).0;
-            // (At most what was let through by then: two frames ahead of what was drawn,
-            // and drawn by the frame that took the click.)
-            assert!(held <= shown + 4, "paused at {shown}, held at {held}");
+            assert_eq!(held, allowed, "paused at {shown}, held at {held}");
+            assert_eq!(pace(&h), allowed, "paused: the allowance is frozen");
             for _ in 0..40 {
                 h.step();
                 std::thread::sleep(Duration::from_millis(2));
