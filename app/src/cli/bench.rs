@@ -20,6 +20,8 @@ pub struct BuildBench {
     /// Search the frames for survey marks before the mosaic, as a build with
     /// `markers.csv` does.
     pub markers: bool,
+    /// Register each frame to its next two first, as a build with registration on does.
+    pub registration: bool,
     pub json: Option<std::path::PathBuf>,
 }
 
@@ -69,8 +71,13 @@ pub fn build(opts: &BuildBench) -> Result<()> {
             format!(" {:>9} {:>9} {:>9}", "searched", "search_s", "mosaic_s")
         } else {
             String::new()
-        }
+        },
     );
+    if opts.registration {
+        println!(
+            "  (build_s includes the registration of every frame to its next two: pairs, registered, register_s)"
+        );
+    }
     for &length in &opts.lengths_m {
         let n = (length / opts.spacing_m).round() as usize;
         // A straight tunnel with a gentle weave; frames cycle through the rendered set.
@@ -103,6 +110,18 @@ pub fn build(opts: &BuildBench) -> Result<()> {
             0
         };
         let search_s = start.elapsed().as_secs_f64();
+        let registered = if opts.registration {
+            Some(register_sequence(
+                &camera,
+                &frames,
+                n,
+                opts.spacing_m,
+                !opts.serial,
+            ))
+        } else {
+            None
+        };
+        let register_s = start.elapsed().as_secs_f64() - search_s;
         let built = build_from_jobs(
             std::slice::from_ref(&camera),
             vec![None],
@@ -128,6 +147,9 @@ pub fn build(opts: &BuildBench) -> Result<()> {
                 String::new()
             }
         );
+        if let Some((pairs, ok)) = registered {
+            println!("  {pairs} pairs, {ok} registered, register_s {register_s:.3}");
+        }
         let mut row = serde_json::json!({
             "length_m": length, "frames": n, "build_s": secs, "frames_per_s": fps,
             "ms_per_frame": 1000.0 * secs / n as f64, "peak_rss_mib": peak, "tiles": tiles, "spilled_tiles": spilled,
@@ -136,6 +158,11 @@ pub fn build(opts: &BuildBench) -> Result<()> {
             row["frames_searched"] = searched.into();
             row["search_s"] = search_s.into();
             row["mosaic_s"] = (secs - search_s).into();
+        }
+        if let Some((pairs, ok)) = registered {
+            row["pairs"] = pairs.into();
+            row["registered"] = ok.into();
+            row["register_s"] = register_s.into();
         }
         rows.push(row);
     }
@@ -149,6 +176,66 @@ pub fn build(opts: &BuildBench) -> Result<()> {
             .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
+}
+
+/// The registration a build with registration on runs over a straight drive of `n`
+/// frames cycling through the rendered ones: each frame to its next two (the default
+/// `register.neighbours`), seeded off the truth as slipping odometry would be (3 cm,
+/// 0.3°), `from` frames in chunks of 32 with every frame of a chunk prepared once, as
+/// `register::register_pairs` does. Pairs across a cycle's end (where the rendered
+/// images jump back) are left out. Returns the pairs and how many registered.
+fn register_sequence(
+    camera: &timtam_core::camera::Camera,
+    frames: &[Arc<timtam_core::imageio::GrayImage>],
+    n: usize,
+    spacing_m: f64,
+    parallel: bool,
+) -> (usize, usize) {
+    use rayon::prelude::*;
+    use timtam_core::preprocess::ProjectionTable;
+    use timtam_core::register::{FrameMap, register};
+    let params = timtam_core::params::Params::default();
+    let table = ProjectionTable::new(camera, params.mosaic.resolution_m * 4.0);
+    let m = frames.len().max(1);
+    let truth = |j: usize| Pose2::new(3.0 + (j % m) as f64 * spacing_m, 0.2, 0.0);
+    let (mut pairs, mut ok) = (0, 0);
+    let froms: Vec<usize> = (0..n).collect();
+    for chunk in froms.chunks(32) {
+        let first = chunk[0];
+        let last = (chunk[chunk.len() - 1] + 2).min(n.saturating_sub(1));
+        let prepare = |i: usize| FrameMap::new(&frames[i % m], camera, &table, &params.mosaic, &[]);
+        let maps: Vec<FrameMap> = if parallel {
+            (first..=last).into_par_iter().map(prepare).collect()
+        } else {
+            (first..=last).map(prepare).collect()
+        };
+        let chunk_pairs: Vec<(usize, usize)> = chunk
+            .iter()
+            .flat_map(|&a| (1..=2).map(move |k| (a, a + k)))
+            .filter(|&(a, b)| b < n && a % m + (b - a) < m)
+            .collect();
+        let one = |&(a, b): &(usize, usize)| {
+            let slipped = Pose2::new(truth(b).x + 0.03, truth(b).y - 0.01, 0.005);
+            let seed = truth(a).between(&slipped);
+            register(
+                &maps[a - first],
+                &maps[b - first],
+                &frames[b % m],
+                camera,
+                seed,
+                &params,
+            )
+            .is_ok()
+        };
+        let registered: usize = if parallel {
+            chunk_pairs.par_iter().filter(|p| one(p)).count()
+        } else {
+            chunk_pairs.iter().filter(|p| one(p)).count()
+        };
+        pairs += chunk_pairs.len();
+        ok += registered;
+    }
+    (pairs, ok)
 }
 
 /// The marker search's first pass over the benchmark's frames (which show no tag): the

@@ -121,6 +121,10 @@ enum BenchCommand {
         /// does (its first pass; no tag is in view), and report the two together.
         #[arg(long)]
         markers: bool,
+        /// Register each frame to its next two first, as a build with registration on
+        /// does (the default parameters), and report the two together.
+        #[arg(long)]
+        registration: bool,
         /// Also write the figures as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -448,6 +452,7 @@ pub fn run() -> Result<()> {
             serial,
             distinct_frames,
             markers,
+            registration,
             json,
         })) => bench::build(&bench::BuildBench {
             lengths_m,
@@ -456,6 +461,7 @@ pub fn run() -> Result<()> {
             serial,
             distinct_frames,
             markers,
+            registration,
             json,
         }),
         Some(Command::Bench(BenchCommand::Refine {
