@@ -1868,3 +1868,45 @@ fn the_mine_plan_is_drawn_under_the_map_with_the_grid_s_control_points_and_offse
     // The menu's item beside the panel's button.
     assert_eq!(h.get_all_by_label("Open plan…").count(), 2);
 }
+
+#[test]
+fn the_first_look_is_the_guessed_map_and_the_registered_map_replaces_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut studio = Studio::new(Some(dir.path().to_path_buf()));
+    // The defaults: registration on, nothing registered yet in this session.
+    studio.open(&sample());
+    let mut h = harness(studio);
+    let start = Instant::now();
+    let registering = |h: &Harness<'static, Studio>| {
+        h.state()
+            .jobs
+            .is_running(timtam_studio::studio::jobs::JobKind::Build)
+    };
+    // The map is on the canvas while the build still runs: the first look, at the
+    // poses odometry and anchors give, with no registration edge.
+    loop {
+        h.step();
+        if !h.state().map.levels.is_empty() && registering(&h) {
+            break;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "no first look before the build ended"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let registered_edges = |h: &Harness<'static, Studio>| {
+        h.state().poses.as_ref().map_or(0, |p| {
+            p.edges
+                .iter()
+                .filter(|e| e.kind == timtam_core::anchors::EdgeKind::Registration)
+                .count()
+        })
+    };
+    assert_eq!(registered_edges(&h), 0, "the first look is not registered");
+    settle(&mut h);
+    // Then the registered map, fitted to the view like the first look.
+    assert!(registered_edges(&h) > 100, "{}", registered_edges(&h));
+    assert_eq!(h.state().map.frames_done, h.state().map.frames_total);
+    assert!(!h.state().fit_pending);
+}

@@ -104,6 +104,8 @@ pub enum JobMsg {
         map: Arc<RefineMap>,
         frames_done: usize,
         skipped: Vec<SkippedFrame>,
+        /// The first look at the guessed poses: the job goes on to the registered map.
+        preview: bool,
     },
     /// The later runs' surveys a build of several runs read (or why one could not be).
     RunSurveys(Vec<(PathBuf, Result<Arc<Survey>, String>)>),
@@ -256,6 +258,7 @@ impl Jobs {
                     | JobMsg::BuildStarted { .. }
                     | JobMsg::RunSurveys(_)
                     | JobMsg::RunsBuilt(_)
+                    | JobMsg::Built { preview: true, .. }
             );
             if finished {
                 self.running.remove(pos);
@@ -380,105 +383,166 @@ impl Jobs {
                     anchors,
                     reviews,
                     rejected_markers,
-                } => Arc::new(pipeline::solve_poses(
-                    &survey,
-                    &anchors,
-                    &reviews,
-                    &rejected_markers,
-                    &params,
-                    &|_stage, done, total| {
-                        r.total.store(total, Ordering::Relaxed);
-                        r.done.store(done, Ordering::Relaxed);
-                    },
-                    &r.cancel,
-                    Some(&registrations),
-                )),
+                } => {
+                    // A first look: before the registrations of a survey never
+                    // registered, its map at the poses odometry and anchors give, which
+                    // the registered map then replaces. (Survey marks are found in the
+                    // solve: they are searched once, in the full solve.)
+                    if stop_at.is_none()
+                        && pace.is_none()
+                        && params.register.neighbours > 0
+                        && registrations.is_empty()
+                        && survey.markers.is_empty()
+                    {
+                        let mut guessing = params.clone();
+                        guessing.register.neighbours = 0;
+                        let guessed = Arc::new(pipeline::solve_poses(
+                            &survey,
+                            &anchors,
+                            &reviews,
+                            &rejected_markers,
+                            &guessing,
+                            &|_, _, _| {},
+                            &r.cancel,
+                            None,
+                        ));
+                        if r.cancelled()
+                            || !Self::stream_mosaic(
+                                &r, &survey, guessed, &params, None, None, throttle, true,
+                            )
+                        {
+                            if r.cancelled() {
+                                r.send(JobMsg::Cancelled);
+                            }
+                            return;
+                        }
+                    }
+                    Arc::new(pipeline::solve_poses(
+                        &survey,
+                        &anchors,
+                        &reviews,
+                        &rejected_markers,
+                        &params,
+                        &|_stage, done, total| {
+                            r.total.store(total, Ordering::Relaxed);
+                            r.done.store(done, Ordering::Relaxed);
+                        },
+                        &r.cancel,
+                        Some(&registrations),
+                    ))
+                }
             };
             if r.cancelled() {
                 r.send(JobMsg::Cancelled);
                 return;
             }
-            let mut build = match IncrementalBuild::new(&survey, &*poses, &params.mosaic) {
-                Ok(build) => build,
+            Self::stream_mosaic(&r, &survey, poses, &params, stop_at, pace, throttle, false);
+        });
+    }
+
+    /// Builds the mosaics of `survey` at `poses` step by step, streaming the touched
+    /// tiles (no faster than `pace` allows, with `throttle` between steps), then sends
+    /// the map; false where it was cancelled or failed (and said so). A `preview` (the
+    /// guessed poses' map shown while the registrations run) sends its map without the
+    /// frames it skipped, which the build after it reports.
+    #[allow(clippy::too_many_arguments)]
+    fn stream_mosaic(
+        r: &Reporter,
+        survey: &Survey,
+        poses: Arc<ReferencePoses>,
+        params: &Params,
+        stop_at: Option<usize>,
+        pace: Option<Arc<AtomicUsize>>,
+        throttle: Duration,
+        preview: bool,
+    ) -> bool {
+        let mut build = match IncrementalBuild::new(survey, &*poses, &params.mosaic) {
+            Ok(build) => build,
+            Err(e) => {
+                r.send(JobMsg::Failed(format!("building the mosaic: {e}")));
+                return false;
+            }
+        };
+        let total = build.total();
+        let target = stop_at.unwrap_or(total).min(total);
+        r.total.store(target, Ordering::Relaxed);
+        r.send(JobMsg::BuildStarted {
+            poses,
+            levels: build.mosaics.iter().map(|m| m.level.clone()).collect(),
+            tile_px: params.mosaic.tile_px,
+            resolution_m: params.mosaic.resolution_m,
+            total,
+        });
+        let step = if throttle.is_zero() { 8 } else { 1 };
+        let mut dirty: std::collections::BTreeSet<(usize, (i64, i64))> = Default::default();
+        let mut last_send = Instant::now();
+        while build.done() < target {
+            if r.cancelled() {
+                r.send(JobMsg::Cancelled);
+                return false;
+            }
+            // A replay goes only as far as the timeline has played (it waits while
+            // paused), stepping the same build on.
+            let allowed = pace
+                .as_ref()
+                .map_or(target, |p| p.load(Ordering::Relaxed).min(target));
+            if build.done() >= allowed {
+                std::thread::sleep(Duration::from_millis(5));
+                continue;
+            }
+            let n = step.min(allowed - build.done());
+            let touched = match build.step(n) {
+                Ok(t) => t,
                 Err(e) => {
                     r.send(JobMsg::Failed(format!("building the mosaic: {e}")));
-                    return;
+                    return false;
                 }
             };
-            let total = build.total();
-            let target = stop_at.unwrap_or(total).min(total);
-            r.total.store(target, Ordering::Relaxed);
-            r.send(JobMsg::BuildStarted {
-                poses,
-                levels: build.mosaics.iter().map(|m| m.level.clone()).collect(),
-                tile_px: params.mosaic.tile_px,
-                resolution_m: params.mosaic.resolution_m,
-                total,
-            });
-            let step = if throttle.is_zero() { 8 } else { 1 };
-            let mut dirty: std::collections::BTreeSet<(usize, (i64, i64))> = Default::default();
-            let mut last_send = Instant::now();
-            while build.done() < target {
-                if r.cancelled() {
-                    r.send(JobMsg::Cancelled);
-                    return;
-                }
-                // A replay goes only as far as the timeline has played (it waits while
-                // paused), stepping the same build on.
-                let allowed = pace
-                    .as_ref()
-                    .map_or(target, |p| p.load(Ordering::Relaxed).min(target));
-                if build.done() >= allowed {
-                    std::thread::sleep(Duration::from_millis(5));
-                    continue;
-                }
-                let n = step.min(allowed - build.done());
-                let touched = match build.step(n) {
-                    Ok(t) => t,
-                    Err(e) => {
-                        r.send(JobMsg::Failed(format!("building the mosaic: {e}")));
-                        return;
-                    }
-                };
-                let tp = params.mosaic.tile_px as i64;
-                for (level, rect) in touched {
-                    for key in rect.tile_keys(tp) {
-                        dirty.insert((level, key));
-                    }
-                }
-                r.done.store(build.done(), Ordering::Relaxed);
-                if !throttle.is_zero() {
-                    std::thread::sleep(throttle);
-                }
-                if last_send.elapsed() > Duration::from_millis(60) || build.done() >= allowed {
-                    let tiles = match copy_tiles(&mut build.mosaics, std::mem::take(&mut dirty)) {
-                        Ok(tiles) => tiles,
-                        Err(e) => {
-                            r.send(JobMsg::Failed(format!("building the mosaic: {e}")));
-                            return;
-                        }
-                    };
-                    r.send(JobMsg::Tiles {
-                        tiles,
-                        frames_done: build.done(),
-                    });
-                    last_send = Instant::now();
+            let tp = params.mosaic.tile_px as i64;
+            for (level, rect) in touched {
+                for key in rect.tile_keys(tp) {
+                    dirty.insert((level, key));
                 }
             }
-            let frames_done = build.done();
-            let resolution_m = params.mosaic.resolution_m;
-            let mut built = build.into_built();
-            let skipped = std::mem::take(&mut built.skipped);
-            match RefineMap::from_built(&mut built, resolution_m) {
-                Ok(map) => r.send(JobMsg::Built {
+            r.done.store(build.done(), Ordering::Relaxed);
+            if !throttle.is_zero() {
+                std::thread::sleep(throttle);
+            }
+            if last_send.elapsed() > Duration::from_millis(60) || build.done() >= allowed {
+                let tiles = match copy_tiles(&mut build.mosaics, std::mem::take(&mut dirty)) {
+                    Ok(tiles) => tiles,
+                    Err(e) => {
+                        r.send(JobMsg::Failed(format!("building the mosaic: {e}")));
+                        return false;
+                    }
+                };
+                r.send(JobMsg::Tiles {
+                    tiles,
+                    frames_done: build.done(),
+                });
+                last_send = Instant::now();
+            }
+        }
+        let frames_done = build.done();
+        let resolution_m = params.mosaic.resolution_m;
+        let mut built = build.into_built();
+        let skipped = std::mem::take(&mut built.skipped);
+        match RefineMap::from_built(&mut built, resolution_m) {
+            Ok(map) => {
+                r.send(JobMsg::Built {
                     // The survey's `no_match` masks, for the inspector as for a run.
                     map: Arc::new(map.with_no_match(&survey.masks).unwrap_or(map)),
                     frames_done,
-                    skipped,
-                }),
-                Err(e) => r.send(JobMsg::Failed(format!("reading the mosaic: {e}"))),
+                    skipped: if preview { Vec::new() } else { skipped },
+                    preview,
+                });
+                true
             }
-        });
+            Err(e) => {
+                r.send(JobMsg::Failed(format!("reading the mosaic: {e}")));
+                false
+            }
+        }
     }
 
     /// Builds the map of the survey (with its anchors, edge reviews and rejected
@@ -581,6 +645,7 @@ impl Jobs {
                     map: Arc::new(map.with_no_match(&main.masks).unwrap_or(map)),
                     frames_done: total,
                     skipped,
+                    preview: false,
                 }),
                 Err(e) => r.send(JobMsg::Failed(format!("reading the mosaic: {e}"))),
             }

@@ -168,6 +168,9 @@ pub struct Studio {
     pub file_picker: Option<dialogs::FilePicker>,
     /// The mine grid of the survey's control points and the plan drawn under the map.
     pub mine_plan: mine_plan::MinePlan,
+    /// The map shown is the first look at the guessed poses: the registered map that
+    /// follows is fitted to the view again.
+    refit_after_preview: bool,
     /// The session file as last written, and when.
     saved_session: Option<session::Session>,
     session_saved_at: Option<Instant>,
@@ -231,6 +234,7 @@ impl Studio {
             system_dialog: dialogs::rfd_dialog,
             file_picker: None,
             mine_plan: Default::default(),
+            refit_after_preview: false,
             saved_session: None,
             session_saved_at: None,
         };
@@ -548,14 +552,17 @@ impl Studio {
                     map,
                     frames_done,
                     skipped,
+                    preview,
                 } => {
                     if let Some(mut b) = self.building.take() {
                         b.frames_done = frames_done;
-                        if self.map.levels.is_empty() {
+                        if self.map.levels.is_empty() || self.refit_after_preview {
                             let w = b.max_weight().max(1);
                             self.layers.weight_range = (0.0, w as f32);
-                            // The first finished mosaic of a survey is shown whole.
+                            // The first finished mosaic of a survey is shown whole (and
+                            // again once registered, after its first look).
                             self.fit_pending = true;
+                            self.refit_after_preview = preview;
                         }
                         self.map = b;
                     }
@@ -789,10 +796,22 @@ impl Studio {
 
     /// The display map the canvas draws: the growing one while a build runs.
     pub fn shown_map(&mut self) -> &mut DisplayMap {
-        match &mut self.building {
-            Some(b) if !b.levels.is_empty() => b,
-            _ => &mut self.map,
+        if self.building_shown()
+            && let Some(b) = &mut self.building
+        {
+            return b;
         }
+        &mut self.map
+    }
+
+    /// Whether the canvas shows the build in progress: once it has levels, and, where a
+    /// map is already shown (the first look before the registrations), once it has
+    /// tiles, so that a rebuild never blanks the canvas.
+    pub fn building_shown(&self) -> bool {
+        self.building.as_ref().is_some_and(|b| {
+            !b.levels.is_empty()
+                && (self.map.levels.is_empty() || b.levels.iter().any(|l| !l.tiles.is_empty()))
+        })
     }
 }
 

@@ -201,6 +201,8 @@ impl Studio {
         self.view.centre_in_world = view.centre_in_world;
         self.view.metres_per_point = view.metres_per_point.clamp(1e-4, 50.0);
         self.fit_pending = false;
+        // The restored view stands once the registered map replaces the first look.
+        self.refit_after_preview = false;
         self.pending_view = None;
     }
 }

@@ -25,7 +25,7 @@ impl Studio {
     /// The levels of the map the canvas draws: the growing one while a build runs.
     pub fn shown_levels(&self) -> &[super::super::display::DisplayLevel] {
         match &self.building {
-            Some(b) if !b.levels.is_empty() => &b.levels,
+            Some(b) if self.building_shown() => &b.levels,
             _ => &self.map.levels,
         }
     }
