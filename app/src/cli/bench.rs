@@ -885,3 +885,68 @@ pub fn studio(length_m: f64, frames: usize) -> Result<()> {
     );
     Ok(())
 }
+
+/// `timtam bench edit`: in the studio (headless, no GPU, as `bench studio`), the time
+/// from an anchor moved by 2 mm to the re-solved map on the canvas (the build job done),
+/// `moves` times after the first build; the first look's time beside it.
+pub fn edit(survey: &std::path::Path, moves: usize) -> Result<()> {
+    use crate::studio::Studio;
+    use crate::studio::project::EditKind;
+    let mut studio = Studio::new(None);
+    studio.open(survey);
+    let ctx = egui::Context::default();
+    let input = egui::RawInput {
+        screen_rect: Some(egui::Rect::from_min_size(
+            egui::Pos2::ZERO,
+            egui::vec2(1400.0, 860.0),
+        )),
+        ..Default::default()
+    };
+    let frame = |studio: &mut Studio| {
+        let mut out = ctx.run_ui(input.clone(), |ui| studio.ui(ui));
+        out.textures_delta.clear();
+        let _ = ctx.tessellate(out.shapes, out.pixels_per_point);
+    };
+    let start = Instant::now();
+    let mut first_look = None;
+    while studio.map.levels.is_empty() || studio.jobs.any_running() {
+        frame(&mut studio);
+        if first_look.is_none() && !studio.map.levels.is_empty() {
+            first_look = Some(start.elapsed().as_secs_f64());
+        }
+        std::thread::sleep(std::time::Duration::from_millis(2));
+        anyhow::ensure!(start.elapsed().as_secs() < 600, "the build did not finish");
+    }
+    let built = start.elapsed().as_secs_f64();
+    anyhow::ensure!(
+        !studio.project.editable.anchors.is_empty(),
+        "{} has no anchor to move",
+        survey.display()
+    );
+    let mut times = Vec::new();
+    for k in 0..moves.max(1) {
+        let t = Instant::now();
+        studio.edit(EditKind::Anchors, "Move anchor", |e| {
+            e.anchors[0].pose.x += if k % 2 == 0 { 0.002 } else { -0.002 };
+        });
+        while studio.jobs.any_running() {
+            frame(&mut studio);
+            std::thread::sleep(std::time::Duration::from_millis(2));
+            anyhow::ensure!(t.elapsed().as_secs() < 600, "the rebuild did not finish");
+        }
+        frame(&mut studio);
+        times.push(t.elapsed().as_secs_f64());
+    }
+    let Some(s) = timtam_core::evaluate::Stats::of(&times) else {
+        anyhow::bail!("nothing was timed");
+    };
+    println!(
+        "{}: first look {:.2} s, registered map {built:.2} s after opening; an anchor moved by 2 mm: the re-solved map in {:.3} s median, {:.3} s max over {} moves",
+        survey.display(),
+        first_look.unwrap_or(built),
+        s.median,
+        times.iter().copied().fold(0.0, f64::max),
+        times.len()
+    );
+    Ok(())
+}

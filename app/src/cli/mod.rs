@@ -159,6 +159,16 @@ enum BenchCommand {
         #[arg(long, default_value_t = 60)]
         frames: usize,
     },
+    /// In the studio (headless), the time from an anchor moved by 2 mm to the re-solved
+    /// map, and the first look's time.
+    Edit {
+        /// The survey to open (default: the bundled sample).
+        #[arg(long)]
+        survey: Option<PathBuf>,
+        /// How many anchor moves to time.
+        #[arg(long, default_value_t = 5)]
+        moves: usize,
+    },
     /// The pose solve on a long drifting odometry chain, with and without registration
     /// edges (each frame to its next two).
     Poses {
@@ -479,6 +489,9 @@ pub fn run() -> Result<()> {
         }
         Some(Command::Bench(BenchCommand::Studio { length_m, frames })) => {
             bench::studio(length_m, frames)
+        }
+        Some(Command::Bench(BenchCommand::Edit { survey, moves })) => {
+            bench::edit(&survey.unwrap_or_else(default_survey), moves)
         }
         Some(Command::Bench(BenchCommand::Stages { frames })) => bench::stages(frames.max(1)),
         Some(Command::Bench(BenchCommand::Markers { frames })) => bench::markers(frames.max(1)),
