@@ -427,12 +427,26 @@ pub fn markers(frames: usize) -> Result<()> {
 
 /// `timtam bench register`: each rendered frame registered to its next two, on one
 /// thread and on all cores, with the error against the poses they were rendered at.
-pub fn register(frames: usize, spacing_m: f64, params: timtam_core::params::Params) -> Result<()> {
+pub fn register(
+    frames: usize,
+    spacing_m: f64,
+    params: timtam_core::params::Params,
+    lens: timtam_core::simulate::SimLens,
+) -> Result<()> {
     use rayon::prelude::*;
     use timtam_core::preprocess::ProjectionTable;
     use timtam_core::register::{FrameMap, register};
-    eprintln!("rendering {frames} 640x480 frames...");
-    let (camera, images) = timtam_core::simulate::render_drift_frames(7, frames, spacing_m);
+    eprintln!(
+        "rendering {frames} 640x480 frames ({} lens)...",
+        lens.name()
+    );
+    let config = timtam_core::simulate::SimConfig {
+        seed: 7,
+        lens,
+        ..Default::default()
+    };
+    let (camera, images) =
+        timtam_core::simulate::render_drift_frames_of(&config, frames, spacing_m, Vec::new());
     let table = ProjectionTable::new(&camera, params.mosaic.resolution_m * 4.0);
     let truth = |i: usize| Pose2::new(3.0 + i as f64 * spacing_m, 0.2, 0.0);
     let pairs: Vec<(usize, usize)> = (0..frames)

@@ -202,6 +202,9 @@ enum BenchCommand {
         /// applied here); the defaults if not given.
         #[arg(long)]
         params: Option<PathBuf>,
+        /// The lens the frames are rendered through.
+        #[arg(long, value_enum, default_value = "pinhole")]
+        lens: simulate::LensArg,
     },
     /// Survey-mark detection on 640x480 frames rendered in memory, with no tag in view
     /// and with one: time per frame on one thread and on all.
@@ -499,7 +502,13 @@ pub fn run() -> Result<()> {
             frames,
             spacing_m,
             params,
-        })) => bench::register(frames.max(3), spacing_m, load_params(params.as_deref())?),
+            lens,
+        })) => bench::register(
+            frames.max(3),
+            spacing_m,
+            load_params(params.as_deref())?,
+            lens.into(),
+        ),
         Some(Command::Bench(BenchCommand::Import { bag, keyframe_m })) => {
             bag::bench(&bag, keyframe_m)
         }

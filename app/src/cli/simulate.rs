@@ -16,6 +16,16 @@ pub enum LensArg {
     Wide,
 }
 
+impl From<LensArg> for SimLens {
+    fn from(lens: LensArg) -> SimLens {
+        match lens {
+            LensArg::Pinhole => SimLens::Pinhole,
+            LensArg::Fisheye => SimLens::Fisheye,
+            LensArg::Wide => SimLens::Wide,
+        }
+    }
+}
+
 #[derive(Clone, Copy, ValueEnum)]
 pub enum FormatArg {
     /// 8-bit grey PNG (lossless).
@@ -110,11 +120,7 @@ pub fn simulate(args: &SimulateArgs) -> Result<()> {
             args.coarse_traverse_m,
             args.coarse_heading_deg.to_radians(),
         ],
-        lens: match args.lens {
-            LensArg::Pinhole => SimLens::Pinhole,
-            LensArg::Fisheye => SimLens::Fisheye,
-            LensArg::Wide => SimLens::Wide,
-        },
+        lens: args.lens.into(),
         cameras: args.cameras as usize,
         image_format: match args.image_format {
             FormatArg::Png => ImageFormat::Png,
