@@ -1266,3 +1266,29 @@ fn build_of_several_runs_writes_runs_changes_and_the_change_layer() {
     assert!(poses.starts_with("frame_id,x,y,theta,run\n"));
     assert!(poses.lines().any(|l| l.ends_with(",0")) && poses.lines().any(|l| l.ends_with(",1")));
 }
+
+#[test]
+fn bench_build_with_registration_registers_the_drive_and_says_how_long() {
+    let tmp = tempfile::tempdir().unwrap();
+    let json = tmp.path().join("bench.json");
+    let stdout = run_stdout(timtam().args([
+        "bench",
+        "build",
+        "--length-m",
+        "6",
+        "--distinct-frames",
+        "6",
+        "--registration",
+        "--json",
+        json.to_str().unwrap(),
+    ]));
+    assert!(stdout.contains("registered, register_s"), "{stdout}");
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let run = &doc["runs"][0];
+    // 12 frames cycling through 6 rendered ones: each to its next two within a cycle.
+    assert_eq!(run["frames"], 12);
+    assert_eq!(run["pairs"], 18, "{run}");
+    assert_eq!(run["registered"], run["pairs"], "{run}");
+    assert!(run["register_s"].as_f64().unwrap() < run["build_s"].as_f64().unwrap());
+}
