@@ -108,7 +108,7 @@ pub enum GridError {
     TooFew(usize),
     #[error(
         "the control points fit the grid with a scale of {scale:.4}: the survey and the grid \
-         are not both in metres (or a point's grid coordinates are swapped)"
+         are not both in metres"
     )]
     Scale { scale: f64 },
     #[error("the control points are degenerate: they fix no rotation")]
