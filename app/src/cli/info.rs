@@ -29,14 +29,7 @@ pub fn info(dir: &Path) -> Result<()> {
     }
     match &m.grid {
         Some(g) => println!(
-            "  mine grid: scale {:.6}{}, rotation {:.4}°, survey origin at E {:.3} N {:.3}, {} control points, RMS {:.1} mm{}",
-            g.transform.scale,
-            if g.rigid { " (held)" } else { "" },
-            g.transform.rotation_rad.to_degrees(),
-            g.transform.e0,
-            g.transform.n0,
-            g.control.len(),
-            1000.0 * g.rms_m,
+            "  mine grid: {g}{}",
             match g.control.iter().filter(|c| c.suspect).count() {
                 0 => String::new(),
                 n => format!(", {n} suspect"),

@@ -26,16 +26,7 @@ fn plan_path(map: &Map, given: Option<&Path>) -> Result<PathBuf> {
 }
 
 pub fn print_grid(grid: &GridFit) {
-    eprintln!(
-        "grid: scale {:.6}{}, rotation {:.4}°, survey origin at E {:.3} N {:.3}; {} control points, RMS {:.1} mm",
-        grid.transform.scale,
-        if grid.rigid { " (held)" } else { "" },
-        grid.transform.rotation_rad.to_degrees(),
-        grid.transform.e0,
-        grid.transform.n0,
-        grid.control.len(),
-        1000.0 * grid.rms_m
-    );
+    eprintln!("grid: {grid}");
     for c in &grid.control {
         let left_out = c
             .left_out_residual_m
@@ -87,31 +78,16 @@ pub fn plan_check(
     for w in check.plan.warnings.iter().chain(&check.warnings) {
         eprintln!("warning: {w}");
     }
-    let read: Vec<String> = check
-        .plan
-        .read
-        .iter()
-        .map(|(k, n)| format!("{n} {k}"))
-        .collect();
-    let skipped: Vec<String> = check
-        .plan
-        .skipped
-        .iter()
-        .map(|(k, n)| format!("{n} {k}"))
-        .collect();
+    let (read, skipped) = (check.plan.read_text(), check.plan.skipped_text());
     eprintln!(
         "plan {}: {} lines from {}{}",
         plan_file.display(),
         plan.lines.len(),
-        if read.is_empty() {
-            "nothing".into()
-        } else {
-            read.join(", ")
-        },
+        if read.is_empty() { "nothing" } else { &read },
         if skipped.is_empty() {
             String::new()
         } else {
-            format!("; not read: {}", skipped.join(", "))
+            format!("; not read: {skipped}")
         }
     );
     match &check.grid {

@@ -83,10 +83,10 @@ pub fn content_of_map(map: &Map) -> Result<DxfContent> {
         ]);
     }
     for level in &map.manifest.levels {
-        let layers = map.read_layers(level)?;
+        let validity = map.read_validity(level)?;
         let cell_px = ((OUTLINE_CELL_M / level.resolution_m).round() as usize).max(1);
         content.extents.extend(outline(
-            &layers.v,
+            &validity,
             level.width as usize,
             level.height as usize,
             cell_px,

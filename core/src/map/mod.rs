@@ -634,6 +634,34 @@ impl Map {
     /// for more memory than the level it belongs to (itself within the parameters'
     /// `max_level_pixels`).
     pub fn read_layers(&self, level: &MapLevel) -> Result<LevelLayers> {
+        let m = self
+            .decode_layer(level, &level.layers.mosaic)?
+            .to_luma8()
+            .into_raw();
+        let v = self.read_validity(level)?;
+        let w = self
+            .decode_layer(level, &level.layers.weight)?
+            .to_luma16()
+            .into_raw();
+        Ok(LevelLayers {
+            width: level.width,
+            height: level.height,
+            m,
+            v,
+            w,
+        })
+    }
+
+    /// A level's validity layer alone (0 or 1 a pixel), checked as [`Self::read_layers`]
+    /// checks it.
+    pub fn read_validity(&self, level: &MapLevel) -> Result<Vec<u8>> {
+        let v = self.decode_layer(level, &level.layers.validity)?.to_luma8();
+        Ok(v.iter().map(|&x| (x != 0) as u8).collect())
+    }
+
+    /// One layer file of `level` (`rel` below the map folder), its size checked against
+    /// `map.json` and its decoding bounded by the level's size.
+    fn decode_layer(&self, level: &MapLevel, rel: &str) -> Result<image::DynamicImage> {
         let pixels = level.width as u64 * level.height as u64;
         if pixels > self.manifest.params.mosaic.max_level_pixels {
             return Err(FormatError::invalid(
@@ -671,22 +699,9 @@ impl Map {
             reader.limits(limits);
             Ok(reader)
         };
-        let decode = |rel: &str| -> Result<image::DynamicImage> {
-            open(rel)?.decode().map_err(|e| {
-                FormatError::invalid(Location::file(self.dir.join(rel)), e.to_string())
-            })
-        };
-        let (w, h) = (level.width, level.height);
-        let m = decode(&level.layers.mosaic)?.to_luma8().into_raw();
-        let v = decode(&level.layers.validity)?.to_luma8().into_raw();
-        let wt = decode(&level.layers.weight)?.to_luma16().into_raw();
-        Ok(LevelLayers {
-            width: w,
-            height: h,
-            m,
-            v: v.iter().map(|&x| (x != 0) as u8).collect(),
-            w: wt,
-        })
+        open(rel)?
+            .decode()
+            .map_err(|e| FormatError::invalid(Location::file(self.dir.join(rel)), e.to_string()))
     }
 }
 

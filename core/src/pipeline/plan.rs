@@ -60,11 +60,11 @@ impl MapRoute {
         })
     }
 
-    /// Half the width of the gallery `level` drives ([`gallery_half_width_m`] of the
-    /// first survey, with the first run's poses).
-    pub fn half_width_m(&self, level: Option<&str>) -> f64 {
+    /// The first survey's frames' poses in the map (one per frame of it, `None` where
+    /// a frame has no reference pose): what its galleries' levels are found from.
+    fn first_survey_poses(&self) -> Vec<Option<Pose2>> {
         let Some(survey) = self.surveys.first() else {
-            return DEFAULT_HALF_WIDTH_M;
+            return Vec::new();
         };
         let by_id: std::collections::HashMap<&str, Pose2> = self
             .poses
@@ -73,35 +73,66 @@ impl MapRoute {
             .filter(|(_, r)| **r == 0)
             .map(|(p, _)| (p.frame_id.as_str(), p.world_from_vehicle))
             .collect();
-        let placed: Vec<Option<Pose2>> = survey
+        survey
             .frames
             .iter()
             .map(|f| by_id.get(f.frame_id.as_str()).copied())
-            .collect();
-        gallery_half_width_m(survey, &placed, level)
+            .collect()
     }
 }
 
-/// Half the width of the widest gallery of `level` (the galleries its frames drove,
-/// [`crate::survey::gallery_levels`] from `world_from_vehicle`, one per frame of the
-/// survey), else of the survey's widest gallery, else [`DEFAULT_HALF_WIDTH_M`].
-pub fn gallery_half_width_m(
-    survey: &SurveyData,
-    world_from_vehicle: &[Option<Pose2>],
-    level: Option<&str>,
-) -> f64 {
-    let of_level = crate::survey::gallery_levels(survey, world_from_vehicle);
-    let widest = |filter: &dyn Fn(&str) -> bool| {
-        survey
-            .galleries
+/// The gallery's half-width on each level of `poses`: half the widest gallery the
+/// level's frames drove ([`crate::survey::gallery_levels`] from `world_from_vehicle`,
+/// one per frame of `survey`), else half the survey's widest gallery, else
+/// [`DEFAULT_HALF_WIDTH_M`]; `given` in place of all of them where set.
+struct HalfWidths {
+    by_level: Vec<(Option<String>, f64)>,
+    otherwise: f64,
+}
+
+impl HalfWidths {
+    fn of(
+        survey: Option<&SurveyData>,
+        world_from_vehicle: &[Option<Pose2>],
+        poses: &[PlacedPose],
+        given: Option<f64>,
+    ) -> HalfWidths {
+        let mut by_level: Vec<(Option<String>, f64)> = Vec::new();
+        let (Some(survey), None) = (survey, given) else {
+            return HalfWidths {
+                by_level,
+                otherwise: given.unwrap_or(DEFAULT_HALF_WIDTH_M),
+            };
+        };
+        let of_level = crate::survey::gallery_levels(survey, world_from_vehicle);
+        let widest = |filter: &dyn Fn(&str) -> bool| {
+            survey
+                .galleries
+                .iter()
+                .filter(|g| filter(&g.gallery))
+                .map(|g| g.width_m / 2.0)
+                .fold(None, |m: Option<f64>, w| Some(m.map_or(w, |m| m.max(w))))
+        };
+        let otherwise = widest(&|_| true).unwrap_or(DEFAULT_HALF_WIDTH_M);
+        for p in poses {
+            if !by_level.iter().any(|(l, _)| *l == p.level) {
+                let w = widest(&|g| of_level.get(g).is_some_and(|l| *l == p.level))
+                    .unwrap_or(otherwise);
+                by_level.push((p.level.clone(), w));
+            }
+        }
+        HalfWidths {
+            by_level,
+            otherwise,
+        }
+    }
+
+    fn get(&self, level: Option<&str>) -> f64 {
+        self.by_level
             .iter()
-            .filter(|g| filter(&g.gallery))
-            .map(|g| g.width_m / 2.0)
-            .fold(None, |m: Option<f64>, w| Some(m.map_or(w, |m| m.max(w))))
-    };
-    widest(&|g| of_level.get(g).is_some_and(|l| l.as_deref() == level))
-        .or_else(|| widest(&|_| true))
-        .unwrap_or(DEFAULT_HALF_WIDTH_M)
+            .find(|(l, _)| l.as_deref() == level)
+            .map_or(self.otherwise, |(_, w)| *w)
+    }
 }
 
 /// A survey's placed reference frames (`world_from_vehicle`, one per frame, as
@@ -126,20 +157,8 @@ pub fn check_survey_against_plan(
             })
         })
         .collect();
-    let mut widths: Vec<(Option<String>, f64)> = Vec::new();
-    for p in &poses {
-        if !widths.iter().any(|(l, _)| *l == p.level) {
-            let w = gallery_half_width_m(survey, world_from_vehicle, p.level.as_deref());
-            widths.push((p.level.clone(), w));
-        }
-    }
-    let width_of = |level: Option<&str>| {
-        widths
-            .iter()
-            .find(|(l, _)| l.as_deref() == level)
-            .map_or(DEFAULT_HALF_WIDTH_M, |(_, w)| *w)
-    };
-    check_against_plan(plan, grid, &poses, None, &width_of)
+    let widths = HalfWidths::of(Some(survey), world_from_vehicle, &poses, None);
+    check_against_plan(plan, grid, &poses, None, &|l| widths.get(l))
 }
 
 /// Measures a map's reference poses (and the applied queries of `results`) against
@@ -161,25 +180,17 @@ pub fn check_map_against_plan(
             })
             .collect()
     });
-    // Half-widths per level, worked out once.
-    let mut widths: Vec<(Option<String>, f64)> = Vec::new();
-    for p in &route.poses {
-        if !widths.iter().any(|(l, _)| *l == p.level) {
-            let w = half_width_m.unwrap_or_else(|| route.half_width_m(p.level.as_deref()));
-            widths.push((p.level.clone(), w));
-        }
-    }
-    let width_of = |level: Option<&str>| {
-        widths
-            .iter()
-            .find(|(l, _)| l.as_deref() == level)
-            .map_or(half_width_m.unwrap_or(DEFAULT_HALF_WIDTH_M), |(_, w)| *w)
-    };
+    let widths = HalfWidths::of(
+        route.surveys.first().map(|s| &s.data),
+        &route.first_survey_poses(),
+        &route.poses,
+        half_width_m,
+    );
     Ok(check_against_plan(
         plan,
         map.manifest.grid.as_ref(),
         &route.poses,
         queries.as_deref(),
-        &width_of,
+        &|l| widths.get(l),
     ))
 }

@@ -101,6 +101,25 @@ pub struct GridFit {
     pub control: Vec<ControlResidual>,
 }
 
+impl std::fmt::Display for GridFit {
+    /// `scale 1.000160, rotation 35.1475°, survey origin at E … N …; 5 control points,
+    /// RMS 1.6 mm` (`(held)` after the scale of a rigid fit).
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let t = &self.transform;
+        write!(
+            f,
+            "scale {:.6}{}, rotation {:.4}°, survey origin at E {:.3} N {:.3}; {} control points, RMS {:.1} mm",
+            t.scale,
+            if self.rigid { " (held)" } else { "" },
+            t.rotation_rad.to_degrees(),
+            t.e0,
+            t.n0,
+            self.control.len(),
+            1000.0 * self.rms_m
+        )
+    }
+}
+
 /// Why a grid could not be fitted.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum GridError {

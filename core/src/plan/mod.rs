@@ -97,6 +97,26 @@ pub struct PlanReport {
     pub warnings: Vec<String>,
 }
 
+impl PlanReport {
+    /// The entities read, as `2 ARC, 6 LWPOLYLINE` (empty where none).
+    pub fn read_text(&self) -> String {
+        counts_text(&self.read)
+    }
+
+    /// The entities not read, the same way.
+    pub fn skipped_text(&self) -> String {
+        counts_text(&self.skipped)
+    }
+}
+
+fn counts_text(counts: &BTreeMap<String, usize>) -> String {
+    counts
+        .iter()
+        .map(|(kind, n)| format!("{n} {kind}"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
 /// The mine plan: its layers with their kinds and levels, and their lines.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Plan {

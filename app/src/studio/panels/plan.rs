@@ -37,14 +37,8 @@ pub(super) fn plan_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                 key(ui, style::PLAN_OTHER, "other");
             });
             if !plan.report.skipped.is_empty() {
-                let skipped: Vec<String> = plan
-                    .report
-                    .skipped
-                    .iter()
-                    .map(|(k, n)| format!("{n} {k}"))
-                    .collect();
                 ui.label(
-                    RichText::new(format!("not read: {}", skipped.join(", ")))
+                    RichText::new(format!("not read: {}", plan.report.skipped_text()))
                         .color(style::WEAK_TEXT),
                 );
             }
