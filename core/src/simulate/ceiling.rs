@@ -6,67 +6,7 @@
 
 use crate::imageio::GrayImage;
 
-/// Integer hash of a lattice cell, well mixed.
-#[inline]
-fn hash(seed: u32, ix: i32, iy: i32) -> u32 {
-    let mut h =
-        seed ^ (ix as u32).wrapping_mul(0x27d4_eb2d) ^ (iy as u32).wrapping_mul(0x1656_67b1);
-    h ^= h >> 15;
-    h = h.wrapping_mul(0x2c1b_3c6d);
-    h ^= h >> 12;
-    h = h.wrapping_mul(0x297a_2d39);
-    h ^= h >> 15;
-    h
-}
-
-#[inline]
-fn unit(h: u32) -> f64 {
-    h as f64 * (1.0 / 4_294_967_296.0)
-}
-
-const GRADIENTS: [[f64; 2]; 8] = [
-    [1.0, 0.0],
-    [-1.0, 0.0],
-    [0.0, 1.0],
-    [0.0, -1.0],
-    [
-        std::f64::consts::FRAC_1_SQRT_2,
-        std::f64::consts::FRAC_1_SQRT_2,
-    ],
-    [
-        -std::f64::consts::FRAC_1_SQRT_2,
-        std::f64::consts::FRAC_1_SQRT_2,
-    ],
-    [
-        std::f64::consts::FRAC_1_SQRT_2,
-        -std::f64::consts::FRAC_1_SQRT_2,
-    ],
-    [
-        -std::f64::consts::FRAC_1_SQRT_2,
-        -std::f64::consts::FRAC_1_SQRT_2,
-    ],
-];
-
-/// 2-D gradient noise in about `[-1, 1]`, one lattice cell per unit.
-#[inline]
-pub fn perlin(seed: u32, x: f64, y: f64) -> f64 {
-    let (x0, y0) = (x.floor(), y.floor());
-    let (fx, fy) = (x - x0, y - y0);
-    let (ix, iy) = (x0 as i32, y0 as i32);
-    let dot = |cx: i32, cy: i32, dx: f64, dy: f64| {
-        let g = GRADIENTS[(hash(seed, cx, cy) & 7) as usize];
-        g[0] * dx + g[1] * dy
-    };
-    let fade = |t: f64| t * t * t * (t * (t * 6.0 - 15.0) + 10.0);
-    let (u, v) = (fade(fx), fade(fy));
-    let n00 = dot(ix, iy, fx, fy);
-    let n10 = dot(ix + 1, iy, fx - 1.0, fy);
-    let n01 = dot(ix, iy + 1, fx, fy - 1.0);
-    let n11 = dot(ix + 1, iy + 1, fx - 1.0, fy - 1.0);
-    let a = n00 + u * (n10 - n00);
-    let b = n01 + u * (n11 - n01);
-    1.4 * (a + v * (b - a))
-}
+use super::noise::{Seeds, hash, perlin_batch, unit, worley_batch};
 
 fn smoothstep(e0: f64, e1: f64, x: f64) -> f64 {
     let t = ((x - e0) / (e1 - e0)).clamp(0.0, 1.0);
@@ -92,6 +32,8 @@ pub struct PhotoTexture {
     metres_per_pixel: f64,
     /// The photograph's mean value, 0–1.
     mean: f64,
+    /// `PHOTO_TURN_RAD.sin_cos()`.
+    turn_sin_cos: (f64, f64),
 }
 
 /// The second layer's turn, scale and shift (metres) against the first.
@@ -100,6 +42,7 @@ const PHOTO_SCALE: f64 = 0.83;
 const PHOTO_SHIFT_M: [f64; 2] = [3.1, 1.7];
 /// The mask's patch size, metres.
 const PHOTO_MASK_M: f64 = 2.5;
+const PHOTO_MASK_SEED: u32 = 0x9e37;
 
 impl PhotoTexture {
     pub fn new(image: GrayImage, metres_per_pixel: f64) -> PhotoTexture {
@@ -110,13 +53,15 @@ impl PhotoTexture {
             image,
             metres_per_pixel,
             mean,
+            turn_sin_cos: PHOTO_TURN_RAD.sin_cos(),
         }
     }
 
-    fn sample(&self, x: f64, y: f64) -> f64 {
-        let wander = perlin(0x9e37, x / PHOTO_MASK_M, y / PHOTO_MASK_M);
+    /// The photograph's albedo at `(x, y)`, with `wander` the mask's noise there
+    /// (`perlin(PHOTO_MASK_SEED, x / PHOTO_MASK_M, y / PHOTO_MASK_M)`).
+    fn sample(&self, x: f64, y: f64, wander: f64) -> f64 {
         let m = 0.5 + 0.3 * (1.5 * wander).clamp(-1.0, 1.0);
-        let (s, c) = PHOTO_TURN_RAD.sin_cos();
+        let (s, c) = self.turn_sin_cos;
         let (tx, ty) = (
             (c * x - s * y) / PHOTO_SCALE + PHOTO_SHIFT_M[0],
             (s * x + c * y) / PHOTO_SCALE + PHOTO_SHIFT_M[1],
@@ -210,111 +155,314 @@ impl Ceiling {
 
     /// Height of the ceiling surface above its nominal plane (metres): the ceiling is
     /// only roughly planar.
-    #[inline]
     pub fn relief(&self, x: f64, y: f64) -> f64 {
+        let mut out = [0.0];
+        self.relief_batch(&[x], &[y], &mut out, &mut Vec::new());
+        out[0]
+    }
+
+    /// [`Ceiling::relief`] at every `(xs[i], ys[i])`, into `out` (as long), with
+    /// `noise` a buffer it reuses.
+    pub fn relief_batch(&self, xs: &[f64], ys: &[f64], out: &mut [f64], noise: &mut Vec<f64>) {
         if self.relief_scale == 0.0 {
-            return 0.0;
+            out.fill(0.0);
+            return;
         }
-        DEFAULT_RELIEF_M * self.relief_scale * perlin(self.seed ^ 0x51, x / 2.5, y / 2.5)
-            + 0.008 * self.relief_scale * perlin(self.seed ^ 0x52, x / 0.6, y / 0.6)
+        let n = out.len();
+        noise.resize(n, 0.0);
+        perlin_batch(Seeds::One(self.seed ^ 0x51), xs, ys, 2.5, out);
+        perlin_batch(Seeds::One(self.seed ^ 0x52), xs, ys, 0.6, noise);
+        for (r, fine) in out.iter_mut().zip(noise.iter()) {
+            *r = DEFAULT_RELIEF_M * self.relief_scale * *r + 0.008 * self.relief_scale * fine;
+        }
     }
 
     /// Albedo in `[0, 1]` at world `(x, y)`, band-limited for a sampling footprint of
     /// `footprint` metres.
     pub fn albedo(&self, x: f64, y: f64, footprint: f64) -> f64 {
-        for tag in &self.tags {
-            if let Some(a) = tag.albedo(x, y, footprint, || self.surface(x, y, footprint)) {
-                return a;
+        let mut out = [0.0];
+        self.albedo_batch(
+            &[x],
+            &[y],
+            &[footprint],
+            &mut out,
+            &mut AlbedoScratch::default(),
+        );
+        out[0]
+    }
+
+    /// [`Ceiling::albedo`] at every `(xs[i], ys[i])` for footprint `footprints[i]`, into
+    /// `out` (all as long as `out`), with `scratch` the buffers it reuses.
+    pub fn albedo_batch(
+        &self,
+        xs: &[f64],
+        ys: &[f64],
+        footprints: &[f64],
+        out: &mut [f64],
+        scratch: &mut AlbedoScratch,
+    ) {
+        let n = out.len().min(xs.len()).min(ys.len()).min(footprints.len());
+        let (xs, ys, footprints, out) = (&xs[..n], &ys[..n], &footprints[..n], &mut out[..n]);
+        self.surface_batch(xs, ys, footprints, out, scratch);
+        if self.tags.is_empty() {
+            return;
+        }
+        for i in 0..n {
+            let (x, y, footprint, rock) = (xs[i], ys[i], footprints[i], out[i]);
+            for tag in &self.tags {
+                if let Some(a) = tag.albedo(x, y, footprint, || rock) {
+                    out[i] = a;
+                    break;
+                }
             }
         }
-        self.surface(x, y, footprint)
     }
 
     /// The albedo of the rock and shotcrete (and the photo), without the marks.
-    fn surface(&self, x: f64, y: f64, footprint: f64) -> f64 {
-        if let Some((r, other)) = &self.changed
-            && x >= r[0]
-            && x <= r[2]
-            && y >= r[1]
-            && y <= r[3]
-        {
-            return other.surface(x, y, footprint);
+    fn surface_batch(
+        &self,
+        xs: &[f64],
+        ys: &[f64],
+        footprints: &[f64],
+        out: &mut [f64],
+        scratch: &mut AlbedoScratch,
+    ) {
+        if let Some((r, other)) = &self.changed {
+            let inside =
+                |i: usize| xs[i] >= r[0] && xs[i] <= r[2] && ys[i] >= r[1] && ys[i] <= r[3];
+            let changed: Vec<usize> = (0..out.len()).filter(|&i| inside(i)).collect();
+            if !changed.is_empty() {
+                let mut part = Subset::default();
+                part.gather(&changed, xs, ys, footprints);
+                let mut values = vec![0.0; changed.len()];
+                other.surface_batch(&part.xs, &part.ys, &part.footprints, &mut values, scratch);
+                let kept: Vec<usize> = (0..out.len()).filter(|&i| !inside(i)).collect();
+                let mut rest = Subset::default();
+                rest.gather(&kept, xs, ys, footprints);
+                let mut rest_values = vec![0.0; kept.len()];
+                self.unchanged_surface_batch(
+                    &rest.xs,
+                    &rest.ys,
+                    &rest.footprints,
+                    &mut rest_values,
+                    scratch,
+                );
+                for (&i, v) in changed
+                    .iter()
+                    .zip(values)
+                    .chain(kept.iter().zip(rest_values))
+                {
+                    out[i] = v;
+                }
+                return;
+            }
         }
+        self.unchanged_surface_batch(xs, ys, footprints, out, scratch);
+    }
+
+    /// [`Ceiling::surface_batch`] away from the changed patch.
+    fn unchanged_surface_batch(
+        &self,
+        xs: &[f64],
+        ys: &[f64],
+        footprints: &[f64],
+        out: &mut [f64],
+        scratch: &mut AlbedoScratch,
+    ) {
+        let n = out.len();
         if let Some(photo) = &self.photo {
-            return photo.sample(x + self.photo_shift[0], y + self.photo_shift[1]);
+            let shifted = &mut scratch.sub;
+            shifted.xs.clear();
+            shifted.ys.clear();
+            shifted
+                .xs
+                .extend(xs.iter().map(|x| x + self.photo_shift[0]));
+            shifted
+                .ys
+                .extend(ys.iter().map(|y| y + self.photo_shift[1]));
+            let wander = &mut scratch.noise;
+            wander.resize(n, 0.0);
+            perlin_batch(
+                Seeds::One(PHOTO_MASK_SEED),
+                &shifted.xs,
+                &shifted.ys,
+                PHOTO_MASK_M,
+                wander,
+            );
+            for i in 0..n {
+                out[i] = photo.sample(shifted.xs[i], shifted.ys[i], wander[i]);
+            }
+            return;
         }
         let s = self.seed;
+        let AlbedoScratch {
+            noise,
+            mask,
+            sub,
+            warp,
+            worley,
+        } = scratch;
+        noise.resize(n, 0.0);
+        mask.resize(n, 0.0);
         // Shotcrete: multi-scale noise.
-        let mut a = 0.36;
-        let octaves = [
-            (3.0, 0.08),
-            (1.0, 0.07),
-            (0.35, 0.08),
-            (0.12, 0.1),
-            (0.04, 0.05),
-            (0.016, 0.02),
-        ];
-        for (i, &(wavelength, amplitude)) in octaves.iter().enumerate() {
-            let k = band_limit(wavelength, footprint);
-            if k > 0.0 {
-                a += k
-                    * amplitude
-                    * perlin(
-                        s.wrapping_add(i as u32 * 7919),
-                        x / wavelength,
-                        y / wavelength,
-                    );
+        out.fill(0.36);
+        for (i, &(wavelength, amplitude)) in SHOTCRETE_OCTAVES.iter().enumerate() {
+            if footprints
+                .iter()
+                .all(|&footprint| band_limit(wavelength, footprint) <= 0.0)
+            {
+                continue;
+            }
+            perlin_batch(
+                Seeds::One(s.wrapping_add(i as u32 * 7919)),
+                xs,
+                ys,
+                wavelength,
+                noise,
+            );
+            for j in 0..n {
+                let k = band_limit(wavelength, footprints[j]);
+                if k > 0.0 {
+                    out[j] += k * amplitude * noise[j];
+                }
             }
         }
         // Blasted rock showing through: angular facets of varying albedo with dark joints.
-        let rock = smoothstep(-0.1, 0.35, perlin(s ^ 0x77, x / 4.0, y / 4.0));
-        if rock > 0.0 {
+        perlin_batch(Seeds::One(s ^ 0x77), xs, ys, 4.0, noise);
+        for j in 0..n {
+            mask[j] = smoothstep(-0.1, 0.35, noise[j]);
+        }
+        if sub.gather_where(mask, xs, ys, footprints) {
+            let m = sub.indices.len();
             // Domain warping makes the cells irregular, like broken rock faces.
-            let wx = x + 0.12 * perlin(s ^ 0x55, x / 0.45, y / 0.45);
-            let wy = y + 0.12 * perlin(s ^ 0x56, x / 0.45, y / 0.45);
-            let (f1, f2, id) = worley(s ^ 0x1234, wx / 0.32, wy / 0.32);
-            let facet = (unit(id) - 0.5) * 0.26 + 0.05 * perlin(id, wx / 0.1, wy / 0.1);
-            let joint = 1.0 - smoothstep(0.0, 0.1, f2 - f1);
-            a += rock * (facet - 0.15 * joint * band_limit(0.03, footprint));
+            warp.xs.resize(m, 0.0);
+            warp.ys.resize(m, 0.0);
+            perlin_batch(Seeds::One(s ^ 0x55), &sub.xs, &sub.ys, 0.45, &mut warp.xs);
+            perlin_batch(Seeds::One(s ^ 0x56), &sub.xs, &sub.ys, 0.45, &mut warp.ys);
+            for k in 0..m {
+                warp.xs[k] = sub.xs[k] + 0.12 * warp.xs[k];
+                warp.ys[k] = sub.ys[k] + 0.12 * warp.ys[k];
+            }
+            worley.resize(m);
+            worley_batch(
+                s ^ 0x1234,
+                &warp.xs,
+                &warp.ys,
+                0.32,
+                &mut worley.f1,
+                &mut worley.f2,
+                &mut worley.id,
+            );
+            noise.resize(m, 0.0);
+            perlin_batch(
+                Seeds::Each(&worley.id),
+                &warp.xs,
+                &warp.ys,
+                0.1,
+                &mut noise[..m],
+            );
+            for (k, &j) in sub.indices.iter().enumerate() {
+                let (f1, f2, id) = (worley.f1[k], worley.f2[k], worley.id[k]);
+                let facet = (unit(id) - 0.5) * 0.26 + 0.05 * noise[k];
+                let joint = 1.0 - smoothstep(0.0, 0.1, f2 - f1);
+                out[j] += mask[j] * (facet - 0.15 * joint * band_limit(0.03, footprints[j]));
+            }
+            noise.resize(n, 0.0);
         }
         // Cracks: thin dark ridges of a noise field, only in places.
-        let crack_mask = smoothstep(0.0, 0.3, perlin(s ^ 0x99, x / 5.0, y / 5.0));
-        if crack_mask > 0.0 {
-            let n =
-                perlin(s ^ 0xabc, x / 0.9, y / 0.9) + 0.35 * perlin(s ^ 0xabd, x / 0.25, y / 0.25);
-            let width = 0.02 + footprint * 0.5;
-            a -= crack_mask
-                * 0.2
-                * (1.0 - smoothstep(0.0, width, n.abs()))
-                * (0.02 / width).min(1.0);
+        perlin_batch(Seeds::One(s ^ 0x99), xs, ys, 5.0, noise);
+        for j in 0..n {
+            mask[j] = smoothstep(0.0, 0.3, noise[j]);
+        }
+        if sub.gather_where(mask, xs, ys, footprints) {
+            let m = sub.indices.len();
+            warp.xs.resize(m, 0.0);
+            warp.ys.resize(m, 0.0);
+            perlin_batch(Seeds::One(s ^ 0xabc), &sub.xs, &sub.ys, 0.9, &mut warp.xs);
+            perlin_batch(Seeds::One(s ^ 0xabd), &sub.xs, &sub.ys, 0.25, &mut warp.ys);
+            for (k, &j) in sub.indices.iter().enumerate() {
+                let ridge = warp.xs[k] + 0.35 * warp.ys[k];
+                let width = 0.02 + footprints[j] * 0.5;
+                out[j] -= mask[j]
+                    * 0.2
+                    * (1.0 - smoothstep(0.0, width, ridge.abs()))
+                    * (0.02 / width).min(1.0);
+            }
         }
         // Welded mesh (0.1 m squares), covered by shotcrete in places.
-        let mesh_mask = smoothstep(0.1, 0.5, perlin(s ^ 0x3141, x / 1.7, y / 1.7));
-        if mesh_mask > 0.0 {
-            let to_wire = |t: f64| (t - 0.1 * (t / 0.1).round()).abs();
-            let d = to_wire(x).min(to_wire(y));
-            let blur = footprint.max(0.002);
-            let line = 1.0 - smoothstep(0.002, 0.002 + blur, d);
-            a += mesh_mask * 0.14 * line * (0.006 / (0.004 + blur)).min(1.0);
+        perlin_batch(Seeds::One(s ^ 0x3141), xs, ys, 1.7, noise);
+        for j in 0..n {
+            let mesh_mask = smoothstep(0.1, 0.5, noise[j]);
+            if mesh_mask > 0.0 {
+                let to_wire = |t: f64| (t - 0.1 * (t / 0.1).round()).abs();
+                let d = to_wire(xs[j]).min(to_wire(ys[j]));
+                let blur = footprints[j].max(0.002);
+                let line = 1.0 - smoothstep(0.002, 0.002 + blur, d);
+                out[j] += mesh_mask * 0.14 * line * (0.006 / (0.004 + blur)).min(1.0);
+            }
         }
-        // Rock bolts with square bearing plates on a jittered pattern.
-        a = self.bolt(x, y, footprint, a);
-        a.clamp(0.02, 0.95)
+        // Rock bolts with square bearing plates on a jittered pattern (neighbouring
+        // samples mostly share a bolt's cell).
+        let mut cell: Option<((i32, i32), Option<Bolt>)> = None;
+        for j in 0..n {
+            let (x, y) = (xs[j], ys[j]);
+            let here = (
+                (x / BOLT_SPACING_M[0]).floor() as i32,
+                (y / BOLT_SPACING_M[1]).floor() as i32,
+            );
+            let bolt = match &cell {
+                Some((at, bolt)) if *at == here => bolt,
+                _ => &cell.insert((here, self.bolt_of_cell(here))).1,
+            };
+            if let Some(bolt) = bolt {
+                out[j] = bolt.albedo(x, y, footprints[j], out[j]);
+            }
+            out[j] = out[j].clamp(0.02, 0.95);
+        }
     }
 
-    fn bolt(&self, x: f64, y: f64, footprint: f64, a: f64) -> f64 {
-        let (sx, sy) = (1.4, 1.2);
-        let (cx, cy) = ((x / sx).floor() as i32, (y / sy).floor() as i32);
+    /// The bolt of one cell of the bolt pattern, if it has one.
+    fn bolt_of_cell(&self, (cx, cy): (i32, i32)) -> Option<Bolt> {
+        let [sx, sy] = BOLT_SPACING_M;
         let h = hash(self.seed ^ 0xb017, cx, cy);
         if unit(h) > 0.85 {
-            return a;
+            return None;
         }
         let jx = (unit(hash(h, 1, 0)) - 0.5) * 0.5;
         let jy = (unit(hash(h, 0, 1)) - 0.5) * 0.5;
-        let (bx, by) = ((cx as f64 + 0.5) * sx + jx, (cy as f64 + 0.5) * sy + jy);
         let angle = unit(hash(h, 2, 2)) * std::f64::consts::FRAC_PI_2;
-        let (s, c) = angle.sin_cos();
-        let (dx, dy) = (x - bx, y - by);
+        Some(Bolt {
+            centre: [(cx as f64 + 0.5) * sx + jx, (cy as f64 + 0.5) * sy + jy],
+            sin_cos: angle.sin_cos(),
+        })
+    }
+}
+
+/// The shotcrete's noise octaves: wavelength and amplitude.
+const SHOTCRETE_OCTAVES: [(f64, f64); 6] = [
+    (3.0, 0.08),
+    (1.0, 0.07),
+    (0.35, 0.08),
+    (0.12, 0.1),
+    (0.04, 0.05),
+    (0.016, 0.02),
+];
+
+/// The bolt pattern's cells, along x and y.
+const BOLT_SPACING_M: [f64; 2] = [1.4, 1.2];
+
+/// A rock bolt with its square bearing plate.
+struct Bolt {
+    centre: [f64; 2],
+    /// Of the plate's turn.
+    sin_cos: (f64, f64),
+}
+
+impl Bolt {
+    /// The albedo at `(x, y)`, with `a` the rock's there.
+    fn albedo(&self, x: f64, y: f64, footprint: f64, a: f64) -> f64 {
+        let (s, c) = self.sin_cos;
+        let (dx, dy) = (x - self.centre[0], y - self.centre[1]);
         let (u, v) = (c * dx + s * dy, -s * dx + c * dy);
         let half = 0.075;
         let edge = (u.abs().max(v.abs()) - half) / footprint.max(0.004);
@@ -333,28 +481,60 @@ impl Ceiling {
     }
 }
 
-/// Cellular noise: distances to the nearest and second-nearest feature points and the
-/// hash of the nearest cell.
-fn worley(seed: u32, x: f64, y: f64) -> (f64, f64, u32) {
-    let (ix, iy) = (x.floor() as i32, y.floor() as i32);
-    let (mut f1, mut f2, mut id) = (f64::MAX, f64::MAX, 0);
-    for dy in -1..=1 {
-        for dx in -1..=1 {
-            let (cx, cy) = (ix + dx, iy + dy);
-            let h = hash(seed, cx, cy);
-            let px = cx as f64 + unit(h);
-            let py = cy as f64 + unit(hash(h, 5, 9));
-            let d = ((px - x).powi(2) + (py - y).powi(2)).sqrt();
-            if d < f1 {
-                f2 = f1;
-                f1 = d;
-                id = h;
-            } else if d < f2 {
-                f2 = d;
-            }
+/// The buffers [`Ceiling::albedo_batch`] reuses from one batch to the next.
+#[derive(Debug, Default)]
+pub struct AlbedoScratch {
+    noise: Vec<f64>,
+    mask: Vec<f64>,
+    sub: Subset,
+    warp: Subset,
+    worley: WorleyOut,
+}
+
+/// Some samples of a batch: their indices and coordinates.
+#[derive(Debug, Default)]
+struct Subset {
+    indices: Vec<usize>,
+    xs: Vec<f64>,
+    ys: Vec<f64>,
+    footprints: Vec<f64>,
+}
+
+impl Subset {
+    fn gather(&mut self, indices: &[usize], xs: &[f64], ys: &[f64], footprints: &[f64]) {
+        self.indices.clear();
+        self.indices.extend_from_slice(indices);
+        self.xs.clear();
+        self.ys.clear();
+        self.footprints.clear();
+        for &i in indices {
+            self.xs.push(xs[i]);
+            self.ys.push(ys[i]);
+            self.footprints.push(footprints[i]);
         }
     }
-    (f1, f2, id)
+
+    /// Gathers the samples whose `mask` is above 0; whether there are any.
+    fn gather_where(&mut self, mask: &[f64], xs: &[f64], ys: &[f64], footprints: &[f64]) -> bool {
+        let indices: Vec<usize> = (0..mask.len()).filter(|&i| mask[i] > 0.0).collect();
+        self.gather(&indices, xs, ys, footprints);
+        !self.indices.is_empty()
+    }
+}
+
+#[derive(Debug, Default)]
+struct WorleyOut {
+    f1: Vec<f64>,
+    f2: Vec<f64>,
+    id: Vec<u32>,
+}
+
+impl WorleyOut {
+    fn resize(&mut self, n: usize) {
+        self.f1.resize(n, 0.0);
+        self.f2.resize(n, 0.0);
+        self.id.resize(n, 0);
+    }
 }
 
 #[cfg(test)]

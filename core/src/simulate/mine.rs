@@ -366,8 +366,7 @@ pub fn vehicle_poses(samples: &[PathSample], wander: &Wander) -> Vec<Pose2> {
             let offset = wander.offset_m + wander.amplitude_m * (k * p.s + wander.phase).sin();
             let slope = wander.amplitude_m * k * (k * p.s + wander.phase).cos();
             let left = [-heading.sin(), heading.cos()];
-            let yaw =
-                wander.yaw_jitter_rad * super::ceiling::perlin(wander.yaw_seed, p.s / 6.0, 0.5);
+            let yaw = wander.yaw_jitter_rad * super::noise::perlin(wander.yaw_seed, p.s / 6.0, 0.5);
             Pose2::new(
                 p.centre[0] + offset * left[0],
                 p.centre[1] + offset * left[1],

@@ -8,6 +8,8 @@ mod frames;
 pub mod later;
 pub mod markers;
 pub mod mine;
+mod noise;
+mod noise_simd;
 pub mod render;
 mod wifi;
 

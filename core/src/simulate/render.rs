@@ -2,18 +2,19 @@
 //! distortion, the vehicle lamp's falloff, vignetting, darker central rows, the cable
 //! run and its shadow (which moves with the lamp), exposure and sensor noise.
 
-use super::ceiling::Ceiling;
+use super::ceiling::{AlbedoScratch, Ceiling};
 use super::mine::GallerySpec;
 use crate::camera::Camera;
 use crate::geometry::Pose2;
 use crate::rng::Rng;
 
-/// Per-pixel rays of a camera, computed once: normalised undistorted direction and
-/// the pixel's footprint on a ceiling at unit distance.
+/// Per-pixel rays of a camera, computed once: normalised undistorted direction, the
+/// pixel's footprint on a ceiling at unit distance, and the lens's vignetting there.
 pub struct RayTable {
     pub width: usize,
     pub height: usize,
     rays: Vec<Option<[f32; 3]>>,
+    vignette: Vec<f64>,
 }
 
 impl RayTable {
@@ -33,10 +34,21 @@ impl RayTable {
                 }
             }
         }
+        let vignette = rays
+            .iter()
+            .map(|ray| match ray {
+                Some([xn, yn, _]) => {
+                    let (xn, yn) = (*xn as f64, *yn as f64);
+                    (1.0 / (1.0 + xn * xn + yn * yn)).powf(0.75)
+                }
+                None => 0.0,
+            })
+            .collect();
         RayTable {
             width: w,
             height: h,
             rays,
+            vignette,
         }
     }
 }
@@ -79,14 +91,65 @@ fn smoothstep(e0: f64, e1: f64, x: f64) -> f64 {
     t * t * (3.0 - 2.0 * t)
 }
 
-impl Scene<'_> {
+/// A gallery's centreline as the renderer measures against it.
+struct Centreline {
+    a: [f64; 2],
+    direction: [f64; 2],
+    length: f64,
+}
+
+impl Centreline {
+    fn of(g: &GallerySpec) -> Centreline {
+        Centreline {
+            a: g.a,
+            direction: g.direction(),
+            length: g.length(),
+        }
+    }
+
+    /// [`GallerySpec::local`].
+    #[inline]
+    fn local(&self, p: [f64; 2]) -> (f64, f64) {
+        let d = self.direction;
+        let (dx, dy) = (p[0] - self.a[0], p[1] - self.a[1]);
+        (dx * d[0] + dy * d[1], -dx * d[1] + dy * d[0])
+    }
+}
+
+/// The scene's galleries and cables measured once for a frame with its lamp at `lamp`.
+struct Lighting {
+    galleries: Vec<(Centreline, f64)>,
+    /// Each cable's centreline, the lamp's lateral offset from it, and the cable.
+    cables: Vec<(Centreline, f64, Cable)>,
+}
+
+impl Lighting {
+    fn new(scene: &Scene, lamp: [f64; 2]) -> Lighting {
+        Lighting {
+            galleries: scene
+                .galleries
+                .iter()
+                .map(|g| (Centreline::of(g), g.width_m))
+                .collect(),
+            cables: scene
+                .cables
+                .iter()
+                .map(|c| {
+                    let centreline = Centreline::of(&c.gallery);
+                    let (_, lamp_lateral) = centreline.local(lamp);
+                    (centreline, lamp_lateral, c.clone())
+                })
+                .collect(),
+        }
+    }
+
     /// 1 inside a gallery, falling towards the walls and the dead ends.
     fn gallery_light(&self, p: [f64; 2]) -> f64 {
         let mut best: f64 = 0.0;
-        for g in &self.galleries {
+        for (g, width_m) in &self.galleries {
             let (along, lateral) = g.local(p);
-            let half = g.width_m / 2.0;
-            let beyond_end = (-along).max(along - g.length()).max(0.0);
+            let half = width_m / 2.0;
+            let beyond_end = (-along).max(along - g.length).max(0.0);
             let side = 1.0 - smoothstep(half - 0.4, half + 0.5, lateral.abs());
             let end = 1.0 - smoothstep(half * 0.0, 0.9, beyond_end);
             best = best.max(side * end);
@@ -95,14 +158,13 @@ impl Scene<'_> {
     }
 
     /// Fraction of lamp light reaching ceiling point `p` past the cables.
-    fn cable_shadow(&self, p: [f64; 2], lamp: [f64; 2], lamp_depth: f64) -> f64 {
+    fn cable_shadow(&self, p: [f64; 2], lamp_depth: f64) -> f64 {
         let mut light: f64 = 1.0;
-        for c in &self.cables {
-            let (along, lateral) = c.gallery.local(p);
-            if along < 0.0 || along > c.gallery.length() {
+        for (g, lamp_lateral, c) in &self.cables {
+            let (along, lateral) = g.local(p);
+            if along < 0.0 || along > g.length {
                 continue;
             }
-            let (_, lamp_lateral) = c.gallery.local(lamp);
             let k = lamp_depth / (lamp_depth - c.depth_m);
             let shadow_centre = lamp_lateral + (c.lateral_m - lamp_lateral) * k;
             let half = c.radius_m * k + 0.015; // umbra plus penumbra from the lamp's size
@@ -115,10 +177,10 @@ impl Scene<'_> {
     /// Coverage of a pixel by a cable (0..1), given the ray's points at each cable depth.
     fn cable_cover(&self, ray_point_at: impl Fn(f64) -> [f64; 2], footprint_per_m: f64) -> f64 {
         let mut cover: f64 = 0.0;
-        for c in &self.cables {
+        for (g, _, c) in &self.cables {
             let q = ray_point_at(c.depth_m);
-            let (along, lateral) = c.gallery.local(q);
-            if along < 0.0 || along > c.gallery.length() {
+            let (along, lateral) = g.local(q);
+            if along < 0.0 || along > g.length {
                 continue;
             }
             let fp = footprint_per_m.max(1e-4);
@@ -127,6 +189,19 @@ impl Scene<'_> {
         }
         cover
     }
+}
+
+/// One row's samples of the back: the pixels with a ray, and where they meet it.
+#[derive(Default)]
+struct RowSamples {
+    pixels: Vec<usize>,
+    xs: Vec<f64>,
+    ys: Vec<f64>,
+    depths: Vec<f64>,
+    footprints: Vec<f64>,
+    albedo: Vec<f64>,
+    noise: Vec<f64>,
+    scratch: AlbedoScratch,
 }
 
 /// Renders one 8-bit frame of a camera on a vehicle at `world_from_vehicle`.
@@ -144,30 +219,67 @@ pub fn render_frame(
     let cy = camera.intrinsics.cy;
     let band = 0.13 * rays.height as f64;
     let gain = exposure.gain * (1.0 + exposure.flicker * rng.normal());
+    let lighting = Lighting::new(scene, lamp);
+    let mut row = RowSamples::default();
     let mut out = vec![0u8; rays.width * rays.height];
     for v in 0..rays.height {
         let row_dark = 1.0 - exposure.central_rows_dark * (-((v as f64 - cy) / band).powi(2)).exp();
+        // Where each ray meets the back: its nominal plane, then the relief there.
+        row.pixels.clear();
+        row.xs.clear();
+        row.ys.clear();
         for u in 0..rays.width {
             let i = v * rays.width + u;
+            if let Some([xn, yn, _]) = rays.rays[i] {
+                let nominal = world_from_camera.transform([h * xn as f64, h * yn as f64]);
+                row.pixels.push(i);
+                row.xs.push(nominal[0]);
+                row.ys.push(nominal[1]);
+            }
+        }
+        let n = row.pixels.len();
+        row.depths.resize(n, 0.0);
+        scene
+            .ceiling
+            .relief_batch(&row.xs, &row.ys, &mut row.depths, &mut row.noise);
+        row.footprints.resize(n, 0.0);
+        for k in 0..n {
+            let Some([xn, yn, fp]) = rays.rays[row.pixels[k]] else {
+                continue;
+            };
+            let depth = h + row.depths[k];
+            let p = world_from_camera.transform([depth * xn as f64, depth * yn as f64]);
+            row.depths[k] = depth;
+            row.xs[k] = p[0];
+            row.ys[k] = p[1];
+            row.footprints[k] = fp as f64 * depth;
+        }
+        row.albedo.resize(n, 0.0);
+        scene.ceiling.albedo_batch(
+            &row.xs,
+            &row.ys,
+            &row.footprints,
+            &mut row.albedo,
+            &mut row.scratch,
+        );
+        for k in 0..n {
+            let i = row.pixels[k];
             let Some([xn, yn, fp]) = rays.rays[i] else {
                 continue;
             };
             let (xn, yn, fp) = (xn as f64, yn as f64, fp as f64);
-            let nominal = world_from_camera.transform([h * xn, h * yn]);
-            let depth = h + scene.ceiling.relief(nominal[0], nominal[1]);
-            let p = world_from_camera.transform([depth * xn, depth * yn]);
-            let albedo = scene.ceiling.albedo(p[0], p[1], fp * depth);
+            let (p, depth, albedo) = ([row.xs[k], row.ys[k]], row.depths[k], row.albedo[k]);
             let lamp_depth = depth + exposure.lamp_drop_m;
             let horizontal = (p[0] - lamp[0]).hypot(p[1] - lamp[1]);
             let irradiance = (lamp_depth / horizontal.hypot(lamp_depth)).powi(2);
             let lit = albedo
                 * irradiance
-                * scene.gallery_light(p)
-                * scene.cable_shadow(p, lamp, lamp_depth)
+                * lighting.gallery_light(p)
+                * lighting.cable_shadow(p, lamp_depth)
                 + 0.01;
-            let vignette = (1.0 / (1.0 + xn * xn + yn * yn)).powf(0.75);
+            let vignette = rays.vignette[i];
             let mut signal = lit;
-            let cover = scene.cable_cover(
+            let cover = lighting.cable_cover(
                 |d| world_from_camera.transform([(h - d) * xn, (h - d) * yn]),
                 fp * h,
             );
