@@ -8,6 +8,7 @@ use crate::imageio::GrayImage;
 
 use super::noise::{Seeds, hash, perlin_batch, unit, worley_batch};
 
+#[inline(always)]
 fn smoothstep(e0: f64, e1: f64, x: f64) -> f64 {
     let t = ((x - e0) / (e1 - e0)).clamp(0.0, 1.0);
     t * t * (3.0 - 2.0 * t)
@@ -15,7 +16,7 @@ fn smoothstep(e0: f64, e1: f64, x: f64) -> f64 {
 
 /// Fades a detail of the given wavelength out as the sampling footprint approaches it,
 /// so coarse sampling does not alias (a cheap stand-in for mip-mapping).
-#[inline]
+#[inline(always)]
 fn band_limit(wavelength: f64, footprint: f64) -> f64 {
     1.0 - smoothstep(0.25, 0.6, footprint / wavelength)
 }
@@ -294,6 +295,26 @@ impl Ceiling {
             }
             return;
         }
+        super::noise_simd::compiled_for_vectors(
+            #[inline(always)]
+            || self.procedural_batch(xs, ys, footprints, out, scratch),
+        );
+    }
+
+    /// The procedural rock and shotcrete (inlined into [`compiled_for_vectors`], whose
+    /// instruction set its plain loops are vectorised for).
+    ///
+    /// [`compiled_for_vectors`]: super::noise_simd::compiled_for_vectors
+    #[inline(always)]
+    fn procedural_batch(
+        &self,
+        xs: &[f64],
+        ys: &[f64],
+        footprints: &[f64],
+        out: &mut [f64],
+        scratch: &mut AlbedoScratch,
+    ) {
+        let n = out.len();
         let s = self.seed;
         let AlbedoScratch {
             noise,
@@ -320,17 +341,17 @@ impl Ceiling {
                 wavelength,
                 noise,
             );
-            for j in 0..n {
-                let k = band_limit(wavelength, footprints[j]);
+            for ((a, &footprint), &noise) in out.iter_mut().zip(footprints).zip(noise.iter()) {
+                let k = band_limit(wavelength, footprint);
                 if k > 0.0 {
-                    out[j] += k * amplitude * noise[j];
+                    *a += k * amplitude * noise;
                 }
             }
         }
         // Blasted rock showing through: angular facets of varying albedo with dark joints.
         perlin_batch(Seeds::One(s ^ 0x77), xs, ys, 4.0, noise);
-        for j in 0..n {
-            mask[j] = smoothstep(-0.1, 0.35, noise[j]);
+        for (m, &noise) in mask.iter_mut().zip(noise.iter()) {
+            *m = smoothstep(-0.1, 0.35, noise);
         }
         if sub.gather_where(mask, xs, ys, footprints) {
             let m = sub.indices.len();
@@ -371,8 +392,8 @@ impl Ceiling {
         }
         // Cracks: thin dark ridges of a noise field, only in places.
         perlin_batch(Seeds::One(s ^ 0x99), xs, ys, 5.0, noise);
-        for j in 0..n {
-            mask[j] = smoothstep(0.0, 0.3, noise[j]);
+        for (m, &noise) in mask.iter_mut().zip(noise.iter()) {
+            *m = smoothstep(0.0, 0.3, noise);
         }
         if sub.gather_where(mask, xs, ys, footprints) {
             let m = sub.indices.len();
@@ -391,14 +412,20 @@ impl Ceiling {
         }
         // Welded mesh (0.1 m squares), covered by shotcrete in places.
         perlin_batch(Seeds::One(s ^ 0x3141), xs, ys, 1.7, noise);
-        for j in 0..n {
-            let mesh_mask = smoothstep(0.1, 0.5, noise[j]);
+        for ((((a, &noise), &x), &y), &footprint) in out
+            .iter_mut()
+            .zip(noise.iter())
+            .zip(xs)
+            .zip(ys)
+            .zip(footprints)
+        {
+            let mesh_mask = smoothstep(0.1, 0.5, noise);
             if mesh_mask > 0.0 {
                 let to_wire = |t: f64| (t - 0.1 * (t / 0.1).round()).abs();
-                let d = to_wire(xs[j]).min(to_wire(ys[j]));
-                let blur = footprints[j].max(0.002);
+                let d = to_wire(x).min(to_wire(y));
+                let blur = footprint.max(0.002);
                 let line = 1.0 - smoothstep(0.002, 0.002 + blur, d);
-                out[j] += mesh_mask * 0.14 * line * (0.006 / (0.004 + blur)).min(1.0);
+                *a += mesh_mask * 0.14 * line * (0.006 / (0.004 + blur)).min(1.0);
             }
         }
         // Rock bolts with square bearing plates on a jittered pattern (neighbouring

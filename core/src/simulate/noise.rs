@@ -163,13 +163,27 @@ mod tests {
     use crate::rng::Rng;
 
     /// Coordinates as the ceiling samples them: world positions over kilometres, at
-    /// every scale the ceiling uses, exact lattice points and negative ones among them.
+    /// every scale the ceiling uses, exact lattice points and negative ones among them;
+    /// the second half in rows of a centimetre's steps, as a frame's pixels meet the
+    /// back (groups of samples in one cell, and groups across cells).
     fn samples(n: usize) -> (Vec<f64>, Vec<f64>, Vec<u32>) {
         let mut rng = Rng::new(11);
         let mut xs = Vec::new();
         let mut ys = Vec::new();
         let mut seeds = Vec::new();
+        let (mut row_x, mut row_y) = (0.0, 0.0);
         for i in 0..n {
+            if i >= n / 2 {
+                if i % 97 == 0 {
+                    (row_x, row_y) = ((rng.uniform() - 0.5) * 80.0, (rng.uniform() - 0.5) * 8.0);
+                }
+                row_x += 0.01;
+                row_y += 0.002;
+                xs.push(row_x);
+                ys.push(row_y);
+                seeds.push(7);
+                continue;
+            }
             let spread = [1.0, 40.0, 3000.0][i % 3];
             let (x, y) = (
                 (rng.uniform() - 0.3) * spread,

@@ -59,10 +59,22 @@ pub(super) fn worley_batch(
     0
 }
 
+/// Runs `f`, compiled for AVX2 where the processor has it (and `TIMTAM_SCALAR` is not
+/// set), so that the plain loops inlined into it are vectorised four wide. Only the
+/// width changes: without fused multiply-adds, the bits are those of the plain build.
+pub(super) fn compiled_for_vectors<R>(f: impl FnOnce() -> R) -> R {
+    #[cfg(target_arch = "x86_64")]
+    if crate::cpu::features().avx2 {
+        // SAFETY: the processor has AVX2 (detected by `cpu::features`).
+        return unsafe { x86::compiled_for_avx2(f) };
+    }
+    f()
+}
+
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use super::super::noise::{
-        GRADIENT_X, GRADIENT_Y, HASH_MIX_1, HASH_MIX_2, HASH_X, HASH_Y, Seeds,
+        GRADIENT_X, GRADIENT_Y, HASH_MIX_1, HASH_MIX_2, HASH_X, HASH_Y, Seeds, hash,
     };
     use std::arch::x86_64::*;
 
@@ -106,11 +118,11 @@ mod x86 {
             }
         }
 
-        /// The gradient of four hashed cells dotted with `(dx, dy)`: the tables looked
-        /// up by shuffles (a gather is slow on some processors).
+        /// The gradients of four hashed cells: the tables looked up by shuffles (a
+        /// gather is slow on some processors).
         #[inline]
         #[target_feature(enable = "avx2")]
-        fn dot4(&self, h: __m128i, dx: __m256d, dy: __m256d) -> __m256d {
+        fn of(&self, h: __m128i) -> (__m256d, __m256d) {
             let g = _mm_and_si128(h, _mm_set1_epi32(7));
             // The doubles' dword indices within a register: 2k and 2k + 1 for k = g & 3.
             let k2 =
@@ -127,8 +139,7 @@ mod x86 {
                     upper,
                 ))
             };
-            let (gx, gy) = (pick(&self.x), pick(&self.y));
-            _mm256_add_pd(_mm256_mul_pd(gx, dx), _mm256_mul_pd(gy, dy))
+            (pick(&self.x), pick(&self.y))
         }
     }
 
@@ -145,23 +156,63 @@ mod x86 {
         _mm256_mul_pd(_mm256_mul_pd(_mm256_mul_pd(t, t), t), inner)
     }
 
-    /// [`super::super::noise::perlin`] of four samples.
+    /// The gradients at the four corners of the lattice cells of four samples, in the
+    /// order `(0, 0)`, `(1, 0)`, `(0, 1)`, `(1, 1)`: x and y components.
+    #[derive(Clone, Copy)]
+    struct Corners([(__m256d, __m256d); 4]);
+
+    impl Corners {
+        /// Each lane's own cell, hashed.
+        #[inline]
+        #[target_feature(enable = "avx2")]
+        fn hashed(gradients: &Gradients, seed: __m128i, ix: __m128i, iy: __m128i) -> Corners {
+            let one = _mm_set1_epi32(1);
+            let (ix1, iy1) = (_mm_add_epi32(ix, one), _mm_add_epi32(iy, one));
+            Corners([
+                gradients.of(hash4(seed, ix, iy)),
+                gradients.of(hash4(seed, ix1, iy)),
+                gradients.of(hash4(seed, ix, iy1)),
+                gradients.of(hash4(seed, ix1, iy1)),
+            ])
+        }
+
+        /// One cell for all four lanes, hashed once.
+        #[inline]
+        #[target_feature(enable = "avx2")]
+        fn of_cell(seed: u32, ix: i32, iy: i32) -> Corners {
+            let corner = |cx: i32, cy: i32| {
+                let g = (hash(seed, cx, cy) & 7) as usize;
+                (_mm256_set1_pd(GRADIENT_X[g]), _mm256_set1_pd(GRADIENT_Y[g]))
+            };
+            let (ix1, iy1) = (ix.wrapping_add(1), iy.wrapping_add(1));
+            Corners([
+                corner(ix, iy),
+                corner(ix1, iy),
+                corner(ix, iy1),
+                corner(ix1, iy1),
+            ])
+        }
+    }
+
+    /// A gradient dotted with `(dx, dy)`.
     #[inline]
     #[target_feature(enable = "avx2")]
-    fn perlin4(gradients: &Gradients, seed: __m128i, x: __m256d, y: __m256d) -> __m256d {
-        let (x0, y0) = (_mm256_floor_pd(x), _mm256_floor_pd(y));
-        let (fx, fy) = (_mm256_sub_pd(x, x0), _mm256_sub_pd(y, y0));
-        // Exact: the floors are whole numbers.
-        let (ix, iy) = (_mm256_cvttpd_epi32(x0), _mm256_cvttpd_epi32(y0));
-        let one = _mm_set1_epi32(1);
-        let (ix1, iy1) = (_mm_add_epi32(ix, one), _mm_add_epi32(iy, one));
+    fn dot4((gx, gy): (__m256d, __m256d), dx: __m256d, dy: __m256d) -> __m256d {
+        _mm256_add_pd(_mm256_mul_pd(gx, dx), _mm256_mul_pd(gy, dy))
+    }
+
+    /// [`super::super::noise::perlin`] of four samples at `(fx, fy)` within their cells.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn perlin4(corners: &Corners, fx: __m256d, fy: __m256d) -> __m256d {
         let ones = _mm256_set1_pd(1.0);
         let (fx1, fy1) = (_mm256_sub_pd(fx, ones), _mm256_sub_pd(fy, ones));
         let (u, v) = (fade4(fx), fade4(fy));
-        let n00 = gradients.dot4(hash4(seed, ix, iy), fx, fy);
-        let n10 = gradients.dot4(hash4(seed, ix1, iy), fx1, fy);
-        let n01 = gradients.dot4(hash4(seed, ix, iy1), fx, fy1);
-        let n11 = gradients.dot4(hash4(seed, ix1, iy1), fx1, fy1);
+        let [g00, g10, g01, g11] = corners.0;
+        let n00 = dot4(g00, fx, fy);
+        let n10 = dot4(g10, fx1, fy);
+        let n01 = dot4(g01, fx, fy1);
+        let n11 = dot4(g11, fx1, fy1);
         let a = _mm256_add_pd(n00, _mm256_mul_pd(u, _mm256_sub_pd(n10, n00)));
         let b = _mm256_add_pd(n01, _mm256_mul_pd(u, _mm256_sub_pd(n11, n01)));
         _mm256_mul_pd(
@@ -183,20 +234,47 @@ mod x86 {
         let n = out.len().min(xs.len()).min(ys.len()) / 4 * 4;
         let s = _mm256_set1_pd(scale);
         let gradients = Gradients::new();
+        // Neighbouring samples mostly share a cell at the coarser scales: the last
+        // cell's corners, kept while a whole group of four lies in it.
+        let mut last: Option<((i32, i32), Corners)> = None;
         let mut i = 0;
         while i < n {
-            let seed = match seeds {
-                Seeds::One(one) => _mm_set1_epi32(one as i32),
-                Seeds::Each(each) => _mm_set_epi32(
-                    each[i + 3] as i32,
-                    each[i + 2] as i32,
-                    each[i + 1] as i32,
-                    each[i] as i32,
-                ),
-            };
             let x = _mm256_div_pd(load(&xs[i..i + 4]), s);
             let y = _mm256_div_pd(load(&ys[i..i + 4]), s);
-            store(&mut out[i..i + 4], perlin4(&gradients, seed, x, y));
+            let (x0, y0) = (_mm256_floor_pd(x), _mm256_floor_pd(y));
+            let (fx, fy) = (_mm256_sub_pd(x, x0), _mm256_sub_pd(y, y0));
+            // Exact: the floors are whole numbers.
+            let (ix, iy) = (_mm256_cvttpd_epi32(x0), _mm256_cvttpd_epi32(y0));
+            let corners = match seeds {
+                Seeds::One(seed) => {
+                    let cell = (_mm_cvtsi128_si32(ix), _mm_cvtsi128_si32(iy));
+                    let one_cell = _mm_movemask_epi8(_mm_and_si128(
+                        _mm_cmpeq_epi32(ix, _mm_set1_epi32(cell.0)),
+                        _mm_cmpeq_epi32(iy, _mm_set1_epi32(cell.1)),
+                    )) == 0xffff;
+                    if !one_cell {
+                        Corners::hashed(&gradients, _mm_set1_epi32(seed as i32), ix, iy)
+                    } else {
+                        match last {
+                            Some((at, corners)) if at == cell => corners,
+                            _ => {
+                                last.insert((cell, Corners::of_cell(seed, cell.0, cell.1)))
+                                    .1
+                            }
+                        }
+                    }
+                }
+                Seeds::Each(each) => {
+                    let seed = _mm_set_epi32(
+                        each[i + 3] as i32,
+                        each[i + 2] as i32,
+                        each[i + 1] as i32,
+                        each[i] as i32,
+                    );
+                    Corners::hashed(&gradients, seed, ix, iy)
+                }
+            };
+            store(&mut out[i..i + 4], perlin4(&corners, fx, fy));
             i += 4;
         }
         n
@@ -278,6 +356,13 @@ mod x86 {
             i += 4;
         }
         n
+    }
+
+    /// # Safety
+    /// The processor must have AVX2.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn compiled_for_avx2<R>(f: impl FnOnce() -> R) -> R {
+        f()
     }
 
     #[inline]

@@ -200,6 +200,8 @@ struct RowSamples {
     depths: Vec<f64>,
     footprints: Vec<f64>,
     albedo: Vec<f64>,
+    /// Each pixel's value before the sensor's noise, and that noise's sigma.
+    values: Vec<(f64, f64)>,
     noise: Vec<f64>,
     scratch: AlbedoScratch,
 }
@@ -255,6 +257,7 @@ pub fn render_frame(
             row.footprints[k] = fp as f64 * depth;
         }
         row.albedo.resize(n, 0.0);
+        row.values.resize(n, (0.0, 0.0));
         scene.ceiling.albedo_batch(
             &row.xs,
             &row.ys,
@@ -291,6 +294,11 @@ pub fn render_frame(
                     .max(0.0)
                     .powf(1.0 / 1.4);
             let sigma = (exposure.read_noise_dn.powi(2) + exposure.shot_noise * value).sqrt();
+            row.values[k] = (value, sigma);
+        }
+        // The sensor's noise apart, in the pixels' order (one noise stream), so that the
+        // loop above runs its pixels independently of each other.
+        for (&i, &(value, sigma)) in row.pixels.iter().zip(&row.values) {
             out[i] = (value + sigma * rng.normal()).round().clamp(0.0, 255.0) as u8;
         }
     }
