@@ -76,3 +76,28 @@ pub fn describe() -> String {
         names.join(" ")
     }
 }
+
+/// Runs `f`, compiled for AVX2 where the processor has it (and `TIMTAM_SCALAR` is not
+/// set), so that the plain loops inlined into it (`#[inline(always)]`, closures marked
+/// so) are vectorised eight `f32` or four `f64` wide. Only the width changes: without
+/// fused multiply-adds and with the loops' own order of additions, the results are the
+/// plain build's bit for bit.
+#[inline]
+pub fn compiled_for_vectors<R>(f: impl FnOnce() -> R) -> R {
+    #[cfg(target_arch = "x86_64")]
+    if features().avx2 {
+        // SAFETY: the processor has AVX2 (detected by `features`).
+        #[allow(unsafe_code)]
+        return unsafe { compiled_for_avx2(f) };
+    }
+    f()
+}
+
+/// # Safety
+/// The processor must have AVX2.
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+#[target_feature(enable = "avx2")]
+unsafe fn compiled_for_avx2<R>(f: impl FnOnce() -> R) -> R {
+    f()
+}

@@ -80,6 +80,21 @@ pub fn smoothed_by(
     height: usize,
     passes: usize,
 ) -> Vec<f32> {
+    crate::cpu::compiled_for_vectors(
+        #[inline(always)]
+        || smoothed_by_impl(value, valid, width, height, passes),
+    )
+}
+
+/// [`smoothed_by`], inlined into the vector build.
+#[inline(always)]
+fn smoothed_by_impl(
+    value: &[f32],
+    valid: &[u8],
+    width: usize,
+    height: usize,
+    passes: usize,
+) -> Vec<f32> {
     let n = width * height;
     if value.len() < n || valid.len() < n {
         return vec![0.0; value.len()];
@@ -139,6 +154,7 @@ const BINOMIAL: [f32; 5] = [1.0 / 16.0, 4.0 / 16.0, 6.0 / 16.0, 4.0 / 16.0, 1.0 
 
 /// `out[i] = Σ k_j row[i + j - 2]` with the [`BINOMIAL`] kernel, samples off the row
 /// counting 0.
+#[inline(always)]
 fn binomial_row(row: &[f32], out: &mut [f32]) {
     let len = row.len().min(out.len());
     let edge = |i: usize| -> f32 {

@@ -295,16 +295,14 @@ impl Ceiling {
             }
             return;
         }
-        super::noise_simd::compiled_for_vectors(
+        crate::cpu::compiled_for_vectors(
             #[inline(always)]
             || self.procedural_batch(xs, ys, footprints, out, scratch),
         );
     }
 
-    /// The procedural rock and shotcrete (inlined into [`compiled_for_vectors`], whose
-    /// instruction set its plain loops are vectorised for).
-    ///
-    /// [`compiled_for_vectors`]: super::noise_simd::compiled_for_vectors
+    /// The procedural rock and shotcrete (inlined into [`crate::cpu::compiled_for_vectors`],
+    /// whose instruction set its plain loops are vectorised for).
     #[inline(always)]
     fn procedural_batch(
         &self,

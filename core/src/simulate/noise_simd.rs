@@ -59,18 +59,6 @@ pub(super) fn worley_batch(
     0
 }
 
-/// Runs `f`, compiled for AVX2 where the processor has it (and `TIMTAM_SCALAR` is not
-/// set), so that the plain loops inlined into it are vectorised four wide. Only the
-/// width changes: without fused multiply-adds, the bits are those of the plain build.
-pub(super) fn compiled_for_vectors<R>(f: impl FnOnce() -> R) -> R {
-    #[cfg(target_arch = "x86_64")]
-    if crate::cpu::features().avx2 {
-        // SAFETY: the processor has AVX2 (detected by `cpu::features`).
-        return unsafe { x86::compiled_for_avx2(f) };
-    }
-    f()
-}
-
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use super::super::noise::{
@@ -356,13 +344,6 @@ mod x86 {
             i += 4;
         }
         n
-    }
-
-    /// # Safety
-    /// The processor must have AVX2.
-    #[target_feature(enable = "avx2")]
-    pub(super) unsafe fn compiled_for_avx2<R>(f: impl FnOnce() -> R) -> R {
-        f()
     }
 
     #[inline]

@@ -257,6 +257,20 @@ fn template_of(
     patch_m: [f64; 2],
     budget: usize,
 ) -> Template {
+    crate::cpu::compiled_for_vectors(
+        #[inline(always)]
+        || template_of_impl(level, world_from_camera, patch_m, budget),
+    )
+}
+
+/// [`template_of`], inlined into the vector build.
+#[inline(always)]
+fn template_of_impl(
+    level: &Level,
+    world_from_camera: &Pose2,
+    patch_m: [f64; 2],
+    budget: usize,
+) -> Template {
     let (w, h, r) = (level.width, level.height, level.r);
     let (cx, cy) = (world_from_camera.x, world_from_camera.y);
     let (sin, cos) = world_from_camera.theta.sin_cos();
@@ -321,26 +335,45 @@ fn template_of(
         }
     }
     // The strongest pixels of each cell of the grid, so that no one structure (a
-    // hanging cable's edges, a bright plate) takes the whole budget.
+    // hanging cable's edges, a bright plate) takes the whole budget. The candidates
+    // are bucketed by cell (a counting sort, each cell's in row-major order).
     let cells_x = w.div_ceil(CELL_PX);
     let cells_y = h.div_ceil(CELL_PX);
-    let mut cells: Vec<Vec<(f32, u32)>> = vec![Vec::new(); cells_x * cells_y];
+    let cell_of = |y: usize, x: usize| (y / CELL_PX) * cells_x + x / CELL_PX;
+    let mut starts = vec![0u32; cells_x * cells_y + 1];
+    for y in rows.clone() {
+        for x in columns(y) {
+            if gradient[y * w + x] >= 0.0 {
+                starts[cell_of(y, x) + 1] += 1;
+            }
+        }
+    }
+    for k in 1..starts.len() {
+        starts[k] += starts[k - 1];
+    }
+    let mut candidates = vec![(0f32, 0u32); starts[starts.len() - 1] as usize];
+    let mut next = starts.clone();
     for y in rows.clone() {
         for x in columns(y) {
             let g = gradient[y * w + x];
             if g >= 0.0 {
-                cells[(y / CELL_PX) * cells_x + x / CELL_PX].push((g, (y * w + x) as u32));
+                let slot = &mut next[cell_of(y, x)];
+                candidates[*slot as usize] = (g, (y * w + x) as u32);
+                *slot += 1;
             }
         }
     }
-    let occupied = cells.iter().filter(|c| !c.is_empty()).count().max(1);
+    let occupied = starts.windows(2).filter(|s| s[1] > s[0]).count().max(1);
     let quota = budget.div_ceil(occupied).max(1);
     let mut chosen: Vec<u32> = Vec::with_capacity(budget + occupied);
-    for cell in &mut cells {
-        if cell.len() > quota {
+    for s in starts.windows(2) {
+        let cell = &mut candidates[s[0] as usize..s[1] as usize];
+        let cell = if cell.len() > quota {
             cell.select_nth_unstable_by(quota, |a, b| b.0.total_cmp(&a.0));
-            cell.truncate(quota);
-        }
+            &cell[..quota]
+        } else {
+            cell
+        };
         chosen.extend(cell.iter().map(|c| c.1));
     }
     // In memory order, so that the other frame is sampled along its rows.
