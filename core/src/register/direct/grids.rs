@@ -36,7 +36,7 @@ pub(super) struct Level {
 }
 
 impl Level {
-    fn new(r: f64, rect: PixelRect, value: Vec<f32>, valid: Vec<u8>) -> Level {
+    pub(super) fn new(r: f64, rect: PixelRect, value: Vec<f32>, valid: Vec<u8>) -> Level {
         let (width, height) = (rect.width as usize, rect.height as usize);
         let mut ok = vec![0u8; width * height];
         if width >= 2 {

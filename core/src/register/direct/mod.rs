@@ -12,6 +12,7 @@ use crate::geometry::Pose2;
 
 mod grids;
 mod rival;
+mod simd;
 
 use grids::Level;
 pub use grids::{FrameGrids, crop_half_m, crop_rect};
@@ -187,6 +188,9 @@ struct LevelFit<'a> {
     image: &'a Level,
     pivot: [f64; 2],
     pixels: Vec<Pixel>,
+    /// The pixels' positions apart, as the vector samples read them.
+    xs: Vec<f32>,
+    ys: Vec<f32>,
     /// The image's samples at the start.
     samples: Vec<f32>,
     weights: Vec<f32>,
@@ -205,11 +209,18 @@ impl<'a> LevelFit<'a> {
         let (t, level) = (&template.templates[k], &image.levels[k]);
         let pivot = template.pivot();
         let place = Placement::new(warp, level, pivot);
-        let mut pixels = Vec::with_capacity(t.x.len() / stride.max(1));
-        let mut samples = Vec::with_capacity(t.x.len() / stride.max(1));
-        for i in (0..t.x.len()).step_by(stride.max(1)) {
-            let (x, y) = (t.x[i] as f32, t.y[i] as f32);
-            if let Some(s) = place.sample(level, x, y) {
+        let step = stride.max(1);
+        let all_x: Vec<f32> = t.x.iter().step_by(step).map(|&x| x as f32).collect();
+        let all_y: Vec<f32> = t.y.iter().step_by(step).map(|&y| y as f32).collect();
+        let (mut all_samples, mut seen) = (vec![0f32; all_x.len()], vec![false; all_x.len()]);
+        simd::sample_many(&place, level, &all_x, &all_y, &mut all_samples, &mut seen);
+        let kept = seen.iter().filter(|&&s| s).count();
+        let mut pixels = Vec::with_capacity(kept);
+        let mut samples = Vec::with_capacity(kept);
+        let (mut xs, mut ys) = (Vec::with_capacity(kept), Vec::with_capacity(kept));
+        for (k, i) in (0..t.x.len()).step_by(step).enumerate() {
+            if seen[k] {
+                let (x, y) = (all_x[k], all_y[k]);
                 pixels.push(Pixel {
                     x,
                     y,
@@ -217,7 +228,9 @@ impl<'a> LevelFit<'a> {
                     gx: t.gx[i],
                     gy: t.gy[i],
                 });
-                samples.push(s);
+                samples.push(all_samples[k]);
+                xs.push(x);
+                ys.push(y);
             }
         }
         let weights = vec![1.0; pixels.len()];
@@ -225,6 +238,8 @@ impl<'a> LevelFit<'a> {
             image: level,
             pivot,
             pixels,
+            xs,
+            ys,
             samples,
             weights,
         }
@@ -235,10 +250,21 @@ impl<'a> LevelFit<'a> {
     fn reweight(&mut self, warp: &Warp, gain: f64, bias: f64) {
         let place = Placement::new(warp, self.image, self.pivot);
         let (gain, bias) = (gain as f32, bias as f32);
+        let n = self.pixels.len();
+        let (mut samples, mut seen) = (vec![0f32; n], vec![false; n]);
+        simd::sample_many(
+            &place,
+            self.image,
+            &self.xs,
+            &self.ys,
+            &mut samples,
+            &mut seen,
+        );
         let residuals: Vec<Option<f32>> = self
             .pixels
             .iter()
-            .map(|p| Some(place.sample(self.image, p.x, p.y)? - gain * p.t - bias))
+            .zip(samples.iter().zip(&seen))
+            .map(|(p, (&s, &seen))| seen.then(|| s - gain * p.t - bias))
             .collect();
         let mut abs: Vec<f32> = residuals.iter().flatten().map(|e| e.abs()).collect();
         if abs.is_empty() {
@@ -313,13 +339,26 @@ impl<'a> LevelFit<'a> {
         let (gain, bias) = (gain as f32, bias as f32);
         let mut g = nalgebra::SVector::<f64, N>::zeros();
         let (mut sum_sq, mut sum_w, mut n) = (0.0, 0.0, 0usize);
-        for (pixels, weights) in self.pixels.chunks(256).zip(self.weights.chunks(256)) {
+        let (mut samples, mut seen) = ([0f32; 256], [false; 256]);
+        for (((pixels, weights), xs), ys) in self
+            .pixels
+            .chunks(256)
+            .zip(self.weights.chunks(256))
+            .zip(self.xs.chunks(256))
+            .zip(self.ys.chunks(256))
+        {
+            let (samples, seen) = (&mut samples[..pixels.len()], &mut seen[..pixels.len()]);
+            simd::sample_many(&place, self.image, xs, ys, samples, seen);
             let mut block = [0f32; N];
             let (mut sq, mut sw) = (0f32, 0f32);
-            for (p, &w) in pixels.iter().zip(weights) {
-                let Some(s) = place.sample(self.image, p.x, p.y) else {
+            for ((p, &w), (&s, &seen)) in pixels
+                .iter()
+                .zip(weights)
+                .zip(samples.iter().zip(seen.iter()))
+            {
+                if !seen {
                     continue;
-                };
+                }
                 let e = s - gain * p.t - bias;
                 let j = Self::jacobian::<N>(p);
                 let we = w * e;
