@@ -264,7 +264,7 @@ impl<'a> LevelFit<'a> {
             .pixels
             .iter()
             .zip(samples.iter().zip(&seen))
-            .map(|(p, (&s, &seen))| seen.then(|| s - gain * p.t - bias))
+            .map(|(p, (&s, &seen))| seen.then_some(s - gain * p.t - bias))
             .collect();
         let mut abs: Vec<f32> = residuals.iter().flatten().map(|e| e.abs()).collect();
         if abs.is_empty() {
