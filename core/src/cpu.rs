@@ -2,7 +2,8 @@
 //! environment variable `TIMTAM_SCALAR` is set (to anything but `0`), which makes every
 //! kernel take its scalar path. The vector kernels give the same bytes as the scalar
 //! code (each is tested against it directly); the switch lets a whole run, or the
-//! whole test suite, check that on one machine.
+//! whole test suite, check that on one machine. [`compiled_for_vectors`] runs plain
+//! loops compiled for the widest set, for code that needs no kernel of its own.
 
 use std::sync::OnceLock;
 
