@@ -335,49 +335,59 @@ fn template_of_impl(
         }
     }
     // The strongest pixels of each cell of the grid, so that no one structure (a
-    // hanging cable's edges, a bright plate) takes the whole budget. The candidates
-    // are bucketed by cell (a counting sort, each cell's in row-major order).
+    // hanging cable's edges, a bright plate) takes the whole budget: each cell's
+    // candidates in row-major order, its quota of the strongest marked.
     let cells_x = w.div_ceil(CELL_PX);
     let cells_y = h.div_ceil(CELL_PX);
-    let cell_of = |y: usize, x: usize| (y / CELL_PX) * cells_x + x / CELL_PX;
-    let mut starts = vec![0u32; cells_x * cells_y + 1];
-    for y in rows.clone() {
-        for x in columns(y) {
-            if gradient[y * w + x] >= 0.0 {
-                starts[cell_of(y, x) + 1] += 1;
-            }
+    let spans: Vec<std::ops::Range<usize>> = (0..h)
+        .map(|y| if rows.contains(&y) { columns(y) } else { 0..0 })
+        .collect();
+    let mut counts = vec![0u32; cells_x * cells_y];
+    for (y, span) in spans.iter().enumerate() {
+        let cells = &mut counts[(y / CELL_PX) * cells_x..(y / CELL_PX + 1) * cells_x];
+        for (x, &g) in gradient[y * w..(y + 1) * w]
+            .iter()
+            .enumerate()
+            .take(span.end)
+            .skip(span.start)
+        {
+            cells[x / CELL_PX] += (g >= 0.0) as u32;
         }
     }
-    for k in 1..starts.len() {
-        starts[k] += starts[k - 1];
-    }
-    let mut candidates = vec![(0f32, 0u32); starts[starts.len() - 1] as usize];
-    let mut next = starts.clone();
-    for y in rows.clone() {
-        for x in columns(y) {
-            let g = gradient[y * w + x];
-            if g >= 0.0 {
-                let slot = &mut next[cell_of(y, x)];
-                candidates[*slot as usize] = (g, (y * w + x) as u32);
-                *slot += 1;
-            }
-        }
-    }
-    let occupied = starts.windows(2).filter(|s| s[1] > s[0]).count().max(1);
+    let occupied = counts.iter().filter(|&&c| c > 0).count().max(1);
     let quota = budget.div_ceil(occupied).max(1);
-    let mut chosen: Vec<u32> = Vec::with_capacity(budget + occupied);
-    for s in starts.windows(2) {
-        let cell = &mut candidates[s[0] as usize..s[1] as usize];
-        let cell = if cell.len() > quota {
+    let mut chosen = vec![false; w * h];
+    let mut cell: Vec<(f32, u32)> = Vec::with_capacity(CELL_PX * CELL_PX);
+    for (k, &count) in counts.iter().enumerate() {
+        if count == 0 {
+            continue;
+        }
+        let (y0, x0) = ((k / cells_x) * CELL_PX, (k % cells_x) * CELL_PX);
+        cell.clear();
+        for (y, span) in spans.iter().enumerate().skip(y0).take(CELL_PX) {
+            let (from, to) = (x0.max(span.start), (x0 + CELL_PX).min(span.end));
+            for x in from..to {
+                let g = gradient[y * w + x];
+                if g >= 0.0 {
+                    cell.push((g, (y * w + x) as u32));
+                }
+            }
+        }
+        let strongest = if cell.len() > quota {
             cell.select_nth_unstable_by(quota, |a, b| b.0.total_cmp(&a.0));
             &cell[..quota]
         } else {
-            cell
+            &cell[..]
         };
-        chosen.extend(cell.iter().map(|c| c.1));
+        for &(_, i) in strongest {
+            chosen[i as usize] = true;
+        }
     }
     // In memory order, so that the other frame is sampled along its rows.
-    chosen.sort_unstable();
+    let chosen = chosen
+        .iter()
+        .enumerate()
+        .filter_map(|(i, &c)| c.then_some(i as u32));
     let mut t = Template::default();
     for i in chosen {
         let i = i as usize;
