@@ -231,29 +231,25 @@ impl Ceiling {
         if let Some((r, other)) = &self.changed {
             let inside =
                 |i: usize| xs[i] >= r[0] && xs[i] <= r[2] && ys[i] >= r[1] && ys[i] <= r[3];
-            let changed: Vec<usize> = (0..out.len()).filter(|&i| inside(i)).collect();
-            if !changed.is_empty() {
-                let mut part = Subset::default();
-                part.gather(&changed, xs, ys, footprints);
-                let mut values = vec![0.0; changed.len()];
-                other.surface_batch(&part.xs, &part.ys, &part.footprints, &mut values, scratch);
-                let kept: Vec<usize> = (0..out.len()).filter(|&i| !inside(i)).collect();
-                let mut rest = Subset::default();
-                rest.gather(&kept, xs, ys, footprints);
-                let mut rest_values = vec![0.0; kept.len()];
-                self.unchanged_surface_batch(
-                    &rest.xs,
-                    &rest.ys,
-                    &rest.footprints,
-                    &mut rest_values,
-                    scratch,
-                );
-                for (&i, v) in changed
-                    .iter()
-                    .zip(values)
-                    .chain(kept.iter().zip(rest_values))
-                {
-                    out[i] = v;
+            let n = out.len();
+            let mut changed = Subset::default();
+            changed.gather((0..n).filter(|&i| inside(i)), xs, ys, footprints);
+            if !changed.indices.is_empty() {
+                let mut kept = Subset::default();
+                kept.gather((0..n).filter(|&i| !inside(i)), xs, ys, footprints);
+                // The kept samples lie outside the patch: their batch is the plain one.
+                for (part, ceiling) in [(&changed, &**other), (&kept, self)] {
+                    let mut values = vec![0.0; part.indices.len()];
+                    ceiling.surface_batch(
+                        &part.xs,
+                        &part.ys,
+                        &part.footprints,
+                        &mut values,
+                        scratch,
+                    );
+                    for (&i, v) in part.indices.iter().zip(values) {
+                        out[i] = v;
+                    }
                 }
                 return;
             }
@@ -314,15 +310,8 @@ impl Ceiling {
     ) {
         let n = out.len();
         let s = self.seed;
-        let AlbedoScratch {
-            noise,
-            mask,
-            sub,
-            warp,
-            worley,
-        } = scratch;
-        noise.resize(n, 0.0);
-        mask.resize(n, 0.0);
+        scratch.noise.resize(n, 0.0);
+        scratch.mask.resize(n, 0.0);
         // Shotcrete: multi-scale noise.
         out.fill(0.36);
         for (i, &(wavelength, amplitude)) in SHOTCRETE_OCTAVES.iter().enumerate() {
@@ -337,27 +326,33 @@ impl Ceiling {
                 xs,
                 ys,
                 wavelength,
-                noise,
+                &mut scratch.noise,
             );
-            for ((a, &footprint), &noise) in out.iter_mut().zip(footprints).zip(noise.iter()) {
+            for ((a, &footprint), &noise) in
+                out.iter_mut().zip(footprints).zip(scratch.noise.iter())
+            {
                 let k = band_limit(wavelength, footprint);
                 if k > 0.0 {
                     *a += k * amplitude * noise;
                 }
             }
         }
-        // Blasted rock showing through: angular facets of varying albedo with dark joints.
-        perlin_batch(Seeds::One(s ^ 0x77), xs, ys, 4.0, noise);
-        for (m, &noise) in mask.iter_mut().zip(noise.iter()) {
-            *m = smoothstep(-0.1, 0.35, noise);
-        }
-        if sub.gather_where(mask, xs, ys, footprints) {
+        // Blasted rock showing through: angular facets of varying albedo with dark joints,
+        // the cells made irregular by domain warping, like broken rock faces.
+        let rock = MaskedPair {
+            mask: (s ^ 0x77, 4.0),
+            edges: (-0.1, 0.35),
+            pair: [(s ^ 0x55, 0.45), (s ^ 0x56, 0.45)],
+        };
+        if scratch.masked_pair(&rock, xs, ys, footprints) {
+            let AlbedoScratch {
+                noise,
+                mask,
+                sub,
+                pair: warp,
+                worley,
+            } = &mut *scratch;
             let m = sub.indices.len();
-            // Domain warping makes the cells irregular, like broken rock faces.
-            warp.xs.resize(m, 0.0);
-            warp.ys.resize(m, 0.0);
-            perlin_batch(Seeds::One(s ^ 0x55), &sub.xs, &sub.ys, 0.45, &mut warp.xs);
-            perlin_batch(Seeds::One(s ^ 0x56), &sub.xs, &sub.ys, 0.45, &mut warp.ys);
             for k in 0..m {
                 warp.xs[k] = sub.xs[k] + 0.12 * warp.xs[k];
                 warp.ys[k] = sub.ys[k] + 0.12 * warp.ys[k];
@@ -372,35 +367,33 @@ impl Ceiling {
                 &mut worley.f2,
                 &mut worley.id,
             );
-            noise.resize(m, 0.0);
+            let facet_noise = &mut noise[..m];
             perlin_batch(
                 Seeds::Each(&worley.id),
                 &warp.xs,
                 &warp.ys,
                 0.1,
-                &mut noise[..m],
+                facet_noise,
             );
             for (k, &j) in sub.indices.iter().enumerate() {
                 let (f1, f2, id) = (worley.f1[k], worley.f2[k], worley.id[k]);
-                let facet = (unit(id) - 0.5) * 0.26 + 0.05 * noise[k];
+                let facet = (unit(id) - 0.5) * 0.26 + 0.05 * facet_noise[k];
                 let joint = 1.0 - smoothstep(0.0, 0.1, f2 - f1);
                 out[j] += mask[j] * (facet - 0.15 * joint * band_limit(0.03, footprints[j]));
             }
-            noise.resize(n, 0.0);
         }
         // Cracks: thin dark ridges of a noise field, only in places.
-        perlin_batch(Seeds::One(s ^ 0x99), xs, ys, 5.0, noise);
-        for (m, &noise) in mask.iter_mut().zip(noise.iter()) {
-            *m = smoothstep(0.0, 0.3, noise);
-        }
-        if sub.gather_where(mask, xs, ys, footprints) {
-            let m = sub.indices.len();
-            warp.xs.resize(m, 0.0);
-            warp.ys.resize(m, 0.0);
-            perlin_batch(Seeds::One(s ^ 0xabc), &sub.xs, &sub.ys, 0.9, &mut warp.xs);
-            perlin_batch(Seeds::One(s ^ 0xabd), &sub.xs, &sub.ys, 0.25, &mut warp.ys);
+        let cracks = MaskedPair {
+            mask: (s ^ 0x99, 5.0),
+            edges: (0.0, 0.3),
+            pair: [(s ^ 0xabc, 0.9), (s ^ 0xabd, 0.25)],
+        };
+        if scratch.masked_pair(&cracks, xs, ys, footprints) {
+            let AlbedoScratch {
+                mask, sub, pair, ..
+            } = &*scratch;
             for (k, &j) in sub.indices.iter().enumerate() {
-                let ridge = warp.xs[k] + 0.35 * warp.ys[k];
+                let ridge = pair.xs[k] + 0.35 * pair.ys[k];
                 let width = 0.02 + footprints[j] * 0.5;
                 out[j] -= mask[j]
                     * 0.2
@@ -409,10 +402,10 @@ impl Ceiling {
             }
         }
         // Welded mesh (0.1 m squares), covered by shotcrete in places.
-        perlin_batch(Seeds::One(s ^ 0x3141), xs, ys, 1.7, noise);
+        perlin_batch(Seeds::One(s ^ 0x3141), xs, ys, 1.7, &mut scratch.noise);
         for ((((a, &noise), &x), &y), &footprint) in out
             .iter_mut()
-            .zip(noise.iter())
+            .zip(scratch.noise.iter())
             .zip(xs)
             .zip(ys)
             .zip(footprints)
@@ -512,8 +505,61 @@ pub struct AlbedoScratch {
     noise: Vec<f64>,
     mask: Vec<f64>,
     sub: Subset,
-    warp: Subset,
+    /// The two noises of a [`MaskedPair`] at the samples in `sub`, in `xs` and `ys`.
+    pair: Subset,
     worley: WorleyOut,
+}
+
+/// A layer of the ceiling that shows in places: where the smoothstep (`edges`) of noise
+/// `mask` (seed, scale) is above 0, drawn from two noises `pair` there.
+struct MaskedPair {
+    mask: (u32, f64),
+    edges: (f64, f64),
+    pair: [(u32, f64); 2],
+}
+
+impl AlbedoScratch {
+    /// `self.mask`: `layer`'s mask at every sample; the samples where it is above 0
+    /// gathered into `self.sub`, and `layer`'s two noises of them into `self.pair`.
+    /// Whether there are any.
+    #[inline(always)]
+    fn masked_pair(
+        &mut self,
+        layer: &MaskedPair,
+        xs: &[f64],
+        ys: &[f64],
+        footprints: &[f64],
+    ) -> bool {
+        let (seed, scale) = layer.mask;
+        perlin_batch(Seeds::One(seed), xs, ys, scale, &mut self.noise);
+        let (e0, e1) = layer.edges;
+        for (m, &noise) in self.mask.iter_mut().zip(self.noise.iter()) {
+            *m = smoothstep(e0, e1, noise);
+        }
+        if !self.sub.gather_where(&self.mask, xs, ys, footprints) {
+            return false;
+        }
+        let m = self.sub.indices.len();
+        self.pair.xs.resize(m, 0.0);
+        self.pair.ys.resize(m, 0.0);
+        let [(seed_x, scale_x), (seed_y, scale_y)] = layer.pair;
+        let sub = &self.sub;
+        perlin_batch(
+            Seeds::One(seed_x),
+            &sub.xs,
+            &sub.ys,
+            scale_x,
+            &mut self.pair.xs,
+        );
+        perlin_batch(
+            Seeds::One(seed_y),
+            &sub.xs,
+            &sub.ys,
+            scale_y,
+            &mut self.pair.ys,
+        );
+        true
+    }
 }
 
 /// Some samples of a batch: their indices and coordinates.
@@ -526,13 +572,20 @@ struct Subset {
 }
 
 impl Subset {
-    fn gather(&mut self, indices: &[usize], xs: &[f64], ys: &[f64], footprints: &[f64]) {
+    /// Gathers the samples `indices` picks.
+    fn gather(
+        &mut self,
+        indices: impl IntoIterator<Item = usize>,
+        xs: &[f64],
+        ys: &[f64],
+        footprints: &[f64],
+    ) {
         self.indices.clear();
-        self.indices.extend_from_slice(indices);
         self.xs.clear();
         self.ys.clear();
         self.footprints.clear();
-        for &i in indices {
+        for i in indices {
+            self.indices.push(i);
             self.xs.push(xs[i]);
             self.ys.push(ys[i]);
             self.footprints.push(footprints[i]);
@@ -541,8 +594,12 @@ impl Subset {
 
     /// Gathers the samples whose `mask` is above 0; whether there are any.
     fn gather_where(&mut self, mask: &[f64], xs: &[f64], ys: &[f64], footprints: &[f64]) -> bool {
-        let indices: Vec<usize> = (0..mask.len()).filter(|&i| mask[i] > 0.0).collect();
-        self.gather(&indices, xs, ys, footprints);
+        self.gather(
+            (0..mask.len()).filter(|&i| mask[i] > 0.0),
+            xs,
+            ys,
+            footprints,
+        );
         !self.indices.is_empty()
     }
 }
