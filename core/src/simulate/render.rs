@@ -117,14 +117,14 @@ impl Centreline {
 }
 
 /// The scene's galleries and cables measured once for a frame with its lamp at `lamp`.
-struct Lighting {
+struct Lighting<'a> {
     galleries: Vec<(Centreline, f64)>,
     /// Each cable's centreline, the lamp's lateral offset from it, and the cable.
-    cables: Vec<(Centreline, f64, Cable)>,
+    cables: Vec<(Centreline, f64, &'a Cable)>,
 }
 
-impl Lighting {
-    fn new(scene: &Scene, lamp: [f64; 2]) -> Lighting {
+impl<'a> Lighting<'a> {
+    fn new(scene: &'a Scene, lamp: [f64; 2]) -> Lighting<'a> {
         Lighting {
             galleries: scene
                 .galleries
@@ -137,7 +137,7 @@ impl Lighting {
                 .map(|c| {
                     let centreline = Centreline::of(&c.gallery);
                     let (_, lamp_lateral) = centreline.local(lamp);
-                    (centreline, lamp_lateral, c.clone())
+                    (centreline, lamp_lateral, c)
                 })
                 .collect(),
         }
@@ -195,6 +195,8 @@ impl Lighting {
 #[derive(Default)]
 struct RowSamples {
     pixels: Vec<usize>,
+    /// Each pixel's ray (as in the [`RayTable`]).
+    rays: Vec<[f32; 3]>,
     xs: Vec<f64>,
     ys: Vec<f64>,
     depths: Vec<f64>,
@@ -228,13 +230,15 @@ pub fn render_frame(
         let row_dark = 1.0 - exposure.central_rows_dark * (-((v as f64 - cy) / band).powi(2)).exp();
         // Where each ray meets the back: its nominal plane, then the relief there.
         row.pixels.clear();
+        row.rays.clear();
         row.xs.clear();
         row.ys.clear();
         for u in 0..rays.width {
             let i = v * rays.width + u;
-            if let Some([xn, yn, _]) = rays.rays[i] {
+            if let Some(ray @ [xn, yn, _]) = rays.rays[i] {
                 let nominal = world_from_camera.transform([h * xn as f64, h * yn as f64]);
                 row.pixels.push(i);
+                row.rays.push(ray);
                 row.xs.push(nominal[0]);
                 row.ys.push(nominal[1]);
             }
@@ -246,9 +250,7 @@ pub fn render_frame(
             .relief_batch(&row.xs, &row.ys, &mut row.depths, &mut row.noise);
         row.footprints.resize(n, 0.0);
         for k in 0..n {
-            let Some([xn, yn, fp]) = rays.rays[row.pixels[k]] else {
-                continue;
-            };
+            let [xn, yn, fp] = row.rays[k];
             let depth = h + row.depths[k];
             let p = world_from_camera.transform([depth * xn as f64, depth * yn as f64]);
             row.depths[k] = depth;
@@ -267,10 +269,7 @@ pub fn render_frame(
         );
         for k in 0..n {
             let i = row.pixels[k];
-            let Some([xn, yn, fp]) = rays.rays[i] else {
-                continue;
-            };
-            let (xn, yn, fp) = (xn as f64, yn as f64, fp as f64);
+            let [xn, yn, fp] = row.rays[k].map(f64::from);
             let (p, depth, albedo) = ([row.xs[k], row.ys[k]], row.depths[k], row.albedo[k]);
             let lamp_depth = depth + exposure.lamp_drop_m;
             let horizontal = (p[0] - lamp[0]).hypot(p[1] - lamp[1]);
