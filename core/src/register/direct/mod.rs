@@ -171,12 +171,10 @@ impl Placement {
     }
 }
 
-/// A template pixel: position about the template's camera (metres), value, world
-/// gradient (per metre).
+/// A template pixel's value and world gradient (per metre); its position is kept apart
+/// ([`LevelFit`]'s `xs` and `ys`).
 #[derive(Clone, Copy)]
 struct Pixel {
-    x: f32,
-    y: f32,
     t: f32,
     gx: f32,
     gy: f32,
@@ -188,7 +186,8 @@ struct LevelFit<'a> {
     image: &'a Level,
     pivot: [f64; 2],
     pixels: Vec<Pixel>,
-    /// The pixels' positions apart, as the vector samples read them.
+    /// The pixels' positions about the template's camera (metres), apart from the
+    /// rest, as the vector samples read them.
     xs: Vec<f32>,
     ys: Vec<f32>,
     /// The image's samples at the start.
@@ -222,8 +221,6 @@ impl<'a> LevelFit<'a> {
             if seen[k] {
                 let (x, y) = (all_x[k], all_y[k]);
                 pixels.push(Pixel {
-                    x,
-                    y,
                     t: t.t[i],
                     gx: t.gx[i],
                     gy: t.gy[i],
@@ -285,17 +282,17 @@ impl<'a> LevelFit<'a> {
     /// about the template's camera and the shift; affine: the linear part row by row
     /// and the shift), then the template's value and 1.
     #[inline(always)]
-    fn jacobian<const N: usize>(p: &Pixel) -> [f32; N] {
+    fn jacobian<const N: usize>(p: &Pixel, x: f32, y: f32) -> [f32; N] {
         let mut j = [0.0; N];
         if N == 5 {
-            j[0] = -p.gx * p.y + p.gy * p.x;
+            j[0] = -p.gx * y + p.gy * x;
             j[1] = p.gx;
             j[2] = p.gy;
         } else {
-            j[0] = p.gx * p.x;
-            j[1] = p.gx * p.y;
-            j[2] = p.gy * p.x;
-            j[3] = p.gy * p.y;
+            j[0] = p.gx * x;
+            j[1] = p.gx * y;
+            j[2] = p.gy * x;
+            j[3] = p.gy * y;
             j[4] = p.gx;
             j[5] = p.gy;
         }
@@ -307,10 +304,16 @@ impl<'a> LevelFit<'a> {
     fn hessian<const N: usize>(&self) -> nalgebra::SMatrix<f64, N, N> {
         // Accumulated in f32 in blocks, added up in f64.
         let mut h = nalgebra::SMatrix::<f64, N, N>::zeros();
-        for (pixels, weights) in self.pixels.chunks(256).zip(self.weights.chunks(256)) {
+        for (((pixels, weights), xs), ys) in self
+            .pixels
+            .chunks(256)
+            .zip(self.weights.chunks(256))
+            .zip(self.xs.chunks(256))
+            .zip(self.ys.chunks(256))
+        {
             let mut block = [[0f32; N]; N];
-            for (p, &w) in pixels.iter().zip(weights) {
-                let j = Self::jacobian::<N>(p);
+            for (((p, &w), &x), &y) in pixels.iter().zip(weights).zip(xs).zip(ys) {
+                let j = Self::jacobian::<N>(p, x, y);
                 for a in 0..N {
                     let wa = w * j[a];
                     for b in 0..=a {
@@ -351,16 +354,17 @@ impl<'a> LevelFit<'a> {
             simd::sample_many(&place, self.image, xs, ys, samples, seen);
             let mut block = [0f32; N];
             let (mut sq, mut sw) = (0f32, 0f32);
-            for ((p, &w), (&s, &seen)) in pixels
+            for (((p, &w), (&x, &y)), (&s, &seen)) in pixels
                 .iter()
                 .zip(weights)
+                .zip(xs.iter().zip(ys))
                 .zip(samples.iter().zip(seen.iter()))
             {
                 if !seen {
                     continue;
                 }
                 let e = s - gain * p.t - bias;
-                let j = Self::jacobian::<N>(p);
+                let j = Self::jacobian::<N>(p, x, y);
                 let we = w * e;
                 for a in 0..N {
                     block[a] += we * j[a];
@@ -464,10 +468,13 @@ impl<'a> LevelFit<'a> {
 
     /// The centroid of the pixels, about the template's camera.
     fn centroid(&self) -> [f64; 2] {
-        let n = self.pixels.len().max(1) as f64;
-        self.pixels.iter().fold([0.0, 0.0], |s, p| {
-            [s[0] + p.x as f64 / n, s[1] + p.y as f64 / n]
-        })
+        let n = self.xs.len().max(1) as f64;
+        self.xs
+            .iter()
+            .zip(&self.ys)
+            .fold([0.0, 0.0], |s, (&x, &y)| {
+                [s[0] + x as f64 / n, s[1] + y as f64 / n]
+            })
     }
 }
 
