@@ -88,16 +88,7 @@ fn grid_ui(studio: &mut Studio, ui: &mut egui::Ui) {
         );
         return;
     };
-    let t = &grid.transform;
-    ui.label(format!(
-        "Grid: scale {:.6}{}, rotation {:.4}°, origin E {:.3} N {:.3}; RMS {:.1} mm",
-        t.scale,
-        if grid.rigid { " (held)" } else { "" },
-        t.rotation_rad.to_degrees(),
-        t.e0,
-        t.n0,
-        1000.0 * grid.rms_m
-    ));
+    ui.label(format!("Grid: {grid}"));
     let points: Vec<([f64; 2], Option<String>)> = studio
         .survey
         .as_ref()
