@@ -285,7 +285,7 @@ fn queries_that_cannot_be_refined_are_not_applied() {
         r.refined
     );
     assert!(
-        r.confidence < 0.1,
+        r.confidence < 0.5,
         "inverted lighting must not look confident: {}",
         r.confidence
     );

@@ -331,6 +331,24 @@ fn a_refinement_run_opens_the_inspector_on_a_failed_query() {
     );
     h.get_by_label("Runs").click();
     h.run_steps(4);
+    h.get_by_label_contains("(not calibrated on this map)");
+    // The map calibrates its gate on its own held-out frames; its refinements use it.
+    h.get_by_label("Calibrate gate").click();
+    settle(&mut h);
+    let gate = h.state().project.gate.clone().expect("the gate is calibrated");
+    assert!(gate.pseudo_queries >= 40, "{} pseudo-queries", gate.pseudo_queries);
+    assert_eq!(
+        h.state().refine_map.as_ref().and_then(|m| m.gate.clone()),
+        Some(gate.clone()),
+        "the map's refinements use its gate"
+    );
+    h.get_by_label_contains(&format!("Gate: calibrated ≥ 0.90, {}", match gate.source {
+        timtam_core::gate::GateSource::Fitted => "the map's own model",
+        timtam_core::gate::GateSource::Shipped => "the shipped model, checked on this map",
+    }))
+    .click();
+    h.run_steps(4);
+    h.get_by_label_contains(&gate.summary()[0]);
     h.get_by_label("Refine queries").click();
     settle(&mut h);
     let run = h.state().project.runs.last().expect("a run").clone();
@@ -455,12 +473,13 @@ fn the_parameters_panel_names_every_field_in_error_at_once() {
     field.set_text_value_accesskit("19");
     h.run_steps(4);
     let field = h.get_by_label("refine.threshold");
-    field.set_text_value_accesskit("0.1");
+    field.set_text_value_accesskit("0.95");
     h.run_steps(4);
     assert!(h.state().params_editor.errors.is_empty());
     h.get_by_label("Apply").click();
     h.run_steps(4);
     assert_eq!(h.state().project.editable.params.mosaic.l_patch, 19);
+    assert_eq!(h.state().project.editable.params.refine.threshold, 0.95);
     settle(&mut h);
 }
 

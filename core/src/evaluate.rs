@@ -182,7 +182,7 @@ pub struct Summary {
 }
 
 /// One bin of a reliability diagram.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct ReliabilityBin {
     /// The bin's confidences, `from <= c < to` (the last bin includes 1).
     pub from: f64,

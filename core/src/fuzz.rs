@@ -160,7 +160,8 @@ const NODES_CSV: &str = "node_id,x,y,z,gallery\nn0,0,0,0,g1\nn1,0.75,0,0,g1\nn2,
 const EDGES_CSV: &str = "from,to\nn0,n1\nn1,n2\n";
 const GRAPH_G2O: &str = "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 0.75 0 0\nVERTEX_SE3:QUAT 2 1.5 0 0 0 0 0 1\nEDGE_SE2 0 1 0.75 0 0 1 0 0 1 0 1\nFIX 0\n";
 const PARAMS_JSON: &str = r#"{"mosaic": {"resolution_m": 0.05, "l_patch": 5, "max_level_pixels": 4000000},
- "refine": {"axial_m": 0.3, "traverse_m": 0.2, "rot_rad": 0.02, "rot_step_rad": 0.01, "query_width_m": 1.0, "query_height_m": 0.8}}
+ "refine": {"axial_m": 0.3, "traverse_m": 0.2, "rot_rad": 0.02, "rot_step_rad": 0.01, "query_width_m": 1.0, "query_height_m": 0.8,
+            "confidence": "ratio"}}
 "#;
 
 /// A scratch folder holding a small valid survey (`survey/`, and `survey-g2o/` with a

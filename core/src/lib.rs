@@ -7,6 +7,7 @@
 //! - [`bag`]: ROS 2 bags (MCAP, sqlite3) imported into a survey log.
 //! - [`camera`]: pinhole and fisheye lens models and the pixel ↔ ceiling-plane mapping.
 //! - [`wifi`]: path-loss model, its fit, and scan likelihoods over the pose graph.
+//! - [`gate`]: the refinement's confidence model, and a map's calibration of it.
 //! - [`pipeline`], [`report`]: the jobs a user runs end to end and the reports they write.
 //! - [`runs`]: maps from several runs: registering a later run to the map, extension,
 //!   change.
@@ -25,6 +26,7 @@ pub mod error;
 pub mod evaluate;
 pub mod export;
 pub mod fuzz;
+pub mod gate;
 pub mod geometry;
 pub mod grid;
 pub mod imageio;

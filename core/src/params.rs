@@ -61,9 +61,13 @@ pub struct RefineParams {
     /// Score by name: `paper_sad` (the first paper's baseline) or `zncc` (1 - weighted
     /// zero-mean normalised cross-correlation). Default `paper_sad`.
     pub score: ScoreKind,
-    /// Confidence by name: `ratio` (`1 - best/alt`). Default `ratio`.
+    /// Confidence by name: `calibrated` (the probability that the fit is within 10 cm,
+    /// from the map's own calibration where it has one, else the model fitted on
+    /// rendered photographs) or `ratio` (the spec's baseline, `1 - best/alt`). Default
+    /// `calibrated`.
     pub confidence: ConfidenceKind,
-    /// Confidence needed to apply a refinement. Default 0.1.
+    /// Confidence needed to apply a refinement. Its default follows the confidence:
+    /// 0.9 for `calibrated` (a probability), 0.1 for `ratio`.
     pub threshold: f64,
     /// Runner-up candidates must lie further than this from the best, metres. Default 0.1.
     pub exclusion_m: f64,
@@ -90,8 +94,8 @@ impl Default for RefineParams {
             rot_rad: 0.0524,
             rot_step_rad: 0.0087,
             score: ScoreKind::PaperSad,
-            confidence: ConfidenceKind::Ratio,
-            threshold: 0.1,
+            confidence: ConfidenceKind::Calibrated,
+            threshold: ConfidenceKind::Calibrated.default_threshold(),
             exclusion_m: 0.1,
             min_overlap: 0.5,
             window_sigmas: 3.0,
@@ -140,12 +144,13 @@ impl std::fmt::Display for ScoreKind {
 #[serde(rename_all = "snake_case")]
 pub enum ConfidenceKind {
     /// `1 - best / alt`, `alt` the best score further than `exclusion_m` from the best.
-    #[default]
     Ratio,
     /// The probability that the fit is within 10 cm of the truth, from the margin over
     /// the best distinct basin against the surface's noise, the peak's depth, the
     /// full-resolution margin, the overlap and the sharpness (`refine::FitFeatures`),
-    /// calibrated on rendered photographs. Its threshold reads as a probability.
+    /// calibrated on rendered photographs or on the map itself (`timtam calibrate`).
+    /// Its threshold reads as a probability.
+    #[default]
     Calibrated,
 }
 
@@ -162,6 +167,14 @@ impl ConfidenceKind {
 
     pub fn from_name(name: &str) -> Option<ConfidenceKind> {
         Self::ALL.into_iter().find(|k| k.name() == name)
+    }
+
+    /// `refine.threshold` where a file names this confidence and no threshold.
+    pub fn default_threshold(&self) -> f64 {
+        match self {
+            ConfidenceKind::Ratio => 0.1,
+            ConfidenceKind::Calibrated => 0.9,
+        }
     }
 }
 
@@ -375,7 +388,13 @@ impl Params {
                 "PARAMS.json must be a JSON object of sections (`{\"mosaic\": {...}}`)",
             ));
         }
-        let params: Params = FormatError::parse_json(path, text)?;
+        let mut params: Params = FormatError::parse_json(path, text)?;
+        // A file that names a confidence and no threshold takes that confidence's.
+        let doc: serde_json::Value = FormatError::parse_json(path, text)?;
+        let refine = &doc["refine"];
+        if refine.get("confidence").is_some() && refine.get("threshold").is_none() {
+            params.refine.threshold = params.refine.confidence.default_threshold();
+        }
         params.validate().map_err(|(field, message)| {
             FormatError::invalid(Location::field(path, None, field), message)
         })?;
@@ -467,7 +486,7 @@ impl Params {
             };
             doc[section][key] = value;
         }
-        let params: Params = match serde_json::from_value(doc) {
+        let mut params: Params = match serde_json::from_value(doc) {
             Ok(p) => p,
             Err(e) => {
                 errors.push(FieldError {
@@ -477,6 +496,13 @@ impl Params {
                 return Err(errors);
             }
         };
+        // A confidence changed with its threshold left as it was takes the new one's.
+        if params.refine.confidence != self.refine.confidence
+            && params.refine.threshold == self.refine.threshold
+            && self.refine.threshold == self.refine.confidence.default_threshold()
+        {
+            params.refine.threshold = params.refine.confidence.default_threshold();
+        }
         let range: Vec<FieldError> = params
             .range_errors()
             .into_iter()
@@ -829,15 +855,54 @@ mod tests {
         }"#;
         let p = Params::parse(Path::new("p"), text).unwrap();
         assert_eq!(p.mosaic.l_patch, 15);
+        assert_eq!((p.refine.confidence, p.refine.threshold), (ConfidenceKind::Ratio, 0.1));
         assert_eq!(
             Params {
                 mosaic: MosaicParams {
                     l_patch: 21,
                     ..p.mosaic.clone()
                 },
+                refine: RefineParams {
+                    confidence: ConfidenceKind::Calibrated,
+                    threshold: 0.9,
+                    ..p.refine.clone()
+                },
                 ..p
             },
             Params::default()
         );
+    }
+
+    #[test]
+    fn the_threshold_follows_the_confidence_a_file_or_an_editor_names() {
+        let p = Params::default();
+        assert_eq!((p.refine.confidence, p.refine.threshold), (ConfidenceKind::Calibrated, 0.9));
+        let ratio = Params::parse(Path::new("p"), r#"{"refine": {"confidence": "ratio"}}"#).unwrap();
+        assert_eq!(ratio.refine.threshold, 0.1);
+        let given = Params::parse(
+            Path::new("p"),
+            r#"{"refine": {"confidence": "ratio", "threshold": 0.3}}"#,
+        )
+        .unwrap();
+        assert_eq!(given.refine.threshold, 0.3);
+        let other = Params::parse(Path::new("p"), r#"{"refine": {"axial_m": 2.0}}"#).unwrap();
+        assert_eq!(other.refine.threshold, 0.9);
+        // The editor: the confidence changed, its threshold left at its default.
+        let mut fields = p.fields();
+        for f in &mut fields {
+            if f.key == "refine.confidence" {
+                f.text = "ratio".into();
+            }
+        }
+        assert_eq!(p.with_fields(&fields).unwrap().refine.threshold, 0.1);
+        // A threshold the user set stays.
+        for f in &mut fields {
+            if f.key == "refine.threshold" {
+                f.text = "0.95".into();
+            }
+        }
+        let mut q = p.clone();
+        q.refine.threshold = 0.95;
+        assert_eq!(q.with_fields(&fields).unwrap().refine.threshold, 0.95);
     }
 }

@@ -7,6 +7,7 @@
 mod bag;
 mod bench;
 mod build;
+mod calibrate;
 mod eval;
 mod export;
 mod info;
@@ -308,6 +309,24 @@ enum Command {
         /// The map folder (`map.json`).
         map: PathBuf,
     },
+    /// Calibrate a map's refinement gate on its own ceiling: reference frames held out
+    /// of the mosaic are refined from perturbed poses, and the confidence model is
+    /// fitted to them (or the shipped one checked); the result goes into `map.json`.
+    #[command(
+        after_help = "Example:\n  timtam calibrate /tmp/map assets/sample-survey --json /tmp/gate.json"
+    )]
+    Calibrate {
+        /// The map folder written by `timtam build`.
+        map: PathBuf,
+        /// The survey the map was built from (its reference frames are held out).
+        survey: PathBuf,
+        /// Refinement parameters to calibrate for (default: the map's).
+        #[arg(long)]
+        params: Option<PathBuf>,
+        /// Where to write the calibration (JSON; its reliability diagram beside it).
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Refine every query frame's coarse pose against a built map.
     #[command(
         after_help = "Example:\n  timtam refine /tmp/map assets/sample-survey --json /tmp/results.json"
@@ -516,6 +535,12 @@ pub fn run() -> Result<()> {
             frames,
             anchor_every,
         })) => bench::poses(frames.max(2), anchor_every),
+        Some(Command::Calibrate {
+            map,
+            survey,
+            params,
+            json,
+        }) => calibrate::calibrate(&map, &survey, params.as_deref(), json.as_deref()),
         Some(Command::Refine {
             map,
             survey,

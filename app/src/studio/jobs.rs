@@ -22,6 +22,7 @@ pub enum JobKind {
     Load,
     Build,
     Refine,
+    Calibrate,
     Rssi,
     Inspect,
     Export,
@@ -35,6 +36,7 @@ impl JobKind {
             JobKind::Load => "Loading survey",
             JobKind::Build => "Building mosaic",
             JobKind::Refine => "Refining queries",
+            JobKind::Calibrate => "Calibrating the gate",
             JobKind::Rssi => "Wi-Fi likelihoods",
             JobKind::Inspect => "Inspecting query",
             JobKind::Export => "Exporting map",
@@ -117,6 +119,8 @@ pub enum JobMsg {
         )>,
     ),
     Refined(Box<RefineOutcome>),
+    /// The map's gate calibrated on its held-out frames (or why it could not be).
+    Calibrated(Box<Result<timtam_core::gate::GateCalibration, String>>),
     Rssi(Box<Result<RssiReport, String>>),
     Inspected(Box<Result<Inspection, String>>),
     Exported(Result<Exported, String>),
@@ -684,6 +688,36 @@ impl Jobs {
                 }))),
                 Err(_) if r.cancelled() => r.send(JobMsg::Cancelled),
                 Err(e) => r.send(JobMsg::Failed(format!("refining: {e}"))),
+            }
+        });
+    }
+
+    /// Calibrates the map's gate: reference frames held out of the mosaic in turn,
+    /// refined from perturbed poses (see `pipeline::calibrate`).
+    pub fn calibrate(
+        &mut self,
+        survey: Arc<Survey>,
+        poses: Arc<ReferencePoses>,
+        params: Params,
+    ) {
+        self.spawn(JobKind::Calibrate, move |r| {
+            let done = r.done.clone();
+            let total = r.total.clone();
+            let out = pipeline::calibrate::calibrate_gate(
+                &survey,
+                &poses.world_from_vehicle,
+                &params,
+                &Default::default(),
+                &|d, t| {
+                    done.store(d, Ordering::Relaxed);
+                    total.store(t, Ordering::Relaxed);
+                },
+                &r.cancel,
+            );
+            match out {
+                Ok(gate) => r.send(JobMsg::Calibrated(Box::new(Ok(gate)))),
+                Err(_) if r.cancelled() => r.send(JobMsg::Cancelled),
+                Err(e) => r.send(JobMsg::Calibrated(Box::new(Err(e.to_string())))),
             }
         });
     }

@@ -496,6 +496,30 @@ impl Studio {
         }
     }
 
+    /// Calibrates the map's gate on its own ceiling, in the background.
+    pub fn start_calibrate(&mut self) {
+        match (self.curated_survey(), &self.poses, &self.refine_map) {
+            (Some(survey), Some(poses), Some(_)) => {
+                self.jobs
+                    .calibrate(survey, poses.clone(), self.project.editable.params.clone())
+            }
+            _ => self.notify_error("build the mosaic before calibrating its gate".into()),
+        }
+    }
+
+    /// `map` with the project's gate where it holds for the parameters (the map's
+    /// refinements then use it), else the shipped model.
+    fn with_project_gate(&self, map: Arc<RefineMap>) -> Arc<RefineMap> {
+        let gate = self.project.gate.clone().filter(|g| {
+            timtam_core::gate::check(&self.project.editable.params, Some(g)).is_ok()
+        });
+        if map.gate == gate {
+            return map;
+        }
+        let map = Arc::try_unwrap(map).unwrap_or_else(|shared| (*shared).clone());
+        Arc::new(map.with_gate(gate))
+    }
+
     pub fn start_inspect(&mut self, run: usize, index: usize) {
         let (Some(survey), Some(map)) = (&self.survey, &self.refine_map) else {
             return;
@@ -567,7 +591,7 @@ impl Studio {
                         self.map = b;
                     }
                     if frames_done == self.map.frames_total {
-                        self.refine_map = Some(map);
+                        self.refine_map = Some(self.with_project_gate(map));
                     }
                     for s in skipped {
                         self.notify_error(format!("skipped frame {}: {}", s.frame_id, s.reason));
@@ -608,6 +632,21 @@ impl Studio {
                         self.rssi = Some(report);
                     }
                     Err(e) => self.notify_error(format!("Wi-Fi: {e}")),
+                },
+                JobMsg::Calibrated(result) => match *result {
+                    Ok(gate) => {
+                        self.notify(format!(
+                            "gate calibrated on {} held-out frames: {}",
+                            gate.held_out_frames,
+                            gate.source_text()
+                        ));
+                        self.project.gate = Some(gate);
+                        if let Some(map) = self.refine_map.take() {
+                            self.refine_map = Some(self.with_project_gate(map));
+                        }
+                        self.autosave();
+                    }
+                    Err(e) => self.notify_error(format!("calibrating the gate: {e}")),
                 },
                 JobMsg::Inspected(result) => match *result {
                     Ok(i) => {

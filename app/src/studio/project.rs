@@ -158,6 +158,10 @@ pub struct Project {
     /// The mine plan opened over the map (default: the survey's `plan.dxf`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub plan: Option<PathBuf>,
+    /// The gate the map calibrated on its own ceiling (Runs ▸ Calibrate gate), which
+    /// its refinements use while the parameters it was calibrated with stand.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gate: Option<timtam_core::gate::GateCalibration>,
 }
 
 impl Default for Project {
@@ -168,6 +172,7 @@ impl Default for Project {
             editable: Editable::default(),
             runs: Vec::new(),
             plan: None,
+            gate: None,
         }
     }
 }

@@ -97,6 +97,12 @@ pub struct MapManifest {
     /// §4.9, v3); absent: the grid is the survey's own frame.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub grid: Option<crate::plan::GridFit>,
+    /// The map's calibration of the refinement's gate on its own ceiling
+    /// (`timtam calibrate`; [`crate::gate`]); absent: refinements use the shipped model.
+    /// A rebuild into the same folder keeps it where the parameters it was calibrated
+    /// with are unchanged.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gate: Option<crate::gate::GateCalibration>,
 }
 
 /// A world file: pixel size and the world position of the upper-left pixel's centre.
@@ -262,6 +268,7 @@ pub fn write_map_of_runs(
             .any(|(name, _)| *name == REGISTRATIONS_FILE)
             .then(|| REGISTRATIONS_FILE.to_string()),
         grid: grid.cloned(),
+        gate: previous_gate(transaction.target(), params),
     };
     let json = serde_json::to_string_pretty(&manifest).map_err(|e| {
         FormatError::invalid(
@@ -276,6 +283,32 @@ pub fn write_map_of_runs(
         .carry_over(|name| !owned.iter().any(|o| o == name) && !name.starts_with(".staging-"))?;
     transaction.commit()?;
     Ok(manifest)
+}
+
+/// The gate the map in `dir` calibrated, where it holds for `params`.
+fn previous_gate(dir: &Path, params: &Params) -> Option<crate::gate::GateCalibration> {
+    let text = std::fs::read_to_string(dir.join("map.json")).ok()?;
+    let gate = serde_json::from_str::<MapManifest>(&text).ok()?.gate?;
+    crate::gate::check(params, Some(&gate)).ok()?;
+    Some(gate)
+}
+
+impl Map {
+    /// Records `gate` in `map.json` (replaced in one rename) and in `self`.
+    pub fn set_gate(&mut self, gate: Option<crate::gate::GateCalibration>) -> Result<()> {
+        let mut manifest = self.manifest.clone();
+        manifest.gate = gate;
+        let path = self.dir.join("map.json");
+        let json = serde_json::to_string_pretty(&manifest).map_err(|e| {
+            FormatError::invalid(
+                Location::file(&path),
+                format!("cannot serialise the manifest: {e}"),
+            )
+        })? + "\n";
+        crate::io::write_atomic(&path, json.as_bytes())?;
+        self.manifest = manifest;
+        Ok(())
+    }
 }
 
 /// The top-level entries of the map in `dir`, by its `map.json` (the manifest, the

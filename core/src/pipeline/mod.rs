@@ -12,6 +12,7 @@ use std::path::Path;
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
+pub mod calibrate;
 pub mod plan;
 mod poses;
 mod queries;
@@ -36,6 +37,9 @@ pub enum JobError {
     Mosaic(std::io::Error),
     #[error("Wi-Fi coarse poses: {0}")]
     Wifi(crate::wifi::WifiError),
+    /// A parameter the job cannot run with (the calibrated gate outside its ground).
+    #[error("parameters: {0}")]
+    Params(crate::params::FieldError),
 }
 
 // The cause is in the message, not a source: a chain printed in full says it once.

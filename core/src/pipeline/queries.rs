@@ -113,6 +113,7 @@ pub fn refine_queries(
     cancel: &AtomicBool,
 ) -> Result<(Vec<QueryResult>, Vec<SkippedFrame>), JobError> {
     use rayon::prelude::*;
+    crate::gate::check(params, map.gate.as_ref()).map_err(JobError::Params)?;
     // The survey's `no_match` masks: those pixels do not count in any score.
     let masked = map.with_no_match(&survey.masks);
     let map = masked.as_ref().unwrap_or(map);

@@ -2,9 +2,11 @@
 //! best/alt` on the coarse surface); `calibrated` reads what separates right from wrong
 //! fits on self-similar ceilings from the search ([`FitFeatures`]) and turns it into the
 //! probability that the fit is within 10 cm of the truth, by a logistic model fitted on
-//! rendered photographs (`scripts/calibrate_confidence.py`).
+//! rendered photographs (`scripts/calibrate_confidence.py`) or on the map itself
+//! ([`crate::gate`]).
 
 use super::search::Cell;
+use crate::gate::{ConfidenceModel, INPUTS};
 
 /// What the search saw of its best fit, all dimensionless.
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -85,7 +87,7 @@ impl FitFeatures {
     }
 
     /// The model's inputs: the features, the unbounded ones compressed by `ln(1 + x)`.
-    pub fn inputs(&self) -> [f64; 7] {
+    pub fn inputs(&self) -> [f64; INPUTS] {
         let l = |x: f64| x.max(0.0).ln_1p();
         [
             self.ratio,
@@ -98,29 +100,26 @@ impl FitFeatures {
         ]
     }
 
-    /// The probability that the fit is within 10 cm of the truth. A fit whose basin
-    /// stands out at neither level (the runner-up scores as well as the best, on the
-    /// coarse surface and at full resolution) has no evidence for it: 0, whatever the
-    /// model's prior would say.
+    /// The probability that the fit is within 10 cm of the truth by the model fitted
+    /// on rendered photographs ([`ConfidenceModel::SHIPPED`]).
     pub fn calibrated(&self) -> f64 {
-        if self.ratio <= 1e-9 && self.full_margin <= 1e-9 {
-            return 0.0;
-        }
-        let z = CALIBRATION_BIAS
-            + self
-                .inputs()
-                .iter()
-                .zip(CALIBRATION_WEIGHTS)
-                .map(|(x, w)| x * w)
-                .sum::<f64>();
-        if z.is_finite() {
-            1.0 / (1.0 + (-z).exp())
+        self.calibrated_by(&ConfidenceModel::SHIPPED)
+    }
+
+    /// The same by `model`; 0 for a fit with no evidence ([`FitFeatures::has_evidence`]),
+    /// whatever the model's prior would say.
+    pub fn calibrated_by(&self, model: &ConfidenceModel) -> f64 {
+        if self.has_evidence() {
+            model.probability(&self.inputs())
         } else {
             0.0
         }
     }
-}
 
-/// The logistic model's weights on [`FitFeatures::inputs`] and its bias.
-pub const CALIBRATION_WEIGHTS: [f64; 7] = [53.83, -3.765, -0.5687, 14.44, 4.183, 0.8306, -1.412];
-pub const CALIBRATION_BIAS: f64 = 6.466;
+    /// Whether the fit's basin stands out at either level: where it does at neither (the
+    /// runner-up scores as well as the best, on the coarse surface and at full
+    /// resolution) there is no evidence for it, and every model gives it 0.
+    pub fn has_evidence(&self) -> bool {
+        self.ratio > 1e-9 || self.full_margin > 1e-9
+    }
+}

@@ -56,6 +56,9 @@ pub struct RefineMap {
     /// The `no_match` masks whose pixels are invalid for matching (see
     /// [`RefineMap::with_no_match`]).
     pub no_match: Vec<crate::survey::Mask>,
+    /// The map's calibration of its gate (`gate` in `map.json`), whose model every
+    /// level's refinements use; None: the shipped model.
+    pub gate: Option<crate::gate::GateCalibration>,
 }
 
 /// One level's layers and its place in the global pixel grid.
@@ -65,6 +68,8 @@ pub struct RefineLevel {
     pub c0: i64,
     pub q0: i64,
     pub layers: crate::map::LevelLayers,
+    /// The model the calibrated confidence reads (the map's gate, or the shipped one).
+    pub model: crate::gate::ConfidenceModel,
     /// Coarser copies (factors 2, 4, 8), built on first use.
     pyramid: std::sync::OnceLock<Vec<Coarse>>,
     /// `W` where `V`, else 0, at full resolution, built on first use.
@@ -268,20 +273,30 @@ impl RefineMap {
         let mut resolution_m = map.manifest.params.mosaic.resolution_m;
         for level in &map.manifest.levels {
             resolution_m = level.resolution_m;
-            levels.push(RefineLevel {
-                level: level.level.clone(),
-                c0: (level.x_min / level.resolution_m).round() as i64,
-                q0: (-level.y_max / level.resolution_m).round() as i64,
-                layers: map.read_layers(level)?,
-                pyramid: std::sync::OnceLock::new(),
-                weights: std::sync::OnceLock::new(),
-            });
+            levels.push(RefineLevel::new(
+                level.level.clone(),
+                (level.x_min / level.resolution_m).round() as i64,
+                (-level.y_max / level.resolution_m).round() as i64,
+                map.read_layers(level)?,
+            ));
         }
         Ok(RefineMap {
             resolution_m,
             levels,
             no_match: Vec::new(),
-        })
+            gate: None,
+        }
+        .with_gate(map.manifest.gate.clone()))
+    }
+
+    /// The map with `gate`'s model on every level (None: the shipped model).
+    pub fn with_gate(mut self, gate: Option<crate::gate::GateCalibration>) -> RefineMap {
+        let model = gate.as_ref().map(|g| g.model).unwrap_or_default();
+        for level in &mut self.levels {
+            level.model = model;
+        }
+        self.gate = gate;
+        self
     }
 
     /// Takes the layers of mosaics just built.
@@ -293,25 +308,24 @@ impl RefineMap {
         for mosaic in built.levels.iter_mut().filter(|m| m.frames_added > 0) {
             let b = mosaic.bounds;
             let (m, v, w) = mosaic.read_rect(b)?;
-            levels.push(RefineLevel {
-                level: mosaic.level.clone(),
-                c0: b.c0,
-                q0: b.q0,
-                layers: crate::map::LevelLayers {
+            levels.push(RefineLevel::new(
+                mosaic.level.clone(),
+                b.c0,
+                b.q0,
+                crate::map::LevelLayers {
                     width: b.width,
                     height: b.height,
                     m,
                     v: v.iter().map(|&x| (x != 0) as u8).collect(),
                     w,
                 },
-                pyramid: std::sync::OnceLock::new(),
-                weights: std::sync::OnceLock::new(),
-            });
+            ));
         }
         Ok(RefineMap {
             resolution_m,
             levels,
             no_match: Vec::new(),
+            gate: None,
         })
     }
 
@@ -369,6 +383,7 @@ impl RefineLevel {
             c0,
             q0,
             layers,
+            model: crate::gate::ConfidenceModel::SHIPPED,
             pyramid: std::sync::OnceLock::new(),
             weights: std::sync::OnceLock::new(),
         }
@@ -620,7 +635,7 @@ pub fn refine(
         );
         let confidence = match params.confidence {
             ConfidenceKind::Ratio => features.ratio,
-            ConfidenceKind::Calibrated => features.calibrated(),
+            ConfidenceKind::Calibrated => features.calibrated_by(&level.model),
         };
         Some((descent.best, fit, features, confidence))
     };

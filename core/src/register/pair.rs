@@ -16,13 +16,15 @@ use crate::refine::{RefineLevel, SearchOptions, refine};
 
 /// The refinement parameters a registration searches with: the registration's window
 /// around the guess, the reference frames' gain for the frame being registered.
-fn search_params(params: &Params) -> RefineParams {
+pub(super) fn search_params(params: &Params) -> RefineParams {
     RefineParams {
         gamma_q: params.mosaic.gamma_r,
         axial_m: params.register.axial_m,
         traverse_m: params.register.traverse_m,
         rot_rad: params.register.rot_rad,
         rot_step_rad: params.register.rot_step_rad,
+        // The registration's gate is the spec's ratio, whatever the queries' is.
+        confidence: crate::params::ConfidenceKind::Ratio,
         threshold: params.register.min_confidence,
         query_width_m: REGISTER_PATCH_M[0],
         query_height_m: REGISTER_PATCH_M[1],

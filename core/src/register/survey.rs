@@ -117,7 +117,9 @@ fn pair_keys(
     parameters.part(
         format!(
             "{:?}\n{:?}\n{:?}",
-            params.mosaic, params.register, params.refine
+            params.mosaic,
+            params.register,
+            super::pair::search_params(params)
         )
         .as_bytes(),
     );

@@ -44,6 +44,18 @@ pub(super) fn runs_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
         {
             studio.start_refine();
         }
+        let can_calibrate = studio.refine_map.is_some()
+            && studio.poses.is_some()
+            && !studio.jobs.is_running(JobKind::Calibrate);
+        if ui
+            .add_enabled(can_calibrate, egui::Button::new("Calibrate gate"))
+            .on_hover_text(
+                "Hold reference frames out of the mosaic, refine them from perturbed poses and fit the confidence model to this ceiling",
+            )
+            .clicked()
+        {
+            studio.start_calibrate();
+        }
         if !studio.project.runs.is_empty() {
             let current = studio.current_run.unwrap_or(0);
             let name = studio
@@ -61,6 +73,7 @@ pub(super) fn runs_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                 });
         }
     });
+    gate_ui(studio, ui);
     let Some(run_index) = studio
         .current_run
         .filter(|i| *i < studio.project.runs.len())
@@ -301,7 +314,6 @@ pub(super) fn run_plots_ui(studio: &Studio, ui: &mut egui::Ui, run_index: usize)
 /// Each bin of confidence against the share of its queries whose best fit is within
 /// 10 cm: a calibrated confidence follows the diagonal.
 fn reliability_plot_ui(ui: &mut egui::Ui, run: &crate::studio::project::Run) {
-    use egui_plot::{Legend, Line, Plot, PlotPoints, Points};
     let bins = timtam_core::pipeline::evaluate_results(&run.results).reliability;
     if bins.is_empty() {
         return;
@@ -310,8 +322,19 @@ fn reliability_plot_ui(ui: &mut egui::Ui, run: &crate::studio::project::Run) {
         "Reliability of the {} confidence (observed share within 10 cm)",
         run.params.refine.confidence.name()
     ));
+    reliability_bins_ui(ui, "reliability", &bins);
+}
+
+/// A reliability diagram: the bins' observed share against their mean confidence,
+/// with the diagonal.
+fn reliability_bins_ui(
+    ui: &mut egui::Ui,
+    id: &str,
+    bins: &[timtam_core::evaluate::ReliabilityBin],
+) {
+    use egui_plot::{Legend, Line, Plot, PlotPoints, Points};
     let observed: PlotPoints = bins.iter().map(|b| [b.predicted, b.observed]).collect();
-    Plot::new("reliability")
+    Plot::new(id)
         .height(150.0)
         .legend(Legend::default())
         .custom_x_axes(vec![x_axis("confidence")])
@@ -341,6 +364,52 @@ fn reliability_plot_ui(ui: &mut egui::Ui, run: &crate::studio::project::Run) {
                     .radius(4.0)
                     .color(style::APPLIED),
             );
+        });
+}
+
+/// Which gate the refinements use: the confidence and threshold, and the map's own
+/// calibration where it has one, with what it found on the held-out frames and its
+/// reliability diagram.
+fn gate_ui(studio: &Studio, ui: &mut egui::Ui) {
+    use timtam_core::gate::GateSource;
+    let refine = &studio.project.editable.params.refine;
+    let in_use = studio.refine_map.as_ref().and_then(|m| m.gate.as_ref());
+    let heading = match (refine.confidence, in_use.map(|g| g.source)) {
+        (timtam_core::params::ConfidenceKind::Ratio, _) => {
+            format!("Gate: ratio confidence ≥ {:.2}", refine.threshold)
+        }
+        (_, Some(GateSource::Fitted)) => format!(
+            "Gate: calibrated ≥ {:.2}, the map's own model",
+            refine.threshold
+        ),
+        (_, Some(GateSource::Shipped)) => format!(
+            "Gate: calibrated ≥ {:.2}, the shipped model, checked on this map",
+            refine.threshold
+        ),
+        (_, None) => format!(
+            "Gate: calibrated ≥ {:.2}, the shipped model (not calibrated on this map)",
+            refine.threshold
+        ),
+    };
+    let Some(gate) = studio.project.gate.as_ref() else {
+        ui.label(heading);
+        return;
+    };
+    egui::CollapsingHeader::new(heading)
+        .id_salt("gate")
+        .show(ui, |ui| {
+            if in_use.is_none() {
+                ui.colored_label(
+                    style::THRESHOLD,
+                    "The calibration below was made with other parameters (score, resolution or footprint): calibrate again to use it.",
+                );
+            }
+            for line in gate.summary() {
+                ui.label(line);
+            }
+            if !gate.reliability.is_empty() {
+                reliability_bins_ui(ui, "gate_reliability", &gate.reliability);
+            }
         });
 }
 
