@@ -345,6 +345,86 @@ fn refine_and_eval_write_the_documented_keys() {
 }
 
 #[test]
+fn calibrate_records_the_map_s_gate_and_refine_refuses_what_it_was_not_calibrated_for() {
+    let tmp = tempfile::tempdir().unwrap();
+    let map = tmp.path().join("map");
+    run_ok(&mut build_without_registration(&sample(), &map));
+    // `zncc` with the calibrated gate: the shipped model is `paper_sad`'s.
+    let zncc = tmp.path().join("zncc.json");
+    std::fs::write(&zncc, r#"{"refine": {"score": "zncc"}}"#).unwrap();
+    let refine = |params: Option<&Path>| {
+        let mut cmd = timtam();
+        cmd.arg("refine")
+            .arg(&map)
+            .arg(sample())
+            .arg("--json")
+            .arg(tmp.path().join("r.json"));
+        if let Some(p) = params {
+            cmd.arg("--params").arg(p);
+        }
+        cmd
+    };
+    let e = run_err(&mut refine(Some(&zncc)));
+    assert!(
+        e.contains("`refine.score`") && e.contains("timtam calibrate"),
+        "{e}"
+    );
+    // The map calibrates its own gate for `zncc`; then it refines with it.
+    let json = tmp.path().join("gate.json");
+    let said = run_ok(
+        timtam()
+            .arg("calibrate")
+            .arg(&map)
+            .arg(sample())
+            .arg("--params")
+            .arg(&zncc)
+            .arg("--json")
+            .arg(&json),
+    );
+    assert!(said.contains("pseudo-queries"), "{said}");
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(doc["format"], "timtam-calibrate/1");
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(map.join("map.json")).unwrap()).unwrap();
+    let gate = &manifest["gate"];
+    assert_eq!(gate, &doc["gate"], "map.json keeps the calibration");
+    assert_eq!(gate["score"], "zncc");
+    assert!(gate["pseudo_queries"].as_u64().unwrap() >= 40, "{gate}");
+    assert!(!gate["reliability"].as_array().unwrap().is_empty());
+    assert!(tmp.path().join("gate_reliability.png").is_file());
+    run_ok(&mut refine(Some(&zncc)));
+    // The map's gate was calibrated for `zncc`: `paper_sad` is refused now, by name.
+    let e = run_err(&mut refine(None));
+    assert!(e.contains("`refine.score`") && e.contains("map's gate"), "{e}");
+    // A rebuild with the same parameters keeps the gate; with others it is dropped.
+    let with_zncc = tmp.path().join("build-zncc.json");
+    std::fs::write(
+        &with_zncc,
+        r#"{"register": {"neighbours": 0}, "refine": {"score": "zncc"}}"#,
+    )
+    .unwrap();
+    let rebuild = |params: &Path| {
+        run_ok(
+            timtam()
+                .arg("build")
+                .arg(sample())
+                .arg("--out")
+                .arg(&map)
+                .arg("--params")
+                .arg(params),
+        );
+        let m: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(map.join("map.json")).unwrap())
+                .unwrap();
+        m["gate"].clone()
+    };
+    assert_eq!(&rebuild(&with_zncc), gate);
+    assert!(rebuild(no_registration()).is_null());
+    run_ok(&mut refine(None));
+}
+
+#[test]
 fn rssi_and_rssi_fit_write_the_documented_keys() {
     let tmp = tempfile::tempdir().unwrap();
     let fitted = tmp.path().join("fitted.json");

@@ -37,6 +37,20 @@ pub fn info(dir: &Path) -> Result<()> {
         ),
         None => println!("  mine grid: none (the survey has no control.csv)"),
     }
+    match &m.gate {
+        Some(g) => {
+            let [held_out, scores] = g.summary();
+            println!(
+                "  gate: {}, for `{}` at {} m a pixel\n    {held_out}\n    {scores}",
+                g.source_text(),
+                g.score,
+                g.resolution_m
+            );
+        }
+        None => println!(
+            "  gate: the shipped model (not calibrated on this map: `timtam calibrate`)"
+        ),
+    }
     let Some(p) = &m.provenance else {
         println!("  provenance: not recorded (a map written before timtam recorded it)");
         return Ok(());
