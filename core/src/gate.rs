@@ -169,6 +169,9 @@ pub struct GateCalibration {
     /// those are further than 10 cm from the truth.
     pub applied: usize,
     pub applied_wrong: usize,
+    /// The same two for the shipped model on the same pseudo-queries.
+    pub shipped_applied: usize,
+    pub shipped_applied_wrong: usize,
     /// Of the best fits within 2 cm of the truth, the fraction applied.
     pub close_fits_applied: Option<f64>,
     /// The model's reliability on the held-out frames, each predicted by a model fitted
@@ -206,9 +209,11 @@ impl GateCalibration {
                     .map_or("none".into(), |f| format!("{:.1} %", 100.0 * f)),
             ),
             format!(
-                "Brier score {:.4} (shipped model {:.4}), AUC {}",
+                "Brier score {:.4}; the shipped model's {:.4}, applying {} ({} wrong); AUC {}",
                 self.brier,
                 self.shipped_brier,
+                self.shipped_applied,
+                self.shipped_applied_wrong,
                 self.auc
                     .map_or("none (every fit succeeded, or none)".into(), |a| format!(
                         "{a:.3}"
@@ -401,6 +406,8 @@ mod tests {
             successes: 0,
             applied: 0,
             applied_wrong: 0,
+            shipped_applied: 0,
+            shipped_applied_wrong: 0,
             close_fits_applied: None,
             reliability: Vec::new(),
             brier: 0.0,

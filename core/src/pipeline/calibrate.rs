@@ -19,9 +19,9 @@ pub struct CalibrateOptions {
     /// At most this many reference frames are held out (in blocks of
     /// [`HELD_OUT_BLOCK`], the middle one refined). Default 80.
     pub max_frames: usize,
-    /// Each held-out frame is refined from this many perturbed poses: half drawn from
-    /// `noise` and searched over its sigma window, half spread over the fixed window.
-    /// Default 6.
+    /// Each held-out frame is refined from this many perturbed poses: a third drawn
+    /// from `noise` and searched over its sigma window, a third spread over the fixed
+    /// window, a third beyond it (see [`perturbed`]). Default 6.
     pub perturbations: usize,
     /// The coarse poses' noise the sigma half is drawn from (and its window).
     pub noise: CoarseNoise,
@@ -220,9 +220,11 @@ fn held_out_frames(
     folds
 }
 
-/// The `k`-th perturbed coarse pose of frame `i` and the window it is searched over:
-/// even `k` drawn from `noise` with its sigma window, odd `k` uniform over 90 % of the
-/// fixed window.
+/// The `k`-th perturbed coarse pose of frame `i` and the window it is searched over,
+/// by `k % 3`: drawn from `noise` and searched over its sigma window; uniform over
+/// 90 % of the fixed window; or 1.3 to 3 fixed half-widths along, either way, where the
+/// truth lies outside the fixed window and every fit is wrong: what a wrong fit looks
+/// like on this ceiling.
 fn perturbed(
     truth: Pose2,
     i: usize,
@@ -232,21 +234,29 @@ fn perturbed(
 ) -> (Pose2, crate::params::RefineParams) {
     let mut rng = Rng::derive(noise.seed ^ 0x9a7e, (i as u64) << 8 | k as u64);
     let r = &params.refine;
-    let (axial, traverse, turn, window) = if k % 2 == 0 {
-        (
+    let inside = |rng: &mut Rng, half: f64| rng.range(-0.9 * half, 0.9 * half);
+    let (axial, traverse, turn, window) = match k % 3 {
+        0 => (
             rng.gauss(noise.axial_m),
             rng.gauss(noise.traverse_m),
             rng.gauss(noise.heading_rad),
             crate::refine::sigma_window(r, &noise.sigma()),
-        )
-    } else {
-        let u = |rng: &mut Rng, half: f64| rng.range(-0.9 * half, 0.9 * half);
-        (
-            u(&mut rng, r.axial_m),
-            u(&mut rng, r.traverse_m),
-            u(&mut rng, r.rot_rad),
+        ),
+        1 => (
+            inside(&mut rng, r.axial_m),
+            inside(&mut rng, r.traverse_m),
+            inside(&mut rng, r.rot_rad),
             r.clone(),
-        )
+        ),
+        _ => {
+            let side = if rng.uniform() < 0.5 { -1.0 } else { 1.0 };
+            (
+                side * rng.range(1.3 * r.axial_m, 3.0 * r.axial_m),
+                inside(&mut rng, r.traverse_m),
+                inside(&mut rng, r.rot_rad),
+                r.clone(),
+            )
+        }
     };
     let [dx, dy] = truth.rotate([axial, traverse]);
     (
@@ -298,12 +308,22 @@ fn fit_gate(queries: &[PseudoQuery], held_out_frames: usize, params: &Params) ->
     let fitted = cross
         .filter(|p| crate::gate::brier(p, &success) < shipped_brier)
         .and_then(|p| Some((ConfidenceModel::fit(&all, &shipped, PRIOR_WEIGHT)?, p)));
+    let threshold = params.refine.threshold;
+    let count = |p: &[f64]| {
+        let applied: Vec<bool> = p.iter().map(|&p| p >= threshold).collect();
+        let wrong = applied
+            .iter()
+            .zip(&success)
+            .filter(|(a, s)| **a && !**s)
+            .count();
+        (applied, wrong)
+    };
+    let (shipped_applied, shipped_applied_wrong) = count(&shipped_p);
     let (source, model, predicted) = match fitted {
         Some((model, p)) => (GateSource::Fitted, model, p),
         None => (GateSource::Shipped, shipped, shipped_p),
     };
-    let threshold = params.refine.threshold;
-    let applied: Vec<bool> = predicted.iter().map(|&p| p >= threshold).collect();
+    let (applied, applied_wrong) = count(&predicted);
     let close: Vec<bool> = queries.iter().map(|q| q.error_m < CLOSE_M).collect();
     let close_n = close.iter().filter(|&&c| c).count();
     GateCalibration {
@@ -317,11 +337,9 @@ fn fit_gate(queries: &[PseudoQuery], held_out_frames: usize, params: &Params) ->
         pseudo_queries: queries.len(),
         successes: success.iter().filter(|&&s| s).count(),
         applied: applied.iter().filter(|&&a| a).count(),
-        applied_wrong: applied
-            .iter()
-            .zip(&success)
-            .filter(|(a, s)| **a && !**s)
-            .count(),
+        applied_wrong,
+        shipped_applied: shipped_applied.iter().filter(|&&a| a).count(),
+        shipped_applied_wrong,
         close_fits_applied: (close_n > 0).then(|| {
             close
                 .iter()
