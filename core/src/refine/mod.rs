@@ -10,6 +10,7 @@
 
 mod confidence;
 mod query;
+mod rotate;
 mod score;
 mod search;
 

@@ -126,55 +126,26 @@ impl<'a> QueryPatches<'a> {
         let (along, down) = (affine(1.0, 0.0), affine(0.0, 1.0));
         let d_col: [f32; 4] = std::array::from_fn(|i| (along[i] - origin[i]) as f32);
         let (bw, bh) = (base.width, base.height);
-        // Inside the sampler, all four neighbours are (its border is invalid padding).
-        let (u_max, v_max) = ((bw - 1) as f32, (bh - 1) as f32);
-        let (sums, weights) = (&base.sums, &base.weights);
-        if sums.len() < bw * bh || weights.len() < bw * bh || bw < 2 || bh < 2 {
-            return PreparedFrame { rect, value, valid };
-        }
+        let grid = super::rotate::Grid {
+            width: bw,
+            height: bh,
+            sums: &base.sums,
+            weights: &base.weights,
+        };
         for row in 0..h {
             let start: [f32; 4] =
                 std::array::from_fn(|i| (origin[i] + (down[i] - origin[i]) * row as f64) as f32);
-            let out = &mut value[row * w..(row + 1) * w];
-            let ok = &mut valid[row * w..(row + 1) * w];
-            for (col, (out, ok)) in out.iter_mut().zip(ok.iter_mut()).enumerate() {
-                let c = col as i32 as f32;
-                let (x, y) = (start[0] + d_col[0] * c, start[1] + d_col[1] * c);
-                let (u, v) = (start[2] + d_col[2] * c, start[3] + d_col[3] * c);
-                let inside = x >= x0
-                    && x <= x1
-                    && y >= y0
-                    && y <= y1
-                    && u >= 0.0
-                    && v >= 0.0
-                    && u < u_max
-                    && v < v_max;
-                // Outside, sample the (invalid) corner pixel and drop the result.
-                let (u, v) = if inside { (u, v) } else { (0.0, 0.0) };
-                let (u0, v0) = (u as usize, v as usize);
-                let (fu, fv) = (u - u0 as f32, v - v0 as f32);
-                let i = v0 * bw + u0;
-                let (a, b, cc, d) = (
-                    (1.0 - fu) * (1.0 - fv),
-                    fu * (1.0 - fv),
-                    (1.0 - fu) * fv,
-                    fu * fv,
-                );
-                // u0 <= bw - 2 and v0 <= bh - 2 (u < u_max = bw - 1, likewise v), so the
-                // four neighbours lie in `i..i + bw + 2`: one bounds check for all four.
-                let (wq, sq) = (&weights[i..i + bw + 2], &sums[i..i + bw + 2]);
-                let (weight, sum) = (
-                    a * wq[0] + b * wq[1] + cc * wq[bw] + d * wq[bw + 1],
-                    a * sq[0] + b * sq[1] + cc * sq[bw] + d * sq[bw + 1],
-                );
-                let good = inside && weight >= 0.5;
-                *out = if good {
-                    (sum / weight + 0.5).min(255.0) as u8
-                } else {
-                    0
-                };
-                *ok = good as u8;
-            }
+            let map = super::rotate::RowMap {
+                start,
+                d_col,
+                crop: [x0, y0, x1, y1],
+            };
+            super::rotate::rotate_row(
+                &grid,
+                &map,
+                &mut value[row * w..(row + 1) * w],
+                &mut valid[row * w..(row + 1) * w],
+            );
         }
         PreparedFrame { rect, value, valid }
     }

@@ -45,14 +45,15 @@ pub fn refine(survey_path: &std::path::Path, width_m: f64, height_m: f64) -> Res
         let mut p = params.refine.clone();
         p.axial_m = axial;
         p.traverse_m = traverse;
-        runs.push((format!("±{axial} x ±{traverse} m, ratio"), p));
+        runs.push((
+            format!("±{axial} x ±{traverse} m, {}", p.confidence.name()),
+            p,
+        ));
     }
     for kind in timtam_core::params::ConfidenceKind::ALL {
         let mut p = timtam_core::refine::sigma_window(&params.refine, &sigma);
         p.confidence = kind;
-        if kind == timtam_core::params::ConfidenceKind::Calibrated {
-            p.threshold = 0.9;
-        }
+        p.threshold = kind.default_threshold();
         runs.push((
             format!(
                 "3 sigma (±{:.1} x ±{:.1} m x ±{:.0}°), {}",
