@@ -1,12 +1,12 @@
 #!/usr/bin/env python3
-"""Fits the `calibrated` refinement confidence (core/src/refine/confidence.rs).
+"""Fits the `calibrated` refinement confidence's shipped model (core/src/gate.rs).
 
 Reads `timtam eval --json` reports of surveys with ground truth, takes every query's
 fit features (`results[].fit`) and whether its best fit lies within 10 cm of the truth,
 and fits a logistic model on the features' inputs (fits whose basin stands out at
 neither level are left out: their confidence is 0 by rule) (the same transform as
 `FitFeatures::inputs`) by Newton's method with a light ridge penalty. Prints the
-constants to paste into confidence.rs, the fit's reliability (predicted against
+constants to paste into gate.rs, the fit's reliability (predicted against
 observed, in ten bins) and, with `--holdout PATTERN`, the same for the reports whose
 path contains PATTERN after fitting on the others.
 
@@ -117,8 +117,9 @@ def main(argv):
         reliability(predict(x[test], w, b), y[test], f"held-out reports ({holdout})")
     w, b = fit_logistic(x, y)
     reliability(predict(x, w, b), y, "all reports")
-    print("pub const CALIBRATION_WEIGHTS: [f64; 7] = [" + ", ".join(f"{v:.4}" for v in w) + "];")
-    print(f"pub const CALIBRATION_BIAS: f64 = {b:.4};")
+    # `ConfidenceModel::SHIPPED` in core/src/gate.rs.
+    print("weights: [" + ", ".join(f"{v:.4}" for v in w) + "],")
+    print(f"bias: {b:.4},")
 
 
 if __name__ == "__main__":

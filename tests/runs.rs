@@ -222,4 +222,13 @@ fn a_run_of_another_mine_is_refused_and_the_map_is_unchanged() {
             .unwrap();
     assert_eq!(json["runs"][1]["placed"], false);
     assert_eq!(json["runs"][1]["frames_used"], 0);
+    // A later run is registered with the queries' gate: outside the shipped model's
+    // ground (another score) it is not registered, and the parameter is named.
+    let mut zncc = params.clone();
+    zncc.refine.score = timtam_core::params::ScoreKind::Zncc;
+    let refused = tempfile::tempdir().unwrap();
+    let report = build(&[&day1, &other], &zncc, refused.path());
+    let run = &report.runs[1];
+    assert!(!run.registered, "{}", run.message);
+    assert!(run.message.contains("`refine.score`"), "{}", run.message);
 }

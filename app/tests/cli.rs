@@ -396,7 +396,10 @@ fn calibrate_records_the_map_s_gate_and_refine_refuses_what_it_was_not_calibrate
     run_ok(&mut refine(Some(&zncc)));
     // The map's gate was calibrated for `zncc`: `paper_sad` is refused now, by name.
     let e = run_err(&mut refine(None));
-    assert!(e.contains("`refine.score`") && e.contains("map's gate"), "{e}");
+    assert!(
+        e.contains("`refine.score`") && e.contains("map's gate"),
+        "{e}"
+    );
     // A rebuild with the same parameters keeps the gate; with others it is dropped.
     let with_zncc = tmp.path().join("build-zncc.json");
     std::fs::write(
@@ -415,8 +418,7 @@ fn calibrate_records_the_map_s_gate_and_refine_refuses_what_it_was_not_calibrate
                 .arg(params),
         );
         let m: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(map.join("map.json")).unwrap())
-                .unwrap();
+            serde_json::from_str(&std::fs::read_to_string(map.join("map.json")).unwrap()).unwrap();
         m["gate"].clone()
     };
     assert_eq!(&rebuild(&with_zncc), gate);

@@ -335,17 +335,29 @@ fn a_refinement_run_opens_the_inspector_on_a_failed_query() {
     // The map calibrates its gate on its own held-out frames; its refinements use it.
     h.get_by_label("Calibrate gate").click();
     settle(&mut h);
-    let gate = h.state().project.gate.clone().expect("the gate is calibrated");
-    assert!(gate.pseudo_queries >= 40, "{} pseudo-queries", gate.pseudo_queries);
+    let gate = h
+        .state()
+        .project
+        .gate
+        .clone()
+        .expect("the gate is calibrated");
+    assert!(
+        gate.pseudo_queries >= 40,
+        "{} pseudo-queries",
+        gate.pseudo_queries
+    );
     assert_eq!(
         h.state().refine_map.as_ref().and_then(|m| m.gate.clone()),
         Some(gate.clone()),
         "the map's refinements use its gate"
     );
-    h.get_by_label_contains(&format!("Gate: calibrated ≥ 0.90, {}", match gate.source {
-        timtam_core::gate::GateSource::Fitted => "the map's own model",
-        timtam_core::gate::GateSource::Shipped => "the shipped model, checked on this map",
-    }))
+    h.get_by_label_contains(&format!(
+        "Gate: calibrated ≥ 0.90, {}",
+        match gate.source {
+            timtam_core::gate::GateSource::Fitted => "the map's own model",
+            timtam_core::gate::GateSource::Shipped => "the shipped model, checked on this map",
+        }
+    ))
     .click();
     h.run_steps(4);
     h.get_by_label_contains(&gate.summary()[0]);

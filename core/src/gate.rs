@@ -108,12 +108,14 @@ impl ConfidenceModel {
             let mut scale = 1.0;
             let mut next = theta - step;
             let mut next_value = objective(&next);
-            while !(next_value <= value) && scale > 1e-6 {
+            // A NaN objective counts as no descent.
+            let falls = |v: f64| v.partial_cmp(&value).is_some_and(|o| o.is_le());
+            while !falls(next_value) && scale > 1e-6 {
                 scale *= 0.5;
                 next = theta - step * scale;
                 next_value = objective(&next);
             }
-            if !(next_value <= value) || !next.iter().all(|v| v.is_finite()) {
+            if !falls(next_value) || !next.iter().all(|v| v.is_finite()) {
                 return None;
             }
             let settled = (step * scale).amax() < 1e-8

@@ -855,7 +855,10 @@ mod tests {
         }"#;
         let p = Params::parse(Path::new("p"), text).unwrap();
         assert_eq!(p.mosaic.l_patch, 15);
-        assert_eq!((p.refine.confidence, p.refine.threshold), (ConfidenceKind::Ratio, 0.1));
+        assert_eq!(
+            (p.refine.confidence, p.refine.threshold),
+            (ConfidenceKind::Ratio, 0.1)
+        );
         assert_eq!(
             Params {
                 mosaic: MosaicParams {
@@ -876,8 +879,12 @@ mod tests {
     #[test]
     fn the_threshold_follows_the_confidence_a_file_or_an_editor_names() {
         let p = Params::default();
-        assert_eq!((p.refine.confidence, p.refine.threshold), (ConfidenceKind::Calibrated, 0.9));
-        let ratio = Params::parse(Path::new("p"), r#"{"refine": {"confidence": "ratio"}}"#).unwrap();
+        assert_eq!(
+            (p.refine.confidence, p.refine.threshold),
+            (ConfidenceKind::Calibrated, 0.9)
+        );
+        let ratio =
+            Params::parse(Path::new("p"), r#"{"refine": {"confidence": "ratio"}}"#).unwrap();
         assert_eq!(ratio.refine.threshold, 0.1);
         let given = Params::parse(
             Path::new("p"),

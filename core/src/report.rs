@@ -44,11 +44,13 @@ pub struct CoarseSpec {
 /// Every query's Wi-Fi coarse pose, or why it has none, by frame id.
 pub type WifiCoarsePoses = HashMap<String, Result<WifiCoarse, WifiCoarseMiss>>;
 
-/// Mean and median, in milliseconds.
+/// A query's refinement time: mean and median in milliseconds, and the threads the
+/// queries were refined on in parallel (each query on one of them).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct MeanMedian {
     pub mean: f64,
     pub median: f64,
+    pub threads: usize,
 }
 
 /// The two-stage figures (spec §4.6): how many usable queries got a Wi-Fi coarse pose,
@@ -269,6 +271,7 @@ pub fn evaluate_survey(
             refine_ms_per_query: t.map(|t| MeanMedian {
                 mean: t.mean,
                 median: t.median,
+                threads: rayon::current_num_threads(),
             }),
             skipped_frames: skipped,
             coarse_mode: coarse.mode,
@@ -474,6 +477,7 @@ mod tests {
             refine_ms_per_query: Some(MeanMedian {
                 mean: 2.0,
                 median: 1.5,
+                threads: 2,
             }),
             skipped_frames: Vec::new(),
             coarse_mode: CoarseMode::Survey,
@@ -510,5 +514,6 @@ mod tests {
             serde_json::json!([0.01, 0.0, 0.0])
         );
         assert_eq!(doc["refine_ms_per_query"]["median"], 1.5);
+        assert_eq!(doc["refine_ms_per_query"]["threads"], 2);
     }
 }

@@ -47,9 +47,9 @@ pub fn info(dir: &Path) -> Result<()> {
                 g.resolution_m
             );
         }
-        None => println!(
-            "  gate: the shipped model (not calibrated on this map: `timtam calibrate`)"
-        ),
+        None => {
+            println!("  gate: the shipped model (not calibrated on this map: `timtam calibrate`)")
+        }
     }
     let Some(p) = &m.provenance else {
         println!("  provenance: not recorded (a map written before timtam recorded it)");

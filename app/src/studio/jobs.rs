@@ -694,12 +694,7 @@ impl Jobs {
 
     /// Calibrates the map's gate: reference frames held out of the mosaic in turn,
     /// refined from perturbed poses (see `pipeline::calibrate`).
-    pub fn calibrate(
-        &mut self,
-        survey: Arc<Survey>,
-        poses: Arc<ReferencePoses>,
-        params: Params,
-    ) {
+    pub fn calibrate(&mut self, survey: Arc<Survey>, poses: Arc<ReferencePoses>, params: Params) {
         self.spawn(JobKind::Calibrate, move |r| {
             let done = r.done.clone();
             let total = r.total.clone();

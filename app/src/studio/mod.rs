@@ -510,9 +510,10 @@ impl Studio {
     /// `map` with the project's gate where it holds for the parameters (the map's
     /// refinements then use it), else the shipped model.
     fn with_project_gate(&self, map: Arc<RefineMap>) -> Arc<RefineMap> {
-        let gate = self.project.gate.clone().filter(|g| {
-            timtam_core::gate::check(&self.project.editable.params, Some(g)).is_ok()
-        });
+        let gate =
+            self.project.gate.clone().filter(|g| {
+                timtam_core::gate::check(&self.project.editable.params, Some(g)).is_ok()
+            });
         if map.gate == gate {
             return map;
         }

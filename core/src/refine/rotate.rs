@@ -201,7 +201,10 @@ mod x86 {
                 )
             };
             let (weight, sum) = (mix(weights), mix(sums));
-            let good = _mm256_and_ps(inside, _mm256_cmp_ps::<_CMP_GE_OQ>(weight, _mm256_set1_ps(0.5)));
+            let good = _mm256_and_ps(
+                inside,
+                _mm256_cmp_ps::<_CMP_GE_OQ>(weight, _mm256_set1_ps(0.5)),
+            );
             let mean = _mm256_min_ps(
                 _mm256_add_ps(_mm256_div_ps(sum, weight), _mm256_set1_ps(0.5)),
                 _mm256_set1_ps(255.0),
@@ -269,6 +272,9 @@ mod tests {
             assert_eq!(vector_ok, scalar_ok, "trial {trial}: validity");
             seen += scalar_ok.iter().filter(|&&ok| ok == 1).count();
         }
-        assert!(seen > 1000, "only {seen} valid samples: the rows missed the grid");
+        assert!(
+            seen > 1000,
+            "only {seen} valid samples: the rows missed the grid"
+        );
     }
 }

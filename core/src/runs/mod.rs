@@ -173,6 +173,12 @@ pub fn build_runs_in_memory(
         };
         let mut anchors = input.anchors.clone();
         if placed_before > 0 && !input.anchored() {
+            // The later run's frames are refined against the map with the queries' gate.
+            if let Err(e) = crate::gate::check(params, None) {
+                outcome.message = format!("not registered to the map: parameters: {e}");
+                outcomes[k] = Some(outcome);
+                continue;
+            }
             let mut registration = register::register_run(
                 survey,
                 &mut map.levels,
