@@ -53,12 +53,12 @@ impl ConfidenceModel {
         }
     }
 
-    /// The model fitted to `samples` (inputs, success) by Newton's method on the
-    /// log-likelihood with a Gaussian prior of precision `prior_weight` centred on
-    /// `prior`: with few samples it stays near the prior, with many it follows them.
-    /// None where the samples are empty or the iteration does not settle.
+    /// The model fitted to `samples` (inputs, success, weight) by Newton's method on
+    /// the weighted log-likelihood with a Gaussian prior of precision `prior_weight`
+    /// centred on `prior`: with few samples it stays near the prior, with many it
+    /// follows them. None where the samples are empty or the iteration does not settle.
     pub fn fit(
-        samples: &[([f64; INPUTS], bool)],
+        samples: &[([f64; INPUTS], bool, f64)],
         prior: &ConfidenceModel,
         prior_weight: f64,
     ) -> Option<ConfidenceModel> {
@@ -76,18 +76,22 @@ impl ConfidenceModel {
         let row = |x: &[f64; INPUTS]| {
             nalgebra::SVector::<f64, N>::from_fn(|i, _| if i < INPUTS { x[i] } else { 1.0 })
         };
-        let rows: Vec<(nalgebra::SVector<f64, N>, f64)> = samples
+        let rows: Vec<(nalgebra::SVector<f64, N>, f64, f64)> = samples
             .iter()
-            .map(|(x, ok)| (row(x), f64::from(u8::from(*ok))))
+            .filter(|s| s.2.is_finite() && s.2 > 0.0)
+            .map(|(x, ok, weight)| (row(x), f64::from(u8::from(*ok)), *weight))
             .collect();
+        if rows.is_empty() {
+            return None;
+        }
         // The negative log-posterior: `ln(1 + e^z) - y z` summed, plus the prior.
         let objective = |theta: &nalgebra::SVector<f64, N>| {
             let data: f64 = rows
                 .iter()
-                .map(|(a, y)| {
+                .map(|(a, y, weight)| {
                     let z = theta.dot(a);
                     let softplus = if z > 30.0 { z } else { z.exp().ln_1p() };
-                    softplus - y * z
+                    weight * (softplus - y * z)
                 })
                 .sum();
             data + 0.5 * prior_weight * (theta - theta0).norm_squared()
@@ -97,10 +101,10 @@ impl ConfidenceModel {
         for _ in 0..200 {
             let mut gradient = (theta - theta0) * prior_weight;
             let mut hessian = nalgebra::SMatrix::<f64, N, N>::identity() * prior_weight;
-            for (a, y) in &rows {
+            for (a, y, weight) in &rows {
                 let p = 1.0 / (1.0 + (-theta.dot(a)).exp());
-                gradient += a * (p - y);
-                hessian += a * a.transpose() * (p * (1.0 - p));
+                gradient += a * (weight * (p - y));
+                hessian += a * a.transpose() * (weight * p * (1.0 - p));
             }
             let step = hessian.cholesky()?.solve(&gradient);
             // Newton's step, halved until the objective falls (far from the optimum a
@@ -318,16 +322,19 @@ pub const SHIPPED_QUERY_M: [(f64, f64); 2] = [(2.0, 4.0), (1.5, 3.0)];
 
 /// Mean squared difference between predicted probabilities and outcomes.
 pub fn brier(predicted: &[f64], successes: &[bool]) -> f64 {
-    let n = predicted.len().min(successes.len());
-    if n == 0 {
-        return 0.0;
-    }
-    predicted
+    weighted_brier(predicted, successes, &vec![1.0; predicted.len()])
+}
+
+/// [`brier`] with a weight per outcome.
+pub fn weighted_brier(predicted: &[f64], successes: &[bool], weights: &[f64]) -> f64 {
+    let (sum, total) = predicted
         .iter()
         .zip(successes)
-        .map(|(p, &ok)| (p - f64::from(u8::from(ok))).powi(2))
-        .sum::<f64>()
-        / n as f64
+        .zip(weights)
+        .fold((0.0, 0.0), |(sum, total), ((p, &ok), w)| {
+            (sum + w * (p - f64::from(u8::from(ok))).powi(2), total + w)
+        });
+    if total > 0.0 { sum / total } else { 0.0 }
 }
 
 #[cfg(test)]
@@ -336,7 +343,7 @@ mod tests {
     use crate::rng::Rng;
 
     /// Samples drawn from `truth` over inputs spread around the shipped model's range.
-    fn samples_of(truth: &ConfidenceModel, n: usize, seed: u64) -> Vec<([f64; INPUTS], bool)> {
+    fn samples_of(truth: &ConfidenceModel, n: usize, seed: u64) -> Vec<([f64; INPUTS], bool, f64)> {
         let mut rng = Rng::new(seed);
         (0..n)
             .map(|_| {
@@ -350,7 +357,7 @@ mod tests {
                     rng.range(6.0, 10.0),
                 ];
                 let ok = rng.uniform() < truth.probability(&x);
-                (x, ok)
+                (x, ok, 1.0)
             })
             .collect()
     }
@@ -363,8 +370,11 @@ mod tests {
         };
         let samples = samples_of(&truth, 4000, 3);
         let fitted = ConfidenceModel::fit(&samples, &ConfidenceModel::SHIPPED, 1e-3).unwrap();
-        let p_true: Vec<f64> = samples.iter().map(|(x, _)| truth.probability(x)).collect();
-        let p_fit: Vec<f64> = samples.iter().map(|(x, _)| fitted.probability(x)).collect();
+        let p_true: Vec<f64> = samples.iter().map(|(x, ..)| truth.probability(x)).collect();
+        let p_fit: Vec<f64> = samples
+            .iter()
+            .map(|(x, ..)| fitted.probability(x))
+            .collect();
         let worst = p_true
             .iter()
             .zip(&p_fit)
@@ -374,7 +384,7 @@ mod tests {
         let ok: Vec<bool> = samples.iter().map(|s| s.1).collect();
         let shipped: Vec<f64> = samples
             .iter()
-            .map(|(x, _)| ConfidenceModel::SHIPPED.probability(x))
+            .map(|(x, ..)| ConfidenceModel::SHIPPED.probability(x))
             .collect();
         assert!(brier(&p_fit, &ok) < brier(&shipped, &ok));
         // A handful of samples with a strong prior: the prior stands, nearly.
@@ -382,6 +392,30 @@ mod tests {
         let held = ConfidenceModel::fit(few, &ConfidenceModel::SHIPPED, 1e4).unwrap();
         assert!((held.bias - ConfidenceModel::SHIPPED.bias).abs() < 0.01);
         assert!(ConfidenceModel::fit(&[], &ConfidenceModel::SHIPPED, 1.0).is_none());
+    }
+
+    #[test]
+    fn a_sample_of_weight_two_counts_as_two_samples() {
+        let truth = ConfidenceModel {
+            weights: [20.0, 0.5, 0.0, 5.0, 1.0, 0.2, -0.5],
+            bias: 1.0,
+        };
+        let samples = samples_of(&truth, 300, 9);
+        let mut doubled = samples.clone();
+        doubled.extend(samples[..100].iter().cloned());
+        let mut weighted = samples.clone();
+        for s in &mut weighted[..100] {
+            s.2 = 2.0;
+        }
+        let a = ConfidenceModel::fit(&doubled, &ConfidenceModel::SHIPPED, 1.0).unwrap();
+        let b = ConfidenceModel::fit(&weighted, &ConfidenceModel::SHIPPED, 1.0).unwrap();
+        for (x, y) in a.weights.iter().zip(b.weights) {
+            assert!((x - y).abs() < 1e-6, "{a:?} against {b:?}");
+        }
+        assert!((a.bias - b.bias).abs() < 1e-6);
+        let outcomes: Vec<bool> = samples.iter().map(|s| s.1).collect();
+        let p: Vec<f64> = samples.iter().map(|s| a.probability(&s.0)).collect();
+        assert!((weighted_brier(&p, &outcomes, &[1.0; 300]) - brier(&p, &outcomes)).abs() < 1e-15);
     }
 
     #[test]

@@ -48,10 +48,20 @@ pub const MIN_EACH: usize = 10;
 /// The prior's weight on the shipped model, in the log-likelihood's units.
 const PRIOR_WEIGHT: f64 = 2.0;
 
+/// The weight of a pseudo-query searched beyond its window (every fit wrong) in the fit
+/// and in the choice between models: a third of the pseudo-queries are such, far more
+/// than among a mine's queries, and at full weight they would teach the model that
+/// wrong fits are common (a model too cautious with right ones); at a quarter they are
+/// about a tenth of the weight, and still show what a wrong fit looks like here.
+pub const BEYOND_WEIGHT: f64 = 0.25;
+
 /// One pseudo-query: its fold, the model's inputs, whether its best fit had evidence,
 /// and its errors.
 struct PseudoQuery {
     fold: usize,
+    /// Its weight in the fit and the model's choice: [`BEYOND_WEIGHT`] for one
+    /// searched beyond its window, else 1.
+    weight: f64,
     inputs: [f64; INPUTS],
     evidence: bool,
     error_m: f64,
@@ -133,6 +143,7 @@ pub fn calibrate_gate(
                     if r.score.is_finite() {
                         out.push(PseudoQuery {
                             fold,
+                            weight: if k % 3 == 2 { BEYOND_WEIGHT } else { 1.0 },
                             inputs: r.features.inputs(),
                             evidence: r.features.has_evidence(),
                             error_m: r.refined.distance(&truth),
@@ -278,16 +289,18 @@ fn fit_gate(queries: &[PseudoQuery], held_out_frames: usize, params: &Params) ->
             0.0
         }
     };
-    let samples = |fold: Option<usize>| -> Vec<([f64; INPUTS], bool)> {
+    let samples = |fold: Option<usize>| -> Vec<([f64; INPUTS], bool, f64)> {
         queries
             .iter()
             .zip(&success)
             .filter(|(q, _)| q.evidence && fold.is_none_or(|f| q.fold != f))
-            .map(|(q, &ok)| (q.inputs, ok))
+            .map(|(q, &ok)| (q.inputs, ok, q.weight))
             .collect()
     };
+    let weights: Vec<f64> = queries.iter().map(|q| q.weight).collect();
+    let brier = |p: &[f64]| crate::gate::weighted_brier(p, &success, &weights);
     let shipped_p: Vec<f64> = queries.iter().map(|q| predict(&shipped, q)).collect();
-    let shipped_brier = crate::gate::brier(&shipped_p, &success);
+    let shipped_brier = brier(&shipped_p);
     let all = samples(None);
     let failed = all.iter().filter(|s| !s.1).count();
     let succeeded = all.len() - failed;
@@ -306,7 +319,7 @@ fn fit_gate(queries: &[PseudoQuery], held_out_frames: usize, params: &Params) ->
         })
         .flatten();
     let fitted = cross
-        .filter(|p| crate::gate::brier(p, &success) < shipped_brier)
+        .filter(|p| brier(p) < shipped_brier)
         .and_then(|p| Some((ConfidenceModel::fit(&all, &shipped, PRIOR_WEIGHT)?, p)));
     let threshold = params.refine.threshold;
     let count = |p: &[f64]| {
@@ -349,7 +362,7 @@ fn fit_gate(queries: &[PseudoQuery], held_out_frames: usize, params: &Params) ->
                 / close_n as f64
         }),
         reliability: crate::evaluate::reliability(&predicted, &success, 10),
-        brier: crate::gate::brier(&predicted, &success),
+        brier: brier(&predicted),
         shipped_brier,
         auc: crate::evaluate::roc_auc(&predicted, &success),
     }
@@ -362,6 +375,7 @@ mod tests {
     fn query(fold: usize, margin: f64, ok: bool) -> PseudoQuery {
         PseudoQuery {
             fold,
+            weight: 1.0,
             inputs: [margin, 1.0, 1.0, margin, 0.9, 1.0, 8.0],
             evidence: true,
             error_m: if ok { 0.003 } else { 0.5 },
