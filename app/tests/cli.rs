@@ -394,6 +394,17 @@ fn calibrate_records_the_map_s_gate_and_refine_refuses_what_it_was_not_calibrate
     assert!(!gate["reliability"].as_array().unwrap().is_empty());
     assert!(tmp.path().join("gate_reliability.png").is_file());
     run_ok(&mut refine(Some(&zncc)));
+    // Another survey (here: its frames.csv's bytes differ) is not the map's: refused.
+    let other = tmp.path().join("other");
+    copy_dir(&sample(), &other);
+    let frames = std::fs::read_to_string(other.join("frames.csv")).unwrap();
+    let mut lines: Vec<String> = frames.lines().map(String::from).collect();
+    let mut cells: Vec<String> = lines[1].split(',').map(String::from).collect();
+    cells[1] = format!("{}.0", cells[1]);
+    lines[1] = cells.join(",");
+    std::fs::write(other.join("frames.csv"), lines.join("\n") + "\n").unwrap();
+    let e = run_err(timtam().arg("calibrate").arg(&map).arg(&other));
+    assert!(e.contains("not the one the map was built from"), "{e}");
     // The map's gate was calibrated for `zncc`: `paper_sad` is refused now, by name.
     let e = run_err(&mut refine(None));
     assert!(

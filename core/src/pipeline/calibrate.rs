@@ -41,6 +41,10 @@ impl Default for CalibrateOptions {
 /// of frames taken further away, as a query's is.
 pub const HELD_OUT_BLOCK: usize = 3;
 
+/// Blocks are at least this many frames apart, so that the frames around each stay in
+/// its mosaic.
+const MIN_STRIDE: usize = 2 * HELD_OUT_BLOCK + 2;
+
 /// The map's own model stands only with at least this many failed and as many
 /// successful pseudo-queries; below, the shipped model is checked.
 pub const MIN_EACH: usize = 10;
@@ -80,9 +84,9 @@ pub fn calibrate_gate(
 ) -> Result<GateCalibration, JobError> {
     let held = held_out_frames(survey, world_from_vehicle, options.max_frames);
     if held.iter().all(|f| f.is_empty()) {
-        return Err(JobError::NothingToBuild(format!(
-            "too few reference frames with poses to hold any out (at least {} a camera and level)",
-            4 * HELD_OUT_BLOCK
+        return Err(JobError::Calibration(format!(
+            "too few reference frames with poses to hold any out (at least {} of one camera on one level)",
+            MIN_STRIDE + HELD_OUT_BLOCK
         )));
     }
     let total: usize = held.iter().map(|f| f.len()).sum::<usize>() * options.perturbations;
@@ -173,6 +177,21 @@ pub fn calibrate_map(
     cancel: &AtomicBool,
 ) -> Result<GateCalibration, JobError> {
     let mut map = crate::map::Map::load(map_dir)?;
+    // The survey must be the one the map was built from: its frames at the map's poses.
+    if let Some(recorded) = &map.manifest.provenance {
+        let frames =
+            |s: &crate::provenance::SurveySource| s.files.get("frames.csv").cloned().flatten();
+        let here = crate::provenance::of(survey, &[])
+            .surveys
+            .first()
+            .and_then(frames);
+        if here.is_some() && !recorded.surveys.iter().any(|s| frames(s) == here) {
+            return Err(JobError::Calibration(format!(
+                "{}/frames.csv is not the one the map was built from (map.json's provenance records another): calibrate with that survey, or build the map from this one first",
+                survey.root.display()
+            )));
+        }
+    }
     let mut params = params.clone();
     params.mosaic = map.manifest.params.mosaic.clone();
     let by_id: std::collections::HashMap<String, Pose2> = map
@@ -189,6 +208,12 @@ pub fn calibrate_map(
                 .flatten()
         })
         .collect();
+    if poses.iter().all(Option::is_none) {
+        return Err(JobError::Calibration(format!(
+            "none of {}'s reference frames is in the map's reference_poses.csv: calibrate with the survey the map was built from",
+            survey.root.display()
+        )));
+    }
     let gate = calibrate_gate(survey, &poses, &params, options, progress, cancel)?;
     map.set_gate(Some(gate.clone()))?;
     Ok(gate)
@@ -215,7 +240,7 @@ fn held_out_frames(
             usable += 1;
         }
     }
-    let stride = (usable / max_frames.max(1)).max(2 * HELD_OUT_BLOCK + 2);
+    let stride = (usable / max_frames.max(1)).max(MIN_STRIDE);
     let mut folds: [Vec<Vec<usize>>; 2] = [Vec::new(), Vec::new()];
     let mut next = 0;
     for frames in runs.values_mut() {

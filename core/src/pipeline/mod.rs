@@ -37,6 +37,9 @@ pub enum JobError {
     Mosaic(std::io::Error),
     #[error("Wi-Fi coarse poses: {0}")]
     Wifi(crate::wifi::WifiError),
+    /// Why a map's gate cannot be calibrated with this survey.
+    #[error("{0}")]
+    Calibration(String),
     /// A parameter the job cannot run with (the calibrated gate outside its ground).
     #[error("parameters: {0}")]
     Params(crate::params::FieldError),
