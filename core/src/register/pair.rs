@@ -556,6 +556,74 @@ mod tests {
         assert!(got.is_err(), "{got:?}");
     }
 
+    /// `image` made harder by `edit`, registered at a guess 3 cm and 0.3° off against
+    /// the map: no edge, or an edge whose sigma covers its error (three sigmas).
+    fn no_edge_or_an_honest_one(edit: impl Fn(&GrayImage) -> GrayImage, what: &str) {
+        let (camera, frames, params, map) = map_and_frames(0.5);
+        let hard = edit(&frames[1]);
+        let guess = Pose2::new(3.53, 0.19, 0.005);
+        match register_at(&map, &hard, &camera, guess, &params) {
+            Err(why) => println!("{what}: no edge ({why})"),
+            Ok(r) => {
+                let error_m = r.from_from_to.distance(&Pose2::new(0.5, 0.0, 0.0));
+                let error_rad = angle_diff(r.from_from_to.theta, 0.0).abs();
+                println!(
+                    "{what}: error {:.2} mm within sigma {:.2} mm, {:.3}° within {:.3}°",
+                    error_m * 1e3,
+                    r.sigma_m * 1e3,
+                    error_rad.to_degrees(),
+                    r.sigma_rad.to_degrees()
+                );
+                assert!(
+                    error_m < 3.0 * r.sigma_m && error_rad < 3.0 * r.sigma_rad,
+                    "{what}: a confident wrong edge: {} mm off with a sigma of {} mm",
+                    error_m * 1e3,
+                    r.sigma_m * 1e3
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_blown_out_frame_gives_no_edge_or_an_honest_one() {
+        // Six times the exposure: most of the frame clips at white.
+        no_edge_or_an_honest_one(
+            |f| GrayImage {
+                data: f
+                    .data
+                    .iter()
+                    .map(|&v| (v as u32 * 6).min(255 << 8) as u16)
+                    .collect(),
+                ..f.clone()
+            },
+            "blown out",
+        );
+    }
+
+    #[test]
+    fn a_motion_blurred_frame_gives_no_edge_or_an_honest_one() {
+        // Smears along the drive (image u, the vehicle's forward axis) of 7 and 25
+        // pixels, about 5 and 20 cm on the back at this lens and height.
+        for half in [3usize, 12] {
+            no_edge_or_an_honest_one(
+                |f| {
+                    let (w, h) = (f.width as usize, f.height as usize);
+                    let mut out = f.clone();
+                    for row in 0..h {
+                        let line = &f.data[row * w..(row + 1) * w];
+                        for col in 0..w {
+                            let (lo, hi) = (col.saturating_sub(half), (col + half + 1).min(w));
+                            let sum: u32 = line[lo..hi].iter().map(|&v| v as u32).sum();
+                            out.data[row * w + col] = (sum / (hi - lo) as u32) as u16;
+                        }
+                    }
+                    out
+                },
+                &format!("motion blur of {} px", 2 * half + 1),
+            );
+        }
+    }
+
     #[test]
     fn a_fit_at_the_window_edge_gives_no_edge() {
         let (camera, frames, params, map) = map_and_frames(0.5);
