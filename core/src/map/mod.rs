@@ -202,6 +202,7 @@ pub fn write_map_of_runs(
 ) -> Result<MapManifest> {
     let transaction = crate::io::FolderTransaction::begin(dir)?;
     let staging = transaction.path().to_path_buf();
+    let previous = previous_manifest(transaction.target());
     let mut levels = Vec::new();
     for mosaic in built.levels.iter_mut().filter(|m| m.frames_added > 0) {
         let name = level_dir_name(&mosaic.level);
@@ -268,29 +269,19 @@ pub fn write_map_of_runs(
             .any(|(name, _)| *name == REGISTRATIONS_FILE)
             .then(|| REGISTRATIONS_FILE.to_string()),
         grid: grid.cloned(),
-        gate: previous_gate(transaction.target(), params),
+        // The gate the previous map calibrated, where it holds for these parameters.
+        gate: previous
+            .as_ref()
+            .and_then(|m| m.gate.clone())
+            .filter(|gate| crate::gate::check(params, Some(gate)).is_ok()),
     };
-    let json = serde_json::to_string_pretty(&manifest).map_err(|e| {
-        FormatError::invalid(
-            Location::file(staging.join("map.json")),
-            format!("cannot serialise the manifest: {e}"),
-        )
-    })? + "\n";
-    crate::io::write_atomic(&staging.join("map.json"), json.as_bytes())?;
+    write_manifest(&staging.join("map.json"), &manifest)?;
     // What the previous map owned goes with it; anything else in the folder stays.
-    let owned = previous_map_entries(transaction.target());
+    let owned = previous.as_ref().map(owned_entries).unwrap_or_default();
     transaction
         .carry_over(|name| !owned.iter().any(|o| o == name) && !name.starts_with(".staging-"))?;
     transaction.commit()?;
     Ok(manifest)
-}
-
-/// The gate the map in `dir` calibrated, where it holds for `params`.
-fn previous_gate(dir: &Path, params: &Params) -> Option<crate::gate::GateCalibration> {
-    let text = std::fs::read_to_string(dir.join("map.json")).ok()?;
-    let gate = serde_json::from_str::<MapManifest>(&text).ok()?.gate?;
-    crate::gate::check(params, Some(&gate)).ok()?;
-    Some(gate)
 }
 
 impl Map {
@@ -298,28 +289,32 @@ impl Map {
     pub fn set_gate(&mut self, gate: Option<crate::gate::GateCalibration>) -> Result<()> {
         let mut manifest = self.manifest.clone();
         manifest.gate = gate;
-        let path = self.dir.join("map.json");
-        let json = serde_json::to_string_pretty(&manifest).map_err(|e| {
-            FormatError::invalid(
-                Location::file(&path),
-                format!("cannot serialise the manifest: {e}"),
-            )
-        })? + "\n";
-        crate::io::write_atomic(&path, json.as_bytes())?;
+        write_manifest(&self.dir.join("map.json"), &manifest)?;
         self.manifest = manifest;
         Ok(())
     }
 }
 
-/// The top-level entries of the map in `dir`, by its `map.json` (the manifest, the
-/// reference poses, every level's folder); empty where there is no readable map.
-fn previous_map_entries(dir: &Path) -> Vec<String> {
-    let Ok(text) = std::fs::read_to_string(dir.join("map.json")) else {
-        return Vec::new();
-    };
-    let Ok(manifest) = serde_json::from_str::<MapManifest>(&text) else {
-        return Vec::new();
-    };
+/// Writes `manifest` to `path` (atomically).
+fn write_manifest(path: &Path, manifest: &MapManifest) -> Result<()> {
+    let json = serde_json::to_string_pretty(manifest).map_err(|e| {
+        FormatError::invalid(
+            Location::file(path),
+            format!("cannot serialise the manifest: {e}"),
+        )
+    })? + "\n";
+    crate::io::write_atomic(path, json.as_bytes())
+}
+
+/// The manifest of the map in `dir`, where it has a readable one.
+fn previous_manifest(dir: &Path) -> Option<MapManifest> {
+    let text = std::fs::read_to_string(dir.join("map.json")).ok()?;
+    serde_json::from_str(&text).ok()
+}
+
+/// The top-level entries a map owns, by its manifest (the manifest, the reference
+/// poses, the registrations, every level's folder).
+fn owned_entries(manifest: &MapManifest) -> Vec<String> {
     let mut owned = vec!["map.json".to_string(), "reference_poses.csv".to_string()];
     owned.extend(manifest.registrations.clone());
     for level in &manifest.levels {
