@@ -236,89 +236,94 @@ pub fn check(params: &Params, calibration: Option<&GateCalibration>) -> Result<(
     if params.refine.confidence != ConfidenceKind::Calibrated {
         return Ok(());
     }
-    let refuse = |key: &str, message: String| {
-        Err(FieldError {
-            key: key.into(),
-            message,
-        })
-    };
-    let r = &params.refine;
-    let resolution = params.mosaic.resolution_m;
     match calibration {
-        Some(c) => {
-            let remedy = "calibrate the map again with these parameters (`timtam calibrate`) or set `refine.confidence` to `ratio`";
-            if r.score != c.score {
-                return refuse(
-                    "refine.score",
-                    format!("the map's gate was calibrated for `{}`: {remedy}", c.score),
-                );
-            }
-            if (resolution - c.resolution_m).abs() > 1e-9 {
-                return refuse(
-                    "mosaic.resolution_m",
-                    format!(
-                        "the map's gate was calibrated at {} m a pixel: {remedy}",
-                        c.resolution_m
-                    ),
-                );
-            }
-            let size = [r.query_width_m, r.query_height_m];
-            for (k, key) in ["refine.query_width_m", "refine.query_height_m"]
-                .iter()
-                .enumerate()
-            {
-                if (size[k] - c.query_size_m[k]).abs() > 1e-9 {
-                    return refuse(
-                        key,
-                        format!(
-                            "the map's gate was calibrated with a {} m × {} m query footprint: {remedy}",
-                            c.query_size_m[0], c.query_size_m[1]
-                        ),
-                    );
-                }
-            }
-            Ok(())
-        }
-        None => {
-            let remedy = "calibrate the map's own gate (`timtam calibrate MAP SURVEY`) or set `refine.confidence` to `ratio`";
-            if r.score != ScoreKind::PaperSad {
-                return refuse(
-                    "refine.score",
-                    format!("the shipped gate is fitted for `paper_sad`: {remedy}"),
-                );
-            }
-            if !(SHIPPED_RESOLUTION_M.0..=SHIPPED_RESOLUTION_M.1).contains(&resolution) {
-                return refuse(
-                    "mosaic.resolution_m",
-                    format!(
-                        "the shipped gate is fitted for {}–{} m a pixel: {remedy}",
-                        SHIPPED_RESOLUTION_M.0, SHIPPED_RESOLUTION_M.1
-                    ),
-                );
-            }
-            let size = [r.query_width_m, r.query_height_m];
-            for (k, key) in ["refine.query_width_m", "refine.query_height_m"]
-                .iter()
-                .enumerate()
-            {
-                let (lo, hi) = SHIPPED_QUERY_M[k];
-                if !(lo..=hi).contains(&size[k]) {
-                    return refuse(
-                        key,
-                        format!("the shipped gate is fitted for {lo}–{hi} m: {remedy}"),
-                    );
-                }
-            }
-            Ok(())
-        }
+        Some(c) => Ground::of(c).check(params),
+        None => SHIPPED_GROUND.check(params),
     }
 }
 
-/// The mosaic resolutions the shipped model holds for, m a pixel.
-pub const SHIPPED_RESOLUTION_M: (f64, f64) = (0.008, 0.0125);
+/// What a model holds for: its score, and the ranges of resolution (m a pixel) and of
+/// the matched footprint (width along, height across, metres).
+struct Ground {
+    /// Whose model, and what to do outside its ground, for the refusal.
+    whose: &'static str,
+    remedy: &'static str,
+    score: ScoreKind,
+    resolution_m: (f64, f64),
+    query_m: [(f64, f64); 2],
+}
 
-/// The matched footprints it holds for: width (along) and height (across), metres.
-pub const SHIPPED_QUERY_M: [(f64, f64); 2] = [(2.0, 4.0), (1.5, 3.0)];
+/// The ground of the shipped model.
+const SHIPPED_GROUND: Ground = Ground {
+    whose: "the shipped gate is fitted",
+    remedy: "calibrate the map's own gate (`timtam calibrate MAP SURVEY`) or set `refine.confidence` to `ratio`",
+    score: ScoreKind::PaperSad,
+    resolution_m: (0.008, 0.0125),
+    query_m: [(2.0, 4.0), (1.5, 3.0)],
+};
+
+impl Ground {
+    /// The ground of a map's own calibration: the very settings it was made with.
+    fn of(c: &GateCalibration) -> Ground {
+        let exactly = |v: f64| (v - 1e-9, v + 1e-9);
+        Ground {
+            whose: "the map's gate was calibrated",
+            remedy: "calibrate the map again with these parameters (`timtam calibrate`) or set `refine.confidence` to `ratio`",
+            score: c.score,
+            resolution_m: exactly(c.resolution_m),
+            query_m: c.query_size_m.map(exactly),
+        }
+    }
+
+    /// The first parameter of `params` outside the ground, named.
+    fn check(&self, params: &Params) -> Result<(), FieldError> {
+        let r = &params.refine;
+        let refuse = |key: &str, what: String| {
+            Err(FieldError {
+                key: key.into(),
+                message: format!("{} for {what}: {}", self.whose, self.remedy),
+            })
+        };
+        if r.score != self.score {
+            return refuse("refine.score", format!("`{}`", self.score));
+        }
+        let (lo, hi) = self.resolution_m;
+        if !(lo..=hi).contains(&params.mosaic.resolution_m) {
+            return refuse(
+                "mosaic.resolution_m",
+                format!("{} m a pixel", range_text(lo, hi)),
+            );
+        }
+        let size = [r.query_width_m, r.query_height_m];
+        for ((key, value), (lo, hi)) in ["refine.query_width_m", "refine.query_height_m"]
+            .into_iter()
+            .zip(size)
+            .zip(self.query_m)
+        {
+            if !(lo..=hi).contains(&value) {
+                let [(wl, wh), (hl, hh)] = self.query_m;
+                return refuse(
+                    key,
+                    format!(
+                        "query footprints of {} m × {} m",
+                        range_text(wl, wh),
+                        range_text(hl, hh)
+                    ),
+                );
+            }
+        }
+        Ok(())
+    }
+}
+
+/// `lo–hi`, or the one value a range of a nanometre's width stands for.
+fn range_text(lo: f64, hi: f64) -> String {
+    if hi - lo < 1e-8 {
+        format!("{}", (0.5 * (lo + hi) * 1e6).round() / 1e6)
+    } else {
+        format!("{lo}–{hi}")
+    }
+}
 
 /// Mean squared difference between predicted probabilities and outcomes.
 pub fn brier(predicted: &[f64], successes: &[bool]) -> f64 {
