@@ -29,6 +29,9 @@ const MAX_ITERATIONS: [usize; LEVELS] = [8, 8, 10, 15];
 /// The finest level's iterations stop where a step moves the patch by less than this
 /// fraction of a pixel.
 const FINE_TOLERANCE_PX: f64 = 0.02;
+
+/// Template pixels per block of the Gauss–Newton sums.
+const BLOCK: usize = 256;
 /// How many grid samples one independent measurement spans (the smoothing and the
 /// warp correlate neighbours, and the pixels of strongest gradient lie together along
 /// the ceiling's edges): the residual's variance is scaled by it for honest sigmas.
@@ -220,16 +223,21 @@ impl<'a> LevelFit<'a> {
         j
     }
 
+    /// The template pixels, their weights and positions, in blocks of [`BLOCK`] (the
+    /// sums are accumulated in f32 within a block and added up in f64).
+    fn blocks(&self) -> impl Iterator<Item = (&[Pixel], &[f32], &[f32], &[f32])> {
+        self.pixels
+            .chunks(BLOCK)
+            .zip(self.weights.chunks(BLOCK))
+            .zip(self.xs.chunks(BLOCK))
+            .zip(self.ys.chunks(BLOCK))
+            .map(|(((p, w), x), y)| (p, w, x, y))
+    }
+
     fn hessian<const N: usize>(&self) -> nalgebra::SMatrix<f64, N, N> {
         // Accumulated in f32 in blocks, added up in f64.
         let mut h = nalgebra::SMatrix::<f64, N, N>::zeros();
-        for (((pixels, weights), xs), ys) in self
-            .pixels
-            .chunks(256)
-            .zip(self.weights.chunks(256))
-            .zip(self.xs.chunks(256))
-            .zip(self.ys.chunks(256))
-        {
+        for (pixels, weights, xs, ys) in self.blocks() {
             let mut block = [[0f32; N]; N];
             for (((p, &w), &x), &y) in pixels.iter().zip(weights).zip(xs).zip(ys) {
                 let j = Self::jacobian::<N>(p, x, y);
@@ -261,14 +269,8 @@ impl<'a> LevelFit<'a> {
         let (gain, bias) = (gain as f32, bias as f32);
         let mut g = nalgebra::SVector::<f64, N>::zeros();
         let (mut sum_sq, mut sum_w, mut n) = (0.0, 0.0, 0usize);
-        let (mut samples, mut seen) = ([0f32; 256], [false; 256]);
-        for (((pixels, weights), xs), ys) in self
-            .pixels
-            .chunks(256)
-            .zip(self.weights.chunks(256))
-            .zip(self.xs.chunks(256))
-            .zip(self.ys.chunks(256))
-        {
+        let (mut samples, mut seen) = ([0f32; BLOCK], [false; BLOCK]);
+        for (pixels, weights, xs, ys) in self.blocks() {
             let (samples, seen) = (&mut samples[..pixels.len()], &mut seen[..pixels.len()]);
             simd::sample_many(&place, self.image, xs, ys, samples, seen);
             let mut block = [0f32; N];
