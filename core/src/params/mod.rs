@@ -6,6 +6,9 @@ use crate::error::{FormatError, Location, Result};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+mod fields;
+pub use fields::ParamField;
+
 /// Mosaic building (spec §4.1–4.3).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -334,15 +337,6 @@ impl Default for WifiParams {
     }
 }
 
-/// One scalar parameter as text, for a form: its key path (`mosaic.l_patch`), its text,
-/// and for a named value the names it takes.
-#[derive(Clone, Debug, PartialEq)]
-pub struct ParamField {
-    pub key: String,
-    pub text: String,
-    pub choices: Option<&'static [&'static str]>,
-}
-
 /// What is wrong with one parameter (`key` empty where the whole file is wrong).
 #[derive(Clone, Debug, PartialEq)]
 pub struct FieldError {
@@ -399,121 +393,6 @@ impl Params {
             FormatError::invalid(Location::field(path, None, field), message)
         })?;
         Ok(params)
-    }
-
-    /// Every scalar parameter as `(key path, text)`, by section and key: numbers as JSON
-    /// writes them, named values by their names. Per-AP models are left out.
-    pub fn fields(&self) -> Vec<ParamField> {
-        let mut fields = Vec::new();
-        let Ok(serde_json::Value::Object(sections)) = serde_json::to_value(self) else {
-            return fields;
-        };
-        for (section, values) in sections {
-            let serde_json::Value::Object(values) = values else {
-                continue;
-            };
-            for (key, value) in values {
-                let path = format!("{section}.{key}");
-                match value {
-                    serde_json::Value::String(text) => fields.push(ParamField {
-                        choices: Self::choices(&path),
-                        key: path,
-                        text,
-                    }),
-                    serde_json::Value::Number(n) => fields.push(ParamField {
-                        key: path,
-                        text: n.to_string(),
-                        choices: None,
-                    }),
-                    _ => {}
-                }
-            }
-        }
-        fields
-    }
-
-    /// The names a named parameter takes (`refine.score`), or None for a number.
-    pub fn choices(key: &str) -> Option<&'static [&'static str]> {
-        match key {
-            "refine.score" => Some(&["paper_sad", "zncc"]),
-            "refine.confidence" => Some(&["ratio", "calibrated"]),
-            "grid.model" => Some(&["similarity", "rigid"]),
-            _ => None,
-        }
-    }
-
-    /// `self` with the fields' texts parsed in (a named field as its name, every other
-    /// as a number) and validated. Every field that is wrong is reported, each with
-    /// its key path.
-    pub fn with_fields(
-        &self,
-        fields: &[ParamField],
-    ) -> std::result::Result<Params, Vec<FieldError>> {
-        let mut doc = match serde_json::to_value(self) {
-            Ok(doc) => doc,
-            Err(e) => {
-                return Err(vec![FieldError {
-                    key: String::new(),
-                    message: e.to_string(),
-                }]);
-            }
-        };
-        let mut errors = Vec::new();
-        for field in fields {
-            let Some((section, key)) = field.key.split_once('.') else {
-                continue;
-            };
-            let text = field.text.trim();
-            let value = match field.choices {
-                Some(names) if names.contains(&text) => serde_json::Value::String(text.into()),
-                Some(names) => {
-                    errors.push(FieldError {
-                        key: field.key.clone(),
-                        message: format!("`{text}` is not one of {}", names.join(", ")),
-                    });
-                    continue;
-                }
-                None => match serde_json::from_str::<serde_json::Value>(text) {
-                    Ok(v @ serde_json::Value::Number(_)) => v,
-                    _ => {
-                        errors.push(FieldError {
-                            key: field.key.clone(),
-                            message: format!("`{text}` is not a number"),
-                        });
-                        continue;
-                    }
-                },
-            };
-            doc[section][key] = value;
-        }
-        let mut params: Params = match serde_json::from_value(doc) {
-            Ok(p) => p,
-            Err(e) => {
-                errors.push(FieldError {
-                    key: String::new(),
-                    message: e.to_string(),
-                });
-                return Err(errors);
-            }
-        };
-        // A confidence changed with its threshold left as it was takes the new one's.
-        if params.refine.confidence != self.refine.confidence
-            && params.refine.threshold == self.refine.threshold
-            && self.refine.threshold == self.refine.confidence.default_threshold()
-        {
-            params.refine.threshold = params.refine.confidence.default_threshold();
-        }
-        let range: Vec<FieldError> = params
-            .range_errors()
-            .into_iter()
-            .filter(|e| !errors.iter().any(|f| f.key == e.key))
-            .collect();
-        errors.extend(range);
-        if errors.is_empty() {
-            Ok(params)
-        } else {
-            Err(errors)
-        }
     }
 
     /// Checks every value's range; the error names the key (`mosaic.l_patch`).
