@@ -6,6 +6,8 @@
 //! - [`survey`]: the `timtam-survey/1` log (manifest, frames, anchors, Wi-Fi, pose graph).
 //! - [`bag`]: ROS 2 bags (MCAP, sqlite3) imported into a survey log.
 //! - [`camera`]: pinhole and fisheye lens models and the pixel ↔ ceiling-plane mapping.
+//! - [`relief`]: the back's height over the nominal ceiling plane, and where a mapped
+//!   pixel of it is seen.
 //! - [`wifi`]: path-loss model, its fit, and scan likelihoods over the pose graph.
 //! - [`gate`]: the refinement's confidence model, and a map's calibration of it.
 //! - [`pipeline`], [`report`]: the jobs a user runs end to end and the reports they write.
@@ -43,6 +45,7 @@ pub mod provenance;
 pub mod raster;
 pub mod refine;
 pub mod register;
+pub mod relief;
 pub mod report;
 pub mod rng;
 pub mod runs;

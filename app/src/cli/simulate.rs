@@ -102,6 +102,11 @@ pub struct SimulateArgs {
     /// the back that plane), decimetre-scale relief in proportion.
     #[arg(long = "ceiling-relief-m", default_value_t = timtam_core::simulate::ceiling::DEFAULT_RELIEF_M, value_parser = number_in(0.0, 0.5, "m"))]
     pub ceiling_relief_m: f64,
+    /// Make the back rock whose height varies with this standard deviation (metres):
+    /// bumps from decimetres to metres across and the over-break steps of blast rounds,
+    /// in place of the smooth relief. 0 keeps the smooth relief.
+    #[arg(long = "ceiling-rock-m", default_value_t = 0.0, value_parser = number_in(0.0, 0.3, "m"))]
+    pub ceiling_rock_m: f64,
     /// Noise of the operator's anchors' positions, per axis (their headings' is 0.1°
     /// per 3 mm of it; 0 puts them on the truth).
     #[arg(long = "anchor-sigma-m", default_value_t = timtam_core::simulate::DEFAULT_ANCHOR_SIGMA_M, value_parser = number_in(0.0, 1.0, "m"))]
@@ -136,6 +141,7 @@ pub fn simulate(args: &SimulateArgs) -> Result<()> {
         anchors: !args.no_anchors,
         day: args.day,
         ceiling_relief_m: args.ceiling_relief_m,
+        ceiling_rock_m: args.ceiling_rock_m,
         anchor_sigma_m: args.anchor_sigma_m,
     };
     let bar = progress_bar("rendering frames");

@@ -131,6 +131,28 @@ pub struct ReferencePoses {
     /// The odometry's scale error and heading drift, where the least squares estimated
     /// them.
     pub odometry_calibration: Option<OdometryCalibration>,
+    /// The back's relief per level of the survey's `levels()`, where the build
+    /// estimated it (spec §4.3.1); empty: the nominal plane everywhere.
+    pub relief: Vec<Option<crate::relief::Relief>>,
+    /// What the relief's estimate did, where it ran.
+    pub relief_summary: Option<ReliefSummary>,
+}
+
+/// What the relief's estimate did, for the build's report.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct ReliefSummary {
+    /// Cells estimated, over every level.
+    pub cells: usize,
+    pub cell_m: f64,
+    /// The estimated heights' mean over the nominal plane (the scale the anchors and
+    /// odometry give the images puts the back there) and their standard deviation
+    /// about it, millimetres.
+    pub mean_mm: f64,
+    pub rms_mm: f64,
+    /// Pairs whose relative pose was measured on the back, and the windows compared.
+    pub pairs: usize,
+    pub windows: usize,
+    pub seconds: f64,
 }
 
 impl<'a> From<&'a ReferencePoses> for crate::mosaic::FramePoses<'a> {
@@ -138,6 +160,7 @@ impl<'a> From<&'a ReferencePoses> for crate::mosaic::FramePoses<'a> {
         crate::mosaic::FramePoses {
             world_from_vehicle: &poses.world_from_vehicle,
             solve_skipped: &poses.skipped,
+            relief: &poses.relief,
         }
     }
 }
@@ -282,6 +305,8 @@ pub fn solve_reference_poses_reviewed(
         registration: None,
         markers: None,
         odometry_calibration: None,
+        relief: Vec::new(),
+        relief_summary: None,
     };
     let anchor_of: HashMap<&str, &Anchor> =
         anchors.iter().map(|a| (a.frame_id.as_str(), a)).collect();

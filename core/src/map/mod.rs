@@ -62,6 +62,50 @@ pub struct MapLevel {
     pub layers: LayerPaths,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tiles: Option<TileIndex>,
+    /// The back's relief the frames were projected onto (spec §4.3.1), where the
+    /// build estimated it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub relief: Option<ReliefLayer>,
+}
+
+/// A level's `relief` layer: a 16-bit PNG of the back's height over the nominal plane,
+/// `(value - offset) * step_m` metres, 0 where not estimated, on square cells of
+/// `cell_m` (its world file places it).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ReliefLayer {
+    pub file: String,
+    /// Metres a grey level (0.1 mm).
+    pub step_m: f64,
+    /// The grey level of the nominal plane (32768).
+    pub offset: u16,
+    pub cell_m: f64,
+    /// World x of the left edge of column 0 and y of the top edge of row 0.
+    pub x_min: f64,
+    pub y_max: f64,
+    pub width: u32,
+    pub height: u32,
+}
+
+/// The relief layer's height step, metres a grey level.
+pub const RELIEF_STEP_M: f64 = 0.000_1;
+/// The relief layer's grey level of the nominal plane.
+pub const RELIEF_OFFSET: u16 = 32768;
+
+/// A relief's heights as the layer's grey levels (0: not estimated).
+pub fn relief_grey_levels(relief: &crate::relief::Relief) -> Vec<u16> {
+    relief
+        .heights_m
+        .iter()
+        .map(|&z| {
+            if z.is_finite() {
+                (z as f64 / RELIEF_STEP_M + RELIEF_OFFSET as f64)
+                    .round()
+                    .clamp(1.0, 65535.0) as u16
+            } else {
+                0
+            }
+        })
+        .collect()
 }
 
 /// The file a build's registrations are remembered in (`registrations` in `map.json`,
@@ -238,6 +282,33 @@ pub fn write_map_of_runs(
         } else {
             None
         };
+        let relief = match mosaic.relief.as_deref() {
+            Some(relief) if relief.estimated() > 0 => {
+                let file = format!("{name}/relief.png");
+                crate::imageio::save_png_u16(
+                    &staging.join(&file),
+                    relief.width as u32,
+                    relief.height as u32,
+                    &relief_grey_levels(relief),
+                )?;
+                let (rx, ry) = relief.origin();
+                crate::io::write_atomic(
+                    &staging.join(format!("{name}/relief.pgw")),
+                    world_file(relief.cell_m, rx, ry).as_bytes(),
+                )?;
+                Some(ReliefLayer {
+                    file,
+                    step_m: RELIEF_STEP_M,
+                    offset: RELIEF_OFFSET,
+                    cell_m: relief.cell_m,
+                    x_min: rx,
+                    y_max: ry,
+                    width: relief.width as u32,
+                    height: relief.height as u32,
+                })
+            }
+            _ => None,
+        };
         levels.push(MapLevel {
             level: mosaic.level.clone(),
             resolution_m: mosaic.resolution_m,
@@ -248,6 +319,7 @@ pub fn write_map_of_runs(
             frames: mosaic.frames_added,
             layers,
             tiles,
+            relief,
         });
     }
     for (name, bytes) in extra {
@@ -635,6 +707,7 @@ impl Map {
         // Every file it names stays inside the map folder.
         for (i, level) in manifest.levels.iter().enumerate() {
             let tiles = level.tiles.as_ref().map(|t| ("tiles.dir", &t.dir));
+            let relief = level.relief.as_ref().map(|r| ("relief.file", &r.file));
             for (key, rel) in [
                 ("layers.mosaic", &level.layers.mosaic),
                 ("layers.validity", &level.layers.validity),
@@ -642,6 +715,7 @@ impl Map {
             ]
             .into_iter()
             .chain(tiles)
+            .chain(relief)
             {
                 crate::io::contained(rel).map_err(|why| {
                     FormatError::invalid(
@@ -678,6 +752,68 @@ impl Map {
             v,
             w,
         })
+    }
+
+    /// A level's relief layer, where it has one: its size checked against `map.json`
+    /// (and bounded by the level's) before its pixels are decoded, its cell and world
+    /// place as `map.json` says.
+    pub fn read_relief(&self, level: &MapLevel) -> Result<Option<crate::relief::Relief>> {
+        let Some(layer) = &level.relief else {
+            return Ok(None);
+        };
+        let at = |field: &str| Location::field(self.dir.join("map.json"), None, field.to_string());
+        let cells = layer.width as u64 * layer.height as u64;
+        if !(layer.cell_m.is_finite()
+            && layer.cell_m > 0.0
+            && layer.step_m.is_finite()
+            && layer.step_m > 0.0)
+            || cells == 0
+            || cells > level.width as u64 * level.height as u64
+        {
+            return Err(FormatError::invalid(
+                at("levels.relief"),
+                format!(
+                    "a relief of {}x{} cells of {} m with steps of {} m does not fit its level",
+                    layer.width, layer.height, layer.cell_m, layer.step_m
+                ),
+            ));
+        }
+        let path = self.dir.join(&layer.file);
+        let size = image::image_dimensions(&path)
+            .map_err(|e| FormatError::invalid(Location::file(&path), e.to_string()))?;
+        if size != (layer.width, layer.height) {
+            return Err(FormatError::invalid(
+                Location::file(&path),
+                format!(
+                    "is {}x{}, map.json says {}x{}",
+                    size.0, size.1, layer.width, layer.height
+                ),
+            ));
+        }
+        let (w, h, grey) = crate::imageio::load_png_u16(&path)?;
+        if (w, h) != (layer.width, layer.height) {
+            return Err(FormatError::invalid(
+                Location::file(&path),
+                format!("is {w}x{h}, map.json says {}x{}", layer.width, layer.height),
+            ));
+        }
+        Ok(Some(crate::relief::Relief {
+            cell_m: layer.cell_m,
+            c0: (layer.x_min / layer.cell_m).round() as i64,
+            q0: (-layer.y_max / layer.cell_m).round() as i64,
+            width: w as usize,
+            height: h as usize,
+            heights_m: grey
+                .iter()
+                .map(|&g| {
+                    if g == 0 {
+                        f32::NAN
+                    } else {
+                        ((g as f64 - layer.offset as f64) * layer.step_m) as f32
+                    }
+                })
+                .collect(),
+        }))
     }
 
     /// A level's validity layer alone (0 or 1 a pixel), checked as [`Self::read_layers`]

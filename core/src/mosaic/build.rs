@@ -9,7 +9,7 @@ use crate::geometry::Pose2;
 use crate::grid::PixelRect;
 use crate::imageio::GrayImage;
 use crate::params::MosaicParams;
-use crate::preprocess::{PreparedFrame, ProjectionTable, prepare_frame};
+use crate::preprocess::{PreparedFrame, ProjectionTable, prepare_frame_on_back};
 use crate::survey::{Mask, MaskKind};
 use crate::survey::{Role, SkippedFrame, Survey};
 use rayon::prelude::*;
@@ -23,6 +23,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 pub struct FramePoses<'a> {
     pub world_from_vehicle: &'a [Option<Pose2>],
     pub solve_skipped: &'a [SkippedFrame],
+    /// The back's relief per level of the survey's `levels()` (spec §4.3.1), which the
+    /// frames are projected onto; empty or `None`: the nominal plane.
+    pub relief: &'a [Option<crate::relief::Relief>],
 }
 
 /// What to build and how.
@@ -37,6 +40,9 @@ pub struct BuildOptions {
     pub spill: bool,
     /// `no_map` masks (`masks.geojson`): no frame writes the mosaic inside them.
     pub no_map: Vec<Mask>,
+    /// The back's relief per level (index into the build's levels); `None` or missing:
+    /// the nominal plane.
+    pub relief: Vec<Option<Arc<crate::relief::Relief>>>,
 }
 
 impl BuildOptions {
@@ -47,6 +53,7 @@ impl BuildOptions {
             parallel: true,
             spill: true,
             no_map: Vec::new(),
+            relief: Vec::new(),
         }
     }
 }
@@ -265,13 +272,17 @@ pub fn build_mosaics<'a>(
     on_frame: &mut (dyn FnMut(&BuildProgress) + Send),
     cancel: &AtomicBool,
 ) -> Result<BuiltMap, BuildError> {
-    let (levels, jobs, skipped) = frame_jobs(survey, poses.into());
+    let poses = poses.into();
+    let (levels, jobs, skipped) = frame_jobs(survey, poses);
     let load = |job: &FrameJob| {
         crate::imageio::load_gray(&survey.image_path(&survey.frames[job.frame_index])).map(Arc::new)
     };
     let with_masks;
-    let options = if survey.masks.iter().any(|m| m.kind == MaskKind::NoMap) {
+    let options = if survey.masks.iter().any(|m| m.kind == MaskKind::NoMap)
+        || poses.relief.iter().any(Option::is_some)
+    {
         let mut o = options.clone();
+        o.relief = relief_of_levels(poses.relief);
         o.no_map.extend(
             survey
                 .masks
@@ -309,6 +320,7 @@ pub struct IncrementalBuild {
     params: MosaicParams,
     /// Each level's `no_map` masks.
     no_map: Vec<Vec<Mask>>,
+    relief: Vec<Option<Arc<crate::relief::Relief>>>,
     pub mosaics: Vec<LevelMosaic>,
     next: usize,
     used: usize,
@@ -323,7 +335,9 @@ impl IncrementalBuild {
         poses: impl Into<FramePoses<'a>>,
         params: &MosaicParams,
     ) -> Result<Self, BuildError> {
-        let (levels, jobs, skipped) = frame_jobs(survey, poses.into());
+        let poses = poses.into();
+        let (levels, jobs, skipped) = frame_jobs(survey, poses);
+        let relief = relief_of_levels(poses.relief);
         let images = jobs
             .iter()
             .map(|j| survey.image_path(&survey.frames[j.frame_index]))
@@ -344,13 +358,16 @@ impl IncrementalBuild {
         let no_map = levels_no_map(&levels, &survey.masks);
         let mosaics = levels
             .into_iter()
-            .map(|level| {
-                LevelMosaic::new(
+            .enumerate()
+            .map(|(k, level)| {
+                let mut mosaic = LevelMosaic::new(
                     level,
                     params.resolution_m,
                     params.tau,
                     TileStore::in_memory(params.tile_px, usize::MAX),
-                )
+                );
+                mosaic.relief = relief.get(k).cloned().flatten();
+                mosaic
             })
             .collect();
         Ok(Self {
@@ -360,6 +377,7 @@ impl IncrementalBuild {
             images,
             params: params.clone(),
             no_map,
+            relief,
             mosaics,
             next: 0,
             used: 0,
@@ -404,13 +422,15 @@ impl IncrementalBuild {
                         camera.intrinsics.height
                     ));
                 }
-                let mut frame = prepare_frame(
+                let mut frame = prepare_frame_on_back(
                     &image,
                     &self.tables[job.camera],
                     &job.world_from_camera,
                     p.resolution_m,
                     p.l_patch,
                     p.gamma_r,
+                    None,
+                    back_of(&self.relief, job.level, camera),
                     None,
                 );
                 apply_no_map(&mut frame, &self.no_map[job.level], p.resolution_m);
@@ -444,6 +464,25 @@ impl IncrementalBuild {
             skipped: self.skipped,
         }
     }
+}
+
+/// Each level's relief, shared by the threads that project frames onto it.
+fn relief_of_levels(
+    relief: &[Option<crate::relief::Relief>],
+) -> Vec<Option<Arc<crate::relief::Relief>>> {
+    relief.iter().map(|r| r.clone().map(Arc::new)).collect()
+}
+
+/// The frame's view of its level's back, where the level has a relief.
+fn back_of<'a>(
+    relief: &'a [Option<Arc<crate::relief::Relief>>],
+    level: usize,
+    camera: &Camera,
+) -> Option<crate::preprocess::Back<'a>> {
+    Some(crate::preprocess::Back {
+        relief: relief.get(level)?.as_deref()?,
+        ceiling_distance_m: camera.ceiling_distance_m,
+    })
 }
 
 /// Each level's `no_map` masks (a mask without a level is on every level).
@@ -507,13 +546,16 @@ pub fn build_from_jobs(
     let no_map = levels_no_map(&levels, &options.no_map);
     let mut mosaics: Vec<LevelMosaic> = levels
         .into_iter()
-        .map(|level| {
+        .enumerate()
+        .map(|(k, level)| {
             let store = if options.spill {
                 TileStore::new(p.tile_px, p.max_resident_tiles)
             } else {
                 TileStore::in_memory(p.tile_px, p.max_resident_tiles)
             };
-            LevelMosaic::new(level, p.resolution_m, p.tau, store)
+            let mut mosaic = LevelMosaic::new(level, p.resolution_m, p.tau, store);
+            mosaic.relief = options.relief.get(k).cloned().flatten();
+            mosaic
         })
         .collect();
     // Buffers of frames already added, handed back to the preparation.
@@ -528,13 +570,15 @@ pub fn build_from_jobs(
             ));
         }
         let reuse = pool.lock().ok().and_then(|mut v| v.pop());
-        let mut frame = prepare_frame(
+        let mut frame = prepare_frame_on_back(
             &image,
             &tables[job.camera],
             &job.world_from_camera,
             p.resolution_m,
             p.l_patch,
             p.gamma_r,
+            None,
+            back_of(&options.relief, job.level, camera),
             reuse,
         );
         if let Some(masks) = no_map.get(job.level) {

@@ -168,6 +168,9 @@ pub struct LevelMosaic {
     pub frames_added: usize,
     /// Where a later run found the ceiling changed (maps of several runs, spec §4.7).
     pub change: Option<ChangeLayer>,
+    /// The back's relief the frames were projected onto (spec §4.3.1); `None`: the
+    /// nominal plane.
+    pub relief: Option<std::sync::Arc<crate::relief::Relief>>,
 }
 
 /// The `change` layer of a level: the square cells (`cell_px` mosaic pixels a side,
@@ -203,6 +206,7 @@ impl LevelMosaic {
             },
             frames_added: 0,
             change: None,
+            relief: None,
         }
     }
 

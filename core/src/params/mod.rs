@@ -354,6 +354,28 @@ impl std::fmt::Display for FieldError {
     }
 }
 
+/// The back's relief (spec §4.3.1, v3): estimated from the overlap of reference frames
+/// with their poses, and used wherever a pixel is mapped to the back.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ReliefParams {
+    /// Estimate the relief where frames overlap and project the mosaic's frames onto it
+    /// (off: the back is the nominal plane). Needs registration (`register.neighbours`
+    /// above 0). Default off: it costs several times the rest of a build.
+    pub estimate: bool,
+    /// Edge of the relief's grid cells, metres. Default 0.1.
+    pub cell_m: f64,
+}
+
+impl Default for ReliefParams {
+    fn default() -> Self {
+        Self {
+            estimate: false,
+            cell_m: 0.1,
+        }
+    }
+}
+
 /// All tunables.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -364,6 +386,7 @@ pub struct Params {
     pub register: RegisterParams,
     pub change: ChangeParams,
     pub grid: GridParams,
+    pub relief: ReliefParams,
 }
 
 impl Params {
@@ -410,7 +433,14 @@ impl Params {
         let w = &self.wifi;
         let g = &self.register;
         let c = &self.change;
-        let checks: [(&str, bool, &str); 34] = [
+        let checks: [(&str, bool, &str); 35] = [
+            (
+                "relief.cell_m",
+                self.relief.cell_m.is_finite()
+                    && (0.02..=0.1).contains(&self.relief.cell_m)
+                    && self.relief.cell_m >= 2.0 * m.resolution_m,
+                "must be between 0.02 and 0.1 m, and at least two of mosaic.resolution_m",
+            ),
             (
                 "change.min_width_m",
                 c.min_width_m.is_finite() && (0.0..=20.0).contains(&c.min_width_m),

@@ -106,6 +106,7 @@ pub fn calibrate_gate(
             FramePoses {
                 world_from_vehicle: &poses,
                 solve_skipped: &[],
+                relief: &[],
             },
             &BuildOptions::new(params.mosaic.clone()),
             &mut |_| {},

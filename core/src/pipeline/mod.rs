@@ -165,6 +165,7 @@ pub fn build_map(
         "pose_graph": "pose_graph.csv",
         "pose_warnings": poses.warnings.iter().map(|w| w.to_string()).collect::<Vec<_>>(),
         "registration": poses.registration,
+        "relief": poses.relief_summary,
         "edges": poses.edges.len(),
         "edges_disagreeing": disagreeing,
         "reference_pose_error_m": reference_pose_error(survey, &poses),

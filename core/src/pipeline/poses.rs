@@ -71,15 +71,17 @@ pub fn solve_poses(
                 .map_or(f64::NAN, |c| c.ceiling_distance_m)
         });
     }
-    let solve = |anchors: &[crate::survey::Anchor]| {
+    let solve_with = |anchors: &[crate::survey::Anchor],
+                      edges: &[crate::register::Registration]| {
         crate::anchors::solve_reference_poses_reviewed(
             &survey.frames,
             anchors,
             &noise,
-            &registration.edges,
+            edges,
             reviews,
         )
     };
+    let solve = |anchors: &[crate::survey::Anchor]| solve_with(anchors, &registration.edges);
     let (anchors, summary) = match markers {
         Some(found) => {
             let (used, summary) = crate::markers::solve::marker_anchors(
@@ -95,6 +97,64 @@ pub fn solve_poses(
         None => (anchors.to_vec(), None),
     };
     let mut poses = solve(&anchors);
+    if params.relief.estimate && !registration.edges.is_empty() {
+        // The back's relief, with the registered pairs' relative poses seen on it in
+        // place of the plane's registrations.
+        let registered: Vec<crate::register::Pair> =
+            registration.edges.iter().map(|e| e.pair).collect();
+        let merged = |on_back: &[crate::register::Registration]| {
+            let mut edges = registration.edges.clone();
+            for e in edges.iter_mut() {
+                if let Some(b) = on_back.iter().find(|b| b.pair == e.pair) {
+                    *e = *b;
+                }
+            }
+            edges
+        };
+        let resolve = |on_back: &[crate::register::Registration]| {
+            solve_with(&anchors, &merged(on_back)).world_from_vehicle
+        };
+        let estimate = crate::register::back::estimate(
+            survey,
+            &poses.world_from_vehicle,
+            &registered,
+            params,
+            &resolve,
+            cancel,
+        );
+        if !estimate.edges.is_empty() {
+            poses = solve_with(&anchors, &merged(&estimate.edges));
+        }
+        let heights: Vec<f64> = estimate
+            .levels
+            .iter()
+            .flatten()
+            .flat_map(|r| {
+                r.heights_m
+                    .iter()
+                    .filter(|z| z.is_finite())
+                    .map(|&z| z as f64)
+            })
+            .collect();
+        let n = heights.len().max(1) as f64;
+        let mean = heights.iter().sum::<f64>() / n;
+        let deviation = (heights.iter().map(|z| (z - mean).powi(2)).sum::<f64>() / n).sqrt();
+        poses.relief_summary = Some(crate::anchors::ReliefSummary {
+            cells: estimate
+                .levels
+                .iter()
+                .flatten()
+                .map(|r| r.estimated())
+                .sum(),
+            cell_m: params.relief.cell_m,
+            mean_mm: mean * 1e3,
+            rms_mm: deviation * 1e3,
+            pairs: estimate.edges.len(),
+            windows: estimate.windows,
+            seconds: estimate.seconds,
+        });
+        poses.relief = estimate.levels;
+    }
     if let Some(mut summary) = summary {
         for report in summary.markers.iter_mut() {
             if report.status == crate::markers::MarkerStatus::Used {

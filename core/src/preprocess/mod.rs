@@ -10,7 +10,9 @@ mod warp;
 
 use crate::grid::PixelRect;
 pub use normalise::{NormaliseScratch, patch_normalise, patch_normalise_into};
-pub use warp::{ProjectionTable, footprint_rect, warp_into, warp_to_mosaic};
+pub use warp::{
+    Back, ProjectionTable, footprint_rect, warp_into, warp_on_back_into, warp_to_mosaic,
+};
 
 use crate::geometry::Pose2;
 use crate::imageio::GrayImage;
@@ -82,6 +84,33 @@ pub fn prepare_frame_within(
     within: Option<PixelRect>,
     reuse: Option<PreparedFrame>,
 ) -> PreparedFrame {
+    prepare_frame_on_back(
+        image,
+        table,
+        world_from_camera,
+        resolution_m,
+        l_patch,
+        gamma,
+        within,
+        None,
+        reuse,
+    )
+}
+
+/// [`prepare_frame_within`] onto the back where its relief is known
+/// ([`warp_on_back_into`]; `None`: the nominal plane).
+#[allow(clippy::too_many_arguments)]
+pub fn prepare_frame_on_back(
+    image: &GrayImage,
+    table: &ProjectionTable,
+    world_from_camera: &Pose2,
+    resolution_m: f64,
+    l_patch: u32,
+    gamma: f64,
+    within: Option<PixelRect>,
+    back: Option<Back<'_>>,
+    reuse: Option<PreparedFrame>,
+) -> PreparedFrame {
     let (mut out, mut valid) = match reuse {
         Some(f) => (f.value, f.valid),
         None => (Vec::new(), Vec::new()),
@@ -89,12 +118,13 @@ pub fn prepare_frame_within(
     let rect = SCRATCH.with(|cell| {
         let mut guard = cell.borrow_mut();
         let scratch = &mut *guard;
-        let rect = warp::warp_within_into(
+        let rect = warp_on_back_into(
             image,
             table,
             world_from_camera,
             resolution_m,
             within,
+            back,
             &mut scratch.value,
             &mut valid,
         );

@@ -338,6 +338,40 @@ pub fn warp_within_into(
     value: &mut Vec<u16>,
     valid: &mut Vec<u8>,
 ) -> PixelRect {
+    warp_on_back_into(
+        image,
+        table,
+        world_from_camera,
+        resolution_m,
+        within,
+        None,
+        value,
+        valid,
+    )
+}
+
+/// A frame's view of the back where it is not the nominal plane: its relief and the
+/// camera's distance to that plane.
+#[derive(Clone, Copy, Debug)]
+pub struct Back<'a> {
+    pub relief: &'a crate::relief::Relief,
+    pub ceiling_distance_m: f64,
+}
+
+/// [`warp_within_into`] onto the back (spec §4.3.1): each mosaic pixel is the point of
+/// the back above it, sampled along the ray that meets it ([`crate::relief::seen_on_plane`]);
+/// `None` is the nominal plane.
+#[allow(clippy::too_many_arguments)]
+pub fn warp_on_back_into(
+    image: &GrayImage,
+    table: &ProjectionTable,
+    world_from_camera: &Pose2,
+    resolution_m: f64,
+    within: Option<PixelRect>,
+    back: Option<Back<'_>>,
+    value: &mut Vec<u16>,
+    valid: &mut Vec<u8>,
+) -> PixelRect {
     let footprint = footprint_rect(table, world_from_camera, resolution_m);
     let rect = match within {
         Some(within) => footprint.intersect(&within),
@@ -364,7 +398,23 @@ pub fn warp_within_into(
             start[0] + d_row[0] * row as f64,
             start[1] + d_row[1] * row as f64,
         ];
-        table.project_row(row_start, d_col, &mut us, &mut vs);
+        match back {
+            None => table.project_row(row_start, d_col, &mut us, &mut vs),
+            Some(back) => {
+                let q = rect.q0 + row as i64;
+                for (col, (u, v)) in us.iter_mut().zip(vs.iter_mut()).enumerate() {
+                    let p = pixel_centre_in_world(rect.c0 + col as i64, q, resolution_m);
+                    let seen = crate::relief::seen_on_plane(
+                        back.relief,
+                        world_from_camera,
+                        back.ceiling_distance_m,
+                        p,
+                    );
+                    let [x, y] = camera_from_world.transform(seen);
+                    [*u, *v] = table.lookup(x, y);
+                }
+            }
+        }
         let out = &mut value[row * w..(row + 1) * w];
         let ok = &mut valid[row * w..(row + 1) * w];
         gather_row(src, iw, ih, &us, &vs, out, ok);

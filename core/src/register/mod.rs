@@ -15,6 +15,7 @@ use crate::survey::Survey;
 use std::collections::HashMap;
 
 pub mod affine;
+pub mod back;
 pub mod direct;
 mod flat_field;
 mod pair;

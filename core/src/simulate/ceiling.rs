@@ -6,7 +6,7 @@
 
 use crate::imageio::GrayImage;
 
-use super::noise::{Seeds, hash, perlin_batch, unit, worley_batch};
+use super::noise::{Seeds, hash, perlin_batch, unit, worley, worley_batch};
 
 #[inline(always)]
 fn smoothstep(e0: f64, e1: f64, x: f64) -> f64 {
@@ -115,7 +115,23 @@ pub struct Ceiling {
     /// The relief's height as a multiple of the default (3 cm over metres, 8 mm over
     /// decimetres).
     relief_scale: f64,
+    /// Standard deviation of a rock back's height (0: the smooth relief above instead):
+    /// bumps from decimetres to metres across and the over-break steps of blast
+    /// rounds, see [`Ceiling::with_rock`].
+    rock_m: f64,
 }
+
+/// A rock back's bumps: (Perlin scale, metres; amplitude) from metres to decimetres.
+const ROCK_OCTAVES: [(f64, f64); 4] = [(3.0, 1.0), (1.2, 0.7), (0.5, 0.45), (0.25, 0.25)];
+/// Cells of this size (metres) each over-break by a height of their own: the steps a
+/// blast round leaves where the next one's profile starts.
+const ROUND_M: f64 = 3.5;
+/// The over-break's amplitude beside the bumps' (uniform in ± this).
+const OVERBREAK: f64 = 0.6;
+/// The standard deviation of the unscaled sum of the octaves and the over-break, so
+/// that a rock back's relief has the standard deviation it is asked for (measured over
+/// a square kilometre of samples; `rock_relief_has_the_deviation_asked_for`).
+const ROCK_RAW_STD: f64 = 0.544;
 
 impl Ceiling {
     pub fn new(seed: u64, photo: Option<PhotoTexture>) -> Self {
@@ -126,7 +142,23 @@ impl Ceiling {
             photo_shift: [0.0, 0.0],
             changed: None,
             relief_scale: 1.0,
+            rock_m: 0.0,
         }
+    }
+
+    /// The ceiling as rock whose height varies with standard deviation `std_m`: bumps
+    /// from a quarter of a metre to three metres across, and cells 3.5 m across, one a
+    /// blast round, each over-broken by a height of its own, with sharp steps between
+    /// them. It replaces the smooth relief; 0 leaves that as it is.
+    pub fn with_rock(mut self, std_m: f64) -> Self {
+        self.rock_m = std_m;
+        self
+    }
+
+    /// Whether the back is rock ([`Ceiling::with_rock`]), whose rays are followed to
+    /// where they meet it.
+    pub fn is_rock(&self) -> bool {
+        self.rock_m > 0.0
     }
 
     /// The ceiling with its relief `relief_m` high over metres instead of 3 cm (the
@@ -165,6 +197,10 @@ impl Ceiling {
     /// [`Ceiling::relief`] at every `(xs[i], ys[i])`, into `out` (as long), with
     /// `noise` a buffer it reuses.
     pub fn relief_batch(&self, xs: &[f64], ys: &[f64], out: &mut [f64], noise: &mut Vec<f64>) {
+        if self.rock_m > 0.0 {
+            self.rock_batch(xs, ys, out, noise);
+            return;
+        }
         if self.relief_scale == 0.0 {
             out.fill(0.0);
             return;
@@ -175,6 +211,31 @@ impl Ceiling {
         perlin_batch(Seeds::One(self.seed ^ 0x52), xs, ys, 0.6, noise);
         for (r, fine) in out.iter_mut().zip(noise.iter()) {
             *r = DEFAULT_RELIEF_M * self.relief_scale * *r + 0.008 * self.relief_scale * fine;
+        }
+    }
+
+    /// A rock back's height at every `(xs[i], ys[i])` (see [`Ceiling::with_rock`]).
+    fn rock_batch(&self, xs: &[f64], ys: &[f64], out: &mut [f64], noise: &mut Vec<f64>) {
+        let n = out.len().min(xs.len()).min(ys.len());
+        let out = &mut out[..n];
+        noise.resize(n, 0.0);
+        out.fill(0.0);
+        for (k, &(scale, amplitude)) in ROCK_OCTAVES.iter().enumerate() {
+            perlin_batch(
+                Seeds::One(self.seed ^ (0x61 + k as u32)),
+                xs,
+                ys,
+                scale,
+                &mut noise[..n],
+            );
+            for (r, v) in out.iter_mut().zip(noise.iter()) {
+                *r += amplitude * v;
+            }
+        }
+        for (i, r) in out.iter_mut().enumerate() {
+            let (_, _, id) = worley(self.seed ^ 0x71, xs[i] / ROUND_M, ys[i] / ROUND_M);
+            *r += OVERBREAK * (2.0 * unit(id) - 1.0);
+            *r *= self.rock_m / ROCK_RAW_STD;
         }
     }
 
@@ -637,6 +698,30 @@ mod tests {
             assert_eq!(flat.relief(x, y), 0.0);
         }
         assert!(largest > 0.005 && largest < 0.05, "{largest}");
+    }
+
+    #[test]
+    fn rock_relief_has_the_deviation_asked_for() {
+        let rock = Ceiling::new(7, None).with_rock(0.05);
+        let (mut sum, mut sq, mut n) = (0.0, 0.0, 0.0);
+        let mut steepest = 0.0f64;
+        for i in 0..1000 {
+            for j in 0..100 {
+                let (x, y) = (i as f64 * 0.97 + 0.3, j as f64 * 1.03 - 50.0);
+                let z = rock.relief(x, y);
+                sum += z;
+                sq += z * z;
+                n += 1.0;
+                steepest = steepest.max((rock.relief(x + 0.01, y) - z).abs() / 0.01);
+            }
+        }
+        let mean = sum / n;
+        let std = (sq / n - mean * mean).sqrt();
+        assert!((std - 0.05).abs() < 0.004, "{std}");
+        assert!(mean.abs() < 0.005, "{mean}");
+        // Steps where one round's over-break meets the next, bumps elsewhere.
+        assert!(steepest > 1.0, "{steepest}");
+        assert!(Ceiling::new(7, None).with_rock(0.0).relief(1.0, 2.0) != 0.0);
     }
 
     #[test]

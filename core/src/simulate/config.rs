@@ -47,7 +47,9 @@ pub fn survey_name(config: &SimConfig) -> String {
     if config.texture.is_some() {
         parts.push("photographed texture".into());
     }
-    if config.ceiling_relief_m == 0.0 {
+    if config.ceiling_rock_m > 0.0 {
+        parts.push(format!("rock back ±{} m", config.ceiling_rock_m));
+    } else if config.ceiling_relief_m == 0.0 {
         parts.push("flat ceiling".into());
     } else if config.ceiling_relief_m != default_relief() {
         parts.push(format!("relief {} m", config.ceiling_relief_m));
@@ -134,6 +136,11 @@ pub struct SimConfig {
     /// the mosaic assumes; decimetre-scale relief in proportion). Default 0.03 m.
     #[serde(default = "default_relief")]
     pub ceiling_relief_m: f64,
+    /// Standard deviation of a rock back's height, metres: bumps from decimetres to
+    /// metres across and the over-break steps of blast rounds, in place of the smooth
+    /// relief (see [`super::ceiling::Ceiling::with_rock`]). Default 0 (the smooth relief).
+    #[serde(default)]
+    pub ceiling_rock_m: f64,
     /// Standard deviation of the operator's anchors' positions, per axis (their headings'
     /// is 0.1° per 3 mm of it). Default 0.003 m.
     #[serde(default = "default_anchor_sigma")]
@@ -184,6 +191,7 @@ impl Default for SimConfig {
             anchors: true,
             day: 1,
             ceiling_relief_m: default_relief(),
+            ceiling_rock_m: 0.0,
             anchor_sigma_m: default_anchor_sigma(),
         }
     }

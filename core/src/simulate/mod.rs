@@ -49,6 +49,7 @@ pub fn level_ceiling(config: &SimConfig, level: &str, photo: Option<PhotoTexture
         photo,
     )
     .with_relief(config.ceiling_relief_m)
+    .with_rock(config.ceiling_rock_m)
 }
 
 /// Loads the `--texture` photograph, if any.
@@ -243,6 +244,12 @@ pub fn simulate_with_progress(
         return Err(SimError::Config(format!(
             "the ceiling's relief must be between 0 and 0.5 m, not {}",
             config.ceiling_relief_m
+        )));
+    }
+    if !(config.ceiling_rock_m.is_finite() && (0.0..=0.3).contains(&config.ceiling_rock_m)) {
+        return Err(SimError::Config(format!(
+            "the rock back's standard deviation must be between 0 and 0.3 m, not {}",
+            config.ceiling_rock_m
         )));
     }
     if !(config.anchor_sigma_m.is_finite() && (0.0..=1.0).contains(&config.anchor_sigma_m)) {

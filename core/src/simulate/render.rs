@@ -208,6 +208,11 @@ struct RowSamples {
     scratch: AlbedoScratch,
 }
 
+/// Steps a ray is followed to where it meets a rock back, after the first at the
+/// nominal plane (each brings the point closer by the slope times the ray's; four leave
+/// well under a tenth of a millimetre at a frame's edge).
+const RAY_STEPS: usize = 4;
+
 /// Renders one 8-bit frame of a camera on a vehicle at `world_from_vehicle`.
 pub fn render_frame(
     camera: &Camera,
@@ -257,6 +262,23 @@ pub fn render_frame(
             row.xs[k] = p[0];
             row.ys[k] = p[1];
             row.footprints[k] = fp as f64 * depth;
+        }
+        if scene.ceiling.is_rock() {
+            // A rock back's slopes move the point a ray meets: follow the ray to it.
+            for _ in 0..RAY_STEPS {
+                scene
+                    .ceiling
+                    .relief_batch(&row.xs, &row.ys, &mut row.depths, &mut row.noise);
+                for k in 0..n {
+                    let [xn, yn, fp] = row.rays[k];
+                    let depth = h + row.depths[k];
+                    let p = world_from_camera.transform([depth * xn as f64, depth * yn as f64]);
+                    row.depths[k] = depth;
+                    row.xs[k] = p[0];
+                    row.ys[k] = p[1];
+                    row.footprints[k] = fp as f64 * depth;
+                }
+            }
         }
         row.albedo.resize(n, 0.0);
         row.values.resize(n, (0.0, 0.0));

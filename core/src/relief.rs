@@ -1,0 +1,165 @@
+//! The back's relief (spec §4.3.1): its height over a level's nominal ceiling plane on a
+//! square grid, and where a pixel mapped to the back really is. Every step that maps a
+//! pixel onto the ceiling (the mosaic's projection, the refinement) looks heights up
+//! here; [`crate::register::relief`] estimates them from the overlap of frames.
+
+use crate::geometry::Pose2;
+
+/// Height of the back above a level's nominal plane (metres, positive away from the
+/// camera) on a grid of square cells aligned with the mosaic's: cell `(c, q)` of the
+/// level's global grid has its centre at world `((c + 0.5) s, -(q + 0.5) s)` for cell
+/// size `s`. NaN where it was not estimated; heights between cell centres are
+/// bilinear.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Relief {
+    pub cell_m: f64,
+    /// Global cell column and row of the grid's first cell.
+    pub c0: i64,
+    pub q0: i64,
+    pub width: usize,
+    pub height: usize,
+    /// Row by row, `width * height`.
+    pub heights_m: Vec<f32>,
+}
+
+impl Relief {
+    /// A grid of cells of `cell_m` covering the world box `[x_min, y_min, x_max,
+    /// y_max]`, every height not estimated; `None` for a box that is empty, not finite
+    /// or over `max_cells` cells.
+    pub fn covering(cell_m: f64, bbox: [f64; 4], max_cells: usize) -> Option<Relief> {
+        let [x0, y0, x1, y1] = bbox;
+        if !(cell_m > 0.0 && [x0, y0, x1, y1].iter().all(|v| v.is_finite())) || x1 < x0 || y1 < y0 {
+            return None;
+        }
+        let c0 = (x0 / cell_m).floor() as i64;
+        let c1 = (x1 / cell_m).ceil() as i64;
+        let q0 = (-y1 / cell_m).floor() as i64;
+        let q1 = (-y0 / cell_m).ceil() as i64;
+        let (width, height) = ((c1 - c0).max(1) as usize, (q1 - q0).max(1) as usize);
+        if width.checked_mul(height)? > max_cells {
+            return None;
+        }
+        Some(Relief {
+            cell_m,
+            c0,
+            q0,
+            width,
+            height,
+            heights_m: vec![f32::NAN; width * height],
+        })
+    }
+
+    /// World position of the centre of grid cell `(i, j)` (local indices).
+    pub fn cell_centre(&self, i: usize, j: usize) -> [f64; 2] {
+        [
+            (self.c0 + i as i64) as f64 * self.cell_m + 0.5 * self.cell_m,
+            -((self.q0 + j as i64) as f64 * self.cell_m + 0.5 * self.cell_m),
+        ]
+    }
+
+    /// The local cell whose centre is nearest `p`, if inside the grid.
+    pub fn cell_at(&self, p: [f64; 2]) -> Option<(usize, usize)> {
+        let i = (p[0] / self.cell_m).floor() as i64 - self.c0;
+        let j = (-p[1] / self.cell_m).floor() as i64 - self.q0;
+        (i >= 0 && j >= 0 && (i as usize) < self.width && (j as usize) < self.height)
+            .then_some((i as usize, j as usize))
+    }
+
+    /// The height at world `p`, bilinear between the cell centres around it; cells not
+    /// estimated, and everything off the grid, count as the plane (0).
+    pub fn height_at(&self, p: [f64; 2]) -> f64 {
+        let gx = p[0] / self.cell_m - 0.5 - self.c0 as f64;
+        let gy = -p[1] / self.cell_m - 0.5 - self.q0 as f64;
+        let (fx, fy) = (gx.floor(), gy.floor());
+        let (ix, iy) = (fx as i64, fy as i64);
+        let (tx, ty) = (gx - fx, gy - fy);
+        let at = |i: i64, j: i64| -> f64 {
+            if i < 0 || j < 0 || i as usize >= self.width || j as usize >= self.height {
+                return 0.0;
+            }
+            let v = self.heights_m[j as usize * self.width + i as usize];
+            if v.is_finite() { v as f64 } else { 0.0 }
+        };
+        let top = at(ix, iy) * (1.0 - tx) + at(ix + 1, iy) * tx;
+        let bottom = at(ix, iy + 1) * (1.0 - tx) + at(ix + 1, iy + 1) * tx;
+        top * (1.0 - ty) + bottom * ty
+    }
+
+    /// How many cells were estimated.
+    pub fn estimated(&self) -> usize {
+        self.heights_m.iter().filter(|h| h.is_finite()).count()
+    }
+
+    /// The root mean square of the estimated heights, metres (0 when none is).
+    pub fn rms_m(&self) -> f64 {
+        let (sum, n) = self
+            .heights_m
+            .iter()
+            .filter(|h| h.is_finite())
+            .fold((0.0, 0usize), |(s, n), &h| (s + (h as f64).powi(2), n + 1));
+        if n == 0 { 0.0 } else { (sum / n as f64).sqrt() }
+    }
+
+    /// World x of the grid's left edge and y of its top edge.
+    pub fn origin(&self) -> (f64, f64) {
+        (
+            self.c0 as f64 * self.cell_m,
+            -(self.q0 as f64 * self.cell_m),
+        )
+    }
+}
+
+/// How a camera at `world_from_camera`, `h` from the nominal plane, sees the back: a
+/// point of the nominal plane at world `p` stands for the point of the back above it,
+/// which the camera sees along the ray through `(p, h + z(p))`, where that ray crosses
+/// the plane. Returns that crossing in world coordinates.
+#[inline]
+pub fn seen_on_plane(relief: &Relief, world_from_camera: &Pose2, h: f64, p: [f64; 2]) -> [f64; 2] {
+    let z = relief.height_at(p);
+    let scale = h / (h + z);
+    let (cx, cy) = (world_from_camera.x, world_from_camera.y);
+    [cx + (p[0] - cx) * scale, cy + (p[1] - cy) * scale]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn heights_are_bilinear_between_cell_centres_and_the_plane_off_the_grid() {
+        let mut r = Relief::covering(0.1, [0.0, -0.2, 0.3, 0.0], 100).unwrap();
+        assert_eq!((r.width, r.height, r.c0, r.q0), (3, 2, 0, 0));
+        for (k, h) in r.heights_m.iter_mut().enumerate() {
+            *h = 0.01 * k as f32;
+        }
+        let [x, y] = r.cell_centre(1, 0);
+        assert!((x - 0.15).abs() < 1e-12 && (y + 0.05).abs() < 1e-12);
+        assert!((r.height_at([0.15, -0.05]) - 0.01).abs() < 1e-7);
+        // Half way between (1, 0) and (2, 1): the mean of the four around it.
+        let mid = r.height_at([0.2, -0.1]);
+        assert!(
+            (mid - (0.01 + 0.02 + 0.04 + 0.05) / 4.0).abs() < 1e-7,
+            "{mid}"
+        );
+        assert_eq!(r.height_at([5.0, 5.0]), 0.0);
+        r.heights_m[1] = f32::NAN;
+        assert!((r.height_at([0.15, -0.05])).abs() < 1e-12);
+        assert_eq!(r.estimated(), 5);
+        assert_eq!(r.cell_at([0.25, -0.15]), Some((2, 1)));
+        assert_eq!(r.cell_at([0.35, -0.15]), None);
+    }
+
+    #[test]
+    fn a_deeper_back_is_seen_nearer_the_camera_on_the_plane() {
+        let mut r = Relief::covering(0.1, [-2.0, -2.0, 2.0, 2.0], 10_000).unwrap();
+        r.heights_m.fill(0.1);
+        let camera = Pose2::new(0.5, 0.0, 0.3);
+        let seen = seen_on_plane(&r, &camera, 2.4, [1.5, 0.0]);
+        // A point 1 m from the camera, 2.5 m up, crosses the plane 2.4 m up at 0.96 m.
+        assert!(
+            (seen[0] - 1.46).abs() < 1e-9 && seen[1].abs() < 1e-12,
+            "{seen:?}"
+        );
+        assert!(Relief::covering(0.1, [0.0, 0.0, 1e6, 1e6], 1000).is_none());
+    }
+}

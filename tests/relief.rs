@@ -1,0 +1,203 @@
+//! The back's relief estimated from the overlap (spec §4.3.1), on rendered rock backs:
+//! the heights against the simulated back's, and the map it straightens.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::sync::atomic::AtomicBool;
+use timtam_core::Survey;
+use timtam_core::anchors::ReferencePoses;
+use timtam_core::params::Params;
+use timtam_core::pipeline::{reference_pose_error, solve_poses};
+use timtam_core::relief::Relief;
+use timtam_core::simulate::{SimConfig, level_ceiling, read_truth, simulate};
+
+fn poses(survey: &Survey, params: &Params) -> ReferencePoses {
+    solve_poses(
+        survey,
+        &survey.all_anchors(),
+        &Default::default(),
+        &Default::default(),
+        params,
+        &|_, _, _| {},
+        &AtomicBool::new(false),
+        None,
+    )
+}
+
+/// The estimated heights against the simulated back's over the cells estimated, both
+/// taken from their mean there (the nominal plane is the back's mean): RMS, cells.
+fn relief_error(survey: &Survey, relief: &[Option<Relief>]) -> (f64, usize) {
+    let truth = read_truth(&survey.root).expect("simulation.json");
+    let levels = survey.levels();
+    let mut pairs = Vec::new();
+    for (level, relief) in levels.iter().zip(relief) {
+        let Some(relief) = relief else { continue };
+        let ceiling = level_ceiling(&truth.config, level.as_deref().unwrap_or(""), None);
+        for j in 0..relief.height {
+            for i in 0..relief.width {
+                let h = relief.heights_m[j * relief.width + i];
+                if h.is_finite() {
+                    let [x, y] = relief.cell_centre(i, j);
+                    pairs.push((h as f64, ceiling.relief(x, y)));
+                }
+            }
+        }
+    }
+    let n = pairs.len().max(1) as f64;
+    let (me, mt) = pairs
+        .iter()
+        .fold((0.0, 0.0), |(a, b), (e, t)| (a + e / n, b + t / n));
+    let sq: f64 = pairs
+        .iter()
+        .map(|(e, t)| ((e - me) - (t - mt)).powi(2))
+        .sum();
+    if std::env::var_os("TIMTAM_RELIEF_DEBUG").is_some() {
+        println!(
+            "estimated mean {:.2} mm, truth's {:.2} mm",
+            me * 1e3,
+            mt * 1e3
+        );
+    }
+    ((sq / n).sqrt(), pairs.len())
+}
+
+/// Prints the figures of a survey given by `TIMTAM_RELIEF_SURVEY` (for measuring by
+/// hand); passes without one.
+#[test]
+fn figures_of_a_given_survey() {
+    let Some(root) = std::env::var_os("TIMTAM_RELIEF_SURVEY") else {
+        return;
+    };
+    let survey = Survey::load(std::path::Path::new(&root)).expect("loads");
+    let mut plane = Params::default();
+    plane.relief.estimate = false;
+    let flat = poses(&survey, &plane);
+    let t = std::time::Instant::now();
+    let rough = poses(&survey, &with_relief());
+    let (rms, cells) = relief_error(&survey, &rough.relief);
+    println!(
+        "plane: {}\nrelief: {} ({:.1} s)\nrelief {:.2} mm RMS from the truth over {cells} cells ({:.1} mm RMS height)",
+        reference_pose_error(&survey, &flat).unwrap().describe(),
+        reference_pose_error(&survey, &rough).unwrap().describe(),
+        t.elapsed().as_secs_f64(),
+        rms * 1e3,
+        rough.relief_summary.as_ref().map_or(0.0, |s| s.rms_mm),
+    );
+}
+
+fn simulated(rock_m: f64, relief_m: f64) -> (tempfile::TempDir, Survey) {
+    let dir = tempfile::tempdir().unwrap();
+    let config = SimConfig {
+        seed: 3,
+        length_m: 20.0,
+        ceiling_rock_m: rock_m,
+        ceiling_relief_m: relief_m,
+        anchor_sigma_m: 0.0,
+        ..SimConfig::default()
+    };
+    simulate(&config, dir.path()).expect("simulates");
+    let survey = Survey::load(dir.path()).expect("loads");
+    (dir, survey)
+}
+
+fn with_relief() -> Params {
+    let mut params = Params::default();
+    params.relief.estimate = true;
+    params
+}
+
+#[test]
+fn a_rock_back_s_relief_is_estimated_straightens_the_map_and_is_written_with_it() {
+    let (_dir, survey) = simulated(0.05, 0.0);
+    let plane = poses(&survey, &Params::default());
+    let rough = poses(&survey, &with_relief());
+    let plane_error = reference_pose_error(&survey, &plane).unwrap();
+    let rough_error = reference_pose_error(&survey, &rough).unwrap();
+    let (rms, cells) = relief_error(&survey, &rough.relief);
+    let height = rough.relief_summary.as_ref().unwrap().rms_mm;
+    println!(
+        "plane {}, relief {}; relief {:.2} mm from the truth over {cells} cells, {height:.1} mm RMS",
+        plane_error.describe(),
+        rough_error.describe(),
+        rms * 1e3
+    );
+    // The back's 5 cm is found, to a sixth of it (9 mm on this procedural ceiling, 3.5 mm
+    // under a 3 cm rock back on a photographed one), wherever frames overlap.
+    assert!(cells > 5_000, "{cells}");
+    assert!(rms < 0.012, "{rms}");
+    assert!((35.0..65.0).contains(&height), "{height}");
+    // The plane bends the map; the relief straightens it.
+    assert!(
+        rough_error.rms < 0.6 * plane_error.rms,
+        "{rough_error:?} against {plane_error:?}"
+    );
+
+    // The map carries it: `relief.png` with its world file, read back as it was.
+    let out = tempfile::tempdir().unwrap();
+    let report = timtam_core::pipeline::build_map(
+        &survey,
+        &with_relief(),
+        out.path(),
+        &mut |_| {},
+        &AtomicBool::new(false),
+    )
+    .expect("builds");
+    let map = timtam_core::map::Map::load(out.path()).expect("loads");
+    let level = map
+        .manifest
+        .levels
+        .iter()
+        .find(|l| l.relief.is_some())
+        .expect("a level with its relief");
+    let layer = level.relief.as_ref().unwrap();
+    assert_eq!((layer.step_m, layer.offset), (0.0001, 32768));
+    assert!(
+        out.path()
+            .join(layer.file.replace(".png", ".pgw"))
+            .is_file()
+    );
+    let read = map.read_relief(level).unwrap().unwrap();
+    let index = survey
+        .levels()
+        .iter()
+        .position(|l| *l == level.level)
+        .unwrap();
+    let built = report.poses.relief[index].as_ref().unwrap();
+    assert_eq!(
+        (read.width, read.height, read.c0, read.q0),
+        (built.width, built.height, built.c0, built.q0)
+    );
+    for (a, b) in read.heights_m.iter().zip(&built.heights_m) {
+        assert_eq!(a.is_finite(), b.is_finite());
+        if a.is_finite() {
+            assert!((a - b).abs() <= 0.000_051, "{a} {b}");
+        }
+    }
+}
+
+#[test]
+fn a_flat_back_s_relief_is_zero_within_its_noise_and_costs_the_map_nothing() {
+    let (_dir, survey) = simulated(0.0, 0.0);
+    let plane = poses(&survey, &Params::default());
+    let rough = poses(&survey, &with_relief());
+    let plane_error = reference_pose_error(&survey, &plane).unwrap();
+    let rough_error = reference_pose_error(&survey, &rough).unwrap();
+    let summary = rough.relief_summary.as_ref().unwrap();
+    println!(
+        "plane {}, relief {}; relief {:.2} mm RMS about {:.2} mm over {} cells",
+        plane_error.describe(),
+        rough_error.describe(),
+        summary.rms_mm,
+        summary.mean_mm,
+        summary.cells
+    );
+    assert!(summary.cells > 5_000, "{summary:?}");
+    assert!(
+        summary.rms_mm < 7.0 && summary.mean_mm.abs() < 5.0,
+        "{summary:?}"
+    );
+    assert!(
+        rough_error.rms < plane_error.rms + 0.000_5,
+        "{rough_error:?} against {plane_error:?}"
+    );
+}
