@@ -39,6 +39,12 @@ const SMOOTH_SIGMA_M: f64 = 0.02;
 /// The windows overlap and their errors are correlated: each pair's rigid sigmas are
 /// the least-squares ones times this.
 const PAIR_SIGMA_INFLATION: f64 = 3.0;
+/// Passes of the robust solve (each re-weights the residuals of the one before).
+const IRLS_PASSES: usize = 2;
+/// The conjugate gradients stop at this many iterations, or where the residual's
+/// squared norm is below this fraction of the right-hand side's.
+const CG_ITERATIONS: usize = 150;
+const CG_TOLERANCE: f64 = 1e-9;
 /// Cells observed by fewer windows than this are left "not estimated".
 const MIN_OBSERVATIONS: u32 = 2;
 
@@ -163,9 +169,7 @@ pub fn estimate(
             return out;
         }
         let px_m = FINEST_PX_M * round;
-        let t0 = std::time::Instant::now();
         let frames = prepare_frames(survey, &poses, &pairs, &reliefs, &level_of, params, px_m);
-        let t1 = t0.elapsed().as_secs_f64();
         let measured: Vec<PairWindows> = pairs
             .par_iter()
             .enumerate()
@@ -177,7 +181,6 @@ pub fn estimate(
             })
             .collect();
         out.windows = measured.iter().map(|m| m.windows.len()).sum();
-        let t2 = t0.elapsed().as_secs_f64();
         let mut corrected = poses.clone();
         let frames_of = |k: usize| [pairs[k].from, pairs[k].to];
         for (level, slot) in reliefs.iter_mut().enumerate() {
@@ -196,7 +199,6 @@ pub fn estimate(
         }
         // The relative poses seen on this back place the frames for the next round.
         out.edges = pair_edges(&pairs, &corrected, &measured);
-        let t3 = t0.elapsed().as_secs_f64();
         // The images fix the motion over the back's depth, not its scale: the scale of
         // the edges is the one the poses had. The anchors and odometry fix it: each
         // level's edges are scaled to what the solve makes of them, and the back's
@@ -228,19 +230,7 @@ pub fn estimate(
                 break;
             }
         }
-        if std::env::var_os("TIMTAM_RELIEF_DEBUG").is_some() {
-            debug_edges(survey, &out.edges);
-        }
         poses = resolve(&out.edges);
-        if std::env::var_os("TIMTAM_RELIEF_DEBUG").is_some() {
-            eprintln!(
-                "round {round}: prepare {t1:.2} s, measure {:.2} s, solve {:.2} s, resolve {:.2} s, windows {}",
-                t2 - t1,
-                t3 - t2,
-                t0.elapsed().as_secs_f64() - t3,
-                out.windows
-            );
-        }
     }
     out.levels = reliefs;
     out.seconds = start.elapsed().as_secs_f64();
@@ -649,7 +639,7 @@ fn solve_level(
         1.0 / (FRAME_PRIOR[1] * FRAME_PRIOR[1]),
     ];
     let mut x = vec![0.0; unknowns];
-    for _ in 0..3 {
+    for _ in 0..IRLS_PASSES {
         let apply = |v: &[f64], out: &mut [f64]| {
             out.iter_mut().for_each(|o| *o = 0.0);
             for k in 0..nc {
@@ -684,11 +674,10 @@ fn solve_level(
             diag[b] += smooth * w;
         }
         let mut blocks = vec![[[0.0f64; 3]; 3]; frame_camera.len()];
-        for (f, block) in blocks.iter_mut().enumerate() {
-            for u in 0..3 {
-                block[u][u] = frame_prior[u];
+        for block in blocks.iter_mut() {
+            for (u, row) in block.iter_mut().enumerate() {
+                row[u] = frame_prior[u];
             }
-            let _ = f;
         }
         for o in &observations {
             let col = |u: usize| [o.jac[0][u], o.jac[1][u]];
@@ -696,9 +685,9 @@ fn solve_level(
             for side in 0..2 {
                 let block = &mut blocks[(o.frames[side] - nc) / 3];
                 let first = 1 + 3 * side;
-                for r in 0..3 {
-                    for s in 0..3 {
-                        block[r][s] += dot_info(&o.info, col(first + r), col(first + s)) * o.weight;
+                for (r, row) in block.iter_mut().enumerate() {
+                    for (s, cell) in row.iter_mut().enumerate() {
+                        *cell += dot_info(&o.info, col(first + r), col(first + s)) * o.weight;
                     }
                 }
             }
@@ -715,10 +704,14 @@ fn solve_level(
                 }
             }
         };
-        let its = conjugate_gradients(&apply, &precondition, &rhs, &mut x, 500, 1e-12);
-        if std::env::var_os("TIMTAM_RELIEF_DEBUG").is_some() {
-            eprintln!("  cg {its} iterations, {} observations", observations.len());
-        }
+        conjugate_gradients(
+            &apply,
+            &precondition,
+            &rhs,
+            &mut x,
+            CG_ITERATIONS,
+            CG_TOLERANCE,
+        );
         // Robust weights from the residuals.
         for o in observations.iter_mut() {
             let pred = o.predict(&x);
@@ -828,7 +821,7 @@ fn conjugate_gradients(
         }
         apply(&p, &mut ap);
         let pap: f64 = p.iter().zip(&ap).map(|(a, b)| a * b).sum();
-        if !(pap > 0.0) {
+        if pap.is_nan() || pap <= 0.0 {
             return it;
         }
         let alpha = rz / pap;
@@ -900,42 +893,4 @@ fn pair_edges(
             })
         })
         .collect()
-}
-
-fn debug_edges(survey: &Survey, edges: &[Registration]) {
-    let (mut sq, mut nsq, mut hq, mut nhq, mut n) = ([0.0f64; 2], [0.0f64; 2], 0.0, 0.0, 0.0);
-    let mut sig = 0.0;
-    let mut scale = 0.0;
-    for e in edges {
-        let (Some(a), Some(b)) = (survey.frames[e.pair.from].gt, survey.frames[e.pair.to].gt)
-        else {
-            continue;
-        };
-        let truth = a.inverse() * b;
-        let d = [e.from_from_to.x - truth.x, e.from_from_to.y - truth.y];
-        let len = truth.x.hypot(truth.y).max(1e-9);
-        let along = (d[0] * truth.x + d[1] * truth.y) / len;
-        let across = (-d[0] * truth.y + d[1] * truth.x) / len;
-        let dh = crate::geometry::wrap_angle(e.from_from_to.theta - truth.theta);
-        scale += along / len;
-        sq[0] += along * along;
-        sq[1] += across * across;
-        nsq[0] += (along / e.sigma_m).powi(2);
-        nsq[1] += (across / e.sigma_across_m).powi(2);
-        hq += dh * dh;
-        nhq += (dh / e.sigma_rad).powi(2);
-        sig += e.sigma_m;
-        n += 1.0;
-    }
-    eprintln!(
-        "  edges vs truth: along {:.3} mm ({:.2} σ), across {:.3} mm ({:.2} σ), heading {:.4} mrad ({:.2} σ); mean σ along {:.3} mm, mean along error per metre {:.3} mm",
-        (sq[0] / n).sqrt() * 1e3,
-        (nsq[0] / n).sqrt(),
-        (sq[1] / n).sqrt() * 1e3,
-        (nsq[1] / n).sqrt(),
-        (hq / n).sqrt() * 1e3,
-        (nhq / n).sqrt(),
-        sig / n * 1e3,
-        scale / n * 1e3
-    );
 }
