@@ -18,9 +18,10 @@ use rayon::prelude::*;
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-/// The pixel sizes of the rounds, as multiples of the finest (1 cm): the coarse round
-/// takes parallax of decimetres within a window's reach, the fine ones its detail.
-const ROUNDS: [f64; 3] = [4.0, 2.0, 1.0];
+/// The rounds' pixel sizes, as multiples of the finest (1 cm), and their cells, as
+/// multiples of `relief.cell_m`: the coarse rounds take parallax of decimetres within a
+/// window's reach on a coarse grid, the fine one the detail.
+const ROUNDS: [(f64, f64); 3] = [(4.0, 4.0), (2.0, 2.0), (1.0, 1.0)];
 /// The finest round's pixel, metres.
 const FINEST_PX_M: f64 = 0.01;
 /// The most cells a level's grid may have (a 10 cm grid over 4 km²).
@@ -48,8 +49,60 @@ const CG_TOLERANCE: f64 = 1e-9;
 /// Cells observed by fewer windows than this are left "not estimated".
 const MIN_OBSERVATIONS: u32 = 2;
 
-/// Rounds of scaling the edges to the solve's poses (see [`scale_misfit`]).
-const SCALE_STEPS: usize = 6;
+/// Secant steps of each level's scale (see [`fit_scales`]).
+const SCALE_STEPS: usize = 4;
+
+/// Each level's scale of its edges at which the solve keeps their lengths: the root of
+/// [`scale_misfit`] by secant steps from 1, where each misfit takes a solve.
+fn fit_scales(
+    edges: &[Registration],
+    levels: usize,
+    level_of: &[usize],
+    resolve: &dyn Fn(&[Registration]) -> Vec<Option<Pose2>>,
+) -> Vec<f64> {
+    let misfits = |scales: &[f64]| -> Vec<Option<f64>> {
+        let scaled: Vec<Registration> = edges
+            .iter()
+            .map(|e| {
+                let mut e = *e;
+                let k = scales[level_of[e.pair.from]];
+                e.from_from_to.x *= k;
+                e.from_from_to.y *= k;
+                e
+            })
+            .collect();
+        let solved = resolve(&scaled);
+        (0..levels)
+            .map(|level| scale_misfit(&scaled, &solved, &|e| level_of[e.pair.from] == level))
+            .collect()
+    };
+    let mut previous: Vec<f64> = vec![1.0; levels];
+    let m_previous = misfits(&previous);
+    let mut m_prev: Vec<f64> = m_previous.iter().map(|m| m.unwrap_or(0.0)).collect();
+    // The first step takes the misfit as it stands.
+    let mut current: Vec<f64> = previous.iter().zip(&m_prev).map(|(s, m)| s * (1.0 + m)).collect();
+    for _ in 0..SCALE_STEPS {
+        let m_now: Vec<f64> = misfits(&current).iter().map(|m| m.unwrap_or(0.0)).collect();
+        let mut next = current.clone();
+        let mut moved = false;
+        for level in 0..levels {
+            let (ds, dm) = (current[level] - previous[level], m_now[level] - m_prev[level]);
+            if m_now[level].abs() < 1e-7 || ds == 0.0 || dm == 0.0 {
+                continue;
+            }
+            // Within ±2 % of the start: a scale beyond that is not the back's depth.
+            next[level] = (current[level] - m_now[level] * ds / dm).clamp(0.98, 1.02);
+            moved = true;
+        }
+        if !moved {
+            break;
+        }
+        previous = current;
+        m_prev = m_now;
+        current = next;
+    }
+    current
+}
 
 /// The scale the solve gives a level's edges against their own: the weighted
 /// least-squares `ε` of `solved length = (1 + ε) edge length` over the edges `mine`
@@ -161,14 +214,32 @@ pub fn estimate(
         return out;
     }
     let mut poses = world_from_vehicle.to_vec();
-    let mut reliefs: Vec<Option<Relief>> = (0..levels.len())
+    let grids: Vec<Option<Relief>> = (0..levels.len())
         .map(|level| level_grid(survey, &poses, &level_of, level, cell_m))
         .collect();
-    for &round in &ROUNDS {
+    let mut reliefs: Vec<Option<Relief>> = grids.clone();
+    for &(round, cells) in &ROUNDS {
         if cancel.load(Ordering::Relaxed) {
             return out;
         }
         let px_m = FINEST_PX_M * round;
+        // This round's grid, with the heights of the round before.
+        reliefs = grids
+            .iter()
+            .zip(&reliefs)
+            .map(|(grid, before)| {
+                let grid = grid.as_ref()?;
+                let mut r = Relief::covering(grid.cell_m * cells, bbox_of(grid), MAX_CELLS)?;
+                for j in 0..r.height {
+                    for i in 0..r.width {
+                        let centre = r.cell_centre(i, j);
+                        r.heights_m[j * r.width + i] =
+                            before.as_ref().map_or(0.0, |b| b.height_at(centre)) as f32;
+                    }
+                }
+                Some(r)
+            })
+            .collect();
         let frames = prepare_frames(survey, &poses, &pairs, &reliefs, &level_of, params, px_m);
         let measured: Vec<PairWindows> = pairs
             .par_iter()
@@ -201,33 +272,19 @@ pub fn estimate(
         out.edges = pair_edges(&pairs, &corrected, &measured);
         // The images fix the motion over the back's depth, not its scale: the scale of
         // the edges is the one the poses had. The anchors and odometry fix it: each
-        // level's edges are scaled to what the solve makes of them, and the back's
-        // height with them.
-        for _ in 0..SCALE_STEPS {
-            let solved = resolve(&out.edges);
-            let mut moved = false;
-            for (level, slot) in reliefs.iter_mut().enumerate() {
-                let mine = |e: &Registration| level_of[e.pair.from] == level;
-                let Some(misfit) = scale_misfit(&out.edges, &solved, &mine) else {
-                    continue;
-                };
-                if misfit.abs() < 1e-6 {
-                    continue;
-                }
-                moved = true;
-                for e in out.edges.iter_mut().filter(|e| mine(e)) {
-                    e.from_from_to.x *= 1.0 + misfit;
-                    e.from_from_to.y *= 1.0 + misfit;
-                }
-                if let Some(relief) = slot.as_mut() {
-                    let h = level_ceiling_distance(survey, &level_of, level);
-                    for z in relief.heights_m.iter_mut().filter(|z| z.is_finite()) {
-                        *z = ((*z as f64 + h) * (1.0 + misfit) - h) as f32;
-                    }
-                }
+        // level's edges are scaled until the solve keeps their lengths (secant steps on
+        // the scale), and the back's height with them.
+        let scales = fit_scales(&out.edges, levels.len(), &level_of, resolve);
+        for (level, &scale) in scales.iter().enumerate() {
+            for e in out.edges.iter_mut().filter(|e| level_of[e.pair.from] == level) {
+                e.from_from_to.x *= scale;
+                e.from_from_to.y *= scale;
             }
-            if !moved {
-                break;
+            if let Some(relief) = reliefs[level].as_mut() {
+                let h = level_ceiling_distance(survey, &level_of, level);
+                for z in relief.heights_m.iter_mut().filter(|z| z.is_finite()) {
+                    *z = ((*z as f64 + h) * scale - h) as f32;
+                }
             }
         }
         poses = resolve(&out.edges);
@@ -235,6 +292,17 @@ pub fn estimate(
     out.levels = reliefs;
     out.seconds = start.elapsed().as_secs_f64();
     out
+}
+
+/// A grid's world box `[x_min, y_min, x_max, y_max]`.
+fn bbox_of(r: &Relief) -> [f64; 4] {
+    let (x0, y1) = r.origin();
+    [
+        x0,
+        y1 - r.height as f64 * r.cell_m,
+        x0 + r.width as f64 * r.cell_m,
+        y1,
+    ]
 }
 
 /// The grid over everything the level's frames see, every cell at the plane.
