@@ -21,7 +21,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 /// The rounds' pixel sizes, as multiples of the finest (1 cm), and their cells, as
 /// multiples of `relief.cell_m`: the coarse rounds take parallax of decimetres within a
 /// window's reach on a coarse grid, the fine one the detail.
-const ROUNDS: [(f64, f64); 3] = [(4.0, 4.0), (2.0, 2.0), (1.0, 1.0)];
+const ROUNDS: [(f64, f64); 2] = [(4.0, 4.0), (2.0, 1.0)];
 /// The finest round's pixel, metres.
 const FINEST_PX_M: f64 = 0.01;
 /// The most cells a level's grid may have (a 10 cm grid over 4 km²).
@@ -80,13 +80,20 @@ fn fit_scales(
     let m_previous = misfits(&previous);
     let mut m_prev: Vec<f64> = m_previous.iter().map(|m| m.unwrap_or(0.0)).collect();
     // The first step takes the misfit as it stands.
-    let mut current: Vec<f64> = previous.iter().zip(&m_prev).map(|(s, m)| s * (1.0 + m)).collect();
+    let mut current: Vec<f64> = previous
+        .iter()
+        .zip(&m_prev)
+        .map(|(s, m)| s * (1.0 + m))
+        .collect();
     for _ in 0..SCALE_STEPS {
         let m_now: Vec<f64> = misfits(&current).iter().map(|m| m.unwrap_or(0.0)).collect();
         let mut next = current.clone();
         let mut moved = false;
         for level in 0..levels {
-            let (ds, dm) = (current[level] - previous[level], m_now[level] - m_prev[level]);
+            let (ds, dm) = (
+                current[level] - previous[level],
+                m_now[level] - m_prev[level],
+            );
             if m_now[level].abs() < 1e-7 || ds == 0.0 || dm == 0.0 {
                 continue;
             }
@@ -276,7 +283,11 @@ pub fn estimate(
         // the scale), and the back's height with them.
         let scales = fit_scales(&out.edges, levels.len(), &level_of, resolve);
         for (level, &scale) in scales.iter().enumerate() {
-            for e in out.edges.iter_mut().filter(|e| level_of[e.pair.from] == level) {
+            for e in out
+                .edges
+                .iter_mut()
+                .filter(|e| level_of[e.pair.from] == level)
+            {
                 e.from_from_to.x *= scale;
                 e.from_from_to.y *= scale;
             }
@@ -420,6 +431,11 @@ fn measure_pair(
             .clamp(0, relief.height as i64) as usize;
         for j in j_lo..j_hi {
             for i in i_lo..i_hi {
+                // Half the cells, in a checkerboard that alternates from pair to pair:
+                // a cell's other pairs see it (and the smoothness fills nothing).
+                if (i + j + pair_index) % 2 == 1 {
+                    continue;
+                }
                 let p = relief.cell_centre(i, j);
                 let (pc, pq) = (
                     (p[0] / px_m - 0.5).round() as i64,
@@ -573,45 +589,61 @@ struct Observation {
     cell: usize,
     /// The first of each frame's three unknowns (`from`, `to`).
     frames: [usize; 2],
-    /// Rows x and y, columns `[dz, t_x, t_y, θ of from, t_x, t_y, θ of to]`.
-    jac: [[f64; 7]; 2],
+    /// The shift per metre of height.
+    baseline: [f64; 2],
+    /// The window's position from each frame's camera, world metres.
+    from_a: [f64; 2],
+    from_b: [f64; 2],
     info: [f64; 3],
     shift_m: [f64; 2],
     weight: f64,
 }
 
 impl Observation {
+    /// The shift the unknowns `v` predict: the parallax of the cell's height change,
+    /// `from`'s correction less `to`'s, each a translation and a turn about its camera.
+    #[inline]
     fn predict(&self, v: &[f64]) -> [f64; 2] {
-        let (a, b) = (
-            &v[self.frames[0]..self.frames[0] + 3],
-            &v[self.frames[1]..self.frames[1] + 3],
-        );
-        let u = [v[self.cell], a[0], a[1], a[2], b[0], b[1], b[2]];
-        let j = &self.jac;
-        let mut out = [0.0; 2];
-        for r in 0..2 {
-            out[r] = (0..7).map(|c| j[r][c] * u[c]).sum();
-        }
-        out
+        let (a, b) = (self.frames[0], self.frames[1]);
+        let dz = v[self.cell];
+        let [ax, ay] = self.from_a;
+        let [bx, by] = self.from_b;
+        [
+            self.baseline[0] * dz + v[a] - v[b] - v[a + 2] * ay + v[b + 2] * by,
+            self.baseline[1] * dz + v[a + 1] - v[b + 1] + v[a + 2] * ax - v[b + 2] * bx,
+        ]
     }
 
-    /// The unknown of column `c`.
-    fn unknown(&self, c: usize) -> usize {
+    /// The design's column `c` (`[dz, t_x, t_y, θ of from, t_x, t_y, θ of to]`).
+    fn column(&self, c: usize) -> [f64; 2] {
+        let [ax, ay] = self.from_a;
+        let [bx, by] = self.from_b;
         match c {
-            0 => self.cell,
-            1..=3 => self.frames[0] + c - 1,
-            _ => self.frames[1] + c - 4,
+            0 => self.baseline,
+            1 => [1.0, 0.0],
+            2 => [0.0, 1.0],
+            3 => [-ay, ax],
+            4 => [-1.0, 0.0],
+            5 => [0.0, -1.0],
+            _ => [by, -bx],
         }
     }
 
     /// Adds `Jᵀ W e` into `out`.
+    #[inline]
     fn add_back(&self, e: [f64; 2], out: &mut [f64]) {
         let ie = info_times(&self.info, e);
-        let (a, b) = (ie[0] * self.weight, ie[1] * self.weight);
-        let j = &self.jac;
-        for c in 0..7 {
-            out[self.unknown(c)] += j[0][c] * a + j[1][c] * b;
-        }
+        let (g0, g1) = (ie[0] * self.weight, ie[1] * self.weight);
+        let (a, b) = (self.frames[0], self.frames[1]);
+        let [ax, ay] = self.from_a;
+        let [bx, by] = self.from_b;
+        out[self.cell] += self.baseline[0] * g0 + self.baseline[1] * g1;
+        out[a] += g0;
+        out[a + 1] += g1;
+        out[a + 2] += -ay * g0 + ax * g1;
+        out[b] -= g0;
+        out[b + 1] -= g1;
+        out[b + 2] += by * g0 - bx * g1;
     }
 }
 
@@ -674,10 +706,13 @@ fn solve_level(
             continue;
         };
         for w in &p.windows {
+            let [ca, cb] = p.cameras;
             observations.push(Observation {
                 cell: cells[&w.cell],
                 frames: [sa, sb],
-                jac: design(p, w),
+                baseline: p.baseline_m,
+                from_a: [w.position[0] - ca[0], w.position[1] - ca[1]],
+                from_b: [w.position[0] - cb[0], w.position[1] - cb[1]],
                 info: w.info,
                 shift_m: w.shift_m,
                 weight: 1.0,
@@ -721,8 +756,19 @@ fn solve_level(
                 out[a] += d;
                 out[b] -= d;
             }
-            for o in &observations {
-                o.add_back(o.predict(v), out);
+            // Fixed chunks summed in order: the same sums whatever the threads do.
+            let parts: Vec<Vec<f64>> = observations
+                .par_chunks(1 << 16)
+                .map(|chunk| {
+                    let mut acc = vec![0.0; unknowns];
+                    for o in chunk {
+                        o.add_back(o.predict(v), &mut acc);
+                    }
+                    acc
+                })
+                .collect();
+            for part in &parts {
+                out.iter_mut().zip(part).for_each(|(o, s)| *o += s);
             }
         };
         let mut rhs = vec![0.0; unknowns];
@@ -748,7 +794,7 @@ fn solve_level(
             }
         }
         for o in &observations {
-            let col = |u: usize| [o.jac[0][u], o.jac[1][u]];
+            let col = |u: usize| o.column(u);
             diag[o.cell] += dot_info(&o.info, col(0), col(0)) * o.weight;
             for side in 0..2 {
                 let block = &mut blocks[(o.frames[side] - nc) / 3];
@@ -810,21 +856,6 @@ fn solve_level(
             (frame, Pose2::new(tx, ty, theta))
         })
         .collect()
-}
-
-/// The window's shift as a function of its cell's height change and its two frames'
-/// corrections, each a translation and a rotation about its camera: rows x and y,
-/// columns `[dz, t_x, t_y, θ of from, t_x, t_y, θ of to]`. `to`'s picture of a point
-/// is where `from`'s is, plus the parallax, plus `from`'s correction, less `to`'s.
-#[inline]
-fn design(p: &PairWindows, w: &Window) -> [[f64; 7]; 2] {
-    let [a, b] = p.cameras;
-    let (ax, ay) = (w.position[0] - a[0], w.position[1] - a[1]);
-    let (bx, by) = (w.position[0] - b[0], w.position[1] - b[1]);
-    [
-        [p.baseline_m[0], 1.0, 0.0, -ay, -1.0, 0.0, by],
-        [p.baseline_m[1], 0.0, 1.0, ax, 0.0, -1.0, -bx],
-    ]
 }
 
 /// The rigid misalignment of a pair's pictures about the pair's centre: columns
