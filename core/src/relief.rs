@@ -85,6 +85,36 @@ impl Relief {
         top * (1.0 - ty) + bottom * ty
     }
 
+    /// [`Relief::height_at`] at `(x0 + k dx, y)` for every `k` of `out`: one row of a
+    /// grid, its two rows of cells looked up once.
+    pub fn row_heights(&self, x0: f64, dx: f64, y: f64, out: &mut [f64]) {
+        let gy = -y / self.cell_m - 0.5 - self.q0 as f64;
+        let fy = gy.floor();
+        let (iy, ty) = (fy as i64, gy - fy);
+        let at = |i: i64, j: i64| -> f64 {
+            if i < 0 || j < 0 || i as usize >= self.width || j as usize >= self.height {
+                return 0.0;
+            }
+            let v = self.heights_m[j as usize * self.width + i as usize];
+            if v.is_finite() { v as f64 } else { 0.0 }
+        };
+        let step = dx / self.cell_m;
+        let g0 = x0 / self.cell_m - 0.5 - self.c0 as f64;
+        let mut cached = (i64::MIN, 0.0, 0.0);
+        for (k, o) in out.iter_mut().enumerate() {
+            let gx = g0 + k as f64 * step;
+            let fx = gx.floor();
+            let ix = fx as i64;
+            if ix != cached.0 {
+                let left = at(ix, iy) * (1.0 - ty) + at(ix, iy + 1) * ty;
+                let right = at(ix + 1, iy) * (1.0 - ty) + at(ix + 1, iy + 1) * ty;
+                cached = (ix, left, right);
+            }
+            let tx = gx - fx;
+            *o = cached.1 * (1.0 - tx) + cached.2 * tx;
+        }
+    }
+
     /// How many cells were estimated.
     pub fn estimated(&self) -> usize {
         self.heights_m.iter().filter(|h| h.is_finite()).count()
@@ -142,6 +172,12 @@ mod tests {
             "{mid}"
         );
         assert_eq!(r.height_at([5.0, 5.0]), 0.0);
+        let mut row = [0.0; 9];
+        r.row_heights(-0.03, 0.04, -0.07, &mut row);
+        for (k, h) in row.iter().enumerate() {
+            let direct = r.height_at([-0.03 + k as f64 * 0.04, -0.07]);
+            assert!((h - direct).abs() < 1e-9, "{k}: {h} {direct}");
+        }
         r.heights_m[1] = f32::NAN;
         assert!((r.height_at([0.15, -0.05])).abs() < 1e-12);
         assert_eq!(r.estimated(), 5);

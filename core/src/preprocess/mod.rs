@@ -374,6 +374,73 @@ mod tests {
     }
 
     #[test]
+    fn a_back_raised_everywhere_is_seen_as_a_camera_that_far_from_its_plane() {
+        let near = small_camera(Pose2::new(0.3, 0.1, 0.2));
+        let far = Camera {
+            ceiling_distance_m: 2.1,
+            ..near.clone()
+        };
+        let mut image = GrayImage::new(64, 48);
+        for v in 0..48 {
+            for u in 0..64 {
+                image.set(u, v, (u as f32 * 3.0 + v as f32 * 1.7) % 250.0);
+            }
+        }
+        let res = 0.02;
+        let world_from_camera = Pose2::new(3.0, -1.0, 0.7) * near.vehicle_from_camera;
+        let warp = |camera: &Camera, back: Option<Back<'_>>| {
+            let (mut value, mut valid) = (Vec::new(), Vec::new());
+            let table = ProjectionTable::new(camera, res * 4.0);
+            let within = footprint_rect(
+                &ProjectionTable::new(&near, res * 4.0),
+                &world_from_camera,
+                res,
+            );
+            warp_on_back_into(
+                &image,
+                &table,
+                &world_from_camera,
+                res,
+                Some(within),
+                back,
+                &mut value,
+                &mut valid,
+            );
+            (value, valid)
+        };
+        let mut relief =
+            crate::relief::Relief::covering(0.1, [-5.0, -5.0, 10.0, 5.0], 1 << 20).unwrap();
+        relief.heights_m.fill(0.0);
+        fn back(relief: &crate::relief::Relief) -> Option<Back<'_>> {
+            Some(Back {
+                relief,
+                ceiling_distance_m: 2.0,
+            })
+        }
+        // A back on the plane is the plane's warp (to the rounding of its arithmetic).
+        let close = |a: &(Vec<u16>, Vec<u8>), b: &(Vec<u16>, Vec<u8>)| {
+            let mut compared = 0;
+            for i in 0..a.0.len() {
+                if a.1[i] == 1 && b.1[i] == 1 {
+                    assert!((a.0[i] as i32 - b.0[i] as i32).abs() <= 256, "{i}");
+                    compared += 1;
+                }
+            }
+            let valid = |v: &[u8]| v.iter().filter(|&&x| x == 1).count();
+            let (na, nb) = (valid(&a.1), valid(&b.1));
+            assert!(
+                compared * 100 >= na.max(nb) * 98,
+                "{compared} of {na}, {nb}"
+            );
+            assert!(compared > 1000, "{compared}");
+        };
+        close(&warp(&near, back(&relief)), &warp(&near, None));
+        // 10 cm above it everywhere: what the plane's warp of a camera 2.1 m below sees.
+        relief.heights_m.fill(0.1);
+        close(&warp(&near, back(&relief)), &warp(&far, None));
+    }
+
+    #[test]
     fn warp_places_pixels_where_the_camera_model_says() {
         let camera = small_camera(Pose2::new(0.3, 0.1, 0.2));
         // An image whose value encodes its column: the warped value must match the

@@ -189,6 +189,16 @@ impl ProjectionTable {
         t
     }
 
+    /// The pixel of one ceiling point in camera axes (the closed form for pinhole
+    /// lenses, the table for fisheye); NaN when not imaged.
+    #[inline]
+    fn project_point(&self, x: f64, y: f64) -> [f32; 2] {
+        match &self.direct {
+            Some(d) => pinhole_at(d, &PinholeRow::new([x, y], [0.0, 0.0]), 0),
+            None => self.lookup(x, y),
+        }
+    }
+
     /// Interpolated pixel for a ceiling point in camera axes; NaN when not imaged.
     #[inline]
     fn lookup(&self, x: f64, y: f64) -> [f32; 2] {
@@ -393,6 +403,7 @@ pub fn warp_on_back_into(
     warm_rows(src, iw, table.source_rows);
     let mut us = vec![0.0f32; w];
     let mut vs = vec![0.0f32; w];
+    let mut heights: Vec<f64> = Vec::new();
     for row in 0..h {
         let row_start = [
             start[0] + d_row[0] * row as f64,
@@ -401,17 +412,22 @@ pub fn warp_on_back_into(
         match back {
             None => table.project_row(row_start, d_col, &mut us, &mut vs),
             Some(back) => {
-                let q = rect.q0 + row as i64;
+                // The camera sees the back above `p` where its ray crosses the plane,
+                // `h / (h + z)` of the way from the camera: in camera axes, the pixel's
+                // own position scaled by that.
+                let p0 = pixel_centre_in_world(rect.c0, rect.q0 + row as i64, resolution_m);
+                heights.resize(w, 0.0);
+                back.relief
+                    .row_heights(p0[0], resolution_m, p0[1], &mut heights);
+                let h = back.ceiling_distance_m;
                 for (col, (u, v)) in us.iter_mut().zip(vs.iter_mut()).enumerate() {
-                    let p = pixel_centre_in_world(rect.c0 + col as i64, q, resolution_m);
-                    let seen = crate::relief::seen_on_plane(
-                        back.relief,
-                        world_from_camera,
-                        back.ceiling_distance_m,
-                        p,
+                    let k = h / (h + heights[col]);
+                    let c = col as f64;
+                    let (x, y) = (
+                        (row_start[0] + c * d_col[0]) * k,
+                        (row_start[1] + c * d_col[1]) * k,
                     );
-                    let [x, y] = camera_from_world.transform(seen);
-                    [*u, *v] = table.lookup(x, y);
+                    [*u, *v] = table.project_point(x, y);
                 }
             }
         }
