@@ -51,6 +51,20 @@ fn relief_error(survey: &Survey, relief: &[Option<Relief>]) -> (f64, usize) {
         .iter()
         .map(|(e, t)| ((e - me) - (t - mt)).powi(2))
         .sum();
+    if std::env::var_os("TIMTAM_RELIEF_SURVEY").is_some() {
+        let (et, tt) = pairs.iter().fold((0.0, 0.0), |(a, b), (e, t)| {
+            (a + (e - me) * (t - mt), b + (t - mt) * (t - mt))
+        });
+        let k = et / tt;
+        let rest: f64 = pairs
+            .iter()
+            .map(|(e, t)| ((e - me) - k * (t - mt)).powi(2))
+            .sum();
+        println!(
+            "heights = {k:.3} x truth, {:.2} mm RMS beside that",
+            (rest / n).sqrt() * 1e3
+        );
+    }
     if std::env::var_os("TIMTAM_RELIEF_DEBUG").is_some() {
         println!(
             "estimated mean {:.2} mm, truth's {:.2} mm",
@@ -62,7 +76,8 @@ fn relief_error(survey: &Survey, relief: &[Option<Relief>]) -> (f64, usize) {
 }
 
 /// Prints the figures of a survey given by `TIMTAM_RELIEF_SURVEY` (for measuring by
-/// hand); passes without one.
+/// hand; `TIMTAM_RELIEF_PARAMS` names a parameters file, else the defaults with the
+/// relief on); passes without one.
 #[test]
 fn figures_of_a_given_survey() {
     let Some(root) = std::env::var_os("TIMTAM_RELIEF_SURVEY") else {
@@ -72,8 +87,12 @@ fn figures_of_a_given_survey() {
     let mut plane = Params::default();
     plane.relief.estimate = false;
     let flat = poses(&survey, &plane);
+    let params = match std::env::var_os("TIMTAM_RELIEF_PARAMS") {
+        Some(path) => Params::load(std::path::Path::new(&path)).expect("parameters"),
+        None => with_relief(),
+    };
     let t = std::time::Instant::now();
-    let rough = poses(&survey, &with_relief());
+    let rough = poses(&survey, &params);
     let (rms, cells) = relief_error(&survey, &rough.relief);
     println!(
         "plane: {}\nrelief: {} ({:.1} s)\nrelief {:.2} mm RMS from the truth over {cells} cells ({:.1} mm RMS height)",
@@ -121,14 +140,14 @@ fn a_rock_back_s_relief_is_estimated_straightens_the_map_and_is_written_with_it(
         rough_error.describe(),
         rms * 1e3
     );
-    // The back's 5 cm is found, to a sixth of it (9 mm on this procedural ceiling, 3.5 mm
-    // under a 3 cm rock back on a photographed one), wherever frames overlap.
+    // The back's 5 cm is found to within 8 mm on this procedural ceiling (3.3 mm under a
+    // 3 cm rock back on a photographed one), wherever frames overlap.
     assert!(cells > 5_000, "{cells}");
-    assert!(rms < 0.012, "{rms}");
+    assert!(rms < 0.010, "{rms}");
     assert!((35.0..65.0).contains(&height), "{height}");
     // The plane bends the map; the relief straightens it.
     assert!(
-        rough_error.rms < 0.6 * plane_error.rms,
+        rough_error.rms < 0.2 * plane_error.rms,
         "{rough_error:?} against {plane_error:?}"
     );
 
@@ -176,28 +195,16 @@ fn a_rock_back_s_relief_is_estimated_straightens_the_map_and_is_written_with_it(
 }
 
 #[test]
-fn a_flat_back_s_relief_is_zero_within_its_noise_and_costs_the_map_nothing() {
+fn a_flat_back_is_found_flat_and_keeps_the_map_on_the_plane() {
     let (_dir, survey) = simulated(0.0, 0.0);
     let plane = poses(&survey, &Params::default());
     let rough = poses(&survey, &with_relief());
-    let plane_error = reference_pose_error(&survey, &plane).unwrap();
-    let rough_error = reference_pose_error(&survey, &rough).unwrap();
     let summary = rough.relief_summary.as_ref().unwrap();
-    println!(
-        "plane {}, relief {}; relief {:.2} mm RMS about {:.2} mm over {} cells",
-        plane_error.describe(),
-        rough_error.describe(),
-        summary.rms_mm,
-        summary.mean_mm,
-        summary.cells
-    );
-    assert!(summary.cells > 5_000, "{summary:?}");
-    assert!(
-        summary.rms_mm < 7.0 && summary.mean_mm.abs() < 5.0,
-        "{summary:?}"
-    );
-    assert!(
-        rough_error.rms < plane_error.rms + 0.000_5,
-        "{rough_error:?} against {plane_error:?}"
-    );
+    println!("{summary:?}");
+    // Every level's heights are the plane within their noise: the plane stands, and
+    // the map is the plane's, pose for pose.
+    assert_eq!(summary.plane_levels, survey.levels().len(), "{summary:?}");
+    assert_eq!(summary.cells, 0);
+    assert!(rough.relief.iter().all(Option::is_none));
+    assert_eq!(rough.world_from_vehicle, plane.world_from_vehicle);
 }

@@ -153,6 +153,8 @@ pub struct ReliefSummary {
     pub pairs: usize,
     pub windows: usize,
     pub seconds: f64,
+    /// Levels whose back is the plane within the estimate's noise, kept on the plane.
+    pub plane_levels: usize,
 }
 
 impl<'a> From<&'a ReferencePoses> for crate::mosaic::FramePoses<'a> {

@@ -122,7 +122,7 @@ pub fn solve_poses(
             &resolve,
             cancel,
         );
-        if !estimate.edges.is_empty() {
+        if estimate.levels.iter().any(Option::is_some) {
             poses = solve_with(&anchors, &merged(&estimate.edges));
         }
         let heights: Vec<f64> = estimate
@@ -152,6 +152,7 @@ pub fn solve_poses(
             pairs: estimate.edges.len(),
             windows: estimate.windows,
             seconds: estimate.seconds,
+            plane_levels: estimate.plane_levels,
         });
         poses.relief = estimate.levels;
     }

@@ -21,7 +21,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 /// The rounds' pixel sizes, as multiples of the finest (1 cm), and their cells, as
 /// multiples of `relief.cell_m`: the coarse rounds take parallax of decimetres within a
 /// window's reach on a coarse grid, the fine one the detail.
-const ROUNDS: [(f64, f64); 2] = [(4.0, 4.0), (2.0, 1.0)];
+const ROUNDS: [(f64, f64); 3] = [(4.0, 4.0), (2.0, 2.0), (2.0, 1.0)];
+/// The part of each frame compared (forward, left), metres: a pinhole frame's
+/// footprint, the middle of a fisheye's (whose far field sees the back at grazing
+/// angles through few pixels, at the cost of most of the work).
+const WINDOW_M: [f64; 2] = [6.0, 4.5];
 /// The finest round's pixel, metres.
 const FINEST_PX_M: f64 = 0.01;
 /// The most cells a level's grid may have (a 10 cm grid over 4 km²).
@@ -36,7 +40,7 @@ const HUBER_K: f64 = 2.0;
 const PRIOR_SIGMA_M: f64 = 0.3;
 /// Sigma of the height difference between neighbouring cells, metres per cell: the
 /// back is continuous where it is not broken, and the Huber loss lets it break.
-const SMOOTH_SIGMA_M: f64 = 0.02;
+const SMOOTH_SIGMA_M: f64 = 0.05;
 /// The windows overlap and their errors are correlated: each pair's rigid sigmas are
 /// the least-squares ones times this.
 const PAIR_SIGMA_INFLATION: f64 = 3.0;
@@ -156,7 +160,19 @@ pub struct ReliefEstimate {
     /// Windows compared in the last round.
     pub windows: usize,
     pub seconds: f64,
+    /// Levels whose relief is the plane within its noise (deviation below
+    /// [`PLANE_WITHIN_M`]): their heights are dropped and their edges left to the
+    /// registrations on the plane.
+    pub plane_levels: usize,
 }
+
+/// A level whose estimated heights deviate less than this (metres, robustly: see
+/// [`robust_deviation_m`]) is the plane
+/// within the estimate's noise: on a flat back the heights are 1.5 mm of noise under
+/// photographed ceilings and 4–5 mm under the simulator's procedural one (whose cables
+/// and lamp move with the camera), and there the registrations on the plane are more
+/// exact than the pairs' poses on it.
+pub const PLANE_WITHIN_M: f64 = 0.006;
 
 /// One window's measured shift of a pair: frame `to`'s picture of the cell is at the
 /// cell plus `shift_m` in frame `from`'s (world metres), with its information matrix.
@@ -167,6 +183,9 @@ struct Window {
     shift_m: [f64; 2],
     /// `[xx, xy, yy]`, 1/m².
     info: [f64; 3],
+    /// The shift per metre of height here: the cameras' baseline over their distance
+    /// `h + z0` to the back so far.
+    baseline: [f64; 2],
 }
 
 /// A pair's windows and what the parallax of its cameras is per metre of height.
@@ -175,8 +194,6 @@ struct PairWindows {
     centre: [f64; 2],
     /// The two cameras' positions, world.
     cameras: [[f64; 2]; 2],
-    /// `c_to - c_from` (world metres) over `h + z0`: the shift per metre of height.
-    baseline_m: [f64; 2],
     windows: Vec<Window>,
 }
 
@@ -300,9 +317,52 @@ pub fn estimate(
         }
         poses = resolve(&out.edges);
     }
+    for (level, slot) in reliefs.iter_mut().enumerate() {
+        let deviation = slot.as_ref().map_or(0.0, robust_deviation_m);
+        if slot.is_some() && deviation < PLANE_WITHIN_M {
+            *slot = None;
+            out.plane_levels += 1;
+            out.edges.retain(|e| level_of[e.pair.from] != level);
+        }
+    }
     out.levels = reliefs;
     out.seconds = start.elapsed().as_secs_f64();
     out
+}
+
+/// The robust deviation of a relief's estimated heights, metres: 1.4826 times their
+/// median distance from their median (the standard deviation where they are normal;
+/// the few cells a featureless patch leaves wild do not count).
+pub fn robust_deviation_m(relief: &Relief) -> f64 {
+    let mut heights: Vec<f64> = relief
+        .heights_m
+        .iter()
+        .filter(|z| z.is_finite())
+        .map(|&z| z as f64)
+        .collect();
+    if heights.is_empty() {
+        return 0.0;
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let m = median(&mut heights);
+    let mut spread: Vec<f64> = heights.iter().map(|z| (z - m).abs()).collect();
+    1.4826 * median(&mut spread)
+}
+
+/// The standard deviation of a relief's estimated heights about their mean, metres.
+pub fn deviation_m(relief: &Relief) -> f64 {
+    let heights: Vec<f64> = relief
+        .heights_m
+        .iter()
+        .filter(|z| z.is_finite())
+        .map(|&z| z as f64)
+        .collect();
+    let n = heights.len().max(1) as f64;
+    let mean = heights.iter().sum::<f64>() / n;
+    (heights.iter().map(|z| (z - mean).powi(2)).sum::<f64>() / n).sqrt()
 }
 
 /// A grid's world box `[x_min, y_min, x_max, y_max]`.
@@ -365,7 +425,7 @@ fn prepare_frames(
         .manifest
         .cameras
         .iter()
-        .map(|c| ProjectionTable::new(c, px_m * 4.0))
+        .map(|c| ProjectionTable::new(c, px_m * 4.0).cropped(WINDOW_M[0], WINDOW_M[1]))
         .collect();
     // The patch-normalisation window, in metres as the mosaic's.
     let l_patch = {
@@ -463,6 +523,10 @@ fn measure_pair(
                         -info[1] / (px_m * px_m),
                         info[2] / (px_m * px_m),
                     ],
+                    baseline: {
+                        let depth = h + relief.height_at(position);
+                        [(cb.x - ca.x) / depth, (cb.y - ca.y) / depth]
+                    },
                 });
                 sx += position[0];
                 sy += position[1];
@@ -475,12 +539,10 @@ fn measure_pair(
     } else {
         [ca.x, ca.y]
     };
-    let z0 = relief.height_at(centre);
     PairWindows {
         pair_index,
         centre,
         cameras: [[ca.x, ca.y], [cb.x, cb.y]],
-        baseline_m: [(cb.x - ca.x) / (h + z0), (cb.y - ca.y) / (h + z0)],
         windows,
     }
 }
@@ -710,7 +772,7 @@ fn solve_level(
             observations.push(Observation {
                 cell: cells[&w.cell],
                 frames: [sa, sb],
-                baseline: p.baseline_m,
+                baseline: w.baseline,
                 from_a: [w.position[0] - ca[0], w.position[1] - ca[1]],
                 from_b: [w.position[0] - cb[0], w.position[1] - cb[1]],
                 info: w.info,
