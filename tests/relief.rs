@@ -192,6 +192,8 @@ fn a_rock_back_s_relief_is_estimated_straightens_the_map_and_is_written_with_it(
             assert!((a - b).abs() <= 0.000_051, "{a} {b}");
         }
     }
+    let folder = layer.file.split('/').next().unwrap();
+    check_relief_geotiff(&map, &read, folder);
 }
 
 #[test]
@@ -207,4 +209,74 @@ fn a_flat_back_is_found_flat_and_keeps_the_map_on_the_plane() {
     assert_eq!(summary.cells, 0);
     assert!(rough.relief.iter().all(Option::is_none));
     assert_eq!(rough.world_from_vehicle, plane.world_from_vehicle);
+}
+
+/// What GDAL (through rasterio) reads of a float GeoTIFF: its type, nodata, placement
+/// and the values where it has data; `None` without rasterio.
+fn rasterio_reads_relief(tif: &std::path::Path) -> Option<serde_json::Value> {
+    let script = r#"
+import json, sys
+try:
+    import rasterio
+    import numpy as np
+except ImportError:
+    print("MISSING")
+    sys.exit(0)
+with rasterio.open(sys.argv[1]) as d:
+    band = d.read(1)
+    t = d.transform
+    data = band[band != d.nodata]
+    print(json.dumps({
+        "dtype": d.dtypes[0], "nodata": d.nodata, "width": d.width, "height": d.height,
+        "x0": t.c, "y0": t.f, "a": t.a, "e": t.e,
+        "count": int(data.size), "sum": float(data.astype(np.float64).sum()),
+    }))
+"#;
+    let out = std::process::Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .arg(tif)
+        .output()
+        .ok()?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    if text.trim() == "MISSING" || !out.status.success() {
+        return None;
+    }
+    serde_json::from_str(text.trim()).ok()
+}
+
+/// `export-geotiff` writes the relief as float32 metres that GDAL places and reads as
+/// the map holds them.
+fn check_relief_geotiff(map: &timtam_core::map::Map, relief: &Relief, level: &str) {
+    let out = tempfile::tempdir().unwrap();
+    let written =
+        timtam_core::export::geotiff::write_map(map, out.path(), None, &|_, _| {}).unwrap();
+    let tif = out.path().join(level).join("relief.tif");
+    assert!(written.contains(&tif), "{written:?}");
+    let Some(gdal) = rasterio_reads_relief(&tif) else {
+        assert!(
+            std::env::var("CI").map_or(true, |v| v != "true"),
+            "rasterio (GDAL) is not installed: CI must run the GeoTIFF check"
+        );
+        println!("skipped the relief GeoTIFF check: rasterio is not installed");
+        return;
+    };
+    assert_eq!(gdal["dtype"], "float32", "{gdal}");
+    assert_eq!(gdal["nodata"].as_f64(), Some(-9999.0), "{gdal}");
+    assert_eq!(gdal["width"].as_u64(), Some(relief.width as u64));
+    assert_eq!(gdal["height"].as_u64(), Some(relief.height as u64));
+    let (x0, y0) = relief.origin();
+    assert!((gdal["x0"].as_f64().unwrap() - x0).abs() < 1e-9, "{gdal}");
+    assert!((gdal["y0"].as_f64().unwrap() - y0).abs() < 1e-9, "{gdal}");
+    assert!((gdal["a"].as_f64().unwrap() - relief.cell_m).abs() < 1e-12);
+    assert!((gdal["e"].as_f64().unwrap() + relief.cell_m).abs() < 1e-12);
+    let finite: Vec<f64> = relief
+        .heights_m
+        .iter()
+        .filter(|z| z.is_finite())
+        .map(|&z| z as f64)
+        .collect();
+    assert_eq!(gdal["count"].as_u64(), Some(finite.len() as u64));
+    let sum: f64 = finite.iter().sum();
+    assert!((gdal["sum"].as_f64().unwrap() - sum).abs() < 1e-3 * finite.len() as f64 * 1e-3);
 }

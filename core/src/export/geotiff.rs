@@ -1,5 +1,5 @@
-//! GeoTIFF layers for GIS: a map level's mosaic (8-bit) and weight (16-bit) as
-//! georeferenced TIFFs in the mine's local engineering CRS (metres, north up), with
+//! GeoTIFF layers for GIS: a map level's mosaic (8-bit) and weight (16-bit), and its
+//! relief where it has one (float32 metres, `relief.tif`), as georeferenced TIFFs in the mine's local engineering CRS (metres, north up), with
 //! nodata 0 and the validity as the internal mask GDAL reads. Written row by row from
 //! the map's PNG layers (the whole level is never in memory), deflate-compressed in
 //! strips; classic TIFF, so a layer's compressed data must stay under 4 GiB.
@@ -99,6 +99,21 @@ pub fn write_map(
         let rows = &|n: u64| progress(done + n, total);
         written.extend(write_level(&pngs, &dir, rows)?);
         done += 2 * u64::from(level.height);
+        if let Some(relief) = map.read_relief(level)? {
+            let (x_min, y_max) = relief.origin();
+            let place = LevelPngs {
+                resolution_m: relief.cell_m,
+                x_min,
+                y_max,
+                ..pngs
+            };
+            let tif = dir.join("relief.tif");
+            write_relief(&relief, &place, &tif)?;
+            if place.grid.is_some() {
+                crate::io::write_atomic(&tif.with_extension("tfw"), place.world_file().as_bytes())?;
+            }
+            written.push(tif);
+        }
     }
     Ok(written)
 }
@@ -267,7 +282,7 @@ fn write_layer(
         ));
     }
     let bits = 8 * bytes_per_sample as u16;
-    let image = image_ifd(level, w, h, bits, &image_strips);
+    let image = image_ifd(level, w, h, bits, &image_strips, Samples::Unsigned);
     let mask = mask_ifd(w, h, &mask_strips);
     // IFDs on a word boundary.
     if offset % 2 == 1 {
@@ -287,6 +302,43 @@ fn write_layer(
     drop(file);
     std::fs::rename(&tmp, path).map_err(io)?;
     Ok(h)
+}
+
+/// Writes a level's relief as a float32 GeoTIFF of heights in metres (nodata
+/// [`RELIEF_NODATA`] where not estimated), placed by `place` (its resolution the
+/// relief's cell), atomically.
+pub fn write_relief(relief: &crate::relief::Relief, place: &LevelPngs, path: &Path) -> Result<()> {
+    let (w, h) = (relief.width as u32, relief.height as u32);
+    let mut bytes: Vec<u8> = b"II*\0\0\0\0\0".to_vec();
+    let mut strips = Vec::new();
+    for first in (0..h).step_by(ROWS_PER_STRIP as usize) {
+        let rows = ROWS_PER_STRIP.min(h - first);
+        let mut strip = Vec::with_capacity((w * rows) as usize * 4);
+        for row in first..first + rows {
+            let at = row as usize * relief.width;
+            for &z in &relief.heights_m[at..at + relief.width] {
+                let v = if z.is_finite() { z } else { RELIEF_NODATA };
+                strip.extend_from_slice(&v.to_le_bytes());
+            }
+        }
+        let compressed = miniz_oxide::deflate::compress_to_vec_zlib(&strip, 6);
+        strips.push((bytes.len() as u64, compressed.len() as u32));
+        bytes.extend_from_slice(&compressed);
+    }
+    if bytes.len() % 2 == 1 {
+        bytes.push(0);
+    }
+    if bytes.len() as u64 > u64::from(u32::MAX) / 2 {
+        return Err(FormatError::invalid(
+            Location::file(path),
+            "the relief is too large for a classic TIFF",
+        ));
+    }
+    let at = bytes.len() as u32;
+    let ifd = image_ifd(place, w, h, 32, &strips, Samples::Float);
+    bytes.extend_from_slice(&ifd.encode(at, None));
+    bytes[4..8].copy_from_slice(&at.to_le_bytes());
+    crate::io::write_atomic(path, &bytes)
 }
 
 /// A TIFF field's values.
@@ -363,7 +415,25 @@ fn strip_fields(strips: &[(u64, u32)]) -> [(u16, Values); 2] {
     ]
 }
 
-fn image_ifd(level: &LevelPngs, w: u32, h: u32, bits: u16, strips: &[(u64, u32)]) -> Ifd {
+/// How a layer's samples are stored: unsigned integers with nodata 0, or IEEE floats
+/// with nodata [`RELIEF_NODATA`].
+#[derive(Clone, Copy, PartialEq)]
+enum Samples {
+    Unsigned,
+    Float,
+}
+
+/// The relief layer's nodata (cells not estimated), metres.
+pub const RELIEF_NODATA: f32 = -9999.0;
+
+fn image_ifd(
+    level: &LevelPngs,
+    w: u32,
+    h: u32,
+    bits: u16,
+    strips: &[(u64, u32)],
+    samples: Samples,
+) -> Ifd {
     let [offsets, counts] = strip_fields(strips);
     let citation = format!(
         "{}|",
@@ -430,13 +500,22 @@ fn image_ifd(level: &LevelPngs, w: u32, h: u32, bits: u16, strips: &[(u64, u32)]
         (278, Values::Long(vec![ROWS_PER_STRIP])),
         counts,
         (284, Values::Short(vec![1])),
-        (339, Values::Short(vec![1])),
+        (
+            339,
+            Values::Short(vec![if samples == Samples::Float { 3 } else { 1 }]),
+        ),
     ];
     fields.extend(placement);
     fields.extend([
         (34735, Values::Short(keys)),
         (34737, Values::Ascii(citation)),
-        (42113, Values::Ascii("0".into())),
+        (
+            42113,
+            Values::Ascii(match samples {
+                Samples::Unsigned => "0".into(),
+                Samples::Float => format!("{RELIEF_NODATA}"),
+            }),
+        ),
     ]);
     Ifd(fields)
 }
