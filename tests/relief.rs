@@ -194,6 +194,38 @@ fn a_rock_back_s_relief_is_estimated_straightens_the_map_and_is_written_with_it(
     }
     let folder = layer.file.split('/').next().unwrap();
     check_relief_geotiff(&map, &read, folder);
+
+    // The queries are placed again on the back: nearer the truth than on the plane.
+    let on_back = timtam_core::refine::RefineMap::from_map(&map).unwrap();
+    let mut on_plane = timtam_core::refine::RefineMap::from_map(&map).unwrap();
+    on_plane.levels.iter_mut().for_each(|l| l.relief = None);
+    let median = |rmap: &timtam_core::refine::RefineMap| {
+        let noise = timtam_core::evaluate::CoarseNoise::default();
+        let (results, _) = timtam_core::pipeline::refine_queries(
+            &survey,
+            rmap,
+            &with_relief(),
+            &timtam_core::pipeline::CoarseSource::Survey(&noise, Default::default()),
+            &|_, _| {},
+            &AtomicBool::new(false),
+        )
+        .unwrap();
+        let mut errors: Vec<f64> = results
+            .iter()
+            .filter(|r| r.applied)
+            .filter_map(|r| Some(r.final_pose.distance(&r.gt?)))
+            .collect();
+        errors.sort_by(f64::total_cmp);
+        assert!(errors.len() >= 8, "{}", errors.len());
+        errors[errors.len() / 2]
+    };
+    let (back, plane) = (median(&on_back), median(&on_plane));
+    println!(
+        "queries' median: {:.1} mm on the back, {:.1} mm on the plane",
+        back * 1e3,
+        plane * 1e3
+    );
+    assert!(back < 0.8 * plane && back < 0.005, "{back} against {plane}");
 }
 
 #[test]

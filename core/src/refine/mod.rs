@@ -8,6 +8,7 @@
 //! full resolution and the winner is refined to sub-pixel accuracy by parabola fits
 //! ([`refine`]). [`SearchOptions::exhaustive`] scores every candidate at full resolution.
 
+mod back;
 mod confidence;
 mod query;
 mod rotate;
@@ -71,6 +72,9 @@ pub struct RefineLevel {
     pub layers: crate::map::LevelLayers,
     /// The model the calibrated confidence reads (the map's gate, or the shipped one).
     pub model: crate::gate::ConfidenceModel,
+    /// The back's relief the mosaic was projected onto, where the map has one: each
+    /// refined query is placed again on it ([`back`]).
+    pub relief: Option<std::sync::Arc<crate::relief::Relief>>,
     /// Coarser copies (factors 2, 4, 8), built on first use.
     pyramid: std::sync::OnceLock<Vec<Coarse>>,
     /// `W` where `V`, else 0, at full resolution, built on first use.
@@ -274,12 +278,14 @@ impl RefineMap {
         let mut resolution_m = map.manifest.params.mosaic.resolution_m;
         for level in &map.manifest.levels {
             resolution_m = level.resolution_m;
-            levels.push(RefineLevel::new(
+            let mut refine_level = RefineLevel::new(
                 level.level.clone(),
                 (level.x_min / level.resolution_m).round() as i64,
                 (-level.y_max / level.resolution_m).round() as i64,
                 map.read_layers(level)?,
-            ));
+            );
+            refine_level.relief = map.read_relief(level)?.map(std::sync::Arc::new);
+            levels.push(refine_level);
         }
         Ok(RefineMap {
             resolution_m,
@@ -309,7 +315,7 @@ impl RefineMap {
         for mosaic in built.levels.iter_mut().filter(|m| m.frames_added > 0) {
             let b = mosaic.bounds;
             let (m, v, w) = mosaic.read_rect(b)?;
-            levels.push(RefineLevel::new(
+            let mut level = RefineLevel::new(
                 mosaic.level.clone(),
                 b.c0,
                 b.q0,
@@ -320,7 +326,9 @@ impl RefineMap {
                     v: v.iter().map(|&x| (x != 0) as u8).collect(),
                     w,
                 },
-            ));
+            );
+            level.relief = mosaic.relief.clone();
+            levels.push(level);
         }
         Ok(RefineMap {
             resolution_m,
@@ -385,6 +393,7 @@ impl RefineLevel {
             q0,
             layers,
             model: crate::gate::ConfidenceModel::SHIPPED,
+            relief: None,
             pyramid: std::sync::OnceLock::new(),
             weights: std::sync::OnceLock::new(),
         }
@@ -652,11 +661,23 @@ pub fn refine(
         second_look = true;
     }
     let (best, fit, features, confidence) = outcome;
-    let refined = Pose2::new(
+    let on_plane = Pose2::new(
         coarse.x + fit.dx * r,
         coarse.y - fit.dy * r,
         wrap_angle(coarse.theta + fit.heading_offset_rad + fit.heading_fraction_rad),
     );
+    // Where the map knows the back's relief, the query's own parallax is taken out.
+    let refined = back::on_back(
+        level,
+        r,
+        image,
+        camera,
+        on_plane,
+        [params.query_width_m, params.query_height_m],
+        mosaic.l_patch,
+        params.gamma_q,
+    )
+    .unwrap_or(on_plane);
     let applied = confidence >= params.threshold;
     Refinement {
         coarse,

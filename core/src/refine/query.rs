@@ -181,7 +181,11 @@ thread_local! {
 
 /// The camera's ceiling-to-pixel table with nodes every `step_m`, cropped to the
 /// matching window, from a small per-thread cache.
-fn cached_table(camera: &Camera, step_m: f64, window_m: [f64; 2]) -> Rc<ProjectionTable> {
+pub(super) fn cached_table(
+    camera: &Camera,
+    step_m: f64,
+    window_m: [f64; 2],
+) -> Rc<ProjectionTable> {
     TABLES.with(|cell| {
         let mut tables = cell.borrow_mut();
         if let Some((.., t)) = tables
