@@ -175,6 +175,27 @@ fn each_layer_renders_with_its_legend() {
 }
 
 #[test]
+fn the_relief_layer_shows_the_back_in_millimetres_with_its_legend() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut studio = Studio::new(Some(dir.path().to_path_buf()));
+    studio.open(&sample());
+    // The relief needs the registrations it is estimated with.
+    studio.project.editable.params.relief.estimate = true;
+    studio.reset_params_editor();
+    let mut h = harness(studio);
+    settle(&mut h);
+    let level = h.state().level;
+    assert!(
+        h.state().map.levels[level].relief.is_some(),
+        "the shown level has its relief"
+    );
+    h.get_by_label("Relief of the back").click();
+    h.run_steps(4);
+    assert!(h.state().layers.relief.visible);
+    picture(&mut h, "studio-relief", Region::Canvas);
+}
+
+#[test]
 fn the_rssi_overlay_colours_nodes_by_probability() {
     let dir = tempfile::tempdir().unwrap();
     let mut h = opened(dir.path());

@@ -48,6 +48,10 @@ pub struct LayerSettings {
     pub styles: [LayerStyle; 3],
     /// Weight mapped to the colour map's ends.
     pub weight_range: (f32, f32),
+    /// The back's relief, where the map has one (spec §4.3.1).
+    pub relief: LayerStyle,
+    /// Height (millimetres, either way) mapped to the diverging map's ends.
+    pub relief_range_mm: f32,
 }
 
 impl Default for LayerSettings {
@@ -68,6 +72,11 @@ impl Default for LayerSettings {
                 },
             ],
             weight_range: (0.0, 8.0),
+            relief: LayerStyle {
+                visible: false,
+                opacity: 0.8,
+            },
+            relief_range_mm: 30.0,
         }
     }
 }
@@ -104,6 +113,10 @@ pub struct DisplayLevel {
     pub resolution_m: f64,
     pub tile_px: u32,
     pub tiles: BTreeMap<(i64, i64), DisplayTile>,
+    /// The back's relief the mosaic was projected onto, where the build estimated it.
+    pub relief: Option<std::sync::Arc<timtam_core::relief::Relief>>,
+    /// Its texture, and the range (millimetres) it was made for.
+    relief_texture: Option<(f32, TextureHandle)>,
 }
 
 impl DisplayLevel {
@@ -149,6 +162,54 @@ impl DisplayLevel {
         let tile = self.tiles.get(&key)?;
         let i = (q.rem_euclid(tp) * tp + c.rem_euclid(tp)) as usize;
         Some((*tile.m.get(i)?, *tile.v.get(i)? != 0, *tile.w.get(i)?))
+    }
+
+    /// The relief's height under a world point, millimetres, where it was estimated.
+    pub fn relief_mm(&self, x: f64, y: f64) -> Option<f64> {
+        let relief = self.relief.as_deref()?;
+        let (i, j) = relief.cell_at([x, y])?;
+        let z = *relief.heights_m.get(j * relief.width + i)?;
+        z.is_finite().then(|| relief.height_at([x, y]) * 1e3)
+    }
+
+    /// The relief's texture for heights of ±`range_mm` (made now if missing or made for
+    /// another range) and the world rectangle `[x0, y_top, x1, y_bottom]` it covers.
+    pub fn relief_texture(
+        &mut self,
+        ctx: &egui::Context,
+        range_mm: f32,
+    ) -> Option<(TextureHandle, [f64; 4])> {
+        let relief = self.relief.clone()?;
+        let stale = self
+            .relief_texture
+            .as_ref()
+            .is_none_or(|(made_for, _)| *made_for != range_mm);
+        if stale {
+            let span = (range_mm.max(0.1) / 1e3) as f64;
+            let pixels = relief
+                .heights_m
+                .iter()
+                .map(|&z| {
+                    if z.is_finite() {
+                        let [r, g, b] = timtam_core::colormap::diverging(z as f64 / span);
+                        Color32::from_rgb(r, g, b)
+                    } else {
+                        Color32::TRANSPARENT
+                    }
+                })
+                .collect();
+            let image = ColorImage::new([relief.width, relief.height], pixels);
+            let texture = ctx.load_texture("relief", image, TextureOptions::LINEAR);
+            self.relief_texture = Some((range_mm, texture));
+        }
+        let (x0, y_top) = relief.origin();
+        let rect = [
+            x0,
+            y_top,
+            x0 + relief.width as f64 * relief.cell_m,
+            y_top - relief.height as f64 * relief.cell_m,
+        ];
+        self.relief_texture.as_ref().map(|(_, t)| (t.clone(), rect))
     }
 
     /// The texture of a tile's layer, made now if missing or stale.
@@ -249,6 +310,8 @@ impl DisplayMap {
                     resolution_m,
                     tile_px,
                     tiles: BTreeMap::new(),
+                    relief: None,
+                    relief_texture: None,
                 })
                 .collect(),
             frames_done: 0,

@@ -581,6 +581,14 @@ impl Studio {
                 } => {
                     if let Some(mut b) = self.building.take() {
                         b.frames_done = frames_done;
+                        // The back's relief each level's mosaic was projected onto.
+                        for level in b.levels.iter_mut() {
+                            level.relief = map
+                                .levels
+                                .iter()
+                                .find(|l| l.level == level.level)
+                                .and_then(|l| l.relief.clone());
+                        }
                         if self.map.levels.is_empty() || self.refit_after_preview {
                             let w = b.max_weight().max(1);
                             self.layers.weight_range = (0.0, w as f32);

@@ -77,6 +77,14 @@ pub(super) fn draw_furniture(
         if let Some((m, v, wt)) = values {
             text.push_str(&format!("   M {m}  V {}  W {wt}", v as u8));
         }
+        if let Some(z) = studio
+            .shown_map()
+            .levels
+            .get(level)
+            .and_then(|l| l.relief_mm(w[0], w[1]))
+        {
+            text.push_str(&format!("   relief {z:+.1} mm"));
+        }
         let pos = rect.right_bottom() + vec2(-12.0, -12.0);
         let galley_rect = painter.text(
             pos,
@@ -119,6 +127,23 @@ pub(super) fn draw_furniture(
             &format!("W {lo:.0}"),
             &format!("W {hi:.0}"),
             "weight",
+        );
+        y += 170.0;
+    }
+    let relief_shown = studio.layers.relief.visible
+        && studio
+            .map
+            .levels
+            .get(studio.level)
+            .is_some_and(|l| l.relief.is_some());
+    if relief_shown {
+        let range = studio.layers.relief_range_mm;
+        diverging_bar(
+            painter,
+            pos2(rect.right() - 40.0, y),
+            &format!("-{range:.0} mm"),
+            &format!("+{range:.0} mm"),
+            "relief",
         );
         y += 170.0;
     }
@@ -190,6 +215,26 @@ fn swatches(
 }
 
 fn colour_bar(painter: &egui::Painter, top: Pos2, low: &str, high: &str, title: &str) {
+    bar_of(painter, top, low, high, title, &|t| viridis32(t as f64));
+}
+
+/// A colour bar of the diverging map (blue below 0, white, red above).
+fn diverging_bar(painter: &egui::Painter, top: Pos2, low: &str, high: &str, title: &str) {
+    bar_of(painter, top, low, high, title, &|t| {
+        let [r, g, b] = timtam_core::colormap::diverging(2.0 * t as f64 - 1.0);
+        egui::Color32::from_rgb(r, g, b)
+    });
+}
+
+/// A vertical colour bar of `colour(t)`, `t` from 0 (bottom, `low`) to 1 (top, `high`).
+fn bar_of(
+    painter: &egui::Painter,
+    top: Pos2,
+    low: &str,
+    high: &str,
+    title: &str,
+    colour: &dyn Fn(f32) -> egui::Color32,
+) {
     let h = 120.0;
     let w = 14.0;
     painter.rect_filled(
@@ -204,7 +249,7 @@ fn colour_bar(painter: &egui::Painter, top: Pos2, low: &str, high: &str, title: 
             top + vec2(0.0, h * (1.0 - t0) - h / steps as f32),
             vec2(w, h / steps as f32 + 0.5),
         );
-        painter.rect_filled(r, 0.0, viridis32((t0 + 0.5 / steps as f32) as f64));
+        painter.rect_filled(r, 0.0, colour(t0 + 0.5 / steps as f32));
     }
     painter.text(
         top + vec2(-6.0, 0.0),

@@ -65,6 +65,23 @@ pub(super) fn draw_layers(
             }
         }
     }
+    // The back's relief over the mosaic, where the map has one.
+    if layers.relief.visible
+        && layers.relief.opacity > 0.0
+        && let Some((texture, [x0, y_top, x1, y_bottom])) =
+            level.relief_texture(ctx, layers.relief_range_mm)
+    {
+        let screen = Rect::from_min_max(
+            view.screen_from_world(rect, [x0, y_top]),
+            view.screen_from_world(rect, [x1, y_bottom]),
+        );
+        painter.image(
+            texture.id(),
+            screen,
+            Rect::from_min_max(pos2(0.0, 0.0), pos2(1.0, 1.0)),
+            Color32::WHITE.gamma_multiply(layers.relief.opacity),
+        );
+    }
 }
 
 pub(super) fn viridis32(t: f64) -> Color32 {

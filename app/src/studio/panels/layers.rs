@@ -38,6 +38,27 @@ pub(super) fn layers_tab_ui(studio: &mut Studio, ui: &mut egui::Ui) {
         ui.add(egui::DragValue::new(hi).range(*lo..=65535.0).speed(0.2))
             .labelled_by(to.id);
     });
+    let has_relief = studio
+        .map
+        .levels
+        .get(studio.level)
+        .is_some_and(|l| l.relief.is_some());
+    if has_relief {
+        ui.horizontal(|ui| {
+            let style = &mut studio.layers.relief;
+            ui.checkbox(&mut style.visible, "Relief of the back");
+            ui.add(egui::Slider::new(&mut style.opacity, 0.0..=1.0).text("opacity"));
+        });
+        ui.horizontal(|ui| {
+            let range = ui.label("Relief range ± mm");
+            ui.add(
+                egui::DragValue::new(&mut studio.layers.relief_range_mm)
+                    .range(1.0..=1000.0)
+                    .speed(0.5),
+            )
+            .labelled_by(range.id);
+        });
+    }
     ui.separator();
     ui.heading("Overlays");
     let o = &mut studio.overlays;
