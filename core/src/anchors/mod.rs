@@ -155,6 +155,9 @@ pub struct ReliefSummary {
     pub seconds: f64,
     /// Levels whose back is the plane within the estimate's noise, kept on the plane.
     pub plane_levels: usize,
+    /// Each level's robust deviation of its heights (1.4826 times the median distance
+    /// from their median), millimetres: below 6, the level is kept on the plane.
+    pub deviation_mm: Vec<f64>,
 }
 
 impl<'a> From<&'a ReferencePoses> for crate::mosaic::FramePoses<'a> {

@@ -164,14 +164,17 @@ pub struct ReliefEstimate {
     /// [`PLANE_WITHIN_M`]): their heights are dropped and their edges left to the
     /// registrations on the plane.
     pub plane_levels: usize,
+    /// Each estimated level's robust deviation of its heights, metres (see
+    /// [`robust_deviation_m`]), the levels kept on the plane among them.
+    pub deviations_m: Vec<f64>,
 }
 
 /// A level whose estimated heights deviate less than this (metres, robustly: see
 /// [`robust_deviation_m`]) is the plane
-/// within the estimate's noise: on a flat back the heights are 1.5 mm of noise under
-/// photographed ceilings and 4–5 mm under the simulator's procedural one (whose cables
-/// and lamp move with the camera), and there the registrations on the plane are more
-/// exact than the pairs' poses on it.
+/// within the estimate's noise: on a flat back the heights deviate by 1.5 mm under
+/// photographed ceilings and by 3.1–3.3 mm under the simulator's procedural one (whose
+/// cables and lamp move with the camera), and there the registrations on the plane are
+/// more exact than the pairs' poses on it.
 pub const PLANE_WITHIN_M: f64 = 0.006;
 
 /// One window's measured shift of a pair: frame `to`'s picture of the cell is at the
@@ -319,6 +322,9 @@ pub fn estimate(
     }
     for (level, slot) in reliefs.iter_mut().enumerate() {
         let deviation = slot.as_ref().map_or(0.0, robust_deviation_m);
+        if slot.is_some() {
+            out.deviations_m.push(deviation);
+        }
         if slot.is_some() && deviation < PLANE_WITHIN_M {
             *slot = None;
             out.plane_levels += 1;
