@@ -19,13 +19,13 @@ cd "$out"
 echo '{"relief": {"estimate": true}}' > relief.json
 while read -r name flags; do
     # shellcheck disable=SC2086
-    [ -d "$name" ] || "$bin" simulate "$name" --length-m 40 --texture "$texture" --anchor-sigma-m 0 $flags >/dev/null
+    [ -d "$name" ] || "$bin" simulate "$name" --length-m 40 --texture "$texture" --anchor-sigma-m 0 $flags >/dev/null 2>&1
     for kind in plane relief; do
         params=()
         [ "$kind" = relief ] && params=(--params relief.json)
         rm -rf "$name.$kind"
         start=$(date +%s.%N)
-        "$bin" build "$name" --out "$name.$kind" "${params[@]}" >/dev/null
+        "$bin" build "$name" --out "$name.$kind" "${params[@]}" >/dev/null 2>&1
         end=$(date +%s.%N)
         python3 - "$name" "$kind" "$start" "$end" <<'PY'
 import json, sys
@@ -38,7 +38,7 @@ if r:
 print(line, flush=True)
 PY
     done
-    "$bin" eval "$name" --json "$name.eval.json" --params relief.json >/dev/null
+    "$bin" eval "$name" --json "$name.eval.json" --params relief.json >/dev/null 2>&1
     python3 - "$name" <<'PY'
 import json, sys
 name = sys.argv[1]
