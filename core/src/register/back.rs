@@ -358,19 +358,6 @@ pub fn robust_deviation_m(relief: &Relief) -> f64 {
     1.4826 * median(&mut spread)
 }
 
-/// The standard deviation of a relief's estimated heights about their mean, metres.
-pub fn deviation_m(relief: &Relief) -> f64 {
-    let heights: Vec<f64> = relief
-        .heights_m
-        .iter()
-        .filter(|z| z.is_finite())
-        .map(|&z| z as f64)
-        .collect();
-    let n = heights.len().max(1) as f64;
-    let mean = heights.iter().sum::<f64>() / n;
-    (heights.iter().map(|z| (z - mean).powi(2)).sum::<f64>() / n).sqrt()
-}
-
 /// A grid's world box `[x_min, y_min, x_max, y_max]`.
 fn bbox_of(r: &Relief) -> [f64; 4] {
     let (x0, y1) = r.origin();
