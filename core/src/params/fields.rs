@@ -14,9 +14,13 @@ pub struct ParamField {
     pub choices: Option<&'static [&'static str]>,
 }
 
+/// The names a switch (`relief.estimate`) takes.
+pub const SWITCH: &[&str] = &["true", "false"];
+
 impl Params {
     /// Every scalar parameter as `(key path, text)`, by section and key: numbers as JSON
-    /// writes them, named values by their names. Per-AP models are left out.
+    /// writes them, named values by their names, switches as `true` or `false`. Per-AP
+    /// models are left out.
     pub fn fields(&self) -> Vec<ParamField> {
         let mut fields = Vec::new();
         let Ok(serde_json::Value::Object(sections)) = serde_json::to_value(self) else {
@@ -38,6 +42,11 @@ impl Params {
                         key: path,
                         text: n.to_string(),
                         choices: None,
+                    }),
+                    serde_json::Value::Bool(on) => fields.push(ParamField {
+                        key: path,
+                        text: on.to_string(),
+                        choices: Some(SWITCH),
                     }),
                     _ => {}
                 }
@@ -76,6 +85,9 @@ impl Params {
             };
             let text = field.text.trim();
             let value = match field.choices {
+                Some(names) if names == SWITCH && names.contains(&text) => {
+                    serde_json::Value::Bool(text == "true")
+                }
                 Some(names) if names.contains(&text) => serde_json::Value::String(text.into()),
                 Some(names) => {
                     errors.push(FieldError {

@@ -722,15 +722,29 @@ mod tests {
                 .iter()
                 .any(|f| f.key == "mosaic.l_patch" && f.choices.is_none())
         );
+        // Switches are fields too, `true` or `false`.
+        let relief = fields.iter().find(|f| f.key == "relief.estimate").unwrap();
+        assert_eq!(
+            (relief.text.as_str(), relief.choices),
+            ("false", Some(fields::SWITCH))
+        );
         for f in fields.iter_mut() {
             match f.key.as_str() {
                 "refine.score" => f.text = "zncc".into(),
                 "mosaic.tau" => f.text = "12.5".into(),
+                "relief.estimate" => f.text = "true".into(),
                 _ => {}
             }
         }
         let p = base.with_fields(&fields).unwrap();
         assert_eq!((p.refine.score, p.mosaic.tau), (ScoreKind::Zncc, 12.5));
+        assert!(p.relief.estimate);
+        let mut maybe = base.fields();
+        for f in maybe.iter_mut().filter(|f| f.key == "register.affine") {
+            f.text = "maybe".into();
+        }
+        let errors = base.with_fields(&maybe).unwrap_err();
+        assert_eq!(errors[0].key, "register.affine", "{errors:?}");
         for f in fields.iter_mut() {
             match f.key.as_str() {
                 "mosaic.l_patch" => f.text = "14".into(),

@@ -1,5 +1,5 @@
 //! The Parameters tab: every tunable of PARAMS.json as a form field, checked as it is
-//! typed (every wrong field at once), named values as choices.
+//! typed (every wrong field at once), named values and switches (`relief.estimate`) as choices.
 
 use super::super::Studio;
 use super::super::project::EditKind;
