@@ -137,8 +137,9 @@ pub fn solve_poses(
             })
             .collect();
         let n = heights.len().max(1) as f64;
-        let mean = heights.iter().sum::<f64>() / n;
-        let deviation = (heights.iter().map(|z| (z - mean).powi(2)).sum::<f64>() / n).sqrt();
+        // `+ 0.0`: no heights at all is 0, not the empty sum's -0.
+        let mean = heights.iter().sum::<f64>() / n + 0.0;
+        let deviation = (heights.iter().map(|z| (z - mean).powi(2)).sum::<f64>() / n).sqrt() + 0.0;
         poses.relief_summary = Some(crate::anchors::ReliefSummary {
             cells: estimate
                 .levels
