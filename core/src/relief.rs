@@ -1,9 +1,7 @@
 //! The back's relief (spec §4.3.1): its height over a level's nominal ceiling plane on a
-//! square grid, and where a pixel mapped to the back really is. Every step that maps a
+//! square grid, and where a camera sees a point of the back on that plane. Every step that maps a
 //! pixel onto the ceiling (the mosaic's projection, the refinement) looks heights up
 //! here; [`crate::register::relief`] estimates them from the overlap of frames.
-
-use crate::geometry::Pose2;
 
 /// Height of the back above a level's nominal plane (metres, positive away from the
 /// camera) on a grid of square cells aligned with the mosaic's: cell `(c, q)` of the
@@ -115,19 +113,17 @@ impl Relief {
         }
     }
 
-    /// How many cells were estimated.
-    pub fn estimated(&self) -> usize {
-        self.heights_m.iter().filter(|h| h.is_finite()).count()
-    }
-
-    /// The root mean square of the estimated heights, metres (0 when none is).
-    pub fn rms_m(&self) -> f64 {
-        let (sum, n) = self
-            .heights_m
+    /// The heights of the cells estimated, metres, row by row.
+    pub fn estimated_heights(&self) -> impl Iterator<Item = f64> + '_ {
+        self.heights_m
             .iter()
             .filter(|h| h.is_finite())
-            .fold((0.0, 0usize), |(s, n), &h| (s + (h as f64).powi(2), n + 1));
-        if n == 0 { 0.0 } else { (sum / n as f64).sqrt() }
+            .map(|&h| h as f64)
+    }
+
+    /// How many cells were estimated.
+    pub fn estimated(&self) -> usize {
+        self.estimated_heights().count()
     }
 
     /// World x of the grid's left edge and y of its top edge.
@@ -139,16 +135,12 @@ impl Relief {
     }
 }
 
-/// How a camera at `world_from_camera`, `h` from the nominal plane, sees the back: a
-/// point of the nominal plane at world `p` stands for the point of the back above it,
-/// which the camera sees along the ray through `(p, h + z(p))`, where that ray crosses
-/// the plane. Returns that crossing in world coordinates.
+/// How a camera `h` from the nominal plane sees the back `z` above it: the ray to the
+/// point of the back above a plane point `p` crosses the plane at `c + (p - c) * k`
+/// from the camera's `c`, for the `k` this returns, `h / (h + z)`.
 #[inline]
-pub fn seen_on_plane(relief: &Relief, world_from_camera: &Pose2, h: f64, p: [f64; 2]) -> [f64; 2] {
-    let z = relief.height_at(p);
-    let scale = h / (h + z);
-    let (cx, cy) = (world_from_camera.x, world_from_camera.y);
-    [cx + (p[0] - cx) * scale, cy + (p[1] - cy) * scale]
+pub fn plane_scale(h: f64, z: f64) -> f64 {
+    h / (h + z)
 }
 
 #[cfg(test)]
@@ -187,15 +179,9 @@ mod tests {
 
     #[test]
     fn a_deeper_back_is_seen_nearer_the_camera_on_the_plane() {
-        let mut r = Relief::covering(0.1, [-2.0, -2.0, 2.0, 2.0], 10_000).unwrap();
-        r.heights_m.fill(0.1);
-        let camera = Pose2::new(0.5, 0.0, 0.3);
-        let seen = seen_on_plane(&r, &camera, 2.4, [1.5, 0.0]);
         // A point 1 m from the camera, 2.5 m up, crosses the plane 2.4 m up at 0.96 m.
-        assert!(
-            (seen[0] - 1.46).abs() < 1e-9 && seen[1].abs() < 1e-12,
-            "{seen:?}"
-        );
+        assert!((plane_scale(2.4, 0.1) - 0.96).abs() < 1e-12);
+        assert_eq!(plane_scale(2.4, 0.0), 1.0);
         assert!(Relief::covering(0.1, [0.0, 0.0, 1e6, 1e6], 1000).is_none());
     }
 }

@@ -129,12 +129,7 @@ pub fn solve_poses(
             .levels
             .iter()
             .flatten()
-            .flat_map(|r| {
-                r.heights_m
-                    .iter()
-                    .filter(|z| z.is_finite())
-                    .map(|&z| z as f64)
-            })
+            .flat_map(|r| r.estimated_heights())
             .collect();
         let n = heights.len().max(1) as f64;
         // `+ 0.0`: no heights at all is 0, not the empty sum's -0.

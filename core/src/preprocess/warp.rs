@@ -369,7 +369,7 @@ pub struct Back<'a> {
 }
 
 /// [`warp_within_into`] onto the back (spec §4.3.1): each mosaic pixel is the point of
-/// the back above it, sampled along the ray that meets it ([`crate::relief::seen_on_plane`]);
+/// the back above it, sampled along the ray that meets it ([`crate::relief::plane_scale`]);
 /// `None` is the nominal plane.
 #[allow(clippy::too_many_arguments)]
 pub fn warp_on_back_into(
@@ -421,7 +421,7 @@ pub fn warp_on_back_into(
                     .row_heights(p0[0], resolution_m, p0[1], &mut heights);
                 let h = back.ceiling_distance_m;
                 for (col, (u, v)) in us.iter_mut().zip(vs.iter_mut()).enumerate() {
-                    let k = h / (h + heights[col]);
+                    let k = crate::relief::plane_scale(h, heights[col]);
                     let c = col as f64;
                     let (x, y) = (
                         (row_start[0] + c * d_col[0]) * k,

@@ -88,7 +88,6 @@ pub(super) fn on_back(
             }
         }
     }
-    let mut used = 0;
     for _ in 0..STEPS {
         let (s, c) = theta.sin_cos();
         // Each query pixel where the correction puts it, and the mosaic there.
@@ -110,7 +109,7 @@ pub(super) fn on_back(
                 [g[0] - centre[0] - t[0], g[1] - centre[1] - t[1]],
             ));
         }
-        used = seen.len();
+        let used = seen.len();
         if used < MIN_PIXELS {
             return None;
         }
@@ -145,7 +144,6 @@ pub(super) fn on_back(
             break;
         }
     }
-    let _ = used;
     // world_from_camera' = G * world_from_camera: G turns by θ about the camera and
     // moves it by t.
     let moved_camera = Pose2::new(

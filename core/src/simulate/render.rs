@@ -208,6 +208,22 @@ struct RowSamples {
     scratch: AlbedoScratch,
 }
 
+impl RowSamples {
+    /// Each ray's point on the back `h` plus its relief (in `depths`) from the camera:
+    /// `xs`, `ys` and `depths` become where it meets it, and the footprint there.
+    fn meet_back(&mut self, world_from_camera: &Pose2, h: f64) {
+        for k in 0..self.rays.len() {
+            let [xn, yn, fp] = self.rays[k];
+            let depth = h + self.depths[k];
+            let p = world_from_camera.transform([depth * xn as f64, depth * yn as f64]);
+            self.depths[k] = depth;
+            self.xs[k] = p[0];
+            self.ys[k] = p[1];
+            self.footprints[k] = fp as f64 * depth;
+        }
+    }
+}
+
 /// Steps a ray is followed to where it meets a rock back, after the first at the
 /// nominal plane (each brings the point closer by the slope times the ray's; four leave
 /// well under a tenth of a millimetre at a frame's edge).
@@ -254,30 +270,14 @@ pub fn render_frame(
             .ceiling
             .relief_batch(&row.xs, &row.ys, &mut row.depths, &mut row.noise);
         row.footprints.resize(n, 0.0);
-        for k in 0..n {
-            let [xn, yn, fp] = row.rays[k];
-            let depth = h + row.depths[k];
-            let p = world_from_camera.transform([depth * xn as f64, depth * yn as f64]);
-            row.depths[k] = depth;
-            row.xs[k] = p[0];
-            row.ys[k] = p[1];
-            row.footprints[k] = fp as f64 * depth;
-        }
+        row.meet_back(&world_from_camera, h);
         if scene.ceiling.is_rock() {
             // A rock back's slopes move the point a ray meets: follow the ray to it.
             for _ in 0..RAY_STEPS {
                 scene
                     .ceiling
                     .relief_batch(&row.xs, &row.ys, &mut row.depths, &mut row.noise);
-                for k in 0..n {
-                    let [xn, yn, fp] = row.rays[k];
-                    let depth = h + row.depths[k];
-                    let p = world_from_camera.transform([depth * xn as f64, depth * yn as f64]);
-                    row.depths[k] = depth;
-                    row.xs[k] = p[0];
-                    row.ys[k] = p[1];
-                    row.footprints[k] = fp as f64 * depth;
-                }
+                row.meet_back(&world_from_camera, h);
             }
         }
         row.albedo.resize(n, 0.0);

@@ -65,11 +65,10 @@ pub(super) fn draw_furniture(
     if let Some(h) = hover {
         let w = studio.view.world_from_screen(rect, h);
         let level = studio.level;
-        let values = studio
-            .shown_map()
-            .levels
-            .get(level)
-            .and_then(|l| l.sample(w[0], w[1]));
+        let (values, relief_mm) = match studio.shown_map().levels.get(level) {
+            Some(l) => (l.sample(w[0], w[1]), l.relief_mm(w[0], w[1])),
+            None => (None, None),
+        };
         let mut text = format!("x {:.2} m   y {:.2} m", w[0], w[1]);
         if let Some([e, n]) = studio.mine_plan.in_grid(w) {
             text.push_str(&format!("   E {e:.2}  N {n:.2}"));
@@ -77,12 +76,7 @@ pub(super) fn draw_furniture(
         if let Some((m, v, wt)) = values {
             text.push_str(&format!("   M {m}  V {}  W {wt}", v as u8));
         }
-        if let Some(z) = studio
-            .shown_map()
-            .levels
-            .get(level)
-            .and_then(|l| l.relief_mm(w[0], w[1]))
-        {
+        if let Some(z) = relief_mm {
             text.push_str(&format!("   relief {z:+.1} mm"));
         }
         let pos = rect.right_bottom() + vec2(-12.0, -12.0);
