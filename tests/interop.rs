@@ -96,23 +96,6 @@ fn the_rerun_recording_reads_back_with_rerun_s_decoder() {
     assert!(summary.scans > 100);
 }
 
-/// Runs the Python `script` on `args` and parses the JSON it prints; `None` where a
-/// module it imports is missing (it prints `MISSING`) or it fails (its stderr shown).
-fn python_json(script: &str, args: &[&Path]) -> Option<serde_json::Value> {
-    let out = std::process::Command::new("python3")
-        .arg("-c")
-        .arg(script)
-        .args(args)
-        .output()
-        .ok()?;
-    let text = String::from_utf8_lossy(&out.stdout).trim().to_string();
-    if !out.status.success() || text == "MISSING" || text.is_empty() {
-        eprintln!("{}", String::from_utf8_lossy(&out.stderr));
-        return None;
-    }
-    serde_json::from_str(&text).ok()
-}
-
 /// Builds the map of `survey` into `dir` (without registration: the layers' places
 /// and formats are what these tests check).
 fn build(survey: &Survey, dir: &Path) -> timtam_core::pipeline::BuildReport {
@@ -144,7 +127,7 @@ with rasterio.open(sys.argv[1]) as d:
     x, y = t * (0.5, 0.5)
     print(json.dumps({"x": x, "y": y, "a": t.a, "e": t.e, "width": d.width, "height": d.height, "driver": d.driver}))
 "#;
-    python_json(script, &[png])
+    timtam_tests::python_json(script, &[png])
 }
 
 #[test]
@@ -453,7 +436,7 @@ with rasterio.open(sys.argv[1]) as d:
         "zero_where_valid": int((band[mask == 255] == 0).sum()),
     }))
 "#;
-    python_json(script, &[tif])
+    timtam_tests::python_json(script, &[tif])
 }
 
 #[test]

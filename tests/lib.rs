@@ -26,6 +26,42 @@ pub fn params_without_registration() -> timtam_core::params::Params {
     params
 }
 
+/// The reference poses of `survey` with `params`, from its own anchors, no reviews and
+/// no progress, remembering nothing.
+pub fn solve_poses(
+    survey: &timtam_core::Survey,
+    params: &timtam_core::params::Params,
+) -> timtam_core::anchors::ReferencePoses {
+    timtam_core::pipeline::solve_poses(
+        survey,
+        &survey.all_anchors(),
+        &Default::default(),
+        &Default::default(),
+        params,
+        &|_, _, _| {},
+        &std::sync::atomic::AtomicBool::new(false),
+        None,
+    )
+}
+
+/// Runs a Python `script` with `args` and reads the JSON it prints; `None` where it
+/// prints `MISSING` (a module it needs is not installed), fails or prints nothing (its
+/// stderr is shown).
+pub fn python_json(script: &str, args: &[&std::path::Path]) -> Option<serde_json::Value> {
+    let out = std::process::Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .args(args)
+        .output()
+        .ok()?;
+    let text = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    if !out.status.success() || text == "MISSING" || text.is_empty() {
+        eprintln!("{}", String::from_utf8_lossy(&out.stderr));
+        return None;
+    }
+    serde_json::from_str(&text).ok()
+}
+
 /// Every file below `root`, relative, sorted, with its bytes.
 pub fn tree_bytes(root: &std::path::Path) -> Vec<(String, Vec<u8>)> {
     let mut out = Vec::new();

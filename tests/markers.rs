@@ -10,7 +10,7 @@ use std::sync::atomic::AtomicBool;
 use timtam_core::Survey;
 use timtam_core::markers::{MarkerStatus, detect_in_survey};
 use timtam_core::params::Params;
-use timtam_core::pipeline::{reference_pose_error, solve_poses};
+use timtam_core::pipeline::reference_pose_error;
 use timtam_core::simulate::{SimConfig, SimLens, simulate};
 
 /// The 30 m survey with a tag every 4.3 m for the pinhole lens, simulated afresh once
@@ -49,16 +49,7 @@ fn config(lens: SimLens, length_m: f64, marker_spacing_m: f64) -> SimConfig {
 }
 
 fn poses(survey: &Survey, params: &Params) -> timtam_core::anchors::ReferencePoses {
-    solve_poses(
-        survey,
-        &survey.all_anchors(),
-        &Default::default(),
-        &Default::default(),
-        params,
-        &|_, _, _| {},
-        &AtomicBool::new(false),
-        None,
-    )
+    timtam_tests::solve_poses(survey, params)
 }
 
 #[test]

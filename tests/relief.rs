@@ -7,21 +7,12 @@ use std::sync::atomic::AtomicBool;
 use timtam_core::Survey;
 use timtam_core::anchors::ReferencePoses;
 use timtam_core::params::Params;
-use timtam_core::pipeline::{reference_pose_error, solve_poses};
+use timtam_core::pipeline::reference_pose_error;
 use timtam_core::relief::Relief;
 use timtam_core::simulate::{SimConfig, level_ceiling, read_truth, simulate};
 
 fn poses(survey: &Survey, params: &Params) -> ReferencePoses {
-    solve_poses(
-        survey,
-        &survey.all_anchors(),
-        &Default::default(),
-        &Default::default(),
-        params,
-        &|_, _, _| {},
-        &AtomicBool::new(false),
-        None,
-    )
+    timtam_tests::solve_poses(survey, params)
 }
 
 /// The estimated heights against the simulated back's over the cells estimated, both
@@ -264,17 +255,7 @@ with rasterio.open(sys.argv[1]) as d:
         "count": int(data.size), "sum": float(data.astype(np.float64).sum()),
     }))
 "#;
-    let out = std::process::Command::new("python3")
-        .arg("-c")
-        .arg(script)
-        .arg(tif)
-        .output()
-        .ok()?;
-    let text = String::from_utf8_lossy(&out.stdout);
-    if text.trim() == "MISSING" || !out.status.success() {
-        return None;
-    }
-    serde_json::from_str(text.trim()).ok()
+    timtam_tests::python_json(script, &[tif])
 }
 
 /// `export-geotiff` writes the relief as float32 metres that GDAL places and reads as
