@@ -1,0 +1,448 @@
+//! The relief's least squares: every cell's height and every frame's rigid correction
+//! from the windows' shifts, robust (Huber) and smooth between neighbouring cells, by
+//! block-preconditioned conjugate gradients; and the pairs' relative poses, with their
+//! sigmas, from the corrected frames.
+
+use super::windows::{PairWindows, Window};
+use crate::geometry::Pose2;
+use crate::register::{Pair, Registration, SIGMA_FLOOR_M, TURN_SIGMA_FLOOR_RAD};
+use crate::relief::Relief;
+use rayon::prelude::*;
+use std::collections::HashMap;
+
+/// Residuals beyond this many of their sigmas are down-weighted (Huber).
+const HUBER_K: f64 = 2.0;
+
+/// Prior sigma of a cell's height change in a round, metres (holds cells only weakly
+/// observed).
+const PRIOR_SIGMA_M: f64 = 0.3;
+
+/// Sigma of the height difference between neighbouring cells, metres per cell: the
+/// back is continuous where it is not broken, and the Huber loss lets it break.
+const SMOOTH_SIGMA_M: f64 = 0.05;
+
+/// The windows overlap and their errors are correlated: each pair's rigid sigmas are
+/// the least-squares ones times this.
+const PAIR_SIGMA_INFLATION: f64 = 3.0;
+
+/// Passes of the robust solve (each re-weights the residuals of the one before).
+const IRLS_PASSES: usize = 2;
+
+/// The conjugate gradients stop at this many iterations, or where the residual's
+/// squared norm is below this fraction of the right-hand side's.
+const CG_ITERATIONS: usize = 150;
+
+const CG_TOLERANCE: f64 = 1e-9;
+
+/// Cells observed by fewer windows than this are left "not estimated".
+pub(super) const MIN_OBSERVATIONS: u32 = 2;
+
+/// One window as the solve uses it: its unknowns, design rows and information.
+struct Observation {
+    cell: usize,
+    /// The first of each frame's three unknowns (`from`, `to`).
+    frames: [usize; 2],
+    /// The shift per metre of height.
+    baseline: [f64; 2],
+    /// The window's position from each frame's camera, world metres.
+    from_a: [f64; 2],
+    from_b: [f64; 2],
+    info: [f64; 3],
+    shift_m: [f64; 2],
+    weight: f64,
+}
+
+impl Observation {
+    /// The shift the unknowns `v` predict: the parallax of the cell's height change,
+    /// `from`'s correction less `to`'s, each a translation and a turn about its camera.
+    #[inline]
+    fn predict(&self, v: &[f64]) -> [f64; 2] {
+        let (a, b) = (self.frames[0], self.frames[1]);
+        let dz = v[self.cell];
+        let [ax, ay] = self.from_a;
+        let [bx, by] = self.from_b;
+        [
+            self.baseline[0] * dz + v[a] - v[b] - v[a + 2] * ay + v[b + 2] * by,
+            self.baseline[1] * dz + v[a + 1] - v[b + 1] + v[a + 2] * ax - v[b + 2] * bx,
+        ]
+    }
+
+    /// The design's column `c` (`[dz, t_x, t_y, θ of from, t_x, t_y, θ of to]`).
+    fn column(&self, c: usize) -> [f64; 2] {
+        let [ax, ay] = self.from_a;
+        let [bx, by] = self.from_b;
+        match c {
+            0 => self.baseline,
+            1 => [1.0, 0.0],
+            2 => [0.0, 1.0],
+            3 => [-ay, ax],
+            4 => [-1.0, 0.0],
+            5 => [0.0, -1.0],
+            _ => [by, -bx],
+        }
+    }
+
+    /// Adds `Jᵀ W e` into `out`.
+    #[inline]
+    fn add_back(&self, e: [f64; 2], out: &mut [f64]) {
+        let ie = info_times(&self.info, e);
+        let (g0, g1) = (ie[0] * self.weight, ie[1] * self.weight);
+        let (a, b) = (self.frames[0], self.frames[1]);
+        let [ax, ay] = self.from_a;
+        let [bx, by] = self.from_b;
+        out[self.cell] += self.baseline[0] * g0 + self.baseline[1] * g1;
+        out[a] += g0;
+        out[a + 1] += g1;
+        out[a + 2] += -ay * g0 + ax * g1;
+        out[b] -= g0;
+        out[b + 1] -= g1;
+        out[b + 2] += by * g0 - bx * g1;
+    }
+}
+
+/// Prior sigmas of a frame's correction in a round (translation, metres; rotation,
+/// radians): they hold only what the images leave free, the map's rigid place and the
+/// back's mean height against the scale of the poses.
+const FRAME_PRIOR: [f64; 2] = [0.01, 0.005];
+
+/// Solves one level's heights (added to `relief`) and each frame's rigid correction
+/// from the windows, by conjugate gradients on the robust normal equations; returns
+/// each frame's correction as the world transform that carries its placed picture
+/// onto where it belongs (`world_from_vehicle' = correction * world_from_vehicle`).
+pub(super) fn solve_level(
+    relief: &mut Relief,
+    pairs: &[&PairWindows],
+    frames_of: &dyn Fn(usize) -> [usize; 2],
+) -> HashMap<usize, Pose2> {
+    // Unknowns: observed cells, then three per frame.
+    let mut cells: HashMap<u32, usize> = HashMap::new();
+    let mut seen: Vec<u32> = Vec::new();
+    let mut order: Vec<u32> = Vec::new();
+    for p in pairs {
+        for w in &p.windows {
+            let n = cells.len();
+            let slot = *cells.entry(w.cell).or_insert(n);
+            if slot == seen.len() {
+                seen.push(0);
+                order.push(w.cell);
+            }
+            seen[slot] += 1;
+        }
+    }
+    let nc = cells.len();
+    let mut frame_slot: HashMap<usize, usize> = HashMap::new();
+    let mut frame_camera: Vec<[f64; 2]> = Vec::new();
+    for p in pairs.iter().filter(|p| !p.windows.is_empty()) {
+        for (side, frame) in frames_of(p.pair_index).into_iter().enumerate() {
+            if let std::collections::hash_map::Entry::Vacant(v) = frame_slot.entry(frame) {
+                v.insert(nc + 3 * frame_camera.len());
+                frame_camera.push(p.cameras[side]);
+            }
+        }
+    }
+    let unknowns = nc + 3 * frame_camera.len();
+    if nc == 0 {
+        relief.heights_m.fill(f32::NAN);
+        return HashMap::new();
+    }
+    let z0: Vec<f64> = order
+        .iter()
+        .map(|&cell| {
+            let v = relief.heights_m[cell as usize];
+            if v.is_finite() { v as f64 } else { 0.0 }
+        })
+        .collect();
+    let mut observations: Vec<Observation> = Vec::new();
+    for p in pairs {
+        let [fa, fb] = frames_of(p.pair_index);
+        let (Some(&sa), Some(&sb)) = (frame_slot.get(&fa), frame_slot.get(&fb)) else {
+            continue;
+        };
+        for w in &p.windows {
+            let [ca, cb] = p.cameras;
+            observations.push(Observation {
+                cell: cells[&w.cell],
+                frames: [sa, sb],
+                baseline: w.baseline,
+                from_a: [w.position[0] - ca[0], w.position[1] - ca[1]],
+                from_b: [w.position[0] - cb[0], w.position[1] - cb[1]],
+                info: w.info,
+                shift_m: w.shift_m,
+                weight: 1.0,
+            });
+        }
+    }
+    // Neighbouring observed cells (right and down), for the smoothness.
+    let mut links: Vec<(usize, usize, f64)> = Vec::new();
+    for (k, &cell) in order.iter().enumerate() {
+        let (i, j) = (cell as usize % relief.width, cell as usize / relief.width);
+        if i + 1 < relief.width
+            && let Some(&r) = cells.get(&(cell + 1))
+        {
+            links.push((k, r, 1.0));
+        }
+        if j + 1 < relief.height
+            && let Some(&d) = cells.get(&(cell + relief.width as u32))
+        {
+            links.push((k, d, 1.0));
+        }
+    }
+    let smooth = 1.0 / (SMOOTH_SIGMA_M * SMOOTH_SIGMA_M);
+    let prior = 1.0 / (PRIOR_SIGMA_M * PRIOR_SIGMA_M);
+    let frame_prior = [
+        1.0 / (FRAME_PRIOR[0] * FRAME_PRIOR[0]),
+        1.0 / (FRAME_PRIOR[0] * FRAME_PRIOR[0]),
+        1.0 / (FRAME_PRIOR[1] * FRAME_PRIOR[1]),
+    ];
+    let mut x = vec![0.0; unknowns];
+    for _ in 0..IRLS_PASSES {
+        let apply = |v: &[f64], out: &mut [f64]| {
+            out.iter_mut().for_each(|o| *o = 0.0);
+            for k in 0..nc {
+                out[k] += prior * v[k];
+            }
+            for k in nc..unknowns {
+                out[k] += frame_prior[(k - nc) % 3] * v[k];
+            }
+            for &(a, b, w) in &links {
+                let d = smooth * w * (v[a] - v[b]);
+                out[a] += d;
+                out[b] -= d;
+            }
+            // Fixed chunks summed in order: the same sums whatever the threads do.
+            let parts: Vec<Vec<f64>> = observations
+                .par_chunks(1 << 16)
+                .map(|chunk| {
+                    let mut acc = vec![0.0; unknowns];
+                    for o in chunk {
+                        o.add_back(o.predict(v), &mut acc);
+                    }
+                    acc
+                })
+                .collect();
+            for part in &parts {
+                out.iter_mut().zip(part).for_each(|(o, s)| *o += s);
+            }
+        };
+        let mut rhs = vec![0.0; unknowns];
+        for &(a, b, w) in &links {
+            // Smoothness of the whole height: the round's start is part of it.
+            let d = -smooth * w * (z0[a] - z0[b]);
+            rhs[a] += d;
+            rhs[b] -= d;
+        }
+        for o in &observations {
+            o.add_back(o.shift_m, &mut rhs);
+        }
+        // Block-Jacobi preconditioner: a cell's diagonal, a frame's 3 x 3.
+        let mut diag = vec![prior; nc];
+        for &(a, b, w) in &links {
+            diag[a] += smooth * w;
+            diag[b] += smooth * w;
+        }
+        let mut blocks = vec![[[0.0f64; 3]; 3]; frame_camera.len()];
+        for block in blocks.iter_mut() {
+            for (u, row) in block.iter_mut().enumerate() {
+                row[u] = frame_prior[u];
+            }
+        }
+        for o in &observations {
+            let col = |u: usize| o.column(u);
+            diag[o.cell] += dot_info(&o.info, col(0), col(0)) * o.weight;
+            for side in 0..2 {
+                let block = &mut blocks[(o.frames[side] - nc) / 3];
+                let first = 1 + 3 * side;
+                for (r, row) in block.iter_mut().enumerate() {
+                    for (s, cell) in row.iter_mut().enumerate() {
+                        *cell += dot_info(&o.info, col(first + r), col(first + s)) * o.weight;
+                    }
+                }
+            }
+        }
+        let inverses: Vec<[[f64; 3]; 3]> = blocks.iter().map(invert3).collect();
+        let precondition = |r: &[f64], z: &mut [f64]| {
+            for k in 0..nc {
+                z[k] = r[k] / diag[k];
+            }
+            for (f, inv) in inverses.iter().enumerate() {
+                let base = nc + 3 * f;
+                for u in 0..3 {
+                    z[base + u] = (0..3).map(|v| inv[u][v] * r[base + v]).sum();
+                }
+            }
+        };
+        conjugate_gradients(
+            &apply,
+            &precondition,
+            &rhs,
+            &mut x,
+            CG_ITERATIONS,
+            CG_TOLERANCE,
+        );
+        // Robust weights from the residuals.
+        for o in observations.iter_mut() {
+            let pred = o.predict(&x);
+            let e = [o.shift_m[0] - pred[0], o.shift_m[1] - pred[1]];
+            let m = (dot_info(&o.info, e, e).max(0.0) / 2.0).sqrt();
+            o.weight = if m <= HUBER_K { 1.0 } else { HUBER_K / m };
+        }
+        for (a, b, w) in links.iter_mut() {
+            let m = ((z0[*a] + x[*a]) - (z0[*b] + x[*b])).abs() / SMOOTH_SIGMA_M;
+            *w = if m <= HUBER_K { 1.0 } else { HUBER_K / m };
+        }
+    }
+    relief.heights_m.fill(f32::NAN);
+    for k in 0..nc {
+        if seen[k] >= MIN_OBSERVATIONS {
+            relief.heights_m[order[k] as usize] = (z0[k] + x[k]) as f32;
+        }
+    }
+    frame_slot
+        .iter()
+        .map(|(&frame, &base)| {
+            let (t, theta) = ([x[base], x[base + 1]], x[base + 2]);
+            // x ↦ c + t + R(θ)(x - c) about the frame's camera, as a pose.
+            let [cx, cy] = frame_camera[(base - nc) / 3];
+            let (s, c) = theta.sin_cos();
+            let tx = cx + t[0] - (c * cx - s * cy);
+            let ty = cy + t[1] - (s * cx + c * cy);
+            (frame, Pose2::new(tx, ty, theta))
+        })
+        .collect()
+}
+
+/// The rigid misalignment of a pair's pictures about the pair's centre: columns
+/// `[t_x, t_y, θ]`.
+#[inline]
+fn pair_design(p: &PairWindows, w: &Window) -> [[f64; 3]; 2] {
+    let (dx, dy) = (w.position[0] - p.centre[0], w.position[1] - p.centre[1]);
+    [[1.0, 0.0, -dy], [0.0, 1.0, dx]]
+}
+
+#[inline]
+fn info_times(info: &[f64; 3], v: [f64; 2]) -> [f64; 2] {
+    [
+        info[0] * v[0] + info[1] * v[1],
+        info[1] * v[0] + info[2] * v[1],
+    ]
+}
+
+#[inline]
+fn dot_info(info: &[f64; 3], a: [f64; 2], b: [f64; 2]) -> f64 {
+    let ib = info_times(info, b);
+    a[0] * ib[0] + a[1] * ib[1]
+}
+
+fn invert3(m: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
+    let m3 = nalgebra::Matrix3::from_fn(|r, c| m[r][c]);
+    let inv = m3.try_inverse().unwrap_or_else(|| {
+        nalgebra::Matrix3::from_diagonal(
+            &m3.diagonal().map(|d| if d > 0.0 { 1.0 / d } else { 0.0 }),
+        )
+    });
+    [
+        [inv[(0, 0)], inv[(0, 1)], inv[(0, 2)]],
+        [inv[(1, 0)], inv[(1, 1)], inv[(1, 2)]],
+        [inv[(2, 0)], inv[(2, 1)], inv[(2, 2)]],
+    ]
+}
+
+/// Preconditioned conjugate gradients for `A x = b` from `x`.
+fn conjugate_gradients(
+    apply: &dyn Fn(&[f64], &mut [f64]),
+    precondition: &dyn Fn(&[f64], &mut [f64]),
+    b: &[f64],
+    x: &mut [f64],
+    iterations: usize,
+    tolerance: f64,
+) -> usize {
+    let n = b.len();
+    let mut ax = vec![0.0; n];
+    apply(x, &mut ax);
+    let mut r: Vec<f64> = b.iter().zip(&ax).map(|(b, a)| b - a).collect();
+    let mut z = vec![0.0; n];
+    precondition(&r, &mut z);
+    let mut p = z.clone();
+    let mut rz: f64 = r.iter().zip(&z).map(|(a, b)| a * b).sum();
+    let b_norm: f64 = b.iter().map(|v| v * v).sum::<f64>().max(1e-300);
+    let mut ap = vec![0.0; n];
+    for it in 0..iterations {
+        let rr: f64 = r.iter().map(|v| v * v).sum();
+        if rr <= tolerance * b_norm {
+            return it;
+        }
+        apply(&p, &mut ap);
+        let pap: f64 = p.iter().zip(&ap).map(|(a, b)| a * b).sum();
+        if pap.is_nan() || pap <= 0.0 {
+            return it;
+        }
+        let alpha = rz / pap;
+        for k in 0..n {
+            x[k] += alpha * p[k];
+            r[k] -= alpha * ap[k];
+        }
+        precondition(&r, &mut z);
+        let rz_next: f64 = r.iter().zip(&z).map(|(a, b)| a * b).sum();
+        let beta = rz_next / rz;
+        rz = rz_next;
+        for k in 0..n {
+            p[k] = z[k] + beta * p[k];
+        }
+    }
+    iterations
+}
+
+/// Each pair's relative pose from the corrected poses (`from_from_to =
+/// world_from_from⁻¹ · world_from_to`), with sigmas from its windows' information.
+pub(super) fn pair_edges(
+    pairs: &[Pair],
+    poses: &[Option<Pose2>],
+    measured: &[PairWindows],
+) -> Vec<Registration> {
+    measured
+        .iter()
+        .filter_map(|m| {
+            let pair = pairs[m.pair_index];
+            if m.windows.len() < 12 {
+                return None;
+            }
+            let (a, b) = (poses[pair.from]?, poses[pair.to]?);
+            let from_from_to = a.inverse() * b;
+            // The rigid part's information (heights held), in world axes.
+            let mut info = nalgebra::Matrix3::<f64>::zeros();
+            for w in &m.windows {
+                let jac = pair_design(m, w);
+                for r in 0..3 {
+                    for c in 0..3 {
+                        info[(r, c)] +=
+                            dot_info(&w.info, [jac[0][r], jac[1][r]], [jac[0][c], jac[1][c]]);
+                    }
+                }
+            }
+            let cov = info.try_inverse()?;
+            // Translation sigmas along and across the motion, in `from`'s axes.
+            let d = [b.x - a.x, b.y - a.y];
+            let len = d[0].hypot(d[1]).max(1e-9);
+            let (u, v) = ([d[0] / len, d[1] / len], [-d[1] / len, d[0] / len]);
+            let var_along = u[0] * u[0] * cov[(0, 0)]
+                + 2.0 * u[0] * u[1] * cov[(0, 1)]
+                + u[1] * u[1] * cov[(1, 1)];
+            let var_across = v[0] * v[0] * cov[(0, 0)]
+                + 2.0 * v[0] * v[1] * cov[(0, 1)]
+                + v[1] * v[1] * cov[(1, 1)];
+            let k = PAIR_SIGMA_INFLATION;
+            let along = (k * var_along.max(0.0).sqrt()).max(SIGMA_FLOOR_M);
+            let across = (k * var_across.max(0.0).sqrt()).max(SIGMA_FLOOR_M);
+            Some(Registration {
+                pair,
+                from_from_to,
+                sigma_m: along.max(across),
+                sigma_across_m: across.min(along),
+                sigma_rad: (k * cov[(2, 2)].max(0.0).sqrt()).max(TURN_SIGMA_FLOOR_RAD),
+                confidence: 1.0,
+                score: m.windows.len() as f64,
+                depth_step: None,
+            })
+        })
+        .collect()
+}

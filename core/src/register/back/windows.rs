@@ -1,0 +1,281 @@
+//! The relief's measurements: the registered pairs' frames projected onto the back
+//! found so far, and each cell's window tracked from one frame of a pair to the other
+//! by Lucas–Kanade (translation, gain and bias), with its information matrix.
+
+use crate::geometry::Pose2;
+use crate::preprocess::{Back, PreparedFrame, ProjectionTable, prepare_frame_on_back};
+use crate::register::Pair;
+use crate::relief::Relief;
+use crate::survey::Survey;
+use rayon::prelude::*;
+use std::collections::HashMap;
+
+/// The part of each frame compared (forward, left), metres: a pinhole frame's
+/// footprint, the middle of a fisheye's (whose far field sees the back at grazing
+/// angles through few pixels, at the cost of most of the work).
+const WINDOW_M: [f64; 2] = [6.0, 4.5];
+
+/// A window's gradient energy per pixel below this (grey levels², patch-normalised
+/// frames) is featureless: it measures no shift.
+const MIN_TEXTURE: f64 = 2.0;
+
+/// One window's measured shift of a pair: frame `to`'s picture of the cell is at the
+/// cell plus `shift_m` in frame `from`'s (world metres), with its information matrix.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Window {
+    pub(super) cell: u32,
+    pub(super) position: [f64; 2],
+    pub(super) shift_m: [f64; 2],
+    /// `[xx, xy, yy]`, 1/m².
+    pub(super) info: [f64; 3],
+    /// The shift per metre of height here: the cameras' baseline over their distance
+    /// `h + z0` to the back so far.
+    pub(super) baseline: [f64; 2],
+}
+
+/// A pair's windows and what the parallax of its cameras is per metre of height.
+pub(super) struct PairWindows {
+    pub(super) pair_index: usize,
+    pub(super) centre: [f64; 2],
+    /// The two cameras' positions, world.
+    pub(super) cameras: [[f64; 2]; 2],
+    pub(super) windows: Vec<Window>,
+}
+
+/// Every frame of a pair, patch-normalised on the back of `reliefs`, at `px_m`.
+pub(super) fn prepare_frames(
+    survey: &Survey,
+    poses: &[Option<Pose2>],
+    pairs: &[Pair],
+    reliefs: &[Option<Relief>],
+    level_of: &[usize],
+    params: &crate::params::Params,
+    px_m: f64,
+) -> HashMap<usize, (PreparedFrame, Pose2, f64)> {
+    let mut wanted: Vec<usize> = pairs.iter().flat_map(|p| [p.from, p.to]).collect();
+    wanted.sort_unstable();
+    wanted.dedup();
+    let tables: Vec<ProjectionTable> = survey
+        .manifest
+        .cameras
+        .iter()
+        .map(|c| ProjectionTable::new(c, px_m * 4.0).cropped(WINDOW_M[0], WINDOW_M[1]))
+        .collect();
+    // The patch-normalisation window, in metres as the mosaic's.
+    let l_patch = {
+        let l = (params.mosaic.l_patch as f64 * params.mosaic.resolution_m / px_m).round() as u32;
+        l.max(3) | 1
+    };
+    wanted
+        .par_iter()
+        .filter_map(|&i| {
+            let frame = survey.frames.get(i)?;
+            let camera = survey.manifest.cameras.get(frame.camera)?;
+            let pose = poses.get(i).copied().flatten()?;
+            let image = crate::imageio::load_gray(&survey.image_path(frame)).ok()?;
+            if (image.width, image.height) != (camera.intrinsics.width, camera.intrinsics.height) {
+                return None;
+            }
+            let world_from_camera = pose * camera.vehicle_from_camera;
+            let relief = reliefs.get(level_of[i])?.as_ref()?;
+            let prepared = prepare_frame_on_back(
+                &image,
+                tables.get(frame.camera)?,
+                &world_from_camera,
+                px_m,
+                l_patch,
+                params.mosaic.gamma_r,
+                None,
+                Some(Back {
+                    relief,
+                    ceiling_distance_m: camera.ceiling_distance_m,
+                }),
+                None,
+            );
+            Some((i, (prepared, world_from_camera, camera.ceiling_distance_m)))
+        })
+        .collect()
+}
+
+/// The windows of one pair: each cell whose window both frames see whole, shifted by
+/// Lucas–Kanade until it matches.
+pub(super) fn measure_pair(
+    pair_index: usize,
+    from: &(PreparedFrame, Pose2, f64),
+    to: &(PreparedFrame, Pose2, f64),
+    relief: &Relief,
+    px_m: f64,
+) -> PairWindows {
+    let (a, ca, h) = (&from.0, &from.1, from.2);
+    let (b, cb) = (&to.0, &to.1);
+    let half = ((0.6 * relief.cell_m / px_m).ceil() as i64).max(3);
+    let overlap = a.rect.intersect(&b.rect);
+    let mut windows = Vec::new();
+    let (mut sx, mut sy, mut n) = (0.0, 0.0, 0.0);
+    if !overlap.is_empty() {
+        let (c_lo, c_hi) = (overlap.c0, overlap.c0 + overlap.width as i64);
+        let (q_lo, q_hi) = (overlap.q0, overlap.q0 + overlap.height as i64);
+        // The cells whose centres fall in the overlap.
+        let cell_px = relief.cell_m / px_m;
+        let i_lo = ((c_lo as f64 / cell_px).floor() as i64 - relief.c0).max(0) as usize;
+        let i_hi = ((c_hi as f64 / cell_px).ceil() as i64 - relief.c0).clamp(0, relief.width as i64)
+            as usize;
+        let j_lo = ((q_lo as f64 / cell_px).floor() as i64 - relief.q0).max(0) as usize;
+        let j_hi = ((q_hi as f64 / cell_px).ceil() as i64 - relief.q0)
+            .clamp(0, relief.height as i64) as usize;
+        for j in j_lo..j_hi {
+            for i in i_lo..i_hi {
+                // Half the cells, in a checkerboard that alternates from pair to pair:
+                // a cell's other pairs see it (and the smoothness fills nothing).
+                if (i + j + pair_index) % 2 == 1 {
+                    continue;
+                }
+                let p = relief.cell_centre(i, j);
+                let (pc, pq) = (
+                    (p[0] / px_m - 0.5).round() as i64,
+                    (-p[1] / px_m - 0.5).round() as i64,
+                );
+                let margin = 2 * half + 1;
+                if pc - margin < c_lo
+                    || pc + margin >= c_hi
+                    || pq - margin < q_lo
+                    || pq + margin >= q_hi
+                {
+                    continue;
+                }
+                let Some((shift, info)) = track_window(a, b, pc, pq, half) else {
+                    continue;
+                };
+                let position = crate::grid::pixel_centre_in_world(pc, pq, px_m);
+                windows.push(Window {
+                    cell: (j * relief.width + i) as u32,
+                    position,
+                    // Columns run along +x, rows along -y.
+                    shift_m: [shift[0] * px_m, -shift[1] * px_m],
+                    info: [
+                        info[0] / (px_m * px_m),
+                        -info[1] / (px_m * px_m),
+                        info[2] / (px_m * px_m),
+                    ],
+                    baseline: {
+                        let depth = h + relief.height_at(position);
+                        [(cb.x - ca.x) / depth, (cb.y - ca.y) / depth]
+                    },
+                });
+                sx += position[0];
+                sy += position[1];
+                n += 1.0;
+            }
+        }
+    }
+    let centre = if n > 0.0 {
+        [sx / n, sy / n]
+    } else {
+        [ca.x, ca.y]
+    };
+    PairWindows {
+        pair_index,
+        centre,
+        cameras: [[ca.x, ca.y], [cb.x, cb.y]],
+        windows,
+    }
+}
+
+/// Lucas–Kanade (inverse compositional, translation, gain and bias per window) of the
+/// window of `2 half + 1` pixels centred on global pixel `(pc, pq)` of `a`, in `b`:
+/// the shift (columns, rows) that carries `a`'s window onto `b`'s picture of it and its
+/// information matrix `[cc, cq, qq]` in pixels; `None` where it is featureless, not
+/// wholly seen, or does not converge.
+fn track_window(
+    a: &PreparedFrame,
+    b: &PreparedFrame,
+    pc: i64,
+    pq: i64,
+    half: i64,
+) -> Option<([f64; 2], [f64; 3])> {
+    let side = (2 * half + 1) as usize;
+    let n = side * side;
+    let at = |f: &PreparedFrame, c: i64, q: i64| -> Option<f64> {
+        let (x, y) = (c - f.rect.c0, q - f.rect.q0);
+        if x < 0 || y < 0 || x >= f.rect.width as i64 || y >= f.rect.height as i64 {
+            return None;
+        }
+        let k = y as usize * f.rect.width as usize + x as usize;
+        (f.valid[k] != 0).then(|| f.value[k] as f64)
+    };
+    let mut t = Vec::with_capacity(n);
+    let mut g = Vec::with_capacity(n);
+    for dy in -half..=half {
+        for dx in -half..=half {
+            let (c, q) = (pc + dx, pq + dy);
+            let v = at(a, c, q)?;
+            let gx = (at(a, c + 1, q)? - at(a, c - 1, q)?) / 2.0;
+            let gy = (at(a, c, q + 1)? - at(a, c, q - 1)?) / 2.0;
+            t.push(v);
+            g.push([gx, gy]);
+        }
+    }
+    let mean_t = t.iter().sum::<f64>() / n as f64;
+    for v in t.iter_mut() {
+        *v -= mean_t;
+    }
+    let var_t = t.iter().map(|v| v * v).sum::<f64>() / n as f64;
+    let (mut hxx, mut hxy, mut hyy) = (0.0, 0.0, 0.0);
+    for [gx, gy] in &g {
+        hxx += gx * gx;
+        hxy += gx * gy;
+        hyy += gy * gy;
+    }
+    let det = hxx * hyy - hxy * hxy;
+    let trace = hxx + hyy;
+    let min_eig = trace / 2.0 - ((trace / 2.0).powi(2) - det).max(0.0).sqrt();
+    if !(min_eig / n as f64 > MIN_TEXTURE && var_t > 1.0 && det > 0.0) {
+        return None;
+    }
+    let mut s = [0.0f64, 0.0];
+    let mut j = vec![0.0; n];
+    let mut residual_var = f64::INFINITY;
+    for _ in 0..10 {
+        // `b` sampled at the window shifted by `s`, bilinear.
+        let (fc, fq) = (s[0].floor(), s[1].floor());
+        let (tc, tq) = (s[0] - fc, s[1] - fq);
+        let (oc, oq) = (fc as i64, fq as i64);
+        let mut k = 0;
+        for dy in -half..=half {
+            for dx in -half..=half {
+                let (c, q) = (pc + dx + oc, pq + dy + oq);
+                let (v00, v10) = (at(b, c, q)?, at(b, c + 1, q)?);
+                let (v01, v11) = (at(b, c, q + 1)?, at(b, c + 1, q + 1)?);
+                let top = v00 + (v10 - v00) * tc;
+                let bottom = v01 + (v11 - v01) * tc;
+                j[k] = top + (bottom - top) * tq;
+                k += 1;
+            }
+        }
+        let mean_j = j.iter().sum::<f64>() / n as f64;
+        let var_j = j.iter().map(|v| (v - mean_j).powi(2)).sum::<f64>() / n as f64;
+        if var_j <= 1e-9 {
+            return None;
+        }
+        let gain = (var_t / var_j).sqrt();
+        let (mut bx, mut by, mut sq) = (0.0, 0.0, 0.0);
+        for k in 0..n {
+            let e = (j[k] - mean_j) * gain - t[k];
+            bx += g[k][0] * e;
+            by += g[k][1] * e;
+            sq += e * e;
+        }
+        residual_var = sq / (n as f64 - 2.0);
+        let dx = (hyy * bx - hxy * by) / det;
+        let dy = (hxx * by - hxy * bx) / det;
+        s = [s[0] - dx, s[1] - dy];
+        if s[0].abs() > half as f64 || s[1].abs() > half as f64 {
+            return None;
+        }
+        if dx * dx + dy * dy < 1e-4 {
+            break;
+        }
+    }
+    let sigma2 = residual_var.max(1.0);
+    Some((s, [hxx / sigma2, hxy / sigma2, hyy / sigma2]))
+}
