@@ -73,6 +73,26 @@ impl Intrinsics {
         self.max_radius
     }
 
+    /// The largest undistorted normalised radius out to which this lens samples a plane
+    /// facing it at most `max_stretch` times as coarsely as on its axis, both along
+    /// and across its radius (the small tangential terms left out); never beyond
+    /// [`Intrinsics::max_radius`]. A pinhole lens samples such a plane evenly, so only
+    /// its radial distortion stretches it; a fisheye's stretch grows as `1 / cos² θ`
+    /// off its axis.
+    pub fn radius_within_stretch(&self, max_stretch: f64) -> f64 {
+        const STEPS: usize = 20_000;
+        let theta_limit = self.max_radius.atan();
+        let mut last_good = 0.0;
+        for i in 1..=STEPS {
+            let theta = theta_limit * i as f64 / STEPS as f64;
+            if plane_stretch(&self.lens, theta) > max_stretch {
+                break;
+            }
+            last_good = theta;
+        }
+        last_good.tan().min(self.max_radius)
+    }
+
     /// Normalised undistorted point → normalised distorted point (OpenCV's formulas).
     #[inline]
     pub fn distort(&self, normalised: [f64; 2]) -> [f64; 2] {
@@ -238,6 +258,37 @@ fn monotonic_radius(lens: &Lens) -> f64 {
     last_good.tan()
 }
 
+/// How many times more coarsely than on its axis a lens samples a plane facing it, at
+/// `theta` off the axis: the larger of the radial stretch `1 / (dd/dρ)` and the
+/// tangential `ρ / d`, where `ρ = tan θ` is the undistorted and `d` the distorted
+/// normalised radius.
+fn plane_stretch(lens: &Lens, theta: f64) -> f64 {
+    let rho = theta.tan();
+    let (d, d_rho) = match *lens {
+        Lens::Pinhole([k1, k2, _, _, k3]) => {
+            let r2 = rho * rho;
+            (
+                rho * (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))),
+                1.0 + r2 * (3.0 * k1 + r2 * (5.0 * k2 + r2 * 7.0 * k3)),
+            )
+        }
+        Lens::Fisheye([k1, k2, k3, k4]) => {
+            let t2 = theta * theta;
+            let d = theta * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))));
+            let d_theta = 1.0 + t2 * (3.0 * k1 + t2 * (5.0 * k2 + t2 * (7.0 * k3 + t2 * 9.0 * k4)));
+            // dθ/dρ = cos² θ.
+            (d, d_theta * theta.cos().powi(2))
+        }
+    };
+    let tangential = if rho > 1e-12 && d > 0.0 { rho / d } else { 1.0 };
+    let radial = if d_rho > 0.0 {
+        1.0 / d_rho
+    } else {
+        f64::INFINITY
+    };
+    radial.max(tangential)
+}
+
 /// One physical camera on the vehicle: intrinsics, planar mount and ceiling distance.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Camera {
@@ -300,6 +351,47 @@ mod tests {
             ),
             vehicle_from_camera: Pose2::new(0.5, 0.0, 0.0),
             ceiling_distance_m: 2.0,
+        }
+    }
+
+    /// The stretch of the plane's sampling at normalised radius `rho` along the x axis,
+    /// measured through the projection by finite differences.
+    fn measured_stretch(k: &Intrinsics, rho: f64) -> f64 {
+        let e = 1e-6;
+        let u = |r: f64| k.fx * k.distort([r, 0.0])[0];
+        let radial = k.fx / ((u(rho + e) - u(rho - e)) / (2.0 * e));
+        let tangential = k.fx * rho / u(rho);
+        radial.max(tangential)
+    }
+
+    #[test]
+    fn a_fisheye_is_kept_within_its_stretch_and_a_pinhole_whole() {
+        let fisheye = Intrinsics::new(
+            640,
+            480,
+            270.0,
+            270.0,
+            319.5,
+            239.5,
+            Lens::Fisheye([0.04, -0.012, 0.003, -0.0008]),
+        );
+        let rho = fisheye.radius_within_stretch(3.0);
+        // About 55 degrees off the axis, where 1 / cos² θ is 3.
+        assert!((rho.atan().to_degrees() - 55.0).abs() < 2.0, "{rho}");
+        assert!((measured_stretch(&fisheye, rho) - 3.0).abs() < 0.01);
+        assert!(measured_stretch(&fisheye, 0.95 * rho) < 3.0);
+        assert!(fisheye.radius_within_stretch(2.0) < rho);
+        for lens in [
+            Lens::Pinhole([-0.2, 0.05, 0.0005, -0.0003, 0.0]),
+            Lens::Pinhole([-0.28, 0.07, 0.0005, -0.0003, 0.0]),
+        ] {
+            let pinhole = Intrinsics::new(640, 480, 300.0, 300.0, 319.5, 239.5, lens);
+            assert_eq!(pinhole.radius_within_stretch(3.0), pinhole.max_radius());
+            // Its barrel distortion does stretch it, by less than 3 everywhere.
+            let worst = (1..100)
+                .map(|i| measured_stretch(&pinhole, pinhole.max_radius() * i as f64 / 100.0))
+                .fold(0.0, f64::max);
+            assert!(worst > 1.3 && worst < 3.0, "{worst}");
         }
     }
 

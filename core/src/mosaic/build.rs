@@ -345,7 +345,10 @@ impl IncrementalBuild {
         let cameras = survey.manifest.cameras.clone();
         let tables: Vec<ProjectionTable> = cameras
             .iter()
-            .map(|c| ProjectionTable::new(c, params.resolution_m * 4.0))
+            .map(|c| {
+                ProjectionTable::new(c, params.resolution_m * 4.0)
+                    .within_stretch(c, params.max_stretch)
+            })
             .collect();
         check_extent(
             &cameras,
@@ -533,7 +536,7 @@ pub fn build_from_jobs(
     let p = &options.params;
     let tables: Vec<ProjectionTable> = cameras
         .iter()
-        .map(|c| ProjectionTable::new(c, p.resolution_m * 4.0))
+        .map(|c| ProjectionTable::new(c, p.resolution_m * 4.0).within_stretch(c, p.max_stretch))
         .collect();
     check_extent(
         cameras,

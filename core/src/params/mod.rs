@@ -31,6 +31,12 @@ pub struct MosaicParams {
     /// writes full-level layers of that size, about 4 bytes a pixel); checked before
     /// anything is allocated. Default 1 000 000 000 (10 km² at 1 cm/px).
     pub max_level_pixels: u64,
+    /// A frame is mosaicked where its lens samples the back at most this many times as
+    /// coarsely as on its axis ([`crate::preprocess::ProjectionTable::within_stretch`]).
+    /// Default 3: a fisheye keeps the back within 55° of its axis, where the rest of
+    /// its image sees the back a few pixels to the decimetre at a grazing angle;
+    /// pinhole lenses keep their whole image.
+    pub max_stretch: f64,
 }
 
 impl Default for MosaicParams {
@@ -43,6 +49,7 @@ impl Default for MosaicParams {
             tile_px: 256,
             max_resident_tiles: 2048,
             max_level_pixels: 1_000_000_000,
+            max_stretch: 3.0,
         }
     }
 }
@@ -433,7 +440,7 @@ impl Params {
         let w = &self.wifi;
         let g = &self.register;
         let c = &self.change;
-        let checks: [(&str, bool, &str); 35] = [
+        let checks: [(&str, bool, &str); 36] = [
             (
                 "relief.cell_m",
                 self.relief.cell_m.is_finite()
@@ -533,6 +540,11 @@ impl Params {
                 "mosaic.max_level_pixels",
                 (1_000_000..=1_000_000_000_000).contains(&m.max_level_pixels),
                 "must be from 1e6 to 1e12 pixels",
+            ),
+            (
+                "mosaic.max_stretch",
+                m.max_stretch.is_finite() && (1.5..=1000.0).contains(&m.max_stretch),
+                "must be between 1.5 and 1000",
             ),
             (
                 "refine.gamma_q",

@@ -484,4 +484,73 @@ mod tests {
         }
         assert!(checked > 500, "{checked}");
     }
+
+    #[test]
+    fn a_fisheye_frame_is_mosaicked_within_its_stretch_and_a_pinhole_frame_whole() {
+        let mut image = GrayImage::new(64, 48);
+        for v in 0..48 {
+            for u in 0..64 {
+                image.set(u, v, (u + v) as f32);
+            }
+        }
+        let res = 0.05;
+        let world_from_camera = Pose2::new(1.0, 2.0, 0.3);
+        let fisheye = Camera {
+            intrinsics: Intrinsics::new(
+                64,
+                48,
+                27.0,
+                27.0,
+                31.5,
+                23.5,
+                Lens::Fisheye([0.04, -0.012, 0.003, -0.0008]),
+            ),
+            ..small_camera(Pose2::new(0.0, 0.0, 0.0))
+        };
+        let full = ProjectionTable::new(&fisheye, res * 4.0);
+        let kept = full.within_stretch(&fisheye, 3.0);
+        let radius_m = fisheye.ceiling_distance_m * fisheye.intrinsics.radius_within_stretch(3.0);
+        let [x0, y0, x1, y1] = kept.footprint_in_camera;
+        assert!(x0 >= -radius_m && y0 >= -radius_m && x1 <= radius_m && y1 <= radius_m);
+        assert!(full.footprint_in_camera[2] > 2.0 * radius_m);
+        let a = warp_to_mosaic(&image, &full, &world_from_camera, res);
+        let b = warp_to_mosaic(&image, &kept, &world_from_camera, res);
+        let (mut inside, mut outside) = (0, 0);
+        for row in 0..a.rect.height as i64 {
+            for col in 0..a.rect.width as i64 {
+                let (c, q) = (a.rect.c0 + col, a.rect.q0 + row);
+                let i = (row * a.rect.width as i64 + col) as usize;
+                let world = pixel_centre_in_world(c, q, res);
+                let from_camera = world_from_camera.distance(&Pose2::new(world[0], world[1], 0.0));
+                let in_rect = c >= b.rect.c0
+                    && q >= b.rect.q0
+                    && c < b.rect.c0 + b.rect.width as i64
+                    && q < b.rect.q0 + b.rect.height as i64;
+                let in_b = in_rect.then(|| {
+                    let j = ((q - b.rect.q0) * b.rect.width as i64 + (c - b.rect.c0)) as usize;
+                    (b.valid[j], b.value[j])
+                });
+                if a.valid[i] == 0 {
+                    continue;
+                }
+                if from_camera < radius_m - 2.0 * res * 4.0 {
+                    // Well inside: the same sample.
+                    assert_eq!(in_b, Some((1, a.value[i])), "{from_camera}");
+                    inside += 1;
+                } else if from_camera > radius_m + 1e-9 {
+                    assert!(in_b.is_none_or(|(ok, _)| ok == 0), "{from_camera}");
+                    outside += 1;
+                }
+            }
+        }
+        assert!(inside > 1000 && outside > inside, "{inside} {outside}");
+
+        let pinhole = small_camera(Pose2::new(0.0, 0.0, 0.0));
+        let full = ProjectionTable::new(&pinhole, res * 4.0);
+        let kept = full.within_stretch(&pinhole, 3.0);
+        assert_eq!(kept.footprint_in_camera, full.footprint_in_camera);
+        let a = warp_to_mosaic(&image, &full, &world_from_camera, res);
+        let b = warp_to_mosaic(&image, &kept, &world_from_camera, res);
+        assert_eq!((a.rect, a.value, a.valid), (b.rect, b.value, b.valid));
+    }
 }

@@ -30,6 +30,9 @@ pub struct ProjectionTable {
     pub(super) direct: Option<PinholeDirect>,
     /// Points outside this camera-axes rectangle are not used (see [`ProjectionTable::cropped`]).
     crop: Option<[f64; 4]>,
+    /// Points farther than this from the camera's axis, metres on the plane, are not
+    /// used (see [`ProjectionTable::within_stretch`]).
+    radius_m: Option<f64>,
     /// The image rows `[first, end)` the footprint reads from.
     pub(super) source_rows: [u32; 2],
 }
@@ -118,6 +121,7 @@ impl ProjectionTable {
         ProjectionTable {
             direct,
             crop: None,
+            radius_m: None,
             origin_in_camera: origin,
             step_m,
             nx,
@@ -189,6 +193,33 @@ impl ProjectionTable {
         t
     }
 
+    /// The same mapping restricted to the part of the ceiling this lens samples at most
+    /// `max_stretch` times as coarsely as on its axis
+    /// ([`crate::camera::Intrinsics::radius_within_stretch`]): a fisheye's outer ring,
+    /// which sees the back at a grazing angle a few image pixels to the metre, is left
+    /// out of the mosaic. Pinhole lenses sample the plane evenly and keep their whole
+    /// image at the default stretch.
+    pub fn within_stretch(&self, camera: &Camera, max_stretch: f64) -> ProjectionTable {
+        let rho = camera.intrinsics.radius_within_stretch(max_stretch);
+        let mut t = self.clone();
+        if rho >= camera.intrinsics.max_radius() {
+            return t;
+        }
+        let radius_m = camera.ceiling_distance_m * rho;
+        if let Some(d) = &mut t.direct {
+            d.r2_max = d.r2_max.min((rho * rho) as f32);
+        }
+        let [x0, y0, x1, y1] = t.footprint_in_camera;
+        t.footprint_in_camera = [
+            x0.max(-radius_m),
+            y0.max(-radius_m),
+            x1.min(radius_m),
+            y1.min(radius_m),
+        ];
+        t.radius_m = Some(t.radius_m.map_or(radius_m, |r| r.min(radius_m)));
+        t
+    }
+
     /// The pixel of one ceiling point in camera axes (the closed form for pinhole
     /// lenses, the table for fisheye); NaN when not imaged.
     #[inline]
@@ -204,6 +235,11 @@ impl ProjectionTable {
     fn lookup(&self, x: f64, y: f64) -> [f32; 2] {
         if let Some([x0, y0, x1, y1]) = self.crop
             && !(x >= x0 && x <= x1 && y >= y0 && y <= y1)
+        {
+            return [f32::NAN; 2];
+        }
+        if let Some(r) = self.radius_m
+            && x * x + y * y > r * r
         {
             return [f32::NAN; 2];
         }
