@@ -534,43 +534,6 @@ fn geotiff_layers_carry_the_local_crs_nodata_and_validity_mask_gdal_reads() {
     assert_eq!(checked, 2 * map.manifest.levels.len());
 }
 
-/// Per entity under `prefix`: the mesh vertices' heights and the albedo textures'
-/// `(width, height, colour model)`, decoded by Rerun's own decoder.
-type MeshFacts = BTreeMap<String, (Vec<f32>, Vec<(u32, u32, String)>)>;
-
-fn rrd_meshes(path: &Path, prefix: &str) -> MeshFacts {
-    use re_sdk_types::archetypes::Mesh3D;
-    use re_sdk_types::components::{ImageFormat, Position3D};
-    let file = std::io::BufReader::new(std::fs::File::open(path).expect("opens"));
-    let mut out = MeshFacts::new();
-    for msg in re_log_encoding::DecoderApp::decode_lazy(file) {
-        let msg = msg.expect("decodes");
-        let re_sdk::log::LogMsg::ArrowMsg(_, arrow) = msg else {
-            continue;
-        };
-        let chunk = re_sdk::log::Chunk::from_arrow_msg(&arrow).expect("a chunk");
-        let entity = chunk.entity_path().to_string();
-        if !entity.starts_with(prefix) {
-            continue;
-        }
-        let facts = out.entry(entity).or_default();
-        for row in
-            chunk.iter_component::<Position3D>(Mesh3D::descriptor_vertex_positions().component)
-        {
-            facts.0.extend(row.iter().map(|p| p.0.z()));
-        }
-        for row in chunk
-            .iter_component::<ImageFormat>(Mesh3D::descriptor_albedo_texture_format().component)
-        {
-            facts.1.extend(
-                row.iter()
-                    .map(|f| (f.0.width, f.0.height, format!("{:?}", f.0.color_model))),
-            );
-        }
-    }
-    out
-}
-
 #[test]
 fn the_recording_places_each_mosaic_on_its_level_s_back_at_full_resolution_in_grey() {
     let survey = sample();
@@ -583,7 +546,7 @@ fn the_recording_places_each_mosaic_on_its_level_s_back_at_full_resolution_in_gr
     // The sample's galleries: L1's drift and crosscut have their back at 5.5 m, L2's
     // drift at -14.5 m (galleries.csv); the ramp between belongs to neither.
     for (level, back) in [("L1", 5.5f32), ("L2", -14.5f32)] {
-        let meshes = rrd_meshes(&out, &format!("/world/{level}/mosaic"));
+        let meshes = timtam_tests::rrd_meshes(&out, &format!("/world/{level}/mosaic"));
         assert!(!meshes.is_empty(), "{level}: a mosaic");
         let mut texels = 0u64;
         for (entity, (heights, formats)) in &meshes {

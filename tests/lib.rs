@@ -97,3 +97,40 @@ pub fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
         }
     }
 }
+
+/// Per entity under `prefix`: the mesh vertices' heights and the albedo textures'
+/// `(width, height, colour model)`, decoded by Rerun's own decoder.
+pub type MeshFacts = std::collections::BTreeMap<String, (Vec<f32>, Vec<(u32, u32, String)>)>;
+
+pub fn rrd_meshes(path: &std::path::Path, prefix: &str) -> MeshFacts {
+    use re_sdk_types::archetypes::Mesh3D;
+    use re_sdk_types::components::{ImageFormat, Position3D};
+    let file = std::io::BufReader::new(std::fs::File::open(path).expect("the recording opens"));
+    let mut out = MeshFacts::new();
+    for msg in re_log_encoding::DecoderApp::decode_lazy(file) {
+        let msg = msg.expect("decodes");
+        let re_sdk::log::LogMsg::ArrowMsg(_, arrow) = msg else {
+            continue;
+        };
+        let chunk = re_sdk::log::Chunk::from_arrow_msg(&arrow).expect("a chunk");
+        let entity = chunk.entity_path().to_string();
+        if !entity.starts_with(prefix) {
+            continue;
+        }
+        let facts = out.entry(entity).or_default();
+        for row in
+            chunk.iter_component::<Position3D>(Mesh3D::descriptor_vertex_positions().component)
+        {
+            facts.0.extend(row.iter().map(|p| p.0.z()));
+        }
+        for row in chunk
+            .iter_component::<ImageFormat>(Mesh3D::descriptor_albedo_texture_format().component)
+        {
+            facts.1.extend(
+                row.iter()
+                    .map(|f| (f.0.width, f.0.height, format!("{:?}", f.0.color_model))),
+            );
+        }
+    }
+    out
+}

@@ -190,6 +190,52 @@ fn a_rock_back_s_relief_is_estimated_straightens_the_map_and_is_written_with_it(
     let on_back = timtam_core::refine::RefineMap::from_map(&map).unwrap();
     let mut on_plane = timtam_core::refine::RefineMap::from_map(&map).unwrap();
     on_plane.levels.iter_mut().for_each(|l| l.relief = None);
+
+    // The Rerun recording lays the mosaic on the back it was projected onto and draws
+    // the relief as its own surface; on the plane the mosaic is flat.
+    let spread = |rmap: &timtam_core::refine::RefineMap| {
+        let rrd = out.path().join("map.rrd");
+        let input = timtam_core::export::rerun::RecordingInput {
+            survey: &survey,
+            poses: &report.poses,
+            map: rmap,
+            rssi: None,
+            results: &[],
+            surfaces: &[],
+        };
+        timtam_core::export::rerun::save_rrd(&rrd, &input).unwrap();
+        let meshes = timtam_tests::rrd_meshes(&rrd, "/world/");
+        // Per layer, over its meshes (one per tile and level): the vertices and the
+        // largest spread of heights within one mesh.
+        let layer = |name: &str| -> (usize, f32) {
+            meshes
+                .iter()
+                .filter(|(entity, _)| entity.split('/').nth(3) == Some(name))
+                .map(|(_, (z, _))| {
+                    let top = z.iter().fold(f32::MIN, |a, &b| a.max(b));
+                    (z.len(), top - z.iter().fold(f32::MAX, |a, &b| a.min(b)))
+                })
+                .fold((0, 0.0), |(n, s), (m, t)| (n + m, s.max(t)))
+        };
+        let ((mosaic, spread), (relief, relief_spread)) = (layer("mosaic"), layer("relief"));
+        assert!(mosaic > 0);
+        (spread, (relief > 0).then_some((relief, relief_spread)))
+    };
+    let (on_back_spread, relief_surface) = spread(&on_back);
+    let (on_plane_spread, no_surface) = spread(&on_plane);
+    println!("recorded: mosaic heights over {on_back_spread:.3} m, relief {relief_surface:?}");
+    assert!(on_back_spread > 0.1, "{on_back_spread}");
+    assert_eq!((on_plane_spread, no_surface), (0.0, None));
+    let (vertices, relief_spread) = relief_surface.unwrap();
+    let estimated: usize = on_back
+        .levels
+        .iter()
+        .filter_map(|l| l.relief.as_ref())
+        .map(|r| r.estimated())
+        .sum();
+    assert_eq!(vertices, estimated);
+    // The mosaic's vertices sit between the cells' centres, so its spread is smaller.
+    assert!(relief_spread >= on_back_spread, "{relief_spread}");
     let median = |rmap: &timtam_core::refine::RefineMap| {
         let noise = timtam_core::evaluate::CoarseNoise::default();
         let (results, _) = timtam_core::pipeline::refine_queries(

@@ -5,7 +5,9 @@
 //! (query index) and `time` (seconds) timelines.
 //!
 //! Entity paths (documented in `docs/src/formats/exports.md`):
-//! `world/<level>/{mosaic,validity,weight}`, `world/trajectory/{anchored,odometry}`,
+//! `world/<level>/{mosaic,validity,weight}` (laid on the back's relief where the map has
+//! one, with `world/<level>/relief`, the relief coloured by height, and its legend
+//! `world/<level>/relief_legend`), `world/trajectory/{anchored,odometry}`,
 //! `world/footprints`, `world/graph/{nodes,edges}`, `world/wifi/{best_node,truth}`,
 //! `world/access_points`, `world/queries/{coarse,refined,gt}`, `queries/image`,
 //! `queries/surface`, `queries/confidence`, `queries/error_m`, `wifi/scan`.
@@ -14,6 +16,7 @@ use crate::anchors::ReferencePoses;
 use crate::geometry::Pose2;
 use crate::pipeline::QueryResult;
 use crate::refine::RefineMap;
+use crate::relief::Relief;
 use crate::survey::{Role, Survey};
 use crate::wifi::RssiReport;
 use rr::RecordingStream;
@@ -148,6 +151,124 @@ fn texture(
     out
 }
 
+/// A layer tile's mesh in world space: positions, the texture's coordinates at them, and
+/// the triangles.
+struct TileSurface {
+    positions: Vec<[f32; 3]>,
+    texcoords: Vec<[f32; 2]>,
+    triangles: Vec<[u32; 3]>,
+}
+
+/// The most vertices a tile's surface has along each side.
+const MAX_SURFACE_SEGMENTS: usize = 256;
+
+/// The tile `[x0, x1] × [y0, y1]` (world metres; `y1` the far row) at height `z`: a flat
+/// quad where the level has no relief, else a grid at the relief's cell size (at most
+/// [`MAX_SURFACE_SEGMENTS`] a side) raised by the back's height at each vertex, so the
+/// mosaic is drawn on the surface it was projected onto (cells not estimated stay on
+/// the plane).
+fn tile_surface(x: [f64; 2], y: [f64; 2], z: f32, relief: Option<&Relief>) -> TileSurface {
+    let segments = |extent: f64, cell_m: f64| {
+        ((extent.abs() / cell_m).ceil() as usize).clamp(1, MAX_SURFACE_SEGMENTS)
+    };
+    let (nx, ny) = match relief {
+        Some(r) => (
+            segments(x[1] - x[0], r.cell_m),
+            segments(y[1] - y[0], r.cell_m),
+        ),
+        None => (1, 1),
+    };
+    let mut positions = Vec::with_capacity((nx + 1) * (ny + 1));
+    let mut texcoords = Vec::with_capacity((nx + 1) * (ny + 1));
+    for j in 0..=ny {
+        let v = j as f64 / ny as f64;
+        let wy = y[0] + v * (y[1] - y[0]);
+        for i in 0..=nx {
+            let u = i as f64 / nx as f64;
+            let wx = x[0] + u * (x[1] - x[0]);
+            let dz = relief.map_or(0.0, |r| r.height_at([wx, wy]));
+            positions.push([wx as f32, wy as f32, (z as f64 + dz) as f32]);
+            texcoords.push([u as f32, v as f32]);
+        }
+    }
+    let mut triangles = Vec::with_capacity(2 * nx * ny);
+    for j in 0..ny {
+        for i in 0..nx {
+            let a = (j * (nx + 1) + i) as u32;
+            let (b, c, d) = (a + 1, a + nx as u32 + 2, a + nx as u32 + 1);
+            triangles.push([a, b, c]);
+            triangles.push([a, c, d]);
+        }
+    }
+    TileSurface {
+        positions,
+        texcoords,
+        triangles,
+    }
+}
+
+/// The relief as a surface coloured by height: a vertex at every estimated cell's centre
+/// (every `k`-th cell where there would be more than [`MAX_RELIEF_VERTICES`]) raised by
+/// its height over `z`, in the diverging colour map over `±range_m`.
+struct ReliefSurface {
+    positions: Vec<[f32; 3]>,
+    colors: Vec<[u8; 4]>,
+    triangles: Vec<[u32; 3]>,
+    /// The height shown at either end of the colour map: the 99th percentile of the
+    /// heights' magnitude, in whole millimetres, at least 1 mm.
+    range_m: f64,
+}
+
+const MAX_RELIEF_VERTICES: usize = 1_000_000;
+
+fn relief_surface(relief: &Relief, z: f32) -> Option<ReliefSurface> {
+    let mut magnitudes: Vec<f64> = relief.estimated_heights().map(f64::abs).collect();
+    if magnitudes.is_empty() {
+        return None;
+    }
+    magnitudes.sort_by(f64::total_cmp);
+    let p99 = magnitudes[(magnitudes.len() - 1) * 99 / 100];
+    let range_m = ((p99 * 1e3).ceil() / 1e3).max(0.001);
+    let k = (((relief.width * relief.height) as f64 / MAX_RELIEF_VERTICES as f64)
+        .sqrt()
+        .ceil() as usize)
+        .max(1);
+    let (nx, ny) = (relief.width.div_ceil(k), relief.height.div_ceil(k));
+    let mut index = vec![u32::MAX; nx * ny];
+    let mut positions = Vec::new();
+    let mut colors = Vec::new();
+    for j in 0..ny {
+        for i in 0..nx {
+            let h = relief.heights_m[j * k * relief.width + i * k];
+            if h.is_finite() {
+                let [x, y] = relief.cell_centre(i * k, j * k);
+                index[j * nx + i] = positions.len() as u32;
+                positions.push([x as f32, y as f32, z + h]);
+                let [r, g, b] = crate::colormap::diverging(h as f64 / range_m);
+                colors.push([r, g, b, 255]);
+            }
+        }
+    }
+    let mut triangles = Vec::new();
+    for j in 0..ny.saturating_sub(1) {
+        for i in 0..nx.saturating_sub(1) {
+            let at = |di: usize, dj: usize| index[(j + dj) * nx + i + di];
+            let (a, b, c, d) = (at(0, 0), at(1, 0), at(1, 1), at(0, 1));
+            for t in [[a, b, c], [a, c, d]] {
+                if t.iter().all(|&v| v != u32::MAX) {
+                    triangles.push(t);
+                }
+            }
+        }
+    }
+    Some(ReliefSurface {
+        positions,
+        colors,
+        triangles,
+        range_m,
+    })
+}
+
 /// Writes the recording to `rec`.
 /// Records `input`; returns what had to be left out (a query image that no longer
 /// decodes), each with its reason.
@@ -221,18 +342,16 @@ pub fn record(rec: &RecordingStream, input: &RecordingInput) -> Result<Vec<Strin
                     let (ya, yb) = (y_top - rows.start as f64 * r, y_top - rows.end as f64 * r);
                     let size = [cols.len() as u32, rows.len() as u32];
                     let bytes = texture(w, cols, rows, *channels, pixel.as_ref());
-                    let zz = z + dz;
-                    let (xa, xb, ya, yb) = (xa as f32, xb as f32, ya as f32, yb as f32);
-                    let mesh =
-                        rr::Mesh3D::new([[xa, ya, zz], [xb, ya, zz], [xb, yb, zz], [xa, yb, zz]])
-                            .with_triangle_indices([[0, 1, 2], [0, 2, 3]])
-                            .with_vertex_texcoords([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
-                            .with_albedo_texture_image(rr::Image::from_color_model_and_bytes(
-                                bytes,
-                                size,
-                                *model,
-                                re_sdk_types::datatypes::ChannelDatatype::U8,
-                            ));
+                    let surface = tile_surface([xa, xb], [ya, yb], z + dz, level.relief.as_deref());
+                    let mesh = rr::Mesh3D::new(surface.positions)
+                        .with_triangle_indices(surface.triangles)
+                        .with_vertex_texcoords(surface.texcoords)
+                        .with_albedo_texture_image(rr::Image::from_color_model_and_bytes(
+                            bytes,
+                            size,
+                            *model,
+                            re_sdk_types::datatypes::ChannelDatatype::U8,
+                        ));
                     let entity = if tiles_x * tiles_y == 1 {
                         format!("{path}/{name}")
                     } else {
@@ -241,6 +360,24 @@ pub fn record(rec: &RecordingStream, input: &RecordingInput) -> Result<Vec<Strin
                     rec.log_static(entity, &mesh)?;
                 }
             }
+        }
+        if let Some(relief) = level.relief.as_deref()
+            && let Some(surface) = relief_surface(relief, z - 0.04)
+        {
+            let mesh = rr::Mesh3D::new(surface.positions)
+                .with_triangle_indices(surface.triangles)
+                .with_vertex_colors(surface.colors);
+            rec.log_static(format!("{path}/relief"), &mesh)?;
+            let legend = format!(
+                "The back's height over the level's plane: blue {:.0} mm below, white on it, \
+                 red {:.0} mm above (and beyond). Cells not estimated have no surface.",
+                surface.range_m * 1e3,
+                surface.range_m * 1e3
+            );
+            rec.log_static(
+                format!("{path}/relief_legend"),
+                &rr::TextDocument::new(legend),
+            )?;
         }
     }
 
@@ -617,4 +754,94 @@ pub fn export_survey(
         scans: rssi.map(|r| r.scans.len()).unwrap_or(0),
         left_out,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 2 m × 1 m relief on 10 cm cells: a ridge 3 cm high along x = 1 m, its last
+    /// column not estimated.
+    fn ridge() -> Relief {
+        let mut relief = Relief::covering(0.1, [0.0, -1.0, 2.0, 0.0], 1_000_000).unwrap();
+        for j in 0..relief.height {
+            for i in 0..relief.width {
+                let [x, _] = relief.cell_centre(i, j);
+                relief.heights_m[j * relief.width + i] = if i + 1 == relief.width {
+                    f32::NAN
+                } else {
+                    (0.03 * (-(x - 1.0).powi(2) / 0.1).exp()) as f32
+                };
+            }
+        }
+        relief
+    }
+
+    #[test]
+    fn a_tile_without_relief_is_one_flat_quad() {
+        let s = tile_surface([0.0, 2.0], [0.0, -1.0], 5.0, None);
+        assert_eq!(
+            s.positions,
+            [
+                [0.0, 0.0, 5.0],
+                [2.0, 0.0, 5.0],
+                [0.0, -1.0, 5.0],
+                [2.0, -1.0, 5.0]
+            ]
+        );
+        assert_eq!(s.triangles, [[0, 1, 3], [0, 3, 2]]);
+        assert_eq!(s.texcoords[3], [1.0, 1.0]);
+    }
+
+    #[test]
+    fn a_tile_on_the_relief_follows_the_back() {
+        let relief = ridge();
+        let s = tile_surface([0.0, 2.0], [0.0, -1.0], 5.0, Some(&relief));
+        // A vertex a cell apart: 21 × 11 of them, two triangles a cell.
+        assert_eq!(
+            (s.positions.len(), s.triangles.len()),
+            (21 * 11, 2 * 20 * 10)
+        );
+        for (p, t) in s.positions.iter().zip(&s.texcoords) {
+            let h = relief.height_at([p[0] as f64, p[1] as f64]);
+            assert!((p[2] as f64 - 5.0 - h).abs() < 1e-5, "{p:?}");
+            assert!((p[0] - 2.0 * t[0]).abs() < 1e-6 && (p[1] + t[1]).abs() < 1e-6);
+        }
+        let top = s.positions.iter().map(|p| p[2]).fold(f32::MIN, f32::max);
+        assert!(top > 5.025, "{top}");
+        assert!(
+            s.triangles
+                .iter()
+                .flatten()
+                .all(|&v| (v as usize) < s.positions.len())
+        );
+    }
+
+    #[test]
+    fn the_relief_surface_is_coloured_by_height_and_left_open_where_not_estimated() {
+        let relief = ridge();
+        let s = relief_surface(&relief, 5.0).unwrap();
+        // The last column is not estimated: 19 × 10 cells between the 20 × 10 vertices.
+        assert_eq!(
+            (s.positions.len(), s.triangles.len()),
+            (19 * 10, 2 * 18 * 9)
+        );
+        assert_eq!(s.range_m, 0.03);
+        let (ridge_at, flat_at) = (
+            s.positions
+                .iter()
+                .position(|p| (p[0] - 1.05).abs() < 1e-4)
+                .unwrap(),
+            s.positions
+                .iter()
+                .position(|p| (p[0] - 0.05).abs() < 1e-4)
+                .unwrap(),
+        );
+        assert!(s.positions[ridge_at][2] > 5.025);
+        // Red on the ridge, white away from it.
+        assert!(s.colors[ridge_at][0] > 150 && s.colors[ridge_at][2] < 100);
+        assert!(s.colors[flat_at].iter().all(|&c| c > 240));
+        let empty = Relief::covering(0.1, [0.0, -1.0, 2.0, 0.0], 1_000_000).unwrap();
+        assert!(relief_surface(&empty, 5.0).is_none());
+    }
 }
