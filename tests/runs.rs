@@ -70,6 +70,55 @@ fn a_later_run_registers_extends_the_map_and_its_change_is_found() {
         "registration: {} of {} frames confident, {:.1} frames/s",
         registration.confident, registration.tried, registration.frames_per_s
     );
+    // The confident fits are aligned again on the map by the registration's direct
+    // engine, and day 2 lies on the day-1 map beside it: the error of each day-2 frame
+    // against the truth less that of the nearest day-1 frame.
+    let anchors: Vec<_> = registration.frames.iter().filter(|f| f.anchor).collect();
+    let aligned = anchors.iter().filter(|f| f.aligned).count();
+    assert!(
+        aligned * 10 >= anchors.len() * 9,
+        "{aligned} of {}",
+        anchors.len()
+    );
+    assert!(
+        anchors
+            .iter()
+            .filter(|f| f.aligned)
+            .all(|f| f.sigma[0] < timtam_core::runs::register::AUTOMATIC_SIGMA[0])
+    );
+    let day1_poses = report.runs[0].poses.as_ref().unwrap();
+    let day1_errors: Vec<([f64; 2], [f64; 2])> = day1
+        .frames
+        .iter()
+        .zip(&day1_poses.world_from_vehicle)
+        .filter_map(|(f, p)| {
+            let (g, p) = (f.gt?, (*p)?);
+            Some(([g.x, g.y], [p.x - g.x, p.y - g.y]))
+        })
+        .collect();
+    let mut relative = Vec::new();
+    for (f, p) in day2.frames.iter().zip(&poses.world_from_vehicle) {
+        let (Some(g), Some(p)) = (f.gt, p) else {
+            continue;
+        };
+        let Some((at, e1)) = day1_errors.iter().min_by(|a, b| {
+            (a.0[0] - g.x)
+                .hypot(a.0[1] - g.y)
+                .total_cmp(&(b.0[0] - g.x).hypot(b.0[1] - g.y))
+        }) else {
+            continue;
+        };
+        if (at[0] - g.x).hypot(at[1] - g.y) < 0.5 {
+            relative.push((p.x - g.x - e1[0]).hypot(p.y - g.y - e1[1]));
+        }
+    }
+    let rms = (relative.iter().map(|e| e * e).sum::<f64>() / relative.len() as f64).sqrt();
+    println!(
+        "day 2 against the day-1 map beside it: {:.2} mm RMS over {} frames",
+        rms * 1e3,
+        relative.len()
+    );
+    assert!(relative.len() >= 10 && rms < 0.002, "{rms}");
 
     // The extension: the upper level now reaches the advanced face.
     let manifest: MapManifest =

@@ -24,7 +24,7 @@ pub mod relief;
 pub mod store;
 mod survey;
 
-pub use pair::{FrameMap, no_match_in_vehicle, register};
+pub use pair::{FrameMap, no_match_in_vehicle, register, register_near};
 pub use pairs::candidate_pairs;
 pub use store::RegistrationStore;
 pub use survey::{SEED_STEP_M, SEED_STEP_RAD, register_pairs, seed_of};

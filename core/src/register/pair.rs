@@ -88,6 +88,47 @@ impl FrameMap {
         }
     }
 
+    /// The map's mosaic `level` around a camera at `world_from_camera`, as the frame a
+    /// later run's frame is registered against (the grids' "world" is the map's): its
+    /// pixels where the map holds an agreed value (`V` and a non-zero weight; a
+    /// contested pixel is neutral grey, not the ceiling), on the crop a frame is kept on.
+    pub fn of_map(level: &RefineLevel, world_from_camera: Pose2, r: f64) -> FrameMap {
+        let rect = direct::crop_rect(&world_from_camera, r, REGISTER_PATCH_M);
+        let (w, h) = (rect.width as usize, rect.height as usize);
+        let mut value = vec![0u8; w * h];
+        let mut valid = vec![0u8; w * h];
+        let l = &level.layers;
+        let (lw, lh) = (l.width as i64, l.height as i64);
+        for (row, (values, seen)) in value
+            .chunks_exact_mut(w.max(1))
+            .zip(valid.chunks_exact_mut(w.max(1)))
+            .enumerate()
+        {
+            let q = rect.q0 + row as i64 - level.q0;
+            if q < 0 || q >= lh {
+                continue;
+            }
+            for (col, (v, m)) in values.iter_mut().zip(seen.iter_mut()).enumerate() {
+                let c = rect.c0 + col as i64 - level.c0;
+                if c < 0 || c >= lw {
+                    continue;
+                }
+                let i = (q * lw + c) as usize;
+                if l.v.get(i).is_some_and(|&x| x != 0) && l.w.get(i).is_some_and(|&x| x > 0) {
+                    *v = l.m.get(i).copied().unwrap_or(0);
+                    *m = 1;
+                }
+            }
+        }
+        let prepared = crate::preprocess::PreparedFrame { rect, value, valid };
+        let grids = direct::FrameGrids::new(&prepared, world_from_camera, r, REGISTER_PATCH_M);
+        FrameMap {
+            grids,
+            prepared,
+            level: std::sync::OnceLock::new(),
+        }
+    }
+
     /// The frame as a map for the refinement's search.
     fn refine_level(&self) -> &RefineLevel {
         self.level.get_or_init(|| {
@@ -177,6 +218,31 @@ pub fn register(
     seed: Pose2,
     params: &Params,
 ) -> Result<Registered, String> {
+    register_from(map, frame, Some(image), camera, seed, params)
+}
+
+/// [`register`] without the exhaustive search: where the direct alignment from the
+/// seed is not the best explanation inside the window, the error says so. For a seed
+/// that is already a fit (a later run's frame found on the map by the refinement).
+pub fn register_near(
+    map: &FrameMap,
+    frame: &FrameMap,
+    camera: &Camera,
+    seed: Pose2,
+    params: &Params,
+) -> Result<Registered, String> {
+    register_from(map, frame, None, camera, seed, params)
+}
+
+/// [`register`], with the exhaustive search as the fallback where `image` is given.
+fn register_from(
+    map: &FrameMap,
+    frame: &FrameMap,
+    image: Option<&GrayImage>,
+    camera: &Camera,
+    seed: Pose2,
+    params: &Params,
+) -> Result<Registered, String> {
     let g = &params.register;
     let pivot = map.pivot();
     // Both frames are prepared in their own vehicle's frame: the image's grid shows at
@@ -198,9 +264,15 @@ pub fn register(
             let rival = direct::rival(&map.grids, &frame.grids, &cells, &a.warp)?;
             (rival.best_cost <= rival.rival_cost).then(|| Found::Direct(a, rival.confidence()))
         });
-    let found = match direct {
-        Some(found) => found,
-        None => search_and_align(map, frame, image, camera, seed, params)?,
+    let found = match (direct, image) {
+        (Some(found), _) => found,
+        (None, Some(image)) => search_and_align(map, frame, image, camera, seed, params)?,
+        (None, None) => {
+            return Err(
+                "no direct alignment from the seed: it did not converge, or a rival fits as well"
+                    .into(),
+            );
+        }
     };
     let (aligned, confidence, searched) = match found {
         Found::Direct(a, c) => (a, c, false),

@@ -330,7 +330,7 @@ pub fn build_runs_map(
     let mut poses_csv = String::from("frame_id,x,y,theta,run\n");
     let mut graph_csv = String::new();
     let mut registration_csv = String::from(
-        "run,frame_id,seed,predicted_x,predicted_y,predicted_theta,refined_x,refined_y,refined_theta,confidence,anchor,reason\n",
+        "run,frame_id,seed,predicted_x,predicted_y,predicted_theta,refined_x,refined_y,refined_theta,confidence,aligned,sigma_m,sigma_rad,anchor,reason\n",
     );
     let mut per_run = Vec::new();
     for (k, (input, run)) in inputs.iter().zip(&build.runs).enumerate() {
@@ -357,7 +357,7 @@ pub fn build_runs_map(
         if let Some(r) = &run.registration {
             for f in &r.frames {
                 registration_csv.push_str(&format!(
-                    "{k},{},{},{:.5},{:.5},{:.6},{:.5},{:.5},{:.6},{:.4},{},{}\n",
+                    "{k},{},{},{:.5},{:.5},{:.6},{:.5},{:.5},{:.6},{:.4},{},{:.5},{:.5},{},{}\n",
                     f.frame_id,
                     f.seed,
                     f.predicted.x,
@@ -367,6 +367,9 @@ pub fn build_runs_map(
                     f.refined.y,
                     f.refined.theta,
                     f.confidence,
+                    f.aligned,
+                    f.sigma[0],
+                    f.sigma[1],
                     f.anchor,
                     csv_text(f.reason.as_deref().unwrap_or(""))
                 ));

@@ -3,7 +3,9 @@
 //! the confident results become automatic anchors. The first frames start from their
 //! coarse estimates (the survey's `coarse_*` columns, or an initial pose an operator
 //! set); once some have registered, the run's own odometry carries the alignment to
-//! the next frames, with a window that grows with the distance driven since.
+//! the next frames, with a window that grows with the distance driven since. Each
+//! confident fit is aligned again on the map's mosaic by the registration's direct
+//! engine ([`crate::register::register_near`]), which places the anchor it makes.
 
 use crate::geometry::{Pose2, wrap_angle};
 use crate::mosaic::LevelMosaic;
@@ -40,6 +42,18 @@ const INCONSISTENT_M: f64 = 0.015;
 /// odometry holds the heading to hundredths of a degree, and an anchor turned by more
 /// is a fit biased by ceiling that is not what the map shows (an advanced face).
 const INCONSISTENT_RAD: f64 = 0.005;
+
+/// How far the registration's direct alignment may move a confident fit against the
+/// map: further, and the two disagree about which minimum it is, and the search's fit
+/// stands (position m, heading rad).
+const ALIGNED_WITHIN: [f64; 2] = [0.01, 0.005];
+
+/// An automatic anchor aligned directly on the map is known to this many times its
+/// fit's own sigmas (they hold for the map's pixels, not for the map's place, which its
+/// own registrations fix to about a millimetre), and to no better than
+/// [`ALIGNED_SIGMA_FLOOR`] (position m, heading rad).
+const ALIGNED_SIGMA_SCALE: f64 = 3.0;
+const ALIGNED_SIGMA_FLOOR: [f64; 2] = [0.001, 0.001];
 
 /// Recent anchors the alignment that predicts the next frames is fitted to.
 const TRACK_LEN: usize = 6;
@@ -84,6 +98,11 @@ pub struct FrameRegistration {
     #[serde(with = "crate::geometry::pose_array")]
     pub refined: Pose2,
     pub confidence: f64,
+    /// Whether the registration's direct alignment on the map's mosaic placed it (from
+    /// the refinement's fit): then `refined` is that alignment's pose.
+    pub aligned: bool,
+    /// How well the anchor it makes is known (position m, heading rad).
+    pub sigma: [f64; 2],
     /// Whether it became an automatic anchor (confident, and not inconsistent).
     pub anchor: bool,
     /// Why not, where it did not.
@@ -119,7 +138,7 @@ impl RunRegistration {
                     y: r.refined.y,
                     theta: Some(r.refined.theta),
                 },
-                sigma: Some(AUTOMATIC_SIGMA),
+                sigma: Some(r.sigma),
             })
             .collect()
     }
@@ -267,6 +286,8 @@ pub fn register_run(
                     predicted: Pose2::IDENTITY,
                     refined: Pose2::IDENTITY,
                     confidence: 0.0,
+                    aligned: false,
+                    sigma: AUTOMATIC_SIGMA,
                     anchor: false,
                     reason: Some(
                         "no coarse estimate, no initial pose, and no registered frame before it"
@@ -286,8 +307,8 @@ pub fn register_run(
         let results = refine_chunk(survey, prior, &tables, &planned, params);
         for (plan, result) in planned.iter().zip(results) {
             out.tried += 1;
-            let (refined, confidence, applied, reason) = match result {
-                Ok(r) if r.applied && r.overlap < MIN_ANCHOR_OVERLAP => (
+            let (refined, confidence, applied, reason) = match &result {
+                Ok((r, _)) if r.applied && r.overlap < MIN_ANCHOR_OVERLAP => (
                     r.refined,
                     r.confidence,
                     false,
@@ -297,8 +318,16 @@ pub fn register_run(
                         100.0 * MIN_ANCHOR_OVERLAP
                     )),
                 ),
-                Ok(r) => (r.refined, r.confidence, r.applied, r.reason),
-                Err(e) => (plan.predicted, 0.0, false, Some(e)),
+                Ok((r, _)) => (r.refined, r.confidence, r.applied, r.reason.clone()),
+                Err(e) => (plan.predicted, 0.0, false, Some(e.clone())),
+            };
+            let aligned = match &result {
+                Ok((_, Some(a))) if applied => Some(*a),
+                _ => None,
+            };
+            let (refined, sigma) = match aligned {
+                Some((pose, sigma)) => (pose, sigma),
+                None => (refined, AUTOMATIC_SIGMA),
             };
             if applied {
                 out.confident += 1;
@@ -312,6 +341,8 @@ pub fn register_run(
                 predicted: plan.predicted,
                 refined,
                 confidence,
+                aligned: aligned.is_some(),
+                sigma,
                 anchor: applied,
                 reason,
                 gt: plan.frame.gt,
@@ -324,15 +355,20 @@ pub fn register_run(
     out
 }
 
+/// A confident fit aligned again on the map: the pose, and its sigmas (position m,
+/// heading rad).
+type Aligned = (Pose2, [f64; 2]);
+
 /// Refines a chunk of planned frames in parallel against the part of the map their
-/// windows can reach.
+/// windows can reach; each confident fit is aligned again on the map's mosaic by the
+/// registration's direct engine ([`align_on_map`]), where that agrees with it.
 fn refine_chunk(
     survey: &Survey,
     prior: &mut [LevelMosaic],
     tables: &[ProjectionTable],
     planned: &[Planned],
     params: &Params,
-) -> Vec<Result<crate::refine::Refinement, String>> {
+) -> Vec<Result<(crate::refine::Refinement, Option<Aligned>), String>> {
     let resolution_m = params.mosaic.resolution_m;
     // Each level's rectangle: every planned footprint, grown by its window.
     let mut levels: Vec<(Option<String>, crate::grid::PixelRect)> = Vec::new();
@@ -401,18 +437,68 @@ fn refine_chunk(
                 .as_ref()
                 .map_err(|e| e.clone())?;
             let image = crate::imageio::load_gray(&survey.image_path(p.frame))?;
-            Ok(crate::refine::refine(
+            let camera = survey.camera(p.frame);
+            let refinement = crate::refine::refine(
                 level,
                 resolution_m,
                 &image,
-                survey.camera(p.frame),
+                camera,
                 p.predicted,
                 &p.window,
                 &params.mosaic,
                 crate::refine::SearchOptions::default(),
-            ))
+            );
+            let aligned = match (refinement.applied, tables.get(p.frame.camera)) {
+                (true, Some(table)) => {
+                    let no_match = crate::register::no_match_in_vehicle(
+                        &survey.masks,
+                        p.frame.level.as_deref(),
+                        &refinement.refined,
+                        camera,
+                    );
+                    let found = refinement.refined;
+                    align_on_map(level, &image, camera, table, found, &no_match, params).ok()
+                }
+                _ => None,
+            };
+            Ok((refinement, aligned))
         })
         .collect()
+}
+
+/// Aligns a later run's frame (`image`, seen by `camera`), found by the refinement at
+/// `found` on the map `level`, again by the registration's direct engine: the frame
+/// prepared as a reference frame, Gauss–Newton against the map's mosaic around it, the
+/// rival check inside the registration's window. The error says why it was not.
+fn align_on_map(
+    level: &RefineLevel,
+    image: &crate::imageio::GrayImage,
+    camera: &crate::camera::Camera,
+    table: &ProjectionTable,
+    found: Pose2,
+    no_match: &[crate::survey::Mask],
+    params: &Params,
+) -> Result<Aligned, String> {
+    use crate::register::{FrameMap, register_near};
+    let r = params.mosaic.resolution_m;
+    let map = FrameMap::of_map(level, found * camera.vehicle_from_camera, r);
+    let frame = FrameMap::new(image, camera, table, &params.mosaic, no_match);
+    let registered = register_near(&map, &frame, camera, found, params)?;
+    let pose = registered.from_from_to;
+    let turned = wrap_angle(pose.theta - found.theta).abs();
+    if pose.distance(&found) > ALIGNED_WITHIN[0] || turned > ALIGNED_WITHIN[1] {
+        return Err(format!(
+            "the alignment moved the fit {:.1} mm and {:.2}°",
+            pose.distance(&found) * 1e3,
+            turned.to_degrees()
+        ));
+    }
+    let [along, across, heading] = registered.fit_sigma;
+    let sigma = [
+        (ALIGNED_SIGMA_SCALE * along.max(across)).max(ALIGNED_SIGMA_FLOOR[0]),
+        (ALIGNED_SIGMA_SCALE * heading).max(ALIGNED_SIGMA_FLOOR[1]),
+    ];
+    Ok((pose, sigma))
 }
 
 /// Leaves out automatic anchors that disagree with the solve of the run's odometry and
