@@ -219,6 +219,56 @@ fn two_stage_wifi_then_mosaic_localises_the_queries() {
         "most of them localised: {succeeded} of {queries}"
     );
     assert_eq!(harmful, 0);
+
+    // Where the scans put a query metres off, beyond its window, the placed queries
+    // beside it in time find it: every third coarse pose moved 6 m along x.
+    let mut astray = coarse.clone();
+    let mut moved: Vec<String> = Vec::new();
+    let mut ids: Vec<&String> = coarse.keys().collect();
+    ids.sort();
+    for id in ids.into_iter().step_by(3) {
+        if let Some(Ok(w)) = astray.get_mut(id) {
+            w.pose.x += 6.0;
+            moved.push(id.clone());
+        }
+    }
+    let (results, _) = refine_queries(
+        &blind,
+        &map,
+        &calibrated,
+        &CoarseSource::Wifi(&astray),
+        &|_, _| {},
+        &AtomicBool::new(false),
+    )
+    .expect("refines");
+    let found: Vec<&timtam_core::pipeline::QueryResult> = results
+        .iter()
+        .filter(|r| moved.contains(&r.frame_id) && r.error_m().is_some_and(|e| e < SUCCESS_M))
+        .collect();
+    let tracked = found.iter().filter(|r| r.tracked.is_some()).count();
+    let harmful = results
+        .iter()
+        .filter(|r| r.applied && r.error_m() > r.coarse_error_m())
+        .count();
+    println!(
+        "{} coarse poses moved 6 m: {} found again, {tracked} of them from the track; {harmful} harmful",
+        moved.len(),
+        found.len()
+    );
+    assert!(
+        found.len() * 2 > moved.len(),
+        "{} of {}",
+        found.len(),
+        moved.len()
+    );
+    // 6 m along the drift is beyond the scans' window; a few moved across the crosscut
+    // land where a window still reaches.
+    assert!(tracked * 3 >= moved.len(), "{tracked} of {}", moved.len());
+    assert_eq!(harmful, 0);
+    // The inspector searches a tracked query again from where the track put it.
+    let again = results.iter().find(|r| r.tracked.is_some()).unwrap();
+    let surface = timtam_core::pipeline::refine_again(&blind, &map, &calibrated, again).unwrap();
+    assert!(surface.applied && surface.refined.distance(&again.refined) < 1e-9);
 }
 
 /// A hand-written survey with every awkward Wi-Fi case: a scan of unknown APs only, an

@@ -442,6 +442,7 @@ mod tests {
             fit: Default::default(),
             second_look: false,
             reason: None,
+            tracked: None,
         }
     }
 

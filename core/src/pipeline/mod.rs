@@ -16,6 +16,7 @@ pub mod calibrate;
 pub mod plan;
 mod poses;
 mod queries;
+pub mod track;
 
 use poses::poses_csv;
 pub use poses::{PoseError, anchor_counts, pose_graph_csv, reference_pose_error, solve_poses};

@@ -43,6 +43,15 @@ pub struct QueryResult {
     pub time_ms: f64,
     /// Why the refinement was not applied.
     pub reason: Option<String>,
+    /// Where the search started from when not from `coarse`: the pose the placed
+    /// queries beside it in time predict, for a query without odometry that its
+    /// coarse window missed ([`super::track`]).
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        with = "crate::geometry::pose_array::option"
+    )]
+    pub tracked: Option<Pose2>,
 }
 
 impl QueryResult {
@@ -255,6 +264,7 @@ pub fn refine_queries(
                     fit: r.features,
                     second_look: r.second_look,
                     reason: r.reason,
+                    tracked: None,
                 })
             })
             .collect();
@@ -268,7 +278,154 @@ pub fn refine_queries(
             Err(s) => skipped.push(s),
         }
     }
+    // Queries placed by the scans alone (no odometry) that the window missed: again
+    // from the placed queries beside them in time.
+    let untracked: Vec<&crate::survey::Frame> = work
+        .iter()
+        .filter(|(_, _, _, either_direction)| *either_direction)
+        .map(|(f, ..)| *f)
+        .collect();
+    if !untracked.is_empty() {
+        follow_the_track(survey, map, params, &untracked, &mut results, cancel);
+    }
+    if cancel.load(std::sync::atomic::Ordering::Relaxed) {
+        return Err(JobError::Build(BuildError::Cancelled));
+    }
     Ok((results, skipped))
+}
+
+/// Refines again, pass after pass, each of `frames` (queries without odometry) whose
+/// result is not applied, from where the applied queries beside it in time put it
+/// ([`super::track::predict`]), over the window of that prediction's sigmas; a fit
+/// the gate applies replaces the result, which keeps its coarse pose and says where
+/// the search started (`tracked`). Stops when a pass applies none. First, an applied
+/// fit outside the window the others predict for it is taken back: a place that
+/// looks alike, which the scans' wide window held too.
+fn follow_the_track(
+    survey: &Survey,
+    map: &crate::refine::RefineMap,
+    params: &Params,
+    frames: &[&crate::survey::Frame],
+    results: &mut [QueryResult],
+    cancel: &AtomicBool,
+) {
+    use super::track::{Placed, TRACK_PASSES, beyond_window, predict};
+    use rayon::prelude::*;
+    let time_of: HashMap<&str, f64> = survey
+        .frames
+        .iter()
+        .map(|f| (f.frame_id.as_str(), f.time_s))
+        .collect();
+    let placed_of = |results: &[QueryResult], but: Option<usize>| {
+        let mut placed: HashMap<Option<String>, Vec<Placed>> = HashMap::new();
+        for (k, r) in results.iter().enumerate() {
+            if !r.applied || Some(k) == but {
+                continue;
+            }
+            if let Some(&time_s) = time_of.get(r.frame_id.as_str()) {
+                placed.entry(r.level.clone()).or_default().push(Placed {
+                    time_s,
+                    pose: r.final_pose,
+                });
+            }
+        }
+        placed
+    };
+    // A fit outside the window the queries beside it predict is at another place that
+    // looks alike (the scans' window held both): it is not applied.
+    let outliers: Vec<(usize, String)> = frames
+        .iter()
+        .filter_map(|f| {
+            let k = results
+                .iter()
+                .position(|r| r.frame_id == f.frame_id && r.applied)?;
+            let placed = placed_of(results, Some(k));
+            let (predicted, sigma) = predict(placed.get(&f.level)?, f.time_s)?;
+            let window = crate::refine::sigma_window(&params.refine, &sigma);
+            let fit = results.get(k)?.final_pose;
+            beyond_window(&fit, &predicted, &window).then(|| {
+                    (
+                        k,
+                        format!(
+                            "{:.2} m from where the queries beside it in time put it, outside their window",
+                            fit.distance(&predicted)
+                        ),
+                    )
+                })
+        })
+        .collect();
+    for (k, reason) in outliers {
+        if let Some(r) = results.get_mut(k) {
+            r.applied = false;
+            r.final_pose = r.coarse;
+            r.reason = Some(reason);
+        }
+    }
+    for _ in 0..TRACK_PASSES {
+        if cancel.load(std::sync::atomic::Ordering::Relaxed) {
+            return;
+        }
+        let placed = placed_of(results, None);
+        let open: Vec<(
+            usize,
+            &crate::survey::Frame,
+            Pose2,
+            crate::params::RefineParams,
+        )> = frames
+            .iter()
+            .filter_map(|f| {
+                let k = results
+                    .iter()
+                    .position(|r| r.frame_id == f.frame_id && !r.applied)?;
+                let (pose, sigma) = predict(placed.get(&f.level)?, f.time_s)?;
+                Some((
+                    k,
+                    *f,
+                    pose,
+                    crate::refine::sigma_window(&params.refine, &sigma),
+                ))
+            })
+            .collect();
+        let found: Vec<(usize, QueryResult)> = open
+            .par_iter()
+            .filter_map(|(k, f, predicted, window)| {
+                let previous = results.get(*k)?;
+                let start = Instant::now();
+                let r = refine_frame(survey, map, f, *predicted, window, &params.mosaic).ok()?;
+                r.applied.then(|| {
+                    (
+                        *k,
+                        QueryResult {
+                            frame_id: f.frame_id.clone(),
+                            level: f.level.clone(),
+                            coarse: previous.coarse,
+                            coarse_source: previous.coarse_source.clone(),
+                            refined: r.refined,
+                            final_pose: r.final_pose,
+                            applied: true,
+                            score: r.score.is_finite().then_some(r.score),
+                            confidence: r.confidence,
+                            gt: f.gt,
+                            window: [window.axial_m, window.traverse_m, window.rot_rad],
+                            time_ms: start.elapsed().as_secs_f64() * 1e3,
+                            fit: r.features,
+                            second_look: r.second_look,
+                            reason: None,
+                            tracked: Some(*predicted),
+                        },
+                    )
+                })
+            })
+            .collect();
+        if found.is_empty() {
+            return;
+        }
+        for (k, r) in found {
+            if let Some(slot) = results.get_mut(k) {
+                *slot = r;
+            }
+        }
+    }
 }
 
 /// Decodes one query frame and refines `coarse` against its level's mosaic (the score
@@ -335,7 +492,7 @@ pub fn refine_again(
         survey,
         map,
         frame,
-        result.coarse,
+        result.tracked.unwrap_or(result.coarse),
         &result.window_params(&params.refine),
         &params.mosaic,
     )
