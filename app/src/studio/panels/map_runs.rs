@@ -254,6 +254,14 @@ fn automatic_anchors_ui(studio: &mut Studio, ui: &mut egui::Ui) {
                                 }
                                 ui.label(format!("conf {:.2}", f.confidence));
                                 ui.label(f.seed);
+                                if f.aligned {
+                                    ui.label(format!("aligned ±{:.1} mm", f.sigma[0] * 1e3))
+                                        .on_hover_text(
+                                            "aligned again on the map's mosaic by the registration's direct engine; the anchor is known to this",
+                                        );
+                                } else {
+                                    ui.label("");
+                                }
                                 if is_rejected {
                                     ui.label(
                                         RichText::new("rejected")
