@@ -97,6 +97,38 @@ fn fit_and_localisation_on_the_default_simulation() {
     }
 }
 
+/// The two-stage refinement of `survey`'s queries from the Wi-Fi coarse poses `coarse`.
+fn two_stage(
+    survey: &Survey,
+    map: &RefineMap,
+    params: &Params,
+    coarse: &std::collections::HashMap<
+        String,
+        Result<timtam_core::wifi::WifiCoarse, timtam_core::wifi::WifiCoarseMiss>,
+    >,
+) -> (
+    Vec<timtam_core::pipeline::QueryResult>,
+    Vec<timtam_core::survey::SkippedFrame>,
+) {
+    refine_queries(
+        survey,
+        map,
+        params,
+        &CoarseSource::Wifi(coarse),
+        &|_, _| {},
+        &AtomicBool::new(false),
+    )
+    .expect("refines")
+}
+
+/// Applied refinements that ended further from the truth than their coarse pose.
+fn harmful_count(results: &[timtam_core::pipeline::QueryResult]) -> usize {
+    results
+        .iter()
+        .filter(|r| r.applied && r.error_m() > r.coarse_error_m())
+        .count()
+}
+
 /// The complete two-stage system on a short rendered simulation: Wi-Fi and odometry
 /// give each query its coarse pose and search window; the mosaic refines it.
 #[test]
@@ -123,15 +155,7 @@ fn two_stage_wifi_then_mosaic_localises_the_queries() {
     let (mut built, _) =
         build_in_memory(&survey, &params, &mut |_| {}, &AtomicBool::new(false)).expect("builds");
     let map = RefineMap::from_built(&mut built, params.mosaic.resolution_m).expect("layers");
-    let (results, skipped) = refine_queries(
-        &survey,
-        &map,
-        &params,
-        &CoarseSource::Wifi(&coarse),
-        &|_, _| {},
-        &AtomicBool::new(false),
-    )
-    .expect("refines");
+    let (results, skipped) = two_stage(&survey, &map, &params, &coarse);
     let queries = survey
         .frames
         .iter()
@@ -147,10 +171,7 @@ fn two_stage_wifi_then_mosaic_localises_the_queries() {
         .iter()
         .filter(|r| r.error_m().is_some_and(|e| e < SUCCESS_M))
         .count();
-    let harmful = results
-        .iter()
-        .filter(|r| r.applied && r.error_m() > r.coarse_error_m())
-        .count();
+    let harmful = harmful_count(&results);
     println!(
         "two-stage: {queries} queries, {} with a Wi-Fi coarse pose (mean error {coarse_mean:.2} m), {succeeded} within {SUCCESS_M} m, {harmful} harmful, skipped {skipped:?}",
         results.len()
@@ -193,23 +214,12 @@ fn two_stage_wifi_then_mosaic_localises_the_queries() {
     let mut calibrated = params.clone();
     calibrated.refine.confidence = timtam_core::params::ConfidenceKind::Calibrated;
     calibrated.refine.threshold = 0.9;
-    let (results, _) = refine_queries(
-        &blind,
-        &map,
-        &calibrated,
-        &CoarseSource::Wifi(&coarse),
-        &|_, _| {},
-        &AtomicBool::new(false),
-    )
-    .expect("refines");
+    let (results, _) = two_stage(&blind, &map, &calibrated, &coarse);
     let succeeded = results
         .iter()
         .filter(|r| r.error_m().is_some_and(|e| e < SUCCESS_M))
         .count();
-    let harmful = results
-        .iter()
-        .filter(|r| r.applied && r.error_m() > r.coarse_error_m())
-        .count();
+    let harmful = harmful_count(&results);
     println!(
         "two-stage without query odometry: {} with a Wi-Fi coarse pose, {succeeded} within {SUCCESS_M} m, {harmful} harmful",
         results.len()
@@ -232,24 +242,13 @@ fn two_stage_wifi_then_mosaic_localises_the_queries() {
             moved.push(id.clone());
         }
     }
-    let (results, _) = refine_queries(
-        &blind,
-        &map,
-        &calibrated,
-        &CoarseSource::Wifi(&astray),
-        &|_, _| {},
-        &AtomicBool::new(false),
-    )
-    .expect("refines");
+    let (results, _) = two_stage(&blind, &map, &calibrated, &astray);
     let found: Vec<&timtam_core::pipeline::QueryResult> = results
         .iter()
         .filter(|r| moved.contains(&r.frame_id) && r.error_m().is_some_and(|e| e < SUCCESS_M))
         .collect();
     let tracked = found.iter().filter(|r| r.tracked.is_some()).count();
-    let harmful = results
-        .iter()
-        .filter(|r| r.applied && r.error_m() > r.coarse_error_m())
-        .count();
+    let harmful = harmful_count(&results);
     println!(
         "{} coarse poses moved 6 m: {} found again, {tracked} of them from the track; {harmful} harmful",
         moved.len(),
