@@ -339,3 +339,51 @@ fn check_relief_geotiff(map: &timtam_core::map::Map, relief: &Relief, level: &st
     let sum: f64 = finite.iter().sum();
     assert!((gdal["sum"].as_f64().unwrap() - sum).abs() < 1e-3 * finite.len() as f64 * 1e-3);
 }
+
+#[test]
+fn a_later_run_is_aligned_on_the_back_of_a_map_with_its_relief() {
+    let (_d1, day1) = simulated(0.05, 0.0);
+    let dir = tempfile::tempdir().unwrap();
+    let config = SimConfig {
+        seed: 3,
+        day: 2,
+        length_m: 20.0,
+        ceiling_rock_m: 0.05,
+        ..SimConfig::default()
+    };
+    simulate(&config, dir.path()).expect("simulates");
+    let day2 = Survey::load(dir.path()).expect("loads");
+    let inputs = [
+        timtam_core::runs::RunInput::of(&day1),
+        timtam_core::runs::RunInput::of(&day2),
+    ];
+    let out = tempfile::tempdir().unwrap();
+    let params = with_relief();
+    let report = timtam_core::runs::build_runs_map(
+        &inputs,
+        &params,
+        out.path(),
+        &mut |_| {},
+        &AtomicBool::new(false),
+    )
+    .expect("builds");
+    let run = &report.runs[1];
+    assert!(run.registered, "{}", run.message);
+    let registration = run.registration.as_ref().unwrap();
+    let anchors: Vec<_> = registration.frames.iter().filter(|f| f.anchor).collect();
+    let aligned = anchors.iter().filter(|f| f.aligned).count();
+    let day1_error = reference_pose_error(&day1, report.runs[0].poses.as_ref().unwrap()).unwrap();
+    let day2_error = reference_pose_error(&day2, run.poses.as_ref().unwrap()).unwrap();
+    println!(
+        "day 1 {}, day 2 {}; {aligned} of {} anchors aligned on the back",
+        day1_error.describe(),
+        day2_error.describe(),
+        anchors.len()
+    );
+    assert!(
+        aligned * 10 >= anchors.len() * 9,
+        "{aligned} of {}",
+        anchors.len()
+    );
+    assert!(day2_error.rms < 0.004, "{day2_error:?}");
+}

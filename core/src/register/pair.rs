@@ -67,19 +67,7 @@ impl FrameMap {
             Some(direct::crop_rect(&vehicle_from_camera, r, REGISTER_PATCH_M)),
             None,
         );
-        let rect = prepared.rect;
-        let valid = &mut prepared.valid;
-        crate::survey::curation::for_pixels_inside(
-            no_match.iter(),
-            r,
-            (rect.c0, rect.q0),
-            (rect.width as usize, rect.height as usize),
-            |i| {
-                if let Some(x) = valid.get_mut(i) {
-                    *x = 0;
-                }
-            },
-        );
+        leave_out(&mut prepared, no_match, r);
         let grids = direct::FrameGrids::new(&prepared, vehicle_from_camera, r, REGISTER_PATCH_M);
         FrameMap {
             grids,
@@ -129,6 +117,44 @@ impl FrameMap {
         }
     }
 
+    /// `image` preprocessed as a reference frame at `world_from_vehicle` in the map's
+    /// world, projected onto the back's `relief` there (spec §4.3.1): the frame a later
+    /// run registers against a map that has its relief. The grids' "world" is the
+    /// map's, so the seed against [`FrameMap::of_map`] is the identity.
+    pub fn on_back(
+        image: &GrayImage,
+        camera: &Camera,
+        table: &ProjectionTable,
+        world_from_vehicle: &Pose2,
+        relief: &crate::relief::Relief,
+        mosaic: &MosaicParams,
+        no_match: &[crate::survey::Mask],
+    ) -> FrameMap {
+        let world_from_camera = *world_from_vehicle * camera.vehicle_from_camera;
+        let r = mosaic.resolution_m;
+        let mut prepared = crate::preprocess::prepare_frame_on_back(
+            image,
+            table,
+            &world_from_camera,
+            r,
+            mosaic.l_patch,
+            mosaic.gamma_r,
+            Some(direct::crop_rect(&world_from_camera, r, REGISTER_PATCH_M)),
+            Some(crate::preprocess::Back {
+                relief,
+                ceiling_distance_m: camera.ceiling_distance_m,
+            }),
+            None,
+        );
+        leave_out(&mut prepared, no_match, r);
+        let grids = direct::FrameGrids::new(&prepared, world_from_camera, r, REGISTER_PATCH_M);
+        FrameMap {
+            grids,
+            prepared,
+            level: std::sync::OnceLock::new(),
+        }
+    }
+
     /// The frame as a map for the refinement's search.
     fn refine_level(&self) -> &RefineLevel {
         self.level.get_or_init(|| {
@@ -158,6 +184,27 @@ impl FrameMap {
         let c = &self.grids.world_from_camera;
         [c.x, c.y]
     }
+}
+
+/// Marks the pixels of `prepared` inside the `masks` (in the grid's own frame) unseen.
+fn leave_out(
+    prepared: &mut crate::preprocess::PreparedFrame,
+    masks: &[crate::survey::Mask],
+    r: f64,
+) {
+    let rect = prepared.rect;
+    let valid = &mut prepared.valid;
+    crate::survey::curation::for_pixels_inside(
+        masks.iter(),
+        r,
+        (rect.c0, rect.q0),
+        (rect.width as usize, rect.height as usize),
+        |i| {
+            if let Some(x) = valid.get_mut(i) {
+                *x = 0;
+            }
+        },
+    );
 }
 
 /// The `no_match` masks on `level` that reach the registered crop of a frame of

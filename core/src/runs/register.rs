@@ -403,10 +403,11 @@ fn refine_chunk(
                 if rect.is_empty() {
                     Err("outside the map".to_string())
                 } else {
+                    let relief = mosaic.relief.clone();
                     mosaic
                         .read_rect(rect)
                         .map(|(m, v, w)| {
-                            RefineLevel::new(
+                            let mut refine_level = RefineLevel::new(
                                 level.clone(),
                                 rect.c0,
                                 rect.q0,
@@ -417,7 +418,11 @@ fn refine_chunk(
                                     v: v.iter().map(|&x| (x != 0) as u8).collect(),
                                     w,
                                 },
-                            )
+                            );
+                            // The map's back, where it has one: fits are placed again
+                            // on it, and aligned against it.
+                            refine_level.relief = relief;
+                            refine_level
                         })
                         .map_err(|e| format!("reading the map: {e}"))
                 }
@@ -449,16 +454,17 @@ fn refine_chunk(
                 crate::refine::SearchOptions::default(),
             );
             let aligned = match (refinement.applied, tables.get(p.frame.camera)) {
-                (true, Some(table)) => {
-                    let no_match = crate::register::no_match_in_vehicle(
-                        &survey.masks,
-                        p.frame.level.as_deref(),
-                        &refinement.refined,
-                        camera,
-                    );
-                    let found = refinement.refined;
-                    align_on_map(level, &image, camera, table, found, &no_match, params).ok()
-                }
+                (true, Some(table)) => align_on_map(
+                    level,
+                    &image,
+                    camera,
+                    table,
+                    refinement.refined,
+                    &survey.masks,
+                    p.frame.level.as_deref(),
+                    params,
+                )
+                .ok(),
                 _ => None,
             };
             Ok((refinement, aligned))
@@ -468,23 +474,56 @@ fn refine_chunk(
 
 /// Aligns a later run's frame (`image`, seen by `camera`), found by the refinement at
 /// `found` on the map `level`, again by the registration's direct engine: the frame
-/// prepared as a reference frame, Gauss–Newton against the map's mosaic around it, the
-/// rival check inside the registration's window. The error says why it was not.
+/// prepared as a reference frame (on the map's back where it has one), its pixels in
+/// the survey's `no_match` masks of level `level_name` left out, Gauss–Newton against
+/// the map's mosaic around it, the rival check inside the registration's window. The
+/// error says why it was not.
+#[allow(clippy::too_many_arguments)]
 fn align_on_map(
     level: &RefineLevel,
     image: &crate::imageio::GrayImage,
     camera: &crate::camera::Camera,
     table: &ProjectionTable,
     found: Pose2,
-    no_match: &[crate::survey::Mask],
+    masks: &[crate::survey::Mask],
+    level_name: Option<&str>,
     params: &Params,
 ) -> Result<Aligned, String> {
     use crate::register::{FrameMap, register_near};
     let r = params.mosaic.resolution_m;
     let map = FrameMap::of_map(level, found * camera.vehicle_from_camera, r);
-    let frame = FrameMap::new(image, camera, table, &params.mosaic, no_match);
-    let registered = register_near(&map, &frame, camera, found, params)?;
-    let pose = registered.from_from_to;
+    // On a map with its relief the frame is projected onto that back where the fit
+    // put it, in the map's world (the seed is then the identity, and the alignment a
+    // correction of the fit); else on the plane in its vehicle's frame.
+    let pose = match level.relief.as_deref() {
+        Some(relief) => {
+            let no_match: Vec<crate::survey::Mask> = crate::survey::curation::masks_on(
+                masks,
+                crate::survey::MaskKind::NoMatch,
+                level_name,
+            )
+            .cloned()
+            .collect();
+            let frame = FrameMap::on_back(
+                image,
+                camera,
+                table,
+                &found,
+                relief,
+                &params.mosaic,
+                &no_match,
+            );
+            let registered = register_near(&map, &frame, camera, Pose2::IDENTITY, params)?;
+            (registered.from_from_to * found, registered.fit_sigma)
+        }
+        None => {
+            let no_match = crate::register::no_match_in_vehicle(masks, level_name, &found, camera);
+            let frame = FrameMap::new(image, camera, table, &params.mosaic, &no_match);
+            let registered = register_near(&map, &frame, camera, found, params)?;
+            (registered.from_from_to, registered.fit_sigma)
+        }
+    };
+    let (pose, [along, across, heading]) = pose;
     let turned = wrap_angle(pose.theta - found.theta).abs();
     if pose.distance(&found) > ALIGNED_WITHIN[0] || turned > ALIGNED_WITHIN[1] {
         return Err(format!(
@@ -493,7 +532,6 @@ fn align_on_map(
             turned.to_degrees()
         ));
     }
-    let [along, across, heading] = registered.fit_sigma;
     let sigma = [
         (ALIGNED_SIGMA_SCALE * along.max(across)).max(ALIGNED_SIGMA_FLOOR[0]),
         (ALIGNED_SIGMA_SCALE * heading).max(ALIGNED_SIGMA_FLOOR[1]),
