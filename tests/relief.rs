@@ -183,6 +183,15 @@ fn a_rock_back_s_relief_is_estimated_straightens_the_map_and_is_written_with_it(
             assert!((a - b).abs() <= 0.000_051, "{a} {b}");
         }
     }
+    // What the gate's calibration builds its held-out mosaics on: the same back.
+    let by_level = map.relief_by_level(&survey.levels()).unwrap();
+    assert_eq!(by_level.len(), report.poses.relief.len());
+    for (read, built) in by_level.iter().zip(&report.poses.relief) {
+        assert_eq!(
+            read.as_ref().map(|r| r.estimated()),
+            built.as_ref().map(|r| r.estimated())
+        );
+    }
     let folder = layer.file.split('/').next().unwrap();
     check_relief_geotiff(&map, &read, folder);
 

@@ -701,6 +701,7 @@ impl Jobs {
             let out = pipeline::calibrate::calibrate_gate(
                 &survey,
                 &poses.world_from_vehicle,
+                &poses.relief,
                 &params,
                 &Default::default(),
                 &|d, t| {

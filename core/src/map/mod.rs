@@ -754,6 +754,24 @@ impl Map {
         })
     }
 
+    /// The relief of each of `levels` (a survey's, in its order: what the mosaic build
+    /// and the gate's calibration take), `None` where the map has no such level or no
+    /// relief on it.
+    pub fn relief_by_level(
+        &self,
+        levels: &[Option<String>],
+    ) -> Result<Vec<Option<crate::relief::Relief>>> {
+        levels
+            .iter()
+            .map(
+                |level| match self.manifest.levels.iter().find(|l| &l.level == level) {
+                    Some(l) => self.read_relief(l),
+                    None => Ok(None),
+                },
+            )
+            .collect()
+    }
+
     /// A level's relief layer, where it has one: its size checked against `map.json`
     /// (and bounded by the level's) before its pixels are decoded, its cell and world
     /// place as `map.json` says.

@@ -73,10 +73,14 @@ struct PseudoQuery {
 
 /// Calibrates the gate of a map of `survey` whose reference poses are
 /// `world_from_vehicle` (one per survey frame), with the refinement parameters of
-/// `params`. Two mosaics are built, each without one fold of the held-out frames.
+/// `params`. Two mosaics are built, each without one fold of the held-out frames, on
+/// the back's `relief` where the map has it (one per level of `survey.levels()`, as
+/// [`FramePoses`] takes it; empty for the plane), and the pseudo-queries are placed
+/// again on it as queries are.
 pub fn calibrate_gate(
     survey: &Survey,
     world_from_vehicle: &[Option<Pose2>],
+    relief: &[Option<crate::relief::Relief>],
     params: &Params,
     options: &CalibrateOptions,
     progress: &(dyn Fn(usize, usize) + Sync),
@@ -106,7 +110,7 @@ pub fn calibrate_gate(
             FramePoses {
                 world_from_vehicle: &poses,
                 solve_skipped: &[],
-                relief: &[],
+                relief,
             },
             &BuildOptions::new(params.mosaic.clone()),
             &mut |_| {},
@@ -215,7 +219,9 @@ pub fn calibrate_map(
             survey.root.display()
         )));
     }
-    let gate = calibrate_gate(survey, &poses, &params, options, progress, cancel)?;
+    // The back the map was built on, per level of the survey.
+    let relief = map.relief_by_level(&survey.levels())?;
+    let gate = calibrate_gate(survey, &poses, &relief, &params, options, progress, cancel)?;
     map.set_gate(Some(gate.clone()))?;
     Ok(gate)
 }
