@@ -55,20 +55,40 @@ impl FrameMap {
         mosaic: &MosaicParams,
         no_match: &[crate::survey::Mask],
     ) -> FrameMap {
-        let vehicle_from_camera = camera.vehicle_from_camera;
-        let r = mosaic.resolution_m;
-        let mut prepared = crate::preprocess::prepare_frame_within(
+        Self::prepared(
             image,
             table,
-            &vehicle_from_camera,
+            camera.vehicle_from_camera,
+            mosaic,
+            None,
+            no_match,
+        )
+    }
+
+    /// A frame seen from `world_from_camera`, projected onto `back` (the plane where
+    /// `None`), its pixels inside `no_match` left out, on the crop a frame is kept on.
+    fn prepared(
+        image: &GrayImage,
+        table: &ProjectionTable,
+        world_from_camera: Pose2,
+        mosaic: &MosaicParams,
+        back: Option<crate::preprocess::Back<'_>>,
+        no_match: &[crate::survey::Mask],
+    ) -> FrameMap {
+        let r = mosaic.resolution_m;
+        let mut prepared = crate::preprocess::prepare_frame_on_back(
+            image,
+            table,
+            &world_from_camera,
             r,
             mosaic.l_patch,
             mosaic.gamma_r,
-            Some(direct::crop_rect(&vehicle_from_camera, r, REGISTER_PATCH_M)),
+            Some(direct::crop_rect(&world_from_camera, r, REGISTER_PATCH_M)),
+            back,
             None,
         );
         leave_out(&mut prepared, no_match, r);
-        let grids = direct::FrameGrids::new(&prepared, vehicle_from_camera, r, REGISTER_PATCH_M);
+        let grids = direct::FrameGrids::new(&prepared, world_from_camera, r, REGISTER_PATCH_M);
         FrameMap {
             grids,
             prepared,
@@ -130,29 +150,19 @@ impl FrameMap {
         mosaic: &MosaicParams,
         no_match: &[crate::survey::Mask],
     ) -> FrameMap {
+        let back = crate::preprocess::Back {
+            relief,
+            ceiling_distance_m: camera.ceiling_distance_m,
+        };
         let world_from_camera = *world_from_vehicle * camera.vehicle_from_camera;
-        let r = mosaic.resolution_m;
-        let mut prepared = crate::preprocess::prepare_frame_on_back(
+        Self::prepared(
             image,
             table,
-            &world_from_camera,
-            r,
-            mosaic.l_patch,
-            mosaic.gamma_r,
-            Some(direct::crop_rect(&world_from_camera, r, REGISTER_PATCH_M)),
-            Some(crate::preprocess::Back {
-                relief,
-                ceiling_distance_m: camera.ceiling_distance_m,
-            }),
-            None,
-        );
-        leave_out(&mut prepared, no_match, r);
-        let grids = direct::FrameGrids::new(&prepared, world_from_camera, r, REGISTER_PATCH_M);
-        FrameMap {
-            grids,
-            prepared,
-            level: std::sync::OnceLock::new(),
-        }
+            world_from_camera,
+            mosaic,
+            Some(back),
+            no_match,
+        )
     }
 
     /// The frame as a map for the refinement's search.
