@@ -107,6 +107,10 @@ pub struct SimulateArgs {
     /// in place of the smooth relief. 0 keeps the smooth relief.
     #[arg(long = "ceiling-rock-m", default_value_t = 0.0, value_parser = number_in(0.0, 0.3, "m"))]
     pub ceiling_rock_m: f64,
+    /// Vary the query vehicle's speed about its 2.5 m/s by this fraction (a smooth
+    /// profile over 8 and 21 m of the way); 0 keeps it steady.
+    #[arg(long = "query-speed-variation", default_value_t = 0.0, value_parser = number_in(0.0, 0.9, ""))]
+    pub query_speed_variation: f64,
     /// Noise of the operator's anchors' positions, per axis (their headings' is 0.1°
     /// per 3 mm of it; 0 puts them on the truth).
     #[arg(long = "anchor-sigma-m", default_value_t = timtam_core::simulate::DEFAULT_ANCHOR_SIGMA_M, value_parser = number_in(0.0, 1.0, "m"))]
@@ -142,6 +146,7 @@ pub fn simulate(args: &SimulateArgs) -> Result<()> {
         day: args.day,
         ceiling_relief_m: args.ceiling_relief_m,
         ceiling_rock_m: args.ceiling_rock_m,
+        query_speed_variation: args.query_speed_variation,
         anchor_sigma_m: args.anchor_sigma_m,
     };
     let bar = progress_bar("rendering frames");

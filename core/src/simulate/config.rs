@@ -49,6 +49,12 @@ pub fn survey_name(config: &SimConfig) -> String {
     }
     if config.ceiling_rock_m > 0.0 {
         parts.push(format!("rock back ±{} m", config.ceiling_rock_m));
+    }
+    if config.query_speed_variation > 0.0 {
+        parts.push(format!(
+            "query speed ±{:.0} %",
+            100.0 * config.query_speed_variation
+        ));
     } else if config.ceiling_relief_m == 0.0 {
         parts.push("flat ceiling".into());
     } else if config.ceiling_relief_m != default_relief() {
@@ -141,6 +147,12 @@ pub struct SimConfig {
     /// relief (see [`super::ceiling::Ceiling::with_rock`]). Default 0 (the smooth relief).
     #[serde(default)]
     pub ceiling_rock_m: f64,
+    /// How much the query vehicle's speed varies about its mean of 2.5 m/s, as a
+    /// fraction: a smooth profile over 8 and 21 m of the way (0.5: between about 1.25
+    /// and 3.75 m/s). Default 0 (steady), not written then: a steady survey's
+    /// `simulation.json` keeps its bytes.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub query_speed_variation: f64,
     /// Standard deviation of the operator's anchors' positions, per axis (their headings'
     /// is 0.1° per 3 mm of it). Default 0.003 m.
     #[serde(default = "default_anchor_sigma")]
@@ -170,6 +182,10 @@ fn default_marker_size() -> f64 {
 /// start, and the fraction of the motion odometry reports there.
 pub const SLIP_STRETCH: (f64, f64, f64) = (0.40, 0.46, 0.6);
 
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
+}
+
 impl Default for SimConfig {
     fn default() -> Self {
         Self {
@@ -192,6 +208,7 @@ impl Default for SimConfig {
             day: 1,
             ceiling_relief_m: default_relief(),
             ceiling_rock_m: 0.0,
+            query_speed_variation: 0.0,
             anchor_sigma_m: default_anchor_sigma(),
         }
     }

@@ -9,8 +9,8 @@ use super::ceiling::Ceiling;
 use super::mine::{self, Leg, Mine, Wander};
 use super::render::Exposure;
 use super::{
-    Capture, RenderJob, SimConfig, SimError, SimTruth, drive, level_ceiling, level_scene,
-    push_frames, query_exposure, render_frames, shots,
+    Capture, RenderJob, SimConfig, SimError, SimTruth, Speed, drive, level_ceiling, level_scene,
+    push_frames, query_exposure, query_speed, render_frames, shots,
 };
 use crate::geometry::Pose2;
 use crate::rng::Rng;
@@ -117,7 +117,7 @@ pub(super) fn simulate_later(
     let reference = drive(
         &reference_legs,
         &reference_wander,
-        1.2,
+        &Speed::steady(1.2),
         t0,
         odo,
         None,
@@ -126,7 +126,7 @@ pub(super) fn simulate_later(
     let query = drive(
         &query_legs,
         &query_wander,
-        2.5,
+        &query_speed(config, 130 + day),
         t0 + 3_600.0,
         odo,
         None,

@@ -114,10 +114,71 @@ struct Run {
 
 const DS: f64 = 0.05;
 
+/// A vehicle's speed along its way: `mean` m/s, varied by the fraction `variation`
+/// over 8 and 21 m of the way (phases drawn from `phase`), never below a tenth of it.
+pub(super) struct Speed {
+    mean: f64,
+    variation: f64,
+    phase: [f64; 2],
+}
+
+impl Speed {
+    pub(super) fn steady(mean: f64) -> Speed {
+        Speed {
+            mean,
+            variation: 0.0,
+            phase: [0.0; 2],
+        }
+    }
+
+    fn at(&self, s: f64) -> f64 {
+        let tau = std::f64::consts::TAU;
+        let wave = 0.6 * (tau * s / 8.0 + self.phase[0]).sin()
+            + 0.4 * (tau * s / 21.0 + self.phase[1]).sin();
+        (self.mean * (1.0 + self.variation * wave)).max(0.1 * self.mean)
+    }
+
+    /// The times the vehicle passes each of `samples`, from `t0`: at a steady speed
+    /// `t0 + s / mean`, else the integral of `ds / speed`.
+    fn times(&self, samples: &[PathSample], t0: f64) -> Vec<f64> {
+        if self.variation == 0.0 {
+            return samples.iter().map(|p| t0 + p.s / self.mean).collect();
+        }
+        let first = samples.first().map_or(0.0, |p| p.s);
+        let (mut t, mut last) = (t0 + first / self.mean, first);
+        let mut out = Vec::with_capacity(samples.len());
+        for p in samples {
+            t += (p.s - last) / self.at(0.5 * (p.s + last));
+            last = p.s;
+            out.push(t);
+        }
+        out
+    }
+}
+
+/// The query vehicle's speed: 2.5 m/s, varied by `config.query_speed_variation` with
+/// phases drawn from the stream `key` of the seed (none drawn when steady, so that a
+/// steady survey keeps its bytes).
+pub(super) fn query_speed(config: &SimConfig, key: u64) -> Speed {
+    if config.query_speed_variation > 0.0 {
+        let mut rng = Rng::derive(config.seed, key);
+        Speed {
+            mean: 2.5,
+            variation: config.query_speed_variation,
+            phase: [
+                rng.range(0.0, std::f64::consts::TAU),
+                rng.range(0.0, std::f64::consts::TAU),
+            ],
+        }
+    } else {
+        Speed::steady(2.5)
+    }
+}
+
 fn drive(
     legs: &[Leg],
     wander: &Wander,
-    speed: f64,
+    speed: &Speed,
     t0: f64,
     odo: (f64, f64),
     slip: Option<std::ops::Range<f64>>,
@@ -146,7 +207,7 @@ fn drive(
         current = current * measured;
         odom.push(current);
     }
-    let times = samples.iter().map(|s| t0 + s.s / speed).collect();
+    let times = speed.times(&samples, t0);
     Run {
         samples,
         poses,
@@ -252,6 +313,14 @@ pub fn simulate_with_progress(
             config.ceiling_rock_m
         )));
     }
+    if !(config.query_speed_variation.is_finite()
+        && (0.0..=0.9).contains(&config.query_speed_variation))
+    {
+        return Err(SimError::Config(format!(
+            "the query speed's variation must be between 0 and 0.9, not {}",
+            config.query_speed_variation
+        )));
+    }
     if !(config.anchor_sigma_m.is_finite() && (0.0..=1.0).contains(&config.anchor_sigma_m)) {
         return Err(SimError::Config(format!(
             "the anchors' noise must be between 0 and 1 m, not {}",
@@ -337,16 +406,17 @@ fn simulate_into(
     let mapping = drive(
         &mapping_legs,
         &map_wander,
-        1.2,
+        &Speed::steady(1.2),
         0.0,
         odo,
         slip,
         &mut odo_rng,
     );
+    let query_speed = query_speed(config, 8);
     let query = drive(
         &query_legs,
         &query_wander,
-        2.5,
+        &query_speed,
         86_400.0,
         odo,
         None,
@@ -638,6 +708,40 @@ pub fn render_drift_frames_of(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_varied_speed_stays_in_its_band_and_a_steady_one_keeps_its_times() {
+        let samples: Vec<PathSample> = (0..2000)
+            .map(|k| PathSample {
+                s: k as f64 * DS,
+                centre: [k as f64 * DS, 0.0],
+                heading: 0.0,
+                leg: 0,
+                floor_z: 0.0,
+            })
+            .collect();
+        let steady = Speed::steady(2.5).times(&samples, 10.0);
+        assert!(
+            samples
+                .iter()
+                .zip(&steady)
+                .all(|(p, &t)| t == 10.0 + p.s / 2.5)
+        );
+        let config = SimConfig {
+            query_speed_variation: 0.5,
+            ..SimConfig::default()
+        };
+        let varied = query_speed(&config, 8);
+        let times = varied.times(&samples, 10.0);
+        let speeds: Vec<f64> = times.windows(2).map(|w| DS / (w[1] - w[0])).collect();
+        let (lo, hi) = speeds
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+        // Between 1.25 and 3.75 m/s, and most of that band used over 100 m.
+        assert!(lo >= 1.25 - 1e-9 && hi <= 3.75 + 1e-9, "{lo} {hi}");
+        assert!(lo < 1.6 && hi > 3.4, "{lo} {hi}");
+        assert!(speeds.iter().all(|v| v.is_finite() && *v > 0.0));
+    }
 
     #[test]
     fn a_simulation_is_named_by_what_it_is() {
