@@ -466,6 +466,25 @@ fn a_refinement_run_opens_the_inspector_on_a_failed_query() {
         saved.runs[0].verdicts["q00005"].note,
         "fall of ground since the survey"
     );
+    // A query the track placed (no odometry, its coarse pose missed) says where its
+    // search started.
+    assert!(
+        h.query_by_label_contains("placed queries beside it")
+            .is_none()
+    );
+    let tracked = timtam_core::geometry::Pose2::new(gt.x + 0.1, gt.y, gt.theta);
+    if let Some(r) = h
+        .state_mut()
+        .project
+        .runs
+        .last_mut()
+        .and_then(|run| run.results.iter_mut().find(|r| r.frame_id == "q00005"))
+    {
+        r.tracked = Some(tracked);
+    }
+    h.run_steps(4);
+    h.get_by_label_contains("where the placed queries beside it in time put it");
+    h.get_by_label("tracked");
 }
 
 #[test]

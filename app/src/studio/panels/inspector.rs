@@ -171,14 +171,22 @@ pub fn inspector_window_ui(studio: &mut Studio, ctx: &egui::Context) {
                     ui.strong("error");
                     ui.end_row();
                     row(ui, "coarse", Some(result.coarse));
+                    if result.tracked.is_some() {
+                        row(ui, "tracked", result.tracked);
+                    }
                     row(ui, "refined", Some(result.refined));
                     row(ui, "ground truth", result.gt);
                 });
             ui.label(format!(
-                "searched ±{:.2} m along × ±{:.2} m across × ±{:.1}° around the coarse pose{}",
+                "searched ±{:.2} m along × ±{:.2} m across × ±{:.1}° around {}{}",
                 result.window[0],
                 result.window[1],
                 result.window[2].to_degrees(),
+                if result.tracked.is_some() {
+                    "where the placed queries beside it in time put it (its coarse pose missed it)"
+                } else {
+                    "the coarse pose"
+                },
                 if result.second_look {
                     ", with a second look (four times the candidates to full resolution)"
                 } else {
