@@ -6,16 +6,22 @@
 //! two placed ones near where they lead; each pass refines the unplaced queries beside
 //! placed ones from that prediction, until a pass places none.
 
+use super::queries::{QueryResult, refine_frame};
 use crate::geometry::{Pose2, angle_diff, wrap_angle};
-use crate::params::RefineParams;
-use crate::survey::CoarseSigma;
+use crate::params::{Params, RefineParams};
+use crate::refine::{RefineMap, sigma_window};
+use crate::survey::{CoarseSigma, Frame, Survey};
+use rayon::prelude::*;
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
 
 /// A placed query further than this in time from the one predicted is not used, s.
 pub const TRACK_GAP_S: f64 = 3.0;
 
 /// Passes over the unplaced queries at most: each reaches one query further from the
 /// placed ones.
-pub const TRACK_PASSES: usize = 12;
+const TRACK_PASSES: usize = 12;
 
 /// The prediction's sigmas (along the motion m, across m, heading rad) grow with the
 /// time to the nearest placed query, faster where it is extrapolated than between two:
@@ -95,6 +101,131 @@ pub fn predict(placed: &[Placed], time_s: f64) -> Option<(Pose2, CoarseSigma)> {
         ));
     }
     None
+}
+
+/// Refines again, pass after pass, each of `frames` (queries without odometry) whose
+/// result is not applied, from where the applied queries beside it in time put it
+/// ([`predict`]), over the window of that prediction's sigmas; a fit the gate applies
+/// replaces the result, which keeps its coarse pose and says where the search started
+/// (`tracked`). Stops when a pass applies none. First, an applied fit outside the
+/// window the others predict for it is taken back: a place that looks alike, which
+/// the scans' wide window held too.
+pub(super) fn follow_the_track(
+    survey: &Survey,
+    map: &RefineMap,
+    params: &Params,
+    frames: &[&Frame],
+    results: &mut [QueryResult],
+    cancel: &AtomicBool,
+) {
+    // Each frame's result, by its id.
+    let index: HashMap<&str, usize> = results
+        .iter()
+        .enumerate()
+        .map(|(k, r)| (r.frame_id.as_str(), k))
+        .collect();
+    let frames: Vec<(usize, &Frame)> = frames
+        .iter()
+        .filter_map(|f| Some((*index.get(f.frame_id.as_str())?, *f)))
+        .collect();
+    let time_of: HashMap<&str, f64> = survey
+        .frames
+        .iter()
+        .map(|f| (f.frame_id.as_str(), f.time_s))
+        .collect();
+    // The applied results by level. A query's own result never enters its prediction:
+    // `predict` reads only placed queries before or after its time.
+    let placed_of = |results: &[QueryResult]| {
+        let mut placed: HashMap<Option<String>, Vec<Placed>> = HashMap::new();
+        for r in results.iter().filter(|r| r.applied) {
+            if let Some(&time_s) = time_of.get(r.frame_id.as_str()) {
+                placed.entry(r.level.clone()).or_default().push(Placed {
+                    time_s,
+                    pose: r.final_pose,
+                });
+            }
+        }
+        placed
+    };
+    let placed = placed_of(results);
+    let outliers: Vec<(usize, String)> = frames
+        .iter()
+        .filter(|(k, _)| results.get(*k).is_some_and(|r| r.applied))
+        .filter_map(|&(k, f)| {
+            let (predicted, sigma) = predict(placed.get(&f.level)?, f.time_s)?;
+            let window = sigma_window(&params.refine, &sigma);
+            let fit = results.get(k)?.final_pose;
+            beyond_window(&fit, &predicted, &window).then(|| {
+                (
+                    k,
+                    format!(
+                        "{:.2} m from where the queries beside it in time put it, outside their window",
+                        fit.distance(&predicted)
+                    ),
+                )
+            })
+        })
+        .collect();
+    for (k, reason) in outliers {
+        if let Some(r) = results.get_mut(k) {
+            r.applied = false;
+            r.final_pose = r.coarse;
+            r.reason = Some(reason);
+        }
+    }
+    for _ in 0..TRACK_PASSES {
+        if cancel.load(Ordering::Relaxed) {
+            return;
+        }
+        let placed = placed_of(results);
+        let open: Vec<(usize, &Frame, Pose2, RefineParams)> = frames
+            .iter()
+            .filter(|(k, _)| results.get(*k).is_some_and(|r| !r.applied))
+            .filter_map(|&(k, f)| {
+                let (pose, sigma) = predict(placed.get(&f.level)?, f.time_s)?;
+                Some((k, f, pose, sigma_window(&params.refine, &sigma)))
+            })
+            .collect();
+        let found: Vec<(usize, QueryResult)> = open
+            .par_iter()
+            .filter_map(|(k, f, predicted, window)| {
+                let previous = results.get(*k)?;
+                let start = Instant::now();
+                let r = refine_frame(survey, map, f, *predicted, window, &params.mosaic).ok()?;
+                r.applied.then(|| {
+                    (
+                        *k,
+                        QueryResult {
+                            frame_id: f.frame_id.clone(),
+                            level: f.level.clone(),
+                            coarse: previous.coarse,
+                            coarse_source: previous.coarse_source.clone(),
+                            refined: r.refined,
+                            final_pose: r.final_pose,
+                            applied: true,
+                            score: r.score.is_finite().then_some(r.score),
+                            confidence: r.confidence,
+                            gt: f.gt,
+                            window: [window.axial_m, window.traverse_m, window.rot_rad],
+                            time_ms: start.elapsed().as_secs_f64() * 1e3,
+                            fit: r.features,
+                            second_look: r.second_look,
+                            reason: None,
+                            tracked: Some(*predicted),
+                        },
+                    )
+                })
+            })
+            .collect();
+        if found.is_empty() {
+            return;
+        }
+        for (k, r) in found {
+            if let Some(slot) = results.get_mut(k) {
+                *slot = r;
+            }
+        }
+    }
 }
 
 /// Whether `fit` lies outside the search window `window` around `predicted` (along and
