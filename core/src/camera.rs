@@ -80,17 +80,11 @@ impl Intrinsics {
     /// its radial distortion stretches it; a fisheye's stretch grows as `1 / cos² θ`
     /// off its axis.
     pub fn radius_within_stretch(&self, max_stretch: f64) -> f64 {
-        const STEPS: usize = 20_000;
-        let theta_limit = self.max_radius.atan();
-        let mut last_good = 0.0;
-        for i in 1..=STEPS {
-            let theta = theta_limit * i as f64 / STEPS as f64;
-            if plane_stretch(&self.lens, theta) > max_stretch {
-                break;
-            }
-            last_good = theta;
-        }
-        last_good.tan().min(self.max_radius)
+        largest_theta_while(self.max_radius.atan(), |theta| {
+            plane_stretch(&self.lens, theta) <= max_stretch
+        })
+        .tan()
+        .min(self.max_radius)
     }
 
     /// Normalised undistorted point → normalised distorted point (OpenCV's formulas).
@@ -232,30 +226,47 @@ fn unproject_fisheye(k: [f64; 4], distorted: [f64; 2], max_radius: f64) -> Optio
 fn monotonic_radius(lens: &Lens) -> f64 {
     // Search in theta (the angle off the optical axis) up to just below 90 degrees,
     // which covers both models; step finely enough to catch any fold.
+    largest_theta_while(89.5f64.to_radians(), |theta| {
+        radial_profile(lens, theta).1 > 0.0
+    })
+    .tan()
+}
+
+/// The largest of 20 000 even steps of `theta` up to `theta_limit` before the first
+/// where `keep` fails (0 where the first step fails).
+fn largest_theta_while(theta_limit: f64, keep: impl Fn(f64) -> bool) -> f64 {
     const STEPS: usize = 20_000;
-    let theta_limit = 89.5f64.to_radians();
-    let derivative = |theta: f64| -> f64 {
-        match *lens {
-            Lens::Pinhole([k1, k2, _, _, k3]) => {
-                let r = theta.tan();
-                let r2 = r * r;
-                1.0 + r2 * (3.0 * k1 + r2 * (5.0 * k2 + r2 * 7.0 * k3))
-            }
-            Lens::Fisheye([k1, k2, k3, k4]) => {
-                let t2 = theta * theta;
-                1.0 + t2 * (3.0 * k1 + t2 * (5.0 * k2 + t2 * (7.0 * k3 + t2 * 9.0 * k4)))
-            }
-        }
-    };
     let mut last_good = 0.0;
     for i in 1..=STEPS {
         let theta = theta_limit * i as f64 / STEPS as f64;
-        if derivative(theta) <= 0.0 {
+        if !keep(theta) {
             break;
         }
         last_good = theta;
     }
-    last_good.tan()
+    last_good
+}
+
+/// The distorted normalised radius `d` at `theta` off the axis, and its slope along the
+/// model's own variable: `dd/dρ` (`ρ = tan θ`) for a pinhole lens, `dd/dθ` for a fisheye.
+fn radial_profile(lens: &Lens, theta: f64) -> (f64, f64) {
+    match *lens {
+        Lens::Pinhole([k1, k2, _, _, k3]) => {
+            let r = theta.tan();
+            let r2 = r * r;
+            (
+                r * (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))),
+                1.0 + r2 * (3.0 * k1 + r2 * (5.0 * k2 + r2 * 7.0 * k3)),
+            )
+        }
+        Lens::Fisheye([k1, k2, k3, k4]) => {
+            let t2 = theta * theta;
+            (
+                theta * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))),
+                1.0 + t2 * (3.0 * k1 + t2 * (5.0 * k2 + t2 * (7.0 * k3 + t2 * 9.0 * k4))),
+            )
+        }
+    }
 }
 
 /// How many times more coarsely than on its axis a lens samples a plane facing it, at
@@ -264,21 +275,11 @@ fn monotonic_radius(lens: &Lens) -> f64 {
 /// normalised radius.
 fn plane_stretch(lens: &Lens, theta: f64) -> f64 {
     let rho = theta.tan();
-    let (d, d_rho) = match *lens {
-        Lens::Pinhole([k1, k2, _, _, k3]) => {
-            let r2 = rho * rho;
-            (
-                rho * (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))),
-                1.0 + r2 * (3.0 * k1 + r2 * (5.0 * k2 + r2 * 7.0 * k3)),
-            )
-        }
-        Lens::Fisheye([k1, k2, k3, k4]) => {
-            let t2 = theta * theta;
-            let d = theta * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))));
-            let d_theta = 1.0 + t2 * (3.0 * k1 + t2 * (5.0 * k2 + t2 * (7.0 * k3 + t2 * 9.0 * k4)));
-            // dθ/dρ = cos² θ.
-            (d, d_theta * theta.cos().powi(2))
-        }
+    let (d, slope) = radial_profile(lens, theta);
+    let d_rho = match lens {
+        Lens::Pinhole(_) => slope,
+        // dθ/dρ = cos² θ.
+        Lens::Fisheye(_) => slope * theta.cos().powi(2),
     };
     let tangential = if rho > 1e-12 && d > 0.0 { rho / d } else { 1.0 };
     let radial = if d_rho > 0.0 {

@@ -163,6 +163,16 @@ impl std::fmt::Display for Oversize {
 
 /// Checks, before anything is allocated, that every level's bounding box (the union of
 /// its frames' footprints) stays within `max_pixels`.
+/// Each camera's projection onto the mosaic grid, kept within the lens's stretch.
+fn mosaic_tables(cameras: &[Camera], params: &MosaicParams) -> Vec<ProjectionTable> {
+    cameras
+        .iter()
+        .map(|c| {
+            ProjectionTable::new(c, params.resolution_m * 4.0).within_stretch(c, params.max_stretch)
+        })
+        .collect()
+}
+
 pub fn check_extent(
     cameras: &[Camera],
     tables: &[ProjectionTable],
@@ -343,13 +353,7 @@ impl IncrementalBuild {
             .map(|j| survey.image_path(&survey.frames[j.frame_index]))
             .collect();
         let cameras = survey.manifest.cameras.clone();
-        let tables: Vec<ProjectionTable> = cameras
-            .iter()
-            .map(|c| {
-                ProjectionTable::new(c, params.resolution_m * 4.0)
-                    .within_stretch(c, params.max_stretch)
-            })
-            .collect();
+        let tables = mosaic_tables(&cameras, params);
         check_extent(
             &cameras,
             &tables,
@@ -534,10 +538,7 @@ pub fn build_from_jobs(
     cancel: &AtomicBool,
 ) -> Result<BuiltMap, BuildError> {
     let p = &options.params;
-    let tables: Vec<ProjectionTable> = cameras
-        .iter()
-        .map(|c| ProjectionTable::new(c, p.resolution_m * 4.0).within_stretch(c, p.max_stretch))
-        .collect();
+    let tables = mosaic_tables(cameras, p);
     check_extent(
         cameras,
         &tables,
