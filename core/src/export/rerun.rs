@@ -151,23 +151,36 @@ fn texture(
     out
 }
 
-/// A layer tile's mesh in world space: positions, the texture's coordinates at them, and
-/// the triangles.
+/// A layer tile's mesh in world space: each vertex's place and its height over the
+/// level's plane, the texture's coordinates at them, and the triangles; the same for
+/// every layer drawn at the tile, each at its own height ([`TileSurface::positions`]).
 struct TileSurface {
-    positions: Vec<[f32; 3]>,
+    xy: Vec<[f32; 2]>,
+    heights_m: Vec<f64>,
     texcoords: Vec<[f32; 2]>,
     triangles: Vec<[u32; 3]>,
+}
+
+impl TileSurface {
+    /// The vertices with the plane at height `z`.
+    fn positions(&self, z: f32) -> Vec<[f32; 3]> {
+        self.xy
+            .iter()
+            .zip(&self.heights_m)
+            .map(|(&[x, y], &h)| [x, y, (z as f64 + h) as f32])
+            .collect()
+    }
 }
 
 /// The most vertices a tile's surface has along each side.
 const MAX_SURFACE_SEGMENTS: usize = 256;
 
-/// The tile `[x0, x1] × [y0, y1]` (world metres; `y1` the far row) at height `z`: a flat
+/// The tile `[x0, x1] × [y0, y1]` (world metres; `y1` the far row): a flat
 /// quad where the level has no relief, else a grid at the relief's cell size (at most
 /// [`MAX_SURFACE_SEGMENTS`] a side) raised by the back's height at each vertex, so the
 /// mosaic is drawn on the surface it was projected onto (cells not estimated stay on
 /// the plane).
-fn tile_surface(x: [f64; 2], y: [f64; 2], z: f32, relief: Option<&Relief>) -> TileSurface {
+fn tile_surface(x: [f64; 2], y: [f64; 2], relief: Option<&Relief>) -> TileSurface {
     let segments = |extent: f64, cell_m: f64| {
         ((extent.abs() / cell_m).ceil() as usize).clamp(1, MAX_SURFACE_SEGMENTS)
     };
@@ -178,7 +191,8 @@ fn tile_surface(x: [f64; 2], y: [f64; 2], z: f32, relief: Option<&Relief>) -> Ti
         ),
         None => (1, 1),
     };
-    let mut positions = Vec::with_capacity((nx + 1) * (ny + 1));
+    let mut xy = Vec::with_capacity((nx + 1) * (ny + 1));
+    let mut heights_m = Vec::with_capacity((nx + 1) * (ny + 1));
     let mut texcoords = Vec::with_capacity((nx + 1) * (ny + 1));
     for j in 0..=ny {
         let v = j as f64 / ny as f64;
@@ -186,8 +200,8 @@ fn tile_surface(x: [f64; 2], y: [f64; 2], z: f32, relief: Option<&Relief>) -> Ti
         for i in 0..=nx {
             let u = i as f64 / nx as f64;
             let wx = x[0] + u * (x[1] - x[0]);
-            let dz = relief.map_or(0.0, |r| r.height_at([wx, wy]));
-            positions.push([wx as f32, wy as f32, (z as f64 + dz) as f32]);
+            xy.push([wx as f32, wy as f32]);
+            heights_m.push(relief.map_or(0.0, |r| r.height_at([wx, wy])));
             texcoords.push([u as f32, v as f32]);
         }
     }
@@ -201,7 +215,8 @@ fn tile_surface(x: [f64; 2], y: [f64; 2], z: f32, relief: Option<&Relief>) -> Ti
         }
     }
     TileSurface {
-        positions,
+        xy,
+        heights_m,
         texcoords,
         triangles,
     }
@@ -333,19 +348,19 @@ pub fn record(rec: &RecordingStream, input: &RecordingInput) -> Result<Vec<Strin
             ),
         ];
         let (tiles_x, tiles_y) = (w.div_ceil(MAX_TEXTURE_PX), h.div_ceil(MAX_TEXTURE_PX));
-        for (name, dz, model, channels, pixel) in &textures {
-            for ty in 0..tiles_y {
-                for tx in 0..tiles_x {
-                    let cols = tx * MAX_TEXTURE_PX..((tx + 1) * MAX_TEXTURE_PX).min(w);
-                    let rows = ty * MAX_TEXTURE_PX..((ty + 1) * MAX_TEXTURE_PX).min(h);
-                    let (xa, xb) = (x0 + cols.start as f64 * r, x0 + cols.end as f64 * r);
-                    let (ya, yb) = (y_top - rows.start as f64 * r, y_top - rows.end as f64 * r);
-                    let size = [cols.len() as u32, rows.len() as u32];
-                    let bytes = texture(w, cols, rows, *channels, pixel.as_ref());
-                    let surface = tile_surface([xa, xb], [ya, yb], z + dz, level.relief.as_deref());
-                    let mesh = rr::Mesh3D::new(surface.positions)
-                        .with_triangle_indices(surface.triangles)
-                        .with_vertex_texcoords(surface.texcoords)
+        for ty in 0..tiles_y {
+            for tx in 0..tiles_x {
+                let cols = tx * MAX_TEXTURE_PX..((tx + 1) * MAX_TEXTURE_PX).min(w);
+                let rows = ty * MAX_TEXTURE_PX..((ty + 1) * MAX_TEXTURE_PX).min(h);
+                let (xa, xb) = (x0 + cols.start as f64 * r, x0 + cols.end as f64 * r);
+                let (ya, yb) = (y_top - rows.start as f64 * r, y_top - rows.end as f64 * r);
+                let size = [cols.len() as u32, rows.len() as u32];
+                let surface = tile_surface([xa, xb], [ya, yb], level.relief.as_deref());
+                for (name, dz, model, channels, pixel) in &textures {
+                    let bytes = texture(w, cols.clone(), rows.clone(), *channels, pixel.as_ref());
+                    let mesh = rr::Mesh3D::new(surface.positions(z + dz))
+                        .with_triangle_indices(surface.triangles.clone())
+                        .with_vertex_texcoords(surface.texcoords.clone())
                         .with_albedo_texture_image(rr::Image::from_color_model_and_bytes(
                             bytes,
                             size,
@@ -779,9 +794,9 @@ mod tests {
 
     #[test]
     fn a_tile_without_relief_is_one_flat_quad() {
-        let s = tile_surface([0.0, 2.0], [0.0, -1.0], 5.0, None);
+        let s = tile_surface([0.0, 2.0], [0.0, -1.0], None);
         assert_eq!(
-            s.positions,
+            s.positions(5.0),
             [
                 [0.0, 0.0, 5.0],
                 [2.0, 0.0, 5.0],
@@ -796,24 +811,22 @@ mod tests {
     #[test]
     fn a_tile_on_the_relief_follows_the_back() {
         let relief = ridge();
-        let s = tile_surface([0.0, 2.0], [0.0, -1.0], 5.0, Some(&relief));
+        let s = tile_surface([0.0, 2.0], [0.0, -1.0], Some(&relief));
+        let positions = s.positions(5.0);
         // A vertex a cell apart: 21 × 11 of them, two triangles a cell.
-        assert_eq!(
-            (s.positions.len(), s.triangles.len()),
-            (21 * 11, 2 * 20 * 10)
-        );
-        for (p, t) in s.positions.iter().zip(&s.texcoords) {
+        assert_eq!((positions.len(), s.triangles.len()), (21 * 11, 2 * 20 * 10));
+        for (p, t) in positions.iter().zip(&s.texcoords) {
             let h = relief.height_at([p[0] as f64, p[1] as f64]);
             assert!((p[2] as f64 - 5.0 - h).abs() < 1e-5, "{p:?}");
             assert!((p[0] - 2.0 * t[0]).abs() < 1e-6 && (p[1] + t[1]).abs() < 1e-6);
         }
-        let top = s.positions.iter().map(|p| p[2]).fold(f32::MIN, f32::max);
+        let top = positions.iter().map(|p| p[2]).fold(f32::MIN, f32::max);
         assert!(top > 5.025, "{top}");
         assert!(
             s.triangles
                 .iter()
                 .flatten()
-                .all(|&v| (v as usize) < s.positions.len())
+                .all(|&v| (v as usize) < positions.len())
         );
     }
 
