@@ -24,17 +24,7 @@ while [ $# -gt 0 ]; do
 done
 bin=$(realpath "$bin")
 mkdir -p "$out"
-python3 - "$out" <<'PY'
-import sys, pathlib
-import numpy as np, cv2
-from skimage import data
-out = pathlib.Path(sys.argv[1])
-pics = {"gravel": data.gravel(), "moon": data.moon(), "grass": data.grass(), "brick": data.brick()}
-for name, img in pics.items():
-    cv2.imwrite(str(out / f"{name}.png"), img)
-tiles = [cv2.resize(p, (512, 512)) for p in pics.values()]
-cv2.imwrite(str(out / "mixed.png"), np.vstack([np.hstack(tiles[:2]), np.hstack(tiles[2:])]))
-PY
+python3 "$(dirname "$0")/photo_textures.py" "$out"
 while read -r texture lens seed; do
     name="$texture-$lens-$seed-v$variation"
     dir="$out/$name"

@@ -9,6 +9,7 @@ use super::{
 };
 use crate::camera::Camera;
 use crate::geometry::Pose2;
+use crate::grid::PixelRect;
 use crate::imageio::GrayImage;
 use crate::params::{MosaicParams, Params, RefineParams};
 use crate::preprocess::ProjectionTable;
@@ -106,25 +107,30 @@ impl FrameMap {
         let mut value = vec![0u8; w * h];
         let mut valid = vec![0u8; w * h];
         let l = &level.layers;
-        let (lw, lh) = (l.width as i64, l.height as i64);
-        for (row, (values, seen)) in value
-            .chunks_exact_mut(w.max(1))
-            .zip(valid.chunks_exact_mut(w.max(1)))
-            .enumerate()
-        {
-            let q = rect.q0 + row as i64 - level.q0;
-            if q < 0 || q >= lh {
+        let map_rect = PixelRect {
+            c0: level.c0,
+            q0: level.q0,
+            width: l.width,
+            height: l.height,
+        };
+        let overlap = rect.intersect(&map_rect);
+        let (lw, ow) = (l.width as usize, overlap.width as usize);
+        for q in overlap.q0..overlap.q0 + overlap.height as i64 {
+            let i = (q - level.q0) as usize * lw + (overlap.c0 - level.c0) as usize;
+            let j = (q - rect.q0) as usize * w + (overlap.c0 - rect.c0) as usize;
+            let (Some(m), Some(v), Some(weight)) =
+                (l.m.get(i..i + ow), l.v.get(i..i + ow), l.w.get(i..i + ow))
+            else {
                 continue;
-            }
-            for (col, (v, m)) in values.iter_mut().zip(seen.iter_mut()).enumerate() {
-                let c = rect.c0 + col as i64 - level.c0;
-                if c < 0 || c >= lw {
-                    continue;
-                }
-                let i = (q * lw + c) as usize;
-                if l.v.get(i).is_some_and(|&x| x != 0) && l.w.get(i).is_some_and(|&x| x > 0) {
-                    *v = l.m.get(i).copied().unwrap_or(0);
-                    *m = 1;
+            };
+            for ((out, seen), ((&m, &v), &weight)) in value[j..j + ow]
+                .iter_mut()
+                .zip(&mut valid[j..j + ow])
+                .zip(m.iter().zip(v).zip(weight))
+            {
+                if v != 0 && weight > 0 {
+                    *out = m;
+                    *seen = 1;
                 }
             }
         }
