@@ -58,8 +58,14 @@ impl GrayImage {
 
 /// Decodes an image file to grey levels. The error says why it could not be read.
 pub fn load_gray(path: &Path) -> std::result::Result<GrayImage, String> {
-    let img = image::ImageReader::open(path)
-        .map_err(|e| format!("image {} cannot be read: {e}", path.display()))?
+    let bytes =
+        std::fs::read(path).map_err(|e| format!("image {} cannot be read: {e}", path.display()))?;
+    decode_gray(&bytes, path)
+}
+
+/// Decodes an image file's bytes, read from `path`, to grey levels.
+pub fn decode_gray(bytes: &[u8], path: &Path) -> std::result::Result<GrayImage, String> {
+    let img = image::ImageReader::new(std::io::Cursor::new(bytes))
         .with_guessed_format()
         .map_err(|e| format!("image {} cannot be read: {e}", path.display()))?
         .decode()

@@ -206,6 +206,10 @@ enum BenchCommand {
         /// The lens the frames are rendered through.
         #[arg(long, value_enum, default_value = "pinhole")]
         lens: simulate::LensArg,
+        /// Times the registration is repeated on the rendered frames; the figures are
+        /// the median round's.
+        #[arg(long, default_value_t = 1)]
+        rounds: usize,
     },
     /// Survey-mark detection on 640x480 frames rendered in memory, with no tag in view
     /// and with one: time per frame on one thread and on all.
@@ -522,11 +526,13 @@ pub fn run() -> Result<()> {
             spacing_m,
             params,
             lens,
+            rounds,
         })) => bench::register(
             frames.max(3),
             spacing_m,
             load_params(params.as_deref())?,
             lens.into(),
+            rounds.clamp(1, 1000),
         ),
         Some(Command::Bench(BenchCommand::Import { bag, keyframe_m })) => {
             bag::bench(&bag, keyframe_m)

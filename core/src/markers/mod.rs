@@ -181,7 +181,7 @@ pub fn detect_in_survey(
                 let frame = &survey.frames[frames[k]];
                 let camera = survey.camera(frame);
                 let settings = DetectorSettings::for_camera(camera, sizes);
-                let found = match crate::imageio::load_gray(&survey.image_path(frame)) {
+                let found = match survey.frame_image(frame) {
                     // A frame that shows a tag to the quick search is searched whole:
                     // another tag there may have a broken ring.
                     Ok(image) if enclosing_only => {

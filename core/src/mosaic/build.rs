@@ -284,9 +284,7 @@ pub fn build_mosaics<'a>(
 ) -> Result<BuiltMap, BuildError> {
     let poses = poses.into();
     let (levels, jobs, skipped) = frame_jobs(survey, poses);
-    let load = |job: &FrameJob| {
-        crate::imageio::load_gray(&survey.image_path(&survey.frames[job.frame_index])).map(Arc::new)
-    };
+    let load = |job: &FrameJob| survey.frame_image(&survey.frames[job.frame_index]);
     let with_masks;
     let options = if survey.masks.iter().any(|m| m.kind == MaskKind::NoMap)
         || poses.relief.iter().any(Option::is_some)

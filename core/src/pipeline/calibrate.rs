@@ -132,7 +132,7 @@ pub fn calibrate_gate(
                 if cancel.load(Ordering::Relaxed) {
                     return None;
                 }
-                let image = crate::imageio::load_gray(&survey.image_path(frame)).ok()?;
+                let image = survey.frame_image(frame).ok()?;
                 let level = map.level(&frame.level)?;
                 let mut out = Vec::new();
                 for k in 0..options.perturbations {

@@ -49,25 +49,26 @@ pub fn of_frames(survey: &Survey, picked: &[usize]) -> Option<FlatField> {
     if picked.is_empty() {
         return None;
     }
-    let images: Vec<GrayImage> = picked
+    let images: Vec<std::sync::Arc<GrayImage>> = picked
         .par_iter()
         .filter_map(|&i| {
             let frame = survey.frames.get(i)?;
-            crate::imageio::load_gray(&survey.image_path(frame)).ok()
+            survey.frame_image(frame).ok()
         })
         .collect();
     mean_of(&images)
 }
 
 /// The flat field of these images (of one size; others are left out).
-pub fn mean_of(images: &[GrayImage]) -> Option<FlatField> {
-    let first = images.first()?;
+pub fn mean_of<I: std::borrow::Borrow<GrayImage>>(images: &[I]) -> Option<FlatField> {
+    let first = images.first()?.borrow();
     let (width, height) = (first.width, first.height);
     let (w, h) = (width as usize, height as usize);
     let mut sum = vec![0f64; w * h];
     let mut n = 0.0;
     for image in images
         .iter()
+        .map(|im| im.borrow())
         .filter(|im| im.width == width && im.height == height && has_texture(im))
     {
         for (s, &v) in sum.iter_mut().zip(&image.data) {
@@ -160,7 +161,9 @@ impl FlatField {
                 .data
                 .iter()
                 .zip(&self.gain)
-                .map(|(&v, &g)| (v as f32 * g).round().clamp(0.0, u16::MAX as f32) as u16)
+                // Rounded half up (the values are not negative): a form the compiler
+                // turns into vector instructions, where `round` is a call a pixel.
+                .map(|(&v, &g)| (v as f32 * g + 0.5).min(u16::MAX as f32) as u16)
                 .collect(),
         }
     }

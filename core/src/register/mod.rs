@@ -260,6 +260,7 @@ mod tests {
                 ..Default::default()
             },
             skipped: Vec::new(),
+            decoded: Default::default(),
             warnings: Vec::new(),
         };
         let guess = crate::anchors::solve_reference_poses(&survey.frames, &[], &Default::default());

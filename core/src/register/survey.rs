@@ -294,13 +294,13 @@ fn register_afresh(
             .filter_map(|&i| {
                 let frame = &survey.frames[i];
                 let flat = flats.get(frame.camera).and_then(|f| f.as_ref());
-                let image = crate::imageio::load_gray(&survey.image_path(frame)).ok()?;
+                let image = survey.frame_image(frame).ok()?;
                 Some((
                     i,
-                    Arc::new(match flat {
-                        Some(f) => f.flattened(&image),
+                    match flat {
+                        Some(f) => Arc::new(f.flattened(&image)),
                         None => image,
-                    }),
+                    },
                 ))
             })
             .collect();

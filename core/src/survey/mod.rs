@@ -4,6 +4,7 @@
 
 pub mod control;
 pub mod curation;
+pub mod decoded;
 mod g2o;
 pub mod levels;
 mod manifest;
@@ -214,6 +215,8 @@ pub struct Survey {
     /// Frames whose image is missing, undecodable or of the wrong size.
     pub skipped: Vec<SkippedFrame>,
     pub warnings: Vec<Warning>,
+    /// The frames' images decoded so far, shared by the stages of a build.
+    pub decoded: decoded::DecodedFrames,
 }
 
 /// What [`Survey::load`] checks about images.
@@ -308,6 +311,7 @@ impl Survey {
             data,
             skipped: Vec::new(),
             warnings,
+            decoded: Default::default(),
         };
         survey.apply_exclusions();
         survey.check_image_paths();
@@ -320,6 +324,15 @@ impl Survey {
     /// Absolute path of a frame's image.
     pub fn image_path(&self, frame: &Frame) -> PathBuf {
         self.root.join(&frame.image)
+    }
+
+    /// A frame's image as grey levels, decoded once for every stage that asks
+    /// ([`decoded`]); the error says why it could not be read.
+    pub fn frame_image(
+        &self,
+        frame: &Frame,
+    ) -> std::result::Result<std::sync::Arc<crate::imageio::GrayImage>, String> {
+        self.decoded.get(&self.image_path(frame))
     }
 
     pub fn camera(&self, frame: &Frame) -> &Camera {

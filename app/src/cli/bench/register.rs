@@ -67,12 +67,14 @@ pub(super) fn register_sequence(
 }
 
 /// `timtam bench register`: each rendered frame registered to its next two, on one
-/// thread and on all cores, with the error against the poses they were rendered at.
+/// thread and on all cores, with the error against the poses they were rendered at;
+/// the times are the median of `rounds`.
 pub fn register(
     frames: usize,
     spacing_m: f64,
     params: timtam_core::params::Params,
     lens: timtam_core::simulate::SimLens,
+    rounds: usize,
 ) -> Result<()> {
     use rayon::prelude::*;
     use timtam_core::preprocess::ProjectionTable;
@@ -116,15 +118,31 @@ pub fn register(
                 )
             })
     };
-    let start = Instant::now();
-    let maps: Vec<FrameMap> = (0..frames).map(prepare).collect();
-    let prepare_s = start.elapsed().as_secs_f64();
-    let serial: Vec<Option<(f64, bool)>> = pairs.iter().map(|p| one(&maps, p)).collect();
-    let serial_s = start.elapsed().as_secs_f64();
-    let start = Instant::now();
-    let maps: Vec<FrameMap> = (0..frames).into_par_iter().map(prepare).collect();
-    let parallel: Vec<Option<(f64, bool)>> = pairs.par_iter().map(|p| one(&maps, p)).collect();
-    let parallel_s = start.elapsed().as_secs_f64();
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let (mut prepare_s, mut serial_s, mut parallel_s) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut serial, mut parallel) = (Vec::new(), Vec::new());
+    for _ in 0..rounds {
+        let start = Instant::now();
+        let maps: Vec<FrameMap> = (0..frames).map(prepare).collect();
+        prepare_s.push(start.elapsed().as_secs_f64());
+        serial = pairs
+            .iter()
+            .map(|p| one(&maps, p))
+            .collect::<Vec<Option<(f64, bool)>>>();
+        serial_s.push(start.elapsed().as_secs_f64());
+        let start = Instant::now();
+        let maps: Vec<FrameMap> = (0..frames).into_par_iter().map(prepare).collect();
+        parallel = pairs
+            .par_iter()
+            .map(|p| one(&maps, p))
+            .collect::<Vec<Option<(f64, bool)>>>();
+        parallel_s.push(start.elapsed().as_secs_f64());
+    }
+    let (prepare_s, serial_s, parallel_s) =
+        (median(prepare_s), median(serial_s), median(parallel_s));
     let errors: Vec<f64> = serial.iter().flatten().map(|e| e.0).collect();
     let searched = serial.iter().flatten().filter(|e| e.1).count();
     let stats = timtam_core::evaluate::Stats::of(&errors);

@@ -72,7 +72,7 @@ pub(super) fn prepare_frames(
             let frame = survey.frames.get(i)?;
             let camera = survey.manifest.cameras.get(frame.camera)?;
             let pose = poses.get(i).copied().flatten()?;
-            let image = crate::imageio::load_gray(&survey.image_path(frame)).ok()?;
+            let image = survey.frame_image(frame).ok()?;
             if (image.width, image.height) != (camera.intrinsics.width, camera.intrinsics.height) {
                 return None;
             }
