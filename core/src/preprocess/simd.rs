@@ -7,7 +7,7 @@
 #![allow(unsafe_code)]
 
 use super::NormaliseScratch;
-use super::warp::PinholeDirect;
+use super::warp::{PinholeDirect, ProjectionTable};
 
 /// The pinhole projection of a row of ceiling points, compiled for the widest
 /// instruction set the processor has.
@@ -31,6 +31,25 @@ pub(super) fn project_pinhole_row(
         }
     }
     super::warp::project_pinhole(d, start, step, us, vs)
+}
+
+/// The leading columns of a row of ceiling points looked up in a lens's table
+/// ([`ProjectionTable::lookup`] at `start + col * step`), four at a time where the
+/// processor has AVX2: how many it did (the rest are the caller's).
+pub(super) fn lookup_row_head(
+    table: &ProjectionTable,
+    start: [f64; 2],
+    step: [f64; 2],
+    us: &mut [f32],
+    vs: &mut [f32],
+) -> usize {
+    #[cfg(target_arch = "x86_64")]
+    if crate::cpu::features().avx2 {
+        // SAFETY: the processor has AVX2 (detected by `cpu::features`).
+        return unsafe { x86::lookup_row_avx2(table, start, step, us, vs) };
+    }
+    let _ = (table, start, step, us, vs);
+    0
 }
 
 /// Patch normalisation compiled for the widest instruction set the processor has.
@@ -137,6 +156,133 @@ pub(super) fn gather_row_head(
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use std::arch::x86_64::*;
+
+    /// [`super::super::warp::ProjectionTable::lookup`] four columns at a time, with the
+    /// same operations in the same order (the coordinates in `f64`, the interpolation
+    /// in `f32`, nothing fused), so the same bits; each lane reads its cell's four
+    /// nodes as `(u, v)` pairs. Returns how many leading columns it did.
+    ///
+    /// # Safety
+    /// The processor must support AVX2.
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn lookup_row_avx2(
+        table: &super::ProjectionTable,
+        start: [f64; 2],
+        step: [f64; 2],
+        us: &mut [f32],
+        vs: &mut [f32],
+    ) -> usize {
+        let n = us.len().min(vs.len()) / 4 * 4;
+        let (nx, ny) = (table.nx, table.ny);
+        // The lanes index nodes as `i32`: the table must be addressable so, and hold
+        // every node.
+        if nx < 2
+            || ny < 2
+            || nx.saturating_mul(ny) >= i32::MAX as usize
+            || table.uv.len() < nx * ny
+        {
+            return 0;
+        }
+        let (sx, sy) = (_mm256_set1_pd(start[0]), _mm256_set1_pd(start[1]));
+        let (dx, dy) = (_mm256_set1_pd(step[0]), _mm256_set1_pd(step[1]));
+        let (ox, oy) = (
+            _mm256_set1_pd(table.origin_in_camera[0]),
+            _mm256_set1_pd(table.origin_in_camera[1]),
+        );
+        let step_m = _mm256_set1_pd(table.step_m);
+        let zero = _mm256_setzero_pd();
+        // `ix + 1 < nx` for `ix = floor(gx)`, `gx >= 0`: `gx < nx - 1`.
+        let (gx_end, gy_end) = (
+            _mm256_set1_pd((nx - 1) as f64),
+            _mm256_set1_pd((ny - 1) as f64),
+        );
+        let all = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
+        let width = _mm_set1_epi32(nx as i32);
+        let one = _mm_set1_epi32(1);
+        let uv = table.uv.as_ptr().cast::<i64>();
+        // Each pair's fraction on both of its lanes, and the pairs split into `u`s and
+        // `v`s.
+        let doubled = _mm256_setr_epi32(0, 0, 1, 1, 2, 2, 3, 3);
+        let split = _mm256_setr_epi32(0, 2, 4, 6, 1, 3, 5, 7);
+        let nan = _mm256_set1_ps(f32::NAN);
+        let mut col = 0;
+        while col < n {
+            let c = _mm256_setr_pd(
+                col as f64,
+                (col + 1) as f64,
+                (col + 2) as f64,
+                (col + 3) as f64,
+            );
+            let x = _mm256_add_pd(sx, _mm256_mul_pd(c, dx));
+            let y = _mm256_add_pd(sy, _mm256_mul_pd(c, dy));
+            let mut ok = all;
+            if let Some([x0, y0, x1, y1]) = table.crop {
+                let inside = _mm256_and_pd(
+                    _mm256_and_pd(
+                        _mm256_cmp_pd::<_CMP_GE_OQ>(x, _mm256_set1_pd(x0)),
+                        _mm256_cmp_pd::<_CMP_LE_OQ>(x, _mm256_set1_pd(x1)),
+                    ),
+                    _mm256_and_pd(
+                        _mm256_cmp_pd::<_CMP_GE_OQ>(y, _mm256_set1_pd(y0)),
+                        _mm256_cmp_pd::<_CMP_LE_OQ>(y, _mm256_set1_pd(y1)),
+                    ),
+                );
+                ok = _mm256_and_pd(ok, inside);
+            }
+            if let Some(r) = table.radius_m {
+                let r2 = _mm256_add_pd(_mm256_mul_pd(x, x), _mm256_mul_pd(y, y));
+                // Refused where `r2 > r * r` (so NaN passes here, and fails below).
+                let far = _mm256_cmp_pd::<_CMP_GT_OQ>(r2, _mm256_set1_pd(r * r));
+                ok = _mm256_andnot_pd(far, ok);
+            }
+            let gx = _mm256_div_pd(_mm256_sub_pd(x, ox), step_m);
+            let gy = _mm256_div_pd(_mm256_sub_pd(y, oy), step_m);
+            let within = _mm256_and_pd(
+                _mm256_and_pd(
+                    _mm256_cmp_pd::<_CMP_GE_OQ>(gx, zero),
+                    _mm256_cmp_pd::<_CMP_GE_OQ>(gy, zero),
+                ),
+                _mm256_and_pd(
+                    _mm256_cmp_pd::<_CMP_LT_OQ>(gx, gx_end),
+                    _mm256_cmp_pd::<_CMP_LT_OQ>(gy, gy_end),
+                ),
+            );
+            ok = _mm256_and_pd(ok, within);
+            // Off the table the lanes are zeroed before truncating (their results are
+            // replaced by NaN below).
+            let (gx, gy) = (_mm256_and_pd(gx, ok), _mm256_and_pd(gy, ok));
+            let (ix, iy) = (_mm256_cvttpd_epi32(gx), _mm256_cvttpd_epi32(gy));
+            let fx = _mm256_cvtpd_ps(_mm256_sub_pd(gx, _mm256_cvtepi32_pd(ix)));
+            let fy = _mm256_cvtpd_ps(_mm256_sub_pd(gy, _mm256_cvtepi32_pd(iy)));
+            let i = _mm_add_epi32(_mm_mullo_epi32(iy, width), ix);
+            let mask = _mm256_castpd_si256(ok);
+            let node = |at: __m128i| {
+                // SAFETY: the lanes in `mask` index nodes `< (ny - 1) nx + nx - 1 + 1`
+                // (checked above); the others are not read.
+                _mm256_castsi256_ps(unsafe {
+                    _mm256_mask_i32gather_epi64::<8>(_mm256_setzero_si256(), uv, at, mask)
+                })
+            };
+            let below = _mm_add_epi32(i, width);
+            let (a, b) = (node(i), node(_mm_add_epi32(i, one)));
+            let (cn, dn) = (node(below), node(_mm_add_epi32(below, one)));
+            let fx = _mm256_permutevar8x32_ps(_mm256_castps128_ps256(fx), doubled);
+            let fy = _mm256_permutevar8x32_ps(_mm256_castps128_ps256(fy), doubled);
+            let top = _mm256_add_ps(a, _mm256_mul_ps(_mm256_sub_ps(b, a), fx));
+            let bottom = _mm256_add_ps(cn, _mm256_mul_ps(_mm256_sub_ps(dn, cn), fx));
+            let out = _mm256_add_ps(top, _mm256_mul_ps(_mm256_sub_ps(bottom, top), fy));
+            let pair_ok = _mm256_castsi256_ps(mask);
+            let out = _mm256_blendv_ps(nan, out, pair_ok);
+            let out = _mm256_permutevar8x32_ps(out, split);
+            // SAFETY: `col + 4 <= n`, within both rows.
+            unsafe {
+                _mm_storeu_ps(us.as_mut_ptr().add(col), _mm256_castps256_ps128(out));
+                _mm_storeu_ps(vs.as_mut_ptr().add(col), _mm256_extractf128_ps::<1>(out));
+            }
+            col += 4;
+        }
+        n
+    }
 
     /// [`super::super::normalise::output_row`] eight pixels at a time, with the same operations in the same
     /// order (so the same bytes); returns how many leading pixels it did.
@@ -623,6 +769,54 @@ mod tests {
             vehicle_from_camera: crate::Pose2::IDENTITY,
             ceiling_distance_m: 2.2,
         }
+    }
+
+    #[test]
+    fn the_avx2_table_lookup_gives_the_scalar_bits() {
+        if !Features::detected().avx2 {
+            return skip("lookup_row_avx2");
+        }
+        let camera = crate::camera::Camera {
+            intrinsics: crate::camera::Intrinsics::new(
+                640,
+                480,
+                230.0,
+                228.0,
+                321.0,
+                239.5,
+                crate::camera::Lens::Fisheye([0.04, -0.012, 0.003, -0.0008]),
+            ),
+            ..distorted_camera()
+        };
+        let whole = ProjectionTable::new(&camera, 0.04);
+        assert!(whole.direct.is_none(), "a fisheye lens is looked up");
+        let cropped = whole.cropped(2.0, 1.5);
+        let within = whole.within_stretch(&camera, 3.0);
+        let mut compared = 0usize;
+        for table in [&whole, &cropped, &within] {
+            for (row, n) in (0..80).zip([517usize, 8, 7, 640, 1, 3].into_iter().cycle()) {
+                // From off the table on the left to off it on the right, and a row
+                // through a NaN start.
+                let start = [
+                    whole.footprint_in_camera[0] - 0.3,
+                    whole.footprint_in_camera[1] - 0.2 + row as f64 * 0.09,
+                ];
+                let start = if row == 13 { [f64::NAN, 0.0] } else { start };
+                let step = [0.0171, 0.0013];
+                let (mut us, mut vs) = (vec![0f32; n], vec![0f32; n]);
+                // SAFETY: AVX2 was detected above.
+                let done = unsafe { x86::lookup_row_avx2(table, start, step, &mut us, &mut vs) };
+                assert_eq!(done, n / 4 * 4);
+                for col in 0..done {
+                    let c = col as f64;
+                    let [su, sv] = table.lookup(start[0] + c * step[0], start[1] + c * step[1]);
+                    assert_eq!(us[col].to_bits(), su.to_bits(), "row {row} col {col}: u");
+                    assert_eq!(vs[col].to_bits(), sv.to_bits(), "row {row} col {col}: v");
+                    compared += usize::from(su.is_finite());
+                }
+            }
+        }
+        assert!(compared > 5_000, "{compared} projected points");
     }
 
     #[test]

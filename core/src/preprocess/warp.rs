@@ -16,12 +16,12 @@ use crate::imageio::GrayImage;
 #[derive(Clone, Debug)]
 pub struct ProjectionTable {
     /// Ceiling point of node (0, 0), camera axes, metres.
-    origin_in_camera: [f64; 2],
-    step_m: f64,
-    nx: usize,
-    ny: usize,
+    pub(super) origin_in_camera: [f64; 2],
+    pub(super) step_m: f64,
+    pub(super) nx: usize,
+    pub(super) ny: usize,
     /// `(u, v)` per node; NaN where the lens does not image the point.
-    uv: Vec<[f32; 2]>,
+    pub(super) uv: Vec<[f32; 2]>,
     pub(super) image_width: u32,
     pub(super) image_height: u32,
     /// Footprint bounding box in camera axes: `[x_min, y_min, x_max, y_max]`.
@@ -29,10 +29,10 @@ pub struct ProjectionTable {
     /// For pinhole lenses the closed-form projection is cheaper than the table.
     pub(super) direct: Option<PinholeDirect>,
     /// Points outside this camera-axes rectangle are not used (see [`ProjectionTable::cropped`]).
-    crop: Option<[f64; 4]>,
+    pub(super) crop: Option<[f64; 4]>,
     /// Points farther than this from the camera's axis, metres on the plane, are not
     /// used (see [`ProjectionTable::within_stretch`]).
-    radius_m: Option<f64>,
+    pub(super) radius_m: Option<f64>,
     /// The image rows `[first, end)` the footprint reads from.
     pub(super) source_rows: [u32; 2],
 }
@@ -146,7 +146,8 @@ impl ProjectionTable {
         if let Some(d) = self.direct {
             super::simd::project_pinhole_row(&d, start, step, us, vs);
         } else {
-            for (col, (u, v)) in us.iter_mut().zip(vs.iter_mut()).enumerate() {
+            let done = super::simd::lookup_row_head(self, start, step, us, vs);
+            for (col, (u, v)) in us.iter_mut().zip(vs.iter_mut()).enumerate().skip(done) {
                 let c = col as f64;
                 let [pu, pv] = self.lookup(start[0] + c * step[0], start[1] + c * step[1]);
                 *u = pu;
@@ -232,7 +233,7 @@ impl ProjectionTable {
 
     /// Interpolated pixel for a ceiling point in camera axes; NaN when not imaged.
     #[inline]
-    fn lookup(&self, x: f64, y: f64) -> [f32; 2] {
+    pub(super) fn lookup(&self, x: f64, y: f64) -> [f32; 2] {
         if let Some([x0, y0, x1, y1]) = self.crop
             && !(x >= x0 && x <= x1 && y >= y0 && y <= y1)
         {
