@@ -30,29 +30,20 @@ pub(super) struct Level {
     pub(super) height: usize,
     pub(super) value: Vec<f32>,
     pub(super) valid: Vec<u8>,
-    /// Non-zero where this pixel and those right, below and below right of it are
-    /// seen: a bilinear sample whose top-left pixel this is is defined.
-    pub(super) ok: Vec<u8>,
+    /// `value` where seen, NaN elsewhere: a bilinear sample of it is NaN exactly where
+    /// one of its four pixels is not seen, so the sample says itself whether it is
+    /// defined.
+    pub(super) seen: Vec<f32>,
 }
 
 impl Level {
     pub(super) fn new(r: f64, rect: PixelRect, value: Vec<f32>, valid: Vec<u8>) -> Level {
         let (width, height) = (rect.width as usize, rect.height as usize);
-        let mut ok = vec![0u8; width * height];
-        if width >= 2 {
-            for ((out, row), below) in ok
-                .chunks_exact_mut(width)
-                .zip(valid.chunks_exact(width))
-                .zip(valid.chunks_exact(width).skip(1))
-            {
-                for (o, ((a, b), (c, d))) in out
-                    .iter_mut()
-                    .zip(row.iter().zip(&row[1..]).zip(below.iter().zip(&below[1..])))
-                {
-                    *o = ((*a != 0) & (*b != 0) & (*c != 0) & (*d != 0)) as u8;
-                }
-            }
-        }
+        let seen = value
+            .iter()
+            .zip(&valid)
+            .map(|(&v, &m)| if m != 0 { v } else { f32::NAN })
+            .collect();
         Level {
             r,
             c0: rect.c0,
@@ -61,7 +52,7 @@ impl Level {
             height,
             value,
             valid,
-            ok,
+            seen,
         }
     }
 
@@ -77,14 +68,12 @@ impl Level {
             return None;
         }
         let (w, i) = (self.width, iq * self.width + ic);
-        if self.ok[i] == 0 {
-            return None;
-        }
         let (ac, aq) = ((fc - ic as f64) as f32, (fq - iq as f64) as f32);
-        let v = &self.value;
+        let v = &self.seen;
         let top = v[i] + ac * (v[i + 1] - v[i]);
         let bottom = v[i + w] + ac * (v[i + w + 1] - v[i + w]);
-        Some(top + aq * (bottom - top))
+        let s = top + aq * (bottom - top);
+        (!s.is_nan()).then_some(s)
     }
 
     /// The level above: 2 × 2 blocks averaged where all four are seen, smoothed once.

@@ -100,14 +100,9 @@ mod x86 {
     ) -> usize {
         let n = samples.len().min(seen.len()).min(xs.len()).min(ys.len()) / 8 * 8;
         let (w, h) = (level.width, level.height);
-        // The gathers read `value[i..=i + w + 1]` and the four bytes `ok[i..i + 4]` of a
-        // seen lane, `i <= (h - 2) w + w - 2`: within both arrays where these hold.
-        if w < 2
-            || h < 2
-            || w >= i32::MAX as usize / h.max(1)
-            || level.value.len() < w * h
-            || level.ok.len() < w * h
-        {
+        // The gathers read `seen[i..=i + w + 1]`, `i <= (h - 2) w + w - 2`: within it
+        // where these hold.
+        if w < 2 || h < 2 || w >= i32::MAX as usize / h.max(1) || level.seen.len() < w * h {
             return 0;
         }
         let (a, b, c0) = (
@@ -126,7 +121,7 @@ mod x86 {
             _mm256_set1_epi32(h as i32 - 1),
         );
         let width = _mm256_set1_epi32(w as i32);
-        let (value, ok) = (level.value.as_ptr(), level.ok.as_ptr());
+        let values = level.seen.as_ptr().cast::<i64>();
         let mut k = 0;
         while k < n {
             // SAFETY: `k + 8 <= n`, within both slices.
@@ -158,35 +153,55 @@ mod x86 {
             );
             let lanes = _mm256_and_si256(positive, inside);
             let i = _mm256_add_epi32(_mm256_mullo_epi32(iq, width), ic);
-            // SAFETY: only the lanes in `lanes` are read, each within both arrays
-            // (checked above).
-            let ok_bytes = unsafe {
-                _mm256_mask_i32gather_epi32::<1>(_mm256_setzero_si256(), ok.cast::<i32>(), i, lanes)
-            };
-            let lanes = _mm256_andnot_si256(
-                _mm256_cmpeq_epi32(
-                    _mm256_and_si256(ok_bytes, _mm256_set1_epi32(0xff)),
-                    _mm256_setzero_si256(),
-                ),
-                lanes,
-            );
-            let mask = _mm256_castsi256_ps(lanes);
-            let gather = |offset: __m256i| {
-                // SAFETY: as above.
-                unsafe { _mm256_mask_i32gather_ps::<4>(zero, value, offset, mask) }
-            };
-            let one = _mm256_set1_epi32(1);
             let below = _mm256_add_epi32(i, width);
-            let (v00, v10) = (gather(i), gather(_mm256_add_epi32(i, one)));
-            let (v01, v11) = (gather(below), gather(_mm256_add_epi32(below, one)));
+            // Each lane's two neighbouring pixels of a row read as one pair, four
+            // lanes a gather.
+            let (lo, hi) = (
+                _mm256_cvtepi32_epi64(_mm256_castsi256_si128(lanes)),
+                _mm256_cvtepi32_epi64(_mm256_extracti128_si256::<1>(lanes)),
+            );
+            let pairs = |at: __m256i| {
+                // SAFETY: only the lanes in `lanes` are read, each pair within `seen`
+                // (checked above).
+                let (p_lo, p_hi) = unsafe {
+                    (
+                        _mm256_mask_i32gather_epi64::<4>(
+                            _mm256_setzero_si256(),
+                            values,
+                            _mm256_castsi256_si128(at),
+                            lo,
+                        ),
+                        _mm256_mask_i32gather_epi64::<4>(
+                            _mm256_setzero_si256(),
+                            values,
+                            _mm256_extracti128_si256::<1>(at),
+                            hi,
+                        ),
+                    )
+                };
+                let (p_lo, p_hi) = (_mm256_castsi256_ps(p_lo), _mm256_castsi256_ps(p_hi));
+                // `[l0 r0 l1 r1 | l2 r2 l3 r3]`, `[l4 r4 .. | ..]` into the lefts and the
+                // rights in lane order.
+                let left = _mm256_castps_pd(_mm256_shuffle_ps::<0b10_00_10_00>(p_lo, p_hi));
+                let right = _mm256_castps_pd(_mm256_shuffle_ps::<0b11_01_11_01>(p_lo, p_hi));
+                (
+                    _mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(left)),
+                    _mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(right)),
+                )
+            };
+            let (v00, v10) = pairs(i);
+            let (v01, v11) = pairs(below);
             let ac = _mm256_sub_ps(fc, _mm256_cvtepi32_ps(ic));
             let aq = _mm256_sub_ps(fq, _mm256_cvtepi32_ps(iq));
             let top = _mm256_add_ps(v00, _mm256_mul_ps(ac, _mm256_sub_ps(v10, v00)));
             let bottom = _mm256_add_ps(v01, _mm256_mul_ps(ac, _mm256_sub_ps(v11, v01)));
-            let s = _mm256_and_ps(
-                _mm256_add_ps(top, _mm256_mul_ps(aq, _mm256_sub_ps(bottom, top))),
-                mask,
+            let s = _mm256_add_ps(top, _mm256_mul_ps(aq, _mm256_sub_ps(bottom, top)));
+            // Seen where inside and none of the four pixels is NaN.
+            let mask = _mm256_and_ps(
+                _mm256_castsi256_ps(lanes),
+                _mm256_cmp_ps::<_CMP_ORD_Q>(s, s),
             );
+            let s = _mm256_and_ps(s, mask);
             // SAFETY: `k + 8 <= n`, within `samples`.
             unsafe { _mm256_storeu_ps(samples.as_mut_ptr().add(k), s) };
             let bits = _mm256_movemask_ps(mask);
