@@ -248,6 +248,7 @@ pub fn write_map_of_runs(
     let staging = transaction.path().to_path_buf();
     let previous = previous_manifest(transaction.target());
     let mut levels = Vec::new();
+    let mut previews = Vec::new();
     for mosaic in built.levels.iter_mut().filter(|m| m.frames_added > 0) {
         let name = level_dir_name(&mosaic.level);
         crate::io::create_dir_all(&staging.join(&name))?;
@@ -257,7 +258,7 @@ pub fn write_map_of_runs(
             weight: format!("{name}/weight.png"),
             change: (runs.len() > 1).then(|| format!("{name}/change.png")),
         };
-        write_level_layers(mosaic, &staging, &layers)?;
+        let preview = write_level_layers(mosaic, &staging, &layers)?;
         let (x_min, y_max) = mosaic.origin();
         let wf = world_file(mosaic.resolution_m, x_min, y_max);
         for p in [&layers.mosaic, &layers.validity, &layers.weight]
@@ -267,7 +268,7 @@ pub fn write_map_of_runs(
             let pgw = p.replace(".png", ".pgw");
             crate::io::write_atomic(&staging.join(&pgw), wf.as_bytes())?;
         }
-        write_weight_preview(mosaic, &staging.join(format!("{name}/weight_color.png")))?;
+        previews.push((preview, staging.join(format!("{name}/weight_color.png"))));
         let bounds = mosaic.bounds;
         let tdir = format!("{name}/tiles");
         let tiles = if bounds.width > TILE_EXPORT_THRESHOLD_PX
@@ -321,6 +322,13 @@ pub fn write_map_of_runs(
             tiles,
             relief,
         });
+    }
+    {
+        use rayon::prelude::*;
+        previews
+            .par_iter()
+            .map(|(preview, path)| preview.save(path))
+            .collect::<Result<Vec<()>>>()?;
     }
     for (name, bytes) in extra {
         crate::io::write_atomic(&staging.join(name), bytes)?;
@@ -404,9 +412,16 @@ fn owned_entries(manifest: &MapManifest) -> Vec<String> {
 }
 
 /// Streams the three full-level PNGs, one tile row at a time.
-fn write_level_layers(mosaic: &mut LevelMosaic, root: &Path, layers: &LayerPaths) -> Result<()> {
+/// Writes a level's layers band by band; returns the weights the preview shows
+/// ([`WeightPreview`]), gathered from the same bands.
+fn write_level_layers(
+    mosaic: &mut LevelMosaic,
+    root: &Path,
+    layers: &LayerPaths,
+) -> Result<WeightPreview> {
     let bounds = mosaic.bounds;
     let (w, h) = (bounds.width, bounds.height);
+    let mut preview = WeightPreview::of(&bounds);
     let open = |rel: &str,
                 depth: png::BitDepth|
      -> Result<png::StreamWriter<'static, std::io::BufWriter<std::fs::File>>> {
@@ -474,6 +489,7 @@ fn write_level_layers(mosaic: &mut LevelMosaic, root: &Path, layers: &LayerPaths
         m_done.map_err(|e| io_err(&layers.mosaic, e))?;
         v_done.map_err(|e| io_err(&layers.validity, e))?;
         w_done.map_err(|e| io_err(&layers.weight, e))?;
+        preview.add_band(&band, &v, &wt);
         if let Some((path, out)) = c_out.as_mut() {
             let mut rows = vec![0u8; w as usize * band.height as usize];
             if let Some(change) = &mosaic.change {
@@ -506,7 +522,7 @@ fn write_level_layers(mosaic: &mut LevelMosaic, root: &Path, layers: &LayerPaths
     w_out
         .finish()
         .map_err(|e| io_err(&layers.weight, std::io::Error::other(e)))?;
-    Ok(())
+    Ok(preview)
 }
 
 /// Per-tile PNGs (with world files) of a large level, into `staging_dir`. Tiles are
@@ -575,77 +591,86 @@ fn write_level_tiles(mosaic: &mut LevelMosaic, staging_dir: &Path) -> Result<usi
 /// Largest side of the weight preview; larger levels are shown subsampled.
 const PREVIEW_MAX_PX: u32 = 4096;
 
-/// A colour-mapped picture of the weight layer (black where invalid) with a legend,
-/// for people. Read band by band, so memory stays bounded for long levels.
-fn write_weight_preview(mosaic: &mut LevelMosaic, path: &Path) -> Result<()> {
-    let bounds = mosaic.bounds;
-    let step = bounds
-        .width
-        .max(bounds.height)
-        .div_ceil(PREVIEW_MAX_PX)
-        .max(1);
-    let (pw, ph) = (bounds.width.div_ceil(step), bounds.height.div_ceil(step));
-    // Pass 1: the weights shown (subsampled), pass 2: the picture.
-    let mut shown_w: Vec<u16> = Vec::with_capacity(pw as usize * ph as usize);
-    let mut shown_v: Vec<u8> = Vec::with_capacity(pw as usize * ph as usize);
-    let tp = mosaic.tiles.tile_px as i64;
-    let mut q = bounds.q0;
-    let q_end = bounds.q0 + bounds.height as i64;
-    while q < q_end {
-        let band_end = ((q.div_euclid(tp) + 1) * tp).min(q_end);
-        let band = PixelRect {
-            c0: bounds.c0,
-            q0: q,
-            width: bounds.width,
-            height: (band_end - q) as u32,
-        };
-        let (_, v, w) = mosaic
-            .read_rect(band)
-            .map_err(|e| FormatError::io(path, e))?;
-        mosaic
-            .tiles
-            .after_frame()
-            .map_err(|e| FormatError::io(path, e))?;
-        for row in q..band_end {
+/// The weights a level's preview shows: every `step`th pixel of every `step`th row,
+/// gathered band by band as the layers are written, so memory stays bounded for long
+/// levels.
+struct WeightPreview {
+    bounds: PixelRect,
+    step: u32,
+    width: u32,
+    height: u32,
+    shown_w: Vec<u16>,
+    shown_v: Vec<u8>,
+}
+
+impl WeightPreview {
+    fn of(bounds: &PixelRect) -> WeightPreview {
+        let step = bounds
+            .width
+            .max(bounds.height)
+            .div_ceil(PREVIEW_MAX_PX)
+            .max(1);
+        let (width, height) = (bounds.width.div_ceil(step), bounds.height.div_ceil(step));
+        let n = width as usize * height as usize;
+        WeightPreview {
+            bounds: *bounds,
+            step,
+            width,
+            height,
+            shown_w: Vec::with_capacity(n),
+            shown_v: Vec::with_capacity(n),
+        }
+    }
+
+    /// The shown pixels of `band` (whole rows of the level), whose validity and weight
+    /// are `v` and `w`.
+    fn add_band(&mut self, band: &PixelRect, v: &[u8], w: &[u16]) {
+        let (bounds, step) = (self.bounds, self.step as usize);
+        for row in band.q0..band.q0 + band.height as i64 {
             if (row - bounds.q0) % step as i64 != 0 {
                 continue;
             }
-            let base = ((row - q) * bounds.width as i64) as usize;
-            for col in (0..bounds.width as usize).step_by(step as usize) {
-                shown_w.push(w[base + col]);
-                shown_v.push(v[base + col]);
+            let base = ((row - band.q0) * bounds.width as i64) as usize;
+            for col in (0..bounds.width as usize).step_by(step) {
+                self.shown_w.push(w.get(base + col).copied().unwrap_or(0));
+                self.shown_v.push(v.get(base + col).copied().unwrap_or(0));
             }
         }
-        q = band_end;
     }
-    let top = weight_scale_max(&shown_w, &shown_v);
-    let legend_width = pw.max(360);
-    let scale = (legend_width as i64 / 400).clamp(1, 8);
-    let mut canvas = Canvas::new(legend_width, ph + 30 * scale as u32, [0, 0, 0]);
-    for (i, (&wt, &ok)) in shown_w.iter().zip(&shown_v).enumerate() {
-        if ok != 0 {
-            let (x, y) = (i % pw as usize, i / pw as usize);
-            canvas.set(
-                x as i64,
-                y as i64,
-                crate::colormap::viridis(wt as f64 / top),
-            );
+
+    /// The colour-mapped picture (black where invalid) with a legend, for people.
+    fn save(&self, path: &Path) -> Result<()> {
+        let (pw, ph, step) = (self.width, self.height, self.step);
+        let (shown_w, shown_v) = (&self.shown_w, &self.shown_v);
+        let top = weight_scale_max(shown_w, shown_v);
+        let legend_width = pw.max(360);
+        let scale = (legend_width as i64 / 400).clamp(1, 8);
+        let mut canvas = Canvas::new(legend_width, ph + 30 * scale as u32, [0, 0, 0]);
+        for (i, (&wt, &ok)) in shown_w.iter().zip(shown_v).enumerate() {
+            if ok != 0 {
+                let (x, y) = (i % pw as usize, i / pw as usize);
+                canvas.set(
+                    x as i64,
+                    y as i64,
+                    crate::colormap::viridis(wt as f64 / top),
+                );
+            }
         }
+        let ticks: Vec<(f64, String)> = [0.0, 0.25, 0.5, 0.75, 1.0]
+            .iter()
+            .map(|t| (*t, format!("{:.0}", t * top)))
+            .collect();
+        let title = if step > 1 {
+            format!("ACCORDANCE WEIGHT W (FRAMES IN AGREEMENT, {top:.0}+ AT THE TOP), 1:{step}")
+        } else {
+            format!("ACCORDANCE WEIGHT W (FRAMES IN AGREEMENT, {top:.0}+ AT THE TOP)")
+        };
+        let bar = colour_bar(legend_width, scale, &title, &ticks, &|t| {
+            crate::colormap::viridis(t)
+        });
+        canvas.blit(&bar, 0, ph as i64);
+        canvas.save_png(path)
     }
-    let ticks: Vec<(f64, String)> = [0.0, 0.25, 0.5, 0.75, 1.0]
-        .iter()
-        .map(|t| (*t, format!("{:.0}", t * top)))
-        .collect();
-    let title = if step > 1 {
-        format!("ACCORDANCE WEIGHT W (FRAMES IN AGREEMENT, {top:.0}+ AT THE TOP), 1:{step}")
-    } else {
-        format!("ACCORDANCE WEIGHT W (FRAMES IN AGREEMENT, {top:.0}+ AT THE TOP)")
-    };
-    let bar = colour_bar(legend_width, scale, &title, &ticks, &|t| {
-        crate::colormap::viridis(t)
-    });
-    canvas.blit(&bar, 0, ph as i64);
-    canvas.save_png(path)
 }
 
 /// The weight shown at the top of the colour scale: the 99th percentile of valid weights.

@@ -16,9 +16,26 @@ pub(super) fn zncc_cost(
     let level = &image.levels[k];
     let place = Placement::new(warp, level, template.pivot());
     let (mut n, mut st, mut ss, mut stt, mut sss, mut sts) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
-    for i in 0..t.x.len() {
-        if let Some(s) = place.sample(level, t.x[i] as f32, t.y[i] as f32) {
-            let (tv, sv) = (t.t[i] as f64, s as f64);
+    // Sampled a block at a time, eight lanes at a time ([`super::simd::sample_many`]).
+    const BLOCK: usize = 64;
+    let (mut xs, mut ys) = ([0f32; BLOCK], [0f32; BLOCK]);
+    let (mut samples, mut seen) = ([0f32; BLOCK], [false; BLOCK]);
+    let len = t.x.len().min(t.y.len()).min(t.t.len());
+    for from in (0..len).step_by(BLOCK) {
+        let m = BLOCK.min(len - from);
+        for k in 0..m {
+            (xs[k], ys[k]) = (t.x[from + k] as f32, t.y[from + k] as f32);
+        }
+        super::simd::sample_many(
+            &place,
+            level,
+            &xs[..m],
+            &ys[..m],
+            &mut samples[..m],
+            &mut seen[..m],
+        );
+        for k in (0..m).filter(|&k| seen[k]) {
+            let (tv, sv) = (t.t[from + k] as f64, samples[k] as f64);
             n += 1.0;
             st += tv;
             ss += sv;
