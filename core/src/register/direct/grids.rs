@@ -28,22 +28,23 @@ pub(super) struct Level {
     pub(super) q0: i64,
     pub(super) width: usize,
     pub(super) height: usize,
+    /// The grey level where seen, NaN elsewhere: a bilinear sample is NaN exactly where
+    /// one of its four pixels is not seen, so the sample says itself whether it is
+    /// defined. Nothing else reads an unseen pixel's value.
     pub(super) value: Vec<f32>,
     pub(super) valid: Vec<u8>,
-    /// `value` where seen, NaN elsewhere: a bilinear sample of it is NaN exactly where
-    /// one of its four pixels is not seen, so the sample says itself whether it is
-    /// defined.
-    pub(super) seen: Vec<f32>,
 }
 
 impl Level {
-    pub(super) fn new(r: f64, rect: PixelRect, value: Vec<f32>, valid: Vec<u8>) -> Level {
+    /// The level of grey levels `value` where `valid` is non-zero (the others are
+    /// made NaN).
+    pub(super) fn new(r: f64, rect: PixelRect, mut value: Vec<f32>, valid: Vec<u8>) -> Level {
         let (width, height) = (rect.width as usize, rect.height as usize);
-        let seen = value
-            .iter()
-            .zip(&valid)
-            .map(|(&v, &m)| if m != 0 { v } else { f32::NAN })
-            .collect();
+        for (v, &m) in value.iter_mut().zip(&valid) {
+            if m == 0 {
+                *v = f32::NAN;
+            }
+        }
         Level {
             r,
             c0: rect.c0,
@@ -52,7 +53,6 @@ impl Level {
             height,
             value,
             valid,
-            seen,
         }
     }
 
@@ -69,7 +69,7 @@ impl Level {
         }
         let (w, i) = (self.width, iq * self.width + ic);
         let (ac, aq) = ((fc - ic as f64) as f32, (fq - iq as f64) as f32);
-        let v = &self.seen;
+        let v = &self.value;
         let top = v[i] + ac * (v[i + 1] - v[i]);
         let bottom = v[i + w] + ac * (v[i + w + 1] - v[i + w]);
         let s = top + aq * (bottom - top);

@@ -100,9 +100,9 @@ mod x86 {
     ) -> usize {
         let n = samples.len().min(seen.len()).min(xs.len()).min(ys.len()) / 8 * 8;
         let (w, h) = (level.width, level.height);
-        // The gathers read `seen[i..=i + w + 1]`, `i <= (h - 2) w + w - 2`: within it
+        // The gathers read `value[i..=i + w + 1]`, `i <= (h - 2) w + w - 2`: within it
         // where these hold.
-        if w < 2 || h < 2 || w >= i32::MAX as usize / h.max(1) || level.seen.len() < w * h {
+        if w < 2 || h < 2 || w >= i32::MAX as usize / h.max(1) || level.value.len() < w * h {
             return 0;
         }
         let (a, b, c0) = (
@@ -121,7 +121,7 @@ mod x86 {
             _mm256_set1_epi32(h as i32 - 1),
         );
         let width = _mm256_set1_epi32(w as i32);
-        let values = level.seen.as_ptr().cast::<i64>();
+        let values = level.value.as_ptr().cast::<i64>();
         let mut k = 0;
         while k < n {
             // SAFETY: `k + 8 <= n`, within both slices.
@@ -161,7 +161,7 @@ mod x86 {
                 _mm256_cvtepi32_epi64(_mm256_extracti128_si256::<1>(lanes)),
             );
             let pairs = |at: __m256i| {
-                // SAFETY: only the lanes in `lanes` are read, each pair within `seen`
+                // SAFETY: only the lanes in `lanes` are read, each pair within `value`
                 // (checked above).
                 let (p_lo, p_hi) = unsafe {
                     (
