@@ -8,11 +8,12 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
-/// Decoded images held at most, bytes: the frames of a survey of a few hundred metres.
+/// Decoded images held at most, bytes: the frames of a survey of about 80 m (200 frames
+/// of 640 × 480).
 /// Past it the images first decoded are kept and the later ones are decoded at each
 /// use (a build reads the frames in time order for each of its stages, so the first
 /// ones stay useful to every stage).
-pub const BUDGET_BYTES: usize = 256 << 20;
+pub const BUDGET_BYTES: usize = 128 << 20;
 
 /// The decoded frames, by image path, each with the hash of the bytes it was decoded
 /// from (XXH3, 128 bits: it tells a changed file, no adversary is involved). Clones
