@@ -60,26 +60,33 @@ pub fn of_frames(survey: &Survey, picked: &[usize]) -> Option<FlatField> {
 }
 
 /// The flat field of these images (of one size; others are left out).
-pub fn mean_of<I: std::borrow::Borrow<GrayImage>>(images: &[I]) -> Option<FlatField> {
+pub fn mean_of<I: std::borrow::Borrow<GrayImage> + Sync>(images: &[I]) -> Option<FlatField> {
     let first = images.first()?.borrow();
     let (width, height) = (first.width, first.height);
     let (w, h) = (width as usize, height as usize);
-    let mut sum = vec![0f64; w * h];
-    let mut n = 0.0;
-    for image in images
-        .iter()
+    let used: Vec<&GrayImage> = images
+        .par_iter()
         .map(|im| im.borrow())
         .filter(|im| im.width == width && im.height == height && has_texture(im))
-    {
-        for (s, &v) in sum.iter_mut().zip(&image.data) {
-            *s += v as f64;
-        }
-        n += 1.0;
-    }
-    if w == 0 || h == 0 || n == 0.0 {
+        .collect();
+    let n = used.len() as f64;
+    if w == 0 || h == 0 || used.is_empty() {
         return None;
     }
-    let mean: Vec<f64> = sum.iter().map(|s| s / n).collect();
+    // Whole numbers, summed exactly (as the `f64` sum they replace was), a band of rows
+    // at a time in parallel.
+    let mut sum = vec![0u64; w * h];
+    sum.par_chunks_mut(w * 16).enumerate().for_each(|(k, band)| {
+        let from = k * w * 16;
+        for image in &used {
+            if let Some(data) = image.data.get(from..from + band.len()) {
+                for (s, &v) in band.iter_mut().zip(data) {
+                    *s += v as u64;
+                }
+            }
+        }
+    });
+    let mean: Vec<f64> = sum.iter().map(|&s| s as f64 / n).collect();
     let field = blur(&blur(&mean, w, h), w, h);
     let overall = field.iter().sum::<f64>() / field.len() as f64;
     Some(FlatField {
