@@ -198,8 +198,7 @@ mod x86 {
         );
         let all = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
         let width = _mm_set1_epi32(nx as i32);
-        let one = _mm_set1_epi32(1);
-        let uv = table.uv.as_ptr().cast::<i64>();
+        let uv = table.uv.as_ptr();
         // Each pair's fraction on both of its lanes, and the pairs split into `u`s and
         // `v`s.
         let doubled = _mm256_setr_epi32(0, 0, 1, 1, 2, 2, 3, 3);
@@ -256,16 +255,36 @@ mod x86 {
             let fy = _mm256_cvtpd_ps(_mm256_sub_pd(gy, _mm256_cvtepi32_pd(iy)));
             let i = _mm_add_epi32(_mm_mullo_epi32(iy, width), ix);
             let mask = _mm256_castpd_si256(ok);
-            let node = |at: __m128i| {
-                // SAFETY: the lanes in `mask` index nodes `< (ny - 1) nx + nx - 1 + 1`
-                // (checked above); the others are not read.
-                _mm256_castsi256_ps(unsafe {
-                    _mm256_mask_i32gather_epi64::<8>(_mm256_setzero_si256(), uv, at, mask)
-                })
+            // Each lane's cell read as two rows of two neighbouring nodes, one 16-byte
+            // load a row (faster than gathering the four nodes): `[u v]` of nodes
+            // `i, i + 1` and of `i + nx, i + nx + 1`. The lanes off the table read the
+            // first cell (their indices are 0) and are replaced by NaN below.
+            let mut at = [0i32; 4];
+            // SAFETY: four `i32`s into four.
+            unsafe { _mm_storeu_si128(at.as_mut_ptr().cast(), i) };
+            let row = |k: usize| {
+                // SAFETY: `at[k] + nx + 1 < nx ny` for a lane on the table (checked
+                // above: `ix + 1 < nx`, `iy + 1 < ny`), and 0 for the others; each load
+                // reads two nodes from there.
+                unsafe {
+                    let first = uv.cast::<f32>().add(2 * at[k] as usize);
+                    (_mm_loadu_ps(first), _mm_loadu_ps(first.add(2 * nx)))
+                }
             };
-            let below = _mm_add_epi32(i, width);
-            let (a, b) = (node(i), node(_mm_add_epi32(i, one)));
-            let (cn, dn) = (node(below), node(_mm_add_epi32(below, one)));
+            let ((t0, b0), (t1, b1)) = (row(0), row(1));
+            let ((t2, b2), (t3, b3)) = (row(2), row(3));
+            // `[u_i v_i u_i+1 v_i+1]` of lanes 0 and 1 into `[u_i v_i]` of both and
+            // `[u_i+1 v_i+1]` of both, likewise for lanes 2 and 3.
+            let left = |p: __m128, q: __m128| {
+                _mm_castpd_ps(_mm_unpacklo_pd(_mm_castps_pd(p), _mm_castps_pd(q)))
+            };
+            let right = |p: __m128, q: __m128| {
+                _mm_castpd_ps(_mm_unpackhi_pd(_mm_castps_pd(p), _mm_castps_pd(q)))
+            };
+            let a = _mm256_set_m128(left(t2, t3), left(t0, t1));
+            let b = _mm256_set_m128(right(t2, t3), right(t0, t1));
+            let cn = _mm256_set_m128(left(b2, b3), left(b0, b1));
+            let dn = _mm256_set_m128(right(b2, b3), right(b0, b1));
             let fx = _mm256_permutevar8x32_ps(_mm256_castps128_ps256(fx), doubled);
             let fy = _mm256_permutevar8x32_ps(_mm256_castps128_ps256(fy), doubled);
             let top = _mm256_add_ps(a, _mm256_mul_ps(_mm256_sub_ps(b, a), fx));

@@ -76,16 +76,18 @@ pub fn mean_of<I: std::borrow::Borrow<GrayImage> + Sync>(images: &[I]) -> Option
     // Whole numbers, summed exactly (as the `f64` sum they replace was), a band of rows
     // at a time in parallel.
     let mut sum = vec![0u64; w * h];
-    sum.par_chunks_mut(w * 16).enumerate().for_each(|(k, band)| {
-        let from = k * w * 16;
-        for image in &used {
-            if let Some(data) = image.data.get(from..from + band.len()) {
-                for (s, &v) in band.iter_mut().zip(data) {
-                    *s += v as u64;
+    sum.par_chunks_mut(w * 16)
+        .enumerate()
+        .for_each(|(k, band)| {
+            let from = k * w * 16;
+            for image in &used {
+                if let Some(data) = image.data.get(from..from + band.len()) {
+                    for (s, &v) in band.iter_mut().zip(data) {
+                        *s += v as u64;
+                    }
                 }
             }
-        }
-    });
+        });
     let mean: Vec<f64> = sum.iter().map(|&s| s as f64 / n).collect();
     let field = blur(&blur(&mean, w, h), w, h);
     let overall = field.iter().sum::<f64>() / field.len() as f64;
