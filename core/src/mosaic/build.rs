@@ -161,8 +161,6 @@ impl std::fmt::Display for Oversize {
     }
 }
 
-/// Checks, before anything is allocated, that every level's bounding box (the union of
-/// its frames' footprints) stays within `max_pixels`.
 /// Each camera's projection onto the mosaic grid, kept within the lens's stretch.
 fn mosaic_tables(cameras: &[Camera], params: &MosaicParams) -> Vec<ProjectionTable> {
     cameras
@@ -173,6 +171,8 @@ fn mosaic_tables(cameras: &[Camera], params: &MosaicParams) -> Vec<ProjectionTab
         .collect()
 }
 
+/// Checks, before anything is allocated, that every level's bounding box (the union of
+/// its frames' footprints) stays within `max_pixels`.
 pub fn check_extent(
     cameras: &[Camera],
     tables: &[ProjectionTable],
@@ -325,6 +325,8 @@ pub struct IncrementalBuild {
     tables: Vec<ProjectionTable>,
     jobs: Vec<FrameJob>,
     images: Vec<std::path::PathBuf>,
+    /// The survey's decoded frames, shared with its other stages.
+    decoded: crate::survey::decoded::DecodedFrames,
     params: MosaicParams,
     /// Each level's `no_map` masks.
     no_map: Vec<Vec<Mask>>,
@@ -380,6 +382,7 @@ impl IncrementalBuild {
             tables,
             jobs,
             images,
+            decoded: survey.decoded.clone(),
             params: params.clone(),
             no_map,
             relief,
@@ -414,7 +417,7 @@ impl IncrementalBuild {
             .into_par_iter()
             .map(|j| {
                 let job = &self.jobs[j];
-                let image = crate::imageio::load_gray(&self.images[j])?;
+                let image = self.decoded.get(&self.images[j])?;
                 let camera = &self.cameras[job.camera];
                 if (image.width, image.height)
                     != (camera.intrinsics.width, camera.intrinsics.height)

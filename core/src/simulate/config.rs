@@ -49,16 +49,16 @@ pub fn survey_name(config: &SimConfig) -> String {
     }
     if config.ceiling_rock_m > 0.0 {
         parts.push(format!("rock back ±{} m", config.ceiling_rock_m));
+    } else if config.ceiling_relief_m == 0.0 {
+        parts.push("flat ceiling".into());
+    } else if config.ceiling_relief_m != default_relief() {
+        parts.push(format!("relief {} m", config.ceiling_relief_m));
     }
     if config.query_speed_variation > 0.0 {
         parts.push(format!(
             "query speed ±{:.0} %",
             100.0 * config.query_speed_variation
         ));
-    } else if config.ceiling_relief_m == 0.0 {
-        parts.push("flat ceiling".into());
-    } else if config.ceiling_relief_m != default_relief() {
-        parts.push(format!("relief {} m", config.ceiling_relief_m));
     }
     if config.anchors && config.day < 2 {
         if config.anchor_sigma_m == 0.0 {
