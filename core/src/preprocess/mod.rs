@@ -534,8 +534,13 @@ mod tests {
                     continue;
                 }
                 if from_camera < radius_m - 2.0 * res * 4.0 {
-                    // Well inside: the same sample.
-                    assert_eq!(in_b, Some((1, a.value[i])), "{from_camera}");
+                    // Well inside: the same sample, to the rounding of the table's
+                    // coordinates (in `f32` from each warp's own corner: a 256th of a
+                    // grey level).
+                    let Some((1, value)) = in_b else {
+                        panic!("{from_camera}: {in_b:?}");
+                    };
+                    assert!(value.abs_diff(a.value[i]) <= 2, "{from_camera}: {value}");
                     inside += 1;
                 } else if from_camera > radius_m + 1e-9 {
                     assert!(in_b.is_none_or(|(ok, _)| ok == 0), "{from_camera}");

@@ -7,7 +7,7 @@
 #![allow(unsafe_code)]
 
 use super::NormaliseScratch;
-use super::warp::{PinholeDirect, ProjectionTable};
+use super::warp::{PinholeDirect, ProjectionTable, TableRow};
 
 /// The pinhole projection of a row of ceiling points, compiled for the widest
 /// instruction set the processor has.
@@ -34,21 +34,20 @@ pub(super) fn project_pinhole_row(
 }
 
 /// The leading columns of a row of ceiling points looked up in a lens's table
-/// ([`ProjectionTable::lookup`] at `start + col * step`), four at a time where the
-/// processor has AVX2: how many it did (the rest are the caller's).
+/// ([`ProjectionTable::lookup_node`] of each column of `row`), eight at a time where
+/// the processor has AVX2: how many it did (the rest are the caller's).
 pub(super) fn lookup_row_head(
     table: &ProjectionTable,
-    start: [f64; 2],
-    step: [f64; 2],
+    row: &TableRow,
     us: &mut [f32],
     vs: &mut [f32],
 ) -> usize {
     #[cfg(target_arch = "x86_64")]
     if crate::cpu::features().avx2 {
         // SAFETY: the processor has AVX2 (detected by `cpu::features`).
-        return unsafe { x86::lookup_row_avx2(table, start, step, us, vs) };
+        return unsafe { x86::lookup_row_avx2(table, row, us, vs) };
     }
-    let _ = (table, start, step, us, vs);
+    let _ = (table, row, us, vs);
     0
 }
 
@@ -157,112 +156,100 @@ pub(super) fn gather_row_head(
 mod x86 {
     use std::arch::x86_64::*;
 
-    /// [`super::super::warp::ProjectionTable::lookup`] four columns at a time, with the
-    /// same operations in the same order (the coordinates in `f64`, the interpolation
-    /// in `f32`, nothing fused), so the same bits; each lane reads its cell's four
-    /// nodes as `(u, v)` pairs. Returns how many leading columns it did.
+    /// [`super::super::warp::ProjectionTable::lookup_node`] eight columns at a time,
+    /// with the same operations in the same order (nothing fused), so the same bits;
+    /// each lane reads its cell's four nodes as `(u, v)` pairs. Returns how many
+    /// leading columns it did.
     ///
     /// # Safety
     /// The processor must support AVX2.
     #[target_feature(enable = "avx2")]
     pub unsafe fn lookup_row_avx2(
         table: &super::ProjectionTable,
-        start: [f64; 2],
-        step: [f64; 2],
+        row: &super::TableRow,
         us: &mut [f32],
         vs: &mut [f32],
     ) -> usize {
-        let n = us.len().min(vs.len()) / 4 * 4;
+        let n = us.len().min(vs.len()) / 8 * 8;
         let (nx, ny) = (table.nx, table.ny);
-        // The lanes index nodes as `i32`: the table must be addressable so, and hold
-        // every node.
+        // The lanes index nodes as `i32` and count columns exactly in `f32`: the table
+        // must be addressable so and hold every node, the row short enough.
         if nx < 2
             || ny < 2
             || nx.saturating_mul(ny) >= i32::MAX as usize
             || table.uv.len() < nx * ny
+            || n >= 1 << 24
         {
             return 0;
         }
-        let (sx, sy) = (_mm256_set1_pd(start[0]), _mm256_set1_pd(start[1]));
-        let (dx, dy) = (_mm256_set1_pd(step[0]), _mm256_set1_pd(step[1]));
-        let (ox, oy) = (
-            _mm256_set1_pd(table.origin_in_camera[0]),
-            _mm256_set1_pd(table.origin_in_camera[1]),
-        );
-        let step_m = _mm256_set1_pd(table.step_m);
-        let zero = _mm256_setzero_pd();
-        // `ix + 1 < nx` for `ix = floor(gx)`, `gx >= 0`: `gx < nx - 1`.
+        let (g0x, g0y) = (_mm256_set1_ps(row.g0[0]), _mm256_set1_ps(row.g0[1]));
+        let (dgx, dgy) = (_mm256_set1_ps(row.dg[0]), _mm256_set1_ps(row.dg[1]));
+        let [x0, y0, x1, y1] = row.crop.map(|v| _mm256_set1_ps(v));
+        let (ax, ay) = (_mm256_set1_ps(row.axis[0]), _mm256_set1_ps(row.axis[1]));
+        let r2 = _mm256_set1_ps(row.r2);
+        let zero = _mm256_setzero_ps();
+        // `ix + 1 < nx` for `ix = trunc(gx)`, `gx >= 0`: `gx < nx - 1`.
         let (gx_end, gy_end) = (
-            _mm256_set1_pd((nx - 1) as f64),
-            _mm256_set1_pd((ny - 1) as f64),
+            _mm256_set1_ps((nx - 1) as f32),
+            _mm256_set1_ps((ny - 1) as f32),
         );
-        let all = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
-        let width = _mm_set1_epi32(nx as i32);
+        let width = _mm256_set1_epi32(nx as i32);
         let uv = table.uv.as_ptr();
-        // Each pair's fraction on both of its lanes, and the pairs split into `u`s and
-        // `v`s.
-        let doubled = _mm256_setr_epi32(0, 0, 1, 1, 2, 2, 3, 3);
+        let iota = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        // Each of four lanes' values on two neighbouring lanes (`u` and `v`), for the
+        // first four lanes and the last four; and the pairs split into `u`s and `v`s.
+        let doubled = [
+            _mm256_setr_epi32(0, 0, 1, 1, 2, 2, 3, 3),
+            _mm256_setr_epi32(4, 4, 5, 5, 6, 6, 7, 7),
+        ];
         let split = _mm256_setr_epi32(0, 2, 4, 6, 1, 3, 5, 7);
         let nan = _mm256_set1_ps(f32::NAN);
         let mut col = 0;
         while col < n {
-            let c = _mm256_setr_pd(
-                col as f64,
-                (col + 1) as f64,
-                (col + 2) as f64,
-                (col + 3) as f64,
-            );
-            let x = _mm256_add_pd(sx, _mm256_mul_pd(c, dx));
-            let y = _mm256_add_pd(sy, _mm256_mul_pd(c, dy));
-            let mut ok = all;
-            if let Some([x0, y0, x1, y1]) = table.crop {
-                let inside = _mm256_and_pd(
-                    _mm256_and_pd(
-                        _mm256_cmp_pd::<_CMP_GE_OQ>(x, _mm256_set1_pd(x0)),
-                        _mm256_cmp_pd::<_CMP_LE_OQ>(x, _mm256_set1_pd(x1)),
-                    ),
-                    _mm256_and_pd(
-                        _mm256_cmp_pd::<_CMP_GE_OQ>(y, _mm256_set1_pd(y0)),
-                        _mm256_cmp_pd::<_CMP_LE_OQ>(y, _mm256_set1_pd(y1)),
-                    ),
-                );
-                ok = _mm256_and_pd(ok, inside);
-            }
-            if let Some(r) = table.radius_m {
-                let r2 = _mm256_add_pd(_mm256_mul_pd(x, x), _mm256_mul_pd(y, y));
-                // Refused where `r2 > r * r` (so NaN passes here, and fails below).
-                let far = _mm256_cmp_pd::<_CMP_GT_OQ>(r2, _mm256_set1_pd(r * r));
-                ok = _mm256_andnot_pd(far, ok);
-            }
-            let gx = _mm256_div_pd(_mm256_sub_pd(x, ox), step_m);
-            let gy = _mm256_div_pd(_mm256_sub_pd(y, oy), step_m);
-            let within = _mm256_and_pd(
-                _mm256_and_pd(
-                    _mm256_cmp_pd::<_CMP_GE_OQ>(gx, zero),
-                    _mm256_cmp_pd::<_CMP_GE_OQ>(gy, zero),
+            let c = _mm256_cvtepi32_ps(_mm256_add_epi32(_mm256_set1_epi32(col as i32), iota));
+            let gx = _mm256_add_ps(g0x, _mm256_mul_ps(c, dgx));
+            let gy = _mm256_add_ps(g0y, _mm256_mul_ps(c, dgy));
+            let inside = _mm256_and_ps(
+                _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_GE_OQ>(gx, x0),
+                    _mm256_cmp_ps::<_CMP_LE_OQ>(gx, x1),
                 ),
-                _mm256_and_pd(
-                    _mm256_cmp_pd::<_CMP_LT_OQ>(gx, gx_end),
-                    _mm256_cmp_pd::<_CMP_LT_OQ>(gy, gy_end),
+                _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_GE_OQ>(gy, y0),
+                    _mm256_cmp_ps::<_CMP_LE_OQ>(gy, y1),
                 ),
             );
-            ok = _mm256_and_pd(ok, within);
+            let (ex, ey) = (_mm256_sub_ps(gx, ax), _mm256_sub_ps(gy, ay));
+            let far = _mm256_cmp_ps::<_CMP_GT_OQ>(
+                _mm256_add_ps(_mm256_mul_ps(ex, ex), _mm256_mul_ps(ey, ey)),
+                r2,
+            );
+            let within = _mm256_and_ps(
+                _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_GE_OQ>(gx, zero),
+                    _mm256_cmp_ps::<_CMP_GE_OQ>(gy, zero),
+                ),
+                _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_LT_OQ>(gx, gx_end),
+                    _mm256_cmp_ps::<_CMP_LT_OQ>(gy, gy_end),
+                ),
+            );
+            let ok = _mm256_andnot_ps(far, _mm256_and_ps(inside, within));
             // Off the table the lanes are zeroed before truncating (their results are
             // replaced by NaN below).
-            let (gx, gy) = (_mm256_and_pd(gx, ok), _mm256_and_pd(gy, ok));
-            let (ix, iy) = (_mm256_cvttpd_epi32(gx), _mm256_cvttpd_epi32(gy));
-            let fx = _mm256_cvtpd_ps(_mm256_sub_pd(gx, _mm256_cvtepi32_pd(ix)));
-            let fy = _mm256_cvtpd_ps(_mm256_sub_pd(gy, _mm256_cvtepi32_pd(iy)));
-            let i = _mm_add_epi32(_mm_mullo_epi32(iy, width), ix);
-            let mask = _mm256_castpd_si256(ok);
+            let (gx, gy) = (_mm256_and_ps(gx, ok), _mm256_and_ps(gy, ok));
+            let (ix, iy) = (_mm256_cvttps_epi32(gx), _mm256_cvttps_epi32(gy));
+            let fx = _mm256_sub_ps(gx, _mm256_cvtepi32_ps(ix));
+            let fy = _mm256_sub_ps(gy, _mm256_cvtepi32_ps(iy));
+            let i = _mm256_add_epi32(_mm256_mullo_epi32(iy, width), ix);
+            let mut at = [0i32; 8];
+            // SAFETY: eight `i32`s into eight.
+            unsafe { _mm256_storeu_si256(at.as_mut_ptr().cast(), i) };
             // Each lane's cell read as two rows of two neighbouring nodes, one 16-byte
             // load a row (faster than gathering the four nodes): `[u v]` of nodes
             // `i, i + 1` and of `i + nx, i + nx + 1`. The lanes off the table read the
             // first cell (their indices are 0) and are replaced by NaN below.
-            let mut at = [0i32; 4];
-            // SAFETY: four `i32`s into four.
-            unsafe { _mm_storeu_si128(at.as_mut_ptr().cast(), i) };
-            let row = |k: usize| {
+            let cell = |k: usize| {
                 // SAFETY: `at[k] + nx + 1 < nx ny` for a lane on the table (checked
                 // above: `ix + 1 < nx`, `iy + 1 < ny`), and 0 for the others; each load
                 // reads two nodes from there.
@@ -271,34 +258,40 @@ mod x86 {
                     (_mm_loadu_ps(first), _mm_loadu_ps(first.add(2 * nx)))
                 }
             };
-            let ((t0, b0), (t1, b1)) = (row(0), row(1));
-            let ((t2, b2), (t3, b3)) = (row(2), row(3));
-            // `[u_i v_i u_i+1 v_i+1]` of lanes 0 and 1 into `[u_i v_i]` of both and
-            // `[u_i+1 v_i+1]` of both, likewise for lanes 2 and 3.
+            // `[u_i v_i u_i+1 v_i+1]` of two lanes into `[u_i v_i]` of both and
+            // `[u_i+1 v_i+1]` of both.
             let left = |p: __m128, q: __m128| {
                 _mm_castpd_ps(_mm_unpacklo_pd(_mm_castps_pd(p), _mm_castps_pd(q)))
             };
             let right = |p: __m128, q: __m128| {
                 _mm_castpd_ps(_mm_unpackhi_pd(_mm_castps_pd(p), _mm_castps_pd(q)))
             };
-            let a = _mm256_set_m128(left(t2, t3), left(t0, t1));
-            let b = _mm256_set_m128(right(t2, t3), right(t0, t1));
-            let cn = _mm256_set_m128(left(b2, b3), left(b0, b1));
-            let dn = _mm256_set_m128(right(b2, b3), right(b0, b1));
-            let fx = _mm256_permutevar8x32_ps(_mm256_castps128_ps256(fx), doubled);
-            let fy = _mm256_permutevar8x32_ps(_mm256_castps128_ps256(fy), doubled);
-            let top = _mm256_add_ps(a, _mm256_mul_ps(_mm256_sub_ps(b, a), fx));
-            let bottom = _mm256_add_ps(cn, _mm256_mul_ps(_mm256_sub_ps(dn, cn), fx));
-            let out = _mm256_add_ps(top, _mm256_mul_ps(_mm256_sub_ps(bottom, top), fy));
-            let pair_ok = _mm256_castsi256_ps(mask);
-            let out = _mm256_blendv_ps(nan, out, pair_ok);
-            let out = _mm256_permutevar8x32_ps(out, split);
-            // SAFETY: `col + 4 <= n`, within both rows.
-            unsafe {
-                _mm_storeu_ps(us.as_mut_ptr().add(col), _mm256_castps256_ps128(out));
-                _mm_storeu_ps(vs.as_mut_ptr().add(col), _mm256_extractf128_ps::<1>(out));
+            for (half, doubled) in doubled.iter().enumerate() {
+                let k = 4 * half;
+                let ((t0, b0), (t1, b1)) = (cell(k), cell(k + 1));
+                let ((t2, b2), (t3, b3)) = (cell(k + 2), cell(k + 3));
+                let a = _mm256_set_m128(left(t2, t3), left(t0, t1));
+                let b = _mm256_set_m128(right(t2, t3), right(t0, t1));
+                let cn = _mm256_set_m128(left(b2, b3), left(b0, b1));
+                let dn = _mm256_set_m128(right(b2, b3), right(b0, b1));
+                let fx = _mm256_permutevar8x32_ps(fx, *doubled);
+                let fy = _mm256_permutevar8x32_ps(fy, *doubled);
+                let top = _mm256_add_ps(a, _mm256_mul_ps(_mm256_sub_ps(b, a), fx));
+                let bottom = _mm256_add_ps(cn, _mm256_mul_ps(_mm256_sub_ps(dn, cn), fx));
+                let out = _mm256_add_ps(top, _mm256_mul_ps(_mm256_sub_ps(bottom, top), fy));
+                let pair_ok = _mm256_permutevar8x32_ps(ok, *doubled);
+                let out = _mm256_blendv_ps(nan, out, pair_ok);
+                let out = _mm256_permutevar8x32_ps(out, split);
+                // SAFETY: `col + k + 4 <= n`, within both rows.
+                unsafe {
+                    _mm_storeu_ps(us.as_mut_ptr().add(col + k), _mm256_castps256_ps128(out));
+                    _mm_storeu_ps(
+                        vs.as_mut_ptr().add(col + k),
+                        _mm256_extractf128_ps::<1>(out),
+                    );
+                }
             }
-            col += 4;
+            col += 8;
         }
         n
     }
@@ -823,12 +816,12 @@ mod tests {
                 let start = if row == 13 { [f64::NAN, 0.0] } else { start };
                 let step = [0.0171, 0.0013];
                 let (mut us, mut vs) = (vec![0f32; n], vec![0f32; n]);
+                let nodes = table.table_row(start, step);
                 // SAFETY: AVX2 was detected above.
-                let done = unsafe { x86::lookup_row_avx2(table, start, step, &mut us, &mut vs) };
-                assert_eq!(done, n / 4 * 4);
+                let done = unsafe { x86::lookup_row_avx2(table, &nodes, &mut us, &mut vs) };
+                assert_eq!(done, n / 8 * 8);
                 for col in 0..done {
-                    let c = col as f64;
-                    let [su, sv] = table.lookup(start[0] + c * step[0], start[1] + c * step[1]);
+                    let [su, sv] = table.lookup_node(&nodes, col);
                     assert_eq!(us[col].to_bits(), su.to_bits(), "row {row} col {col}: u");
                     assert_eq!(vs[col].to_bits(), sv.to_bits(), "row {row} col {col}: v");
                     compared += usize::from(su.is_finite());

@@ -146,14 +146,78 @@ impl ProjectionTable {
         if let Some(d) = self.direct {
             super::simd::project_pinhole_row(&d, start, step, us, vs);
         } else {
-            let done = super::simd::lookup_row_head(self, start, step, us, vs);
-            for (col, (u, v)) in us.iter_mut().zip(vs.iter_mut()).enumerate().skip(done) {
-                let c = col as f64;
-                let [pu, pv] = self.lookup(start[0] + c * step[0], start[1] + c * step[1]);
-                *u = pu;
-                *v = pv;
-            }
+            let row = self.table_row(start, step);
+            let done = super::simd::lookup_row_head(self, &row, us, vs);
+            self.lookup_row(&row, us, vs, done);
         }
+    }
+
+    /// A row of ceiling points in the table's node units ([`TableRow`]).
+    pub(super) fn table_row(&self, start: [f64; 2], step: [f64; 2]) -> TableRow {
+        let (o, s) = (self.origin_in_camera, self.step_m);
+        let node = |v: f64, k: usize| ((v - o[k]) / s) as f32;
+        let crop = match self.crop {
+            Some([x0, y0, x1, y1]) => [node(x0, 0), node(y0, 1), node(x1, 0), node(y1, 1)],
+            None => [
+                f32::NEG_INFINITY,
+                f32::NEG_INFINITY,
+                f32::INFINITY,
+                f32::INFINITY,
+            ],
+        };
+        let r2 = self
+            .radius_m
+            .map_or(f32::INFINITY, |r| ((r / s) * (r / s)) as f32);
+        TableRow {
+            g0: [node(start[0], 0), node(start[1], 1)],
+            dg: [(step[0] / s) as f32, (step[1] / s) as f32],
+            crop,
+            axis: [node(0.0, 0), node(0.0, 1)],
+            r2,
+        }
+    }
+
+    /// The pixels of `row`'s columns `from..` (see [`TableRow`]); NaN where the lens
+    /// does not image the point, or it is outside the crop or the radius.
+    pub(super) fn lookup_row(&self, row: &TableRow, us: &mut [f32], vs: &mut [f32], from: usize) {
+        for (col, (u, v)) in us.iter_mut().zip(vs.iter_mut()).enumerate().skip(from) {
+            [*u, *v] = self.lookup_node(row, col);
+        }
+    }
+
+    /// The pixel of `row`'s column `col`.
+    #[inline]
+    pub(super) fn lookup_node(&self, row: &TableRow, col: usize) -> [f32; 2] {
+        let c = col as f32;
+        let gx = row.g0[0] + c * row.dg[0];
+        let gy = row.g0[1] + c * row.dg[1];
+        let [x0, y0, x1, y1] = row.crop;
+        // Also refuses NaN.
+        if !(gx >= x0 && gx <= x1 && gy >= y0 && gy <= y1) {
+            return [f32::NAN; 2];
+        }
+        let (ex, ey) = (gx - row.axis[0], gy - row.axis[1]);
+        if ex * ex + ey * ey > row.r2 || !(gx >= 0.0 && gy >= 0.0) {
+            return [f32::NAN; 2];
+        }
+        let (ix, iy) = (gx as usize, gy as usize);
+        if ix + 1 >= self.nx || iy + 1 >= self.ny {
+            return [f32::NAN; 2];
+        }
+        let (fx, fy) = (gx - ix as f32, gy - iy as f32);
+        let i = iy * self.nx + ix;
+        let (a, b, c, d) = (
+            self.uv[i],
+            self.uv[i + 1],
+            self.uv[i + self.nx],
+            self.uv[i + self.nx + 1],
+        );
+        let top = [a[0] + (b[0] - a[0]) * fx, a[1] + (b[1] - a[1]) * fx];
+        let bottom = [c[0] + (d[0] - c[0]) * fx, c[1] + (d[1] - c[1]) * fx];
+        [
+            top[0] + (bottom[0] - top[0]) * fy,
+            top[1] + (bottom[1] - top[1]) * fy,
+        ]
     }
 
     /// The same mapping restricted to the central `width_m` × `height_m` of the
@@ -268,6 +332,20 @@ impl ProjectionTable {
             top[1] + (bottom[1] - top[1]) * fy,
         ]
     }
+}
+
+/// A row of ceiling points in a [`ProjectionTable`]'s node units, in `f32`: column
+/// `col` is node `g0 + col * dg` (node `(0, 0)` at 0, a node step a unit), with the
+/// table's crop, the camera's axis and the radius squared in the same units (the crop
+/// infinite and the radius infinite where the table has none). A row of a mosaic or a
+/// query patch is looked up in these units: no division a pixel, eight lanes a vector.
+pub(super) struct TableRow {
+    pub(super) g0: [f32; 2],
+    pub(super) dg: [f32; 2],
+    /// `[x_min, y_min, x_max, y_max]`.
+    pub(super) crop: [f32; 4],
+    pub(super) axis: [f32; 2],
+    pub(super) r2: f32,
 }
 
 /// A row of ceiling points in `f32`: `(x0 + col * dx, y0 + col * dy)` in camera axes.

@@ -23,7 +23,7 @@ pub const FILE_NAME: &str = crate::map::REGISTRATIONS_FILE;
 pub const MAGIC: &[u8; 24] = b"timtam-registrations/1\n\0";
 /// Part of every key: a registration computed by another version of the engine is not
 /// this one's.
-const ENGINE: &str = concat!("timtam ", env!("CARGO_PKG_VERSION"), " direct/1");
+const ENGINE: &str = concat!("timtam ", env!("CARGO_PKG_VERSION"), " direct/2");
 
 /// A pair's key: the SHA-256 of everything its registration reads.
 pub type Key = [u8; 32];

@@ -1,5 +1,5 @@
-//! Every candidate pair of a survey registered: in time order, chunk by chunk, each
-//! frame of a chunk prepared once for all its pairs, and with a [`RegistrationStore`]
+//! Every candidate pair of a survey registered: in time order in one parallel pass,
+//! each frame prepared once for all its pairs and let go after its last, and with a [`RegistrationStore`]
 //! only the pairs whose inputs it does not remember (their keys: [`super::store`]).
 
 use super::pair::{FrameMap, no_match_in_vehicle, register};
@@ -158,8 +158,8 @@ fn pair_keys(
         .collect()
 }
 
-/// Registers every pair, in parallel, `from` frames in time order in chunks (so only a
-/// chunk's images are held at once); with a `store`, the pairs it remembers are taken
+/// Registers every pair, in parallel, `from` frames in time order (each frame held
+/// only while its pairs are registered); with a `store`, the pairs it remembers are taken
 /// from it (and the ones registered added), with the report a fresh registration
 /// gives, bit for bit. `progress(done, total)` is called as pairs finish.
 pub fn register_pairs(
@@ -251,8 +251,8 @@ pub fn register_pairs(
     report
 }
 
-/// Registers the pairs `by_from` (grouped by `from` frame, in order), chunk by chunk;
-/// `one_done` is called as each finishes. Pairs a cancel stopped are left out.
+/// Registers the pairs `by_from` (grouped by `from` frame, in order) in one parallel
+/// pass; `one_done` is called as each finishes. Pairs a cancel stopped are left out.
 fn register_afresh(
     survey: &Survey,
     world_from_vehicle_guess: &[Option<Pose2>],
@@ -278,82 +278,129 @@ fn register_afresh(
                 .flatten()
         })
         .collect();
-    let mut out = Vec::new();
-    for chunk in by_from.chunks(32) {
-        if cancel.load(Ordering::Relaxed) {
-            break;
+    let pairs: Vec<Pair> = by_from
+        .iter()
+        .flat_map(|(_, ps)| ps.iter().copied())
+        .collect();
+    let frames = FrameSlots::for_pairs(&pairs);
+    // A frame is prepared on first use, once for all the pairs it is in, and let go
+    // after its last: only the frames of the pairs in flight are held.
+    let prepare = |i: usize| -> Option<Prepared> {
+        let frame = survey.frames.get(i)?;
+        let image = survey.frame_image(frame).ok()?;
+        let image = match flats.get(frame.camera).and_then(|f| f.as_ref()) {
+            Some(f) => Arc::new(f.flattened(&image)),
+            None => image,
+        };
+        let camera = survey.manifest.cameras.get(frame.camera)?;
+        let no_match = match world_from_vehicle_guess.get(i).copied().flatten() {
+            Some(pose) if !survey.masks.is_empty() => {
+                no_match_in_vehicle(&survey.masks, frame.level.as_deref(), &pose, camera)
+            }
+            _ => Vec::new(),
+        };
+        let map = FrameMap::new(
+            &image,
+            camera,
+            tables.get(frame.camera)?,
+            &params.mosaic,
+            &no_match,
+        );
+        Some(Prepared { map, image })
+    };
+    pairs
+        .par_iter()
+        .filter_map(|p| {
+            if cancel.load(Ordering::Relaxed) {
+                return None;
+            }
+            let (from, to) = (frames.get(p.from, &prepare), frames.get(p.to, &prepare));
+            let out = match (
+                &from,
+                &to,
+                survey
+                    .frames
+                    .get(p.to)
+                    .and_then(|f| survey.manifest.cameras.get(f.camera)),
+                seed_of(survey, world_from_vehicle_guess, p),
+            ) {
+                (Some(from), Some(to), Some(camera), Some(seed)) => {
+                    register(&from.map, &to.map, &to.image, camera, seed, params)
+                }
+                _ => Err("its image cannot be read".into()),
+            };
+            frames.release(p.from);
+            frames.release(p.to);
+            one_done();
+            Some((*p, out))
+        })
+        .collect()
+}
+
+/// A frame ready for its pairs: its map, and its image (flat field divided out) for the
+/// exhaustive search of the fallback.
+struct Prepared {
+    map: FrameMap,
+    image: Arc<GrayImage>,
+}
+
+/// Each frame of a set of pairs, prepared on first use and let go after the last pair
+/// that uses it.
+struct FrameSlots {
+    slots: HashMap<usize, FrameSlot>,
+}
+
+struct FrameSlot {
+    /// `None` before it is prepared and after it is let go; `Some(None)` where it could
+    /// not be prepared.
+    prepared: std::sync::Mutex<Option<Option<Arc<Prepared>>>>,
+    /// The pairs still to use it.
+    uses_left: AtomicUsize,
+}
+
+impl FrameSlots {
+    fn for_pairs(pairs: &[Pair]) -> FrameSlots {
+        let mut uses: HashMap<usize, usize> = HashMap::new();
+        for p in pairs {
+            *uses.entry(p.from).or_default() += 1;
+            *uses.entry(p.to).or_default() += 1;
         }
-        let mut needed: Vec<usize> = chunk
-            .iter()
-            .flat_map(|(a, ps)| std::iter::once(*a).chain(ps.iter().map(|p| p.to)))
-            .collect();
-        needed.sort_unstable();
-        needed.dedup();
-        let images: HashMap<usize, Arc<GrayImage>> = needed
-            .par_iter()
-            .filter_map(|&i| {
-                let frame = &survey.frames[i];
-                let flat = flats.get(frame.camera).and_then(|f| f.as_ref());
-                let image = survey.frame_image(frame).ok()?;
-                Some((
-                    i,
-                    match flat {
-                        Some(f) => Arc::new(f.flattened(&image)),
-                        None => image,
-                    },
-                ))
-            })
-            .collect();
-        // Every frame of the chunk prepared once, for each pair it is in.
-        let maps: HashMap<usize, FrameMap> = needed
-            .par_iter()
-            .filter_map(|&i| {
-                let frame = &survey.frames[i];
-                let image = images.get(&i)?;
-                let camera = survey.manifest.cameras.get(frame.camera)?;
-                let no_match = match world_from_vehicle_guess.get(i).copied().flatten() {
-                    Some(pose) if !survey.masks.is_empty() => {
-                        no_match_in_vehicle(&survey.masks, frame.level.as_deref(), &pose, camera)
-                    }
-                    _ => Vec::new(),
+        let slots = uses
+            .into_iter()
+            .map(|(i, n)| {
+                let slot = FrameSlot {
+                    prepared: std::sync::Mutex::new(None),
+                    uses_left: AtomicUsize::new(n),
                 };
-                let map = FrameMap::new(
-                    image,
-                    camera,
-                    tables.get(frame.camera)?,
-                    &params.mosaic,
-                    &no_match,
-                );
-                Some((i, map))
+                (i, slot)
             })
             .collect();
-        let chunk_pairs: Vec<Pair> = chunk
-            .iter()
-            .flat_map(|(_, ps)| ps.iter().copied())
-            .collect();
-        let outcomes: Vec<(Pair, store::Outcome)> = chunk_pairs
-            .par_iter()
-            .map(|p| {
-                let frame_b = &survey.frames[p.to];
-                let out = match (
-                    maps.get(&p.from),
-                    maps.get(&p.to),
-                    images.get(&p.to),
-                    survey.manifest.cameras.get(frame_b.camera),
-                    seed_of(survey, world_from_vehicle_guess, p),
-                ) {
-                    (Some(map), Some(frame), Some(image), Some(camera), Some(seed)) => {
-                        register(map, frame, image, camera, seed, params)
-                    }
-                    _ => Err("its image cannot be read".into()),
-                };
-                one_done();
-                (*p, out)
-            })
-            .collect();
-        out.extend(outcomes);
+        FrameSlots { slots }
     }
-    out
+
+    /// Frame `i`, prepared by `prepare` if no pair has yet; `None` where it cannot be.
+    fn get(
+        &self,
+        i: usize,
+        prepare: &(dyn Fn(usize) -> Option<Prepared> + Sync),
+    ) -> Option<Arc<Prepared>> {
+        let slot = self.slots.get(&i)?;
+        // A poisoned lock (a panic while preparing) leaves the frame unprepared.
+        let mut prepared = slot.prepared.lock().ok()?;
+        prepared
+            .get_or_insert_with(|| prepare(i).map(Arc::new))
+            .clone()
+    }
+
+    /// One pair is done with frame `i`: after the last, the frame is let go.
+    fn release(&self, i: usize) {
+        if let Some(slot) = self.slots.get(&i)
+            && slot.uses_left.fetch_sub(1, Ordering::AcqRel) == 1
+            && let Ok(mut prepared) = slot.prepared.lock()
+        {
+            *prepared = None;
+        }
+    }
 }
 
 #[cfg(test)]
