@@ -40,6 +40,14 @@ pub struct MosaicView<'a> {
     pub v: &'a [u8],
     /// The accordance weight where valid, 0 elsewhere: the score's per-pixel weight.
     pub wv: &'a [u16],
+    /// Every weight of `wv` is below 2^15, so the vector SAD may multiply them as
+    /// signed 16-bit numbers (pairs summed in one instruction; the same sums).
+    pub narrow: bool,
+}
+
+/// Whether every weight is below 2^15 ([`MosaicView::narrow`]).
+fn narrow(wv: &[u16]) -> bool {
+    wv.iter().fold(0u16, |m, &w| m | w) < 1 << 15
 }
 
 /// `W` where `V`, else 0.
@@ -78,7 +86,7 @@ pub struct RefineLevel {
     /// Coarser copies (factors 2, 4, 8), built on first use.
     pyramid: std::sync::OnceLock<Vec<Coarse>>,
     /// `W` where `V`, else 0, at full resolution, built on first use.
-    weights: std::sync::OnceLock<Vec<u16>>,
+    weights: std::sync::OnceLock<(Vec<u16>, bool)>,
 }
 
 /// Layers downsampled by `factor` in the same global grid (pixel `C` covers fine
@@ -95,6 +103,7 @@ struct Coarse {
     v: Vec<u8>,
     /// Summed `W` where valid, 0 elsewhere.
     wv: Vec<u16>,
+    narrow: bool,
 }
 
 /// Below the full resolution, candidates scoring more than this fraction above the
@@ -187,8 +196,9 @@ impl BlockSums {
                     0
                 }
             })
-            .collect();
+            .collect::<Vec<u16>>();
         Coarse {
+            narrow: narrow(&wv),
             factor,
             c0: self.c0,
             q0: self.q0,
@@ -240,6 +250,7 @@ impl Coarse {
             m: &self.m,
             v: &self.v,
             wv: &self.wv,
+            narrow: self.narrow,
         }
     }
 }
@@ -402,6 +413,11 @@ impl RefineLevel {
     /// The level at pyramid factor `f` (1, 2, 4 or 8).
     fn at_factor(&self, f: usize, resolution_m: f64) -> MosaicView<'_> {
         if f == 1 {
+            let (wv, narrow) = self.weights.get_or_init(|| {
+                let wv = valid_weights(&self.layers.v, &self.layers.w);
+                let narrow = narrow(&wv);
+                (wv, narrow)
+            });
             return MosaicView {
                 resolution_m,
                 c0: self.c0,
@@ -410,9 +426,8 @@ impl RefineLevel {
                 height: self.layers.height as usize,
                 m: &self.layers.m,
                 v: &self.layers.v,
-                wv: self
-                    .weights
-                    .get_or_init(|| valid_weights(&self.layers.v, &self.layers.w)),
+                wv,
+                narrow: *narrow,
             };
         }
         let pyramid = self.pyramid.get_or_init(|| {

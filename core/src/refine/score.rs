@@ -85,6 +85,7 @@ pub(super) fn score_at(
             m: view.m,
             v: view.v,
             wv: view.wv,
+            narrow: view.narrow,
             m_stride: view.width,
             rows: row_lo..row_hi,
             q_col: col_lo,
@@ -134,6 +135,8 @@ struct Block<'a> {
     m: &'a [u8],
     v: &'a [u8],
     wv: &'a [u16],
+    /// Every weight below 2^15 ([`MosaicView::narrow`]).
+    narrow: bool,
     m_stride: usize,
     rows: std::ops::Range<usize>,
     /// First query column, and the mosaic column and row offset it lands on.
@@ -213,6 +216,7 @@ impl Sums {
             m,
             v: mv,
             wv,
+            narrow: wv.iter().all(|&w| w < 1 << 15),
             m_stride: m.len(),
             rows: 0..1,
             q_col: 0,
@@ -304,6 +308,7 @@ mod simd {
     pub unsafe fn sad_block_avx2(block: &super::Block) -> (u64, u64, u64) {
         let n = block.len / 16 * 16;
         let zero = _mm256_setzero_si256();
+        let ones = _mm256_set1_epi16(1);
         let (mut sw, mut sad) = (0u64, 0u64);
         let mut ov = _mm_setzero_si128();
         let (mut acc_sad, mut acc_sw) = (zero, zero);
@@ -356,12 +361,20 @@ mod simd {
                     _mm256_cvtepu8_epi16(_mm_sub_epi8(_mm_max_epu8(qb, mb), _mm_min_epu8(qb, mb)));
                 let query_mask = _mm256_sub_epi16(zero, _mm256_cvtepu8_epi16(qvb));
                 let weight = _mm256_and_si256(w16, query_mask);
-                let lo = _mm256_mullo_epi16(weight, diff);
-                let hi = _mm256_mulhi_epu16(weight, diff);
-                acc_sad = _mm256_add_epi32(acc_sad, _mm256_unpacklo_epi16(lo, hi));
-                acc_sad = _mm256_add_epi32(acc_sad, _mm256_unpackhi_epi16(lo, hi));
-                acc_sw = _mm256_add_epi32(acc_sw, _mm256_unpacklo_epi16(weight, zero));
-                acc_sw = _mm256_add_epi32(acc_sw, _mm256_unpackhi_epi16(weight, zero));
+                if b.narrow {
+                    // Weights below 2^15 and differences below 2^8 are the same as
+                    // signed 16-bit numbers: each pair's products summed in one step
+                    // (below 2^24, as the wide sums' lanes).
+                    acc_sad = _mm256_add_epi32(acc_sad, _mm256_madd_epi16(weight, diff));
+                    acc_sw = _mm256_add_epi32(acc_sw, _mm256_madd_epi16(weight, ones));
+                } else {
+                    let lo = _mm256_mullo_epi16(weight, diff);
+                    let hi = _mm256_mulhi_epu16(weight, diff);
+                    acc_sad = _mm256_add_epi32(acc_sad, _mm256_unpacklo_epi16(lo, hi));
+                    acc_sad = _mm256_add_epi32(acc_sad, _mm256_unpackhi_epi16(lo, hi));
+                    acc_sw = _mm256_add_epi32(acc_sw, _mm256_unpacklo_epi16(weight, zero));
+                    acc_sw = _mm256_add_epi32(acc_sw, _mm256_unpackhi_epi16(weight, zero));
+                }
                 i += 16;
                 steps += 1;
                 if steps == 64 {
@@ -420,13 +433,15 @@ mod tests {
             (37, 300),
             (4099, u16::MAX),
             (200, u16::MAX),
+            // The largest weights the narrow (signed 16-bit) path takes.
+            (4099, (1 << 15) - 1),
         ] {
             let (q, qv, m, mv, mut wv) = row(&mut rng, n, max_w);
-            if max_w == u16::MAX {
+            if max_w == u16::MAX || max_w == (1 << 15) - 1 {
                 // The worst case for the lane accumulators: every weight saturated.
                 wv.iter_mut()
                     .zip(&mv)
-                    .for_each(|(w, &v)| *w = u16::MAX * v as u16);
+                    .for_each(|(w, &v)| *w = max_w * v as u16);
             }
             let mut fast = Sums::default();
             fast.add_sad(&q, &qv, &m, &mv, &wv);
@@ -437,37 +452,41 @@ mod tests {
             // the columns it covers.
             #[cfg(target_arch = "x86_64")]
             if crate::cpu::Features::detected().avx2 {
-                let block = Block {
-                    q: &q,
-                    qv: &qv,
-                    q_stride: q.len(),
-                    m: &m,
-                    v: &mv,
-                    wv: &wv,
-                    m_stride: m.len(),
-                    rows: 0..1,
-                    q_col: 0,
-                    m_col: 0,
-                    m_row: 0,
-                    len: n,
-                };
-                // SAFETY: AVX2 was detected just above.
-                #[allow(unsafe_code)]
-                let (overlap, sw, sad) = unsafe { simd::sad_block_avx2(&block) };
-                let head = n / 16 * 16;
-                let mut slow = Sums::default();
-                slow.add_sad_scalar(
-                    &q[..head],
-                    &qv[..head],
-                    &m[..head],
-                    &mv[..head],
-                    &wv[..head],
-                );
-                assert_eq!(
-                    (overlap, sw, sad),
-                    (slow.overlap, slow.sw, slow.sad),
-                    "{n} pixels"
-                );
+                // The wide path always, the narrow one where the weights allow it.
+                for narrow in [false, max_w < 1 << 15] {
+                    let block = Block {
+                        q: &q,
+                        qv: &qv,
+                        q_stride: q.len(),
+                        m: &m,
+                        v: &mv,
+                        wv: &wv,
+                        narrow,
+                        m_stride: m.len(),
+                        rows: 0..1,
+                        q_col: 0,
+                        m_col: 0,
+                        m_row: 0,
+                        len: n,
+                    };
+                    // SAFETY: AVX2 was detected just above.
+                    #[allow(unsafe_code)]
+                    let (overlap, sw, sad) = unsafe { simd::sad_block_avx2(&block) };
+                    let head = n / 16 * 16;
+                    let mut slow = Sums::default();
+                    slow.add_sad_scalar(
+                        &q[..head],
+                        &qv[..head],
+                        &m[..head],
+                        &mv[..head],
+                        &wv[..head],
+                    );
+                    assert_eq!(
+                        (overlap, sw, sad),
+                        (slow.overlap, slow.sw, slow.sad),
+                        "{n} pixels, narrow {narrow}"
+                    );
+                }
             }
         }
     }
@@ -510,6 +529,7 @@ mod tests {
             m: &m,
             v: &v,
             wv: &wv,
+            narrow: true,
         };
         // The unpadded patch scored by brute force.
         let brute = |dx: i64, dy: i64| {
