@@ -14,6 +14,8 @@ pub struct Features {
     pub avx2: bool,
     pub fma: bool,
     pub avx512f: bool,
+    /// AVX-512BW with AVX-512VL (its byte and word instructions on 256-bit vectors too).
+    pub avx512bw: bool,
 }
 
 impl Features {
@@ -26,6 +28,8 @@ impl Features {
                 avx2: std::arch::is_x86_feature_detected!("avx2"),
                 fma: std::arch::is_x86_feature_detected!("fma"),
                 avx512f: std::arch::is_x86_feature_detected!("avx512f"),
+                avx512bw: std::arch::is_x86_feature_detected!("avx512bw")
+                    && std::arch::is_x86_feature_detected!("avx512vl"),
             }
         }
         #[cfg(not(target_arch = "x86_64"))]
@@ -67,10 +71,15 @@ pub fn describe() -> String {
     if scalar_forced() {
         return "scalar (TIMTAM_SCALAR)".into();
     }
-    let names: Vec<&str> = [(f.avx512f, "avx512f"), (f.avx2, "avx2"), (f.fma, "fma")]
-        .into_iter()
-        .filter_map(|(on, name)| on.then_some(name))
-        .collect();
+    let names: Vec<&str> = [
+        (f.avx512f, "avx512f"),
+        (f.avx512bw, "avx512bw"),
+        (f.avx2, "avx2"),
+        (f.fma, "fma"),
+    ]
+    .into_iter()
+    .filter_map(|(on, name)| on.then_some(name))
+    .collect();
     if names.is_empty() {
         "scalar".into()
     } else {

@@ -280,9 +280,16 @@ mod simd {
     /// [`sad_block_avx2`]), or None where the processor lacks AVX2.
     pub fn sad_block(block: &super::Block) -> Option<(u64, u64, u64)> {
         #[cfg(target_arch = "x86_64")]
-        if crate::cpu::features().avx2 {
-            // SAFETY: the processor has AVX2 (detected by `cpu::features`).
-            return Some(unsafe { sad_block_avx2(block) });
+        {
+            let f = crate::cpu::features();
+            if f.avx512bw && block.narrow {
+                // SAFETY: the processor has AVX-512BW (detected by `cpu::features`).
+                return Some(unsafe { sad_block_narrow_avx512(block) });
+            }
+            if f.avx2 {
+                // SAFETY: the processor has AVX2 (detected by `cpu::features`).
+                return Some(unsafe { sad_block_avx2(block) });
+            }
         }
         let _ = block;
         None
@@ -391,6 +398,104 @@ mod simd {
         unsafe { _mm_storeu_si128(pair.as_mut_ptr() as *mut __m128i, ov) };
         (pair[0] + pair[1], sw, sad)
     }
+
+    /// Sum of sixteen non-negative `i32` lanes, without overflow.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn sum_i32x16(v: __m512i) -> u64 {
+        let mut lanes = [0u32; 16];
+        // SAFETY: lanes holds exactly sixteen u32.
+        unsafe { _mm512_storeu_si512(lanes.as_mut_ptr().cast(), v) };
+        lanes.iter().map(|&x| x as u64).sum()
+    }
+
+    /// [`sad_block_avx2`] for a block whose weights are all below 2^15
+    /// ([`super::Block::narrow`]), 32 columns a step (the leading multiple of 16 of
+    /// each row, as the AVX2 kernel, the last 16 of them where 32 do not fit): the same
+    /// sums.
+    ///
+    /// # Safety
+    /// The processor must support AVX-512BW and AVX-512VL.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512bw,avx512vl")]
+    pub unsafe fn sad_block_narrow_avx512(block: &super::Block) -> (u64, u64, u64) {
+        let n = block.len / 16 * 16;
+        let b = block;
+        let need_q = (b.rows.end.saturating_sub(1)) * b.q_stride + b.q_col + b.len;
+        let last_m_row = b.m_row + b.rows.end as i64 - 1;
+        let first_m_row = b.m_row + b.rows.start as i64;
+        let need_m = (last_m_row.max(0) as usize) * b.m_stride + b.m_col + b.len;
+        if b.rows.is_empty()
+            || first_m_row < 0
+            || need_q > b.q.len().min(b.qv.len())
+            || need_m > b.m.len().min(b.v.len()).min(b.wv.len())
+        {
+            return (0, 0, 0);
+        }
+        let ones = _mm512_set1_epi16(1);
+        let (mut acc_sad, mut acc_sw) = (_mm512_setzero_si512(), _mm512_setzero_si512());
+        let mut ov = _mm256_setzero_si256();
+        let (mut sw, mut sad) = (0u64, 0u64);
+        // Each i32 lane takes one pair's products (below 2^24) a step: 64 steps stay
+        // below 2^31.
+        let mut steps = 0;
+        for row in b.rows.clone() {
+            let qi = row * b.q_stride + b.q_col;
+            let mi = (b.m_row + row as i64) as usize * b.m_stride + b.m_col;
+            // SAFETY: qi + len <= need_q and mi + len <= need_m, within the slices
+            // (checked above); the loop reads at most n <= len elements from each.
+            let (q, qv, m, mv, wv) = unsafe {
+                (
+                    b.q.as_ptr().add(qi),
+                    b.qv.as_ptr().add(qi),
+                    b.m.as_ptr().add(mi),
+                    b.v.as_ptr().add(mi),
+                    b.wv.as_ptr().add(mi),
+                )
+            };
+            let mut i = 0;
+            while i < n {
+                // 32 columns, or the last 16 (the lanes above them masked off).
+                let k: __mmask32 = if i + 32 <= n { u32::MAX } else { 0xFFFF };
+                // SAFETY: the masked loads read only columns below n (see above).
+                let (qb, qvb, mb, mvb, w) = unsafe {
+                    (
+                        _mm256_maskz_loadu_epi8(k, q.add(i).cast()),
+                        _mm256_maskz_loadu_epi8(k, qv.add(i).cast()),
+                        _mm256_maskz_loadu_epi8(k, m.add(i).cast()),
+                        _mm256_maskz_loadu_epi8(k, mv.add(i).cast()),
+                        _mm512_maskz_loadu_epi16(k, wv.add(i).cast()),
+                    )
+                };
+                ov = _mm256_add_epi64(
+                    ov,
+                    _mm256_sad_epu8(_mm256_and_si256(qvb, mvb), _mm256_setzero_si256()),
+                );
+                let diff = _mm512_cvtepu8_epi16(_mm256_sub_epi8(
+                    _mm256_max_epu8(qb, mb),
+                    _mm256_min_epu8(qb, mb),
+                ));
+                // The weights where the query is valid.
+                let seen = _mm256_test_epi8_mask(qvb, qvb);
+                let weight = _mm512_maskz_mov_epi16(seen, w);
+                acc_sad = _mm512_add_epi32(acc_sad, _mm512_madd_epi16(weight, diff));
+                acc_sw = _mm512_add_epi32(acc_sw, _mm512_madd_epi16(weight, ones));
+                i += 32;
+                steps += 1;
+                if steps == 64 {
+                    sad += sum_i32x16(acc_sad);
+                    sw += sum_i32x16(acc_sw);
+                    (acc_sad, acc_sw, steps) = (_mm512_setzero_si512(), _mm512_setzero_si512(), 0);
+                }
+            }
+        }
+        sad += sum_i32x16(acc_sad);
+        sw += sum_i32x16(acc_sw);
+        let mut lanes = [0u64; 4];
+        // SAFETY: lanes holds exactly four u64.
+        unsafe { _mm256_storeu_si256(lanes.as_mut_ptr().cast(), ov) };
+        (lanes.iter().sum(), sw, sad)
+    }
 }
 
 #[cfg(test)]
@@ -433,8 +538,11 @@ mod tests {
             (37, 300),
             (4099, u16::MAX),
             (200, u16::MAX),
-            // The largest weights the narrow (signed 16-bit) path takes.
+            // The largest weights the narrow (signed 16-bit) path takes, over more
+            // than 64 steps of 32 columns, and a 16-column remainder.
             (4099, (1 << 15) - 1),
+            (2096, (1 << 15) - 1),
+            (48, 300),
         ] {
             let (q, qv, m, mv, mut wv) = row(&mut rng, n, max_w);
             if max_w == u16::MAX || max_w == (1 << 15) - 1 {
@@ -486,6 +594,12 @@ mod tests {
                         (slow.overlap, slow.sw, slow.sad),
                         "{n} pixels, narrow {narrow}"
                     );
+                    if narrow && crate::cpu::Features::detected().avx512bw {
+                        // SAFETY: AVX-512BW and VL were detected just above.
+                        #[allow(unsafe_code)]
+                        let wide = unsafe { simd::sad_block_narrow_avx512(&block) };
+                        assert_eq!(wide, (overlap, sw, sad), "{n} pixels, AVX-512");
+                    }
                 }
             }
         }

@@ -158,7 +158,7 @@ pub(super) fn score_window(
             scores,
         });
     }
-    cells.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let cells = best_first(cells);
     let surface = ScoreSurface {
         stride: window.f0,
         half_x: window.half_x * window.f0 as i64,
@@ -170,6 +170,25 @@ pub(super) fn score_window(
         runner_up: None,
     };
     (surface, cells)
+}
+
+/// `cells` sorted by score, best first, ties in the order given: a stable sort by
+/// [`f64::total_cmp`], done as an unstable sort of integer keys (the same order,
+/// several times faster on a window's thousands of cells).
+fn best_first(cells: Vec<Cell>) -> Vec<Cell> {
+    // `total_cmp`'s own key: the bits as a signed integer, the negatives' magnitude
+    // bits flipped.
+    let key = |x: f64| {
+        let bits = x.to_bits() as i64;
+        bits ^ (((bits >> 63) as u64) >> 1) as i64
+    };
+    let mut order: Vec<(i64, u32)> = cells
+        .iter()
+        .enumerate()
+        .map(|(i, c)| (key(c.0), i as u32))
+        .collect();
+    order.sort_unstable();
+    order.iter().map(|&(_, i)| cells[i as usize]).collect()
 }
 
 /// The `ratio` confidence of a sorted surface: `1 - best / alt`, `alt` the best score
@@ -558,6 +577,22 @@ mod tests {
             let (dx, dy) = along(1.2);
             assert!(!w.contains(dx, dy, w.r0));
         }
+    }
+
+    #[test]
+    fn cells_are_sorted_as_a_stable_sort_by_score_sorts_them() {
+        let mut rng = crate::rng::Rng::new(5);
+        // Few distinct scores, so that ties abound; negative ones and zeros too.
+        let cells: Vec<Cell> = (0..500)
+            .map(|i| {
+                let score = (rng.next_u64() % 9) as f64 * 0.25 - 0.5;
+                let score = if i % 50 == 0 { -0.0 } else { score };
+                (score, i % 3, i, i / 7)
+            })
+            .collect();
+        let mut stable = cells.clone();
+        stable.sort_by(|a, b| a.0.total_cmp(&b.0));
+        assert_eq!(best_first(cells), stable);
     }
 
     #[test]

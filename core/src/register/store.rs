@@ -207,10 +207,12 @@ impl KeyHasher {
     }
 }
 
-/// The SHA-256 of a file's content.
-pub(super) fn content_hash(path: &Path) -> Option<Key> {
-    let bytes = std::fs::read(path).ok()?;
-    Some(Sha256::digest(bytes).into())
+/// An image file's content hash ([`crate::survey::decoded::DecodedFrames::content_hash`],
+/// XXH3-128) as a part of a key.
+pub(super) fn content_key(hash: u128) -> Key {
+    let mut key = [0u8; 32];
+    key[..16].copy_from_slice(&hash.to_le_bytes());
+    key
 }
 
 const REGISTERED: u8 = 1;

@@ -93,10 +93,13 @@ fn pair_keys(
     let content: HashMap<usize, Option<store::Key>> = frames
         .par_iter()
         .map(|&i| {
+            // The image decoded as it is hashed: the flat field and the
+            // registrations that follow find it so.
             let hash = survey
                 .frames
                 .get(i)
-                .and_then(|f| store::content_hash(&survey.image_path(f)));
+                .and_then(|f| survey.decoded.content_hash(&survey.image_path(f)))
+                .map(store::content_key);
             (i, hash)
         })
         .collect();

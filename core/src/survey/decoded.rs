@@ -59,8 +59,30 @@ impl DecodedFrames {
             return Ok(image.clone());
         }
         let image = Arc::new(crate::imageio::decode_gray(&bytes, path)?);
+        self.hold(path, hash, &image);
+        Ok(image)
+    }
+
+    /// The hash of the file at `path` (as [`DecodedFrames::get`] knows an image by),
+    /// `None` where it cannot be read; the image is decoded and held too while the
+    /// budget has room, so that the stages after find it decoded.
+    pub fn content_hash(&self, path: &Path) -> Option<u128> {
+        let bytes = std::fs::read(path).ok()?;
+        let hash = xxhash_rust::xxh3::xxh3_128(&bytes);
+        let wanted = self.inner.lock().is_ok_and(|held| {
+            held.bytes < BUDGET_BYTES && held.by_path.get(path).is_none_or(|(h, _)| *h != hash)
+        });
+        // An image that cannot be decoded says so where a stage asks for it.
+        if wanted && let Ok(image) = crate::imageio::decode_gray(&bytes, path) {
+            self.hold(path, hash, &Arc::new(image));
+        }
+        Some(hash)
+    }
+
+    /// Holds `image`, decoded from bytes hashed `hash`, where the budget allows.
+    fn hold(&self, path: &Path, hash: u128, image: &Arc<GrayImage>) {
         if let Ok(mut held) = self.inner.lock() {
-            let size = bytes_of(&image);
+            let size = bytes_of(image);
             let before = held.by_path.get(path).map_or(0, |(_, old)| bytes_of(old));
             if held.bytes - before + size <= BUDGET_BYTES {
                 held.bytes = held.bytes - before + size;
@@ -72,7 +94,6 @@ impl DecodedFrames {
                 held.bytes -= before;
             }
         }
-        Ok(image)
     }
 
     /// How many images are held.
@@ -126,5 +147,30 @@ mod tests {
         assert!(e.contains("gone.png") && e.contains("read"), "{e}");
         frames.clear();
         assert!(frames.is_empty());
+    }
+
+    #[test]
+    fn a_content_hash_holds_the_image_it_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("f.png");
+        let pixels: Vec<u8> = (0..64u32).map(|i| (i as u8).wrapping_mul(7)).collect();
+        crate::imageio::save_png_u8(&path, 8, 8, &pixels).unwrap();
+        let frames = DecodedFrames::default();
+        let hash = frames.content_hash(&path).unwrap();
+        assert_eq!(frames.len(), 1);
+        assert_eq!(
+            hash,
+            xxhash_rust::xxh3::xxh3_128(&std::fs::read(&path).unwrap())
+        );
+        // The image asked for after is the one held, not decoded again.
+        let a = frames.get(&path).unwrap();
+        assert_eq!(frames.content_hash(&path), Some(hash));
+        assert!(Arc::ptr_eq(&a, &frames.get(&path).unwrap()));
+        // A file that is not an image still has a hash (its registrations fail when
+        // the image is asked for); a missing one has none.
+        std::fs::write(&path, b"not a png").unwrap();
+        assert!(frames.content_hash(&path).is_some_and(|h| h != hash));
+        assert!(frames.get(&path).is_err());
+        assert_eq!(frames.content_hash(&dir.path().join("gone.png")), None);
     }
 }
