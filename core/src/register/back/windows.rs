@@ -195,24 +195,24 @@ fn track_window(
 ) -> Option<([f64; 2], [f64; 3])> {
     let side = (2 * half + 1) as usize;
     let n = side * side;
-    let at = |f: &PreparedFrame, c: i64, q: i64| -> Option<f64> {
-        let (x, y) = (c - f.rect.c0, q - f.rect.q0);
-        if x < 0 || y < 0 || x >= f.rect.width as i64 || y >= f.rect.height as i64 {
+    // The window and a pixel around it, every pixel of it that is read seen (the
+    // corners are not read).
+    let around = block(a, pc - half - 1, pq - half - 1, side + 2)?;
+    let wide = side + 2;
+    for (y, row) in around.chunks_exact(wide).enumerate() {
+        let edge = y == 0 || y == wide - 1;
+        let read = if edge { &row[1..wide - 1] } else { row };
+        if read.iter().any(|v| v.is_nan()) {
             return None;
         }
-        let k = y as usize * f.rect.width as usize + x as usize;
-        (f.valid[k] != 0).then(|| f.value[k] as f64)
-    };
+    }
     let mut t = Vec::with_capacity(n);
     let mut g = Vec::with_capacity(n);
-    for dy in -half..=half {
-        for dx in -half..=half {
-            let (c, q) = (pc + dx, pq + dy);
-            let v = at(a, c, q)?;
-            let gx = (at(a, c + 1, q)? - at(a, c - 1, q)?) / 2.0;
-            let gy = (at(a, c, q + 1)? - at(a, c, q - 1)?) / 2.0;
-            t.push(v);
-            g.push([gx, gy]);
+    for y in 1..=side {
+        for x in 1..=side {
+            let at = |dx: usize, dy: usize| around[(y + dy - 1) * wide + x + dx - 1];
+            t.push(at(1, 1));
+            g.push([(at(2, 1) - at(0, 1)) / 2.0, (at(1, 2) - at(1, 0)) / 2.0]);
         }
     }
     let mean_t = t.iter().sum::<f64>() / n as f64;
@@ -235,22 +235,31 @@ fn track_window(
     let mut s = [0.0f64, 0.0];
     let mut j = vec![0.0; n];
     let mut residual_var = f64::INFINITY;
+    // `b`'s pixels under the window at the last whole shift: it moves a pixel now and
+    // then, not every step.
+    let mut under: Option<((i64, i64), Vec<f64>)> = None;
     for _ in 0..10 {
         // `b` sampled at the window shifted by `s`, bilinear.
         let (fc, fq) = (s[0].floor(), s[1].floor());
         let (tc, tq) = (s[0] - fc, s[1] - fq);
         let (oc, oq) = (fc as i64, fq as i64);
-        let mut k = 0;
-        for dy in -half..=half {
-            for dx in -half..=half {
-                let (c, q) = (pc + dx + oc, pq + dy + oq);
-                let (v00, v10) = (at(b, c, q)?, at(b, c + 1, q)?);
-                let (v01, v11) = (at(b, c, q + 1)?, at(b, c + 1, q + 1)?);
-                let top = v00 + (v10 - v00) * tc;
-                let bottom = v01 + (v11 - v01) * tc;
-                j[k] = top + (bottom - top) * tq;
-                k += 1;
+        if under.as_ref().is_none_or(|(at, _)| *at != (oc, oq)) {
+            let pixels = block(b, pc - half + oc, pq - half + oq, side + 1)?;
+            if pixels.iter().any(|v| v.is_nan()) {
+                return None;
             }
+            under = Some(((oc, oq), pixels));
+        }
+        let pixels = under.as_ref().map(|(_, p)| p.as_slice()).unwrap_or_default();
+        let wide = side + 1;
+        for (k, out) in j.iter_mut().enumerate() {
+            let (y, x) = (k / side, k % side);
+            let i = y * wide + x;
+            let (v00, v10) = (pixels[i], pixels[i + 1]);
+            let (v01, v11) = (pixels[i + wide], pixels[i + wide + 1]);
+            let top = v00 + (v10 - v00) * tc;
+            let bottom = v01 + (v11 - v01) * tc;
+            *out = top + (bottom - top) * tq;
         }
         let mean_j = j.iter().sum::<f64>() / n as f64;
         let var_j = j.iter().map(|v| (v - mean_j).powi(2)).sum::<f64>() / n as f64;
@@ -278,4 +287,26 @@ fn track_window(
     }
     let sigma2 = residual_var.max(1.0);
     Some((s, [hxx / sigma2, hxy / sigma2, hyy / sigma2]))
+}
+
+/// The `side` × `side` pixels of `f` from global pixel `(c0, q0)`, row by row, NaN
+/// where unseen or outside it; `None` where the block reaches outside it.
+fn block(f: &PreparedFrame, c0: i64, q0: i64, side: usize) -> Option<Vec<f64>> {
+    let (x0, y0) = (c0 - f.rect.c0, q0 - f.rect.q0);
+    let (w, h) = (f.rect.width as i64, f.rect.height as i64);
+    if x0 < 0 || y0 < 0 || x0 + side as i64 > w || y0 + side as i64 > h {
+        return None;
+    }
+    let mut out = Vec::with_capacity(side * side);
+    for y in 0..side {
+        let start = (y0 as usize + y) * w as usize + x0 as usize;
+        let (value, valid) = (f.value.get(start..start + side)?, f.valid.get(start..start + side)?);
+        out.extend(
+            value
+                .iter()
+                .zip(valid)
+                .map(|(&v, &ok)| if ok != 0 { v as f64 } else { f64::NAN }),
+        );
+    }
+    Some(out)
 }
