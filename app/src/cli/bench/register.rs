@@ -9,8 +9,9 @@ use timtam_core::Pose2;
 /// The registration a build with registration on runs over a straight drive of `n`
 /// frames cycling through the rendered ones: each frame to its next two (the default
 /// `register.neighbours`), seeded off the truth as slipping odometry would be (3 cm,
-/// 0.3°), `from` frames in chunks of 32 with every frame of a chunk prepared once, as
-/// `register::register_pairs` does. Pairs across a cycle's end (where the rendered
+/// 0.3°), `from` frames in chunks of 32 with every frame of a chunk prepared once (a
+/// build registers its pairs in one pass, each frame prepared on first use and let go
+/// after its last pair: the chunks hold as few frames at once). Pairs across a cycle's end (where the rendered
 /// images jump back) are left out. Returns the pairs and how many registered.
 pub(super) fn register_sequence(
     camera: &timtam_core::camera::Camera,

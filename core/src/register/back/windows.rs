@@ -250,7 +250,10 @@ fn track_window(
             }
             under = Some(((oc, oq), pixels));
         }
-        let pixels = under.as_ref().map(|(_, p)| p.as_slice()).unwrap_or_default();
+        let pixels = under
+            .as_ref()
+            .map(|(_, p)| p.as_slice())
+            .unwrap_or_default();
         let wide = side + 1;
         for (k, out) in j.iter_mut().enumerate() {
             let (y, x) = (k / side, k % side);
@@ -300,7 +303,10 @@ fn block(f: &PreparedFrame, c0: i64, q0: i64, side: usize) -> Option<Vec<f64>> {
     let mut out = Vec::with_capacity(side * side);
     for y in 0..side {
         let start = (y0 as usize + y) * w as usize + x0 as usize;
-        let (value, valid) = (f.value.get(start..start + side)?, f.valid.get(start..start + side)?);
+        let (value, valid) = (
+            f.value.get(start..start + side)?,
+            f.valid.get(start..start + side)?,
+        );
         out.extend(
             value
                 .iter()
