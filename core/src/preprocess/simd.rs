@@ -33,6 +33,26 @@ pub(super) fn project_pinhole_row(
     super::warp::project_pinhole(d, start, step, us, vs)
 }
 
+/// The pinhole projection of ceiling points one by one (the back's points, each at its
+/// own height: not a row), compiled for the widest instruction set the processor has.
+pub(super) fn project_pinhole_points(
+    d: &PinholeDirect,
+    xs: &[f64],
+    ys: &[f64],
+    us: &mut [f32],
+    vs: &mut [f32],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if crate::cpu::features().avx512f {
+        // SAFETY: the processor has AVX-512F (detected by `cpu::features`).
+        return unsafe { x86::project_pinhole_points_avx512(d, xs, ys, us, vs) };
+    }
+    crate::cpu::compiled_for_vectors(
+        #[inline(always)]
+        || super::warp::project_pinhole_points(d, xs, ys, us, vs),
+    )
+}
+
 /// The leading columns of a row of ceiling points looked up in a lens's table
 /// ([`ProjectionTable::lookup_node`] of each column of `row`), eight at a time where
 /// the processor has AVX2: how many it did (the rest are the caller's).
@@ -544,6 +564,22 @@ mod x86 {
         n
     }
 
+    /// [`super::super::warp::project_pinhole_points`] compiled for AVX-512: the same
+    /// operations, sixteen lanes.
+    ///
+    /// # Safety
+    /// The processor must support AVX-512F.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn project_pinhole_points_avx512(
+        d: &super::super::warp::PinholeDirect,
+        xs: &[f64],
+        ys: &[f64],
+        us: &mut [f32],
+        vs: &mut [f32],
+    ) {
+        super::super::warp::project_pinhole_points(d, xs, ys, us, vs)
+    }
+
     #[target_feature(enable = "avx512f")]
     /// Sixteen lanes and twice the registers where the processor has AVX-512.
     ///
@@ -871,6 +907,52 @@ mod tests {
             }
         }
         assert!(compared > 5_000, "{compared} projected points");
+    }
+
+    #[test]
+    fn the_vector_pinhole_points_give_the_scalar_bits() {
+        let camera = distorted_camera();
+        let table = ProjectionTable::new(&camera, 0.04).cropped(2.0, 1.5);
+        let Some(d) = table.direct else {
+            panic!("a pinhole lens projects in closed form");
+        };
+        // Points of a back that rises and falls: not a row, each its own scale; some
+        // outside the crop and the lens, one NaN, a negative zero.
+        let n = 1001;
+        let [x0, y0, x1, y1] = table.footprint_in_camera;
+        let xs: Vec<f64> = (0..n)
+            .map(|i| {
+                let t = i as f64 / n as f64;
+                match i {
+                    7 => f64::NAN,
+                    8 => -0.0,
+                    _ => (x0 - 0.3 + t * (x1 - x0 + 0.6)) * (1.0 + 0.05 * (t * 40.0).sin()),
+                }
+            })
+            .collect();
+        let ys: Vec<f64> = (0..n)
+            .map(|i| y0 - 0.2 + (i * 37 % n) as f64 / n as f64 * (y1 - y0 + 0.4))
+            .collect();
+        let (mut us, mut vs) = (vec![0f32; n], vec![0f32; n]);
+        super::project_pinhole_points(&d, &xs, &ys, &mut us, &mut vs);
+        let (mut su, mut sv) = (vec![0f32; n], vec![0f32; n]);
+        super::super::warp::project_pinhole_points(&d, &xs, &ys, &mut su, &mut sv);
+        let mut finite = 0;
+        for i in 0..n {
+            assert_eq!(us[i].to_bits(), su[i].to_bits(), "point {i}: u");
+            assert_eq!(vs[i].to_bits(), sv[i].to_bits(), "point {i}: v");
+            finite += usize::from(su[i].is_finite());
+        }
+        assert!(finite > 500 && finite < n, "{finite} of {n} points imaged");
+        #[cfg(target_arch = "x86_64")]
+        if Features::detected().avx512f {
+            // SAFETY: AVX-512F was detected just above.
+            unsafe { x86::project_pinhole_points_avx512(&d, &xs, &ys, &mut us, &mut vs) };
+            for i in 0..n {
+                assert_eq!(us[i].to_bits(), su[i].to_bits(), "point {i}: u (AVX-512)");
+                assert_eq!(vs[i].to_bits(), sv[i].to_bits(), "point {i}: v (AVX-512)");
+            }
+        }
     }
 
     #[test]

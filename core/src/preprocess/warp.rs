@@ -285,13 +285,16 @@ impl ProjectionTable {
         t
     }
 
-    /// The pixel of one ceiling point in camera axes (the closed form for pinhole
-    /// lenses, the table for fisheye); NaN when not imaged.
-    #[inline]
-    fn project_point(&self, x: f64, y: f64) -> [f32; 2] {
+    /// The pixels of ceiling points in camera axes, one by one (the closed form for
+    /// pinhole lenses, in vectors; the table for fisheye); NaN where not imaged.
+    fn project_points(&self, xs: &[f64], ys: &[f64], us: &mut [f32], vs: &mut [f32]) {
         match &self.direct {
-            Some(d) => pinhole_at(d, &PinholeRow::new([x, y], [0.0, 0.0]), 0),
-            None => self.lookup(x, y),
+            Some(d) => super::simd::project_pinhole_points(d, xs, ys, us, vs),
+            None => {
+                for (((u, v), &x), &y) in us.iter_mut().zip(vs.iter_mut()).zip(xs).zip(ys) {
+                    [*u, *v] = self.lookup(x, y);
+                }
+            }
         }
     }
 
@@ -401,6 +404,21 @@ pub(super) fn project_pinhole(
     let row = PinholeRow::new(start, step);
     for (col, (u, v)) in us.iter_mut().zip(vs.iter_mut()).enumerate() {
         [*u, *v] = pinhole_at(d, &row, col);
+    }
+}
+
+/// The closed-form pinhole projection of ceiling points one by one: each a row of one
+/// point ([`pinhole_at`] of column 0).
+#[inline(always)]
+pub(super) fn project_pinhole_points(
+    d: &PinholeDirect,
+    xs: &[f64],
+    ys: &[f64],
+    us: &mut [f32],
+    vs: &mut [f32],
+) {
+    for (((u, v), &x), &y) in us.iter_mut().zip(vs.iter_mut()).zip(xs).zip(ys) {
+        [*u, *v] = pinhole_at(d, &PinholeRow::new([x, y], [0.0, 0.0]), 0);
     }
 }
 
@@ -519,6 +537,7 @@ pub fn warp_on_back_into(
     let mut us = vec![0.0f32; w];
     let mut vs = vec![0.0f32; w];
     let mut heights: Vec<f64> = Vec::new();
+    let (mut xs, mut ys): (Vec<f64>, Vec<f64>) = (Vec::new(), Vec::new());
     for row in 0..h {
         let row_start = [
             start[0] + d_row[0] * row as f64,
@@ -535,15 +554,17 @@ pub fn warp_on_back_into(
                 back.relief
                     .row_heights(p0[0], resolution_m, p0[1], &mut heights);
                 let h = back.ceiling_distance_m;
-                for (col, (u, v)) in us.iter_mut().zip(vs.iter_mut()).enumerate() {
-                    let k = crate::relief::plane_scale(h, heights[col]);
+                xs.resize(w, 0.0);
+                ys.resize(w, 0.0);
+                for (col, ((x, y), &z)) in
+                    xs.iter_mut().zip(ys.iter_mut()).zip(&heights).enumerate()
+                {
+                    let k = crate::relief::plane_scale(h, z);
                     let c = col as f64;
-                    let (x, y) = (
-                        (row_start[0] + c * d_col[0]) * k,
-                        (row_start[1] + c * d_col[1]) * k,
-                    );
-                    [*u, *v] = table.project_point(x, y);
+                    *x = (row_start[0] + c * d_col[0]) * k;
+                    *y = (row_start[1] + c * d_col[1]) * k;
                 }
+                table.project_points(&xs, &ys, &mut us, &mut vs);
             }
         }
         let out = &mut value[row * w..(row + 1) * w];
