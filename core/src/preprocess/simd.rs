@@ -53,6 +53,25 @@ pub(super) fn project_pinhole_points(
     )
 }
 
+/// The leading points of `(xs, ys)` looked up in a lens's table
+/// ([`ProjectionTable::lookup`] of each), four at a time where the processor has AVX2:
+/// how many it did (the rest are the caller's).
+pub(super) fn lookup_points_head(
+    table: &ProjectionTable,
+    xs: &[f64],
+    ys: &[f64],
+    us: &mut [f32],
+    vs: &mut [f32],
+) -> usize {
+    #[cfg(target_arch = "x86_64")]
+    if crate::cpu::features().avx2 {
+        // SAFETY: the processor has AVX2 (detected by `cpu::features`).
+        return unsafe { x86::lookup_points_avx2(table, xs, ys, us, vs) };
+    }
+    let _ = (table, xs, ys, us, vs);
+    0
+}
+
 /// The leading columns of a row of ceiling points looked up in a lens's table
 /// ([`ProjectionTable::lookup_node`] of each column of `row`), eight at a time where
 /// the processor has AVX2: how many it did (the rest are the caller's).
@@ -175,6 +194,149 @@ pub(super) fn gather_row_head(
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use std::arch::x86_64::*;
+
+    /// [`super::super::warp::ProjectionTable::lookup`] of the points `(xs, ys)` four at
+    /// a time, with the same operations in the same order (the coordinates in `f64`,
+    /// the interpolation in `f32`, nothing fused), so the same bits; each lane reads
+    /// its cell's four nodes as `(u, v)` pairs. Returns how many leading points it did.
+    ///
+    /// # Safety
+    /// The processor must support AVX2.
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn lookup_points_avx2(
+        table: &super::ProjectionTable,
+        xs: &[f64],
+        ys: &[f64],
+        us: &mut [f32],
+        vs: &mut [f32],
+    ) -> usize {
+        let n = us.len().min(vs.len()).min(xs.len()).min(ys.len()) / 4 * 4;
+        let (nx, ny) = (table.nx, table.ny);
+        // The lanes index nodes as `i32`: the table must be addressable so, and hold
+        // every node.
+        if nx < 2
+            || ny < 2
+            || nx.saturating_mul(ny) >= i32::MAX as usize
+            || table.uv.len() < nx * ny
+        {
+            return 0;
+        }
+        let (ox, oy) = (
+            _mm256_set1_pd(table.origin_in_camera[0]),
+            _mm256_set1_pd(table.origin_in_camera[1]),
+        );
+        let step_m = _mm256_set1_pd(table.step_m);
+        let zero = _mm256_setzero_pd();
+        // `ix + 1 < nx` for `ix = floor(gx)`, `gx >= 0`: `gx < nx - 1`.
+        let (gx_end, gy_end) = (
+            _mm256_set1_pd((nx - 1) as f64),
+            _mm256_set1_pd((ny - 1) as f64),
+        );
+        let all = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
+        let width = _mm_set1_epi32(nx as i32);
+        let uv = table.uv.as_ptr();
+        // Each pair's fraction on both of its lanes, and the pairs split into `u`s and
+        // `v`s.
+        let doubled = _mm256_setr_epi32(0, 0, 1, 1, 2, 2, 3, 3);
+        let split = _mm256_setr_epi32(0, 2, 4, 6, 1, 3, 5, 7);
+        let nan = _mm256_set1_ps(f32::NAN);
+        let mut col = 0;
+        while col < n {
+            // SAFETY: `col + 4 <= n`, within both slices.
+            let (x, y) = unsafe {
+                (
+                    _mm256_loadu_pd(xs.as_ptr().add(col)),
+                    _mm256_loadu_pd(ys.as_ptr().add(col)),
+                )
+            };
+            let mut ok = all;
+            if let Some([x0, y0, x1, y1]) = table.crop {
+                let inside = _mm256_and_pd(
+                    _mm256_and_pd(
+                        _mm256_cmp_pd::<_CMP_GE_OQ>(x, _mm256_set1_pd(x0)),
+                        _mm256_cmp_pd::<_CMP_LE_OQ>(x, _mm256_set1_pd(x1)),
+                    ),
+                    _mm256_and_pd(
+                        _mm256_cmp_pd::<_CMP_GE_OQ>(y, _mm256_set1_pd(y0)),
+                        _mm256_cmp_pd::<_CMP_LE_OQ>(y, _mm256_set1_pd(y1)),
+                    ),
+                );
+                ok = _mm256_and_pd(ok, inside);
+            }
+            if let Some(r) = table.radius_m {
+                let r2 = _mm256_add_pd(_mm256_mul_pd(x, x), _mm256_mul_pd(y, y));
+                // Refused where `r2 > r * r` (so NaN passes here, and fails below).
+                let far = _mm256_cmp_pd::<_CMP_GT_OQ>(r2, _mm256_set1_pd(r * r));
+                ok = _mm256_andnot_pd(far, ok);
+            }
+            let gx = _mm256_div_pd(_mm256_sub_pd(x, ox), step_m);
+            let gy = _mm256_div_pd(_mm256_sub_pd(y, oy), step_m);
+            let within = _mm256_and_pd(
+                _mm256_and_pd(
+                    _mm256_cmp_pd::<_CMP_GE_OQ>(gx, zero),
+                    _mm256_cmp_pd::<_CMP_GE_OQ>(gy, zero),
+                ),
+                _mm256_and_pd(
+                    _mm256_cmp_pd::<_CMP_LT_OQ>(gx, gx_end),
+                    _mm256_cmp_pd::<_CMP_LT_OQ>(gy, gy_end),
+                ),
+            );
+            ok = _mm256_and_pd(ok, within);
+            // Off the table the lanes are zeroed before truncating (their results are
+            // replaced by NaN below).
+            let (gx, gy) = (_mm256_and_pd(gx, ok), _mm256_and_pd(gy, ok));
+            let (ix, iy) = (_mm256_cvttpd_epi32(gx), _mm256_cvttpd_epi32(gy));
+            let fx = _mm256_cvtpd_ps(_mm256_sub_pd(gx, _mm256_cvtepi32_pd(ix)));
+            let fy = _mm256_cvtpd_ps(_mm256_sub_pd(gy, _mm256_cvtepi32_pd(iy)));
+            let i = _mm_add_epi32(_mm_mullo_epi32(iy, width), ix);
+            let mask = _mm256_castpd_si256(ok);
+            // Each lane's cell read as two rows of two neighbouring nodes, one 16-byte
+            // load a row (faster than gathering the four nodes): `[u v]` of nodes
+            // `i, i + 1` and of `i + nx, i + nx + 1`. The lanes off the table read the
+            // first cell (their indices are 0) and are replaced by NaN below.
+            let mut at = [0i32; 4];
+            // SAFETY: four `i32`s into four.
+            unsafe { _mm_storeu_si128(at.as_mut_ptr().cast(), i) };
+            let row = |k: usize| {
+                // SAFETY: `at[k] + nx + 1 < nx ny` for a lane on the table (checked
+                // above: `ix + 1 < nx`, `iy + 1 < ny`), and 0 for the others; each load
+                // reads two nodes from there.
+                unsafe {
+                    let first = uv.cast::<f32>().add(2 * at[k] as usize);
+                    (_mm_loadu_ps(first), _mm_loadu_ps(first.add(2 * nx)))
+                }
+            };
+            let ((t0, b0), (t1, b1)) = (row(0), row(1));
+            let ((t2, b2), (t3, b3)) = (row(2), row(3));
+            // `[u_i v_i u_i+1 v_i+1]` of lanes 0 and 1 into `[u_i v_i]` of both and
+            // `[u_i+1 v_i+1]` of both, likewise for lanes 2 and 3.
+            let left = |p: __m128, q: __m128| {
+                _mm_castpd_ps(_mm_unpacklo_pd(_mm_castps_pd(p), _mm_castps_pd(q)))
+            };
+            let right = |p: __m128, q: __m128| {
+                _mm_castpd_ps(_mm_unpackhi_pd(_mm_castps_pd(p), _mm_castps_pd(q)))
+            };
+            let a = _mm256_set_m128(left(t2, t3), left(t0, t1));
+            let b = _mm256_set_m128(right(t2, t3), right(t0, t1));
+            let cn = _mm256_set_m128(left(b2, b3), left(b0, b1));
+            let dn = _mm256_set_m128(right(b2, b3), right(b0, b1));
+            let fx = _mm256_permutevar8x32_ps(_mm256_castps128_ps256(fx), doubled);
+            let fy = _mm256_permutevar8x32_ps(_mm256_castps128_ps256(fy), doubled);
+            let top = _mm256_add_ps(a, _mm256_mul_ps(_mm256_sub_ps(b, a), fx));
+            let bottom = _mm256_add_ps(cn, _mm256_mul_ps(_mm256_sub_ps(dn, cn), fx));
+            let out = _mm256_add_ps(top, _mm256_mul_ps(_mm256_sub_ps(bottom, top), fy));
+            let pair_ok = _mm256_castsi256_ps(mask);
+            let out = _mm256_blendv_ps(nan, out, pair_ok);
+            let out = _mm256_permutevar8x32_ps(out, split);
+            // SAFETY: `col + 4 <= n`, within both rows.
+            unsafe {
+                _mm_storeu_ps(us.as_mut_ptr().add(col), _mm256_castps256_ps128(out));
+                _mm_storeu_ps(vs.as_mut_ptr().add(col), _mm256_extractf128_ps::<1>(out));
+            }
+            col += 4;
+        }
+        n
+    }
 
     /// [`super::super::warp::ProjectionTable::lookup_node`] eight columns at a time,
     /// with the same operations in the same order (nothing fused), so the same bits;
@@ -865,6 +1027,59 @@ mod tests {
             }
         }
         assert!(compared > 5_000, "{compared} projected points");
+    }
+
+    #[test]
+    fn the_avx2_table_lookup_of_points_gives_the_scalar_bits() {
+        if !Features::detected().avx2 {
+            return skip("lookup_points_avx2");
+        }
+        let camera = crate::camera::Camera {
+            intrinsics: crate::camera::Intrinsics::new(
+                640,
+                480,
+                230.0,
+                228.0,
+                321.0,
+                239.5,
+                crate::camera::Lens::Fisheye([0.04, -0.012, 0.003, -0.0008]),
+            ),
+            ..distorted_camera()
+        };
+        let whole = ProjectionTable::new(&camera, 0.04);
+        let [x0, y0, x1, y1] = whole.footprint_in_camera;
+        let mut compared = 0usize;
+        for table in [
+            &whole,
+            &whole.cropped(2.0, 1.5),
+            &whole.within_stretch(&camera, 3.0),
+        ] {
+            // Points of a back that rises and falls, from off the table to off it, a
+            // NaN among them; lengths that leave a tail.
+            for n in [1003usize, 8, 3] {
+                let xs: Vec<f64> = (0..n)
+                    .map(|i| {
+                        let t = i as f64 / n as f64;
+                        let x = (x0 - 0.3 + t * (x1 - x0 + 0.6)) * (1.0 + 0.04 * (t * 50.0).sin());
+                        if i == 5 { f64::NAN } else { x }
+                    })
+                    .collect();
+                let ys: Vec<f64> = (0..n)
+                    .map(|i| y0 - 0.2 + (i * 37 % n) as f64 / n as f64 * (y1 - y0 + 0.4))
+                    .collect();
+                let (mut us, mut vs) = (vec![0f32; n], vec![0f32; n]);
+                // SAFETY: AVX2 was detected above.
+                let done = unsafe { x86::lookup_points_avx2(table, &xs, &ys, &mut us, &mut vs) };
+                assert_eq!(done, n / 4 * 4);
+                for i in 0..done {
+                    let [su, sv] = table.lookup(xs[i], ys[i]);
+                    assert_eq!(us[i].to_bits(), su.to_bits(), "point {i}: u");
+                    assert_eq!(vs[i].to_bits(), sv.to_bits(), "point {i}: v");
+                    compared += usize::from(su.is_finite());
+                }
+            }
+        }
+        assert!(compared > 500, "{compared} projected points");
     }
 
     #[test]

@@ -291,7 +291,10 @@ impl ProjectionTable {
         match &self.direct {
             Some(d) => super::simd::project_pinhole_points(d, xs, ys, us, vs),
             None => {
-                for (((u, v), &x), &y) in us.iter_mut().zip(vs.iter_mut()).zip(xs).zip(ys) {
+                let done = super::simd::lookup_points_head(self, xs, ys, us, vs);
+                for (((u, v), &x), &y) in
+                    us.iter_mut().zip(vs.iter_mut()).zip(xs).zip(ys).skip(done)
+                {
                     [*u, *v] = self.lookup(x, y);
                 }
             }
