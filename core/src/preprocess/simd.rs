@@ -195,6 +195,62 @@ pub(super) fn gather_row_head(
 mod x86 {
     use std::arch::x86_64::*;
 
+    /// Four lanes' pixels from their cells of `table` (the interpolation of
+    /// [`super::super::warp::ProjectionTable::lookup`], in the same order): `at` each
+    /// lane's first node, `pairs` the fractions along x and y and the mask, each lane's
+    /// on both of its `(u, v)` lanes; the `u`s stored at `us`, the `v`s at `vs`, NaN
+    /// where the mask is off. Each lane's cell is read as two rows of two neighbouring
+    /// nodes, one 16-byte load a row (faster than gathering the four nodes).
+    ///
+    /// # Safety
+    /// The processor must support AVX2; `at[k] + nx + 1 < nx ny` for every lane whose
+    /// mask is on and `at[k] == 0` for the others (which read the first cell, a table
+    /// being at least 2 × 2); `us` and `vs` hold four `f32`s each.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    unsafe fn interpolate_four(
+        table: &super::ProjectionTable,
+        at: [i32; 4],
+        pairs: [__m256; 3],
+        us: *mut f32,
+        vs: *mut f32,
+    ) {
+        let [fx, fy, ok] = pairs;
+        let (uv, nx) = (table.uv.as_ptr().cast::<f32>(), table.nx);
+        let cell = |k: usize| {
+            // SAFETY: the caller's: the lane's two rows of two nodes are in the table.
+            unsafe {
+                let first = uv.add(2 * at[k] as usize);
+                (_mm_loadu_ps(first), _mm_loadu_ps(first.add(2 * nx)))
+            }
+        };
+        // `[u_i v_i u_i+1 v_i+1]` of two lanes into `[u_i v_i]` of both and
+        // `[u_i+1 v_i+1]` of both.
+        let left = |p: __m128, q: __m128| {
+            _mm_castpd_ps(_mm_unpacklo_pd(_mm_castps_pd(p), _mm_castps_pd(q)))
+        };
+        let right = |p: __m128, q: __m128| {
+            _mm_castpd_ps(_mm_unpackhi_pd(_mm_castps_pd(p), _mm_castps_pd(q)))
+        };
+        let ((t0, b0), (t1, b1)) = (cell(0), cell(1));
+        let ((t2, b2), (t3, b3)) = (cell(2), cell(3));
+        let a = _mm256_set_m128(left(t2, t3), left(t0, t1));
+        let b = _mm256_set_m128(right(t2, t3), right(t0, t1));
+        let c = _mm256_set_m128(left(b2, b3), left(b0, b1));
+        let d = _mm256_set_m128(right(b2, b3), right(b0, b1));
+        let top = _mm256_add_ps(a, _mm256_mul_ps(_mm256_sub_ps(b, a), fx));
+        let bottom = _mm256_add_ps(c, _mm256_mul_ps(_mm256_sub_ps(d, c), fx));
+        let out = _mm256_add_ps(top, _mm256_mul_ps(_mm256_sub_ps(bottom, top), fy));
+        let out = _mm256_blendv_ps(_mm256_set1_ps(f32::NAN), out, ok);
+        // The pairs split into `u`s and `v`s.
+        let out = _mm256_permutevar8x32_ps(out, _mm256_setr_epi32(0, 2, 4, 6, 1, 3, 5, 7));
+        // SAFETY: the caller's: four `f32`s at each.
+        unsafe {
+            _mm_storeu_ps(us, _mm256_castps256_ps128(out));
+            _mm_storeu_ps(vs, _mm256_extractf128_ps::<1>(out));
+        }
+    }
+
     /// [`super::super::warp::ProjectionTable::lookup`] of the points `(xs, ys)` four at
     /// a time, with the same operations in the same order (the coordinates in `f64`,
     /// the interpolation in `f32`, nothing fused), so the same bits; each lane reads
@@ -234,12 +290,8 @@ mod x86 {
         );
         let all = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
         let width = _mm_set1_epi32(nx as i32);
-        let uv = table.uv.as_ptr();
-        // Each pair's fraction on both of its lanes, and the pairs split into `u`s and
-        // `v`s.
+        // Each lane's fraction on both of its pair's lanes.
         let doubled = _mm256_setr_epi32(0, 0, 1, 1, 2, 2, 3, 3);
-        let split = _mm256_setr_epi32(0, 2, 4, 6, 1, 3, 5, 7);
-        let nan = _mm256_set1_ps(f32::NAN);
         let mut col = 0;
         while col < n {
             // SAFETY: `col + 4 <= n`, within both slices.
@@ -289,50 +341,27 @@ mod x86 {
             let fx = _mm256_cvtpd_ps(_mm256_sub_pd(gx, _mm256_cvtepi32_pd(ix)));
             let fy = _mm256_cvtpd_ps(_mm256_sub_pd(gy, _mm256_cvtepi32_pd(iy)));
             let i = _mm_add_epi32(_mm_mullo_epi32(iy, width), ix);
-            let mask = _mm256_castpd_si256(ok);
-            // Each lane's cell read as two rows of two neighbouring nodes, one 16-byte
-            // load a row (faster than gathering the four nodes): `[u v]` of nodes
-            // `i, i + 1` and of `i + nx, i + nx + 1`. The lanes off the table read the
-            // first cell (their indices are 0) and are replaced by NaN below.
             let mut at = [0i32; 4];
             // SAFETY: four `i32`s into four.
             unsafe { _mm_storeu_si128(at.as_mut_ptr().cast(), i) };
-            let row = |k: usize| {
-                // SAFETY: `at[k] + nx + 1 < nx ny` for a lane on the table (checked
-                // above: `ix + 1 < nx`, `iy + 1 < ny`), and 0 for the others; each load
-                // reads two nodes from there.
-                unsafe {
-                    let first = uv.cast::<f32>().add(2 * at[k] as usize);
-                    (_mm_loadu_ps(first), _mm_loadu_ps(first.add(2 * nx)))
-                }
-            };
-            let ((t0, b0), (t1, b1)) = (row(0), row(1));
-            let ((t2, b2), (t3, b3)) = (row(2), row(3));
-            // `[u_i v_i u_i+1 v_i+1]` of lanes 0 and 1 into `[u_i v_i]` of both and
-            // `[u_i+1 v_i+1]` of both, likewise for lanes 2 and 3.
-            let left = |p: __m128, q: __m128| {
-                _mm_castpd_ps(_mm_unpacklo_pd(_mm_castps_pd(p), _mm_castps_pd(q)))
-            };
-            let right = |p: __m128, q: __m128| {
-                _mm_castpd_ps(_mm_unpackhi_pd(_mm_castps_pd(p), _mm_castps_pd(q)))
-            };
-            let a = _mm256_set_m128(left(t2, t3), left(t0, t1));
-            let b = _mm256_set_m128(right(t2, t3), right(t0, t1));
-            let cn = _mm256_set_m128(left(b2, b3), left(b0, b1));
-            let dn = _mm256_set_m128(right(b2, b3), right(b0, b1));
-            let fx = _mm256_permutevar8x32_ps(_mm256_castps128_ps256(fx), doubled);
-            let fy = _mm256_permutevar8x32_ps(_mm256_castps128_ps256(fy), doubled);
-            let top = _mm256_add_ps(a, _mm256_mul_ps(_mm256_sub_ps(b, a), fx));
-            let bottom = _mm256_add_ps(cn, _mm256_mul_ps(_mm256_sub_ps(dn, cn), fx));
-            let out = _mm256_add_ps(top, _mm256_mul_ps(_mm256_sub_ps(bottom, top), fy));
-            let pair_ok = _mm256_castsi256_ps(mask);
-            let out = _mm256_blendv_ps(nan, out, pair_ok);
-            let out = _mm256_permutevar8x32_ps(out, split);
-            // SAFETY: `col + 4 <= n`, within both rows.
+            // Each `f64` lane's mask is already on both of its pair's `f32` lanes.
+            let (fx, fy, pair_ok) = (
+                _mm256_permutevar8x32_ps(_mm256_castps128_ps256(fx), doubled),
+                _mm256_permutevar8x32_ps(_mm256_castps128_ps256(fy), doubled),
+                _mm256_castpd_ps(ok),
+            );
+            // SAFETY: `at` as `interpolate_four` needs it (`ix + 1 < nx`, `iy + 1 < ny`
+            // checked above for the lanes on the table, 0 for the others), and
+            // `col + 4 <= n`, within both rows.
             unsafe {
-                _mm_storeu_ps(us.as_mut_ptr().add(col), _mm256_castps256_ps128(out));
-                _mm_storeu_ps(vs.as_mut_ptr().add(col), _mm256_extractf128_ps::<1>(out));
-            }
+                interpolate_four(
+                    table,
+                    at,
+                    [fx, fy, pair_ok],
+                    us.as_mut_ptr().add(col),
+                    vs.as_mut_ptr().add(col),
+                )
+            };
             col += 4;
         }
         n
@@ -376,16 +405,13 @@ mod x86 {
             _mm256_set1_ps((ny - 1) as f32),
         );
         let width = _mm256_set1_epi32(nx as i32);
-        let uv = table.uv.as_ptr();
         let iota = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
         // Each of four lanes' values on two neighbouring lanes (`u` and `v`), for the
-        // first four lanes and the last four; and the pairs split into `u`s and `v`s.
+        // first four lanes and the last four.
         let doubled = [
             _mm256_setr_epi32(0, 0, 1, 1, 2, 2, 3, 3),
             _mm256_setr_epi32(4, 4, 5, 5, 6, 6, 7, 7),
         ];
-        let split = _mm256_setr_epi32(0, 2, 4, 6, 1, 3, 5, 7);
-        let nan = _mm256_set1_ps(f32::NAN);
         let mut col = 0;
         while col < n {
             let c = _mm256_cvtepi32_ps(_mm256_add_epi32(_mm256_set1_epi32(col as i32), iota));
@@ -427,51 +453,22 @@ mod x86 {
             let mut at = [0i32; 8];
             // SAFETY: eight `i32`s into eight.
             unsafe { _mm256_storeu_si256(at.as_mut_ptr().cast(), i) };
-            // Each lane's cell read as two rows of two neighbouring nodes, one 16-byte
-            // load a row (faster than gathering the four nodes): `[u v]` of nodes
-            // `i, i + 1` and of `i + nx, i + nx + 1`. The lanes off the table read the
-            // first cell (their indices are 0) and are replaced by NaN below.
-            let cell = |k: usize| {
-                // SAFETY: `at[k] + nx + 1 < nx ny` for a lane on the table (checked
-                // above: `ix + 1 < nx`, `iy + 1 < ny`), and 0 for the others; each load
-                // reads two nodes from there.
-                unsafe {
-                    let first = uv.cast::<f32>().add(2 * at[k] as usize);
-                    (_mm_loadu_ps(first), _mm_loadu_ps(first.add(2 * nx)))
-                }
-            };
-            // `[u_i v_i u_i+1 v_i+1]` of two lanes into `[u_i v_i]` of both and
-            // `[u_i+1 v_i+1]` of both.
-            let left = |p: __m128, q: __m128| {
-                _mm_castpd_ps(_mm_unpacklo_pd(_mm_castps_pd(p), _mm_castps_pd(q)))
-            };
-            let right = |p: __m128, q: __m128| {
-                _mm_castpd_ps(_mm_unpackhi_pd(_mm_castps_pd(p), _mm_castps_pd(q)))
-            };
             for (half, doubled) in doubled.iter().enumerate() {
                 let k = 4 * half;
-                let ((t0, b0), (t1, b1)) = (cell(k), cell(k + 1));
-                let ((t2, b2), (t3, b3)) = (cell(k + 2), cell(k + 3));
-                let a = _mm256_set_m128(left(t2, t3), left(t0, t1));
-                let b = _mm256_set_m128(right(t2, t3), right(t0, t1));
-                let cn = _mm256_set_m128(left(b2, b3), left(b0, b1));
-                let dn = _mm256_set_m128(right(b2, b3), right(b0, b1));
-                let fx = _mm256_permutevar8x32_ps(fx, *doubled);
-                let fy = _mm256_permutevar8x32_ps(fy, *doubled);
-                let top = _mm256_add_ps(a, _mm256_mul_ps(_mm256_sub_ps(b, a), fx));
-                let bottom = _mm256_add_ps(cn, _mm256_mul_ps(_mm256_sub_ps(dn, cn), fx));
-                let out = _mm256_add_ps(top, _mm256_mul_ps(_mm256_sub_ps(bottom, top), fy));
-                let pair_ok = _mm256_permutevar8x32_ps(ok, *doubled);
-                let out = _mm256_blendv_ps(nan, out, pair_ok);
-                let out = _mm256_permutevar8x32_ps(out, split);
-                // SAFETY: `col + k + 4 <= n`, within both rows.
+                let lanes = [at[k], at[k + 1], at[k + 2], at[k + 3]];
+                let pairs = [fx, fy, ok].map(|v| _mm256_permutevar8x32_ps(v, *doubled));
+                // SAFETY: `lanes` as `interpolate_four` needs it (`ix + 1 < nx`,
+                // `iy + 1 < ny` checked above for the lanes on the table, 0 for the
+                // others), and `col + k + 4 <= n`, within both rows.
                 unsafe {
-                    _mm_storeu_ps(us.as_mut_ptr().add(col + k), _mm256_castps256_ps128(out));
-                    _mm_storeu_ps(
+                    interpolate_four(
+                        table,
+                        lanes,
+                        pairs,
+                        us.as_mut_ptr().add(col + k),
                         vs.as_mut_ptr().add(col + k),
-                        _mm256_extractf128_ps::<1>(out),
-                    );
-                }
+                    )
+                };
             }
             col += 8;
         }
@@ -981,12 +978,9 @@ mod tests {
         }
     }
 
-    #[test]
-    fn the_avx2_table_lookup_gives_the_scalar_bits() {
-        if !Features::detected().avx2 {
-            return skip("lookup_row_avx2");
-        }
-        let camera = crate::camera::Camera {
+    /// A 640×480 fisheye camera, looked up in a table.
+    fn fisheye_camera() -> crate::camera::Camera {
+        crate::camera::Camera {
             intrinsics: crate::camera::Intrinsics::new(
                 640,
                 480,
@@ -997,7 +991,15 @@ mod tests {
                 crate::camera::Lens::Fisheye([0.04, -0.012, 0.003, -0.0008]),
             ),
             ..distorted_camera()
-        };
+        }
+    }
+
+    #[test]
+    fn the_avx2_table_lookup_gives_the_scalar_bits() {
+        if !Features::detected().avx2 {
+            return skip("lookup_row_avx2");
+        }
+        let camera = fisheye_camera();
         let whole = ProjectionTable::new(&camera, 0.04);
         assert!(whole.direct.is_none(), "a fisheye lens is looked up");
         let cropped = whole.cropped(2.0, 1.5);
@@ -1034,18 +1036,7 @@ mod tests {
         if !Features::detected().avx2 {
             return skip("lookup_points_avx2");
         }
-        let camera = crate::camera::Camera {
-            intrinsics: crate::camera::Intrinsics::new(
-                640,
-                480,
-                230.0,
-                228.0,
-                321.0,
-                239.5,
-                crate::camera::Lens::Fisheye([0.04, -0.012, 0.003, -0.0008]),
-            ),
-            ..distorted_camera()
-        };
+        let camera = fisheye_camera();
         let whole = ProjectionTable::new(&camera, 0.04);
         let [x0, y0, x1, y1] = whole.footprint_in_camera;
         let mut compared = 0usize;

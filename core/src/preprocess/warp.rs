@@ -205,19 +205,7 @@ impl ProjectionTable {
             return [f32::NAN; 2];
         }
         let (fx, fy) = (gx - ix as f32, gy - iy as f32);
-        let i = iy * self.nx + ix;
-        let (a, b, c, d) = (
-            self.uv[i],
-            self.uv[i + 1],
-            self.uv[i + self.nx],
-            self.uv[i + self.nx + 1],
-        );
-        let top = [a[0] + (b[0] - a[0]) * fx, a[1] + (b[1] - a[1]) * fx];
-        let bottom = [c[0] + (d[0] - c[0]) * fx, c[1] + (d[1] - c[1]) * fx];
-        [
-            top[0] + (bottom[0] - top[0]) * fy,
-            top[1] + (bottom[1] - top[1]) * fy,
-        ]
+        self.interpolate(iy * self.nx + ix, fx, fy)
     }
 
     /// The same mapping restricted to the central `width_m` × `height_m` of the
@@ -301,6 +289,24 @@ impl ProjectionTable {
         }
     }
 
+    /// The pixel at fractions `(fx, fy)` of the cell whose first node is `i` (both
+    /// lookups' interpolation, in `f32`).
+    #[inline]
+    fn interpolate(&self, i: usize, fx: f32, fy: f32) -> [f32; 2] {
+        let (a, b, c, d) = (
+            self.uv[i],
+            self.uv[i + 1],
+            self.uv[i + self.nx],
+            self.uv[i + self.nx + 1],
+        );
+        let top = [a[0] + (b[0] - a[0]) * fx, a[1] + (b[1] - a[1]) * fx];
+        let bottom = [c[0] + (d[0] - c[0]) * fx, c[1] + (d[1] - c[1]) * fx];
+        [
+            top[0] + (bottom[0] - top[0]) * fy,
+            top[1] + (bottom[1] - top[1]) * fy,
+        ]
+    }
+
     /// Interpolated pixel for a ceiling point in camera axes; NaN when not imaged.
     #[inline]
     pub(super) fn lookup(&self, x: f64, y: f64) -> [f32; 2] {
@@ -324,19 +330,7 @@ impl ProjectionTable {
             return [f32::NAN; 2];
         }
         let (fx, fy) = ((gx - ix as f64) as f32, (gy - iy as f64) as f32);
-        let i = iy * self.nx + ix;
-        let (a, b, c, d) = (
-            self.uv[i],
-            self.uv[i + 1],
-            self.uv[i + self.nx],
-            self.uv[i + self.nx + 1],
-        );
-        let top = [a[0] + (b[0] - a[0]) * fx, a[1] + (b[1] - a[1]) * fx];
-        let bottom = [c[0] + (d[0] - c[0]) * fx, c[1] + (d[1] - c[1]) * fx];
-        [
-            top[0] + (bottom[0] - top[0]) * fy,
-            top[1] + (bottom[1] - top[1]) * fy,
-        ]
+        self.interpolate(iy * self.nx + ix, fx, fy)
     }
 }
 

@@ -147,6 +147,19 @@ struct Block<'a> {
 }
 
 impl Block<'_> {
+    /// Every row's `len` query and mosaic pixels lie within the slices (what the vector
+    /// kernels read without bounds checks).
+    fn fits(&self) -> bool {
+        let need_q = (self.rows.end.saturating_sub(1)) * self.q_stride + self.q_col + self.len;
+        let last_m_row = self.m_row + self.rows.end as i64 - 1;
+        let first_m_row = self.m_row + self.rows.start as i64;
+        let need_m = (last_m_row.max(0) as usize) * self.m_stride + self.m_col + self.len;
+        !self.rows.is_empty()
+            && first_m_row >= 0
+            && need_q <= self.q.len().min(self.qv.len())
+            && need_m <= self.m.len().min(self.v.len()).min(self.wv.len())
+    }
+
     /// Each row's query values and validity, mosaic values, validity and weights.
     fn for_each_row(&self, mut f: impl FnMut(&[u8], &[u8], &[u8], &[u8], &[u16])) {
         for row in self.rows.clone() {
@@ -216,7 +229,7 @@ impl Sums {
             m,
             v: mv,
             wv,
-            narrow: wv.iter().all(|&w| w < 1 << 15),
+            narrow: super::narrow(wv),
             m_stride: m.len(),
             rows: 0..1,
             q_col: 0,
@@ -323,22 +336,14 @@ mod simd {
         // 64 steps stay below 2^32.
         let mut steps = 0;
         let b = block;
-        let need_q = (b.rows.end.saturating_sub(1)) * b.q_stride + b.q_col + b.len;
-        let last_m_row = b.m_row + b.rows.end as i64 - 1;
-        let first_m_row = b.m_row + b.rows.start as i64;
-        let need_m = (last_m_row.max(0) as usize) * b.m_stride + b.m_col + b.len;
-        if b.rows.is_empty()
-            || first_m_row < 0
-            || need_q > b.q.len().min(b.qv.len())
-            || need_m > b.m.len().min(b.v.len()).min(b.wv.len())
-        {
+        if !b.fits() {
             return (0, 0, 0);
         }
         for row in b.rows.clone() {
             let qi = row * b.q_stride + b.q_col;
             let mi = (b.m_row + row as i64) as usize * b.m_stride + b.m_col;
-            // SAFETY: qi + len <= need_q and mi + len <= need_m, within the slices
-            // (checked above); the loop reads at most len elements from each.
+            // SAFETY: `qi + len` and `mi + len` are within the slices (`Block::fits`);
+            // the loop reads at most len elements from each.
             let (q, qv, m, mv, wv) = unsafe {
                 (
                     b.q.as_ptr().add(qi),
@@ -421,15 +426,7 @@ mod simd {
     pub unsafe fn sad_block_narrow_avx512(block: &super::Block) -> (u64, u64, u64) {
         let n = block.len / 16 * 16;
         let b = block;
-        let need_q = (b.rows.end.saturating_sub(1)) * b.q_stride + b.q_col + b.len;
-        let last_m_row = b.m_row + b.rows.end as i64 - 1;
-        let first_m_row = b.m_row + b.rows.start as i64;
-        let need_m = (last_m_row.max(0) as usize) * b.m_stride + b.m_col + b.len;
-        if b.rows.is_empty()
-            || first_m_row < 0
-            || need_q > b.q.len().min(b.qv.len())
-            || need_m > b.m.len().min(b.v.len()).min(b.wv.len())
-        {
+        if !b.fits() {
             return (0, 0, 0);
         }
         let ones = _mm512_set1_epi16(1);
@@ -442,8 +439,8 @@ mod simd {
         for row in b.rows.clone() {
             let qi = row * b.q_stride + b.q_col;
             let mi = (b.m_row + row as i64) as usize * b.m_stride + b.m_col;
-            // SAFETY: qi + len <= need_q and mi + len <= need_m, within the slices
-            // (checked above); the loop reads at most n <= len elements from each.
+            // SAFETY: `qi + len` and `mi + len` are within the slices (`Block::fits`);
+            // the loop reads at most n <= len elements from each.
             let (q, qv, m, mv, wv) = unsafe {
                 (
                     b.q.as_ptr().add(qi),
