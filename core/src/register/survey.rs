@@ -1,6 +1,7 @@
-//! Every candidate pair of a survey registered: in time order in one parallel pass,
-//! each frame prepared once for all its pairs and let go after its last, and with a [`RegistrationStore`]
-//! only the pairs whose inputs it does not remember (their keys: [`super::store`]).
+//! Every candidate pair of a survey registered: in time order in one parallel pass, each
+//! frame prepared once for all its pairs and let go after its last, and with a
+//! [`RegistrationStore`] only the pairs whose inputs it does not remember (their keys:
+//! [`super::store`]).
 
 use super::pair::{FrameMap, no_match_in_vehicle, register};
 use super::{Pair, Registration, RegistrationReport, RegistrationStore, Unregistered};
@@ -197,17 +198,10 @@ pub fn register_pairs(
     if remembered > 0 {
         progress(remembered, flat.len());
     }
-    let missing: Vec<(usize, Vec<Pair>)> = ordered
+    let missing: Vec<Pair> = flat
         .iter()
-        .map(|(a, ps)| {
-            let left: Vec<Pair> = ps
-                .iter()
-                .filter(|p| !outcomes.contains_key(&(p.from, p.to)))
-                .copied()
-                .collect();
-            (*a, left)
-        })
-        .filter(|(_, ps)| !ps.is_empty())
+        .filter(|p| !outcomes.contains_key(&(p.from, p.to)))
+        .copied()
         .collect();
     if !missing.is_empty() {
         let computed = register_afresh(
@@ -254,12 +248,12 @@ pub fn register_pairs(
     report
 }
 
-/// Registers the pairs `by_from` (grouped by `from` frame, in order) in one parallel
-/// pass; `one_done` is called as each finishes. Pairs a cancel stopped are left out.
+/// Registers `pairs` (in registration order) in one parallel pass; `one_done` is called
+/// as each finishes. Pairs a cancel stopped are left out.
 fn register_afresh(
     survey: &Survey,
     world_from_vehicle_guess: &[Option<Pose2>],
-    by_from: &[(usize, Vec<Pair>)],
+    pairs: &[Pair],
     params: &Params,
     one_done: &(dyn Fn() + Sync),
     cancel: &AtomicBool,
@@ -281,11 +275,7 @@ fn register_afresh(
                 .flatten()
         })
         .collect();
-    let pairs: Vec<Pair> = by_from
-        .iter()
-        .flat_map(|(_, ps)| ps.iter().copied())
-        .collect();
-    let frames = FrameSlots::for_pairs(&pairs);
+    let frames = FrameSlots::for_pairs(pairs);
     // A frame is prepared on first use, once for all the pairs it is in, and let go
     // after its last: only the frames of the pairs in flight are held.
     let prepare = |i: usize| -> Option<Prepared> {
