@@ -155,6 +155,17 @@ impl Ceiling {
         self
     }
 
+    /// A rock back's bounds: the most its height departs from the nominal plane, and
+    /// the steepest slope of its bumps (the over-break's steps apart), from the bounds of
+    /// one octave of [`super::noise::perlin`]: a height within ±1 (0.99 seen over two
+    /// million samples) and a slope within 3.2 a lattice cell (2.8 seen).
+    pub fn rock_bounds(&self) -> (f64, f64) {
+        let k = self.rock_m / ROCK_RAW_STD;
+        let reach: f64 = ROCK_OCTAVES.iter().map(|(_, a)| 1.05 * a).sum::<f64>() + OVERBREAK;
+        let slope: f64 = ROCK_OCTAVES.iter().map(|(l, a)| 3.2 * a / l).sum();
+        (reach * k, slope * k)
+    }
+
     /// Whether the back is rock ([`Ceiling::with_rock`]), whose rays are followed to
     /// where they meet it.
     pub fn is_rock(&self) -> bool {

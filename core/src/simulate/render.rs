@@ -222,12 +222,91 @@ impl RowSamples {
             self.footprints[k] = fp as f64 * depth;
         }
     }
+
+    /// Each ray's first meeting with a rock back, as its height over the nominal plane
+    /// `h` away (in `depths`, for [`RowSamples::meet_back`]). A ray is marched up from
+    /// below the lowest the back can be, each step as long as the back's steepest slope
+    /// allows without passing it (or, within [`SECANT_WITHIN_M`], the secant's step
+    /// where that is longer), to within [`RAY_TOLERANCE_M`] below it; a step that passes
+    /// the back (a secant's, or one across an over-break's step, where the height jumps)
+    /// is bisected back to it.
+    fn march_to_rock(&mut self, ceiling: &Ceiling, world_from_camera: &Pose2, h: f64) {
+        let (reach, slope) = ceiling.rock_bounds();
+        let n = self.rays.len();
+        let mut depth = vec![h - reach; n];
+        let mut below = depth.clone();
+        let mut below_f = vec![f64::NEG_INFINITY; n];
+        let mut above = vec![f64::INFINITY; n];
+        let mut active: Vec<usize> = (0..n).collect();
+        let (mut xs, mut ys, mut zs) = (Vec::new(), Vec::new(), Vec::new());
+        for _ in 0..RAY_STEPS {
+            if active.is_empty() {
+                break;
+            }
+            xs.clear();
+            ys.clear();
+            for &k in &active {
+                let [xn, yn, _] = self.rays[k];
+                let p = world_from_camera.transform([depth[k] * xn as f64, depth[k] * yn as f64]);
+                xs.push(p[0]);
+                ys.push(p[1]);
+            }
+            zs.resize(active.len(), 0.0);
+            ceiling.relief_batch(&xs, &ys, &mut zs, &mut self.noise);
+            let mut still = 0;
+            for j in 0..active.len() {
+                let k = active[j];
+                let f = depth[k] - h - zs[j];
+                if above[k].is_finite() || f > 0.0 {
+                    // Across a step: bisect between the last depth below and this one.
+                    if f > 0.0 {
+                        above[k] = depth[k];
+                    } else {
+                        below[k] = depth[k];
+                        below_f[k] = f;
+                    }
+                    if above[k] - below[k] < RAY_TOLERANCE_M {
+                        depth[k] = above[k];
+                        continue;
+                    }
+                    depth[k] = 0.5 * (below[k] + above[k]);
+                } else if f > -RAY_TOLERANCE_M {
+                    continue;
+                } else {
+                    let [xn, yn, _] = self.rays[k];
+                    let safe = -f / (1.0 + slope * (xn as f64).hypot(yn as f64));
+                    // Within a centimetre, the secant through the last two depths below
+                    // where it reaches further (a step past the back is bisected back).
+                    let (d0, f0) = (below[k], below_f[k]);
+                    let secant = if f > -SECANT_WITHIN_M && f > f0 {
+                        -f * (depth[k] - d0) / (f - f0)
+                    } else {
+                        0.0
+                    };
+                    below[k] = depth[k];
+                    below_f[k] = f;
+                    depth[k] += safe.max(secant);
+                }
+                active[still] = k;
+                still += 1;
+            }
+            active.truncate(still);
+        }
+        for (z, d) in self.depths.iter_mut().zip(&depth) {
+            *z = d - h;
+        }
+    }
 }
 
-/// Steps a ray is followed to where it meets a rock back, after the first at the
-/// nominal plane (each brings the point closer by the slope times the ray's; four leave
-/// well under a tenth of a millimetre at a frame's edge).
-const RAY_STEPS: usize = 4;
+/// How close below a rock back a ray's march stops (metres along the camera's axis).
+const RAY_TOLERANCE_M: f64 = 1e-4;
+
+/// How close below a rock back a ray's march takes secant steps (metres).
+const SECANT_WITHIN_M: f64 = 0.01;
+
+/// The most steps a ray is marched to a rock back (under 10 cm of rock a ray takes
+/// about 14 on average over a wide lens's field, one on the axis).
+const RAY_STEPS: usize = 200;
 
 /// Renders one 8-bit frame of a camera on a vehicle at `world_from_vehicle`.
 pub fn render_frame(
@@ -266,20 +345,15 @@ pub fn render_frame(
         }
         let n = row.pixels.len();
         row.depths.resize(n, 0.0);
-        scene
-            .ceiling
-            .relief_batch(&row.xs, &row.ys, &mut row.depths, &mut row.noise);
         row.footprints.resize(n, 0.0);
-        row.meet_back(&world_from_camera, h);
         if scene.ceiling.is_rock() {
-            // A rock back's slopes move the point a ray meets: follow the ray to it.
-            for _ in 0..RAY_STEPS {
-                scene
-                    .ceiling
-                    .relief_batch(&row.xs, &row.ys, &mut row.depths, &mut row.noise);
-                row.meet_back(&world_from_camera, h);
-            }
+            row.march_to_rock(scene.ceiling, &world_from_camera, h);
+        } else {
+            scene
+                .ceiling
+                .relief_batch(&row.xs, &row.ys, &mut row.depths, &mut row.noise);
         }
+        row.meet_back(&world_from_camera, h);
         row.albedo.resize(n, 0.0);
         row.values.resize(n, (0.0, 0.0));
         scene.ceiling.albedo_batch(
@@ -324,4 +398,57 @@ pub fn render_frame(
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Where a ray first meets the back, by a march of tenth-millimetre steps and a
+    /// bisection: slow and plainly right.
+    fn first_meeting(ceiling: &Ceiling, world_from_camera: &Pose2, h: f64, ray: [f32; 3]) -> f64 {
+        let (reach, _) = ceiling.rock_bounds();
+        let [xn, yn, _] = ray.map(f64::from);
+        let below = |d: f64| {
+            let p = world_from_camera.transform([d * xn, d * yn]);
+            d < h + ceiling.relief(p[0], p[1])
+        };
+        let mut lo = h - reach;
+        while below(lo + 1e-4) {
+            lo += 1e-4;
+        }
+        let mut hi = lo + 1e-4;
+        for _ in 0..20 {
+            let mid = 0.5 * (lo + hi);
+            if below(mid) { lo = mid } else { hi = mid }
+        }
+        hi
+    }
+
+    #[test]
+    fn a_ray_is_marched_to_where_it_first_meets_a_rock_back() {
+        let ceiling = Ceiling::new(1, None).with_rock(0.10);
+        let h = 2.5;
+        let mut rng = Rng::new(7);
+        let mut row = RowSamples::default();
+        for _ in 0..400 {
+            let (tx, ty) = (2.6 * rng.uniform() - 1.3, 2.0 * rng.uniform() - 1.0);
+            row.rays.push([tx as f32, ty as f32, 0.0]);
+        }
+        let n = row.rays.len();
+        row.depths.resize(n, 0.0);
+        let world_from_camera = Pose2::new(13.7, 0.4, 0.3);
+        row.march_to_rock(&ceiling, &world_from_camera, h);
+        let mut off = 0;
+        for (ray, z) in row.rays.iter().zip(&row.depths) {
+            let truth = first_meeting(&ceiling, &world_from_camera, h, *ray);
+            if (h + z - truth).abs() > 2.0 * RAY_TOLERANCE_M {
+                off += 1;
+            }
+        }
+        // A ray that grazes a bump's crest within a tenth of a millimetre may be told
+        // apart differently by the two; no more than one in a hundred (the fixed-point
+        // steps this march replaced left 54 of these 400 further off).
+        assert!(off <= n / 100, "{off} of {n} rays off their first meeting");
+    }
 }
