@@ -67,21 +67,6 @@ impl Observation {
         ]
     }
 
-    /// The design's column `c` (`[dz, t_x, t_y, θ of from, t_x, t_y, θ of to]`).
-    fn column(&self, c: usize) -> [f64; 2] {
-        let [ax, ay] = self.from_a;
-        let [bx, by] = self.from_b;
-        match c {
-            0 => self.baseline,
-            1 => [1.0, 0.0],
-            2 => [0.0, 1.0],
-            3 => [-ay, ax],
-            4 => [-1.0, 0.0],
-            5 => [0.0, -1.0],
-            _ => [by, -bx],
-        }
-    }
-
     /// Adds `Jᵀ W e` into `out`.
     #[inline]
     fn add_back(&self, e: [f64; 2], out: &mut [f64]) {
@@ -194,36 +179,16 @@ pub(super) fn solve_level(
         1.0 / (FRAME_PRIOR[0] * FRAME_PRIOR[0]),
         1.0 / (FRAME_PRIOR[1] * FRAME_PRIOR[1]),
     ];
+    let frame_of: Vec<[usize; 2]> = observations
+        .iter()
+        .map(|o| [(o.frames[0] - nc) / 3, (o.frames[1] - nc) / 3])
+        .collect();
+    let pattern = Pattern::new(nc, frame_camera.len(), &observations, &frame_of);
+
     let mut x = vec![0.0; unknowns];
     for _ in 0..IRLS_PASSES {
-        let apply = |v: &[f64], out: &mut [f64]| {
-            out.iter_mut().for_each(|o| *o = 0.0);
-            for k in 0..nc {
-                out[k] += prior * v[k];
-            }
-            for k in nc..unknowns {
-                out[k] += frame_prior[(k - nc) % 3] * v[k];
-            }
-            for &(a, b, w) in &links {
-                let d = smooth * w * (v[a] - v[b]);
-                out[a] += d;
-                out[b] -= d;
-            }
-            // Fixed chunks summed in order: the same sums whatever the threads do.
-            let parts: Vec<Vec<f64>> = observations
-                .par_chunks(1 << 16)
-                .map(|chunk| {
-                    let mut acc = vec![0.0; unknowns];
-                    for o in chunk {
-                        o.add_back(o.predict(v), &mut acc);
-                    }
-                    acc
-                })
-                .collect();
-            for part in &parts {
-                out.iter_mut().zip(part).for_each(|(o, s)| *o += s);
-            }
-        };
+        let normal = pattern.assemble(&observations, &frame_of, &links, smooth, prior, frame_prior);
+        let apply = |v: &[f64], out: &mut [f64]| normal.apply(v, out);
         let mut rhs = vec![0.0; unknowns];
         for &(a, b, w) in &links {
             // Smoothness of the whole height: the round's start is part of it.
@@ -235,34 +200,10 @@ pub(super) fn solve_level(
             o.add_back(o.shift_m, &mut rhs);
         }
         // Block-Jacobi preconditioner: a cell's diagonal, a frame's 3 x 3.
-        let mut diag = vec![prior; nc];
-        for &(a, b, w) in &links {
-            diag[a] += smooth * w;
-            diag[b] += smooth * w;
-        }
-        let mut blocks = vec![[[0.0f64; 3]; 3]; frame_camera.len()];
-        for block in blocks.iter_mut() {
-            for (u, row) in block.iter_mut().enumerate() {
-                row[u] = frame_prior[u];
-            }
-        }
-        for o in &observations {
-            let col = |u: usize| o.column(u);
-            diag[o.cell] += dot_info(&o.info, col(0), col(0)) * o.weight;
-            for side in 0..2 {
-                let block = &mut blocks[(o.frames[side] - nc) / 3];
-                let first = 1 + 3 * side;
-                for (r, row) in block.iter_mut().enumerate() {
-                    for (s, cell) in row.iter_mut().enumerate() {
-                        *cell += dot_info(&o.info, col(first + r), col(first + s)) * o.weight;
-                    }
-                }
-            }
-        }
-        let inverses: Vec<[[f64; 3]; 3]> = blocks.iter().map(invert3).collect();
+        let inverses: Vec<[[f64; 3]; 3]> = normal.frame_diag.iter().map(invert3).collect();
         let precondition = |r: &[f64], z: &mut [f64]| {
             for k in 0..nc {
-                z[k] = r[k] / diag[k];
+                z[k] = r[k] / normal.diag[k];
             }
             for (f, inv) in inverses.iter().enumerate() {
                 let base = nc + 3 * f;
@@ -309,6 +250,233 @@ pub(super) fn solve_level(
             (frame, Pose2::new(tx, ty, theta))
         })
         .collect()
+}
+
+/// Cells a product of the normal matrix takes at a time (fixed, so that its sums are
+/// the same whatever the threads do).
+const CELL_CHUNK: usize = 4096;
+
+/// Where the normal matrix of a level's solve has entries: each cell's frames (the
+/// frames of the windows on it, once each), each window's two of them, and each pair
+/// of frames that windows join. Fixed by the windows; the values change with the robust
+/// weights ([`Pattern::assemble`]).
+struct Pattern {
+    cells: usize,
+    frames: usize,
+    /// Cell `c`'s entries are `cell_start[c]..cell_start[c + 1]`.
+    cell_start: Vec<usize>,
+    entry_frame: Vec<usize>,
+    /// Each window's entries for its two frames.
+    window_entries: Vec<[usize; 2]>,
+    /// The frame pairs, `(from, to)` with `from != to`, and each window's.
+    frame_pairs: Vec<[usize; 2]>,
+    window_pair: Vec<usize>,
+}
+
+/// The normal matrix `Jᵀ W J` plus the priors and the smoothness, assembled:
+/// a cell's diagonal, its 1 × 3 blocks against its frames, the frames' 3 × 3 diagonal
+/// blocks and the 3 × 3 blocks between frames a window joins. A cell's windows mostly
+/// come from different pairs, so it has about an entry a window, but a product takes six
+/// multiply-adds an entry where it took some forty a window.
+struct Normal<'p> {
+    pattern: &'p Pattern,
+    diag: Vec<f64>,
+    links: Vec<(usize, usize, f64)>,
+    entries: Vec<[f64; 3]>,
+    frame_diag: Vec<[[f64; 3]; 3]>,
+    pair_blocks: Vec<[[f64; 3]; 3]>,
+}
+
+impl Pattern {
+    fn new(
+        cells: usize,
+        frames: usize,
+        observations: &[Observation],
+        frame_of: &[[usize; 2]],
+    ) -> Self {
+        // The windows by cell (a counting sort, in the windows' order within a cell).
+        let mut count = vec![0usize; cells + 1];
+        for o in observations {
+            count[o.cell + 1] += 1;
+        }
+        for c in 0..cells {
+            count[c + 1] += count[c];
+        }
+        let mut by_cell = vec![0usize; observations.len()];
+        let mut next = count.clone();
+        for (k, o) in observations.iter().enumerate() {
+            by_cell[next[o.cell]] = k;
+            next[o.cell] += 1;
+        }
+        let mut cell_start = Vec::with_capacity(cells + 1);
+        let mut entry_frame = Vec::new();
+        let mut window_entries = vec![[0usize; 2]; observations.len()];
+        for c in 0..cells {
+            let first = entry_frame.len();
+            cell_start.push(first);
+            for &k in &by_cell[count[c]..count[c + 1]] {
+                for side in 0..2 {
+                    let f = frame_of[k][side];
+                    let at = match entry_frame[first..].iter().position(|&e| e == f) {
+                        Some(i) => first + i,
+                        None => {
+                            entry_frame.push(f);
+                            entry_frame.len() - 1
+                        }
+                    };
+                    window_entries[k][side] = at;
+                }
+            }
+        }
+        cell_start.push(entry_frame.len());
+        let mut pair_index: HashMap<[usize; 2], usize> = HashMap::new();
+        let mut frame_pairs = Vec::new();
+        let window_pair = frame_of
+            .iter()
+            .map(|&fs| {
+                *pair_index.entry(fs).or_insert_with(|| {
+                    frame_pairs.push(fs);
+                    frame_pairs.len() - 1
+                })
+            })
+            .collect();
+        Self {
+            cells,
+            frames,
+            cell_start,
+            entry_frame,
+            window_entries,
+            frame_pairs,
+            window_pair,
+        }
+    }
+
+    /// The normal matrix at the windows' present weights.
+    fn assemble(
+        &self,
+        observations: &[Observation],
+        frame_of: &[[usize; 2]],
+        links: &[(usize, usize, f64)],
+        smooth: f64,
+        prior: f64,
+        frame_prior: [f64; 3],
+    ) -> Normal<'_> {
+        let mut diag = vec![prior; self.cells];
+        let links: Vec<(usize, usize, f64)> =
+            links.iter().map(|&(a, b, w)| (a, b, smooth * w)).collect();
+        for &(a, b, w) in &links {
+            diag[a] += w;
+            diag[b] += w;
+        }
+        let mut entries = vec![[0.0; 3]; self.entry_frame.len()];
+        let mut frame_diag = vec![[[0.0; 3]; 3]; self.frames];
+        for block in frame_diag.iter_mut() {
+            for (u, row) in block.iter_mut().enumerate() {
+                row[u] = frame_prior[u];
+            }
+        }
+        let mut pair_blocks = vec![[[0.0; 3]; 3]; self.frame_pairs.len()];
+        for (k, o) in observations.iter().enumerate() {
+            let w = o.weight;
+            let info = [o.info[0] * w, o.info[1] * w, o.info[2] * w];
+            let [ax, ay] = o.from_a;
+            let [bx, by] = o.from_b;
+            // The design's columns: the height, then each frame's translation and turn.
+            let ja = [[1.0, 0.0], [0.0, 1.0], [-ay, ax]];
+            let jb = [[-1.0, 0.0], [0.0, -1.0], [by, -bx]];
+            let ib = info_times(&info, o.baseline);
+            let ija = ja.map(|c| info_times(&info, c));
+            let ijb = jb.map(|c| info_times(&info, c));
+            let dot = |a: [f64; 2], b: [f64; 2]| a[0] * b[0] + a[1] * b[1];
+            diag[o.cell] += dot(o.baseline, ib);
+            let [ea, eb] = self.window_entries[k];
+            for u in 0..3 {
+                entries[ea][u] += dot(ja[u], ib);
+                entries[eb][u] += dot(jb[u], ib);
+            }
+            let [fa, fb] = frame_of[k];
+            let block = &mut pair_blocks[self.window_pair[k]];
+            for r in 0..3 {
+                for c in 0..3 {
+                    frame_diag[fa][r][c] += dot(ja[r], ija[c]);
+                    frame_diag[fb][r][c] += dot(jb[r], ijb[c]);
+                    block[r][c] += dot(ja[r], ijb[c]);
+                }
+            }
+        }
+        Normal {
+            pattern: self,
+            diag,
+            links,
+            entries,
+            frame_diag,
+            pair_blocks,
+        }
+    }
+}
+
+impl Normal<'_> {
+    /// `out = N v`, cells first, then three per frame.
+    fn apply(&self, v: &[f64], out: &mut [f64]) {
+        let p = self.pattern;
+        let nc = p.cells;
+        let (cells_v, frames_v) = v.split_at(nc);
+        let (cells_out, frames_out) = out.split_at_mut(nc);
+        // Each chunk of cells: its own rows, and its share of the frames' rows.
+        let shares: Vec<Vec<f64>> = cells_out
+            .par_chunks_mut(CELL_CHUNK)
+            .enumerate()
+            .map(|(chunk, rows)| {
+                let mut share = vec![0.0; 3 * p.frames];
+                for (i, row) in rows.iter_mut().enumerate() {
+                    let c = chunk * CELL_CHUNK + i;
+                    let vc = cells_v[c];
+                    let mut sum = self.diag[c] * vc;
+                    for e in p.cell_start[c]..p.cell_start[c + 1] {
+                        let f = 3 * p.entry_frame[e];
+                        let b = &self.entries[e];
+                        sum += b[0] * frames_v[f] + b[1] * frames_v[f + 1] + b[2] * frames_v[f + 2];
+                        share[f] += b[0] * vc;
+                        share[f + 1] += b[1] * vc;
+                        share[f + 2] += b[2] * vc;
+                    }
+                    *row = sum;
+                }
+                share
+            })
+            .collect();
+        for &(a, b, w) in &self.links {
+            cells_out[a] -= w * cells_v[b];
+            cells_out[b] -= w * cells_v[a];
+        }
+        frames_out.iter_mut().for_each(|o| *o = 0.0);
+        for share in &shares {
+            frames_out.iter_mut().zip(share).for_each(|(o, s)| *o += s);
+        }
+        let block_times = |m: &[[f64; 3]; 3], x: &[f64], transpose: bool| -> [f64; 3] {
+            let at = |r: usize, c: usize| if transpose { m[c][r] } else { m[r][c] };
+            [0, 1, 2].map(|r| at(r, 0) * x[0] + at(r, 1) * x[1] + at(r, 2) * x[2])
+        };
+        for (f, m) in self.frame_diag.iter().enumerate() {
+            let y = block_times(m, &frames_v[3 * f..3 * f + 3], false);
+            frames_out[3 * f..3 * f + 3]
+                .iter_mut()
+                .zip(y)
+                .for_each(|(o, y)| *o += y);
+        }
+        for (&[a, b], m) in p.frame_pairs.iter().zip(&self.pair_blocks) {
+            let ya = block_times(m, &frames_v[3 * b..3 * b + 3], false);
+            let yb = block_times(m, &frames_v[3 * a..3 * a + 3], true);
+            frames_out[3 * a..3 * a + 3]
+                .iter_mut()
+                .zip(ya)
+                .for_each(|(o, y)| *o += y);
+            frames_out[3 * b..3 * b + 3]
+                .iter_mut()
+                .zip(yb)
+                .for_each(|(o, y)| *o += y);
+        }
+    }
 }
 
 /// The rigid misalignment of a pair's pictures about the pair's centre: columns
@@ -445,4 +613,68 @@ pub(super) fn pair_edges(
             })
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use crate::rng::Rng;
+
+    /// The assembled normal matrix's product against the windows' own: `Jᵀ W J v` a
+    /// window at a time, with the priors and the smoothness.
+    #[test]
+    fn the_assembled_normal_matrix_gives_the_windows_product() {
+        let mut rng = Rng::new(3);
+        let (nc, nf) = (40, 5);
+        let mut observations = Vec::new();
+        for k in 0..300 {
+            let a = rng.below(nf);
+            let b = (a + 1 + rng.below(nf - 1)) % nf;
+            let (i00, i11) = (rng.range(0.5, 2.0), rng.range(0.5, 2.0));
+            observations.push(Observation {
+                cell: (k * 7 + rng.below(3)) % nc,
+                frames: [nc + 3 * a, nc + 3 * b],
+                baseline: [rng.range(-0.3, 0.3), rng.range(-0.1, 0.1)],
+                from_a: [rng.range(-2.0, 2.0), rng.range(-1.5, 1.5)],
+                from_b: [rng.range(-2.0, 2.0), rng.range(-1.5, 1.5)],
+                info: [i00, rng.range(-0.3, 0.3), i11],
+                shift_m: [0.0, 0.0],
+                weight: rng.range(0.2, 1.0),
+            });
+        }
+        let frame_of: Vec<[usize; 2]> = observations
+            .iter()
+            .map(|o| [(o.frames[0] - nc) / 3, (o.frames[1] - nc) / 3])
+            .collect();
+        let links: Vec<(usize, usize, f64)> = (0..nc - 1).map(|c| (c, c + 1, 0.7)).collect();
+        let (smooth, prior, frame_prior) = (4.0, 0.1, [2.0, 2.0, 5.0]);
+        let pattern = Pattern::new(nc, nf, &observations, &frame_of);
+        let normal = pattern.assemble(&observations, &frame_of, &links, smooth, prior, frame_prior);
+        let unknowns = nc + 3 * nf;
+        let v: Vec<f64> = (0..unknowns).map(|_| rng.range(-1.0, 1.0)).collect();
+        let mut assembled = vec![0.0; unknowns];
+        normal.apply(&v, &mut assembled);
+        let mut direct = vec![0.0; unknowns];
+        for k in 0..nc {
+            direct[k] += prior * v[k];
+        }
+        for k in nc..unknowns {
+            direct[k] += frame_prior[(k - nc) % 3] * v[k];
+        }
+        for &(a, b, w) in &links {
+            let d = smooth * w * (v[a] - v[b]);
+            direct[a] += d;
+            direct[b] -= d;
+        }
+        for o in &observations {
+            o.add_back(o.predict(&v), &mut direct);
+        }
+        for (k, (a, d)) in assembled.iter().zip(&direct).enumerate() {
+            assert!(
+                (a - d).abs() < 1e-9 * (1.0 + d.abs()),
+                "unknown {k}: {a} against {d}"
+            );
+        }
+    }
 }
