@@ -39,6 +39,8 @@ pub(super) const MIN_OBSERVATIONS: u32 = 2;
 
 /// One window as the solve uses it: its unknowns, design rows and information.
 struct Observation {
+    /// The pair's index among the survey's pairs (`PairWindows::pair_index`).
+    pair: usize,
     cell: usize,
     /// The first of each frame's three unknowns (`from`, `to`).
     frames: [usize; 2],
@@ -90,15 +92,25 @@ impl Observation {
 /// back's mean height against the scale of the poses.
 const FRAME_PRIOR: [f64; 2] = [0.01, 0.005];
 
+/// What [`solve_level`] found besides the heights.
+#[derive(Default)]
+pub(super) struct LevelSolution {
+    /// Each frame's correction, the world transform that carries its placed picture
+    /// onto where it belongs (`world_from_vehicle' = correction * world_from_vehicle`).
+    pub(super) corrections: HashMap<usize, Pose2>,
+    /// Each pair's misfit: its windows' mean squared residual per component in their
+    /// sigmas, robustly weighted, against the level's median pair's (see
+    /// [`pair_edges`]).
+    pub(super) misfits: HashMap<usize, f64>,
+}
+
 /// Solves one level's heights (added to `relief`) and each frame's rigid correction
-/// from the windows, by conjugate gradients on the robust normal equations; returns
-/// each frame's correction as the world transform that carries its placed picture
-/// onto where it belongs (`world_from_vehicle' = correction * world_from_vehicle`).
+/// from the windows, by conjugate gradients on the robust normal equations.
 pub(super) fn solve_level(
     relief: &mut Relief,
     pairs: &[&PairWindows],
     frames_of: &dyn Fn(usize) -> [usize; 2],
-) -> HashMap<usize, Pose2> {
+) -> LevelSolution {
     // Unknowns: observed cells, then three per frame.
     let mut cells: HashMap<u32, usize> = HashMap::new();
     let mut seen: Vec<u32> = Vec::new();
@@ -128,7 +140,7 @@ pub(super) fn solve_level(
     let unknowns = nc + 3 * frame_camera.len();
     if nc == 0 {
         relief.heights_m.fill(f32::NAN);
-        return HashMap::new();
+        return LevelSolution::default();
     }
     let z0: Vec<f64> = order
         .iter()
@@ -146,6 +158,7 @@ pub(super) fn solve_level(
         for w in &p.windows {
             let [ca, cb] = p.cameras;
             observations.push(Observation {
+                pair: p.pair_index,
                 cell: cells[&w.cell],
                 frames: [sa, sb],
                 baseline: w.baseline,
@@ -238,7 +251,30 @@ pub(super) fn solve_level(
             relief.heights_m[order[k] as usize] = (z0[k] + x[k]) as f32;
         }
     }
-    frame_slot
+    // Each pair's residuals in their sigmas, at the last weights (a pair whose windows
+    // the solve could not agree with is less sure than its information says).
+    let mut sums: HashMap<usize, (f64, f64)> = HashMap::new();
+    for o in &observations {
+        let pred = o.predict(&x);
+        let e = [o.shift_m[0] - pred[0], o.shift_m[1] - pred[1]];
+        let sum = sums.entry(o.pair).or_insert((0.0, 0.0));
+        sum.0 += o.weight * dot_info(&o.info, e, e).max(0.0);
+        sum.1 += 2.0 * o.weight;
+    }
+    let mut raw: Vec<(usize, f64)> = sums
+        .into_iter()
+        .filter(|(_, (_, n))| *n > 0.0)
+        .map(|(pair, (sq, n))| (pair, sq / n))
+        .collect();
+    raw.sort_by_key(|&(pair, _)| pair);
+    let mut levels: Vec<f64> = raw.iter().map(|&(_, m)| m).collect();
+    levels.sort_by(f64::total_cmp);
+    let median = levels.get(levels.len() / 2).copied().unwrap_or(1.0);
+    let misfits = raw
+        .into_iter()
+        .map(|(pair, m)| (pair, if median > 0.0 { m / median } else { 1.0 }))
+        .collect();
+    let corrections = frame_slot
         .iter()
         .map(|(&frame, &base)| {
             let (t, theta) = ([x[base], x[base + 1]], x[base + 2]);
@@ -249,7 +285,11 @@ pub(super) fn solve_level(
             let ty = cy + t[1] - (s * cx + c * cy);
             (frame, Pose2::new(tx, ty, theta))
         })
-        .collect()
+        .collect();
+    LevelSolution {
+        corrections,
+        misfits,
+    }
 }
 
 /// Cells a product of the normal matrix takes at a time (fixed, so that its sums are
@@ -561,11 +601,15 @@ fn conjugate_gradients(
 }
 
 /// Each pair's relative pose from the corrected poses (`from_from_to =
-/// world_from_from⁻¹ · world_from_to`), with sigmas from its windows' information.
+/// world_from_from⁻¹ · world_from_to`), with sigmas from its windows' information,
+/// inflated by its misfit where that is above its level's median pair's (`misfits`, by
+/// pair index: a pair whose windows disagree with the solve is not as sure as its
+/// windows' information says).
 pub(super) fn pair_edges(
     pairs: &[Pair],
     poses: &[Option<Pose2>],
     measured: &[PairWindows],
+    misfits: &HashMap<usize, f64>,
 ) -> Vec<Registration> {
     measured
         .iter()
@@ -598,7 +642,8 @@ pub(super) fn pair_edges(
             let var_across = v[0] * v[0] * cov[(0, 0)]
                 + 2.0 * v[0] * v[1] * cov[(0, 1)]
                 + v[1] * v[1] * cov[(1, 1)];
-            let k = PAIR_SIGMA_INFLATION;
+            let misfit = misfits.get(&m.pair_index).copied().unwrap_or(1.0);
+            let k = PAIR_SIGMA_INFLATION * misfit.max(1.0).sqrt();
             let along = (k * var_along.max(0.0).sqrt()).max(SIGMA_FLOOR_M);
             let across = (k * var_across.max(0.0).sqrt()).max(SIGMA_FLOOR_M);
             Some(Registration {
@@ -621,6 +666,81 @@ mod tests {
     use super::*;
     use crate::rng::Rng;
 
+    /// Three frames over a flat back, every cell seen by each pair; the third pair's
+    /// windows scattered twenty times their sigmas.
+    #[test]
+    fn a_pair_whose_windows_disagree_with_the_solve_gets_sigmas_to_match() {
+        let mut rng = Rng::new(5);
+        let h = 2.5;
+        let cameras = [[0.0, 0.0], [0.5, 0.0], [1.0, 0.0]];
+        let pairs = [(0, 1), (1, 2), (0, 2)];
+        let mut relief = Relief::covering(0.1, [-1.5, -1.0, 2.5, 1.0], 1 << 20).unwrap();
+        relief.heights_m.fill(0.0);
+        let sigma = 0.01;
+        let measured: Vec<PairWindows> = pairs
+            .iter()
+            .enumerate()
+            .map(|(k, &(a, b))| {
+                let (ca, cb): ([f64; 2], [f64; 2]) = (cameras[a], cameras[b]);
+                let scatter = if k == 2 { 20.0 * sigma } else { sigma };
+                let mut windows = Vec::new();
+                for j in 0..relief.height {
+                    for i in 0..relief.width {
+                        let position = relief.cell_centre(i, j);
+                        windows.push(Window {
+                            cell: (j * relief.width + i) as u32,
+                            position,
+                            shift_m: [rng.gauss(scatter), rng.gauss(scatter)],
+                            info: [1.0 / (sigma * sigma), 0.0, 1.0 / (sigma * sigma)],
+                            baseline: [(cb[0] - ca[0]) / h, (cb[1] - ca[1]) / h],
+                        });
+                    }
+                }
+                PairWindows {
+                    pair_index: k,
+                    centre: [0.5 * (ca[0] + cb[0]), 0.5 * (ca[1] + cb[1])],
+                    cameras: [ca, cb],
+                    windows,
+                }
+            })
+            .collect();
+        let mine: Vec<&PairWindows> = measured.iter().collect();
+        let frames_of = |k: usize| [pairs[k].0, pairs[k].1];
+        let solution = solve_level(&mut relief, &mine, &frames_of);
+        let misfit = |k: usize| solution.misfits[&k];
+        assert!(
+            misfit(0) < 1.5 && misfit(1) < 1.5,
+            "{}, {}",
+            misfit(0),
+            misfit(1)
+        );
+        assert!(misfit(2) > 10.0, "{}", misfit(2));
+        let pair_list: Vec<Pair> = pairs
+            .iter()
+            .map(|&(from, to)| Pair {
+                from,
+                to,
+                loop_closure: false,
+            })
+            .collect();
+        let poses: Vec<Option<Pose2>> = cameras
+            .iter()
+            .map(|c| Some(Pose2::new(c[0], c[1], 0.0)))
+            .collect();
+        let edges = pair_edges(&pair_list, &poses, &measured, &solution.misfits);
+        let plain = pair_edges(&pair_list, &poses, &measured, &HashMap::new());
+        assert_eq!(
+            edges[0].sigma_m, plain[0].sigma_m,
+            "a pair at the median keeps its sigma"
+        );
+        assert!(
+            edges[2].sigma_m > 3.0 * plain[2].sigma_m,
+            "{} against {}",
+            edges[2].sigma_m,
+            plain[2].sigma_m
+        );
+    }
+
     /// The assembled normal matrix's product against the windows' own: `Jᵀ W J v` a
     /// window at a time, with the priors and the smoothness.
     #[test]
@@ -633,6 +753,7 @@ mod tests {
             let b = (a + 1 + rng.below(nf - 1)) % nf;
             let (i00, i11) = (rng.range(0.5, 2.0), rng.range(0.5, 2.0));
             observations.push(Observation {
+                pair: 0,
                 cell: (k * 7 + rng.below(3)) % nc,
                 frames: [nc + 3 * a, nc + 3 * b],
                 baseline: [rng.range(-0.3, 0.3), rng.range(-0.1, 0.1)],
