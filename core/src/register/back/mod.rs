@@ -32,15 +32,22 @@ const FINEST_PX_M: f64 = 0.01;
 /// The most cells a level's grid may have (a 10 cm grid over 4 km²).
 const MAX_CELLS: usize = 400_000_000;
 
-/// Secant steps of each level's scale (see [`fit_scales`]).
+/// Secant steps of each region's scale (see [`fit_scales`]).
 const SCALE_STEPS: usize = 4;
 
-/// Each level's scale of its edges at which the solve keeps their lengths: the root of
-/// [`scale_misfit`] by secant steps from 1, where each misfit takes a solve.
+/// The edges' sigmas are multiplied by this in the solves that fit their scales: held
+/// that loosely, a span's length between two anchors is the anchors' (and the
+/// odometry's), not the edges' own (3 and 30 did worse on the rock surveys with a
+/// slipping wheel).
+const SCALE_SOFTENING: f64 = 10.0;
+
+/// Each region's scale of its edges (an edge is in its `from` frame's region,
+/// `region_of`) at which the solve keeps their lengths: the root of [`scale_misfit`] by
+/// secant steps from 1, where each misfit takes a solve.
 fn fit_scales(
     edges: &[Registration],
-    levels: usize,
-    level_of: &[usize],
+    regions: usize,
+    region_of: &[usize],
     resolve: &dyn Fn(&[Registration]) -> Vec<Option<Pose2>>,
 ) -> Vec<f64> {
     let misfits = |scales: &[f64]| -> Vec<Option<f64>> {
@@ -48,18 +55,18 @@ fn fit_scales(
             .iter()
             .map(|e| {
                 let mut e = *e;
-                let k = scales[level_of[e.pair.from]];
+                let k = scales[region_of[e.pair.from]];
                 e.from_from_to.x *= k;
                 e.from_from_to.y *= k;
                 e
             })
             .collect();
         let solved = resolve(&scaled);
-        (0..levels)
-            .map(|level| scale_misfit(&scaled, &solved, &|e| level_of[e.pair.from] == level))
+        (0..regions)
+            .map(|region| scale_misfit(&scaled, &solved, &|e| region_of[e.pair.from] == region))
             .collect()
     };
-    let mut previous: Vec<f64> = vec![1.0; levels];
+    let mut previous: Vec<f64> = vec![1.0; regions];
     let m_previous = misfits(&previous);
     let mut m_prev: Vec<f64> = m_previous.iter().map(|m| m.unwrap_or(0.0)).collect();
     // The first step takes the misfit as it stands.
@@ -72,16 +79,16 @@ fn fit_scales(
         let m_now: Vec<f64> = misfits(&current).iter().map(|m| m.unwrap_or(0.0)).collect();
         let mut next = current.clone();
         let mut moved = false;
-        for level in 0..levels {
+        for region in 0..regions {
             let (ds, dm) = (
-                current[level] - previous[level],
-                m_now[level] - m_prev[level],
+                current[region] - previous[region],
+                m_now[region] - m_prev[region],
             );
-            if m_now[level].abs() < 1e-7 || ds == 0.0 || dm == 0.0 {
+            if m_now[region].abs() < 1e-7 || ds == 0.0 || dm == 0.0 {
                 continue;
             }
             // Within ±2 % of the start: a scale beyond that is not the back's depth.
-            next[level] = (current[level] - m_now[level] * ds / dm).clamp(0.98, 1.02);
+            next[region] = (current[region] - m_now[region] * ds / dm).clamp(0.98, 1.02);
             moved = true;
         }
         if !moved {
@@ -94,7 +101,7 @@ fn fit_scales(
     current
 }
 
-/// The scale the solve gives a level's edges against their own: the weighted
+/// The scale the solve gives a region's edges against their own: the weighted
 /// least-squares `ε` of `solved length = (1 + ε) edge length` over the edges `mine`
 /// picks, with the poses `solved` from them; `None` without such an edge.
 fn scale_misfit(
@@ -115,6 +122,43 @@ fn scale_misfit(
         den += w * (ex * ex + ey * ey);
     }
     (den > 0.0).then(|| num / den)
+}
+
+/// Each frame's scale region: a level's frames in time order, split at its anchored
+/// frames, a region's span from one anchor to the next (the frames before a level's
+/// first anchor and after its last join their neighbouring region), and each region's
+/// level. A level with fewer than two anchored frames is one region.
+fn scale_regions(survey: &Survey, level_of: &[usize], levels: usize) -> (Vec<usize>, Vec<usize>) {
+    let anchored: std::collections::HashSet<&str> =
+        survey.anchors.iter().map(|a| a.frame_id.as_str()).collect();
+    let mut region_of = vec![0; survey.frames.len()];
+    let mut region_level = Vec::new();
+    for level in 0..levels {
+        let mut order: Vec<usize> = (0..survey.frames.len())
+            .filter(|&i| level_of[i] == level && survey.frames[i].role == Role::Reference)
+            .collect();
+        order.sort_by(|&a, &b| survey.frames[a].time_s.total_cmp(&survey.frames[b].time_s));
+        let anchors: Vec<usize> = order
+            .iter()
+            .enumerate()
+            .filter(|(_, i)| anchored.contains(survey.frames[**i].frame_id.as_str()))
+            .map(|(k, _)| k)
+            .collect();
+        let first = region_level.len();
+        let spans = anchors.len().saturating_sub(1).max(1);
+        for _ in 0..spans {
+            region_level.push(level);
+        }
+        for (k, &i) in order.iter().enumerate() {
+            // The span this frame is in: the number of anchors at or before it, less one,
+            // within 0..spans.
+            let before = anchors.iter().filter(|&&a| a <= k).count();
+            let span = before.saturating_sub(1).min(spans - 1);
+            region_of[i] = first + span;
+        }
+    }
+    // Frames of no level's reference order keep region 0: no edge starts there.
+    (region_of, region_level)
 }
 
 /// The cameras' distance to a level's nominal plane (the first reference frame's).
@@ -236,6 +280,7 @@ pub fn estimate(
             .collect();
         out.windows = measured.iter().map(|m| m.windows.len()).sum();
         let mut corrected = poses.clone();
+        let mut misfits = std::collections::HashMap::new();
         let frames_of = |k: usize| [pairs[k].from, pairs[k].to];
         for (level, slot) in reliefs.iter_mut().enumerate() {
             let Some(relief) = slot.as_mut() else {
@@ -245,28 +290,56 @@ pub fn estimate(
                 .iter()
                 .filter(|m| level_of[pairs[m.pair_index].from] == level)
                 .collect();
-            for (frame, correction) in solve_level(relief, &mine, &frames_of) {
+            let solution = solve_level(relief, &mine, &frames_of);
+            for (frame, correction) in solution.corrections {
                 if let Some(Some(pose)) = corrected.get_mut(frame) {
                     *pose = correction * *pose;
                 }
             }
+            misfits.extend(solution.misfits);
         }
         // The relative poses seen on this back place the frames for the next round.
-        out.edges = pair_edges(&pairs, &corrected, &measured);
-        // The images fix the motion over the back's depth, not its scale: the scale of
-        // the edges is the one the poses had. The anchors and odometry fix it: each
-        // level's edges are scaled until the solve keeps their lengths (secant steps on
-        // the scale), and the back's height with them.
-        let scales = fit_scales(&out.edges, levels.len(), &level_of, resolve);
+        out.edges = pair_edges(&pairs, &corrected, &measured, &misfits);
+        // The images fix the motion over the back's depth, not its scale, and a depth
+        // wrong by millimetres over tens of metres scales the motion there by a tenth
+        // of a percent: the scale of the edges is the one the poses had. The anchors
+        // and odometry fix it: each span between two anchors (a level with fewer, the
+        // level) has its edges scaled until the solve keeps their lengths (secant steps
+        // on the scale), and the back's height with its level's mean scale.
+        let (region_of, region_level) = scale_regions(survey, &level_of, levels.len());
+        // The edges held loosely, so that the anchors, not the edges, say how long each
+        // span between two of them is.
+        let softened = |edges: &[Registration]| {
+            let loose: Vec<Registration> = edges
+                .iter()
+                .map(|e| Registration {
+                    sigma_m: e.sigma_m * SCALE_SOFTENING,
+                    sigma_across_m: e.sigma_across_m * SCALE_SOFTENING,
+                    sigma_rad: e.sigma_rad * SCALE_SOFTENING,
+                    ..*e
+                })
+                .collect();
+            resolve(&loose)
+        };
+        let region_scales = fit_scales(&out.edges, region_level.len(), &region_of, &softened);
+        for e in out.edges.iter_mut() {
+            let k = region_scales[region_of[e.pair.from]];
+            e.from_from_to.x *= k;
+            e.from_from_to.y *= k;
+        }
+        // The heights take their level's mean scale over its edges.
+        let mut scales = vec![(0.0, 0.0); levels.len()];
+        for e in &out.edges {
+            let r = region_of[e.pair.from];
+            let (sum, n) = &mut scales[region_level[r]];
+            *sum += region_scales[r];
+            *n += 1.0;
+        }
+        let scales: Vec<f64> = scales
+            .iter()
+            .map(|&(sum, n)| if n > 0.0 { sum / n } else { 1.0 })
+            .collect();
         for (level, &scale) in scales.iter().enumerate() {
-            for e in out
-                .edges
-                .iter_mut()
-                .filter(|e| level_of[e.pair.from] == level)
-            {
-                e.from_from_to.x *= scale;
-                e.from_from_to.y *= scale;
-            }
             if let Some(relief) = reliefs[level].as_mut() {
                 let h = level_ceiling_distance(survey, &level_of, level);
                 for z in relief.heights_m.iter_mut().filter(|z| z.is_finite()) {
@@ -350,4 +423,58 @@ fn level_grid(
     let mut relief = Relief::covering(cell_m, bbox, MAX_CELLS)?;
     relief.heights_m.fill(0.0);
     Some(relief)
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use crate::survey::{Anchor, AnchorPose, Frame, SurveyData};
+
+    fn drive(anchored: &[usize]) -> Survey {
+        let frames: Vec<Frame> = (0..10)
+            .map(|k| {
+                Frame::odometry_only(format!("r{k}"), k as f64, Pose2::new(k as f64, 0.0, 0.0))
+            })
+            .collect();
+        let anchors = anchored
+            .iter()
+            .map(|&k| Anchor {
+                frame_id: format!("r{k}"),
+                pose: AnchorPose {
+                    x: k as f64,
+                    y: 0.0,
+                    theta: None,
+                },
+                sigma: None,
+            })
+            .collect();
+        Survey {
+            root: std::path::PathBuf::new(),
+            data: SurveyData {
+                frames,
+                anchors,
+                ..Default::default()
+            },
+            skipped: Vec::new(),
+            decoded: Default::default(),
+            warnings: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn a_level_s_scale_regions_span_from_one_anchor_to_the_next() {
+        let level_of = vec![0; 10];
+        // Anchors at 2, 5 and 8: the frames before 2 join the first span, those after 8
+        // the last.
+        let (region_of, region_level) = scale_regions(&drive(&[8, 2, 5]), &level_of, 1);
+        assert_eq!(region_of, [0, 0, 0, 0, 0, 1, 1, 1, 1, 1]);
+        assert_eq!(region_level, [0, 0]);
+        // One anchor, or none: the level is one region.
+        for anchored in [&[4][..], &[]] {
+            let (region_of, region_level) = scale_regions(&drive(anchored), &level_of, 1);
+            assert_eq!(region_of, [0; 10]);
+            assert_eq!(region_level, [0]);
+        }
+    }
 }
