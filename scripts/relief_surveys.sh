@@ -53,6 +53,7 @@ rock3-pinhole --seed 1 --ceiling-rock-m 0.03
 rock3-pinhole-slip --seed 5 --ceiling-rock-m 0.03 --slip
 rock3-fisheye --seed 1 --ceiling-rock-m 0.03 --lens fisheye
 rock10-pinhole --seed 1 --ceiling-rock-m 0.1
+rock10-pinhole-5 --seed 5 --ceiling-rock-m 0.1
 rock10-fisheye-slip --seed 5 --ceiling-rock-m 0.1 --lens fisheye --slip
 flat-pinhole --seed 1 --ceiling-relief-m 0
 LIST
