@@ -308,6 +308,33 @@ mod simd {
         None
     }
 
+    /// Where row `row` of block `b` starts in its query values and validity and its
+    /// mosaic values, validity and weights.
+    ///
+    /// # Safety
+    /// [`super::Block::fits`] must hold and `row` be one of `b.rows`: then each pointer
+    /// and the `len` elements after it lie within its slice.
+    #[cfg(target_arch = "x86_64")]
+    #[inline]
+    #[allow(clippy::type_complexity)]
+    unsafe fn row_starts(
+        b: &super::Block,
+        row: usize,
+    ) -> (*const u8, *const u8, *const u8, *const u8, *const u16) {
+        let qi = row * b.q_stride + b.q_col;
+        let mi = (b.m_row + row as i64) as usize * b.m_stride + b.m_col;
+        // SAFETY: within the slices by the caller's contract.
+        unsafe {
+            (
+                b.q.as_ptr().add(qi),
+                b.qv.as_ptr().add(qi),
+                b.m.as_ptr().add(mi),
+                b.v.as_ptr().add(mi),
+                b.wv.as_ptr().add(mi),
+            )
+        }
+    }
+
     /// Horizontal sum of eight `u32` lanes.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
@@ -340,19 +367,9 @@ mod simd {
             return (0, 0, 0);
         }
         for row in b.rows.clone() {
-            let qi = row * b.q_stride + b.q_col;
-            let mi = (b.m_row + row as i64) as usize * b.m_stride + b.m_col;
-            // SAFETY: `qi + len` and `mi + len` are within the slices (`Block::fits`);
-            // the loop reads at most len elements from each.
-            let (q, qv, m, mv, wv) = unsafe {
-                (
-                    b.q.as_ptr().add(qi),
-                    b.qv.as_ptr().add(qi),
-                    b.m.as_ptr().add(mi),
-                    b.v.as_ptr().add(mi),
-                    b.wv.as_ptr().add(mi),
-                )
-            };
+            // SAFETY: the block fits (checked above); the loop reads at most len
+            // elements from each row start.
+            let (q, qv, m, mv, wv) = unsafe { row_starts(b, row) };
             let mut i = 0;
             while i < n {
                 // SAFETY: i + 16 <= n <= len elements from each row start (see above).
@@ -437,19 +454,9 @@ mod simd {
         // below 2^31.
         let mut steps = 0;
         for row in b.rows.clone() {
-            let qi = row * b.q_stride + b.q_col;
-            let mi = (b.m_row + row as i64) as usize * b.m_stride + b.m_col;
-            // SAFETY: `qi + len` and `mi + len` are within the slices (`Block::fits`);
-            // the loop reads at most n <= len elements from each.
-            let (q, qv, m, mv, wv) = unsafe {
-                (
-                    b.q.as_ptr().add(qi),
-                    b.qv.as_ptr().add(qi),
-                    b.m.as_ptr().add(mi),
-                    b.v.as_ptr().add(mi),
-                    b.wv.as_ptr().add(mi),
-                )
-            };
+            // SAFETY: the block fits (checked above); the loop reads at most n <= len
+            // elements from each row start.
+            let (q, qv, m, mv, wv) = unsafe { row_starts(b, row) };
             let mut i = 0;
             while i < n {
                 // 32 columns, or the last 16 (the lanes above them masked off).

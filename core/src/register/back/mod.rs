@@ -149,12 +149,13 @@ fn scale_regions(survey: &Survey, level_of: &[usize], levels: usize) -> (Vec<usi
         for _ in 0..spans {
             region_level.push(level);
         }
+        // The span a frame is in: the anchors at or before it, less one, within 0..spans.
+        let mut before = 0;
         for (k, &i) in order.iter().enumerate() {
-            // The span this frame is in: the number of anchors at or before it, less one,
-            // within 0..spans.
-            let before = anchors.iter().filter(|&&a| a <= k).count();
-            let span = before.saturating_sub(1).min(spans - 1);
-            region_of[i] = first + span;
+            if anchors.get(before) == Some(&k) {
+                before += 1;
+            }
+            region_of[i] = first + before.saturating_sub(1).min(spans - 1);
         }
     }
     // Frames of no level's reference order keep region 0: no edge starts there.
@@ -245,6 +246,7 @@ pub fn estimate(
         .map(|level| level_grid(survey, &poses, &level_of, level, cell_m))
         .collect();
     let mut reliefs: Vec<Option<Relief>> = grids.clone();
+    let (region_of, region_level) = scale_regions(survey, &level_of, levels.len());
     for &(round, cells) in &ROUNDS {
         if cancel.load(Ordering::Relaxed) {
             return out;
@@ -306,7 +308,6 @@ pub fn estimate(
         // and odometry fix it: each span between two anchors (a level with fewer, the
         // level) has its edges scaled until the solve keeps their lengths (secant steps
         // on the scale), and the back's height with its level's mean scale.
-        let (region_of, region_level) = scale_regions(survey, &level_of, levels.len());
         // The edges held loosely, so that the anchors, not the edges, say how long each
         // span between two of them is.
         let softened = |edges: &[Registration]| {

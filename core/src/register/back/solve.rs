@@ -52,6 +52,8 @@ struct Observation {
     info: [f64; 3],
     shift_m: [f64; 2],
     weight: f64,
+    /// The squared residual in its sigmas at the last solve (`eᵀ info e`).
+    misfit: f64,
 }
 
 impl Observation {
@@ -167,6 +169,7 @@ pub(super) fn solve_level(
                 info: w.info,
                 shift_m: w.shift_m,
                 weight: 1.0,
+                misfit: 0.0,
             });
         }
     }
@@ -237,7 +240,8 @@ pub(super) fn solve_level(
         for o in observations.iter_mut() {
             let pred = o.predict(&x);
             let e = [o.shift_m[0] - pred[0], o.shift_m[1] - pred[1]];
-            let m = (dot_info(&o.info, e, e).max(0.0) / 2.0).sqrt();
+            o.misfit = dot_info(&o.info, e, e).max(0.0);
+            let m = (o.misfit / 2.0).sqrt();
             o.weight = if m <= HUBER_K { 1.0 } else { HUBER_K / m };
         }
         for (a, b, w) in links.iter_mut() {
@@ -255,21 +259,18 @@ pub(super) fn solve_level(
     // the solve could not agree with is less sure than its information says).
     let mut sums: HashMap<usize, (f64, f64)> = HashMap::new();
     for o in &observations {
-        let pred = o.predict(&x);
-        let e = [o.shift_m[0] - pred[0], o.shift_m[1] - pred[1]];
         let sum = sums.entry(o.pair).or_insert((0.0, 0.0));
-        sum.0 += o.weight * dot_info(&o.info, e, e).max(0.0);
+        sum.0 += o.weight * o.misfit;
         sum.1 += 2.0 * o.weight;
     }
-    let mut raw: Vec<(usize, f64)> = sums
+    let raw: Vec<(usize, f64)> = sums
         .into_iter()
         .filter(|(_, (_, n))| *n > 0.0)
         .map(|(pair, (sq, n))| (pair, sq / n))
         .collect();
-    raw.sort_by_key(|&(pair, _)| pair);
-    let mut levels: Vec<f64> = raw.iter().map(|&(_, m)| m).collect();
-    levels.sort_by(f64::total_cmp);
-    let median = levels.get(levels.len() / 2).copied().unwrap_or(1.0);
+    let mut sorted: Vec<f64> = raw.iter().map(|&(_, m)| m).collect();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted.get(sorted.len() / 2).copied().unwrap_or(1.0);
     let misfits = raw
         .into_iter()
         .map(|(pair, m)| (pair, if median > 0.0 { m / median } else { 1.0 }))
@@ -762,6 +763,7 @@ mod tests {
                 info: [i00, rng.range(-0.3, 0.3), i11],
                 shift_m: [0.0, 0.0],
                 weight: rng.range(0.2, 1.0),
+                misfit: 0.0,
             });
         }
         let frame_of: Vec<[usize; 2]> = observations
