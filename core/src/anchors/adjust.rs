@@ -4,7 +4,7 @@
 
 use super::{AdjustmentNoise, Alignment, CAUCHY_SCALE, EdgeKind, EdgeReview};
 use crate::geometry::{Pose2, angle_diff, wrap_angle};
-use nalgebra::{DMatrix, DVector, Matrix2, Vector2};
+use nalgebra::{DMatrix, DVector};
 use nalgebra_sparse::{CooMatrix, CscMatrix, factorization::CscCholesky};
 
 /// A relative-pose edge between two states: `b` seen from `a` is `z`.
@@ -16,6 +16,8 @@ pub(super) struct Edge {
     /// Standard deviations of the residual's x, y (metres) and heading (radians).
     pub(super) sigma: [f64; 3],
     pub(super) review: Option<EdgeReview>,
+    /// Where this edge's translation takes its scale (see [`ScaleKnots`]).
+    pub(super) scale: Option<ScaleAt>,
 }
 
 impl Edge {
@@ -83,6 +85,50 @@ impl OdometryCalibration {
     }
 }
 
+/// Knots of a scale along the survey's path that registration edges' translations take,
+/// `1 + s` at each knot and linear between two, with each knot's `s` estimated with the
+/// poses (prior standard deviation `prior_sigma`): where the edges' lengths rest on a
+/// depth known only to a fraction of a percent, the anchors and the odometry say how
+/// long each stretch is and the edges its shape.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ScaleKnots {
+    /// The knots in runs along each path, in order.
+    pub runs: Vec<std::ops::Range<usize>>,
+    /// Each knot's `s` has this prior standard deviation about 0.
+    pub prior_sigma: f64,
+    /// And the step of `s` from one knot of a run to the next this one.
+    pub step_sigma: f64,
+}
+
+impl ScaleKnots {
+    pub const NONE: ScaleKnots = ScaleKnots {
+        runs: Vec::new(),
+        prior_sigma: 1.0,
+        step_sigma: 1.0,
+    };
+
+    /// How many knots there are.
+    pub fn knots(&self) -> usize {
+        self.runs.iter().map(|r| r.end).max().unwrap_or(0)
+    }
+}
+
+/// Where an edge takes its scale: `t` of the way from knot `lower` to knot `upper`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ScaleAt {
+    pub lower: usize,
+    pub upper: usize,
+    pub t: f64,
+}
+
+impl ScaleAt {
+    /// The scale here, from the knots' factors `1 + s` (1 past their end).
+    pub fn factor(&self, factors: &[f64]) -> f64 {
+        let at = |k: usize| factors.get(k).copied().unwrap_or(1.0);
+        (1.0 - self.t) * at(self.lower) + self.t * at(self.upper)
+    }
+}
+
 /// The Cauchy loss' weight of a residual of `r` standard deviations.
 pub(super) fn cauchy_weight(r: f64) -> f64 {
     1.0 / (1.0 + (r / CAUCHY_SCALE).powi(2))
@@ -97,17 +143,30 @@ pub(super) fn adjust(
     priors: &[(usize, [f64; 2], Option<f64>)],
     prior_sigmas: &[Option<[f64; 2]>],
     noise: &AdjustmentNoise,
+    scale_knots: &ScaleKnots,
     poses: &mut [Pose2],
-) -> Result<(Alignment, Option<OdometryCalibration>), String> {
+) -> Result<Adjusted, String> {
     let n = poses.len();
+    let groups = scale_knots.knots();
     if n == 0 {
-        return Ok((Alignment::Odometry, None));
+        return Ok(Adjusted {
+            alignment: Alignment::Odometry,
+            calibration: None,
+            scales: vec![1.0; groups],
+        });
     }
-    // The calibration's two unknowns follow the poses' 3 n.
+    // The calibration's two unknowns follow the poses' 3 n, and the edge groups' scales
+    // follow those.
     let calibrate = noise.odometry_calibration;
     // A drift prior of zero holds the drift at zero: its column is left out.
     let drift_free = calibrate.is_some_and(|[_, drift]| drift > 0.0);
-    let unknowns = 3 * n + if calibrate.is_some() { 2 } else { 0 };
+    let dense = if calibrate.is_some() || groups > 0 {
+        2 + groups
+    } else {
+        0
+    };
+    let unknowns = 3 * n + dense;
+    let mut scale_errors = vec![0.0; groups];
     let mut calibration = OdometryCalibration {
         heading_drift_estimated: drift_free,
         ..OdometryCalibration::default()
@@ -126,8 +185,8 @@ pub(super) fn adjust(
         // every odometry edge, so their rows (`border`, `corner`) are kept dense and
         // eliminated through the Schur complement instead of filling the factor.
         let mut coo = CooMatrix::new(3 * n, 3 * n);
-        let mut border = DMatrix::<f64>::zeros(if calibrate.is_some() { 3 * n } else { 0 }, 2);
-        let mut corner = Matrix2::<f64>::zeros();
+        let mut border = DMatrix::<f64>::zeros(if dense > 0 { 3 * n } else { 0 }, dense);
+        let mut corner = DMatrix::<f64>::zeros(dense, dense);
         let mut g = DVector::<f64>::zeros(unknowns);
         let mut columns: Vec<(usize, [f64; 3])> = Vec::with_capacity(8);
         for edge in edges {
@@ -138,8 +197,12 @@ pub(super) fn adjust(
             let (s, c) = a.theta.sin_cos();
             let (dx, dy) = (b.x - a.x, b.y - a.y);
             let calibrated = calibrate.is_some() && edge.kind == EdgeKind::Odometry;
+            let scaled = edge.scale.filter(|a| a.lower < groups && a.upper < groups);
             let z = if calibrated {
                 calibration.correct(&edge.z)
+            } else if let Some(at) = scaled {
+                let k = 1.0 + (1.0 - at.t) * scale_errors[at.lower] + at.t * scale_errors[at.upper];
+                Pose2::new(edge.z.x * k, edge.z.y * k, edge.z.theta)
             } else {
                 edge.z
             };
@@ -165,6 +228,15 @@ pub(super) fn adjust(
                 columns.push((3 * n, [-edge.z.x, -edge.z.y, 0.0]));
                 if drift_free {
                     columns.push((3 * n + 1, [0.0, 0.0, -edge.z.x.hypot(edge.z.y)]));
+                }
+            }
+            if let Some(at) = scaled {
+                // One knot twice (an edge at a knot) adds up to its one column.
+                for (knot, weight) in [(at.lower, 1.0 - at.t), (at.upper, at.t)] {
+                    columns.push((
+                        3 * n + 2 + knot,
+                        [-weight * edge.z.x, -weight * edge.z.y, 0.0],
+                    ));
                 }
             }
             for &(i, ci) in &columns {
@@ -197,6 +269,27 @@ pub(super) fn adjust(
             } else {
                 // Nothing touches the held drift: a unit diagonal leaves its step zero.
                 corner[(1, 1)] += 1.0;
+            }
+        } else if dense > 0 {
+            // No calibration: nothing touches its two unknowns, their steps are zero.
+            corner[(0, 0)] += 1.0;
+            corner[(1, 1)] += 1.0;
+        }
+        let wg = 1.0 / scale_knots.prior_sigma.powi(2);
+        for (group, s) in scale_errors.iter().enumerate() {
+            g[3 * n + 2 + group] += wg * s;
+            corner[(2 + group, 2 + group)] += wg;
+        }
+        let wd = 1.0 / scale_knots.step_sigma.powi(2);
+        for run in &scale_knots.runs {
+            for k in run.start..run.end.saturating_sub(1) {
+                let r = scale_errors[k + 1] - scale_errors[k];
+                g[3 * n + 2 + k] -= wd * r;
+                g[3 * n + 3 + k] += wd * r;
+                corner[(2 + k, 2 + k)] += wd;
+                corner[(3 + k, 3 + k)] += wd;
+                corner[(2 + k, 3 + k)] -= wd;
+                corner[(3 + k, 2 + k)] -= wd;
             }
         }
         // Anchor priors.
@@ -238,22 +331,30 @@ pub(super) fn adjust(
         let chol = CscCholesky::factor(&h)
             .map_err(|e| format!("the anchor adjustment is singular ({e:?})"))?;
         let minus_g_poses = -g.rows(0, 3 * n);
+        let mut largest_dense: f64 = 0.0;
         let mut step = chol.solve(&minus_g_poses);
         let mut calibration_step = [0.0; 2];
-        if calibrate.is_some() {
+        if dense > 0 {
             // [A B; Bᵀ C] [δp; δc] = -[g_p; g_c]: δp = y - X δc with y = A⁻¹(-g_p),
             // X = A⁻¹ B, and (C - Bᵀ X) δc = -g_c - Bᵀ y.
             let x = chol.solve(&border);
             let schur = corner - border.transpose() * &x;
-            let rhs = Vector2::new(-g[3 * n], -g[3 * n + 1]) - border.transpose() * &step;
+            let rhs = -g.rows(3 * n, dense) - border.transpose() * &step;
+            // Small inverses are in closed form (the calibration's 2 × 2 alone).
             let delta = schur
                 .try_inverse()
-                .ok_or("the odometry calibration is singular")?
+                .ok_or("the odometry calibration or the edges' scales are singular")?
                 * rhs;
-            step -= &x * delta;
+            step -= &x * &delta;
             calibration_step = [delta[0], delta[1]];
+            for (group, s) in scale_errors.iter_mut().enumerate() {
+                *s += delta[2 + group];
+            }
+            for d in delta.iter().skip(2) {
+                largest_dense = largest_dense.max(d.abs());
+            }
         }
-        let mut largest: f64 = 0.0;
+        let mut largest: f64 = largest_dense;
         for (i, pose) in poses.iter_mut().enumerate() {
             pose.x += step[3 * i];
             pose.y += step[3 * i + 1];
@@ -287,11 +388,20 @@ pub(super) fn adjust(
             / priors.len() as f64)
             .sqrt()
     };
-    Ok((
-        Alignment::LeastSquares {
+    Ok(Adjusted {
+        alignment: Alignment::LeastSquares {
             iterations,
             rms_anchor_residual_m: rms,
         },
-        calibrate.map(|_| calibration),
-    ))
+        calibration: calibrate.map(|_| calibration),
+        scales: scale_errors.iter().map(|s| 1.0 + s).collect(),
+    })
+}
+
+/// What [`adjust`] found besides the poses.
+pub(super) struct Adjusted {
+    pub(super) alignment: Alignment,
+    pub(super) calibration: Option<OdometryCalibration>,
+    /// Each of the [`ScaleKnots`]' factor `1 + s`.
+    pub(super) scales: Vec<f64>,
 }

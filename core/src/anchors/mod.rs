@@ -12,8 +12,8 @@ use crate::survey::{Anchor, Frame, Role, SkippedFrame};
 mod adjust;
 mod outliers;
 
-pub use adjust::OdometryCalibration;
 use adjust::{Edge, adjust, cauchy_weight};
+pub use adjust::{OdometryCalibration, ScaleAt, ScaleKnots};
 pub use outliers::{
     ANCHOR_TOLERANCE_M, ANCHOR_TOLERANCE_PER_M, ODOMETRY_JUMP_MEDIAN_FACTOR, ODOMETRY_JUMP_MIN_M,
     VEHICLE_MAX_SPEED_M_S,
@@ -300,6 +300,32 @@ pub fn solve_reference_poses_reviewed(
     registrations: &[Registration],
     reviews: &EdgeReviews,
 ) -> ReferencePoses {
+    solve_reference_poses_scaled(
+        frames,
+        anchors,
+        noise,
+        registrations,
+        reviews,
+        &[],
+        &ScaleKnots::NONE,
+    )
+    .0
+}
+
+/// [`solve_reference_poses_reviewed`], with each registration's translation scaled
+/// where `scale_of` (per registration; `None`: unscaled) puts it between the `knots`,
+/// whose factors are estimated with the poses and returned beside them (1 where the
+/// solve did not run).
+pub fn solve_reference_poses_scaled(
+    frames: &[Frame],
+    anchors: &[Anchor],
+    noise: &AdjustmentNoise,
+    registrations: &[Registration],
+    reviews: &EdgeReviews,
+    scale_of: &[Option<ScaleAt>],
+    knots: &ScaleKnots,
+) -> (ReferencePoses, Vec<f64>) {
+    let mut scales = vec![1.0; knots.knots()];
     let mut result = ReferencePoses {
         world_from_vehicle: vec![None; frames.len()],
         alignment: Alignment::Odometry,
@@ -469,6 +495,7 @@ pub fn solve_reference_poses_reviewed(
                 z,
                 sigma: [st, st, sr],
                 review: None,
+                scale: None,
             }
         })
         .collect();
@@ -478,7 +505,7 @@ pub fn solve_reference_poses_reviewed(
             state_of.insert(i, s);
         }
     }
-    for r in registrations {
+    for (k, r) in registrations.iter().enumerate() {
         if let (Some(&a), Some(&b)) = (state_of.get(&r.pair.from), state_of.get(&r.pair.to))
             && a != b
         {
@@ -494,6 +521,7 @@ pub fn solve_reference_poses_reviewed(
                 z: r.from_from_to,
                 sigma: registration_sigma(r),
                 review: None,
+                scale: scale_of.get(k).copied().flatten(),
             });
         }
     }
@@ -512,9 +540,23 @@ pub fn solve_reference_poses_reviewed(
             &priors,
             &prior_sigmas,
             &calibrating(noise, &odom, &priors),
+            knots,
             &mut poses,
         ) {
-            Ok((alignment, calibration)) => {
+            Ok(adjust::Adjusted {
+                alignment,
+                calibration,
+                scales: fitted,
+            }) => {
+                scales = fitted;
+                // The registrations' residuals are reported against their scaled
+                // lengths.
+                for e in edges.iter_mut() {
+                    if let Some(at) = e.scale {
+                        let k = at.factor(&scales);
+                        e.z = Pose2::new(e.z.x * k, e.z.y * k, e.z.theta);
+                    }
+                }
                 // The odometry edges' residuals are reported against the calibrated
                 // odometry the poses were solved with.
                 if let Some(k) = calibration {
@@ -565,7 +607,7 @@ pub fn solve_reference_poses_reviewed(
             result.world_from_vehicle[i] = Some(pose.normalized());
         }
     }
-    result
+    (result, scales)
 }
 
 /// The rigid transform `world_from_odom` that best puts the anchored states on their

@@ -487,3 +487,84 @@ fn close_anchors_estimate_the_scale_and_hold_the_drift() {
         "{with} m against {without} m"
     );
 }
+
+#[test]
+fn registrations_scaled_along_the_path_are_given_their_length_by_anchors_and_odometry() {
+    // 40 m, registrations of the true motion 1 % short at the start and 0.6 % long at
+    // the end, linearly between (a depth wrong by that much), anchors at the ends and
+    // the middle: unscaled, the chain bends between its anchors; with three knots, 20 m
+    // apart, the solve finds the scale along the path and the poses are the truth's.
+    let (truth, frames) = drifting(81);
+    let anchors: Vec<Anchor> = [0, 40, 80]
+        .iter()
+        .map(|&i| anchor(&frames, &truth, i, i == 0))
+        .collect();
+    // The scale at a place on the path, in frames (half a metre each).
+    let scale_of = |frames: f64| 0.99 + 0.016 * frames / 80.0;
+    let edges: Vec<Registration> = registrations(&truth, None)
+        .into_iter()
+        .map(|r| {
+            let z = truth[r.pair.from].between(&truth[r.pair.to]);
+            let k = scale_of((r.pair.from + r.pair.to) as f64 / 2.0);
+            Registration {
+                from_from_to: Pose2::new(z.x * k, z.y * k, z.theta),
+                ..r
+            }
+        })
+        .collect();
+    let noise = AdjustmentNoise::default();
+    let plain = solve_reference_poses_with(&frames, &anchors, &noise, &edges);
+    let at: Vec<Option<ScaleAt>> = edges
+        .iter()
+        .map(|e| {
+            let middle = (e.pair.from + e.pair.to) as f64 / 2.0 / 40.0;
+            let lower = (middle.floor() as usize).min(1);
+            Some(ScaleAt {
+                lower,
+                upper: lower + 1,
+                t: middle - lower as f64,
+            })
+        })
+        .collect();
+    let knots = ScaleKnots {
+        runs: std::iter::once(0..3).collect(),
+        prior_sigma: 0.01,
+        step_sigma: 1.0,
+    };
+    let (scaled, factors) = solve_reference_poses_scaled(
+        &frames,
+        &anchors,
+        &noise,
+        &edges,
+        &EdgeReviews::new(),
+        &at,
+        &knots,
+    );
+    let (before, after) = (
+        rms_error(&plain.world_from_vehicle, &truth),
+        rms_error(&scaled.world_from_vehicle, &truth),
+    );
+    println!("poses {before} m RMS unscaled, {after} m scaled; factors {factors:?}");
+    assert_eq!(factors.len(), 3);
+    for (knot, factor) in factors.iter().enumerate() {
+        let undone = factor * scale_of(40.0 * knot as f64);
+        assert!((undone - 1.0).abs() < 3e-4, "knot {knot}: {factors:?}");
+    }
+    // What is left is the registrations' own noise (0.5 mm a step).
+    assert!(
+        after < before / 10.0 && after < 2e-3,
+        "{after} m against {before} m"
+    );
+    // Without knots, the same solve as before, to the bit.
+    let (none, no_factors) = solve_reference_poses_scaled(
+        &frames,
+        &anchors,
+        &noise,
+        &edges,
+        &EdgeReviews::new(),
+        &[],
+        &ScaleKnots::NONE,
+    );
+    assert!(no_factors.is_empty());
+    assert_eq!(none.world_from_vehicle, plain.world_from_vehicle);
+}

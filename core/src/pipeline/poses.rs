@@ -100,30 +100,45 @@ pub fn solve_poses(
     if params.relief.estimate && !registration.edges.is_empty() {
         // The back's relief, with the registered pairs' relative poses seen on it in
         // place of the plane's registrations.
-        let registered: Vec<crate::register::Pair> =
-            registration.edges.iter().map(|e| e.pair).collect();
-        let merged = |on_back: &[crate::register::Registration]| {
+        // The plane's registrations with those on the back in their place, and each
+        // one's scale group (those on the back have theirs).
+        let merged = |on_back: &[crate::register::Registration],
+                      at: &[Option<crate::anchors::ScaleAt>]| {
             let mut edges = registration.edges.clone();
-            for e in edges.iter_mut() {
-                if let Some(b) = on_back.iter().find(|b| b.pair == e.pair) {
-                    *e = *b;
+            let mut scale_of = vec![None; edges.len()];
+            for (e, group) in edges.iter_mut().zip(scale_of.iter_mut()) {
+                if let Some(k) = on_back.iter().position(|b| b.pair == e.pair) {
+                    *e = on_back[k];
+                    *group = at.get(k).copied().flatten();
                 }
             }
-            edges
+            (edges, scale_of)
         };
-        let resolve = |on_back: &[crate::register::Registration]| {
-            solve_with(&anchors, &merged(on_back)).world_from_vehicle
+        let resolve = |on_back: &[crate::register::Registration],
+                       at: &[Option<crate::anchors::ScaleAt>],
+                       knots: &crate::anchors::ScaleKnots| {
+            let (edges, scale_of) = merged(on_back, at);
+            let (solved, factors) = crate::anchors::solve_reference_poses_scaled(
+                &survey.frames,
+                &anchors,
+                &noise,
+                &edges,
+                reviews,
+                &scale_of,
+                knots,
+            );
+            (solved.world_from_vehicle, factors)
         };
         let estimate = crate::register::back::estimate(
             survey,
             &poses.world_from_vehicle,
-            &registered,
+            &registration.edges,
             params,
             &resolve,
             cancel,
         );
         if estimate.levels.iter().any(Option::is_some) {
-            poses = solve_with(&anchors, &merged(&estimate.edges));
+            poses = solve_with(&anchors, &merged(&estimate.edges, &[]).0);
         }
         let heights: Vec<f64> = estimate
             .levels

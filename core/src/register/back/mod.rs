@@ -13,6 +13,7 @@ mod solve;
 mod windows;
 
 use super::{Pair, Registration};
+use crate::anchors::{ScaleAt, ScaleKnots};
 use crate::geometry::Pose2;
 use crate::relief::Relief;
 use crate::survey::{Role, Survey};
@@ -32,134 +33,96 @@ const FINEST_PX_M: f64 = 0.01;
 /// The most cells a level's grid may have (a 10 cm grid over 4 km²).
 const MAX_CELLS: usize = 400_000_000;
 
-/// Secant steps of each region's scale (see [`fit_scales`]).
-const SCALE_STEPS: usize = 4;
+/// The prior standard deviation of a scale knot's factor on the edges (see
+/// [`ScaleLine`]).
+const SCALE_PRIOR_SIGMA: f64 = 0.01;
 
-/// The edges' sigmas are multiplied by this in the solves that fit their scales: held
-/// that loosely, a span's length between two anchors is the anchors' (and the
-/// odometry's), not the edges' own (3 and 30 did worse on the rock surveys with a
-/// slipping wheel).
-const SCALE_SOFTENING: f64 = 10.0;
+/// The most distance along a level's path between two scale knots, metres.
+const SCALE_KNOT_SPACING_M: f64 = 10.0;
 
-/// Each region's scale of its edges (an edge is in its `from` frame's region,
-/// `region_of`) at which the solve keeps their lengths: the root of [`scale_misfit`] by
-/// secant steps from 1, where each misfit takes a solve.
-fn fit_scales(
-    edges: &[Registration],
-    regions: usize,
-    region_of: &[usize],
-    resolve: &dyn Fn(&[Registration]) -> Vec<Option<Pose2>>,
-) -> Vec<f64> {
-    let misfits = |scales: &[f64]| -> Vec<Option<f64>> {
-        let scaled: Vec<Registration> = edges
-            .iter()
-            .map(|e| {
-                let mut e = *e;
-                let k = scales[region_of[e.pair.from]];
-                e.from_from_to.x *= k;
-                e.from_from_to.y *= k;
-                e
-            })
-            .collect();
-        let solved = resolve(&scaled);
-        (0..regions)
-            .map(|region| scale_misfit(&scaled, &solved, &|e| region_of[e.pair.from] == region))
-            .collect()
-    };
-    let mut previous: Vec<f64> = vec![1.0; regions];
-    let m_previous = misfits(&previous);
-    let mut m_prev: Vec<f64> = m_previous.iter().map(|m| m.unwrap_or(0.0)).collect();
-    // The first step takes the misfit as it stands.
-    let mut current: Vec<f64> = previous
-        .iter()
-        .zip(&m_prev)
-        .map(|(s, m)| s * (1.0 + m))
-        .collect();
-    for _ in 0..SCALE_STEPS {
-        let m_now: Vec<f64> = misfits(&current).iter().map(|m| m.unwrap_or(0.0)).collect();
-        let mut next = current.clone();
-        let mut moved = false;
-        for region in 0..regions {
-            let (ds, dm) = (
-                current[region] - previous[region],
-                m_now[region] - m_prev[region],
-            );
-            if m_now[region].abs() < 1e-7 || ds == 0.0 || dm == 0.0 {
+/// The prior standard deviation of the step of the edges' scale from one knot to the
+/// next on the back: the heights are right to a few millimetres over a few metres, so
+/// the scale changes little along the path, and the odometry does not bend it by its own
+/// noise (under 3 cm of relief, a free step made the maps 0.8 → 1.4–1.7 mm RMS, and 0.3
+/// % per knot 1.0 mm; under 10 cm, 0.05 % left drift ends cut off their anchors). The
+/// registrations on the plane, whose scale is the back's depth, not the heights', take
+/// their knots free of each other (held at 1 % a step, the seed 5 surveys' maps under 10
+/// cm were 4.6–5.1 mm RMS where free they are 2.1–2.2 mm).
+const SCALE_STEP_SIGMA: f64 = 0.002;
+
+/// The scale the edges on the back take along each level's path: knots at equal
+/// distances no more than [`SCALE_KNOT_SPACING_M`] apart along the reference frames in
+/// time order, from the first to the last, and the scale linear between two.
+struct ScaleLine {
+    /// Each frame's place on the knots (fractional knot index), where it is on a level.
+    place: Vec<Option<f64>>,
+    /// Each level's first and last knot.
+    levels: Vec<Option<(usize, usize)>>,
+    knots: usize,
+}
+
+impl ScaleLine {
+    fn new(
+        survey: &Survey,
+        world_from_vehicle: &[Option<Pose2>],
+        level_of: &[usize],
+        levels: usize,
+        spacing_m: f64,
+    ) -> ScaleLine {
+        let mut line = ScaleLine {
+            place: vec![None; survey.frames.len()],
+            levels: vec![None; levels],
+            knots: 0,
+        };
+        for level in 0..levels {
+            let mut order: Vec<(usize, Pose2)> = (0..survey.frames.len())
+                .filter(|&i| level_of[i] == level && survey.frames[i].role == Role::Reference)
+                .filter_map(|i| Some((i, world_from_vehicle.get(i).copied().flatten()?)))
+                .collect();
+            if order.is_empty() {
                 continue;
             }
-            // Within ±2 % of the start: a scale beyond that is not the back's depth.
-            next[region] = (current[region] - m_now[region] * ds / dm).clamp(0.98, 1.02);
-            moved = true;
-        }
-        if !moved {
-            break;
-        }
-        previous = current;
-        m_prev = m_now;
-        current = next;
-    }
-    current
-}
-
-/// The scale the solve gives a region's edges against their own: the weighted
-/// least-squares `ε` of `solved length = (1 + ε) edge length` over the edges `mine`
-/// picks, with the poses `solved` from them; `None` without such an edge.
-fn scale_misfit(
-    edges: &[Registration],
-    solved: &[Option<Pose2>],
-    mine: &dyn Fn(&Registration) -> bool,
-) -> Option<f64> {
-    let (mut num, mut den) = (0.0, 0.0);
-    for e in edges.iter().filter(|e| mine(e)) {
-        let (Some(Some(a)), Some(Some(b))) = (solved.get(e.pair.from), solved.get(e.pair.to))
-        else {
-            continue;
-        };
-        let d = a.inverse() * *b;
-        let w = 1.0 / (e.sigma_m * e.sigma_m);
-        let (ex, ey) = (e.from_from_to.x, e.from_from_to.y);
-        num += w * (d.x * ex + d.y * ey - (ex * ex + ey * ey));
-        den += w * (ex * ex + ey * ey);
-    }
-    (den > 0.0).then(|| num / den)
-}
-
-/// Each frame's scale region: a level's frames in time order, split at its anchored
-/// frames, a region's span from one anchor to the next (the frames before a level's
-/// first anchor and after its last join their neighbouring region), and each region's
-/// level. A level with fewer than two anchored frames is one region.
-fn scale_regions(survey: &Survey, level_of: &[usize], levels: usize) -> (Vec<usize>, Vec<usize>) {
-    let anchored: std::collections::HashSet<&str> =
-        survey.anchors.iter().map(|a| a.frame_id.as_str()).collect();
-    let mut region_of = vec![0; survey.frames.len()];
-    let mut region_level = Vec::new();
-    for level in 0..levels {
-        let mut order: Vec<usize> = (0..survey.frames.len())
-            .filter(|&i| level_of[i] == level && survey.frames[i].role == Role::Reference)
-            .collect();
-        order.sort_by(|&a, &b| survey.frames[a].time_s.total_cmp(&survey.frames[b].time_s));
-        let anchors: Vec<usize> = order
-            .iter()
-            .enumerate()
-            .filter(|(_, i)| anchored.contains(survey.frames[**i].frame_id.as_str()))
-            .map(|(k, _)| k)
-            .collect();
-        let first = region_level.len();
-        let spans = anchors.len().saturating_sub(1).max(1);
-        for _ in 0..spans {
-            region_level.push(level);
-        }
-        // The span a frame is in: the anchors at or before it, less one, within 0..spans.
-        let mut before = 0;
-        for (k, &i) in order.iter().enumerate() {
-            if anchors.get(before) == Some(&k) {
-                before += 1;
+            order.sort_by(|a, b| {
+                survey.frames[a.0]
+                    .time_s
+                    .total_cmp(&survey.frames[b.0].time_s)
+            });
+            let mut along = Vec::with_capacity(order.len());
+            let mut travelled = 0.0;
+            for (k, (_, p)) in order.iter().enumerate() {
+                if k > 0 {
+                    let q = order[k - 1].1;
+                    travelled += (p.x - q.x).hypot(p.y - q.y);
+                }
+                along.push(travelled);
             }
-            region_of[i] = first + before.saturating_sub(1).min(spans - 1);
+            let intervals = ((travelled / spacing_m).ceil() as usize).max(1);
+            let first = line.knots;
+            for ((i, _), d) in order.iter().zip(&along) {
+                line.place[*i] = Some(first as f64 + d / travelled.max(1e-9) * intervals as f64);
+            }
+            line.levels[level] = Some((first, first + intervals));
+            line.knots += intervals + 1;
         }
+        line
     }
-    // Frames of no level's reference order keep region 0: no edge starts there.
-    (region_of, region_level)
+
+    /// Where the edge from frame `from` to `to` (one level's) takes its scale: at the
+    /// middle of their places.
+    fn at(&self, from: usize, to: usize, level: usize) -> Option<ScaleAt> {
+        let (first, last) = self.levels.get(level).copied().flatten()?;
+        let (a, b) = (
+            self.place.get(from).copied().flatten()?,
+            self.place.get(to).copied().flatten()?,
+        );
+        let middle = (0.5 * (a + b)).clamp(first as f64, last as f64);
+        let lower = (middle.floor() as usize).min(last - 1).max(first);
+        Some(ScaleAt {
+            lower,
+            upper: lower + 1,
+            t: middle - lower as f64,
+        })
+    }
 }
 
 /// The cameras' distance to a level's nominal plane (the first reference frame's).
@@ -172,6 +135,12 @@ fn level_ceiling_distance(survey: &Survey, level_of: &[usize], level: usize) -> 
         .and_then(|(f, _)| survey.manifest.cameras.get(f.camera))
         .map_or(0.0, |c| c.ceiling_distance_m)
 }
+
+/// The pose solve with the given edges on the back in place of the plane's
+/// registrations, each edge's translation scaled by its group's factor (estimated with
+/// the poses): the poses and the factors.
+pub type Resolve<'a> =
+    dyn Fn(&[Registration], &[Option<ScaleAt>], &ScaleKnots) -> (Vec<Option<Pose2>>, Vec<f64>) + 'a;
 
 /// What [`estimate`] found.
 #[derive(Clone, Debug, Default)]
@@ -209,9 +178,9 @@ pub const PLANE_WITHIN_M: f64 = 0.006;
 pub fn estimate(
     survey: &Survey,
     world_from_vehicle: &[Option<Pose2>],
-    pairs: &[Pair],
+    registrations: &[Registration],
     params: &crate::params::Params,
-    resolve: &dyn Fn(&[Registration]) -> Vec<Option<Pose2>>,
+    resolve: &Resolve<'_>,
     cancel: &AtomicBool,
 ) -> ReliefEstimate {
     let start = std::time::Instant::now();
@@ -229,11 +198,15 @@ pub fn estimate(
                 && !survey.is_excluded(&f.frame_id)
         }) && world_from_vehicle.get(i).copied().flatten().is_some()
     };
-    let pairs: Vec<Pair> = pairs
+    let on_level: Vec<Registration> = registrations
         .iter()
         .copied()
-        .filter(|p| usable(p.from) && usable(p.to) && level_of[p.from] == level_of[p.to])
+        .filter(|r| {
+            let p = r.pair;
+            usable(p.from) && usable(p.to) && level_of[p.from] == level_of[p.to]
+        })
         .collect();
+    let pairs: Vec<Pair> = on_level.iter().map(|r| r.pair).collect();
     let mut out = ReliefEstimate {
         levels: vec![None; levels.len()],
         ..Default::default()
@@ -246,7 +219,36 @@ pub fn estimate(
         .map(|level| level_grid(survey, &poses, &level_of, level, cell_m))
         .collect();
     let mut reliefs: Vec<Option<Relief>> = grids.clone();
-    let (region_of, region_level) = scale_regions(survey, &level_of, levels.len());
+    let line = ScaleLine::new(
+        survey,
+        world_from_vehicle,
+        &level_of,
+        levels.len(),
+        SCALE_KNOT_SPACING_M,
+    );
+    let knots = ScaleKnots {
+        runs: line
+            .levels
+            .iter()
+            .flatten()
+            .map(|&(first, last)| first..last + 1)
+            .collect(),
+        prior_sigma: SCALE_PRIOR_SIGMA,
+        step_sigma: SCALE_STEP_SIGMA,
+    };
+    let scale_at = |edges: &[Registration]| -> Vec<Option<ScaleAt>> {
+        edges
+            .iter()
+            .map(|e| line.at(e.pair.from, e.pair.to, level_of[e.pair.from]))
+            .collect()
+    };
+    // The plane's registrations are as short or long as the back's depth is far: the
+    // first round starts from them with their scale along the path fitted.
+    let free = ScaleKnots {
+        step_sigma: 1.0,
+        ..knots.clone()
+    };
+    poses = resolve(&on_level, &scale_at(&on_level), &free).0;
     for &(round, cells) in &ROUNDS {
         if cancel.load(Ordering::Relaxed) {
             return out;
@@ -304,36 +306,19 @@ pub fn estimate(
         out.edges = pair_edges(&pairs, &corrected, &measured, &misfits);
         // The images fix the motion over the back's depth, not its scale, and a depth
         // wrong by millimetres over tens of metres scales the motion there by a tenth
-        // of a percent: the scale of the edges is the one the poses had. The anchors
-        // and odometry fix it: each span between two anchors (a level with fewer, the
-        // level) has its edges scaled until the solve keeps their lengths (secant steps
-        // on the scale), and the back's height with its level's mean scale.
-        // The edges held loosely, so that the anchors, not the edges, say how long each
-        // span between two of them is.
-        let softened = |edges: &[Registration]| {
-            let loose: Vec<Registration> = edges
-                .iter()
-                .map(|e| Registration {
-                    sigma_m: e.sigma_m * SCALE_SOFTENING,
-                    sigma_across_m: e.sigma_across_m * SCALE_SOFTENING,
-                    sigma_rad: e.sigma_rad * SCALE_SOFTENING,
-                    ..*e
-                })
-                .collect();
-            resolve(&loose)
-        };
-        let region_scales = fit_scales(&out.edges, region_level.len(), &region_of, &softened);
-        for e in out.edges.iter_mut() {
-            let k = region_scales[region_of[e.pair.from]];
-            e.from_from_to.x *= k;
-            e.from_from_to.y *= k;
-        }
+        // of a percent: each scale region's edges take a factor the solve estimates
+        // with the poses, so that the anchors and the odometry say each region's length
+        // and the edges its shape.
+        let at = scale_at(&out.edges);
+        let (solved, factors) = resolve(&out.edges, &at, &knots);
         // The heights take their level's mean scale over its edges.
         let mut scales = vec![(0.0, 0.0); levels.len()];
-        for e in &out.edges {
-            let r = region_of[e.pair.from];
-            let (sum, n) = &mut scales[region_level[r]];
-            *sum += region_scales[r];
+        for (e, at) in out.edges.iter_mut().zip(&at) {
+            let k = at.map_or(1.0, |at| at.factor(&factors));
+            e.from_from_to.x *= k;
+            e.from_from_to.y *= k;
+            let (sum, n) = &mut scales[level_of[e.pair.from]];
+            *sum += k;
             *n += 1.0;
         }
         let scales: Vec<f64> = scales
@@ -348,7 +333,7 @@ pub fn estimate(
                 }
             }
         }
-        poses = resolve(&out.edges);
+        poses = solved;
     }
     for (level, slot) in reliefs.iter_mut().enumerate() {
         let deviation = slot.as_ref().map_or(0.0, robust_deviation_m);
@@ -464,18 +449,28 @@ mod tests {
     }
 
     #[test]
-    fn a_level_s_scale_regions_span_from_one_anchor_to_the_next() {
-        let level_of = vec![0; 10];
-        // Anchors at 2, 5 and 8: the frames before 2 join the first span, those after 8
-        // the last.
-        let (region_of, region_level) = scale_regions(&drive(&[8, 2, 5]), &level_of, 1);
-        assert_eq!(region_of, [0, 0, 0, 0, 0, 1, 1, 1, 1, 1]);
-        assert_eq!(region_level, [0, 0]);
-        // One anchor, or none: the level is one region.
-        for anchored in [&[4][..], &[]] {
-            let (region_of, region_level) = scale_regions(&drive(anchored), &level_of, 1);
-            assert_eq!(region_of, [0; 10]);
-            assert_eq!(region_level, [0]);
-        }
+    fn the_scale_s_knots_run_along_each_level_s_path_no_further_apart_than_their_spacing() {
+        // Ten frames a metre apart on one level (9 m), knots at most 4 m apart: three
+        // intervals of 3 m, four knots; the frames of a second level start their own.
+        let survey = drive(&[]);
+        let poses: Vec<Option<Pose2>> = survey.frames.iter().map(|f| f.odom).collect();
+        let mut level_of = vec![0; 10];
+        let line = ScaleLine::new(&survey, &poses, &level_of, 1, 4.0);
+        assert_eq!((line.knots, line.levels.clone()), (4, vec![Some((0, 3))]));
+        let at = line.at(0, 1, 0).unwrap();
+        assert_eq!((at.lower, at.upper), (0, 1));
+        assert!((at.t - 0.5 / 3.0).abs() < 1e-12, "{at:?}");
+        // The last edge is in the last interval; a frame on no path has no scale.
+        let last = line.at(8, 9, 0).unwrap();
+        assert_eq!((last.lower, last.upper), (2, 3));
+        assert!((last.t - 5.0 / 6.0).abs() < 1e-12, "{last:?}");
+        assert_eq!(line.at(0, 11, 0), None);
+        // Two levels: 0–4 (4 m, one interval) and 5–9 (4 m).
+        level_of[5..].fill(1);
+        let line = ScaleLine::new(&survey, &poses, &level_of, 2, 4.0);
+        assert_eq!(line.levels, vec![Some((0, 1)), Some((2, 3))]);
+        let second = line.at(5, 6, 1).unwrap();
+        assert_eq!((second.lower, second.upper), (2, 3));
+        assert!((second.t - 0.125).abs() < 1e-12, "{second:?}");
     }
 }
