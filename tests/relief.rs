@@ -56,6 +56,12 @@ fn relief_error(survey: &Survey, relief: &[Option<Relief>]) -> (f64, usize) {
             (rest / n).sqrt() * 1e3
         );
     }
+    if std::env::var_os("TIMTAM_RELIEF_SURVEY").is_some() {
+        println!(
+            "a grid of these cells through the truth's own heights: {:.2} mm RMS between its nodes",
+            grid_floor(survey, relief) * 1e3
+        );
+    }
     if std::env::var_os("TIMTAM_RELIEF_DEBUG").is_some() {
         println!(
             "estimated mean {:.2} mm, truth's {:.2} mm",
@@ -64,6 +70,38 @@ fn relief_error(survey: &Survey, relief: &[Option<Relief>]) -> (f64, usize) {
         );
     }
     ((sq / n).sqrt(), pairs.len())
+}
+
+/// What a relief grid cannot hold: the simulated back's heights at the grid's nodes,
+/// interpolated bilinearly as a relief is read, against the back at points between
+/// them (RMS over four points a cell estimated, metres). Sharp over-break steps and bumps
+/// a few decimetres across put this floor under any estimate on the grid.
+fn grid_floor(survey: &Survey, relief: &[Option<Relief>]) -> f64 {
+    let truth = read_truth(&survey.root).expect("simulation.json");
+    let (mut sum, mut n) = (0.0, 0.0_f64);
+    for (level, relief) in survey.levels().iter().zip(relief) {
+        let Some(relief) = relief else { continue };
+        let ceiling = level_ceiling(&truth.config, level.as_deref().unwrap_or(""), None);
+        let c = relief.cell_m;
+        for j in 0..relief.height {
+            for i in 0..relief.width {
+                if !relief.heights_m[j * relief.width + i].is_finite() {
+                    continue;
+                }
+                let [x0, y0] = relief.cell_centre(i, j);
+                for (fx, fy) in [(0.25, 0.25), (0.75, 0.25), (0.25, 0.75), (0.5, 0.5)] {
+                    let node = |a: f64, b: f64| ceiling.relief(x0 + a * c, y0 + b * c);
+                    let between = (1.0 - fx) * (1.0 - fy) * node(0.0, 0.0)
+                        + fx * (1.0 - fy) * node(1.0, 0.0)
+                        + (1.0 - fx) * fy * node(0.0, 1.0)
+                        + fx * fy * node(1.0, 1.0);
+                    sum += (between - ceiling.relief(x0 + fx * c, y0 + fy * c)).powi(2);
+                    n += 1.0;
+                }
+            }
+        }
+    }
+    (sum / n.max(1.0)).sqrt()
 }
 
 /// Prints the figures of a survey given by `TIMTAM_RELIEF_SURVEY` (for measuring by

@@ -12,8 +12,9 @@ use crate::survey::{Anchor, Frame, Role, SkippedFrame};
 mod adjust;
 mod outliers;
 
+pub use crate::register::{ScaleAt, ScaleKnots};
+pub use adjust::OdometryCalibration;
 use adjust::{Edge, adjust, cauchy_weight};
-pub use adjust::{OdometryCalibration, ScaleAt, ScaleKnots};
 pub use outliers::{
     ANCHOR_TOLERANCE_M, ANCHOR_TOLERANCE_PER_M, ODOMETRY_JUMP_MEDIAN_FACTOR, ODOMETRY_JUMP_MIN_M,
     VEHICLE_MAX_SPEED_M_S,

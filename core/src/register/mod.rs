@@ -57,6 +57,50 @@ pub struct Registration {
     pub depth_step: Option<DepthStep>,
 }
 
+/// Knots of a scale along the survey's path that registration edges' translations take,
+/// `1 + s` at each knot and linear between two, with each knot's `s` estimated with the
+/// poses (prior standard deviation `prior_sigma`): where the edges' lengths rest on a
+/// depth known only to a fraction of a percent, the anchors and the odometry say how
+/// long each stretch is and the edges its shape.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ScaleKnots {
+    /// The knots in runs along each path, in order.
+    pub runs: Vec<std::ops::Range<usize>>,
+    /// Each knot's `s` has this prior standard deviation about 0.
+    pub prior_sigma: f64,
+    /// And the step of `s` from one knot of a run to the next this one.
+    pub step_sigma: f64,
+}
+
+impl ScaleKnots {
+    pub const NONE: ScaleKnots = ScaleKnots {
+        runs: Vec::new(),
+        prior_sigma: 1.0,
+        step_sigma: 1.0,
+    };
+
+    /// How many knots there are.
+    pub fn knots(&self) -> usize {
+        self.runs.iter().map(|r| r.end).max().unwrap_or(0)
+    }
+}
+
+/// Where an edge takes its scale: `t` of the way from knot `lower` to knot `upper`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ScaleAt {
+    pub lower: usize,
+    pub upper: usize,
+    pub t: f64,
+}
+
+impl ScaleAt {
+    /// The scale here, from the knots' factors `1 + s` (1 past their end).
+    pub fn factor(&self, factors: &[f64]) -> f64 {
+        let at = |k: usize| factors.get(k).copied().unwrap_or(1.0);
+        (1.0 - self.t) * at(self.lower) + self.t * at(self.upper)
+    }
+}
+
 /// The change of the ceiling's depth between two registered frames' footprints: where
 /// the back is not the plane the mosaic assumes, the apparent motion on the plane is
 /// the camera's scaled by `h / Z`, and the misfit's stretch along it is `-(Z_to -

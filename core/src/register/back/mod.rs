@@ -12,8 +12,7 @@
 mod solve;
 mod windows;
 
-use super::{Pair, Registration};
-use crate::anchors::{ScaleAt, ScaleKnots};
+use super::{Pair, Registration, ScaleAt, ScaleKnots};
 use crate::geometry::Pose2;
 use crate::relief::Relief;
 use crate::survey::{Role, Survey};
