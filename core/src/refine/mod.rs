@@ -567,6 +567,139 @@ impl Default for SearchOptions {
     }
 }
 
+/// What a search of the window found: the coarse level's surface, the runner-up's
+/// score, the best fit with its features and confidence, and whether it looked twice.
+struct Searched {
+    surface: ScoreSurface,
+    alt_score: f64,
+    outcome: (search::Candidate, search::SubPixel, FitFeatures, f64),
+    second_look: bool,
+}
+
+impl Searched {
+    /// The fit's `world_from_vehicle` on the plane.
+    fn on_plane(&self, coarse: Pose2, r: f64) -> Pose2 {
+        let fit = &self.outcome.1;
+        Pose2::new(
+            coarse.x + fit.dx * r,
+            coarse.y - fit.dy * r,
+            wrap_angle(coarse.theta + fit.heading_offset_rad + fit.heading_fraction_rad),
+        )
+    }
+}
+
+/// The whole window scored on the coarsest level and its best candidates followed
+/// down the pyramid (see [`refine`]); the surface alone where no candidate overlaps the
+/// mosaic enough.
+fn search_window(
+    level: &RefineLevel,
+    window: &search::Window,
+    mut patches: QueryPatches<'_>,
+    params: &RefineParams,
+    factors: &[usize],
+    options: SearchOptions,
+) -> Result<Searched, Box<ScoreSurface>> {
+    // The whole window on the coarsest level: the score surface and the confidence.
+    let (mut surface, cells) = search::score_window(level, window, &mut patches, params);
+    let Some(ratio) = search::ratio_confidence(&cells, params.exclusion_m, window.r0) else {
+        return Err(Box::new(surface));
+    };
+    surface.best = Some(ratio.best);
+    surface.runner_up = ratio.runner_up;
+
+    // The best distinct candidates go down the pyramid. Where the surface is ambiguous
+    // the coarse level cannot tell the basins apart, so four times as many are
+    // followed, all of them to full resolution: the best fit then is the true minimum
+    // of the window, as an exhaustive search would find it.
+    // With the calibrated confidence the first look is ambiguous where the ratio is
+    // below its own default threshold; where the fit is still unsure after it, a second
+    // look follows four times as many candidates, all to full resolution, and the
+    // confidence is taken again from what it found.
+    let ratio_threshold = match params.confidence {
+        ConfidenceKind::Ratio => params.threshold,
+        ConfidenceKind::Calibrated => RATIO_AMBIGUOUS,
+    };
+    let mut scores = search::Scores::new(level, &mut patches, params);
+    let mut look = |ambiguous: bool| {
+        let keep = options.keep.max(1) * if ambiguous { 4 } else { 1 };
+        let seeds = search::distinct_seeds(&cells, window, keep);
+        let descent = search::descend_pyramid(
+            &mut scores,
+            window,
+            factors,
+            seeds,
+            ambiguous,
+            params.exclusion_m,
+        )?;
+        let fit = search::sub_pixel(&mut scores, window, descent.best);
+        let features = FitFeatures::of(
+            &cells,
+            ratio.confidence,
+            ratio.alt_score,
+            (descent.best.0, descent.rival.map(|c| c.0)),
+            fit.overlap,
+            fit.curvature,
+            window.nx * window.ny * window.offsets.len(),
+        );
+        let confidence = match params.confidence {
+            ConfidenceKind::Ratio => features.ratio,
+            ConfidenceKind::Calibrated => features.calibrated_by(&level.model),
+        };
+        Some((descent.best, fit, features, confidence))
+    };
+    let first_ambiguous = ratio.confidence < ratio_threshold;
+    let Some(mut outcome) = look(first_ambiguous) else {
+        return Err(Box::new(surface));
+    };
+    let mut second_look = false;
+    if outcome.3 < params.threshold && !first_ambiguous {
+        if let Some(again) = look(true) {
+            outcome = again;
+        }
+        second_look = true;
+    }
+    Ok(Searched {
+        surface,
+        alt_score: ratio.alt_score,
+        outcome,
+        second_look: second_look || first_ambiguous,
+    })
+}
+
+/// The heights of `relief` over the query's footprint at `coarse`, taken from where
+/// they are under the camera at `found`: patches made at the coarse pose and moved by
+/// the search onto the found one meet the back's heights there.
+fn shifted_relief(
+    relief: &crate::relief::Relief,
+    coarse: Pose2,
+    found: Pose2,
+    camera: &Camera,
+    params: &RefineParams,
+) -> crate::relief::Relief {
+    // The footprint's reach from the camera, with the window's own reach beside it.
+    let reach = 0.5 * params.query_width_m.hypot(params.query_height_m) + 1.0;
+    let centre = (coarse * camera.vehicle_from_camera).transform([0.0, 0.0]);
+    let bbox = [
+        centre[0] - reach,
+        centre[1] - reach,
+        centre[0] + reach,
+        centre[1] + reach,
+    ];
+    let Some(mut local) = crate::relief::Relief::covering(relief.cell_m, bbox, 1 << 20) else {
+        return relief.clone();
+    };
+    // A point of the patch at the coarse pose is, on the found one, `found_from_coarse`
+    // of it in the world.
+    let world_found_from_coarse = found * coarse.inverse();
+    for j in 0..local.height {
+        for i in 0..local.width {
+            let at = world_found_from_coarse.transform(local.cell_centre(i, j));
+            local.heights_m[j * local.width + i] = relief.height_at(at) as f32;
+        }
+    }
+    local
+}
+
 /// Refines `coarse` (`world_from_vehicle`) for a query frame from `camera` against
 /// one level of the map.
 ///
@@ -604,7 +737,7 @@ pub fn refine(
     }
     let factors: &[usize] = if options.exhaustive { &[1] } else { &FACTORS };
     let window = search::Window::new(coarse, camera, params, r, factors[0]);
-    let mut patches = QueryPatches::new(
+    let patches = QueryPatches::new(
         image,
         camera,
         coarse,
@@ -614,67 +747,45 @@ pub fn refine(
         params.gamma_q,
         [params.query_width_m, params.query_height_m],
     );
-    let none = |surface, reason| Refinement::not_refined(coarse, surface, reason);
-
-    // The whole window on the coarsest level: the score surface and the confidence.
-    let (mut surface, cells) = search::score_window(level, &window, &mut patches, params);
-    let Some(ratio) = search::ratio_confidence(&cells, params.exclusion_m, window.r0) else {
-        return none(surface, "no candidate overlaps the mosaic enough");
-    };
-    surface.best = Some(ratio.best);
-    surface.runner_up = ratio.runner_up;
-
-    // The best distinct candidates go down the pyramid. Where the surface is ambiguous
-    // the coarse level cannot tell the basins apart, so four times as many are
-    // followed, all of them to full resolution: the best fit then is the true minimum
-    // of the window, as an exhaustive search would find it.
-    // With the calibrated confidence the first look is ambiguous where the ratio is
-    // below its own default threshold; where the fit is still unsure after it, a second
-    // look follows four times as many candidates, all to full resolution, and the
-    // confidence is taken again from what it found.
-    let ratio_threshold = match params.confidence {
-        ConfidenceKind::Ratio => params.threshold,
-        ConfidenceKind::Calibrated => RATIO_AMBIGUOUS,
-    };
-    let mut scores = search::Scores::new(level, &mut patches, params);
-    let mut look = |ambiguous: bool| {
-        let keep = options.keep.max(1) * if ambiguous { 4 } else { 1 };
-        let seeds = search::distinct_seeds(&cells, &window, keep);
-        let descent = search::descend_pyramid(
-            &mut scores,
-            &window,
-            factors,
-            seeds,
-            ambiguous,
-            params.exclusion_m,
-        )?;
-        let fit = search::sub_pixel(&mut scores, &window, descent.best);
-        let features = FitFeatures::of(
-            &cells,
-            ratio.confidence,
-            ratio.alt_score,
-            (descent.best.0, descent.rival.map(|c| c.0)),
-            fit.overlap,
-            fit.curvature,
-            window.nx * window.ny * window.offsets.len(),
-        );
-        let confidence = match params.confidence {
-            ConfidenceKind::Ratio => features.ratio,
-            ConfidenceKind::Calibrated => features.calibrated_by(&level.model),
-        };
-        Some((descent.best, fit, features, confidence))
-    };
-    let first_ambiguous = ratio.confidence < ratio_threshold;
-    let Some(mut outcome) = look(first_ambiguous) else {
-        return none(surface, "no candidate overlaps the mosaic enough");
-    };
-    let mut second_look = false;
-    if outcome.3 < params.threshold && !first_ambiguous {
-        if let Some(again) = look(true) {
-            outcome = again;
+    let mut searched = match search_window(level, &window, patches, params, factors, options) {
+        Ok(searched) => searched,
+        Err(surface) => {
+            return Refinement::not_refined(
+                coarse,
+                *surface,
+                "no candidate overlaps the mosaic enough",
+            );
         }
-        second_look = true;
+    };
+    // On a map with the back's relief, the query on the plane is displaced by its own
+    // parallax, `(p - c) z / h`, centimetres at its edges under a rough back: the
+    // window is searched again with the query projected onto the back, its heights taken
+    // where the first search put the camera, and the fit and its confidence are that
+    // search's.
+    if let Some(relief) = level.relief.as_deref() {
+        let found = searched.on_plane(coarse, r);
+        let shifted = shifted_relief(relief, coarse, found, camera, params);
+        let patches = QueryPatches::new(
+            image,
+            camera,
+            coarse,
+            &window.offsets,
+            r,
+            mosaic.l_patch,
+            params.gamma_q,
+            [params.query_width_m, params.query_height_m],
+        )
+        .on_back(shifted, camera.ceiling_distance_m);
+        if let Ok(again) = search_window(level, &window, patches, params, factors, options) {
+            searched = again;
+        }
     }
+    let Searched {
+        surface,
+        alt_score,
+        outcome,
+        second_look,
+    } = searched;
     let (best, fit, features, confidence) = outcome;
     let on_plane = Pose2::new(
         coarse.x + fit.dx * r,
@@ -700,12 +811,12 @@ pub fn refine(
         final_pose: if applied { refined } else { coarse },
         applied,
         score: best.0,
-        alt_score: ratio.alt_score,
+        alt_score,
         confidence,
         overlap: fit.overlap,
         curvature: fit.curvature,
         features,
-        second_look: second_look || first_ambiguous,
+        second_look,
         surface,
         reason: (!applied).then(|| {
             format!(

@@ -12,7 +12,9 @@ use crate::camera::Camera;
 use crate::geometry::{Pose2, wrap_angle};
 use crate::grid::box_rect;
 use crate::imageio::GrayImage;
-use crate::preprocess::{PreparedFrame, ProjectionTable, prepare_frame};
+use crate::preprocess::{
+    Back, PreparedFrame, ProjectionTable, prepare_frame, prepare_frame_on_back,
+};
 
 /// The patches of one query, by heading index and pyramid factor.
 pub(super) struct QueryPatches<'a> {
@@ -30,6 +32,9 @@ pub(super) struct QueryPatches<'a> {
     /// The exact patch at the coarse heading, downsampled per factor.
     base: Option<Vec<(usize, Sampler)>>,
     made: HashMap<(usize, usize), Rc<Patch>>,
+    /// The back the exact patches are projected onto (heights over the nominal plane,
+    /// the camera's distance to it), where the search looks again on the back.
+    back: Option<(crate::relief::Relief, f64)>,
 }
 
 impl<'a> QueryPatches<'a> {
@@ -58,7 +63,15 @@ impl<'a> QueryPatches<'a> {
             crop,
             base: None,
             made: HashMap::new(),
+            back: None,
         }
+    }
+
+    /// These patches projected onto `relief` (placed where the patches are, in world
+    /// coordinates at the coarse pose) `ceiling_distance_m` above the camera.
+    pub fn on_back(mut self, relief: crate::relief::Relief, ceiling_distance_m: f64) -> Self {
+        self.back = Some((relief, ceiling_distance_m));
+        self
     }
 
     /// `world_from_camera` at heading index `k`.
@@ -74,15 +87,31 @@ impl<'a> QueryPatches<'a> {
             return p.clone();
         }
         let frame = if f <= 1 {
-            prepare_frame(
-                self.image,
-                &self.exact,
-                &self.world_from_camera(k),
-                self.resolution_m,
-                self.l_patch,
-                self.gamma,
-                None,
-            )
+            match &self.back {
+                Some((relief, ceiling_distance_m)) => prepare_frame_on_back(
+                    self.image,
+                    &self.exact,
+                    &self.world_from_camera(k),
+                    self.resolution_m,
+                    self.l_patch,
+                    self.gamma,
+                    None,
+                    Some(Back {
+                        relief,
+                        ceiling_distance_m: *ceiling_distance_m,
+                    }),
+                    None,
+                ),
+                None => prepare_frame(
+                    self.image,
+                    &self.exact,
+                    &self.world_from_camera(k),
+                    self.resolution_m,
+                    self.l_patch,
+                    self.gamma,
+                    None,
+                ),
+            }
         } else {
             self.rotated(k, f)
         };
