@@ -301,15 +301,31 @@ fn a_rock_back_s_relief_is_estimated_straightens_the_map_and_is_written_with_it(
             .collect();
         errors.sort_by(f64::total_cmp);
         assert!(errors.len() >= 8, "{}", errors.len());
-        errors[errors.len() / 2]
+        // The log-odds of the fits within 2 cm of the truth, on the whole.
+        let close: Vec<f64> = results
+            .iter()
+            .filter(|r| r.refined.distance(&r.gt.unwrap_or(r.coarse)) < 0.02)
+            .map(|r| (r.confidence / (1.0 - r.confidence).max(1e-12)).ln())
+            .collect();
+        let log_odds = close.iter().sum::<f64>() / close.len().max(1) as f64;
+        (errors[errors.len() / 2], log_odds, close.len())
     };
-    let (back, plane) = (median(&on_back), median(&on_plane));
+    let ((back, back_odds, back_close), (plane, plane_odds, plane_close)) =
+        (median(&on_back), median(&on_plane));
     println!(
-        "queries' median: {:.1} mm on the back, {:.1} mm on the plane",
+        "queries' median: {:.1} mm on the back, {:.1} mm on the plane; close fits' mean \
+         log-odds {back_odds:.2} ({back_close}) on the back, {plane_odds:.2} ({plane_close}) on \
+         the plane",
         back * 1e3,
         plane * 1e3
     );
     assert!(back < 0.8 * plane && back < 0.005, "{back} against {plane}");
+    // The search itself looks again on the back, where the query's own parallax no
+    // longer blurs its fit: the gate is surer of the close fits there.
+    assert!(
+        back_odds > plane_odds + 2.0,
+        "{back_odds} against {plane_odds}"
+    );
 }
 
 #[test]
