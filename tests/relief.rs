@@ -283,45 +283,53 @@ fn a_rock_back_s_relief_is_estimated_straightens_the_map_and_is_written_with_it(
     assert_eq!(vertices, estimated);
     // The mosaic's vertices sit between the cells' centres, so its spread is smaller.
     assert!(relief_spread >= on_back_spread, "{relief_spread}");
-    let median = |rmap: &timtam_core::refine::RefineMap| {
+    let refined = |rmap: &timtam_core::refine::RefineMap, params: &Params| {
         let noise = timtam_core::evaluate::CoarseNoise::default();
-        let (results, _) = timtam_core::pipeline::refine_queries(
+        timtam_core::pipeline::refine_queries(
             &survey,
             rmap,
-            &with_relief(),
+            params,
             &timtam_core::pipeline::CoarseSource::Survey(&noise, Default::default()),
             &|_, _| {},
             &AtomicBool::new(false),
         )
-        .unwrap();
-        let mut errors: Vec<f64> = results
+        .unwrap()
+        .0
+    };
+    let median = |rmap: &timtam_core::refine::RefineMap| {
+        let mut errors: Vec<f64> = refined(rmap, &with_relief())
             .iter()
             .filter(|r| r.applied)
             .filter_map(|r| Some(r.final_pose.distance(&r.gt?)))
             .collect();
         errors.sort_by(f64::total_cmp);
         assert!(errors.len() >= 8, "{}", errors.len());
-        // The log-odds of the fits within 2 cm of the truth, on the whole.
-        let close: Vec<f64> = results
-            .iter()
-            .filter(|r| r.refined.distance(&r.gt.unwrap_or(r.coarse)) < 0.02)
-            .map(|r| (r.confidence / (1.0 - r.confidence).max(1e-12)).ln())
-            .collect();
-        let log_odds = close.iter().sum::<f64>() / close.len().max(1) as f64;
-        (errors[errors.len() / 2], log_odds, close.len())
+        errors[errors.len() / 2]
     };
-    let ((back, back_odds, back_close), (plane, plane_odds, plane_close)) =
-        (median(&on_back), median(&on_plane));
+    let (back, plane) = (median(&on_back), median(&on_plane));
     println!(
-        "queries' median: {:.1} mm on the back, {:.1} mm on the plane; close fits' mean \
-         log-odds {back_odds:.2} ({back_close}) on the back, {plane_odds:.2} ({plane_close}) on \
-         the plane",
+        "queries' median: {:.1} mm on the back, {:.1} mm on the plane",
         back * 1e3,
         plane * 1e3
     );
     assert!(back < 0.8 * plane && back < 0.005, "{back} against {plane}");
-    // The search itself looks again on the back, where the query's own parallax no
-    // longer blurs its fit: the gate is surer of the close fits there.
+    // Where the gate is unsure of a fit on the plane, the window is searched again on
+    // the back, where the query's own parallax no longer blunts it. With a threshold
+    // no fit reaches, every query is searched again: the close fits' mean log-odds
+    // rise on the back.
+    let mut unsure = with_relief();
+    unsure.refine.threshold = 1.0 - 1e-12;
+    let log_odds = |rmap: &timtam_core::refine::RefineMap| {
+        let close: Vec<f64> = refined(rmap, &unsure)
+            .iter()
+            .filter(|r| r.gt.is_some_and(|gt| r.refined.distance(&gt) < 0.02))
+            .map(|r| (r.confidence / (1.0 - r.confidence).max(1e-12)).ln())
+            .collect();
+        assert!(close.len() >= 8, "{}", close.len());
+        close.iter().sum::<f64>() / close.len() as f64
+    };
+    let (back_odds, plane_odds) = (log_odds(&on_back), log_odds(&on_plane));
+    println!("close fits' mean log-odds: {back_odds:.2} on the back, {plane_odds:.2} on the plane");
     assert!(
         back_odds > plane_odds + 2.0,
         "{back_odds} against {plane_odds}"

@@ -758,11 +758,13 @@ pub fn refine(
         }
     };
     // On a map with the back's relief, the query on the plane is displaced by its own
-    // parallax, `(p - c) z / h`, centimetres at its edges under a rough back: the
-    // window is searched again with the query projected onto the back, its heights taken
-    // where the first search put the camera, and the fit and its confidence are that
-    // search's.
-    if let Some(relief) = level.relief.as_deref() {
+    // parallax, `(p - c) z / h`, centimetres at its edges under a rough back, which
+    // blunts the fit: where the gate is unsure of it, the window is searched again with
+    // the query projected onto the back, its heights taken where the first search put
+    // the camera, and the fit and its confidence are that search's.
+    if let Some(relief) = level.relief.as_deref()
+        && searched.outcome.3 < params.threshold
+    {
         let found = searched.on_plane(coarse, r);
         let shifted = shifted_relief(relief, coarse, found, camera, params);
         let patches = QueryPatches::new(
