@@ -42,11 +42,12 @@ const SCALE_KNOT_SPACING_M: f64 = 10.0;
 /// The prior standard deviation of the step of the edges' scale from one knot to the
 /// next on the back: the heights are right to a few millimetres over a few metres, so
 /// the scale changes little along the path, and the odometry does not bend it by its own
-/// noise (under 3 cm of relief, a free step made the maps 0.8 → 1.4–1.7 mm RMS, and 0.3
-/// % per knot 1.0 mm; under 10 cm, 0.05 % left drift ends cut off their anchors). The
-/// registrations on the plane, whose scale is the back's depth, not the heights', take
-/// their knots free of each other (held at 1 % a step, the seed 5 surveys' maps under 10
-/// cm were 4.6–5.1 mm RMS where free they are 2.1–2.2 mm).
+/// noise. On the rock surveys (3 cm rows / 10 cm rows, RMS): free, 1.6–2.1 / 1.7–2.4 mm;
+/// 0.1 %, 0.8–1.1 / 1.3–2.8; 0.2 %, 0.8–1.1 / 1.2–2.2; 0.3 %, 0.8–1.2 / 1.1–1.8 (and
+/// worse on the held-out 3 cm surveys). The registrations on the plane, whose scale is
+/// the back's depth, not the heights', take their knots free of each other (held at 1 %
+/// a step, the seed 5 surveys' maps under 10 cm were 4.6–5.1 mm RMS where free they are
+/// 2.1–2.2 mm).
 const SCALE_STEP_SIGMA: f64 = 0.002;
 
 /// The scale the edges on the back take along each level's path: knots at equal
@@ -136,8 +137,8 @@ fn level_ceiling_distance(survey: &Survey, level_of: &[usize], level: usize) -> 
 }
 
 /// The pose solve with the given edges on the back in place of the plane's
-/// registrations, each edge's translation scaled by its group's factor (estimated with
-/// the poses): the poses and the factors.
+/// registrations, each edge's translation scaled where it sits between the knots (whose
+/// factors are estimated with the poses): the poses and the knots' factors.
 pub type Resolve<'a> =
     dyn Fn(&[Registration], &[Option<ScaleAt>], &ScaleKnots) -> (Vec<Option<Pose2>>, Vec<f64>) + 'a;
 
@@ -305,9 +306,9 @@ pub fn estimate(
         out.edges = pair_edges(&pairs, &corrected, &measured, &misfits);
         // The images fix the motion over the back's depth, not its scale, and a depth
         // wrong by millimetres over tens of metres scales the motion there by a tenth
-        // of a percent: each scale region's edges take a factor the solve estimates
-        // with the poses, so that the anchors and the odometry say each region's length
-        // and the edges its shape.
+        // of a percent: the edges take the scale along the path that the solve
+        // estimates with the poses ([`ScaleLine`]), so that the anchors and the odometry
+        // say each stretch's length and the edges its shape.
         let at = scale_at(&out.edges);
         let (solved, factors) = resolve(&out.edges, &at, &knots);
         // The heights take their level's mean scale over its edges.
