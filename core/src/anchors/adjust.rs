@@ -104,26 +104,26 @@ pub(super) fn adjust(
     poses: &mut [Pose2],
 ) -> Result<Adjusted, String> {
     let n = poses.len();
-    let groups = scale_knots.knots();
+    let knots = scale_knots.knots();
     if n == 0 {
         return Ok(Adjusted {
             alignment: Alignment::Odometry,
             calibration: None,
-            scales: vec![1.0; groups],
+            scales: vec![1.0; knots],
         });
     }
-    // The calibration's two unknowns follow the poses' 3 n, and the edge groups' scales
-    // follow those.
+    // The calibration's two unknowns follow the poses' 3 n, and the scale knots follow
+    // those.
     let calibrate = noise.odometry_calibration;
     // A drift prior of zero holds the drift at zero: its column is left out.
     let drift_free = calibrate.is_some_and(|[_, drift]| drift > 0.0);
-    let dense = if calibrate.is_some() || groups > 0 {
-        2 + groups
+    let dense = if calibrate.is_some() || knots > 0 {
+        2 + knots
     } else {
         0
     };
     let unknowns = 3 * n + dense;
-    let mut scale_errors = vec![0.0; groups];
+    let mut scale_errors = vec![0.0; knots];
     let mut calibration = OdometryCalibration {
         heading_drift_estimated: drift_free,
         ..OdometryCalibration::default()
@@ -154,7 +154,7 @@ pub(super) fn adjust(
             let (s, c) = a.theta.sin_cos();
             let (dx, dy) = (b.x - a.x, b.y - a.y);
             let calibrated = calibrate.is_some() && edge.kind == EdgeKind::Odometry;
-            let scaled = edge.scale.filter(|a| a.lower < groups && a.upper < groups);
+            let scaled = edge.scale.filter(|a| a.lower < knots && a.upper < knots);
             let z = if calibrated {
                 calibration.correct(&edge.z)
             } else if let Some(at) = scaled {
@@ -233,9 +233,9 @@ pub(super) fn adjust(
             corner[(1, 1)] += 1.0;
         }
         let wg = 1.0 / scale_knots.prior_sigma.powi(2);
-        for (group, s) in scale_errors.iter().enumerate() {
-            g[3 * n + 2 + group] += wg * s;
-            corner[(2 + group, 2 + group)] += wg;
+        for (knot, s) in scale_errors.iter().enumerate() {
+            g[3 * n + 2 + knot] += wg * s;
+            corner[(2 + knot, 2 + knot)] += wg;
         }
         let wd = 1.0 / scale_knots.step_sigma.powi(2);
         for run in &scale_knots.runs {
@@ -304,8 +304,8 @@ pub(super) fn adjust(
                 * rhs;
             step -= &x * &delta;
             calibration_step = [delta[0], delta[1]];
-            for (group, s) in scale_errors.iter_mut().enumerate() {
-                *s += delta[2 + group];
+            for (knot, s) in scale_errors.iter_mut().enumerate() {
+                *s += delta[2 + knot];
             }
             for d in delta.iter().skip(2) {
                 largest_dense = largest_dense.max(d.abs());

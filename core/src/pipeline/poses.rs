@@ -101,15 +101,15 @@ pub fn solve_poses(
         // The back's relief, with the registered pairs' relative poses seen on it in
         // place of the plane's registrations.
         // The plane's registrations with those on the back in their place, and each
-        // one's scale group (those on the back have theirs).
+        // one's place on the scale knots (those on the back have theirs).
         let merged = |on_back: &[crate::register::Registration],
                       at: &[Option<crate::anchors::ScaleAt>]| {
             let mut edges = registration.edges.clone();
             let mut scale_of = vec![None; edges.len()];
-            for (e, group) in edges.iter_mut().zip(scale_of.iter_mut()) {
+            for (e, place) in edges.iter_mut().zip(scale_of.iter_mut()) {
                 if let Some(k) = on_back.iter().position(|b| b.pair == e.pair) {
                     *e = on_back[k];
-                    *group = at.get(k).copied().flatten();
+                    *place = at.get(k).copied().flatten();
                 }
             }
             (edges, scale_of)
