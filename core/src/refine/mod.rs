@@ -668,14 +668,15 @@ fn search_window(
 
 /// The heights of `relief` over the query's footprint at `coarse`, taken from where
 /// they are under the camera at `found`: patches made at the coarse pose and moved by
-/// the search onto the found one meet the back's heights there.
+/// the search onto the found one meet the back's heights there; `None` where the
+/// footprint is no box of cells (a pose not finite).
 fn shifted_relief(
     relief: &crate::relief::Relief,
     coarse: Pose2,
     found: Pose2,
     camera: &Camera,
     params: &RefineParams,
-) -> crate::relief::Relief {
+) -> Option<crate::relief::Relief> {
     // The footprint's reach from the camera, with the window's own reach beside it.
     let reach = 0.5 * params.query_width_m.hypot(params.query_height_m) + 1.0;
     let centre = (coarse * camera.vehicle_from_camera).transform([0.0, 0.0]);
@@ -685,9 +686,7 @@ fn shifted_relief(
         centre[0] + reach,
         centre[1] + reach,
     ];
-    let Some(mut local) = crate::relief::Relief::covering(relief.cell_m, bbox, 1 << 20) else {
-        return relief.clone();
-    };
+    let mut local = crate::relief::Relief::covering(relief.cell_m, bbox, 1 << 20)?;
     // A point of the patch at the coarse pose is, on the found one, `found_from_coarse`
     // of it in the world.
     let world_found_from_coarse = found * coarse.inverse();
@@ -697,7 +696,7 @@ fn shifted_relief(
             local.heights_m[j * local.width + i] = relief.height_at(at) as f32;
         }
     }
-    local
+    Some(local)
 }
 
 /// Refines `coarse` (`world_from_vehicle`) for a query frame from `camera` against
@@ -737,17 +736,19 @@ pub fn refine(
     }
     let factors: &[usize] = if options.exhaustive { &[1] } else { &FACTORS };
     let window = search::Window::new(coarse, camera, params, r, factors[0]);
-    let patches = QueryPatches::new(
-        image,
-        camera,
-        coarse,
-        &window.offsets,
-        r,
-        mosaic.l_patch,
-        params.gamma_q,
-        [params.query_width_m, params.query_height_m],
-    );
-    let mut searched = match search_window(level, &window, patches, params, factors, options) {
+    let patches = || {
+        QueryPatches::new(
+            image,
+            camera,
+            coarse,
+            &window.offsets,
+            r,
+            mosaic.l_patch,
+            params.gamma_q,
+            [params.query_width_m, params.query_height_m],
+        )
+    };
+    let mut searched = match search_window(level, &window, patches(), params, factors, options) {
         Ok(searched) => searched,
         Err(surface) => {
             return Refinement::not_refined(
@@ -764,23 +765,18 @@ pub fn refine(
     // the camera, and the fit and its confidence are that search's.
     if let Some(relief) = level.relief.as_deref()
         && searched.outcome.3 < params.threshold
-    {
-        let found = searched.on_plane(coarse, r);
-        let shifted = shifted_relief(relief, coarse, found, camera, params);
-        let patches = QueryPatches::new(
-            image,
-            camera,
-            coarse,
-            &window.offsets,
-            r,
-            mosaic.l_patch,
-            params.gamma_q,
-            [params.query_width_m, params.query_height_m],
+        && let Some(shifted) =
+            shifted_relief(relief, coarse, searched.on_plane(coarse, r), camera, params)
+        && let Ok(again) = search_window(
+            level,
+            &window,
+            patches().on_back(shifted, camera.ceiling_distance_m),
+            params,
+            factors,
+            options,
         )
-        .on_back(shifted, camera.ceiling_distance_m);
-        if let Ok(again) = search_window(level, &window, patches, params, factors, options) {
-            searched = again;
-        }
+    {
+        searched = again;
     }
     let Searched {
         surface,

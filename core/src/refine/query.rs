@@ -12,9 +12,7 @@ use crate::camera::Camera;
 use crate::geometry::{Pose2, wrap_angle};
 use crate::grid::box_rect;
 use crate::imageio::GrayImage;
-use crate::preprocess::{
-    Back, PreparedFrame, ProjectionTable, prepare_frame, prepare_frame_on_back,
-};
+use crate::preprocess::{Back, PreparedFrame, ProjectionTable, prepare_frame_on_back};
 
 /// The patches of one query, by heading index and pyramid factor.
 pub(super) struct QueryPatches<'a> {
@@ -87,31 +85,22 @@ impl<'a> QueryPatches<'a> {
             return p.clone();
         }
         let frame = if f <= 1 {
-            match &self.back {
-                Some((relief, ceiling_distance_m)) => prepare_frame_on_back(
-                    self.image,
-                    &self.exact,
-                    &self.world_from_camera(k),
-                    self.resolution_m,
-                    self.l_patch,
-                    self.gamma,
-                    None,
-                    Some(Back {
-                        relief,
-                        ceiling_distance_m: *ceiling_distance_m,
-                    }),
-                    None,
-                ),
-                None => prepare_frame(
-                    self.image,
-                    &self.exact,
-                    &self.world_from_camera(k),
-                    self.resolution_m,
-                    self.l_patch,
-                    self.gamma,
-                    None,
-                ),
-            }
+            // On the nominal plane where the patches have no back.
+            let back = self.back.as_ref().map(|(relief, h)| Back {
+                relief,
+                ceiling_distance_m: *h,
+            });
+            prepare_frame_on_back(
+                self.image,
+                &self.exact,
+                &self.world_from_camera(k),
+                self.resolution_m,
+                self.l_patch,
+                self.gamma,
+                None,
+                back,
+                None,
+            )
         } else {
             self.rotated(k, f)
         };
