@@ -19,7 +19,7 @@ use crate::survey::{Role, Survey};
 use rayon::prelude::*;
 use solve::{pair_edges, solve_level};
 use std::sync::atomic::{AtomicBool, Ordering};
-use windows::{PairWindows, measure_pair, prepare_frames};
+use windows::{PairWindows, Tracker, measure_pair, prepare_frames};
 
 /// The rounds' pixel sizes, as multiples of the finest (1 cm), and their cells, as
 /// multiples of `relief.cell_m`: the coarse rounds take parallax of decimetres within a
@@ -275,12 +275,13 @@ pub fn estimate(
         let measured: Vec<PairWindows> = pairs
             .par_iter()
             .enumerate()
-            .filter_map(|(k, p)| {
+            .map_init(Tracker::default, |tracker, (k, p)| {
                 let level = level_of[p.from];
                 let relief = reliefs[level].as_ref()?;
                 let (a, b) = (frames.get(&p.from)?, frames.get(&p.to)?);
-                Some(measure_pair(k, a, b, relief, px_m))
+                Some(measure_pair(k, a, b, relief, px_m, tracker))
             })
+            .flatten()
             .collect();
         out.windows = measured.iter().map(|m| m.windows.len()).sum();
         let mut corrected = poses.clone();

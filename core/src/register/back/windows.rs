@@ -105,6 +105,7 @@ pub(super) fn measure_pair(
     to: &(PreparedFrame, Pose2, f64),
     relief: &Relief,
     px_m: f64,
+    tracker: &mut Tracker,
 ) -> PairWindows {
     let (a, ca, h) = (&from.0, &from.1, from.2);
     let (b, cb) = (&to.0, &to.1);
@@ -143,7 +144,7 @@ pub(super) fn measure_pair(
                 {
                     continue;
                 }
-                let Some((shift, info)) = track_window(a, b, pc, pq, half) else {
+                let Some((shift, info)) = track_window(tracker, a, b, pc, pq, half) else {
                     continue;
                 };
                 let position = crate::grid::pixel_centre_in_world(pc, pq, px_m);
@@ -181,23 +182,57 @@ pub(super) fn measure_pair(
     }
 }
 
+/// A tracker's buffers, kept from one window to the next (a pair has hundreds).
+#[derive(Default)]
+pub(super) struct Tracker {
+    around: Vec<f64>,
+    t: Vec<f64>,
+    g: Vec<[f64; 2]>,
+    j: Vec<f64>,
+    under: Vec<f64>,
+}
+
 /// Lucas–Kanade (inverse compositional, translation, gain and bias per window) of the
 /// window of `2 half + 1` pixels centred on global pixel `(pc, pq)` of `a`, in `b`:
 /// the shift (columns, rows) that carries `a`'s window onto `b`'s picture of it and its
 /// information matrix `[cc, cq, qq]` in pixels; `None` where it is featureless, not
 /// wholly seen, or does not converge.
 fn track_window(
+    tracker: &mut Tracker,
     a: &PreparedFrame,
     b: &PreparedFrame,
     pc: i64,
     pq: i64,
     half: i64,
 ) -> Option<([f64; 2], [f64; 3])> {
+    crate::cpu::compiled_for_vectors(
+        #[inline(always)]
+        || track_window_impl(tracker, a, b, pc, pq, half),
+    )
+}
+
+/// [`track_window`], inlined into the vector build.
+#[inline(always)]
+fn track_window_impl(
+    tracker: &mut Tracker,
+    a: &PreparedFrame,
+    b: &PreparedFrame,
+    pc: i64,
+    pq: i64,
+    half: i64,
+) -> Option<([f64; 2], [f64; 3])> {
+    let Tracker {
+        around,
+        t,
+        g,
+        j,
+        under,
+    } = tracker;
     let side = (2 * half + 1) as usize;
     let n = side * side;
     // The window and a pixel around it, every pixel of it that is read seen (the
     // corners are not read).
-    let around = block(a, pc - half - 1, pq - half - 1, side + 2)?;
+    block_into(a, pc - half - 1, pq - half - 1, side + 2, around)?;
     let wide = side + 2;
     for (y, row) in around.chunks_exact(wide).enumerate() {
         let edge = y == 0 || y == wide - 1;
@@ -206,13 +241,17 @@ fn track_window(
             return None;
         }
     }
-    let mut t = Vec::with_capacity(n);
-    let mut g = Vec::with_capacity(n);
+    t.clear();
+    g.clear();
     for y in 1..=side {
+        let (up, row, down) = (
+            &around[(y - 1) * wide..y * wide],
+            &around[y * wide..(y + 1) * wide],
+            &around[(y + 1) * wide..(y + 2) * wide],
+        );
         for x in 1..=side {
-            let at = |dx: usize, dy: usize| around[(y + dy - 1) * wide + x + dx - 1];
-            t.push(at(1, 1));
-            g.push([(at(2, 1) - at(0, 1)) / 2.0, (at(1, 2) - at(1, 0)) / 2.0]);
+            t.push(row[x]);
+            g.push([(row[x + 1] - row[x - 1]) / 2.0, (down[x] - up[x]) / 2.0]);
         }
     }
     let mean_t = t.iter().sum::<f64>() / n as f64;
@@ -221,7 +260,7 @@ fn track_window(
     }
     let var_t = t.iter().map(|v| v * v).sum::<f64>() / n as f64;
     let (mut hxx, mut hxy, mut hyy) = (0.0, 0.0, 0.0);
-    for [gx, gy] in &g {
+    for [gx, gy] in g.iter() {
         hxx += gx * gx;
         hxy += gx * gy;
         hyy += gy * gy;
@@ -233,36 +272,37 @@ fn track_window(
         return None;
     }
     let mut s = [0.0f64, 0.0];
-    let mut j = vec![0.0; n];
+    j.clear();
+    j.resize(n, 0.0);
     let mut residual_var = f64::INFINITY;
     // `b`'s pixels under the window at the last whole shift: it moves a pixel now and
     // then, not every step.
-    let mut under: Option<((i64, i64), Vec<f64>)> = None;
+    let mut under_at: Option<(i64, i64)> = None;
+    let wide = side + 1;
     for _ in 0..10 {
         // `b` sampled at the window shifted by `s`, bilinear.
         let (fc, fq) = (s[0].floor(), s[1].floor());
         let (tc, tq) = (s[0] - fc, s[1] - fq);
         let (oc, oq) = (fc as i64, fq as i64);
-        if under.as_ref().is_none_or(|(at, _)| *at != (oc, oq)) {
-            let pixels = block(b, pc - half + oc, pq - half + oq, side + 1)?;
-            if pixels.iter().any(|v| v.is_nan()) {
+        if under_at != Some((oc, oq)) {
+            block_into(b, pc - half + oc, pq - half + oq, side + 1, under)?;
+            if under.iter().any(|v| v.is_nan()) {
                 return None;
             }
-            under = Some(((oc, oq), pixels));
+            under_at = Some((oc, oq));
         }
-        let pixels = under
-            .as_ref()
-            .map(|(_, p)| p.as_slice())
-            .unwrap_or_default();
-        let wide = side + 1;
-        for (k, out) in j.iter_mut().enumerate() {
-            let (y, x) = (k / side, k % side);
-            let i = y * wide + x;
-            let (v00, v10) = (pixels[i], pixels[i + 1]);
-            let (v01, v11) = (pixels[i + wide], pixels[i + wide + 1]);
-            let top = v00 + (v10 - v00) * tc;
-            let bottom = v01 + (v11 - v01) * tc;
-            *out = top + (bottom - top) * tq;
+        for (y, out) in j.chunks_exact_mut(side).enumerate() {
+            let (top_row, bottom_row) = (
+                &under[y * wide..(y + 1) * wide],
+                &under[(y + 1) * wide..(y + 2) * wide],
+            );
+            for (x, out) in out.iter_mut().enumerate() {
+                let (v00, v10) = (top_row[x], top_row[x + 1]);
+                let (v01, v11) = (bottom_row[x], bottom_row[x + 1]);
+                let top = v00 + (v10 - v00) * tc;
+                let bottom = v01 + (v11 - v01) * tc;
+                *out = top + (bottom - top) * tq;
+            }
         }
         let mean_j = j.iter().sum::<f64>() / n as f64;
         let var_j = j.iter().map(|v| (v - mean_j).powi(2)).sum::<f64>() / n as f64;
@@ -271,10 +311,10 @@ fn track_window(
         }
         let gain = (var_t / var_j).sqrt();
         let (mut bx, mut by, mut sq) = (0.0, 0.0, 0.0);
-        for k in 0..n {
-            let e = (j[k] - mean_j) * gain - t[k];
-            bx += g[k][0] * e;
-            by += g[k][1] * e;
+        for ((jk, tk), gk) in j.iter().zip(t.iter()).zip(g.iter()) {
+            let e = (jk - mean_j) * gain - tk;
+            bx += gk[0] * e;
+            by += gk[1] * e;
             sq += e * e;
         }
         residual_var = sq / (n as f64 - 2.0);
@@ -292,15 +332,16 @@ fn track_window(
     Some((s, [hxx / sigma2, hxy / sigma2, hyy / sigma2]))
 }
 
-/// The `side` × `side` pixels of `f` from global pixel `(c0, q0)`, row by row, NaN
-/// where unseen or outside it; `None` where the block reaches outside it.
-fn block(f: &PreparedFrame, c0: i64, q0: i64, side: usize) -> Option<Vec<f64>> {
+/// The `side` × `side` pixels of `f` from global pixel `(c0, q0)`, row by row, into
+/// `out`, NaN where unseen; `None` where the block reaches outside the frame.
+#[inline(always)]
+fn block_into(f: &PreparedFrame, c0: i64, q0: i64, side: usize, out: &mut Vec<f64>) -> Option<()> {
     let (x0, y0) = (c0 - f.rect.c0, q0 - f.rect.q0);
     let (w, h) = (f.rect.width as i64, f.rect.height as i64);
     if x0 < 0 || y0 < 0 || x0 + side as i64 > w || y0 + side as i64 > h {
         return None;
     }
-    let mut out = Vec::with_capacity(side * side);
+    out.clear();
     for y in 0..side {
         let start = (y0 as usize + y) * w as usize + x0 as usize;
         let (value, valid) = (
@@ -314,5 +355,5 @@ fn block(f: &PreparedFrame, c0: i64, q0: i64, side: usize) -> Option<Vec<f64>> {
                 .map(|(&v, &ok)| if ok != 0 { v as f64 } else { f64::NAN }),
         );
     }
-    Some(out)
+    Some(())
 }
