@@ -283,10 +283,7 @@ fn write_level_layers(
                             v.iter().map(|&x| if x != 0 { 255 } else { 0 }).collect();
                         v_out.write_all(&v255)
                     },
-                    || {
-                        let be: Vec<u8> = wt.iter().flat_map(|x| x.to_be_bytes()).collect();
-                        w_out.write_all(&be)
-                    },
+                    || w_out.write_all(&crate::imageio::big_endian(&wt)),
                 )
             },
         );
@@ -450,14 +447,20 @@ impl WeightPreview {
         let legend_width = pw.max(360);
         let scale = (legend_width as i64 / 400).clamp(1, 8);
         let mut canvas = Canvas::new(legend_width, ph + 30 * scale as u32, [0, 0, 0]);
-        for (i, (&wt, &ok)) in shown_w.iter().zip(shown_v).enumerate() {
-            if ok != 0 {
-                let (x, y) = (i % pw as usize, i / pw as usize);
-                canvas.set(
-                    x as i64,
-                    y as i64,
-                    crate::colormap::viridis(wt as f64 / top),
-                );
+        // Each weight's colour once: a level has millions of pixels and a few hundred
+        // weights.
+        let highest = shown_w.iter().copied().max().unwrap_or(0) as usize;
+        let colours: Vec<[u8; 3]> = (0..=highest)
+            .map(|wt| crate::colormap::viridis(wt as f64 / top))
+            .collect();
+        let rows = shown_w
+            .chunks(pw.max(1) as usize)
+            .zip(shown_v.chunks(pw.max(1) as usize));
+        for (y, (weights, seen)) in rows.enumerate() {
+            for (x, (&wt, &ok)) in weights.iter().zip(seen).enumerate() {
+                if ok != 0 {
+                    canvas.set(x as i64, y as i64, colours[wt as usize]);
+                }
             }
         }
         let ticks: Vec<(f64, String)> = [0.0, 0.25, 0.5, 0.75, 1.0]
