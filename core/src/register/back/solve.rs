@@ -1,7 +1,8 @@
 //! The relief's least squares: every cell's height and every frame's rigid correction
 //! from the windows' shifts, robust (Huber) and smooth between neighbouring cells, by
-//! block-preconditioned conjugate gradients; and the pairs' relative poses, with their
-//! sigmas, from the corrected frames.
+//! conjugate gradients preconditioned with the frames' reduced system (the cells
+//! eliminated, a few steps a solve); and the pairs' relative poses, with their sigmas,
+//! from the corrected frames.
 
 use super::windows::{PairWindows, Window};
 use crate::geometry::Pose2;
@@ -29,7 +30,9 @@ const PAIR_SIGMA_INFLATION: f64 = 3.0;
 const IRLS_PASSES: usize = 2;
 
 /// The conjugate gradients stop at this many iterations, or where the residual's
-/// squared norm is below this fraction of the right-hand side's.
+/// squared norm is below this fraction of the right-hand side's (with the reduced
+/// frames' preconditioner, 1 to 4 steps on the rock surveys; with the diagonal blocks
+/// alone, where that cannot be factored, up to all of them).
 const CG_ITERATIONS: usize = 150;
 
 const CG_TOLERANCE: f64 = 1e-9;
@@ -113,14 +116,16 @@ pub(super) fn solve_level(
     pairs: &[&PairWindows],
     frames_of: &dyn Fn(usize) -> [usize; 2],
 ) -> LevelSolution {
-    // Unknowns: observed cells, then three per frame.
-    let mut cells: HashMap<u32, usize> = HashMap::new();
+    // Unknowns: observed cells (in the order the windows first see them), then three
+    // per frame.
+    let mut cells = CellSlots::new(relief.width * relief.height);
     let mut seen: Vec<u32> = Vec::new();
     let mut order: Vec<u32> = Vec::new();
     for p in pairs {
         for w in &p.windows {
-            let n = cells.len();
-            let slot = *cells.entry(w.cell).or_insert(n);
+            let Some(slot) = cells.slot_or_insert(w.cell) else {
+                continue;
+            };
             if slot == seen.len() {
                 seen.push(0);
                 order.push(w.cell);
@@ -128,7 +133,7 @@ pub(super) fn solve_level(
             seen[slot] += 1;
         }
     }
-    let nc = cells.len();
+    let nc = cells.len;
     let mut frame_slot: HashMap<usize, usize> = HashMap::new();
     let mut frame_camera: Vec<[f64; 2]> = Vec::new();
     for p in pairs.iter().filter(|p| !p.windows.is_empty()) {
@@ -159,9 +164,12 @@ pub(super) fn solve_level(
         };
         for w in &p.windows {
             let [ca, cb] = p.cameras;
+            let Some(cell) = cells.get(w.cell) else {
+                continue;
+            };
             observations.push(Observation {
                 pair: p.pair_index,
-                cell: cells[&w.cell],
+                cell,
                 frames: [sa, sb],
                 baseline: w.baseline,
                 from_a: [w.position[0] - ca[0], w.position[1] - ca[1]],
@@ -178,12 +186,12 @@ pub(super) fn solve_level(
     for (k, &cell) in order.iter().enumerate() {
         let (i, j) = (cell as usize % relief.width, cell as usize / relief.width);
         if i + 1 < relief.width
-            && let Some(&r) = cells.get(&(cell + 1))
+            && let Some(r) = cells.get(cell + 1)
         {
             links.push((k, r, 1.0));
         }
         if j + 1 < relief.height
-            && let Some(&d) = cells.get(&(cell + relief.width as u32))
+            && let Some(d) = cells.get(cell + relief.width as u32)
         {
             links.push((k, d, 1.0));
         }
@@ -215,16 +223,22 @@ pub(super) fn solve_level(
         for o in &observations {
             o.add_back(o.shift_m, &mut rhs);
         }
-        // Block-Jacobi preconditioner: a cell's diagonal, a frame's 3 x 3.
+        // The preconditioner: the normal matrix without the smoothness between cells,
+        // inverted exactly (the frames' reduced system factored); block-Jacobi where
+        // that system cannot be factored.
+        let reduced = FramesReduced::new(&normal);
         let inverses: Vec<[[f64; 3]; 3]> = normal.frame_diag.iter().map(invert3).collect();
-        let precondition = |r: &[f64], z: &mut [f64]| {
-            for k in 0..nc {
-                z[k] = r[k] / normal.diag[k];
-            }
-            for (f, inv) in inverses.iter().enumerate() {
-                let base = nc + 3 * f;
-                for u in 0..3 {
-                    z[base + u] = (0..3).map(|v| inv[u][v] * r[base + v]).sum();
+        let precondition = |r: &[f64], z: &mut [f64]| match &reduced {
+            Some(reduced) => reduced.solve(&normal, r, z),
+            None => {
+                for k in 0..nc {
+                    z[k] = r[k] / normal.diag[k];
+                }
+                for (f, inv) in inverses.iter().enumerate() {
+                    let base = nc + 3 * f;
+                    for u in 0..3 {
+                        z[base + u] = (0..3).map(|v| inv[u][v] * r[base + v]).sum();
+                    }
                 }
             }
         };
@@ -290,6 +304,161 @@ pub(super) fn solve_level(
     LevelSolution {
         corrections,
         misfits,
+    }
+}
+
+/// The most entries a row of the reduced frames' factor may have on average.
+const MAX_FACTOR_PER_UNKNOWN: usize = 96;
+
+/// The frames' system with the cells eliminated, the smoothness between cells left
+/// out: `S = F - Eᵀ D⁻¹ E` (`D` the cells' diagonal, `E` their blocks against the
+/// frames, `F` the frames' blocks), factored. With it the preconditioner inverts the
+/// normal matrix less the smoothness exactly: the cells and the frames their windows
+/// join are what holds the conjugate gradients back, and the smoothness is weak beside
+/// the windows.
+struct FramesReduced {
+    cholesky: nalgebra_sparse::factorization::CscCholesky<f64>,
+}
+
+impl FramesReduced {
+    fn new(normal: &Normal<'_>) -> Option<Self> {
+        let p = normal.pattern;
+        // Each frame's blocks against itself and the frames after it.
+        let mut rows: Vec<Vec<(usize, [[f64; 3]; 3])>> = vec![Vec::new(); p.frames];
+        let mut add = |f: usize, g: usize, block: [[f64; 3]; 3]| {
+            let (f, g, block) = if f <= g {
+                (f, g, block)
+            } else {
+                (g, f, transposed(&block))
+            };
+            let row = &mut rows[f];
+            let slot = match row.iter().position(|(h, _)| *h == g) {
+                Some(i) => i,
+                None => {
+                    row.push((g, [[0.0; 3]; 3]));
+                    row.len() - 1
+                }
+            };
+            for (to, from) in row[slot].1.iter_mut().zip(&block) {
+                for (t, v) in to.iter_mut().zip(from) {
+                    *t += v;
+                }
+            }
+        };
+        for (f, m) in normal.frame_diag.iter().enumerate() {
+            add(f, f, *m);
+        }
+        for (&[a, b], m) in p.frame_pairs.iter().zip(&normal.pair_blocks) {
+            add(a, b, *m);
+        }
+        for c in 0..p.cells {
+            let scale = -1.0 / normal.diag[c];
+            let range = p.cell_start[c]..p.cell_start[c + 1];
+            for e in range.clone() {
+                for e2 in e..range.end {
+                    let (b, b2) = (&normal.entries[e], &normal.entries[e2]);
+                    let block = [0, 1, 2].map(|r| [0, 1, 2].map(|k| scale * b[r] * b2[k]));
+                    add(p.entry_frame[e], p.entry_frame[e2], block);
+                }
+            }
+        }
+        let n = 3 * p.frames;
+        let mut coo = nalgebra_sparse::CooMatrix::<f64>::new(n, n);
+        for (f, row) in rows.iter().enumerate() {
+            for &(g, block) in row {
+                for (r, line) in block.iter().enumerate() {
+                    for (k, &v) in line.iter().enumerate() {
+                        coo.push(3 * f + r, 3 * g + k, v);
+                        if f != g {
+                            coo.push(3 * g + k, 3 * f + r, v);
+                        }
+                    }
+                }
+            }
+        }
+        let matrix = nalgebra_sparse::CscMatrix::from(&coo);
+        // Frames join the frames near them along the path, so the factor stays within a
+        // band; where passes over one drift join frames far apart in the order, the
+        // factor fills in, and past a bound the diagonal blocks do instead.
+        let symbolic =
+            nalgebra_sparse::factorization::CscSymbolicCholesky::factor(matrix.pattern().clone());
+        if symbolic.l_pattern().nnz() > MAX_FACTOR_PER_UNKNOWN * n.max(1) {
+            return None;
+        }
+        let cholesky = nalgebra_sparse::factorization::CscCholesky::factor_numerical(
+            symbolic,
+            matrix.values(),
+        )
+        .ok()?;
+        Some(Self { cholesky })
+    }
+
+    /// `z = M⁻¹ r` for `M` the normal matrix without the cells' smoothness.
+    fn solve(&self, normal: &Normal<'_>, r: &[f64], z: &mut [f64]) {
+        let p = normal.pattern;
+        let nc = p.cells;
+        let mut t = nalgebra::DVector::from_column_slice(&r[nc..]);
+        for (c, (&rc, &d)) in r[..nc].iter().zip(&normal.diag).enumerate() {
+            let y = rc / d;
+            for e in p.cell_start[c]..p.cell_start[c + 1] {
+                let (f, b) = (3 * p.entry_frame[e], &normal.entries[e]);
+                t[f] -= b[0] * y;
+                t[f + 1] -= b[1] * y;
+                t[f + 2] -= b[2] * y;
+            }
+        }
+        let frames = self.cholesky.solve(&t);
+        let frames = frames.column(0);
+        z[nc..]
+            .iter_mut()
+            .zip(frames.iter())
+            .for_each(|(z, v)| *z = *v);
+        for c in 0..nc {
+            let mut sum = r[c];
+            for e in p.cell_start[c]..p.cell_start[c + 1] {
+                let (f, b) = (3 * p.entry_frame[e], &normal.entries[e]);
+                sum -= b[0] * frames[f] + b[1] * frames[f + 1] + b[2] * frames[f + 2];
+            }
+            z[c] = sum / normal.diag[c];
+        }
+    }
+}
+
+fn transposed(m: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
+    [0, 1, 2].map(|r| [0, 1, 2].map(|c| m[c][r]))
+}
+
+/// Each grid cell's unknown, by the cell's index in the grid.
+struct CellSlots {
+    slots: Vec<u32>,
+    len: usize,
+}
+
+impl CellSlots {
+    const NONE: u32 = u32::MAX;
+
+    fn new(cells: usize) -> Self {
+        Self {
+            slots: vec![Self::NONE; cells],
+            len: 0,
+        }
+    }
+
+    /// The cell's unknown, a new one where it has none; `None` off the grid.
+    fn slot_or_insert(&mut self, cell: u32) -> Option<usize> {
+        let slot = self.slots.get_mut(cell as usize)?;
+        if *slot == Self::NONE {
+            *slot = self.len as u32;
+            self.len += 1;
+        }
+        Some(*slot as usize)
+    }
+
+    fn get(&self, cell: u32) -> Option<usize> {
+        self.slots
+            .get(cell as usize)
+            .filter(|&&s| s != Self::NONE)
+            .map(|&s| s as usize)
     }
 }
 
@@ -744,9 +913,9 @@ mod tests {
 
     /// The assembled normal matrix's product against the windows' own: `Jᵀ W J v` a
     /// window at a time, with the priors and the smoothness.
-    #[test]
-    fn the_assembled_normal_matrix_gives_the_windows_product() {
-        let mut rng = Rng::new(3);
+    /// The assembly of [`the_assembled_normal_matrix_gives_the_windows_product`]'s
+    /// random level.
+    fn random_level(rng: &mut Rng) -> (usize, usize, Vec<Observation>, Vec<[usize; 2]>) {
         let (nc, nf) = (40, 5);
         let mut observations = Vec::new();
         for k in 0..300 {
@@ -770,6 +939,72 @@ mod tests {
             .iter()
             .map(|o| [(o.frames[0] - nc) / 3, (o.frames[1] - nc) / 3])
             .collect();
+        (nc, nf, observations, frame_of)
+    }
+
+    #[test]
+    fn the_reduced_frames_invert_the_normal_matrix_less_the_smoothness_and_speed_the_solve() {
+        let mut rng = Rng::new(8);
+        let (nc, nf, observations, frame_of) = random_level(&mut rng);
+        let links: Vec<(usize, usize, f64)> = (0..nc - 1).map(|c| (c, c + 1, 0.7)).collect();
+        let pattern = Pattern::new(nc, nf, &observations, &frame_of);
+        // The smoothness weak beside the windows, as a level's is (its 1 / 0.05² per
+        // cell against the windows' information of thousands).
+        let normal = pattern.assemble(&observations, &frame_of, &links, 0.02, 0.1, [2.0; 3]);
+        let reduced = FramesReduced::new(&normal).expect("the frames' system is positive");
+        let unknowns = nc + 3 * nf;
+        let r: Vec<f64> = (0..unknowns).map(|_| rng.range(-1.0, 1.0)).collect();
+        let mut z = vec![0.0; unknowns];
+        reduced.solve(&normal, &r, &mut z);
+        // The normal matrix less its smoothness between cells, times z, is r.
+        let mut back = vec![0.0; unknowns];
+        normal.apply(&z, &mut back);
+        for &(a, b, w) in &normal.links {
+            back[a] += w * z[b];
+            back[b] += w * z[a];
+        }
+        for (k, (got, want)) in back.iter().zip(&r).enumerate() {
+            assert!(
+                (got - want).abs() < 1e-9,
+                "unknown {k}: {got} against {want}"
+            );
+        }
+        // The conjugate gradients with it reach the solution in a few steps, with the
+        // cells' and frames' diagonal blocks alone in many more.
+        let apply = |v: &[f64], out: &mut [f64]| normal.apply(v, out);
+        let inverses: Vec<[[f64; 3]; 3]> = normal.frame_diag.iter().map(invert3).collect();
+        let jacobi = |r: &[f64], z: &mut [f64]| {
+            for k in 0..nc {
+                z[k] = r[k] / normal.diag[k];
+            }
+            for (f, inv) in inverses.iter().enumerate() {
+                for u in 0..3 {
+                    z[nc + 3 * f + u] = (0..3).map(|v| inv[u][v] * r[nc + 3 * f + v]).sum();
+                }
+            }
+        };
+        let exact = |r: &[f64], z: &mut [f64]| reduced.solve(&normal, r, z);
+        let (mut x_exact, mut x_jacobi) = (vec![0.0; unknowns], vec![0.0; unknowns]);
+        let steps_exact = conjugate_gradients(&apply, &exact, &r, &mut x_exact, 500, 1e-20);
+        let steps_jacobi = conjugate_gradients(&apply, &jacobi, &r, &mut x_jacobi, 500, 1e-20);
+        assert!(
+            2 * steps_exact < steps_jacobi,
+            "{steps_exact} steps against block-Jacobi's {steps_jacobi}"
+        );
+        let mut residual = vec![0.0; unknowns];
+        normal.apply(&x_exact, &mut residual);
+        for (k, (got, want)) in residual.iter().zip(&r).enumerate() {
+            assert!(
+                (got - want).abs() < 1e-8,
+                "unknown {k}: {got} against {want}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_assembled_normal_matrix_gives_the_windows_product() {
+        let mut rng = Rng::new(3);
+        let (nc, nf, observations, frame_of) = random_level(&mut rng);
         let links: Vec<(usize, usize, f64)> = (0..nc - 1).map(|c| (c, c + 1, 0.7)).collect();
         let (smooth, prior, frame_prior) = (4.0, 0.1, [2.0, 2.0, 5.0]);
         let pattern = Pattern::new(nc, nf, &observations, &frame_of);
