@@ -17,7 +17,7 @@ use crate::geometry::Pose2;
 use crate::relief::Relief;
 use crate::survey::{Role, Survey};
 use rayon::prelude::*;
-use solve::{LevelSolution, pair_edges, solve_level};
+use solve::{pair_edges, solve_level};
 use std::sync::atomic::{AtomicBool, Ordering};
 use windows::{PairWindows, Tracker, measure_pair, prepare_frames};
 
@@ -287,20 +287,15 @@ pub fn estimate(
         let mut corrected = poses.clone();
         let mut misfits = std::collections::HashMap::new();
         let frames_of = |k: usize| [pairs[k].from, pairs[k].to];
-        // The levels' solves are independent: side by side, each level's the same.
-        let solutions: Vec<LevelSolution> = reliefs
-            .par_iter_mut()
-            .enumerate()
-            .filter_map(|(level, slot)| {
-                let relief = slot.as_mut()?;
-                let mine: Vec<&PairWindows> = measured
-                    .iter()
-                    .filter(|m| level_of[pairs[m.pair_index].from] == level)
-                    .collect();
-                Some(solve_level(relief, &mine, &frames_of))
-            })
-            .collect();
-        for solution in solutions {
+        for (level, slot) in reliefs.iter_mut().enumerate() {
+            let Some(relief) = slot.as_mut() else {
+                continue;
+            };
+            let mine: Vec<&PairWindows> = measured
+                .iter()
+                .filter(|m| level_of[pairs[m.pair_index].from] == level)
+                .collect();
+            let solution = solve_level(relief, &mine, &frames_of);
             for (frame, correction) in solution.corrections {
                 if let Some(Some(pose)) = corrected.get_mut(frame) {
                     *pose = correction * *pose;
