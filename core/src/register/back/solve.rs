@@ -1002,6 +1002,50 @@ mod tests {
     }
 
     #[test]
+    fn frames_joined_all_to_all_keep_the_diagonal_blocks_and_frames_along_a_drift_are_reduced() {
+        // Windows between frames `reach` apart at most, on cells near the first.
+        let level = |rng: &mut Rng, reach: usize, local: bool| {
+            let (nc, nf) = (600, 120);
+            let observations: Vec<Observation> = (0..6000)
+                .map(|_| {
+                    let a = rng.below(nf);
+                    let b = (a + 1 + rng.below(reach)) % nf;
+                    let cell = if local {
+                        (a * nc / nf + rng.below(12)) % nc
+                    } else {
+                        rng.below(nc)
+                    };
+                    Observation {
+                        pair: 0,
+                        cell,
+                        frames: [nc + 3 * a, nc + 3 * b],
+                        baseline: [rng.range(-0.3, 0.3), rng.range(-0.1, 0.1)],
+                        from_a: [rng.range(-2.0, 2.0), rng.range(-1.5, 1.5)],
+                        from_b: [rng.range(-2.0, 2.0), rng.range(-1.5, 1.5)],
+                        info: [1.0, 0.1, 1.0],
+                        shift_m: [0.0, 0.0],
+                        weight: 1.0,
+                        misfit: 0.0,
+                    }
+                })
+                .collect();
+            let frame_of: Vec<[usize; 2]> = observations
+                .iter()
+                .map(|o| [(o.frames[0] - nc) / 3, (o.frames[1] - nc) / 3])
+                .collect();
+            let pattern = Pattern::new(nc, nf, &observations, &frame_of);
+            let normal = pattern.assemble(&observations, &frame_of, &[], 0.02, 0.1, [2.0; 3]);
+            FramesReduced::new(&normal).is_some()
+        };
+        let mut rng = Rng::new(4);
+        assert!(level(&mut rng, 3, true), "a drift's frames are reduced");
+        assert!(
+            !level(&mut rng, 119, false),
+            "all to all fills the factor in"
+        );
+    }
+
+    #[test]
     fn the_assembled_normal_matrix_gives_the_windows_product() {
         let mut rng = Rng::new(3);
         let (nc, nf, observations, frame_of) = random_level(&mut rng);
