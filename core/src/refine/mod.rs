@@ -778,6 +778,7 @@ pub fn refine(
     {
         searched = again;
     }
+    let on_plane = searched.on_plane(coarse, r);
     let Searched {
         surface,
         alt_score,
@@ -785,11 +786,6 @@ pub fn refine(
         second_look,
     } = searched;
     let (best, fit, features, confidence) = outcome;
-    let on_plane = Pose2::new(
-        coarse.x + fit.dx * r,
-        coarse.y - fit.dy * r,
-        wrap_angle(coarse.theta + fit.heading_offset_rad + fit.heading_fraction_rad),
-    );
     // Where the map knows the back's relief, the query's own parallax is taken out.
     let refined = back::on_back(
         level,
