@@ -9,6 +9,7 @@
 //! coarse to fine pixels repeat this with the frames projected onto the back found so
 //! far.
 
+mod normal;
 mod solve;
 mod windows;
 
