@@ -98,18 +98,23 @@ impl Relief {
         };
         let step = dx / self.cell_m;
         let g0 = x0 / self.cell_m - 0.5 - self.c0 as f64;
-        let mut cached = (i64::MIN, 0.0, 0.0);
+        let Some(last) = out.len().checked_sub(1) else {
+            return;
+        };
+        // The columns of cells the row crosses, each blended between its two rows once;
+        // a point then reads the two around it (no branch a point).
+        let (first_ix, last_ix) = (g0.floor() as i64, (g0 + last as f64 * step).floor() as i64);
+        let lo = first_ix.min(last_ix);
+        let columns: Vec<f64> = (lo..=first_ix.max(last_ix) + 1)
+            .map(|i| at(i, iy) * (1.0 - ty) + at(i, iy + 1) * ty)
+            .collect();
+        let top = columns.len() as i64 - 2;
         for (k, o) in out.iter_mut().enumerate() {
             let gx = g0 + k as f64 * step;
             let fx = gx.floor();
-            let ix = fx as i64;
-            if ix != cached.0 {
-                let left = at(ix, iy) * (1.0 - ty) + at(ix, iy + 1) * ty;
-                let right = at(ix + 1, iy) * (1.0 - ty) + at(ix + 1, iy + 1) * ty;
-                cached = (ix, left, right);
-            }
+            let m = (fx as i64 - lo).clamp(0, top) as usize;
             let tx = gx - fx;
-            *o = cached.1 * (1.0 - tx) + cached.2 * tx;
+            *o = columns[m] * (1.0 - tx) + columns[m + 1] * tx;
         }
     }
 

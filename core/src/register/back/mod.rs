@@ -24,7 +24,11 @@ use windows::{PairWindows, Tracker, measure_pair, prepare_frames};
 
 /// The rounds' pixel sizes, as multiples of the finest (1 cm), and their cells, as
 /// multiples of `relief.cell_m`: the coarse rounds take parallax of decimetres within a
-/// window's reach on a coarse grid, the fine one the detail.
+/// window's reach on a coarse grid, the fine one the detail. Fewer windows do not pay:
+/// the middle round on 4 cm pixels, or the fine round measuring a quarter of the cells
+/// a pair (not half), cost the 40 m rock surveys nothing but put two 200 m surveys' poses
+/// at 5.8–8.9 mm RMS from the truth against 4.3 and 7.0 (both: 10.5 and 11.8), for a
+/// quarter to a third less time.
 const ROUNDS: [(f64, f64); 3] = [(4.0, 4.0), (2.0, 2.0), (2.0, 1.0)];
 
 /// The finest round's pixel, metres.
@@ -288,15 +292,20 @@ pub fn estimate(
         let mut corrected = poses.clone();
         let mut misfits = std::collections::HashMap::new();
         let frames_of = |k: usize| [pairs[k].from, pairs[k].to];
-        for (level, slot) in reliefs.iter_mut().enumerate() {
-            let Some(relief) = slot.as_mut() else {
-                continue;
-            };
-            let mine: Vec<&PairWindows> = measured
-                .iter()
-                .filter(|m| level_of[pairs[m.pair_index].from] == level)
-                .collect();
-            let solution = solve_level(relief, &mine, &frames_of);
+        // The levels' solves are independent: side by side, each level's the same.
+        let solutions: Vec<solve::LevelSolution> = reliefs
+            .par_iter_mut()
+            .enumerate()
+            .filter_map(|(level, slot)| {
+                let relief = slot.as_mut()?;
+                let mine: Vec<&PairWindows> = measured
+                    .iter()
+                    .filter(|m| level_of[pairs[m.pair_index].from] == level)
+                    .collect();
+                Some(solve_level(relief, &mine, &frames_of))
+            })
+            .collect();
+        for solution in solutions {
             for (frame, correction) in solution.corrections {
                 if let Some(Some(pose)) = corrected.get_mut(frame) {
                     *pose = correction * *pose;

@@ -187,8 +187,8 @@ pub(super) fn measure_pair(
 pub(super) struct Tracker {
     around: Vec<f64>,
     t: Vec<f64>,
-    g: Vec<[f64; 2]>,
-    j: Vec<f64>,
+    gx: Vec<f64>,
+    gy: Vec<f64>,
     under: Vec<f64>,
 }
 
@@ -224,12 +224,13 @@ fn track_window_impl(
     let Tracker {
         around,
         t,
-        g,
-        j,
+        gx,
+        gy,
         under,
     } = tracker;
     let side = (2 * half + 1) as usize;
     let n = side * side;
+    let nf = n as f64;
     // The window and a pixel around it, every pixel of it that is read seen (the
     // corners are not read).
     block_into(a, pc - half - 1, pq - half - 1, side + 2, around)?;
@@ -242,7 +243,8 @@ fn track_window_impl(
         }
     }
     t.clear();
-    g.clear();
+    gx.clear();
+    gy.clear();
     for y in 1..=side {
         let (up, row, down) = (
             &around[(y - 1) * wide..y * wide],
@@ -251,36 +253,47 @@ fn track_window_impl(
         );
         for x in 1..=side {
             t.push(row[x]);
-            g.push([(row[x + 1] - row[x - 1]) / 2.0, (down[x] - up[x]) / 2.0]);
+            gx.push((row[x + 1] - row[x - 1]) / 2.0);
+            gy.push((down[x] - up[x]) / 2.0);
         }
     }
-    let mean_t = t.iter().sum::<f64>() / n as f64;
+    let mean_t = t.iter().sum::<f64>() / nf;
     for v in t.iter_mut() {
         *v -= mean_t;
     }
-    let var_t = t.iter().map(|v| v * v).sum::<f64>() / n as f64;
+    // The template's sums: what the steps' right-hand sides and residuals need of it,
+    // so that a step is one pass over the picture under the window.
+    let (mut s_t, mut s_tt) = (0.0, 0.0);
     let (mut hxx, mut hxy, mut hyy) = (0.0, 0.0, 0.0);
-    for [gx, gy] in g.iter() {
-        hxx += gx * gx;
-        hxy += gx * gy;
-        hyy += gy * gy;
+    let (mut s_gx, mut s_gy, mut s_gxt, mut s_gyt) = (0.0, 0.0, 0.0, 0.0);
+    for ((&tk, &gxk), &gyk) in t.iter().zip(gx.iter()).zip(gy.iter()) {
+        s_t += tk;
+        s_tt += tk * tk;
+        hxx += gxk * gxk;
+        hxy += gxk * gyk;
+        hyy += gyk * gyk;
+        s_gx += gxk;
+        s_gy += gyk;
+        s_gxt += gxk * tk;
+        s_gyt += gyk * tk;
     }
+    let var_t = s_tt / nf;
     let det = hxx * hyy - hxy * hxy;
     let trace = hxx + hyy;
     let min_eig = trace / 2.0 - ((trace / 2.0).powi(2) - det).max(0.0).sqrt();
-    if !(min_eig / n as f64 > MIN_TEXTURE && var_t > 1.0 && det > 0.0) {
+    if !(min_eig / nf > MIN_TEXTURE && var_t > 1.0 && det > 0.0) {
         return None;
     }
     let mut s = [0.0f64, 0.0];
-    j.clear();
-    j.resize(n, 0.0);
     let mut residual_var = f64::INFINITY;
     // `b`'s pixels under the window at the last whole shift: it moves a pixel now and
     // then, not every step.
     let mut under_at: Option<(i64, i64)> = None;
     let wide = side + 1;
     for _ in 0..10 {
-        // `b` sampled at the window shifted by `s`, bilinear.
+        // `b` sampled at the window shifted by `s`, bilinear, and summed against the
+        // template in the same pass: `e = (j - mean_j) gain - t`, whose products with
+        // the gradients and with itself follow from these sums.
         let (fc, fq) = (s[0].floor(), s[1].floor());
         let (tc, tq) = (s[0] - fc, s[1] - fq);
         let (oc, oq) = (fc as i64, fq as i64);
@@ -291,33 +304,38 @@ fn track_window_impl(
             }
             under_at = Some((oc, oq));
         }
-        for (y, out) in j.chunks_exact_mut(side).enumerate() {
+        let (w00, w10) = ((1.0 - tc) * (1.0 - tq), tc * (1.0 - tq));
+        let (w01, w11) = ((1.0 - tc) * tq, tc * tq);
+        let (mut s_j, mut s_jj, mut s_jt, mut s_gxj, mut s_gyj) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for y in 0..side {
             let (top_row, bottom_row) = (
                 &under[y * wide..(y + 1) * wide],
                 &under[(y + 1) * wide..(y + 2) * wide],
             );
-            for (x, out) in out.iter_mut().enumerate() {
-                let (v00, v10) = (top_row[x], top_row[x + 1]);
-                let (v01, v11) = (bottom_row[x], bottom_row[x + 1]);
-                let top = v00 + (v10 - v00) * tc;
-                let bottom = v01 + (v11 - v01) * tc;
-                *out = top + (bottom - top) * tq;
+            let k = y * side;
+            let (ty, gxy, gyy) = (&t[k..k + side], &gx[k..k + side], &gy[k..k + side]);
+            for x in 0..side {
+                let v = w00 * top_row[x]
+                    + w10 * top_row[x + 1]
+                    + w01 * bottom_row[x]
+                    + w11 * bottom_row[x + 1];
+                s_j += v;
+                s_jj += v * v;
+                s_jt += v * ty[x];
+                s_gxj += v * gxy[x];
+                s_gyj += v * gyy[x];
             }
         }
-        let mean_j = j.iter().sum::<f64>() / n as f64;
-        let var_j = j.iter().map(|v| (v - mean_j).powi(2)).sum::<f64>() / n as f64;
+        let mean_j = s_j / nf;
+        let var_j = s_jj / nf - mean_j * mean_j;
         if var_j <= 1e-9 {
             return None;
         }
         let gain = (var_t / var_j).sqrt();
-        let (mut bx, mut by, mut sq) = (0.0, 0.0, 0.0);
-        for ((jk, tk), gk) in j.iter().zip(t.iter()).zip(g.iter()) {
-            let e = (jk - mean_j) * gain - tk;
-            bx += gk[0] * e;
-            by += gk[1] * e;
-            sq += e * e;
-        }
-        residual_var = sq / (n as f64 - 2.0);
+        let bx = gain * (s_gxj - mean_j * s_gx) - s_gxt;
+        let by = gain * (s_gyj - mean_j * s_gy) - s_gyt;
+        let sq = gain * gain * nf * var_j - 2.0 * gain * (s_jt - mean_j * s_t) + s_tt;
+        residual_var = sq.max(0.0) / (nf - 2.0);
         let dx = (hyy * bx - hxy * by) / det;
         let dy = (hxx * by - hxy * bx) / det;
         s = [s[0] - dx, s[1] - dy];
