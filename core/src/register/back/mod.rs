@@ -31,6 +31,12 @@ use windows::{PairWindows, Tracker, measure_pair, prepare_frames};
 /// quarter to a third less time.
 const ROUNDS: [(f64, f64); 3] = [(4.0, 4.0), (2.0, 2.0), (2.0, 1.0)];
 
+/// The most windows a round may have for its levels to be solved side by side: a
+/// level's solve holds about 220 bytes a window (a 200 m survey's 1.9 million windows
+/// side by side took 164 MB more at the peak than one level after the other, for 4 %
+/// less time), so the second level adds at most a hundred megabytes or so.
+const SIDE_BY_SIDE_WINDOWS: usize = 1_000_000;
+
 /// The finest round's pixel, metres.
 const FINEST_PX_M: f64 = 0.01;
 
@@ -292,19 +298,25 @@ pub fn estimate(
         let mut corrected = poses.clone();
         let mut misfits = std::collections::HashMap::new();
         let frames_of = |k: usize| [pairs[k].from, pairs[k].to];
-        // The levels' solves are independent: side by side, each level's the same.
-        let solutions: Vec<solve::LevelSolution> = reliefs
-            .par_iter_mut()
-            .enumerate()
-            .filter_map(|(level, slot)| {
-                let relief = slot.as_mut()?;
-                let mine: Vec<&PairWindows> = measured
-                    .iter()
-                    .filter(|m| level_of[pairs[m.pair_index].from] == level)
-                    .collect();
-                Some(solve_level(relief, &mine, &frames_of))
-            })
-            .collect();
+        // The levels' solves are independent, each level's the same either way: side
+        // by side where their systems together are small.
+        let solve = |(level, slot): (usize, &mut Option<Relief>)| {
+            let relief = slot.as_mut()?;
+            let mine: Vec<&PairWindows> = measured
+                .iter()
+                .filter(|m| level_of[pairs[m.pair_index].from] == level)
+                .collect();
+            Some(solve_level(relief, &mine, &frames_of))
+        };
+        let solutions: Vec<solve::LevelSolution> = if out.windows <= SIDE_BY_SIDE_WINDOWS {
+            reliefs
+                .par_iter_mut()
+                .enumerate()
+                .filter_map(solve)
+                .collect()
+        } else {
+            reliefs.iter_mut().enumerate().filter_map(solve).collect()
+        };
         for solution in solutions {
             for (frame, correction) in solution.corrections {
                 if let Some(Some(pose)) = corrected.get_mut(frame) {
