@@ -375,3 +375,68 @@ fn block_into(f: &PreparedFrame, c0: i64, q0: i64, side: usize, out: &mut Vec<f6
     }
     Some(())
 }
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use crate::grid::PixelRect;
+
+    /// A smooth texture of a few sinusoids, shifted by `(dc, dq)` pixels, with a gain and
+    /// a bias, on a 64 × 64 frame at global pixel `(c0, q0)`.
+    fn frame(c0: i64, q0: i64, dc: f64, dq: f64, gain: f64, bias: f64) -> PreparedFrame {
+        let side = 64;
+        let mut value = Vec::with_capacity(side * side);
+        for y in 0..side {
+            for x in 0..side {
+                let (c, q) = ((c0 + x as i64) as f64 - dc, (q0 + y as i64) as f64 - dq);
+                let v = 40.0 * (0.41 * c + 0.23 * q).sin()
+                    + 30.0 * (0.19 * c - 0.47 * q).cos()
+                    + 20.0 * (0.61 * c + 0.37 * q).sin();
+                value.push((128.0 + bias + gain * v).round().clamp(0.0, 255.0) as u8);
+            }
+        }
+        PreparedFrame {
+            rect: PixelRect {
+                c0,
+                q0,
+                width: side as u32,
+                height: side as u32,
+            },
+            value,
+            valid: vec![1; side * side],
+        }
+    }
+
+    #[test]
+    fn a_window_is_tracked_to_its_shift_whatever_the_gain_and_bias() {
+        let a = frame(100, 200, 0.0, 0.0, 1.0, 0.0);
+        let mut tracker = Tracker::default();
+        // The fine round's windows (7 pixels) a fraction of a pixel off, the coarse
+        // rounds' (13) up to a few pixels.
+        for (dc, dq, half, within) in [
+            (0.0, 0.0, 3, 0.005),
+            (0.3, -0.6, 3, 0.06),
+            (0.0, 0.0, 6, 0.005),
+            (0.3, -0.6, 6, 0.02),
+            (-1.4, 0.8, 6, 0.02),
+            (2.2, 1.7, 6, 0.03),
+        ] {
+            // `b` sees the texture shifted and brighter, with more contrast.
+            let b = frame(90, 195, dc, dq, 1.4, 12.0);
+            let (shift, info) = track_window(&mut tracker, &a, &b, 130, 230, half).unwrap();
+            assert!(
+                (shift[0] - dc).abs() < within && (shift[1] - dq).abs() < within,
+                "half {half}: {shift:?} for ({dc}, {dq})"
+            );
+            assert!(info[0] > 0.0 && info[2] > 0.0 && info[0] * info[2] > info[1] * info[1]);
+        }
+        // Featureless, or reaching an unseen pixel: no shift.
+        let mut grey = frame(90, 195, 0.0, 0.0, 0.0, 0.0);
+        assert!(track_window(&mut tracker, &a, &grey, 130, 230, 3).is_none());
+        grey = frame(90, 195, 0.0, 0.0, 1.4, 12.0);
+        let at = (230 - 195) * 64 + (131 - 90);
+        grey.valid[at as usize] = 0;
+        assert!(track_window(&mut tracker, &a, &grey, 130, 230, 3).is_none());
+    }
+}
