@@ -28,7 +28,7 @@ use windows::{PairWindows, Tracker, measure_pair, prepare_frames};
 /// the middle round on 4 cm pixels, or the fine round measuring a quarter of the cells
 /// a pair (not half), cost the 40 m rock surveys nothing but put two 200 m surveys' poses
 /// at 5.8–8.9 mm RMS from the truth against 4.3 and 7.0 (both: 10.5 and 11.8), for a
-/// quarter to a third less time.
+/// fifth to a third less time.
 const ROUNDS: [(f64, f64); 3] = [(4.0, 4.0), (2.0, 2.0), (2.0, 1.0)];
 
 /// The most windows a round may have for its levels to be solved side by side: a
