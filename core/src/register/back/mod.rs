@@ -300,7 +300,7 @@ pub fn estimate(
         let frames_of = |k: usize| [pairs[k].from, pairs[k].to];
         // The levels' solves are independent, each level's the same either way: side
         // by side where their systems together are small.
-        let solve = |(level, slot): (usize, &mut Option<Relief>)| {
+        let solve_one = |(level, slot): (usize, &mut Option<Relief>)| {
             let relief = slot.as_mut()?;
             let mine: Vec<&PairWindows> = measured
                 .iter()
@@ -312,10 +312,14 @@ pub fn estimate(
             reliefs
                 .par_iter_mut()
                 .enumerate()
-                .filter_map(solve)
+                .filter_map(solve_one)
                 .collect()
         } else {
-            reliefs.iter_mut().enumerate().filter_map(solve).collect()
+            reliefs
+                .iter_mut()
+                .enumerate()
+                .filter_map(solve_one)
+                .collect()
         };
         for solution in solutions {
             for (frame, correction) in solution.corrections {
