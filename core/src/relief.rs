@@ -143,7 +143,7 @@ impl Relief {
 /// How a camera `h` from the nominal plane sees the back `z` above it: the ray to the
 /// point of the back above a plane point `p` crosses the plane at `c + (p - c) * k`
 /// from the camera's `c`, for the `k` this returns, `h / (h + z)`.
-#[inline]
+#[inline(always)]
 pub fn plane_scale(h: f64, z: f64) -> f64 {
     h / (h + z)
 }
@@ -180,6 +180,58 @@ mod tests {
         assert_eq!(r.estimated(), 5);
         assert_eq!(r.cell_at([0.25, -0.15]), Some((2, 1)));
         assert_eq!(r.cell_at([0.35, -0.15]), None);
+    }
+
+    /// [`Relief::row_heights`] a point at a time: each point's cell found by `floor`.
+    fn row_point_by_point(r: &Relief, x0: f64, dx: f64, y: f64, n: usize) -> Vec<f64> {
+        let gy = -y / r.cell_m - 0.5 - r.q0 as f64;
+        let (iy, ty) = (gy.floor() as i64, gy - gy.floor());
+        let at = |i: i64, j: i64| -> f64 {
+            if i < 0 || j < 0 || i as usize >= r.width || j as usize >= r.height {
+                return 0.0;
+            }
+            let v = r.heights_m[j as usize * r.width + i as usize];
+            if v.is_finite() { v as f64 } else { 0.0 }
+        };
+        let (step, g0) = (dx / r.cell_m, x0 / r.cell_m - 0.5 - r.c0 as f64);
+        (0..n)
+            .map(|k| {
+                let gx = g0 + k as f64 * step;
+                let (fx, tx) = (gx.floor(), gx - gx.floor());
+                let column = |i: i64| at(i, iy) * (1.0 - ty) + at(i, iy + 1) * ty;
+                column(fx as i64) * (1.0 - tx) + column(fx as i64 + 1) * tx
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_row_s_heights_are_each_point_s_bit_for_bit() {
+        let mut r = Relief::covering(0.1, [-1.0, -1.0, 1.0, 1.0], 1000).unwrap();
+        let mut rng = crate::rng::Rng::new(3);
+        for h in r.heights_m.iter_mut() {
+            *h = (rng.uniform() * 0.2 - 0.1) as f32;
+        }
+        r.heights_m[7] = f32::NAN;
+        // Rows across the grid, starting off it and leaving it, with steps that put
+        // points on cell edges and many points in a cell, and rows that run backwards or
+        // stand still.
+        for (x0, dx, y, n) in [
+            (-1.3, 0.005, -0.33, 600),
+            (-0.95, 0.05, 0.41, 40),
+            (0.05, 0.1, -0.05, 30),
+            (0.3, 0.0037, 0.999, 500),
+            (1.2, 0.01, 0.0, 10),
+            (0.5, -0.01, 0.2, 100),
+            (0.5, 0.0, 0.2, 5),
+        ] {
+            let mut row = vec![0.0; n];
+            r.row_heights(x0, dx, y, &mut row);
+            let want = row_point_by_point(&r, x0, dx, y, n);
+            for (k, (got, want)) in row.iter().zip(&want).enumerate() {
+                assert_eq!(got.to_bits(), want.to_bits(), "({x0}, {dx}, {y}) point {k}");
+            }
+            assert!(row.iter().any(|h| *h != 0.0) || x0 > 1.0);
+        }
     }
 
     #[test]

@@ -534,6 +534,8 @@ pub fn warp_on_back_into(
     let mut us = vec![0.0f32; w];
     let mut vs = vec![0.0f32; w];
     let mut heights: Vec<f64> = Vec::new();
+    // Each column's index, as the points' arithmetic takes it.
+    let mut columns: Vec<f64> = Vec::new();
     let (mut xs, mut ys): (Vec<f64>, Vec<f64>) = (Vec::new(), Vec::new());
     for row in 0..h {
         let row_start = [
@@ -553,14 +555,21 @@ pub fn warp_on_back_into(
                 let h = back.ceiling_distance_m;
                 xs.resize(w, 0.0);
                 ys.resize(w, 0.0);
-                for (col, ((x, y), &z)) in
-                    xs.iter_mut().zip(ys.iter_mut()).zip(&heights).enumerate()
-                {
-                    let k = crate::relief::plane_scale(h, z);
-                    let c = col as f64;
-                    *x = (row_start[0] + c * d_col[0]) * k;
-                    *y = (row_start[1] + c * d_col[1]) * k;
+                if columns.len() != w {
+                    columns = (0..w).map(|c| c as f64).collect();
                 }
+                crate::cpu::compiled_for_vectors(
+                    #[inline(always)]
+                    || {
+                        for (((x, y), &z), &c) in
+                            xs.iter_mut().zip(ys.iter_mut()).zip(&heights).zip(&columns)
+                        {
+                            let k = crate::relief::plane_scale(h, z);
+                            *x = (row_start[0] + c * d_col[0]) * k;
+                            *y = (row_start[1] + c * d_col[1]) * k;
+                        }
+                    },
+                );
                 table.project_points(&xs, &ys, &mut us, &mut vs);
             }
         }

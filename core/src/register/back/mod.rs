@@ -10,6 +10,7 @@
 //! far.
 
 mod normal;
+mod simd;
 mod solve;
 mod windows;
 

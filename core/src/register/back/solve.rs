@@ -104,7 +104,8 @@ pub(super) fn solve_level(
             if v.is_finite() { v as f64 } else { 0.0 }
         })
         .collect();
-    let mut observations: Vec<Observation> = Vec::new();
+    let mut observations: Vec<Observation> =
+        Vec::with_capacity(pairs.iter().map(|p| p.windows.len()).sum());
     for p in pairs {
         let [fa, fb] = frames_of(p.pair_index);
         let (Some(&sa), Some(&sb)) = (frame_slot.get(&fa), frame_slot.get(&fb)) else {
@@ -130,7 +131,7 @@ pub(super) fn solve_level(
         }
     }
     // Neighbouring observed cells (right and down), for the smoothness.
-    let mut links: Vec<(usize, usize, f64)> = Vec::new();
+    let mut links: Vec<(usize, usize, f64)> = Vec::with_capacity(2 * order.len());
     for (k, &cell) in order.iter().enumerate() {
         let (i, j) = (cell as usize % relief.width, cell as usize / relief.width);
         if i + 1 < relief.width

@@ -186,11 +186,19 @@ pub(super) fn measure_pair(
 #[derive(Default)]
 pub(super) struct Tracker {
     around: Vec<f64>,
+    /// The template (less its mean), its gradients and `1` where an entry is a pixel of
+    /// the window, each at `side + 1` a row as `under` is, the extra column `0`: the
+    /// steps' sums run over the entries flat, four lanes at a time.
     t: Vec<f64>,
     gx: Vec<f64>,
     gy: Vec<f64>,
+    mask: Vec<f64>,
     under: Vec<f64>,
 }
+
+/// Lanes of the tracker's sums: four `f64` a vector under AVX2, the same additions in
+/// the same order in the plain build.
+pub(super) const LANES: usize = 4;
 
 /// Lucas–Kanade (inverse compositional, translation, gain and bias per window) of the
 /// window of `2 half + 1` pixels centred on global pixel `(pc, pq)` of `a`, in `b`:
@@ -211,6 +219,87 @@ fn track_window(
     )
 }
 
+/// Sums over the entries `0..len` of `f(k)`, `S` sums at once, lane by lane
+/// ([`LANES`] entries a step, the lanes added pairwise at the end, the rest after):
+/// `f(k, lane)` gives entry `k`'s terms, `k` a multiple of [`LANES`] plus `lane` in the
+/// steps and `lane` 0 after them.
+#[inline(always)]
+fn lane_sums<const S: usize>(len: usize, f: impl Fn(usize) -> [f64; S]) -> [f64; S] {
+    let mut acc = [[0.0f64; LANES]; S];
+    let steps = len / LANES;
+    for step in 0..steps {
+        let terms: [[f64; S]; LANES] = std::array::from_fn(|lane| f(step * LANES + lane));
+        for (s, a) in acc.iter_mut().enumerate() {
+            for lane in 0..LANES {
+                a[lane] += terms[lane][s];
+            }
+        }
+    }
+    let mut sums = acc.map(|a| (a[0] + a[1]) + (a[2] + a[3]));
+    for k in steps * LANES..len {
+        for (sum, term) in sums.iter_mut().zip(f(k)) {
+            *sum += term;
+        }
+    }
+    sums
+}
+
+/// A step's sums over the window's entries (see [`track_window_impl`]): with `v` the
+/// bilinear sample of `under` (`wide` a row) at entry `k` with weights `w`, `[Σ m v, Σ m
+/// v², Σ v t, Σ v gx, Σ v gy]`, in the lanes' order of [`lane_sums`]; the template's
+/// four slices have one length `len`, `under` at least `len + wide + 1` entries.
+/// [`super::simd::step_sums`] chooses this or its vector kernel.
+#[inline(always)]
+pub(super) fn step_sums_scalar(
+    under: &[f64],
+    wide: usize,
+    [t, gx, gy, mask]: [&[f64]; 4],
+    [w00, w10, w01, w11]: [f64; 4],
+) -> [f64; 5] {
+    let len = t.len();
+    let steps = len / LANES;
+    fn quads(s: &[f64], steps: usize) -> &[[f64; LANES]] {
+        &s.as_chunks::<LANES>().0[..steps]
+    }
+    let (top, top_next) = (quads(under, steps), quads(&under[1..], steps));
+    let (bottom, bottom_next) = (
+        quads(&under[wide..], steps),
+        quads(&under[wide + 1..], steps),
+    );
+    let (t4, gx4, gy4, m4) = (
+        quads(t, steps),
+        quads(gx, steps),
+        quads(gy, steps),
+        quads(mask, steps),
+    );
+    let mut acc = [[0.0f64; LANES]; 5];
+    for i in 0..steps {
+        let (a, b, c, d) = (&top[i], &top_next[i], &bottom[i], &bottom_next[i]);
+        for lane in 0..LANES {
+            let v = w00 * a[lane] + w10 * b[lane] + w01 * c[lane] + w11 * d[lane];
+            let seen = m4[i][lane] * v;
+            acc[0][lane] += seen;
+            acc[1][lane] += seen * v;
+            acc[2][lane] += v * t4[i][lane];
+            acc[3][lane] += v * gx4[i][lane];
+            acc[4][lane] += v * gy4[i][lane];
+        }
+    }
+    let mut sums = acc.map(|a| (a[0] + a[1]) + (a[2] + a[3]));
+    for k in steps * LANES..len {
+        let v =
+            w00 * under[k] + w10 * under[k + 1] + w01 * under[k + wide] + w11 * under[k + wide + 1];
+        let seen = mask[k] * v;
+        for (sum, term) in sums
+            .iter_mut()
+            .zip([seen, seen * v, v * t[k], v * gx[k], v * gy[k]])
+        {
+            *sum += term;
+        }
+    }
+    sums
+}
+
 /// [`track_window`], inlined into the vector build.
 #[inline(always)]
 fn track_window_impl(
@@ -226,57 +315,69 @@ fn track_window_impl(
         t,
         gx,
         gy,
+        mask,
         under,
     } = tracker;
     let side = (2 * half + 1) as usize;
-    let n = side * side;
-    let nf = n as f64;
+    let nf = (side * side) as f64;
     // The window and a pixel around it, every pixel of it that is read seen (the
     // corners are not read).
-    block_into(a, pc - half - 1, pq - half - 1, side + 2, around)?;
-    let wide = side + 2;
-    for (y, row) in around.chunks_exact(wide).enumerate() {
-        let edge = y == 0 || y == wide - 1;
-        let read = if edge { &row[1..wide - 1] } else { row };
-        if read.iter().any(|v| v.is_nan()) {
-            return None;
+    block_into(
+        a,
+        pc - half - 1,
+        pq - half - 1,
+        side + 2,
+        Corners::Unread,
+        around,
+    )?;
+    let around_wide = side + 2;
+    // The template's entries at `b`'s rows' stride: `wide` a row, the last column
+    // padding; the last row's padding is not read.
+    let wide = side + 1;
+    let len = side * wide - 1;
+    // Every entry but the padding is written below and the padding stays zero: buffers
+    // of the last window's size are taken as they are.
+    for buffer in [&mut *t, &mut *gx, &mut *gy, &mut *mask] {
+        if buffer.len() != len {
+            buffer.clear();
+            buffer.resize(len, 0.0);
         }
     }
-    t.clear();
-    gx.clear();
-    gy.clear();
-    for y in 1..=side {
+    for y in 0..side {
         let (up, row, down) = (
-            &around[(y - 1) * wide..y * wide],
-            &around[y * wide..(y + 1) * wide],
-            &around[(y + 1) * wide..(y + 2) * wide],
+            &around[y * around_wide..(y + 1) * around_wide],
+            &around[(y + 1) * around_wide..(y + 2) * around_wide],
+            &around[(y + 2) * around_wide..(y + 3) * around_wide],
         );
-        for x in 1..=side {
-            t.push(row[x]);
-            gx.push((row[x + 1] - row[x - 1]) / 2.0);
-            gy.push((down[x] - up[x]) / 2.0);
+        for x in 0..side {
+            let k = y * wide + x;
+            t[k] = row[x + 1];
+            gx[k] = (row[x + 2] - row[x]) / 2.0;
+            gy[k] = (down[x + 1] - up[x + 1]) / 2.0;
+            mask[k] = 1.0;
         }
     }
-    let mean_t = t.iter().sum::<f64>() / nf;
-    for v in t.iter_mut() {
-        *v -= mean_t;
+    let [sum_t] = lane_sums(len, |k| [t[k]]);
+    let mean_t = sum_t / nf;
+    for (v, m) in t.iter_mut().zip(mask.iter()) {
+        *v = (*v - mean_t) * m;
     }
     // The template's sums: what the steps' right-hand sides and residuals need of it,
     // so that a step is one pass over the picture under the window.
-    let (mut s_t, mut s_tt) = (0.0, 0.0);
-    let (mut hxx, mut hxy, mut hyy) = (0.0, 0.0, 0.0);
-    let (mut s_gx, mut s_gy, mut s_gxt, mut s_gyt) = (0.0, 0.0, 0.0, 0.0);
-    for ((&tk, &gxk), &gyk) in t.iter().zip(gx.iter()).zip(gy.iter()) {
-        s_t += tk;
-        s_tt += tk * tk;
-        hxx += gxk * gxk;
-        hxy += gxk * gyk;
-        hyy += gyk * gyk;
-        s_gx += gxk;
-        s_gy += gyk;
-        s_gxt += gxk * tk;
-        s_gyt += gyk * tk;
-    }
+    let [s_t, s_tt, hxx, hxy, hyy, s_gx, s_gy, s_gxt, s_gyt] = lane_sums(len, |k| {
+        let (tk, gxk, gyk) = (t[k], gx[k], gy[k]);
+        [
+            tk,
+            tk * tk,
+            gxk * gxk,
+            gxk * gyk,
+            gyk * gyk,
+            gxk,
+            gyk,
+            gxk * tk,
+            gyk * tk,
+        ]
+    });
     let var_t = s_tt / nf;
     let det = hxx * hyy - hxy * hxy;
     let trace = hxx + hyy;
@@ -289,7 +390,6 @@ fn track_window_impl(
     // `b`'s pixels under the window at the last whole shift: it moves a pixel now and
     // then, not every step.
     let mut under_at: Option<(i64, i64)> = None;
-    let wide = side + 1;
     for _ in 0..10 {
         // `b` sampled at the window shifted by `s`, bilinear, and summed against the
         // template in the same pass: `e = (j - mean_j) gain - t`, whose products with
@@ -298,34 +398,26 @@ fn track_window_impl(
         let (tc, tq) = (s[0] - fc, s[1] - fq);
         let (oc, oq) = (fc as i64, fq as i64);
         if under_at != Some((oc, oq)) {
-            block_into(b, pc - half + oc, pq - half + oq, side + 1, under)?;
-            if under.iter().any(|v| v.is_nan()) {
-                return None;
-            }
+            block_into(
+                b,
+                pc - half + oc,
+                pq - half + oq,
+                wide,
+                Corners::Read,
+                under,
+            )?;
             under_at = Some((oc, oq));
         }
         let (w00, w10) = ((1.0 - tc) * (1.0 - tq), tc * (1.0 - tq));
         let (w01, w11) = ((1.0 - tc) * tq, tc * tq);
-        let (mut s_j, mut s_jj, mut s_jt, mut s_gxj, mut s_gyj) = (0.0, 0.0, 0.0, 0.0, 0.0);
-        for y in 0..side {
-            let (top_row, bottom_row) = (
-                &under[y * wide..(y + 1) * wide],
-                &under[(y + 1) * wide..(y + 2) * wide],
-            );
-            let k = y * side;
-            let (ty, gxy, gyy) = (&t[k..k + side], &gx[k..k + side], &gy[k..k + side]);
-            for x in 0..side {
-                let v = w00 * top_row[x]
-                    + w10 * top_row[x + 1]
-                    + w01 * bottom_row[x]
-                    + w11 * bottom_row[x + 1];
-                s_j += v;
-                s_jj += v * v;
-                s_jt += v * ty[x];
-                s_gxj += v * gxy[x];
-                s_gyj += v * gyy[x];
-            }
-        }
+        // Entry `k`'s four neighbours in `b` are `k`, `k + 1`, `k + wide`, `k + wide +
+        // 1` of `under` (`wide` × `wide`, so the last entry read is its last).
+        let [s_j, s_jj, s_jt, s_gxj, s_gyj] = super::simd::step_sums(
+            under,
+            wide,
+            [&t[..len], &gx[..len], &gy[..len], &mask[..len]],
+            [w00, w10, w01, w11],
+        );
         let mean_j = s_j / nf;
         let var_j = s_jj / nf - mean_j * mean_j;
         if var_j <= 1e-9 {
@@ -350,28 +442,49 @@ fn track_window_impl(
     Some((s, [hxx / sigma2, hxy / sigma2, hyy / sigma2]))
 }
 
+/// Whether a block's four corner pixels are read (and must be seen).
+#[derive(Clone, Copy, PartialEq)]
+enum Corners {
+    Read,
+    Unread,
+}
+
 /// The `side` × `side` pixels of `f` from global pixel `(c0, q0)`, row by row, into
-/// `out`, NaN where unseen; `None` where the block reaches outside the frame.
+/// `out`; `None` where the block reaches outside the frame or a pixel read is unseen
+/// (the corners are not looked at where they are [`Corners::Unread`]).
 #[inline(always)]
-fn block_into(f: &PreparedFrame, c0: i64, q0: i64, side: usize, out: &mut Vec<f64>) -> Option<()> {
+fn block_into(
+    f: &PreparedFrame,
+    c0: i64,
+    q0: i64,
+    side: usize,
+    corners: Corners,
+    out: &mut Vec<f64>,
+) -> Option<()> {
     let (x0, y0) = (c0 - f.rect.c0, q0 - f.rect.q0);
     let (w, h) = (f.rect.width as i64, f.rect.height as i64);
-    if x0 < 0 || y0 < 0 || x0 + side as i64 > w || y0 + side as i64 > h {
+    if side < 2 || x0 < 0 || y0 < 0 || x0 + side as i64 > w || y0 + side as i64 > h {
         return None;
     }
-    out.clear();
-    for y in 0..side {
+    out.resize(side * side, 0.0);
+    for (y, row) in out.chunks_exact_mut(side).enumerate() {
         let start = (y0 as usize + y) * w as usize + x0 as usize;
         let (value, valid) = (
             f.value.get(start..start + side)?,
             f.valid.get(start..start + side)?,
         );
-        out.extend(
-            value
-                .iter()
-                .zip(valid)
-                .map(|(&v, &ok)| if ok != 0 { v as f64 } else { f64::NAN }),
-        );
+        let edge = corners == Corners::Unread && (y == 0 || y == side - 1);
+        let looked_at = if edge { &valid[1..side - 1] } else { valid };
+        if looked_at
+            .iter()
+            .fold(1u8, |all, &ok| all & u8::from(ok != 0))
+            == 0
+        {
+            return None;
+        }
+        for (o, &v) in row.iter_mut().zip(value) {
+            *o = f64::from(v);
+        }
     }
     Some(())
 }
