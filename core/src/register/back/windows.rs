@@ -186,7 +186,7 @@ pub(super) fn measure_pair(
 #[derive(Default)]
 pub(super) struct Tracker {
     around: Vec<f64>,
-    /// The template (less its mean), its gradients and `1` where an entry is a pixel of
+    /// The template, its gradients and `1` where an entry is a pixel of
     /// the window, each at `side + 1` a row as `under` is, the extra column `0`: the
     /// steps' sums run over the entries flat, four lanes at a time.
     t: Vec<f64>,
@@ -335,12 +335,16 @@ fn track_window_impl(
     // padding; the last row's padding is not read.
     let wide = side + 1;
     let len = side * wide - 1;
-    // Every entry but the padding is written below and the padding stays zero: buffers
-    // of the last window's size are taken as they are.
-    for buffer in [&mut *t, &mut *gx, &mut *gy, &mut *mask] {
-        if buffer.len() != len {
+    // Every entry but the padding is written below and the padding stays zero (the
+    // mask is the window's shape): buffers of the last window's size are taken as they
+    // are.
+    if mask.len() != len {
+        for buffer in [&mut *t, &mut *gx, &mut *gy, &mut *mask] {
             buffer.clear();
             buffer.resize(len, 0.0);
+        }
+        for (k, m) in mask.iter_mut().enumerate() {
+            *m = if k % wide == side { 0.0 } else { 1.0 };
         }
     }
     for y in 0..side {
@@ -349,22 +353,23 @@ fn track_window_impl(
             &around[(y + 1) * around_wide..(y + 2) * around_wide],
             &around[(y + 2) * around_wide..(y + 3) * around_wide],
         );
+        let k = y * wide;
+        let (ty, gxy, gyy) = (
+            &mut t[k..k + side],
+            &mut gx[k..k + side],
+            &mut gy[k..k + side],
+        );
         for x in 0..side {
-            let k = y * wide + x;
-            t[k] = row[x + 1];
-            gx[k] = (row[x + 2] - row[x]) / 2.0;
-            gy[k] = (down[x + 1] - up[x + 1]) / 2.0;
-            mask[k] = 1.0;
+            ty[x] = row[x + 1];
+            gxy[x] = (row[x + 2] - row[x]) / 2.0;
+            gyy[x] = (down[x + 1] - up[x + 1]) / 2.0;
         }
     }
-    let [sum_t] = lane_sums(len, |k| [t[k]]);
-    let mean_t = sum_t / nf;
-    for (v, m) in t.iter_mut().zip(mask.iter()) {
-        *v = (*v - mean_t) * m;
-    }
     // The template's sums: what the steps' right-hand sides and residuals need of it,
-    // so that a step is one pass over the picture under the window.
-    let [s_t, s_tt, hxx, hxy, hyy, s_gx, s_gy, s_gxt, s_gyt] = lane_sums(len, |k| {
+    // so that a step is one pass over the picture under the window. The grey levels
+    // and their half differences are whole and half numbers, so these sums are exact,
+    // and so are the template's own less its mean that follow from them.
+    let [sum_t, sum_tt, hxx, hxy, hyy, s_gx, s_gy, sum_gxt, sum_gyt] = lane_sums(len, |k| {
         let (tk, gxk, gyk) = (t[k], gx[k], gy[k]);
         [
             tk,
@@ -378,6 +383,11 @@ fn track_window_impl(
             gyk * tk,
         ]
     });
+    let mean_t = sum_t / nf;
+    // With `t` less its mean: `Σ t = 0`, `Σ t² = Σ t² - mean Σ t`, `Σ g t = Σ g t - mean
+    // Σ g`.
+    let s_tt = sum_tt - mean_t * sum_t;
+    let (s_gxt, s_gyt) = (sum_gxt - mean_t * s_gx, sum_gyt - mean_t * s_gy);
     let var_t = s_tt / nf;
     let det = hxx * hyy - hxy * hxy;
     let trace = hxx + hyy;
@@ -426,7 +436,9 @@ fn track_window_impl(
         let gain = (var_t / var_j).sqrt();
         let bx = gain * (s_gxj - mean_j * s_gx) - s_gxt;
         let by = gain * (s_gyj - mean_j * s_gy) - s_gyt;
-        let sq = gain * gain * nf * var_j - 2.0 * gain * (s_jt - mean_j * s_t) + s_tt;
+        // `Σ v (t - mean_t)`, the template less its mean summing to nothing.
+        let s_jt = s_jt - mean_t * s_j;
+        let sq = gain * gain * nf * var_j - 2.0 * gain * s_jt + s_tt;
         residual_var = sq.max(0.0) / (nf - 2.0);
         let dx = (hyy * bx - hxy * by) / det;
         let dy = (hxx * by - hxy * bx) / det;
