@@ -186,9 +186,9 @@ pub(super) fn measure_pair(
 #[derive(Default)]
 pub(super) struct Tracker {
     around: Vec<f64>,
-    /// The template, its gradients and `1` where an entry is a pixel of
-    /// the window, each at `side + 1` a row as `under` is, the extra column `0`: the
-    /// steps' sums run over the entries flat, four lanes at a time.
+    /// The template, its gradients and `1` where an entry is a pixel of the window, each
+    /// at `side + 1` a row as `under` is, the extra column `0`: the steps' sums run over
+    /// the entries flat, four lanes at a time.
     t: Vec<f64>,
     gx: Vec<f64>,
     gy: Vec<f64>,
@@ -197,8 +197,9 @@ pub(super) struct Tracker {
 }
 
 /// Lanes of the tracker's sums: four `f64` a vector under AVX2, the same additions in
-/// the same order in the plain build.
+/// the same order in the plain build (whose lanes are added pairwise, four of them).
 pub(super) const LANES: usize = 4;
+const _: () = assert!(LANES == 4);
 
 /// Lucas–Kanade (inverse compositional, translation, gain and bias per window) of the
 /// window of `2 half + 1` pixels centred on global pixel `(pc, pq)` of `a`, in `b`:
@@ -219,10 +220,9 @@ fn track_window(
     )
 }
 
-/// Sums over the entries `0..len` of `f(k)`, `S` sums at once, lane by lane
-/// ([`LANES`] entries a step, the lanes added pairwise at the end, the rest after):
-/// `f(k, lane)` gives entry `k`'s terms, `k` a multiple of [`LANES`] plus `lane` in the
-/// steps and `lane` 0 after them.
+/// Sums over the entries `0..len` of `f(k)`, entry `k`'s `S` terms, lane by lane: entry
+/// `k` of the first `len - len % LANES` into lane `k % LANES`, the lanes added pairwise
+/// at the end and the rest after, in order.
 #[inline(always)]
 fn lane_sums<const S: usize>(len: usize, f: impl Fn(usize) -> [f64; S]) -> [f64; S] {
     let mut acc = [[0.0f64; LANES]; S];
