@@ -109,48 +109,13 @@ impl Relief {
             .map(|i| at(i, iy) * (1.0 - ty) + at(i, iy + 1) * ty)
             .collect();
         let top = columns.len() as i64 - 2;
-        let n = out.len();
-        if !(step > 0.0 && g0.is_finite() && (g0 + last as f64 * step).is_finite())
-            || n >= i32::MAX as usize
-        {
-            for (k, o) in out.iter_mut().enumerate() {
-                let gx = g0 + k as f64 * step;
-                let fx = gx.floor();
-                let m = (fx as i64 - lo).clamp(0, top) as usize;
-                let tx = gx - fx;
-                *o = columns[m] * (1.0 - tx) + columns[m + 1] * tx;
-            }
-            return;
+        for (k, o) in out.iter_mut().enumerate() {
+            let gx = g0 + k as f64 * step;
+            let fx = gx.floor();
+            let m = (fx as i64 - lo).clamp(0, top) as usize;
+            let tx = gx - fx;
+            *o = columns[m] * (1.0 - tx) + columns[m + 1] * tx;
         }
-        // The points grow along the row, so each column of cells has a run of them: it
-        // ends at the first point on or past the next column's edge (the comparisons
-        // `floor` makes, from a guess of the run before's length), and its points share
-        // their cell; a run's points are blended in vectors (`k as i32 as f64` is `k as
-        // f64` below 2³¹, and converts four at a time).
-        crate::cpu::compiled_for_vectors(
-            #[inline(always)]
-            || {
-                let gx_at = |k: usize| g0 + (k as i32) as f64 * step;
-                let (mut k, mut ix, mut run) = (0, first_ix, 0);
-                while k < n {
-                    let edge = (ix + 1) as f64;
-                    let mut end = (k + run).min(n);
-                    while end > k && gx_at(end - 1) >= edge {
-                        end -= 1;
-                    }
-                    while end < n && gx_at(end) < edge {
-                        end += 1;
-                    }
-                    let (fx, m) = (ix as f64, (ix - lo).clamp(0, top) as usize);
-                    let (left, right) = (columns[m], columns[m + 1]);
-                    for (j, o) in out[k..end].iter_mut().enumerate() {
-                        let tx = gx_at(k + j) - fx;
-                        *o = left * (1.0 - tx) + right * tx;
-                    }
-                    (run, k, ix) = (end - k, end, ix + 1);
-                }
-            },
-        );
     }
 
     /// The heights of the cells estimated, metres, row by row.
