@@ -63,6 +63,16 @@ impl Relief {
             .then_some((i as usize, j as usize))
     }
 
+    /// Cell `(i, j)`'s height (local indices), the plane (0) where it is off the grid or
+    /// not estimated.
+    fn node_height(&self, i: i64, j: i64) -> f64 {
+        if i < 0 || j < 0 || i as usize >= self.width || j as usize >= self.height {
+            return 0.0;
+        }
+        let v = self.heights_m[j as usize * self.width + i as usize];
+        if v.is_finite() { v as f64 } else { 0.0 }
+    }
+
     /// The height at world `p`, bilinear between the cell centres around it; cells not
     /// estimated, and everything off the grid, count as the plane (0).
     pub fn height_at(&self, p: [f64; 2]) -> f64 {
@@ -71,13 +81,7 @@ impl Relief {
         let (fx, fy) = (gx.floor(), gy.floor());
         let (ix, iy) = (fx as i64, fy as i64);
         let (tx, ty) = (gx - fx, gy - fy);
-        let at = |i: i64, j: i64| -> f64 {
-            if i < 0 || j < 0 || i as usize >= self.width || j as usize >= self.height {
-                return 0.0;
-            }
-            let v = self.heights_m[j as usize * self.width + i as usize];
-            if v.is_finite() { v as f64 } else { 0.0 }
-        };
+        let at = |i: i64, j: i64| self.node_height(i, j);
         let top = at(ix, iy) * (1.0 - tx) + at(ix + 1, iy) * tx;
         let bottom = at(ix, iy + 1) * (1.0 - tx) + at(ix + 1, iy + 1) * tx;
         top * (1.0 - ty) + bottom * ty
@@ -89,13 +93,7 @@ impl Relief {
         let gy = -y / self.cell_m - 0.5 - self.q0 as f64;
         let fy = gy.floor();
         let (iy, ty) = (fy as i64, gy - fy);
-        let at = |i: i64, j: i64| -> f64 {
-            if i < 0 || j < 0 || i as usize >= self.width || j as usize >= self.height {
-                return 0.0;
-            }
-            let v = self.heights_m[j as usize * self.width + i as usize];
-            if v.is_finite() { v as f64 } else { 0.0 }
-        };
+        let at = |i: i64, j: i64| self.node_height(i, j);
         let step = dx / self.cell_m;
         let g0 = x0 / self.cell_m - 0.5 - self.c0 as f64;
         let Some(last) = out.len().checked_sub(1) else {
@@ -186,13 +184,7 @@ mod tests {
     fn row_point_by_point(r: &Relief, x0: f64, dx: f64, y: f64, n: usize) -> Vec<f64> {
         let gy = -y / r.cell_m - 0.5 - r.q0 as f64;
         let (iy, ty) = (gy.floor() as i64, gy - gy.floor());
-        let at = |i: i64, j: i64| -> f64 {
-            if i < 0 || j < 0 || i as usize >= r.width || j as usize >= r.height {
-                return 0.0;
-            }
-            let v = r.heights_m[j as usize * r.width + i as usize];
-            if v.is_finite() { v as f64 } else { 0.0 }
-        };
+        let at = |i: i64, j: i64| r.node_height(i, j);
         let (step, g0) = (dx / r.cell_m, x0 / r.cell_m - 0.5 - r.c0 as f64);
         (0..n)
             .map(|k| {

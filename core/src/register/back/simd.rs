@@ -5,7 +5,7 @@
 //! below calls both and compares.
 #![allow(unsafe_code)]
 
-use super::windows::{LANES, step_sums_scalar};
+use super::windows::step_sums_scalar;
 
 /// A Lucas–Kanade step's sums over a window's entries ([`step_sums_scalar`]), four
 /// entries a vector where the processor has AVX2.
@@ -31,7 +31,7 @@ pub(super) fn step_sums(
 
 #[cfg(target_arch = "x86_64")]
 mod x86 {
-    use super::LANES;
+    use super::super::windows::{LANES, add_lanes, step_sums_rest};
     use std::arch::x86_64::*;
 
     /// [`super::step_sums_scalar`] with each lane in a vector's lane: the same
@@ -93,28 +93,22 @@ mod x86 {
             let mut lanes = [0.0f64; LANES];
             // SAFETY: `lanes` holds four `f64`s.
             unsafe { _mm256_storeu_pd(lanes.as_mut_ptr(), a) };
-            (lanes[0] + lanes[1]) + (lanes[2] + lanes[3])
+            add_lanes(lanes)
         });
-        for k in steps * LANES..len {
-            let v = w00 * under[k]
-                + w10 * under[k + 1]
-                + w01 * under[k + wide]
-                + w11 * under[k + wide + 1];
-            let seen = mask[k] * v;
-            for (sum, term) in sums
-                .iter_mut()
-                .zip([seen, seen * v, v * t[k], v * gx[k], v * gy[k]])
-            {
-                *sum += term;
-            }
-        }
+        step_sums_rest(
+            under,
+            wide,
+            [t, gx, gy, mask],
+            [w00, w10, w01, w11],
+            steps * LANES,
+            &mut sums,
+        );
         sums
     }
 }
 
 #[cfg(all(test, target_arch = "x86_64"))]
 mod tests {
-    #![allow(clippy::unwrap_used)]
     use super::*;
     use crate::cpu::Features;
 

@@ -197,9 +197,8 @@ pub(super) struct Tracker {
 }
 
 /// Lanes of the tracker's sums: four `f64` a vector under AVX2, the same additions in
-/// the same order in the plain build (whose lanes are added pairwise, four of them).
+/// the same order in the plain build (whose lanes [`add_lanes`] adds pairwise).
 pub(super) const LANES: usize = 4;
-const _: () = assert!(LANES == 4);
 
 /// Lucas–Kanade (inverse compositional, translation, gain and bias per window) of the
 /// window of `2 half + 1` pixels centred on global pixel `(pc, pq)` of `a`, in `b`:
@@ -235,7 +234,7 @@ fn lane_sums<const S: usize>(len: usize, f: impl Fn(usize) -> [f64; S]) -> [f64;
             }
         }
     }
-    let mut sums = acc.map(|a| (a[0] + a[1]) + (a[2] + a[3]));
+    let mut sums = acc.map(add_lanes);
     for k in steps * LANES..len {
         for (sum, term) in sums.iter_mut().zip(f(k)) {
             *sum += term;
@@ -285,8 +284,36 @@ pub(super) fn step_sums_scalar(
             acc[4][lane] += v * gy4[i][lane];
         }
     }
-    let mut sums = acc.map(|a| (a[0] + a[1]) + (a[2] + a[3]));
-    for k in steps * LANES..len {
+    let mut sums = acc.map(add_lanes);
+    step_sums_rest(
+        under,
+        wide,
+        [t, gx, gy, mask],
+        [w00, w10, w01, w11],
+        steps * LANES,
+        &mut sums,
+    );
+    sums
+}
+
+/// The lanes of a sum added pairwise, the order both builds of the tracker's sums take.
+#[inline(always)]
+pub(super) fn add_lanes(a: [f64; LANES]) -> f64 {
+    (a[0] + a[1]) + (a[2] + a[3])
+}
+
+/// [`step_sums_scalar`]'s terms of the entries `from..` (those after the last whole
+/// step of lanes), added in order into `sums`.
+#[inline(always)]
+pub(super) fn step_sums_rest(
+    under: &[f64],
+    wide: usize,
+    [t, gx, gy, mask]: [&[f64]; 4],
+    [w00, w10, w01, w11]: [f64; 4],
+    from: usize,
+    sums: &mut [f64; 5],
+) {
+    for k in from..t.len() {
         let v =
             w00 * under[k] + w10 * under[k + 1] + w01 * under[k + wide] + w11 * under[k + wide + 1];
         let seen = mask[k] * v;
@@ -297,7 +324,6 @@ pub(super) fn step_sums_scalar(
             *sum += term;
         }
     }
-    sums
 }
 
 /// [`track_window`], inlined into the vector build.
