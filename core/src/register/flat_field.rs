@@ -112,14 +112,19 @@ pub fn has_texture(image: &GrayImage) -> bool {
     if w < 2 {
         return false;
     }
-    let (mut pairs, mut differ) = (0usize, 0usize);
-    for row in image.data.chunks_exact(w) {
-        for step in row.windows(2) {
-            pairs += 1;
-            differ += (step[0] != step[1]) as usize;
+    let rows = image.data.chunks_exact(w);
+    let pairs = rows.len() * (w - 1);
+    // Counted row by row until there are enough: a frame with texture has them in its
+    // first rows.
+    let needed = MIN_TEXTURED_FRACTION * pairs as f64;
+    let mut differ = 0usize;
+    for row in rows {
+        differ += row.windows(2).filter(|step| step[0] != step[1]).count();
+        if differ as f64 >= needed {
+            return pairs > 0;
         }
     }
-    pairs > 0 && differ as f64 >= MIN_TEXTURED_FRACTION * pairs as f64
+    false
 }
 
 /// The fraction of neighbouring pixels that differ in a frame with texture: sensor
@@ -163,17 +168,23 @@ impl FlatField {
         if image.width != self.width || image.height != self.height || !has_texture(image) {
             return image.clone();
         }
+        let data = crate::cpu::compiled_for_vectors(
+            #[inline(always)]
+            || {
+                image
+                    .data
+                    .iter()
+                    .zip(&self.gain)
+                    // Rounded half up (the values are not negative): a form the compiler
+                    // turns into vector instructions, where `round` is a call a pixel.
+                    .map(|(&v, &g)| (v as f32 * g + 0.5).min(u16::MAX as f32) as u16)
+                    .collect()
+            },
+        );
         GrayImage {
             width: image.width,
             height: image.height,
-            data: image
-                .data
-                .iter()
-                .zip(&self.gain)
-                // Rounded half up (the values are not negative): a form the compiler
-                // turns into vector instructions, where `round` is a call a pixel.
-                .map(|(&v, &g)| (v as f32 * g + 0.5).min(u16::MAX as f32) as u16)
-                .collect(),
+            data,
         }
     }
 }

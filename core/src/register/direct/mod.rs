@@ -32,6 +32,9 @@ const FINE_TOLERANCE_PX: f64 = 0.02;
 
 /// Template pixels per block of the Gauss–Newton sums.
 const BLOCK: usize = 256;
+/// The entries of a pixel's Jacobian as the sums hold them: the affine warp's eight,
+/// the rigid's five and zeros.
+const LANES: usize = 8;
 /// How many grid samples one independent measurement spans (the smoothing and the
 /// warp correlate neighbours, and the pixels of strongest gradient lie together along
 /// the ceiling's edges): the residual's variance is scaled by it for honest sigmas.
@@ -223,84 +226,107 @@ impl<'a> LevelFit<'a> {
         j
     }
 
-    /// The template pixels, their weights and positions, in blocks of [`BLOCK`] (the
-    /// sums are accumulated in f32 within a block and added up in f64).
-    fn blocks(&self) -> impl Iterator<Item = (&[Pixel], &[f32], &[f32], &[f32])> {
+    /// Every pixel's unit-gain Jacobian ([`Self::jacobian`]) with zeros after its `N`
+    /// entries: a row's products with one of its entries are then one vector of
+    /// [`LANES`], whatever `N`.
+    fn jacobians<const N: usize>(&self) -> Vec<[f32; LANES]> {
+        const { assert!(N <= LANES) };
         self.pixels
-            .chunks(BLOCK)
-            .zip(self.weights.chunks(BLOCK))
-            .zip(self.xs.chunks(BLOCK))
-            .zip(self.ys.chunks(BLOCK))
-            .map(|(((p, w), x), y)| (p, w, x, y))
+            .iter()
+            .zip(self.xs.iter().zip(&self.ys))
+            .map(|(p, (&x, &y))| {
+                let mut row = [0f32; LANES];
+                row[..N].copy_from_slice(&Self::jacobian::<N>(p, x, y));
+                row
+            })
+            .collect()
     }
 
-    fn hessian<const N: usize>(&self) -> nalgebra::SMatrix<f64, N, N> {
-        // Accumulated in f32 in blocks, added up in f64.
-        let mut h = nalgebra::SMatrix::<f64, N, N>::zeros();
-        for (pixels, weights, xs, ys) in self.blocks() {
-            let mut block = [[0f32; N]; N];
-            for (((p, &w), &x), &y) in pixels.iter().zip(weights).zip(xs).zip(ys) {
-                let j = Self::jacobian::<N>(p, x, y);
-                for a in 0..N {
-                    let wa = w * j[a];
-                    for b in 0..=a {
-                        block[a][b] += wa * j[b];
+    /// `Σ w Jᵀ J` over the pixels with their `jacobians`, accumulated in f32 in blocks
+    /// of [`BLOCK`] (entry by entry in the pixels' order) and added up in f64.
+    fn hessian<const N: usize>(&self, jacobians: &[[f32; LANES]]) -> nalgebra::SMatrix<f64, N, N> {
+        crate::cpu::compiled_for_vectors(
+            #[inline(always)]
+            || {
+                let mut h = nalgebra::SMatrix::<f64, N, N>::zeros();
+                for (rows, weights) in jacobians.chunks(BLOCK).zip(self.weights.chunks(BLOCK)) {
+                    // Whole rows, of which the lower triangle is kept.
+                    let mut block = [[0f32; LANES]; N];
+                    for (j, &w) in rows.iter().zip(weights) {
+                        for (a, sums) in block.iter_mut().enumerate() {
+                            let wa = w * j[a];
+                            for (s, &jb) in sums.iter_mut().zip(j) {
+                                *s += wa * jb;
+                            }
+                        }
+                    }
+                    for (a, sums) in block.iter().enumerate() {
+                        for (b, &s) in sums.iter().enumerate().take(a + 1) {
+                            h[(a, b)] += s as f64;
+                        }
                     }
                 }
-            }
-            for a in 0..N {
-                for b in 0..=a {
-                    h[(a, b)] += block[a][b] as f64;
-                }
-            }
-        }
-        h.fill_upper_triangle_with_lower_triangle();
-        h
+                h.fill_upper_triangle_with_lower_triangle();
+                h
+            },
+        )
     }
 
-    /// `Σ w J e`, `Σ w e²`, `Σ w` and the count over the pixels still on the image.
+    /// `Σ w J e`, `Σ w e²`, `Σ w` and the count over the pixels still on the image, with
+    /// their `jacobians`.
     fn gradient<const N: usize>(
         &self,
+        jacobians: &[[f32; LANES]],
         warp: &Warp,
         gain: f64,
         bias: f64,
     ) -> (nalgebra::SVector<f64, N>, f64, f64, usize) {
         let place = Placement::new(warp, self.image, self.pivot);
         let (gain, bias) = (gain as f32, bias as f32);
-        let mut g = nalgebra::SVector::<f64, N>::zeros();
-        let (mut sum_sq, mut sum_w, mut n) = (0.0, 0.0, 0usize);
-        let (mut samples, mut seen) = ([0f32; BLOCK], [false; BLOCK]);
-        for (pixels, weights, xs, ys) in self.blocks() {
-            let (samples, seen) = (&mut samples[..pixels.len()], &mut seen[..pixels.len()]);
-            simd::sample_many(&place, self.image, xs, ys, samples, seen);
-            let mut block = [0f32; N];
-            let (mut sq, mut sw) = (0f32, 0f32);
-            for (((p, &w), (&x, &y)), (&s, &seen)) in pixels
-                .iter()
-                .zip(weights)
-                .zip(xs.iter().zip(ys))
-                .zip(samples.iter().zip(seen.iter()))
-            {
-                if !seen {
-                    continue;
+        crate::cpu::compiled_for_vectors(
+            #[inline(always)]
+            || {
+                let mut g = nalgebra::SVector::<f64, N>::zeros();
+                let (mut sum_sq, mut sum_w, mut n) = (0.0, 0.0, 0usize);
+                let (mut samples, mut seen) = ([0f32; BLOCK], [false; BLOCK]);
+                let blocks = self
+                    .pixels
+                    .chunks(BLOCK)
+                    .zip(jacobians.chunks(BLOCK))
+                    .zip(self.weights.chunks(BLOCK))
+                    .zip(self.xs.chunks(BLOCK).zip(self.ys.chunks(BLOCK)));
+                for (((pixels, rows), weights), (xs, ys)) in blocks {
+                    let (samples, seen) = (&mut samples[..pixels.len()], &mut seen[..pixels.len()]);
+                    simd::sample_many(&place, self.image, xs, ys, samples, seen);
+                    let mut block = [0f32; LANES];
+                    let (mut sq, mut sw) = (0f32, 0f32);
+                    for (((p, j), &w), (&s, &seen)) in pixels
+                        .iter()
+                        .zip(rows)
+                        .zip(weights)
+                        .zip(samples.iter().zip(seen.iter()))
+                    {
+                        if !seen {
+                            continue;
+                        }
+                        let e = s - gain * p.t - bias;
+                        let we = w * e;
+                        for (b, &ja) in block.iter_mut().zip(j) {
+                            *b += we * ja;
+                        }
+                        sq += we * e;
+                        sw += w;
+                        n += 1;
+                    }
+                    for (a, &b) in block.iter().enumerate().take(N) {
+                        g[a] += b as f64;
+                    }
+                    sum_sq += sq as f64;
+                    sum_w += sw as f64;
                 }
-                let e = s - gain * p.t - bias;
-                let j = Self::jacobian::<N>(p, x, y);
-                let we = w * e;
-                for a in 0..N {
-                    block[a] += we * j[a];
-                }
-                sq += we * e;
-                sw += w;
-                n += 1;
-            }
-            for a in 0..N {
-                g[a] += block[a] as f64;
-            }
-            sum_sq += sq as f64;
-            sum_w += sw as f64;
-        }
-        (g, sum_sq, sum_w, n)
+                (g, sum_sq, sum_w, n)
+            },
+        )
     }
 
     /// Gauss–Newton iterations from `warp` (rigid with `N = 5`, affine with `N = 8`):
@@ -314,14 +340,15 @@ impl<'a> LevelFit<'a> {
         iterations: usize,
         tolerance_px: f64,
     ) -> Option<Iterated<N>> {
-        let h = self.hessian::<N>();
+        let jacobians = self.jacobians::<N>();
+        let h = self.hessian::<N>(&jacobians);
         let cholesky = h.cholesky()?;
         let tolerance = tolerance_px * self.image.r;
         let reach = 2.0 * self.image.r;
         let mut converged = false;
         let mut last = (0.0, 0.0, 0);
         for _ in 0..iterations {
-            let (g, sum_sq, sum_w, n) = self.gradient::<N>(&warp, gain, bias);
+            let (g, sum_sq, sum_w, n) = self.gradient::<N>(&jacobians, &warp, gain, bias);
             last = (sum_sq, sum_w, n);
             let step = cholesky.solve(&g);
             let geometric = N - 2;

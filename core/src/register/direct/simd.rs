@@ -204,10 +204,15 @@ mod x86 {
             let s = _mm256_and_ps(s, mask);
             // SAFETY: `k + 8 <= n`, within `samples`.
             unsafe { _mm256_storeu_ps(samples.as_mut_ptr().add(k), s) };
-            let bits = _mm256_movemask_ps(mask);
-            for (lane, flag) in seen[k..k + 8].iter_mut().enumerate() {
-                *flag = bits & (1 << lane) != 0;
-            }
+            // The lanes' masks (all ones or zeros) narrowed to a byte each, in lane
+            // order, and kept as `1` or `0`: the eight flags in one store.
+            let m = _mm256_castps_si256(mask);
+            let words =
+                _mm_packs_epi32(_mm256_castsi256_si128(m), _mm256_extracti128_si256::<1>(m));
+            let flags = _mm_and_si128(_mm_packs_epi16(words, words), _mm_set1_epi8(1));
+            // SAFETY: `k + 8 <= n`, within `seen`; each byte written is 0 or 1, a
+            // `bool`'s own bits.
+            unsafe { _mm_storel_epi64(seen.as_mut_ptr().add(k).cast::<__m128i>(), flags) };
             k += 8;
         }
         n
