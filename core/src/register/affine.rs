@@ -106,40 +106,77 @@ fn smoothed_by_impl(
         .zip(&valid[..n])
         .map(|(&v, &m)| if m != 0 { v } else { 0.0 })
         .collect();
-    let mut seen: Vec<f32> = valid[..n].iter().map(|&m| (m != 0) as u8 as f32).collect();
     let mut scratch = vec![0f32; n];
-    for layer in [&mut weighted, &mut seen] {
-        for _ in 0..passes {
-            for (row, out) in layer
-                .chunks_exact(width)
-                .zip(scratch.chunks_exact_mut(width))
-            {
-                binomial_row(row, out);
-            }
-            // Down the columns, a row at a time: each output row the kernel's sum of the
-            // five input rows around it.
-            layer.fill(0.0);
-            for y in 0..height {
-                let out = &mut layer[y * width..(y + 1) * width];
-                for (j, k) in BINOMIAL.iter().enumerate() {
-                    let source = y as i64 + j as i64 - 2;
-                    if source < 0 || source >= height as i64 {
-                        continue;
-                    }
-                    let start = source as usize * width;
-                    for (o, v) in out.iter_mut().zip(&scratch[start..start + width]) {
-                        *o += k * v;
-                    }
-                }
+    for _ in 0..passes {
+        smooth_pass(&mut weighted, &mut scratch, width, height);
+    }
+    let seen = if passes == 1 && valid[..n].iter().all(|&m| m != 0) {
+        // Every pixel seen: one pass over the seen layer is its row's kernel sum times
+        // its column's, each a sum of sixteenths, so the product is the two passes'
+        // sum exactly.
+        let (mut along, mut down) = (vec![0f32; width], vec![0f32; height]);
+        binomial_row(&vec![1.0; width], &mut along);
+        binomial_row(&vec![1.0; height], &mut down);
+        let mut seen = vec![0f32; n];
+        for (row, &d) in seen.chunks_exact_mut(width).zip(&down) {
+            for (s, &a) in row.iter_mut().zip(&along) {
+                *s = d * a;
             }
         }
-    }
+        seen
+    } else {
+        let mut seen: Vec<f32> = valid[..n].iter().map(|&m| (m != 0) as u8 as f32).collect();
+        for _ in 0..passes {
+            smooth_pass(&mut seen, &mut scratch, width, height);
+        }
+        seen
+    };
     weighted
         .iter()
         .zip(&seen)
         .zip(&valid[..n])
         .map(|((&s, &w), &m)| if m != 0 && w > 0.0 { s / w } else { 0.0 })
         .collect()
+}
+
+/// One pass of the [`BINOMIAL`] kernel over `layer` (`width` × `height`), along the
+/// rows into `scratch` and then down the columns back into `layer`; samples off the
+/// layer count 0.
+#[inline(always)]
+fn smooth_pass(layer: &mut [f32], scratch: &mut [f32], width: usize, height: usize) {
+    for (row, out) in layer
+        .chunks_exact(width)
+        .zip(scratch.chunks_exact_mut(width))
+    {
+        binomial_row(row, out);
+    }
+    // Down the columns, a row at a time: each output row the kernel's sum of the five
+    // input rows around it, in the kernel's order (the rows off the layer left out).
+    let [k0, k1, k2, k3, k4] = BINOMIAL;
+    for y in 0..height {
+        let out = &mut layer[y * width..(y + 1) * width];
+        if y >= 2 && y + 2 < height {
+            let row = |j: usize| &scratch[(y + j - 2) * width..(y + j - 1) * width];
+            let (a, b, c, d, e) = (row(0), row(1), row(2), row(3), row(4));
+            for (o, ((((a, b), c), d), e)) in
+                out.iter_mut().zip(a.iter().zip(b).zip(c).zip(d).zip(e))
+            {
+                *o = k0 * a + k1 * b + k2 * c + k3 * d + k4 * e;
+            }
+            continue;
+        }
+        out.fill(0.0);
+        for (j, k) in BINOMIAL.iter().enumerate() {
+            let source = y as i64 + j as i64 - 2;
+            if source < 0 || source >= height as i64 {
+                continue;
+            }
+            let start = source as usize * width;
+            for (o, v) in out.iter_mut().zip(&scratch[start..start + width]) {
+                *o += k * v;
+            }
+        }
+    }
 }
 
 /// How many times [`smoothed`] applies the [`BINOMIAL`] kernel: a Gaussian of two

@@ -40,11 +40,14 @@ impl Level {
     /// made NaN).
     pub(super) fn new(r: f64, rect: PixelRect, mut value: Vec<f32>, valid: Vec<u8>) -> Level {
         let (width, height) = (rect.width as usize, rect.height as usize);
-        for (v, &m) in value.iter_mut().zip(&valid) {
-            if m == 0 {
-                *v = f32::NAN;
-            }
-        }
+        crate::cpu::compiled_for_vectors(
+            #[inline(always)]
+            || {
+                for (v, &m) in value.iter_mut().zip(&valid) {
+                    *v = if m == 0 { f32::NAN } else { *v };
+                }
+            },
+        );
         Level {
             r,
             c0: rect.c0,
@@ -136,8 +139,8 @@ impl Level {
 /// frame's camera (world axes, metres), values and world gradients (per metre).
 #[derive(Default)]
 pub(super) struct Template {
-    pub(super) x: Vec<f64>,
-    pub(super) y: Vec<f64>,
+    pub(super) x: Vec<f32>,
+    pub(super) y: Vec<f32>,
     pub(super) t: Vec<f32>,
     pub(super) gx: Vec<f32>,
     pub(super) gy: Vec<f32>,
@@ -177,16 +180,20 @@ impl FrameGrids {
             else {
                 continue;
             };
-            for ((v, m), (&s, &seen)) in value[j..j + ow]
-                .iter_mut()
-                .zip(&mut valid[j..j + ow])
-                .zip(source.iter().zip(seen))
-            {
-                if seen != 0 {
-                    *v = s as f32;
-                    *m = 1;
-                }
-            }
+            // Each pixel of the crop is written once, so the unseen ones keep their 0.
+            crate::cpu::compiled_for_vectors(
+                #[inline(always)]
+                || {
+                    for ((v, m), (&s, &seen)) in value[j..j + ow]
+                        .iter_mut()
+                        .zip(&mut valid[j..j + ow])
+                        .zip(source.iter().zip(seen))
+                    {
+                        *v = if seen != 0 { s as f32 } else { 0.0 };
+                        *m = (seen != 0) as u8;
+                    }
+                },
+            );
         }
         let value = smoothed_by(&value, &valid, w, h, 1);
         let mut levels = vec![Level::new(r, rect, value, valid)];
@@ -381,8 +388,8 @@ fn template_of_impl(
     for i in chosen {
         let i = i as usize;
         let (x, y) = (i % w, i / w);
-        t.x.push((level.c0 + x as i64) as f64 * r + 0.5 * r - cx);
-        t.y.push(-((level.q0 + y as i64) as f64 * r + 0.5 * r) - cy);
+        t.x.push(((level.c0 + x as i64) as f64 * r + 0.5 * r - cx) as f32);
+        t.y.push((-((level.q0 + y as i64) as f64 * r + 0.5 * r) - cy) as f32);
         t.t.push(value[i]);
         t.gx.push(((value[i + 1] - value[i - 1]) as f64 / (2.0 * r)) as f32);
         t.gy.push((-(value[i + w] - value[i - w]) as f64 / (2.0 * r)) as f32);

@@ -8,6 +8,7 @@
 //! the window's only good explanation is [`rival`]'s question.
 
 use super::affine::AffineMisfit;
+use std::borrow::Cow;
 
 mod grids;
 mod rival;
@@ -106,15 +107,18 @@ struct Pixel {
 }
 
 /// How a fit of the template to the image goes on one level: the template's pixels
-/// that land on the image at the level's start, with their weights.
+/// that land on the image at the level's start (their values, world gradients per
+/// metre and positions about the template's camera in metres, each a list as the
+/// vector samples read them: the template's own where all of it lands), with their
+/// weights.
 struct LevelFit<'a> {
     image: &'a Level,
     pivot: [f64; 2],
-    pixels: Vec<Pixel>,
-    /// The pixels' positions about the template's camera (metres), apart from the
-    /// rest, as the vector samples read them.
-    xs: Vec<f32>,
-    ys: Vec<f32>,
+    t: Cow<'a, [f32]>,
+    gx: Cow<'a, [f32]>,
+    gy: Cow<'a, [f32]>,
+    xs: Cow<'a, [f32]>,
+    ys: Cow<'a, [f32]>,
     /// The image's samples at the start.
     samples: Vec<f32>,
     weights: Vec<f32>,
@@ -134,32 +138,40 @@ impl<'a> LevelFit<'a> {
         let pivot = template.pivot();
         let place = Placement::new(warp, level, pivot);
         let step = stride.max(1);
-        let all_x: Vec<f32> = t.x.iter().step_by(step).map(|&x| x as f32).collect();
-        let all_y: Vec<f32> = t.y.iter().step_by(step).map(|&y| y as f32).collect();
-        let (mut all_samples, mut seen) = (vec![0f32; all_x.len()], vec![false; all_x.len()]);
-        simd::sample_many(&place, level, &all_x, &all_y, &mut all_samples, &mut seen);
-        let kept = seen.iter().filter(|&&s| s).count();
-        let mut pixels = Vec::with_capacity(kept);
-        let mut samples = Vec::with_capacity(kept);
-        let (mut xs, mut ys) = (Vec::with_capacity(kept), Vec::with_capacity(kept));
-        for (k, i) in (0..t.x.len()).step_by(step).enumerate() {
-            if seen[k] {
-                let (x, y) = (all_x[k], all_y[k]);
-                pixels.push(Pixel {
-                    t: t.t[i],
-                    gx: t.gx[i],
-                    gy: t.gy[i],
-                });
-                samples.push(all_samples[k]);
-                xs.push(x);
-                ys.push(y);
+        let n =
+            t.x.len()
+                .min(t.y.len())
+                .min(t.t.len())
+                .min(t.gx.len())
+                .min(t.gy.len());
+        let strided = |v: &'a [f32]| -> Cow<'a, [f32]> {
+            if step == 1 {
+                Cow::Borrowed(&v[..n])
+            } else {
+                Cow::Owned(v[..n].iter().step_by(step).copied().collect())
             }
+        };
+        let (mut xs, mut ys) = (strided(&t.x), strided(&t.y));
+        let (mut tv, mut gx, mut gy) = (strided(&t.t), strided(&t.gx), strided(&t.gy));
+        let (mut samples, mut seen) = (vec![0f32; xs.len()], vec![false; xs.len()]);
+        simd::sample_many(&place, level, &xs, &ys, &mut samples, &mut seen);
+        // Where some pixels fall off the image, the ones that land, in their order.
+        if !seen.iter().all(|&s| s) {
+            let landing: Vec<usize> = (0..seen.len()).filter(|&k| seen[k]).collect();
+            let kept = |v: &[f32]| -> Cow<'a, [f32]> {
+                Cow::Owned(landing.iter().map(|&k| v[k]).collect())
+            };
+            (xs, ys) = (kept(&xs), kept(&ys));
+            (tv, gx, gy) = (kept(&tv), kept(&gx), kept(&gy));
+            samples = kept(&samples).into_owned();
         }
-        let weights = vec![1.0; pixels.len()];
+        let weights = vec![1.0; tv.len()];
         LevelFit {
             image: level,
             pivot,
-            pixels,
+            t: tv,
+            gx,
+            gy,
             xs,
             ys,
             samples,
@@ -167,12 +179,17 @@ impl<'a> LevelFit<'a> {
         }
     }
 
+    /// The pixels' count.
+    fn len(&self) -> usize {
+        self.t.len()
+    }
+
     /// Huber weights at 1.345 robust sigmas of the residuals `image - (gain T + bias)`
     /// at `warp`.
     fn reweight(&mut self, warp: &Warp, gain: f64, bias: f64) {
         let place = Placement::new(warp, self.image, self.pivot);
         let (gain, bias) = (gain as f32, bias as f32);
-        let n = self.pixels.len();
+        let n = self.len();
         let (mut samples, mut seen) = (vec![0f32; n], vec![false; n]);
         simd::sample_many(
             &place,
@@ -183,10 +200,10 @@ impl<'a> LevelFit<'a> {
             &mut seen,
         );
         let residuals: Vec<Option<f32>> = self
-            .pixels
+            .t
             .iter()
             .zip(samples.iter().zip(&seen))
-            .map(|(p, (&s, &seen))| seen.then_some(s - gain * p.t - bias))
+            .map(|(&t, (&s, &seen))| seen.then_some(s - gain * t - bias))
             .collect();
         let mut abs: Vec<f32> = residuals.iter().flatten().map(|e| e.abs()).collect();
         if abs.is_empty() {
@@ -231,12 +248,12 @@ impl<'a> LevelFit<'a> {
     /// [`LANES`], whatever `N`.
     fn jacobians<const N: usize>(&self) -> Vec<[f32; LANES]> {
         const { assert!(N <= LANES) };
-        self.pixels
-            .iter()
-            .zip(self.xs.iter().zip(&self.ys))
-            .map(|(p, (&x, &y))| {
+        let pixels = self.t.iter().zip(self.gx.iter()).zip(self.gy.iter());
+        pixels
+            .zip(self.xs.iter().zip(self.ys.iter()))
+            .map(|(((&t, &gx), &gy), (&x, &y))| {
                 let mut row = [0f32; LANES];
-                row[..N].copy_from_slice(&Self::jacobian::<N>(p, x, y));
+                row[..N].copy_from_slice(&Self::jacobian::<N>(&Pixel { t, gx, gy }, x, y));
                 row
             })
             .collect()
@@ -290,17 +307,17 @@ impl<'a> LevelFit<'a> {
                 let (mut sum_sq, mut sum_w, mut n) = (0.0, 0.0, 0usize);
                 let (mut samples, mut seen) = ([0f32; BLOCK], [false; BLOCK]);
                 let blocks = self
-                    .pixels
+                    .t
                     .chunks(BLOCK)
                     .zip(jacobians.chunks(BLOCK))
                     .zip(self.weights.chunks(BLOCK))
                     .zip(self.xs.chunks(BLOCK).zip(self.ys.chunks(BLOCK)));
-                for (((pixels, rows), weights), (xs, ys)) in blocks {
-                    let (samples, seen) = (&mut samples[..pixels.len()], &mut seen[..pixels.len()]);
+                for (((values, rows), weights), (xs, ys)) in blocks {
+                    let (samples, seen) = (&mut samples[..values.len()], &mut seen[..values.len()]);
                     simd::sample_many(&place, self.image, xs, ys, samples, seen);
                     let mut block = [0f32; LANES];
                     let (mut sq, mut sw) = (0f32, 0f32);
-                    for (((p, j), &w), (&s, &seen)) in pixels
+                    for (((&t, j), &w), (&s, &seen)) in values
                         .iter()
                         .zip(rows)
                         .zip(weights)
@@ -309,7 +326,7 @@ impl<'a> LevelFit<'a> {
                         if !seen {
                             continue;
                         }
-                        let e = s - gain * p.t - bias;
+                        let e = s - gain * t - bias;
                         let we = w * e;
                         for (b, &ja) in block.iter_mut().zip(j) {
                             *b += we * ja;
@@ -398,8 +415,8 @@ impl<'a> LevelFit<'a> {
     /// at the level's start.
     fn photometric(&self) -> Option<(f64, f64)> {
         let (mut n, mut st, mut ss, mut stt, mut sts) = (0.0, 0.0, 0.0, 0.0, 0.0);
-        for (p, &s) in self.pixels.iter().zip(&self.samples) {
-            let (tv, sv) = (p.t as f64, s as f64);
+        for (&t, &s) in self.t.iter().zip(&self.samples) {
+            let (tv, sv) = (t as f64, s as f64);
             n += 1.0;
             st += tv;
             ss += sv;
@@ -419,7 +436,7 @@ impl<'a> LevelFit<'a> {
         let n = self.xs.len().max(1) as f64;
         self.xs
             .iter()
-            .zip(&self.ys)
+            .zip(self.ys.iter())
             .fold([0.0, 0.0], |s, (&x, &y)| {
                 [s[0] + x as f64 / n, s[1] + y as f64 / n]
             })
@@ -450,7 +467,7 @@ pub fn align(
     let mut converged = true;
     for k in (0..=from_level.min(LEVELS - 1)).rev() {
         let mut fit = LevelFit::new(template, image, k, &warp, 1);
-        if fit.pixels.len() < MIN_PIXELS[k] {
+        if fit.len() < MIN_PIXELS[k] {
             return None;
         }
         let (gain, bias) = match photo {
@@ -503,7 +520,7 @@ pub fn affine_misfit(
     rigid: &Aligned,
 ) -> Option<AffineMisfit> {
     let mut fit = LevelFit::new(template, image, 0, &rigid.warp, AFFINE_STRIDE);
-    if fit.pixels.len() < MIN_PIXELS[0] / AFFINE_STRIDE {
+    if fit.len() < MIN_PIXELS[0] / AFFINE_STRIDE {
         return None;
     }
     fit.reweight(&rigid.warp, rigid.gain, rigid.bias);

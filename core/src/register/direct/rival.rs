@@ -18,19 +18,15 @@ pub(super) fn zncc_cost(
     let (mut n, mut st, mut ss, mut stt, mut sss, mut sts) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
     // Sampled a block at a time, eight lanes at a time ([`super::simd::sample_many`]).
     const BLOCK: usize = 64;
-    let (mut xs, mut ys) = ([0f32; BLOCK], [0f32; BLOCK]);
     let (mut samples, mut seen) = ([0f32; BLOCK], [false; BLOCK]);
     let len = t.x.len().min(t.y.len()).min(t.t.len());
     for from in (0..len).step_by(BLOCK) {
         let m = BLOCK.min(len - from);
-        for k in 0..m {
-            (xs[k], ys[k]) = (t.x[from + k] as f32, t.y[from + k] as f32);
-        }
         super::simd::sample_many(
             &place,
             level,
-            &xs[..m],
-            &ys[..m],
+            &t.x[from..from + m],
+            &t.y[from..from + m],
             &mut samples[..m],
             &mut seen[..m],
         );
@@ -179,7 +175,7 @@ fn descend(template: &FrameGrids, image: &FrameGrids, start: Warp, k: usize) -> 
     let mut warp = start;
     for level in [k, k.saturating_sub(1)] {
         let fit = LevelFit::new(template, image, level, &warp, 1);
-        if fit.pixels.len() < MIN_PIXELS[level] {
+        if fit.len() < MIN_PIXELS[level] {
             return None;
         }
         let (gain, bias) = fit.photometric()?;
