@@ -119,8 +119,9 @@ struct LevelFit<'a> {
     gy: Cow<'a, [f32]>,
     xs: Cow<'a, [f32]>,
     ys: Cow<'a, [f32]>,
-    /// The image's samples at the start.
+    /// The image's samples at the start, the warp `start`.
     samples: Vec<f32>,
+    start: Warp,
     weights: Vec<f32>,
 }
 
@@ -175,6 +176,7 @@ impl<'a> LevelFit<'a> {
             xs,
             ys,
             samples,
+            start: *warp,
             weights,
         }
     }
@@ -290,7 +292,8 @@ impl<'a> LevelFit<'a> {
     }
 
     /// `Σ w J e`, `Σ w e²`, `Σ w` and the count over the pixels still on the image, with
-    /// their `jacobians`.
+    /// their `jacobians`. At the fit's start (`warp` is `start`) the samples are the ones
+    /// taken then: every pixel kept lands.
     fn gradient<const N: usize>(
         &self,
         jacobians: &[[f32; LANES]],
@@ -298,6 +301,7 @@ impl<'a> LevelFit<'a> {
         gain: f64,
         bias: f64,
     ) -> (nalgebra::SVector<f64, N>, f64, f64, usize) {
+        let at_start = *warp == self.start;
         let place = Placement::new(warp, self.image, self.pivot);
         let (gain, bias) = (gain as f32, bias as f32);
         crate::cpu::compiled_for_vectors(
@@ -312,9 +316,16 @@ impl<'a> LevelFit<'a> {
                     .zip(jacobians.chunks(BLOCK))
                     .zip(self.weights.chunks(BLOCK))
                     .zip(self.xs.chunks(BLOCK).zip(self.ys.chunks(BLOCK)));
-                for (((values, rows), weights), (xs, ys)) in blocks {
+                for (block_index, (((values, rows), weights), (xs, ys))) in blocks.enumerate() {
                     let (samples, seen) = (&mut samples[..values.len()], &mut seen[..values.len()]);
-                    simd::sample_many(&place, self.image, xs, ys, samples, seen);
+                    let from = block_index * BLOCK;
+                    match self.samples.get(from..from + values.len()) {
+                        Some(taken) if at_start => {
+                            samples.copy_from_slice(taken);
+                            seen.fill(true);
+                        }
+                        _ => simd::sample_many(&place, self.image, xs, ys, samples, seen),
+                    }
                     let mut block = [0f32; LANES];
                     let (mut sq, mut sw) = (0f32, 0f32);
                     for (((&t, j), &w), (&s, &seen)) in values
