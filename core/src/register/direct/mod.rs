@@ -201,24 +201,28 @@ impl<'a> LevelFit<'a> {
             &mut samples,
             &mut seen,
         );
-        let residuals: Vec<Option<f32>> = self
+        let residuals: Vec<f32> = self
             .t
             .iter()
-            .zip(samples.iter().zip(&seen))
-            .map(|(&t, (&s, &seen))| seen.then_some(s - gain * t - bias))
+            .zip(&samples)
+            .map(|(&t, &s)| s - gain * t - bias)
             .collect();
-        let mut abs: Vec<f32> = residuals.iter().flatten().map(|e| e.abs()).collect();
-        if abs.is_empty() {
+        // The seen residuals' sizes as their bits, which order them as `total_cmp` does
+        // (the sign bit clear): the median by integer comparisons.
+        let mut sizes: Vec<u32> = residuals
+            .iter()
+            .zip(&seen)
+            .filter(|(_, seen)| **seen)
+            .map(|(e, _)| e.abs().to_bits())
+            .collect();
+        if sizes.is_empty() {
             return;
         }
-        let mid = abs.len() / 2;
-        let (_, median, _) = abs.select_nth_unstable_by(mid, f32::total_cmp);
-        let k = (1.345 * 1.4826 * *median).max(0.5);
-        for (w, e) in self.weights.iter_mut().zip(residuals) {
-            *w = match e {
-                Some(e) if e.abs() > k => k / e.abs(),
-                _ => 1.0,
-            };
+        let mid = sizes.len() / 2;
+        let (_, median, _) = sizes.select_nth_unstable(mid);
+        let k = (1.345 * 1.4826 * f32::from_bits(*median)).max(0.5);
+        for ((w, &e), &seen) in self.weights.iter_mut().zip(&residuals).zip(&seen) {
+            *w = if seen && e.abs() > k { k / e.abs() } else { 1.0 };
         }
     }
 
