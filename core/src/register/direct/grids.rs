@@ -335,37 +335,31 @@ fn template_of_impl(
     // candidates in row-major order, its quota of the strongest marked.
     let cells_x = w.div_ceil(CELL_PX);
     let cells_y = h.div_ceil(CELL_PX);
-    let spans: Vec<std::ops::Range<usize>> = (0..h)
-        .map(|y| if rows.contains(&y) { columns(y) } else { 0..0 })
-        .collect();
+    // Outside the patch every gradient is -1, so whole rows and cells are read.
     let mut counts = vec![0u32; cells_x * cells_y];
-    for (y, span) in spans.iter().enumerate() {
+    for (y, row) in gradient.chunks_exact(w.max(1)).enumerate() {
         let cells = &mut counts[(y / CELL_PX) * cells_x..(y / CELL_PX + 1) * cells_x];
-        for (x, &g) in gradient[y * w..(y + 1) * w]
-            .iter()
-            .enumerate()
-            .take(span.end)
-            .skip(span.start)
-        {
-            cells[x / CELL_PX] += (g >= 0.0) as u32;
+        for (c, part) in cells.iter_mut().zip(row.chunks(CELL_PX)) {
+            *c += part.iter().filter(|&&g| g >= 0.0).count() as u32;
         }
     }
     let occupied = counts.iter().filter(|&&c| c > 0).count().max(1);
     let quota = budget.div_ceil(occupied).max(1);
     let mut chosen = vec![false; w * h];
+    let mut how_many = 0;
     let mut cell: Vec<(f32, u32)> = Vec::with_capacity(CELL_PX * CELL_PX);
     for (k, &count) in counts.iter().enumerate() {
         if count == 0 {
             continue;
         }
         let (y0, x0) = ((k / cells_x) * CELL_PX, (k % cells_x) * CELL_PX);
+        let x1 = (x0 + CELL_PX).min(w);
         cell.clear();
-        for (y, span) in spans.iter().enumerate().skip(y0).take(CELL_PX) {
-            let (from, to) = (x0.max(span.start), (x0 + CELL_PX).min(span.end));
-            for x in from..to {
-                let g = gradient[y * w + x];
+        for y in y0..(y0 + CELL_PX).min(h) {
+            let from = y * w;
+            for (x, &g) in (x0..x1).zip(&gradient[from + x0..from + x1]) {
                 if g >= 0.0 {
-                    cell.push((g, (y * w + x) as u32));
+                    cell.push((g, (from + x) as u32));
                 }
             }
         }
@@ -375,6 +369,7 @@ fn template_of_impl(
         } else {
             &cell[..]
         };
+        how_many += strongest.len();
         for &(_, i) in strongest {
             chosen[i as usize] = true;
         }
@@ -384,7 +379,13 @@ fn template_of_impl(
         .iter()
         .enumerate()
         .filter_map(|(i, &c)| c.then_some(i as u32));
-    let mut t = Template::default();
+    let mut t = Template {
+        x: Vec::with_capacity(how_many),
+        y: Vec::with_capacity(how_many),
+        t: Vec::with_capacity(how_many),
+        gx: Vec::with_capacity(how_many),
+        gy: Vec::with_capacity(how_many),
+    };
     for i in chosen {
         let i = i as usize;
         let (x, y) = (i % w, i / w);
