@@ -222,7 +222,11 @@ impl<'a> LevelFit<'a> {
         let (_, median, _) = sizes.select_nth_unstable(mid);
         let k = (1.345 * 1.4826 * f32::from_bits(*median)).max(0.5);
         for ((w, &e), &seen) in self.weights.iter_mut().zip(&residuals).zip(&seen) {
-            *w = if seen && e.abs() > k { k / e.abs() } else { 1.0 };
+            *w = if seen && e.abs() > k {
+                k / e.abs()
+            } else {
+                1.0
+            };
         }
     }
 
