@@ -99,6 +99,9 @@ fn smoothed_by_impl(
     if value.len() < n || valid.len() < n {
         return vec![0.0; value.len()];
     }
+    if n == 0 {
+        return Vec::new();
+    }
     // The kernel over value × seen and over seen, then their ratio: each pass is the
     // same 5-tap sum, along rows and then along columns.
     let mut weighted: Vec<f32> = value[..n]
@@ -226,6 +229,28 @@ fn binomial_row(row: &[f32], out: &mut [f32]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_all_seen_frame_is_smoothed_as_its_two_layers_are_bit_for_bit() {
+        // The shortcut for a frame seen everywhere (its weights from the row and column
+        // sums) against both layers smoothed and divided.
+        let mut rng = crate::rng::Rng::new(9);
+        for (w, h) in [(1, 1), (3, 7), (5, 5), (37, 23)] {
+            let value: Vec<f32> = (0..w * h)
+                .map(|_| (rng.uniform() * 255.0).floor() as f32)
+                .collect();
+            let valid = vec![1u8; w * h];
+            let fast = smoothed_by(&value, &valid, w, h, 1);
+            let (mut weighted, mut seen) = (value.clone(), vec![1f32; w * h]);
+            let mut scratch = vec![0f32; w * h];
+            smooth_pass(&mut weighted, &mut scratch, w, h);
+            smooth_pass(&mut seen, &mut scratch, w, h);
+            for (k, (f, (s, n))) in fast.iter().zip(weighted.iter().zip(&seen)).enumerate() {
+                assert_eq!(f.to_bits(), (s / n).to_bits(), "{w} x {h}, pixel {k}");
+            }
+        }
+        assert!(smoothed_by(&[], &[], 0, 4, 1).is_empty());
+    }
 
     #[test]
     fn the_smoothing_is_a_binomial_over_the_seen_pixels_only() {
