@@ -121,7 +121,7 @@ pub fn has_texture(image: &GrayImage) -> bool {
     for row in rows {
         differ += row.windows(2).filter(|step| step[0] != step[1]).count();
         if differ as f64 >= needed {
-            return pairs > 0;
+            return true;
         }
     }
     false

@@ -97,15 +97,6 @@ impl Placement {
     }
 }
 
-/// A template pixel's value and world gradient (per metre); its position is kept apart
-/// ([`LevelFit`]'s `xs` and `ys`).
-#[derive(Clone, Copy)]
-struct Pixel {
-    t: f32,
-    gx: f32,
-    gy: f32,
-}
-
 /// How a fit of the template to the image goes on one level: the template's pixels
 /// that land on the image at the level's start (their values, world gradients per
 /// metre and positions about the template's camera in metres, each a list as the
@@ -230,42 +221,38 @@ impl<'a> LevelFit<'a> {
         }
     }
 
-    /// The unit-gain Jacobian of a pixel: `N - 2` geometric entries (rigid: the turn
-    /// about the template's camera and the shift; affine: the linear part row by row
-    /// and the shift), then the template's value and 1.
+    /// The unit-gain Jacobian of a pixel of value `t` and world gradient `(gx, gy)` at
+    /// `(x, y)`: `N - 2` geometric entries (rigid: the turn about the template's camera
+    /// and the shift; affine: the linear part row by row and the shift), then the
+    /// template's value and 1, and zeros after them: a row's products with one of its
+    /// entries are then one vector of [`LANES`], whatever `N`.
     #[inline(always)]
-    fn jacobian<const N: usize>(p: &Pixel, x: f32, y: f32) -> [f32; N] {
-        let mut j = [0.0; N];
+    fn jacobian<const N: usize>(t: f32, gx: f32, gy: f32, x: f32, y: f32) -> [f32; LANES] {
+        const { assert!(N == 5 || N == 8) };
+        let mut j = [0.0; LANES];
         if N == 5 {
-            j[0] = -p.gx * y + p.gy * x;
-            j[1] = p.gx;
-            j[2] = p.gy;
+            j[0] = -gx * y + gy * x;
+            j[1] = gx;
+            j[2] = gy;
         } else {
-            j[0] = p.gx * x;
-            j[1] = p.gx * y;
-            j[2] = p.gy * x;
-            j[3] = p.gy * y;
-            j[4] = p.gx;
-            j[5] = p.gy;
+            j[0] = gx * x;
+            j[1] = gx * y;
+            j[2] = gy * x;
+            j[3] = gy * y;
+            j[4] = gx;
+            j[5] = gy;
         }
-        j[N - 2] = p.t;
+        j[N - 2] = t;
         j[N - 1] = 1.0;
         j
     }
 
-    /// Every pixel's unit-gain Jacobian ([`Self::jacobian`]) with zeros after its `N`
-    /// entries: a row's products with one of its entries are then one vector of
-    /// [`LANES`], whatever `N`.
+    /// Every pixel's unit-gain Jacobian ([`Self::jacobian`]).
     fn jacobians<const N: usize>(&self) -> Vec<[f32; LANES]> {
-        const { assert!(N <= LANES) };
         let pixels = self.t.iter().zip(self.gx.iter()).zip(self.gy.iter());
         pixels
             .zip(self.xs.iter().zip(self.ys.iter()))
-            .map(|(((&t, &gx), &gy), (&x, &y))| {
-                let mut row = [0f32; LANES];
-                row[..N].copy_from_slice(&Self::jacobian::<N>(&Pixel { t, gx, gy }, x, y));
-                row
-            })
+            .map(|(((&t, &gx), &gy), (&x, &y))| Self::jacobian::<N>(t, gx, gy, x, y))
             .collect()
     }
 
