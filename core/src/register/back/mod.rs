@@ -261,7 +261,9 @@ pub fn estimate(
         ..knots.clone()
     };
     poses = resolve(&on_level, &scale_at(&on_level), &free).0;
-    for &(round, cells) in &ROUNDS {
+    let mut layers: Vec<Option<solve::Layer>> = (0..levels.len()).map(|_| None).collect();
+    for (r, &(round, cells)) in ROUNDS.iter().enumerate() {
+        let last = r + 1 == ROUNDS.len();
         if cancel.load(Ordering::Relaxed) {
             return out;
         }
@@ -307,9 +309,9 @@ pub fn estimate(
                 .iter()
                 .filter(|m| level_of[pairs[m.pair_index].from] == level)
                 .collect();
-            Some(solve_level(relief, &mine, &frames_of))
+            Some((level, solve_level(relief, &mine, &frames_of, last)))
         };
-        let solutions: Vec<solve::LevelSolution> = if out.windows <= SIDE_BY_SIDE_WINDOWS {
+        let solutions: Vec<(usize, solve::LevelSolution)> = if out.windows <= SIDE_BY_SIDE_WINDOWS {
             reliefs
                 .par_iter_mut()
                 .enumerate()
@@ -322,7 +324,8 @@ pub fn estimate(
                 .filter_map(solve_one)
                 .collect()
         };
-        for solution in solutions {
+        for (level, mut solution) in solutions {
+            layers[level] = solution.layer.take();
             for (frame, correction) in solution.corrections {
                 if let Some(Some(pose)) = corrected.get_mut(frame) {
                     *pose = correction * *pose;
@@ -359,6 +362,19 @@ pub fn estimate(
                 for z in relief.heights_m.iter_mut().filter(|z| z.is_finite()) {
                     *z = ((*z as f64 + h) * scale - h) as f32;
                 }
+                // The layer's cells each take the scale of the stretch of path they
+                // were seen from.
+                if let Some(layer) = layers[level].as_mut() {
+                    for (z, &k) in layer.heights_m.iter_mut().zip(&layer.pairs) {
+                        let Some(p) = pairs.get(k as usize) else {
+                            continue;
+                        };
+                        let scale = line
+                            .at(p.from, p.to, level)
+                            .map_or(scale, |at| at.factor(&factors));
+                        *z = ((*z as f64 + h) * scale - h) as f32;
+                    }
+                }
             }
         }
         poses = solved;
@@ -372,6 +388,11 @@ pub fn estimate(
             *slot = None;
             out.plane_levels += 1;
             out.edges.retain(|e| level_of[e.pair.from] != level);
+        }
+        // The poses are the joint solve's; the layer and every projection onto the
+        // back take the heights solved again for it.
+        if let (Some(relief), Some(layer)) = (slot.as_mut(), layers[level].take()) {
+            relief.heights_m = layer.heights_m;
         }
     }
     out.levels = reliefs;

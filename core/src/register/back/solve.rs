@@ -4,7 +4,9 @@
 //! eliminated, a few steps a solve); and the pairs' relative poses, with their sigmas,
 //! from the corrected frames.
 
-use super::normal::{FramesReduced, Observation, Pattern, conjugate_gradients, dot_info, invert3};
+use super::normal::{
+    FramesReduced, Observation, Pattern, conjugate_gradients, dot_info, info_times, invert3,
+};
 use super::windows::{PairWindows, Window};
 use crate::geometry::Pose2;
 use crate::register::{Pair, Registration, SIGMA_FLOOR_M, TURN_SIGMA_FLOOR_RAD};
@@ -37,6 +39,13 @@ const CG_ITERATIONS: usize = 150;
 
 const CG_TOLERANCE: f64 = 1e-9;
 
+/// The most conjugate-gradient steps of a pass of [`layer_heights`] (the cells alone,
+/// each step a pass over the cells and their links).
+const LAYER_CG_ITERATIONS: usize = 400;
+
+/// Passes of [`layer_heights`]' robust solve.
+const LAYER_PASSES: usize = 3;
+
 /// Cells observed by fewer windows than this are left "not estimated".
 pub(super) const MIN_OBSERVATIONS: u32 = 2;
 
@@ -45,9 +54,24 @@ pub(super) const MIN_OBSERVATIONS: u32 = 2;
 /// back's mean height against the scale of the poses.
 const FRAME_PRIOR: [f64; 2] = [0.01, 0.005];
 
+/// Sigma of the height difference between neighbouring cells in the layer's own solve
+/// (see [`layer_heights`]), metres per cell.
+const LAYER_SMOOTH_SIGMA_M: f64 = 0.004;
+
+/// The relief layer's heights of a level, with the pair each cell's first window came
+/// from (whose scale along the path the cell takes).
+pub(super) struct Layer {
+    /// The grid's cells, row by row, NaN where not estimated.
+    pub(super) heights_m: Vec<f32>,
+    /// Each cell's pair (`PairWindows::pair_index`), `u32::MAX` where not estimated.
+    pub(super) pairs: Vec<u32>,
+}
+
 /// What [`solve_level`] found besides the heights.
 #[derive(Default)]
 pub(super) struct LevelSolution {
+    /// The heights for the relief layer (see [`layer_heights`]), where asked for.
+    pub(super) layer: Option<Layer>,
     /// Each frame's correction, the world transform that carries its placed picture
     /// onto where it belongs (`world_from_vehicle' = correction * world_from_vehicle`).
     pub(super) corrections: HashMap<usize, Pose2>,
@@ -63,12 +87,14 @@ pub(super) fn solve_level(
     relief: &mut Relief,
     pairs: &[&PairWindows],
     frames_of: &dyn Fn(usize) -> [usize; 2],
+    with_layer: bool,
 ) -> LevelSolution {
     // Unknowns: observed cells (in the order the windows first see them), then three
     // per frame.
     let mut cells = CellSlots::new(relief.width * relief.height);
     let mut seen: Vec<u32> = Vec::new();
     let mut order: Vec<u32> = Vec::new();
+    let mut first_pair: Vec<u32> = Vec::new();
     for p in pairs {
         for w in &p.windows {
             let Some(slot) = cells.slot_or_insert(w.cell) else {
@@ -77,6 +103,7 @@ pub(super) fn solve_level(
             if slot == seen.len() {
                 seen.push(0);
                 order.push(w.cell);
+                first_pair.push(p.pair_index as u32);
             }
             seen[slot] += 1;
         }
@@ -221,6 +248,20 @@ pub(super) fn solve_level(
             relief.heights_m[order[k] as usize] = (z0[k] + x[k]) as f32;
         }
     }
+    let layer = with_layer.then(|| {
+        let z = layer_heights(&observations, &links, &x, &z0, nc, prior);
+        let mut layer = Layer {
+            heights_m: vec![f32::NAN; relief.heights_m.len()],
+            pairs: vec![u32::MAX; relief.heights_m.len()],
+        };
+        for k in 0..nc {
+            if seen[k] >= MIN_OBSERVATIONS {
+                layer.heights_m[order[k] as usize] = z[k] as f32;
+                layer.pairs[order[k] as usize] = first_pair[k];
+            }
+        }
+        layer
+    });
     // Each pair's residuals in their sigmas, at the last weights (a pair whose windows
     // the solve could not agree with is less sure than its information says).
     let mut sums: HashMap<usize, (f64, f64)> = HashMap::new();
@@ -254,9 +295,98 @@ pub(super) fn solve_level(
         })
         .collect();
     LevelSolution {
+        layer,
         corrections,
         misfits,
     }
+}
+
+/// The heights again with the frames held where the joint solve put them, under a
+/// stronger smoothness ([`LAYER_SMOOTH_SIGMA_M`], robust): what the relief layer and
+/// every projection onto the back take. The joint solve's weak smoothness leaves the
+/// frames free of how smooth the back is (stronger, it bends the poses on rock of 10 cm:
+/// 2.2 → 3.0 mm RMS), but leaves each cell with the noise of its few windows where the
+/// texture is weak. `x` is the joint solve's (cells, then frames), `z0` the round's
+/// starting heights, the windows at their last weights; returns each cell's height.
+fn layer_heights(
+    observations: &[Observation],
+    links: &[(usize, usize, f64)],
+    x: &[f64],
+    z0: &[f64],
+    nc: usize,
+    prior: f64,
+) -> Vec<f64> {
+    // Each window's residual at the joint solve and its information along the
+    // parallax: the cells' change `dz` from there leaves `e - baseline dz`.
+    let residuals: Vec<([f64; 2], [f64; 2])> = observations
+        .iter()
+        .map(|o| {
+            let pred = o.predict(x);
+            (
+                [o.shift_m[0] - pred[0], o.shift_m[1] - pred[1]],
+                info_times(&o.info, o.baseline),
+            )
+        })
+        .collect();
+    let smooth = 1.0 / (LAYER_SMOOTH_SIGMA_M * LAYER_SMOOTH_SIGMA_M);
+    let joint: Vec<f64> = (0..nc).map(|k| z0[k] + x[k]).collect();
+    let mut dz = vec![0.0; nc];
+    let mut link_weights = vec![1.0; links.len()];
+    let mut window_weights: Vec<f64> = observations.iter().map(|o| o.weight).collect();
+    for _ in 0..LAYER_PASSES {
+        let mut diag = vec![prior; nc];
+        let mut rhs: Vec<f64> = (0..nc).map(|k| -prior * x[k]).collect();
+        for ((o, (e, ib)), &w) in observations.iter().zip(&residuals).zip(&window_weights) {
+            diag[o.cell] += w * (ib[0] * o.baseline[0] + ib[1] * o.baseline[1]);
+            rhs[o.cell] += w * (ib[0] * e[0] + ib[1] * e[1]);
+        }
+        for (&(a, b, _), &w) in links.iter().zip(&link_weights) {
+            let sw = smooth * w;
+            diag[a] += sw;
+            diag[b] += sw;
+            let d = sw * (joint[a] - joint[b]);
+            rhs[a] -= d;
+            rhs[b] += d;
+        }
+        let apply = |v: &[f64], out: &mut [f64]| {
+            for k in 0..nc {
+                out[k] = diag[k] * v[k];
+            }
+            for (&(a, b, _), &w) in links.iter().zip(&link_weights) {
+                let sw = smooth * w;
+                out[a] -= sw * v[b];
+                out[b] -= sw * v[a];
+            }
+        };
+        let precondition = |r: &[f64], out: &mut [f64]| {
+            for k in 0..nc {
+                out[k] = r[k] / diag[k];
+            }
+        };
+        conjugate_gradients(
+            &apply,
+            &precondition,
+            &rhs,
+            &mut dz,
+            LAYER_CG_ITERATIONS,
+            CG_TOLERANCE,
+        );
+        for ((o, (e, _)), w) in observations
+            .iter()
+            .zip(&residuals)
+            .zip(window_weights.iter_mut())
+        {
+            let d = dz[o.cell];
+            let r = [e[0] - o.baseline[0] * d, e[1] - o.baseline[1] * d];
+            let m = (dot_info(&o.info, r, r).max(0.0) / 2.0).sqrt();
+            *w = if m <= HUBER_K { 1.0 } else { HUBER_K / m };
+        }
+        for ((a, b, _), w) in links.iter().zip(link_weights.iter_mut()) {
+            let m = ((joint[*a] + dz[*a]) - (joint[*b] + dz[*b])).abs() / LAYER_SMOOTH_SIGMA_M;
+            *w = if m <= HUBER_K { 1.0 } else { HUBER_K / m };
+        }
+    }
+    (0..nc).map(|k| joint[k] + dz[k]).collect()
 }
 
 /// Each grid cell's unknown, by the cell's index in the grid.
@@ -367,6 +497,102 @@ mod tests {
     use super::*;
     use crate::rng::Rng;
 
+    /// Five frames along a back that rises and falls by 2 cm over metres, every window
+    /// a millimetre off: the layer's heights are nearer the back than the joint solve's,
+    /// and the frames' corrections are the same bits with or without the layer.
+    #[test]
+    fn the_layer_s_heights_are_smoother_and_leave_the_frames_as_they_were() {
+        let mut rng = Rng::new(9);
+        let h = 2.5;
+        let back = |p: [f64; 2]| 0.02 * (p[0] * 2.0).sin() * (p[1] * 1.5).cos();
+        let cameras: Vec<[f64; 2]> = (0..5).map(|k| [0.5 * k as f64, 0.0]).collect();
+        let pairs: Vec<(usize, usize)> = (0..4)
+            .flat_map(|k| [(k, k + 1)])
+            .chain([(0, 2), (2, 4)])
+            .collect();
+        let grid = Relief::covering(0.1, [-1.0, -0.8, 3.0, 0.8], 1 << 20).unwrap();
+        let sigma = 0.001;
+        let measured: Vec<PairWindows> = pairs
+            .iter()
+            .enumerate()
+            .map(|(k, &(a, b))| {
+                let (ca, cb) = (cameras[a], cameras[b]);
+                let baseline = [(cb[0] - ca[0]) / h, (cb[1] - ca[1]) / h];
+                let mut windows = Vec::new();
+                for j in 0..grid.height {
+                    for i in 0..grid.width {
+                        let position = grid.cell_centre(i, j);
+                        // Seen from both cameras: within 1.2 m of each.
+                        if (position[0] - ca[0]).abs() > 1.2 || (position[0] - cb[0]).abs() > 1.2 {
+                            continue;
+                        }
+                        let z = back(position);
+                        windows.push(Window {
+                            cell: (j * grid.width + i) as u32,
+                            position,
+                            shift_m: [
+                                baseline[0] * z + rng.gauss(sigma),
+                                baseline[1] * z + rng.gauss(sigma),
+                            ],
+                            info: [1.0 / (sigma * sigma), 0.0, 1.0 / (sigma * sigma)],
+                            baseline,
+                        });
+                    }
+                }
+                PairWindows {
+                    pair_index: k,
+                    centre: [0.5 * (ca[0] + cb[0]), 0.5 * (ca[1] + cb[1])],
+                    cameras: [ca, cb],
+                    windows,
+                }
+            })
+            .collect();
+        let mine: Vec<&PairWindows> = measured.iter().collect();
+        let frames_of = |k: usize| [pairs[k].0, pairs[k].1];
+        let mut joint = grid.clone();
+        let without = solve_level(&mut joint, &mine, &frames_of, false);
+        let mut again = grid.clone();
+        let with = solve_level(&mut again, &mine, &frames_of, true);
+        let bits = |r: &Relief| r.heights_m.iter().map(|z| z.to_bits()).collect::<Vec<_>>();
+        assert_eq!(
+            bits(&joint),
+            bits(&again),
+            "the joint solve's heights do not depend on the layer"
+        );
+        for (frame, correction) in &without.corrections {
+            assert_eq!(with.corrections[frame], *correction);
+        }
+        let layer = with.layer.unwrap();
+        let error = |heights: &[f32]| {
+            let (mut sum, mut n) = (0.0, 0.0);
+            for j in 0..grid.height {
+                for i in 0..grid.width {
+                    let z = heights[j * grid.width + i];
+                    if z.is_finite() {
+                        sum += (z as f64 - back(grid.cell_centre(i, j))).powi(2);
+                        n += 1.0;
+                    }
+                }
+            }
+            assert!(n > 300.0, "{n} cells estimated");
+            (sum / n).sqrt()
+        };
+        let (of_joint, of_layer) = (error(&joint.heights_m), error(&layer.heights_m));
+        assert!(
+            of_layer < 0.8 * of_joint,
+            "layer {:.2} mm against the joint solve's {:.2} mm RMS",
+            of_layer * 1e3,
+            of_joint * 1e3
+        );
+        assert!(
+            layer
+                .pairs
+                .iter()
+                .zip(&layer.heights_m)
+                .all(|(&p, z)| z.is_finite() == (p != u32::MAX))
+        );
+    }
+
     /// Three frames over a flat back, every cell seen by each pair; the third pair's
     /// windows scattered twenty times their sigmas.
     #[test]
@@ -407,7 +633,7 @@ mod tests {
             .collect();
         let mine: Vec<&PairWindows> = measured.iter().collect();
         let frames_of = |k: usize| [pairs[k].0, pairs[k].1];
-        let solution = solve_level(&mut relief, &mine, &frames_of);
+        let solution = solve_level(&mut relief, &mine, &frames_of, false);
         let misfit = |k: usize| solution.misfits[&k];
         assert!(
             misfit(0) < 1.5 && misfit(1) < 1.5,
