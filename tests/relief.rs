@@ -30,15 +30,6 @@ fn relief_error(survey: &Survey, relief: &[Option<Relief>]) -> (f64, usize) {
                 if h.is_finite() {
                     let [x, y] = relief.cell_centre(i, j);
                     pairs.push((h as f64, ceiling.relief(x, y)));
-                    if let Some(p) = std::env::var_os("TIMTAM_RELIEF_DUMP") {
-                        use std::io::Write;
-                        let mut f = std::fs::OpenOptions::new()
-                            .append(true)
-                            .create(true)
-                            .open(p)
-                            .unwrap();
-                        writeln!(f, "{x},{y},{h},{}", ceiling.relief(x, y)).unwrap();
-                    }
                 }
             }
         }
