@@ -359,8 +359,9 @@ pub fn estimate(
         for (level, &scale) in scales.iter().enumerate() {
             if let Some(relief) = reliefs[level].as_mut() {
                 let h = level_ceiling_distance(survey, &level_of, level);
+                let scaled = |z: f32, scale: f64| ((z as f64 + h) * scale - h) as f32;
                 for z in relief.heights_m.iter_mut().filter(|z| z.is_finite()) {
-                    *z = ((*z as f64 + h) * scale - h) as f32;
+                    *z = scaled(*z, scale);
                 }
                 // The layer's cells each take the scale of the stretch of path they
                 // were seen from.
@@ -372,7 +373,7 @@ pub fn estimate(
                         let scale = line
                             .at(p.from, p.to, level)
                             .map_or(scale, |at| at.factor(&factors));
-                        *z = ((*z as f64 + h) * scale - h) as f32;
+                        *z = scaled(*z, scale);
                     }
                 }
             }

@@ -16,6 +16,12 @@ use std::collections::HashMap;
 /// Residuals beyond this many of their sigmas are down-weighted (Huber).
 const HUBER_K: f64 = 2.0;
 
+/// The robust weight of a residual `m` of its sigmas (Huber at [`HUBER_K`]).
+#[inline]
+fn huber_weight(m: f64) -> f64 {
+    if m <= HUBER_K { 1.0 } else { HUBER_K / m }
+}
+
 /// Prior sigma of a cell's height change in a round, metres (holds cells only weakly
 /// observed).
 const PRIOR_SIGMA_M: f64 = 0.3;
@@ -235,11 +241,11 @@ pub(super) fn solve_level(
             let e = [o.shift_m[0] - pred[0], o.shift_m[1] - pred[1]];
             o.misfit = dot_info(&o.info, e, e).max(0.0);
             let m = (o.misfit / 2.0).sqrt();
-            o.weight = if m <= HUBER_K { 1.0 } else { HUBER_K / m };
+            o.weight = huber_weight(m);
         }
         for (a, b, w) in links.iter_mut() {
             let m = ((z0[*a] + x[*a]) - (z0[*b] + x[*b])).abs() / SMOOTH_SIGMA_M;
-            *w = if m <= HUBER_K { 1.0 } else { HUBER_K / m };
+            *w = huber_weight(m);
         }
     }
     relief.heights_m.fill(f32::NAN);
@@ -379,11 +385,11 @@ fn layer_heights(
             let d = dz[o.cell];
             let r = [e[0] - o.baseline[0] * d, e[1] - o.baseline[1] * d];
             let m = (dot_info(&o.info, r, r).max(0.0) / 2.0).sqrt();
-            *w = if m <= HUBER_K { 1.0 } else { HUBER_K / m };
+            *w = huber_weight(m);
         }
         for ((a, b, _), w) in links.iter().zip(link_weights.iter_mut()) {
             let m = ((joint[*a] + dz[*a]) - (joint[*b] + dz[*b])).abs() / LAYER_SMOOTH_SIGMA_M;
-            *w = if m <= HUBER_K { 1.0 } else { HUBER_K / m };
+            *w = huber_weight(m);
         }
     }
     (0..nc).map(|k| joint[k] + dz[k]).collect()
@@ -497,6 +503,17 @@ mod tests {
     use super::*;
     use crate::rng::Rng;
 
+    /// Pair `k`'s windows between cameras `[ca, cb]`, about the cameras' midpoint.
+    fn pair_windows(k: usize, cameras: [[f64; 2]; 2], windows: Vec<Window>) -> PairWindows {
+        let [ca, cb] = cameras;
+        PairWindows {
+            pair_index: k,
+            centre: [0.5 * (ca[0] + cb[0]), 0.5 * (ca[1] + cb[1])],
+            cameras,
+            windows,
+        }
+    }
+
     /// Five frames along a back that rises and falls by 2 cm over metres, every window
     /// a millimetre off: the layer's heights are nearer the back than the joint solve's,
     /// and the frames' corrections are the same bits with or without the layer.
@@ -539,12 +556,7 @@ mod tests {
                         });
                     }
                 }
-                PairWindows {
-                    pair_index: k,
-                    centre: [0.5 * (ca[0] + cb[0]), 0.5 * (ca[1] + cb[1])],
-                    cameras: [ca, cb],
-                    windows,
-                }
+                pair_windows(k, [ca, cb], windows)
             })
             .collect();
         let mine: Vec<&PairWindows> = measured.iter().collect();
@@ -623,12 +635,7 @@ mod tests {
                         });
                     }
                 }
-                PairWindows {
-                    pair_index: k,
-                    centre: [0.5 * (ca[0] + cb[0]), 0.5 * (ca[1] + cb[1])],
-                    cameras: [ca, cb],
-                    windows,
-                }
+                pair_windows(k, [ca, cb], windows)
             })
             .collect();
         let mine: Vec<&PairWindows> = measured.iter().collect();
