@@ -1,17 +1,13 @@
-//! The preprocessing's vector kernels (x86-64: AVX2, AVX-512) and the safe entry points
-//! that choose them at run time ([`crate::cpu::features`]; `TIMTAM_SCALAR=1` forces the
-//! scalar code). Each kernel does the same operations in the same order as its scalar
-//! counterpart in [`super::warp`] or [`super::normalise`], except the bilinear gather,
-//! which fuses its multiply-adds (see [`gather_row_head`]); the tests below call both
-//! directly and compare.
+//! The warp's vector kernels: the pinhole projection of rows and points, the lens
+//! tables' lookup, and the bilinear gather of a row of samples, each behind an entry
+//! point that picks the widest instruction set the processor has.
 #![allow(unsafe_code)]
 
-use super::NormaliseScratch;
-use super::warp::{PinholeDirect, ProjectionTable, TableRow};
+use crate::preprocess::warp::{PinholeDirect, ProjectionTable, TableRow};
 
 /// The pinhole projection of a row of ceiling points, compiled for the widest
 /// instruction set the processor has.
-pub(super) fn project_pinhole_row(
+pub(in crate::preprocess) fn project_pinhole_row(
     d: &PinholeDirect,
     start: [f64; 2],
     step: [f64; 2],
@@ -30,12 +26,12 @@ pub(super) fn project_pinhole_row(
             return unsafe { x86::project_pinhole_avx2(d, start, step, us, vs) };
         }
     }
-    super::warp::project_pinhole(d, start, step, us, vs)
+    crate::preprocess::warp::project_pinhole(d, start, step, us, vs)
 }
 
 /// The pinhole projection of ceiling points one by one (the back's points, each at its
 /// own height: not a row), compiled for the widest instruction set the processor has.
-pub(super) fn project_pinhole_points(
+pub(in crate::preprocess) fn project_pinhole_points(
     d: &PinholeDirect,
     xs: &[f64],
     ys: &[f64],
@@ -49,14 +45,14 @@ pub(super) fn project_pinhole_points(
     }
     crate::cpu::compiled_for_vectors(
         #[inline(always)]
-        || super::warp::project_pinhole_points(d, xs, ys, us, vs),
+        || crate::preprocess::warp::project_pinhole_points(d, xs, ys, us, vs),
     )
 }
 
 /// The leading points of `(xs, ys)` looked up in a lens's table
 /// ([`ProjectionTable::lookup`] of each), four at a time where the processor has AVX2:
 /// how many it did (the rest are the caller's).
-pub(super) fn lookup_points_head(
+pub(in crate::preprocess) fn lookup_points_head(
     table: &ProjectionTable,
     xs: &[f64],
     ys: &[f64],
@@ -75,7 +71,7 @@ pub(super) fn lookup_points_head(
 /// The leading columns of a row of ceiling points looked up in a lens's table
 /// ([`ProjectionTable::lookup_node`] of each column of `row`), eight at a time where
 /// the processor has AVX2: how many it did (the rest are the caller's).
-pub(super) fn lookup_row_head(
+pub(in crate::preprocess) fn lookup_row_head(
     table: &ProjectionTable,
     row: &TableRow,
     us: &mut [f32],
@@ -90,81 +86,12 @@ pub(super) fn lookup_row_head(
     0
 }
 
-/// Patch normalisation compiled for the widest instruction set the processor has.
-#[allow(clippy::too_many_arguments)]
-pub(super) fn normalise(
-    value: &[u16],
-    valid: &[u8],
-    width: usize,
-    height: usize,
-    l_patch: usize,
-    gamma: f32,
-    scratch: &mut NormaliseScratch,
-    out: &mut Vec<u8>,
-) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        let f = crate::cpu::features();
-        if f.avx512f {
-            // SAFETY: the processor has AVX-512F (detected by `cpu::features`).
-            return unsafe {
-                x86::normalise_avx512(value, valid, width, height, l_patch, gamma, scratch, out)
-            };
-        }
-        if f.avx2_fma() {
-            // SAFETY: the processor has AVX2 and FMA (detected by `cpu::features`).
-            return unsafe {
-                x86::normalise_avx2(value, valid, width, height, l_patch, gamma, scratch, out)
-            };
-        }
-    }
-    super::normalise::normalise_impl(value, valid, width, height, l_patch, gamma, scratch, out)
-}
-
-/// The leading pixels of a row's running sums, sixteen at a time where the processor
-/// has AVX-512: how many it did and the two totals there (`(0, 0, 0)` otherwise).
-#[inline(always)]
-pub(super) fn prefix_row_head(
-    vals: &[u16],
-    oks: &[u8],
-    ps: &mut [u32],
-    pc: &mut [u32],
-) -> (usize, u32, u32) {
-    #[cfg(target_arch = "x86_64")]
-    if crate::cpu::features().avx512f {
-        // SAFETY: the processor has AVX-512F (detected by `cpu::features`).
-        return unsafe { x86::prefix_row_avx512(vals, oks, ps, pc) };
-    }
-    let _ = (vals, oks, ps, pc);
-    (0, 0, 0)
-}
-
-/// The leading pixels of a normalised row, eight at a time where the processor has
-/// AVX2; returns how many it did.
-#[inline(always)]
-pub(super) fn output_row_head(
-    vals: &[u16],
-    oks: &[u8],
-    vs: &[u32],
-    vc: &[u32],
-    gamma: f32,
-    dst: &mut [u8],
-) -> usize {
-    #[cfg(target_arch = "x86_64")]
-    if crate::cpu::features().avx2 {
-        // SAFETY: the processor has AVX2 (detected by `cpu::features`).
-        return unsafe { x86::output_row_avx2(vals, oks, vs, vc, gamma, dst) };
-    }
-    let _ = (vals, oks, vs, vc, gamma, dst);
-    0
-}
-
 /// The leading columns of a row of bilinear samples, eight at a time where the
 /// processor has AVX2 and FMA; returns how many it did. The kernel computes each
 /// interpolation as a fused multiply-add where the scalar code rounds the product
 /// first: a sample may differ from the scalar one by one step of the 8.8 fixed point
 /// (1/256 of a grey level; tested), never more.
-pub(super) fn gather_row_head(
+pub(in crate::preprocess) fn gather_row_head(
     src: &[u16],
     iw: usize,
     ih: usize,
@@ -196,7 +123,7 @@ mod x86 {
     use std::arch::x86_64::*;
 
     /// Four lanes' pixels from their cells of `table` (the interpolation of
-    /// [`super::super::warp::ProjectionTable::lookup`], in the same order): `at` each
+    /// [`crate::preprocess::warp::ProjectionTable::lookup`], in the same order): `at` each
     /// lane's first node, `pairs` the fractions along x and y and the mask, each lane's
     /// on both of its `(u, v)` lanes; the `u`s stored at `us`, the `v`s at `vs`, NaN
     /// where the mask is off. Each lane's cell is read as two rows of two neighbouring
@@ -251,7 +178,7 @@ mod x86 {
         }
     }
 
-    /// [`super::super::warp::ProjectionTable::lookup`] of the points `(xs, ys)` four at
+    /// [`crate::preprocess::warp::ProjectionTable::lookup`] of the points `(xs, ys)` four at
     /// a time, with the same operations in the same order (the coordinates in `f64`,
     /// the interpolation in `f32`, nothing fused), so the same bits; each lane reads
     /// its cell's four nodes as `(u, v)` pairs. Returns how many leading points it did.
@@ -367,7 +294,7 @@ mod x86 {
         n
     }
 
-    /// [`super::super::warp::ProjectionTable::lookup_node`] eight columns at a time,
+    /// [`crate::preprocess::warp::ProjectionTable::lookup_node`] eight columns at a time,
     /// with the same operations in the same order (nothing fused), so the same bits;
     /// each lane reads its cell's four nodes as `(u, v)` pairs. Returns how many
     /// leading columns it did.
@@ -473,128 +400,6 @@ mod x86 {
             col += 8;
         }
         n
-    }
-
-    /// [`super::super::normalise::output_row`] eight pixels at a time, with the same operations in the same
-    /// order (so the same bytes); returns how many leading pixels it did.
-    ///
-    /// # Safety
-    /// The processor must support AVX2.
-    #[target_feature(enable = "avx2")]
-    pub unsafe fn output_row_avx2(
-        vals: &[u16],
-        oks: &[u8],
-        vs: &[u32],
-        vc: &[u32],
-        gamma: f32,
-        dst: &mut [u8],
-    ) -> usize {
-        let len = vals
-            .len()
-            .min(oks.len())
-            .min(vs.len())
-            .min(vc.len())
-            .min(dst.len());
-        let n = len / 8 * 8;
-        let (i0, g, scale) = (
-            _mm256_set1_ps(super::super::I0),
-            _mm256_set1_ps(gamma),
-            _mm256_set1_ps(1.0 / 256.0),
-        );
-        let (lo, hi, half) = (
-            _mm256_setzero_ps(),
-            _mm256_set1_ps(255.0),
-            _mm256_set1_ps(0.5),
-        );
-        let one = _mm256_set1_epi32(1);
-        let mut i = 0;
-        while i < n {
-            // SAFETY: i + 8 <= n <= every slice's length.
-            let (x, ok, s, c) = unsafe {
-                (
-                    _mm_loadu_si128(vals.as_ptr().add(i) as *const __m128i),
-                    _mm_loadl_epi64(oks.as_ptr().add(i) as *const __m128i),
-                    _mm256_loadu_si256(vs.as_ptr().add(i) as *const __m256i),
-                    _mm256_loadu_si256(vc.as_ptr().add(i) as *const __m256i),
-                )
-            };
-            // Window sums stay below 2^31, so the signed conversions are exact as
-            // the scalar `u32 as f32`.
-            let mean = _mm256_div_ps(
-                _mm256_cvtepi32_ps(s),
-                _mm256_cvtepi32_ps(_mm256_max_epi32(c, one)),
-            );
-            let xf = _mm256_cvtepi32_ps(_mm256_cvtepu16_epi32(x));
-            let y = _mm256_add_ps(
-                i0,
-                _mm256_mul_ps(_mm256_mul_ps(g, _mm256_sub_ps(xf, mean)), scale),
-            );
-            let y = _mm256_add_ps(_mm256_min_ps(_mm256_max_ps(y, lo), hi), half);
-            let y = _mm256_cvttps_epi32(y);
-            let packed16 = _mm256_packus_epi32(y, y);
-            let packed16 = _mm256_permute4x64_epi64::<0b11_01_10_00>(packed16);
-            let packed8 = _mm_packus_epi16(
-                _mm256_castsi256_si128(packed16),
-                _mm256_castsi256_si128(packed16),
-            );
-            let valid =
-                _mm_cmpeq_epi8(_mm_cmpeq_epi8(ok, _mm_setzero_si128()), _mm_setzero_si128());
-            let out = _mm_and_si128(packed8, valid);
-            // SAFETY: as for the loads.
-            unsafe { _mm_storel_epi64(dst.as_mut_ptr().add(i) as *mut __m128i, out) };
-            i += 8;
-        }
-        n
-    }
-
-    /// [`super::super::normalise::prefix_row`] sixteen pixels at a time: a scan in four shifted adds,
-    /// plus the running total of the pixels before. Returns how many leading pixels it
-    /// did and the two totals there.
-    ///
-    /// # Safety
-    /// The processor must support AVX-512F.
-    #[target_feature(enable = "avx512f")]
-    pub unsafe fn prefix_row_avx512(
-        vals: &[u16],
-        oks: &[u8],
-        ps: &mut [u32],
-        pc: &mut [u32],
-    ) -> (usize, u32, u32) {
-        let n = vals.len().min(oks.len()).min(ps.len()).min(pc.len()) / 16 * 16;
-        let zero = _mm512_setzero_si512();
-        let last = _mm512_set1_epi32(15);
-        let scan = |x: __m512i| {
-            let x = _mm512_add_epi32(x, _mm512_alignr_epi32::<15>(x, zero));
-            let x = _mm512_add_epi32(x, _mm512_alignr_epi32::<14>(x, zero));
-            let x = _mm512_add_epi32(x, _mm512_alignr_epi32::<12>(x, zero));
-            _mm512_add_epi32(x, _mm512_alignr_epi32::<8>(x, zero))
-        };
-        let (mut carry_s, mut carry_c) = (zero, zero);
-        let mut i = 0;
-        while i < n {
-            // SAFETY: i + 16 <= n <= every slice's length.
-            let (x, ok) = unsafe {
-                (
-                    _mm512_cvtepu16_epi32(_mm256_loadu_si256(
-                        vals.as_ptr().add(i) as *const __m256i
-                    )),
-                    _mm512_cvtepu8_epi32(_mm_loadu_si128(oks.as_ptr().add(i) as *const __m128i)),
-                )
-            };
-            let x = _mm512_maskz_mov_epi32(_mm512_test_epi32_mask(ok, ok), x);
-            let s = _mm512_add_epi32(scan(x), carry_s);
-            let c = _mm512_add_epi32(scan(ok), carry_c);
-            // SAFETY: as for the loads.
-            unsafe {
-                _mm512_storeu_si512(ps.as_mut_ptr().add(i) as *mut __m512i, s);
-                _mm512_storeu_si512(pc.as_mut_ptr().add(i) as *mut __m512i, c);
-            }
-            carry_s = _mm512_permutexvar_epi32(last, s);
-            carry_c = _mm512_permutexvar_epi32(last, c);
-            i += 16;
-        }
-        let lane = |v: __m512i| _mm_cvtsi128_si32(_mm512_castsi512_si128(v)) as u32;
-        (n, lane(carry_s), lane(carry_c))
     }
 
     /// Eight bilinear samples at a time with AVX2 gathers: one 32-bit gather fetches
@@ -723,20 +528,20 @@ mod x86 {
         n
     }
 
-    /// [`super::super::warp::project_pinhole_points`] compiled for AVX-512: the same
+    /// [`crate::preprocess::warp::project_pinhole_points`] compiled for AVX-512: the same
     /// operations, sixteen lanes.
     ///
     /// # Safety
     /// The processor must support AVX-512F.
     #[target_feature(enable = "avx512f")]
     pub unsafe fn project_pinhole_points_avx512(
-        d: &super::super::warp::PinholeDirect,
+        d: &crate::preprocess::warp::PinholeDirect,
         xs: &[f64],
         ys: &[f64],
         us: &mut [f32],
         vs: &mut [f32],
     ) {
-        super::super::warp::project_pinhole_points(d, xs, ys, us, vs)
+        crate::preprocess::warp::project_pinhole_points(d, xs, ys, us, vs)
     }
 
     #[target_feature(enable = "avx512f")]
@@ -745,16 +550,16 @@ mod x86 {
     /// # Safety
     /// The processor must support AVX-512F.
     pub unsafe fn project_pinhole_avx512(
-        d: &super::super::warp::PinholeDirect,
+        d: &crate::preprocess::warp::PinholeDirect,
         start: [f64; 2],
         step: [f64; 2],
         us: &mut [f32],
         vs: &mut [f32],
     ) {
-        super::super::warp::project_pinhole(d, start, step, us, vs)
+        crate::preprocess::warp::project_pinhole(d, start, step, us, vs)
     }
 
-    /// [`super::super::warp::project_pinhole`] eight columns at a time, written out: the
+    /// [`crate::preprocess::warp::project_pinhole`] eight columns at a time, written out: the
     /// same multiplies and adds in the same order (none fused), so the same bits. Left
     /// to the compiler, the loop kept its constants on the stack and stored through
     /// masks, at a quarter of the mosaic build's time.
@@ -763,13 +568,13 @@ mod x86 {
     /// The processor must support AVX2 and FMA.
     #[target_feature(enable = "avx2,fma")]
     pub unsafe fn project_pinhole_avx2(
-        d: &super::super::warp::PinholeDirect,
+        d: &crate::preprocess::warp::PinholeDirect,
         start: [f64; 2],
         step: [f64; 2],
         us: &mut [f32],
         vs: &mut [f32],
     ) {
-        use super::super::warp::{PinholeRow, pinhole_at};
+        use crate::preprocess::warp::{PinholeRow, pinhole_at};
         let row = PinholeRow::new(start, step);
         let n = us.len().min(vs.len());
         let (x0, y0) = (_mm256_set1_ps(row.x0), _mm256_set1_ps(row.y0));
@@ -858,107 +663,14 @@ mod x86 {
             [*u, *v] = pinhole_at(d, &row, k);
         }
     }
-
-    #[target_feature(enable = "avx512f")]
-    #[allow(clippy::too_many_arguments)]
-    /// # Safety
-    /// The processor must support AVX-512F.
-    pub unsafe fn normalise_avx512(
-        value: &[u16],
-        valid: &[u8],
-        width: usize,
-        height: usize,
-        l_patch: usize,
-        gamma: f32,
-        scratch: &mut super::super::NormaliseScratch,
-        out: &mut Vec<u8>,
-    ) {
-        super::super::normalise::normalise_impl(
-            value, valid, width, height, l_patch, gamma, scratch, out,
-        )
-    }
-
-    #[target_feature(enable = "avx2,fma")]
-    #[allow(clippy::too_many_arguments)]
-    /// # Safety
-    /// The processor must support AVX2 and FMA.
-    pub unsafe fn normalise_avx2(
-        value: &[u16],
-        valid: &[u8],
-        width: usize,
-        height: usize,
-        l_patch: usize,
-        gamma: f32,
-        scratch: &mut super::super::NormaliseScratch,
-        out: &mut Vec<u8>,
-    ) {
-        super::super::normalise::normalise_impl(
-            value, valid, width, height, l_patch, gamma, scratch, out,
-        )
-    }
 }
 
 #[cfg(all(test, target_arch = "x86_64"))]
 mod tests {
-    use super::super::normalise::{output_row, prefix_row};
-    use super::super::tests::{output_row_case, prefix_case, reference_output_row};
-    use super::super::warp::{ProjectionTable, gather_row_scalar};
+    use super::super::skip;
     use super::x86;
     use crate::cpu::Features;
-
-    fn skip(what: &str) {
-        eprintln!(
-            "{what}: the processor lacks the instructions; the vector kernel is not tested here"
-        );
-    }
-
-    #[test]
-    fn the_avx2_output_row_gives_the_scalar_bytes() {
-        if !Features::detected().avx2 {
-            return skip("output_row_avx2");
-        }
-        let case = output_row_case();
-        let (vals, oks, vs, vc) = &case;
-        let n = vals.len();
-        for gamma in [0.5f32, 2.0, 7.3] {
-            let mut fast = vec![9u8; n];
-            // SAFETY: AVX2 was detected above.
-            let done = unsafe { x86::output_row_avx2(vals, oks, vs, vc, gamma, &mut fast) };
-            assert_eq!(done, n / 8 * 8);
-            let slow = reference_output_row(&case, gamma);
-            assert_eq!(fast[..done], slow[..done], "gamma {gamma}");
-            // And the dispatching row (vector head, scalar tail) equals it whole.
-            let mut whole = vec![9u8; n];
-            output_row(vals, oks, vs, vc, gamma, &mut whole);
-            assert_eq!(whole, slow, "gamma {gamma}");
-        }
-    }
-
-    #[test]
-    fn the_avx512_prefix_sums_are_the_scalar_integers() {
-        if !Features::detected().avx512f {
-            return skip("prefix_row_avx512");
-        }
-        let mut rng = crate::rng::Rng::new(4);
-        for n in [0, 1, 15, 16, 17, 47, 48, 700] {
-            let (vals, oks) = prefix_case(&mut rng, n);
-            let (mut ps, mut pc) = (vec![0u32; n], vec![0u32; n]);
-            // SAFETY: AVX-512F was detected above.
-            let (done, s_end, c_end) =
-                unsafe { x86::prefix_row_avx512(&vals, &oks, &mut ps, &mut pc) };
-            assert_eq!(done, n / 16 * 16);
-            let (mut s, mut c) = (0u32, 0u32);
-            for i in 0..done {
-                s += if oks[i] != 0 { vals[i] as u32 } else { 0 };
-                c += oks[i] as u32;
-                assert_eq!((ps[i], pc[i]), (s, c), "n={n}, i={i}");
-            }
-            assert_eq!((s_end, c_end), (s, c), "n={n}");
-            let (mut ps2, mut pc2) = (vec![0u32; n], vec![0u32; n]);
-            prefix_row(&vals, &oks, &mut ps2, &mut pc2);
-            assert_eq!(ps2[..done], ps[..done]);
-        }
-    }
+    use crate::preprocess::warp::{ProjectionTable, gather_row_scalar};
 
     /// A 640×480 pinhole camera with strong radial and tangential distortion.
     fn distorted_camera() -> crate::camera::Camera {
@@ -1096,7 +808,7 @@ mod tests {
                 // SAFETY: AVX2 and FMA were detected above.
                 unsafe { x86::project_pinhole_avx2(&d, start, step, &mut us, &mut vs) };
                 let (mut su, mut sv) = (vec![0f32; n], vec![0f32; n]);
-                super::super::warp::project_pinhole(&d, start, step, &mut su, &mut sv);
+                crate::preprocess::warp::project_pinhole(&d, start, step, &mut su, &mut sv);
                 for col in 0..n {
                     assert_eq!(
                         us[col].to_bits(),
@@ -1142,7 +854,7 @@ mod tests {
         let (mut us, mut vs) = (vec![0f32; n], vec![0f32; n]);
         super::project_pinhole_points(&d, &xs, &ys, &mut us, &mut vs);
         let (mut su, mut sv) = (vec![0f32; n], vec![0f32; n]);
-        super::super::warp::project_pinhole_points(&d, &xs, &ys, &mut su, &mut sv);
+        crate::preprocess::warp::project_pinhole_points(&d, &xs, &ys, &mut su, &mut sv);
         let mut finite = 0;
         for i in 0..n {
             assert_eq!(us[i].to_bits(), su[i].to_bits(), "point {i}: u");
