@@ -232,9 +232,10 @@ impl EdgeResidual {
 fn registration_sigma(r: &Registration) -> [f64; 3] {
     let (x, y) = (r.from_from_to.x, r.from_from_to.y);
     let d = x.hypot(y);
-    let (along, across) = (r.sigma_m, r.sigma_across_m.min(r.sigma_m));
+    let (along, across) = (r.sigma_m, r.sigma_across_m);
     if d < 1e-9 {
-        return [along, along, r.sigma_rad];
+        let either = along.max(across);
+        return [either, either, r.sigma_rad];
     }
     let (c, s) = (x / d, y / d);
     [

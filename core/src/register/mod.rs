@@ -45,8 +45,9 @@ pub struct Registration {
     pub pair: Pair,
     /// `from_from_to`: the vehicle of `to` in the frame of the vehicle of `from`.
     pub from_from_to: Pose2,
-    /// Standard deviation of the position along the motion (the largest), and across
-    /// it, metres, and of the heading, radians.
+    /// Standard deviation of the position along the motion and across it, metres, and
+    /// of the heading, radians. A registration on the plane is never surer along than
+    /// across (its along sigma holds the back's depth); an edge on the back may be.
     pub sigma_m: f64,
     pub sigma_across_m: f64,
     pub sigma_rad: f64,

@@ -486,8 +486,8 @@ pub(super) fn pair_edges(
             Some(Registration {
                 pair,
                 from_from_to,
-                sigma_m: along.max(across),
-                sigma_across_m: across.min(along),
+                sigma_m: along,
+                sigma_across_m: across,
                 sigma_rad: (k * cov[(2, 2)].max(0.0).sqrt()).max(TURN_SIGMA_FLOOR_RAD),
                 confidence: 1.0,
                 score: m.windows.len() as f64,
