@@ -15,6 +15,10 @@ use std::collections::HashMap;
 /// disagreement's median where the sigmas are right.
 const CHI2_1_MEDIAN: f64 = 0.454_936;
 
+/// Two measurements further apart than this, in their sigmas together, are not both
+/// right: see [`fused`].
+const MAX_DISAGREEMENT: f64 = 4.0;
+
 /// The scale of the windows' across sigmas is sought up to this.
 const MAX_SCALE: f64 = 1e3;
 
@@ -97,10 +101,16 @@ pub(super) fn windows_scale(pairs: &[Across]) -> f64 {
 }
 
 /// `edge` moved across its baseline to the sigma-weighted mean of its two
-/// measurements (the windows' sigma times `scale`), its across sigma the mean's.
+/// measurements (the windows' sigma times `scale`), its across sigma the mean's; where
+/// the two disagree by more than [`MAX_DISAGREEMENT`] of their sigmas together, one of
+/// them is wrong (a registration on the plane that a slipping wheel or a repeating
+/// ceiling led astray) and the windows' edge stays as it was.
 pub(super) fn fused(edge: &Registration, a: &Across, scale: f64) -> Registration {
     let vw = (scale * a.sigma_windows_m).powi(2);
     let vp = a.sigma_plane_m.powi(2);
+    if a.disagreement_m.powi(2) > MAX_DISAGREEMENT.powi(2) * (vw + vp) {
+        return *edge;
+    }
     let shift = vw / (vw + vp) * a.disagreement_m;
     let mut out = *edge;
     out.from_from_to.x += shift * a.across[0];
@@ -243,6 +253,22 @@ mod tests {
             .collect();
         assert_eq!(windows_scale(&good), 1.0);
         assert_eq!(windows_scale(&[]), 1.0);
+    }
+
+    #[test]
+    fn a_plane_registration_far_from_the_windows_leaves_the_edge_as_it_was() {
+        // 5 mm apart where the two sigmas together are 0.45 mm: one is wrong, and the
+        // windows, which see the back, are kept. At 1 mm the two are averaged.
+        let edge = registration(Pose2::new(0.5, 0.0, 0.0), 2e-4, 2e-4);
+        let apart = |d: f64| Across {
+            disagreement_m: d,
+            across: [0.0, 1.0],
+            sigma_windows_m: 2e-4,
+            sigma_plane_m: 4e-4,
+        };
+        assert_eq!(fused(&edge, &apart(5e-3), 1.0), edge);
+        let near = fused(&edge, &apart(1e-3), 1.0);
+        assert!((near.from_from_to.y - 0.2e-3).abs() < 1e-9, "{near:?}");
     }
 
     #[test]
