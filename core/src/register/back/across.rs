@@ -8,7 +8,7 @@
 
 use super::windows::PairWindows;
 use crate::geometry::Pose2;
-use crate::register::{Pair, Registration};
+use crate::register::Registration;
 use std::collections::HashMap;
 
 /// The median of a χ² variable of one degree of freedom: a normalised squared
@@ -119,34 +119,32 @@ pub(super) fn fused(edge: &Registration, a: &Across, scale: f64) -> Registration
     out
 }
 
-/// Every edge of `edges` (the windows') with its pair's registration on the plane in
-/// `plane` (by pair index, as `pairs`) fused across the baseline, the windows' sigmas
-/// scaled by the level's pairs' disagreement (`level_of` each frame's level); edges
-/// without one stay. `poses` are the corrected poses the edges were read from.
+/// Every edge of `edges` (the windows', read from `measured`) with its pair's
+/// registration on the plane in `plane` (by pair index) fused across the baseline, the
+/// windows' sigmas scaled by the level's pairs' disagreement (`level_of` each frame's
+/// level); edges without one stay. `poses` are the corrected poses the edges were read
+/// from.
 pub(super) fn fuse(
     edges: &mut [Registration],
     plane: &[Registration],
-    pairs: &[Pair],
     measured: &[PairWindows],
     poses: &[Option<Pose2>],
     level_of: &[usize],
 ) {
-    let index: HashMap<(usize, usize), usize> = pairs
+    // Each pair's registration on the plane and its windows' centre, by its frames.
+    let by_pair: HashMap<(usize, usize), (&Registration, [f64; 2])> = measured
         .iter()
-        .enumerate()
-        .map(|(k, p)| ((p.from, p.to), k))
+        .filter_map(|m| {
+            let r = plane.get(m.pair_index)?;
+            Some(((r.pair.from, r.pair.to), (r, m.centre)))
+        })
         .collect();
-    let centre: HashMap<usize, [f64; 2]> =
-        measured.iter().map(|m| (m.pair_index, m.centre)).collect();
     let both: Vec<Option<Across>> = edges
         .iter()
         .map(|e| {
-            let k = *index.get(&(e.pair.from, e.pair.to))?;
+            let &(on_plane, centre) = by_pair.get(&(e.pair.from, e.pair.to))?;
             let world_from_from = poses.get(e.pair.from).copied().flatten()?;
-            let on_plane = plane
-                .get(k)
-                .filter(|r| (r.pair.from, r.pair.to) == (e.pair.from, e.pair.to))?;
-            across_of(e, on_plane, *centre.get(&k)?, world_from_from)
+            across_of(e, on_plane, centre, world_from_from)
         })
         .collect();
     let levels = level_of.iter().copied().max().map_or(0, |m| m + 1);
@@ -171,6 +169,7 @@ pub(super) fn fuse(
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
+    use crate::register::Pair;
     use crate::rng::Rng;
 
     fn registration(from_from_to: Pose2, along: f64, across: f64) -> Registration {
@@ -326,7 +325,7 @@ mod tests {
             })
             .collect();
         let before = edges.clone();
-        fuse(&mut edges, &plane, &pairs, &measured, &poses, &level_of);
+        fuse(&mut edges, &plane, &measured, &poses, &level_of);
         for (k, (e, b)) in edges.iter().zip(&before).enumerate() {
             if k < 20 {
                 // Scaled to about 2 mm, the plane's 0.5 mm takes nearly all the weight.

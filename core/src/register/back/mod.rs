@@ -337,14 +337,7 @@ pub fn estimate(
         // The relative poses seen on this back place the frames for the next round.
         out.edges = pair_edges(&pairs, &corrected, &measured, &misfits);
         // Across the baseline the plane's registration is as exact as on a flat back.
-        across::fuse(
-            &mut out.edges,
-            &on_level,
-            &pairs,
-            &measured,
-            &corrected,
-            &level_of,
-        );
+        across::fuse(&mut out.edges, &on_level, &measured, &corrected, &level_of);
         // The images fix the motion over the back's depth, not its scale, and a depth
         // wrong by millimetres over tens of metres scales the motion there by a tenth
         // of a percent: the edges take the scale along the path that the solve
