@@ -163,6 +163,8 @@ fn a_rock_back_s_relief_is_estimated_straightens_the_map_and_is_written_with_it(
     let rough_error = reference_pose_error(&survey, &rough).unwrap();
     let (rms, cells) = relief_error(&survey, &rough.relief);
     let height = rough.relief_summary.as_ref().unwrap().rms_mm;
+    // A rough level is not settled on the first round's coarse cells.
+    assert_eq!(rough.relief_summary.as_ref().unwrap().rounds, 3);
     println!(
         "plane {}, relief {}; relief {:.2} mm from the truth over {cells} cells, {height:.1} mm RMS",
         plane_error.describe(),
@@ -347,6 +349,9 @@ fn a_flat_back_is_found_flat_and_keeps_the_map_on_the_plane() {
     // the map is the plane's, pose for pose.
     assert_eq!(summary.plane_levels, survey.levels().len(), "{summary:?}");
     assert_eq!(summary.cells, 0);
+    // Found flat on the first round's coarse cells, the finer rounds are not run.
+    assert_eq!(summary.rounds, 1, "{summary:?}");
+    assert!(summary.deviation_mm.iter().all(|&d| d < 3.0), "{summary:?}");
     assert!(rough.relief.iter().all(Option::is_none));
     assert_eq!(rough.world_from_vehicle, plane.world_from_vehicle);
 }

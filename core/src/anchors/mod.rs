@@ -156,6 +156,9 @@ pub struct ReliefSummary {
     pub seconds: f64,
     /// Levels whose back is the plane within the estimate's noise, kept on the plane.
     pub plane_levels: usize,
+    /// Rounds of the estimate that ran: fewer than three where every level was found
+    /// flat on a coarser round's cells.
+    pub rounds: usize,
     /// Each level's robust deviation of its heights (1.4826 times the median distance
     /// from their median), millimetres: below 6, the level is kept on the plane.
     pub deviation_mm: Vec<f64>,

@@ -164,6 +164,7 @@ pub fn solve_poses(
             windows: estimate.windows,
             seconds: estimate.seconds,
             plane_levels: estimate.plane_levels,
+            rounds: estimate.rounds,
             deviation_mm: estimate.deviations_m.iter().map(|d| d * 1e3).collect(),
         });
         poses.relief = estimate.levels;

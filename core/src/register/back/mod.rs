@@ -163,8 +163,11 @@ pub struct ReliefEstimate {
     pub levels: Vec<Option<Relief>>,
     /// Each pair's relative pose seen on the back, in the form of a registration.
     pub edges: Vec<Registration>,
-    /// Windows compared in the last round.
+    /// Windows compared in the last round that ran.
     pub windows: usize,
+    /// How many of the rounds ran (the later ones are left out where every level is
+    /// found flat: see [`settle_flat_levels`]).
+    pub rounds: usize,
     pub seconds: f64,
     /// Levels whose relief is the plane within its noise (deviation below
     /// [`PLANE_WITHIN_M`]): their heights are dropped and their edges left to the
@@ -263,17 +266,25 @@ pub fn estimate(
     };
     poses = resolve(&on_level, &scale_at(&on_level), &free).0;
     let mut layers: Vec<Option<solve::Layer>> = (0..levels.len()).map(|_| None).collect();
+    // Levels found flat on a round's coarse cells, with their deviation there: they
+    // are the plane, and the finer rounds leave them out.
+    let mut settled: Vec<Option<f64>> = vec![None; levels.len()];
     for (r, &(round, cells)) in ROUNDS.iter().enumerate() {
         let last = r + 1 == ROUNDS.len();
         if cancel.load(Ordering::Relaxed) {
             return out;
         }
         let px_m = FINEST_PX_M * round;
+        out.rounds = r + 1;
         // This round's grid, with the heights of the round before.
         reliefs = grids
             .iter()
             .zip(&reliefs)
-            .map(|(grid, before)| {
+            .zip(&settled)
+            .map(|((grid, before), settled)| {
+                if settled.is_some() {
+                    return None;
+                }
                 let grid = grid.as_ref()?;
                 let mut r = Relief::covering(grid.cell_m * cells, bbox_of(grid), MAX_CELLS)?;
                 for j in 0..r.height {
@@ -382,8 +393,20 @@ pub fn estimate(
             }
         }
         poses = solved;
+        if !last {
+            settle_flat_levels(&mut reliefs, &mut settled);
+            if reliefs.iter().all(Option::is_none) {
+                break;
+            }
+        }
     }
     for (level, slot) in reliefs.iter_mut().enumerate() {
+        if let Some(deviation) = settled[level] {
+            out.deviations_m.push(deviation);
+            out.plane_levels += 1;
+            out.edges.retain(|e| level_of[e.pair.from] != level);
+            continue;
+        }
         let deviation = slot.as_ref().map_or(0.0, robust_deviation_m);
         if slot.is_some() {
             out.deviations_m.push(deviation);
@@ -402,6 +425,24 @@ pub fn estimate(
     out.levels = reliefs;
     out.seconds = start.elapsed().as_secs_f64();
     out
+}
+
+/// Takes the levels whose heights on a round's cells deviate less than
+/// [`PLANE_WITHIN_M`] out of the rounds after it, as the plane, with that deviation in
+/// `settled`. A flat back's coarse heights deviate by a millimetre or so (1.2–1.4 mm on
+/// 40 cm cells under photographs, against 10–14 mm under the simulator's default
+/// 3 cm relief and 24–32 mm under 3 cm of rock), and its finer rounds would only find
+/// the plane again: a survey under a flat back pays for the first round alone.
+fn settle_flat_levels(reliefs: &mut [Option<Relief>], settled: &mut [Option<f64>]) {
+    for (slot, settled) in reliefs.iter_mut().zip(settled.iter_mut()) {
+        let Some(deviation) = slot.as_ref().map(robust_deviation_m) else {
+            continue;
+        };
+        if deviation < PLANE_WITHIN_M {
+            *slot = None;
+            *settled = Some(deviation);
+        }
+    }
 }
 
 /// The robust deviation of a relief's estimated heights, metres: 1.4826 times their
@@ -469,6 +510,30 @@ mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
     use crate::survey::{Anchor, AnchorPose, Frame, SurveyData};
+
+    #[test]
+    fn levels_flat_within_the_noise_are_settled_and_rough_ones_go_on() {
+        let level = |amplitude_m: f32| {
+            let mut r = Relief::covering(0.4, [0.0, -4.0, 8.0, 0.0], 1_000).unwrap();
+            for (k, z) in r.heights_m.iter_mut().enumerate() {
+                // Up, level and down in turn, a few cells not estimated.
+                *z = if k % 17 == 5 {
+                    f32::NAN
+                } else {
+                    amplitude_m * (k % 3) as f32 - amplitude_m
+                };
+            }
+            Some(r)
+        };
+        // 1.5 mm and 2 cm either side of the plane; a level with no overlap.
+        let mut reliefs = vec![level(0.0015), level(0.02), None];
+        let mut settled = vec![None; 3];
+        settle_flat_levels(&mut reliefs, &mut settled);
+        assert!(reliefs[0].is_none() && reliefs[1].is_some() && reliefs[2].is_none());
+        let deviation = settled[0].unwrap();
+        assert!((deviation - 1.4826 * 0.0015).abs() < 1e-6, "{deviation}");
+        assert_eq!(settled[1..], [None, None]);
+    }
 
     fn drive(anchored: &[usize]) -> Survey {
         let frames: Vec<Frame> = (0..10)
