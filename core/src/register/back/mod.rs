@@ -427,18 +427,25 @@ pub fn estimate(
     out
 }
 
+/// A level whose heights on a coarse round's cells deviate less than this (metres,
+/// robustly) is settled as the plane there: half of [`PLANE_WITHIN_M`], because coarse
+/// cells can under-read a gentle back. On the first round's 40 cm cells a flat back
+/// deviates by 1.2–1.8 mm (gravel through both lenses, the procedural ceiling), the
+/// default simulation's 3 cm relief by 10–14 mm, but one level of the mixed
+/// photographs through the fisheye lens by 5.1 mm (9.6 mm after the last round), and
+/// 3 cm of rock by 24–32 mm.
+const SETTLE_WITHIN_M: f64 = 0.5 * PLANE_WITHIN_M;
+
 /// Takes the levels whose heights on a round's cells deviate less than
-/// [`PLANE_WITHIN_M`] out of the rounds after it, as the plane, with that deviation in
-/// `settled`. A flat back's coarse heights deviate by a millimetre or so (1.2–1.4 mm on
-/// 40 cm cells under photographs, against 10–14 mm under the simulator's default
-/// 3 cm relief and 24–32 mm under 3 cm of rock), and its finer rounds would only find
-/// the plane again: a survey under a flat back pays for the first round alone.
+/// [`SETTLE_WITHIN_M`] out of the rounds after it, as the plane, with that deviation in
+/// `settled`: their finer rounds would only find the plane again, and a survey under a
+/// flat back pays for the first round alone.
 fn settle_flat_levels(reliefs: &mut [Option<Relief>], settled: &mut [Option<f64>]) {
     for (slot, settled) in reliefs.iter_mut().zip(settled.iter_mut()) {
         let Some(deviation) = slot.as_ref().map(robust_deviation_m) else {
             continue;
         };
-        if deviation < PLANE_WITHIN_M {
+        if deviation < SETTLE_WITHIN_M {
             *slot = None;
             *settled = Some(deviation);
         }
@@ -525,14 +532,16 @@ mod tests {
             }
             Some(r)
         };
-        // 1.5 mm and 2 cm either side of the plane; a level with no overlap.
-        let mut reliefs = vec![level(0.0015), level(0.02), None];
-        let mut settled = vec![None; 3];
+        // 1.5 mm, 3.5 mm (under the plane's 6 mm, but not surely flat on coarse
+        // cells) and 2 cm either side of the plane; a level with no overlap.
+        let mut reliefs = vec![level(0.0015), level(0.0035), level(0.02), None];
+        let mut settled = vec![None; 4];
         settle_flat_levels(&mut reliefs, &mut settled);
-        assert!(reliefs[0].is_none() && reliefs[1].is_some() && reliefs[2].is_none());
+        assert!(reliefs[0].is_none() && reliefs[3].is_none());
+        assert!(reliefs[1].is_some() && reliefs[2].is_some());
         let deviation = settled[0].unwrap();
         assert!((deviation - 1.4826 * 0.0015).abs() < 1e-6, "{deviation}");
-        assert_eq!(settled[1..], [None, None]);
+        assert_eq!(settled[1..], [None, None, None]);
     }
 
     fn drive(anchored: &[usize]) -> Survey {
