@@ -401,17 +401,14 @@ pub fn estimate(
         }
     }
     for (level, slot) in reliefs.iter_mut().enumerate() {
-        if let Some(deviation) = settled[level] {
-            out.deviations_m.push(deviation);
-            out.plane_levels += 1;
-            out.edges.retain(|e| level_of[e.pair.from] != level);
+        // A level settled on a coarse round keeps the deviation it was settled at
+        // (under [`SETTLE_WITHIN_M`], so on the plane).
+        let Some(deviation) = settled[level].or_else(|| slot.as_ref().map(robust_deviation_m))
+        else {
             continue;
-        }
-        let deviation = slot.as_ref().map_or(0.0, robust_deviation_m);
-        if slot.is_some() {
-            out.deviations_m.push(deviation);
-        }
-        if slot.is_some() && deviation < PLANE_WITHIN_M {
+        };
+        out.deviations_m.push(deviation);
+        if deviation < PLANE_WITHIN_M {
             *slot = None;
             out.plane_levels += 1;
             out.edges.retain(|e| level_of[e.pair.from] != level);
